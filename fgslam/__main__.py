@@ -1,0 +1,5 @@
+import sys
+
+from fgslam.cli import main
+
+sys.exit(main())

@@ -1,0 +1,99 @@
+"""GTSAM factor constructors used by the backend: noise models, robust kernels and the rail prior.
+
+This module and ``fgslam.backend`` are the only places that import GTSAM.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from fgslam.errors import InputError
+from fgslam.types import Rail, validate_covariance
+
+__all__ = [
+    "RobustKernel",
+    "Robust",
+    "gaussian_noise",
+    "rail_prior_factor",
+    "rail_error_and_jacobian",
+    "pose2",
+    "pose2_to_xyt",
+]
+
+
+class RobustKernel(enum.Enum):
+    """M-estimator wrapped around a Gaussian noise model (loop closures)."""
+
+    NONE = "none"
+    HUBER = "huber"
+    CAUCHY = "cauchy"
+
+
+@dataclass(frozen=True)
+class Robust:
+    """A robust kernel and its threshold ``k`` in whitened units (sigmas)."""
+
+    kernel: RobustKernel = RobustKernel.NONE
+    k: float = 1.345
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.kernel, RobustKernel):
+            object.__setattr__(self, "kernel", RobustKernel(self.kernel))
+        if not (np.isfinite(self.k) and self.k > 0):
+            raise InputError(f"robust kernel threshold must be positive and finite, got {self.k}")
+
+
+def pose2(xyt: np.ndarray) -> gtsam.Pose2:
+    x, y, t = (float(v) for v in np.asarray(xyt, dtype=float).reshape(3))
+    return gtsam.Pose2(x, y, t)
+
+
+def pose2_to_xyt(p: gtsam.Pose2) -> np.ndarray:
+    return np.array([p.x(), p.y(), p.theta()])
+
+
+def gaussian_noise(
+    cov: np.ndarray, robust: Robust | None = None, name: str = "covariance"
+) -> gtsam.noiseModel.Base:
+    """Full-covariance Gaussian noise model (validated), optionally wrapped in a robust kernel."""
+    cov = validate_covariance(cov, dim=np.asarray(cov).shape[0] if np.ndim(cov) == 2 else 3, name=name)
+    base = gtsam.noiseModel.Gaussian.Covariance(cov)
+    if robust is None or robust.kernel is RobustKernel.NONE:
+        return base
+    if robust.kernel is RobustKernel.HUBER:
+        m = gtsam.noiseModel.mEstimator.Huber.Create(robust.k)
+    else:
+        m = gtsam.noiseModel.mEstimator.Cauchy.Create(robust.k)
+    return gtsam.noiseModel.Robust.Create(m, base)
+
+
+def rail_error_and_jacobian(rail: Rail, pose_xyt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rail residual ``r (2,)`` and its Jacobian ``(2,3)`` w.r.t. the Pose2 body-frame tangent (DESIGN.md §4).
+
+    ``r = [n . (t - p0), wrap(theta - phi)]``, ``dr0/dxi = [n^T R(theta), 0]``, ``dr1/dxi = [0, 0, 1]``.
+    """
+    p = np.asarray(pose_xyt, dtype=float)
+    n = rail.normal_xy
+    r = rail.residual(p)
+    c, s = np.cos(p[2]), np.sin(p[2])
+    # n^T R(theta) = [n0 c + n1 s, -n0 s + n1 c]
+    jac = np.array([[n[0] * c + n[1] * s, -n[0] * s + n[1] * c, 0.0], [0.0, 0.0, 1.0]])
+    return r, jac
+
+
+def rail_prior_factor(key: int, rail: Rail) -> gtsam.CustomFactor:
+    """A 2-dof rail-prior factor on the Pose2 at ``key``: zero information along the track."""
+    noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([rail.lateral_sigma, rail.heading_sigma]))
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians) -> np.ndarray:
+        pose = values.atPose2(this.keys()[0])
+        r, jac = rail_error_and_jacobian(rail, np.array([pose.x(), pose.y(), pose.theta()]))
+        if jacobians is not None:
+            jacobians[0] = jac
+        return r
+
+    return gtsam.CustomFactor(noise, [key], error)
