@@ -16,6 +16,8 @@ from fgslam.errors import FgslamError
 
 # sub-command modules, in --help order
 COMMAND_MODULES: tuple[str, ...] = (
+    "fgslam.cli.run",
+    "fgslam.cli.simulate",
 )
 
 

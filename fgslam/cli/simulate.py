@@ -1,0 +1,19 @@
+"""``fgslam simulate SCENE OUT``: write a simulated log (plus ground truth and labels)."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+
+# scene name -> module exposing ``add_arguments(parser)`` and ``run(args) -> int``
+SCENES: dict[str, str] = {}
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("simulate", help="write a simulated log (always labelled as simulated, with its seed)")
+    scenes = p.add_subparsers(dest="scene", metavar="SCENE", required=True)
+    for name, module in SCENES.items():
+        mod = importlib.import_module(module)
+        sp = scenes.add_parser(name, help=(mod.__doc__ or "").strip().splitlines()[0] if mod.__doc__ else None)
+        mod.add_arguments(sp)
+        sp.set_defaults(func=mod.run)
