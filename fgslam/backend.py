@@ -15,10 +15,18 @@ from gtsam.symbol_shorthand import X
 
 from fgslam import se2
 from fgslam.errors import FgslamError, InputError
+from fgslam.factors_doppler import velocity_translation_factor
+from fgslam.factors_odometry import SCALE_KEY, scale_prior_factor, scaled_odometry_factor
 from fgslam.factors import Robust, RobustKernel, gaussian_noise, pose2, pose2_to_xyt, rail_prior_factor
 from fgslam.types import Rail, validate_covariance
 
 __all__ = ["BackendConfig", "Backend", "EdgeKind", "Edge", "BatchResult", "pose_key"]
+
+
+def _one_line(exc: Exception) -> str:
+    """GTSAM's exception texts span many lines (with a tutorial link); keep the sentence that says what failed."""
+    text = str(exc).split("Thrown when")[0]
+    return " ".join(text.split()) or type(exc).__name__
 
 
 def pose_key(k: int) -> int:
@@ -32,6 +40,7 @@ class EdgeKind(enum.Enum):
     ODOMETRY = "odometry"
     LOOP = "loop"
     RAIL = "rail"
+    VELOCITY = "velocity"
 
 
 @dataclass(frozen=True)
@@ -40,7 +49,8 @@ class Edge:
 
     ``j`` is ``-1`` for unary factors. ``measured_xyt (3,)`` and ``covariance (3,3)`` are the relative pose
     ``x_i^-1 x_j`` (or the prior pose) and its covariance in the body frame of ``x_i``; for ``RAIL`` they are
-    ``None`` and ``rail`` is set.
+    ``None`` and ``rail`` is set; for ``VELOCITY`` (a 2-dof between-translation) they are ``None`` and
+    ``translation_xy (2,)`` / ``translation_cov (2,2)`` are set.
     """
 
     kind: EdgeKind
@@ -50,6 +60,8 @@ class Edge:
     covariance: np.ndarray | None
     robust: Robust | None = None
     rail: Rail | None = None
+    translation_xy: np.ndarray | None = None
+    translation_cov: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -194,6 +206,60 @@ class Backend:
         self._add(rail_prior_factor(pose_key(k), rail))
         self._edges.append(Edge(EdgeKind.RAIL, int(k), -1, None, None, rail=rail))
 
+    def add_velocity(self, i: int, j: int, velocity_xy: np.ndarray, covariance_xy: np.ndarray, dt: float) -> None:
+        """Velocity constraint (e.g. Doppler ego-velocity) between poses ``i`` and ``j``, ``dt`` seconds apart.
+
+        ``velocity_xy (2,)`` (m/s) and ``covariance_xy (2,2)`` are in the body frame of ``x_i``; the factor
+        constrains the translation ``R_i^T (t_j - t_i)`` to ``v dt`` with covariance ``Σ dt²`` (constant velocity,
+        straight motion over ``dt``) and leaves the relative heading free (see ``fgslam.factors_doppler``).
+        """
+        self._require(i)
+        self._require(j)
+        if int(i) == int(j):
+            raise InputError(f"velocity factor from pose {i} to itself")
+        if not (np.isfinite(dt) and dt > 0):
+            raise InputError(f"velocity factor {i}->{j}: dt must be positive, got {dt}")
+        v = np.asarray(velocity_xy, dtype=float).reshape(-1)
+        if v.shape != (2,) or not np.all(np.isfinite(v)):
+            raise InputError(f"velocity factor {i}->{j}: velocity must be two finite numbers, got {velocity_xy!r}")
+        cov = validate_covariance(covariance_xy, dim=2, name=f"velocity covariance {i}->{j}") * float(dt) ** 2
+        meas = v * float(dt)
+        self._add(velocity_translation_factor(pose_key(i), pose_key(j), meas, cov))
+        self._edges.append(Edge(EdgeKind.VELOCITY, int(i), int(j), None, None, translation_xy=meas, translation_cov=cov))
+
+    def add_odometry_scale(self, initial: float = 1.0, sigma: float = 0.05) -> None:
+        """Add the odometry scale variable ``c`` (true increment = c × measured translation) with prior
+        ``N(initial, sigma²)``; used by :meth:`add_scaled_odometry` (``fgslam.factors_odometry``)."""
+        if self._initial.exists(SCALE_KEY):
+            raise InputError("the odometry scale variable already exists")
+        if not (np.isfinite(initial) and initial > 0 and np.isfinite(sigma) and sigma > 0):
+            raise InputError(f"odometry scale prior must be positive and finite, got {initial}, {sigma}")
+        self._pending.values.insert(SCALE_KEY, np.array([float(initial)]))
+        self._initial.insert(SCALE_KEY, np.array([float(initial)]))
+        self._add(scale_prior_factor(initial, sigma))
+
+    def add_scaled_odometry(self, i: int, j: int, delta_xyt: np.ndarray, covariance: np.ndarray) -> None:
+        """Odometry ``i -> j`` whose measured translation is multiplied by the scale variable (add it first).
+
+        Recorded in :attr:`edges` as ``ODOMETRY`` with the raw measurement; multiply its translation by
+        :meth:`odometry_scale` to export it as a plain between-edge."""
+        self._require(i)
+        self._require(j)
+        if not self._initial.exists(SCALE_KEY):
+            raise InputError("add_scaled_odometry needs add_odometry_scale first")
+        meas = se2.as_poses(np.asarray(delta_xyt, dtype=float).reshape(3), name=f"odometry {i}->{j}")
+        cov = validate_covariance(covariance, name=f"covariance of odometry {i}->{j}")
+        self._add(scaled_odometry_factor(pose_key(i), pose_key(j), meas, cov))
+        self._edges.append(Edge(EdgeKind.ODOMETRY, int(i), int(j), meas, cov))
+
+    def odometry_scale(self) -> float:
+        """Current estimate of the odometry scale variable (1.0 when it was never added)."""
+        if not self._initial.exists(SCALE_KEY):
+            return 1.0
+        if self._pending.graph.size() or self._pending.values.size():
+            self.update()
+        return float(self._isam.calculateEstimateVector(SCALE_KEY)[0])
+
     # ------------------------------------------------------------------ solving
     def update(self) -> None:
         """Hand the factors and values added since the last call to iSAM2 (never the old ones)."""
@@ -202,7 +268,7 @@ class Backend:
             for _ in range(self.config.extra_updates):
                 self._isam.update()
         except RuntimeError as exc:
-            raise FgslamError(f"iSAM2 update failed (is every pose constrained?): {exc}") from None
+            raise FgslamError(f"iSAM2 update failed (is every pose constrained?): {_one_line(exc)}") from None
         self._pending = _Pending()
         self._estimate = None
         self._n_updates += 1
@@ -224,9 +290,14 @@ class Backend:
         return np.array([pose2_to_xyt(values.atPose2(pose_key(k))) for k in self._indices]).reshape(-1, 3)
 
     def pose(self, k: int) -> np.ndarray:
-        """Current estimate of pose ``k`` ``(3,)``."""
+        """Current estimate of pose ``k`` ``(3,)``. Flushes pending factors."""
         self._require(k)
-        return pose2_to_xyt(self._current().atPose2(pose_key(k)))
+        if self._pending.graph.size() or self._pending.values.size():
+            self.update()
+        if self._estimate is not None:
+            return pose2_to_xyt(self._estimate.atPose2(pose_key(k)))
+        # one variable only: a full calculateEstimate per step would make incremental runs O(N^2)
+        return pose2_to_xyt(self._isam.calculateEstimatePose2(pose_key(k)))
 
     def marginal_covariance(self, k: int) -> np.ndarray:
         """Marginal covariance ``(3,3)`` of pose ``k`` in its body frame (GTSAM's Pose2 tangent)."""
@@ -235,7 +306,7 @@ class Backend:
         try:
             return np.asarray(self._isam.marginalCovariance(pose_key(k)))
         except RuntimeError as exc:
-            raise FgslamError(f"marginal covariance of pose {k} failed: {exc}") from None
+            raise FgslamError(f"marginal covariance of pose {k} failed: {_one_line(exc)}") from None
 
     def error(self, poses_xyt: np.ndarray | None = None) -> float:
         """GTSAM error (½ Σ‖r‖²) of the whole graph at the given poses (default: the current estimate)."""
@@ -251,15 +322,21 @@ class Backend:
         max_iterations: int = 100,
         relative_tolerance: float = 1e-6,
         gnc: bool = False,
+        initial_xyt: np.ndarray | None = None,
     ) -> BatchResult:
         """Levenberg–Marquardt (or GNC with a TLS loss when ``gnc``) on the whole graph.
 
-        Starts from the current iSAM2 estimate, or from the initial guesses when ``from_initial``. The iSAM2
-        state is not changed.
+        Starts from ``initial_xyt (N,3)`` (order of :attr:`indices`) when given, else from the current iSAM2
+        estimate, or from the initial guesses when ``from_initial``. The iSAM2 state is not changed.
         """
         if self.n_poses == 0:
             raise FgslamError("cannot optimise an empty graph")
-        start = self._initial if from_initial or self._n_updates == 0 else self._merged_current()
+        if initial_xyt is not None:
+            start = self._values_from(initial_xyt)
+        elif from_initial or self._n_updates == 0:
+            start = self._initial
+        else:
+            start = self._merged_current()
         initial_error = float(self._graph.error(start))
         try:
             if gnc:
@@ -277,7 +354,7 @@ class Backend:
                 result = optimizer.optimize()
                 iterations = int(optimizer.iterations())
         except RuntimeError as exc:
-            raise FgslamError(f"batch optimisation failed: {exc}") from None
+            raise FgslamError(f"batch optimisation failed: {_one_line(exc)}") from None
         poses = np.array([pose2_to_xyt(result.atPose2(pose_key(k))) for k in self._indices]).reshape(-1, 3)
         return BatchResult(
             indices=self.indices,
@@ -286,6 +363,37 @@ class Backend:
             initial_error=initial_error,
             iterations=iterations,
         )
+
+    def lago_initial_guess(self) -> np.ndarray:
+        """LAGO linear initialisation (Carlone et al. 2014) of the whole graph ``(N,3)``, order of :attr:`indices`.
+
+        GTSAM's ``lago.initialize`` accepts only diagonal noise models, so every between-factor and prior enters
+        with the diagonal of its covariance (robust kernels and rail priors are left out): an initial guess only.
+        """
+        if self.n_poses == 0:
+            raise FgslamError("cannot initialise an empty graph")
+        graph = gtsam.NonlinearFactorGraph()
+        priors = []
+        for e in self._edges:
+            if e.kind is EdgeKind.RAIL:
+                continue
+            noise = gtsam.noiseModel.Diagonal.Sigmas(np.sqrt(np.diag(e.covariance)))
+            if e.kind is EdgeKind.PRIOR:
+                priors.append(gtsam.PriorFactorPose2(pose_key(e.i), pose2(e.measured_xyt), noise))
+            else:
+                graph.add(gtsam.BetweenFactorPose2(pose_key(e.i), pose_key(e.j), pose2(e.measured_xyt), noise))
+        # lago fails with "map::at" unless a between-factor comes first and some prior exists
+        if not priors:
+            first = pose_key(self._indices[0])
+            anchor = gtsam.noiseModel.Isotropic.Sigma(3, 1e-4)
+            priors = [gtsam.PriorFactorPose2(first, self._initial.atPose2(first), anchor)]
+        for factor in priors:
+            graph.add(factor)
+        try:
+            values = gtsam.lago.initialize(graph)
+        except (RuntimeError, ValueError, IndexError) as exc:
+            raise FgslamError(f"LAGO initialisation failed: {_one_line(exc)}") from None
+        return np.array([pose2_to_xyt(values.atPose2(pose_key(k))) for k in self._indices]).reshape(-1, 3)
 
     # ------------------------------------------------------------------ helpers
     def _merged_current(self) -> gtsam.Values:

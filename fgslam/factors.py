@@ -5,14 +5,11 @@ This module and ``fgslam.backend`` are the only places that import GTSAM.
 
 from __future__ import annotations
 
-import enum
-from dataclasses import dataclass
-
 import gtsam
 import numpy as np
 
 from fgslam.errors import InputError
-from fgslam.types import Rail, validate_covariance
+from fgslam.types import Rail, Robust, RobustKernel, validate_covariance
 
 __all__ = [
     "RobustKernel",
@@ -23,28 +20,6 @@ __all__ = [
     "pose2",
     "pose2_to_xyt",
 ]
-
-
-class RobustKernel(enum.Enum):
-    """M-estimator wrapped around a Gaussian noise model (loop closures)."""
-
-    NONE = "none"
-    HUBER = "huber"
-    CAUCHY = "cauchy"
-
-
-@dataclass(frozen=True)
-class Robust:
-    """A robust kernel and its threshold ``k`` in whitened units (sigmas)."""
-
-    kernel: RobustKernel = RobustKernel.NONE
-    k: float = 1.345
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.kernel, RobustKernel):
-            object.__setattr__(self, "kernel", RobustKernel(self.kernel))
-        if not (np.isfinite(self.k) and self.k > 0):
-            raise InputError(f"robust kernel threshold must be positive and finite, got {self.k}")
 
 
 def pose2(xyt: np.ndarray) -> gtsam.Pose2:

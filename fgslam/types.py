@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -9,7 +10,7 @@ import numpy as np
 from fgslam import se2
 from fgslam.errors import InputError
 
-__all__ = ["Trajectory", "Rail", "validate_covariance"]
+__all__ = ["Trajectory", "Rail", "RobustKernel", "Robust", "validate_covariance"]
 
 
 def validate_covariance(cov: np.ndarray, dim: int = 3, name: str = "covariance") -> np.ndarray:
@@ -144,3 +145,29 @@ class Rail:
             "lateral_sigma": self.lateral_sigma,
             "heading_sigma": self.heading_sigma,
         }
+
+
+class RobustKernel(enum.Enum):
+    """M-estimator wrapped around a Gaussian noise model (loop closures)."""
+
+    NONE = "none"
+    HUBER = "huber"
+    CAUCHY = "cauchy"
+
+
+@dataclass(frozen=True)
+class Robust:
+    """A robust kernel and its threshold ``k`` in whitened units (sigmas)."""
+
+    kernel: RobustKernel = RobustKernel.NONE
+    k: float = 1.345
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.kernel, RobustKernel):
+            try:
+                object.__setattr__(self, "kernel", RobustKernel(self.kernel))
+            except ValueError:
+                allowed = [e.value for e in RobustKernel]
+                raise InputError(f"unknown robust kernel {self.kernel!r} (allowed: {allowed})") from None
+        if not (np.isfinite(self.k) and self.k > 0):
+            raise InputError(f"robust kernel threshold must be positive and finite, got {self.k}")

@@ -9,7 +9,10 @@ from fgslam.errors import InputError
 from fgslam.io.formats import detect_log_format
 
 # log format -> "module:function" taking the parsed args and returning an exit code
-RUNNERS: dict[str, str] = {}
+RUNNERS: dict[str, str] = {
+    "fgslam-radar-log/1": "fgslam.cli.run_radar:run",
+    "fgslam-hallway-log/1": "fgslam.cli.run_hallway:run",
+}
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -6,7 +6,10 @@ import argparse
 import importlib
 
 # scene name -> module exposing ``add_arguments(parser)`` and ``run(args) -> int``
-SCENES: dict[str, str] = {}
+SCENES: dict[str, str] = {
+    "tunnel": "frontends.sim.tunnel",
+    "hallway": "frontends.sim.hallway",
+}
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -1,0 +1,70 @@
+"""Odometry with an unknown scale: a between-factor whose measured translation is multiplied by a scale variable.
+
+A rail encoder (or a wheel of unknown radius) measures increments with a scale *bias*: the error grows with the
+distance instead of averaging out, so white noise cannot model it. The factor on ``(x_i, x_j, c)`` is
+
+    r = [ R_iᵀ (t_j − t_i) − c · m_xy ,  wrap(θ_j − θ_i − m_θ) ]          (3-dof, body frame of x_i)
+
+with ``c`` a 1-vector variable shared by every odometry factor (true increment = c × measured). With GTSAM's right
+perturbation ``x ⊕ ξ = x · Exp(ξ)`` and ``d = R_iᵀ (t_j − t_i)``:
+``∂r_xy/∂ξ_i = [−I, (d_y, −d_x)ᵀ]``, ``∂r_xy/∂ξ_j = [R_iᵀ R_j, 0]``, ``∂r_θ/∂ξ_i = [0, 0, −1]``,
+``∂r_θ/∂ξ_j = [0, 0, 1]`` and ``∂r/∂c = [−m_x, −m_y, 0]ᵀ`` (checked numerically in the tests).
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from fgslam import se2
+from fgslam.factors import gaussian_noise
+
+__all__ = ["SCALE_KEY", "scaled_odometry_error_and_jacobians", "scaled_odometry_factor"]
+
+SCALE_KEY: int = gtsam.symbol("c", 0)
+
+
+def scaled_odometry_error_and_jacobians(
+    pose_i_xyt: np.ndarray, pose_j_xyt: np.ndarray, scale: float, measured_xyt: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Residual ``(3,)`` and Jacobians ``(3,3)``, ``(3,3)``, ``(3,1)`` w.r.t. ``ξ_i``, ``ξ_j`` and ``c``."""
+    pi = np.asarray(pose_i_xyt, dtype=float)
+    pj = np.asarray(pose_j_xyt, dtype=float)
+    m = np.asarray(measured_xyt, dtype=float).reshape(3)
+    ci, si = np.cos(pi[2]), np.sin(pi[2])
+    dt = pj[:2] - pi[:2]
+    d = np.array([ci * dt[0] + si * dt[1], -si * dt[0] + ci * dt[1]])
+    r = np.array([d[0] - scale * m[0], d[1] - scale * m[1], float(se2.wrap(pj[2] - pi[2] - m[2]))])
+    jac_i = np.array([[-1.0, 0.0, d[1]], [0.0, -1.0, -d[0]], [0.0, 0.0, -1.0]])
+    dth = pj[2] - pi[2]
+    c, s = np.cos(dth), np.sin(dth)
+    jac_j = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    jac_c = np.array([[-m[0]], [-m[1]], [0.0]])
+    return r, jac_i, jac_j, jac_c
+
+
+def scaled_odometry_factor(key_i: int, key_j: int, measured_xyt: np.ndarray, covariance: np.ndarray) -> gtsam.CustomFactor:
+    """Factor on ``(x_i, x_j, SCALE_KEY)`` for the odometry increment ``measured_xyt (3,)`` with covariance ``(3,3)``."""
+    meas = np.asarray(measured_xyt, dtype=float).reshape(3).copy()
+    noise = gaussian_noise(np.asarray(covariance, dtype=float), name="odometry covariance")
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians) -> np.ndarray:
+        keys = this.keys()
+        a = values.atPose2(keys[0])
+        b = values.atPose2(keys[1])
+        scale = float(values.atVector(keys[2])[0])
+        r, ji, jj, jc = scaled_odometry_error_and_jacobians(
+            np.array([a.x(), a.y(), a.theta()]), np.array([b.x(), b.y(), b.theta()]), scale, meas
+        )
+        if jacobians is not None:
+            jacobians[0] = ji
+            jacobians[1] = jj
+            jacobians[2] = jc
+        return r
+
+    return gtsam.CustomFactor(noise, [key_i, key_j, SCALE_KEY], error)
+
+
+def scale_prior_factor(initial: float, sigma: float) -> gtsam.PriorFactorVector:
+    """Prior ``c ~ N(initial, sigma²)`` on the odometry scale."""
+    return gtsam.PriorFactorVector(SCALE_KEY, np.array([float(initial)]), gtsam.noiseModel.Isotropic.Sigma(1, float(sigma)))

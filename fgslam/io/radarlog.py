@@ -1,0 +1,447 @@
+"""Reader and writer of the radar detection log ``fgslam-radar-log/1`` (DESIGN.md §2), GTSAM-free.
+
+A log is a directory with ``meta.yaml``, ``detections.csv`` and optionally ``odometry.tum`` / ``groundtruth.tum``.
+
+Conventions fixed here (a demanding user needs them written down):
+
+* Scans are numbered ``0 .. n_scans-1``. ``odometry.tum`` and ``groundtruth.tum``, when present, hold **one pose
+  per scan** (row ``k`` is scan ``k``), so they also give ``n_scans`` and the time of every scan, including scans
+  with no detections. Both files must then have the same length.
+* A **scan index gap** (a scan number missing from ``detections.csv``, including a first scan that is not 0) is
+  allowed only when one of those per-scan trajectories is present: it is what tells the reader the scan existed and
+  when. Without any trajectory a gap is an error (the time of the missing scan would be unknown).
+* The time of scan ``k`` is the stamp of pose ``k`` of the odometry (else the ground truth); without either it is
+  the earliest ``t`` of the scan's rows. Every row's ``t`` must lie within one scan period (``1 / rate_hz``) of its
+  scan's time, and ``t`` never decreases from row to row.
+* ``scan`` never decreases; ``range`` is finite and positive; every cell of the required columns is numeric.
+  Extra columns are kept (numeric ones as float arrays, others as strings).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+import yaml
+
+from fgslam.errors import InputError
+from fgslam.io.tum import read_tum_trajectory_file, write_tum_trajectory_file
+from fgslam.types import Rail, Trajectory
+
+__all__ = [
+    "RADAR_LOG_FORMAT",
+    "REQUIRED_COLUMNS",
+    "RadarLog",
+    "ScanView",
+    "read_radar_log",
+    "write_radar_log",
+    "default_sensor_meta",
+    "write_detections_csv",
+]
+
+RADAR_LOG_FORMAT = "fgslam-radar-log/1"
+REQUIRED_COLUMNS: tuple[str, ...] = ("scan", "t", "range", "azimuth", "rcs", "doppler")
+_FLOAT_COLUMNS = REQUIRED_COLUMNS[1:]
+_TIME_SLACK = 1e-6
+
+
+def default_sensor_meta() -> dict:
+    """The ``sensor:`` block of an ARS408-21 short-range radar looking to the left of the robot (DESIGN.md §2)."""
+    return {
+        "model": "ARS408-21",
+        "mount": {"x": 0.0, "y": 0.0, "yaw": float(np.pi / 2)},
+        "rate_hz": 17.0,
+        "range_sigma": 0.10,
+        "azimuth_sigma_deg": [[0.0, 0.1], [45.0, 1.0], [60.0, 5.0]],
+        "fov_deg": 120.0,
+        "max_range": 70.0,
+        "range_limits_deg": [[45.0, 70.0], [60.0, 20.0]],
+    }
+
+
+@dataclass(frozen=True)
+class ScanView:
+    """One scan of a log: its index, time, and the half-open row range ``[start, stop)`` of its detections."""
+
+    index: int
+    stamp: float
+    start: int
+    stop: int
+
+    @property
+    def rows(self) -> slice:
+        return slice(self.start, self.stop)
+
+    def __len__(self) -> int:
+        return self.stop - self.start
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = np.ascontiguousarray(a)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class RadarLog:
+    """A radar detection log in memory.
+
+    Detection columns are arrays of equal length ``(M,)``: ``scan`` (int64, non-decreasing), ``t`` (s), ``range`` (m),
+    ``azimuth`` (rad, sensor frame, CCW positive), ``rcs`` (dBsm), ``doppler`` (m/s, negative = approaching).
+    ``extra`` holds any further columns by name. ``sensor`` is the meta.yaml ``sensor:`` block (a plain dict;
+    ``frontends.sensor.RadarSensorModel.from_meta`` turns it into a noise model), ``mount_xyt (3,)`` the sensor pose
+    in the robot frame, ``rail`` the optional straight track, ``odometry`` / ``groundtruth`` optional per-scan
+    trajectories, ``meta_extra`` every other meta.yaml key (e.g. ``simulated: {seed: ...}``).
+    ``n_scans`` and ``scan_stamps (n_scans,)`` follow the rules in this module's docstring.
+    """
+
+    scan: np.ndarray
+    t: np.ndarray
+    range: np.ndarray
+    azimuth: np.ndarray
+    rcs: np.ndarray
+    doppler: np.ndarray
+    sensor: dict = field(default_factory=default_sensor_meta)
+    rail: Rail | None = None
+    odometry: Trajectory | None = None
+    groundtruth: Trajectory | None = None
+    extra: dict = field(default_factory=dict)
+    meta_extra: dict = field(default_factory=dict)
+    source: str | None = None
+    # derived in __post_init__
+    n_scans: int = field(init=False)
+    scan_stamps: np.ndarray = field(init=False)
+    scan_starts: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        src = self.source or "radar log"
+        cols = {
+            "scan": np.asarray(self.scan).reshape(-1),
+            **{name: np.asarray(getattr(self, name), dtype=float).reshape(-1) for name in _FLOAT_COLUMNS},
+        }
+        m = len(cols["scan"])
+        for name, arr in cols.items():
+            if len(arr) != m:
+                raise InputError(f"column {name!r} has {len(arr)} values, 'scan' has {m}", path=src)
+        scan = cols["scan"]
+        if m and scan.dtype.kind == "f":
+            if not np.all(np.isfinite(scan)) or np.any(scan != np.round(scan)):
+                row = int(np.argmax(~np.isfinite(scan) | (scan != np.round(scan))))
+                raise InputError(f"row {row}: field 'scan' is not an integer ({scan[row]!r})", path=src)
+        scan = scan.astype(np.int64)
+        cols["scan"] = scan
+        extra = {}
+        for name, arr in self.extra.items():
+            if name in cols:
+                raise InputError(f"extra column {name!r} duplicates a required column", path=src)
+            a = np.asarray(arr).reshape(-1)
+            if len(a) != m:
+                raise InputError(f"column {name!r} has {len(a)} values, 'scan' has {m}", path=src)
+            extra[str(name)] = _frozen(a)
+        _check_columns(cols, src, row_offset=0)
+        rate = float(self.sensor.get("rate_hz", 17.0)) if isinstance(self.sensor, dict) else 17.0
+        if not (np.isfinite(rate) and rate > 0):
+            raise InputError(f"sensor.rate_hz must be positive, got {rate!r}", path=src)
+        n_scans, stamps = _scan_times(cols, self.odometry, self.groundtruth, rate, src)
+        starts = np.searchsorted(scan, np.arange(n_scans + 1), side="left").astype(np.int64)
+        for name, arr in cols.items():
+            object.__setattr__(self, name, _frozen(arr))
+        object.__setattr__(self, "extra", extra)
+        object.__setattr__(self, "sensor", dict(self.sensor))
+        object.__setattr__(self, "meta_extra", dict(self.meta_extra))
+        object.__setattr__(self, "n_scans", int(n_scans))
+        object.__setattr__(self, "scan_stamps", _frozen(stamps))
+        object.__setattr__(self, "scan_starts", _frozen(starts))
+
+    # ------------------------------------------------------------------ access
+    @property
+    def n_detections(self) -> int:
+        return len(self.scan)
+
+    @property
+    def rate_hz(self) -> float:
+        return float(self.sensor.get("rate_hz", 17.0))
+
+    @property
+    def mount_xyt(self) -> np.ndarray:
+        """Sensor pose in the robot frame ``(3,)``: ``[x, y, yaw]``."""
+        mount = self.sensor.get("mount") or {}
+        return np.array([float(mount.get("x", 0.0)), float(mount.get("y", 0.0)), float(mount.get("yaw", 0.0))])
+
+    def scan_rows(self, k: int) -> slice:
+        """Row range of scan ``k`` (empty slice for a scan without detections)."""
+        if not 0 <= k < self.n_scans:
+            raise IndexError(f"scan {k} out of range 0..{self.n_scans - 1}")
+        return slice(int(self.scan_starts[k]), int(self.scan_starts[k + 1]))
+
+    def scans(self) -> Iterator[ScanView]:
+        """Every scan ``0 .. n_scans-1`` in order, empty ones included."""
+        for k in range(self.n_scans):
+            yield ScanView(k, float(self.scan_stamps[k]), int(self.scan_starts[k]), int(self.scan_starts[k + 1]))
+
+    def scan_sizes(self) -> np.ndarray:
+        """Number of detections per scan ``(n_scans,)``."""
+        return np.diff(self.scan_starts)
+
+    def points_sensor_xy(self) -> np.ndarray:
+        """All detections as Cartesian points in the sensor frame ``(M,2)``."""
+        return np.column_stack([self.range * np.cos(self.azimuth), self.range * np.sin(self.azimuth)])
+
+    def points_robot_xy(self) -> np.ndarray:
+        """All detections in the robot frame ``(M,2)`` (through the sensor mount)."""
+        mx, my, myaw = self.mount_xyt
+        p = self.points_sensor_xy()
+        c, s = np.cos(myaw), np.sin(myaw)
+        return np.column_stack([mx + c * p[:, 0] - s * p[:, 1], my + s * p[:, 0] + c * p[:, 1]])
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """Required and extra columns by name, in file order."""
+        out = {name: getattr(self, name) for name in REQUIRED_COLUMNS}
+        out.update(self.extra)
+        return out
+
+
+# ---------------------------------------------------------------------- validation
+def _check_columns(cols: dict, src: object, row_offset: int) -> None:
+    """Row-level checks. ``row_offset`` converts a 0-based row index to the file line reported (2 for a CSV)."""
+    def where(i: int) -> dict:
+        return {"path": src, "line": i + row_offset} if row_offset else {"path": src}
+
+    def label(i: int) -> str:
+        return "" if row_offset else f"row {i}: "
+
+    scan, t, rng = cols["scan"], cols["t"], cols["range"]
+    if len(scan) == 0:
+        return
+    if scan[0] < 0:
+        raise InputError(f"{label(0)}field 'scan' is negative ({scan[0]})", **where(0))
+    bad = ~np.isfinite(rng) | (rng <= 0)
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        raise InputError(f"{label(i)}field 'range' must be finite and positive, got {rng[i]!r}", **where(i))
+    for name in ("t", "azimuth", "rcs", "doppler"):
+        bad = ~np.isfinite(cols[name])
+        if np.any(bad):
+            i = int(np.argmax(bad))
+            raise InputError(f"{label(i)}field {name!r} is not finite ({cols[name][i]!r})", **where(i))
+    d = np.diff(scan)
+    if np.any(d < 0):
+        i = int(np.argmax(d < 0)) + 1
+        raise InputError(f"{label(i)}field 'scan' decreases ({scan[i - 1]} -> {scan[i]})", **where(i))
+    dt = np.diff(t)
+    if np.any(dt < 0):
+        i = int(np.argmax(dt < 0)) + 1
+        raise InputError(f"{label(i)}field 't' is out of order ({t[i - 1]!r} -> {t[i]!r})", **where(i))
+
+
+def _scan_times(cols: dict, odometry, groundtruth, rate_hz: float, src: object) -> tuple[int, np.ndarray]:
+    scan, t = cols["scan"], cols["t"]
+    per_scan = odometry if odometry is not None else groundtruth
+    if odometry is not None and groundtruth is not None and len(odometry) != len(groundtruth):
+        raise InputError(
+            f"odometry has {len(odometry)} poses but groundtruth has {len(groundtruth)}; both must hold one pose per scan",
+            path=src,
+        )
+    present = np.unique(scan)
+    if per_scan is not None:
+        n = len(per_scan)
+        if len(scan) and scan[-1] >= n:
+            i = int(np.argmax(scan >= n))
+            raise InputError(
+                f"row {i}: scan {scan[i]} has no pose in the per-scan trajectory ({n} poses)", path=src
+            )
+        stamps = np.asarray(per_scan.stamps, dtype=float)
+    else:
+        n = int(scan[-1]) + 1 if len(scan) else 0
+        if len(present) != n:
+            missing = int(np.setdiff1d(np.arange(n), present)[0])
+            i = int(np.searchsorted(scan, missing))
+            raise InputError(
+                f"row {i}: scan index gap (scan {missing} has no detections and there is no odometry.tum or "
+                f"groundtruth.tum giving its time)",
+                path=src,
+            )
+        first = np.searchsorted(scan, present, side="left")
+        stamps = t[first].astype(float) if n else np.zeros(0)
+        if n > 1 and np.any(np.diff(stamps) <= 0):
+            k = int(np.argmax(np.diff(stamps) <= 0)) + 1
+            raise InputError(f"scan {k} does not start after scan {k - 1} (t {stamps[k]!r})", path=src)
+    if len(scan):
+        off = np.abs(t - stamps[scan])
+        tol = 1.0 / rate_hz + _TIME_SLACK
+        if np.any(off > tol):
+            i = int(np.argmax(off > tol))
+            raise InputError(
+                f"row {i}: field 't' = {t[i]!r} is {off[i]:.3f} s away from the time of scan {scan[i]} "
+                f"({stamps[scan[i]]!r}); more than one scan period",
+                path=src,
+            )
+    return n, stamps
+
+
+# ---------------------------------------------------------------------- reading
+def _read_meta(directory: Path) -> dict:
+    meta_path = directory / "meta.yaml"
+    if not meta_path.is_file():
+        raise InputError("log directory has no meta.yaml", path=directory)
+    try:
+        meta = yaml.safe_load(meta_path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        raise InputError(f"invalid YAML: {str(exc).splitlines()[0]}", path=meta_path) from None
+    if not isinstance(meta, dict):
+        raise InputError("meta.yaml must be a mapping", path=meta_path)
+    fmt = meta.get("format")
+    if fmt != RADAR_LOG_FORMAT:
+        raise InputError(f"field 'format' is {fmt!r}, expected {RADAR_LOG_FORMAT!r}", path=meta_path)
+    sensor = meta.get("sensor", {})
+    if not isinstance(sensor, dict):
+        raise InputError("field 'sensor' must be a mapping", path=meta_path)
+    return meta
+
+
+def _read_detections(path: Path) -> tuple[dict, dict]:
+    if not path.is_file():
+        raise InputError("detections.csv not found", path=path)
+    with path.open("r", encoding="utf-8", newline="") as fh:
+        reader = csv.reader(fh)
+        try:
+            header = next(reader)
+        except StopIteration:
+            raise InputError("empty file (no header)", path=path) from None
+        rows = list(reader)
+    header = [h.strip() for h in header]
+    missing = [c for c in REQUIRED_COLUMNS if c not in header]
+    if missing:
+        raise InputError(f"missing column(s) {missing} in header {header}", path=path, line=1)
+    if len(set(header)) != len(header):
+        raise InputError(f"duplicate column names in header {header}", path=path, line=1)
+    rows = [r for r in rows if r]  # a trailing blank line is harmless
+    width = len(header)
+    lengths = np.fromiter((len(r) for r in rows), dtype=np.int64, count=len(rows))
+    if np.any(lengths != width):
+        i = int(np.argmax(lengths != width))
+        raise InputError(f"expected {width} fields, got {lengths[i]}", path=path, line=i + 2)
+    table = np.array(rows, dtype=object).reshape(len(rows), width) if rows else np.empty((0, width), dtype=object)
+    required, extra = {}, {}
+    for j, name in enumerate(header):
+        raw = table[:, j].astype(str)
+        try:
+            values = raw.astype(float)
+        except ValueError:
+            if name not in REQUIRED_COLUMNS:
+                extra[name] = raw
+                continue
+            for i, cell in enumerate(raw):  # error path only: find the offending row
+                try:
+                    float(cell)
+                except ValueError:
+                    raise InputError(f"field {name!r} is not numeric ({cell!r})", path=path, line=i + 2) from None
+            raise  # pragma: no cover - numpy and float() disagree
+        if name == "scan":
+            bad = ~np.isfinite(values) | (values != np.round(values))
+            if np.any(bad):
+                i = int(np.argmax(bad))
+                raise InputError(f"field 'scan' is not an integer ({raw[i]!r})", path=path, line=i + 2)
+            values = values.astype(np.int64)
+        (required if name in REQUIRED_COLUMNS else extra)[name] = values
+    _check_columns(required, path, row_offset=2)
+    return required, extra
+
+
+def read_radar_log(directory: str | Path) -> RadarLog:
+    """Read a ``fgslam-radar-log/1`` directory. Every error is one ``InputError`` line naming file, row and field."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise InputError("radar log directory not found", path=directory)
+    meta = _read_meta(directory)
+    meta_path = directory / "meta.yaml"
+    sensor = dict(default_sensor_meta())
+    sensor.update(meta.get("sensor") or {})
+    rail = Rail.from_mapping(meta["rail"], source=meta_path) if meta.get("rail") is not None else None
+    required, extra = _read_detections(directory / "detections.csv")
+    odo = directory / "odometry.tum"
+    gt = directory / "groundtruth.tum"
+    odometry = read_tum_trajectory_file(odo) if odo.is_file() else None
+    groundtruth = read_tum_trajectory_file(gt) if gt.is_file() else None
+    meta_extra = {k: v for k, v in meta.items() if k not in ("format", "sensor", "rail")}
+    return RadarLog(
+        **required,
+        sensor=sensor,
+        rail=rail,
+        odometry=odometry,
+        groundtruth=groundtruth,
+        extra=extra,
+        meta_extra=meta_extra,
+        source=str(directory / "detections.csv"),
+    )
+
+
+# ---------------------------------------------------------------------- writing
+_FORMATS = {"scan": "%d", "t": "%.9f", "range": "%.6f", "azimuth": "%.9f", "rcs": "%.4f", "doppler": "%.6f"}
+
+
+def write_radar_log(directory: str | Path, log: RadarLog) -> Path:
+    """Write ``log`` into ``directory`` (created if needed; existing files of the same names are replaced —
+    callers protect earlier results with :func:`fgslam.outputs.prepare_output_dir`)."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    meta: dict = {"format": RADAR_LOG_FORMAT, "sensor": log.sensor}
+    if log.rail is not None:
+        meta["rail"] = log.rail.to_mapping()
+    meta.update(log.meta_extra)
+    (directory / "meta.yaml").write_text(yaml.safe_dump(_plain(meta), sort_keys=False), encoding="utf-8")
+
+    write_detections_csv(directory / "detections.csv", log.columns())
+    if log.odometry is not None:
+        write_tum_trajectory_file(directory / "odometry.tum", log.odometry)
+    if log.groundtruth is not None:
+        write_tum_trajectory_file(directory / "groundtruth.tum", log.groundtruth)
+    return directory
+
+
+def write_detections_csv(path: str | Path, columns: dict[str, np.ndarray]) -> Path:
+    """Write equal-length columns as CSV (required columns with fixed precision, numbers ``%.10g``, text as is)."""
+    path = Path(path)
+    names = list(columns)
+    fmts, arrays = [], []
+    for name in names:
+        a = np.asarray(columns[name]).reshape(-1)
+        if name in _FORMATS:
+            fmts.append(_FORMATS[name])
+            arrays.append(a)
+        elif a.dtype.kind in "fiub":
+            fmts.append("%.10g")
+            arrays.append(a.astype(float))
+        else:
+            fmts.append("%s")
+            arrays.append(a.astype(str))
+    buf = io.StringIO()
+    buf.write(",".join(names) + "\n")
+    if names and len(arrays[0]):
+        # one vectorised string formatting per column, then join rows
+        parts = [np.char.mod(f, a) for f, a in zip(fmts, arrays)]
+        lines = parts[0]
+        for p in parts[1:]:
+            lines = np.char.add(np.char.add(lines, ","), p)
+        buf.write("\n".join(lines.tolist()))
+        buf.write("\n")
+    path.write_text(buf.getvalue(), encoding="utf-8")
+    return path
+
+
+def _plain(obj):
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _plain(obj.tolist())
+    if isinstance(obj, (np.floating,)):
+        return float(obj)
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    return obj

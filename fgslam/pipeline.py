@@ -1,0 +1,617 @@
+"""The radar SLAM pipeline: a ``fgslam-radar-log/1`` log in, an optimised trajectory, a map and a report out.
+
+This is the one fgslam module (besides ``fgslam.cli``) that imports ``frontends``: it wires the CSM matcher and the
+submaps to the iSAM2 backend. Per scan ``k``:
+
+1. **predict** with a Kalman filter along the track (filterpy; state ``[x, v, y, θ]`` in the rail frame): constant
+   velocity, fused with the encoder velocity when odometry is used. The predicted increment, applied to the
+   smoother's last pose, centres the CSM search window and is the initial guess of pose ``k``;
+2. **odometry factor** ``k−1 → k``: with the scale bias modelled by a shared scale variable in the graph
+   (:class:`OdometryBiasModel.SCALE_FACTOR`, default) or by noise grown with the distance
+   (``INFLATED_NOISE``); without odometry a weak constant-velocity factor keeps the chain connected;
+3. **rail prior** on pose ``k`` (from meta.yaml, unless disabled);
+4. **CSM**: scan-to-submap (``csm``; the match is a between-factor from the submap's *anchor* pose to ``k``, with
+   the correlation-surface covariance, degenerate directions inflated) or scan-to-scan (``csm-s2s``: ``k−1 → k``);
+5. **iSAM2 update** (new factors only) and insertion of scan ``k`` into the active submaps at its current estimate.
+
+``ekf`` runs the same filter forward with the CSM matches (against submaps built from the filter's poses) and the
+rail as measurements: the baseline that shows what the smoother adds. ``odometry`` is dead reckoning.
+Hooks for other front-ends: per-detection ``weights`` (0..1, e.g. from the HTMR/STMR multipath revision) feed the
+matcher and the map, ``classes`` label the detections in the output, and ``extra_factors(backend, k, scan_view)``
+is called once per scan to add further factors (e.g. Doppler velocity).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from fgslam import se2
+from fgslam.backend import Backend, BackendConfig, EdgeKind
+from fgslam.config import save_yaml, to_dict
+from fgslam.errors import ConfigError, InputError
+from fgslam.grid import GridSpec, LogOddsGrid, hit_counts, normalised_hits, occupancy_to_trinary, write_map_server
+from fgslam.io.radarlog import RadarLog, ScanView, write_detections_csv
+from fgslam.io.tum import write_tum_trajectory_file
+from fgslam.outputs import prepare_output_dir, write_json
+from fgslam.types import Rail, Trajectory
+from frontends.csm import CorrelativeScanMatcher, LookupTableConfig, MatcherConfig, MatchResult, SearchWindow
+from frontends.scan import Scan
+from frontends.sensor import RadarSensorModel
+from frontends.submap import Submap, SubmapConfig, match_scan_to_scan, match_scan_to_submap
+
+__all__ = [
+    "FrontendKind",
+    "OdometryBiasModel",
+    "OdometryConfig",
+    "PredictionConfig",
+    "MatchingConfig",
+    "MapConfig",
+    "RadarPipelineConfig",
+    "RadarRunResult",
+    "TrackFilter",
+    "run_radar_pipeline",
+    "radar_metrics",
+    "build_maps",
+    "write_radar_outputs",
+]
+
+
+class FrontendKind(enum.Enum):
+    """Front-ends of the radar pipeline (``--frontend`` values)."""
+
+    CSM = "csm"  # scan-to-submap CSM + smoother
+    CSM_S2S = "csm-s2s"  # scan-to-scan CSM + smoother
+    EKF = "ekf"  # Kalman filter with the scan-to-submap matches as measurements
+    ODOMETRY = "odometry"  # dead reckoning
+    HTMR_CSM = "htmr-csm"  # multipath revision (hard threshold): weights from frontends.multipath
+    STMR_CSM = "stmr-csm"  # multipath revision (soft threshold)
+
+    @property
+    def uses_submap(self) -> bool:
+        return self is not FrontendKind.CSM_S2S
+
+
+class OdometryBiasModel(enum.Enum):
+    """How the encoder's scale error is handled."""
+
+    SCALE_FACTOR = "scale-factor"  # estimate one scale variable in the graph
+    INFLATED_NOISE = "inflated-noise"  # white noise grown with the step so the accumulated drift is covered
+
+
+@dataclass(frozen=True)
+class OdometryConfig:
+    """Odometry factor noise per step ``d`` (m travelled): ``σ_x = max(sigma_x_min, sigma_x_per_sqrt_m·√|d|)``
+    (+ ``inflate_per_m·|d|`` with ``INFLATED_NOISE``), ``σ_y = sigma_y``, ``σ_θ = sigma_theta`` (rail sway and yaw
+    jitter the encoder cannot see). ``scale_prior_sigma``: prior of the scale variable around 1."""
+
+    bias_model: OdometryBiasModel = OdometryBiasModel.SCALE_FACTOR
+    sigma_x_per_sqrt_m: float = 0.005
+    sigma_x_min: float = 0.0005
+    sigma_y: float = 0.003
+    sigma_theta: float = 0.0015
+    inflate_per_m: float = 0.03
+    scale_prior_sigma: float = 0.05
+
+
+@dataclass(frozen=True)
+class PredictionConfig:
+    """Kalman filter along the track, and the constant-velocity factor used without odometry."""
+
+    accel_sigma: float = 0.5  # m/s^2, white acceleration
+    encoder_velocity_sigma: float = 0.03  # m/s
+    lateral_walk_sigma: float = 0.003  # m per step
+    heading_walk_sigma: float = 0.001  # rad per step
+    cv_sigma_xyt: tuple[float, float, float] = (0.03, 0.005, 0.003)  # per step, no-odometry chain factor
+
+
+@dataclass(frozen=True)
+class MatchingConfig:
+    """CSM settings. Scan-to-submap keeps overlapping submaps: a new one starts every ``submap_stride`` scans and
+    each scan is matched against the oldest active submap (the one with the most scans)."""
+
+    matcher: MatcherConfig = field(
+        default_factory=lambda: MatcherConfig(window=SearchWindow(x=0.15, y=0.1, theta=math.radians(1.5)))
+    )
+    submap: SubmapConfig = field(
+        default_factory=lambda: SubmapConfig(max_scans=24, table=LookupTableConfig(resolution=0.04))
+    )
+    submap_stride: int = 12
+    min_points: int = 4
+    min_mean_score: float = -4.0  # reject matches whose mean point score is at the floor
+
+    def __post_init__(self) -> None:
+        if self.submap_stride < 1 or self.submap_stride > self.submap.max_scans:
+            raise ConfigError("matching.submap_stride must be in [1, submap.max_scans]")
+
+
+@dataclass(frozen=True)
+class MapConfig:
+    """Grids: the paper's normalised hit-count grid and a log-odds grid (hits +``hit``, rays −``miss``)."""
+
+    resolution: float = 0.1
+    margin: float = 2.0
+    hit: float = 0.85
+    miss: float = 0.2
+    max_ray: float = 30.0
+
+
+@dataclass(frozen=True)
+class RadarPipelineConfig:
+    """The resolved configuration of a radar run (saved as ``config.yaml``)."""
+
+    frontend: FrontendKind = FrontendKind.CSM
+    use_rail: bool = True
+    use_odometry: bool = True
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    prediction: PredictionConfig = field(default_factory=PredictionConfig)
+    matching: MatchingConfig = field(default_factory=MatchingConfig)
+    backend: BackendConfig = field(default_factory=BackendConfig)
+    map: MapConfig = field(default_factory=MapConfig)
+    start_sigma_xyt: tuple[float, float, float] = (0.01, 0.01, 0.002)
+
+
+@dataclass(frozen=True)
+class RadarRunResult:
+    """Outcome of :func:`run_radar_pipeline`. ``trajectory`` has one pose per scan (robot frame, world);
+    ``weights (M,)``/``classes (M,)`` per detection; ``per_scan_s (n_scans,)`` wall time per scan."""
+
+    frontend: FrontendKind
+    trajectory: Trajectory
+    weights: np.ndarray
+    classes: np.ndarray
+    n_matches: int
+    n_rejected: int
+    n_degenerate: int
+    odometry_scale: float
+    total_s: float
+    per_scan_s: np.ndarray
+    backend: Backend | None = None
+
+
+# ---------------------------------------------------------------------- filter
+class TrackFilter:
+    """Linear Kalman filter (filterpy) along a straight track: state ``[x, v, y, θ]`` in the rail frame."""
+
+    def __init__(self, cfg: PredictionConfig, start_xyt: np.ndarray, start_sigma: tuple[float, float, float]):
+        self.cfg = cfg
+        kf = KalmanFilter(dim_x=4, dim_z=1)
+        kf.x = np.array([start_xyt[0], 0.0, start_xyt[1], start_xyt[2]], dtype=float).reshape(4, 1)
+        kf.P = np.diag([start_sigma[0] ** 2, 0.5**2, start_sigma[1] ** 2, start_sigma[2] ** 2])
+        self.kf = kf
+
+    def predict(self, dt: float) -> None:
+        c = self.cfg
+        F = np.eye(4)
+        F[0, 1] = dt
+        q = c.accel_sigma**2
+        Q = np.zeros((4, 4))
+        Q[:2, :2] = q * np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]])
+        Q[2, 2] = c.lateral_walk_sigma**2
+        Q[3, 3] = c.heading_walk_sigma**2
+        self.kf.predict(F=F, Q=Q)
+
+    def update_velocity(self, v: float, sigma: float) -> None:
+        self.kf.update(np.array([[v]]), R=np.array([[sigma**2]]), H=np.array([[0.0, 1.0, 0.0, 0.0]]))
+
+    def update_pose(self, xyt: np.ndarray, cov: np.ndarray) -> None:
+        """Absolute pose ``[x, y, θ]`` (rail frame) with a 3x3 covariance on those axes."""
+        H = np.zeros((3, 4))
+        H[0, 0] = H[1, 2] = H[2, 3] = 1.0
+        z = np.asarray(xyt, dtype=float).reshape(3, 1).copy()
+        z[2, 0] = self.kf.x[3, 0] + se2.wrap(z[2, 0] - self.kf.x[3, 0])
+        self.kf.update(z, R=np.asarray(cov, dtype=float), H=H)
+
+    def update_rail(self, rail: Rail) -> None:
+        H = np.zeros((2, 4))
+        H[0, 2] = H[1, 3] = 1.0
+        self.kf.update(np.zeros((2, 1)), R=np.diag([rail.lateral_sigma**2, rail.heading_sigma**2]), H=H)
+
+    @property
+    def pose(self) -> np.ndarray:
+        x = self.kf.x[:, 0]
+        return np.array([x[0], x[2], x[3]])
+
+    @property
+    def velocity(self) -> float:
+        return float(self.kf.x[1, 0])
+
+
+# ---------------------------------------------------------------------- helpers
+def _rail_frame(log: RadarLog) -> np.ndarray:
+    """World pose of the track frame (x along the rail): the rail when known, else the first odometry/identity."""
+    if log.rail is not None:
+        return np.array([*log.rail.point_xy, log.rail.direction])
+    if log.odometry is not None:
+        return log.odometry.poses_xyt[0].copy()
+    return np.zeros(3)
+
+
+def _odometry_covariance(d: np.ndarray, cfg: OdometryConfig) -> np.ndarray:
+    step = float(np.hypot(d[0], d[1]))
+    sx = max(cfg.sigma_x_min, cfg.sigma_x_per_sqrt_m * math.sqrt(step))
+    if cfg.bias_model is OdometryBiasModel.INFLATED_NOISE:
+        sx += cfg.inflate_per_m * step
+    return np.diag([sx**2, cfg.sigma_y**2, cfg.sigma_theta**2])
+
+
+def _tangent_to_world(cov_body: np.ndarray, theta: float) -> np.ndarray:
+    """Pose2 tangent covariance (body frame at heading ``theta``) on world axes (x, y, θ)."""
+    J = np.eye(3)
+    J[:2, :2] = se2.rotation(theta)
+    return J @ cov_body @ J.T
+
+
+class _Submaps:
+    """Overlapping submaps: start one every ``stride`` scans, match against the oldest active one."""
+
+    def __init__(self, cfg: MatchingConfig):
+        self.cfg = cfg
+        self.active: list[Submap] = []
+        self.since_start = 0
+
+    def reference(self) -> Submap | None:
+        for sm in self.active:
+            if sm.n_scans > 0:
+                return sm
+        return None
+
+    def insert(self, scan: Scan | None, k: int, pose_world: np.ndarray) -> None:
+        if not self.active or self.since_start >= self.cfg.submap_stride:
+            self.active.append(Submap(pose_world, self.cfg.submap, anchor_index=k))
+            self.since_start = 0
+        self.since_start += 1
+        if scan is not None:
+            for sm in self.active:
+                sm.insert(scan, pose_world, index=k)
+        self.active = [sm for sm in self.active if not sm.is_full]
+        if not self.active:  # always keep one to fill
+            self.since_start = self.cfg.submap_stride
+
+
+def _scan_of(log: RadarLog, view: ScanView, model: RadarSensorModel, weights: np.ndarray, min_points: int) -> Scan | None:
+    rows = view.rows
+    w = weights[rows]
+    keep = w > 0
+    if int(np.count_nonzero(keep)) < max(min_points, 2):
+        return None
+    return Scan.from_polar(
+        log.range[rows][keep], log.azimuth[rows][keep], model, mount_xyt=log.mount_xyt, weights=w[keep], stamp=view.stamp
+    )
+
+
+def _accept(m: MatchResult, cfg: MatchingConfig) -> bool:
+    return bool(np.isfinite(m.mean_score) and m.mean_score >= cfg.min_mean_score and np.all(np.isfinite(m.covariance)))
+
+
+# ---------------------------------------------------------------------- the run
+def run_radar_pipeline(
+    log: RadarLog,
+    config: RadarPipelineConfig | None = None,
+    weights: np.ndarray | None = None,
+    classes: np.ndarray | None = None,
+    extra_factors: Callable[[Backend, int, ScanView], None] | None = None,
+    progress: bool = False,
+) -> RadarRunResult:
+    """Run one front-end on ``log`` and return the per-scan trajectory (see the module docstring)."""
+    cfg = config or RadarPipelineConfig()
+    if log.n_scans < 2:
+        raise InputError(f"the log has {log.n_scans} scan(s); the pipeline needs at least 2", path=log.source)
+    use_odo = cfg.use_odometry and log.odometry is not None
+    if cfg.frontend is FrontendKind.ODOMETRY and log.odometry is None:
+        raise InputError("front-end 'odometry' needs odometry.tum in the log", path=log.source)
+    rail = log.rail if cfg.use_rail else None
+    m = log.n_detections
+    w_all = np.ones(m) if weights is None else np.asarray(weights, dtype=float).reshape(-1)
+    if w_all.shape != (m,) or np.any(~np.isfinite(w_all)) or np.any((w_all < 0) | (w_all > 1)):
+        raise InputError(f"weights must be {m} numbers in [0, 1]")
+    cls = np.full(m, "true", dtype=object) if classes is None else np.asarray(classes, dtype=object).reshape(-1)
+    if cls.shape != (m,):
+        raise InputError(f"classes must have {m} entries, got {cls.shape}")
+
+    model = RadarSensorModel.from_meta(log.sensor, source=log.source)
+    frame = _rail_frame(log)
+    stamps = log.scan_stamps
+    odo = log.odometry.poses_xyt if use_odo else None
+    start = odo[0] if odo is not None else frame
+    # the filter works in the rail frame
+    start_rail = se2.between(frame, start)
+    kf = TrackFilter(cfg.prediction, start_rail, cfg.start_sigma_xyt)
+
+    t0 = time.perf_counter()
+    per_scan = np.zeros(log.n_scans)
+    iterator = log.scans()
+    if progress:
+        from tqdm import tqdm
+
+        iterator = tqdm(iterator, total=log.n_scans, desc=cfg.frontend.value, unit="scan", leave=False)
+
+    if cfg.frontend is FrontendKind.ODOMETRY:
+        traj = Trajectory(stamps, log.odometry.poses_xyt.copy())
+        per_scan[:] = (time.perf_counter() - t0) / log.n_scans
+        return RadarRunResult(cfg.frontend, traj, w_all, cls, 0, 0, 0, 1.0, time.perf_counter() - t0, per_scan)
+
+    smoother = cfg.frontend is not FrontendKind.EKF
+    backend = Backend(cfg.backend) if smoother else None
+    matcher = CorrelativeScanMatcher(cfg.matching.matcher)
+    submaps = _Submaps(cfg.matching)
+    poses = np.zeros((log.n_scans, 3))  # latest estimate of each pose (world), updated as we go
+    prev_scan: Scan | None = None
+    n_match = n_rej = n_deg = 0
+    scale = 1.0
+    start_cov = np.diag(np.square(cfg.start_sigma_xyt))
+
+    for view in iterator:
+        ts = time.perf_counter()
+        k = view.index
+        scan = _scan_of(log, view, model, w_all, cfg.matching.min_points)
+        # ---- predict
+        if k == 0:
+            pred = start.copy()
+        else:
+            dt = float(stamps[k] - stamps[k - 1])
+            kf.predict(dt)
+            if use_odo:
+                d_odo = se2.between(odo[k - 1], odo[k])
+                kf.update_velocity(scale * float(d_odo[0]) / dt, cfg.prediction.encoder_velocity_sigma)
+                inc = np.array([scale * d_odo[0], scale * d_odo[1], d_odo[2]])
+            else:
+                inc = np.array([kf.velocity * dt, 0.0, 0.0])
+            pred = se2.compose(poses[k - 1], inc) if smoother else se2.compose(frame, kf.pose)
+
+        # ---- smoother: pose, odometry / constant-velocity factor, rail prior
+        if smoother:
+            backend.add_pose(k, pred)
+            if k == 0:
+                backend.add_prior(0, start, start_cov)
+                if use_odo and cfg.odometry.bias_model is OdometryBiasModel.SCALE_FACTOR:
+                    backend.add_odometry_scale(1.0, cfg.odometry.scale_prior_sigma)
+            else:
+                if use_odo:
+                    cov = _odometry_covariance(d_odo, cfg.odometry)
+                    if cfg.odometry.bias_model is OdometryBiasModel.SCALE_FACTOR:
+                        backend.add_scaled_odometry(k - 1, k, d_odo, cov)
+                    else:
+                        backend.add_odometry(k - 1, k, d_odo, cov)
+                else:
+                    backend.add_between(k - 1, k, inc, np.diag(np.square(cfg.prediction.cv_sigma_xyt)))
+            if rail is not None:
+                backend.add_rail_prior(k, rail)
+            if extra_factors is not None:
+                extra_factors(backend, k, view)
+
+        # ---- CSM
+        match_world: np.ndarray | None = None
+        match_cov_world: np.ndarray | None = None
+        if scan is not None and k > 0:
+            ref_index, result = None, None
+            if cfg.frontend is FrontendKind.CSM_S2S:
+                if prev_scan is not None:
+                    ref_index = k - 1
+                    result = match_scan_to_scan(
+                        prev_scan, scan, se2.between(poses[k - 1], pred), matcher, cfg.matching.submap.table
+                    )
+            else:
+                sm = submaps.reference()
+                if sm is not None:
+                    ref_index = sm.anchor_index
+                    result = match_scan_to_submap(scan, sm, pred, matcher)
+            if result is not None:
+                if _accept(result, cfg.matching):
+                    n_match += 1
+                    n_deg += int(np.any(result.degenerate))
+                    if smoother:
+                        backend.add_between(ref_index, k, result.pose, result.covariance)
+                    match_world = se2.compose(poses[ref_index], result.pose)
+                    match_cov_world = _tangent_to_world(result.covariance, float(match_world[2]))
+                else:
+                    n_rej += 1
+
+        # ---- update
+        if smoother:
+            backend.update()
+            est = backend.pose(k)
+            if use_odo and cfg.odometry.bias_model is OdometryBiasModel.SCALE_FACTOR:
+                scale = backend.odometry_scale()
+            if k > 0:  # the filter tracks the smoother: it only supplies the velocity for the prediction
+                kf.update_pose(se2.between(frame, est), np.diag([0.01**2, 0.01**2, 0.002**2]))
+        else:
+            if k > 0:
+                if rail is not None:
+                    kf.update_rail(rail)
+                if match_world is not None:
+                    J = np.eye(3)
+                    J[:2, :2] = se2.rotation(-frame[2])
+                    kf.update_pose(se2.between(frame, match_world), J @ match_cov_world @ J.T)
+            est = se2.compose(frame, kf.pose)
+        poses[k] = est
+        submaps.insert(scan, k, est)
+        prev_scan = scan
+        per_scan[k] = time.perf_counter() - ts
+
+    if smoother:
+        final = backend.estimate()
+        order = np.argsort(backend.indices)
+        poses = final[order]
+    total = time.perf_counter() - t0
+    return RadarRunResult(
+        frontend=cfg.frontend,
+        trajectory=Trajectory(stamps, poses),
+        weights=w_all,
+        classes=cls,
+        n_matches=n_match,
+        n_rejected=n_rej,
+        n_degenerate=n_deg,
+        odometry_scale=float(scale),
+        total_s=total,
+        per_scan_s=per_scan,
+        backend=backend,
+    )
+
+
+# ---------------------------------------------------------------------- evaluation
+def radar_metrics(est: Trajectory, gt: Trajectory, track_direction: float = 0.0) -> dict:
+    """Seed paper 000 metrics (eqs. 10–12) plus ATE on per-scan trajectories of equal length.
+
+    Axes are rotated so the track runs along x (``track_direction``): ``error_x = |x_est,N − x_gt,N|``,
+    ``rmse_y``, ``rmse_theta`` over all scans, ``ate`` = RMSE of the position error (no alignment: the start is
+    known on the rail). Uses ``fgslam.metrics`` when it is available.
+    """
+    try:
+        from fgslam import metrics as _m  # written by the evaluation issue
+    except ImportError:  # pragma: no cover - depends on the tree
+        _m = None
+    if _m is not None and hasattr(_m, "tunnel_metrics"):
+        return dict(_m.tunnel_metrics(est, gt, track_direction=track_direction))
+    if len(est) != len(gt):
+        raise InputError(f"trajectory has {len(est)} poses but ground truth has {len(gt)}")
+    R = se2.rotation(-track_direction)
+    pe = est.positions_xy @ R.T
+    pg = gt.positions_xy @ R.T
+    dth = se2.wrap(est.poses_xyt[:, 2] - gt.poses_xyt[:, 2])
+    return {
+        "error_x": float(abs(pe[-1, 0] - pg[-1, 0])),
+        "rmse_y": float(np.sqrt(np.mean((pe[:, 1] - pg[:, 1]) ** 2))),
+        "rmse_theta": float(np.sqrt(np.mean(dth**2))),
+        "ate": float(np.sqrt(np.mean(np.sum((pe - pg) ** 2, axis=1)))),
+    }
+
+
+# ---------------------------------------------------------------------- maps and outputs
+def detections_world(log: RadarLog, trajectory: Trajectory) -> tuple[np.ndarray, np.ndarray]:
+    """World points ``(M,2)`` of every detection and the world sensor position ``(M,2)`` it was seen from."""
+    sensor = se2.compose(trajectory.poses_xyt, np.broadcast_to(log.mount_xyt, (len(trajectory), 3)))
+    s = sensor[log.scan]
+    pts = log.points_sensor_xy()
+    c, si = np.cos(s[:, 2]), np.sin(s[:, 2])
+    world = np.column_stack([s[:, 0] + c * pts[:, 0] - si * pts[:, 1], s[:, 1] + si * pts[:, 0] + c * pts[:, 1]])
+    return world, s[:, :2]
+
+
+def build_maps(
+    log: RadarLog, trajectory: Trajectory, weights: np.ndarray, cfg: MapConfig
+) -> tuple[GridSpec, np.ndarray, LogOddsGrid]:
+    """The normalised hit-count grid and the log-odds grid of the weighted detections along ``trajectory``."""
+    world, origin = detections_world(log, trajectory)
+    keep = weights > 0
+    pts = np.vstack([world[keep], trajectory.positions_xy]) if np.any(keep) else trajectory.positions_xy
+    spec = GridSpec.around(pts, cfg.resolution, cfg.margin)
+    hits = normalised_hits(hit_counts(spec, world[keep], weights[keep]))
+    grid = LogOddsGrid(spec)
+    # free space along each ray (sampled every cell, stopping one cell before the hit), then the hits
+    o, p, w = origin[keep], world[keep], weights[keep]
+    length = np.minimum(np.linalg.norm(p - o, axis=1), cfg.max_ray)
+    n_steps = np.maximum((length / cfg.resolution).astype(int) - 1, 0)
+    if n_steps.sum() > 0:
+        ray = np.repeat(np.arange(len(o)), n_steps)
+        offs = np.arange(n_steps.sum()) - np.repeat(np.cumsum(n_steps) - n_steps, n_steps)
+        frac = (offs + 0.5) * cfg.resolution / np.maximum(np.linalg.norm(p - o, axis=1), 1e-9)[ray]
+        samples = o[ray] + frac[:, None] * (p - o)[ray]
+        flat, inside = spec.flat_index(samples)
+        grid.update_cells(flat[inside], -cfg.miss * w[ray][inside])
+    flat, inside = spec.flat_index(p)
+    grid.update_cells(flat[inside], cfg.hit * w[inside])
+    return spec, hits, grid
+
+
+def write_radar_outputs(
+    out: str | Path,
+    log: RadarLog,
+    result: RadarRunResult,
+    config: RadarPipelineConfig,
+    force: bool = False,
+    extra_report: dict | None = None,
+) -> dict:
+    """Write every output of DESIGN.md §7 into ``out`` (refused if it holds results, unless ``force``).
+
+    Returns the report dict (also written as report.json).
+    """
+    out = prepare_output_dir(out, force)
+    traj = result.trajectory
+    write_tum_trajectory_file(out / "trajectory.tum", traj)
+    spec, hits, grid = build_maps(log, traj, result.weights, config.map)
+    write_map_server(out / "map", spec, occupancy_to_trinary(grid.probability(), grid.observed))
+    hits_img = np.round(254.0 * (1.0 - hits)).astype(np.uint8)
+    _, hits_yaml = write_map_server(out / "hits", spec, hits_img)
+    import yaml
+
+    meta = yaml.safe_load(hits_yaml.read_text(encoding="utf-8"))
+    meta["mode"] = "scale"  # continuous normalised hit count, 0 = most hits
+    hits_yaml.write_text(yaml.safe_dump(meta, sort_keys=False), encoding="utf-8")
+    _map_png(out / "map.png", spec, grid, traj, log.groundtruth, result.frontend.value)
+    cols = log.columns()
+    cols["class"] = result.classes.astype(str)
+    cols["weight"] = result.weights
+    write_detections_csv(out / "detections.csv", cols)
+    if result.backend is not None:
+        _write_graph(out / "graph.g2o", result.backend, result.odometry_scale)
+    save_yaml(out / "config.yaml", config)
+    report = {
+        "format": "fgslam-radar-run/1",
+        "log": log.source,
+        "simulated": log.meta_extra.get("simulated"),
+        "frontend": result.frontend.value,
+        "config": to_dict(config),
+        "counts": {
+            "scans": int(log.n_scans),
+            "detections": int(log.n_detections),
+            "matches": int(result.n_matches),
+            "rejected_matches": int(result.n_rejected),
+            "degenerate_matches": int(result.n_degenerate),
+        },
+        "odometry_scale": result.odometry_scale,
+        "timings": {
+            "total_s": float(result.total_s),
+            "per_scan_ms": float(1000.0 * np.mean(result.per_scan_s)),
+            "scans_per_s": float(log.n_scans / max(result.total_s, 1e-9)),
+        },
+    }
+    if log.groundtruth is not None:
+        direction = log.rail.direction if log.rail is not None else 0.0
+        report["metrics"] = radar_metrics(traj, log.groundtruth, direction)
+    if extra_report:
+        report.update(extra_report)
+    write_json(out / "report.json", report)
+    return report
+
+
+def _write_graph(path: Path, backend: Backend, scale: float) -> None:
+    """graph.g2o: scaled odometry edges are exported with their translation times the final scale estimate."""
+    from fgslam.io.g2o import write_g2o_file
+    from fgslam.posegraph import pose_graph_from_backend
+
+    pg = pose_graph_from_backend(backend)
+    kinds = [e.kind for e in backend.edges if e.kind not in (EdgeKind.RAIL, EdgeKind.PRIOR)]
+    meas = pg.measured_xyt.copy()
+    odo = np.array([k is EdgeKind.ODOMETRY for k in kinds], dtype=bool)
+    if len(odo) == len(meas):
+        meas[odo, :2] *= scale
+    write_g2o_file(path, replace(pg, measured_xyt=meas))
+
+
+def _map_png(path: Path, spec: GridSpec, grid: LogOddsGrid, traj: Trajectory, gt: Trajectory | None, label: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    extent = [spec.origin_x, spec.origin_x + spec.width * spec.resolution, spec.origin_y, spec.origin_y + spec.height * spec.resolution]
+    fig, ax = plt.subplots(figsize=(12, 4.5))
+    ax.imshow(1.0 - grid.probability(), origin="lower", extent=extent, cmap="gray", vmin=0, vmax=1)
+    if gt is not None:
+        ax.plot(gt.poses_xyt[:, 0], gt.poses_xyt[:, 1], "g--", lw=1, label="ground truth")
+    ax.plot(traj.poses_xyt[:, 0], traj.poses_xyt[:, 1], "r-", lw=1, label=label)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_aspect("equal")
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

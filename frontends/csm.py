@@ -1,0 +1,683 @@
+"""Correlative scan matching (Olson 2009) with an exact branch-and-bound search and a surface covariance.
+
+Frames: a ``LookupTable`` lives in a *reference frame* (a submap's anchor frame, or the previous scan's robot
+frame). A ``Scan`` holds points in its own robot frame. ``match`` estimates the pose of the scan's robot frame in the
+reference frame, i.e. the relative pose ``between(x_ref, x_scan)`` that a ``BetweenFactorPose2(ref, scan)`` measures.
+
+Score of a candidate pose ``x``: ``s(x) = sum_i w_i L(T_x p_i)`` with ``L`` the table's log-likelihood.
+The search grid is ``x = prior + (kx * res, ky * res, ka * dtheta)`` (offsets along the reference-frame axes, integer
+cell shifts in translation); the covariance comes from ``p_j ∝ exp((s_j - s_max) / T)`` over the evaluated poses
+(DESIGN.md §3, Olson §III-F).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fgslam import se2
+from fgslam.errors import ConfigError, InputError
+from frontends.scan import Scan
+
+__all__ = [
+    "LookupTableConfig",
+    "LookupTable",
+    "SearchWindow",
+    "SearchMethod",
+    "MatcherConfig",
+    "MatchResult",
+    "CorrelativeScanMatcher",
+    "cartographer_angular_step",
+]
+
+_CHUNK = 4_000_000  # gathered elements per vectorised block (bounds memory at ~50 MB)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Lookup table
+# ----------------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LookupTableConfig:
+    """How reference points become a log-likelihood grid.
+
+    Each reference point j spreads a Gaussian with covariance
+    ``C_j = cov_scale * cov_j + (sigma**2 + resolution**2 / 12) * I``: ``cov_j`` is the point's own sensor covariance
+    (when given) and ``cov_scale = 2`` because the residual between a query point and its reference point carries one
+    sensor covariance from each scan (the same scatterer is seen from nearly the same place); ``sigma`` is extra
+    isotropic noise (the whole residual sigma when no per-point covariance is given, e.g. ``sqrt(2) * laser sigma``);
+    ``resolution**2 / 12`` is the rounding of a query point to its cell. A cell holds
+    ``L = max_j -0.5 * d_j^T C_j^-1 d_j`` (max over points, not sum), clipped from below at
+    ``floor = -0.5 * floor_sigmas**2`` (empty cells and clutter contribute the floor).
+    """
+
+    resolution: float = 0.02
+    sigma: float = 0.0
+    cov_scale: float = 2.0
+    floor_sigmas: float = 3.0
+    max_cells: int = 40_000_000
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.resolution) and self.resolution > 0):
+            raise ConfigError(f"lookup table resolution must be positive, got {self.resolution}")
+        if not (np.isfinite(self.sigma) and self.sigma >= 0):
+            raise ConfigError(f"lookup table sigma must be >= 0, got {self.sigma}")
+        if not (np.isfinite(self.cov_scale) and self.cov_scale >= 0):
+            raise ConfigError(f"lookup table cov_scale must be >= 0, got {self.cov_scale}")
+        if not (np.isfinite(self.floor_sigmas) and self.floor_sigmas > 0):
+            raise ConfigError(f"lookup table floor_sigmas must be positive, got {self.floor_sigmas}")
+
+    @property
+    def floor(self) -> float:
+        """Log-likelihood of a cell far from every reference point."""
+        return -0.5 * self.floor_sigmas**2
+
+
+@dataclass(frozen=True, eq=False)
+class LookupTable:
+    """A log-likelihood grid ``values (H, W)`` (float32, ``values[iy, ix]``) in the reference frame.
+
+    Cell ``(ix, iy)`` covers ``[origin_x + ix * res, origin_x + (ix + 1) * res)`` (same layout as
+    ``fgslam.grid.GridSpec``); points outside the grid score ``config.floor``. Build with ``from_points``.
+    """
+
+    values: np.ndarray
+    origin_x: float
+    origin_y: float
+    config: LookupTableConfig
+    n_points: int
+    _pyramids: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def resolution(self) -> float:
+        return self.config.resolution
+
+    @property
+    def floor(self) -> float:
+        return self.config.floor
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.values.shape
+
+    @classmethod
+    def from_points(
+        cls, points_xy: np.ndarray, config: LookupTableConfig | None = None, cov_xy: np.ndarray | None = None
+    ) -> "LookupTable":
+        """Rasterise reference ``points_xy (N,2)`` (with optional ``cov_xy (N,2,2)``) into a likelihood grid."""
+        config = config or LookupTableConfig()
+        pts = np.asarray(points_xy, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 2:
+            raise InputError(f"lookup table points_xy must have shape (N, 2), got {pts.shape}")
+        if len(pts) == 0:
+            raise InputError("lookup table needs at least one reference point, got none")
+        bad = ~np.all(np.isfinite(pts), axis=1)
+        if bad.any():
+            raise InputError(f"lookup table points_xy row {int(np.flatnonzero(bad)[0])} is NaN or inf")
+        res = config.resolution
+        iso = config.sigma**2 + res**2 / 12.0
+        cov = np.zeros((len(pts), 2, 2))
+        if cov_xy is not None:
+            c = np.asarray(cov_xy, dtype=float)
+            if c.shape != (len(pts), 2, 2) or not np.all(np.isfinite(c)):
+                raise InputError(f"lookup table cov_xy must be finite with shape ({len(pts)}, 2, 2), got {c.shape}")
+            cov = config.cov_scale * 0.5 * (c + np.swapaxes(c, 1, 2))
+        cov[:, 0, 0] += iso
+        cov[:, 1, 1] += iso
+        det = cov[:, 0, 0] * cov[:, 1, 1] - cov[:, 0, 1] * cov[:, 1, 0]
+        if np.any(det <= 0) or np.any(cov[:, 0, 0] <= 0):
+            raise InputError("lookup table point covariances must be positive definite")
+        # Extent of each point's Gaussian down to the floor: floor_sigmas times the largest std.
+        tr = cov[:, 0, 0] + cov[:, 1, 1]
+        lam_max = 0.5 * tr + np.sqrt(np.maximum(0.25 * tr**2 - det, 0.0))
+        reach = config.floor_sigmas * np.sqrt(lam_max)
+        lo = np.min(pts - reach[:, None], axis=0) - res
+        hi = np.max(pts + reach[:, None], axis=0) + res
+        width, height = (np.ceil((hi - lo) / res).astype(int) + 1).tolist()
+        if width * height > config.max_cells:
+            raise InputError(
+                f"lookup table of {width}x{height} cells exceeds max_cells={config.max_cells}; "
+                "coarsen the resolution or split the reference points"
+            )
+        grid = np.full(width * height, config.floor, dtype=np.float64)
+        inv = np.empty_like(cov)
+        inv[:, 0, 0] = cov[:, 1, 1] / det
+        inv[:, 1, 1] = cov[:, 0, 0] / det
+        inv[:, 0, 1] = inv[:, 1, 0] = -cov[:, 0, 1] / det
+        cx = np.floor((pts[:, 0] - lo[0]) / res).astype(np.int64)
+        cy = np.floor((pts[:, 1] - lo[1]) / res).astype(np.int64)
+        radius = np.ceil(reach / res).astype(np.int64) + 1
+        # Bucket points by stamp radius (powers of two) so each bucket is one vectorised stamp.
+        bucket = np.ceil(np.log2(np.maximum(radius, 1))).astype(int)
+        for b in np.unique(bucket):
+            idx_b = np.flatnonzero(bucket == b)
+            rad = int(2**b)
+            off = np.arange(-rad, rad + 1)
+            per_point = len(off) ** 2
+            step = max(1, _CHUNK // per_point)
+            for start in range(0, len(idx_b), step):
+                sel = idx_b[start : start + step]
+                gx = cx[sel, None, None] + off[None, None, :]  # (n, 1, P)
+                gy = cy[sel, None, None] + off[None, :, None]  # (n, P, 1)
+                dx = lo[0] + (gx + 0.5) * res - pts[sel, 0, None, None]
+                dy = lo[1] + (gy + 0.5) * res - pts[sel, 1, None, None]
+                m2 = (
+                    inv[sel, 0, 0, None, None] * dx * dx
+                    + 2.0 * inv[sel, 0, 1, None, None] * dx * dy
+                    + inv[sel, 1, 1, None, None] * dy * dy
+                )
+                val = -0.5 * m2
+                gxb, gyb = np.broadcast_arrays(gx, gy)
+                keep = (val > config.floor) & (gxb >= 0) & (gxb < width) & (gyb >= 0) & (gyb < height)
+                np.maximum.at(grid, gyb[keep] * width + gxb[keep], val[keep])
+        values = grid.reshape(height, width).astype(np.float32)
+        values.setflags(write=False)
+        return cls(values, float(lo[0]), float(lo[1]), config, int(len(pts)))
+
+    @classmethod
+    def from_scan(cls, scan: Scan, config: LookupTableConfig | None = None) -> "LookupTable":
+        """Table from a scan's points and covariances in its own robot frame (scan-to-scan matching)."""
+        return cls.from_points(scan.points_xy, config, scan.cov_xy)
+
+    def lookup(self, points_xy: np.ndarray) -> np.ndarray:
+        """Log-likelihood of each point ``(N,2)`` (reference frame): its cell's value, the floor outside."""
+        pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+        ix = np.floor((pts[:, 0] - self.origin_x) / self.resolution)
+        iy = np.floor((pts[:, 1] - self.origin_y) / self.resolution)
+        h, w = self.values.shape
+        inside = (ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)
+        out = np.full(len(pts), self.floor)
+        out[inside] = self.values[iy[inside].astype(np.int64), ix[inside].astype(np.int64)]
+        return out
+
+    def pyramid(self, pad: int, depth: int) -> list[np.ndarray]:
+        """Padded max-pooled grids ``P_0..P_depth`` (cached): ``P_d[y, x] = max values_pad[y:y+2^d, x:x+2^d]``.
+
+        ``values_pad`` is the table with ``pad`` floor cells on every side (float32, C-contiguous).
+        """
+        key = (pad, depth)
+        if key not in self._pyramids:
+            h, w = self.values.shape
+            base = np.full((h + 2 * pad, w + 2 * pad), self.floor, dtype=np.float32)
+            base[pad : pad + h, pad : pad + w] = self.values
+            levels = [base]
+            for d in range(1, depth + 1):
+                prev = levels[-1]
+                half = 2 ** (d - 1)
+                cur = prev.copy()
+                np.maximum(cur[:, :-half], prev[:, half:], out=cur[:, :-half])
+                tmp = cur.copy()
+                np.maximum(cur[:-half, :], tmp[half:, :], out=cur[:-half, :])
+                levels.append(cur)
+            for lv in levels:
+                lv.setflags(write=False)
+            while len(self._pyramids) >= 2:  # these grids are large: keep the two most recent window sizes
+                self._pyramids.pop(next(iter(self._pyramids)))
+            self._pyramids[key] = levels
+        return self._pyramids[key]
+
+
+def cartographer_angular_step(max_range: float, resolution: float) -> float:
+    """Angle (rad) at which a point at ``max_range`` moves one ``resolution`` (Cartographer's rule)."""
+    if max_range <= resolution:
+        return math.pi / 4
+    return math.acos(1.0 - resolution**2 / (2.0 * max_range**2))
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Matcher
+# ----------------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SearchWindow:
+    """Half-widths of the search window around the prior: ``±x`` (m), ``±y`` (m), ``±theta`` (rad, < pi)."""
+
+    x: float = 0.3
+    y: float = 0.3
+    theta: float = math.radians(3.0)
+
+    def __post_init__(self) -> None:
+        vals = (self.x, self.y, self.theta)
+        if not all(np.isfinite(v) and v >= 0 for v in vals):
+            raise ConfigError(f"search window half-widths must be finite and >= 0, got {vals}")
+        if self.x == 0 and self.y == 0 and self.theta == 0:
+            raise ConfigError("search window has zero size in x, y and theta")
+        if self.theta >= math.pi:
+            raise ConfigError(f"search window theta half-width must be < pi, got {self.theta}")
+
+
+class SearchMethod(enum.Enum):
+    """How the window is searched; both return the same optimum and the same covariance."""
+
+    EXHAUSTIVE = "exhaustive"
+    BRANCH_AND_BOUND = "branch_and_bound"
+
+
+@dataclass(frozen=True)
+class MatcherConfig:
+    """Correlative matcher settings.
+
+    - ``window``: default search window (overridable per call).
+    - ``angular_step``: rad; ``None`` = Cartographer's rule (the farthest scan point moves one cell per step).
+    - ``temperature``: ``T`` in ``exp(s / T)``. Rule (documented in the README): the table stores the log-likelihood
+      of a point residual under the sensor model (``LookupTableConfig``), so for independent points ``exp(s)`` is
+      the likelihood and ``T = 1``. Correlated points (many points on one extended surface) would need ``T > 1``.
+    - ``mass_epsilon``: poses whose weight is below ``mass_epsilon / n_window`` of the peak are ignored, so the
+      ignored mass is below ``mass_epsilon`` of the peak pose's weight (the same set for both methods).
+    - ``border_ratio``: an axis is degenerate when the surface mass on a window-border plane is at least this fraction
+      of the mass on the heaviest plane along that axis.
+    - ``degenerate_sigma_xy`` (m) / ``degenerate_sigma_theta`` (rad): sigma given to degenerate directions.
+    - ``max_depth``: branch-and-bound levels (coarsest node = ``2**max_depth`` cells square).
+    """
+
+    window: SearchWindow = field(default_factory=SearchWindow)
+    angular_step: float | None = None
+    method: SearchMethod = SearchMethod.BRANCH_AND_BOUND
+    temperature: float = 1.0
+    mass_epsilon: float = 1e-4
+    border_ratio: float = 0.05
+    degenerate_sigma_xy: float = 10.0
+    degenerate_sigma_theta: float = 1.0
+    max_depth: int = 6
+
+    def __post_init__(self) -> None:
+        if self.angular_step is not None and not (np.isfinite(self.angular_step) and self.angular_step > 0):
+            raise ConfigError(f"matcher angular_step must be positive, got {self.angular_step}")
+        if not (np.isfinite(self.temperature) and self.temperature > 0):
+            raise ConfigError(f"matcher temperature must be positive, got {self.temperature}")
+        if not (0 < self.mass_epsilon < 1):
+            raise ConfigError(f"matcher mass_epsilon must be in (0, 1), got {self.mass_epsilon}")
+        if not (0 < self.border_ratio <= 1):
+            raise ConfigError(f"matcher border_ratio must be in (0, 1], got {self.border_ratio}")
+        if not (self.degenerate_sigma_xy > 0 and self.degenerate_sigma_theta > 0):
+            raise ConfigError("matcher degenerate sigmas must be positive")
+        if not (0 <= self.max_depth <= 10):
+            raise ConfigError(f"matcher max_depth must be in [0, 10], got {self.max_depth}")
+        if isinstance(self.method, str):
+            object.__setattr__(self, "method", SearchMethod(self.method))
+
+
+@dataclass(frozen=True)
+class MatchResult:
+    """Outcome of one match.
+
+    - ``pose (3,)``: sub-cell estimate (weighted mean of the surface) of the scan's robot pose in the table frame:
+      the relative pose ``between(x_ref, x_scan)``.
+    - ``covariance (3,3)``: in the GTSAM Pose2 tangent at ``pose`` (``true = pose * Exp(xi)``, body frame of the
+      matched scan pose): the noise model of ``BetweenFactorPose2(ref, scan, pose)``. Full 3x3 with cross terms;
+      degenerate directions carry the inflated sigma.
+    - ``covariance_table (3,3)``: the same uncertainty on the table-frame axes ``(dx, dy, dtheta)`` of the search.
+    - ``degenerate (3,) bool``: along the table-frame axes x, y, theta: the surface mass reached the window border.
+    - ``border_ratio (3,)``: border-plane mass / heaviest-plane mass per axis (the degeneracy statistic).
+    - ``best_pose (3,)``, ``score``: the grid pose with the highest score and that score ``s_max``.
+    - ``mean_score``: ``score / sum(w)`` (per-point log-likelihood; 0 = every point on a reference point).
+    - ``n_points``: points with positive weight; ``evaluated``: poses/nodes scored; ``n_window``: grid poses in
+      the window; ``n_support``: poses carrying the covariance mass; ``angular_step`` (rad); ``temperature``.
+    """
+
+    pose: np.ndarray
+    covariance: np.ndarray
+    covariance_table: np.ndarray
+    score: float
+    mean_score: float
+    best_pose: np.ndarray
+    n_points: int
+    degenerate: np.ndarray
+    border_ratio: np.ndarray
+    evaluated: int
+    n_window: int
+    n_support: int
+    angular_step: float
+    temperature: float
+    method: SearchMethod
+
+
+@dataclass(frozen=True)
+class _Problem:
+    """One match, prepared: rotated base cell indices per angle and the padded pyramid."""
+
+    flat_base: np.ndarray  # (A, n) int64 flat index into padded grids at offset (0, 0), window angles
+    weights: np.ndarray  # (n,)
+    levels: list  # padded pyramid grids (flattened views)
+    row: int  # padded grid width
+    nx: int
+    ny: int
+    na: int
+    step: float
+    points_xy: np.ndarray  # (n, 2) scan points used (robot frame)
+    prior: np.ndarray  # (3,)
+    origin: tuple  # table origin (x, y)
+    resolution: float
+    pad: int
+    height: int  # padded grid rows
+
+
+class CorrelativeScanMatcher:
+    """Olson-style correlative matcher; see the module docstring for frames and the score."""
+
+    def __init__(self, config: MatcherConfig | None = None):
+        self.config = config or MatcherConfig()
+
+    def match(
+        self,
+        scan: Scan,
+        table: LookupTable,
+        prior_pose: np.ndarray,
+        window: SearchWindow | None = None,
+        method: SearchMethod | None = None,
+    ) -> MatchResult:
+        """Match ``scan`` (robot frame) against ``table`` (reference frame) around ``prior_pose`` (reference frame)."""
+        cfg = self.config
+        window = window or cfg.window
+        method = method or cfg.method
+        if not isinstance(scan, Scan):
+            raise InputError(f"match expects a Scan, got {type(scan).__name__}")
+        if not isinstance(table, LookupTable):
+            raise InputError(f"match expects a LookupTable, got {type(table).__name__}")
+        prior = se2.as_poses(prior_pose, "prior_pose").reshape(3)
+        use = scan.weights > 0
+        n = int(use.sum())
+        if n == 0:
+            raise InputError("scan has no point with positive weight")
+        pts = scan.points_xy[use]
+        w = scan.weights[use].astype(float)
+        res = table.resolution
+        max_range = float(np.max(np.hypot(pts[:, 0], pts[:, 1])))
+        step = cfg.angular_step or cartographer_angular_step(max_range, res)
+        nx = int(math.ceil(window.x / res - 1e-9))
+        ny = int(math.ceil(window.y / res - 1e-9))
+        na = int(math.ceil(window.theta / step - 1e-9))
+        prob = self._prepare(pts, w, table, prior, nx, ny, na, step)
+        n_window = (2 * na + 1) * (2 * nx + 1) * (2 * ny + 1)
+        cutoff = cfg.temperature * (math.log(n_window) + math.log(1.0 / cfg.mass_epsilon))
+        if method is SearchMethod.EXHAUSTIVE:
+            ka, kx, ky, s, evaluated = _exhaustive(prob, cutoff)
+        else:
+            ka, kx, ky, s, evaluated = _branch_and_bound(prob, cutoff, min(cfg.max_depth, _depth_for(nx, ny)))
+        return self._result(prob, prior, table, ka, kx, ky, s, evaluated, n_window, w, method)
+
+    # -- preparation ---------------------------------------------------------------------------------------------
+
+    def _prepare(self, pts, w, table, prior, nx, ny, na, step) -> _Problem:
+        depth = min(self.config.max_depth, _depth_for(nx, ny))
+        big = 2**depth
+        nmax = max(nx, ny) + 1  # +1: the sharp-peak refinement looks one step beyond the window
+        pad = _round_pad(2 * nmax + big)
+        levels = table.pyramid(pad, depth)
+        h, wd = table.shape
+        row = wd + 2 * pad
+        angles = prior[2] + step * np.arange(-na, na + 1)
+        c, s = np.cos(angles)[:, None], np.sin(angles)[:, None]
+        gx = prior[0] + c * pts[None, :, 0] - s * pts[None, :, 1]
+        gy = prior[1] + s * pts[None, :, 0] + c * pts[None, :, 1]
+        res = table.resolution
+        ix = np.floor((gx - table.origin_x) / res)
+        iy = np.floor((gy - table.origin_y) / res)
+        # Points that never reach the table within the window are clamped to where they still only see the floor.
+        ix = np.clip(ix, -nmax - big, wd + nmax).astype(np.int64) + pad
+        iy = np.clip(iy, -nmax - big, h + nmax).astype(np.int64) + pad
+        flat = iy * row + ix
+        return _Problem(flat, w, [lv.reshape(-1) for lv in levels], row, nx, ny, na, step,
+                        pts, prior, (table.origin_x, table.origin_y), res, pad, h + 2 * pad)
+
+    # -- covariance ----------------------------------------------------------------------------------------------
+
+    def _result(self, prob, prior, table, ka, kx, ky, s, evaluated, n_window, w, method) -> MatchResult:
+        cfg = self.config
+        res = table.resolution
+        temp = cfg.temperature
+        ibest = int(np.argmax(s))
+        s_max = float(s[ibest])
+        p = np.exp((s - s_max) / temp)
+        p /= p.sum()
+        scale = np.array([res, res, prob.step])
+        off = np.stack([kx * res, ky * res, ka * prob.step], axis=1)
+        halves = (prob.nx, prob.ny, prob.na)
+        ratio = np.zeros(3)
+        for axis, (k, half) in enumerate(zip((kx, ky, ka), halves)):
+            if half == 0:
+                ratio[axis] = 1.0
+                continue
+            marg = np.bincount(k + half, weights=p, minlength=2 * half + 1)
+            ratio[axis] = max(marg[0], marg[-1]) / marg.max()
+        degenerate = ratio >= cfg.border_ratio
+        mean = p @ off
+        d = off - mean
+        cov = (d * p[:, None]).T @ d
+        peak = None
+        if np.all(np.sqrt(np.diag(cov)) < 0.5 * scale):
+            # The whole peak sits within about one grid pose: grid moments cannot resolve it (nor a 3-point fit:
+            # sharp peaks are ridged across x-theta). Re-sample exp(s/T) on finer local grids with a bilinear
+            # table; they may reach one step beyond the window, so a sharp peak by the border is located.
+            peak = _refine_sharp(prob, off[ibest], scale, temp, cfg.border_ratio)
+        if peak is not None:
+            mean, cov = peak
+            degenerate = np.zeros(3, bool)
+        else:
+            # Grid quantisation: the true pose lies anywhere in its grid cell (variance step^2/12 per axis).
+            cov += np.diag(scale**2 / 12.0)
+        cov = _inflate(cov, degenerate, cfg.degenerate_sigma_xy, cfg.degenerate_sigma_theta, halves, scale)
+        pose = prior + mean
+        pose[2] = float(se2.wrap(pose[2]))
+        best = prior + off[ibest]
+        best[2] = float(se2.wrap(best[2]))
+        jac = np.eye(3)
+        jac[:2, :2] = se2.rotation(pose[2]).T
+        cov_body = jac @ cov @ jac.T
+        cov_body = 0.5 * (cov_body + cov_body.T)
+        for arr in (pose, best, cov, cov_body, degenerate, ratio):
+            arr.setflags(write=False)
+        return MatchResult(
+            pose=pose,
+            covariance=cov_body,
+            covariance_table=cov,
+            score=s_max,
+            mean_score=s_max / float(w.sum()),
+            best_pose=best,
+            n_points=len(w),
+            degenerate=degenerate,
+            border_ratio=ratio,
+            evaluated=int(evaluated),
+            n_window=int(n_window),
+            n_support=int(np.sum(p > 1e-12)),
+            angular_step=float(prob.step),
+            temperature=float(temp),
+            method=method,
+        )
+
+
+_FINE = np.stack(np.meshgrid(*(np.arange(-4, 5) / 4.0,) * 3, indexing="ij"), -1).reshape(-1, 3)
+
+
+def _refine_sharp(prob: _Problem, centre: np.ndarray, scale: np.ndarray, temp: float, border: float, levels: int = 2):
+    """Moments of ``exp(s/T)`` on finer local grids (1/4 step, then 1/16) with a bilinear table, for sharp peaks.
+
+    Returns ``(mean offset (3,), covariance (3,3))`` or None when the mass reaches the local grid's border.
+    """
+    step = scale.copy()
+    result = None
+    for _ in range(levels):
+        offsets = centre + _FINE * step
+        step = step / 4.0
+        sc = _bilinear_scores(prob, offsets)
+        p = np.exp((sc - sc.max()) / temp)
+        p /= p.sum()
+        cube = p.reshape(9, 9, 9)
+        for axis in range(3):
+            marg = cube.sum(axis=tuple(i for i in range(3) if i != axis))
+            if max(marg[0], marg[-1]) >= border * marg.max():
+                return result  # this grid clips the peak: keep the coarser (unclipped) one, if any
+        mean = p @ offsets
+        d = offsets - mean
+        cov = (d * p[:, None]).T @ d
+        result = mean, cov + np.diag(step**2 / 12.0)
+        if np.all(np.sqrt(np.diag(cov)) >= 0.5 * step):
+            break
+        centre = offsets[int(np.argmax(p))]
+    return result
+
+
+def _bilinear_scores(prob: _Problem, offsets: np.ndarray) -> np.ndarray:
+    """``s`` at poses ``prior + offsets (M,3)`` with bilinear interpolation of the padded table."""
+    grid = prob.levels[0]
+    res = prob.resolution
+    th = prob.prior[2] + offsets[:, 2]
+    c, s = np.cos(th)[:, None], np.sin(th)[:, None]
+    px, py = prob.points_xy[:, 0][None, :], prob.points_xy[:, 1][None, :]
+    gx = (prob.prior[0] + offsets[:, 0:1] + c * px - s * py - prob.origin[0]) / res - 0.5 + prob.pad
+    gy = (prob.prior[1] + offsets[:, 1:2] + s * px + c * py - prob.origin[1]) / res - 0.5 + prob.pad
+    gx = np.clip(gx, 0.0, prob.row - 2.0)
+    gy = np.clip(gy, 0.0, prob.height - 2.0)
+    ix, iy = np.floor(gx).astype(np.int64), np.floor(gy).astype(np.int64)
+    tx, ty = gx - ix, gy - iy
+    i00 = iy * prob.row + ix
+    v = (grid[i00] * (1 - tx) * (1 - ty) + grid[i00 + 1] * tx * (1 - ty)
+         + grid[i00 + prob.row] * (1 - tx) * ty + grid[i00 + prob.row + 1] * tx * ty)
+    return v @ prob.weights
+
+
+def _inflate(cov, degenerate, sigma_xy, sigma_theta, halves, scale) -> np.ndarray:
+    """Replace the window-clipped variance of degenerate directions by the configured large sigma.
+
+    Theta: its row/column are cleared and set to ``sigma_theta**2``. Translation: the 2x2 block is
+    eigen-decomposed; the principal direction (and the second one too when both axes touch the border and it
+    spans more than a quarter of the window) gets ``sigma_xy**2`` and loses its cross terms, so a corridor
+    oblique to the table axes still keeps its across-corridor constraint.
+    """
+    cov = cov.copy()
+    if degenerate[2]:
+        cov[2, :] = 0.0
+        cov[:, 2] = 0.0
+        cov[2, 2] = sigma_theta**2
+    if degenerate[0] or degenerate[1]:
+        block = cov[:2, :2]
+        lam, vec = np.linalg.eigh(block)  # ascending
+        inflate = [1]
+        half_min = min(h * sc for h, sc in zip(halves[:2], scale[:2]) if h > 0) if any(halves[:2]) else 0.0
+        if (degenerate[0] and degenerate[1]) and (halves[0] == 0 or halves[1] == 0 or np.sqrt(lam[0]) > 0.25 * half_min):
+            inflate = [0, 1]
+        # Project out the inflated directions from the cross terms with theta, then set their variance.
+        proj = np.eye(3)
+        for k in inflate:
+            v = np.zeros(3)
+            v[:2] = vec[:, k]
+            proj -= np.outer(v, v)
+        cov = proj @ cov @ proj
+        for k in inflate:
+            v = np.zeros(3)
+            v[:2] = vec[:, k]
+            cov += sigma_xy**2 * np.outer(v, v)
+    return 0.5 * (cov + cov.T)
+
+
+def _round_pad(pad: int) -> int:
+    """Round a padding up to a multiple of 32 cells so nearby window sizes share one cached pyramid."""
+    return int(32 * math.ceil(pad / 32))
+
+
+def _depth_for(nx: int, ny: int) -> int:
+    """Smallest depth whose coarsest node spans the whole translation window."""
+    return int(math.ceil(math.log2(2 * max(nx, ny) + 1)))
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Searches. Both return the poses with s >= s_max - cutoff as (ka, kx, ky, s) plus the number of scored nodes.
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def _score_nodes(prob: _Problem, level: int, a: np.ndarray, kx: np.ndarray, ky: np.ndarray) -> np.ndarray:
+    """Scores (level 0) or upper bounds (level > 0) of nodes ``(angle index a, start offsets kx, ky)``."""
+    grid = prob.levels[level]
+    n = prob.flat_base.shape[1]
+    out = np.empty(len(a))
+    step = max(1, _CHUNK // n)
+    for start in range(0, len(a), step):
+        sl = slice(start, start + step)
+        idx = prob.flat_base[a[sl]] + (ky[sl] * prob.row + kx[sl])[:, None]
+        out[sl] = grid[idx] @ prob.weights
+    return out
+
+
+def _exhaustive(prob: _Problem, cutoff: float):
+    """Score every pose of the window (vectorised per block of angles)."""
+    kx = np.arange(-prob.nx, prob.nx + 1)
+    ky = np.arange(-prob.ny, prob.ny + 1)
+    shift = (ky[:, None] * prob.row + kx[None, :]).reshape(-1)  # (M,)
+    grid = prob.levels[0]
+    n_a = 2 * prob.na + 1
+    m = len(shift)
+    scores = np.empty((n_a, m))
+    per_angle = m * prob.flat_base.shape[1]
+    block = max(1, _CHUNK // per_angle)
+    for start in range(0, n_a, block):
+        base = prob.flat_base[start : start + block]  # (b, n)
+        vals = grid[base[:, :, None] + shift[None, None, :]]  # (b, n, M)
+        scores[start : start + block] = np.einsum("bnm,n->bm", vals, prob.weights)
+    s_max = scores.max()
+    a_idx, m_idx = np.nonzero(scores >= s_max - cutoff)
+    ka = a_idx - prob.na
+    kxs = kx[m_idx % len(kx)]
+    kys = ky[m_idx // len(kx)]
+    return ka, kxs, kys, scores[a_idx, m_idx], n_a * m
+
+
+def _branch_and_bound(prob: _Problem, cutoff: float, depth: int):
+    """Level-synchronous branch and bound over the max-pooled pyramid (exact).
+
+    A node at level d with start offsets (kx, ky) covers offsets [kx, kx + 2^d) x [ky, ky + 2^d) at one angle; its
+    bound (sum of per-point maxima over the node) is >= every leaf score inside. Nodes whose bound is below
+    ``best_leaf - cutoff`` are pruned, so every leaf with ``s >= s_max - cutoff`` survives to level 0.
+    """
+    size = 2**depth
+    n_a = 2 * prob.na + 1
+    bx = np.arange(-prob.nx, prob.nx + 1, size)
+    by = np.arange(-prob.ny, prob.ny + 1, size)
+    a, kx, ky = (g.reshape(-1) for g in np.meshgrid(np.arange(n_a), bx, by, indexing="ij"))
+    evaluated = 0
+    bound = _score_nodes(prob, depth, a, kx, ky)
+    evaluated += len(a)
+    best = _greedy_lower_bound(prob, depth, a, kx, ky, bound)
+    evaluated += best[1]
+    lower = best[0]
+    for level in range(depth, 0, -1):
+        keep = bound >= lower - cutoff
+        a, kx, ky = a[keep], kx[keep], ky[keep]
+        half = 2 ** (level - 1)
+        a = np.repeat(a, 4)
+        kx = np.repeat(kx, 4) + np.tile([0, half, 0, half], len(kx))
+        ky = np.repeat(ky, 4) + np.tile([0, 0, half, half], len(ky))
+        inside = (kx <= prob.nx) & (ky <= prob.ny)
+        a, kx, ky = a[inside], kx[inside], ky[inside]
+        bound = _score_nodes(prob, level - 1, a, kx, ky)
+        evaluated += len(a)
+        if level - 1 == 0 and len(bound):
+            lower = max(lower, float(bound.max()))
+    keep = bound >= lower - cutoff
+    return a[keep] - prob.na, kx[keep], ky[keep], bound[keep], evaluated
+
+
+def _greedy_lower_bound(prob, depth, a, kx, ky, bound, n_start: int = 4) -> tuple[float, int]:
+    """Exact score of a leaf reached by descending from the best roots along the best child (a lower bound on s_max)."""
+    order = np.argsort(bound)[::-1][:n_start]
+    ca, cx, cy = a[order], kx[order], ky[order]
+    evaluated = 0
+    for level in range(depth, 0, -1):
+        half = 2 ** (level - 1)
+        m = len(ca)
+        sa = np.repeat(ca, 4)
+        sx = np.repeat(cx, 4) + np.tile([0, half, 0, half], m)
+        sy = np.repeat(cy, 4) + np.tile([0, 0, half, half], m)
+        valid = (sx <= prob.nx) & (sy <= prob.ny)
+        sc = np.full(len(sa), -np.inf)
+        sc[valid] = _score_nodes(prob, level - 1, sa[valid], sx[valid], sy[valid])
+        evaluated += int(valid.sum())
+        pick = np.argmax(sc.reshape(m, 4), axis=1) + 4 * np.arange(m)
+        ca, cx, cy = sa[pick], sx[pick], sy[pick]
+    if depth == 0:
+        return float(bound.max()), 0
+    return float(_score_nodes(prob, 0, ca, cx, cy).max()), evaluated

@@ -1,0 +1,236 @@
+"""Doppler ego-velocity: a robust per-scan fit of the radar's velocity from the detections' radial velocities.
+
+A stationary scatterer at sensor-frame azimuth ``a`` seen from a sensor moving with velocity ``(v_x, v_y)``
+(sensor frame) has radial velocity ``v_r = -(v_x cos a + v_y sin a)`` (negative = approaching, the
+``fgslam-radar-log/1`` convention). Moving objects and multipath ghosts whose path length changes at a different
+rate break that model, so the fit is RANSAC (minimal samples of two detections, evaluated as one batch) followed by
+a weighted least-squares refit on the inliers. The result is converted to the robot frame through the sensor mount.
+
+For a side-looking radar in a tunnel (mount yaw = 90°), the along-track velocity is the sensor's ``v_y``; it is
+observed through ``sin a`` over the whole field of view, so Doppler constrains exactly the direction in which
+scan matching against featureless walls is degenerate.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+
+from fgslam.errors import ConfigError, InputError
+
+__all__ = ["DopplerConfig", "DopplerStatus", "EgoVelocity", "estimate_ego_velocity", "estimate_scans"]
+
+
+@dataclass(frozen=True)
+class DopplerConfig:
+    """Settings of the robust ego-velocity fit.
+
+    ``doppler_sigma`` (m/s) is the radial-velocity noise of one detection (ARS408-21: velocity resolution
+    0.37 km/h ≈ 0.1 m/s). A detection is an inlier when its residual is below ``inlier_sigmas`` times its
+    predicted standard deviation (Doppler noise plus the azimuth noise propagated through the model).
+    A fit is accepted only with at least ``min_inliers`` inliers that are also ``min_inlier_ratio`` of the
+    usable detections, and a speed below ``max_speed``. ``min_azimuth_spread_deg`` rejects scans whose
+    inliers span too little azimuth to separate the two velocity components.
+    """
+
+    doppler_sigma: float = 0.10
+    inlier_sigmas: float = 3.0
+    ransac_iterations: int = 100
+    min_inliers: int = 5
+    min_inlier_ratio: float = 0.3
+    max_speed: float = 40.0
+    min_azimuth_spread_deg: float = 10.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not (self.doppler_sigma > 0 and np.isfinite(self.doppler_sigma)):
+            raise ConfigError(f"doppler.doppler_sigma must be positive, got {self.doppler_sigma}")
+        if not self.inlier_sigmas > 0:
+            raise ConfigError(f"doppler.inlier_sigmas must be positive, got {self.inlier_sigmas}")
+        if self.ransac_iterations < 1:
+            raise ConfigError(f"doppler.ransac_iterations must be >= 1, got {self.ransac_iterations}")
+        if self.min_inliers < 3:
+            raise ConfigError(f"doppler.min_inliers must be >= 3 (two unknowns plus one check), got {self.min_inliers}")
+        if not 0.0 <= self.min_inlier_ratio <= 1.0:
+            raise ConfigError(f"doppler.min_inlier_ratio must be in [0, 1], got {self.min_inlier_ratio}")
+        if not self.max_speed > 0:
+            raise ConfigError(f"doppler.max_speed must be positive, got {self.max_speed}")
+        if self.min_azimuth_spread_deg < 0:
+            raise ConfigError(f"doppler.min_azimuth_spread_deg must be >= 0, got {self.min_azimuth_spread_deg}")
+
+
+class DopplerStatus(enum.Enum):
+    OK = "ok"
+    TOO_FEW_DETECTIONS = "too_few_detections"  # fewer usable (finite) detections than min_inliers
+    NO_CONSENSUS = "no_consensus"  # RANSAC found no model with enough inliers
+    DEGENERATE = "degenerate"  # inliers span too little azimuth
+    TOO_FAST = "too_fast"  # the fit exceeds max_speed
+
+
+@dataclass(frozen=True)
+class EgoVelocity:
+    """Result of one scan's fit.
+
+    ``velocity_xy (2,)`` and ``covariance_xy (2,2)`` are the robot's velocity in the robot frame (NaN when
+    ``status`` is not OK). ``sensor_velocity_xy (2,)`` is the raw sensor-frame fit. ``inliers (N,)`` marks the
+    detections consistent with a static world (all False when the fit failed). ``residual_sigma`` is the
+    robust spread of the inlier residuals (m/s).
+    """
+
+    status: DopplerStatus
+    velocity_xy: np.ndarray
+    covariance_xy: np.ndarray
+    sensor_velocity_xy: np.ndarray
+    inliers: np.ndarray
+    residual_sigma: float = float("nan")
+
+    @property
+    def ok(self) -> bool:
+        return self.status is DopplerStatus.OK
+
+
+def _failed(status: DopplerStatus, n: int) -> EgoVelocity:
+    nan2 = np.full(2, np.nan)
+    return EgoVelocity(status, nan2, np.full((2, 2), np.nan), nan2.copy(), np.zeros(n, dtype=bool))
+
+
+def _solve_weighted(A: np.ndarray, b: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted least squares ``min Σ w (A v - b)²``: solution and ``(AᵀWA)⁻¹``."""
+    AtW = A.T * w
+    info = AtW @ A
+    cov = np.linalg.pinv(info)
+    return cov @ (AtW @ b), cov
+
+
+def estimate_ego_velocity(
+    azimuth: np.ndarray,
+    doppler: np.ndarray,
+    config: DopplerConfig | None = None,
+    mount_xyt: np.ndarray | None = None,
+    azimuth_sigma: np.ndarray | float = 0.0,
+    yaw_rate: float = 0.0,
+    rng: np.random.Generator | None = None,
+) -> EgoVelocity:
+    """Robust ego-velocity of one scan from ``azimuth (N,)`` (rad, sensor frame) and ``doppler (N,)`` (m/s).
+
+    Detections with a non-finite azimuth or Doppler are ignored (they are never inliers). ``mount_xyt (3,)`` is
+    the sensor pose in the robot frame (default identity); ``azimuth_sigma`` (rad, scalar or ``(N,)``) adds the
+    azimuth noise to each detection's predicted spread; ``yaw_rate`` (rad/s, e.g. from odometry) removes the
+    lever-arm velocity ``ω × t_mount`` of an off-centre sensor. The covariance is ``σ² (AᵀWA)⁻¹`` with σ the
+    larger of the configured and the measured residual spread, so a noisier-than-modelled scan is not
+    over-trusted.
+    """
+    cfg = config or DopplerConfig()
+    a = np.asarray(azimuth, dtype=float).reshape(-1)
+    d = np.asarray(doppler, dtype=float).reshape(-1)
+    if a.shape != d.shape:
+        raise InputError(f"azimuth has {a.size} values but doppler has {d.size}")
+    n = a.size
+    sig_a = np.broadcast_to(np.asarray(azimuth_sigma, dtype=float), a.shape)
+    usable = np.isfinite(a) & np.isfinite(d) & np.isfinite(sig_a)
+    idx = np.flatnonzero(usable)
+    if idx.size < cfg.min_inliers:
+        return _failed(DopplerStatus.TOO_FEW_DETECTIONS, n)
+    au, du, sau = a[idx], d[idx], sig_a[idx]
+    A = -np.stack([np.cos(au), np.sin(au)], axis=1)  # (M,2): v_r = A @ v
+    rng = rng if rng is not None else np.random.default_rng(cfg.seed)
+
+    # RANSAC hypotheses from random pairs, solved in one batch (Cramer's rule on 2x2 systems)
+    m = idx.size
+    k = cfg.ransac_iterations
+    i1 = rng.integers(0, m, size=k)
+    i2 = (i1 + rng.integers(1, m, size=k)) % m  # a different second detection
+    a11, a12, a21, a22 = A[i1, 0], A[i1, 1], A[i2, 0], A[i2, 1]
+    det = a11 * a22 - a12 * a21
+    good = np.abs(det) > 1e-3  # the two azimuths must differ by more than ~0.06°
+    if not np.any(good):
+        return _failed(DopplerStatus.DEGENERATE, n)
+    det = np.where(good, det, 1.0)
+    vx = (du[i1] * a22 - a12 * du[i2]) / det
+    vy = (a11 * du[i2] - du[i1] * a21) / det
+    hyp = np.stack([vx, vy], axis=1)[good]  # (K,2)
+
+    def spread(v: np.ndarray) -> np.ndarray:
+        # predicted std of each residual: Doppler noise + azimuth noise through d(v_r)/da = v_x sin a - v_y cos a
+        dvda = v[..., 0:1] * np.sin(au) - v[..., 1:2] * np.cos(au)
+        return np.sqrt(cfg.doppler_sigma**2 + (dvda * sau) ** 2)
+
+    res = np.abs(hyp @ A.T - du)  # (K,M)
+    inl = res < cfg.inlier_sigmas * spread(hyp)
+    best = int(np.argmax(inl.sum(axis=1)))
+    mask = inl[best]
+    v = hyp[best]
+    for _ in range(3):  # refit on the consensus set, then re-select the inliers with the refined model
+        if mask.sum() < 2:
+            break
+        v, cov = _solve_weighted(A[mask], du[mask], 1.0 / spread(v[None])[0][mask] ** 2)
+        new = np.abs(A @ v - du) < cfg.inlier_sigmas * spread(v[None])[0]
+        if np.array_equal(new, mask):
+            break
+        mask = new
+    n_in = int(mask.sum())
+    if n_in < cfg.min_inliers or n_in < cfg.min_inlier_ratio * m:
+        return _failed(DopplerStatus.NO_CONSENSUS, n)
+    az_in = au[mask]
+    if np.degrees(az_in.max() - az_in.min()) < cfg.min_azimuth_spread_deg:
+        return _failed(DopplerStatus.DEGENERATE, n)
+    s = spread(v[None])[0][mask]
+    v, cov_unit = _solve_weighted(A[mask], du[mask], 1.0 / s**2)
+    r = (A[mask] @ v - du[mask]) / s
+    # robust normalised residual scale (MAD), never below 1: the configured noise is a floor
+    scale = max(1.0, 1.4826 * float(np.median(np.abs(r - np.median(r)))) * np.sqrt(n_in / max(n_in - 2, 1)))
+    cov_s = cov_unit * scale**2
+    if float(np.hypot(*v)) > cfg.max_speed:
+        return _failed(DopplerStatus.TOO_FAST, n)
+
+    mount = np.zeros(3) if mount_xyt is None else np.asarray(mount_xyt, dtype=float).reshape(3)
+    c, sn = np.cos(mount[2]), np.sin(mount[2])
+    R = np.array([[c, -sn], [sn, c]])
+    v_robot = R @ v - float(yaw_rate) * np.array([-mount[1], mount[0]])
+    cov_robot = R @ cov_s @ R.T
+    inliers = np.zeros(n, dtype=bool)
+    inliers[idx[mask]] = True
+    return EgoVelocity(
+        DopplerStatus.OK,
+        v_robot,
+        0.5 * (cov_robot + cov_robot.T),
+        v,
+        inliers,
+        residual_sigma=float(scale * cfg.doppler_sigma),
+    )
+
+
+def estimate_scans(
+    scan: np.ndarray,
+    azimuth: np.ndarray,
+    doppler: np.ndarray,
+    config: DopplerConfig | None = None,
+    mount_xyt: np.ndarray | None = None,
+    azimuth_sigma: np.ndarray | float = 0.0,
+) -> tuple[np.ndarray, dict[int, EgoVelocity]]:
+    """Fit every scan of a detection table (``scan (N,)`` ids, non-decreasing or not).
+
+    Returns ``(inliers (N,) bool, {scan id: EgoVelocity})``. One RNG seeded from ``config.seed`` drives all scans
+    so the result is reproducible.
+    """
+    cfg = config or DopplerConfig()
+    scan = np.asarray(scan).reshape(-1)
+    a = np.asarray(azimuth, dtype=float).reshape(-1)
+    d = np.asarray(doppler, dtype=float).reshape(-1)
+    if not (scan.shape == a.shape == d.shape):
+        raise InputError(f"scan, azimuth and doppler must have the same length ({scan.size}, {a.size}, {d.size})")
+    sig = np.broadcast_to(np.asarray(azimuth_sigma, dtype=float), a.shape)
+    order = np.argsort(scan, kind="stable")
+    ids, starts = np.unique(scan[order], return_index=True)
+    ends = np.append(starts[1:], scan.size)
+    rng = np.random.default_rng(cfg.seed)
+    inliers = np.zeros(scan.size, dtype=bool)
+    out: dict[int, EgoVelocity] = {}
+    for sid, s0, s1 in zip(ids, starts, ends):  # one robust fit per scan (the fit itself is vectorised)
+        rows = order[s0:s1]
+        ev = estimate_ego_velocity(a[rows], d[rows], cfg, mount_xyt, sig[rows], rng=rng)
+        out[int(sid)] = ev
+        inliers[rows] = ev.inliers
+    return inliers, out

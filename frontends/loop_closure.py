@@ -1,0 +1,355 @@
+"""Loop-closure search and robust acceptance over finished submaps, for any 2D front-end.
+
+A query (the current scan ``k`` with its points in the robot frame) is matched against old, finished submaps:
+
+1. **Candidates** come from a spatial index (``scipy.spatial.cKDTree``) over the submap anchors' current estimated
+   positions, searched within ``r = clip(sigma_multiplier · σ_xy, min_search_radius_m, max_distance_m)``, where
+   ``σ_xy`` is the largest positional standard deviation of the marginal covariance of pose ``k``
+   (``Backend.marginal_covariance``). Submaps anchored too recently (``min_scan_gap`` scans) are skipped,
+   and at most ``max_candidates`` nearest ones are tried. The tree is rebuilt only when a submap is added or a
+   closure moved the estimate (``refresh``), so one query costs ``O(log S + K)`` in the number of submaps ``S``,
+   not a pass over all scans.
+2. **Global match**: the injected matcher (e.g. CSM with branch-and-bound, :func:`csm_global_matcher`) searches a
+   wide window around the predicted relative pose (translation ``±min(r, max_window_xy_m)``, rotation
+   ``±clip(sigma_multiplier · σ_θ, min_window_theta_deg, 180°)``).
+3. **Acceptance**: the normalised score must reach ``min_score``, the match must not be degenerate, and its
+   squared Mahalanobis distance to the current estimate, ``eᵀ (Σ_match + Σ_k) ⁻¹ e`` with
+   ``e = Log(T̂_rel⁻¹ T_match)``, must stay below ``max_mahalanobis2`` (χ²₃). ``Σ_k`` (marginal of pose ``k``,
+   body frame) stands in for the relative uncertainty between anchor and scan; it over-estimates it for a
+   well-anchored old submap, which makes the gate permissive, so robust kernels and the final GNC pass remain
+   the second and third lines of defence.
+4. Accepted closures are added with :meth:`Backend.add_loop_closure` (Cauchy or Huber) and the matcher's surface
+   covariance.
+
+The module is GTSAM-free and knows nothing of lasers or radars: a pipeline registers submaps
+(:meth:`LoopClosureDetector.add_submap`) and calls :meth:`LoopClosureDetector.query`; any front-end whose scans are
+``points_xy (N,2)`` in the robot frame (laser CARMEN pipeline, the tunnel radar ``shuttle`` variant) can reuse it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Callable, Protocol
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from fgslam import se2
+from fgslam.backend import Backend
+from fgslam.errors import ConfigError
+from fgslam.types import Robust, RobustKernel
+from frontends.csm import CorrelativeScanMatcher, LookupTable, LookupTableConfig, SearchMethod, SearchWindow
+from frontends.scan import Scan
+
+__all__ = [
+    "LoopClosureConfig",
+    "SubmapRef",
+    "GlobalMatch",
+    "GlobalMatcher",
+    "LoopCandidate",
+    "LoopClosureStats",
+    "LoopClosureDetector",
+    "mahalanobis2",
+    "CsmLoopMatcherConfig",
+    "CsmGlobalMatcher",
+]
+
+
+@dataclass(frozen=True)
+class LoopClosureConfig:
+    """Loop-closure search and acceptance (see the module docstring for what every field does)."""
+
+    enabled: bool = True
+    max_distance_m: float = 10.0
+    min_search_radius_m: float = 2.0
+    sigma_multiplier: float = 3.0
+    min_scan_gap: int = 30
+    max_candidates: int = 2
+    max_window_xy_m: float = 4.0
+    min_window_theta_deg: float = 20.0
+    min_score: float = 0.55
+    max_mahalanobis2: float = 16.27  # chi-square, 3 dof, 99.9 %
+    query_distance_m: float = 1.0  # query only after the robot moved this far since the last query (0: every call)
+    robust_kernel: RobustKernel = RobustKernel.CAUCHY
+    robust_scale: float = 1.0
+    final_gnc: bool = True
+
+    def __post_init__(self) -> None:
+        if self.max_distance_m <= 0 or self.min_search_radius_m <= 0 or self.sigma_multiplier <= 0:
+            raise ConfigError("loop_closure: distances and sigma_multiplier must be positive")
+        if self.min_search_radius_m > self.max_distance_m:
+            raise ConfigError("loop_closure: min_search_radius_m must not exceed max_distance_m")
+        if self.max_candidates < 1 or self.query_distance_m < 0 or self.min_scan_gap < 0:
+            raise ConfigError("loop_closure: max_candidates >= 1, query_distance_m >= 0 and min_scan_gap >= 0 required")
+        if not (0.0 <= self.min_score <= 1.0) or self.max_mahalanobis2 <= 0:
+            raise ConfigError("loop_closure: min_score in [0, 1] and max_mahalanobis2 > 0 required")
+
+    @property
+    def robust(self) -> Robust:
+        return Robust(self.robust_kernel, self.robust_scale)
+
+
+@dataclass(frozen=True)
+class SubmapRef:
+    """A finished submap: ``points_xy (M,2)`` in the frame of its anchor pose ``anchor``; ``last`` is the index of
+    the newest scan it holds (a query must be ``min_scan_gap`` scans newer)."""
+
+    id: int
+    anchor: int
+    last: int
+    points_xy: np.ndarray
+
+
+@dataclass(frozen=True)
+class GlobalMatch:
+    """Result of a global match of a scan against a submap: the scan's pose in the anchor frame
+    ``pose_xyt (3,)``, its covariance ``cov_xyt (3,3)`` (factor tangent), a normalised ``score`` in [0, 1] and
+    whether the surface was degenerate (probability mass on the window border)."""
+
+    pose_xyt: np.ndarray
+    cov_xyt: np.ndarray
+    score: float
+    degenerate: bool = False
+
+
+class GlobalMatcher(Protocol):
+    def __call__(
+        self, submap: SubmapRef, points_xy: np.ndarray, guess_xyt: np.ndarray, window_xy: float, window_theta: float
+    ) -> GlobalMatch | None: ...
+
+
+@dataclass(frozen=True)
+class LoopCandidate:
+    """One tried closure (accepted or not), kept for the report and for precision measurements."""
+
+    query: int
+    anchor: int
+    submap: int
+    measured_xyt: np.ndarray | None
+    cov_xyt: np.ndarray | None
+    score: float
+    mahalanobis2: float
+    accepted: bool
+    reason: str
+
+
+@dataclass
+class LoopClosureStats:
+    queries: int = 0
+    candidates: int = 0
+    matched: int = 0
+    accepted: int = 0
+    rejected_score: int = 0
+    rejected_degenerate: int = 0
+    rejected_consistency: int = 0
+    rejected_no_match: int = 0
+    search_seconds: float = 0.0
+    match_seconds: float = 0.0
+    tree_rebuilds: int = 0
+
+    @property
+    def rejected(self) -> int:
+        return self.rejected_score + self.rejected_degenerate + self.rejected_consistency + self.rejected_no_match
+
+    def as_dict(self) -> dict:
+        out = {k: v for k, v in self.__dict__.items()}
+        out["rejected"] = self.rejected
+        return out
+
+
+def mahalanobis2(predicted_xyt: np.ndarray, measured_xyt: np.ndarray, cov_xyt: np.ndarray) -> float:
+    """``eᵀ Σ⁻¹ e`` with ``e = Log(predicted⁻¹ · measured)`` (tangent of the predicted relative pose)."""
+    e = se2.log(se2.between(np.asarray(predicted_xyt, float), np.asarray(measured_xyt, float)))
+    return float(e @ np.linalg.solve(cov_xyt, e))
+
+
+@dataclass
+class LoopClosureDetector:
+    """Stateful loop-closure search over the submaps registered so far (see the module docstring)."""
+
+    config: LoopClosureConfig
+    matcher: GlobalMatcher
+    submaps: list[SubmapRef] = field(default_factory=list)
+    candidates: list[LoopCandidate] = field(default_factory=list)
+    stats: LoopClosureStats = field(default_factory=LoopClosureStats)
+    _tree: cKDTree | None = None
+    _tree_ids: np.ndarray | None = None
+    _dirty: bool = True
+    _anchor_xy: dict[int, np.ndarray] = field(default_factory=dict)
+    _last_query_xy: np.ndarray | None = None
+
+    def add_submap(self, submap: SubmapRef, anchor_xy: np.ndarray) -> None:
+        """Register a finished submap whose anchor is currently estimated at ``anchor_xy (2,)``."""
+        self.submaps.append(submap)
+        self._anchor_xy[submap.id] = np.asarray(anchor_xy, dtype=float).reshape(2)
+        self._dirty = True
+
+    def refresh(self, anchor_position: Callable[[int], np.ndarray]) -> None:
+        """Re-read every anchor's position (call after the estimate moved, e.g. after accepted closures)."""
+        for s in self.submaps:
+            self._anchor_xy[s.id] = np.asarray(anchor_position(s.anchor), dtype=float)[:2]
+        self._dirty = True
+
+    def candidate_submaps(self, k: int, position_xy: np.ndarray, radius: float) -> list[SubmapRef]:
+        """Finished submaps whose anchors lie within ``radius`` of ``position_xy``, old enough for scan ``k``,
+        nearest first, at most ``max_candidates``."""
+        if not self.submaps:
+            return []
+        if self._dirty or self._tree is None:
+            self._tree_ids = np.array([s.id for s in self.submaps])
+            self._tree = cKDTree(np.array([self._anchor_xy[s.id] for s in self.submaps]))
+            self._dirty = False
+            self.stats.tree_rebuilds += 1
+        hits = self._tree.query_ball_point(np.asarray(position_xy, float)[:2], r=radius)
+        if not hits:
+            return []
+        hits = np.asarray(hits)
+        d = np.linalg.norm(self._tree.data[hits] - np.asarray(position_xy, float)[:2], axis=1)
+        out = []
+        for h in hits[np.argsort(d)]:
+            s = self.submaps[int(h)]
+            if k - s.last >= self.config.min_scan_gap:
+                out.append(s)
+                if len(out) == self.config.max_candidates:
+                    break
+        return out
+
+    def query(self, backend: Backend, k: int, points_xy: np.ndarray) -> list[LoopCandidate]:
+        """Search closures for scan ``k`` (already in ``backend``) and add the accepted ones. Returns the tried
+        candidates. The caller runs ``backend.update()`` (and :meth:`refresh`) when something was accepted."""
+        cfg = self.config
+        if not cfg.enabled or not self.submaps:
+            return []
+        t0 = time.perf_counter()
+        pose_k = backend.pose(k)
+        if self._last_query_xy is not None and np.hypot(*(pose_k[:2] - self._last_query_xy)) < cfg.query_distance_m:
+            return []
+        self._last_query_xy = pose_k[:2].copy()
+        self.stats.queries += 1
+        cov_k = backend.marginal_covariance(k)
+        sigma_xy = float(np.sqrt(max(np.linalg.eigvalsh(cov_k[:2, :2]).max(), 0.0)))
+        sigma_t = float(np.sqrt(max(cov_k[2, 2], 0.0)))
+        radius = float(np.clip(cfg.sigma_multiplier * sigma_xy, cfg.min_search_radius_m, cfg.max_distance_m))
+        window_xy = min(radius, cfg.max_window_xy_m)
+        window_t = float(np.clip(cfg.sigma_multiplier * sigma_t, np.deg2rad(cfg.min_window_theta_deg), np.pi))
+        cands = self.candidate_submaps(k, pose_k[:2], radius)
+        self.stats.search_seconds += time.perf_counter() - t0
+        tried = []
+        for s in cands:
+            self.stats.candidates += 1
+            guess = se2.between(backend.pose(s.anchor), pose_k)
+            t1 = time.perf_counter()
+            m = self.matcher(s, points_xy, guess, window_xy, window_t)
+            self.stats.match_seconds += time.perf_counter() - t1
+            tried.append(self._judge(backend, k, s, guess, cov_k, m))
+        self.candidates.extend(tried)
+        return tried
+
+    def _judge(
+        self, backend: Backend, k: int, s: SubmapRef, guess: np.ndarray, cov_k: np.ndarray, m: GlobalMatch | None
+    ) -> LoopCandidate:
+        cfg = self.config
+        if m is None:
+            self.stats.rejected_no_match += 1
+            return LoopCandidate(k, s.anchor, s.id, None, None, 0.0, np.inf, False, "no match")
+        self.stats.matched += 1
+        d2 = mahalanobis2(guess, m.pose_xyt, m.cov_xyt + cov_k)
+        reason = "accepted"
+        if m.score < cfg.min_score:
+            reason = "score"
+            self.stats.rejected_score += 1
+        elif m.degenerate:
+            reason = "degenerate"
+            self.stats.rejected_degenerate += 1
+        elif not d2 <= cfg.max_mahalanobis2:
+            reason = "consistency"
+            self.stats.rejected_consistency += 1
+        accepted = reason == "accepted"
+        if accepted:
+            backend.add_loop_closure(s.anchor, k, m.pose_xyt, m.cov_xyt, robust=cfg.robust)
+            self.stats.accepted += 1
+        return LoopCandidate(k, s.anchor, s.id, m.pose_xyt, m.cov_xyt, m.score, d2, accepted, reason)
+
+    def accepted(self) -> list[LoopCandidate]:
+        return [c for c in self.candidates if c.accepted]
+
+
+@dataclass(frozen=True)
+class CsmLoopMatcherConfig:
+    """The CSM matcher used for closures, in two stages on the same submap table: a branch-and-bound search of
+    the wide window with a coarse angular step (``wide_angular_step_deg``, on points thinned to ``wide_voxel_m``),
+    then a local search (``refine_window_xy_m`` / ``refine_window_theta_deg``, the matcher's own angular step)
+    around the wide optimum, whose surface gives the score and covariance. ``covariance_scale`` multiplies that
+    covariance (neighbouring laser points are correlated, so ``T = 1`` is over-confident); ``cache_size`` submap
+    tables are kept. (A coarser *table* is not faster: its branch-and-bound bounds get loose.)"""
+
+    table: LookupTableConfig = field(default_factory=lambda: LookupTableConfig(resolution=0.05, sigma=0.07))
+    wide_angular_step_deg: float = 0.5
+    wide_voxel_m: float = 0.1
+    refine_window_xy_m: float = 0.15
+    refine_window_theta_deg: float = 1.0
+    covariance_scale: float = 4.0
+    cache_size: int = 64
+    method: SearchMethod = SearchMethod.BRANCH_AND_BOUND
+
+    def __post_init__(self) -> None:
+        if self.covariance_scale <= 0 or self.cache_size < 1:
+            raise ConfigError("loop matcher: covariance_scale > 0 and cache_size >= 1 required")
+        if self.wide_angular_step_deg <= 0 or self.wide_voxel_m < 0:
+            raise ConfigError("loop matcher: wide_angular_step_deg > 0 and wide_voxel_m >= 0 required")
+        if self.refine_window_xy_m <= 0 or self.refine_window_theta_deg <= 0:
+            raise ConfigError("loop matcher: the refinement window must be positive")
+
+
+class CsmGlobalMatcher:
+    """:class:`GlobalMatcher` on :class:`frontends.csm.CorrelativeScanMatcher` (branch-and-bound by default).
+
+    The normalised score is ``1 − mean_score / floor`` (1 = every point on a reference point, 0 = every point at
+    the table's floor); a match is degenerate when the surface mass reaches the window border on any axis.
+    """
+
+    def __init__(self, matcher: CorrelativeScanMatcher, config: CsmLoopMatcherConfig | None = None):
+        self.matcher = matcher
+        self.config = config or CsmLoopMatcherConfig()
+        wide_cfg = dataclasses.replace(matcher.config, angular_step=float(np.deg2rad(self.config.wide_angular_step_deg)))
+        self._wide = CorrelativeScanMatcher(wide_cfg)
+        self._tables: OrderedDict[int, LookupTable] = OrderedDict()
+
+    def table(self, submap: SubmapRef) -> LookupTable:
+        tab = self._tables.get(submap.id)
+        if tab is None:
+            tab = LookupTable.from_points(submap.points_xy, self.config.table)
+            self._tables[submap.id] = tab
+            while len(self._tables) > self.config.cache_size:
+                self._tables.popitem(last=False)
+        else:
+            self._tables.move_to_end(submap.id)
+        return tab
+
+    def __call__(
+        self, submap: SubmapRef, points_xy: np.ndarray, guess_xyt: np.ndarray, window_xy: float, window_theta: float
+    ) -> GlobalMatch | None:
+        cfg = self.config
+        thin = _thin(points_xy, cfg.wide_voxel_m)
+        if len(thin) < 2:
+            return None
+        table = self.table(submap)
+        wide = SearchWindow(window_xy, window_xy, min(window_theta, np.pi - 1e-6))
+        coarse = self._wide.match(Scan(thin), table, guess_xyt, window=wide, method=cfg.method)
+        local = SearchWindow(cfg.refine_window_xy_m, cfg.refine_window_xy_m, np.deg2rad(cfg.refine_window_theta_deg))
+        r = self.matcher.match(Scan(points_xy), table, coarse.best_pose, window=local, method=cfg.method)
+        score = float(np.clip(1.0 - r.mean_score / self.config.table.floor, 0.0, 1.0))
+        cov = self.config.covariance_scale * np.asarray(r.covariance)
+        return GlobalMatch(np.asarray(r.pose), cov, score, bool(np.any(r.degenerate)))
+
+
+def _thin(points_xy: np.ndarray, voxel: float) -> np.ndarray:
+    """The first point per ``voxel`` cell (all points when ``voxel`` is 0)."""
+    pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+    if voxel <= 0 or len(pts) == 0:
+        return pts
+    _, first = np.unique(np.floor(pts / voxel).astype(np.int64), axis=0, return_index=True)
+    return pts[np.sort(first)]

@@ -1,0 +1,643 @@
+"""Multipath false-detection revision (seed paper 000, §3–§4), with the extra evidence a real tunnel needs.
+
+Given the detections of a log and pass-1 poses, every detection is classified as ``true``, ``reliable_false`` or
+``false`` with a weight in [0, 1] for the next scan-matching pass:
+
+* **Azimuth scattering angle signature** (eqs. 7–9): detections are mapped to a world grid; for every cell, the
+  azimuth from the radar position of each scan that hit it; ``θ_range = max − min`` (angles taken relative to the
+  cell's circular mean direction, so the spread never wraps). A real scatterer is seen from many positions; a
+  multipath ghost (range stretched by ``0.5·(n−1)·R3``, eq. 4) lands in a different cell each scan.
+* **Visibility-normalised hit ratio**: distinct scans that hit the cell (or its 8 neighbours, to absorb the
+  azimuth noise of one sensor) divided by the scans in whose field of view the cell lay. Ghosts of the same car
+  from hundreds of scans can overlap and so gain a wide ``θ_range``, but each cell is still hit in only a small share
+  of the scans that could have seen it.
+* **Line-of-sight range consistency + RCS**: in the same scan, a detection at (nearly) the same azimuth and a
+  shorter range that is stronger is the eq.-4 parent; the farther, weaker one is its multipath image.
+* **Doppler consistency**: detections whose radial velocity disagrees with the scan's robust ego-velocity fit
+  (``frontends.doppler``) are moving objects or ghosts with an inconsistent path-length rate.
+* **Tunnel-wall model**: straight walls are fitted by RANSAC to confirmed detections; detections beyond a wall, seen
+  from the radar (wall-mirror images, the paper's points outside the red box), are rejected.
+
+HTMR (hard threshold): every flagged detection is ``false`` with weight 0. STMR (soft threshold): a detection
+flagged only by the signature tests (θ_range / hit ratio) that lies at the same range as a confirmed scatterer and
+within the radar's angular-accuracy Gaussian around it (σ from the sensor table at that azimuth) is
+``reliable_false`` with weight ``exp(−½ (Δa/σ_a)²)`` (or that lies on a fitted wall, weighted by its distance to
+it); the rest are ``false``. Physically inconsistent detections
+(behind a wall, shadowed by a stronger return, wrong Doppler) are never rescued.
+
+A density-based outlier filter (DBSCAN-style neighbourhood count over all scans) is provided as the baseline.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from fgslam import se2
+from fgslam.errors import ConfigError, InputError
+from fgslam.grid import GridSpec
+from frontends.sensor import RadarSensorModel
+
+__all__ = [
+    "DetectionClass",
+    "RevisionMode",
+    "Evidence",
+    "MultipathConfig",
+    "Wall",
+    "Signature",
+    "Classification",
+    "scattering_signature",
+    "visibility_hit_ratio",
+    "shadowed_by_stronger",
+    "fit_walls",
+    "behind_walls",
+    "wall_distance",
+    "stmr_weights",
+    "classify_detections",
+    "density_baseline",
+    "point_statistics",
+]
+
+
+class DetectionClass(enum.Enum):
+    TRUE = "true"
+    RELIABLE_FALSE = "reliable_false"
+    FALSE = "false"
+
+
+class RevisionMode(enum.Enum):
+    HTMR = "htmr"  # hard threshold: every flagged detection is removed
+    STMR = "stmr"  # soft threshold: flagged detections consistent with the angular-accuracy model are kept, weighted
+
+
+class Evidence(enum.IntFlag):
+    """Why a detection was flagged (a bit set per detection)."""
+
+    NONE = 0
+    NARROW_ANGLE = 1  # θ_range of its cell below the hard threshold (paper eq. 9)
+    SPARSE = 2  # visibility-normalised hit ratio below threshold
+    SHADOWED = 4  # behind a stronger detection at the same azimuth in the same scan (eq. 4 image)
+    DOPPLER = 8  # radial velocity inconsistent with the scan's ego-velocity
+    BEHIND_WALL = 16  # beyond a fitted tunnel wall as seen from the radar
+
+    @classmethod
+    def signature(cls) -> "Evidence":
+        """The flags STMR may rescue: the statistical signature tests, not the physical contradictions."""
+        return cls.NARROW_ANGLE | cls.SPARSE
+
+
+@dataclass(frozen=True)
+class MultipathConfig:
+    """Thresholds of the multipath revision (all documented in the issue note with the reason for each value).
+
+    ``cell_size`` (m) is the signature grid. ``theta_min_deg`` is the HTMR hard threshold on θ_range.
+    ``min_hit_ratio`` is the visibility-normalised hit-ratio threshold (``use_hit_ratio``), counted over a
+    ``(2·ratio_neighbourhood+1)²`` block of cells. ``shadow_*``: a detection is shadowed when a detection of the same
+    scan lies within ``min(shadow_sigmas·σ_a, shadow_window_deg)`` in azimuth, at least ``shadow_margin`` m closer
+    and not weaker by more than ``shadow_rcs_db`` dB. ``doppler_sigmas``: Doppler residual gate (needs the per-scan
+    ego-velocity). Walls: up to ``max_walls`` RANSAC lines with ``wall_min_inliers`` inliers within
+    ``wall_inlier_distance`` m, at least ``wall_min_length`` m long without gaps over ``wall_max_gap`` m and within ``wall_max_angle_deg`` of the track
+    direction; a detection more than ``wall_margin`` m beyond a wall is rejected. STMR: a flagged detection is
+    reliable when a confirmed cell lies within ``stmr_range_tolerance`` m in range and its Gaussian weight in
+    azimuth is at least ``exp(-½ stmr_sigmas²)``. ``max_passes``: classify/match iterations in the pipeline.
+    """
+
+    mode: RevisionMode = RevisionMode.STMR
+    cell_size: float = 0.2
+    theta_min_deg: float = 2.0
+    use_hit_ratio: bool = True
+    min_hit_ratio: float = 0.08
+    ratio_neighbourhood: int = 1
+    use_shadow: bool = True
+    shadow_sigmas: float = 3.0
+    shadow_window_deg: float = 2.0
+    shadow_margin: float = 0.5
+    shadow_rcs_db: float = 0.0
+    use_doppler: bool = True
+    doppler_sigmas: float = 3.0
+    use_walls: bool = True
+    max_walls: int = 2
+    wall_inlier_distance: float = 0.3
+    wall_min_inliers: int = 50
+    wall_min_length: float = 10.0
+    wall_max_angle_deg: float = 10.0
+    wall_max_gap: float = 4.0
+    wall_margin: float = 0.5
+    wall_ransac_iterations: int = 200
+    stmr_sigmas: float = 2.0
+    stmr_range_tolerance: float = 0.3
+    max_passes: int = 4
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.mode, RevisionMode):
+            try:
+                object.__setattr__(self, "mode", RevisionMode(self.mode))
+            except ValueError:
+                raise ConfigError(f"multipath.mode must be one of {[m.value for m in RevisionMode]}, got {self.mode!r}") from None
+        positive = ("cell_size", "shadow_sigmas", "shadow_window_deg", "doppler_sigmas", "wall_inlier_distance",
+                    "wall_min_length", "wall_max_gap", "stmr_sigmas", "stmr_range_tolerance")
+        for name in positive:
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+                raise ConfigError(f"multipath.{name} must be a positive number, got {v!r}")
+        for name in ("theta_min_deg", "min_hit_ratio", "shadow_margin", "wall_margin", "wall_max_angle_deg"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+                raise ConfigError(f"multipath.{name} must be a non-negative number, got {v!r}")
+        if self.ratio_neighbourhood < 0 or self.max_walls < 0 or self.wall_min_inliers < 2:
+            raise ConfigError("multipath.ratio_neighbourhood >= 0, max_walls >= 0 and wall_min_inliers >= 2 required")
+        if self.max_passes < 1 or self.wall_ransac_iterations < 1:
+            raise ConfigError("multipath.max_passes and wall_ransac_iterations must be >= 1")
+
+
+@dataclass(frozen=True)
+class Wall:
+    """A straight wall ``n·p = offset`` (unit normal ``normal_xy (2,)``), spanning ``[s_min, s_max]`` along
+    ``direction_xy = (-n_y, n_x)`` (positions ``s = direction·p``), fitted from ``n_inliers`` detections."""
+
+    normal_xy: np.ndarray
+    offset: float
+    s_min: float
+    s_max: float
+    n_inliers: int
+
+    @property
+    def direction_xy(self) -> np.ndarray:
+        return np.array([-self.normal_xy[1], self.normal_xy[0]])
+
+
+@dataclass(frozen=True)
+class Signature:
+    """Per-detection signature values: ``cell (M,)`` compact cell id (-1 outside the grid), ``theta_range (M,)``
+    (rad), ``cell_hits (M,)`` distinct scans hitting the cell; per-cell arrays ``cell_flat (K,)`` (row-major index in
+    ``spec``) and ``cell_theta_range (K,)``."""
+
+    spec: GridSpec
+    cell: np.ndarray
+    theta_range: np.ndarray
+    cell_hits: np.ndarray
+    cell_flat: np.ndarray
+    cell_theta_range: np.ndarray
+
+
+@dataclass(frozen=True)
+class Classification:
+    """Result of the revision for ``M`` detections: ``classes (M,)`` object array of :class:`DetectionClass`,
+    ``weight (M,)`` in [0, 1], ``evidence (M,)`` int bit sets of :class:`Evidence`, ``theta_range (M,)`` rad,
+    ``hit_ratio (M,)`` (NaN when not computed), the fitted ``walls`` and the ``mode`` used."""
+
+    classes: np.ndarray
+    weight: np.ndarray
+    evidence: np.ndarray
+    theta_range: np.ndarray
+    hit_ratio: np.ndarray
+    walls: tuple[Wall, ...] = field(default_factory=tuple)
+    mode: RevisionMode = RevisionMode.STMR
+
+    def class_strings(self) -> np.ndarray:
+        """``(M,)`` array of the class names (``true``, ``reliable_false``, ``false``) for output files."""
+        return np.array([c.value for c in self.classes], dtype=object)
+
+    def mask(self, cls: DetectionClass) -> np.ndarray:
+        return self.classes == cls
+
+    @property
+    def flagged(self) -> np.ndarray:
+        """Detections flagged false by any evidence (before STMR rescued some)."""
+        return self.evidence != 0
+
+
+# ---------------------------------------------------------------------------------------------- geometry helpers
+def sensor_poses(robot_poses_xyt: np.ndarray, mount_xyt: np.ndarray) -> np.ndarray:
+    """World poses of the sensor ``(N,3)`` from robot poses ``(N,3)`` and the mount ``(3,)``."""
+    return se2.compose(np.asarray(robot_poses_xyt, dtype=float), np.asarray(mount_xyt, dtype=float).reshape(1, 3))
+
+
+def world_points(scan: np.ndarray, range_: np.ndarray, azimuth: np.ndarray, sensor_xyt: np.ndarray) -> np.ndarray:
+    """World positions ``(M,2)`` of detections given per-scan sensor poses ``sensor_xyt (n_scans,3)``."""
+    s = np.asarray(sensor_xyt, dtype=float)[np.asarray(scan, dtype=np.int64)]
+    ang = s[:, 2] + np.asarray(azimuth, dtype=float)
+    r = np.asarray(range_, dtype=float)
+    return np.stack([s[:, 0] + r * np.cos(ang), s[:, 1] + r * np.sin(ang)], axis=1)
+
+
+def _group_min_max(group: np.ndarray, values: np.ndarray, n_groups: int) -> tuple[np.ndarray, np.ndarray]:
+    mn = np.full(n_groups, np.inf)
+    mx = np.full(n_groups, -np.inf)
+    np.minimum.at(mn, group, values)
+    np.maximum.at(mx, group, values)
+    return mn, mx
+
+
+# ---------------------------------------------------------------------------------------------- signature (eqs. 7-9)
+def scattering_signature(
+    scan: np.ndarray, points_xy: np.ndarray, sensor_xyt: np.ndarray, cell_size: float, spec: GridSpec | None = None
+) -> Signature:
+    """Azimuth scattering angle signature of every detection (vectorised over detections and cells).
+
+    ``points_xy (M,2)`` are the detections in the world, ``sensor_xyt (n_scans,3)`` the sensor poses, ``scan (M,)``
+    the scan of each detection. The azimuth of a hit is taken from the radar position to the *cell centre* (the
+    paper's grid coordinate of the point), so all hits of one scan on one cell share one azimuth.
+    """
+    pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+    scan = np.asarray(scan, dtype=np.int64).reshape(-1)
+    if len(scan) != len(pts):
+        raise InputError(f"{len(scan)} scan ids for {len(pts)} points")
+    spec = spec or GridSpec.around(pts, cell_size, margin=cell_size)
+    flat, inside = spec.flat_index(pts)
+    m = len(pts)
+    cell = np.full(m, -1, dtype=np.int64)
+    theta = np.zeros(m)
+    hits = np.zeros(m, dtype=np.int64)
+    if not np.any(inside):
+        empty = np.zeros(0, dtype=np.int64)
+        return Signature(spec, cell, theta, hits, empty, np.zeros(0))
+    cell_flat, cid = np.unique(flat[inside], return_inverse=True)
+    k = len(cell_flat)
+    centers = np.stack(
+        [
+            spec.origin_x + (cell_flat % spec.width + 0.5) * spec.resolution,
+            spec.origin_y + (cell_flat // spec.width + 0.5) * spec.resolution,
+        ],
+        axis=1,
+    )
+    s = np.asarray(sensor_xyt, dtype=float)[scan[inside]]
+    d = centers[cid] - s[:, :2]
+    phi = np.arctan2(d[:, 1], d[:, 0])
+    ref = np.arctan2(np.bincount(cid, np.sin(phi), k), np.bincount(cid, np.cos(phi), k))
+    delta = se2.wrap(phi - ref[cid])
+    mn, mx = _group_min_max(cid, delta, k)
+    cell_theta = mx - mn
+    pair = np.unique(cid * (scan.max() + 1) + scan[inside])
+    cell_hits = np.bincount(pair // (scan.max() + 1), minlength=k)
+    cell[inside] = cid
+    theta[inside] = cell_theta[cid]
+    hits[inside] = cell_hits[cid]
+    return Signature(spec, cell, theta, hits, cell_flat, cell_theta)
+
+
+def visibility_hit_ratio(
+    sig: Signature,
+    scan: np.ndarray,
+    sensor_xyt: np.ndarray,
+    sensor: RadarSensorModel,
+    neighbourhood: int = 1,
+    chunk: int = 2_000_000,
+) -> np.ndarray:
+    """Per-detection hit ratio: distinct scans hitting the cell's ``(2n+1)²`` block / scans that had the cell in view.
+
+    Visibility is the sensor's field of view and range limits (``RadarSensorModel.in_view``) from each scan's pose,
+    evaluated for every occupied cell against every scan in blocks of at most ``chunk`` pairs. NaN outside the grid.
+    """
+    scan = np.asarray(scan, dtype=np.int64).reshape(-1)
+    sensor_xyt = np.asarray(sensor_xyt, dtype=float)
+    n_scans = len(sensor_xyt)
+    k = len(sig.cell_flat)
+    out = np.full(len(scan), np.nan)
+    if k == 0:
+        return out
+    spec = sig.spec
+    w = spec.width
+    cx = sig.cell_flat % w
+    cy = sig.cell_flat // w
+    # distinct (cell block, scan) hits: spread every (cell, scan) hit to its neighbours, then de-duplicate
+    valid = sig.cell >= 0
+    pair = np.unique(sig.cell[valid] * n_scans + scan[valid])
+    pc, ps = pair // n_scans, pair % n_scans
+    offs = np.arange(-neighbourhood, neighbourhood + 1)
+    ox, oy = np.meshgrid(offs, offs)
+    nx = (cx[pc][:, None] + ox.reshape(1, -1)).reshape(-1)
+    ny = (cy[pc][:, None] + oy.reshape(1, -1)).reshape(-1)
+    nscan = np.repeat(ps, ox.size)
+    ok = (nx >= 0) & (nx < w) & (ny >= 0) & (ny < spec.height)
+    nflat = ny[ok] * w + nx[ok]
+    # keep only neighbours that are themselves occupied cells (those are the ones we need a ratio for)
+    pos = np.searchsorted(sig.cell_flat, nflat)
+    pos = np.minimum(pos, k - 1)
+    occ = sig.cell_flat[pos] == nflat
+    block_pairs = np.unique(pos[occ] * n_scans + nscan[ok][occ])
+    block_hits = np.bincount(block_pairs // n_scans, minlength=k)
+    # visibility of each occupied cell centre from each scan
+    centers = np.stack(
+        [spec.origin_x + (cx + 0.5) * spec.resolution, spec.origin_y + (cy + 0.5) * spec.resolution], axis=1
+    )
+    visible = np.zeros(k, dtype=np.int64)
+    step = max(1, chunk // max(k, 1))
+    for s0 in range(0, n_scans, step):  # blocks of scans, each a (k, step) vectorised evaluation
+        sp = sensor_xyt[s0 : s0 + step]
+        dx = centers[:, None, 0] - sp[None, :, 0]
+        dy = centers[:, None, 1] - sp[None, :, 1]
+        rng = np.hypot(dx, dy)
+        az = se2.wrap(np.arctan2(dy, dx) - sp[None, :, 2])
+        visible += sensor.in_view(rng, az).sum(axis=1)
+    ratio = block_hits / np.maximum(visible, 1)
+    out[valid] = ratio[sig.cell[valid]]
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- line of sight + RCS
+def shadowed_by_stronger(
+    scan: np.ndarray,
+    range_: np.ndarray,
+    azimuth: np.ndarray,
+    rcs: np.ndarray,
+    azimuth_sigma: np.ndarray,
+    sigmas: float,
+    window_deg: float,
+    margin: float,
+    rcs_db: float,
+    max_neighbours: int = 8,
+) -> np.ndarray:
+    """Mask of detections that have, in the same scan, a detection within the azimuth gate that is at least
+    ``margin`` m closer and not weaker by more than ``rcs_db`` dB (the eq.-4 parent of a multipath image).
+
+    The gate is ``min(sigmas·√2·σ_a, window)`` (two noisy azimuths). Detections are sorted by (scan, azimuth) and
+    compared with their ``max_neighbours`` neighbours on each side (vectorised shifts, no loop over detections).
+    """
+    scan = np.asarray(scan, dtype=np.int64).reshape(-1)
+    r = np.asarray(range_, dtype=float).reshape(-1)
+    a = np.asarray(azimuth, dtype=float).reshape(-1)
+    q = np.nan_to_num(np.asarray(rcs, dtype=float).reshape(-1), nan=-np.inf)
+    gate = np.minimum(sigmas * np.sqrt(2.0) * np.asarray(azimuth_sigma, dtype=float).reshape(-1), np.radians(window_deg))
+    order = np.lexsort((a, scan))
+    s_o, r_o, a_o, q_o, g_o = scan[order], r[order], a[order], q[order], gate[order]
+    m = len(order)
+    hit = np.zeros(m, dtype=bool)
+    for shift in range(1, max_neighbours + 1):  # a fixed number of vectorised shifts
+        for sgn in (1, -1):
+            j = np.arange(m) + sgn * shift
+            okj = (j >= 0) & (j < m)
+            jj = np.clip(j, 0, m - 1)
+            cond = (
+                okj
+                & (s_o[jj] == s_o)
+                & (np.abs(a_o[jj] - a_o) < g_o)
+                & (r_o[jj] < r_o - margin)
+                & (q_o[jj] >= q_o - rcs_db)
+            )
+            hit |= cond
+    out = np.zeros(m, dtype=bool)
+    out[order] = hit
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- tunnel walls
+def fit_walls(
+    points_xy: np.ndarray,
+    track_direction: float | None,
+    config: MultipathConfig,
+    rng: np.random.Generator | None = None,
+) -> tuple[Wall, ...]:
+    """Sequential RANSAC of up to ``config.max_walls`` straight walls through ``points_xy (N,2)``.
+
+    Hypotheses are lines through random point pairs (evaluated as one batch); a wall must be within
+    ``wall_max_angle_deg`` of ``track_direction`` (rad; any direction when None), have ``wall_min_inliers`` inliers
+    and span ``wall_min_length`` m without a gap longer than ``wall_max_gap`` m (a row of parked cars is not a
+    wall). The accepted line is refined by total least squares on its inliers.
+    """
+    pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    rng = rng if rng is not None else np.random.default_rng(config.seed)
+    walls: list[Wall] = []
+    remaining = pts
+    max_ang = np.radians(config.wall_max_angle_deg)
+    for _ in range(2 * config.max_walls + 2):  # rejected lines (a row of cars) are removed and the search goes on
+        n = len(remaining)
+        if len(walls) >= config.max_walls or n < config.wall_min_inliers:
+            break
+        i1 = rng.integers(0, n, config.wall_ransac_iterations)
+        i2 = rng.integers(0, n, config.wall_ransac_iterations)
+        d = remaining[i2] - remaining[i1]
+        length = np.hypot(d[:, 0], d[:, 1])
+        good = length > 1.0
+        if track_direction is not None:
+            good &= np.abs(se2.wrap(2.0 * (np.arctan2(d[:, 1], d[:, 0]) - track_direction))) / 2.0 < max_ang
+        if not np.any(good):
+            break
+        d, p0, length = d[good], remaining[i1[good]], length[good]
+        normal = np.stack([-d[:, 1], d[:, 0]], axis=1) / length[:, None]
+        offset = np.sum(normal * p0, axis=1)
+        dist = np.abs(remaining @ normal.T - offset[None, :])  # (n, hyps)
+        best = int(np.argmax((dist < config.wall_inlier_distance).sum(axis=0)))
+        inl = dist[:, best] < config.wall_inlier_distance
+        if inl.sum() < config.wall_min_inliers:
+            break
+        # total least squares refit on the inliers
+        mu = remaining[inl].mean(axis=0)
+        _, _, vt = np.linalg.svd(remaining[inl] - mu, full_matrices=False)
+        direction = vt[0]
+        nrm = np.array([direction[1], -direction[0]])  # so that Wall.direction_xy == direction
+        inl = np.abs(remaining @ nrm - nrm @ mu) < config.wall_inlier_distance
+        # a wall is continuous: keep the longest run of inliers without a gap above wall_max_gap
+        s_all = remaining[inl] @ direction
+        s_sorted = np.sort(s_all)
+        breaks = np.flatnonzero(np.diff(s_sorted) > config.wall_max_gap)
+        seg_starts = np.concatenate([[0], breaks + 1])
+        seg_ends = np.concatenate([breaks, [len(s_sorted) - 1]])
+        seg = int(np.argmax(s_sorted[seg_ends] - s_sorted[seg_starts]))
+        s_lo, s_hi = float(s_sorted[seg_starts[seg]]), float(s_sorted[seg_ends[seg]])
+        in_seg = np.zeros(len(remaining), dtype=bool)
+        in_seg[np.flatnonzero(inl)[(s_all >= s_lo) & (s_all <= s_hi)]] = True
+        aligned = track_direction is None or (
+            abs(se2.wrap(2.0 * (np.arctan2(direction[1], direction[0]) - track_direction))) / 2.0 < max_ang
+        )
+        if aligned and s_hi - s_lo >= config.wall_min_length and in_seg.sum() >= config.wall_min_inliers:
+            walls.append(Wall(nrm, float(nrm @ mu), s_lo, s_hi, int(in_seg.sum())))
+        remaining = remaining[~inl]
+    return tuple(walls)
+
+
+def behind_walls(points_xy: np.ndarray, sensor_xy: np.ndarray, walls: tuple[Wall, ...], margin: float) -> np.ndarray:
+    """Mask of detections ``points_xy (M,2)`` lying more than ``margin`` m beyond a wall as seen from their
+    sensor positions ``sensor_xy (M,2)``, where the line of sight crosses the wall inside its extent."""
+    pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+    sen = np.asarray(sensor_xy, dtype=float).reshape(-1, 2)
+    out = np.zeros(len(pts), dtype=bool)
+    for w in walls:  # at most a handful of walls
+        dp = pts @ w.normal_xy - w.offset
+        ds = sen @ w.normal_xy - w.offset
+        crossing = (np.sign(dp) != np.sign(ds)) & (np.abs(dp) > margin)
+        t = ds / np.where(ds - dp == 0, 1.0, ds - dp)  # where the line of sight meets the wall
+        cross_xy = sen + t[:, None] * (pts - sen)
+        s = cross_xy @ w.direction_xy
+        out |= crossing & (s >= w.s_min - margin) & (s <= w.s_max + margin)
+    return out
+
+
+def wall_distance(points_xy: np.ndarray, walls: tuple[Wall, ...]) -> np.ndarray:
+    """Distance ``(M,)`` of each point to the nearest wall segment's line (inf outside every wall's extent)."""
+    pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+    out = np.full(len(pts), np.inf)
+    for w in walls:  # a handful of walls
+        s = pts @ w.direction_xy
+        d = np.abs(pts @ w.normal_xy - w.offset)
+        out = np.where((s >= w.s_min) & (s <= w.s_max), np.minimum(out, d), out)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- STMR
+def stmr_weights(
+    candidates: np.ndarray,
+    range_: np.ndarray,
+    azimuth: np.ndarray,
+    scan: np.ndarray,
+    sensor_xyt: np.ndarray,
+    confirmed_xy: np.ndarray,
+    sensor: RadarSensorModel,
+    range_tolerance: float,
+    sigmas: float,
+    max_candidates: int = 32,
+) -> np.ndarray:
+    """Gaussian angular-accuracy weight of each candidate detection around the confirmed scatterers.
+
+    For candidate detection ``i`` (indices ``candidates``) seen from its scan's sensor pose, every confirmed
+    scatterer (``confirmed_xy (K,2)``, world) within ``range_tolerance`` m in range is a possible true source; the
+    weight is ``max exp(−½ (Δa/σ_a(a_i))²)`` over them (0 if none lies within ``sigmas`` standard deviations).
+    Neighbours are found with a k-d tree (``max_candidates`` nearest inside the gate), fully vectorised.
+    """
+    cand = np.asarray(candidates, dtype=np.int64).reshape(-1)
+    w = np.zeros(len(cand))
+    conf = np.asarray(confirmed_xy, dtype=float).reshape(-1, 2)
+    if len(cand) == 0 or len(conf) == 0:
+        return w
+    r = np.asarray(range_, dtype=float)[cand]
+    a = np.asarray(azimuth, dtype=float)[cand]
+    s = np.asarray(sensor_xyt, dtype=float)[np.asarray(scan, dtype=np.int64)[cand]]
+    sig_a = sensor.azimuth_sigma(a)
+    ang = s[:, 2] + a
+    p = np.stack([s[:, 0] + r * np.cos(ang), s[:, 1] + r * np.sin(ang)], axis=1)
+    gate = np.hypot(range_tolerance, r * sigmas * sig_a)  # chord of the gate arc, plus the range tolerance
+    tree = cKDTree(conf)
+    kq = min(max_candidates, len(conf))
+    dist, idx = tree.query(p, k=kq, distance_upper_bound=float(gate.max()))
+    dist = dist.reshape(len(p), kq)
+    idx = idx.reshape(len(p), kq)
+    found = np.isfinite(dist) & (dist <= gate[:, None])
+    q = conf[np.minimum(idx, len(conf) - 1)]
+    dq = q - s[:, None, :2]
+    rq = np.hypot(dq[..., 0], dq[..., 1])
+    aq = se2.wrap(np.arctan2(dq[..., 1], dq[..., 0]) - s[:, None, 2])
+    da = se2.wrap(aq - a[:, None])
+    ok = found & (np.abs(rq - r[:, None]) <= range_tolerance) & (np.abs(da) <= sigmas * sig_a[:, None])
+    g = np.where(ok, np.exp(-0.5 * (da / sig_a[:, None]) ** 2), 0.0)
+    return g.max(axis=1)
+
+
+# ---------------------------------------------------------------------------------------------- classification
+def classify_detections(
+    scan: np.ndarray,
+    range_: np.ndarray,
+    azimuth: np.ndarray,
+    rcs: np.ndarray,
+    robot_poses_xyt: np.ndarray,
+    mount_xyt: np.ndarray,
+    sensor: RadarSensorModel,
+    config: MultipathConfig | None = None,
+    doppler_inlier: np.ndarray | None = None,
+    track_direction: float | None = None,
+    mode: RevisionMode | None = None,
+) -> Classification:
+    """Classify every detection (``(M,)`` columns of the log) given per-scan ``robot_poses_xyt (n_scans,3)``.
+
+    ``doppler_inlier (M,)`` is an optional float/bool array: 1 = consistent with the scan's ego-velocity,
+    0 = inconsistent, NaN = unknown (no Doppler or no fit for that scan); it is used only when
+    ``config.use_doppler``. ``track_direction`` (rad) orients the wall search (e.g. the rail direction).
+    ``mode`` overrides ``config.mode``.
+    """
+    cfg = config or MultipathConfig()
+    mode = mode or cfg.mode
+    scan = np.asarray(scan, dtype=np.int64).reshape(-1)
+    r = np.asarray(range_, dtype=float).reshape(-1)
+    a = np.asarray(azimuth, dtype=float).reshape(-1)
+    q = np.asarray(rcs, dtype=float).reshape(-1)
+    m = len(scan)
+    if not (len(r) == len(a) == len(q) == m):
+        raise InputError(f"detection columns differ in length: scan {m}, range {len(r)}, azimuth {len(a)}, rcs {len(q)}")
+    poses = se2.as_poses(robot_poses_xyt, name="robot poses")
+    if m and (scan.min() < 0 or scan.max() >= len(poses)):
+        raise InputError(f"detections refer to scan {int(scan.max())} but only {len(poses)} poses were given")
+    sen = sensor_poses(poses, mount_xyt)
+    pts = world_points(scan, r, a, sen)
+    sig = scattering_signature(scan, pts, sen, cfg.cell_size)
+    ev = np.zeros(m, dtype=np.int64)
+    ev[sig.theta_range < np.radians(cfg.theta_min_deg)] |= Evidence.NARROW_ANGLE
+    ratio = np.full(m, np.nan)
+    if cfg.use_hit_ratio:
+        ratio = visibility_hit_ratio(sig, scan, sen, sensor, cfg.ratio_neighbourhood)
+        ev[np.nan_to_num(ratio, nan=0.0) < cfg.min_hit_ratio] |= Evidence.SPARSE
+    sig_a = sensor.azimuth_sigma(a)
+    if cfg.use_shadow:
+        sh = shadowed_by_stronger(scan, r, a, q, sig_a, cfg.shadow_sigmas, cfg.shadow_window_deg, cfg.shadow_margin,
+                                  cfg.shadow_rcs_db)
+        ev[sh] |= Evidence.SHADOWED
+    if cfg.use_doppler and doppler_inlier is not None:
+        di = np.asarray(doppler_inlier, dtype=float).reshape(-1)
+        if len(di) != m:
+            raise InputError(f"doppler_inlier has {len(di)} values for {m} detections")
+        ev[np.isfinite(di) & (di < 0.5)] |= Evidence.DOPPLER
+    walls: tuple[Wall, ...] = ()
+    if cfg.use_walls and cfg.max_walls > 0:
+        confirmed = ev == 0
+        walls = fit_walls(pts[confirmed], track_direction, cfg, np.random.default_rng(cfg.seed))
+        ev[behind_walls(pts, sen[scan, :2], walls, cfg.wall_margin)] |= Evidence.BEHIND_WALL
+    classes = np.full(m, DetectionClass.TRUE, dtype=object)
+    weight = np.ones(m)
+    flagged = ev != 0
+    classes[flagged] = DetectionClass.FALSE
+    weight[flagged] = 0.0
+    if mode is RevisionMode.STMR:
+        rescuable = flagged & ((ev & ~int(Evidence.signature())) == 0)
+        cand = np.flatnonzero(rescuable)
+        true_cells = np.unique(sig.cell[(ev == 0) & (sig.cell >= 0)])
+        conf_xy = np.stack(
+            [
+                sig.spec.origin_x + (sig.cell_flat[true_cells] % sig.spec.width + 0.5) * sig.spec.resolution,
+                sig.spec.origin_y + (sig.cell_flat[true_cells] // sig.spec.width + 0.5) * sig.spec.resolution,
+            ],
+            axis=1,
+        )
+        wts = stmr_weights(cand, r, a, scan, sen, conf_xy, sensor, cfg.stmr_range_tolerance, cfg.stmr_sigmas)
+        if walls:
+            # a fitted wall is a confirmed (extended) scatterer too: its specular return slides along it, so each
+            # cell is hit from few positions (narrow θ_range) although the detection is real
+            wd = wall_distance(pts[cand], walls)
+            sig_w = cfg.stmr_range_tolerance / cfg.stmr_sigmas
+            ww = np.where(wd <= cfg.stmr_range_tolerance, np.exp(-0.5 * (wd / sig_w) ** 2), 0.0)
+            wts = np.maximum(wts, ww)
+        keep = wts > 0
+        classes[cand[keep]] = DetectionClass.RELIABLE_FALSE
+        weight[cand[keep]] = wts[keep]
+    return Classification(classes, weight, ev, sig.theta_range, ratio, walls, mode)
+
+
+# ---------------------------------------------------------------------------------------------- baseline + stats
+def density_baseline(points_xy: np.ndarray, radius: float = 0.5, min_neighbours: int = 10) -> np.ndarray:
+    """DBSCAN-style density filter: ``True`` (kept) for detections with at least ``min_neighbours`` other
+    detections (from any scan) within ``radius`` m in the world frame, or within ``radius`` of such a core point."""
+    pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+    if len(pts) == 0:
+        return np.zeros(0, dtype=bool)
+    if not (radius > 0) or min_neighbours < 1:
+        raise ConfigError(f"density baseline needs radius > 0 and min_neighbours >= 1, got {radius}, {min_neighbours}")
+    tree = cKDTree(pts)
+    counts = tree.query_ball_point(pts, radius, return_length=True) - 1
+    core = counts >= min_neighbours
+    if not np.any(core):
+        return core
+    # border points (DBSCAN): within radius of a core point
+    dist, _ = cKDTree(pts[core]).query(pts, k=1, distance_upper_bound=radius)
+    return core | np.isfinite(dist)
+
+
+def point_statistics(classes: np.ndarray) -> dict[str, float]:
+    """The paper's point-statistics table: shares of all detections flagged false, kept as reliable false, and
+    finally removed (paper: 39.28 %, 30.25 %, 9.03 %)."""
+    c = np.asarray(classes, dtype=object)
+    n = max(len(c), 1)
+    rel = float(np.sum(c == DetectionClass.RELIABLE_FALSE)) / n
+    rem = float(np.sum(c == DetectionClass.FALSE)) / n
+    return {"n_points": int(len(c)), "flagged_false": rel + rem, "reliable_false": rel, "removed": rem}

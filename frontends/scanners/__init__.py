@@ -1,0 +1,1 @@
+"""Two-sensor rotating FMCW radar scanners of seed paper 002: sensor model, lateration and ASR front-ends."""

@@ -1,0 +1,96 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: py:percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # Calling the fgslam backend from another SLAM stack
+#
+# Your stack has its own front-end (a ROS node, a lidar odometry, a radar matcher) and wants a smoother.
+# This notebook feeds externally computed relative-pose measurements, odometry and rail priors into
+# `fgslam.backend.Backend` through its public numpy API, then reads back poses and marginal covariances.
+# Everything here is **simulated** (seed 7): a robot on a straight rail, with a biased encoder and a scan
+# matcher that only sees across the track every few metres.
+
+# %%
+import numpy as np
+
+from fgslam import Rail, se2
+from fgslam.backend import Backend, BackendConfig
+from fgslam.metrics import rmse_y_theta_error_x
+
+rng = np.random.default_rng(7)
+n = 60
+truth = np.zeros((n, 3))
+truth[:, 0] = np.linspace(0.0, 30.0, n)
+truth[:, 1] = 0.01 * np.sin(truth[:, 0] / 3.0)  # sway off the rail, centimetre level
+truth[:, 2] = rng.normal(0.0, 0.002, n)
+
+# %% [markdown]
+# ## Odometry from "your" encoder: 3 % scale error plus noise
+
+# %%
+odo_cov = np.diag([0.02**2, 0.01**2, 0.002**2])
+deltas = se2.between(truth[:-1], truth[1:])
+measured = deltas.copy()
+measured[:, 0] *= 1.03
+measured += rng.multivariate_normal(np.zeros(3), odo_cov, n - 1)
+
+# %% [markdown]
+# ## Build the graph incrementally, as a robot would
+# Each step: add the pose with a dead-reckoned guess, the odometry factor, the rail prior, and every few
+# steps a long-baseline match (from "your" matcher) back to an anchor pose, then `update()` — which hands
+# iSAM2 only the new factors.
+
+# %%
+rail = Rail(point_xy=np.zeros(2), direction=0.0, lateral_sigma=0.02, heading_sigma=0.006)
+backend = Backend(BackendConfig())
+backend.add_pose(0, truth[0])
+backend.add_prior(0, truth[0], np.diag([1e-6, 1e-6, 1e-8]))
+guess = truth[0]
+match_cov = np.array([[0.05**2, 0.0, 0.0], [0.0, 0.01**2, 0.0], [0.0, 0.0, 0.003**2]])
+for k in range(1, n):
+    guess = se2.compose(guess, measured[k - 1])
+    backend.add_pose(k, guess)
+    backend.add_odometry(k - 1, k, measured[k - 1], odo_cov)
+    backend.add_rail_prior(k, rail)
+    if k % 10 == 0:
+        anchor = k - 10
+        z = se2.between(truth[anchor], truth[k]) + rng.multivariate_normal(np.zeros(3), match_cov)
+        backend.add_between(anchor, k, z, match_cov)
+    backend.update()
+
+estimate = backend.estimate()
+print("poses:", estimate.shape, "factors:", backend.n_factors)
+
+# %% [markdown]
+# ## Read back poses and marginals; compare with the truth and with dead reckoning
+
+# %%
+dr = [truth[0]]
+for d in measured:
+    dr.append(se2.compose(dr[-1], d))
+dr = np.array(dr)
+for name, poses in (("dead reckoning", dr), ("fgslam iSAM2", estimate)):
+    m = rmse_y_theta_error_x(poses, truth, track_direction=0.0)
+    print(f"{name:15s} Error_X {m.error_x:.3f} m  RMSE_Y {m.rmse_y:.4f} m  RMSE_theta {m.rmse_theta:.4f} rad")
+
+cov_last = backend.marginal_covariance(n - 1)
+print("marginal sigma of the last pose (x, y, theta):", np.sqrt(np.diag(cov_last)))
+
+# %%
+import matplotlib.pyplot as plt
+
+fig, ax = plt.subplots(figsize=(8, 3))
+ax.plot(truth[:, 0], truth[:, 1], "k-", label="truth (simulated, seed 7)")
+ax.plot(dr[:, 0], dr[:, 1], "r--", label="dead reckoning")
+ax.plot(estimate[:, 0], estimate[:, 1], "b.-", label="fgslam")
+ax.set_xlabel("x [m]")
+ax.set_ylabel("y [m]")
+ax.legend()
+plt.show()
