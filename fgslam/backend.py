@@ -260,6 +260,20 @@ class Backend:
             self.update()
         return float(self._isam.calculateEstimateVector(SCALE_KEY)[0])
 
+    def add_position_prior(self, k: int, position_xy: np.ndarray, covariance_xy: np.ndarray,
+                           robust: Robust | None = None) -> None:
+        """Position-only prior (e.g. a GPS fix) on pose ``k``: world ``position_xy (2,)`` with a 2x2 world
+        covariance, heading free (``fgslam.factors_gps``). Recorded as a ``PRIOR`` edge with ``translation_xy``."""
+        from fgslam.factors_gps import position_prior_factor
+
+        self._require(k)
+        z = np.asarray(position_xy, dtype=float).reshape(-1)
+        if z.shape != (2,) or not np.all(np.isfinite(z)):
+            raise InputError(f"position prior on pose {k}: need two finite numbers, got {position_xy!r}")
+        cov = validate_covariance(covariance_xy, dim=2, name=f"position prior covariance of pose {k}")
+        self._add(position_prior_factor(pose_key(k), z, cov, robust))
+        self._edges.append(Edge(EdgeKind.PRIOR, int(k), -1, None, None, robust, translation_xy=z, translation_cov=cov))
+
     # ------------------------------------------------------------------ solving
     def update(self) -> None:
         """Hand the factors and values added since the last call to iSAM2 (never the old ones)."""

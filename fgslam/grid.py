@@ -26,6 +26,8 @@ __all__ = [
     "MAP_FREE",
     "MAP_OCCUPIED",
     "MAP_UNKNOWN",
+    "InverseSensorModel",
+    "beam_cells",
 ]
 
 MAP_FREE = 254
@@ -136,6 +138,22 @@ class LogOddsGrid:
         flat, inside = self.spec.flat_index(points_xy)
         self.update_cells(flat[inside], increment)
 
+    def update_beams(
+        self,
+        origins_xy: np.ndarray,
+        bearings: np.ndarray,
+        ranges: np.ndarray,
+        half_widths: np.ndarray | float,
+        model: "InverseSensorModel",
+    ) -> None:
+        """Classic inverse sensor model (Elfes 1989; Thrun et al. 2005, Table 9.2) for wide range-only beams.
+
+        Beam ``i`` starts at ``origins_xy[i]`` with direction ``bearings[i]`` (rad), angular half-width
+        ``half_widths[i]`` (rad; 0 = a ray) and measured range ``ranges[i]``. See :func:`beam_cells`.
+        """
+        flat, inc = beam_cells(self.spec, origins_xy, bearings, ranges, half_widths, model)
+        self.update_cells(flat, inc)
+
     def probability(self) -> np.ndarray:
         """Occupancy probability per cell, 0.5 where never observed."""
         return 1.0 / (1.0 + np.exp(-self.logodds))
@@ -205,3 +223,171 @@ def read_map_server(yaml_path: str | Path) -> tuple[GridSpec, np.ndarray]:
     img = np.flipud(np.asarray(Image.open(img_path).convert("L")))
     spec = GridSpec(float(meta["origin"][0]), float(meta["origin"][1]), float(meta["resolution"]), img.shape[1], img.shape[0])
     return spec, img
+
+
+@dataclass(frozen=True)
+class InverseSensorModel:
+    """Log-odds increments of the classic inverse range-sensor model: cells of the beam's sector nearer than
+    ``range - thickness/2`` get ``l_free``; cells within ``±thickness/2`` of the measured range get ``l_occ``
+    (spread over the arc: ``l_occ`` is divided by the number of arc cells when ``spread_occupied``, so a wide beam
+    asserts "something on this arc", not "everything on this arc"); cells beyond get nothing. Beams longer than
+    ``max_range`` only clear space up to ``max_range``."""
+
+    l_occ: float = 0.85
+    l_free: float = -0.4
+    thickness: float = 0.2
+    max_range: float = 50.0
+    spread_occupied: bool = False
+
+    def __post_init__(self) -> None:
+        if not (self.l_occ > 0 and self.l_free < 0):
+            raise InputError(f"inverse sensor model needs l_occ > 0 > l_free, got {self.l_occ}, {self.l_free}")
+        if not (self.thickness > 0 and self.max_range > 0):
+            raise InputError("inverse sensor model thickness and max_range must be positive")
+
+
+def beam_cells(
+    spec: GridSpec,
+    origins_xy: np.ndarray,
+    bearings: np.ndarray,
+    ranges: np.ndarray,
+    half_widths: np.ndarray | float,
+    model: InverseSensorModel,
+    max_samples: int = 4_000_000,
+    use_numba: bool | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(flat_index, increment)`` of the cells the inverse sensor model touches (a cell may repeat across beams).
+
+    Each beam's sector is sampled at half-cell spacing in range and in arc length; a cell is occupied for a beam if
+    any of its samples lies within ``±thickness/2`` of the range, else free if any lies nearer. Each (beam, cell)
+    pair counts once. ``use_numba`` (default: when numba is importable) selects the compiled kernel, which returns
+    one accumulated increment per cell; the numpy path (ragged vectorised sampling, chunks of ``max_samples``)
+    returns per-(beam, cell) entries. Both give the same grid update (tested); ``benchmarks/bench_scanners.py``
+    measures the gain.
+    """
+    o = np.asarray(origins_xy, dtype=float).reshape(-1, 2)
+    th = np.asarray(bearings, dtype=float).reshape(-1)
+    z = np.asarray(ranges, dtype=float).reshape(-1)
+    hw = np.broadcast_to(np.asarray(half_widths, dtype=float), z.shape).astype(float)
+    if not (len(o) == len(th) == len(z)):
+        raise InputError(f"beams: {len(o)} origins, {len(th)} bearings, {len(z)} ranges")
+    ok = np.all(np.isfinite(o), axis=1) & np.isfinite(th) & np.isfinite(z) & (z > 0) & np.isfinite(hw) & (hw >= 0)
+    o, th, z, hw = o[ok], th[ok], z[ok], hw[ok]
+    step = 0.5 * spec.resolution
+    reach = np.minimum(z + 0.5 * model.thickness, model.max_range)
+    n_r = np.ceil(reach / step).astype(np.int64) + 1
+    n_a = np.ceil(2.0 * hw * reach / step).astype(np.int64) + 1
+    if use_numba is None:
+        use_numba = _numba_beam_kernel() is not None
+    if use_numba:
+        kernel = _numba_beam_kernel()
+        if kernel is None:
+            raise InputError("use_numba=True but numba is not installed")
+        delta = np.zeros(spec.width * spec.height)
+        kernel(
+            delta, o, th, z, hw, reach, n_r, n_a, step, spec.origin_x, spec.origin_y, spec.resolution,
+            spec.width, spec.height, 0.5 * model.thickness, model.max_range, model.l_occ, model.l_free,
+            bool(model.spread_occupied),
+        )
+        flat = np.nonzero(delta)[0]
+        return flat, delta[flat]
+    per = n_r * n_a
+    flats, incs = [], []
+    start = 0
+    n_cells = spec.width * spec.height
+    while start < len(z):
+        csum = np.cumsum(per[start:])
+        stop = start + max(1, int(np.searchsorted(csum, max_samples, side="right")))
+        b = np.arange(start, stop)
+        cnt = per[b]
+        beam = np.repeat(b, cnt)
+        j = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        ir, ia = j // n_a[beam], j % n_a[beam]
+        r = np.minimum(ir * step, reach[beam])
+        ang = th[beam] + np.where(n_a[beam] > 1, (ia / np.maximum(n_a[beam] - 1, 1) * 2.0 - 1.0) * hw[beam], 0.0)
+        pts = o[beam] + r[:, None] * np.column_stack([np.cos(ang), np.sin(ang)])
+        flat, inside = spec.flat_index(pts)
+        occ = (np.abs(r - z[beam]) <= 0.5 * model.thickness + 1e-9) & (z[beam] <= model.max_range)
+        key = beam[inside] * n_cells + flat[inside]
+        cls = np.where(occ[inside], 2, 1)
+        order = np.lexsort((-cls, key))  # occupied first per (beam, cell)
+        key, cls = key[order], cls[order]
+        first = np.concatenate([[True], key[1:] != key[:-1]]) if len(key) else np.zeros(0, bool)
+        key, cls = key[first], cls[first]
+        kb = key // n_cells
+        inc = np.where(cls == 2, model.l_occ, model.l_free)
+        if model.spread_occupied and len(kb):
+            n_occ = np.bincount(kb[cls == 2] - start, minlength=stop - start)
+            inc = np.where(cls == 2, model.l_occ / np.maximum(n_occ[kb - start], 1), inc)
+        flats.append(key % n_cells)
+        incs.append(inc)
+        start = stop
+    if not flats:
+        return np.zeros(0, dtype=np.int64), np.zeros(0)
+    return np.concatenate(flats), np.concatenate(incs)
+
+
+_KERNEL: list = []
+
+
+def _numba_beam_kernel():
+    """The compiled inverse-sensor-model kernel, or None without numba (compiled once, cached on disk)."""
+    if _KERNEL:
+        return _KERNEL[0]
+    try:
+        import numba
+    except ImportError:
+        _KERNEL.append(None)
+        return None
+
+    @numba.njit(cache=True)
+    def kernel(delta, o, th, z, hw, reach, n_r, n_a, step, ox, oy, res, width, height, half_t, zmax, l_occ, l_free, spread):
+        n_cells = width * height
+        stamp_occ = np.full(n_cells, -1, np.int64)
+        stamp_any = np.full(n_cells, -1, np.int64)
+        occ_cells = np.empty(n_cells, np.int64)
+        for b in range(len(z)):
+            n_occ = 0
+            # pass 1: the occupied band
+            for ir in range(n_r[b]):
+                r = min(ir * step, reach[b])
+                if not (abs(r - z[b]) <= half_t + 1e-9 and z[b] <= zmax):
+                    continue
+                for ia in range(n_a[b]):
+                    a = th[b]
+                    if n_a[b] > 1:
+                        a += (ia / (n_a[b] - 1) * 2.0 - 1.0) * hw[b]
+                    ix = int(np.floor((o[b, 0] + r * np.cos(a) - ox) / res))
+                    iy = int(np.floor((o[b, 1] + r * np.sin(a) - oy) / res))
+                    if ix < 0 or iy < 0 or ix >= width or iy >= height:
+                        continue
+                    c = iy * width + ix
+                    if stamp_occ[c] != b:
+                        stamp_occ[c] = b
+                        stamp_any[c] = b
+                        occ_cells[n_occ] = c
+                        n_occ += 1
+            inc = l_occ / max(n_occ, 1) if spread else l_occ
+            for k in range(n_occ):
+                delta[occ_cells[k]] += inc
+            # pass 2: free space in front of the band, skipping this beam's occupied cells
+            for ir in range(n_r[b]):
+                r = min(ir * step, reach[b])
+                if abs(r - z[b]) <= half_t + 1e-9 and z[b] <= zmax:
+                    continue
+                for ia in range(n_a[b]):
+                    a = th[b]
+                    if n_a[b] > 1:
+                        a += (ia / (n_a[b] - 1) * 2.0 - 1.0) * hw[b]
+                    ix = int(np.floor((o[b, 0] + r * np.cos(a) - ox) / res))
+                    iy = int(np.floor((o[b, 1] + r * np.sin(a) - oy) / res))
+                    if ix < 0 or iy < 0 or ix >= width or iy >= height:
+                        continue
+                    c = iy * width + ix
+                    if stamp_any[c] != b:
+                        stamp_any[c] = b
+                        delta[c] += l_free
+        return delta
+
+    _KERNEL.append(kernel)
+    return kernel

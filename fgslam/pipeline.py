@@ -42,7 +42,14 @@ from fgslam.io.radarlog import RadarLog, ScanView, write_detections_csv
 from fgslam.io.tum import write_tum_trajectory_file
 from fgslam.outputs import prepare_output_dir, write_json
 from fgslam.types import Rail, Trajectory
-from frontends.csm import CorrelativeScanMatcher, LookupTableConfig, MatcherConfig, MatchResult, SearchWindow
+from frontends.csm import (
+    CorrelativeScanMatcher,
+    LookupTableConfig,
+    MatcherConfig,
+    MatchResult,
+    SearchMethod,
+    SearchWindow,
+)
 from frontends.scan import Scan
 from frontends.sensor import RadarSensorModel
 from frontends.submap import Submap, SubmapConfig, match_scan_to_scan, match_scan_to_submap
@@ -114,22 +121,19 @@ class PredictionConfig:
 
 @dataclass(frozen=True)
 class MatchingConfig:
-    """CSM settings. Scan-to-submap keeps overlapping submaps: a new one starts every ``submap_stride`` scans and
-    each scan is matched against the oldest active submap (the one with the most scans)."""
+    """CSM settings: the matcher (window around the prediction), the submaps (``max_scans`` scans with points
+    each; the lookup table of a finished submap is built once), and match acceptance."""
 
     matcher: MatcherConfig = field(
-        default_factory=lambda: MatcherConfig(window=SearchWindow(x=0.15, y=0.1, theta=math.radians(1.5)))
+        default_factory=lambda: MatcherConfig(
+            window=SearchWindow(x=0.3, y=0.25, theta=math.radians(3.0)), method=SearchMethod.EXHAUSTIVE
+        )
     )
     submap: SubmapConfig = field(
-        default_factory=lambda: SubmapConfig(max_scans=24, table=LookupTableConfig(resolution=0.04))
+        default_factory=lambda: SubmapConfig(max_scans=30, table=LookupTableConfig(resolution=0.1))
     )
-    submap_stride: int = 12
     min_points: int = 4
     min_mean_score: float = -4.0  # reject matches whose mean point score is at the floor
-
-    def __post_init__(self) -> None:
-        if self.submap_stride < 1 or self.submap_stride > self.submap.max_scans:
-            raise ConfigError("matching.submap_stride must be in [1, submap.max_scans]")
 
 
 @dataclass(frozen=True)
@@ -249,31 +253,43 @@ def _tangent_to_world(cov_body: np.ndarray, theta: float) -> np.ndarray:
     return J @ cov_body @ J.T
 
 
-class _Submaps:
-    """Overlapping submaps: start one every ``stride`` scans, match against the oldest active one."""
+class _SubmapChain:
+    """Scan-to-submap bookkeeping: scans are collected into the submap being built; when it holds
+    ``max_scans`` scans (or ``max_distance`` m) it is rasterised once, from the *current* estimates of its poses,
+    and becomes the reference every following scan is matched against, until the next one is finished. The match
+    is a between-factor from the reference's anchor (its first pose) to the scan: a baseline of one to two
+    submaps, not a chain of neighbours."""
 
-    def __init__(self, cfg: MatchingConfig):
+    def __init__(self, cfg: SubmapConfig):
         self.cfg = cfg
-        self.active: list[Submap] = []
-        self.since_start = 0
+        self.building: list[tuple[int, Scan]] = []
+        self.reference: Submap | None = None
+        self._travelled = 0.0
+        self._last: np.ndarray | None = None
 
-    def reference(self) -> Submap | None:
-        for sm in self.active:
-            if sm.n_scans > 0:
-                return sm
-        return None
-
-    def insert(self, scan: Scan | None, k: int, pose_world: np.ndarray) -> None:
-        if not self.active or self.since_start >= self.cfg.submap_stride:
-            self.active.append(Submap(pose_world, self.cfg.submap, anchor_index=k))
-            self.since_start = 0
-        self.since_start += 1
+    def add(self, k: int, scan: Scan | None, pose_world: np.ndarray) -> None:
+        if self._last is not None:
+            self._travelled += float(np.hypot(*(pose_world[:2] - self._last[:2])))
+        self._last = np.asarray(pose_world, dtype=float).copy()
         if scan is not None:
-            for sm in self.active:
-                sm.insert(scan, pose_world, index=k)
-        self.active = [sm for sm in self.active if not sm.is_full]
-        if not self.active:  # always keep one to fill
-            self.since_start = self.cfg.submap_stride
+            self.building.append((k, scan))
+
+    @property
+    def ready(self) -> bool:
+        c = self.cfg
+        return len(self.building) >= c.max_scans or (
+            c.max_distance > 0 and self._travelled >= c.max_distance and len(self.building) >= 2
+        )
+
+    def finish(self, pose_of: Callable[[int], np.ndarray]) -> None:
+        anchor = self.building[0][0]
+        sm = Submap(pose_of(anchor), self.cfg, anchor_index=anchor)
+        for k, scan in self.building:
+            sm.insert(scan, pose_of(k), index=k)
+        _ = sm.table  # rasterise now, once
+        self.reference = sm
+        self.building = []
+        self._travelled = 0.0
 
 
 def _scan_of(log: RadarLog, view: ScanView, model: RadarSensorModel, weights: np.ndarray, min_points: int) -> Scan | None:
@@ -341,7 +357,7 @@ def run_radar_pipeline(
     smoother = cfg.frontend is not FrontendKind.EKF
     backend = Backend(cfg.backend) if smoother else None
     matcher = CorrelativeScanMatcher(cfg.matching.matcher)
-    submaps = _Submaps(cfg.matching)
+    submaps = _SubmapChain(cfg.matching.submap)
     poses = np.zeros((log.n_scans, 3))  # latest estimate of each pose (world), updated as we go
     prev_scan: Scan | None = None
     n_match = n_rej = n_deg = 0
@@ -399,7 +415,7 @@ def run_radar_pipeline(
                         prev_scan, scan, se2.between(poses[k - 1], pred), matcher, cfg.matching.submap.table
                     )
             else:
-                sm = submaps.reference()
+                sm = submaps.reference
                 if sm is not None:
                     ref_index = sm.anchor_index
                     result = match_scan_to_submap(scan, sm, pred, matcher)
@@ -432,7 +448,9 @@ def run_radar_pipeline(
                     kf.update_pose(se2.between(frame, match_world), J @ match_cov_world @ J.T)
             est = se2.compose(frame, kf.pose)
         poses[k] = est
-        submaps.insert(scan, k, est)
+        submaps.add(k, scan, est)
+        if submaps.ready:
+            submaps.finish(backend.pose if smoother else poses.__getitem__)
         prev_scan = scan
         per_scan[k] = time.perf_counter() - ts
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 import enum
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -51,6 +52,8 @@ __all__ = [
     "LaserSlamPipeline",
     "scan_points",
     "occupancy_map",
+    "ate_rmse",
+    "write_laser_outputs",
 ]
 
 
@@ -151,6 +154,7 @@ class LaserSlamResult:
     closures: list
     timings: dict
     n_submaps: int
+    metrics: dict
     backend: Backend
 
 
@@ -202,6 +206,7 @@ class LaserSlamPipeline:
         n_submaps = 0
         new_scans, travelled = 1, 0.0
         table, table_age = None, 0
+        n_repaired = 0
 
         iterator = range(1, n)
         if progress:
@@ -227,7 +232,9 @@ class LaserSlamPipeline:
                 if table is None or table_age >= fe.table_every:
                     table, table_age = submap.table, 0
                 r = matcher.match(Scan(points[k]), table, se2.between(anchor_est, guess), window=window)
-                backend.add_between(anchor, k, r.pose, fe.covariance_scale * np.asarray(r.covariance))
+                cov, repaired = _positive_definite(fe.covariance_scale * np.asarray(r.covariance))
+                n_repaired += repaired
+                backend.add_between(anchor, k, r.pose, cov)
             elif not cfg.use_odometry:
                 # nothing else constrains this pose: a weak constant-velocity factor keeps the graph connected
                 backend.add_between(k - 1, k, se2.between(est[-1], guess), np.diag([1.0, 1.0, 0.5]))
@@ -277,6 +284,13 @@ class LaserSlamPipeline:
         timing["total"] = time.perf_counter() - t_start
         stats = detector.stats.as_dict()
         stats["n_submaps"] = n_submaps
+        stats["local_covariances_repaired"] = n_repaired
+        metrics = {
+            "reference": "poses in the log (SLAM-corrected, not independent ground truth)",
+            "ate_rmse_m": ate_rmse(final, reference),
+            "incremental_ate_rmse_m": ate_rmse(incremental, reference),
+            "odometry_ate_rmse_m": ate_rmse(np.array(odometry), reference),
+        }
         return LaserSlamResult(
             poses_xyt=final,
             incremental_xyt=incremental,
@@ -288,6 +302,7 @@ class LaserSlamPipeline:
             closures=detector.candidates,
             timings=timing,
             n_submaps=n_submaps,
+            metrics=metrics,
             backend=backend,
         )
 
@@ -325,3 +340,95 @@ def occupancy_map(
         grid.update_cells(hit_flat[hit_in], config.hit)
     image = occupancy_to_trinary(grid.probability(), grid.observed)
     return spec, image, grid
+
+
+def ate_rmse(estimate_xyt: np.ndarray, reference_xyt: np.ndarray) -> float:
+    """Absolute trajectory error (m, RMSE of positions) after the least-squares rigid 2D alignment (Umeyama,
+    no scale) of the estimate onto the reference; the same number ``evo_ape --align`` reports in 2D."""
+    a = np.asarray(estimate_xyt, float)[:, :2]
+    b = np.asarray(reference_xyt, float)[:, :2]
+    if len(a) < 2:
+        return float(np.linalg.norm(a - b)) if len(a) else 0.0
+    ca, cb = a.mean(axis=0), b.mean(axis=0)
+    u, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    rot = vt.T @ np.diag([1.0, d]) @ u.T
+    aligned = (a - ca) @ rot.T + cb
+    return float(np.sqrt(np.mean(np.sum((aligned - b) ** 2, axis=1))))
+
+
+def write_laser_outputs(out: Path | str, log: CarmenLog, result: LaserSlamResult, config: LaserPipelineConfig) -> dict:
+    """Write ``trajectory.tum``, ``reference.tum``, ``odometry.tum``, ``map.pgm``/``map.yaml``, ``map.png``
+    (trajectory drawn), ``graph.g2o`` and ``report.json`` into ``out`` (which the caller prepared). Returns the
+    report."""
+    from fgslam.io.g2o import write_g2o_file
+    from fgslam.io.tum import write_tum_trajectory_file
+    from fgslam.outputs import write_json
+    from fgslam.posegraph import pose_graph_from_backend
+    from fgslam.types import Trajectory
+
+    out = Path(out)
+    stamps = result.stamps
+    write_tum_trajectory_file(out / "trajectory.tum", Trajectory(stamps, result.poses_xyt))
+    write_tum_trajectory_file(out / "reference.tum", Trajectory(stamps, result.reference_xyt))
+    write_tum_trajectory_file(out / "odometry.tum", Trajectory(stamps, result.odometry_xyt))
+    pts = [log.scans[i].points_xy for i in result.scan_indices]
+    spec, image, _ = occupancy_map(result.poses_xyt, pts, config.map)
+    from fgslam.grid import write_map_server
+
+    write_map_server(out / "map", spec, image)
+    save_map_png(out / "map.png", spec, image, result.poses_xyt)
+    write_g2o_file(out / "graph.g2o", pose_graph_from_backend(result.backend, result.poses_xyt))
+    closures = [
+        {
+            "query": c.query,
+            "anchor": c.anchor,
+            "submap": c.submap,
+            "score": c.score,
+            "mahalanobis2": c.mahalanobis2,
+            "accepted": c.accepted,
+            "reason": c.reason,
+            "measured_xyt": None if c.measured_xyt is None else c.measured_xyt,
+        }
+        for c in result.closures
+    ]
+    report = {
+        "log": log.path,
+        "n_scans": int(len(result.poses_xyt)),
+        "stamps_from_log": bool(log.stamps_usable),
+        "counts": {
+            "poses": result.backend.n_poses,
+            "factors": result.backend.n_factors,
+            "loop_edges": sum(1 for e in result.backend.edges if e.kind is EdgeKind.LOOP),
+            "loop_closure": result.loop_stats,
+        },
+        "timings_s": result.timings,
+        "metrics": result.metrics,
+        "closures": closures,
+        "config": config,
+    }
+    write_json(out / "report.json", report)
+    return report
+
+
+def save_map_png(path: Path | str, spec: GridSpec, image: np.ndarray, poses_xyt: np.ndarray | None = None) -> Path:
+    """The trinary map as a PNG (top = largest y), with the trajectory drawn in red when given."""
+    from PIL import Image, ImageDraw
+
+    rgb = Image.fromarray(np.flipud(image).astype(np.uint8), mode="L").convert("RGB")
+    if poses_xyt is not None and len(poses_xyt) > 1:
+        ix = (np.asarray(poses_xyt)[:, 0] - spec.origin_x) / spec.resolution
+        iy = spec.height - 1 - (np.asarray(poses_xyt)[:, 1] - spec.origin_y) / spec.resolution
+        ImageDraw.Draw(rgb).line(list(zip(ix.tolist(), iy.tolist())), fill=(220, 30, 30), width=2)
+    rgb.save(path)
+    return Path(path)
+
+
+def _positive_definite(cov: np.ndarray, floor: float = 1e-6) -> tuple[np.ndarray, bool]:
+    """``cov`` with eigenvalues clipped to ``floor`` (m², rad²) when it is not positive definite (the matcher can
+    return a slightly indefinite matrix after inflating a degenerate direction), and whether it was repaired."""
+    cov = 0.5 * (cov + cov.T)
+    w, v = np.linalg.eigh(cov)
+    if w.min() > floor:
+        return cov, False
+    return (v * np.maximum(w, floor)) @ v.T, True

@@ -238,7 +238,7 @@ def run_pass(
             be.add_prior(0, start, np.diag([1e-4, 1e-4, 1e-6]))
         if rail is not None:
             be.add_rail_prior(f, rail)
-        constrained = f == 0
+        constrained = f == 0  # all three dof of this pose tied to the previous ones (velocity leaves heading free)
         if f > 0:
             fp = frame_scans[f - 1]
             if use_odometry and log.odometry is not None:
@@ -263,7 +263,6 @@ def run_pass(
                     c_mean = c_mean + np.eye(2) * 1e-6
                     be.add_velocity(f - 1, f, v_mean, validate_covariance(c_mean, 2), float(stamps[k0] - stamps[fp]))
                     n_vel += 1
-                    constrained = True
         if keep.sum() >= cfg.min_points and submaps:
             scan = Scan(p[keep], weights=wf[keep], cov_xy=c[keep])
             sm = submaps[0]
@@ -352,3 +351,135 @@ def run_revised(
         doppler_inlier=inlier, track_direction=track, mode=mode,
     )
     return RevisedResult(res, final_cls, passes, tuple(history), use_doppler)
+
+
+# ---------------------------------------------------------------------------------------------- metrics and outputs
+def tunnel_metrics(poses_xyt: np.ndarray, groundtruth_xyt: np.ndarray) -> dict[str, float]:
+    """Seed paper 000's eqs. 10–12 over all scans (world frame, track along x) plus the ATE (RMSE of position,
+    no alignment: both start from the same anchored pose)."""
+    p = np.asarray(poses_xyt, dtype=float)
+    g = np.asarray(groundtruth_xyt, dtype=float)
+    e = p - g
+    eth = se2.wrap(e[:, 2])
+    return {
+        "error_x": float(abs(e[-1, 0])),
+        "rmse_y": float(np.sqrt(np.mean(e[:, 1] ** 2))),
+        "rmse_theta": float(np.sqrt(np.mean(eth**2))),
+        "ate": float(np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2))),
+    }
+
+
+def detection_table(log: RadarLog, result: RevisedResult) -> dict[str, np.ndarray]:
+    """The input detection columns plus ``class``, ``weight``, ``theta_range`` (rad) and ``evidence`` (bit set of
+    :class:`frontends.multipath.Evidence`); plain CSM marks every detection ``true`` with weight 1."""
+    cols = dict(log.columns())
+    c = result.classification
+    if c is None:
+        m = log.n_detections
+        cols.update({"class": np.full(m, "true", dtype=object), "weight": np.ones(m),
+                     "theta_range": np.full(m, np.nan), "evidence": np.zeros(m, dtype=np.int64)})
+    else:
+        cols.update({"class": c.class_strings(), "weight": c.weight, "theta_range": c.theta_range,
+                     "evidence": c.evidence.astype(np.int64)})
+    return cols
+
+
+def write_outputs(out, log: RadarLog, result: RevisedResult, config: RevisedPipelineConfig, frontend: Frontend,
+                  extra_report: dict | None = None) -> dict:
+    """Write DESIGN.md §7 outputs into the (prepared) directory ``out``; returns the report dictionary."""
+    from pathlib import Path
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from fgslam.config import save_yaml, to_dict
+    from fgslam.grid import GridSpec, LogOddsGrid, occupancy_to_trinary, write_map_server
+    from fgslam.io.g2o import write_g2o_file
+    from fgslam.io.radarlog import write_detections_csv
+    from fgslam.io.tum import write_tum_trajectory_file
+    from fgslam.outputs import write_json
+    from fgslam.posegraph import pose_graph_from_backend
+    from fgslam.types import Trajectory
+    from frontends.multipath import point_statistics, sensor_poses, world_points
+
+    out = Path(out)
+    poses = result.final.scan_poses_xyt
+    write_tum_trajectory_file(out / "trajectory.tum", Trajectory(log.scan_stamps, poses))
+    cols = detection_table(log, result)
+    write_detections_csv(out / "detections.csv", cols)
+    w = cols["weight"]
+    pts = world_points(log.scan, log.range, log.azimuth, sensor_poses(poses, log.mount_xyt))
+    spec = GridSpec.around(np.vstack([pts, poses[:, :2]]), 0.1, margin=1.0)
+    grid = LogOddsGrid(spec)
+    flat, inside = spec.flat_index(pts)
+    use = inside & (w > 0)
+    grid.update_cells(flat[use], 0.85 * w[use])  # hit evidence only (no ray casting): unhit cells stay unknown
+    img = occupancy_to_trinary(grid.probability(), grid.observed)
+    write_map_server(out / "map", spec, img)
+    fig, ax = plt.subplots(figsize=(12, 3.5))
+    ax.imshow(img, origin="lower", cmap="gray", extent=(spec.origin_x, spec.origin_x + spec.width * spec.resolution,
+                                                        spec.origin_y, spec.origin_y + spec.height * spec.resolution))
+    ax.plot(poses[:, 0], poses[:, 1], "r-", lw=1, label=f"{frontend.value} trajectory")
+    if log.groundtruth is not None:
+        ax.plot(log.groundtruth.poses_xyt[:, 0], log.groundtruth.poses_xyt[:, 1], "g--", lw=0.8, label="ground truth")
+    ax.set_aspect("equal")
+    ax.legend(loc="upper right", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "map.png", dpi=120)
+    plt.close(fig)
+    write_g2o_file(out / "graph.g2o", pose_graph_from_backend(result.final.backend))
+    save_yaml(out / "config.yaml", config)
+    report = {
+        "frontend": frontend.value,
+        "source": log.source,
+        "simulated": log.meta_extra.get("simulated"),
+        "n_scans": int(log.n_scans),
+        "n_detections": int(log.n_detections),
+        "n_frames": int(len(result.final.frame_scans)),
+        "passes": int(result.passes),
+        "history": list(result.history),
+        "doppler_used": bool(result.doppler_used),
+        "n_matches": int(result.final.n_matches),
+        "n_velocity_factors": int(result.final.n_velocity_factors),
+        "n_unmatched_frames": int(result.final.n_unmatched_frames),
+        "points_used": float(result.final.n_points_used),
+        "config": to_dict(config),
+    }
+    if result.classification is not None:
+        report["point_statistics"] = point_statistics(result.classification.classes)
+        report["walls"] = [{"normal": w_.normal_xy.tolist(), "offset": w_.offset, "s": [w_.s_min, w_.s_max],
+                            "n_inliers": w_.n_inliers} for w_ in result.classification.walls]
+    if log.groundtruth is not None:
+        report["metrics"] = tunnel_metrics(poses, log.groundtruth.poses_xyt)
+    report.update(extra_report or {})
+    write_json(out / "report.json", report)
+    return report
+
+
+def run_cli(args) -> int:
+    """``fgslam run LOG --frontend csm|htmr-csm|stmr-csm|stmr-csm-doppler`` on a radar log (thin CLI entry)."""
+    from fgslam.config import from_dict, load_yaml
+    from fgslam.io.radarlog import read_radar_log
+    from fgslam.outputs import prepare_output_dir
+
+    name = args.frontend or Frontend.STMR_CSM.value
+    try:
+        frontend = Frontend(name)
+    except ValueError:
+        raise ConfigError(f"--frontend {name!r} is not one of {[f.value for f in Frontend]}") from None
+    cfg = from_dict(RevisedPipelineConfig, load_yaml(args.config), "config") if args.config else RevisedPipelineConfig()
+    out = prepare_output_dir(args.out, args.force)
+    log = read_radar_log(args.log)
+    if (cfg.use_doppler or frontend is Frontend.STMR_CSM_DOPPLER) and not doppler_available(log):
+        print(f"fgslam run: warning: {args.log}: no Doppler values in detections.csv; Doppler disabled")
+    res = run_revised(log, frontend, cfg, use_rail=not args.no_rail, use_odometry=not args.no_odometry)
+    report = write_outputs(out, log, res, cfg, frontend)
+    if not getattr(args, "quiet", False):
+        msg = f"{frontend.value}: {log.n_scans} scans, {res.passes} pass(es)"
+        if "metrics" in report:
+            mt = report["metrics"]
+            msg += f", Error_X {mt['error_x']:.3f} m, RMSE_Y {mt['rmse_y']:.4f} m, ATE {mt['ate']:.3f} m"
+        print(msg + f" -> {out}")
+    return 0

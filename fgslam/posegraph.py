@@ -325,6 +325,9 @@ class OptimizeConfig:
     - ``loop_kernel`` / ``loop_kernel_k``: robust kernel on every non-odometry edge without its own kernel.
     - ``gnc``: graduated non-convexity (TLS) instead of LM in batch mode.
     - ``final_updates``: extra iSAM2 iterations after the last vertex (incremental), no new factors.
+    - ``qr_above_condition``: incremental mode switches iSAM2 to QR factorisation when some information matrix
+      has a condition number above this (CSAIL and manhattan hold nearly singular ones on which iSAM2's Cholesky
+      stops with "indeterminate linear system"; QR is slower but copes).
     """
 
     mode: OptimizeMode = OptimizeMode.BATCH
@@ -335,7 +338,8 @@ class OptimizeConfig:
     loop_kernel_k: float = 1.0
     gnc: bool = False
     final_updates: int = 2
-    backend: BackendConfig = field(default_factory=lambda: BackendConfig(factorization="QR"))
+    qr_above_condition: float = 1e6
+    backend: BackendConfig = field(default_factory=BackendConfig)
 
     def __post_init__(self) -> None:
         for name, enum_type in (("mode", OptimizeMode), ("initialisation", Initialisation), ("loop_kernel", RobustKernel)):
@@ -442,8 +446,11 @@ def _optimize_incremental(graph: PoseGraph, config: OptimizeConfig):
     rail_pos = graph.positions(graph.rail_ids)
     loop_robust = config.loop_robust
 
+    backend_config = config.backend
+    if graph.n_edges and float(np.max(np.linalg.cond(graph.information))) > config.qr_above_condition:
+        backend_config = replace(backend_config, factorization="QR")
     t0 = time.perf_counter()
-    backend = Backend(config.backend)
+    backend = Backend(backend_config)
     updates: list[float] = []
     for k in range(n):
         vid = int(graph.vertex_ids[k])

@@ -271,6 +271,8 @@ class MatcherConfig:
       ignored mass is below ``mass_epsilon`` of the peak pose's weight (the same set for both methods).
     - ``border_ratio``: an axis is degenerate when the surface mass on a window-border plane is at least this fraction
       of the mass on the heaviest plane along that axis.
+    - ``border_drop``: an axis is also degenerate when the best pose on a border plane scores within
+      ``border_drop * sum(w)`` of the optimum (capped at the mass cutoff): flat directions over a rippled surface.
     - ``degenerate_sigma_xy`` (m) / ``degenerate_sigma_theta`` (rad): sigma given to degenerate directions.
     - ``max_depth``: branch-and-bound levels (coarsest node = ``2**max_depth`` cells square).
     """
@@ -281,6 +283,7 @@ class MatcherConfig:
     temperature: float = 1.0
     mass_epsilon: float = 1e-4
     border_ratio: float = 0.05
+    border_drop: float = 0.1
     degenerate_sigma_xy: float = 10.0
     degenerate_sigma_theta: float = 1.0
     max_depth: int = 6
@@ -292,6 +295,8 @@ class MatcherConfig:
             raise ConfigError(f"matcher temperature must be positive, got {self.temperature}")
         if not (0 < self.mass_epsilon < 1):
             raise ConfigError(f"matcher mass_epsilon must be in (0, 1), got {self.mass_epsilon}")
+        if not (np.isfinite(self.border_drop) and self.border_drop >= 0):
+            raise ConfigError(f"matcher border_drop must be >= 0, got {self.border_drop}")
         if not (0 < self.border_ratio <= 1):
             raise ConfigError(f"matcher border_ratio must be in (0, 1], got {self.border_ratio}")
         if not (self.degenerate_sigma_xy > 0 and self.degenerate_sigma_theta > 0):
@@ -399,7 +404,7 @@ class CorrelativeScanMatcher:
             ka, kx, ky, s, evaluated = _exhaustive(prob, cutoff)
         else:
             ka, kx, ky, s, evaluated = _branch_and_bound(prob, cutoff, min(cfg.max_depth, _depth_for(nx, ny)))
-        return self._result(prob, prior, table, ka, kx, ky, s, evaluated, n_window, w, method)
+        return self._result(prob, prior, table, ka, kx, ky, s, evaluated, n_window, w, method, cutoff)
 
     # -- preparation ---------------------------------------------------------------------------------------------
 
@@ -427,7 +432,7 @@ class CorrelativeScanMatcher:
 
     # -- covariance ----------------------------------------------------------------------------------------------
 
-    def _result(self, prob, prior, table, ka, kx, ky, s, evaluated, n_window, w, method) -> MatchResult:
+    def _result(self, prob, prior, table, ka, kx, ky, s, evaluated, n_window, w, method, cutoff) -> MatchResult:
         cfg = self.config
         res = table.resolution
         temp = cfg.temperature
@@ -439,29 +444,46 @@ class CorrelativeScanMatcher:
         off = np.stack([kx * res, ky * res, ka * prob.step], axis=1)
         halves = (prob.nx, prob.ny, prob.na)
         ratio = np.zeros(3)
+        drop = np.zeros(3)
+        drop_limit = min(cfg.border_drop * float(w.sum()), cutoff)
         for axis, (k, half) in enumerate(zip((kx, ky, ka), halves)):
             if half == 0:
                 ratio[axis] = 1.0
                 continue
             marg = np.bincount(k + half, weights=p, minlength=2 * half + 1)
             ratio[axis] = max(marg[0], marg[-1]) / marg.max()
-        degenerate = ratio >= cfg.border_ratio
+            on_border = np.abs(k) == half
+            drop[axis] = s_max - s[on_border].max() if on_border.any() else np.inf
+        # Mass at the border, or a border plane scoring nearly as well as the optimum (a flat direction whose
+        # surface is rippled by the max-over-points table, so exp(s/T) lands on random interior bumps).
+        degenerate = (ratio >= cfg.border_ratio) | (drop < drop_limit)
         mean = p @ off
         d = off - mean
         cov = (d * p[:, None]).T @ d
-        peak = None
-        if np.all(np.sqrt(np.diag(cov)) < 0.5 * scale):
-            # The whole peak sits within about one grid pose: grid moments cannot resolve it (nor a 3-point fit:
-            # sharp peaks are ridged across x-theta). Re-sample exp(s/T) on finer local grids with a bilinear
-            # table; they may reach one step beyond the window, so a sharp peak by the border is located.
-            peak = _refine_sharp(prob, off[ibest], scale, temp, cfg.border_ratio)
-        if peak is not None:
-            mean, cov = peak
-            degenerate = np.zeros(3, bool)
-        else:
-            # Grid quantisation: the true pose lies anywhere in its grid cell (variance step^2/12 per axis).
-            cov += np.diag(scale**2 / 12.0)
-        cov = _inflate(cov, degenerate, cfg.degenerate_sigma_xy, cfg.degenerate_sigma_theta, halves, scale)
+        sharp = np.sqrt(np.diag(cov)) < 0.5 * scale
+        # Grid quantisation: the true pose lies anywhere in its grid cell (variance step^2/12 per axis).
+        cov += np.diag(scale**2 / 12.0)
+        fixed = degenerate & ~sharp
+        refined = None
+        if (sharp & ~fixed).any():
+            # Part of the peak is narrower than half a grid step: the grid moments cannot resolve it (nor a
+            # 3-point fit: sharp peaks are ridged across x-theta). Re-sample exp(s/T) on finer local grids with a
+            # bilinear table (they may reach beyond the window, so a sharp peak by the border is located).
+            refined = _refine(prob, off[ibest], mean, cov, scale, sharp, fixed, temp, cfg.border_ratio)
+        if refined is None:
+            fixed = degenerate.copy()
+        degenerate = fixed
+        free = ~fixed
+        # Regression of the free axes on the degenerate ones (the corridor direction) and the free axes'
+        # conditional covariance given them.
+        slope = cov[np.ix_(free, fixed)] @ np.linalg.inv(cov[np.ix_(fixed, fixed)])
+        cond = cov[np.ix_(free, free)] - slope @ cov[np.ix_(fixed, free)]
+        mean = mean.copy()
+        if refined is not None:
+            cond = refined[1][np.ix_(free, free)]
+            # refined at the best grid value of the fixed axes: follow the regression to their mean
+            mean[free] = refined[0][free] + slope @ (mean[fixed] - off[ibest][fixed])
+        cov = _assemble(cond, slope, free, fixed, cfg.degenerate_sigma_xy, cfg.degenerate_sigma_theta)
         pose = prior + mean
         pose[2] = float(se2.wrap(pose[2]))
         best = prior + off[ibest]
@@ -491,34 +513,57 @@ class CorrelativeScanMatcher:
         )
 
 
-_FINE = np.stack(np.meshgrid(*(np.arange(-4, 5) / 4.0,) * 3, indexing="ij"), -1).reshape(-1, 3)
+_FINE = np.stack(np.meshgrid(*(np.arange(-4, 5) / 4.0,) * 3, indexing="ij"), -1).reshape(-1, 3)  # x, y, theta
 
 
-def _refine_sharp(prob: _Problem, centre: np.ndarray, scale: np.ndarray, temp: float, border: float, levels: int = 2):
-    """Moments of ``exp(s/T)`` on finer local grids (1/4 step, then 1/16) with a bilinear table, for sharp peaks.
+def _refine(prob: _Problem, best: np.ndarray, mean: np.ndarray, cov: np.ndarray, scale: np.ndarray,
+            sharp: np.ndarray, fixed: np.ndarray, temp: float, border: float, levels: int = 3):
+    """Moments of ``exp(s/T)`` on finer local grids (9 samples per axis) with a bilinearly interpolated table.
 
-    Returns ``(mean offset (3,), covariance (3,3))`` or None when the mass reaches the local grid's border.
+    Sharp axes (grid std below half a step) are re-sampled over ``best ± 1 step`` and zoomed by 4 per level while
+    still unresolved; other free axes span ``mean ± 4 std``; ``fixed`` axes (degenerate) stay at ``best``.
+    Returns ``(mean (3,), covariance (3,3))`` of the free axes (fixed rows/columns are zero) or None when the
+    first local grid already clips the mass.
     """
-    step = scale.copy()
+    std = np.sqrt(np.diag(cov))
+    centre = np.where(sharp, best, mean)
+    half = np.where(sharp, scale, np.maximum(4.0 * std, scale))
+    centre[fixed], half[fixed] = best[fixed], 0.0
     result = None
-    for _ in range(levels):
-        offsets = centre + _FINE * step
-        step = step / 4.0
+    level = 0
+    widen = 0
+    while level < levels:
+        offsets = centre + _FINE * half
+        spacing = half / 4.0
         sc = _bilinear_scores(prob, offsets)
         p = np.exp((sc - sc.max()) / temp)
         p /= p.sum()
         cube = p.reshape(9, 9, 9)
-        for axis in range(3):
+        clipped = np.zeros(3, bool)
+        for axis in np.flatnonzero(~fixed):
             marg = cube.sum(axis=tuple(i for i in range(3) if i != axis))
-            if max(marg[0], marg[-1]) >= border * marg.max():
-                return result  # this grid clips the peak: keep the coarser (unclipped) one, if any
-        mean = p @ offsets
-        d = offsets - mean
-        cov = (d * p[:, None]).T @ d
-        result = mean, cov + np.diag(step**2 / 12.0)
-        if np.all(np.sqrt(np.diag(cov)) >= 0.5 * step):
+            clipped[axis] = max(marg[0], marg[-1]) >= border * marg.max()
+        if clipped.any():
+            if result is not None:
+                return result  # a zoomed grid clips the peak: keep the previous (unclipped) one
+            if widen == 3:
+                return None
+            # the peak is a ridge longer than the first grid (x-theta coupling): widen the clipped axes
+            half = np.where(clipped, 2.0 * half, half)
+            widen += 1
+            continue
+        level += 1
+        m = p @ offsets
+        d = offsets - m
+        c = (d * p[:, None]).T @ d + np.diag(spacing**2 / 12.0)
+        result = m, c
+        unresolved = (np.sqrt(np.diag(c)) < 0.5 * spacing) & ~fixed
+        if not unresolved.any():
             break
-        centre = offsets[int(np.argmax(p))]
+        peak = offsets[int(np.argmax(p))]
+        centre = np.where(unresolved, peak, m)
+        half = np.where(unresolved, spacing, np.maximum(4.0 * np.sqrt(np.diag(c)), spacing))
+        centre[fixed], half[fixed] = best[fixed], 0.0
     return result
 
 
@@ -541,37 +586,21 @@ def _bilinear_scores(prob: _Problem, offsets: np.ndarray) -> np.ndarray:
     return v @ prob.weights
 
 
-def _inflate(cov, degenerate, sigma_xy, sigma_theta, halves, scale) -> np.ndarray:
-    """Replace the window-clipped variance of degenerate directions by the configured large sigma.
+def _assemble(cond, slope, free, fixed, sigma_xy, sigma_theta) -> np.ndarray:
+    """Joint covariance from the free axes' conditional covariance and a large sigma on the degenerate axes.
 
-    Theta: its row/column are cleared and set to ``sigma_theta**2``. Translation: the 2x2 block is
-    eigen-decomposed; the principal direction (and the second one too when both axes touch the border and it
-    spans more than a quarter of the window) gets ``sigma_xy**2`` and loses its cross terms, so a corridor
-    oblique to the table axes still keeps its across-corridor constraint.
+    Degenerate (``fixed``) axes get ``sigma_xy**2`` (x, y) or ``sigma_theta**2`` (theta), never the window-clipped
+    value; the free axes follow them through the regression ``slope`` (free on fixed), so a corridor oblique to the
+    table axes keeps its across-corridor constraint: ``Sigma_ff = cond + B S Bᵀ``, ``Sigma_fd = B S``.
     """
-    cov = cov.copy()
-    if degenerate[2]:
-        cov[2, :] = 0.0
-        cov[:, 2] = 0.0
-        cov[2, 2] = sigma_theta**2
-    if degenerate[0] or degenerate[1]:
-        block = cov[:2, :2]
-        lam, vec = np.linalg.eigh(block)  # ascending
-        inflate = [1]
-        half_min = min(h * sc for h, sc in zip(halves[:2], scale[:2]) if h > 0) if any(halves[:2]) else 0.0
-        if (degenerate[0] and degenerate[1]) and (halves[0] == 0 or halves[1] == 0 or np.sqrt(lam[0]) > 0.25 * half_min):
-            inflate = [0, 1]
-        # Project out the inflated directions from the cross terms with theta, then set their variance.
-        proj = np.eye(3)
-        for k in inflate:
-            v = np.zeros(3)
-            v[:2] = vec[:, k]
-            proj -= np.outer(v, v)
-        cov = proj @ cov @ proj
-        for k in inflate:
-            v = np.zeros(3)
-            v[:2] = vec[:, k]
-            cov += sigma_xy**2 * np.outer(v, v)
+    cov = np.zeros((3, 3))
+    cov[np.ix_(free, free)] = cond
+    if fixed.any():
+        big = np.diag(np.array([sigma_xy**2, sigma_xy**2, sigma_theta**2])[fixed])
+        cov[np.ix_(fixed, fixed)] = big
+        cov[np.ix_(free, fixed)] = slope @ big
+        cov[np.ix_(fixed, free)] = (slope @ big).T
+        cov[np.ix_(free, free)] = cond + slope @ big @ slope.T
     return 0.5 * (cov + cov.T)
 
 

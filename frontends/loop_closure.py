@@ -55,6 +55,7 @@ __all__ = [
     "mahalanobis2",
     "CsmLoopMatcherConfig",
     "CsmGlobalMatcher",
+    "KeyframeLoopCloser",
 ]
 
 
@@ -353,3 +354,35 @@ def _thin(points_xy: np.ndarray, voxel: float) -> np.ndarray:
         return pts
     _, first = np.unique(np.floor(pts / voxel).astype(np.int64), axis=0, return_index=True)
     return pts[np.sort(first)]
+
+
+class KeyframeLoopCloser:
+    """Loop closure for a pipeline that has no submaps of its own (e.g. the tunnel radar pipeline's
+    ``extra_factors(backend, k, scan_view)`` hook): call ``step(backend, k, points_xy)`` once per scan, after pose
+    ``k`` is in the backend. Every ``submap_scans`` scans the collected points become a finished submap in the
+    frame of its first scan (poses from the backend's current estimate), then scan ``k`` is queried. Returns the
+    tried candidates; the caller updates the backend when one was accepted."""
+
+    def __init__(self, detector: LoopClosureDetector, submap_scans: int = 20):
+        if submap_scans < 1:
+            raise ConfigError("submap_scans must be >= 1")
+        self.detector = detector
+        self.submap_scans = submap_scans
+        self._buffer: list[tuple[int, np.ndarray]] = []
+
+    def step(self, backend: Backend, k: int, points_xy: np.ndarray) -> list[LoopCandidate]:
+        pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+        self._buffer.append((int(k), pts))
+        if len(self._buffer) >= self.submap_scans:
+            anchor = self._buffer[0][0]
+            a = backend.pose(anchor)
+            merged = np.concatenate([se2.transform_points(se2.between(a, backend.pose(j)), p) for j, p in self._buffer])
+            if len(merged):
+                sid = len(self.detector.submaps)
+                self.detector.add_submap(SubmapRef(sid, anchor, int(k), merged), a[:2])
+            self._buffer = []
+        tried = self.detector.query(backend, int(k), pts) if len(pts) >= 2 else []
+        if any(c.accepted for c in tried):
+            backend.update()
+            self.detector.refresh(backend.pose)
+        return tried

@@ -101,7 +101,9 @@ def test_evo_map_overlay_reads_our_map_server_files(tmp_path):
         ax = plot.prepare_axis(fig, plot.PlotMode.xy)
         plot.ros_map(ax, tmp_path / "map.yaml", plot.PlotMode.xy)
         (im,) = ax.images
-        np.testing.assert_allclose(im.get_extent(), [-3.0, 9.0, 2.0, 10.0])
+        x0, x1, y0, y1 = im.get_extent()  # metric image extent, moved to the map origin by the image transform
+        corners = (im.get_transform() - ax.transData).transform([[x0, y0], [x1, y1]])
+        np.testing.assert_allclose(corners, [[-3.0, 2.0], [9.0, 10.0]], atol=1e-9)
         shown = np.asarray(im.get_array())
         shown = shown if shown.dtype == np.uint8 else np.round(shown * 255).astype(np.uint8)
         assert im.origin == "upper"  # evo draws row 0 at the top, so the file must be flipped

@@ -280,3 +280,10 @@ def test_bad_config_and_paths(small_bag, tmp_path):
     assert main(["import", "bag", str(small_bag), "--topic", "/radar/scan", "--out", str(tmp_path / "o"),
                  "--field-map", "rcs"]) == 1
     assert issubclass(ConfigError, FgslamError)
+
+
+def test_ros2_storage_file_inside_bag_directory(tmp_path):
+    scans = _scene(seed=18)
+    bag = write_bag(_bag_path(tmp_path, "sqlite3"), "sqlite3", scans)
+    res = import_bag(bag / f"{bag.name}.db3", "/radar/scan", tmp_path / "log")
+    assert res.n_scans == sum(1 for s in scans if len(s["range"]))

@@ -19,6 +19,9 @@ COMMAND_MODULES: tuple[str, ...] = (
     "fgslam.cli.run",
     "fgslam.cli.simulate",
     "fgslam.cli.importbag",
+    "fgslam.cli.sweep",
+    "fgslam.cli.graph",
+    "fgslam.cli.eval",
 )
 
 

@@ -12,6 +12,8 @@ from fgslam.io.formats import detect_log_format
 RUNNERS: dict[str, str] = {
     "fgslam-radar-log/1": "fgslam.cli.run_radar:run",
     "fgslam-hallway-log/1": "fgslam.cli.run_hallway:run",
+    "carmen": "fgslam.cli.run_carmen:run",
+    "fgslam-polar-log/1": "fgslam.cli.run_polar:run",
 }
 
 

@@ -9,6 +9,7 @@ import importlib
 SCENES: dict[str, str] = {
     "tunnel": "frontends.sim.tunnel",
     "hallway": "frontends.sim.hallway",
+    "lake": "frontends.sim.lake",
 }
 
 

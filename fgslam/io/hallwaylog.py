@@ -247,11 +247,14 @@ class HallwayLog:
             bad(~np.isfinite(c[name]), f"{name} must be finite")
         if self.groundtruth is None and self.odometry is None:
             raise InputError("a hallway log needs groundtruth.tum or odometry.tum (one pose per pose index)", path=src)
-        n_poses = self.n_poses
-        for name in ("groundtruth", "odometry"):
-            tr = getattr(self, name)
-            if tr is not None and len(tr) != n_poses:
-                raise InputError(f"{name} has {len(tr)} poses but the log has {n_poses} pose indices", path=src)
+        if self.groundtruth is not None and self.odometry is not None and len(self.groundtruth) != len(self.odometry):
+            raise InputError(
+                f"groundtruth has {len(self.groundtruth)} poses but odometry has {len(self.odometry)}", path=src
+            )
+        if self.n_rows and int(c["pose"].max()) >= self.n_poses:
+            raise InputError(
+                f"pose index {int(c['pose'].max())} has no trajectory pose (trajectories hold {self.n_poses})", path=src
+            )
 
     @property
     def n_rows(self) -> int:

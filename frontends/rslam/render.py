@@ -163,7 +163,8 @@ def _render_kernel(flat, phi, r, cos, sin, inv_r, x_off, inv_step, A, B, dx_rows
         if v0 > B - 1:
             v0 = B - 1
         fv = v - np.float32(v0)
-        top = img[a0, v0] * (1 - fv) + img[a0, v0 + 1] * fv
-        bot = img[a0 + 1, v0] * (1 - fv) + img[a0 + 1, v0 + 1] * fv
-        out[flat[k]] = top * (1 - fu) + bot * fu
+        one = np.float32(1.0)
+        top = img[a0, v0] * (one - fv) + img[a0, v0 + 1] * fv
+        bot = img[a0 + 1, v0] * (one - fv) + img[a0 + 1, v0 + 1] * fv
+        out[flat[k]] = top * (one - fu) + bot * fu
         obs[flat[k]] = True

@@ -61,7 +61,9 @@ class LaterationConfig:
 class LaterationPoints:
     """Lateration output in the platform frame of each point's pose: ``points_xy (N,2)``, ``pose (N,)``,
     ``cycle (N,)``, ``rows (N,2)`` (log rows of the two ranges), ``sigma_pd (N,)`` (eq. 6), ``alpha (N,)`` (rad,
-    intersection angle), ``error_rms (N,)`` (sqrt of the mean E residual) and ``accepted (N,)`` (E-association)."""
+    intersection angle), ``error_rms (N,)`` (sqrt of the mean E residual), ``accepted (N,)`` (E-association) and
+    ``raw_xy (N,2)`` (the two-circle solution before regression; ``points_xy`` is the regression result where
+    accepted)."""
 
     points_xy: np.ndarray
     pose: np.ndarray
@@ -71,6 +73,7 @@ class LaterationPoints:
     alpha: np.ndarray
     error_rms: np.ndarray
     accepted: np.ndarray
+    raw_xy: np.ndarray
 
     def subset(self, mask: np.ndarray) -> "LaterationPoints":
         return LaterationPoints(**{k: getattr(self, k)[mask] for k in self.__dataclass_fields__})
@@ -249,4 +252,5 @@ def lateration_points(
         alpha=alpha,
         error_rms=np.sqrt(mse),
         accepted=accepted,
+        raw_xy=p,
     )

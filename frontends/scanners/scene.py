@@ -154,7 +154,7 @@ def segment_points(segments_xy: np.ndarray, spacing: float) -> tuple[np.ndarray,
     length = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
     n = np.maximum(np.round(length / spacing).astype(int), 1)
     idx = np.repeat(np.arange(len(seg)), n)
-    starts = np.concatenate([[0], np.cumsum(n)[:-1]])
+    starts = np.cumsum(n) - n
     frac = (np.arange(n.sum()) - np.repeat(starts, n) + 0.5) / np.repeat(n, n)
     p0 = seg[idx, :2]
     p1 = seg[idx, 2:]

@@ -36,7 +36,7 @@ from frontends.scanners.radar import FmcwRadarModel, Swerling, swerling_factor
 from frontends.scanners.rig import sensor_geometry
 from frontends.scanners.scene import hallway_poses, hallway_scene, office_scene, sample_scatterers, visible_from
 
-__all__ = ["HallwaySimConfig", "simulate_hallway_log", "add_arguments", "run"]
+__all__ = ["HallwaySimConfig", "simulate_hallway_log", "simulate_scene_log", "add_arguments", "run"]
 
 SCENES = ("hallway", "office")
 
@@ -60,12 +60,15 @@ class HallwaySimConfig:
     odo_scale_bias: float = 0.03
     odo_yaw_bias_per_m: float = 0.01
     travel_time: float = 5.0
+    max_poses: int = 0
 
     def __post_init__(self) -> None:
         if self.scene not in SCENES:
             raise ConfigError(f"scene must be one of {SCENES}, got {self.scene!r}")
         if self.pose_spacing <= 0 or self.scatterer_spacing <= 0:
             raise ConfigError("pose_spacing and scatterer_spacing must be positive")
+        if self.max_poses < 0:
+            raise ConfigError(f"max_poses must be >= 0 (0 = all), got {self.max_poses}")
 
 
 def _scene_and_poses(cfg: HallwaySimConfig) -> tuple[HallwayScene, np.ndarray]:
@@ -159,8 +162,16 @@ def _odometry(gt: np.ndarray, cfg: HallwaySimConfig, rng: np.random.Generator) -
 
 def simulate_hallway_log(cfg: HallwaySimConfig) -> HallwayLog:
     """Simulate a whole log (measurements, labels, ground truth, drifting odometry, scene) for ``cfg``."""
-    rng = np.random.default_rng(cfg.seed)
     scene, poses = _scene_and_poses(cfg)
+    if cfg.max_poses:
+        poses = poses[: cfg.max_poses]
+    return simulate_scene_log(scene, poses, cfg)
+
+
+def simulate_scene_log(scene: HallwayScene, poses_xyt: np.ndarray, cfg: HallwaySimConfig) -> HallwayLog:
+    """Simulate both rigs at the known ``poses_xyt (N,3)`` in any ``scene`` (``cfg.scene`` is only recorded)."""
+    rng = np.random.default_rng(cfg.seed)
+    poses = np.asarray(poses_xyt, dtype=float).reshape(-1, 3)
     scat_all = sample_scatterers(scene, cfg.scatterer_spacing)
     sc = cfg.scanner
     pose_period = sc.scans_per_pose * sc.steps_per_rev * sc.step_period + cfg.travel_time
@@ -180,7 +191,7 @@ def simulate_hallway_log(cfg: HallwaySimConfig) -> HallwayLog:
     meta_extra = {
         "simulated": {
             "seed": int(cfg.seed),
-            "scene": cfg.scene,
+            "scene": scene.name,
             "generator": "fgslam simulate hallway",
             "config": to_dict(cfg),
         }

@@ -64,6 +64,7 @@ __all__ = [
     "simulate_tunnel",
     "write_tunnel_simulation",
     "read_labels",
+    "default_config",
     "add_arguments",
     "run",
 ]
@@ -171,6 +172,7 @@ class RadarDetectionConfig:
     rcs_fluctuation_db: float = 3.0
     doppler_sigma: float = 0.05  # m/s
     max_pd: float = 0.95
+    noise_scale: float = 1.0  # multiplies the range/azimuth noise of the sensor model (0 = exact geometry)
 
 
 @dataclass(frozen=True)
@@ -498,8 +500,8 @@ def simulate_tunnel(config: TunnelSimConfig | None = None) -> TunnelSimulation:
     is_car = scene.kind[jj] == _KIND_CODE[ScattererKind.CAR]
     bounce = np.where(is_car, rng_det.integers(1, 4, len(kk)), 1)
     extra = np.where(bounce > 1, rng_det.uniform(0, cfg.scene.car_bounce_extent, len(kk)) * (bounce - 1) / 2, 0.0)
-    r_meas = r_true + extra + rng_det.normal(0.0, model.range_sigma, len(kk))
-    az_meas = az_true + rng_det.normal(0.0, 1.0, len(kk)) * model.azimuth_sigma(az_true)
+    r_meas = r_true + extra + rng_det.normal(0.0, model.range_sigma, len(kk)) * det.noise_scale
+    az_meas = az_true + rng_det.normal(0.0, 1.0, len(kk)) * model.azimuth_sigma(az_true) * det.noise_scale
     dop = _radial_velocity(vel_s[kk], az_true) + rng_det.normal(0.0, det.doppler_sigma, len(kk))
     true_rows = dict(
         scan=kk, range=r_meas, azimuth=az_meas, rcs=rcs_look[kk, jj], doppler=dop,

@@ -1,0 +1,203 @@
+"""Laser SLAM on the 13 Radish/Freiburg corrected CARMEN logs: accuracy, closures, wall time, search scaling.
+
+    python benchmarks/bench_carmen.py                      # all logs, results in benchmarks/results/carmen/
+    python benchmarks/bench_carmen.py --logs intel aces    # a subset
+    python benchmarks/bench_carmen.py --scaling-only       # only the loop-closure search scaling table
+    python benchmarks/bench_carmen.py --table              # print the markdown table of the stored results
+
+For every log: the synthetic odometry alone, the pipeline without loop closure, the full pipeline. ATE is
+against the poses in the log (GMapping-corrected, not independent ground truth), after a rigid 2D alignment.
+For Intel the Kümmerle et al. (2009) relation metric uses the 56 relations whose both scans are among the 910
+scans of intel-corrected (t_rel = t_clf − 976052857.3373 s, SOURCE.md); no other log aligns with its relations.
+Map images (PGM+YAML+PNG) of Intel and FR079 are written from our final poses.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fgslam import se2
+from fgslam.grid import write_map_server
+from fgslam.io.carmen import read_carmen_log
+from fgslam.pipeline_laser import (
+    LaserPipelineConfig,
+    LaserSlamPipeline,
+    ate_rmse,
+    occupancy_map,
+    save_map_png,
+)
+from frontends.loop_closure import LoopClosureConfig, LoopClosureDetector, SubmapRef
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT.parent / "shared" / "data"
+LOGS = DATA / "carmen_corrected_logs_radish"
+RELATIONS = DATA / "kuemmerle2009_relations"
+OUT = ROOT / "benchmarks" / "results"
+NAMES = [
+    "intel", "aces", "csail", "freiburg-079", "freiburg-101", "freiburg-campus", "infinite-corridor",
+    "seattle", "orebro", "belgioioso", "fhw", "edmonton", "acapulco",
+]  # fmt: skip
+INTEL_OFFSET = 976052857.3373
+MAPS = {"intel": "intel", "freiburg-079": "fr079"}
+
+
+def intel_relations(stamps: np.ndarray, tol: float = 0.006) -> list[tuple[int, int, np.ndarray]]:
+    """Intel relations whose both endpoints are scans of intel-corrected: ``(i, j, delta_xyt)``. ``tol`` (s)
+    covers the %g printing of the log's stamps (1 ms below 1000 s, 10 ms above)."""
+    rel = np.loadtxt(RELATIONS / "intel.relations")
+    out = []
+    for ti, tj, dx, dy, _, _, _, dth in rel:
+        i = int(np.argmin(np.abs(stamps - (ti - INTEL_OFFSET))))
+        j = int(np.argmin(np.abs(stamps - (tj - INTEL_OFFSET))))
+        if abs(stamps[i] - (ti - INTEL_OFFSET)) < tol and abs(stamps[j] - (tj - INTEL_OFFSET)) < tol:
+            out.append((i, j, np.array([dx, dy, dth])))
+    return out
+
+
+def relation_errors(poses_xyt: np.ndarray, relations) -> dict:
+    """Kümmerle et al. 2009: ``e = (x_i^-1 x_j) ⊖ δ_gt``; mean ± std of |e_xy| (m), |e_xy|² (m²), |e_θ| (deg)."""
+    if not relations:
+        return {}
+    e = np.array([se2.between(d, se2.between(poses_xyt[i], poses_xyt[j])) for i, j, d in relations])
+    t = np.hypot(e[:, 0], e[:, 1])
+    r = np.rad2deg(np.abs(e[:, 2]))
+    return {
+        "n": len(relations),
+        "trans_m": [float(t.mean()), float(t.std())],
+        "trans_sq_m2": [float((t**2).mean()), float((t**2).std())],
+        "rot_deg": [float(r.mean()), float(r.std())],
+        "rot_sq_deg2": [float((r**2).mean()), float((r**2).std())],
+    }
+
+
+def closure_precision(result, max_xy: float = 0.3, max_deg: float = 3.0) -> dict:
+    """Accepted closures that agree with the log's poses (within ``max_xy`` m and ``max_deg``), and rejected
+    candidates that would have agreed (a recall proxy)."""
+    good = bad = missed = 0
+    for c in result.closures:
+        if c.measured_xyt is None:
+            continue
+        truth = se2.between(result.reference_xyt[c.anchor], result.reference_xyt[c.query])
+        err = se2.between(truth, c.measured_xyt)
+        ok = np.hypot(err[0], err[1]) < max_xy and abs(err[2]) < np.deg2rad(max_deg)
+        if c.accepted:
+            good += ok
+            bad += not ok
+        else:
+            missed += ok
+    n = good + bad
+    return {"accepted_true": good, "accepted_false": bad, "precision": good / n if n else None, "rejected_true": missed}
+
+
+def run_log(name: str, out_dir: Path) -> dict:
+    log = read_carmen_log(LOGS / f"{name}-corrected.log.gz")
+    cfg = LaserPipelineConfig()
+    rels = intel_relations(log.stamps) if name == "intel" else []
+    row: dict = {"log": name, "scans": len(log), "path_m": float(log.trajectory().path_length())}
+    no_lc = dataclasses.replace(cfg, loop_closure=dataclasses.replace(cfg.loop_closure, enabled=False))
+    for label, c in (("no_loop_closure", no_lc), ("full", cfg)):
+        t0 = time.perf_counter()
+        r = LaserSlamPipeline(c).run(log)
+        wall = time.perf_counter() - t0
+        row[label] = {
+            "ate_m": r.metrics["ate_rmse_m"],
+            "ate_incremental_m": r.metrics["incremental_ate_rmse_m"],
+            "wall_s": wall,
+            "timings_s": r.timings,
+            "loop": r.loop_stats,
+            "closure_precision": closure_precision(r),
+            "relations": relation_errors(r.poses_xyt, rels),
+        }
+        row["odometry"] = {"ate_m": r.metrics["odometry_ate_rmse_m"], "relations": relation_errors(r.odometry_xyt, rels)}
+        if label == "full" and name in MAPS:
+            pts = [s.points_xy for s in log.scans]
+            spec, img, _ = occupancy_map(r.poses_xyt, pts, c.map)
+            write_map_server(OUT / f"map_{MAPS[name]}", spec, img)
+            save_map_png(OUT / f"map_{MAPS[name]}.png", spec, img, r.poses_xyt)
+            save_map_png(OUT / f"map_{MAPS[name]}_plain.png", spec, img)
+    row["reference_relations"] = relation_errors(log.poses_xyt, rels)
+    (out_dir / f"{name}.json").write_text(json.dumps(row, indent=1, default=float) + "\n")
+    return row
+
+
+def scaling(sizes=(100, 1000, 10_000, 100_000), queries: int = 2000) -> list[dict]:
+    """Candidate search time per query with the k-d tree vs a linear scan over all anchors (synthetic anchors
+    on a 10 m-spaced random walk, one submap per 10 scans)."""
+    rng = np.random.default_rng(1)
+    rows = []
+    for s in sizes:
+        steps = rng.normal(0, 1, (s, 2))
+        anchors = np.cumsum(steps / np.linalg.norm(steps, axis=1, keepdims=True) * 3.0, axis=0)
+        det = LoopClosureDetector(LoopClosureConfig(), matcher=None)
+        for i, a in enumerate(anchors):
+            det.add_submap(SubmapRef(i, 10 * i, 10 * i + 9, np.zeros((2, 2))), a)
+        q = anchors[rng.integers(0, s, queries)] + rng.normal(0, 1, (queries, 2))
+        det.candidate_submaps(10 * s + 100, q[0], 5.0)  # build the tree once, as after a new submap
+        t0 = time.perf_counter()
+        for p in q:
+            det.candidate_submaps(10 * s + 100, p, 5.0)
+        tree = (time.perf_counter() - t0) / queries
+        t0 = time.perf_counter()
+        for p in q[:200]:
+            d = np.linalg.norm(anchors - p, axis=1)
+            np.argsort(d[d <= 5.0])
+        linear = (time.perf_counter() - t0) / 200
+        t0 = time.perf_counter()
+        det._dirty = True
+        det.candidate_submaps(10 * s + 100, q[0], 5.0)
+        rebuild = time.perf_counter() - t0
+        rows.append({"submaps": s, "tree_query_us": tree * 1e6, "linear_query_us": linear * 1e6, "rebuild_ms": rebuild * 1e3})
+    return rows
+
+
+def table(out_dir: Path) -> str:
+    lines = [
+        "| log | scans | path (m) | ATE odometry (m) | ATE no LC (m) | ATE full (m) | closures acc./cand. | precision | wall full (s) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name in NAMES:
+        f = out_dir / f"{name}.json"
+        if not f.is_file():
+            continue
+        r = json.loads(f.read_text())
+        full = r["full"]
+        p = full["closure_precision"]["precision"]
+        lines.append(
+            f"| {name} | {r['scans']} | {r['path_m']:.0f} | {r['odometry']['ate_m']:.3f} | "
+            f"{r['no_loop_closure']['ate_m']:.3f} | {full['ate_m']:.3f} | {full['loop']['accepted']}/"
+            f"{full['loop']['candidates']} | {'-' if p is None else f'{100 * p:.1f} %'} | {full['wall_s']:.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--logs", nargs="*", default=NAMES, choices=NAMES)
+    ap.add_argument("--scaling-only", action="store_true")
+    ap.add_argument("--table", action="store_true")
+    args = ap.parse_args()
+    out_dir = OUT / "carmen"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if args.table:
+        print(table(out_dir))
+        return
+    rows = scaling()
+    (out_dir / "scaling.json").write_text(json.dumps(rows, indent=1) + "\n")
+    for r in rows:
+        print(f"submaps {r['submaps']:>6}: tree {r['tree_query_us']:.1f} us/query, linear {r['linear_query_us']:.1f} us/query, rebuild {r['rebuild_ms']:.2f} ms")
+    if args.scaling_only:
+        return
+    for name in args.logs:
+        row = run_log(name, out_dir)
+        print(name, json.dumps({k: row[k]["ate_m"] for k in ("odometry", "no_loop_closure", "full")}), flush=True)
+    print(table(out_dir))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,44 @@
+"""Calibration of the surface covariance: NEES over >= 500 simulated radar-like matches (simulated, seeded)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fgslam import se2
+from frontends.csm import CorrelativeScanMatcher, LookupTable, LookupTableConfig, MatcherConfig, SearchWindow
+from frontends.sensor import RadarSensorModel
+from frontends.sim.csm_pairs import radar_pair
+
+
+def simulate_nees(n_matches: int, seed: int, resolution: float = 0.05) -> tuple[np.ndarray, int]:
+    """NEES (3 dof) of ``n_matches`` radar scan-to-scan matches; also returns the number flagged degenerate.
+
+    Each pair: 80 random point scatterers, ARS408-like anisotropic polar noise, 20-60 query points, 10% clutter
+    in both scans; truth uniform in +-0.3 m, +-2 deg; matched in a +-0.5 m, +-4 deg window around zero.
+    T = 1 (MatcherConfig default): the table holds the residual log-likelihood from the sensor model.
+    """
+    rng = np.random.default_rng(seed)
+    sensor = RadarSensorModel()
+    matcher = CorrelativeScanMatcher(MatcherConfig(window=SearchWindow(0.5, 0.5, math.radians(4.0))))
+    table_cfg = LookupTableConfig(resolution=resolution)
+    nees = np.empty(n_matches)
+    n_degenerate = 0
+    for k in range(n_matches):
+        truth = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), math.radians(rng.uniform(-2, 2))])
+        pair = radar_pair(rng, sensor, truth, int(rng.integers(20, 61)), clutter_fraction=0.1)
+        r = matcher.match(pair.query, LookupTable.from_scan(pair.reference, table_cfg), np.zeros(3))
+        e = se2.log(se2.between(r.pose, truth))
+        nees[k] = e @ np.linalg.solve(r.covariance, e)
+        n_degenerate += bool(r.degenerate.any())
+    return nees, n_degenerate
+
+
+@pytest.mark.slow
+def test_nees_is_calibrated():
+    nees, n_degenerate = simulate_nees(500, seed=2024)
+    assert 2.0 <= nees.mean() <= 4.5, nees.mean()
+    assert np.percentile(nees, 95) < 12.0, np.percentile(nees, 95)
+    assert n_degenerate <= 10

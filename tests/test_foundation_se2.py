@@ -1,0 +1,86 @@
+"""SE(2) helpers against gtsam.Pose2 (property tests over random poses)."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from fgslam import se2
+from fgslam.errors import InputError
+
+coord = st.floats(-50.0, 50.0, allow_nan=False)
+angle = st.floats(-3.1, 3.1, allow_nan=False)
+poses = st.tuples(coord, coord, angle).map(np.array)
+small = st.tuples(st.floats(-3, 3), st.floats(-3, 3), st.floats(-3.0, 3.0)).map(np.array)
+
+
+def g(p: np.ndarray) -> gtsam.Pose2:
+    return gtsam.Pose2(*map(float, p))
+
+
+def v(p: gtsam.Pose2) -> np.ndarray:
+    return np.array([p.x(), p.y(), p.theta()])
+
+
+def same_pose(a: np.ndarray, b: np.ndarray) -> None:
+    np.testing.assert_allclose(a[:2], b[:2], atol=1e-9)
+    assert abs(se2.wrap(a[2] - b[2])) < 1e-9
+
+
+@settings(max_examples=60, deadline=None)
+@given(poses, poses)
+def test_compose_between_match_gtsam(a, b):
+    same_pose(se2.compose(a, b), v(g(a).compose(g(b))))
+    same_pose(se2.between(a, b), v(g(a).between(g(b))))
+    same_pose(se2.inverse(a), v(g(a).inverse()))
+    same_pose(se2.compose(a, se2.between(a, b)), b)
+
+
+@settings(max_examples=60, deadline=None)
+@given(small, poses)
+def test_exp_log_match_gtsam(xi, p):
+    same_pose(se2.exp(xi), v(gtsam.Pose2.Expmap(xi)))
+    np.testing.assert_allclose(se2.log(p), gtsam.Pose2.Logmap(g(p)), atol=1e-8)
+    # log(exp(xi)) = xi inside the injectivity radius
+    np.testing.assert_allclose(se2.log(se2.exp(xi)), xi, atol=1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(poses)
+def test_matrix_round_trips(p):
+    m4 = se2.to_matrix4(p)
+    same_pose(se2.from_matrix4(m4), p)
+    np.testing.assert_allclose(se2.to_matrix3(p), g(p).matrix(), atol=1e-12)
+    np.testing.assert_allclose(m4[:2, :2], g(p).rotation().matrix(), atol=1e-12)
+
+
+def test_vectorised_shapes_and_small_angle_limit():
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=(7, 3))
+    b = rng.normal(size=(7, 3))
+    out = se2.compose(a, b)
+    assert out.shape == (7, 3)
+    for k in range(7):
+        same_pose(out[k], v(g(a[k]).compose(g(b[k]))))
+    tiny = np.array([0.3, -0.2, 1e-12])
+    np.testing.assert_allclose(se2.log(se2.exp(tiny)), tiny, atol=1e-12)
+
+
+@settings(max_examples=40, deadline=None)
+@given(angle)
+def test_quaternion_round_trip(t):
+    q = se2.yaw_to_quat_xyzw(t)
+    assert abs(np.linalg.norm(q) - 1) < 1e-12
+    assert abs(se2.wrap(se2.quat_xyzw_to_yaw(q) - t)) < 1e-12
+
+
+def test_bad_shapes_raise_input_error():
+    with pytest.raises(InputError, match="shape"):
+        se2.as_poses(np.zeros((4, 2)))
+    with pytest.raises(InputError, match="NaN"):
+        se2.as_poses(np.array([0.0, np.nan, 0.0]))
+    with pytest.raises(InputError, match="4, 4"):
+        se2.from_matrix4(np.eye(3))

@@ -1,0 +1,70 @@
+"""End to end on a small simulated hallway: ``fgslam simulate hallway`` -> ``fgslam run`` -> maps and report."""
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from fgslam.cli import main
+from fgslam.grid import read_map_server
+from fgslam.io.hallwaylog import read_hallway_log
+from fgslam.pipeline_hallway import HallwayPipelineConfig, run_hallway_pipeline
+from frontends.scanners.lateration import LaterationConfig
+
+SIM = {"max_poses": 5, "scanner": {"steps_per_rev": 257, "scans_per_pose": 2}}
+RUN = {"lateration": {"window_steps": 10}}
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("hallway")
+    (root / "sim.yaml").write_text(yaml.safe_dump(SIM))
+    (root / "run.yaml").write_text(yaml.safe_dump(RUN))
+    assert main(["simulate", "hallway", str(root / "log"), "--seed", "4", "--config", str(root / "sim.yaml")]) == 0
+    assert main(["run", str(root / "log"), "--out", str(root / "out"), "--config", str(root / "run.yaml"), "--quiet"]) == 0
+    return root
+
+
+def test_outputs_and_report(small_run):
+    out = small_run / "out"
+    for name in ("lateration", "asr", "asr_calibrated", "lateration_raw", "raw_beam", "slam"):
+        spec, img = read_map_server(out / f"map_{name}.yaml")
+        assert img.shape == spec.shape and (out / f"map_{name}.png").is_file()
+        assert set(np.unique(img)) <= {0, 205, 254}
+    assert (out / "trajectory.tum").is_file() and (out / "config.yaml").is_file()
+    rep = json.loads((out / "report.json").read_text())
+    m = rep["metrics"]
+    assert rep["simulated"]["seed"] == 4
+    for tech in ("lateration", "asr"):
+        for key in ("precision", "recall", "f1"):
+            assert 0.0 <= m[tech][key] <= 1.0
+        # accuracy against the true hallway: most occupied cells lie on a true wall
+        assert m[tech]["precision"] > 0.6, (tech, m[tech])
+        assert m[tech]["mean_wall_distance"] < 0.35
+    lat = m["lateration"]
+    assert lat["ghost_rate_after"] < lat["ghost_rate_before"]
+    assert lat["accepted"] < lat["candidates"]
+    assert m["comparison"]["better_map_by_f1"] in ("asr", "lateration")
+    assert np.isfinite(m["slam"]["ate_rmse"]) and np.isfinite(m["slam"]["odometry"]["ate_rmse"])
+
+
+def test_run_refuses_to_overwrite_without_force(small_run, capsys):
+    assert main(["run", str(small_run / "log"), "--out", str(small_run / "out"), "--quiet"]) == 1
+    assert "--force" in capsys.readouterr().err
+
+
+def test_bad_config_key_is_one_line_error(small_run, capsys, tmp_path):
+    (tmp_path / "bad.yaml").write_text("lateration: {windw_steps: 3}\n")
+    assert main(["run", str(small_run / "log"), "--out", str(tmp_path / "o"), "--config", str(tmp_path / "bad.yaml")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "windw_steps" in err and len(err.splitlines()) == 1
+
+
+def test_library_call_matches_cli_numbers(small_run):
+    log = read_hallway_log(small_run / "log")
+    cfg = HallwayPipelineConfig(lateration=LaterationConfig(window_steps=10))
+    res = run_hallway_pipeline(log, cfg)
+    rep = json.loads((small_run / "out" / "report.json").read_text())
+    assert res.metrics["asr"]["f1"] == pytest.approx(rep["metrics"]["asr"]["f1"])
+    assert res.metrics["lateration"]["ghost_rate_after"] == pytest.approx(rep["metrics"]["lateration"]["ghost_rate_after"])
