@@ -134,6 +134,11 @@ class MatchingConfig:
     )
     min_points: int = 4
     min_mean_score: float = -4.0  # reject matches whose mean point score is at the floor
+    # long baselines: every ``long_baseline_every`` scans, also match against the oldest finished submap whose anchor
+    # is still within ``long_baseline_distance`` m (a side-looking radar sees ~±15 m along the track), so the
+    # along-track error of the submap chain does not random-walk from one submap to the next
+    long_baseline_distance: float = 8.0
+    long_baseline_every: int = 3
 
 
 @dataclass(frozen=True)
@@ -264,6 +269,7 @@ class _SubmapChain:
         self.cfg = cfg
         self.building: list[tuple[int, Scan]] = []
         self.reference: Submap | None = None
+        self.finished: list[Submap] = []
         self._travelled = 0.0
         self._last: np.ndarray | None = None
 
@@ -281,6 +287,15 @@ class _SubmapChain:
             c.max_distance > 0 and self._travelled >= c.max_distance and len(self.building) >= 2
         )
 
+    def oldest_within(self, pose_world: np.ndarray, distance: float) -> Submap | None:
+        """The oldest finished submap (not the current reference) whose anchor is within ``distance`` m; older
+        ones are dropped."""
+        while self.finished and np.hypot(*(self.finished[0].anchor_pose[:2] - pose_world[:2])) > distance:
+            self.finished.pop(0)
+        if len(self.finished) >= 2:
+            return self.finished[0]
+        return None
+
     def finish(self, pose_of: Callable[[int], np.ndarray]) -> None:
         anchor = self.building[0][0]
         sm = Submap(pose_of(anchor), self.cfg, anchor_index=anchor)
@@ -288,6 +303,7 @@ class _SubmapChain:
             sm.insert(scan, pose_of(k), index=k)
         _ = sm.table  # rasterise now, once
         self.reference = sm
+        self.finished.append(sm)
         self.building = []
         self._travelled = 0.0
 
@@ -429,6 +445,21 @@ def run_radar_pipeline(
                     match_cov_world = _tangent_to_world(result.covariance, float(match_world[2]))
                 else:
                     n_rej += 1
+            if (
+                smoother
+                and cfg.frontend.uses_submap
+                and cfg.matching.long_baseline_every > 0
+                and k % cfg.matching.long_baseline_every == 0
+            ):
+                old = submaps.oldest_within(pred, cfg.matching.long_baseline_distance)
+                if old is not None:
+                    far = match_scan_to_submap(scan, old, pred, matcher)
+                    if _accept(far, cfg.matching):
+                        n_match += 1
+                        n_deg += int(np.any(far.degenerate))
+                        backend.add_between(old.anchor_index, k, far.pose, far.covariance)
+                    else:
+                        n_rej += 1
 
         # ---- update
         if smoother:
@@ -606,7 +637,8 @@ def _write_graph(path: Path, backend: Backend, scale: float) -> None:
     from fgslam.posegraph import pose_graph_from_backend
 
     pg = pose_graph_from_backend(backend)
-    kinds = [e.kind for e in backend.edges if e.kind not in (EdgeKind.RAIL, EdgeKind.PRIOR)]
+    # velocity (Doppler) edges are not exported by pose_graph_from_backend
+    kinds = [e.kind for e in backend.edges if e.kind not in (EdgeKind.RAIL, EdgeKind.PRIOR, EdgeKind.VELOCITY)]
     meas = pg.measured_xyt.copy()
     odo = np.array([k is EdgeKind.ODOMETRY for k in kinds], dtype=bool)
     if len(odo) == len(meas):

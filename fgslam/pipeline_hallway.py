@@ -317,7 +317,7 @@ def run_hallway_pipeline(log: HallwayLog, config: HallwayPipelineConfig | None =
         }
         timings["evaluation_s"] = time.perf_counter() - t0
     slam_poses = slam_grid = None
-    if cfg.slam.enabled and log.odometry is not None:
+    if cfg.slam.enabled and log.odometry is not None and log.n_poses >= 2:
         t0 = time.perf_counter()
         slam_poses, slam_counts = _slam(log, techs[cfg.slam.technique], cfg)
         slam_grid = _build_map(spec, slam_poses, techs[cfg.slam.technique], cfg.map.ism)

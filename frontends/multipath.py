@@ -99,7 +99,8 @@ class MultipathConfig:
     scan lies within ``min(shadow_sigmas·σ_a, shadow_window_deg)`` in azimuth, at least ``shadow_margin`` m closer
     and not weaker by more than ``shadow_rcs_db`` dB. ``doppler_sigmas``: Doppler residual gate (needs the per-scan
     ego-velocity). Walls: up to ``max_walls`` RANSAC lines with ``wall_min_inliers`` inliers within
-    ``wall_inlier_distance`` m, at least ``wall_min_length`` m long without gaps over ``wall_max_gap`` m and within ``wall_max_angle_deg`` of the track
+    ``wall_inlier_distance`` m, at least ``wall_min_length`` m long without gaps over ``wall_max_gap`` m, with at
+    most ``wall_max_behind`` × its inliers of confirmed detections behind it, and within ``wall_max_angle_deg`` of the track
     direction; a detection more than ``wall_margin`` m beyond a wall is rejected. STMR: a flagged detection is
     reliable when a confirmed cell lies within ``stmr_range_tolerance`` m in range and its Gaussian weight in
     azimuth is at least ``exp(-½ stmr_sigmas²)``. ``max_passes``: classify/match iterations in the pipeline.
@@ -125,6 +126,7 @@ class MultipathConfig:
     wall_min_length: float = 10.0
     wall_max_angle_deg: float = 10.0
     wall_max_gap: float = 4.0
+    wall_max_behind: float = 0.25
     wall_margin: float = 0.5
     wall_ransac_iterations: int = 200
     stmr_sigmas: float = 2.0
@@ -139,7 +141,7 @@ class MultipathConfig:
             except ValueError:
                 raise ConfigError(f"multipath.mode must be one of {[m.value for m in RevisionMode]}, got {self.mode!r}") from None
         positive = ("cell_size", "shadow_sigmas", "shadow_window_deg", "doppler_sigmas", "wall_inlier_distance",
-                    "wall_min_length", "wall_max_gap", "stmr_sigmas", "stmr_range_tolerance")
+                    "wall_min_length", "wall_max_gap", "wall_max_behind", "stmr_sigmas", "stmr_range_tolerance")
         for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
@@ -391,16 +393,21 @@ def fit_walls(
     track_direction: float | None,
     config: MultipathConfig,
     rng: np.random.Generator | None = None,
+    sensor_xy: np.ndarray | None = None,
 ) -> tuple[Wall, ...]:
     """Sequential RANSAC of up to ``config.max_walls`` straight walls through ``points_xy (N,2)``.
 
     Hypotheses are lines through random point pairs (evaluated as one batch); a wall must be within
     ``wall_max_angle_deg`` of ``track_direction`` (rad; any direction when None), have ``wall_min_inliers`` inliers
     and span ``wall_min_length`` m without a gap longer than ``wall_max_gap`` m (a row of parked cars is not a
-    wall). The accepted line is refined by total least squares on its inliers.
+    wall). The accepted line is refined by total least squares on its inliers. With ``sensor_xy (N,2)`` (where each
+    point was seen from), a candidate with more than ``wall_max_behind`` times its inlier count of the given points
+    behind it is rejected: nothing confirmed lies behind a tunnel wall, while a row of cars has the far wall behind.
     """
     pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
-    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    finite = np.all(np.isfinite(pts), axis=1)
+    pts = pts[finite]
+    sen = None if sensor_xy is None else np.asarray(sensor_xy, dtype=float).reshape(-1, 2)[finite]
     rng = rng if rng is not None else np.random.default_rng(config.seed)
     walls: list[Wall] = []
     remaining = pts
@@ -445,8 +452,13 @@ def fit_walls(
         aligned = track_direction is None or (
             abs(se2.wrap(2.0 * (np.arctan2(direction[1], direction[0]) - track_direction))) / 2.0 < max_ang
         )
-        if aligned and s_hi - s_lo >= config.wall_min_length and in_seg.sum() >= config.wall_min_inliers:
-            walls.append(Wall(nrm, float(nrm @ mu), s_lo, s_hi, int(in_seg.sum())))
+        cand = Wall(nrm, float(nrm @ mu), s_lo, s_hi, int(in_seg.sum()))
+        ok = aligned and s_hi - s_lo >= config.wall_min_length and in_seg.sum() >= config.wall_min_inliers
+        if ok and sen is not None:
+            n_behind = int(behind_walls(pts, sen, (cand,), config.wall_margin).sum())
+            ok = n_behind <= config.wall_max_behind * cand.n_inliers
+        if ok:
+            walls.append(cand)
         remaining = remaining[~inl]
     return tuple(walls)
 
@@ -582,7 +594,7 @@ def classify_detections(
     walls: tuple[Wall, ...] = ()
     if cfg.use_walls and cfg.max_walls > 0:
         confirmed = ev == 0
-        walls = fit_walls(pts[confirmed], track_direction, cfg, np.random.default_rng(cfg.seed))
+        walls = fit_walls(pts[confirmed], track_direction, cfg, np.random.default_rng(cfg.seed), sen[scan[confirmed], :2])
         ev[behind_walls(pts, sen[scan, :2], walls, cfg.wall_margin)] |= Evidence.BEHIND_WALL
     classes = np.full(m, DetectionClass.TRUE, dtype=object)
     weight = np.ones(m)

@@ -20,9 +20,9 @@
 # %%
 import numpy as np
 
-from fgslam import Rail, se2
+from fgslam import Rail, Trajectory, se2
 from fgslam.backend import Backend, BackendConfig
-from fgslam.metrics import rmse_y_theta_error_x
+from fgslam.metrics import track_errors
 
 rng = np.random.default_rng(7)
 n = 60
@@ -76,8 +76,10 @@ dr = [truth[0]]
 for d in measured:
     dr.append(se2.compose(dr[-1], d))
 dr = np.array(dr)
+stamps = np.arange(n, dtype=float)  # one pose per second; the metrics pair poses by time
+reference = Trajectory(stamps, truth)
 for name, poses in (("dead reckoning", dr), ("fgslam iSAM2", estimate)):
-    m = rmse_y_theta_error_x(poses, truth, track_direction=0.0)
+    m = track_errors(Trajectory(stamps, poses), reference, track_direction=rail.direction)
     print(f"{name:15s} Error_X {m.error_x:.3f} m  RMSE_Y {m.rmse_y:.4f} m  RMSE_theta {m.rmse_theta:.4f} rad")
 
 cov_last = backend.marginal_covariance(n - 1)

@@ -51,7 +51,7 @@ def information_in_first_frame(graph: PoseGraph) -> PoseGraph:
     return dataclasses.replace(graph, information=np.einsum("mji,mjk,mkl->mil", rot, graph.information, rot))
 
 
-@pytest.mark.parametrize("name", ["intel", "CSAIL", "manhattan", "city10000"])
+@pytest.mark.parametrize("name", ["intel", "CSAIL", "manhattan", pytest.param("city10000", marks=pytest.mark.slow)])
 def test_batch_reaches_the_optimum_of_the_g2o_cost(shared_data, name):
     graph = load(shared_data, name)
     result = optimize_pose_graph(graph)
@@ -82,7 +82,7 @@ def test_incremental_reaches_the_batch_optimum(shared_data, name):
     [
         "intel",
         "manhattan",
-        "city10000",
+        pytest.param("city10000", marks=pytest.mark.slow),
         pytest.param(
             "CSAIL",
             marks=pytest.mark.xfail(

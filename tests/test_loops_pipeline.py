@@ -27,6 +27,7 @@ def intel_small(shared_data):
     return log, result
 
 
+@pytest.mark.slow
 def test_small_real_log_accuracy_and_closures(intel_small):
     log, r = intel_small
     assert len(r.poses_xyt) == N_SCANS
@@ -45,6 +46,7 @@ def test_small_real_log_accuracy_and_closures(intel_small):
             assert np.hypot(err[0], err[1]) < 0.3 and abs(err[2]) < np.deg2rad(3.0)
 
 
+@pytest.mark.slow
 def test_loop_closure_helps_against_no_loop_closure(intel_small, shared_data):
     log, with_lc = intel_small
     cfg = LaserPipelineConfig(max_scans=N_SCANS)

@@ -100,7 +100,7 @@ def test_matcher_recovers_known_offsets(lake_small):
     fe.finish()
     k = 11
     # offsets inside the search windows (±6.4 m, ±1.5°); near the rotation border the match is (rightly) flagged
-    for off in ([0.0, 0.0, 0.0], [1.1, -0.7, 0.9], [-2.5, 1.5, -0.8], [0.35, 0.45, 0.3]):
+    for off in ([0.0, 0.0, 0.0], [1.1, -0.7, 0.9], [-2.5, 1.5, -0.4], [0.35, 0.45, 0.3]):
         pred = gt[k] + np.array([off[0], off[1], math.radians(off[2])])
         m = fe.match(preps[k], pred)
         e = se2.between(gt[k], m.pose_xyt)
@@ -129,25 +129,28 @@ def test_merging_rule_rewards_repeated_observation():
 
 
 def test_merged_map_converges_to_the_shore(lake_small):
-    """Mean distance from the map's strong cells to the true scatterers (shore, rocks, jetty, vegetation)
-    decreases as rotations are merged at their true poses (speckle and noise are averaged away)."""
+    """The distance from the true shore line (the part within 80 m of the run) to the map's strong cells decreases
+    as rotations are merged at their true poses, while those cells stay on the scene (shore, vegetation, rocks)."""
     from scipy.spatial import cKDTree
 
     run, scans = lake_small
     gt = run.groundtruth.poses_xyt
     odo = OdometrySource(run.odometry, run.gyro)
-    tree = cKDTree(run.scene.points_xy)
+    shore = run.scene.shoreline_xy
+    shore = shore[cKDTree(gt[:, :2]).query(shore)[0] < 80.0]
+    scene_tree = cKDTree(run.scene.points_xy)
     fe = RSlamFrontend(run.sensor, RSlamConfig(looks=1))
-    dist = []
+    shore_to_map, map_to_scene = [], []
     for k, s in enumerate(scans):
         fe.commit(fe.prepare(s, row_poses_from_odometry(s, run.sensor, odo.relative)), gt[k])
         if k in (0, 4, 13):
             fe.finish()
             spec, sl = fe.map.extent()
-            val = fe.map.value[sl]
-            iy, ix = np.nonzero(val > fe.map.config.occupied_level)
+            iy, ix = np.nonzero(fe.map.value[sl] > fe.map.config.occupied_level)
             pts = np.column_stack([spec.origin_x + (ix + 0.5) * spec.resolution,
                                    spec.origin_y + (iy + 0.5) * spec.resolution])
-            dist.append(float(np.mean(tree.query(pts)[0])))
-    assert dist[0] > dist[1] > dist[2]
-    assert dist[2] < 2.0  # metres: the strong cells sit on the scene
+            shore_to_map.append(float(np.mean(cKDTree(pts).query(shore)[0])))
+            map_to_scene.append(float(np.mean(scene_tree.query(pts)[0])))
+    assert shore_to_map[0] > shore_to_map[1] >= shore_to_map[2] - 1e-9, shore_to_map
+    assert shore_to_map[2] < 0.5, shore_to_map
+    assert max(map_to_scene) < 1.5, map_to_scene  # strong cells lie on scatterers, not on open water

@@ -104,3 +104,20 @@ def test_error_grid_association_rejects_ghosts_and_keeps_real_targets(two_reflec
     real = ~ghost & lp.accepted
     assert real.sum() >= 0.4 * (~ghost).sum()
     assert d[real].max() < 0.15
+
+
+def test_error_grid_minimum_is_at_the_real_target(two_reflector_log):
+    from frontends.scanners.lateration import error_grid
+
+    log, tg = two_reflector_log
+    table = cycle_table(log, 0)
+    model = FmcwRadarModel.from_mapping(log.sensor)
+    # the cycle where the bar faces reflector a
+    step = int(round(np.arctan2(tg[0, 1], tg[0, 0]) / log.scanner.step_angle)) % log.scanner.steps_per_rev
+    xs, ys = np.meshgrid(np.arange(1.5, 4.5, 0.02), np.arange(-1.0, 1.2, 0.02))
+    grid = np.stack([xs, ys], axis=-1)
+    e = error_grid(grid, step, table, model)
+    near_a = np.hypot(xs - tg[0, 0], ys - tg[0, 1]) < 0.1
+    assert e[near_a].min() < 0.05
+    best = grid.reshape(-1, 2)[np.argmin(e)]
+    assert np.hypot(*(best - tg[0, :2])) < 0.1 or np.hypot(*(best - tg[1, :2])) < 0.1

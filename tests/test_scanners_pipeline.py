@@ -12,6 +12,8 @@ from fgslam.io.hallwaylog import read_hallway_log
 from fgslam.pipeline_hallway import HallwayPipelineConfig, run_hallway_pipeline
 from frontends.scanners.lateration import LaterationConfig
 
+pytestmark = pytest.mark.slow  # about 5 s of CPU, longer on a loaded machine
+
 SIM = {"max_poses": 5, "scanner": {"steps_per_rev": 257, "scans_per_pose": 2}}
 RUN = {"lateration": {"window_steps": 10}}
 

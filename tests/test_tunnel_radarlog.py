@@ -108,15 +108,26 @@ def test_bad_inputs_name_file_row_and_field(tmp_path: Path, edit, pattern: str) 
     assert "\n" not in str(info.value)
 
 
-def test_missing_column(tmp_path: Path) -> None:
-    path = _write_good(tmp_path)
+def _drop_column(path: Path, name: str) -> None:
     text = (path / "detections.csv").read_text().splitlines()
-    header = text[0].split(",")
-    idx = header.index("doppler")
+    idx = text[0].split(",").index(name)
     text = [",".join(f for j, f in enumerate(line.split(",")) if j != idx) for line in text]
     (path / "detections.csv").write_text("\n".join(text) + "\n")
-    with pytest.raises(InputError, match=r"detections.csv:1: missing column\(s\) \['doppler'\]"):
+
+
+def test_missing_column(tmp_path: Path) -> None:
+    path = _write_good(tmp_path)
+    _drop_column(path, "rcs")
+    with pytest.raises(InputError, match=r"detections.csv:1: missing column\(s\) \['rcs'\]"):
         read_radar_log(path)
+
+
+def test_missing_doppler_column_reads_as_not_measured(tmp_path: Path) -> None:
+    """Issue 5: a log without Doppler (column missing or NaN) runs with Doppler disabled, so it must read."""
+    path = _write_good(tmp_path)
+    _drop_column(path, "doppler")
+    log = read_radar_log(path)
+    assert log.n_detections > 0 and np.all(np.isnan(log.doppler))
 
 
 def test_timestamps_out_of_order(tmp_path: Path) -> None:

@@ -18,6 +18,7 @@ from fgslam.errors import FgslamError
 COMMAND_MODULES: tuple[str, ...] = (
     "fgslam.cli.run",
     "fgslam.cli.simulate",
+    "fgslam.cli.demo",
     "fgslam.cli.importbag",
     "fgslam.cli.sweep",
     "fgslam.cli.graph",

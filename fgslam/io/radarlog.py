@@ -224,7 +224,8 @@ def _check_columns(cols: dict, src: object, row_offset: int) -> None:
         i = int(np.argmax(bad))
         raise InputError(f"{label(i)}field 'range' must be finite and positive, got {rng[i]!r}", **where(i))
     for name in ("t", "azimuth", "rcs", "doppler"):
-        bad = ~np.isfinite(cols[name])
+        # NaN Doppler means "not measured" (the multipath driver then runs with Doppler disabled); inf is an error
+        bad = np.isinf(cols[name]) if name == "doppler" else ~np.isfinite(cols[name])
         if np.any(bad):
             i = int(np.argmax(bad))
             raise InputError(f"{label(i)}field {name!r} is not finite ({cols[name][i]!r})", **where(i))
@@ -314,7 +315,7 @@ def _read_detections(path: Path) -> tuple[dict, dict]:
             raise InputError("empty file (no header)", path=path) from None
         rows = list(reader)
     header = [h.strip() for h in header]
-    missing = [c for c in REQUIRED_COLUMNS if c not in header]
+    missing = [c for c in REQUIRED_COLUMNS if c not in header and c != "doppler"]
     if missing:
         raise InputError(f"missing column(s) {missing} in header {header}", path=path, line=1)
     if len(set(header)) != len(header):
@@ -348,6 +349,8 @@ def _read_detections(path: Path) -> tuple[dict, dict]:
                 raise InputError(f"field 'scan' is not an integer ({raw[i]!r})", path=path, line=i + 2)
             values = values.astype(np.int64)
         (required if name in REQUIRED_COLUMNS else extra)[name] = values
+    if "doppler" not in required:  # a log without a Doppler column: every value "not measured"
+        required["doppler"] = np.full(len(rows), np.nan)
     _check_columns(required, path, row_offset=2)
     return required, extra
 

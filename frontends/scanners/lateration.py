@@ -32,6 +32,7 @@ __all__ = [
     "position_sigma",
     "gauss_newton_positions",
     "association_error",
+    "error_grid",
     "lateration_points",
 ]
 
@@ -210,6 +211,19 @@ def association_error(
         "sensors": sens_all.reshape(n, -1, 2),
         "weights": good.reshape(n, -1).astype(float),
     }
+
+
+def error_grid(
+    centres_xy: np.ndarray, cycle: int, table: CycleTable, model: FmcwRadarModel, cfg: LaterationConfig | None = None
+) -> np.ndarray:
+    """The bottom-up error grid ``E(x, y)`` (eq. 4, as an rms range residual in metres) over the cell centres
+    ``centres_xy (..., 2)`` for the virtual network around ``cycle``. :func:`lateration_points` evaluates the same
+    function only at the candidate intersections, where its minima lie, instead of over a whole grid."""
+    cfg = cfg or LaterationConfig()
+    c = np.asarray(centres_xy, dtype=float)
+    flat = c.reshape(-1, 2)
+    e = association_error(flat, np.full(len(flat), int(cycle)), table, model, cfg)
+    return np.sqrt(e["mse"]).reshape(c.shape[:-1])
 
 
 def lateration_points(

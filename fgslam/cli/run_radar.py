@@ -1,0 +1,48 @@
+"""``fgslam run LOG`` for ``fgslam-radar-log/1`` logs: parse -> config -> run_radar_pipeline -> outputs."""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+
+from fgslam.config import from_dict, load_yaml
+from fgslam.errors import ConfigError
+from fgslam.io.radarlog import read_radar_log
+from fgslam.outputs import prepare_output_dir
+from fgslam.pipeline import FrontendKind, RadarPipelineConfig, run_radar_pipeline, write_radar_outputs
+
+
+def config_from_args(args: argparse.Namespace) -> RadarPipelineConfig:
+    """The resolved configuration: defaults, then ``--config`` YAML, then the flags."""
+    cfg = from_dict(RadarPipelineConfig, load_yaml(args.config), "config") if args.config else RadarPipelineConfig()
+    if args.frontend is not None:
+        try:
+            cfg = replace(cfg, frontend=FrontendKind(args.frontend))
+        except ValueError:
+            raise ConfigError(
+                f"--frontend {args.frontend!r} is not one of {[f.value for f in FrontendKind]}"
+            ) from None
+    if args.no_rail:
+        cfg = replace(cfg, use_rail=False)
+    if args.no_odometry:
+        cfg = replace(cfg, use_odometry=False)
+    return cfg
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = config_from_args(args)
+    if cfg.frontend in (FrontendKind.HTMR_CSM, FrontendKind.STMR_CSM):
+        raise ConfigError(f"front-end {cfg.frontend.value!r} is provided by the multipath revision module")
+    prepare_output_dir(args.out, args.force)  # refuse before reading or computing anything
+    log = read_radar_log(args.log)
+    result = run_radar_pipeline(log, cfg, progress=not args.quiet)
+    report = write_radar_outputs(args.out, log, result, cfg, force=True)
+    m = report.get("metrics")
+    line = (
+        f"{cfg.frontend.value}: {report['counts']['scans']} scans in {report['timings']['total_s']:.1f} s "
+        f"({report['timings']['scans_per_s']:.0f} scans/s)"
+    )
+    if m:
+        line += f"; Error_X {m['error_x']:.3f} m, RMSE_Y {m['rmse_y']:.4f} m, RMSE_θ {m['rmse_theta']:.4f} rad, ATE {m['ate']:.3f} m"
+    print(line + f" -> {args.out}")
+    return 0

@@ -1,0 +1,96 @@
+"""The revision driver over the radar pipeline: no-Doppler logs, scans with every detection removed, outputs."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from fgslam.backend import EdgeKind
+from fgslam.io.radarlog import RadarLog
+from fgslam.pipeline import FrontendKind, RadarPipelineConfig, run_radar_pipeline
+from fgslam.pipeline_multipath import (
+    Frontend,
+    MultipathRunConfig,
+    _velocity_hook,
+    doppler_available,
+    doppler_track,
+    run_cli,
+    run_revised,
+)
+from frontends.doppler import DopplerConfig
+from frontends.multipath import MultipathConfig
+from frontends.sensor import RadarSensorModel
+from frontends.sim.tunnel import default_config, simulate_tunnel
+
+
+@pytest.fixture(scope="module")
+def tiny_log() -> RadarLog:
+    cfg = default_config(seed=5, length=1.5)
+    cfg = replace(cfg, motion=replace(cfg.motion, n_stops=0))
+    return simulate_tunnel(cfg).log
+
+
+def _without_doppler(log: RadarLog) -> RadarLog:
+    return replace(log, doppler=np.full(log.n_detections, np.nan))
+
+
+def test_doppler_track_on_simulated_scans(tiny_log):
+    track = doppler_track(tiny_log, DopplerConfig(), RadarSensorModel.from_meta(tiny_log.sensor))
+    gt = tiny_log.groundtruth.poses_xyt
+    v_gt = np.gradient(gt[:, 0]) * tiny_log.rate_hz
+    ok = track.ok
+    assert ok.mean() > 0.9
+    assert np.sqrt(np.mean((track.velocity_xy[ok, 0] - v_gt[ok]) ** 2)) < 0.05
+
+
+def test_no_doppler_log_warns_and_runs(tiny_log, caplog):
+    log = _without_doppler(tiny_log)
+    assert not doppler_available(log)
+    cfg = MultipathRunConfig(multipath=MultipathConfig(max_passes=2))
+    with caplog.at_level(logging.WARNING):
+        res = run_revised(log, Frontend.STMR_CSM_DOPPLER, cfg)
+    assert "Doppler disabled" in caplog.text
+    assert not res.doppler_used and res.passes == 2
+    assert not any(e.kind is EdgeKind.VELOCITY for e in res.final.backend.edges)
+    assert np.all(np.isfinite(res.final.trajectory.poses_xyt))
+
+
+def test_scans_with_every_detection_removed_stay_connected(tiny_log):
+    """Zero weights on a block of scans: no match there, the odometry chain and Doppler keep every pose."""
+    log = tiny_log
+    w = np.ones(log.n_detections)
+    gone = (log.scan >= 20) & (log.scan < 40)
+    w[gone] = 0.0
+    track = doppler_track(log, DopplerConfig(), RadarSensorModel.from_meta(log.sensor))
+    hook = _velocity_hook(track, log.scan_stamps, 2.0)
+    for use_odo in (True, False):
+        cfg = replace(RadarPipelineConfig(), frontend=FrontendKind.STMR_CSM, use_odometry=use_odo)
+        res = run_radar_pipeline(log, cfg, weights=w, extra_factors=hook)
+        traj = res.trajectory.poses_xyt
+        assert len(traj) == log.n_scans and np.all(np.isfinite(traj))
+        err = np.abs(traj[:, 0] - log.groundtruth.poses_xyt[:, 0])
+        assert err.max() < 0.1, (use_odo, err.max())
+        vel_edges = [e for e in res.backend.edges if e.kind is EdgeKind.VELOCITY]
+        assert len(vel_edges) >= log.n_scans - 3
+
+
+def test_cli_writes_revision_columns(tiny_log, tmp_path, capsys):
+    from fgslam.io.radarlog import write_radar_log
+
+    src = tmp_path / "log"
+    write_radar_log(src, _without_doppler(tiny_log))
+    cfg_path = tmp_path / "cfg.yaml"
+    cfg_path.write_text("multipath:\n  max_passes: 2\n", encoding="utf-8")
+    args = argparse.Namespace(log=str(src), out=str(tmp_path / "out"), frontend="stmr-csm-doppler",
+                              config=str(cfg_path), force=False, no_rail=False, no_odometry=False, quiet=True)
+    assert run_cli(args) == 0
+    assert "Doppler disabled" in capsys.readouterr().out
+    header = (tmp_path / "out" / "detections.csv").read_text().splitlines()[0].split(",")
+    for col in ("class", "weight", "theta_range", "evidence"):
+        assert col in header
+    for name in ("trajectory.tum", "map.pgm", "map.yaml", "report.json", "config.yaml", "graph.g2o"):
+        assert (tmp_path / "out" / name).is_file()
