@@ -15,6 +15,7 @@ import json
 import platform
 from pathlib import Path
 
+from fgslam.errors import FgslamError
 from fgslam.io.g2o import read_g2o_file
 from fgslam.posegraph import Initialisation, OptimizeConfig, OptimizeMode, optimize_pose_graph
 from fgslam.types import RobustKernel
@@ -67,7 +68,11 @@ def main() -> None:
                 ("GNC (TLS)", OptimizeConfig(gnc=True)),
             ]
         for variant, config in variants:
-            r = optimize_pose_graph(graph, config)
+            try:
+                r = optimize_pose_graph(graph, config)
+            except FgslamError as exc:
+                print(f"{name} {variant}: FAILED: {exc}", flush=True)
+                continue
             rows.append(row(name, variant, graph, r))
             print(json.dumps(rows[-1]), flush=True)
     (out / "posegraph.json").write_text(json.dumps({"machine": platform.platform(), "rows": rows}, indent=2))

@@ -507,29 +507,20 @@ def run_radar_pipeline(
 
 # ---------------------------------------------------------------------- evaluation
 def radar_metrics(est: Trajectory, gt: Trajectory, track_direction: float = 0.0) -> dict:
-    """Seed paper 000 metrics (eqs. 10–12) plus ATE on per-scan trajectories of equal length.
+    """Seed paper 000 metrics (eqs. 10–12, :func:`fgslam.metrics.track_errors`) plus ATE (RMSE of the position
+    error, no alignment: the start is known on the rail) and RPE (delta 1 scan), on per-scan trajectories."""
+    from fgslam import metrics
 
-    Axes are rotated so the track runs along x (``track_direction``): ``error_x = |x_est,N − x_gt,N|``,
-    ``rmse_y``, ``rmse_theta`` over all scans, ``ate`` = RMSE of the position error (no alignment: the start is
-    known on the rail). Uses ``fgslam.metrics`` when it is available.
-    """
-    try:
-        from fgslam import metrics as _m  # written by the evaluation issue
-    except ImportError:  # pragma: no cover - depends on the tree
-        _m = None
-    if _m is not None and hasattr(_m, "tunnel_metrics"):
-        return dict(_m.tunnel_metrics(est, gt, track_direction=track_direction))
-    if len(est) != len(gt):
-        raise InputError(f"trajectory has {len(est)} poses but ground truth has {len(gt)}")
-    R = se2.rotation(-track_direction)
-    pe = est.positions_xy @ R.T
-    pg = gt.positions_xy @ R.T
-    dth = se2.wrap(est.poses_xyt[:, 2] - gt.poses_xyt[:, 2])
+    te = metrics.track_errors(est, gt, track_direction=track_direction)
+    a = metrics.ate(est, gt, align=False)
+    r = metrics.rpe(est, gt, delta=1)
     return {
-        "error_x": float(abs(pe[-1, 0] - pg[-1, 0])),
-        "rmse_y": float(np.sqrt(np.mean((pe[:, 1] - pg[:, 1]) ** 2))),
-        "rmse_theta": float(np.sqrt(np.mean(dth**2))),
-        "ate": float(np.sqrt(np.mean(np.sum((pe - pg) ** 2, axis=1)))),
+        "error_x": te.error_x,
+        "rmse_y": te.rmse_y,
+        "rmse_theta": te.rmse_theta,
+        "ate": a.translation.rmse,
+        "rpe_translation": r.translation.rmse,
+        "rpe_rotation": r.rotation.rmse,
     }
 
 

@@ -326,7 +326,7 @@ class OptimizeConfig:
     - ``gnc``: graduated non-convexity (TLS) instead of LM in batch mode.
     - ``final_updates``: extra iSAM2 iterations after the last vertex (incremental), no new factors.
     - ``qr_above_condition``: incremental mode switches iSAM2 to QR factorisation when some information matrix
-      has a condition number above this (CSAIL and manhattan hold nearly singular ones on which iSAM2's Cholesky
+      has a condition number above this (CSAIL, MIT and manhattan hold nearly singular ones on which iSAM2's Cholesky
       stops with "indeterminate linear system"; QR is slower but copes).
     """
 
@@ -338,7 +338,7 @@ class OptimizeConfig:
     loop_kernel_k: float = 1.0
     gnc: bool = False
     final_updates: int = 2
-    qr_above_condition: float = 1e6
+    qr_above_condition: float = 1e3
     backend: BackendConfig = field(default_factory=BackendConfig)
 
     def __post_init__(self) -> None:

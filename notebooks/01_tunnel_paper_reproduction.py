@@ -37,7 +37,7 @@ import numpy as np
 from fgslam.metrics import ate, track_errors
 from fgslam.pipeline import build_maps, detections_world
 from fgslam.pipeline_multipath import Frontend, MultipathRunConfig, run_revised
-from frontends.multipath import DetectionClass, point_statistics
+from frontends.multipath import point_statistics
 from frontends.sim.tunnel import default_config, simulate_tunnel
 
 SMALL = os.environ.get("FGSLAM_NOTEBOOK_SMALL", "") not in ("", "0")

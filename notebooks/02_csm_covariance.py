@@ -192,10 +192,11 @@ plt.show()
 # Repeat the match with fresh noise (same seed stream): in the feature-rich spot the normalised error
 # `NEES = eᵀ Σ⁻¹ e` (3 dof, `e = log(pose⁻¹ · truth)`, `Σ = result.covariance`, the Pose2-tangent noise model
 # the backend uses) should average about 3. In the degenerate stretch we check how often the along-track axis is
-# flagged and the 2-dof NEES of the constrained directions (y, θ) given the along-track error.
+# flagged and the 2-dof NEES of the constrained directions (y, θ) given the along-track error; when a ridge is
+# *not* flagged, the along-track error in units of the reported σ_x shows whether that miss is harmful.
 
 # %%
-nees_rich, nees_degen, flagged = [], [], 0
+nees_rich, nees_degen, flagged, missed_z = [], [], 0, []
 for _ in range(N_TRIALS):
     for with_posts in (True, False):
         submap = build_submap(with_posts)
@@ -205,6 +206,8 @@ for _ in range(N_TRIALS):
             nees_rich.append(float(e @ np.linalg.solve(r.covariance, e)))
         else:
             flagged += bool(r.degenerate[0])
+            if not r.degenerate[0]:  # an unflagged ridge: how wrong is the along-track sigma?
+                missed_z.append(abs(r.pose[0] - TRUTH[0]) / math.sqrt(r.covariance_table[0, 0]))
             # (y, θ) given x on the table axes: remove the part explained by the along-track error, use the
             # conditional covariance Σ_ff − Σ_fx Σ_xx⁻¹ Σ_xf (the band width of the plot above)
             c = r.covariance_table
@@ -215,8 +218,12 @@ for _ in range(N_TRIALS):
             nees_degen.append(float(d @ np.linalg.solve(cond, d)))
 nees_rich, nees_degen = np.array(nees_rich), np.array(nees_degen)
 print(f"simulated, seed {SEED}, {N_TRIALS} matches per scene")
-print(f"feature-rich: mean NEES {nees_rich.mean():.2f} (ideal 3), median {np.median(nees_rich):.2f}")
+print(f"feature-rich: mean NEES {nees_rich.mean():.2f} (ideal 3), median {np.median(nees_rich):.2f} (χ²(3): 2.37), "
+      f"{np.mean(nees_rich > 7.81):.1%} above the χ²(3) 95 % point (ideal 5 %)")
 print(f"degenerate:   x flagged degenerate in {flagged}/{N_TRIALS}; mean 2-dof NEES (y, θ) {nees_degen.mean():.2f} (ideal 2)")
+if missed_z:
+    print(f"              not flagged: {len(missed_z)}; their along-track |error| / σ_x: median {np.median(missed_z):.1f}, "
+          f"max {np.max(missed_z):.1f} (over-confident when ≫ 1)")
 
 fig, axes = plt.subplots(1, 2, figsize=(10, 3), constrained_layout=True)
 for ax, values, dof, title in ((axes[0], nees_rich, 3, "feature-rich, 3 dof"), (axes[1], nees_degen, 2, "degenerate, (y, θ)")):
@@ -227,6 +234,13 @@ for ax, values, dof, title in ((axes[0], nees_rich, 3, "feature-rich, 3 dof"), (
     ax.set(title=f"NEES, {title} (seed {SEED})", xlabel="NEES")
     ax.legend(fontsize=8)
 plt.show()
+
+# %% [markdown]
+# **Reading the numbers.** The printout above is the measurement, not a claim made in advance. A mean NEES well
+# above 3 or many values beyond the χ²(3) 95 % point means the ellipses are too small in this scene (the posts are
+# few, so one mis-associated post shifts the peak); an unflagged degenerate ridge with an along-track error of many
+# σ_x is the dangerous case (a confident factor along a direction the scan cannot see). The full configuration (200
+# matches per scene) gives the statistics worth quoting; the test suite's 12 only prove the notebook runs.
 
 # %% [markdown]
 # ## What goes into the graph

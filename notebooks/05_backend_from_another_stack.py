@@ -16,18 +16,22 @@
 # `fgslam.backend.Backend` through its public numpy API, then reads back poses and marginal covariances.
 # Everything here is **simulated** (seed 7): a robot on a straight rail, with a biased encoder and a scan
 # matcher that only sees across the track every few metres.
+# `FGSLAM_NOTEBOOK_SMALL=1` (the test suite) uses 60 poses; the full configuration 600.
 
 # %%
+import os
+
 import numpy as np
 
 from fgslam import Rail, Trajectory, se2
 from fgslam.backend import Backend, BackendConfig
 from fgslam.metrics import track_errors
 
+SMALL = os.environ.get("FGSLAM_NOTEBOOK_SMALL", "") not in ("", "0")
 rng = np.random.default_rng(7)
-n = 60
+n = 60 if SMALL else 600
 truth = np.zeros((n, 3))
-truth[:, 0] = np.linspace(0.0, 30.0, n)
+truth[:, 0] = np.linspace(0.0, 0.5 * (n - 1), n)  # 0.5 m steps
 truth[:, 1] = 0.01 * np.sin(truth[:, 0] / 3.0)  # sway off the rail, centimetre level
 truth[:, 2] = rng.normal(0.0, 0.002, n)
 

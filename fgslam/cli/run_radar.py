@@ -33,8 +33,8 @@ def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
     if cfg.frontend in (FrontendKind.HTMR_CSM, FrontendKind.STMR_CSM):
         raise ConfigError(f"front-end {cfg.frontend.value!r} is provided by the multipath revision module")
-    prepare_output_dir(args.out, args.force)  # refuse before reading or computing anything
-    log = read_radar_log(args.log)
+    log = read_radar_log(args.log)  # a bad log fails before anything is created
+    prepare_output_dir(args.out, args.force)  # refuse earlier results before computing anything
     result = run_radar_pipeline(log, cfg, progress=not args.quiet)
     report = write_radar_outputs(args.out, log, result, cfg, force=True)
     m = report.get("metrics")
