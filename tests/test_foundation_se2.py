@@ -25,9 +25,9 @@ def v(p: gtsam.Pose2) -> np.ndarray:
     return np.array([p.x(), p.y(), p.theta()])
 
 
-def same_pose(a: np.ndarray, b: np.ndarray) -> None:
-    np.testing.assert_allclose(a[:2], b[:2], atol=1e-9)
-    assert abs(se2.wrap(a[2] - b[2])) < 1e-9
+def same_pose(a: np.ndarray, b: np.ndarray, atol: float = 1e-9) -> None:
+    np.testing.assert_allclose(a[:2], b[:2], atol=atol)
+    assert abs(se2.wrap(a[2] - b[2])) < atol
 
 
 @settings(max_examples=60, deadline=None)
@@ -42,7 +42,8 @@ def test_compose_between_match_gtsam(a, b):
 @settings(max_examples=60, deadline=None)
 @given(small, poses)
 def test_exp_log_match_gtsam(xi, p):
-    same_pose(se2.exp(xi), v(gtsam.Pose2.Expmap(xi)))
+    # GTSAM's (1 - cos w) / w loses digits for w ~ 1e-9 where our series does not: compare to 1e-8
+    same_pose(se2.exp(xi), v(gtsam.Pose2.Expmap(xi)), atol=1e-8)
     np.testing.assert_allclose(se2.log(p), gtsam.Pose2.Logmap(g(p)), atol=1e-8)
     # log(exp(xi)) = xi inside the injectivity radius
     np.testing.assert_allclose(se2.log(se2.exp(xi)), xi, atol=1e-9)
