@@ -483,6 +483,9 @@ class CorrelativeScanMatcher:
             cond = refined[1][np.ix_(free, free)]
             # refined at the best grid value of the fixed axes: follow the regression to their mean
             mean[free] = refined[0][free] + slope @ (mean[fixed] - off[ibest][fixed])
+        # The finest refinement level resolves 1/16 of a grid step: no variance below that level's quantisation
+        # is meaningful, and clipping there keeps a nearly flat refined surface from giving an indefinite matrix.
+        cond = _clip_eigenvalues(cond, float(np.min((scale[free] / 16.0) ** 2 / 12.0)) if free.any() else 0.0)
         cov = _assemble(cond, slope, free, fixed, cfg.degenerate_sigma_xy, cfg.degenerate_sigma_theta)
         pose = prior + mean
         pose[2] = float(se2.wrap(pose[2]))
@@ -584,6 +587,14 @@ def _bilinear_scores(prob: _Problem, offsets: np.ndarray) -> np.ndarray:
     v = (grid[i00] * (1 - tx) * (1 - ty) + grid[i00 + 1] * tx * (1 - ty)
          + grid[i00 + prob.row] * (1 - tx) * ty + grid[i00 + prob.row + 1] * tx * ty)
     return v @ prob.weights
+
+
+def _clip_eigenvalues(cov: np.ndarray, floor: float) -> np.ndarray:
+    """Symmetric ``cov`` with its eigenvalues raised to at least ``floor``."""
+    if cov.size == 0:
+        return cov
+    vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
+    return (vecs * np.maximum(vals, floor)) @ vecs.T
 
 
 def _assemble(cond, slope, free, fixed, sigma_xy, sigma_theta) -> np.ndarray:
