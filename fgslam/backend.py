@@ -404,7 +404,11 @@ class Backend:
         for factor in priors:
             graph.add(factor)
         try:
-            values = gtsam.lago.initialize(graph)
+            try:
+                values = gtsam.lago.initialize(graph)
+            except IndexError:
+                # "map::at" also when some k -> k+1 odometry edge is missing: use a spanning tree instead
+                values = gtsam.lago.initialize(graph, False)
         except (RuntimeError, ValueError, IndexError) as exc:
             raise FgslamError(f"LAGO initialisation failed: {_one_line(exc)}") from None
         return np.array([pose2_to_xyt(values.atPose2(pose_key(k))) for k in self._indices]).reshape(-1, 3)
