@@ -1,4 +1,4 @@
-"""The README's library-API example (examples/backend_api.py) runs, gives a better trajectory than dead reckoning,
+"""The README's library-API example (notebooks/backend_api_example.py) runs, gives a better trajectory than dead reckoning,
 round-trips its outputs, and the copy in README.md (once pasted there) is identical to the tested file."""
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import pytest
 from fgslam.metrics import ate
 
 ROOT = Path(__file__).resolve().parents[1]
-EXAMPLE = ROOT / "examples" / "backend_api.py"
+EXAMPLE = ROOT / "notebooks" / "backend_api_example.py"
 
 
 def example_code() -> str:
@@ -62,7 +62,7 @@ def test_example_outputs_round_trip(example_globals: dict) -> None:
 
 def test_readme_copy_is_the_tested_file() -> None:
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
-    match = re.search(r"examples/backend_api\.py[^\n]*\n(?:[^\n]*\n)*?```python\n(.*?)```", readme, re.S)
+    match = re.search(r"notebooks/backend_api_example\.py[^\n]*\n(?:[^\n]*\n)*?```python\n(.*?)```", readme, re.S)
     if match is None:
         pytest.skip("README.md does not contain the API example yet (see /tmp notes: notebooks_README.md)")
     assert match.group(1) == example_code()

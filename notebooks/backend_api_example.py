@@ -1,5 +1,5 @@
 """Using fgslam as the smoother of another SLAM stack: odometry, scan matches and rail priors in; poses, marginals,
-a TUM trajectory and a g2o graph out. Run it: ``python examples/backend_api.py``. The data are simulated (seed 3).
+a TUM trajectory and a g2o graph out. Run it: ``python notebooks/backend_api_example.py``. The data are simulated (seed 3).
 
 This file is the README's API example verbatim; tests/test_notebooks_api_example.py runs it.
 """
