@@ -73,5 +73,6 @@ def test_two_worker_local_sweep_matches_serial() -> None:
     serial = run_sweep(spec, serial=True, progress=False)
     for a, b in zip(dask_result.rows, serial.rows):
         assert a["source"] == b["source"] and a["use_rail"] == b["use_rail"]
-        assert a["ate"] == pytest.approx(b["ate"], abs=1e-9)
-        assert a["error_x"] == pytest.approx(b["error_x"], abs=1e-9)
+        # same seeds, same maths: equal up to floating-point reassociation (BLAS threads differ per process)
+        assert a["ate"] == pytest.approx(b["ate"], rel=1e-6, abs=1e-9)
+        assert a["error_x"] == pytest.approx(b["error_x"], rel=1e-6, abs=1e-9)
