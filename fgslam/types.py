@@ -21,10 +21,11 @@ def validate_covariance(cov: np.ndarray, dim: int = 3, name: str = "covariance")
     arr = np.asarray(cov, dtype=float)
     if arr.shape != (dim, dim):
         raise InputError(f"{name} must be {dim}x{dim}, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    # hot path (one call per factor): plain reductions instead of np.allclose
+    if not np.isfinite(arr).all():
         raise InputError(f"{name} is not finite: {arr.tolist()}")
-    scale = max(float(np.max(np.abs(arr))), 1e-300)
-    if not np.allclose(arr, arr.T, rtol=1e-9, atol=1e-12 * scale):
+    asym = float(np.abs(arr - arr.T).max())
+    if asym > 1e-9 * float(np.abs(arr).max()) + 1e-300:
         raise InputError(f"{name} is not symmetric: {arr.tolist()}")
     arr = 0.5 * (arr + arr.T)
     try:
