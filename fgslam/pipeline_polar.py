@@ -4,9 +4,11 @@ Per rotation k (pose = robot pose at the rotation's last azimuth):
   1. predict ``x_k = x_{k-1} · odo(k-1 -> k)`` (odometry + gyro; constant velocity without odometry),
   2. de-skew the rows with odometry + gyro, build the multi-look image and correlate it against the map
      (``frontends.rslam``), giving a pose and a covariance,
-  3. add to the graph: an odometry between-factor and the match as a between-factor from ``x_{k-1}``
-     (``z = x̂_{k-1}^-1 x_match``, Huber-robust), optionally a robust GPS position prior,
-  4. update iSAM2 and merge the rotation into the map at the new estimate.
+  3. add to the graph: an odometry between-factor and the match as a between-factor from the matched submap's
+     anchor pose ``x_a`` (``z`` = the matched pose in the anchor's frame, Huber-robust; a long baseline of
+     L..2L rotations), optionally a robust GPS position prior,
+  4. update iSAM2, hand the new estimates of the anchors and pending rotations to the front-end, and commit the
+     rotation at the new estimate (it is merged into its submap once it leaves the multi-look window).
 The map frame is the first pose (seed: "the first scan is directed at 0°"); with GPS factors on, it is the GPS
 frame, initialised by aligning dead reckoning to the first GPS fixes. Metrics against ground truth and GPS are
 computed after an SE(2) (rotation + translation) alignment, and also anchored at the first pose.
@@ -211,10 +213,10 @@ def run_polar_pipeline(log: PolarLog | str | Path, config: PolarPipelineConfig |
             rec = {"k": k, "matched": False}
             if cfg.use_matching:
                 m = frontend.match(prep, pred)
-                z = se2.between(prev, m.pose_xyt)
                 robust = match_robust if odo is not None else None
-                backend.add_between(k - 1, k, z, m.cov_xyt, robust=robust)
-                rec = {"k": k, "matched": True, "degenerate": m.degenerate.tolist(), "score": m.score,
+                backend.add_between(m.anchor, k, m.anchor_xyt, m.cov_xyt, robust=robust)
+                rec = {"k": k, "matched": True, "anchor": m.anchor, "z_xyt": m.anchor_xyt.tolist(),
+                       "cov_xyt": m.cov_xyt.tolist(), "degenerate": m.degenerate.tolist(), "score": m.score,
                        "sigma_xyt": np.sqrt(np.diag(m.cov_xyt)).tolist(), "n_points": m.n_points,
                        "correction_xyt": se2.between(pred, m.pose_xyt).tolist()}
             elif odo is None:
@@ -229,6 +231,7 @@ def run_polar_pipeline(log: PolarLog | str | Path, config: PolarPipelineConfig |
                     gps_idx += 1
             backend.update()
             pose = backend.pose(k)
+            frontend.refresh(backend.pose)
             timers["graph_s"] += time.perf_counter() - t4
             matches.append(rec)
         t5 = time.perf_counter()
@@ -237,7 +240,7 @@ def run_polar_pipeline(log: PolarLog | str | Path, config: PolarPipelineConfig |
         timers["map_s"] += time.perf_counter() - t5
     t6 = time.perf_counter()
     final = backend.estimate()
-    frontend.finish()
+    frontend.finish(lambda i: final[i])
     timers["map_s"] += time.perf_counter() - t6
     traj = Trajectory(end_times, final)
     odo_traj = None

@@ -61,7 +61,7 @@ class MatcherConfig:
 @dataclass(frozen=True)
 class MatchResult:
     """``pose_xyt (3,)`` world pose of the robot, ``cov_xyt (3,3)`` in its body frame, ``degenerate (3,) bool``
-    (x, y in world axes, θ), the peak ``score``, ``n_points`` used, and the fine surface (for calibration):
+    (x, y in the map's axes, θ), the peak ``score``, ``n_points`` used, and the fine surface (for calibration):
     ``surface_scores (R,S,S)`` over ``surface_offsets_xyt (R,S,S,3)`` (world offsets from ``pose_xyt``)."""
 
     pose_xyt: np.ndarray
@@ -72,6 +72,8 @@ class MatchResult:
     surface_scores: np.ndarray
     surface_offsets_xyt: np.ndarray
     coarse_cov_world: np.ndarray
+    anchor: int = -1  # set by RSlamFrontend: the rotation whose frame the matched submap lives in
+    anchor_xyt: np.ndarray | None = None  # the matched pose in that anchor's frame (the graph measurement)
 
     def covariance_for(self, temperature: float) -> np.ndarray:
         """Fine-surface covariance (world axes) for another temperature (used by the calibration)."""

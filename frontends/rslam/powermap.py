@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fgslam import se2
 from fgslam.errors import InputError
 from fgslam.grid import MAP_FREE, MAP_OCCUPIED, MAP_UNKNOWN, GridSpec
 from frontends.rslam._kernels import merge_patch
@@ -99,6 +100,49 @@ class PowerMap:
                     patch.gy0 - self.oy, patch.gx0 - self.ox, np.float32(self.config.hit_level),
                     np.float32(self.config.confidence_k))
         self.n_updates += 1
+
+    def add_map(self, other: "PowerMap", pose_xyt: np.ndarray) -> None:
+        """Merge the evidence of ``other`` (a map in the frame of ``pose_xyt``, e.g. a submap in its anchor's frame)
+        into this map: every cell of this lattice under the moved footprint takes the counts of the ``other`` cell
+        its centre falls in (nearest neighbour, ≤ half a cell of blur), then the merging rule is re-evaluated."""
+        if abs(other.resolution - self.resolution) > 1e-9:
+            raise InputError(f"map resolution {other.resolution} != {self.resolution}")
+        if other.n_updates == 0:
+            return
+        spec, sl = other.extent()
+        res = self.resolution
+        x0, y0 = spec.origin_x, spec.origin_y
+        x1, y1 = x0 + spec.width * res, y0 + spec.height * res
+        pose = np.asarray(pose_xyt, dtype=float)
+        corners = se2.transform_points(pose, np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]]))
+        gx0, gy0 = np.floor(corners.min(axis=0) / res).astype(int) - 1
+        gx1, gy1 = np.ceil(corners.max(axis=0) / res).astype(int) + 1
+        self._ensure(int(gx0), int(gy0), int(gx1), int(gy1))
+        gy, gx = np.mgrid[gy0:gy1, gx0:gx1]
+        centres = np.column_stack([(gx.ravel() + 0.5) * res, (gy.ravel() + 0.5) * res])
+        src = se2.transform_points(se2.inverse(pose), centres)
+        sx = np.floor(src[:, 0] / res).astype(np.int64) - other.ox
+        sy = np.floor(src[:, 1] / res).astype(np.int64) - other.oy
+        h, w = other.n_obs.shape
+        ok = (sx >= 0) & (sx < w) & (sy >= 0) & (sy < h)
+        sx, sy = sx[ok], sy[ok]
+        hit = other.n_obs[sy, sx] > 0
+        sx, sy = sx[hit], sy[hit]
+        dy = gy.ravel()[ok][hit] - self.oy
+        dx = gx.ravel()[ok][hit] - self.ox
+        self.sum[dy, dx] += other.sum[sy, sx]
+        self.n_obs[dy, dx] += other.n_obs[sy, sx]
+        self.n_hit[dy, dx] += other.n_hit[sy, sx]
+        nh = self.n_hit[dy, dx].astype(np.float32)
+        self.value[dy, dx] = self.sum[dy, dx] / self.n_obs[dy, dx].astype(np.float32) * (
+            nh / (nh + np.float32(self.config.confidence_k)))
+        self.n_updates += other.n_updates
+
+    def copy(self) -> "PowerMap":
+        out = PowerMap(self.config)
+        out.ox, out.oy, out.n_updates = self.ox, self.oy, self.n_updates
+        out.sum, out.n_obs, out.n_hit, out.value = (a.copy() for a in (self.sum, self.n_obs, self.n_hit, self.value))
+        return out
 
     def values_at(self, gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
         """Merged values at integer global cells (0 outside the grid)."""

@@ -1,18 +1,27 @@
-"""The R-SLAM front-end: motion correction, multi-look anti-speckle, scan-to-map matching and map merging.
+"""The R-SLAM front-end: motion correction, multi-look anti-speckle, scan-to-submap matching and map merging.
 
-It knows nothing of the factor graph: :meth:`RSlamFrontend.match` returns a ``MatchResult`` for the current
-rotation at a predicted pose, and :meth:`RSlamFrontend.commit` merges the rotation into the map at the pose the
-caller finally settled on (the pipeline uses the iSAM2 estimate).
+Maps are **submaps with anchor poses**: rotations ``[jL, (j+1)L)`` are merged (with the paper's merging rule) into
+submap ``j``, drawn in the frame of its anchor, the submap's first rotation, at their poses relative to it. A rotation
+of submap ``j`` is matched against submap ``j-1`` (the current one while ``j = 0``), so the measurement is the pose
+of rotation ``k`` in the frame of an anchor 1–2 submaps back: a long-baseline between-factor that keeps the
+map's information instead of chaining matches like odometry. Submaps move rigidly with their anchor when the smoother
+moves it. The global map (``map``) is composed from the submaps at their anchors' latest poses; submaps that are
+``settle_submaps`` behind are merged into it for good (bounded memory; no loop closure moves them any more).
+
+It knows nothing of the factor graph: :meth:`RSlamFrontend.match` returns a ``MatchResult`` (with ``anchor`` and
+``anchor_xyt``) for the next rotation at a predicted pose, :meth:`RSlamFrontend.commit` accepts the pose the
+caller settled on (the pipeline uses the iSAM2 estimate), and :meth:`RSlamFrontend.refresh` takes new estimates.
 """
 
 from __future__ import annotations
 
-import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Callable
 
 import numpy as np
 
+from fgslam import se2
 from fgslam.errors import InputError
 from fgslam.io.polarlog import PolarScan, PolarSensor
 from frontends.rslam.matcher import CorrelationMatcher, MatcherConfig, MatchResult
@@ -25,12 +34,16 @@ __all__ = ["RSlamConfig", "PreparedScan", "RSlamFrontend", "multilook"]
 @dataclass(frozen=True)
 class RSlamConfig:
     """``motion_correction``: de-skew rows with odometry + gyro; ``looks``: the multi-look filter's n (1 = off);
-    ``match_resolution``: cell of the scan image used for matching (a multiple of the map cell)."""
+    ``match_resolution``: cell of the scan image used for matching (a multiple of the map cell);
+    ``submap_rotations``: L, rotations per submap (0 = one map for the whole run, anchored at the first rotation);
+    ``settle_submaps``: submaps kept movable behind the current one before they are merged into the global map."""
 
     motion_correction: bool = True
     looks: int = 3
     match_resolution: float = 0.4
     max_range: float = 0.0  # 0 = the sensor's
+    submap_rotations: int = 30
+    settle_submaps: int = 3
     map: PowerMapConfig = field(default_factory=PowerMapConfig)
     matcher: MatcherConfig = field(default_factory=MatcherConfig)
 
@@ -41,6 +54,8 @@ class RSlamConfig:
         if abs(r - round(r)) > 1e-6 or round(r) < 1:
             raise InputError(f"rslam.match_resolution {self.match_resolution} must be a multiple of map.resolution "
                              f"{self.map.resolution}")
+        if self.submap_rotations < 0 or self.settle_submaps < 1:
+            raise InputError("rslam.submap_rotations must be >= 0 and rslam.settle_submaps >= 1")
         if self.max_range < 0:
             raise InputError("rslam.max_range must be >= 0")
 
@@ -76,10 +91,19 @@ def multilook(current: Patch, looks: list[Patch]) -> Patch:
     return Patch(current.gx0, current.gy0, current.resolution, total / np.maximum(count, 1.0), count > 0)
 
 
-class RSlamFrontend:
-    """State: the global ``PowerMap`` and the last ``looks - 1`` rotations not yet merged into it.
+class _Submap:
+    """A ``PowerMap`` in the frame of rotation ``anchor`` (its first member)."""
 
-    The merge is delayed until a rotation leaves the multi-look window, so the map never contains a look that is
+    def __init__(self, anchor: int, config: PowerMapConfig):
+        self.anchor = anchor
+        self.map = PowerMap(config)
+
+
+class RSlamFrontend:
+    """State: the submaps, the latest known world pose of every committed rotation, and the last ``looks - 1``
+    rotations not yet merged.
+
+    The merge is delayed until a rotation leaves the multi-look window, so a map never contains a look that is
     being matched (a look already in the map would pull the match towards its own, predicted, pose).
     """
 
@@ -87,56 +111,106 @@ class RSlamFrontend:
         self.sensor = sensor
         self.config = config or RSlamConfig()
         max_range = self.config.max_range or sensor.max_range
-        self.map = PowerMap(self.config.map)
         self.fine = PolarRenderer(sensor, self.config.map.resolution, max_range)
         self.mid = PolarRenderer(sensor, self.config.match_resolution, max_range)
         self.matcher = CorrelationMatcher(self.config.matcher)
-        # (prepared scan, pose, its matching-resolution look) of rotations not yet in the map
-        self.pending: deque[tuple[PreparedScan, np.ndarray, Patch]] = deque()
+        self.poses: list[np.ndarray] = []  # latest world pose of every committed rotation
+        self.submaps: dict[int, _Submap] = {}
+        self._settled = PowerMap(self.config.map)  # submaps merged for good
+        self._composed: PowerMap | None = None
+        # (rotation index, prepared scan, {submap id: its matching-resolution look in that submap's frame})
+        self.pending: deque[tuple[int, PreparedScan, dict]] = deque()
 
     def prepare(self, scan: PolarScan, row_poses: np.ndarray | None) -> PreparedScan:
         """Intensity above the noise floor and (when motion correction is on) the rows' relative poses."""
         return PreparedScan(scan_intensity(scan), scan.azimuths_rad(self.sensor),
                             row_poses if self.config.motion_correction else None, float(scan.times_s()[-1]))
 
+    def _submap_id(self, k: int) -> int:
+        return k // self.config.submap_rotations if self.config.submap_rotations else 0
+
     @property
     def has_map(self) -> bool:
-        return self.map.n_updates > 0 or bool(self.pending)
+        return bool(self.poses)
 
-    def scan_image(self, prepared: PreparedScan, pose_xyt: np.ndarray) -> Patch:
-        """The multi-look matching image of ``prepared`` at ``pose_xyt`` with the pending looks at their poses."""
-        cur = self.mid.render(prepared.intensity, prepared.azimuths, prepared.row_poses, pose_xyt)
+    @property
+    def map(self) -> PowerMap:
+        """The global map (world frame): settled submaps plus the live ones at their anchors' latest poses."""
+        if self._composed is None:
+            out = self._settled.copy()
+            for sm in self.submaps.values():
+                out.add_map(sm.map, self.poses[sm.anchor])
+            self._composed = out
+        return self._composed
+
+    def reference(self, k: int) -> _Submap:
+        """The submap rotation ``k`` is matched against: the previous one, or the current one while it has none."""
+        j = self._submap_id(k)
+        for cand in (j - 1, j):
+            sm = self.submaps.get(cand)
+            if sm is not None and sm.map.n_updates > 0:
+                return sm
+        live = [sm for sm in self.submaps.values() if sm.map.n_updates > 0]
+        if not live:
+            raise InputError("no submap to match against: commit() rotations first")
+        return live[-1]
+
+    def _local(self, sm: _Submap, pose_xyt: np.ndarray) -> np.ndarray:
+        return se2.compose(se2.inverse(self.poses[sm.anchor]), np.asarray(pose_xyt, float))
+
+    def scan_image(self, prepared: PreparedScan, pose_local: np.ndarray, sm: _Submap) -> Patch:
+        """The multi-look matching image of ``prepared`` at ``pose_local`` (submap frame) with the pending looks."""
+        cur = self.mid.render(prepared.intensity, prepared.azimuths, prepared.row_poses, pose_local)
         if self.config.looks > 1 and self.pending:
-            cur = multilook(cur, [p[2] for p in self.pending])
+            looks = []
+            for i, prep, cache in self.pending:
+                if sm.anchor not in cache:
+                    cache[sm.anchor] = self.mid.render(prep.intensity, prep.azimuths, prep.row_poses,
+                                                       self._local(sm, self.poses[i]))
+                looks.append(cache[sm.anchor])
+            cur = multilook(cur, looks)
         return cur
 
     def match(self, prepared: PreparedScan, predicted_xyt: np.ndarray) -> MatchResult:
-        """Match the multi-look image of ``prepared`` (placed at the prediction) against the map."""
+        """Match the multi-look image of the next rotation (placed at the world prediction) against its reference
+        submap. ``pose_xyt`` of the result is in the world, ``anchor_xyt`` in the frame of rotation ``anchor``."""
         if not self.has_map:
             raise InputError("match() before the first commit(): the map is empty")
-        if self.map.n_updates == 0:
-            self._flush(len(self.pending))
-        return self.matcher.match(self.scan_image(prepared, predicted_xyt), self.map, predicted_xyt)
+        while self.pending and not any(sm.map.n_updates for sm in self.submaps.values()):
+            self._flush(1)
+        sm = self.reference(len(self.poses))
+        pred_local = self._local(sm, predicted_xyt)
+        m = self.matcher.match(self.scan_image(prepared, pred_local, sm), sm.map, pred_local)
+        world = se2.compose(self.poses[sm.anchor], m.pose_xyt)
+        return replace(m, pose_xyt=world, anchor=sm.anchor, anchor_xyt=m.pose_xyt)
 
     def commit(self, prepared: PreparedScan, pose_xyt: np.ndarray) -> None:
-        """Accept ``pose_xyt`` for the rotation: it becomes a look, and the oldest look beyond the window is merged."""
-        pose = np.asarray(pose_xyt, dtype=float).copy()
-        look = self.mid.render(prepared.intensity, prepared.azimuths, prepared.row_poses, pose) \
-            if self.config.looks > 1 else None
-        self.pending.append((prepared, pose, look))
+        """Accept ``pose_xyt`` (world) for the next rotation; the oldest look beyond the window is merged."""
+        self.poses.append(np.asarray(pose_xyt, dtype=float).copy())
+        self.pending.append((len(self.poses) - 1, prepared, {}))
         self._flush(len(self.pending) - (self.config.looks - 1))
 
-    def update_poses(self, poses_xyt: list[np.ndarray]) -> None:
-        """Replace the poses of the pending rotations (oldest first), e.g. after the smoother moved them."""
-        for i, pose in enumerate(poses_xyt[-len(self.pending):] if self.pending else []):
-            prep, _, look = self.pending[i]
-            self.pending[i] = (prep, np.asarray(pose, float), look)
+    def refresh(self, pose_of: Callable[[int], np.ndarray]) -> None:
+        """Take the latest estimates of the rotations that still matter (live anchors, pending rotations)."""
+        for i in {sm.anchor for sm in self.submaps.values()} | {p[0] for p in self.pending}:
+            self.poses[i] = np.asarray(pose_of(i), dtype=float)
+        self._composed = None
 
-    def finish(self) -> None:
-        """Merge every pending rotation into the map (end of the run)."""
+    def finish(self, pose_of: Callable[[int], np.ndarray] | None = None) -> None:
+        """Merge every pending rotation (end of the run), after taking the final estimates when given."""
+        if pose_of is not None:
+            self.refresh(pose_of)
         self._flush(len(self.pending))
 
     def _flush(self, n: int) -> None:
         for _ in range(max(n, 0)):
-            prep, pose, _ = self.pending.popleft()
-            self.map.add(self.fine.render(prep.intensity, prep.azimuths, prep.row_poses, pose))
+            i, prep, _ = self.pending.popleft()
+            j = self._submap_id(i)
+            sm = self.submaps.get(j)
+            if sm is None:
+                sm = self.submaps[j] = _Submap(i, self.config.map)
+            sm.map.add(self.fine.render(prep.intensity, prep.azimuths, prep.row_poses, self._local(sm, self.poses[i])))
+            for old in [o for o in self.submaps if o < j - self.config.settle_submaps]:
+                gone = self.submaps.pop(old)
+                self._settled.add_map(gone.map, self.poses[gone.anchor])
+        self._composed = None
