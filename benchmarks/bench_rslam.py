@@ -1,7 +1,7 @@
 """R-SLAM benchmark on the simulated lake (seed paper 001): ablation table and throughput.
 
     python benchmarks/bench_rslam.py --out /tmp/bench_rslam            # 1000-rotation ablation + 3176-rotation run
-    python benchmarks/bench_rslam.py --out /tmp/bench_rslam --skip-long
+    python benchmarks/bench_rslam.py --out /tmp/bench_rslam --skip-long --rotations 300   # quick check
     python benchmarks/bench_rslam.py --out /tmp/bench_rslam --calibrate  # matcher temperature (NEES) table
 
 Writes ``ablation.md``, ``results.json`` (and ``calibration.json``) into ``--out``. All numbers are simulated
@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import shutil
 import time
 from dataclasses import replace
@@ -19,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fgslam import se2
 from fgslam.io.polarlog import read_polar_log
 from fgslam.pipeline_polar import PolarPipelineConfig, run_polar_pipeline, write_polar_outputs
 from frontends.rslam import RSlamConfig
@@ -41,6 +43,26 @@ def _row(name: str, m: dict, key: str = "slam") -> dict:
     if "gps" in m:
         row["ate_vs_gps_m"] = m["gps"][key]["ate_rmse_m"]
     return row
+
+
+def match_nees(res, log) -> dict:
+    """NEES of the graph's match measurements (pose of k in the anchor's frame) against the ground-truth relative
+    pose, over non-degenerate matches: mean 3 means the submap matcher's covariance is honest."""
+    gt = log.groundtruth
+    st = res.trajectory.stamps
+    gp = np.column_stack([np.interp(st, gt.stamps, gt.poses_xyt[:, i]) for i in range(2)]
+                         + [np.interp(st, gt.stamps, np.unwrap(gt.poses_xyt[:, 2]))])
+    nees, dth = [], []
+    for m in res.matches:
+        if not m.get("matched") or any(m["degenerate"]):
+            continue
+        e = se2.between(se2.between(gp[m["anchor"]], gp[m["k"]]), np.asarray(m["z_xyt"]))
+        e[2] = se2.wrap(e[2])
+        nees.append(float(e @ np.linalg.solve(np.asarray(m["cov_xyt"]), e)))
+        dth.append(math.degrees(e[2]))
+    n = np.asarray(nees)
+    return {"nees_mean": float(n.mean()), "nees_median": float(np.median(n)), "n": int(len(n)),
+            "heading_err_rms_deg": float(np.sqrt(np.mean(np.square(dth))))}
 
 
 def main() -> None:
@@ -74,7 +96,10 @@ def main() -> None:
     log = read_polar_log(log_dir)
     base = PolarPipelineConfig()
     variants = {
-        "R-SLAM (motion correction + anti-speckle n=3)": base,
+        "R-SLAM (motion correction + anti-speckle n=3, submaps L=30)": base,
+        "submaps L=60": replace(base, rslam=replace(base.rslam, submap_rotations=60)),
+        "submaps L=15": replace(base, rslam=replace(base.rslam, submap_rotations=15)),
+        "one map, every match anchored at pose 0": replace(base, rslam=replace(base.rslam, submap_rotations=0)),
         "no motion correction": replace(base, rslam=replace(base.rslam, motion_correction=False)),
         "no anti-speckle (n=1)": replace(base, rslam=replace(base.rslam, looks=1)),
         "neither": replace(base, rslam=replace(base.rslam, motion_correction=False, looks=1)),
@@ -83,7 +108,8 @@ def main() -> None:
     for name, cfg in variants.items():
         res = run_polar_pipeline(log, cfg, progress=False)
         rows.append(_row(name, res.metrics) | {"images_per_s": res.timings["images_per_s"],
-                                                "cpu_s_per_image": res.timings["cpu_s_per_image"]})
+                                                "cpu_s_per_image": res.timings["cpu_s_per_image"]}
+                    | match_nees(res, log))
         if cfg is base:
             rows.append(_row("odometry + gyro alone", res.metrics, "odometry"))
             d = out / "run_default"
@@ -91,11 +117,13 @@ def main() -> None:
             write_polar_outputs(res, d, cfg, log)
         print(rows[-1])
     results["ablation"] = rows
-    lines = ["| variant | ATE vs GT (m, SE2-aligned) | ATE anchored (m) | end drift (%) | ATE vs GPS (m) |",
-             "|---|---|---|---|---|"]
+    lines = ["| variant | ATE vs GT (m, SE2-aligned) | ATE anchored (m) | end drift (%) | ATE vs GPS (m) | "
+             "match NEES mean (median) | CPU ms/image |", "|---|---|---|---|---|---|---|"]
     for r in rows:
+        nees = f"{r['nees_mean']:.2f} ({r['nees_median']:.2f})" if "nees_mean" in r else "—"
+        cpu = f"{r['cpu_s_per_image'] * 1e3:.0f}" if "cpu_s_per_image" in r else "—"
         lines.append(f"| {r['variant']} | {r['ate_m']:.2f} | {r['ate_anchored_m']:.2f} | {r['drift_pct']:.2f} | "
-                     f"{r.get('ate_vs_gps_m', float('nan')):.2f} |")
+                     f"{r.get('ate_vs_gps_m', float('nan')):.2f} | {nees} | {cpu} |")
     lines.append(f"\nSimulated lake, seed {args.seed}, {args.rotations} rotations, "
                  f"{rows[0]['length_m']:.0f} m of ground-truth path.")
     (out / "ablation.md").write_text("\n".join(lines) + "\n")

@@ -1,6 +1,10 @@
 """Benchmark: scans per second of the radar pipeline on the default simulated tunnel, and where the time goes.
 
-    python benchmarks/bench_tunnel.py [--length 50] [--seed 0] [--frontend csm] [--profile]
+    python benchmarks/bench_tunnel.py [--length 50] [--seed 0] [--frontend csm] [--scans-per-frame 5] [--doppler]
+                                      [--profile]
+
+Measured (simulated seed 0, 50 m, 1965 scans, 2-core machine shared with other jobs), see the tunnel note:
+csm (keyframes of 5 scans) ~0.16 m Error_X at ~110-190 scans/s; before keyframes 0.605 m at 15 scans/s.
 
 Goal (issue 4): >= 170 scans/s (10x the ARS408's 17 Hz) on the 2-core reference machine. The run is single-threaded.
 """
@@ -22,13 +26,16 @@ def main() -> None:
     ap.add_argument("--length", type=float, default=50.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--frontend", default="csm", choices=[f.value for f in FrontendKind if "mr" not in f.value])
+    ap.add_argument("--scans-per-frame", type=int, default=RadarPipelineConfig().scans_per_frame)
+    ap.add_argument("--doppler", action="store_true", help="add Doppler ego-velocity factors between keyframes")
     ap.add_argument("--profile", action="store_true", help="print the top cProfile entries")
     args = ap.parse_args()
     t0 = time.perf_counter()
     sim = simulate_tunnel(default_config(seed=args.seed, length=args.length))
     t_sim = time.perf_counter() - t0
     log = sim.log
-    cfg = RadarPipelineConfig(frontend=FrontendKind(args.frontend))
+    cfg = RadarPipelineConfig(frontend=FrontendKind(args.frontend), scans_per_frame=args.scans_per_frame,
+                              use_doppler=args.doppler)
     prof = cProfile.Profile() if args.profile else None
     if prof:
         prof.enable()

@@ -37,6 +37,7 @@ from fgslam import se2
 from fgslam.backend import Backend, BackendConfig, EdgeKind
 from fgslam.config import save_yaml, to_dict
 from fgslam.errors import ConfigError, InputError
+from fgslam.factors import Robust, RobustKernel
 from fgslam.grid import GridSpec, LogOddsGrid, hit_counts, normalised_hits, occupancy_to_trinary, write_map_server
 from fgslam.io.radarlog import RadarLog, ScanView, write_detections_csv
 from fgslam.io.tum import write_tum_trajectory_file
@@ -64,6 +65,9 @@ __all__ = [
     "RadarPipelineConfig",
     "RadarRunResult",
     "TrackFilter",
+    "ScanVelocities",
+    "doppler_velocities",
+    "add_keyframe_velocity",
     "run_radar_pipeline",
     "radar_metrics",
     "build_maps",
@@ -130,15 +134,22 @@ class MatchingConfig:
         )
     )
     submap: SubmapConfig = field(
-        default_factory=lambda: SubmapConfig(max_scans=30, table=LookupTableConfig(resolution=0.1))
+        default_factory=lambda: SubmapConfig(max_scans=6, table=LookupTableConfig(resolution=0.1))
     )
     min_points: int = 4
     min_mean_score: float = -4.0  # reject matches whose mean point score is at the floor
     # long baselines: every ``long_baseline_every`` scans, also match against the oldest finished submap whose anchor
     # is still within ``long_baseline_distance`` m (a side-looking radar sees ~±15 m along the track), so the
     # along-track error of the submap chain does not random-walk from one submap to the next
-    long_baseline_distance: float = 8.0
-    long_baseline_every: int = 3
+    long_baseline_distance: float = 12.0
+    long_baseline_every: int = 1  # in keyframes
+    # multiplies every match covariance: the correlation surface of a keyframe (several scans of the same
+    # scatterers, whose errors are correlated) is sharper than its real information
+    covariance_scale: float = 5.0
+    long_baseline_count: int = 2  # older submaps matched per keyframe (the oldest and one between)
+    # Cauchy kernel width (whitened units) on the long-baseline factors, whose matches can lock onto the wrong
+    # fixture; 0 = Gaussian
+    long_baseline_cauchy: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -165,6 +176,18 @@ class RadarPipelineConfig:
     backend: BackendConfig = field(default_factory=BackendConfig)
     map: MapConfig = field(default_factory=MapConfig)
     start_sigma_xyt: tuple[float, float, float] = (0.01, 0.01, 0.002)
+    # keyframes: one graph pose per ``scans_per_frame`` scans, their detections motion-compensated into the
+    # keyframe's robot frame (scan-to-scan CSM always uses single scans)
+    scans_per_frame: int = 5
+    # Doppler ego-velocity factors between keyframes (fitted from the log's Doppler column); off for plain CSM
+    use_doppler: bool = False
+    velocity_inflation: float = 2.0  # multiplies each keyframe velocity covariance (the fit is instantaneous)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.scans_per_frame, bool) or int(self.scans_per_frame) != self.scans_per_frame or self.scans_per_frame < 1:
+            raise ConfigError(f"scans_per_frame must be an integer >= 1, got {self.scans_per_frame!r}")
+        if not (np.isfinite(self.velocity_inflation) and self.velocity_inflation > 0):
+            raise ConfigError(f"velocity_inflation must be positive, got {self.velocity_inflation}")
 
 
 @dataclass(frozen=True)
@@ -243,12 +266,47 @@ def _rail_frame(log: RadarLog) -> np.ndarray:
     return np.zeros(3)
 
 
-def _odometry_covariance(d: np.ndarray, cfg: OdometryConfig) -> np.ndarray:
+def _odometry_covariance(d: np.ndarray, cfg: OdometryConfig, steps: int = 1) -> np.ndarray:
+    """Covariance of an odometry increment ``d`` spanning ``steps`` scans (σ_y, σ_θ are per scan step)."""
     step = float(np.hypot(d[0], d[1]))
     sx = max(cfg.sigma_x_min, cfg.sigma_x_per_sqrt_m * math.sqrt(step))
     if cfg.bias_model is OdometryBiasModel.INFLATED_NOISE:
         sx += cfg.inflate_per_m * step
-    return np.diag([sx**2, cfg.sigma_y**2, cfg.sigma_theta**2])
+    return np.diag([sx**2, steps * cfg.sigma_y**2, steps * cfg.sigma_theta**2])
+
+
+@dataclass(frozen=True)
+class ScanVelocities:
+    """Per-scan robot ego-velocity ``velocity_xy (n_scans,2)`` (m/s, robot frame) and ``covariance (n_scans,2,2)``;
+    NaN rows where it is unknown (e.g. a failed Doppler fit). ``fgslam.pipeline_multipath.DopplerTrack`` has the
+    same two fields and can be passed as is."""
+
+    velocity_xy: np.ndarray
+    covariance: np.ndarray
+
+
+def doppler_velocities(log: RadarLog, model: RadarSensorModel) -> ScanVelocities | None:
+    """Robust Doppler ego-velocity of every scan (``frontends.doppler``, default settings); None when the log has
+    no finite Doppler value."""
+    from fgslam.pipeline_multipath import doppler_available, doppler_track  # the driver owns the Doppler fit
+    from frontends.doppler import DopplerConfig
+
+    if not doppler_available(log):
+        return None
+    track = doppler_track(log, DopplerConfig(), model)
+    return ScanVelocities(track.velocity_xy, track.covariance)
+
+
+def add_keyframe_velocity(backend: Backend, vel, stamps: np.ndarray, i: int, j: int, inflation: float) -> None:
+    """One velocity factor ``i -> j`` (keyframe keys = scan indices) from the mean of the scans' fits in ``i..j``:
+    the frames are short and straight, so the robot-frame velocity is the same in every scan of the span."""
+    v = vel.velocity_xy[i : j + 1]
+    ok = np.isfinite(v[:, 0])
+    if not ok.any():
+        return
+    n = int(ok.sum())
+    cov = vel.covariance[i : j + 1][ok].sum(axis=0) / n**2 * inflation + np.eye(2) * 1e-8
+    backend.add_velocity(i, j, v[ok].mean(axis=0), cov, float(stamps[j] - stamps[i]))
 
 
 def _tangent_to_world(cov_body: np.ndarray, theta: float) -> np.ndarray:
@@ -287,14 +345,16 @@ class _SubmapChain:
             c.max_distance > 0 and self._travelled >= c.max_distance and len(self.building) >= 2
         )
 
-    def oldest_within(self, pose_world: np.ndarray, distance: float) -> Submap | None:
-        """The oldest finished submap (not the current reference) whose anchor is within ``distance`` m; older
-        ones are dropped."""
+    def older_within(self, pose_world: np.ndarray, distance: float, count: int) -> list[Submap]:
+        """Up to ``count`` finished submaps (not the current reference) whose anchors are within ``distance`` m,
+        the oldest first and the rest spread evenly over the older ones; submaps further away are dropped."""
         while self.finished and np.hypot(*(self.finished[0].anchor_pose[:2] - pose_world[:2])) > distance:
             self.finished.pop(0)
-        if len(self.finished) >= 2:
-            return self.finished[0]
-        return None
+        older = self.finished[:-1]
+        if not older or count < 1:
+            return []
+        pick = np.unique(np.round(np.linspace(0, len(older) - 1, min(count, len(older)))).astype(int))
+        return [older[i] for i in pick]
 
     def finish(self, pose_of: Callable[[int], np.ndarray]) -> None:
         anchor = self.building[0][0]
@@ -323,6 +383,76 @@ def _accept(m: MatchResult, cfg: MatchingConfig) -> bool:
     return bool(np.isfinite(m.mean_score) and m.mean_score >= cfg.min_mean_score and np.all(np.isfinite(m.covariance)))
 
 
+def _frame_relatives(
+    log: RadarLog, s0: int, s1: int, odo: np.ndarray | None, scale: float, velocity: float
+) -> np.ndarray:
+    """Robot poses ``(s1-s0, 3)`` of scans ``s0..s1-1`` in the frame of scan ``s0``: the (scaled) encoder
+    odometry, or constant velocity ``velocity`` along the robot's x without odometry."""
+    if odo is not None:
+        rel = se2.between(np.broadcast_to(odo[s0], (s1 - s0, 3)), odo[s0:s1])
+        rel[:, :2] *= scale
+        return rel
+    rel = np.zeros((s1 - s0, 3))
+    rel[:, 0] = velocity * (log.scan_stamps[s0:s1] - log.scan_stamps[s0])
+    return rel
+
+
+def _frame_scan(
+    all_scan: Scan | None, log: RadarLog, s0: int, s1: int, rel: np.ndarray, weights: np.ndarray, min_points: int
+) -> Scan | None:
+    """Detections of scans ``s0..s1-1`` motion-compensated into the robot frame of scan ``s0`` (``rel``: each
+    scan's pose in that frame), as one scan; None with fewer than ``min_points`` weighted points."""
+    if all_scan is None:
+        return None
+    a, b = int(log.scan_starts[s0]), int(log.scan_starts[s1])
+    w = weights[a:b]
+    keep = np.flatnonzero(w > 0)
+    if len(keep) < max(min_points, 2):
+        return None
+    rows = a + keep
+    p = rel[log.scan[rows] - s0]
+    c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
+    q = all_scan.points_xy[rows]
+    pts = np.column_stack([p[:, 0] + c * q[:, 0] - s * q[:, 1], p[:, 1] + s * q[:, 0] + c * q[:, 1]])
+    R = np.stack([np.column_stack([c, -s]), np.column_stack([s, c])], axis=1)  # (n,2,2)
+    cov = R @ all_scan.cov_xy[rows] @ np.swapaxes(R, 1, 2)
+    return Scan(pts, weights=w[keep], cov_xy=cov, stamp=float(log.scan_stamps[s0]))
+
+
+def _interpolate(
+    log: RadarLog, starts: np.ndarray, keys_xyt: np.ndarray, odo: np.ndarray | None, scale: float
+) -> np.ndarray:
+    """Per-scan poses ``(n_scans,3)`` from the keyframe estimates: each scan is its keyframe composed with the
+    scaled odometry (or, without odometry, a constant velocity), and the mismatch at the next keyframe is spread
+    linearly in time over the frame."""
+    n = log.n_scans
+    stamps = log.scan_stamps
+    out = np.zeros((n, 3))
+    ends = np.append(starts[1:], n)
+    for f, (s0, s1) in enumerate(zip(starts, ends)):
+        nxt = f + 1 < len(starts)
+        if odo is not None:
+            rel = _frame_relatives(log, s0, s1 + int(nxt), odo, scale, 0.0)
+        else:
+            # constant velocity between this keyframe and the next (the previous pair for the last frame)
+            g = f if nxt else f - 1
+            if g < 0:
+                out[s0:s1] = keys_xyt[f]
+                continue
+            d = se2.between(keys_xyt[g], keys_xyt[g + 1])
+            span = float(stamps[starts[g + 1]] - stamps[starts[g]])
+            tau = (stamps[s0 : s1 + int(nxt)] - stamps[s0]) / span
+            rel = tau[:, None] * d[None, :]
+        poses = se2.compose(np.broadcast_to(keys_xyt[f], (len(rel), 3)), rel)
+        if nxt:
+            err = np.append(keys_xyt[f + 1][:2] - poses[-1][:2], se2.wrap(keys_xyt[f + 1][2] - poses[-1][2]))
+            alpha = (stamps[s0 : s1 + 1] - stamps[s0]) / max(float(stamps[s1] - stamps[s0]), 1e-12)
+            poses = poses + alpha[:, None] * err[None, :]
+        out[s0:s1] = poses[: s1 - s0]
+    out[:, 2] = se2.wrap(out[:, 2])
+    return out
+
+
 # ---------------------------------------------------------------------- the run
 def run_radar_pipeline(
     log: RadarLog,
@@ -331,8 +461,16 @@ def run_radar_pipeline(
     classes: np.ndarray | None = None,
     extra_factors: Callable[[Backend, int, ScanView], None] | None = None,
     progress: bool = False,
+    velocities: ScanVelocities | None = None,
 ) -> RadarRunResult:
-    """Run one front-end on ``log`` and return the per-scan trajectory (see the module docstring)."""
+    """Run one front-end on ``log`` and return the per-scan trajectory (see the module docstring).
+
+    The graph has one pose per keyframe (``config.scans_per_frame`` scans); its pose key is the index of the
+    frame's first scan. ``extra_factors(backend, key, view)`` is called once per keyframe (after its odometry/rail
+    factors, before its CSM factors) with that key and the keyframe scan's view. ``velocities`` (per-scan robot
+    ego-velocity, e.g. Doppler) add one velocity factor between consecutive keyframes; with
+    ``config.use_doppler`` the pipeline fits them from the log's Doppler column itself.
+    """
     cfg = config or RadarPipelineConfig()
     if log.n_scans < 2:
         raise InputError(f"the log has {log.n_scans} scan(s); the pipeline needs at least 2", path=log.source)
@@ -359,107 +497,120 @@ def run_radar_pipeline(
 
     t0 = time.perf_counter()
     per_scan = np.zeros(log.n_scans)
-    iterator = log.scans()
-    if progress:
-        from tqdm import tqdm
-
-        iterator = tqdm(iterator, total=log.n_scans, desc=cfg.frontend.value, unit="scan", leave=False)
-
     if cfg.frontend is FrontendKind.ODOMETRY:
         traj = Trajectory(stamps, log.odometry.poses_xyt.copy())
         per_scan[:] = (time.perf_counter() - t0) / log.n_scans
         return RadarRunResult(cfg.frontend, traj, w_all, cls, 0, 0, 0, 1.0, time.perf_counter() - t0, per_scan)
 
+    if velocities is None and cfg.use_doppler and cfg.frontend is not FrontendKind.EKF:
+        velocities = doppler_velocities(log, model)
+    spf = cfg.scans_per_frame if cfg.frontend is not FrontendKind.CSM_S2S else 1
+    starts = np.arange(0, log.n_scans, spf)
+    ends = np.append(starts[1:], log.n_scans)
+    all_scan = (
+        Scan.from_polar(log.range, log.azimuth, model, mount_xyt=log.mount_xyt) if m >= 2 else None
+    )  # every detection in the robot frame, once
+    frames = range(len(starts))
+    if progress:
+        from tqdm import tqdm
+
+        frames = tqdm(frames, total=len(starts), desc=cfg.frontend.value, unit="frame", leave=False)
+
     smoother = cfg.frontend is not FrontendKind.EKF
     backend = Backend(cfg.backend) if smoother else None
     matcher = CorrelativeScanMatcher(cfg.matching.matcher)
     submaps = _SubmapChain(cfg.matching.submap)
-    poses = np.zeros((log.n_scans, 3))  # latest estimate of each pose (world), updated as we go
+    keys_xyt = np.zeros((len(starts), 3))  # latest estimate of each keyframe pose (world)
     prev_scan: Scan | None = None
     n_match = n_rej = n_deg = 0
     scale = 1.0
     start_cov = np.diag(np.square(cfg.start_sigma_xyt))
+    views = list(log.scans()) if extra_factors is not None else None
 
-    for view in iterator:
+    long_robust = (
+        Robust(RobustKernel.CAUCHY, cfg.matching.long_baseline_cauchy) if cfg.matching.long_baseline_cauchy > 0 else None
+    )
+
+    def add_match(ref_index: int, k: int, result: MatchResult, robust: Robust | None = None) -> bool:
+        nonlocal n_match, n_rej, n_deg
+        if not _accept(result, cfg.matching):
+            n_rej += 1
+            return False
+        n_match += 1
+        n_deg += int(np.any(result.degenerate))
+        if smoother:
+            backend.add_between(ref_index, k, result.pose, cfg.matching.covariance_scale * result.covariance, robust=robust)
+        return True
+
+    for f in frames:
         ts = time.perf_counter()
-        k = view.index
-        scan = _scan_of(log, view, model, w_all, cfg.matching.min_points)
+        s0, s1 = int(starts[f]), int(ends[f])
+        k = s0  # pose key
+        rel = _frame_relatives(log, s0, s1, odo, scale, kf.velocity)
+        scan = _frame_scan(all_scan, log, s0, s1, rel, w_all, cfg.matching.min_points)
         # ---- predict
-        if k == 0:
+        if f == 0:
             pred = start.copy()
         else:
-            dt = float(stamps[k] - stamps[k - 1])
+            p0 = int(starts[f - 1])
+            dt = float(stamps[s0] - stamps[p0])
             kf.predict(dt)
             if use_odo:
-                d_odo = se2.between(odo[k - 1], odo[k])
+                d_odo = se2.between(odo[p0], odo[s0])
                 kf.update_velocity(scale * float(d_odo[0]) / dt, cfg.prediction.encoder_velocity_sigma)
                 inc = np.array([scale * d_odo[0], scale * d_odo[1], d_odo[2]])
             else:
                 inc = np.array([kf.velocity * dt, 0.0, 0.0])
-            pred = se2.compose(poses[k - 1], inc) if smoother else se2.compose(frame, kf.pose)
+            pred = se2.compose(keys_xyt[f - 1], inc) if smoother else se2.compose(frame, kf.pose)
 
-        # ---- smoother: pose, odometry / constant-velocity factor, rail prior
+        # ---- smoother: pose, odometry / constant-velocity factor, rail prior, velocity
         if smoother:
             backend.add_pose(k, pred)
-            if k == 0:
+            if f == 0:
                 backend.add_prior(0, start, start_cov)
                 if use_odo and cfg.odometry.bias_model is OdometryBiasModel.SCALE_FACTOR:
                     backend.add_odometry_scale(1.0, cfg.odometry.scale_prior_sigma)
             else:
+                steps = s0 - p0
                 if use_odo:
-                    cov = _odometry_covariance(d_odo, cfg.odometry)
+                    cov = _odometry_covariance(d_odo, cfg.odometry, steps)
                     if cfg.odometry.bias_model is OdometryBiasModel.SCALE_FACTOR:
-                        backend.add_scaled_odometry(k - 1, k, d_odo, cov)
+                        backend.add_scaled_odometry(p0, k, d_odo, cov)
                     else:
-                        backend.add_odometry(k - 1, k, d_odo, cov)
+                        backend.add_odometry(p0, k, d_odo, cov)
                 else:
-                    backend.add_between(k - 1, k, inc, np.diag(np.square(cfg.prediction.cv_sigma_xyt)))
+                    backend.add_between(p0, k, inc, steps * np.diag(np.square(cfg.prediction.cv_sigma_xyt)))
+                if velocities is not None:
+                    add_keyframe_velocity(backend, velocities, stamps, p0, k, cfg.velocity_inflation)
             if rail is not None:
                 backend.add_rail_prior(k, rail)
             if extra_factors is not None:
-                extra_factors(backend, k, view)
+                extra_factors(backend, k, views[k])
 
         # ---- CSM
         match_world: np.ndarray | None = None
         match_cov_world: np.ndarray | None = None
-        if scan is not None and k > 0:
-            ref_index, result = None, None
+        if scan is not None and f > 0:
             if cfg.frontend is FrontendKind.CSM_S2S:
                 if prev_scan is not None:
-                    ref_index = k - 1
+                    p0 = int(starts[f - 1])
                     result = match_scan_to_scan(
-                        prev_scan, scan, se2.between(poses[k - 1], pred), matcher, cfg.matching.submap.table
+                        prev_scan, scan, se2.between(keys_xyt[f - 1], pred), matcher, cfg.matching.submap.table
                     )
+                    if add_match(p0, k, result):
+                        match_world = se2.compose(keys_xyt[f - 1], result.pose)
+                        match_cov_world = _tangent_to_world(result.covariance, float(match_world[2]))
             else:
                 sm = submaps.reference
                 if sm is not None:
-                    ref_index = sm.anchor_index
                     result = match_scan_to_submap(scan, sm, pred, matcher)
-            if result is not None:
-                if _accept(result, cfg.matching):
-                    n_match += 1
-                    n_deg += int(np.any(result.degenerate))
-                    if smoother:
-                        backend.add_between(ref_index, k, result.pose, result.covariance)
-                    match_world = se2.compose(poses[ref_index], result.pose)
-                    match_cov_world = _tangent_to_world(result.covariance, float(match_world[2]))
-                else:
-                    n_rej += 1
-            if (
-                smoother
-                and cfg.frontend.uses_submap
-                and cfg.matching.long_baseline_every > 0
-                and k % cfg.matching.long_baseline_every == 0
-            ):
-                old = submaps.oldest_within(pred, cfg.matching.long_baseline_distance)
-                if old is not None:
-                    far = match_scan_to_submap(scan, old, pred, matcher)
-                    if _accept(far, cfg.matching):
-                        n_match += 1
-                        n_deg += int(np.any(far.degenerate))
-                        backend.add_between(old.anchor_index, k, far.pose, far.covariance)
-                    else:
-                        n_rej += 1
+                    if add_match(sm.anchor_index, k, result):
+                        match_world = se2.compose(sm.anchor_pose, result.pose)
+                        match_cov_world = _tangent_to_world(result.covariance, float(match_world[2]))
+                if smoother and cfg.matching.long_baseline_every > 0 and f % cfg.matching.long_baseline_every == 0:
+                    for old in submaps.older_within(pred, cfg.matching.long_baseline_distance,
+                                                    cfg.matching.long_baseline_count):
+                        add_match(old.anchor_index, k, match_scan_to_submap(scan, old, pred, matcher), long_robust)
 
         # ---- update
         if smoother:
@@ -467,10 +618,10 @@ def run_radar_pipeline(
             est = backend.pose(k)
             if use_odo and cfg.odometry.bias_model is OdometryBiasModel.SCALE_FACTOR:
                 scale = backend.odometry_scale()
-            if k > 0:  # the filter tracks the smoother: it only supplies the velocity for the prediction
+            if f > 0:  # the filter tracks the smoother: it only supplies the velocity for the prediction
                 kf.update_pose(se2.between(frame, est), np.diag([0.01**2, 0.01**2, 0.002**2]))
         else:
-            if k > 0:
+            if f > 0:
                 if rail is not None:
                     kf.update_rail(rail)
                 if match_world is not None:
@@ -478,17 +629,18 @@ def run_radar_pipeline(
                     J[:2, :2] = se2.rotation(-frame[2])
                     kf.update_pose(se2.between(frame, match_world), J @ match_cov_world @ J.T)
             est = se2.compose(frame, kf.pose)
-        poses[k] = est
+        keys_xyt[f] = est
         submaps.add(k, scan, est)
         if submaps.ready:
-            submaps.finish(backend.pose if smoother else poses.__getitem__)
+            submaps.finish(backend.pose if smoother else (lambda j: keys_xyt[int(np.searchsorted(starts, j))]))
         prev_scan = scan
-        per_scan[k] = time.perf_counter() - ts
+        per_scan[s0:s1] = (time.perf_counter() - ts) / (s1 - s0)
 
     if smoother:
         final = backend.estimate()
         order = np.argsort(backend.indices)
-        poses = final[order]
+        keys_xyt = final[order]
+    poses = _interpolate(log, starts, keys_xyt, odo, scale)
     total = time.perf_counter() - t0
     return RadarRunResult(
         frontend=cfg.frontend,

@@ -29,8 +29,8 @@ import numpy as np
 from fgslam.backend import Backend
 from fgslam.errors import ConfigError
 from fgslam.io.radarlog import RadarLog, ScanView, write_detections_csv
-from fgslam.pipeline import FrontendKind, RadarPipelineConfig, RadarRunResult, run_radar_pipeline, write_radar_outputs
-from fgslam.types import validate_covariance
+from fgslam.pipeline import (FrontendKind, RadarPipelineConfig, RadarRunResult, add_keyframe_velocity, run_radar_pipeline,
+                             write_radar_outputs)
 from frontends.doppler import DopplerConfig, estimate_scans
 from frontends.multipath import Classification, MultipathConfig, RevisionMode, classify_detections, point_statistics
 from frontends.sensor import RadarSensorModel
@@ -129,17 +129,14 @@ def doppler_track(log: RadarLog, config: DopplerConfig, sensor: RadarSensorModel
 
 
 def _velocity_hook(track: DopplerTrack, stamps: np.ndarray, inflation: float):
-    """``extra_factors`` hook: a velocity factor ``k-1 -> k`` from the mean of the two scans' fits."""
+    """``extra_factors`` hook: a velocity factor from the previous keyframe to keyframe ``k`` from the mean of the
+    fits of the scans in between (the pipeline calls the hook once per keyframe, in order)."""
+    previous: list[int] = []
 
     def hook(backend: Backend, k: int, view: ScanView) -> None:
-        if k == 0:
-            return
-        ok = track.ok[[k - 1, k]]
-        if not ok.any():
-            return
-        v = track.velocity_xy[[k - 1, k]][ok].mean(axis=0)
-        cov = track.covariance[[k - 1, k]][ok].sum(axis=0) / ok.sum() ** 2 * inflation + np.eye(2) * 1e-8
-        backend.add_velocity(k - 1, k, v, validate_covariance(cov, 2), float(stamps[k] - stamps[k - 1]))
+        if previous and previous[-1] < k:
+            add_keyframe_velocity(backend, track, stamps, previous[-1], k, inflation)
+        previous[:] = [k]
 
     return hook
 

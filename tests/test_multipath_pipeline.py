@@ -75,7 +75,8 @@ def test_scans_with_every_detection_removed_stay_connected(tiny_log):
         err = np.abs(traj[:, 0] - log.groundtruth.poses_xyt[:, 0])
         assert err.max() < 0.1, (use_odo, err.max())
         vel_edges = [e for e in res.backend.edges if e.kind is EdgeKind.VELOCITY]
-        assert len(vel_edges) >= log.n_scans - 3
+        n_keyframes = len(range(0, log.n_scans, cfg.scans_per_frame))  # one pose node per keyframe
+        assert len(vel_edges) >= n_keyframes - 3
 
 
 def test_cli_writes_revision_columns(tiny_log, tmp_path, capsys):

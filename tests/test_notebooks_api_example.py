@@ -63,6 +63,5 @@ def test_example_outputs_round_trip(example_globals: dict) -> None:
 def test_readme_copy_is_the_tested_file() -> None:
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     match = re.search(r"notebooks/backend_api_example\.py[^\n]*\n(?:[^\n]*\n)*?```python\n(.*?)```", readme, re.S)
-    if match is None:
-        pytest.skip("README.md does not contain the API example yet (see /tmp notes: notebooks_README.md)")
+    assert match is not None, "README.md lost its API example (the block after the line naming backend_api_example.py)"
     assert match.group(1) == example_code()

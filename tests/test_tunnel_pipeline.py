@@ -76,7 +76,8 @@ def test_no_odometry_run_finishes(sim) -> None:
     cfg = RadarPipelineConfig(frontend=FrontendKind.CSM, use_odometry=False)
     res = run_radar_pipeline(sim.log, cfg)
     assert len(res.trajectory) == sim.log.n_scans and np.all(np.isfinite(res.trajectory.poses_xyt))
-    assert res.n_matches > 0.8 * sim.log.n_scans
+    n_keyframes = len(range(0, sim.log.n_scans, cfg.scans_per_frame))
+    assert res.n_matches > 0.8 * n_keyframes
     m = radar_metrics(res.trajectory, sim.log.groundtruth)
     assert m["error_x"] < 1.0  # reported honestly in the note; here only "it did not diverge"
 

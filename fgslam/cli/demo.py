@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import time
 from pathlib import Path
 
 import numpy as np
@@ -19,33 +20,51 @@ from fgslam.pipeline import (
 )
 from frontends.sim.tunnel import default_config, simulate_tunnel, write_tunnel_simulation
 
-# (label, front-end, use odometry, use rail)
-DEMO_RUNS: tuple[tuple[str, FrontendKind, bool, bool], ...] = (
-    ("odometry", FrontendKind.ODOMETRY, True, False),
-    ("csm-s2s (no odo, no rail)", FrontendKind.CSM_S2S, False, False),
-    ("csm-s2s", FrontendKind.CSM_S2S, True, True),
-    ("csm (radar+rail)", FrontendKind.CSM, False, True),
-    ("ekf", FrontendKind.EKF, True, True),
-    ("csm", FrontendKind.CSM, True, True),
+# (label, front-end, use odometry, use rail, Doppler velocity factors)
+DEMO_RUNS: tuple[tuple[str, FrontendKind, bool, bool, bool], ...] = (
+    ("odometry", FrontendKind.ODOMETRY, True, False, False),
+    ("csm-s2s (no odo, no rail)", FrontendKind.CSM_S2S, False, False, False),
+    ("csm-s2s", FrontendKind.CSM_S2S, True, True, False),
+    ("csm (radar+rail)", FrontendKind.CSM, False, True, False),
+    ("ekf", FrontendKind.EKF, True, True, False),
+    ("csm", FrontendKind.CSM, True, True, False),
+    ("csm + doppler", FrontendKind.CSM, True, True, True),
 )
+# the multipath revision loop (fgslam.pipeline_multipath), rail + odometry
+DEMO_REVISED: tuple[str, ...] = ("htmr-csm", "stmr-csm", "stmr-csm-doppler")
+
+
+def _dirname(label: str) -> str:
+    return label.replace(" ", "_").replace("(", "").replace(")", "").replace(",", "").replace("+", "_")
 
 
 def run_demo(out: str | Path, seed: int = 0, length: float = 50.0, quiet: bool = False, force: bool = False) -> dict:
     """Simulate the tunnel (seed ``seed``), run every front-end into ``out/<name>``, write ``out/summary.json``,
     ``out/table.md`` and the figures; return the summary. Results are simulated and labelled with the seed."""
+    from fgslam.pipeline_multipath import Frontend, MultipathRunConfig, run_revised, write_revised_outputs
+
     out = prepare_output_dir(out, force)
     sim = simulate_tunnel(default_config(seed=seed, length=length))
     write_tunnel_simulation(out / "log", sim, force=True)
     log = sim.log
     rows, trajs = [], {}
-    for label, fe, odo, rail in DEMO_RUNS:
-        cfg = RadarPipelineConfig(frontend=fe, use_odometry=odo, use_rail=rail)
+    for label, fe, odo, rail, doppler in DEMO_RUNS:
+        cfg = RadarPipelineConfig(frontend=fe, use_odometry=odo, use_rail=rail, use_doppler=doppler)
         res = run_radar_pipeline(log, cfg, progress=not quiet)
-        name = label.replace(" ", "_").replace("(", "").replace(")", "").replace(",", "").replace("+", "_")
-        rep = write_radar_outputs(out / name, log, res, cfg, force=True)
+        rep = write_radar_outputs(out / _dirname(label), log, res, cfg, force=True)
         m = radar_metrics(res.trajectory, log.groundtruth)
         rows.append({"name": label, **m, "run_time_s": float(res.total_s), "scans_per_s": rep["timings"]["scans_per_s"]})
         trajs[label] = res.trajectory
+    for name in DEMO_REVISED:
+        t0 = time.perf_counter()
+        mcfg = MultipathRunConfig()
+        rres = run_revised(log, Frontend(name), mcfg, progress=not quiet)
+        total = time.perf_counter() - t0  # every pass and classification
+        write_revised_outputs(out / _dirname(name), log, rres, mcfg, Frontend(name), force=True)
+        m = radar_metrics(rres.final.trajectory, log.groundtruth)
+        rows.append({"name": f"{name} ({rres.passes} passes)", **m, "run_time_s": total,
+                     "scans_per_s": log.n_scans / max(total, 1e-9)})
+        trajs[name] = rres.final.trajectory
     table = _table(rows, seed, length, log)
     (out / "table.md").write_text(table + "\n", encoding="utf-8")
     _figures(out, sim, trajs)
@@ -55,7 +74,8 @@ def run_demo(out: str | Path, seed: int = 0, length: float = 50.0, quiet: bool =
         "runs": rows,
     }
     write_json(out / "summary.json", summary)
-    save_yaml(out / "demo_config.yaml", {"seed": seed, "length": length, "runs": [r[0] for r in DEMO_RUNS]})
+    save_yaml(out / "demo_config.yaml", {"seed": seed, "length": length,
+                                          "runs": [r[0] for r in DEMO_RUNS] + list(DEMO_REVISED)})
     return {"summary": summary, "table": table}
 
 
@@ -65,7 +85,8 @@ def _table(rows: list[dict], seed: int, length: float, log) -> str:
              "|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['name']} | {r['error_x']:.3f} | {r['rmse_y']:.4f} | {r['rmse_theta']:.4f} | {r['ate']:.3f} | "
-                     f"{r['run_time_s']:.1f} | {r['scans_per_s']:.0f} |")
+                     f"{r['run_time_s']:.1f} | {r['scans_per_s']:.0f} |" if r["run_time_s"] > 1e-3 else
+                     f"{r['run_time_s']:.1f} | – |")
     return head + "\n".join(lines)
 
 

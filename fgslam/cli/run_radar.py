@@ -30,9 +30,11 @@ def config_from_args(args: argparse.Namespace) -> RadarPipelineConfig:
 
 
 def run(args: argparse.Namespace) -> int:
+    from fgslam.pipeline_multipath import Frontend, run_cli
+
+    if args.frontend in {f.value for f in Frontend} - {Frontend.CSM.value}:  # the multipath revision loop
+        return run_cli(args)
     cfg = config_from_args(args)
-    if cfg.frontend in (FrontendKind.HTMR_CSM, FrontendKind.STMR_CSM):
-        raise ConfigError(f"front-end {cfg.frontend.value!r} is provided by the multipath revision module")
     log = read_radar_log(args.log)  # a bad log fails before anything is created
     prepare_output_dir(args.out, args.force)  # refuse earlier results before computing anything
     result = run_radar_pipeline(log, cfg, progress=not args.quiet)

@@ -1,0 +1,96 @@
+"""Keyframes of the radar pipeline: motion compensation, per-scan interpolation, Doppler factors, bad config."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from fgslam import se2
+from fgslam.backend import EdgeKind
+from fgslam.errors import ConfigError
+from fgslam.pipeline import (
+    FrontendKind,
+    RadarPipelineConfig,
+    _frame_relatives,
+    _frame_scan,
+    _interpolate,
+    detections_world,
+    radar_metrics,
+    run_radar_pipeline,
+)
+from frontends.scan import Scan
+from frontends.sensor import RadarSensorModel
+from frontends.sim.tunnel import default_config, simulate_tunnel
+
+
+@pytest.fixture(scope="module")
+def log():
+    return simulate_tunnel(default_config(seed=2, length=2.0)).log  # simulated, seed 2
+
+
+def test_frame_scan_is_motion_compensated(log) -> None:
+    """With the true poses as 'odometry', a keyframe's points, placed at the keyframe's true pose, are exactly the
+    frame's detections placed at each scan's own true pose."""
+    gt = log.groundtruth.poses_xyt
+    model = RadarSensorModel.from_meta(log.sensor)
+    all_scan = Scan.from_polar(log.range, log.azimuth, model, mount_xyt=log.mount_xyt)
+    s0, s1 = 40, 46
+    rel = _frame_relatives(log, s0, s1, gt, 1.0, 0.0)
+    fs = _frame_scan(all_scan, log, s0, s1, rel, np.ones(log.n_detections), 4)
+    a, b = int(log.scan_starts[s0]), int(log.scan_starts[s1])
+    world, _ = detections_world(log, log.groundtruth)
+    np.testing.assert_allclose(se2.transform_points(gt[s0], fs.points_xy), world[a:b], atol=1e-9)
+    assert fs.cov_xy.shape == (b - a, 2, 2)
+    # zero weights drop rows (and the remaining rows stay in log order)
+    w = np.ones(log.n_detections)
+    w[a : a + 3] = 0.0
+    fs2 = _frame_scan(all_scan, log, s0, s1, rel, w, 4)
+    np.testing.assert_allclose(fs2.points_xy, fs.points_xy[3:])
+
+
+def test_interpolation_reproduces_consistent_keyframes(log) -> None:
+    """Keyframes taken from a trajectory and 'odometry' equal to it: the interpolation gives it back per scan; with
+    a scaled odometry, the keyframe mismatch is spread over the frame (still exact at the keyframes)."""
+    gt = log.groundtruth.poses_xyt
+    starts = np.arange(0, log.n_scans, 5)
+    out = _interpolate(log, starts, gt[starts], gt, 1.0)
+    np.testing.assert_allclose(out, gt, atol=1e-9)
+    out2 = _interpolate(log, starts, gt[starts], gt, 0.97)
+    np.testing.assert_allclose(out2[starts], gt[starts], atol=1e-9)
+    assert np.abs(out2 - gt)[:, 0].max() < 0.01  # a 3 % scale error over one frame (< 0.2 m)
+
+
+def test_keyframe_run_has_one_node_per_frame_and_one_pose_per_scan(log) -> None:
+    cfg = RadarPipelineConfig(scans_per_frame=4, use_doppler=True)
+    res = run_radar_pipeline(log, cfg)
+    n_frames = len(range(0, log.n_scans, 4))
+    assert res.backend.n_poses == n_frames
+    assert np.array_equal(res.backend.indices, np.arange(0, log.n_scans, 4))
+    assert len(res.trajectory) == log.n_scans and np.all(np.isfinite(res.trajectory.poses_xyt))
+    vel = [e for e in res.backend.edges if e.kind is EdgeKind.VELOCITY]
+    assert len(vel) >= n_frames - 3 and all(e.j - e.i == 4 for e in vel)
+    m = radar_metrics(res.trajectory, log.groundtruth)
+    odo = radar_metrics(log.odometry, log.groundtruth)
+    assert m["ate"] < 0.1 and m["rmse_y"] < 0.05  # 2 m run: stays on the track
+    assert odo["ate"] > 0  # (sanity: the encoder is biased)
+
+
+def test_extra_factors_called_once_per_keyframe(log) -> None:
+    seen = []
+    run_radar_pipeline(log, replace(RadarPipelineConfig(), scans_per_frame=6),
+                       extra_factors=lambda backend, k, view: seen.append((k, view.index, backend.has_pose(k))))
+    assert [s[0] for s in seen] == list(range(0, log.n_scans, 6))
+    assert all(k == i and has for k, i, has in seen)
+
+
+@pytest.mark.parametrize("bad", [0, -2, 2.5, True])
+def test_bad_scans_per_frame(bad) -> None:
+    with pytest.raises(ConfigError, match="scans_per_frame"):
+        RadarPipelineConfig(scans_per_frame=bad)
+
+
+def test_scan_to_scan_uses_single_scans(log) -> None:
+    res = run_radar_pipeline(log, RadarPipelineConfig(frontend=FrontendKind.CSM_S2S, scans_per_frame=5))
+    assert res.backend.n_poses == log.n_scans
