@@ -1,24 +1,31 @@
 """The radar SLAM pipeline: a ``fgslam-radar-log/1`` log in, an optimised trajectory, a map and a report out.
 
 This is the one fgslam module (besides ``fgslam.cli``) that imports ``frontends``: it wires the CSM matcher and the
-submaps to the iSAM2 backend. Per scan ``k``:
+submaps to the iSAM2 backend. The graph has one pose per **keyframe** of ``scans_per_frame`` consecutive scans
+(default 5, ~0.3 s at 17 Hz): the frame's detections are motion-compensated into the robot frame of its first scan
+with the (scaled) encoder odometry, or constant velocity without odometry, and matched as one scan. Per keyframe:
 
 1. **predict** with a Kalman filter along the track (filterpy; state ``[x, v, y, θ]`` in the rail frame): constant
    velocity, fused with the encoder velocity when odometry is used. The predicted increment, applied to the
-   smoother's last pose, centres the CSM search window and is the initial guess of pose ``k``;
-2. **odometry factor** ``k−1 → k``: with the scale bias modelled by a shared scale variable in the graph
-   (:class:`OdometryBiasModel.SCALE_FACTOR`, default) or by noise grown with the distance
-   (``INFLATED_NOISE``); without odometry a weak constant-velocity factor keeps the chain connected;
-3. **rail prior** on pose ``k`` (from meta.yaml, unless disabled);
-4. **CSM**: scan-to-submap (``csm``; the match is a between-factor from the submap's *anchor* pose to ``k``, with
-   the correlation-surface covariance, degenerate directions inflated) or scan-to-scan (``csm-s2s``: ``k−1 → k``);
-5. **iSAM2 update** (new factors only) and insertion of scan ``k`` into the active submaps at its current estimate.
+   smoother's last keyframe, centres the CSM search window and is the initial guess of the keyframe;
+2. **odometry factor** from the previous keyframe: with the scale bias modelled by a shared scale variable in the
+   graph (:class:`OdometryBiasModel.SCALE_FACTOR`, default) or by noise grown with the distance
+   (``INFLATED_NOISE``); without odometry a weak constant-velocity factor keeps the chain connected; optionally a
+   Doppler ego-velocity factor (``use_doppler`` or ``velocities=``);
+3. **rail prior** on the keyframe (from meta.yaml, unless disabled);
+4. **CSM**: scan-to-submap (``csm``; the match is a between-factor from the submap's *anchor* keyframe, with the
+   correlation-surface covariance times ``covariance_scale``, degenerate directions inflated), plus long-baseline
+   matches against up to ``long_baseline_count`` older submaps within ``long_baseline_distance``; or
+   keyframe-to-keyframe (``csm-s2s``; ``scans_per_frame=1`` is the paper's scan to scan);
+5. **iSAM2 update** (new factors only) and insertion of the keyframe into the submap being built.
 
+The output trajectory has one pose per scan: each scan is its keyframe composed with the odometry (or constant
+velocity), with the mismatch at the next keyframe spread linearly in time over the frame.
 ``ekf`` runs the same filter forward with the CSM matches (against submaps built from the filter's poses) and the
 rail as measurements: the baseline that shows what the smoother adds. ``odometry`` is dead reckoning.
 Hooks for other front-ends: per-detection ``weights`` (0..1, e.g. from the HTMR/STMR multipath revision) feed the
 matcher and the map, ``classes`` label the detections in the output, and ``extra_factors(backend, k, scan_view)``
-is called once per scan to add further factors (e.g. Doppler velocity).
+is called once per keyframe (``k`` = its pose key = the index of its first scan) to add further factors.
 """
 
 from __future__ import annotations
@@ -177,7 +184,7 @@ class RadarPipelineConfig:
     map: MapConfig = field(default_factory=MapConfig)
     start_sigma_xyt: tuple[float, float, float] = (0.01, 0.01, 0.002)
     # keyframes: one graph pose per ``scans_per_frame`` scans, their detections motion-compensated into the
-    # keyframe's robot frame (scan-to-scan CSM always uses single scans)
+    # keyframe's robot frame (``csm-s2s`` then matches keyframe to keyframe; 1 = the paper's scan to scan)
     scans_per_frame: int = 5
     # Doppler ego-velocity factors between keyframes (fitted from the log's Doppler column); off for plain CSM
     use_doppler: bool = False
@@ -504,7 +511,7 @@ def run_radar_pipeline(
 
     if velocities is None and cfg.use_doppler and cfg.frontend is not FrontendKind.EKF:
         velocities = doppler_velocities(log, model)
-    spf = cfg.scans_per_frame if cfg.frontend is not FrontendKind.CSM_S2S else 1
+    spf = cfg.scans_per_frame
     starts = np.arange(0, log.n_scans, spf)
     ends = np.append(starts[1:], log.n_scans)
     all_scan = (

@@ -166,6 +166,7 @@ def run_sweep(
                 on_row(rows[-1])
         return SweepResult(spec, tuple(rows), time.perf_counter() - t0, 1, "serial")
 
+    import dask.config
     from dask.distributed import Client, LocalCluster, as_completed
 
     cluster = None
@@ -173,9 +174,15 @@ def run_sweep(
         if scheduler:
             client = Client(scheduler, timeout="10s")
         else:
-            cluster = LocalCluster(
-                n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None
-            )
+            # Dask's nannies export MALLOC_TRIM_THRESHOLD_=65536 to their workers; with the many small numpy
+            # temporaries of a pipeline run that made every task ~3x slower (measured: 7.8 s -> 25 s serially).
+            # Keep the single-threaded BLAS settings, drop the malloc override.
+            environ = dict(dask.config.get("distributed.nanny.pre-spawn-environ", {}))
+            environ.pop("MALLOC_TRIM_THRESHOLD_", None)
+            with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+                cluster = LocalCluster(
+                    n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None
+                )
             client = Client(cluster)
     except (OSError, TimeoutError) as exc:
         raise FgslamError(f"cannot reach the Dask scheduler {scheduler or '(local)'}: {exc}") from None

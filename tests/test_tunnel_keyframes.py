@@ -91,6 +91,24 @@ def test_bad_scans_per_frame(bad) -> None:
         RadarPipelineConfig(scans_per_frame=bad)
 
 
-def test_scan_to_scan_uses_single_scans(log) -> None:
+def test_scan_to_scan_matches_consecutive_keyframes(log) -> None:
     res = run_radar_pipeline(log, RadarPipelineConfig(frontend=FrontendKind.CSM_S2S, scans_per_frame=5))
-    assert res.backend.n_poses == log.n_scans
+    assert res.backend.n_poses == len(range(0, log.n_scans, 5))
+    between = [e for e in res.backend.edges if e.kind is EdgeKind.BETWEEN]
+    assert between and all(e.j - e.i == 5 for e in between)
+
+
+def test_run_cli_delegates_revised_frontends(tmp_path) -> None:
+    """``fgslam run LOG --frontend htmr-csm`` goes through the multipath revision loop (report has its section)."""
+    import json
+
+    from fgslam.cli import main
+    from frontends.sim.tunnel import write_tunnel_simulation
+
+    write_tunnel_simulation(tmp_path / "log", simulate_tunnel(default_config(seed=1, length=1.5)))
+    (tmp_path / "cfg.yaml").write_text("multipath:\n  max_passes: 2\n", encoding="utf-8")
+    out = tmp_path / "out"
+    assert main(["run", str(tmp_path / "log"), "--out", str(out), "--frontend", "htmr-csm", "--config",
+                 str(tmp_path / "cfg.yaml"), "--quiet"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["frontend"] == "htmr-csm" and report["revision"]["passes"] == 2

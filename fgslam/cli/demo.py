@@ -84,9 +84,9 @@ def _table(rows: list[dict], seed: int, length: float, log) -> str:
     lines = ["| Name | Error_X (m) | RMSE_Y (m) | RMSE_θ (rad) | ATE (m) | run time (s) | scans/s |",
              "|---|---|---|---|---|---|---|"]
     for r in rows:
+        speed = f"{r['scans_per_s']:.0f}" if r["run_time_s"] > 1e-3 else "–"  # dead reckoning takes no time
         lines.append(f"| {r['name']} | {r['error_x']:.3f} | {r['rmse_y']:.4f} | {r['rmse_theta']:.4f} | {r['ate']:.3f} | "
-                     f"{r['run_time_s']:.1f} | {r['scans_per_s']:.0f} |" if r["run_time_s"] > 1e-3 else
-                     f"{r['run_time_s']:.1f} | – |")
+                     f"{r['run_time_s']:.1f} | {speed} |")
     return head + "\n".join(lines)
 
 
