@@ -128,7 +128,8 @@ class LaserPipelineConfig:
     matcher: MatcherConfig = field(default_factory=MatcherConfig)
     loop_closure: LoopClosureConfig = field(default_factory=LoopClosureConfig)
     loop_matcher: CsmLoopMatcherConfig = field(default_factory=CsmLoopMatcherConfig)
-    backend: BackendConfig = field(default_factory=lambda: BackendConfig(relinearize_threshold=0.01))
+    # QR: corridor logs (infinite-corridor) make CHOLESKY throw "indeterminate linear system" in iSAM2
+    backend: BackendConfig = field(default_factory=lambda: BackendConfig(relinearize_threshold=0.01, factorization="QR"))
     final_batch: FinalBatch = FinalBatch.LM
     map: LaserMapConfig = field(default_factory=LaserMapConfig)
     max_scans: int = 0  # 0 = all scans of the log

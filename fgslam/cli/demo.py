@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from fgslam.config import save_yaml
+from fgslam.errors import ConfigError
 from fgslam.outputs import prepare_output_dir, write_json
 from fgslam.pipeline import (
     FrontendKind,
@@ -38,9 +39,11 @@ def _dirname(label: str) -> str:
     return label.replace(" ", "_").replace("(", "").replace(")", "").replace(",", "").replace("+", "_")
 
 
-def run_demo(out: str | Path, seed: int = 0, length: float = 50.0, quiet: bool = False, force: bool = False) -> dict:
+def run_demo(out: str | Path, seed: int = 0, length: float = 50.0, quiet: bool = False, force: bool = False,
+             lake_rotations: int = 200, lake_seed: int = 7) -> dict:
     """Simulate the tunnel (seed ``seed``), run every front-end into ``out/<name>``, write ``out/summary.json``,
-    ``out/table.md`` and the figures; return the summary. Results are simulated and labelled with the seed."""
+    ``out/table.md`` and the figures; then (unless ``lake_rotations`` is 0) the R-SLAM lake section into
+    ``out/lake``. Return the summary. Results are simulated and labelled with the seed."""
     from fgslam.pipeline_multipath import Frontend, MultipathRunConfig, run_revised, write_revised_outputs
 
     out = prepare_output_dir(out, force)
@@ -73,10 +76,35 @@ def run_demo(out: str | Path, seed: int = 0, length: float = 50.0, quiet: bool =
                       "detections": int(log.n_detections), "false_share": sim.labels.false_share()},
         "runs": rows,
     }
+    if lake_rotations > 0:
+        from fgslam.pipeline_polar import run_lake_demo
+
+        report = run_lake_demo(out / "lake", rotations=lake_rotations, seed=lake_seed, force=True, progress=not quiet)
+        summary["lake"] = {"simulated": {"seed": int(lake_seed), "rotations": int(lake_rotations)},
+                           "metrics": report["metrics"]}
+        table += "\n\n" + _lake_table(report["metrics"], lake_seed, lake_rotations)
+        (out / "table.md").write_text(table + "\n", encoding="utf-8")
     write_json(out / "summary.json", summary)
-    save_yaml(out / "demo_config.yaml", {"seed": seed, "length": length,
+    save_yaml(out / "demo_config.yaml", {"seed": seed, "length": length, "lake_rotations": lake_rotations,
+                                          "lake_seed": lake_seed,
                                           "runs": [r[0] for r in DEMO_RUNS] + list(DEMO_REVISED)})
     return {"summary": summary, "table": table}
+
+
+def _lake_table(metrics: dict, seed: int, rotations: int) -> str:
+    """R-SLAM vs odometry + gyro on the simulated lake, against ground truth (and GPS where valid)."""
+    head = (f"R-SLAM on the simulated lake (seed {seed}, {rotations} rotations)\n\n"
+            "| Name | ATE vs truth (m) | ATE anchored (m) | drift (%) | ATE vs GPS (m) |\n|---|---|---|---|---|\n")
+    lines = []
+    gt, gps = metrics.get("groundtruth", {}), metrics.get("gps", {})
+    for name, label in (("odometry", "odometry + gyro"), ("slam", "R-SLAM")):
+        if name not in gt:
+            continue
+        g = gt[name]
+        v = gps.get(name, {}).get("ate_rmse_m", float("nan"))
+        lines.append(f"| {label} | {g['ate_rmse_m']:.2f} | {g.get('ate_rmse_anchored_m', float('nan')):.2f} | "
+                     f"{g.get('drift_pct', float('nan')):.1f} | {v:.2f} |")
+    return head + "\n".join(lines)
 
 
 def _table(rows: list[dict], seed: int, length: float, log) -> str:
@@ -151,11 +179,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--length", type=float, default=50.0, help="track length in m")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--force", action="store_true", help="overwrite an earlier demo in --out")
+    p.add_argument("--lake-rotations", type=int, default=200,
+                   help="rotations of the R-SLAM lake section (0 skips it; the benchmark uses 1000)")
     p.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
-    res = run_demo(args.out, seed=args.seed, length=args.length, quiet=args.quiet, force=args.force)
+    if args.lake_rotations < 0:
+        raise ConfigError(f"--lake-rotations must be >= 0, got {args.lake_rotations}")
+    res = run_demo(args.out, seed=args.seed, length=args.length, quiet=args.quiet, force=args.force,
+                   lake_rotations=args.lake_rotations)
     print(res["table"])
     print(f"figures and per-run outputs in {args.out}")
     return 0
