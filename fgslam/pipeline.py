@@ -58,6 +58,7 @@ from frontends.csm import (
     SearchMethod,
     SearchWindow,
 )
+from frontends.loop_closure import CsmGlobalMatcher, CsmLoopMatcherConfig, LoopClosureConfig, LoopClosureDetector, SubmapRef
 from frontends.scan import Scan
 from frontends.sensor import RadarSensorModel
 from frontends.submap import Submap, SubmapConfig, match_scan_to_scan, match_scan_to_submap
@@ -189,6 +190,19 @@ class RadarPipelineConfig:
     # Doppler ego-velocity factors between keyframes (fitted from the log's Doppler column); off for plain CSM
     use_doppler: bool = False
     velocity_inflation: float = 2.0  # multiplies each keyframe velocity covariance (the fit is instantaneous)
+    # loop closure against finished submaps met again after ``min_travel_m`` along the path (shuttle runs)
+    loop_closure: LoopClosureConfig = field(
+        default_factory=lambda: LoopClosureConfig(
+            max_distance_m=10.0, min_scan_gap=0, min_score=0.35, min_travel_m=4.0, final_gnc=False
+        )
+    )
+    # radar submap points carry no covariance here: sigma ~ range sigma plus azimuth error at ~10 m
+    loop_matcher: CsmLoopMatcherConfig = field(
+        default_factory=lambda: CsmLoopMatcherConfig(
+            table=LookupTableConfig(resolution=0.05, sigma=0.2), refine_window_xy_m=0.3, refine_window_theta_deg=1.5,
+            covariance_scale=5.0,
+        )
+    )
 
     def __post_init__(self) -> None:
         if isinstance(self.scans_per_frame, bool) or int(self.scans_per_frame) != self.scans_per_frame or self.scans_per_frame < 1:
@@ -213,6 +227,7 @@ class RadarRunResult:
     total_s: float
     per_scan_s: np.ndarray
     backend: Backend | None = None
+    loop_closure: dict = field(default_factory=dict)  # LoopClosureStats.as_dict() of the run
 
 
 # ---------------------------------------------------------------------- filter
@@ -537,6 +552,15 @@ def run_radar_pipeline(
     long_robust = (
         Robust(RobustKernel.CAUCHY, cfg.matching.long_baseline_cauchy) if cfg.matching.long_baseline_cauchy > 0 else None
     )
+    loops = (
+        LoopClosureDetector(cfg.loop_closure, CsmGlobalMatcher(matcher, cfg.loop_matcher))
+        if smoother and cfg.loop_closure.enabled and cfg.frontend is not FrontendKind.CSM_S2S
+        else None
+    )
+    # metres along the path at every scan (odometry, or the estimates so far), for the loop-closure revisit filter
+    travel = np.zeros(log.n_scans)
+    if odo is not None:
+        travel[1:] = np.cumsum(np.hypot(*np.diff(odo[:, :2], axis=0).T))
 
     def add_match(ref_index: int, k: int, result: MatchResult, robust: Robust | None = None) -> bool:
         nonlocal n_match, n_rej, n_deg
@@ -637,9 +661,22 @@ def run_radar_pipeline(
                     kf.update_pose(se2.between(frame, match_world), J @ match_cov_world @ J.T)
             est = se2.compose(frame, kf.pose)
         keys_xyt[f] = est
+        if odo is None and f > 0:
+            travel[s0:] = travel[int(starts[f - 1])] + float(np.hypot(*(est[:2] - keys_xyt[f - 1][:2])))
+        if loops is not None and scan is not None:
+            tried = loops.query(backend, k, scan.points_xy, travelled=lambda j: float(travel[j]))
+            if any(c.accepted for c in tried):
+                backend.update()
+                loops.refresh(backend.pose)
+                est = keys_xyt[f] = backend.pose(k)
         submaps.add(k, scan, est)
         if submaps.ready:
             submaps.finish(backend.pose if smoother else (lambda j: keys_xyt[int(np.searchsorted(starts, j))]))
+            if loops is not None:
+                sm = submaps.reference
+                loops.add_submap(
+                    SubmapRef(len(loops.submaps), sm.anchor_index, k, sm.points_xy()), sm.anchor_pose[:2]
+                )
         prev_scan = scan
         per_scan[s0:s1] = (time.perf_counter() - ts) / (s1 - s0)
 
@@ -661,6 +698,7 @@ def run_radar_pipeline(
         total_s=total,
         per_scan_s=per_scan,
         backend=backend,
+        loop_closure=loops.stats.as_dict() if loops is not None else {},
     )
 
 
@@ -765,6 +803,7 @@ def write_radar_outputs(
             "rejected_matches": int(result.n_rejected),
             "degenerate_matches": int(result.n_degenerate),
         },
+        "loop_closure": result.loop_closure,
         "odometry_scale": result.odometry_scale,
         "timings": {
             "total_s": float(result.total_s),

@@ -74,6 +74,10 @@ class LoopClosureConfig:
     min_score: float = 0.55
     max_mahalanobis2: float = 16.27  # chi-square, 3 dof, 99.9 %
     query_distance_m: float = 1.0  # query only after the robot moved this far since the last query (0: every call)
+    # a candidate submap's last scan must lie this much *further* behind the query along the path than in space
+    # (0: off). On a rail every older submap is near in space; only a detour (driving away and coming back) makes
+    # the travelled distance exceed the straight-line one, i.e. a revisit.
+    min_travel_m: float = 0.0
     robust_kernel: RobustKernel = RobustKernel.CAUCHY
     robust_scale: float = 1.0
     final_gnc: bool = True
@@ -83,7 +87,7 @@ class LoopClosureConfig:
             raise ConfigError("loop_closure: distances and sigma_multiplier must be positive")
         if self.min_search_radius_m > self.max_distance_m:
             raise ConfigError("loop_closure: min_search_radius_m must not exceed max_distance_m")
-        if self.max_candidates < 1 or self.query_distance_m < 0 or self.min_scan_gap < 0:
+        if self.max_candidates < 1 or self.query_distance_m < 0 or self.min_scan_gap < 0 or self.min_travel_m < 0:
             raise ConfigError("loop_closure: max_candidates >= 1, query_distance_m >= 0 and min_scan_gap >= 0 required")
         if not (0.0 <= self.min_score <= 1.0) or self.max_mahalanobis2 <= 0:
             raise ConfigError("loop_closure: min_score in [0, 1] and max_mahalanobis2 > 0 required")
@@ -194,9 +198,12 @@ class LoopClosureDetector:
             self._anchor_xy[s.id] = np.asarray(anchor_position(s.anchor), dtype=float)[:2]
         self._dirty = True
 
-    def candidate_submaps(self, k: int, position_xy: np.ndarray, radius: float) -> list[SubmapRef]:
-        """Finished submaps whose anchors lie within ``radius`` of ``position_xy``, old enough for scan ``k``,
-        nearest first, at most ``max_candidates``."""
+    def candidate_submaps(
+        self, k: int, position_xy: np.ndarray, radius: float, travelled: Callable[[int], float] | None = None
+    ) -> list[SubmapRef]:
+        """Finished submaps whose anchors lie within ``radius`` of ``position_xy``, old enough for scan ``k`` (and,
+        with ``min_travel_m`` and ``travelled(scan) -> metres along the path``, reached again after a detour of at
+        least ``min_travel_m``), nearest first, at most ``max_candidates``."""
         if not self.submaps:
             return []
         if self._dirty or self._tree is None:
@@ -210,17 +217,26 @@ class LoopClosureDetector:
         hits = np.asarray(hits)
         d = np.linalg.norm(self._tree.data[hits] - np.asarray(position_xy, float)[:2], axis=1)
         out = []
-        for h in hits[np.argsort(d)]:
+        order = np.argsort(d)
+        for h, dist in zip(hits[order], d[order]):
             s = self.submaps[int(h)]
-            if k - s.last >= self.config.min_scan_gap:
+            far_back = (
+                self.config.min_travel_m <= 0
+                or travelled is None
+                or travelled(k) - travelled(s.last) - dist >= self.config.min_travel_m
+            )
+            if k - s.last >= self.config.min_scan_gap and far_back:
                 out.append(s)
                 if len(out) == self.config.max_candidates:
                     break
         return out
 
-    def query(self, backend: Backend, k: int, points_xy: np.ndarray) -> list[LoopCandidate]:
+    def query(
+        self, backend: Backend, k: int, points_xy: np.ndarray, travelled: Callable[[int], float] | None = None
+    ) -> list[LoopCandidate]:
         """Search closures for scan ``k`` (already in ``backend``) and add the accepted ones. Returns the tried
-        candidates. The caller runs ``backend.update()`` (and :meth:`refresh`) when something was accepted."""
+        candidates. The caller runs ``backend.update()`` (and :meth:`refresh`) when something was accepted.
+        ``travelled(scan)`` (metres along the path) enables the ``min_travel_m`` revisit filter."""
         cfg = self.config
         if not cfg.enabled or not self.submaps:
             return []
@@ -236,7 +252,7 @@ class LoopClosureDetector:
         radius = float(np.clip(cfg.sigma_multiplier * sigma_xy, cfg.min_search_radius_m, cfg.max_distance_m))
         window_xy = min(radius, cfg.max_window_xy_m)
         window_t = float(np.clip(cfg.sigma_multiplier * sigma_t, np.deg2rad(cfg.min_window_theta_deg), np.pi))
-        cands = self.candidate_submaps(k, pose_k[:2], radius)
+        cands = self.candidate_submaps(k, pose_k[:2], radius, travelled)
         self.stats.search_seconds += time.perf_counter() - t0
         tried = []
         for s in cands:

@@ -26,6 +26,8 @@ def config_from_args(args: argparse.Namespace) -> RadarPipelineConfig:
         cfg = replace(cfg, use_rail=False)
     if args.no_odometry:
         cfg = replace(cfg, use_odometry=False)
+    if args.no_loop_closure:
+        cfg = replace(cfg, loop_closure=replace(cfg.loop_closure, enabled=False))
     return cfg
 
 
