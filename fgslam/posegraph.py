@@ -399,14 +399,15 @@ class PoseGraphResult:
         }
 
 
-def optimize_pose_graph(graph: PoseGraph, config: OptimizeConfig | None = None) -> PoseGraphResult:
-    """Optimise ``graph`` in batch (LM/GNC on the whole graph) or incrementally (iSAM2, vertex by vertex)."""
+def optimize_pose_graph(graph: PoseGraph, config: OptimizeConfig | None = None, progress: bool = False) -> PoseGraphResult:
+    """Optimise ``graph`` in batch (LM/GNC on the whole graph) or incrementally (iSAM2, vertex by vertex; with a
+    tqdm bar when ``progress``)."""
     config = config or OptimizeConfig()
     initial = chi2(graph)
     if config.mode is OptimizeMode.BATCH:
         poses, objective, iterations, seconds, updates = _optimize_batch(graph, config)
     else:
-        poses, objective, iterations, seconds, updates = _optimize_incremental(graph, config)
+        poses, objective, iterations, seconds, updates = _optimize_incremental(graph, config, progress)
     return PoseGraphResult(
         graph=graph.with_poses(poses),
         mode=config.mode,
@@ -434,7 +435,7 @@ def _optimize_batch(graph: PoseGraph, config: OptimizeConfig):
     return result.poses_xyt, result.chi2, result.iterations, seconds, []
 
 
-def _optimize_incremental(graph: PoseGraph, config: OptimizeConfig):
+def _optimize_incremental(graph: PoseGraph, config: OptimizeConfig, progress: bool = False):
     n = graph.n_poses
     pos = graph.positions(graph.edges_ij.reshape(-1)).reshape(-1, 2)
     late = pos.max(axis=1)
@@ -452,7 +453,12 @@ def _optimize_incremental(graph: PoseGraph, config: OptimizeConfig):
     t0 = time.perf_counter()
     backend = Backend(backend_config)
     updates: list[float] = []
-    for k in range(n):
+    vertices = range(n)
+    if progress:
+        from tqdm import tqdm
+
+        vertices = tqdm(vertices, desc="iSAM2", unit="pose", leave=False)
+    for k in vertices:
         vid = int(graph.vertex_ids[k])
         group = order[bounds[k] : bounds[k + 1]]
         if k == 0:

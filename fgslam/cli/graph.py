@@ -33,6 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     o.add_argument("--config", default=None, help="YAML with OptimizeConfig overrides (see config.yaml of a run)")
     o.add_argument("--out", required=True, help="output directory (refused if it holds results, unless --force)")
     o.add_argument("--force", action="store_true", help="overwrite results in --out")
+    o.add_argument("--quiet", action="store_true", help="no progress bar (incremental mode)")
     o.set_defaults(func=_optimize, mode=None)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
@@ -58,7 +59,7 @@ def _optimize(args: argparse.Namespace) -> int:
         overrides = {**overrides, "mode": args.mode}
     config = from_dict(OptimizeConfig, overrides, where=args.config or "config")
     out = prepare_output_dir(args.out, args.force)
-    result = optimize_pose_graph(graph, config)
+    result = optimize_pose_graph(graph, config, progress=not args.quiet)
     write_g2o_file(out / "graph.g2o", result.graph)
     write_tum_trajectory_file(
         out / "trajectory.tum", Trajectory(np.arange(graph.n_poses, dtype=float), result.poses_xyt)

@@ -160,23 +160,31 @@ def _odometry(gt: np.ndarray, cfg: HallwaySimConfig, rng: np.random.Generator) -
     return np.asarray(odo)
 
 
-def simulate_hallway_log(cfg: HallwaySimConfig) -> HallwayLog:
+def simulate_hallway_log(cfg: HallwaySimConfig, progress: bool = False) -> HallwayLog:
     """Simulate a whole log (measurements, labels, ground truth, drifting odometry, scene) for ``cfg``."""
     scene, poses = _scene_and_poses(cfg)
     if cfg.max_poses:
         poses = poses[: cfg.max_poses]
-    return simulate_scene_log(scene, poses, cfg)
+    return simulate_scene_log(scene, poses, cfg, progress)
 
 
-def simulate_scene_log(scene: HallwayScene, poses_xyt: np.ndarray, cfg: HallwaySimConfig) -> HallwayLog:
-    """Simulate both rigs at the known ``poses_xyt (N,3)`` in any ``scene`` (``cfg.scene`` is only recorded)."""
+def simulate_scene_log(
+    scene: HallwayScene, poses_xyt: np.ndarray, cfg: HallwaySimConfig, progress: bool = False
+) -> HallwayLog:
+    """Simulate both rigs at the known ``poses_xyt (N,3)`` in any ``scene`` (``cfg.scene`` is only recorded);
+    a tqdm bar over the poses when ``progress``."""
     rng = np.random.default_rng(cfg.seed)
     poses = np.asarray(poses_xyt, dtype=float).reshape(-1, 3)
     scat_all = sample_scatterers(scene, cfg.scatterer_spacing)
     sc = cfg.scanner
     pose_period = sc.scans_per_pose * sc.steps_per_rev * sc.step_period + cfg.travel_time
     parts = []
-    for k, pose in enumerate(poses):
+    iterator = enumerate(poses)
+    if progress:
+        from tqdm import tqdm
+
+        iterator = tqdm(iterator, total=len(poses), desc="hallway", unit="pose", leave=False)
+    for k, pose in iterator:
         vis = visible_from(pose[:2], scat_all["xy"], scene.segments_xy)
         scat = {key: v[vis] for key, v in scat_all.items()}
         for part in _simulate_pose(scat, pose, cfg, rng):
@@ -215,6 +223,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scene", choices=SCENES, default="hallway", help="hallway (paper Fig. 7) or office")
     p.add_argument("--config", default=None, help="YAML with HallwaySimConfig overrides")
     p.add_argument("--force", action="store_true", help="overwrite an existing log directory")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -222,7 +231,7 @@ def run(args: argparse.Namespace) -> int:
     data = {**data, "scene": args.scene, "seed": args.seed}
     cfg = from_dict(HallwaySimConfig, data, where="hallway simulation config")
     out = prepare_output_dir(args.out, force=args.force)
-    log = simulate_hallway_log(cfg)
+    log = simulate_hallway_log(cfg, progress=not args.quiet)
     write_hallway_log(out, log)
     print(f"simulated {cfg.scene} (seed {cfg.seed}): {log.n_poses} poses, {log.n_rows} range peaks -> {out}")
     return 0
