@@ -341,6 +341,18 @@ def _numba_beam_kernel():
         return None
 
     @numba.njit(cache=True)
+    def cell_at(ox_b, oy_b, r, th_b, hw_b, n_a_b, ia, ox, oy, res, width, height):
+        """Row-major cell of the ``ia``-th ray (of ``n_a_b`` across the beam) at range ``r``; -1 outside."""
+        a = th_b
+        if n_a_b > 1:
+            a += (ia / (n_a_b - 1) * 2.0 - 1.0) * hw_b
+        ix = int(np.floor((ox_b + r * np.cos(a) - ox) / res))
+        iy = int(np.floor((oy_b + r * np.sin(a) - oy) / res))
+        if ix < 0 or iy < 0 or ix >= width or iy >= height:
+            return -1
+        return iy * width + ix
+
+    @numba.njit(cache=True)
     def kernel(delta, o, th, z, hw, reach, n_r, n_a, step, ox, oy, res, width, height, half_t, zmax, l_occ, l_free, spread):
         n_cells = width * height
         stamp_occ = np.full(n_cells, -1, np.int64)
@@ -354,14 +366,9 @@ def _numba_beam_kernel():
                 if not (abs(r - z[b]) <= half_t + 1e-9 and z[b] <= zmax):
                     continue
                 for ia in range(n_a[b]):
-                    a = th[b]
-                    if n_a[b] > 1:
-                        a += (ia / (n_a[b] - 1) * 2.0 - 1.0) * hw[b]
-                    ix = int(np.floor((o[b, 0] + r * np.cos(a) - ox) / res))
-                    iy = int(np.floor((o[b, 1] + r * np.sin(a) - oy) / res))
-                    if ix < 0 or iy < 0 or ix >= width or iy >= height:
+                    c = cell_at(o[b, 0], o[b, 1], r, th[b], hw[b], n_a[b], ia, ox, oy, res, width, height)
+                    if c < 0:
                         continue
-                    c = iy * width + ix
                     if stamp_occ[c] != b:
                         stamp_occ[c] = b
                         stamp_any[c] = b
@@ -376,14 +383,9 @@ def _numba_beam_kernel():
                 if abs(r - z[b]) <= half_t + 1e-9 and z[b] <= zmax:
                     continue
                 for ia in range(n_a[b]):
-                    a = th[b]
-                    if n_a[b] > 1:
-                        a += (ia / (n_a[b] - 1) * 2.0 - 1.0) * hw[b]
-                    ix = int(np.floor((o[b, 0] + r * np.cos(a) - ox) / res))
-                    iy = int(np.floor((o[b, 1] + r * np.sin(a) - oy) / res))
-                    if ix < 0 or iy < 0 or ix >= width or iy >= height:
+                    c = cell_at(o[b, 0], o[b, 1], r, th[b], hw[b], n_a[b], ia, ox, oy, res, width, height)
+                    if c < 0:
                         continue
-                    c = iy * width + ix
                     if stamp_any[c] != b:
                         stamp_any[c] = b
                         delta[c] += l_free
