@@ -344,18 +344,16 @@ def occupancy_map(
 
 
 def ate_rmse(estimate_xyt: np.ndarray, reference_xyt: np.ndarray) -> float:
-    """Absolute trajectory error (m, RMSE of positions) after the least-squares rigid 2D alignment (Umeyama,
-    no scale) of the estimate onto the reference; the same number ``evo_ape --align`` reports in 2D."""
-    a = np.asarray(estimate_xyt, float)[:, :2]
-    b = np.asarray(reference_xyt, float)[:, :2]
-    if len(a) < 2:
-        return float(np.linalg.norm(a - b)) if len(a) else 0.0
-    ca, cb = a.mean(axis=0), b.mean(axis=0)
-    u, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    rot = vt.T @ np.diag([1.0, d]) @ u.T
-    aligned = (a - ca) @ rot.T + cb
-    return float(np.sqrt(np.mean(np.sum((aligned - b) ** 2, axis=1))))
+    """Absolute trajectory error (m, RMSE of positions) after the least-squares rigid 2D alignment of the estimate
+    onto the reference (:func:`fgslam.metrics.ate` with ``align``, as ``evo_ape --align`` in 2D). Poses pair by
+    index: CARMEN stamps do not always increase."""
+    from fgslam.metrics import ate
+    from fgslam.types import Trajectory
+
+    a = np.asarray(estimate_xyt, float).reshape(-1, 3)
+    b = np.asarray(reference_xyt, float).reshape(-1, 3)
+    index = np.arange(len(a), dtype=float)
+    return float(ate(Trajectory(index, a), Trajectory(index, b), align=True).translation.rmse)
 
 
 def write_laser_outputs(out: Path | str, log: CarmenLog, result: LaserSlamResult, config: LaserPipelineConfig) -> dict:
