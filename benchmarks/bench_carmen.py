@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fgslam import se2
+from fgslam import metrics, se2
+from fgslam.types import Trajectory
 from fgslam.grid import write_map_server
 from fgslam.io.carmen import read_carmen_log
 from fgslam.pipeline_laser import (
@@ -61,18 +62,20 @@ def intel_relations(stamps: np.ndarray, tol: float = 0.006) -> list[tuple[int, i
 
 
 def relation_errors(poses_xyt: np.ndarray, relations) -> dict:
-    """Kümmerle et al. 2009: ``e = (x_i^-1 x_j) ⊖ δ_gt``; mean ± std of |e_xy| (m), |e_xy|² (m²), |e_θ| (deg)."""
+    """Kümmerle et al. 2009 (:func:`fgslam.metrics.relation_errors`) on relations already paired to scan indices
+    (CARMEN stamps do not always increase, so the poses are indexed by scan number)."""
     if not relations:
         return {}
-    e = np.array([se2.between(d, se2.between(poses_xyt[i], poses_xyt[j])) for i, j, d in relations])
-    t = np.hypot(e[:, 0], e[:, 1])
-    r = np.rad2deg(np.abs(e[:, 2]))
+    index = np.arange(len(poses_xyt), dtype=float)
+    ij = np.array([(i, j) for i, j, _ in relations], dtype=float)
+    deltas = np.array([d for _, _, d in relations])
+    r = metrics.relation_errors(Trajectory(index, poses_xyt), ij, deltas, max_diff=0.1)
     return {
-        "n": len(relations),
-        "trans_m": [float(t.mean()), float(t.std())],
-        "trans_sq_m2": [float((t**2).mean()), float((t**2).std())],
-        "rot_deg": [float(r.mean()), float(r.std())],
-        "rot_sq_deg2": [float((r**2).mean()), float((r**2).std())],
+        "n": r.count,
+        "trans_m": list(r.abs_translation),
+        "trans_sq_m2": list(r.sq_translation),
+        "rot_deg": list(r.abs_rotation_deg),
+        "rot_sq_deg2": list(r.sq_rotation_deg),
     }
 
 
