@@ -306,8 +306,8 @@ class CsmLoopMatcherConfig:
     table: LookupTableConfig = field(default_factory=lambda: LookupTableConfig(resolution=0.05, sigma=0.07))
     wide_angular_step_deg: float = 0.5
     wide_voxel_m: float = 0.1
-    refine_window_xy_m: float = 0.15
-    refine_window_theta_deg: float = 1.0
+    refine_window_xy_m: float = 0.3
+    refine_window_theta_deg: float = 3.0
     covariance_scale: float = 4.0
     cache_size: int = 64
     method: SearchMethod = SearchMethod.BRANCH_AND_BOUND
