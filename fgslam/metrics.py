@@ -27,6 +27,7 @@ __all__ = [
     "ate",
     "rpe",
     "align_se2",
+    "align_positions_se2",
     "relation_errors",
 ]
 
@@ -158,7 +159,14 @@ def track_errors(estimate: Trajectory, reference: Trajectory, track_direction: f
 def align_se2(estimate: Trajectory, reference: Trajectory) -> np.ndarray:
     """The SE(2) transform ``T (3,)`` minimising Σ‖T·p_est − p_ref‖² over positions (Umeyama/Horn, no scale)."""
     _check_pair(estimate, reference)
-    p, q = estimate.positions_xy, reference.positions_xy
+    return align_positions_se2(estimate.positions_xy, reference.positions_xy)
+
+
+def align_positions_se2(points_xy: np.ndarray, reference_xy: np.ndarray) -> np.ndarray:
+    """The SE(2) transform ``T (3,)`` minimising Σ‖T·p_i − q_i‖² for paired ``points_xy (N,2)`` and
+    ``reference_xy (N,2)`` (Umeyama/Horn, no scale)."""
+    p = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+    q = np.asarray(reference_xy, dtype=float).reshape(-1, 2)
     mp, mq = p.mean(axis=0), q.mean(axis=0)
     h = (p - mp).T @ (q - mq)
     angle = np.arctan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1])

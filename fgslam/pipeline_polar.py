@@ -28,6 +28,7 @@ from fgslam.backend import Backend, BackendConfig, EdgeKind
 from fgslam.errors import ConfigError, InputError
 from fgslam.factors import Robust, RobustKernel
 from fgslam.io.polarlog import PolarLog, read_polar_log
+from fgslam.metrics import align_positions_se2
 from fgslam.types import Trajectory
 from frontends.rslam import OdometrySource, RSlamConfig, RSlamFrontend, row_poses_from_odometry
 
@@ -96,17 +97,6 @@ class PolarRunResult:
     metrics: dict
 
 
-def _umeyama_se2(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """Rigid 2D transform ``(x, y, θ)`` minimising ``Σ |T·src - dst|²``."""
-    ms, md = src.mean(0), dst.mean(0)
-    H = (src - ms).T @ (dst - md)
-    U, _, Vt = np.linalg.svd(H)
-    D = np.diag([1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    t = md - R @ ms
-    return np.array([t[0], t[1], math.atan2(R[1, 0], R[0, 0])])
-
-
 def trajectory_metrics(est: Trajectory, ref_stamps: np.ndarray, ref_xy: np.ndarray,
                        ref_first_pose: np.ndarray | None = None) -> dict:
     """ATE (RMSE, m) after SE(2) alignment, and — when ``ref_first_pose`` is given — anchored at the first pose
@@ -118,7 +108,7 @@ def trajectory_metrics(est: Trajectory, ref_stamps: np.ndarray, ref_xy: np.ndarr
         raise InputError("fewer than 3 reference positions overlap the trajectory")
     p = est.poses_xyt
     exy = np.column_stack([np.interp(t, est.stamps, p[:, 0]), np.interp(t, est.stamps, p[:, 1])])
-    T = _umeyama_se2(exy, ref)
+    T = align_positions_se2(exy, ref)
     aligned = se2.transform_points(T, exy)
     err = np.linalg.norm(aligned - ref, axis=1)
     length = float(np.sum(np.linalg.norm(np.diff(ref, axis=0), axis=1)))
@@ -175,7 +165,7 @@ def run_polar_pipeline(log: PolarLog | str | Path, config: PolarPipelineConfig |
         if sel.sum() < 5:
             raise InputError("fewer than 5 valid GPS fixes to align the map frame", path=log.path)
         rel = odo.relative(end_times[0], g.stamps[sel])
-        origin = _umeyama_se2(rel[:, :2], g.positions_xy[sel])
+        origin = align_positions_se2(rel[:, :2], g.positions_xy[sel])
 
     timers = {"read_s": 0.0, "prepare_s": 0.0, "match_s": 0.0, "graph_s": 0.0, "map_s": 0.0}
     matches: list[dict] = []

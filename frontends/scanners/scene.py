@@ -34,6 +34,20 @@ def corner_reflector_rcs_dbsm(edge: float, wavelength: float) -> float:
     return float(10.0 * np.log10(4.0 * np.pi * edge**4 / (3.0 * wavelength**2)))
 
 
+class _Segments:
+    """Wall segments ``[x0, y0, x1, y1]`` collected with the object and material of each."""
+
+    def __init__(self) -> None:
+        self.rows: list[list[float]] = []
+        self.objects: list[str] = []
+        self.materials: list[str] = []
+
+    def add(self, rows: list[list[float]], obj: str, mat: str) -> None:
+        self.rows.extend(rows)
+        self.objects.extend([obj] * len(rows))
+        self.materials.extend([mat] * len(rows))
+
+
 def _rect(x0: float, y0: float, x1: float, y1: float) -> list[list[float]]:
     return [[x0, y0, x1, y0], [x1, y0, x1, y1], [x1, y1, x0, y1], [x0, y1, x0, y0]]
 
@@ -42,14 +56,8 @@ def office_scene(reflector_xy: tuple[float, float] | None = (2.5, 1.0), waveleng
     """A 7 m x 5 m office (origin at its centre): plaster walls, two metal radiators under the window (y = -2.5),
     a metal cabinet, a computer tower, ceiling lamps (1.0 m above the scan plane) and an aluminium trihedral corner
     reflector (10 cm edge, Swerling 0) at ``reflector_xy`` (None: no reflector)."""
-    segs: list[list[float]] = []
-    objs: list[str] = []
-    mats: list[str] = []
-
-    def add(rows: list[list[float]], obj: str, mat: str) -> None:
-        segs.extend(rows)
-        objs.extend([obj] * len(rows))
-        mats.extend([mat] * len(rows))
+    walls = _Segments()
+    add = walls.add
 
     add(_rect(-3.5, -2.5, 3.5, 2.5), "walls", "plaster")
     add([[-2.4, -2.35, -1.2, -2.35]], "radiator_1", "metal")
@@ -67,9 +75,9 @@ def office_scene(reflector_xy: tuple[float, float] | None = (2.5, 1.0), waveleng
         psw.append("swerling0")
     return HallwayScene(
         name="office",
-        segments_xy=np.asarray(segs),
-        segment_objects=tuple(objs),
-        segment_materials=tuple(mats),
+        segments_xy=np.asarray(walls.rows),
+        segment_objects=tuple(walls.objects),
+        segment_materials=tuple(walls.materials),
         points_xyz=np.asarray(pts),
         point_objects=tuple(pobj),
         point_rcs_dbsm=np.asarray(prcs),
@@ -83,14 +91,8 @@ def hallway_scene(length: float = 20.0, branch: float = 8.0, width: float = 2.0)
     into a ``branch`` m leg along +y. Plaster walls with door recesses (wood doors 0.25 m behind the wall line),
     metal radiators on the walls and ceiling lamps 1.2 m above the scan plane on the centre line."""
     h = width / 2.0
-    segs: list[list[float]] = []
-    objs: list[str] = []
-    mats: list[str] = []
-
-    def add(rows: list[list[float]], obj: str, mat: str) -> None:
-        segs.extend(rows)
-        objs.extend([obj] * len(rows))
-        mats.extend([mat] * len(rows))
+    walls = _Segments()
+    add = walls.add
 
     # right (south) wall y = -h from x = -1 to length + h, with door recesses
     doors_r = [(5.0, 6.0), (13.0, 14.0)]
@@ -128,9 +130,9 @@ def hallway_scene(length: float = 20.0, branch: float = 8.0, width: float = 2.0)
     lamps = [[x, 0.0, 1.2] for x in np.arange(1.5, length, 4.0)] + [[length, y, 1.2] for y in (2.5, 6.5)]
     return HallwayScene(
         name="hallway",
-        segments_xy=np.asarray(segs),
-        segment_objects=tuple(objs),
-        segment_materials=tuple(mats),
+        segments_xy=np.asarray(walls.rows),
+        segment_objects=tuple(walls.objects),
+        segment_materials=tuple(walls.materials),
         points_xyz=np.asarray(lamps, dtype=float),
         point_objects=tuple(f"lamp_{i}" for i in range(len(lamps))),
         point_rcs_dbsm=np.full(len(lamps), -3.0),
