@@ -11,9 +11,9 @@ from typing import Any, TypeVar
 import numpy as np
 import yaml
 
-from fgslam.errors import ConfigError
+from fgslam.errors import ConfigError, InputError
 
-__all__ = ["to_dict", "from_dict", "load_yaml", "save_yaml"]
+__all__ = ["to_dict", "from_dict", "load_yaml", "save_yaml", "check_mapping"]
 
 T = TypeVar("T")
 
@@ -81,6 +81,17 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
     if origin is tuple and isinstance(value, list):
         return tuple(value)
     return value
+
+
+def check_mapping(data: object, allowed: set[str], section: str, source: object) -> dict:
+    """``data`` as a dict after checking it is a mapping with no keys outside ``allowed`` (file sections such as a
+    meta.yaml block); ``InputError`` naming ``source`` and ``section`` otherwise."""
+    if not isinstance(data, dict):
+        raise InputError(f"{section} must be a mapping, got {type(data).__name__}", path=source)
+    unknown = set(data) - set(allowed)
+    if unknown:
+        raise InputError(f"unknown {section} keys {sorted(unknown)} (allowed: {sorted(allowed)})", path=source)
+    return data
 
 
 def load_yaml(path: str | Path) -> dict:

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fgslam import se2
+from fgslam.config import check_mapping
 from fgslam.errors import InputError
 
 __all__ = ["Trajectory", "Rail", "RobustKernel", "Robust", "validate_covariance"]
@@ -123,12 +124,7 @@ class Rail:
     @classmethod
     def from_mapping(cls, data: dict, source: object = "rail") -> "Rail":
         """Build from the ``rail:`` block of a radar log's meta.yaml."""
-        if not isinstance(data, dict):
-            raise InputError(f"rail must be a mapping, got {type(data).__name__}", path=source)
-        allowed = {"point", "direction", "lateral_sigma", "heading_sigma"}
-        unknown = set(data) - allowed
-        if unknown:
-            raise InputError(f"unknown rail keys {sorted(unknown)} (allowed: {sorted(allowed)})", path=source)
+        check_mapping(data, {"point", "direction", "lateral_sigma", "heading_sigma"}, "rail", source)
         try:
             return cls(
                 point_xy=np.asarray(data.get("point", [0.0, 0.0]), dtype=float),

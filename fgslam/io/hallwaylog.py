@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from fgslam.config import check_mapping
 from fgslam.errors import InputError
 from fgslam.io.tum import read_tum_trajectory_file, write_tum_trajectory_file
 from fgslam.types import Trajectory
@@ -90,12 +91,7 @@ class ScannerMeta:
 
     @classmethod
     def from_mapping(cls, data: object, source: object = "scanner") -> "ScannerMeta":
-        if not isinstance(data, dict):
-            raise InputError(f"scanner must be a mapping, got {type(data).__name__}", path=source)
-        allowed = set(cls().to_mapping())
-        unknown = set(data) - allowed
-        if unknown:
-            raise InputError(f"unknown scanner keys {sorted(unknown)} (allowed: {sorted(allowed)})", path=source)
+        check_mapping(data, set(cls().to_mapping()), "scanner", source)
         try:
             kw = {k: (int(v) if k in ("steps_per_rev", "scans_per_pose") else float(v)) for k, v in data.items()}
         except (TypeError, ValueError) as exc:

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fgslam.config import check_mapping
 from fgslam.errors import InputError
 
 __all__ = ["C0", "Swerling", "BeamPattern", "FmcwRadarModel", "swerling_factor"]
@@ -149,12 +150,7 @@ class FmcwRadarModel:
     @classmethod
     def from_mapping(cls, data: dict, source: object = "sensor") -> "FmcwRadarModel":
         """Inverse of :meth:`to_mapping` (the ``sensor:`` block of a hallway log's meta.yaml)."""
-        if not isinstance(data, dict):
-            raise InputError(f"sensor must be a mapping, got {type(data).__name__}", path=source)
-        allowed = set(cls().to_mapping())
-        unknown = set(data) - allowed
-        if unknown:
-            raise InputError(f"unknown sensor keys {sorted(unknown)} (allowed: {sorted(allowed)})", path=source)
+        check_mapping(data, set(cls().to_mapping()), "sensor", source)
         d = dict(data)
         try:
             beam = BeamPattern(float(d.pop("beamwidth_deg", 40.0)), float(d.pop("beam_floor_db", -30.0)))
