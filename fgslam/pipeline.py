@@ -58,6 +58,7 @@ from frontends.csm import (
     SearchMethod,
     SearchWindow,
 )
+from frontends.multipath import shadowed_by_stronger
 from frontends.loop_closure import CsmGlobalMatcher, CsmLoopMatcherConfig, LoopClosureConfig, LoopClosureDetector, SubmapRef
 from frontends.scan import Scan
 from frontends.sensor import RadarSensorModel
@@ -68,6 +69,7 @@ __all__ = [
     "OdometryBiasModel",
     "OdometryConfig",
     "PredictionConfig",
+    "ShadowGateConfig",
     "MatchingConfig",
     "MapConfig",
     "RadarPipelineConfig",
@@ -132,6 +134,31 @@ class PredictionConfig:
 
 
 @dataclass(frozen=True)
+class ShadowGateConfig:
+    """Matching ignores a detection when a detection of the same scan lies within
+    ``min(sigmas·√2·σ_a, window_deg)`` in azimuth, at least ``margin`` m closer and not weaker by more than
+    ``rcs_db`` dB (``frontends.multipath.shadowed_by_stronger``, the eq.-4 parent of a multipath ghost).
+
+    Why: a body–ground multipath ghost sits a fixed extra range behind its target *along the ray*, so it is not a
+    static point: as the robot moves by ``d`` it slides backwards by about ``Δr·h²/r³·d`` (target at range ``r``,
+    ``h`` across the track). Matched like a scatterer it makes every match over-state the motion (simulated seed
+    0, 50 m: +2.6 % of the baseline per scan-to-submap match without the gate, +0.3 % with it). The gate uses
+    only the scan itself (no labels, no poses); the ignored detections stay in the map and the outputs."""
+
+    enabled: bool = True
+    sigmas: float = 3.0
+    window_deg: float = 4.0  # = 3·√2·σ_a at 45° (1°), the edge of the long-range zone
+    margin: float = 0.3  # 3·σ_r: beyond the range noise; the shortest eq.-4 ghost is R3 ≥ 0.3 m behind
+    rcs_db: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (self.sigmas > 0 and self.window_deg > 0 and self.margin >= 0 and np.isfinite(self.rcs_db)):
+            raise ConfigError(
+                f"shadow gate needs sigmas > 0, window_deg > 0, margin >= 0 and a finite rcs_db, got {self}"
+            )
+
+
+@dataclass(frozen=True)
 class MatchingConfig:
     """CSM settings: the matcher (window around the prediction), the submaps (``max_scans`` scans with points
     each; the lookup table of a finished submap is built once), and match acceptance."""
@@ -158,6 +185,7 @@ class MatchingConfig:
     # Cauchy kernel width (whitened units) on the long-baseline factors, whose matches can lock onto the wrong
     # fixture; 0 = Gaussian
     long_baseline_cauchy: float = 0.0
+    shadow: ShadowGateConfig = field(default_factory=ShadowGateConfig)
 
 
 @dataclass(frozen=True)
@@ -401,6 +429,16 @@ def _scan_of(log: RadarLog, view: ScanView, model: RadarSensorModel, weights: np
     )
 
 
+def _shadowed(log: RadarLog, model: RadarSensorModel, cfg: ShadowGateConfig) -> np.ndarray:
+    """Mask of the detections the matcher ignores (:class:`ShadowGateConfig`); all False when disabled."""
+    if not cfg.enabled or log.n_detections == 0:
+        return np.zeros(log.n_detections, dtype=bool)
+    return shadowed_by_stronger(
+        log.scan, log.range, log.azimuth, log.rcs, model.azimuth_sigma(log.azimuth),
+        cfg.sigmas, cfg.window_deg, cfg.margin, cfg.rcs_db,
+    )
+
+
 def _accept(m: MatchResult, cfg: MatchingConfig) -> bool:
     return bool(np.isfinite(m.mean_score) and m.mean_score >= cfg.min_mean_score and np.all(np.isfinite(m.covariance)))
 
@@ -532,6 +570,7 @@ def run_radar_pipeline(
     all_scan = (
         Scan.from_polar(log.range, log.azimuth, model, mount_xyt=log.mount_xyt) if m >= 2 else None
     )  # every detection in the robot frame, once
+    w_match = w_all * ~_shadowed(log, model, cfg.matching.shadow)
     frames = range(len(starts))
     if progress:
         from tqdm import tqdm
@@ -578,7 +617,7 @@ def run_radar_pipeline(
         s0, s1 = int(starts[f]), int(ends[f])
         k = s0  # pose key
         rel = _frame_relatives(log, s0, s1, odo, scale, kf.velocity)
-        scan = _frame_scan(all_scan, log, s0, s1, rel, w_all, cfg.matching.min_points)
+        scan = _frame_scan(all_scan, log, s0, s1, rel, w_match, cfg.matching.min_points)
         # ---- predict
         if f == 0:
             pred = start.copy()

@@ -317,7 +317,8 @@ class MatchResult:
       matched scan pose): the noise model of ``BetweenFactorPose2(ref, scan, pose)``. Full 3x3 with cross terms;
       degenerate directions carry the inflated sigma.
     - ``covariance_table (3,3)``: the same uncertainty on the table-frame axes ``(dx, dy, dtheta)`` of the search.
-    - ``degenerate (3,) bool``: along the table-frame axes x, y, theta: the surface mass reached the window border.
+    - ``degenerate (3,) bool``: along the table-frame axes x, y, theta: the surface mass reached the window border,
+      or the refined peak lies beyond it.
     - ``border_ratio (3,)``: border-plane mass / heaviest-plane mass per axis (the degeneracy statistic).
     - ``best_pose (3,)``, ``score``: the grid pose with the highest score and that score ``s_max``.
     - ``mean_score``: ``score / sum(w)`` (per-point log-likelihood; 0 = every point on a reference point).
@@ -470,6 +471,18 @@ class CorrelativeScanMatcher:
             # 3-point fit: sharp peaks are ridged across x-theta). Re-sample exp(s/T) on finer local grids with a
             # bilinear table (they may reach beyond the window, so a sharp peak by the border is located).
             refined = _refine(prob, off[ibest], mean, cov, scale, sharp, fixed, temp, cfg.border_ratio)
+            # A refined peak beyond the window was never searched for: the surface only rises towards the border
+            # along that axis (e.g. a reference seen at the edge of the field of view, whose overlap -- and score --
+            # grows as the scan slides onto it). That axis is degenerate; refine the others without it.
+            limit = np.array(halves) * scale
+            beyond = ~fixed & (np.abs(refined[0]) > limit) if refined is not None else np.zeros(3, bool)
+            if beyond.any():
+                fixed = fixed | beyond
+                degenerate = degenerate | beyond
+                refined = (
+                    _refine(prob, off[ibest], mean, cov, scale, sharp, fixed, temp, cfg.border_ratio)
+                    if (sharp & ~fixed).any() else None
+                )
         if refined is None:
             fixed = degenerate.copy()
         degenerate = fixed
