@@ -165,7 +165,11 @@ class MatchingConfig:
 
     matcher: MatcherConfig = field(
         default_factory=lambda: MatcherConfig(
-            window=SearchWindow(x=0.3, y=0.25, theta=math.radians(3.0)), method=SearchMethod.EXHAUSTIVE
+            window=SearchWindow(x=0.3, y=0.25, theta=math.radians(3.0)), method=SearchMethod.EXHAUSTIVE,
+            # the prediction is good to a few cm: a peak past the window is an FoV-edge overlap lock (simulated seed
+            # 0, 50 m, with two long baselines per keyframe: 27 of the 30 non-degenerate matches at 5–20 m had it,
+            # 0.2–0.7 m off along the track; scan-to-submap alone: about one such outlier per run)
+            beyond_window_degenerate=True,
         )
     )
     submap: SubmapConfig = field(
@@ -181,7 +185,12 @@ class MatchingConfig:
     # multiplies every match covariance: the correlation surface of a keyframe (several scans of the same
     # scatterers, whose errors are correlated) is sharper than its real information
     covariance_scale: float = 5.0
-    long_baseline_count: int = 2  # older submaps matched per keyframe (the oldest and one between)
+    # older submaps matched per keyframe (the oldest and one between). Off by default: seen from 10 m on, the
+    # old submap overlaps the scan only at the edge of the field of view (±45–60°, 20 m range limit, 1–5° azimuth
+    # noise), where the score keeps rising as the scan slides onto the overlap, so these matches either lock on the
+    # window border (degenerate along the track) or carry a biased along-track offset (simulated seeds 0–7, 50 m:
+    # Error_X mean 0.087 m, max 0.186 m without; mean 0.130 m, max 0.228 m with two per keyframe)
+    long_baseline_count: int = 0
     # Cauchy kernel width (whitened units) on the long-baseline factors, whose matches can lock onto the wrong
     # fixture; 0 = Gaussian
     long_baseline_cauchy: float = 0.0

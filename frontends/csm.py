@@ -275,6 +275,8 @@ class MatcherConfig:
       ``border_drop * sum(w)`` of the optimum (capped at the mass cutoff): flat directions over a rippled surface.
     - ``degenerate_sigma_xy`` (m) / ``degenerate_sigma_theta`` (rad): sigma given to degenerate directions.
     - ``max_depth``: branch-and-bound levels (coarsest node = ``2**max_depth`` cells square).
+    - ``beyond_window_degenerate``: a sub-cell refined peak outside the window makes that axis degenerate
+      (default False: a sharp peak just past the border is located, e.g. a laser scan in a room).
     """
 
     window: SearchWindow = field(default_factory=SearchWindow)
@@ -287,6 +289,7 @@ class MatcherConfig:
     degenerate_sigma_xy: float = 10.0
     degenerate_sigma_theta: float = 1.0
     max_depth: int = 6
+    beyond_window_degenerate: bool = False
 
     def __post_init__(self) -> None:
         if self.angular_step is not None and not (np.isfinite(self.angular_step) and self.angular_step > 0):
@@ -317,8 +320,8 @@ class MatchResult:
       matched scan pose): the noise model of ``BetweenFactorPose2(ref, scan, pose)``. Full 3x3 with cross terms;
       degenerate directions carry the inflated sigma.
     - ``covariance_table (3,3)``: the same uncertainty on the table-frame axes ``(dx, dy, dtheta)`` of the search.
-    - ``degenerate (3,) bool``: along the table-frame axes x, y, theta: the surface mass reached the window border,
-      or the refined peak lies beyond it.
+    - ``degenerate (3,) bool``: along the table-frame axes x, y, theta: the surface mass reached the window border
+      (or, with ``beyond_window_degenerate``, the refined peak lies beyond it).
     - ``border_ratio (3,)``: border-plane mass / heaviest-plane mass per axis (the degeneracy statistic).
     - ``best_pose (3,)``, ``score``: the grid pose with the highest score and that score ``s_max``.
     - ``mean_score``: ``score / sum(w)`` (per-point log-likelihood; 0 = every point on a reference point).
@@ -471,11 +474,13 @@ class CorrelativeScanMatcher:
             # 3-point fit: sharp peaks are ridged across x-theta). Re-sample exp(s/T) on finer local grids with a
             # bilinear table (they may reach beyond the window, so a sharp peak by the border is located).
             refined = _refine(prob, off[ibest], mean, cov, scale, sharp, fixed, temp, cfg.border_ratio)
-            # A refined peak beyond the window was never searched for: the surface only rises towards the border
-            # along that axis (e.g. a reference seen at the edge of the field of view, whose overlap -- and score --
-            # grows as the scan slides onto it). That axis is degenerate; refine the others without it.
-            limit = np.array(halves) * scale
-            beyond = ~fixed & (np.abs(refined[0]) > limit) if refined is not None else np.zeros(3, bool)
+            # Optionally, a refined peak beyond the window is not trusted: the window was never searched past
+            # the border, and the surface may only rise towards it (e.g. a reference seen at the edge of the field
+            # of view, whose overlap -- and score -- grows as the scan slides onto it). That axis is then
+            # degenerate; the others are refined without it.
+            beyond = np.zeros(3, bool)
+            if cfg.beyond_window_degenerate and refined is not None:
+                beyond = ~fixed & (np.abs(refined[0]) > np.array(halves) * scale)
             if beyond.any():
                 fixed = fixed | beyond
                 degenerate = degenerate | beyond

@@ -1,0 +1,80 @@
+"""Along-track bias of the scan-to-submap CSM factors against simulator ground truth (simulated tunnel, seed 3).
+
+Multipath ghosts sit a fixed extra range behind their target along the ray, so they slide backwards as the robot
+moves; matched like scatterers they make every match over-state the motion. The shadow gate must remove that bias.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from fgslam import se2
+from fgslam.backend import EdgeKind
+from fgslam.errors import ConfigError
+from fgslam.pipeline import RadarPipelineConfig, ShadowGateConfig, run_radar_pipeline
+from frontends.csm import CorrelativeScanMatcher, LookupTable, LookupTableConfig, MatcherConfig, SearchWindow
+from frontends.sim.csm_pairs import laser_observe, structured_scene
+from frontends.sim.tunnel import default_config, simulate_tunnel
+
+SEED, LENGTH = 3, 10.0  # ~900 scans (simulated, seed 3)
+
+
+@pytest.fixture(scope="module")
+def sim():
+    return simulate_tunnel(default_config(seed=SEED, length=LENGTH))
+
+
+def _match_bias(sim, gate: bool) -> tuple[float, float, int]:
+    """(least-squares along-track error per metre of baseline, RMS along-track error (m), count) of the CSM
+    between-factors that are not degenerate along the track."""
+    cfg = RadarPipelineConfig()
+    cfg = replace(cfg, matching=replace(cfg.matching, shadow=ShadowGateConfig(enabled=gate)))
+    res = run_radar_pipeline(sim.log, cfg)
+    gt = sim.log.groundtruth.poses_xyt
+    err, base = [], []
+    for e in res.backend.edges:
+        if e.kind is EdgeKind.BETWEEN and math.sqrt(e.covariance[0, 0]) < 1.0:
+            truth = se2.between(gt[e.i], gt[e.j])
+            err.append(e.measured_xyt[0] - truth[0])
+            base.append(truth[0])
+    err, base = np.array(err), np.array(base)
+    return float(err @ base / (base @ base)), float(np.sqrt(np.mean(err**2))), len(err)
+
+
+def test_shadow_gate_removes_the_ghost_bias(sim) -> None:
+    slope_off, _, n_off = _match_bias(sim, gate=False)
+    slope_on, rms_on, n_on = _match_bias(sim, gate=True)
+    assert n_off > 50 and n_on > 50
+    assert slope_off > 0.01, slope_off  # ghosts: the matches over-state the motion by more than 1 %
+    assert abs(slope_on) < 0.4 * slope_off, (slope_on, slope_off)
+    assert rms_on < 0.08, rms_on
+
+
+def test_shadow_gate_config_rejects_bad_values() -> None:
+    with pytest.raises(ConfigError, match="shadow gate"):
+        ShadowGateConfig(margin=-0.1)
+    with pytest.raises(ConfigError, match="shadow gate"):
+        ShadowGateConfig(window_deg=0.0)
+
+
+def test_peak_beyond_the_window_is_degenerate_when_asked() -> None:
+    """The truth lies 0.15 m past the x border of the window. By default the sub-cell refinement locates the sharp
+    peak there; with ``beyond_window_degenerate`` x must be degenerate instead (y and theta still located)."""
+    rng = np.random.default_rng(4)
+    world = structured_scene(0.005)
+    ref = laser_observe(world, np.zeros(3), rng, 0.02, n_points=2000)
+    table = LookupTable.from_scan(ref, LookupTableConfig(resolution=0.05, sigma=math.sqrt(2) * 0.02))
+    truth = np.array([0.45, 0.05, 0.0])
+    scan = laser_observe(world, truth, rng, 0.02, n_points=300)
+    window = SearchWindow(0.3, 0.3, math.radians(3.0))
+    located = CorrelativeScanMatcher(MatcherConfig(window=window)).match(scan, table, np.zeros(3))
+    assert not located.degenerate.any() and abs(located.pose[0] - truth[0]) < 0.02, located.pose
+    strict = CorrelativeScanMatcher(MatcherConfig(window=window, beyond_window_degenerate=True))
+    r = strict.match(scan, table, np.zeros(3))
+    assert r.degenerate[0] and not r.degenerate[1:].any()
+    assert math.sqrt(r.covariance_table[0, 0]) >= 1.0
+    assert abs(r.pose[1] - truth[1]) < 0.02 and abs(r.pose[2]) < math.radians(0.5)
