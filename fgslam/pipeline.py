@@ -15,7 +15,8 @@ with the (scaled) encoder odometry, or constant velocity without odometry, and m
 3. **rail prior** on the keyframe (from meta.yaml, unless disabled);
 4. **CSM**: scan-to-submap (``csm``; the match is a between-factor from the submap's *anchor* keyframe, with the
    correlation-surface covariance times ``covariance_scale``, degenerate directions inflated), plus long-baseline
-   matches against up to ``long_baseline_count`` older submaps within ``long_baseline_distance``; or
+   matches against up to ``long_baseline_count`` older submaps within ``long_baseline_distance`` (only without
+   odometry, unless ``long_baseline_with_odometry``); or
    keyframe-to-keyframe (``csm-s2s``; ``scans_per_frame=1`` is the paper's scan to scan);
 5. **iSAM2 update** (new factors only) and insertion of the keyframe into the submap being built.
 
@@ -185,12 +186,14 @@ class MatchingConfig:
     # multiplies every match covariance: the correlation surface of a keyframe (several scans of the same
     # scatterers, whose errors are correlated) is sharper than its real information
     covariance_scale: float = 5.0
-    # older submaps matched per keyframe (the oldest and one between). Off by default: seen from 10 m on, the
-    # old submap overlaps the scan only at the edge of the field of view (±45–60°, 20 m range limit, 1–5° azimuth
-    # noise), where the score keeps rising as the scan slides onto the overlap, so these matches either lock on the
-    # window border (degenerate along the track) or carry a biased along-track offset (simulated seeds 0–7, 50 m:
-    # Error_X mean 0.087 m, max 0.186 m without; mean 0.130 m, max 0.228 m with two per keyframe)
-    long_baseline_count: int = 0
+    long_baseline_count: int = 2  # older submaps matched per keyframe (the oldest and one between)
+    # Long baselines are used only without odometry, unless this is set. Seen from 10 m on, an old submap overlaps
+    # the scan only at the edge of the field of view (±45–60°, 20 m range limit, 1–5° azimuth noise), where the
+    # score keeps rising as the scan slides onto the overlap: these matches lock on the window border or carry a
+    # biased along-track offset. Against the scaled encoder they do harm (simulated seeds 0–7, 50 m, csm: Error_X
+    # mean 0.087 m, max 0.186 m without them; mean 0.130 m, max 0.228 m with them); with radar and rail only they
+    # are the one thing that stops the submap chain's random walk (seeds 0–3: mean 0.60 m without, 0.17 m with).
+    long_baseline_with_odometry: bool = False
     # Cauchy kernel width (whitened units) on the long-baseline factors, whose matches can lock onto the wrong
     # fixture; 0 = Gaussian
     long_baseline_cauchy: float = 0.0
@@ -686,7 +689,8 @@ def run_radar_pipeline(
                     if add_match(sm.anchor_index, k, result):
                         match_world = se2.compose(sm.anchor_pose, result.pose)
                         match_cov_world = _tangent_to_world(result.covariance, float(match_world[2]))
-                if smoother and cfg.matching.long_baseline_every > 0 and f % cfg.matching.long_baseline_every == 0:
+                long_baselines = smoother and (not use_odo or cfg.matching.long_baseline_with_odometry)
+                if long_baselines and cfg.matching.long_baseline_every > 0 and f % cfg.matching.long_baseline_every == 0:
                     for old in submaps.older_within(pred, cfg.matching.long_baseline_distance,
                                                     cfg.matching.long_baseline_count):
                         add_match(old.anchor_index, k, match_scan_to_submap(scan, old, pred, matcher), long_robust)
