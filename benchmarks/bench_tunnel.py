@@ -4,7 +4,8 @@
                                       [--profile]
 
 Measured (simulated seed 0, 50 m, 1965 scans, 2-core machine shared with other jobs), see the tunnel note:
-csm (keyframes of 5 scans) ~0.16 m Error_X at ~110-190 scans/s; before keyframes 0.605 m at 15 scans/s.
+csm (keyframes of 5 scans, shadow gate) 0.064 m Error_X at 273 scans/s wall, 405 per CPU second (loaded); before
+keyframes 0.605 m at 15 scans/s.
 
 Goal (issue 4): >= 170 scans/s (10x the ARS408's 17 Hz) on the 2-core reference machine. The run is single-threaded.
 """

@@ -20,6 +20,10 @@ with the (scaled) encoder odometry, or constant velocity without odometry, and m
    keyframe-to-keyframe (``csm-s2s``; ``scans_per_frame=1`` is the paper's scan to scan);
 5. **iSAM2 update** (new factors only) and insertion of the keyframe into the submap being built.
 
+Matching (not the map) ignores detections shadowed by a closer, stronger one at the same azimuth
+(:class:`ShadowGateConfig`): multipath ghosts, which slide along their ray as the robot moves and bias every
+match towards over-stated motion.
+
 The output trajectory has one pose per scan: each scan is its keyframe composed with the odometry (or constant
 velocity), with the mismatch at the next keyframe spread linearly in time over the frame.
 ``ekf`` runs the same filter forward with the CSM matches (against submaps built from the filter's poses) and the
