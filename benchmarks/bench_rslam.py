@@ -47,22 +47,31 @@ def _row(name: str, m: dict, key: str = "slam") -> dict:
 
 def match_nees(res, log) -> dict:
     """NEES of the graph's match measurements (pose of k in the anchor's frame) against the ground-truth relative
-    pose, over non-degenerate matches: mean 3 means the submap matcher's covariance is honest."""
+    pose, over non-degenerate matches: mean 3 means the submap matcher's covariance is honest. Also the NEES with
+    the correlation-surface part alone (without the submap members' pose uncertainty) and the mean signed error."""
     gt = log.groundtruth
     st = res.trajectory.stamps
     gp = np.column_stack([np.interp(st, gt.stamps, gt.poses_xyt[:, i]) for i in range(2)]
                          + [np.interp(st, gt.stamps, np.unwrap(gt.poses_xyt[:, 2]))])
-    nees, dth = [], []
+    nees, nees_surface, errs = [], [], []
     for m in res.matches:
         if not m.get("matched") or any(m["degenerate"]):
             continue
         e = se2.between(se2.between(gp[m["anchor"]], gp[m["k"]]), np.asarray(m["z_xyt"]))
         e[2] = se2.wrap(e[2])
-        nees.append(float(e @ np.linalg.solve(np.asarray(m["cov_xyt"]), e)))
-        dth.append(math.degrees(e[2]))
-    n = np.asarray(nees)
-    return {"nees_mean": float(n.mean()), "nees_median": float(np.median(n)), "n": int(len(n)),
-            "heading_err_rms_deg": float(np.sqrt(np.mean(np.square(dth))))}
+        cov = np.asarray(m["cov_xyt"])
+        nees.append(float(e @ np.linalg.solve(cov, e)))
+        if m.get("member_cov_xyt") is not None:
+            nees_surface.append(float(e @ np.linalg.solve(cov - np.asarray(m["member_cov_xyt"]), e)))
+        errs.append(e)
+    n, err = np.asarray(nees), np.asarray(errs)
+    out = {"nees_mean": float(n.mean()), "nees_median": float(np.median(n)), "n": int(len(n)),
+           "heading_err_rms_deg": float(np.degrees(np.sqrt(np.mean(err[:, 2] ** 2)))),
+           "mean_err_body_xy_m": err[:, :2].mean(axis=0).tolist(),
+           "mean_err_heading_deg": float(np.degrees(err[:, 2].mean()))}
+    if nees_surface:
+        out["nees_surface_only_mean"] = float(np.mean(nees_surface))
+    return out
 
 
 def main() -> None:

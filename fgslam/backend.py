@@ -322,6 +322,22 @@ class Backend:
         except RuntimeError as exc:
             raise FgslamError(f"marginal covariance of pose {k} failed: {_one_line(exc)}") from None
 
+    def relative_covariance(self, i: int, j: int) -> np.ndarray:
+        """Covariance ``(3,3)`` of the relative pose ``x_i^-1 x_j`` in its own body frame (the tangent a between-factor
+        ``i -> j`` uses), from iSAM2's joint marginal of the two poses: ``ε_rel = ε_j - Ad(z^-1) ε_i``."""
+        self._require(i)
+        self._require(j)
+        values = self._current()
+        try:
+            joint = self._isam.jointMarginalCovariance([pose_key(i), pose_key(j)])
+            blocks = [[np.asarray(joint.at(pose_key(a), pose_key(b))) for b in (i, j)] for a in (i, j)]
+        except RuntimeError as exc:
+            raise FgslamError(f"joint marginal of poses {i}, {j} failed: {_one_line(exc)}") from None
+        z = se2.between(pose2_to_xyt(values.atPose2(pose_key(i))), pose2_to_xyt(values.atPose2(pose_key(j))))
+        J = np.hstack([-se2.adjoint(se2.inverse(z)), np.eye(3)])
+        cov = J @ np.block(blocks) @ J.T
+        return 0.5 * (cov + cov.T)
+
     def error(self, poses_xyt: np.ndarray | None = None) -> float:
         """GTSAM error (½ Σ‖r‖²) of the whole graph at the given poses (default: the current estimate)."""
         if poses_xyt is None:

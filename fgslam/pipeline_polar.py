@@ -149,8 +149,8 @@ def run_polar_pipeline(log: PolarLog | str | Path, config: PolarPipelineConfig |
                          path=log.path)
     end_times = log.scan_stamps_us[:n].astype(float) * 1e-6
 
-    frontend = RSlamFrontend(log.sensor, cfg.rslam)
     backend = Backend(cfg.backend)
+    frontend = RSlamFrontend(log.sensor, cfg.rslam, relative_covariance=backend.relative_covariance)
     gps_robust = Robust(RobustKernel.HUBER, cfg.gps.huber_k)
     match_robust = Robust(RobustKernel.HUBER, cfg.match_huber_k)
 
@@ -208,7 +208,8 @@ def run_polar_pipeline(log: PolarLog | str | Path, config: PolarPipelineConfig |
                 rec = {"k": k, "matched": True, "anchor": m.anchor, "z_xyt": m.anchor_xyt.tolist(),
                        "cov_xyt": m.cov_xyt.tolist(), "degenerate": m.degenerate.tolist(), "score": m.score,
                        "sigma_xyt": np.sqrt(np.diag(m.cov_xyt)).tolist(), "n_points": m.n_points,
-                       "correction_xyt": se2.between(pred, m.pose_xyt).tolist()}
+                       "correction_xyt": se2.between(pred, m.pose_xyt).tolist(),
+                       "member_cov_xyt": None if m.member_cov_xyt is None else m.member_cov_xyt.tolist()}
             elif odo is None:
                 raise ConfigError("without odometry the matcher must be on")
             t4 = time.perf_counter()

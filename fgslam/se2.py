@@ -18,6 +18,7 @@ __all__ = [
     "compose",
     "inverse",
     "between",
+    "adjoint",
     "transform_points",
     "rotation",
     "to_matrix3",
@@ -67,6 +68,18 @@ def inverse(a: np.ndarray) -> np.ndarray:
 def between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a^-1 * b``: pose of ``b`` in the frame of ``a`` (as ``gtsam.Pose2.between``)."""
     return compose(inverse(a), b)
+
+
+def adjoint(pose_xyt: np.ndarray) -> np.ndarray:
+    """Adjoint ``(3,3)`` (or ``(N,3,3)``) of SE(2) in the ``(x, y, θ)`` tangent: ``T exp(ξ) = exp(Ad_T ξ) T``
+    (GTSAM's ``Pose2.AdjointMap``)."""
+    p = np.asarray(pose_xyt, dtype=float)
+    c, s = np.cos(p[..., 2]), np.sin(p[..., 2])
+    out = np.zeros(p.shape[:-1] + (3, 3))
+    out[..., 0, 0], out[..., 0, 1], out[..., 0, 2] = c, -s, p[..., 1]
+    out[..., 1, 0], out[..., 1, 1], out[..., 1, 2] = s, c, -p[..., 0]
+    out[..., 2, 2] = 1.0
+    return out
 
 
 def rotation(theta: np.ndarray | float) -> np.ndarray:

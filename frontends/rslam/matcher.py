@@ -41,7 +41,7 @@ class MatcherConfig:
     fine_rotation_window_deg: float = 0.5
     fine_rotation_step_deg: float = 0.125
     max_points: int = 6000
-    temperature: float = 0.0042  # calibrated: mean NEES 3 on 40 simulated pairs (seed 11), see calibration.py
+    temperature: float = 0.0016  # calibrated: mean NEES 2.9 on 40 simulated pairs (seed 11), see calibration.py
     border_mass: float = 0.05
     degenerate_sigma_xy: float = 3.0
     degenerate_sigma_deg: float = 3.0
@@ -74,6 +74,7 @@ class MatchResult:
     coarse_cov_world: np.ndarray
     anchor: int = -1  # set by RSlamFrontend: the rotation whose frame the matched submap lives in
     anchor_xyt: np.ndarray | None = None  # the matched pose in that anchor's frame (the graph measurement)
+    member_cov_xyt: np.ndarray | None = None  # the part of cov_xyt from the submap members' pose errors
 
     def covariance_for(self, temperature: float) -> np.ndarray:
         """Fine-surface covariance (world axes) for another temperature (used by the calibration)."""
@@ -118,18 +119,30 @@ class CorrelationMatcher:
         self.config = config or MatcherConfig()
 
     @staticmethod
-    def _fine_surface(power_map, rel, wts, pred, t_c, th_f, sw) -> np.ndarray:
+    def _fine_surface(power_map, rel, wts, pred, t_c, th_f, sw, ratio) -> np.ndarray:
         """Correlation ``(R, 2sw+1, 2sw+1)`` of the weighted scan cells with the map for every angle in ``th_f``
-        and every integer cell shift around ``pred + t_c``."""
+        and every integer cell shift around ``pred + t_c``.
+
+        A scan cell is ``ratio`` map cells wide, so it is compared with the mean of the ``ratio x ratio`` map cells
+        under it (the map seen at the scan's resolution). For an even ratio the scan cell centres fall on map-cell
+        corners: reading the one cell that contains the point (``floor``) would shift the comparison by half a map
+        cell whenever a candidate angle is exactly 0 (a 0.1 m bias in x and y with the default 0.4 / 0.2 m).
+        """
         res = power_map.resolution
         cos_f, sin_f = np.cos(th_f)[:, None], np.sin(th_f)[:, None]
         qx = cos_f * rel[:, 0] - sin_f * rel[:, 1] + pred[0] + t_c[0]
         qy = sin_f * rel[:, 0] + cos_f * rel[:, 1] + pred[1] + t_c[1]
-        cx = np.floor(qx / res).astype(np.int64)
-        cy = np.floor(qy / res).astype(np.int64)
+        # window of ``ratio`` cells whose centre is nearest to the point: first cell = round(q/res - ratio/2)
+        cx = np.floor(qx / res - 0.5 * ratio + 0.5).astype(np.int64)
+        cy = np.floor(qy / res - 0.5 * ratio + 0.5).astype(np.int64)
         bx0, by0 = int(cx.min()) - sw, int(cy.min()) - sw
         bw, bh = int(cx.max()) + sw + 1 - bx0, int(cy.max()) + sw + 1 - by0
-        crop = power_map.crop(bx0, by0, bw, bh).ravel()
+        crop = power_map.crop(bx0, by0, bw + ratio - 1, bh + ratio - 1)
+        if ratio > 1:
+            c = np.zeros((crop.shape[0] + 1, crop.shape[1] + 1), np.float64)
+            c[1:, 1:] = crop.cumsum(0).cumsum(1)
+            crop = (c[ratio:, ratio:] - c[:-ratio, ratio:] - c[ratio:, :-ratio] + c[:-ratio, :-ratio]) / ratio**2
+        crop = np.ascontiguousarray(crop, np.float32).ravel()
         base = (cy - by0) * bw + (cx - bx0)  # (R, K)
         d = np.arange(-sw, sw + 1)
         offs = (d[:, None] * bw + d[None, :]).ravel().astype(np.int64)  # row-major (dy, dx)
@@ -202,7 +215,7 @@ class CorrelationMatcher:
         for _ in range(4):  # re-centre when the coarse guess put the peak on the fine window's border
             th_f = th_centre + np.deg2rad(np.arange(-nf, nf + 1) * cfg.fine_rotation_step_deg)
             t_used = t_centre
-            surf = self._fine_surface(power_map, rel, wts, pred, t_used, th_f, sw)
+            surf = self._fine_surface(power_map, rel, wts, pred, t_used, th_f, sw, ratio)
             jf, a, b = np.unravel_index(int(np.argmax(surf)), surf.shape)
             on_border = jf in (0, 2 * nf) and nf > 0 or a in (0, 2 * sw) or b in (0, 2 * sw)
             if not on_border:

@@ -40,14 +40,30 @@ class Patch:
     observed: np.ndarray
 
 
-def scan_intensity(scan: PolarScan) -> np.ndarray:
+def scan_intensity(scan: PolarScan, sensor: PolarSensor | None = None, beam_clip_db: float = 0.0) -> np.ndarray:
     """Power above the scan's noise floor, in dB counts: ``max(count - median, 0)`` as ``(A,B) float32``.
 
     Subtracting the median (the noise/empty-water level of a rotation) makes images of different rotations and
     gains comparable, so the correlation is not dominated by the floor.
+
+    With ``beam_clip_db > 0`` (needs ``sensor``) a cell is kept only within ``beam_clip_db`` dB of the strongest
+    return at its range within ±1.25 beam widths of azimuth. In dB a strong target smears over ±5° of a 4° beam
+    (the pattern's tails); those arcs are drawn around the sensor's position, so an image seen from elsewhere (the
+    map, built from earlier rotations) has them elsewhere, and the correlation is pulled towards the map's
+    viewpoints. Clipping the tails keeps each return to the part of the beam near its peak.
     """
     p = scan.power.astype(np.float32)
-    return np.maximum(p - np.float32(np.median(p)), 0.0)
+    out = np.maximum(p - np.float32(np.median(p)), 0.0)
+    if beam_clip_db > 0:
+        if sensor is None:
+            raise InputError("scan_intensity: beam_clip_db needs the sensor (beam width, dB per count)")
+        from scipy.ndimage import maximum_filter1d
+
+        A = p.shape[0]
+        half = int(math.ceil(1.25 * sensor.beam_width_deg / (360.0 / A)))
+        peak = maximum_filter1d(p, size=2 * half + 1, axis=0, mode="wrap")
+        out[p < peak - np.float32(beam_clip_db / sensor.power_db_per_count)] = 0.0
+    return out
 
 
 def row_poses_from_odometry(scan: PolarScan, sensor: PolarSensor, relative_motion) -> np.ndarray:

@@ -15,6 +15,7 @@ caller settled on (the pipeline uses the iSAM2 estimate), and :meth:`RSlamFronte
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass, field, replace
 from typing import Callable
@@ -36,7 +37,10 @@ class RSlamConfig:
     """``motion_correction``: de-skew rows with odometry + gyro; ``looks``: the multi-look filter's n (1 = off);
     ``match_resolution``: cell of the scan image used for matching (a multiple of the map cell);
     ``submap_rotations``: L, rotations per submap (0 = one map for the whole run, anchored at the first rotation);
-    ``settle_submaps``: submaps kept movable behind the current one before they are merged into the global map."""
+    ``settle_submaps``: submaps kept movable behind the current one before they are merged into the global map;
+    ``beam_clip_db``: keep each return only within this many dB of its peak across the beam (0 = off; see
+    ``render.scan_intensity``); ``member_uncertainty``: add the uncertainty of the submap's member poses relative to its anchor to the match
+    covariance (needs a ``relative_covariance`` source, see :class:`RSlamFrontend`)."""
 
     motion_correction: bool = True
     looks: int = 3
@@ -44,6 +48,8 @@ class RSlamConfig:
     max_range: float = 0.0  # 0 = the sensor's
     submap_rotations: int = 30
     settle_submaps: int = 3
+    member_uncertainty: bool = True
+    beam_clip_db: float = 3.0
     map: PowerMapConfig = field(default_factory=PowerMapConfig)
     matcher: MatcherConfig = field(default_factory=MatcherConfig)
 
@@ -58,6 +64,8 @@ class RSlamConfig:
             raise InputError("rslam.submap_rotations must be >= 0 and rslam.settle_submaps >= 1")
         if self.max_range < 0:
             raise InputError("rslam.max_range must be >= 0")
+        if not (math.isfinite(self.beam_clip_db) and self.beam_clip_db >= 0):
+            raise InputError(f"rslam.beam_clip_db must be >= 0, got {self.beam_clip_db!r}")
 
 
 @dataclass(frozen=True)
@@ -92,11 +100,38 @@ def multilook(current: Patch, looks: list[Patch]) -> Patch:
 
 
 class _Submap:
-    """A ``PowerMap`` in the frame of rotation ``anchor`` (its first member)."""
+    """A ``PowerMap`` in the frame of rotation ``anchor`` (its first member), with the members' poses in that frame
+    (``member_xyt (M,3)``) and the covariance of each, body frame (``member_cov (M,3,3)``), when they were merged."""
 
     def __init__(self, anchor: int, config: PowerMapConfig):
         self.anchor = anchor
         self.map = PowerMap(config)
+        self.member_xyt: list[np.ndarray] = []
+        self.member_cov: list[np.ndarray] = []
+
+    def frame_covariance(self, z_xyt: np.ndarray, max_range: float) -> np.ndarray:
+        """Covariance (body frame of ``z_xyt``, a pose in the anchor's frame) that the members' pose errors add to a
+        match at ``z_xyt``.
+
+        Member ``i`` drawn at ``z_i exp(ε_i)`` instead of ``z_i`` moves its part of the map by ``exp(Ad(z_i) ε_i)``;
+        a scan matched to it moves by the same, ``τ_i = Ad(z^-1 z_i) ε_i`` in the scan's body frame, with
+        ``C_i = Cov(τ_i)``. The map is a blend of the members, weighted by how much of the scan's disc each
+        member's disc overlaps (``w_i ∝ 1 - d_i / 2R``), so the scan moves by ``Σ w_i τ_i``. Member errors grow
+        along the submap like a random walk (member ``j`` = the earlier member ``i``'s error plus an independent
+        increment, so ``Cov(τ_i, τ_j) = C_min(i,j)``), which gives ``Σ_m w_m (w_m + 2 W_{>m}) C_m`` with
+        ``W_{>m}`` the weight of the members merged after ``m``."""
+        if not self.member_xyt:
+            return np.zeros((3, 3))
+        zi = np.asarray(self.member_xyt)
+        d = np.hypot(zi[:, 0] - z_xyt[0], zi[:, 1] - z_xyt[1])
+        w = np.clip(1.0 - d / (2.0 * max_range), 0.0, None)
+        if w.sum() <= 0:
+            return np.zeros((3, 3))
+        w /= w.sum()
+        later = np.cumsum(w[::-1])[::-1] - w  # W_{>m}
+        Ad = se2.adjoint(se2.between(np.asarray(z_xyt, float), zi))  # (M,3,3)
+        cov = np.einsum("m,mij,mjk,mlk->il", w * (w + 2.0 * later), Ad, np.asarray(self.member_cov), Ad)
+        return 0.5 * (cov + cov.T)
 
 
 class RSlamFrontend:
@@ -107,9 +142,14 @@ class RSlamFrontend:
     being matched (a look already in the map would pull the match towards its own, predicted, pose).
     """
 
-    def __init__(self, sensor: PolarSensor, config: RSlamConfig | None = None):
+    def __init__(self, sensor: PolarSensor, config: RSlamConfig | None = None,
+                 relative_covariance: Callable[[int, int], np.ndarray] | None = None):
+        """``relative_covariance(a, i)``: covariance of pose ``i`` relative to pose ``a`` (body frame of
+        ``x_a^-1 x_i``; the pipeline passes the backend's joint marginals). It is read when rotation ``i`` is
+        merged into the submap anchored at ``a``, and feeds ``member_uncertainty``."""
         self.sensor = sensor
         self.config = config or RSlamConfig()
+        self.relative_covariance = relative_covariance
         max_range = self.config.max_range or sensor.max_range
         self.fine = PolarRenderer(sensor, self.config.map.resolution, max_range)
         self.mid = PolarRenderer(sensor, self.config.match_resolution, max_range)
@@ -123,7 +163,7 @@ class RSlamFrontend:
 
     def prepare(self, scan: PolarScan, row_poses: np.ndarray | None) -> PreparedScan:
         """Intensity above the noise floor and (when motion correction is on) the rows' relative poses."""
-        return PreparedScan(scan_intensity(scan), scan.azimuths_rad(self.sensor),
+        return PreparedScan(scan_intensity(scan, self.sensor, self.config.beam_clip_db), scan.azimuths_rad(self.sensor),
                             row_poses if self.config.motion_correction else None, float(scan.times_s()[-1]))
 
     def _submap_id(self, k: int) -> int:
@@ -182,7 +222,9 @@ class RSlamFrontend:
         pred_local = self._local(sm, predicted_xyt)
         m = self.matcher.match(self.scan_image(prepared, pred_local, sm), sm.map, pred_local)
         world = se2.compose(self.poses[sm.anchor], m.pose_xyt)
-        return replace(m, pose_xyt=world, anchor=sm.anchor, anchor_xyt=m.pose_xyt)
+        member = sm.frame_covariance(m.pose_xyt, self.fine.max_range) if self.config.member_uncertainty else None
+        cov = m.cov_xyt if member is None else m.cov_xyt + member
+        return replace(m, pose_xyt=world, cov_xyt=cov, anchor=sm.anchor, anchor_xyt=m.pose_xyt, member_cov_xyt=member)
 
     def commit(self, prepared: PreparedScan, pose_xyt: np.ndarray) -> None:
         """Accept ``pose_xyt`` (world) for the next rotation; the oldest look beyond the window is merged."""
@@ -209,7 +251,12 @@ class RSlamFrontend:
             sm = self.submaps.get(j)
             if sm is None:
                 sm = self.submaps[j] = _Submap(i, self.config.map)
-            sm.map.add(self.fine.render(prep.intensity, prep.azimuths, prep.row_poses, self._local(sm, self.poses[i])))
+            local = self._local(sm, self.poses[i])
+            sm.map.add(self.fine.render(prep.intensity, prep.azimuths, prep.row_poses, local))
+            if self.config.member_uncertainty and self.relative_covariance is not None:
+                sm.member_xyt.append(local)
+                sm.member_cov.append(np.zeros((3, 3)) if i == sm.anchor else
+                                     np.asarray(self.relative_covariance(sm.anchor, i), float))
             for old in [o for o in self.submaps if o < j - self.config.settle_submaps]:
                 gone = self.submaps.pop(old)
                 self._settled.add_map(gone.map, self.poses[gone.anchor])
