@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import shutil
 import time
 from dataclasses import replace
@@ -104,14 +105,17 @@ def main() -> None:
     results["simulate_default"] = _simulate(log_dir, args.rotations, args.seed)
     log = read_polar_log(log_dir)
     base = PolarPipelineConfig()
+    rs = base.rslam
+    run_polar_pipeline(log, replace(base, max_rotations=20))  # numba compile / cache load outside the timings
     variants = {
         "R-SLAM (motion correction + anti-speckle n=3, submaps L=30)": base,
-        "submaps L=60": replace(base, rslam=replace(base.rslam, submap_rotations=60)),
-        "submaps L=15": replace(base, rslam=replace(base.rslam, submap_rotations=15)),
-        "one map, every match anchored at pose 0": replace(base, rslam=replace(base.rslam, submap_rotations=0)),
-        "no motion correction": replace(base, rslam=replace(base.rslam, motion_correction=False)),
-        "no anti-speckle (n=1)": replace(base, rslam=replace(base.rslam, looks=1)),
-        "neither": replace(base, rslam=replace(base.rslam, motion_correction=False, looks=1)),
+        "submaps L=15": replace(base, rslam=replace(rs, submap_rotations=15)),
+        "submaps L=60": replace(base, rslam=replace(rs, submap_rotations=60)),
+        "without the submap member uncertainty": replace(base, rslam=replace(rs, member_uncertainty=False)),
+        "without the beam-tail clip": replace(base, rslam=replace(rs, beam_clip_db=0.0)),
+        "no motion correction": replace(base, rslam=replace(rs, motion_correction=False)),
+        "no anti-speckle (n=1)": replace(base, rslam=replace(rs, looks=1)),
+        "neither": replace(base, rslam=replace(rs, motion_correction=False, looks=1)),
     }
     rows = []
     for name, cfg in variants.items():
@@ -124,15 +128,20 @@ def main() -> None:
             d = out / "run_default"
             d.mkdir(exist_ok=True)
             write_polar_outputs(res, d, cfg, log)
-        print(rows[-1])
+        rows[-1]["load_average_1min"] = os.getloadavg()[0]
+        print(rows[-1], flush=True)
     results["ablation"] = rows
     lines = ["| variant | ATE vs GT (m, SE2-aligned) | ATE anchored (m) | end drift (%) | ATE vs GPS (m) | "
-             "match NEES mean (median) | CPU ms/image |", "|---|---|---|---|---|---|---|"]
+             "match NEES mean (median) | NEES, surface part alone | mean heading error (°) | CPU ms/image | "
+             "images/s (wall) |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         nees = f"{r['nees_mean']:.2f} ({r['nees_median']:.2f})" if "nees_mean" in r else "—"
+        surf = f"{r['nees_surface_only_mean']:.2f}" if "nees_surface_only_mean" in r else "—"
+        head = f"{r['mean_err_heading_deg']:+.3f}" if "mean_err_heading_deg" in r else "—"
         cpu = f"{r['cpu_s_per_image'] * 1e3:.0f}" if "cpu_s_per_image" in r else "—"
+        ips = f"{r['images_per_s']:.1f}" if "images_per_s" in r else "—"
         lines.append(f"| {r['variant']} | {r['ate_m']:.2f} | {r['ate_anchored_m']:.2f} | {r['drift_pct']:.2f} | "
-                     f"{r.get('ate_vs_gps_m', float('nan')):.2f} | {nees} | {cpu} |")
+                     f"{r.get('ate_vs_gps_m', float('nan')):.2f} | {nees} | {surf} | {head} | {cpu} | {ips} |")
     lines.append(f"\nSimulated lake, seed {args.seed}, {args.rotations} rotations, "
                  f"{rows[0]['length_m']:.0f} m of ground-truth path.")
     (out / "ablation.md").write_text("\n".join(lines) + "\n")

@@ -322,20 +322,21 @@ class Backend:
         except RuntimeError as exc:
             raise FgslamError(f"marginal covariance of pose {k} failed: {_one_line(exc)}") from None
 
-    def relative_covariance(self, i: int, j: int) -> np.ndarray:
-        """Covariance ``(3,3)`` of the relative pose ``x_i^-1 x_j`` in its own body frame (the tangent a between-factor
-        ``i -> j`` uses), from iSAM2's joint marginal of the two poses: ``ε_rel = ε_j - Ad(z^-1) ε_i``."""
-        self._require(i)
-        self._require(j)
-        values = self._current()
+    def joint_covariance(self, indices) -> np.ndarray:
+        """Joint marginal covariance ``(3n,3n)`` of poses ``indices`` (blocks in that order, each pose in its body
+        frame, GTSAM's Pose2 tangent), from iSAM2."""
+        idx = [int(k) for k in indices]
+        for k in idx:
+            self._require(k)
+        if len(set(idx)) != len(idx):
+            raise InputError(f"joint covariance: repeated pose index in {idx}")
+        self._current()
+        keys = [pose_key(k) for k in idx]
         try:
-            joint = self._isam.jointMarginalCovariance([pose_key(i), pose_key(j)])
-            blocks = [[np.asarray(joint.at(pose_key(a), pose_key(b))) for b in (i, j)] for a in (i, j)]
+            joint = self._isam.jointMarginalCovariance(keys)
+            cov = np.block([[np.asarray(joint.at(a, b)) for b in keys] for a in keys])
         except RuntimeError as exc:
-            raise FgslamError(f"joint marginal of poses {i}, {j} failed: {_one_line(exc)}") from None
-        z = se2.between(pose2_to_xyt(values.atPose2(pose_key(i))), pose2_to_xyt(values.atPose2(pose_key(j))))
-        J = np.hstack([-se2.adjoint(se2.inverse(z)), np.eye(3)])
-        cov = J @ np.block(blocks) @ J.T
+            raise FgslamError(f"joint marginal of poses {idx[:3]}... failed: {_one_line(exc)}") from None
         return 0.5 * (cov + cov.T)
 
     def error(self, poses_xyt: np.ndarray | None = None) -> float:

@@ -150,7 +150,7 @@ def run_polar_pipeline(log: PolarLog | str | Path, config: PolarPipelineConfig |
     end_times = log.scan_stamps_us[:n].astype(float) * 1e-6
 
     backend = Backend(cfg.backend)
-    frontend = RSlamFrontend(log.sensor, cfg.rslam, relative_covariance=backend.relative_covariance)
+    frontend = RSlamFrontend(log.sensor, cfg.rslam, joint_covariance=backend.joint_covariance)
     gps_robust = Robust(RobustKernel.HUBER, cfg.gps.huber_k)
     match_robust = Robust(RobustKernel.HUBER, cfg.match_huber_k)
 

@@ -149,8 +149,30 @@ axes[0].plot(err_slam, "b-", label="R-SLAM")
 axes[0].set(ylabel="position error [m]", title=f"anchored error per rotation (simulated, seed {SEED})")
 axes[0].legend(fontsize=8)
 axes[1].plot(k, corr, "k.", ms=3, label="|match − prediction| (xy)")
-axes[1].plot(k, sig, "c-", lw=1, label="match σ_xy (surface covariance)")
+axes[1].plot(k, sig, "c-", lw=1, label="match σ_xy (surface + submap members)")
 axes[1].set(xlabel="rotation", ylabel="m")
 axes[1].legend(fontsize=8)
 plt.show()
 print(f"{len(matched)} matches, {sum(any(m['degenerate']) for m in matched)} flagged degenerate in some direction")
+
+# %% [markdown]
+# ## Is the match covariance honest?
+# Each match is the pose of rotation k in the frame of its submap's anchor. Against the simulator's truth, the
+# NEES `eᵀ Σ⁻¹ e` should average 3 (χ²(3)). The covariance has two parts: the correlation surface's, and the
+# uncertainty of the submap's member poses relative to the anchor (from the backend's joint marginals, moved to the
+# scan with their lever arms). Without the second part the surface alone is over-confident once submaps are long.
+# %%
+gp = np.column_stack([np.interp(t, gt.stamps, gt.poses_xyt[:, i]) for i in range(2)]
+                     + [np.interp(t, gt.stamps, np.unwrap(gt.poses_xyt[:, 2]))])
+nees_all, nees_surface = [], []
+for m in matched:
+    if any(m["degenerate"]):
+        continue
+    e = se2.between(se2.between(gp[m["anchor"]], gp[m["k"]]), np.asarray(m["z_xyt"]))
+    e[2] = se2.wrap(e[2])
+    cov = np.asarray(m["cov_xyt"])
+    nees_all.append(e @ np.linalg.solve(cov, e))
+    if m["member_cov_xyt"] is not None:
+        nees_surface.append(e @ np.linalg.solve(cov - np.asarray(m["member_cov_xyt"]), e))
+print(f"match NEES vs truth (simulated, seed {SEED}): mean {np.mean(nees_all):.2f} with the member uncertainty, "
+      f"{np.mean(nees_surface):.2f} with the surface covariance alone (χ²(3) mean 3, median 2.37)")

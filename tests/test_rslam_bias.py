@@ -88,25 +88,47 @@ def test_beam_tails_no_longer_pull_the_match_towards_the_maps_viewpoints(lake_li
     assert abs(math.degrees(after[2])) < 0.05 and abs(after[0]) < 0.03, after
 
 
-def test_member_errors_enter_the_match_covariance_with_their_lever_arm():
+def _submap(members_xyt, joint):
     sm = _Submap(0, PowerMapConfig())
-    assert np.all(sm.frame_covariance(np.zeros(3), 100.0) == 0)
+    sm.member_index = list(range(len(members_xyt)))
+    sm.member_xyt = [np.asarray(p, float) for p in members_xyt]
+    sm.update_joint(lambda idx: joint)
+    return sm
+
+
+def test_member_errors_enter_the_match_covariance_with_their_lever_arm():
     s_th = math.radians(0.3)
-    sm.member_xyt = [np.zeros(3), np.array([20.0, 0.0, 0.0])]
-    sm.member_cov = [np.zeros((3, 3)), np.diag([0.0, 0.0, s_th**2])]
+    joint = np.zeros((6, 6))
+    joint[5, 5] = s_th**2  # member 1's heading; the anchor (member 0) exact
+    sm = _submap([np.zeros(3), [20.0, 0.0, 0.0]], joint)
     z = np.array([20.0, 30.0, math.pi / 2])  # 30 m to the left of member 1, facing +y
     cov = sm.frame_covariance(z, 100.0)
-    w0 = 1 - math.hypot(20, 30) / 200  # overlap weights of members 0 and 1
-    w1 = (1 - 30.0 / 200) / (w0 + 1 - 30.0 / 200)
-    w1 = w1 * w1  # the later member: w (w + 2 W_later) with nothing merged after it
-    # a heading error of member 1 turns its map part about member 1: at 30 m it moves the scan along world -x,
-    # which is the scan's body y (it faces +y)
-    assert cov[2, 2] == pytest.approx(w1 * s_th**2, rel=1e-3)
-    assert cov[1, 1] == pytest.approx(w1 * (30.0 * s_th) ** 2, rel=1e-3)
+    w0, w1 = 1 - math.hypot(20, 30) / 200, 1 - 30.0 / 200  # overlap weights of members 0 and 1
+    w1 /= w0 + w1
+    # a heading error of member 1 turns its part of the map about member 1: at 30 m it moves the scan along
+    # world -x, which is the scan's body y (it faces +y)
+    assert cov[2, 2] == pytest.approx(w1**2 * s_th**2, rel=1e-6)
+    assert cov[1, 1] == pytest.approx(w1**2 * (30.0 * s_th) ** 2, rel=1e-6)
     assert abs(cov[0, 0]) < 1e-12
 
 
-def test_backend_relative_covariance_of_an_odometry_chain():
+def test_an_error_common_to_the_anchor_and_its_members_cancels():
+    """Members rigidly attached to the anchor (their errors are the anchor's, moved to their frames) leave the
+    submap undistorted: nothing is added. Independent member errors average like a weighted mean."""
+    members = [np.zeros(3), np.array([5.0, 1.0, 0.2]), np.array([9.0, 3.0, 0.4])]
+    Ca = np.diag([0.04, 0.09, 1e-4])
+    A = np.vstack([se2.adjoint(se2.inverse(m)) for m in members])  # ε_i = Ad(z_i^-1) ε_a
+    z = np.array([12.0, 4.0, 0.5])
+    assert np.allclose(_submap(members, A @ Ca @ A.T).frame_covariance(z, 100.0), 0.0, atol=1e-12)
+    C = np.diag([0.01, 0.02, 1e-5])
+    joint = np.zeros((9, 9))
+    joint[3:6, 3:6] = joint[6:9, 6:9] = C
+    cov = _submap(members, joint).frame_covariance(z, 1e9)  # equal weights
+    Ad = [se2.adjoint(se2.between(z, m)) for m in members[1:]]
+    assert np.allclose(cov, sum(a @ C @ a.T for a in Ad) / 9.0)
+
+
+def test_backend_joint_covariance_of_an_odometry_chain():
     from fgslam.backend import Backend
 
     b = Backend()
@@ -120,19 +142,9 @@ def test_backend_relative_covariance_of_an_odometry_chain():
         b.add_pose(k, p)
         b.add_odometry(k - 1, k, d, C)
     b.update()
+    joint = b.joint_covariance([0, 2])
+    z = se2.compose(d, d)
+    J = np.hstack([-se2.adjoint(se2.inverse(z)), np.eye(3)])  # ε_rel = ε_2 - Ad(z^-1) ε_0
     A = se2.adjoint(se2.inverse(d))
-    assert np.allclose(b.relative_covariance(0, 2), A @ C @ A.T + C, atol=1e-9)  # the prior drops out
-    assert np.allclose(b.relative_covariance(1, 2), C, atol=1e-9)
-
-
-def test_member_errors_combine_as_a_random_walk():
-    """Members at one place, errors a random walk (member m: m independent increments): the blend's covariance is
-    the variance of the walk's mean, (1/L²) Σ_j (L - j)² σ², not the mean of the members' variances."""
-    L, s2 = 7, 0.01
-    sm = _Submap(0, PowerMapConfig())
-    sm.member_xyt = [np.zeros(3)] * L
-    sm.member_cov = [np.eye(3) * m * s2 for m in range(L)]
-    cov = sm.frame_covariance(np.zeros(3), 100.0)
-    exact = s2 * sum((L - j) ** 2 for j in range(1, L)) / L**2
-    assert np.allclose(cov, np.eye(3) * exact)
-    assert exact < np.mean([m * s2 for m in range(L)])
+    assert np.allclose(J @ joint @ J.T, A @ C @ A.T + C, atol=1e-9)  # the prior drops out of the relative pose
+    assert np.allclose(joint[:3, :3], b.marginal_covariance(0), atol=1e-12)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["rotate_bilinear", "shift_scores", "merge_patch"]
+__all__ = ["rotate_bilinear", "shift_scores", "merge_patch", "add_map_nearest", "box_mean", "merge_patch_upsampled"]
 
 
 @numba.njit(cache=True, fastmath=True)
@@ -59,6 +59,93 @@ def merge_patch(values, observed, sum_, n_obs, n_hit, value, y0, x0, hit_level, 
             y = y0 + i
             x = x0 + j
             v = values[i, j]
+            sum_[y, x] += v
+            n_obs[y, x] += 1
+            if v > hit_level:
+                n_hit[y, x] += 1
+            h = np.float32(n_hit[y, x])
+            value[y, x] = sum_[y, x] / np.float32(n_obs[y, x]) * (h / (h + k))
+
+
+@numba.njit(cache=True, fastmath=True)
+def add_map_nearest(sum_, n_obs, n_hit, value, oy, ox, gy0, gx0, gy1, gx1, res, c, s, tx, ty,
+                    o_sum, o_nobs, o_nhit, o_oy, o_ox, k):  # pragma: no cover - compiled
+    """Every cell ``(gx, gy)`` of ``[gx0, gx1) x [gy0, gy1)`` takes the counts of the cell of the other map its centre
+    falls in, under the inverse of the pose ``(tx, ty, atan2(s, c))``; then the merging rule is re-evaluated."""
+    h, w = o_nobs.shape
+    for gy in range(gy0, gy1):
+        py = (gy + 0.5) * res - ty
+        for gx in range(gx0, gx1):
+            px = (gx + 0.5) * res - tx
+            sx = int(np.floor((c * px + s * py) / res)) - o_ox
+            sy = int(np.floor((-s * px + c * py) / res)) - o_oy
+            if sx < 0 or sy < 0 or sx >= w or sy >= h or o_nobs[sy, sx] == 0:
+                continue
+            y = gy - oy
+            x = gx - ox
+            sum_[y, x] += o_sum[sy, sx]
+            n_obs[y, x] += o_nobs[sy, sx]
+            n_hit[y, x] += o_nhit[sy, sx]
+            hh = np.float32(n_hit[y, x])
+            value[y, x] = sum_[y, x] / np.float32(n_obs[y, x]) * (hh / (hh + k))
+
+
+@numba.njit(cache=True, fastmath=True)
+def box_mean(img, r, out):  # pragma: no cover - compiled
+    """``out[y, x] = mean(img[y:y+r, x:x+r])`` (zeros beyond the image); ``out`` has the shape of ``img``."""
+    H, W = img.shape
+    inv = np.float32(1.0 / (r * r))
+    row = np.zeros(W, np.float32)
+    for y in range(H):
+        for x in range(W):
+            row[x] = 0.0
+        for i in range(y, min(y + r, H)):
+            for x in range(W):
+                row[x] += img[i, x]
+        for x in range(W):
+            acc = np.float32(0.0)
+            for j in range(x, min(x + r, W)):
+                acc += row[j]
+            out[y, x] = acc * inv
+
+
+@numba.njit(cache=True, fastmath=True)
+def merge_patch_upsampled(values, observed, n, sum_, n_obs, n_hit, value, y0, x0, hit_level, k):  # pragma: no cover
+    """:func:`merge_patch` of a patch ``n`` times coarser than the map, whose cell ``(0, 0)`` covers the map cells
+    from array cell ``(y0, x0)``: every map cell under an observed patch cell takes the patch bilinearly at its
+    centre (clamped at the patch border)."""
+    H, W = values.shape
+    # bilinear taps and weights of every fine column / row (the same for all rows / columns)
+    xa = np.empty(W * n, np.int64)
+    xb = np.empty(W * n, np.int64)
+    wx = np.empty(W * n, np.float32)
+    for j in range(W * n):
+        f = (j + 0.5) / n - 0.5
+        lo = int(np.floor(f))
+        wx[j] = f - lo
+        xa[j] = min(max(lo, 0), W - 1)
+        xb[j] = min(max(lo + 1, 0), W - 1)
+    ya = np.empty(H * n, np.int64)
+    yb = np.empty(H * n, np.int64)
+    wy = np.empty(H * n, np.float32)
+    for i in range(H * n):
+        f = (i + 0.5) / n - 0.5
+        lo = int(np.floor(f))
+        wy[i] = f - lo
+        ya[i] = min(max(lo, 0), H - 1)
+        yb[i] = min(max(lo + 1, 0), H - 1)
+    one = np.float32(1.0)
+    for i in range(H * n):
+        ci = i // n
+        ra, rb, fy = ya[i], yb[i], wy[i]
+        y = y0 + i
+        for j in range(W * n):
+            if not observed[ci, j // n]:
+                continue
+            a, b, fx = xa[j], xb[j], wx[j]
+            v = ((values[ra, a] * (one - fx) + values[ra, b] * fx) * (one - fy)
+                 + (values[rb, a] * (one - fx) + values[rb, b] * fx) * fy)
+            x = x0 + j
             sum_[y, x] += v
             n_obs[y, x] += 1
             if v > hit_level:

@@ -137,12 +137,7 @@ class CorrelationMatcher:
         cy = np.floor(qy / res - 0.5 * ratio + 0.5).astype(np.int64)
         bx0, by0 = int(cx.min()) - sw, int(cy.min()) - sw
         bw, bh = int(cx.max()) + sw + 1 - bx0, int(cy.max()) + sw + 1 - by0
-        crop = power_map.crop(bx0, by0, bw + ratio - 1, bh + ratio - 1)
-        if ratio > 1:
-            c = np.zeros((crop.shape[0] + 1, crop.shape[1] + 1), np.float64)
-            c[1:, 1:] = crop.cumsum(0).cumsum(1)
-            crop = (c[ratio:, ratio:] - c[:-ratio, ratio:] - c[ratio:, :-ratio] + c[:-ratio, :-ratio]) / ratio**2
-        crop = np.ascontiguousarray(crop, np.float32).ravel()
+        crop = power_map.crop(bx0, by0, bw, bh, box=ratio).ravel()
         base = (cy - by0) * bw + (cx - bx0)  # (R, K)
         d = np.arange(-sw, sw + 1)
         offs = (d[:, None] * bw + d[None, :]).ravel().astype(np.int64)  # row-major (dy, dx)

@@ -23,7 +23,7 @@ import numpy as np
 from fgslam import se2
 from fgslam.errors import InputError
 from fgslam.grid import MAP_FREE, MAP_OCCUPIED, MAP_UNKNOWN, GridSpec
-from frontends.rslam._kernels import merge_patch
+from frontends.rslam._kernels import add_map_nearest, box_mean, merge_patch, merge_patch_upsampled
 
 __all__ = ["PowerMapConfig", "PowerMap"]
 
@@ -60,6 +60,7 @@ class PowerMap:
         self.n_hit = np.zeros((0, 0), np.uint16)
         self.value = np.zeros((0, 0), np.float32)
         self.n_updates = 0
+        self._cache: dict = {}  # derived images of ``value`` (pyramid levels, box means), valid for one version
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -88,18 +89,31 @@ class PowerMap:
                 new[self.oy - ny0 : self.oy - ny0 + h, self.ox - nx0 : self.ox - nx0 + w] = old
             arrays.append(new)
         self.sum, self.n_obs, self.n_hit, self.value = arrays
+        self._cache = {}
         self.ox, self.oy = nx0, ny0
 
     def add(self, patch) -> None:
-        """Merge one rendered rotation (a ``render.Patch`` on this map's lattice)."""
-        if abs(patch.resolution - self.resolution) > 1e-9:
-            raise InputError(f"patch resolution {patch.resolution} != map resolution {self.resolution}")
+        """Merge one rendered rotation (a ``render.Patch`` on this map's lattice, or on a lattice an integer
+        ``n`` times coarser, which is then read bilinearly at every map cell: the rotation's 1 m range bins and 1°
+        rows hold no 0.2 m detail beyond ~12 m, and rendering at 0.4 m costs a quarter)."""
+        ratio = patch.resolution / self.resolution
+        n = int(round(ratio))
+        if n < 1 or abs(ratio - n) > 1e-6:
+            raise InputError(f"patch resolution {patch.resolution} is not a multiple of the map resolution "
+                             f"{self.resolution}")
         S0, S1 = patch.values.shape
-        self._ensure(patch.gx0, patch.gy0, patch.gx0 + S1, patch.gy0 + S0)
-        merge_patch(patch.values, patch.observed, self.sum, self.n_obs, self.n_hit, self.value,
-                    patch.gy0 - self.oy, patch.gx0 - self.ox, np.float32(self.config.hit_level),
-                    np.float32(self.config.confidence_k))
+        gx0, gy0 = patch.gx0 * n, patch.gy0 * n
+        self._ensure(gx0, gy0, gx0 + S1 * n, gy0 + S0 * n)
+        if n == 1:
+            merge_patch(patch.values, patch.observed, self.sum, self.n_obs, self.n_hit, self.value,
+                        gy0 - self.oy, gx0 - self.ox, np.float32(self.config.hit_level),
+                        np.float32(self.config.confidence_k))
+        else:
+            merge_patch_upsampled(patch.values, patch.observed, n, self.sum, self.n_obs, self.n_hit, self.value,
+                                  gy0 - self.oy, gx0 - self.ox, np.float32(self.config.hit_level),
+                                  np.float32(self.config.confidence_k))
         self.n_updates += 1
+        self._cache = {}
 
     def add_map(self, other: "PowerMap", pose_xyt: np.ndarray) -> None:
         """Merge the evidence of ``other`` (a map in the frame of ``pose_xyt``, e.g. a submap in its anchor's frame)
@@ -118,25 +132,11 @@ class PowerMap:
         gx0, gy0 = np.floor(corners.min(axis=0) / res).astype(int) - 1
         gx1, gy1 = np.ceil(corners.max(axis=0) / res).astype(int) + 1
         self._ensure(int(gx0), int(gy0), int(gx1), int(gy1))
-        gy, gx = np.mgrid[gy0:gy1, gx0:gx1]
-        centres = np.column_stack([(gx.ravel() + 0.5) * res, (gy.ravel() + 0.5) * res])
-        src = se2.transform_points(se2.inverse(pose), centres)
-        sx = np.floor(src[:, 0] / res).astype(np.int64) - other.ox
-        sy = np.floor(src[:, 1] / res).astype(np.int64) - other.oy
-        h, w = other.n_obs.shape
-        ok = (sx >= 0) & (sx < w) & (sy >= 0) & (sy < h)
-        sx, sy = sx[ok], sy[ok]
-        hit = other.n_obs[sy, sx] > 0
-        sx, sy = sx[hit], sy[hit]
-        dy = gy.ravel()[ok][hit] - self.oy
-        dx = gx.ravel()[ok][hit] - self.ox
-        self.sum[dy, dx] += other.sum[sy, sx]
-        self.n_obs[dy, dx] += other.n_obs[sy, sx]
-        self.n_hit[dy, dx] += other.n_hit[sy, sx]
-        nh = self.n_hit[dy, dx].astype(np.float32)
-        self.value[dy, dx] = self.sum[dy, dx] / self.n_obs[dy, dx].astype(np.float32) * (
-            nh / (nh + np.float32(self.config.confidence_k)))
+        add_map_nearest(self.sum, self.n_obs, self.n_hit, self.value, self.oy, self.ox, int(gy0), int(gx0), int(gy1),
+                        int(gx1), res, math.cos(pose[2]), math.sin(pose[2]), float(pose[0]), float(pose[1]),
+                        other.sum, other.n_obs, other.n_hit, other.oy, other.ox, np.float32(self.config.confidence_k))
         self.n_updates += other.n_updates
+        self._cache = {}
 
     def copy(self) -> "PowerMap":
         out = PowerMap(self.config)
@@ -154,17 +154,42 @@ class PowerMap:
         out[inside] = self.value[iy[inside], ix[inside]]
         return out
 
-    def crop(self, gx0: int, gy0: int, width: int, height: int, factor: int = 1) -> np.ndarray:
+    def _derived(self, kind: str, n: int) -> np.ndarray:
+        """``value`` block-averaged by ``n`` (``"pyramid"``, lattice origin ``(ox/n, oy/n)``) or box-averaged over
+        ``n x n`` cells starting at each cell (``"box"``), computed once per version of the map: a submap is the
+        reference of ~L matches after its last merge."""
+        key = (kind, n)
+        if key not in self._cache:
+            h, w = self.value.shape
+            if kind == "pyramid":
+                self._cache[key] = self.value.reshape(h // n, n, w // n, n).mean(axis=(1, 3))
+            else:
+                out = np.empty_like(self.value)
+                box_mean(self.value, n, out)
+                self._cache[key] = out
+        return self._cache[key]
+
+    def crop(self, gx0: int, gy0: int, width: int, height: int, factor: int = 1, box: int = 1) -> np.ndarray:
         """Merged values of global cells ``[gx0, gx0 + width·factor) x [gy0, ...)`` block-averaged by ``factor``
-        (``(height, width) float32``, zeros outside the grid)."""
+        (``(height, width) float32``, zeros outside the grid). With ``box > 1`` (and ``factor == 1``) each value is
+        the mean of the ``box x box`` cells starting at that cell."""
         W, H = width * factor, height * factor
-        out = np.zeros((H, W), np.float32)
         h, w = self.value.shape
-        x0, y0 = max(gx0, self.ox), max(gy0, self.oy)
-        x1, y1 = min(gx0 + W, self.ox + w), min(gy0 + H, self.oy + h)
+        src, ox, oy, f = self.value, self.ox, self.oy, 1
+        if box > 1:
+            if factor != 1:
+                raise InputError("crop: box and factor cannot be combined")
+            src = self._derived("box", box)
+        elif factor > 1 and gx0 % factor == 0 and gy0 % factor == 0 and _BLOCK % factor == 0:
+            # the growth blocks keep the origin on the coarse lattice: read the cached pyramid level
+            src, ox, oy, f = self._derived("pyramid", factor), self.ox // factor, self.oy // factor, factor
+            gx0, gy0, W, H, h, w = gx0 // f, gy0 // f, width, height, h // f, w // f
+        out = np.zeros((H, W), np.float32)
+        x0, y0 = max(gx0, ox), max(gy0, oy)
+        x1, y1 = min(gx0 + W, ox + w), min(gy0 + H, oy + h)
         if x1 > x0 and y1 > y0:
-            out[y0 - gy0 : y1 - gy0, x0 - gx0 : x1 - gx0] = self.value[y0 - self.oy : y1 - self.oy, x0 - self.ox : x1 - self.ox]
-        if factor > 1:
+            out[y0 - gy0 : y1 - gy0, x0 - gx0 : x1 - gx0] = src[y0 - oy : y1 - oy, x0 - ox : x1 - ox]
+        if factor > 1 and f == 1:
             out = out.reshape(height, factor, width, factor).mean(axis=(1, 3))
         return out
 

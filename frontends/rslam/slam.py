@@ -38,9 +38,11 @@ class RSlamConfig:
     ``match_resolution``: cell of the scan image used for matching (a multiple of the map cell);
     ``submap_rotations``: L, rotations per submap (0 = one map for the whole run, anchored at the first rotation);
     ``settle_submaps``: submaps kept movable behind the current one before they are merged into the global map;
-    ``beam_clip_db``: keep each return only within this many dB of its peak across the beam (0 = off; see
+    ``upsample_merge``: render a rotation for the map at ``match_resolution`` and merge it bilinearly into the
+    finer map (4x fewer polar lookups; the 1 m bins and 1° rows hold no 0.2 m detail beyond ~12 m) instead of
+    rendering it at ``map.resolution``; ``beam_clip_db``: keep each return only within this many dB of its peak across the beam (0 = off; see
     ``render.scan_intensity``); ``member_uncertainty``: add the uncertainty of the submap's member poses relative to its anchor to the match
-    covariance (needs a ``relative_covariance`` source, see :class:`RSlamFrontend`)."""
+    covariance (needs a ``joint_covariance`` source, see :class:`RSlamFrontend`)."""
 
     motion_correction: bool = True
     looks: int = 3
@@ -50,6 +52,7 @@ class RSlamConfig:
     settle_submaps: int = 3
     member_uncertainty: bool = True
     beam_clip_db: float = 3.0
+    upsample_merge: bool = True
     map: PowerMapConfig = field(default_factory=PowerMapConfig)
     matcher: MatcherConfig = field(default_factory=MatcherConfig)
 
@@ -100,37 +103,51 @@ def multilook(current: Patch, looks: list[Patch]) -> Patch:
 
 
 class _Submap:
-    """A ``PowerMap`` in the frame of rotation ``anchor`` (its first member), with the members' poses in that frame
-    (``member_xyt (M,3)``) and the covariance of each, body frame (``member_cov (M,3,3)``), when they were merged."""
+    """A ``PowerMap`` in the frame of rotation ``anchor`` (its first member), with the members' indices and their
+    poses in that frame when they were merged (``member_xyt``), and the members' joint covariance (with the
+    anchor's first) for the map version it was computed at."""
 
     def __init__(self, anchor: int, config: PowerMapConfig):
         self.anchor = anchor
         self.map = PowerMap(config)
+        self.member_index: list[int] = []
         self.member_xyt: list[np.ndarray] = []
-        self.member_cov: list[np.ndarray] = []
+        self.joint: np.ndarray | None = None  # (3M,3M) over the members ``joint_members`` (the anchor first)
+        self.joint_members = np.zeros(0, int)
+        self.joint_version = -1
+
+    def update_joint(self, joint_covariance: Callable[[list[int]], np.ndarray], max_members: int = 32) -> None:
+        """Read the joint covariance of (at most ``max_members``, evenly spaced) members when the map changed."""
+        if self.joint_version == self.map.n_updates:
+            return
+        n = len(self.member_index)
+        self.joint_members = np.unique(np.round(np.linspace(0, n - 1, min(n, max_members))).astype(int))
+        self.joint = joint_covariance([self.member_index[i] for i in self.joint_members])
+        self.joint_version = self.map.n_updates
 
     def frame_covariance(self, z_xyt: np.ndarray, max_range: float) -> np.ndarray:
         """Covariance (body frame of ``z_xyt``, a pose in the anchor's frame) that the members' pose errors add to a
         match at ``z_xyt``.
 
-        Member ``i`` drawn at ``z_i exp(ε_i)`` instead of ``z_i`` moves its part of the map by ``exp(Ad(z_i) ε_i)``;
-        a scan matched to it moves by the same, ``τ_i = Ad(z^-1 z_i) ε_i`` in the scan's body frame, with
-        ``C_i = Cov(τ_i)``. The map is a blend of the members, weighted by how much of the scan's disc each
-        member's disc overlaps (``w_i ∝ 1 - d_i / 2R``), so the scan moves by ``Σ w_i τ_i``. Member errors grow
-        along the submap like a random walk (member ``j`` = the earlier member ``i``'s error plus an independent
-        increment, so ``Cov(τ_i, τ_j) = C_min(i,j)``), which gives ``Σ_m w_m (w_m + 2 W_{>m}) C_m`` with
-        ``W_{>m}`` the weight of the members merged after ``m``."""
-        if not self.member_xyt:
+        Member ``i`` drawn at the estimate ``z_i exp(ε_i^rel)`` (relative to the anchor) instead of the truth moves
+        its part of the map by ``exp(Ad(z_i) ε_i^rel)``; a scan matched to it moves by the same, i.e. by
+        ``Ad(z^-1 z_i) ε_i^rel`` in its own body frame. The map is a blend of the members, weighted by how much of
+        the scan's disc each member's disc overlaps (``w_i ∝ 1 - d_i / 2R``), so the scan moves by
+        ``Σ w_i Ad(z^-1 z_i) ε_i^rel`` with ``ε_i^rel = ε_i - Ad(z_i^-1) ε_a`` (``ε`` the pose errors in the
+        backend's joint marginal ``joint``): ``Σ = J joint Jᵀ``. The joint covariance holds the correlation of the
+        members' errors (the anchor's error is common to all of them; neighbours share odometry)."""
+        if self.joint is None or len(self.joint_members) < 2:
             return np.zeros((3, 3))
-        zi = np.asarray(self.member_xyt)
+        zi = np.asarray(self.member_xyt)[self.joint_members]
         d = np.hypot(zi[:, 0] - z_xyt[0], zi[:, 1] - z_xyt[1])
         w = np.clip(1.0 - d / (2.0 * max_range), 0.0, None)
         if w.sum() <= 0:
             return np.zeros((3, 3))
         w /= w.sum()
-        later = np.cumsum(w[::-1])[::-1] - w  # W_{>m}
-        Ad = se2.adjoint(se2.between(np.asarray(z_xyt, float), zi))  # (M,3,3)
-        cov = np.einsum("m,mij,mjk,mlk->il", w * (w + 2.0 * later), Ad, np.asarray(self.member_cov), Ad)
+        z = np.asarray(z_xyt, float)
+        J = (w[:, None, None] * se2.adjoint(se2.between(z, zi))).transpose(1, 0, 2).reshape(3, -1)  # (3, 3M)
+        J[:, :3] -= se2.adjoint(se2.inverse(z))  # the anchor's error, through every member (Σ w_i = 1)
+        cov = J @ self.joint @ J.T
         return 0.5 * (cov + cov.T)
 
 
@@ -143,13 +160,13 @@ class RSlamFrontend:
     """
 
     def __init__(self, sensor: PolarSensor, config: RSlamConfig | None = None,
-                 relative_covariance: Callable[[int, int], np.ndarray] | None = None):
-        """``relative_covariance(a, i)``: covariance of pose ``i`` relative to pose ``a`` (body frame of
-        ``x_a^-1 x_i``; the pipeline passes the backend's joint marginals). It is read when rotation ``i`` is
-        merged into the submap anchored at ``a``, and feeds ``member_uncertainty``."""
+                 joint_covariance: Callable[[list[int]], np.ndarray] | None = None):
+        """``joint_covariance(indices)``: joint covariance ``(3n,3n)`` of those rotations' poses (body frames; the
+        pipeline passes the backend's joint marginals). It is read once per version of a submap, at its first
+        match, for ``member_uncertainty``."""
         self.sensor = sensor
         self.config = config or RSlamConfig()
-        self.relative_covariance = relative_covariance
+        self.joint_covariance = joint_covariance
         max_range = self.config.max_range or sensor.max_range
         self.fine = PolarRenderer(sensor, self.config.map.resolution, max_range)
         self.mid = PolarRenderer(sensor, self.config.match_resolution, max_range)
@@ -222,7 +239,12 @@ class RSlamFrontend:
         pred_local = self._local(sm, predicted_xyt)
         m = self.matcher.match(self.scan_image(prepared, pred_local, sm), sm.map, pred_local)
         world = se2.compose(self.poses[sm.anchor], m.pose_xyt)
-        member = sm.frame_covariance(m.pose_xyt, self.fine.max_range) if self.config.member_uncertainty else None
+        member = None
+        if self.config.member_uncertainty and self.joint_covariance is not None:
+            # members are frozen once merged; the covariance is read when the submap is complete (its first match
+            # as the previous submap), and at every match while it is still growing (the run's first submap)
+            sm.update_joint(self.joint_covariance)
+            member = sm.frame_covariance(m.pose_xyt, self.fine.max_range)
         cov = m.cov_xyt if member is None else m.cov_xyt + member
         return replace(m, pose_xyt=world, cov_xyt=cov, anchor=sm.anchor, anchor_xyt=m.pose_xyt, member_cov_xyt=member)
 
@@ -252,11 +274,10 @@ class RSlamFrontend:
             if sm is None:
                 sm = self.submaps[j] = _Submap(i, self.config.map)
             local = self._local(sm, self.poses[i])
-            sm.map.add(self.fine.render(prep.intensity, prep.azimuths, prep.row_poses, local))
-            if self.config.member_uncertainty and self.relative_covariance is not None:
-                sm.member_xyt.append(local)
-                sm.member_cov.append(np.zeros((3, 3)) if i == sm.anchor else
-                                     np.asarray(self.relative_covariance(sm.anchor, i), float))
+            renderer = self.mid if self.config.upsample_merge else self.fine
+            sm.map.add(renderer.render(prep.intensity, prep.azimuths, prep.row_poses, local))
+            sm.member_index.append(i)
+            sm.member_xyt.append(local)
             for old in [o for o in self.submaps if o < j - self.config.settle_submaps]:
                 gone = self.submaps.pop(old)
                 self._settled.add_map(gone.map, self.poses[gone.anchor])
