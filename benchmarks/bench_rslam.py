@@ -121,15 +121,15 @@ def main() -> None:
     for name, cfg in variants.items():
         res = run_polar_pipeline(log, cfg, progress=False)
         rows.append(_row(name, res.metrics) | {"images_per_s": res.timings["images_per_s"],
-                                                "cpu_s_per_image": res.timings["cpu_s_per_image"]}
+                                                "cpu_s_per_image": res.timings["cpu_s_per_image"],
+                                                "load_average_1min": os.getloadavg()[0]}
                     | match_nees(res, log))
+        print(rows[-1], flush=True)
         if cfg is base:
             rows.append(_row("odometry + gyro alone", res.metrics, "odometry"))
             d = out / "run_default"
             d.mkdir(exist_ok=True)
             write_polar_outputs(res, d, cfg, log)
-        rows[-1]["load_average_1min"] = os.getloadavg()[0]
-        print(rows[-1], flush=True)
     results["ablation"] = rows
     lines = ["| variant | ATE vs GT (m, SE2-aligned) | ATE anchored (m) | end drift (%) | ATE vs GPS (m) | "
              "match NEES mean (median) | NEES, surface part alone | mean heading error (°) | CPU ms/image | "

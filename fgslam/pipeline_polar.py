@@ -6,7 +6,8 @@ Per rotation k (pose = robot pose at the rotation's last azimuth):
      (``frontends.rslam``), giving a pose and a covariance,
   3. add to the graph: an odometry between-factor and the match as a between-factor from the matched submap's
      anchor pose ``x_a`` (``z`` = the matched pose in the anchor's frame, Huber-robust; a long baseline of
-     L..2L rotations), optionally a robust GPS position prior,
+     L..2L rotations; covariance = the correlation surface's plus the submap members' pose uncertainty relative
+     to the anchor, from the backend's joint marginals), optionally a robust GPS position prior,
   4. update iSAM2, hand the new estimates of the anchors and pending rotations to the front-end, and commit the
      rotation at the new estimate (it is merged into its submap once it leaves the multi-look window).
 The map frame is the first pose (seed: "the first scan is directed at 0°"); with GPS factors on, it is the GPS

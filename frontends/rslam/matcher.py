@@ -4,8 +4,9 @@ Coarse level: the scan's Cartesian power image (block-averaged to ``coarse_resol
 candidate angle and cross-correlated with the map by FFT, one FFT product per rotation candidate, over the full
 translation window. Fine level: around the coarse peak, the correlation is evaluated directly on the map's own
 lattice (20 cm) for a small window of rotations and integer cell shifts (Olson's rotate-once-per-angle trick),
-using the scan cells above the noise floor (cells at zero contribute nothing to a correlation), then a parabola
-through the peak and its neighbours gives the sub-cell optimum.
+using the scan cells above the noise floor (cells at zero contribute nothing to a correlation), each compared with
+the mean of the map cells under it, then a parabola through the peak and its neighbours gives the sub-cell
+optimum.
 
 Covariance (DESIGN.md §3): ``p_j ∝ exp((s_j - s_max) / T)`` over the evaluated fine poses, with the **T rule**
 ``T = temperature · s_max`` (a fraction of the peak score; ``temperature`` calibrated on simulated pairs so that the
@@ -172,19 +173,21 @@ class CorrelationMatcher:
         w = max(1, int(math.ceil(cfg.coarse_window / cres)))
         M = power_map.crop((gxc - w) * cfg.coarse_factor, (gyc - w) * cfg.coarse_factor, Wc + 2 * w, Hc + 2 * w,
                            factor=cfg.coarse_factor)
-        FM = sfft.rfft2(M)
+        # zero-padded to FFT-friendly sizes: the scan (support w .. w+H) shifted by |s| <= w stays inside M, so the
+        # padded circular correlation equals the linear one at every shift read
+        shape = (sfft.next_fast_len(M.shape[0], real=True), sfft.next_fast_len(M.shape[1], real=True))
+        FM = sfft.rfft2(M, s=shape)
         centre = np.array([pred[1] / cres - gyc - 0.5, pred[0] / cres - gxc - 0.5])
         nrot = int(round(cfg.coarse_rotation_window_deg / cfg.coarse_rotation_step_deg))
         thetas = np.deg2rad(np.arange(-nrot, nrot + 1) * cfg.coarse_rotation_step_deg)
         shifts = np.arange(-w, w + 1)
-        surf_c = np.empty((len(thetas), 2 * w + 1, 2 * w + 1))
-        pad = np.zeros(M.shape, np.float32)
+        pad = np.zeros((len(thetas),) + shape, np.float32)
         rot = np.empty_like(coarse)
         for j, th in enumerate(thetas):
             rotate_bilinear(coarse, math.cos(th), math.sin(th), centre[0], centre[1], rot)
-            pad[w : w + Hc, w : w + Wc] = rot
-            corr = sfft.irfft2(np.conj(sfft.rfft2(pad)) * FM, s=M.shape)
-            surf_c[j] = corr[np.ix_(shifts % M.shape[0], shifts % M.shape[1])]
+            pad[j, w : w + Hc, w : w + Wc] = rot
+        corr = sfft.irfft2(np.conj(sfft.rfft2(pad)) * FM, s=shape)  # all rotation candidates in one batch
+        surf_c = corr[:, shifts % shape[0]][:, :, shifts % shape[1]].astype(float)
         jc, iyc, ixc = np.unravel_index(int(np.argmax(surf_c)), surf_c.shape)
         th_c = thetas[jc]
         t_c = np.array([shifts[ixc], shifts[iyc]], float) * cres

@@ -7,6 +7,8 @@ of rotation ``k`` in the frame of an anchor 1–2 submaps back: a long-baseline 
 map's information instead of chaining matches like odometry. Submaps move rigidly with their anchor when the smoother
 moves it. The global map (``map``) is composed from the submaps at their anchors' latest poses; submaps that are
 ``settle_submaps`` behind are merged into it for good (bounded memory; no loop closure moves them any more).
+A match against a submap is only as good as the submap's own member poses: the covariance it returns adds their
+uncertainty relative to the anchor (``_Submap.frame_covariance``, from the caller's joint covariances).
 
 It knows nothing of the factor graph: :meth:`RSlamFrontend.match` returns a ``MatchResult`` (with ``anchor`` and
 ``anchor_xyt``) for the next rotation at a predicted pose, :meth:`RSlamFrontend.commit` accepts the pose the
