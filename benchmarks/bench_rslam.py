@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import shutil
 import time
 from dataclasses import replace
@@ -47,22 +48,31 @@ def _row(name: str, m: dict, key: str = "slam") -> dict:
 
 def match_nees(res, log) -> dict:
     """NEES of the graph's match measurements (pose of k in the anchor's frame) against the ground-truth relative
-    pose, over non-degenerate matches: mean 3 means the submap matcher's covariance is honest."""
+    pose, over non-degenerate matches: mean 3 means the submap matcher's covariance is honest. Also the NEES with
+    the correlation-surface part alone (without the submap members' pose uncertainty) and the mean signed error."""
     gt = log.groundtruth
     st = res.trajectory.stamps
     gp = np.column_stack([np.interp(st, gt.stamps, gt.poses_xyt[:, i]) for i in range(2)]
                          + [np.interp(st, gt.stamps, np.unwrap(gt.poses_xyt[:, 2]))])
-    nees, dth = [], []
+    nees, nees_surface, errs = [], [], []
     for m in res.matches:
         if not m.get("matched") or any(m["degenerate"]):
             continue
         e = se2.between(se2.between(gp[m["anchor"]], gp[m["k"]]), np.asarray(m["z_xyt"]))
         e[2] = se2.wrap(e[2])
-        nees.append(float(e @ np.linalg.solve(np.asarray(m["cov_xyt"]), e)))
-        dth.append(math.degrees(e[2]))
-    n = np.asarray(nees)
-    return {"nees_mean": float(n.mean()), "nees_median": float(np.median(n)), "n": int(len(n)),
-            "heading_err_rms_deg": float(np.sqrt(np.mean(np.square(dth))))}
+        cov = np.asarray(m["cov_xyt"])
+        nees.append(float(e @ np.linalg.solve(cov, e)))
+        if m.get("member_cov_xyt") is not None:
+            nees_surface.append(float(e @ np.linalg.solve(cov - np.asarray(m["member_cov_xyt"]), e)))
+        errs.append(e)
+    n, err = np.asarray(nees), np.asarray(errs)
+    out = {"nees_mean": float(n.mean()), "nees_median": float(np.median(n)), "n": int(len(n)),
+           "heading_err_rms_deg": float(np.degrees(np.sqrt(np.mean(err[:, 2] ** 2)))),
+           "mean_err_body_xy_m": err[:, :2].mean(axis=0).tolist(),
+           "mean_err_heading_deg": float(np.degrees(err[:, 2].mean()))}
+    if nees_surface:
+        out["nees_surface_only_mean"] = float(np.mean(nees_surface))
+    return out
 
 
 def main() -> None:
@@ -95,35 +105,43 @@ def main() -> None:
     results["simulate_default"] = _simulate(log_dir, args.rotations, args.seed)
     log = read_polar_log(log_dir)
     base = PolarPipelineConfig()
+    rs = base.rslam
+    run_polar_pipeline(log, replace(base, max_rotations=20))  # numba compile / cache load outside the timings
     variants = {
         "R-SLAM (motion correction + anti-speckle n=3, submaps L=30)": base,
-        "submaps L=60": replace(base, rslam=replace(base.rslam, submap_rotations=60)),
-        "submaps L=15": replace(base, rslam=replace(base.rslam, submap_rotations=15)),
-        "one map, every match anchored at pose 0": replace(base, rslam=replace(base.rslam, submap_rotations=0)),
-        "no motion correction": replace(base, rslam=replace(base.rslam, motion_correction=False)),
-        "no anti-speckle (n=1)": replace(base, rslam=replace(base.rslam, looks=1)),
-        "neither": replace(base, rslam=replace(base.rslam, motion_correction=False, looks=1)),
+        "submaps L=15": replace(base, rslam=replace(rs, submap_rotations=15)),
+        "submaps L=60": replace(base, rslam=replace(rs, submap_rotations=60)),
+        "without the submap member uncertainty": replace(base, rslam=replace(rs, member_uncertainty=False)),
+        "without the beam-tail clip": replace(base, rslam=replace(rs, beam_clip_db=0.0)),
+        "no motion correction": replace(base, rslam=replace(rs, motion_correction=False)),
+        "no anti-speckle (n=1)": replace(base, rslam=replace(rs, looks=1)),
+        "neither": replace(base, rslam=replace(rs, motion_correction=False, looks=1)),
     }
     rows = []
     for name, cfg in variants.items():
         res = run_polar_pipeline(log, cfg, progress=False)
         rows.append(_row(name, res.metrics) | {"images_per_s": res.timings["images_per_s"],
-                                                "cpu_s_per_image": res.timings["cpu_s_per_image"]}
+                                                "cpu_s_per_image": res.timings["cpu_s_per_image"],
+                                                "load_average_1min": os.getloadavg()[0]}
                     | match_nees(res, log))
+        print(rows[-1], flush=True)
         if cfg is base:
             rows.append(_row("odometry + gyro alone", res.metrics, "odometry"))
             d = out / "run_default"
             d.mkdir(exist_ok=True)
             write_polar_outputs(res, d, cfg, log)
-        print(rows[-1])
     results["ablation"] = rows
     lines = ["| variant | ATE vs GT (m, SE2-aligned) | ATE anchored (m) | end drift (%) | ATE vs GPS (m) | "
-             "match NEES mean (median) | CPU ms/image |", "|---|---|---|---|---|---|---|"]
+             "match NEES mean (median) | NEES, surface part alone | mean heading error (°) | CPU ms/image | "
+             "images/s (wall) |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         nees = f"{r['nees_mean']:.2f} ({r['nees_median']:.2f})" if "nees_mean" in r else "—"
+        surf = f"{r['nees_surface_only_mean']:.2f}" if "nees_surface_only_mean" in r else "—"
+        head = f"{r['mean_err_heading_deg']:+.3f}" if "mean_err_heading_deg" in r else "—"
         cpu = f"{r['cpu_s_per_image'] * 1e3:.0f}" if "cpu_s_per_image" in r else "—"
+        ips = f"{r['images_per_s']:.1f}" if "images_per_s" in r else "—"
         lines.append(f"| {r['variant']} | {r['ate_m']:.2f} | {r['ate_anchored_m']:.2f} | {r['drift_pct']:.2f} | "
-                     f"{r.get('ate_vs_gps_m', float('nan')):.2f} | {nees} | {cpu} |")
+                     f"{r.get('ate_vs_gps_m', float('nan')):.2f} | {nees} | {surf} | {head} | {cpu} | {ips} |")
     lines.append(f"\nSimulated lake, seed {args.seed}, {args.rotations} rotations, "
                  f"{rows[0]['length_m']:.0f} m of ground-truth path.")
     (out / "ablation.md").write_text("\n".join(lines) + "\n")

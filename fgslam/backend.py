@@ -322,6 +322,23 @@ class Backend:
         except RuntimeError as exc:
             raise FgslamError(f"marginal covariance of pose {k} failed: {_one_line(exc)}") from None
 
+    def joint_covariance(self, indices) -> np.ndarray:
+        """Joint marginal covariance ``(3n,3n)`` of poses ``indices`` (blocks in that order, each pose in its body
+        frame, GTSAM's Pose2 tangent), from iSAM2."""
+        idx = [int(k) for k in indices]
+        for k in idx:
+            self._require(k)
+        if len(set(idx)) != len(idx):
+            raise InputError(f"joint covariance: repeated pose index in {idx}")
+        self._current()
+        keys = [pose_key(k) for k in idx]
+        try:
+            joint = self._isam.jointMarginalCovariance(keys)
+            cov = np.block([[np.asarray(joint.at(a, b)) for b in keys] for a in keys])
+        except RuntimeError as exc:
+            raise FgslamError(f"joint marginal of poses {idx[:3]}... failed: {_one_line(exc)}") from None
+        return 0.5 * (cov + cov.T)
+
     def error(self, poses_xyt: np.ndarray | None = None) -> float:
         """GTSAM error (½ Σ‖r‖²) of the whole graph at the given poses (default: the current estimate)."""
         if poses_xyt is None:

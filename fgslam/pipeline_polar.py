@@ -6,7 +6,8 @@ Per rotation k (pose = robot pose at the rotation's last azimuth):
      (``frontends.rslam``), giving a pose and a covariance,
   3. add to the graph: an odometry between-factor and the match as a between-factor from the matched submap's
      anchor pose ``x_a`` (``z`` = the matched pose in the anchor's frame, Huber-robust; a long baseline of
-     L..2L rotations), optionally a robust GPS position prior,
+     L..2L rotations; covariance = the correlation surface's plus the submap members' pose uncertainty relative
+     to the anchor, from the backend's joint marginals), optionally a robust GPS position prior,
   4. update iSAM2, hand the new estimates of the anchors and pending rotations to the front-end, and commit the
      rotation at the new estimate (it is merged into its submap once it leaves the multi-look window).
 The map frame is the first pose (seed: "the first scan is directed at 0°"); with GPS factors on, it is the GPS
@@ -149,8 +150,8 @@ def run_polar_pipeline(log: PolarLog | str | Path, config: PolarPipelineConfig |
                          path=log.path)
     end_times = log.scan_stamps_us[:n].astype(float) * 1e-6
 
-    frontend = RSlamFrontend(log.sensor, cfg.rslam)
     backend = Backend(cfg.backend)
+    frontend = RSlamFrontend(log.sensor, cfg.rslam, joint_covariance=backend.joint_covariance)
     gps_robust = Robust(RobustKernel.HUBER, cfg.gps.huber_k)
     match_robust = Robust(RobustKernel.HUBER, cfg.match_huber_k)
 
@@ -208,7 +209,8 @@ def run_polar_pipeline(log: PolarLog | str | Path, config: PolarPipelineConfig |
                 rec = {"k": k, "matched": True, "anchor": m.anchor, "z_xyt": m.anchor_xyt.tolist(),
                        "cov_xyt": m.cov_xyt.tolist(), "degenerate": m.degenerate.tolist(), "score": m.score,
                        "sigma_xyt": np.sqrt(np.diag(m.cov_xyt)).tolist(), "n_points": m.n_points,
-                       "correction_xyt": se2.between(pred, m.pose_xyt).tolist()}
+                       "correction_xyt": se2.between(pred, m.pose_xyt).tolist(),
+                       "member_cov_xyt": None if m.member_cov_xyt is None else m.member_cov_xyt.tolist()}
             elif odo is None:
                 raise ConfigError("without odometry the matcher must be on")
             t4 = time.perf_counter()

@@ -4,8 +4,9 @@ Coarse level: the scan's Cartesian power image (block-averaged to ``coarse_resol
 candidate angle and cross-correlated with the map by FFT, one FFT product per rotation candidate, over the full
 translation window. Fine level: around the coarse peak, the correlation is evaluated directly on the map's own
 lattice (20 cm) for a small window of rotations and integer cell shifts (Olson's rotate-once-per-angle trick),
-using the scan cells above the noise floor (cells at zero contribute nothing to a correlation), then a parabola
-through the peak and its neighbours gives the sub-cell optimum.
+using the scan cells above the noise floor (cells at zero contribute nothing to a correlation), each compared with
+the mean of the map cells under it, then a parabola through the peak and its neighbours gives the sub-cell
+optimum.
 
 Covariance (DESIGN.md §3): ``p_j ∝ exp((s_j - s_max) / T)`` over the evaluated fine poses, with the **T rule**
 ``T = temperature · s_max`` (a fraction of the peak score; ``temperature`` calibrated on simulated pairs so that the
@@ -41,7 +42,7 @@ class MatcherConfig:
     fine_rotation_window_deg: float = 0.5
     fine_rotation_step_deg: float = 0.125
     max_points: int = 6000
-    temperature: float = 0.0042  # calibrated: mean NEES 3 on 40 simulated pairs (seed 11), see calibration.py
+    temperature: float = 0.0016  # calibrated: mean NEES 2.9 on 40 simulated pairs (seed 11), see calibration.py
     border_mass: float = 0.05
     degenerate_sigma_xy: float = 3.0
     degenerate_sigma_deg: float = 3.0
@@ -74,6 +75,7 @@ class MatchResult:
     coarse_cov_world: np.ndarray
     anchor: int = -1  # set by RSlamFrontend: the rotation whose frame the matched submap lives in
     anchor_xyt: np.ndarray | None = None  # the matched pose in that anchor's frame (the graph measurement)
+    member_cov_xyt: np.ndarray | None = None  # the part of cov_xyt from the submap members' pose errors
 
     def covariance_for(self, temperature: float) -> np.ndarray:
         """Fine-surface covariance (world axes) for another temperature (used by the calibration)."""
@@ -118,18 +120,25 @@ class CorrelationMatcher:
         self.config = config or MatcherConfig()
 
     @staticmethod
-    def _fine_surface(power_map, rel, wts, pred, t_c, th_f, sw) -> np.ndarray:
+    def _fine_surface(power_map, rel, wts, pred, t_c, th_f, sw, ratio) -> np.ndarray:
         """Correlation ``(R, 2sw+1, 2sw+1)`` of the weighted scan cells with the map for every angle in ``th_f``
-        and every integer cell shift around ``pred + t_c``."""
+        and every integer cell shift around ``pred + t_c``.
+
+        A scan cell is ``ratio`` map cells wide, so it is compared with the mean of the ``ratio x ratio`` map cells
+        under it (the map seen at the scan's resolution). For an even ratio the scan cell centres fall on map-cell
+        corners: reading the one cell that contains the point (``floor``) would shift the comparison by half a map
+        cell whenever a candidate angle is exactly 0 (a 0.1 m bias in x and y with the default 0.4 / 0.2 m).
+        """
         res = power_map.resolution
         cos_f, sin_f = np.cos(th_f)[:, None], np.sin(th_f)[:, None]
         qx = cos_f * rel[:, 0] - sin_f * rel[:, 1] + pred[0] + t_c[0]
         qy = sin_f * rel[:, 0] + cos_f * rel[:, 1] + pred[1] + t_c[1]
-        cx = np.floor(qx / res).astype(np.int64)
-        cy = np.floor(qy / res).astype(np.int64)
+        # window of ``ratio`` cells whose centre is nearest to the point: first cell = round(q/res - ratio/2)
+        cx = np.floor(qx / res - 0.5 * ratio + 0.5).astype(np.int64)
+        cy = np.floor(qy / res - 0.5 * ratio + 0.5).astype(np.int64)
         bx0, by0 = int(cx.min()) - sw, int(cy.min()) - sw
         bw, bh = int(cx.max()) + sw + 1 - bx0, int(cy.max()) + sw + 1 - by0
-        crop = power_map.crop(bx0, by0, bw, bh).ravel()
+        crop = power_map.crop(bx0, by0, bw, bh, box=ratio).ravel()
         base = (cy - by0) * bw + (cx - bx0)  # (R, K)
         d = np.arange(-sw, sw + 1)
         offs = (d[:, None] * bw + d[None, :]).ravel().astype(np.int64)  # row-major (dy, dx)
@@ -164,19 +173,21 @@ class CorrelationMatcher:
         w = max(1, int(math.ceil(cfg.coarse_window / cres)))
         M = power_map.crop((gxc - w) * cfg.coarse_factor, (gyc - w) * cfg.coarse_factor, Wc + 2 * w, Hc + 2 * w,
                            factor=cfg.coarse_factor)
-        FM = sfft.rfft2(M)
+        # zero-padded to FFT-friendly sizes: the scan (support w .. w+H) shifted by |s| <= w stays inside M, so the
+        # padded circular correlation equals the linear one at every shift read
+        shape = (sfft.next_fast_len(M.shape[0], real=True), sfft.next_fast_len(M.shape[1], real=True))
+        FM = sfft.rfft2(M, s=shape)
         centre = np.array([pred[1] / cres - gyc - 0.5, pred[0] / cres - gxc - 0.5])
         nrot = int(round(cfg.coarse_rotation_window_deg / cfg.coarse_rotation_step_deg))
         thetas = np.deg2rad(np.arange(-nrot, nrot + 1) * cfg.coarse_rotation_step_deg)
         shifts = np.arange(-w, w + 1)
-        surf_c = np.empty((len(thetas), 2 * w + 1, 2 * w + 1))
-        pad = np.zeros(M.shape, np.float32)
+        pad = np.zeros((len(thetas),) + shape, np.float32)
         rot = np.empty_like(coarse)
         for j, th in enumerate(thetas):
             rotate_bilinear(coarse, math.cos(th), math.sin(th), centre[0], centre[1], rot)
-            pad[w : w + Hc, w : w + Wc] = rot
-            corr = sfft.irfft2(np.conj(sfft.rfft2(pad)) * FM, s=M.shape)
-            surf_c[j] = corr[np.ix_(shifts % M.shape[0], shifts % M.shape[1])]
+            pad[j, w : w + Hc, w : w + Wc] = rot
+        corr = sfft.irfft2(np.conj(sfft.rfft2(pad)) * FM, s=shape)  # all rotation candidates in one batch
+        surf_c = corr[:, shifts % shape[0]][:, :, shifts % shape[1]].astype(float)
         jc, iyc, ixc = np.unravel_index(int(np.argmax(surf_c)), surf_c.shape)
         th_c = thetas[jc]
         t_c = np.array([shifts[ixc], shifts[iyc]], float) * cres
@@ -202,7 +213,7 @@ class CorrelationMatcher:
         for _ in range(4):  # re-centre when the coarse guess put the peak on the fine window's border
             th_f = th_centre + np.deg2rad(np.arange(-nf, nf + 1) * cfg.fine_rotation_step_deg)
             t_used = t_centre
-            surf = self._fine_surface(power_map, rel, wts, pred, t_used, th_f, sw)
+            surf = self._fine_surface(power_map, rel, wts, pred, t_used, th_f, sw, ratio)
             jf, a, b = np.unravel_index(int(np.argmax(surf)), surf.shape)
             on_border = jf in (0, 2 * nf) and nf > 0 or a in (0, 2 * sw) or b in (0, 2 * sw)
             if not on_border:

@@ -7,6 +7,8 @@ of rotation ``k`` in the frame of an anchor 1–2 submaps back: a long-baseline 
 map's information instead of chaining matches like odometry. Submaps move rigidly with their anchor when the smoother
 moves it. The global map (``map``) is composed from the submaps at their anchors' latest poses; submaps that are
 ``settle_submaps`` behind are merged into it for good (bounded memory; no loop closure moves them any more).
+A match against a submap is only as good as the submap's own member poses: the covariance it returns adds their
+uncertainty relative to the anchor (``_Submap.frame_covariance``, from the caller's joint covariances).
 
 It knows nothing of the factor graph: :meth:`RSlamFrontend.match` returns a ``MatchResult`` (with ``anchor`` and
 ``anchor_xyt``) for the next rotation at a predicted pose, :meth:`RSlamFrontend.commit` accepts the pose the
@@ -15,6 +17,7 @@ caller settled on (the pipeline uses the iSAM2 estimate), and :meth:`RSlamFronte
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass, field, replace
 from typing import Callable
@@ -36,7 +39,12 @@ class RSlamConfig:
     """``motion_correction``: de-skew rows with odometry + gyro; ``looks``: the multi-look filter's n (1 = off);
     ``match_resolution``: cell of the scan image used for matching (a multiple of the map cell);
     ``submap_rotations``: L, rotations per submap (0 = one map for the whole run, anchored at the first rotation);
-    ``settle_submaps``: submaps kept movable behind the current one before they are merged into the global map."""
+    ``settle_submaps``: submaps kept movable behind the current one before they are merged into the global map;
+    ``upsample_merge``: render a rotation for the map at ``match_resolution`` and merge it bilinearly into the
+    finer map (4x fewer polar lookups; the 1 m bins and 1° rows hold no 0.2 m detail beyond ~12 m) instead of
+    rendering it at ``map.resolution``; ``beam_clip_db``: keep each return only within this many dB of its peak across the beam (0 = off; see
+    ``render.scan_intensity``); ``member_uncertainty``: add the uncertainty of the submap's member poses relative to its anchor to the match
+    covariance (needs a ``joint_covariance`` source, see :class:`RSlamFrontend`)."""
 
     motion_correction: bool = True
     looks: int = 3
@@ -44,6 +52,9 @@ class RSlamConfig:
     max_range: float = 0.0  # 0 = the sensor's
     submap_rotations: int = 30
     settle_submaps: int = 3
+    member_uncertainty: bool = True
+    beam_clip_db: float = 3.0
+    upsample_merge: bool = True
     map: PowerMapConfig = field(default_factory=PowerMapConfig)
     matcher: MatcherConfig = field(default_factory=MatcherConfig)
 
@@ -58,6 +69,8 @@ class RSlamConfig:
             raise InputError("rslam.submap_rotations must be >= 0 and rslam.settle_submaps >= 1")
         if self.max_range < 0:
             raise InputError("rslam.max_range must be >= 0")
+        if not (math.isfinite(self.beam_clip_db) and self.beam_clip_db >= 0):
+            raise InputError(f"rslam.beam_clip_db must be >= 0, got {self.beam_clip_db!r}")
 
 
 @dataclass(frozen=True)
@@ -92,11 +105,52 @@ def multilook(current: Patch, looks: list[Patch]) -> Patch:
 
 
 class _Submap:
-    """A ``PowerMap`` in the frame of rotation ``anchor`` (its first member)."""
+    """A ``PowerMap`` in the frame of rotation ``anchor`` (its first member), with the members' indices and their
+    poses in that frame when they were merged (``member_xyt``), and the members' joint covariance (with the
+    anchor's first) for the map version it was computed at."""
 
     def __init__(self, anchor: int, config: PowerMapConfig):
         self.anchor = anchor
         self.map = PowerMap(config)
+        self.member_index: list[int] = []
+        self.member_xyt: list[np.ndarray] = []
+        self.joint: np.ndarray | None = None  # (3M,3M) over the members ``joint_members`` (the anchor first)
+        self.joint_members = np.zeros(0, int)
+        self.joint_version = -1
+
+    def update_joint(self, joint_covariance: Callable[[list[int]], np.ndarray], max_members: int = 32) -> None:
+        """Read the joint covariance of (at most ``max_members``, evenly spaced) members when the map changed."""
+        if self.joint_version == self.map.n_updates:
+            return
+        n = len(self.member_index)
+        self.joint_members = np.unique(np.round(np.linspace(0, n - 1, min(n, max_members))).astype(int))
+        self.joint = joint_covariance([self.member_index[i] for i in self.joint_members])
+        self.joint_version = self.map.n_updates
+
+    def frame_covariance(self, z_xyt: np.ndarray, max_range: float) -> np.ndarray:
+        """Covariance (body frame of ``z_xyt``, a pose in the anchor's frame) that the members' pose errors add to a
+        match at ``z_xyt``.
+
+        Member ``i`` drawn at the estimate ``z_i exp(ε_i^rel)`` (relative to the anchor) instead of the truth moves
+        its part of the map by ``exp(Ad(z_i) ε_i^rel)``; a scan matched to it moves by the same, i.e. by
+        ``Ad(z^-1 z_i) ε_i^rel`` in its own body frame. The map is a blend of the members, weighted by how much of
+        the scan's disc each member's disc overlaps (``w_i ∝ 1 - d_i / 2R``), so the scan moves by
+        ``Σ w_i Ad(z^-1 z_i) ε_i^rel`` with ``ε_i^rel = ε_i - Ad(z_i^-1) ε_a`` (``ε`` the pose errors in the
+        backend's joint marginal ``joint``): ``Σ = J joint Jᵀ``. The joint covariance holds the correlation of the
+        members' errors (the anchor's error is common to all of them; neighbours share odometry)."""
+        if self.joint is None or len(self.joint_members) < 2:
+            return np.zeros((3, 3))
+        zi = np.asarray(self.member_xyt)[self.joint_members]
+        d = np.hypot(zi[:, 0] - z_xyt[0], zi[:, 1] - z_xyt[1])
+        w = np.clip(1.0 - d / (2.0 * max_range), 0.0, None)
+        if w.sum() <= 0:
+            return np.zeros((3, 3))
+        w /= w.sum()
+        z = np.asarray(z_xyt, float)
+        J = (w[:, None, None] * se2.adjoint(se2.between(z, zi))).transpose(1, 0, 2).reshape(3, -1)  # (3, 3M)
+        J[:, :3] -= se2.adjoint(se2.inverse(z))  # the anchor's error, through every member (Σ w_i = 1)
+        cov = J @ self.joint @ J.T
+        return 0.5 * (cov + cov.T)
 
 
 class RSlamFrontend:
@@ -107,9 +161,14 @@ class RSlamFrontend:
     being matched (a look already in the map would pull the match towards its own, predicted, pose).
     """
 
-    def __init__(self, sensor: PolarSensor, config: RSlamConfig | None = None):
+    def __init__(self, sensor: PolarSensor, config: RSlamConfig | None = None,
+                 joint_covariance: Callable[[list[int]], np.ndarray] | None = None):
+        """``joint_covariance(indices)``: joint covariance ``(3n,3n)`` of those rotations' poses (body frames; the
+        pipeline passes the backend's joint marginals). It is read once per version of a submap, at its first
+        match, for ``member_uncertainty``."""
         self.sensor = sensor
         self.config = config or RSlamConfig()
+        self.joint_covariance = joint_covariance
         max_range = self.config.max_range or sensor.max_range
         self.fine = PolarRenderer(sensor, self.config.map.resolution, max_range)
         self.mid = PolarRenderer(sensor, self.config.match_resolution, max_range)
@@ -123,7 +182,7 @@ class RSlamFrontend:
 
     def prepare(self, scan: PolarScan, row_poses: np.ndarray | None) -> PreparedScan:
         """Intensity above the noise floor and (when motion correction is on) the rows' relative poses."""
-        return PreparedScan(scan_intensity(scan), scan.azimuths_rad(self.sensor),
+        return PreparedScan(scan_intensity(scan, self.sensor, self.config.beam_clip_db), scan.azimuths_rad(self.sensor),
                             row_poses if self.config.motion_correction else None, float(scan.times_s()[-1]))
 
     def _submap_id(self, k: int) -> int:
@@ -182,7 +241,14 @@ class RSlamFrontend:
         pred_local = self._local(sm, predicted_xyt)
         m = self.matcher.match(self.scan_image(prepared, pred_local, sm), sm.map, pred_local)
         world = se2.compose(self.poses[sm.anchor], m.pose_xyt)
-        return replace(m, pose_xyt=world, anchor=sm.anchor, anchor_xyt=m.pose_xyt)
+        member = None
+        if self.config.member_uncertainty and self.joint_covariance is not None:
+            # members are frozen once merged; the covariance is read when the submap is complete (its first match
+            # as the previous submap), and at every match while it is still growing (the run's first submap)
+            sm.update_joint(self.joint_covariance)
+            member = sm.frame_covariance(m.pose_xyt, self.fine.max_range)
+        cov = m.cov_xyt if member is None else m.cov_xyt + member
+        return replace(m, pose_xyt=world, cov_xyt=cov, anchor=sm.anchor, anchor_xyt=m.pose_xyt, member_cov_xyt=member)
 
     def commit(self, prepared: PreparedScan, pose_xyt: np.ndarray) -> None:
         """Accept ``pose_xyt`` (world) for the next rotation; the oldest look beyond the window is merged."""
@@ -209,7 +275,11 @@ class RSlamFrontend:
             sm = self.submaps.get(j)
             if sm is None:
                 sm = self.submaps[j] = _Submap(i, self.config.map)
-            sm.map.add(self.fine.render(prep.intensity, prep.azimuths, prep.row_poses, self._local(sm, self.poses[i])))
+            local = self._local(sm, self.poses[i])
+            renderer = self.mid if self.config.upsample_merge else self.fine
+            sm.map.add(renderer.render(prep.intensity, prep.azimuths, prep.row_poses, local))
+            sm.member_index.append(i)
+            sm.member_xyt.append(local)
             for old in [o for o in self.submaps if o < j - self.config.settle_submaps]:
                 gone = self.submaps.pop(old)
                 self._settled.add_map(gone.map, self.poses[gone.anchor])
