@@ -49,6 +49,18 @@ def shift_scores(crop, base, offs, wts, out):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, fastmath=True)
+def _merge_cell(sum_, n_obs, n_hit, value, y, x, v, hit_level, k):  # pragma: no cover - compiled
+    """The data-merging rule for one new observation ``v`` of map cell ``(y, x)``: the mean power, scaled by
+    ``h / (h + k)`` with ``h`` the number of times the cell was seen above ``hit_level``."""
+    sum_[y, x] += v
+    n_obs[y, x] += 1
+    if v > hit_level:
+        n_hit[y, x] += 1
+    h = np.float32(n_hit[y, x])
+    value[y, x] = sum_[y, x] / np.float32(n_obs[y, x]) * (h / (h + k))
+
+
+@numba.njit(cache=True, fastmath=True)
 def merge_patch(values, observed, sum_, n_obs, n_hit, value, y0, x0, hit_level, k):  # pragma: no cover - compiled
     """The data-merging rule on the observed cells of a patch placed at array cell ``(y0, x0)``."""
     H, W = values.shape
@@ -58,13 +70,7 @@ def merge_patch(values, observed, sum_, n_obs, n_hit, value, y0, x0, hit_level, 
                 continue
             y = y0 + i
             x = x0 + j
-            v = values[i, j]
-            sum_[y, x] += v
-            n_obs[y, x] += 1
-            if v > hit_level:
-                n_hit[y, x] += 1
-            h = np.float32(n_hit[y, x])
-            value[y, x] = sum_[y, x] / np.float32(n_obs[y, x]) * (h / (h + k))
+            _merge_cell(sum_, n_obs, n_hit, value, y, x, values[i, j], hit_level, k)
 
 
 @numba.njit(cache=True, fastmath=True)
@@ -109,6 +115,22 @@ def box_mean(img, r, out):  # pragma: no cover - compiled
             out[y, x] = acc * inv
 
 
+@numba.njit(cache=True)
+def _bilinear_taps(m, n):  # pragma: no cover
+    """For each of the ``m * n`` fine cells over ``m`` coarse cells: the two coarse taps (clamped to ``0..m-1``) and
+    the weight of the second one, sampling at the fine cell's centre."""
+    lo_tap = np.empty(m * n, np.int64)
+    hi_tap = np.empty(m * n, np.int64)
+    w = np.empty(m * n, np.float32)
+    for j in range(m * n):
+        f = (j + 0.5) / n - 0.5
+        lo = int(np.floor(f))
+        w[j] = f - lo
+        lo_tap[j] = min(max(lo, 0), m - 1)
+        hi_tap[j] = min(max(lo + 1, 0), m - 1)
+    return lo_tap, hi_tap, w
+
+
 @numba.njit(cache=True, fastmath=True)
 def merge_patch_upsampled(values, observed, n, sum_, n_obs, n_hit, value, y0, x0, hit_level, k):  # pragma: no cover
     """:func:`merge_patch` of a patch ``n`` times coarser than the map, whose cell ``(0, 0)`` covers the map cells
@@ -116,24 +138,8 @@ def merge_patch_upsampled(values, observed, n, sum_, n_obs, n_hit, value, y0, x0
     centre (clamped at the patch border)."""
     H, W = values.shape
     # bilinear taps and weights of every fine column / row (the same for all rows / columns)
-    xa = np.empty(W * n, np.int64)
-    xb = np.empty(W * n, np.int64)
-    wx = np.empty(W * n, np.float32)
-    for j in range(W * n):
-        f = (j + 0.5) / n - 0.5
-        lo = int(np.floor(f))
-        wx[j] = f - lo
-        xa[j] = min(max(lo, 0), W - 1)
-        xb[j] = min(max(lo + 1, 0), W - 1)
-    ya = np.empty(H * n, np.int64)
-    yb = np.empty(H * n, np.int64)
-    wy = np.empty(H * n, np.float32)
-    for i in range(H * n):
-        f = (i + 0.5) / n - 0.5
-        lo = int(np.floor(f))
-        wy[i] = f - lo
-        ya[i] = min(max(lo, 0), H - 1)
-        yb[i] = min(max(lo + 1, 0), H - 1)
+    xa, xb, wx = _bilinear_taps(W, n)
+    ya, yb, wy = _bilinear_taps(H, n)
     one = np.float32(1.0)
     for i in range(H * n):
         ci = i // n
@@ -145,10 +151,4 @@ def merge_patch_upsampled(values, observed, n, sum_, n_obs, n_hit, value, y0, x0
             a, b, fx = xa[j], xb[j], wx[j]
             v = ((values[ra, a] * (one - fx) + values[ra, b] * fx) * (one - fy)
                  + (values[rb, a] * (one - fx) + values[rb, b] * fx) * fy)
-            x = x0 + j
-            sum_[y, x] += v
-            n_obs[y, x] += 1
-            if v > hit_level:
-                n_hit[y, x] += 1
-            h = np.float32(n_hit[y, x])
-            value[y, x] = sum_[y, x] / np.float32(n_obs[y, x]) * (h / (h + k))
+            _merge_cell(sum_, n_obs, n_hit, value, y, x0 + j, v, hit_level, k)
