@@ -189,7 +189,7 @@ class RadarPipelineConfig:
     scans_per_frame: int = 5
     # Doppler ego-velocity factors between keyframes (fitted from the log's Doppler column); off for plain CSM
     use_doppler: bool = False
-    velocity_inflation: float = 2.0  # multiplies each keyframe velocity covariance (the fit is instantaneous)
+    velocity_inflation: float = 1.0  # multiplies each keyframe velocity covariance (1: measured calibrated)
     # loop closure against finished submaps met again after ``min_travel_m`` along the path (shuttle runs)
     loop_closure: LoopClosureConfig = field(
         default_factory=lambda: LoopClosureConfig(
@@ -320,15 +320,20 @@ def doppler_velocities(log: RadarLog, model: RadarSensorModel) -> ScanVelocities
 
 
 def add_keyframe_velocity(backend: Backend, vel, stamps: np.ndarray, i: int, j: int, inflation: float) -> None:
-    """One velocity factor ``i -> j`` (keyframe keys = scan indices) from the mean of the scans' fits in ``i..j``:
-    the frames are short and straight, so the robot-frame velocity is the same in every scan of the span."""
+    """One velocity factor ``i -> j`` (keyframe keys = scan indices) from the scans' fits in ``i..j``: the frames
+    are short and straight, so the displacement is the trapezoid integral of the robot-frame velocities. The end
+    scans weigh half, so a scan shared by two consecutive factors counts once in total; the covariance is that
+    of the weighted mean of independent fits (times ``inflation``)."""
     v = vel.velocity_xy[i : j + 1]
     ok = np.isfinite(v[:, 0])
     if not ok.any():
         return
-    n = int(ok.sum())
-    cov = vel.covariance[i : j + 1][ok].sum(axis=0) / n**2 * inflation + np.eye(2) * 1e-8
-    backend.add_velocity(i, j, v[ok].mean(axis=0), cov, float(stamps[j] - stamps[i]))
+    w = np.ones(len(v))
+    w[[0, -1]] = 0.5
+    w = np.where(ok, w, 0.0)
+    w /= w.sum()
+    cov = np.einsum("k,kab->ab", w[ok] ** 2, vel.covariance[i : j + 1][ok]) * inflation + np.eye(2) * 1e-8
+    backend.add_velocity(i, j, w[ok] @ v[ok], cov, float(stamps[j] - stamps[i]))
 
 
 def _tangent_to_world(cov_body: np.ndarray, theta: float) -> np.ndarray:

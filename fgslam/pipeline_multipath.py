@@ -32,7 +32,8 @@ from fgslam.io.radarlog import RadarLog, ScanView, write_detections_csv
 from fgslam.pipeline import (FrontendKind, RadarPipelineConfig, RadarRunResult, add_keyframe_velocity, run_radar_pipeline,
                              write_radar_outputs)
 from frontends.doppler import DopplerConfig, estimate_scans
-from frontends.multipath import Classification, MultipathConfig, RevisionMode, classify_detections, point_statistics
+from frontends.multipath import (Classification, DetectionClass, MultipathConfig, RevisionMode, classify_detections,
+                                 point_statistics)
 from frontends.sensor import RadarSensorModel
 
 __all__ = [
@@ -64,16 +65,19 @@ class Frontend(enum.Enum):
 class MultipathRunConfig:
     """Everything a revised run needs (saved as ``config.yaml``): the radar ``pipeline`` section, the ``multipath``
     classifier, the ``doppler`` fit, whether Doppler factors are added (``use_doppler``; always for
-    ``stmr-csm-doppler``), ``doppler_inflation`` (multiplies each velocity covariance: the fit is of the
-    instantaneous velocity, the factor constrains the mean over a scan interval) and ``class_change_tolerance``
-    (share of detections allowed to flip class when the loop is declared converged: the signature is recomputed
-    on slightly different poses, so a few borderline detections always flip)."""
+    ``stmr-csm-doppler``), ``doppler_inflation`` (multiplies each keyframe velocity covariance; 1 = the fits'
+    own covariance, which the simulated tunnel measures as calibrated, see README.md), ``doppler_refit`` (after
+    each classification, refit the Doppler velocities without the detections classified ``false``: multipath
+    ghosts that survive the Doppler gate bias the fit) and ``class_change_tolerance`` (share of detections allowed
+    to flip class when the loop is declared converged: the signature is recomputed on slightly different poses,
+    so a few borderline detections always flip)."""
 
     pipeline: RadarPipelineConfig = field(default_factory=RadarPipelineConfig)
     multipath: MultipathConfig = field(default_factory=MultipathConfig)
     doppler: DopplerConfig = field(default_factory=DopplerConfig)
     use_doppler: bool = False
-    doppler_inflation: float = 2.0
+    doppler_inflation: float = 1.0
+    doppler_refit: bool = True
     class_change_tolerance: float = 0.01
 
     def __post_init__(self) -> None:
@@ -86,11 +90,13 @@ class MultipathRunConfig:
 @dataclass(frozen=True)
 class DopplerTrack:
     """Per-scan robot velocity ``velocity_xy (n_scans,2)`` and ``covariance (n_scans,2,2)`` (NaN where the fit
-    failed) and per-detection ``inlier (M,)`` (1 consistent, 0 outlier, NaN unknown)."""
+    failed), per-detection ``inlier (M,)`` (1 consistent, 0 outlier, NaN unknown) and the per-detection Doppler
+    noise ``doppler_sigma`` (m/s) the fits used (estimated from the log unless configured otherwise)."""
 
     velocity_xy: np.ndarray
     covariance: np.ndarray
     inlier: np.ndarray
+    doppler_sigma: float = float("nan")
 
     @property
     def ok(self) -> np.ndarray:
@@ -114,9 +120,12 @@ def doppler_available(log: RadarLog) -> bool:
     return bool(log.n_detections) and bool(np.any(np.isfinite(log.doppler)))
 
 
-def doppler_track(log: RadarLog, config: DopplerConfig, sensor: RadarSensorModel) -> DopplerTrack:
-    """Robust ego-velocity of every scan of ``log`` (robot frame, through the mount)."""
-    inl, fits = estimate_scans(log.scan, log.azimuth, log.doppler, config, log.mount_xyt, sensor.azimuth_sigma(log.azimuth))
+def doppler_track(log: RadarLog, config: DopplerConfig, sensor: RadarSensorModel,
+                  use: np.ndarray | None = None) -> DopplerTrack:
+    """Robust ego-velocity of every scan of ``log`` (robot frame, through the mount); ``use (M,) bool`` limits
+    the fits to those detections (e.g. not the ones classified ``false``)."""
+    inl, fits, sigma = estimate_scans(log.scan, log.azimuth, log.doppler, config, log.mount_xyt,
+                                      sensor.azimuth_sigma(log.azimuth), use=use)
     v = np.full((log.n_scans, 2), np.nan)
     c = np.full((log.n_scans, 2, 2), np.nan)
     for k, ev in fits.items():  # one entry per scan
@@ -125,7 +134,7 @@ def doppler_track(log: RadarLog, config: DopplerConfig, sensor: RadarSensorModel
             c[k] = ev.covariance_xy
     ok = np.isfinite(v[:, 0])
     inlier = np.where(ok[log.scan], inl.astype(float), np.nan) if log.n_detections else np.zeros(0)
-    return DopplerTrack(v, c, inlier)
+    return DopplerTrack(v, c, inlier, sigma)
 
 
 def _velocity_hook(track: DopplerTrack, stamps: np.ndarray, inflation: float):
@@ -169,21 +178,26 @@ def run_revised(log: RadarLog, frontend: Frontend, config: MultipathRunConfig | 
         return RevisedResult(res, None, 1, tuple(history), use_doppler)
     mode = RevisionMode.HTMR if frontend is Frontend.HTMR_CSM else RevisionMode.STMR
     direction = log.rail.direction if log.rail is not None else None
-    inlier = track.inlier if track is not None else None
 
     def classify(poses: np.ndarray) -> Classification:
         return classify_detections(log.scan, log.range, log.azimuth, log.rcs, poses, log.mount_xyt, sensor,
-                                   cfg.multipath, doppler_inlier=inlier, track_direction=direction, mode=mode)
+                                   cfg.multipath, doppler_inlier=track.inlier if track is not None else None,
+                                   track_direction=direction, mode=mode)
 
     cls = classify(res.trajectory.poses_xyt)
     passes = 1
     while True:
+        if track is not None and cfg.doppler_refit:
+            track = doppler_track(log, cfg.doppler, sensor, use=cls.classes != DetectionClass.FALSE)
+            if use_doppler:
+                hook = _velocity_hook(track, log.scan_stamps, cfg.doppler_inflation)
         res = _pass(log, cfg, kind, cls.weight, cls.class_strings(), hook, progress)
         passes += 1
         new = classify(res.trajectory.poses_xyt)
         changed = float(np.mean(new.classes != cls.classes)) if len(cls.classes) else 0.0
         history.append({"pass": passes, "matches": res.n_matches, "points_used": float(cls.weight.sum()),
-                        "changed": changed, "seconds": res.total_s})
+                        "changed": changed, "seconds": res.total_s,
+                        "doppler_sigma": track.doppler_sigma if track is not None else None})
         cls = new
         if changed <= cfg.class_change_tolerance or passes >= cfg.multipath.max_passes:
             break

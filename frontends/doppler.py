@@ -14,13 +14,20 @@ scan matching against featureless walls is degenerate.
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from fgslam.errors import ConfigError, InputError
 
-__all__ = ["DopplerConfig", "DopplerStatus", "EgoVelocity", "estimate_ego_velocity", "estimate_scans"]
+__all__ = [
+    "DopplerConfig",
+    "DopplerStatus",
+    "EgoVelocity",
+    "estimate_ego_velocity",
+    "estimate_scans",
+    "pooled_doppler_sigma",
+]
 
 
 @dataclass(frozen=True)
@@ -28,7 +35,12 @@ class DopplerConfig:
     """Settings of the robust ego-velocity fit.
 
     ``doppler_sigma`` (m/s) is the radial-velocity noise of one detection (ARS408-21: velocity resolution
-    0.37 km/h ≈ 0.1 m/s). A detection is an inlier when its residual is below ``inlier_sigmas`` times its
+    0.37 km/h ≈ 0.1 m/s). With ``estimate_noise`` (:func:`estimate_scans` only) it is just the starting value:
+    the noise actually present is estimated from the inlier residuals of all scans of the log together (one
+    sensor, one noise level; a single scan has too few detections to measure it) and every scan is refitted with
+    it, never below ``min_doppler_sigma``. A configured value that is too large makes every velocity factor
+    over-cautious, which hands the along-track direction to the scan matcher (the diagnosis in README.md).
+    A detection is an inlier when its residual is below ``inlier_sigmas`` times its
     predicted standard deviation (Doppler noise plus the azimuth noise propagated through the model).
     A fit is accepted only with at least ``min_inliers`` inliers that are also ``min_inlier_ratio`` of the
     usable detections, and a speed below ``max_speed``. ``min_azimuth_spread_deg`` rejects scans whose
@@ -42,6 +54,8 @@ class DopplerConfig:
     min_inlier_ratio: float = 0.3
     max_speed: float = 40.0
     min_azimuth_spread_deg: float = 10.0
+    estimate_noise: bool = True
+    min_doppler_sigma: float = 0.005
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -57,6 +71,8 @@ class DopplerConfig:
             raise ConfigError(f"doppler.min_inlier_ratio must be in [0, 1], got {self.min_inlier_ratio}")
         if not self.max_speed > 0:
             raise ConfigError(f"doppler.max_speed must be positive, got {self.max_speed}")
+        if not (self.min_doppler_sigma > 0 and np.isfinite(self.min_doppler_sigma)):
+            raise ConfigError(f"doppler.min_doppler_sigma must be positive, got {self.min_doppler_sigma}")
         if self.min_azimuth_spread_deg < 0:
             raise ConfigError(f"doppler.min_azimuth_spread_deg must be >= 0, got {self.min_azimuth_spread_deg}")
 
@@ -202,6 +218,34 @@ def estimate_ego_velocity(
     )
 
 
+def _radial_spread(v_sensor: np.ndarray, azimuth: np.ndarray, azimuth_sigma: np.ndarray, doppler_sigma: float):
+    """Model radial velocity ``(N,)`` of each detection for its scan's sensor velocity ``v_sensor (N,2)`` and
+    its predicted standard deviation (Doppler noise plus azimuth noise through ``d(v_r)/da``)."""
+    c, s = np.cos(azimuth), np.sin(azimuth)
+    pred = -(v_sensor[:, 0] * c + v_sensor[:, 1] * s)
+    dvda = v_sensor[:, 0] * s - v_sensor[:, 1] * c
+    return pred, np.sqrt(doppler_sigma**2 + (dvda * azimuth_sigma) ** 2)
+
+
+def pooled_doppler_sigma(residual: np.ndarray, azimuth_term: np.ndarray, dof_factor: np.ndarray) -> float:
+    """Doppler noise ``σ_d`` (m/s) of a set of inlier residuals ``(K,)`` whose predicted variance is
+    ``σ_d² + azimuth_term²``: the value at which the median of ``dof_factor · r² / (σ_d² + g²)`` is the χ²(1)
+    median 0.4549 (robust to the few outliers that pass the gate; ``dof_factor = n/(n−2)`` undoes the fit's
+    leverage on an ``n``-inlier scan). NaN when there are no residuals."""
+    r2 = np.asarray(residual, dtype=float) ** 2 * np.asarray(dof_factor, dtype=float)
+    g2 = np.asarray(azimuth_term, dtype=float) ** 2
+    if r2.size == 0:
+        return float("nan")
+    lo, hi = -12.0, 4.0  # log σ_d bracket (6e-6 .. 55 m/s); the median is monotone in σ_d, so bisect
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        if np.median(r2 / (np.exp(2 * mid) + g2)) > 0.4549:
+            lo = mid
+        else:
+            hi = mid
+    return float(np.exp(0.5 * (lo + hi)))
+
+
 def estimate_scans(
     scan: np.ndarray,
     azimuth: np.ndarray,
@@ -209,11 +253,16 @@ def estimate_scans(
     config: DopplerConfig | None = None,
     mount_xyt: np.ndarray | None = None,
     azimuth_sigma: np.ndarray | float = 0.0,
-) -> tuple[np.ndarray, dict[int, EgoVelocity]]:
+    use: np.ndarray | None = None,
+) -> tuple[np.ndarray, dict[int, EgoVelocity], float]:
     """Fit every scan of a detection table (``scan (N,)`` ids, non-decreasing or not).
 
-    Returns ``(inliers (N,) bool, {scan id: EgoVelocity})``. One RNG seeded from ``config.seed`` drives all scans
-    so the result is reproducible.
+    ``use (N,) bool`` (default all) selects the detections the fits may use, e.g. without the ones a multipath
+    classification removed; the inlier flags are still computed for every detection against its scan's fit, so
+    an excluded detection can be (in)consistent too. With ``config.estimate_noise`` the scans are fitted twice:
+    first with ``config.doppler_sigma``, then with the noise level pooled from all their inlier residuals
+    (:func:`pooled_doppler_sigma`). Returns ``(inliers (N,) bool, {scan id: EgoVelocity}, doppler_sigma used)``.
+    One RNG seeded from ``config.seed`` drives all scans of a round so the result is reproducible.
     """
     cfg = config or DopplerConfig()
     scan = np.asarray(scan).reshape(-1)
@@ -222,15 +271,44 @@ def estimate_scans(
     if not (scan.shape == a.shape == d.shape):
         raise InputError(f"scan, azimuth and doppler must have the same length ({scan.size}, {a.size}, {d.size})")
     sig = np.broadcast_to(np.asarray(azimuth_sigma, dtype=float), a.shape)
+    sel = np.ones(a.shape, dtype=bool) if use is None else np.asarray(use, dtype=bool).reshape(-1)
+    if sel.shape != a.shape:
+        raise InputError(f"use has {sel.size} values for {a.size} detections")
+    a_fit = np.where(sel, a, np.nan)
     order = np.argsort(scan, kind="stable")
     ids, starts = np.unique(scan[order], return_index=True)
     ends = np.append(starts[1:], scan.size)
-    rng = np.random.default_rng(cfg.seed)
+
+    def fit_all(c: DopplerConfig) -> tuple[dict[int, EgoVelocity], np.ndarray]:
+        rng = np.random.default_rng(c.seed)
+        out: dict[int, EgoVelocity] = {}
+        v_rows = np.full((scan.size, 2), np.nan)  # each detection's scan's sensor-frame fit
+        for sid, s0, s1 in zip(ids, starts, ends):  # one robust fit per scan (the fit itself is vectorised)
+            rows = order[s0:s1]
+            ev = estimate_ego_velocity(a_fit[rows], d[rows], c, mount_xyt, sig[rows], rng=rng)
+            out[int(sid)] = ev
+            v_rows[rows] = ev.sensor_velocity_xy
+        return out, v_rows
+
+    fits, v_rows = fit_all(cfg)
+    sigma = cfg.doppler_sigma
+    if cfg.estimate_noise:
+        fitted = np.isfinite(v_rows[:, 0]) & np.isfinite(a_fit) & np.isfinite(d)
+        used = np.zeros(scan.size, dtype=bool)
+        n_in = np.zeros(scan.size)
+        for sid, s0, s1 in zip(ids, starts, ends):
+            rows = order[s0:s1]
+            used[rows] = fits[int(sid)].inliers
+            n_in[rows] = fits[int(sid)].inliers.sum()
+        used &= fitted
+        if used.sum() >= cfg.min_inliers:
+            pred, g = _radial_spread(v_rows[used], a[used], sig[used], 0.0)  # σ_d = 0: g is the azimuth term
+            est = pooled_doppler_sigma(d[used] - pred, g, n_in[used] / np.maximum(n_in[used] - 2, 1))
+            sigma = max(est, cfg.min_doppler_sigma)
+            fits, v_rows = fit_all(replace(cfg, doppler_sigma=sigma))
+    # inlier flags of every detection (also the excluded ones) against its scan's final fit
+    ok = np.isfinite(v_rows[:, 0]) & np.isfinite(a) & np.isfinite(d) & np.isfinite(sig)
     inliers = np.zeros(scan.size, dtype=bool)
-    out: dict[int, EgoVelocity] = {}
-    for sid, s0, s1 in zip(ids, starts, ends):  # one robust fit per scan (the fit itself is vectorised)
-        rows = order[s0:s1]
-        ev = estimate_ego_velocity(a[rows], d[rows], cfg, mount_xyt, sig[rows], rng=rng)
-        out[int(sid)] = ev
-        inliers[rows] = ev.inliers
-    return inliers, out
+    pred, spread = _radial_spread(v_rows[ok], a[ok], sig[ok], sigma)
+    inliers[ok] = np.abs(d[ok] - pred) < cfg.inlier_sigmas * spread
+    return inliers, fits, float(sigma)

@@ -104,7 +104,7 @@ def test_estimate_scans_groups_by_scan():
     a = np.concatenate([r[0][0] for r in rows])
     d = np.concatenate([r[0][1] for r in rows])
     perm = rng.permutation(scan.size)  # order of rows must not matter
-    inl, fits = estimate_scans(scan[perm], a[perm], d[perm])
+    inl, fits, _ = estimate_scans(scan[perm], a[perm], d[perm])
     assert set(fits) == {0, 3}
     for k, v in vs.items():
         assert np.linalg.norm(fits[k].sensor_velocity_xy - v) < 0.15
