@@ -335,15 +335,19 @@ class ScanVelocities:
     covariance: np.ndarray
 
 
-def doppler_velocities(log: RadarLog, model: RadarSensorModel) -> ScanVelocities | None:
-    """Robust Doppler ego-velocity of every scan (``frontends.doppler``, default settings); None when the log has
-    no finite Doppler value."""
+def doppler_velocities(log: RadarLog, model: RadarSensorModel, shadow: ShadowGateConfig | None = None
+                       ) -> ScanVelocities | None:
+    """Robust Doppler ego-velocity of every scan (``frontends.doppler``, default settings) without the detections
+    the ``shadow`` gate marks as multipath ghosts (their Doppler is the parent's but their azimuth is not, so
+    many pass the fit's gate and bias it: simulated seed 0, 50 m, +1.5 mm/s = +0.18 m over the run with them,
+    −0.4 mm/s without); None when the log has no finite Doppler value."""
     from fgslam.pipeline_multipath import doppler_available, doppler_track  # the driver owns the Doppler fit
     from frontends.doppler import DopplerConfig
 
     if not doppler_available(log):
         return None
-    track = doppler_track(log, DopplerConfig(), model)
+    use = None if shadow is None else ~_shadowed(log, model, shadow)
+    track = doppler_track(log, DopplerConfig(), model, use=use)
     return ScanVelocities(track.velocity_xy, track.covariance)
 
 
@@ -568,7 +572,7 @@ def run_radar_pipeline(
         return RadarRunResult(cfg.frontend, traj, w_all, cls, 0, 0, 0, 1.0, time.perf_counter() - t0, per_scan)
 
     if velocities is None and cfg.use_doppler and cfg.frontend is not FrontendKind.EKF:
-        velocities = doppler_velocities(log, model)
+        velocities = doppler_velocities(log, model, cfg.matching.shadow)
     spf = cfg.scans_per_frame
     starts = np.arange(0, log.n_scans, spf)
     ends = np.append(starts[1:], log.n_scans)

@@ -29,8 +29,8 @@ import numpy as np
 from fgslam.backend import Backend
 from fgslam.errors import ConfigError
 from fgslam.io.radarlog import RadarLog, ScanView, write_detections_csv
-from fgslam.pipeline import (FrontendKind, RadarPipelineConfig, RadarRunResult, add_keyframe_velocity, run_radar_pipeline,
-                             write_radar_outputs)
+from fgslam.pipeline import (FrontendKind, RadarPipelineConfig, RadarRunResult, _shadowed, add_keyframe_velocity,
+                             run_radar_pipeline, write_radar_outputs)
 from frontends.doppler import DopplerConfig, estimate_scans
 from frontends.multipath import (Classification, DetectionClass, MultipathConfig, RevisionMode, classify_detections,
                                  point_statistics)
@@ -162,9 +162,12 @@ def run_revised(log: RadarLog, frontend: Frontend, config: MultipathRunConfig | 
     sensor = RadarSensorModel.from_meta(log.sensor, source=log.source or "meta.yaml")
     use_doppler = cfg.use_doppler or frontend is Frontend.STMR_CSM_DOPPLER
     track = None
+    # multipath ghosts bias the Doppler fit (fgslam.pipeline.doppler_velocities); the matcher's shadow gate finds
+    # them before any classification exists
+    not_ghost = ~_shadowed(log, sensor, cfg.pipeline.matching.shadow)
     if use_doppler or (cfg.multipath.use_doppler and frontend is not Frontend.CSM):
         if doppler_available(log):
-            track = doppler_track(log, cfg.doppler, sensor)
+            track = doppler_track(log, cfg.doppler, sensor, use=not_ghost)
         elif use_doppler:
             _log.warning("%s: no Doppler values (column missing or all NaN); Doppler disabled", log.source or "log")
     if track is None:
@@ -188,7 +191,7 @@ def run_revised(log: RadarLog, frontend: Frontend, config: MultipathRunConfig | 
     passes = 1
     while True:
         if track is not None and cfg.doppler_refit:
-            track = doppler_track(log, cfg.doppler, sensor, use=cls.classes != DetectionClass.FALSE)
+            track = doppler_track(log, cfg.doppler, sensor, use=not_ghost & (cls.classes != DetectionClass.FALSE))
             if use_doppler:
                 hook = _velocity_hook(track, log.scan_stamps, cfg.doppler_inflation)
         res = _pass(log, cfg, kind, cls.weight, cls.class_strings(), hook, progress)

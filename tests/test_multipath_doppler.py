@@ -111,6 +111,52 @@ def test_estimate_scans_groups_by_scan():
     assert inl.shape == (50,) and inl.mean() > 0.5
 
 
+def _table(rng, n_scans, sigma, n=20, outliers=0.2):
+    vs = rng.uniform(-1.5, 1.5, (n_scans, 2))
+    rows = [_scan(rng, v, n=n, outliers=outliers, sigma=sigma) for v in vs]
+    scan = np.repeat(np.arange(n_scans), n)
+    return vs, scan, np.concatenate([r[0] for r in rows]), np.concatenate([r[1] for r in rows])
+
+
+def test_noise_level_pooled_from_the_log():
+    """The configured 0.1 m/s is only the start: a 0.03 m/s sensor is measured as such and its fits are
+    calibrated (a fixed 0.1 m/s would give a mean NEES near 2·0.03²/0.1² = 0.18)."""
+    rng = np.random.default_rng(21)
+    vs, scan, a, d = _table(rng, 150, sigma=0.03)
+    _, fits, sigma = estimate_scans(scan, a, d)
+    assert abs(sigma - 0.03) < 0.004, sigma
+    nees = [(f.sensor_velocity_xy - vs[k]) @ np.linalg.solve(f.covariance_xy, f.sensor_velocity_xy - vs[k])
+            for k, f in fits.items() if f.ok]
+    assert len(nees) > 140 and 1.4 < np.mean(nees) < 2.8, np.mean(nees)
+    _, _, fixed = estimate_scans(scan, a, d, DopplerConfig(estimate_noise=False))
+    assert fixed == 0.1
+
+
+def test_use_mask_keeps_biased_rows_out_of_the_fit_but_flags_them():
+    """Ghost-like rows whose Doppler is off by 1.5 sigma pass the gate and bias the fit; ``use`` keeps them out,
+    and every row still gets an inlier flag against its scan's fit."""
+    rng = np.random.default_rng(22)
+    n_scans, n_good, n_bad, sig = 120, 20, 12, 0.05
+    v = np.array([0.0, 0.5])
+    a = rng.uniform(-1.0, 1.0, (n_scans, n_good + n_bad))
+    d = -(v[0] * np.cos(a) + v[1] * np.sin(a)) + rng.normal(0, sig, a.shape)
+    d[:, n_good:] += 1.5 * sig * np.sign(np.sin(a[:, n_good:]))  # biased towards a higher speed
+    bad = np.zeros(a.shape, dtype=bool)
+    bad[:, n_good:] = True
+    scan = np.repeat(np.arange(n_scans), n_good + n_bad)
+    cfg = DopplerConfig(estimate_noise=False, doppler_sigma=sig)
+    _, all_fits, _ = estimate_scans(scan, a.ravel(), d.ravel(), cfg)
+    inl, fits, _ = estimate_scans(scan, a.ravel(), d.ravel(), cfg, use=~bad.ravel())
+    err_all = np.array([f.sensor_velocity_xy[1] - v[1] for f in all_fits.values()])
+    err = np.array([f.sensor_velocity_xy[1] - v[1] for f in fits.values()])
+    se = err.std() / np.sqrt(n_scans)
+    assert err_all.mean() < -5 * se  # v_r = -v_y sin a: the biased rows pull the fitted v_y down
+    assert abs(err.mean()) < 3 * se
+    assert inl[~bad.ravel()].mean() > 0.95  # excluded rows are still tested: the consistent ones pass
+    with pytest.raises(InputError):
+        estimate_scans(scan, a.ravel(), d.ravel(), use=np.ones(3, dtype=bool))
+
+
 # ---------------------------------------------------------------- factor
 def _numerical_jacobians(pi, pj, m, eps=1e-6):
     ji = np.zeros((2, 3))

@@ -95,3 +95,21 @@ def test_cli_writes_revision_columns(tiny_log, tmp_path, capsys):
         assert col in header
     for name in ("trajectory.tum", "map.pgm", "map.yaml", "report.json", "config.yaml", "graph.g2o"):
         assert (tmp_path / "out" / name).is_file()
+
+
+def test_keyframe_velocity_factors_are_calibrated_against_ground_truth():
+    """Doppler-only graph (no matches) on a simulated 6 m tunnel: the keyframe velocity factors' NEES against the
+    true keyframe translations is near 2 (2 dof); the former fixed 0.1 m/s noise with inflation 2 gave ~0.6."""
+    cfg = default_config(seed=8, length=6.0)
+    log = simulate_tunnel(replace(cfg, motion=replace(cfg.motion, n_stops=0))).log
+    res = run_radar_pipeline(log, RadarPipelineConfig(use_doppler=True), weights=np.zeros(log.n_detections))
+    gt = log.groundtruth.poses_xyt
+    nees = []
+    for e in res.backend.edges:
+        if e.kind is EdgeKind.VELOCITY:
+            c, s = np.cos(gt[e.i, 2]), np.sin(gt[e.i, 2])
+            d = gt[e.j, :2] - gt[e.i, :2]
+            r = e.translation_xy - np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+            nees.append(r @ np.linalg.solve(e.translation_cov, r))
+    assert len(nees) > 40
+    assert 1.3 < np.mean(nees) < 3.0, np.mean(nees)
