@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from fgslam.grid import GridSpec, hit_counts
-from fgslam.pipeline import radar_metrics
+from fgslam.pipeline import _shadowed, radar_metrics, run_radar_pipeline
 from fgslam.pipeline_multipath import Frontend, MultipathRunConfig, doppler_track, run_revised
 from frontends.multipath import (
     DetectionClass,
@@ -45,7 +45,9 @@ def classification_table(sim) -> dict:
     log, lab = sim.log, sim.labels
     model = RadarSensorModel.from_meta(log.sensor)
     is_false = lab.klass != "true"
-    track = doppler_track(log, MultipathRunConfig().doppler, model)
+    cfg = MultipathRunConfig()
+    # the Doppler evidence as the revision's first pass has it: fitted without the shadow gate's ghosts
+    track = doppler_track(log, cfg.doppler, model, use=~_shadowed(log, model, cfg.pipeline.matching.shadow))
     gt = log.groundtruth.poses_xyt
     args = (log.scan, log.range, log.azimuth, log.rcs, gt, log.mount_xyt, model)
     full = classify_detections(*args, MultipathConfig(), doppler_inlier=track.inlier, track_direction=0.0)
@@ -90,6 +92,19 @@ def run_seed(seed: int, length: float, variant: str, frontends: list[Frontend]) 
     res = {"seed": seed, "n_scans": int(log.n_scans), "n_detections": int(log.n_detections),
            "classification": classification_table(sim), "runs": {}}
     for ro in (True, False):
+        # baselines without the revision loop: Doppler factors and no scan matching at all (every weight 0), and
+        # plain CSM with Doppler factors
+        for name, weights in (("doppler only (no csm)", np.zeros(log.n_detections)), ("csm + doppler", None)):
+            pcfg = replace(MultipathRunConfig().pipeline, use_rail=ro, use_odometry=ro, use_doppler=True)
+            t0 = time.perf_counter()
+            rr = run_radar_pipeline(log, pcfg, weights=weights)
+            w = np.ones(log.n_detections) if weights is None else weights
+            m = radar_metrics(rr.trajectory, log.groundtruth)
+            m.update({"points_used": float(np.sum(w)), "passes": 1, "seconds": time.perf_counter() - t0,
+                      "map_on_scatterers": map_quality(sim, rr.trajectory.poses_xyt, np.ones(log.n_detections))})
+            res["runs"][f"{name}|{'rail+odo' if ro else 'none'}"] = m
+            print(f"seed {seed} {name:18s} rail+odo={ro!s:5s} ErrX {m['error_x']:.3f} RMSE_Y {m['rmse_y']:.4f} "
+                  f"RMSE_th {m['rmse_theta']:.4f} ATE {m['ate']:.3f} ({m['seconds']:.0f} s)", flush=True)
         for fe in frontends:
             cfg = MultipathRunConfig()
             cfg = replace(cfg, pipeline=replace(cfg.pipeline, use_rail=ro, use_odometry=ro))
