@@ -4,7 +4,8 @@
 
 For every seed: (1) classification against labels.csv with ground-truth poses (full evidence vs the paper's plain
 signature vs the density baseline, and the paper's point-statistics table); (2) CSM, HTMR-CSM, STMR-CSM and
-STMR-CSM + Doppler, each with and without rail prior + odometry: Error_X, RMSE_Y, RMSE_θ, ATE, points used, passes;
+STMR-CSM + Doppler, plus two baselines without the revision loop (Doppler factors with no scan matching at all, and
+plain CSM + Doppler), each with and without rail prior + odometry: Error_X, RMSE_Y, RMSE_θ, ATE, points used, passes;
 (3) map quality: the share of occupied map cells (hit-count map, 0.1 m) within 0.3 m of a real scatterer of the
 scene; (4) figures like the paper's Figs. 11–13 for the first seed. Writes ``results.json`` and ``table.md``.
 """

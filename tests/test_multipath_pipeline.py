@@ -99,7 +99,7 @@ def test_cli_writes_revision_columns(tiny_log, tmp_path, capsys):
 
 def test_keyframe_velocity_factors_are_calibrated_against_ground_truth():
     """Doppler-only graph (no matches) on a simulated 6 m tunnel: the keyframe velocity factors' NEES against the
-    true keyframe translations is near 2 (2 dof); the former fixed 0.1 m/s noise with inflation 2 gave ~0.6."""
+    true keyframe translations is near 2 (2 dof); the former fixed 0.1 m/s noise with inflation 2 gives 0.87."""
     cfg = default_config(seed=8, length=6.0)
     log = simulate_tunnel(replace(cfg, motion=replace(cfg.motion, n_stops=0))).log
     res = run_radar_pipeline(log, RadarPipelineConfig(use_doppler=True), weights=np.zeros(log.n_detections))
