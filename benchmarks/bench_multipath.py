@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from fgslam.grid import GridSpec, hit_counts
-from fgslam.pipeline import _shadowed, radar_metrics, run_radar_pipeline
+from fgslam.pipeline import radar_metrics, run_radar_pipeline, shadow_gate_mask
 from fgslam.pipeline_multipath import Frontend, MultipathRunConfig, doppler_track, run_revised
 from frontends.multipath import (
     DetectionClass,
@@ -48,7 +48,7 @@ def classification_table(sim) -> dict:
     is_false = lab.klass != "true"
     cfg = MultipathRunConfig()
     # the Doppler evidence as the revision's first pass has it: fitted without the shadow gate's ghosts
-    track = doppler_track(log, cfg.doppler, model, use=~_shadowed(log, model, cfg.pipeline.matching.shadow))
+    track = doppler_track(log, cfg.doppler, model, use=~shadow_gate_mask(log, model, cfg.pipeline.matching.shadow))
     gt = log.groundtruth.poses_xyt
     args = (log.scan, log.range, log.azimuth, log.rcs, gt, log.mount_xyt, model)
     full = classify_detections(*args, MultipathConfig(), doppler_inlier=track.inlier, track_direction=0.0)

@@ -75,6 +75,7 @@ __all__ = [
     "OdometryConfig",
     "PredictionConfig",
     "ShadowGateConfig",
+    "shadow_gate_mask",
     "MatchingConfig",
     "MapConfig",
     "RadarPipelineConfig",
@@ -362,7 +363,7 @@ def doppler_velocities(log: RadarLog, model: RadarSensorModel, shadow: ShadowGat
 
     if not doppler_available(log):
         return None
-    use = None if shadow is None else ~_shadowed(log, model, shadow)
+    use = None if shadow is None else ~shadow_gate_mask(log, model, shadow)
     track = doppler_track(log, DopplerConfig(), model, use=use)
     return ScanVelocities(track.velocity_xy, track.covariance)
 
@@ -454,8 +455,9 @@ def _scan_of(log: RadarLog, view: ScanView, model: RadarSensorModel, weights: np
     )
 
 
-def _shadowed(log: RadarLog, model: RadarSensorModel, cfg: ShadowGateConfig) -> np.ndarray:
-    """Mask of the detections the matcher ignores (:class:`ShadowGateConfig`); all False when disabled."""
+def shadow_gate_mask(log: RadarLog, model: RadarSensorModel, cfg: ShadowGateConfig) -> np.ndarray:
+    """Mask ``(N,)`` of the detection rows the matcher ignores as multipath ghosts (:class:`ShadowGateConfig`); all
+    False when the gate is disabled."""
     if not cfg.enabled or log.n_detections == 0:
         return np.zeros(log.n_detections, dtype=bool)
     return shadowed_by_stronger(
@@ -595,7 +597,7 @@ def run_radar_pipeline(
     all_scan = (
         Scan.from_polar(log.range, log.azimuth, model, mount_xyt=log.mount_xyt) if m >= 2 else None
     )  # every detection in the robot frame, once
-    w_match = w_all * ~_shadowed(log, model, cfg.matching.shadow)
+    w_match = w_all * ~shadow_gate_mask(log, model, cfg.matching.shadow)
     frames = range(len(starts))
     if progress:
         from tqdm import tqdm

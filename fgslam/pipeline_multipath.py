@@ -29,8 +29,8 @@ import numpy as np
 from fgslam.backend import Backend
 from fgslam.errors import ConfigError
 from fgslam.io.radarlog import RadarLog, ScanView, write_detections_csv
-from fgslam.pipeline import (FrontendKind, RadarPipelineConfig, RadarRunResult, _shadowed, add_keyframe_velocity,
-                             run_radar_pipeline, write_radar_outputs)
+from fgslam.pipeline import (FrontendKind, RadarPipelineConfig, RadarRunResult, add_keyframe_velocity,
+                             run_radar_pipeline, shadow_gate_mask, write_radar_outputs)
 from frontends.doppler import DopplerConfig, estimate_scans
 from frontends.multipath import (Classification, DetectionClass, MultipathConfig, RevisionMode, classify_detections,
                                  point_statistics)
@@ -164,7 +164,7 @@ def run_revised(log: RadarLog, frontend: Frontend, config: MultipathRunConfig | 
     track = None
     # multipath ghosts bias the Doppler fit (fgslam.pipeline.doppler_velocities); the matcher's shadow gate finds
     # them before any classification exists
-    not_ghost = ~_shadowed(log, sensor, cfg.pipeline.matching.shadow)
+    not_ghost = ~shadow_gate_mask(log, sensor, cfg.pipeline.matching.shadow)
     if use_doppler or (cfg.multipath.use_doppler and frontend is not Frontend.CSM):
         if doppler_available(log):
             track = doppler_track(log, cfg.doppler, sensor, use=not_ghost)
