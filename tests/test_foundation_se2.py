@@ -85,3 +85,13 @@ def test_bad_shapes_raise_input_error():
         se2.as_poses(np.array([0.0, np.nan, 0.0]))
     with pytest.raises(InputError, match="4, 4"):
         se2.from_matrix4(np.eye(3))
+
+
+@settings(max_examples=40, deadline=None)
+@given(poses, small)
+def test_adjoint_matches_gtsam_and_moves_a_right_perturbation_to_the_left(p, xi):
+    np.testing.assert_allclose(se2.adjoint(p), g(p).AdjointMap(), atol=1e-9)
+    # T exp(xi) = exp(Ad_T xi) T
+    same_pose(se2.compose(p, se2.exp(xi)), se2.compose(se2.exp(se2.adjoint(p) @ xi), p), atol=1e-7)
+    stacked = se2.adjoint(np.stack([p, se2.inverse(p)]))
+    np.testing.assert_allclose(stacked[0] @ stacked[1], np.eye(3), atol=1e-9)
