@@ -169,9 +169,8 @@ def estimate_ego_velocity(
     hyp = np.stack([vx, vy], axis=1)[good]  # (K,2)
 
     def spread(v: np.ndarray) -> np.ndarray:
-        # predicted std of each residual: Doppler noise + azimuth noise through d(v_r)/da = v_x sin a - v_y cos a
-        dvda = v[..., 0:1] * np.sin(au) - v[..., 1:2] * np.cos(au)
-        return np.sqrt(cfg.doppler_sigma**2 + (dvda * sau) ** 2)
+        # predicted std of each residual (K,M) for hypotheses v (K,2)
+        return _radial_spread(v[..., 0:1], v[..., 1:2], au, sau, cfg.doppler_sigma)[1]
 
     res = np.abs(hyp @ A.T - du)  # (K,M)
     inl = res < cfg.inlier_sigmas * spread(hyp)
@@ -218,12 +217,13 @@ def estimate_ego_velocity(
     )
 
 
-def _radial_spread(v_sensor: np.ndarray, azimuth: np.ndarray, azimuth_sigma: np.ndarray, doppler_sigma: float):
-    """Model radial velocity ``(N,)`` of each detection for its scan's sensor velocity ``v_sensor (N,2)`` and
-    its predicted standard deviation (Doppler noise plus azimuth noise through ``d(v_r)/da``)."""
+def _radial_spread(v_x, v_y, azimuth, azimuth_sigma, doppler_sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """Model radial velocity of detections at ``azimuth`` for the sensor velocity ``(v_x, v_y)`` (arrays that
+    broadcast against each other) and its predicted standard deviation: Doppler noise plus the azimuth noise
+    through ``d(v_r)/da = v_x sin a − v_y cos a``."""
     c, s = np.cos(azimuth), np.sin(azimuth)
-    pred = -(v_sensor[:, 0] * c + v_sensor[:, 1] * s)
-    dvda = v_sensor[:, 0] * s - v_sensor[:, 1] * c
+    pred = -(v_x * c + v_y * s)
+    dvda = v_x * s - v_y * c
     return pred, np.sqrt(doppler_sigma**2 + (dvda * azimuth_sigma) ** 2)
 
 
@@ -302,13 +302,14 @@ def estimate_scans(
             n_in[rows] = fits[int(sid)].inliers.sum()
         used &= fitted
         if used.sum() >= cfg.min_inliers:
-            pred, g = _radial_spread(v_rows[used], a[used], sig[used], 0.0)  # σ_d = 0: g is the azimuth term
+            # σ_d = 0: g is the azimuth term alone
+            pred, g = _radial_spread(v_rows[used, 0], v_rows[used, 1], a[used], sig[used], 0.0)
             est = pooled_doppler_sigma(d[used] - pred, g, n_in[used] / np.maximum(n_in[used] - 2, 1))
             sigma = max(est, cfg.min_doppler_sigma)
             fits, v_rows = fit_all(replace(cfg, doppler_sigma=sigma))
     # inlier flags of every detection (also the excluded ones) against its scan's final fit
     ok = np.isfinite(v_rows[:, 0]) & np.isfinite(a) & np.isfinite(d) & np.isfinite(sig)
     inliers = np.zeros(scan.size, dtype=bool)
-    pred, spread = _radial_spread(v_rows[ok], a[ok], sig[ok], sigma)
+    pred, spread = _radial_spread(v_rows[ok, 0], v_rows[ok, 1], a[ok], sig[ok], sigma)
     inliers[ok] = np.abs(d[ok] - pred) < cfg.inlier_sigmas * spread
     return inliers, fits, float(sigma)
