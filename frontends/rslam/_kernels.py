@@ -49,13 +49,13 @@ def shift_scores(crop, base, offs, wts, out):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, fastmath=True)
-def _merge_cell(sum_, n_obs, n_hit, value, y, x, v, hit_level, k):  # pragma: no cover - compiled
-    """The data-merging rule for one new observation ``v`` of map cell ``(y, x)``: the mean power, scaled by
-    ``h / (h + k)`` with ``h`` the number of times the cell was seen above ``hit_level``."""
-    sum_[y, x] += v
-    n_obs[y, x] += 1
-    if v > hit_level:
-        n_hit[y, x] += 1
+def _add_evidence(sum_, n_obs, n_hit, value, y, x, power_sum, looks, hits, k):  # pragma: no cover - compiled
+    """The data-merging rule at map cell ``(y, x)`` after adding ``looks`` observations of summed power
+    ``power_sum``, ``hits`` of them above the hit level: the mean power, scaled by ``h / (h + k)`` with ``h`` the
+    number of times the cell was seen above the hit level."""
+    sum_[y, x] += power_sum
+    n_obs[y, x] += looks
+    n_hit[y, x] += hits
     h = np.float32(n_hit[y, x])
     value[y, x] = sum_[y, x] / np.float32(n_obs[y, x]) * (h / (h + k))
 
@@ -70,7 +70,8 @@ def merge_patch(values, observed, sum_, n_obs, n_hit, value, y0, x0, hit_level, 
                 continue
             y = y0 + i
             x = x0 + j
-            _merge_cell(sum_, n_obs, n_hit, value, y, x, values[i, j], hit_level, k)
+            v = values[i, j]
+            _add_evidence(sum_, n_obs, n_hit, value, y, x, v, 1, 1 if v > hit_level else 0, k)
 
 
 @numba.njit(cache=True, fastmath=True)
@@ -87,13 +88,7 @@ def add_map_nearest(sum_, n_obs, n_hit, value, oy, ox, gy0, gx0, gy1, gx1, res, 
             sy = int(np.floor((-s * px + c * py) / res)) - o_oy
             if sx < 0 or sy < 0 or sx >= w or sy >= h or o_nobs[sy, sx] == 0:
                 continue
-            y = gy - oy
-            x = gx - ox
-            sum_[y, x] += o_sum[sy, sx]
-            n_obs[y, x] += o_nobs[sy, sx]
-            n_hit[y, x] += o_nhit[sy, sx]
-            hh = np.float32(n_hit[y, x])
-            value[y, x] = sum_[y, x] / np.float32(n_obs[y, x]) * (hh / (hh + k))
+            _add_evidence(sum_, n_obs, n_hit, value, gy - oy, gx - ox, o_sum[sy, sx], o_nobs[sy, sx], o_nhit[sy, sx], k)
 
 
 @numba.njit(cache=True, fastmath=True)
@@ -151,4 +146,4 @@ def merge_patch_upsampled(values, observed, n, sum_, n_obs, n_hit, value, y0, x0
             a, b, fx = xa[j], xb[j], wx[j]
             v = ((values[ra, a] * (one - fx) + values[ra, b] * fx) * (one - fy)
                  + (values[rb, a] * (one - fx) + values[rb, b] * fx) * fy)
-            _merge_cell(sum_, n_obs, n_hit, value, y, x0 + j, v, hit_level, k)
+            _add_evidence(sum_, n_obs, n_hit, value, y, x0 + j, v, 1, 1 if v > hit_level else 0, k)

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
+from scipy.ndimage import maximum_filter1d
 
 from fgslam import se2
 from fgslam.errors import InputError
@@ -57,8 +58,6 @@ def scan_intensity(scan: PolarScan, sensor: PolarSensor | None = None, beam_clip
     if beam_clip_db > 0:
         if sensor is None:
             raise InputError("scan_intensity: beam_clip_db needs the sensor (beam width, dB per count)")
-        from scipy.ndimage import maximum_filter1d
-
         A = p.shape[0]
         half = int(math.ceil(1.25 * sensor.beam_width_deg / (360.0 / A)))
         peak = maximum_filter1d(p, size=2 * half + 1, axis=0, mode="wrap")

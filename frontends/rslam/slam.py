@@ -42,9 +42,10 @@ class RSlamConfig:
     ``settle_submaps``: submaps kept movable behind the current one before they are merged into the global map;
     ``upsample_merge``: render a rotation for the map at ``match_resolution`` and merge it bilinearly into the
     finer map (4x fewer polar lookups; the 1 m bins and 1° rows hold no 0.2 m detail beyond ~12 m) instead of
-    rendering it at ``map.resolution``; ``beam_clip_db``: keep each return only within this many dB of its peak across the beam (0 = off; see
-    ``render.scan_intensity``); ``member_uncertainty``: add the uncertainty of the submap's member poses relative to its anchor to the match
-    covariance (needs a ``joint_covariance`` source, see :class:`RSlamFrontend`)."""
+    rendering it at ``map.resolution``; ``beam_clip_db``: keep each return only within this many dB of its peak
+    across the beam (0 = off; see ``render.scan_intensity``); ``member_uncertainty``: add the uncertainty of the
+    submap's member poses relative to its anchor to the match covariance (needs a ``joint_covariance`` source, see
+    :class:`RSlamFrontend`)."""
 
     motion_correction: bool = True
     looks: int = 3
