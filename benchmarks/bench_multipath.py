@@ -92,34 +92,34 @@ def run_seed(seed: int, length: float, variant: str, frontends: list[Frontend]) 
     log = sim.log
     res = {"seed": seed, "n_scans": int(log.n_scans), "n_detections": int(log.n_detections),
            "classification": classification_table(sim), "runs": {}}
+
+    def record(name: str, ro: bool, trajectory, weights: np.ndarray, map_weights: np.ndarray, passes: int,
+               t0: float) -> None:
+        m = radar_metrics(trajectory, log.groundtruth)
+        m.update({"points_used": float(np.sum(weights)), "passes": passes, "seconds": time.perf_counter() - t0,
+                  "map_on_scatterers": map_quality(sim, trajectory.poses_xyt, map_weights)})
+        res["runs"][f"{name}|{'rail+odo' if ro else 'none'}"] = m
+        print(f"seed {seed} {name:18s} rail+odo={ro!s:5s} passes {passes} "
+              f"ErrX {m['error_x']:.3f} RMSE_Y {m['rmse_y']:.4f} RMSE_th {m['rmse_theta']:.4f} ATE {m['ate']:.3f} "
+              f"pts {m['points_used']:.0f} map {m['map_on_scatterers']:.3f} ({m['seconds']:.0f} s)", flush=True)
+
+    every = np.ones(log.n_detections)
     for ro in (True, False):
         # baselines without the revision loop: Doppler factors and no scan matching at all (every weight 0), and
-        # plain CSM with Doppler factors
+        # plain CSM with Doppler factors; their map is drawn from all detections
         for name, weights in (("doppler only (no csm)", np.zeros(log.n_detections)), ("csm + doppler", None)):
             pcfg = replace(MultipathRunConfig().pipeline, use_rail=ro, use_odometry=ro, use_doppler=True)
             t0 = time.perf_counter()
             rr = run_radar_pipeline(log, pcfg, weights=weights)
-            w = np.ones(log.n_detections) if weights is None else weights
-            m = radar_metrics(rr.trajectory, log.groundtruth)
-            m.update({"points_used": float(np.sum(w)), "passes": 1, "seconds": time.perf_counter() - t0,
-                      "map_on_scatterers": map_quality(sim, rr.trajectory.poses_xyt, np.ones(log.n_detections))})
-            res["runs"][f"{name}|{'rail+odo' if ro else 'none'}"] = m
-            print(f"seed {seed} {name:18s} rail+odo={ro!s:5s} ErrX {m['error_x']:.3f} RMSE_Y {m['rmse_y']:.4f} "
-                  f"RMSE_th {m['rmse_theta']:.4f} ATE {m['ate']:.3f} ({m['seconds']:.0f} s)", flush=True)
+            record(name, ro, rr.trajectory, every if weights is None else weights, every, 1, t0)
         for fe in frontends:
             cfg = MultipathRunConfig()
             cfg = replace(cfg, pipeline=replace(cfg.pipeline, use_rail=ro, use_odometry=ro))
             t0 = time.perf_counter()
             r = run_revised(log, fe, cfg)
-            w = r.classification.weight if r.classification is not None else np.ones(log.n_detections)
-            m = radar_metrics(r.final.trajectory, log.groundtruth)
-            m.update({"points_used": float(np.sum(w)), "passes": r.passes, "seconds": time.perf_counter() - t0,
-                      "map_on_scatterers": map_quality(sim, r.final.trajectory.poses_xyt, w)})
-            res["runs"][f"{fe.value}|{'rail+odo' if ro else 'none'}"] = m
+            w = r.classification.weight if r.classification is not None else every
+            record(fe.value, ro, r.final.trajectory, w, w, r.passes, t0)
             res.setdefault("trajectories", {})[f"{fe.value}|{ro}"] = (r.final.trajectory.poses_xyt, w)
-            print(f"seed {seed} {fe.value:18s} rail+odo={ro!s:5s} passes {r.passes} "
-                  f"ErrX {m['error_x']:.3f} RMSE_Y {m['rmse_y']:.4f} RMSE_th {m['rmse_theta']:.4f} ATE {m['ate']:.3f} "
-                  f"pts {m['points_used']:.0f} map {m['map_on_scatterers']:.3f} ({m['seconds']:.0f} s)", flush=True)
     res["sim"] = sim
     return res
 
