@@ -49,7 +49,8 @@ def main() -> None:
     print(f"simulated tunnel seed {args.seed}, {args.length:g} m: {log.n_scans} scans, {log.n_detections} detections "
           f"(simulation {t_sim:.2f} s)")
     print(f"{args.frontend}: {t_run:.2f} s wall ({c_run:.2f} s CPU) = {log.n_scans / t_run:.1f} scans/s "
-          f"({log.n_scans / c_run:.1f} per CPU second) = {log.n_scans / t_run / log.rate_hz:.2f}x real time; per scan mean {1000 * res.per_scan_s.mean():.1f} ms, first/last 10% "
+          f"({log.n_scans / c_run:.1f} per CPU second) = {log.n_scans / t_run / log.rate_hz:.2f}x real time; "
+          f"per scan mean {1000 * res.per_scan_s.mean():.1f} ms, first/last 10% "
           f"{1000 * res.per_scan_s[: log.n_scans // 10].mean():.1f} / {1000 * res.per_scan_s[-log.n_scans // 10 :].mean():.1f} ms")
     print("metrics:", {k: round(v, 4) for k, v in m.items()})
     if prof:

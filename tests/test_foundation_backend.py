@@ -109,7 +109,7 @@ def test_estimate_marginals_and_batch_agree():
     covn = b.marginal_covariance(len(truth) // 2)
     assert np.all(np.linalg.eigvalsh(covn) > 0)
     assert np.trace(cov0) < 1e-6 < np.trace(covn)
-    # the joint marginal's diagonal blocks are the single marginals; the off-diagonal block is a real correlation
+    # the joint marginal's diagonal blocks are the single marginals; it is symmetric; bad indices are refused
     joint = b.joint_covariance([0, len(truth) // 2])
     np.testing.assert_allclose(joint[3:, 3:], covn, rtol=1e-6, atol=1e-12)
     np.testing.assert_allclose(joint, joint.T, atol=1e-15)
