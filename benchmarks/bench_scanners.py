@@ -21,7 +21,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from fgslam.grid import GridSpec, InverseSensorModel, LogOddsGrid, beam_cells  # noqa: E402
 from fgslam.io.hallwaylog import RIG_LATERATION, HallwayScene, ScannerMeta  # noqa: E402
-from fgslam.pipeline_hallway import TECHNIQUES, run_hallway_pipeline  # noqa: E402
+from fgslam.drivers.hallway import run_hallway_log  # noqa: E402
+from fgslam.slam.scanners import TECHNIQUES  # noqa: E402
 from frontends.scanners.cycles import cycle_table  # noqa: E402
 from frontends.scanners.lateration import lateration_points  # noqa: E402
 from frontends.scanners.radar import FmcwRadarModel  # noqa: E402
@@ -112,10 +113,10 @@ def map_runs(seeds: list[int], max_poses: int) -> list[dict]:
         log = simulate_hallway_log(HallwaySimConfig(scene="hallway", seed=seed, max_poses=max_poses))
         t_sim = time.perf_counter() - t0
         t0 = time.perf_counter()
-        res = run_hallway_pipeline(log)
+        res = run_hallway_log(log)
         t_run = time.perf_counter() - t0
         m = res.metrics
-        for tech in TECHNIQUES:
+        for tech in (t.value for t in TECHNIQUES):
             row = {"seed": seed, "technique": tech, "sim_s": round(t_sim, 1), "run_s": round(t_run, 1)}
             row.update({k: m[tech][k] for k in ("precision", "recall", "f1", "mean_wall_distance", "n_points", "point_ghost_rate")})
             if tech == "lateration":
@@ -184,10 +185,10 @@ def main() -> int:
     ism = ism_benchmark(2000 if args.quick else 20000)
     (RESULTS / "scanners_bench.json").write_text(json.dumps({"ism": ism, "seeds": seeds, "quick": args.quick}, indent=2))
 
-    lines = [f"Simulated hallway, seeds {seeds} (mean ± std over seeds), tolerance 0.2 m, 0.1 m cells.", "",
+    lines = [f"Simulated hallway, seeds {seeds} (mean ± std over seeds), plain tolerance 0.2 m (precision over every occupied cell, recall over the geometry visible within 4 m of a pose), 0.1 m cells, grid extent from the measurements.", "",
              "| technique | precision | recall | F1 | mean wall distance (m) | points | point ghost rate |",
              "|---|---|---|---|---|---|---|"]
-    for tech in TECHNIQUES:
+    for tech in (t.value for t in TECHNIQUES):
         lines.append(f"| {tech} | " + " | ".join(_agg(maps, tech, k) for k in
                      ("precision", "recall", "f1", "mean_wall_distance", "n_points", "point_ghost_rate")) + " |")
     lines += ["", "| lateration ghost rate before E(x,y) | after |", "|---|---|",

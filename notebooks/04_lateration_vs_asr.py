@@ -20,7 +20,7 @@
 #   antenna pattern; in clutter only ASR ≈ 0 (target on the bisector) is trusted, or the whole calibrated curve.
 #
 # Both feed occupancy-grid maps with the classic inverse sensor model at the known scan poses
-# (`fgslam.pipeline_hallway.run_hallway_pipeline`), scored against the true hallway geometry; with odometry, the
+# (`fgslam.drivers.hallway.run_hallway_log`, a replay through the online `fgslam.slam.scanners.ScannerSlam`), scored against the true hallway geometry; with odometry, the
 # calibrated-ASR points are also used for CSM + iSAM2 SLAM with unknown poses.
 #
 # Everything is **simulated** (`frontends.sim.hallway`, seed 1): a 2 m wide hallway with a curve, radiators,
@@ -32,7 +32,8 @@ import os
 
 import matplotlib.pyplot as plt
 
-from fgslam.pipeline_hallway import TECHNIQUES, run_hallway_pipeline, to_world
+from fgslam.drivers.hallway import run_hallway_log
+from fgslam.slam.scanners import TECHNIQUES, Technique, to_world
 from frontends.sim.hallway import HallwaySimConfig, simulate_hallway_log
 
 SMALL = os.environ.get("FGSLAM_NOTEBOOK_SMALL", "") not in ("", "0")
@@ -42,13 +43,13 @@ log = simulate_hallway_log(sim_config)
 print(f"simulated hallway, seed {SEED}: {log.n_poses} scan poses, {log.n_rows} range-peak rows")
 
 # %%
-result = run_hallway_pipeline(log)
+result = run_hallway_log(log)
 print({k: round(v, 2) for k, v in result.timings.items()}, "seconds")
 
 # %% [markdown]
 # ## Map quality against the true geometry
-# Precision: occupied cells within 0.2 m (+ half a cell) of a true wall or object; recall: true geometry samples
-# (in range of a scan pose) with an occupied cell nearby; mean wall distance of the occupied cells; the point ghost
+# Precision: every occupied cell whose centre is within 0.2 m of a true wall or object; recall: true geometry
+# samples (visible within 4 m of a scan pose) with an occupied cell centre within 0.2 m; mean wall distance of the occupied cells; the point ghost
 # rate is the share of points farther than the tolerance from any true surface.
 #
 # * `lateration_raw`: every circle intersection (all pairings); `lateration`: after the `E(x, y)` association;
@@ -59,7 +60,7 @@ print({k: round(v, 2) for k, v in result.timings.items()}, "seconds")
 m = result.metrics
 print(f"simulated hallway, seed {SEED}, {log.n_poses} poses, 0.1 m cells")
 print(f"{'technique':15s} {'precision':>9s} {'recall':>7s} {'F1':>6s} {'wall dist [m]':>14s} {'points':>7s} {'ghost rate':>10s}")
-for name in TECHNIQUES:
+for name in (t.value for t in TECHNIQUES):
     t = m[name]
     print(f"{name:15s} {t['precision']:9.3f} {t['recall']:7.3f} {t['f1']:6.3f} {t['mean_wall_distance']:14.3f} "
           f"{t['n_points']:7d} {t['point_ghost_rate']:10.3f}")
@@ -79,13 +80,14 @@ spec = result.spec
 ext = [spec.origin_x, spec.origin_x + spec.width * spec.resolution, spec.origin_y, spec.origin_y + spec.height * spec.resolution]
 segments = log.scene.segments_xy
 poses = result.known_poses_xyt
-# view: the part of the hallway the scan poses cover (the grid spans the whole scene)
+# view: the part of the hallway the scan poses cover (the grid spans every mapped point)
 view_x = (max(ext[0], poses[:, 0].min() - 4.0), min(ext[1], poses[:, 0].max() + 4.0))
 view_y = (max(ext[2], poses[:, 1].min() - 3.0), min(ext[3], poses[:, 1].max() + 3.0))
 fig, axes = plt.subplots(len(TECHNIQUES), 1, figsize=(10, 2.2 * len(TECHNIQUES)), constrained_layout=True,
                          sharex=True)
-for ax, name in zip(axes, TECHNIQUES):
-    ax.imshow(result.techniques[name].grid.probability(), origin="lower", extent=ext, cmap="gray_r", vmin=0, vmax=1)
+for ax, tech in zip(axes, TECHNIQUES):
+    name = tech.value
+    ax.imshow(result.grids[tech].probability(), origin="lower", extent=ext, cmap="gray_r", vmin=0, vmax=1)
     for x0, y0, x1, y1 in segments:
         ax.plot([x0, x1], [y0, y1], "r-", lw=0.6, alpha=0.7)
     ax.plot(poses[:, 0], poses[:, 1], "b.", ms=4)
@@ -97,12 +99,12 @@ plt.show()
 
 # %% [markdown]
 # ## The points behind the maps: lateration before/after the association, ASR
-# Each point moved to the world with its known scan pose (`fgslam.pipeline_hallway.to_world`).
+# Each point moved to the world with its known scan pose (`fgslam.slam.scanners.to_world`).
 
 # %%
 fig, axes = plt.subplots(1, 3, figsize=(15, 4), constrained_layout=True, sharey=True)
 for ax, name in zip(axes, ("lateration_raw", "lateration", "asr_calibrated")):
-    tech = result.techniques[name]
+    tech = result.points[Technique(name)]
     pts = to_world(poses[tech.pose], tech.points_xy)
     ax.scatter(pts[:, 0], pts[:, 1], s=0.5, c="k", alpha=0.3)
     for x0, y0, x1, y1 in segments:

@@ -9,7 +9,7 @@ import yaml
 from fgslam.cli import main
 from fgslam.grid import read_map_server
 from fgslam.io.hallwaylog import read_hallway_log
-from fgslam.pipeline_hallway import HallwayPipelineConfig, run_hallway_pipeline
+from fgslam.drivers.hallway import HallwayRunConfig, run_hallway_log
 from frontends.scanners.lateration import LaterationConfig
 
 pytestmark = pytest.mark.slow  # about 5 s of CPU, longer on a loaded machine
@@ -65,8 +65,8 @@ def test_bad_config_key_is_one_line_error(small_run, capsys, tmp_path):
 
 def test_library_call_matches_cli_numbers(small_run):
     log = read_hallway_log(small_run / "log")
-    cfg = HallwayPipelineConfig(lateration=LaterationConfig(window_steps=10))
-    res = run_hallway_pipeline(log, cfg)
+    cfg = HallwayRunConfig(lateration=LaterationConfig(window_steps=10))
+    res = run_hallway_log(log, cfg)
     rep = json.loads((small_run / "out" / "report.json").read_text())
     assert res.metrics["asr"]["f1"] == pytest.approx(rep["metrics"]["asr"]["f1"])
     assert res.metrics["lateration"]["ghost_rate_after"] == pytest.approx(rep["metrics"]["lateration"]["ghost_rate_after"])

@@ -21,7 +21,7 @@ from fgslam.errors import ConfigError, InputError
 from frontends.scanners.cycles import CycleTable
 from frontends.scanners.radar import BeamPattern
 
-__all__ = ["AsrMode", "AsrConfig", "AsrCalibration", "AsrPoints", "asr_value", "asr_points"]
+__all__ = ["AsrMode", "AsrConfig", "AsrCalibration", "AsrPoints", "asr_value", "asr_pairs", "pairs_to_points", "asr_points"]
 
 
 class AsrMode(enum.Enum):
@@ -95,9 +95,9 @@ class AsrPoints:
     range: np.ndarray
 
 
-def asr_points(table: CycleTable, calibration: AsrCalibration | None, cfg: AsrConfig | None = None) -> AsrPoints:
-    """Object positions from the ASR rig's cycle table (see module docstring)."""
-    cfg = cfg or AsrConfig()
+def asr_pairs(table: CycleTable, range_gate: float) -> dict[str, np.ndarray]:
+    """Pair, per cycle, each sensor-0 peak with the mutually nearest sensor-1 peak within ``range_gate`` (m).
+    Returns ``asr, range, beta, power0_db, power1_db, cycle, pose (N,)`` and ``rows (N,2)``."""
     r0, r1 = table.ranges[:, 0, :], table.ranges[:, 1, :]
     diff = np.abs(r0[:, :, None] - r1[:, None, :])  # (C, K, K)
     diff = np.where(np.isfinite(diff), diff, np.inf)
@@ -105,10 +105,24 @@ def asr_points(table: CycleTable, calibration: AsrCalibration | None, cfg: AsrCo
     i_best = np.argmin(diff, axis=1)  # sensor-0 peak nearest to each sensor-1 peak
     c_idx, i0 = np.nonzero(np.isfinite(r0))
     i1 = j_best[c_idx, i0]
-    ok = (diff[c_idx, i0, i1] <= cfg.range_gate) & (i_best[c_idx, i1] == i0)
+    ok = (diff[c_idx, i0, i1] <= range_gate) & (i_best[c_idx, i1] == i0)
     c_idx, i0, i1 = c_idx[ok], i0[ok], i1[ok]
-    asr = asr_value(table.power_db[c_idx, 0, i0], table.power_db[c_idx, 1, i1])
-    rng = 0.5 * (table.ranges[c_idx, 0, i0] + table.ranges[c_idx, 1, i1])
+    p0, p1 = table.power_db[c_idx, 0, i0], table.power_db[c_idx, 1, i1]
+    return {
+        "asr": asr_value(p0, p1),
+        "range": 0.5 * (table.ranges[c_idx, 0, i0] + table.ranges[c_idx, 1, i1]),
+        "beta": table.beta[c_idx],
+        "power0_db": p0,
+        "power1_db": p1,
+        "cycle": c_idx,
+        "pose": table.pose[c_idx],
+        "rows": np.column_stack([table.rows[c_idx, 0, i0], table.rows[c_idx, 1, i1]]).reshape(-1, 2),
+    }
+
+
+def pairs_to_points(pairs: dict[str, np.ndarray], calibration: AsrCalibration | None, cfg: AsrConfig) -> AsrPoints:
+    """Object positions (platform frame) from :func:`asr_pairs` output, by ``cfg.mode`` (see module docstring)."""
+    asr = pairs["asr"]
     if cfg.mode is AsrMode.ZERO:
         keep = np.abs(asr) <= cfg.zero_threshold
         angle = np.zeros(len(asr))
@@ -116,14 +130,22 @@ def asr_points(table: CycleTable, calibration: AsrCalibration | None, cfg: AsrCo
         if calibration is None:
             raise InputError("calibrated ASR needs a calibration table")
         angle, keep = calibration.angle(asr)
-    c_idx, i0, i1, asr, angle, rng = c_idx[keep], i0[keep], i1[keep], asr[keep], angle[keep], rng[keep]
-    phi = table.beta[c_idx] + angle
+    rng = pairs["range"][keep]
+    phi = pairs["beta"][keep] + angle[keep]
     return AsrPoints(
         points_xy=np.column_stack([rng * np.cos(phi), rng * np.sin(phi)]),
-        pose=table.pose[c_idx],
-        cycle=c_idx,
-        rows=np.column_stack([table.rows[c_idx, 0, i0], table.rows[c_idx, 1, i1]]),
-        asr=asr,
-        angle=angle,
+        pose=pairs["pose"][keep],
+        cycle=pairs["cycle"][keep],
+        rows=pairs["rows"][keep],
+        asr=asr[keep],
+        angle=angle[keep],
         range=rng,
     )
+
+
+def asr_points(table: CycleTable, calibration: AsrCalibration | None, cfg: AsrConfig | None = None) -> AsrPoints:
+    """Object positions from the ASR rig's cycle table (see module docstring)."""
+    cfg = cfg or AsrConfig()
+    if cfg.mode is AsrMode.CALIBRATED and calibration is None:
+        raise InputError("calibrated ASR needs a calibration table")
+    return pairs_to_points(asr_pairs(table, cfg.range_gate), calibration, cfg)

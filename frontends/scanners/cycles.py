@@ -9,7 +9,7 @@ import numpy as np
 from fgslam.errors import InputError
 from fgslam.io.hallwaylog import HallwayLog, ScannerMeta
 
-__all__ = ["CycleTable", "cycle_table"]
+__all__ = ["CycleTable", "cycle_table", "cycle_table_from_arrays"]
 
 
 @dataclass(frozen=True)
@@ -46,37 +46,58 @@ class CycleTable:
 
 def cycle_table(log: HallwayLog, rig: int) -> CycleTable:
     """Arrange the rows of ``rig`` of ``log`` as a :class:`CycleTable` (all cycles of all poses, empty ones too)."""
-    sc = log.scanner
     c = log.columns
     sel = np.nonzero(log.rows(rig=rig))[0]
-    n_cyc = log.n_poses * sc.scans_per_pose * sc.steps_per_rev
-    cyc = (c["pose"][sel] * sc.scans_per_pose + c["scan"][sel]) * sc.steps_per_rev + c["step"][sel]
-    if len(sel) and cyc.max() >= n_cyc:
-        raise InputError(f"pose index {int(c['pose'][sel].max())} has no trajectory pose", path=log.source)
-    sensor = c["sensor"][sel]
+    return cycle_table_from_arrays(
+        c["pose"][sel], c["scan"][sel], c["step"][sel], c["sensor"][sel], c["range"][sel], c["power_db"][sel], sel,
+        log.n_poses, log.scanner, source=log.source,
+    )
+
+
+def cycle_table_from_arrays(
+    pose: np.ndarray,
+    scan: np.ndarray,
+    step: np.ndarray,
+    sensor: np.ndarray,
+    ranges: np.ndarray,
+    power_db: np.ndarray,
+    rows: np.ndarray,
+    n_poses: int,
+    scanner: ScannerMeta,
+    source: object = None,
+) -> CycleTable:
+    """A :class:`CycleTable` of one rig from per-peak arrays ``(M,)`` (``rows`` = the source row ids recorded in the
+    table); ``n_poses`` poses of ``scanner.scans_per_pose`` revolutions each, empty cycles included."""
+    sc = scanner
+    pose, scan, step, sensor = (np.asarray(a, dtype=np.int64).reshape(-1) for a in (pose, scan, step, sensor))
+    ranges, power_db = np.asarray(ranges, float).reshape(-1), np.asarray(power_db, float).reshape(-1)
+    rows = np.asarray(rows, dtype=np.int64).reshape(-1)
+    n_cyc = n_poses * sc.scans_per_pose * sc.steps_per_rev
+    cyc = (pose * sc.scans_per_pose + scan) * sc.steps_per_rev + step
+    if len(cyc) and (cyc.max() >= n_cyc or cyc.min() < 0):
+        raise InputError(f"pose index {int(pose.max())} has no trajectory pose", path=source)
     key = cyc * 2 + sensor
-    order = np.lexsort((-c["power_db"][sel], key))  # strongest first within a (cycle, sensor)
+    order = np.lexsort((-power_db, key))  # strongest first within a (cycle, sensor)
     key_s = key[order]
     first = np.searchsorted(key_s, key_s, side="left")
     rank = np.arange(len(key_s)) - first
     k = int(rank.max()) + 1 if len(rank) else 1
-    ranges = np.full((n_cyc, 2, k), np.nan)
-    power = np.full((n_cyc, 2, k), np.nan)
-    rows = np.full((n_cyc, 2, k), -1, dtype=np.int64)
-    src = sel[order]
+    r_out = np.full((n_cyc, 2, k), np.nan)
+    p_out = np.full((n_cyc, 2, k), np.nan)
+    rows_out = np.full((n_cyc, 2, k), -1, dtype=np.int64)
     ci, si = key_s // 2, key_s % 2
-    ranges[ci, si, rank] = c["range"][src]
-    power[ci, si, rank] = c["power_db"][src]
-    rows[ci, si, rank] = src
+    r_out[ci, si, rank] = ranges[order]
+    p_out[ci, si, rank] = power_db[order]
+    rows_out[ci, si, rank] = rows[order]
     ids = np.arange(n_cyc)
-    step = ids % sc.steps_per_rev
+    st = ids % sc.steps_per_rev
     return CycleTable(
-        ranges=ranges,
-        power_db=power,
-        rows=rows,
+        ranges=r_out,
+        power_db=p_out,
+        rows=rows_out,
         pose=ids // (sc.steps_per_rev * sc.scans_per_pose),
         scan=(ids // sc.steps_per_rev) % sc.scans_per_pose,
-        step=step,
-        beta=step * sc.step_angle,
+        step=st,
+        beta=st * sc.step_angle,
         scanner=sc,
     )

@@ -13,24 +13,36 @@ from fgslam.grid import GridSpec
 from fgslam.io.hallwaylog import HallwayScene
 from frontends.scanners.scene import distance_to_segments, segment_points, visible_from
 
-__all__ = ["MapEvalConfig", "truth_distance", "truth_samples", "map_quality", "point_quality"]
+__all__ = ["MapEvalConfig", "truth_distance", "truth_samples", "map_quality", "map_agreement", "point_quality"]
 
 
 @dataclass(frozen=True)
 class MapEvalConfig:
-    """``tolerance`` (m): an occupied cell counts as correct within it of the true geometry, and a true wall sample
-    as recalled with an occupied cell within it. Only geometry visible from a pose within ``eval_range`` m counts
-    for recall; only cells within ``eval_range`` of a pose count for precision. ``occupied`` is the probability
-    threshold of an occupied cell (map_server's default)."""
+    """Plain map scoring. ``tolerance`` (m): an occupied cell is correct when its centre lies within ``tolerance``
+    of the true geometry (no extra half-cell slack), and a true geometry sample is recalled when an occupied cell
+    centre lies within ``tolerance`` of it. Precision counts EVERY occupied cell of the map (no distance limit);
+    recall counts the true geometry on a line of sight within ``recall_range`` m of a scan pose (what a scan could
+    have seen). ``occupied`` is the probability threshold of an occupied cell (map_server's default)."""
 
     tolerance: float = 0.2
-    eval_range: float = 4.0
+    recall_range: float = 4.0
     occupied: float = 0.65
     sample_spacing: float = 0.05
 
     def __post_init__(self) -> None:
-        if self.tolerance <= 0 or self.eval_range <= 0 or not (0.5 < self.occupied < 1):
-            raise ConfigError("evaluation: tolerance > 0, eval_range > 0 and 0.5 < occupied < 1 required")
+        if self.tolerance <= 0 or self.recall_range <= 0 or not (0.5 < self.occupied < 1) or self.sample_spacing <= 0:
+            raise ConfigError("evaluation: tolerance > 0, recall_range > 0, sample_spacing > 0 and 0.5 < occupied < 1 required")
+
+    def describe(self) -> dict:
+        """The scoring rule in words and numbers (written into report.json next to the scores)."""
+        return {
+            "tolerance_m": self.tolerance,
+            "precision_over": "every occupied cell of the map (cell centre within tolerance of the true geometry)",
+            "recall_over": f"true geometry visible from a scan pose within {self.recall_range} m "
+                           "(sample within tolerance of an occupied cell centre)",
+            "recall_range_m": self.recall_range,
+            "occupied_threshold": self.occupied,
+        }
 
 
 def _in_plane_points(scene: HallwayScene) -> np.ndarray:
@@ -48,12 +60,12 @@ def truth_distance(points_xy: np.ndarray, scene: HallwayScene) -> np.ndarray:
 
 
 def truth_samples(scene: HallwayScene, poses_xyt: np.ndarray, cfg: MapEvalConfig) -> np.ndarray:
-    """True geometry samples ``(M,2)`` that a map should contain: on a line of sight within ``eval_range`` of a pose."""
+    """True geometry samples ``(M,2)`` that a map should contain: on a line of sight within ``recall_range`` of a pose."""
     samples, _ = segment_points(scene.segments_xy, cfg.sample_spacing)
     samples = np.vstack([samples, _in_plane_points(scene)])
     keep = np.zeros(len(samples), dtype=bool)
     for p in np.asarray(poses_xyt).reshape(-1, 3):
-        near = np.hypot(samples[:, 0] - p[0], samples[:, 1] - p[1]) <= cfg.eval_range
+        near = np.hypot(samples[:, 0] - p[0], samples[:, 1] - p[1]) <= cfg.recall_range
         idx = np.nonzero(near & ~keep)[0]
         keep[idx[visible_from(p[:2], samples[idx], scene.segments_xy)]] = True
     return samples[keep]
@@ -62,21 +74,18 @@ def truth_samples(scene: HallwayScene, poses_xyt: np.ndarray, cfg: MapEvalConfig
 def map_quality(
     spec: GridSpec, probability: np.ndarray, scene: HallwayScene, poses_xyt: np.ndarray, cfg: MapEvalConfig
 ) -> dict[str, float]:
-    """Precision, recall, F1, mean/median distance of occupied cells to the true geometry, and counts."""
+    """Precision, recall, F1 (see :class:`MapEvalConfig`), mean/median distance of occupied cells to the true
+    geometry, and counts."""
     centres = spec.centers_xy().reshape(-1, 2)
-    occ = np.asarray(probability).reshape(-1) >= cfg.occupied
+    cells = centres[np.asarray(probability).reshape(-1) >= cfg.occupied]
     poses = np.asarray(poses_xyt).reshape(-1, 3)
-    near = cKDTree(poses[:, :2]).query(centres[occ])[0] <= cfg.eval_range
-    cells = centres[occ][near]
     truth = truth_samples(scene, poses, cfg)
     if len(cells) == 0:
         return {"precision": 0.0, "recall": 0.0, "f1": 0.0, "mean_wall_distance": float("nan"),
                 "median_wall_distance": float("nan"), "occupied_cells": 0, "truth_samples": int(len(truth))}
     d = truth_distance(cells, scene)
-    # a cell is within tolerance if any part of it is: compare centre distance with tolerance + half a cell diagonal
-    slack = cfg.tolerance + 0.5 * spec.resolution
-    precision = float(np.mean(d <= slack))
-    recall = float(np.mean(cKDTree(cells).query(truth)[0] <= slack)) if len(truth) else float("nan")
+    precision = float(np.mean(d <= cfg.tolerance))
+    recall = float(np.mean(cKDTree(cells).query(truth)[0] <= cfg.tolerance)) if len(truth) else float("nan")
     f1 = 2 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
     return {
         "precision": precision,
@@ -87,6 +96,18 @@ def map_quality(
         "occupied_cells": int(len(cells)),
         "truth_samples": int(len(truth)),
     }
+
+
+def map_agreement(spec: GridSpec, prob_a: np.ndarray, prob_b: np.ndarray, cfg: MapEvalConfig) -> dict[str, float]:
+    """F1 of the occupied cells of map ``a`` against those of map ``b`` (cell centres within ``cfg.tolerance``)."""
+    c = spec.centers_xy().reshape(-1, 2)
+    ca = c[np.asarray(prob_a).reshape(-1) >= cfg.occupied]
+    cb = c[np.asarray(prob_b).reshape(-1) >= cfg.occupied]
+    if len(ca) == 0 or len(cb) == 0:
+        return {"precision": 0.0, "recall": 0.0, "f1": 0.0}
+    p = float(np.mean(cKDTree(cb).query(ca)[0] <= cfg.tolerance))
+    r = float(np.mean(cKDTree(ca).query(cb)[0] <= cfg.tolerance))
+    return {"precision": p, "recall": r, "f1": 2 * p * r / (p + r) if p + r > 0 else 0.0}
 
 
 def point_quality(points_world_xy: np.ndarray, scene: HallwayScene, tolerance: float) -> dict[str, float]:

@@ -1,0 +1,463 @@
+"""Online SLAM for the two-sensor rotating radar scanners of seed paper 002 (lateration rig + ASR rig).
+
+:class:`ScannerSlam` is fed one revolution at a time (:meth:`ScannerSlam.add_revolution`): the revolution's range
+peaks go through the lateration front-end (circle intersections, ``E(x, y)`` association) and the ASR front-end
+(``ASR ≈ 0`` and the calibrated ASR curve); the points are kept per scan pose in the platform frame. When a pose is
+complete (its last revolution arrived, or a revolution of a later pose arrives) and odometry was given, the pose's
+points of ``slam.technique`` are matched by CSM against the previous pose's and the odometry + the accepted match
+go into iSAM2. Each call answers at once with a frozen :class:`ScannerEstimate`; :meth:`trajectory`, :meth:`points`
+and :meth:`map` can be asked at any time, :meth:`finish` closes the last pose and returns the final
+:class:`ScannerSlamResult`. Only numpy arrays and this module's frozen dataclasses cross the API.
+
+Trajectory frame: that of the odometry (the first pose is fixed at the first odometry pose).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fgslam import se2
+from fgslam.backend import Backend, BackendConfig
+from fgslam.errors import ConfigError, InputError
+from fgslam.grid import GridSpec, InverseSensorModel, LogOddsGrid
+from fgslam.io.hallwaylog import RIG_ASR, RIG_LATERATION, ScannerMeta
+from frontends.csm import CorrelativeScanMatcher, LookupTableConfig, MatcherConfig, SearchWindow
+from frontends.scan import Scan
+from frontends.scanners.asr import AsrCalibration, AsrConfig, AsrMode, asr_pairs, pairs_to_points
+from frontends.scanners.cycles import cycle_table_from_arrays
+from frontends.scanners.lateration import LaterationConfig, LaterationPoints, lateration_points
+from frontends.scanners.radar import FmcwRadarModel
+from frontends.submap import Submap, SubmapConfig, match_scan_to_scan
+
+__all__ = [
+    "Technique",
+    "TECHNIQUES",
+    "ScannerMapConfig",
+    "ScannerSlamConfig",
+    "ScannerConfig",
+    "ScannerRevolution",
+    "ScannerEstimate",
+    "TechniquePoints",
+    "ScannerSlamResult",
+    "ScannerSlam",
+    "to_world",
+    "grid_spec_from_points",
+]
+
+
+class Technique(enum.Enum):
+    LATERATION = "lateration"
+    LATERATION_RAW = "lateration_raw"
+    ASR = "asr"
+    ASR_CALIBRATED = "asr_calibrated"
+    RAW_BEAM = "raw_beam"
+
+
+TECHNIQUES: tuple[Technique, ...] = tuple(Technique)
+
+
+@dataclass(frozen=True)
+class ScannerMapConfig:
+    """Occupancy grid settings. Each point is a beam from the platform centre with an angular half-width:
+    lateration ``σ_PD / r`` clipped to ``[min_half_width_deg, max_half_width_deg]``; ASR-zero the angle at the
+    ASR threshold; calibrated ASR ``asr_calibrated_half_width_deg``. ``raw_beam`` maps the nearest range of ASR
+    sensor 0 with the full main beam (the sonar-style model), from ``raw_beam_scans`` revolutions per pose.
+    ``margin`` (m) is added around every mapped point and pose when the grid extent is taken from the data."""
+
+    resolution: float = 0.1
+    margin: float = 2.0
+    ism: InverseSensorModel = field(default_factory=lambda: InverseSensorModel(l_occ=0.85, l_free=-0.4, thickness=0.2, max_range=12.0))
+    raw_ism: InverseSensorModel = field(
+        default_factory=lambda: InverseSensorModel(l_occ=0.85, l_free=-0.1, thickness=0.2, max_range=12.0, spread_occupied=True)
+    )
+    min_half_width_deg: float = 0.25
+    max_half_width_deg: float = 10.0
+    asr_calibrated_half_width_deg: float = 2.0
+    raw_beam_scans: int = 1
+
+    def __post_init__(self) -> None:
+        if self.resolution <= 0 or self.margin < 0:
+            raise ConfigError("map: resolution > 0 and margin >= 0 required")
+        if not (0 <= self.min_half_width_deg <= self.max_half_width_deg):
+            raise ConfigError("map: 0 <= min_half_width_deg <= max_half_width_deg required")
+
+
+@dataclass(frozen=True)
+class ScannerSlamConfig:
+    """SLAM with unknown poses: ``technique`` points per pose (platform frame, voxel-thinned to ``voxel`` m) are
+    matched by CSM against the last ``submap_scans`` poses around the odometry prior; odometry between-factors use
+    per-metre sigmas."""
+
+    enabled: bool = True
+    technique: Technique = Technique.ASR_CALIBRATED
+    voxel: float = 0.05
+    table_resolution: float = 0.05
+    table_sigma: float = 0.05
+    window_xy: float = 0.3
+    window_theta_deg: float = 5.0
+    temperature: float = 20.0
+    odo_sigma_xy_per_m: float = 0.05
+    odo_sigma_theta_per_m: float = 0.03
+    odo_sigma_floor: float = 1e-3
+    min_points: int = 20
+    submap_scans: int = 1
+
+    def __post_init__(self) -> None:
+        if self.technique not in (Technique.LATERATION, Technique.ASR, Technique.ASR_CALIBRATED):
+            raise ConfigError(f"slam.technique must be lateration, asr or asr_calibrated, got {self.technique.value!r}")
+        if min(self.voxel, self.table_resolution, self.window_xy, self.window_theta_deg) <= 0:
+            raise ConfigError("slam: voxel, table_resolution and window sizes must be positive")
+        if self.submap_scans < 1:
+            raise ConfigError(f"slam.submap_scans must be >= 1, got {self.submap_scans}")
+
+
+@dataclass(frozen=True)
+class ScannerConfig:
+    """Every setting of :class:`ScannerSlam`: the two front-ends, the maps, SLAM and the backend."""
+
+    lateration: LaterationConfig = field(default_factory=LaterationConfig)
+    asr: AsrConfig = field(default_factory=AsrConfig)
+    map: ScannerMapConfig = field(default_factory=ScannerMapConfig)
+    slam: ScannerSlamConfig = field(default_factory=ScannerSlamConfig)
+    backend: BackendConfig = field(default_factory=BackendConfig)
+
+
+@dataclass(frozen=True)
+class ScannerRevolution:
+    """One revolution of the platform at scan pose ``pose`` (revolution ``scan`` there): per range peak ``(M,)``
+    the encoder ``step``, ``rig`` (0 lateration, 1 ASR), ``sensor`` (0/1), ``range`` (m), ``power_db`` and the
+    source ``rows`` (any integer id, e.g. the log row; used to look up labels when scoring)."""
+
+    pose: int
+    scan: int
+    step: np.ndarray
+    rig: np.ndarray
+    sensor: np.ndarray
+    range: np.ndarray
+    power_db: np.ndarray
+    rows: np.ndarray
+
+    def __post_init__(self) -> None:
+        n = len(np.asarray(self.range).reshape(-1))
+        for name in ("step", "rig", "sensor", "range", "power_db", "rows"):
+            a = np.asarray(getattr(self, name)).reshape(-1)
+            if len(a) != n:
+                raise InputError(f"revolution: {name} has {len(a)} entries, range has {n}")
+            object.__setattr__(self, name, a)
+        if int(self.pose) < 0 or int(self.scan) < 0:
+            raise InputError(f"revolution: pose and scan must be >= 0, got {self.pose}, {self.scan}")
+        if n and not (np.all(np.isfinite(self.range)) and np.all(self.range > 0) and np.all(np.isfinite(self.power_db))):
+            raise InputError("revolution: range must be finite and > 0, power_db finite")
+
+
+@dataclass(frozen=True)
+class ScannerEstimate:
+    """Answer of one :meth:`ScannerSlam.add_revolution`: the latest closed pose ``pose_index`` (-1 if none yet),
+    its estimate ``pose_xyt (3,)`` and marginal ``cov_xyt (3,3)`` (NaN without SLAM), whether its CSM match was
+    accepted, and the points the revolution gave per technique."""
+
+    pose_index: int
+    pose_xyt: np.ndarray
+    cov_xyt: np.ndarray
+    matched: bool
+    points_per_technique: dict
+
+
+@dataclass(frozen=True)
+class TechniquePoints:
+    """Points of one technique in the platform frame of their pose: ``points_xy (N,2)``, ``pose (N,)``, angular
+    ``half_width (N,)`` (rad), ``range (N,)`` (m)."""
+
+    points_xy: np.ndarray
+    pose: np.ndarray
+    half_width: np.ndarray
+    range: np.ndarray
+
+
+@dataclass(frozen=True)
+class ScannerSlamResult:
+    """What :meth:`ScannerSlam.finish` returns: the points of every technique, the lateration candidates (for the
+    ghost statistics), the SLAM trajectory ``slam_poses_xyt (N,3)`` (None without odometry) and SLAM counts."""
+
+    techniques: dict
+    lateration: LaterationPoints
+    slam_poses_xyt: np.ndarray | None
+    slam: dict
+
+
+def to_world(poses_xyt: np.ndarray, points_xy: np.ndarray) -> np.ndarray:
+    """Move each platform-frame point ``points_xy[i]`` by its own pose ``poses_xyt[i]`` (``(N,3)``, ``(N,2)``)."""
+    p = np.asarray(poses_xyt, dtype=float).reshape(-1, 3)
+    q = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+    c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
+    return np.column_stack([p[:, 0] + c * q[:, 0] - s * q[:, 1], p[:, 1] + s * q[:, 0] + c * q[:, 1]])
+
+
+def grid_spec_from_points(points_xy: np.ndarray, poses_xyt: np.ndarray, cfg: ScannerMapConfig) -> GridSpec:
+    """Grid extent from the data alone: every mapped point and every pose, plus ``cfg.margin``."""
+    pts = np.vstack([np.asarray(points_xy, float).reshape(-1, 2), np.asarray(poses_xyt, float).reshape(-1, 3)[:, :2]])
+    if len(pts) == 0:
+        raise InputError("no points and no poses to size the map from")
+    return GridSpec.around(pts, cfg.resolution, margin=cfg.margin)
+
+
+def _voxel_thin(points: np.ndarray, voxel: float) -> np.ndarray:
+    if len(points) == 0:
+        return points
+    keys = np.floor(points / voxel).astype(np.int64)
+    _, idx = np.unique(keys, axis=0, return_index=True)
+    return points[np.sort(idx)]
+
+
+def _empty_points() -> dict:
+    return {"points_xy": np.zeros((0, 2)), "pose": np.zeros(0, np.int64), "half_width": np.zeros(0), "range": np.zeros(0)}
+
+
+class ScannerSlam:
+    """Two-sensor scanner SLAM fed one revolution at a time (see the module docstring)."""
+
+    def __init__(self, config: ScannerConfig | None, radar: FmcwRadarModel, scanner: ScannerMeta):
+        self.config = config or ScannerConfig()
+        self.radar = radar
+        self.scanner = scanner
+        self._rev_scanner = dataclasses.replace(scanner, scans_per_pose=1)
+        self.calibration = AsrCalibration.from_beam(radar.beam, scanner.asr_offset_deg, self.config.asr.max_angle_deg)
+        # per-revolution outputs, concatenated lazily
+        self._lat: list[LaterationPoints] = []
+        self._asr_pairs: list[dict] = []
+        self._raw: list[dict] = []
+        self._current_pose: int | None = None
+        self._closed: list[int] = []
+        self._odometry: dict[int, np.ndarray] = {}
+        self._known: dict[int, np.ndarray] = {}
+        self._backend: Backend | None = None
+        self._scans: dict[int, Scan | None] = {}
+        self._last_estimate: ScannerEstimate | None = None
+        self._slam_counts = {"matches": 0, "degenerate_matches": 0}
+        sc = self.config.slam
+        self._matcher = CorrelativeScanMatcher(
+            MatcherConfig(window=SearchWindow(sc.window_xy, sc.window_xy, np.radians(sc.window_theta_deg)), temperature=sc.temperature)
+        )
+        self._table_cfg = LookupTableConfig(resolution=sc.table_resolution, sigma=sc.table_sigma)
+
+    # ------------------------------------------------------------------------------------------ feeding
+    def add_revolution(
+        self, revolution: ScannerRevolution, odometry_xyt: np.ndarray | None = None, known_xyt: np.ndarray | None = None
+    ) -> ScannerEstimate:
+        """Process one revolution taken at ``odometry_xyt (3,)`` (the odometry pose of its scan pose; enables SLAM)
+        and/or at the known pose ``known_xyt (3,)`` (mapping with known poses). Poses must never go back."""
+        rev = revolution
+        k = int(rev.pose)
+        if self._current_pose is not None and k < self._current_pose:
+            raise InputError(f"revolution of pose {k} after pose {self._current_pose}: poses must never decrease")
+        if k in self._closed:
+            raise InputError(f"pose {k} is already closed")
+        if self._current_pose is not None and k != self._current_pose:
+            self._close_pose(self._current_pose)
+        self._current_pose = k
+        for name, value, store in (("odometry_xyt", odometry_xyt, self._odometry), ("known_xyt", known_xyt, self._known)):
+            if value is not None:
+                v = np.asarray(value, dtype=float).reshape(-1)
+                if v.shape != (3,) or not np.all(np.isfinite(v)):
+                    raise InputError(f"{name} must be 3 finite numbers (x, y, theta), got {value!r}")
+                store[k] = v
+        if int(rev.scan) >= self.scanner.scans_per_pose:
+            raise InputError(f"revolution scan {rev.scan} outside 0..{self.scanner.scans_per_pose - 1}")
+        if rev.range.size and (np.any(rev.step < 0) or np.any(rev.step >= self.scanner.steps_per_rev)):
+            raise InputError(f"revolution step outside 0..{self.scanner.steps_per_rev - 1}")
+        counts = self._front_ends(rev)
+        if int(rev.scan) == self.scanner.scans_per_pose - 1:
+            self._close_pose(k)
+        est = self._answer(counts)
+        self._last_estimate = est
+        return est
+
+    def _front_ends(self, rev: ScannerRevolution) -> dict:
+        cfg, sc, k = self.config, self._rev_scanner, int(rev.pose)
+        counts = {}
+        for rig in (RIG_LATERATION, RIG_ASR):
+            m = rev.rig == rig
+            local = np.zeros(int(m.sum()), np.int64)  # a one-revolution table: pose 0, scan 0
+            tab = cycle_table_from_arrays(local, local, rev.step[m], rev.sensor[m], rev.range[m], rev.power_db[m],
+                                          rev.rows[m], 1, sc)
+            if rig == RIG_LATERATION:
+                lat = lateration_points(tab, self.radar, cfg.lateration)
+                lat = dataclasses.replace(lat, pose=np.full(len(lat.pose), k, np.int64))
+                self._lat.append(lat)
+                counts["lateration"] = int(lat.accepted.sum())
+            else:
+                pairs = asr_pairs(tab, cfg.asr.range_gate)
+                pairs["pose"] = np.full(len(pairs["asr"]), k, np.int64)
+                self._asr_pairs.append(pairs)
+                counts["asr_pairs"] = int(len(pairs["asr"]))
+                if int(rev.scan) < cfg.map.raw_beam_scans:
+                    r0 = tab.ranges[:, 0, :]
+                    near = np.min(np.where(np.isfinite(r0), r0, np.inf), axis=1)
+                    sel = np.isfinite(near)
+                    bore = tab.beta[sel] + np.radians(self.scanner.asr_offset_deg) / 2
+                    rr = near[sel]
+                    self._raw.append({
+                        "points_xy": np.column_stack([rr * np.cos(bore), rr * np.sin(bore)]),
+                        "pose": np.full(int(sel.sum()), k, np.int64),
+                        "half_width": np.full(int(sel.sum()), np.radians(self.radar.beam.beamwidth_deg) / 2),
+                        "range": rr,
+                    })
+        return counts
+
+    # ------------------------------------------------------------------------------------------ points
+    def lateration_candidates(self) -> LaterationPoints:
+        """Every lateration candidate so far (accepted or not), platform frame."""
+        if not self._lat:
+            return lateration_points(cycle_table_from_arrays(*([np.zeros(0)] * 7), 1, self._rev_scanner), self.radar)
+        return LaterationPoints(**{f: np.concatenate([getattr(p, f) for p in self._lat]) for f in LaterationPoints.__dataclass_fields__})
+
+    def _pairs(self) -> dict:
+        if not self._asr_pairs:
+            return asr_pairs(cycle_table_from_arrays(*([np.zeros(0)] * 7), 1, self._rev_scanner), 1.0) | {"pose": np.zeros(0, np.int64)}
+        return {key: np.concatenate([p[key] for p in self._asr_pairs]) for key in self._asr_pairs[0]}
+
+    def points(self, technique: Technique) -> TechniquePoints:
+        """All points of ``technique`` so far (platform frame of each point's pose)."""
+        mc = self.config.map
+        if technique in (Technique.LATERATION, Technique.LATERATION_RAW):
+            lat = self.lateration_candidates()
+            r = np.hypot(lat.points_xy[:, 0], lat.points_xy[:, 1])
+            hw = np.clip(lat.sigma_pd / np.maximum(r, 1e-6), np.radians(mc.min_half_width_deg), np.radians(mc.max_half_width_deg))
+            sel = lat.accepted if technique is Technique.LATERATION else np.ones(len(r), bool)
+            return TechniquePoints(lat.points_xy[sel], lat.pose[sel], hw[sel], r[sel])
+        if technique is Technique.RAW_BEAM:
+            d = {key: np.concatenate([p[key] for p in self._raw]) for key in self._raw[0]} if self._raw else _empty_points()
+            return TechniquePoints(d["points_xy"], d["pose"], d["half_width"], d["range"])
+        pairs = self._pairs()
+        acfg = self.config.asr
+        mode = AsrMode.ZERO if technique is Technique.ASR else AsrMode.CALIBRATED
+        pts = pairs_to_points(pairs, self.calibration, dataclasses.replace(acfg, mode=mode))
+        if technique is Technique.ASR:
+            thr = np.array([-acfg.zero_threshold, acfg.zero_threshold])
+            thr_angle = float(np.max(np.abs(self.calibration.angle(thr)[0])))
+            hw = max(thr_angle, np.radians(mc.min_half_width_deg))
+        else:
+            hw = np.radians(mc.asr_calibrated_half_width_deg)
+        return TechniquePoints(pts.points_xy, pts.pose, np.full(len(pts.range), hw), pts.range)
+
+    def map(self, technique: Technique, poses_xyt: np.ndarray | None = None, spec: GridSpec | None = None) -> tuple[GridSpec, LogOddsGrid]:
+        """Occupancy grid of ``technique`` at ``poses_xyt (N,3)`` (default: the current trajectory); the extent is
+        taken from the points and poses themselves unless ``spec`` is given."""
+        poses = self.trajectory() if poses_xyt is None else np.asarray(poses_xyt, dtype=float).reshape(-1, 3)
+        tp = self.points(technique)
+        if len(tp.pose) and int(tp.pose.max()) >= len(poses):
+            raise InputError(f"points of pose {int(tp.pose.max())} but only {len(poses)} poses given")
+        pp = poses[tp.pose]
+        world = to_world(pp, tp.points_xy)
+        if spec is None:
+            spec = grid_spec_from_points(world, poses, self.config.map)
+        grid = LogOddsGrid(spec)
+        if len(tp.pose):
+            ism = self.config.map.raw_ism if technique is Technique.RAW_BEAM else self.config.map.ism
+            d = world - pp[:, :2]
+            grid.update_beams(pp[:, :2], np.arctan2(d[:, 1], d[:, 0]), np.hypot(d[:, 0], d[:, 1]), tp.half_width, ism)
+        return spec, grid
+
+    # ------------------------------------------------------------------------------------------ SLAM
+    @property
+    def n_poses(self) -> int:
+        """Scan poses seen so far (closed or not)."""
+        return 0 if self._current_pose is None else self._current_pose + 1
+
+    def known_poses(self) -> np.ndarray:
+        """The known poses given so far ``(N,3)`` (NaN rows where none was given)."""
+        out = np.full((self.n_poses, 3), np.nan)
+        for k, v in self._known.items():
+            out[k] = v
+        return out
+
+    def trajectory(self) -> np.ndarray:
+        """Current pose estimates ``(N,3)`` of every pose seen: SLAM where closed, odometry-predicted after the last
+        closed pose, the known poses when there is no odometry."""
+        n = self.n_poses
+        if n == 0:
+            return np.zeros((0, 3))
+        if not self._odometry:
+            return self.known_poses()
+        out = np.full((n, 3), np.nan)
+        est = self._backend.estimate() if self._backend is not None and self._backend.n_poses else np.zeros((0, 3))
+        last = None
+        for k in range(n):
+            if self._backend is not None and self._backend.has_pose(k):
+                out[k] = self._backend.pose(k)
+                last = k
+            elif last is not None and k in self._odometry and last in self._odometry:
+                out[k] = se2.compose(out[last], se2.between(self._odometry[last], self._odometry[k]))
+            elif k in self._odometry:
+                out[k] = self._odometry[k]
+        del est
+        return out
+
+    def _close_pose(self, k: int) -> None:
+        if k in self._closed:
+            return
+        self._closed.append(k)
+        sc = self.config.slam
+        if not sc.enabled or k not in self._odometry:
+            return
+        tp = self.points(sc.technique)
+        pts = _voxel_thin(tp.points_xy[tp.pose == k], sc.voxel)
+        self._scans[k] = Scan(pts) if len(pts) >= sc.min_points else None
+        odo = self._odometry
+        if self._backend is None:
+            self._backend = Backend(self.config.backend)
+            self._backend.add_pose(k, odo[k])
+            self._backend.add_prior(k, odo[k], np.diag([1e-6, 1e-6, 1e-8]))
+            self._backend.update()
+            self._first = k
+            self._prev = k
+            return
+        j = self._prev
+        delta = se2.between(odo[j], odo[k])
+        dist = float(np.hypot(delta[0], delta[1]))
+        sxy = max(sc.odo_sigma_xy_per_m * dist, sc.odo_sigma_floor)
+        sth = max(sc.odo_sigma_theta_per_m * dist, sc.odo_sigma_floor)
+        b = self._backend
+        b.add_pose(k, se2.compose(b.pose(j), delta))
+        b.add_odometry(j, k, delta, np.diag([sxy**2, sxy**2, sth**2]))
+        closed_slam = [i for i in self._closed[:-1] if b.has_pose(i)]
+        refs = [i for i in closed_slam[-sc.submap_scans:] if self._scans.get(i) is not None]
+        self._matched = False
+        if self._scans[k] is not None and j in refs:
+            if len(refs) == 1:
+                res = match_scan_to_scan(self._scans[j], self._scans[k], delta, self._matcher, table_config=self._table_cfg)
+            else:
+                sub = Submap(b.pose(j), SubmapConfig(max_scans=len(refs), table=self._table_cfg), anchor_index=j)
+                for i in refs:
+                    sub.insert(self._scans[i], b.pose(i), index=i)
+                res = self._matcher.match(self._scans[k], sub.table, delta)
+            b.add_between(j, k, res.pose, res.covariance)
+            self._slam_counts["matches"] += 1
+            self._slam_counts["degenerate_matches"] += int(np.any(res.degenerate))
+            self._matched = True
+        b.update()
+        self._prev = k
+
+    def _answer(self, counts: dict) -> ScannerEstimate:
+        nan3 = np.full(3, np.nan)
+        if not self._closed:
+            return ScannerEstimate(-1, nan3, np.full((3, 3), np.nan), False, counts)
+        k = self._closed[-1]
+        b = self._backend
+        if b is not None and b.has_pose(k):
+            return ScannerEstimate(k, b.pose(k), b.marginal_covariance(k), bool(getattr(self, "_matched", False)), counts)
+        pose = self._known.get(k, nan3)
+        return ScannerEstimate(k, pose, np.full((3, 3), np.nan), False, counts)
+
+    def finish(self) -> ScannerSlamResult:
+        """Close the last pose and return every technique's points, the lateration candidates and the trajectory."""
+        if self._current_pose is not None:
+            self._close_pose(self._current_pose)
+        techs = {t: self.points(t) for t in TECHNIQUES}
+        slam_poses = self.trajectory() if self._backend is not None else None
+        return ScannerSlamResult(techs, self.lateration_candidates(), slam_poses,
+                                 {"technique": self.config.slam.technique.value, **self._slam_counts})
