@@ -35,7 +35,7 @@ from fgslam.slam.scanners import (
     to_world,
 )
 from fgslam.types import Trajectory
-from frontends.scanners.asr import AsrConfig
+from frontends.scanners.asr import AsrConfig, AsrSelfCalibrationConfig
 from frontends.scanners.evaluate import MapEvalConfig, map_agreement, map_quality, point_quality
 from frontends.scanners.lateration import LaterationConfig
 from frontends.scanners.radar import FmcwRadarModel
@@ -49,13 +49,14 @@ class HallwayRunConfig:
 
     lateration: LaterationConfig = field(default_factory=LaterationConfig)
     asr: AsrConfig = field(default_factory=AsrConfig)
+    asr_calibration: AsrSelfCalibrationConfig = field(default_factory=AsrSelfCalibrationConfig)
     map: ScannerMapConfig = field(default_factory=ScannerMapConfig)
     evaluation: MapEvalConfig = field(default_factory=MapEvalConfig)
     slam: ScannerSlamConfig = field(default_factory=ScannerSlamConfig)
     backend: BackendConfig = field(default_factory=BackendConfig)
 
     def scanner_config(self) -> ScannerConfig:
-        return ScannerConfig(self.lateration, self.asr, self.map, self.slam, self.backend)
+        return ScannerConfig(self.lateration, self.asr, self.asr_calibration, self.map, self.slam, self.backend)
 
 
 @dataclass(frozen=True)
@@ -133,7 +134,7 @@ def run_hallway_log(log: HallwayLog, config: HallwayRunConfig | None = None) -> 
     slam_cfg = cfg.slam
     if log.odometry is None or log.n_poses < 2:
         slam_cfg = ScannerSlamConfig(**{**slam_cfg.__dict__, "enabled": False})
-    scfg = ScannerConfig(cfg.lateration, cfg.asr, cfg.map, slam_cfg, cfg.backend)
+    scfg = ScannerConfig(cfg.lateration, cfg.asr, cfg.asr_calibration, cfg.map, slam_cfg, cfg.backend)
     slam = ScannerSlam(scfg, model, log.scanner)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -151,7 +152,12 @@ def run_hallway_log(log: HallwayLog, config: HallwayRunConfig | None = None) -> 
     spec = grid_spec_from_points(np.vstack(world), all_poses, cfg.map)
     grids = {t: slam.map(t, known, spec)[1] for t in TECHNIQUES}
     timings["mapping_s"] = time.perf_counter() - t0
-    metrics: dict = {}
+    metrics: dict = {"asr_calibration": res.calibration.to_mapping()}
+    sim = log.meta_extra.get("simulated")
+    sim_cfg = sim.get("config") if isinstance(sim, dict) else None
+    if isinstance(sim_cfg, dict) and "asr_boresight_error_deg" in sim_cfg:
+        metrics["asr_calibration"]["true_boresight_error_deg"] = float(sim_cfg["asr_boresight_error_deg"])
+        metrics["asr_calibration"]["true_gain_mismatch_db"] = float(sim_cfg["asr_gain_mismatch_db"])
     ev = cfg.evaluation
     if log.scene is not None:
         t0 = time.perf_counter()

@@ -27,7 +27,17 @@ from fgslam.grid import GridSpec, InverseSensorModel, LogOddsGrid
 from fgslam.io.hallwaylog import RIG_ASR, RIG_LATERATION, ScannerMeta
 from frontends.csm import CorrelativeScanMatcher, LookupTableConfig, MatcherConfig, SearchWindow
 from frontends.scan import Scan
-from frontends.scanners.asr import AsrCalibration, AsrConfig, AsrMode, asr_pairs, pairs_to_points
+from frontends.scanners.asr import (
+    AsrCalibration,
+    AsrCalibrationEstimate,
+    AsrConfig,
+    AsrMode,
+    AsrSelfCalibrationConfig,
+    asr_pairs,
+    calibration_samples,
+    estimate_asr_calibration,
+    pairs_to_points,
+)
 from frontends.scanners.cycles import cycle_table_from_arrays
 from frontends.scanners.lateration import LaterationConfig, LaterationPoints, lateration_points
 from frontends.scanners.radar import FmcwRadarModel
@@ -117,10 +127,12 @@ class ScannerSlamConfig:
 
 @dataclass(frozen=True)
 class ScannerConfig:
-    """Every setting of :class:`ScannerSlam`: the two front-ends, the maps, SLAM and the backend."""
+    """Every setting of :class:`ScannerSlam`: the two front-ends, the ASR self-calibration, the maps, SLAM and the
+    backend."""
 
     lateration: LaterationConfig = field(default_factory=LaterationConfig)
     asr: AsrConfig = field(default_factory=AsrConfig)
+    asr_calibration: AsrSelfCalibrationConfig = field(default_factory=AsrSelfCalibrationConfig)
     map: ScannerMapConfig = field(default_factory=ScannerMapConfig)
     slam: ScannerSlamConfig = field(default_factory=ScannerSlamConfig)
     backend: BackendConfig = field(default_factory=BackendConfig)
@@ -181,12 +193,14 @@ class TechniquePoints:
 @dataclass(frozen=True)
 class ScannerSlamResult:
     """What :meth:`ScannerSlam.finish` returns: the points of every technique, the lateration candidates (for the
-    ghost statistics), the SLAM trajectory ``slam_poses_xyt (N,3)`` (None without odometry) and SLAM counts."""
+    ghost statistics), the SLAM trajectory ``slam_poses_xyt (N,3)`` (None without odometry), SLAM counts and the
+    ASR self-calibration."""
 
     techniques: dict
     lateration: LaterationPoints
     slam_poses_xyt: np.ndarray | None
     slam: dict
+    calibration: AsrCalibrationEstimate
 
 
 def to_world(poses_xyt: np.ndarray, points_xy: np.ndarray) -> np.ndarray:
@@ -225,7 +239,8 @@ class ScannerSlam:
         self.radar = radar
         self.scanner = scanner
         self._rev_scanner = dataclasses.replace(scanner, scans_per_pose=1)
-        self.calibration = AsrCalibration.from_beam(radar.beam, scanner.asr_offset_deg, self.config.asr.max_angle_deg)
+        self._cal_samples: list[dict] = []
+        self._calibration = self._estimate_calibration()
         # per-revolution outputs, concatenated lazily
         self._lat: list[LaterationPoints] = []
         self._asr_pairs: list[dict] = []
@@ -293,6 +308,7 @@ class ScannerSlam:
                 pairs = asr_pairs(tab, cfg.asr.range_gate)
                 pairs["pose"] = np.full(len(pairs["asr"]), k, np.int64)
                 self._asr_pairs.append(pairs)
+                self._cal_samples.append(calibration_samples(tab, pairs, cfg.asr_calibration))
                 counts["asr_pairs"] = int(len(pairs["asr"]))
                 if int(rev.scan) < cfg.map.raw_beam_scans:
                     r0 = tab.ranges[:, 0, :]
@@ -307,6 +323,23 @@ class ScannerSlam:
                         "range": rr,
                     })
         return counts
+
+    # ------------------------------------------------------------------------------------------ calibration
+    def _estimate_calibration(self) -> AsrCalibrationEstimate:
+        cat = {k: np.concatenate([c[k] for c in self._cal_samples]) if self._cal_samples else np.zeros(0)
+               for k in ("gain_db", "peak_separation_deg")}
+        return estimate_asr_calibration(cat["gain_db"], cat["peak_separation_deg"], self.radar.beam,
+                                        self.scanner.asr_offset_deg, self.config.asr.max_angle_deg,
+                                        self.config.asr_calibration)
+
+    @property
+    def calibration(self) -> AsrCalibration:
+        """The ASR-vs-angle table in use (learnt from the data when supported, else the nominal pair)."""
+        return self._calibration.calibration
+
+    def calibration_estimate(self) -> AsrCalibrationEstimate:
+        """The current self-calibration (re-estimated whenever a pose closes)."""
+        return self._calibration
 
     # ------------------------------------------------------------------------------------------ points
     def lateration_candidates(self) -> LaterationPoints:
@@ -401,6 +434,7 @@ class ScannerSlam:
         if k in self._closed:
             return
         self._closed.append(k)
+        self._calibration = self._estimate_calibration()
         sc = self.config.slam
         if not sc.enabled or k not in self._odometry:
             return
@@ -460,4 +494,4 @@ class ScannerSlam:
         techs = {t: self.points(t) for t in TECHNIQUES}
         slam_poses = self.trajectory() if self._backend is not None else None
         return ScannerSlamResult(techs, self.lateration_candidates(), slam_poses,
-                                 {"technique": self.config.slam.technique.value, **self._slam_counts})
+                                 {"technique": self.config.slam.technique.value, **self._slam_counts}, self._calibration)

@@ -21,7 +21,8 @@ from fgslam.errors import ConfigError, InputError
 from frontends.scanners.cycles import CycleTable
 from frontends.scanners.radar import BeamPattern
 
-__all__ = ["AsrMode", "AsrConfig", "AsrCalibration", "AsrPoints", "asr_value", "asr_pairs", "pairs_to_points", "asr_points"]
+__all__ = ["AsrMode", "AsrConfig", "AsrCalibration", "AsrPoints", "asr_value", "asr_pairs", "pairs_to_points", "asr_points",
+           "AsrSelfCalibrationConfig", "AsrCalibrationEstimate", "calibration_samples", "estimate_asr_calibration"]
 
 
 class AsrMode(enum.Enum):
@@ -65,12 +66,17 @@ class AsrCalibration:
             raise InputError("ASR calibration must be strictly increasing in angle and in ASR")
 
     @classmethod
-    def from_beam(cls, beam: BeamPattern, offset_deg: float, max_angle_deg: float, n: int = 401) -> "AsrCalibration":
-        """Nominal calibration from the datasheet gain pattern (two-way); sensor 0 points at ``+offset/2``."""
+    def from_beam(
+        cls, beam: BeamPattern, offset_deg: float, max_angle_deg: float, n: int = 401,
+        boresight_error_deg: float = 0.0, gain_mismatch_db: float = 0.0,
+    ) -> "AsrCalibration":
+        """Calibration from the datasheet gain pattern (two-way); sensor 0 points at ``+offset/2``, sensor 1 at
+        ``-offset/2 + boresight_error`` with ``gain_mismatch_db`` more gain (0, 0 = the nominal pair)."""
         half = np.radians(offset_deg) / 2
         lim = np.radians(max_angle_deg)
         th = np.linspace(-lim, lim, n)
-        s = asr_value(2 * beam.gain_db(th - half), 2 * beam.gain_db(th + half))
+        err = np.radians(boresight_error_deg)
+        s = asr_value(2 * beam.gain_db(th - half), 2 * beam.gain_db(th + half - err) + gain_mismatch_db)
         keep = np.concatenate([[True], np.diff(s) > 0])
         return cls(th[keep], s[keep])
 
@@ -149,3 +155,217 @@ def asr_points(table: CycleTable, calibration: AsrCalibration | None, cfg: AsrCo
     if cfg.mode is AsrMode.CALIBRATED and calibration is None:
         raise InputError("calibrated ASR needs a calibration table")
     return pairs_to_points(asr_pairs(table, cfg.range_gate), calibration, cfg)
+
+
+# ---------------------------------------------------------------------------------------------------- self-calibration
+@dataclass(frozen=True)
+class AsrSelfCalibrationConfig:
+    """Learning sensor 1's boresight error and gain mismatch from the data (:func:`calibration_samples`,
+    :func:`estimate_asr_calibration`). A track is one object followed over the encoder steps of one revolution
+    (range within ``track_gate`` m of the track's mean range, at most ``max_gap_steps`` steps apart, at most
+    ``max_range_spread`` m overall) for at least ``min_track_steps`` steps. The estimate is used only with at least
+    ``min_samples`` samples of each kind, standard errors below ``max_se_boresight_deg`` / ``max_se_gain_db`` and
+    ``|boresight| <= max_abs_boresight_deg``; otherwise the nominal value is kept for that quantity (and the report
+    says why)."""
+
+    enabled: bool = True
+    track_gate: float = 0.15
+    max_gap_steps: int = 4
+    max_range_spread: float = 0.25
+    min_track_steps: int = 15
+    min_samples: int = 15
+    max_se_boresight_deg: float = 0.6
+    max_se_gain_db: float = 0.5
+    max_abs_boresight_deg: float = 8.0
+
+    def __post_init__(self) -> None:
+        if min(self.track_gate, self.max_range_spread, self.max_se_boresight_deg, self.max_se_gain_db,
+               self.max_abs_boresight_deg) <= 0:
+            raise ConfigError("asr self-calibration: gates, spreads and limits must be positive")
+        if self.min_track_steps < 5 or self.min_samples < 3 or self.max_gap_steps < 1:
+            raise ConfigError("asr self-calibration: min_track_steps >= 5, min_samples >= 3, max_gap_steps >= 1 required")
+
+
+@dataclass(frozen=True)
+class AsrCalibrationEstimate:
+    """What :func:`estimate_asr_calibration` learnt: sensor 1's ``boresight_error_deg`` and ``gain_mismatch_db``
+    relative to the nominal pair, their robust standard errors, the sample counts, which of the two is used
+    (``boresight_used``, ``gain_used``; the nominal value for the other, why in ``reason``) and the
+    ``calibration`` table in use."""
+
+    boresight_error_deg: float
+    gain_mismatch_db: float
+    se_boresight_deg: float
+    se_gain_db: float
+    n_boresight_samples: int
+    n_gain_samples: int
+    boresight_used: bool
+    gain_used: bool
+    reason: str
+    calibration: AsrCalibration
+
+    def to_mapping(self) -> dict:
+        return {
+            "boresight_error_deg": self.boresight_error_deg,
+            "gain_mismatch_db": self.gain_mismatch_db,
+            "se_boresight_deg": float(self.se_boresight_deg),
+            "se_gain_db": float(self.se_gain_db),
+            "n_boresight_samples": self.n_boresight_samples,
+            "n_gain_samples": self.n_gain_samples,
+            "boresight_used": self.boresight_used,
+            "gain_used": self.gain_used,
+            "reason": self.reason,
+        }
+
+
+def _link_tracks(step: np.ndarray, rng: np.ndarray, cfg: AsrSelfCalibrationConfig, steps_per_rev: int) -> list[np.ndarray]:
+    """Greedy tracks over one revolution: each peak (in step order) continues the open track whose mean range is
+    nearest, within ``track_gate``, and whose last step is at most ``max_gap_steps`` before it; tracks shorter
+    than ``min_track_steps`` or with a 10-90 % range spread above ``max_range_spread`` are dropped. The revolution is cut at its
+    emptiest step so that no object is split by the wrap-around. Returns index arrays into the inputs and the
+    unwrapped steps ``(M,)``."""
+    if len(step) == 0:
+        return [], step
+    cut = int(np.argmin(np.bincount(step, minlength=steps_per_rev)))
+    step = (step - cut) % steps_per_rev + cut  # unwrapped: increasing over the revolution from the cut
+    order = np.lexsort((rng, step))
+    tracks: list[list[int]] = []
+    open_tracks: list[list] = []  # [range sum, count, last step, track id]: gated on the track's mean range
+    for i in order:
+        open_tracks = [t for t in open_tracks if t[2] >= step[i] - cfg.max_gap_steps]
+        best, best_d = None, cfg.track_gate
+        for t in open_tracks:
+            d = abs(rng[i] - t[0] / t[1])
+            if t[2] < step[i] and d <= best_d:
+                best, best_d = t, d
+        if best is not None:
+            tracks[best[3]].append(int(i))
+            best[0] += rng[i]
+            best[1] += 1
+            best[2] = step[i]
+        else:
+            tracks.append([int(i)])
+            open_tracks.append([rng[i], 1, step[i], len(tracks) - 1])
+    out = []
+    for t in tracks:
+        t = np.asarray(t)
+        if len(t) >= cfg.min_track_steps and np.diff(np.percentile(rng[t], [10, 90]))[0] <= cfg.max_range_spread:
+            out.append(t)
+    return out, step
+
+
+def _vertex(beta: np.ndarray, power_db: np.ndarray) -> float | None:
+    """Angle of the peak of a parabola fitted to ``power_db`` vs ``beta``; None when it has no maximum well inside
+    the track (an extrapolated peak is no measurement)."""
+    b0 = beta.mean()
+    x = beta - b0
+    q = np.polyfit(x, power_db, 2)
+    if q[0] >= 0:
+        return None
+    v = -q[1] / (2 * q[0])
+    margin = 0.15 * np.ptp(x)
+    return float(b0 + v) if x.min() + margin <= v <= x.max() - margin else None
+
+
+def calibration_samples(table: CycleTable, pairs: dict[str, np.ndarray], cfg: AsrSelfCalibrationConfig) -> dict:
+    """Self-calibration samples of ONE revolution (a one-revolution ASR :class:`CycleTable` and its
+    :func:`asr_pairs`).
+
+    * gain mismatch: for each track of paired returns, the sum ``P0 + P1`` (dB) peaks when the object lies on the
+      TRUE bisector of the two boresights, whatever their gains; there both patterns give the same gain, so the
+      difference ``P0 - P1`` left is minus the gain mismatch (sample = ``-(P0 - P1)`` at the sum peak, from a line
+      fitted to the difference).
+    * boresight: each sensor alone sees an object over a zone symmetric about its own boresight, so its power
+      peaks when its boresight points at the object; for a sensor-0 and a sensor-1 track of the same object the
+      peak angles differ by ``offset - boresight_error`` (sample = ``offset + (peak0 - peak1)``), with no
+      assumption on the beam's shape. Sensor 0 is the reference: its boresight defines the platform's ``+offset/2``.
+      Exact for walls (both sensors see the same normal); on a point target at range ``r`` the pair's separation
+      ``s`` adds a parallax of ``2 atan(s / 2r)`` to the peak separation (0.57° at 4 m for 4 cm), i.e. a bias of
+      that size towards a smaller boresight error.
+    """
+    sc = table.scanner
+    step_angle = 2 * np.pi / sc.steps_per_rev
+    gains: list[float] = []
+    if len(pairs["asr"]):
+        st = np.round(pairs["beta"] / step_angle).astype(np.int64)
+        d = pairs["power0_db"] - pairs["power1_db"]
+        sm = pairs["power0_db"] + pairs["power1_db"]
+        tracks, st = _link_tracks(st, pairs["range"], cfg, sc.steps_per_rev)
+        for t in tracks:
+            b = st[t] * step_angle
+            v = _vertex(b, sm[t])
+            if v is not None:
+                lin = np.polyfit(b - b.mean(), d[t], 1)
+                gains.append(-float(np.polyval(lin, v - b.mean())))
+    per_sensor = []
+    for s in (0, 1):
+        c_idx, k_idx = np.nonzero(np.isfinite(table.ranges[:, s, :]))
+        st, rr, pw = table.step[c_idx], table.ranges[c_idx, s, k_idx], table.power_db[c_idx, s, k_idx]
+        tr = []
+        tracks, st = _link_tracks(st, rr, cfg, sc.steps_per_rev)
+        for t in tracks:
+            v = _vertex(st[t] * step_angle, pw[t])
+            if v is not None:
+                tr.append((float(np.mean(rr[t])), set((st[t] % sc.steps_per_rev).tolist()), v))
+        per_sensor.append(tr)
+    bores: list[float] = []
+    for r0, s0, v0 in per_sensor[0]:
+        best = None
+        for r1, s1, v1 in per_sensor[1]:
+            overlap = len(s0 & s1) / min(len(s0), len(s1))
+            if abs(r0 - r1) <= cfg.track_gate and overlap >= 0.5 and (best is None or abs(r0 - r1) < best[0]):
+                best = (abs(r0 - r1), v1)
+        if best is not None:
+            sep = (v0 - best[1] + np.pi) % (2 * np.pi) - np.pi
+            bores.append(float(np.degrees(sep)))
+    return {"gain_db": np.asarray(gains), "peak_separation_deg": np.asarray(bores)}
+
+
+def _robust_mean(v: np.ndarray) -> tuple[float, float]:
+    """Median and its robust standard error (1.2533 · 1.4826 MAD / sqrt(n))."""
+    med = float(np.median(v))
+    mad = 1.4826 * float(np.median(np.abs(v - med)))
+    return med, 1.2533 * mad / np.sqrt(len(v))
+
+
+def estimate_asr_calibration(
+    gain_samples_db: np.ndarray, separation_samples_deg: np.ndarray, beam: BeamPattern, offset_deg: float,
+    max_angle_deg: float, cfg: AsrSelfCalibrationConfig,
+) -> AsrCalibrationEstimate:
+    """Sensor 1's boresight error (``offset + median peak separation``) and gain mismatch (median) from the
+    :func:`calibration_samples` of all revolutions so far, and the calibration table built from them (datasheet
+    beam shape, learnt pointing and gain). Falls back to the nominal pair when the data do not support the
+    estimate, separately for the boresight and the gain (see :class:`AsrSelfCalibrationConfig`)."""
+    g = np.asarray(gain_samples_db, dtype=float).reshape(-1)
+    sep = np.asarray(separation_samples_deg, dtype=float).reshape(-1)
+    nominal = AsrCalibration.from_beam(beam, offset_deg, max_angle_deg)
+    nan = float("nan")
+    bore, se_b = _robust_mean(offset_deg + sep) if len(sep) else (nan, nan)
+    gain, se_g = _robust_mean(g) if len(g) else (nan, nan)
+
+    reasons = []
+    use_b = use_g = cfg.enabled
+    if not cfg.enabled:
+        reasons.append("self-calibration disabled")
+    if cfg.enabled and len(sep) < cfg.min_samples:
+        use_b = False
+        reasons.append(f"boresight: {len(sep)} track pairs < {cfg.min_samples}")
+    elif cfg.enabled and se_b > cfg.max_se_boresight_deg:
+        use_b = False
+        reasons.append(f"boresight: se {se_b:.2f} deg > {cfg.max_se_boresight_deg}")
+    elif cfg.enabled and abs(bore) > cfg.max_abs_boresight_deg:
+        use_b = False
+        reasons.append(f"boresight: {bore:.1f} deg beyond ±{cfg.max_abs_boresight_deg}")
+    if cfg.enabled and len(g) < cfg.min_samples:
+        use_g = False
+        reasons.append(f"gain: {len(g)} tracks < {cfg.min_samples}")
+    elif cfg.enabled and se_g > cfg.max_se_gain_db:
+        use_g = False
+        reasons.append(f"gain: se {se_g:.2f} dB > {cfg.max_se_gain_db}")
+    used = [n for n, u in (("boresight", use_b), ("gain", use_g)) if u]
+    reason = (f"learnt {' and '.join(used)} from {len(sep)} track pairs / {len(g)} paired tracks" if used else "nominal pair")
+    if reasons:
+        reason += "; nominal for the rest (" + "; ".join(reasons) + ")" if used else " (" + "; ".join(reasons) + ")"
+    cal = (AsrCalibration.from_beam(beam, offset_deg, max_angle_deg, boresight_error_deg=bore if use_b else 0.0,
+                                    gain_mismatch_db=gain if use_g else 0.0) if used else nominal)
+    return AsrCalibrationEstimate(bore, gain, se_b, se_g, len(sep), len(g), use_b, use_g, reason, cal)
