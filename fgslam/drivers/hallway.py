@@ -35,7 +35,7 @@ from fgslam.slam.scanners import (
     to_world,
 )
 from fgslam.types import Trajectory
-from frontends.scanners.asr import AsrConfig, AsrSelfCalibrationConfig
+from frontends.scanners.asr import AsrCalibration, AsrConfig, AsrSelfCalibrationConfig
 from frontends.scanners.evaluate import MapEvalConfig, map_agreement, map_quality, point_quality
 from frontends.scanners.lateration import LaterationConfig
 from frontends.scanners.radar import FmcwRadarModel
@@ -168,6 +168,10 @@ def run_hallway_log(log: HallwayLog, config: HallwayRunConfig | None = None) -> 
             m.update({"n_points": pq["n_points"], "point_ghost_rate": pq["ghost_rate"], "mean_point_distance": pq["mean_distance"]})
             metrics[t.value] = m
         metrics["lateration"].update(_ghost_stats(log, res.lateration, known, ev.tolerance))
+        # the baseline the learnt calibration must not fall below: the nominal (datasheet) table
+        nominal = AsrCalibration.from_beam(model.beam, log.scanner.asr_offset_deg, cfg.asr.max_angle_deg)
+        g_nom = slam.map(Technique.ASR_CALIBRATED, known, spec, calibration=nominal)[1]
+        metrics["asr_calibrated_nominal"] = map_quality(spec, g_nom.probability(), log.scene, known, ev)
         f_l, f_a = metrics["lateration"]["f1"], metrics["asr"]["f1"]
         metrics["comparison"] = {
             "better_map_by_f1": "asr" if f_a > f_l else "lateration",

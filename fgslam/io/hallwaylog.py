@@ -107,7 +107,9 @@ class HallwayScene:
     """True 2D geometry of a scene: wall-like ``segments_xy (S,4)`` rows ``[x1, y1, x2, y2]`` with their object
     names and materials, and point targets ``points_xyz (P,3)`` (z = height above the scan plane) with names,
     RCS (dBsm) and Swerling case names. ``materials`` maps a material to ``{reflectivity_db, exponent, swerling}``:
-    RCS per metre of surface at normal incidence (dB m²/m) and the exponent of ``cos(incidence)``."""
+    RCS per metre of surface at normal incidence (dB m²/m) and the exponent of ``cos(incidence)``; optional
+    ``occludes`` (default true; false for glass, which the radar sees through) and ``bounce_loss_db`` (the loss of
+    one specular bounce, for the simulator's double reflections)."""
 
     name: str
     segments_xy: np.ndarray
@@ -141,6 +143,12 @@ class HallwayScene:
         object.__setattr__(self, "segment_materials", tuple(map(str, self.segment_materials)))
         object.__setattr__(self, "point_objects", tuple(map(str, self.point_objects)))
         object.__setattr__(self, "point_swerling", tuple(map(str, self.point_swerling)))
+
+    @property
+    def occluding_segments_xy(self) -> np.ndarray:
+        """The segments that block the radar ``(S',4)``: all but those of a material with ``occludes: false``."""
+        keep = [bool(self.materials.get(m, {}).get("occludes", True)) for m in self.segment_materials]
+        return self.segments_xy[np.asarray(keep, dtype=bool)] if keep else self.segments_xy
 
     @property
     def object_names(self) -> tuple[str, ...]:

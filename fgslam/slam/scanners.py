@@ -76,7 +76,12 @@ class ScannerMapConfig:
     lateration ``σ_PD / r`` clipped to ``[min_half_width_deg, max_half_width_deg]``; ASR-zero the angle at the
     ASR threshold; calibrated ASR ``asr_calibrated_half_width_deg``. ``raw_beam`` maps the nearest range of ASR
     sensor 0 with the full main beam (the sonar-style model), from ``raw_beam_scans`` revolutions per pose.
-    ``margin`` (m) is added around every mapped point and pose when the grid extent is taken from the data."""
+    ``margin`` (m) is added around every mapped point and pose when the grid extent is taken from the data.
+
+    ``shadow_filter``: a radar does not see through a wall, so per pose a point farther than ``shadow_margin`` m
+    behind the first surface of its bearing bin (``shadow_bin_deg``; the first surface = the nearest range with
+    at least ``shadow_support`` points of the pose within ``shadow_margin`` of it) is dropped as a double
+    reflection (or another ghost). Not applied to ``raw_beam`` (already the nearest range)."""
 
     resolution: float = 0.1
     margin: float = 2.0
@@ -88,6 +93,10 @@ class ScannerMapConfig:
     max_half_width_deg: float = 10.0
     asr_calibrated_half_width_deg: float = 2.0
     raw_beam_scans: int = 1
+    shadow_filter: bool = True
+    shadow_bin_deg: float = 2.0
+    shadow_support: int = 3
+    shadow_margin: float = 0.3
 
     def __post_init__(self) -> None:
         if self.resolution <= 0 or self.margin < 0:
@@ -100,7 +109,21 @@ class ScannerMapConfig:
 class ScannerSlamConfig:
     """SLAM with unknown poses: ``technique`` points per pose (platform frame, voxel-thinned to ``voxel`` m) are
     matched by CSM against the last ``submap_scans`` poses around the odometry prior; odometry between-factors use
-    per-metre sigmas."""
+    per-metre sigmas.
+
+    A match is used only when it agrees with the odometry: Mahalanobis distance² of (match - odometry) under the
+    sum of both covariances at most ``gate_chi2`` (3 dof, 99.9 %), and it adds information: the largest
+    eigenvalue of its information matrix whitened by the odometry covariance at least ``min_information_ratio``
+    (a match weaker than the odometry in every direction constrains nothing; a hallway match is weak along the
+    corridor but tight across it). At :meth:`ScannerSlam.finish`, when
+    fewer than ``min_match_fraction`` of the pose steps got a used match, SLAM stops: the trajectory returned is
+    the odometry (re-anchored at the first pose) and the result says why (``stopped``, ``reason``).
+
+    ``validate``: the other rig checks the trajectory. The points of the independent technique (lateration when
+    SLAM matched ASR points, calibrated ASR when it matched lateration) of each pose are compared with those of its
+    ``validation_neighbours`` previous poses (mean nearest-neighbour distance, truncated at
+    ``validation_truncation`` m, median over the pose pairs); when the SLAM trajectory does not make that map more
+    consistent than the odometry does, SLAM stops the same way."""
 
     enabled: bool = True
     technique: Technique = Technique.ASR_CALIBRATED
@@ -115,8 +138,16 @@ class ScannerSlamConfig:
     odo_sigma_floor: float = 1e-3
     min_points: int = 20
     submap_scans: int = 1
+    gate_chi2: float = 16.27
+    min_match_fraction: float = 0.5
+    min_information_ratio: float = 1.0
+    validate: bool = True
+    validation_neighbours: int = 3
+    validation_truncation: float = 0.5
 
     def __post_init__(self) -> None:
+        if self.gate_chi2 <= 0 or not (0 <= self.min_match_fraction <= 1) or self.min_information_ratio < 0:
+            raise ConfigError("slam: gate_chi2 > 0, 0 <= min_match_fraction <= 1, min_information_ratio >= 0 required")
         if self.technique not in (Technique.LATERATION, Technique.ASR, Technique.ASR_CALIBRATED):
             raise ConfigError(f"slam.technique must be lateration, asr or asr_calibrated, got {self.technique.value!r}")
         if min(self.voxel, self.table_resolution, self.window_xy, self.window_theta_deg) <= 0:
@@ -227,6 +258,31 @@ def _voxel_thin(points: np.ndarray, voxel: float) -> np.ndarray:
     return points[np.sort(idx)]
 
 
+def shadow_mask(points_xy: np.ndarray, pose: np.ndarray, cfg: ScannerMapConfig) -> np.ndarray:
+    """Keep-mask ``(N,)`` of the shadow filter (see :class:`ScannerMapConfig`) for platform-frame ``points_xy
+    (N,2)`` of the poses ``pose (N,)``."""
+    n = len(pose)
+    if n == 0:
+        return np.ones(0, dtype=bool)
+    r = np.hypot(points_xy[:, 0], points_xy[:, 1])
+    nb = int(np.ceil(360.0 / cfg.shadow_bin_deg))
+    b = np.floor((np.degrees(np.arctan2(points_xy[:, 1], points_xy[:, 0])) % 360.0) / cfg.shadow_bin_deg).astype(np.int64) % nb
+    key = pose.astype(np.int64) * nb + b
+    order = np.lexsort((r, key))
+    ks, rs = key[order], r[order]
+    sort_key = ks * 1e4 + rs  # ranges < 1e4 m: one increasing key per (bin, range)
+    support = np.searchsorted(sort_key, sort_key + cfg.shadow_margin, side="right") - np.arange(n)
+    solid = np.nonzero(support >= cfg.shadow_support)[0]
+    bins, first_idx = np.unique(ks[solid], return_index=True)  # sorted by range within a bin: the nearest solid
+    first = np.full(n, np.inf)
+    pos = np.searchsorted(bins, ks)
+    has = (pos < len(bins)) & (bins[np.minimum(pos, len(bins) - 1)] == ks)
+    first[has] = rs[solid[first_idx[pos[has]]]]
+    keep = np.empty(n, dtype=bool)
+    keep[order] = rs <= first + cfg.shadow_margin
+    return keep
+
+
 def _empty_points() -> dict:
     return {"points_xy": np.zeros((0, 2)), "pose": np.zeros(0, np.int64), "half_width": np.zeros(0), "range": np.zeros(0)}
 
@@ -252,7 +308,8 @@ class ScannerSlam:
         self._backend: Backend | None = None
         self._scans: dict[int, Scan | None] = {}
         self._last_estimate: ScannerEstimate | None = None
-        self._slam_counts = {"matches": 0, "degenerate_matches": 0}
+        self._slam_counts = {"matches": 0, "degenerate_matches": 0, "used_matches": 0, "rejected_gate": 0,
+                             "rejected_information": 0, "steps": 0}
         sc = self.config.slam
         self._matcher = CorrelativeScanMatcher(
             MatcherConfig(window=SearchWindow(sc.window_xy, sc.window_xy, np.radians(sc.window_theta_deg)), temperature=sc.temperature)
@@ -353,35 +410,47 @@ class ScannerSlam:
             return asr_pairs(cycle_table_from_arrays(*([np.zeros(0)] * 7), 1, self._rev_scanner), 1.0) | {"pose": np.zeros(0, np.int64)}
         return {key: np.concatenate([p[key] for p in self._asr_pairs]) for key in self._asr_pairs[0]}
 
-    def points(self, technique: Technique) -> TechniquePoints:
-        """All points of ``technique`` so far (platform frame of each point's pose)."""
+    def points(self, technique: Technique, calibration: AsrCalibration | None = None) -> TechniquePoints:
+        """All points of ``technique`` so far (platform frame of each point's pose); calibrated ASR uses
+        ``calibration`` when given, else the current (learnt or nominal) one."""
         mc = self.config.map
         if technique in (Technique.LATERATION, Technique.LATERATION_RAW):
             lat = self.lateration_candidates()
             r = np.hypot(lat.points_xy[:, 0], lat.points_xy[:, 1])
             hw = np.clip(lat.sigma_pd / np.maximum(r, 1e-6), np.radians(mc.min_half_width_deg), np.radians(mc.max_half_width_deg))
             sel = lat.accepted if technique is Technique.LATERATION else np.ones(len(r), bool)
-            return TechniquePoints(lat.points_xy[sel], lat.pose[sel], hw[sel], r[sel])
+            tp = TechniquePoints(lat.points_xy[sel], lat.pose[sel], hw[sel], r[sel])
+            return self._shadowed(tp)
         if technique is Technique.RAW_BEAM:
             d = {key: np.concatenate([p[key] for p in self._raw]) for key in self._raw[0]} if self._raw else _empty_points()
             return TechniquePoints(d["points_xy"], d["pose"], d["half_width"], d["range"])
         pairs = self._pairs()
         acfg = self.config.asr
         mode = AsrMode.ZERO if technique is Technique.ASR else AsrMode.CALIBRATED
-        pts = pairs_to_points(pairs, self.calibration, dataclasses.replace(acfg, mode=mode))
+        cal = calibration or self.calibration
+        pts = pairs_to_points(pairs, cal, dataclasses.replace(acfg, mode=mode))
         if technique is Technique.ASR:
             thr = np.array([-acfg.zero_threshold, acfg.zero_threshold])
-            thr_angle = float(np.max(np.abs(self.calibration.angle(thr)[0])))
+            thr_angle = float(np.max(np.abs(cal.angle(thr)[0])))
             hw = max(thr_angle, np.radians(mc.min_half_width_deg))
         else:
             hw = np.radians(mc.asr_calibrated_half_width_deg)
-        return TechniquePoints(pts.points_xy, pts.pose, np.full(len(pts.range), hw), pts.range)
+        return self._shadowed(TechniquePoints(pts.points_xy, pts.pose, np.full(len(pts.range), hw), pts.range))
 
-    def map(self, technique: Technique, poses_xyt: np.ndarray | None = None, spec: GridSpec | None = None) -> tuple[GridSpec, LogOddsGrid]:
+    def _shadowed(self, tp: TechniquePoints) -> TechniquePoints:
+        if not self.config.map.shadow_filter:
+            return tp
+        keep = shadow_mask(tp.points_xy, tp.pose, self.config.map)
+        return TechniquePoints(tp.points_xy[keep], tp.pose[keep], tp.half_width[keep], tp.range[keep])
+
+    def map(
+        self, technique: Technique, poses_xyt: np.ndarray | None = None, spec: GridSpec | None = None,
+        calibration: AsrCalibration | None = None,
+    ) -> tuple[GridSpec, LogOddsGrid]:
         """Occupancy grid of ``technique`` at ``poses_xyt (N,3)`` (default: the current trajectory); the extent is
-        taken from the points and poses themselves unless ``spec`` is given."""
+        taken from the points and poses themselves unless ``spec`` is given (``calibration``: see :meth:`points`)."""
         poses = self.trajectory() if poses_xyt is None else np.asarray(poses_xyt, dtype=float).reshape(-1, 3)
-        tp = self.points(technique)
+        tp = self.points(technique, calibration)
         if len(tp.pose) and int(tp.pose.max()) >= len(poses):
             raise InputError(f"points of pose {int(tp.pose.max())} but only {len(poses)} poses given")
         pp = poses[tp.pose]
@@ -456,6 +525,7 @@ class ScannerSlam:
         sxy = max(sc.odo_sigma_xy_per_m * dist, sc.odo_sigma_floor)
         sth = max(sc.odo_sigma_theta_per_m * dist, sc.odo_sigma_floor)
         b = self._backend
+        self._slam_counts["steps"] += 1
         b.add_pose(k, se2.compose(b.pose(j), delta))
         b.add_odometry(j, k, delta, np.diag([sxy**2, sxy**2, sth**2]))
         closed_slam = [i for i in self._closed[:-1] if b.has_pose(i)]
@@ -469,10 +539,23 @@ class ScannerSlam:
                 for i in refs:
                     sub.insert(self._scans[i], b.pose(i), index=i)
                 res = self._matcher.match(self._scans[k], sub.table, delta)
-            b.add_between(j, k, res.pose, res.covariance)
             self._slam_counts["matches"] += 1
             self._slam_counts["degenerate_matches"] += int(np.any(res.degenerate))
-            self._matched = True
+            odo_cov = np.diag([sxy**2, sxy**2, sth**2])
+            diff = se2.between(delta, res.pose)
+            d2 = float(diff @ np.linalg.solve(odo_cov + res.covariance, diff))
+            # information of the match in odometry-whitened coordinates: > 1 in a direction = tighter than odometry
+            w = np.sqrt(odo_cov)
+            info = w @ np.linalg.inv(res.covariance) @ w
+            ratio = float(np.linalg.eigvalsh(0.5 * (info + info.T)).max())
+            if d2 > sc.gate_chi2:
+                self._slam_counts["rejected_gate"] += 1
+            elif ratio < sc.min_information_ratio:
+                self._slam_counts["rejected_information"] += 1
+            else:
+                b.add_between(j, k, res.pose, res.covariance)
+                self._slam_counts["used_matches"] += 1
+                self._matched = True
         b.update()
         self._prev = k
 
@@ -492,6 +575,53 @@ class ScannerSlam:
         if self._current_pose is not None:
             self._close_pose(self._current_pose)
         techs = {t: self.points(t) for t in TECHNIQUES}
-        slam_poses = self.trajectory() if self._backend is not None else None
-        return ScannerSlamResult(techs, self.lateration_candidates(), slam_poses,
-                                 {"technique": self.config.slam.technique.value, **self._slam_counts}, self._calibration)
+        info = {"technique": self.config.slam.technique.value, **self._slam_counts, "stopped": False, "reason": ""}
+        slam_poses = None
+        if self._backend is not None:
+            slam_poses = self.trajectory()
+            steps, used = self._slam_counts["steps"], self._slam_counts["used_matches"]
+            need = self.config.slam.min_match_fraction
+            if steps == 0 or used < need * steps:
+                info["stopped"] = True
+                info["reason"] = (f"too few constraints: {used} of {steps} pose steps got a match that agrees with the "
+                                  f"odometry and is tighter than it (need {need:.0%}); trajectory = odometry")
+                slam_poses = self._odometry_trajectory()
+            elif self.config.slam.validate:
+                check = self._validation_technique()
+                c_slam = self._consistency(slam_poses, check)
+                c_odo = self._consistency(self._odometry_trajectory(), check)
+                info["validation"] = {"technique": check.value, "slam_m": c_slam, "odometry_m": c_odo}
+                if not (c_slam < c_odo):
+                    info["stopped"] = True
+                    info["reason"] = (f"the independent {check.value} map is not more consistent at the SLAM poses "
+                                      f"({c_slam:.3f} m) than at the odometry poses ({c_odo:.3f} m): the matches are "
+                                      f"not trusted; trajectory = odometry")
+                    slam_poses = self._odometry_trajectory()
+        return ScannerSlamResult(techs, self.lateration_candidates(), slam_poses, info, self._calibration)
+
+    def _validation_technique(self) -> Technique:
+        return Technique.ASR_CALIBRATED if self.config.slam.technique is Technique.LATERATION else Technique.LATERATION
+
+    def _consistency(self, poses_xyt: np.ndarray, technique: Technique) -> float:
+        """Median over pose pairs (each pose and its ``validation_neighbours`` predecessors) of the mean truncated
+        nearest-neighbour distance of one pose's points (world frame at ``poses_xyt``) to the other's."""
+        from scipy.spatial import cKDTree
+
+        sc = self.config.slam
+        tp = self.points(technique)
+        clouds = {}
+        for k in range(len(poses_xyt)):
+            pts = _voxel_thin(tp.points_xy[tp.pose == k], sc.voxel)
+            if len(pts) >= sc.min_points and np.all(np.isfinite(poses_xyt[k])):
+                clouds[k] = to_world(np.broadcast_to(poses_xyt[k], (len(pts), 3)), pts)
+        vals = []
+        for k, pk in clouds.items():
+            for j in range(max(0, k - sc.validation_neighbours), k):
+                if j in clouds:
+                    d = cKDTree(clouds[j]).query(pk)[0]
+                    vals.append(float(np.mean(np.minimum(d, sc.validation_truncation))))
+        return float(np.median(vals)) if vals else float("inf")
+
+    def _odometry_trajectory(self) -> np.ndarray:
+        """The odometry of every pose, in the frame of the trajectory (anchored at the first odometry pose)."""
+        return np.array([self._odometry[k] for k in range(self.n_poses)])

@@ -67,7 +67,7 @@ def truth_samples(scene: HallwayScene, poses_xyt: np.ndarray, cfg: MapEvalConfig
     for p in np.asarray(poses_xyt).reshape(-1, 3):
         near = np.hypot(samples[:, 0] - p[0], samples[:, 1] - p[1]) <= cfg.recall_range
         idx = np.nonzero(near & ~keep)[0]
-        keep[idx[visible_from(p[:2], samples[idx], scene.segments_xy)]] = True
+        keep[idx[visible_from(p[:2], samples[idx], scene.occluding_segments_xy)]] = True
     return samples[keep]
 
 

@@ -7,8 +7,14 @@ RCS, radiators, doors, ceiling lamps above the scan plane, an optional corner re
 fluctuation (same aspect), the two lateration sensors fluctuate independently (0.8 m apart). Sensor 1 of the ASR
 rig has a fabrication tolerance (boresight error, gain mismatch) that the front-end does not know.
 
-Left out on purpose (see the scanners note): multipath/double reflections, sidelobes of the range response,
-occlusion by point targets, the elevation structure of walls, the platform's own motion during a revolution.
+Optional double reflections (``multipath``): every visible scatterer is mirrored across the nearest long walls
+(image method: sensor -> specular point on the wall -> scatterer -> the same way back, range ``|S - Q'|``, arriving
+from the image ``Q'``), with the wall's ``bounce_loss_db`` twice. Glass (``occludes: false``) does not block the
+line of sight. Named scene families with seed-drawn variations and sensor errors: :func:`simulate_family_log`
+(``frontends.scanners.families``).
+
+Left out on purpose: sidelobes of the range response, occlusion by point targets, the elevation structure of
+walls, the platform's own motion during a revolution.
 """
 
 from __future__ import annotations
@@ -36,7 +42,7 @@ from frontends.scanners.radar import FmcwRadarModel, Swerling, swerling_factor
 from frontends.scanners.rig import sensor_geometry
 from frontends.scanners.scene import hallway_poses, hallway_scene, office_scene, sample_scatterers, visible_from
 
-__all__ = ["HallwaySimConfig", "simulate_hallway_log", "simulate_scene_log", "add_arguments", "run"]
+__all__ = ["HallwaySimConfig", "simulate_hallway_log", "simulate_scene_log", "simulate_family_log", "add_arguments", "run"]
 
 SCENES = ("hallway", "office")
 
@@ -61,6 +67,11 @@ class HallwaySimConfig:
     odo_yaw_bias_per_m: float = 0.01
     travel_time: float = 5.0
     max_poses: int = 0
+    multipath: bool = False
+    multipath_walls: int = 4
+    multipath_max_wall_distance: float = 4.0
+    multipath_spacing: float = 0.2
+    family: str = ""
 
     def __post_init__(self) -> None:
         if self.scene not in SCENES:
@@ -69,6 +80,8 @@ class HallwaySimConfig:
             raise ConfigError("pose_spacing and scatterer_spacing must be positive")
         if self.max_poses < 0:
             raise ConfigError(f"max_poses must be >= 0 (0 = all), got {self.max_poses}")
+        if self.multipath_walls < 0 or self.multipath_max_wall_distance <= 0 or self.multipath_spacing <= 0:
+            raise ConfigError("multipath_walls >= 0, multipath_max_wall_distance > 0 and multipath_spacing > 0 required")
 
 
 def _scene_and_poses(cfg: HallwaySimConfig) -> tuple[HallwayScene, np.ndarray]:
@@ -143,6 +156,86 @@ def _simulate_pose(
     return out
 
 
+def _with_images(scat: dict, pose: np.ndarray, scene: HallwayScene, cfg: HallwaySimConfig, label: int) -> dict:
+    """Add the double-reflection images of the visible scatterers ``scat`` across the ``multipath_walls`` nearest
+    occluding walls at least 1 m long within ``multipath_max_wall_distance`` of the pose (see the module
+    docstring). Scatterers are thinned to about ``multipath_spacing`` (their RCS scaled up to keep the power)."""
+    from frontends.scanners.scene import distance_to_segments
+
+    keep_mat = [bool(scene.materials[m].get("occludes", True)) for m in scene.segment_materials]
+    seg = scene.segments_xy[np.asarray(keep_mat, dtype=bool)]
+    mats = [m for m, k in zip(scene.segment_materials, keep_mat) if k]
+    length = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
+    dist = np.array([distance_to_segments(pose[None, :2], s[None])[0] for s in seg])  # per wall (a few dozen)
+    cand = np.nonzero((length >= 1.0) & (dist <= cfg.multipath_max_wall_distance))[0]
+    cand = cand[np.argsort(dist[cand])][: cfg.multipath_walls]
+    thin = max(1, int(round(cfg.multipath_spacing / cfg.scatterer_spacing)))
+    sub = {key: v[::thin] for key, v in scat.items()}
+    sub["rcs_db"] = sub["rcs_db"] + 10.0 * np.log10(thin)
+    parts = [scat]
+    o = pose[:2]
+    for i in cand:
+        a, b = seg[i, :2], seg[i, 2:]
+        t = (b - a) / np.hypot(*(b - a))
+        n = np.array([-t[1], t[0]])
+        side_o = np.dot(o - a, n)
+        q = sub["xy"]
+        side_q = (q - a) @ n
+        img = q - 2.0 * side_q[:, None] * n[None, :]
+        # the line from the pose to the image must cross the wall inside the segment, the scatterer on our side
+        denom = (img - o) @ n
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lam = -side_o / denom
+        hit = o[None, :] + lam[:, None] * (img - o)
+        u = (hit - a) @ t
+        ok = (np.sign(side_q) == np.sign(side_o)) & (lam > 0) & (lam < 1) & (u >= 0) & (u <= np.hypot(*(b - a)))
+        if not np.any(ok):
+            continue
+        nrm = sub["normal"][ok]
+        nrm_img = nrm - 2.0 * (nrm @ n)[:, None] * n[None, :]
+        loss = float(scene.materials[mats[i]].get("bounce_loss_db", 1.0 if mats[i] == "metal" else 6.0))
+        parts.append({
+            "xy": img[ok],
+            "z": sub["z"][ok],
+            "normal": nrm_img,
+            "rcs_db": sub["rcs_db"][ok] - 2.0 * loss,
+            "exponent": sub["exponent"][ok],
+            "swerling": sub["swerling"][ok],
+            "label": np.full(int(ok.sum()), label, dtype=np.int64),
+        })
+    return {key: np.concatenate([p[key] for p in parts]) for key in scat}
+
+
+def simulate_family_log(name: str, seed: int, max_poses: int = 0, scans_per_pose: int = 2,
+                        progress: bool = False) -> HallwayLog:
+    """A log of scene family ``name`` (``frontends.scanners.families``) for ``seed``: its scene and poses, its
+    physics switches, and sensor 1's boresight error (uniform ±3°) and gain mismatch (uniform ±2 dB) drawn from the
+    seed. Labelled simulated with the seed and the family in meta.yaml."""
+    from dataclasses import replace
+
+    from frontends.scanners.families import family, family_scene
+    from frontends.scanners.radar import BeamPattern
+
+    fam = family(name)
+    scene, poses = family_scene(name, seed)
+    if max_poses:
+        poses = poses[:max_poses]
+    rng = np.random.default_rng(20_000 + seed)
+    base = HallwaySimConfig()
+    cfg = HallwaySimConfig(
+        scene="hallway" if fam.kind == "hallway" else "office",
+        seed=seed,
+        radar=replace(base.radar, beam=BeamPattern(base.radar.beam.beamwidth_deg, fam.beam_floor_db)),
+        scanner=replace(base.scanner, scans_per_pose=scans_per_pose),
+        asr_boresight_error_deg=float(np.round(rng.uniform(-3.0, 3.0), 2)),
+        asr_gain_mismatch_db=float(np.round(rng.uniform(-2.0, 2.0), 2)),
+        multipath=fam.multipath,
+        scatterer_spacing=0.08,
+        family=name,
+    )
+    return simulate_scene_log(scene, poses, cfg, progress)
+
+
 def _odometry(gt: np.ndarray, cfg: HallwaySimConfig, rng: np.random.Generator) -> np.ndarray:
     """Dead reckoning from the true relative motions with a scale bias, a yaw bias per metre and noise."""
     odo = [gt[0]]
@@ -184,9 +277,13 @@ def simulate_scene_log(
         from tqdm import tqdm
 
         iterator = tqdm(iterator, total=len(poses), desc="hallway", unit="pose", leave=False)
+    occluders = scene.occluding_segments_xy
+    mp_label = len(scene.object_names)
     for k, pose in iterator:
-        vis = visible_from(pose[:2], scat_all["xy"], scene.segments_xy)
+        vis = visible_from(pose[:2], scat_all["xy"], occluders)
         scat = {key: v[vis] for key, v in scat_all.items()}
+        if cfg.multipath:
+            scat = _with_images(scat, pose, scene, cfg, mp_label)
         for part in _simulate_pose(scat, pose, cfg, rng):
             part["pose"] = np.full(len(part["range"]), k)
             part["t"] = k * pose_period + (part["scan"] * sc.steps_per_rev + part["step"]) * sc.step_period
@@ -194,7 +291,7 @@ def simulate_scene_log(
     cat = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
     order = np.lexsort((cat["sensor"], cat["rig"], cat["step"], cat["scan"], cat["pose"]))
     cols = {c: cat[c][order] for c in MEASUREMENT_COLUMNS}
-    names = np.array(scene.object_names, dtype=str)
+    names = np.array(scene.object_names + ("multipath",), dtype=str)
     stamps = np.arange(len(poses)) * pose_period
     meta_extra = {
         "simulated": {
