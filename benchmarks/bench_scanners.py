@@ -129,7 +129,11 @@ def map_runs(seeds: list[int], max_poses: int) -> list[dict]:
             "mean_wall_distance": s["map"]["mean_wall_distance"], "ate_rmse": s["ate_rmse"],
             "odometry_ate_rmse": s["odometry"]["ate_rmse"], "odometry_map_f1": s["odometry_map"]["f1"],
             "agreement_f1_with_known_pose_map": s["map_agreement_with_known_pose_map"]["f1"],
+            "slam_stopped": float(s["stopped"]),
         })
+        c = m["asr_calibration"]
+        print(f"seed {seed}: learnt boresight {c['boresight_error_deg']:+.2f} deg (true {c['true_boresight_error_deg']:+.2f}), "
+              f"gain {c['gain_mismatch_db']:+.2f} dB (true {c['true_gain_mismatch_db']:+.2f}); {c['reason']}")
         print(f"seed {seed}: sim {t_sim:.1f} s, pipeline {t_run:.1f} s, lateration F1 {m['lateration']['f1']:.3f}, "
               f"asr F1 {m['asr']['f1']:.3f}, SLAM ATE {s['ate_rmse']:.3f} m (odometry {s['odometry']['ate_rmse']:.3f} m)")
     return rows
@@ -194,11 +198,11 @@ def main() -> int:
     lines += ["", "| lateration ghost rate before E(x,y) | after |", "|---|---|",
               f"| {_agg(maps, 'lateration', 'ghost_rate_before')} | {_agg(maps, 'lateration', 'ghost_rate_after')} |", ""]
     slam_tech = [r["technique"] for r in maps if r["technique"].startswith("slam")][0]
-    lines += ["| SLAM (unknown poses) | ATE RMSE (m) | odometry ATE RMSE (m) | map F1 | odometry-pose map F1 | agreement F1 with known-pose map |",
-              "|---|---|---|---|---|---|",
+    lines += ["| SLAM (unknown poses) | ATE RMSE (m) | odometry ATE RMSE (m) | map F1 | odometry-pose map F1 | agreement F1 with known-pose map | share stopped |",
+              "|---|---|---|---|---|---|---|",
               f"| {slam_tech} | {_agg(maps, slam_tech, 'ate_rmse')} | {_agg(maps, slam_tech, 'odometry_ate_rmse')} | "
               f"{_agg(maps, slam_tech, 'f1')} | {_agg(maps, slam_tech, 'odometry_map_f1')} | "
-              f"{_agg(maps, slam_tech, 'agreement_f1_with_known_pose_map')} |", ""]
+              f"{_agg(maps, slam_tech, 'agreement_f1_with_known_pose_map')} | {_agg(maps, slam_tech, 'slam_stopped')} |", ""]
     lines += ["Corner reflector (bearing 15°, platform at (-0.5, 0)), 1σ major axis of the error:", "",
               "| scene | distance (m) | fixes | α (deg) | σ_R (m) | eq. 6 σ_PD (m) | first-order (m) | measured two-circle (m) | measured after E + regression (m) |",
               "|---|---|---|---|---|---|---|---|---|"]

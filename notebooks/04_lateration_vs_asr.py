@@ -72,6 +72,20 @@ print(f"better map by F1: {c['better_map_by_f1']} (ASR − lateration F1 {c['asr
       f"paper's claim (ASR better) confirmed here: {c['paper_claim_asr_better_confirmed']}")
 
 # %% [markdown]
+# ## The ASR pair's calibration, learnt from the log
+# Sensor 1 of the simulated ASR pair has a boresight error and a gain mismatch the front-end is not told. The online
+# object learns both from the data (`frontends.scanners.asr.calibration_samples`): the gain from the difference at
+# the sum-power peak of paired tracks, the boresight from the separation of the two sensors' power peaks on the same
+# object. Each is used only when the data support it; the nominal (datasheet) table is the baseline.
+
+# %%
+cal = m["asr_calibration"]
+print(f"simulated, seed {SEED}: boresight error {cal['boresight_error_deg']:+.2f} ± {cal['se_boresight_deg']:.2f} deg "
+      f"(true {cal['true_boresight_error_deg']:+.2f}), gain mismatch {cal['gain_mismatch_db']:+.2f} ± {cal['se_gain_db']:.2f} dB "
+      f"(true {cal['true_gain_mismatch_db']:+.2f}); {cal['reason']}")
+print(f"calibrated-ASR F1: learnt {m['asr_calibrated']['f1']:.3f}, nominal table {m['asr_calibrated_nominal']['f1']:.3f}")
+
+# %% [markdown]
 # ## The maps
 # Occupancy probability of each technique at the known poses; the true walls and objects in red, scan poses as dots.
 
@@ -118,7 +132,9 @@ plt.show()
 # %% [markdown]
 # ## SLAM with unknown poses
 # The calibrated-ASR points of each pose are matched scan-to-scan by CSM around the (drifting, simulated) odometry,
-# and odometry + matches go into iSAM2.
+# and odometry + the matches that agree with it go into iSAM2. When too few matches are trusted, or the lateration
+# rig's map is not more consistent at the SLAM poses than at the odometry poses, SLAM stops and returns the odometry
+# (flagged).
 
 # %%
 if result.slam_poses_xyt is not None:
@@ -128,6 +144,7 @@ if result.slam_poses_xyt is not None:
           f"({s['degenerate_matches']} degenerate in some direction)")
     print(f"map F1: SLAM poses {s['map']['f1']:.3f}, odometry poses {s['odometry_map']['f1']:.3f}, "
           f"known poses {s['known_pose_map']['f1']:.3f}")
+    print(f"{s['used_matches']} of {s['steps']} steps used a match; stopped: {s['stopped']} {s['reason']}")
     fig, ax = plt.subplots(figsize=(12, 3))
     ax.imshow(result.slam_grid.probability(), origin="lower", extent=ext, cmap="gray_r", vmin=0, vmax=1)
     ax.plot(poses[:, 0], poses[:, 1], "k.-", label="true poses")

@@ -116,14 +116,9 @@ class ScannerSlamConfig:
     eigenvalue of its information matrix whitened by the odometry covariance at least ``min_information_ratio``
     (a match weaker than the odometry in every direction constrains nothing; a hallway match is weak along the
     corridor but tight across it). At :meth:`ScannerSlam.finish`, when
-    fewer than ``min_match_fraction`` of the pose steps got a used match, SLAM stops: the trajectory returned is
-    the odometry (re-anchored at the first pose) and the result says why (``stopped``, ``reason``).
-
-    ``validate``: the other rig checks the trajectory. The points of the independent technique (lateration when
-    SLAM matched ASR points, calibrated ASR when it matched lateration) of each pose are compared with those of its
-    ``validation_neighbours`` previous poses (mean nearest-neighbour distance, truncated at
-    ``validation_truncation`` m, median over the pose pairs); when the SLAM trajectory does not make that map more
-    consistent than the odometry does, SLAM stops the same way."""
+    fewer than ``min_match_fraction`` of the pose steps, or fewer than ``min_used_matches`` steps, got a used
+    match, SLAM stops (chosen on the tuned-on families: with 2 matches over 3 steps the office went worse): the trajectory returned is
+    the odometry (re-anchored at the first pose) and the result says why (``stopped``, ``reason``)."""
 
     enabled: bool = True
     technique: Technique = Technique.ASR_CALIBRATED
@@ -140,14 +135,14 @@ class ScannerSlamConfig:
     submap_scans: int = 1
     gate_chi2: float = 16.27
     min_match_fraction: float = 0.5
+    min_used_matches: int = 3
     min_information_ratio: float = 1.0
-    validate: bool = True
-    validation_neighbours: int = 3
-    validation_truncation: float = 0.5
 
     def __post_init__(self) -> None:
         if self.gate_chi2 <= 0 or not (0 <= self.min_match_fraction <= 1) or self.min_information_ratio < 0:
             raise ConfigError("slam: gate_chi2 > 0, 0 <= min_match_fraction <= 1, min_information_ratio >= 0 required")
+        if self.min_used_matches < 0:
+            raise ConfigError(f"slam.min_used_matches must be >= 0, got {self.min_used_matches}")
         if self.technique not in (Technique.LATERATION, Technique.ASR, Technique.ASR_CALIBRATED):
             raise ConfigError(f"slam.technique must be lateration, asr or asr_calibrated, got {self.technique.value!r}")
         if min(self.voxel, self.table_resolution, self.window_xy, self.window_theta_deg) <= 0:
@@ -283,6 +278,15 @@ def shadow_mask(points_xy: np.ndarray, pose: np.ndarray, cfg: ScannerMapConfig) 
     return keep
 
 
+def _beam_grid(spec: GridSpec, origins_xyt: np.ndarray, world_xy: np.ndarray, half_width: np.ndarray,
+               ism: InverseSensorModel) -> LogOddsGrid:
+    grid = LogOddsGrid(spec)
+    if len(world_xy):
+        d = world_xy - origins_xyt[:, :2]
+        grid.update_beams(origins_xyt[:, :2], np.arctan2(d[:, 1], d[:, 0]), np.hypot(d[:, 0], d[:, 1]), half_width, ism)
+    return grid
+
+
 def _empty_points() -> dict:
     return {"points_xy": np.zeros((0, 2)), "pose": np.zeros(0, np.int64), "half_width": np.zeros(0), "range": np.zeros(0)}
 
@@ -410,9 +414,10 @@ class ScannerSlam:
             return asr_pairs(cycle_table_from_arrays(*([np.zeros(0)] * 7), 1, self._rev_scanner), 1.0) | {"pose": np.zeros(0, np.int64)}
         return {key: np.concatenate([p[key] for p in self._asr_pairs]) for key in self._asr_pairs[0]}
 
-    def points(self, technique: Technique, calibration: AsrCalibration | None = None) -> TechniquePoints:
+    def points(self, technique: Technique, calibration: AsrCalibration | None = None, shadow: bool = True) -> TechniquePoints:
         """All points of ``technique`` so far (platform frame of each point's pose); calibrated ASR uses
-        ``calibration`` when given, else the current (learnt or nominal) one."""
+        ``calibration`` when given, else the current (learnt or nominal) one; ``shadow=False`` skips the map's
+        shadow filter."""
         mc = self.config.map
         if technique in (Technique.LATERATION, Technique.LATERATION_RAW):
             lat = self.lateration_candidates()
@@ -420,7 +425,7 @@ class ScannerSlam:
             hw = np.clip(lat.sigma_pd / np.maximum(r, 1e-6), np.radians(mc.min_half_width_deg), np.radians(mc.max_half_width_deg))
             sel = lat.accepted if technique is Technique.LATERATION else np.ones(len(r), bool)
             tp = TechniquePoints(lat.points_xy[sel], lat.pose[sel], hw[sel], r[sel])
-            return self._shadowed(tp)
+            return self._shadowed(tp) if shadow else tp
         if technique is Technique.RAW_BEAM:
             d = {key: np.concatenate([p[key] for p in self._raw]) for key in self._raw[0]} if self._raw else _empty_points()
             return TechniquePoints(d["points_xy"], d["pose"], d["half_width"], d["range"])
@@ -435,7 +440,8 @@ class ScannerSlam:
             hw = max(thr_angle, np.radians(mc.min_half_width_deg))
         else:
             hw = np.radians(mc.asr_calibrated_half_width_deg)
-        return self._shadowed(TechniquePoints(pts.points_xy, pts.pose, np.full(len(pts.range), hw), pts.range))
+        tp = TechniquePoints(pts.points_xy, pts.pose, np.full(len(pts.range), hw), pts.range)
+        return self._shadowed(tp) if shadow else tp
 
     def _shadowed(self, tp: TechniquePoints) -> TechniquePoints:
         if not self.config.map.shadow_filter:
@@ -457,11 +463,8 @@ class ScannerSlam:
         world = to_world(pp, tp.points_xy)
         if spec is None:
             spec = grid_spec_from_points(world, poses, self.config.map)
-        grid = LogOddsGrid(spec)
-        if len(tp.pose):
-            ism = self.config.map.raw_ism if technique is Technique.RAW_BEAM else self.config.map.ism
-            d = world - pp[:, :2]
-            grid.update_beams(pp[:, :2], np.arctan2(d[:, 1], d[:, 0]), np.hypot(d[:, 0], d[:, 1]), tp.half_width, ism)
+        ism = self.config.map.raw_ism if technique is Technique.RAW_BEAM else self.config.map.ism
+        grid = _beam_grid(spec, pp, world, tp.half_width, ism)
         return spec, grid
 
     # ------------------------------------------------------------------------------------------ SLAM
@@ -507,7 +510,7 @@ class ScannerSlam:
         sc = self.config.slam
         if not sc.enabled or k not in self._odometry:
             return
-        tp = self.points(sc.technique)
+        tp = self.points(sc.technique, shadow=False)  # matching keeps every point (measured: the filter hurt CSM)
         pts = _voxel_thin(tp.points_xy[tp.pose == k], sc.voxel)
         self._scans[k] = Scan(pts) if len(pts) >= sc.min_points else None
         odo = self._odometry
@@ -580,47 +583,14 @@ class ScannerSlam:
         if self._backend is not None:
             slam_poses = self.trajectory()
             steps, used = self._slam_counts["steps"], self._slam_counts["used_matches"]
-            need = self.config.slam.min_match_fraction
-            if steps == 0 or used < need * steps:
+            need, need_n = self.config.slam.min_match_fraction, self.config.slam.min_used_matches
+            if steps == 0 or used < need * steps or used < need_n:
                 info["stopped"] = True
                 info["reason"] = (f"too few constraints: {used} of {steps} pose steps got a match that agrees with the "
-                                  f"odometry and is tighter than it (need {need:.0%}); trajectory = odometry")
+                                  f"odometry and is tighter than it (need {need:.0%} and at least {need_n}); "
+                                  "trajectory = odometry")
                 slam_poses = self._odometry_trajectory()
-            elif self.config.slam.validate:
-                check = self._validation_technique()
-                c_slam = self._consistency(slam_poses, check)
-                c_odo = self._consistency(self._odometry_trajectory(), check)
-                info["validation"] = {"technique": check.value, "slam_m": c_slam, "odometry_m": c_odo}
-                if not (c_slam < c_odo):
-                    info["stopped"] = True
-                    info["reason"] = (f"the independent {check.value} map is not more consistent at the SLAM poses "
-                                      f"({c_slam:.3f} m) than at the odometry poses ({c_odo:.3f} m): the matches are "
-                                      f"not trusted; trajectory = odometry")
-                    slam_poses = self._odometry_trajectory()
         return ScannerSlamResult(techs, self.lateration_candidates(), slam_poses, info, self._calibration)
-
-    def _validation_technique(self) -> Technique:
-        return Technique.ASR_CALIBRATED if self.config.slam.technique is Technique.LATERATION else Technique.LATERATION
-
-    def _consistency(self, poses_xyt: np.ndarray, technique: Technique) -> float:
-        """Median over pose pairs (each pose and its ``validation_neighbours`` predecessors) of the mean truncated
-        nearest-neighbour distance of one pose's points (world frame at ``poses_xyt``) to the other's."""
-        from scipy.spatial import cKDTree
-
-        sc = self.config.slam
-        tp = self.points(technique)
-        clouds = {}
-        for k in range(len(poses_xyt)):
-            pts = _voxel_thin(tp.points_xy[tp.pose == k], sc.voxel)
-            if len(pts) >= sc.min_points and np.all(np.isfinite(poses_xyt[k])):
-                clouds[k] = to_world(np.broadcast_to(poses_xyt[k], (len(pts), 3)), pts)
-        vals = []
-        for k, pk in clouds.items():
-            for j in range(max(0, k - sc.validation_neighbours), k):
-                if j in clouds:
-                    d = cKDTree(clouds[j]).query(pk)[0]
-                    vals.append(float(np.mean(np.minimum(d, sc.validation_truncation))))
-        return float(np.median(vals)) if vals else float("inf")
 
     def _odometry_trajectory(self) -> np.ndarray:
         """The odometry of every pose, in the frame of the trajectory (anchored at the first odometry pose)."""

@@ -20,6 +20,7 @@ walls, the platform's own motion during a revolution.
 from __future__ import annotations
 
 import argparse
+import zlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -184,10 +185,10 @@ def _with_images(scat: dict, pose: np.ndarray, scene: HallwayScene, cfg: Hallway
         img = q - 2.0 * side_q[:, None] * n[None, :]
         # the line from the pose to the image must cross the wall inside the segment, the scatterer on our side
         denom = (img - o) @ n
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore"):  # a scatterer on the wall line: no image (NaN, dropped)
             lam = -side_o / denom
-        hit = o[None, :] + lam[:, None] * (img - o)
-        u = (hit - a) @ t
+            hit = o[None, :] + lam[:, None] * (img - o)
+            u = (hit - a) @ t
         ok = (np.sign(side_q) == np.sign(side_o)) & (lam > 0) & (lam < 1) & (u >= 0) & (u <= np.hypot(*(b - a)))
         if not np.any(ok):
             continue
@@ -220,7 +221,7 @@ def simulate_family_log(name: str, seed: int, max_poses: int = 0, scans_per_pose
     scene, poses = family_scene(name, seed)
     if max_poses:
         poses = poses[:max_poses]
-    rng = np.random.default_rng(20_000 + seed)
+    rng = np.random.default_rng([20_000 + seed, zlib.crc32(name.encode())])  # errors differ by family and seed
     base = HallwaySimConfig()
     cfg = HallwaySimConfig(
         scene="hallway" if fam.kind == "hallway" else "office",
@@ -318,12 +319,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("out", help="output log directory (fgslam-hallway-log/1)")
     p.add_argument("--seed", type=int, default=1, help="random seed (recorded in meta.yaml)")
     p.add_argument("--scene", choices=SCENES, default="hallway", help="hallway (paper Fig. 7) or office")
-    p.add_argument("--config", default=None, help="YAML with HallwaySimConfig overrides")
+    p.add_argument("--config", default=None, help="YAML with HallwaySimConfig overrides (not with --family)")
+    p.add_argument("--family", default=None, help="a named scene family (frontends.scanners.families) instead of --scene")
     p.add_argument("--force", action="store_true", help="overwrite an existing log directory")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.family:
+        if args.config:
+            raise ConfigError("--family takes no --config: the family fixes the scene, poses and physics")
+        from frontends.scanners.families import family
+
+        family(args.family)  # an unknown name fails before anything is written
+        out = prepare_output_dir(args.out, force=args.force)
+        log = simulate_family_log(args.family, args.seed, progress=not args.quiet)
+        write_hallway_log(out, log)
+        print(f"simulated family {args.family} (seed {args.seed}): {log.n_poses} poses, {log.n_rows} range peaks -> {out}")
+        return 0
     data = load_yaml(args.config) if args.config else {}
     data = {**data, "scene": args.scene, "seed": args.seed}
     cfg = from_dict(HallwaySimConfig, data, where="hallway simulation config")
