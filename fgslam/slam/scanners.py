@@ -5,7 +5,11 @@ peaks go through the lateration front-end (circle intersections, ``E(x, y)`` ass
 (``ASR ≈ 0`` and the calibrated ASR curve); the points are kept per scan pose in the platform frame. When a pose is
 complete (its last revolution arrived, or a revolution of a later pose arrives) and odometry was given, the pose's
 points of ``slam.technique`` are matched by CSM against the previous pose's and the odometry + the accepted match
-go into iSAM2. Each call answers at once with a frozen :class:`ScannerEstimate`; :meth:`trajectory`, :meth:`points`
+go into iSAM2 (a match only when it agrees with the odometry and adds information; too few such matches and
+:meth:`finish` returns the odometry, flagged, instead of a trajectory it cannot support). The ASR pair's sensor-1
+boresight error and gain mismatch are re-learnt from all revolutions so far whenever a pose closes
+(:func:`frontends.scanners.asr.estimate_asr_calibration`). Each call answers at once with a frozen
+:class:`ScannerEstimate`; :meth:`trajectory`, :meth:`points`
 and :meth:`map` can be asked at any time, :meth:`finish` closes the last pose and returns the final
 :class:`ScannerSlamResult`. Only numpy arrays and this module's frozen dataclasses cross the API.
 
@@ -311,7 +315,8 @@ class ScannerSlam:
         self._known: dict[int, np.ndarray] = {}
         self._backend: Backend | None = None
         self._scans: dict[int, Scan | None] = {}
-        self._last_estimate: ScannerEstimate | None = None
+        self._prev = -1  # the last pose in the graph
+        self._matched = False  # whether the last closed pose got a used match
         self._slam_counts = {"matches": 0, "degenerate_matches": 0, "used_matches": 0, "rejected_gate": 0,
                              "rejected_information": 0, "steps": 0}
         sc = self.config.slam
@@ -348,9 +353,7 @@ class ScannerSlam:
         counts = self._front_ends(rev)
         if int(rev.scan) == self.scanner.scans_per_pose - 1:
             self._close_pose(k)
-        est = self._answer(counts)
-        self._last_estimate = est
-        return est
+        return self._answer(counts)
 
     def _front_ends(self, rev: ScannerRevolution) -> dict:
         cfg, sc, k = self.config, self._rev_scanner, int(rev.pose)
@@ -489,7 +492,6 @@ class ScannerSlam:
         if not self._odometry:
             return self.known_poses()
         out = np.full((n, 3), np.nan)
-        est = self._backend.estimate() if self._backend is not None and self._backend.n_poses else np.zeros((0, 3))
         last = None
         for k in range(n):
             if self._backend is not None and self._backend.has_pose(k):
@@ -499,7 +501,6 @@ class ScannerSlam:
                 out[k] = se2.compose(out[last], se2.between(self._odometry[last], self._odometry[k]))
             elif k in self._odometry:
                 out[k] = self._odometry[k]
-        del est
         return out
 
     def _close_pose(self, k: int) -> None:
@@ -519,7 +520,6 @@ class ScannerSlam:
             self._backend.add_pose(k, odo[k])
             self._backend.add_prior(k, odo[k], np.diag([1e-6, 1e-6, 1e-8]))
             self._backend.update()
-            self._first = k
             self._prev = k
             return
         j = self._prev
@@ -569,7 +569,7 @@ class ScannerSlam:
         k = self._closed[-1]
         b = self._backend
         if b is not None and b.has_pose(k):
-            return ScannerEstimate(k, b.pose(k), b.marginal_covariance(k), bool(getattr(self, "_matched", False)), counts)
+            return ScannerEstimate(k, b.pose(k), b.marginal_covariance(k), self._matched, counts)
         pose = self._known.get(k, nan3)
         return ScannerEstimate(k, pose, np.full((3, 3), np.nan), False, counts)
 
@@ -594,4 +594,4 @@ class ScannerSlam:
 
     def _odometry_trajectory(self) -> np.ndarray:
         """The odometry of every pose, in the frame of the trajectory (anchored at the first odometry pose)."""
-        return np.array([self._odometry[k] for k in range(self.n_poses)])
+        return np.array([self._odometry.get(k, np.full(3, np.nan)) for k in range(self.n_poses)])
