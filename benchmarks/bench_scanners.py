@@ -210,7 +210,7 @@ def main() -> int:
         lines.append(f"| {r['scene']} | {r['distance_m']} | {r['n_fixes']} | {r['alpha_deg_mean']:.1f} | {r['sigma_r_mean_m']:.3f} | "
                      f"{r['eq6_sigma_pd_m']:.3f} | {r['first_order_major_m']:.3f} | {r['measured_major_raw_m']:.3f} | "
                      f"{r['measured_major_regression_m']:.3f} |")
-    lines += ["", f"Inverse sensor model, {ism['n_beams']} beams ({ism['grid']}): numpy {ism['numpy_s']:.2f} s, "
+    lines += ["", f"Inverse sensor model, {ism['n_beams']} beams ({ism['grid']}), loaded machine, same run: numpy {ism['numpy_s']:.2f} s, "
               f"numba {ism['numba_s']:.2f} s, speed-up {ism['speedup']:.1f}x"]
     (RESULTS / "scanners_tables.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
