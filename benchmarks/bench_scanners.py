@@ -21,7 +21,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from fgslam.grid import GridSpec, InverseSensorModel, LogOddsGrid, beam_cells  # noqa: E402
 from fgslam.io.hallwaylog import RIG_LATERATION, HallwayScene, ScannerMeta  # noqa: E402
-from fgslam.pipeline_hallway import TECHNIQUES, run_hallway_pipeline  # noqa: E402
+from fgslam.drivers.hallway import run_hallway_log  # noqa: E402
+from fgslam.slam.scanners import TECHNIQUES  # noqa: E402
 from frontends.scanners.cycles import cycle_table  # noqa: E402
 from frontends.scanners.lateration import lateration_points  # noqa: E402
 from frontends.scanners.radar import FmcwRadarModel  # noqa: E402
@@ -112,10 +113,10 @@ def map_runs(seeds: list[int], max_poses: int) -> list[dict]:
         log = simulate_hallway_log(HallwaySimConfig(scene="hallway", seed=seed, max_poses=max_poses))
         t_sim = time.perf_counter() - t0
         t0 = time.perf_counter()
-        res = run_hallway_pipeline(log)
+        res = run_hallway_log(log)
         t_run = time.perf_counter() - t0
         m = res.metrics
-        for tech in TECHNIQUES:
+        for tech in (t.value for t in TECHNIQUES):
             row = {"seed": seed, "technique": tech, "sim_s": round(t_sim, 1), "run_s": round(t_run, 1)}
             row.update({k: m[tech][k] for k in ("precision", "recall", "f1", "mean_wall_distance", "n_points", "point_ghost_rate")})
             if tech == "lateration":
@@ -128,7 +129,11 @@ def map_runs(seeds: list[int], max_poses: int) -> list[dict]:
             "mean_wall_distance": s["map"]["mean_wall_distance"], "ate_rmse": s["ate_rmse"],
             "odometry_ate_rmse": s["odometry"]["ate_rmse"], "odometry_map_f1": s["odometry_map"]["f1"],
             "agreement_f1_with_known_pose_map": s["map_agreement_with_known_pose_map"]["f1"],
+            "slam_stopped": float(s["stopped"]),
         })
+        c = m["asr_calibration"]
+        print(f"seed {seed}: learnt boresight {c['boresight_error_deg']:+.2f} deg (true {c['true_boresight_error_deg']:+.2f}), "
+              f"gain {c['gain_mismatch_db']:+.2f} dB (true {c['true_gain_mismatch_db']:+.2f}); {c['reason']}")
         print(f"seed {seed}: sim {t_sim:.1f} s, pipeline {t_run:.1f} s, lateration F1 {m['lateration']['f1']:.3f}, "
               f"asr F1 {m['asr']['f1']:.3f}, SLAM ATE {s['ate_rmse']:.3f} m (odometry {s['odometry']['ate_rmse']:.3f} m)")
     return rows
@@ -184,20 +189,20 @@ def main() -> int:
     ism = ism_benchmark(2000 if args.quick else 20000)
     (RESULTS / "scanners_bench.json").write_text(json.dumps({"ism": ism, "seeds": seeds, "quick": args.quick}, indent=2))
 
-    lines = [f"Simulated hallway, seeds {seeds} (mean ± std over seeds), tolerance 0.2 m, 0.1 m cells.", "",
+    lines = [f"Simulated hallway, seeds {seeds} (mean ± std over seeds), plain tolerance 0.2 m (precision over every occupied cell, recall over the geometry visible within 4 m of a pose), 0.1 m cells, grid extent from the measurements.", "",
              "| technique | precision | recall | F1 | mean wall distance (m) | points | point ghost rate |",
              "|---|---|---|---|---|---|---|"]
-    for tech in TECHNIQUES:
+    for tech in (t.value for t in TECHNIQUES):
         lines.append(f"| {tech} | " + " | ".join(_agg(maps, tech, k) for k in
                      ("precision", "recall", "f1", "mean_wall_distance", "n_points", "point_ghost_rate")) + " |")
     lines += ["", "| lateration ghost rate before E(x,y) | after |", "|---|---|",
               f"| {_agg(maps, 'lateration', 'ghost_rate_before')} | {_agg(maps, 'lateration', 'ghost_rate_after')} |", ""]
     slam_tech = [r["technique"] for r in maps if r["technique"].startswith("slam")][0]
-    lines += ["| SLAM (unknown poses) | ATE RMSE (m) | odometry ATE RMSE (m) | map F1 | odometry-pose map F1 | agreement F1 with known-pose map |",
-              "|---|---|---|---|---|---|",
+    lines += ["| SLAM (unknown poses) | ATE RMSE (m) | odometry ATE RMSE (m) | map F1 | odometry-pose map F1 | agreement F1 with known-pose map | share stopped |",
+              "|---|---|---|---|---|---|---|",
               f"| {slam_tech} | {_agg(maps, slam_tech, 'ate_rmse')} | {_agg(maps, slam_tech, 'odometry_ate_rmse')} | "
               f"{_agg(maps, slam_tech, 'f1')} | {_agg(maps, slam_tech, 'odometry_map_f1')} | "
-              f"{_agg(maps, slam_tech, 'agreement_f1_with_known_pose_map')} |", ""]
+              f"{_agg(maps, slam_tech, 'agreement_f1_with_known_pose_map')} | {_agg(maps, slam_tech, 'slam_stopped')} |", ""]
     lines += ["Corner reflector (bearing 15°, platform at (-0.5, 0)), 1σ major axis of the error:", "",
               "| scene | distance (m) | fixes | α (deg) | σ_R (m) | eq. 6 σ_PD (m) | first-order (m) | measured two-circle (m) | measured after E + regression (m) |",
               "|---|---|---|---|---|---|---|---|---|"]
@@ -205,7 +210,7 @@ def main() -> int:
         lines.append(f"| {r['scene']} | {r['distance_m']} | {r['n_fixes']} | {r['alpha_deg_mean']:.1f} | {r['sigma_r_mean_m']:.3f} | "
                      f"{r['eq6_sigma_pd_m']:.3f} | {r['first_order_major_m']:.3f} | {r['measured_major_raw_m']:.3f} | "
                      f"{r['measured_major_regression_m']:.3f} |")
-    lines += ["", f"Inverse sensor model, {ism['n_beams']} beams ({ism['grid']}): numpy {ism['numpy_s']:.2f} s, "
+    lines += ["", f"Inverse sensor model, {ism['n_beams']} beams ({ism['grid']}), loaded machine, same run: numpy {ism['numpy_s']:.2f} s, "
               f"numba {ism['numba_s']:.2f} s, speed-up {ism['speedup']:.1f}x"]
     (RESULTS / "scanners_tables.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
