@@ -1,13 +1,42 @@
 """The factor-graph backend: a GTSAM iSAM2 smoother over 2D poses, plus a batch path on the same graph.
 
-Callers pass numpy arrays and fgslam dataclasses; GTSAM types stay inside this module and ``factors``.
-Poses are indexed by non-negative integers ``k`` and stored under ``gtsam.symbol_shorthand.X(k)``.
+Callers pass numpy arrays and fgslam dataclasses; GTSAM types stay inside this module and the ``factors*``
+modules, except through the documented escape hatch (:attr:`Backend.isam`, :attr:`Backend.graph`,
+:attr:`Backend.values`, :meth:`Backend.add_factor`). Poses are indexed by integers ``0 <= k < 2**56`` and stored
+under ``gtsam.symbol_shorthand.X(k)``.
+
+Contracts (the same in every docstring of this module):
+
+- **Staging and commit.** ``add_*`` and :meth:`Backend.remove_factors` only stage changes; :meth:`Backend.update`
+  hands the staged factors, values and removals to iSAM2 all-or-nothing. When it fails, the staged changes are
+  discarded, the backend is exactly as after the previous successful update, and an :class:`UpdateError` names the
+  cause (:class:`UpdateFailure`), the key and the factors.
+- **Reads never change state.** ``pose``, ``estimate``, ``marginal_covariance``, ``joint_covariance``, ``error``,
+  ``odometry_scale``, ``edges`` never call iSAM2's update: they answer from the last successful update; a pose staged
+  since then is reported at its initial guess (and has no marginal yet).
+- **Threading.** Every public method holds one internal re-entrant lock, so one writer thread and any number of
+  reader threads may share a Backend; each call sees the state between two whole calls. The escape hatch objects
+  (``isam``, ``graph``) are not guarded once handed out.
+- **Covariance frame of a relative pose.** ``add_between(i, j, z, Σ)`` is GTSAM's ``BetweenFactorPose2``: the
+  measurement model is ``x_i⁻¹ x_j = z · Exp(δ)``, ``δ ~ N(0, Σ)``: ``Σ`` is in the Pose2 tangent *at the
+  measurement*, i.e. its translation axes are those of the frame of ``x_j`` (as placed by ``z``), not of ``x_i``.
+  For small noise the relative translation in ``x_i``'s axes has covariance ``R(z_θ) Σ_xy R(z_θ)ᵀ``. This is also
+  the frame of the scan matcher's ``MatchResult.covariance`` (tangent at the matched relative pose), so matches go
+  in unchanged. A prior ``add_prior(k, p, Σ)`` is ``x_k = p · Exp(δ)``: ``Σ`` in the body frame of ``x_k``.
+- **Marginals** are in the body frame (GTSAM's tangent, ``x ⊕ ξ = x · Exp(ξ)``) by default, or in world axes
+  ``(x, y, θ)`` with ``frame="world"`` (first order: ``J Σ Jᵀ`` with ``J = diag(R(θ), 1)``).
 """
 
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
+import json
+import math
+import numbers
+import threading
+from dataclasses import asdict, dataclass, field, replace
+from functools import wraps
+from pathlib import Path
 
 import gtsam
 import numpy as np
@@ -15,23 +44,56 @@ from gtsam.symbol_shorthand import X
 
 from fgslam import se2
 from fgslam.errors import FgslamError, InputError
-from fgslam.factors_doppler import velocity_translation_factor
-from fgslam.factors_odometry import SCALE_KEY, scale_prior_factor, scaled_odometry_factor
 from fgslam.factors import Robust, RobustKernel, gaussian_noise, pose2, pose2_to_xyt, rail_prior_factor
+from fgslam.factors_doppler import velocity_translation_factor
+from fgslam.factors_gps import position_prior_factor
+from fgslam.factors_odometry import SCALE_KEY, scale_prior_factor, scaled_odometry_factor
 from fgslam.types import Rail, validate_covariance
 
-__all__ = ["BackendConfig", "Backend", "EdgeKind", "Edge", "BatchResult", "pose_key"]
+__all__ = [
+    "BackendConfig",
+    "Backend",
+    "EdgeKind",
+    "Edge",
+    "BatchResult",
+    "ConvergeResult",
+    "CovarianceFrame",
+    "UpdateError",
+    "UpdateFailure",
+    "as_robust",
+    "pose_key",
+    "SAVE_FORMAT_VERSION",
+]
+
+MAX_POSE_INDEX = 2**56 - 1  # a GTSAM Symbol keeps 8 bits for the character, 56 for the index
+SAVE_FORMAT_VERSION = 1
 
 
-def _one_line(exc: Exception) -> str:
+def _one_line(exc: BaseException) -> str:
     """GTSAM's exception texts span many lines (with a tutorial link); keep the sentence that says what failed."""
     text = str(exc).split("Thrown when")[0]
     return " ".join(text.split()) or type(exc).__name__
 
 
+def _key_name(key: int) -> str:
+    """``pose 3`` for pose keys, ``the odometry scale`` for the scale, GTSAM's name (``l7``) otherwise."""
+    if key == SCALE_KEY:
+        return "the odometry scale"
+    sym = gtsam.Symbol(key)
+    if chr(sym.chr()) == "x":
+        return f"pose {sym.index()}"
+    return f"variable {gtsam.DefaultKeyFormatter(key)}"
+
+
 def pose_key(k: int) -> int:
     """GTSAM key of pose ``k``."""
     return X(int(k))
+
+
+def _pose_index(key: int) -> int:
+    """Pose index of a GTSAM key, or ``-1`` when the key is not a pose."""
+    sym = gtsam.Symbol(key)
+    return int(sym.index()) if chr(sym.chr()) == "x" else -1
 
 
 class EdgeKind(enum.Enum):
@@ -41,16 +103,53 @@ class EdgeKind(enum.Enum):
     LOOP = "loop"
     RAIL = "rail"
     VELOCITY = "velocity"
+    OTHER = "other"  # a native GTSAM factor given to add_factor that is none of the above
+
+
+class CovarianceFrame(enum.Enum):
+    """Axes of a returned pose covariance: GTSAM's body-frame tangent, or world ``(x, y, θ)``."""
+
+    BODY = "body"
+    WORLD = "world"
+
+
+class UpdateFailure(enum.Enum):
+    """Why :meth:`Backend.update` refused or failed."""
+
+    INDETERMINATE = "indeterminate"  # some variable is not (fully) constrained, or the system is too ill-conditioned
+    DUPLICATE_KEY = "duplicate key"  # a staged variable is already in iSAM2 (only via the escape hatch)
+    MISSING_KEY = "missing key"  # a staged factor refers to a variable neither in iSAM2 nor staged
+    BAD_FACTOR = "bad factor"  # a factor's error or Jacobian cannot be evaluated, or is not finite
+
+
+class UpdateError(FgslamError):
+    """:meth:`Backend.update` failed; the backend is exactly as after the previous successful update.
+
+    ``cause`` is an :class:`UpdateFailure`, ``key`` the GTSAM key involved (or ``None``), ``factor_ids`` the ids of
+    the staged factors involved (see :attr:`Edge.id`).
+    """
+
+    def __init__(self, cause: UpdateFailure, message: str, key: int | None = None, factor_ids: tuple[int, ...] = ()):
+        super().__init__(f"iSAM2 update refused ({cause.value}): {message}; the staged changes were discarded")
+        self.cause = cause
+        self.key = key
+        self.factor_ids = tuple(factor_ids)
 
 
 @dataclass(frozen=True)
 class Edge:
     """A record of one factor in the graph, GTSAM-free (for export and reports).
 
+    ``id`` is the factor's stable id (returned by the ``add_*`` call, used by :meth:`Backend.remove_factors`).
     ``j`` is ``-1`` for unary factors. ``measured_xyt (3,)`` and ``covariance (3,3)`` are the relative pose
-    ``x_i^-1 x_j`` (or the prior pose) and its covariance in the body frame of ``x_i``; for ``RAIL`` they are
-    ``None`` and ``rail`` is set; for ``VELOCITY`` (a 2-dof between-translation) they are ``None`` and
-    ``translation_xy (2,)`` / ``translation_cov (2,2)`` are set.
+    ``z = x_i⁻¹ x_j`` (or the prior pose) and its covariance in the Pose2 tangent at ``z`` (``x_i⁻¹ x_j =
+    z · Exp(δ)``: translation axes of the frame of ``x_j``; for a prior, the body frame of ``x_i``; see the module
+    docstring). For ``RAIL`` they are ``None`` and ``rail`` is set; for ``VELOCITY`` (a 2-dof between-translation,
+    ``R_iᵀ(t_j − t_i)`` in the axes of ``x_i``) and GPS position priors (kind ``PRIOR``, world axes) they are ``None``
+    and ``translation_xy (2,)`` / ``translation_cov (2,2)`` are set. ``scaled`` marks odometry whose translation is
+    multiplied by the odometry-scale variable. ``native`` is the GTSAM class name of a factor given to
+    :meth:`Backend.add_factor` (its measurement fields are set when it is a ``BetweenFactorPose2`` /
+    ``PriorFactorPose2`` with a Gaussian or robust-Gaussian noise model).
     """
 
     kind: EdgeKind
@@ -62,6 +161,9 @@ class Edge:
     rail: Rail | None = None
     translation_xy: np.ndarray | None = None
     translation_cov: np.ndarray | None = None
+    id: int = -1
+    scaled: bool = False
+    native: str | None = None
 
 
 @dataclass(frozen=True)
@@ -77,6 +179,11 @@ class BackendConfig:
     def __post_init__(self) -> None:
         if self.factorization not in ("CHOLESKY", "QR"):
             raise InputError(f"factorization must be CHOLESKY or QR, got {self.factorization!r}")
+        for name, kind in (("relinearize_threshold", numbers.Real), ("relinearize_skip", numbers.Integral),
+                           ("extra_updates", numbers.Integral)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, kind) or not math.isfinite(value):
+                raise InputError(f"{name} must be a finite number, got {value!r}")
         if self.relinearize_threshold <= 0 or self.relinearize_skip < 1 or self.extra_updates < 0:
             raise InputError("relinearize_threshold > 0, relinearize_skip >= 1 and extra_updates >= 0 required")
 
@@ -97,35 +204,198 @@ class BatchResult:
         return 2.0 * self.error
 
 
+@dataclass(frozen=True)
+class ConvergeResult:
+    """Outcome of :meth:`Backend.converge`: ``errors (iterations + 1,)`` is the graph error before and after each
+    extra iSAM2 iteration; ``converged`` says whether the relative change fell below the tolerance."""
+
+    iterations: int
+    errors: np.ndarray
+    converged: bool
+
+
+def as_robust(robust: Robust | RobustKernel | str | None, name: str = "robust") -> Robust | None:
+    """Accept a :class:`Robust`, a :class:`RobustKernel` or its name (``"huber"``, ``"cauchy"``, ``"none"``; then
+    the threshold is :class:`Robust`'s default) or ``None``; anything else is an ``InputError``."""
+    if robust is None or isinstance(robust, Robust):
+        return robust
+    if isinstance(robust, (RobustKernel, str)):
+        return Robust(robust)  # Robust refuses unknown names with the allowed list
+    raise InputError(f"{name} must be a Robust, a RobustKernel or one of 'none', 'huber', 'cauchy', got {robust!r}")
+
+
+def _as_enum(value, enum_type, name: str):
+    if isinstance(value, enum_type):
+        return value
+    try:
+        return enum_type(value)
+    except (ValueError, TypeError):
+        raise InputError(f"{name} must be one of {[e.value for e in enum_type]}, got {value!r}") from None
+
+
+def _vector(value, n: int, name: str) -> np.ndarray:
+    """``value`` as ``(n,)`` finite floats, else a one-line ``InputError``."""
+    try:
+        arr = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be {n} numbers, got {value!r}") from None
+    if arr.shape != (n,):
+        raise InputError(f"{name} must be {n} numbers, got shape {np.shape(value)}")
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f"{name} contains NaN or inf: {arr.tolist()}")
+    return arr
+
+
+def _covariance(value, dim: int, name: str) -> np.ndarray:
+    """``validate_covariance`` that also turns unconvertible input (text, ragged lists) into an ``InputError``."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a {dim}x{dim} matrix of numbers, got {value!r}") from None
+    return validate_covariance(arr, dim=dim, name=name)
+
+
+def _robust_spec(robust: Robust | None) -> dict | None:
+    return None if robust is None else {"kernel": robust.kernel.value, "k": robust.k}
+
+
+def _robust_from_spec(spec: dict | None) -> Robust | None:
+    return None if spec is None else Robust(RobustKernel(spec["kernel"]), float(spec["k"]))
+
+
+def _build_factor(spec: dict) -> gtsam.NonlinearFactor:
+    """The GTSAM factor described by a JSON-able ``spec`` (the one code path for ``add_*`` and :meth:`Backend.load`)."""
+    t = spec["type"]
+    if t == "prior":
+        return gtsam.PriorFactorPose2(pose_key(spec["i"]), pose2(spec["measured"]), gaussian_noise(np.array(spec["cov"])))
+    if t == "between":
+        noise = gaussian_noise(np.array(spec["cov"]), _robust_from_spec(spec["robust"]))
+        return gtsam.BetweenFactorPose2(pose_key(spec["i"]), pose_key(spec["j"]), pose2(spec["measured"]), noise)
+    if t == "position":
+        return position_prior_factor(pose_key(spec["i"]), np.array(spec["measured"]), np.array(spec["cov"]),
+                                     _robust_from_spec(spec["robust"]))
+    if t == "rail":
+        return rail_prior_factor(pose_key(spec["i"]), Rail.from_mapping(spec["rail"]))
+    if t == "velocity":
+        return velocity_translation_factor(pose_key(spec["i"]), pose_key(spec["j"]), np.array(spec["measured"]),
+                                           np.array(spec["cov"]))
+    if t == "scaled_odometry":
+        return scaled_odometry_factor(pose_key(spec["i"]), pose_key(spec["j"]), np.array(spec["measured"]),
+                                      np.array(spec["cov"]))
+    if t == "scale_prior":
+        return scale_prior_factor(spec["initial"], spec["sigma"])
+    if t == "native":
+        graph = gtsam.NonlinearFactorGraph()
+        graph.deserialize(spec["serialized"])
+        return graph.at(0)
+    raise InputError(f"unknown factor type {t!r}")
+
+
 @dataclass
-class _Pending:
-    graph: gtsam.NonlinearFactorGraph = field(default_factory=gtsam.NonlinearFactorGraph)
-    values: gtsam.Values = field(default_factory=gtsam.Values)
+class _Record:
+    """One factor ever added: its public record, the GTSAM factor, the spec that rebuilds it, its iSAM2 slot."""
+
+    id: int
+    edge: Edge | None  # None for the scale prior (not a graph edge)
+    factor: gtsam.NonlinearFactor
+    spec: dict | None  # None: a native factor GTSAM cannot serialise (save refuses it)
+    slot: int | None = None
+    removed: bool = False
+
+
+@dataclass(frozen=True)
+class _Step:
+    """One committed iSAM2 update: factors added (ids), variables added (keys), factors removed (ids), and the
+    number of iSAM2 iterations (1 + extra, or only extra ones with nothing added)."""
+
+    added: tuple[int, ...]
+    keys: tuple[int, ...]
+    removed: tuple[int, ...]
+    iterations: int
+
+
+@dataclass
+class _Staged:
+    records: list[int] = field(default_factory=list)
+    poses: list[int] = field(default_factory=list)
+    scale: bool = False
+    removals: list[int] = field(default_factory=list)
+
+    def empty(self) -> bool:
+        return not (self.records or self.poses or self.scale or self.removals)
+
+
+def _locked(method):
+    @wraps(method)
+    def wrapper(self, *args, **kwargs):
+        with self._lock:
+            return method(self, *args, **kwargs)
+
+    return wrapper
 
 
 class Backend:
     """An incremental 2D pose graph on iSAM2.
 
-    Add poses (with initial guesses) and factors, then call :meth:`update`: only the factors and values added
-    since the previous call are handed to iSAM2. The whole graph is also kept, so :meth:`optimize_batch` can run
-    Levenberg–Marquardt (or GNC) on it for offline use.
+    Add poses (with initial guesses) and factors, then call :meth:`update`: only the changes staged since the
+    previous call are handed to iSAM2, all-or-nothing. The whole graph is also kept, so :meth:`optimize_batch` can
+    run Levenberg–Marquardt (or GNC) on it for offline use. See the module docstring for the staging, read,
+    threading and covariance-frame contracts; :meth:`save` / :meth:`load` resume a session exactly.
+
+    Every ``add_*`` returns the new factor's id (:attr:`Edge.id`).
     """
 
     def __init__(self, config: BackendConfig | None = None):
+        if config is not None and not isinstance(config, BackendConfig):
+            raise InputError(f"config must be a BackendConfig, got {type(config).__name__}")
         self.config = config or BackendConfig()
+        self._lock = threading.RLock()
+        self._isam = self._new_isam()
+        self._initial = gtsam.Values()
+        self._records: dict[int, _Record] = {}
+        self._next_id = 0
+        self._staged = _Staged()
+        self._indices: list[int] = []
+        self._index_set: set[int] = set()
+        self._committed_keys: set[int] = set()
+        self._log: list[_Step] = []
+        self._estimate: gtsam.Values | None = None
+        self._graph_cache: gtsam.NonlinearFactorGraph | None = None
+        self._n_updates = 0
+
+    def _new_isam(self) -> gtsam.ISAM2:
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(self.config.relinearize_threshold)
         params.relinearizeSkip = self.config.relinearize_skip
         params.setFactorization(self.config.factorization)
-        self._isam = gtsam.ISAM2(params)
-        self._graph = gtsam.NonlinearFactorGraph()
-        self._initial = gtsam.Values()
-        self._pending = _Pending()
-        self._indices: list[int] = []
-        self._index_set: set[int] = set()
-        self._edges: list[Edge] = []
-        self._estimate: gtsam.Values | None = None
-        self._n_updates = 0
+        return gtsam.ISAM2(params)
+
+    # ------------------------------------------------------------------ escape hatch
+    @property
+    def isam(self) -> gtsam.ISAM2:
+        """The iSAM2 object itself (escape hatch). Reading is safe; updating it directly bypasses the records, so
+        :meth:`save`, :attr:`edges`, :meth:`remove_factors` and the failure recovery of :meth:`update` no longer
+        cover what was done through it. Not guarded by the Backend's lock; a failed :meth:`update` replaces it with
+        a replayed copy, so fetch it again after one."""
+        return self._isam
+
+    @property
+    @_locked
+    def graph(self) -> gtsam.NonlinearFactorGraph:
+        """A new ``NonlinearFactorGraph`` of every live factor (staged ones included), in id order (escape hatch)."""
+        return gtsam.NonlinearFactorGraph(self._full_graph())
+
+    @property
+    @_locked
+    def values(self) -> gtsam.Values:
+        """A copy of the current estimate as ``gtsam.Values`` (staged variables at their initial guesses)."""
+        return gtsam.Values(self._merged_current())
+
+    @property
+    @_locked
+    def initial_values(self) -> gtsam.Values:
+        """A copy of the initial guesses of every variable."""
+        return gtsam.Values(self._initial)
 
     # ------------------------------------------------------------------ building
     @property
@@ -133,220 +403,519 @@ class Backend:
         return len(self._indices)
 
     @property
+    @_locked
     def n_factors(self) -> int:
-        return self._graph.size()
+        """Live factors (staged ones and the odometry-scale prior included)."""
+        return sum(1 for r in self._records.values() if self._live(r))
 
     @property
+    @_locked
     def indices(self) -> np.ndarray:
         """Pose indices in insertion order ``(N,)``."""
         return np.asarray(self._indices, dtype=int)
 
     @property
+    @_locked
     def edges(self) -> tuple[Edge, ...]:
-        return tuple(self._edges)
+        """Records of the live factors (staged additions in, staged removals out), in id order."""
+        return tuple(r.edge for r in self._records.values() if r.edge is not None and self._live(r))
 
+    @property
+    @_locked
+    def pending(self) -> bool:
+        """Whether changes are staged that :meth:`update` has not committed yet."""
+        return not self._staged.empty()
+
+    @_locked
     def has_pose(self, k: int) -> bool:
-        return int(k) in self._index_set
+        return self._check_index(k) in self._index_set
 
+    @_locked
     def add_pose(self, k: int, initial_xyt: np.ndarray) -> None:
-        """Add pose ``k`` with an initial guess ``[x, y, theta]``."""
+        """Add pose ``k`` with an initial guess ``[x, y, theta]`` (staged until :meth:`update`)."""
         k = self._check_index(k)
         if k in self._index_set:
             raise InputError(f"pose {k} already exists")
-        init = se2.as_poses(np.asarray(initial_xyt, dtype=float).reshape(3), name=f"initial guess of pose {k}")
+        init = se2.as_poses(_vector(initial_xyt, 3, f"initial guess of pose {k}"), name=f"initial guess of pose {k}")
         self._index_set.add(k)
         self._indices.append(k)
-        self._pending.values.insert(pose_key(k), pose2(init))
+        self._staged.poses.append(k)
         self._initial.insert(pose_key(k), pose2(init))
+        self._estimate = None
 
-    def add_prior(self, k: int, pose_xyt: np.ndarray, covariance: np.ndarray) -> None:
-        """Absolute prior on pose ``k`` with a 3x3 covariance in its body frame."""
-        self._require(k)
-        meas = se2.as_poses(np.asarray(pose_xyt, dtype=float).reshape(3), name="prior pose")
-        cov = validate_covariance(covariance, name=f"prior covariance of pose {k}")
-        self._add(gtsam.PriorFactorPose2(pose_key(k), pose2(meas), gaussian_noise(cov)))
-        self._edges.append(Edge(EdgeKind.PRIOR, int(k), -1, meas, cov))
+    @_locked
+    def add_prior(self, k: int, pose_xyt: np.ndarray, covariance: np.ndarray) -> int:
+        """Absolute prior on pose ``k``: ``x_k = p · Exp(δ)``, ``δ ~ N(0, covariance)`` (3x3, body frame of x_k)."""
+        k = self._require(k)
+        meas = se2.as_poses(_vector(pose_xyt, 3, f"prior pose of pose {k}"), name="prior pose")
+        cov = _covariance(covariance, 3, f"prior covariance of pose {k}")
+        spec = {"type": "prior", "i": k, "measured": meas.tolist(), "cov": cov.tolist()}
+        return self._stage(spec, Edge(EdgeKind.PRIOR, k, -1, meas, cov))
 
+    @_locked
     def add_between(
         self,
         i: int,
         j: int,
         measured_xyt: np.ndarray,
         covariance: np.ndarray,
-        robust: Robust | None = None,
-        kind: EdgeKind = EdgeKind.BETWEEN,
-    ) -> None:
-        """Relative-pose measurement ``x_i^-1 x_j`` with a 3x3 covariance in the body frame of ``x_i``."""
-        self._require(i)
-        self._require(j)
-        if int(i) == int(j):
-            raise InputError(f"between-factor from pose {i} to itself")
-        meas = se2.as_poses(np.asarray(measured_xyt, dtype=float).reshape(3), name=f"measurement {i}->{j}")
-        cov = validate_covariance(covariance, name=f"covariance of {kind.value} {i}->{j}")
-        noise = gaussian_noise(cov, robust)
-        self._add(gtsam.BetweenFactorPose2(pose_key(i), pose_key(j), pose2(meas), noise))
-        self._edges.append(Edge(kind, int(i), int(j), meas, cov, robust))
+        robust: Robust | RobustKernel | str | None = None,
+        kind: EdgeKind | str = EdgeKind.BETWEEN,
+    ) -> int:
+        """Relative-pose measurement ``z ≈ x_i⁻¹ x_j`` (GTSAM ``BetweenFactorPose2``).
 
-    def add_odometry(self, i: int, j: int, delta_xyt: np.ndarray, covariance: np.ndarray) -> None:
-        """Odometry between consecutive poses (a between-factor recorded as odometry)."""
-        self.add_between(i, j, delta_xyt, covariance, kind=EdgeKind.ODOMETRY)
+        ``covariance (3,3)`` is in the Pose2 tangent at the measurement: ``x_i⁻¹ x_j = z · Exp(δ)``,
+        ``δ ~ N(0, covariance)``, so its translation axes are those of the frame of ``x_j`` (rotated by ``z_θ`` from
+        the axes of ``x_i``); this is the frame of the scan matcher's covariance. ``robust``: a :class:`Robust`, a
+        kernel or its name. ``kind`` (enum or its value) is only the record's label.
+        """
+        i, j = self._require(i), self._require(j)
+        kind = _as_enum(kind, EdgeKind, "kind")
+        if kind in (EdgeKind.PRIOR, EdgeKind.RAIL, EdgeKind.VELOCITY):
+            raise InputError(f"add_between cannot record a {kind.value} factor (use its own add_* method)")
+        if i == j:
+            raise InputError(f"between-factor from pose {i} to itself")
+        robust = as_robust(robust)
+        meas = se2.as_poses(_vector(measured_xyt, 3, f"measurement {i}->{j}"), name=f"measurement {i}->{j}")
+        cov = _covariance(covariance, 3, f"covariance of {kind.value} {i}->{j}")
+        spec = {"type": "between", "i": i, "j": j, "measured": meas.tolist(), "cov": cov.tolist(),
+                "robust": _robust_spec(robust)}
+        return self._stage(spec, Edge(kind, i, j, meas, cov, robust))
+
+    def add_odometry(self, i: int, j: int, delta_xyt: np.ndarray, covariance: np.ndarray) -> int:
+        """Odometry between consecutive poses (a between-factor recorded as odometry; same covariance frame)."""
+        return self.add_between(i, j, delta_xyt, covariance, kind=EdgeKind.ODOMETRY)
 
     def add_loop_closure(
-        self, i: int, j: int, measured_xyt: np.ndarray, covariance: np.ndarray, robust: Robust | None = None
-    ) -> None:
-        """Loop-closure between-factor, Cauchy-robust by default."""
-        robust = robust or Robust(RobustKernel.CAUCHY, 1.0)
-        self.add_between(i, j, measured_xyt, covariance, robust=robust, kind=EdgeKind.LOOP)
+        self, i: int, j: int, measured_xyt: np.ndarray, covariance: np.ndarray,
+        robust: Robust | RobustKernel | str | None = None,
+    ) -> int:
+        """Loop-closure between-factor (same covariance frame as :meth:`add_between`), Cauchy(1.0) by default."""
+        robust = as_robust(robust) or Robust(RobustKernel.CAUCHY, 1.0)
+        return self.add_between(i, j, measured_xyt, covariance, robust=robust, kind=EdgeKind.LOOP)
 
-    def add_rail_prior(self, k: int, rail: Rail) -> None:
+    @_locked
+    def add_rail_prior(self, k: int, rail: Rail) -> int:
         """Rail-prior factor on pose ``k`` (DESIGN.md §4): lateral offset and heading, nothing along the track."""
-        self._require(k)
+        k = self._require(k)
         if not isinstance(rail, Rail):
             raise InputError(f"rail must be a fgslam.types.Rail, got {type(rail).__name__}")
-        self._add(rail_prior_factor(pose_key(k), rail))
-        self._edges.append(Edge(EdgeKind.RAIL, int(k), -1, None, None, rail=rail))
+        spec = {"type": "rail", "i": k, "rail": rail.to_mapping()}
+        return self._stage(spec, Edge(EdgeKind.RAIL, k, -1, None, None, rail=rail))
 
-    def add_velocity(self, i: int, j: int, velocity_xy: np.ndarray, covariance_xy: np.ndarray, dt: float) -> None:
+    @_locked
+    def add_velocity(self, i: int, j: int, velocity_xy: np.ndarray, covariance_xy: np.ndarray, dt: float) -> int:
         """Velocity constraint (e.g. Doppler ego-velocity) between poses ``i`` and ``j``, ``dt`` seconds apart.
 
         ``velocity_xy (2,)`` (m/s) and ``covariance_xy (2,2)`` are in the body frame of ``x_i``; the factor
-        constrains the translation ``R_i^T (t_j - t_i)`` to ``v dt`` with covariance ``Σ dt²`` (constant velocity,
+        constrains the translation ``R_iᵀ (t_j − t_i)`` to ``v dt`` with covariance ``Σ dt²`` (constant velocity,
         straight motion over ``dt``) and leaves the relative heading free (see ``fgslam.factors_doppler``).
         """
-        self._require(i)
-        self._require(j)
-        if int(i) == int(j):
+        i, j = self._require(i), self._require(j)
+        if i == j:
             raise InputError(f"velocity factor from pose {i} to itself")
-        if not (np.isfinite(dt) and dt > 0):
-            raise InputError(f"velocity factor {i}->{j}: dt must be positive, got {dt}")
-        v = np.asarray(velocity_xy, dtype=float).reshape(-1)
-        if v.shape != (2,) or not np.all(np.isfinite(v)):
-            raise InputError(f"velocity factor {i}->{j}: velocity must be two finite numbers, got {velocity_xy!r}")
-        cov = validate_covariance(covariance_xy, dim=2, name=f"velocity covariance {i}->{j}") * float(dt) ** 2
+        if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating, np.integer)) or not (
+            np.isfinite(dt) and dt > 0
+        ):
+            raise InputError(f"velocity factor {i}->{j}: dt must be a positive number, got {dt!r}")
+        v = _vector(velocity_xy, 2, f"velocity of factor {i}->{j}")
+        cov = _covariance(covariance_xy, 2, f"velocity covariance {i}->{j}") * float(dt) ** 2
         meas = v * float(dt)
-        self._add(velocity_translation_factor(pose_key(i), pose_key(j), meas, cov))
-        self._edges.append(Edge(EdgeKind.VELOCITY, int(i), int(j), None, None, translation_xy=meas, translation_cov=cov))
+        spec = {"type": "velocity", "i": i, "j": j, "measured": meas.tolist(), "cov": cov.tolist()}
+        return self._stage(spec, Edge(EdgeKind.VELOCITY, i, j, None, None, translation_xy=meas, translation_cov=cov))
 
-    def add_odometry_scale(self, initial: float = 1.0, sigma: float = 0.05) -> None:
+    @_locked
+    def add_odometry_scale(self, initial: float = 1.0, sigma: float = 0.05) -> int:
         """Add the odometry scale variable ``c`` (true increment = c × measured translation) with prior
-        ``N(initial, sigma²)``; used by :meth:`add_scaled_odometry` (``fgslam.factors_odometry``)."""
+        ``N(initial, sigma²)``; used by :meth:`add_scaled_odometry` (``fgslam.factors_odometry``). Returns the
+        prior's factor id (the prior is not an :attr:`edges` record)."""
         if self._initial.exists(SCALE_KEY):
             raise InputError("the odometry scale variable already exists")
-        if not (np.isfinite(initial) and initial > 0 and np.isfinite(sigma) and sigma > 0):
-            raise InputError(f"odometry scale prior must be positive and finite, got {initial}, {sigma}")
-        self._pending.values.insert(SCALE_KEY, np.array([float(initial)]))
+        for name, v in (("initial", initial), ("sigma", sigma)):
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not (
+                np.isfinite(v) and v > 0
+            ):
+                raise InputError(f"odometry scale prior {name} must be a positive finite number, got {v!r}")
         self._initial.insert(SCALE_KEY, np.array([float(initial)]))
-        self._add(scale_prior_factor(initial, sigma))
+        self._staged.scale = True
+        self._estimate = None
+        return self._stage({"type": "scale_prior", "initial": float(initial), "sigma": float(sigma)}, None)
 
-    def add_scaled_odometry(self, i: int, j: int, delta_xyt: np.ndarray, covariance: np.ndarray) -> None:
+    @property
+    @_locked
+    def scale_prior(self) -> tuple[float, float] | None:
+        """``(initial, sigma)`` of the odometry-scale prior, or ``None`` when the scale variable was never added."""
+        for r in self._records.values():
+            if r.spec is not None and r.spec["type"] == "scale_prior":
+                return float(r.spec["initial"]), float(r.spec["sigma"])
+        return None
+
+    @_locked
+    def add_scaled_odometry(self, i: int, j: int, delta_xyt: np.ndarray, covariance: np.ndarray) -> int:
         """Odometry ``i -> j`` whose measured translation is multiplied by the scale variable (add it first).
 
-        Recorded in :attr:`edges` as ``ODOMETRY`` with the raw measurement; multiply its translation by
-        :meth:`odometry_scale` to export it as a plain between-edge."""
-        self._require(i)
-        self._require(j)
+        Recorded in :attr:`edges` as ``ODOMETRY`` with ``scaled=True`` and the raw measurement; multiply its
+        translation by :meth:`odometry_scale` to export it as a plain between-edge. The residual is in the body
+        frame of ``x_i`` (``fgslam.factors_odometry``)."""
+        i, j = self._require(i), self._require(j)
         if not self._initial.exists(SCALE_KEY):
             raise InputError("add_scaled_odometry needs add_odometry_scale first")
-        meas = se2.as_poses(np.asarray(delta_xyt, dtype=float).reshape(3), name=f"odometry {i}->{j}")
-        cov = validate_covariance(covariance, name=f"covariance of odometry {i}->{j}")
-        self._add(scaled_odometry_factor(pose_key(i), pose_key(j), meas, cov))
-        self._edges.append(Edge(EdgeKind.ODOMETRY, int(i), int(j), meas, cov))
+        if i == j:
+            raise InputError(f"odometry from pose {i} to itself")
+        meas = se2.as_poses(_vector(delta_xyt, 3, f"odometry {i}->{j}"), name=f"odometry {i}->{j}")
+        cov = _covariance(covariance, 3, f"covariance of odometry {i}->{j}")
+        spec = {"type": "scaled_odometry", "i": i, "j": j, "measured": meas.tolist(), "cov": cov.tolist()}
+        return self._stage(spec, Edge(EdgeKind.ODOMETRY, i, j, meas, cov, scaled=True))
 
+    @_locked
     def odometry_scale(self) -> float:
-        """Current estimate of the odometry scale variable (1.0 when it was never added)."""
+        """Estimate of the odometry scale variable at the last update (its initial value while staged; 1.0 when it
+        was never added)."""
         if not self._initial.exists(SCALE_KEY):
             return 1.0
-        if self._pending.graph.size() or self._pending.values.size():
-            self.update()
+        if SCALE_KEY not in self._committed_keys:
+            return float(self._initial.atVector(SCALE_KEY)[0])
+        if self._estimate is not None:
+            return float(self._estimate.atVector(SCALE_KEY)[0])
         return float(self._isam.calculateEstimateVector(SCALE_KEY)[0])
 
+    @_locked
     def add_position_prior(self, k: int, position_xy: np.ndarray, covariance_xy: np.ndarray,
-                           robust: Robust | None = None) -> None:
+                           robust: Robust | RobustKernel | str | None = None) -> int:
         """Position-only prior (e.g. a GPS fix) on pose ``k``: world ``position_xy (2,)`` with a 2x2 world
         covariance, heading free (``fgslam.factors_gps``). Recorded as a ``PRIOR`` edge with ``translation_xy``."""
-        from fgslam.factors_gps import position_prior_factor
+        k = self._require(k)
+        z = _vector(position_xy, 2, f"position prior on pose {k}")
+        cov = _covariance(covariance_xy, 2, f"position prior covariance of pose {k}")
+        robust = as_robust(robust)
+        spec = {"type": "position", "i": k, "measured": z.tolist(), "cov": cov.tolist(), "robust": _robust_spec(robust)}
+        return self._stage(spec, Edge(EdgeKind.PRIOR, k, -1, None, None, robust, translation_xy=z, translation_cov=cov))
 
-        self._require(k)
-        z = np.asarray(position_xy, dtype=float).reshape(-1)
-        if z.shape != (2,) or not np.all(np.isfinite(z)):
-            raise InputError(f"position prior on pose {k}: need two finite numbers, got {position_xy!r}")
-        cov = validate_covariance(covariance_xy, dim=2, name=f"position prior covariance of pose {k}")
-        self._add(position_prior_factor(pose_key(k), z, cov, robust))
-        self._edges.append(Edge(EdgeKind.PRIOR, int(k), -1, None, None, robust, translation_xy=z, translation_cov=cov))
+    @_locked
+    def add_factor(self, factor: gtsam.NonlinearFactor, kind: EdgeKind | str = EdgeKind.OTHER) -> int:
+        """Stage any native GTSAM factor on existing variables (poses or the odometry scale) (escape hatch).
+
+        It is recorded in :attr:`edges` under ``kind`` with ``native`` = its class name; a ``BetweenFactorPose2`` /
+        ``PriorFactorPose2`` with a Gaussian (optionally robust) noise model also fills the measurement fields, so it
+        exports to g2o. :meth:`save` needs a factor GTSAM can serialise (not a ``CustomFactor``)."""
+        if not isinstance(factor, gtsam.NonlinearFactor):
+            raise InputError(f"add_factor needs a gtsam.NonlinearFactor, got {type(factor).__name__}")
+        kind = _as_enum(kind, EdgeKind, "kind")
+        keys = [int(key) for key in factor.keys()]
+        if not keys:
+            raise InputError("add_factor: the factor has no keys")
+        for key in keys:
+            if not self._initial.exists(key):
+                raise InputError(f"add_factor: the factor refers to {_key_name(key)}, which does not exist")
+        poses = [_pose_index(key) for key in keys]
+        edge = self._native_edge(factor, kind, poses)
+        try:
+            graph = gtsam.NonlinearFactorGraph()
+            graph.add(factor)
+            spec = {"type": "native", "serialized": graph.serialize()}
+        except RuntimeError:
+            spec = None
+        return self._stage(spec, edge, factor)
+
+    @staticmethod
+    def _native_edge(factor: gtsam.NonlinearFactor, kind: EdgeKind, poses: list[int]) -> Edge:
+        i = poses[0]
+        j = poses[1] if len(poses) > 1 else -1
+        meas = cov = robust = None
+        if isinstance(factor, (gtsam.BetweenFactorPose2, gtsam.PriorFactorPose2)):
+            noise = factor.noiseModel()
+            if isinstance(noise, gtsam.noiseModel.Robust):
+                # the kernel's type and threshold are not readable from Python: recorded without one
+                noise = noise.noise()
+            if isinstance(noise, gtsam.noiseModel.Gaussian):
+                meas = pose2_to_xyt(factor.measured() if isinstance(factor, gtsam.BetweenFactorPose2) else factor.prior())
+                cov = np.asarray(noise.covariance(), dtype=float)
+        return Edge(kind, i, j, meas, cov, robust, id=-1, native=type(factor).__name__)
+
+    @_locked
+    def remove_factors(self, factor_ids) -> None:
+        """Take back factors (e.g. a loop closure later found wrong) by id (:attr:`Edge.id`).
+
+        Staged factors are dropped at once; committed ones are staged for removal and leave iSAM2 at the next
+        :meth:`update` (``removeFactorIndices``), all-or-nothing with the other staged changes."""
+        ids = [self._check_factor_id(f) for f in np.atleast_1d(np.asarray(factor_ids, dtype=object)).tolist()]
+        if len(set(ids)) != len(ids):
+            raise InputError(f"remove_factors: repeated factor id in {ids}")
+        for fid in ids:
+            rec = self._records.get(fid)
+            if rec is None or not self._live(rec):
+                raise InputError(f"remove_factors: factor {fid} does not exist or was already removed")
+            if rec.spec is not None and rec.spec["type"] == "scale_prior":
+                raise InputError("remove_factors: the odometry-scale prior cannot be removed")
+        for fid in ids:
+            if fid in self._staged.records:
+                self._staged.records.remove(fid)
+                del self._records[fid]
+            else:
+                self._staged.removals.append(fid)
+        self._graph_cache = None
 
     # ------------------------------------------------------------------ solving
+    @_locked
     def update(self) -> None:
-        """Hand the factors and values added since the last call to iSAM2 (never the old ones)."""
+        """Commit the staged factors, values and removals to iSAM2 (never the old ones), all-or-nothing.
+
+        On failure the staged changes are discarded (the poses staged since the last update are forgotten and may
+        be added again), the backend is exactly as after the previous successful update, and an
+        :class:`UpdateError` names the cause, key and factor ids. Missing/duplicate keys, factor-less poses and
+        unevaluable factors are refused before iSAM2 is touched; a numerical failure inside iSAM2 (an indeterminate
+        system) restores iSAM2 by replaying the session's updates (cost: the session's iSAM2 time so far).
+        """
+        staged = self._staged
         try:
-            self._isam.update(self._pending.graph, self._pending.values)
-            for _ in range(self.config.extra_updates):
-                self._isam.update()
-        except RuntimeError as exc:
-            raise FgslamError(f"iSAM2 update failed (is every pose constrained?): {_one_line(exc)}") from None
-        self._pending = _Pending()
+            self._precheck(staged)
+        except UpdateError:
+            self._discard(staged)
+            raise
+        step = _Step(
+            added=tuple(staged.records),
+            keys=tuple([pose_key(k) for k in staged.poses] + ([SCALE_KEY] if staged.scale else [])),
+            removed=tuple(staged.removals),
+            iterations=1 + self.config.extra_updates,
+        )
+        try:
+            self._apply(self._isam, step)
+        except Exception as exc:  # noqa: BLE001 - anything iSAM2 or a Python factor raised: restore, then classify
+            error = self._classify(exc, staged)
+            self._isam = self._replay(self._log)
+            self._discard(staged)
+            raise error from None
+        self._commit(step)
+
+    def _apply(self, isam: gtsam.ISAM2, step: _Step) -> None:
+        """Run one logged step on ``isam`` and record the iSAM2 slots of the added factors."""
+        graph = gtsam.NonlinearFactorGraph()
+        for fid in step.added:
+            graph.add(self._records[fid].factor)
+        values = gtsam.Values()
+        for key in step.keys:
+            if key == SCALE_KEY:
+                values.insert(key, self._initial.atVector(key))
+            else:
+                values.insert(key, self._initial.atPose2(key))
+        removed = [self._records[fid].slot for fid in step.removed]
+        if step.added or step.keys or removed:
+            result = isam.update(graph, values, removed)
+            for fid, slot in zip(step.added, result.getNewFactorsIndices()):
+                self._records[fid].slot = int(slot)
+            extra = step.iterations - 1
+        else:
+            extra = step.iterations
+        for _ in range(extra):
+            isam.update()
+
+    def _commit(self, step: _Step) -> None:
+        for fid in step.removed:
+            self._records[fid].removed = True
+        self._committed_keys.update(step.keys)
+        self._log.append(step)
+        self._staged = _Staged()
         self._estimate = None
+        self._graph_cache = None
         self._n_updates += 1
+
+    def _discard(self, staged: _Staged) -> None:
+        for fid in staged.records:
+            del self._records[fid]
+        for k in staged.poses:
+            self._index_set.discard(k)
+            self._initial.erase(pose_key(k))
+        if staged.poses:
+            dropped = set(staged.poses)
+            self._indices = [k for k in self._indices if k not in dropped]
+        if staged.scale:
+            self._initial.erase(SCALE_KEY)
+        self._staged = _Staged()
+        self._estimate = None
+        self._graph_cache = None
+
+    def _replay(self, steps: list[_Step]) -> gtsam.ISAM2:
+        """A fresh iSAM2 fed the logged steps again: the same inputs in the same order give the same state."""
+        isam = self._new_isam()
+        for step in steps:
+            self._apply(isam, step)
+        return isam
+
+    def _precheck(self, staged: _Staged) -> None:
+        """Refuse the causes that can be seen without touching iSAM2 (cheap: only the staged factors)."""
+        staged_keys = {pose_key(k) for k in staged.poses} | ({SCALE_KEY} if staged.scale else set())
+        for key in staged_keys:
+            if self._isam.valueExists(key):
+                raise UpdateError(UpdateFailure.DUPLICATE_KEY, f"{_key_name(key)} is already in iSAM2", key)
+        touched: set[int] = set()
+        sub = gtsam.Values()
+        for fid in staged.records:
+            factor = self._records[fid].factor
+            for key in factor.keys():
+                key = int(key)
+                if key not in staged_keys and key not in self._committed_keys:
+                    raise UpdateError(UpdateFailure.MISSING_KEY,
+                                      f"factor {fid} refers to {_key_name(key)}, which is neither in iSAM2 nor staged",
+                                      key, (fid,))
+                touched.add(key)
+                if not sub.exists(key):
+                    if key == SCALE_KEY:
+                        sub.insert(key, self._initial.atVector(key))
+                    else:
+                        sub.insert(key, self._initial.atPose2(key))
+            try:
+                err = float(factor.error(sub))
+                jac = factor.linearize(sub).augmentedJacobian()
+            except Exception as exc:  # noqa: BLE001 - a native or Python factor may raise anything
+                raise UpdateError(UpdateFailure.BAD_FACTOR, f"factor {fid} ({self._describe(fid)}) cannot be "
+                                  f"evaluated at the initial guesses: {_one_line(exc)}", None, (fid,)) from None
+            if not (np.isfinite(err) and np.all(np.isfinite(jac))):
+                raise UpdateError(UpdateFailure.BAD_FACTOR, f"factor {fid} ({self._describe(fid)}) has a non-finite "
+                                  f"error or Jacobian at the initial guesses", None, (fid,))
+        for key in staged_keys - touched:
+            raise UpdateError(UpdateFailure.INDETERMINATE, f"{_key_name(key)} has no factor (add one before update)", key)
+
+    def _classify(self, exc: BaseException, staged: _Staged) -> UpdateError:
+        text = _one_line(exc)
+        if "Indeterminate" in text or "ndeterminant" in text:
+            key = None
+            if "(Symbol: " in text:
+                name = text.split("(Symbol: ")[1].split(")")[0]
+                key = int(gtsam.Symbol(name[0], int(name[1:])).key()) if name[1:].isdigit() else None
+            if key is None:
+                return UpdateError(UpdateFailure.INDETERMINATE, f"{text} (some variable is not fully constrained)")
+            ids = tuple(fid for fid in staged.records if key in [int(k) for k in self._records[fid].factor.keys()])
+            ids += tuple(fid for fid in staged.removals if key in [int(k) for k in self._records[fid].factor.keys()])
+            what = f"staged factors touching it: {list(ids)}" if ids else "no staged factor touches it"
+            return UpdateError(UpdateFailure.INDETERMINATE, f"{_key_name(key)} is not fully constrained "
+                               f"(the linear system is indeterminate near it; {what})", key, ids)
+        if "does not exist" in text:
+            return UpdateError(UpdateFailure.MISSING_KEY, text)
+        if "already exists" in text:
+            return UpdateError(UpdateFailure.DUPLICATE_KEY, text)
+        return UpdateError(UpdateFailure.BAD_FACTOR, f"{type(exc).__name__}: {text}", None, tuple(staged.records))
+
+    @_locked
+    def converge(self, max_iterations: int = 50, tolerance: float = 1e-9) -> ConvergeResult:
+        """Extra iSAM2 iterations (no new factors; staged changes are committed first) until the relative change of
+        the graph error falls below ``tolerance`` or ``max_iterations`` are spent.
+
+        Use it after robust (Cauchy/Huber) loop closures: their weights depend on the estimate, so one iSAM2 step
+        per update leaves the estimate short of the robust optimum (numbers in ``benchmarks/results/backend.md``).
+        The iterations are logged like updates (save/load replays them)."""
+        if isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer)) or max_iterations < 1:
+            raise InputError(f"max_iterations must be a positive integer, got {max_iterations!r}")
+        if not (isinstance(tolerance, (int, float)) and np.isfinite(tolerance) and tolerance >= 0):
+            raise InputError(f"tolerance must be a non-negative number, got {tolerance!r}")
+        if not self._staged.empty():
+            self.update()
+        errors = [self._current_error()]
+        converged = False
+        for _ in range(int(max_iterations)):
+            step = _Step((), (), (), 1)
+            self._apply(self._isam, step)
+            self._commit(step)
+            errors.append(self._current_error())
+            if abs(errors[-2] - errors[-1]) <= tolerance * max(abs(errors[-2]), 1e-300):
+                converged = True
+                break
+        return ConvergeResult(len(errors) - 1, np.asarray(errors), converged)
 
     @property
     def n_updates(self) -> int:
+        """Committed iSAM2 steps (updates and :meth:`converge` iterations)."""
         return self._n_updates
 
     def _current(self) -> gtsam.Values:
-        if self._pending.graph.size() or self._pending.values.size():
-            self.update()
+        """The iSAM2 estimate of the last update (cached; iSAM2's calculateEstimate does not change its state)."""
         if self._estimate is None:
             self._estimate = self._isam.calculateEstimate()
         return self._estimate
 
+    def _current_error(self) -> float:
+        return float(self._full_graph().error(self._merged_current()))
+
+    @_locked
     def estimate(self) -> np.ndarray:
-        """Current iSAM2 estimate ``poses_xyt (N,3)`` in the order of :attr:`indices`. Flushes pending factors."""
-        values = self._current()
+        """Estimate ``poses_xyt (N,3)`` at the last update, in the order of :attr:`indices` (staged poses at their
+        initial guesses). Never changes state."""
+        values = self._merged_current()
         return np.array([pose2_to_xyt(values.atPose2(pose_key(k))) for k in self._indices]).reshape(-1, 3)
 
+    @_locked
     def pose(self, k: int) -> np.ndarray:
-        """Current estimate of pose ``k`` ``(3,)``. Flushes pending factors."""
-        self._require(k)
-        if self._pending.graph.size() or self._pending.values.size():
-            self.update()
+        """Estimate of pose ``k`` ``(3,)`` at the last update (its initial guess while staged). Never changes state."""
+        k = self._require(k)
+        key = pose_key(k)
+        if key not in self._committed_keys:
+            return pose2_to_xyt(self._initial.atPose2(key))
         if self._estimate is not None:
-            return pose2_to_xyt(self._estimate.atPose2(pose_key(k)))
+            return pose2_to_xyt(self._estimate.atPose2(key))
         # one variable only: a full calculateEstimate per step would make incremental runs O(N^2)
-        return pose2_to_xyt(self._isam.calculateEstimatePose2(pose_key(k)))
+        return pose2_to_xyt(self._isam.calculateEstimatePose2(key))
 
-    def marginal_covariance(self, k: int) -> np.ndarray:
-        """Marginal covariance ``(3,3)`` of pose ``k`` in its body frame (GTSAM's Pose2 tangent)."""
-        self._require(k)
-        self._current()
+    @_locked
+    def marginal_covariance(self, k: int, frame: CovarianceFrame | str = CovarianceFrame.BODY) -> np.ndarray:
+        """Marginal covariance ``(3,3)`` of pose ``k`` at the last update: body frame (GTSAM's Pose2 tangent,
+        default) or world axes ``(x, y, θ)`` with ``frame="world"``. Never changes state."""
+        frame = _as_enum(frame, CovarianceFrame, "frame")
+        k = self._require_committed(k)
         try:
-            return np.asarray(self._isam.marginalCovariance(pose_key(k)))
+            cov = np.asarray(self._isam.marginalCovariance(pose_key(k)))
         except RuntimeError as exc:
             raise FgslamError(f"marginal covariance of pose {k} failed: {_one_line(exc)}") from None
+        if frame is CovarianceFrame.WORLD:
+            J = self._world_jacobian(self.pose(k)[2])
+            cov = J @ cov @ J.T
+        return cov
 
-    def joint_covariance(self, indices) -> np.ndarray:
+    @staticmethod
+    def _world_jacobian(theta: float) -> np.ndarray:
+        J = np.eye(3)
+        J[:2, :2] = se2.rotation(theta)
+        return J
+
+    @_locked
+    def joint_covariance(self, indices, frame: CovarianceFrame | str = CovarianceFrame.BODY) -> np.ndarray:
         """Joint marginal covariance ``(3n,3n)`` of poses ``indices`` (blocks in that order, each pose in its body
-        frame, GTSAM's Pose2 tangent), from iSAM2."""
-        idx = [int(k) for k in indices]
-        for k in idx:
-            self._require(k)
+        frame — GTSAM's Pose2 tangent — or in world axes with ``frame="world"``), from iSAM2 at the last update."""
+        frame = _as_enum(frame, CovarianceFrame, "frame")
+        try:
+            raw = list(indices)
+        except TypeError:
+            raise InputError(f"joint covariance: indices must be a sequence of pose indices, got {indices!r}") from None
+        idx = [self._require_committed(k) for k in raw]
+        if not idx:
+            raise InputError("joint covariance: no pose index given")
         if len(set(idx)) != len(idx):
             raise InputError(f"joint covariance: repeated pose index in {idx}")
-        self._current()
         keys = [pose_key(k) for k in idx]
         try:
             joint = self._isam.jointMarginalCovariance(keys)
             cov = np.block([[np.asarray(joint.at(a, b)) for b in keys] for a in keys])
         except RuntimeError as exc:
             raise FgslamError(f"joint marginal of poses {idx[:3]}... failed: {_one_line(exc)}") from None
-        return 0.5 * (cov + cov.T)
+        cov = 0.5 * (cov + cov.T)
+        if frame is CovarianceFrame.WORLD:
+            J = np.zeros((3 * len(idx), 3 * len(idx)))
+            for n, k in enumerate(idx):
+                J[3 * n : 3 * n + 3, 3 * n : 3 * n + 3] = self._world_jacobian(self.pose(k)[2])
+            cov = J @ cov @ J.T
+        return cov
 
+    @_locked
     def error(self, poses_xyt: np.ndarray | None = None) -> float:
-        """GTSAM error (½ Σ‖r‖²) of the whole graph at the given poses (default: the current estimate)."""
+        """GTSAM error (½ Σ‖r‖², robust losses applied) of every live factor (staged ones included) at the given
+        poses ``(N,3)`` (order of :attr:`indices`; default: the estimate at the last update). Never changes state."""
         if poses_xyt is None:
-            values = self._current()
+            values = self._merged_current()
         else:
             values = self._values_from(poses_xyt)
-        return float(self._graph.error(values))
+            if self._initial.exists(SCALE_KEY):
+                values.insert(SCALE_KEY, np.array([self.odometry_scale()]))
+        return float(self._full_graph().error(values))
 
+    @_locked
     def optimize_batch(
         self,
         from_initial: bool = False,
@@ -362,26 +931,31 @@ class Backend:
         """
         if self.n_poses == 0:
             raise FgslamError("cannot optimise an empty graph")
+        if isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer)) or max_iterations < 1:
+            raise InputError(f"max_iterations must be a positive integer, got {max_iterations!r}")
+        graph = self._full_graph()
         if initial_xyt is not None:
             start = self._values_from(initial_xyt)
+            if self._initial.exists(SCALE_KEY):
+                start.insert(SCALE_KEY, np.array([self.odometry_scale()]))
         elif from_initial or self._n_updates == 0:
             start = self._initial
         else:
             start = self._merged_current()
-        initial_error = float(self._graph.error(start))
+        initial_error = float(graph.error(start))
         try:
             if gnc:
                 params = gtsam.GncLMParams()
                 params.setLossType(gtsam.GncLossType.TLS)
                 params.setMaxIterations(max_iterations)
-                optimizer = gtsam.GncLMOptimizer(self._graph, start, params)
+                optimizer = gtsam.GncLMOptimizer(graph, start, params)
                 result = optimizer.optimize()
                 iterations = max_iterations
             else:
                 params = gtsam.LevenbergMarquardtParams()
                 params.setMaxIterations(max_iterations)
                 params.setRelativeErrorTol(relative_tolerance)
-                optimizer = gtsam.LevenbergMarquardtOptimizer(self._graph, start, params)
+                optimizer = gtsam.LevenbergMarquardtOptimizer(graph, start, params)
                 result = optimizer.optimize()
                 iterations = int(optimizer.iterations())
         except RuntimeError as exc:
@@ -390,28 +964,30 @@ class Backend:
         return BatchResult(
             indices=self.indices,
             poses_xyt=poses,
-            error=float(self._graph.error(result)),
+            error=float(graph.error(result)),
             initial_error=initial_error,
             iterations=iterations,
         )
 
+    @_locked
     def lago_initial_guess(self) -> np.ndarray:
         """LAGO linear initialisation (Carlone et al. 2014) of the whole graph ``(N,3)``, order of :attr:`indices`.
 
-        GTSAM's ``lago.initialize`` accepts only diagonal noise models, so every between-factor and prior enters
-        with the diagonal of its covariance (robust kernels and rail priors are left out): an initial guess only.
+        GTSAM's ``lago.initialize`` accepts only diagonal noise models, so every between-factor and pose prior enters
+        with the diagonal of its covariance (robust kernels, rail, GPS, velocity and native factors without a Pose2
+        measurement are left out): an initial guess only.
         """
         if self.n_poses == 0:
             raise FgslamError("cannot initialise an empty graph")
         graph = gtsam.NonlinearFactorGraph()
         priors = []
-        for e in self._edges:
-            if e.kind is EdgeKind.RAIL:
+        for e in self.edges:
+            if e.measured_xyt is None:
                 continue
             noise = gtsam.noiseModel.Diagonal.Sigmas(np.sqrt(np.diag(e.covariance)))
             if e.kind is EdgeKind.PRIOR:
                 priors.append(gtsam.PriorFactorPose2(pose_key(e.i), pose2(e.measured_xyt), noise))
-            else:
+            elif e.j >= 0:
                 graph.add(gtsam.BetweenFactorPose2(pose_key(e.i), pose_key(e.j), pose2(e.measured_xyt), noise))
         # lago fails with "map::at" unless a between-factor comes first and some prior exists
         if not priors:
@@ -430,16 +1006,180 @@ class Backend:
             raise FgslamError(f"LAGO initialisation failed: {_one_line(exc)}") from None
         return np.array([pose2_to_xyt(values.atPose2(pose_key(k))) for k in self._indices]).reshape(-1, 3)
 
+    # ------------------------------------------------------------------ save / load
+    @_locked
+    def save(self, path: str | Path) -> Path:
+        """Write the session as JSON (no pickle): config, every factor's spec (removed ones too, for the replay),
+        initial guesses, the committed iSAM2 steps, the staged changes and the current estimate; version
+        :data:`SAVE_FORMAT_VERSION`. Floats are written with ``repr`` precision (exact)."""
+        unsaveable = [r.id for r in self._records.values() if r.spec is None]
+        if unsaveable:
+            rec = self._records[unsaveable[0]]
+            raise InputError(f"cannot save: factor {rec.id} ({rec.edge.native if rec.edge else '?'}) cannot be "
+                             "serialised by GTSAM (a CustomFactor?); remove it or rebuild it after load")
+        variables = []
+        for k in self._indices:
+            variables.append({"pose": k, "initial": pose2_to_xyt(self._initial.atPose2(pose_key(k))).tolist()})
+        factors = []
+        for r in self._records.values():
+            e = r.edge
+            factors.append({
+                "id": r.id,
+                "spec": r.spec,
+                "kind": None if e is None else e.kind.value,
+                "native": None if e is None else e.native,
+                "removed": r.removed,
+            })
+        est = self._merged_current()
+        doc = {
+            "format": "fgslam-backend-session",
+            "version": SAVE_FORMAT_VERSION,
+            "config": asdict(self.config),
+            "next_id": self._next_id,
+            "poses": variables,
+            "factors": factors,
+            "steps": [[list(s.added), [self._key_ref(k) for k in s.keys], list(s.removed), s.iterations]
+                      for s in self._log],
+            "staged": {"factors": list(self._staged.records), "poses": list(self._staged.poses),
+                       "scale": self._staged.scale, "removals": list(self._staged.removals)},
+            "estimate": {"poses_xyt": self.estimate().tolist(),
+                         "scale": float(est.atVector(SCALE_KEY)[0]) if est.exists(SCALE_KEY) else None},
+        }
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(doc), encoding="utf-8")
+        return path
+
+    @staticmethod
+    def _key_ref(key: int) -> int | str:
+        return "scale" if key == SCALE_KEY else _pose_index(key)
+
+    @classmethod
+    def load(cls, path: str | Path, check_tolerance: float = 1e-9) -> "Backend":
+        """Resume a session written by :meth:`save`: the iSAM2 steps are replayed in order, so the state (and every
+        later update) is the one of the uninterrupted run; the replayed estimate is checked against the saved one
+        (max abs difference ``<= check_tolerance``, else ``FgslamError``). Cost: the session's iSAM2 time."""
+        path = Path(path)
+        if not path.is_file():
+            raise InputError("file not found", path=path)
+        try:
+            doc = json.loads(path.read_text(encoding="utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise InputError(f"not a JSON session file: {exc}", path=path) from None
+        if not isinstance(doc, dict) or doc.get("format") != "fgslam-backend-session":
+            raise InputError("not an fgslam backend session (missing format field)", path=path)
+        if doc.get("version") != SAVE_FORMAT_VERSION:
+            raise InputError(f"session format version {doc.get('version')!r} is not supported "
+                             f"(this fgslam reads version {SAVE_FORMAT_VERSION})", path=path)
+        try:
+            backend = cls(BackendConfig(**doc["config"]))
+            backend._restore(doc)
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise InputError(f"malformed session file ({type(exc).__name__}: {exc})", path=path) from None
+        except InputError as exc:
+            raise InputError(f"malformed session file: {exc}", path=path) from None
+        saved = np.asarray(doc["estimate"]["poses_xyt"], dtype=float).reshape(-1, 3)
+        got = backend.estimate()
+        if got.shape != saved.shape:
+            raise InputError(f"malformed session file: {len(saved)} saved poses for {len(got)} poses", path=path)
+        delta = got - saved
+        delta[:, 2] = se2.wrap(delta[:, 2])
+        diff = float(np.abs(delta).max(initial=0.0))
+        if diff > check_tolerance:
+            raise FgslamError(f"{path}: replaying the session did not reproduce the saved estimate "
+                              f"(max difference {diff:.3g} > {check_tolerance:g})")
+        return backend
+
+    def _restore(self, doc: dict) -> None:
+        for p in doc["poses"]:
+            k = self._check_index(p["pose"])
+            self._index_set.add(k)
+            self._indices.append(k)
+            self._initial.insert(pose_key(k), pose2(_vector(p["initial"], 3, f"initial guess of pose {k}")))
+        for f in doc["factors"]:
+            spec = f["spec"]
+            if spec["type"] == "scale_prior":
+                self._initial.insert(SCALE_KEY, np.array([float(spec["initial"])]))
+            factor = _build_factor(spec)
+            edge = None if f["kind"] is None else self._edge_from_spec(spec, EdgeKind(f["kind"]), f["native"], factor)
+            fid = int(f["id"])
+            self._records[fid] = _Record(fid, edge if edge is None else _with_id(edge, fid), factor, spec)
+        self._next_id = int(doc["next_id"])
+        keys = lambda refs: tuple(SCALE_KEY if r == "scale" else pose_key(int(r)) for r in refs)  # noqa: E731
+        for added, refs, removed, iterations in doc["steps"]:
+            step = _Step(tuple(int(a) for a in added), keys(refs), tuple(int(r) for r in removed), int(iterations))
+            self._apply(self._isam, step)
+            self._commit(step)
+        st = doc["staged"]
+        self._staged = _Staged([int(i) for i in st["factors"]], [int(k) for k in st["poses"]], bool(st["scale"]),
+                               [int(i) for i in st["removals"]])
+
+    def _edge_from_spec(self, spec: dict, kind: EdgeKind, native: str | None, factor) -> Edge:
+        t = spec["type"]
+        if t == "native":
+            return self._native_edge(factor, kind, [_pose_index(int(k)) for k in factor.keys()])
+        i = int(spec["i"])
+        if t == "rail":
+            return Edge(kind, i, -1, None, None, rail=Rail.from_mapping(spec["rail"]))
+        meas, cov = np.array(spec["measured"], dtype=float), np.array(spec["cov"], dtype=float)
+        robust = _robust_from_spec(spec.get("robust"))
+        if t == "position":
+            return Edge(kind, i, -1, None, None, robust, translation_xy=meas, translation_cov=cov)
+        if t == "velocity":
+            return Edge(kind, i, int(spec["j"]), None, None, translation_xy=meas, translation_cov=cov)
+        if t == "prior":
+            return Edge(kind, i, -1, meas, cov)
+        return Edge(kind, i, int(spec["j"]), meas, cov, robust, scaled=(t == "scaled_odometry"))
+
     # ------------------------------------------------------------------ helpers
+    def _stage(self, spec: dict | None, edge: Edge | None, factor: gtsam.NonlinearFactor | None = None) -> int:
+        fid = self._next_id
+        if factor is None:
+            try:
+                factor = _build_factor(spec)
+            except RuntimeError as exc:
+                raise InputError(f"GTSAM refused the factor: {_one_line(exc)}") from None
+        self._next_id += 1
+        self._records[fid] = _Record(fid, None if edge is None else _with_id(edge, fid), factor, spec)
+        self._staged.records.append(fid)
+        self._graph_cache = None
+        return fid
+
+    def _live(self, rec: _Record) -> bool:
+        return not rec.removed and rec.id not in self._staged.removals
+
+    def _describe(self, fid: int) -> str:
+        rec = self._records[fid]
+        if rec.edge is None:
+            return "odometry-scale prior"
+        e = rec.edge
+        name = e.native or e.kind.value
+        return f"{name} on pose {e.i}" if e.j < 0 else f"{name} {e.i}->{e.j}"
+
+    def _full_graph(self) -> gtsam.NonlinearFactorGraph:
+        if self._graph_cache is None:
+            graph = gtsam.NonlinearFactorGraph()
+            for r in self._records.values():
+                if self._live(r):
+                    graph.add(r.factor)
+            self._graph_cache = graph
+        return self._graph_cache
+
     def _merged_current(self) -> gtsam.Values:
-        """iSAM2 estimate for the poses it has, initial guesses for the ones still pending."""
-        est = self._isam.calculateEstimate()
+        """iSAM2 estimate for the variables it has, initial guesses for the staged ones."""
+        if not self._committed_keys:
+            return gtsam.Values(self._initial)
+        if len(self._committed_keys) == self._initial.size():
+            return self._current()
         merged = gtsam.Values(self._initial)
-        merged.update(est)
+        merged.update(self._current())
         return merged
 
     def _values_from(self, poses_xyt: np.ndarray) -> gtsam.Values:
-        poses = se2.as_poses(poses_xyt)
+        try:
+            poses = se2.as_poses(np.asarray(poses_xyt, dtype=float))
+        except (TypeError, ValueError):
+            raise InputError(f"expected ({self.n_poses}, 3) poses, got {poses_xyt!r}") from None
         if poses.shape != (self.n_poses, 3):
             raise InputError(f"expected ({self.n_poses}, 3) poses, got {poses.shape}")
         values = gtsam.Values()
@@ -447,17 +1187,32 @@ class Backend:
             values.insert(pose_key(k), pose2(p))
         return values
 
-    def _add(self, factor: gtsam.NonlinearFactor) -> None:
-        self._pending.graph.add(factor)
-        self._graph.add(factor)
-
     @staticmethod
     def _check_index(k: int) -> int:
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or int(k) < 0:
             raise InputError(f"pose index must be a non-negative integer, got {k!r}")
+        if int(k) > MAX_POSE_INDEX:
+            raise InputError(f"pose index {k} is too large (GTSAM keys hold indices up to 2**56 - 1)")
         return int(k)
 
-    def _require(self, k: int) -> None:
+    @staticmethod
+    def _check_factor_id(f) -> int:
+        if isinstance(f, bool) or not isinstance(f, (int, np.integer)) or int(f) < 0:
+            raise InputError(f"factor id must be a non-negative integer, got {f!r}")
+        return int(f)
+
+    def _require(self, k: int) -> int:
         k = self._check_index(k)
         if k not in self._index_set:
             raise InputError(f"pose {k} does not exist (add it with add_pose first)")
+        return k
+
+    def _require_committed(self, k: int) -> int:
+        k = self._require(k)
+        if pose_key(k) not in self._committed_keys:
+            raise InputError(f"pose {k} is staged: it has no marginal before update()")
+        return k
+
+
+def _with_id(edge: Edge, fid: int) -> Edge:
+    return replace(edge, id=fid)

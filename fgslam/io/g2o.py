@@ -8,10 +8,24 @@ Lines understood by :func:`read_g2o_file`:
   triangle (row-major, ``x, y, theta`` order) of its information matrix.
 - ``EDGE_PRIOR_SE2 id x y theta I11 I12 I13 I22 I23 I33``: an absolute prior (g2o's ``EdgeSE2Prior``).
 - ``FIX id``: held fixed, read as a prior at the vertex's initial pose with information ``1e10 · I``.
-- fgslam extensions, in comment lines so that g2o itself ignores them:
-  ``#FGSLAM ROBUST <huber|cauchy> <k>`` sets the robust kernel (threshold ``k`` in sigmas) of the next
-  ``EDGE_SE2``; ``#FGSLAM RAIL id px py direction lateral_sigma heading_sigma`` is a rail prior (DESIGN.md §4).
+- fgslam extensions, in comment lines so that g2o itself ignores them (and still sees a valid SE2 graph):
+
+  - ``#FGSLAM ROBUST <huber|cauchy> <k>``: robust kernel (threshold ``k`` in sigmas) of the next ``EDGE_SE2``
+    (or ``#FGSLAM POSITION``);
+  - ``#FGSLAM KIND <between|odometry|loop|other>``: the backend record kind of the next ``EDGE_SE2``;
+  - ``#FGSLAM SCALED dx dy dtheta``: the next ``EDGE_SE2`` is odometry scaled by the odometry-scale variable, with
+    this raw measurement (the ``EDGE_SE2`` line holds the translation times the scale estimate when written, so
+    g2o sees a plain edge);
+  - ``#FGSLAM SCALE initial sigma``: the odometry-scale variable and its prior ``N(initial, sigma²)``;
+  - ``#FGSLAM RAIL id px py direction lateral_sigma heading_sigma``: a rail prior (DESIGN.md §4);
+  - ``#FGSLAM POSITION id x y I11 I12 I22``: a position-only (GPS) prior, world axes, 2x2 information;
+  - ``#FGSLAM VELOCITY i j tx ty I11 I12 I22``: a between-translation factor ``R_iᵀ (t_j − t_i) = (tx, ty)``
+    (axes of ``x_i``; a Doppler velocity times its time step) with its 2x2 information.
 - other lines starting with ``#`` and blank lines are ignored; any other tag is an error.
+
+:func:`read_g2o_file` / :func:`write_g2o_file` exchange a :class:`~fgslam.posegraph.PoseGraph`;
+:func:`read_backend_g2o` / :func:`write_backend_g2o` exchange every factor of a :class:`~fgslam.backend.Backend`
+in order, with its kind (a native GTSAM factor with no g2o form is left out with a warning).
 
 Files without ``VERTEX_SE2`` lines get their initial guess by chaining edges in vertex order
 (:func:`~fgslam.posegraph.chain_initial_guess`). Every error names the file and the line.
@@ -19,16 +33,25 @@ Files without ``VERTEX_SE2`` lines get their initial guess by chaining edges in 
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from fgslam.backend import Backend, BackendConfig, EdgeKind
 from fgslam.errors import InputError
 from fgslam.posegraph import PoseGraph, chain_initial_guess, first_invalid_information
 from fgslam.types import Rail, Robust, RobustKernel
 
-__all__ = ["read_g2o_file", "write_g2o_file", "information_from_upper", "upper_from_information"]
+__all__ = [
+    "read_g2o_file",
+    "write_g2o_file",
+    "read_backend_g2o",
+    "write_backend_g2o",
+    "information_from_upper",
+    "upper_from_information",
+]
 
 _FIX_INFORMATION = np.eye(3) * 1e10
 _UPPER = (np.array([0, 0, 0, 1, 1, 2]), np.array([0, 1, 2, 1, 2, 2]))
@@ -60,6 +83,10 @@ class GraphBuilder:
     edges: list[tuple[int, int, np.ndarray, np.ndarray, Robust | None, int]] = field(default_factory=list)
     priors: list[tuple[int, np.ndarray | None, np.ndarray, int]] = field(default_factory=list)
     rails: list[tuple[int, Rail, int]] = field(default_factory=list)
+    # g2o reader only: every factor line in file order as (tag, payload, line), and the vertices that POSITION /
+    # VELOCITY lines refer to (checked by read_backend_g2o)
+    items: list[tuple[str, object, int]] = field(default_factory=list)
+    others: list[tuple[int, int]] = field(default_factory=list)
 
     def error(self, message: str, line: int | None) -> InputError:
         return InputError(message, path=self.path, line=line)
@@ -157,21 +184,39 @@ def iter_lines(path: Path):
             yield lineno, line.strip()
 
 
-def read_g2o_file(path: str | Path) -> PoseGraph:
-    """Read a 2D g2o file (see the module docstring for the lines understood)."""
-    path = Path(path)
+_MODIFIERS = ("ROBUST", "KIND", "SCALED")
+_EXTENSIONS = _MODIFIERS + ("RAIL", "SCALE", "POSITION", "VELOCITY")
+_KINDS = ("between", "odometry", "loop", "other")
+
+
+def _parse(path: Path) -> GraphBuilder:
+    """Parse a g2o file into a :class:`GraphBuilder`; ``b.items`` keeps every factor line in file order."""
     b = GraphBuilder(path)
-    pending_robust: tuple[Robust, int] | None = None
+    pending: dict[str, tuple[object, int]] = {}  # modifier -> (value, line) for the next EDGE_SE2 / POSITION
+
+    def take(tag: str) -> dict[str, object]:
+        allowed = {"EDGE_SE2": _MODIFIERS, "POSITION": ("ROBUST",)}.get(tag, ())
+        for name, (_, line) in pending.items():
+            if name not in allowed:
+                raise b.error(f"#FGSLAM {name} is not followed by an EDGE_SE2", line)
+        got = {name: value for name, (value, _) in pending.items()}
+        pending.clear()
+        return got
+
+    def modifier(name: str, value: object, line: int) -> None:
+        if name in pending:
+            raise b.error(f"#FGSLAM {name} is not followed by an EDGE_SE2", pending[name][1])
+        pending[name] = (value, line)
+
     for lineno, text in iter_lines(path):
         if not text:
             continue
         if text.startswith("#FGSLAM"):
             parts = text.split()
-            if len(parts) < 2 or parts[1] not in ("ROBUST", "RAIL"):
-                raise b.error(f"unknown fgslam extension {text!r} (expected #FGSLAM ROBUST or #FGSLAM RAIL)", lineno)
-            if parts[1] == "ROBUST":
-                if pending_robust is not None:
-                    raise b.error("#FGSLAM ROBUST is not followed by an EDGE_SE2", pending_robust[1])
+            ext = parts[1] if len(parts) > 1 else ""
+            if ext not in _EXTENSIONS:
+                raise b.error(f"unknown fgslam extension {text!r} (expected #FGSLAM {' | '.join(_EXTENSIONS)})", lineno)
+            if ext == "ROBUST":
                 if len(parts) != 4:
                     raise b.error("#FGSLAM ROBUST needs a kernel and a threshold: '#FGSLAM ROBUST cauchy 1.0'", lineno)
                 try:
@@ -180,8 +225,15 @@ def read_g2o_file(path: str | Path) -> PoseGraph:
                     raise b.error(f"#FGSLAM ROBUST: {exc}", lineno) from None
                 if robust.kernel is RobustKernel.NONE:
                     raise b.error("#FGSLAM ROBUST: kernel must be huber or cauchy", lineno)
-                pending_robust = (robust, lineno)
-            else:
+                modifier("ROBUST", robust, lineno)
+            elif ext == "KIND":
+                if len(parts) != 3 or parts[2] not in _KINDS:
+                    raise b.error(f"#FGSLAM KIND needs one of {', '.join(_KINDS)}", lineno)
+                modifier("KIND", parts[2], lineno)
+            elif ext == "SCALED":
+                modifier("SCALED", np.array(b.numbers(parts[2:], 3, "#FGSLAM SCALED", "dx dy dtheta", lineno)), lineno)
+            elif ext == "RAIL":
+                take("RAIL")
                 vals = b.numbers(parts[3:], 5, "#FGSLAM RAIL", "id px py direction lateral_sigma heading_sigma", lineno)
                 vid = b.vertex_id(parts[2], "#FGSLAM RAIL", lineno)
                 try:
@@ -189,13 +241,35 @@ def read_g2o_file(path: str | Path) -> PoseGraph:
                 except InputError as exc:
                     raise b.error(str(exc), lineno) from None
                 b.rails.append((vid, rail, lineno))
+                b.items.append(("rail", (vid, rail), lineno))
+            elif ext == "SCALE":
+                take("SCALE")
+                initial, sigma = b.numbers(parts[2:], 2, "#FGSLAM SCALE", "initial sigma", lineno)
+                if not (initial > 0 and sigma > 0):
+                    raise b.error("#FGSLAM SCALE: initial and sigma must be positive", lineno)
+                b.items.append(("scale", (initial, sigma), lineno))
+            elif ext == "POSITION":
+                mods = take("POSITION")
+                vals = b.numbers(parts[3:], 5, "#FGSLAM POSITION", "id x y I11 I12 I22", lineno)
+                vid = b.vertex_id(parts[2], "#FGSLAM POSITION", lineno)
+                b.items.append(("position", (vid, np.array(vals[:2]), _information2(b, vals[2:], lineno),
+                                             mods.get("ROBUST")), lineno))
+                b.others.append((vid, lineno))
+            else:  # VELOCITY
+                take("VELOCITY")
+                vals = b.numbers(parts[4:], 5, "#FGSLAM VELOCITY", "i j tx ty I11 I12 I22", lineno)
+                i = b.vertex_id(parts[2], "#FGSLAM VELOCITY", lineno)
+                j = b.vertex_id(parts[3], "#FGSLAM VELOCITY", lineno)
+                if i == j:
+                    raise b.error(f"#FGSLAM VELOCITY connects vertex {i} to itself", lineno)
+                b.items.append(("velocity", (i, j, np.array(vals[:2]), _information2(b, vals[2:], lineno)), lineno))
+                b.others.extend([(i, lineno), (j, lineno)])
             continue
         if text.startswith("#"):
             continue
         parts = text.split()
         tag = parts[0]
-        if pending_robust is not None and tag != "EDGE_SE2":
-            raise b.error("#FGSLAM ROBUST is not followed by an EDGE_SE2", pending_robust[1])
+        mods = take(tag)
         if tag == "VERTEX_SE2":
             if len(parts) != 5:
                 raise b.error(f"VERTEX_SE2 needs 4 values (id x y theta), got {len(parts) - 1}", lineno)
@@ -207,8 +281,8 @@ def read_g2o_file(path: str | Path) -> PoseGraph:
             i, j = b.vertex_id(parts[1], tag, lineno), b.vertex_id(parts[2], tag, lineno)
             vals = b.numbers(parts[3:], 9, tag, "dx dy dtheta I11 I12 I13 I22 I23 I33", lineno)
             omega = information_from_upper(np.array(vals[3:]))
-            b.add_edge(i, j, np.array(vals[:3]), omega, pending_robust[0] if pending_robust else None, lineno)
-            pending_robust = None
+            b.add_edge(i, j, np.array(vals[:3]), omega, mods.get("ROBUST"), lineno)
+            b.items.append(("edge", (len(b.edges) - 1, mods.get("KIND"), mods.get("SCALED")), lineno))
         elif tag == "EDGE_PRIOR_SE2":
             if len(parts) != 11:
                 raise b.error(f"EDGE_PRIOR_SE2 needs 10 values (id x y theta I11 I12 I13 I22 I23 I33), got {len(parts) - 1}", lineno)
@@ -216,16 +290,100 @@ def read_g2o_file(path: str | Path) -> PoseGraph:
             vals = b.numbers(parts[2:], 9, tag, "x y theta I11 I12 I13 I22 I23 I33", lineno)
             omega = information_from_upper(np.array(vals[3:]))
             b.priors.append((vid, np.array(vals[:3]), omega, lineno))
+            b.items.append(("prior", len(b.priors) - 1, lineno))
         elif tag == "FIX":
             if len(parts) < 2:
                 raise b.error("FIX needs at least one vertex id", lineno)
             for text_id in parts[1:]:
                 b.priors.append((b.vertex_id(text_id, tag, lineno), None, _FIX_INFORMATION, lineno))
+                b.items.append(("prior", len(b.priors) - 1, lineno))
         else:
             raise b.error(f"unknown tag {tag!r} (supported: VERTEX_SE2, EDGE_SE2, EDGE_PRIOR_SE2, FIX)", lineno)
-    if pending_robust is not None:
-        raise b.error("#FGSLAM ROBUST is not followed by an EDGE_SE2", pending_robust[1])
+    take("end of file")
+    return b
+
+
+def _information2(b: GraphBuilder, upper: list[float], line: int) -> np.ndarray:
+    """``I11 I12 I22`` -> a checked 2x2 information matrix."""
+    omega = np.array([[upper[0], upper[1]], [upper[1], upper[2]]])
+    if not (omega[0, 0] > 0 and np.linalg.det(omega) > 0):
+        raise b.error("2x2 information matrix is not positive definite", line)
+    return omega
+
+
+def read_g2o_file(path: str | Path) -> PoseGraph:
+    """Read a 2D g2o file (see the module docstring for the lines understood) as a :class:`PoseGraph`.
+
+    A PoseGraph holds SE2 edges, pose priors and rail priors only: ``#FGSLAM KIND`` / ``SCALED`` are ignored
+    (a scaled odometry edge is read with the scaled measurement of its ``EDGE_SE2`` line), and ``#FGSLAM SCALE``,
+    ``POSITION`` and ``VELOCITY`` lines are left out with a warning; :func:`read_backend_g2o` keeps everything.
+    """
+    b = _parse(Path(path))
+    left_out = [tag for tag, _, _ in b.items if tag in ("scale", "position", "velocity")]
+    if left_out:
+        counts = {t: left_out.count(t) for t in dict.fromkeys(left_out)}
+        warnings.warn(f"{path}: a PoseGraph cannot hold {counts} (left out; read_backend_g2o keeps them)",
+                      stacklevel=2)
     return b.build()
+
+
+def read_backend_g2o(path: str | Path, config: BackendConfig | None = None) -> Backend:
+    """Read a g2o file into a new :class:`~fgslam.backend.Backend` (not yet updated), every factor in file order.
+
+    ``VERTEX_SE2`` poses are the initial guesses (chained from the edges when there are none). ``EDGE_SE2`` keeps
+    the kind of its ``#FGSLAM KIND`` line; without one (files from other tools) an edge between consecutive
+    vertices is odometry and any other a loop closure. ``#FGSLAM SCALED`` edges become scaled odometry with the raw
+    measurement, ``POSITION`` GPS priors, ``VELOCITY`` between-translation factors, ``FIX`` a prior of covariance
+    ``1e-10 I``. No gauge prior is added.
+    """
+    path = Path(path)
+    b = _parse(path)
+    graph = b.build()
+    order = [v for v, _ in sorted(b.vertices.items(), key=lambda item: item[1][1])] if b.vertices else list(graph.vertex_ids)
+    for vid, line in b.others:
+        if vid not in set(graph.vertex_ids.tolist()):
+            raise b.error(f"refers to vertex {vid}, which does not exist", line)
+    backend = Backend(config)
+    for vid in order:
+        backend.add_pose(int(vid), graph.poses_xyt[graph.positions([vid])[0]])
+    for tag, payload, line in b.items:
+        try:
+            _add_item(backend, graph, b, tag, payload)
+        except InputError as exc:
+            raise b.error(str(exc), line) from None
+    return backend
+
+
+def _covariance(information: np.ndarray) -> np.ndarray:
+    cov = np.linalg.inv(information)
+    return 0.5 * (cov + cov.T)
+
+
+def _add_item(backend: Backend, graph: PoseGraph, b: GraphBuilder, tag: str, payload) -> None:
+    if tag == "edge":
+        m, kind, raw = payload
+        i, j, meas, omega, robust, _ = b.edges[m]
+        if raw is not None:
+            backend.add_scaled_odometry(i, j, raw, _covariance(omega))
+            return
+        if kind is None:
+            pi, pj = graph.positions([i, j])
+            kind = "odometry" if abs(int(pi) - int(pj)) == 1 else "loop"
+        backend.add_between(i, j, meas, _covariance(omega), robust=robust, kind=EdgeKind(kind))
+    elif tag == "prior":
+        vid, pose, omega, _ = b.priors[payload]
+        pose = graph.poses_xyt[graph.positions([vid])[0]] if pose is None else pose
+        backend.add_prior(vid, pose, _covariance(omega))
+    elif tag == "rail":
+        backend.add_rail_prior(*payload)
+    elif tag == "scale":
+        backend.add_odometry_scale(*payload)
+    elif tag == "position":
+        vid, z, omega, robust = payload
+        backend.add_position_prior(vid, z, _covariance(omega), robust=robust)
+    else:  # velocity: the file holds the translation v dt and its covariance; dt = 1 keeps them as they are
+        i, j, t, omega = payload
+        backend.add_velocity(i, j, t, _covariance(omega), dt=1.0)
 
 
 _HEADER = """\
@@ -233,6 +391,9 @@ _HEADER = """\
 # EDGE_PRIOR_SE2 id x y theta I11 I12 I13 I22 I23 I33 = absolute prior (g2o EdgeSE2Prior)
 # extensions in comments (g2o ignores them): '#FGSLAM ROBUST <huber|cauchy> <k>' = kernel of the next EDGE_SE2;
 # '#FGSLAM RAIL id px py direction lateral_sigma heading_sigma' = rail prior (zero information along the track)
+# '#FGSLAM KIND k' = record kind of the next EDGE_SE2; '#FGSLAM SCALED dx dy dth' = it is scaled odometry (raw values)
+# '#FGSLAM SCALE initial sigma' = odometry-scale prior; '#FGSLAM POSITION id x y I11 I12 I22' = GPS prior;
+# '#FGSLAM VELOCITY i j tx ty I11 I12 I22' = between-translation (x_i axes)
 """
 
 
@@ -264,3 +425,64 @@ def write_g2o_file(path: str | Path, graph: PoseGraph) -> Path:
         lines.append(f"#FGSLAM RAIL {int(vid)} {_fmt(np.array(values))}")
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path
+
+
+def write_backend_g2o(path: str | Path, backend: Backend, poses_xyt: np.ndarray | None = None) -> Path:
+    """Write every live factor of ``backend`` in id order, with its kind (module docstring), and the vertices at
+    ``poses_xyt (N,3)`` (order of ``backend.indices``; default: its estimate at the last update).
+
+    Covariances are written as information matrices (``repr`` precision): reading back gives them to ~1e-12
+    relative. Native GTSAM factors without a Pose2 measurement (``Edge.measured_xyt is None``) cannot be written;
+    a warning lists them. The robust kernel of a native factor is not readable from Python and is not written.
+    """
+    path = Path(path)
+    poses = backend.estimate() if poses_xyt is None else np.asarray(poses_xyt, dtype=float).reshape(-1, 3)
+    if poses.shape != (backend.n_poses, 3):
+        raise InputError(f"poses_xyt must be ({backend.n_poses}, 3), got {poses.shape}")
+    lines = [_HEADER.rstrip("\n")]
+    for vid, p in zip(backend.indices, poses):
+        lines.append(f"VERTEX_SE2 {int(vid)} {_fmt(p)}")
+    scale_prior = backend.scale_prior
+    if scale_prior is not None:
+        lines.append(f"#FGSLAM SCALE {_fmt(np.array(scale_prior))}")
+    scale = backend.odometry_scale()
+    skipped = []
+    for e in backend.edges:
+        robust = e.robust if e.robust is not None and e.robust.kernel is not RobustKernel.NONE else None
+        if e.kind is EdgeKind.RAIL:
+            values = [*e.rail.point_xy, e.rail.direction, e.rail.lateral_sigma, e.rail.heading_sigma]
+            lines.append(f"#FGSLAM RAIL {e.i} {_fmt(np.array(values))}")
+        elif e.translation_xy is not None:
+            info = np.linalg.inv(e.translation_cov)
+            upper = np.array([info[0, 0], 0.5 * (info[0, 1] + info[1, 0]), info[1, 1]])
+            if e.kind is EdgeKind.VELOCITY:
+                lines.append(f"#FGSLAM VELOCITY {e.i} {e.j} {_fmt(e.translation_xy)} {_fmt(upper)}")
+            else:
+                if robust is not None:
+                    lines.append(f"#FGSLAM ROBUST {robust.kernel.value} {robust.k!r}")
+                lines.append(f"#FGSLAM POSITION {e.i} {_fmt(e.translation_xy)} {_fmt(upper)}")
+        elif e.measured_xyt is None:
+            skipped.append(f"{e.id} ({e.native or e.kind.value})")
+        elif e.kind is EdgeKind.PRIOR or e.j < 0:
+            info = upper_from_information(_symmetric_inverse(e.covariance))
+            lines.append(f"EDGE_PRIOR_SE2 {e.i} {_fmt(e.measured_xyt)} {_fmt(info)}")
+        else:
+            lines.append(f"#FGSLAM KIND {e.kind.value}")
+            if robust is not None:
+                lines.append(f"#FGSLAM ROBUST {robust.kernel.value} {robust.k!r}")
+            meas = np.asarray(e.measured_xyt, dtype=float)
+            if e.scaled:
+                lines.append(f"#FGSLAM SCALED {_fmt(meas)}")
+                meas = np.array([meas[0] * scale, meas[1] * scale, meas[2]])
+            info = upper_from_information(_symmetric_inverse(e.covariance))
+            lines.append(f"EDGE_SE2 {e.i} {e.j} {_fmt(meas)} {_fmt(info)}")
+    if skipped:
+        warnings.warn(f"{path}: g2o has no form for factors {', '.join(skipped)}: left out", stacklevel=2)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+def _symmetric_inverse(cov: np.ndarray) -> np.ndarray:
+    info = np.linalg.inv(cov)
+    return 0.5 * (info + info.T)
