@@ -312,6 +312,7 @@ class _Step:
     keys: tuple[int, ...]
     removed: tuple[int, ...]
     iterations: int
+    probe: int | None  # a variable read after the step (solves iSAM2's lazy delta at a fixed time, see _apply)
 
 
 @dataclass
@@ -352,6 +353,7 @@ class Backend:
         self._lock = threading.RLock()
         self._isam = self._new_isam()
         self._initial = gtsam.Values()
+        self._initial_xyt: dict[int, list[float]] = {}  # as given: Pose2 -> theta() may differ by an ulp (save/load)
         self._records: dict[int, _Record] = {}
         self._next_id = 0
         self._staged = _Staged()
@@ -441,6 +443,7 @@ class Backend:
         self._indices.append(k)
         self._staged.poses.append(k)
         self._initial.insert(pose_key(k), pose2(init))
+        self._initial_xyt[k] = init.tolist()
         self._estimate = None
 
     @_locked
@@ -672,10 +675,10 @@ class Backend:
         except UpdateError:
             self._discard(staged)
             raise
-        step = _Step(
-            added=tuple(staged.records),
-            keys=tuple([pose_key(k) for k in staged.poses] + ([SCALE_KEY] if staged.scale else [])),
-            removed=tuple(staged.removals),
+        step = self._step(
+            added=staged.records,
+            keys=[pose_key(k) for k in staged.poses] + ([SCALE_KEY] if staged.scale else []),
+            removed=staged.removals,
             iterations=1 + self.config.extra_updates,
         )
         try:
@@ -708,6 +711,19 @@ class Backend:
             extra = step.iterations
         for _ in range(extra):
             isam.update()
+        # iSAM2 back-substitutes its delta lazily (wildfire) on the first read after an update, so *when* a read
+        # happens would change the next linearisation point: solving it here, always, makes reads truly read-only
+        # and a replay (failure recovery, load) reproduce the run bit for bit
+        if step.probe is not None:
+            if step.probe == SCALE_KEY:
+                isam.calculateEstimateVector(step.probe)
+            else:
+                isam.calculateEstimatePose2(step.probe)
+
+    def _step(self, added=(), keys=(), removed=(), iterations: int = 1) -> _Step:
+        """A new step; its probe is its first new variable, else the previous step's (see :meth:`_apply`)."""
+        probe = keys[0] if keys else (self._log[-1].probe if self._log else None)
+        return _Step(tuple(added), tuple(keys), tuple(removed), int(iterations), probe)
 
     def _commit(self, step: _Step) -> None:
         for fid in step.removed:
@@ -725,6 +741,7 @@ class Backend:
         for k in staged.poses:
             self._index_set.discard(k)
             self._initial.erase(pose_key(k))
+            del self._initial_xyt[k]
         if staged.poses:
             dropped = set(staged.poses)
             self._indices = [k for k in self._indices if k not in dropped]
@@ -812,7 +829,7 @@ class Backend:
         errors = [self._current_error()]
         converged = False
         for _ in range(int(max_iterations)):
-            step = _Step((), (), (), 1)
+            step = self._step()
             self._apply(self._isam, step)
             self._commit(step)
             errors.append(self._current_error())
@@ -1019,7 +1036,7 @@ class Backend:
                              "serialised by GTSAM (a CustomFactor?); remove it or rebuild it after load")
         variables = []
         for k in self._indices:
-            variables.append({"pose": k, "initial": pose2_to_xyt(self._initial.atPose2(pose_key(k))).tolist()})
+            variables.append({"pose": k, "initial": self._initial_xyt[k]})
         factors = []
         for r in self._records.values():
             e = r.edge
@@ -1038,8 +1055,8 @@ class Backend:
             "next_id": self._next_id,
             "poses": variables,
             "factors": factors,
-            "steps": [[list(s.added), [self._key_ref(k) for k in s.keys], list(s.removed), s.iterations]
-                      for s in self._log],
+            "steps": [[list(s.added), [self._key_ref(k) for k in s.keys], list(s.removed), s.iterations,
+                       None if s.probe is None else self._key_ref(s.probe)] for s in self._log],
             "staged": {"factors": list(self._staged.records), "poses": list(self._staged.poses),
                        "scale": self._staged.scale, "removals": list(self._staged.removals)},
             "estimate": {"poses_xyt": self.estimate().tolist(),
@@ -1095,7 +1112,9 @@ class Backend:
             k = self._check_index(p["pose"])
             self._index_set.add(k)
             self._indices.append(k)
-            self._initial.insert(pose_key(k), pose2(_vector(p["initial"], 3, f"initial guess of pose {k}")))
+            init = _vector(p["initial"], 3, f"initial guess of pose {k}")  # saved already wrapped: not again
+            self._initial.insert(pose_key(k), pose2(init))
+            self._initial_xyt[k] = init.tolist()
         for f in doc["factors"]:
             spec = f["spec"]
             if spec["type"] == "scale_prior":
@@ -1105,9 +1124,10 @@ class Backend:
             fid = int(f["id"])
             self._records[fid] = _Record(fid, edge if edge is None else _with_id(edge, fid), factor, spec)
         self._next_id = int(doc["next_id"])
-        keys = lambda refs: tuple(SCALE_KEY if r == "scale" else pose_key(int(r)) for r in refs)  # noqa: E731
-        for added, refs, removed, iterations in doc["steps"]:
-            step = _Step(tuple(int(a) for a in added), keys(refs), tuple(int(r) for r in removed), int(iterations))
+        key = lambda ref: SCALE_KEY if ref == "scale" else pose_key(int(ref))  # noqa: E731
+        for added, refs, removed, iterations, probe in doc["steps"]:
+            step = _Step(tuple(int(a) for a in added), tuple(key(r) for r in refs), tuple(int(r) for r in removed),
+                         int(iterations), None if probe is None else key(probe))
             self._apply(self._isam, step)
             self._commit(step)
         st = doc["staged"]

@@ -264,8 +264,9 @@ def _add_unary(backend: Backend, graph: PoseGraph, prior_mask: np.ndarray, rail_
 def pose_graph_from_backend(backend: Backend, poses_xyt: np.ndarray | None = None) -> PoseGraph:
     """The factors recorded in ``backend`` as a PoseGraph, with ``poses_xyt`` (default: its current estimate).
 
-    Robust kernels, priors and rail priors are kept; Doppler velocity factors (``EdgeKind.VELOCITY``) have no g2o
-    edge type and are left out.
+    Robust kernels, priors and rail priors are kept; Doppler velocity factors (``EdgeKind.VELOCITY``), GPS position
+    priors and native factors without a Pose2 measurement have no PoseGraph form and are left out
+    (``fgslam.io.g2o.write_backend_g2o`` keeps them).
     """
     order = np.argsort(backend.indices, kind="stable")
     ids = backend.indices[order]
@@ -276,9 +277,9 @@ def pose_graph_from_backend(backend: Backend, poses_xyt: np.ndarray | None = Non
         if e.kind is EdgeKind.RAIL:
             rids.append(e.i)
             rails.append(e.rail)
-        elif e.kind is EdgeKind.VELOCITY:
-            continue  # 2-dof between-translation (Doppler): g2o has no such SE2 edge type, so it is not exported
-        elif e.kind is EdgeKind.PRIOR:
+        elif e.kind is EdgeKind.VELOCITY or e.measured_xyt is None:
+            continue  # 2-dof factors (Doppler, GPS) and native factors without a Pose2 measurement: no SE2 edge type
+        elif e.kind is EdgeKind.PRIOR or e.j < 0:
             pids.append(e.i)
             pxyt.append(e.measured_xyt)
             pinfo.append(np.linalg.inv(e.covariance))

@@ -404,6 +404,66 @@ def test_reads_never_change_state():
     assert b.pending and b.n_updates == quiet.n_updates
 
 
+def long_session(b: Backend, n: int, seed: int, read) -> Backend:
+    """Odometry, rail priors, velocity factors and Cauchy closures, one update per pose; ``read(b)`` after each
+    update (simulated, seed given). Initial guesses come from dead reckoning, not from reads."""
+    truth, odo = walk(n, seed)
+    dead = np.zeros((n, 3))
+    for k in range(1, n):
+        dead[k] = se2.compose(dead[k - 1], odo[k - 1])
+    rng = np.random.default_rng(seed)
+    b.add_pose(0, truth[0])
+    b.add_prior(0, truth[0], np.eye(3) * 1e-6)
+    b.update()
+    for k in range(1, n):
+        b.add_pose(k, dead[k])
+        b.add_odometry(k - 1, k, odo[k - 1], SIG)
+        if k % 10 == 0:
+            b.add_rail_prior(k, Rail(truth[k, :2], float(truth[k, 2]), 0.5, 0.1))
+        if k % 4 == 0:
+            b.add_velocity(k - 1, k, se2.between(truth[k - 1], truth[k])[:2], np.eye(2) * 0.05**2, 1.0)
+        if k >= 30 and k % 25 == 0:
+            b.add_loop_closure(k - 30, k, se2.between(truth[k - 30], truth[k]) + rng.normal(scale=0.02, size=3), SIG)
+        b.update()
+        read(b)
+    return b
+
+
+def test_reads_at_any_time_leave_the_run_bit_identical():
+    """iSAM2 solves its delta lazily; the backend solves it after every update, so reading or not reading between
+    updates cannot change later results."""
+    quiet = long_session(Backend(), 150, 9, lambda b: None)
+    rng = np.random.default_rng(0)
+
+    def noisy_reader(b: Backend):
+        if rng.random() < 0.3:
+            b.pose(int(rng.integers(b.n_poses)))
+        if rng.random() < 0.1:
+            b.marginal_covariance(int(b.indices[-1]))
+        if rng.random() < 0.1:
+            b.estimate()
+
+    loud = long_session(Backend(), 150, 9, noisy_reader)
+    np.testing.assert_array_equal(loud.estimate(), quiet.estimate())
+
+
+def test_recovery_after_a_failed_update_is_exact_on_a_long_session(tmp_path):
+    b = long_session(Backend(), 150, 10, lambda b: b.pose(int(b.indices[-1])))
+    before, cov = b.estimate(), b.marginal_covariance(77)
+    b.add_pose(150, [0.0, 0.0, 0.0])
+    b.add_rail_prior(150, Rail(np.zeros(2), 0.0, 0.05, 0.01))
+    with pytest.raises(UpdateError, match="pose 150 is not fully constrained"):
+        b.update()
+    np.testing.assert_array_equal(b.estimate(), before)
+    np.testing.assert_array_equal(b.marginal_covariance(77), cov)
+    c = Backend.load(b.save(tmp_path / "s.json"))
+    for x in (b, c):
+        x.add_pose(150, se2.compose(x.pose(149), [1.0, 0.0, 0.0]))
+        x.add_odometry(149, 150, [1.0, 0.0, 0.0], SIG)
+        x.update()
+    np.testing.assert_array_equal(c.estimate(), b.estimate())
+
+
 def test_a_reader_thread_beside_the_writer():
     steps = scripted_session(n=40, seed=6)
     reference = run(steps)

@@ -86,7 +86,7 @@ def test_update_hands_only_new_factors_to_isam2():
         b.add_odometry(k - 1, k, odo[k - 1], SIG)
         b.update()
         # iSAM2 holds exactly the factors added so far: nothing was handed to it twice
-        assert b._isam.getFactorsUnsafe().size() == b.n_factors == k + 1
+        assert b.isam.getFactorsUnsafe().size() == b.n_factors == k + 1
     assert b.n_updates == len(truth)
     assert b.estimate().shape == (len(truth), 3)
 

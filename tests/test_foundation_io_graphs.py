@@ -185,3 +185,30 @@ def test_incremental_matches_batch_on_a_small_graph():
     assert inc.objective == pytest.approx(batch.objective, rel=1e-3)
     # the rail priors pull the poses off their (true) initial values: the full objective decreases
     assert batch.objective < 2 * backend_from_pose_graph(graph).error(graph.poses_xyt)
+
+
+def test_pose_graph_from_backend_leaves_out_2dof_factors_instead_of_crashing(tmp_path):
+    """GPS position priors, Doppler velocity factors and native factors without a Pose2 measurement have no PoseGraph
+    form: they are left out, the SE2 edges and priors are kept (the full round trip is read/write_backend_g2o)."""
+    import gtsam
+
+    from fgslam.backend import Backend, pose_key
+
+    b = Backend()
+    for k in range(3):
+        b.add_pose(k, [float(k), 0.0, 0.0])
+    b.add_prior(0, [0.0, 0.0, 0.0], np.eye(3) * 1e-6)
+    b.add_odometry(0, 1, [1.0, 0.0, 0.0], np.eye(3) * 0.01)
+    b.add_between(1, 2, [1.0, 0.0, 0.0], np.eye(3) * 0.01)
+    b.add_position_prior(2, [2.0, 0.1], np.eye(2) * 0.04)
+    b.add_velocity(0, 1, [1.0, 0.0], np.eye(2) * 0.01, dt=1.0)
+    def heading(this, values, jacobians):  # a 1-dof heading prior as a native CustomFactor
+        if jacobians is not None:
+            jacobians[0] = np.array([[0.0, 0.0, 1.0]])
+        return np.array([values.atPose2(this.keys()[0]).theta()])
+
+    b.add_factor(gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(1, 1.0), [pose_key(1)], heading))
+    b.update()
+    graph = pose_graph_from_backend(b)
+    assert graph.n_edges == 2 and len(graph.prior_ids) == 1
+    assert_same_graph(read_g2o_file(write_g2o_file(tmp_path / "g.g2o", graph)), graph)
