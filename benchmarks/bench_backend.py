@@ -53,7 +53,7 @@ def walk(se2, n: int, seed: int):
 
 def session(mod, se2, types, n: int, seed: int):
     """Odometry + a rail prior every 10th pose + a velocity factor every 4th + a Cauchy closure every 50th pose, one
-    update per pose. Returns (backend, per-update seconds)."""
+    update per pose. Returns (backend, seconds of each ``update(); pose(k)``)."""
     truth, odo = walk(se2, n, seed)
     rng = np.random.default_rng(seed + 1)
     b = mod.Backend()
@@ -73,12 +73,13 @@ def session(mod, se2, types, n: int, seed: int):
             b.add_loop_closure(k - 60, k, z, SIG)
         t0 = time.perf_counter()
         b.update()
+        b.pose(k)  # what every online caller does next (the previous backend solved iSAM2's delta here)
         times[k - 1] = time.perf_counter() - t0
     return b, times
 
 
 def overhead(before: Path | None, n: int, seed: int) -> list[str]:
-    rows = ["| backend | updates | mean ms/update | p50 ms | p99 ms | total s | ratio (mean) |", "|---|---|---|---|---|---|---|"]
+    rows = ["| backend | updates | mean ms per update()+pose(k) | p50 ms | p99 ms | total s | ratio (mean) |", "|---|---|---|---|---|---|---|"]
     results = {}
     order = ([("previous (4dad50f)", before)] if before else []) + [("this branch", REPO)]
     for _ in range(2):  # alternate twice, keep the faster of each (load on the machine varies)
@@ -186,19 +187,25 @@ def main() -> None:
     ap.add_argument("--before", type=Path, default=None, help="directory holding the previous fgslam package")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--sections", default="overhead,converge,recovery,import", help="comma-separated subset")
     args = ap.parse_args()
-    sections = {
-        f"update overhead (simulated, seed {args.seed}, {args.poses} poses, loaded machine)":
-            overhead(args.before, args.poses, args.seed),
-        "converge() after robust closures (simulated; seed 11 is the test scene, 12 and 13 held out)":
-            convergence([11, 12, 13]),
-        f"failure recovery and save/load (simulated, seed {args.seed})":
-            recovery_and_resume([500, args.poses], args.seed),
-        "import time": import_time(args.before),
-    }
-    for title, rows in sections.items():
+    jobs = [
+        ("overhead", f"update overhead (simulated, seed {args.seed}, {args.poses} poses, loaded machine)",
+         lambda: overhead(args.before, args.poses, args.seed)),
+        ("converge", "converge() after robust closures (simulated; seeds 11-13 are the test scenes whose numbers set "
+         "the test bounds, 14-16 held out)", lambda: convergence([11, 12, 13, 14, 15, 16])),
+        ("recovery", f"failure recovery and save/load (simulated, seed {args.seed})",
+         lambda: recovery_and_resume([500, args.poses], args.seed)),
+        ("import", "import time", lambda: import_time(args.before)),
+    ]
+    sections = {}
+    wanted = set(args.sections.split(","))
+    for key, title, job in jobs:
+        if key not in wanted:
+            continue
+        sections[title] = job()
         print(f"\n### {title}\n")
-        print("\n".join(rows))
+        print("\n".join(sections[title]), flush=True)
     if args.json:
         args.json.write_text(json.dumps(sections, indent=1))
 

@@ -666,8 +666,9 @@ class Backend:
         On failure the staged changes are discarded (the poses staged since the last update are forgotten and may
         be added again), the backend is exactly as after the previous successful update, and an
         :class:`UpdateError` names the cause, key and factor ids. Missing/duplicate keys, factor-less poses and
-        unevaluable factors are refused before iSAM2 is touched; a numerical failure inside iSAM2 (an indeterminate
-        system) restores iSAM2 by replaying the session's updates (cost: the session's iSAM2 time so far).
+        unevaluable :meth:`add_factor` factors are refused before iSAM2 is touched; a numerical failure inside
+        iSAM2 (an indeterminate system) restores iSAM2 by replaying the session's updates (cost: about the
+        session's iSAM2 time so far).
         """
         staged = self._staged
         try:
@@ -759,38 +760,47 @@ class Backend:
         return isam
 
     def _precheck(self, staged: _Staged) -> None:
-        """Refuse the causes that can be seen without touching iSAM2 (cheap: only the staged factors)."""
+        """Refuse the causes that can be seen without touching iSAM2: duplicate and missing keys, staged poses without
+        a factor, and factors given to :meth:`add_factor` whose error or Jacobian cannot be evaluated (or is not
+        finite) at the initial guesses. Factors built by this module come from validated arrays and are not
+        evaluated (that would double the cost of their Python callbacks)."""
         staged_keys = {pose_key(k) for k in staged.poses} | ({SCALE_KEY} if staged.scale else set())
         for key in staged_keys:
             if self._isam.valueExists(key):
                 raise UpdateError(UpdateFailure.DUPLICATE_KEY, f"{_key_name(key)} is already in iSAM2", key)
         touched: set[int] = set()
-        sub = gtsam.Values()
         for fid in staged.records:
-            factor = self._records[fid].factor
-            for key in factor.keys():
-                key = int(key)
+            rec = self._records[fid]
+            keys = [int(key) for key in rec.factor.keys()]
+            for key in keys:
                 if key not in staged_keys and key not in self._committed_keys:
                     raise UpdateError(UpdateFailure.MISSING_KEY,
                                       f"factor {fid} refers to {_key_name(key)}, which is neither in iSAM2 nor staged",
                                       key, (fid,))
-                touched.add(key)
-                if not sub.exists(key):
-                    if key == SCALE_KEY:
-                        sub.insert(key, self._initial.atVector(key))
-                    else:
-                        sub.insert(key, self._initial.atPose2(key))
-            try:
-                err = float(factor.error(sub))
-                jac = factor.linearize(sub).augmentedJacobian()
-            except Exception as exc:  # noqa: BLE001 - a native or Python factor may raise anything
-                raise UpdateError(UpdateFailure.BAD_FACTOR, f"factor {fid} ({self._describe(fid)}) cannot be "
-                                  f"evaluated at the initial guesses: {_one_line(exc)}", None, (fid,)) from None
-            if not (np.isfinite(err) and np.all(np.isfinite(jac))):
-                raise UpdateError(UpdateFailure.BAD_FACTOR, f"factor {fid} ({self._describe(fid)}) has a non-finite "
-                                  f"error or Jacobian at the initial guesses", None, (fid,))
+            touched.update(keys)
+            if rec.edge is not None and rec.edge.native is not None:
+                self._evaluate(fid, keys)
         for key in staged_keys - touched:
             raise UpdateError(UpdateFailure.INDETERMINATE, f"{_key_name(key)} has no factor (add one before update)", key)
+
+    def _evaluate(self, fid: int, keys: list[int]) -> None:
+        """Error and Jacobian of a native factor at the initial guesses, or an ``UpdateError(BAD_FACTOR)``."""
+        sub = gtsam.Values()
+        for key in keys:
+            if key == SCALE_KEY:
+                sub.insert(key, self._initial.atVector(key))
+            else:
+                sub.insert(key, self._initial.atPose2(key))
+        factor = self._records[fid].factor
+        try:
+            err = float(factor.error(sub))
+            jac = factor.linearize(sub).augmentedJacobian()
+        except Exception as exc:  # noqa: BLE001 - a native or Python factor may raise anything
+            raise UpdateError(UpdateFailure.BAD_FACTOR, f"factor {fid} ({self._describe(fid)}) cannot be "
+                              f"evaluated at the initial guesses: {_one_line(exc)}", None, (fid,)) from None
+        if not (np.isfinite(err) and np.all(np.isfinite(jac))):
+            raise UpdateError(UpdateFailure.BAD_FACTOR, f"factor {fid} ({self._describe(fid)}) has a non-finite "
+                              "error or Jacobian at the initial guesses", None, (fid,))
 
     def _classify(self, exc: BaseException, staged: _Staged) -> UpdateError:
         text = _one_line(exc)
