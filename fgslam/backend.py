@@ -828,11 +828,14 @@ class Backend:
         the graph error falls below ``tolerance`` or ``max_iterations`` are spent.
 
         Use it after robust (Cauchy/Huber) loop closures: their weights depend on the estimate, so one iSAM2 step
-        per update leaves the estimate short of the robust optimum (numbers in ``benchmarks/results/backend.md``).
-        The iterations are logged like updates (save/load replays them)."""
+        per update leaves the estimate short of the robust optimum. iSAM2 only relinearises variables whose step
+        exceeds ``BackendConfig.relinearize_threshold``, so the iterations settle at that resolution: with 1e-4 they
+        reach the batch optimum (7-24 iterations on the simulated test graphs), with the default 0.01 they can stop
+        short (0.32 m from it on one of six graphs); ``optimize_batch`` gives the exact optimum offline. Numbers in
+        ``benchmarks/results/backend.md``. The iterations are logged like updates (save/load replays them)."""
         if isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer)) or max_iterations < 1:
             raise InputError(f"max_iterations must be a positive integer, got {max_iterations!r}")
-        if not (isinstance(tolerance, (int, float)) and np.isfinite(tolerance) and tolerance >= 0):
+        if not (isinstance(tolerance, numbers.Real) and np.isfinite(tolerance) and tolerance >= 0):
             raise InputError(f"tolerance must be a non-negative number, got {tolerance!r}")
         if not self._staged.empty():
             self.update()
@@ -960,6 +963,9 @@ class Backend:
             raise FgslamError("cannot optimise an empty graph")
         if isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer)) or max_iterations < 1:
             raise InputError(f"max_iterations must be a positive integer, got {max_iterations!r}")
+        if not (isinstance(relative_tolerance, numbers.Real) and np.isfinite(relative_tolerance)
+                and relative_tolerance >= 0):
+            raise InputError(f"relative_tolerance must be a non-negative number, got {relative_tolerance!r}")
         graph = self._full_graph()
         if initial_xyt is not None:
             start = self._values_from(initial_xyt)
@@ -1073,8 +1079,11 @@ class Backend:
                          "scale": float(est.atVector(SCALE_KEY)[0]) if est.exists(SCALE_KEY) else None},
         }
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(doc), encoding="utf-8")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(doc), encoding="utf-8")
+        except OSError as exc:
+            raise InputError(f"cannot write the session: {exc.strerror}", path=path) from None
         return path
 
     @staticmethod

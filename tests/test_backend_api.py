@@ -515,7 +515,9 @@ def robust_scene(seed: int = 11, n: int = 60, config: BackendConfig | None = Non
 @pytest.mark.parametrize("seed", [11, 12, 13])
 @pytest.mark.parametrize("threshold", [0.01, 1e-4])
 def test_converge_after_robust_closures_approaches_the_batch_optimum(threshold, seed):
-    """The bounds were chosen after seeing seeds 11-13 (benchmarks/results/backend.md also runs 14-16 once)."""
+    """Bounds chosen after seeing seeds 11-13 and confirmed on held-out seeds 14-16 (benchmarks/results/backend.md).
+    At the default threshold 0.01 only "it goes down and settles" is claimed: held-out seed 16 settles 0.38 above
+    the optimum (a "within 5 % of the gap" bound that held on 11-13 failed there)."""
     b = robust_scene(seed=seed, config=BackendConfig(relinearize_threshold=threshold))
     batch = b.optimize_batch(relative_tolerance=1e-12, max_iterations=200)
     gap_before = b.error() - batch.error
@@ -525,7 +527,7 @@ def test_converge_after_robust_closures_approaches_the_batch_optimum(threshold, 
     assert res.converged and res.iterations >= 3 and res.errors[-1] < res.errors[0]
     assert abs(res.errors[-1] - res.errors[-2]) <= 1e-10 * res.errors[-2]
     assert len(res.errors) == res.iterations + 1 and res.errors[-1] == pytest.approx(b.error(), rel=1e-12)
-    assert b.error() - batch.error < 0.05 * gap_before
+    assert b.error() - batch.error < gap_before
     if threshold <= 1e-4:  # iSAM2 stops relinearising below the threshold: a small one reaches the optimum
         assert b.error() == pytest.approx(batch.error, rel=1e-5)
         assert np.abs(b.estimate() - batch.poses_xyt).max() < 1e-3
@@ -627,6 +629,11 @@ BAD_CALLS = [
     ("joint repeated", lambda b: b.joint_covariance([0, 0]), "staged|repeated"),
     ("joint not a list", lambda b: b.joint_covariance(3), "sequence"),
     ("error shape", lambda b: b.error(np.zeros((5, 3))), "expected \\(2, 3\\)"),
+    ("batch tolerance", lambda b: b.optimize_batch(relative_tolerance=-1.0), "relative_tolerance"),
+    ("converge tolerance", lambda b: b.converge(tolerance="tiny"), "tolerance"),
+    ("save to a directory", lambda b: b.save(REPO), "cannot write the session"),
+    ("load missing", lambda b: Backend.load(REPO / "no_such_session.json"), "file not found"),
+    ("pose text", lambda b: b.pose("first"), "non-negative integer"),
     ("config", lambda b: BackendConfig(relinearize_skip=0), "relinearize_skip"),
     ("config type", lambda b: BackendConfig(extra_updates="2"), "extra_updates"),
     ("backend config", lambda b: Backend(config={"relinearize_skip": 1}), "BackendConfig"),
