@@ -1042,7 +1042,7 @@ class Backend:
     # ------------------------------------------------------------------ save / load
     @_locked
     def save(self, path: str | Path) -> Path:
-        """Write the session as JSON (no pickle): config, every factor's spec (removed ones too, for the replay),
+        """Write the session as JSON (no pickle): config, every factor's spec (removed ones too: the replay needs them),
         initial guesses, the committed iSAM2 steps, the staged changes and the current estimate; version
         :data:`SAVE_FORMAT_VERSION`. Floats are written with ``repr`` precision (exact)."""
         unsaveable = [r.id for r in self._records.values() if r.spec is None]
@@ -1060,8 +1060,6 @@ class Backend:
                 "id": r.id,
                 "spec": r.spec,
                 "kind": None if e is None else e.kind.value,
-                "native": None if e is None else e.native,
-                "removed": r.removed,
             })
         est = self._merged_current()
         doc = {
@@ -1139,7 +1137,7 @@ class Backend:
             if spec["type"] == "scale_prior":
                 self._initial.insert(SCALE_KEY, np.array([float(spec["initial"])]))
             factor = _build_factor(spec)
-            edge = None if f["kind"] is None else self._edge_from_spec(spec, EdgeKind(f["kind"]), f["native"], factor)
+            edge = None if f["kind"] is None else self._edge_from_spec(spec, EdgeKind(f["kind"]), factor)
             fid = int(f["id"])
             self._records[fid] = _Record(fid, edge if edge is None else _with_id(edge, fid), factor, spec)
         self._next_id = int(doc["next_id"])
@@ -1153,7 +1151,7 @@ class Backend:
         self._staged = _Staged([int(i) for i in st["factors"]], [int(k) for k in st["poses"]], bool(st["scale"]),
                                [int(i) for i in st["removals"]])
 
-    def _edge_from_spec(self, spec: dict, kind: EdgeKind, native: str | None, factor) -> Edge:
+    def _edge_from_spec(self, spec: dict, kind: EdgeKind, factor: gtsam.NonlinearFactor) -> Edge:
         t = spec["type"]
         if t == "native":
             return self._native_edge(factor, kind, [_pose_index(int(k)) for k in factor.keys()])

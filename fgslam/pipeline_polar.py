@@ -151,7 +151,14 @@ def run_polar_pipeline(log: PolarLog | str | Path, config: PolarPipelineConfig |
     end_times = log.scan_stamps_us[:n].astype(float) * 1e-6
 
     backend = Backend(cfg.backend)
-    frontend = RSlamFrontend(log.sensor, cfg.rslam, joint_covariance=backend.joint_covariance)
+    def joint_covariance(indices):
+        # the frontend asks while this rotation's pose and odometry are staged: commit them first (Backend reads
+        # never flush; this keeps the update sequence of the runs before that rule)
+        if backend.pending:
+            backend.update()
+        return backend.joint_covariance(indices)
+
+    frontend = RSlamFrontend(log.sensor, cfg.rslam, joint_covariance=joint_covariance)
     gps_robust = Robust(RobustKernel.HUBER, cfg.gps.huber_k)
     match_robust = Robust(RobustKernel.HUBER, cfg.match_huber_k)
 
