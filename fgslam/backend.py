@@ -364,6 +364,7 @@ class Backend:
         self._estimate: gtsam.Values | None = None
         self._graph_cache: gtsam.NonlinearFactorGraph | None = None
         self._n_updates = 0
+        self._n_removed = 0  # committed removals (their records stay for the replay)
 
     def _new_isam(self) -> gtsam.ISAM2:
         params = gtsam.ISAM2Params()
@@ -408,7 +409,7 @@ class Backend:
     @_locked
     def n_factors(self) -> int:
         """Live factors (staged ones and the odometry-scale prior included)."""
-        return sum(1 for r in self._records.values() if self._live(r))
+        return len(self._records) - self._n_removed - len(self._staged.removals)
 
     @property
     @_locked
@@ -729,6 +730,7 @@ class Backend:
     def _commit(self, step: _Step) -> None:
         for fid in step.removed:
             self._records[fid].removed = True
+        self._n_removed += len(step.removed)
         self._committed_keys.update(step.keys)
         self._log.append(step)
         self._staged = _Staged()
