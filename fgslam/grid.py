@@ -335,7 +335,7 @@ def _numba_beam_kernel():
     if _KERNEL:
         return _KERNEL[0]
     try:
-        import numba
+        from fgslam._numba import numba
     except ImportError:
         _KERNEL.append(None)
         return None

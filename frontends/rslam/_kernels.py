@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-import numba
+from fgslam._numba import numba
 import numpy as np
 
 __all__ = ["rotate_bilinear", "shift_scores", "merge_patch", "add_map_nearest", "box_mean", "merge_patch_upsampled"]

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numba
+from fgslam._numba import numba
 import numpy as np
 from scipy.ndimage import maximum_filter1d
 
