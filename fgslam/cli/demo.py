@@ -10,7 +10,7 @@ import numpy as np
 
 from fgslam.config import save_yaml
 from fgslam.errors import ConfigError
-from fgslam.outputs import prepare_output_dir, write_json
+from fgslam.outputs import output_dir, prepare_output_dir, write_json
 from fgslam.pipeline import (
     FrontendKind,
     RadarPipelineConfig,
@@ -187,8 +187,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _run(args: argparse.Namespace) -> int:
     if args.lake_rotations < 0:
         raise ConfigError(f"--lake-rotations must be >= 0, got {args.lake_rotations}")
-    res = run_demo(args.out, seed=args.seed, length=args.length, quiet=args.quiet, force=args.force,
-                   lake_rotations=args.lake_rotations)
+    with output_dir(args.out, force=args.force) as tmp:  # moved into place when every run is written
+        res = run_demo(tmp, seed=args.seed, length=args.length, quiet=args.quiet, force=True,
+                       lake_rotations=args.lake_rotations)
     print(res["table"])
     print(f"figures and per-run outputs in {args.out}")
     return 0

@@ -4,16 +4,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+from pathlib import Path
 
 from fgslam.config import to_dict
 from fgslam.errors import InputError
 from fgslam.io.tum import read_tum_trajectory_file
 from fgslam.metrics import associate, ate, rpe, track_errors
+from fgslam.outputs import check_complete
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="accuracy of a TUM trajectory against a reference (Error_X, RMSE_Y/theta, ATE, RPE)")
-    p.add_argument("estimate", help="estimated trajectory (TUM)")
+    p.add_argument("estimate", help="estimated trajectory (TUM), or a results folder holding trajectory.tum")
     p.add_argument("reference", help="reference / ground-truth trajectory (TUM)")
     p.add_argument("--track-direction", type=float, default=0.0, help="direction of the track (rad, world frame)")
     p.add_argument("--max-diff", type=float, default=0.01, help="max. time difference to associate poses (s)")
@@ -25,7 +28,21 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def evaluate(estimate_path: str, reference_path: str, track_direction: float = 0.0, max_diff: float = 0.01,
              align: bool = False, delta: int = 1) -> dict:
-    """All metrics of ``estimate_path`` against ``reference_path`` as a plain dict (metres, radians)."""
+    """All metrics of ``estimate_path`` against ``reference_path`` as a plain dict (metres, radians).
+
+    ``estimate_path`` may be a results folder (its ``trajectory.tum``); a folder of an unfinished run is refused."""
+    estimate_path = Path(estimate_path)
+    if estimate_path.is_dir():
+        check_complete(estimate_path)
+        estimate_path = estimate_path / "trajectory.tum"
+    else:
+        check_complete(estimate_path.parent)
+    if not (math.isfinite(max_diff) and max_diff >= 0):
+        raise InputError(f"--max-diff must be a finite number >= 0, got {max_diff}")
+    if delta < 1:
+        raise InputError(f"--delta must be >= 1, got {delta}")
+    if not math.isfinite(track_direction):
+        raise InputError(f"--track-direction must be finite, got {track_direction}")
     est, ref = associate(read_tum_trajectory_file(estimate_path), read_tum_trajectory_file(reference_path), max_diff)
     if len(est) < 2:
         raise InputError(f"only {len(est)} pose(s) associate within {max_diff} s: too few to evaluate", path=estimate_path)

@@ -13,7 +13,7 @@ from fgslam.errors import InputError
 from fgslam.io.g2o import read_g2o_file, write_g2o_file
 from fgslam.io.toro import read_toro_file
 from fgslam.io.tum import write_tum_trajectory_file
-from fgslam.outputs import prepare_output_dir, write_json
+from fgslam.outputs import output_dir, write_json
 from fgslam.posegraph import OptimizeConfig, OptimizeMode, PoseGraph, optimize_pose_graph
 from fgslam.types import Trajectory
 
@@ -58,28 +58,30 @@ def _optimize(args: argparse.Namespace) -> int:
     if args.mode:
         overrides = {**overrides, "mode": args.mode}
     config = from_dict(OptimizeConfig, overrides, where=args.config or "config")
-    out = prepare_output_dir(args.out, args.force)
-    result = optimize_pose_graph(graph, config, progress=not args.quiet)
-    write_g2o_file(out / "graph.g2o", result.graph)
-    write_tum_trajectory_file(
-        out / "trajectory.tum", Trajectory(np.arange(graph.n_poses, dtype=float), result.poses_xyt)
-    )
-    report = {
-        "input": source,
-        "mode": result.mode.value,
-        "n_poses": graph.n_poses,
-        "n_edges": graph.n_edges,
-        "chi2": result.chi2,
-        "initial_chi2": result.initial_chi2,
-        "objective": result.objective,
-        "iterations": result.iterations,
-        "seconds": result.seconds,
-        "update_seconds": result.timing_summary(),
-        "trajectory_stamps": "vertex index (row of trajectory.tum = position in ascending vertex ids)",
-        "config": to_dict(config),
-    }
-    write_json(out / "report.json", report)
-    save_yaml(out / "config.yaml", config)
+    inputs = [] if args.example else [args.file]
+    with output_dir(args.out, force=args.force, inputs=inputs + [args.config]) as out:
+        result = optimize_pose_graph(graph, config, progress=not args.quiet)
+        write_g2o_file(out / "graph.g2o", result.graph)
+        write_tum_trajectory_file(
+            out / "trajectory.tum", Trajectory(np.arange(graph.n_poses, dtype=float), result.poses_xyt)
+        )
+        save_yaml(out / "config.yaml", config)
+        report = {
+            "input": source,
+            "mode": result.mode.value,
+            "n_poses": graph.n_poses,
+            "n_edges": graph.n_edges,
+            "chi2": result.chi2,
+            "initial_chi2": result.initial_chi2,
+            "objective": result.objective,
+            "iterations": result.iterations,
+            "seconds": result.seconds,
+            "update_seconds": result.timing_summary(),
+            "trajectory_stamps": "vertex index (row of trajectory.tum = position in ascending vertex ids)",
+            "config": to_dict(config),
+        }
+        write_json(out / "report.json", report)  # last: the completion marker
+    out = args.out
     print(
         f"{graph.n_poses} poses, {graph.n_edges} edges, {result.mode.value}: chi2 {result.initial_chi2:.6g} -> "
         f"{result.chi2:.6g} in {result.iterations} iterations, {result.seconds:.3f} s; results in {out}"

@@ -8,6 +8,7 @@ import sys
 from fgslam.config import from_dict, load_yaml, save_yaml
 from fgslam.errors import ConfigError
 from fgslam.io.rosbag import FIELD_MAP_KEYS, BagImportConfig, TimeSource, import_bag
+from fgslam.outputs import output_dir
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -72,12 +73,13 @@ def _run(args: argparse.Namespace) -> int:
     if args.allow_missing:
         data["allow_missing"] = True
     config = from_dict(BagImportConfig, data, where="import bag")
-    result = import_bag(args.bag, args.topic, args.out, config, force=args.force)
-    save_yaml(result.out_dir / "import_config.yaml", config)
+    with output_dir(args.out, force=args.force, inputs=[args.bag, args.config]) as tmp:
+        result = import_bag(args.bag, args.topic, tmp, config, force=True)
+        save_yaml(tmp / "import_config.yaml", config)
     if not args.quiet:
         rate = f"{result.rate_hz:.2f} Hz" if result.rate_hz else "rate unknown"
         print(
-            f"{result.out_dir}: {result.n_scans} scans ({rate}), {result.n_detections} detections from "
+            f"{args.out}: {result.n_scans} scans ({rate}), {result.n_detections} detections from "
             f"{result.n_messages} {result.msgtype} messages; dropped {result.n_dropped_range} out of range, "
             f"{result.n_dropped_invalid} invalid, {result.n_scans_dropped} scans"
             + (f"; {result.n_odometry} odometry messages" if result.n_odometry else ""),

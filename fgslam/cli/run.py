@@ -7,6 +7,7 @@ import importlib
 
 from fgslam.errors import InputError
 from fgslam.io.formats import detect_log_format
+from fgslam.outputs import output_dir
 
 # log format -> "module:function" taking the parsed args and returning an exit code
 RUNNERS: dict[str, str] = {
@@ -37,4 +38,7 @@ def _run(args: argparse.Namespace) -> int:
     if target is None:
         raise InputError(f"no pipeline for log format {fmt!r} (known: {sorted(RUNNERS)})", path=args.log)
     module, func = target.split(":")
-    return int(getattr(importlib.import_module(module), func)(args) or 0)
+    runner = getattr(importlib.import_module(module), func)
+    # the runner writes into a temporary sibling folder that replaces --out when it returns (fgslam.outputs)
+    with output_dir(args.out, force=args.force, inputs=[args.log, args.config]) as tmp:
+        return int(runner(argparse.Namespace(**{**vars(args), "out": str(tmp), "out_final": args.out})) or 0)

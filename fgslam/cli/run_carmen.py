@@ -35,6 +35,6 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"{len(result.poses_xyt)} scans, {result.loop_stats['accepted']} loop closures accepted, "
             f"ATE vs log poses {m['ate_rmse_m']:.3f} m (odometry {m['odometry_ate_rmse_m']:.3f} m); "
-            f"results in {out}"
+            f"results in {args.out_final}"
         )
     return 0

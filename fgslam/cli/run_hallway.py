@@ -98,5 +98,5 @@ def run(args: argparse.Namespace) -> int:
                       f"mean wall distance {m[name]['mean_wall_distance']:.3f} m")
         if "slam" in m:
             print(f"      slam: ATE {m['slam']['ate_rmse']:.3f} m (odometry {m['slam']['odometry']['ate_rmse']:.3f} m)")
-        print(f"results in {out}")
+        print(f"results in {args.out_final}")
     return 0

@@ -27,5 +27,5 @@ def run(args: argparse.Namespace) -> int:
     gt = report["metrics"].get("groundtruth", {}).get("slam")
     if gt:
         msg += f"; ATE {gt['ate_rmse_m']:.2f} m, drift {gt['drift_pct']:.2f} % vs ground truth"
-    print(msg + f" -> {out}")
+    print(msg + f" -> {args.out_final}")
     return 0

@@ -48,5 +48,5 @@ def run(args: argparse.Namespace) -> int:
     )
     if m:
         line += f"; Error_X {m['error_x']:.3f} m, RMSE_Y {m['rmse_y']:.4f} m, RMSE_θ {m['rmse_theta']:.4f} rad, ATE {m['ate']:.3f} m"
-    print(line + f" -> {args.out}")
+    print(line + f" -> {args.out_final}")
     return 0

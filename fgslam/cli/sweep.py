@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from fgslam.config import save_yaml
-from fgslam.outputs import prepare_output_dir, write_json
+from fgslam.outputs import output_dir, write_json
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -24,12 +25,14 @@ def _run(args: argparse.Namespace) -> int:
     from fgslam.sweep import load_sweep, run_sweep, write_sweep_outputs
 
     spec = load_sweep(args.sweep)
-    out = prepare_output_dir(args.out, force=args.force)
-    save_yaml(out / "sweep.yaml", spec)
-    result = run_sweep(spec, scheduler=args.scheduler, n_workers=args.workers, serial=args.serial,
-                       progress=not args.quiet)
-    csv_path, png_path = write_sweep_outputs(result, out)
-    write_json(out / "sweep.json", {"tasks": len(result.rows), "wall_s": result.wall_s,
-                                    "workers": result.n_workers, "scheduler": result.scheduler})
-    print(f"{len(result.rows)} tasks in {result.wall_s:.1f} s on {result.n_workers} worker(s) -> {csv_path}, {png_path}")
+    with output_dir(args.out, force=args.force, inputs=[args.sweep]) as out:  # moved into place at the end
+        save_yaml(out / "sweep.yaml", spec)
+        result = run_sweep(spec, scheduler=args.scheduler, n_workers=args.workers, serial=args.serial,
+                           progress=not args.quiet)
+        csv_path, png_path = write_sweep_outputs(result, out)
+        write_json(out / "sweep.json", {"tasks": len(result.rows), "wall_s": result.wall_s,
+                                        "workers": result.n_workers, "scheduler": result.scheduler})
+    final = Path(args.out)
+    print(f"{len(result.rows)} tasks in {result.wall_s:.1f} s on {result.n_workers} worker(s) -> "
+          f"{final / csv_path.name}, {final / png_path.name}")
     return 0

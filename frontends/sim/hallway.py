@@ -233,5 +233,5 @@ def run(args: argparse.Namespace) -> int:
     out = prepare_output_dir(args.out, force=args.force)
     log = simulate_hallway_log(cfg, progress=not args.quiet)
     write_hallway_log(out, log)
-    print(f"simulated {cfg.scene} (seed {cfg.seed}): {log.n_poses} poses, {log.n_rows} range peaks -> {out}")
+    print(f"simulated {cfg.scene} (seed {cfg.seed}): {log.n_poses} poses, {log.n_rows} range peaks -> {getattr(args, 'out_final', out)}")
     return 0

@@ -414,5 +414,5 @@ def run(args: argparse.Namespace) -> int:
     r = write_lake_log(out, cfg, progress=not args.quiet)
     gt = r.groundtruth.poses_xyt
     length = float(np.sum(np.hypot(*np.diff(gt[:, :2], axis=0).T)))
-    print(f"simulated lake (seed {cfg.seed}): {cfg.rotations} rotations, {length:.0f} m -> {out}")
+    print(f"simulated lake (seed {cfg.seed}): {cfg.rotations} rotations, {length:.0f} m -> {getattr(args, 'out_final', out)}")
     return 0

@@ -676,7 +676,7 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"simulated tunnel (seed {cfg.seed}, {cfg.motion.variant.value}, {cfg.scene.length:g} m): "
         f"{sim.log.n_scans} scans, {sim.log.n_detections} detections, false share {sim.labels.false_share():.1%} "
-        f"-> {args.out}"
+        f"-> {getattr(args, 'out_final', args.out)}"
     )
     return 0
 
