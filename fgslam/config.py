@@ -58,6 +58,8 @@ def from_dict(cls: type[T], data: dict | None, where: str = "config") -> T:
 
 
 def _convert(tp: Any, value: Any, where: str) -> Any:
+    """``value`` checked against the type hint ``tp`` (strict: ``'false'`` is not a bool, ``[0.1]`` is not a
+    3-tuple); unknown or unhinted types pass through unchanged."""
     origin = typing.get_origin(tp)
     if origin is typing.Union or str(origin) == "<class 'types.UnionType'>":
         args = [a for a in typing.get_args(tp) if a is not type(None)]
@@ -70,16 +72,38 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
     if isinstance(tp, type) and issubclass(tp, enum.Enum):
         try:
             return tp(value)
-        except ValueError:
+        except (ValueError, TypeError):
             raise ConfigError(f"{where}: {value!r} is not one of {[e.value for e in tp]}") from None
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return value
     if tp is float and isinstance(value, (int, float)) and not isinstance(value, bool):
         return float(value)
     if tp is int and isinstance(value, float) and value.is_integer():
         return int(value)
     if tp in (float, int) and not isinstance(value, (int, float)) or (tp in (float, int) and isinstance(value, bool)):
         raise ConfigError(f"{where}: expected a number, got {value!r}")
-    if origin is tuple and isinstance(value, list):
+    if tp is str and not isinstance(value, str):
+        raise ConfigError(f"{where}: expected a string, got {value!r}")
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(args[0], v, f"{where}[{i}]") for i, v in enumerate(value))
+        if args:
+            if len(value) != len(args):
+                raise ConfigError(f"{where}: expected {len(args)} values, got {len(value)} ({value!r})")
+            return tuple(_convert(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
         return tuple(value)
+    if origin is list:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        args = typing.get_args(tp)
+        return [_convert(args[0], v, f"{where}[{i}]") for i, v in enumerate(value)] if args else list(value)
+    if origin is dict and not isinstance(value, dict):
+        raise ConfigError(f"{where}: expected a mapping, got {value!r}")
     return value
 
 
@@ -95,14 +119,19 @@ def check_mapping(data: object, allowed: set[str], section: str, source: object)
 
 
 def load_yaml(path: str | Path) -> dict:
+    """A YAML configuration file as a dict (empty file: ``{}``); UTF-8, no aliases, a mapping at the top.
+    Every problem is a one-line ``ConfigError`` naming the file (and line)."""
+    from fgslam.io.safe import load_yaml_file
+
     path = Path(path)
     if not path.is_file():
-        raise ConfigError(f"{path}: file not found")
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: invalid YAML: {str(exc).splitlines()[0]}") from None
-    return data or {}
+        raise ConfigError(f"{path}: file not found" if not path.is_dir() else f"{path}: is a directory, expected a file")
+    data = load_yaml_file(path, ConfigError)
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping of settings at the top, got {type(data).__name__}")
+    return data
 
 
 def save_yaml(path: str | Path, obj: Any) -> Path:

@@ -32,3 +32,7 @@ class ConfigError(FgslamError):
 
 class OutputExistsError(FgslamError):
     """An output directory already holds results and ``force`` was not given."""
+
+
+class FgslamWarning(UserWarning):
+    """Input that is accepted but doubtful (e.g. a log written by an older fgslam, without row counts)."""

@@ -15,9 +15,10 @@ import os
 import signal
 import sys
 import threading
+import warnings
 
 from fgslam import __version__
-from fgslam.errors import FgslamError
+from fgslam.errors import FgslamError, FgslamWarning
 
 # sub-command -> (module, one-line help), in --help order; the help is repeated here so that listing the commands
 # imports none of them (test_cli_help_matches_modules checks it against each module's own)
@@ -65,6 +66,16 @@ def build_parser(command: str | None = None, *, full: bool = False) -> argparse.
     return parser
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    if issubclass(category, FgslamWarning):  # ours: one line, no source location
+        print(f"fgslam: warning: {message}", file=sys.stderr)
+    else:
+        _python_showwarning(message, category, filename, lineno, file, line)
+
+
+_python_showwarning = warnings.showwarning
+
+
 def _terminate(signum, frame):
     # SIGTERM as an exception, so that an unfinished output folder is removed on the way out (fgslam.outputs)
     raise SystemExit(128 + signum)
@@ -82,6 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     in_main_thread = threading.current_thread() is threading.main_thread()  # handlers only install there
     previous = signal.signal(signal.SIGTERM, _terminate) if in_main_thread else None
+    warnings.showwarning = _show_warning
     try:
         return int(args.func(args) or 0)
     except FgslamError as exc:
@@ -103,6 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 1
     finally:
+        warnings.showwarning = _python_showwarning
         if in_main_thread:
             signal.signal(signal.SIGTERM, previous)
 

@@ -21,6 +21,7 @@ Conventions (the FLASER line does not carry them, so they are fixed here and doc
 from __future__ import annotations
 
 import gzip
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -190,7 +191,7 @@ def read_carmen_log(path: str | Path, options: CarmenOptions | None = None) -> C
                     if len(tokens) < 3:
                         raise InputError("PARAM needs a name and a value", path=path, line=lineno)
                     params[tokens[1]] = tokens[2]
-    except (OSError, EOFError, UnicodeDecodeError) as exc:
+    except (OSError, EOFError, UnicodeDecodeError, zlib.error) as exc:
         raise InputError(f"cannot read CARMEN log: {exc}", path=path) from None
     if not raw_scans:
         raise InputError("no FLASER lines in the log", path=path)

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import gzip
+import zlib
 from pathlib import Path
 
-import yaml
-
 from fgslam.errors import InputError
+from fgslam.io.safe import load_yaml_file
 
 __all__ = ["detect_log_format", "CARMEN"]
 
@@ -22,19 +22,18 @@ def detect_log_format(path: str | Path) -> str:
         meta = path / "meta.yaml"
         if not meta.is_file():
             raise InputError("log directory has no meta.yaml", path=path)
-        try:
-            data = yaml.safe_load(meta.read_text(encoding="utf-8"))
-        except yaml.YAMLError as exc:
-            raise InputError(f"invalid YAML: {str(exc).splitlines()[0]}", path=meta) from None
+        data = load_yaml_file(meta)
         if not isinstance(data, dict) or not isinstance(data.get("format"), str):
             raise InputError("meta.yaml has no 'format' string", path=meta)
         return data["format"]
     if path.is_file():
-        opener = gzip.open if path.suffix == ".gz" else open
         try:
+            with open(path, "rb") as fh:
+                gz = fh.read(2) == b"\x1f\x8b"  # gzip by its bytes, whatever the file is called
+            opener = gzip.open if gz else open
             with opener(path, "rt", encoding="latin-1") as fh:
-                head = [fh.readline() for _ in range(200)]
-        except (OSError, EOFError) as exc:
+                head = [fh.readline(65536) for _ in range(200)]  # bounded: a binary file has no newlines
+        except (OSError, EOFError, zlib.error) as exc:
             raise InputError(f"cannot read log: {exc}", path=path) from None
         tags = {line.split(maxsplit=1)[0] for line in head if line.strip() and not line.startswith("#")}
         if tags & {"FLASER", "ODOM", "PARAM", "ROBOTLASER1", "RAWLASER1"}:

@@ -82,6 +82,8 @@ class GraphBuilder:
             raise self.error(f"{tag}: vertex id {text!r} is not an integer", line) from None
         if value < 0:
             raise self.error(f"{tag}: vertex id {value} is negative", line)
+        if value >= 2**53:  # ids go through int64 arrays and float64 keys: larger ones would wrap or round
+            raise self.error(f"{tag}: vertex id {text} is too large (at most 2^53 - 1)", line)
         return value
 
     def check_information(self) -> None:
@@ -150,9 +152,11 @@ class GraphBuilder:
 
 def iter_lines(path: Path):
     """``(line_number, stripped_text)`` of every line of an existing, readable text file."""
+    if path.is_dir():
+        raise InputError("is a directory, expected a pose-graph file", path=path)
     if not path.is_file():
         raise InputError("file not found", path=path)
-    with path.open("r", encoding="utf-8", errors="replace") as fh:
+    with path.open("r", encoding="utf-8", errors="replace") as fh:  # a stray byte then fails as a bad number
         for lineno, line in enumerate(fh, start=1):
             yield lineno, line.strip()
 

@@ -27,6 +27,7 @@ import yaml
 
 from fgslam.config import check_mapping
 from fgslam.errors import InputError
+from fgslam.io.safe import get_number, load_yaml_file, read_text, warn
 from fgslam.io.tum import read_tum_trajectory_file, write_tum_trajectory_file
 from fgslam.types import Trajectory
 
@@ -92,10 +93,12 @@ class ScannerMeta:
     @classmethod
     def from_mapping(cls, data: object, source: object = "scanner") -> "ScannerMeta":
         check_mapping(data, set(cls().to_mapping()), "scanner", source)
-        try:
-            kw = {k: (int(v) if k in ("steps_per_rev", "scans_per_pose") else float(v)) for k, v in data.items()}
-        except (TypeError, ValueError) as exc:
-            raise InputError(f"scanner: {exc}", path=source) from None
+        kw = {}
+        for k in data:
+            integer = k in ("steps_per_rev", "scans_per_pose")
+            kw[k] = get_number(data, k, "scanner", source, integer=integer, positive=integer)
+            if integer and kw[k] > 100_000:  # a scanner step table / repeat count, not a memory bomb
+                raise InputError(f"field 'scanner.{k}' = {kw[k]} is implausibly large (at most 100000)", path=source)
         try:
             return cls(**kw)
         except InputError as exc:
@@ -281,7 +284,8 @@ def write_hallway_log(path: str | Path, log: HallwayLog) -> Path:
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)
     meta = {"format": HALLWAY_LOG_FORMAT, "sensor": dict(log.sensor), "scanner": log.scanner.to_mapping()}
-    meta.update(log.meta_extra)
+    meta.update({k: v for k, v in log.meta_extra.items() if k != "counts"})
+    meta["counts"] = {"rows": int(log.n_rows)}  # last: a cut meta.yaml lacks it
     (path / "meta.yaml").write_text(yaml.safe_dump(meta, sort_keys=False), encoding="utf-8")
     c = log.columns
     buf = io.StringIO()
@@ -303,24 +307,21 @@ def write_hallway_log(path: str | Path, log: HallwayLog) -> Path:
 
 # ---------------------------------------------------------------------------------------------------- reading
 def _read_yaml(path: Path) -> object:
-    try:
-        return yaml.safe_load(path.read_text(encoding="utf-8"))
-    except yaml.YAMLError as exc:
-        raise InputError(f"invalid YAML: {str(exc).splitlines()[0]}", path=path) from None
+    return load_yaml_file(path)
 
 
 def _read_measurements(path: Path) -> dict:
-    if not path.is_file():
+    if not path.exists():
         raise InputError("measurements.csv not found", path=path)
-    with path.open(encoding="utf-8") as fh:
-        header = fh.readline().strip()
+    text = read_text(path)
+    header = text.split("\n", 1)[0].strip()
     names = tuple(h.strip() for h in header.split(","))
     if names != MEASUREMENT_COLUMNS:
-        raise InputError(f"header must be {','.join(MEASUREMENT_COLUMNS)!r}, got {header!r}", path=path, line=1)
+        raise InputError(f"header must be {','.join(MEASUREMENT_COLUMNS)!r}, got {header[:200]!r}", path=path, line=1)
     try:
-        table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, dtype=float)
+        table = np.loadtxt(io.StringIO(text), delimiter=",", skiprows=1, ndmin=2, dtype=float)
     except ValueError:
-        _locate_bad_row(path)
+        _locate_bad_row(path, text)
         raise
     if table.size == 0:
         table = np.zeros((0, len(names)))
@@ -338,21 +339,19 @@ def _read_measurements(path: Path) -> dict:
     return cols
 
 
-def _locate_bad_row(path: Path) -> None:
+def _locate_bad_row(path: Path, text: str) -> None:
     """Raise an InputError naming the first line that ``np.loadtxt`` could not parse."""
-    with path.open(encoding="utf-8") as fh:
-        fh.readline()
-        for lineno, line in enumerate(fh, start=2):
-            if not line.strip():
-                continue
-            parts = line.rstrip("\n").split(",")
-            if len(parts) != len(MEASUREMENT_COLUMNS):
-                raise InputError(f"expected {len(MEASUREMENT_COLUMNS)} fields, got {len(parts)}", path=path, line=lineno)
-            for name, v in zip(MEASUREMENT_COLUMNS, parts):
-                try:
-                    float(v)
-                except ValueError:
-                    raise InputError(f"field {name!r} is not a number: {v!r}", path=path, line=lineno) from None
+    for lineno, line in enumerate(text.splitlines()[1:], start=2):
+        if not line.strip():
+            continue
+        parts = line.rstrip("\n").split(",")
+        if len(parts) != len(MEASUREMENT_COLUMNS):
+            raise InputError(f"expected {len(MEASUREMENT_COLUMNS)} fields, got {len(parts)}", path=path, line=lineno)
+        for name, v in zip(MEASUREMENT_COLUMNS, parts):
+            try:
+                float(v)
+            except ValueError:
+                raise InputError(f"field {name!r} is not a number: {v!r}", path=path, line=lineno) from None
     raise InputError("unparseable measurements", path=path)
 
 
@@ -371,15 +370,27 @@ def read_hallway_log(path: str | Path) -> HallwayLog:
     if not isinstance(sensor, dict):
         raise InputError("meta.yaml needs a 'sensor' mapping", path=meta_path)
     scanner = ScannerMeta.from_mapping(meta.get("scanner", {}), source=meta_path)
-    extra = {k: v for k, v in meta.items() if k not in ("format", "sensor", "scanner")}
+    extra = {k: v for k, v in meta.items() if k not in ("format", "sensor", "scanner", "counts")}
     meas_path = path / "measurements.csv"
     cols = _read_measurements(meas_path)
-    gt = read_tum_trajectory_file(path / "groundtruth.tum") if (path / "groundtruth.tum").is_file() else None
-    odo = read_tum_trajectory_file(path / "odometry.tum") if (path / "odometry.tum").is_file() else None
+    counts = meta.get("counts")
+    if counts is None:
+        warn(f"{meta_path}: no 'counts' block (a log written by an older fgslam, or a meta.yaml cut short); "
+             "a truncated measurements.csv cannot be detected")
+    else:
+        if not isinstance(counts, dict) or set(counts) != {"rows"}:
+            raise InputError(f"field 'counts' must be a mapping {{rows}}, got {counts!r}", path=meta_path)
+        n = get_number(counts, "rows", "counts", meta_path, integer=True, nonnegative=True)
+        if n != len(cols["pose"]):
+            raise InputError(f"measurements.csv holds {len(cols['pose'])} rows but meta.yaml counts {n} "
+                             "(file truncated or edited?)", path=meas_path)
+    # .exists(): a directory in place of a file is an error, not "absent"
+    gt = read_tum_trajectory_file(path / "groundtruth.tum") if (path / "groundtruth.tum").exists() else None
+    odo = read_tum_trajectory_file(path / "odometry.tum") if (path / "odometry.tum").exists() else None
     labels = None
     lab_path = path / "labels.csv"
-    if lab_path.is_file():
-        lines = lab_path.read_text(encoding="utf-8").splitlines()
+    if lab_path.exists():
+        lines = read_text(lab_path).splitlines()
         if not lines or lines[0].strip() != "object":
             raise InputError("labels.csv header must be 'object'", path=lab_path, line=1)
         labels = np.array([s.strip() for s in lines[1:]], dtype=str)
@@ -387,7 +398,7 @@ def read_hallway_log(path: str | Path) -> HallwayLog:
             raise InputError("empty object label", path=lab_path, line=int(np.argmax(labels == "")) + 2)
     scene = None
     scene_path = path / "scene.yaml"
-    if scene_path.is_file():
+    if scene_path.exists():
         scene = HallwayScene.from_mapping(_read_yaml(scene_path), source=scene_path)
     return HallwayLog(
         columns=cols, sensor=sensor, scanner=scanner, groundtruth=gt, odometry=odo, labels=labels,

@@ -28,7 +28,6 @@ The reader is format-faithful to those SDKs (``img[:, :8].view('<i8')``, ``img[:
 
 from __future__ import annotations
 
-import csv
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,6 +38,7 @@ import yaml
 from PIL import Image
 
 from fgslam.errors import InputError
+from fgslam.io.safe import csv_rows, get_number, load_yaml_file, warn
 from fgslam.io.tum import read_tum_trajectory_file, write_tum_trajectory_file
 from fgslam.types import Trajectory
 
@@ -238,9 +238,14 @@ def read_polar_scan(path: str | Path, sensor: PolarSensor | None = None) -> Pola
         with Image.open(path) as im:
             if im.mode != "L":
                 raise InputError(f"polar scan must be an 8-bit grey PNG (mode L), got mode {im.mode}", path=path)
+            expected = None if sensor is None else (sensor.range_bins + HEADER_BYTES, sensor.azimuths)
+            if expected is not None and im.size != expected:  # checked before decoding: no huge allocation
+                raise InputError(
+                    f"scan has {im.size[1]} azimuths x {im.size[0] - HEADER_BYTES} bins ({im.size[0]} x {im.size[1]} "
+                    f"pixels), meta.yaml says {sensor.azimuths} x {sensor.range_bins}", path=path)
             img = np.asarray(im)
-    except (OSError, SyntaxError) as exc:
-        raise InputError(f"cannot read PNG: {exc}", path=path) from None
+    except (OSError, SyntaxError, ValueError, Image.DecompressionBombError) as exc:
+        raise InputError(f"cannot read PNG: {' '.join(str(exc).split())}", path=path) from None
     scan = decode_polar_image(img, path)
     if sensor is not None:
         if scan.power.shape != (sensor.azimuths, sensor.range_bins):
@@ -277,28 +282,25 @@ def write_gps_csv(path: str | Path, gps: GpsFixes) -> Path:
 
 
 def _read_csv_columns(path: Path, columns: tuple[str, ...]) -> list[list[float]]:
-    if not path.is_file():
-        raise InputError("file not found", path=path)
     rows: list[list[float]] = []
-    with path.open("r", encoding="utf-8", newline="") as fh:
-        reader = csv.reader(fh)
-        header = next(reader, None)
-        if header is None or tuple(h.strip() for h in header) != columns:
-            raise InputError(f"header must be {','.join(columns)}, got {header!r}", path=path, line=1)
-        for lineno, row in enumerate(reader, start=2):
-            if not row or not "".join(row).strip():
-                continue
-            if len(row) != len(columns):
-                raise InputError(f"expected {len(columns)} values, got {len(row)}", path=path, line=lineno)
-            try:
-                vals = [float(v) for v in row]
-            except ValueError:
-                raise InputError(f"non-numeric value in {','.join(row)!r}", path=path, line=lineno) from None
-            if not math.isfinite(vals[0]):
-                raise InputError("time is not finite", path=path, line=lineno)
-            if rows and vals[0] <= rows[-1][0]:
-                raise InputError(f"time {vals[0]} is not after the previous one {rows[-1][0]}", path=path, line=lineno)
-            rows.append(vals)
+    table = csv_rows(path)
+    header = table[0] if table else None
+    if header is None or tuple(h.strip() for h in header) != columns:
+        raise InputError(f"header must be {','.join(columns)}, got {header!r}", path=path, line=1)
+    for lineno, row in enumerate(table[1:], start=2):
+        if not row or not "".join(row).strip():
+            continue
+        if len(row) != len(columns):
+            raise InputError(f"expected {len(columns)} values, got {len(row)}", path=path, line=lineno)
+        try:
+            vals = [float(v) for v in row]
+        except ValueError:
+            raise InputError(f"non-numeric value in {','.join(row)!r}", path=path, line=lineno) from None
+        if not math.isfinite(vals[0]):
+            raise InputError("time is not finite", path=path, line=lineno)
+        if rows and vals[0] <= rows[-1][0]:
+            raise InputError(f"time {vals[0]} is not after the previous one {rows[-1][0]}", path=path, line=lineno)
+        rows.append(vals)
     return rows
 
 
@@ -371,11 +373,14 @@ def write_polar_log(
     """Write a whole log directory (``path`` must exist or be creatable; files are overwritten)."""
     path = Path(path)
     (path / "radar").mkdir(parents=True, exist_ok=True)
-    meta = {"format": POLAR_LOG_FORMAT, "sensor": sensor.to_meta()}
-    meta.update(extra_meta or {})
-    (path / "meta.yaml").write_text(yaml.safe_dump(meta, sort_keys=False), encoding="utf-8")
+    n_scans = 0
     for scan in scans:
         write_polar_scan(path / "radar" / f"{scan.end_stamp_us}.png", scan)
+        n_scans += 1
+    meta = {"format": POLAR_LOG_FORMAT, "sensor": sensor.to_meta()}
+    meta.update({k: v for k, v in (extra_meta or {}).items() if k != "counts"})
+    meta["counts"] = {"scans": n_scans}  # last: a cut meta.yaml lacks it
+    (path / "meta.yaml").write_text(yaml.safe_dump(meta, sort_keys=False), encoding="utf-8")
     if odometry is not None:
         write_tum_trajectory_file(path / "odometry.tum", odometry)
     if gyro is not None:
@@ -393,10 +398,7 @@ def read_polar_log(path: str | Path) -> PolarLog:
     meta_path = path / "meta.yaml"
     if not meta_path.is_file():
         raise InputError("polar log has no meta.yaml", path=path)
-    try:
-        meta = yaml.safe_load(meta_path.read_text(encoding="utf-8"))
-    except yaml.YAMLError as exc:
-        raise InputError(f"invalid YAML: {str(exc).splitlines()[0]}", path=meta_path) from None
+    meta = load_yaml_file(meta_path)
     if not isinstance(meta, dict) or meta.get("format") != POLAR_LOG_FORMAT:
         got = meta.get("format") if isinstance(meta, dict) else None
         raise InputError(f"format must be {POLAR_LOG_FORMAT!r}, got {got!r}", path=meta_path)
@@ -406,18 +408,28 @@ def read_polar_log(path: str | Path) -> PolarLog:
         raise InputError("polar log has no radar/ directory", path=path)
     entries = []
     for p in radar.glob("*.png"):
-        try:
-            entries.append((int(p.stem), p))
-        except ValueError:
-            raise InputError("PNG name must be the integer timestamp in microseconds", path=p) from None
+        if not (p.stem.isdigit() and len(p.stem) <= 18):  # fits int64 microseconds (up to year 33658)
+            raise InputError("PNG name must be the integer timestamp in microseconds (at most 18 digits)", path=p)
+        entries.append((int(p.stem), p))
     if not entries:
         raise InputError("radar/ holds no PNG scans", path=radar)
     entries.sort()
+    counts = meta.get("counts")
+    if counts is None:
+        warn(f"{meta_path}: no 'counts' block (a log written by an older fgslam, or a meta.yaml cut short); "
+             "missing scans cannot be detected")
+    else:
+        if not isinstance(counts, dict) or set(counts) != {"scans"}:
+            raise InputError(f"field 'counts' must be a mapping {{scans}}, got {counts!r}", path=meta_path)
+        n = get_number(counts, "scans", "counts", meta_path, integer=True, nonnegative=True)
+        if n != len(entries):
+            raise InputError(f"radar/ holds {len(entries)} PNG scans but meta.yaml counts {n}", path=radar)
     stamps = np.array([e[0] for e in entries], dtype=np.int64)
     if np.any(np.diff(stamps) == 0):
         raise InputError("two scans with the same timestamp", path=radar)
-    odom = read_tum_trajectory_file(path / "odometry.tum") if (path / "odometry.tum").is_file() else None
-    gyro = read_gyro_csv(path / "gyro.csv") if (path / "gyro.csv").is_file() else None
-    gps = read_gps_csv(path / "gps.csv") if (path / "gps.csv").is_file() else None
-    gt = read_tum_trajectory_file(path / "groundtruth.tum") if (path / "groundtruth.tum").is_file() else None
+    # .exists(): a directory in place of a file is an error, not "absent"
+    odom = read_tum_trajectory_file(path / "odometry.tum") if (path / "odometry.tum").exists() else None
+    gyro = read_gyro_csv(path / "gyro.csv") if (path / "gyro.csv").exists() else None
+    gps = read_gps_csv(path / "gps.csv") if (path / "gps.csv").exists() else None
+    gt = read_tum_trajectory_file(path / "groundtruth.tum") if (path / "groundtruth.tum").exists() else None
     return PolarLog(path, sensor, tuple(e[1] for e in entries), stamps, odom, gyro, gps, gt, meta)

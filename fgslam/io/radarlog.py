@@ -19,8 +19,8 @@ Conventions fixed here (a demanding user needs them written down):
 
 from __future__ import annotations
 
-import csv
 import io
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
@@ -29,6 +29,7 @@ import numpy as np
 import yaml
 
 from fgslam.errors import InputError
+from fgslam.io.safe import csv_rows, get_number, load_yaml_file, warn
 from fgslam.io.tum import read_tum_trajectory_file, write_tum_trajectory_file
 from fgslam.types import Rail, Trajectory
 
@@ -47,6 +48,12 @@ RADAR_LOG_FORMAT = "fgslam-radar-log/1"
 REQUIRED_COLUMNS: tuple[str, ...] = ("scan", "t", "range", "azimuth", "rcs", "doppler")
 _FLOAT_COLUMNS = REQUIRED_COLUMNS[1:]
 _TIME_SLACK = 1e-6
+# |scan| must be an exactly representable integer (int64 and float agree); larger values are refused, not wrapped
+_MAX_SCAN = 2**53
+# a detection more than this beyond the edge of the field of view (|azimuth| > fov/2 + margin) is refused
+AZIMUTH_MARGIN_DEG = 10.0
+# meta.yaml keys the reader fills itself (never copied into meta_extra, rewritten by every writer)
+_OWN_KEYS = ("format", "sensor", "rail", "counts")
 
 
 def default_sensor_meta() -> dict:
@@ -143,8 +150,10 @@ class RadarLog:
                 raise InputError(f"column {name!r} has {len(a)} values, 'scan' has {m}", path=src)
             extra[str(name)] = _frozen(a)
         _check_columns(cols, src, row_offset=0)
-        rate = float(self.sensor.get("rate_hz", 17.0)) if isinstance(self.sensor, dict) else 17.0
-        if not (np.isfinite(rate) and rate > 0):
+        if not isinstance(self.sensor, dict):
+            raise InputError(f"sensor must be a mapping, got {type(self.sensor).__name__}", path=src)
+        rate = self.sensor.get("rate_hz", 17.0)
+        if isinstance(rate, bool) or not isinstance(rate, (int, float, np.number)) or not (np.isfinite(rate) and rate > 0):
             raise InputError(f"sensor.rate_hz must be positive, got {rate!r}", path=src)
         n_scans, stamps = _scan_times(cols, self.odometry, self.groundtruth, rate, src)
         starts = np.searchsorted(scan, np.arange(n_scans + 1), side="left").astype(np.int64)
@@ -170,7 +179,9 @@ class RadarLog:
     def mount_xyt(self) -> np.ndarray:
         """Sensor pose in the robot frame ``(3,)``: ``[x, y, yaw]``."""
         mount = self.sensor.get("mount") or {}
-        return np.array([float(mount.get("x", 0.0)), float(mount.get("y", 0.0)), float(mount.get("yaw", 0.0))])
+        if not isinstance(mount, dict):
+            raise InputError(f"sensor.mount must be a mapping {{x, y, yaw}}, got {mount!r}", path=self.source)
+        return np.array([get_number(mount, k, "sensor.mount", self.source, default=0.0) for k in ("x", "y", "yaw")])
 
     def scan_rows(self, k: int) -> slice:
         """Row range of scan ``k`` (empty slice for a scan without detections)."""
@@ -219,6 +230,9 @@ def _check_columns(cols: dict, src: object, row_offset: int) -> None:
         return
     if scan[0] < 0:
         raise InputError(f"{label(0)}field 'scan' is negative ({scan[0]})", **where(0))
+    if np.any(np.abs(scan) >= _MAX_SCAN):
+        i = int(np.argmax(np.abs(scan) >= _MAX_SCAN))
+        raise InputError(f"{label(i)}field 'scan' = {scan[i]} is too large (at most 2^53)", **where(i))
     bad = ~np.isfinite(rng) | (rng <= 0)
     if np.any(bad):
         i = int(np.argmax(bad))
@@ -259,7 +273,9 @@ def _scan_times(cols: dict, odometry, groundtruth, rate_hz: float, src: object) 
     else:
         n = int(scan[-1]) + 1 if len(scan) else 0
         if len(present) != n:
-            missing = int(np.setdiff1d(np.arange(n), present)[0])
+            # the first k with present[k] != k (never materialises 0..n, which may be huge)
+            mismatch = present != np.arange(len(present))
+            missing = int(np.argmax(mismatch)) if mismatch.any() else len(present)
             i = int(np.searchsorted(scan, missing))
             raise InputError(
                 f"row {i}: scan index gap (scan {missing} has no detections and there is no odometry.tum or "
@@ -289,10 +305,7 @@ def _read_meta(directory: Path) -> dict:
     meta_path = directory / "meta.yaml"
     if not meta_path.is_file():
         raise InputError("log directory has no meta.yaml", path=directory)
-    try:
-        meta = yaml.safe_load(meta_path.read_text(encoding="utf-8"))
-    except yaml.YAMLError as exc:
-        raise InputError(f"invalid YAML: {str(exc).splitlines()[0]}", path=meta_path) from None
+    meta = load_yaml_file(meta_path)
     if not isinstance(meta, dict):
         raise InputError("meta.yaml must be a mapping", path=meta_path)
     fmt = meta.get("format")
@@ -301,19 +314,82 @@ def _read_meta(directory: Path) -> dict:
     sensor = meta.get("sensor", {})
     if not isinstance(sensor, dict):
         raise InputError("field 'sensor' must be a mapping", path=meta_path)
+    _check_sensor(sensor, meta_path)
     return meta
+
+
+def _check_sensor(sensor: dict, source: object) -> None:
+    """Types and ranges of the known ``sensor:`` keys (others are kept as they are)."""
+    if "model" in sensor and not isinstance(sensor["model"], (str, type(None))):
+        raise InputError(f"field 'sensor.model' must be a string, got {sensor['model']!r}", path=source)
+    if "mount" in sensor and sensor["mount"] is not None:
+        mount = sensor["mount"]
+        if not isinstance(mount, dict):
+            raise InputError(f"field 'sensor.mount' must be a mapping {{x, y, yaw}}, got {mount!r}", path=source)
+        unknown = set(mount) - {"x", "y", "yaw"}
+        if unknown:
+            raise InputError(f"unknown sensor.mount keys {sorted(unknown)} (allowed: ['x', 'y', 'yaw'])", path=source)
+        for k in ("x", "y", "yaw"):
+            get_number(mount, k, "sensor.mount", source, default=0.0)
+    for key in ("rate_hz", "range_sigma", "max_range"):
+        if key in sensor:
+            get_number(sensor, key, "sensor", source, default=1.0, positive=True, finite=key != "max_range")
+    if "fov_deg" in sensor:
+        fov = get_number(sensor, "fov_deg", "sensor", source, default=120.0, positive=True)
+        if fov > 360.0:
+            raise InputError(f"field 'sensor.fov_deg' must be at most 360, got {fov!r}", path=source)
+    for key, what in (("azimuth_sigma_deg", "sigma"), ("range_limits_deg", "range")):
+        if key not in sensor or sensor[key] is None:
+            continue
+        table = sensor[key]
+        if not isinstance(table, list) or not table:
+            raise InputError(f"field 'sensor.{key}' must be a non-empty list of [deg, {what}] pairs", path=source)
+        for i, pair in enumerate(table):
+            if (not isinstance(pair, list) or len(pair) != 2
+                    or any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) for v in pair)):
+                raise InputError(f"field 'sensor.{key}[{i}]' must be a pair [deg, {what}] of finite numbers, got {pair!r}",
+                                 path=source)
+            if pair[0] < 0 or pair[1] <= 0:
+                raise InputError(f"field 'sensor.{key}[{i}]' needs deg >= 0 and {what} > 0, got {pair!r}", path=source)
+
+
+def _check_counts(meta: dict, log: "RadarLog", meta_path: Path) -> None:
+    """meta.yaml's ``counts`` (written last by every writer) against what was read: a cut detections.csv or
+    meta.yaml is an error; a log without counts (older writers) is accepted with a warning."""
+    counts = meta.get("counts")
+    if counts is None:
+        warn(f"{meta_path}: no 'counts' block (a log written by an older fgslam, or a meta.yaml cut short); "
+             "a truncated detections.csv cannot be detected")
+        return
+    if not isinstance(counts, dict) or set(counts) != {"scans", "detections"}:
+        raise InputError(f"field 'counts' must be a mapping {{scans, detections}}, got {counts!r}", path=meta_path)
+    scans = get_number(counts, "scans", "counts", meta_path, integer=True, nonnegative=True)
+    detections = get_number(counts, "detections", "counts", meta_path, integer=True, nonnegative=True)
+    if detections != log.n_detections:
+        raise InputError(f"detections.csv holds {log.n_detections} detections but meta.yaml counts {detections} "
+                         "(file truncated or edited?)", path=log.source)
+    if scans != log.n_scans:
+        raise InputError(f"the log holds {log.n_scans} scans but meta.yaml counts {scans} (file truncated or edited?)",
+                         path=log.source)
+
+
+def _check_azimuths(azimuth: np.ndarray, sensor: dict, path: Path) -> None:
+    half = math.radians(float(sensor.get("fov_deg", 120.0)) / 2.0 + AZIMUTH_MARGIN_DEG)
+    bad = np.abs(azimuth) > min(half, math.pi)
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        raise InputError(
+            f"field 'azimuth' = {azimuth[i]!r} rad is beyond the field of view (fov_deg {sensor.get('fov_deg')}, "
+            f"more than {AZIMUTH_MARGIN_DEG:g} deg past its edge)", path=path, line=i + 2)
 
 
 def _read_detections(path: Path) -> tuple[dict, dict]:
     if not path.is_file():
         raise InputError("detections.csv not found", path=path)
-    with path.open("r", encoding="utf-8", newline="") as fh:
-        reader = csv.reader(fh)
-        try:
-            header = next(reader)
-        except StopIteration:
-            raise InputError("empty file (no header)", path=path) from None
-        rows = list(reader)
+    rows = csv_rows(path)
+    if not rows:
+        raise InputError("empty file (no header)", path=path)
+    header, rows = rows[0], rows[1:]
     header = [h.strip() for h in header]
     missing = [c for c in REQUIRED_COLUMNS if c not in header and c != "doppler"]
     if missing:
@@ -343,10 +419,10 @@ def _read_detections(path: Path) -> tuple[dict, dict]:
                     raise InputError(f"field {name!r} is not numeric ({cell!r})", path=path, line=i + 2) from None
             raise  # pragma: no cover - numpy and float() disagree
         if name == "scan":
-            bad = ~np.isfinite(values) | (values != np.round(values))
+            bad = ~np.isfinite(values) | (values != np.round(values)) | (np.abs(values) >= _MAX_SCAN)
             if np.any(bad):
                 i = int(np.argmax(bad))
-                raise InputError(f"field 'scan' is not an integer ({raw[i]!r})", path=path, line=i + 2)
+                raise InputError(f"field 'scan' is not an integer below 2^53 ({raw[i]!r})", path=path, line=i + 2)
             values = values.astype(np.int64)
         (required if name in REQUIRED_COLUMNS else extra)[name] = values
     if "doppler" not in required:  # a log without a Doppler column: every value "not measured"
@@ -366,12 +442,13 @@ def read_radar_log(directory: str | Path) -> RadarLog:
     sensor.update(meta.get("sensor") or {})
     rail = Rail.from_mapping(meta["rail"], source=meta_path) if meta.get("rail") is not None else None
     required, extra = _read_detections(directory / "detections.csv")
+    _check_azimuths(required["azimuth"], sensor, directory / "detections.csv")
     odo = directory / "odometry.tum"
     gt = directory / "groundtruth.tum"
-    odometry = read_tum_trajectory_file(odo) if odo.is_file() else None
-    groundtruth = read_tum_trajectory_file(gt) if gt.is_file() else None
-    meta_extra = {k: v for k, v in meta.items() if k not in ("format", "sensor", "rail")}
-    return RadarLog(
+    odometry = read_tum_trajectory_file(odo) if odo.exists() else None  # a directory there is an error
+    groundtruth = read_tum_trajectory_file(gt) if gt.exists() else None
+    meta_extra = {k: v for k, v in meta.items() if k not in _OWN_KEYS}
+    log = RadarLog(
         **required,
         sensor=sensor,
         rail=rail,
@@ -381,6 +458,8 @@ def read_radar_log(directory: str | Path) -> RadarLog:
         meta_extra=meta_extra,
         source=str(directory / "detections.csv"),
     )
+    _check_counts(meta, log, meta_path)
+    return log
 
 
 # ---------------------------------------------------------------------- writing
@@ -395,7 +474,8 @@ def write_radar_log(directory: str | Path, log: RadarLog) -> Path:
     meta: dict = {"format": RADAR_LOG_FORMAT, "sensor": log.sensor}
     if log.rail is not None:
         meta["rail"] = log.rail.to_mapping()
-    meta.update(log.meta_extra)
+    meta.update({k: v for k, v in log.meta_extra.items() if k not in _OWN_KEYS})
+    meta["counts"] = {"scans": int(log.n_scans), "detections": int(log.n_detections)}  # last: a cut file lacks it
     (directory / "meta.yaml").write_text(yaml.safe_dump(_plain(meta), sort_keys=False), encoding="utf-8")
 
     write_detections_csv(directory / "detections.csv", log.columns())

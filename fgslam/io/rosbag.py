@@ -186,19 +186,25 @@ def _bag_paths(bag_path: Path) -> list[Path]:
     """The path rosbags' AnyReader wants: a ROS 1 file or a ROS 2 bag directory (a .db3/.mcap inside one is OK)."""
     if not bag_path.exists():
         raise InputError("bag not found", path=bag_path)
-    if bag_path.is_file() and bag_path.suffix in (".db3", ".mcap") and (bag_path.parent / "metadata.yaml").is_file():
+    if bag_path.is_file() and bag_path.suffix in (".db3", ".mcap"):
+        if not (bag_path.parent / "metadata.yaml").is_file():
+            raise InputError("a ROS 2 .db3/.mcap file needs the metadata.yaml of its bag folder next to it",
+                             path=bag_path)
         return [bag_path.parent]
+    if bag_path.is_dir() and not (bag_path / "metadata.yaml").is_file():
+        raise InputError("ROS 2 bag folder has no metadata.yaml", path=bag_path)
     return [bag_path]
 
 
 def _open_reader(bag_path: Path):
-    from rosbags.highlevel import AnyReader, AnyReaderError
+    from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
-    reader = AnyReader(_bag_paths(bag_path), default_typestore=get_typestore(Stores.LATEST))
+    paths = _bag_paths(bag_path)
     try:
+        reader = AnyReader(paths, default_typestore=get_typestore(Stores.LATEST))
         reader.open()
-    except (AnyReaderError, OSError, ValueError) as exc:
+    except Exception as exc:  # rosbags raises several unrelated types (AnyReaderError, KeyError, struct.error, ...)
         raise InputError(f"cannot open bag: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}",
                          path=bag_path) from None
     return reader

@@ -11,6 +11,7 @@ import numpy as np
 
 from fgslam import se2
 from fgslam.errors import InputError
+from fgslam.io.safe import read_text
 from fgslam.types import Trajectory
 
 __all__ = ["read_tum_trajectory_file", "write_tum_trajectory_file"]
@@ -22,31 +23,32 @@ def read_tum_trajectory_file(path: str | Path) -> Trajectory:
     Comment lines start with ``#``. Every error names the file and line.
     """
     path = Path(path)
+    if path.is_dir():
+        raise InputError("is a directory, expected a TUM trajectory file", path=path)
     if not path.is_file():
         raise InputError("TUM file not found", path=path)
     rows: list[list[float]] = []
-    with path.open("r", encoding="utf-8", errors="replace") as fh:
-        for lineno, line in enumerate(fh, start=1):
-            text = line.strip()
-            if not text or text.startswith("#"):
-                continue
-            parts = text.replace(",", " ").split()
-            if len(parts) != 8:
-                raise InputError(f"expected 8 values 't x y z qx qy qz qw', got {len(parts)}", path=path, line=lineno)
-            try:
-                vals = [float(p) for p in parts]
-            except ValueError:
-                raise InputError(f"non-numeric value in {text!r}", path=path, line=lineno) from None
-            if not all(np.isfinite(vals)):
-                raise InputError("NaN or inf value", path=path, line=lineno)
-            qn = np.linalg.norm(vals[4:8])
-            if abs(qn - 1.0) > 1e-3:
-                raise InputError(f"quaternion is not unit length (norm {qn:.6f})", path=path, line=lineno)
-            if rows and vals[0] <= rows[-1][0]:
-                raise InputError(
-                    f"timestamp {vals[0]!r} is not after the previous one {rows[-1][0]!r}", path=path, line=lineno
-                )
-            rows.append(vals)
+    for lineno, line in enumerate(read_text(path).splitlines(), start=1):
+        text = line.strip()
+        if not text or text.startswith("#"):
+            continue
+        parts = text.replace(",", " ").split()
+        if len(parts) != 8:
+            raise InputError(f"expected 8 values 't x y z qx qy qz qw', got {len(parts)}", path=path, line=lineno)
+        try:
+            vals = [float(p) for p in parts]
+        except ValueError:
+            raise InputError(f"non-numeric value in {text!r}", path=path, line=lineno) from None
+        if not all(np.isfinite(vals)):
+            raise InputError("NaN or inf value", path=path, line=lineno)
+        qn = np.linalg.norm(vals[4:8])
+        if abs(qn - 1.0) > 1e-3:
+            raise InputError(f"quaternion is not unit length (norm {qn:.6f})", path=path, line=lineno)
+        if rows and vals[0] <= rows[-1][0]:
+            raise InputError(
+                f"timestamp {vals[0]!r} is not after the previous one {rows[-1][0]!r}", path=path, line=lineno
+            )
+        rows.append(vals)
     if not rows:
         raise InputError("TUM file holds no poses", path=path)
     arr = np.asarray(rows)
