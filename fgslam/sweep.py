@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import csv
 import itertools
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -73,6 +74,12 @@ def load_sweep(path: str | Path) -> SweepSpec:
             raise ConfigError(f"{path}: simulate.seeds must be a non-empty list of integers")
     if not isinstance(spec.grid, dict) or not all(isinstance(v, list) and v for v in spec.grid.values()):
         raise ConfigError(f"{path}: every grid entry must be a non-empty list of values")
+    # counted before anything is expanded: a few lines of YAML can name 10^30 grid points
+    n_sources = (len(spec.simulate.get("seeds", [0])) if spec.simulate is not None else 0) + len(spec.logs)
+    n_tasks = n_sources * math.prod(len(v) for v in spec.grid.values())
+    if n_tasks > 10_000:
+        raise ConfigError(f"{path}: the sweep has {n_tasks if n_tasks < 10**9 else 'more than 10^9'} tasks "
+                          "(sources x grid points); at most 10000 allowed")
     return spec
 
 
