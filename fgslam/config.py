@@ -79,7 +79,10 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
             raise ConfigError(f"{where}: expected true or false, got {value!r}")
         return value
     if tp is float and isinstance(value, (int, float)) and not isinstance(value, bool):
-        return float(value)
+        try:
+            return float(value)
+        except OverflowError:
+            raise ConfigError(f"{where}: {str(value)[:40]}... is too large") from None
     if tp is int and isinstance(value, float) and value.is_integer():
         return int(value)
     if tp in (float, int) and not isinstance(value, (int, float)) or (tp in (float, int) and isinstance(value, bool)):

@@ -133,6 +133,58 @@ class LogOddsGrid:
         self.logodds = np.clip(self.logodds + delta, self.l_min, self.l_max)
         self.observed |= seen
 
+    def update_rays(
+        self,
+        origins_xy: np.ndarray,
+        points_xy: np.ndarray,
+        weights: np.ndarray,
+        miss: float,
+        hit: float,
+        max_ray: float,
+        max_samples: int = 1 << 18,
+    ) -> None:
+        """Rays from ``origins_xy (N,2)`` to the detections ``points_xy (N,2)`` with ``weights (N,)``: ``-miss * w``
+        on the free cells along each ray (sampled every cell from half a cell out, stopping one cell before the
+        hit, at most ``max_ray`` m), then ``+hit * w`` on each hit cell (two clamped updates, as two
+        :meth:`update_cells` calls on every sample at once would do).
+
+        Streamed: the samples are made ``max_samples`` at a time and summed into one grid-sized buffer, so memory is
+        O(cells + max_samples) instead of O(all ray samples) (issue 16: ~0.23 MB per scan before); the result
+        equals the all-at-once update up to floating-point summation order."""
+        o = np.asarray(origins_xy, dtype=float).reshape(-1, 2)
+        p = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+        w = np.broadcast_to(np.asarray(weights, dtype=float), (len(p),))
+        if len(o) != len(p):
+            raise InputError(f"update_rays: {len(o)} origins but {len(p)} points")
+        if max_samples < 1:
+            raise InputError(f"update_rays: max_samples must be >= 1, got {max_samples}")
+        res = self.spec.resolution
+        n_cells = self.spec.width * self.spec.height
+        dist = np.linalg.norm(p - o, axis=1)
+        n_steps = np.maximum((np.minimum(dist, max_ray) / res).astype(np.int64) - 1, 0)
+        ends = np.cumsum(n_steps)
+        delta = np.zeros(n_cells)
+        seen = np.zeros(n_cells, dtype=bool)
+        start = 0
+        while start < len(o) and ends[-1] > 0:
+            done = int(ends[start - 1]) if start else 0
+            stop = max(start + 1, int(np.searchsorted(ends, done + max_samples, side="right")))
+            ns = n_steps[start:stop]
+            total = int(ns.sum())
+            if total:
+                ray = np.repeat(np.arange(start, stop), ns)
+                offs = np.arange(total) - np.repeat(np.cumsum(ns) - ns, ns)
+                frac = (offs + 0.5) * res / np.maximum(dist, 1e-9)[ray]
+                flat, inside = self.spec.flat_index(o[ray] + frac[:, None] * (p - o)[ray])
+                delta += np.bincount(flat[inside], weights=-miss * w[ray][inside], minlength=n_cells)
+                seen[flat[inside]] = True
+            start = stop
+        if len(o) and ends[-1] > 0:
+            self.logodds = np.clip(self.logodds + delta.reshape(self.spec.shape), self.l_min, self.l_max)
+            self.observed |= seen.reshape(self.spec.shape)
+        flat, inside = self.spec.flat_index(p)
+        self.update_cells(flat[inside], hit * w[inside])
+
     def update_points(self, points_xy: np.ndarray, increment: float) -> None:
         """Add ``increment`` to the cells that contain ``points_xy (N,2)``."""
         flat, inside = self.spec.flat_index(points_xy)
@@ -208,20 +260,32 @@ def write_map_server(
 def read_map_server(yaml_path: str | Path) -> tuple[GridSpec, np.ndarray]:
     """Read a map_server YAML + image back into ``(spec, image)`` with row 0 = lowest y."""
     yaml_path = Path(yaml_path)
-    if not yaml_path.is_file():
+    if not yaml_path.exists():
         raise InputError("map YAML not found", path=yaml_path)
-    try:
-        meta = yaml.safe_load(yaml_path.read_text(encoding="utf-8"))
-    except yaml.YAMLError as exc:
-        raise InputError(f"invalid YAML: {str(exc).splitlines()[0]}", path=yaml_path) from None
+    from fgslam.io.safe import get_number, get_numbers, load_yaml_file
+
+    meta = load_yaml_file(yaml_path)
     for key in ("image", "resolution", "origin"):
         if not isinstance(meta, dict) or key not in meta:
             raise InputError(f"missing key {key!r}", path=yaml_path)
+    if not isinstance(meta["image"], str) or not meta["image"]:
+        raise InputError(f"field 'image' must be a file name, got {meta['image']!r}", path=yaml_path)
+    resolution = get_number(meta, "resolution", "map", yaml_path, positive=True)
+    origin = meta["origin"]
+    if not isinstance(origin, list) or len(origin) not in (2, 3):
+        raise InputError(f"field 'origin' must be [x, y] or [x, y, yaw], got {origin!r}", path=yaml_path)
+    origin = get_numbers(origin, "origin", yaml_path)
     img_path = yaml_path.parent / meta["image"]
     if not img_path.is_file():
         raise InputError(f"map image {meta['image']!r} not found", path=yaml_path)
-    img = np.flipud(np.asarray(Image.open(img_path).convert("L")))
-    spec = GridSpec(float(meta["origin"][0]), float(meta["origin"][1]), float(meta["resolution"]), img.shape[1], img.shape[0])
+    try:
+        with Image.open(img_path) as im:
+            if im.size[0] * im.size[1] > 400_000_000:  # GridSpec's limit, checked before decoding
+                raise InputError(f"map image of {im.size[0]}x{im.size[1]} pixels is too large", path=img_path)
+            img = np.flipud(np.asarray(im.convert("L")))
+    except (OSError, SyntaxError, ValueError, Image.DecompressionBombError) as exc:
+        raise InputError(f"cannot read map image: {' '.join(str(exc).split())}", path=img_path) from None
+    spec = GridSpec(origin[0], origin[1], resolution, img.shape[1], img.shape[0])
     return spec, img
 
 

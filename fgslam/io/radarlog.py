@@ -29,7 +29,7 @@ import numpy as np
 import yaml
 
 from fgslam.errors import InputError
-from fgslam.io.safe import csv_rows, get_number, load_yaml_file, warn
+from fgslam.io.safe import as_finite, csv_rows, get_number, load_yaml_file, warn
 from fgslam.io.tum import read_tum_trajectory_file, write_tum_trajectory_file
 from fgslam.types import Rail, Trajectory
 
@@ -346,7 +346,7 @@ def _check_sensor(sensor: dict, source: object) -> None:
             raise InputError(f"field 'sensor.{key}' must be a non-empty list of [deg, {what}] pairs", path=source)
         for i, pair in enumerate(table):
             if (not isinstance(pair, list) or len(pair) != 2
-                    or any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) for v in pair)):
+                    or any(as_finite(v) is None for v in pair)):
                 raise InputError(f"field 'sensor.{key}[{i}]' must be a pair [deg, {what}] of finite numbers, got {pair!r}",
                                  path=source)
             if pair[0] < 0 or pair[1] <= 0:

@@ -26,6 +26,7 @@ __all__ = [
     "get_bool",
     "get_numbers",
     "warn",
+    "as_finite",
 ]
 
 # bytes of a text file we read in one go (meta.yaml, configs, sweep files); logs' CSVs are exempt
@@ -93,6 +94,17 @@ def csv_rows(path: str | Path, error: type[Exception] = InputError) -> list[list
     return rows
 
 
+def as_finite(value: Any) -> float | None:
+    """``value`` as a finite float, or None for anything else (bools, text, NaN, inf, ints beyond float range)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    try:
+        x = float(value)
+    except OverflowError:
+        return None
+    return x if math.isfinite(x) else None
+
+
 def get_number(data: dict, key: str, where: str, source: object, *, default: Any = None, integer: bool = False,
                positive: bool = False, nonnegative: bool = False, finite: bool = True) -> Any:
     """``data[key]`` as a float (an int with ``integer``) after checking its type and range; ``default`` when absent
@@ -106,6 +118,8 @@ def get_number(data: dict, key: str, where: str, source: object, *, default: Any
         raise InputError(f"field '{where}.{key}' must be a number, got {value!r}", path=source)
     if integer and not (isinstance(value, int) or (math.isfinite(value) and float(value).is_integer())):
         raise InputError(f"field '{where}.{key}' must be an integer, got {value!r}", path=source)
+    if as_finite(value) is None and (finite or isinstance(value, int)):
+        raise InputError(f"field '{where}.{key}' must be finite, got {str(value)[:40]!r}", path=source)
     x = int(value) if integer else float(value)
     if finite and not math.isfinite(float(x)):
         raise InputError(f"field '{where}.{key}' must be finite, got {value!r}", path=source)
@@ -132,8 +146,8 @@ def get_numbers(value: Any, where: str, source: object, length: int | None = Non
         raise InputError(f"field '{where}' must hold {length} numbers, got {len(value)}", path=source)
     out = []
     for v in value:
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise InputError(f"field '{where}' must hold finite numbers, got {v!r}", path=source)
+        if as_finite(v) is None:
+            raise InputError(f"field '{where}' must hold finite numbers, got {str(v)[:40]!r}", path=source)
         out.append(float(v))
     return out
 
