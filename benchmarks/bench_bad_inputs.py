@@ -377,6 +377,7 @@ CASES: list[Case] = [
 # ------------------------------------------------------------------ running
 def make_seeds(repo: Path, work: Path, timeout: float) -> dict:
     env = {**os.environ, "PYTHONPATH": str(repo)}
+    work.mkdir(parents=True, exist_ok=True)
     seeds = {"tunnel": work / "tunnel", "lake": work / "lake", "hallway": work / "hallway", "g2o": work / "example.g2o"}
     cmds = {
         "tunnel": ["simulate", "tunnel", str(seeds["tunnel"]), "--length", "2", "--seed", "0"],

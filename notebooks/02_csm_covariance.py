@@ -253,3 +253,17 @@ plt.show()
 for name, (_, _, r) in scenes.items():
     with np.printoptions(precision=6, suppress=True):
         print(name, "\n", r.covariance)
+
+# %% [markdown]
+# ## The key figures, under assertion
+# Simulated, seed 11 (the scenes do not depend on the small/full configuration): the feature-rich match beats the
+# deliberately wrong prior and is not flagged; the degenerate stretch is flagged along x, with an x sigma far above
+# the feature-rich one; both covariances are symmetric positive definite (they go into the graph as noise models).
+
+# %%
+rich, degen = scenes["feature-rich spot"][2], scenes["degenerate stretch"][2]
+assert not rich.degenerate.any() and bool(degen.degenerate[0])
+assert np.hypot(*se2.between(rich.pose, TRUTH)[:2]) < np.hypot(*(PRIOR - TRUTH)[:2])
+assert math.sqrt(degen.covariance_table[0, 0]) > 10 * math.sqrt(rich.covariance_table[0, 0])
+for res_ in (rich, degen):
+    assert np.allclose(res_.covariance, res_.covariance.T) and np.all(np.linalg.eigvalsh(res_.covariance) > 0)

@@ -137,3 +137,16 @@ if result.slam_poses_xyt is not None:
     plt.show()
 else:
     print("no odometry in the log: SLAM skipped")
+
+# %% [markdown]
+# ## The key figures, under assertion
+# Simulated, seed above: SLAM with the matched scans beats the drifting odometry it started from (ATE), and the
+# report's F1 comparison names the better map. (Its map F1 is not above the map drawn at the odometry poses in the
+# small configuration: 0.809 vs 0.814, so that is printed above, not asserted.)
+
+# %%
+c = m["comparison"]
+assert c["better_map_by_f1"] == max(("asr", "lateration"), key=lambda t: m[t]["f1"])
+if result.slam_poses_xyt is not None:
+    s = m["slam"]
+    assert s["ate_rmse"] < s["odometry"]["ate_rmse"], (s["ate_rmse"], s["odometry"]["ate_rmse"])

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from fgslam.cli import main
@@ -22,8 +23,10 @@ def test_demo_runs_every_frontend_and_the_lake(tmp_path: Path, capsys: pytest.Ca
     assert summary["simulated"]["seed"] == 0 and summary["lake"]["simulated"]["seed"] == 7
     names = [r["name"] for r in summary["runs"]]
     assert len(names) == len(set(names)) >= 10
-    for run in summary["runs"]:
-        assert run["ate"] >= 0 and run["error_x"] >= 0
+    rows = {r["name"]: r for r in summary["runs"]}
+    # the fused front-end beats the biased encoder it starts from (2 m, seed 0: measured 0.013 vs 0.018 m ATE)
+    assert rows["csm"]["ate"] < rows["odometry"]["ate"]
+    assert all(np.isfinite(r["ate"]) and np.isfinite(r["error_x"]) for r in summary["runs"])
     assert (out / "table.md").read_text().count("|") > 50
     assert (out / "lake" / "rslam" / "trajectory.tum").is_file()
     # a second run into the same directory is refused, and nothing is overwritten

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import gzip
 
 import numpy as np
@@ -159,6 +160,10 @@ def test_noisy_odometry_is_seeded_and_drifts_as_documented():
     # heading: bias 0.2 deg/m over 100 m = 20 deg, random walk sigma 1 deg/m * 0.5 m * sqrt(200) ~ 7 deg
     heading = np.rad2deg(np.sum(inc1[:, 2]))
     assert 20.0 - 4 * 7.1 < heading < 20.0 + 4 * 7.1
+    # that window alone also holds 0 deg: the bias itself is checked against the same draws without it
+    unbiased = noisy_increments(poses, dataclasses.replace(cfg, heading_bias_per_m=0.0))
+    np.testing.assert_allclose(inc1[:, 2] - unbiased[:, 2], np.deg2rad(0.2) * 0.5, atol=1e-12)
+    np.testing.assert_array_equal(inc1[:, :2], unbiased[:, :2])
     # per-step rotational noise has the documented sigma (1 deg per metre of the 0.5 m step)
     resid = inc1[:, 2] - np.deg2rad(0.2) * 0.5
     assert np.rad2deg(np.std(resid)) == pytest.approx(0.5, rel=0.2)

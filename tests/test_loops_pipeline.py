@@ -157,7 +157,8 @@ def test_cli_runs_carmen_log_and_refuses_overwrite(shared_data, tmp_path):
         assert (out / name).is_file(), name
     report = json.loads((out / "report.json").read_text())
     assert report["counts"]["loop_closure"]["queries"] == 0
-    assert report["n_scans"] == 40 and report["metrics"]["ate_rmse_m"] < 0.5
+    # SLAM against the log's odometry on the same 40 scans (measured: 0.028 vs 0.205 m ATE)
+    assert report["n_scans"] == 40 and report["metrics"]["ate_rmse_m"] < 0.5 * report["metrics"]["odometry_ate_rmse_m"]
     assert main(["run", str(small), "--out", str(out), "--quiet"]) == 1  # never overwrite without --force
     assert main(["run", str(small), "--out", str(out), "--frontend", "htmr-csm", "--force", "--quiet"]) == 1
     bad = tmp_path / "bad.log"

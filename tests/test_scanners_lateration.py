@@ -34,15 +34,24 @@ def test_linearised_least_squares_is_exact_for_exact_ranges(sensors, target):
     assert np.allclose(p[0], t, atol=1e-6 * max(1.0, np.abs(t).max()))
 
 
-def test_linearised_least_squares_regression_with_noise_beats_two_circles():
-    rng = np.random.default_rng(0)
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_linearised_least_squares_regression_with_noise_beats_two_circles(seed):
+    """12 ranges with 2 cm noise: the least-squares position is more accurate than the two-circle intersection of
+    the same ranges from the best-conditioned pair (sensors 90 degrees apart; measured RMSE 0.014 vs 0.029 m on
+    seeds 0-2, an adjacent pair gives 0.05 m)."""
+    rng = np.random.default_rng(seed)
     ang = np.linspace(0, 2 * np.pi, 12, endpoint=False)
     s = np.column_stack([3 * np.cos(ang), 3 * np.sin(ang)])[None].repeat(500, axis=0)
     t = np.array([0.5, -0.3])
     r = np.hypot(*(s - t).transpose(2, 0, 1)) + rng.normal(scale=0.02, size=(500, 12))
     p = linearised_lateration(s, r)
-    err = np.hypot(*(p - t).T)
-    assert np.sqrt(np.mean(err**2)) < 0.03
+    rmse = np.sqrt(np.mean(np.sum((p - t) ** 2, axis=1)))
+    i, j = 0, 3
+    mid = 0.5 * (s[:, i] + s[:, j])
+    p2, ok = intersect_two_circles(s[:, i], r[:, i], s[:, j], r[:, j], np.arctan2(t[1] - mid[:, 1], t[0] - mid[:, 0]))
+    assert ok.all()
+    rmse_two = np.sqrt(np.mean(np.sum((p2 - t) ** 2, axis=1)))
+    assert rmse < 0.7 * rmse_two
 
 
 def test_two_circle_intersection_picks_the_facing_side():

@@ -39,15 +39,16 @@ def test_outputs_and_report(small_run):
     m = rep["metrics"]
     assert rep["simulated"]["seed"] == 4
     for tech in ("lateration", "asr"):
-        for key in ("precision", "recall", "f1"):
-            assert 0.0 <= m[tech][key] <= 1.0
+        pr, rc = m[tech]["precision"], m[tech]["recall"]
+        assert m[tech]["f1"] == pytest.approx(2 * pr * rc / (pr + rc))  # F1 is the harmonic mean of the two
         # accuracy against the true hallway: most occupied cells lie on a true wall
         assert m[tech]["precision"] > 0.6, (tech, m[tech])
         assert m[tech]["mean_wall_distance"] < 0.35
     lat = m["lateration"]
     assert lat["ghost_rate_after"] < lat["ghost_rate_before"]
     assert lat["accepted"] < lat["candidates"]
-    assert m["comparison"]["better_map_by_f1"] in ("asr", "lateration")
+    assert m["comparison"]["better_map_by_f1"] == max(("asr", "lateration"), key=lambda t: m[t]["f1"])
+    assert m["comparison"]["asr_minus_lateration_f1"] == pytest.approx(m["asr"]["f1"] - m["lateration"]["f1"])
     assert np.isfinite(m["slam"]["ate_rmse"]) and np.isfinite(m["slam"]["odometry"]["ate_rmse"])
 
 

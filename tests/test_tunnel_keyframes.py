@@ -73,8 +73,10 @@ def test_keyframe_run_has_one_node_per_frame_and_one_pose_per_scan(log) -> None:
     assert len(vel) >= n_frames - 3 and all(e.j - e.i == 4 for e in vel)
     m = radar_metrics(res.trajectory, log.groundtruth)
     odo = radar_metrics(log.odometry, log.groundtruth)
-    assert m["ate"] < 0.1 and m["rmse_y"] < 0.05  # 2 m run: stays on the track
-    assert odo["ate"] > 0  # (sanity: the encoder is biased)
+    # 4-scan keyframes with Doppler beat the biased encoder they start from (2 m runs, measured ATE / Error_X:
+    # seed 2 0.008 / 0.002 vs odometry 0.021 / 0.031 m; seeds 0 and 1 also below odometry, 0.015 vs 0.018-0.019 m
+    # ATE; RMSE_Y is not: seed 1 0.0143 vs 0.0139 m)
+    assert m["ate"] < odo["ate"] and m["error_x"] < odo["error_x"]
 
 
 def test_extra_factors_called_once_per_keyframe(log) -> None:

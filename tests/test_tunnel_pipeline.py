@@ -83,7 +83,10 @@ def test_no_odometry_run_finishes(sim) -> None:
     n_keyframes = len(range(0, sim.log.n_scans, cfg.scans_per_frame))
     assert res.n_matches > 0.8 * n_keyframes
     m = radar_metrics(res.trajectory, sim.log.groundtruth)
-    assert m["error_x"] < 1.0  # reported honestly in the note; here only "it did not diverge"
+    odo = radar_metrics(sim.log.odometry, sim.log.groundtruth)
+    # radar + rail alone (no encoder) beat the biased encoder along the track (5 m, measured Error_X seeds 0/1/2:
+    # 0.017/0.008/0.040 vs 0.078/0.065/0.072 m; its ATE does not on seed 1: 0.041 vs 0.038 m)
+    assert m["error_x"] < odo["error_x"]
 
 
 def test_empty_scans_keep_the_chain(sim) -> None:
@@ -106,7 +109,12 @@ def test_empty_scans_keep_the_chain(sim) -> None:
     )
     res = run_radar_pipeline(small, RadarPipelineConfig())
     gap = res.trajectory.poses_xyt[100:130] - small.groundtruth.poses_xyt[100:130]
-    assert np.all(np.abs(gap[:, 0]) < 0.1)
+    odo_gap = small.odometry.poses_xyt[100:130] - small.groundtruth.poses_xyt[100:130]
+    # through the gap the poses move with the odometry increments, from a corrected start: smaller along-track
+    # error than the odometry itself (measured max |dx| seeds 0/1/2: 0.016/0.020/0.015 vs 0.020/0.023/0.022 m)
+    steps = np.diff(res.trajectory.poses_xyt[99:131, 0]) - np.diff(small.odometry.poses_xyt[99:131, 0])
+    assert np.abs(steps).max() < 1e-4
+    assert np.abs(gap[:, 0]).max() < np.abs(odo_gap[:, 0]).max()
 
 
 def test_cli_outputs_and_bad_inputs(tmp_path, sim, capsys) -> None:
