@@ -379,7 +379,7 @@ def _check_azimuths(azimuth: np.ndarray, sensor: dict, path: Path) -> None:
     if np.any(bad):
         i = int(np.argmax(bad))
         raise InputError(
-            f"field 'azimuth' = {azimuth[i]!r} rad is beyond the field of view (fov_deg {sensor.get('fov_deg')}, "
+            f"field 'azimuth' = {float(azimuth[i])!r} rad is beyond the field of view (fov_deg {sensor.get('fov_deg')}, "
             f"more than {AZIMUTH_MARGIN_DEG:g} deg past its edge)", path=path, line=i + 2)
 
 
