@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -52,3 +53,18 @@ def test_unexpected_error_is_one_line(monkeypatch, capsys):
     monkeypatch.setenv("FGSLAM_DEBUG", "1")
     with pytest.raises(ZeroDivisionError):
         cli.main(["eval", "a", "b"])
+
+
+def test_numba_cache_stays_out_of_the_package(tmp_path):
+    """Compiled kernels are cached in the user's cache folder, never in ``__pycache__`` beside the (installed)
+    sources: those folders outlive ``pip uninstall`` and shadow a later editable install (issue 16)."""
+    pkg = tmp_path / "site-packages"
+    shutil.copytree(REPO / "fgslam", pkg / "fgslam", ignore=shutil.ignore_patterns("__pycache__"))
+    code = ("import numpy as np\nfrom fgslam.grid import GridSpec, InverseSensorModel, beam_cells\n"
+            "beam_cells(GridSpec(0, 0, 0.1, 20, 20), np.ones((1, 2)), np.zeros(1), np.ones(1), np.full(1, 0.1),"
+            " InverseSensorModel(), use_numba=True)\n")
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env.update(PYTHONPATH=str(pkg), XDG_CACHE_HOME=str(tmp_path / "cache"))
+    subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, check=True, capture_output=True)
+    assert not list(pkg.rglob("*.nbi")) and not list(pkg.rglob("*.nbc"))
+    assert list((tmp_path / "cache" / "fgslam" / "numba").rglob("*.nbi"))
