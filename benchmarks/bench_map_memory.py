@@ -72,6 +72,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lengths", type=float, nargs="+", default=[50.0, 500.0])
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--baseline-max-length", type=float, default=500.0,
+                    help="skip the all-at-once build above this length (its peak grows with the run: ~4 GB/km)")
     args = ap.parse_args()
     print("| tunnel (simulated, seed %d) | scans | detections | ray samples | grid cells | peak all at once (MB) | "
           "peak streamed (MB) | time all / streamed (s) | max abs log-odds diff |" % args.seed)
@@ -85,6 +87,10 @@ def main() -> None:
         n_samples = int(np.maximum((np.minimum(np.linalg.norm(world - origin, axis=1), MAX_RAY) / RESOLUTION)
                                    .astype(int) - 1, 0).sum())
         g_stream, peak_s, t_s = measure(streamed, spec, origin, world, w)
+        if length > args.baseline_max_length:
+            print(f"| {length:g} m | {log.n_scans} | {log.n_detections} | {n_samples} | {spec.width * spec.height} | "
+                  f"not run | {peak_s:.0f} | – / {t_s:.1f} | – |", flush=True)
+            continue
         g_all, peak_a, t_a = measure(all_at_once, spec, origin, world, w)
         diff = float(np.max(np.abs(g_all.logodds - g_stream.logodds)))
         same_seen = bool(np.array_equal(g_all.observed, g_stream.observed))
