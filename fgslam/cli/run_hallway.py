@@ -32,5 +32,5 @@ def run(args: argparse.Namespace) -> int:
         if "slam" in m:
             s = m["slam"]
             print(f"          slam: ATE {s['ate_rmse']:.3f} m (odometry {s['odometry']['ate_rmse']:.3f} m)")
-        print(f"results in {out}")
+        print(f"results in {args.out_final}")
     return 0
