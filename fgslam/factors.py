@@ -8,6 +8,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
+from fgslam import se2
 from fgslam.errors import InputError
 from fgslam.types import Rail, Robust, RobustKernel, validate_covariance
 
@@ -49,14 +50,31 @@ def gaussian_noise(
 def rail_error_and_jacobian(rail: Rail, pose_xyt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rail residual ``r (2,)`` and its Jacobian ``(2,3)`` w.r.t. the Pose2 body-frame tangent (DESIGN.md §4).
 
-    ``r = [n . (t - p0), wrap(theta - phi)]``, ``dr0/dxi = [n^T R(theta), 0]``, ``dr1/dxi = [0, 0, 1]``.
+    Straight rail: ``r = [n . (t - p0), wrap(theta - phi)]``, ``dr0/dxi = [n^T R(theta), 0]``,
+    ``dr1/dxi = [0, 0, 1]``. Polyline (:class:`fgslam.types.Rail`): the same on the nearest segment ``j`` (start
+    ``a_j``, unit direction ``d_j``, length ``L_j``, normal ``n_j``), with the heading measured against the tangent
+    ``phi(u) = phi_j + u·Δ_j``, ``u = d_j·(t − a_j)/L_j``, so inside the segment ``dr1/dxi = [−(Δ_j/L_j) d_j^T R(theta), 1]``
+    (beyond the ends of the track, where ``u`` is clamped, the tangent is constant). The derivative of the choice
+    of segment is zero almost everywhere.
     """
     p = np.asarray(pose_xyt, dtype=float)
-    n = rail.normal_xy
-    r = rail.residual(p)
     c, s = np.cos(p[2]), np.sin(p[2])
-    # n^T R(theta) = [n0 c + n1 s, -n0 s + n1 c]
-    jac = np.array([[n[0] * c + n[1] * s, -n[0] * s + n[1] * c, 0.0], [0.0, 0.0, 1.0]])
+    if rail.is_straight:
+        n = rail.normal_xy
+        r = rail.residual(p)
+        # n^T R(theta) = [n0 c + n1 s, -n0 s + n1 c]
+        jac = np.array([[n[0] * c + n[1] * s, -n[0] * s + n[1] * c, 0.0], [0.0, 0.0, 1.0]])
+        return r, jac
+    seg, u, _, lat = rail.locate(p[:2])
+    seg = int(seg)
+    d = rail.segment_unit_xy[seg]
+    n = np.array([-d[1], d[0]])
+    r = np.array([float(lat), float(se2.wrap(p[2] - rail.tangent(seg, u)))])
+    k = rail.tangent_step[seg] / rail.segment_length[seg] if 0.0 < u < 1.0 else 0.0
+    jac = np.array([
+        [n[0] * c + n[1] * s, -n[0] * s + n[1] * c, 0.0],
+        [-k * (d[0] * c + d[1] * s), -k * (-d[0] * s + d[1] * c), 1.0],
+    ])
     return r, jac
 
 

@@ -1,7 +1,7 @@
 """Trajectory accuracy metrics (DESIGN.md §6), numpy only.
 
 - :func:`track_errors`: Error_X, RMSE_Y, RMSE_θ of seed paper 000 (eqs. 10–12), measured along a given track
-  direction (x = along the track, y = across it).
+  direction (x = along the track, y = across it), or along a curved rail (arc length).
 - :func:`ate` / :func:`rpe`: absolute and relative pose errors with the conventions of evo's ``APE`` /
   ``RPE`` (translation part; rotation angle), on time-associated pairs (:func:`associate`).
 - :func:`relation_errors`: the Kümmerle et al. 2009 relation metric.
@@ -15,7 +15,7 @@ import numpy as np
 
 from fgslam import se2
 from fgslam.errors import InputError
-from fgslam.types import Trajectory
+from fgslam.types import Rail, Trajectory
 
 __all__ = [
     "Statistics",
@@ -139,14 +139,27 @@ def _check_pair(estimate: Trajectory, reference: Trajectory) -> None:
         raise InputError("empty trajectories")
 
 
-def track_errors(estimate: Trajectory, reference: Trajectory, track_direction: float = 0.0) -> TrackErrors:
+def track_errors(
+    estimate: Trajectory, reference: Trajectory, track_direction: float = 0.0, rail: Rail | None = None
+) -> TrackErrors:
     """Error_X, RMSE_Y, RMSE_θ (seed 000 eqs. 10–12) of associated trajectories, in the frame whose x axis points
-    along ``track_direction`` (rad, world frame). Headings are compared directly (wrapped difference)."""
+    along ``track_direction`` (rad, world frame). Headings are compared directly (wrapped difference).
+
+    With a curved ``rail`` (a polyline, :class:`fgslam.types.Rail`) the along-track axis follows the track:
+    Error_X is the difference of the arc lengths of the last poses' projections onto the rail and RMSE_Y that of
+    their signed lateral offsets; a straight ``rail`` is the same as ``track_direction = rail.direction``."""
     _check_pair(estimate, reference)
-    c, s = np.cos(track_direction), np.sin(track_direction)
-    d = estimate.positions_xy - reference.positions_xy
-    along = c * d[:, 0] + s * d[:, 1]
-    across = -s * d[:, 0] + c * d[:, 1]
+    if rail is not None and not rail.is_straight:
+        _, _, s_est, l_est = rail.locate(estimate.positions_xy)
+        _, _, s_ref, l_ref = rail.locate(reference.positions_xy)
+        along, across = s_est - s_ref, l_est - l_ref
+    else:
+        if rail is not None:
+            track_direction = rail.direction
+        c, s = np.cos(track_direction), np.sin(track_direction)
+        d = estimate.positions_xy - reference.positions_xy
+        along = c * d[:, 0] + s * d[:, 1]
+        across = -s * d[:, 0] + c * d[:, 1]
     dtheta = se2.wrap(estimate.poses_xyt[:, 2] - reference.poses_xyt[:, 2])
     return TrackErrors(
         error_x=float(abs(along[-1])),

@@ -188,6 +188,7 @@ def run_revised(log: RadarLog, frontend: Frontend, config: MultipathRunConfig | 
                                    track_direction=direction, mode=mode)
 
     cls = classify(res.trajectory.poses_xyt)
+    history[0]["classify_s"] = cls.timings["total_s"]
     passes = 1
     while True:
         if track is not None and cfg.doppler_refit:
@@ -199,7 +200,7 @@ def run_revised(log: RadarLog, frontend: Frontend, config: MultipathRunConfig | 
         new = classify(res.trajectory.poses_xyt)
         changed = float(np.mean(new.classes != cls.classes)) if len(cls.classes) else 0.0
         history.append({"pass": passes, "matches": res.n_matches, "points_used": float(cls.weight.sum()),
-                        "changed": changed, "seconds": res.total_s,
+                        "changed": changed, "seconds": res.total_s, "classify_s": new.timings["total_s"],
                         "doppler_sigma": track.doppler_sigma if track is not None else None})
         cls = new
         if changed <= cfg.class_change_tolerance or passes >= cfg.multipath.max_passes:

@@ -78,23 +78,53 @@ class Trajectory:
         return float(np.sum(np.linalg.norm(np.diff(self.positions_xy, axis=0), axis=1)))
 
 
+def _segments_cross(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> np.ndarray:
+    """Mask ``(S,)``: segments ``a0→a1`` and ``b0→b1`` (each ``(S,2)``) share a point (touching counts)."""
+
+    def orient(p, q, r):
+        return (q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0])
+
+    def on_segment(p, q, r):  # r collinear with p-q: inside its bounding box
+        return (np.minimum(p[:, 0], q[:, 0]) <= r[:, 0]) & (r[:, 0] <= np.maximum(p[:, 0], q[:, 0])) & (
+            np.minimum(p[:, 1], q[:, 1]) <= r[:, 1]) & (r[:, 1] <= np.maximum(p[:, 1], q[:, 1]))
+
+    scale = np.maximum(np.abs(np.concatenate([a0, a1, b0, b1], axis=1)).max(axis=1), 1.0)
+    eps = 1e-12 * scale**2
+    d1, d2 = orient(b0, b1, a0), orient(b0, b1, a1)
+    d3, d4 = orient(a0, a1, b0), orient(a0, a1, b1)
+    proper = (((d1 > eps) & (d2 < -eps)) | ((d1 < -eps) & (d2 > eps))) & (
+        ((d3 > eps) & (d4 < -eps)) | ((d3 < -eps) & (d4 > eps)))
+    touch = ((np.abs(d1) <= eps) & on_segment(b0, b1, a0)) | ((np.abs(d2) <= eps) & on_segment(b0, b1, a1)) | (
+        (np.abs(d3) <= eps) & on_segment(a0, a1, b0)) | ((np.abs(d4) <= eps) & on_segment(a0, a1, b1))
+    return proper | touch
+
+
 @dataclass(frozen=True)
 class Rail:
-    """A straight track through ``point_xy (2,)`` with direction ``direction`` (rad), world frame.
+    """The track the robot rides, world frame: straight or a polyline.
 
-    ``lateral_sigma`` (m) is how far the robot may sway off the line, ``heading_sigma`` (rad) how far its
-    heading may deviate from ``direction``. Used by the rail-prior factor (DESIGN.md §4).
+    Straight (DESIGN.md §4): through ``point_xy (2,)`` with direction ``direction`` (rad). Curved: ``points_xy (N,2)``,
+    N >= 2 distinct points in driving order without self-intersection (then ``point_xy`` is its first point and
+    ``direction`` the direction of its first segment); a straight rail is its two-point case (``points_xy`` is
+    filled with ``point_xy`` and the point 1 m along ``direction``). The first and last segments extend without end
+    (the robot may start or stop a little beyond the surveyed points).
+
+    The rail-prior residual of a pose is ``[n_j · (t − a_j), wrap(θ − φ(u))]`` on the nearest segment ``j``
+    (``a_j`` its start, ``n_j`` its left normal, ``u ∈ [0, 1]`` the position along it): the lateral offset from that
+    segment and the heading against the local tangent ``φ(u)``, interpolated linearly between the vertex tangents
+    (the mean direction of the two segments meeting there), so the heading target has no jump at a vertex. Both are
+    continuous along the track. ``lateral_sigma`` (m) is how far the robot may sway off the track, ``heading_sigma``
+    (rad) how far its heading may deviate from the tangent. Derived, read-only: ``segment_unit_xy (S,2)``,
+    ``segment_length (S,)``, ``vertex_tangent (N,)`` and ``tangent_step (S,)`` (tangent change along each segment).
     """
 
     point_xy: np.ndarray = field(default_factory=lambda: np.zeros(2))
     direction: float = 0.0
     lateral_sigma: float = 0.02
     heading_sigma: float = 0.006
+    points_xy: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        p = np.asarray(self.point_xy, dtype=float).reshape(-1)
-        if p.shape != (2,) or not np.all(np.isfinite(p)):
-            raise InputError(f"rail point must be two finite numbers, got {self.point_xy!r}")
         for name in ("direction", "lateral_sigma", "heading_sigma"):
             v = getattr(self, name)
             if not isinstance(v, (int, float, np.floating, np.integer)) or not np.isfinite(v):
@@ -104,44 +134,160 @@ class Rail:
                 f"rail sigmas must be positive, got lateral_sigma={self.lateral_sigma}, "
                 f"heading_sigma={self.heading_sigma}"
             )
-        p.setflags(write=False)
-        object.__setattr__(self, "point_xy", p)
-        object.__setattr__(self, "direction", float(self.direction))
-        object.__setattr__(self, "lateral_sigma", float(self.lateral_sigma))
-        object.__setattr__(self, "heading_sigma", float(self.heading_sigma))
+        if self.points_xy is None:
+            p = np.asarray(self.point_xy, dtype=float).reshape(-1)
+            if p.shape != (2,) or not np.all(np.isfinite(p)):
+                raise InputError(f"rail point must be two finite numbers, got {self.point_xy!r}")
+            direction = float(self.direction)
+            pts = np.vstack([p, p + np.array([np.cos(direction), np.sin(direction)])])
+            seg_dir = np.array([direction])
+        else:
+            pts = self._check_points(self.points_xy)
+            p = pts[0].copy()
+            d = np.diff(pts, axis=0)
+            seg_dir = np.arctan2(d[:, 1], d[:, 0])
+            direction = float(seg_dir[0])
+        d = np.diff(pts, axis=0)
+        seg_len = np.hypot(d[:, 0], d[:, 1])
+        # vertex tangents: the end segments' directions at the ends, the mean of the two segments in between
+        tangent = np.concatenate([[seg_dir[0]], seg_dir[:-1] + se2.wrap(np.diff(seg_dir)) / 2.0, [seg_dir[-1]]])
+        derived = {
+            "point_xy": p, "direction": direction, "points_xy": pts, "_seg_dir": seg_dir,
+            "segment_length": seg_len, "segment_unit_xy": d / seg_len[:, None],
+            "_cum_s": np.concatenate([[0.0], np.cumsum(seg_len)]),
+            "vertex_tangent": tangent, "tangent_step": se2.wrap(np.diff(tangent)),
+            "lateral_sigma": float(self.lateral_sigma), "heading_sigma": float(self.heading_sigma),
+        }
+        for name, value in derived.items():
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+            object.__setattr__(self, name, value)
+
+    @staticmethod
+    def _check_points(points: object) -> np.ndarray:
+        try:
+            pts = np.asarray(points, dtype=float)
+        except (TypeError, ValueError):
+            raise InputError(f"rail.points must be a list of [x, y] pairs, got {points!r}") from None
+        if pts.ndim != 2 or pts.shape[1] != 2:
+            raise InputError(f"rail.points must be a list of [x, y] pairs, got shape {pts.shape}")
+        if len(pts) < 2:
+            raise InputError(f"rail.points needs at least two points, got {len(pts)}")
+        bad = ~np.all(np.isfinite(pts), axis=1)
+        if np.any(bad):
+            i = int(np.argmax(bad))
+            raise InputError(f"rail.points: point {i} is not finite ({pts[i].tolist()})")
+        step = np.hypot(*np.diff(pts, axis=0).T)
+        scale = max(float(np.abs(pts).max()), 1.0)
+        rep = step <= 1e-9 * scale
+        if np.any(rep):
+            i = int(np.argmax(rep)) + 1
+            raise InputError(f"rail.points: point {i} repeats point {i - 1} ({pts[i].tolist()})")
+        n_seg = len(pts) - 1
+        i, j = np.triu_indices(n_seg, k=1)
+        a0, a1, b0, b1 = pts[i], pts[i + 1], pts[j], pts[j + 1]
+        cross = _segments_cross(a0, a1, b0, b1)
+        # neighbours share their vertex: a crossing only when they fold back onto each other (collinear overlap)
+        adj = j == i + 1
+        if np.any(adj):
+            da, db = a1[adj] - a0[adj], b1[adj] - b0[adj]
+            fold = (np.abs(da[:, 0] * db[:, 1] - da[:, 1] * db[:, 0]) <= 1e-12 * scale**2) & (
+                np.sum(da * db, axis=1) < 0)
+            cross[adj] = fold
+        if np.any(cross):
+            k = int(np.argmax(cross))
+            raise InputError(f"rail.points: segments {int(i[k])} and {int(j[k])} intersect (the track crosses itself)")
+        return pts
+
+    @property
+    def is_straight(self) -> bool:
+        """One segment: the straight rail of DESIGN.md §4."""
+        return len(self._seg_dir) == 1
 
     @property
     def normal_xy(self) -> np.ndarray:
-        """Unit normal ``n = (-sin phi, cos phi)`` (left of the direction)."""
+        """Unit normal ``n = (-sin phi, cos phi)`` of the first segment (left of the direction)."""
         return np.array([-np.sin(self.direction), np.cos(self.direction)])
 
+    @property
+    def length(self) -> float:
+        """Arc length of the surveyed points (m); the end segments extend beyond it."""
+        return float(self._cum_s[-1])
+
+    def locate(self, positions_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Nearest segment of each of ``positions_xy (...,2)``: ``(segment, u, arc_length, lateral)``, with ``u`` the
+        unclamped position along the segment (0 at its start, 1 at its end; below 0 / above 1 only on the extended
+        first / last segment), ``arc_length`` from the first point (negative before it) and the signed lateral
+        offset (left positive)."""
+        p = np.asarray(positions_xy, dtype=float)
+        shape = p.shape[:-1]
+        q = p.reshape(-1, 2)
+        rel = q[:, None, :] - self.points_xy[None, :-1, :]  # (M,S,2)
+        along = np.einsum("msd,sd->ms", rel, self.segment_unit_xy)
+        lat = rel[..., 1] * self.segment_unit_xy[None, :, 0] - rel[..., 0] * self.segment_unit_xy[None, :, 1]
+        lo = np.zeros(len(self.segment_length))
+        hi = self.segment_length.copy()
+        lo[0], hi[-1] = -np.inf, np.inf  # the end segments extend
+        over = along - np.clip(along, lo, hi)
+        seg = np.argmin(over**2 + lat**2, axis=1)
+        rows = np.arange(len(q))
+        a = along[rows, seg]
+        u = a / self.segment_length[seg]
+        s = self._cum_s[seg] + a
+        return seg.reshape(shape), u.reshape(shape), s.reshape(shape), lat[rows, seg].reshape(shape)
+
+    def tangent(self, segment: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Track direction (rad) at position ``u`` of ``segment`` (vertex tangents interpolated, constant beyond the
+        ends)."""
+        seg = np.asarray(segment, dtype=np.int64)
+        return self.vertex_tangent[seg] + np.clip(u, 0.0, 1.0) * self.tangent_step[seg]
+
     def residual(self, poses_xyt: np.ndarray) -> np.ndarray:
-        """Unwhitened rail residuals ``(..., 2) = [n . (t - p0), wrap(theta - phi)]``."""
+        """Unwhitened rail residuals ``(..., 2) = [lateral offset, wrap(theta - tangent)]`` (the class docstring);
+        for a straight rail ``[n . (t - p0), wrap(theta - phi)]``."""
         p = np.asarray(poses_xyt, dtype=float)
-        lat = (p[..., :2] - self.point_xy) @ self.normal_xy
-        return np.stack([lat, se2.wrap(p[..., 2] - self.direction)], axis=-1)
+        if self.is_straight:
+            lat = (p[..., :2] - self.point_xy) @ self.normal_xy
+            return np.stack([lat, se2.wrap(p[..., 2] - self.direction)], axis=-1)
+        seg, u, _, lat = self.locate(p[..., :2])
+        return np.stack([lat, se2.wrap(p[..., 2] - self.tangent(seg, u))], axis=-1)
+
+    def pose_at(self, arc_length: np.ndarray) -> np.ndarray:
+        """Poses ``(...,3)`` on the track at ``arc_length`` (m from the first point; beyond the ends along the
+        extended end segments), heading = the local tangent."""
+        s = np.asarray(arc_length, dtype=float)
+        seg = np.clip(np.searchsorted(self._cum_s, s, side="right") - 1, 0, len(self.segment_length) - 1)
+        a = s - self._cum_s[seg]
+        xy = self.points_xy[seg] + a[..., None] * self.segment_unit_xy[seg]
+        th = self.tangent(seg, a / self.segment_length[seg])
+        return np.concatenate([xy, th[..., None]], axis=-1)
 
     @classmethod
     def from_mapping(cls, data: dict, source: object = "rail") -> "Rail":
-        """Build from the ``rail:`` block of a radar log's meta.yaml."""
-        check_mapping(data, {"point", "direction", "lateral_sigma", "heading_sigma"}, "rail", source)
+        """Build from the ``rail:`` block of a radar log's meta.yaml: ``point`` + ``direction`` (straight) or
+        ``points: [[x, y], ...]`` (a polyline), plus ``lateral_sigma`` and ``heading_sigma``."""
+        check_mapping(data, {"point", "direction", "points", "lateral_sigma", "heading_sigma"}, "rail", source)
+        if "points" in data and ("point" in data or "direction" in data):
+            raise InputError("rail: give either points (a polyline) or point + direction (straight), not both",
+                             path=source)
         try:
             return cls(
                 point_xy=np.asarray(data.get("point", [0.0, 0.0]), dtype=float),
                 direction=float(data.get("direction", 0.0)),
                 lateral_sigma=float(data.get("lateral_sigma", 0.02)),
                 heading_sigma=float(data.get("heading_sigma", 0.006)),
+                points_xy=data["points"] if "points" in data else None,
             )
         except (TypeError, ValueError) as exc:
             raise InputError(f"rail: {exc}", path=source) from None
+        except InputError as exc:
+            raise InputError(str(exc), path=source) from None
 
     def to_mapping(self) -> dict:
-        return {
-            "point": [float(v) for v in self.point_xy],
-            "direction": self.direction,
-            "lateral_sigma": self.lateral_sigma,
-            "heading_sigma": self.heading_sigma,
-        }
+        sig = {"lateral_sigma": self.lateral_sigma, "heading_sigma": self.heading_sigma}
+        if self.is_straight:
+            return {"point": [float(v) for v in self.point_xy], "direction": self.direction, **sig}
+        return {"points": [[float(x), float(y)] for x, y in self.points_xy], **sig}
 
 
 class RobustKernel(enum.Enum):

@@ -31,6 +31,7 @@ A density-based outlier filter (DBSCAN-style neighbourhood count over all scans)
 from __future__ import annotations
 
 import enum
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -50,6 +51,7 @@ __all__ = [
     "Signature",
     "Classification",
     "scattering_signature",
+    "visible_scan_counts",
     "visibility_hit_ratio",
     "shadowed_by_stronger",
     "fit_walls",
@@ -190,7 +192,9 @@ class Signature:
 class Classification:
     """Result of the revision for ``M`` detections: ``classes (M,)`` object array of :class:`DetectionClass`,
     ``weight (M,)`` in [0, 1], ``evidence (M,)`` int bit sets of :class:`Evidence`, ``theta_range (M,)`` rad,
-    ``hit_ratio (M,)`` (NaN when not computed), the fitted ``walls`` and the ``mode`` used."""
+    ``hit_ratio (M,)`` (NaN when not computed), the fitted ``walls``, the ``mode`` used and ``timings`` (wall-clock
+    seconds per stage: ``signature_s``, ``hit_ratio_s``, ``shadow_s``, ``walls_s``, ``stmr_s``, ``total_s``; for
+    report.json)."""
 
     classes: np.ndarray
     weight: np.ndarray
@@ -199,6 +203,7 @@ class Classification:
     hit_ratio: np.ndarray
     walls: tuple[Wall, ...] = field(default_factory=tuple)
     mode: RevisionMode = RevisionMode.STMR
+    timings: dict = field(default_factory=dict)
 
     def class_strings(self) -> np.ndarray:
         """``(M,)`` array of the class names (``true``, ``reliable_false``, ``false``) for output files."""
@@ -282,6 +287,60 @@ def scattering_signature(
     return Signature(spec, cell, theta, hits, cell_flat, cell_theta)
 
 
+def visible_scan_counts(
+    points_xy: np.ndarray,
+    sensor_xyt: np.ndarray,
+    sensor: RadarSensorModel,
+    block: float = 4.0,
+    chunk: int = 2_000_000,
+) -> np.ndarray:
+    """Number of scans ``(K,)`` that had each point of ``points_xy (K,2)`` in view (``RadarSensorModel.in_view``
+    from the sensor poses ``sensor_xyt (n_scans,3)``).
+
+    Exact, but linear in the run: the points are grouped into squares of ``block`` m; a k-d tree over the sensor
+    positions gives each square the scans within ``max_range`` + its half-diagonal ``h``, of which only those whose
+    boresight points within ``fov/2 + asin(h/d)`` of the square's centre (at distance ``d``) are tested pair by pair
+    (the same arithmetic as a test against every scan, so the counts are identical). At most ``chunk`` pairs are
+    evaluated at once.
+    """
+    pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+    sen = np.asarray(sensor_xyt, dtype=float).reshape(-1, 3)
+    out = np.zeros(len(pts), dtype=np.int64)
+    if len(pts) == 0 or len(sen) == 0:
+        return out
+    bxy = np.floor(pts / block).astype(np.int64)
+    _, binv = np.unique(bxy, axis=0, return_inverse=True)
+    binv = binv.reshape(-1)
+    order = np.argsort(binv, kind="stable")
+    starts = np.flatnonzero(np.concatenate([[True], np.diff(binv[order]) != 0]))
+    ends = np.concatenate([starts[1:], [len(order)]])
+    half = block * np.sqrt(0.5)
+    tree = cKDTree(sen[:, :2])
+    half_fov = np.radians(sensor.fov_deg) / 2.0
+    for a, b in zip(starts, ends):  # one square at a time: memory bounded by the square, not by the run
+        idx = order[a:b]
+        centre = (bxy[idx[0]] + 0.5) * block
+        near = np.asarray(tree.query_ball_point(centre, sensor.max_range + half + 1e-6), dtype=np.int64)
+        if len(near) == 0:
+            continue
+        sp = sen[near]
+        dc = centre - sp[:, :2]
+        d = np.hypot(dc[:, 0], dc[:, 1])
+        spread = np.arcsin(np.minimum(half / np.maximum(d, 1e-12), 1.0))
+        off = np.abs(se2.wrap(np.arctan2(dc[:, 1], dc[:, 0]) - sp[:, 2]))
+        cand = sp[(d <= half) | (off <= half_fov + spread + 1e-9)]
+        c = pts[idx]
+        step = max(1, chunk // max(len(idx), 1))
+        for s0 in range(0, len(cand), step):
+            q = cand[s0 : s0 + step]
+            dx = c[:, None, 0] - q[None, :, 0]
+            dy = c[:, None, 1] - q[None, :, 1]
+            rng = np.hypot(dx, dy)
+            az = se2.wrap(np.arctan2(dy, dx) - q[None, :, 2])
+            out[idx] += sensor.in_view(rng, az).sum(axis=1)
+    return out
+
+
 def visibility_hit_ratio(
     sig: Signature,
     scan: np.ndarray,
@@ -292,8 +351,9 @@ def visibility_hit_ratio(
 ) -> np.ndarray:
     """Per-detection hit ratio: distinct scans hitting the cell's ``(2n+1)²`` block / scans that had the cell in view.
 
-    Visibility is the sensor's field of view and range limits (``RadarSensorModel.in_view``) from each scan's pose,
-    evaluated for every occupied cell against every scan in blocks of at most ``chunk`` pairs. NaN outside the grid.
+    Visibility is the sensor's field of view and range limits (``RadarSensorModel.in_view``) from each scan's pose
+    (:func:`visible_scan_counts`: each cell is tested only against the scans near enough to see it, so the cost grows
+    linearly with the run). NaN outside the grid.
     """
     scan = np.asarray(scan, dtype=np.int64).reshape(-1)
     sensor_xyt = np.asarray(sensor_xyt, dtype=float)
@@ -323,19 +383,11 @@ def visibility_hit_ratio(
     occ = sig.cell_flat[pos] == nflat
     block_pairs = np.unique(pos[occ] * n_scans + nscan[ok][occ])
     block_hits = np.bincount(block_pairs // n_scans, minlength=k)
-    # visibility of each occupied cell centre from each scan
+    # visibility of each occupied cell centre from the scans that could see it (spatial index over the trajectory)
     centers = np.stack(
         [spec.origin_x + (cx + 0.5) * spec.resolution, spec.origin_y + (cy + 0.5) * spec.resolution], axis=1
     )
-    visible = np.zeros(k, dtype=np.int64)
-    step = max(1, chunk // max(k, 1))
-    for s0 in range(0, n_scans, step):  # blocks of scans, each a (k, step) vectorised evaluation
-        sp = sensor_xyt[s0 : s0 + step]
-        dx = centers[:, None, 0] - sp[None, :, 0]
-        dy = centers[:, None, 1] - sp[None, :, 1]
-        rng = np.hypot(dx, dy)
-        az = se2.wrap(np.arctan2(dy, dx) - sp[None, :, 2])
-        visible += sensor.in_view(rng, az).sum(axis=1)
+    visible = visible_scan_counts(centers, sensor_xyt, sensor, chunk=chunk)
     ratio = block_hits / np.maximum(visible, 1)
     out[valid] = ratio[sig.cell[valid]]
     return out
@@ -428,9 +480,14 @@ def fit_walls(
         d, p0, length = d[good], remaining[i1[good]], length[good]
         normal = np.stack([-d[:, 1], d[:, 0]], axis=1) / length[:, None]
         offset = np.sum(normal * p0, axis=1)
-        dist = np.abs(remaining @ normal.T - offset[None, :])  # (n, hyps)
-        best = int(np.argmax((dist < config.wall_inlier_distance).sum(axis=0)))
-        inl = dist[:, best] < config.wall_inlier_distance
+        # inlier count of every hypothesis, in blocks of points so memory stays bounded on long runs
+        votes = np.zeros(len(offset), dtype=np.int64)
+        step = max(1, 4_000_000 // len(offset))
+        for p0_ in range(0, n, step):
+            block = remaining[p0_ : p0_ + step]
+            votes += (np.abs(block @ normal.T - offset[None, :]) < config.wall_inlier_distance).sum(axis=0)
+        best = int(np.argmax(votes))
+        inl = np.abs(remaining @ normal[best] - offset[best]) < config.wall_inlier_distance
         if inl.sum() < config.wall_min_inliers:
             break
         # total least squares refit on the inliers
@@ -572,15 +629,25 @@ def classify_detections(
     poses = se2.as_poses(robot_poses_xyt, name="robot poses")
     if m and (scan.min() < 0 or scan.max() >= len(poses)):
         raise InputError(f"detections refer to scan {int(scan.max())} but only {len(poses)} poses were given")
+    clock = [time.perf_counter()]
+    timings: dict[str, float] = {}
+
+    def lap(name: str) -> None:
+        now = time.perf_counter()
+        timings[name] = now - clock[-1]
+        clock.append(now)
+
     sen = sensor_poses(poses, mount_xyt)
     pts = world_points(scan, r, a, sen)
     sig = scattering_signature(scan, pts, sen, cfg.cell_size)
     ev = np.zeros(m, dtype=np.int64)
     ev[sig.theta_range < np.radians(cfg.theta_min_deg)] |= Evidence.NARROW_ANGLE
+    lap("signature_s")
     ratio = np.full(m, np.nan)
     if cfg.use_hit_ratio:
         ratio = visibility_hit_ratio(sig, scan, sen, sensor, cfg.ratio_neighbourhood)
         ev[np.nan_to_num(ratio, nan=0.0) < cfg.min_hit_ratio] |= Evidence.SPARSE
+    lap("hit_ratio_s")
     sig_a = sensor.azimuth_sigma(a)
     if cfg.use_shadow:
         sh = shadowed_by_stronger(scan, r, a, q, sig_a, cfg.shadow_sigmas, cfg.shadow_window_deg, cfg.shadow_margin,
@@ -591,11 +658,13 @@ def classify_detections(
         if len(di) != m:
             raise InputError(f"doppler_inlier has {len(di)} values for {m} detections")
         ev[np.isfinite(di) & (di < 0.5)] |= Evidence.DOPPLER
+    lap("shadow_s")
     walls: tuple[Wall, ...] = ()
     if cfg.use_walls and cfg.max_walls > 0:
         confirmed = ev == 0
         walls = fit_walls(pts[confirmed], track_direction, cfg, np.random.default_rng(cfg.seed), sen[scan[confirmed], :2])
         ev[behind_walls(pts, sen[scan, :2], walls, cfg.wall_margin)] |= Evidence.BEHIND_WALL
+    lap("walls_s")
     classes = np.full(m, DetectionClass.TRUE, dtype=object)
     weight = np.ones(m)
     flagged = ev != 0
@@ -623,7 +692,9 @@ def classify_detections(
         keep = wts > 0
         classes[cand[keep]] = DetectionClass.RELIABLE_FALSE
         weight[cand[keep]] = wts[keep]
-    return Classification(classes, weight, ev, sig.theta_range, ratio, walls, mode)
+    lap("stmr_s")
+    timings["total_s"] = clock[-1] - clock[0]
+    return Classification(classes, weight, ev, sig.theta_range, ratio, walls, mode, timings)
 
 
 # ---------------------------------------------------------------------------------------------- baseline + stats

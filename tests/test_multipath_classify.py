@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from fgslam import se2
 from fgslam.errors import ConfigError
 from fgslam.grid import GridSpec
 from frontends.multipath import (
@@ -25,6 +26,7 @@ from frontends.multipath import (
     shadowed_by_stronger,
     stmr_weights,
     visibility_hit_ratio,
+    visible_scan_counts,
     world_points,
 )
 from frontends.sensor import RadarSensorModel
@@ -67,6 +69,24 @@ def test_hit_ratio_of_a_steady_and_a_rare_scatterer():
     ratio = visibility_hit_ratio(sig, scan, sensors, model, neighbourhood=0)
     assert np.allclose(ratio[:n], 1.0)
     assert np.isclose(ratio[n], 1.0 / n)
+
+
+@pytest.mark.parametrize("block", [0.7, 4.0, 25.0])
+def test_indexed_visibility_counts_equal_every_scan(block):
+    """The spatial index only skips scans that cannot see a point: the counts equal a test against every scan,
+    for a shuttle-like trajectory with turning headings and points inside and outside the field of view."""
+    model = RadarSensorModel()
+    rng = np.random.default_rng(5)
+    n = 600
+    x = np.concatenate([np.linspace(0, 60, n // 2), np.linspace(60, 10, n // 2)])
+    sensors = np.column_stack([x, rng.normal(0, 0.05, n), np.pi / 2 + rng.normal(0, 0.3, n)])
+    pts = np.column_stack([rng.uniform(-80, 140, 3000), rng.uniform(-30, 80, 3000)])
+    dx = pts[:, None, 0] - sensors[None, :, 0]
+    dy = pts[:, None, 1] - sensors[None, :, 1]
+    az = se2.wrap(np.arctan2(dy, dx) - sensors[None, :, 2])
+    brute = model.in_view(np.hypot(dx, dy), az).sum(axis=1)
+    assert brute.max() > 100 and (brute == 0).sum() > 100  # both seen and unseen points
+    np.testing.assert_array_equal(visible_scan_counts(pts, sensors, model, block=block), brute)
 
 
 def test_shadowed_ghost_behind_its_parent():
@@ -147,6 +167,7 @@ def test_classification_against_labels(small_tunnel):
     full = classify_detections(log.scan, log.range, log.azimuth, log.rcs, log.groundtruth.poses_xyt, log.mount_xyt,
                                model, MultipathConfig(), track_direction=0.0)
     p, r, kept = _rates(full.classes == DetectionClass.FALSE, is_false)
+    assert set(full.timings) >= {"signature_s", "hit_ratio_s", "walls_s", "stmr_s", "total_s"}
     assert p > 0.88 and r > 0.75 and kept > 0.92, (p, r, kept)
     paper = classify_detections(log.scan, log.range, log.azimuth, log.rcs, log.groundtruth.poses_xyt, log.mount_xyt,
                                 model, MultipathConfig(use_hit_ratio=False, use_shadow=False, use_walls=False),
