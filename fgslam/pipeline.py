@@ -770,12 +770,13 @@ def run_radar_pipeline(
 
 
 # ---------------------------------------------------------------------- evaluation
-def radar_metrics(est: Trajectory, gt: Trajectory, track_direction: float = 0.0) -> dict:
-    """Seed paper 000 metrics (eqs. 10–12, :func:`fgslam.metrics.track_errors`) plus ATE (RMSE of the position
-    error, no alignment: the start is known on the rail) and RPE (delta 1 scan), on per-scan trajectories."""
+def radar_metrics(est: Trajectory, gt: Trajectory, track_direction: float = 0.0, rail: Rail | None = None) -> dict:
+    """Seed paper 000 metrics (eqs. 10–12, :func:`fgslam.metrics.track_errors`; along a curved ``rail`` by arc
+    length) plus ATE (RMSE of the position error, no alignment: the start is known on the rail) and RPE (delta 1
+    scan), on per-scan trajectories."""
     from fgslam import metrics
 
-    te = metrics.track_errors(est, gt, track_direction=track_direction)
+    te = metrics.track_errors(est, gt, track_direction=track_direction, rail=rail)
     a = metrics.ate(est, gt, align=False)
     r = metrics.rpe(est, gt, delta=1)
     return {
@@ -880,7 +881,7 @@ def write_radar_outputs(
     }
     if log.groundtruth is not None:
         direction = log.rail.direction if log.rail is not None else 0.0
-        report["metrics"] = radar_metrics(traj, log.groundtruth, direction)
+        report["metrics"] = radar_metrics(traj, log.groundtruth, direction, rail=log.rail)
     if extra_report:
         report.update(extra_report)
     write_json(out / "report.json", report)

@@ -34,6 +34,7 @@ import argparse
 import enum
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import yaml
@@ -65,6 +66,12 @@ __all__ = [
     "write_tunnel_simulation",
     "read_labels",
     "default_config",
+    "TunnelFamily",
+    "FAMILIES",
+    "family_config",
+    "centreline",
+    "track_to_world",
+    "MoverConfig",
     "add_arguments",
     "run",
 ]
@@ -82,6 +89,7 @@ class DetectionClass(enum.Enum):
     MULTIPATH = "multipath"
     MIRROR = "mirror"
     CLUTTER = "clutter"
+    MOVING = "moving"  # a real but moving object (person, vehicle): not part of the static map
 
 
 class ScattererKind(enum.Enum):
@@ -90,6 +98,8 @@ class ScattererKind(enum.Enum):
     PILLAR = "pillar"
     CAR = "car"
     DEBRIS = "debris"
+    ROAD = "road"  # weak static returns of the road surface (joints, drains)
+    NEAR_WALL = "near_wall"  # weak returns of the wall behind the rail (in view only with a yawed mount)
 
 
 _KIND_CODE = {k: i for i, k in enumerate(ScattererKind)}
@@ -122,8 +132,29 @@ class TunnelSceneConfig:
     debris_rcs_db: float = -6.0
     wall_rcs_db: float = 12.0
     wall_specular_half_angle_deg: float = 4.0
+    rcs_sigma_db: float = 2.0  # spread of the fixture and car-scatterer RCS around their means
+    bracket_fraction: float = 0.0  # share of the fixtures that are brackets (wider, weaker) instead of lamps
+    bracket_half_angle_deg: float = 80.0
+    bracket_rcs_db: float = -2.0
+    car_yaw_deg: float = 0.0  # cars parked at up to ± this angle to the track
+    n_trucks: int = 0
+    truck_length: float = 10.0
+    truck_width: float = 2.5
+    truck_scatterers: int = 14
+    truck_rcs_db: float = 12.0
+    road_density: float = 0.0  # weak static road scatterers per m² (between the rail and the far wall)
+    road_rcs_db: float = -14.0
+    near_wall_spacing: float = 0.0  # m between weak near-wall scatterers (0 = none)
+    near_wall_y: float = -0.6
+    near_wall_rcs_db: float = -8.0
+    curve_radius: float = 0.0  # m; 0 = straight, > 0 bends left, < 0 bends right
+    curve_start: float = 0.0  # m along the track where the bend begins
+    curve_length: float = 0.0  # m of arc (0 = to the end of the tunnel)
 
     def __post_init__(self) -> None:
+        if self.curve_radius != 0 and (abs(self.curve_radius) < 2 * self.width or self.curve_start < 0):
+            raise ConfigError(f"scene: |curve_radius| >= 2 width and curve_start >= 0 required, got "
+                              f"{self.curve_radius}, {self.curve_start}")
         if not (self.length > 0 and self.width > 1 and self.margin >= 0):
             raise ConfigError(f"scene: length > 0, width > 1 and margin >= 0 required (got {self.length}, {self.width})")
         if not 0 < self.car_y - self.car_width / 2 and self.car_y + self.car_width / 2 < self.width:
@@ -156,10 +187,17 @@ class TunnelMotionConfig:
 
 @dataclass(frozen=True)
 class EncoderConfig:
-    """Rail encoder: ``ds_meas = (1 + scale_error)·ds + N(0, sigma_per_sqrt_m²·|ds|)``."""
+    """Rail encoder: ``ds_meas = (1 + scale_error)·ds + N(0, sigma_per_sqrt_m²·|ds|)``; during ``slip_episodes``
+    episodes of ``slip_duration_s`` the wheel slips and reads only a factor in ``[slip_min, slip_max]`` of the
+    motion; ``time_offset_s``: the encoder pose stamped at t is the one of t − offset (unsynchronised clocks)."""
 
     scale_error: float = 0.015
     sigma_per_sqrt_m: float = 0.003
+    slip_episodes: int = 0
+    slip_duration_s: float = 2.0
+    slip_min: float = 0.3
+    slip_max: float = 0.8
+    time_offset_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -173,6 +211,24 @@ class RadarDetectionConfig:
     doppler_sigma: float = 0.05  # m/s
     max_pd: float = 0.95
     noise_scale: float = 1.0  # multiplies the range/azimuth noise of the sensor model (0 = exact geometry)
+    azimuth_sigma_scale: float = 1.0  # true azimuth noise / the datasheet table written to meta.yaml
+    max_detections: int = 0  # per cycle, strongest first (the sensor's cluster-list limit); 0 = no limit
+    mount_yaw_offset_deg: float = 0.0  # added to the mount yaw in meta.yaml (a yawed installation)
+    mount_yaw_error_deg: float = 0.0  # true mount yaw minus the one in meta.yaml (calibration error)
+
+
+@dataclass(frozen=True)
+class MoverConfig:
+    """Moving objects (real returns that are not part of the static map, labelled ``moving``): people walking
+    along the tunnel at ``people_speed`` and vehicles driving at ``vehicle_speed`` in the lane ``vehicle_y``."""
+
+    n_people: int = 0
+    people_speed: float = 1.2
+    people_rcs_db: float = -4.0
+    n_vehicles: int = 0
+    vehicle_speed: float = 8.0
+    vehicle_y: float = 4.5
+    vehicle_rcs_db: float = 12.0
 
 
 @dataclass(frozen=True)
@@ -212,8 +268,10 @@ class TunnelSimConfig:
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     detection: RadarDetectionConfig = field(default_factory=RadarDetectionConfig)
     false: FalseDetectionConfig = field(default_factory=FalseDetectionConfig)
+    movers: MoverConfig = field(default_factory=MoverConfig)
     rail_lateral_sigma: float = 0.04  # written to meta.yaml's rail block
     rail_heading_sigma: float = 0.006
+    family: str = ""  # the scene family this configuration was drawn from ("" = built by hand)
 
     def __post_init__(self) -> None:
         if not self.rate_hz > 0:
@@ -226,8 +284,11 @@ class TunnelScene:
     """True scatterers (id = row index): ``points_xy (J,2)``, ``kind (J,)`` codes of :class:`ScattererKind`
     (order of the enum), ``normal (J,)`` facing direction (rad, world), ``half_angle (J,)`` visibility half-angle
     (π = isotropic), ``rcs_db (J,)``, ``radius (J,)`` (pillars), ``object_id (J,)`` (car/pillar the point belongs to,
-    −1 otherwise); ``cars_xyxy (C,4)`` car rectangles ``[x0, y0, x1, y1]``; the far wall is ``y = far_wall_y``.
-    Row 0 is the far wall itself (its point is a placeholder: the specular return slides along the wall)."""
+    −1 otherwise); ``cars_xyxy (C,4)`` car rectangles ``[x0, y0, x1, y1]`` before their rotation ``cars_yaw (C,)``
+    (rad) about their centres; the far wall is ``y = far_wall_y``. Row 0 is the far wall itself (its point is a
+    placeholder: the specular return slides along the wall). A curved tunnel is built in track coordinates
+    ``track_xy (J,2)`` (arc length along the ``rail`` centreline, offset to its left) and mapped onto the world;
+    for a straight one ``rail`` is None and ``track_xy`` equals ``points_xy``."""
 
     points_xy: np.ndarray
     kind: np.ndarray
@@ -240,14 +301,57 @@ class TunnelScene:
     far_wall_y: float
     x_min: float
     x_max: float
+    cars_yaw: np.ndarray | None = None
+    track_xy: np.ndarray | None = None
+    rail: Rail | None = None
+
+    def __post_init__(self) -> None:
+        if self.cars_yaw is None:
+            object.__setattr__(self, "cars_yaw", np.zeros(len(self.cars_xyxy)))
+        if self.track_xy is None:
+            object.__setattr__(self, "track_xy", self.points_xy)
 
     def kind_of(self, ids: np.ndarray) -> list[str]:
         kinds = list(ScattererKind)
         return [kinds[int(c)].value for c in np.asarray(self.kind)[np.asarray(ids)]]
 
 
-def build_scene(cfg: TunnelSceneConfig, rng: np.random.Generator) -> TunnelScene:
-    """Place the scatterers of one tunnel (deterministic for ``rng``)."""
+def centreline(cfg: TunnelSceneConfig) -> Rail | None:
+    """The rail of a curved tunnel as a 1 m polyline from the start of the track (straight, then an arc of
+    ``curve_radius`` from ``curve_start`` over ``curve_length``, then straight again; its arc length is the track
+    coordinate), or None for a straight tunnel."""
+    if cfg.curve_radius == 0:
+        return None
+    # from the start of the track (arc length 0 = track coordinate 0); before it the first segment extends
+    x1 = cfg.length + cfg.margin + 5.0
+    s = np.arange(0.0, x1 + 0.5, 1.0)
+    arc = cfg.curve_length if cfg.curve_length > 0 else x1 - cfg.curve_start
+    u = np.clip(s - cfg.curve_start, 0.0, arc)  # arc length inside the bend
+    k = 1.0 / cfg.curve_radius
+    # closed form: straight before, circle inside, straight after (continuous position and heading)
+    x = np.where(s < cfg.curve_start, s, cfg.curve_start + np.sin(k * u) / k)
+    y = np.where(s < cfg.curve_start, 0.0, (1.0 - np.cos(k * u)) / k)
+    rest = np.maximum(s - cfg.curve_start - arc, 0.0)
+    x = x + rest * np.cos(k * arc)
+    y = y + rest * np.sin(k * arc)
+    return Rail(points_xy=np.column_stack([x, y]))
+
+
+def track_to_world(rail: Rail | None, track_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World positions ``(...,2)`` and track directions ``(...)`` of track coordinates ``(s, offset)``."""
+    t = np.asarray(track_xy, dtype=float)
+    if rail is None:
+        return t.copy(), np.zeros(t.shape[:-1])
+    pose = rail.pose_at(t[..., 0])
+    n = np.stack([-np.sin(pose[..., 2]), np.cos(pose[..., 2])], axis=-1)
+    return pose[..., :2] + t[..., 1:2] * n, pose[..., 2]
+
+
+def build_scene(cfg: TunnelSceneConfig, rng: np.random.Generator, rng_extra: np.random.Generator | None = None
+                ) -> TunnelScene:
+    """Place the scatterers of one tunnel (deterministic for ``rng``; the optional scene parts — brackets, car yaw,
+    trucks, road and near-wall scatterers — draw from ``rng_extra`` so the default scene does not change)."""
+    rng_extra = rng_extra if rng_extra is not None else np.random.default_rng(0)
     x0, x1 = -cfg.margin, cfg.length + cfg.margin
     W = cfg.width
     pts, kind, normal, half, rcs, radius, obj = [], [], [], [], [], [], []
@@ -267,42 +371,95 @@ def build_scene(cfg: TunnelSceneConfig, rng: np.random.Generator) -> TunnelScene
     fx = np.arange(x0, x1, cfg.fixture_spacing)
     fx = fx + rng.uniform(-cfg.fixture_jitter, cfg.fixture_jitter, len(fx))
     fy = W - rng.uniform(0.05, 0.3, len(fx))
-    add(np.column_stack([fx, fy]), ScattererKind.FIXTURE, -np.pi / 2, np.radians(cfg.fixture_half_angle_deg),
-        cfg.fixture_rcs_db + rng.normal(0, 2.0, len(fx)))
+    f_half = np.full(len(fx), np.radians(cfg.fixture_half_angle_deg))
+    f_rcs = cfg.fixture_rcs_db + rng.normal(0, cfg.rcs_sigma_db, len(fx))
+    if cfg.bracket_fraction > 0:
+        bracket = rng_extra.uniform(size=len(fx)) < cfg.bracket_fraction
+        f_half = np.where(bracket, np.radians(cfg.bracket_half_angle_deg), f_half)
+        f_rcs = np.where(bracket, f_rcs - cfg.fixture_rcs_db + cfg.bracket_rcs_db, f_rcs)
+    add(np.column_stack([fx, fy]), ScattererKind.FIXTURE, -np.pi / 2, f_half, f_rcs)
     n_obj = 0
     px = np.arange(x0 + cfg.pillar_spacing / 2, x1, cfg.pillar_spacing) + rng.uniform(-1, 1)
     for x in px:
         add([x, cfg.pillar_y], ScattererKind.PILLAR, 0.0, np.pi, cfg.pillar_rcs_db, cfg.pillar_radius, n_obj)
         n_obj += 1
-    cars = []
+    cars, yaws = [], []
+
+    def add_body(cx, cy, length, width, n_sc, rcs_db, yaw):
+        """A car or truck: dihedral scatterers along the side facing the rail, rotated by ``yaw``."""
+        nonlocal n_obj
+        xa, xb = cx - length / 2, cx + length / 2
+        ya = cy - width / 2
+        cars.append([xa, ya, xb, cy + width / 2])
+        yaws.append(yaw)
+        sx = np.linspace(xa + 0.2, xb - 0.2, n_sc) + rng_sx(n_sc)
+        sy = np.full_like(sx, ya)
+        if yaw != 0.0:
+            c, s_ = np.cos(yaw), np.sin(yaw)
+            sx, sy = cx + c * (sx - cx) - s_ * (sy - cy), cy + s_ * (sx - cx) + c * (sy - cy)
+        add(np.column_stack([sx, sy]), ScattererKind.CAR, -np.pi / 2 + yaw, np.radians(cfg.car_half_angle_deg),
+            rcs_db + rng_rcs(len(sx)), 0.0, n_obj)
+        n_obj += 1
+
     if cfg.n_cars:
         # cars spread over the driven stretch, with random gaps, not overlapping pillars
         slots = np.linspace(0.1 * cfg.length, 0.9 * cfg.length, cfg.n_cars) + rng.uniform(-2, 2, cfg.n_cars)
+        rng_sx = lambda n: rng.uniform(-0.1, 0.1, n)  # noqa: E731 - the draws of the default scene, in order
+        rng_rcs = lambda n: rng.normal(0, cfg.rcs_sigma_db, n)  # noqa: E731
         for cx in slots:
             cy = cfg.car_y + rng.uniform(-0.3, 0.3)
-            xa, xb = cx - cfg.car_length / 2, cx + cfg.car_length / 2
-            ya = cy - cfg.car_width / 2
-            cars.append([xa, ya, xb, cy + cfg.car_width / 2])
-            sx = np.linspace(xa + 0.2, xb - 0.2, cfg.car_scatterers) + rng.uniform(-0.1, 0.1, cfg.car_scatterers)
-            add(np.column_stack([sx, np.full_like(sx, ya)]), ScattererKind.CAR, -np.pi / 2,
-                np.radians(cfg.car_half_angle_deg), cfg.car_rcs_db + rng.normal(0, 2.0, len(sx)), 0.0, n_obj)
-            n_obj += 1
+            yaw = float(rng_extra.uniform(-1, 1) * np.radians(cfg.car_yaw_deg)) if cfg.car_yaw_deg > 0 else 0.0
+            add_body(cx, cy, cfg.car_length, cfg.car_width, cfg.car_scatterers, cfg.car_rcs_db, yaw)
     if cfg.n_debris:
         dx = rng.uniform(x0 + 2, x1 - 2, cfg.n_debris)
         dy = rng.uniform(1.5, W - 1.0, cfg.n_debris)
         add(np.column_stack([dx, dy]), ScattererKind.DEBRIS, 0.0, np.pi, cfg.debris_rcs_db)
+    if cfg.n_trucks:
+        rng_sx = lambda n: rng_extra.uniform(-0.1, 0.1, n)  # noqa: E731
+        rng_rcs = lambda n: rng_extra.normal(0, cfg.rcs_sigma_db, n)  # noqa: E731
+        for cx in rng_extra.uniform(0.05 * cfg.length, 0.95 * cfg.length, cfg.n_trucks):
+            cy = min(cfg.car_y + 0.3, W - cfg.truck_width / 2 - 0.5)
+            yaw = float(rng_extra.uniform(-1, 1) * np.radians(cfg.car_yaw_deg)) if cfg.car_yaw_deg > 0 else 0.0
+            add_body(cx, cy, cfg.truck_length, cfg.truck_width, cfg.truck_scatterers, cfg.truck_rcs_db, yaw)
+    if cfg.road_density > 0:
+        n_road = int(round(cfg.road_density * (x1 - x0) * (W - 1.3)))
+        rx = rng_extra.uniform(x0, x1, n_road)
+        ry = rng_extra.uniform(0.8, W - 0.5, n_road)
+        add(np.column_stack([rx, ry]), ScattererKind.ROAD, 0.0, np.pi,
+            cfg.road_rcs_db + rng_extra.normal(0, cfg.rcs_sigma_db, n_road))
+    if cfg.near_wall_spacing > 0:
+        nx = np.arange(x0, x1, cfg.near_wall_spacing)
+        nx = nx + rng_extra.uniform(-0.3, 0.3, len(nx)) * cfg.near_wall_spacing
+        add(np.column_stack([nx, np.full(len(nx), cfg.near_wall_y)]), ScattererKind.NEAR_WALL, np.pi / 2,
+            np.radians(80.0), cfg.near_wall_rcs_db + rng_extra.normal(0, cfg.rcs_sigma_db, len(nx)))
+    track = np.vstack(pts).astype(float)
+    normals = np.concatenate(normal).astype(float)
+    cars_xyxy = np.asarray(cars, dtype=float).reshape(-1, 4)
+    cars_yaw = np.asarray(yaws, dtype=float)
+    rail = centreline(cfg)
+    world = track
+    if rail is not None:
+        world, tangent = track_to_world(rail, track)
+        normals = se2.wrap(normals + tangent)
+        centre_t = np.column_stack([(cars_xyxy[:, 0] + cars_xyxy[:, 2]) / 2, (cars_xyxy[:, 1] + cars_xyxy[:, 3]) / 2])
+        centre_w, car_tan = track_to_world(rail, centre_t)
+        cars_xyxy = cars_xyxy + np.tile(centre_w - centre_t, 2)
+        cars_yaw = cars_yaw + car_tan
     return TunnelScene(
-        points_xy=np.vstack(pts).astype(float),
+        points_xy=world,
         kind=np.concatenate(kind).astype(np.int64),
-        normal=np.concatenate(normal).astype(float),
+        normal=normals,
         half_angle=np.concatenate(half).astype(float),
         rcs_db=np.concatenate(rcs).astype(float),
         radius=np.concatenate(radius).astype(float),
         object_id=np.concatenate(obj).astype(np.int64),
-        cars_xyxy=np.asarray(cars, dtype=float).reshape(-1, 4),
+        cars_xyxy=cars_xyxy,
         far_wall_y=float(W),
         x_min=float(x0),
         x_max=float(x1),
+        cars_yaw=cars_yaw,
+        track_xy=track,
+        rail=rail,
     )
 
 
@@ -375,12 +532,27 @@ def simulate_motion(cfg: TunnelSimConfig, rng: np.random.Generator) -> Trajector
     return Trajectory(np.arange(n) * dt, np.column_stack([s, y, th]))
 
 
-def simulate_encoder(gt: Trajectory, cfg: EncoderConfig, rng: np.random.Generator) -> Trajectory:
-    """Dead-reckoned rail-encoder poses ``(s_meas, 0, 0)``: scale bias plus noise ∝ √step."""
-    ds = np.diff(gt.poses_xyt[:, 0])
+def simulate_encoder(gt: Trajectory, cfg: EncoderConfig, rng: np.random.Generator,
+                     rng_extra: np.random.Generator | None = None, rail: Rail | None = None) -> Trajectory:
+    """Dead-reckoned rail-encoder poses from the along-track positions ``gt.poses_xyt[:, 0]`` (track
+    coordinates): scale bias plus noise ∝ √step, slip episodes and a clock offset (drawn from ``rng_extra``);
+    ``(s_meas, 0, 0)`` on a straight rail, the rail pose at ``s_meas`` on a curved one (the encoder knows the track
+    but nothing about sway or yaw)."""
+    x = gt.poses_xyt[:, 0]
+    if cfg.time_offset_s != 0:
+        x = np.interp(gt.stamps - cfg.time_offset_s, gt.stamps, x)
+    ds = np.diff(x)
     noise = rng.normal(0.0, 1.0, len(ds)) * cfg.sigma_per_sqrt_m * np.sqrt(np.abs(ds))
     meas = (1.0 + cfg.scale_error) * ds + noise
-    s = np.concatenate([[gt.poses_xyt[0, 0]], gt.poses_xyt[0, 0] + np.cumsum(meas)])
+    if cfg.slip_episodes > 0 and len(ds):
+        rng_extra = rng_extra if rng_extra is not None else np.random.default_rng(0)
+        t = gt.stamps[1:]
+        for t0, f in zip(rng_extra.uniform(t[0], t[-1], cfg.slip_episodes),
+                         rng_extra.uniform(cfg.slip_min, cfg.slip_max, cfg.slip_episodes)):
+            meas = np.where((t >= t0) & (t < t0 + cfg.slip_duration_s), f * meas, meas)
+    s = np.concatenate([[x[0]], x[0] + np.cumsum(meas)])
+    if rail is not None:
+        return Trajectory(gt.stamps, rail.pose_at(s))
     return Trajectory(gt.stamps, np.column_stack([s, np.zeros_like(s), np.zeros_like(s)]))
 
 
@@ -428,7 +600,13 @@ def _occluded(sensor_xy: np.ndarray, target_xy: np.ndarray, target_obj: np.ndarr
         hit = np.sum((close - c) ** 2, axis=-1) < rad**2
         occ |= hit & (target_obj != scene.object_id[p])[None, :]
     car_ids = np.unique(scene.object_id[scene.kind == _KIND_CODE[ScattererKind.CAR]])
-    for rect, oid in zip(scene.cars_xyxy, car_ids):
+    for rect, oid, yaw in zip(scene.cars_xyxy, car_ids, scene.cars_yaw):
+        S, D = sensor_xy[:, None, :], target_xy - sensor_xy[:, None, :]
+        if yaw != 0.0:  # test in the car's own frame (rotated about its centre)
+            centre = np.array([(rect[0] + rect[2]) / 2, (rect[1] + rect[3]) / 2])
+            rot = se2.rotation(-float(yaw))
+            S = (S - centre) @ rot.T + centre
+            D = D @ rot.T
         # slab test on the parameter interval (0, 0.98) of the segment
         with np.errstate(divide="ignore", invalid="ignore"):
             tx0 = (rect[0] - S[..., 0]) / D[..., 0]
@@ -452,19 +630,73 @@ def _radial_velocity(vel_sensor_xy: np.ndarray, azimuth: np.ndarray) -> np.ndarr
     return -(vel_sensor_xy[..., 0] * np.cos(azimuth) + vel_sensor_xy[..., 1] * np.sin(azimuth))
 
 
+def _movers(cfg: TunnelSimConfig, scene: TunnelScene, stamps: np.ndarray, sensor: np.ndarray, vel_s: np.ndarray,
+            model: RadarSensorModel, az_sigma, rng: np.random.Generator) -> dict | None:
+    """Detections of the moving objects (:class:`MoverConfig`), labelled ``moving``, or None without any."""
+    mc = cfg.movers
+    n = mc.n_people + mc.n_vehicles
+    if n == 0:
+        return None
+    K = len(stamps)
+    span = scene.x_max - scene.x_min
+    speed = np.concatenate([rng.choice([-1.0, 1.0], mc.n_people) * mc.people_speed,
+                            rng.choice([-1.0, 1.0], mc.n_vehicles) * mc.vehicle_speed])
+    s0 = rng.uniform(scene.x_min, scene.x_max, n)
+    lane = np.concatenate([rng.uniform(1.0, scene.far_wall_y - 1.0, mc.n_people), np.full(mc.n_vehicles, mc.vehicle_y)])
+    rcs = np.concatenate([np.full(mc.n_people, mc.people_rcs_db), np.full(mc.n_vehicles, mc.vehicle_rcs_db)])
+    # people turn round at the tunnel ends; vehicles leave at one end and the next one enters at the other
+    u = s0[None, :] - scene.x_min + speed[None, :] * stamps[:, None]
+    walk = np.abs((u + span) % (2 * span) - span)
+    drive = u % span
+    along = scene.x_min + np.where(np.arange(n)[None, :] < mc.n_people, walk, drive)
+    track = np.stack([along, np.broadcast_to(lane, (K, n))], axis=-1)
+    P = track_to_world(scene.rail, track)[0]
+    vel_w = np.gradient(P, axis=0) * cfg.rate_hz
+    D = P - sensor[:, None, :2]
+    r = np.linalg.norm(D, axis=-1)
+    az = se2.wrap(np.arctan2(D[..., 1], D[..., 0]) - sensor[:, None, 2])
+    visible = model.in_view(r, az) & ~_occluded(sensor[:, :2], P, np.full(n, -1), scene)
+    det = cfg.detection
+    rcs_look = rcs[None, :] + rng.normal(0.0, det.rcs_fluctuation_db, (K, n))
+    kk, jj = np.nonzero(visible & (rng.uniform(size=(K, n)) < _pd(rcs_look, r, det)))
+    c, s_ = np.cos(sensor[kk, 2]), np.sin(sensor[kk, 2])
+    vo = vel_w[kk, jj]
+    rel = vel_s[kk] - np.column_stack([c * vo[:, 0] + s_ * vo[:, 1], -s_ * vo[:, 0] + c * vo[:, 1]])
+    m = len(kk)
+    return dict(
+        scan=kk, range=r[kk, jj] + rng.normal(0.0, model.range_sigma, m),
+        azimuth=az[kk, jj] + rng.normal(0.0, 1.0, m) * az_sigma(az[kk, jj]), rcs=rcs_look[kk, jj],
+        doppler=_radial_velocity(rel, az[kk, jj]) + rng.normal(0.0, det.doppler_sigma, m),
+        klass=np.full(m, DetectionClass.MOVING.value, dtype=object), scatterer=-2 - jj, bounces=np.ones(m, dtype=int),
+    )
+
+
 def simulate_tunnel(config: TunnelSimConfig | None = None) -> TunnelSimulation:
     """Simulate one tunnel run: the radar log (with ground truth, encoder odometry and the rail), labels and scene."""
     cfg = config or TunnelSimConfig()
-    seeds = np.random.SeedSequence(int(cfg.seed)).spawn(5)
-    rng_scene, rng_motion, rng_enc, rng_det, rng_false = (np.random.default_rng(s) for s in seeds)
+    # the first five streams are those of the default scene; the optional parts draw from the last three
+    seeds = np.random.SeedSequence(int(cfg.seed)).spawn(8)
+    rng_scene, rng_motion, rng_enc, rng_det, rng_false, rng_scene_x, rng_enc_x, rng_move = (
+        np.random.default_rng(s) for s in seeds)
     model = RadarSensorModel()
+    det = cfg.detection
     sensor_meta = default_sensor_meta()
     sensor_meta["rate_hz"] = float(cfg.rate_hz)
+    if det.mount_yaw_offset_deg != 0:
+        sensor_meta["mount"]["yaw"] = float(sensor_meta["mount"]["yaw"] + np.radians(det.mount_yaw_offset_deg))
     mount = np.array([sensor_meta["mount"]["x"], sensor_meta["mount"]["y"], sensor_meta["mount"]["yaw"]])
+    if det.mount_yaw_error_deg != 0:
+        mount[2] += np.radians(det.mount_yaw_error_deg)  # the truth; meta.yaml keeps the calibrated value
 
-    scene = build_scene(cfg.scene, rng_scene)
-    gt = simulate_motion(cfg, rng_motion)
-    odom = simulate_encoder(gt, cfg.encoder, rng_enc)
+    def az_sigma(a: np.ndarray) -> np.ndarray:
+        return model.azimuth_sigma(a) * det.azimuth_sigma_scale
+
+    scene = build_scene(cfg.scene, rng_scene, rng_scene_x)
+    gt = simulate_motion(cfg, rng_motion)  # track coordinates (along, across, heading relative to the track)
+    odom = simulate_encoder(gt, cfg.encoder, rng_enc, rng_enc_x, scene.rail)
+    if scene.rail is not None:
+        xy, tangent = track_to_world(scene.rail, gt.poses_xyt[:, :2])
+        gt = Trajectory(gt.stamps, np.column_stack([xy, gt.poses_xyt[:, 2] + tangent]))
     K = len(gt)
     sensor = se2.compose(gt.poses_xyt, np.broadcast_to(mount, (K, 3)))  # (K,3) world sensor poses
     # sensor velocity in the sensor frame (finite differences of the sensor positions)
@@ -472,7 +704,6 @@ def simulate_tunnel(config: TunnelSimConfig | None = None) -> TunnelSimulation:
     c, s = np.cos(sensor[:, 2]), np.sin(sensor[:, 2])
     vel_s = np.column_stack([c * vel_w[:, 0] + s * vel_w[:, 1], -s * vel_w[:, 0] + c * vel_w[:, 1]])
 
-    det = cfg.detection
     # --- point scatterers (everything but the wall) -------------------------------------------------
     J = len(scene.kind)
     P = np.broadcast_to(scene.points_xy, (K, J, 2)).copy()
@@ -482,15 +713,21 @@ def simulate_tunnel(config: TunnelSimConfig | None = None) -> TunnelSimulation:
     # a cylinder returns from the surface point nearest the radar
     P[:, pillar] -= scene.radius[pillar][None, :, None] * D[:, pillar] / dist[:, pillar, None]
     # the far wall's specular return: the foot of the perpendicular from the sensor
-    P[:, 0, 0] = sensor[:, 0]
-    P[:, 0, 1] = scene.far_wall_y
+    wall_normal = scene.normal[0]
+    if scene.rail is None:
+        P[:, 0, 0] = sensor[:, 0]
+        P[:, 0, 1] = scene.far_wall_y
+    else:
+        s_sensor = scene.rail.locate(sensor[:, :2])[2]
+        P[:, 0], tangent = track_to_world(scene.rail, np.column_stack([s_sensor, np.full(K, scene.far_wall_y)]))
+        wall_normal = tangent - np.pi / 2
     D = P - sensor[:, None, :2]
     r = np.linalg.norm(D, axis=-1)
     bearing = np.arctan2(D[..., 1], D[..., 0])
     az = se2.wrap(bearing - sensor[:, None, 2])
     aspect = np.abs(se2.wrap(bearing + np.pi - scene.normal[None, :]))
     # the wall is specular: its return exists only near normal incidence, i.e. when the boresight is near the normal
-    aspect[:, 0] = np.abs(se2.wrap(sensor[:, 2] + np.pi - scene.normal[0]))
+    aspect[:, 0] = np.abs(se2.wrap(sensor[:, 2] + np.pi - wall_normal))
     visible = (aspect <= scene.half_angle[None, :]) & model.in_view(r, az)
     visible &= ~_occluded(sensor[:, :2], P, scene.object_id, scene)
     rcs_look = scene.rcs_db[None, :] + rng_det.normal(0.0, det.rcs_fluctuation_db, (K, J))
@@ -501,7 +738,7 @@ def simulate_tunnel(config: TunnelSimConfig | None = None) -> TunnelSimulation:
     bounce = np.where(is_car, rng_det.integers(1, 4, len(kk)), 1)
     extra = np.where(bounce > 1, rng_det.uniform(0, cfg.scene.car_bounce_extent, len(kk)) * (bounce - 1) / 2, 0.0)
     r_meas = r_true + extra + rng_det.normal(0.0, model.range_sigma, len(kk)) * det.noise_scale
-    az_meas = az_true + rng_det.normal(0.0, 1.0, len(kk)) * model.azimuth_sigma(az_true) * det.noise_scale
+    az_meas = az_true + rng_det.normal(0.0, 1.0, len(kk)) * az_sigma(az_true) * det.noise_scale
     dop = _radial_velocity(vel_s[kk], az_true) + rng_det.normal(0.0, det.doppler_sigma, len(kk))
     true_rows = dict(
         scan=kk, range=r_meas, azimuth=az_meas, rcs=rcs_look[kk, jj], doppler=dop,
@@ -526,7 +763,7 @@ def simulate_tunnel(config: TunnelSimConfig | None = None) -> TunnelSimulation:
         pick = mp_src[rng_false.integers(0, len(mp_src), 2 * n_mp)]
         n_b = np.array([3, 5, 7])[rng_false.choice(3, len(pick), p=fc.bounce_probs)]
         r_g = r_meas[pick] + 0.5 * (n_b - 1) * r3[kk[pick], scene.object_id[jj[pick]]]
-        a_g = az_meas[pick] + rng_false.normal(0.0, 1.0, len(pick)) * model.azimuth_sigma(az_meas[pick])
+        a_g = az_meas[pick] + rng_false.normal(0.0, 1.0, len(pick)) * az_sigma(az_meas[pick])
         ok = np.flatnonzero(model.in_view(r_g, a_g))[:n_mp]
         parts.append(dict(
             scan=kk[pick][ok], range=r_g[ok], azimuth=a_g[ok],
@@ -538,13 +775,18 @@ def simulate_tunnel(config: TunnelSimConfig | None = None) -> TunnelSimulation:
     if n_mir:
         src = np.flatnonzero(scene.kind[jj] != _KIND_CODE[ScattererKind.WALL])
         pick = src[rng_false.integers(0, len(src), 2 * n_mir)] if len(src) else np.zeros(0, dtype=int)
-        img = scene.points_xy[jj[pick]].copy()
-        img[:, 1] = 2 * scene.far_wall_y - img[:, 1]
+        if scene.rail is None:
+            img = scene.points_xy[jj[pick]].copy()
+            img[:, 1] = 2 * scene.far_wall_y - img[:, 1]
+        else:  # mirrored in the wall's local tangent: in track coordinates
+            img_t = scene.track_xy[jj[pick]].copy()
+            img_t[:, 1] = 2 * scene.far_wall_y - img_t[:, 1]
+            img = track_to_world(scene.rail, img_t)[0]
         sp = sensor[kk[pick]]
         d = img - sp[:, :2]
         r_i = np.linalg.norm(d, axis=1) + rng_false.normal(0.0, fc.mirror_roughness, len(pick))
         a_true = se2.wrap(np.arctan2(d[:, 1], d[:, 0]) - sp[:, 2])
-        a_i = a_true + rng_false.normal(0.0, 1.0, len(pick)) * model.azimuth_sigma(a_true)
+        a_i = a_true + rng_false.normal(0.0, 1.0, len(pick)) * az_sigma(a_true)
         ok = np.flatnonzero(model.in_view(r_i, a_i))[:n_mir]
         parts.append(dict(
             scan=kk[pick][ok], range=r_i[ok], azimuth=a_i[ok], rcs=rcs_look[kk[pick], jj[pick]][ok] - 8.0,
@@ -565,12 +807,34 @@ def simulate_tunnel(config: TunnelSimConfig | None = None) -> TunnelSimulation:
             klass=np.full(n_cl, DetectionClass.CLUTTER.value, dtype=object), scatterer=np.full(n_cl, -1),
             bounces=np.zeros(n_cl, dtype=int),
         ))
+    movers = _movers(cfg, scene, gt.stamps, sensor, vel_s, model, az_sigma, rng_move)
+    if movers is not None:
+        parts.append(movers)
     cols = {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
+    if det.max_detections > 0:  # the sensor reports only the strongest clusters of a cycle
+        by_rcs = np.lexsort((-cols["rcs"], cols["scan"]))
+        sc = cols["scan"][by_rcs]
+        first = np.searchsorted(sc, sc, side="left")
+        keep = by_rcs[np.arange(len(sc)) - first < det.max_detections]
+        cols = {name: v[keep] for name, v in cols.items()}
     order = np.lexsort((cols["azimuth"], cols["scan"]))
     cols = {name: v[order] for name, v in cols.items()}
     scan = cols["scan"].astype(np.int64)
 
-    rail = Rail(np.zeros(2), 0.0, cfg.rail_lateral_sigma, cfg.rail_heading_sigma)
+    if scene.rail is None:
+        rail = Rail(np.zeros(2), 0.0, cfg.rail_lateral_sigma, cfg.rail_heading_sigma)
+    else:
+        rail = Rail(lateral_sigma=cfg.rail_lateral_sigma, heading_sigma=cfg.rail_heading_sigma,
+                    points_xy=scene.rail.points_xy)
+    simulated = {
+        "simulator": "frontends.sim.tunnel",
+        "seed": int(cfg.seed),
+        "variant": cfg.motion.variant.value,
+        "length": float(cfg.scene.length),
+        "false_share_target": float(cfg.false.false_share),
+    }
+    if cfg.family:
+        simulated["family"] = cfg.family
     labels = TunnelLabels(
         klass=cols["klass"].astype(str), scatterer=cols["scatterer"].astype(np.int64), bounces=cols["bounces"].astype(np.int64)
     )
@@ -585,16 +849,7 @@ def simulate_tunnel(config: TunnelSimConfig | None = None) -> TunnelSimulation:
         rail=rail,
         odometry=odom,
         groundtruth=gt,
-        meta_extra={
-            "simulated": {
-                "simulator": "frontends.sim.tunnel",
-                "seed": int(cfg.seed),
-                "variant": cfg.motion.variant.value,
-                "length": float(cfg.scene.length),
-                "false_share_target": float(fc.false_share),
-                "false_share": labels.false_share(),
-            }
-        },
+        meta_extra={"simulated": {**simulated, "false_share": labels.false_share()}},
     )
     return TunnelSimulation(log=log, labels=labels, scene=scene, config=cfg)
 
@@ -623,7 +878,7 @@ def write_tunnel_simulation(out: str | Path, sim: TunnelSimulation, force: bool 
         "simulated": True,
         "seed": int(sim.config.seed),
         "far_wall": {"y": sc.far_wall_y, "x": [sc.x_min, sc.x_max]},
-        "rail": {"point": [0.0, 0.0], "direction": 0.0},
+        "rail": {"point": [0.0, 0.0], "direction": 0.0} if sc.rail is None else {"points": sc.rail.points_xy.tolist()},
         "cars_xyxy": sc.cars_xyxy.tolist(),
         "note": "scene.csv row 0 is the far wall (line y = far_wall.y); other rows are point scatterers; "
                 "pillars are discs of the given radius around (x, y).",
@@ -650,10 +905,127 @@ def default_config(seed: int = 0, variant: Variant | str = Variant.STRAIGHT, len
     return cfg
 
 
+# ---------------------------------------------------------------------- scene families
+@dataclass(frozen=True)
+class TunnelFamily:
+    """A named family of tunnels: seeds ``first_seed..last_seed`` (inclusive); ``draw(rng, base)`` turns the
+    default configuration of a seed into the family's scene (``rng`` is seeded by the seed alone, so a seed always
+    gives the same scene)."""
+
+    name: str
+    first_seed: int
+    last_seed: int
+    description: str
+    draw: Callable[[np.random.Generator, TunnelSimConfig], TunnelSimConfig]
+
+
+def _u(rng: np.random.Generator, lo: float, hi: float) -> float:
+    return float(rng.uniform(lo, hi))
+
+
+def _i(rng: np.random.Generator, lo: int, hi: int) -> int:
+    return int(rng.integers(lo, hi + 1))
+
+
+def _draw_default(rng, c):
+    return c
+
+
+def _draw_wide(rng, c):
+    w = _u(rng, 11.0, 14.0)
+    return replace(c, scene=replace(
+        c.scene, width=w, pillar_y=0.75 * w, pillar_radius=_u(rng, 0.45, 0.6), pillar_spacing=_u(rng, 10.0, 18.0),
+        fixture_spacing=_u(rng, 3.0, 5.0), fixture_rcs_db=_u(rng, 0.0, 6.0), rcs_sigma_db=3.0,
+        n_cars=_i(rng, 4, 6), car_y=_u(rng, 4.5, 6.0)),
+        false=replace(c.false, false_share=_u(rng, 0.25, 0.35)))
+
+
+def _draw_narrow(rng, c):
+    w = _u(rng, 6.0, 7.5)
+    return replace(c, scene=replace(
+        c.scene, width=w, pillar_y=w - 1.5, pillar_radius=_u(rng, 0.2, 0.3), fixture_spacing=_u(rng, 1.5, 2.0),
+        bracket_fraction=_u(rng, 0.3, 0.6), n_cars=_i(rng, 1, 3), car_y=w / 2, car_length=_u(rng, 3.6, 4.2),
+        car_width=1.6, n_debris=_i(rng, 15, 25)),
+        false=replace(c.false, false_share=_u(rng, 0.40, 0.50)))
+
+
+def _draw_parking(rng, c):
+    return replace(c, scene=replace(
+        c.scene, n_cars=_i(rng, 6, 10), car_yaw_deg=_u(rng, 10.0, 25.0), n_trucks=_i(rng, 1, 2),
+        car_half_angle_deg=_u(rng, 50.0, 70.0), n_debris=_i(rng, 20, 40), car_rcs_db=_u(rng, 6.0, 11.0)),
+        false=replace(c.false, false_share=_u(rng, 0.30, 0.45)))
+
+
+def _draw_harsh(rng, c):
+    return replace(c, scene=replace(
+        c.scene, road_density=_u(rng, 0.1, 0.3), near_wall_spacing=_u(rng, 1.0, 2.0), near_wall_y=_u(rng, 0.4, 0.8),
+        n_debris=_i(rng, 15, 30)),
+        detection=replace(c.detection, azimuth_sigma_scale=_u(rng, 1.3, 1.8), max_detections=_i(rng, 14, 20),
+                          mount_yaw_offset_deg=float(rng.choice([-1, 1])) * _u(rng, 3.0, 8.0),
+                          mount_yaw_error_deg=_u(rng, -0.3, 0.3), rcs_fluctuation_db=_u(rng, 4.0, 5.0)),
+        movers=replace(c.movers, n_people=_i(rng, 2, 4), n_vehicles=1),
+        false=replace(c.false, false_share=_u(rng, 0.42, 0.50)))
+
+
+def _draw_stopgo(rng, c):
+    return replace(c, motion=replace(
+        c.motion, cruise_speed=_u(rng, 0.3, 0.9), n_stops=_i(rng, 5, 10), stop_duration_s=_u(rng, 2.0, 6.0)),
+        encoder=replace(c.encoder, scale_error=_u(rng, -0.02, 0.02), slip_episodes=_i(rng, 2, 4),
+                        time_offset_s=_u(rng, 0.01, 0.04)),
+        false=replace(c.false, false_share=_u(rng, 0.20, 0.40)))
+
+
+def _draw_curved(rng, c):
+    length = c.scene.length
+    return replace(c, scene=replace(
+        c.scene, curve_radius=float(rng.choice([-1, 1])) * _u(rng, 60.0, 200.0), curve_start=_u(rng, 0.0, 0.3) * length,
+        curve_length=_u(rng, 0.4, 0.7) * length, width=_u(rng, 8.0, 10.0)),
+        false=replace(c.false, false_share=_u(rng, 0.30, 0.45)))
+
+
+FAMILIES: dict[str, TunnelFamily] = {f.name: f for f in (
+    TunnelFamily("default", 0, 999, "the README tunnel: 9 m to the far wall, lamps every 2.5 m, pillars r 0.35 m "
+                 "every 14 m, 3 cars, 10 oil pans, 39 % false detections, datasheet sensor", _draw_default),
+    TunnelFamily("wide", 1000, 1999, "11-14 m to the far wall, lamps every 3-5 m (0-6 dBsm, spread 3 dB), thick "
+                 "pillars (r 0.45-0.6 m every 10-18 m), 4-6 cars at 4.5-6 m, 25-35 % false", _draw_wide),
+    TunnelFamily("narrow", 2000, 2999, "6-7.5 m to the far wall, fixtures every 1.5-2 m of which 30-60 % wide weak "
+                 "brackets, thin pillars (r 0.2-0.3 m), 1-3 small cars, 15-25 pans, 40-50 % false", _draw_narrow),
+    TunnelFamily("parking", 3000, 3999, "6-10 cars parked at up to 10-25 deg to the track plus 1-2 parked trucks "
+                 "(10 m), 20-40 pans, car RCS 6-11 dBsm, 30-45 % false", _draw_parking),
+    TunnelFamily("harsh", 4000, 4999, "weak road-surface scatterers (0.1-0.3 per m^2) and a near-wall cable tray "
+                 "0.4-0.8 m in front of the rail, 2-4 walking people and a vehicle at 8 m/s, true azimuth noise "
+                 "1.3-1.8x the datasheet, mount yawed 3-8 deg (calibration error up to 0.3 deg), at most 14-20 "
+                 "detections per cycle, RCS fluctuation 4-5 dB, 42-50 % false", _draw_harsh),
+    TunnelFamily("stopgo", 5000, 5999, "cruise 0.3-0.9 m/s with 5-10 stops of 2-6 s, encoder scale error "
+                 "-2..+2 %, 2-4 slip episodes (2 s at 30-80 % of the motion), radar/encoder clock offset 10-40 ms, "
+                 "20-40 % false", _draw_stopgo),
+    TunnelFamily("curved", 6000, 6999, "a bend of radius 60-200 m (left or right) starting in the first 30 % of the "
+                 "track over 40-70 % of it, 8-10 m to the far wall, rail given as a 1 m polyline, 30-45 % false",
+                 _draw_curved),
+)}
+
+
+def family_config(name: str, seed: int, variant: Variant | str = Variant.STRAIGHT,
+                  length: float | None = None) -> TunnelSimConfig:
+    """The configuration of ``seed`` in the scene family ``name`` (:data:`FAMILIES`); ``ConfigError`` for an
+    unknown family or a seed outside its range."""
+    fam = FAMILIES.get(name)
+    if fam is None:
+        raise ConfigError(f"unknown tunnel family {name!r} (known: {', '.join(FAMILIES)})")
+    if not fam.first_seed <= int(seed) <= fam.last_seed:
+        raise ConfigError(f"family {name!r} has seeds {fam.first_seed}..{fam.last_seed}, got {seed}")
+    base = default_config(seed, variant, length)
+    cfg = fam.draw(np.random.default_rng([int(seed), 7919]), base)
+    return replace(cfg, family=name)
+
+
+
 # ---------------------------------------------------------------------- CLI (fgslam simulate tunnel)
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("out", help="output log directory (refused if it holds files, unless --force)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--family", choices=list(FAMILIES), default=None,
+                        help="scene family (each has its own seed range; see benchmarks/results/tunnel_families.md)")
     parser.add_argument("--variant", choices=[v.value for v in Variant], default=Variant.STRAIGHT.value)
     parser.add_argument("--length", type=float, default=None, help="track length in m (default 50)")
     parser.add_argument("--false-share", type=float, default=None, help="share of false detections (default 0.39)")
@@ -664,7 +1036,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from fgslam.config import from_dict, load_yaml
 
-    cfg = from_dict(TunnelSimConfig, load_yaml(args.config), "tunnel") if args.config else TunnelSimConfig()
+    if args.family is not None:
+        if args.config:
+            raise ConfigError("--family and --config cannot be combined (a family draws its own configuration)")
+        cfg = family_config(args.family, args.seed, args.variant, args.length)
+    else:
+        cfg = from_dict(TunnelSimConfig, load_yaml(args.config), "tunnel") if args.config else TunnelSimConfig()
     cfg = replace(cfg, seed=int(args.seed), motion=replace(cfg.motion, variant=Variant(args.variant)))
     if args.length is not None:
         cfg = replace(cfg, scene=replace(cfg.scene, length=float(args.length)))
@@ -674,7 +1051,7 @@ def run(args: argparse.Namespace) -> int:
     sim = simulate_tunnel(cfg)
     write_tunnel_simulation(args.out, sim, force=args.force)
     print(
-        f"simulated tunnel (seed {cfg.seed}, {cfg.motion.variant.value}, {cfg.scene.length:g} m): "
+        f"simulated tunnel ({'family ' + cfg.family + ', ' if cfg.family else ''}seed {cfg.seed}, {cfg.motion.variant.value}, {cfg.scene.length:g} m): "
         f"{sim.log.n_scans} scans, {sim.log.n_detections} detections, false share {sim.labels.false_share():.1%} "
         f"-> {args.out}"
     )
