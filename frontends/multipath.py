@@ -127,7 +127,7 @@ class MultipathConfig:
     wall_min_inliers: int = 50
     wall_min_length: float = 10.0
     wall_max_angle_deg: float = 10.0
-    wall_max_gap: float = 4.0
+    wall_max_gap: float = 8.0  # lamps up to 5 m apart, some hidden by cars (tuned on the wide family)
     wall_max_behind: float = 0.25
     wall_margin: float = 0.5
     wall_ransac_iterations: int = 200
@@ -454,7 +454,9 @@ def fit_walls(
     and span ``wall_min_length`` m without a gap longer than ``wall_max_gap`` m (a row of parked cars is not a
     wall). The accepted line is refined by total least squares on its inliers. With ``sensor_xy (N,2)`` (where each
     point was seen from), a candidate with more than ``wall_max_behind`` times its inlier count of the given points
-    behind it is rejected: nothing confirmed lies behind a tunnel wall, while a row of cars has the far wall behind.
+    behind it is rejected: nothing confirmed lies behind a tunnel wall, while a row of cars has the far wall behind;
+    and of two fitted walls over a common stretch, the one in front is dropped (a dense row of parked cars and trucks
+    has more inliers than the far wall, so only the line behind it tells it apart).
     """
     pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
     finite = np.all(np.isfinite(pts), axis=1)
@@ -517,7 +519,41 @@ def fit_walls(
         if ok:
             walls.append(cand)
         remaining = remaining[~inl]
+    if sen is not None and len(walls) > 1:
+        walls = _drop_occluding(walls, sen.mean(axis=0), config.wall_margin)
     return tuple(walls)
+
+
+def _endpoints(w: Wall) -> np.ndarray:
+    base = w.normal_xy * w.offset
+    return np.stack([base + w.s_min * w.direction_xy, base + w.s_max * w.direction_xy])
+
+
+def _drop_occluding(walls: list[Wall], centre_xy: np.ndarray, margin: float) -> list[Wall]:
+    """Drop every wall that has another fitted wall behind it (seen from ``centre_xy``, the mean sensor position)
+    over a common stretch: a tunnel wall hides everything behind it, so the front one is a row of objects
+    (parked cars and trucks) and the one behind is the wall."""
+    keep = []
+    for a in walls:
+        u = a.direction_xy
+        lat_c = a.normal_xy @ centre_xy - a.offset
+        hidden = False
+        for b in walls:
+            if b is a:
+                continue
+            eb = _endpoints(b)
+            sa, sb = np.sort([a.s_min, a.s_max]), np.sort(eb @ u)
+            lo, hi = max(sa[0], sb[0]), min(sa[1], sb[1])
+            if hi <= lo:
+                continue
+            # b's lateral offset from a at the middle of the common stretch
+            t = ((lo + hi) / 2 - eb[0] @ u) / max(float((eb[1] - eb[0]) @ u), 1e-9)
+            mid = eb[0] + t * (eb[1] - eb[0])
+            lat_b = a.normal_xy @ mid - a.offset
+            hidden |= bool(np.sign(lat_b) != np.sign(lat_c) and abs(lat_b) > margin)
+        if not hidden:
+            keep.append(a)
+    return keep
 
 
 def behind_walls(points_xy: np.ndarray, sensor_xy: np.ndarray, walls: tuple[Wall, ...], margin: float) -> np.ndarray:

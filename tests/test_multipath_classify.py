@@ -120,6 +120,22 @@ def test_walls_fit_and_behind_and_cars_are_not_walls():
     assert behind_walls(pts, sen, walls, cfg.wall_margin).tolist() == [True, False, False]
 
 
+def test_a_dense_row_of_cars_in_front_of_the_wall_is_not_a_wall():
+    """Bumper-to-bumper cars (more inliers than the far wall, gaps < wall_max_gap) in front of the wall at y = 9:
+    the line behind them is the wall, the row in front is dropped."""
+    rng = np.random.default_rng(1)
+    cfg = MultipathConfig()
+    row = np.column_stack([rng.uniform(5, 45, 1500), 3.6 + rng.normal(0, 0.05, 1500)])
+    wall = _wall_points(rng, 400)
+    pts = np.vstack([row, wall])
+    sen = np.column_stack([np.clip(pts[:, 0], 0, 40), np.zeros(len(pts))])
+    walls = fit_walls(pts, 0.0, replace(cfg, wall_max_behind=1.0), rng, sen)
+    assert len(walls) == 1 and abs(abs(walls[0].offset) - 9.0) < 0.05
+    # without the sensor positions nothing says which line is in front: both are kept
+    both = fit_walls(pts, 0.0, cfg, np.random.default_rng(1))
+    assert sorted(round(abs(w.offset)) for w in both) == [4, 9]
+
+
 def test_stmr_weight_is_the_angular_gaussian():
     model = RadarSensorModel()
     sensors = np.array([[0.0, 0.0, np.pi / 2]])

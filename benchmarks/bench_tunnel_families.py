@@ -1,0 +1,167 @@
+"""Multipath classification across the simulated tunnel families: tuned-on vs held-out (simulated data only).
+
+    PYTHONPATH=$PWD python benchmarks/bench_tunnel_families.py --seeds 3 --length 50 --pipeline-seeds 2 \
+        --out benchmarks/results/tunnel_families_table.md --json benchmarks/results/tunnel_families.json
+
+Families and seeds (``frontends.sim.tunnel.FAMILIES``): every threshold of ``MultipathConfig`` was chosen on the
+``TUNED_ON`` families with seeds ``first_seed .. first_seed + 99``; this benchmark reports on seeds
+``first_seed + 500 ..`` of every family, so even the tuned-on rows use seeds never looked at while tuning, and the
+``HELD_OUT`` families were never used to choose anything.
+
+Per log: the full classification (STMR, Doppler evidence as the revision's first pass has it) against labels.csv,
+(a) on the ground-truth poses and (b) on the pipeline's own pass-1 poses (scan-to-submap CSM with rail + odometry,
+``fgslam.pipeline.run_radar_pipeline``; also its Error_X along the rail) for the first ``--pipeline-seeds`` seeds.
+Metrics: precision of the false class (detections classified ``false`` that are not real static scatterers: ghosts,
+clutter, mirror images and moving objects), recall of ghosts + clutter + mirrors, share of true detections kept
+(not classified ``false``), share of moving-object detections classified ``false``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fgslam.pipeline import RadarPipelineConfig, radar_metrics, run_radar_pipeline, shadow_gate_mask
+from fgslam.pipeline_multipath import MultipathRunConfig, doppler_track
+from frontends.multipath import DetectionClass, MultipathConfig, classify_detections
+from frontends.sensor import RadarSensorModel
+from frontends.sim.tunnel import FAMILIES, family_config, simulate_tunnel
+
+TUNED_ON = ("default", "wide", "parking")
+HELD_OUT = ("narrow", "harsh", "stopgo", "curved")
+REPORT_SEED_OFFSET = 500
+GHOSTS = ("multipath", "clutter", "mirror")
+
+
+def rates(classes: np.ndarray, klass: np.ndarray) -> dict:
+    flag = classes == DetectionClass.FALSE
+    real = klass == "true"
+    ghosts = np.isin(klass, GHOSTS)
+    moving = klass == "moving"
+    return {
+        "precision": float(np.sum(flag & ~real) / max(int(flag.sum()), 1)),
+        "recall": float(np.sum(flag & ghosts) / max(int(ghosts.sum()), 1)),
+        "true_kept": float(np.mean(~flag[real])) if real.any() else float("nan"),
+        "moving_flagged": float(np.mean(flag[moving])) if moving.any() else float("nan"),
+    }
+
+
+def classify(log, poses: np.ndarray, model: RadarSensorModel, config: MultipathConfig):
+    run = MultipathRunConfig()
+    track = doppler_track(log, run.doppler, model, use=~shadow_gate_mask(log, model, run.pipeline.matching.shadow))
+    return classify_detections(log.scan, log.range, log.azimuth, log.rcs, poses, log.mount_xyt, model, config,
+                               doppler_inlier=track.inlier, track_direction=log.rail.direction)
+
+
+def run_log(family: str, seed: int, length: float, with_pipeline: bool, config: MultipathConfig) -> dict:
+    sim = simulate_tunnel(family_config(family, seed, length=length))
+    log, lab = sim.log, sim.labels
+    model = RadarSensorModel.from_meta(log.sensor)
+    row = {"family": family, "seed": seed, "false_share": float(np.mean(lab.klass != "true")),
+           "detections": int(log.n_detections)}
+    c = classify(log, log.groundtruth.poses_xyt, model, config)
+    row["gt"] = rates(c.classes, lab.klass)
+    row["classify_s"] = c.timings["total_s"]
+    if with_pipeline:
+        t0 = time.perf_counter()
+        res = run_radar_pipeline(log, RadarPipelineConfig())
+        row["csm_s"] = time.perf_counter() - t0
+        row["csm"] = radar_metrics(res.trajectory, log.groundtruth, log.rail.direction, rail=log.rail)
+        cp = classify(log, res.trajectory.poses_xyt, model, config)
+        row["pipeline"] = rates(cp.classes, lab.klass)
+    return row
+
+
+def _fmt(values: list[float], worst) -> str:
+    v = np.asarray([x for x in values if np.isfinite(x)])
+    if len(v) == 0:
+        return "-"
+    return f"{v.mean():.3f} / {worst(v):.3f}"
+
+
+def table(rows: list[dict], poses: str) -> list[str]:
+    out = [
+        f"| family | split | seeds | false share | precision (mean / worst) | recall ghosts+clutter+mirrors "
+        f"(mean / worst) | true kept (mean / worst) | moving flagged (mean / worst) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for fam in TUNED_ON + HELD_OUT:
+        rs = [r for r in rows if r["family"] == fam and poses in r]
+        if not rs:
+            continue
+        split = "tuned-on" if fam in TUNED_ON else "held-out"
+        seeds = ",".join(str(r["seed"]) for r in rs)
+        m = [r[poses] for r in rs]
+        out.append(
+            f"| {fam} | {split} | {seeds} | {np.mean([r['false_share'] for r in rs]):.2f} | "
+            f"{_fmt([x['precision'] for x in m], np.min)} | {_fmt([x['recall'] for x in m], np.min)} | "
+            f"{_fmt([x['true_kept'] for x in m], np.min)} | {_fmt([x['moving_flagged'] for x in m], np.min)} |"
+        )
+    for split, fams in (("tuned-on", TUNED_ON), ("held-out", HELD_OUT)):
+        m = [r[poses] for r in rows if r["family"] in fams and poses in r]
+        if m:
+            out.append(
+                f"| **all {split}** | | {len(m)} logs | | {_fmt([x['precision'] for x in m], np.min)} | "
+                f"{_fmt([x['recall'] for x in m], np.min)} | {_fmt([x['true_kept'] for x in m], np.min)} | |"
+            )
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--families", nargs="+", default=list(TUNED_ON + HELD_OUT))
+    ap.add_argument("--seeds", type=int, default=3, help="seeds per family (from first_seed + 500)")
+    ap.add_argument("--pipeline-seeds", type=int, default=1, help="of those, how many also run the pipeline")
+    ap.add_argument("--length", type=float, default=50.0)
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/results/tunnel_families_table.md"))
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args()
+    config = MultipathConfig()
+    rows = []
+    for fam in args.families:
+        first = FAMILIES[fam].first_seed + REPORT_SEED_OFFSET
+        for i, seed in enumerate(range(first, first + args.seeds)):
+            r = run_log(fam, seed, args.length, i < args.pipeline_seeds, config)
+            rows.append(r)
+            msg = (f"{fam} {seed}: gt prec {r['gt']['precision']:.3f} rec {r['gt']['recall']:.3f} "
+                   f"kept {r['gt']['true_kept']:.3f}")
+            if "pipeline" in r:
+                msg += (f" | pipeline prec {r['pipeline']['precision']:.3f} rec {r['pipeline']['recall']:.3f} "
+                        f"kept {r['pipeline']['true_kept']:.3f} | csm Error_X {r['csm']['error_x']:.3f} m")
+            print(msg, flush=True)
+    lines = [
+        "# Multipath classification per tunnel family (simulated)",
+        "",
+        f"Simulated tunnels (frontends.sim.tunnel families), {args.length:g} m straight drive (the curved family "
+        f"bends), seeds from first_seed + {REPORT_SEED_OFFSET}. Tuned-on families: {', '.join(TUNED_ON)}; held-out "
+        f"(never used to choose a threshold): {', '.join(HELD_OUT)}. Classifier: `MultipathConfig()` defaults "
+        "(STMR). Goals on held-out families: precision >= 0.85, recall >= 0.80, true kept >= 0.95.",
+        "",
+        "Command: `PYTHONPATH=$PWD python benchmarks/bench_tunnel_families.py --families "
+        + " ".join(args.families) + f" --seeds {args.seeds} --pipeline-seeds {args.pipeline_seeds} "
+        f"--length {args.length:g}`",
+        "",
+        "## On ground-truth poses",
+        "",
+        *table(rows, "gt"),
+        "",
+        "## On the pipeline's own pass-1 poses (csm, rail + odometry)",
+        "",
+        *table(rows, "pipeline"),
+        "",
+        "csm Error_X (along the rail) of those pass-1 runs: "
+        + ", ".join(f"{r['family']} {r['seed']} {r['csm']['error_x']:.3f} m" for r in rows if "csm" in r),
+    ]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1), encoding="utf-8")
+    print(f"-> {args.out}")
+
+
+if __name__ == "__main__":
+    main()
