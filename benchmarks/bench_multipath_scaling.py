@@ -4,8 +4,8 @@
         --out benchmarks/results/multipath_scaling.md
 
 For each length: simulate (seed given, default scene), then time ``classify_detections`` (full evidence, STMR,
-Doppler left out) and record its peak traced memory (``tracemalloc``, numpy buffers included) and the per-stage
-timings the classification reports. The baseline, measured in the same run on the same data, is the old
+Doppler left out) with the per-stage timings it reports, and record the peak traced memory (``tracemalloc``, numpy
+buffers included) of a second, traced classification (tracing slows allocations, so that run is not timed). The baseline, measured in the same run on the same data, is the old
 visibility count that tests every occupied cell against every scan (quadratic); it is run only up to
 ``--baseline-max-length`` metres (its 1 km cost would be about 400x the 50 m one) and its counts are compared with the
 indexed ones (they must be identical). Timings are wall clock on a shared, loaded machine.
@@ -57,14 +57,18 @@ def measure(length: float, seed: int, baseline_max: float) -> dict:
     model = RadarSensorModel.from_meta(log.sensor)
     gt = log.groundtruth.poses_xyt
     cfg = MultipathConfig()
+    args = (log.scan, log.range, log.azimuth, log.rcs, gt, log.mount_xyt, model, cfg)
+    gc.collect()
+    t0 = time.perf_counter()
+    cls = classify_detections(*args, track_direction=0.0)
+    wall = time.perf_counter() - t0
+    # memory in a second, traced run (tracing slows the allocations down, so it is not the timed one)
     gc.collect()
     tracemalloc.start()
-    t0 = time.perf_counter()
-    cls = classify_detections(log.scan, log.range, log.azimuth, log.rcs, gt, log.mount_xyt, model, cfg,
-                              track_direction=0.0)
-    wall = time.perf_counter() - t0
+    again = classify_detections(*args, track_direction=0.0)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
+    assert np.array_equal(again.classes, cls.classes)
     row = {"length_m": length, "scans": int(log.n_scans), "detections": int(log.n_detections), "sim_s": sim_s,
            "classify_s": wall, "peak_mb": peak / 2**20, **{k: float(v) for k, v in cls.timings.items()}}
     sen = sensor_poses(gt, log.mount_xyt)
@@ -104,7 +108,8 @@ def main() -> None:
         "Simulated tunnel (frontends.sim.tunnel, default scene, straight, seed "
         f"{args.seed}), ground-truth poses, `classify_detections` with the default `MultipathConfig` (STMR, no "
         "Doppler). Wall-clock seconds on a shared 2-core machine under load (8 parallel workers): ratios matter, "
-        "not the absolute values. Peak = tracemalloc peak during the classification (numpy buffers included).",
+        "not the absolute values. Peak = tracemalloc peak during a second, untimed classification (numpy buffers "
+        "included).",
         "",
         "Command: `PYTHONPATH=$PWD python benchmarks/bench_multipath_scaling.py --lengths "
         + " ".join(f"{v:g}" for v in args.lengths) + f" --seed {args.seed}`",

@@ -119,9 +119,13 @@ def main() -> None:
     ap.add_argument("--length", type=float, default=50.0)
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/tunnel_families_table.md"))
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--reuse", type=Path, default=None,
+                    help="results JSON of an earlier run: its rows of the families not run now go into the table")
     args = ap.parse_args()
     config = MultipathConfig()
     rows = []
+    if args.reuse is not None:
+        rows = [r for r in json.loads(args.reuse.read_text(encoding="utf-8")) if r["family"] not in args.families]
     for fam in args.families:
         first = FAMILIES[fam].first_seed + REPORT_SEED_OFFSET
         for i, seed in enumerate(range(first, first + args.seeds)):
@@ -143,7 +147,7 @@ def main() -> None:
         "",
         "Command: `PYTHONPATH=$PWD python benchmarks/bench_tunnel_families.py --families "
         + " ".join(args.families) + f" --seeds {args.seeds} --pipeline-seeds {args.pipeline_seeds} "
-        f"--length {args.length:g}`",
+        f"--length {args.length:g}`" + (f" (other families' rows from `{args.reuse}`)" if args.reuse else ""),
         "",
         "## On ground-truth poses",
         "",

@@ -297,7 +297,7 @@ def visible_scan_counts(
     """Number of scans ``(K,)`` that had each point of ``points_xy (K,2)`` in view (``RadarSensorModel.in_view``
     from the sensor poses ``sensor_xyt (n_scans,3)``).
 
-    Exact, but linear in the run: the points are grouped into squares of ``block`` m; a k-d tree over the sensor
+    Exact, but linear in the run: the points are grouped into squares of ``block`` m; a hash grid over the sensor
     positions gives each square the scans within ``max_range`` + its half-diagonal ``h``, of which only those whose
     boresight points within ``fov/2 + asin(h/d)`` of the square's centre (at distance ``d``) are tested pair by pair
     (the same arithmetic as a test against every scan, so the counts are identical). At most ``chunk`` pairs are
@@ -315,12 +315,28 @@ def visible_scan_counts(
     starts = np.flatnonzero(np.concatenate([[True], np.diff(binv[order]) != 0]))
     ends = np.concatenate([starts[1:], [len(order)]])
     half = block * np.sqrt(0.5)
-    tree = cKDTree(sen[:, :2])
+    reach = sensor.max_range + half + 1e-6
+    # hash grid over the sensor positions with cells of the reach: the scans near a square lie in the 3x3 cells
+    # around it (plain numpy index ranges, no per-scan Python objects)
+    gxy = np.floor(sen[:, :2] / reach).astype(np.int64)
+    gkeys, ginv = np.unique(gxy, axis=0, return_inverse=True)
+    ginv = ginv.reshape(-1)
+    gorder = np.argsort(ginv, kind="stable")
+    gstart = np.searchsorted(ginv[gorder], np.arange(len(gkeys)))
+    gend = np.searchsorted(ginv[gorder], np.arange(len(gkeys)), side="right")
+    cell_of = {(int(x), int(y)): i for i, (x, y) in enumerate(gkeys)}
     half_fov = np.radians(sensor.fov_deg) / 2.0
     for a, b in zip(starts, ends):  # one square at a time: memory bounded by the square, not by the run
         idx = order[a:b]
         centre = (bxy[idx[0]] + 0.5) * block
-        near = np.asarray(tree.query_ball_point(centre, sensor.max_range + half + 1e-6), dtype=np.int64)
+        gx, gy = (int(v) for v in np.floor(centre / reach))
+        slices = [gorder[gstart[g]:gend[g]] for g in
+                  (cell_of.get((gx + i, gy + j)) for i in (-1, 0, 1) for j in (-1, 0, 1)) if g is not None]
+        if not slices:
+            continue
+        near = np.concatenate(slices)
+        dn = centre - sen[near, :2]
+        near = near[np.hypot(dn[:, 0], dn[:, 1]) <= reach]
         if len(near) == 0:
             continue
         sp = sen[near]

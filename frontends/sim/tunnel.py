@@ -144,7 +144,7 @@ class TunnelSceneConfig:
     truck_rcs_db: float = 12.0
     road_density: float = 0.0  # weak static road scatterers per m² (between the rail and the far wall)
     road_rcs_db: float = -14.0
-    near_wall_spacing: float = 0.0  # m between weak near-wall scatterers (0 = none)
+    near_wall_spacing: float = 0.0  # m between weak near-wall scatterers (0 = none); facing the rail
     near_wall_y: float = -0.6
     near_wall_rcs_db: float = -8.0
     curve_radius: float = 0.0  # m; 0 = straight, > 0 bends left, < 0 bends right
@@ -430,7 +430,8 @@ def build_scene(cfg: TunnelSceneConfig, rng: np.random.Generator, rng_extra: np.
     if cfg.near_wall_spacing > 0:
         nx = np.arange(x0, x1, cfg.near_wall_spacing)
         nx = nx + rng_extra.uniform(-0.3, 0.3, len(nx)) * cfg.near_wall_spacing
-        add(np.column_stack([nx, np.full(len(nx), cfg.near_wall_y)]), ScattererKind.NEAR_WALL, np.pi / 2,
+        facing = -np.pi / 2 if cfg.near_wall_y > 0 else np.pi / 2  # towards the rail
+        add(np.column_stack([nx, np.full(len(nx), cfg.near_wall_y)]), ScattererKind.NEAR_WALL, facing,
             np.radians(80.0), cfg.near_wall_rcs_db + rng_extra.normal(0, cfg.rcs_sigma_db, len(nx)))
     track = np.vstack(pts).astype(float)
     normals = np.concatenate(normal).astype(float)
