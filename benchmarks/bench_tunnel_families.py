@@ -57,8 +57,9 @@ def classify(log, poses: np.ndarray, model: RadarSensorModel, config: MultipathC
                                doppler_inlier=track.inlier, track_direction=log.rail.direction)
 
 
-def run_log(family: str, seed: int, length: float, with_pipeline: bool, config: MultipathConfig) -> dict:
-    sim = simulate_tunnel(family_config(family, seed, length=length))
+def run_log(family: str, seed: int, length: float, with_pipeline: bool, config: MultipathConfig,
+            variant: str = "straight") -> dict:
+    sim = simulate_tunnel(family_config(family, seed, variant, length=length))
     log, lab = sim.log, sim.labels
     model = RadarSensorModel.from_meta(log.sensor)
     row = {"family": family, "seed": seed, "false_share": float(np.mean(lab.klass != "true")),
@@ -117,6 +118,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=3, help="seeds per family (from first_seed + 500)")
     ap.add_argument("--pipeline-seeds", type=int, default=1, help="of those, how many also run the pipeline")
     ap.add_argument("--length", type=float, default=50.0)
+    ap.add_argument("--variant", choices=["straight", "shuttle"], default="straight")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/tunnel_families_table.md"))
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--reuse", type=Path, default=None,
@@ -129,7 +131,7 @@ def main() -> None:
     for fam in args.families:
         first = FAMILIES[fam].first_seed + REPORT_SEED_OFFSET
         for i, seed in enumerate(range(first, first + args.seeds)):
-            r = run_log(fam, seed, args.length, i < args.pipeline_seeds, config)
+            r = run_log(fam, seed, args.length, i < args.pipeline_seeds, config, args.variant)
             rows.append(r)
             msg = (f"{fam} {seed}: gt prec {r['gt']['precision']:.3f} rec {r['gt']['recall']:.3f} "
                    f"kept {r['gt']['true_kept']:.3f}")
@@ -140,14 +142,14 @@ def main() -> None:
     lines = [
         "# Multipath classification per tunnel family (simulated)",
         "",
-        f"Simulated tunnels (frontends.sim.tunnel families), {args.length:g} m straight drive (the curved family "
-        f"bends), seeds from first_seed + {REPORT_SEED_OFFSET}. Tuned-on families: {', '.join(TUNED_ON)}; held-out "
+        f"Simulated tunnels (frontends.sim.tunnel families), {args.length:g} m {args.variant} drive (the curved "
+        f"family bends), seeds from first_seed + {REPORT_SEED_OFFSET}. Tuned-on families: {', '.join(TUNED_ON)}; held-out "
         f"(never used to choose a threshold): {', '.join(HELD_OUT)}. Classifier: `MultipathConfig()` defaults "
         "(STMR). Goals on held-out families: precision >= 0.85, recall >= 0.80, true kept >= 0.95.",
         "",
         "Command: `PYTHONPATH=$PWD python benchmarks/bench_tunnel_families.py --families "
         + " ".join(args.families) + f" --seeds {args.seeds} --pipeline-seeds {args.pipeline_seeds} "
-        f"--length {args.length:g}`" + (f" (other families' rows from `{args.reuse}`)" if args.reuse else ""),
+        f"--length {args.length:g} --variant {args.variant}`" + (f" (other families' rows from `{args.reuse}`)" if args.reuse else ""),
         "",
         "## On ground-truth poses",
         "",

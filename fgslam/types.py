@@ -222,19 +222,27 @@ class Rail:
         p = np.asarray(positions_xy, dtype=float)
         shape = p.shape[:-1]
         q = p.reshape(-1, 2)
-        rel = q[:, None, :] - self.points_xy[None, :-1, :]  # (M,S,2)
-        along = np.einsum("msd,sd->ms", rel, self.segment_unit_xy)
-        lat = rel[..., 1] * self.segment_unit_xy[None, :, 0] - rel[..., 0] * self.segment_unit_xy[None, :, 1]
-        lo = np.zeros(len(self.segment_length))
+        n_seg = len(self.segment_length)
+        lo = np.zeros(n_seg)
         hi = self.segment_length.copy()
         lo[0], hi[-1] = -np.inf, np.inf  # the end segments extend
-        over = along - np.clip(along, lo, hi)
-        seg = np.argmin(over**2 + lat**2, axis=1)
-        rows = np.arange(len(q))
-        a = along[rows, seg]
+        seg = np.zeros(len(q), dtype=np.int64)
+        a = np.zeros(len(q))
+        lat = np.zeros(len(q))
+        step = max(1, 1_000_000 // n_seg)  # (rows x segments) blocks: memory bounded on long curved tracks
+        for r0 in range(0, len(q), step):
+            rel = q[r0 : r0 + step, None, :] - self.points_xy[None, :-1, :]  # (m,S,2)
+            along = np.einsum("msd,sd->ms", rel, self.segment_unit_xy)
+            side = rel[..., 1] * self.segment_unit_xy[None, :, 0] - rel[..., 0] * self.segment_unit_xy[None, :, 1]
+            over = along - np.clip(along, lo, hi)
+            best = np.argmin(over**2 + side**2, axis=1)
+            rows = np.arange(len(best))
+            seg[r0 : r0 + step] = best
+            a[r0 : r0 + step] = along[rows, best]
+            lat[r0 : r0 + step] = side[rows, best]
         u = a / self.segment_length[seg]
         s = self._cum_s[seg] + a
-        return seg.reshape(shape), u.reshape(shape), s.reshape(shape), lat[rows, seg].reshape(shape)
+        return seg.reshape(shape), u.reshape(shape), s.reshape(shape), lat.reshape(shape)
 
     def tangent(self, segment: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Track direction (rad) at position ``u`` of ``segment`` (vertex tangents interpolated, constant beyond the

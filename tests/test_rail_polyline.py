@@ -211,3 +211,17 @@ def test_rail_prior_holds_a_chain_on_a_curve():
     lat_rail, head_rail = rms(solve(True))
     assert lat_rail < 0.3 * lat_odo and head_rail < 0.5 * head_odo
     assert lat_rail < 2 * CURVE.lateral_sigma and head_rail < 2 * CURVE.heading_sigma
+
+
+def test_locate_in_blocks_equals_one_point_at_a_time():
+    """A long curved rail (2000 segments): positions are located in blocks; each equals locating it alone."""
+    rail = Rail(points_xy=arc_points(400.0, 4.0, 2001))
+    rng = np.random.default_rng(2)
+    s = rng.uniform(-20, rail.length + 20, 1200)
+    poses = rail.pose_at(s)
+    xy = poses[:, :2] + rng.normal(0, 0.3, (len(s), 2))
+    seg, u, arc, lat = rail.locate(xy)
+    for i in range(0, len(s), 97):
+        one = rail.locate(xy[i])
+        assert (int(one[0]), float(one[1]), float(one[2]), float(one[3])) == (seg[i], u[i], arc[i], lat[i])
+    assert np.abs(arc - s).max() < 1.5  # the 0.3 m noise moves the projection a little along the track
