@@ -50,11 +50,12 @@ def rates(classes: np.ndarray, klass: np.ndarray) -> dict:
     }
 
 
-def classify(log, poses: np.ndarray, model: RadarSensorModel, config: MultipathConfig):
+def classify(log, poses: np.ndarray, model: RadarSensorModel, config: MultipathConfig, use_rail_frame: bool = True):
     run = MultipathRunConfig()
     track = doppler_track(log, run.doppler, model, use=~shadow_gate_mask(log, model, run.pipeline.matching.shadow))
     return classify_detections(log.scan, log.range, log.azimuth, log.rcs, poses, log.mount_xyt, model, config,
-                               doppler_inlier=track.inlier, track_direction=log.rail.direction)
+                               doppler_inlier=track.inlier, track_direction=log.rail.direction,
+                               rail=log.rail if use_rail_frame else None)
 
 
 def run_log(family: str, seed: int, length: float, with_pipeline: bool, config: MultipathConfig,

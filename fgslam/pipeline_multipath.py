@@ -185,7 +185,7 @@ def run_revised(log: RadarLog, frontend: Frontend, config: MultipathRunConfig | 
     def classify(poses: np.ndarray) -> Classification:
         return classify_detections(log.scan, log.range, log.azimuth, log.rcs, poses, log.mount_xyt, sensor,
                                    cfg.multipath, doppler_inlier=track.inlier if track is not None else None,
-                                   track_direction=direction, mode=mode)
+                                   track_direction=direction, mode=mode, rail=log.rail)
 
     cls = classify(res.trajectory.poses_xyt)
     history[0]["classify_s"] = cls.timings["total_s"]

@@ -40,6 +40,7 @@ from scipy.spatial import cKDTree
 from fgslam import se2
 from fgslam.errors import ConfigError, InputError
 from fgslam.grid import GridSpec
+from fgslam.types import Rail
 from frontends.sensor import RadarSensorModel
 
 __all__ = [
@@ -661,13 +662,16 @@ def classify_detections(
     doppler_inlier: np.ndarray | None = None,
     track_direction: float | None = None,
     mode: RevisionMode | None = None,
+    rail: Rail | None = None,
 ) -> Classification:
     """Classify every detection (``(M,)`` columns of the log) given per-scan ``robot_poses_xyt (n_scans,3)``.
 
     ``doppler_inlier (M,)`` is an optional float/bool array: 1 = consistent with the scan's ego-velocity,
     0 = inconsistent, NaN = unknown (no Doppler or no fit for that scan); it is used only when
     ``config.use_doppler``. ``track_direction`` (rad) orients the wall search (e.g. the rail direction).
-    ``mode`` overrides ``config.mode``.
+    ``mode`` overrides ``config.mode``. With a curved ``rail`` (:class:`fgslam.types.Rail` polyline) the walls are
+    fitted, and "behind a wall" / "on a wall" decided, in track coordinates (arc length, lateral offset), where a
+    wall that follows the rail is a straight line along the track; the returned walls are then in that frame.
     """
     cfg = config or MultipathConfig()
     mode = mode or cfg.mode
@@ -712,10 +716,16 @@ def classify_detections(
         ev[np.isfinite(di) & (di < 0.5)] |= Evidence.DOPPLER
     lap("shadow_s")
     walls: tuple[Wall, ...] = ()
+    wall_pts, wall_sen = pts, sen[:, :2]
+    if rail is not None and not rail.is_straight:
+        wall_pts = np.stack(rail.locate(pts)[2:], axis=-1)
+        wall_sen = np.stack(rail.locate(sen[:, :2])[2:], axis=-1)
+        track_direction = 0.0
     if cfg.use_walls and cfg.max_walls > 0:
         confirmed = ev == 0
-        walls = fit_walls(pts[confirmed], track_direction, cfg, np.random.default_rng(cfg.seed), sen[scan[confirmed], :2])
-        ev[behind_walls(pts, sen[scan, :2], walls, cfg.wall_margin)] |= Evidence.BEHIND_WALL
+        walls = fit_walls(wall_pts[confirmed], track_direction, cfg, np.random.default_rng(cfg.seed),
+                          wall_sen[scan[confirmed]])
+        ev[behind_walls(wall_pts, wall_sen[scan], walls, cfg.wall_margin)] |= Evidence.BEHIND_WALL
     lap("walls_s")
     classes = np.full(m, DetectionClass.TRUE, dtype=object)
     weight = np.ones(m)
@@ -737,7 +747,7 @@ def classify_detections(
         if walls:
             # a fitted wall is a confirmed (extended) scatterer too: its specular return slides along it, so each
             # cell is hit from few positions (narrow θ_range) although the detection is real
-            wd = wall_distance(pts[cand], walls)
+            wd = wall_distance(wall_pts[cand], walls)
             sig_w = cfg.stmr_range_tolerance / cfg.stmr_sigmas
             ww = np.where(wd <= cfg.stmr_range_tolerance, np.exp(-0.5 * (wd / sig_w) ** 2), 0.0)
             wts = np.maximum(wts, ww)

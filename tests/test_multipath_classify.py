@@ -215,3 +215,22 @@ def test_density_baseline_on_a_cluster_and_outliers():
     assert keep[:50].all() and not keep[50:].any()
     with pytest.raises(ConfigError):
         density_baseline(pts, 0.0, 10)
+
+
+def test_walls_of_a_curved_tunnel_are_fitted_along_the_rail():
+    """Simulated curved tunnel (family curved, seed 6005, 30 m, ground-truth poses): in track coordinates the far
+    wall is one straight line at its lateral offset over most of the drive; in the world frame it is a curve, and
+    only chords of it are found."""
+    from frontends.sim.tunnel import family_config
+
+    sim = simulate_tunnel(family_config("curved", 6005, length=30.0))
+    log = sim.log
+    model = RadarSensorModel.from_meta(log.sensor)
+    args = (log.scan, log.range, log.azimuth, log.rcs, log.groundtruth.poses_xyt, log.mount_xyt, model, MultipathConfig())
+    along = classify_detections(*args, track_direction=log.rail.direction, rail=log.rail)
+    far = [w for w in along.walls if abs(abs(w.offset) - sim.scene.far_wall_y) < 0.3]
+    assert len(far) == 1 and far[0].s_max - far[0].s_min > 25.0
+    real = sim.labels.klass == "true"
+    world = classify_detections(*args, track_direction=log.rail.direction)
+    kept = lambda c: float(np.mean(c.classes[real] != DetectionClass.FALSE))  # noqa: E731
+    assert kept(along) >= kept(world) - 0.005
