@@ -59,13 +59,13 @@ def classify(log, poses: np.ndarray, model: RadarSensorModel, config: MultipathC
 
 
 def run_log(family: str, seed: int, length: float, with_pipeline: bool, config: MultipathConfig,
-            variant: str = "straight") -> dict:
+            variant: str = "straight", rail_walls: bool = True) -> dict:
     sim = simulate_tunnel(family_config(family, seed, variant, length=length))
     log, lab = sim.log, sim.labels
     model = RadarSensorModel.from_meta(log.sensor)
     row = {"family": family, "seed": seed, "false_share": float(np.mean(lab.klass != "true")),
            "detections": int(log.n_detections)}
-    c = classify(log, log.groundtruth.poses_xyt, model, config)
+    c = classify(log, log.groundtruth.poses_xyt, model, config, rail_walls)
     row["gt"] = rates(c.classes, lab.klass)
     row["classify_s"] = c.timings["total_s"]
     if with_pipeline:
@@ -73,7 +73,7 @@ def run_log(family: str, seed: int, length: float, with_pipeline: bool, config: 
         res = run_radar_pipeline(log, RadarPipelineConfig())
         row["csm_s"] = time.perf_counter() - t0
         row["csm"] = radar_metrics(res.trajectory, log.groundtruth, log.rail.direction, rail=log.rail)
-        cp = classify(log, res.trajectory.poses_xyt, model, config)
+        cp = classify(log, res.trajectory.poses_xyt, model, config, rail_walls)
         row["pipeline"] = rates(cp.classes, lab.klass)
     return row
 
@@ -120,6 +120,9 @@ def main() -> None:
     ap.add_argument("--pipeline-seeds", type=int, default=1, help="of those, how many also run the pipeline")
     ap.add_argument("--length", type=float, default=50.0)
     ap.add_argument("--variant", choices=["straight", "shuttle"], default="straight")
+    ap.add_argument("--seed-offset", type=int, default=REPORT_SEED_OFFSET, help="first seed = first_seed + this")
+    ap.add_argument("--world-walls", action="store_true",
+                    help="fit walls in the world frame even on a curved rail (the behaviour before track-frame walls)")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/tunnel_families_table.md"))
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--reuse", type=Path, default=None,
@@ -130,9 +133,9 @@ def main() -> None:
     if args.reuse is not None:
         rows = [r for r in json.loads(args.reuse.read_text(encoding="utf-8")) if r["family"] not in args.families]
     for fam in args.families:
-        first = FAMILIES[fam].first_seed + REPORT_SEED_OFFSET
+        first = FAMILIES[fam].first_seed + args.seed_offset
         for i, seed in enumerate(range(first, first + args.seeds)):
-            r = run_log(fam, seed, args.length, i < args.pipeline_seeds, config, args.variant)
+            r = run_log(fam, seed, args.length, i < args.pipeline_seeds, config, args.variant, not args.world_walls)
             rows.append(r)
             msg = (f"{fam} {seed}: gt prec {r['gt']['precision']:.3f} rec {r['gt']['recall']:.3f} "
                    f"kept {r['gt']['true_kept']:.3f}")
@@ -144,13 +147,14 @@ def main() -> None:
         "# Multipath classification per tunnel family (simulated)",
         "",
         f"Simulated tunnels (frontends.sim.tunnel families), {args.length:g} m {args.variant} drive (the curved "
-        f"family bends), seeds from first_seed + {REPORT_SEED_OFFSET}. Tuned-on families: {', '.join(TUNED_ON)}; held-out "
+        f"family bends), seeds from first_seed + {args.seed_offset}. Tuned-on families: {', '.join(TUNED_ON)}; held-out "
         f"(never used to choose a threshold): {', '.join(HELD_OUT)}. Classifier: `MultipathConfig()` defaults "
         "(STMR). Goals on held-out families: precision >= 0.85, recall >= 0.80, true kept >= 0.95.",
         "",
         "Command: `PYTHONPATH=$PWD python benchmarks/bench_tunnel_families.py --families "
         + " ".join(args.families) + f" --seeds {args.seeds} --pipeline-seeds {args.pipeline_seeds} "
-        f"--length {args.length:g} --variant {args.variant}`" + (f" (other families' rows from `{args.reuse}`)" if args.reuse else ""),
+        f"--length {args.length:g} --variant {args.variant} --seed-offset {args.seed_offset}"
+        + (" --world-walls" if args.world_walls else "") + "`" + (f" (other families' rows from `{args.reuse}`)" if args.reuse else ""),
         "",
         "## On ground-truth poses",
         "",
