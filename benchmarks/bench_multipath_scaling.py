@@ -133,8 +133,9 @@ def main() -> None:
     ]
     for r in rows[1:]:
         dr = r["detections"] / base["detections"]
-        lines.append(f"- {r['length_m']:g} m: detections x{dr:.1f}, classification time x{r['classify_s'] / base['classify_s']:.1f} "
-                     f"(ratio {r['classify_s'] / base['classify_s'] / dr:.2f}), peak memory x{r['peak_mb'] / base['peak_mb']:.1f}"
+        tr = r["classify_s"] / base["classify_s"]
+        lines.append(f"- {r['length_m']:g} m: detections x{dr:.1f}, classification time x{tr:.1f} "
+                     f"(ratio {tr / dr:.2f}), peak memory x{r['peak_mb'] / base['peak_mb']:.1f}"
                      + (f"; baseline visibility x{r['visibility_brute_s'] / base['visibility_brute_s']:.1f}"
                         if "visibility_brute_s" in r and "visibility_brute_s" in base else ""))
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -50,12 +50,12 @@ def rates(classes: np.ndarray, klass: np.ndarray) -> dict:
     }
 
 
-def classify(log, poses: np.ndarray, model: RadarSensorModel, config: MultipathConfig, use_rail_frame: bool = True):
+def classify(log, poses: np.ndarray, model: RadarSensorModel, config: MultipathConfig, rail_walls: bool = True):
     run = MultipathRunConfig()
     track = doppler_track(log, run.doppler, model, use=~shadow_gate_mask(log, model, run.pipeline.matching.shadow))
     return classify_detections(log.scan, log.range, log.azimuth, log.rcs, poses, log.mount_xyt, model, config,
                                doppler_inlier=track.inlier, track_direction=log.rail.direction,
-                               rail=log.rail if use_rail_frame else None)
+                               rail=log.rail if rail_walls else None)
 
 
 def run_log(family: str, seed: int, length: float, with_pipeline: bool, config: MultipathConfig,
@@ -147,14 +147,16 @@ def main() -> None:
         "# Multipath classification per tunnel family (simulated)",
         "",
         f"Simulated tunnels (frontends.sim.tunnel families), {args.length:g} m {args.variant} drive (the curved "
-        f"family bends), seeds from first_seed + {args.seed_offset}. Tuned-on families: {', '.join(TUNED_ON)}; held-out "
+        f"family bends), seeds from first_seed + {args.seed_offset}. Tuned-on families: {', '.join(TUNED_ON)}; "
+        "held-out "
         f"(never used to choose a threshold): {', '.join(HELD_OUT)}. Classifier: `MultipathConfig()` defaults "
         "(STMR). Goals on held-out families: precision >= 0.85, recall >= 0.80, true kept >= 0.95.",
         "",
         "Command: `PYTHONPATH=$PWD python benchmarks/bench_tunnel_families.py --families "
         + " ".join(args.families) + f" --seeds {args.seeds} --pipeline-seeds {args.pipeline_seeds} "
         f"--length {args.length:g} --variant {args.variant} --seed-offset {args.seed_offset}"
-        + (" --world-walls" if args.world_walls else "") + "`" + (f" (other families' rows from `{args.reuse}`)" if args.reuse else ""),
+        + (" --world-walls" if args.world_walls else "") + "`"
+        + (f" (other families' rows from `{args.reuse}`)" if args.reuse else ""),
         "",
         "## On ground-truth poses",
         "",

@@ -1052,7 +1052,8 @@ def run(args: argparse.Namespace) -> int:
     sim = simulate_tunnel(cfg)
     write_tunnel_simulation(args.out, sim, force=args.force)
     print(
-        f"simulated tunnel ({'family ' + cfg.family + ', ' if cfg.family else ''}seed {cfg.seed}, {cfg.motion.variant.value}, {cfg.scene.length:g} m): "
+        f"simulated tunnel ({'family ' + cfg.family + ', ' if cfg.family else ''}seed {cfg.seed}, "
+        f"{cfg.motion.variant.value}, {cfg.scene.length:g} m): "
         f"{sim.log.n_scans} scans, {sim.log.n_detections} detections, false share {sim.labels.false_share():.1%} "
         f"-> {args.out}"
     )
