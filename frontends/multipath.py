@@ -31,6 +31,7 @@ A density-based outlier filter (DBSCAN-style neighbourhood count over all scans)
 from __future__ import annotations
 
 import enum
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -39,6 +40,7 @@ from scipy.spatial import cKDTree
 from fgslam import se2
 from fgslam.errors import ConfigError, InputError
 from fgslam.grid import GridSpec
+from fgslam.types import Rail
 from frontends.sensor import RadarSensorModel
 
 __all__ = [
@@ -50,6 +52,7 @@ __all__ = [
     "Signature",
     "Classification",
     "scattering_signature",
+    "visible_scan_counts",
     "visibility_hit_ratio",
     "shadowed_by_stronger",
     "fit_walls",
@@ -125,7 +128,7 @@ class MultipathConfig:
     wall_min_inliers: int = 50
     wall_min_length: float = 10.0
     wall_max_angle_deg: float = 10.0
-    wall_max_gap: float = 4.0
+    wall_max_gap: float = 8.0  # lamps up to 5 m apart, some hidden by cars (tuned on the wide family)
     wall_max_behind: float = 0.25
     wall_margin: float = 0.5
     wall_ransac_iterations: int = 200
@@ -190,7 +193,9 @@ class Signature:
 class Classification:
     """Result of the revision for ``M`` detections: ``classes (M,)`` object array of :class:`DetectionClass`,
     ``weight (M,)`` in [0, 1], ``evidence (M,)`` int bit sets of :class:`Evidence`, ``theta_range (M,)`` rad,
-    ``hit_ratio (M,)`` (NaN when not computed), the fitted ``walls`` and the ``mode`` used."""
+    ``hit_ratio (M,)`` (NaN when not computed), the fitted ``walls``, the ``mode`` used and ``timings`` (wall-clock
+    seconds per stage: ``signature_s``, ``hit_ratio_s``, ``shadow_s``, ``walls_s``, ``stmr_s``, ``total_s``; for
+    report.json)."""
 
     classes: np.ndarray
     weight: np.ndarray
@@ -199,6 +204,7 @@ class Classification:
     hit_ratio: np.ndarray
     walls: tuple[Wall, ...] = field(default_factory=tuple)
     mode: RevisionMode = RevisionMode.STMR
+    timings: dict = field(default_factory=dict)
 
     def class_strings(self) -> np.ndarray:
         """``(M,)`` array of the class names (``true``, ``reliable_false``, ``false``) for output files."""
@@ -282,6 +288,76 @@ def scattering_signature(
     return Signature(spec, cell, theta, hits, cell_flat, cell_theta)
 
 
+def visible_scan_counts(
+    points_xy: np.ndarray,
+    sensor_xyt: np.ndarray,
+    sensor: RadarSensorModel,
+    block: float = 4.0,
+    chunk: int = 2_000_000,
+) -> np.ndarray:
+    """Number of scans ``(K,)`` that had each point of ``points_xy (K,2)`` in view (``RadarSensorModel.in_view``
+    from the sensor poses ``sensor_xyt (n_scans,3)``).
+
+    Exact, but linear in the run: the points are grouped into squares of ``block`` m; a hash grid over the sensor
+    positions gives each square the scans within ``max_range`` + its half-diagonal ``h``, of which only those whose
+    boresight points within ``fov/2 + asin(h/d)`` of the square's centre (at distance ``d``) are tested pair by pair
+    (the same arithmetic as a test against every scan, so the counts are identical). At most ``chunk`` pairs are
+    evaluated at once.
+    """
+    pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+    sen = np.asarray(sensor_xyt, dtype=float).reshape(-1, 3)
+    out = np.zeros(len(pts), dtype=np.int64)
+    if len(pts) == 0 or len(sen) == 0:
+        return out
+    bxy = np.floor(pts / block).astype(np.int64)
+    _, binv = np.unique(bxy, axis=0, return_inverse=True)
+    binv = binv.reshape(-1)
+    order = np.argsort(binv, kind="stable")
+    starts = np.flatnonzero(np.concatenate([[True], np.diff(binv[order]) != 0]))
+    ends = np.concatenate([starts[1:], [len(order)]])
+    half = block * np.sqrt(0.5)
+    reach = sensor.max_range + half + 1e-6
+    # hash grid over the sensor positions with cells of the reach: the scans near a square lie in the 3x3 cells
+    # around it (plain numpy index ranges, no per-scan Python objects)
+    gxy = np.floor(sen[:, :2] / reach).astype(np.int64)
+    gkeys, ginv = np.unique(gxy, axis=0, return_inverse=True)
+    ginv = ginv.reshape(-1)
+    gorder = np.argsort(ginv, kind="stable")
+    gstart = np.searchsorted(ginv[gorder], np.arange(len(gkeys)))
+    gend = np.searchsorted(ginv[gorder], np.arange(len(gkeys)), side="right")
+    cell_of = {(int(x), int(y)): i for i, (x, y) in enumerate(gkeys)}
+    half_fov = np.radians(sensor.fov_deg) / 2.0
+    for a, b in zip(starts, ends):  # one square at a time: memory bounded by the square, not by the run
+        idx = order[a:b]
+        centre = (bxy[idx[0]] + 0.5) * block
+        gx, gy = (int(v) for v in np.floor(centre / reach))
+        slices = [gorder[gstart[g]:gend[g]] for g in
+                  (cell_of.get((gx + i, gy + j)) for i in (-1, 0, 1) for j in (-1, 0, 1)) if g is not None]
+        if not slices:
+            continue
+        near = np.concatenate(slices)
+        dn = centre - sen[near, :2]
+        near = near[np.hypot(dn[:, 0], dn[:, 1]) <= reach]
+        if len(near) == 0:
+            continue
+        sp = sen[near]
+        dc = centre - sp[:, :2]
+        d = np.hypot(dc[:, 0], dc[:, 1])
+        spread = np.arcsin(np.minimum(half / np.maximum(d, 1e-12), 1.0))
+        off = np.abs(se2.wrap(np.arctan2(dc[:, 1], dc[:, 0]) - sp[:, 2]))
+        cand = sp[(d <= half) | (off <= half_fov + spread + 1e-9)]
+        c = pts[idx]
+        step = max(1, chunk // max(len(idx), 1))
+        for s0 in range(0, len(cand), step):
+            q = cand[s0 : s0 + step]
+            dx = c[:, None, 0] - q[None, :, 0]
+            dy = c[:, None, 1] - q[None, :, 1]
+            rng = np.hypot(dx, dy)
+            az = se2.wrap(np.arctan2(dy, dx) - q[None, :, 2])
+            out[idx] += sensor.in_view(rng, az).sum(axis=1)
+    return out
+
+
 def visibility_hit_ratio(
     sig: Signature,
     scan: np.ndarray,
@@ -292,8 +368,9 @@ def visibility_hit_ratio(
 ) -> np.ndarray:
     """Per-detection hit ratio: distinct scans hitting the cell's ``(2n+1)²`` block / scans that had the cell in view.
 
-    Visibility is the sensor's field of view and range limits (``RadarSensorModel.in_view``) from each scan's pose,
-    evaluated for every occupied cell against every scan in blocks of at most ``chunk`` pairs. NaN outside the grid.
+    Visibility is the sensor's field of view and range limits (``RadarSensorModel.in_view``) from each scan's pose
+    (:func:`visible_scan_counts`: each cell is tested only against the scans near enough to see it, so the cost grows
+    linearly with the run). NaN outside the grid.
     """
     scan = np.asarray(scan, dtype=np.int64).reshape(-1)
     sensor_xyt = np.asarray(sensor_xyt, dtype=float)
@@ -323,19 +400,11 @@ def visibility_hit_ratio(
     occ = sig.cell_flat[pos] == nflat
     block_pairs = np.unique(pos[occ] * n_scans + nscan[ok][occ])
     block_hits = np.bincount(block_pairs // n_scans, minlength=k)
-    # visibility of each occupied cell centre from each scan
+    # visibility of each occupied cell centre from the scans that could see it (spatial index over the trajectory)
     centers = np.stack(
         [spec.origin_x + (cx + 0.5) * spec.resolution, spec.origin_y + (cy + 0.5) * spec.resolution], axis=1
     )
-    visible = np.zeros(k, dtype=np.int64)
-    step = max(1, chunk // max(k, 1))
-    for s0 in range(0, n_scans, step):  # blocks of scans, each a (k, step) vectorised evaluation
-        sp = sensor_xyt[s0 : s0 + step]
-        dx = centers[:, None, 0] - sp[None, :, 0]
-        dy = centers[:, None, 1] - sp[None, :, 1]
-        rng = np.hypot(dx, dy)
-        az = se2.wrap(np.arctan2(dy, dx) - sp[None, :, 2])
-        visible += sensor.in_view(rng, az).sum(axis=1)
+    visible = visible_scan_counts(centers, sensor_xyt, sensor, chunk=chunk)
     ratio = block_hits / np.maximum(visible, 1)
     out[valid] = ratio[sig.cell[valid]]
     return out
@@ -402,7 +471,9 @@ def fit_walls(
     and span ``wall_min_length`` m without a gap longer than ``wall_max_gap`` m (a row of parked cars is not a
     wall). The accepted line is refined by total least squares on its inliers. With ``sensor_xy (N,2)`` (where each
     point was seen from), a candidate with more than ``wall_max_behind`` times its inlier count of the given points
-    behind it is rejected: nothing confirmed lies behind a tunnel wall, while a row of cars has the far wall behind.
+    behind it is rejected: nothing confirmed lies behind a tunnel wall, while a row of cars has the far wall behind;
+    and of two fitted walls over a common stretch, the one in front is dropped (a dense row of parked cars and trucks
+    has more inliers than the far wall, so only the line behind it tells it apart).
     """
     pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
     finite = np.all(np.isfinite(pts), axis=1)
@@ -428,9 +499,14 @@ def fit_walls(
         d, p0, length = d[good], remaining[i1[good]], length[good]
         normal = np.stack([-d[:, 1], d[:, 0]], axis=1) / length[:, None]
         offset = np.sum(normal * p0, axis=1)
-        dist = np.abs(remaining @ normal.T - offset[None, :])  # (n, hyps)
-        best = int(np.argmax((dist < config.wall_inlier_distance).sum(axis=0)))
-        inl = dist[:, best] < config.wall_inlier_distance
+        # inlier count of every hypothesis, in blocks of points so memory stays bounded on long runs
+        votes = np.zeros(len(offset), dtype=np.int64)
+        step = max(1, 4_000_000 // len(offset))
+        for p0_ in range(0, n, step):
+            block = remaining[p0_ : p0_ + step]
+            votes += (np.abs(block @ normal.T - offset[None, :]) < config.wall_inlier_distance).sum(axis=0)
+        best = int(np.argmax(votes))
+        inl = np.abs(remaining @ normal[best] - offset[best]) < config.wall_inlier_distance
         if inl.sum() < config.wall_min_inliers:
             break
         # total least squares refit on the inliers
@@ -460,7 +536,41 @@ def fit_walls(
         if ok:
             walls.append(cand)
         remaining = remaining[~inl]
+    if sen is not None and len(walls) > 1:
+        walls = _drop_occluding(walls, sen.mean(axis=0), config.wall_margin)
     return tuple(walls)
+
+
+def _endpoints(w: Wall) -> np.ndarray:
+    base = w.normal_xy * w.offset
+    return np.stack([base + w.s_min * w.direction_xy, base + w.s_max * w.direction_xy])
+
+
+def _drop_occluding(walls: list[Wall], centre_xy: np.ndarray, margin: float) -> list[Wall]:
+    """Drop every wall that has another fitted wall behind it (seen from ``centre_xy``, the mean sensor position)
+    over a common stretch: a tunnel wall hides everything behind it, so the front one is a row of objects
+    (parked cars and trucks) and the one behind is the wall."""
+    keep = []
+    for a in walls:
+        u = a.direction_xy
+        lat_c = a.normal_xy @ centre_xy - a.offset
+        hidden = False
+        for b in walls:
+            if b is a:
+                continue
+            eb = _endpoints(b)
+            sa, sb = np.sort([a.s_min, a.s_max]), np.sort(eb @ u)
+            lo, hi = max(sa[0], sb[0]), min(sa[1], sb[1])
+            if hi <= lo:
+                continue
+            # b's lateral offset from a at the middle of the common stretch
+            t = ((lo + hi) / 2 - eb[0] @ u) / max(float((eb[1] - eb[0]) @ u), 1e-9)
+            mid = eb[0] + t * (eb[1] - eb[0])
+            lat_b = a.normal_xy @ mid - a.offset
+            hidden |= bool(np.sign(lat_b) != np.sign(lat_c) and abs(lat_b) > margin)
+        if not hidden:
+            keep.append(a)
+    return keep
 
 
 def behind_walls(points_xy: np.ndarray, sensor_xy: np.ndarray, walls: tuple[Wall, ...], margin: float) -> np.ndarray:
@@ -552,13 +662,16 @@ def classify_detections(
     doppler_inlier: np.ndarray | None = None,
     track_direction: float | None = None,
     mode: RevisionMode | None = None,
+    rail: Rail | None = None,
 ) -> Classification:
     """Classify every detection (``(M,)`` columns of the log) given per-scan ``robot_poses_xyt (n_scans,3)``.
 
     ``doppler_inlier (M,)`` is an optional float/bool array: 1 = consistent with the scan's ego-velocity,
     0 = inconsistent, NaN = unknown (no Doppler or no fit for that scan); it is used only when
     ``config.use_doppler``. ``track_direction`` (rad) orients the wall search (e.g. the rail direction).
-    ``mode`` overrides ``config.mode``.
+    ``mode`` overrides ``config.mode``. With a curved ``rail`` (:class:`fgslam.types.Rail` polyline) the walls are
+    fitted, and "behind a wall" / "on a wall" decided, in track coordinates (arc length, lateral offset), where a
+    wall that follows the rail is a straight line along the track; the returned walls are then in that frame.
     """
     cfg = config or MultipathConfig()
     mode = mode or cfg.mode
@@ -572,15 +685,25 @@ def classify_detections(
     poses = se2.as_poses(robot_poses_xyt, name="robot poses")
     if m and (scan.min() < 0 or scan.max() >= len(poses)):
         raise InputError(f"detections refer to scan {int(scan.max())} but only {len(poses)} poses were given")
+    clock = [time.perf_counter()]
+    timings: dict[str, float] = {}
+
+    def lap(name: str) -> None:
+        now = time.perf_counter()
+        timings[name] = now - clock[-1]
+        clock.append(now)
+
     sen = sensor_poses(poses, mount_xyt)
     pts = world_points(scan, r, a, sen)
     sig = scattering_signature(scan, pts, sen, cfg.cell_size)
     ev = np.zeros(m, dtype=np.int64)
     ev[sig.theta_range < np.radians(cfg.theta_min_deg)] |= Evidence.NARROW_ANGLE
+    lap("signature_s")
     ratio = np.full(m, np.nan)
     if cfg.use_hit_ratio:
         ratio = visibility_hit_ratio(sig, scan, sen, sensor, cfg.ratio_neighbourhood)
         ev[np.nan_to_num(ratio, nan=0.0) < cfg.min_hit_ratio] |= Evidence.SPARSE
+    lap("hit_ratio_s")
     sig_a = sensor.azimuth_sigma(a)
     if cfg.use_shadow:
         sh = shadowed_by_stronger(scan, r, a, q, sig_a, cfg.shadow_sigmas, cfg.shadow_window_deg, cfg.shadow_margin,
@@ -591,11 +714,19 @@ def classify_detections(
         if len(di) != m:
             raise InputError(f"doppler_inlier has {len(di)} values for {m} detections")
         ev[np.isfinite(di) & (di < 0.5)] |= Evidence.DOPPLER
+    lap("shadow_s")
     walls: tuple[Wall, ...] = ()
+    wall_pts, wall_sen = pts, sen[:, :2]
+    if rail is not None and not rail.is_straight:
+        wall_pts = np.stack(rail.locate(pts)[2:], axis=-1)
+        wall_sen = np.stack(rail.locate(sen[:, :2])[2:], axis=-1)
+        track_direction = 0.0
     if cfg.use_walls and cfg.max_walls > 0:
         confirmed = ev == 0
-        walls = fit_walls(pts[confirmed], track_direction, cfg, np.random.default_rng(cfg.seed), sen[scan[confirmed], :2])
-        ev[behind_walls(pts, sen[scan, :2], walls, cfg.wall_margin)] |= Evidence.BEHIND_WALL
+        walls = fit_walls(wall_pts[confirmed], track_direction, cfg, np.random.default_rng(cfg.seed),
+                          wall_sen[scan[confirmed]])
+        ev[behind_walls(wall_pts, wall_sen[scan], walls, cfg.wall_margin)] |= Evidence.BEHIND_WALL
+    lap("walls_s")
     classes = np.full(m, DetectionClass.TRUE, dtype=object)
     weight = np.ones(m)
     flagged = ev != 0
@@ -616,14 +747,16 @@ def classify_detections(
         if walls:
             # a fitted wall is a confirmed (extended) scatterer too: its specular return slides along it, so each
             # cell is hit from few positions (narrow θ_range) although the detection is real
-            wd = wall_distance(pts[cand], walls)
+            wd = wall_distance(wall_pts[cand], walls)
             sig_w = cfg.stmr_range_tolerance / cfg.stmr_sigmas
             ww = np.where(wd <= cfg.stmr_range_tolerance, np.exp(-0.5 * (wd / sig_w) ** 2), 0.0)
             wts = np.maximum(wts, ww)
         keep = wts > 0
         classes[cand[keep]] = DetectionClass.RELIABLE_FALSE
         weight[cand[keep]] = wts[keep]
-    return Classification(classes, weight, ev, sig.theta_range, ratio, walls, mode)
+    lap("stmr_s")
+    timings["total_s"] = clock[-1] - clock[0]
+    return Classification(classes, weight, ev, sig.theta_range, ratio, walls, mode, timings)
 
 
 # ---------------------------------------------------------------------------------------------- baseline + stats

@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from fgslam import se2
 from fgslam.errors import ConfigError
 from fgslam.grid import GridSpec
 from frontends.multipath import (
@@ -25,6 +26,7 @@ from frontends.multipath import (
     shadowed_by_stronger,
     stmr_weights,
     visibility_hit_ratio,
+    visible_scan_counts,
     world_points,
 )
 from frontends.sensor import RadarSensorModel
@@ -69,6 +71,24 @@ def test_hit_ratio_of_a_steady_and_a_rare_scatterer():
     assert np.isclose(ratio[n], 1.0 / n)
 
 
+@pytest.mark.parametrize("block", [0.7, 4.0, 25.0])
+def test_indexed_visibility_counts_equal_every_scan(block):
+    """The spatial index only skips scans that cannot see a point: the counts equal a test against every scan,
+    for a shuttle-like trajectory with turning headings and points inside and outside the field of view."""
+    model = RadarSensorModel()
+    rng = np.random.default_rng(5)
+    n = 600
+    x = np.concatenate([np.linspace(0, 60, n // 2), np.linspace(60, 10, n // 2)])
+    sensors = np.column_stack([x, rng.normal(0, 0.05, n), np.pi / 2 + rng.normal(0, 0.3, n)])
+    pts = np.column_stack([rng.uniform(-80, 140, 3000), rng.uniform(-30, 80, 3000)])
+    dx = pts[:, None, 0] - sensors[None, :, 0]
+    dy = pts[:, None, 1] - sensors[None, :, 1]
+    az = se2.wrap(np.arctan2(dy, dx) - sensors[None, :, 2])
+    brute = model.in_view(np.hypot(dx, dy), az).sum(axis=1)
+    assert brute.max() > 100 and (brute == 0).sum() > 100  # both seen and unseen points
+    np.testing.assert_array_equal(visible_scan_counts(pts, sensors, model, block=block), brute)
+
+
 def test_shadowed_ghost_behind_its_parent():
     model = RadarSensorModel()
     scan = np.array([0, 0, 0, 1])
@@ -98,6 +118,22 @@ def test_walls_fit_and_behind_and_cars_are_not_walls():
     pts = np.array([[10.0, 11.0], [10.0, 8.0], [60.0, 11.0]])  # behind, in front, beyond the wall's extent
     sen = np.array([[10.0, 0.0], [10.0, 0.0], [60.0, 0.0]])
     assert behind_walls(pts, sen, walls, cfg.wall_margin).tolist() == [True, False, False]
+
+
+def test_a_dense_row_of_cars_in_front_of_the_wall_is_not_a_wall():
+    """Bumper-to-bumper cars (more inliers than the far wall, gaps < wall_max_gap) in front of the wall at y = 9:
+    the line behind them is the wall, the row in front is dropped."""
+    rng = np.random.default_rng(1)
+    cfg = MultipathConfig()
+    row = np.column_stack([rng.uniform(5, 45, 1500), 3.6 + rng.normal(0, 0.05, 1500)])
+    wall = _wall_points(rng, 400)
+    pts = np.vstack([row, wall])
+    sen = np.column_stack([np.clip(pts[:, 0], 0, 40), np.zeros(len(pts))])
+    walls = fit_walls(pts, 0.0, replace(cfg, wall_max_behind=1.0), rng, sen)
+    assert len(walls) == 1 and abs(abs(walls[0].offset) - 9.0) < 0.05
+    # without the sensor positions nothing says which line is in front: both are kept
+    both = fit_walls(pts, 0.0, cfg, np.random.default_rng(1))
+    assert sorted(round(abs(w.offset)) for w in both) == [4, 9]
 
 
 def test_stmr_weight_is_the_angular_gaussian():
@@ -147,6 +183,7 @@ def test_classification_against_labels(small_tunnel):
     full = classify_detections(log.scan, log.range, log.azimuth, log.rcs, log.groundtruth.poses_xyt, log.mount_xyt,
                                model, MultipathConfig(), track_direction=0.0)
     p, r, kept = _rates(full.classes == DetectionClass.FALSE, is_false)
+    assert set(full.timings) >= {"signature_s", "hit_ratio_s", "walls_s", "stmr_s", "total_s"}
     assert p > 0.88 and r > 0.75 and kept > 0.92, (p, r, kept)
     paper = classify_detections(log.scan, log.range, log.azimuth, log.rcs, log.groundtruth.poses_xyt, log.mount_xyt,
                                 model, MultipathConfig(use_hit_ratio=False, use_shadow=False, use_walls=False),
@@ -178,3 +215,22 @@ def test_density_baseline_on_a_cluster_and_outliers():
     assert keep[:50].all() and not keep[50:].any()
     with pytest.raises(ConfigError):
         density_baseline(pts, 0.0, 10)
+
+
+def test_walls_of_a_curved_tunnel_are_fitted_along_the_rail():
+    """Simulated curved tunnel (family curved, seed 6005, 30 m, ground-truth poses): in track coordinates the far
+    wall is one straight line at its lateral offset over most of the drive; in the world frame it is a curve, and
+    only chords of it are found."""
+    from frontends.sim.tunnel import family_config
+
+    sim = simulate_tunnel(family_config("curved", 6005, length=30.0))
+    log = sim.log
+    model = RadarSensorModel.from_meta(log.sensor)
+    args = (log.scan, log.range, log.azimuth, log.rcs, log.groundtruth.poses_xyt, log.mount_xyt, model, MultipathConfig())
+    along = classify_detections(*args, track_direction=log.rail.direction, rail=log.rail)
+    far = [w for w in along.walls if abs(abs(w.offset) - sim.scene.far_wall_y) < 0.3]
+    assert len(far) == 1 and far[0].s_max - far[0].s_min > 25.0
+    real = sim.labels.klass == "true"
+    world = classify_detections(*args, track_direction=log.rail.direction)
+    kept = lambda c: float(np.mean(c.classes[real] != DetectionClass.FALSE))  # noqa: E731
+    assert kept(along) >= kept(world) - 0.005
