@@ -52,10 +52,12 @@ def test_polyline_jacobian_matches_numerical_derivative(s, lateral, dtheta):
     pose = gtsam.Pose2(xy[0], xy[1], base[2] + dtheta)
     seg, u, _, _ = CURVE.locate(xy)
     num = numerical_jacobian(CURVE, pose)
-    # skip the measure-zero places where the nearest segment switches within the difference step
-    seg_p = CURVE.locate(xy + 1e-5)[0]
-    seg_m = CURVE.locate(xy - 1e-5)[0]
-    if seg_p != seg or seg_m != seg or min(abs(u), abs(u - 1.0)) < 1e-5:
+    # skip the measure-zero places where the nearest segment switches within the difference step (the bisector
+    # of a vertex, where hypothesis likes to land: s exactly at a vertex), checked at the very poses differenced
+    stepped = [pose.retract(sign * 1e-6 * np.eye(3)[k]) for k in range(3) for sign in (1.0, -1.0)]
+    if any(int(CURVE.locate(np.array([q.x(), q.y()]))[0]) != int(seg) for q in stepped) or min(
+        abs(u), abs(u - 1.0)
+    ) < 1e-5:
         return
     _, jac = rail_error_and_jacobian(CURVE, np.array([pose.x(), pose.y(), pose.theta()]))
     np.testing.assert_allclose(jac, num, atol=1e-6)
