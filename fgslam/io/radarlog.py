@@ -50,8 +50,10 @@ _FLOAT_COLUMNS = REQUIRED_COLUMNS[1:]
 _TIME_SLACK = 1e-6
 # |scan| must be an exactly representable integer (int64 and float agree); larger values are refused, not wrapped
 _MAX_SCAN = 2**53
-# a detection more than this beyond the edge of the field of view (|azimuth| > fov/2 + margin) is refused
+# a detection further beyond the edge of the field of view than the larger of this and AZIMUTH_MARGIN_SIGMAS times the
+# sensor's own azimuth sigma at that edge is refused (ARS408: 60 deg + 4 x 5 deg = 80 deg)
 AZIMUTH_MARGIN_DEG = 10.0
+AZIMUTH_MARGIN_SIGMAS = 4.0
 # meta.yaml keys the reader fills itself (never copied into meta_extra, rewritten by every writer)
 _OWN_KEYS = ("format", "sensor", "rail", "counts")
 
@@ -373,14 +375,24 @@ def _check_counts(meta: dict, log: "RadarLog", meta_path: Path) -> None:
                          path=log.source)
 
 
+def azimuth_limit_deg(sensor: dict) -> float:
+    """Largest ``|azimuth|`` (deg) a sensor with this ``sensor:`` block can report: the field-of-view edge plus
+    the larger of :data:`AZIMUTH_MARGIN_DEG` and :data:`AZIMUTH_MARGIN_SIGMAS` times its azimuth sigma there (noise
+    pushes true edge returns outward; anything further out is an impossible value, e.g. degrees written as radians)."""
+    half = float(sensor.get("fov_deg", 120.0)) / 2.0
+    table = np.asarray(sensor.get("azimuth_sigma_deg") or [[0.0, 0.0]], dtype=float).reshape(-1, 2)
+    edge_sigma = float(np.interp(half, table[:, 0], table[:, 1]))
+    return min(half + max(AZIMUTH_MARGIN_DEG, AZIMUTH_MARGIN_SIGMAS * edge_sigma), 180.0)
+
+
 def _check_azimuths(azimuth: np.ndarray, sensor: dict, path: Path) -> None:
-    half = math.radians(float(sensor.get("fov_deg", 120.0)) / 2.0 + AZIMUTH_MARGIN_DEG)
-    bad = np.abs(azimuth) > min(half, math.pi)
+    limit = azimuth_limit_deg(sensor)
+    bad = np.abs(azimuth) > math.radians(limit)
     if np.any(bad):
         i = int(np.argmax(bad))
         raise InputError(
-            f"field 'azimuth' = {float(azimuth[i])!r} rad is beyond the field of view (fov_deg {sensor.get('fov_deg')}, "
-            f"more than {AZIMUTH_MARGIN_DEG:g} deg past its edge)", path=path, line=i + 2)
+            f"field 'azimuth' = {float(azimuth[i])!r} rad is beyond the field of view (fov_deg {sensor.get('fov_deg')}: "
+            f"no sensor reading past {limit:g} deg)", path=path, line=i + 2)
 
 
 def _read_detections(path: Path) -> tuple[dict, dict]:

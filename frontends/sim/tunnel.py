@@ -42,7 +42,7 @@ import yaml
 from fgslam import se2
 from fgslam.config import save_yaml
 from fgslam.errors import ConfigError
-from fgslam.io.radarlog import RadarLog, default_sensor_meta, write_radar_log
+from fgslam.io.radarlog import RadarLog, azimuth_limit_deg, default_sensor_meta, write_radar_log
 from fgslam.outputs import prepare_output_dir
 from fgslam.types import Rail, Trajectory
 from frontends.sensor import RadarSensorModel
@@ -812,6 +812,10 @@ def simulate_tunnel(config: TunnelSimConfig | None = None) -> TunnelSimulation:
     if movers is not None:
         parts.append(movers)
     cols = {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
+    # the sensor reports no azimuth far beyond its field of view (the reader refuses those as impossible values);
+    # only families with inflated azimuth noise reach that far
+    reportable = np.abs(cols["azimuth"]) <= np.radians(azimuth_limit_deg(sensor_meta))
+    cols = {name: v[reportable] for name, v in cols.items()}
     if det.max_detections > 0:  # the sensor reports only the strongest clusters of a cycle
         by_rcs = np.lexsort((-cols["rcs"], cols["scan"]))
         sc = cols["scan"][by_rcs]
