@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from fgslam import se2
 from fgslam.errors import InputError
-from fgslam.io.g2o import read_g2o_file, write_g2o_file
+from fgslam.io.g2o import read_backend_g2o, read_g2o_file, write_backend_g2o, write_g2o_file
 from fgslam.io.toro import read_toro_file
 from fgslam.posegraph import (
     PoseGraph,
@@ -66,6 +68,34 @@ def test_g2o_round_trip_keeps_priors_robust_kernels_and_rails(tmp_path):
     assert_same_graph(read_g2o_file(path), graph)
     text = path.read_text()
     assert "EDGE_PRIOR_SE2 0" in text and "#FGSLAM ROBUST cauchy 1.5" in text and "#FGSLAM RAIL 3" in text
+
+
+def test_g2o_round_trip_keeps_a_polyline_rail_and_its_error(tmp_path):
+    graph = small_graph()
+    curved = Rail(lateral_sigma=0.03, heading_sigma=0.005, points_xy=np.array([[0.0, 0.0], [2.0, 0.3], [4.0, 1.2]]))
+    graph = dataclasses.replace(graph, rails=(curved, graph.rails[1]))
+    path = write_g2o_file(tmp_path / "g.g2o", graph)
+    assert "#FGSLAM RAILPATH 3" in path.read_text()
+    back = read_g2o_file(path)
+    assert_same_graph(back, graph)
+    np.testing.assert_array_equal(back.rails[0].points_xy, curved.points_xy)
+    # the curved prior itself survives (not just its first segment): same residual at a pose off the first segment
+    pose = np.array([3.5, 0.6, 0.3])
+    np.testing.assert_array_equal(back.rails[0].residual(pose), curved.residual(pose))
+    # and through the backend writer
+    backend = backend_from_pose_graph(graph)
+    backend.update()
+    out = write_backend_g2o(tmp_path / "b.g2o", backend)
+    again = read_backend_g2o(out)
+    np.testing.assert_allclose(again.error(graph.poses_xyt), backend.error(graph.poses_xyt), rtol=1e-9)
+
+
+@pytest.mark.parametrize("tail", ["0.03 0.005 1 2", "0.03 0.005 1 2 3", "0.03 0.005 0 0 0 0", "0.03 0.005 0 0 nan 1"])
+def test_g2o_bad_railpath_is_one_line_error(tmp_path, tail):
+    path = tmp_path / "bad.g2o"
+    path.write_text(f"VERTEX_SE2 0 0 0 0\n#FGSLAM RAILPATH 0 {tail}\n", encoding="utf-8")
+    with pytest.raises(InputError, match=r"bad\.g2o:2"):
+        read_g2o_file(path)
 
 
 def test_backend_round_trip_through_pose_graph(tmp_path):

@@ -17,7 +17,9 @@ Lines understood by :func:`read_g2o_file`:
     this raw measurement (the ``EDGE_SE2`` line holds the translation times the scale estimate when written, so
     g2o sees a plain edge);
   - ``#FGSLAM SCALE initial sigma``: the odometry-scale variable and its prior ``N(initial, sigma²)``;
-  - ``#FGSLAM RAIL id px py direction lateral_sigma heading_sigma``: a rail prior (DESIGN.md §4);
+  - ``#FGSLAM RAIL id px py direction lateral_sigma heading_sigma``: a rail prior on a straight track (DESIGN.md §4);
+  - ``#FGSLAM RAILPATH id lateral_sigma heading_sigma x1 y1 x2 y2 ...``: a rail prior on a polyline track (at least
+    two points, driving order);
   - ``#FGSLAM POSITION id x y I11 I12 I22``: a position-only (GPS) prior, world axes, 2x2 information;
   - ``#FGSLAM VELOCITY i j tx ty I11 I12 I22``: a between-translation factor ``R_iᵀ (t_j − t_i) = (tx, ty)``
     (axes of ``x_i``; a Doppler velocity times its time step) with its 2x2 information.
@@ -189,7 +191,7 @@ def iter_lines(path: Path):
 
 
 _MODIFIERS = ("ROBUST", "KIND", "SCALED")
-_EXTENSIONS = _MODIFIERS + ("RAIL", "SCALE", "POSITION", "VELOCITY")
+_EXTENSIONS = _MODIFIERS + ("RAIL", "RAILPATH", "SCALE", "POSITION", "VELOCITY")
 _KINDS = ("between", "odometry", "loop", "other")
 
 
@@ -242,6 +244,22 @@ def _parse(path: Path) -> GraphBuilder:
                 vid = b.vertex_id(parts[2], "#FGSLAM RAIL", lineno)
                 try:
                     rail = Rail(np.array(vals[:2]), vals[2], vals[3], vals[4])
+                except InputError as exc:
+                    raise b.error(str(exc), lineno) from None
+                b.rails.append((vid, rail, lineno))
+                b.items.append(("rail", (vid, rail), lineno))
+            elif ext == "RAILPATH":
+                take("RAILPATH")
+                n_vals = len(parts) - 3
+                if n_vals < 6 or n_vals % 2:
+                    raise b.error("#FGSLAM RAILPATH needs id lateral_sigma heading_sigma and at least two x y points",
+                                  lineno)
+                vals = b.numbers(parts[3:], n_vals, "#FGSLAM RAILPATH", "id lateral_sigma heading_sigma x1 y1 ...",
+                                 lineno)
+                vid = b.vertex_id(parts[2], "#FGSLAM RAILPATH", lineno)
+                try:
+                    rail = Rail(lateral_sigma=vals[0], heading_sigma=vals[1],
+                                points_xy=np.array(vals[2:], dtype=float).reshape(-1, 2))
                 except InputError as exc:
                     raise b.error(str(exc), lineno) from None
                 b.rails.append((vid, rail, lineno))
@@ -425,10 +443,18 @@ def write_g2o_file(path: str | Path, graph: PoseGraph) -> Path:
     for vid, p, u in zip(graph.prior_ids, graph.prior_xyt, prior_upper):
         lines.append(f"EDGE_PRIOR_SE2 {int(vid)} {_fmt(p)} {_fmt(u)}")
     for vid, rail in zip(graph.rail_ids, graph.rails):
-        values = [*rail.point_xy, rail.direction, rail.lateral_sigma, rail.heading_sigma]
-        lines.append(f"#FGSLAM RAIL {int(vid)} {_fmt(np.array(values))}")
+        lines.append(_rail_line(int(vid), rail))
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path
+
+
+def _rail_line(vid: int, rail: Rail) -> str:
+    """The comment line of a rail prior: ``RAIL`` for a straight track, ``RAILPATH`` with every point otherwise."""
+    if rail.is_straight:
+        values = [*rail.point_xy, rail.direction, rail.lateral_sigma, rail.heading_sigma]
+        return f"#FGSLAM RAIL {vid} {_fmt(np.array(values))}"
+    values = np.concatenate([[rail.lateral_sigma, rail.heading_sigma], np.asarray(rail.points_xy).reshape(-1)])
+    return f"#FGSLAM RAILPATH {vid} {_fmt(values)}"
 
 
 def write_backend_g2o(path: str | Path, backend: Backend, poses_xyt: np.ndarray | None = None) -> Path:
@@ -454,8 +480,7 @@ def write_backend_g2o(path: str | Path, backend: Backend, poses_xyt: np.ndarray 
     for e in backend.edges:
         robust = e.robust if e.robust is not None and e.robust.kernel is not RobustKernel.NONE else None
         if e.kind is EdgeKind.RAIL:
-            values = [*e.rail.point_xy, e.rail.direction, e.rail.lateral_sigma, e.rail.heading_sigma]
-            lines.append(f"#FGSLAM RAIL {e.i} {_fmt(np.array(values))}")
+            lines.append(_rail_line(e.i, e.rail))
         elif e.translation_xy is not None:
             info = np.linalg.inv(e.translation_cov)
             upper = np.array([info[0, 0], 0.5 * (info[0, 1] + info[1, 0]), info[1, 1]])
