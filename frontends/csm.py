@@ -12,11 +12,14 @@ cell shifts in translation); the covariance comes from ``p_j ∝ exp((s_j - s_ma
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
+from scipy.stats import chi2
 
 from fgslam import se2
 from fgslam.errors import ConfigError, InputError
@@ -82,7 +85,10 @@ class LookupTable:
     """A log-likelihood grid ``values (H, W)`` (float32, ``values[iy, ix]``) in the reference frame.
 
     Cell ``(ix, iy)`` covers ``[origin_x + ix * res, origin_x + (ix + 1) * res)`` (same layout as
-    ``fgslam.grid.GridSpec``); points outside the grid score ``config.floor``. Build with ``from_points``.
+    ``fgslam.grid.GridSpec``); points outside the grid score ``config.floor``. Build with ``from_points``, which
+    also keeps the reference ``points_xy (N,2)``, their input ``source_cov_xy (N,2,2)`` (or None) and the
+    per-point Gaussian ``point_cov (N,2,2)`` the grid was stamped with: the matcher's self-calibration reads them
+    (residuals at the optimum, local geometry) and asks for ``rescaled`` copies.
     """
 
     values: np.ndarray
@@ -90,7 +96,12 @@ class LookupTable:
     origin_y: float
     config: LookupTableConfig
     n_points: int
+    points_xy: np.ndarray | None = field(default=None, repr=False)
+    source_cov_xy: np.ndarray | None = field(default=None, repr=False)
+    point_cov: np.ndarray | None = field(default=None, repr=False)
+    member_ids: np.ndarray | None = field(default=None, repr=False)
     _pyramids: dict = field(default_factory=dict, repr=False, compare=False)
+    _derived: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def resolution(self) -> float:
@@ -106,9 +117,14 @@ class LookupTable:
 
     @classmethod
     def from_points(
-        cls, points_xy: np.ndarray, config: LookupTableConfig | None = None, cov_xy: np.ndarray | None = None
+        cls, points_xy: np.ndarray, config: LookupTableConfig | None = None, cov_xy: np.ndarray | None = None,
+        member_ids: np.ndarray | None = None,
     ) -> "LookupTable":
-        """Rasterise reference ``points_xy (N,2)`` (with optional ``cov_xy (N,2,2)``) into a likelihood grid."""
+        """Rasterise reference ``points_xy (N,2)`` (with optional ``cov_xy (N,2,2)``) into a likelihood grid.
+
+        ``member_ids (N,)``: which scan of a submap each point came from (None: one scan). Their mutual
+        consistency gives the reference's own pose uncertainty (``member_pose_cov``).
+        """
         config = config or LookupTableConfig()
         pts = np.asarray(points_xy, dtype=float)
         if pts.ndim != 2 or pts.shape[1] != 2:
@@ -175,8 +191,62 @@ class LookupTable:
                 keep = (val > config.floor) & (gxb >= 0) & (gxb < width) & (gyb >= 0) & (gyb < height)
                 np.maximum.at(grid, gyb[keep] * width + gxb[keep], val[keep])
         values = grid.reshape(height, width).astype(np.float32)
-        values.setflags(write=False)
-        return cls(values, float(lo[0]), float(lo[1]), config, int(len(pts)))
+        source_cov = None if cov_xy is None else np.asarray(cov_xy, dtype=float).copy()
+        members = None
+        if member_ids is not None:
+            members = np.asarray(member_ids).reshape(-1).astype(np.int64)
+            if members.shape != (len(pts),):
+                raise InputError(f"lookup table member_ids must have shape ({len(pts)},), got {members.shape}")
+        pts = pts.copy()
+        for arr in (values, pts, cov) + tuple(a for a in (source_cov, members) if a is not None):
+            arr.setflags(write=False)
+        return cls(values, float(lo[0]), float(lo[1]), config, int(len(pts)), pts, source_cov, cov, members)
+
+    def rescaled(self, factor: float) -> "LookupTable":
+        """The table rebuilt with every point Gaussian ``C_j`` multiplied by ``factor`` (cached per factor).
+
+        Both terms scale: ``cov_scale -> factor * cov_scale`` and ``sigma**2 + res**2/12 -> factor * (...)``.
+        """
+        if self.points_xy is None:
+            raise InputError("this lookup table keeps no reference points, so it cannot be rescaled")
+        key = ("rescaled", float(factor))
+        if key not in self._derived:
+            cfg = self.config
+            res2 = cfg.resolution**2 / 12.0
+            sigma = math.sqrt(max(factor * (cfg.sigma**2 + res2) - res2, 0.0))
+            new_cfg = dataclasses.replace(cfg, sigma=sigma, cov_scale=cfg.cov_scale * factor)
+            rescaled_keys = [k for k in self._derived if k[0] == "rescaled"]
+            if len(rescaled_keys) >= 2:  # keep the two most recent factors (tables are large)
+                self._derived.pop(rescaled_keys[0])
+            table = LookupTable.from_points(self.points_xy, new_cfg, self.source_cov_xy, self.member_ids)
+            if "structure" in self._derived:  # same points, same neighbourhoods
+                table._derived["structure"] = self._derived["structure"]
+            if "member_pose_cov" in self._derived:
+                table._derived["member_pose_cov"] = self._derived["member_pose_cov"]
+            self._derived[key] = table
+        return self._derived[key]
+
+    def member_pose_cov(self) -> np.ndarray:
+        """Covariance ``(3,3)`` of the reference frame as the members realise it (about the table origin; zero
+        for one scan), from the submap's own consistency (cached).
+
+        Each member's rigid misalignment ``delta_m`` against the other members is fitted from its points'
+        residuals to their nearest other-member point (the same line/point residual model and gate as the
+        matcher's calibration); ``E[delta delta^T]`` minus each fit's own noise is the members' pose jitter
+        ``J``, and a scan matched against all members sees their average: ``J / M``.
+        """
+        if "member_pose_cov" not in self._derived:
+            self._derived["member_pose_cov"] = _member_pose_cov(self)
+        return self._derived["member_pose_cov"]
+
+    def structure(self) -> "_Structure":
+        """Local geometry of the reference points (cached): a k-d tree, and per point whether its neighbourhood
+        is a line (then its unit normal) -- what the points' geometry can constrain, whatever the grid shows."""
+        if "structure" not in self._derived:
+            if self.points_xy is None:
+                raise InputError("this lookup table keeps no reference points")
+            self._derived["structure"] = _local_structure(self.points_xy, self.point_cov, self.member_ids)
+        return self._derived["structure"]
 
     @classmethod
     def from_scan(cls, scan: Scan, config: LookupTableConfig | None = None) -> "LookupTable":
@@ -219,6 +289,78 @@ class LookupTable:
                 self._pyramids.pop(next(iter(self._pyramids)))
             self._pyramids[key] = levels
         return self._pyramids[key]
+
+
+@dataclass(frozen=True)
+class _Structure:
+    """Reference-point geometry: ``tree`` (k-d tree of the points), ``linear (N,)`` (neighbourhood is a line) and
+    ``normals (N,2)`` (unit normal of that line; unused where not linear) and ``normal_var (N,)``."""
+
+    tree: cKDTree
+    linear: np.ndarray
+    normals: np.ndarray
+    normal_var: np.ndarray  # (N,) variance of the normal's tilt (rad^2): a line fit's slope variance
+    supported: np.ndarray  # (N,) bool: a line point, or an isolated point another member also saw
+
+
+_NEIGHBOURS = 32  # neighbourhood of a reference point for its local geometry
+_NEIGHBOUR_RADIUS = 1.5  # m; neighbours farther away are not part of the local surface
+_NOISE_RADII = 8.0  # ... or this many sigmas of the point's own Gaussian, if wider
+_LINE_RATIO = 0.1  # a neighbourhood is a line when its scatter's eigenvalue ratio (min / max) is below this
+
+
+def _local_structure(points_xy: np.ndarray, point_cov: np.ndarray, member_ids: np.ndarray | None) -> _Structure:
+    """Per reference point: is its neighbourhood (``_NEIGHBOURS`` nearest within ``_NEIGHBOUR_RADIUS`` or
+    ``_NOISE_RADII`` point sigmas, from the same member scan, so that misaligned members do not thicken a wall) a
+    line?
+
+    A point on a wall constrains only the direction across the wall, however the max-over-points grid ripples
+    along it; an isolated point (a post, a corner, a cluster of returns) constrains both.
+    """
+    tree = cKDTree(points_xy)
+    local = tree
+    if member_ids is not None and len(np.unique(member_ids)) > 1:
+        spread = float(np.ptp(points_xy[:, 0])) + 10.0 * _NEIGHBOUR_RADIUS
+        local = cKDTree(points_xy + np.stack([member_ids * spread, np.zeros(len(points_xy))], axis=1))
+    k = min(_NEIGHBOURS, len(points_xy))
+    # noisy points (far radar returns) need a wider neighbourhood for a wall to look thin against its length
+    tr = point_cov[:, 0, 0] + point_cov[:, 1, 1]
+    radius = np.maximum(_NEIGHBOUR_RADIUS, _NOISE_RADII * np.sqrt(tr))
+
+    def line_fit(kdtree):
+        dist, idx = kdtree.query(kdtree.data, k=k, distance_upper_bound=float(radius.max()))
+        dist, idx = np.reshape(dist, (len(points_xy), k)), np.reshape(idx, (len(points_xy), k))
+        ok = dist <= radius[:, None]
+        count = ok.sum(axis=1)
+        nb = points_xy[np.where(ok, idx, 0)]  # (N, k, 2); missing neighbours are masked out below
+        wts = ok / np.maximum(count, 1)[:, None]
+        centre = np.einsum("nk,nkd->nd", wts, nb)
+        d = nb - centre[:, None, :]
+        vals, vecs = np.linalg.eigh(np.einsum("nk,nki,nkj->nij", wts, d, d))  # ascending
+        linear = (count >= 3) & (vals[:, 0] < _LINE_RATIO * vals[:, 1])
+        return linear, vecs[:, :, 0], vals[:, 0] / np.maximum(count * vals[:, 1], 1e-300)
+
+    linear, normals, normal_var = line_fit(local)
+    if local is not tree:
+        # too few returns of its own scan nearby (near range): the members together may still show the line
+        joint = line_fit(tree)
+        use = ~linear & joint[0]
+        linear = linear | use
+        normals = np.where(use[:, None], joint[1], normals)
+        normal_var = np.where(use, joint[2], normal_var)
+    normals = np.ascontiguousarray(normals)
+    supported = np.ones(len(points_xy), bool)
+    if local is not tree:
+        # In a submap an isolated return that no other member saw within 3 sigma is clutter or multipath: it
+        # constrains no direction (it can only fake one along a corridor).
+        dist, idx = tree.query(points_xy, k=k, distance_upper_bound=float(3.0 * np.sqrt(tr.max())))
+        dist, idx = np.reshape(dist, (len(points_xy), k)), np.reshape(idx, (len(points_xy), k))
+        near = (dist <= 3.0 * np.sqrt(tr)[:, None]) & (member_ids[np.minimum(idx, len(points_xy) - 1)]
+                                                        != member_ids[:, None])
+        supported = linear | near.any(axis=1)
+    for arr in (linear, normals, normal_var, supported):
+        arr.setflags(write=False)
+    return _Structure(tree, linear, normals, normal_var, supported)
 
 
 def cartographer_angular_step(max_range: float, resolution: float) -> float:
@@ -290,6 +432,8 @@ class MatcherConfig:
     degenerate_sigma_theta: float = 1.0
     max_depth: int = 6
     beyond_window_degenerate: bool = False
+    self_calibrate: bool = True
+    min_information_ratio: float = 0.2
 
     def __post_init__(self) -> None:
         if self.angular_step is not None and not (np.isfinite(self.angular_step) and self.angular_step > 0):
@@ -304,6 +448,8 @@ class MatcherConfig:
             raise ConfigError(f"matcher border_ratio must be in (0, 1], got {self.border_ratio}")
         if not (self.degenerate_sigma_xy > 0 and self.degenerate_sigma_theta > 0):
             raise ConfigError("matcher degenerate sigmas must be positive")
+        if not (np.isfinite(self.min_information_ratio) and self.min_information_ratio >= 0):
+            raise ConfigError(f"matcher min_information_ratio must be >= 0, got {self.min_information_ratio}")
         if not (0 <= self.max_depth <= 10):
             raise ConfigError(f"matcher max_depth must be in [0, 10], got {self.max_depth}")
         if isinstance(self.method, str):
@@ -344,6 +490,8 @@ class MatchResult:
     angular_step: float
     temperature: float
     method: SearchMethod
+    variance_factor: float = 1.0
+    information_ratio: float = math.inf
 
 
 @dataclass(frozen=True)
@@ -404,11 +552,24 @@ class CorrelativeScanMatcher:
         prob = self._prepare(pts, w, table, prior, nx, ny, na, step)
         n_window = (2 * na + 1) * (2 * nx + 1) * (2 * ny + 1)
         cutoff = cfg.temperature * (math.log(n_window) + math.log(1.0 / cfg.mass_epsilon))
-        if method is SearchMethod.EXHAUSTIVE:
-            ka, kx, ky, s, evaluated = _exhaustive(prob, cutoff)
-        else:
-            ka, kx, ky, s, evaluated = _branch_and_bound(prob, cutoff, min(cfg.max_depth, _depth_for(nx, ny)))
-        return self._result(prob, prior, table, ka, kx, ky, s, evaluated, n_window, w, method, cutoff)
+        depth = min(cfg.max_depth, _depth_for(nx, ny))
+        ka, kx, ky, s, evaluated = _search(prob, method, cutoff, depth)
+        score = float(s.max())
+        factor, info = 1.0, None
+        if cfg.self_calibrate and table.points_xy is not None:
+            best = _grid_pose(prob, ka, kx, ky, s)
+            k_hat, info = _calibration(table, pts, w, best)
+            if k_hat > _RESCALE_TOLERANCE:
+                # The residuals at the optimum are wider than the table assumed (no or too small per-point
+                # covariances, a submap whose members disagree): search again on the table rebuilt at that scale.
+                factor = float(2.0 ** (math.ceil(4.0 * math.log2(k_hat)) / 4.0))
+                search_table = table.rescaled(factor)
+                prob = self._prepare(pts, w, search_table, prior, nx, ny, na, step)
+                ka, kx, ky, s, more = _search(prob, method, cutoff, depth)
+                evaluated += more
+                _, info = _calibration(search_table, pts, w, _grid_pose(prob, ka, kx, ky, s))
+        return self._result(prob, prior, table, ka, kx, ky, s, evaluated, n_window, w, method, cutoff, score,
+                            factor, info)
 
     # -- preparation ---------------------------------------------------------------------------------------------
 
@@ -436,7 +597,8 @@ class CorrelativeScanMatcher:
 
     # -- covariance ----------------------------------------------------------------------------------------------
 
-    def _result(self, prob, prior, table, ka, kx, ky, s, evaluated, n_window, w, method, cutoff) -> MatchResult:
+    def _result(self, prob, prior, table, ka, kx, ky, s, evaluated, n_window, w, method, cutoff, score, factor,
+                info) -> MatchResult:
         cfg = self.config
         res = table.resolution
         temp = cfg.temperature
@@ -467,7 +629,12 @@ class CorrelativeScanMatcher:
         sharp = np.sqrt(np.diag(cov)) < 0.5 * scale
         # Grid quantisation: the true pose lies anywhere in its grid cell (variance step^2/12 per axis).
         cov += np.diag(scale**2 / 12.0)
-        fixed = degenerate & ~sharp
+        # A direction in which the surface claims far more information than the points' geometry can give (a
+        # corridor's walls, rippled along the track by the max-over-points grid and the range cut) is degenerate
+        # whatever the surface's shape: those axes are never refined.
+        geometric, info_ratio = _geometric_degeneracy(cov, info, scale, cfg.min_information_ratio, halves)
+        degenerate = degenerate | geometric
+        fixed = (degenerate & ~sharp) | geometric
         refined = None
         if (sharp & ~fixed).any():
             # Part of the peak is narrower than half a grid step: the grid moments cannot resolve it (nor a
@@ -490,6 +657,7 @@ class CorrelativeScanMatcher:
                 )
         if refined is None:
             fixed = degenerate.copy()
+        fixed = fixed | geometric
         degenerate = fixed
         free = ~fixed
         # Regression of the free axes on the degenerate ones (the corridor direction) and the free axes'
@@ -506,6 +674,10 @@ class CorrelativeScanMatcher:
         cond = _clip_eigenvalues(cond, float(np.min((scale[free] / 16.0) ** 2 / 12.0)) if free.any() else 0.0)
         cov = _assemble(cond, slope, free, fixed, cfg.degenerate_sigma_xy, cfg.degenerate_sigma_theta)
         pose = prior + mean
+        if cfg.self_calibrate and table.member_ids is not None:
+            # the reference frame itself is only as good as its members agree (a submap's pose jitter)
+            move = np.array([[1.0, 0.0, -pose[1]], [0.0, 1.0, pose[0]], [0.0, 0.0, 1.0]])
+            cov = cov + move @ table.member_pose_cov() @ move.T
         pose[2] = float(se2.wrap(pose[2]))
         best = prior + off[ibest]
         best[2] = float(se2.wrap(best[2]))
@@ -519,8 +691,8 @@ class CorrelativeScanMatcher:
             pose=pose,
             covariance=cov_body,
             covariance_table=cov,
-            score=s_max,
-            mean_score=s_max / float(w.sum()),
+            score=score,
+            mean_score=score / float(w.sum()),
             best_pose=best,
             n_points=len(w),
             degenerate=degenerate,
@@ -531,6 +703,8 @@ class CorrelativeScanMatcher:
             angular_step=float(prob.step),
             temperature=float(temp),
             method=method,
+            variance_factor=float(factor),
+            information_ratio=float(info_ratio),
         )
 
 
@@ -605,6 +779,175 @@ def _bilinear_scores(prob: _Problem, offsets: np.ndarray) -> np.ndarray:
     v = (grid[i00] * (1 - tx) * (1 - ty) + grid[i00 + 1] * tx * (1 - ty)
          + grid[i00 + prob.row] * (1 - tx) * ty + grid[i00 + prob.row + 1] * tx * ty)
     return v @ prob.weights
+
+
+_RESCALE_TOLERANCE = 1.25  # variance factors up to this are left to the table as built (one search, not two)
+_GATE_PROB = 0.99  # residuals beyond this chi-square quantile (at the current scale) are outliers or clutter
+_GATE = {d: float(chi2.ppf(_GATE_PROB, d)) for d in (1, 2)}
+_TRUNCATED_MEAN = {d: float(chi2.cdf(_GATE[d], d + 2) / _GATE_PROB) for d in (1, 2)}  # E[X | X < gate] / d
+_MEDIAN = {d: float(chi2.median(d)) for d in (1, 2)}
+
+
+def _member_pose_cov(table: LookupTable) -> np.ndarray:
+    ids = table.member_ids
+    out = np.zeros((3, 3))
+    if ids is None:
+        return out
+    labels, inverse = np.unique(ids, return_inverse=True)
+    n_members = len(labels)
+    if n_members < 2:
+        return out
+    st = table.structure()
+    pts = table.points_xy
+    anchor = np.flatnonzero(inverse == 0)  # the lowest id: the submap's first scan, which defines its frame
+    sel = np.flatnonzero(inverse != 0)
+    _, nearest = cKDTree(pts[anchor]).query(pts[sel])
+    j = anchor[nearest]
+    resid = pts[sel] - pts[j]
+    m2, lin, nrm, var_n, inv = _residual_terms(table, st, resid, j)
+    kf, inl = _variance_factor(m2, lin, np.ones(len(sel)))
+    # weighted least squares per member against the anchor: residual = J delta_m
+    jac = _jacobians(pts[sel], np.zeros(3))
+    g_iso = np.einsum("nai,nab,nb->ni", jac, inv, resid)
+    jn = np.einsum("na,nai->ni", nrm, jac)
+    g_lin = jn * (np.einsum("ni,ni->n", resid, nrm) / var_n)[:, None]
+    g = np.where(lin[:, None], g_lin, g_iso) * inl[:, None]
+    per_point = _point_information(pts[sel], np.zeros(3), lin, nrm, var_n, inv, st.normal_var[j]) * inl[:, None, None]
+    member = inverse[sel]
+    h = np.zeros((n_members, 3, 3))
+    np.add.at(h, member, per_point)
+    gm = np.zeros((n_members, 3))
+    np.add.at(gm, member, g)
+    acc = np.zeros((3, 3))
+    for m in range(1, n_members):
+        if np.trace(h[m]) <= 0:
+            continue  # no overlap with the anchor: nothing measured
+        # a ridge keeps directions the overlap does not constrain (a corridor's track) at zero misalignment
+        hm = h[m] + 1e-6 * np.trace(h[m]) * np.eye(3)
+        delta = np.linalg.solve(hm, gm[m])
+        acc += np.outer(delta, delta) - kf * np.linalg.inv(hm)
+    # members' misalignment second moment (the anchor's is zero); a scan matched against all of them sees about
+    # their average
+    moment = _clip_eigenvalues(acc / n_members, 0.0)
+    return moment
+
+
+def _residual_terms(table: LookupTable, st: "_Structure", resid: np.ndarray, j: np.ndarray):
+    """Squared Mahalanobis residuals against reference points ``j`` (1 dof across a line, 2 dof elsewhere)."""
+    cov = table.point_cov[j]
+    lin = st.linear[j]
+    nrm = st.normals[j]
+    var_n = np.einsum("ni,nij,nj->n", nrm, cov, nrm)
+    det = cov[:, 0, 0] * cov[:, 1, 1] - cov[:, 0, 1] ** 2
+    inv = np.stack([np.stack([cov[:, 1, 1], -cov[:, 0, 1]], -1), np.stack([-cov[:, 1, 0], cov[:, 0, 0]], -1)], 1)
+    inv /= det[:, None, None]
+    m2 = np.where(lin, np.einsum("ni,ni->n", resid, nrm) ** 2 / var_n, np.einsum("ni,nij,nj->n", resid, inv, resid))
+    return m2, lin, nrm, var_n, inv
+
+
+def _variance_factor(m2: np.ndarray, lin: np.ndarray, w: np.ndarray) -> tuple[float, np.ndarray]:
+    """Robust a-posteriori variance factor of squared residuals ``m2`` (1 dof where ``lin``, else 2) and the
+    inlier mask: mean per dof over the residuals inside the ``_GATE_PROB`` gate at the current factor, corrected
+    for that truncation, iterated from the median."""
+    gate = np.where(lin, _GATE[1], _GATE[2])
+    per_dof = np.where(lin, _TRUNCATED_MEAN[1], 2 * _TRUNCATED_MEAN[2])
+    k = max(_weighted_median(m2 / np.where(lin, _MEDIAN[1], _MEDIAN[2]), w), 1e-6)
+    inl = m2 < gate * k
+    for _ in range(20):
+        inl = m2 < gate * k
+        if not inl.any():
+            break
+        k_new = float(np.sum(w[inl] * m2[inl]) / np.sum(w[inl] * per_dof[inl]))
+        done = abs(k_new - k) <= 1e-3 * k
+        k = k_new
+        if done:
+            break
+    return k, m2 < gate * k
+
+
+def _jacobians(q: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """``d q / d (x, y, theta)`` ``(n,2,3)`` of table-frame points ``q`` moved by a pose increment at ``pose``."""
+    dq = q - pose[:2]
+    jac = np.zeros((len(q), 2, 3))
+    jac[:, 0, 0] = jac[:, 1, 1] = 1.0
+    jac[:, 0, 2] = -dq[:, 1]
+    jac[:, 1, 2] = dq[:, 0]
+    return jac
+
+
+def _point_information(q, pose, lin, nrm, var_n, inv, tilt_var) -> np.ndarray:
+    """Per-point Gauss-Newton information ``(n,3,3)``: ``J^T C^-1 J`` (2 dof) or ``J^T n n^T J / var_n`` (line).
+
+    A fitted normal is tilted by noise (variance ``tilt_var``), which alone would lend a wall information along
+    itself (``E[n n^T] = n n^T + tilt_var t t^T``): that expected part is subtracted, so a straight corridor's
+    along-track information sums to about zero instead of to the normals' noise.
+    """
+    jac = _jacobians(q, pose)
+    info_iso = np.einsum("nai,nab,nbj->nij", jac, inv, jac)
+    jn = np.einsum("na,nai->ni", nrm, jac)
+    tangent = np.stack([-nrm[:, 1], nrm[:, 0]], axis=1)
+    jt = np.einsum("na,nai->ni", tangent, jac)
+    info_lin = (jn[:, :, None] * jn[:, None, :] - tilt_var[:, None, None] * jt[:, :, None] * jt[:, None, :])
+    info_lin /= var_n[:, None, None]
+    return np.where(lin[:, None, None], info_lin, info_iso)
+
+
+def _search(prob: _Problem, method: SearchMethod, cutoff: float, depth: int):
+    if method is SearchMethod.EXHAUSTIVE:
+        return _exhaustive(prob, cutoff)
+    return _branch_and_bound(prob, cutoff, depth)
+
+
+def _grid_pose(prob: _Problem, ka, kx, ky, s) -> np.ndarray:
+    """The best grid pose (reference frame)."""
+    i = int(np.argmax(s))
+    return prob.prior + np.array([kx[i] * prob.resolution, ky[i] * prob.resolution, ka[i] * prob.step])
+
+
+def _calibration(table: LookupTable, points_xy: np.ndarray, w: np.ndarray, pose: np.ndarray):
+    """A-posteriori variance factor of the residuals at ``pose`` and the information the points' geometry gives.
+
+    Each scan point's residual to its nearest reference point ``j`` is measured against the Gaussian ``C_j`` the
+    table assumed: across the line for a reference point whose neighbourhood is a line (1 dof: along a wall the
+    nearest point is arbitrary), in full otherwise (2 dof). The factor ``k`` is the robust weighted mean of the
+    squared Mahalanobis residuals per dof (``_variance_factor``). The information ``(3,3)`` (table axes, at the
+    table's scale) is the Gauss-Newton one of the inlier residuals: ``sum_i w_i J_i^T C^-1 J_i`` with
+    ``J = n^T [I, dR/dtheta p]`` on a line, ``[I, dR/dtheta p]`` elsewhere.
+    """
+    st = table.structure()
+    q = se2.transform_points(pose, points_xy)
+    _, j = st.tree.query(q)
+    m2, lin, nrm, var_n, inv = _residual_terms(table, st, q - table.points_xy[j], j)
+    k, inl = _variance_factor(m2, lin, w)
+    info = np.einsum("n,nij->ij", w * inl * st.supported[j],
+                     _point_information(q, pose, lin, nrm, var_n, inv, st.normal_var[j]))
+    return k, info
+
+
+def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
+    order = np.argsort(x)
+    cw = np.cumsum(w[order])
+    return float(x[order][np.searchsorted(cw, 0.5 * cw[-1])])
+
+
+def _geometric_degeneracy(cov: np.ndarray, info: np.ndarray | None, scale: np.ndarray, min_ratio: float,
+                          halves) -> tuple[np.ndarray, float]:
+    """Axes along which the surface's covariance ``cov`` claims more than ``1 / min_ratio`` times the information
+    the points' geometry gives (``info``): eigen-directions of ``cov^1/2 info cov^1/2`` with an eigenvalue below
+    ``min_ratio``, each assigned to the table axis it moves most (in grid steps). Also returns the smallest ratio."""
+    out = np.zeros(3, bool)
+    if info is None:
+        return out, math.inf
+    vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
+    half = (vecs * np.sqrt(np.maximum(vals, 0.0))) @ vecs.T
+    ratios, dirs = np.linalg.eigh(half @ info @ half)
+    for mu, u in zip(ratios, dirs.T):
+        if mu >= min_ratio:
+            break
+        v = np.abs(half @ u) / scale
+        v[out | (np.array(halves) == 0)] = -1.0
+        out[int(np.argmax(v))] = True
+    return out, float(ratios[0])
 
 
 def _clip_eigenvalues(cov: np.ndarray, floor: float) -> np.ndarray:

@@ -109,7 +109,8 @@ class Submap:
             pts = self.points_xy()
             if len(pts) == 0:
                 raise InputError("submap has no points to build a lookup table from")
-            self._table = LookupTable.from_points(pts, self.config.table, self.cov_xy())
+            members = np.repeat(np.arange(self.n_scans), [len(p) for p in self._points])
+            self._table = LookupTable.from_points(pts, self.config.table, self.cov_xy(), members)
         return self._table
 
 

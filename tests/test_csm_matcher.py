@@ -108,7 +108,8 @@ def test_branch_and_bound_equals_exhaustive(seed):
     np.testing.assert_allclose(bb.covariance, ex.covariance, rtol=1e-6, atol=1e-14)
     np.testing.assert_array_equal(bb.degenerate, ex.degenerate)
     assert bb.n_support == ex.n_support
-    assert ex.evaluated == ex.n_window
+    # one exhaustive pass, or two when the matcher re-searched on its rescaled table
+    assert ex.evaluated == ex.n_window * (2 if ex.variance_factor > 1 else 1)
     assert bb.evaluated < ex.evaluated
 
 
@@ -235,3 +236,31 @@ def test_lookup_values_follow_the_gaussian():
                                                                          / 0.01) + 0.5) * 0.01
         assert table.lookup(x)[0] == pytest.approx(-0.5 * centre @ centre / var, rel=1e-5, abs=1e-6)
     assert table.lookup(np.array([[0.5, 0.0], [50.0, 0.0]])).tolist() == [cfg.floor, cfg.floor]
+
+
+@pytest.mark.parametrize("spacing", [0.3, 0.02])
+def test_range_cut_corridor_is_flagged_scan_to_scan_and_to_submap(spacing):
+    """Issue 15's case: a 60 m corridor seen to 5 m, true dx 0.30 m, prior 0.25 m, default settings. The range cut
+    and the grid ripple make the surface peaky along the track although no geometry constrains it: the old matcher
+    returned dx ~0 with sigma_x of millimetres and nothing flagged. Along-track must be degenerate (inflated),
+    across-track and heading must stay constrained."""
+    rng = np.random.default_rng(15)
+    world = corridor_scene(length=60.0, width=4.0, spacing=spacing)
+    truth = np.array([0.30, 0.0, 0.0])
+    prior = np.array([0.25, 0.0, 0.0])
+    matcher = CorrelativeScanMatcher()
+    scan = laser_observe(world, truth, rng, SIGMA, max_range=5.0)
+    ref = laser_observe(world, np.zeros(3), rng, SIGMA, max_range=5.0)
+    from frontends.submap import Submap
+
+    sub = Submap(np.array([-0.6, 0.0, 0.0]))
+    for x in (-0.6, -0.3, 0.0):
+        sub.insert(laser_observe(world, np.array([x, 0.0, 0.0]), rng, SIGMA, max_range=5.0), np.array([x, 0.0, 0.0]))
+    results = [matcher.match(scan, LookupTable.from_scan(ref), prior),
+               matcher.match(scan, sub.table, se2.between(sub.anchor_pose, prior))]
+    truths = [truth, se2.between(sub.anchor_pose, truth)]
+    for r, t in zip(results, truths):
+        assert r.degenerate[0] and not r.degenerate[1] and not r.degenerate[2], r.degenerate
+        assert math.sqrt(r.covariance_table[0, 0]) > 1.0
+        assert math.sqrt(r.covariance_table[1, 1]) < 0.05 and abs(r.pose[1] - t[1]) < 0.05
+        assert abs(r.pose[2] - t[2]) < math.radians(1.0)

@@ -15,7 +15,7 @@ from frontends.scan import Scan
 from frontends.sensor import RadarSensorModel
 
 __all__ = ["ScanPair", "radar_observe", "random_scatterers", "radar_pair", "structured_scene", "corridor_scene",
-           "laser_observe"]
+           "laser_observe", "REFERENCE_KINDS", "ReferenceCase", "reference_case"]
 
 
 @dataclass(frozen=True)
@@ -124,3 +124,134 @@ def laser_observe(
     if n_points is not None and len(local) > n_points:
         local = local[rng.choice(len(local), n_points, replace=False)]
     return Scan(local + rng.normal(0.0, sigma, local.shape))
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Reference kinds for the calibration benchmark (simulated; every case draws from the caller's seeded generator)
+# ----------------------------------------------------------------------------------------------------------------
+
+REFERENCE_KINDS = ("radar_scan", "radar_submap", "laser_room", "laser_submap", "radar_posts", "corridor",
+                   "radar_corridor")
+
+
+@dataclass(frozen=True)
+class ReferenceCase:
+    """One match to calibrate: reference ``points_xy (N,2)`` / ``cov_xy (N,2,2)`` (or None) in the reference frame,
+    a ``query`` scan, the true ``between(x_ref, x_query)`` (``truth``), the ``prior`` handed to the matcher, the
+    search ``window`` half-widths ``(x, y, theta)``, the table ``resolution`` and whether the scene leaves a
+    direction unconstrained (``degenerate_axis``: the table axis index, or -1)."""
+
+    kind: str
+    points_xy: np.ndarray
+    cov_xy: np.ndarray | None
+    query: Scan
+    truth: np.ndarray
+    prior: np.ndarray
+    window: tuple[float, float, float]
+    resolution: float
+    degenerate_axis: int = -1
+    member_ids: np.ndarray | None = None
+
+
+def _room_scatterers(rng: np.random.Generator, n_wall: int) -> np.ndarray:
+    """Radar returns of a room: ``n_wall`` random points on its walls plus its posts (a fresh draw per scan)."""
+    walls = structured_scene(0.02)
+    return walls[rng.choice(len(walls), n_wall, replace=False)]
+
+
+def _jittered_submap(rng, observe, member_poses, sigma_t, sigma_theta):
+    """Member scans observed at the true poses, inserted at poses jittered by ``sigma_t`` m / ``sigma_theta`` rad
+    (the pose error a submap's own estimates carry); points and covariances in the frame of the first estimate."""
+    est = member_poses + rng.normal(0.0, 1.0, member_poses.shape) * np.array([sigma_t, sigma_t, sigma_theta])
+    est[0] = member_poses[0]  # the anchor defines the frame
+    pts, covs = [], []
+    for true_pose, est_pose in zip(member_poses, est):
+        scan = observe(true_pose)
+        p, c = scan.transformed(se2.between(est[0], est_pose))
+        pts.append(p)
+        covs.append(c)
+    cov = None if any(c is None for c in covs) else np.concatenate(covs)
+    members = np.repeat(np.arange(len(pts)), [len(p) for p in pts])
+    return np.concatenate(pts), cov, members
+
+
+def reference_case(kind: str, rng: np.random.Generator) -> ReferenceCase:
+    """One simulated case of reference ``kind`` (see ``REFERENCE_KINDS``):
+
+    - ``radar_scan``: scan-to-scan, 80 random scatterers, ARS408-like noise, 10 % clutter, 20-60 query points.
+    - ``radar_submap``: 8 radar scans of a room (random wall returns + posts per scan, 10 % clutter) inserted with
+      5-15 cm / 1-2 deg pose jitter; query near the last member.
+    - ``laser_room``: scan-to-scan laser (2 cm noise) in a room, no per-point covariances.
+    - ``laser_submap``: 5 laser scans of the room with 5-15 cm / 1-2 deg member jitter, no covariances.
+    - ``radar_posts``: notebook 02's tunnel (walls 5 m apart + 8 posts), submap of 5 scans 0.5 m apart.
+    - ``corridor``: laser scan-to-scan in a 60 m corridor with a 5 m range cut (unconstrained along x).
+    - ``radar_corridor``: notebook 02's degenerate stretch (walls only, submap of 5 radar scans).
+    """
+    sensor = RadarSensorModel()
+    if kind == "radar_scan":
+        truth = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), np.radians(rng.uniform(-2, 2))])
+        pair = radar_pair(rng, sensor, truth, int(rng.integers(20, 61)), clutter_fraction=0.1)
+        return ReferenceCase(kind, pair.reference.points_xy, pair.reference.cov_xy, pair.query, truth, np.zeros(3),
+                             (0.5, 0.5, np.radians(4.0)), 0.05)
+    if kind in ("radar_submap", "laser_submap"):
+        n_members = 8 if kind == "radar_submap" else 5
+        heading = rng.uniform(-np.pi, np.pi)
+        start = np.array([rng.uniform(-3, 3), rng.uniform(-2, 2)])
+        step = 0.3 * np.array([np.cos(heading), np.sin(heading)])
+        members = np.array([[*(start + k * step), heading + 0.01 * k] for k in range(n_members + 1)])
+        sigma_t, sigma_theta = rng.uniform(0.05, 0.15), np.radians(rng.uniform(1.0, 2.0))
+        if kind == "radar_submap":
+            def observe(pose):
+                return radar_observe(_room_scatterers(rng, 120), pose, sensor, rng, 60, 0.1)[0]
+            res, window = 0.05, (0.5, 0.5, np.radians(4.0))
+        else:
+            world = structured_scene(0.005)
+
+            def observe(pose):
+                return laser_observe(world, pose, rng, 0.02, n_points=600)
+            res, window = 0.05, (0.4, 0.4, np.radians(4.0))
+        pts, cov, ids = _jittered_submap(rng, observe, members[:-1], sigma_t, sigma_theta)
+        truth = se2.between(members[0], members[-1])
+        prior = truth + np.array([rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2), np.radians(rng.uniform(-2, 2))])
+        query = observe(members[-1]) if kind == "laser_submap" else radar_observe(
+            _room_scatterers(rng, 120), members[-1], sensor, rng, int(rng.integers(30, 61)), 0.1)[0]
+        return ReferenceCase(kind, pts, cov, query, truth, prior, window, res, member_ids=ids)
+    if kind == "laser_room":
+        world = structured_scene(0.005)
+        pose = np.array([rng.uniform(-3, 5), rng.uniform(-2, 3), rng.uniform(-np.pi, np.pi)])
+        truth = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), np.radians(rng.uniform(-3, 3))])
+        ref = laser_observe(world, pose, rng, 0.02, n_points=2000)
+        query = laser_observe(world, se2.compose(pose, truth), rng, 0.02, n_points=300)
+        return ReferenceCase(kind, ref.points_xy, None, query, truth, np.zeros(3), (0.4, 0.4, np.radians(5.0)), 0.05)
+    if kind in ("radar_posts", "radar_corridor"):
+        walls = corridor_scene(length=120.0, width=5.0, spacing=0.02)
+        posts = np.array([[3.0, -2.0], [6.5, 2.1], [9.0, -1.2], [12.0, 1.8], [14.0, -2.3], [8.0, 0.9], [18.0, 2.2],
+                          [20.0, -2.1]])
+        with_posts = kind == "radar_posts"
+
+        def observe(pose, n_wall):
+            wall_scan, _, _ = radar_observe(walls, pose, sensor, rng, max_points=n_wall, clutter_fraction=0.1)
+            if not with_posts:
+                return wall_scan
+            post_scan, _, _ = radar_observe(posts, pose, sensor, rng)
+            return Scan(np.concatenate([wall_scan.points_xy, post_scan.points_xy]),
+                        cov_xy=np.concatenate([wall_scan.cov_xy, post_scan.cov_xy]))
+        pts, covs = [], []
+        for k in range(5):
+            pose = np.array([-0.5 * k, 0.0, 0.0])
+            p, c = observe(pose, 200).transformed(pose)
+            pts.append(p)
+            covs.append(c)
+        truth = np.array([rng.uniform(0.3, 0.9), rng.uniform(-0.1, 0.1), np.radians(rng.uniform(-1, 1))])
+        prior = truth + np.array([rng.uniform(-0.2, 0.2), rng.uniform(-0.1, 0.1), np.radians(rng.uniform(-1, 1))])
+        ids = np.repeat(np.arange(len(pts)), [len(p) for p in pts])
+        return ReferenceCase(kind, np.concatenate(pts), np.concatenate(covs), observe(truth, 60), truth, prior,
+                             (0.6, 0.4, np.radians(3.0)), 0.05, -1 if with_posts else 0, ids)
+    if kind == "corridor":
+        world = corridor_scene(length=60.0, width=4.0, spacing=float(rng.choice([0.02, 0.1, 0.3])))
+        truth = np.array([rng.uniform(0.2, 0.4), rng.uniform(-0.05, 0.05), np.radians(rng.uniform(-1, 1))])
+        prior = truth + np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.05, 0.05), np.radians(rng.uniform(-1, 1))])
+        ref = laser_observe(world, np.zeros(3), rng, 0.02, max_range=5.0)
+        query = laser_observe(world, truth, rng, 0.02, max_range=5.0)
+        return ReferenceCase(kind, ref.points_xy, None, query, truth, prior, (0.3, 0.3, np.radians(3.0)), 0.05, 0)
+    raise ValueError(f"unknown reference kind {kind!r}; choose from {REFERENCE_KINDS}")
