@@ -27,6 +27,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-rail", action="store_true", help="do not use the rail prior from meta.yaml")
     p.add_argument("--no-odometry", action="store_true", help="do not use odometry (constant-velocity prediction)")
     p.add_argument("--no-loop-closure", action="store_true", help="disable loop-closure search")
+    p.add_argument("--odometry", choices=("log", "synthetic"), default=None,
+                   help="CARMEN logs: the log's own odometry, or synthetic noise on its poses (default: config)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_run)
 

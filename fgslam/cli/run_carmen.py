@@ -10,6 +10,7 @@ from fgslam.config import from_dict, load_yaml, save_yaml
 from fgslam.errors import ConfigError
 from fgslam.io.carmen import read_carmen_log
 from fgslam.outputs import prepare_output_dir
+from frontends.odometry_noise import OdometrySource
 from fgslam.pipeline_laser import LaserPipelineConfig, LaserSlamPipeline, write_laser_outputs
 
 FRONTENDS = ("csm",)
@@ -23,6 +24,8 @@ def run(args: argparse.Namespace) -> int:
     config = from_dict(LaserPipelineConfig, data, where=str(args.config or "config"))
     if args.no_loop_closure:
         config = dataclasses.replace(config, loop_closure=dataclasses.replace(config.loop_closure, enabled=False))
+    if getattr(args, "odometry", None) is not None:
+        config = dataclasses.replace(config, odometry_source=OdometrySource(args.odometry))
     if args.no_odometry:
         config = dataclasses.replace(config, use_odometry=False)
     out = prepare_output_dir(args.out, force=args.force)

@@ -13,6 +13,11 @@ Conventions (the FLASER line does not carry them, so they are fixed here and doc
   robot frame; ``LaserScan.points_xy`` are the valid returns in the robot frame with that offset applied.
 - **Pose**: ``pose_xyt`` is the FLASER line's ``x y theta`` (in the Radish "corrected" logs the SLAM-corrected
   pose, equal to ``odom_x odom_y odom_theta``), taken as the robot pose.
+- **Odometry**: ``odom_xyt`` is the FLASER line's ``odom_x odom_y odom_theta`` (the robot's own odometry in a raw
+  log); when every scan's odometry fields are zero and the log has ``ODOM`` lines with increasing stamps, the
+  odometry at each (usable) scan stamp is interpolated from them instead (``CarmenLog.odometry_xyt``). A log with ``NEFF``
+  lines (a GMapping particle filter wrote it: the Radish "corrected" logs) holds SLAM-corrected poses in both
+  fields, so ``CarmenLog.odometry_is_real`` is False there: its odometry is not a sensor reading.
 - **Time**: ``stamp`` is the FLASER ``timestamp`` field. Several logs print absolute epochs with ``%g`` (a few
   unique values) or zeros; ``CarmenLog.stamps_usable`` says whether the stamps strictly increase, and
   ``CarmenLog.trajectory()`` falls back to the line order (1 s per scan) when they do not.
@@ -63,7 +68,8 @@ class CarmenOptions:
 class LaserScan:
     """One laser scan. ``ranges (n,)`` m and ``angles (n,)`` rad in the laser frame, ``valid (n,)`` marks returns;
     ``points_xy (M,2)`` are the valid returns in the robot frame (laser offset applied); ``pose_xyt (3,)`` is the
-    pose the log gives for the scan; ``line`` is its 1-based line number in the file."""
+    pose the log gives for the scan; ``line`` is its 1-based line number in the file; ``odom_xyt (3,)`` the
+    odometry fields of the FLASER line."""
 
     index: int
     stamp: float
@@ -73,6 +79,7 @@ class LaserScan:
     points_xy: np.ndarray
     pose_xyt: np.ndarray
     line: int
+    odom_xyt: np.ndarray | None = None  # the FLASER odometry fields (None: scan built without them = pose)
 
     @property
     def n_beams(self) -> int:
@@ -91,9 +98,31 @@ class CarmenLog:
     odom_poses_xyt: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     laser_offset_x: float = 0.0
     no_return_range: float = np.inf
+    n_neff: int = 0
 
     def __len__(self) -> int:
         return len(self.scans)
+
+    @property
+    def odometry_is_real(self) -> bool:
+        """False for a log a SLAM run wrote (``NEFF`` lines: its odometry fields are corrected poses)."""
+        return self.n_neff == 0
+
+    @property
+    def odometry_xyt(self) -> np.ndarray:
+        """The log's odometry at each scan ``(N,3)``: the FLASER odometry fields, or, when those are all zero,
+        ``ODOM`` lines with increasing stamps exist and the scan stamps are usable, the ODOM poses interpolated at the scan times (angles
+        unwrapped; scans outside the ODOM time span take the nearest end)."""
+        odo = np.array([s.pose_xyt if s.odom_xyt is None else s.odom_xyt for s in self.scans]).reshape(-1, 3)
+        st = self.odom_stamps
+        if np.any(odo != 0.0) or len(st) < 2 or not np.all(np.diff(st) > 0) or not self.stamps_usable:
+            return odo
+        t = self.stamps
+        theta = np.unwrap(self.odom_poses_xyt[:, 2])
+        out = np.stack([np.interp(t, st, self.odom_poses_xyt[:, 0]), np.interp(t, st, self.odom_poses_xyt[:, 1]),
+                        np.interp(t, st, theta)], axis=1)
+        out[:, 2] = (out[:, 2] + np.pi) % (2 * np.pi) - np.pi
+        return out
 
     @property
     def stamps(self) -> np.ndarray:
@@ -166,7 +195,8 @@ def read_carmen_log(path: str | Path, options: CarmenOptions | None = None) -> C
     path = Path(path)
     if not path.is_file():
         raise InputError("CARMEN log not found", path=path)
-    raw_scans: list[tuple[int, np.ndarray, np.ndarray, float]] = []  # (line, ranges, pose, stamp)
+    raw_scans: list[tuple[int, np.ndarray, np.ndarray, float, np.ndarray]] = []  # (line, ranges, pose, stamp, odom)
+    n_neff = 0
     params: dict[str, str] = {}
     odom: list[np.ndarray] = []
     try:
@@ -186,6 +216,8 @@ def read_carmen_log(path: str | Path, options: CarmenOptions | None = None) -> C
                             line=lineno,
                         )
                     odom.append(_floats(tokens[1:8], path, lineno, "ODOM"))
+                elif tag == "NEFF":
+                    n_neff += 1
                 elif tag == "PARAM":
                     if len(tokens) < 3:
                         raise InputError("PARAM needs a name and a value", path=path, line=lineno)
@@ -202,14 +234,14 @@ def read_carmen_log(path: str | Path, options: CarmenOptions | None = None) -> C
             offset = float(text)
         except ValueError:
             raise InputError(f"PARAM robot_frontlaser_offset {text!r} is not a number", path=path) from None
-    max_seen = max(float(r.max()) for _, r, _, _ in raw_scans)
+    max_seen = max(float(r.max()) for _, r, _, _, _ in raw_scans)
     no_return = options.no_return_range
     if no_return is None:
         no_return = options.no_return_fraction * max_seen if max_seen > 0 else np.inf
 
     angle_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     scans = []
-    for index, (lineno, ranges, pose, stamp) in enumerate(raw_scans):
+    for index, (lineno, ranges, pose, stamp, odom_pose) in enumerate(raw_scans):
         n = len(ranges)
         if n not in angle_cache:
             ang = beam_angles(n, options.fov_deg, options.start_deg)
@@ -219,9 +251,9 @@ def read_carmen_log(path: str | Path, options: CarmenOptions | None = None) -> C
         valid = (ranges >= options.min_range) & (ranges < no_return)
         pts = ranges[valid, None] * unit[valid]
         pts[:, 0] += offset
-        for arr in (ranges, valid, pts, pose):
+        for arr in (ranges, valid, pts, pose, odom_pose):
             arr.setflags(write=False)
-        scans.append(LaserScan(index, stamp, ranges, angles, valid, pts, pose, lineno))
+        scans.append(LaserScan(index, stamp, ranges, angles, valid, pts, pose, lineno, odom_pose))
     odom_arr = np.array(odom, dtype=float).reshape(-1, 7)
     return CarmenLog(
         path=str(path),
@@ -231,10 +263,13 @@ def read_carmen_log(path: str | Path, options: CarmenOptions | None = None) -> C
         odom_poses_xyt=odom_arr[:, :3].copy(),
         laser_offset_x=float(offset),
         no_return_range=float(no_return),
+        n_neff=n_neff,
     )
 
 
-def _parse_flaser(tokens: list[str], path: Path, lineno: int) -> tuple[int, np.ndarray, np.ndarray, float]:
+def _parse_flaser(
+    tokens: list[str], path: Path, lineno: int
+) -> tuple[int, np.ndarray, np.ndarray, float, np.ndarray]:
     if len(tokens) < 2:
         raise InputError("FLASER line has no beam count", path=path, line=lineno)
     try:
@@ -256,13 +291,14 @@ def _parse_flaser(tokens: list[str], path: Path, lineno: int) -> tuple[int, np.n
     if np.any(ranges < 0):
         raise InputError(f"FLASER has a negative range {ranges.min()}", path=path, line=lineno)
     pose = values[n : n + 3].copy()
-    return lineno, ranges, pose, float(values[n + 6])
+    return lineno, ranges, pose, float(values[n + 6]), values[n + 3 : n + 6].copy()
 
 
 def write_carmen_log(
     path: str | Path, scans: list[LaserScan] | tuple[LaserScan, ...], params: dict[str, str] | None = None
 ) -> Path:
-    """Write ``scans`` as FLASER lines (pose repeated as odom pose; ``.gz`` suffix → gzip), PARAMs first.
+    """Write ``scans`` as FLASER lines (their odometry fields, or the pose again when a scan has none; ``.gz``
+    suffix → gzip), PARAMs first.
 
     Ranges are written with 6 decimals (``%.6f``), poses with 9 significant digits, stamps with ``%.6f``.
     """
@@ -273,7 +309,8 @@ def write_carmen_log(
     for s in scans:
         rng = " ".join(f"{r:.6f}" for r in s.ranges)
         pose = " ".join(f"{v:.9g}" for v in s.pose_xyt)
-        lines.append(f"FLASER {s.n_beams} {rng} {pose} {pose} {s.stamp:.6f} nohost {s.stamp:.6f}\n")
+        odom = pose if s.odom_xyt is None else " ".join(f"{v:.9g}" for v in s.odom_xyt)
+        lines.append(f"FLASER {s.n_beams} {rng} {pose} {odom} {s.stamp:.6f} nohost {s.stamp:.6f}\n")
     opener = gzip.open if path.suffix == ".gz" else open
     with opener(path, "wt", encoding="latin-1") as fh:
         fh.writelines(lines)

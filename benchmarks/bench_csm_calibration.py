@@ -1,0 +1,177 @@
+"""Is the CSM covariance honest with default settings, on every kind of reference? (simulated, seeded)
+
+Run:  PYTHONPATH=$PWD python benchmarks/bench_csm_calibration.py [--n 60] [--baseline 4dad50f]
+      (writes benchmarks/results/csm_calibration.md and csm_calibration.json)
+
+For each reference kind of ``frontends.sim.csm_pairs.reference_case`` and each seed, ``n`` simulated matches with
+DEFAULT settings (``LookupTableConfig(resolution=case.resolution)``, ``MatcherConfig(window=case.window)``; no
+sigma, temperature or covariance-scale knob) by three matchers in the same run:
+
+- ``new``: this worktree's ``CorrelativeScanMatcher`` (self-calibrating);
+- ``old``: ``frontends/csm.py`` at the ``--baseline`` commit (loaded from git), same tables and windows;
+- ``naive``: exhaustive chamfer matching on the same grid (score ``-sum min(d_i, c)^2`` with ``d_i`` the
+  distance-transform distance of each query point to the reference occupancy grid, ``c`` = 3 cells or 3 median
+  point sigmas; best grid pose; no covariance).
+
+NEES = ``e^T Sigma^-1 e`` (3 dof, ``e = log(pose^-1 truth)``, ``Sigma = result.covariance``). Tuned on: seed 1 of
+``radar_scan``, ``laser_room``, ``laser_submap``, ``corridor`` (the rule's constants were chosen looking at those);
+everything else (seed 2 of every kind, and every seed of ``radar_submap``, ``radar_posts``, ``radar_corridor``) was
+never looked at while choosing. Time per match (table build + match) is on a loaded 2-core machine; only the ratio
+new/old of the same run means anything.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.ndimage import distance_transform_edt
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from fgslam import se2  # noqa: E402
+from frontends import csm as new_csm  # noqa: E402
+from frontends.sim.csm_pairs import REFERENCE_KINDS, reference_case  # noqa: E402
+
+RESULTS = ROOT / "benchmarks" / "results"
+TUNED = {("radar_scan", 1), ("laser_room", 1), ("laser_submap", 1), ("corridor", 1)}
+SEEDS = (1, 2)
+
+
+def load_old(commit: str):
+    """``frontends/csm.py`` at ``commit`` as a module (the matcher before self-calibration)."""
+    src = subprocess.run(["git", "-C", str(ROOT), "show", f"{commit}:frontends/csm.py"], check=True,
+                         capture_output=True, text=True).stdout
+    path = Path("/tmp") / f"fgslam_csm_{commit}.py"
+    path.write_text(src)
+    spec = importlib.util.spec_from_file_location(f"csm_{commit}", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # dataclasses look their module up
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def naive_match(case) -> np.ndarray:
+    """Exhaustive chamfer matching on the window grid (Cartographer angular step): the best grid pose."""
+    res = case.resolution
+    pts = case.query.points_xy
+    ref = case.points_xy
+    lo = ref.min(axis=0) - 1.0
+    shape = (np.ceil((ref.max(axis=0) + 1.0 - lo) / res).astype(int) + 1)[::-1]
+    occ = np.ones(shape, bool)
+    idx = np.floor((ref - lo) / res).astype(int)
+    occ[idx[:, 1], idx[:, 0]] = False
+    # truncation: 3 cells, or 3 point sigmas for noisy (radar) references
+    sig = 0.0 if case.cov_xy is None else float(np.median(np.sqrt(0.5 * np.trace(case.cov_xy, axis1=1, axis2=2))))
+    trunc = 3.0 * max(res, sig)
+    dist = np.minimum(distance_transform_edt(occ) * res, trunc)
+    cost = np.pad(dist**2, 1, constant_values=trunc**2)
+    step = new_csm.cartographer_angular_step(float(np.max(np.hypot(*pts.T))), res)
+    wx, wy, wt = case.window
+    kx = np.arange(-math.ceil(wx / res), math.ceil(wx / res) + 1) * res
+    ky = np.arange(-math.ceil(wy / res), math.ceil(wy / res) + 1) * res
+    best, best_pose = np.inf, None
+    for a in np.arange(-math.ceil(wt / step), math.ceil(wt / step) + 1) * step:
+        th = case.prior[2] + a
+        rot = pts @ se2.rotation(th).T + case.prior[:2]
+        gx = rot[None, None, :, 0] + kx[None, :, None]
+        gy = rot[None, None, :, 1] + ky[:, None, None]
+        ix = np.clip(np.floor((gx - lo[0]) / res).astype(int) + 1, 0, cost.shape[1] - 1)
+        iy = np.clip(np.floor((gy - lo[1]) / res).astype(int) + 1, 0, cost.shape[0] - 1)
+        c = cost[iy, ix].sum(axis=2)
+        i = np.unravel_index(np.argmin(c), c.shape)
+        if c[i] < best:
+            best = c[i]
+            best_pose = np.array([case.prior[0] + kx[i[1]], case.prior[1] + ky[i[0]], th])
+    return best_pose
+
+
+def run_matcher(mod, case):
+    t0 = time.perf_counter()
+    table = mod.LookupTable.from_points(case.points_xy, mod.LookupTableConfig(resolution=case.resolution),
+                                        case.cov_xy, *(() if mod is not new_csm else (case.member_ids,)))
+    r = mod.CorrelativeScanMatcher(mod.MatcherConfig(window=mod.SearchWindow(*case.window))).match(
+        case.query, table, case.prior)
+    return r, time.perf_counter() - t0
+
+
+def evaluate(kind: str, seed: int, n: int, old) -> dict:
+    rng = np.random.default_rng(seed)
+    rows = {"new": [], "old": [], "naive": []}
+    for _ in range(n):
+        case = reference_case(kind, rng)
+        for name, mod in (("new", new_csm), ("old", old)):
+            r, dt = run_matcher(mod, case)
+            e = se2.log(se2.between(r.pose, case.truth))
+            rows[name].append((float(e @ np.linalg.solve(r.covariance, e)), float(np.hypot(e[0], e[1])),
+                               float(abs(e[1])), bool(r.degenerate.any()),
+                               bool(case.degenerate_axis >= 0 and r.degenerate[case.degenerate_axis]), dt))
+        t0 = time.perf_counter()
+        pose = naive_match(case)
+        e = se2.log(se2.between(pose, case.truth))
+        rows["naive"].append((math.nan, float(np.hypot(e[0], e[1])), float(abs(e[1])), False, False,
+                              time.perf_counter() - t0))
+    out = {"kind": kind, "seed": seed, "n": n, "tuned": (kind, seed) in TUNED}
+    for name, vals in rows.items():
+        a = np.array(vals, dtype=float)
+        out[name] = {
+            "nees_mean": float(np.mean(a[:, 0])), "nees_median": float(np.median(a[:, 0])),
+            "nees_p95": float(np.percentile(a[:, 0], 95)), "err_median_m": float(np.median(a[:, 1])),
+            "err_y_median_m": float(np.median(a[:, 2])), "flagged": float(np.mean(a[:, 3])),
+            "flagged_true_axis": float(np.mean(a[:, 4])), "time_s": float(np.mean(a[:, 5])),
+        }
+    return out
+
+
+def table_md(results: list[dict]) -> str:
+    lines = [
+        "| kind | seed | set | n | NEES mean new (old) | NEES median new (old) | NEES p95 new (old) | "
+        "median trans. err new / old / naive (m) | flagged new (old) | time new/old |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        nw, od, nv = r["new"], r["old"], r["naive"]
+        degenerate_kind = r["kind"] in ("corridor", "radar_corridor")
+        flag = (f"{nw['flagged_true_axis']:.0%} ({od['flagged_true_axis']:.0%}) along-track" if degenerate_kind
+                else f"{nw['flagged']:.0%} ({od['flagged']:.0%})")
+        err = (f"across {nw['err_y_median_m']:.3f} / {od['err_y_median_m']:.3f} / {nv['err_y_median_m']:.3f}"
+               if degenerate_kind else f"{nw['err_median_m']:.3f} / {od['err_median_m']:.3f} / {nv['err_median_m']:.3f}")
+        lines.append(
+            f"| {r['kind']} | {r['seed']} | {'tuned-on' if r['tuned'] else 'held-out'} | {r['n']} | "
+            f"{nw['nees_mean']:.2f} ({od['nees_mean']:.1f}) | {nw['nees_median']:.2f} ({od['nees_median']:.1f}) | "
+            f"{nw['nees_p95']:.1f} ({od['nees_p95']:.0f}) | {err} | {flag} | {nw['time_s'] / od['time_s']:.2f} |")
+    return "\n".join(lines)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=60, help="matches per kind and seed")
+    ap.add_argument("--baseline", default="4dad50f", help="git commit of the old matcher")
+    ap.add_argument("--kinds", default=",".join(REFERENCE_KINDS))
+    args = ap.parse_args()
+    old = load_old(args.baseline)
+    results = []
+    for kind in args.kinds.split(","):
+        for seed in SEEDS:
+            r = evaluate(kind, seed, args.n, old)
+            results.append(r)
+            print(f"{kind:15s} seed {seed} NEES new {r['new']['nees_mean']:.2f}/{r['new']['nees_p95']:.1f} "
+                  f"old {r['old']['nees_mean']:.1f}/{r['old']['nees_p95']:.0f} err new {r['new']['err_median_m']:.3f} "
+                  f"naive {r['naive']['err_median_m']:.3f} time new/old {r['new']['time_s'] / r['old']['time_s']:.2f}",
+                  flush=True)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "csm_calibration.json").write_text(json.dumps(results, indent=1))
+    print(table_md(results))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
