@@ -226,6 +226,15 @@ class LookupTable:
             self._derived[key] = table
         return self._derived[key]
 
+    def narrow_gaussians(self, factor: float = 1.0) -> bool:
+        """True when the median point Gaussian (times ``factor``) is narrower than a cell along its narrow axis."""
+        if "narrow_sigma2" not in self._derived:
+            c = self.point_cov
+            tr = c[:, 0, 0] + c[:, 1, 1]
+            det = c[:, 0, 0] * c[:, 1, 1] - c[:, 0, 1] ** 2
+            self._derived["narrow_sigma2"] = float(np.median(0.5 * tr - np.sqrt(np.maximum(0.25 * tr**2 - det, 0))))
+        return factor * self._derived["narrow_sigma2"] < self.resolution**2
+
     def member_pose_cov(self) -> np.ndarray:
         """Covariance ``(3,3)`` of the reference frame as the members realise it (about the table origin; zero
         for one scan), from the submap's own consistency (cached).
@@ -301,6 +310,7 @@ class _Structure:
     normals: np.ndarray
     normal_var: np.ndarray  # (N,) variance of the normal's tilt (rad^2): a line fit's slope variance
     supported: np.ndarray  # (N,) bool: a line point, or an isolated point another member also saw
+    centres: np.ndarray  # (N,2) centroid of the line neighbourhood (a point on the fitted line)
 
 
 _NEIGHBOURS = 32  # neighbourhood of a reference point for its local geometry
@@ -327,40 +337,44 @@ def _local_structure(points_xy: np.ndarray, point_cov: np.ndarray, member_ids: n
     tr = point_cov[:, 0, 0] + point_cov[:, 1, 1]
     radius = np.maximum(_NEIGHBOUR_RADIUS, _NOISE_RADII * np.sqrt(tr))
 
-    def line_fit(kdtree):
-        dist, idx = kdtree.query(kdtree.data, k=k, distance_upper_bound=float(radius.max()))
+    def neighbours(kdtree, data):
+        dist, idx = kdtree.query(data, k=k, distance_upper_bound=float(radius.max()))
         dist, idx = np.reshape(dist, (len(points_xy), k)), np.reshape(idx, (len(points_xy), k))
+        return dist, np.minimum(idx, len(points_xy) - 1)
+
+    def line_fit(dist, idx):
         ok = dist <= radius[:, None]
         count = ok.sum(axis=1)
-        nb = points_xy[np.where(ok, idx, 0)]  # (N, k, 2); missing neighbours are masked out below
         wts = ok / np.maximum(count, 1)[:, None]
-        centre = np.einsum("nk,nkd->nd", wts, nb)
-        d = nb - centre[:, None, :]
-        vals, vecs = np.linalg.eigh(np.einsum("nk,nki,nkj->nij", wts, d, d))  # ascending
-        linear = (count >= 3) & (vals[:, 0] < _LINE_RATIO * vals[:, 1])
-        return linear, vecs[:, :, 0], vals[:, 0] / np.maximum(count * vals[:, 1], 1e-300)
+        nx, ny = points_xy[idx, 0], points_xy[idx, 1]  # (N, k); missing neighbours weigh 0
+        cx, cy = np.sum(wts * nx, axis=1), np.sum(wts * ny, axis=1)
+        dx, dy = nx - cx[:, None], ny - cy[:, None]
+        sxx, syy, sxy = np.sum(wts * dx * dx, axis=1), np.sum(wts * dy * dy, axis=1), np.sum(wts * dx * dy, axis=1)
+        half = np.sqrt(0.25 * (sxx - syy) ** 2 + sxy**2)
+        lam_min, lam_max = 0.5 * (sxx + syy) - half, 0.5 * (sxx + syy) + half
+        phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of the major axis
+        normal = np.stack([-np.sin(phi), np.cos(phi)], axis=1)
+        linear = (count >= 3) & (lam_min < _LINE_RATIO * lam_max)
+        return linear, normal, lam_min / np.maximum(count * lam_max, 1e-300), np.stack([cx, cy], axis=1)
 
-    linear, normals, normal_var = line_fit(local)
+    linear, normals, normal_var, centres = line_fit(*neighbours(local, local.data))
+    supported = np.ones(len(points_xy), bool)
     if local is not tree:
+        dist, idx = neighbours(tree, points_xy)
         # too few returns of its own scan nearby (near range): the members together may still show the line
-        joint = line_fit(tree)
+        joint = line_fit(dist, idx)
         use = ~linear & joint[0]
         linear = linear | use
         normals = np.where(use[:, None], joint[1], normals)
         normal_var = np.where(use, joint[2], normal_var)
-    normals = np.ascontiguousarray(normals)
-    supported = np.ones(len(points_xy), bool)
-    if local is not tree:
+        centres = np.where(use[:, None], joint[3], centres)
         # In a submap an isolated return that no other member saw within 3 sigma is clutter or multipath: it
         # constrains no direction (it can only fake one along a corridor).
-        dist, idx = tree.query(points_xy, k=k, distance_upper_bound=float(3.0 * np.sqrt(tr.max())))
-        dist, idx = np.reshape(dist, (len(points_xy), k)), np.reshape(idx, (len(points_xy), k))
-        near = (dist <= 3.0 * np.sqrt(tr)[:, None]) & (member_ids[np.minimum(idx, len(points_xy) - 1)]
-                                                        != member_ids[:, None])
+        near = (dist <= 3.0 * np.sqrt(tr)[:, None]) & (member_ids[idx] != member_ids[:, None])
         supported = linear | near.any(axis=1)
-    for arr in (linear, normals, normal_var, supported):
+    for arr in (linear, normals, normal_var, supported, centres):
         arr.setflags(write=False)
-    return _Structure(tree, linear, normals, normal_var, supported)
+    return _Structure(tree, linear, normals, normal_var, supported, centres)
 
 
 def cartographer_angular_step(max_range: float, resolution: float) -> float:
@@ -492,6 +506,7 @@ class MatchResult:
     method: SearchMethod
     variance_factor: float = 1.0
     information_ratio: float = math.inf
+    spread_excess: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -555,21 +570,35 @@ class CorrelativeScanMatcher:
         depth = min(cfg.max_depth, _depth_for(nx, ny))
         ka, kx, ky, s, evaluated = _search(prob, method, cutoff, depth)
         score = float(s.max())
-        factor, info = 1.0, None
+        factor, info, spread, polished = 1.0, None, np.zeros((3, 3)), None
         if cfg.self_calibrate and table.points_xy is not None:
             best = _grid_pose(prob, ka, kx, ky, s)
-            k_hat, info = _calibration(table, pts, w, best)
+            k_hat, info, spread, polished = _calibration(table, pts, w, best)
             if k_hat > _RESCALE_TOLERANCE:
                 # The residuals at the optimum are wider than the table assumed (no or too small per-point
-                # covariances, a submap whose members disagree): search again on the table rebuilt at that scale.
+                # covariances, a submap whose members disagree): search again on the table rebuilt at that scale,
+                # around the first optimum over 4 of the widened grid sigmas (the whole window if the mass gets
+                # near that smaller window's border, so the degeneracy test sees the same window).
                 factor = float(2.0 ** (math.ceil(4.0 * math.log2(k_hat)) / 4.0))
                 search_table = table.rescaled(factor)
-                prob = self._prepare(pts, w, search_table, prior, nx, ny, na, step)
-                ka, kx, ky, s, more = _search(prob, method, cutoff, depth)
-                evaluated += more
-                _, info = _calibration(search_table, pts, w, _grid_pose(prob, ka, kx, ky, s))
+                halves = np.array([nx, ny, na])
+                sd = _grid_sd(ka, kx, ky, s, cfg.temperature)
+                local = np.minimum(halves, np.ceil(4.0 * math.sqrt(factor) * sd).astype(int) + 3)
+                centre = prior + np.array([kx[np.argmax(s)] * res, ky[np.argmax(s)] * res, ka[np.argmax(s)] * step])
+                for centre_, (lx, ly, la) in ((centre, local), (prior, halves)):
+                    prob = self._prepare(pts, w, search_table, centre_, lx, ly, la, step)
+                    n_local = (2 * la + 1) * (2 * lx + 1) * (2 * ly + 1)
+                    cutoff = cfg.temperature * (math.log(n_local) + math.log(1.0 / cfg.mass_epsilon))
+                    ka, kx, ky, s, more = _search(prob, method, cutoff, min(cfg.max_depth, _depth_for(lx, ly)))
+                    evaluated += more
+                    near = _near_border(ka, kx, ky, s, (lx, ly, la), cfg.temperature, cfg.border_ratio)
+                    if not np.any(near & (np.array([lx, ly, la]) < halves)):
+                        break
+                prior = centre_
+                # the Gauss-Newton optimum, its excess covariance and the geometry do not depend on the scale
+                info = info / factor
         return self._result(prob, prior, table, ka, kx, ky, s, evaluated, n_window, w, method, cutoff, score,
-                            factor, info)
+                            factor, info, spread, polished)
 
     # -- preparation ---------------------------------------------------------------------------------------------
 
@@ -598,7 +627,7 @@ class CorrelativeScanMatcher:
     # -- covariance ----------------------------------------------------------------------------------------------
 
     def _result(self, prob, prior, table, ka, kx, ky, s, evaluated, n_window, w, method, cutoff, score, factor,
-                info) -> MatchResult:
+                info, spread, polished) -> MatchResult:
         cfg = self.config
         res = table.resolution
         temp = cfg.temperature
@@ -672,8 +701,20 @@ class CorrelativeScanMatcher:
         # The finest refinement level resolves 1/16 of a grid step: no variance below that level's quantisation
         # is meaningful, and clipping there keeps a nearly flat refined surface from giving an indefinite matrix.
         cond = _clip_eigenvalues(cond, float(np.min((scale[free] / 16.0) ** 2 / 12.0)) if free.any() else 0.0)
+        # residuals that err together (``_calibration``'s sandwich excess) carry less information than the
+        # surface, built as if every point were independent, says
+        cond = cond + spread[np.ix_(free, free)]
         cov = _assemble(cond, slope, free, fixed, cfg.degenerate_sigma_xy, cfg.degenerate_sigma_theta)
         pose = prior + mean
+        if polished is not None and not fixed.any() and table.narrow_gaussians(factor):
+            # With point Gaussians narrower than a cell the surface mean carries the grid's own error (cell-centred
+            # Gaussians, a max-over-points envelope: millimetres that are not in its spread); the Gauss-Newton
+            # optimum of the point/line residuals does not. Take it when the surface supports it (within 3 sigma),
+            # i.e. on the same peak. (Wide Gaussians, e.g. radar: the surface is the better likelihood.)
+            d = polished - pose
+            d[2] = se2.wrap(d[2])
+            if d @ np.linalg.solve(cov, d) < 9.0:
+                pose = polished.copy()
         if cfg.self_calibrate and table.member_ids is not None:
             # the reference frame itself is only as good as its members agree (a submap's pose jitter)
             move = np.array([[1.0, 0.0, -pose[1]], [0.0, 1.0, pose[0]], [0.0, 0.0, 1.0]])
@@ -705,6 +746,7 @@ class CorrelativeScanMatcher:
             method=method,
             variance_factor=float(factor),
             information_ratio=float(info_ratio),
+            spread_excess=spread,
         )
 
 
@@ -781,6 +823,7 @@ def _bilinear_scores(prob: _Problem, offsets: np.ndarray) -> np.ndarray:
     return v @ prob.weights
 
 
+_CLUSTER = 1.0  # m; scan patches whose residuals may err together (the sandwich covariance's clusters)
 _RESCALE_TOLERANCE = 1.25  # variance factors up to this are left to the table as built (one search, not two)
 _GATE_PROB = 0.99  # residuals beyond this chi-square quantile (at the current scale) are outliers or clutter
 _GATE = {d: float(chi2.ppf(_GATE_PROB, d)) for d in (1, 2)}
@@ -807,11 +850,7 @@ def _member_pose_cov(table: LookupTable) -> np.ndarray:
     m2, lin, nrm, var_n, inv = _residual_terms(table, st, resid, j)
     kf, inl = _variance_factor(m2, lin, np.ones(len(sel)))
     # weighted least squares per member against the anchor: residual = J delta_m
-    jac = _jacobians(pts[sel], np.zeros(3))
-    g_iso = np.einsum("nai,nab,nb->ni", jac, inv, resid)
-    jn = np.einsum("na,nai->ni", nrm, jac)
-    g_lin = jn * (np.einsum("ni,ni->n", resid, nrm) / var_n)[:, None]
-    g = np.where(lin[:, None], g_lin, g_iso) * inl[:, None]
+    g = _point_gradient(pts[sel], np.zeros(3), lin, nrm, var_n, inv, resid) * inl[:, None]
     per_point = _point_information(pts[sel], np.zeros(3), lin, nrm, var_n, inv, st.normal_var[j]) * inl[:, None, None]
     member = inverse[sel]
     h = np.zeros((n_members, 3, 3))
@@ -837,12 +876,23 @@ def _residual_terms(table: LookupTable, st: "_Structure", resid: np.ndarray, j: 
     cov = table.point_cov[j]
     lin = st.linear[j]
     nrm = st.normals[j]
-    var_n = np.einsum("ni,nij,nj->n", nrm, cov, nrm)
-    det = cov[:, 0, 0] * cov[:, 1, 1] - cov[:, 0, 1] ** 2
-    inv = np.stack([np.stack([cov[:, 1, 1], -cov[:, 0, 1]], -1), np.stack([-cov[:, 1, 0], cov[:, 0, 0]], -1)], 1)
-    inv /= det[:, None, None]
-    m2 = np.where(lin, np.einsum("ni,ni->n", resid, nrm) ** 2 / var_n, np.einsum("ni,nij,nj->n", resid, inv, resid))
+    cxx, cxy, cyy = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
+    var_n = nrm[:, 0] ** 2 * cxx + 2.0 * nrm[:, 0] * nrm[:, 1] * cxy + nrm[:, 1] ** 2 * cyy
+    det = cxx * cyy - cxy**2
+    inv = np.empty_like(cov)
+    inv[:, 0, 0], inv[:, 1, 1] = cyy / det, cxx / det
+    inv[:, 0, 1] = inv[:, 1, 0] = -cxy / det
+    rx, ry = resid[:, 0], resid[:, 1]
+    m2_iso = inv[:, 0, 0] * rx * rx + 2.0 * inv[:, 0, 1] * rx * ry + inv[:, 1, 1] * ry * ry
+    m2 = np.where(lin, (nrm[:, 0] * rx + nrm[:, 1] * ry) ** 2 / var_n, m2_iso)
     return m2, lin, nrm, var_n, inv
+
+
+def _line_residuals(table: LookupTable, st: "_Structure", q: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """Residuals of points ``q`` to their reference point ``j``, or, where ``j`` lies on a line, to the line (its
+    neighbourhood's centroid): the nearest of many noisy wall points is closer than the wall, which would make the
+    residual scale look smaller than it is."""
+    return q - np.where(st.linear[j][:, None], st.centres[j], table.points_xy[j])
 
 
 def _variance_factor(m2: np.ndarray, lin: np.ndarray, w: np.ndarray) -> tuple[float, np.ndarray]:
@@ -865,31 +915,58 @@ def _variance_factor(m2: np.ndarray, lin: np.ndarray, w: np.ndarray) -> tuple[fl
     return k, m2 < gate * k
 
 
-def _jacobians(q: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    """``d q / d (x, y, theta)`` ``(n,2,3)`` of table-frame points ``q`` moved by a pose increment at ``pose``."""
-    dq = q - pose[:2]
-    jac = np.zeros((len(q), 2, 3))
-    jac[:, 0, 0] = jac[:, 1, 1] = 1.0
-    jac[:, 0, 2] = -dq[:, 1]
-    jac[:, 1, 2] = dq[:, 0]
-    return jac
-
-
 def _point_information(q, pose, lin, nrm, var_n, inv, tilt_var) -> np.ndarray:
-    """Per-point Gauss-Newton information ``(n,3,3)``: ``J^T C^-1 J`` (2 dof) or ``J^T n n^T J / var_n`` (line).
+    """Per-point Gauss-Newton information ``(n,3,3)``: ``J^T C^-1 J`` (2 dof) or ``J^T n n^T J / var_n`` (line),
+    with ``J = [I, dR/dtheta p]`` (``dR/dtheta p = (-(q_y - t_y), q_x - t_x)``), written out per element.
 
     A fitted normal is tilted by noise (variance ``tilt_var``), which alone would lend a wall information along
     itself (``E[n n^T] = n n^T + tilt_var t t^T``): that expected part is subtracted, so a straight corridor's
     along-track information sums to about zero instead of to the normals' noise.
     """
-    jac = _jacobians(q, pose)
-    info_iso = np.einsum("nai,nab,nbj->nij", jac, inv, jac)
-    jn = np.einsum("na,nai->ni", nrm, jac)
-    tangent = np.stack([-nrm[:, 1], nrm[:, 0]], axis=1)
-    jt = np.einsum("na,nai->ni", tangent, jac)
-    info_lin = (jn[:, :, None] * jn[:, None, :] - tilt_var[:, None, None] * jt[:, :, None] * jt[:, None, :])
-    info_lin /= var_n[:, None, None]
-    return np.where(lin[:, None, None], info_lin, info_iso)
+    a, b = -(q[:, 1] - pose[1]), q[:, 0] - pose[0]
+    p_, q_, r_ = inv[:, 0, 0], inv[:, 0, 1], inv[:, 1, 1]
+    iso = np.empty((len(q), 3, 3))
+    iso[:, 0, 0], iso[:, 0, 1], iso[:, 1, 1] = p_, q_, r_
+    iso[:, 0, 2] = p_ * a + q_ * b
+    iso[:, 1, 2] = q_ * a + r_ * b
+    iso[:, 2, 2] = p_ * a * a + 2.0 * q_ * a * b + r_ * b * b
+    jn = np.stack([nrm[:, 0], nrm[:, 1], nrm[:, 0] * a + nrm[:, 1] * b], axis=1)
+    jt = np.stack([-nrm[:, 1], nrm[:, 0], -nrm[:, 1] * a + nrm[:, 0] * b], axis=1)
+    line = (jn[:, :, None] * jn[:, None, :] - tilt_var[:, None, None] * jt[:, :, None] * jt[:, None, :])
+    line /= var_n[:, None, None]
+    out = np.where(lin[:, None, None], line, iso)
+    out[:, 1, 0], out[:, 2, 0], out[:, 2, 1] = out[:, 0, 1], out[:, 0, 2], out[:, 1, 2]
+    return out
+
+
+def _point_gradient(q, pose, lin, nrm, var_n, inv, resid) -> np.ndarray:
+    """Per-point ``J^T C^-1 r`` ``(n,3)`` (2 dof) or ``J^T n (n . r) / var_n`` (line)."""
+    a, b = -(q[:, 1] - pose[1]), q[:, 0] - pose[0]
+    ux = inv[:, 0, 0] * resid[:, 0] + inv[:, 0, 1] * resid[:, 1]
+    uy = inv[:, 0, 1] * resid[:, 0] + inv[:, 1, 1] * resid[:, 1]
+    iso = np.stack([ux, uy, a * ux + b * uy], axis=1)
+    rn = (nrm[:, 0] * resid[:, 0] + nrm[:, 1] * resid[:, 1]) / var_n
+    line = np.stack([nrm[:, 0], nrm[:, 1], nrm[:, 0] * a + nrm[:, 1] * b], axis=1) * rn[:, None]
+    return np.where(lin[:, None], line, iso)
+
+
+def _grid_sd(ka, kx, ky, s, temp) -> np.ndarray:
+    """Per-axis standard deviation (in grid steps) of ``exp((s - s_max) / T)`` over the returned poses."""
+    p = np.exp((s - s.max()) / temp)
+    p /= p.sum()
+    k = np.stack([kx, ky, ka], axis=1).astype(float)
+    return np.sqrt(np.maximum(p @ k**2 - (p @ k) ** 2, 0.0))
+
+
+def _near_border(ka, kx, ky, s, halves, temp, border_ratio) -> np.ndarray:
+    """Per axis: does the surface mass on a window-border plane reach ``border_ratio`` of the heaviest plane's?"""
+    p = np.exp((s - s.max()) / temp)
+    out = np.zeros(3, bool)
+    for axis, (k, half) in enumerate(zip((kx, ky, ka), halves)):
+        if half > 0:
+            marg = np.bincount(k + half, weights=p, minlength=2 * half + 1)
+            out[axis] = max(marg[0], marg[-1]) >= border_ratio * marg.max()
+    return out
 
 
 def _search(prob: _Problem, method: SearchMethod, cutoff: float, depth: int):
@@ -904,24 +981,62 @@ def _grid_pose(prob: _Problem, ka, kx, ky, s) -> np.ndarray:
     return prob.prior + np.array([kx[i] * prob.resolution, ky[i] * prob.resolution, ka[i] * prob.step])
 
 
-def _calibration(table: LookupTable, points_xy: np.ndarray, w: np.ndarray, pose: np.ndarray):
-    """A-posteriori variance factor of the residuals at ``pose`` and the information the points' geometry gives.
+def _calibration(table: LookupTable, points_xy: np.ndarray, w: np.ndarray, pose: np.ndarray, iterations: int = 2):
+    """A-posteriori variance factor, geometric information and correlated-residual factor near ``pose``.
 
     Each scan point's residual to its nearest reference point ``j`` is measured against the Gaussian ``C_j`` the
-    table assumed: across the line for a reference point whose neighbourhood is a line (1 dof: along a wall the
-    nearest point is arbitrary), in full otherwise (2 dof). The factor ``k`` is the robust weighted mean of the
-    squared Mahalanobis residuals per dof (``_variance_factor``). The information ``(3,3)`` (table axes, at the
-    table's scale) is the Gauss-Newton one of the inlier residuals: ``sum_i w_i J_i^T C^-1 J_i`` with
-    ``J = n^T [I, dR/dtheta p]`` on a line, ``[I, dR/dtheta p]`` elsewhere.
+    table assumed: across the line (to the neighbourhood's centroid) for a reference point whose neighbourhood is
+    a line (1 dof: along a wall the nearest point is arbitrary), in full otherwise (2 dof). A few Gauss-Newton
+    steps on those residuals move the grid pose to the sub-cell optimum first (a grid pose up to half a cell off
+    would inflate them). Returns:
+
+    - ``k``: the robust weighted mean of the squared Mahalanobis residuals per dof (``_variance_factor``);
+    - ``info (3,3)``: the Gauss-Newton information of the inlier residuals at the table's scale (table axes),
+      ``sum_i w_i J_i^T C^-1 J_i`` with ``J = n^T [I, dR/dtheta p]`` on a line, ``[I, dR/dtheta p]`` elsewhere;
+    - ``pose``: the Gauss-Newton pose (reference frame);
+    - ``excess (3,3)``: the covariance the residuals' scores show beyond independent residuals of scale ``k``: the
+      cluster-robust "sandwich" ``H^-1 M H^-1`` (``M``: scatter of the scores summed over ``_CLUSTER`` m patches of
+      the scan) minus the model ``k H^-1``, kept where positive. Neighbouring points that err together (one
+      mis-associated post, a reference wall realised by a few noisy points) carry less than their count says.
     """
     st = table.structure()
-    q = se2.transform_points(pose, points_xy)
-    _, j = st.tree.query(q)
-    m2, lin, nrm, var_n, inv = _residual_terms(table, st, q - table.points_xy[j], j)
-    k, inl = _variance_factor(m2, lin, w)
-    info = np.einsum("n,nij->ij", w * inl * st.supported[j],
-                     _point_information(q, pose, lin, nrm, var_n, inv, st.normal_var[j]))
-    return k, info
+    pose = np.asarray(pose, dtype=float).copy()
+    for it in range(iterations + 1):
+        q = se2.transform_points(pose, points_xy)
+        _, j = st.tree.query(q)
+        resid = _line_residuals(table, st, q, j)
+        m2, lin, nrm, var_n, inv = _residual_terms(table, st, resid, j)
+        k, inl = _variance_factor(m2, lin, w)
+        use = w * inl
+        per_point = _point_information(q, pose, lin, nrm, var_n, inv, st.normal_var[j])
+        info = np.einsum("n,nij->ij", use * st.supported[j], per_point)
+        g = _point_gradient(q, pose, lin, nrm, var_n, inv, resid) * use[:, None]
+        h = np.einsum("n,nij->ij", use, per_point)
+        if it == iterations or not inl.any():
+            break
+        vals, vecs = np.linalg.eigh(0.5 * (h + h.T))
+        good = vals > 1e-6 * max(vals[-1], 1e-300)  # unconstrained directions (a corridor's track) stay put
+        step = -(vecs[:, good] / vals[good]) @ (vecs[:, good].T @ g.sum(axis=0))
+        step = np.clip(step, -table.resolution, table.resolution)  # a linearisation, not a search
+        pose = pose + step
+    excess = np.zeros((3, 3))
+    if inl.sum() > 3:
+        cell = np.floor(q[inl] / _CLUSTER).astype(np.int64)
+        _, cluster = np.unique(cell, axis=0, return_inverse=True)
+        n_c = int(cluster.max()) + 1
+        if n_c > 3:
+            gc = np.zeros((n_c, 3))
+            np.add.at(gc, cluster.reshape(-1), g[inl])
+            gc -= gc.mean(axis=0)
+            meat = gc.T @ gc * n_c / (n_c - 1)
+            vals, vecs = np.linalg.eigh(0.5 * (h + h.T))
+            good = vals > 1e-6 * max(vals[-1], 1e-300)
+            white = vecs[:, good] / np.sqrt(vals[good])  # h^-1/2 on the constrained directions
+            m_vals, m_vecs = np.linalg.eigh(white.T @ meat @ white / k)
+            # sandwich minus model, in the directions where the patches scatter more than independent residuals
+            extra = (m_vecs * np.maximum(m_vals - 1.0, 0.0)) @ m_vecs.T
+            excess = k * white @ extra @ white.T
+    return float(k), info, excess, pose
 
 
 def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:

@@ -108,8 +108,8 @@ def test_branch_and_bound_equals_exhaustive(seed):
     np.testing.assert_allclose(bb.covariance, ex.covariance, rtol=1e-6, atol=1e-14)
     np.testing.assert_array_equal(bb.degenerate, ex.degenerate)
     assert bb.n_support == ex.n_support
-    # one exhaustive pass, or two when the matcher re-searched on its rescaled table
-    assert ex.evaluated == ex.n_window * (2 if ex.variance_factor > 1 else 1)
+    # one exhaustive pass over the window, plus a local one when the matcher re-searched on its rescaled table
+    assert ex.evaluated == ex.n_window if ex.variance_factor == 1 else ex.evaluated > ex.n_window
     assert bb.evaluated < ex.evaluated
 
 
