@@ -331,7 +331,9 @@ class CsmGlobalMatcher:
     def __init__(self, matcher: CorrelativeScanMatcher, config: CsmLoopMatcherConfig | None = None):
         self.matcher = matcher
         self.config = config or CsmLoopMatcherConfig()
-        wide_cfg = dataclasses.replace(matcher.config, angular_step=float(np.deg2rad(self.config.wide_angular_step_deg)))
+        # the wide stage only locates the peak: no self-calibration (the local stage calibrates)
+        wide_cfg = dataclasses.replace(matcher.config, angular_step=float(np.deg2rad(self.config.wide_angular_step_deg)),
+                                       self_calibrate=False)
         self._wide = CorrelativeScanMatcher(wide_cfg)
         self._tables: OrderedDict[int, LookupTable] = OrderedDict()
 

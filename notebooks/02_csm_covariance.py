@@ -95,9 +95,17 @@ for name, with_posts in (("feature-rich spot", True), ("degenerate stretch", Fal
     err = se2.between(result.pose, TRUTH)
     print(f"{name:19s} points {result.n_points:3d}  error dx {err[0]:+.3f} m dy {err[1]:+.3f} m "
           f"dθ {math.degrees(err[2]):+.3f}°  σ_table {np.round(np.sqrt(np.diag(result.covariance_table)), 4)}"
-          f"  degenerate (x, y, θ) {result.degenerate.tolist()}")
+          f"  degenerate (x, y, θ) {result.degenerate.tolist()}  variance factor {result.variance_factor:.2f}"
+          f"  geometry/surface information {result.information_ratio:.3g}")
 
 # %% [markdown]
+# **Self-calibration.** Nothing above sets a noise level by hand: the matcher measures its own residual scale at
+# the optimum (the a-posteriori variance factor of the scan points against the reference points' Gaussians, 1 dof
+# across a wall, 2 elsewhere) and re-searches on a rescaled table when the residuals are wider than the table
+# assumed (`variance_factor`); the submap's members are checked against its anchor scan, and their disagreement
+# becomes a pose term of the reference; a direction in which the surface claims far more information than the
+# points' geometry (their normals) can give is flagged degenerate (`information_ratio` below 0.2).
+#
 # ## The correlation surface, sliced through the optimum
 # The matcher does not hand out its surface, but it is easy to re-evaluate with the public lookup table:
 # rotate the scan by θ, shift it by (x, y), sum the weighted log-likelihoods of its points. Below, the

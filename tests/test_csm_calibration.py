@@ -42,3 +42,46 @@ def test_nees_is_calibrated():
     assert 2.0 <= nees.mean() <= 4.5, nees.mean()
     assert np.percentile(nees, 95) < 12.0, np.percentile(nees, 95)
     assert n_degenerate <= 10
+
+
+def kind_nees(kind: str, n: int, seed: int):
+    """NEES (3 dof), along-track-flag and degenerate flags of ``n`` default-settings matches of one reference kind."""
+    from frontends.sim.csm_pairs import reference_case
+
+    rng = np.random.default_rng(seed)
+    nees, flagged_axis, flagged_any = [], [], []
+    for _ in range(n):
+        c = reference_case(kind, rng)
+        table = LookupTable.from_points(c.points_xy, LookupTableConfig(resolution=c.resolution), c.cov_xy,
+                                        c.member_ids)
+        r = CorrelativeScanMatcher(MatcherConfig(window=SearchWindow(*c.window))).match(c.query, table, c.prior)
+        e = se2.log(se2.between(r.pose, c.truth))
+        nees.append(e @ np.linalg.solve(r.covariance, e))
+        flagged_axis.append(c.degenerate_axis >= 0 and bool(r.degenerate[c.degenerate_axis]))
+        flagged_any.append(bool(r.degenerate.any()))
+    return np.array(nees), np.array(flagged_axis), np.array(flagged_any)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["radar_scan", "laser_room", "laser_submap", "radar_posts"])
+def test_default_settings_are_calibrated_on_a_held_out_seed(kind):
+    """Seed 3 was never looked at while choosing the rule; no sigma / temperature / scale set by hand."""
+    nees, _, flagged = kind_nees(kind, 40, seed=3)
+    assert 2.0 <= nees.mean() <= 4.5, nees.mean()
+    assert np.percentile(nees, 95) < 12.0, np.percentile(nees, 95)
+    assert flagged.mean() <= 0.1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["corridor", "radar_corridor"])
+def test_unconstrained_track_is_flagged_on_a_held_out_seed(kind):
+    nees, flagged_axis, _ = kind_nees(kind, 40, seed=3)
+    assert flagged_axis.mean() >= (1.0 if kind == "corridor" else 0.8), flagged_axis.mean()
+    assert np.percentile(nees, 95) < 12.0
+
+
+def test_table_without_point_covariances_is_honest():
+    """Issue 15: ``LookupTableConfig()`` without per-point covariances on a laser room gave NEES 42 (sigma_x 1.5 mm):
+    the table assumed only its cell rounding. The matcher now measures the residual scale itself."""
+    nees, _, flagged = kind_nees("laser_room", 12, seed=4)
+    assert nees.mean() < 6.0 and not flagged.any(), nees

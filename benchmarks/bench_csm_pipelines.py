@@ -1,0 +1,74 @@
+"""Does the laser pipeline still need its covariance-scale factors with the self-calibrating matcher?
+
+Run:  PYTHONPATH=$PWD python benchmarks/bench_csm_pipelines.py [--logs intel aces] [--families default harsh]
+      [--scales 4 1] [--data DIR]   (appends rows to benchmarks/results/csm_pipelines.json; prints a markdown table)
+
+For each log, odometry-noise family (``default`` = ``OdometryNoiseConfig()``, ``harsh`` =
+``OdometryNoiseConfig.harsh()``: 3 % scale error, 0.5 deg/m heading bias, slips; both seed 0, synthetic noise on
+the corrected poses) and covariance scale ``s`` (``LaserFrontendConfig.covariance_scale`` and
+``CsmLoopMatcherConfig.covariance_scale`` both set to ``s``; 4 is today's default): ATE against the log's corrected
+poses (GMapping output, not independent ground truth) and closure precision (an accepted closure is right when it
+agrees with the corrected poses within 0.3 m / 3 deg, ``bench_carmen.closure_precision``). Wall times are on a
+loaded 2-core machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from bench_carmen import LOGS, closure_precision  # noqa: E402
+from fgslam.io.carmen import read_carmen_log  # noqa: E402
+from fgslam.pipeline_laser import LaserPipelineConfig, LaserSlamPipeline  # noqa: E402
+from frontends.odometry_noise import OdometryNoiseConfig  # noqa: E402
+
+OUT = ROOT / "benchmarks" / "results" / "csm_pipelines.json"
+FAMILIES = {"default": OdometryNoiseConfig(), "harsh": OdometryNoiseConfig.harsh()}
+
+
+def run(name: str, family: str, scale: float, logs: Path = LOGS) -> dict:
+    log = read_carmen_log(logs / f"{name}-corrected.log.gz")
+    cfg = LaserPipelineConfig()
+    cfg = dataclasses.replace(
+        cfg, odometry=FAMILIES[family],
+        frontend=dataclasses.replace(cfg.frontend, covariance_scale=scale),
+        loop_matcher=dataclasses.replace(cfg.loop_matcher, covariance_scale=scale))
+    t0 = time.perf_counter()
+    r = LaserSlamPipeline(cfg).run(log)
+    return {"log": name, "family": family, "covariance_scale": scale, "ate_m": r.metrics["ate_rmse_m"],
+            "odometry_ate_m": r.metrics["odometry_ate_rmse_m"], "accepted": r.loop_stats["accepted"],
+            "closure_precision": closure_precision(r), "wall_s": time.perf_counter() - t0}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--logs", nargs="+", default=["intel", "aces"])
+    ap.add_argument("--families", nargs="+", default=list(FAMILIES))
+    ap.add_argument("--scales", nargs="+", type=float, default=[4.0, 1.0])
+    ap.add_argument("--data", type=Path, default=LOGS, help="folder of the corrected logs (a worktree: "
+                    "/work/shared/data/carmen_corrected_logs_radish)")
+    args = ap.parse_args()
+    rows = json.loads(OUT.read_text()) if OUT.is_file() else []
+    for name in args.logs:
+        for family in args.families:
+            for scale in args.scales:
+                row = run(name, family, scale, args.data)
+                rows.append(row)
+                OUT.write_text(json.dumps(rows, indent=1) + "\n")
+                p = row["closure_precision"]
+                print(f"| {name} | {family} | {scale:g} | {row['odometry_ate_m']:.3f} | {row['ate_m']:.3f} | "
+                      f"{row['accepted']} | {p['accepted_false']} | {p['precision']} | {row['wall_s']:.0f} |",
+                      flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
