@@ -142,8 +142,8 @@ def table_md(results: list[dict]) -> str:
         degenerate_kind = r["kind"] in ("corridor", "radar_corridor")
         flag = (f"{nw['flagged_true_axis']:.0%} ({od['flagged_true_axis']:.0%}) along-track" if degenerate_kind
                 else f"{nw['flagged']:.0%} ({od['flagged']:.0%})")
-        err = (f"across {nw['err_y_median_m']:.3f} / {od['err_y_median_m']:.3f} / {nv['err_y_median_m']:.3f}"
-               if degenerate_kind else f"{nw['err_median_m']:.3f} / {od['err_median_m']:.3f} / {nv['err_median_m']:.3f}")
+        key = "err_y_median_m" if degenerate_kind else "err_median_m"
+        err = ("across " if degenerate_kind else "") + " / ".join(f"{x[key]:.3f}" for x in (nw, od, nv))
         lines.append(
             f"| {r['kind']} | {r['seed']} | {'tuned-on' if r['tuned'] else 'held-out'} | {r['n']} | "
             f"{nw['nees_mean']:.2f} ({od['nees_mean']:.1f}) | {nw['nees_median']:.2f} ({od['nees_median']:.1f}) | "

@@ -10,6 +10,10 @@ the corrected poses) and covariance scale ``s`` (``LaserFrontendConfig.covarianc
 poses (GMapping output, not independent ground truth) and closure precision (an accepted closure is right when it
 agrees with the corrected poses within 0.3 m / 3 deg, ``bench_carmen.closure_precision``). Wall times are on a
 loaded 2-core machine.
+
+``--tunnel-seeds 0 1``: the radar tunnel pipeline (``run_radar_pipeline`` on ``simulate_tunnel(default_config(seed,
+length=50))``, simulated) with ``MatchingConfig.covariance_scale`` in ``--tunnel-scales`` (5 is today's default):
+the seed paper's Error_X / Error_Y and ATE against the simulated ground truth.
 """
 
 from __future__ import annotations
@@ -48,15 +52,37 @@ def run(name: str, family: str, scale: float, logs: Path = LOGS) -> dict:
             "closure_precision": closure_precision(r), "wall_s": time.perf_counter() - t0}
 
 
+def run_tunnel(seed: int, scale: float) -> dict:
+    from fgslam.pipeline import RadarPipelineConfig, radar_metrics, run_radar_pipeline
+    from frontends.sim.tunnel import default_config, simulate_tunnel
+
+    log = simulate_tunnel(default_config(seed=seed, length=50.0)).log
+    cfg = RadarPipelineConfig()
+    cfg = dataclasses.replace(cfg, matching=dataclasses.replace(cfg.matching, covariance_scale=scale))
+    t0 = time.perf_counter()
+    res = run_radar_pipeline(log, cfg)
+    m = radar_metrics(res.trajectory, log.groundtruth)
+    return {"tunnel_seed": seed, "covariance_scale": scale, "wall_s": time.perf_counter() - t0,
+            **{k: float(v) for k, v in m.items()}}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--logs", nargs="+", default=["intel", "aces"])
+    ap.add_argument("--logs", nargs="*", default=["intel", "aces"])
     ap.add_argument("--families", nargs="+", default=list(FAMILIES))
     ap.add_argument("--scales", nargs="+", type=float, default=[4.0, 1.0])
+    ap.add_argument("--tunnel-seeds", nargs="*", type=int, default=[])
+    ap.add_argument("--tunnel-scales", nargs="+", type=float, default=[5.0, 1.0])
     ap.add_argument("--data", type=Path, default=LOGS, help="folder of the corrected logs (a worktree: "
                     "/work/shared/data/carmen_corrected_logs_radish)")
     args = ap.parse_args()
     rows = json.loads(OUT.read_text()) if OUT.is_file() else []
+    for seed in args.tunnel_seeds:
+        for scale in args.tunnel_scales:
+            row = run_tunnel(seed, scale)
+            rows.append(row)
+            OUT.write_text(json.dumps(rows, indent=1) + "\n")
+            print({k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()}, flush=True)
     for name in args.logs:
         for family in args.families:
             for scale in args.scales:

@@ -433,6 +433,15 @@ class MatcherConfig:
     - ``max_depth``: branch-and-bound levels (coarsest node = ``2**max_depth`` cells square).
     - ``beyond_window_degenerate``: a sub-cell refined peak outside the window makes that axis degenerate
       (default False: a sharp peak just past the border is located, e.g. a laser scan in a room).
+    - ``self_calibrate`` (default True; needs a table built by ``LookupTable.from_points``): the matcher measures
+      its own residual scale at the optimum and re-searches on a rescaled table when the residuals are wider than
+      the table assumed; adds the sandwich excess (residuals that err together) and a submap's member-consistency
+      pose term to the covariance; flags directions the points' geometry cannot constrain (see ``_calibration``).
+      No noise level is set by hand. Off: the surface of the table as built, as in Olson's matcher.
+    - ``min_information_ratio``: a direction is degenerate when the surface claims more than ``1 / ratio`` times
+      the information the points' geometry (their normals) gives along it. 0.2 was chosen on the tuned-on kinds of
+      ``benchmarks/bench_csm_calibration.py`` (constrained matches: 5th percentile 0.3-10; range-cut corridors:
+      at most 0.08).
     """
 
     window: SearchWindow = field(default_factory=SearchWindow)
@@ -487,6 +496,11 @@ class MatchResult:
     - ``mean_score``: ``score / sum(w)`` (per-point log-likelihood; 0 = every point on a reference point).
     - ``n_points``: points with positive weight; ``evaluated``: poses/nodes scored; ``n_window``: grid poses in
       the window; ``n_support``: poses carrying the covariance mass; ``angular_step`` (rad); ``temperature``.
+    - ``variance_factor``: the factor the table's point Gaussians were rescaled by (1 = the table as built;
+      ``score`` / ``mean_score`` are always those of the table as built, so they stay comparable across matches;
+      ``best_pose`` and the surface are the rescaled table's); ``information_ratio``: smallest ratio of geometric
+      to surface information over directions (below ``min_information_ratio``: degenerate); ``spread_excess
+      (3,3)``: the covariance added for residuals that err together (table axes).
     """
 
     pose: np.ndarray
@@ -576,9 +590,11 @@ class CorrelativeScanMatcher:
             k_hat, info, spread, polished = _calibration(table, pts, w, best)
             if k_hat > _RESCALE_TOLERANCE:
                 # The residuals at the optimum are wider than the table assumed (no or too small per-point
-                # covariances, a submap whose members disagree): search again on the table rebuilt at that scale,
-                # around the first optimum over 4 of the widened grid sigmas (the whole window if the mass gets
-                # near that smaller window's border, so the degeneracy test sees the same window).
+                # covariances, a submap whose members disagree): search again with the surface at that scale,
+                # around the first optimum over 4 of its grid sigmas (the whole window if the mass gets near that
+                # smaller window's border, so the degeneracy test sees the same window). The table is rebuilt at
+                # that scale: a temperature on the table as built would keep its floor, which then cuts into the
+                # residuals' own spread (measured: laser rooms without covariances NEES 1.2 instead of 2.2).
                 factor = float(2.0 ** (math.ceil(4.0 * math.log2(k_hat)) / 4.0))
                 search_table = table.rescaled(factor)
                 halves = np.array([nx, ny, na])
@@ -726,7 +742,8 @@ class CorrelativeScanMatcher:
         jac[:2, :2] = se2.rotation(pose[2]).T
         cov_body = jac @ cov @ jac.T
         cov_body = 0.5 * (cov_body + cov_body.T)
-        for arr in (pose, best, cov, cov_body, degenerate, ratio):
+        spread = np.array(spread, dtype=float)
+        for arr in (pose, best, cov, cov_body, degenerate, ratio, spread):
             arr.setflags(write=False)
         return MatchResult(
             pose=pose,

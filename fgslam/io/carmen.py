@@ -15,9 +15,9 @@ Conventions (the FLASER line does not carry them, so they are fixed here and doc
   pose, equal to ``odom_x odom_y odom_theta``), taken as the robot pose.
 - **Odometry**: ``odom_xyt`` is the FLASER line's ``odom_x odom_y odom_theta`` (the robot's own odometry in a raw
   log); when every scan's odometry fields are zero and the log has ``ODOM`` lines with increasing stamps, the
-  odometry at each (usable) scan stamp is interpolated from them instead (``CarmenLog.odometry_xyt``). A log with ``NEFF``
-  lines (a GMapping particle filter wrote it: the Radish "corrected" logs) holds SLAM-corrected poses in both
-  fields, so ``CarmenLog.odometry_is_real`` is False there: its odometry is not a sensor reading.
+  odometry at each (usable) scan stamp is interpolated from them instead (``CarmenLog.odometry_xyt``). A log with
+  ``NEFF`` lines (a GMapping particle filter wrote it: the Radish "corrected" logs) holds SLAM-corrected poses in
+  both fields, so ``CarmenLog.odometry_is_real`` is False there: its odometry is not a sensor reading.
 - **Time**: ``stamp`` is the FLASER ``timestamp`` field. Several logs print absolute epochs with ``%g`` (a few
   unique values) or zeros; ``CarmenLog.stamps_usable`` says whether the stamps strictly increase, and
   ``CarmenLog.trajectory()`` falls back to the line order (1 s per scan) when they do not.
@@ -111,8 +111,8 @@ class CarmenLog:
     @property
     def odometry_xyt(self) -> np.ndarray:
         """The log's odometry at each scan ``(N,3)``: the FLASER odometry fields, or, when those are all zero,
-        ``ODOM`` lines with increasing stamps exist and the scan stamps are usable, the ODOM poses interpolated at the scan times (angles
-        unwrapped; scans outside the ODOM time span take the nearest end)."""
+        ``ODOM`` lines with increasing stamps exist and the scan stamps are usable, the ODOM poses interpolated at
+        the scan times (angles unwrapped; scans outside the ODOM time span take the nearest end)."""
         odo = np.array([s.pose_xyt if s.odom_xyt is None else s.odom_xyt for s in self.scans]).reshape(-1, 3)
         st = self.odom_stamps
         if np.any(odo != 0.0) or len(st) < 2 or not np.all(np.diff(st) > 0) or not self.stamps_usable:
