@@ -1,7 +1,8 @@
 """Does the laser pipeline still need its covariance-scale factors with the self-calibrating matcher?
 
 Run:  PYTHONPATH=$PWD python benchmarks/bench_csm_pipelines.py [--logs intel aces] [--families default harsh]
-      [--scales 4 1] [--data DIR]   (appends rows to benchmarks/results/csm_pipelines.json; prints a markdown table)
+      [--scales 4 1] [--data DIR] [--out FILE]   (appends rows to FILE, default
+      benchmarks/results/csm_pipelines.json; prints a markdown table)
 
 For each log, odometry-noise family (``default`` = ``OdometryNoiseConfig()``, ``harsh`` =
 ``OdometryNoiseConfig.harsh()``: 3 % scale error, 0.5 deg/m heading bias, slips; both seed 0, synthetic noise on
@@ -73,22 +74,24 @@ def main() -> int:
     ap.add_argument("--scales", nargs="+", type=float, default=[4.0, 1.0])
     ap.add_argument("--tunnel-seeds", nargs="*", type=int, default=[])
     ap.add_argument("--tunnel-scales", nargs="+", type=float, default=[5.0, 1.0])
+    ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--data", type=Path, default=LOGS, help="folder of the corrected logs (a worktree: "
                     "/work/shared/data/carmen_corrected_logs_radish)")
     args = ap.parse_args()
-    rows = json.loads(OUT.read_text()) if OUT.is_file() else []
+    out = args.out
+    rows = json.loads(out.read_text()) if out.is_file() else []
     for seed in args.tunnel_seeds:
         for scale in args.tunnel_scales:
             row = run_tunnel(seed, scale)
             rows.append(row)
-            OUT.write_text(json.dumps(rows, indent=1) + "\n")
+            out.write_text(json.dumps(rows, indent=1) + "\n")
             print({k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()}, flush=True)
     for name in args.logs:
         for family in args.families:
             for scale in args.scales:
                 row = run(name, family, scale, args.data)
                 rows.append(row)
-                OUT.write_text(json.dumps(rows, indent=1) + "\n")
+                out.write_text(json.dumps(rows, indent=1) + "\n")
                 p = row["closure_precision"]
                 print(f"| {name} | {family} | {scale:g} | {row['odometry_ate_m']:.3f} | {row['ate_m']:.3f} | "
                       f"{row['accepted']} | {p['accepted_false']} | {p['precision']} | {row['wall_s']:.0f} |",
