@@ -167,11 +167,12 @@ class LookupTable:
         cx = np.floor((pts[:, 0] - lo[0]) / res).astype(np.int64)
         cy = np.floor((pts[:, 1] - lo[1]) / res).astype(np.int64)
         radius = np.ceil(reach / res).astype(np.int64) + 1
-        # Bucket points by stamp radius (powers of two) so each bucket is one vectorised stamp.
-        bucket = np.ceil(np.log2(np.maximum(radius, 1))).astype(int)
+        # Bucket points by stamp radius (rounded up to a multiple of 2 cells: few buckets, little waste) so each
+        # bucket is one vectorised stamp.
+        bucket = 2 * np.ceil(np.maximum(radius, 1) / 2.0).astype(int)
         for b in np.unique(bucket):
             idx_b = np.flatnonzero(bucket == b)
-            rad = int(2**b)
+            rad = int(b)
             off = np.arange(-rad, rad + 1)
             per_point = len(off) ** 2
             step = max(1, _CHUNK // per_point)
