@@ -84,14 +84,14 @@ def main() -> int:
         for scale in args.tunnel_scales:
             row = run_tunnel(seed, scale)
             rows.append(row)
-            out.write_text(json.dumps(rows, indent=1) + "\n")
+            out.write_text(json.dumps(rows, indent=1, default=float) + "\n")
             print({k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()}, flush=True)
     for name in args.logs:
         for family in args.families:
             for scale in args.scales:
                 row = run(name, family, scale, args.data)
                 rows.append(row)
-                out.write_text(json.dumps(rows, indent=1) + "\n")
+                out.write_text(json.dumps(rows, indent=1, default=float) + "\n")
                 p = row["closure_precision"]
                 print(f"| {name} | {family} | {scale:g} | {row['odometry_ate_m']:.3f} | {row['ate_m']:.3f} | "
                       f"{row['accepted']} | {p['accepted_false']} | {p['precision']} | {row['wall_s']:.0f} |",
