@@ -25,6 +25,9 @@ def run(args: argparse.Namespace) -> int:
     if args.no_loop_closure:
         config = dataclasses.replace(config, loop_closure=dataclasses.replace(config.loop_closure, enabled=False))
     if getattr(args, "odometry", None) is not None:
+        # the run config's odometry_source is wired by the laser driver (frontends.odometry_noise.odometry_poses)
+        if "odometry_source" not in {f.name for f in dataclasses.fields(config)}:
+            raise ConfigError("--odometry: this laser pipeline has no odometry_source setting yet")
         config = dataclasses.replace(config, odometry_source=OdometrySource(args.odometry))
     if args.no_odometry:
         config = dataclasses.replace(config, use_odometry=False)
