@@ -12,11 +12,14 @@ cell shifts in translation); the covariance comes from ``p_j ∝ exp((s_j - s_ma
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
+from scipy.stats import chi2
 
 from fgslam import se2
 from fgslam.errors import ConfigError, InputError
@@ -82,7 +85,10 @@ class LookupTable:
     """A log-likelihood grid ``values (H, W)`` (float32, ``values[iy, ix]``) in the reference frame.
 
     Cell ``(ix, iy)`` covers ``[origin_x + ix * res, origin_x + (ix + 1) * res)`` (same layout as
-    ``fgslam.grid.GridSpec``); points outside the grid score ``config.floor``. Build with ``from_points``.
+    ``fgslam.grid.GridSpec``); points outside the grid score ``config.floor``. Build with ``from_points``, which
+    also keeps the reference ``points_xy (N,2)``, their input ``source_cov_xy (N,2,2)`` (or None) and the
+    per-point Gaussian ``point_cov (N,2,2)`` the grid was stamped with: the matcher's self-calibration reads them
+    (residuals at the optimum, local geometry) and asks for ``rescaled`` copies.
     """
 
     values: np.ndarray
@@ -90,7 +96,12 @@ class LookupTable:
     origin_y: float
     config: LookupTableConfig
     n_points: int
+    points_xy: np.ndarray | None = field(default=None, repr=False)
+    source_cov_xy: np.ndarray | None = field(default=None, repr=False)
+    point_cov: np.ndarray | None = field(default=None, repr=False)
+    member_ids: np.ndarray | None = field(default=None, repr=False)
     _pyramids: dict = field(default_factory=dict, repr=False, compare=False)
+    _derived: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def resolution(self) -> float:
@@ -106,9 +117,14 @@ class LookupTable:
 
     @classmethod
     def from_points(
-        cls, points_xy: np.ndarray, config: LookupTableConfig | None = None, cov_xy: np.ndarray | None = None
+        cls, points_xy: np.ndarray, config: LookupTableConfig | None = None, cov_xy: np.ndarray | None = None,
+        member_ids: np.ndarray | None = None,
     ) -> "LookupTable":
-        """Rasterise reference ``points_xy (N,2)`` (with optional ``cov_xy (N,2,2)``) into a likelihood grid."""
+        """Rasterise reference ``points_xy (N,2)`` (with optional ``cov_xy (N,2,2)``) into a likelihood grid.
+
+        ``member_ids (N,)``: which scan of a submap each point came from (None: one scan). Their mutual
+        consistency gives the reference's own pose uncertainty (``member_pose_cov``).
+        """
         config = config or LookupTableConfig()
         pts = np.asarray(points_xy, dtype=float)
         if pts.ndim != 2 or pts.shape[1] != 2:
@@ -151,11 +167,12 @@ class LookupTable:
         cx = np.floor((pts[:, 0] - lo[0]) / res).astype(np.int64)
         cy = np.floor((pts[:, 1] - lo[1]) / res).astype(np.int64)
         radius = np.ceil(reach / res).astype(np.int64) + 1
-        # Bucket points by stamp radius (powers of two) so each bucket is one vectorised stamp.
-        bucket = np.ceil(np.log2(np.maximum(radius, 1))).astype(int)
+        # Bucket points by stamp radius (rounded up to a multiple of 2 cells: few buckets, little waste) so each
+        # bucket is one vectorised stamp.
+        bucket = 2 * np.ceil(np.maximum(radius, 1) / 2.0).astype(int)
         for b in np.unique(bucket):
             idx_b = np.flatnonzero(bucket == b)
-            rad = int(2**b)
+            rad = int(b)
             off = np.arange(-rad, rad + 1)
             per_point = len(off) ** 2
             step = max(1, _CHUNK // per_point)
@@ -175,8 +192,71 @@ class LookupTable:
                 keep = (val > config.floor) & (gxb >= 0) & (gxb < width) & (gyb >= 0) & (gyb < height)
                 np.maximum.at(grid, gyb[keep] * width + gxb[keep], val[keep])
         values = grid.reshape(height, width).astype(np.float32)
-        values.setflags(write=False)
-        return cls(values, float(lo[0]), float(lo[1]), config, int(len(pts)))
+        source_cov = None if cov_xy is None else np.asarray(cov_xy, dtype=float).copy()
+        members = None
+        if member_ids is not None:
+            members = np.asarray(member_ids).reshape(-1).astype(np.int64)
+            if members.shape != (len(pts),):
+                raise InputError(f"lookup table member_ids must have shape ({len(pts)},), got {members.shape}")
+        pts = pts.copy()
+        for arr in (values, pts, cov) + tuple(a for a in (source_cov, members) if a is not None):
+            arr.setflags(write=False)
+        return cls(values, float(lo[0]), float(lo[1]), config, int(len(pts)), pts, source_cov, cov, members)
+
+    def rescaled(self, factor: float) -> "LookupTable":
+        """The table rebuilt with every point Gaussian ``C_j`` multiplied by ``factor`` (cached per factor).
+
+        Both terms scale: ``cov_scale -> factor * cov_scale`` and ``sigma**2 + res**2/12 -> factor * (...)``.
+        """
+        if self.points_xy is None:
+            raise InputError("this lookup table keeps no reference points, so it cannot be rescaled")
+        key = ("rescaled", float(factor))
+        if key not in self._derived:
+            cfg = self.config
+            res2 = cfg.resolution**2 / 12.0
+            sigma = math.sqrt(max(factor * (cfg.sigma**2 + res2) - res2, 0.0))
+            new_cfg = dataclasses.replace(cfg, sigma=sigma, cov_scale=cfg.cov_scale * factor)
+            rescaled_keys = [k for k in self._derived if k[0] == "rescaled"]
+            if len(rescaled_keys) >= 2:  # keep the two most recent factors (tables are large)
+                self._derived.pop(rescaled_keys[0])
+            table = LookupTable.from_points(self.points_xy, new_cfg, self.source_cov_xy, self.member_ids)
+            if "structure" in self._derived:  # same points, same neighbourhoods
+                table._derived["structure"] = self._derived["structure"]
+            if "member_pose_cov" in self._derived:
+                table._derived["member_pose_cov"] = self._derived["member_pose_cov"]
+            self._derived[key] = table
+        return self._derived[key]
+
+    def narrow_gaussians(self, factor: float = 1.0) -> bool:
+        """True when the median point Gaussian (times ``factor``) is narrower than a cell along its narrow axis."""
+        if "narrow_sigma2" not in self._derived:
+            c = self.point_cov
+            tr = c[:, 0, 0] + c[:, 1, 1]
+            det = c[:, 0, 0] * c[:, 1, 1] - c[:, 0, 1] ** 2
+            self._derived["narrow_sigma2"] = float(np.median(0.5 * tr - np.sqrt(np.maximum(0.25 * tr**2 - det, 0))))
+        return factor * self._derived["narrow_sigma2"] < self.resolution**2
+
+    def member_pose_cov(self) -> np.ndarray:
+        """Covariance ``(3,3)`` of the reference frame as the members realise it (about the table origin; zero
+        for one scan), from the submap's own consistency (cached).
+
+        Each member's rigid misalignment ``delta_m`` against the other members is fitted from its points'
+        residuals to their nearest other-member point (the same line/point residual model and gate as the
+        matcher's calibration); ``E[delta delta^T]`` minus each fit's own noise is the members' pose jitter
+        ``J``, and a scan matched against all members sees their average: ``J / M``.
+        """
+        if "member_pose_cov" not in self._derived:
+            self._derived["member_pose_cov"] = _member_pose_cov(self)
+        return self._derived["member_pose_cov"]
+
+    def structure(self) -> "_Structure":
+        """Local geometry of the reference points (cached): a k-d tree, and per point whether its neighbourhood
+        is a line (then its unit normal) -- what the points' geometry can constrain, whatever the grid shows."""
+        if "structure" not in self._derived:
+            if self.points_xy is None:
+                raise InputError("this lookup table keeps no reference points")
+            self._derived["structure"] = _local_structure(self.points_xy, self.point_cov, self.member_ids)
+        return self._derived["structure"]
 
     @classmethod
     def from_scan(cls, scan: Scan, config: LookupTableConfig | None = None) -> "LookupTable":
@@ -219,6 +299,83 @@ class LookupTable:
                 self._pyramids.pop(next(iter(self._pyramids)))
             self._pyramids[key] = levels
         return self._pyramids[key]
+
+
+@dataclass(frozen=True)
+class _Structure:
+    """Reference-point geometry: ``tree`` (k-d tree of the points), ``linear (N,)`` (neighbourhood is a line) and
+    ``normals (N,2)`` (unit normal of that line; unused where not linear) and ``normal_var (N,)``."""
+
+    tree: cKDTree
+    linear: np.ndarray
+    normals: np.ndarray
+    normal_var: np.ndarray  # (N,) variance of the normal's tilt (rad^2): a line fit's slope variance
+    supported: np.ndarray  # (N,) bool: a line point, or an isolated point another member also saw
+    centres: np.ndarray  # (N,2) centroid of the line neighbourhood (a point on the fitted line)
+
+
+_NEIGHBOURS = 32  # neighbourhood of a reference point for its local geometry
+_NEIGHBOUR_RADIUS = 1.5  # m; neighbours farther away are not part of the local surface
+_NOISE_RADII = 8.0  # ... or this many sigmas of the point's own Gaussian, if wider
+_LINE_RATIO = 0.1  # a neighbourhood is a line when its scatter's eigenvalue ratio (min / max) is below this
+
+
+def _local_structure(points_xy: np.ndarray, point_cov: np.ndarray, member_ids: np.ndarray | None) -> _Structure:
+    """Per reference point: is its neighbourhood (``_NEIGHBOURS`` nearest within ``_NEIGHBOUR_RADIUS`` or
+    ``_NOISE_RADII`` point sigmas, from the same member scan, so that misaligned members do not thicken a wall) a
+    line?
+
+    A point on a wall constrains only the direction across the wall, however the max-over-points grid ripples
+    along it; an isolated point (a post, a corner, a cluster of returns) constrains both.
+    """
+    tree = cKDTree(points_xy)
+    local = tree
+    if member_ids is not None and len(np.unique(member_ids)) > 1:
+        spread = float(np.ptp(points_xy[:, 0])) + 10.0 * _NEIGHBOUR_RADIUS
+        local = cKDTree(points_xy + np.stack([member_ids * spread, np.zeros(len(points_xy))], axis=1))
+    k = min(_NEIGHBOURS, len(points_xy))
+    # noisy points (far radar returns) need a wider neighbourhood for a wall to look thin against its length
+    tr = point_cov[:, 0, 0] + point_cov[:, 1, 1]
+    radius = np.maximum(_NEIGHBOUR_RADIUS, _NOISE_RADII * np.sqrt(tr))
+
+    def neighbours(kdtree, data):
+        dist, idx = kdtree.query(data, k=k, distance_upper_bound=float(radius.max()))
+        dist, idx = np.reshape(dist, (len(points_xy), k)), np.reshape(idx, (len(points_xy), k))
+        return dist, np.minimum(idx, len(points_xy) - 1)
+
+    def line_fit(dist, idx):
+        ok = dist <= radius[:, None]
+        count = ok.sum(axis=1)
+        wts = ok / np.maximum(count, 1)[:, None]
+        nx, ny = points_xy[idx, 0], points_xy[idx, 1]  # (N, k); missing neighbours weigh 0
+        cx, cy = np.sum(wts * nx, axis=1), np.sum(wts * ny, axis=1)
+        dx, dy = nx - cx[:, None], ny - cy[:, None]
+        sxx, syy, sxy = np.sum(wts * dx * dx, axis=1), np.sum(wts * dy * dy, axis=1), np.sum(wts * dx * dy, axis=1)
+        half = np.sqrt(0.25 * (sxx - syy) ** 2 + sxy**2)
+        lam_min, lam_max = 0.5 * (sxx + syy) - half, 0.5 * (sxx + syy) + half
+        phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of the major axis
+        normal = np.stack([-np.sin(phi), np.cos(phi)], axis=1)
+        linear = (count >= 3) & (lam_min < _LINE_RATIO * lam_max)
+        return linear, normal, lam_min / np.maximum(count * lam_max, 1e-300), np.stack([cx, cy], axis=1)
+
+    linear, normals, normal_var, centres = line_fit(*neighbours(local, local.data))
+    supported = np.ones(len(points_xy), bool)
+    if local is not tree:
+        dist, idx = neighbours(tree, points_xy)
+        # too few returns of its own scan nearby (near range): the members together may still show the line
+        joint = line_fit(dist, idx)
+        use = ~linear & joint[0]
+        linear = linear | use
+        normals = np.where(use[:, None], joint[1], normals)
+        normal_var = np.where(use, joint[2], normal_var)
+        centres = np.where(use[:, None], joint[3], centres)
+        # In a submap an isolated return that no other member saw within 3 sigma is clutter or multipath: it
+        # constrains no direction (it can only fake one along a corridor).
+        near = (dist <= 3.0 * np.sqrt(tr)[:, None]) & (member_ids[idx] != member_ids[:, None])
+        supported = linear | near.any(axis=1)
+    for arr in (linear, normals, normal_var, supported, centres):
+        arr.setflags(write=False)
+    return _Structure(tree, linear, normals, normal_var, supported, centres)
 
 
 def cartographer_angular_step(max_range: float, resolution: float) -> float:
@@ -277,6 +434,15 @@ class MatcherConfig:
     - ``max_depth``: branch-and-bound levels (coarsest node = ``2**max_depth`` cells square).
     - ``beyond_window_degenerate``: a sub-cell refined peak outside the window makes that axis degenerate
       (default False: a sharp peak just past the border is located, e.g. a laser scan in a room).
+    - ``self_calibrate`` (default True; needs a table built by ``LookupTable.from_points``): the matcher measures
+      its own residual scale at the optimum and re-searches on a rescaled table when the residuals are wider than
+      the table assumed; adds the sandwich excess (residuals that err together) and a submap's member-consistency
+      pose term to the covariance; flags directions the points' geometry cannot constrain (see ``_calibration``).
+      No noise level is set by hand. Off: the surface of the table as built, as in Olson's matcher.
+    - ``min_information_ratio``: a direction is degenerate when the surface claims more than ``1 / ratio`` times
+      the information the points' geometry (their normals) gives along it. 0.2 was chosen on the tuned-on kinds of
+      ``benchmarks/bench_csm_calibration.py`` (constrained matches: 5th percentile 0.3-10; range-cut corridors:
+      at most 0.08).
     """
 
     window: SearchWindow = field(default_factory=SearchWindow)
@@ -290,6 +456,8 @@ class MatcherConfig:
     degenerate_sigma_theta: float = 1.0
     max_depth: int = 6
     beyond_window_degenerate: bool = False
+    self_calibrate: bool = True
+    min_information_ratio: float = 0.2
 
     def __post_init__(self) -> None:
         if self.angular_step is not None and not (np.isfinite(self.angular_step) and self.angular_step > 0):
@@ -304,6 +472,8 @@ class MatcherConfig:
             raise ConfigError(f"matcher border_ratio must be in (0, 1], got {self.border_ratio}")
         if not (self.degenerate_sigma_xy > 0 and self.degenerate_sigma_theta > 0):
             raise ConfigError("matcher degenerate sigmas must be positive")
+        if not (np.isfinite(self.min_information_ratio) and self.min_information_ratio >= 0):
+            raise ConfigError(f"matcher min_information_ratio must be >= 0, got {self.min_information_ratio}")
         if not (0 <= self.max_depth <= 10):
             raise ConfigError(f"matcher max_depth must be in [0, 10], got {self.max_depth}")
         if isinstance(self.method, str):
@@ -327,6 +497,11 @@ class MatchResult:
     - ``mean_score``: ``score / sum(w)`` (per-point log-likelihood; 0 = every point on a reference point).
     - ``n_points``: points with positive weight; ``evaluated``: poses/nodes scored; ``n_window``: grid poses in
       the window; ``n_support``: poses carrying the covariance mass; ``angular_step`` (rad); ``temperature``.
+    - ``variance_factor``: the factor the table's point Gaussians were rescaled by (1 = the table as built;
+      ``score`` / ``mean_score`` are always those of the table as built, so they stay comparable across matches;
+      ``best_pose`` and the surface are the rescaled table's); ``information_ratio``: smallest ratio of geometric
+      to surface information over directions (below ``min_information_ratio``: degenerate); ``spread_excess
+      (3,3)``: the covariance added for residuals that err together (table axes).
     """
 
     pose: np.ndarray
@@ -344,6 +519,9 @@ class MatchResult:
     angular_step: float
     temperature: float
     method: SearchMethod
+    variance_factor: float = 1.0
+    information_ratio: float = math.inf
+    spread_excess: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -404,11 +582,40 @@ class CorrelativeScanMatcher:
         prob = self._prepare(pts, w, table, prior, nx, ny, na, step)
         n_window = (2 * na + 1) * (2 * nx + 1) * (2 * ny + 1)
         cutoff = cfg.temperature * (math.log(n_window) + math.log(1.0 / cfg.mass_epsilon))
-        if method is SearchMethod.EXHAUSTIVE:
-            ka, kx, ky, s, evaluated = _exhaustive(prob, cutoff)
-        else:
-            ka, kx, ky, s, evaluated = _branch_and_bound(prob, cutoff, min(cfg.max_depth, _depth_for(nx, ny)))
-        return self._result(prob, prior, table, ka, kx, ky, s, evaluated, n_window, w, method, cutoff)
+        depth = min(cfg.max_depth, _depth_for(nx, ny))
+        ka, kx, ky, s, evaluated = _search(prob, method, cutoff, depth)
+        score = float(s.max())
+        factor, info, spread, polished = 1.0, None, np.zeros((3, 3)), None
+        if cfg.self_calibrate and table.points_xy is not None:
+            best = _grid_pose(prob, ka, kx, ky, s)
+            k_hat, info, spread, polished = _calibration(table, pts, w, best)
+            if k_hat > _RESCALE_TOLERANCE:
+                # The residuals at the optimum are wider than the table assumed (no or too small per-point
+                # covariances, a submap whose members disagree): search again with the surface at that scale,
+                # around the first optimum over 4 of its grid sigmas (the whole window if the mass gets near that
+                # smaller window's border, so the degeneracy test sees the same window). The table is rebuilt at
+                # that scale: a temperature on the table as built would keep its floor, which then cuts into the
+                # residuals' own spread (measured: laser rooms without covariances NEES 1.2 instead of 2.2).
+                factor = float(2.0 ** (math.ceil(4.0 * math.log2(k_hat)) / 4.0))
+                search_table = table.rescaled(factor)
+                halves = np.array([nx, ny, na])
+                sd = _grid_sd(ka, kx, ky, s, cfg.temperature)
+                local = np.minimum(halves, np.ceil(4.0 * math.sqrt(factor) * sd).astype(int) + 3)
+                centre = prior + np.array([kx[np.argmax(s)] * res, ky[np.argmax(s)] * res, ka[np.argmax(s)] * step])
+                for centre_, (lx, ly, la) in ((centre, local), (prior, halves)):
+                    prob = self._prepare(pts, w, search_table, centre_, lx, ly, la, step)
+                    n_local = (2 * la + 1) * (2 * lx + 1) * (2 * ly + 1)
+                    cutoff = cfg.temperature * (math.log(n_local) + math.log(1.0 / cfg.mass_epsilon))
+                    ka, kx, ky, s, more = _search(prob, method, cutoff, min(cfg.max_depth, _depth_for(lx, ly)))
+                    evaluated += more
+                    near = _near_border(ka, kx, ky, s, (lx, ly, la), cfg.temperature, cfg.border_ratio)
+                    if not np.any(near & (np.array([lx, ly, la]) < halves)):
+                        break
+                prior = centre_
+                # the Gauss-Newton optimum, its excess covariance and the geometry do not depend on the scale
+                info = info / factor
+        return self._result(prob, prior, table, ka, kx, ky, s, evaluated, n_window, w, method, cutoff, score,
+                            factor, info, spread, polished)
 
     # -- preparation ---------------------------------------------------------------------------------------------
 
@@ -436,7 +643,8 @@ class CorrelativeScanMatcher:
 
     # -- covariance ----------------------------------------------------------------------------------------------
 
-    def _result(self, prob, prior, table, ka, kx, ky, s, evaluated, n_window, w, method, cutoff) -> MatchResult:
+    def _result(self, prob, prior, table, ka, kx, ky, s, evaluated, n_window, w, method, cutoff, score, factor,
+                info, spread, polished) -> MatchResult:
         cfg = self.config
         res = table.resolution
         temp = cfg.temperature
@@ -467,7 +675,12 @@ class CorrelativeScanMatcher:
         sharp = np.sqrt(np.diag(cov)) < 0.5 * scale
         # Grid quantisation: the true pose lies anywhere in its grid cell (variance step^2/12 per axis).
         cov += np.diag(scale**2 / 12.0)
-        fixed = degenerate & ~sharp
+        # A direction in which the surface claims far more information than the points' geometry can give (a
+        # corridor's walls, rippled along the track by the max-over-points grid and the range cut) is degenerate
+        # whatever the surface's shape: those axes are never refined.
+        geometric, info_ratio = _geometric_degeneracy(cov, info, scale, cfg.min_information_ratio, halves)
+        degenerate = degenerate | geometric
+        fixed = (degenerate & ~sharp) | geometric
         refined = None
         if (sharp & ~fixed).any():
             # Part of the peak is narrower than half a grid step: the grid moments cannot resolve it (nor a
@@ -490,6 +703,7 @@ class CorrelativeScanMatcher:
                 )
         if refined is None:
             fixed = degenerate.copy()
+        fixed = fixed | geometric
         degenerate = fixed
         free = ~fixed
         # Regression of the free axes on the degenerate ones (the corridor direction) and the free axes'
@@ -504,8 +718,24 @@ class CorrelativeScanMatcher:
         # The finest refinement level resolves 1/16 of a grid step: no variance below that level's quantisation
         # is meaningful, and clipping there keeps a nearly flat refined surface from giving an indefinite matrix.
         cond = _clip_eigenvalues(cond, float(np.min((scale[free] / 16.0) ** 2 / 12.0)) if free.any() else 0.0)
+        # residuals that err together (``_calibration``'s sandwich excess) carry less information than the
+        # surface, built as if every point were independent, says
+        cond = cond + spread[np.ix_(free, free)]
         cov = _assemble(cond, slope, free, fixed, cfg.degenerate_sigma_xy, cfg.degenerate_sigma_theta)
         pose = prior + mean
+        if polished is not None and not fixed.any() and table.narrow_gaussians(factor):
+            # With point Gaussians narrower than a cell the surface mean carries the grid's own error (cell-centred
+            # Gaussians, a max-over-points envelope: millimetres that are not in its spread); the Gauss-Newton
+            # optimum of the point/line residuals does not. Take it when the surface supports it (within 3 sigma),
+            # i.e. on the same peak. (Wide Gaussians, e.g. radar: the surface is the better likelihood.)
+            d = polished - pose
+            d[2] = se2.wrap(d[2])
+            if d @ np.linalg.solve(cov, d) < 9.0:
+                pose = polished.copy()
+        if cfg.self_calibrate and table.member_ids is not None:
+            # the reference frame itself is only as good as its members agree (a submap's pose jitter)
+            move = np.array([[1.0, 0.0, -pose[1]], [0.0, 1.0, pose[0]], [0.0, 0.0, 1.0]])
+            cov = cov + move @ table.member_pose_cov() @ move.T
         pose[2] = float(se2.wrap(pose[2]))
         best = prior + off[ibest]
         best[2] = float(se2.wrap(best[2]))
@@ -513,14 +743,15 @@ class CorrelativeScanMatcher:
         jac[:2, :2] = se2.rotation(pose[2]).T
         cov_body = jac @ cov @ jac.T
         cov_body = 0.5 * (cov_body + cov_body.T)
-        for arr in (pose, best, cov, cov_body, degenerate, ratio):
+        spread = np.array(spread, dtype=float)
+        for arr in (pose, best, cov, cov_body, degenerate, ratio, spread):
             arr.setflags(write=False)
         return MatchResult(
             pose=pose,
             covariance=cov_body,
             covariance_table=cov,
-            score=s_max,
-            mean_score=s_max / float(w.sum()),
+            score=score,
+            mean_score=score / float(w.sum()),
             best_pose=best,
             n_points=len(w),
             degenerate=degenerate,
@@ -531,6 +762,9 @@ class CorrelativeScanMatcher:
             angular_step=float(prob.step),
             temperature=float(temp),
             method=method,
+            variance_factor=float(factor),
+            information_ratio=float(info_ratio),
+            spread_excess=spread,
         )
 
 
@@ -605,6 +839,248 @@ def _bilinear_scores(prob: _Problem, offsets: np.ndarray) -> np.ndarray:
     v = (grid[i00] * (1 - tx) * (1 - ty) + grid[i00 + 1] * tx * (1 - ty)
          + grid[i00 + prob.row] * (1 - tx) * ty + grid[i00 + prob.row + 1] * tx * ty)
     return v @ prob.weights
+
+
+_CLUSTER = 1.0  # m; scan patches whose residuals may err together (the sandwich covariance's clusters)
+_RESCALE_TOLERANCE = 1.25  # variance factors up to this are left to the table as built (one search, not two)
+_GATE_PROB = 0.99  # residuals beyond this chi-square quantile (at the current scale) are outliers or clutter
+_GATE = {d: float(chi2.ppf(_GATE_PROB, d)) for d in (1, 2)}
+_TRUNCATED_MEAN = {d: float(chi2.cdf(_GATE[d], d + 2) / _GATE_PROB) for d in (1, 2)}  # E[X | X < gate] / d
+_MEDIAN = {d: float(chi2.median(d)) for d in (1, 2)}
+
+
+def _member_pose_cov(table: LookupTable) -> np.ndarray:
+    ids = table.member_ids
+    out = np.zeros((3, 3))
+    if ids is None:
+        return out
+    labels, inverse = np.unique(ids, return_inverse=True)
+    n_members = len(labels)
+    if n_members < 2:
+        return out
+    st = table.structure()
+    pts = table.points_xy
+    anchor = np.flatnonzero(inverse == 0)  # the lowest id: the submap's first scan, which defines its frame
+    sel = np.flatnonzero(inverse != 0)
+    _, nearest = cKDTree(pts[anchor]).query(pts[sel])
+    j = anchor[nearest]
+    resid = pts[sel] - pts[j]
+    m2, lin, nrm, var_n, inv = _residual_terms(table, st, resid, j)
+    kf, inl = _variance_factor(m2, lin, np.ones(len(sel)))
+    # weighted least squares per member against the anchor: residual = J delta_m
+    g = _point_gradient(pts[sel], np.zeros(3), lin, nrm, var_n, inv, resid) * inl[:, None]
+    per_point = _point_information(pts[sel], np.zeros(3), lin, nrm, var_n, inv, st.normal_var[j]) * inl[:, None, None]
+    member = inverse[sel]
+    h = np.zeros((n_members, 3, 3))
+    np.add.at(h, member, per_point)
+    gm = np.zeros((n_members, 3))
+    np.add.at(gm, member, g)
+    acc = np.zeros((3, 3))
+    for m in range(1, n_members):
+        if np.trace(h[m]) <= 0:
+            continue  # no overlap with the anchor: nothing measured
+        # a ridge keeps directions the overlap does not constrain (a corridor's track) at zero misalignment
+        hm = h[m] + 1e-6 * np.trace(h[m]) * np.eye(3)
+        delta = np.linalg.solve(hm, gm[m])
+        acc += np.outer(delta, delta) - kf * np.linalg.inv(hm)
+    # members' misalignment second moment (the anchor's is zero); a scan matched against all of them sees about
+    # their average
+    moment = _clip_eigenvalues(acc / n_members, 0.0)
+    return moment
+
+
+def _residual_terms(table: LookupTable, st: "_Structure", resid: np.ndarray, j: np.ndarray):
+    """Squared Mahalanobis residuals against reference points ``j`` (1 dof across a line, 2 dof elsewhere)."""
+    cov = table.point_cov[j]
+    lin = st.linear[j]
+    nrm = st.normals[j]
+    cxx, cxy, cyy = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
+    var_n = nrm[:, 0] ** 2 * cxx + 2.0 * nrm[:, 0] * nrm[:, 1] * cxy + nrm[:, 1] ** 2 * cyy
+    det = cxx * cyy - cxy**2
+    inv = np.empty_like(cov)
+    inv[:, 0, 0], inv[:, 1, 1] = cyy / det, cxx / det
+    inv[:, 0, 1] = inv[:, 1, 0] = -cxy / det
+    rx, ry = resid[:, 0], resid[:, 1]
+    m2_iso = inv[:, 0, 0] * rx * rx + 2.0 * inv[:, 0, 1] * rx * ry + inv[:, 1, 1] * ry * ry
+    m2 = np.where(lin, (nrm[:, 0] * rx + nrm[:, 1] * ry) ** 2 / var_n, m2_iso)
+    return m2, lin, nrm, var_n, inv
+
+
+def _line_residuals(table: LookupTable, st: "_Structure", q: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """Residuals of points ``q`` to their reference point ``j``, or, where ``j`` lies on a line, to the line (its
+    neighbourhood's centroid): the nearest of many noisy wall points is closer than the wall, which would make the
+    residual scale look smaller than it is."""
+    return q - np.where(st.linear[j][:, None], st.centres[j], table.points_xy[j])
+
+
+def _variance_factor(m2: np.ndarray, lin: np.ndarray, w: np.ndarray) -> tuple[float, np.ndarray]:
+    """Robust a-posteriori variance factor of squared residuals ``m2`` (1 dof where ``lin``, else 2) and the
+    inlier mask: mean per dof over the residuals inside the ``_GATE_PROB`` gate at the current factor, corrected
+    for that truncation, iterated from the median."""
+    gate = np.where(lin, _GATE[1], _GATE[2])
+    per_dof = np.where(lin, _TRUNCATED_MEAN[1], 2 * _TRUNCATED_MEAN[2])
+    k = max(_weighted_median(m2 / np.where(lin, _MEDIAN[1], _MEDIAN[2]), w), 1e-6)
+    inl = m2 < gate * k
+    for _ in range(20):
+        inl = m2 < gate * k
+        if not inl.any():
+            break
+        k_new = float(np.sum(w[inl] * m2[inl]) / np.sum(w[inl] * per_dof[inl]))
+        done = abs(k_new - k) <= 1e-3 * k
+        k = k_new
+        if done:
+            break
+    return k, m2 < gate * k
+
+
+def _point_information(q, pose, lin, nrm, var_n, inv, tilt_var) -> np.ndarray:
+    """Per-point Gauss-Newton information ``(n,3,3)``: ``J^T C^-1 J`` (2 dof) or ``J^T n n^T J / var_n`` (line),
+    with ``J = [I, dR/dtheta p]`` (``dR/dtheta p = (-(q_y - t_y), q_x - t_x)``), written out per element.
+
+    A fitted normal is tilted by noise (variance ``tilt_var``), which alone would lend a wall information along
+    itself (``E[n n^T] = n n^T + tilt_var t t^T``): that expected part is subtracted, so a straight corridor's
+    along-track information sums to about zero instead of to the normals' noise.
+    """
+    a, b = -(q[:, 1] - pose[1]), q[:, 0] - pose[0]
+    p_, q_, r_ = inv[:, 0, 0], inv[:, 0, 1], inv[:, 1, 1]
+    iso = np.empty((len(q), 3, 3))
+    iso[:, 0, 0], iso[:, 0, 1], iso[:, 1, 1] = p_, q_, r_
+    iso[:, 0, 2] = p_ * a + q_ * b
+    iso[:, 1, 2] = q_ * a + r_ * b
+    iso[:, 2, 2] = p_ * a * a + 2.0 * q_ * a * b + r_ * b * b
+    jn = np.stack([nrm[:, 0], nrm[:, 1], nrm[:, 0] * a + nrm[:, 1] * b], axis=1)
+    jt = np.stack([-nrm[:, 1], nrm[:, 0], -nrm[:, 1] * a + nrm[:, 0] * b], axis=1)
+    line = (jn[:, :, None] * jn[:, None, :] - tilt_var[:, None, None] * jt[:, :, None] * jt[:, None, :])
+    line /= var_n[:, None, None]
+    out = np.where(lin[:, None, None], line, iso)
+    out[:, 1, 0], out[:, 2, 0], out[:, 2, 1] = out[:, 0, 1], out[:, 0, 2], out[:, 1, 2]
+    return out
+
+
+def _point_gradient(q, pose, lin, nrm, var_n, inv, resid) -> np.ndarray:
+    """Per-point ``J^T C^-1 r`` ``(n,3)`` (2 dof) or ``J^T n (n . r) / var_n`` (line)."""
+    a, b = -(q[:, 1] - pose[1]), q[:, 0] - pose[0]
+    ux = inv[:, 0, 0] * resid[:, 0] + inv[:, 0, 1] * resid[:, 1]
+    uy = inv[:, 0, 1] * resid[:, 0] + inv[:, 1, 1] * resid[:, 1]
+    iso = np.stack([ux, uy, a * ux + b * uy], axis=1)
+    rn = (nrm[:, 0] * resid[:, 0] + nrm[:, 1] * resid[:, 1]) / var_n
+    line = np.stack([nrm[:, 0], nrm[:, 1], nrm[:, 0] * a + nrm[:, 1] * b], axis=1) * rn[:, None]
+    return np.where(lin[:, None], line, iso)
+
+
+def _grid_sd(ka, kx, ky, s, temp) -> np.ndarray:
+    """Per-axis standard deviation (in grid steps) of ``exp((s - s_max) / T)`` over the returned poses."""
+    p = np.exp((s - s.max()) / temp)
+    p /= p.sum()
+    k = np.stack([kx, ky, ka], axis=1).astype(float)
+    return np.sqrt(np.maximum(p @ k**2 - (p @ k) ** 2, 0.0))
+
+
+def _near_border(ka, kx, ky, s, halves, temp, border_ratio) -> np.ndarray:
+    """Per axis: does the surface mass on a window-border plane reach ``border_ratio`` of the heaviest plane's?"""
+    p = np.exp((s - s.max()) / temp)
+    out = np.zeros(3, bool)
+    for axis, (k, half) in enumerate(zip((kx, ky, ka), halves)):
+        if half > 0:
+            marg = np.bincount(k + half, weights=p, minlength=2 * half + 1)
+            out[axis] = max(marg[0], marg[-1]) >= border_ratio * marg.max()
+    return out
+
+
+def _search(prob: _Problem, method: SearchMethod, cutoff: float, depth: int):
+    if method is SearchMethod.EXHAUSTIVE:
+        return _exhaustive(prob, cutoff)
+    return _branch_and_bound(prob, cutoff, depth)
+
+
+def _grid_pose(prob: _Problem, ka, kx, ky, s) -> np.ndarray:
+    """The best grid pose (reference frame)."""
+    i = int(np.argmax(s))
+    return prob.prior + np.array([kx[i] * prob.resolution, ky[i] * prob.resolution, ka[i] * prob.step])
+
+
+def _calibration(table: LookupTable, points_xy: np.ndarray, w: np.ndarray, pose: np.ndarray, iterations: int = 2):
+    """A-posteriori variance factor, geometric information and correlated-residual factor near ``pose``.
+
+    Each scan point's residual to its nearest reference point ``j`` is measured against the Gaussian ``C_j`` the
+    table assumed: across the line (to the neighbourhood's centroid) for a reference point whose neighbourhood is
+    a line (1 dof: along a wall the nearest point is arbitrary), in full otherwise (2 dof). A few Gauss-Newton
+    steps on those residuals move the grid pose to the sub-cell optimum first (a grid pose up to half a cell off
+    would inflate them). Returns:
+
+    - ``k``: the robust weighted mean of the squared Mahalanobis residuals per dof (``_variance_factor``);
+    - ``info (3,3)``: the Gauss-Newton information of the inlier residuals at the table's scale (table axes),
+      ``sum_i w_i J_i^T C^-1 J_i`` with ``J = n^T [I, dR/dtheta p]`` on a line, ``[I, dR/dtheta p]`` elsewhere;
+    - ``pose``: the Gauss-Newton pose (reference frame);
+    - ``excess (3,3)``: the covariance the residuals' scores show beyond independent residuals of scale ``k``: the
+      cluster-robust "sandwich" ``H^-1 M H^-1`` (``M``: scatter of the scores summed over ``_CLUSTER`` m patches of
+      the scan) minus the model ``k H^-1``, kept where positive. Neighbouring points that err together (one
+      mis-associated post, a reference wall realised by a few noisy points) carry less than their count says.
+    """
+    st = table.structure()
+    pose = np.asarray(pose, dtype=float).copy()
+    for it in range(iterations + 1):
+        q = se2.transform_points(pose, points_xy)
+        _, j = st.tree.query(q)
+        resid = _line_residuals(table, st, q, j)
+        m2, lin, nrm, var_n, inv = _residual_terms(table, st, resid, j)
+        k, inl = _variance_factor(m2, lin, w)
+        use = w * inl
+        per_point = _point_information(q, pose, lin, nrm, var_n, inv, st.normal_var[j])
+        info = np.einsum("n,nij->ij", use * st.supported[j], per_point)
+        g = _point_gradient(q, pose, lin, nrm, var_n, inv, resid) * use[:, None]
+        h = np.einsum("n,nij->ij", use, per_point)
+        if it == iterations or not inl.any():
+            break
+        vals, vecs = np.linalg.eigh(0.5 * (h + h.T))
+        good = vals > 1e-6 * max(vals[-1], 1e-300)  # unconstrained directions (a corridor's track) stay put
+        step = -(vecs[:, good] / vals[good]) @ (vecs[:, good].T @ g.sum(axis=0))
+        step = np.clip(step, -table.resolution, table.resolution)  # a linearisation, not a search
+        pose = pose + step
+    excess = np.zeros((3, 3))
+    if inl.sum() > 3:
+        cell = np.floor(q[inl] / _CLUSTER).astype(np.int64)
+        _, cluster = np.unique(cell, axis=0, return_inverse=True)
+        n_c = int(cluster.max()) + 1
+        if n_c > 3:
+            gc = np.zeros((n_c, 3))
+            np.add.at(gc, cluster.reshape(-1), g[inl])
+            gc -= gc.mean(axis=0)
+            meat = gc.T @ gc * n_c / (n_c - 1)
+            vals, vecs = np.linalg.eigh(0.5 * (h + h.T))
+            good = vals > 1e-6 * max(vals[-1], 1e-300)
+            white = vecs[:, good] / np.sqrt(vals[good])  # h^-1/2 on the constrained directions
+            m_vals, m_vecs = np.linalg.eigh(white.T @ meat @ white / k)
+            # sandwich minus model, in the directions where the patches scatter more than independent residuals
+            extra = (m_vecs * np.maximum(m_vals - 1.0, 0.0)) @ m_vecs.T
+            excess = k * white @ extra @ white.T
+    return float(k), info, excess, pose
+
+
+def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
+    order = np.argsort(x)
+    cw = np.cumsum(w[order])
+    return float(x[order][np.searchsorted(cw, 0.5 * cw[-1])])
+
+
+def _geometric_degeneracy(cov: np.ndarray, info: np.ndarray | None, scale: np.ndarray, min_ratio: float,
+                          halves) -> tuple[np.ndarray, float]:
+    """Axes along which the surface's covariance ``cov`` claims more than ``1 / min_ratio`` times the information
+    the points' geometry gives (``info``): eigen-directions of ``cov^1/2 info cov^1/2`` with an eigenvalue below
+    ``min_ratio``, each assigned to the table axis it moves most (in grid steps). Also returns the smallest ratio."""
+    out = np.zeros(3, bool)
+    if info is None:
+        return out, math.inf
+    vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
+    half = (vecs * np.sqrt(np.maximum(vals, 0.0))) @ vecs.T
+    ratios, dirs = np.linalg.eigh(half @ info @ half)
+    for mu, u in zip(ratios, dirs.T):
+        if mu >= min_ratio:
+            break
+        v = np.abs(half @ u) / scale
+        v[out | (np.array(halves) == 0)] = -1.0
+        out[int(np.argmax(v))] = True
+    return out, float(ratios[0])
 
 
 def _clip_eigenvalues(cov: np.ndarray, floor: float) -> np.ndarray:
