@@ -5,7 +5,7 @@ A sweep file (YAML) names the logs, the parameter grid and the metrics::
     name: tunnel-window
     simulate: {scene: tunnel, seeds: [0, 1, 2, 3], length: 20.0, variant: straight}   # logs made in the worker
     logs: [path/to/log_dir]                      # and/or existing fgslam-radar-log/1 directories
-    grid:                                        # cartesian product of dotted RadarPipelineConfig paths
+    grid:                                        # cartesian product of dotted TunnelSlamConfig paths
       frontend: [csm, csm-s2s]
       use_rail: [true, false]
       matching.submap.max_scans: [24, 48]
@@ -109,7 +109,8 @@ def run_task(task: dict) -> dict:
     """Run one sweep task in this process and return its result row (also used by the Dask workers)."""
     # imported here: the worker builds everything itself, nothing GTSAM-bound crosses the wire
     from fgslam.io.radarlog import read_radar_log
-    from fgslam.pipeline import RadarPipelineConfig, radar_metrics, run_radar_pipeline
+    from fgslam.drivers.tunnel import radar_metrics, run_log
+    from fgslam.slam.tunnel import TunnelSlamConfig
 
     source = task["source"]
     row: dict[str, Any] = {}
@@ -127,10 +128,10 @@ def run_task(task: dict) -> dict:
         row["seed"] = ""
     row.update({k: v for k, v in task["params"].items()})
     config = from_dict(
-        RadarPipelineConfig, _apply_overrides(to_dict(RadarPipelineConfig()), task["params"]), where="sweep grid"
+        TunnelSlamConfig, _apply_overrides(to_dict(TunnelSlamConfig()), task["params"]), where="sweep grid"
     )
     t0 = time.perf_counter()
-    result = run_radar_pipeline(log, config)
+    result = run_log(log, config)
     row["seconds"] = time.perf_counter() - t0
     if log.groundtruth is not None:
         metrics = radar_metrics(result.trajectory, log.groundtruth, float(log.rail.direction) if log.rail else 0.0)

@@ -11,14 +11,9 @@ import numpy as np
 from fgslam.config import save_yaml
 from fgslam.errors import ConfigError
 from fgslam.outputs import prepare_output_dir, write_json
-from fgslam.pipeline import (
-    FrontendKind,
-    RadarPipelineConfig,
-    detections_world,
-    radar_metrics,
-    run_radar_pipeline,
-    write_radar_outputs,
-)
+from fgslam.drivers.tunnel import detections_world, radar_metrics, run_log, write_radar_outputs, write_revised_outputs
+from fgslam.slam.multipath import Frontend, MultipathRunConfig, run_revised
+from fgslam.slam.tunnel import FrontendKind, TunnelSlamConfig
 from frontends.sim.tunnel import default_config, simulate_tunnel, write_tunnel_simulation
 
 # (label, front-end, use odometry, use rail, Doppler velocity factors)
@@ -31,7 +26,7 @@ DEMO_RUNS: tuple[tuple[str, FrontendKind, bool, bool, bool], ...] = (
     ("csm", FrontendKind.CSM, True, True, False),
     ("csm + doppler", FrontendKind.CSM, True, True, True),
 )
-# the multipath revision loop (fgslam.pipeline_multipath), rail + odometry
+# the multipath revision loop (fgslam.slam.multipath), rail + odometry
 DEMO_REVISED: tuple[str, ...] = ("htmr-csm", "stmr-csm", "stmr-csm-doppler")
 
 
@@ -44,16 +39,14 @@ def run_demo(out: str | Path, seed: int = 0, length: float = 50.0, quiet: bool =
     """Simulate the tunnel (seed ``seed``), run every front-end into ``out/<name>``, write ``out/summary.json``,
     ``out/table.md`` and the figures; then (unless ``lake_rotations`` is 0) the R-SLAM lake section into
     ``out/lake``. Return the summary. Results are simulated and labelled with the seed."""
-    from fgslam.pipeline_multipath import Frontend, MultipathRunConfig, run_revised, write_revised_outputs
-
     out = prepare_output_dir(out, force)
     sim = simulate_tunnel(default_config(seed=seed, length=length))
     write_tunnel_simulation(out / "log", sim, force=True)
     log = sim.log
     rows, trajs = [], {}
     for label, fe, odo, rail, doppler in DEMO_RUNS:
-        cfg = RadarPipelineConfig(frontend=fe, use_odometry=odo, use_rail=rail, use_doppler=doppler)
-        res = run_radar_pipeline(log, cfg, progress=not quiet)
+        cfg = TunnelSlamConfig(frontend=fe, use_odometry=odo, use_rail=rail, use_doppler=doppler)
+        res = run_log(log, cfg, progress=not quiet)
         rep = write_radar_outputs(out / _dirname(label), log, res, cfg, force=True)
         m = radar_metrics(res.trajectory, log.groundtruth)
         rows.append({"name": label, **m, "run_time_s": float(res.total_s), "scans_per_s": rep["timings"]["scans_per_s"]})

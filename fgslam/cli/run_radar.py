@@ -1,4 +1,5 @@
-"""``fgslam run LOG`` for ``fgslam-radar-log/1`` logs: parse -> config -> run_radar_pipeline -> outputs."""
+"""``fgslam run LOG`` for ``fgslam-radar-log/1`` logs: parse -> config -> replay through the online tunnel SLAM
+(``fgslam.drivers.tunnel``) -> outputs."""
 
 from __future__ import annotations
 
@@ -9,12 +10,14 @@ from fgslam.config import from_dict, load_yaml
 from fgslam.errors import ConfigError
 from fgslam.io.radarlog import read_radar_log
 from fgslam.outputs import prepare_output_dir
-from fgslam.pipeline import FrontendKind, RadarPipelineConfig, run_radar_pipeline, write_radar_outputs
+from fgslam.drivers.tunnel import run_log, run_revised_cli, write_radar_outputs
+from fgslam.slam.multipath import Frontend
+from fgslam.slam.tunnel import FrontendKind, TunnelSlamConfig
 
 
-def config_from_args(args: argparse.Namespace) -> RadarPipelineConfig:
+def config_from_args(args: argparse.Namespace) -> TunnelSlamConfig:
     """The resolved configuration: defaults, then ``--config`` YAML, then the flags."""
-    cfg = from_dict(RadarPipelineConfig, load_yaml(args.config), "config") if args.config else RadarPipelineConfig()
+    cfg = from_dict(TunnelSlamConfig, load_yaml(args.config), "config") if args.config else TunnelSlamConfig()
     if args.frontend is not None:
         try:
             cfg = replace(cfg, frontend=FrontendKind(args.frontend))
@@ -32,14 +35,12 @@ def config_from_args(args: argparse.Namespace) -> RadarPipelineConfig:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fgslam.pipeline_multipath import Frontend, run_cli
-
     if args.frontend in {f.value for f in Frontend} - {Frontend.CSM.value}:  # the multipath revision loop
-        return run_cli(args)
+        return run_revised_cli(args)
     cfg = config_from_args(args)
     log = read_radar_log(args.log)  # a bad log fails before anything is created
     prepare_output_dir(args.out, args.force)  # refuse earlier results before computing anything
-    result = run_radar_pipeline(log, cfg, progress=not args.quiet)
+    result = run_log(log, cfg, progress=not args.quiet)
     report = write_radar_outputs(args.out, log, result, cfg, force=True)
     m = report.get("metrics")
     line = (

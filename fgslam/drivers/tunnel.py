@@ -1,0 +1,247 @@
+"""Replays of a ``fgslam-radar-log/1`` log through the tunnel radar SLAM and the outputs of DESIGN.md §7.
+
+The thin app layer over :mod:`fgslam.slam.tunnel` (one pass: :func:`run_log`) and :mod:`fgslam.slam.multipath`
+(the revision loop): it reads nothing itself and writes ``trajectory.tum``, ``map.pgm``/``map.yaml``,
+``hits.pgm``/``hits.yaml``, ``map.png``, ``detections.csv`` (input rows + ``class``, ``weight``; the revision adds
+``theta_range`` and ``evidence``), ``graph.g2o``, ``report.json`` and ``config.yaml``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from fgslam.backend import Backend, EdgeKind
+from fgslam.config import save_yaml, to_dict
+from fgslam.errors import ConfigError
+from fgslam.grid import GridSpec, LogOddsGrid, occupancy_to_trinary, write_map_server
+from fgslam.io.radarlog import RadarLog, write_detections_csv
+from fgslam.io.tum import write_tum_trajectory_file
+from fgslam.outputs import prepare_output_dir, write_json
+from fgslam.slam.multipath import Frontend, MultipathRunConfig, RevisedResult, doppler_available, run_revised
+from fgslam.slam.tunnel import (MapConfig, TunnelRunResult, TunnelSlamConfig, detection_maps, detection_points_world,
+                                replay_log)
+from fgslam.types import Trajectory
+from frontends.multipath import point_statistics
+
+__all__ = [
+    "run_log",
+    "radar_metrics",
+    "detections_world",
+    "build_maps",
+    "write_radar_outputs",
+    "detection_table",
+    "write_revised_outputs",
+    "run_revised_cli",
+]
+
+
+def run_log(log: RadarLog, config: TunnelSlamConfig, weights: np.ndarray | None = None,
+            classes: np.ndarray | None = None, progress: bool = False) -> TunnelRunResult:
+    """One pass of ``log`` through :class:`fgslam.slam.tunnel.TunnelRadarSlam` (:func:`replay_log`)."""
+    return replay_log(log, config, weights=weights, classes=classes, progress=progress)
+
+
+# ---------------------------------------------------------------------- evaluation
+def radar_metrics(est: Trajectory, gt: Trajectory, track_direction: float = 0.0) -> dict:
+    """Seed paper 000 metrics (eqs. 10–12, :func:`fgslam.metrics.track_errors`) plus ATE (RMSE of the position
+    error, no alignment: the start is known on the rail) and RPE (delta 1 scan), on per-scan trajectories."""
+    from fgslam import metrics
+
+    te = metrics.track_errors(est, gt, track_direction=track_direction)
+    a = metrics.ate(est, gt, align=False)
+    r = metrics.rpe(est, gt, delta=1)
+    return {
+        "error_x": te.error_x,
+        "rmse_y": te.rmse_y,
+        "rmse_theta": te.rmse_theta,
+        "ate": a.translation.rmse,
+        "rpe_translation": r.translation.rmse,
+        "rpe_rotation": r.rotation.rmse,
+    }
+
+
+# ---------------------------------------------------------------------- maps and outputs
+def detections_world(log: RadarLog, trajectory: Trajectory) -> tuple[np.ndarray, np.ndarray]:
+    """World points ``(M,2)`` of every detection of ``log`` and the world sensor position ``(M,2)`` it was seen
+    from, along the per-scan ``trajectory``."""
+    return detection_points_world(trajectory.poses_xyt, log.scan, log.points_sensor_xy(), log.mount_xyt)
+
+
+def build_maps(
+    log: RadarLog, trajectory: Trajectory, weights: np.ndarray, cfg: MapConfig
+) -> tuple[GridSpec, np.ndarray, LogOddsGrid]:
+    """The normalised hit-count grid and the log-odds grid of the weighted detections along ``trajectory``."""
+    return detection_maps(trajectory.poses_xyt, log.scan, log.points_sensor_xy(), log.mount_xyt, weights, cfg)
+
+
+def write_radar_outputs(
+    out: str | Path,
+    log: RadarLog,
+    result: TunnelRunResult,
+    config: TunnelSlamConfig,
+    force: bool = False,
+    extra_report: dict | None = None,
+) -> dict:
+    """Write every output of DESIGN.md §7 into ``out`` (refused if it holds results, unless ``force``).
+
+    Returns the report dict (also written as report.json).
+    """
+    out = prepare_output_dir(out, force)
+    traj = result.trajectory
+    write_tum_trajectory_file(out / "trajectory.tum", traj)
+    spec, hits, grid = build_maps(log, traj, result.weights, config.map)
+    write_map_server(out / "map", spec, occupancy_to_trinary(grid.probability(), grid.observed))
+    hits_img = np.round(254.0 * (1.0 - hits)).astype(np.uint8)
+    _, hits_yaml = write_map_server(out / "hits", spec, hits_img)
+    import yaml
+
+    meta = yaml.safe_load(hits_yaml.read_text(encoding="utf-8"))
+    meta["mode"] = "scale"  # continuous normalised hit count, 0 = most hits
+    hits_yaml.write_text(yaml.safe_dump(meta, sort_keys=False), encoding="utf-8")
+    _map_png(out / "map.png", spec, grid, traj, log.groundtruth, result.frontend.value)
+    cols = log.columns()
+    cols["class"] = result.classes.astype(str)
+    cols["weight"] = result.weights
+    write_detections_csv(out / "detections.csv", cols)
+    if result.backend is not None:
+        _write_graph(out / "graph.g2o", result.backend, result.odometry_scale)
+    save_yaml(out / "config.yaml", config)
+    report = {
+        "format": "fgslam-radar-run/1",
+        "log": log.source,
+        "simulated": log.meta_extra.get("simulated"),
+        "frontend": result.frontend.value,
+        "config": to_dict(config),
+        "counts": {
+            "scans": int(log.n_scans),
+            "detections": int(log.n_detections),
+            "matches": int(result.n_matches),
+            "rejected_matches": int(result.n_rejected),
+            "degenerate_matches": int(result.n_degenerate),
+        },
+        "loop_closure": result.loop_closure,
+        "odometry_scale": result.odometry_scale,
+        "timings": {
+            "total_s": float(result.total_s),
+            "per_scan_ms": float(1000.0 * np.mean(result.per_scan_s)),
+            "scans_per_s": float(log.n_scans / max(result.total_s, 1e-9)),
+        },
+    }
+    if log.groundtruth is not None:
+        direction = log.rail.direction if log.rail is not None else 0.0
+        report["metrics"] = radar_metrics(traj, log.groundtruth, direction)
+    if extra_report:
+        report.update(extra_report)
+    write_json(out / "report.json", report)
+    return report
+
+
+def _write_graph(path: Path, backend: Backend, scale: float) -> None:
+    """graph.g2o: scaled odometry edges are exported with their translation times the final scale estimate."""
+    from fgslam.io.g2o import write_g2o_file
+    from fgslam.posegraph import pose_graph_from_backend
+
+    pg = pose_graph_from_backend(backend)
+    # velocity (Doppler) edges are not exported by pose_graph_from_backend
+    kinds = [e.kind for e in backend.edges if e.kind not in (EdgeKind.RAIL, EdgeKind.PRIOR, EdgeKind.VELOCITY)]
+    meas = pg.measured_xyt.copy()
+    odo = np.array([k is EdgeKind.ODOMETRY for k in kinds], dtype=bool)
+    if len(odo) == len(meas):
+        meas[odo, :2] *= scale
+    write_g2o_file(path, replace(pg, measured_xyt=meas))
+
+
+def _map_png(path: Path, spec: GridSpec, grid: LogOddsGrid, traj: Trajectory, gt: Trajectory | None, label: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    extent = [spec.origin_x, spec.origin_x + spec.width * spec.resolution, spec.origin_y, spec.origin_y + spec.height * spec.resolution]
+    fig, ax = plt.subplots(figsize=(12, 4.5))
+    ax.imshow(1.0 - grid.probability(), origin="lower", extent=extent, cmap="gray", vmin=0, vmax=1)
+    if gt is not None:
+        ax.plot(gt.poses_xyt[:, 0], gt.poses_xyt[:, 1], "g--", lw=1, label="ground truth")
+    ax.plot(traj.poses_xyt[:, 0], traj.poses_xyt[:, 1], "r-", lw=1, label=label)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_aspect("equal")
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def detection_table(log: RadarLog, result: RevisedResult) -> dict[str, np.ndarray]:
+    """Input columns plus ``class``, ``weight``, ``theta_range`` (rad, NaN for plain CSM) and ``evidence`` (bit set
+    of :class:`frontends.multipath.Evidence`)."""
+    cols = dict(log.columns())
+    c = result.classification
+    m = log.n_detections
+    if c is None:
+        cols.update({"class": np.full(m, "true", dtype=object), "weight": np.ones(m), "theta_range": np.full(m, np.nan),
+                     "evidence": np.zeros(m, dtype=np.int64)})
+    else:
+        cols.update({"class": c.class_strings(), "weight": c.weight, "theta_range": c.theta_range,
+                     "evidence": c.evidence.astype(np.int64)})
+    return cols
+
+
+def write_revised_outputs(out, log: RadarLog, result: RevisedResult, config: MultipathRunConfig, frontend: Frontend,
+                          force: bool = False) -> dict:
+    """The pipeline's outputs (DESIGN.md §7) with the revision's columns in detections.csv and its statistics in
+    report.json; config.yaml holds the whole :class:`MultipathRunConfig`."""
+    extra = {
+        "revision": {
+            "frontend": frontend.value,
+            "passes": result.passes,
+            "history": list(result.history),
+            "doppler_used": result.doppler_used,
+            "multipath_config": to_dict(config.multipath),
+        }
+    }
+    if result.classification is not None:
+        extra["revision"]["point_statistics"] = point_statistics(result.classification.classes)
+        extra["revision"]["walls"] = [
+            {"normal": w.normal_xy.tolist(), "offset": w.offset, "extent": [w.s_min, w.s_max], "n_inliers": w.n_inliers}
+            for w in result.classification.walls
+        ]
+    report = write_radar_outputs(out, log, result.final, replace(config.pipeline, frontend=result.final.frontend),
+                                 force=force, extra_report=extra)
+    report["frontend"] = frontend.value
+    out = Path(out)
+    write_detections_csv(out / "detections.csv", detection_table(log, result))  # adds theta_range, evidence
+    save_yaml(out / "config.yaml", config)
+    write_json(out / "report.json", report)
+    return report
+
+
+def run_revised_cli(args) -> int:
+    """``fgslam run LOG --frontend htmr-csm|stmr-csm|stmr-csm-doppler`` (called by ``fgslam.cli.run_radar``)."""
+    from fgslam.config import from_dict, load_yaml
+    from fgslam.io.radarlog import read_radar_log
+
+    name = args.frontend or Frontend.STMR_CSM.value
+    try:
+        frontend = Frontend(name)
+    except ValueError:
+        raise ConfigError(f"--frontend {name!r} is not one of {[f.value for f in Frontend]}") from None
+    cfg = from_dict(MultipathRunConfig, load_yaml(args.config), "config") if args.config else MultipathRunConfig()
+    cfg = replace(cfg, pipeline=replace(cfg.pipeline, use_rail=cfg.pipeline.use_rail and not args.no_rail,
+                                        use_odometry=cfg.pipeline.use_odometry and not args.no_odometry))
+    prepare_output_dir(args.out, args.force)  # refuse before spending minutes
+    log = read_radar_log(args.log)
+    if (cfg.use_doppler or frontend is Frontend.STMR_CSM_DOPPLER) and not doppler_available(log):
+        print(f"fgslam run: warning: {args.log}: no Doppler values in detections.csv; running with Doppler disabled")
+    res = run_revised(log, frontend, cfg, progress=not getattr(args, "quiet", False))
+    report = write_revised_outputs(args.out, log, res, cfg, frontend, force=True)
+    if not getattr(args, "quiet", False):
+        msg = f"{frontend.value}: {log.n_scans} scans, {res.passes} pass(es)"
+        if "metrics" in report:
+            mt = report["metrics"]
+            msg += f", Error_X {mt['error_x']:.3f} m, RMSE_Y {mt['rmse_y']:.4f} m, ATE {mt['ate']:.3f} m"
+        print(msg + f" -> {args.out}")
+    return 0

@@ -1,0 +1,8 @@
+"""Online SLAM objects: fed one scan (or rotation) at a time, state kept between calls, an answer per call; GTSAM
+types never cross their API.
+
+- :mod:`fgslam.slam.local_map`: keyframing, submap chains, scan-to-submap match wiring, loop-search wiring and the
+  prediction filter, shared by the sensor families;
+- :mod:`fgslam.slam.tunnel`: :class:`~fgslam.slam.tunnel.TunnelRadarSlam` (side-looking radar on a track);
+- :mod:`fgslam.slam.multipath`: the HTMR/STMR multipath revision (offline revision loop and online mode).
+"""

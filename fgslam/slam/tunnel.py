@@ -1,0 +1,966 @@
+"""Online SLAM for a side-looking automotive radar on a (straight) track: :class:`TunnelRadarSlam`.
+
+Fed one radar scan at a time (``add_scan``), it answers with the current pose of that scan at once; the graph
+has one pose per **keyframe** of ``scans_per_frame`` consecutive scans (default 5, ~0.3 s at 17 Hz). A keyframe is
+processed when its last scan arrives: the frame's detections are motion-compensated into the robot frame of its
+first scan with the (scaled) encoder odometry, or constant velocity without odometry, and matched as one scan.
+Per keyframe:
+
+1. **predict** with a Kalman filter along the track (:class:`fgslam.slam.local_map.TrackFilter`; state
+   ``[x, v, y, θ]`` in the track frame): constant velocity, fused with the encoder velocity when odometry is used.
+   The predicted increment, applied to the smoother's last keyframe, centres the CSM search window and is the
+   initial guess of the keyframe;
+2. **odometry factor** from the previous keyframe: with the scale bias modelled by a shared scale variable in the
+   graph (:class:`OdometryBiasModel.SCALE_FACTOR`, default) or by noise grown with the distance
+   (``INFLATED_NOISE``); without odometry a weak constant-velocity factor keeps the chain connected; optionally a
+   Doppler ego-velocity factor (``use_doppler``: fitted scan by scan, :class:`OnlineDoppler`);
+3. **rail prior** on the keyframe (when a rail is given and ``use_rail``);
+4. **CSM**: scan-to-submap (``csm``; the match is a between-factor from the submap's *anchor* keyframe, with the
+   correlation-surface covariance times ``covariance_scale``, degenerate directions inflated), plus long-baseline
+   matches against up to ``long_baseline_count`` older submaps within ``long_baseline_distance`` (only without
+   odometry, unless ``long_baseline_with_odometry``); or keyframe-to-keyframe (``csm-s2s``;
+   ``scans_per_frame=1`` is the paper's scan to scan);
+5. **iSAM2 update** (new factors only), the loop-closure search against finished submaps (shuttle runs) and the
+   insertion of the keyframe into the submap being built.
+
+Matching (not the map) ignores detections shadowed by a closer, stronger one at the same azimuth
+(:class:`ShadowGateConfig`): multipath ghosts, which slide along their ray as the robot moves and bias every match
+towards over-stated motion. Per-detection ``weights`` (0..1, e.g. from the HTMR/STMR multipath revision) feed the
+matcher and the map.
+
+Modes (``config.frontend``): ``csm``/``htmr-csm``/``stmr-csm`` (scan-to-submap + smoother; the two revised labels
+differ only in where their weights come from, :mod:`fgslam.slam.multipath`), ``csm-s2s``, ``ekf`` (the same
+filter run forward with the scan-to-submap matches, against submaps built from the filter's poses, and the rail as
+measurements: the baseline that shows what the smoother adds) and ``odometry`` (dead reckoning).
+
+**Frame convention.** Every pose (``ScanEstimate.pose_xyt``, ``trajectory()``) is the robot pose in the frame of
+the odometry given to ``add_scan`` (the graph is anchored at the first odometry pose). Without odometry the
+trajectory starts at the rail's point with the rail's heading when a rail is given (the rail lives in that same
+world frame), else at the origin with heading 0 (the frame of the first pose).
+
+``finish()`` ends the run: the last (partial) keyframe is processed and the per-scan trajectory is interpolated
+from the final keyframe estimates (each scan is its keyframe composed with the odometry, or constant velocity, and
+the mismatch at the next keyframe is spread linearly in time over the frame).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from fgslam import se2
+from fgslam.backend import Backend, BackendConfig
+from fgslam.errors import ConfigError, InputError
+from fgslam.factors import Robust, RobustKernel
+from fgslam.types import Rail, Trajectory
+from fgslam.slam.local_map import (MatchWiring, PredictionConfig, SubmapChain, SubmapChainConfig, LoopSearch,
+                                   TrackFilter, tangent_to_world)
+from frontends.csm import CorrelativeScanMatcher, LookupTableConfig, MatcherConfig, SearchMethod, SearchWindow
+from frontends.doppler import DopplerConfig, estimate_ego_velocity, pooled_doppler_sigma
+from frontends.loop_closure import CsmLoopMatcherConfig, LoopClosureConfig
+from frontends.scan import Scan
+from frontends.sensor import RadarSensorModel
+from frontends.submap import SubmapConfig, match_scan_to_scan, match_scan_to_submap
+
+__all__ = [
+    "FrontendKind",
+    "OdometryBiasModel",
+    "OdometryConfig",
+    "PredictionConfig",
+    "ShadowGateConfig",
+    "MatchingConfig",
+    "MapConfig",
+    "TunnelSlamConfig",
+    "ScanEstimate",
+    "TunnelRunResult",
+    "OnlineDoppler",
+    "TunnelRadarSlam",
+    "interpolate_scans",
+    "detection_points_world",
+    "detection_maps",
+    "replay_log",
+]
+
+
+class FrontendKind(enum.Enum):
+    """Front-ends of the tunnel radar SLAM (``--frontend`` values)."""
+
+    CSM = "csm"  # scan-to-submap CSM + smoother
+    CSM_S2S = "csm-s2s"  # scan-to-scan CSM + smoother
+    EKF = "ekf"  # Kalman filter with the scan-to-submap matches as measurements
+    ODOMETRY = "odometry"  # dead reckoning
+    HTMR_CSM = "htmr-csm"  # multipath revision (hard threshold): weights from frontends.multipath
+    STMR_CSM = "stmr-csm"  # multipath revision (soft threshold)
+
+    @property
+    def uses_submap(self) -> bool:
+        return self is not FrontendKind.CSM_S2S
+
+
+class OdometryBiasModel(enum.Enum):
+    """How the encoder's scale error is handled."""
+
+    SCALE_FACTOR = "scale-factor"  # estimate one scale variable in the graph
+    INFLATED_NOISE = "inflated-noise"  # white noise grown with the step so the accumulated drift is covered
+
+
+@dataclass(frozen=True)
+class OdometryConfig:
+    """Odometry factor noise per step ``d`` (m travelled): ``σ_x = max(sigma_x_min, sigma_x_per_sqrt_m·√|d|)``
+    (+ ``inflate_per_m·|d|`` with ``INFLATED_NOISE``), ``σ_y = sigma_y``, ``σ_θ = sigma_theta`` (rail sway and yaw
+    jitter the encoder cannot see). ``scale_prior_sigma``: prior of the scale variable around 1."""
+
+    bias_model: OdometryBiasModel = OdometryBiasModel.SCALE_FACTOR
+    sigma_x_per_sqrt_m: float = 0.005
+    sigma_x_min: float = 0.0005
+    sigma_y: float = 0.003
+    sigma_theta: float = 0.0015
+    inflate_per_m: float = 0.03
+    scale_prior_sigma: float = 0.05
+
+
+@dataclass(frozen=True)
+class ShadowGateConfig:
+    """Matching ignores a detection when a detection of the same scan lies within
+    ``min(sigmas·√2·σ_a, window_deg)`` in azimuth, at least ``margin`` m closer and not weaker by more than
+    ``rcs_db`` dB (``frontends.multipath.shadowed_by_stronger``, the eq.-4 parent of a multipath ghost).
+
+    Why: a body–ground multipath ghost sits a fixed extra range behind its target *along the ray*, so it is not a
+    static point: as the robot moves by ``d`` it slides backwards by about ``Δr·h²/r³·d`` (target at range ``r``,
+    ``h`` across the track). Matched like a scatterer it makes every match over-state the motion (simulated seed
+    0, 50 m: +2.6 % of the baseline per scan-to-submap match without the gate, +0.3 % with it). The gate uses
+    only the scan itself (no labels, no poses); the ignored detections stay in the map and the outputs."""
+
+    enabled: bool = True
+    sigmas: float = 3.0
+    window_deg: float = 4.0  # = 3·√2·σ_a at 45° (1°), the edge of the long-range zone
+    margin: float = 0.3  # 3·σ_r: beyond the range noise; the shortest eq.-4 ghost is R3 ≥ 0.3 m behind
+    rcs_db: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (self.sigmas > 0 and self.window_deg > 0 and self.margin >= 0 and np.isfinite(self.rcs_db)):
+            raise ConfigError(
+                f"shadow gate needs sigmas > 0, window_deg > 0, margin >= 0 and a finite rcs_db, got {self}"
+            )
+
+    def mask(self, range_m: np.ndarray, azimuth_rad: np.ndarray, rcs_dbsm: np.ndarray,
+             sensor: RadarSensorModel) -> np.ndarray:
+        """Mask ``(N,)`` of one scan's detections the matcher ignores (all False when disabled)."""
+        if not self.enabled or len(range_m) == 0:
+            return np.zeros(len(range_m), dtype=bool)
+        return _shadowed_one_scan(range_m, azimuth_rad, rcs_dbsm, sensor.azimuth_sigma(azimuth_rad), self)
+
+
+def _shadowed_one_scan(r: np.ndarray, a: np.ndarray, rcs: np.ndarray, azimuth_sigma: np.ndarray,
+                       cfg: ShadowGateConfig, max_neighbours: int = 8) -> np.ndarray:
+    """:func:`frontends.multipath.shadowed_by_stronger` for the detections of one scan, as one (N,N) comparison
+    instead of its 16 shifted passes (the same pairs: neighbours up to ``max_neighbours`` apart in azimuth order;
+    ``tests/test_slam_tunnel_online.py`` checks the masks are equal). Per call it is the hot path of ``add_scan``."""
+    q = np.nan_to_num(np.asarray(rcs, dtype=float), nan=-np.inf)
+    gate = np.minimum(cfg.sigmas * np.sqrt(2.0) * np.asarray(azimuth_sigma, dtype=float), np.radians(cfg.window_deg))
+    order = np.argsort(a, kind="stable")
+    r_o, a_o, q_o, g_o = r[order], a[order], q[order], gate[order]
+    idx = np.arange(len(order))
+    near = np.abs(idx[:, None] - idx[None, :])
+    cond = ((near >= 1) & (near <= max_neighbours) & (np.abs(a_o[None, :] - a_o[:, None]) < g_o[:, None])
+            & (r_o[None, :] < r_o[:, None] - cfg.margin) & (q_o[None, :] >= q_o[:, None] - cfg.rcs_db))
+    out = np.zeros(len(order), dtype=bool)
+    out[order] = cond.any(axis=1)
+    return out
+
+
+@dataclass(frozen=True)
+class MatchingConfig:
+    """CSM settings: the matcher (window around the prediction), the submaps (``max_scans`` keyframes with points
+    each; the lookup table of a finished submap is built once), and match acceptance."""
+
+    matcher: MatcherConfig = field(
+        default_factory=lambda: MatcherConfig(
+            window=SearchWindow(x=0.3, y=0.25, theta=math.radians(3.0)), method=SearchMethod.EXHAUSTIVE,
+            # the prediction is good to a few cm: a peak past the window is an FoV-edge overlap lock (simulated seed
+            # 0, 50 m, with two long baselines per keyframe: 27 of the 30 non-degenerate matches at 5–20 m had it,
+            # 0.2–0.7 m off along the track; scan-to-submap alone: about one such outlier per run)
+            beyond_window_degenerate=True,
+        )
+    )
+    submap: SubmapConfig = field(
+        default_factory=lambda: SubmapConfig(max_scans=6, table=LookupTableConfig(resolution=0.1))
+    )
+    min_points: int = 4
+    min_mean_score: float = -4.0  # reject matches whose mean point score is at the floor
+    # long baselines: every ``long_baseline_every`` keyframes, also match against the oldest finished submap whose
+    # anchor is still within ``long_baseline_distance`` m (a side-looking radar sees ~±15 m along the track), so
+    # the along-track error of the submap chain does not random-walk from one submap to the next
+    long_baseline_distance: float = 12.0
+    long_baseline_every: int = 1  # in keyframes
+    # multiplies every match covariance: the correlation surface of a keyframe (several scans of the same
+    # scatterers, whose errors are correlated) is sharper than its real information
+    covariance_scale: float = 5.0
+    long_baseline_count: int = 2  # older submaps matched per keyframe (the oldest and one between)
+    # Long baselines are used only without odometry, unless this is set. Seen from 10 m on, an old submap overlaps
+    # the scan only at the edge of the field of view (±45–60°, 20 m range limit, 1–5° azimuth noise), where the
+    # score keeps rising as the scan slides onto the overlap: these matches lock on the window border or carry a
+    # biased along-track offset. Against the scaled encoder they do harm (simulated seeds 0–7, 50 m, csm: Error_X
+    # mean 0.087 m, max 0.186 m without them; mean 0.130 m, max 0.228 m with them); with radar and rail only they
+    # are the one thing that stops the submap chain's random walk (seeds 0–3: mean 0.60 m without, 0.17 m with).
+    long_baseline_with_odometry: bool = False
+    # Cauchy kernel width (whitened units) on the long-baseline factors, whose matches can lock onto the wrong
+    # fixture; 0 = Gaussian
+    long_baseline_cauchy: float = 0.0
+    shadow: ShadowGateConfig = field(default_factory=ShadowGateConfig)
+
+
+@dataclass(frozen=True)
+class MapConfig:
+    """Grids: the paper's normalised hit-count grid and a log-odds grid (hits +``hit``, rays −``miss``)."""
+
+    resolution: float = 0.1
+    margin: float = 2.0
+    hit: float = 0.85
+    miss: float = 0.2
+    max_ray: float = 30.0
+
+
+@dataclass(frozen=True)
+class TunnelSlamConfig:
+    """The resolved configuration of a tunnel radar run (saved as ``config.yaml``)."""
+
+    frontend: FrontendKind = FrontendKind.CSM
+    use_rail: bool = True
+    use_odometry: bool = True
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    prediction: PredictionConfig = field(default_factory=PredictionConfig)
+    matching: MatchingConfig = field(default_factory=MatchingConfig)
+    backend: BackendConfig = field(default_factory=BackendConfig)
+    map: MapConfig = field(default_factory=MapConfig)
+    start_sigma_xyt: tuple[float, float, float] = (0.01, 0.01, 0.002)
+    # keyframes: one graph pose per ``scans_per_frame`` scans, their detections motion-compensated into the
+    # keyframe's robot frame (``csm-s2s`` then matches keyframe to keyframe; 1 = the paper's scan to scan)
+    scans_per_frame: int = 5
+    # Doppler ego-velocity factors between keyframes (fitted scan by scan from the Doppler column); off for plain CSM
+    use_doppler: bool = False
+    velocity_inflation: float = 1.0  # multiplies each keyframe velocity covariance (1: measured calibrated)
+    # loop closure against finished submaps met again after ``min_travel_m`` along the path (shuttle runs)
+    loop_closure: LoopClosureConfig = field(
+        default_factory=lambda: LoopClosureConfig(
+            max_distance_m=10.0, min_scan_gap=0, min_score=0.35, min_travel_m=4.0, final_gnc=False
+        )
+    )
+    # radar submap points carry no covariance here: sigma ~ range sigma plus azimuth error at ~10 m
+    loop_matcher: CsmLoopMatcherConfig = field(
+        default_factory=lambda: CsmLoopMatcherConfig(
+            table=LookupTableConfig(resolution=0.05, sigma=0.2), refine_window_xy_m=0.3, refine_window_theta_deg=1.5,
+            covariance_scale=5.0,
+        )
+    )
+
+    def __post_init__(self) -> None:
+        if isinstance(self.scans_per_frame, bool) or int(self.scans_per_frame) != self.scans_per_frame or self.scans_per_frame < 1:
+            raise ConfigError(f"scans_per_frame must be an integer >= 1, got {self.scans_per_frame!r}")
+        if not (np.isfinite(self.velocity_inflation) and self.velocity_inflation > 0):
+            raise ConfigError(f"velocity_inflation must be positive, got {self.velocity_inflation}")
+
+    @property
+    def smoother(self) -> bool:
+        """True for the factor-graph modes (not ``ekf``/``odometry``)."""
+        return self.frontend not in (FrontendKind.EKF, FrontendKind.ODOMETRY)
+
+
+@dataclass(frozen=True)
+class ScanEstimate:
+    """The answer to one :meth:`TunnelRadarSlam.add_scan`.
+
+    ``pose_xyt (3,)``: the current estimate of this scan's robot pose (world = odometry frame, see the module
+    docstring): its keyframe's estimate composed with the (scaled) odometry or constant velocity since it.
+    ``cov_xyt (3,3)``: the marginal covariance of that keyframe in its **body frame** (Pose2 tangent: x forward,
+    y left, θ), as of this call; the EKF mode gives the filter's covariance rotated into the same frame; dead
+    reckoning has none (NaN). ``keyframe``: True when this call completed a keyframe (a graph pose was created
+    and closed); ``key``: that keyframe's key (the index of its first scan), else None."""
+
+    stamp: float
+    pose_xyt: np.ndarray
+    cov_xyt: np.ndarray
+    keyframe: bool
+    key: int | None
+
+
+@dataclass(frozen=True)
+class TunnelRunResult:
+    """Outcome of :meth:`TunnelRadarSlam.finish`. ``trajectory`` has one pose per scan (robot frame, world);
+    ``weights (M,)``/``classes (M,)`` per detection (in scan order); ``per_scan_s (n_scans,)`` wall time per scan
+    (the ``add_scan`` call that processed the scan's keyframe, spread over its scans; zeros unless the caller
+    timed the calls, see :mod:`fgslam.drivers.tunnel`)."""
+
+    frontend: FrontendKind
+    trajectory: Trajectory
+    weights: np.ndarray
+    classes: np.ndarray
+    n_matches: int
+    n_rejected: int
+    n_degenerate: int
+    odometry_scale: float
+    total_s: float
+    per_scan_s: np.ndarray
+    backend: Backend | None = None
+    loop_closure: dict = field(default_factory=dict)  # LoopClosureStats.as_dict() of the run
+
+
+# ---------------------------------------------------------------------- Doppler, scan by scan
+class OnlineDoppler:
+    """Robust Doppler ego-velocity of every scan as it arrives (``frontends.doppler.estimate_ego_velocity``), with
+    the Doppler noise level pooled **online**: each scan is fitted with the level estimated from the inlier
+    residuals of the scans before it (:func:`frontends.doppler.pooled_doppler_sigma` over the last
+    ``pool_size`` residuals, re-estimated every ``refresh_every`` scans; the configured ``doppler_sigma`` until
+    ``min_inliers`` residuals exist). The batch fit of a whole log pools all scans first and refits them all, so
+    the two differ on the first scans and by the estimate's noise (see benchmarks/results/online_identity.md)."""
+
+    def __init__(self, config: DopplerConfig, mount_xyt: np.ndarray, pool_size: int = 4000, refresh_every: int = 10):
+        self.config = config
+        self.mount = np.asarray(mount_xyt, dtype=float).reshape(3)
+        self.sigma = float(config.doppler_sigma)
+        self._rng = np.random.default_rng(config.seed)
+        self._r2: list[np.ndarray] = []
+        self._g2: list[np.ndarray] = []
+        self._n = 0
+        self._pool = pool_size
+        self._every = refresh_every
+        self._since = 0
+
+    def fit(self, azimuth: np.ndarray, doppler: np.ndarray, azimuth_sigma: np.ndarray, use: np.ndarray):
+        """``(velocity_xy (2,), covariance (2,2))`` of one scan (robot frame; NaN when the fit failed) and the
+        per-detection inlier flags ``(N,)`` (float: 1/0, NaN without a fit)."""
+        cfg = _with_sigma(self.config, self.sigma)
+        a_fit = np.where(use, azimuth, np.nan)
+        ev = estimate_ego_velocity(a_fit, doppler, cfg, self.mount, azimuth_sigma, rng=self._rng)
+        if not ev.ok:
+            return np.full(2, np.nan), np.full((2, 2), np.nan), np.full(len(azimuth), np.nan)
+        v = ev.sensor_velocity_xy
+        c, s = np.cos(azimuth), np.sin(azimuth)
+        pred = -(v[0] * c + v[1] * s)
+        g = (v[0] * s - v[1] * c) * azimuth_sigma
+        spread = np.sqrt(self.sigma**2 + g**2)
+        ok = np.isfinite(azimuth) & np.isfinite(doppler) & np.isfinite(azimuth_sigma)
+        inlier = np.zeros(len(azimuth))
+        inlier[ok] = np.abs(doppler[ok] - pred[ok]) < cfg.inlier_sigmas * spread[ok]
+        used = ev.inliers & ok & np.isfinite(a_fit)
+        n_in = float(ev.inliers.sum())
+        if used.any():
+            self._r2.append((doppler[used] - pred[used]) ** 2 * (n_in / max(n_in - 2, 1)))
+            self._g2.append(g[used] ** 2)
+            self._n += int(used.sum())
+            while self._n - len(self._r2[0]) >= self._pool:
+                self._n -= len(self._r2.pop(0))
+                self._g2.pop(0)
+        self._since += 1
+        if self.config.estimate_noise and self._since >= self._every and self._n >= self.config.min_inliers:
+            self._since = 0
+            est = pooled_doppler_sigma(np.sqrt(np.concatenate(self._r2)), np.sqrt(np.concatenate(self._g2)),
+                                       np.ones(self._n))
+            self.sigma = max(est, self.config.min_doppler_sigma)
+        return ev.velocity_xy, ev.covariance_xy, inlier
+
+
+def _with_sigma(cfg: DopplerConfig, sigma: float) -> DopplerConfig:
+    return cfg if cfg.doppler_sigma == sigma else replace(cfg, doppler_sigma=sigma)
+
+
+# ---------------------------------------------------------------------- the online object
+@dataclass
+class _ScanIn:
+    """One received scan: robot-frame points ``(N,2)``, their covariances ``(N,2,2)`` and matching weights."""
+
+    points_xy: np.ndarray
+    cov_xy: np.ndarray
+    weights_match: np.ndarray
+
+
+def _odometry_covariance(d: np.ndarray, cfg: OdometryConfig, steps: int = 1) -> np.ndarray:
+    """Covariance of an odometry increment ``d`` spanning ``steps`` scans (σ_y, σ_θ are per scan step)."""
+    step = float(np.hypot(d[0], d[1]))
+    sx = max(cfg.sigma_x_min, cfg.sigma_x_per_sqrt_m * math.sqrt(step))
+    if cfg.bias_model is OdometryBiasModel.INFLATED_NOISE:
+        sx += cfg.inflate_per_m * step
+    return np.diag([sx**2, steps * cfg.sigma_y**2, steps * cfg.sigma_theta**2])
+
+
+class TunnelRadarSlam:
+    """Online tunnel radar SLAM (see the module docstring for the method, the modes and the frame convention).
+
+    ``sensor``: the radar's noise model; ``mount_xyt (3,)``: sensor pose in the robot frame; ``rail``: the straight
+    track in the world frame (its frame is the filter's frame; its prior factors are added when
+    ``config.use_rail``); ``doppler``: the Doppler fit settings (``use_doppler`` only).
+
+    Contract: :meth:`add_scan` once per scan, stamps strictly increasing; odometry either on every scan or on
+    none (decided by the first scan; ignored when ``config.use_odometry`` is False); :meth:`trajectory` and
+    :meth:`map` at any time without side effects; :meth:`finish` once at the end. GTSAM types never leave the
+    object except :attr:`TunnelRunResult.backend`, the documented door to the graph.
+    """
+
+    def __init__(self, config: TunnelSlamConfig, sensor: RadarSensorModel, mount_xyt=(0.0, 0.0, 0.0),
+                 rail: Rail | None = None, doppler: DopplerConfig | None = None):
+        if not isinstance(config, TunnelSlamConfig):
+            raise ConfigError(f"config must be a TunnelSlamConfig, got {type(config).__name__}")
+        mount = np.asarray(mount_xyt, dtype=float).reshape(-1)
+        if mount.shape != (3,) or not np.all(np.isfinite(mount)):
+            raise InputError(f"mount_xyt must be 3 finite numbers, got {mount_xyt!r}")
+        self.config = cfg = config
+        self.sensor = sensor
+        self.mount_xyt = mount
+        self.rail_given = rail
+        self.rail = rail if cfg.use_rail else None
+        self._mount_rot = se2.rotation(mount[2])
+        self._doppler = OnlineDoppler(doppler or DopplerConfig(), mount) if cfg.use_doppler and cfg.smoother else None
+        self.matcher = CorrelativeScanMatcher(cfg.matching.matcher)
+        # submaps kept for long baselines: a margin past the long-baseline reach, so pruning never drops a submap
+        # a long baseline could still use (their anchors are compared against the predicted pose, not the last one)
+        self.submaps = SubmapChain(SubmapChainConfig(
+            submap=cfg.matching.submap, keep_distance_m=cfg.matching.long_baseline_distance + 5.0))
+        self.wiring = MatchWiring(cfg.matching.min_mean_score, cfg.matching.covariance_scale)
+        self.backend = Backend(cfg.backend) if cfg.smoother else None
+        self._long_robust = (Robust(RobustKernel.CAUCHY, cfg.matching.long_baseline_cauchy)
+                             if cfg.matching.long_baseline_cauchy > 0 else None)
+        self.loops = (LoopSearch(cfg.loop_closure, cfg.loop_matcher, self.matcher)
+                      if cfg.smoother and cfg.loop_closure.enabled and cfg.frontend is not FrontendKind.CSM_S2S
+                      else None)
+        # per-scan state (the output trajectory needs it; a few numbers per scan)
+        self._stamps: list[float] = []
+        self._odo: list[np.ndarray] = []
+        self._weights: list[np.ndarray] = []
+        self._points: list[np.ndarray] = []  # sensor-frame points of every scan (the map)
+        self._vel: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # Doppler fits of the scans not yet used
+        self._has_odo: bool | None = None
+        # keyframes
+        self._buffer: list[_ScanIn] = []
+        self._keys: list[int] = []  # key (first scan index) of every processed keyframe
+        self._keys_xyt: list[np.ndarray] = []  # latest estimate of each keyframe (world)
+        self._key_cov = np.full((3, 3), np.nan)
+        self._prev_scan: Scan | None = None
+        self._scale = 1.0
+        self._travel = 0.0  # metres along the path at the last scan (odometry) / keyframe (estimates)
+        self._frame: np.ndarray | None = None
+        self._start: np.ndarray | None = None
+        self._kf: TrackFilter | None = None
+        self._finished: TunnelRunResult | None = None
+
+    # ------------------------------------------------------------------ input
+    @property
+    def n_scans(self) -> int:
+        return len(self._stamps)
+
+    @property
+    def uses_odometry(self) -> bool:
+        return bool(self._has_odo) and self.config.use_odometry
+
+    def add_scan(self, stamp: float, range_m, azimuth_rad, rcs_dbsm, doppler_mps=None, odometry_xyt=None,
+                 weights=None) -> ScanEstimate:
+        """Feed one scan (sensor-frame detections) and get its current pose estimate (:class:`ScanEstimate`).
+
+        ``range_m``, ``azimuth_rad``, ``rcs_dbsm``, ``doppler_mps`` and ``weights`` are ``(N,)`` (N may be 0);
+        ``odometry_xyt (3,)`` the robot's dead-reckoning pose at ``stamp``. Bad input raises :class:`InputError`
+        and leaves the object unchanged."""
+        if self._finished is not None:
+            raise InputError("add_scan after finish(): the run is over")
+        k = self.n_scans
+        t, r, a, q, d, odo, w = self._check(k, stamp, range_m, azimuth_rad, rcs_dbsm, doppler_mps, odometry_xyt,
+                                            weights)
+        cfg = self.config
+        if k == 0:
+            self._has_odo = odo is not None
+            if cfg.frontend is FrontendKind.ODOMETRY and odo is None:
+                raise InputError("front-end 'odometry' needs odometry on every scan")
+            self._start_run(odo)
+        self._stamps.append(t)
+        if self._has_odo:
+            if k > 0 and self.uses_odometry:
+                self._travel += float(np.hypot(*(odo[:2] - self._odo[-1][:2])))
+            self._odo.append(odo)
+        self._weights.append(w)
+        pts, cov = self._robot_points(r, a)
+        self._points.append(np.stack([r * np.cos(a), r * np.sin(a)], axis=1))
+        if cfg.frontend is FrontendKind.ODOMETRY:
+            return ScanEstimate(t, odo.copy(), np.full((3, 3), np.nan), False, None)
+        w_match = w * ~cfg.matching.shadow.mask(r, a, q, self.sensor)
+        if self._doppler is not None:
+            if d is not None and np.any(np.isfinite(d)):
+                v, c, _ = self._doppler.fit(a, d, self.sensor.azimuth_sigma(a), w_match > 0)
+                self._vel[k] = (v, c)
+            else:
+                self._vel[k] = (np.full(2, np.nan), np.full((2, 2), np.nan))
+        self._buffer.append(_ScanIn(pts, cov, w_match))
+        key = None
+        if len(self._buffer) == cfg.scans_per_frame:
+            key = self._process_frame()
+        return ScanEstimate(t, self._scan_pose(k), self._key_cov.copy(), key is not None, key)
+
+    def _check(self, k, stamp, range_m, azimuth_rad, rcs_dbsm, doppler_mps, odometry_xyt, weights):
+        where = f"scan {k}"
+        try:
+            t = float(stamp)
+        except (TypeError, ValueError):
+            raise InputError(f"{where}: stamp must be a number, got {stamp!r}") from None
+        if not math.isfinite(t):
+            raise InputError(f"{where}: stamp is not finite ({stamp!r})")
+        if self._stamps and t <= self._stamps[-1]:
+            raise InputError(f"{where}: stamp {t!r} does not increase (previous {self._stamps[-1]!r})")
+
+        def column(x, name, allow_nan=False):
+            try:
+                v = np.asarray(x, dtype=float).reshape(-1)
+            except (TypeError, ValueError):
+                raise InputError(f"{where}: {name} must be numbers") from None
+            if not allow_nan and not np.all(np.isfinite(v)):
+                raise InputError(f"{where}: {name} has NaN or inf at detection {int(np.argmin(np.isfinite(v)))}")
+            return v
+
+        r = column(range_m, "range_m")
+        a = column(azimuth_rad, "azimuth_rad")
+        q = column(rcs_dbsm, "rcs_dbsm", allow_nan=True)
+        d = None if doppler_mps is None else column(doppler_mps, "doppler_mps", allow_nan=True)
+        n = len(r)
+        lengths = {"azimuth_rad": len(a), "rcs_dbsm": len(q)}
+        if d is not None:
+            lengths["doppler_mps"] = len(d)
+        w = np.ones(n)
+        if weights is not None:
+            w = column(weights, "weights")
+            lengths["weights"] = len(w)
+        bad = {name: m for name, m in lengths.items() if m != n}
+        if bad:
+            raise InputError(f"{where}: range_m has {n} values but " + ", ".join(f"{k2} has {m}" for k2, m in bad.items()))
+        if np.any(r < 0):
+            raise InputError(f"{where}: range_m is negative at detection {int(np.argmax(r < 0))}")
+        if weights is not None and np.any((w < 0) | (w > 1)):
+            raise InputError(f"{where}: weights must be in [0, 1] (detection {int(np.argmax((w < 0) | (w > 1)))})")
+        odo = None
+        if odometry_xyt is not None:
+            odo = column(odometry_xyt, "odometry_xyt")
+            if odo.shape != (3,):
+                raise InputError(f"{where}: odometry_xyt must be 3 numbers, got {odo.size}")
+        if self._has_odo and odo is None:
+            raise InputError(f"{where}: odometry_xyt missing (the run started with odometry on every scan)")
+        if self._has_odo is False:
+            odo = None  # decided by the first scan
+        return t, r, a, q, d, odo, w
+
+    def _robot_points(self, r: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Detections in the robot frame with their covariances (``frontends.scan.Scan.from_polar``'s maths,
+        also for fewer than two detections)."""
+        pts = np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
+        cov = self.sensor.point_covariances(r, a)
+        pts = se2.transform_points(self.mount_xyt, pts)
+        cov = self._mount_rot @ cov @ self._mount_rot.T
+        return pts, cov
+
+    def _start_run(self, odo: np.ndarray | None) -> None:
+        cfg = self.config
+        if self.rail_given is not None:
+            frame = np.array([*self.rail_given.point_xy, self.rail_given.direction])
+        elif odo is not None:
+            frame = odo.copy()
+        else:
+            frame = np.zeros(3)
+        self._frame = frame
+        self._start = odo.copy() if (odo is not None and cfg.use_odometry) else frame.copy()
+        self._kf = TrackFilter(cfg.prediction, se2.between(frame, self._start), cfg.start_sigma_xyt)
+
+    # ------------------------------------------------------------------ one keyframe
+    def _relatives(self, s0: int, s1: int) -> np.ndarray:
+        """Robot poses ``(s1-s0, 3)`` of scans ``s0..s1-1`` in the frame of scan ``s0``: the (scaled) encoder
+        odometry, or constant velocity along the robot's x without odometry."""
+        if self.uses_odometry:
+            odo = np.asarray(self._odo[s0:s1])
+            rel = se2.between(np.broadcast_to(odo[0], (s1 - s0, 3)), odo)
+            rel[:, :2] *= self._scale
+            return rel
+        rel = np.zeros((s1 - s0, 3))
+        rel[:, 0] = self._kf.velocity * (np.asarray(self._stamps[s0:s1]) - self._stamps[s0])
+        return rel
+
+    def _frame_scan(self, s0: int, rel: np.ndarray) -> Scan | None:
+        """The buffered scans motion-compensated into the robot frame of scan ``s0`` as one scan; None with fewer
+        than ``min_points`` weighted points."""
+        pts, covs, ws = [], [], []
+        for i, sc in enumerate(self._buffer):
+            keep = np.flatnonzero(sc.weights_match > 0)
+            if not len(keep):
+                continue
+            p = rel[i]
+            c, s = math.cos(p[2]), math.sin(p[2])
+            q = sc.points_xy[keep]
+            pts.append(np.column_stack([p[0] + c * q[:, 0] - s * q[:, 1], p[1] + s * q[:, 0] + c * q[:, 1]]))
+            R = np.array([[c, -s], [s, c]])
+            covs.append(R @ sc.cov_xy[keep] @ R.T)
+            ws.append(sc.weights_match[keep])
+        n = sum(len(w) for w in ws)
+        if n < max(self.config.matching.min_points, 2):
+            return None
+        return Scan(np.concatenate(pts), weights=np.concatenate(ws), cov_xy=np.concatenate(covs),
+                    stamp=float(self._stamps[s0]))
+
+    def _process_frame(self) -> int:
+        cfg = self.config
+        smoother = cfg.smoother
+        backend, kf = self.backend, self._kf
+        f = len(self._keys)
+        s0 = self.n_scans - len(self._buffer)
+        k = s0
+        use_odo = self.uses_odometry
+        rel = self._relatives(s0, self.n_scans)
+        scan = self._frame_scan(s0, rel)
+        self._buffer = []
+        stamps = self._stamps
+        odo = self._odo
+        # ---- predict
+        if f == 0:
+            pred = self._start.copy()
+        else:
+            p0 = self._keys[-1]
+            dt = float(stamps[s0] - stamps[p0])
+            kf.predict(dt)
+            if use_odo:
+                d_odo = se2.between(odo[p0], odo[s0])
+                kf.update_velocity(self._scale * float(d_odo[0]) / dt, cfg.prediction.encoder_velocity_sigma)
+                inc = np.array([self._scale * d_odo[0], self._scale * d_odo[1], d_odo[2]])
+            else:
+                inc = np.array([kf.velocity * dt, 0.0, 0.0])
+            pred = se2.compose(self._keys_xyt[-1], inc) if smoother else se2.compose(self._frame, kf.pose)
+
+        # ---- smoother: pose, odometry / constant-velocity factor, rail prior, velocity
+        if smoother:
+            backend.add_pose(k, pred)
+            if f == 0:
+                backend.add_prior(0, self._start, np.diag(np.square(cfg.start_sigma_xyt)))
+                if use_odo and cfg.odometry.bias_model is OdometryBiasModel.SCALE_FACTOR:
+                    backend.add_odometry_scale(1.0, cfg.odometry.scale_prior_sigma)
+            else:
+                steps = s0 - p0
+                if use_odo:
+                    cov = _odometry_covariance(d_odo, cfg.odometry, steps)
+                    if cfg.odometry.bias_model is OdometryBiasModel.SCALE_FACTOR:
+                        backend.add_scaled_odometry(p0, k, d_odo, cov)
+                    else:
+                        backend.add_odometry(p0, k, d_odo, cov)
+                else:
+                    backend.add_between(p0, k, inc, steps * np.diag(np.square(cfg.prediction.cv_sigma_xyt)))
+                if self._doppler is not None:
+                    self._add_velocity(p0, k)
+            if self.rail is not None:
+                backend.add_rail_prior(k, self.rail)
+
+        # ---- CSM
+        match_world = match_cov_world = None
+        prev = self._keys_xyt[-1] if f > 0 else None
+        if scan is not None and f > 0:
+            if cfg.frontend is FrontendKind.CSM_S2S:
+                if self._prev_scan is not None:
+                    result = match_scan_to_scan(self._prev_scan, scan, se2.between(prev, pred), self.matcher,
+                                                cfg.matching.submap.table)
+                    if self.wiring.add(backend, self._keys[-1], k, result):
+                        match_world = se2.compose(prev, result.pose)
+                        match_cov_world = tangent_to_world(result.covariance, float(match_world[2]))
+            else:
+                sm = self.submaps.reference
+                if sm is not None:
+                    result = match_scan_to_submap(scan, sm, pred, self.matcher)
+                    if self.wiring.add(backend, sm.anchor_index, k, result):
+                        match_world = se2.compose(sm.anchor_pose, result.pose)
+                        match_cov_world = tangent_to_world(result.covariance, float(match_world[2]))
+                long_baselines = smoother and (not use_odo or cfg.matching.long_baseline_with_odometry)
+                if long_baselines and cfg.matching.long_baseline_every > 0 and f % cfg.matching.long_baseline_every == 0:
+                    for old in self.submaps.older_within(pred, cfg.matching.long_baseline_distance,
+                                                         cfg.matching.long_baseline_count):
+                        self.wiring.add(backend, old.anchor_index, k,
+                                        match_scan_to_submap(scan, old, pred, self.matcher), self._long_robust)
+
+        # ---- update
+        frame = self._frame
+        if smoother:
+            backend.update()
+            est = backend.pose(k)
+            if use_odo and cfg.odometry.bias_model is OdometryBiasModel.SCALE_FACTOR:
+                self._scale = backend.odometry_scale()
+            if f > 0:  # the filter tracks the smoother: it only supplies the velocity for the prediction
+                kf.update_pose(se2.between(frame, est), np.diag([0.01**2, 0.01**2, 0.002**2]))
+        else:
+            if f > 0:
+                if self.rail is not None:
+                    kf.update_rail(self.rail)
+                if match_world is not None:
+                    J = np.eye(3)
+                    J[:2, :2] = se2.rotation(-frame[2])
+                    kf.update_pose(se2.between(frame, match_world), J @ match_cov_world @ J.T)
+            est = se2.compose(frame, kf.pose)
+        self._keys.append(k)
+        self._keys_xyt.append(est)
+        if not use_odo and f > 0:
+            self._travel += float(np.hypot(*(est[:2] - prev[:2])))
+        if self.loops is not None:
+            self.loops.record_travel(k, self._travel)
+            if scan is not None and self.loops.query(backend, k, scan.points_xy):
+                est = self._keys_xyt[-1] = backend.pose(k)
+        self.submaps.add(k, scan, est)
+        if self.submaps.ready:
+            sm = self.submaps.finish(backend.pose if smoother else self._key_pose)
+            if self.loops is not None:
+                self.loops.add_submap(sm, k)
+        self._prev_scan = scan
+        self._key_cov = self._covariance(k, est)
+        return k
+
+    def _key_pose(self, key: int) -> np.ndarray:
+        return self._keys_xyt[key // self.config.scans_per_frame]  # keys are f · scans_per_frame
+
+    def _covariance(self, k: int, est: np.ndarray) -> np.ndarray:
+        if self.backend is not None:
+            return self.backend.marginal_covariance(k)
+        # the filter's [x, y, θ] covariance (track frame) -> world axes -> body frame of the estimate
+        J = np.eye(3)
+        J[:2, :2] = se2.rotation(float(est[2]) - float(self._frame[2])).T
+        return J @ self._kf.pose_covariance @ J.T
+
+    def _add_velocity(self, i: int, j: int) -> None:
+        """One velocity factor ``i -> j`` from the scans' Doppler fits in ``i..j``: the frames are short and
+        straight, so the displacement is the trapezoid integral of the robot-frame velocities. The end scans weigh
+        half, so a scan shared by two consecutive factors counts once in total; the covariance is that of the
+        weighted mean of independent fits (times ``velocity_inflation``)."""
+        fits = [self._vel[s] for s in range(i, j + 1)]
+        for s in range(i, j):
+            del self._vel[s]
+        v = np.array([f[0] for f in fits])
+        c = np.array([f[1] for f in fits])
+        ok = np.isfinite(v[:, 0])
+        if not ok.any():
+            return
+        w = np.ones(len(v))
+        w[[0, -1]] = 0.5
+        w = np.where(ok, w, 0.0)
+        w /= w.sum()
+        cov = np.einsum("k,kab->ab", w[ok] ** 2, c[ok]) * self.config.velocity_inflation + np.eye(2) * 1e-8
+        self.backend.add_velocity(i, j, w[ok] @ v[ok], cov, float(self._stamps[j] - self._stamps[i]))
+
+    # ------------------------------------------------------------------ answers
+    def _scan_pose(self, s: int) -> np.ndarray:
+        """Current estimate of scan ``s``: its keyframe (the last one at or before it, or the start) composed
+        with the scaled odometry / constant velocity since that keyframe."""
+        if self._keys and self._keys[-1] <= s:
+            base, b = self._keys_xyt[-1], self._keys[-1]
+        else:
+            base, b = self._start, 0
+        if self.uses_odometry:
+            d = se2.between(self._odo[b], self._odo[s])
+            d[:2] *= self._scale
+        else:
+            d = np.array([self._kf.velocity * (self._stamps[s] - self._stamps[b]), 0.0, 0.0])
+        return se2.compose(base, d)
+
+    def predict_pose(self, stamp: float, odometry_xyt=None) -> np.ndarray:
+        """Predicted robot pose ``(3,)`` of a scan not yet added (at ``stamp``, with its odometry): the last
+        keyframe's estimate composed with the scaled odometry / constant velocity since it. No side effects."""
+        odo = None if odometry_xyt is None else np.asarray(odometry_xyt, dtype=float).reshape(3)
+        if self.n_scans == 0:
+            if self.rail_given is not None and not (odo is not None and self.config.use_odometry):
+                return np.array([*self.rail_given.point_xy, self.rail_given.direction])
+            return odo.copy() if odo is not None else np.zeros(3)
+        base, b = (self._keys_xyt[-1], self._keys[-1]) if self._keys else (self._start, 0)
+        if self.uses_odometry and odo is not None:
+            d = se2.between(self._odo[b], odo)
+            d[:2] *= self._scale
+        else:
+            d = np.array([self._kf.velocity * (float(stamp) - self._stamps[b]), 0.0, 0.0])
+        return se2.compose(base, d)
+
+    def trajectory(self) -> Trajectory:
+        """The per-scan trajectory so far (world = odometry frame), from the current keyframe estimates; scans
+        after the last keyframe are predicted from it. No side effects."""
+        if self._finished is not None:
+            return self._finished.trajectory
+        stamps = np.asarray(self._stamps, dtype=float)
+        if self.config.frontend is FrontendKind.ODOMETRY:
+            return Trajectory(stamps, np.asarray(self._odo).reshape(-1, 3))
+        poses = np.zeros((self.n_scans, 3))
+        last = 0
+        if self._keys:
+            keys = np.asarray(self._keys, dtype=int)
+            keys_xyt = self._current_keys()
+            last = int(keys[-1])
+            poses[: last + 1] = interpolate_scans(stamps[: last + 1], keys, keys_xyt, self._odo_array(last + 1),
+                                                  self._scale)
+        for s in range(last, self.n_scans):
+            poses[s] = self._scan_pose(s)
+        return Trajectory(stamps, poses)
+
+    def _current_keys(self) -> np.ndarray:
+        """Keyframe estimates ``(n_keys,3)`` in key order: the smoother's current estimate, or the filter's."""
+        if self.backend is not None:
+            est = self.backend.estimate()
+            return est[np.argsort(self.backend.indices)]
+        return np.asarray(self._keys_xyt).reshape(-1, 3)
+
+    def _odo_array(self, n: int) -> np.ndarray | None:
+        return np.asarray(self._odo[:n]) if self.uses_odometry else None
+
+    def map(self, config: MapConfig | None = None):
+        """The current map: ``(GridSpec, normalised hits (H,W), LogOddsGrid)`` of the weighted detections along
+        :meth:`trajectory` (:func:`detection_maps`; numpy/grid types only). No side effects."""
+        traj = self.trajectory()
+        if len(traj) == 0:
+            raise InputError("map(): no scans yet")
+        scan = np.repeat(np.arange(self.n_scans), [len(p) for p in self._points])
+        return detection_maps(traj.poses_xyt, scan, np.concatenate(self._points), self.mount_xyt,
+                              np.concatenate(self._weights), config or self.config.map)
+
+    def finish(self) -> TunnelRunResult:
+        """Process the last (partial) keyframe and return the run (the per-scan trajectory interpolated from the
+        final keyframe estimates). Call once; afterwards :meth:`trajectory` returns the final trajectory."""
+        if self._finished is not None:
+            return self._finished
+        cfg = self.config
+        if self.n_scans < 2:
+            raise InputError(f"the run has {self.n_scans} scan(s); it needs at least 2")
+        weights = np.concatenate(self._weights)
+        classes = np.full(len(weights), "true", dtype=object)
+        stamps = np.asarray(self._stamps)
+        per_scan = np.zeros(self.n_scans)
+        if cfg.frontend is FrontendKind.ODOMETRY:
+            traj = Trajectory(stamps, np.asarray(self._odo))
+            self._finished = TunnelRunResult(cfg.frontend, traj, weights, classes, 0, 0, 0, 1.0, 0.0, per_scan)
+            return self._finished
+        if self._buffer:
+            self._process_frame()
+        keys = np.asarray(self._keys, dtype=int)
+        keys_xyt = self._current_keys()
+        poses = interpolate_scans(stamps, keys, keys_xyt, self._odo_array(self.n_scans), self._scale)
+        w = self.wiring
+        self._finished = TunnelRunResult(
+            frontend=cfg.frontend, trajectory=Trajectory(stamps, poses), weights=weights, classes=classes,
+            n_matches=w.n_matches, n_rejected=w.n_rejected, n_degenerate=w.n_degenerate,
+            odometry_scale=float(self._scale), total_s=0.0, per_scan_s=per_scan, backend=self.backend,
+            loop_closure=self.loops.stats if self.loops is not None else {},
+        )
+        return self._finished
+
+
+def interpolate_scans(stamps: np.ndarray, starts: np.ndarray, keys_xyt: np.ndarray, odo: np.ndarray | None,
+                      scale: float) -> np.ndarray:
+    """Per-scan poses ``(n_scans,3)`` from the keyframe estimates ``keys_xyt`` (keyframe ``f`` = scans
+    ``starts[f]..starts[f+1]-1``): each scan is its keyframe composed with the scaled odometry (or, without
+    odometry, a constant velocity), and the mismatch at the next keyframe is spread linearly in time over the
+    frame."""
+    n = len(stamps)
+    out = np.zeros((n, 3))
+    ends = np.append(starts[1:], n)
+    for f, (s0, s1) in enumerate(zip(starts, ends)):
+        nxt = f + 1 < len(starts)
+        if odo is not None:
+            m = s1 + int(nxt) - s0
+            rel = se2.between(np.broadcast_to(odo[s0], (m, 3)), odo[s0 : s1 + int(nxt)])
+            rel[:, :2] *= scale
+        else:
+            # constant velocity between this keyframe and the next (the previous pair for the last frame)
+            g = f if nxt else f - 1
+            if g < 0:
+                out[s0:s1] = keys_xyt[f]
+                continue
+            d = se2.between(keys_xyt[g], keys_xyt[g + 1])
+            span = float(stamps[starts[g + 1]] - stamps[starts[g]])
+            tau = (stamps[s0 : s1 + int(nxt)] - stamps[s0]) / span
+            rel = tau[:, None] * d[None, :]
+        poses = se2.compose(np.broadcast_to(keys_xyt[f], (len(rel), 3)), rel)
+        if nxt:
+            err = np.append(keys_xyt[f + 1][:2] - poses[-1][:2], se2.wrap(keys_xyt[f + 1][2] - poses[-1][2]))
+            alpha = (stamps[s0 : s1 + 1] - stamps[s0]) / max(float(stamps[s1] - stamps[s0]), 1e-12)
+            poses = poses + alpha[:, None] * err[None, :]
+        out[s0:s1] = poses[: s1 - s0]
+    out[:, 2] = se2.wrap(out[:, 2])
+    return out
+
+
+# ---------------------------------------------------------------------- maps
+def detection_points_world(robot_poses_xyt: np.ndarray, scan: np.ndarray, points_sensor_xy: np.ndarray,
+                     mount_xyt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World points ``(M,2)`` of detections (``scan (M,)`` index into ``robot_poses_xyt (n_scans,3)``,
+    ``points_sensor_xy (M,2)``) and the world sensor position ``(M,2)`` each was seen from."""
+    sensor = se2.compose(robot_poses_xyt, np.broadcast_to(np.asarray(mount_xyt, float), (len(robot_poses_xyt), 3)))
+    s = sensor[scan]
+    pts = points_sensor_xy
+    c, si = np.cos(s[:, 2]), np.sin(s[:, 2])
+    world = np.column_stack([s[:, 0] + c * pts[:, 0] - si * pts[:, 1], s[:, 1] + si * pts[:, 0] + c * pts[:, 1]])
+    return world, s[:, :2]
+
+
+def detection_maps(robot_poses_xyt: np.ndarray, scan: np.ndarray, points_sensor_xy: np.ndarray,
+                   mount_xyt: np.ndarray, weights: np.ndarray, cfg: MapConfig):
+    """The normalised hit-count grid and the log-odds grid of the weighted detections along the poses:
+    ``(GridSpec, hits (H,W), LogOddsGrid)``."""
+    from fgslam.grid import GridSpec, LogOddsGrid, hit_counts, normalised_hits
+
+    world, origin = detection_points_world(robot_poses_xyt, scan, points_sensor_xy, mount_xyt)
+    positions = np.asarray(robot_poses_xyt)[:, :2]
+    keep = weights > 0
+    pts = np.vstack([world[keep], positions]) if np.any(keep) else positions
+    spec = GridSpec.around(pts, cfg.resolution, cfg.margin)
+    hits = normalised_hits(hit_counts(spec, world[keep], weights[keep]))
+    grid = LogOddsGrid(spec)
+    # free space along each ray (sampled every cell, stopping one cell before the hit), then the hits
+    o, p, w = origin[keep], world[keep], weights[keep]
+    length = np.minimum(np.linalg.norm(p - o, axis=1), cfg.max_ray)
+    n_steps = np.maximum((length / cfg.resolution).astype(int) - 1, 0)
+    if n_steps.sum() > 0:
+        ray = np.repeat(np.arange(len(o)), n_steps)
+        offs = np.arange(n_steps.sum()) - np.repeat(np.cumsum(n_steps) - n_steps, n_steps)
+        frac = (offs + 0.5) * cfg.resolution / np.maximum(np.linalg.norm(p - o, axis=1), 1e-9)[ray]
+        samples = o[ray] + frac[:, None] * (p - o)[ray]
+        flat, inside = spec.flat_index(samples)
+        grid.update_cells(flat[inside], -cfg.miss * w[ray][inside])
+    flat, inside = spec.flat_index(p)
+    grid.update_cells(flat[inside], cfg.hit * w[inside])
+    return spec, hits, grid
+
+
+# ---------------------------------------------------------------------- replay of a recorded log
+def replay_log(log, config: TunnelSlamConfig, weights: np.ndarray | None = None, classes: np.ndarray | None = None,
+               doppler: DopplerConfig | None = None, progress: bool = False) -> TunnelRunResult:
+    """Feed every scan of a :class:`fgslam.io.radarlog.RadarLog` to a new :class:`TunnelRadarSlam`, in order, and
+    finish it: the offline runs (drivers, the multipath revision loop, tests) are exactly this replay.
+
+    ``weights (M,)`` (0..1) and ``classes (M,)`` per detection of the log; ``per_scan_s`` of the result is the
+    wall time of each ``add_scan`` call (the call that completes a keyframe carries its cost; ``finish`` is added
+    to the last scan) and ``total_s`` the whole replay."""
+    import time
+
+    if log.n_scans < 2:
+        raise InputError(f"the log has {log.n_scans} scan(s); the pipeline needs at least 2", path=log.source)
+    if config.frontend is FrontendKind.ODOMETRY and log.odometry is None:
+        raise InputError("front-end 'odometry' needs odometry.tum in the log", path=log.source)
+    m = log.n_detections
+    w_all = np.ones(m) if weights is None else np.asarray(weights, dtype=float).reshape(-1)
+    if w_all.shape != (m,) or np.any(~np.isfinite(w_all)) or np.any((w_all < 0) | (w_all > 1)):
+        raise InputError(f"weights must be {m} numbers in [0, 1]", path=log.source)
+    cls = np.full(m, "true", dtype=object) if classes is None else np.asarray(classes, dtype=object).reshape(-1)
+    if cls.shape != (m,):
+        raise InputError(f"classes must have {m} entries, got {cls.shape}", path=log.source)
+    sensor = RadarSensorModel.from_meta(log.sensor, source=log.source)
+    t0 = time.perf_counter()
+    slam = TunnelRadarSlam(config, sensor, log.mount_xyt, rail=log.rail, doppler=doppler)
+    odo = log.odometry.poses_xyt if log.odometry is not None else None
+    stamps = log.scan_stamps
+    starts = log.scan_starts
+    per_scan = np.zeros(log.n_scans)
+    scans = range(log.n_scans)
+    if progress:
+        from tqdm import tqdm
+
+        scans = tqdm(scans, total=log.n_scans, desc=config.frontend.value, unit="scan", leave=False)
+    for k in scans:
+        a, b = int(starts[k]), int(starts[k + 1])
+        ts = time.perf_counter()
+        slam.add_scan(stamps[k], log.range[a:b], log.azimuth[a:b], log.rcs[a:b], log.doppler[a:b],
+                      odo[k] if odo is not None else None, w_all[a:b])
+        per_scan[k] = time.perf_counter() - ts
+    ts = time.perf_counter()
+    res = slam.finish()
+    per_scan[-1] += time.perf_counter() - ts
+    return replace(res, classes=cls, per_scan_s=per_scan, total_s=time.perf_counter() - t0)
