@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from fgslam.grid import GridSpec, hit_counts
-from fgslam.pipeline import radar_metrics, run_radar_pipeline, shadow_gate_mask
-from fgslam.pipeline_multipath import Frontend, MultipathRunConfig, doppler_track, run_revised
+from fgslam.drivers.tunnel import radar_metrics, run_log
+from fgslam.slam.multipath import Frontend, MultipathRunConfig, shadow_mask_of_log, doppler_track, run_revised
 from frontends.multipath import (
     DetectionClass,
     MultipathConfig,
@@ -48,7 +48,7 @@ def classification_table(sim) -> dict:
     is_false = lab.klass != "true"
     cfg = MultipathRunConfig()
     # the Doppler evidence as the revision's first pass has it: fitted without the shadow gate's ghosts
-    track = doppler_track(log, cfg.doppler, model, use=~shadow_gate_mask(log, model, cfg.pipeline.matching.shadow))
+    track = doppler_track(log, cfg.doppler, model, use=~shadow_mask_of_log(log, model, cfg.pipeline))
     gt = log.groundtruth.poses_xyt
     args = (log.scan, log.range, log.azimuth, log.rcs, gt, log.mount_xyt, model)
     full = classify_detections(*args, MultipathConfig(), doppler_inlier=track.inlier, track_direction=0.0)
@@ -107,10 +107,13 @@ def run_seed(seed: int, length: float, variant: str, frontends: list[Frontend]) 
     for ro in (True, False):
         # baselines without the revision loop: Doppler factors and no scan matching at all (every weight 0), and
         # plain CSM with Doppler factors; their map is drawn from all detections
+        # (no scan matching: no match reaches the mean-score floor; zero weights would also empty the Doppler fits)
         for name, weights in (("doppler only (no csm)", np.zeros(log.n_detections)), ("csm + doppler", None)):
             pcfg = replace(MultipathRunConfig().pipeline, use_rail=ro, use_odometry=ro, use_doppler=True)
+            if weights is not None:
+                pcfg = replace(pcfg, matching=replace(pcfg.matching, min_mean_score=1e9))
             t0 = time.perf_counter()
-            rr = run_radar_pipeline(log, pcfg, weights=weights)
+            rr = run_log(log, pcfg)
             record(name, ro, rr.trajectory, every if weights is None else weights, every, 1, t0)
         for fe in frontends:
             cfg = MultipathRunConfig()

@@ -1,4 +1,4 @@
-"""Benchmark: scans per second of the radar pipeline on the default simulated tunnel, and where the time goes.
+"""Benchmark: scans per second of the tunnel radar SLAM (replayed scan by scan) on the default simulated tunnel, and where the time goes.
 
     python benchmarks/bench_tunnel.py [--length 50] [--seed 0] [--frontend csm] [--scans-per-frame 5] [--doppler]
                                       [--profile]
@@ -18,7 +18,8 @@ import io
 import pstats
 import time
 
-from fgslam.pipeline import FrontendKind, RadarPipelineConfig, radar_metrics, run_radar_pipeline
+from fgslam.drivers.tunnel import radar_metrics, run_log
+from fgslam.slam.tunnel import FrontendKind, TunnelSlamConfig
 from frontends.sim.tunnel import default_config, simulate_tunnel
 
 
@@ -27,7 +28,7 @@ def main() -> None:
     ap.add_argument("--length", type=float, default=50.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--frontend", default="csm", choices=[f.value for f in FrontendKind if "mr" not in f.value])
-    ap.add_argument("--scans-per-frame", type=int, default=RadarPipelineConfig().scans_per_frame)
+    ap.add_argument("--scans-per-frame", type=int, default=TunnelSlamConfig().scans_per_frame)
     ap.add_argument("--doppler", action="store_true", help="add Doppler ego-velocity factors between keyframes")
     ap.add_argument("--profile", action="store_true", help="print the top cProfile entries")
     args = ap.parse_args()
@@ -35,13 +36,13 @@ def main() -> None:
     sim = simulate_tunnel(default_config(seed=args.seed, length=args.length))
     t_sim = time.perf_counter() - t0
     log = sim.log
-    cfg = RadarPipelineConfig(frontend=FrontendKind(args.frontend), scans_per_frame=args.scans_per_frame,
+    cfg = TunnelSlamConfig(frontend=FrontendKind(args.frontend), scans_per_frame=args.scans_per_frame,
                               use_doppler=args.doppler)
     prof = cProfile.Profile() if args.profile else None
     if prof:
         prof.enable()
     t1, c1 = time.perf_counter(), time.process_time()
-    res = run_radar_pipeline(log, cfg)
+    res = run_log(log, cfg)
     t_run, c_run = time.perf_counter() - t1, time.process_time() - c1
     if prof:
         prof.disable()

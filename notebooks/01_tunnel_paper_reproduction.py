@@ -21,8 +21,8 @@
 # detection, so we can score the revision itself. The paper's numbers (real tunnel) are quoted for orientation; they
 # are not expected to match a different (simulated) scene.
 #
-# * CSM: `fgslam.pipeline.run_radar_pipeline` (scan-to-submap CSM + odometry + rail prior on iSAM2);
-# * HTMR-CSM / STMR-CSM: `fgslam.pipeline_multipath.run_revised` (pass 1 CSM → classify every detection with
+# * CSM: `fgslam.slam.tunnel.TunnelRadarSlam`, replayed scan by scan (scan-to-submap CSM + odometry + rail prior on iSAM2);
+# * HTMR-CSM / STMR-CSM: `fgslam.slam.multipath.run_revised` (pass 1 CSM → classify every detection with
 #   `frontends.multipath.classify_detections` → pass 2 with the weights, repeated until the classes settle).
 #
 # `FGSLAM_NOTEBOOK_SMALL=1` (the test suite) runs an 8 m stretch of the tunnel; unset it for the full 50 m run
@@ -35,8 +35,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from fgslam.metrics import ate, track_errors
-from fgslam.pipeline import build_maps, detections_world
-from fgslam.pipeline_multipath import Frontend, MultipathRunConfig, run_revised
+from fgslam.drivers.tunnel import build_maps, detections_world
+from fgslam.slam.multipath import Frontend, MultipathRunConfig, run_revised
 from frontends.multipath import point_statistics
 from frontends.sim.tunnel import default_config, simulate_tunnel
 
@@ -116,7 +116,7 @@ for klass in np.unique(labels.klass):
 # %% [markdown]
 # ## Figs. 11 and 12 analogues: the grid map with every false detection, and after filtering
 # Detections projected with the CSM trajectory onto the paper's normalised hit-count grid (`fgslam.grid` via
-# `fgslam.pipeline.build_maps`, 10 cm cells). Left: all detections, the simulator's false ones in red. Right: the map
+# `fgslam.drivers.tunnel.build_maps`, 10 cm cells). Left: all detections, the simulator's false ones in red. Right: the map
 # built from the STMR weights on the STMR trajectory.
 
 # %%

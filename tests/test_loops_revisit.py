@@ -7,7 +7,8 @@ import dataclasses
 
 import numpy as np
 
-from fgslam.pipeline import RadarPipelineConfig, run_radar_pipeline
+from fgslam.drivers.tunnel import run_log
+from fgslam.slam.tunnel import TunnelSlamConfig
 from frontends.loop_closure import LoopClosureConfig, LoopClosureDetector, SubmapRef
 from frontends.sim.tunnel import default_config, simulate_tunnel
 
@@ -39,12 +40,12 @@ def test_coming_back_after_a_detour_is_a_revisit() -> None:
 
 
 def test_shuttle_run_queries_loop_closures_and_straight_run_finds_none() -> None:
-    cfg = RadarPipelineConfig()
+    cfg = TunnelSlamConfig()
     shuttle = simulate_tunnel(default_config(seed=1, variant="shuttle", length=8.0)).log
-    res = run_radar_pipeline(shuttle, cfg)
+    res = run_log(shuttle, cfg)
     assert res.loop_closure["queries"] > 0 and res.loop_closure["candidates"] > 0
     straight = simulate_tunnel(default_config(seed=1, length=8.0)).log
-    res = run_radar_pipeline(straight, cfg)
+    res = run_log(straight, cfg)
     assert res.loop_closure["candidates"] == 0
     off = dataclasses.replace(cfg, loop_closure=dataclasses.replace(cfg.loop_closure, enabled=False))
-    assert run_radar_pipeline(straight, off).loop_closure == {}
+    assert run_log(straight, off).loop_closure == {}

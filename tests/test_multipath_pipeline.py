@@ -11,16 +11,9 @@ import pytest
 
 from fgslam.backend import EdgeKind
 from fgslam.io.radarlog import RadarLog
-from fgslam.pipeline import FrontendKind, RadarPipelineConfig, run_radar_pipeline
-from fgslam.pipeline_multipath import (
-    Frontend,
-    MultipathRunConfig,
-    _velocity_hook,
-    doppler_available,
-    doppler_track,
-    run_cli,
-    run_revised,
-)
+from fgslam.drivers.tunnel import run_log, run_revised_cli
+from fgslam.slam.multipath import Frontend, MultipathRunConfig, doppler_available, doppler_track, run_revised
+from fgslam.slam.tunnel import FrontendKind, MatchingConfig, TunnelSlamConfig
 from frontends.doppler import DopplerConfig
 from frontends.multipath import MultipathConfig
 from frontends.sensor import RadarSensorModel
@@ -60,23 +53,26 @@ def test_no_doppler_log_warns_and_runs(tiny_log, caplog):
 
 
 def test_scans_with_every_detection_removed_stay_connected(tiny_log):
-    """Zero weights on a block of scans: no match there, the odometry chain and Doppler keep every pose."""
+    """Zero weights on a block of 20 scans: no match there and no Doppler fit either (the fits use only weighted
+    detections, as after a revision that removed them); the odometry chain keeps every pose on the track, and
+    without odometry the weak constant-velocity chain keeps the graph connected (drifting by < 0.4 m over the
+    1.2 s gap)."""
     log = tiny_log
     w = np.ones(log.n_detections)
     gone = (log.scan >= 20) & (log.scan < 40)
     w[gone] = 0.0
-    track = doppler_track(log, DopplerConfig(), RadarSensorModel.from_meta(log.sensor))
-    hook = _velocity_hook(track, log.scan_stamps, 2.0)
     for use_odo in (True, False):
-        cfg = replace(RadarPipelineConfig(), frontend=FrontendKind.STMR_CSM, use_odometry=use_odo)
-        res = run_radar_pipeline(log, cfg, weights=w, extra_factors=hook)
+        cfg = replace(TunnelSlamConfig(), frontend=FrontendKind.STMR_CSM, use_odometry=use_odo, use_doppler=True,
+                      velocity_inflation=2.0)
+        res = run_log(log, cfg, weights=w)
         traj = res.trajectory.poses_xyt
         assert len(traj) == log.n_scans and np.all(np.isfinite(traj))
         err = np.abs(traj[:, 0] - log.groundtruth.poses_xyt[:, 0])
-        assert err.max() < 0.1, (use_odo, err.max())
+        assert err.max() < (0.1 if use_odo else 0.4), (use_odo, err.max())
         vel_edges = [e for e in res.backend.edges if e.kind is EdgeKind.VELOCITY]
         n_keyframes = len(range(0, log.n_scans, cfg.scans_per_frame))  # one pose node per keyframe
-        assert len(vel_edges) >= n_keyframes - 3
+        n_gone = len(range(20, 40, cfg.scans_per_frame))  # keyframes whose fits all have zero weight
+        assert len(vel_edges) >= n_keyframes - n_gone - 4
 
 
 def test_cli_writes_revision_columns(tiny_log, tmp_path, capsys):
@@ -88,7 +84,7 @@ def test_cli_writes_revision_columns(tiny_log, tmp_path, capsys):
     cfg_path.write_text("multipath:\n  max_passes: 2\n", encoding="utf-8")
     args = argparse.Namespace(log=str(src), out=str(tmp_path / "out"), frontend="stmr-csm-doppler",
                               config=str(cfg_path), force=False, no_rail=False, no_odometry=False, quiet=True)
-    assert run_cli(args) == 0
+    assert run_revised_cli(args) == 0
     assert "Doppler disabled" in capsys.readouterr().out
     header = (tmp_path / "out" / "detections.csv").read_text().splitlines()[0].split(",")
     for col in ("class", "weight", "theta_range", "evidence"):
@@ -102,7 +98,9 @@ def test_keyframe_velocity_factors_are_calibrated_against_ground_truth():
     true keyframe translations is near 2 (2 dof); the former fixed 0.1 m/s noise with inflation 2 gives 0.87."""
     cfg = default_config(seed=8, length=6.0)
     log = simulate_tunnel(replace(cfg, motion=replace(cfg.motion, n_stops=0))).log
-    res = run_radar_pipeline(log, RadarPipelineConfig(use_doppler=True), weights=np.zeros(log.n_detections))
+    # no match is accepted (the mean-score floor is out of reach), so only odometry, rail and Doppler remain
+    cfg = TunnelSlamConfig(use_doppler=True, matching=MatchingConfig(min_mean_score=1e9))
+    res = run_log(log, cfg)
     gt = log.groundtruth.poses_xyt
     nees = []
     for e in res.backend.edges:

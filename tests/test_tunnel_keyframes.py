@@ -1,4 +1,4 @@
-"""Keyframes of the radar pipeline: motion compensation, per-scan interpolation, Doppler factors, bad config."""
+"""Keyframes of the tunnel radar SLAM: motion compensation, per-scan interpolation, Doppler factors, bad config."""
 
 from __future__ import annotations
 
@@ -10,17 +10,8 @@ import pytest
 from fgslam import se2
 from fgslam.backend import EdgeKind
 from fgslam.errors import ConfigError
-from fgslam.pipeline import (
-    FrontendKind,
-    RadarPipelineConfig,
-    _frame_relatives,
-    _frame_scan,
-    _interpolate,
-    detections_world,
-    radar_metrics,
-    run_radar_pipeline,
-)
-from frontends.scan import Scan
+from fgslam.drivers.tunnel import detections_world, radar_metrics, run_log
+from fgslam.slam.tunnel import FrontendKind, TunnelRadarSlam, TunnelSlamConfig, interpolate_scans
 from frontends.sensor import RadarSensorModel
 from frontends.sim.tunnel import default_config, simulate_tunnel
 
@@ -35,18 +26,32 @@ def test_frame_scan_is_motion_compensated(log) -> None:
     frame's detections placed at each scan's own true pose."""
     gt = log.groundtruth.poses_xyt
     model = RadarSensorModel.from_meta(log.sensor)
-    all_scan = Scan.from_polar(log.range, log.azimuth, model, mount_xyt=log.mount_xyt)
-    s0, s1 = 40, 46
-    rel = _frame_relatives(log, s0, s1, gt, 1.0, 0.0)
-    fs = _frame_scan(all_scan, log, s0, s1, rel, np.ones(log.n_detections), 4)
+    s0, s1 = 42, 48  # keyframe 7 of 6 scans
+
+    def keyframe_scan(weights):
+        # the frame is the first keyframe of a new object: its scans are placed with the unscaled odometry
+        slam = TunnelRadarSlam(TunnelSlamConfig(scans_per_frame=6, use_rail=False), model, log.mount_xyt)
+        for k in range(s0, s1):
+            rows = log.scan_rows(k)
+            slam.add_scan(log.scan_stamps[k], log.range[rows], log.azimuth[rows], log.rcs[rows], None, gt[k],
+                          weights[rows])
+        return slam.submaps.building[0]
+
+    key, fs = keyframe_scan(np.ones(log.n_detections))
+    assert key == 0  # the first keyframe of this object
     a, b = int(log.scan_starts[s0]), int(log.scan_starts[s1])
     world, _ = detections_world(log, log.groundtruth)
-    np.testing.assert_allclose(se2.transform_points(gt[s0], fs.points_xy), world[a:b], atol=1e-9)
-    assert fs.cov_xy.shape == (b - a, 2, 2)
+    shadow = np.concatenate([TunnelSlamConfig().matching.shadow.mask(log.range[log.scan_rows(k)],
+                                                                      log.azimuth[log.scan_rows(k)],
+                                                                      log.rcs[log.scan_rows(k)], model)
+                             for k in range(s0, s1)])
+    np.testing.assert_allclose(se2.transform_points(gt[s0], fs.points_xy), world[a:b][~shadow], atol=1e-9)
+    assert fs.cov_xy.shape == (int((~shadow).sum()), 2, 2)
     # zero weights drop rows (and the remaining rows stay in log order)
     w = np.ones(log.n_detections)
-    w[a : a + 3] = 0.0
-    fs2 = _frame_scan(all_scan, log, s0, s1, rel, w, 4)
+    first = a + np.flatnonzero(~shadow)[:3]
+    w[first] = 0.0
+    _, fs2 = keyframe_scan(w)
     np.testing.assert_allclose(fs2.points_xy, fs.points_xy[3:])
 
 
@@ -54,17 +59,18 @@ def test_interpolation_reproduces_consistent_keyframes(log) -> None:
     """Keyframes taken from a trajectory and 'odometry' equal to it: the interpolation gives it back per scan; with
     a scaled odometry, the keyframe mismatch is spread over the frame (still exact at the keyframes)."""
     gt = log.groundtruth.poses_xyt
+    stamps = log.scan_stamps
     starts = np.arange(0, log.n_scans, 5)
-    out = _interpolate(log, starts, gt[starts], gt, 1.0)
+    out = interpolate_scans(stamps, starts, gt[starts], gt, 1.0)
     np.testing.assert_allclose(out, gt, atol=1e-9)
-    out2 = _interpolate(log, starts, gt[starts], gt, 0.97)
+    out2 = interpolate_scans(stamps, starts, gt[starts], gt, 0.97)
     np.testing.assert_allclose(out2[starts], gt[starts], atol=1e-9)
     assert np.abs(out2 - gt)[:, 0].max() < 0.01  # a 3 % scale error over one frame (< 0.2 m)
 
 
 def test_keyframe_run_has_one_node_per_frame_and_one_pose_per_scan(log) -> None:
-    cfg = RadarPipelineConfig(scans_per_frame=4, use_doppler=True)
-    res = run_radar_pipeline(log, cfg)
+    cfg = TunnelSlamConfig(scans_per_frame=4, use_doppler=True)
+    res = run_log(log, cfg)
     n_frames = len(range(0, log.n_scans, 4))
     assert res.backend.n_poses == n_frames
     assert np.array_equal(res.backend.indices, np.arange(0, log.n_scans, 4))
@@ -77,22 +83,14 @@ def test_keyframe_run_has_one_node_per_frame_and_one_pose_per_scan(log) -> None:
     assert odo["ate"] > 0  # (sanity: the encoder is biased)
 
 
-def test_extra_factors_called_once_per_keyframe(log) -> None:
-    seen = []
-    run_radar_pipeline(log, replace(RadarPipelineConfig(), scans_per_frame=6),
-                       extra_factors=lambda backend, k, view: seen.append((k, view.index, backend.has_pose(k))))
-    assert [s[0] for s in seen] == list(range(0, log.n_scans, 6))
-    assert all(k == i and has for k, i, has in seen)
-
-
 @pytest.mark.parametrize("bad", [0, -2, 2.5, True])
 def test_bad_scans_per_frame(bad) -> None:
     with pytest.raises(ConfigError, match="scans_per_frame"):
-        RadarPipelineConfig(scans_per_frame=bad)
+        TunnelSlamConfig(scans_per_frame=bad)
 
 
 def test_scan_to_scan_matches_consecutive_keyframes(log) -> None:
-    res = run_radar_pipeline(log, RadarPipelineConfig(frontend=FrontendKind.CSM_S2S, scans_per_frame=5))
+    res = run_log(log, TunnelSlamConfig(frontend=FrontendKind.CSM_S2S, scans_per_frame=5))
     assert res.backend.n_poses == len(range(0, log.n_scans, 5))
     between = [e for e in res.backend.edges if e.kind is EdgeKind.BETWEEN]
     assert between and all(e.j - e.i == 5 for e in between)

@@ -15,7 +15,8 @@ import pytest
 from fgslam import se2
 from fgslam.backend import EdgeKind
 from fgslam.errors import ConfigError
-from fgslam.pipeline import RadarPipelineConfig, ShadowGateConfig, run_radar_pipeline
+from fgslam.drivers.tunnel import run_log
+from fgslam.slam.tunnel import ShadowGateConfig, TunnelSlamConfig
 from frontends.csm import CorrelativeScanMatcher, LookupTable, LookupTableConfig, MatcherConfig, SearchWindow
 from frontends.sim.csm_pairs import laser_observe, structured_scene
 from frontends.sim.tunnel import default_config, simulate_tunnel
@@ -31,9 +32,9 @@ def sim():
 def _match_bias(sim, gate: bool) -> tuple[float, float, int]:
     """(least-squares along-track error per metre of baseline, RMS along-track error (m), count) of the CSM
     between-factors that are not degenerate along the track."""
-    cfg = RadarPipelineConfig()
+    cfg = TunnelSlamConfig()
     cfg = replace(cfg, matching=replace(cfg.matching, shadow=ShadowGateConfig(enabled=gate)))
-    res = run_radar_pipeline(sim.log, cfg)
+    res = run_log(sim.log, cfg)
     gt = sim.log.groundtruth.poses_xyt
     err, base = [], []
     for e in res.backend.edges:

@@ -11,7 +11,8 @@ from fgslam.cli import main
 from fgslam.factors_odometry import scaled_odometry_error_and_jacobians
 from fgslam.grid import MAP_OCCUPIED, read_map_server
 from fgslam.io.tum import read_tum_trajectory_file
-from fgslam.pipeline import FrontendKind, RadarPipelineConfig, radar_metrics, run_radar_pipeline
+from fgslam.drivers.tunnel import radar_metrics, run_log
+from fgslam.slam.tunnel import FrontendKind, TunnelSlamConfig
 from frontends.sim.tunnel import default_config, simulate_tunnel, write_tunnel_simulation
 
 SEED, LENGTH = 0, 5.0  # ~430 scans (simulated, seed 0)
@@ -29,7 +30,7 @@ def runs(sim):
         ("csm", FrontendKind.CSM, True, True),
         ("s2s_bare", FrontendKind.CSM_S2S, False, False),
     ):
-        res = run_radar_pipeline(sim.log, RadarPipelineConfig(frontend=fe, use_odometry=odo, use_rail=rail))
+        res = run_log(sim.log, TunnelSlamConfig(frontend=fe, use_odometry=odo, use_rail=rail))
         out[name] = radar_metrics(res.trajectory, sim.log.groundtruth)
     return out
 
@@ -62,7 +63,7 @@ def test_fusion_beats_odometry_along_track() -> None:
     encoder's 1.5 % scale bias needs a few metres to be observable; measured: 0.033 vs 0.156 m Error_X; on the 5 m
     run 0.059 vs 0.078 m)."""
     sim10 = simulate_tunnel(default_config(seed=SEED, length=10.0))
-    res = run_radar_pipeline(sim10.log, RadarPipelineConfig(frontend=FrontendKind.CSM))
+    res = run_log(sim10.log, TunnelSlamConfig(frontend=FrontendKind.CSM))
     csm = radar_metrics(res.trajectory, sim10.log.groundtruth)
     odo = radar_metrics(sim10.log.odometry, sim10.log.groundtruth)
     assert csm["error_x"] < 0.75 * odo["error_x"]
@@ -77,8 +78,8 @@ def test_scan_to_scan_without_odometry_or_rail_drifts(runs) -> None:
 
 
 def test_no_odometry_run_finishes(sim) -> None:
-    cfg = RadarPipelineConfig(frontend=FrontendKind.CSM, use_odometry=False)
-    res = run_radar_pipeline(sim.log, cfg)
+    cfg = TunnelSlamConfig(frontend=FrontendKind.CSM, use_odometry=False)
+    res = run_log(sim.log, cfg)
     assert len(res.trajectory) == sim.log.n_scans and np.all(np.isfinite(res.trajectory.poses_xyt))
     n_keyframes = len(range(0, sim.log.n_scans, cfg.scans_per_frame))
     assert res.n_matches > 0.8 * n_keyframes
@@ -104,7 +105,7 @@ def test_empty_scans_keep_the_chain(sim) -> None:
         odometry=type(log.odometry)(log.odometry.stamps[:200], log.odometry.poses_xyt[:200]),
         groundtruth=type(log.groundtruth)(log.groundtruth.stamps[:200], log.groundtruth.poses_xyt[:200]),
     )
-    res = run_radar_pipeline(small, RadarPipelineConfig())
+    res = run_log(small, TunnelSlamConfig())
     gap = res.trajectory.poses_xyt[100:130] - small.groundtruth.poses_xyt[100:130]
     assert np.all(np.abs(gap[:, 0]) < 0.1)
 

@@ -27,7 +27,8 @@ Public API
   matches (``backend=None`` only counts: the filter baselines).
 - :class:`LoopSearch`: the wiring of :class:`frontends.loop_closure.LoopClosureDetector` (CSM global matcher):
   metres travelled along the path per key (``record_travel``), ``query(backend, k, points_xy) -> bool`` (True when
-  a closure was accepted; the backend is then updated and the anchors refreshed), ``add_submap(submap, last_key)``.
+  a closure was accepted; the backend is then updated and the anchors refreshed),
+  ``add_submap(submap, last_key, anchor_xy=None)``.
 - :class:`TrackFilter` (``PredictionConfig``): the constant-velocity Kalman filter along a track (state
   ``[x, v, y, θ]`` in the track frame) that predicts the next keyframe, fused with encoder velocity, matches and
   a rail.
@@ -288,10 +289,12 @@ class LoopSearch:
             return True
         return False
 
-    def add_submap(self, submap: Submap, last_key: int) -> None:
+    def add_submap(self, submap: Submap, last_key: int, anchor_xy: np.ndarray | None = None) -> None:
+        """Register a finished submap (its points in the anchor frame) whose last keyframe is ``last_key``;
+        ``anchor_xy`` is the anchor's current position (default: the submap's own anchor pose)."""
         self.detector.add_submap(
             SubmapRef(len(self.detector.submaps), submap.anchor_index, last_key, submap.points_xy()),
-            submap.anchor_pose[:2],
+            submap.anchor_pose[:2] if anchor_xy is None else np.asarray(anchor_xy, dtype=float)[:2],
         )
 
     @property

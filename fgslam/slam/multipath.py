@@ -52,6 +52,7 @@ __all__ = [
     "doppler_available",
     "doppler_track",
     "run_revised",
+    "shadow_mask_of_log",
     "OnlineMultipathConfig",
     "OnlineMultipathSlam",
     "run_online",
@@ -153,7 +154,7 @@ def doppler_track(log: RadarLog, config: DopplerConfig, sensor: RadarSensorModel
     return DopplerTrack(v, c, inlier, sigma)
 
 
-def _shadow_mask(log: RadarLog, sensor: RadarSensorModel, cfg: TunnelSlamConfig) -> np.ndarray:
+def shadow_mask_of_log(log: RadarLog, sensor: RadarSensorModel, cfg: TunnelSlamConfig) -> np.ndarray:
     """The matcher's shadow gate over the whole log (scan by scan, as the SLAM object applies it)."""
     from frontends.multipath import shadowed_by_stronger
 
@@ -175,7 +176,7 @@ def run_revised(log: RadarLog, frontend: Frontend, config: MultipathRunConfig | 
         use_doppler = False
     track = None
     # multipath ghosts bias the Doppler fit; the matcher's shadow gate finds them before any classification exists
-    not_ghost = ~_shadow_mask(log, sensor, cfg.pipeline)
+    not_ghost = ~shadow_mask_of_log(log, sensor, cfg.pipeline)
     if cfg.multipath.use_doppler and frontend is not Frontend.CSM and doppler_available(log):
         track = doppler_track(log, cfg.doppler, sensor, use=not_ghost)
     pipe = replace(cfg.pipeline, use_doppler=use_doppler,

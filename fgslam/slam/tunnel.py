@@ -111,7 +111,14 @@ class OdometryBiasModel(enum.Enum):
 class OdometryConfig:
     """Odometry factor noise per step ``d`` (m travelled): ``σ_x = max(sigma_x_min, sigma_x_per_sqrt_m·√|d|)``
     (+ ``inflate_per_m·|d|`` with ``INFLATED_NOISE``), ``σ_y = sigma_y``, ``σ_θ = sigma_theta`` (rail sway and yaw
-    jitter the encoder cannot see). ``scale_prior_sigma``: prior of the scale variable around 1."""
+    jitter the encoder cannot see). ``scale_prior_sigma``: prior of the scale variable around 1.
+
+    ``scale_freeze_m`` (0 = never): after this many metres of odometry the scale variable gets no further factors;
+    later odometry factors are plain between-factors with the translation times the scale estimated so far. Why:
+    every scaled odometry factor shares the one scale variable, so each small scale update moves every old pose
+    by ``Δscale × distance`` and iSAM2 relinearises and re-eliminates the whole chain: the cost per keyframe grows
+    with the run (benchmarks/results/online_latency.md). Freezing bounds it, at the price of not following a scale
+    that changes later in the run."""
 
     bias_model: OdometryBiasModel = OdometryBiasModel.SCALE_FACTOR
     sigma_x_per_sqrt_m: float = 0.005
@@ -120,6 +127,11 @@ class OdometryConfig:
     sigma_theta: float = 0.0015
     inflate_per_m: float = 0.03
     scale_prior_sigma: float = 0.05
+    scale_freeze_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.scale_freeze_m) and self.scale_freeze_m >= 0):
+            raise ConfigError(f"odometry.scale_freeze_m must be >= 0, got {self.scale_freeze_m}")
 
 
 @dataclass(frozen=True)
@@ -275,9 +287,9 @@ class ScanEstimate:
 
     ``pose_xyt (3,)``: the current estimate of this scan's robot pose (world = odometry frame, see the module
     docstring): its keyframe's estimate composed with the (scaled) odometry or constant velocity since it.
-    ``cov_xyt (3,3)``: the marginal covariance of that keyframe in its **body frame** (Pose2 tangent: x forward,
-    y left, θ), as of this call; the EKF mode gives the filter's covariance rotated into the same frame; dead
-    reckoning has none (NaN). ``keyframe``: True when this call completed a keyframe (a graph pose was created
+    ``cov_xyt (3,3)``: the marginal covariance of the newest keyframe in its **body frame** (Pose2 tangent:
+    x forward, y left, θ), as of this call (not propagated to the scans after it; NaN before the first keyframe);
+    the EKF mode gives the filter's covariance rotated into the same frame; dead reckoning has none (NaN). ``keyframe``: True when this call completed a keyframe (a graph pose was created
     and closed); ``key``: that keyframe's key (the index of its first scan), else None."""
 
     stamp: float
@@ -439,6 +451,7 @@ class TunnelRadarSlam:
         self._key_cov = np.full((3, 3), np.nan)
         self._prev_scan: Scan | None = None
         self._scale = 1.0
+        self._scale_frozen = False
         self._travel = 0.0  # metres along the path at the last scan (odometry) / keyframe (estimates)
         self._frame: np.ndarray | None = None
         self._start: np.ndarray | None = None
@@ -478,10 +491,10 @@ class TunnelRadarSlam:
                 self._travel += float(np.hypot(*(odo[:2] - self._odo[-1][:2])))
             self._odo.append(odo)
         self._weights.append(w)
-        pts, cov = self._robot_points(r, a)
         self._points.append(np.stack([r * np.cos(a), r * np.sin(a)], axis=1))
         if cfg.frontend is FrontendKind.ODOMETRY:
             return ScanEstimate(t, odo.copy(), np.full((3, 3), np.nan), False, None)
+        pts, cov = self._robot_points(r, a)
         w_match = w * ~cfg.matching.shadow.mask(r, a, q, self.sensor)
         if self._doppler is not None:
             if d is not None and np.any(np.isfinite(d)):
@@ -639,7 +652,9 @@ class TunnelRadarSlam:
                 steps = s0 - p0
                 if use_odo:
                     cov = _odometry_covariance(d_odo, cfg.odometry, steps)
-                    if cfg.odometry.bias_model is OdometryBiasModel.SCALE_FACTOR:
+                    if self._scale_frozen:
+                        backend.add_odometry(p0, k, inc, cov)
+                    elif cfg.odometry.bias_model is OdometryBiasModel.SCALE_FACTOR:
                         backend.add_scaled_odometry(p0, k, d_odo, cov)
                     else:
                         backend.add_odometry(p0, k, d_odo, cov)
@@ -680,8 +695,10 @@ class TunnelRadarSlam:
         if smoother:
             backend.update()
             est = backend.pose(k)
-            if use_odo and cfg.odometry.bias_model is OdometryBiasModel.SCALE_FACTOR:
+            if use_odo and cfg.odometry.bias_model is OdometryBiasModel.SCALE_FACTOR and not self._scale_frozen:
                 self._scale = backend.odometry_scale()
+                fz = cfg.odometry.scale_freeze_m
+                self._scale_frozen = fz > 0 and self._travel >= fz
             if f > 0:  # the filter tracks the smoother: it only supplies the velocity for the prediction
                 kf.update_pose(se2.between(frame, est), np.diag([0.01**2, 0.01**2, 0.002**2]))
         else:
