@@ -6,6 +6,8 @@
 Per length: per-call latency of ``TunnelRadarSlam.add_scan`` (p50 / p99 / max over all calls, and over the calls
 that complete a keyframe), whole-log throughput as a multiple of real time (log duration / replay wall time), the
 per-call time against the scan index (mean per tenth of the run; "flat" = last tenth within 20 % of the second),
+all both as wall time and as this process's CPU time (``time.process_time``: on a shared machine the wall time
+follows the other jobs' load, the CPU time much less),
 the iSAM2 update share of it, and the peak number of finished submaps kept. ``--bias-model inflated-noise`` runs
 without the shared odometry-scale variable and ``--scale-freeze-m M`` freezes it after M metres (the diagnosis of
 the growth). ``--base DIR`` (a checkout of the
@@ -55,15 +57,17 @@ def replay(log, cfg: TunnelSlamConfig) -> dict:
     slam.backend.update = timed_update
     odo = log.odometry.poses_xyt
     lat = np.zeros(log.n_scans)
+    cpu = np.zeros(log.n_scans)
     key = np.zeros(log.n_scans, dtype=bool)
     kept = 0
     t0 = time.perf_counter()
     for k in range(log.n_scans):
         rows = log.scan_rows(k)
-        ts = time.perf_counter()
+        ts, tc = time.perf_counter(), time.process_time()
         est = slam.add_scan(log.scan_stamps[k], log.range[rows], log.azimuth[rows], log.rcs[rows], log.doppler[rows],
                             odo[k])
         lat[k] = time.perf_counter() - ts
+        cpu[k] = time.process_time() - tc
         key[k] = est.keyframe
         kept = max(kept, len(slam.submaps.finished))
     ts = time.perf_counter()
@@ -72,6 +76,7 @@ def replay(log, cfg: TunnelSlamConfig) -> dict:
     wall = time.perf_counter() - t0
     duration = float(log.scan_stamps[-1] - log.scan_stamps[0])
     tenths = [float(np.mean(c)) * 1e3 for c in np.array_split(lat, 10)]
+    tenths_cpu = [float(np.mean(c)) * 1e3 for c in np.array_split(cpu, 10)]
     m = radar_metrics(slam.trajectory(), log.groundtruth)
     upd_t = [float(np.sum(c)) for c in np.array_split(np.asarray(upd), 10)]
     kf = lat[key]
@@ -82,6 +87,10 @@ def replay(log, cfg: TunnelSlamConfig) -> dict:
         "max_ms": float(lat.max() * 1e3),
         "keyframe_p50_ms": float(np.percentile(kf, 50) * 1e3), "keyframe_p99_ms": float(np.percentile(kf, 99) * 1e3),
         "per_tenth_ms": tenths, "flat_ratio": tenths[-1] / tenths[1],
+        "cpu_p50_ms": float(np.percentile(cpu, 50) * 1e3), "cpu_p99_ms": float(np.percentile(cpu, 99) * 1e3),
+        "cpu_keyframe_p99_ms": float(np.percentile(cpu[key], 99) * 1e3), "cpu_total_s": float(cpu.sum()),
+        "cpu_x_real_time": duration / max(float(cpu.sum()), 1e-9),
+        "cpu_per_tenth_ms": tenths_cpu, "cpu_flat_ratio": tenths_cpu[-1] / tenths_cpu[1],
         "update_s_per_tenth": upd_t, "max_finished_submaps_kept": int(kept),
         "error_x": m["error_x"], "rmse_y": m["rmse_y"], "ate": m["ate"],
     }
@@ -112,7 +121,8 @@ def main() -> int:
         results["runs"][f"{length:g} m"] = r
         print(f"{length:g} m (simulated, seed 0): {r['scans']} scans, {r['x_real_time']:.1f}x real time, add_scan p50 "
               f"{r['p50_ms']:.2f} ms p99 {r['p99_ms']:.1f} ms (keyframes p99 {r['keyframe_p99_ms']:.1f} ms), "
-              f"per-tenth ms {['%.2f' % v for v in r['per_tenth_ms']]}, flat ratio {r['flat_ratio']:.2f}, "
+              f"CPU p50 {r['cpu_p50_ms']:.2f} ms p99 {r['cpu_p99_ms']:.1f} ms, {r['cpu_x_real_time']:.1f}x real time in CPU, "
+              f"CPU per-tenth ms {['%.2f' % v for v in r['cpu_per_tenth_ms']]}, flat ratio {r['cpu_flat_ratio']:.2f}, "
               f"Error_X {r['error_x']:.3f} m ATE {r['ate']:.3f} m"
               + (f", old pipeline {r['old_pipeline_s']:.1f} s vs {r['wall_s']:.1f} s" if args.base else ""), flush=True)
     if args.out:
