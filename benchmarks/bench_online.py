@@ -39,7 +39,9 @@ import sys, time
 from frontends.sim.tunnel import default_config, simulate_tunnel
 from fgslam.pipeline import RadarPipelineConfig, run_radar_pipeline
 log = simulate_tunnel(default_config(seed=0, length=float(sys.argv[1]))).log
-t0 = time.perf_counter(); r = run_radar_pipeline(log, RadarPipelineConfig()); print(time.perf_counter() - t0)
+t0, c0 = time.perf_counter(), time.process_time()
+r = run_radar_pipeline(log, RadarPipelineConfig())
+print(time.perf_counter() - t0, time.process_time() - c0)
 """
 
 
@@ -116,15 +118,18 @@ def main() -> int:
         if args.base:
             out = subprocess.run([sys.executable, "-c", _OLD, str(length)], capture_output=True, text=True,
                                  env={**os.environ, "PYTHONPATH": args.base}, cwd=args.base, check=True)
-            r["old_pipeline_s"] = float(out.stdout.strip().splitlines()[-1])
-            r["new_over_old"] = r["wall_s"] / r["old_pipeline_s"]
+            wall, cpu = (float(v) for v in out.stdout.strip().splitlines()[-1].split())
+            r["old_pipeline_s"], r["old_pipeline_cpu_s"] = wall, cpu
+            r["new_over_old"] = r["wall_s"] / wall
+            r["new_over_old_cpu"] = r["cpu_total_s"] / cpu
         results["runs"][f"{length:g} m"] = r
         print(f"{length:g} m (simulated, seed 0): {r['scans']} scans, {r['x_real_time']:.1f}x real time, add_scan p50 "
               f"{r['p50_ms']:.2f} ms p99 {r['p99_ms']:.1f} ms (keyframes p99 {r['keyframe_p99_ms']:.1f} ms), "
               f"CPU p50 {r['cpu_p50_ms']:.2f} ms p99 {r['cpu_p99_ms']:.1f} ms, {r['cpu_x_real_time']:.1f}x real time in CPU, "
               f"CPU per-tenth ms {['%.2f' % v for v in r['cpu_per_tenth_ms']]}, flat ratio {r['cpu_flat_ratio']:.2f}, "
               f"Error_X {r['error_x']:.3f} m ATE {r['ate']:.3f} m"
-              + (f", old pipeline {r['old_pipeline_s']:.1f} s vs {r['wall_s']:.1f} s" if args.base else ""), flush=True)
+              + (f", old pipeline CPU {r['old_pipeline_cpu_s']:.1f} s vs {r['cpu_total_s']:.1f} s" if args.base else ""),
+              flush=True)
     if args.out:
         Path(args.out).write_text(json.dumps(results, indent=1) + "\n", encoding="utf-8")
     return 0

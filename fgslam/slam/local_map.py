@@ -17,7 +17,8 @@ Public API
     ``overlap_scans`` keyframes (overlapping submaps).
 
   ``add(k, scan, pose_world)`` inserts a keyframe; ``ready`` says the building submap is full;
-  ``finish(pose_of) -> Submap`` closes it; ``reference`` is the submap to match against (or None);
+  ``finish(pose_of) -> Submap`` closes it; ``reference`` is the submap to match against (or None), ``prepare()``
+  rasterises its table ahead of the next match;
   ``older_within(pose, distance, count)`` gives long-baseline partners. Finished submaps are kept only while
   their anchor is within ``keep_distance_m`` of the newest pose (bounded memory; 0 keeps the last
   ``keep_count``).
@@ -169,8 +170,7 @@ class SubmapChain:
             sm = Submap(pose_of(anchor), self.cfg.submap, anchor_index=anchor)
             for k, scan in self.building:
                 sm.insert(scan, pose_of(k), index=k)
-            _ = sm.table  # rasterise now, once
-            self.reference = sm
+            self.reference = sm  # rasterised once, by prepare() or the first match
             self.building = []
         else:
             sm = self._active
@@ -186,6 +186,12 @@ class SubmapChain:
         self.finished.append(sm)
         self._prune()
         return sm
+
+    def prepare(self) -> None:
+        """Rasterise the reference's lookup table now if it is not built yet (a caller with idle time, e.g. a scan
+        that completes no keyframe, moves that cost out of the next match; the table is the same either way)."""
+        if self.reference is not None:
+            _ = self.reference.table
 
     def older_within(self, pose_world: np.ndarray, distance: float, count: int) -> list[Submap]:
         """Up to ``count`` finished submaps (not the current reference) whose anchors are within ``distance`` m,

@@ -481,9 +481,9 @@ class TunnelRadarSlam:
                                             weights)
         cfg = self.config
         if k == 0:
-            self._has_odo = odo is not None
             if cfg.frontend is FrontendKind.ODOMETRY and odo is None:
-                raise InputError("front-end 'odometry' needs odometry on every scan")
+                raise InputError("scan 0: front-end 'odometry' needs odometry_xyt on every scan")
+            self._has_odo = odo is not None
             self._start_run(odo)
         self._stamps.append(t)
         if self._has_odo:
@@ -506,6 +506,8 @@ class TunnelRadarSlam:
         key = None
         if len(self._buffer) == cfg.scans_per_frame:
             key = self._process_frame()
+        else:
+            self.submaps.prepare()  # the submap finished by the last keyframe: rasterise it in this cheap call
         return ScanEstimate(t, self._scan_pose(k), self._key_cov.copy(), key is not None, key)
 
     def _check(self, k, stamp, range_m, azimuth_rad, rcs_dbsm, doppler_mps, odometry_xyt, weights):
