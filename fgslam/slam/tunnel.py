@@ -171,7 +171,7 @@ def _shadowed_one_scan(r: np.ndarray, a: np.ndarray, rcs: np.ndarray, azimuth_si
     """:func:`frontends.multipath.shadowed_by_stronger` for the detections of one scan, as one (N,N) comparison
     instead of its 16 shifted passes (the same pairs: neighbours up to ``max_neighbours`` apart in azimuth order;
     ``tests/test_slam_tunnel_online.py`` checks the masks are equal). Per call it is the hot path of ``add_scan``."""
-    q = np.nan_to_num(np.asarray(rcs, dtype=float), nan=-np.inf)
+    q = np.where(np.isnan(rcs), -np.inf, rcs)
     gate = np.minimum(cfg.sigmas * np.sqrt(2.0) * np.asarray(azimuth_sigma, dtype=float), np.radians(cfg.window_deg))
     order = np.argsort(a, kind="stable")
     r_o, a_o, q_o, g_o = r[order], a[order], q[order], gate[order]
@@ -380,6 +380,25 @@ def _with_sigma(cfg: DopplerConfig, sigma: float) -> DopplerConfig:
 
 
 # ---------------------------------------------------------------------- the online object
+def _wrap1(angle: float) -> float:
+    """:func:`fgslam.se2.wrap` of one angle (the same formula, so answers equal the trajectory's wrapped poses)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _compose1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a ⊕ b`` for two single poses (the per-scan answer; ``se2.compose`` validates arrays, too slow per call)."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1],
+                     _wrap1(a[2] + b[2])])
+
+
+def _between1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a⁻¹ ⊕ b`` for two single poses."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return np.array([c * dx + s * dy, -s * dx + c * dy, _wrap1(b[2] - a[2])])
+
+
 @dataclass
 class _ScanIn:
     """One received scan: robot-frame points ``(N,2)``, their covariances ``(N,2,2)`` and matching weights."""
@@ -523,10 +542,10 @@ class TunnelRadarSlam:
 
         def column(x, name, allow_nan=False):
             try:
-                v = np.asarray(x, dtype=float).reshape(-1)
+                v = np.asarray(x, dtype=float).ravel()
             except (TypeError, ValueError):
                 raise InputError(f"{where}: {name} must be numbers") from None
-            if not allow_nan and not np.all(np.isfinite(v)):
+            if not allow_nan and not np.isfinite(v).all():
                 raise InputError(f"{where}: {name} has NaN or inf at detection {int(np.argmin(np.isfinite(v)))}")
             return v
 
@@ -563,10 +582,13 @@ class TunnelRadarSlam:
     def _robot_points(self, r: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Detections in the robot frame with their covariances (``frontends.scan.Scan.from_polar``'s maths,
         also for fewer than two detections)."""
-        pts = np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
-        cov = self.sensor.point_covariances(r, a)
-        pts = se2.transform_points(self.mount_xyt, pts)
-        cov = self._mount_rot @ cov @ self._mount_rot.T
+        m = self.mount_xyt
+        c, s = np.cos(m[2]), np.sin(m[2])  # as se2.transform_points: the same numbers as the batch code
+        x, y = r * np.cos(a), r * np.sin(a)
+        pts = np.empty((len(r), 2))
+        pts[:, 0] = m[0] + c * x - s * y
+        pts[:, 1] = m[1] + s * x + c * y
+        cov = self._mount_rot @ self.sensor.point_covariances(r, a) @ self._mount_rot.T
         return pts, cov
 
     def _start_run(self, odo: np.ndarray | None) -> None:
@@ -769,11 +791,11 @@ class TunnelRadarSlam:
         else:
             base, b = self._start, 0
         if self.uses_odometry:
-            d = se2.between(self._odo[b], self._odo[s])
+            d = _between1(self._odo[b], self._odo[s])
             d[:2] *= self._scale
         else:
             d = np.array([self._kf.velocity * (self._stamps[s] - self._stamps[b]), 0.0, 0.0])
-        return se2.compose(base, d)
+        return _compose1(base, d)
 
     def predict_pose(self, stamp: float, odometry_xyt=None) -> np.ndarray:
         """Predicted robot pose ``(3,)`` of a scan not yet added (at ``stamp``, with its odometry): the last
