@@ -16,13 +16,14 @@ through :class:`fgslam.slam.tunnel.TunnelRadarSlam` (:func:`fgslam.slam.tunnel.r
 is complete; then its detections, placed at the predicted poses, are classified together with the detections of
 the last ``window_scans`` scans at their current estimates (the map built so far, a bounded window) and the
 keyframe's scans are handed to the SLAM object with the STMR/HTMR weights of that classification, so they enter
-the keyframe's match. Causal: a scatterer seen for the first time has little azimuth spread yet, which is the
+the keyframe's match; the Doppler-consistency evidence comes from a per-scan fit
+(:class:`fgslam.slam.tunnel.OnlineDoppler`). Causal: a scatterer seen for the first time has little azimuth spread yet, which is the
 price of not looking ahead (measured in ``benchmarks/results/multipath_online.md``).
 
 Doppler (``stmr-csm-doppler``, or ``use_doppler``): the SLAM object fits a robust ego-velocity per scan
 (:class:`fgslam.slam.tunnel.OnlineDoppler`, without the shadow-gated and the zero-weight detections, i.e. after a
 classification without the ``false`` ones) and adds a 2-dof velocity factor between consecutive keyframes. The
-classifier's Doppler-consistency evidence comes from a fit of the whole log (:func:`doppler_track`, offline only).
+offline classifier's Doppler-consistency evidence comes from a fit of the whole log (:func:`doppler_track`).
 Logs without Doppler run with Doppler disabled and a warning. A scan whose detections are all removed gets no
 match; the odometry / constant-velocity chain (and Doppler) keep it connected.
 """
@@ -37,8 +38,8 @@ import numpy as np
 
 from fgslam.errors import ConfigError, InputError
 from fgslam.io.radarlog import RadarLog
-from fgslam.slam.tunnel import (FrontendKind, ScanEstimate, TunnelRadarSlam, TunnelRunResult, TunnelSlamConfig,
-                                replay_log)
+from fgslam.slam.tunnel import (FrontendKind, OnlineDoppler, ScanEstimate, TunnelRadarSlam, TunnelRunResult,
+                                TunnelSlamConfig, replay_log)
 from fgslam.types import Rail, Trajectory
 from frontends.doppler import DopplerConfig, estimate_scans
 from frontends.multipath import Classification, DetectionClass, MultipathConfig, RevisionMode, classify_detections
@@ -219,12 +220,15 @@ def run_revised(log: RadarLog, frontend: Frontend, config: MultipathRunConfig | 
 # ---------------------------------------------------------------------- online mode
 @dataclass(frozen=True)
 class OnlineMultipathConfig:
-    """The online revision: the ``slam`` configuration, the ``multipath`` classifier, the revision ``mode``
-    (HTMR/STMR) and the map the classifier sees: the detections of the last ``window_scans`` scans (at their
+    """The online revision: the ``slam`` configuration, the ``multipath`` classifier, the ``doppler`` fit of its
+    Doppler-consistency evidence (scan by scan, :class:`fgslam.slam.tunnel.OnlineDoppler`; used when
+    ``multipath.use_doppler`` and the scans carry Doppler), the revision ``mode`` (HTMR/STMR) and the map the
+    classifier sees: the detections of the last ``window_scans`` scans (at their
     current estimates) besides the new keyframe's."""
 
     slam: TunnelSlamConfig = field(default_factory=TunnelSlamConfig)
     multipath: MultipathConfig = field(default_factory=MultipathConfig)
+    doppler: DopplerConfig = field(default_factory=DopplerConfig)
     mode: RevisionMode = RevisionMode.STMR
     window_scans: int = 250
 
@@ -246,8 +250,10 @@ class OnlineMultipathSlam:
         self.mount_xyt = np.asarray(mount_xyt, dtype=float).reshape(3)
         self.rail = rail
         self.slam = TunnelRadarSlam(config.slam, sensor, self.mount_xyt, rail=rail)
-        self._pending: list[tuple] = []  # (stamp, r, a, q, d, odo) of the frame being collected
-        self._hist: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (r, a, q) of the window's scans
+        # the classifier's Doppler-consistency evidence, fitted scan by scan (without the shadow-gated ghosts)
+        self._doppler = OnlineDoppler(config.doppler, self.mount_xyt)
+        self._pending: list[tuple] = []  # (stamp, r, a, q, d, odo, doppler inlier) of the frame being collected
+        self._hist: list[tuple[np.ndarray, ...]] = []  # (r, a, q, doppler inlier) of the window's scans
         self._classes: list[np.ndarray] = []
         self._weights: list[np.ndarray] = []
 
@@ -268,13 +274,17 @@ class OnlineMultipathSlam:
                              f"columns of one length, got {len(r)}, {len(a)}, {len(q)}")
         d = None if doppler_mps is None else np.asarray(doppler_mps, dtype=float).reshape(-1)
         odo = None if odometry_xyt is None else np.asarray(odometry_xyt, dtype=float).reshape(3)
-        self._pending.append((float(stamp), r, a, q, d, odo))
+        inl = np.full(len(r), np.nan)
+        if d is not None and len(d) == len(r) and np.any(np.isfinite(d)):
+            ghost = self.config.slam.matching.shadow.mask(r, a, q, self.sensor)
+            _, _, inl = self._doppler.fit(a, d, self.sensor.azimuth_sigma(a), ~ghost)
+        self._pending.append((float(stamp), r, a, q, d, odo, inl))
         if len(self._pending) < self.config.slam.scans_per_frame:
             return self._predicted(self._pending[-1])
         return self._flush()
 
     def _predicted(self, item) -> ScanEstimate:
-        stamp, *_, odo = item
+        stamp, odo = item[0], item[5]
         est = self.slam.predict_pose(stamp, odo)
         return ScanEstimate(stamp, est, np.full((3, 3), np.nan), False, None)
 
@@ -287,7 +297,7 @@ class OnlineMultipathSlam:
         n_hist = len(self._hist)
         past = traj.poses_xyt[len(traj) - n_hist:] if n_hist else np.zeros((0, 3))
         poses = np.vstack([past, preds])
-        items = self._hist + [(it[1], it[2], it[3]) for it in frame]
+        items = self._hist + [(it[1], it[2], it[3], it[6]) for it in frame]
         sizes = [len(x[0]) for x in items]
         scan = np.repeat(np.arange(len(items)), sizes)
         r = np.concatenate([x[0] for x in items])
@@ -295,7 +305,9 @@ class OnlineMultipathSlam:
         q = np.concatenate([x[2] for x in items])
         if len(r):
             direction = self.rail.direction if self.rail is not None else None
+            inl = np.concatenate([x[3] for x in items])
             c = classify_detections(scan, r, a, q, poses, self.mount_xyt, self.sensor, self.config.multipath,
+                                    doppler_inlier=inl if np.any(np.isfinite(inl)) else None,
                                     track_direction=direction, mode=self.config.mode)
             cls, w = c.class_strings(), c.weight
         else:
@@ -303,12 +315,12 @@ class OnlineMultipathSlam:
         off = int(np.sum(sizes[:n_hist]))
         est = None
         for it, n in zip(frame, sizes[n_hist:]):
-            stamp, rr, aa, qq, dd, odo = it
+            stamp, rr, aa, qq, dd, odo, ii = it
             self._classes.append(np.asarray(cls[off : off + n], dtype=object))
             self._weights.append(np.asarray(w[off : off + n], dtype=float))
             est = self.slam.add_scan(stamp, rr, aa, qq, dd, odo, self._weights[-1])
             off += n
-            self._hist.append((rr, aa, qq))
+            self._hist.append((rr, aa, qq, ii))
         del self._hist[: max(len(self._hist) - self.config.window_scans, 0)]
         return est
 
