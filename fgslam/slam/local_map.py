@@ -41,6 +41,7 @@ matcher returns it (``frontends.csm``); :func:`tangent_to_world` rotates one ont
 
 from __future__ import annotations
 
+import bisect
 import enum
 from dataclasses import dataclass, field
 from typing import Callable
@@ -283,7 +284,7 @@ class LoopSearch:
 
     def travelled(self, k: int) -> float:
         """Metres along the path at key ``k`` (the last recorded key at or before ``k``)."""
-        i = int(np.searchsorted(self._keys, k, side="right")) - 1
+        i = bisect.bisect_right(self._keys, k) - 1  # O(log n): np.searchsorted would copy the list every call
         return self._metres[max(i, 0)] if self._metres else 0.0
 
     def query(self, backend: Backend, k: int, points_xy: np.ndarray) -> bool:
