@@ -23,7 +23,8 @@ import numpy as np
 
 from fgslam import se2
 from fgslam.io.polarlog import read_polar_log
-from fgslam.pipeline_polar import PolarPipelineConfig, run_polar_pipeline, write_polar_outputs
+from fgslam.drivers.polar import run_polar, write_polar_outputs
+from fgslam.slam.polar import PolarSlamConfig
 from frontends.rslam import RSlamConfig
 from frontends.sim.lake import LakeConfig, simulate_lake, write_lake_log
 
@@ -56,14 +57,13 @@ def match_nees(res, log) -> dict:
                          + [np.interp(st, gt.stamps, np.unwrap(gt.poses_xyt[:, 2]))])
     nees, nees_surface, errs = [], [], []
     for m in res.matches:
-        if not m.get("matched") or any(m["degenerate"]):
+        if m.degenerate.any():
             continue
-        e = se2.between(se2.between(gp[m["anchor"]], gp[m["k"]]), np.asarray(m["z_xyt"]))
+        e = se2.between(se2.between(gp[m.anchor], gp[m.key]), m.z_xyt)
         e[2] = se2.wrap(e[2])
-        cov = np.asarray(m["cov_xyt"])
-        nees.append(float(e @ np.linalg.solve(cov, e)))
-        if m.get("member_cov_xyt") is not None:
-            nees_surface.append(float(e @ np.linalg.solve(cov - np.asarray(m["member_cov_xyt"]), e)))
+        nees.append(float(e @ np.linalg.solve(m.cov_xyt, e)))
+        if m.member_cov_xyt is not None:
+            nees_surface.append(float(e @ np.linalg.solve(m.cov_xyt - m.member_cov_xyt, e)))
         errs.append(e)
     n, err = np.asarray(nees), np.asarray(errs)
     out = {"nees_mean": float(n.mean()), "nees_median": float(np.median(n)), "n": int(len(n)),
@@ -104,9 +104,9 @@ def main() -> None:
     log_dir = out / f"lake_{args.rotations}"
     results["simulate_default"] = _simulate(log_dir, args.rotations, args.seed)
     log = read_polar_log(log_dir)
-    base = PolarPipelineConfig()
+    base = PolarSlamConfig()
     rs = base.rslam
-    run_polar_pipeline(log, replace(base, max_rotations=20))  # numba compile / cache load outside the timings
+    run_polar(log, base, max_rotations=20)  # numba compile / cache load outside the timings
     variants = {
         "R-SLAM (motion correction + anti-speckle n=3, submaps L=30)": base,
         "submaps L=15": replace(base, rslam=replace(rs, submap_rotations=15)),
@@ -119,7 +119,7 @@ def main() -> None:
     }
     rows = []
     for name, cfg in variants.items():
-        res = run_polar_pipeline(log, cfg, progress=False)
+        res = run_polar(log, cfg)
         rows.append(_row(name, res.metrics) | {"images_per_s": res.timings["images_per_s"],
                                                 "cpu_s_per_image": res.timings["cpu_s_per_image"],
                                                 "load_average_1min": os.getloadavg()[0]}
@@ -151,7 +151,7 @@ def main() -> None:
         long_dir = out / f"lake_{args.long}"
         results["simulate_long"] = _simulate(long_dir, args.long, args.seed)
         llog = read_polar_log(long_dir)
-        res = run_polar_pipeline(llog, base, progress=False)
+        res = run_polar(llog, base)
         d = out / "run_long"
         d.mkdir(exist_ok=True)
         write_polar_outputs(res, d, base, llog)

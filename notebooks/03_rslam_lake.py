@@ -14,7 +14,8 @@
 # Seed paper 001 maps a riverbank from a boat with the K2Pi 24 GHz FMCW scanning radar: every rotation becomes a
 # power image, de-skewed with odometer + gyrometer, smoothed by a multi-look filter, matched by 3-D correlation
 # against the global power map, and merged into it. fgslam runs the same front-end (`frontends.rslam`) and puts the
-# matches and the odometry into an iSAM2 graph (`fgslam.pipeline_polar.run_polar_pipeline`).
+# matches and the odometry into an iSAM2 graph (`fgslam.slam.polar.PolarRadarSlam`, fed one rotation at a time;
+# `fgslam.drivers.polar.run_polar` replays a log through it).
 #
 # Everything here is **simulated** (`frontends.sim.lake`, seed 7): a signal-level FMCW simulation of a lake shore
 # with vegetation, rocks, jetties and moored boats; an odometer with a 1.5 % scale error that does not see the water
@@ -35,7 +36,8 @@ import numpy as np
 
 from fgslam import se2
 from fgslam.io.polarlog import read_polar_log
-from fgslam.pipeline_polar import PolarPipelineConfig, run_polar_pipeline
+from fgslam.drivers.polar import run_polar
+from fgslam.slam.polar import PolarSlamConfig
 from frontends.rslam import RSlamConfig
 from frontends.sim.lake import LakeConfig, write_lake_log
 
@@ -74,18 +76,18 @@ plt.show()
 # ## Run R-SLAM (and, in the full configuration, the ablation)
 
 # %%
-variants = {"R-SLAM (de-skew + 3 looks + iSAM2)": PolarPipelineConfig()}
+variants = {"R-SLAM (de-skew + 3 looks + iSAM2)": PolarSlamConfig()}
 if not SMALL:
-    base = PolarPipelineConfig()
+    base = PolarSlamConfig()
     variants["no motion correction"] = replace(base, rslam=replace(base.rslam, motion_correction=False))
     variants["single look"] = replace(base, rslam=RSlamConfig(looks=1))
-results = {name: run_polar_pipeline(log, cfg) for name, cfg in variants.items()}
+results = {name: run_polar(log, cfg) for name, cfg in variants.items()}
 main = results["R-SLAM (de-skew + 3 looks + iSAM2)"]
 
 # %% [markdown]
 # ## Accuracy against the simulator's ground truth and against GPS
 # `ate_rmse_m` is after an SE(2) alignment; `anchored` starts both trajectories at the first pose (the map frame is
-# the first pose, as in the paper); drift is the final anchored error in % of the distance travelled. The
+# the first pose); drift is the final anchored error in % of the distance travelled. The
 # dead-reckoning row is the odometer + gyro alone.
 
 # %%
@@ -102,15 +104,16 @@ print(f"path length {main.metrics['groundtruth']['slam']['length_m']:.0f} m; "
 
 # %% [markdown]
 # ## The merged power map with the trajectories
-# The map lives in the frame of the first pose; the ground truth and the GPS fixes are moved into that frame with the
-# true first pose (not fitted), so the picture shows the real accumulated error.
+# The map lives in the frame of the odometry (the first pose is the odometer's pose at the first rotation's end); the
+# ground truth and the GPS fixes are moved into that frame with the true first pose (not fitted), so the picture shows
+# the real accumulated error.
 
 # %%
-spec, grey = main.frontend.map.grey()
+spec, grey = main.map.grey()
 gt = log.groundtruth
 first_gt = np.array([np.interp(main.trajectory.stamps[0], gt.stamps, gt.poses_xyt[:, i]) for i in range(2)]
                     + [np.interp(main.trajectory.stamps[0], gt.stamps, np.unwrap(gt.poses_xyt[:, 2]))])
-to_map = se2.inverse(first_gt)
+to_map = se2.compose(main.odometry_trajectory.poses_xyt[0], se2.inverse(first_gt))
 gt_map = se2.compose(to_map, gt.poses_xyt)
 gps = log.gps
 gps_map = se2.transform_points(to_map, gps.positions_xy[gps.valid])
@@ -138,10 +141,10 @@ t = main.trajectory.stamps
 gt_at = np.column_stack([np.interp(t, gt.stamps, gt_map[:, i]) for i in range(2)])
 err_slam = np.linalg.norm(main.trajectory.positions_xy - gt_at, axis=1)
 err_odo = np.linalg.norm(main.odometry_trajectory.positions_xy - gt_at, axis=1)
-matched = [m for m in main.matches if m["matched"]]
-k = np.array([m["k"] for m in matched])
-corr = np.array([np.hypot(*m["correction_xyt"][:2]) for m in matched])
-sig = np.array([np.hypot(*m["sigma_xyt"][:2]) for m in matched])
+matched = main.matches
+k = np.array([m.key for m in matched])
+corr = np.array([np.hypot(*m.correction_xyt[:2]) for m in matched])
+sig = np.array([np.sqrt(m.cov_xyt[0, 0] + m.cov_xyt[1, 1]) for m in matched])
 
 fig, axes = plt.subplots(2, 1, figsize=(10, 6), constrained_layout=True, sharex=True)
 axes[0].plot(err_odo, "r--", label="dead reckoning")
@@ -153,7 +156,7 @@ axes[1].plot(k, sig, "c-", lw=1, label="match σ_xy (surface + submap members)")
 axes[1].set(xlabel="rotation", ylabel="m")
 axes[1].legend(fontsize=8)
 plt.show()
-print(f"{len(matched)} matches, {sum(any(m['degenerate']) for m in matched)} flagged degenerate in some direction")
+print(f"{len(matched)} matches, {sum(m.degenerate.any() for m in matched)} flagged degenerate in some direction")
 
 # %% [markdown]
 # ## Is the match covariance honest?
@@ -166,13 +169,12 @@ gp = np.column_stack([np.interp(t, gt.stamps, gt.poses_xyt[:, i]) for i in range
                      + [np.interp(t, gt.stamps, np.unwrap(gt.poses_xyt[:, 2]))])
 nees_all, nees_surface = [], []
 for m in matched:
-    if any(m["degenerate"]):
+    if m.degenerate.any():
         continue
-    e = se2.between(se2.between(gp[m["anchor"]], gp[m["k"]]), np.asarray(m["z_xyt"]))
+    e = se2.between(se2.between(gp[m.anchor], gp[m.key]), m.z_xyt)
     e[2] = se2.wrap(e[2])
-    cov = np.asarray(m["cov_xyt"])
-    nees_all.append(e @ np.linalg.solve(cov, e))
-    if m["member_cov_xyt"] is not None:
-        nees_surface.append(e @ np.linalg.solve(cov - np.asarray(m["member_cov_xyt"]), e))
+    nees_all.append(e @ np.linalg.solve(m.cov_xyt, e))
+    if m.member_cov_xyt is not None:
+        nees_surface.append(e @ np.linalg.solve(m.cov_xyt - m.member_cov_xyt, e))
 print(f"match NEES vs truth (simulated, seed {SEED}): mean {np.mean(nees_all):.2f} with the member uncertainty, "
       f"{np.mean(nees_surface):.2f} with the surface covariance alone (χ²(3) mean 3, median 2.37)")

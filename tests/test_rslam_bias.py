@@ -69,10 +69,14 @@ def _mean_error(run, scans, clip):
         return se2.between(p[-1], p)
 
     fe = RSlamFrontend(run.sensor, RSlamConfig(looks=1, submap_rotations=0, beam_clip_db=clip))
+
+    def prepare(scan):
+        return fe.prepare(scan.power, scan.azimuths_rad(run.sensor), scan.times_s()[-1], rows(scan))
+
     for k in range(24):
-        fe.commit(fe.prepare(scans[k], rows(scans[k])), gt[k])
+        fe.commit(prepare(scans[k]), gt[k])
     fe.finish()
-    e = np.array([se2.between(gt[k], fe.match(fe.prepare(scans[k], rows(scans[k])), gt[k]).pose_xyt)
+    e = np.array([se2.between(gt[k], fe.match(prepare(scans[k]), gt[k]).pose_xyt)
                   for k in range(26, 44)])
     return e.mean(axis=0)
 

@@ -45,7 +45,7 @@ def test_deskew_recovers_a_straight_wall():
     end = np.array([5.0, 0.0, 0.3])
     scan, row_poses, _ = _wall_scan(end)
     r = PolarRenderer(SENSOR, 0.2, max_range=60.0)
-    inten = scan_intensity(scan)
+    inten = scan_intensity(scan.power)
     az = scan.azimuths_rad(SENSOR)
     fixed = _wall_points(r.render(inten, az, row_poses, end), 20.0)
     skewed = _wall_points(r.render(inten, az, None, end), 20.0)
@@ -94,7 +94,8 @@ def test_matcher_recovers_known_offsets(lake_small):
     gt = run.groundtruth.poses_xyt
     odo = OdometrySource(run.odometry, run.gyro)
     fe = RSlamFrontend(run.sensor, RSlamConfig(looks=1))
-    preps = [fe.prepare(s, row_poses_from_odometry(s, run.sensor, odo.relative)) for s in scans]
+    preps = [fe.prepare(s.power, s.azimuths_rad(run.sensor), s.times_s()[-1],
+                        row_poses_from_odometry(s.times_s(), run.sensor, odo.relative)) for s in scans]
     for k in range(10):
         fe.commit(preps[k], gt[k])
     fe.finish()
@@ -142,7 +143,8 @@ def test_merged_map_converges_to_the_shore(lake_small):
     fe = RSlamFrontend(run.sensor, RSlamConfig(looks=1))
     shore_to_map, map_to_scene = [], []
     for k, s in enumerate(scans):
-        fe.commit(fe.prepare(s, row_poses_from_odometry(s, run.sensor, odo.relative)), gt[k])
+        fe.commit(fe.prepare(s.power, s.azimuths_rad(run.sensor), s.times_s()[-1],
+                             row_poses_from_odometry(s.times_s(), run.sensor, odo.relative)), gt[k])
         if k in (0, 4, 13):
             fe.finish()
             spec, sl = fe.map.extent()

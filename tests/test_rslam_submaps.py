@@ -18,12 +18,12 @@ from frontends.sim.lake import LakeConfig, simulate_lake
 def lake_small():
     run = simulate_lake(LakeConfig(rotations=14, seed=3))
     odo = OdometrySource(run.odometry, run.gyro)
-    return run, [(s, row_poses_from_odometry(s, run.sensor, odo.relative)) for s in run.scans()]
+    return run, [(s, row_poses_from_odometry(s.times_s(), run.sensor, odo.relative)) for s in run.scans()]
 
 
 def _frontend(run, scans, poses, n, **cfg):
     fe = RSlamFrontend(run.sensor, RSlamConfig(**cfg))
-    preps = [fe.prepare(s, r) for s, r in scans]
+    preps = [fe.prepare(s.power, s.azimuths_rad(run.sensor), s.times_s()[-1], r) for s, r in scans]
     for k in range(n):
         fe.commit(preps[k], poses[k])
     return fe, preps

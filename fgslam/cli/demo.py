@@ -77,7 +77,7 @@ def run_demo(out: str | Path, seed: int = 0, length: float = 50.0, quiet: bool =
         "runs": rows,
     }
     if lake_rotations > 0:
-        from fgslam.pipeline_polar import run_lake_demo
+        from fgslam.drivers.polar import run_lake_demo
 
         report = run_lake_demo(out / "lake", rotations=lake_rotations, seed=lake_seed, force=True, progress=not quiet)
         summary["lake"] = {"simulated": {"seed": int(lake_seed), "rotations": int(lake_rotations)},

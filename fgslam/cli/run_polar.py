@@ -6,21 +6,22 @@ import argparse
 from dataclasses import replace
 
 from fgslam.config import from_dict, load_yaml
+from fgslam.drivers.polar import run_polar, write_polar_outputs
 from fgslam.errors import ConfigError
 from fgslam.io.polarlog import read_polar_log
 from fgslam.outputs import prepare_output_dir
-from fgslam.pipeline_polar import PolarPipelineConfig, run_polar_pipeline, write_polar_outputs
+from fgslam.slam.polar import PolarSlamConfig
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = from_dict(PolarPipelineConfig, load_yaml(args.config) if args.config else None, "config")
+    cfg = from_dict(PolarSlamConfig, load_yaml(args.config) if args.config else None, "config")
     if args.frontend not in (None, "rslam"):
         raise ConfigError(f"--frontend {args.frontend!r}: polar logs support only 'rslam'")
     if args.no_odometry:
         cfg = replace(cfg, use_odometry=False)
     out = prepare_output_dir(args.out, force=args.force)
     log = read_polar_log(args.log)
-    result = run_polar_pipeline(log, cfg, progress=not args.quiet)
+    result = run_polar(log, cfg, progress=not args.quiet)
     report = write_polar_outputs(result, out, cfg, log)
     t = report["timings"]
     msg = f"R-SLAM: {t['images']} images in {t['total_s']:.1f} s ({t['images_per_s']:.1f} images/s)"

@@ -40,14 +40,19 @@ def collect_pairs(run, config: RSlamConfig, n_pairs: int, map_rotations: int = 8
     for start in range(0, len(scans) - map_rotations - 1, stride)[:n_pairs]:
         fe = RSlamFrontend(run.sensor, cfg)
         for k in range(start, start + map_rotations):
-            fe.commit(fe.prepare(scans[k], row_poses_from_odometry(scans[k], run.sensor, odo.relative)), gt[k])
+            fe.commit(_prepare(fe, scans[k], odo), gt[k])
         fe.finish()
         k = start + map_rotations
-        prep = fe.prepare(scans[k], row_poses_from_odometry(scans[k], run.sensor, odo.relative))
+        prep = _prepare(fe, scans[k], odo)
         pred = gt[k] + np.array([*rng.normal(0, sigma_xy, 2), math.radians(rng.normal(0, sigma_deg))])
         m = fe.match(prep, pred)
         pairs.append(CalibrationPair(se2.between(gt[k], m.pose_xyt), m))
     return pairs
+
+
+def _prepare(fe: RSlamFrontend, scan, odo: OdometrySource):
+    t = scan.times_s()
+    return fe.prepare(scan.power, scan.azimuths_rad(fe.sensor), t[-1], row_poses_from_odometry(t, fe.sensor, odo.relative))
 
 
 def nees_for_temperature(pairs: list[CalibrationPair], temperature: float) -> np.ndarray:

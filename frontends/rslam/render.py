@@ -23,7 +23,7 @@ from scipy.ndimage import maximum_filter1d
 
 from fgslam import se2
 from fgslam.errors import InputError
-from fgslam.io.polarlog import PolarScan, PolarSensor
+from fgslam.io.polarlog import PolarSensor
 
 __all__ = ["Patch", "PolarRenderer", "scan_intensity", "row_poses_from_odometry"]
 
@@ -41,8 +41,9 @@ class Patch:
     observed: np.ndarray
 
 
-def scan_intensity(scan: PolarScan, sensor: PolarSensor | None = None, beam_clip_db: float = 0.0) -> np.ndarray:
-    """Power above the scan's noise floor, in dB counts: ``max(count - median, 0)`` as ``(A,B) float32``.
+def scan_intensity(power: np.ndarray, sensor: PolarSensor | None = None, beam_clip_db: float = 0.0) -> np.ndarray:
+    """Power ``(A,B)`` (dB counts, one row per azimuth) above the rotation's noise floor: ``max(count - median, 0)``
+    as ``(A,B) float32``.
 
     Subtracting the median (the noise/empty-water level of a rotation) makes images of different rotations and
     gains comparable, so the correlation is not dominated by the floor.
@@ -53,7 +54,7 @@ def scan_intensity(scan: PolarScan, sensor: PolarSensor | None = None, beam_clip
     map, built from earlier rotations) has them elsewhere, and the correlation is pulled towards the map's
     viewpoints. Clipping the tails keeps each return to the part of the beam near its peak.
     """
-    p = scan.power.astype(np.float32)
+    p = np.asarray(power).astype(np.float32)
     out = np.maximum(p - np.float32(np.median(p)), 0.0)
     if beam_clip_db > 0:
         if sensor is None:
@@ -65,13 +66,14 @@ def scan_intensity(scan: PolarScan, sensor: PolarSensor | None = None, beam_clip
     return out
 
 
-def row_poses_from_odometry(scan: PolarScan, sensor: PolarSensor, relative_motion) -> np.ndarray:
-    """Sensor pose of every row relative to the robot's end-of-rotation pose, ``(A,3)``.
+def row_poses_from_odometry(times_s: np.ndarray, sensor: PolarSensor, relative_motion) -> np.ndarray:
+    """Sensor pose of every row relative to the robot's end-of-rotation pose, ``(A,3)``, from the rows' stamps
+    ``times_s (A,)`` (the last one is the end of the rotation).
 
     ``relative_motion(t_from, t_to (A,)) -> (A,3)`` is the robot motion from ``t_from`` (the end time) to each row
     time in the frame of the end pose (e.g. ``OdometrySource.relative``).
     """
-    t = scan.times_s()
+    t = np.asarray(times_s, dtype=float)
     rel_robot = relative_motion(float(t[-1]), t)
     return se2.compose(rel_robot, np.asarray(sensor.mount_xyt))
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from fgslam import se2
 from fgslam.errors import InputError
-from fgslam.io.polarlog import PolarScan, PolarSensor
+from fgslam.io.polarlog import PolarSensor
 from frontends.rslam.matcher import CorrelationMatcher, MatcherConfig, MatchResult
 from frontends.rslam.powermap import PowerMap, PowerMapConfig
 from frontends.rslam.render import Patch, PolarRenderer, scan_intensity
@@ -181,13 +181,20 @@ class RSlamFrontend:
         # (rotation index, prepared scan, {submap id: its matching-resolution look in that submap's frame})
         self.pending: deque[tuple[int, PreparedScan, dict]] = deque()
 
-    def prepare(self, scan: PolarScan, row_poses: np.ndarray | None) -> PreparedScan:
-        """Intensity above the noise floor and (when motion correction is on) the rows' relative poses."""
-        return PreparedScan(scan_intensity(scan, self.sensor, self.config.beam_clip_db), scan.azimuths_rad(self.sensor),
-                            row_poses if self.config.motion_correction else None, float(scan.times_s()[-1]))
+    def prepare(self, power: np.ndarray, azimuths_rad: np.ndarray, end_time_s: float,
+                row_poses: np.ndarray | None) -> PreparedScan:
+        """A rotation (``power (A,B)`` dB counts, ``azimuths_rad (A,)`` sensor frame, the stamp of its last row):
+        intensity above the noise floor and (when motion correction is on) the rows' relative poses ``(A,3)``."""
+        return PreparedScan(scan_intensity(power, self.sensor, self.config.beam_clip_db),
+                            np.asarray(azimuths_rad, dtype=float),
+                            row_poses if self.config.motion_correction else None, float(end_time_s))
 
     def _submap_id(self, k: int) -> int:
         return k // self.config.submap_rotations if self.config.submap_rotations else 0
+
+    def starts_submap(self, k: int) -> bool:
+        """Rotation ``k`` is the anchor (first rotation) of its submap."""
+        return k == 0 or self._submap_id(k) != self._submap_id(k - 1)
 
     @property
     def has_map(self) -> bool:
