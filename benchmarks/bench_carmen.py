@@ -26,13 +26,8 @@ from fgslam import metrics, se2
 from fgslam.types import Trajectory
 from fgslam.grid import write_map_server
 from fgslam.io.carmen import read_carmen_log
-from fgslam.pipeline_laser import (
-    LaserPipelineConfig,
-    LaserSlamPipeline,
-    ate_rmse,
-    occupancy_map,
-    save_map_png,
-)
+from fgslam.drivers.laser import LaserRunConfig, run_laser, save_map_png
+from fgslam.slam.laser import occupancy_map
 from frontends.loop_closure import LoopClosureConfig, LoopClosureDetector, SubmapRef
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -100,13 +95,14 @@ def closure_precision(result, max_xy: float = 0.3, max_deg: float = 3.0) -> dict
 
 def run_log(name: str, out_dir: Path) -> dict:
     log = read_carmen_log(LOGS / f"{name}-corrected.log.gz")
-    cfg = LaserPipelineConfig()
+    cfg = LaserRunConfig()
     rels = intel_relations(log.stamps) if name == "intel" else []
     row: dict = {"log": name, "scans": len(log), "path_m": float(log.trajectory().path_length())}
-    no_lc = dataclasses.replace(cfg, loop_closure=dataclasses.replace(cfg.loop_closure, enabled=False))
+    no_lc = dataclasses.replace(cfg, slam=dataclasses.replace(cfg.slam, loop_closure=dataclasses.replace(
+        cfg.slam.loop_closure, enabled=False)))
     for label, c in (("no_loop_closure", no_lc), ("full", cfg)):
         t0 = time.perf_counter()
-        r = LaserSlamPipeline(c).run(log)
+        r = run_laser(log, c)
         wall = time.perf_counter() - t0
         row[label] = {
             "ate_m": r.metrics["ate_rmse_m"],

@@ -13,7 +13,7 @@ from fgslam.backend import Backend, EdgeKind
 from fgslam.cli import main
 from fgslam.errors import ConfigError
 from fgslam.io.carmen import read_carmen_log, write_carmen_log
-from fgslam.pipeline_laser import LaserPipelineConfig, LaserSlamPipeline, ate_rmse
+from fgslam.drivers.laser import LaserRunConfig, ate_rmse, run_laser
 from fgslam.types import Robust, RobustKernel
 from frontends.loop_closure import GlobalMatch, LoopClosureConfig, LoopClosureDetector, SubmapRef
 
@@ -23,7 +23,7 @@ N_SCANS = 150  # about 100 m of the Intel lab: one loop around the central block
 @pytest.fixture(scope="module")
 def intel_small(shared_data):
     log = read_carmen_log(shared_data / "carmen_corrected_logs_radish" / "intel-corrected.log.gz")
-    result = LaserSlamPipeline(LaserPipelineConfig(max_scans=N_SCANS)).run(log)
+    result = run_laser(log, LaserRunConfig(max_scans=N_SCANS))
     return log, result
 
 
@@ -49,9 +49,10 @@ def test_small_real_log_accuracy_and_closures(intel_small):
 @pytest.mark.slow
 def test_loop_closure_helps_against_no_loop_closure(intel_small, shared_data):
     log, with_lc = intel_small
-    cfg = LaserPipelineConfig(max_scans=N_SCANS)
-    cfg = dataclasses.replace(cfg, loop_closure=dataclasses.replace(cfg.loop_closure, enabled=False))
-    without = LaserSlamPipeline(cfg).run(log)
+    cfg = LaserRunConfig(max_scans=N_SCANS)
+    cfg = dataclasses.replace(cfg, slam=dataclasses.replace(cfg.slam, loop_closure=dataclasses.replace(
+        cfg.slam.loop_closure, enabled=False)))
+    without = run_laser(log, cfg)
     assert without.loop_stats["queries"] == 0
     assert not [e for e in without.backend.edges if e.kind is EdgeKind.LOOP]
     assert with_lc.metrics["ate_rmse_m"] < without.metrics["ate_rmse_m"]

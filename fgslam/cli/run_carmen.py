@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-from pathlib import Path
 
-from fgslam.config import from_dict, load_yaml, save_yaml
+from fgslam.config import from_dict, load_yaml
+from fgslam.drivers.laser import LaserRunConfig, run_laser, write_laser_outputs
 from fgslam.errors import ConfigError
 from fgslam.io.carmen import read_carmen_log
 from fgslam.outputs import prepare_output_dir
-from fgslam.pipeline_laser import LaserPipelineConfig, LaserSlamPipeline, write_laser_outputs
 
 FRONTENDS = ("csm",)
 
@@ -20,16 +19,17 @@ def run(args: argparse.Namespace) -> int:
     if frontend not in FRONTENDS:
         raise ConfigError(f"--frontend {frontend!r} is not available for CARMEN logs (choose from {list(FRONTENDS)})")
     data = load_yaml(args.config) if args.config else None
-    config = from_dict(LaserPipelineConfig, data, where=str(args.config or "config"))
+    config = from_dict(LaserRunConfig, data, where=str(args.config or "config"))
+    slam = config.slam
     if args.no_loop_closure:
-        config = dataclasses.replace(config, loop_closure=dataclasses.replace(config.loop_closure, enabled=False))
+        slam = dataclasses.replace(slam, loop_closure=dataclasses.replace(slam.loop_closure, enabled=False))
     if args.no_odometry:
-        config = dataclasses.replace(config, use_odometry=False)
+        slam = dataclasses.replace(slam, use_odometry=False)
+    config = dataclasses.replace(config, slam=slam)
     out = prepare_output_dir(args.out, force=args.force)
     log = read_carmen_log(args.log, config.carmen)
-    result = LaserSlamPipeline(config).run(log, progress=not args.quiet)
+    result = run_laser(log, config, progress=not args.quiet)
     write_laser_outputs(out, log, result, config)
-    save_yaml(Path(out) / "config.yaml", config)
     if not args.quiet:
         m = result.metrics
         print(

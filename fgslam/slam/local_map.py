@@ -129,14 +129,17 @@ class SubmapChain:
         self._new = 0  # BUILDING: keyframes inserted since the anchor (not the overlap copies)
 
     # -- both policies
-    def add(self, k: int, scan: Scan | None, pose_world: np.ndarray, anchor_world: np.ndarray | None = None) -> None:
+    def add(self, k: int, scan: Scan | None, pose_world: np.ndarray, anchor_world: np.ndarray | None = None,
+            previous_world: np.ndarray | None = None) -> None:
         """Insert keyframe ``k`` (``scan`` None: no usable points, only the travel counts) at ``pose_world``.
 
         ``BUILDING``: ``anchor_world`` is the anchor's current estimate (the keyframe goes in at its pose
-        relative to it); the first call starts the first submap at ``pose_world``."""
+        relative to it); the first call starts the first submap at ``pose_world``. ``previous_world``: the
+        previous keyframe's current estimate, the start of this step's travel (default: where it was added)."""
         pose_world = np.asarray(pose_world, dtype=float).reshape(3)
         if self._last is not None:
-            self._travelled += float(np.hypot(*(pose_world[:2] - self._last[:2])))
+            prev = self._last if previous_world is None else np.asarray(previous_world, dtype=float)
+            self._travelled += float(np.hypot(*(pose_world[:2] - prev[:2])))
         self._last = pose_world.copy()
         if self.cfg.target is MatchTarget.FINISHED:
             if scan is not None:
@@ -288,10 +291,12 @@ class LoopSearch:
             return True
         return False
 
-    def add_submap(self, submap: Submap, last_key: int) -> None:
+    def add_submap(self, submap: Submap, last_key: int, anchor_xy: np.ndarray | None = None) -> None:
+        """Hand a finished submap to the search, at ``anchor_xy`` (its anchor's current estimate; default the
+        anchor pose the submap was built at)."""
         self.detector.add_submap(
             SubmapRef(len(self.detector.submaps), submap.anchor_index, last_key, submap.points_xy()),
-            submap.anchor_pose[:2],
+            submap.anchor_pose[:2] if anchor_xy is None else np.asarray(anchor_xy, dtype=float),
         )
 
     @property

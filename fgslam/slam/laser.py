@@ -1,0 +1,448 @@
+"""``LaserSlam``: 2D laser SLAM fed one scan at a time: scan-to-submap CSM + odometry + loop closure on iSAM2.
+
+Per scan k:
+
+1. predict ``x_k = x_{k-1} ⊕ u_k`` from the odometry increment ``u_k = odo_{k-1}⁻¹ odo_k`` (the odometry poses
+   handed in with the scans; without odometry a constant-velocity prediction and no odometry factor);
+2. match the scan against the submap being built (:class:`fgslam.slam.local_map.SubmapChain`, policy
+   ``BUILDING``: points of the last scans in the frame of its anchor, table rebuilt every ``table_every``
+   insertions) with CSM in a small window around the prediction and add ``between(anchor, k)`` with the surface
+   covariance (× ``covariance_scale``, made positive definite when the matcher's inflation left it indefinite);
+3. update iSAM2 (only the new factors) and insert the scan into the submap at its new estimate; a full submap
+   (``submap_scans`` scans or ``submap_distance_m`` of travel) is handed to the loop search
+   (:class:`fgslam.slam.local_map.LoopSearch`) and a new one starts at ``k``, seeded with the last
+   ``overlap_scans`` scans;
+4. search loop closures of scan ``k`` against the finished submaps.
+
+:meth:`LaserSlam.finish` runs an optional batch pass (Levenberg–Marquardt, or GNC to drop false closures).
+
+Frame: the first pose is the first scan's odometry pose (the trajectory overlays the odometry), or
+``origin_xyt`` (default the identity) without odometry.
+
+Threading: one writer; :meth:`LaserSlam.trajectory` and :meth:`LaserSlam.map` are reads that change no state but
+must not run concurrently with :meth:`LaserSlam.add_scan`.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fgslam import se2
+from fgslam.backend import Backend, BackendConfig
+from fgslam.errors import ConfigError, InputError
+from fgslam.grid import GridSpec, LogOddsGrid, occupancy_to_trinary
+from fgslam.slam.local_map import LoopSearch, MatchTarget, SubmapChain, SubmapChainConfig
+from fgslam.types import Trajectory
+from frontends.csm import CorrelativeScanMatcher, LookupTableConfig, MatcherConfig, SearchWindow
+from frontends.loop_closure import CsmLoopMatcherConfig, LoopCandidate, LoopClosureConfig
+from frontends.odometry_noise import OdometryNoiseConfig, odometry_covariance
+from frontends.scan import Scan
+from frontends.submap import SubmapConfig
+
+__all__ = [
+    "FinalBatch",
+    "LaserFrontendConfig",
+    "LaserMapConfig",
+    "LaserSlamConfig",
+    "LaserScanEstimate",
+    "LaserSlamResult",
+    "LaserSlam",
+    "scan_points",
+    "occupancy_map",
+]
+
+
+class FinalBatch(enum.Enum):
+    """Batch pass after the incremental run."""
+
+    NONE = "none"
+    LM = "lm"
+    GNC = "gnc"
+
+
+@dataclass(frozen=True)
+class LaserFrontendConfig:
+    """Scan-to-submap matching.
+
+    - ``max_range_m``: returns farther than this are not used (long beams through doors are noisy and blow up the
+      tables); ``voxel_m``: points are thinned to one per voxel of this size.
+    - ``submap_scans`` / ``submap_distance_m``: a submap is finished after that many scans or metres of travel;
+      ``overlap_scans``: the last scans copied into a new submap so it is never empty.
+    - ``window_xy_m`` / ``window_theta_deg``: local search half-widths around the odometry prediction.
+    - ``table_every``: the active submap's lookup table is rebuilt after this many insertions (building it costs
+      more than a local match).
+    - ``covariance_scale``: variance multiplier on the surface covariance (correlated laser points; 1 = as
+      computed with ``T = 1``).
+    """
+
+    max_range_m: float = 25.0
+    voxel_m: float = 0.05
+    submap_scans: int = 30
+    submap_distance_m: float = 6.0
+    overlap_scans: int = 5
+    window_xy_m: float = 0.3
+    window_theta_deg: float = 5.0
+    covariance_scale: float = 4.0
+    table_every: int = 3
+    table: LookupTableConfig = field(default_factory=lambda: LookupTableConfig(resolution=0.05, sigma=0.07))
+
+    def __post_init__(self) -> None:
+        if self.max_range_m <= 0 or self.voxel_m < 0 or self.covariance_scale <= 0:
+            raise ConfigError("frontend: max_range_m > 0, voxel_m >= 0 and covariance_scale > 0 required")
+        if self.table_every < 1:
+            raise ConfigError("frontend: table_every >= 1 required")
+        if self.submap_scans < 2 or not (0 <= self.overlap_scans < self.submap_scans):
+            raise ConfigError("frontend: submap_scans >= 2 and 0 <= overlap_scans < submap_scans required")
+        if self.window_xy_m <= 0 or self.window_theta_deg <= 0:
+            raise ConfigError("frontend: the local search window must be positive")
+
+
+@dataclass(frozen=True)
+class LaserMapConfig:
+    """Occupancy map from the poses: cell size, log-odds increments, range cap."""
+
+    resolution_m: float = 0.05
+    max_range_m: float = 25.0
+    hit: float = 0.9
+    miss: float = -0.4
+
+    def __post_init__(self) -> None:
+        if self.resolution_m <= 0 or self.max_range_m <= 0 or not (self.hit > 0 > self.miss):
+            raise ConfigError("map: resolution_m > 0, max_range_m > 0 and hit > 0 > miss required")
+
+
+@dataclass(frozen=True)
+class LaserSlamConfig:
+    """The odometry factor's noise model (``odometry``, ``odometry_cov_inflate``; the replay driver also draws
+    synthetic odometry from it), scan-to-submap matching, loop closure, the backend and the final batch pass."""
+
+    odometry: OdometryNoiseConfig = field(default_factory=OdometryNoiseConfig)
+    use_odometry: bool = True
+    odometry_cov_inflate: float = 1.5
+    frontend: LaserFrontendConfig = field(default_factory=LaserFrontendConfig)
+    matcher: MatcherConfig = field(default_factory=MatcherConfig)
+    loop_closure: LoopClosureConfig = field(default_factory=LoopClosureConfig)
+    loop_matcher: CsmLoopMatcherConfig = field(default_factory=CsmLoopMatcherConfig)
+    # QR: corridor logs (infinite-corridor) make CHOLESKY throw "indeterminate linear system" in iSAM2
+    backend: BackendConfig = field(default_factory=lambda: BackendConfig(relinearize_threshold=0.01, factorization="QR"))
+    final_batch: FinalBatch = FinalBatch.LM
+
+    def __post_init__(self) -> None:
+        if self.odometry_cov_inflate <= 0:
+            raise ConfigError("odometry_cov_inflate > 0 required")
+
+
+@dataclass(frozen=True)
+class LaserScanEstimate:
+    """The answer to one :meth:`LaserSlam.add_scan`: scan ``key`` (0, 1, ...) at ``stamp``, its pose
+    ``pose_xyt (3,)`` and marginal covariance ``cov_xyt (3,3)`` (body frame, GTSAM's Pose2 tangent) after this
+    call's update, whether it was ``matched`` against the submap, whether it started a ``new_submap``, and the
+    number of loop closures accepted in this call (``closures``)."""
+
+    stamp: float
+    key: int
+    pose_xyt: np.ndarray
+    cov_xyt: np.ndarray
+    matched: bool
+    new_submap: bool
+    closures: int
+
+
+@dataclass(frozen=True)
+class LaserSlamResult:
+    """:meth:`LaserSlam.finish`: the final ``trajectory`` (after the batch pass), the ``incremental`` one (iSAM2
+    before it), the loop-closure statistics and every tried closure, timings (s), the number of finished submaps
+    and the ``backend`` (the documented door to the graph)."""
+
+    trajectory: Trajectory
+    incremental: Trajectory
+    loop_stats: dict
+    closures: tuple[LoopCandidate, ...]
+    timings: dict
+    n_submaps: int
+    backend: Backend
+
+
+def scan_points(points_xy: np.ndarray, max_range: float, voxel: float) -> np.ndarray:
+    """Returns within ``max_range`` (robot frame), thinned to the first point per ``voxel`` cell (order kept)."""
+    pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+    pts = pts[np.hypot(pts[:, 0], pts[:, 1]) <= max_range]
+    if voxel > 0 and len(pts):
+        cells = np.floor(pts / voxel).astype(np.int64)
+        _, first = np.unique(cells, axis=0, return_index=True)
+        pts = pts[np.sort(first)]
+    return pts
+
+
+def occupancy_map(
+    poses_xyt: np.ndarray, scans_points_xy: list[np.ndarray], config: LaserMapConfig | None = None
+) -> tuple[GridSpec, np.ndarray, LogOddsGrid]:
+    """Log-odds occupancy from robot ``poses_xyt (N,3)`` and per-scan robot-frame points; returns the grid spec,
+    the map_server trinary image (row 0 = lowest y) and the grid. Free space is sampled along every beam at half
+    the cell size (vectorised over blocks of beams); a hit cell gets ``hit``, a crossed cell about ``miss``."""
+    config = config or LaserMapConfig()
+    world, origins = [], []
+    for pose, pts in zip(np.asarray(poses_xyt, float), scans_points_xy):
+        p = np.asarray(pts, float).reshape(-1, 2)
+        p = p[np.hypot(p[:, 0], p[:, 1]) <= config.max_range_m]
+        world.append(se2.transform_points(pose, p))
+        origins.append(np.broadcast_to(pose[:2], p.shape))
+    ends = np.concatenate(world) if world else np.zeros((0, 2))
+    starts = np.concatenate(origins) if origins else np.zeros((0, 2))
+    spec = GridSpec.around(np.concatenate([ends, np.asarray(poses_xyt, float)[:, :2]]), config.resolution_m)
+    grid = LogOddsGrid(spec)
+    step = 0.5 * config.resolution_m
+    chunk = 20_000  # beams per block keeps the sampled free points in memory bounds
+    for a in range(0, len(ends), chunk):
+        e, s = ends[a : a + chunk], starts[a : a + chunk]
+        length = np.linalg.norm(e - s, axis=1)
+        n_samples = np.maximum((length / step).astype(int) - 1, 0)
+        beam = np.repeat(np.arange(len(e)), n_samples)
+        offs = 1 + np.arange(len(beam)) - np.repeat(np.cumsum(n_samples) - n_samples, n_samples)
+        free = s[beam] + ((offs * step) / np.maximum(length[beam], 1e-9))[:, None] * (e[beam] - s[beam])
+        flat, inside = spec.flat_index(free)
+        # about two samples fall in every crossed cell, so each carries half the miss increment
+        grid.update_cells(flat[inside], 0.5 * config.miss)
+        hit_flat, hit_in = spec.flat_index(e)
+        grid.update_cells(hit_flat[hit_in], config.hit)
+    image = occupancy_to_trinary(grid.probability(), grid.observed)
+    return spec, image, grid
+
+
+def _positive_definite(cov: np.ndarray, floor: float = 1e-6) -> tuple[np.ndarray, bool]:
+    """``cov`` with eigenvalues clipped to ``floor`` (m², rad²) when it is not positive definite (the matcher can
+    return a slightly indefinite matrix after inflating a degenerate direction), and whether it was repaired."""
+    cov = 0.5 * (cov + cov.T)
+    w, v = np.linalg.eigh(cov)
+    if w.min() > floor:
+        return cov, False
+    return (v * np.maximum(w, floor)) @ v.T, True
+
+
+def _float_array(where: str, name: str, value) -> np.ndarray:
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"{where}: {name} must be numbers") from None
+
+
+class LaserSlam:
+    """Online laser SLAM (see the module docstring).
+
+    Contract: :meth:`add_scan` once per scan, stamps strictly increasing; odometry on every scan or on none
+    (decided by the first scan; ignored when ``config.use_odometry`` is False); :meth:`trajectory` and
+    :meth:`map` at any time without side effects; :meth:`finish` once at the end. Bad input raises
+    :class:`InputError` and leaves the object unchanged. GTSAM types never leave the object.
+    """
+
+    def __init__(self, config: LaserSlamConfig | None = None, origin_xyt=None):
+        cfg = self.config = config or LaserSlamConfig()
+        if not isinstance(cfg, LaserSlamConfig):
+            raise ConfigError(f"config must be a LaserSlamConfig, got {type(cfg).__name__}")
+        self._origin = None
+        if origin_xyt is not None:
+            o = _float_array("LaserSlam", "origin_xyt", origin_xyt).reshape(-1)
+            if o.shape != (3,) or not np.all(np.isfinite(o)):
+                raise InputError(f"origin_xyt must be 3 finite numbers, got {origin_xyt!r}")
+            self._origin = o
+        fe = cfg.frontend
+        self._backend = Backend(cfg.backend)
+        self._matcher = CorrelativeScanMatcher(cfg.matcher)
+        self._window = SearchWindow(fe.window_xy_m, fe.window_xy_m, np.deg2rad(fe.window_theta_deg))
+        self._chain = SubmapChain(SubmapChainConfig(
+            submap=SubmapConfig(max_scans=fe.submap_scans, max_distance=fe.submap_distance_m, table=fe.table),
+            target=MatchTarget.BUILDING, overlap_scans=fe.overlap_scans, table_every=fe.table_every))
+        self._loops = LoopSearch(cfg.loop_closure, cfg.loop_matcher, self._matcher)
+        self._stamps: list[float] = []
+        self._odo: list[np.ndarray] = []
+        self._has_odo: bool | None = None
+        self._est: list[np.ndarray] = []  # the estimates the next prediction starts from
+        self._raw_points: list[np.ndarray] = []  # robot-frame points of every scan, for map()
+        self._n_submaps = 0
+        self._n_repaired = 0
+        self._result: LaserSlamResult | None = None
+        self.timings = {"local_match": 0.0, "backend_update": 0.0, "loop_closure": 0.0, "batch": 0.0}
+
+    # ------------------------------------------------------------------ input
+    @property
+    def n_scans(self) -> int:
+        return len(self._stamps)
+
+    @property
+    def uses_odometry(self) -> bool:
+        return bool(self._has_odo) and self.config.use_odometry
+
+    def add_scan(self, stamp: float, points_xy=None, *, ranges=None, angles=None,
+                 odometry_xyt=None) -> LaserScanEstimate:
+        """Feed one scan and get its estimate (:class:`LaserScanEstimate`).
+
+        The returns either as ``points_xy (N,2)`` in the robot frame or as ``ranges (N,)`` m with beam
+        ``angles (N,)`` rad (laser at the robot origin; ``inf`` = no return); ``odometry_xyt (3,)`` the robot's
+        dead-reckoning pose at ``stamp`` (any frame: the first one fixes the map frame)."""
+        if self._result is not None:
+            raise InputError("add_scan after finish(): the run is over")
+        k = self.n_scans
+        t, raw, odo = self._check(k, stamp, points_xy, ranges, angles, odometry_xyt)
+        cfg, fe = self.config, self.config.frontend
+        pts = scan_points(raw, fe.max_range_m, fe.voxel_m)
+        scan = Scan(pts) if len(pts) >= 2 else None
+        if k == 0:
+            self._has_odo = odo is not None
+        use_odo = self.uses_odometry
+        self._stamps.append(t)
+        self._raw_points.append(raw)
+        if self._has_odo:
+            self._odo.append(odo)
+        if k == 0:
+            return self._start(t, scan, odo if use_odo and self._origin is None else self._origin)
+
+        b = self._backend
+        if use_odo:
+            u = se2.between(self._odo[-2], self._odo[-1])
+            guess = se2.compose(self._est[-1], u)
+        else:
+            last = se2.between(self._est[-2], self._est[-1]) if len(self._est) > 1 else np.zeros(3)
+            guess = se2.compose(self._est[-1], last)
+        b.add_pose(k, guess)
+        if use_odo:
+            b.add_odometry(k - 1, k, u, odometry_covariance(u, cfg.odometry, cfg.odometry_cov_inflate))
+        active = self._chain.active
+        anchor = int(active.anchor_index)
+        anchor_est = b.pose(anchor) if anchor != k - 1 else self._est[-1]
+        t0 = time.perf_counter()
+        table = self._chain.active_table() if scan is not None else None
+        matched = table is not None
+        if matched:
+            r = self._matcher.match(scan, table, se2.between(anchor_est, guess), window=self._window)
+            cov, repaired = _positive_definite(fe.covariance_scale * np.asarray(r.covariance))
+            self._n_repaired += repaired
+            b.add_between(anchor, k, r.pose, cov)
+        elif not use_odo:
+            # nothing else constrains this pose: a weak constant-velocity factor keeps the graph connected
+            b.add_between(k - 1, k, se2.between(self._est[-1], guess), np.diag([1.0, 1.0, 0.5]))
+        t1 = time.perf_counter()
+        b.update()
+        t2 = time.perf_counter()
+        self.timings["local_match"] += t1 - t0
+        self.timings["backend_update"] += t2 - t1
+        est_k = b.pose(k)
+        self._est.append(est_k)
+        # inserted at its pose relative to the anchor's current estimate (the submap frame is the anchor's)
+        self._chain.add(k, scan, est_k, anchor_world=b.pose(anchor), previous_world=self._est[-2])
+        new_submap = self._chain.ready
+        if new_submap:
+            # the finished submap goes to the loop search at its anchor's current estimate
+            done = self._chain.finish(b.pose)
+            self._loops.add_submap(done, k, anchor_xy=b.pose(anchor)[:2])
+            self._n_submaps += 1
+        t3 = time.perf_counter()
+        n_closed = 0
+        if cfg.loop_closure.enabled and scan is not None:
+            before = self._loops.stats["accepted"]
+            if self._loops.query(b, k, pts):
+                self._est = list(b.estimate())
+                n_closed = self._loops.stats["accepted"] - before
+        self.timings["loop_closure"] += time.perf_counter() - t3
+        return LaserScanEstimate(t, k, self._est[-1].copy(), b.marginal_covariance(k), matched, new_submap, n_closed)
+
+    def _start(self, t: float, scan: Scan | None, first: np.ndarray | None) -> LaserScanEstimate:
+        pose = np.zeros(3) if first is None else np.asarray(first, float).copy()
+        cov = np.diag([1e-6, 1e-6, 1e-8])
+        self._backend.add_pose(0, pose)
+        self._backend.add_prior(0, pose, cov)
+        self._backend.update()
+        self._est.append(pose)
+        self._chain.add(0, scan, pose)
+        return LaserScanEstimate(t, 0, pose.copy(), cov.copy(), False, True, 0)
+
+    def _check(self, k, stamp, points_xy, ranges, angles, odometry_xyt):
+        where = f"scan {k}"
+        try:
+            t = float(stamp)
+        except (TypeError, ValueError):
+            raise InputError(f"{where}: stamp must be a number, got {stamp!r}") from None
+        if not math.isfinite(t):
+            raise InputError(f"{where}: stamp is not finite ({stamp!r})")
+        if self._stamps and t <= self._stamps[-1]:
+            raise InputError(f"{where}: stamp {t!r} does not increase (previous {self._stamps[-1]!r})")
+        if (points_xy is None) == (ranges is None and angles is None):
+            raise InputError(f"{where}: give either points_xy or ranges + angles")
+        if points_xy is not None:
+            p = _float_array(where, "points_xy", points_xy)
+            if p.size == 0:
+                p = p.reshape(0, 2)
+            if p.ndim != 2 or p.shape[1] != 2:
+                raise InputError(f"{where}: points_xy must be (N,2), got shape {p.shape}")
+            bad = ~np.isfinite(p).all(axis=1)
+            if bad.any():
+                raise InputError(f"{where}: points_xy has NaN or inf at point {int(np.argmax(bad))}")
+        else:
+            if ranges is None or angles is None:
+                raise InputError(f"{where}: ranges and angles come together")
+            r = _float_array(where, "ranges", ranges).reshape(-1)
+            a = _float_array(where, "angles", angles).reshape(-1)
+            if r.shape != a.shape:
+                raise InputError(f"{where}: ranges has {r.size} values but angles has {a.size}")
+            bad = np.isnan(r) | (r < 0) | ~np.isfinite(a)
+            if bad.any():
+                raise InputError(f"{where}: beam {int(np.argmax(bad))} has a NaN/negative range or a non-finite angle")
+            keep = np.isfinite(r)  # inf = no return
+            p = np.stack([r[keep] * np.cos(a[keep]), r[keep] * np.sin(a[keep])], axis=1)
+        odo = None
+        if odometry_xyt is not None:
+            odo = _float_array(where, "odometry_xyt", odometry_xyt).reshape(-1)
+            if odo.shape != (3,) or not np.all(np.isfinite(odo)):
+                raise InputError(f"{where}: odometry_xyt must be 3 finite numbers, got {odometry_xyt!r}")
+        if self._has_odo and odo is None:
+            raise InputError(f"{where}: odometry_xyt missing (the run started with odometry on every scan)")
+        if self._has_odo is False:
+            odo = None  # decided by the first scan
+        return t, p, odo
+
+    # ------------------------------------------------------------------ reading
+    @property
+    def backend(self) -> Backend:
+        """The factor graph (the documented door: read it; factors added between calls are the caller's)."""
+        return self._backend
+
+    @property
+    def loop_stats(self) -> dict:
+        stats = self._loops.stats
+        stats["n_submaps"] = self._n_submaps
+        stats["local_covariances_repaired"] = self._n_repaired
+        return stats
+
+    def trajectory(self) -> Trajectory:
+        """Every scan's pose: the current iSAM2 estimate, after :meth:`finish` the final one. Changes no state."""
+        if not self._stamps:
+            raise InputError("trajectory() before the first scan")
+        if self._result is not None:
+            return self._result.trajectory
+        return Trajectory(np.array(self._stamps), self._backend.estimate())
+
+    def map(self, config: LaserMapConfig | None = None) -> tuple[GridSpec, np.ndarray]:
+        """Occupancy map ``(spec, map_server trinary image)`` of every scan at the current estimates."""
+        spec, image, _ = occupancy_map(self.trajectory().poses_xyt, self._raw_points, config)
+        return spec, image
+
+    def finish(self) -> LaserSlamResult:
+        """End the run: the batch pass (``config.final_batch``) and the result. Idempotent."""
+        if self._result is None:
+            if not self._stamps:
+                raise InputError("finish() before the first scan")
+            incremental = self._backend.estimate()
+            final = incremental
+            t0 = time.perf_counter()
+            if self.config.final_batch is not FinalBatch.NONE and self.n_scans > 1:
+                final = self._backend.optimize_batch(gnc=self.config.final_batch is FinalBatch.GNC).poses_xyt
+            self.timings["batch"] = time.perf_counter() - t0
+            stamps = np.array(self._stamps)
+            self._result = LaserSlamResult(Trajectory(stamps, final), Trajectory(stamps, incremental),
+                                           self.loop_stats, tuple(self._loops.detector.candidates),
+                                           dict(self.timings), self._n_submaps, self._backend)
+        return self._result
