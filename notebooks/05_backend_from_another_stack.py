@@ -11,12 +11,19 @@
 # %% [markdown]
 # # Calling the fgslam backend from another SLAM stack
 #
-# Your stack has its own front-end (a ROS node, a lidar odometry, a radar matcher) and wants a smoother.
-# This notebook feeds externally computed relative-pose measurements, odometry and rail priors into
-# `fgslam.backend.Backend` through its public numpy API, then reads back poses and marginal covariances.
-# Everything here is **simulated** (seed 7): a robot on a straight rail, with a biased encoder and a scan
-# matcher that only sees across the track every few metres.
-# `FGSLAM_NOTEBOOK_SMALL=1` (the test suite) uses 60 poses; the full configuration 600.
+# Two ways in:
+# 1. your stack has its own front-end (a ROS node, a lidar odometry, a radar matcher) and wants a smoother: feed
+#    externally computed relative-pose measurements, odometry and rail priors into `fgslam.backend.Backend`
+#    through its public numpy API, then read back poses and marginal covariances;
+# 2. your stack has the sensor data and wants the whole SLAM: hand each scan to an online SLAM object
+#    (`fgslam.slam.tunnel.TunnelRadarSlam`, `fgslam.slam.laser.LaserSlam`, `fgslam.slam.polar.PolarRadarSlam`)
+#    as it arrives and get the pose, its covariance and the keyframe flag back from every call.
+#
+# Everything here is **simulated**: part 1 a robot on a straight rail (seed 7) with a biased encoder and a scan
+# matcher that only sees across the track every few metres, part 2 a radar tunnel (`frontends.sim.tunnel`, seed 0).
+# `FGSLAM_NOTEBOOK_SMALL=1` (the test suite) uses 60 poses and 15 m of tunnel; the full configuration 600 and 50 m.
+#
+# ## Part 1: the backend
 
 # %%
 import os
@@ -100,3 +107,41 @@ ax.set_xlabel("x [m]")
 ax.set_ylabel("y [m]")
 ax.legend()
 plt.show()
+
+# %% [markdown]
+# ## Part 2: the online SLAM object, fed scan by scan
+# Your loop owns the data: for every radar scan it calls `add_scan` with the detections (range, azimuth, RCS,
+# Doppler in the sensor frame) and the odometry pose, and gets a `ScanEstimate` back at once. No whole-log
+# argument, no GTSAM types: numpy in, numpy and frozen dataclasses out. `trajectory()` and `map()` can be read
+# at any time without changing anything; `finish()` closes the run. (`fgslam.drivers.ros` wraps the same calls
+# in ROS message callbacks; see notebook 06.)
+
+# %%
+import time
+
+from fgslam.slam.tunnel import TunnelRadarSlam, TunnelSlamConfig
+from frontends.sensor import RadarSensorModel
+from frontends.sim.tunnel import default_config, simulate_tunnel
+
+sim = simulate_tunnel(default_config(seed=0, length=15.0 if SMALL else 50.0))
+log = sim.log  # stands in for "your" radar driver and wheel odometry
+slam = TunnelRadarSlam(TunnelSlamConfig(), RadarSensorModel.from_meta(log.sensor), log.mount_xyt, rail=log.rail)
+answers, call_s = [], []
+for k in range(log.n_scans):
+    a, b = log.scan_starts[k], log.scan_starts[k + 1]
+    t0 = time.perf_counter()
+    est = slam.add_scan(log.scan_stamps[k], log.range[a:b], log.azimuth[a:b], log.rcs[a:b], log.doppler[a:b],
+                        odometry_xyt=log.odometry.poses_xyt[k])
+    call_s.append(time.perf_counter() - t0)
+    answers.append(est)
+    if k == log.n_scans // 2:
+        halfway = slam.trajectory()  # a read in the middle of the run: no side effects
+run = slam.finish()
+print(f"{log.n_scans} scans, {sum(e.keyframe for e in answers)} keyframes; add_scan p50 "
+      f"{1e3 * np.median(call_s):.2f} ms, p99 {1e3 * np.percentile(call_s, 99):.2f} ms (this machine, loaded)")
+gt = log.groundtruth.poses_xyt
+err = np.hypot(*(run.trajectory.poses_xyt[:, :2] - gt[:, :2]).T)
+print(f"position error vs truth (simulated, seed 0): RMSE {np.sqrt(np.mean(err**2)):.3f} m; "
+      f"halfway read had {len(halfway)} poses")
+spec, hits, _ = slam.map()
+print("map:", hits.shape, "cells of", spec.resolution, "m")
