@@ -147,9 +147,13 @@ class SubmapChain:
             return
         if self._active is None:
             self._active = Submap(pose_world, self._unbounded(), anchor_index=k)
-        rel = se2.between(anchor_world if anchor_world is not None else self._active.anchor_pose, pose_world)
         if scan is not None:
-            self._active.insert(scan, se2.compose(self._active.anchor_pose, rel), index=k)
+            if k == self._active.anchor_index:
+                at = pose_world
+            else:
+                rel = se2.between(anchor_world if anchor_world is not None else self._active.anchor_pose, pose_world)
+                at = se2.compose(self._active.anchor_pose, rel)
+            self._active.insert(scan, at, index=k)
             self._table_age += 1
         self.building = (self.building + [(k, scan)])[-max(self.cfg.overlap_scans, 1):]
         self._new += 1
