@@ -45,19 +45,21 @@ def _stats(per_call: np.ndarray, finish_s: float, duration_s: float) -> dict:
             "load_1min": os.getloadavg()[0]}
 
 
-def bench_laser(n_scans: int, loop_closure: bool) -> dict:
-    log = read_carmen_log(INTEL)
+def bench_laser(path: Path, n_scans: int, loop_closure: bool) -> dict:
+    log = read_carmen_log(path)
     cfg = LaserRunConfig(max_scans=n_scans)
-    slam_cfg = cfg.slam if loop_closure else replace(cfg.slam, loop_closure=replace(cfg.slam.loop_closure, enabled=False))
+    slam_cfg = cfg.slam
+    if not loop_closure:
+        slam_cfg = replace(slam_cfg, loop_closure=replace(slam_cfg.loop_closure, enabled=False))
     scans = log.scans[:n_scans]
-    odo = synthetic_odometry(np.array([s.pose_xyt for s in scans]), slam_cfg)
+    inc, odo = synthetic_odometry(np.array([s.pose_xyt for s in scans]), slam_cfg)
     stamps = log.scan_times()[:n_scans]
     load = os.getloadavg()[0]
-    slam = LaserSlam(slam_cfg)
+    slam = LaserSlam(slam_cfg, origin_xyt=odo[0])
     per_call = np.zeros(len(scans))
     for k, s in enumerate(scans):
         t0 = time.perf_counter()
-        slam.add_scan(stamps[k], s.points_xy, odometry_xyt=odo[k])
+        slam.add_scan(stamps[k], s.points_xy, odometry_delta_xyt=inc[k - 1] if k else None)
         per_call[k] = time.perf_counter() - t0
     t0 = time.perf_counter()
     res = slam.finish()
@@ -95,7 +97,8 @@ def bench_lake(log_dir: Path, config: PolarSlamConfig) -> dict:
 
 
 def _row(name: str, r: dict, base: dict) -> str:
-    return (f"| {name} | {r['calls']} | {r['p50_ms']:.1f} | {r['p90_ms']:.1f} | {r['p99_ms']:.1f} | {r['max_ms']:.0f} | "
+    return (f"| {name} | {r['calls']} | {r['p50_ms']:.1f} | {r['p90_ms']:.1f} | {r['p99_ms']:.1f} | "
+            f"{r['max_ms']:.0f} | "
             f"{r['calls_per_s']:.2f} | {r['real_time_factor']:.1f}x | {r['total_s'] / base['total_s']:.2f} | "
             f"{r['load_1min']:.1f} |")
 
@@ -105,39 +108,51 @@ def main() -> None:
     ap.add_argument("--scans", type=int, default=910, help="Intel scans (910 = the whole log)")
     ap.add_argument("--rotations", type=int, default=200)
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--intel", type=Path, default=INTEL, help="intel-corrected.log.gz")
+    ap.add_argument("--only", choices=("lake", "laser"), default=None, help="run one part (results.json in --out "
+                    "keeps the other part's last figures)")
     ap.add_argument("--out", default="/tmp/bench_online_laser_polar")
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    results: dict = {"intel_scans": args.scans, "lake": {"seed": args.seed, "rotations": args.rotations, "simulated": True}}
-    log_dir = out / f"lake_{args.rotations}"
-    if log_dir.exists():
-        shutil.rmtree(log_dir)
-    write_lake_log(log_dir, LakeConfig(seed=args.seed, rotations=args.rotations))
-    warm = out / "lake_warmup"
-    if warm.exists():
-        shutil.rmtree(warm)
-    write_lake_log(warm, LakeConfig(seed=args.seed, rotations=8))
-    bench_lake(warm, PolarSlamConfig())  # numba compile / cache load outside the figures
-    results["lake_odometry_only"] = bench_lake(log_dir, PolarSlamConfig(use_matching=False))
-    results["lake"] = bench_lake(log_dir, PolarSlamConfig())
-    print("lake", results["lake"], flush=True)
-    if INTEL.is_file():
-        results["laser_no_loop_closure"] = bench_laser(args.scans, loop_closure=False)
-        results["laser"] = bench_laser(args.scans, loop_closure=True)
+    prev = out / "results.json"
+    results: dict = json.loads(prev.read_text()) if prev.is_file() and args.only else {}
+    if args.only != "laser":
+        results["lake_setup"] = {"seed": args.seed, "rotations": args.rotations, "simulated": True}
+        log_dir = out / f"lake_{args.rotations}"
+        if log_dir.exists():
+            shutil.rmtree(log_dir)
+        write_lake_log(log_dir, LakeConfig(seed=args.seed, rotations=args.rotations))
+        warm = out / "lake_warmup"
+        if warm.exists():
+            shutil.rmtree(warm)
+        write_lake_log(warm, LakeConfig(seed=args.seed, rotations=8))
+        bench_lake(warm, PolarSlamConfig())  # numba compile / cache load outside the figures
+        results["lake_odometry_only"] = bench_lake(log_dir, PolarSlamConfig(use_matching=False))
+        results["lake"] = bench_lake(log_dir, PolarSlamConfig())
+        print("lake", results["lake"], flush=True)
+    if args.only != "lake":
+        if not args.intel.is_file():
+            raise SystemExit(f"{args.intel} not found (pass --intel)")
+        results["intel_scans"] = args.scans
+        results["laser_no_loop_closure"] = bench_laser(args.intel, args.scans, loop_closure=False)
+        results["laser"] = bench_laser(args.intel, args.scans, loop_closure=True)
         print("laser", results["laser"], flush=True)
-    (out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
+    prev.write_text(json.dumps(results, indent=1) + "\n")
+    seed = results.get("lake_setup", {}).get("seed", args.seed)
     head = ("| run | calls | p50 ms | p90 ms | p99 ms | max ms | calls/s | real time | time / baseline | load 1 min |\n"
             "|---|---|---|---|---|---|---|---|---|---|")
-    lines = [head,
-             _row(f"lake `add_rotation`, odometry-only graph (baseline), simulated seed {args.seed}",
-                  results["lake_odometry_only"], results["lake_odometry_only"]),
-             _row(f"lake `add_rotation`, R-SLAM (default), simulated seed {args.seed}", results["lake"],
-                  results["lake_odometry_only"])]
+    lines = [head]
+    if "lake" in results:
+        lines += [_row(f"lake `add_rotation`, odometry-only graph (baseline), simulated seed {seed}",
+                       results["lake_odometry_only"], results["lake_odometry_only"]),
+                  _row(f"lake `add_rotation`, R-SLAM (default), simulated seed {seed}", results["lake"],
+                       results["lake_odometry_only"])]
     if "laser" in results:
         lines += [_row("Intel `add_scan`, no loop closure (baseline)", results["laser_no_loop_closure"],
                        results["laser_no_loop_closure"]),
-                  _row("Intel `add_scan`, default (loop closure on)", results["laser"], results["laser_no_loop_closure"])]
+                  _row("Intel `add_scan`, default (loop closure on)", results["laser"],
+                       results["laser_no_loop_closure"])]
     table = "\n".join(lines)
     (out / "table.md").write_text(table + "\n")
     print(table)

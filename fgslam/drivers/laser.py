@@ -2,8 +2,8 @@
 (``fgslam run FILE.log --frontend csm``).
 
 The driver knows the whole log; the SLAM object only each scan: its stamp, its robot-frame returns and the
-odometry pose. The odometry is synthetic (noisy increments of the log's corrected poses,
-:mod:`frontends.odometry_noise`, chained from the first pose). The reference for evaluation is the log's corrected
+odometry increment since the previous scan. The odometry is synthetic (noisy increments of the log's corrected
+poses, :mod:`frontends.odometry_noise`; ``odometry.tum`` chains them from the first pose, the map frame). The reference for evaluation is the log's corrected
 pose sequence (SLAM output, not independent ground truth).
 """
 
@@ -61,14 +61,15 @@ class LaserRunResult:
     backend: Backend
 
 
-def synthetic_odometry(reference_xyt: np.ndarray, config: LaserSlamConfig) -> np.ndarray:
-    """Dead reckoning ``(N,3)`` from noisy increments of ``reference_xyt`` (seeded by ``config.odometry``),
-    starting at the first reference pose."""
+def synthetic_odometry(reference_xyt: np.ndarray, config: LaserSlamConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Noisy increments ``(N-1,3)`` of ``reference_xyt`` (seeded by ``config.odometry``) and the dead reckoning
+    ``(N,3)`` they integrate to from the first reference pose."""
     ref = np.asarray(reference_xyt, float).reshape(-1, 3)
+    inc = noisy_increments(ref, config.odometry) if len(ref) > 1 else np.zeros((0, 3))
     odo = [ref[0].copy()]
-    for u in noisy_increments(ref, config.odometry) if len(ref) > 1 else ():
+    for u in inc:
         odo.append(se2.compose(odo[-1], u))
-    return np.array(odo).reshape(-1, 3)
+    return inc, np.array(odo).reshape(-1, 3)
 
 
 def run_laser(log: CarmenLog, config: LaserRunConfig | None = None, progress: bool = False) -> LaserRunResult:
@@ -80,18 +81,20 @@ def run_laser(log: CarmenLog, config: LaserRunConfig | None = None, progress: bo
     scans = log.scans if cfg.max_scans == 0 else log.scans[: cfg.max_scans]
     n = len(scans)
     reference = np.array([s.pose_xyt for s in scans]).reshape(-1, 3)
-    odometry = synthetic_odometry(reference, cfg.slam)
+    increments, odometry = synthetic_odometry(reference, cfg.slam)
     stamps = log.scan_times()[:n]
     t_start = time.perf_counter()
-    # the map frame is the log's: the odometry starts at the first reference pose, and so does a run without it
-    slam = LaserSlam(cfg.slam, origin_xyt=None if cfg.slam.use_odometry else reference[0])
+    # the map frame is the log's: the odometry starts at the first reference pose, and so does a run without it;
+    # the increments go in as they were drawn (differencing the integrated poses would round them)
+    slam = LaserSlam(cfg.slam, origin_xyt=reference[0])
     it = range(n)
     if progress:
         from tqdm import tqdm
 
         it = tqdm(it, total=n, unit="scan", desc="laser slam")
     for k in it:
-        slam.add_scan(stamps[k], scans[k].points_xy, odometry_xyt=odometry[k] if cfg.slam.use_odometry else None)
+        delta = increments[k - 1] if k > 0 and cfg.slam.use_odometry else None
+        slam.add_scan(stamps[k], scans[k].points_xy, odometry_delta_xyt=delta)
     res = slam.finish()
     timings = dict(res.timings)
     timings["total"] = time.perf_counter() - t_start

@@ -66,11 +66,12 @@ def write_radar_log_bag(log: RadarLog, path: str | Path, storage: str = "sqlite3
         for k in range(log.n_scans):
             t_ns = int(round(float(log.scan_stamps[k]) * 1e9))
             x, y, yaw = (float(v) for v in log.odometry.poses_xyt[k])
+            quat = g["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
             odo = g["nav_msgs/msg/Odometry"](
                 header=g["std_msgs/msg/Header"](stamp=_time(ts, t_ns), frame_id="odom"), child_frame_id="base_link",
                 pose=g["geometry_msgs/msg/PoseWithCovariance"](pose=g["geometry_msgs/msg/Pose"](
                     position=g["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
-                    orientation=g["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))),
+                    orientation=quat),
                     covariance=zero36),
                 twist=g["geometry_msgs/msg/TwistWithCovariance"](twist=g["geometry_msgs/msg/Twist"](
                     linear=g["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
@@ -176,8 +177,9 @@ def read_bag_as_radar_log(bag: str | Path, log_like: RadarLog) -> RadarLog:
     keep = (stamps >= odom.stamps[0]) & (stamps <= odom.stamps[-1])
     p = odom.poses_xyt
     yaw = np.unwrap(p[:, 2])
-    poses = np.column_stack([np.interp(stamps[keep], odom.stamps, p[:, 0]), np.interp(stamps[keep], odom.stamps, p[:, 1]),
-                             np.interp(stamps[keep], odom.stamps, yaw)])
+    t = stamps[keep]
+    poses = np.column_stack([np.interp(t, odom.stamps, p[:, 0]), np.interp(t, odom.stamps, p[:, 1]),
+                             np.interp(t, odom.stamps, yaw)])
     new_index = np.cumsum(keep) - 1
     rows = keep[scans.scan]
     scan = new_index[scans.scan[rows]]

@@ -57,6 +57,14 @@ __all__ = [
 ]
 
 
+class _Odometry(enum.Enum):
+    """How a run's odometry comes in (decided by its first scans)."""
+
+    POSE = "pose"
+    DELTA = "delta"
+    NONE = "none"
+
+
 class FinalBatch(enum.Enum):
     """Batch pass after the incremental run."""
 
@@ -234,8 +242,9 @@ def _float_array(where: str, name: str, value) -> np.ndarray:
 class LaserSlam:
     """Online laser SLAM (see the module docstring).
 
-    Contract: :meth:`add_scan` once per scan, stamps strictly increasing; odometry on every scan or on none
-    (decided by the first scan; ignored when ``config.use_odometry`` is False); :meth:`trajectory` and
+    Contract: :meth:`add_scan` once per scan, stamps strictly increasing; odometry poses on every scan,
+    increments on every scan but the first, or none (decided by the first two scans; ignored when
+    ``config.use_odometry`` is False); :meth:`trajectory` and
     :meth:`map` at any time without side effects; :meth:`finish` once at the end. Bad input raises
     :class:`InputError` and leaves the object unchanged. GTSAM types never leave the object.
     """
@@ -259,8 +268,8 @@ class LaserSlam:
             target=MatchTarget.BUILDING, overlap_scans=fe.overlap_scans, table_every=fe.table_every))
         self._loops = LoopSearch(cfg.loop_closure, cfg.loop_matcher, self._matcher)
         self._stamps: list[float] = []
-        self._odo: list[np.ndarray] = []
-        self._has_odo: bool | None = None
+        self._odo: list[np.ndarray] = []  # the odometry poses (pose mode)
+        self._mode: _Odometry | None = None  # decided by the first scan (a pose) or the second (an increment)
         self._est: list[np.ndarray] = []  # the estimates the next prediction starts from
         self._raw_points: list[np.ndarray] = []  # robot-frame points of every scan, for map()
         self._n_submaps = 0
@@ -275,35 +284,39 @@ class LaserSlam:
 
     @property
     def uses_odometry(self) -> bool:
-        return bool(self._has_odo) and self.config.use_odometry
+        return self._mode in (_Odometry.POSE, _Odometry.DELTA) and self.config.use_odometry
 
-    def add_scan(self, stamp: float, points_xy=None, *, ranges=None, angles=None,
-                 odometry_xyt=None) -> LaserScanEstimate:
+    def add_scan(self, stamp: float, points_xy=None, *, ranges=None, angles=None, odometry_xyt=None,
+                 odometry_delta_xyt=None) -> LaserScanEstimate:
         """Feed one scan and get its estimate (:class:`LaserScanEstimate`).
 
         The returns either as ``points_xy (N,2)`` in the robot frame or as ``ranges (N,)`` m with beam
-        ``angles (N,)`` rad (laser at the robot origin; ``inf`` = no return); ``odometry_xyt (3,)`` the robot's
-        dead-reckoning pose at ``stamp`` (any frame: the first one fixes the map frame)."""
+        ``angles (N,)`` rad (laser at the robot origin; ``inf`` = no return). Odometry either as
+        ``odometry_xyt (3,)``, the robot's dead-reckoning pose at ``stamp`` (any frame: the first one fixes the
+        map frame), on every scan; or as ``odometry_delta_xyt (3,)``, the motion since the previous scan in its
+        robot frame, on every scan but the first (the map frame is then ``origin_xyt``); or not at all."""
         if self._result is not None:
             raise InputError("add_scan after finish(): the run is over")
         k = self.n_scans
-        t, raw, odo = self._check(k, stamp, points_xy, ranges, angles, odometry_xyt)
+        t, raw, odo, delta = self._check(k, stamp, points_xy, ranges, angles, odometry_xyt, odometry_delta_xyt)
         cfg, fe = self.config, self.config.frontend
         pts = scan_points(raw, fe.max_range_m, fe.voxel_m)
         scan = Scan(pts) if len(pts) >= 2 else None
-        if k == 0:
-            self._has_odo = odo is not None
+        if k == 0 and odo is not None:
+            self._mode = _Odometry.POSE
+        elif k == 1 and self._mode is None:
+            self._mode = _Odometry.DELTA if delta is not None else _Odometry.NONE
         use_odo = self.uses_odometry
         self._stamps.append(t)
         self._raw_points.append(raw)
-        if self._has_odo:
+        if self._mode is _Odometry.POSE:
             self._odo.append(odo)
         if k == 0:
             return self._start(t, scan, odo if use_odo and self._origin is None else self._origin)
 
         b = self._backend
         if use_odo:
-            u = se2.between(self._odo[-2], self._odo[-1])
+            u = se2.between(self._odo[-2], self._odo[-1]) if self._mode is _Odometry.POSE else delta
             guess = se2.compose(self._est[-1], u)
         else:
             last = se2.between(self._est[-2], self._est[-1]) if len(self._est) > 1 else np.zeros(3)
@@ -360,7 +373,7 @@ class LaserSlam:
         self._chain.add(0, scan, pose)
         return LaserScanEstimate(t, 0, pose.copy(), cov.copy(), False, True, 0)
 
-    def _check(self, k, stamp, points_xy, ranges, angles, odometry_xyt):
+    def _check(self, k, stamp, points_xy, ranges, angles, odometry_xyt, odometry_delta_xyt):
         where = f"scan {k}"
         try:
             t = float(stamp)
@@ -393,16 +406,31 @@ class LaserSlam:
                 raise InputError(f"{where}: beam {int(np.argmax(bad))} has a NaN/negative range or a non-finite angle")
             keep = np.isfinite(r)  # inf = no return
             p = np.stack([r[keep] * np.cos(a[keep]), r[keep] * np.sin(a[keep])], axis=1)
-        odo = None
-        if odometry_xyt is not None:
-            odo = _float_array(where, "odometry_xyt", odometry_xyt).reshape(-1)
-            if odo.shape != (3,) or not np.all(np.isfinite(odo)):
-                raise InputError(f"{where}: odometry_xyt must be 3 finite numbers, got {odometry_xyt!r}")
-        if self._has_odo and odo is None:
-            raise InputError(f"{where}: odometry_xyt missing (the run started with odometry on every scan)")
-        if self._has_odo is False:
-            odo = None  # decided by the first scan
-        return t, p, odo
+        odo = self._pose3(where, "odometry_xyt", odometry_xyt)
+        delta = self._pose3(where, "odometry_delta_xyt", odometry_delta_xyt)
+        if odo is not None and delta is not None:
+            raise InputError(f"{where}: give odometry_xyt or odometry_delta_xyt, not both")
+        mode = self._mode
+        if k == 0 and delta is not None:
+            raise InputError(f"{where}: the first scan has no previous scan to move from (odometry_delta_xyt)")
+        if mode is _Odometry.POSE and odo is None:
+            raise InputError(f"{where}: odometry_xyt missing (the run started with an odometry pose on every scan)")
+        if mode is _Odometry.DELTA and delta is None:
+            raise InputError(f"{where}: odometry_delta_xyt missing (the run gives odometry increments on every scan)")
+        if k >= 1 and mode is None and odo is not None:
+            raise InputError(f"{where}: odometry_xyt, but the first scan had none (give odometry_delta_xyt)")
+        if mode is _Odometry.NONE:
+            odo = delta = None  # decided by the first scans
+        return t, p, odo, delta
+
+    @staticmethod
+    def _pose3(where: str, name: str, value) -> np.ndarray | None:
+        if value is None:
+            return None
+        v = _float_array(where, name, value).reshape(-1)
+        if v.shape != (3,) or not np.all(np.isfinite(v)):
+            raise InputError(f"{where}: {name} must be 3 finite numbers, got {value!r}")
+        return v
 
     # ------------------------------------------------------------------ reading
     @property

@@ -185,6 +185,7 @@ class PolarRadarSlam:
         k = len(self._ends)
         t, az, p = self._check_rotation(stamps_s, azimuths_rad, power)
         end = float(t[-1])
+        fixes = self._check_gps(gps_stamps, gps_xy) if cfg.gps.enabled else []
         t1 = time.perf_counter()
         odo, rows, delta = None, None, None
         if cfg.use_odometry:
@@ -199,8 +200,7 @@ class PolarRadarSlam:
             except InputError:
                 self._motion = before
                 raise
-        if cfg.gps.enabled and (gps_stamps is not None or gps_xy is not None):
-            self._feed_gps(gps_stamps, gps_xy)
+        self._gps.extend(fixes)
         prep = self._frontend.prepare(p, az, end, rows)
         t2 = time.perf_counter()
         self.timings["prepare_s"] += t2 - t1
@@ -268,7 +268,8 @@ class PolarRadarSlam:
                 raise InputError(f"{name}: row {int(np.argmax(bad))} is not finite")
         if np.any(np.diff(t) < 0):
             i = int(np.argmax(np.diff(t) < 0)) + 1
-            raise InputError(f"stamps_s must not decrease within a rotation (row {i}: {t[i]:.6f} s after {t[i - 1]:.6f} s)")
+            raise InputError(f"stamps_s must not decrease within a rotation (row {i}: {t[i]:.6f} s after "
+                             f"{t[i - 1]:.6f} s)")
         u = np.unwrap(az)
         step = (u[-1] - u[0]) / (A - 1)
         if abs(abs(step) * A - 2 * np.pi) > 0.05 * 2 * np.pi:
@@ -291,7 +292,9 @@ class PolarRadarSlam:
         if gyro_stamps is not None:
             self._motion.add_gyro(gyro_stamps, gyro_yaw_rate)
 
-    def _feed_gps(self, gps_stamps, gps_xy) -> None:
+    def _check_gps(self, gps_stamps, gps_xy) -> list[tuple[float, np.ndarray]]:
+        if gps_stamps is None and gps_xy is None:
+            return []
         if gps_stamps is None or gps_xy is None:
             raise InputError("gps_stamps and gps_xy come in pairs")
         t = _array("gps_stamps", np.atleast_1d(gps_stamps), 1)
@@ -305,7 +308,7 @@ class PolarRadarSlam:
             raise InputError(f"GPS fix {int(np.argmax(bad))} is not finite (pass valid fixes only)")
         if np.any(np.diff(np.r_[self._gps[-1][0] if self._gps else -np.inf, t]) <= 0):
             raise InputError("gps_stamps must increase")
-        self._gps.extend((float(a), b) for a, b in zip(t, xy))
+        return [(float(a), b) for a, b in zip(t, xy)]
 
     def _add_gps_priors(self, k: int, end: float) -> None:
         """Consume the fixes up to this rotation's end; those within ``max_dt_s`` of it become priors."""

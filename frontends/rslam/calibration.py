@@ -52,7 +52,8 @@ def collect_pairs(run, config: RSlamConfig, n_pairs: int, map_rotations: int = 8
 
 def _prepare(fe: RSlamFrontend, scan, odo: OdometrySource):
     t = scan.times_s()
-    return fe.prepare(scan.power, scan.azimuths_rad(fe.sensor), t[-1], row_poses_from_odometry(t, fe.sensor, odo.relative))
+    rows = row_poses_from_odometry(t, fe.sensor, odo.relative)
+    return fe.prepare(scan.power, scan.azimuths_rad(fe.sensor), t[-1], rows)
 
 
 def nees_for_temperature(pairs: list[CalibrationPair], temperature: float) -> np.ndarray:
