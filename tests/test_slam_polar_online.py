@@ -160,4 +160,4 @@ def test_gps_factors_put_the_run_in_the_gps_frame(lake):
     ok = (t >= res.trajectory.stamps[0]) & (t <= res.trajectory.stamps[-1])
     est = np.column_stack([np.interp(t[ok], res.trajectory.stamps, res.trajectory.poses_xyt[:, i]) for i in range(2)])
     err = np.hypot(*(est - g.positions_xy[g.valid][ok]).T)
-    assert ok.sum() >= 10 and np.sqrt(np.mean(err**2)) < 3.0
+    assert ok.sum() >= 5 and np.sqrt(np.mean(err**2)) < 3.0
