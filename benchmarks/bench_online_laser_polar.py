@@ -63,7 +63,8 @@ def bench_laser(path: Path, n_scans: int, loop_closure: bool) -> dict:
         per_call[k] = time.perf_counter() - t0
     t0 = time.perf_counter()
     res = slam.finish()
-    out = _stats(per_call, time.perf_counter() - t0, float(stamps[-1] - stamps[0]))
+    # the printed stamps (Intel: 0..2691 s) even where repeats make the driver number the scans instead
+    out = _stats(per_call, time.perf_counter() - t0, float(np.ptp(log.stamps[:n_scans])))
     out.update(load_1min=load, closures=res.loop_stats["accepted"], queries=res.loop_stats["queries"])
     return out
 

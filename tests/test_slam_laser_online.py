@@ -46,8 +46,8 @@ def test_one_by_one_equals_the_driver_and_reads_change_nothing(intel):
     driver = run_laser(log, LaserRunConfig(max_scans=N))
     slam, ests = _feed(log, inc, odo)
     res = slam.finish()
-    assert np.array_equal(res.trajectory.poses_xyt, driver.poses_xyt)
-    assert np.array_equal(res.incremental.poses_xyt, driver.incremental_xyt)
+    assert np.array_equal(res.poses_xyt, driver.poses_xyt)
+    assert np.array_equal(res.incremental_xyt, driver.incremental_xyt)
     assert res.n_submaps == driver.n_submaps >= 2
     # the answers: keys in order, positive-definite covariances, the submap flags match the count
     assert [e.key for e in ests] == list(range(N))

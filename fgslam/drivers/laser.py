@@ -98,7 +98,7 @@ def run_laser(log: CarmenLog, config: LaserRunConfig | None = None, progress: bo
     res = slam.finish()
     timings = dict(res.timings)
     timings["total"] = time.perf_counter() - t_start
-    final, incremental = res.trajectory.poses_xyt, res.incremental.poses_xyt
+    final, incremental = res.poses_xyt, res.incremental_xyt
     metrics = {
         "reference": "poses in the log (SLAM-corrected, not independent ground truth)",
         "ate_rmse_m": ate_rmse(final, reference),

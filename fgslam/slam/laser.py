@@ -163,17 +163,27 @@ class LaserScanEstimate:
 
 @dataclass(frozen=True)
 class LaserSlamResult:
-    """:meth:`LaserSlam.finish`: the final ``trajectory`` (after the batch pass), the ``incremental`` one (iSAM2
-    before it), the loop-closure statistics and every tried closure, timings (s), the number of finished submaps
-    and the ``backend`` (the documented door to the graph)."""
+    """:meth:`LaserSlam.finish`: the scans' ``stamps (N,)``, the final ``poses_xyt (N,3)`` (after the batch pass)
+    and the ``incremental_xyt (N,3)`` ones (iSAM2 before it), as the optimiser returned them (also as
+    :attr:`trajectory` / :attr:`incremental`), the loop-closure statistics and every tried closure, timings (s),
+    the number of finished submaps and the ``backend`` (the documented door to the graph)."""
 
-    trajectory: Trajectory
-    incremental: Trajectory
+    stamps: np.ndarray
+    poses_xyt: np.ndarray
+    incremental_xyt: np.ndarray
     loop_stats: dict
     closures: tuple[LoopCandidate, ...]
     timings: dict
     n_submaps: int
     backend: Backend
+
+    @property
+    def trajectory(self) -> Trajectory:
+        return Trajectory(self.stamps, self.poses_xyt)
+
+    @property
+    def incremental(self) -> Trajectory:
+        return Trajectory(self.stamps, self.incremental_xyt)
 
 
 def scan_points(points_xy: np.ndarray, max_range: float, voxel: float) -> np.ndarray:
@@ -470,7 +480,7 @@ class LaserSlam:
                 final = self._backend.optimize_batch(gnc=self.config.final_batch is FinalBatch.GNC).poses_xyt
             self.timings["batch"] = time.perf_counter() - t0
             stamps = np.array(self._stamps)
-            self._result = LaserSlamResult(Trajectory(stamps, final), Trajectory(stamps, incremental),
-                                           self.loop_stats, tuple(self._loops.detector.candidates),
-                                           dict(self.timings), self._n_submaps, self._backend)
+            self._result = LaserSlamResult(stamps, final, incremental, self.loop_stats,
+                                           tuple(self._loops.detector.candidates), dict(self.timings),
+                                           self._n_submaps, self._backend)
         return self._result
