@@ -3,8 +3,8 @@
 
 The driver knows the whole log; the SLAM object only each scan: its stamp, its robot-frame returns and the
 odometry increment since the previous scan. The odometry is synthetic (noisy increments of the log's corrected
-poses, :mod:`frontends.odometry_noise`; ``odometry.tum`` chains them from the first pose, the map frame). The reference for evaluation is the log's corrected
-pose sequence (SLAM output, not independent ground truth).
+poses, :mod:`frontends.odometry_noise`; ``odometry.tum`` chains them from the first pose, the map frame). The
+reference for evaluation is the log's corrected pose sequence (SLAM output, not independent ground truth).
 """
 
 from __future__ import annotations

@@ -76,7 +76,8 @@ def gps_origin(log: PolarLog, config: PolarSlamConfig, end_times: np.ndarray) ->
         raise InputError("GPS factors need gps.csv and odometry.tum", path=log.path)
     odo = OdometrySource(log.odometry, log.gyro)
     g = log.gps
-    sel = g.valid & (g.stamps >= end_times[0]) & (g.stamps <= min(end_times[0] + config.gps.align_seconds, end_times[-1]))
+    last = min(end_times[0] + config.gps.align_seconds, end_times[-1])
+    sel = g.valid & (g.stamps >= end_times[0]) & (g.stamps <= last)
     if sel.sum() < 5:
         raise InputError("fewer than 5 valid GPS fixes to align the map frame", path=log.path)
     rel = odo.relative(end_times[0], g.stamps[sel])
