@@ -17,7 +17,8 @@ Public API
     ``overlap_scans`` keyframes (overlapping submaps).
 
   ``add(k, scan, pose_world)`` inserts a keyframe; ``ready`` says the building submap is full;
-  ``finish(pose_of) -> Submap`` closes it; ``reference`` is the submap to match against (or None);
+  ``finish(pose_of) -> Submap`` closes it; ``reference`` is the submap to match against (or None), ``prepare()``
+  rasterises its table ahead of the next match;
   ``older_within(pose, distance, count)`` gives long-baseline partners. Finished submaps are kept only while
   their anchor is within ``keep_distance_m`` of the newest pose (bounded memory; 0 keeps the last
   ``keep_count``).
@@ -27,7 +28,8 @@ Public API
   matches (``backend=None`` only counts: the filter baselines).
 - :class:`LoopSearch`: the wiring of :class:`frontends.loop_closure.LoopClosureDetector` (CSM global matcher):
   metres travelled along the path per key (``record_travel``), ``query(backend, k, points_xy) -> bool`` (True when
-  a closure was accepted; the backend is then updated and the anchors refreshed), ``add_submap(submap, last_key)``.
+  a closure was accepted; the backend is then updated and the anchors refreshed),
+  ``add_submap(submap, last_key, anchor_xy=None)``.
 - :class:`TrackFilter` (``PredictionConfig``): the constant-velocity Kalman filter along a track (state
   ``[x, v, y, θ]`` in the track frame) that predicts the next keyframe, fused with encoder velocity, matches and
   a rail.
@@ -175,8 +177,7 @@ class SubmapChain:
             sm = Submap(pose_of(anchor), self.cfg.submap, anchor_index=anchor)
             for k, scan in self.building:
                 sm.insert(scan, pose_of(k), index=k)
-            _ = sm.table  # rasterise now, once
-            self.reference = sm
+            self.reference = sm  # rasterised once, by prepare() or the first match
             self.building = []
         else:
             sm = self._active
@@ -192,6 +193,12 @@ class SubmapChain:
         self.finished.append(sm)
         self._prune()
         return sm
+
+    def prepare(self) -> None:
+        """Rasterise the reference's lookup table now if it is not built yet (a caller with idle time, e.g. a scan
+        that completes no keyframe, moves that cost out of the next match; the table is the same either way)."""
+        if self.reference is not None:
+            _ = self.reference.table
 
     def older_within(self, pose_world: np.ndarray, distance: float, count: int) -> list[Submap]:
         """Up to ``count`` finished submaps (not the current reference) whose anchors are within ``distance`` m,
@@ -296,11 +303,11 @@ class LoopSearch:
         return False
 
     def add_submap(self, submap: Submap, last_key: int, anchor_xy: np.ndarray | None = None) -> None:
-        """Hand a finished submap to the search, at ``anchor_xy`` (its anchor's current estimate; default the
-        anchor pose the submap was built at)."""
+        """Register a finished submap (its points in the anchor frame) whose last keyframe is ``last_key``;
+        ``anchor_xy`` is the anchor's current position (default: the submap's own anchor pose)."""
         self.detector.add_submap(
             SubmapRef(len(self.detector.submaps), submap.anchor_index, last_key, submap.points_xy()),
-            submap.anchor_pose[:2] if anchor_xy is None else np.asarray(anchor_xy, dtype=float),
+            submap.anchor_pose[:2] if anchor_xy is None else np.asarray(anchor_xy, dtype=float)[:2],
         )
 
     @property

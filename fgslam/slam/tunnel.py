@@ -111,7 +111,14 @@ class OdometryBiasModel(enum.Enum):
 class OdometryConfig:
     """Odometry factor noise per step ``d`` (m travelled): ``σ_x = max(sigma_x_min, sigma_x_per_sqrt_m·√|d|)``
     (+ ``inflate_per_m·|d|`` with ``INFLATED_NOISE``), ``σ_y = sigma_y``, ``σ_θ = sigma_theta`` (rail sway and yaw
-    jitter the encoder cannot see). ``scale_prior_sigma``: prior of the scale variable around 1."""
+    jitter the encoder cannot see). ``scale_prior_sigma``: prior of the scale variable around 1.
+
+    ``scale_freeze_m`` (0 = never): after this many metres of odometry the scale variable gets no further factors;
+    later odometry factors are plain between-factors with the translation times the scale estimated so far. Why:
+    every scaled odometry factor shares the one scale variable, so each small scale update moves every old pose
+    by ``Δscale × distance`` and iSAM2 relinearises and re-eliminates the whole chain: the cost per keyframe grows
+    with the run (benchmarks/results/online_latency.md). Freezing bounds it, at the price of not following a scale
+    that changes later in the run."""
 
     bias_model: OdometryBiasModel = OdometryBiasModel.SCALE_FACTOR
     sigma_x_per_sqrt_m: float = 0.005
@@ -120,6 +127,11 @@ class OdometryConfig:
     sigma_theta: float = 0.0015
     inflate_per_m: float = 0.03
     scale_prior_sigma: float = 0.05
+    scale_freeze_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.scale_freeze_m) and self.scale_freeze_m >= 0):
+            raise ConfigError(f"odometry.scale_freeze_m must be >= 0, got {self.scale_freeze_m}")
 
 
 @dataclass(frozen=True)
@@ -159,7 +171,7 @@ def _shadowed_one_scan(r: np.ndarray, a: np.ndarray, rcs: np.ndarray, azimuth_si
     """:func:`frontends.multipath.shadowed_by_stronger` for the detections of one scan, as one (N,N) comparison
     instead of its 16 shifted passes (the same pairs: neighbours up to ``max_neighbours`` apart in azimuth order;
     ``tests/test_slam_tunnel_online.py`` checks the masks are equal). Per call it is the hot path of ``add_scan``."""
-    q = np.nan_to_num(np.asarray(rcs, dtype=float), nan=-np.inf)
+    q = np.where(np.isnan(rcs), -np.inf, rcs)
     gate = np.minimum(cfg.sigmas * np.sqrt(2.0) * np.asarray(azimuth_sigma, dtype=float), np.radians(cfg.window_deg))
     order = np.argsort(a, kind="stable")
     r_o, a_o, q_o, g_o = r[order], a[order], q[order], gate[order]
@@ -275,9 +287,9 @@ class ScanEstimate:
 
     ``pose_xyt (3,)``: the current estimate of this scan's robot pose (world = odometry frame, see the module
     docstring): its keyframe's estimate composed with the (scaled) odometry or constant velocity since it.
-    ``cov_xyt (3,3)``: the marginal covariance of that keyframe in its **body frame** (Pose2 tangent: x forward,
-    y left, θ), as of this call; the EKF mode gives the filter's covariance rotated into the same frame; dead
-    reckoning has none (NaN). ``keyframe``: True when this call completed a keyframe (a graph pose was created
+    ``cov_xyt (3,3)``: the marginal covariance of the newest keyframe in its **body frame** (Pose2 tangent:
+    x forward, y left, θ), as of this call (not propagated to the scans after it; NaN before the first keyframe);
+    the EKF mode gives the filter's covariance rotated into the same frame; dead reckoning has none (NaN). ``keyframe``: True when this call completed a keyframe (a graph pose was created
     and closed); ``key``: that keyframe's key (the index of its first scan), else None."""
 
     stamp: float
@@ -368,6 +380,25 @@ def _with_sigma(cfg: DopplerConfig, sigma: float) -> DopplerConfig:
 
 
 # ---------------------------------------------------------------------- the online object
+def _wrap1(angle: float) -> float:
+    """:func:`fgslam.se2.wrap` of one angle (the same formula, so answers equal the trajectory's wrapped poses)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _compose1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a ⊕ b`` for two single poses (the per-scan answer; ``se2.compose`` validates arrays, too slow per call)."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1],
+                     _wrap1(a[2] + b[2])])
+
+
+def _between1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a⁻¹ ⊕ b`` for two single poses."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return np.array([c * dx + s * dy, -s * dx + c * dy, _wrap1(b[2] - a[2])])
+
+
 @dataclass
 class _ScanIn:
     """One received scan: robot-frame points ``(N,2)``, their covariances ``(N,2,2)`` and matching weights."""
@@ -439,6 +470,7 @@ class TunnelRadarSlam:
         self._key_cov = np.full((3, 3), np.nan)
         self._prev_scan: Scan | None = None
         self._scale = 1.0
+        self._scale_frozen = False
         self._travel = 0.0  # metres along the path at the last scan (odometry) / keyframe (estimates)
         self._frame: np.ndarray | None = None
         self._start: np.ndarray | None = None
@@ -468,9 +500,9 @@ class TunnelRadarSlam:
                                             weights)
         cfg = self.config
         if k == 0:
-            self._has_odo = odo is not None
             if cfg.frontend is FrontendKind.ODOMETRY and odo is None:
-                raise InputError("front-end 'odometry' needs odometry on every scan")
+                raise InputError("scan 0: front-end 'odometry' needs odometry_xyt on every scan")
+            self._has_odo = odo is not None
             self._start_run(odo)
         self._stamps.append(t)
         if self._has_odo:
@@ -478,10 +510,10 @@ class TunnelRadarSlam:
                 self._travel += float(np.hypot(*(odo[:2] - self._odo[-1][:2])))
             self._odo.append(odo)
         self._weights.append(w)
-        pts, cov = self._robot_points(r, a)
         self._points.append(np.stack([r * np.cos(a), r * np.sin(a)], axis=1))
         if cfg.frontend is FrontendKind.ODOMETRY:
             return ScanEstimate(t, odo.copy(), np.full((3, 3), np.nan), False, None)
+        pts, cov = self._robot_points(r, a)
         w_match = w * ~cfg.matching.shadow.mask(r, a, q, self.sensor)
         if self._doppler is not None:
             if d is not None and np.any(np.isfinite(d)):
@@ -493,6 +525,8 @@ class TunnelRadarSlam:
         key = None
         if len(self._buffer) == cfg.scans_per_frame:
             key = self._process_frame()
+        else:
+            self.submaps.prepare()  # the submap finished by the last keyframe: rasterise it in this cheap call
         return ScanEstimate(t, self._scan_pose(k), self._key_cov.copy(), key is not None, key)
 
     def _check(self, k, stamp, range_m, azimuth_rad, rcs_dbsm, doppler_mps, odometry_xyt, weights):
@@ -508,10 +542,10 @@ class TunnelRadarSlam:
 
         def column(x, name, allow_nan=False):
             try:
-                v = np.asarray(x, dtype=float).reshape(-1)
+                v = np.asarray(x, dtype=float).ravel()
             except (TypeError, ValueError):
                 raise InputError(f"{where}: {name} must be numbers") from None
-            if not allow_nan and not np.all(np.isfinite(v)):
+            if not allow_nan and not np.isfinite(v).all():
                 raise InputError(f"{where}: {name} has NaN or inf at detection {int(np.argmin(np.isfinite(v)))}")
             return v
 
@@ -548,10 +582,13 @@ class TunnelRadarSlam:
     def _robot_points(self, r: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Detections in the robot frame with their covariances (``frontends.scan.Scan.from_polar``'s maths,
         also for fewer than two detections)."""
-        pts = np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
-        cov = self.sensor.point_covariances(r, a)
-        pts = se2.transform_points(self.mount_xyt, pts)
-        cov = self._mount_rot @ cov @ self._mount_rot.T
+        m = self.mount_xyt
+        c, s = np.cos(m[2]), np.sin(m[2])  # as se2.transform_points: the same numbers as the batch code
+        x, y = r * np.cos(a), r * np.sin(a)
+        pts = np.empty((len(r), 2))
+        pts[:, 0] = m[0] + c * x - s * y
+        pts[:, 1] = m[1] + s * x + c * y
+        cov = self._mount_rot @ self.sensor.point_covariances(r, a) @ self._mount_rot.T
         return pts, cov
 
     def _start_run(self, odo: np.ndarray | None) -> None:
@@ -639,7 +676,9 @@ class TunnelRadarSlam:
                 steps = s0 - p0
                 if use_odo:
                     cov = _odometry_covariance(d_odo, cfg.odometry, steps)
-                    if cfg.odometry.bias_model is OdometryBiasModel.SCALE_FACTOR:
+                    if self._scale_frozen:
+                        backend.add_odometry(p0, k, inc, cov)
+                    elif cfg.odometry.bias_model is OdometryBiasModel.SCALE_FACTOR:
                         backend.add_scaled_odometry(p0, k, d_odo, cov)
                     else:
                         backend.add_odometry(p0, k, d_odo, cov)
@@ -680,8 +719,10 @@ class TunnelRadarSlam:
         if smoother:
             backend.update()
             est = backend.pose(k)
-            if use_odo and cfg.odometry.bias_model is OdometryBiasModel.SCALE_FACTOR:
+            if use_odo and cfg.odometry.bias_model is OdometryBiasModel.SCALE_FACTOR and not self._scale_frozen:
                 self._scale = backend.odometry_scale()
+                fz = cfg.odometry.scale_freeze_m
+                self._scale_frozen = fz > 0 and self._travel >= fz
             if f > 0:  # the filter tracks the smoother: it only supplies the velocity for the prediction
                 kf.update_pose(se2.between(frame, est), np.diag([0.01**2, 0.01**2, 0.002**2]))
         else:
@@ -750,11 +791,11 @@ class TunnelRadarSlam:
         else:
             base, b = self._start, 0
         if self.uses_odometry:
-            d = se2.between(self._odo[b], self._odo[s])
+            d = _between1(self._odo[b], self._odo[s])
             d[:2] *= self._scale
         else:
             d = np.array([self._kf.velocity * (self._stamps[s] - self._stamps[b]), 0.0, 0.0])
-        return se2.compose(base, d)
+        return _compose1(base, d)
 
     def predict_pose(self, stamp: float, odometry_xyt=None) -> np.ndarray:
         """Predicted robot pose ``(3,)`` of a scan not yet added (at ``stamp``, with its odometry): the last
