@@ -38,10 +38,18 @@ __all__ = ["OdometryNoiseConfig", "OdometrySource", "noisy_increments", "integra
 
 
 class OdometrySource(enum.Enum):
-    """Where a run's odometry comes from: the log's own odometry, or synthetic noise on its reference poses."""
+    """Where a run's odometry comes from: the log's own odometry, synthetic noise on its reference poses, or
+    ``AUTO``: the log's own when it is real, synthetic when the log's odometry fields are SLAM-corrected poses."""
 
+    AUTO = "auto"
     LOG = "log"
     SYNTHETIC = "synthetic"
+
+    def resolve(self, odometry_is_real: bool) -> "OdometrySource":
+        """``AUTO`` decided for a log (``LOG`` or ``SYNTHETIC``); the other members stay as they are."""
+        if self is OdometrySource.AUTO:
+            return OdometrySource.LOG if odometry_is_real else OdometrySource.SYNTHETIC
+        return self
 
 
 @dataclass(frozen=True)
@@ -138,6 +146,7 @@ def odometry_poses(
       corrected logs, which would make the run trivially right);
     - ``SYNTHETIC``: dead reckoning of ``noisy_increments(reference_xyt, config)`` from the first reference pose.
     """
+    source = source.resolve(odometry_is_real)
     if source is OdometrySource.LOG:
         if not odometry_is_real:
             raise ConfigError(f"{where}: its odometry fields are SLAM-corrected poses (NEFF lines), not odometry; "

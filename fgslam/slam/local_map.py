@@ -132,14 +132,17 @@ class SubmapChain:
         self._new = 0  # BUILDING: keyframes inserted since the anchor (not the overlap copies)
 
     # -- both policies
-    def add(self, k: int, scan: Scan | None, pose_world: np.ndarray, anchor_world: np.ndarray | None = None) -> None:
+    def add(self, k: int, scan: Scan | None, pose_world: np.ndarray, anchor_world: np.ndarray | None = None,
+            previous_world: np.ndarray | None = None) -> None:
         """Insert keyframe ``k`` (``scan`` None: no usable points, only the travel counts) at ``pose_world``.
 
         ``BUILDING``: ``anchor_world`` is the anchor's current estimate (the keyframe goes in at its pose
-        relative to it); the first call starts the first submap at ``pose_world``."""
+        relative to it); the first call starts the first submap at ``pose_world``. ``previous_world``: the
+        previous keyframe's current estimate, the start of this step's travel (default: where it was added)."""
         pose_world = np.asarray(pose_world, dtype=float).reshape(3)
         if self._last is not None:
-            self._travelled += float(np.hypot(*(pose_world[:2] - self._last[:2])))
+            prev = self._last if previous_world is None else np.asarray(previous_world, dtype=float)
+            self._travelled += float(np.hypot(*(pose_world[:2] - prev[:2])))
         self._last = pose_world.copy()
         if self.cfg.target is MatchTarget.FINISHED:
             if scan is not None:
@@ -147,9 +150,13 @@ class SubmapChain:
             return
         if self._active is None:
             self._active = Submap(pose_world, self._unbounded(), anchor_index=k)
-        rel = se2.between(anchor_world if anchor_world is not None else self._active.anchor_pose, pose_world)
         if scan is not None:
-            self._active.insert(scan, se2.compose(self._active.anchor_pose, rel), index=k)
+            if k == self._active.anchor_index:
+                at = pose_world
+            else:
+                rel = se2.between(anchor_world if anchor_world is not None else self._active.anchor_pose, pose_world)
+                at = se2.compose(self._active.anchor_pose, rel)
+            self._active.insert(scan, at, index=k)
             self._table_age += 1
         self.building = (self.building + [(k, scan)])[-max(self.cfg.overlap_scans, 1):]
         self._new += 1
