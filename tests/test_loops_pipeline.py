@@ -153,7 +153,9 @@ def test_cli_runs_carmen_log_and_refuses_overwrite(shared_data, tmp_path):
     log = read_carmen_log(shared_data / "carmen_corrected_logs_radish" / "aces-corrected.log.gz")
     small = write_carmen_log(tmp_path / "aces40.log.gz", log.scans[:40], log.params)
     out = tmp_path / "out"
-    assert main(["run", str(small), "--out", str(out), "--frontend", "csm", "--quiet", "--no-loop-closure"]) == 0
+    # the copy has no NEFF lines, so its odometry fields (corrected poses) would pass for real odometry: ask for noise
+    assert main(["run", str(small), "--out", str(out), "--frontend", "csm", "--quiet", "--no-loop-closure",
+                 "--odometry", "synthetic"]) == 0
     for name in ("trajectory.tum", "map.pgm", "map.yaml", "map.png", "graph.g2o", "report.json", "config.yaml"):
         assert (out / name).is_file(), name
     report = json.loads((out / "report.json").read_text())

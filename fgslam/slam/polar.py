@@ -151,7 +151,7 @@ class PolarRadarSlam:
                 raise InputError(f"origin_xyt must be a finite (3,) pose, got {origin_xyt.tolist()}")
         self._origin = origin_xyt
         self._backend = Backend(self.config.backend)
-        self._frontend = RSlamFrontend(sensor, self.config.rslam, joint_covariance=self._joint_covariance)
+        self._frontend = RSlamFrontend(sensor, self.config.rslam, joint_covariance=self._backend.joint_covariance)
         self._motion = OdometrySource()
         self._gps: list[tuple[float, np.ndarray]] = []
         self._gps_cov = np.eye(2) * self.config.gps.sigma**2
@@ -164,13 +164,6 @@ class PolarRadarSlam:
         self.timings = {"prepare_s": 0.0, "match_s": 0.0, "graph_s": 0.0, "map_s": 0.0}
 
     # ------------------------------------------------------------------ feeding
-    def _joint_covariance(self, indices) -> np.ndarray:
-        # the frontend asks while this rotation's pose and odometry are staged: commit them first (Backend reads never
-        # flush staged factors; this keeps the update sequence the R-SLAM results were measured with)
-        if self._backend.pending:
-            self._backend.update()
-        return self._backend.joint_covariance(indices)
-
     def add_rotation(self, stamps_s, azimuths_rad, power, *, odometry_stamps=None, odometry_xyt=None,
                      gyro_stamps=None, gyro_yaw_rate=None, gps_stamps=None, gps_xy=None) -> RotationEstimate:
         """Add one rotation and return its estimate.
@@ -221,6 +214,9 @@ class PolarRadarSlam:
                 origin = np.zeros(3)
             self._backend.add_pose(0, origin)
             self._backend.add_prior(0, origin, _FIRST_COV)
+            # committed now: the next rotation's match asks the backend for the joint covariance of submap members
+            # (this one among them), and backend reads never flush staged changes
+            self._backend.update()
             pose, cov = origin, _FIRST_COV.copy()
         else:
             prev = self._poses[-1]
