@@ -500,7 +500,7 @@ class Backend:
 
     @_locked
     def add_rail_prior(self, k: int, rail: Rail) -> int:
-        """Rail-prior factor on pose ``k`` (DESIGN.md §4): lateral offset and heading, nothing along the track."""
+        """Rail-prior factor on pose ``k`` (fgslam/docs/factors.md): lateral offset and heading, nothing along the track."""
         k = self._require(k)
         if not isinstance(rail, Rail):
             raise InputError(f"rail must be a fgslam.types.Rail, got {type(rail).__name__}")

@@ -48,7 +48,7 @@ def gaussian_noise(
 
 
 def rail_error_and_jacobian(rail: Rail, pose_xyt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rail residual ``r (2,)`` and its Jacobian ``(2,3)`` w.r.t. the Pose2 body-frame tangent (DESIGN.md §4).
+    """Rail residual ``r (2,)`` and its Jacobian ``(2,3)`` w.r.t. the Pose2 body-frame tangent (fgslam/docs/factors.md).
 
     Straight rail: ``r = [n . (t - p0), wrap(theta - phi)]``, ``dr0/dxi = [n^T R(theta), 0]``,
     ``dr1/dxi = [0, 0, 1]``. Polyline (:class:`fgslam.types.Rail`): the same on the nearest segment ``j`` (start

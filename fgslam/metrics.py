@@ -1,4 +1,4 @@
-"""Trajectory accuracy metrics (DESIGN.md §6), numpy only.
+"""Trajectory accuracy metrics (seed paper 000 and the usual ATE/RPE/Kümmerle), numpy only.
 
 - :func:`track_errors`: Error_X, RMSE_Y, RMSE_θ of seed paper 000 (eqs. 10–12), measured along a given track
   direction (x = along the track, y = across it), or along a curved rail (arc length).

@@ -74,7 +74,7 @@ class PoseGraph:
       with ``information (M,3,3)`` in ``(x, y, theta)`` order (g2o convention); ``robust`` is empty or one
       :class:`Robust` (or ``None``) per edge.
     - ``prior_ids (P,)``, ``prior_xyt (P,3)``, ``prior_information (P,3,3)``: absolute priors.
-    - ``rail_ids (R,)`` with ``rails`` (one :class:`Rail` each): rail priors (DESIGN.md §4).
+    - ``rail_ids (R,)`` with ``rails`` (one :class:`Rail` each): rail priors (fgslam/docs/factors.md).
     """
 
     vertex_ids: np.ndarray

@@ -103,7 +103,7 @@ def _segments_cross(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarr
 class Rail:
     """The track the robot rides, world frame: straight or a polyline.
 
-    Straight (DESIGN.md §4): through ``point_xy (2,)`` with direction ``direction`` (rad). Curved: ``points_xy (N,2)``,
+    Straight (fgslam/docs/factors.md): through ``point_xy (2,)`` with direction ``direction`` (rad). Curved: ``points_xy (N,2)``,
     N >= 2 distinct points in driving order without self-intersection (then ``point_xy`` is its first point and
     ``direction`` the direction of its first segment); a straight rail is its two-point case (``points_xy`` is
     filled with ``point_xy`` and the point 1 m along ``direction``). The first and last segments extend without end
@@ -201,7 +201,7 @@ class Rail:
 
     @property
     def is_straight(self) -> bool:
-        """One segment: the straight rail of DESIGN.md §4."""
+        """One segment: the straight rail of fgslam/docs/factors.md."""
         return len(self._seg_dir) == 1
 
     @property

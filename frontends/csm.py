@@ -7,7 +7,7 @@ reference frame, i.e. the relative pose ``between(x_ref, x_scan)`` that a ``Betw
 Score of a candidate pose ``x``: ``s(x) = sum_i w_i L(T_x p_i)`` with ``L`` the table's log-likelihood.
 The search grid is ``x = prior + (kx * res, ky * res, ka * dtheta)`` (offsets along the reference-frame axes, integer
 cell shifts in translation); the covariance comes from ``p_j ∝ exp((s_j - s_max) / T)`` over the evaluated poses
-(DESIGN.md §3, Olson §III-F).
+(fgslam/docs/matcher.md, Olson §III-F).
 """
 
 from __future__ import annotations

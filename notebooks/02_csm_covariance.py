@@ -13,7 +13,7 @@
 #
 # The correlative scan matcher (`frontends.csm`, Olson 2009) scores every pose of a 3-D search window,
 # `s(x) = Σ_i w_i L(T_x p_i)`, and turns the surface into a covariance with `p_j ∝ exp((s_j − s_max)/T)`
-# (DESIGN.md §3). This notebook looks at that surface in two places of a **simulated** tunnel (seed 11):
+# (fgslam/docs/matcher.md). This notebook looks at that surface in two places of a **simulated** tunnel (seed 11):
 #
 # * a **feature-rich spot** — the two walls plus a few strong point reflectors (posts, a cabinet, a niche);
 # * a **degenerate stretch** — only the two smooth walls, so nothing fixes the position along the tunnel.

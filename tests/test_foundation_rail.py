@@ -1,4 +1,4 @@
-"""Rail-prior factor (DESIGN.md §4): Jacobians, zero along-track information, recovery on a simulated chain."""
+"""Rail-prior factor (fgslam/docs/factors.md): Jacobians, zero along-track information, recovery on a simulated chain."""
 
 from __future__ import annotations
 

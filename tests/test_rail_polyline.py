@@ -77,7 +77,7 @@ def test_two_point_polyline_equals_the_straight_rail(px, py, phi, x, y, t):
     assert straight.is_straight and two.is_straight
     np.testing.assert_allclose(two.residual(np.array([x, y, t])), straight.residual(np.array([x, y, t])), atol=1e-9)
     np.testing.assert_allclose(straight.points_xy[0], [px, py])
-    # the straight form's residual is the DESIGN.md §4 formula, unchanged
+    # the straight form's residual is the fgslam/docs/factors.md formula, unchanged
     n = np.array([-np.sin(phi), np.cos(phi)])
     r = straight.residual(np.array([x, y, t]))
     assert r[0] == (np.array([x, y]) - np.array([px, py])) @ n

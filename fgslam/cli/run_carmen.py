@@ -1,4 +1,4 @@
-"""``fgslam run FILE.log[.gz] --frontend csm``: laser SLAM on a CARMEN log (DESIGN.md §7 outputs)."""
+"""``fgslam run FILE.log[.gz] --frontend csm``: laser SLAM on a CARMEN log (fgslam/docs/formats.md, "Outputs of a run" outputs)."""
 
 from __future__ import annotations
 

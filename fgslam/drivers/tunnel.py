@@ -1,4 +1,4 @@
-"""Replays of a ``fgslam-radar-log/1`` log through the tunnel radar SLAM and the outputs of DESIGN.md §7.
+"""Replays of a ``fgslam-radar-log/1`` log through the tunnel radar SLAM and the outputs of fgslam/docs/formats.md, "Outputs of a run".
 
 The thin app layer over :mod:`fgslam.slam.tunnel` (one pass: :func:`run_log`) and :mod:`fgslam.slam.multipath`
 (the revision loop): it reads nothing itself and writes ``trajectory.tum``, ``map.pgm``/``map.yaml``,
@@ -86,7 +86,7 @@ def write_radar_outputs(
     force: bool = False,
     extra_report: dict | None = None,
 ) -> dict:
-    """Write every output of DESIGN.md §7 into ``out`` (refused if it holds results, unless ``force``).
+    """Write every output of fgslam/docs/formats.md, "Outputs of a run" into ``out`` (refused if it holds results, unless ``force``).
 
     Returns the report dict (also written as report.json).
     """
@@ -193,7 +193,7 @@ def detection_table(log: RadarLog, result: RevisedResult) -> dict[str, np.ndarra
 
 def write_revised_outputs(out, log: RadarLog, result: RevisedResult, config: MultipathRunConfig, frontend: Frontend,
                           force: bool = False) -> dict:
-    """The pipeline's outputs (DESIGN.md §7) with the revision's columns in detections.csv and its statistics in
+    """The pipeline's outputs (fgslam/docs/formats.md, "Outputs of a run") with the revision's columns in detections.csv and its statistics in
     report.json; config.yaml holds the whole :class:`MultipathRunConfig`."""
     extra = {
         "revision": {

@@ -17,7 +17,7 @@ Lines understood by :func:`read_g2o_file`:
     this raw measurement (the ``EDGE_SE2`` line holds the translation times the scale estimate when written, so
     g2o sees a plain edge);
   - ``#FGSLAM SCALE initial sigma``: the odometry-scale variable and its prior ``N(initial, sigma²)``;
-  - ``#FGSLAM RAIL id px py direction lateral_sigma heading_sigma``: a rail prior on a straight track (DESIGN.md §4);
+  - ``#FGSLAM RAIL id px py direction lateral_sigma heading_sigma``: a rail prior on a straight track (fgslam/docs/factors.md);
   - ``#FGSLAM RAILPATH id lateral_sigma heading_sigma x1 y1 x2 y2 ...``: a rail prior on a polyline track (at least
     two points, driving order);
   - ``#FGSLAM POSITION id x y I11 I12 I22``: a position-only (GPS) prior, world axes, 2x2 information;

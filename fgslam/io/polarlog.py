@@ -1,4 +1,4 @@
-"""The polar scanning-radar log ``fgslam-polar-log/1``: reader and writer (DESIGN.md §2b).
+"""The polar scanning-radar log ``fgslam-polar-log/1``: reader and writer (fgslam/docs/formats.md).
 
 A log is a directory::
 

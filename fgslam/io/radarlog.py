@@ -1,4 +1,4 @@
-"""Reader and writer of the radar detection log ``fgslam-radar-log/1`` (DESIGN.md §2), GTSAM-free.
+"""Reader and writer of the radar detection log ``fgslam-radar-log/1`` (fgslam/docs/formats.md), GTSAM-free.
 
 A log is a directory with ``meta.yaml``, ``detections.csv`` and optionally ``odometry.tum`` / ``groundtruth.tum``.
 
@@ -59,7 +59,7 @@ _OWN_KEYS = ("format", "sensor", "rail", "counts")
 
 
 def default_sensor_meta() -> dict:
-    """The ``sensor:`` block of an ARS408-21 short-range radar looking to the left of the robot (DESIGN.md §2)."""
+    """The ``sensor:`` block of an ARS408-21 short-range radar looking to the left of the robot (fgslam/docs/formats.md)."""
     return {
         "model": "ARS408-21",
         "mount": {"x": 0.0, "y": 0.0, "yaw": float(np.pi / 2)},

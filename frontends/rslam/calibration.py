@@ -1,4 +1,4 @@
-"""Calibration of the matcher's covariance temperature on simulated pairs with known truth (DESIGN.md §3).
+"""Calibration of the matcher's covariance temperature on simulated pairs with known truth (fgslam/docs/matcher.md).
 
 Pairs: the map is merged from ``map_rotations`` consecutive rotations at their true poses, the next rotation is
 matched from a prediction perturbed by Gaussian noise, and the error ``e = x_true^-1 x_match`` (body frame) is

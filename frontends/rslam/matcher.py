@@ -8,7 +8,7 @@ using the scan cells above the noise floor (cells at zero contribute nothing to 
 the mean of the map cells under it, then a parabola through the peak and its neighbours gives the sub-cell
 optimum.
 
-Covariance (DESIGN.md §3): ``p_j ∝ exp((s_j - s_max) / T)`` over the evaluated fine poses, with the **T rule**
+Covariance (fgslam/docs/matcher.md): ``p_j ∝ exp((s_j - s_max) / T)`` over the evaluated fine poses, with the **T rule**
 ``T = temperature · s_max`` (a fraction of the peak score; ``temperature`` calibrated on simulated pairs so that the
 mean NEES is ≈ 3, see ``benchmarks/bench_rslam.py --calibrate``). Quantisation adds ``step²/12`` per axis. When the
 mass touches the fine window's border in some axis the coarse surface (wider window, same rule) supplies the
