@@ -9,7 +9,6 @@ import gtsam
 import numpy as np
 
 from fgslam import se2
-from fgslam.errors import InputError
 from fgslam.types import Rail, Robust, RobustKernel, validate_covariance
 
 __all__ = [

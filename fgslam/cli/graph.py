@@ -14,7 +14,7 @@ from fgslam.io.g2o import read_g2o_file, write_g2o_file
 from fgslam.io.toro import read_toro_file
 from fgslam.io.tum import write_tum_trajectory_file
 from fgslam.outputs import output_dir, write_json
-from fgslam.posegraph import OptimizeConfig, OptimizeMode, PoseGraph, optimize_pose_graph
+from fgslam.posegraph import OptimizeConfig, PoseGraph, optimize_pose_graph
 from fgslam.types import Trajectory
 
 EXAMPLE = "example_posegraph.g2o"

@@ -26,7 +26,6 @@ must not run concurrently with :meth:`LaserSlam.add_scan`.
 from __future__ import annotations
 
 import enum
-import math
 import time
 from dataclasses import dataclass, field
 
@@ -36,7 +35,7 @@ from fgslam import se2
 from fgslam.backend import Backend, BackendConfig
 from fgslam.errors import ConfigError, InputError
 from fgslam.grid import GridSpec, LogOddsGrid, occupancy_to_trinary
-from fgslam.slam.local_map import LoopSearch, MatchTarget, SubmapChain, SubmapChainConfig
+from fgslam.slam.local_map import LoopSearch, MatchTarget, SubmapChain, SubmapChainConfig, checked_stamp
 from fgslam.types import Trajectory
 from frontends.csm import CorrelativeScanMatcher, LookupTableConfig, MatcherConfig, SearchWindow
 from frontends.loop_closure import CsmLoopMatcherConfig, LoopCandidate, LoopClosureConfig
@@ -385,14 +384,7 @@ class LaserSlam:
 
     def _check(self, k, stamp, points_xy, ranges, angles, odometry_xyt, odometry_delta_xyt):
         where = f"scan {k}"
-        try:
-            t = float(stamp)
-        except (TypeError, ValueError):
-            raise InputError(f"{where}: stamp must be a number, got {stamp!r}") from None
-        if not math.isfinite(t):
-            raise InputError(f"{where}: stamp is not finite ({stamp!r})")
-        if self._stamps and t <= self._stamps[-1]:
-            raise InputError(f"{where}: stamp {t!r} does not increase (previous {self._stamps[-1]!r})")
+        t = checked_stamp(where, stamp, self._stamps[-1] if self._stamps else None)
         if (points_xy is None) == (ranges is None and angles is None):
             raise InputError(f"{where}: give either points_xy or ranges + angles")
         if points_xy is not None:

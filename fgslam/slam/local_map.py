@@ -42,6 +42,7 @@ matcher returns it (``frontends.csm``); :func:`tangent_to_world` rotates one ont
 from __future__ import annotations
 
 import bisect
+import math
 import enum
 from dataclasses import dataclass, field
 from typing import Callable
@@ -51,7 +52,7 @@ from filterpy.kalman import KalmanFilter
 
 from fgslam import se2
 from fgslam.backend import Backend
-from fgslam.errors import ConfigError
+from fgslam.errors import ConfigError, InputError
 from fgslam.types import Rail, Robust
 from frontends.csm import CorrelativeScanMatcher, LookupTable, MatchResult
 from frontends.loop_closure import (CsmGlobalMatcher, CsmLoopMatcherConfig, LoopClosureConfig, LoopClosureDetector,
@@ -61,6 +62,7 @@ from frontends.submap import Submap, SubmapConfig
 
 __all__ = [
     "MatchTarget",
+    "checked_stamp",
     "SubmapChainConfig",
     "SubmapChain",
     "accept_match",
@@ -386,3 +388,17 @@ def tangent_to_world(cov_body: np.ndarray, theta: float) -> np.ndarray:
     J = np.eye(3)
     J[:2, :2] = se2.rotation(theta)
     return J @ cov_body @ J.T
+
+
+def checked_stamp(where: str, stamp, previous: float | None) -> float:
+    """``stamp`` as a finite float that increases over ``previous`` (the online objects' per-call check); else an
+    :class:`~fgslam.errors.InputError` naming ``where``."""
+    try:
+        t = float(stamp)
+    except (TypeError, ValueError):
+        raise InputError(f"{where}: stamp must be a number, got {stamp!r}") from None
+    if not math.isfinite(t):
+        raise InputError(f"{where}: stamp is not finite ({stamp!r})")
+    if previous is not None and t <= previous:
+        raise InputError(f"{where}: stamp {t!r} does not increase (previous {previous!r})")
+    return t

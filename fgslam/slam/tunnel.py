@@ -57,7 +57,7 @@ from fgslam.errors import ConfigError, InputError
 from fgslam.factors import Robust, RobustKernel
 from fgslam.types import Rail, Trajectory
 from fgslam.slam.local_map import (MatchWiring, PredictionConfig, SubmapChain, SubmapChainConfig, LoopSearch,
-                                   TrackFilter, tangent_to_world)
+                                   TrackFilter, checked_stamp, tangent_to_world)
 from frontends.csm import CorrelativeScanMatcher, LookupTableConfig, MatcherConfig, SearchMethod, SearchWindow
 from frontends.doppler import DopplerConfig, estimate_ego_velocity, pooled_doppler_sigma
 from frontends.loop_closure import CsmLoopMatcherConfig, LoopClosureConfig
@@ -531,14 +531,7 @@ class TunnelRadarSlam:
 
     def _check(self, k, stamp, range_m, azimuth_rad, rcs_dbsm, doppler_mps, odometry_xyt, weights):
         where = f"scan {k}"
-        try:
-            t = float(stamp)
-        except (TypeError, ValueError):
-            raise InputError(f"{where}: stamp must be a number, got {stamp!r}") from None
-        if not math.isfinite(t):
-            raise InputError(f"{where}: stamp is not finite ({stamp!r})")
-        if self._stamps and t <= self._stamps[-1]:
-            raise InputError(f"{where}: stamp {t!r} does not increase (previous {self._stamps[-1]!r})")
+        t = checked_stamp(where, stamp, self._stamps[-1] if self._stamps else None)
 
         def column(x, name, allow_nan=False):
             try:
