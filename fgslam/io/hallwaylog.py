@@ -27,7 +27,7 @@ import yaml
 
 from fgslam.config import check_mapping
 from fgslam.errors import InputError
-from fgslam.io.safe import get_number, load_yaml_file, read_text, warn
+from fgslam.io.safe import check_counts, get_number, load_yaml_file, read_text
 from fgslam.io.tum import read_tum_trajectory_file, write_tum_trajectory_file
 from fgslam.types import Trajectory
 
@@ -381,17 +381,7 @@ def read_hallway_log(path: str | Path) -> HallwayLog:
     extra = {k: v for k, v in meta.items() if k not in ("format", "sensor", "scanner", "counts")}
     meas_path = path / "measurements.csv"
     cols = _read_measurements(meas_path)
-    counts = meta.get("counts")
-    if counts is None:
-        warn(f"{meta_path}: no 'counts' block (a log written by an older fgslam, or a meta.yaml cut short); "
-             "a truncated measurements.csv cannot be detected")
-    else:
-        if not isinstance(counts, dict) or set(counts) != {"rows"}:
-            raise InputError(f"field 'counts' must be a mapping {{rows}}, got {counts!r}", path=meta_path)
-        n = get_number(counts, "rows", "counts", meta_path, integer=True, nonnegative=True)
-        if n != len(cols["pose"]):
-            raise InputError(f"measurements.csv holds {len(cols['pose'])} rows but meta.yaml counts {n} "
-                             "(file truncated or edited?)", path=meas_path)
+    check_counts(meta, {"rows": len(cols["pose"])}, meta_path, meas_path, "a truncated measurements.csv")
     # .exists(): a directory in place of a file is an error, not "absent"
     gt = read_tum_trajectory_file(path / "groundtruth.tum") if (path / "groundtruth.tum").exists() else None
     odo = read_tum_trajectory_file(path / "odometry.tum") if (path / "odometry.tum").exists() else None

@@ -38,7 +38,7 @@ import yaml
 from PIL import Image
 
 from fgslam.errors import InputError
-from fgslam.io.safe import csv_rows, get_number, load_yaml_file, warn
+from fgslam.io.safe import check_counts, csv_rows, load_yaml_file
 from fgslam.io.tum import read_tum_trajectory_file, write_tum_trajectory_file
 from fgslam.types import Trajectory
 
@@ -414,16 +414,7 @@ def read_polar_log(path: str | Path) -> PolarLog:
     if not entries:
         raise InputError("radar/ holds no PNG scans", path=radar)
     entries.sort()
-    counts = meta.get("counts")
-    if counts is None:
-        warn(f"{meta_path}: no 'counts' block (a log written by an older fgslam, or a meta.yaml cut short); "
-             "missing scans cannot be detected")
-    else:
-        if not isinstance(counts, dict) or set(counts) != {"scans"}:
-            raise InputError(f"field 'counts' must be a mapping {{scans}}, got {counts!r}", path=meta_path)
-        n = get_number(counts, "scans", "counts", meta_path, integer=True, nonnegative=True)
-        if n != len(entries):
-            raise InputError(f"radar/ holds {len(entries)} PNG scans but meta.yaml counts {n}", path=radar)
+    check_counts(meta, {"scans": len(entries)}, meta_path, radar, "missing scans")
     stamps = np.array([e[0] for e in entries], dtype=np.int64)
     if np.any(np.diff(stamps) == 0):
         raise InputError("two scans with the same timestamp", path=radar)

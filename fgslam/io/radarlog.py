@@ -29,7 +29,7 @@ import numpy as np
 import yaml
 
 from fgslam.errors import InputError
-from fgslam.io.safe import as_finite, csv_rows, get_number, load_yaml_file, warn
+from fgslam.io.safe import as_finite, check_counts, csv_rows, get_number, load_yaml_file
 from fgslam.io.tum import read_tum_trajectory_file, write_tum_trajectory_file
 from fgslam.types import Rail, Trajectory
 
@@ -356,23 +356,9 @@ def _check_sensor(sensor: dict, source: object) -> None:
 
 
 def _check_counts(meta: dict, log: "RadarLog", meta_path: Path) -> None:
-    """meta.yaml's ``counts`` (written last by every writer) against what was read: a cut detections.csv or
-    meta.yaml is an error; a log without counts (older writers) is accepted with a warning."""
-    counts = meta.get("counts")
-    if counts is None:
-        warn(f"{meta_path}: no 'counts' block (a log written by an older fgslam, or a meta.yaml cut short); "
-             "a truncated detections.csv cannot be detected")
-        return
-    if not isinstance(counts, dict) or set(counts) != {"scans", "detections"}:
-        raise InputError(f"field 'counts' must be a mapping {{scans, detections}}, got {counts!r}", path=meta_path)
-    scans = get_number(counts, "scans", "counts", meta_path, integer=True, nonnegative=True)
-    detections = get_number(counts, "detections", "counts", meta_path, integer=True, nonnegative=True)
-    if detections != log.n_detections:
-        raise InputError(f"detections.csv holds {log.n_detections} detections but meta.yaml counts {detections} "
-                         "(file truncated or edited?)", path=log.source)
-    if scans != log.n_scans:
-        raise InputError(f"the log holds {log.n_scans} scans but meta.yaml counts {scans} (file truncated or edited?)",
-                         path=log.source)
+    """meta.yaml's ``counts`` against what was read (:func:`fgslam.io.safe.check_counts`)."""
+    check_counts(meta, {"scans": log.n_scans, "detections": log.n_detections}, meta_path, log.source,
+                 "a truncated detections.csv")
 
 
 def azimuth_limit_deg(sensor: dict) -> float:

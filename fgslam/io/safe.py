@@ -152,6 +152,25 @@ def get_numbers(value: Any, where: str, source: object, length: int | None = Non
     return out
 
 
+def check_counts(meta: dict, read: dict[str, int], meta_path: Path, data_path: Path, what: str) -> None:
+    """meta.yaml's ``counts`` block (written last by every log writer) against the counts ``read`` from the data
+    files (``{"scans": n, ...}``): a mismatch (a cut data file or meta.yaml) is an :class:`InputError` naming
+    ``data_path``; a log without the block (older writers) is accepted with a warning that ``what`` cannot be
+    detected."""
+    counts = meta.get("counts")
+    if counts is None:
+        warn(f"{meta_path}: no 'counts' block (a log written by an older fgslam, or a meta.yaml cut short); "
+             f"{what} cannot be detected")
+        return
+    if not isinstance(counts, dict) or set(counts) != set(read):
+        raise InputError(f"field 'counts' must be a mapping {{{', '.join(read)}}}, got {counts!r}", path=meta_path)
+    for key, n_read in read.items():
+        n = get_number(counts, key, "counts", meta_path, integer=True, nonnegative=True)
+        if n != n_read:
+            raise InputError(f"the log holds {n_read} {key} but meta.yaml counts {n} (file truncated or edited?)",
+                             path=data_path)
+
+
 def warn(message: str) -> None:
     """A warning about accepted but doubtful input (the CLI prints it as one ``warning:`` line)."""
     warnings.warn(message, FgslamWarning, stacklevel=3)
