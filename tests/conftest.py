@@ -1,9 +1,10 @@
-"""Shared test fixtures: where the real datasets are, and a skip when they are absent."""
+"""Shared test fixtures: where the real datasets are (and a skip when they are absent), and the rail-recovery check."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
@@ -15,3 +16,38 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip(f"real datasets not available: {SHARED_DATA} is absent")
     return SHARED_DATA
+
+
+def _rail_recovery_rms(rail, truth_xyt: np.ndarray, odometry_xyt: np.ndarray, odometry_sigma: np.ndarray):
+    """Batch-optimise a chain of ``odometry_xyt (N-1,3)`` increments (start fixed at ``truth_xyt[0]``) without and with
+    a rail prior on every pose; RMS of the rail residual's error against the truth for each:
+    ``((lateral, heading) without the rail, (lateral, heading) with it)``."""
+    from fgslam import se2
+    from fgslam.backend import Backend
+
+    n = len(truth_xyt)
+
+    def solve(with_rail: bool) -> np.ndarray:
+        b = Backend()
+        pose = truth_xyt[0].copy()
+        b.add_pose(0, pose)
+        b.add_prior(0, truth_xyt[0], np.eye(3) * 1e-10)
+        for k in range(1, n):
+            pose = se2.compose(pose, odometry_xyt[k - 1])
+            b.add_pose(k, pose)
+            b.add_odometry(k - 1, k, odometry_xyt[k - 1], np.diag(odometry_sigma**2))
+            if with_rail:
+                b.add_rail_prior(k, rail)
+        return b.optimize_batch(from_initial=True).poses_xyt
+
+    def rms(est: np.ndarray) -> tuple[float, float]:
+        r = rail.residual(est) - rail.residual(truth_xyt)
+        return float(np.sqrt(np.mean(r[:, 0] ** 2))), float(np.sqrt(np.mean(se2.wrap(r[:, 1]) ** 2)))
+
+    return rms(solve(False)), rms(solve(True))
+
+
+@pytest.fixture
+def rail_recovery_rms():
+    """:func:`_rail_recovery_rms`: odometry alone vs odometry + rail prior, scored on the rail residual."""
+    return _rail_recovery_rms

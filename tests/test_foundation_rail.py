@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fgslam import se2
-from fgslam.backend import Backend, pose_key
+from fgslam.backend import pose_key
 from fgslam.factors import rail_error_and_jacobian, rail_prior_factor
 from fgslam.types import Rail
 
@@ -87,7 +87,7 @@ def test_prior_with_huge_along_track_sigma_is_not_equivalent():
     assert abs(prior_far - prior_near) > 0.5 * rail_near
 
 
-def test_rail_prior_and_odometry_recover_lateral_and_heading_truth():
+def test_rail_prior_and_odometry_recover_lateral_and_heading_truth(rail_recovery_rms):
     """Simulated (seed 7): a robot sways around a straight rail; odometry drifts; the rail prior pulls back."""
     rng = np.random.default_rng(7)
     rail = Rail(np.array([2.0, 1.0]), 0.4, lateral_sigma=0.02, heading_sigma=0.005)
@@ -100,25 +100,7 @@ def test_rail_prior_and_odometry_recover_lateral_and_heading_truth():
     odo_sig = np.array([0.02, 0.02, 0.01])
     odo = se2.between(truth[:-1], truth[1:]) + rng.normal(scale=odo_sig, size=(n - 1, 3))
 
-    def solve(with_rail: bool) -> np.ndarray:
-        b = Backend()
-        pose = truth[0].copy()
-        b.add_pose(0, pose)
-        b.add_prior(0, truth[0], np.eye(3) * 1e-10)
-        for k in range(1, n):
-            pose = se2.compose(pose, odo[k - 1])
-            b.add_pose(k, pose)
-            b.add_odometry(k - 1, k, odo[k - 1], np.diag(odo_sig**2))
-            if with_rail:
-                b.add_rail_prior(k, rail)
-        return b.optimize_batch(from_initial=True).poses_xyt
-
-    def lateral_heading_rms(est: np.ndarray) -> tuple[float, float]:
-        r = rail.residual(est) - rail.residual(truth)
-        return float(np.sqrt(np.mean(r[:, 0] ** 2))), float(np.sqrt(np.mean(se2.wrap(r[:, 1]) ** 2)))
-
-    lat_odo, head_odo = lateral_heading_rms(solve(False))
-    lat_rail, head_rail = lateral_heading_rms(solve(True))
+    (lat_odo, head_odo), (lat_rail, head_rail) = rail_recovery_rms(rail, truth, odo, odo_sig)
     assert lat_rail < 0.3 * lat_odo and head_rail < 0.5 * head_odo
     # close to the truth: within about the rail's own sigmas
     assert lat_rail < 2 * rail.lateral_sigma and head_rail < 2 * rail.heading_sigma

@@ -178,11 +178,9 @@ def test_points_and_straight_form_together_are_refused(tmp_path):
         read_radar_log(out)
 
 
-def test_rail_prior_holds_a_chain_on_a_curve():
+def test_rail_prior_holds_a_chain_on_a_curve(rail_recovery_rms):
     """Simulated (seed 11): odometry with heading drift along a curved track; the curved rail prior pulls the
     lateral offset and heading back to the truth."""
-    from fgslam.backend import Backend
-
     rng = np.random.default_rng(11)
     n = 80
     truth = CURVE.pose_at(np.linspace(0.0, 30.0, n))
@@ -192,25 +190,7 @@ def test_rail_prior_holds_a_chain_on_a_curve():
     odo_sig = np.array([0.02, 0.02, 0.01])
     odo = se2.between(truth[:-1], truth[1:]) + rng.normal(scale=odo_sig, size=(n - 1, 3))
 
-    def solve(with_rail: bool) -> np.ndarray:
-        b = Backend()
-        pose = truth[0].copy()
-        b.add_pose(0, pose)
-        b.add_prior(0, truth[0], np.eye(3) * 1e-10)
-        for k in range(1, n):
-            pose = se2.compose(pose, odo[k - 1])
-            b.add_pose(k, pose)
-            b.add_odometry(k - 1, k, odo[k - 1], np.diag(odo_sig**2))
-            if with_rail:
-                b.add_rail_prior(k, CURVE)
-        return b.optimize_batch(from_initial=True).poses_xyt
-
-    def rms(est):
-        r = CURVE.residual(est) - CURVE.residual(truth)
-        return float(np.sqrt(np.mean(r[:, 0] ** 2))), float(np.sqrt(np.mean(se2.wrap(r[:, 1]) ** 2)))
-
-    lat_odo, head_odo = rms(solve(False))
-    lat_rail, head_rail = rms(solve(True))
+    (lat_odo, head_odo), (lat_rail, head_rail) = rail_recovery_rms(CURVE, truth, odo, odo_sig)
     assert lat_rail < 0.3 * lat_odo and head_rail < 0.5 * head_odo
     assert lat_rail < 2 * CURVE.lateral_sigma and head_rail < 2 * CURVE.heading_sigma
 
