@@ -57,7 +57,10 @@ def run_one(name: str, seed: int, max_poses: int, scans: int, cache: Path | None
     s = m["slam"]
     row.update({"slam_ate": s["ate_rmse"], "odometry_ate": s["odometry"]["ate_rmse"], "slam_stopped": s["stopped"],
                 "slam_reason": s["reason"], "slam_used_matches": s["used_matches"], "slam_steps": s["steps"],
-                "slam_rejected_gate": s["rejected_gate"], "slam_rejected_information": s["rejected_information"]})
+                "slam_rejected_gate": s["rejected_gate"], "slam_rejected_information": s["rejected_information"],
+                "consistency_slam": s.get("consistency_slam", float("nan")),
+                "consistency_odometry": s.get("consistency_odometry", float("nan")),
+                "consistency_pairs": s.get("consistency_pairs", 0)})
     print(f"{name} seed {seed}: {log.n_poses} poses, sim {t_sim:.0f} s, run {t_run:.0f} s; F1 lat {row['f1_lateration']:.3f} "
           f"asr {row['f1_asr']:.3f} cal {row['f1_asr_calibrated']:.3f} (nominal {row['f1_asr_calibrated_nominal']:.3f}); "
           f"boresight {c['boresight_error_deg']:+.2f} (true {c['true_boresight_error_deg']:+.2f}) gain "
@@ -78,12 +81,13 @@ def table(rows: list[dict], cmd: str) -> str:
         "tolerance on cell centres, precision over every occupied cell of the map, recall over the true geometry "
         "visible within 4 m of a scan pose; grid extent from the measurements. `ASR-cal` uses the calibration "
         "learnt from the log (sensor 1's boresight and gain, each only when the data support it), `nominal` the "
-        "datasheet pair. SLAM: position RMSE against the true poses (m); `stopped` = too few constraints, the "
-        "odometry is returned and flagged.", "",
+        "datasheet pair. SLAM: position RMSE against the true poses (m); `stopped` = too few constraints or not "
+        "more consistent than odometry (label-free: lateration points of non-adjacent poses within 0.1 m, "
+        "`consistency` column = SLAM / odometry), the odometry is returned and flagged.", "",
         "| family | role | seed | poses | F1 lateration | F1 ASR≈0 | F1 ASR-cal (learnt) | F1 ASR-cal (nominal) | "
         "better | ASR > lateration? | boresight est / true (deg) | gain est / true (dB) | calibration used | "
-        "SLAM / odometry RMSE (m) | SLAM |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "SLAM / odometry RMSE (m) | consistency SLAM / odometry | SLAM |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         f = {t: r[f"f1_{t}"] for t in ("lateration", "asr", "asr_calibrated")}
@@ -96,7 +100,8 @@ def table(rows: list[dict], cmd: str) -> str:
             f"{'yes' if r['f1_asr'] > r['f1_lateration'] else 'no'} ({r['f1_asr'] - r['f1_lateration']:+.3f}) | "
             f"{r['cal_boresight_error_deg']:+.2f} / {r['cal_true_boresight_error_deg']:+.2f} | "
             f"{r['cal_gain_mismatch_db']:+.2f} / {r['cal_true_gain_mismatch_db']:+.2f} | {used} | "
-            f"{r['slam_ate']:.3f} / {r['odometry_ate']:.3f} | {slam} |")
+            f"{r['slam_ate']:.3f} / {r['odometry_ate']:.3f} | {r['consistency_slam']:.3f} / "
+            f"{r['consistency_odometry']:.3f} | {slam} |")
     lines += ["", "Per family (mean over its seeds):", "",
               "| family | role | F1 lateration | F1 ASR≈0 | F1 ASR-cal | F1 ASR-cal nominal | best technique F1 | goal | "
               "paper's claim ASR > lateration | SLAM / odometry RMSE (m) |",
@@ -131,6 +136,8 @@ def main() -> int:
     ap.add_argument("--scans-per-pose", type=int, default=2)
     ap.add_argument("--out", default=str(RESULTS / "scanner_families"))
     ap.add_argument("--cache", default=None, help="directory to keep/reuse the simulated logs (default: none)")
+    ap.add_argument("--seeds", nargs="+", type=int, default=None,
+                    help="seeds for every family instead of the family's own (e.g. fresh seeds 201 202)")
     ap.add_argument("--simulate-only", action="store_true", help="only write the logs into --cache")
     args = ap.parse_args()
     cache = Path(args.cache) if args.cache else None
@@ -145,7 +152,7 @@ def main() -> int:
         return 0
     rows = []
     for name in args.families:
-        for seed in family(name).seeds:
+        for seed in args.seeds or family(name).seeds:
             rows.append(run_one(name, seed, args.max_poses, args.scans_per_pose, cache))
     cmd = "python benchmarks/bench_scanner_families.py " + " ".join(sys.argv[1:])
     out = Path(args.out)

@@ -6,7 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from fgslam.errors import ConfigError
+from fgslam.errors import ConfigError, InputError
 from fgslam.io.hallwaylog import RIG_ASR, HallwayScene, ScannerMeta
 from frontends.scanners.asr import (
     AsrCalibration,
@@ -17,6 +17,7 @@ from frontends.scanners.asr import (
     calibration_samples,
     estimate_asr_calibration,
     pairs_to_points,
+    parallax_deg,
 )
 from frontends.scanners.cycles import cycle_table, cycle_table_from_arrays
 from frontends.scanners.radar import FmcwRadarModel
@@ -28,8 +29,8 @@ CFG = AsrSelfCalibrationConfig()
 def _reflector_log(seed, bore, gain, n_targets=6, scans=8):
     """Point targets of 10 dBsm (Swerling 1: the RCS changes per revolution) 60° apart around one pose, ranges
     0.7 m apart (3-6.5 m, shuffled by the seed) so that neighbours seen together stay resolved in range (0.6 m).
-    On point targets the boresight estimate carries the parallax of the 4 cm pair, ``2 atan(0.02 / r)`` (0.35-0.76°
-    here; see ``calibration_samples``)."""
+    On point targets the boresight samples carry the full parallax of the 4 cm pair (0.34-0.74° here; see
+    ``parallax_deg``)."""
     rng = np.random.default_rng(seed)
     ang = np.linspace(0, 2 * np.pi, 6, endpoint=False)[:n_targets] + rng.uniform(0, 0.5)
     r = rng.permutation(np.arange(3.0, 6.51, 0.7))[:n_targets]
@@ -44,7 +45,7 @@ def _reflector_log(seed, bore, gain, n_targets=6, scans=8):
 def _samples(log):
     sc1 = dataclasses.replace(log.scanner, scans_per_pose=1)
     c = log.columns
-    gains, seps = [], []
+    gains, seps, ranges = [], [], []
     for s in range(log.scanner.scans_per_pose):
         m = (c["rig"] == RIG_ASR) & (c["scan"] == s)
         z = np.zeros(int(m.sum()), np.int64)
@@ -53,19 +54,59 @@ def _samples(log):
         out = calibration_samples(tab, asr_pairs(tab, 0.15), CFG)
         gains.append(out["gain_db"])
         seps.append(out["peak_separation_deg"])
-    return np.concatenate(gains), np.concatenate(seps)
+        ranges.append(out["separation_range_m"])
+    return np.concatenate(gains), np.concatenate(seps), np.concatenate(ranges)
 
 
 @pytest.mark.parametrize("seed,bore,gain", [(1, 2.0, -1.0), (2, -1.5, 1.5), (3, 0.0, 0.0)])
 def test_learns_boresight_and_gain_of_sensor_1(seed, bore, gain):
+    """Point targets only: with the full parallax model (fraction 1) the boresight is unbiased; without it
+    (fraction 0) it is low by the point-target parallax at the targets' ranges."""
     log, tg = _reflector_log(seed, bore, gain)
-    g, sep = _samples(log)
+    g, sep, rr = _samples(log)
     model = FmcwRadarModel()
-    est = estimate_asr_calibration(g, sep, model.beam, log.scanner.asr_offset_deg, 15.0, CFG)
+    s = log.scanner.asr_separation
+    full = dataclasses.replace(CFG, parallax_fraction=1.0)
+    est = estimate_asr_calibration(g, sep, model.beam, log.scanner.asr_offset_deg, 15.0, full, rr, s)
     assert est.boresight_used and est.gain_used, est.reason
-    parallax = np.degrees(2 * np.arctan(0.5 * log.scanner.asr_separation / np.mean(np.hypot(tg[:, 0], tg[:, 1]))))
-    assert est.boresight_error_deg == pytest.approx(bore - parallax, abs=0.2 + 3 * est.se_boresight_deg)
+    assert est.boresight_error_deg == pytest.approx(bore, abs=0.15 + 3 * est.se_boresight_deg)
     assert est.gain_mismatch_db == pytest.approx(gain, abs=max(0.3, 3 * est.se_gain_db))
+    raw = estimate_asr_calibration(g, sep, model.beam, log.scanner.asr_offset_deg, 15.0,
+                                   dataclasses.replace(CFG, parallax_fraction=0.0), rr, s)
+    parallax = float(np.median(parallax_deg(np.hypot(tg[:, 0], tg[:, 1]), s, log.scanner.asr_offset_deg)))
+    assert raw.boresight_error_deg == pytest.approx(bore - parallax, abs=0.15 + 3 * raw.se_boresight_deg)
+
+
+def test_parallax_matches_the_pair_geometry():
+    """For a point target at (r, 0), the platform angle at which each ASR sensor's boresight points at it, found
+    numerically from the rig geometry (``sensor_geometry``): the two differ by ``offset - parallax``, so a
+    boresight sample ``offset + (peak0 - peak1)`` of a perfect pair reads ``-parallax_deg(r)``."""
+    from frontends.scanners.rig import sensor_geometry
+
+    sc = ScannerMeta()
+    betas = np.radians(np.linspace(-60, 60, 1_200_001))
+    for r in (0.5, 1.0, 2.0, 5.0):
+        peak = []
+        for sensor in (0, 1):
+            xy, bore = sensor_geometry(np.zeros(3), betas, RIG_ASR, sensor, sc)
+            miss = (np.arctan2(-xy[:, 1], r - xy[:, 0]) - bore + np.pi) % (2 * np.pi) - np.pi
+            peak.append(betas[np.argmin(np.abs(miss))])
+        sample = sc.asr_offset_deg + np.degrees(peak[0] - peak[1])
+        assert sample == pytest.approx(-parallax_deg(np.array([r]), sc.asr_separation, sc.asr_offset_deg)[0], abs=2e-4)
+
+
+def test_parallax_bad_inputs():
+    with pytest.raises(InputError, match="ranges"):
+        parallax_deg(np.array([1.0, 0.0]), 0.04, 30.0)
+    with pytest.raises(InputError, match="separation"):
+        parallax_deg(np.array([1.0]), -0.04, 30.0)
+    beam = FmcwRadarModel().beam
+    with pytest.raises(InputError, match="range of every"):
+        estimate_asr_calibration(np.zeros(20), np.zeros(20), beam, 30.0, 15.0, CFG, None, 0.04)
+    with pytest.raises(InputError, match="19 separation ranges for 20"):
+        estimate_asr_calibration(np.zeros(20), np.zeros(20), beam, 30.0, 15.0, CFG, np.ones(19), 0.04)
+    with pytest.raises(ConfigError, match="parallax_fraction"):
+        AsrSelfCalibrationConfig(parallax_fraction=-0.1)
 
 
 def test_learnt_table_places_points_better_than_the_nominal_one():
@@ -73,8 +114,9 @@ def test_learnt_table_places_points_better_than_the_nominal_one():
     model = FmcwRadarModel()
     for seed in (4, 5, 6):
         log, tg = _reflector_log(seed, 2.5, -1.5)
-        g, sep = _samples(log)
-        est = estimate_asr_calibration(g, sep, model.beam, log.scanner.asr_offset_deg, 15.0, CFG)
+        g, sep, rr = _samples(log)
+        est = estimate_asr_calibration(g, sep, model.beam, log.scanner.asr_offset_deg, 15.0, CFG, rr,
+                                       log.scanner.asr_separation)
         table = cycle_table(log, RIG_ASR)
         pairs = asr_pairs(table, 0.15)
         errs = []
@@ -87,9 +129,9 @@ def test_learnt_table_places_points_better_than_the_nominal_one():
 
 def test_falls_back_to_the_nominal_pair_without_enough_data():
     log, _ = _reflector_log(7, 2.0, -1.0, n_targets=1, scans=1)
-    g, sep = _samples(log)
+    g, sep, rr = _samples(log)
     model = FmcwRadarModel()
-    est = estimate_asr_calibration(g, sep, model.beam, 30.0, 15.0, CFG)
+    est = estimate_asr_calibration(g, sep, model.beam, 30.0, 15.0, CFG, rr, log.scanner.asr_separation)
     assert not est.boresight_used and not est.gain_used
     assert "nominal" in est.reason and "<" in est.reason
     nominal = AsrCalibration.from_beam(model.beam, 30.0, 15.0)

@@ -32,5 +32,7 @@ def run(args: argparse.Namespace) -> int:
         if "slam" in m:
             s = m["slam"]
             print(f"          slam: ATE {s['ate_rmse']:.3f} m (odometry {s['odometry']['ate_rmse']:.3f} m)")
+            if s.get("stopped"):
+                print(f"  SLAM STOPPED, odometry returned (report.json metrics.slam.reason): {s['reason']}")
         print(f"results in {args.out_final}")
     return 0

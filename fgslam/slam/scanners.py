@@ -60,6 +60,7 @@ __all__ = [
     "ScannerSlam",
     "to_world",
     "grid_spec_from_points",
+    "cross_pose_consistency",
 ]
 
 
@@ -122,7 +123,15 @@ class ScannerSlamConfig:
     corridor but tight across it). At :meth:`ScannerSlam.finish`, when
     fewer than ``min_match_fraction`` of the pose steps, or fewer than ``min_used_matches`` steps, got a used
     match, SLAM stops (chosen on the tuned-on families: with 2 matches over 3 steps the office went worse): the trajectory returned is
-    the odometry (re-anchored at the first pose) and the result says why (``stopped``, ``reason``)."""
+    the odometry (re-anchored at the first pose) and the result says why (``stopped``, ``reason``).
+
+    Acceptance test (label-free, :func:`cross_pose_consistency`): the ``consistency_technique`` points (default
+    lateration: the other rig, never matched) of poses at least ``consistency_min_gap`` apart in the sequence and
+    at most ``consistency_max_distance`` m apart must agree (within ``consistency_tolerance``) better at the SLAM
+    poses than at the odometry poses, by a relative ``min_consistency_gain``; with fewer than
+    ``min_consistency_pairs`` such pose pairs there is no independent check and SLAM stops too. Chosen before the
+    held-out families were run (the one tuned-on run that reaches the test gains +226 %; the 10 % margin is a
+    guard against ties, not fitted)."""
 
     enabled: bool = True
     technique: Technique = Technique.ASR_CALIBRATED
@@ -141,8 +150,21 @@ class ScannerSlamConfig:
     min_match_fraction: float = 0.5
     min_used_matches: int = 3
     min_information_ratio: float = 1.0
+    consistency_check: bool = True
+    consistency_technique: Technique = Technique.LATERATION
+    consistency_min_gap: int = 2
+    consistency_max_distance: float = 5.0
+    consistency_tolerance: float = 0.1
+    min_consistency_gain: float = 0.1
+    min_consistency_pairs: int = 3
 
     def __post_init__(self) -> None:
+        if self.consistency_min_gap < 2 or self.min_consistency_pairs < 1:
+            raise ConfigError("slam: consistency_min_gap >= 2 and min_consistency_pairs >= 1 required")
+        if min(self.consistency_max_distance, self.consistency_tolerance) <= 0 or self.min_consistency_gain < 0:
+            raise ConfigError("slam: consistency_max_distance > 0, consistency_tolerance > 0, min_consistency_gain >= 0 required")
+        if self.consistency_technique not in (Technique.LATERATION, Technique.ASR, Technique.ASR_CALIBRATED):
+            raise ConfigError(f"slam.consistency_technique must be lateration, asr or asr_calibrated, got {self.consistency_technique.value!r}")
         if self.gate_chi2 <= 0 or not (0 <= self.min_match_fraction <= 1) or self.min_information_ratio < 0:
             raise ConfigError("slam: gate_chi2 > 0, 0 <= min_match_fraction <= 1, min_information_ratio >= 0 required")
         if self.min_used_matches < 0:
@@ -247,6 +269,38 @@ def grid_spec_from_points(points_xy: np.ndarray, poses_xyt: np.ndarray, cfg: Sca
     if len(pts) == 0:
         raise InputError("no points and no poses to size the map from")
     return GridSpec.around(pts, cfg.resolution, margin=cfg.margin)
+
+
+def cross_pose_consistency(points: TechniquePoints, poses_xyt: np.ndarray, min_gap: int, max_distance: float,
+                           tolerance: float, voxel: float) -> tuple[float, int]:
+    """A label-free map-consistency score of a trajectory: over every pair of poses ``i < j`` with ``j - i >=
+    min_gap`` and at most ``max_distance`` m apart, the share of pose ``i``'s points (voxel-thinned) that have a
+    point of pose ``j`` within ``tolerance`` m, both moved to the world by ``poses_xyt (N,3)``; pooled over the
+    pairs. Returns ``(score, pairs)`` (``nan, 0`` without such a pair). Non-adjacent pairs only: the matches tie
+    neighbours together, so their agreement says little; two poses linked only through a chain of matches and
+    odometry agree only when the chain is right."""
+    from scipy.spatial import cKDTree
+
+    poses = np.asarray(poses_xyt, dtype=float).reshape(-1, 3)
+    per = {}
+    for k in np.unique(points.pose):
+        if k >= len(poses):
+            raise InputError(f"points of pose {int(k)} but only {len(poses)} poses given")
+        pts = _voxel_thin(points.points_xy[points.pose == k], voxel)
+        if len(pts):
+            per[int(k)] = to_world(np.broadcast_to(poses[k], (len(pts), 3)), pts)
+    trees = {k: cKDTree(v) for k, v in per.items()}
+    hits = total = pairs = 0
+    keys = sorted(per)
+    for a in keys:
+        for b in keys:
+            if b - a < min_gap or np.hypot(*(poses[a, :2] - poses[b, :2])) > max_distance:
+                continue
+            d, _ = trees[b].query(per[a], distance_upper_bound=tolerance)
+            hits += int(np.sum(np.isfinite(d)))
+            total += len(d)
+            pairs += 1
+    return (hits / total if total else float("nan")), pairs
 
 
 def _voxel_thin(points: np.ndarray, voxel: float) -> np.ndarray:
@@ -391,10 +445,11 @@ class ScannerSlam:
     # ------------------------------------------------------------------------------------------ calibration
     def _estimate_calibration(self) -> AsrCalibrationEstimate:
         cat = {k: np.concatenate([c[k] for c in self._cal_samples]) if self._cal_samples else np.zeros(0)
-               for k in ("gain_db", "peak_separation_deg")}
+               for k in ("gain_db", "peak_separation_deg", "separation_range_m")}
         return estimate_asr_calibration(cat["gain_db"], cat["peak_separation_deg"], self.radar.beam,
                                         self.scanner.asr_offset_deg, self.config.asr.max_angle_deg,
-                                        self.config.asr_calibration)
+                                        self.config.asr_calibration, cat["separation_range_m"],
+                                        self.scanner.asr_separation)
 
     @property
     def calibration(self) -> AsrCalibration:
@@ -590,7 +645,32 @@ class ScannerSlam:
                                   f"odometry and is tighter than it (need {need:.0%} and at least {need_n}); "
                                   "trajectory = odometry")
                 slam_poses = self._odometry_trajectory()
+            elif self.config.slam.consistency_check:
+                self._accept_by_consistency(slam_poses, info)
+                if info["stopped"]:
+                    slam_poses = self._odometry_trajectory()
         return ScannerSlamResult(techs, self.lateration_candidates(), slam_poses, info, self._calibration)
+
+    def _accept_by_consistency(self, slam_poses: np.ndarray, info: dict) -> None:
+        """The label-free acceptance test of :class:`ScannerSlamConfig`; fills ``info`` (and stops SLAM)."""
+        sc = self.config.slam
+        tp = self.points(sc.consistency_technique)
+        args = (sc.consistency_min_gap, sc.consistency_max_distance, sc.consistency_tolerance, sc.voxel)
+        c_slam, pairs = cross_pose_consistency(tp, slam_poses, *args)
+        c_odo, _ = cross_pose_consistency(tp, self._odometry_trajectory(), *args)
+        info.update({"consistency_slam": c_slam, "consistency_odometry": c_odo, "consistency_pairs": pairs})
+        what = (f"{sc.consistency_technique.value} points of poses >= {sc.consistency_min_gap} apart agree within "
+                f"{sc.consistency_tolerance} m")
+        if pairs < sc.min_consistency_pairs:
+            info["stopped"] = True
+            info["reason"] = (f"no independent check: {pairs} pose pairs >= {sc.consistency_min_gap} apart in the "
+                              f"sequence overlap within {sc.consistency_max_distance} m (need "
+                              f"{sc.min_consistency_pairs}); trajectory = odometry")
+        elif not c_slam >= (1.0 + sc.min_consistency_gain) * c_odo:
+            info["stopped"] = True
+            info["reason"] = (f"not more consistent than odometry: {what} for {c_slam:.1%} at the SLAM poses vs "
+                              f"{c_odo:.1%} at the odometry poses (need +{sc.min_consistency_gain:.0%}); "
+                              "trajectory = odometry")
 
     def _odometry_trajectory(self) -> np.ndarray:
         """The odometry of every pose, in the frame of the trajectory (anchored at the first odometry pose)."""

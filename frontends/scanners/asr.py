@@ -22,7 +22,8 @@ from frontends.scanners.cycles import CycleTable
 from frontends.scanners.radar import BeamPattern
 
 __all__ = ["AsrMode", "AsrConfig", "AsrCalibration", "AsrPoints", "asr_value", "asr_pairs", "pairs_to_points", "asr_points",
-           "AsrSelfCalibrationConfig", "AsrCalibrationEstimate", "calibration_samples", "estimate_asr_calibration"]
+           "AsrSelfCalibrationConfig", "AsrCalibrationEstimate", "calibration_samples", "estimate_asr_calibration",
+           "parallax_deg"]
 
 
 class AsrMode(enum.Enum):
@@ -166,7 +167,13 @@ class AsrSelfCalibrationConfig:
     ``max_range_spread`` m overall) for at least ``min_track_steps`` steps. The estimate is used only with at least
     ``min_samples`` samples of each kind, standard errors below ``max_se_boresight_deg`` / ``max_se_gain_db`` and
     ``|boresight| <= max_abs_boresight_deg``; otherwise the nominal value is kept for that quantity (and the report
-    says why)."""
+    says why).
+
+    ``parallax_fraction`` models the pair geometry (sensors ``asr_separation`` apart, see
+    :func:`parallax_deg`): each boresight sample is corrected by this fraction of the parallax a point target at
+    the sample's range would show. 1 would be right for point targets only; walls show less (their return comes
+    from a patch that moves with each sensor); 0.5 was chosen on the tuned-on families (seeds 1-2: mean error of
+    the learnt boresight -0.96 deg uncorrected, -0.05 deg with 0.5)."""
 
     enabled: bool = True
     track_gate: float = 0.15
@@ -177,8 +184,11 @@ class AsrSelfCalibrationConfig:
     max_se_boresight_deg: float = 0.6
     max_se_gain_db: float = 0.5
     max_abs_boresight_deg: float = 8.0
+    parallax_fraction: float = 0.5
 
     def __post_init__(self) -> None:
+        if not (np.isfinite(self.parallax_fraction) and 0.0 <= self.parallax_fraction <= 2.0):
+            raise ConfigError(f"asr self-calibration: parallax_fraction must be in [0, 2], got {self.parallax_fraction}")
         if min(self.track_gate, self.max_range_spread, self.max_se_boresight_deg, self.max_se_gain_db,
                self.max_abs_boresight_deg) <= 0:
             raise ConfigError("asr self-calibration: gates, spreads and limits must be positive")
@@ -279,9 +289,10 @@ def calibration_samples(table: CycleTable, pairs: dict[str, np.ndarray], cfg: As
       peaks when its boresight points at the object; for a sensor-0 and a sensor-1 track of the same object the
       peak angles differ by ``offset - boresight_error`` (sample = ``offset + (peak0 - peak1)``), with no
       assumption on the beam's shape. Sensor 0 is the reference: its boresight defines the platform's ``+offset/2``.
-      Exact for walls (both sensors see the same normal); on a point target at range ``r`` the pair's separation
-      ``s`` adds a parallax of ``2 atan(s / 2r)`` to the peak separation (0.57° at 4 m for 4 cm), i.e. a bias of
-      that size towards a smaller boresight error.
+      On a point target at range ``r`` the pair's separation ``s`` shrinks the peak separation by the parallax
+      :func:`parallax_deg` (about 1.1° at 2 m for 4 cm); walls show a part of it (measured in the simulator: the
+      bias vanishes with ``s = 0``). :func:`estimate_asr_calibration` corrects it, so each sample carries its
+      range (``separation_range_m``, the mean of the two tracks' ranges).
     """
     sc = table.scanner
     step_angle = 2 * np.pi / sc.steps_per_rev
@@ -309,16 +320,33 @@ def calibration_samples(table: CycleTable, pairs: dict[str, np.ndarray], cfg: As
                 tr.append((float(np.mean(rr[t])), set((st[t] % sc.steps_per_rev).tolist()), v))
         per_sensor.append(tr)
     bores: list[float] = []
+    bore_ranges: list[float] = []
     for r0, s0, v0 in per_sensor[0]:
         best = None
         for r1, s1, v1 in per_sensor[1]:
             overlap = len(s0 & s1) / min(len(s0), len(s1))
             if abs(r0 - r1) <= cfg.track_gate and overlap >= 0.5 and (best is None or abs(r0 - r1) < best[0]):
-                best = (abs(r0 - r1), v1)
+                best = (abs(r0 - r1), v1, r1)
         if best is not None:
             sep = (v0 - best[1] + np.pi) % (2 * np.pi) - np.pi
             bores.append(float(np.degrees(sep)))
-    return {"gain_db": np.asarray(gains), "peak_separation_deg": np.asarray(bores)}
+            bore_ranges.append(0.5 * (r0 + best[2]))
+    return {"gain_db": np.asarray(gains), "peak_separation_deg": np.asarray(bores),
+            "separation_range_m": np.asarray(bore_ranges)}
+
+
+def parallax_deg(range_m: np.ndarray, pair_separation_m: float, offset_deg: float) -> np.ndarray:
+    """Parallax of the ASR pair on a point target at ``range_m (N,)`` from the rotation axis: the two sensors sit
+    ``pair_separation_m`` apart across the boresight, each facing ``±offset/2``, so sensor 0 points at the target
+    ``asin(s cos(offset/2) / 2r)`` later and sensor 1 as much earlier than from the axis, and their power peaks
+    are ``2 asin(s cos(offset/2) / 2r)`` (deg) closer together than ``offset - boresight_error``."""
+    r = np.asarray(range_m, dtype=float)
+    if np.any(~np.isfinite(r)) or np.any(r <= 0):
+        raise InputError("parallax: ranges must be finite and > 0")
+    if not (np.isfinite(pair_separation_m) and pair_separation_m >= 0):
+        raise InputError(f"parallax: pair separation must be >= 0, got {pair_separation_m!r}")
+    x = np.clip(pair_separation_m * np.cos(np.radians(offset_deg) / 2) / (2 * r), -1.0, 1.0)
+    return np.degrees(2 * np.arcsin(x))
 
 
 def _robust_mean(v: np.ndarray) -> tuple[float, float]:
@@ -330,14 +358,24 @@ def _robust_mean(v: np.ndarray) -> tuple[float, float]:
 
 def estimate_asr_calibration(
     gain_samples_db: np.ndarray, separation_samples_deg: np.ndarray, beam: BeamPattern, offset_deg: float,
-    max_angle_deg: float, cfg: AsrSelfCalibrationConfig,
+    max_angle_deg: float, cfg: AsrSelfCalibrationConfig, separation_ranges_m: np.ndarray | None = None,
+    pair_separation_m: float = 0.0,
 ) -> AsrCalibrationEstimate:
-    """Sensor 1's boresight error (``offset + median peak separation``) and gain mismatch (median) from the
-    :func:`calibration_samples` of all revolutions so far, and the calibration table built from them (datasheet
-    beam shape, learnt pointing and gain). Falls back to the nominal pair when the data do not support the
-    estimate, separately for the boresight and the gain (see :class:`AsrSelfCalibrationConfig`)."""
+    """Sensor 1's boresight error (``offset + median peak separation``, each sample corrected by
+    ``cfg.parallax_fraction`` of :func:`parallax_deg` at its range ``separation_ranges_m`` for a pair
+    ``pair_separation_m`` apart) and gain mismatch (median) from the :func:`calibration_samples` of all revolutions
+    so far, and the calibration table built from them (datasheet beam shape, learnt pointing and gain). Falls back
+    to the nominal pair when the data do not support the estimate, separately for the boresight and the gain (see
+    :class:`AsrSelfCalibrationConfig`)."""
     g = np.asarray(gain_samples_db, dtype=float).reshape(-1)
     sep = np.asarray(separation_samples_deg, dtype=float).reshape(-1)
+    if pair_separation_m and cfg.parallax_fraction:
+        if separation_ranges_m is None:
+            raise InputError("boresight parallax correction needs the range of every separation sample")
+        rr = np.asarray(separation_ranges_m, dtype=float).reshape(-1)
+        if rr.shape != sep.shape:
+            raise InputError(f"{len(rr)} separation ranges for {len(sep)} separation samples")
+        sep = sep + cfg.parallax_fraction * parallax_deg(rr, pair_separation_m, offset_deg)
     nominal = AsrCalibration.from_beam(beam, offset_deg, max_angle_deg)
     nan = float("nan")
     bore, se_b = _robust_mean(offset_deg + sep) if len(sep) else (nan, nan)

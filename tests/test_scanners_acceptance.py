@@ -1,0 +1,60 @@
+"""The label-free SLAM acceptance test (fgslam.slam.scanners.cross_pose_consistency and the stop rule of
+ScannerSlam.finish): a trajectory with the right relative poses scores higher than a drifted one on the same
+points, the score only counts non-adjacent nearby pose pairs, and SLAM stops (odometry, flagged) when it is not
+more consistent than the odometry or cannot be checked."""
+
+import numpy as np
+import pytest
+
+from fgslam.errors import ConfigError, InputError
+from fgslam.slam.scanners import ScannerSlamConfig, TechniquePoints, cross_pose_consistency, to_world
+
+
+def _wall_points(poses_true, rng, n=200):
+    """Each pose sees the same two walls (y = ±1.5 m, x in 0..12) within 4 m: points in its own platform frame."""
+    wall = np.vstack([np.column_stack([np.linspace(0, 12, 600), np.full(600, s)]) for s in (-1.5, 1.5)])
+    pts, pose = [], []
+    for k, p in enumerate(poses_true):
+        near = wall[np.hypot(wall[:, 0] - p[0], wall[:, 1] - p[1]) < 4.0]
+        sel = near[rng.choice(len(near), size=min(n, len(near)), replace=False)] + rng.normal(0, 0.02, (min(n, len(near)), 2))
+        c, s = np.cos(p[2]), np.sin(p[2])
+        d = sel - p[:2]
+        pts.append(np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]]))
+        pose.append(np.full(len(sel), k))
+    pts, pose = np.vstack(pts), np.concatenate(pose)
+    return TechniquePoints(pts, pose, np.zeros(len(pose)), np.hypot(pts[:, 0], pts[:, 1]))
+
+
+def test_right_relative_poses_score_higher_than_drifted_ones():
+    rng = np.random.default_rng(3)
+    true = np.column_stack([np.arange(1.0, 11.0, 1.0), np.zeros(10), np.zeros(10)])
+    tp = _wall_points(true, rng)
+    # round trip of the platform-frame points
+    back = to_world(true[tp.pose], tp.points_xy)
+    assert np.all(np.minimum(np.abs(back[:, 1] - 1.5), np.abs(back[:, 1] + 1.5)) < 0.1)
+    drift = true.copy()
+    drift[:, 2] = 0.03 * np.arange(10)  # a heading drift of 1.7 deg per step (same positions: same pairs)
+    good, n_good = cross_pose_consistency(tp, true, 2, 5.0, 0.1, 0.05)
+    bad, n_bad = cross_pose_consistency(tp, drift, 2, 5.0, 0.1, 0.05)
+    assert n_good == n_bad > 0
+    assert good > 0.5 and bad < 0.6 * good, (good, bad)
+
+
+def test_only_non_adjacent_nearby_pairs_count():
+    rng = np.random.default_rng(4)
+    true = np.column_stack([[1.0, 2.0, 3.0, 9.0], np.zeros(4), np.zeros(4)])
+    tp = _wall_points(true, rng)
+    _, pairs = cross_pose_consistency(tp, true, 2, 5.0, 0.1, 0.05)
+    assert pairs == 1  # (0, 2) only: (0, 1), (1, 2), (2, 3) are adjacent; (0, 3), (1, 3) are > 5 m apart
+    score, pairs = cross_pose_consistency(tp, true, 2, 0.5, 0.1, 0.05)
+    assert pairs == 0 and np.isnan(score)
+
+
+def test_bad_inputs():
+    tp = TechniquePoints(np.zeros((3, 2)) + 1.0, np.array([0, 1, 5]), np.zeros(3), np.ones(3))
+    with pytest.raises(InputError, match="points of pose 5 but only 3 poses"):
+        cross_pose_consistency(tp, np.zeros((3, 3)), 2, 5.0, 0.1, 0.05)
+    with pytest.raises(ConfigError, match="consistency_min_gap"):
+        ScannerSlamConfig(consistency_min_gap=1)
+    with pytest.raises(ConfigError, match="consistency_tolerance"):
+        ScannerSlamConfig(consistency_tolerance=0.0)
