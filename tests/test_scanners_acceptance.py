@@ -58,3 +58,25 @@ def test_bad_inputs():
         ScannerSlamConfig(consistency_min_gap=1)
     with pytest.raises(ConfigError, match="consistency_tolerance"):
         ScannerSlamConfig(consistency_tolerance=0.0)
+
+
+@pytest.mark.slow
+def test_slam_stops_with_the_reason_in_the_report_when_not_more_consistent():
+    """Wiring through the driver (simulated hallway, seed 4, 5 poses): with an unreachable consistency gain, or no
+    pose pair to check, SLAM returns the odometry and says why in metrics.slam."""
+    from fgslam.drivers.hallway import HallwayRunConfig, run_hallway_log
+    from fgslam.io.hallwaylog import ScannerMeta
+    from frontends.scanners.lateration import LaterationConfig
+    from frontends.sim.hallway import HallwaySimConfig, simulate_hallway_log
+
+    log = simulate_hallway_log(HallwaySimConfig(scene="hallway", seed=4, max_poses=5,
+                                                scanner=ScannerMeta(steps_per_rev=257, scans_per_pose=2)))
+    base = dict(min_match_fraction=0.0, min_used_matches=0)  # let the constraint count pass: test the consistency
+    for over, msg in ((dict(min_consistency_gain=100.0), "not more consistent than odometry"),
+                      (dict(consistency_max_distance=0.01), "no independent check")):
+        cfg = HallwayRunConfig(lateration=LaterationConfig(window_steps=10), slam=ScannerSlamConfig(**base, **over))
+        res = run_hallway_log(log, cfg)
+        s = res.metrics["slam"]
+        assert s["stopped"] and msg in s["reason"], s["reason"]
+        assert np.allclose(res.slam_poses_xyt, log.odometry.poses_xyt)
+        assert s["ate_rmse"] == pytest.approx(s["odometry"]["ate_rmse"])

@@ -158,3 +158,29 @@ def test_bad_self_calibration_config_is_config_error():
         AsrSelfCalibrationConfig(min_track_steps=2)
     with pytest.raises(ConfigError, match="self-calibration"):
         AsrSelfCalibrationConfig(track_gate=0.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,seed", [("hallway_1.5m_studs_frames", 101), ("hallway_3m_concrete_glass", 102),
+                                       ("lobby_14x10_pillars_glass", 101)])
+def test_boresight_within_half_a_degree_on_held_out_families(name, seed):
+    """Held-out families (6 poses, simulated; the parallax fraction 0.5 was chosen on the tuned-on families): the
+    learnt boresight of sensor 1 is within 0.5 deg of the simulator's true error, and closer to it than without
+    the parallax model (which reads 0.5-1 deg low)."""
+    from fgslam.drivers.hallway import revolutions
+    from fgslam.slam.scanners import ScannerConfig, ScannerSlam, ScannerSlamConfig
+    from frontends.sim.hallway import simulate_family_log
+
+    log = simulate_family_log(name, seed, max_poses=6)
+    true = log.meta_extra["simulated"]["config"]["asr_boresight_error_deg"]
+    est = {}
+    for k in (0.5, 0.0):
+        cfg = ScannerConfig(slam=ScannerSlamConfig(enabled=False), asr_calibration=dataclasses.replace(CFG, parallax_fraction=k))
+        slam = ScannerSlam(cfg, FmcwRadarModel.from_mapping(log.sensor), log.scanner)
+        for rev, _, gt in revolutions(log):
+            slam.add_revolution(rev, known_xyt=gt)
+        slam.finish()
+        est[k] = slam.calibration_estimate()
+    assert est[0.5].boresight_used, est[0.5].reason
+    assert abs(est[0.5].boresight_error_deg - true) <= 0.5, (est[0.5].to_mapping(), true)
+    assert abs(est[0.5].boresight_error_deg - true) < abs(est[0.0].boresight_error_deg - true)

@@ -82,6 +82,9 @@ class ScannerMapConfig:
     ASR threshold; calibrated ASR ``asr_calibrated_half_width_deg``. ``raw_beam`` maps the nearest range of ASR
     sensor 0 with the full main beam (the sonar-style model), from ``raw_beam_scans`` revolutions per pose.
     ``margin`` (m) is added around every mapped point and pose when the grid extent is taken from the data.
+    Free-space carving ``ism.l_free = -3.0`` (was -0.4): chosen on the tuned-on families (seeds 1-2) from -0.4,
+    -0.8, -1.5, -3.0 (mean calibrated-ASR F1 0.817, 0.829, 0.835, 0.841): ghosts inside space that other beams
+    saw empty are erased.
 
     ``shadow_filter``: a radar does not see through a wall, so per pose a point farther than ``shadow_margin`` m
     behind the first surface of its bearing bin (``shadow_bin_deg``; the first surface = the nearest range with
@@ -90,7 +93,7 @@ class ScannerMapConfig:
 
     resolution: float = 0.1
     margin: float = 2.0
-    ism: InverseSensorModel = field(default_factory=lambda: InverseSensorModel(l_occ=0.85, l_free=-0.4, thickness=0.2, max_range=12.0))
+    ism: InverseSensorModel = field(default_factory=lambda: InverseSensorModel(l_occ=0.85, l_free=-3.0, thickness=0.2, max_range=12.0))
     raw_ism: InverseSensorModel = field(
         default_factory=lambda: InverseSensorModel(l_occ=0.85, l_free=-0.1, thickness=0.2, max_range=12.0, spread_occupied=True)
     )
