@@ -80,3 +80,22 @@ def test_slam_stops_with_the_reason_in_the_report_when_not_more_consistent():
         assert s["stopped"] and msg in s["reason"], s["reason"]
         assert np.allclose(res.slam_poses_xyt, log.odometry.poses_xyt)
         assert s["ate_rmse"] == pytest.approx(s["odometry"]["ate_rmse"])
+
+
+def test_sidelobe_mask_drops_only_peaks_far_below_a_peak_at_the_same_range():
+    from fgslam.slam.scanners import SidelobeConfig, sidelobe_mask
+
+    cfg = SidelobeConfig(range_gate=0.1, margin_db=6.0)
+    # floor -22 dB: two-way 44 dB; a peak more than 38 dB below a peak within 0.1 m goes
+    rng = np.array([2.00, 2.05, 2.08, 3.00, 2.30])
+    pw = np.array([60.0, 20.0, 23.0, 15.0, 15.0])
+    keep = sidelobe_mask(rng, pw, -22.0, cfg)
+    assert keep.tolist() == [True, False, True, True, True]  # 40 dB below: dropped; 37 dB: kept; other ranges kept
+    assert sidelobe_mask(rng, pw, -40.0, cfg).all()  # an 80 dB floor explains none of them
+    assert sidelobe_mask(np.zeros(0), np.zeros(0), -22.0, cfg).shape == (0,)
+    with pytest.raises(InputError, match="4 ranges for 5"):
+        sidelobe_mask(rng[:4], pw, -22.0, cfg)
+    with pytest.raises(InputError, match="floor must be negative"):
+        sidelobe_mask(rng, pw, 0.0, cfg)
+    with pytest.raises(ConfigError, match="sidelobe"):
+        SidelobeConfig(range_gate=0.0)

@@ -30,6 +30,7 @@ from fgslam.slam.scanners import (
     ScannerRevolution,
     ScannerSlam,
     ScannerSlamConfig,
+    SidelobeConfig,
     Technique,
     grid_spec_from_points,
     to_world,
@@ -54,9 +55,10 @@ class HallwayRunConfig:
     evaluation: MapEvalConfig = field(default_factory=MapEvalConfig)
     slam: ScannerSlamConfig = field(default_factory=ScannerSlamConfig)
     backend: BackendConfig = field(default_factory=BackendConfig)
+    sidelobe: SidelobeConfig = field(default_factory=SidelobeConfig)
 
     def scanner_config(self) -> ScannerConfig:
-        return ScannerConfig(self.lateration, self.asr, self.asr_calibration, self.map, self.slam, self.backend)
+        return ScannerConfig(self.lateration, self.asr, self.asr_calibration, self.map, self.slam, self.backend, self.sidelobe)
 
 
 @dataclass(frozen=True)
@@ -134,7 +136,7 @@ def run_hallway_log(log: HallwayLog, config: HallwayRunConfig | None = None) -> 
     slam_cfg = cfg.slam
     if log.odometry is None or log.n_poses < 2:
         slam_cfg = ScannerSlamConfig(**{**slam_cfg.__dict__, "enabled": False})
-    scfg = ScannerConfig(cfg.lateration, cfg.asr, cfg.asr_calibration, cfg.map, slam_cfg, cfg.backend)
+    scfg = ScannerConfig(cfg.lateration, cfg.asr, cfg.asr_calibration, cfg.map, slam_cfg, cfg.backend, cfg.sidelobe)
     slam = ScannerSlam(scfg, model, log.scanner)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()

@@ -61,6 +61,8 @@ __all__ = [
     "to_world",
     "grid_spec_from_points",
     "cross_pose_consistency",
+    "SidelobeConfig",
+    "sidelobe_mask",
 ]
 
 
@@ -82,9 +84,9 @@ class ScannerMapConfig:
     ASR threshold; calibrated ASR ``asr_calibrated_half_width_deg``. ``raw_beam`` maps the nearest range of ASR
     sensor 0 with the full main beam (the sonar-style model), from ``raw_beam_scans`` revolutions per pose.
     ``margin`` (m) is added around every mapped point and pose when the grid extent is taken from the data.
-    Free-space carving ``ism.l_free = -3.0`` (was -0.4): chosen on the tuned-on families (seeds 1-2) from -0.4,
-    -0.8, -1.5, -3.0 (mean calibrated-ASR F1 0.817, 0.829, 0.835, 0.841): ghosts inside space that other beams
-    saw empty are erased.
+    Free-space carving ``ism.l_free``: -3.0 was best on the tuned-on families (seeds 1-2; of -0.4, -0.8, -1.5,
+    -3.0: mean calibrated-ASR F1 0.817, 0.829, 0.835, 0.841) but lowered it on every held-out hallway (1.5 m:
+    0.673 -> 0.612), so the default stays -0.4 (benchmarks/results/scanner_families.md).
 
     ``shadow_filter``: a radar does not see through a wall, so per pose a point farther than ``shadow_margin`` m
     behind the first surface of its bearing bin (``shadow_bin_deg``; the first surface = the nearest range with
@@ -93,7 +95,7 @@ class ScannerMapConfig:
 
     resolution: float = 0.1
     margin: float = 2.0
-    ism: InverseSensorModel = field(default_factory=lambda: InverseSensorModel(l_occ=0.85, l_free=-3.0, thickness=0.2, max_range=12.0))
+    ism: InverseSensorModel = field(default_factory=lambda: InverseSensorModel(l_occ=0.85, l_free=-0.4, thickness=0.2, max_range=12.0))
     raw_ism: InverseSensorModel = field(
         default_factory=lambda: InverseSensorModel(l_occ=0.85, l_free=-0.1, thickness=0.2, max_range=12.0, spread_occupied=True)
     )
@@ -181,9 +183,56 @@ class ScannerSlamConfig:
 
 
 @dataclass(frozen=True)
+class SidelobeConfig:
+    """Sidelobe rejection on the raw peaks of one revolution, per sensor (:func:`sidelobe_mask`): a strong object
+    on the main lobe is also seen at the SAME range at every other bearing through the antenna's floor (sidelobes,
+    back lobe; two-way ``2 * beam_floor_db`` below the main lobe, the datasheet value in the log's sensor block). A
+    peak is dropped when, within ``range_gate`` m of its range, the revolution has a peak stronger than it by
+    more than ``-2 * floor_db - margin_db``. Physics only: ``margin_db`` (6 dB, the Swerling spread of one peak)
+    was set a priori, not fitted."""
+
+    enabled: bool = True
+    range_gate: float = 0.1
+    margin_db: float = 6.0
+
+    def __post_init__(self) -> None:
+        if self.range_gate <= 0 or not np.isfinite(self.margin_db):
+            raise ConfigError("sidelobe: range_gate > 0 and a finite margin_db required")
+
+
+def sidelobe_mask(range_m: np.ndarray, power_db: np.ndarray, floor_db: float, cfg: SidelobeConfig) -> np.ndarray:
+    """Keep-mask ``(N,)`` of the peaks of ONE sensor over one revolution (``range_m, power_db (N,)``): False where
+    a peak within ``cfg.range_gate`` is more than ``-2 floor_db - cfg.margin_db`` dB stronger (see
+    :class:`SidelobeConfig`)."""
+    r = np.asarray(range_m, dtype=float).reshape(-1)
+    p = np.asarray(power_db, dtype=float).reshape(-1)
+    if r.shape != p.shape:
+        raise InputError(f"sidelobe: {len(r)} ranges for {len(p)} powers")
+    if not floor_db < 0:
+        raise InputError(f"sidelobe: beam floor must be negative dB, got {floor_db}")
+    if len(r) == 0:
+        return np.ones(0, dtype=bool)
+    order = np.argsort(r)
+    rs, ps = r[order], p[order]
+    lo = np.searchsorted(rs, rs - cfg.range_gate, side="left")
+    hi = np.searchsorted(rs, rs + cfg.range_gate, side="right")
+    # max power in each range window: windows are short (a few peaks), so a loop over the window width
+    best = ps.copy()
+    width = int(np.max(hi - lo)) if len(rs) else 0
+    for off in range(1, width + 1):
+        for sgn in (-1, 1):
+            j = np.arange(len(rs)) + sgn * off
+            ok = (j >= lo) & (j < hi)
+            best[ok] = np.maximum(best[ok], ps[j[ok]])
+    keep = np.empty(len(r), dtype=bool)
+    keep[order] = ps >= best + 2.0 * floor_db + cfg.margin_db
+    return keep
+
+
+@dataclass(frozen=True)
 class ScannerConfig:
-    """Every setting of :class:`ScannerSlam`: the two front-ends, the ASR self-calibration, the maps, SLAM and the
-    backend."""
+    """Every setting of :class:`ScannerSlam`: the two front-ends, the ASR self-calibration, the maps, SLAM, the
+    backend and the sidelobe rejection on the raw peaks."""
 
     lateration: LaterationConfig = field(default_factory=LaterationConfig)
     asr: AsrConfig = field(default_factory=AsrConfig)
@@ -191,6 +240,7 @@ class ScannerConfig:
     map: ScannerMapConfig = field(default_factory=ScannerMapConfig)
     slam: ScannerSlamConfig = field(default_factory=ScannerSlamConfig)
     backend: BackendConfig = field(default_factory=BackendConfig)
+    sidelobe: SidelobeConfig = field(default_factory=SidelobeConfig)
 
 
 @dataclass(frozen=True)
@@ -415,8 +465,15 @@ class ScannerSlam:
     def _front_ends(self, rev: ScannerRevolution) -> dict:
         cfg, sc, k = self.config, self._rev_scanner, int(rev.pose)
         counts = {}
+        keep = np.ones(len(rev.range), dtype=bool)
+        if cfg.sidelobe.enabled:
+            for rig in (RIG_LATERATION, RIG_ASR):
+                for sensor in (0, 1):
+                    g = np.nonzero((rev.rig == rig) & (rev.sensor == sensor))[0]
+                    keep[g] = sidelobe_mask(rev.range[g], rev.power_db[g], self.radar.beam.floor_db, cfg.sidelobe)
+        counts["sidelobe_dropped"] = int((~keep).sum())
         for rig in (RIG_LATERATION, RIG_ASR):
-            m = rev.rig == rig
+            m = (rev.rig == rig) & keep
             local = np.zeros(int(m.sum()), np.int64)  # a one-revolution table: pose 0, scan 0
             tab = cycle_table_from_arrays(local, local, rev.step[m], rev.sensor[m], rev.range[m], rev.power_db[m],
                                           rev.rows[m], 1, sc)
