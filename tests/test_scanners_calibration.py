@@ -184,3 +184,27 @@ def test_boresight_within_half_a_degree_on_held_out_families(name, seed):
     assert est[0.5].boresight_used, est[0.5].reason
     assert abs(est[0.5].boresight_error_deg - true) <= 0.5, (est[0.5].to_mapping(), true)
     assert abs(est[0.5].boresight_error_deg - true) < abs(est[0.0].boresight_error_deg - true)
+
+
+def test_parallax_angles_invert_the_asr_of_a_displaced_pair():
+    """ASR of a point target at (r, theta) from the rig geometry (sensors 4 cm apart, sensor 1 with a boresight
+    error and gain mismatch): the range-dependent inversion (fraction 1, point targets) recovers theta to
+    0.05 deg; the single co-located table is farther off."""
+    from frontends.scanners.asr import asr_value, parallax_angles
+
+    beam = FmcwRadarModel().beam
+    sc = ScannerMeta()
+    h, e, gain = np.radians(sc.asr_offset_deg) / 2, 1.2, -0.8
+    r = np.repeat([0.8, 1.5, 3.0], 5)
+    th = np.tile(np.radians([-10.0, -5.0, 0.0, 5.0, 10.0]), 3)
+    d = sc.asr_separation / 2
+    a0 = np.arctan2(r * np.sin(th) - d, r * np.cos(th)) - h  # off sensor 0's boresight (sensor 0 on the left)
+    a1 = np.arctan2(r * np.sin(th) + d, r * np.cos(th)) + h - np.radians(e)
+    asr = asr_value(2 * beam.gain_db(a0), 2 * beam.gain_db(a1) + gain)
+    ang, inside = parallax_angles(asr, r, beam, sc.asr_offset_deg, 15.0, e, gain, sc.asr_separation, 1.0, step_deg=0.005)
+    assert inside.all()
+    assert np.max(np.abs(np.degrees(ang - th))) < 0.05
+    single, _ = AsrCalibration.from_beam(beam, sc.asr_offset_deg, 15.0, boresight_error_deg=e, gain_mismatch_db=gain).angle(asr)
+    assert np.max(np.abs(np.degrees(single - th))) > 2 * np.max(np.abs(np.degrees(ang - th)))
+    with pytest.raises(InputError, match="3 ranges for 15"):
+        parallax_angles(asr, r[:3], beam, sc.asr_offset_deg, 15.0, e, gain, sc.asr_separation, 1.0)

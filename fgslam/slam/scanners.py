@@ -41,6 +41,7 @@ from frontends.scanners.asr import (
     calibration_samples,
     estimate_asr_calibration,
     pairs_to_points,
+    parallax_angles,
 )
 from frontends.scanners.cycles import cycle_table_from_arrays
 from frontends.scanners.lateration import LaterationConfig, LaterationPoints, lateration_points
@@ -551,7 +552,16 @@ class ScannerSlam:
         acfg = self.config.asr
         mode = AsrMode.ZERO if technique is Technique.ASR else AsrMode.CALIBRATED
         cal = calibration or self.calibration
-        pts = pairs_to_points(pairs, cal, dataclasses.replace(acfg, mode=mode))
+        ai = None
+        ccfg = self.config.asr_calibration
+        if (mode is AsrMode.CALIBRATED and calibration is None and acfg.model_parallax and self.scanner.asr_separation > 0
+                and ccfg.parallax_fraction > 0):
+            est = self._calibration
+            ai = parallax_angles(pairs["asr"], pairs["range"], self.radar.beam, self.scanner.asr_offset_deg,
+                                 acfg.max_angle_deg, est.boresight_error_deg if est.boresight_used else 0.0,
+                                 est.gain_mismatch_db if est.gain_used else 0.0, self.scanner.asr_separation,
+                                 ccfg.parallax_fraction)
+        pts = pairs_to_points(pairs, cal, dataclasses.replace(acfg, mode=mode), ai)
         if technique is Technique.ASR:
             thr = np.array([-acfg.zero_threshold, acfg.zero_threshold])
             thr_angle = float(np.max(np.abs(cal.angle(thr)[0])))

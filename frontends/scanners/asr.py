@@ -23,7 +23,7 @@ from frontends.scanners.radar import BeamPattern
 
 __all__ = ["AsrMode", "AsrConfig", "AsrCalibration", "AsrPoints", "asr_value", "asr_pairs", "pairs_to_points", "asr_points",
            "AsrSelfCalibrationConfig", "AsrCalibrationEstimate", "calibration_samples", "estimate_asr_calibration",
-           "parallax_deg"]
+           "parallax_deg", "parallax_angles"]
 
 
 class AsrMode(enum.Enum):
@@ -37,6 +37,7 @@ class AsrConfig:
     zero_threshold: float = 0.1
     max_angle_deg: float = 15.0
     range_gate: float = 0.15
+    model_parallax: bool = True
 
     def __post_init__(self) -> None:
         if not (0 < self.zero_threshold < 1):
@@ -127,12 +128,18 @@ def asr_pairs(table: CycleTable, range_gate: float) -> dict[str, np.ndarray]:
     }
 
 
-def pairs_to_points(pairs: dict[str, np.ndarray], calibration: AsrCalibration | None, cfg: AsrConfig) -> AsrPoints:
-    """Object positions (platform frame) from :func:`asr_pairs` output, by ``cfg.mode`` (see module docstring)."""
+def pairs_to_points(pairs: dict[str, np.ndarray], calibration: AsrCalibration | None, cfg: AsrConfig,
+                    angle_inside: tuple[np.ndarray, np.ndarray] | None = None) -> AsrPoints:
+    """Object positions (platform frame) from :func:`asr_pairs` output, by ``cfg.mode`` (see module docstring);
+    in calibrated mode ``angle_inside`` (e.g. :func:`parallax_angles`) replaces the single table's inversion."""
     asr = pairs["asr"]
     if cfg.mode is AsrMode.ZERO:
         keep = np.abs(asr) <= cfg.zero_threshold
         angle = np.zeros(len(asr))
+    elif angle_inside is not None:
+        angle, keep = angle_inside
+        if len(angle) != len(asr) or len(keep) != len(asr):
+            raise InputError(f"{len(angle)} angles for {len(asr)} ASR pairs")
     else:
         if calibration is None:
             raise InputError("calibrated ASR needs a calibration table")
@@ -289,7 +296,7 @@ def calibration_samples(table: CycleTable, pairs: dict[str, np.ndarray], cfg: As
       peaks when its boresight points at the object; for a sensor-0 and a sensor-1 track of the same object the
       peak angles differ by ``offset - boresight_error`` (sample = ``offset + (peak0 - peak1)``), with no
       assumption on the beam's shape. Sensor 0 is the reference: its boresight defines the platform's ``+offset/2``.
-      On a point target at range ``r`` the pair's separation ``s`` shrinks the peak separation by the parallax
+      On a point target at range ``r`` the pair's separation ``s`` widens the peak separation by the parallax
       :func:`parallax_deg` (about 1.1° at 2 m for 4 cm); walls show a part of it (measured in the simulator: the
       bias vanishes with ``s = 0``). :func:`estimate_asr_calibration` corrects it, so each sample carries its
       range (``separation_range_m``, the mean of the two tracks' ranges).
@@ -338,8 +345,9 @@ def calibration_samples(table: CycleTable, pairs: dict[str, np.ndarray], cfg: As
 def parallax_deg(range_m: np.ndarray, pair_separation_m: float, offset_deg: float) -> np.ndarray:
     """Parallax of the ASR pair on a point target at ``range_m (N,)`` from the rotation axis: the two sensors sit
     ``pair_separation_m`` apart across the boresight, each facing ``±offset/2``, so sensor 0 points at the target
-    ``asin(s cos(offset/2) / 2r)`` later and sensor 1 as much earlier than from the axis, and their power peaks
-    are ``2 asin(s cos(offset/2) / 2r)`` (deg) closer together than ``offset - boresight_error``."""
+    ``asin(s cos(offset/2) / 2r)`` farther round than from the axis and sensor 1 as much the other way: their power
+    peaks are ``2 asin(s cos(offset/2) / 2r)`` (deg) farther apart than ``offset - boresight_error``, so a
+    boresight sample ``offset + (peak0 - peak1)`` reads that much low."""
     r = np.asarray(range_m, dtype=float)
     if np.any(~np.isfinite(r)) or np.any(r <= 0):
         raise InputError("parallax: ranges must be finite and > 0")
@@ -347,6 +355,28 @@ def parallax_deg(range_m: np.ndarray, pair_separation_m: float, offset_deg: floa
         raise InputError(f"parallax: pair separation must be >= 0, got {pair_separation_m!r}")
     x = np.clip(pair_separation_m * np.cos(np.radians(offset_deg) / 2) / (2 * r), -1.0, 1.0)
     return np.degrees(2 * np.arcsin(x))
+
+
+def parallax_angles(
+    asr: np.ndarray, range_m: np.ndarray, beam: BeamPattern, offset_deg: float, max_angle_deg: float,
+    boresight_error_deg: float, gain_mismatch_db: float, pair_separation_m: float, fraction: float,
+    step_deg: float = 0.02,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(angle, inside)`` of each ASR pair with the pair geometry: seen from sensors ``s`` apart, an object at
+    range ``r`` lies ``asin(s cos(offset/2) / 2r)`` farther off each boresight than from the axis, so the pair acts
+    as a co-located one with ``offset + fraction * parallax_deg(r)``; one table per ``step_deg`` of that offset."""
+    a = np.asarray(asr, dtype=float).reshape(-1)
+    eff = fraction * parallax_deg(range_m, pair_separation_m, offset_deg).reshape(-1)
+    if eff.shape != a.shape:
+        raise InputError(f"{len(eff)} ranges for {len(a)} ASR values")
+    key = np.round(eff / step_deg).astype(np.int64)
+    angle, inside = np.zeros(len(a)), np.zeros(len(a), dtype=bool)
+    for k in np.unique(key):
+        m = key == k
+        cal = AsrCalibration.from_beam(beam, offset_deg + k * step_deg, max_angle_deg,
+                                       boresight_error_deg=boresight_error_deg, gain_mismatch_db=gain_mismatch_db)
+        angle[m], inside[m] = cal.angle(a[m])
+    return angle, inside
 
 
 def _robust_mean(v: np.ndarray) -> tuple[float, float]:
