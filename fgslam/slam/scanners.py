@@ -533,10 +533,12 @@ class ScannerSlam:
             return asr_pairs(cycle_table_from_arrays(*([np.zeros(0)] * 7), 1, self._rev_scanner), 1.0) | {"pose": np.zeros(0, np.int64)}
         return {key: np.concatenate([p[key] for p in self._asr_pairs]) for key in self._asr_pairs[0]}
 
-    def points(self, technique: Technique, calibration: AsrCalibration | None = None, shadow: bool = True) -> TechniquePoints:
+    def points(self, technique: Technique, calibration: AsrCalibration | None = None, shadow: bool = True,
+               parallax: bool = True) -> TechniquePoints:
         """All points of ``technique`` so far (platform frame of each point's pose); calibrated ASR uses
-        ``calibration`` when given, else the current (learnt or nominal) one; ``shadow=False`` skips the map's
-        shadow filter."""
+        ``calibration`` when given, else the current (learnt or nominal) one, with the pair geometry
+        (:func:`frontends.scanners.asr.parallax_angles`) unless ``parallax=False`` or ``asr.model_parallax`` is
+        off; ``shadow=False`` skips the map's shadow filter."""
         mc = self.config.map
         if technique in (Technique.LATERATION, Technique.LATERATION_RAW):
             lat = self.lateration_candidates()
@@ -554,8 +556,8 @@ class ScannerSlam:
         cal = calibration or self.calibration
         ai = None
         ccfg = self.config.asr_calibration
-        if (mode is AsrMode.CALIBRATED and calibration is None and acfg.model_parallax and self.scanner.asr_separation > 0
-                and ccfg.parallax_fraction > 0):
+        if (mode is AsrMode.CALIBRATED and calibration is None and parallax and acfg.model_parallax
+                and self.scanner.asr_separation > 0 and ccfg.parallax_fraction > 0):
             est = self._calibration
             ai = parallax_angles(pairs["asr"], pairs["range"], self.radar.beam, self.scanner.asr_offset_deg,
                                  acfg.max_angle_deg, est.boresight_error_deg if est.boresight_used else 0.0,
@@ -636,7 +638,9 @@ class ScannerSlam:
         sc = self.config.slam
         if not sc.enabled or k not in self._odometry:
             return
-        tp = self.points(sc.technique, shadow=False)  # matching keeps every point (measured: the filter hurt CSM)
+        # matching keeps every point (measured: the filter hurt CSM) and the co-located ASR inversion (measured on the
+        # tuned-on 2 m hallway seed 1: with the parallax inversion SLAM went 0.673 -> 0.841 m)
+        tp = self.points(sc.technique, shadow=False, parallax=False)
         pts = _voxel_thin(tp.points_xy[tp.pose == k], sc.voxel)
         self._scans[k] = Scan(pts) if len(pts) >= sc.min_points else None
         odo = self._odometry
