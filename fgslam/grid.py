@@ -6,6 +6,7 @@ writer flips rows so that row 0 of the PGM is the top (largest y), as map_server
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,6 +24,7 @@ __all__ = [
     "occupancy_to_trinary",
     "write_map_server",
     "read_map_server",
+    "write_map_png",
     "MAP_FREE",
     "MAP_OCCUPIED",
     "MAP_UNKNOWN",
@@ -132,6 +134,24 @@ class LogOddsGrid:
         seen = np.bincount(flat, minlength=n).reshape(self.spec.shape) > 0
         self.logodds = np.clip(self.logodds + delta, self.l_min, self.l_max)
         self.observed |= seen
+
+    def update_ray_samples(self, origins_xy: np.ndarray, deltas_xy: np.ndarray, lengths: np.ndarray,
+                           n_steps: np.ndarray, step: float, increments: np.ndarray) -> None:
+        """Add ``increments[i]`` to the cell of every sample ``origins_xy[i] + (k + 0.5) * step / lengths[i] *
+        deltas_xy[i]``, ``k = 0 .. n_steps[i] - 1``, along each ray ``i`` (samples outside the grid are skipped).
+
+        The same sums, in the same order, as ``update_cells`` over the flattened samples, without building them
+        (a compiled loop: a tunnel run's rays hold millions of samples)."""
+        o = np.ascontiguousarray(origins_xy, dtype=float).reshape(-1, 2)
+        d = np.ascontiguousarray(deltas_xy, dtype=float).reshape(-1, 2)
+        n = self.spec.width * self.spec.height
+        delta = np.zeros(n)
+        seen = np.zeros(n, dtype=bool)
+        _numba_ray_kernel()(o, d, np.ascontiguousarray(lengths, dtype=float), np.asarray(n_steps, dtype=np.int64),
+                            np.ascontiguousarray(increments, dtype=float), float(step), self.spec.origin_x,
+                            self.spec.origin_y, self.spec.resolution, self.spec.width, self.spec.height, delta, seen)
+        self.logodds = np.clip(self.logodds + delta.reshape(self.spec.shape), self.l_min, self.l_max)
+        self.observed |= seen.reshape(self.spec.shape)
 
     def update_rays(
         self,
@@ -255,6 +275,40 @@ def write_map_server(
     }
     yml.write_text(yaml.safe_dump(meta, sort_keys=False), encoding="utf-8")
     return pgm, yml
+
+
+def write_map_png(
+    path: str | Path,
+    spec: GridSpec,
+    grey: np.ndarray,
+    tracks: tuple = (),
+    min_width: int = 1200,
+    max_side: int = 6000,
+) -> Path:
+    """``grey (height, width) uint8`` (this module's row order, row 0 = lowest y) as an RGB PNG with the top at the
+    largest y, magnified by an integer factor to at least ``min_width`` pixels (shrunk to at most ``max_side``), and
+    each track ``(poses_xy (N,2) world, (r, g, b), label)`` drawn over it in order, its label in a legend.
+
+    Drawn with PIL, not matplotlib: importing and laying out a matplotlib figure cost about a second per run."""
+    from PIL import ImageDraw
+
+    img = Image.fromarray(np.flipud(np.asarray(grey, dtype=np.uint8)), mode="L").convert("RGB")
+    w, h = img.size
+    scale = float(max(1, min_width // max(w, 1)))
+    if max(w, h) * scale > max_side:
+        scale = max_side / max(w, h)
+    if scale != 1.0:
+        img = img.resize((max(1, int(round(w * scale))), max(1, int(round(h * scale)))), Image.NEAREST)
+    draw = ImageDraw.Draw(img)
+    for i, (xy, rgb, label) in enumerate(tracks):
+        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        px = (xy[:, 0] - spec.origin_x) / spec.resolution * scale
+        py = img.size[1] - (xy[:, 1] - spec.origin_y) / spec.resolution * scale
+        if len(xy) > 1:
+            draw.line(list(zip(px.tolist(), py.tolist())), fill=tuple(rgb), width=3 if i == 0 and len(tracks) > 1 else 1)
+        draw.text((6, 4 + 12 * i), str(label), fill=tuple(rgb))
+    img.save(path)
+    return Path(path)
 
 
 def read_map_server(yaml_path: str | Path) -> tuple[GridSpec, np.ndarray]:
@@ -457,3 +511,28 @@ def _numba_beam_kernel():
 
     _KERNEL.append(kernel)
     return kernel
+
+
+_RAY_KERNEL = None
+
+
+def _numba_ray_kernel():
+    """The compiled sample loop of ``LogOddsGrid.update_ray_samples`` (no fastmath: bit-identical to numpy)."""
+    global _RAY_KERNEL
+    if _RAY_KERNEL is None:
+        from fgslam._numba import numba
+
+        @numba.njit(cache=True, nogil=True)
+        def kernel(o, d, lengths, n_steps, inc, step, ox, oy, res, width, height, delta, seen):
+            for i in range(len(o)):
+                for k in range(n_steps[i]):
+                    frac = (k + 0.5) * step / lengths[i]
+                    fx = math.floor((o[i, 0] + frac * d[i, 0] - ox) / res)
+                    fy = math.floor((o[i, 1] + frac * d[i, 1] - oy) / res)
+                    if fx >= 0 and fx < width and fy >= 0 and fy < height:
+                        c = fy * width + fx
+                        delta[c] += inc[i]
+                        seen[c] = True
+
+        _RAY_KERNEL = kernel
+    return _RAY_KERNEL

@@ -19,7 +19,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
-from scipy.stats import chi2
 
 from fgslam import se2
 from fgslam.errors import ConfigError, InputError
@@ -167,30 +166,12 @@ class LookupTable:
         cx = np.floor((pts[:, 0] - lo[0]) / res).astype(np.int64)
         cy = np.floor((pts[:, 1] - lo[1]) / res).astype(np.int64)
         radius = np.ceil(reach / res).astype(np.int64) + 1
-        # Bucket points by stamp radius (rounded up to a multiple of 2 cells: few buckets, little waste) so each
-        # bucket is one vectorised stamp.
-        bucket = 2 * np.ceil(np.maximum(radius, 1) / 2.0).astype(int)
-        for b in np.unique(bucket):
-            idx_b = np.flatnonzero(bucket == b)
-            rad = int(b)
-            off = np.arange(-rad, rad + 1)
-            per_point = len(off) ** 2
-            step = max(1, _CHUNK // per_point)
-            for start in range(0, len(idx_b), step):
-                sel = idx_b[start : start + step]
-                gx = cx[sel, None, None] + off[None, None, :]  # (n, 1, P)
-                gy = cy[sel, None, None] + off[None, :, None]  # (n, P, 1)
-                dx = lo[0] + (gx + 0.5) * res - pts[sel, 0, None, None]
-                dy = lo[1] + (gy + 0.5) * res - pts[sel, 1, None, None]
-                m2 = (
-                    inv[sel, 0, 0, None, None] * dx * dx
-                    + 2.0 * inv[sel, 0, 1, None, None] * dx * dy
-                    + inv[sel, 1, 1, None, None] * dy * dy
-                )
-                val = -0.5 * m2
-                gxb, gyb = np.broadcast_arrays(gx, gy)
-                keep = (val > config.floor) & (gxb >= 0) & (gxb < width) & (gyb >= 0) & (gyb < height)
-                np.maximum.at(grid, gyb[keep] * width + gxb[keep], val[keep])
+        # Stamp radius rounded up to a multiple of 2 cells (the former vectorised buckets; the max is the same).
+        bucket = 2 * np.ceil(np.maximum(radius, 1) / 2.0).astype(np.int64)
+        _kernels().stamp(grid, width, height, cx, cy, bucket, np.ascontiguousarray(pts[:, 0]),
+                         np.ascontiguousarray(pts[:, 1]), np.ascontiguousarray(inv[:, 0, 0]),
+                         np.ascontiguousarray(inv[:, 0, 1]), np.ascontiguousarray(inv[:, 1, 1]), float(lo[0]),
+                         float(lo[1]), float(res), float(config.floor))
         values = grid.reshape(height, width).astype(np.float32)
         source_cov = None if cov_xy is None else np.asarray(cov_xy, dtype=float).copy()
         members = None
@@ -824,29 +805,23 @@ def _refine(prob: _Problem, best: np.ndarray, mean: np.ndarray, cov: np.ndarray,
 
 def _bilinear_scores(prob: _Problem, offsets: np.ndarray) -> np.ndarray:
     """``s`` at poses ``prior + offsets (M,3)`` with bilinear interpolation of the padded table."""
-    grid = prob.levels[0]
-    res = prob.resolution
     th = prob.prior[2] + offsets[:, 2]
-    c, s = np.cos(th)[:, None], np.sin(th)[:, None]
-    px, py = prob.points_xy[:, 0][None, :], prob.points_xy[:, 1][None, :]
-    gx = (prob.prior[0] + offsets[:, 0:1] + c * px - s * py - prob.origin[0]) / res - 0.5 + prob.pad
-    gy = (prob.prior[1] + offsets[:, 1:2] + s * px + c * py - prob.origin[1]) / res - 0.5 + prob.pad
-    gx = np.clip(gx, 0.0, prob.row - 2.0)
-    gy = np.clip(gy, 0.0, prob.height - 2.0)
-    ix, iy = np.floor(gx).astype(np.int64), np.floor(gy).astype(np.int64)
-    tx, ty = gx - ix, gy - iy
-    i00 = iy * prob.row + ix
-    v = (grid[i00] * (1 - tx) * (1 - ty) + grid[i00 + 1] * tx * (1 - ty)
-         + grid[i00 + prob.row] * (1 - tx) * ty + grid[i00 + prob.row + 1] * tx * ty)
+    v = np.empty((len(offsets), len(prob.points_xy)))
+    _kernels().bilinear(prob.levels[0], prob.prior[0] + offsets[:, 0], prob.prior[1] + offsets[:, 1], np.cos(th),
+                        np.sin(th), np.ascontiguousarray(prob.points_xy[:, 0]),
+                        np.ascontiguousarray(prob.points_xy[:, 1]), float(prob.origin[0]), float(prob.origin[1]),
+                        float(prob.resolution), float(prob.pad), int(prob.row), int(prob.height), v)
     return v @ prob.weights
 
 
 _CLUSTER = 1.0  # m; scan patches whose residuals may err together (the sandwich covariance's clusters)
 _RESCALE_TOLERANCE = 1.25  # variance factors up to this are left to the table as built (one search, not two)
 _GATE_PROB = 0.99  # residuals beyond this chi-square quantile (at the current scale) are outliers or clutter
-_GATE = {d: float(chi2.ppf(_GATE_PROB, d)) for d in (1, 2)}
-_TRUNCATED_MEAN = {d: float(chi2.cdf(_GATE[d], d + 2) / _GATE_PROB) for d in (1, 2)}  # E[X | X < gate] / d
-_MEDIAN = {d: float(chi2.median(d)) for d in (1, 2)}
+# chi-square constants for 1 and 2 dof, as literals so that importing the matcher does not import scipy.stats
+# (about a second); tests/test_csm_speed.py checks them against scipy.stats.chi2:
+_GATE = {1: 6.6348966010212145, 2: 9.21034037197618}  # chi2.ppf(_GATE_PROB, d)
+_TRUNCATED_MEAN = {1: 0.9247558993726854, 2: 0.9534831294344637}  # chi2.cdf(_GATE[d], d + 2) / _GATE_PROB
+_MEDIAN = {1: 0.454936423119572, 2: 1.386294361119891}  # chi2.median(d)
 
 
 def _member_pose_cov(table: LookupTable) -> np.ndarray:
@@ -1215,3 +1190,60 @@ def _greedy_lower_bound(prob, depth, a, kx, ky, bound, n_start: int = 4) -> tupl
     if depth == 0:
         return float(bound.max()), 0
     return float(_score_nodes(prob, 0, ca, cx, cy).max()), evaluated
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Compiled kernels (numba, cached on disk by fgslam._numba). Each writes out, element by element, the same float
+# operations in the same order as the numpy expression it replaced (no fastmath: no reassociation, no fused
+# multiply-add), so the results are bit-identical; tests/test_csm_speed.py checks them against those expressions.
+# ----------------------------------------------------------------------------------------------------------------
+
+_KERNELS = None
+
+
+def _kernels():
+    """The compiled kernels (compiled or loaded from the cache on first use)."""
+    global _KERNELS
+    if _KERNELS is None:
+        from fgslam._numba import numba
+
+        @numba.njit(cache=True, nogil=True)
+        def bilinear(grid, ox, oy, c, s, px, py, origin_x, origin_y, res, pad, row, height, out):
+            # gx = (ox + c px - s py - origin_x) / res - 0.5 + pad, clipped to the padded grid; bilinear weights
+            hi_x, hi_y = row - 2.0, height - 2.0
+            for m in range(out.shape[0]):
+                cm, sm, oxm, oym = c[m], s[m], ox[m], oy[m]
+                for i in range(out.shape[1]):
+                    gx = (oxm + cm * px[i] - sm * py[i] - origin_x) / res - 0.5 + pad
+                    gy = (oym + sm * px[i] + cm * py[i] - origin_y) / res - 0.5 + pad
+                    gx = min(max(gx, 0.0), hi_x)
+                    gy = min(max(gy, 0.0), hi_y)
+                    fx, fy = math.floor(gx), math.floor(gy)
+                    tx, ty = gx - fx, gy - fy
+                    i00 = int(fy) * row + int(fx)
+                    out[m, i] = (np.float64(grid[i00]) * (1 - tx) * (1 - ty) + np.float64(grid[i00 + 1]) * tx * (1 - ty)
+                                 + np.float64(grid[i00 + row]) * (1 - tx) * ty
+                                 + np.float64(grid[i00 + row + 1]) * tx * ty)
+
+        @numba.njit(cache=True, nogil=True)
+        def stamp(grid, width, height, cx, cy, radius, px, py, a, b, d, lo_x, lo_y, res, floor):
+            # grid[cell] = max(grid[cell], -0.5 * d^T C^-1 d) over each point's (2 r + 1)^2 stamp, above the floor
+            for j in range(len(cx)):
+                r = radius[j]
+                for oy in range(-r, r + 1):
+                    gy = cy[j] + oy
+                    if gy < 0 or gy >= height:
+                        continue
+                    dy = lo_y + (gy + 0.5) * res - py[j]
+                    for ox in range(-r, r + 1):
+                        gx = cx[j] + ox
+                        if gx < 0 or gx >= width:
+                            continue
+                        dx = lo_x + (gx + 0.5) * res - px[j]
+                        val = -0.5 * (a[j] * dx * dx + 2.0 * b[j] * dx * dy + d[j] * dy * dy)
+                        k = gy * width + gx
+                        if val > floor and val > grid[k]:
+                            grid[k] = val
+
+        _KERNELS = type("_Kernels", (), {"bilinear": staticmethod(bilinear), "stamp": staticmethod(stamp)})
+    return _KERNELS

@@ -16,7 +16,7 @@ import numpy as np
 from fgslam.backend import Backend, EdgeKind
 from fgslam.config import save_yaml, to_dict
 from fgslam.errors import ConfigError
-from fgslam.grid import GridSpec, LogOddsGrid, occupancy_to_trinary, write_map_server
+from fgslam.grid import GridSpec, LogOddsGrid, occupancy_to_trinary, write_map_png, write_map_server
 from fgslam.io.radarlog import RadarLog, write_detections_csv
 from fgslam.io.tum import write_tum_trajectory_file
 from fgslam.outputs import prepare_output_dir, write_json
@@ -156,24 +156,12 @@ def _write_graph(path: Path, backend: Backend, scale: float) -> None:
 
 
 def _map_png(path: Path, spec: GridSpec, grid: LogOddsGrid, traj: Trajectory, gt: Trajectory | None, label: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    extent = [spec.origin_x, spec.origin_x + spec.width * spec.resolution, spec.origin_y, spec.origin_y + spec.height * spec.resolution]
-    fig, ax = plt.subplots(figsize=(12, 4.5))
-    ax.imshow(1.0 - grid.probability(), origin="lower", extent=extent, cmap="gray", vmin=0, vmax=1)
-    if gt is not None:
-        ax.plot(gt.poses_xyt[:, 0], gt.poses_xyt[:, 1], "g--", lw=1, label="ground truth")
-    ax.plot(traj.poses_xyt[:, 0], traj.poses_xyt[:, 1], "r-", lw=1, label=label)
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_aspect("equal")
-    ax.legend(loc="upper right", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    """map.png: the occupancy probability (white free, black occupied), the ground truth (green, when the log has
+    it) under the estimate (red)."""
+    grey = np.round(255.0 * (1.0 - grid.probability())).astype(np.uint8)
+    tracks = [] if gt is None else [(gt.poses_xyt[:, :2], (40, 170, 40), "ground truth")]
+    tracks.append((traj.poses_xyt[:, :2], (220, 30, 30), label))
+    write_map_png(path, spec, grey, tuple(tracks))
 
 
 def detection_table(log: RadarLog, result: RevisedResult) -> dict[str, np.ndarray]:

@@ -48,7 +48,6 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 from fgslam import se2
 from fgslam.backend import Backend
@@ -331,14 +330,18 @@ class PredictionConfig:
 
 
 class TrackFilter:
-    """Linear Kalman filter (filterpy) along a straight track: state ``[x, v, y, θ]`` in the track frame."""
+    """Linear Kalman filter along a straight track: state ``[x, v, y, θ]`` in the track frame.
+
+    The equations are filterpy's ``KalmanFilter`` (``x = F x``, ``P = F P Fᵀ + Q``; the Joseph-form update),
+    written out with the same numpy calls in the same order so that the online objects do not import filterpy,
+    whose package import pulls in ``scipy.stats`` (about a second per command); ``tests/test_track_filter.py``
+    checks the two step by step.
+    """
 
     def __init__(self, cfg: PredictionConfig, start_xyt: np.ndarray, start_sigma: tuple[float, float, float]):
         self.cfg = cfg
-        kf = KalmanFilter(dim_x=4, dim_z=1)
-        kf.x = np.array([start_xyt[0], 0.0, start_xyt[1], start_xyt[2]], dtype=float).reshape(4, 1)
-        kf.P = np.diag([start_sigma[0] ** 2, 0.5**2, start_sigma[1] ** 2, start_sigma[2] ** 2])
-        self.kf = kf
+        self.x = np.array([start_xyt[0], 0.0, start_xyt[1], start_xyt[2]], dtype=float).reshape(4, 1)
+        self.P = np.diag([start_sigma[0] ** 2, 0.5**2, start_sigma[1] ** 2, start_sigma[2] ** 2])
 
     def predict(self, dt: float) -> None:
         c = self.cfg
@@ -349,38 +352,48 @@ class TrackFilter:
         Q[:2, :2] = q * np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]])
         Q[2, 2] = c.lateral_walk_sigma**2
         Q[3, 3] = c.heading_walk_sigma**2
-        self.kf.predict(F=F, Q=Q)
+        self.x = np.dot(F, self.x)
+        self.P = np.dot(np.dot(F, self.P), F.T) + Q
+
+    def _update(self, z: np.ndarray, R: np.ndarray, H: np.ndarray) -> None:
+        y = z - np.dot(H, self.x)
+        PHT = np.dot(self.P, H.T)
+        S = np.dot(H, PHT) + R
+        K = np.dot(PHT, np.linalg.inv(S))
+        self.x = self.x + np.dot(K, y)
+        I_KH = np.eye(4) - np.dot(K, H)
+        self.P = np.dot(np.dot(I_KH, self.P), I_KH.T) + np.dot(np.dot(K, R), K.T)
 
     def update_velocity(self, v: float, sigma: float) -> None:
-        self.kf.update(np.array([[v]]), R=np.array([[sigma**2]]), H=np.array([[0.0, 1.0, 0.0, 0.0]]))
+        self._update(np.array([[v]]), np.array([[sigma**2]]), np.array([[0.0, 1.0, 0.0, 0.0]]))
 
     def update_pose(self, xyt: np.ndarray, cov: np.ndarray) -> None:
         """Absolute pose ``[x, y, θ]`` (track frame) with a 3x3 covariance on those axes."""
         H = np.zeros((3, 4))
         H[0, 0] = H[1, 2] = H[2, 3] = 1.0
         z = np.asarray(xyt, dtype=float).reshape(3, 1).copy()
-        z[2, 0] = self.kf.x[3, 0] + se2.wrap(z[2, 0] - self.kf.x[3, 0])
-        self.kf.update(z, R=np.asarray(cov, dtype=float), H=H)
+        z[2, 0] = self.x[3, 0] + se2.wrap(z[2, 0] - self.x[3, 0])
+        self._update(z, np.asarray(cov, dtype=float), H)
 
     def update_rail(self, rail: Rail) -> None:
         H = np.zeros((2, 4))
         H[0, 2] = H[1, 3] = 1.0
-        self.kf.update(np.zeros((2, 1)), R=np.diag([rail.lateral_sigma**2, rail.heading_sigma**2]), H=H)
+        self._update(np.zeros((2, 1)), np.diag([rail.lateral_sigma**2, rail.heading_sigma**2]), H)
 
     @property
     def pose(self) -> np.ndarray:
-        x = self.kf.x[:, 0]
+        x = self.x[:, 0]
         return np.array([x[0], x[2], x[3]])
 
     @property
     def velocity(self) -> float:
-        return float(self.kf.x[1, 0])
+        return float(self.x[1, 0])
 
     @property
     def pose_covariance(self) -> np.ndarray:
         """3x3 covariance of ``[x, y, θ]`` (track frame)."""
         idx = [0, 2, 3]
-        return np.asarray(self.kf.P)[np.ix_(idx, idx)].copy()
+        return np.asarray(self.P)[np.ix_(idx, idx)].copy()
 
 
 def tangent_to_world(cov_body: np.ndarray, theta: float) -> np.ndarray:

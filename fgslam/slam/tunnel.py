@@ -943,12 +943,8 @@ def detection_maps(robot_poses_xyt: np.ndarray, scan: np.ndarray, points_sensor_
     length = np.minimum(np.linalg.norm(p - o, axis=1), cfg.max_ray)
     n_steps = np.maximum((length / cfg.resolution).astype(int) - 1, 0)
     if n_steps.sum() > 0:
-        ray = np.repeat(np.arange(len(o)), n_steps)
-        offs = np.arange(n_steps.sum()) - np.repeat(np.cumsum(n_steps) - n_steps, n_steps)
-        frac = (offs + 0.5) * cfg.resolution / np.maximum(np.linalg.norm(p - o, axis=1), 1e-9)[ray]
-        samples = o[ray] + frac[:, None] * (p - o)[ray]
-        flat, inside = spec.flat_index(samples)
-        grid.update_cells(flat[inside], -cfg.miss * w[ray][inside])
+        grid.update_ray_samples(o, p - o, np.maximum(np.linalg.norm(p - o, axis=1), 1e-9), n_steps, cfg.resolution,
+                                -cfg.miss * w)
     flat, inside = spec.flat_index(p)
     grid.update_cells(flat[inside], cfg.hit * w[inside])
     return spec, hits, grid

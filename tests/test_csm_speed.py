@@ -1,0 +1,115 @@
+"""The matcher's compiled kernels (frontends.csm._kernels) against the numpy expressions they replaced, bit for bit,
+and the chi-square literals against scipy.stats (simulated scenes and random covariances)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from frontends import csm
+from frontends.csm import CorrelativeScanMatcher, LookupTable, LookupTableConfig, MatcherConfig, SearchWindow
+from frontends.sensor import RadarSensorModel
+from frontends.sim.csm_pairs import laser_observe, radar_pair, structured_scene
+
+
+def _stamp_numpy(pts, cov, config):
+    """The former vectorised rasterisation of ``LookupTable.from_points`` (buckets + ``np.maximum.at``)."""
+    res = config.resolution
+    det = cov[:, 0, 0] * cov[:, 1, 1] - cov[:, 0, 1] * cov[:, 1, 0]
+    tr = cov[:, 0, 0] + cov[:, 1, 1]
+    lam_max = 0.5 * tr + np.sqrt(np.maximum(0.25 * tr**2 - det, 0.0))
+    reach = config.floor_sigmas * np.sqrt(lam_max)
+    lo = np.min(pts - reach[:, None], axis=0) - res
+    hi = np.max(pts + reach[:, None], axis=0) + res
+    width, height = (np.ceil((hi - lo) / res).astype(int) + 1).tolist()
+    grid = np.full(width * height, config.floor, dtype=np.float64)
+    inv = np.empty_like(cov)
+    inv[:, 0, 0] = cov[:, 1, 1] / det
+    inv[:, 1, 1] = cov[:, 0, 0] / det
+    inv[:, 0, 1] = inv[:, 1, 0] = -cov[:, 0, 1] / det
+    cx = np.floor((pts[:, 0] - lo[0]) / res).astype(np.int64)
+    cy = np.floor((pts[:, 1] - lo[1]) / res).astype(np.int64)
+    radius = np.ceil(reach / res).astype(np.int64) + 1
+    bucket = 2 * np.ceil(np.maximum(radius, 1) / 2.0).astype(int)
+    for b in np.unique(bucket):
+        sel = np.flatnonzero(bucket == b)
+        off = np.arange(-int(b), int(b) + 1)
+        gx = cx[sel, None, None] + off[None, None, :]
+        gy = cy[sel, None, None] + off[None, :, None]
+        dx = lo[0] + (gx + 0.5) * res - pts[sel, 0, None, None]
+        dy = lo[1] + (gy + 0.5) * res - pts[sel, 1, None, None]
+        m2 = (inv[sel, 0, 0, None, None] * dx * dx + 2.0 * inv[sel, 0, 1, None, None] * dx * dy
+              + inv[sel, 1, 1, None, None] * dy * dy)
+        val = -0.5 * m2
+        gxb, gyb = np.broadcast_arrays(gx, gy)
+        keep = (val > config.floor) & (gxb >= 0) & (gxb < width) & (gyb >= 0) & (gyb < height)
+        np.maximum.at(grid, gyb[keep] * width + gxb[keep], val[keep])
+    return grid.reshape(height, width).astype(np.float32), lo
+
+
+def _bilinear_numpy(prob, offsets):
+    """The former numpy ``_bilinear_scores``."""
+    grid = prob.levels[0]
+    res = prob.resolution
+    th = prob.prior[2] + offsets[:, 2]
+    c, s = np.cos(th)[:, None], np.sin(th)[:, None]
+    px, py = prob.points_xy[:, 0][None, :], prob.points_xy[:, 1][None, :]
+    gx = (prob.prior[0] + offsets[:, 0:1] + c * px - s * py - prob.origin[0]) / res - 0.5 + prob.pad
+    gy = (prob.prior[1] + offsets[:, 1:2] + s * px + c * py - prob.origin[1]) / res - 0.5 + prob.pad
+    gx = np.clip(gx, 0.0, prob.row - 2.0)
+    gy = np.clip(gy, 0.0, prob.height - 2.0)
+    ix, iy = np.floor(gx).astype(np.int64), np.floor(gy).astype(np.int64)
+    tx, ty = gx - ix, gy - iy
+    i00 = iy * prob.row + ix
+    v = (grid[i00] * (1 - tx) * (1 - ty) + grid[i00 + 1] * tx * (1 - ty)
+         + grid[i00 + prob.row] * (1 - tx) * ty + grid[i00 + prob.row + 1] * tx * ty)
+    return v @ prob.weights
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_rasterisation_equals_numpy_stamps(seed):
+    """Random anisotropic point covariances (radar-like), several stamp radii, points at the grid border."""
+    rng = np.random.default_rng(seed)
+    n = 400
+    pts = rng.uniform(-6, 6, (n, 2))
+    a = rng.normal(size=(n, 2, 2)) * rng.uniform(0.005, 0.15, (n, 1, 1))
+    cov_in = a @ np.swapaxes(a, 1, 2)
+    config = LookupTableConfig(resolution=0.05, sigma=0.01)
+    table = LookupTable.from_points(pts, config, cov_in)
+    expected, lo = _stamp_numpy(pts, table.point_cov.copy(), config)
+    assert (table.origin_x, table.origin_y) == (float(lo[0]), float(lo[1]))
+    assert np.array_equal(table.values, expected)
+
+
+def test_rasterisation_isotropic_laser_table():
+    rng = np.random.default_rng(5)
+    ref = laser_observe(structured_scene(0.005), np.zeros(3), rng, 0.02, n_points=1500)
+    config = LookupTableConfig(resolution=0.05, sigma=math.sqrt(2) * 0.02)
+    table = LookupTable.from_scan(ref, config)
+    expected, _ = _stamp_numpy(ref.points_xy, table.point_cov.copy(), config)
+    assert np.array_equal(table.values, expected)
+
+
+def test_bilinear_scores_equal_numpy():
+    """Sub-cell poses over a window, including poses whose points leave the padded grid (clipped)."""
+    pair = radar_pair(np.random.default_rng(4), RadarSensorModel(), np.array([0.3, 0.1, 0.02]), 60)
+    ref, scan = pair.reference, pair.query
+    table = LookupTable.from_scan(ref, LookupTableConfig(resolution=0.1))
+    matcher = CorrelativeScanMatcher(MatcherConfig(window=SearchWindow(0.5, 0.5, math.radians(4))))
+    use = scan.weights > 0
+    pts, w = scan.points_xy[use], scan.weights[use].astype(float)
+    prob = matcher._prepare(pts, w, table, np.array([0.1, -0.2, 0.01]), 5, 5, 3, math.radians(0.5))
+    rng = np.random.default_rng(9)
+    offsets = rng.normal(0, 0.3, (729, 3)) * np.array([1.0, 1.0, 0.05])
+    offsets[:5] = [[1e3, 0, 0], [-1e3, 0, 0], [0, 1e3, 0], [0, -1e3, 0], [0, 0, 3.0]]
+    assert np.array_equal(csm._bilinear_scores(prob, offsets), _bilinear_numpy(prob, offsets))
+
+
+def test_chi2_literals_match_scipy():
+    chi2 = pytest.importorskip("scipy.stats").chi2
+    for d in (1, 2):
+        assert csm._GATE[d] == float(chi2.ppf(csm._GATE_PROB, d))
+        assert csm._TRUNCATED_MEAN[d] == float(chi2.cdf(csm._GATE[d], d + 2) / csm._GATE_PROB)
+        assert csm._MEDIAN[d] == float(chi2.median(d))
