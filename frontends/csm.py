@@ -269,10 +269,13 @@ class LookupTable:
             for d in range(1, depth + 1):
                 prev = levels[-1]
                 half = 2 ** (d - 1)
-                cur = prev.copy()
-                np.maximum(cur[:, :-half], prev[:, half:], out=cur[:, :-half])
-                tmp = cur.copy()
-                np.maximum(cur[:-half, :], tmp[half:, :], out=cur[:-half, :])
+                # max over [x, x + half] then over [y, y + half]; the last half columns / rows keep their values
+                row_max = np.empty_like(prev)
+                np.maximum(prev[:, :-half], prev[:, half:], out=row_max[:, :-half])
+                row_max[:, -half:] = prev[:, -half:]
+                cur = np.empty_like(prev)
+                np.maximum(row_max[:-half, :], row_max[half:, :], out=cur[:-half, :])
+                cur[-half:, :] = row_max[-half:, :]
                 levels.append(cur)
             for lv in levels:
                 lv.setflags(write=False)
@@ -1002,10 +1005,10 @@ def _calibration(table: LookupTable, points_xy: np.ndarray, w: np.ndarray, pose:
         k, inl = _variance_factor(m2, lin, w)
         use = w * inl
         per_point = _point_information(q, pose, lin, nrm, var_n, inv, st.normal_var[j])
-        info = np.einsum("n,nij->ij", use * st.supported[j], per_point)
         g = _point_gradient(q, pose, lin, nrm, var_n, inv, resid) * use[:, None]
         h = np.einsum("n,nij->ij", use, per_point)
         if it == iterations or not inl.any():
+            info = np.einsum("n,nij->ij", use * st.supported[j], per_point)
             break
         vals, vecs = np.linalg.eigh(0.5 * (h + h.T))
         good = vals > 1e-6 * max(vals[-1], 1e-300)  # unconstrained directions (a corridor's track) stay put
@@ -1105,10 +1108,13 @@ def _score_nodes(prob: _Problem, level: int, a: np.ndarray, kx: np.ndarray, ky: 
     n = prob.flat_base.shape[1]
     out = np.empty(len(a))
     step = max(1, _CHUNK // n)
+    gather = _kernels().gather
     for start in range(0, len(a), step):
         sl = slice(start, start + step)
-        idx = prob.flat_base[a[sl]] + (ky[sl] * prob.row + kx[sl])[:, None]
-        out[sl] = grid[idx] @ prob.weights
+        vals = np.empty((len(a[sl]), n))  # grid[flat_base[a] + shift] as float64, then the same BLAS product
+        gather(grid, prob.flat_base, np.ascontiguousarray(a[sl]), np.ascontiguousarray(ky[sl] * prob.row + kx[sl]),
+               vals)
+        out[sl] = vals @ prob.weights
     return out
 
 
@@ -1245,5 +1251,14 @@ def _kernels():
                         if val > floor and val > grid[k]:
                             grid[k] = val
 
-        _KERNELS = type("_Kernels", (), {"bilinear": staticmethod(bilinear), "stamp": staticmethod(stamp)})
+        @numba.njit(cache=True, nogil=True)
+        def gather(grid, flat_base, a, shift, out):
+            # out[j, i] = grid[flat_base[a[j], i] + shift[j]] (float32 -> float64)
+            for j in range(out.shape[0]):
+                sh = shift[j]
+                for i in range(out.shape[1]):
+                    out[j, i] = grid[flat_base[a[j], i] + sh]
+
+        _KERNELS = type("_Kernels", (), {"bilinear": staticmethod(bilinear), "stamp": staticmethod(stamp),
+                                         "gather": staticmethod(gather)})
     return _KERNELS

@@ -113,3 +113,32 @@ def test_chi2_literals_match_scipy():
         assert csm._GATE[d] == float(chi2.ppf(csm._GATE_PROB, d))
         assert csm._TRUNCATED_MEAN[d] == float(chi2.cdf(csm._GATE[d], d + 2) / csm._GATE_PROB)
         assert csm._MEDIAN[d] == float(chi2.median(d))
+
+
+def test_node_scores_equal_numpy_gather():
+    """Branch-and-bound node scores (every pyramid level) against ``grid[flat_base[a] + shift] @ weights``."""
+    rng = np.random.default_rng(6)
+    ref = laser_observe(structured_scene(0.005), np.zeros(3), rng, 0.02, n_points=1200)
+    scan = laser_observe(structured_scene(0.005), np.array([0.1, 0.05, 0.02]), rng, 0.02, n_points=300)
+    table = LookupTable.from_scan(ref, LookupTableConfig(resolution=0.05, sigma=math.sqrt(2) * 0.02))
+    matcher = CorrelativeScanMatcher(MatcherConfig(window=SearchWindow(0.4, 0.4, math.radians(5))))
+    prob = matcher._prepare(scan.points_xy, scan.weights.astype(float), table, np.zeros(3), 8, 8, 6, 0.01)
+    m = 5000
+    a = rng.integers(0, 13, m)
+    kx, ky = rng.integers(-8, 9, m), rng.integers(-8, 9, m)
+    for level in range(len(prob.levels)):
+        idx = prob.flat_base[a] + (ky * prob.row + kx)[:, None]
+        assert np.array_equal(csm._score_nodes(prob, level, a, kx, ky), prob.levels[level][idx] @ prob.weights)
+
+
+def test_pyramid_levels_are_max_pools():
+    """``P_d[y, x] = max values_pad[y:y+2^d, x:x+2^d]`` (clipped at the far border), checked cell by cell."""
+    rng = np.random.default_rng(8)
+    table = LookupTable.from_points(rng.uniform(-1, 1, (60, 2)), LookupTableConfig(resolution=0.05, sigma=0.03))
+    levels = table.pyramid(pad=3, depth=3)
+    base = levels[0]
+    h, w = base.shape
+    for d, lv in enumerate(levels):
+        size = 2**d
+        expected = np.array([[base[y : y + size, x : x + size].max() for x in range(w)] for y in range(h)])
+        assert np.array_equal(lv, expected), d

@@ -1,0 +1,156 @@
+"""Benchmark: the whole ``fgslam run`` command and the online replay, this checkout against a baseline checkout,
+measured in the same run (simulated tunnels; the Intel CARMEN log).
+
+    PYTHONPATH=$PWD python benchmarks/bench_speed.py --base /tmp/speed_base --log /tmp/speed/t50 \
+        --intel ../shared/data/carmen_corrected_logs_radish/intel-corrected.log.gz --lengths 50 200 \
+        --out benchmarks/results/speed.json
+
+``--base DIR``: a checkout of the baseline (e.g. ``git archive main | tar -x -C /tmp/speed_base``). Each tree runs in
+its own subprocess (``PYTHONPATH`` = that tree), alternating base / this one ``--repeats`` times; the minimum over
+repeats is kept. Per tree:
+
+- **whole command**: ``python -m fgslam run LOG --out ... --force --quiet`` (wall, and CPU = user + sys of the
+  child), and the same command once more in-process with its phases timed in CPU (``time.process_time``): imports
+  (``fgslam.cli`` + the radar runner), reading the log, the pipeline (``run_log``) and each writer
+  (grids, map_server files, map.png, detections.csv, graph.g2o, the rest);
+- **online replay** (``benchmarks/bench_online.py --lengths L``, the tree's own copy): CPU per ``add_scan`` call
+  p50 / p99 and throughput as a multiple of real time, in CPU time;
+- **Intel**: ``fgslam run`` on the first ``--intel-scans`` scans of the CARMEN log (wall and CPU).
+
+On a shared machine the wall times follow the other jobs' load; read the CPU columns and the ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+_PHASES = r"""
+import json, sys, time
+T = time.process_time
+c0 = T()
+import fgslam.cli
+from fgslam.cli import run_radar
+from fgslam.drivers import tunnel as drv
+imports = T() - c0
+ph = {"imports": imports}
+def wrap(mod, name, label):
+    f = getattr(mod, name)
+    def g(*a, **k):
+        t = T()
+        try:
+            return f(*a, **k)
+        finally:
+            ph[label] = ph.get(label, 0.0) + T() - t
+    setattr(mod, name, g)
+wrap(run_radar, "read_radar_log", "read log")
+wrap(run_radar, "run_log", "pipeline")
+wrap(run_radar, "write_radar_outputs", "outputs")
+wrap(drv, "build_maps", "grids")
+wrap(drv, "write_map_server", "map_server files")
+wrap(drv, "_map_png", "map.png")
+wrap(drv, "write_detections_csv", "detections.csv")
+wrap(drv, "_write_graph", "graph.g2o")
+log_dir, out = sys.argv[1], sys.argv[2]
+rc = fgslam.cli.main(["run", log_dir, "--out", out, "--force", "--quiet"])
+from fgslam.io.radarlog import read_radar_log
+log = read_radar_log(log_dir)
+ph["outputs: rest"] = ph["outputs"] - sum(ph.get(k, 0.0) for k in
+                                          ("grids", "map_server files", "map.png", "detections.csv", "graph.g2o"))
+print(json.dumps({"rc": rc, "phases_cpu_s": ph, "duration_s": float(log.scan_stamps[-1] - log.scan_stamps[0]),
+                  "scans": int(log.n_scans)}))
+"""
+
+
+def _child_cpu() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def _run(tree: str, argv: list[str]) -> tuple[float, float, str]:
+    """Wall, CPU (user + sys) and stdout of ``python argv`` run in ``tree``."""
+    env = {**os.environ, "PYTHONPATH": tree}
+    c0, w0 = _child_cpu(), time.perf_counter()
+    out = subprocess.run([sys.executable, *argv], cwd=tree, env=env, capture_output=True, text=True)
+    wall, cpu = time.perf_counter() - w0, _child_cpu() - c0
+    if out.returncode != 0:
+        raise RuntimeError(f"{tree}: {' '.join(argv)} failed:\n{out.stderr[-2000:]}")
+    return wall, cpu, out.stdout
+
+
+def measure(tree: str, args, tmp: Path) -> dict:
+    r: dict = {}
+    wall, cpu, _ = _run(tree, ["-m", "fgslam", "run", args.log, "--out", str(tmp / "cmd"), "--force", "--quiet"])
+    r["command"] = {"wall_s": wall, "cpu_s": cpu}
+    _, cpu, out = _run(tree, ["-c", _PHASES, args.log, str(tmp / "phases")])
+    r["phases"] = json.loads(out.strip().splitlines()[-1])
+    r["phases"]["cpu_s"] = cpu
+    for length in args.lengths:
+        js = tmp / f"online_{length:g}.json"
+        _run(tree, ["benchmarks/bench_online.py", "--lengths", f"{length:g}", "--out", str(js)])
+        run = json.loads(js.read_text())["runs"][f"{length:g} m"]
+        r[f"online_{length:g}"] = {k: run[k] for k in ("scans", "duration_s", "cpu_p50_ms", "cpu_p99_ms",
+                                                      "cpu_keyframe_p99_ms", "cpu_total_s", "cpu_x_real_time",
+                                                      "wall_s", "x_real_time", "error_x", "ate")}
+    if args.intel:
+        cfg = tmp / "intel.yaml"
+        cfg.write_text(f"max_scans: {args.intel_scans}\n")
+        wall, cpu, _ = _run(tree, ["-m", "fgslam", "run", args.intel, "--config", str(cfg), "--out",
+                                   str(tmp / "intel"), "--force", "--quiet"])
+        r["intel"] = {"scans": args.intel_scans, "wall_s": wall, "cpu_s": cpu}
+    return r
+
+
+def _best(runs: list[dict]) -> dict:
+    """Per leaf over repeats: the minimum time, the maximum multiple of real time, the first run's other values."""
+    out: dict = {}
+    for key, val in runs[0].items():
+        vals = [r[key] for r in runs]
+        if isinstance(val, dict):
+            out[key] = _best(vals)
+        elif not isinstance(val, float) or key in ("duration_s", "error_x", "ate"):
+            out[key] = val
+        else:
+            out[key] = max(vals) if key.endswith("x_real_time") else min(vals)
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--base", required=True, help="checkout of the baseline")
+    ap.add_argument("--log", required=True, help="a simulated tunnel log directory for the whole command")
+    ap.add_argument("--lengths", type=float, nargs="*", default=[50.0], help="online replays (m), 0 or more")
+    ap.add_argument("--intel", default=None, help="the Intel CARMEN log (optional)")
+    ap.add_argument("--intel-scans", type=int, default=300)
+    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args()
+    here = str(Path(__file__).resolve().parents[1])
+    trees = {"base": str(Path(args.base).resolve()), "new": here}
+    runs: dict[str, list] = {"base": [], "new": []}
+    with tempfile.TemporaryDirectory(prefix="bench_speed_") as tmpdir:
+        for rep in range(args.repeats):
+            for name, tree in trees.items():
+                tmp = Path(tmpdir) / f"{name}{rep}"
+                tmp.mkdir()
+                runs[name].append(measure(tree, args, tmp))
+                print(f"repeat {rep} {name}: {json.dumps(runs[name][-1])}", flush=True)
+    best = {name: _best(r) for name, r in runs.items()}
+    result = {"log": args.log, "repeats": args.repeats, "trees": trees, "best": best, "runs": runs}
+    if args.out:
+        Path(args.out).write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
+    b, n = best["base"], best["new"]
+    print(f"whole command CPU {b['command']['cpu_s']:.2f} -> {n['command']['cpu_s']:.2f} s "
+          f"({b['command']['cpu_s'] / n['command']['cpu_s']:.2f}x)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
