@@ -1233,7 +1233,10 @@ def _kernels():
 
         @numba.njit(cache=True, nogil=True)
         def stamp(grid, width, height, cx, cy, radius, px, py, a, b, d, lo_x, lo_y, res, floor):
-            # grid[cell] = max(grid[cell], -0.5 * d^T C^-1 d) over each point's (2 r + 1)^2 stamp, above the floor
+            # grid[cell] = max(grid[cell], -0.5 * d^T C^-1 d) over each point's (2 r + 1)^2 stamp, above the floor.
+            # Per row only the columns near the ellipse m2 < -2 floor are tried (its exact chord, widened by two
+            # cells: rounding moves a chord end by far less); each is still tested with the full expression.
+            lim = -2.0 * floor
             for j in range(len(cx)):
                 r = radius[j]
                 for oy in range(-r, r + 1):
@@ -1241,10 +1244,12 @@ def _kernels():
                     if gy < 0 or gy >= height:
                         continue
                     dy = lo_y + (gy + 0.5) * res - py[j]
-                    for ox in range(-r, r + 1):
-                        gx = cx[j] + ox
-                        if gx < 0 or gx >= width:
-                            continue
+                    disc = b[j] * b[j] * dy * dy - a[j] * (d[j] * dy * dy - lim)
+                    half = math.sqrt(disc) / a[j] if disc > 0.0 else 0.0
+                    mid = -b[j] * dy / a[j] + px[j] - lo_x
+                    x0 = max(cx[j] - r, 0, int(math.floor((mid - half) / res - 0.5)) - 2)
+                    x1 = min(cx[j] + r, width - 1, int(math.ceil((mid + half) / res - 0.5)) + 2)
+                    for gx in range(x0, x1 + 1):
                         dx = lo_x + (gx + 0.5) * res - px[j]
                         val = -0.5 * (a[j] * dx * dx + 2.0 * b[j] * dx * dy + d[j] * dy * dy)
                         k = gy * width + gx

@@ -142,3 +142,18 @@ def test_pyramid_levels_are_max_pools():
         size = 2**d
         expected = np.array([[base[y : y + size, x : x + size].max() for x in range(w)] for y in range(h)])
         assert np.array_equal(lv, expected), d
+
+
+def test_rasterisation_thin_rotated_gaussians():
+    """Radar-like far returns: Gaussians 200x longer than wide at every orientation (the stamp's chord bound)."""
+    rng = np.random.default_rng(12)
+    n = 300
+    pts = rng.uniform(-10, 10, (n, 2))
+    ang = rng.uniform(0, np.pi, n)
+    rot = np.stack([np.stack([np.cos(ang), -np.sin(ang)], -1), np.stack([np.sin(ang), np.cos(ang)], -1)], -2)
+    lam = np.stack([rng.uniform(0.5, 1.5, n) ** 2, rng.uniform(0.002, 0.01, n) ** 2], -1)
+    cov_in = rot @ (lam[:, :, None] * np.swapaxes(rot, 1, 2))
+    config = LookupTableConfig(resolution=0.1)
+    table = LookupTable.from_points(pts, config, cov_in)
+    expected, _ = _stamp_numpy(pts, table.point_cov.copy(), config)
+    assert np.array_equal(table.values, expected)
