@@ -282,31 +282,45 @@ def write_map_png(
     spec: GridSpec,
     grey: np.ndarray,
     tracks: tuple = (),
-    min_width: int = 1200,
+    min_width: int = 1600,
     max_side: int = 6000,
 ) -> Path:
     """``grey (height, width) uint8`` (this module's row order, row 0 = lowest y) as an RGB PNG with the top at the
-    largest y, magnified by an integer factor to at least ``min_width`` pixels (shrunk to at most ``max_side``), and
-    each track ``(poses_xy (N,2) world, (r, g, b), label)`` drawn over it in order, its label in a legend.
+    largest y, magnified by an integer factor to at least ``min_width`` pixels (shrunk to at most ``max_side``),
+    each track ``(poses_xy (N,2) world, (r, g, b), label)`` drawn over it in order (the first one wider, so a
+    later one on top of it stays visible), a legend and a scale bar.
 
     Drawn with PIL, not matplotlib: importing and laying out a matplotlib figure cost about a second per run."""
     from PIL import ImageDraw
 
     img = Image.fromarray(np.flipud(np.asarray(grey, dtype=np.uint8)), mode="L").convert("RGB")
     w, h = img.size
-    scale = float(max(1, min_width // max(w, 1)))
+    scale = float(max(1, math.ceil(min_width / max(w, 1))))
     if max(w, h) * scale > max_side:
         scale = max_side / max(w, h)
     if scale != 1.0:
         img = img.resize((max(1, int(round(w * scale))), max(1, int(round(h * scale)))), Image.NEAREST)
     draw = ImageDraw.Draw(img)
-    for i, (xy, rgb, label) in enumerate(tracks):
+    thin = max(1, int(round(scale)))
+    for i, (xy, rgb, _) in enumerate(tracks):
         xy = np.asarray(xy, dtype=float).reshape(-1, 2)
         px = (xy[:, 0] - spec.origin_x) / spec.resolution * scale
         py = img.size[1] - (xy[:, 1] - spec.origin_y) / spec.resolution * scale
         if len(xy) > 1:
-            draw.line(list(zip(px.tolist(), py.tolist())), fill=tuple(rgb), width=3 if i == 0 and len(tracks) > 1 else 1)
+            wide = i == 0 and len(tracks) > 1
+            draw.line(list(zip(px.tolist(), py.tolist())), fill=tuple(rgb), width=3 * thin if wide else thin)
+    if tracks:
+        draw.rectangle((2, 2, 12 + 7 * max(len(str(t[2])) for t in tracks), 6 + 12 * len(tracks)), fill=(255, 255, 255))
+    for i, (_, rgb, label) in enumerate(tracks):
         draw.text((6, 4 + 12 * i), str(label), fill=tuple(rgb))
+    # scale bar: the largest 1-2-5 length up to an eighth of the width
+    px_per_m = scale / spec.resolution
+    target = img.size[0] / 8.0 / px_per_m
+    bar = max(v * 10.0**e for e in range(-3, 6) for v in (1, 2, 5) if v * 10.0**e <= max(target, 1e-3))
+    y0, x0 = img.size[1] - 8, 8
+    draw.rectangle((x0 - 4, y0 - 16, x0 + bar * px_per_m + 4, y0 + 4), fill=(255, 255, 255))
+    draw.line((x0, y0, x0 + bar * px_per_m, y0), fill=(0, 0, 0), width=2)
+    draw.text((x0, y0 - 14), f"{bar:g} m", fill=(0, 0, 0))
     img.save(path)
     return Path(path)
 

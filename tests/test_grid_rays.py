@@ -29,3 +29,23 @@ def test_ray_samples_equal_flattened_update_cells():
     assert inside.sum() < len(inside)  # some samples left the grid
     assert np.array_equal(fast.logodds, ref.logodds)
     assert np.array_equal(fast.observed, ref.observed)
+
+
+def test_map_png_draws_tracks_at_their_cells(tmp_path):
+    from PIL import Image
+
+    from fgslam.grid import write_map_png
+
+    spec = GridSpec(-1.0, -2.0, 0.1, 200, 40)  # 20 m x 4 m
+    grey = np.full(spec.shape, 128, dtype=np.uint8)
+    grey[0, :] = 0  # lowest row black: must end up at the bottom of the image
+    track = np.column_stack([np.linspace(0, 15, 50), np.full(50, 1.0)])
+    path = write_map_png(tmp_path / "m.png", spec, grey, ((track, (220, 30, 30), "est"),), min_width=800)
+    img = np.asarray(Image.open(path).convert("RGB"))
+    scale = 4  # ceil(800 / 200)
+    assert img.shape == (40 * scale, 200 * scale, 3)
+    assert np.all(img[-1, 300:, :] == 0)  # bottom row = lowest y (the scale bar sits at the left)
+    row = int(round(img.shape[0] - (1.0 + 2.0) / 0.1 * scale))
+    col = int(round((7.0 + 1.0) / 0.1 * scale))
+    patch = img[row - 3 : row + 3, col - 1 : col + 2]
+    assert np.any(np.all(patch == (220, 30, 30), axis=-1))
