@@ -157,3 +157,12 @@ def test_rasterisation_thin_rotated_gaussians():
     table = LookupTable.from_points(pts, config, cov_in)
     expected, _ = _stamp_numpy(pts, table.point_cov.copy(), config)
     assert np.array_equal(table.values, expected)
+
+
+def test_patch_labels_equal_row_unique():
+    """The calibration's 1-D patch key numbers patches like ``np.unique(cell, axis=0, return_inverse=True)``."""
+    rng = np.random.default_rng(13)
+    for lo, hi, n in ((-30, 30, 2000), (5, 7, 50), (0, 1, 4), (-10**6, 10**6, 300)):
+        cell = rng.integers(lo, hi, (n, 2)).astype(np.int64)
+        _, expected = np.unique(cell, axis=0, return_inverse=True)
+        assert np.array_equal(csm._patch_labels(cell), expected.reshape(-1))
