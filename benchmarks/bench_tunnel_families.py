@@ -10,7 +10,7 @@ Families and seeds (``frontends.sim.tunnel.FAMILIES``): every threshold of ``Mul
 
 Per log: the full classification (STMR, Doppler evidence as the revision's first pass has it) against labels.csv,
 (a) on the ground-truth poses and (b) on the pipeline's own pass-1 poses (scan-to-submap CSM with rail + odometry,
-``fgslam.pipeline.run_radar_pipeline``; also its Error_X along the rail) for the first ``--pipeline-seeds`` seeds.
+``fgslam.slam.tunnel.replay_log``; also its Error_X along the rail) for the first ``--pipeline-seeds`` seeds.
 Metrics: precision of the false class (detections classified ``false`` that are not real static scatterers: ghosts,
 clutter, mirror images and moving objects), recall of ghosts + clutter + mirrors, share of true detections kept
 (not classified ``false``), share of moving-object detections classified ``false``.
@@ -25,8 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from fgslam.pipeline import RadarPipelineConfig, radar_metrics, run_radar_pipeline, shadow_gate_mask
-from fgslam.pipeline_multipath import MultipathRunConfig, doppler_track
+from fgslam.drivers.tunnel import radar_metrics
+from fgslam.slam.multipath import MultipathRunConfig, doppler_track, shadow_mask_of_log
+from fgslam.slam.tunnel import TunnelSlamConfig, replay_log
 from frontends.multipath import DetectionClass, MultipathConfig, classify_detections
 from frontends.sensor import RadarSensorModel
 from frontends.sim.tunnel import FAMILIES, family_config, simulate_tunnel
@@ -52,7 +53,7 @@ def rates(classes: np.ndarray, klass: np.ndarray) -> dict:
 
 def classify(log, poses: np.ndarray, model: RadarSensorModel, config: MultipathConfig, rail_walls: bool = True):
     run = MultipathRunConfig()
-    track = doppler_track(log, run.doppler, model, use=~shadow_gate_mask(log, model, run.pipeline.matching.shadow))
+    track = doppler_track(log, run.doppler, model, use=~shadow_mask_of_log(log, model, run.pipeline))
     return classify_detections(log.scan, log.range, log.azimuth, log.rcs, poses, log.mount_xyt, model, config,
                                doppler_inlier=track.inlier, track_direction=log.rail.direction,
                                rail=log.rail if rail_walls else None)
@@ -68,9 +69,15 @@ def run_log(family: str, seed: int, length: float, with_pipeline: bool, config: 
     c = classify(log, log.groundtruth.poses_xyt, model, config, rail_walls)
     row["gt"] = rates(c.classes, lab.klass)
     row["classify_s"] = c.timings["total_s"]
+    cfg = sim.config
+    row["true_azimuth_scale"] = float(cfg.detection.azimuth_sigma_scale)
+    row["true_cap"] = int(cfg.detection.max_detections)
+    row["azimuth_scale"] = c.noise.azimuth_scale if c.noise is not None else None
+    row["range_sigma"] = c.noise.range_sigma if c.noise is not None else None
+    row["detection_cap"] = c.detection.cap if c.detection is not None else None
     if with_pipeline:
         t0 = time.perf_counter()
-        res = run_radar_pipeline(log, RadarPipelineConfig())
+        res = replay_log(log, TunnelSlamConfig())
         row["csm_s"] = time.perf_counter() - t0
         row["csm"] = radar_metrics(res.trajectory, log.groundtruth, log.rail.direction, rail=log.rail)
         cp = classify(log, res.trajectory.poses_xyt, model, config, rail_walls)
@@ -121,6 +128,11 @@ def main() -> None:
     ap.add_argument("--length", type=float, default=50.0)
     ap.add_argument("--variant", choices=["straight", "shuttle"], default="straight")
     ap.add_argument("--seed-offset", type=int, default=REPORT_SEED_OFFSET, help="first seed = first_seed + this")
+    ap.add_argument("--family-offset", nargs="*", default=[], metavar="FAMILY=OFFSET",
+                    help="per-family seed offsets overriding --seed-offset (e.g. harsh=600: fresh seeds of a family "
+                         "whose report seeds were looked at)")
+    ap.add_argument("--datasheet", action="store_true",
+                    help="the classifier before the sensor estimates: datasheet azimuth table, plain in-view hit ratio")
     ap.add_argument("--world-walls", action="store_true",
                     help="fit walls in the world frame even on a curved rail (the behaviour before track-frame walls)")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/tunnel_families_table.md"))
@@ -128,17 +140,19 @@ def main() -> None:
     ap.add_argument("--reuse", type=Path, default=None,
                     help="results JSON of an earlier run: its rows of the families not run now go into the table")
     args = ap.parse_args()
-    config = MultipathConfig()
+    config = MultipathConfig(estimate_noise=False, detection_model=False) if args.datasheet else MultipathConfig()
+    offsets = {k: int(v) for k, v in (x.split("=", 1) for x in args.family_offset)}
     rows = []
     if args.reuse is not None:
         rows = [r for r in json.loads(args.reuse.read_text(encoding="utf-8")) if r["family"] not in args.families]
     for fam in args.families:
-        first = FAMILIES[fam].first_seed + args.seed_offset
+        first = FAMILIES[fam].first_seed + offsets.get(fam, args.seed_offset)
         for i, seed in enumerate(range(first, first + args.seeds)):
             r = run_log(fam, seed, args.length, i < args.pipeline_seeds, config, args.variant, not args.world_walls)
             rows.append(r)
             msg = (f"{fam} {seed}: gt prec {r['gt']['precision']:.3f} rec {r['gt']['recall']:.3f} "
-                   f"kept {r['gt']['true_kept']:.3f}")
+                   f"kept {r['gt']['true_kept']:.3f} | azimuth scale {r['azimuth_scale']} (true "
+                   f"{r['true_azimuth_scale']:g}), cap {r['detection_cap']} (true {r['true_cap']})")
             if "pipeline" in r:
                 msg += (f" | pipeline prec {r['pipeline']['precision']:.3f} rec {r['pipeline']['recall']:.3f} "
                         f"kept {r['pipeline']['true_kept']:.3f} | csm Error_X {r['csm']['error_x']:.3f} m")
@@ -149,13 +163,15 @@ def main() -> None:
         f"Simulated tunnels (frontends.sim.tunnel families), {args.length:g} m {args.variant} drive (the curved "
         f"family bends), seeds from first_seed + {args.seed_offset}. Tuned-on families: {', '.join(TUNED_ON)}; "
         "held-out "
-        f"(never used to choose a threshold): {', '.join(HELD_OUT)}. Classifier: `MultipathConfig()` defaults "
-        "(STMR). Goals on held-out families: precision >= 0.85, recall >= 0.80, true kept >= 0.95.",
+        f"(never used to choose a threshold): {', '.join(HELD_OUT)}. Classifier: "
+        + ("datasheet noise, plain hit ratio" if args.datasheet else "`MultipathConfig()` defaults (STMR)")
+        + ". Goals on held-out families: precision >= 0.85, recall >= 0.80, true kept >= 0.95.",
         "",
         "Command: `PYTHONPATH=$PWD python benchmarks/bench_tunnel_families.py --families "
         + " ".join(args.families) + f" --seeds {args.seeds} --pipeline-seeds {args.pipeline_seeds} "
         f"--length {args.length:g} --variant {args.variant} --seed-offset {args.seed_offset}"
-        + (" --world-walls" if args.world_walls else "") + "`"
+        + (f" --family-offset {' '.join(args.family_offset)}" if args.family_offset else "")
+        + (" --datasheet" if args.datasheet else "") + (" --world-walls" if args.world_walls else "") + "`"
         + (f" (other families' rows from `{args.reuse}`)" if args.reuse else ""),
         "",
         "## On ground-truth poses",

@@ -54,6 +54,10 @@ __all__ = [
     "scattering_signature",
     "visible_scan_counts",
     "visibility_hit_ratio",
+    "DetectionModel",
+    "estimate_detection_model",
+    "NoiseEstimate",
+    "estimate_sensor_noise",
     "shadowed_by_stronger",
     "fit_walls",
     "behind_walls",
@@ -107,6 +111,10 @@ class MultipathConfig:
     direction; a detection more than ``wall_margin`` m beyond a wall is rejected. STMR: a flagged detection is
     reliable when a confirmed cell lies within ``stmr_range_tolerance`` m in range and its Gaussian weight in
     azimuth is at least ``exp(-½ stmr_sigmas²)``. ``max_passes``: classify/match iterations in the pipeline.
+    ``estimate_noise``: the azimuth table is scaled by the factor estimated from the log
+    (:func:`estimate_sensor_noise` on the detections of cells seen over at least ``noise_min_theta_deg`` that no
+    other test flagged; never below the datasheet). ``detection_model``: the hit ratio's denominator is the
+    expected number of detections (:func:`estimate_detection_model`) instead of the in-view scan count.
     """
 
     mode: RevisionMode = RevisionMode.STMR
@@ -136,6 +144,9 @@ class MultipathConfig:
     stmr_range_tolerance: float = 0.3
     max_passes: int = 4
     seed: int = 0
+    estimate_noise: bool = True
+    noise_min_theta_deg: float = 10.0
+    detection_model: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.mode, RevisionMode):
@@ -149,7 +160,8 @@ class MultipathConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 raise ConfigError(f"multipath.{name} must be a positive number, got {v!r}")
-        for name in ("theta_min_deg", "min_hit_ratio", "shadow_margin", "wall_margin", "wall_max_angle_deg"):
+        for name in ("theta_min_deg", "min_hit_ratio", "shadow_margin", "wall_margin", "wall_max_angle_deg",
+                     "noise_min_theta_deg"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise ConfigError(f"multipath.{name} must be a non-negative number, got {v!r}")
@@ -193,9 +205,10 @@ class Signature:
 class Classification:
     """Result of the revision for ``M`` detections: ``classes (M,)`` object array of :class:`DetectionClass`,
     ``weight (M,)`` in [0, 1], ``evidence (M,)`` int bit sets of :class:`Evidence`, ``theta_range (M,)`` rad,
-    ``hit_ratio (M,)`` (NaN when not computed), the fitted ``walls``, the ``mode`` used and ``timings`` (wall-clock
-    seconds per stage: ``signature_s``, ``hit_ratio_s``, ``shadow_s``, ``walls_s``, ``stmr_s``, ``total_s``; for
-    report.json)."""
+    ``hit_ratio (M,)`` (NaN when not computed), the fitted ``walls``, the ``mode`` used, ``timings`` (wall-clock
+    seconds per stage: ``signature_s``, ``detection_model_s``, ``hit_ratio_s``, ``noise_s``, ``shadow_s``, ``walls_s``, ``stmr_s``,
+    ``total_s``; for report.json) and the sensor ``noise`` / ``detection`` model estimated from the log (None
+    when disabled or when the log had too few persistent scatterers: then the datasheet is used)."""
 
     classes: np.ndarray
     weight: np.ndarray
@@ -205,6 +218,8 @@ class Classification:
     walls: tuple[Wall, ...] = field(default_factory=tuple)
     mode: RevisionMode = RevisionMode.STMR
     timings: dict = field(default_factory=dict)
+    noise: "NoiseEstimate | None" = None
+    detection: "DetectionModel | None" = None
 
     def class_strings(self) -> np.ndarray:
         """``(M,)`` array of the class names (``true``, ``reliable_false``, ``false``) for output files."""
@@ -294,9 +309,13 @@ def visible_scan_counts(
     sensor: RadarSensorModel,
     block: float = 4.0,
     chunk: int = 2_000_000,
+    detection: "DetectionModel | None" = None,
+    rcs_db: np.ndarray | None = None,
 ) -> np.ndarray:
     """Number of scans ``(K,)`` that had each point of ``points_xy (K,2)`` in view (``RadarSensorModel.in_view``
-    from the sensor poses ``sensor_xyt (n_scans,3)``).
+    from the sensor poses ``sensor_xyt (n_scans,3)``); with a ``detection`` model and the points' mean RCS
+    ``rcs_db (K,)``, the *expected number of detections* instead: every in-view scan counts with its detection
+    probability :meth:`DetectionModel.probability` (float counts).
 
     Exact, but linear in the run: the points are grouped into squares of ``block`` m; a hash grid over the sensor
     positions gives each square the scans within ``max_range`` + its half-diagonal ``h``, of which only those whose
@@ -306,9 +325,23 @@ def visible_scan_counts(
     """
     pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
     sen = np.asarray(sensor_xyt, dtype=float).reshape(-1, 3)
+    weighted = detection is not None
+    if weighted:
+        q_all = np.asarray(rcs_db, dtype=float).reshape(-1)
+        if len(q_all) != len(pts):
+            raise InputError(f"{len(q_all)} RCS values for {len(pts)} points")
+    counts, expected = _visible_counts(pts, sen, sensor, block, chunk, detection, q_all if weighted else None)
+    return expected if weighted else counts
+
+
+def _visible_counts(pts: np.ndarray, sen: np.ndarray, sensor: RadarSensorModel, block: float, chunk: int,
+                    detection: "DetectionModel | None", q_all: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
+    """:func:`visible_scan_counts` in one sweep: the in-view counts and (with a model) the expected detections."""
+    weighted = detection is not None
     out = np.zeros(len(pts), dtype=np.int64)
+    exp_out = np.zeros(len(pts)) if weighted else None
     if len(pts) == 0 or len(sen) == 0:
-        return out
+        return out, exp_out
     bxy = np.floor(pts / block).astype(np.int64)
     _, binv = np.unique(bxy, axis=0, return_inverse=True)
     binv = binv.reshape(-1)
@@ -345,7 +378,8 @@ def visible_scan_counts(
         d = np.hypot(dc[:, 0], dc[:, 1])
         spread = np.arcsin(np.minimum(half / np.maximum(d, 1e-12), 1.0))
         off = np.abs(se2.wrap(np.arctan2(dc[:, 1], dc[:, 0]) - sp[:, 2]))
-        cand = sp[(d <= half) | (off <= half_fov + spread + 1e-9)]
+        sel = (d <= half) | (off <= half_fov + spread + 1e-9)
+        cand, cand_scan = sp[sel], near[sel]
         c = pts[idx]
         step = max(1, chunk // max(len(idx), 1))
         for s0 in range(0, len(cand), step):
@@ -354,8 +388,12 @@ def visible_scan_counts(
             dy = c[:, None, 1] - q[None, :, 1]
             rng = np.hypot(dx, dy)
             az = se2.wrap(np.arctan2(dy, dx) - q[None, :, 2])
-            out[idx] += sensor.in_view(rng, az).sum(axis=1)
-    return out
+            seen = sensor.in_view(rng, az)
+            out[idx] += seen.sum(axis=1)
+            if weighted:
+                pd = detection.probability(q_all[idx][:, None], rng, cand_scan[s0 : s0 + step][None, :])
+                exp_out[idx] += np.where(seen, pd, 0.0).sum(axis=1)
+    return out, exp_out
 
 
 def visibility_hit_ratio(
@@ -365,25 +403,47 @@ def visibility_hit_ratio(
     sensor: RadarSensorModel,
     neighbourhood: int = 1,
     chunk: int = 2_000_000,
+    detection: "DetectionModel | None" = None,
+    rcs_db: np.ndarray | None = None,
 ) -> np.ndarray:
     """Per-detection hit ratio: distinct scans hitting the cell's ``(2n+1)²`` block / scans that had the cell in view.
 
     Visibility is the sensor's field of view and range limits (``RadarSensorModel.in_view``) from each scan's pose
     (:func:`visible_scan_counts`: each cell is tested only against the scans near enough to see it, so the cost grows
-    linearly with the run). NaN outside the grid.
+    linearly with the run). With a ``detection`` model and the detections' ``rcs_db (M,)``, the denominator is the
+    number of detections expected from the cell's mean RCS (each in-view scan weighted by its detection
+    probability at that range and under that scan's reporting floor), so a weak scatterer seen only at short
+    range, or crowded out of capped scans, is not taken for a rare one. NaN outside the grid.
     """
+    return hit_ratios(sig, scan, sensor_xyt, sensor, neighbourhood, chunk, detection, rcs_db)[1 if detection else 0]
+
+
+def hit_ratios(
+    sig: Signature,
+    scan: np.ndarray,
+    sensor_xyt: np.ndarray,
+    sensor: RadarSensorModel,
+    neighbourhood: int = 1,
+    chunk: int = 2_000_000,
+    detection: "DetectionModel | None" = None,
+    rcs_db: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Both hit ratios of :func:`visibility_hit_ratio` from one visibility sweep: ``(plain, expected)`` per
+    detection (``expected`` None without a ``detection`` model)."""
     scan = np.asarray(scan, dtype=np.int64).reshape(-1)
     sensor_xyt = np.asarray(sensor_xyt, dtype=float)
     n_scans = len(sensor_xyt)
     k = len(sig.cell_flat)
     out = np.full(len(scan), np.nan)
+    out_e = np.full(len(scan), np.nan) if detection is not None else None
     if k == 0:
-        return out
+        return out, out_e
     spec = sig.spec
     w = spec.width
     cx = sig.cell_flat % w
     cy = sig.cell_flat // w
-    # distinct (cell block, scan) hits: spread every (cell, scan) hit to its neighbours, then de-duplicate
+    # distinct (cell block, scan) hits: spread every (cell, scan) hit to its neighbours, then de-duplicate (only
+    # neighbours that are themselves occupied cells: those are the ones we need a ratio for)
     valid = sig.cell >= 0
     pair = np.unique(sig.cell[valid] * n_scans + scan[valid])
     pc, ps = pair // n_scans, pair % n_scans
@@ -394,20 +454,243 @@ def visibility_hit_ratio(
     nscan = np.repeat(ps, ox.size)
     ok = (nx >= 0) & (nx < w) & (ny >= 0) & (ny < spec.height)
     nflat = ny[ok] * w + nx[ok]
-    # keep only neighbours that are themselves occupied cells (those are the ones we need a ratio for)
-    pos = np.searchsorted(sig.cell_flat, nflat)
-    pos = np.minimum(pos, k - 1)
+    pos = np.minimum(np.searchsorted(sig.cell_flat, nflat), k - 1)
     occ = sig.cell_flat[pos] == nflat
-    block_pairs = np.unique(pos[occ] * n_scans + nscan[ok][occ])
-    block_hits = np.bincount(block_pairs // n_scans, minlength=k)
+    block_hits = np.bincount(np.unique(pos[occ] * n_scans + nscan[ok][occ]) // n_scans, minlength=k)
     # visibility of each occupied cell centre from the scans that could see it (spatial index over the trajectory)
     centers = np.stack(
         [spec.origin_x + (cx + 0.5) * spec.resolution, spec.origin_y + (cy + 0.5) * spec.resolution], axis=1
     )
-    visible = visible_scan_counts(centers, sensor_xyt, sensor, chunk=chunk)
-    ratio = block_hits / np.maximum(visible, 1)
-    out[valid] = ratio[sig.cell[valid]]
-    return out
+    if detection is None:
+        visible, _ = _visible_counts(centers, sensor_xyt, sensor, 4.0, chunk, None, None)
+        out[valid] = (block_hits / np.maximum(visible, 1))[sig.cell[valid]]
+        return out, None
+    else:
+        q = np.asarray(rcs_db, dtype=float).reshape(-1)
+        if len(q) != len(scan):
+            raise InputError(f"{len(q)} RCS values for {len(scan)} detections")
+        # mean RCS of each cell's detections; a cell without a finite RCS is taken as always detectable
+        fin = valid & np.isfinite(q)
+        n_fin = np.bincount(sig.cell[fin], minlength=k)
+        cell_rcs = np.where(n_fin > 0, np.bincount(sig.cell[fin], q[fin], minlength=k) / np.maximum(n_fin, 1), np.inf)
+        visible, expected = _visible_counts(centers, sensor_xyt, sensor, 4.0, chunk, detection, cell_rcs)
+        out[valid] = (block_hits / np.maximum(visible, 1))[sig.cell[valid]]
+        # at least one expected detection: a cell hit once where nothing was expected is not made "frequent"
+        out_e[valid] = (block_hits / np.maximum(expected, 1.0))[sig.cell[valid]]
+        return out, out_e
+
+
+# ---------------------------------------------------------------------------------------------- sensor from the data
+@dataclass(frozen=True)
+class DetectionModel:
+    """Detection probability of a static scatterer of mean RCS ``μ`` (dBsm) at range ``r`` in scan ``j``, estimated
+    from the log (:func:`estimate_detection_model`):
+
+    ``P = Φ((μ − max(threshold_db + 40·log10(r/10), floor_db[j])) / fluctuation_db)``
+
+    a look is reported when its fluctuating RCS (normal, ``fluctuation_db``) is above the radar-equation threshold
+    (``threshold_db`` = the weakest RCS reported at 10 m; the 40·log10 r law of a point target) and, in a scan that
+    reached the sensor's per-cycle detection cap, above the weakest detection that scan reported (``floor_db (n_scans,)``,
+    −inf in scans below the cap). ``cap`` is the detected cap (0 = none)."""
+
+    threshold_db: float
+    fluctuation_db: float
+    floor_db: np.ndarray
+    cap: int = 0
+
+    def probability(self, rcs_db: np.ndarray, range_m: np.ndarray, scan: np.ndarray) -> np.ndarray:
+        """Broadcast detection probability of ``rcs_db`` at ``range_m`` in scans ``scan`` (integer ids)."""
+        from scipy.special import ndtr
+
+        lim = self.threshold_db + 40.0 * np.log10(np.maximum(np.asarray(range_m, dtype=float), 0.2) / 10.0)
+        lim = np.maximum(lim, self.floor_db[np.asarray(scan, dtype=np.int64)])
+        return ndtr((np.asarray(rcs_db, dtype=float) - lim) / self.fluctuation_db)
+
+
+def estimate_detection_model(
+    scan: np.ndarray,
+    range_: np.ndarray,
+    rcs: np.ndarray,
+    n_scans: int,
+    reference: np.ndarray,
+    cell: np.ndarray,
+    threshold_quantile: float = 0.02,
+    min_cell_hits: int = 5,
+    cap_share: float = 0.05,
+) -> DetectionModel:
+    """Estimate the :class:`DetectionModel` of a log without labels.
+
+    ``reference (M,) bool`` are the detections believed to be real static scatterers (not flagged by the signature
+    or the physical tests), ``cell (M,)`` their signature cell (-1 none). The threshold is the
+    ``threshold_quantile`` of the range-normalised RCS ``rcs − 40·log10(r/10)`` of reference detections in cells
+    hit at least ``min_cell_hits`` times (persistent scatterers: clutter never reaches the edge of detectability
+    the way a real target does); the fluctuation is the pooled within-cell standard deviation of the RCS of those
+    cells. The per-cycle cap is detected when at least ``cap_share`` of the scans report exactly the largest
+    per-scan count (an uncapped count distribution has a thin upper tail); each such scan's floor is its weakest
+    reported RCS. ``InputError`` when there are too few persistent reference detections (fewer than 20).
+    """
+    scan = np.asarray(scan, dtype=np.int64).reshape(-1)
+    r = np.asarray(range_, dtype=float).reshape(-1)
+    q = np.asarray(rcs, dtype=float).reshape(-1)
+    ref = np.asarray(reference, dtype=bool).reshape(-1) & np.isfinite(q) & (np.asarray(cell) >= 0)
+    if not (len(r) == len(q) == len(scan) == len(ref) == len(cell)):
+        raise InputError("estimate_detection_model: scan, range, rcs, reference and cell differ in length")
+    if not 0 < threshold_quantile < 0.5:
+        raise ConfigError(f"threshold_quantile must be in (0, 0.5), got {threshold_quantile}")
+    c = np.asarray(cell, dtype=np.int64)[ref]
+    k = int(c.max()) + 1 if len(c) else 0
+    hits = np.bincount(c, minlength=k)
+    persistent = hits[c] >= min_cell_hits
+    if persistent.sum() < 20:
+        raise InputError(f"too few persistent reference detections ({int(persistent.sum())}) to estimate the "
+                         "detection model")
+    qq, rr, cc = q[ref][persistent], r[ref][persistent], c[persistent]
+    ss = scan[ref][persistent]
+    norm = qq - 40.0 * np.log10(np.maximum(rr, 0.2) / 10.0)
+    floor = np.full(int(n_scans), -np.inf)
+    counts = np.bincount(scan, minlength=int(n_scans))
+    cap = int(counts.max()) if len(counts) else 0
+    if cap > 0 and np.sum(counts == cap) >= max(cap_share * n_scans, 3):
+        lo = np.full(int(n_scans), np.inf)
+        np.minimum.at(lo, scan, np.where(np.isfinite(q), q, np.inf))
+        floor = np.where(counts == cap, lo, -np.inf)
+    else:
+        cap = 0
+    threshold = float(np.quantile(norm, threshold_quantile))
+    for _ in range(5):
+        # a capped scan's floor, not the range, hid the weaker looks of detections where the floor is above the
+        # radar-equation limit: the threshold is read only where the range limit was the binding one
+        free = threshold + 40.0 * np.log10(np.maximum(rr, 0.2) / 10.0) >= floor[ss]
+        if free.sum() < 20:
+            break
+        threshold = float(np.quantile(norm[free], threshold_quantile))
+    n = np.bincount(cc, minlength=k)
+    mean = np.bincount(cc, qq, minlength=k) / np.maximum(n, 1)
+    dof = int(np.sum(np.maximum(n - 1, 0)))
+    fluct = float(np.sqrt(np.sum((qq - mean[cc]) ** 2) / max(dof, 1)))
+    return DetectionModel(threshold, max(fluct, 0.5), floor, cap)
+
+
+@dataclass(frozen=True)
+class NoiseEstimate:
+    """Measurement noise estimated from a log: ``azimuth_scale`` (true azimuth σ / the sensor table's, one factor
+    for the whole table), ``range_sigma`` (m), from ``n_azimuth`` / ``n_range`` standardised residuals of
+    ``n_clusters`` persistent scatterers."""
+
+    azimuth_scale: float
+    range_sigma: float
+    n_azimuth: int
+    n_range: int
+    n_clusters: int
+
+    def scaled(self, sensor: RadarSensorModel, clip: tuple[float, float] = (1.0, 3.0)) -> RadarSensorModel:
+        """``sensor`` with its azimuth table multiplied by ``azimuth_scale`` clipped to ``clip`` (never narrower
+        than the datasheet by default: the table is the sensor's specified accuracy)."""
+        from dataclasses import replace as _replace
+
+        f = float(np.clip(self.azimuth_scale, *clip))
+        return _replace(sensor, azimuth_sigma_deg=tuple((a, s_ * f) for a, s_ in sensor.azimuth_sigma_deg))
+
+
+def estimate_sensor_noise(
+    scan: np.ndarray,
+    range_: np.ndarray,
+    azimuth: np.ndarray,
+    sensor_xyt: np.ndarray,
+    sensor: RadarSensorModel,
+    reference: np.ndarray,
+    link: float = 0.5,
+    min_cluster: int = 10,
+    iterations: int = 2,
+) -> NoiseEstimate:
+    """Azimuth-noise scale and range σ of the sensor from the spread of repeated world-frame returns of
+    persistent scatterers (after pose correction; ``sensor_xyt (n_scans,3)`` world sensor poses).
+
+    The ``reference (M,) bool`` detections (not flagged as ghosts) are placed in the world and linked into clusters
+    (connected components, neighbours within ``link`` m); a cluster of at least ``min_cluster`` detections from as
+    many distinct scans is a persistent scatterer. Its position is the weighted least-squares point of its
+    detections (covariances from the sensor model: σ_r along the ray, r·σ_a across), and every detection's
+    residual is standardised by its *residual* variance (its covariance minus the position's, the leverage
+    correction): cross-ray residual / (r·σ_table(a)) ~ N(0, scale²), along-ray residual ~ N(0, σ_r²). The scale and
+    σ_r are robust (1.4826·MAD) over all clusters, so a minority of extended scatterers (a pillar's sliding
+    surface point, a wall's specular foot) does not move them; the weights are recomputed with the estimate
+    (``iterations``). Only detections whose cross-ray spread at three times the table is below the link distance
+    enter the azimuth scale (a spread wider than the clusters would be cut off). ``InputError`` with fewer than
+    ``min_cluster`` usable residuals.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    scan = np.asarray(scan, dtype=np.int64).reshape(-1)
+    r = np.asarray(range_, dtype=float).reshape(-1)
+    a = np.asarray(azimuth, dtype=float).reshape(-1)
+    ref = np.asarray(reference, dtype=bool).reshape(-1)
+    if not (len(r) == len(a) == len(scan) == len(ref)):
+        raise InputError("estimate_sensor_noise: scan, range, azimuth and reference differ in length")
+    if not (link > 0 and min_cluster >= 3 and iterations >= 1):
+        raise ConfigError("estimate_sensor_noise needs link > 0, min_cluster >= 3 and iterations >= 1")
+    # only precise detections: a cross-ray spread wider than the link would chain scatterers and be cut off
+    idx = np.flatnonzero(ref & np.isfinite(r) & np.isfinite(a) & (3.0 * r * sensor.azimuth_sigma(a) <= link))
+    sen = np.asarray(sensor_xyt, dtype=float)
+    pts = world_points(scan[idx], r[idx], a[idx], sen)
+    if len(idx) < min_cluster:
+        raise InputError(f"only {len(idx)} reference detections: too few to estimate the sensor noise")
+    pairs = cKDTree(pts).query_pairs(link, output_type="ndarray")
+    n = len(idx)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)) if len(pairs) else \
+        coo_matrix((n, n))
+    _, lab = connected_components(graph, directed=False)
+    size = np.bincount(lab)
+    n_distinct = np.bincount(np.unique(lab.astype(np.int64) * (scan.max() + 1) + scan[idx]) // (scan.max() + 1),
+                             minlength=len(size))
+    good = (size[lab] >= min_cluster) & (n_distinct[lab] >= min_cluster)
+    if good.sum() < min_cluster:
+        raise InputError(f"no persistent scatterers (clusters of >= {min_cluster} detections) to estimate the "
+                         "sensor noise")
+    _, lab = np.unique(lab[good], return_inverse=True)
+    lab = lab.reshape(-1)
+    p, sel = pts[good], idx[good]
+    s_ = sen[scan[sel]]
+    ang = s_[:, 2] + a[sel]
+    u = np.stack([np.cos(ang), np.sin(ang)], axis=1)  # along the ray
+    v = np.stack([-u[:, 1], u[:, 0]], axis=1)  # across it
+    rr = r[sel]
+    sig_tab = sensor.azimuth_sigma(a[sel])
+    k = int(lab.max()) + 1
+    scale, sig_r = 1.0, sensor.range_sigma
+    for _ in range(iterations):
+        var_u = np.full(len(p), sig_r**2)
+        var_v = (rr * sig_tab * scale) ** 2
+        # information matrices Ω = u uᵀ/var_u + v vᵀ/var_v, summed per cluster
+        om = (u[:, :, None] * u[:, None, :]) / var_u[:, None, None] + (v[:, :, None] * v[:, None, :]) / var_v[:, None, None]
+        om_sum = np.zeros((k, 2, 2))
+        np.add.at(om_sum, lab, om)
+        b = np.zeros((k, 2))
+        np.add.at(b, lab, np.einsum("nij,nj->ni", om, p))
+        cov_c = np.linalg.inv(om_sum + 1e-12 * np.eye(2))
+        centre = np.einsum("kij,kj->ki", cov_c, b)
+        res = p - centre[lab]
+        cv = cov_c[lab]
+        rv = np.maximum(var_v - np.einsum("ni,nij,nj->n", v, cv, v), 1e-18)
+        ru = np.maximum(var_u - np.einsum("ni,nij,nj->n", u, cv, u), 1e-18)
+        # standardised by the table (scale 1) so that their spread is the scale itself
+        zv = np.sum(res * v, axis=1) / np.sqrt(rv) * scale
+        zu = np.sum(res * u, axis=1) / np.sqrt(ru) * sig_r
+        scale = max(_median_of_cluster_mads(zv, lab, k, min_cluster), 1e-3)
+        sig_r = max(_median_of_cluster_mads(zu, lab, k, min_cluster), 1e-4)
+    return NoiseEstimate(scale, sig_r, len(zv), len(zu), k)
+
+
+def _median_of_cluster_mads(z: np.ndarray, lab: np.ndarray, k: int, min_size: int) -> float:
+    """Median over clusters (one vote each) of the robust spread 1.4826·MAD(z) of every cluster: a few extended
+    scatterers among the clusters do not move it."""
+    order = np.lexsort((np.abs(z), lab))
+    za, la = np.abs(z)[order], lab[order]
+    start = np.searchsorted(la, np.arange(k))
+    n = np.bincount(la, minlength=k)
+    ok = n >= min_size
+    med = za[start[ok] + (n[ok] - 1) // 2]  # lower median of |z| per cluster
+    return float(1.4826 * np.median(med))
 
 
 # ---------------------------------------------------------------------------------------------- line of sight + RCS
@@ -698,22 +981,51 @@ def classify_detections(
     sig = scattering_signature(scan, pts, sen, cfg.cell_size)
     ev = np.zeros(m, dtype=np.int64)
     ev[sig.theta_range < np.radians(cfg.theta_min_deg)] |= Evidence.NARROW_ANGLE
-    lap("signature_s")
-    ratio = np.full(m, np.nan)
-    if cfg.use_hit_ratio:
-        ratio = visibility_hit_ratio(sig, scan, sen, sensor, cfg.ratio_neighbourhood)
-        ev[np.nan_to_num(ratio, nan=0.0) < cfg.min_hit_ratio] |= Evidence.SPARSE
-    lap("hit_ratio_s")
-    sig_a = sensor.azimuth_sigma(a)
-    if cfg.use_shadow:
-        sh = shadowed_by_stronger(scan, r, a, q, sig_a, cfg.shadow_sigmas, cfg.shadow_window_deg, cfg.shadow_margin,
-                                  cfg.shadow_rcs_db)
-        ev[sh] |= Evidence.SHADOWED
     if cfg.use_doppler and doppler_inlier is not None:
         di = np.asarray(doppler_inlier, dtype=float).reshape(-1)
         if len(di) != m:
             raise InputError(f"doppler_inlier has {len(di)} values for {m} detections")
         ev[np.isfinite(di) & (di < 0.5)] |= Evidence.DOPPLER
+    lap("signature_s")
+
+    def shadowed(model: RadarSensorModel) -> np.ndarray:
+        return shadowed_by_stronger(scan, r, a, q, model.azimuth_sigma(a), cfg.shadow_sigmas, cfg.shadow_window_deg,
+                                    cfg.shadow_margin, cfg.shadow_rcs_db)
+
+    # the sensor as the log shows it, from the detections that no signature/physical test flags (persistent in the
+    # world frame, not behind a stronger return on their ray): the detection model of the hit ratio, then the
+    # azimuth noise
+    noise, det_model = None, None
+    sh = shadowed(sensor) if cfg.use_shadow else np.zeros(m, dtype=bool)
+    if cfg.use_hit_ratio and cfg.detection_model:
+        try:
+            det_model = estimate_detection_model(scan, r, q, len(poses), (ev == 0) & ~sh, sig.cell)
+        except InputError:
+            det_model = None  # too few persistent scatterers: the plain in-view count
+    lap("detection_model_s")
+    plain = np.full(m, np.nan)
+    ratio = plain
+    if cfg.use_hit_ratio:
+        plain, expected = hit_ratios(sig, scan, sen, sensor, cfg.ratio_neighbourhood, detection=det_model,
+                                     rcs_db=q if det_model is not None else None)
+        ratio = expected if expected is not None else plain
+        ev[np.nan_to_num(ratio, nan=0.0) < cfg.min_hit_ratio] |= Evidence.SPARSE
+    # the strict persistence test (every in-view scan counts) decides what supports a wall and the noise estimate:
+    # a wall-mirror image is as regular as its source, so only the plain ratio keeps it out of "confirmed"
+    strict = np.nan_to_num(plain, nan=0.0) >= cfg.min_hit_ratio if cfg.use_hit_ratio else np.ones(m, dtype=bool)
+    lap("hit_ratio_s")
+    if cfg.estimate_noise:
+        ref = (ev == 0) & strict & ~sh & (sig.theta_range >= np.radians(cfg.noise_min_theta_deg))
+        try:
+            noise = estimate_sensor_noise(scan, r, a, sen, sensor, ref)
+        except InputError:
+            noise = None  # too few persistent scatterers: keep the datasheet
+        if noise is not None:
+            sensor = noise.scaled(sensor)
+            if cfg.use_shadow:
+                sh = shadowed(sensor)
+    lap("noise_s")
+    ev[sh] |= Evidence.SHADOWED
     lap("shadow_s")
     walls: tuple[Wall, ...] = ()
     wall_pts, wall_sen = pts, sen[:, :2]
@@ -722,7 +1034,7 @@ def classify_detections(
         wall_sen = np.stack(rail.locate(sen[:, :2])[2:], axis=-1)
         track_direction = 0.0
     if cfg.use_walls and cfg.max_walls > 0:
-        confirmed = ev == 0
+        confirmed = (ev == 0) & strict
         walls = fit_walls(wall_pts[confirmed], track_direction, cfg, np.random.default_rng(cfg.seed),
                           wall_sen[scan[confirmed]])
         ev[behind_walls(wall_pts, wall_sen[scan], walls, cfg.wall_margin)] |= Evidence.BEHIND_WALL
@@ -756,7 +1068,7 @@ def classify_detections(
         weight[cand[keep]] = wts[keep]
     lap("stmr_s")
     timings["total_s"] = clock[-1] - clock[0]
-    return Classification(classes, weight, ev, sig.theta_range, ratio, walls, mode, timings)
+    return Classification(classes, weight, ev, sig.theta_range, ratio, walls, mode, timings, noise, det_model)
 
 
 # ---------------------------------------------------------------------------------------------- baseline + stats

@@ -5,8 +5,9 @@ through :class:`fgslam.slam.tunnel.TunnelRadarSlam` (:func:`fgslam.slam.tunnel.r
 
 1. pass 1: plain scan-to-submap CSM (all weights 1);
 2. classify every detection on the pass-1 poses (``frontends.multipath.classify_detections``: azimuth scattering
-   angle signature, visibility-normalised hit ratio, line-of-sight/RCS shadowing, Doppler consistency, tunnel walls;
-   HTMR or STMR);
+   angle signature, visibility-normalised hit ratio against the detections expected from each cell's RCS and range,
+   line-of-sight/RCS shadowing, Doppler consistency, tunnel walls; HTMR or STMR), with the azimuth noise and the
+   detection model estimated from the log on those poses (each pass's estimates are in ``history``);
 3. pass 2 with the per-detection weights: they change the matcher's likelihood surface and therefore the covariance
    of every match, i.e. the noise model of its between-factor ("STMR weighting enters as the measurement noise
    model");
@@ -199,8 +200,16 @@ def run_revised(log: RadarLog, frontend: Frontend, config: MultipathRunConfig | 
                                    cfg.multipath, doppler_inlier=track.inlier if track is not None else None,
                                    track_direction=direction, mode=frontend.mode, rail=log.rail)
 
+    def estimates(c: Classification) -> dict:
+        """What the classifier read from the log about the sensor (None: too few persistent scatterers)."""
+        return {"azimuth_scale": c.noise.azimuth_scale if c.noise is not None else None,
+                "range_sigma": c.noise.range_sigma if c.noise is not None else None,
+                "detection_threshold_db": c.detection.threshold_db if c.detection is not None else None,
+                "detection_cap": c.detection.cap if c.detection is not None else None}
+
     cls = classify(res.trajectory.poses_xyt)
     history[0]["classify_s"] = cls.timings["total_s"]
+    history[0].update(estimates(cls))
     passes = 1
     while True:
         if track is not None and cfg.doppler_refit:
@@ -211,7 +220,7 @@ def run_revised(log: RadarLog, frontend: Frontend, config: MultipathRunConfig | 
         changed = float(np.mean(new.classes != cls.classes)) if len(cls.classes) else 0.0
         history.append({"pass": passes, "matches": res.n_matches, "points_used": float(cls.weight.sum()),
                         "changed": changed, "seconds": res.total_s, "classify_s": new.timings["total_s"],
-                        "doppler_sigma": track.doppler_sigma if track is not None else None})
+                        "doppler_sigma": track.doppler_sigma if track is not None else None, **estimates(new)})
         cls = new
         if changed <= cfg.class_change_tolerance or passes >= cfg.multipath.max_passes:
             break
