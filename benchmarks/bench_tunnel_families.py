@@ -120,6 +120,33 @@ def table(rows: list[dict], poses: str) -> list[str]:
     return out
 
 
+def frontend_table(runs: Path, seeds: dict[str, list[int]], a: str = "stmr-csm", b: str = "csm") -> list[str]:
+    """Markdown table of ``a`` against ``b`` per family from the ``report.json`` of ``fgslam run`` outputs named
+    ``RUNS/<frontend>_<family>_<seed>`` (Error_X m, RMSE_Y mm, RMSE_θ mrad; mean / worst over the seeds present for
+    both; how many seeds ``a`` is lower on each)."""
+    out = [f"| family | split | seeds | Error_X {b} (mean / worst) | Error_X {a} | RMSE_Y {b} (mm) | RMSE_Y {a} (mm) | "
+           f"RMSE_θ {b} (mrad) | RMSE_θ {a} (mrad) | {a} lower (X / Y / θ) |", "|---|---|---|---|---|---|---|---|---|---|"]
+    keys = (("error_x", 1.0), ("rmse_y", 1e3), ("rmse_theta", 1e3))
+    for fam in TUNED_ON + HELD_OUT:
+        got = []
+        for seed in seeds.get(fam, []):
+            pa, pb = runs / f"{a}_{fam}_{seed}" / "report.json", runs / f"{b}_{fam}_{seed}" / "report.json"
+            if pa.exists() and pb.exists():
+                got.append((seed, json.loads(pa.read_text())["metrics"], json.loads(pb.read_text())["metrics"]))
+        if not got:
+            continue
+        cells = []
+        for k, f in keys:
+            for i in (2, 1):
+                v = np.array([g[i][k] for g in got]) * f
+                cells.append(f"{v.mean():.3f} / {v.max():.3f}")
+        wins = "/".join(str(sum(g[1][k] < g[2][k] for g in got)) for k, _ in keys)
+        split = "tuned-on" if fam in TUNED_ON else "held-out"
+        out.append(f"| {fam} | {split} | {','.join(str(g[0]) for g in got)} | " + " | ".join(cells)
+                   + f" | {wins} of {len(got)} |")
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--families", nargs="+", default=list(TUNED_ON + HELD_OUT))
@@ -139,9 +166,18 @@ def main() -> None:
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--reuse", type=Path, default=None,
                     help="results JSON of an earlier run: its rows of the families not run now go into the table")
+    ap.add_argument("--frontend-table", type=Path, default=None, metavar="RUNS",
+                    help="only print the stmr-csm vs csm table from RUNS/<frontend>_<family>_<seed>/report.json "
+                         "(the report seeds of --seeds/--seed-offset/--family-offset)")
     args = ap.parse_args()
-    config = MultipathConfig(estimate_noise=False, detection_model=False) if args.datasheet else MultipathConfig()
     offsets = {k: int(v) for k, v in (x.split("=", 1) for x in args.family_offset)}
+    if args.frontend_table is not None:
+        seeds = {f: list(range(FAMILIES[f].first_seed + offsets.get(f, args.seed_offset),
+                               FAMILIES[f].first_seed + offsets.get(f, args.seed_offset) + args.seeds))
+                 for f in args.families}
+        print("\n".join(frontend_table(args.frontend_table, seeds)))
+        return
+    config = MultipathConfig(estimate_noise=False, detection_model=False) if args.datasheet else MultipathConfig()
     rows = []
     if args.reuse is not None:
         rows = [r for r in json.loads(args.reuse.read_text(encoding="utf-8")) if r["family"] not in args.families]

@@ -42,9 +42,9 @@ def inflated():
 
 
 def test_azimuth_noise_scale_and_range_sigma_from_the_log(inflated):
-    """Label-free estimate within 15 % of the simulator's true scale (1.6) and range sigma (0.10 m). On the tuned
-    families (ground-truth poses) the estimator measured 1.08-1.15 for a true 1.0 and 1.55 for 1.5 (+5..15 %:
-    neighbouring scatterers in one cluster); 15 % is that bias plus a shorter run."""
+    """Label-free estimate within 15 % of the simulator's true scale (1.6) and range sigma (0.10 m). On the family
+    report seeds (ground-truth poses, 50 m) the estimator read 1.07-1.19 for a true 1.0 (neighbouring scatterers
+    in one cluster) and 1.63-1.76 for a true 1.67-1.76 (harsh); 15 % covers that bias and a shorter run."""
     _, c = inflated
     assert c.noise is not None
     assert abs(c.noise.azimuth_scale / 1.6 - 1.0) < 0.15, c.noise
