@@ -125,7 +125,8 @@ def frontend_table(runs: Path, seeds: dict[str, list[int]], a: str = "stmr-csm",
     ``RUNS/<frontend>_<family>_<seed>`` (Error_X m, RMSE_Y mm, RMSE_θ mrad; mean / worst over the seeds present for
     both; how many seeds ``a`` is lower on each)."""
     out = [f"| family | split | seeds | Error_X {b} (mean / worst) | Error_X {a} | RMSE_Y {b} (mm) | RMSE_Y {a} (mm) | "
-           f"RMSE_θ {b} (mrad) | RMSE_θ {a} (mrad) | {a} lower (X / Y / θ) |", "|---|---|---|---|---|---|---|---|---|---|"]
+           f"RMSE_θ {b} (mrad) | RMSE_θ {a} (mrad) | {a} lower (X / Y / θ) |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
     keys = (("error_x", 1.0), ("rmse_y", 1e3), ("rmse_theta", 1e3))
     for fam in TUNED_ON + HELD_OUT:
         got = []

@@ -17,6 +17,11 @@ Given the detections of a log and pass-1 poses, every detection is classified as
   (``frontends.doppler``) are moving objects or ghosts with an inconsistent path-length rate.
 * **Tunnel-wall model**: straight walls are fitted by RANSAC to confirmed detections; detections beyond a wall, seen
   from the radar (wall-mirror images, the paper's points outside the red box), are rejected.
+* **The sensor as the log shows it** (label-free): the azimuth-noise scale of the datasheet table and the range σ
+  from the spread of repeated world-frame returns of persistent scatterers (:func:`estimate_sensor_noise`), and the
+  detection probability of a scatterer from its RCS and range plus the floors of scans that hit the per-cycle
+  detection cap (:func:`estimate_detection_model`), so the hit ratio counts the detections a cell could have
+  produced, not every scan that had it in view.
 
 HTMR (hard threshold): every flagged detection is ``false`` with weight 0. STMR (soft threshold): a detection
 flagged only by the signature tests (θ_range / hit ratio) that lies at the same range as a confirmed scatterer and
@@ -205,8 +210,9 @@ class Signature:
 class Classification:
     """Result of the revision for ``M`` detections: ``classes (M,)`` object array of :class:`DetectionClass`,
     ``weight (M,)`` in [0, 1], ``evidence (M,)`` int bit sets of :class:`Evidence`, ``theta_range (M,)`` rad,
-    ``hit_ratio (M,)`` (NaN when not computed), the fitted ``walls``, the ``mode`` used, ``timings`` (wall-clock
-    seconds per stage: ``signature_s``, ``detection_model_s``, ``hit_ratio_s``, ``noise_s``, ``shadow_s``, ``walls_s``, ``stmr_s``,
+    ``hit_ratio (M,)`` (the one the SPARSE test used: against the expected detections when the detection model is
+    on; NaN when not computed), the fitted ``walls``, the ``mode`` used, ``timings`` (wall-clock seconds per stage:
+    ``signature_s``, ``detection_model_s``, ``hit_ratio_s``, ``noise_s``, ``shadow_s``, ``walls_s``, ``stmr_s``,
     ``total_s``; for report.json) and the sensor ``noise`` / ``detection`` model estimated from the log (None
     when disabled or when the log had too few persistent scatterers: then the datasheet is used)."""
 
@@ -334,8 +340,10 @@ def visible_scan_counts(
     return expected if weighted else counts
 
 
-def _visible_counts(pts: np.ndarray, sen: np.ndarray, sensor: RadarSensorModel, block: float, chunk: int,
-                    detection: "DetectionModel | None", q_all: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
+def _visible_counts(
+    pts: np.ndarray, sen: np.ndarray, sensor: RadarSensorModel, block: float, chunk: int,
+    detection: "DetectionModel | None", q_all: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray | None]:
     """:func:`visible_scan_counts` in one sweep: the in-view counts and (with a model) the expected detections."""
     weighted = detection is not None
     out = np.zeros(len(pts), dtype=np.int64)
@@ -490,8 +498,8 @@ class DetectionModel:
 
     a look is reported when its fluctuating RCS (normal, ``fluctuation_db``) is above the radar-equation threshold
     (``threshold_db`` = the weakest RCS reported at 10 m; the 40·log10 r law of a point target) and, in a scan that
-    reached the sensor's per-cycle detection cap, above the weakest detection that scan reported (``floor_db (n_scans,)``,
-    −inf in scans below the cap). ``cap`` is the detected cap (0 = none)."""
+    reached the sensor's per-cycle detection cap, above the weakest detection that scan reported
+    (``floor_db (n_scans,)``, −inf in scans below the cap). ``cap`` is the detected cap (0 = none)."""
 
     threshold_db: float
     fluctuation_db: float
@@ -662,7 +670,8 @@ def estimate_sensor_noise(
         var_u = np.full(len(p), sig_r**2)
         var_v = (rr * sig_tab * scale) ** 2
         # information matrices Ω = u uᵀ/var_u + v vᵀ/var_v, summed per cluster
-        om = (u[:, :, None] * u[:, None, :]) / var_u[:, None, None] + (v[:, :, None] * v[:, None, :]) / var_v[:, None, None]
+        om = (u[:, :, None] * u[:, None, :]) / var_u[:, None, None] \
+            + (v[:, :, None] * v[:, None, :]) / var_v[:, None, None]
         om_sum = np.zeros((k, 2, 2))
         np.add.at(om_sum, lab, om)
         b = np.zeros((k, 2))
