@@ -47,7 +47,7 @@ from fgslam.errors import FgslamError, InputError
 from fgslam.factors import Robust, RobustKernel, gaussian_noise, pose2, pose2_to_xyt, rail_prior_factor
 from fgslam.factors_doppler import velocity_translation_factor
 from fgslam.factors_gps import position_prior_factor
-from fgslam.factors_odometry import SCALE_KEY, scale_prior_factor, scaled_odometry_factor
+from fgslam.factors_odometry import scale_key, scale_prior_factor, scale_segment, scale_walk_factor, scaled_odometry_factor
 from fgslam.types import Rail, validate_covariance
 
 __all__ = [
@@ -66,7 +66,7 @@ __all__ = [
 ]
 
 MAX_POSE_INDEX = 2**56 - 1  # a GTSAM Symbol keeps 8 bits for the character, 56 for the index
-SAVE_FORMAT_VERSION = 1
+SAVE_FORMAT_VERSION = 2  # 2: several odometry-scale segments; version 1 files (one scale) are still read
 
 
 def _one_line(exc: BaseException) -> str:
@@ -76,9 +76,9 @@ def _one_line(exc: BaseException) -> str:
 
 
 def _key_name(key: int) -> str:
-    """``pose 3`` for pose keys, ``the odometry scale`` for the scale, GTSAM's name (``l7``) otherwise."""
-    if key == SCALE_KEY:
-        return "the odometry scale"
+    """``pose 3`` for pose keys, ``the odometry scale of segment 2`` for a scale, GTSAM's name (``l7``) otherwise."""
+    if scale_segment(key) >= 0:
+        return f"the odometry scale of segment {scale_segment(key)}"
     sym = gtsam.Symbol(key)
     if chr(sym.chr()) == "x":
         return f"pose {sym.index()}"
@@ -147,7 +147,7 @@ class Edge:
     docstring). For ``RAIL`` they are ``None`` and ``rail`` is set; for ``VELOCITY`` (a 2-dof between-translation,
     ``R_iᵀ(t_j − t_i)`` in the axes of ``x_i``) and GPS position priors (kind ``PRIOR``, world axes) they are ``None``
     and ``translation_xy (2,)`` / ``translation_cov (2,2)`` are set. ``scaled`` marks odometry whose translation is
-    multiplied by the odometry-scale variable. ``native`` is the GTSAM class name of a factor given to
+    multiplied by an odometry-scale variable, that of segment ``scale_segment`` (``None`` when not scaled). ``native`` is the GTSAM class name of a factor given to
     :meth:`Backend.add_factor` (its measurement fields are set when it is a ``BetweenFactorPose2`` /
     ``PriorFactorPose2`` with a Gaussian or robust-Gaussian noise model).
     """
@@ -164,6 +164,7 @@ class Edge:
     id: int = -1
     scaled: bool = False
     native: str | None = None
+    scale_segment: int | None = None
 
 
 @dataclass(frozen=True)
@@ -281,9 +282,11 @@ def _build_factor(spec: dict) -> gtsam.NonlinearFactor:
                                            np.array(spec["cov"]))
     if t == "scaled_odometry":
         return scaled_odometry_factor(pose_key(spec["i"]), pose_key(spec["j"]), np.array(spec["measured"]),
-                                      np.array(spec["cov"]))
+                                      np.array(spec["cov"]), scale_key(spec.get("segment", 0)))
     if t == "scale_prior":
         return scale_prior_factor(spec["initial"], spec["sigma"])
+    if t == "scale_walk":
+        return scale_walk_factor(spec["segment"], spec["sigma"])
     if t == "native":
         graph = gtsam.NonlinearFactorGraph()
         graph.deserialize(spec["serialized"])
@@ -296,7 +299,7 @@ class _Record:
     """One factor ever added: its public record, the GTSAM factor, the spec that rebuilds it, its iSAM2 slot."""
 
     id: int
-    edge: Edge | None  # None for the scale prior (not a graph edge)
+    edge: Edge | None  # None for the scale prior and the scale random walks (not graph edges)
     factor: gtsam.NonlinearFactor
     spec: dict | None  # None: a native factor GTSAM cannot serialise (save refuses it)
     slot: int | None = None
@@ -319,11 +322,11 @@ class _Step:
 class _Staged:
     records: list[int] = field(default_factory=list)
     poses: list[int] = field(default_factory=list)
-    scale: bool = False
+    scales: list[int] = field(default_factory=list)  # odometry-scale segments
     removals: list[int] = field(default_factory=list)
 
     def empty(self) -> bool:
-        return not (self.records or self.poses or self.scale or self.removals)
+        return not (self.records or self.poses or self.scales or self.removals)
 
 
 def _locked(method):
@@ -365,6 +368,7 @@ class Backend:
         self._graph_cache: gtsam.NonlinearFactorGraph | None = None
         self._n_updates = 0
         self._n_removed = 0  # committed removals (their records stay for the replay)
+        self._scale_specs: list[dict] = []  # the prior / random-walk spec of each odometry-scale segment, in order
 
     def _new_isam(self) -> gtsam.ISAM2:
         params = gtsam.ISAM2Params()
@@ -408,7 +412,7 @@ class Backend:
     @property
     @_locked
     def n_factors(self) -> int:
-        """Live factors (staged ones and the odometry-scale prior included)."""
+        """Live factors (staged ones and the odometry-scale prior and random walks included)."""
         return len(self._records) - self._n_removed - len(self._staged.removals)
 
     @property
@@ -529,59 +533,116 @@ class Backend:
         return self._stage(spec, Edge(EdgeKind.VELOCITY, i, j, None, None, translation_xy=meas, translation_cov=cov))
 
     @_locked
-    def add_odometry_scale(self, initial: float = 1.0, sigma: float = 0.05) -> int:
-        """Add the odometry scale variable ``c`` (true increment = c × measured translation) with prior
-        ``N(initial, sigma²)``; used by :meth:`add_scaled_odometry` (``fgslam.factors_odometry``). Returns the
-        prior's factor id (the prior is not an :attr:`edges` record)."""
-        if self._initial.exists(SCALE_KEY):
-            raise InputError("the odometry scale variable already exists")
+    def add_odometry_scale(self, initial: float | None = None, sigma: float = 0.05, segment: int = 0) -> int:
+        """Add the odometry scale variable ``c_segment`` (true increment = c × measured translation), used by
+        :meth:`add_scaled_odometry` (``fgslam.factors_odometry``). Returns the new factor's id (it is not an
+        :attr:`edges` record).
+
+        Segment 0 gets the prior ``N(initial, sigma²)`` (``initial`` default 1.0): with one segment this is the
+        single shared scale. Segment ``s > 0`` (added after segment ``s − 1``) is a **piecewise** scale: tied to
+        the previous one by the random walk ``c_s − c_{s−1} ~ N(0, sigma²)`` (native ``BetweenFactorVector``), its
+        initial guess ``initial`` (default: the previous segment's estimate). Giving each stretch of the run its own
+        scale keeps the odometry factors of old stretches off the newest one, so iSAM2's work per update stays
+        bounded (benchmarks/results/online_latency.md), and follows a scale that changes along the run."""
+        seg = self._check_segment(segment)
+        if seg != len(self._scale_specs):
+            if seg < len(self._scale_specs):
+                raise InputError(f"the odometry scale of segment {seg} already exists")
+            raise InputError(f"odometry scale segment {seg}: add segment {len(self._scale_specs)} first "
+                             "(segments are added in order 0, 1, 2, ...)")
+        if initial is None:
+            initial = 1.0 if seg == 0 else self.odometry_scale(seg - 1)
         for name, v in (("initial", initial), ("sigma", sigma)):
             if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not (
                 np.isfinite(v) and v > 0
             ):
-                raise InputError(f"odometry scale prior {name} must be a positive finite number, got {v!r}")
-        self._initial.insert(SCALE_KEY, np.array([float(initial)]))
-        self._staged.scale = True
+                raise InputError(f"odometry scale {name} (segment {seg}) must be a positive finite number, got {v!r}")
+        spec = {"type": "scale_prior" if seg == 0 else "scale_walk", "initial": float(initial), "sigma": float(sigma)}
+        if seg > 0:
+            spec["segment"] = seg
+        fid = self._stage(spec, None)
+        self._initial.insert(scale_key(seg), np.array([float(initial)]))
+        self._scale_specs.append(spec)
+        self._staged.scales.append(seg)
         self._estimate = None
-        return self._stage({"type": "scale_prior", "initial": float(initial), "sigma": float(sigma)}, None)
+        return fid
 
     @property
     @_locked
     def scale_prior(self) -> tuple[float, float] | None:
-        """``(initial, sigma)`` of the odometry-scale prior, or ``None`` when the scale variable was never added."""
-        for r in self._records.values():
-            if r.spec is not None and r.spec["type"] == "scale_prior":
-                return float(r.spec["initial"]), float(r.spec["sigma"])
-        return None
+        """``(initial, sigma)`` of the odometry-scale prior (segment 0), or ``None`` when no scale was added."""
+        if not self._scale_specs:
+            return None
+        return self._scale_specs[0]["initial"], self._scale_specs[0]["sigma"]
+
+    @property
+    @_locked
+    def scale_segments(self) -> tuple[tuple[float, float], ...]:
+        """``(initial, sigma)`` of every odometry-scale segment in order: the prior of segment 0, then the initial
+        guess and random-walk sigma of each later one (the arguments of :meth:`add_odometry_scale`)."""
+        return tuple((sp["initial"], sp["sigma"]) for sp in self._scale_specs)
+
+    @property
+    @_locked
+    def n_scale_segments(self) -> int:
+        """Odometry-scale variables (segments) added so far (0: none)."""
+        return len(self._scale_specs)
 
     @_locked
-    def add_scaled_odometry(self, i: int, j: int, delta_xyt: np.ndarray, covariance: np.ndarray) -> int:
-        """Odometry ``i -> j`` whose measured translation is multiplied by the scale variable (add it first).
+    def add_scaled_odometry(self, i: int, j: int, delta_xyt: np.ndarray, covariance: np.ndarray,
+                            segment: int = 0) -> int:
+        """Odometry ``i -> j`` whose measured translation is multiplied by the scale of ``segment`` (add it first
+        with :meth:`add_odometry_scale`).
 
-        Recorded in :attr:`edges` as ``ODOMETRY`` with ``scaled=True`` and the raw measurement; multiply its
-        translation by :meth:`odometry_scale` to export it as a plain between-edge. The residual is in the body
-        frame of ``x_i`` (``fgslam.factors_odometry``)."""
+        Recorded in :attr:`edges` as ``ODOMETRY`` with ``scaled=True``, ``scale_segment`` and the raw measurement;
+        multiply its translation by ``odometry_scale(segment)`` to export it as a plain between-edge. The residual
+        is in the body frame of ``x_i`` (``fgslam.factors_odometry``)."""
         i, j = self._require(i), self._require(j)
-        if not self._initial.exists(SCALE_KEY):
-            raise InputError("add_scaled_odometry needs add_odometry_scale first")
+        seg = self._check_segment(segment)
+        if seg >= len(self._scale_specs):
+            if not self._scale_specs:
+                raise InputError("add_scaled_odometry needs add_odometry_scale first")
+            raise InputError(f"add_scaled_odometry: odometry scale segment {seg} does not exist "
+                             f"(segments 0..{len(self._scale_specs) - 1}; add it with add_odometry_scale)")
         if i == j:
             raise InputError(f"odometry from pose {i} to itself")
         meas = se2.as_poses(_vector(delta_xyt, 3, f"odometry {i}->{j}"), name=f"odometry {i}->{j}")
         cov = _covariance(covariance, 3, f"covariance of odometry {i}->{j}")
         spec = {"type": "scaled_odometry", "i": i, "j": j, "measured": meas.tolist(), "cov": cov.tolist()}
-        return self._stage(spec, Edge(EdgeKind.ODOMETRY, i, j, meas, cov, scaled=True))
+        if seg > 0:
+            spec["segment"] = seg
+        return self._stage(spec, Edge(EdgeKind.ODOMETRY, i, j, meas, cov, scaled=True, scale_segment=seg))
 
     @_locked
-    def odometry_scale(self) -> float:
-        """Estimate of the odometry scale variable at the last update (its initial value while staged; 1.0 when it
-        was never added)."""
-        if not self._initial.exists(SCALE_KEY):
+    def odometry_scale(self, segment: int | None = None) -> float:
+        """Estimate of the odometry scale of ``segment`` (default: the newest) at the last update (its initial
+        value while staged; 1.0 when no scale was ever added). Never changes state."""
+        if not self._scale_specs:
+            if segment is not None:
+                self._check_segment(segment)
             return 1.0
-        if SCALE_KEY not in self._committed_keys:
-            return float(self._initial.atVector(SCALE_KEY)[0])
+        seg = len(self._scale_specs) - 1 if segment is None else self._check_segment(segment)
+        if seg >= len(self._scale_specs):
+            raise InputError(f"odometry scale segment {seg} does not exist (segments 0..{len(self._scale_specs) - 1})")
+        key = scale_key(seg)
+        if key not in self._committed_keys:
+            return float(self._initial.atVector(key)[0])
         if self._estimate is not None:
-            return float(self._estimate.atVector(SCALE_KEY)[0])
-        return float(self._isam.calculateEstimateVector(SCALE_KEY)[0])
+            return float(self._estimate.atVector(key)[0])
+        return float(self._isam.calculateEstimateVector(key)[0])
+
+    @_locked
+    def odometry_scales(self) -> np.ndarray:
+        """Estimates ``(n_scale_segments,)`` of every odometry-scale segment (see :meth:`odometry_scale`)."""
+        return np.array([self.odometry_scale(s) for s in range(len(self._scale_specs))])
+
+    @staticmethod
+    def _check_segment(segment) -> int:
+        if isinstance(segment, bool) or not isinstance(segment, (int, np.integer)) or int(segment) < 0:
+            raise InputError(f"odometry scale segment must be a non-negative integer, got {segment!r}")
+        if int(segment) > MAX_POSE_INDEX:
+            raise InputError(f"odometry scale segment {segment} is too large (up to 2**56 - 1)")
+        return int(segment)
 
     @_locked
     def add_position_prior(self, k: int, position_xy: np.ndarray, covariance_xy: np.ndarray,
@@ -597,7 +658,7 @@ class Backend:
 
     @_locked
     def add_factor(self, factor: gtsam.NonlinearFactor, kind: EdgeKind | str = EdgeKind.OTHER) -> int:
-        """Stage any native GTSAM factor on existing variables (poses or the odometry scale) (escape hatch).
+        """Stage any native GTSAM factor on existing variables (poses or odometry scales) (escape hatch).
 
         It is recorded in :attr:`edges` under ``kind`` with ``native`` = its class name; a ``BetweenFactorPose2`` /
         ``PriorFactorPose2`` with a Gaussian (optionally robust) noise model also fills the measurement fields, so it
@@ -649,8 +710,9 @@ class Backend:
             rec = self._records.get(fid)
             if rec is None or not self._live(rec):
                 raise InputError(f"remove_factors: factor {fid} does not exist or was already removed")
-            if rec.spec is not None and rec.spec["type"] == "scale_prior":
-                raise InputError("remove_factors: the odometry-scale prior cannot be removed")
+            if rec.spec is not None and rec.spec["type"] in ("scale_prior", "scale_walk"):
+                raise InputError(f"remove_factors: factor {fid} ({self._describe(fid)}) cannot be removed: it defines "
+                                 "an odometry-scale segment, which its scaled odometry needs")
         for fid in ids:
             if fid in self._staged.records:
                 self._staged.records.remove(fid)
@@ -679,7 +741,7 @@ class Backend:
             raise
         step = self._step(
             added=staged.records,
-            keys=[pose_key(k) for k in staged.poses] + ([SCALE_KEY] if staged.scale else []),
+            keys=[pose_key(k) for k in staged.poses] + [scale_key(s) for s in staged.scales],
             removed=staged.removals,
             iterations=1 + self.config.extra_updates,
         )
@@ -699,7 +761,7 @@ class Backend:
             graph.add(self._records[fid].factor)
         values = gtsam.Values()
         for key in step.keys:
-            if key == SCALE_KEY:
+            if scale_segment(key) >= 0:
                 values.insert(key, self._initial.atVector(key))
             else:
                 values.insert(key, self._initial.atPose2(key))
@@ -717,7 +779,7 @@ class Backend:
         # happens would change the next linearisation point: solving it here, always, makes reads truly read-only
         # and a replay (failure recovery, load) reproduce the run bit for bit
         if step.probe is not None:
-            if step.probe == SCALE_KEY:
+            if scale_segment(step.probe) >= 0:
                 isam.calculateEstimateVector(step.probe)
             else:
                 isam.calculateEstimatePose2(step.probe)
@@ -748,8 +810,9 @@ class Backend:
         if staged.poses:
             dropped = set(staged.poses)
             self._indices = [k for k in self._indices if k not in dropped]
-        if staged.scale:
-            self._initial.erase(SCALE_KEY)
+        for seg in staged.scales:
+            self._initial.erase(scale_key(seg))
+        del self._scale_specs[len(self._scale_specs) - len(staged.scales):]
         self._staged = _Staged()
         self._estimate = None
         self._graph_cache = None
@@ -766,7 +829,7 @@ class Backend:
         a factor, and factors given to :meth:`add_factor` whose error or Jacobian cannot be evaluated (or is not
         finite) at the initial guesses. Factors built by this module come from validated arrays and are not
         evaluated (that would double the cost of their Python callbacks)."""
-        staged_keys = {pose_key(k) for k in staged.poses} | ({SCALE_KEY} if staged.scale else set())
+        staged_keys = {pose_key(k) for k in staged.poses} | {scale_key(s) for s in staged.scales}
         for key in staged_keys:
             if self._isam.valueExists(key):
                 raise UpdateError(UpdateFailure.DUPLICATE_KEY, f"{_key_name(key)} is already in iSAM2", key)
@@ -789,7 +852,7 @@ class Backend:
         """Error and Jacobian of a native factor at the initial guesses, or an ``UpdateError(BAD_FACTOR)``."""
         sub = gtsam.Values()
         for key in keys:
-            if key == SCALE_KEY:
+            if scale_segment(key) >= 0:
                 sub.insert(key, self._initial.atVector(key))
             else:
                 sub.insert(key, self._initial.atPose2(key))
@@ -943,8 +1006,7 @@ class Backend:
             values = self._merged_current()
         else:
             values = self._values_from(poses_xyt)
-            if self._initial.exists(SCALE_KEY):
-                values.insert(SCALE_KEY, np.array([self.odometry_scale()]))
+            self._insert_scales(values)
         return float(self._full_graph().error(values))
 
     @_locked
@@ -971,8 +1033,7 @@ class Backend:
         graph = self._full_graph()
         if initial_xyt is not None:
             start = self._values_from(initial_xyt)
-            if self._initial.exists(SCALE_KEY):
-                start.insert(SCALE_KEY, np.array([self.odometry_scale()]))
+            self._insert_scales(start)
         elif from_initial or self._n_updates == 0:
             start = self._initial
         else:
@@ -1074,9 +1135,9 @@ class Backend:
             "steps": [[list(s.added), [self._key_ref(k) for k in s.keys], list(s.removed), s.iterations,
                        None if s.probe is None else self._key_ref(s.probe)] for s in self._log],
             "staged": {"factors": list(self._staged.records), "poses": list(self._staged.poses),
-                       "scale": self._staged.scale, "removals": list(self._staged.removals)},
+                       "scales": list(self._staged.scales), "removals": list(self._staged.removals)},
             "estimate": {"poses_xyt": self.estimate().tolist(),
-                         "scale": float(est.atVector(SCALE_KEY)[0]) if est.exists(SCALE_KEY) else None},
+                         "scales": [float(est.atVector(scale_key(s))[0]) for s in range(len(self._scale_specs))]},
         }
         path = Path(path)
         try:
@@ -1088,7 +1149,19 @@ class Backend:
 
     @staticmethod
     def _key_ref(key: int) -> int | str:
-        return "scale" if key == SCALE_KEY else _pose_index(key)
+        """A key in a session file: the pose index, or ``"c<segment>"`` for an odometry scale."""
+        seg = scale_segment(key)
+        return f"c{seg}" if seg >= 0 else _pose_index(key)
+
+    @staticmethod
+    def _key_of_ref(ref: int | str) -> int:
+        if isinstance(ref, str):
+            if ref == "scale":  # version 1: the one scale
+                return scale_key(0)
+            if ref.startswith("c") and ref[1:].isdigit():
+                return scale_key(int(ref[1:]))
+            raise ValueError(f"unknown variable {ref!r}")
+        return pose_key(int(ref))
 
     @classmethod
     def load(cls, path: str | Path, check_tolerance: float = 1e-9) -> "Backend":
@@ -1104,9 +1177,9 @@ class Backend:
             raise InputError(f"not a JSON session file: {exc}", path=path) from None
         if not isinstance(doc, dict) or doc.get("format") != "fgslam-backend-session":
             raise InputError("not an fgslam backend session (missing format field)", path=path)
-        if doc.get("version") != SAVE_FORMAT_VERSION:
+        if doc.get("version") not in (1, SAVE_FORMAT_VERSION):
             raise InputError(f"session format version {doc.get('version')!r} is not supported "
-                             f"(this fgslam reads version {SAVE_FORMAT_VERSION})", path=path)
+                             f"(this fgslam reads versions 1 and {SAVE_FORMAT_VERSION})", path=path)
         try:
             backend = cls(BackendConfig(**doc["config"]))
             backend._restore(doc)
@@ -1136,21 +1209,23 @@ class Backend:
             self._initial_xyt[k] = init.tolist()
         for f in doc["factors"]:
             spec = f["spec"]
-            if spec["type"] == "scale_prior":
-                self._initial.insert(SCALE_KEY, np.array([float(spec["initial"])]))
+            if spec["type"] in ("scale_prior", "scale_walk"):
+                self._initial.insert(scale_key(spec.get("segment", 0)), np.array([float(spec["initial"])]))
+                self._scale_specs.append(spec)
             factor = _build_factor(spec)
             edge = None if f["kind"] is None else self._edge_from_spec(spec, EdgeKind(f["kind"]), factor)
             fid = int(f["id"])
             self._records[fid] = _Record(fid, edge if edge is None else _with_id(edge, fid), factor, spec)
         self._next_id = int(doc["next_id"])
-        key = lambda ref: SCALE_KEY if ref == "scale" else pose_key(int(ref))  # noqa: E731
+        key = self._key_of_ref
         for added, refs, removed, iterations, probe in doc["steps"]:
             step = _Step(tuple(int(a) for a in added), tuple(key(r) for r in refs), tuple(int(r) for r in removed),
                          int(iterations), None if probe is None else key(probe))
             self._apply(self._isam, step)
             self._commit(step)
         st = doc["staged"]
-        self._staged = _Staged([int(i) for i in st["factors"]], [int(k) for k in st["poses"]], bool(st["scale"]),
+        scales = [int(s) for s in st["scales"]] if "scales" in st else ([0] if st["scale"] else [])  # version 1: a bool
+        self._staged = _Staged([int(i) for i in st["factors"]], [int(k) for k in st["poses"]], scales,
                                [int(i) for i in st["removals"]])
 
     def _edge_from_spec(self, spec: dict, kind: EdgeKind, factor: gtsam.NonlinearFactor) -> Edge:
@@ -1168,7 +1243,9 @@ class Backend:
             return Edge(kind, i, int(spec["j"]), None, None, translation_xy=meas, translation_cov=cov)
         if t == "prior":
             return Edge(kind, i, -1, meas, cov)
-        return Edge(kind, i, int(spec["j"]), meas, cov, robust, scaled=(t == "scaled_odometry"))
+        scaled = t == "scaled_odometry"
+        return Edge(kind, i, int(spec["j"]), meas, cov, robust, scaled=scaled,
+                    scale_segment=int(spec.get("segment", 0)) if scaled else None)
 
     # ------------------------------------------------------------------ helpers
     def _stage(self, spec: dict | None, edge: Edge | None, factor: gtsam.NonlinearFactor | None = None) -> int:
@@ -1190,6 +1267,8 @@ class Backend:
     def _describe(self, fid: int) -> str:
         rec = self._records[fid]
         if rec.edge is None:
+            if rec.spec["type"] == "scale_walk":
+                return f"odometry-scale random walk {rec.spec['segment'] - 1}->{rec.spec['segment']}"
             return "odometry-scale prior"
         e = rec.edge
         name = e.native or e.kind.value
@@ -1213,6 +1292,11 @@ class Backend:
         merged = gtsam.Values(self._initial)
         merged.update(self._current())
         return merged
+
+    def _insert_scales(self, values: gtsam.Values) -> None:
+        """Add every odometry scale's current estimate to ``values`` (poses given by the caller)."""
+        for seg, c in enumerate(self.odometry_scales()):
+            values.insert(scale_key(seg), np.array([c]))
 
     def _values_from(self, poses_xyt: np.ndarray) -> gtsam.Values:
         try:

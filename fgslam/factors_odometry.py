@@ -5,7 +5,10 @@ distance instead of averaging out, so white noise cannot model it. The factor on
 
     r = [ R_iᵀ (t_j − t_i) − c · m_xy ,  wrap(θ_j − θ_i − m_θ) ]          (3-dof, body frame of x_i)
 
-with ``c`` a 1-vector variable shared by every odometry factor (true increment = c × measured). With GTSAM's right
+with ``c`` a 1-vector variable (true increment = c × measured): one per *segment* of the run (key
+:func:`scale_key`, ``c0, c1, ...``; a single-scale graph is the one-segment case), consecutive segments tied by
+a random walk ``c_s − c_{s−1} ~ N(0, σ²)`` (native ``BetweenFactorVector``, :func:`scale_walk_factor`) and the
+first by a prior (native ``PriorFactorVector``, :func:`scale_prior_factor`). With GTSAM's right
 perturbation ``x ⊕ ξ = x · Exp(ξ)`` and ``d = R_iᵀ (t_j − t_i)``:
 ``∂r_xy/∂ξ_i = [−I, (d_y, −d_x)ᵀ]``, ``∂r_xy/∂ξ_j = [R_iᵀ R_j, 0]``, ``∂r_θ/∂ξ_i = [0, 0, −1]``,
 ``∂r_θ/∂ξ_j = [0, 0, 1]`` and ``∂r/∂c = [−m_x, −m_y, 0]ᵀ`` (checked numerically in the tests).
@@ -19,9 +22,24 @@ import numpy as np
 from fgslam import se2
 from fgslam.factors import gaussian_noise
 
-__all__ = ["SCALE_KEY", "scaled_odometry_error_and_jacobians", "scaled_odometry_factor"]
+__all__ = ["SCALE_KEY", "scale_key", "scale_segment", "scaled_odometry_error_and_jacobians", "scaled_odometry_factor",
+           "scale_prior_factor", "scale_walk_factor"]
 
-SCALE_KEY: int = gtsam.symbol("c", 0)
+_SCALE_CHR = ord("c")
+
+
+def scale_key(segment: int) -> int:
+    """GTSAM key of the odometry scale of ``segment`` (``c<segment>``)."""
+    return int(gtsam.symbol("c", int(segment)))
+
+
+def scale_segment(key: int) -> int:
+    """Segment of a scale key, or ``-1`` when ``key`` is not one."""
+    sym = gtsam.Symbol(int(key))
+    return int(sym.index()) if sym.chr() == _SCALE_CHR else -1
+
+
+SCALE_KEY: int = scale_key(0)  # the one-segment case
 
 
 def scaled_odometry_error_and_jacobians(
@@ -43,8 +61,10 @@ def scaled_odometry_error_and_jacobians(
     return r, jac_i, jac_j, jac_c
 
 
-def scaled_odometry_factor(key_i: int, key_j: int, measured_xyt: np.ndarray, covariance: np.ndarray) -> gtsam.CustomFactor:
-    """Factor on ``(x_i, x_j, SCALE_KEY)`` for the odometry increment ``measured_xyt (3,)`` with covariance ``(3,3)``."""
+def scaled_odometry_factor(key_i: int, key_j: int, measured_xyt: np.ndarray, covariance: np.ndarray,
+                           key_c: int = SCALE_KEY) -> gtsam.CustomFactor:
+    """Factor on ``(x_i, x_j, key_c)`` for the odometry increment ``measured_xyt (3,)`` with covariance ``(3,3)``
+    (``key_c``: the scale of the increment's segment, :func:`scale_key`)."""
     meas = np.asarray(measured_xyt, dtype=float).reshape(3).copy()
     noise = gaussian_noise(np.asarray(covariance, dtype=float), name="odometry covariance")
 
@@ -62,9 +82,15 @@ def scaled_odometry_factor(key_i: int, key_j: int, measured_xyt: np.ndarray, cov
             jacobians[2] = jc
         return r
 
-    return gtsam.CustomFactor(noise, [key_i, key_j, SCALE_KEY], error)
+    return gtsam.CustomFactor(noise, [key_i, key_j, key_c], error)
 
 
-def scale_prior_factor(initial: float, sigma: float) -> gtsam.PriorFactorVector:
-    """Prior ``c ~ N(initial, sigma²)`` on the odometry scale."""
-    return gtsam.PriorFactorVector(SCALE_KEY, np.array([float(initial)]), gtsam.noiseModel.Isotropic.Sigma(1, float(sigma)))
+def scale_prior_factor(initial: float, sigma: float, key_c: int = SCALE_KEY) -> gtsam.PriorFactorVector:
+    """Prior ``c ~ N(initial, sigma²)`` on the odometry scale ``key_c`` (segment 0 by default)."""
+    return gtsam.PriorFactorVector(key_c, np.array([float(initial)]), gtsam.noiseModel.Isotropic.Sigma(1, float(sigma)))
+
+
+def scale_walk_factor(segment: int, sigma: float) -> gtsam.BetweenFactorVector:
+    """Random walk ``c_segment − c_{segment−1} ~ N(0, sigma²)`` between consecutive segments' scales."""
+    return gtsam.BetweenFactorVector(scale_key(segment - 1), scale_key(segment), np.zeros(1),
+                                     gtsam.noiseModel.Isotropic.Sigma(1, float(sigma)))

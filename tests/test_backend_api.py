@@ -24,6 +24,7 @@ from fgslam.backend import (
     BackendConfig,
     CovarianceFrame,
     EdgeKind,
+    SAVE_FORMAT_VERSION,
     UpdateError,
     UpdateFailure,
     pose_key,
@@ -67,7 +68,9 @@ def scripted_session(n: int = 24, seed: int = 0):
         def step(b: Backend, k=k):
             guess = se2.compose(b.pose(k - 1), odo[k - 1])
             b.add_pose(k, guess)
-            b.add_scaled_odometry(k - 1, k, odo[k - 1] * [1.02, 1.02, 1.0], SIG)
+            if k == 9:  # a second odometry-scale segment (piecewise scale) from here on
+                b.add_odometry_scale(sigma=0.01, segment=1)
+            b.add_scaled_odometry(k - 1, k, odo[k - 1] * [1.02, 1.02, 1.0], SIG, segment=int(k >= 9))
             if k % 3 == 0:
                 b.add_position_prior(k, truth[k, :2] + gps_noise[k], np.eye(2) * 0.09,
                                      robust="huber")
@@ -277,15 +280,15 @@ def test_save_at_k_load_and_continue_equals_the_uninterrupted_run(tmp_path, k_sa
     part = run(steps[:k_save])
     path = part.save(tmp_path / "session.json")
     doc = json.loads(path.read_text())
-    assert doc["version"] == 1 and "pickle" not in path.read_text()
+    assert doc["version"] == SAVE_FORMAT_VERSION and "pickle" not in path.read_text()
     resumed = Backend.load(path)
     np.testing.assert_array_equal(resumed.estimate(), part.estimate())
     run(steps[k_save:], resumed)
     np.testing.assert_allclose(resumed.estimate(), full.estimate(), atol=1e-9, rtol=0)
-    assert resumed.odometry_scale() == pytest.approx(full.odometry_scale(), abs=1e-9)
+    np.testing.assert_allclose(resumed.odometry_scales(), full.odometry_scales(), atol=1e-9, rtol=0)
     np.testing.assert_allclose(resumed.marginal_covariance(20), full.marginal_covariance(20), atol=1e-9)
-    assert [(e.id, e.kind, e.i, e.j, e.scaled, e.native) for e in resumed.edges] == [
-        (e.id, e.kind, e.i, e.j, e.scaled, e.native) for e in full.edges]
+    assert [(e.id, e.kind, e.i, e.j, e.scaled, e.scale_segment, e.native) for e in resumed.edges] == [
+        (e.id, e.kind, e.i, e.j, e.scaled, e.scale_segment, e.native) for e in full.edges]
 
 
 def test_save_keeps_staged_changes_and_refuses_custom_factors(tmp_path):
@@ -307,7 +310,7 @@ def test_save_keeps_staged_changes_and_refuses_custom_factors(tmp_path):
     (tmp_path / "v.json").write_text(json.dumps(doc))
     with pytest.raises(InputError, match="version 99"):
         Backend.load(tmp_path / "v.json")
-    doc["version"] = 1
+    doc["version"] = SAVE_FORMAT_VERSION
     doc["estimate"]["poses_xyt"][3][0] += 1e-3
     (tmp_path / "e.json").write_text(json.dumps(doc))
     with pytest.raises(FgslamError, match="did not reproduce"):
@@ -318,7 +321,7 @@ def test_save_keeps_staged_changes_and_refuses_custom_factors(tmp_path):
 
 
 def edge_signature(e):
-    return (e.kind, e.i, e.j, e.scaled, None if e.robust is None else (e.robust.kernel, e.robust.k))
+    return (e.kind, e.i, e.j, e.scaled, e.scale_segment, None if e.robust is None else (e.robust.kernel, e.robust.k))
 
 
 def test_g2o_round_trip_keeps_kinds_and_every_factor_type(tmp_path):
@@ -340,7 +343,7 @@ def test_g2o_round_trip_keeps_kinds_and_every_factor_type(tmp_path):
             else:
                 np.testing.assert_allclose(getattr(f, name), getattr(e, name), rtol=1e-9, atol=1e-15)
     np.testing.assert_allclose(c.estimate(), b.estimate(), atol=1e-12, rtol=0)  # vertices hold the estimate
-    assert c.scale_prior == b.scale_prior
+    assert c.scale_prior == b.scale_prior and c.scale_segments == b.scale_segments
     # the same objective: the rebuilt graph at b's values (poses and scale, through the escape hatch)
     assert c.graph.error(b.values) == pytest.approx(b.error(), rel=1e-9)
     # the PoseGraph reader still reads the file and says what it leaves out

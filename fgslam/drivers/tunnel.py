@@ -108,7 +108,7 @@ def write_radar_outputs(
     cols["weight"] = result.weights
     write_detections_csv(out / "detections.csv", cols)
     if result.backend is not None:
-        _write_graph(out / "graph.g2o", result.backend, result.odometry_scale)
+        _write_graph(out / "graph.g2o", result.backend)
     save_yaml(out / "config.yaml", config)
     report = {
         "format": "fgslam-radar-run/1",
@@ -140,18 +140,20 @@ def write_radar_outputs(
     return report
 
 
-def _write_graph(path: Path, backend: Backend, scale: float) -> None:
-    """graph.g2o: scaled odometry edges are exported with their translation times the final scale estimate."""
+def _write_graph(path: Path, backend: Backend) -> None:
+    """graph.g2o: each scaled odometry edge is exported with its translation times the final estimate of its own
+    scale segment (the other edges as they are)."""
     from fgslam.io.g2o import write_g2o_file
     from fgslam.posegraph import pose_graph_from_backend
 
     pg = pose_graph_from_backend(backend)
-    # velocity (Doppler) edges are not exported by pose_graph_from_backend
-    kinds = [e.kind for e in backend.edges if e.kind not in (EdgeKind.RAIL, EdgeKind.PRIOR, EdgeKind.VELOCITY)]
+    scales = backend.odometry_scales()
+    # the SE2 edges of pose_graph_from_backend, in its order (Doppler, GPS, priors and rails are not SE2 edges)
+    se2_edges = [e for e in backend.edges if e.kind not in (EdgeKind.RAIL, EdgeKind.PRIOR, EdgeKind.VELOCITY)
+                 and e.measured_xyt is not None and e.j >= 0]
+    factor = np.array([scales[e.scale_segment] if e.scaled else 1.0 for e in se2_edges]).reshape(-1)
     meas = pg.measured_xyt.copy()
-    odo = np.array([k is EdgeKind.ODOMETRY for k in kinds], dtype=bool)
-    if len(odo) == len(meas):
-        meas[odo, :2] *= scale
+    meas[:, :2] *= factor[:, None]
     write_g2o_file(path, replace(pg, measured_xyt=meas))
 
 

@@ -13,10 +13,12 @@ Lines understood by :func:`read_g2o_file`:
   - ``#FGSLAM ROBUST <huber|cauchy> <k>``: robust kernel (threshold ``k`` in sigmas) of the next ``EDGE_SE2``
     (or ``#FGSLAM POSITION``);
   - ``#FGSLAM KIND <between|odometry|loop|other>``: the backend record kind of the next ``EDGE_SE2``;
-  - ``#FGSLAM SCALED dx dy dtheta``: the next ``EDGE_SE2`` is odometry scaled by the odometry-scale variable, with
-    this raw measurement (the ``EDGE_SE2`` line holds the translation times the scale estimate when written, so
-    g2o sees a plain edge);
-  - ``#FGSLAM SCALE initial sigma``: the odometry-scale variable and its prior ``N(initial, sigma²)``;
+  - ``#FGSLAM SCALED dx dy dtheta [segment]``: the next ``EDGE_SE2`` is odometry scaled by the odometry scale of
+    ``segment`` (default 0), with this raw measurement (the ``EDGE_SE2`` line holds the translation times that
+    segment's scale estimate when written, so g2o sees a plain edge);
+  - ``#FGSLAM SCALE initial sigma [segment]``: an odometry-scale variable (piecewise scale, one per segment of the
+    run, in order 0, 1, ...): segment 0 (the default) with its prior ``N(initial, sigma²)``, a later segment ``s``
+    with the initial guess ``initial`` and the random walk ``c_s − c_{s−1} ~ N(0, sigma²)``;
   - ``#FGSLAM RAIL id px py direction lateral_sigma heading_sigma``: a rail prior on a straight track (fgslam/docs/factors.md);
   - ``#FGSLAM RAILPATH id lateral_sigma heading_sigma x1 y1 x2 y2 ...``: a rail prior on a polyline track (at least
     two points, driving order);
@@ -237,7 +239,10 @@ def _parse(path: Path) -> GraphBuilder:
                     raise b.error(f"#FGSLAM KIND needs one of {', '.join(_KINDS)}", lineno)
                 modifier("KIND", parts[2], lineno)
             elif ext == "SCALED":
-                modifier("SCALED", np.array(b.numbers(parts[2:], 3, "#FGSLAM SCALED", "dx dy dtheta", lineno)), lineno)
+                vals = parts[2:]
+                seg = _segment(b, vals[3:], "#FGSLAM SCALED", lineno)
+                raw = np.array(b.numbers(vals[:3], 3, "#FGSLAM SCALED", "dx dy dtheta [segment]", lineno))
+                modifier("SCALED", (raw, seg), lineno)
             elif ext == "RAIL":
                 take("RAIL")
                 vals = b.numbers(parts[3:], 5, "#FGSLAM RAIL", "id px py direction lateral_sigma heading_sigma", lineno)
@@ -266,10 +271,11 @@ def _parse(path: Path) -> GraphBuilder:
                 b.items.append(("rail", (vid, rail), lineno))
             elif ext == "SCALE":
                 take("SCALE")
-                initial, sigma = b.numbers(parts[2:], 2, "#FGSLAM SCALE", "initial sigma", lineno)
+                seg = _segment(b, parts[4:], "#FGSLAM SCALE", lineno)
+                initial, sigma = b.numbers(parts[2:4], 2, "#FGSLAM SCALE", "initial sigma [segment]", lineno)
                 if not (initial > 0 and sigma > 0):
                     raise b.error("#FGSLAM SCALE: initial and sigma must be positive", lineno)
-                b.items.append(("scale", (initial, sigma), lineno))
+                b.items.append(("scale", (initial, sigma, seg), lineno))
             elif ext == "POSITION":
                 mods = take("POSITION")
                 vals = b.numbers(parts[3:], 5, "#FGSLAM POSITION", "id x y I11 I12 I22", lineno)
@@ -333,6 +339,16 @@ def _information2(b: GraphBuilder, upper: list[float], line: int) -> np.ndarray:
     return omega
 
 
+def _segment(b: GraphBuilder, rest: list[str], tag: str, line: int) -> int:
+    """The optional trailing odometry-scale segment of a SCALE / SCALED line (0 when absent)."""
+    if not rest:
+        return 0
+    if len(rest) > 1 or not rest[0].isdigit():
+        raise b.error(f"{tag}: the optional last value is the scale segment, a non-negative integer; got "
+                      f"{' '.join(rest)!r}", line)
+    return int(rest[0])
+
+
 def read_g2o_file(path: str | Path) -> PoseGraph:
     """Read a 2D g2o file (see the module docstring for the lines understood) as a :class:`PoseGraph`.
 
@@ -386,7 +402,7 @@ def _add_item(backend: Backend, graph: PoseGraph, b: GraphBuilder, tag: str, pay
         m, kind, raw = payload
         i, j, meas, omega, robust, _ = b.edges[m]
         if raw is not None:
-            backend.add_scaled_odometry(i, j, raw, _covariance(omega))
+            backend.add_scaled_odometry(i, j, raw[0], _covariance(omega), segment=raw[1])
             return
         if kind is None:
             pi, pj = graph.positions([i, j])
@@ -399,7 +415,8 @@ def _add_item(backend: Backend, graph: PoseGraph, b: GraphBuilder, tag: str, pay
     elif tag == "rail":
         backend.add_rail_prior(*payload)
     elif tag == "scale":
-        backend.add_odometry_scale(*payload)
+        initial, sigma, seg = payload
+        backend.add_odometry_scale(initial, sigma, segment=seg)
     elif tag == "position":
         vid, z, omega, robust = payload
         backend.add_position_prior(vid, z, _covariance(omega), robust=robust)
@@ -413,8 +430,9 @@ _HEADER = """\
 # EDGE_PRIOR_SE2 id x y theta I11 I12 I13 I22 I23 I33 = absolute prior (g2o EdgeSE2Prior)
 # extensions in comments (g2o ignores them): '#FGSLAM ROBUST <huber|cauchy> <k>' = kernel of the next EDGE_SE2;
 # '#FGSLAM RAIL id px py direction lateral_sigma heading_sigma' = rail prior (zero information along the track)
-# '#FGSLAM KIND k' = record kind of the next EDGE_SE2; '#FGSLAM SCALED dx dy dth' = it is scaled odometry (raw values)
-# '#FGSLAM SCALE initial sigma' = odometry-scale prior; '#FGSLAM POSITION id x y I11 I12 I22' = GPS prior;
+# '#FGSLAM KIND k' = record kind of the next EDGE_SE2; '#FGSLAM SCALED dx dy dth [s]' = it is odometry scaled by the
+# scale of segment s (raw values; default 0); '#FGSLAM SCALE initial sigma [s]' = odometry scale of segment s (prior
+# for s = 0, random walk from s-1 otherwise); '#FGSLAM POSITION id x y I11 I12 I22' = GPS prior;
 # '#FGSLAM VELOCITY i j tx ty I11 I12 I22' = between-translation (x_i axes)
 """
 
@@ -472,10 +490,9 @@ def write_backend_g2o(path: str | Path, backend: Backend, poses_xyt: np.ndarray 
     lines = [_HEADER.rstrip("\n")]
     for vid, p in zip(backend.indices, poses):
         lines.append(f"VERTEX_SE2 {int(vid)} {_fmt(p)}")
-    scale_prior = backend.scale_prior
-    if scale_prior is not None:
-        lines.append(f"#FGSLAM SCALE {_fmt(np.array(scale_prior))}")
-    scale = backend.odometry_scale()
+    for seg, (initial, sigma) in enumerate(backend.scale_segments):
+        lines.append(f"#FGSLAM SCALE {_fmt(np.array([initial, sigma]))}" + (f" {seg}" if seg else ""))
+    scales = backend.odometry_scales()
     skipped = []
     for e in backend.edges:
         robust = e.robust if e.robust is not None and e.robust.kernel is not RobustKernel.NONE else None
@@ -501,8 +518,9 @@ def write_backend_g2o(path: str | Path, backend: Backend, poses_xyt: np.ndarray 
                 lines.append(f"#FGSLAM ROBUST {robust.kernel.value} {robust.k!r}")
             meas = np.asarray(e.measured_xyt, dtype=float)
             if e.scaled:
-                lines.append(f"#FGSLAM SCALED {_fmt(meas)}")
-                meas = np.array([meas[0] * scale, meas[1] * scale, meas[2]])
+                seg = e.scale_segment
+                lines.append(f"#FGSLAM SCALED {_fmt(meas)}" + (f" {seg}" if seg else ""))
+                meas = np.array([meas[0] * scales[seg], meas[1] * scales[seg], meas[2]])
             info = upper_from_information(_symmetric_inverse(e.covariance))
             lines.append(f"EDGE_SE2 {e.i} {e.j} {_fmt(meas)} {_fmt(info)}")
     if skipped:

@@ -10,8 +10,9 @@ Per keyframe:
    ``[x, v, y, θ]`` in the track frame): constant velocity, fused with the encoder velocity when odometry is used.
    The predicted increment, applied to the smoother's last keyframe, centres the CSM search window and is the
    initial guess of the keyframe;
-2. **odometry factor** from the previous keyframe: with the scale bias modelled by a shared scale variable in the
-   graph (:class:`OdometryBiasModel.SCALE_FACTOR`, default) or by noise grown with the distance
+2. **odometry factor** from the previous keyframe: with the scale bias modelled by piecewise scale variables in
+   the graph, a new one every ``odometry.scale_segment_m`` metres tied to the previous by a random walk
+   (:class:`OdometryBiasModel.SCALE_FACTOR`, default) or by noise grown with the distance
    (``INFLATED_NOISE``); without odometry a weak constant-velocity factor keeps the chain connected; optionally a
    Doppler ego-velocity factor (``use_doppler``: fitted scan by scan, :class:`OnlineDoppler`);
 3. **rail prior** on the keyframe (when a rail is given and ``use_rail``);
@@ -103,7 +104,7 @@ class FrontendKind(enum.Enum):
 class OdometryBiasModel(enum.Enum):
     """How the encoder's scale error is handled."""
 
-    SCALE_FACTOR = "scale-factor"  # estimate one scale variable in the graph
+    SCALE_FACTOR = "scale-factor"  # estimate the scale in the graph (piecewise: one variable per segment)
     INFLATED_NOISE = "inflated-noise"  # white noise grown with the step so the accumulated drift is covered
 
 
@@ -111,14 +112,16 @@ class OdometryBiasModel(enum.Enum):
 class OdometryConfig:
     """Odometry factor noise per step ``d`` (m travelled): ``σ_x = max(sigma_x_min, sigma_x_per_sqrt_m·√|d|)``
     (+ ``inflate_per_m·|d|`` with ``INFLATED_NOISE``), ``σ_y = sigma_y``, ``σ_θ = sigma_theta`` (rail sway and yaw
-    jitter the encoder cannot see). ``scale_prior_sigma``: prior of the scale variable around 1.
+    jitter the encoder cannot see). ``scale_prior_sigma``: prior of the first scale variable around 1.
 
-    ``scale_freeze_m`` (0 = never): after this many metres of odometry the scale variable gets no further factors;
-    later odometry factors are plain between-factors with the translation times the scale estimated so far. Why:
-    every scaled odometry factor shares the one scale variable, so each small scale update moves every old pose
-    by ``Δscale × distance`` and iSAM2 relinearises and re-eliminates the whole chain: the cost per keyframe grows
-    with the run (benchmarks/results/online_latency.md). Freezing bounds it, at the price of not following a scale
-    that changes later in the run."""
+    Piecewise scale (``SCALE_FACTOR``): a new scale variable every ``scale_segment_m`` metres of odometry (0: one
+    scale for the whole run), tied to the previous one by a random walk of ``scale_walk_per_sqrt_m · √segment``
+    (a scale drift per √m travelled: wheel wear, load, temperature, rail joints). Why segments: with one shared
+    scale every odometry factor touches the same variable, each small scale update moves every old pose by
+    ``Δscale × distance`` and iSAM2 relinearises and re-eliminates the whole chain, so the cost per keyframe grows
+    with the run (10.6x over 200 m, benchmarks/results/online_latency.md); with segments an update reaches the
+    old segments only through the random walks, damped at each one. The defaults (25 m, 2e-4/√m: 0.1 % per
+    segment) are justified by the measurements in that file."""
 
     bias_model: OdometryBiasModel = OdometryBiasModel.SCALE_FACTOR
     sigma_x_per_sqrt_m: float = 0.005
@@ -127,11 +130,19 @@ class OdometryConfig:
     sigma_theta: float = 0.0015
     inflate_per_m: float = 0.03
     scale_prior_sigma: float = 0.05
-    scale_freeze_m: float = 0.0
+    scale_segment_m: float = 25.0
+    scale_walk_per_sqrt_m: float = 2e-4
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.scale_freeze_m) and self.scale_freeze_m >= 0):
-            raise ConfigError(f"odometry.scale_freeze_m must be >= 0, got {self.scale_freeze_m}")
+        if not (np.isfinite(self.scale_segment_m) and self.scale_segment_m >= 0):
+            raise ConfigError(f"odometry.scale_segment_m must be >= 0, got {self.scale_segment_m}")
+        if not (np.isfinite(self.scale_walk_per_sqrt_m) and self.scale_walk_per_sqrt_m > 0):
+            raise ConfigError(f"odometry.scale_walk_per_sqrt_m must be > 0, got {self.scale_walk_per_sqrt_m}")
+
+    @property
+    def scale_walk_sigma(self) -> float:
+        """Random-walk sigma between consecutive scale segments."""
+        return self.scale_walk_per_sqrt_m * math.sqrt(self.scale_segment_m)
 
 
 @dataclass(frozen=True)
@@ -469,8 +480,10 @@ class TunnelRadarSlam:
         self._keys_xyt: list[np.ndarray] = []  # latest estimate of each keyframe (world)
         self._key_cov = np.full((3, 3), np.nan)
         self._prev_scan: Scan | None = None
-        self._scale = 1.0
-        self._scale_frozen = False
+        self._scale = 1.0  # the newest scale segment's estimate (prediction, scans after the last keyframe)
+        self._segment = 0  # the newest scale segment
+        self._segment_start = 0.0  # odometry metres where it began
+        self._key_segment: list[int] = []  # per keyframe: the scale segment of the odometry factor ending at it
         self._travel = 0.0  # metres along the path at the last scan (odometry) / keyframe (estimates)
         self._frame: np.ndarray | None = None
         self._start: np.ndarray | None = None
@@ -669,10 +682,13 @@ class TunnelRadarSlam:
                 steps = s0 - p0
                 if use_odo:
                     cov = _odometry_covariance(d_odo, cfg.odometry, steps)
-                    if self._scale_frozen:
-                        backend.add_odometry(p0, k, inc, cov)
-                    elif cfg.odometry.bias_model is OdometryBiasModel.SCALE_FACTOR:
-                        backend.add_scaled_odometry(p0, k, d_odo, cov)
+                    if cfg.odometry.bias_model is OdometryBiasModel.SCALE_FACTOR:
+                        seg_m = cfg.odometry.scale_segment_m
+                        if seg_m > 0 and self._travel - self._segment_start >= seg_m:
+                            self._segment += 1
+                            self._segment_start = self._travel
+                            backend.add_odometry_scale(self._scale, cfg.odometry.scale_walk_sigma, segment=self._segment)
+                        backend.add_scaled_odometry(p0, k, d_odo, cov, segment=self._segment)
                     else:
                         backend.add_odometry(p0, k, d_odo, cov)
                 else:
@@ -712,10 +728,8 @@ class TunnelRadarSlam:
         if smoother:
             backend.update()
             est = backend.pose(k)
-            if use_odo and cfg.odometry.bias_model is OdometryBiasModel.SCALE_FACTOR and not self._scale_frozen:
-                self._scale = backend.odometry_scale()
-                fz = cfg.odometry.scale_freeze_m
-                self._scale_frozen = fz > 0 and self._travel >= fz
+            if use_odo and cfg.odometry.bias_model is OdometryBiasModel.SCALE_FACTOR:
+                self._scale = backend.odometry_scale(self._segment)
             if f > 0:  # the filter tracks the smoother: it only supplies the velocity for the prediction
                 kf.update_pose(se2.between(frame, est), np.diag([0.01**2, 0.01**2, 0.002**2]))
         else:
@@ -729,6 +743,7 @@ class TunnelRadarSlam:
             est = se2.compose(frame, kf.pose)
         self._keys.append(k)
         self._keys_xyt.append(est)
+        self._key_segment.append(self._segment)
         if not use_odo and f > 0:
             self._travel += float(np.hypot(*(est[:2] - prev[:2])))
         if self.loops is not None:
@@ -821,7 +836,7 @@ class TunnelRadarSlam:
             keys_xyt = self._current_keys()
             last = int(keys[-1])
             poses[: last + 1] = interpolate_scans(stamps[: last + 1], keys, keys_xyt, self._odo_array(last + 1),
-                                                  self._scale)
+                                                  self._frame_scales())
         for s in range(last, self.n_scans):
             poses[s] = self._scan_pose(s)
         return Trajectory(stamps, poses)
@@ -832,6 +847,15 @@ class TunnelRadarSlam:
             est = self.backend.estimate()
             return est[np.argsort(self.backend.indices)]
         return np.asarray(self._keys_xyt).reshape(-1, 3)
+
+    def _frame_scales(self) -> np.ndarray | float:
+        """Odometry scale of each keyframe's frame ``(n_keys,)``: the current estimate of the scale segment of the
+        odometry factor from it to the next keyframe (the newest segment for the last frame); a float when the
+        scale is not estimated."""
+        if self.backend is None or self.backend.n_scale_segments == 0:
+            return self._scale
+        scales = self.backend.odometry_scales()
+        return scales[np.append(np.asarray(self._key_segment[1:], dtype=int), self._segment)]
 
     def _odo_array(self, n: int) -> np.ndarray | None:
         return np.asarray(self._odo[:n]) if self.uses_odometry else None
@@ -866,7 +890,7 @@ class TunnelRadarSlam:
             self._process_frame()
         keys = np.asarray(self._keys, dtype=int)
         keys_xyt = self._current_keys()
-        poses = interpolate_scans(stamps, keys, keys_xyt, self._odo_array(self.n_scans), self._scale)
+        poses = interpolate_scans(stamps, keys, keys_xyt, self._odo_array(self.n_scans), self._frame_scales())
         w = self.wiring
         self._finished = TunnelRunResult(
             frontend=cfg.frontend, trajectory=Trajectory(stamps, poses), weights=weights, classes=classes,
@@ -878,20 +902,22 @@ class TunnelRadarSlam:
 
 
 def interpolate_scans(stamps: np.ndarray, starts: np.ndarray, keys_xyt: np.ndarray, odo: np.ndarray | None,
-                      scale: float) -> np.ndarray:
+                      scale: float | np.ndarray) -> np.ndarray:
     """Per-scan poses ``(n_scans,3)`` from the keyframe estimates ``keys_xyt`` (keyframe ``f`` = scans
-    ``starts[f]..starts[f+1]-1``): each scan is its keyframe composed with the scaled odometry (or, without
+    ``starts[f]..starts[f+1]-1``): each scan is its keyframe composed with the odometry scaled by ``scale``
+    (one number, or one per keyframe ``(n_keys,)``) (or, without
     odometry, a constant velocity), and the mismatch at the next keyframe is spread linearly in time over the
     frame."""
     n = len(stamps)
     out = np.zeros((n, 3))
     ends = np.append(starts[1:], n)
+    scales = np.broadcast_to(np.asarray(scale, dtype=float), (len(starts),))
     for f, (s0, s1) in enumerate(zip(starts, ends)):
         nxt = f + 1 < len(starts)
         if odo is not None:
             m = s1 + int(nxt) - s0
             rel = se2.between(np.broadcast_to(odo[s0], (m, 3)), odo[s0 : s1 + int(nxt)])
-            rel[:, :2] *= scale
+            rel[:, :2] *= scales[f]
         else:
             # constant velocity between this keyframe and the next (the previous pair for the last frame)
             g = f if nxt else f - 1
