@@ -1,19 +1,24 @@
-"""Benchmark: the online tunnel radar SLAM fed scan by scan (simulated tunnels, seed 0, straight).
+"""Benchmark: the online tunnel radar SLAM fed scan by scan (simulated tunnels, straight), cost against the scan index.
 
-    PYTHONPATH=$PWD python benchmarks/bench_online.py --lengths 50 500 --base /tmp/base \
-        --out benchmarks/results/online_latency.json
+    PYTHONPATH=$PWD nice -n 10 python benchmarks/bench_online.py --lengths 50 500 2000 --single-max-m 500 \
+        --out benchmarks/results/online_latency.json --plot benchmarks/results/online_latency.png
 
-Per length: per-call latency of ``TunnelRadarSlam.add_scan`` (p50 / p99 / max over all calls, and over the calls
-that complete a keyframe), whole-log throughput as a multiple of real time (log duration / replay wall time), the
+Per length and variant: per-call latency of ``TunnelRadarSlam.add_scan`` (p50 / p99 over all calls and over the
+calls that complete a keyframe), whole-log throughput as a multiple of real time (log duration / replay time), the
 per-call time against the scan index (mean per tenth of the run; "flat" = last tenth within 20 % of the second),
 all both as wall time and as this process's CPU time (``time.process_time``: on a shared machine the wall time
-follows the other jobs' load, the CPU time much less),
-the iSAM2 update share of it, and the peak number of finished submaps kept. ``--bias-model inflated-noise`` runs
-without the shared odometry-scale variable and ``--scale-freeze-m M`` freezes it after M metres (the diagnosis of
-the growth). ``--base DIR`` (a checkout of the
-commit before the online core, e.g. ``git archive 4dad50f | tar -x -C /tmp/base``) also runs the old batch
-pipeline on the same log in a subprocess, so the ratio old/new comes from the same run. Timings on a shared,
-loaded machine: compare ratios, not absolute numbers.
+follows the other jobs' load, the CPU time much less), the iSAM2 update time per tenth, the peak number of finished
+submaps kept, and the accuracy (Error_X, RMSE_Y, RMSE_θ, ATE against the simulated ground truth).
+
+Variants, run on the same log in the same process (so their ratios are measured together):
+``segments`` = the default (piecewise odometry scale, ``OdometryConfig.scale_segment_m``), ``single`` = one scale
+variable for the whole run (``scale_segment_m = 0``, the default before the piecewise scale; its cost grows with
+the run, so ``--single-max-m`` skips it on longer logs). ``--log L=DIR`` replays a log written by
+``fgslam simulate tunnel DIR --length L`` instead of simulating it here (the simulator's memory grows with the
+length). ``--base DIR`` (a checkout of the commit before the online core, e.g. ``git archive 4dad50f | tar -x -C
+/tmp/base``) also runs the old batch pipeline on the same log in a subprocess. ``--plot`` writes the per-scan CPU
+time against the scan index (mean over blocks of 1 % of the run) as a PNG. Timings on a shared, loaded machine:
+compare ratios, not absolute numbers.
 """
 
 from __future__ import annotations
@@ -30,19 +35,29 @@ from pathlib import Path
 import numpy as np
 
 from fgslam.drivers.tunnel import radar_metrics
-from fgslam.slam.tunnel import OdometryBiasModel, TunnelRadarSlam, TunnelSlamConfig
+from fgslam.slam.tunnel import TunnelRadarSlam, TunnelSlamConfig
 from frontends.sensor import RadarSensorModel
-from frontends.sim.tunnel import default_config, simulate_tunnel
 
 _OLD = """
 import sys, time
 from frontends.sim.tunnel import default_config, simulate_tunnel
 from fgslam.pipeline import RadarPipelineConfig, run_radar_pipeline
-log = simulate_tunnel(default_config(seed=0, length=float(sys.argv[1]))).log
+log = simulate_tunnel(default_config(seed=int(sys.argv[2]), length=float(sys.argv[1]))).log
 t0, c0 = time.perf_counter(), time.process_time()
 r = run_radar_pipeline(log, RadarPipelineConfig())
 print(time.perf_counter() - t0, time.process_time() - c0)
 """
+
+VARIANTS = ("segments", "single")
+
+
+def variant_config(name: str, segment_m: float | None) -> TunnelSlamConfig:
+    cfg = TunnelSlamConfig()
+    if name == "single":
+        return replace(cfg, odometry=replace(cfg.odometry, scale_segment_m=0.0))
+    if segment_m is not None:
+        return replace(cfg, odometry=replace(cfg.odometry, scale_segment_m=segment_m))
+    return cfg
 
 
 def replay(log, cfg: TunnelSlamConfig) -> dict:
@@ -52,9 +67,9 @@ def replay(log, cfg: TunnelSlamConfig) -> dict:
     orig = slam.backend.update
 
     def timed_update():
-        t = time.perf_counter()
+        t = time.process_time()
         orig()
-        upd.append(time.perf_counter() - t)
+        upd.append(time.process_time() - t)
 
     slam.backend.update = timed_update
     odo = log.odometry.poses_xyt
@@ -62,7 +77,7 @@ def replay(log, cfg: TunnelSlamConfig) -> dict:
     cpu = np.zeros(log.n_scans)
     key = np.zeros(log.n_scans, dtype=bool)
     kept = 0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for k in range(log.n_scans):
         rows = log.scan_rows(k)
         ts, tc = time.perf_counter(), time.process_time()
@@ -72,66 +87,105 @@ def replay(log, cfg: TunnelSlamConfig) -> dict:
         cpu[k] = time.process_time() - tc
         key[k] = est.keyframe
         kept = max(kept, len(slam.submaps.finished))
-    ts = time.perf_counter()
+    ts = time.process_time()
     slam.finish()
-    finish_s = time.perf_counter() - ts
-    wall = time.perf_counter() - t0
+    finish_s = time.process_time() - ts
+    wall, cpu_all = time.perf_counter() - t0, time.process_time() - c0
     duration = float(log.scan_stamps[-1] - log.scan_stamps[0])
     tenths = [float(np.mean(c)) * 1e3 for c in np.array_split(lat, 10)]
     tenths_cpu = [float(np.mean(c)) * 1e3 for c in np.array_split(cpu, 10)]
-    m = radar_metrics(slam.trajectory(), log.groundtruth)
+    direction = log.rail.direction if log.rail is not None else 0.0
+    m = radar_metrics(slam.trajectory(), log.groundtruth, direction, rail=log.rail)
     upd_t = [float(np.sum(c)) for c in np.array_split(np.asarray(upd), 10)]
     kf = lat[key]
     return {
-        "scans": int(log.n_scans), "duration_s": duration, "wall_s": wall, "finish_s": finish_s,
-        "x_real_time": duration / wall,
+        "scans": int(log.n_scans), "duration_s": duration, "wall_s": wall, "cpu_s": cpu_all, "finish_cpu_s": finish_s,
+        "x_real_time": duration / wall, "cpu_x_real_time": duration / max(cpu_all, 1e-9),
         "p50_ms": float(np.percentile(lat, 50) * 1e3), "p99_ms": float(np.percentile(lat, 99) * 1e3),
-        "max_ms": float(lat.max() * 1e3),
-        "keyframe_p50_ms": float(np.percentile(kf, 50) * 1e3), "keyframe_p99_ms": float(np.percentile(kf, 99) * 1e3),
+        "keyframe_p99_ms": float(np.percentile(kf, 99) * 1e3),
         "per_tenth_ms": tenths, "flat_ratio": tenths[-1] / tenths[1],
         "cpu_p50_ms": float(np.percentile(cpu, 50) * 1e3), "cpu_p99_ms": float(np.percentile(cpu, 99) * 1e3),
-        "cpu_keyframe_p99_ms": float(np.percentile(cpu[key], 99) * 1e3), "cpu_total_s": float(cpu.sum()),
-        "cpu_x_real_time": duration / max(float(cpu.sum()), 1e-9),
+        "cpu_keyframe_p99_ms": float(np.percentile(cpu[key], 99) * 1e3),
         "cpu_per_tenth_ms": tenths_cpu, "cpu_flat_ratio": tenths_cpu[-1] / tenths_cpu[1],
-        "update_s_per_tenth": upd_t, "max_finished_submaps_kept": int(kept),
-        "error_x": m["error_x"], "rmse_y": m["rmse_y"], "ate": m["ate"],
+        "cpu_per_hundredth_ms": [float(np.mean(c)) * 1e3 for c in np.array_split(cpu, 100)],
+        "update_cpu_s_per_tenth": upd_t, "max_finished_submaps_kept": int(kept),
+        "scale_segments": int(slam.backend.n_scale_segments),
+        "error_x": m["error_x"], "rmse_y": m["rmse_y"], "rmse_theta": m["rmse_theta"], "ate": m["ate"],
     }
+
+
+def plot(results: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = results["runs"]
+    lengths = list(dict.fromkeys(r["length_m"] for r in runs.values()))
+    fig, axes = plt.subplots(1, len(lengths), figsize=(5 * len(lengths), 3.6), squeeze=False)
+    for ax, length in zip(axes[0], lengths):
+        for name, r in runs.items():
+            if r["length_m"] != length:
+                continue
+            h = np.asarray(r["cpu_per_hundredth_ms"])
+            x = (np.arange(100) + 0.5) / 100 * r["scans"]
+            ax.plot(x, h, label=f"{r['variant']} (last/2nd tenth {r['cpu_flat_ratio']:.2f})")
+        ax.set_title(f"{length:g} m simulated tunnel (seed {results['simulated']['seed']})")
+        ax.set_xlabel("scan index")
+        ax.set_ylabel("CPU ms per add_scan (mean per 1 %)")
+        ax.set_ylim(bottom=0)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lengths", type=float, nargs="+", default=[50.0])
-    ap.add_argument("--bias-model", default=OdometryBiasModel.SCALE_FACTOR.value,
-                    choices=[m.value for m in OdometryBiasModel])
-    ap.add_argument("--scale-freeze-m", type=float, default=0.0, help="OdometryConfig.scale_freeze_m (0: never)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
+    ap.add_argument("--single-max-m", type=float, default=500.0, help="run the single-scale variant up to this length")
+    ap.add_argument("--scale-segment-m", type=float, default=None, help="override OdometryConfig.scale_segment_m")
+    ap.add_argument("--log", action="append", default=[], metavar="L=DIR", help="replay DIR for length L")
     ap.add_argument("--base", default=None, help="checkout of the pre-online commit (runs the old batch pipeline)")
     ap.add_argument("--out", default=None)
+    ap.add_argument("--plot", default=None)
     args = ap.parse_args()
-    cfg = TunnelSlamConfig()
-    cfg = replace(cfg, odometry=replace(cfg.odometry, bias_model=OdometryBiasModel(args.bias_model),
-                                        scale_freeze_m=args.scale_freeze_m))
-    results = {"simulated": {"seed": 0, "variant": "straight"}, "bias_model": args.bias_model,
-               "scale_freeze_m": args.scale_freeze_m, "runs": {}}
+    logs = {float(a.split("=", 1)[0]): a.split("=", 1)[1] for a in args.log}
+    results = {"simulated": {"seed": args.seed, "variant": "straight"}, "load_at_start": os.getloadavg()[0],
+               "runs": {}}
     for length in args.lengths:
-        log = simulate_tunnel(default_config(seed=0, length=length)).log
-        r = replay(log, cfg)
-        if args.base:
-            out = subprocess.run([sys.executable, "-c", _OLD, str(length)], capture_output=True, text=True,
-                                 env={**os.environ, "PYTHONPATH": args.base}, cwd=args.base, check=True)
-            wall, cpu = (float(v) for v in out.stdout.strip().splitlines()[-1].split())
-            r["old_pipeline_s"], r["old_pipeline_cpu_s"] = wall, cpu
-            r["new_over_old"] = r["wall_s"] / wall
-            r["new_over_old_cpu"] = r["cpu_total_s"] / cpu
-        results["runs"][f"{length:g} m"] = r
-        print(f"{length:g} m (simulated, seed 0): {r['scans']} scans, {r['x_real_time']:.1f}x real time, add_scan p50 "
-              f"{r['p50_ms']:.2f} ms p99 {r['p99_ms']:.1f} ms (keyframes p99 {r['keyframe_p99_ms']:.1f} ms), "
-              f"CPU p50 {r['cpu_p50_ms']:.2f} ms p99 {r['cpu_p99_ms']:.1f} ms, {r['cpu_x_real_time']:.1f}x real time in CPU, "
-              f"CPU per-tenth ms {['%.2f' % v for v in r['cpu_per_tenth_ms']]}, flat ratio {r['cpu_flat_ratio']:.2f}, "
-              f"Error_X {r['error_x']:.3f} m ATE {r['ate']:.3f} m"
-              + (f", old pipeline CPU {r['old_pipeline_cpu_s']:.1f} s vs {r['cpu_total_s']:.1f} s" if args.base else ""),
-              flush=True)
-    if args.out:
-        Path(args.out).write_text(json.dumps(results, indent=1) + "\n", encoding="utf-8")
+        if length in logs:
+            from fgslam.io.radarlog import read_radar_log
+
+            log = read_radar_log(logs[length])
+        else:
+            from frontends.sim.tunnel import default_config, simulate_tunnel
+
+            log = simulate_tunnel(default_config(seed=args.seed, length=length)).log
+        for variant in args.variants:
+            if variant == "single" and length > args.single_max_m:
+                continue
+            r = replay(log, variant_config(variant, args.scale_segment_m))
+            r.update(variant=variant, length_m=length, load_after=os.getloadavg()[0])
+            if args.base and variant == "segments":
+                out = subprocess.run([sys.executable, "-c", _OLD, str(length), str(args.seed)], capture_output=True,
+                                     text=True, env={**os.environ, "PYTHONPATH": args.base}, cwd=args.base, check=True)
+                wall, cpu = (float(v) for v in out.stdout.strip().splitlines()[-1].split())
+                r["old_pipeline_s"], r["old_pipeline_cpu_s"] = wall, cpu
+            results["runs"][f"{length:g} m {variant}"] = r
+            print(f"{length:g} m {variant} (simulated, seed {args.seed}): {r['scans']} scans, {r['scale_segments']} "
+                  f"scale segments, CPU p50 {r['cpu_p50_ms']:.2f} ms p99 {r['cpu_p99_ms']:.1f} ms (keyframes p99 "
+                  f"{r['cpu_keyframe_p99_ms']:.1f} ms), {r['cpu_x_real_time']:.1f}x real time in CPU "
+                  f"({r['x_real_time']:.1f}x wall), CPU per-tenth ms {['%.2f' % v for v in r['cpu_per_tenth_ms']]}, "
+                  f"last/2nd tenth {r['cpu_flat_ratio']:.2f}, iSAM2 CPU s per tenth "
+                  f"{['%.1f' % v for v in r['update_cpu_s_per_tenth']]}, Error_X {r['error_x']:.3f} m RMSE_Y "
+                  f"{r['rmse_y']:.4f} m RMSE_theta {r['rmse_theta']:.4f} rad, load {r['load_after']:.1f}", flush=True)
+            if args.out:  # after every run: a long benchmark that is stopped keeps what it measured
+                Path(args.out).write_text(json.dumps(results, indent=1) + "\n", encoding="utf-8")
+            if args.plot:
+                plot(results, Path(args.plot))
+        del log
     return 0
 
 

@@ -24,6 +24,8 @@ _LAZY = {
     "velocity_translation_factor": "fgslam.factors_doppler",
     "scaled_odometry_factor": "fgslam.factors_odometry",
     "scale_prior_factor": "fgslam.factors_odometry",
+    "scale_walk_factor": "fgslam.factors_odometry",
+    "scale_key": "fgslam.factors_odometry",
     **{name: "fgslam.metrics" for name in (
         "Statistics", "TrackErrors", "PoseErrors", "RelationErrors", "associate", "track_errors", "ate", "rpe",
         "align_se2", "align_positions_se2", "relation_errors",
@@ -68,7 +70,7 @@ if TYPE_CHECKING:  # static type checkers see the real names
     from fgslam.factors import gaussian_noise, rail_prior_factor  # noqa: F401
     from fgslam.factors_doppler import velocity_translation_factor  # noqa: F401
     from fgslam.factors_gps import position_prior_factor  # noqa: F401
-    from fgslam.factors_odometry import scale_prior_factor, scaled_odometry_factor  # noqa: F401
+    from fgslam.factors_odometry import scale_key, scale_prior_factor, scale_walk_factor, scaled_odometry_factor  # noqa: F401
     from fgslam.io.g2o import read_backend_g2o, read_g2o_file, write_backend_g2o, write_g2o_file  # noqa: F401
     from fgslam.io.toro import read_toro_file  # noqa: F401
     from fgslam.io.tum import read_tum_trajectory_file, write_tum_trajectory_file  # noqa: F401

@@ -315,7 +315,8 @@ class TunnelRunResult:
     """Outcome of :meth:`TunnelRadarSlam.finish`. ``trajectory`` has one pose per scan (robot frame, world);
     ``weights (M,)``/``classes (M,)`` per detection (in scan order); ``per_scan_s (n_scans,)`` wall time per scan
     (the ``add_scan`` call that processed the scan's keyframe, spread over its scans; zeros unless the caller
-    timed the calls, see :mod:`fgslam.drivers.tunnel`)."""
+    timed the calls, see :mod:`fgslam.drivers.tunnel`). ``odometry_scale``: the estimate of the newest odometry-scale
+    segment (all of them: ``backend.odometry_scales()``)."""
 
     frontend: FrontendKind
     trajectory: Trajectory
