@@ -19,7 +19,7 @@ Conventions fixed here (a demanding user needs them written down):
 
 from __future__ import annotations
 
-import io
+import csv
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,7 +29,7 @@ import numpy as np
 import yaml
 
 from fgslam.errors import InputError
-from fgslam.io.safe import as_finite, check_counts, csv_rows, get_number, load_yaml_file
+from fgslam.io.safe import as_finite, check_counts, get_number, load_yaml_file, read_text
 from fgslam.io.tum import read_tum_trajectory_file, write_tum_trajectory_file
 from fgslam.types import Rail, Trajectory
 
@@ -381,52 +381,126 @@ def _check_azimuths(azimuth: np.ndarray, sensor: dict, path: Path) -> None:
             f"no sensor reading past {limit:g} deg)", path=path, line=i + 2)
 
 
+# rows parsed per block by the reader: memory grows with the numbers of a log (8 bytes per value), not its text
+_READ_BLOCK_ROWS = 65536
+
+
+def _csv_row_blocks(path: Path, block_rows: int) -> Iterator[list[list[str]]]:
+    """The rows of a UTF-8 CSV file (header included) in blocks of ``block_rows``, never the whole file at once;
+    the same one-line errors as :func:`fgslam.io.safe.csv_rows` (non-UTF-8 bytes first, then malformed CSV)."""
+    try:
+        fh = path.open("r", encoding="utf-8", newline="")
+    except OSError:
+        read_text(path)  # the one-line error (missing, a directory, unreadable)
+        raise
+    with fh:
+        reader = csv.reader(fh)
+        block: list[list[str]] = []
+        try:
+            for row in reader:
+                block.append(row)
+                if len(block) == block_rows:
+                    yield block
+                    block = []
+        except UnicodeDecodeError:
+            read_text(path)  # names the line and column of the first bad byte
+            raise
+        except csv.Error as exc:
+            read_text(path)  # non-UTF-8 bytes anywhere are reported first, as when the file is read in one go
+            raise InputError(f"malformed CSV: {exc}", path=path, line=reader.line_num) from None
+    if block:
+        yield block
+
+
 def _read_detections(path: Path) -> tuple[dict, dict]:
+    """The columns of detections.csv, parsed in blocks of rows. Errors are reported in the order of a one-pass
+    reading of the whole file: malformed CSV, then a row of the wrong width, then the first column (in header
+    order) with a non-numeric cell (else a non-integer scan), each at its first row."""
     if not path.is_file():
         raise InputError("detections.csv not found", path=path)
-    rows = csv_rows(path)
-    if not rows:
+    blocks = _csv_row_blocks(path, _READ_BLOCK_ROWS)
+    first = next(blocks, None)
+    if not first:
         raise InputError("empty file (no header)", path=path)
-    header, rows = rows[0], rows[1:]
-    header = [h.strip() for h in header]
+    header = [h.strip() for h in first[0]]
     missing = [c for c in REQUIRED_COLUMNS if c not in header and c != "doppler"]
     if missing:
         raise InputError(f"missing column(s) {missing} in header {header}", path=path, line=1)
     if len(set(header)) != len(header):
         raise InputError(f"duplicate column names in header {header}", path=path, line=1)
-    rows = [r for r in rows if r]  # a trailing blank line is harmless
     width = len(header)
-    lengths = np.fromiter((len(r) for r in rows), dtype=np.int64, count=len(rows))
-    if np.any(lengths != width):
-        i = int(np.argmax(lengths != width))
-        raise InputError(f"expected {width} fields, got {lengths[i]}", path=path, line=i + 2)
-    table = np.array(rows, dtype=object).reshape(len(rows), width) if rows else np.empty((0, width), dtype=object)
-    required, extra = {}, {}
-    for j, name in enumerate(header):
-        raw = table[:, j].astype(str)
-        try:
-            values = raw.astype(float)
-        except ValueError:
-            if name not in REQUIRED_COLUMNS:
-                extra[name] = raw
+    numbers: dict[str, list[np.ndarray]] = {name: [] for name in header if name in REQUIRED_COLUMNS}
+    texts: dict[str, list[np.ndarray]] = {name: [] for name in header if name not in REQUIRED_COLUMNS}
+    not_numeric: dict[str, InputError] = {}
+    not_integer: dict[str, InputError] = {}
+    width_error: InputError | None = None
+    n_rows = 0  # non-blank rows before the block (a row's line is its index + 2)
+
+    for rows in _chain_first(first[1:], blocks):
+        rows = [r for r in rows if r]  # a trailing blank line is harmless
+        if width_error is None:
+            lengths = np.fromiter((len(r) for r in rows), dtype=np.int64, count=len(rows))
+            if np.any(lengths != width):
+                i = int(np.argmax(lengths != width))
+                width_error = InputError(f"expected {width} fields, got {lengths[i]}", path=path, line=n_rows + i + 2)
+        if width_error is not None or not rows:  # the width error is raised first: no need to convert further
+            n_rows += len(rows)
+            continue
+        table = np.array(rows, dtype=object).reshape(len(rows), width)
+        for j, name in enumerate(header):
+            raw = table[:, j].astype(str)
+            if name in texts:
+                texts[name].append(raw)
                 continue
-            for i, cell in enumerate(raw):  # error path only: find the offending row
-                try:
-                    float(cell)
-                except ValueError:
-                    raise InputError(f"field {name!r} is not numeric ({cell!r})", path=path, line=i + 2) from None
-            raise  # pragma: no cover - numpy and float() disagree
-        if name == "scan":
-            bad = ~np.isfinite(values) | (values != np.round(values)) | (np.abs(values) >= _MAX_SCAN)
-            if np.any(bad):
-                i = int(np.argmax(bad))
-                raise InputError(f"field 'scan' is not an integer below 2^53 ({raw[i]!r})", path=path, line=i + 2)
-            values = values.astype(np.int64)
-        (required if name in REQUIRED_COLUMNS else extra)[name] = values
+            if name in not_numeric:
+                continue
+            try:
+                values = raw.astype(float)
+            except ValueError:
+                for i, cell in enumerate(raw):  # error path only: find the offending row
+                    try:
+                        float(cell)
+                    except ValueError:
+                        not_numeric[name] = InputError(f"field {name!r} is not numeric ({cell!r})", path=path,
+                                                       line=n_rows + i + 2)
+                        break
+                else:  # pragma: no cover - numpy and float() disagree
+                    raise
+                continue
+            if name == "scan":
+                bad = ~np.isfinite(values) | (values != np.round(values)) | (np.abs(values) >= _MAX_SCAN)
+                if np.any(bad) and name not in not_integer:
+                    i = int(np.argmax(bad))
+                    not_integer[name] = InputError(f"field 'scan' is not an integer below 2^53 ({raw[i]!r})",
+                                                   path=path, line=n_rows + i + 2)
+                values = np.where(bad, 0, values).astype(np.int64)
+            numbers[name].append(values)
+        n_rows += len(rows)
+    if width_error is not None:
+        raise width_error
+    for name in header:
+        if name in not_numeric:
+            raise not_numeric[name]
+        if name in not_integer:
+            raise not_integer[name]
+    required = {name: (np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64 if name == "scan" else float))
+                for name, parts in numbers.items()}
+    extra = {}
+    for name, parts in texts.items():
+        raw = np.concatenate(parts) if parts else np.zeros(0, dtype=str)
+        try:
+            extra[name] = raw.astype(float)
+        except ValueError:
+            extra[name] = raw
     if "doppler" not in required:  # a log without a Doppler column: every value "not measured"
-        required["doppler"] = np.full(len(rows), np.nan)
+        required["doppler"] = np.full(n_rows, np.nan)
     _check_columns(required, path, row_offset=2)
     return required, extra
+
+
+def _chain_first(first: list, rest: Iterator[list]) -> Iterator[list]:
+    yield first
+    yield from rest
 
 
 def read_radar_log(directory: str | Path) -> RadarLog:
@@ -484,8 +558,14 @@ def write_radar_log(directory: str | Path, log: RadarLog) -> Path:
     return directory
 
 
+# rows formatted per block by the CSV writer (the text of a block is built in memory, never the whole file's)
+_WRITE_BLOCK_ROWS = 65536
+
+
 def write_detections_csv(path: str | Path, columns: dict[str, np.ndarray]) -> Path:
-    """Write equal-length columns as CSV (required columns with fixed precision, numbers ``%.10g``, text as is)."""
+    """Write equal-length columns as CSV (required columns with fixed precision, numbers ``%.10g``, text as is).
+
+    Written in blocks of rows, so the memory used does not grow with the file (the bytes are those of one pass)."""
     path = Path(path)
     names = list(columns)
     fmts, arrays = [], []
@@ -493,25 +573,31 @@ def write_detections_csv(path: str | Path, columns: dict[str, np.ndarray]) -> Pa
         a = np.asarray(columns[name]).reshape(-1)
         if name in _FORMATS:
             fmts.append(_FORMATS[name])
-            arrays.append(a)
         elif a.dtype.kind in "fiub":
             fmts.append("%.10g")
-            arrays.append(a.astype(float))
         else:
             fmts.append("%s")
-            arrays.append(a.astype(str))
-    buf = io.StringIO()
-    buf.write(",".join(names) + "\n")
-    if names and len(arrays[0]):
-        # one vectorised string formatting per column, then join rows
-        parts = [np.char.mod(f, a) for f, a in zip(fmts, arrays)]
-        lines = parts[0]
-        for p in parts[1:]:
-            lines = np.char.add(np.char.add(lines, ","), p)
-        buf.write("\n".join(lines.tolist()))
-        buf.write("\n")
-    path.write_text(buf.getvalue(), encoding="utf-8")
+        arrays.append(a)
+    n = len(arrays[0]) if names else 0
+    with path.open("w", encoding="utf-8") as fh:
+        fh.write(",".join(names) + "\n")
+        for r0 in range(0, n, _WRITE_BLOCK_ROWS):
+            # one vectorised string formatting per column, then join rows
+            parts = [np.char.mod(f, _as_written(f, name, a[r0 : r0 + _WRITE_BLOCK_ROWS]))
+                     for f, name, a in zip(fmts, names, arrays)]
+            lines = parts[0]
+            for p in parts[1:]:
+                lines = np.char.add(np.char.add(lines, ","), p)
+            fh.write("\n".join(lines.tolist()))
+            fh.write("\n")
     return path
+
+
+def _as_written(fmt: str, name: str, a: np.ndarray) -> np.ndarray:
+    """The values of one block of a column as :func:`write_detections_csv` formats them."""
+    if name in _FORMATS:
+        return a
+    return a.astype(float) if fmt == "%.10g" else a.astype(str)
 
 
 def _plain(obj):

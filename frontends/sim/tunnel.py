@@ -31,6 +31,7 @@ Deterministic for a seed (independent ``SeedSequence`` streams per part). Fully 
 from __future__ import annotations
 
 import argparse
+import copy
 import enum
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -42,7 +43,8 @@ import yaml
 from fgslam import se2
 from fgslam.config import save_yaml
 from fgslam.errors import ConfigError
-from fgslam.io.radarlog import RadarLog, azimuth_limit_deg, default_sensor_meta, write_radar_log
+from fgslam.io.radarlog import (RadarLog, azimuth_limit_deg, default_sensor_meta, write_detections_csv,
+                                write_radar_log)
 from fgslam.outputs import prepare_output_dir
 from fgslam.types import Rail, Trajectory
 from frontends.sensor import RadarSensorModel
@@ -103,6 +105,8 @@ class ScattererKind(enum.Enum):
 
 
 _KIND_CODE = {k: i for i, k in enumerate(ScattererKind)}
+_CLASS_CODE = {c: i for i, c in enumerate(DetectionClass)}  # detections carry a code until the labels are made
+_CLASS_NAMES = np.array([c.value for c in DetectionClass])
 
 
 @dataclass(frozen=True)
@@ -584,25 +588,50 @@ class TunnelSimulation:
     config: TunnelSimConfig
 
 
-def _occluded(sensor_xy: np.ndarray, target_xy: np.ndarray, target_obj: np.ndarray, scene: TunnelScene) -> np.ndarray:
-    """``(K,J)`` mask: the segment sensor→target crosses a pillar disc or a car rectangle of another object."""
-    K, J = target_xy.shape[:2]
-    occ = np.zeros((K, J), dtype=bool)
-    S = sensor_xy[:, None, :]
-    D = target_xy - S  # (K,J,2)
+def _obstacles_near(scene: TunnelScene, sensor_xy: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pillar rows and car indices (into ``cars_xyxy``) that can cut a ray of at most ``reach`` m from any of the
+    sensor positions ``(N,2)``: within ``reach`` of their bounding box, plus the obstacle's own size."""
+    lo, hi = sensor_xy.min(axis=0), sensor_xy.max(axis=0)
     pillars = np.flatnonzero(scene.kind == _KIND_CODE[ScattererKind.PILLAR])
+    d = _box_distance(scene.points_xy[pillars], lo, hi)
+    pillars = pillars[d <= reach + scene.radius[pillars] + 1.0]
+    rect = scene.cars_xyxy
+    centre = np.column_stack([(rect[:, 0] + rect[:, 2]) / 2, (rect[:, 1] + rect[:, 3]) / 2])
+    half_diag = 0.5 * np.hypot(rect[:, 2] - rect[:, 0], rect[:, 3] - rect[:, 1])
+    cars = np.flatnonzero(_box_distance(centre, lo, hi) <= reach + half_diag + 1.0)
+    return pillars, cars
+
+
+def _box_distance(points_xy: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Distance ``(N,)`` of points to the axis-aligned box ``[lo, hi]`` (0 inside)."""
+    gap = np.maximum(np.maximum(lo - points_xy, points_xy - hi), 0.0)
+    return np.hypot(gap[:, 0], gap[:, 1])
+
+
+def _occluded(sensor_xy: np.ndarray, target_xy: np.ndarray, target_obj: np.ndarray, scene: TunnelScene,
+              reach: float) -> np.ndarray:
+    """``(N,)`` mask of sensor→target pairs (``sensor_xy (N,2)``, ``target_xy (N,2)``, the target's object id
+    ``(N,)``) whose segment crosses a pillar disc or a car rectangle of another object. Only pairs at most
+    ``reach`` m apart are tested correctly (obstacles further from every sensor are skipped: they cannot cut them)."""
+    occ = np.zeros(len(sensor_xy), dtype=bool)
+    if len(sensor_xy) == 0:
+        return occ
+    pillars, cars = _obstacles_near(scene, sensor_xy, reach)
+    S = sensor_xy
+    D = target_xy - S  # (N,2)
+    dd = np.einsum("nd,nd->n", D, D)
     for p in pillars:
         c = scene.points_xy[p]
         rad = scene.radius[p]
         # closest point of the segment to the disc centre
-        dd = np.einsum("kjd,kjd->kj", D, D)
-        u = np.clip(np.einsum("kjd,kjd->kj", c - S, D) / np.maximum(dd, 1e-12), 0.0, 0.98)
+        u = np.clip(np.einsum("nd,nd->n", c - S, D) / np.maximum(dd, 1e-12), 0.0, 0.98)
         close = S + u[..., None] * D
         hit = np.sum((close - c) ** 2, axis=-1) < rad**2
-        occ |= hit & (target_obj != scene.object_id[p])[None, :]
+        occ |= hit & (target_obj != scene.object_id[p])
     car_ids = np.unique(scene.object_id[scene.kind == _KIND_CODE[ScattererKind.CAR]])
-    for rect, oid, yaw in zip(scene.cars_xyxy, car_ids, scene.cars_yaw):
-        S, D = sensor_xy[:, None, :], target_xy - sensor_xy[:, None, :]
+    for i in cars:
+        rect, oid, yaw = scene.cars_xyxy[i], car_ids[i], scene.cars_yaw[i]
+        S, D = sensor_xy, target_xy - sensor_xy
         if yaw != 0.0:  # test in the car's own frame (rotated about its centre)
             centre = np.array([(rect[0] + rect[2]) / 2, (rect[1] + rect[3]) / 2])
             rot = se2.rotation(-float(yaw))
@@ -618,8 +647,103 @@ def _occluded(sensor_xy: np.ndarray, target_xy: np.ndarray, target_obj: np.ndarr
         tmax = np.minimum(np.maximum(tx0, tx1), np.maximum(ty0, ty1))
         hit = (tmax >= tmin) & (tmax > 0) & (tmin < 0.98)
         hit = np.nan_to_num(hit, nan=False).astype(bool)
-        occ |= hit & (target_obj != oid)[None, :]
+        occ |= hit & (target_obj != oid)
     return occ
+
+
+# (scans x scatterers) entries per block of the per-look draws: bounds the simulator's memory on long tunnels
+_BLOCK_ENTRIES = 1 << 18
+
+
+def _block_rows(n_cols: int) -> int:
+    return max(1, _BLOCK_ENTRIES // max(n_cols, 1))
+
+
+def _draw_blocks(rng: np.random.Generator, method: str, args: tuple, n_rows: int, n_cols: int):
+    """Yield ``(row0, block)``: ``getattr(rng, method)(*args, (n_rows, n_cols))`` drawn in row blocks (the same
+    numbers: a Generator's stream does not depend on how a draw is split)."""
+    draw = getattr(rng, method)
+    step = _block_rows(n_cols)
+    for k0 in range(0, n_rows, step):
+        yield k0, draw(*args, (min(step, n_rows - k0), n_cols))
+
+
+def _skip_draw(rng: np.random.Generator, method: str, args: tuple, n_rows: int, n_cols: int) -> None:
+    """Move ``rng`` past a ``(n_rows, n_cols)`` draw without holding it."""
+    for _ in _draw_blocks(rng, method, args, n_rows, n_cols):
+        pass
+
+
+def _uniform_entries(rng: np.random.Generator, lo: float, hi: float, n_rows: int, n_cols: int, rows: np.ndarray,
+                     cols: np.ndarray) -> np.ndarray:
+    """Entries ``[rows, cols]`` of ``rng.uniform(lo, hi, (n_rows, n_cols))`` without holding the whole array."""
+    out = np.empty(len(rows))
+    step = _block_rows(n_cols)
+    for k0, block in _draw_blocks(rng, "uniform", (lo, hi), n_rows, n_cols):
+        sel = np.flatnonzero((rows >= k0) & (rows < k0 + step))
+        out[sel] = block[rows[sel] - k0, cols[sel]]
+    return out
+
+
+def _point_returns(scene: TunnelScene, sensor: np.ndarray, model: RadarSensorModel, det: RadarDetectionConfig,
+                   rng_det: np.random.Generator):
+    """Detections of the scene's scatterers (row 0: the far wall's specular return) from the world sensor poses
+    ``(K,3)``: ``(scan (n,), scatterer (n,), true range (n,), true azimuth (n,), looked RCS (n,), rng)`` in
+    (scan, scatterer) order, and the generator positioned after the per-look draws (the RCS fluctuation and the
+    detection draw, each a ``(K, J)`` array in the stream).
+
+    Computed in blocks of scans, each against the scatterers within the sensor's maximum range of the block (the
+    others are out of view), so memory and time grow with the run, not with run x scene; the draws are made for
+    every (scan, scatterer) in the order of the ``(K, J)`` arrays, so the log is the same as when all pairs are
+    evaluated at once (``tests/test_sim_tunnel_memory.py``)."""
+    K, J = len(sensor), len(scene.kind)
+    reach = float(model.max_range)
+    rng_u = copy.deepcopy(rng_det)  # the detection draws follow the fluctuation draws in the stream
+    _skip_draw(rng_u, "normal", (0.0, det.rcs_fluctuation_db), K, J)
+    pillar = scene.radius > 0
+    out: list[tuple] = []
+    uniform = _draw_blocks(rng_u, "uniform", (0.0, 1.0), K, J)
+    for k0, fluct in _draw_blocks(rng_det, "normal", (0.0, det.rcs_fluctuation_db), K, J):
+        _, u = next(uniform)
+        sens = sensor[k0 : k0 + len(fluct)]
+        m = len(sens)
+        dist_box = _box_distance(scene.points_xy, sens[:, :2].min(axis=0), sens[:, :2].max(axis=0))
+        near = np.flatnonzero(dist_box <= reach + scene.radius + 1.0)
+        near = np.union1d([0], near)  # the wall's return slides along the wall: always a candidate
+        P = np.broadcast_to(scene.points_xy[near], (m, len(near), 2)).copy()
+        D = P - sens[:, None, :2]
+        dist = np.linalg.norm(D, axis=-1)
+        pl = pillar[near]
+        # a cylinder returns from the surface point nearest the radar
+        P[:, pl] -= scene.radius[near][pl][None, :, None] * D[:, pl] / dist[:, pl, None]
+        # the far wall's specular return: the foot of the perpendicular from the sensor
+        wall_normal = scene.normal[0]
+        if scene.rail is None:
+            P[:, 0, 0] = sens[:, 0]
+            P[:, 0, 1] = scene.far_wall_y
+        else:
+            s_sensor = scene.rail.locate(sens[:, :2])[2]
+            P[:, 0], tangent = track_to_world(scene.rail, np.column_stack([s_sensor, np.full(m, scene.far_wall_y)]))
+            wall_normal = tangent - np.pi / 2
+        D = P - sens[:, None, :2]
+        r = np.linalg.norm(D, axis=-1)
+        bearing = np.arctan2(D[..., 1], D[..., 0])
+        az = se2.wrap(bearing - sens[:, None, 2])
+        aspect = np.abs(se2.wrap(bearing + np.pi - scene.normal[near][None, :]))
+        # the wall is specular: its return exists only near normal incidence, i.e. when the boresight is near the normal
+        aspect[:, 0] = np.abs(se2.wrap(sens[:, 2] + np.pi - wall_normal))
+        ki, ji = np.nonzero((aspect <= scene.half_angle[near][None, :]) & model.in_view(r, az))
+        j = near[ji]
+        seen = ~_occluded(sens[ki, :2], P[ki, ji], scene.object_id[j], scene, reach)
+        ki, ji, j = ki[seen], ji[seen], j[seen]
+        rcs_look = scene.rcs_db[j] + fluct[ki, j]
+        r_k = r[ki, ji]
+        hit = u[ki, j] < _pd(rcs_look, r_k, det)
+        out.append((k0 + ki[hit], j[hit], r_k[hit], az[ki, ji][hit], rcs_look[hit]))
+    if not out:
+        return (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0), np.zeros(0),
+                rng_u)
+    return (*(np.concatenate(c) for c in zip(*out)), rng_u)
 
 
 def _pd(rcs_db: np.ndarray, r: np.ndarray, cfg: RadarDetectionConfig) -> np.ndarray:
@@ -656,7 +780,9 @@ def _movers(cfg: TunnelSimConfig, scene: TunnelScene, stamps: np.ndarray, sensor
     D = P - sensor[:, None, :2]
     r = np.linalg.norm(D, axis=-1)
     az = se2.wrap(np.arctan2(D[..., 1], D[..., 0]) - sensor[:, None, 2])
-    visible = model.in_view(r, az) & ~_occluded(sensor[:, :2], P, np.full(n, -1), scene)
+    visible = model.in_view(r, az)
+    kv, jv = np.nonzero(visible)
+    visible[kv, jv] = ~_occluded(sensor[kv, :2], P[kv, jv], np.full(len(kv), -1), scene, model.max_range)
     det = cfg.detection
     rcs_look = rcs[None, :] + rng.normal(0.0, det.rcs_fluctuation_db, (K, n))
     kk, jj = np.nonzero(visible & (rng.uniform(size=(K, n)) < _pd(rcs_look, r, det)))
@@ -668,7 +794,7 @@ def _movers(cfg: TunnelSimConfig, scene: TunnelScene, stamps: np.ndarray, sensor
         scan=kk, range=r[kk, jj] + rng.normal(0.0, model.range_sigma, m),
         azimuth=az[kk, jj] + rng.normal(0.0, 1.0, m) * az_sigma(az[kk, jj]), rcs=rcs_look[kk, jj],
         doppler=_radial_velocity(rel, az[kk, jj]) + rng.normal(0.0, det.doppler_sigma, m),
-        klass=np.full(m, DetectionClass.MOVING.value, dtype=object), scatterer=-2 - jj, bounces=np.ones(m, dtype=int),
+        klass=np.full(m, _CLASS_CODE[DetectionClass.MOVING], dtype=np.int8), scatterer=-2 - jj, bounces=np.ones(m, dtype=int),
     )
 
 
@@ -705,36 +831,8 @@ def simulate_tunnel(config: TunnelSimConfig | None = None) -> TunnelSimulation:
     c, s = np.cos(sensor[:, 2]), np.sin(sensor[:, 2])
     vel_s = np.column_stack([c * vel_w[:, 0] + s * vel_w[:, 1], -s * vel_w[:, 0] + c * vel_w[:, 1]])
 
-    # --- point scatterers (everything but the wall) -------------------------------------------------
-    J = len(scene.kind)
-    P = np.broadcast_to(scene.points_xy, (K, J, 2)).copy()
-    D = P - sensor[:, None, :2]
-    dist = np.linalg.norm(D, axis=-1)
-    pillar = scene.radius > 0
-    # a cylinder returns from the surface point nearest the radar
-    P[:, pillar] -= scene.radius[pillar][None, :, None] * D[:, pillar] / dist[:, pillar, None]
-    # the far wall's specular return: the foot of the perpendicular from the sensor
-    wall_normal = scene.normal[0]
-    if scene.rail is None:
-        P[:, 0, 0] = sensor[:, 0]
-        P[:, 0, 1] = scene.far_wall_y
-    else:
-        s_sensor = scene.rail.locate(sensor[:, :2])[2]
-        P[:, 0], tangent = track_to_world(scene.rail, np.column_stack([s_sensor, np.full(K, scene.far_wall_y)]))
-        wall_normal = tangent - np.pi / 2
-    D = P - sensor[:, None, :2]
-    r = np.linalg.norm(D, axis=-1)
-    bearing = np.arctan2(D[..., 1], D[..., 0])
-    az = se2.wrap(bearing - sensor[:, None, 2])
-    aspect = np.abs(se2.wrap(bearing + np.pi - scene.normal[None, :]))
-    # the wall is specular: its return exists only near normal incidence, i.e. when the boresight is near the normal
-    aspect[:, 0] = np.abs(se2.wrap(sensor[:, 2] + np.pi - wall_normal))
-    visible = (aspect <= scene.half_angle[None, :]) & model.in_view(r, az)
-    visible &= ~_occluded(sensor[:, :2], P, scene.object_id, scene)
-    rcs_look = scene.rcs_db[None, :] + rng_det.normal(0.0, det.rcs_fluctuation_db, (K, J))
-    detected = visible & (rng_det.uniform(size=(K, J)) < _pd(rcs_look, r, det))
-    kk, jj = np.nonzero(detected)
-    r_true, az_true = r[kk, jj], az[kk, jj]
+    # --- point scatterers (and the wall's specular return) ------------------------------------------
+    kk, jj, r_true, az_true, rcs_det, rng_det = _point_returns(scene, sensor, model, det, rng_det)
     is_car = scene.kind[jj] == _KIND_CODE[ScattererKind.CAR]
     bounce = np.where(is_car, rng_det.integers(1, 4, len(kk)), 1)
     extra = np.where(bounce > 1, rng_det.uniform(0, cfg.scene.car_bounce_extent, len(kk)) * (bounce - 1) / 2, 0.0)
@@ -742,8 +840,8 @@ def simulate_tunnel(config: TunnelSimConfig | None = None) -> TunnelSimulation:
     az_meas = az_true + rng_det.normal(0.0, 1.0, len(kk)) * az_sigma(az_true) * det.noise_scale
     dop = _radial_velocity(vel_s[kk], az_true) + rng_det.normal(0.0, det.doppler_sigma, len(kk))
     true_rows = dict(
-        scan=kk, range=r_meas, azimuth=az_meas, rcs=rcs_look[kk, jj], doppler=dop,
-        klass=np.full(len(kk), DetectionClass.TRUE.value, dtype=object), scatterer=jj, bounces=bounce,
+        scan=kk, range=r_meas, azimuth=az_meas, rcs=rcs_det, doppler=dop,
+        klass=np.full(len(kk), _CLASS_CODE[DetectionClass.TRUE], dtype=np.int8), scatterer=jj, bounces=bounce,
     )
 
     # --- false detections ----------------------------------------------------------------------------
@@ -760,17 +858,20 @@ def simulate_tunnel(config: TunnelSimConfig | None = None) -> TunnelSimulation:
         n_mp = 0
     if n_mp:
         n_obj = int(scene.object_id.max()) + 1
-        r3 = rng_false.uniform(fc.r3_min, fc.r3_max, (K, n_obj))
+        # R3 is a (K, n_obj) draw; only the entries of the picked detections are kept (drawn in row blocks)
+        rng_r3 = copy.deepcopy(rng_false)
+        _skip_draw(rng_false, "uniform", (fc.r3_min, fc.r3_max), K, n_obj)  # the stream continues after it
         pick = mp_src[rng_false.integers(0, len(mp_src), 2 * n_mp)]
         n_b = np.array([3, 5, 7])[rng_false.choice(3, len(pick), p=fc.bounce_probs)]
-        r_g = r_meas[pick] + 0.5 * (n_b - 1) * r3[kk[pick], scene.object_id[jj[pick]]]
+        r3 = _uniform_entries(rng_r3, fc.r3_min, fc.r3_max, K, n_obj, kk[pick], scene.object_id[jj[pick]])
+        r_g = r_meas[pick] + 0.5 * (n_b - 1) * r3
         a_g = az_meas[pick] + rng_false.normal(0.0, 1.0, len(pick)) * az_sigma(az_meas[pick])
         ok = np.flatnonzero(model.in_view(r_g, a_g))[:n_mp]
         parts.append(dict(
             scan=kk[pick][ok], range=r_g[ok], azimuth=a_g[ok],
-            rcs=rcs_look[kk[pick], jj[pick]][ok] - 3.0 * (n_b[ok] - 1),
+            rcs=rcs_det[pick][ok] - 3.0 * (n_b[ok] - 1),
             doppler=dop[pick][ok] + rng_false.normal(0.0, det.doppler_sigma, len(ok)),
-            klass=np.full(len(ok), DetectionClass.MULTIPATH.value, dtype=object),
+            klass=np.full(len(ok), _CLASS_CODE[DetectionClass.MULTIPATH], dtype=np.int8),
             scatterer=jj[pick][ok], bounces=n_b[ok],
         ))
     if n_mir:
@@ -790,9 +891,9 @@ def simulate_tunnel(config: TunnelSimConfig | None = None) -> TunnelSimulation:
         a_i = a_true + rng_false.normal(0.0, 1.0, len(pick)) * az_sigma(a_true)
         ok = np.flatnonzero(model.in_view(r_i, a_i))[:n_mir]
         parts.append(dict(
-            scan=kk[pick][ok], range=r_i[ok], azimuth=a_i[ok], rcs=rcs_look[kk[pick], jj[pick]][ok] - 8.0,
+            scan=kk[pick][ok], range=r_i[ok], azimuth=a_i[ok], rcs=rcs_det[pick][ok] - 8.0,
             doppler=_radial_velocity(vel_s[kk[pick][ok]], a_true[ok]) + rng_false.normal(0, det.doppler_sigma, len(ok)),
-            klass=np.full(len(ok), DetectionClass.MIRROR.value, dtype=object), scatterer=jj[pick][ok],
+            klass=np.full(len(ok), _CLASS_CODE[DetectionClass.MIRROR], dtype=np.int8), scatterer=jj[pick][ok],
             bounces=np.full(len(ok), 2),
         ))
     n_cl = n_false - sum(len(p["scan"]) for p in parts[1:])
@@ -805,25 +906,26 @@ def simulate_tunnel(config: TunnelSimConfig | None = None) -> TunnelSimulation:
         parts.append(dict(
             scan=ks, range=r_c, azimuth=a_c, rcs=rng_false.normal(-10.0, 4.0, n_cl),
             doppler=rng_false.normal(0.0, 1.0, n_cl),
-            klass=np.full(n_cl, DetectionClass.CLUTTER.value, dtype=object), scatterer=np.full(n_cl, -1),
+            klass=np.full(n_cl, _CLASS_CODE[DetectionClass.CLUTTER], dtype=np.int8), scatterer=np.full(n_cl, -1),
             bounces=np.zeros(n_cl, dtype=int),
         ))
     movers = _movers(cfg, scene, gt.stamps, sensor, vel_s, model, az_sigma, rng_move)
     if movers is not None:
         parts.append(movers)
-    cols = {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
+    names = list(parts[0])
+    cols = {name: np.concatenate([p.pop(name) for p in parts]) for name in names}  # each part freed as it goes
+    del parts
     # the sensor reports no azimuth far beyond its field of view (the reader refuses those as impossible values);
     # only families with inflated azimuth noise reach that far
-    reportable = np.abs(cols["azimuth"]) <= np.radians(azimuth_limit_deg(sensor_meta))
-    cols = {name: v[reportable] for name, v in cols.items()}
+    rows = np.flatnonzero(np.abs(cols["azimuth"]) <= np.radians(azimuth_limit_deg(sensor_meta)))
     if det.max_detections > 0:  # the sensor reports only the strongest clusters of a cycle
-        by_rcs = np.lexsort((-cols["rcs"], cols["scan"]))
-        sc = cols["scan"][by_rcs]
+        by_rcs = np.lexsort((-cols["rcs"][rows], cols["scan"][rows]))
+        sc = cols["scan"][rows][by_rcs]
         first = np.searchsorted(sc, sc, side="left")
-        keep = by_rcs[np.arange(len(sc)) - first < det.max_detections]
-        cols = {name: v[keep] for name, v in cols.items()}
-    order = np.lexsort((cols["azimuth"], cols["scan"]))
-    cols = {name: v[order] for name, v in cols.items()}
+        rows = rows[by_rcs[np.arange(len(sc)) - first < det.max_detections]]
+    rows = rows[np.lexsort((cols["azimuth"][rows], cols["scan"][rows]))]
+    for name in names:  # one column at a time: the log is never held twice
+        cols[name] = cols[name][rows]
     scan = cols["scan"].astype(np.int64)
 
     if scene.rail is None:
@@ -841,7 +943,7 @@ def simulate_tunnel(config: TunnelSimConfig | None = None) -> TunnelSimulation:
     if cfg.family:
         simulated["family"] = cfg.family
     labels = TunnelLabels(
-        klass=cols["klass"].astype(str), scatterer=cols["scatterer"].astype(np.int64), bounces=cols["bounces"].astype(np.int64)
+        klass=_CLASS_NAMES[cols["klass"]], scatterer=cols["scatterer"].astype(np.int64), bounces=cols["bounces"].astype(np.int64)
     )
     log = RadarLog(
         scan=scan,
@@ -865,12 +967,8 @@ def write_tunnel_simulation(out: str | Path, sim: TunnelSimulation, force: bool 
     out = prepare_output_dir(out, force)
     write_radar_log(out, sim.log)
     lab = sim.labels
-    with (out / "labels.csv").open("w", encoding="utf-8") as fh:
-        fh.write("class,scatterer,bounces\n")
-        if len(lab.klass):
-            lines = np.char.add(np.char.add(np.char.add(np.char.add(lab.klass.astype(str), ","), lab.scatterer.astype(str)), ","),
-                                lab.bounces.astype(str))
-            fh.write("\n".join(lines.tolist()) + "\n")
+    write_detections_csv(out / "labels.csv", {"class": lab.klass.astype(str), "scatterer": lab.scatterer,
+                                              "bounces": lab.bounces})  # written in blocks of rows
     sc = sim.scene
     kinds = sc.kind_of(np.arange(len(sc.kind)))
     with (out / "scene.csv").open("w", encoding="utf-8") as fh:
