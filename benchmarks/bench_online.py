@@ -11,9 +11,11 @@ follows the other jobs' load, the CPU time much less), the iSAM2 update time per
 submaps kept, and the accuracy (Error_X, RMSE_Y, RMSE_θ, ATE against the simulated ground truth).
 
 Variants, run on the same log in the same process (so their ratios are measured together):
-``segments`` = the default (piecewise odometry scale, ``OdometryConfig.scale_segment_m``), ``single`` = one scale
-variable for the whole run (``scale_segment_m = 0``, the default before the piecewise scale; its cost grows with
-the run, so ``--single-max-m`` skips it on longer logs). ``--log L=DIR`` replays a log written by
+``segments`` = the default (piecewise odometry scale, ``OdometryConfig.scale_segment_m``, and the 5 cm translation
+relinearisation threshold ``BackendConfig.relinearize_threshold_xy``), ``single`` = the default before them (one
+scale variable for the whole run, 1 cm relinearisation threshold for x, y, θ; its cost grows with the run, so
+``--single-max-m`` skips it on longer logs), ``single-xy`` = one scale with the new thresholds (which of the two
+changes does what). ``--log L=DIR`` replays a log written by
 ``fgslam simulate tunnel DIR --length L`` instead of simulating it here (the simulator's memory grows with the
 length). ``--base DIR`` (a checkout of the commit before the online core, e.g. ``git archive 4dad50f | tar -x -C
 /tmp/base``) also runs the old batch pipeline on the same log in a subprocess. ``--plot`` writes the per-scan CPU
@@ -34,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fgslam.backend import BackendConfig
 from fgslam.drivers.tunnel import radar_metrics
 from fgslam.slam.tunnel import TunnelRadarSlam, TunnelSlamConfig
 from frontends.sensor import RadarSensorModel
@@ -48,16 +51,21 @@ r = run_radar_pipeline(log, RadarPipelineConfig())
 print(time.perf_counter() - t0, time.process_time() - c0)
 """
 
-VARIANTS = ("segments", "single")
+VARIANTS = ("segments", "single", "single-xy")
 
 
-def variant_config(name: str, segment_m: float | None) -> TunnelSlamConfig:
+def variant_config(name: str, segment_m: float | None, walk: float | None) -> TunnelSlamConfig:
     cfg = TunnelSlamConfig()
-    if name == "single":
+    if name == "single":  # the default before the piecewise scale: one scale, 1 cm relinearisation for x, y, θ
+        return replace(cfg, odometry=replace(cfg.odometry, scale_segment_m=0.0), backend=BackendConfig())
+    if name == "single-xy":  # one scale with today's relinearisation thresholds (separates the two changes)
         return replace(cfg, odometry=replace(cfg.odometry, scale_segment_m=0.0))
+    odo = cfg.odometry
     if segment_m is not None:
-        return replace(cfg, odometry=replace(cfg.odometry, scale_segment_m=segment_m))
-    return cfg
+        odo = replace(odo, scale_segment_m=segment_m)
+    if walk is not None:
+        odo = replace(odo, scale_walk_per_sqrt_m=walk)
+    return replace(cfg, odometry=odo)
 
 
 def replay(log, cfg: TunnelSlamConfig) -> dict:
@@ -146,6 +154,7 @@ def main() -> int:
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
     ap.add_argument("--single-max-m", type=float, default=500.0, help="run the single-scale variant up to this length")
     ap.add_argument("--scale-segment-m", type=float, default=None, help="override OdometryConfig.scale_segment_m")
+    ap.add_argument("--scale-walk", type=float, default=None, help="override OdometryConfig.scale_walk_per_sqrt_m")
     ap.add_argument("--log", action="append", default=[], metavar="L=DIR", help="replay DIR for length L")
     ap.add_argument("--base", default=None, help="checkout of the pre-online commit (runs the old batch pipeline)")
     ap.add_argument("--out", default=None)
@@ -164,10 +173,11 @@ def main() -> int:
 
             log = simulate_tunnel(default_config(seed=args.seed, length=length)).log
         for variant in args.variants:
-            if variant == "single" and length > args.single_max_m:
+            if variant.startswith("single") and length > args.single_max_m:
                 continue
-            r = replay(log, variant_config(variant, args.scale_segment_m))
-            r.update(variant=variant, length_m=length, load_after=os.getloadavg()[0])
+            r = replay(log, variant_config(variant, args.scale_segment_m, args.scale_walk))
+            r.update(variant=variant, length_m=length, load_after=os.getloadavg()[0],
+                     scale_segment_m=args.scale_segment_m, scale_walk_per_sqrt_m=args.scale_walk)
             if args.base and variant == "segments":
                 out = subprocess.run([sys.executable, "-c", _OLD, str(length), str(args.seed)], capture_output=True,
                                      text=True, env={**os.environ, "PYTHONPATH": args.base}, cwd=args.base, check=True)

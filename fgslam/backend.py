@@ -170,9 +170,18 @@ class Edge:
 @dataclass(frozen=True)
 class BackendConfig:
     """iSAM2 settings. ``relinearize_threshold`` is on the tangent-space step; ``extra_updates`` are
-    additional iSAM2 iterations (with no new factors) run after every ``update()``."""
+    additional iSAM2 iterations (with no new factors) run after every ``update()``.
+
+    ``relinearize_threshold_xy`` (None: ``relinearize_threshold`` for every dimension): a separate threshold (m)
+    for the translation of poses (θ keeps ``relinearize_threshold``), and then the odometry scales are never
+    relinearised (every factor on them is linear in the scale, so relinearising them changes nothing but the
+    cost). Why: on a long run without an absolute reference along the track, each update shifts many old poses
+    rigidly by a few millimetres to centimetres; a between-factor's linearisation does not depend on a common
+    shift, yet the 1 cm default relinearises (and re-eliminates) all of them, so the cost per update grows with
+    the run (benchmarks/results/online_latency.md)."""
 
     relinearize_threshold: float = 0.01
+    relinearize_threshold_xy: float | None = None
     relinearize_skip: int = 1
     extra_updates: int = 0
     factorization: str = "CHOLESKY"  # or "QR" (slower, more robust on ill-conditioned graphs)
@@ -187,6 +196,10 @@ class BackendConfig:
                 raise InputError(f"{name} must be a finite number, got {value!r}")
         if self.relinearize_threshold <= 0 or self.relinearize_skip < 1 or self.extra_updates < 0:
             raise InputError("relinearize_threshold > 0, relinearize_skip >= 1 and extra_updates >= 0 required")
+        xy = self.relinearize_threshold_xy
+        if xy is not None and (isinstance(xy, bool) or not isinstance(xy, numbers.Real) or not (math.isfinite(xy)
+                                                                                                and xy > 0)):
+            raise InputError(f"relinearize_threshold_xy must be None or a positive number, got {xy!r}")
 
 
 @dataclass(frozen=True)
@@ -372,7 +385,15 @@ class Backend:
 
     def _new_isam(self) -> gtsam.ISAM2:
         params = gtsam.ISAM2Params()
-        params.setRelinearizeThreshold(self.config.relinearize_threshold)
+        c = self.config
+        if c.relinearize_threshold_xy is None:
+            params.setRelinearizeThreshold(c.relinearize_threshold)
+        else:  # per variable type: poses (x, y, θ) and the scales (never: their factors are linear in them)
+            thresholds = gtsam.ISAM2ThresholdMap()
+            thresholds.insert(("x", np.array([c.relinearize_threshold_xy, c.relinearize_threshold_xy,
+                                              c.relinearize_threshold])))
+            thresholds.insert(("c", np.array([1e300])))
+            params.setRelinearizeThreshold(thresholds)
         params.relinearizeSkip = self.config.relinearize_skip
         params.setFactorization(self.config.factorization)
         return gtsam.ISAM2(params)

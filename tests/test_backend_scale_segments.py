@@ -11,20 +11,21 @@ import numpy as np
 import pytest
 
 from fgslam import se2
-from fgslam.backend import Backend, EdgeKind, SAVE_FORMAT_VERSION
+from fgslam.backend import Backend, BackendConfig, EdgeKind, SAVE_FORMAT_VERSION
 from fgslam.errors import InputError
 from fgslam.io.g2o import read_backend_g2o, read_g2o_file, write_backend_g2o
 
 SIG = np.diag([0.01, 0.01, 0.005]) ** 2
 
 
-def straight_chain(seed: int, true_scales, steps_per_segment: int, segments: bool, walk_sigma: float = 0.02):
+def straight_chain(seed: int, true_scales, steps_per_segment: int, segments: bool, walk_sigma: float = 0.02,
+                   config: BackendConfig | None = None):
     """A straight run of 1 m steps whose encoder reads ``1 / c_true`` of each step (so the true scale of segment
     ``s`` is ``true_scales[s]``), with a position fix every 3 steps (σ 0.05 m) making the scale observable.
     ``segments``: one scale per segment, else one scale for the whole run (the one-segment case)."""
     rng = np.random.default_rng(seed)
     n = steps_per_segment * len(true_scales) + 1
-    b = Backend()
+    b = Backend(config)
     b.add_pose(0, [0.0, 0.0, 0.0])
     b.add_prior(0, [0.0, 0.0, 0.0], np.eye(3) * 1e-8)
     b.add_odometry_scale(1.0, 0.05)
@@ -199,3 +200,19 @@ def test_tunnel_driver_graph_multiplies_each_scaled_edge_once_by_its_segment(tmp
     rows = {(int(i), int(j)): z for (i, j), z in zip(graph.edges_ij, graph.measured_xyt)}
     for e in odo:
         np.testing.assert_allclose(rows[(e.i, e.j)][:2], e.measured_xyt[:2] * scales[e.scale_segment], rtol=1e-12)
+
+
+def test_translation_relinearisation_threshold_keeps_the_solution():
+    """A 5 cm translation threshold (scales never relinearised: their factors are linear in them) gives the same
+    scales and poses as the 1 cm default to well within their uncertainty (simulated chain, seed 7)."""
+    truth = [1.03, 0.97, 1.01]
+    ref = straight_chain(7, truth, 30, segments=True)
+    loose = straight_chain(7, truth, 30, segments=True, config=BackendConfig(relinearize_threshold_xy=0.05))
+    loose.converge()
+    ref.converge()
+    np.testing.assert_allclose(loose.odometry_scales(), ref.odometry_scales(), atol=1e-4)
+    np.testing.assert_allclose(loose.estimate(), ref.estimate(), atol=2e-3)
+    with pytest.raises(InputError, match="relinearize_threshold_xy"):
+        BackendConfig(relinearize_threshold_xy=0.0)
+    with pytest.raises(InputError, match="relinearize_threshold_xy"):
+        BackendConfig(relinearize_threshold_xy="5 cm")

@@ -257,7 +257,8 @@ class TunnelSlamConfig:
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     prediction: PredictionConfig = field(default_factory=PredictionConfig)
     matching: MatchingConfig = field(default_factory=MatchingConfig)
-    backend: BackendConfig = field(default_factory=BackendConfig)
+    # 5 cm for the translation of poses: see BackendConfig.relinearize_threshold_xy (cost flat along the run)
+    backend: BackendConfig = field(default_factory=lambda: BackendConfig(relinearize_threshold_xy=0.05))
     map: MapConfig = field(default_factory=MapConfig)
     start_sigma_xyt: tuple[float, float, float] = (0.01, 0.01, 0.002)
     # keyframes: one graph pose per ``scans_per_frame`` scans, their detections motion-compensated into the
