@@ -60,6 +60,7 @@ from fgslam.slam.local_map import (MatchWiring, PredictionConfig, SubmapChain, S
                                    TrackFilter, checked_stamp, tangent_to_world)
 from frontends.csm import CorrelativeScanMatcher, LookupTableConfig, MatcherConfig, SearchMethod, SearchWindow
 from frontends.doppler import DopplerConfig, estimate_ego_velocity, pooled_doppler_sigma
+from frontends.follow import FollowerConfig, FollowerFilter
 from frontends.loop_closure import CsmLoopMatcherConfig, LoopClosureConfig
 from frontends.scan import Scan
 from frontends.sensor import RadarSensorModel
@@ -223,6 +224,10 @@ class MatchingConfig:
     # fixture; 0 = Gaussian
     long_baseline_cauchy: float = 0.0
     shadow: ShadowGateConfig = field(default_factory=ShadowGateConfig)
+    # matching (not the map) also ignores returns that move with the robot (frontends.follow): the far wall's
+    # specular echo sits at the same robot-frame place in every scan and pulls each match back towards zero motion
+    follower: FollowerConfig = field(default_factory=FollowerConfig)
+    edge_azimuth_deg: float = 0.0  # EXPERIMENT: ignore |azimuth| above this in matching (0 = off)
 
 
 @dataclass(frozen=True)
@@ -445,6 +450,7 @@ class TunnelRadarSlam:
         self._mount_rot = se2.rotation(mount[2])
         self._doppler = OnlineDoppler(doppler or DopplerConfig(), mount) if cfg.use_doppler and cfg.smoother else None
         self.matcher = CorrelativeScanMatcher(cfg.matching.matcher)
+        self._follow = FollowerFilter(cfg.matching.follower, in_view=self._robot_points_in_view)
         # submaps kept for long baselines: a margin past the long-baseline reach, so pruning never drops a submap
         # a long baseline could still use (their anchors are compared against the predicted pose, not the last one)
         self.submaps = SubmapChain(SubmapChainConfig(
@@ -514,7 +520,12 @@ class TunnelRadarSlam:
         if cfg.frontend is FrontendKind.ODOMETRY:
             return ScanEstimate(t, odo.copy(), np.full((3, 3), np.nan), False, None)
         pts, cov = self._robot_points(r, a)
-        w_match = w * ~cfg.matching.shadow.mask(r, a, q, self.sensor)
+        ignored = cfg.matching.shadow.mask(r, a, q, self.sensor)
+        if cfg.matching.edge_azimuth_deg > 0:
+            ignored |= np.abs(a) > math.radians(cfg.matching.edge_azimuth_deg)
+        if cfg.matching.follower.enabled:  # the dead-reckoning pose of this scan: odometry, else the prediction
+            ignored |= self._follow.mask(pts, cov, odo if self._has_odo else self._scan_pose(k))
+        w_match = w * ~ignored
         if self._doppler is not None:
             if d is not None and np.any(np.isfinite(d)):
                 v, c, _ = self._doppler.fit(a, d, self.sensor.azimuth_sigma(a), w_match > 0)
@@ -583,6 +594,14 @@ class TunnelRadarSlam:
         pts[:, 1] = m[1] + s * x + c * y
         cov = self._mount_rot @ self.sensor.point_covariances(r, a) @ self._mount_rot.T
         return pts, cov
+
+    def _robot_points_in_view(self, points_xy: np.ndarray) -> np.ndarray:
+        """Mask ``(K,)`` of robot-frame points inside the radar's field of view and range limits."""
+        m = self.mount_xyt
+        d = points_xy - m[:2]
+        c, s = math.cos(m[2]), math.sin(m[2])
+        x, y = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
+        return self.sensor.in_view(np.hypot(x, y), np.arctan2(y, x))
 
     def _start_run(self, odo: np.ndarray | None) -> None:
         cfg = self.config

@@ -1,0 +1,106 @@
+"""The follower filter (frontends.follow): returns at a constant robot-relative place are flagged, static
+scatterers are not; label-free (only the detections and dead-reckoning poses go in)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fgslam import se2
+from fgslam.errors import ConfigError, InputError
+from frontends.follow import FollowerConfig, FollowerFilter, follow_votes
+from frontends.sensor import RadarSensorModel
+
+
+def _in_view(sensor):
+    """The field of view of a radar looking to the robot's left, as a mask of robot-frame points."""
+    return lambda p: sensor.in_view(np.hypot(p[:, 0], p[:, 1]), np.arctan2(p[:, 1], p[:, 0]) - np.pi / 2)
+
+
+def _observe(rng, world_xy, pose, sensor, follower_xy):
+    """Robot-frame detections of the static points in the field of view plus the followers, with the sensor's
+    noise (the radar looks to the robot's left)."""
+    rel = se2.transform_points(se2.inverse(pose), world_xy)
+    pts = np.vstack([rel, follower_xy])
+    r, a = np.hypot(pts[:, 0], pts[:, 1]), np.arctan2(pts[:, 1], pts[:, 0]) - np.pi / 2
+    seen = sensor.in_view(r, a)
+    seen[len(rel):] = True
+    r, a = r[seen], a[seen]
+    r = r + rng.normal(0, sensor.range_sigma, len(r))
+    a = a + rng.normal(0, 1, len(a)) * sensor.azimuth_sigma(a)
+    xy = np.column_stack([-r * np.sin(a), r * np.cos(a)])
+    c, s = np.cos(np.pi / 2), np.sin(np.pi / 2)
+    R = np.array([[c, -s], [s, c]])
+    return xy, R @ sensor.point_covariances(r, a) @ R.T
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_follower_is_flagged_and_static_points_are_not(seed) -> None:
+    rng = np.random.default_rng(seed)
+    sensor = RadarSensorModel()
+    world = np.column_stack([rng.uniform(-20, 80, 60), rng.uniform(2, 9, 60)])
+    follower = np.array([[0.0, 9.0]])  # the far wall's specular foot: always straight across
+    ff = FollowerFilter(in_view=_in_view(sensor))
+    flags_static, flags_follow = [], []
+    for k in range(200):
+        pose = np.array([0.03 * k, 0.01 * np.sin(k / 20), 0.002 * np.sin(k / 7)])
+        xy, cov = _observe(rng, world, pose, sensor, follower)
+        m = ff.mask(xy, cov, pose)
+        if k >= 30:
+            flags_static.append(m[:-1])
+            flags_follow.append(m[-1])
+    assert np.mean(flags_follow) > 0.9
+    assert np.mean(np.concatenate(flags_static)) < 0.02
+
+
+def test_standing_still_flags_nothing() -> None:
+    """Without motion the two hypotheses cannot be told apart: nothing is flagged, however repeatable."""
+    rng = np.random.default_rng(3)
+    sensor = RadarSensorModel()
+    world = np.column_stack([rng.uniform(-10, 10, 30), rng.uniform(2, 9, 30)])
+    ff = FollowerFilter()
+    pose = np.array([5.0, 0.0, 0.0])
+    for _ in range(50):
+        xy, cov = _observe(rng, world, pose, sensor, np.zeros((0, 2)))
+        assert not ff.mask(xy, cov, pose).any()
+
+
+def test_one_lag_votes() -> None:
+    """A point that stayed put votes follow, one that moved with the world votes static; a lag too short for the
+    point's own noise is not informative."""
+    cov = np.broadcast_to(np.diag([0.01**2, 0.01**2]), (2, 2, 2)).copy()
+    new = np.array([[1.0, 5.0], [3.0, 5.0]])
+    rel = np.array([0.5, 0.0, 0.0])  # the robot moved 0.5 m forward since the old scan
+    old = np.array([[1.0, 5.0], [3.5, 5.0]])  # point 0 at the same place, point 1 at rel ⊕ p
+    informative, follow, static = follow_votes(new, cov, old, cov, rel, 2.5)
+    assert informative.all() and follow.tolist() == [True, False] and static.tolist() == [False, True]
+    informative, follow, static = follow_votes(new, cov, old, cov, np.array([0.05, 0.0, 0.0]), 2.5)
+    assert not informative.any() and not follow.any() and not static.any()
+
+
+def test_disabled_and_empty_scans() -> None:
+    ff = FollowerFilter(FollowerConfig(enabled=False))
+    assert not ff.mask(np.zeros((2, 2)), np.broadcast_to(np.eye(2), (2, 2, 2)), np.zeros(3)).any()
+    ff = FollowerFilter()
+    assert ff.mask(np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros(3)).shape == (0,)
+    assert ff.mask(np.ones((1, 2)), np.eye(2)[None], np.array([1.0, 0, 0])).shape == (1,)
+
+
+@pytest.mark.parametrize("kw", [dict(gate_sigmas=0.0), dict(gate_sigmas=np.nan), dict(max_lags=0),
+                                dict(history=0), dict(min_votes=0), dict(min_shift_m=-1.0), dict(max_lags=2.5),
+                                dict(min_votes=True)])
+def test_config_rejects_bad_values(kw) -> None:
+    with pytest.raises(ConfigError, match="follower filter"):
+        FollowerConfig(**kw)
+
+
+def test_mask_rejects_bad_input() -> None:
+    ff = FollowerFilter()
+    with pytest.raises(InputError, match="follower filter"):
+        ff.mask(np.zeros((3, 2)), np.zeros((2, 2, 2)), np.zeros(3))
+    with pytest.raises(InputError, match="follower filter"):
+        ff.mask(np.zeros((1, 2)), np.eye(2)[None], np.zeros(2))
+    with pytest.raises(InputError, match="finite"):
+        ff.mask(np.array([[np.nan, 0.0]]), np.eye(2)[None], np.zeros(3))
+    with pytest.raises(ConfigError, match="FollowerConfig"):
+        FollowerFilter(config={"enabled": True})
