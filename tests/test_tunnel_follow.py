@@ -10,6 +10,13 @@ from fgslam import se2
 from fgslam.errors import ConfigError, InputError
 from frontends.follow import FollowerConfig, FollowerFilter, follow_votes
 from frontends.sensor import RadarSensorModel
+from frontends.sim.tunnel import default_config, simulate_tunnel
+from fgslam.slam.tunnel import TunnelSlamConfig
+
+
+@pytest.fixture(scope="module")
+def sim20():
+    return simulate_tunnel(default_config(seed=0, length=20.0))
 
 
 def _in_view(sensor):
@@ -104,3 +111,34 @@ def test_mask_rejects_bad_input() -> None:
         ff.mask(np.array([[np.nan, 0.0]]), np.eye(2)[None], np.zeros(3))
     with pytest.raises(ConfigError, match="FollowerConfig"):
         FollowerFilter(config={"enabled": True})
+
+
+def test_follower_filter_flags_the_wall_echo_and_not_the_scatterers(sim20) -> None:
+    """Ground truth (labels only here; simulated seed 0, 20 m): the wall's specular returns are flagged, static
+    point scatterers are not (car sides, whose scatterers repeat every ~0.8 m, lose a few)."""
+    from frontends.follow import FollowerFilter
+    from frontends.sensor import RadarSensorModel
+
+    sim = sim20
+    log, lab = sim.log, sim.labels
+    kinds = np.array(sim.scene.kind_of(np.arange(len(sim.scene.kind))))
+    cat = np.where(lab.klass == "true", kinds[np.maximum(lab.scatterer, 0)], lab.klass)
+    slam = TunnelSlamConfig()
+    sensor = RadarSensorModel.from_meta(log.sensor, source=log.source)
+    from fgslam.slam.tunnel import TunnelRadarSlam
+
+    online = TunnelRadarSlam(slam, sensor, log.mount_xyt, rail=log.rail)
+    ff = FollowerFilter(in_view=online._robot_points_in_view)
+    flagged = np.zeros(log.n_detections, dtype=bool)
+    for k in range(log.n_scans):
+        a, b = int(log.scan_starts[k]), int(log.scan_starts[k + 1])
+        pts, cov = online._robot_points(log.range[a:b], log.azimuth[a:b])
+        flagged[a:b] = ff.mask(pts, cov, log.odometry.poses_xyt[k])
+    # while the robot stands a follower cannot be told from a static point (test_standing_still_flags_nothing)
+    gt = log.groundtruth
+    speed = np.hypot(*np.gradient(gt.poses_xyt[:, :2], gt.stamps, axis=0).T)
+    moving = (speed > 0.2)[log.scan]
+    assert flagged[(cat == "wall") & moving].mean() > 0.7, flagged[(cat == "wall") & moving].mean()
+    for kind in ("fixture", "pillar", "debris"):
+        assert flagged[cat == kind].mean() < 0.03, kind
+    assert flagged[cat == "car"].mean() < 0.1

@@ -2,6 +2,9 @@
 
 Multipath ghosts sit a fixed extra range behind their target along the ray, so they slide backwards as the robot
 moves; matched like scatterers they make every match over-state the motion. The shadow gate must remove that bias.
+The far wall's specular echo (the foot of the perpendicular, at the same robot-frame place in every scan) pulls
+every match back the other way; the follower filter (frontends.follow) must remove that side, so that the
+pipeline's factors are left with no along-track bias.
 """
 
 from __future__ import annotations
@@ -29,11 +32,12 @@ def sim():
     return simulate_tunnel(default_config(seed=SEED, length=LENGTH))
 
 
-def _match_bias(sim, gate: bool) -> tuple[float, float, int]:
+def _match_bias(sim, gate: bool, follower: bool = False) -> tuple[float, float, int]:
     """(least-squares along-track error per metre of baseline, RMS along-track error (m), count) of the CSM
     between-factors that are not degenerate along the track."""
     cfg = TunnelSlamConfig()
-    cfg = replace(cfg, matching=replace(cfg.matching, shadow=ShadowGateConfig(enabled=gate)))
+    cfg = replace(cfg, matching=replace(cfg.matching, shadow=ShadowGateConfig(enabled=gate),
+                                        follower=replace(cfg.matching.follower, enabled=follower)))
     res = run_log(sim.log, cfg)
     gt = sim.log.groundtruth.poses_xyt
     err, base = [], []
@@ -48,11 +52,12 @@ def _match_bias(sim, gate: bool) -> tuple[float, float, int]:
 
 @pytest.fixture(scope="module")
 def biases(sim):
-    return _match_bias(sim, gate=False), _match_bias(sim, gate=True)
+    """Matching of main before both gates, the shadow gate alone, and the pipeline's defaults (both)."""
+    return _match_bias(sim, gate=False), _match_bias(sim, gate=True), _match_bias(sim, gate=True, follower=True)
 
 
 def test_shadow_gate_removes_the_ghost_bias(biases) -> None:
-    (slope_off, _, n_off), (slope_on, rms_on, n_on) = biases
+    (slope_off, _, n_off), (slope_on, rms_on, n_on), _ = biases
     # the self-calibrating matcher flags more of these tunnel matches degenerate along the track (50 of ~67 kept)
     assert n_off > 40 and n_on > 40
     assert slope_off > 0.01, slope_off  # ghosts: the matches over-state the motion by more than 1 %
@@ -60,11 +65,20 @@ def test_shadow_gate_removes_the_ghost_bias(biases) -> None:
     assert rms_on < 0.08, rms_on
 
 
-@pytest.mark.xfail(strict=True, reason="self-calibrating matcher: gated slope -0.61 %/m vs ungated +1.28 %/m (seed 3): "
-                   "the far-wall echo / pillar pull-back (issue 14) now outweighs what the gate leaves")
 def test_gated_factors_have_no_along_track_bias(biases) -> None:
-    (slope_off, _, _), (slope_on, _, _) = biases
+    # was a strict xfail: the shadow gate alone leaves -0.61 %/m (the far-wall echo pulls back) against +1.28 %/m
+    # ungated; with the follower filter too the pipeline's factors are at -0.30 %/m (simulated seed 3, 10 m)
+    (slope_off, _, _), _, (slope_on, _, n_on) = biases
+    assert n_on > 40
     assert abs(slope_on) < 0.4 * slope_off, (slope_on, slope_off)
+
+
+def test_follower_filter_removes_the_wall_pull_back(biases) -> None:
+    """The gate alone leaves the matches under-stating the motion; the follower filter moves them back up."""
+    _, (slope_gate, _, _), (slope_both, rms_both, _) = biases
+    assert slope_gate < -0.004, slope_gate  # the pull-back the follower filter is for
+    assert slope_both > slope_gate + 0.002, (slope_both, slope_gate)
+    assert rms_both < 0.08, rms_both
 
 
 def test_shadow_gate_config_rejects_bad_values() -> None:

@@ -227,7 +227,6 @@ class MatchingConfig:
     # matching (not the map) also ignores returns that move with the robot (frontends.follow): the far wall's
     # specular echo sits at the same robot-frame place in every scan and pulls each match back towards zero motion
     follower: FollowerConfig = field(default_factory=FollowerConfig)
-    edge_azimuth_deg: float = 0.0  # EXPERIMENT: ignore |azimuth| above this in matching (0 = off)
 
 
 @dataclass(frozen=True)
@@ -521,8 +520,6 @@ class TunnelRadarSlam:
             return ScanEstimate(t, odo.copy(), np.full((3, 3), np.nan), False, None)
         pts, cov = self._robot_points(r, a)
         ignored = cfg.matching.shadow.mask(r, a, q, self.sensor)
-        if cfg.matching.edge_azimuth_deg > 0:
-            ignored |= np.abs(a) > math.radians(cfg.matching.edge_azimuth_deg)
         if cfg.matching.follower.enabled:  # the dead-reckoning pose of this scan: odometry, else the prediction
             ignored |= self._follow.mask(pts, cov, odo if self._has_odo else self._scan_pose(k))
         w_match = w * ~ignored

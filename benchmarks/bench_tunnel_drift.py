@@ -1,0 +1,115 @@
+"""Along-track drift of the tunnel csm front-end (rail + odometry) on simulated tunnels, against ground truth.
+
+Per run: Error_X (m and % of the distance), the along-track bias of the scan-to-submap factors (least-squares
+slope of the factor's along-track error against its true baseline, in % of the baseline; factors not flagged
+degenerate along the track), the encoder scale the graph ends with against the true one, and the share of the
+detections the two matching gates ignore. Variants: ``before`` (follower filter off: the matching of main),
+``after`` (this branch's defaults), and optional ground-truth oracles that zero the weights of one simulated class
+(diagnosis only: ``--oracle wall`` etc.; labels never reach the pipeline otherwise).
+
+  PYTHONPATH=$PWD python benchmarks/bench_tunnel_drift.py --runs default:0,1,2 --length 200 --scale-freeze 50 \
+      --json /tmp/drift/r.json
+
+All results are simulated (frontends/sim/tunnel.py); each row names its family and seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from fgslam import se2
+from fgslam.backend import EdgeKind
+from fgslam.drivers.tunnel import radar_metrics, run_log
+from fgslam.slam.tunnel import TunnelSlamConfig
+from frontends.sim.tunnel import default_config, family_config, simulate_tunnel
+
+
+def variant_config(name: str, scale_freeze_m: float) -> TunnelSlamConfig:
+    cfg = TunnelSlamConfig()
+    cfg = replace(cfg, odometry=replace(cfg.odometry, scale_freeze_m=scale_freeze_m))
+    if name == "before":
+        cfg = replace(cfg, matching=replace(cfg.matching, follower=replace(cfg.matching.follower, enabled=False)))
+    elif name != "after":
+        raise SystemExit(f"unknown variant {name!r}")
+    return cfg
+
+
+def detection_categories(sim) -> np.ndarray:
+    """Ground-truth category of every detection: the scatterer kind of true returns, else the false class."""
+    kinds = np.array(sim.scene.kind_of(np.arange(len(sim.scene.kind))))
+    lab = sim.labels
+    return np.where(lab.klass == "true", kinds[np.maximum(lab.scatterer, 0)], lab.klass)
+
+
+def factor_bias(res, gt_xyt: np.ndarray) -> dict:
+    """Along-track error of the non-degenerate scan-to-submap factors against the true relative poses."""
+    err, base = [], []
+    for e in res.backend.edges:
+        if e.kind is EdgeKind.BETWEEN and math.sqrt(e.covariance[0, 0]) < 1.0:
+            truth = se2.between(gt_xyt[e.i], gt_xyt[e.j])
+            err.append(e.measured_xyt[0] - truth[0])
+            base.append(truth[0])
+    err, base = np.array(err), np.array(base)
+    if len(err) == 0:
+        return {"n": 0, "slope_pct": float("nan"), "rms_m": float("nan")}
+    return {"n": int(len(err)), "slope_pct": 100 * float(err @ base / (base @ base)),
+            "rms_m": float(np.sqrt(np.mean(err**2)))}
+
+
+def one_run(family: str, seed: int, length: float, variant: str, scale_freeze_m: float, oracle: str = "") -> dict:
+    sim_cfg = default_config(seed=seed, length=length) if family == "default" else family_config(family, seed,
+                                                                                                   length=length)
+    sim = simulate_tunnel(sim_cfg)
+    log = sim.log
+    weights = None
+    if oracle:
+        cat = detection_categories(sim)
+        weights = np.where(np.isin(cat, oracle.split(",")), 0.0, 1.0)
+    t0 = time.process_time()
+    res = run_log(log, variant_config(variant, scale_freeze_m), weights=weights)
+    cpu = time.process_time() - t0
+    gt = log.groundtruth.poses_xyt
+    m = radar_metrics(res.trajectory, log.groundtruth, rail=log.rail)
+    odo = log.odometry.poses_xyt
+    true_scale = float(np.hypot(*(gt[-1, :2] - gt[0, :2])) / se2.between(odo[:-1], odo[1:])[:, 0].sum())
+    distance = float(np.hypot(*(gt[-1, :2] - gt[0, :2])))
+    return {"family": family, "seed": seed, "length": length, "variant": variant, "oracle": oracle,
+            "error_x": m["error_x"], "error_x_pct": 100 * m["error_x"] / distance, "rmse_y": m["rmse_y"],
+            "scale": res.odometry_scale, "true_scale": true_scale, "factors": factor_bias(res, gt), "cpu_s": cpu}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--runs", nargs="+", required=True, help="family:seed,seed,... (e.g. default:0,1 wide:1000)")
+    ap.add_argument("--length", type=float, default=50.0)
+    ap.add_argument("--variants", nargs="+", default=["before", "after"])
+    ap.add_argument("--oracle", nargs="*", default=[], help="ground-truth ablations (diagnosis): class,class ...")
+    ap.add_argument("--scale-freeze", type=float, default=0.0, help="odometry.scale_freeze_m (0: never)")
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args()
+    rows = []
+    for spec in a.runs:
+        family, seeds = spec.split(":")
+        for seed in map(int, seeds.split(",")):
+            for variant in a.variants:
+                for oracle in [""] + list(a.oracle):
+                    r = one_run(family, seed, a.length, variant, a.scale_freeze, oracle)
+                    rows.append(r)
+                    f = r["factors"]
+                    print(f"{family:8s} {seed:5d} {a.length:6.0f} m {variant:7s} {oracle or '-':24s} "
+                          f"Error_X {r['error_x']:7.3f} m ({r['error_x_pct']:5.2f} %)  factor bias "
+                          f"{f['slope_pct']:+6.2f} % (n {f['n']})  scale {r['scale']:.4f} / true "
+                          f"{r['true_scale']:.4f}  cpu {r['cpu_s']:.0f} s", flush=True)
+                    if a.json:
+                        with open(a.json, "w") as fh:
+                            json.dump(rows, fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()
