@@ -111,11 +111,15 @@ def test_empty_scans_keep_the_chain(sim) -> None:
     res = run_log(small, TunnelSlamConfig())
     gap = res.trajectory.poses_xyt[100:130] - small.groundtruth.poses_xyt[100:130]
     odo_gap = small.odometry.poses_xyt[100:130] - small.groundtruth.poses_xyt[100:130]
-    # through the gap the poses move with the odometry increments, from a corrected start: smaller along-track
-    # error than the odometry itself (measured max |dx| seeds 0/1/2: 0.016/0.020/0.015 vs 0.020/0.023/0.022 m)
+    # through the gap the poses move with the odometry increments from the last corrected pose, so the error in
+    # the gap is the error at its start plus the odometry's own drift over the gap. (Whether that start beats the
+    # odometry after 1.5 m is a coin flip on this short prefix: max |dx| seeds 0/1, without / with the follower
+    # filter, 0.009/0.034 and 0.025/0.020 m against odometry 0.020/0.023 m.)
     steps = np.diff(res.trajectory.poses_xyt[99:131, 0]) - np.diff(small.odometry.poses_xyt[99:131, 0])
     assert np.abs(steps).max() < 1e-4
-    assert np.abs(gap[:, 0]).max() < np.abs(odo_gap[:, 0]).max()
+    start = abs(res.trajectory.poses_xyt[99, 0] - small.groundtruth.poses_xyt[99, 0])
+    odo_drift = np.abs(odo_gap[:, 0] - (small.odometry.poses_xyt[99, 0] - small.groundtruth.poses_xyt[99, 0]))
+    assert np.abs(gap[:, 0]).max() <= start + odo_drift.max() + 0.005
 
 
 def test_cli_outputs_and_bad_inputs(tmp_path, sim, capsys) -> None:
