@@ -35,10 +35,6 @@ def variant_config(name: str, scale_freeze_m: float) -> TunnelSlamConfig:
     cfg = replace(cfg, odometry=replace(cfg.odometry, scale_freeze_m=scale_freeze_m))
     if name == "before":
         cfg = replace(cfg, matching=replace(cfg.matching, follower=replace(cfg.matching.follower, enabled=False)))
-    elif name.startswith("transient"):  # experiment: also ignore detections with no world-consistent repeat
-        lags = int(name[len("transient"):] or 4)
-        cfg = replace(cfg, matching=replace(cfg.matching, follower=replace(cfg.matching.follower,
-                                                                             transient_lags=lags)))
     elif name != "after":
         raise SystemExit(f"unknown variant {name!r}")
     return cfg

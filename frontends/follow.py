@@ -42,7 +42,6 @@ class FollowerConfig:
     history: int = 60
     min_shift_m: float = 0.05
     min_votes: int = 2
-    transient_lags: int = 0
 
     def __post_init__(self) -> None:
         ok = (np.isfinite(self.gate_sigmas) and self.gate_sigmas > 0 and np.isfinite(self.min_shift_m)
@@ -125,18 +124,14 @@ class FollowerFilter:
         usable = [p for p in self._past if np.hypot(*(pose[:2] - p[2][:2])) >= cfg.min_shift_m]
         if usable and len(pts):
             pick = np.unique(np.linspace(0, len(usable) - 1, min(cfg.max_lags, len(usable))).round().astype(int))
-            n_info = np.zeros(len(pts), dtype=int)
             n_follow = np.zeros(len(pts), dtype=int)
             n_static = np.zeros(len(pts), dtype=int)
             for i in pick:
                 old_pts, old_cov, old_pose = usable[i]
-                inf, f, s = follow_votes(pts, cov, old_pts, old_cov, se2.between(old_pose, pose), cfg.gate_sigmas,
+                _, f, s = follow_votes(pts, cov, old_pts, old_cov, se2.between(old_pose, pose), cfg.gate_sigmas,
                                        self._in_view)
-                n_info += inf
                 n_follow += f
                 n_static += s
             out = (n_follow >= cfg.min_votes) & (n_follow > n_static)
-            if cfg.transient_lags > 0:
-                out |= (n_info >= cfg.transient_lags) & (n_static == 0)
         self._past.append((pts, cov, pose))
         return out
