@@ -142,3 +142,11 @@ def test_follower_filter_flags_the_wall_echo_and_not_the_scatterers(sim20) -> No
     for kind in ("fixture", "pillar", "debris"):
         assert flagged[cat == kind].mean() < 0.03, kind
     assert flagged[cat == "car"].mean() < 0.1
+
+
+def test_tunnel_config_reads_and_refuses_the_follower_section() -> None:
+    from fgslam.config import from_dict
+
+    assert not from_dict(TunnelSlamConfig, {"matching": {"follower": {"enabled": False}}}).matching.follower.enabled
+    with pytest.raises(ConfigError, match="follower filter"):
+        from_dict(TunnelSlamConfig, {"matching": {"follower": {"max_lags": 0}}})

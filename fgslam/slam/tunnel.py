@@ -25,7 +25,9 @@ Per keyframe:
 
 Matching (not the map) ignores detections shadowed by a closer, stronger one at the same azimuth
 (:class:`ShadowGateConfig`): multipath ghosts, which slide along their ray as the robot moves and bias every match
-towards over-stated motion. Per-detection ``weights`` (0..1, e.g. from the HTMR/STMR multipath revision) feed the
+towards over-stated motion; and returns that move with the robot (:mod:`frontends.follow`: the far wall's
+specular echo, at the same robot-frame place in every scan), which pull every match towards under-stated motion.
+Per-detection ``weights`` (0..1, e.g. from the HTMR/STMR multipath revision) feed the
 matcher and the map.
 
 Modes (``config.frontend``): ``csm``/``htmr-csm``/``stmr-csm`` (scan-to-submap + smoother; the two revised labels
