@@ -4,6 +4,13 @@
     python benchmarks/bench_carmen.py --logs intel aces    # a subset
     python benchmarks/bench_carmen.py --scaling-only       # only the loop-closure search scaling table
     python benchmarks/bench_carmen.py --table              # print the markdown table of the stored results
+    python benchmarks/bench_carmen.py --noise harsh        # the harsher odometry-noise family (<log>_harsh.json)
+    python benchmarks/bench_carmen.py --no-baseline        # only the full pipeline (no run without loop closure)
+
+``--noise default`` is ``OdometryNoiseConfig()`` (results in ``<log>.json``), ``--noise harsh`` is
+``OdometryNoiseConfig.harsh()`` (3 % scale error, 0.5°/m heading bias, a slip about every 20 m; ``<log>_harsh.json``),
+both seed 0 on the corrected poses. Every accepted closure (and every one taken back by the verification) is stored
+with its error against the corrected poses.
 
 For every log: the synthetic odometry alone, the pipeline without loop closure, the full pipeline. ATE is
 against the poses in the log (GMapping-corrected, not independent ground truth), after a rigid 2D alignment.
@@ -29,6 +36,7 @@ from fgslam.io.carmen import read_carmen_log
 from fgslam.drivers.laser import LaserRunConfig, run_laser, save_map_png
 from fgslam.slam.laser import occupancy_map
 from frontends.loop_closure import LoopClosureConfig, LoopClosureDetector, SubmapRef
+from frontends.odometry_noise import OdometryNoiseConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
@@ -41,6 +49,8 @@ NAMES = [
 ]  # fmt: skip
 INTEL_OFFSET = 976052857.3373
 MAPS = {"intel": "intel", "freiburg-079": "fr079"}
+NOISE = {"default": OdometryNoiseConfig, "harsh": OdometryNoiseConfig.harsh}
+SUFFIX = {"default": "", "harsh": "_harsh"}
 
 
 def intel_relations(stamps: np.ndarray, tol: float = 0.006) -> list[tuple[int, int, np.ndarray]]:
@@ -74,33 +84,60 @@ def relation_errors(poses_xyt: np.ndarray, relations) -> dict:
     }
 
 
+def closure_error(result, c) -> np.ndarray:
+    """``(dxy m, dθ deg)`` of a tried closure's measurement against the log's poses."""
+    truth = se2.between(result.reference_xyt[c.anchor], result.reference_xyt[c.query])
+    err = se2.between(truth, c.measured_xyt)
+    return np.array([np.hypot(err[0], err[1]), np.rad2deg(abs(err[2]))])
+
+
 def closure_precision(result, max_xy: float = 0.3, max_deg: float = 3.0) -> dict:
     """Accepted closures that agree with the log's poses (within ``max_xy`` m and ``max_deg``), and rejected
-    candidates that would have agreed (a recall proxy)."""
-    good = bad = missed = 0
+    candidates that would have agreed (a recall proxy); ``verification_true/false``: closures taken back by the
+    verification that were right / wrong."""
+    good = bad = missed = v_true = v_false = 0
     for c in result.closures:
         if c.measured_xyt is None:
             continue
-        truth = se2.between(result.reference_xyt[c.anchor], result.reference_xyt[c.query])
-        err = se2.between(truth, c.measured_xyt)
-        ok = np.hypot(err[0], err[1]) < max_xy and abs(err[2]) < np.deg2rad(max_deg)
+        e = closure_error(result, c)
+        ok = bool(e[0] < max_xy and e[1] < max_deg)
         if c.accepted:
             good += ok
             bad += not ok
         else:
             missed += ok
+            if c.reason == "verification":
+                v_true += ok
+                v_false += not ok
     n = good + bad
-    return {"accepted_true": good, "accepted_false": bad, "precision": good / n if n else None, "rejected_true": missed}
+    return {"accepted_true": good, "accepted_false": bad, "precision": good / n if n else None, "rejected_true": missed,
+            "verification_true": v_true, "verification_false": v_false}
 
 
-def run_log(name: str, out_dir: Path) -> dict:
+def closure_records(result) -> list[dict]:
+    """Accepted closures and those the verification took back, with their error against the log's poses."""
+    out = []
+    for c in result.closures:
+        if c.accepted or c.reason == "verification":
+            e = closure_error(result, c)
+            out.append({"anchor": c.anchor, "query": c.query, "score": round(c.score, 4),
+                        "gate_mahalanobis2": round(c.mahalanobis2, 3), "reason": c.reason,
+                        "residual2": None if np.isnan(c.residual2) else round(c.residual2, 2),
+                        "err_xy_m": round(float(e[0]), 4), "err_deg": round(float(e[1]), 3)})
+    return out
+
+
+def run_log(name: str, out_dir: Path, noise: str = "default", baseline: bool = True) -> dict:
     log = read_carmen_log(LOGS / f"{name}-corrected.log.gz")
     cfg = LaserRunConfig()
+    cfg = dataclasses.replace(cfg, slam=dataclasses.replace(cfg.slam, odometry=NOISE[noise]()))
     rels = intel_relations(log.stamps) if name == "intel" else []
-    row: dict = {"log": name, "scans": len(log), "path_m": float(log.trajectory().path_length())}
+    row: dict = {"log": name, "noise": noise, "date": time.strftime("%Y-%m-%d"), "scans": len(log),
+                 "path_m": float(log.trajectory().path_length())}
     no_lc = dataclasses.replace(cfg, slam=dataclasses.replace(cfg.slam, loop_closure=dataclasses.replace(
         cfg.slam.loop_closure, enabled=False)))
-    for label, c in (("no_loop_closure", no_lc), ("full", cfg)):
+    runs = (("no_loop_closure", no_lc), ("full", cfg)) if baseline else (("full", cfg),)
+    for label, c in runs:
         t0 = time.perf_counter()
         r = run_laser(log, c)
         wall = time.perf_counter() - t0
@@ -113,6 +150,8 @@ def run_log(name: str, out_dir: Path) -> dict:
             "closure_precision": closure_precision(r),
             "relations": relation_errors(r.poses_xyt, rels),
         }
+        if label == "full":
+            row[label]["closures"] = closure_records(r)
         row["odometry"] = {"ate_m": r.metrics["odometry_ate_rmse_m"], "relations": relation_errors(r.odometry_xyt, rels)}
         if label == "full" and name in MAPS:
             pts = [s.points_xy for s in log.scans]
@@ -121,7 +160,7 @@ def run_log(name: str, out_dir: Path) -> dict:
             save_map_png(OUT / f"map_{MAPS[name]}.png", spec, img, r.poses_xyt)
             save_map_png(OUT / f"map_{MAPS[name]}_plain.png", spec, img)
     row["reference_relations"] = relation_errors(log.poses_xyt, rels)
-    (out_dir / f"{name}.json").write_text(json.dumps(row, indent=1, default=float) + "\n")
+    (out_dir / f"{name}{SUFFIX[noise]}.json").write_text(json.dumps(row, indent=1, default=float) + "\n")
     return row
 
 
@@ -155,21 +194,26 @@ def scaling(sizes=(100, 1000, 10_000, 100_000), queries: int = 2000) -> list[dic
     return rows
 
 
-def table(out_dir: Path) -> str:
+def table(out_dir: Path, noise: str = "default") -> str:
     lines = [
-        "| log | scans | path (m) | ATE odometry (m) | ATE no LC (m) | ATE full (m) | closures acc./cand. | precision | wall full (s) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| log | scans | path (m) | ATE odometry (m) | ATE no LC (m) | ATE full (m) | closures accepted (wrong) "
+        "| taken back (wrong) | candidates | precision | wall full (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name in NAMES:
-        f = out_dir / f"{name}.json"
+        f = out_dir / f"{name}{SUFFIX[noise]}.json"
         if not f.is_file():
             continue
         r = json.loads(f.read_text())
         full = r["full"]
-        p = full["closure_precision"]["precision"]
+        cp = full["closure_precision"]
+        p = cp["precision"]
+        no_lc = "-" if "no_loop_closure" not in r else f"{r['no_loop_closure']['ate_m']:.3f}"
         lines.append(
             f"| {name} | {r['scans']} | {r['path_m']:.0f} | {r['odometry']['ate_m']:.3f} | "
-            f"{r['no_loop_closure']['ate_m']:.3f} | {full['ate_m']:.3f} | {full['loop']['accepted']}/"
+            f"{no_lc} | {full['ate_m']:.3f} | "
+            f"{full['loop']['accepted']} ({cp['accepted_false']}) | "
+            f"{cp.get('verification_true', 0) + cp.get('verification_false', 0)} ({cp.get('verification_false', 0)}) | "
             f"{full['loop']['candidates']} | {'-' if p is None else f'{100 * p:.1f} %'} | {full['wall_s']:.0f} |"
         )
     return "\n".join(lines)
@@ -180,22 +224,29 @@ def main() -> None:
     ap.add_argument("--logs", nargs="*", default=NAMES, choices=NAMES)
     ap.add_argument("--scaling-only", action="store_true")
     ap.add_argument("--table", action="store_true")
+    ap.add_argument("--noise", choices=sorted(NOISE), default="default", help="synthetic odometry-noise family")
+    ap.add_argument("--no-baseline", action="store_true", help="skip the run without loop closure")
+    ap.add_argument("--out-dir", type=Path, default=OUT / "carmen")
     args = ap.parse_args()
-    out_dir = OUT / "carmen"
+    out_dir = args.out_dir
     out_dir.mkdir(parents=True, exist_ok=True)
     if args.table:
-        print(table(out_dir))
+        print(table(out_dir, args.noise))
         return
-    rows = scaling()
-    (out_dir / "scaling.json").write_text(json.dumps(rows, indent=1) + "\n")
-    for r in rows:
-        print(f"submaps {r['submaps']:>6}: tree {r['tree_query_us']:.1f} us/query, linear {r['linear_query_us']:.1f} us/query, rebuild {r['rebuild_ms']:.2f} ms")
     if args.scaling_only:
+        rows = scaling()
+        (out_dir / "scaling.json").write_text(json.dumps(rows, indent=1) + "\n")
+        for r in rows:
+            print(f"submaps {r['submaps']:>6}: tree {r['tree_query_us']:.1f} us/query, linear {r['linear_query_us']:.1f} us/query, rebuild {r['rebuild_ms']:.2f} ms")
         return
     for name in args.logs:
-        row = run_log(name, out_dir)
-        print(name, json.dumps({k: row[k]["ate_m"] for k in ("odometry", "no_loop_closure", "full")}), flush=True)
-    print(table(out_dir))
+        row = run_log(name, out_dir, args.noise, baseline=not args.no_baseline)
+        cp = row["full"]["closure_precision"]
+        print(name, args.noise, json.dumps({k: round(row[k]["ate_m"], 4) for k in ("odometry", "no_loop_closure", "full")
+                                            if k in row}), "accepted", row["full"]["loop"]["accepted"],
+              "wrong", cp["accepted_false"], "taken back", cp["verification_true"], "+", cp["verification_false"],
+              f"wall {row['full']['wall_s']:.0f} s", flush=True)
+    print(table(out_dir, args.noise))
 
 
 if __name__ == "__main__":

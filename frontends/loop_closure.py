@@ -20,6 +20,13 @@ A query (the current scan ``k`` with its points in the robot frame) is matched a
    the second and third lines of defence.
 4. Accepted closures are added with :meth:`Backend.add_loop_closure` (Cauchy or Huber) and the matcher's surface
    covariance.
+5. **Verification** (:meth:`LoopClosureDetector.verify`, called by the pipeline after its final batch pass): the residual ``rᵀ Σ_match⁻¹ r`` of every live closure at the optimised
+   poses, ``r = Log(z⁻¹ · x_i⁻¹ x_j)``. The gate of step 3 judges a candidate against a prior that is loose (``Σ_k``);
+   once the closure is in the graph, the robust kernel lets the rest of the graph (odometry, local matches, other
+   closures) hold against a wrong one, so its residual stays large while a right one's shrinks to its own noise.
+   The worst closure above ``verify_mahalanobis2`` is removed (:meth:`Backend.remove_factors`), the caller
+   re-optimises, and the check repeats until none is left above the threshold: one at a time, because one wrong
+   closure bends the graph and raises the residuals of right ones near it.
 
 The module is GTSAM-free and knows nothing of lasers or radars: a pipeline registers submaps
 (:meth:`LoopClosureDetector.add_submap`) and calls :meth:`LoopClosureDetector.query`; any front-end whose scans are
@@ -71,7 +78,8 @@ class LoopClosureConfig:
     max_candidates: int = 2
     max_window_xy_m: float = 4.0
     min_window_theta_deg: float = 20.0
-    min_score: float = 0.55
+    # 0.65: the two wrong closures of the tuning runs (Intel harsh, Orebro default) scored 0.58 and 0.61
+    min_score: float = 0.65
     max_mahalanobis2: float = 16.27  # chi-square, 3 dof, 99.9 %
     query_distance_m: float = 1.0  # query only after the robot moved this far since the last query (0: every call)
     # a candidate submap's last scan must lie this much *further* behind the query along the path than in space
@@ -81,6 +89,8 @@ class LoopClosureConfig:
     robust_kernel: RobustKernel = RobustKernel.CAUCHY
     robust_scale: float = 1.0
     final_gnc: bool = True
+    # residual chi-square (3 dof) of a closure at the optimised poses above which it is taken back (0: off)
+    verify_mahalanobis2: float = 25.0
 
     def __post_init__(self) -> None:
         if self.max_distance_m <= 0 or self.min_search_radius_m <= 0 or self.sigma_multiplier <= 0:
@@ -91,6 +101,8 @@ class LoopClosureConfig:
             raise ConfigError("loop_closure: max_candidates >= 1, query_distance_m >= 0 and min_scan_gap >= 0 required")
         if not (0.0 <= self.min_score <= 1.0) or self.max_mahalanobis2 <= 0:
             raise ConfigError("loop_closure: min_score in [0, 1] and max_mahalanobis2 > 0 required")
+        if not self.verify_mahalanobis2 >= 0:
+            raise ConfigError("loop_closure: verify_mahalanobis2 >= 0 required (0 = no verification)")
 
     @property
     def robust(self) -> Robust:
@@ -128,7 +140,9 @@ class GlobalMatcher(Protocol):
 
 @dataclass(frozen=True)
 class LoopCandidate:
-    """One tried closure (accepted or not), kept for the report and for precision measurements."""
+    """One tried closure (accepted or not), kept for the report and for precision measurements. ``factor_id`` is
+    the backend factor of an accepted closure (-1 otherwise); ``residual2`` the residual chi-square at which
+    :meth:`LoopClosureDetector.verify` took it back (reason ``"verification"``), NaN otherwise."""
 
     query: int
     anchor: int
@@ -139,6 +153,8 @@ class LoopCandidate:
     mahalanobis2: float
     accepted: bool
     reason: str
+    factor_id: int = -1
+    residual2: float = float("nan")
 
 
 @dataclass
@@ -151,13 +167,15 @@ class LoopClosureStats:
     rejected_degenerate: int = 0
     rejected_consistency: int = 0
     rejected_no_match: int = 0
+    removed_verification: int = 0  # accepted first, taken back by verify() (no longer counted in ``accepted``)
     search_seconds: float = 0.0
     match_seconds: float = 0.0
     tree_rebuilds: int = 0
 
     @property
     def rejected(self) -> int:
-        return self.rejected_score + self.rejected_degenerate + self.rejected_consistency + self.rejected_no_match
+        return (self.rejected_score + self.rejected_degenerate + self.rejected_consistency + self.rejected_no_match
+                + self.removed_verification)
 
     def as_dict(self) -> dict:
         out = {k: v for k, v in self.__dict__.items()}
@@ -285,13 +303,52 @@ class LoopClosureDetector:
             reason = "consistency"
             self.stats.rejected_consistency += 1
         accepted = reason == "accepted"
+        fid = -1
         if accepted:
-            backend.add_loop_closure(s.anchor, k, m.pose_xyt, m.cov_xyt, robust=cfg.robust)
+            fid = backend.add_loop_closure(s.anchor, k, m.pose_xyt, m.cov_xyt, robust=cfg.robust)
             self.stats.accepted += 1
-        return LoopCandidate(k, s.anchor, s.id, m.pose_xyt, m.cov_xyt, m.score, d2, accepted, reason)
+        return LoopCandidate(k, s.anchor, s.id, m.pose_xyt, m.cov_xyt, m.score, d2, accepted, reason, fid)
 
     def accepted(self) -> list[LoopCandidate]:
         return [c for c in self.candidates if c.accepted]
+
+    def residuals2(self, poses_xyt: np.ndarray, indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions in :attr:`candidates` of the live (accepted) closures and their residual chi-square
+        ``rᵀ Σ⁻¹ r``, ``r = Log(z⁻¹ · x_anchor⁻¹ x_query)``, at ``poses_xyt (N,3)`` whose pose indices are
+        ``indices (N,)`` (:attr:`Backend.indices`)."""
+        live = [n for n, c in enumerate(self.candidates) if c.accepted]
+        if not live:
+            return np.zeros(0, dtype=int), np.zeros(0)
+        poses = np.asarray(poses_xyt, dtype=float).reshape(-1, 3)
+        row = {int(k): n for n, k in enumerate(np.asarray(indices).reshape(-1))}
+        cands = [self.candidates[n] for n in live]
+        xa = poses[[row[c.anchor] for c in cands]]
+        xq = poses[[row[c.query] for c in cands]]
+        z = np.array([c.measured_xyt for c in cands])
+        r = se2.log(se2.between(z, se2.between(xa, xq)))
+        cov = np.array([c.cov_xyt for c in cands])
+        d2 = np.einsum("ni,ni->n", r, np.linalg.solve(cov, r[:, :, None])[:, :, 0])
+        return np.asarray(live), d2
+
+    def verify(self, backend: Backend, poses_xyt: np.ndarray | None = None) -> LoopCandidate | None:
+        """Take back the live closure with the largest residual chi-square at ``poses_xyt`` (default: the
+        backend's current estimate) when it exceeds ``verify_mahalanobis2``: its factor is removed from ``backend``
+        (the caller updates / re-optimises and calls again until this returns None). Returns the removed closure."""
+        limit = self.config.verify_mahalanobis2
+        if limit <= 0:
+            return None
+        poses = backend.estimate() if poses_xyt is None else poses_xyt
+        live, d2 = self.residuals2(poses, backend.indices)
+        if len(live) == 0 or not d2.max() > limit:
+            return None
+        worst = int(np.argmax(d2))
+        n = int(live[worst])
+        c = self.candidates[n]
+        backend.remove_factors([c.factor_id])
+        self.candidates[n] = dataclasses.replace(c, accepted=False, reason="verification", residual2=float(d2[worst]))
+        self.stats.accepted -= 1
+        self.stats.removed_verification += 1
+        return self.candidates[n]
 
 
 @dataclass(frozen=True)
@@ -299,21 +356,21 @@ class CsmLoopMatcherConfig:
     """The CSM matcher used for closures, in two stages on the same submap table: a branch-and-bound search of
     the wide window with a coarse angular step (``wide_angular_step_deg``, on points thinned to ``wide_voxel_m``),
     then a local search (``refine_window_xy_m`` / ``refine_window_theta_deg``, the matcher's own angular step)
-    around the wide optimum, whose surface gives the score and covariance. ``covariance_scale`` multiplies that
-    covariance (neighbouring laser points are correlated, so ``T = 1`` is over-confident); ``cache_size`` submap
-    tables are kept. (A coarser *table* is not faster: its branch-and-bound bounds get loose.)"""
+    around the wide optimum, whose surface gives the score and the self-calibrated covariance, times ``covariance_scale`` (1 by
+    default: the laser pipeline uses it unscaled, measured in ``benchmarks/results/loop_closure_carmen.md``; the
+    tunnel radar pipeline still sets its own); ``cache_size`` submap tables are kept. (A coarser *table* is not faster: its branch-and-bound bounds get loose.)"""
 
     table: LookupTableConfig = field(default_factory=lambda: LookupTableConfig(resolution=0.05, sigma=0.07))
     wide_angular_step_deg: float = 0.5
     wide_voxel_m: float = 0.1
     refine_window_xy_m: float = 0.3
     refine_window_theta_deg: float = 3.0
-    covariance_scale: float = 4.0
+    covariance_scale: float = 1.0
     cache_size: int = 64
     method: SearchMethod = SearchMethod.BRANCH_AND_BOUND
 
     def __post_init__(self) -> None:
-        if self.covariance_scale <= 0 or self.cache_size < 1:
+        if not self.covariance_scale > 0 or self.cache_size < 1:
             raise ConfigError("loop matcher: covariance_scale > 0 and cache_size >= 1 required")
         if self.wide_angular_step_deg <= 0 or self.wide_voxel_m < 0:
             raise ConfigError("loop matcher: wide_angular_step_deg > 0 and wide_voxel_m >= 0 required")

@@ -7,7 +7,9 @@ Per scan k:
 2. match the scan against the submap being built (:class:`fgslam.slam.local_map.SubmapChain`, policy
    ``BUILDING``: points of the last scans in the frame of its anchor, table rebuilt every ``table_every``
    insertions) with CSM in a small window around the prediction and add ``between(anchor, k)`` with the surface
-   covariance (× ``covariance_scale``, made positive definite when the matcher's inflation left it indefinite);
+   covariance as the self-calibrated matcher returns it (no scale factor: the measured NEES is right, see
+   ``benchmarks/results/loop_closure_carmen.md``; made positive definite when the matcher's inflation left it
+   indefinite);
 3. update iSAM2 (only the new factors) and insert the scan into the submap at its new estimate; a full submap
    (``submap_scans`` scans or ``submap_distance_m`` of travel) is handed to the loop search
    (:class:`fgslam.slam.local_map.LoopSearch`) and a new one starts at ``k``, seeded with the last
@@ -83,8 +85,8 @@ class LaserFrontendConfig:
     - ``window_xy_m`` / ``window_theta_deg``: local search half-widths around the odometry prediction.
     - ``table_every``: the active submap's lookup table is rebuilt after this many insertions (building it costs
       more than a local match).
-    - ``covariance_scale``: variance multiplier on the surface covariance (correlated laser points; 1 = as
-      computed with ``T = 1``).
+    The between-factor takes the matcher's self-calibrated covariance unscaled (``MatcherConfig.self_calibrate``;
+    a variance factor of 4 measured worse on Intel and ACES than 1, so the knob was removed).
     """
 
     max_range_m: float = 25.0
@@ -94,13 +96,12 @@ class LaserFrontendConfig:
     overlap_scans: int = 5
     window_xy_m: float = 0.3
     window_theta_deg: float = 5.0
-    covariance_scale: float = 4.0
     table_every: int = 3
     table: LookupTableConfig = field(default_factory=lambda: LookupTableConfig(resolution=0.05, sigma=0.07))
 
     def __post_init__(self) -> None:
-        if self.max_range_m <= 0 or self.voxel_m < 0 or self.covariance_scale <= 0:
-            raise ConfigError("frontend: max_range_m > 0, voxel_m >= 0 and covariance_scale > 0 required")
+        if self.max_range_m <= 0 or self.voxel_m < 0:
+            raise ConfigError("frontend: max_range_m > 0 and voxel_m >= 0 required")
         if self.table_every < 1:
             raise ConfigError("frontend: table_every >= 1 required")
         if self.submap_scans < 2 or not (0 <= self.overlap_scans < self.submap_scans):
@@ -341,7 +342,7 @@ class LaserSlam:
         matched = table is not None
         if matched:
             r = self._matcher.match(scan, table, se2.between(anchor_est, guess), window=self._window)
-            cov, repaired = _positive_definite(fe.covariance_scale * np.asarray(r.covariance))
+            cov, repaired = _positive_definite(np.asarray(r.covariance))
             self._n_repaired += repaired
             b.add_between(anchor, k, r.pose, cov)
         elif not use_odo:
@@ -469,7 +470,14 @@ class LaserSlam:
             final = incremental
             t0 = time.perf_counter()
             if self.config.final_batch is not FinalBatch.NONE and self.n_scans > 1:
-                final = self._backend.optimize_batch(gnc=self.config.final_batch is FinalBatch.GNC).poses_xyt
+                gnc = self.config.final_batch is FinalBatch.GNC
+                final = self._backend.optimize_batch(gnc=gnc).poses_xyt
+                # closures the converged graph contradicts are taken back one at a time, re-optimising after each
+                # (not online: one iSAM2 step after a closure leaves right closures far from their optimum, and
+                # removing them there cost 173 right closures and 0.38 m of ATE on Intel, harsh noise)
+                while self._loops.detector.verify(self._backend, final) is not None:
+                    self._backend.update()
+                    final = self._backend.optimize_batch(gnc=gnc, initial_xyt=final).poses_xyt
             self.timings["batch"] = time.perf_counter() - t0
             stamps = np.array(self._stamps)
             self._result = LaserSlamResult(stamps, final, incremental, self.loop_stats,
