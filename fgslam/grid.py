@@ -149,8 +149,9 @@ class LogOddsGrid:
         :meth:`update_cells` calls on every sample at once would do).
 
         Streamed: the samples are made ``max_samples`` at a time and summed into one grid-sized buffer, so memory is
-        O(cells + max_samples) instead of O(all ray samples) (issue 16: ~0.23 MB per scan before); the result
-        equals the all-at-once update up to floating-point summation order."""
+        O(cells + max_samples) instead of O(all ray samples) (issue 16: ~0.23 MB per scan before). The result is
+        the all-at-once update bit for bit: ``np.add.at`` adds each sample to its cell in sample order, the order
+        in which one ``bincount`` over all samples sums them (a sum of per-block bincounts would not be)."""
         o = np.asarray(origins_xy, dtype=float).reshape(-1, 2)
         p = np.asarray(points_xy, dtype=float).reshape(-1, 2)
         w = np.broadcast_to(np.asarray(weights, dtype=float), (len(p),))
@@ -176,7 +177,7 @@ class LogOddsGrid:
                 offs = np.arange(total) - np.repeat(np.cumsum(ns) - ns, ns)
                 frac = (offs + 0.5) * res / np.maximum(dist, 1e-9)[ray]
                 flat, inside = self.spec.flat_index(o[ray] + frac[:, None] * (p - o)[ray])
-                delta += np.bincount(flat[inside], weights=-miss * w[ray][inside], minlength=n_cells)
+                np.add.at(delta, flat[inside], -miss * w[ray][inside])
                 seen[flat[inside]] = True
             start = stop
         if len(o) and ends[-1] > 0:

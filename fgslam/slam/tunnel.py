@@ -938,19 +938,9 @@ def detection_maps(robot_poses_xyt: np.ndarray, scan: np.ndarray, points_sensor_
     spec = GridSpec.around(pts, cfg.resolution, cfg.margin)
     hits = normalised_hits(hit_counts(spec, world[keep], weights[keep]))
     grid = LogOddsGrid(spec)
-    # free space along each ray (sampled every cell, stopping one cell before the hit), then the hits
-    o, p, w = origin[keep], world[keep], weights[keep]
-    length = np.minimum(np.linalg.norm(p - o, axis=1), cfg.max_ray)
-    n_steps = np.maximum((length / cfg.resolution).astype(int) - 1, 0)
-    if n_steps.sum() > 0:
-        ray = np.repeat(np.arange(len(o)), n_steps)
-        offs = np.arange(n_steps.sum()) - np.repeat(np.cumsum(n_steps) - n_steps, n_steps)
-        frac = (offs + 0.5) * cfg.resolution / np.maximum(np.linalg.norm(p - o, axis=1), 1e-9)[ray]
-        samples = o[ray] + frac[:, None] * (p - o)[ray]
-        flat, inside = spec.flat_index(samples)
-        grid.update_cells(flat[inside], -cfg.miss * w[ray][inside])
-    flat, inside = spec.flat_index(p)
-    grid.update_cells(flat[inside], cfg.hit * w[inside])
+    # free space along each ray (sampled every cell, stopping one cell before the hit), then the hits; streamed
+    # (bounded memory, the same grid as every sample at once)
+    grid.update_rays(origin[keep], world[keep], weights[keep], miss=cfg.miss, hit=cfg.hit, max_ray=cfg.max_ray)
     return spec, hits, grid
 
 

@@ -1,0 +1,90 @@
+"""Peak resident memory of ``fgslam simulate tunnel`` and of a whole ``fgslam run`` per tunnel length (issue 16).
+
+    PYTHONPATH=$PWD python benchmarks/bench_memory.py --lengths 50 500 2000 [--seed 2] [--work /tmp/memory/bench]
+        [--config CFG.yaml] [--json OUT.json]
+
+For each length: ``fgslam simulate tunnel LOG --seed S --length L`` (simulated, straight, the given seed), then
+``fgslam run LOG --out OUT --quiet`` (csm, rail + odometry, the defaults unless ``--config``), each in its own
+subprocess. Per process: peak resident memory (``ru_maxrss`` of that child from ``os.wait4``), wall time and CPU
+time (user + system); for the run also the scans, detections, Error_X / RMSE_Y from its report.json and the
+memory per scan above the peak of a tiny run (``--base-length``, default 5 m: the interpreter, numpy, GTSAM,
+matplotlib and numba's compiled code). Times are on a shared machine: label them "loaded".
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def measured(cmd: list[str], log_file: Path) -> dict:
+    """Run ``cmd`` (output into ``log_file``) and return its peak RSS (MB), wall and CPU seconds: the rusage of
+    that child alone (``os.wait4``), not of every child of this script."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    t0 = time.perf_counter()
+    with log_file.open("w") as fh:
+        proc = subprocess.Popen(cmd, env=env, stdout=fh, stderr=subprocess.STDOUT)
+        _, status, ru = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}):\n{log_file.read_text()[-2000:]}")
+    return {"peak_rss_mb": round(ru.ru_maxrss / 1024.0, 1), "cpu_s": round(ru.ru_utime + ru.ru_stime, 1),
+            "wall_s": round(wall, 1)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--lengths", type=float, nargs="+", default=[50.0, 500.0, 2000.0])
+    ap.add_argument("--seed", type=int, default=2)
+    ap.add_argument("--base-length", type=float, default=5.0)
+    ap.add_argument("--work", default="/tmp/memory/bench")
+    ap.add_argument("--config", default=None, help="--config for fgslam run (e.g. odometry: {scale_freeze_m: 50})")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    work = Path(args.work)
+    work.mkdir(parents=True, exist_ok=True)
+    py = [sys.executable, "-m", "fgslam"]
+    rows = []
+    for length in [args.base_length, *args.lengths]:
+        log = work / f"tunnel_seed{args.seed}_{length:g}m"
+        sim = measured([*py, "simulate", "tunnel", str(log), "--seed", str(args.seed), "--length", f"{length:g}",
+                        "--force"], work / f"simulate_{length:g}m.txt")
+        out = work / f"run_seed{args.seed}_{length:g}m"
+        cmd = [*py, "run", str(log), "--out", str(out), "--quiet", "--force"]
+        if args.config:
+            cmd += ["--config", args.config]
+        run = measured(cmd, work / f"run_{length:g}m.txt")
+        report = json.loads((out / "report.json").read_text())
+        m = report.get("metrics", {})
+        row = {"length_m": length, "seed": args.seed, "scans": report["counts"]["scans"],
+               "detections": report["counts"]["detections"], "simulate": sim, "run": run,
+               "error_x": m.get("error_x"), "rmse_y": m.get("rmse_y"), "config": args.config}
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    base = rows[0]
+    for r in rows[1:]:
+        extra = r["run"]["peak_rss_mb"] - base["run"]["peak_rss_mb"]
+        r["run"]["mb_per_1000_scans_above_base"] = round(1000.0 * extra / max(r["scans"] - base["scans"], 1), 2)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1))
+    print("| tunnel (simulated, seed %d) | scans | detections | simulate: peak RSS / CPU / wall | run: peak RSS | "
+          "run CPU / wall | MB per 1000 scans above the %g m run | Error_X |" % (args.seed, args.base_length))
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        s, u = r["simulate"], r["run"]
+        print(f"| {r['length_m']:g} m | {r['scans']} | {r['detections']} | {s['peak_rss_mb']:.0f} MB / "
+              f"{s['cpu_s']:.0f} s / {s['wall_s']:.0f} s | {u['peak_rss_mb']:.0f} MB | {u['cpu_s']:.0f} s / "
+              f"{u['wall_s']:.0f} s | {u.get('mb_per_1000_scans_above_base', '-')} | "
+              f"{r['error_x']:.3f} m |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,115 @@
+"""Peak resident memory of each phase of ``fgslam run LOG`` (csm, rail + odometry), in one process.
+
+    PYTHONPATH=$PWD python benchmarks/mem_phases.py LOG OUT [--config CFG] [--every 1000]
+
+Phases: read the log, the online replay (resident memory sampled every ``--every`` scans, with the object's
+per-scan storage), ``finish()``, then each writer of ``write_radar_outputs`` in its order. The peak of a phase is
+VmHWM after resetting it (``/proc/self/clear_refs``) at the start of the phase, so each line is the highest
+resident memory reached inside that phase. Linux only. Prints one JSON document.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _status(key: str) -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(key + ":"):
+            return float(line.split()[1]) / 1024.0  # MB
+    return float("nan")
+
+
+def _reset_peak() -> None:
+    Path("/proc/self/clear_refs").write_text("5")
+
+
+class Phases:
+    def __init__(self):
+        self.rows: list[dict] = []
+        self._name = None
+
+    def start(self, name: str) -> None:
+        _reset_peak()
+        self._name, self._rss0, self._t0 = name, _status("VmRSS"), time.process_time()
+
+    def stop(self, **extra) -> None:
+        self.rows.append({"phase": self._name, "rss_before_mb": round(self._rss0, 1),
+                          "peak_mb": round(_status("VmHWM"), 1), "rss_after_mb": round(_status("VmRSS"), 1),
+                          "cpu_s": round(time.process_time() - self._t0, 2), **extra})
+        print(json.dumps(self.rows[-1]), file=sys.stderr, flush=True)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("log")
+    ap.add_argument("out")
+    ap.add_argument("--config", default=None)
+    ap.add_argument("--every", type=int, default=1000)
+    args = ap.parse_args()
+
+    from fgslam.config import from_dict, load_yaml
+    from fgslam.drivers import tunnel as drv
+    from fgslam.io.radarlog import read_radar_log
+    from fgslam.outputs import prepare_output_dir
+    from fgslam.slam.tunnel import TunnelRadarSlam, TunnelSlamConfig
+    from frontends.sensor import RadarSensorModel
+
+    ph = Phases()
+    base = _status("VmRSS")
+    cfg = from_dict(TunnelSlamConfig, load_yaml(args.config), "config") if args.config else TunnelSlamConfig()
+    ph.start("read log")
+    log = read_radar_log(args.log)
+    ph.stop(scans=log.n_scans, detections=log.n_detections)
+
+    ph.start("replay (add_scan)")
+    sensor = RadarSensorModel.from_meta(log.sensor, source=log.source)
+    slam = TunnelRadarSlam(cfg, sensor, log.mount_xyt, rail=log.rail)
+    odo = log.odometry.poses_xyt
+    samples = []
+    for k in range(log.n_scans):
+        a, b = int(log.scan_starts[k]), int(log.scan_starts[k + 1])
+        slam.add_scan(log.scan_stamps[k], log.range[a:b], log.azimuth[a:b], log.rcs[a:b], log.doppler[a:b], odo[k])
+        if (k + 1) % args.every == 0:
+            samples.append((k + 1, round(_status("VmRSS"), 1)))
+    ph.stop(rss_every=samples)
+    ph.start("finish()")
+    res = slam.finish()
+    ph.stop()
+
+    out = prepare_output_dir(args.out, True)
+    traj = res.trajectory
+    ph.start("trajectory.tum")
+    drv.write_tum_trajectory_file(out / "trajectory.tum", traj)
+    ph.stop()
+    ph.start("maps (build)")
+    spec, hits, grid = drv.build_maps(log, traj, res.weights, cfg.map)
+    ph.stop(cells=int(spec.width * spec.height))
+    ph.start("map.pgm + hits.pgm")
+    drv.write_map_server(out / "map", spec, drv.occupancy_to_trinary(grid.probability(), grid.observed))
+    drv.write_map_server(out / "hits", spec, np.round(254.0 * (1.0 - hits)).astype(np.uint8))
+    ph.stop()
+    ph.start("map.png")
+    drv._map_png(out / "map.png", spec, grid, traj, log.groundtruth, res.frontend.value)
+    ph.stop()
+    ph.start("detections.csv")
+    cols = log.columns()
+    cols["class"] = res.classes.astype(str)
+    cols["weight"] = res.weights
+    drv.write_detections_csv(out / "detections.csv", cols)
+    ph.stop()
+    ph.start("graph.g2o")
+    if res.backend is not None:
+        drv._write_graph(out / "graph.g2o", res.backend, res.odometry_scale)
+    ph.stop()
+    print(json.dumps({"log": args.log, "baseline_rss_mb": round(base, 1), "phases": ph.rows}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
