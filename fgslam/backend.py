@@ -355,6 +355,7 @@ class Backend:
         self._initial = gtsam.Values()
         self._initial_xyt: dict[int, list[float]] = {}  # as given: Pose2 -> theta() may differ by an ulp (save/load)
         self._records: dict[int, _Record] = {}
+        self._rail_spec: tuple[Rail | None, dict | None] = (None, None)  # the last rail given and its mapping
         self._next_id = 0
         self._staged = _Staged()
         self._indices: list[int] = []
@@ -504,8 +505,14 @@ class Backend:
         k = self._require(k)
         if not isinstance(rail, Rail):
             raise InputError(f"rail must be a fgslam.types.Rail, got {type(rail).__name__}")
-        spec = {"type": "rail", "i": k, "rail": rail.to_mapping()}
-        return self._stage(spec, Edge(EdgeKind.RAIL, k, -1, None, None, rail=rail))
+        # one mapping per rail, shared by all its priors, and the factor built from the rail itself: rebuilding
+        # both per keyframe held a copy of the rail's polyline per pose (issue 16: ~100 KB per keyframe on a
+        # curved 500 m track); from_mapping(to_mapping(rail)) is the same rail, so the factor is the same
+        if self._rail_spec[0] is not rail:
+            self._rail_spec = (rail, rail.to_mapping())
+        spec = {"type": "rail", "i": k, "rail": self._rail_spec[1]}
+        return self._stage(spec, Edge(EdgeKind.RAIL, k, -1, None, None, rail=rail),
+                           factor=rail_prior_factor(pose_key(k), rail))
 
     @_locked
     def add_velocity(self, i: int, j: int, velocity_xy: np.ndarray, covariance_xy: np.ndarray, dt: float) -> int:

@@ -382,7 +382,7 @@ def _check_azimuths(azimuth: np.ndarray, sensor: dict, path: Path) -> None:
 
 
 # rows parsed per block by the reader: memory grows with the numbers of a log (8 bytes per value), not its text
-_READ_BLOCK_ROWS = 65536
+_READ_BLOCK_ROWS = 16384
 
 
 def _csv_row_blocks(path: Path, block_rows: int) -> Iterator[list[list[str]]]:
@@ -559,7 +559,7 @@ def write_radar_log(directory: str | Path, log: RadarLog) -> Path:
 
 
 # rows formatted per block by the CSV writer (the text of a block is built in memory, never the whole file's)
-_WRITE_BLOCK_ROWS = 65536
+_WRITE_BLOCK_ROWS = 16384
 
 
 def write_detections_csv(path: str | Path, columns: dict[str, np.ndarray]) -> Path:

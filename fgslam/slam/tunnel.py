@@ -399,6 +399,45 @@ def _between1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array([c * dx + s * dy, -s * dx + c * dy, _wrap1(b[2] - a[2])])
 
 
+class _Growing:
+    """Values appended one scan at a time into one array whose capacity doubles when full: a few bytes per
+    value, instead of one numpy array (~100 bytes of overhead) per scan. Indexing reads the filled part."""
+
+    def __init__(self, row_shape: tuple[int, ...], dtype=float):
+        self._a = np.empty((256, *row_shape), dtype=dtype)
+        self._n = 0
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __getitem__(self, index):
+        return self._a[: self._n][index]
+
+    def _reserve(self, n: int) -> None:
+        if n > len(self._a):
+            grown = np.empty((max(n, 2 * len(self._a)), *self._a.shape[1:]), dtype=self._a.dtype)
+            grown[: self._n] = self._a[: self._n]
+            self._a = grown
+
+    def append(self, row) -> None:
+        self._reserve(self._n + 1)
+        self._a[self._n] = row
+        self._n += 1
+
+    def extend(self, rows: np.ndarray) -> None:
+        self._reserve(self._n + len(rows))
+        self._a[self._n : self._n + len(rows)] = rows
+        self._n += len(rows)
+
+    def array(self) -> np.ndarray:
+        """A copy of the filled part (callers may keep it while more values arrive)."""
+        return self._a[: self._n].copy()
+
+    def __array__(self, dtype=None, copy=None):
+        a = self.array()
+        return a if dtype is None else a.astype(dtype)
+
+
 @dataclass
 class _ScanIn:
     """One received scan: robot-frame points ``(N,2)``, their covariances ``(N,2,2)`` and matching weights."""
@@ -456,11 +495,13 @@ class TunnelRadarSlam:
         self.loops = (LoopSearch(cfg.loop_closure, cfg.loop_matcher, self.matcher)
                       if cfg.smoother and cfg.loop_closure.enabled and cfg.frontend is not FrontendKind.CSM_S2S
                       else None)
-        # per-scan state (the output trajectory needs it; a few numbers per scan)
-        self._stamps: list[float] = []
-        self._odo: list[np.ndarray] = []
-        self._weights: list[np.ndarray] = []
-        self._points: list[np.ndarray] = []  # sensor-frame points of every scan (the map)
+        # per-scan state (the output trajectory and map() need it), packed: a few bytes per value, not a numpy
+        # object per scan (issue 16)
+        self._stamps = _Growing(())
+        self._odo = _Growing((3,))
+        self._weights = _Growing(())
+        self._points = _Growing((2,))  # sensor-frame points of every scan (the map)
+        self._scan_sizes = _Growing((), np.int32)
         self._vel: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # Doppler fits of the scans not yet used
         self._has_odo: bool | None = None
         # keyframes
@@ -509,8 +550,9 @@ class TunnelRadarSlam:
             if k > 0 and self.uses_odometry:
                 self._travel += float(np.hypot(*(odo[:2] - self._odo[-1][:2])))
             self._odo.append(odo)
-        self._weights.append(w)
-        self._points.append(np.stack([r * np.cos(a), r * np.sin(a)], axis=1))
+        self._weights.extend(w)
+        self._points.extend(np.stack([r * np.cos(a), r * np.sin(a)], axis=1))
+        self._scan_sizes.append(len(r))
         if cfg.frontend is FrontendKind.ODOMETRY:
             return ScanEstimate(t, odo.copy(), np.full((3, 3), np.nan), False, None)
         pts, cov = self._robot_points(r, a)
@@ -531,7 +573,7 @@ class TunnelRadarSlam:
 
     def _check(self, k, stamp, range_m, azimuth_rad, rcs_dbsm, doppler_mps, odometry_xyt, weights):
         where = f"scan {k}"
-        t = checked_stamp(where, stamp, self._stamps[-1] if self._stamps else None)
+        t = checked_stamp(where, stamp, float(self._stamps[-1]) if len(self._stamps) else None)
 
         def column(x, name, allow_nan=False):
             try:
@@ -601,12 +643,12 @@ class TunnelRadarSlam:
         """Robot poses ``(s1-s0, 3)`` of scans ``s0..s1-1`` in the frame of scan ``s0``: the (scaled) encoder
         odometry, or constant velocity along the robot's x without odometry."""
         if self.uses_odometry:
-            odo = np.asarray(self._odo[s0:s1])
+            odo = self._odo[s0:s1]
             rel = se2.between(np.broadcast_to(odo[0], (s1 - s0, 3)), odo)
             rel[:, :2] *= self._scale
             return rel
         rel = np.zeros((s1 - s0, 3))
-        rel[:, 0] = self._kf.velocity * (np.asarray(self._stamps[s0:s1]) - self._stamps[s0])
+        rel[:, 0] = self._kf.velocity * (self._stamps[s0:s1] - self._stamps[s0])
         return rel
 
     def _frame_scan(self, s0: int, rel: np.ndarray) -> Scan | None:
@@ -811,9 +853,9 @@ class TunnelRadarSlam:
         after the last keyframe are predicted from it. No side effects."""
         if self._finished is not None:
             return self._finished.trajectory
-        stamps = np.asarray(self._stamps, dtype=float)
+        stamps = self._stamps.array()
         if self.config.frontend is FrontendKind.ODOMETRY:
-            return Trajectory(stamps, np.asarray(self._odo).reshape(-1, 3))
+            return Trajectory(stamps, self._odo.array())
         poses = np.zeros((self.n_scans, 3))
         last = 0
         if self._keys:
@@ -834,7 +876,7 @@ class TunnelRadarSlam:
         return np.asarray(self._keys_xyt).reshape(-1, 3)
 
     def _odo_array(self, n: int) -> np.ndarray | None:
-        return np.asarray(self._odo[:n]) if self.uses_odometry else None
+        return self._odo.array()[:n] if self.uses_odometry else None
 
     def map(self, config: MapConfig | None = None):
         """The current map: ``(GridSpec, normalised hits (H,W), LogOddsGrid)`` of the weighted detections along
@@ -842,9 +884,9 @@ class TunnelRadarSlam:
         traj = self.trajectory()
         if len(traj) == 0:
             raise InputError("map(): no scans yet")
-        scan = np.repeat(np.arange(self.n_scans), [len(p) for p in self._points])
-        return detection_maps(traj.poses_xyt, scan, np.concatenate(self._points), self.mount_xyt,
-                              np.concatenate(self._weights), config or self.config.map)
+        scan = np.repeat(np.arange(self.n_scans), self._scan_sizes.array())
+        return detection_maps(traj.poses_xyt, scan, self._points.array(), self.mount_xyt, self._weights.array(),
+                              config or self.config.map)
 
     def finish(self) -> TunnelRunResult:
         """Process the last (partial) keyframe and return the run (the per-scan trajectory interpolated from the
@@ -854,12 +896,12 @@ class TunnelRadarSlam:
         cfg = self.config
         if self.n_scans < 2:
             raise InputError(f"the run has {self.n_scans} scan(s); it needs at least 2")
-        weights = np.concatenate(self._weights)
+        weights = self._weights.array()
         classes = np.full(len(weights), "true", dtype=object)
-        stamps = np.asarray(self._stamps)
+        stamps = self._stamps.array()
         per_scan = np.zeros(self.n_scans)
         if cfg.frontend is FrontendKind.ODOMETRY:
-            traj = Trajectory(stamps, np.asarray(self._odo))
+            traj = Trajectory(stamps, self._odo.array())
             self._finished = TunnelRunResult(cfg.frontend, traj, weights, classes, 0, 0, 0, 1.0, 0.0, per_scan)
             return self._finished
         if self._buffer:
