@@ -98,7 +98,7 @@ def hit_counts(spec: GridSpec, points_xy: np.ndarray, weights: np.ndarray | None
     flat, inside = spec.flat_index(points_xy)
     w = None if weights is None else np.asarray(weights, dtype=float).reshape(-1)[inside]
     counts = np.bincount(flat[inside], weights=w, minlength=spec.width * spec.height)
-    return counts.reshape(spec.shape).astype(float)
+    return counts.reshape(spec.shape).astype(float, copy=False)
 
 
 def normalised_hits(counts: np.ndarray) -> np.ndarray:
@@ -128,10 +128,11 @@ class LogOddsGrid:
         flat = np.asarray(flat_index, dtype=np.int64).reshape(-1)
         inc = np.broadcast_to(np.asarray(increments, dtype=float), flat.shape)
         n = self.spec.width * self.spec.height
-        delta = np.bincount(flat, weights=inc, minlength=n).reshape(self.spec.shape)
-        seen = np.bincount(flat, minlength=n).reshape(self.spec.shape) > 0
-        self.logodds = np.clip(self.logodds + delta, self.l_min, self.l_max)
-        self.observed |= seen
+        # in place on one grid-sized buffer (a 2 km tunnel map has ~7 M cells: each temporary is ~56 MB)
+        delta = np.bincount(flat, weights=inc, minlength=n).astype(float, copy=False).reshape(self.spec.shape)
+        delta += self.logodds
+        self.logodds = np.clip(delta, self.l_min, self.l_max, out=delta)
+        self.observed.reshape(-1)[flat] = True
 
     def update_rays(
         self,
@@ -181,7 +182,8 @@ class LogOddsGrid:
                 seen[flat[inside]] = True
             start = stop
         if len(o) and ends[-1] > 0:
-            self.logodds = np.clip(self.logodds + delta.reshape(self.spec.shape), self.l_min, self.l_max)
+            delta += self.logodds.reshape(-1)
+            self.logodds = np.clip(delta, self.l_min, self.l_max, out=delta).reshape(self.spec.shape)
             self.observed |= seen.reshape(self.spec.shape)
         flat, inside = self.spec.flat_index(p)
         self.update_cells(flat[inside], hit * w[inside])
@@ -209,7 +211,10 @@ class LogOddsGrid:
 
     def probability(self) -> np.ndarray:
         """Occupancy probability per cell, 0.5 where never observed."""
-        return 1.0 / (1.0 + np.exp(-self.logodds))
+        p = np.negative(self.logodds)  # in place after this copy: 1 / (1 + exp(-l)), one grid-sized array
+        np.exp(p, out=p)
+        p += 1.0
+        return np.divide(1.0, p, out=p)
 
 
 def occupancy_to_trinary(

@@ -155,6 +155,9 @@ def _write_graph(path: Path, backend: Backend, scale: float) -> None:
     write_g2o_file(path, replace(pg, measured_xyt=meas))
 
 
+_PNG_DPI = 120
+
+
 def _map_png(path: Path, spec: GridSpec, grid: LogOddsGrid, traj: Trajectory, gt: Trajectory | None, label: str) -> None:
     import matplotlib
 
@@ -163,7 +166,19 @@ def _map_png(path: Path, spec: GridSpec, grid: LogOddsGrid, traj: Trajectory, gt
 
     extent = [spec.origin_x, spec.origin_x + spec.width * spec.resolution, spec.origin_y, spec.origin_y + spec.height * spec.resolution]
     fig, ax = plt.subplots(figsize=(12, 4.5))
-    ax.imshow(1.0 - grid.probability(), origin="lower", extent=extent, cmap="gray", vmin=0, vmax=1)
+    image = grid.probability()
+    np.subtract(1.0, image, out=image)
+    # a long tunnel's grid has millions of cells but the figure ~1,400 pixels across: average blocks of cells down
+    # to at least twice the figure's width (matplotlib's own antialiasing does the rest) instead of handing it
+    # the whole grid, whose resampling held ~8 copies of it (issue 16: +0.4 GB at 2 km); maps narrower than
+    # that are drawn cell for cell as before
+    k = image.shape[1] // (2 * _PNG_DPI * 12)
+    if k >= 2:
+        h, w = (image.shape[0] // k) * k, (image.shape[1] // k) * k
+        image = image[:h, :w].reshape(h // k, k, w // k, k).mean(axis=(1, 3))
+        extent[1], extent[3] = extent[0] + w * spec.resolution, extent[2] + h * spec.resolution
+    ax.imshow(image, origin="lower", extent=extent, cmap="gray", vmin=0, vmax=1)
+    del image
     if gt is not None:
         ax.plot(gt.poses_xyt[:, 0], gt.poses_xyt[:, 1], "g--", lw=1, label="ground truth")
     ax.plot(traj.poses_xyt[:, 0], traj.poses_xyt[:, 1], "r-", lw=1, label=label)
@@ -172,7 +187,7 @@ def _map_png(path: Path, spec: GridSpec, grid: LogOddsGrid, traj: Trajectory, gt
     ax.set_aspect("equal")
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=_PNG_DPI)
     plt.close(fig)
 
 
