@@ -5,7 +5,8 @@
 For each simulated tunnel (``frontends.sim.tunnel``, straight variant, the given seed) the map of all detections
 (weight 1) along the ground-truth trajectory is built twice in this process: ``all at once`` is the algorithm of
 ``build_maps``/``detection_maps`` at 4dad50f (all ray samples of the log in one array), ``streamed`` is
-``LogOddsGrid.update_rays`` (``2^18`` samples at a time). Peak memory is tracemalloc's peak during the build only
+``LogOddsGrid.update_rays`` (a compiled loop that never builds the samples; until fa38f9a ``2^18`` numpy
+samples at a time). Peak memory is tracemalloc's peak during the build only
 (numpy allocations are traced; the log itself is allocated before). The two grids are compared cell by cell.
 """
 

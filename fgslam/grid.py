@@ -100,7 +100,7 @@ def hit_counts(spec: GridSpec, points_xy: np.ndarray, weights: np.ndarray | None
     flat, inside = spec.flat_index(points_xy)
     w = None if weights is None else np.asarray(weights, dtype=float).reshape(-1)[inside]
     counts = np.bincount(flat[inside], weights=w, minlength=spec.width * spec.height)
-    return counts.reshape(spec.shape).astype(float)
+    return counts.reshape(spec.shape).astype(float, copy=False)
 
 
 def normalised_hits(counts: np.ndarray) -> np.ndarray:
@@ -130,77 +130,40 @@ class LogOddsGrid:
         flat = np.asarray(flat_index, dtype=np.int64).reshape(-1)
         inc = np.broadcast_to(np.asarray(increments, dtype=float), flat.shape)
         n = self.spec.width * self.spec.height
-        delta = np.bincount(flat, weights=inc, minlength=n).reshape(self.spec.shape)
-        seen = np.bincount(flat, minlength=n).reshape(self.spec.shape) > 0
-        self.logodds = np.clip(self.logodds + delta, self.l_min, self.l_max)
-        self.observed |= seen
+        # in place on one grid-sized buffer (a 2 km tunnel map has ~7 M cells: each temporary is ~56 MB)
+        delta = np.bincount(flat, weights=inc, minlength=n).astype(float, copy=False).reshape(self.spec.shape)
+        delta += self.logodds
+        self.logodds = np.clip(delta, self.l_min, self.l_max, out=delta)
+        self.observed.reshape(-1)[flat] = True
 
-    def update_ray_samples(self, origins_xy: np.ndarray, deltas_xy: np.ndarray, lengths: np.ndarray,
-                           n_steps: np.ndarray, step: float, increments: np.ndarray) -> None:
-        """Add ``increments[i]`` to the cell of every sample ``origins_xy[i] + (k + 0.5) * step / lengths[i] *
-        deltas_xy[i]``, ``k = 0 .. n_steps[i] - 1``, along each ray ``i`` (samples outside the grid are skipped).
-
-        The same sums, in the same order, as ``update_cells`` over the flattened samples, without building them
-        (a compiled loop: a tunnel run's rays hold millions of samples)."""
-        o = np.ascontiguousarray(origins_xy, dtype=float).reshape(-1, 2)
-        d = np.ascontiguousarray(deltas_xy, dtype=float).reshape(-1, 2)
-        n = self.spec.width * self.spec.height
-        delta = np.zeros(n)
-        seen = np.zeros(n, dtype=bool)
-        _numba_ray_kernel()(o, d, np.ascontiguousarray(lengths, dtype=float), np.asarray(n_steps, dtype=np.int64),
-                            np.ascontiguousarray(increments, dtype=float), float(step), self.spec.origin_x,
-                            self.spec.origin_y, self.spec.resolution, self.spec.width, self.spec.height, delta, seen)
-        self.logodds = np.clip(self.logodds + delta.reshape(self.spec.shape), self.l_min, self.l_max)
-        self.observed |= seen.reshape(self.spec.shape)
-
-    def update_rays(
-        self,
-        origins_xy: np.ndarray,
-        points_xy: np.ndarray,
-        weights: np.ndarray,
-        miss: float,
-        hit: float,
-        max_ray: float,
-        max_samples: int = 1 << 18,
-    ) -> None:
+    def update_rays(self, origins_xy: np.ndarray, points_xy: np.ndarray, weights: np.ndarray, miss: float, hit: float,
+                    max_ray: float) -> None:
         """Rays from ``origins_xy (N,2)`` to the detections ``points_xy (N,2)`` with ``weights (N,)``: ``-miss * w``
         on the free cells along each ray (sampled every cell from half a cell out, stopping one cell before the
         hit, at most ``max_ray`` m), then ``+hit * w`` on each hit cell (two clamped updates, as two
         :meth:`update_cells` calls on every sample at once would do).
 
-        Streamed: the samples are made ``max_samples`` at a time and summed into one grid-sized buffer, so memory is
-        O(cells + max_samples) instead of O(all ray samples) (issue 16: ~0.23 MB per scan before); the result
-        equals the all-at-once update up to floating-point summation order."""
-        o = np.asarray(origins_xy, dtype=float).reshape(-1, 2)
-        p = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+        The samples are never built (issue 16: a tunnel run's rays hold millions of samples, ~0.23 MB per scan): a
+        compiled loop adds each sample to one grid-sized buffer in sample order, the order in which one
+        ``bincount`` over all samples sums them, so the result is the all-at-once update bit for bit (no fastmath)
+        in O(cells) memory."""
+        o = np.ascontiguousarray(origins_xy, dtype=float).reshape(-1, 2)
+        p = np.ascontiguousarray(points_xy, dtype=float).reshape(-1, 2)
         w = np.broadcast_to(np.asarray(weights, dtype=float), (len(p),))
         if len(o) != len(p):
             raise InputError(f"update_rays: {len(o)} origins but {len(p)} points")
-        if max_samples < 1:
-            raise InputError(f"update_rays: max_samples must be >= 1, got {max_samples}")
         res = self.spec.resolution
-        n_cells = self.spec.width * self.spec.height
         dist = np.linalg.norm(p - o, axis=1)
         n_steps = np.maximum((np.minimum(dist, max_ray) / res).astype(np.int64) - 1, 0)
-        ends = np.cumsum(n_steps)
-        delta = np.zeros(n_cells)
-        seen = np.zeros(n_cells, dtype=bool)
-        start = 0
-        while start < len(o) and ends[-1] > 0:
-            done = int(ends[start - 1]) if start else 0
-            stop = max(start + 1, int(np.searchsorted(ends, done + max_samples, side="right")))
-            ns = n_steps[start:stop]
-            total = int(ns.sum())
-            if total:
-                ray = np.repeat(np.arange(start, stop), ns)
-                offs = np.arange(total) - np.repeat(np.cumsum(ns) - ns, ns)
-                frac = (offs + 0.5) * res / np.maximum(dist, 1e-9)[ray]
-                flat, inside = self.spec.flat_index(o[ray] + frac[:, None] * (p - o)[ray])
-                delta += np.bincount(flat[inside], weights=-miss * w[ray][inside], minlength=n_cells)
-                seen[flat[inside]] = True
-            start = stop
-        if len(o) and ends[-1] > 0:
-            self.logodds = np.clip(self.logodds + delta.reshape(self.spec.shape), self.l_min, self.l_max)
+        if n_steps.sum() > 0:
+            n = self.spec.width * self.spec.height
+            delta = np.zeros(n)
+            seen = np.zeros(n, dtype=bool)
+            _numba_ray_kernel()(o, np.ascontiguousarray(p - o), np.maximum(dist, 1e-9), n_steps,
+                                np.ascontiguousarray(-miss * w), float(res), self.spec.origin_x, self.spec.origin_y,
+                                res, self.spec.width, self.spec.height, delta, seen)
+            delta += self.logodds.reshape(-1)
+            self.logodds = np.clip(delta, self.l_min, self.l_max, out=delta).reshape(self.spec.shape)
             self.observed |= seen.reshape(self.spec.shape)
         flat, inside = self.spec.flat_index(p)
         self.update_cells(flat[inside], hit * w[inside])
@@ -228,7 +191,10 @@ class LogOddsGrid:
 
     def probability(self) -> np.ndarray:
         """Occupancy probability per cell, 0.5 where never observed."""
-        return 1.0 / (1.0 + np.exp(-self.logodds))
+        p = np.negative(self.logodds)  # in place after this copy: 1 / (1 + exp(-l)), one grid-sized array
+        np.exp(p, out=p)
+        p += 1.0
+        return np.divide(1.0, p, out=p)
 
 
 def occupancy_to_trinary(
@@ -531,7 +497,7 @@ _RAY_KERNEL = None
 
 
 def _numba_ray_kernel():
-    """The compiled sample loop of ``LogOddsGrid.update_ray_samples`` (no fastmath: bit-identical to numpy)."""
+    """The compiled sample loop of ``LogOddsGrid.update_rays`` (no fastmath: bit-identical to numpy)."""
     global _RAY_KERNEL
     if _RAY_KERNEL is None:
         from fgslam._numba import numba

@@ -1,34 +1,68 @@
-"""LogOddsGrid.update_ray_samples (compiled) against update_cells over the explicitly flattened ray samples: the
-same log-odds bit for bit and the same observed cells (random rays, some leaving the grid)."""
+"""Ray updates of the log-odds grid without building the samples (issue 16): the same grid, bit for bit, as every
+ray sample at once; and the map image."""
+
+from __future__ import annotations
 
 import numpy as np
 
 from fgslam.grid import GridSpec, LogOddsGrid
 
+RES, MISS, HIT, MAX_RAY = 0.1, 0.2, 0.85, 30.0
 
-def test_ray_samples_equal_flattened_update_cells():
-    rng = np.random.default_rng(2)
-    spec = GridSpec(-3.0, -2.0, 0.1, 120, 60)
-    n = 500
-    o = rng.uniform([-4, -3], [10, 5], (n, 2))
-    p = o + rng.normal(0, 4, (n, 2))
+
+def _all_at_once(spec, o, p, w):
+    """The algorithm ``detection_maps`` used before streaming (4dad50f): every sample of every ray in one array,
+    with the grid update of that commit written out (``(logodds, observed)``)."""
+    n = spec.width * spec.height
+    logodds, observed = np.zeros(spec.shape), np.zeros(spec.shape, dtype=bool)
+
+    def update(flat, inc):
+        nonlocal logodds
+        logodds = np.clip(logodds + np.bincount(flat, weights=inc, minlength=n).reshape(spec.shape), -4.0, 4.0)
+        observed[...] |= np.bincount(flat, minlength=n).reshape(spec.shape) > 0
+
+    length = np.minimum(np.linalg.norm(p - o, axis=1), MAX_RAY)
+    n_steps = np.maximum((length / RES).astype(int) - 1, 0)
+    if n_steps.sum() > 0:
+        ray = np.repeat(np.arange(len(o)), n_steps)
+        offs = np.arange(n_steps.sum()) - np.repeat(np.cumsum(n_steps) - n_steps, n_steps)
+        frac = (offs + 0.5) * RES / np.maximum(np.linalg.norm(p - o, axis=1), 1e-9)[ray]
+        flat, inside = spec.flat_index(o[ray] + frac[:, None] * (p - o)[ray])
+        update(flat[inside], -MISS * w[ray][inside])
+    flat, inside = spec.flat_index(p)
+    update(flat[inside], HIT * w[inside])
+    return logodds, observed
+
+
+def test_rays_equal_all_at_once_bit_for_bit() -> None:
+    rng = np.random.default_rng(4)
+    n = 400
+    o = np.column_stack([rng.uniform(0, 20, n), rng.normal(0, 0.05, n)])
+    a = rng.uniform(0.3, 2.8, n)
+    r = rng.uniform(0.05, 40.0, n)  # some shorter than a cell, some beyond max_ray
+    p = o + r[:, None] * np.column_stack([np.cos(a), np.sin(a)])
     w = rng.uniform(0, 1, n)
-    step = 0.1
-    lengths = np.maximum(np.linalg.norm(p - o, axis=1), 1e-9)
-    n_steps = np.maximum((np.minimum(lengths, 6.0) / step).astype(int) - 1, 0)
-    fast, ref = LogOddsGrid(spec), LogOddsGrid(spec)
-    prior = rng.integers(0, spec.width * spec.height, 300)
-    for g in (fast, ref):  # a prior state, so the clip acts on a sum
-        g.update_cells(prior, 3.9)
-    fast.update_ray_samples(o, p - o, lengths, n_steps, step, -0.2 * w)
-    ray = np.repeat(np.arange(n), n_steps)
-    offs = np.arange(n_steps.sum()) - np.repeat(np.cumsum(n_steps) - n_steps, n_steps)
-    frac = (offs + 0.5) * step / lengths[ray]
-    flat, inside = spec.flat_index(o[ray] + frac[:, None] * (p - o)[ray])
-    ref.update_cells(flat[inside], -0.2 * w[ray][inside])
-    assert inside.sum() < len(inside)  # some samples left the grid
-    assert np.array_equal(fast.logodds, ref.logodds)
-    assert np.array_equal(fast.observed, ref.observed)
+    spec = GridSpec.around(np.vstack([o, p[: n // 2]]), RES, 1.0)  # half the hits fall outside the grid
+    ref = _all_at_once(spec, o, p, w)
+    got = LogOddsGrid(spec)
+    got.update_rays(o, p, w, miss=MISS, hit=HIT, max_ray=MAX_RAY)
+    ref_logodds, ref_observed = ref
+    np.testing.assert_array_equal(got.logodds, ref_logodds)
+    np.testing.assert_array_equal(got.observed, ref_observed)
+    assert ref_observed.sum() > 1000 and (ref_logodds < 0).any() and (ref_logodds > 0).any()
+    assert got.logodds.shape == spec.shape and got.logodds.flags.c_contiguous
+
+
+def test_streamed_rays_without_rays() -> None:
+    spec = GridSpec.around(np.array([[0.0, 0.0], [1.0, 1.0]]), RES, 1.0)
+    grid = LogOddsGrid(spec)
+    grid.update_rays(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), miss=MISS, hit=HIT, max_ray=MAX_RAY)
+    assert not grid.observed.any()
+    grid.update_rays(np.zeros((1, 2)), np.array([[0.05, 0.0]]), np.ones(1), miss=MISS, hit=HIT, max_ray=MAX_RAY)
+    assert grid.observed.sum() == 1 and grid.logodds.max() == HIT  # a hit within one cell: no free samples
+    grid.update_cells(np.array([0, 0, 5]), np.array([3.0, 3.0, -9.0]))  # repeated cells add up, then clamp
+    assert grid.logodds.reshape(-1)[0] == 4.0 and grid.logodds.reshape(-1)[5] == -4.0
+    assert grid.observed.reshape(-1)[[0, 5]].all()
 
 
 def test_map_png_draws_tracks_at_their_cells(tmp_path):
