@@ -159,8 +159,9 @@ else:
 
 # %% [markdown]
 # ## The key figures, under assertion
-# Simulated, seed above: SLAM with the matched scans beats the drifting odometry it started from (ATE), and the
-# report's F1 comparison names the better map. (Its map F1 is not above the map drawn at the odometry poses in the
+# Simulated, seed above: SLAM with the matched scans either beats the drifting odometry it started from (ATE) or
+# stops, returns that odometry and says why (never a worse trajectory unflagged), and the report's F1 comparison
+# names the better map. (Its map F1 is not above the map drawn at the odometry poses in the
 # small configuration: 0.809 vs 0.814, so that is printed above, not asserted.)
 
 # %%
@@ -168,4 +169,7 @@ c = m["comparison"]
 assert c["better_map_by_f1"] == max(("asr", "lateration"), key=lambda t: m[t]["f1"])
 if result.slam_poses_xyt is not None:
     s = m["slam"]
-    assert s["ate_rmse"] < s["odometry"]["ate_rmse"], (s["ate_rmse"], s["odometry"]["ate_rmse"])
+    if s["stopped"]:
+        assert s["reason"] and s["ate_rmse"] == s["odometry"]["ate_rmse"], (s["reason"], s["ate_rmse"])
+    else:
+        assert s["ate_rmse"] < s["odometry"]["ate_rmse"], (s["ate_rmse"], s["odometry"]["ate_rmse"])
