@@ -178,24 +178,33 @@ class BackendConfig:
     cost). Why: on a long run without an absolute reference along the track, each update shifts many old poses
     rigidly by a few millimetres to centimetres; a between-factor's linearisation does not depend on a common
     shift, yet the 1 cm default relinearises (and re-eliminates) all of them, so the cost per update grows with
-    the run (benchmarks/results/online_latency.md)."""
+    the run (benchmarks/results/online_latency.md).
+
+    ``wildfire_threshold`` (GTSAM's default 0.001): iSAM2 stops back-substituting into a subtree whose solution
+    changed by less than this (per tangent component), so :meth:`Backend.pose` of an old pose may lag by up to
+    that much; :meth:`Backend.estimate` (and everything built on it: trajectories, exports) always back-substitutes
+    the whole tree (``calculateBestEstimate``). A larger value keeps the per-update cost flat on long chains whose
+    weak direction shifts every old pose a little at each update."""
 
     relinearize_threshold: float = 0.01
     relinearize_threshold_xy: float | None = None
     relinearize_skip: int = 1
     extra_updates: int = 0
+    wildfire_threshold: float = 0.001
     factorization: str = "CHOLESKY"  # or "QR" (slower, more robust on ill-conditioned graphs)
 
     def __post_init__(self) -> None:
         if self.factorization not in ("CHOLESKY", "QR"):
             raise InputError(f"factorization must be CHOLESKY or QR, got {self.factorization!r}")
         for name, kind in (("relinearize_threshold", numbers.Real), ("relinearize_skip", numbers.Integral),
-                           ("extra_updates", numbers.Integral)):
+                           ("extra_updates", numbers.Integral), ("wildfire_threshold", numbers.Real)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, kind) or not math.isfinite(value):
                 raise InputError(f"{name} must be a finite number, got {value!r}")
-        if self.relinearize_threshold <= 0 or self.relinearize_skip < 1 or self.extra_updates < 0:
-            raise InputError("relinearize_threshold > 0, relinearize_skip >= 1 and extra_updates >= 0 required")
+        if (self.relinearize_threshold <= 0 or self.relinearize_skip < 1 or self.extra_updates < 0
+                or self.wildfire_threshold < 0):
+            raise InputError("relinearize_threshold > 0, relinearize_skip >= 1, extra_updates >= 0 and "
+                             "wildfire_threshold >= 0 required")
         xy = self.relinearize_threshold_xy
         if xy is not None and (isinstance(xy, bool) or not isinstance(xy, numbers.Real) or not (math.isfinite(xy)
                                                                                                 and xy > 0)):
@@ -397,6 +406,7 @@ class Backend:
             params.setRelinearizeThreshold(thresholds)
         params.relinearizeSkip = self.config.relinearize_skip
         params.setFactorization(self.config.factorization)
+        params.setOptimizationParams(gtsam.ISAM2GaussNewtonParams(float(c.wildfire_threshold)))
         return gtsam.ISAM2(params)
 
     # ------------------------------------------------------------------ escape hatch
@@ -950,9 +960,9 @@ class Backend:
         return self._n_updates
 
     def _current(self) -> gtsam.Values:
-        """The iSAM2 estimate of the last update (cached; iSAM2's calculateEstimate does not change its state)."""
+        """The iSAM2 estimate of the last update, fully back-substituted (cached; does not change iSAM2's state)."""
         if self._estimate is None:
-            self._estimate = self._isam.calculateEstimate()
+            self._estimate = self._isam.calculateBestEstimate()
         return self._estimate
 
     def _current_error(self) -> float:

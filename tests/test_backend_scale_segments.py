@@ -216,3 +216,18 @@ def test_translation_relinearisation_threshold_keeps_the_solution():
         BackendConfig(relinearize_threshold_xy=0.0)
     with pytest.raises(InputError, match="relinearize_threshold_xy"):
         BackendConfig(relinearize_threshold_xy="5 cm")
+
+
+def test_wildfire_threshold_keeps_estimate_complete():
+    """With a 1 cm wildfire threshold iSAM2 may leave old poses' deltas stale, but ``estimate()`` back-substitutes
+    the whole tree: without converge(), the same poses as the default threshold to well within the noise
+    (simulated chain, seed 3), and bad values are one-line InputErrors."""
+    truth = [1.03, 0.97, 1.01]
+    ref = straight_chain(3, truth, 30, segments=True)
+    lazy = straight_chain(3, truth, 30, segments=True,
+                          config=BackendConfig(relinearize_threshold_xy=0.25, wildfire_threshold=0.01))
+    np.testing.assert_allclose(lazy.estimate(), ref.estimate(), atol=5e-3)
+    np.testing.assert_allclose(lazy.odometry_scales(), ref.odometry_scales(), atol=2e-4)
+    for bad in (-0.1, float("nan"), "1 cm", True):
+        with pytest.raises(InputError, match="wildfire_threshold"):
+            BackendConfig(wildfire_threshold=bad)

@@ -263,8 +263,11 @@ class TunnelSlamConfig:
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     prediction: PredictionConfig = field(default_factory=PredictionConfig)
     matching: MatchingConfig = field(default_factory=MatchingConfig)
-    # 5 cm for the translation of poses: see BackendConfig.relinearize_threshold_xy (cost flat along the run)
-    backend: BackendConfig = field(default_factory=lambda: BackendConfig(relinearize_threshold_xy=0.05))
+    # 25 cm for the translation of poses and a 1 cm wildfire threshold: see BackendConfig (cost flat along the run;
+    # measured in benchmarks/results/online_latency.md, simulated: 500 m last/2nd tenth 1.95 -> 1.08, Error_X within
+    # 0.6 %; 50 m seeds 0-4 within 7 mm)
+    backend: BackendConfig = field(default_factory=lambda: BackendConfig(relinearize_threshold_xy=0.25,
+                                                                         wildfire_threshold=0.01))
     map: MapConfig = field(default_factory=MapConfig)
     start_sigma_xyt: tuple[float, float, float] = (0.01, 0.01, 0.002)
     # keyframes: one graph pose per ``scans_per_frame`` scans, their detections motion-compensated into the
