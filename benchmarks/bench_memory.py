@@ -46,7 +46,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=2)
     ap.add_argument("--base-length", type=float, default=5.0)
     ap.add_argument("--work", default="/tmp/memory/bench")
-    ap.add_argument("--config", default=None, help="--config for fgslam run (e.g. odometry: {scale_freeze_m: 50})")
+    ap.add_argument("--config", default=None, help="--config for fgslam run (overrides of the tunnel config)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     work = Path(args.work)
