@@ -7,8 +7,10 @@ detections the two matching gates ignore. Variants: ``before`` (follower filter 
 ``after`` (this branch's defaults), and optional ground-truth oracles that zero the weights of one simulated class
 (diagnosis only: ``--oracle wall`` etc.; labels never reach the pipeline otherwise).
 
-  PYTHONPATH=$PWD python benchmarks/bench_tunnel_drift.py --runs default:0,1,2 --length 200 --scale-freeze 50 \
-      --json /tmp/drift/r.json
+  PYTHONPATH=$PWD python benchmarks/bench_tunnel_drift.py --runs default:0,1,2 --length 200 --json /tmp/drift/r.json
+
+(The 200 m rows of benchmarks/results/tunnel_drift.md ran with a ``--scale-freeze 50`` option that froze the one
+encoder scale after 50 m; the piecewise scale replaced that option, so a re-run uses today's defaults.)
 
 All results are simulated (frontends/sim/tunnel.py); each row names its family and seed.
 """
@@ -30,9 +32,8 @@ from fgslam.slam.tunnel import TunnelSlamConfig
 from frontends.sim.tunnel import default_config, family_config, simulate_tunnel
 
 
-def variant_config(name: str, scale_freeze_m: float) -> TunnelSlamConfig:
+def variant_config(name: str) -> TunnelSlamConfig:
     cfg = TunnelSlamConfig()
-    cfg = replace(cfg, odometry=replace(cfg.odometry, scale_freeze_m=scale_freeze_m))
     if name == "before":
         cfg = replace(cfg, matching=replace(cfg.matching, follower=replace(cfg.matching.follower, enabled=False)))
     elif name != "after":
@@ -62,7 +63,7 @@ def factor_bias(res, gt_xyt: np.ndarray) -> dict:
             "rms_m": float(np.sqrt(np.mean(err**2)))}
 
 
-def one_run(family: str, seed: int, length: float, variant: str, scale_freeze_m: float, oracle: str = "") -> dict:
+def one_run(family: str, seed: int, length: float, variant: str, oracle: str = "") -> dict:
     sim_cfg = default_config(seed=seed, length=length) if family == "default" else family_config(family, seed,
                                                                                                    length=length)
     sim = simulate_tunnel(sim_cfg)
@@ -72,7 +73,7 @@ def one_run(family: str, seed: int, length: float, variant: str, scale_freeze_m:
         cat = detection_categories(sim)
         weights = np.where(np.isin(cat, oracle.split(",")), 0.0, 1.0)
     t0 = time.process_time()
-    res = run_log(log, variant_config(variant, scale_freeze_m), weights=weights)
+    res = run_log(log, variant_config(variant), weights=weights)
     cpu = time.process_time() - t0
     gt = log.groundtruth.poses_xyt
     m = radar_metrics(res.trajectory, log.groundtruth, rail=log.rail)
@@ -90,7 +91,6 @@ def main() -> None:
     ap.add_argument("--length", type=float, default=50.0)
     ap.add_argument("--variants", nargs="+", default=["before", "after"])
     ap.add_argument("--oracle", nargs="*", default=[], help="ground-truth ablations (diagnosis): class,class ...")
-    ap.add_argument("--scale-freeze", type=float, default=0.0, help="odometry.scale_freeze_m (0: never)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     rows = []
@@ -99,7 +99,7 @@ def main() -> None:
         for seed in map(int, seeds.split(",")):
             for variant in a.variants:
                 for oracle in [""] + list(a.oracle):
-                    r = one_run(family, seed, a.length, variant, a.scale_freeze, oracle)
+                    r = one_run(family, seed, a.length, variant, oracle)
                     rows.append(r)
                     f = r["factors"]
                     print(f"{family:8s} {seed:5d} {a.length:6.0f} m {variant:7s} {oracle or '-':24s} "
