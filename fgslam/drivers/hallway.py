@@ -10,13 +10,12 @@ tolerance, precision over every occupied cell, recall over the true geometry vis
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from fgslam import se2
-from fgslam.backend import BackendConfig
 from fgslam.config import save_yaml
 from fgslam.errors import InputError
 from fgslam.grid import GridSpec, LogOddsGrid, occupancy_to_trinary, write_map_server
@@ -26,39 +25,26 @@ from fgslam.outputs import write_json
 from fgslam.slam.scanners import (
     TECHNIQUES,
     ScannerConfig,
-    ScannerMapConfig,
     ScannerRevolution,
     ScannerSlam,
-    ScannerSlamConfig,
-    SidelobeConfig,
     Technique,
     grid_spec_from_points,
     to_world,
 )
 from fgslam.types import Trajectory
-from frontends.scanners.asr import AsrCalibration, AsrConfig, AsrSelfCalibrationConfig
+from frontends.scanners.asr import AsrCalibration
 from frontends.scanners.evaluate import MapEvalConfig, map_agreement, map_quality, point_quality
-from frontends.scanners.lateration import LaterationConfig
 from frontends.scanners.radar import FmcwRadarModel
 
 __all__ = ["HallwayRunConfig", "HallwayRunResult", "revolutions", "run_hallway_log", "write_hallway_outputs", "map_png"]
 
 
 @dataclass(frozen=True)
-class HallwayRunConfig:
-    """``fgslam run`` settings for scanner logs: the :class:`ScannerConfig` parts plus the scoring."""
+class HallwayRunConfig(ScannerConfig):
+    """``fgslam run`` settings for scanner logs: every :class:`ScannerConfig` setting (same keys in ``--config``)
+    plus the scoring."""
 
-    lateration: LaterationConfig = field(default_factory=LaterationConfig)
-    asr: AsrConfig = field(default_factory=AsrConfig)
-    asr_calibration: AsrSelfCalibrationConfig = field(default_factory=AsrSelfCalibrationConfig)
-    map: ScannerMapConfig = field(default_factory=ScannerMapConfig)
     evaluation: MapEvalConfig = field(default_factory=MapEvalConfig)
-    slam: ScannerSlamConfig = field(default_factory=ScannerSlamConfig)
-    backend: BackendConfig = field(default_factory=BackendConfig)
-    sidelobe: SidelobeConfig = field(default_factory=SidelobeConfig)
-
-    def scanner_config(self) -> ScannerConfig:
-        return ScannerConfig(self.lateration, self.asr, self.asr_calibration, self.map, self.slam, self.backend, self.sidelobe)
 
 
 @dataclass(frozen=True)
@@ -135,9 +121,8 @@ def run_hallway_log(log: HallwayLog, config: HallwayRunConfig | None = None) -> 
         raise InputError("mapping with known poses needs groundtruth.tum (the known scan poses)", path=log.source)
     slam_cfg = cfg.slam
     if log.odometry is None or log.n_poses < 2:
-        slam_cfg = ScannerSlamConfig(**{**slam_cfg.__dict__, "enabled": False})
-    scfg = ScannerConfig(cfg.lateration, cfg.asr, cfg.asr_calibration, cfg.map, slam_cfg, cfg.backend, cfg.sidelobe)
-    slam = ScannerSlam(scfg, model, log.scanner)
+        slam_cfg = replace(slam_cfg, enabled=False)
+    slam = ScannerSlam(replace(cfg, slam=slam_cfg), model, log.scanner)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     for rev, odo, gt in revolutions(log):
