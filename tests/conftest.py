@@ -1,4 +1,5 @@
-"""Shared test fixtures: where the real datasets are (and a skip when they are absent), and the rail-recovery check."""
+"""Shared test fixtures: where the real datasets are (and a skip when they are absent), the rail-recovery check and
+the rail residual's numerical Jacobian."""
 
 from __future__ import annotations
 
@@ -51,3 +52,27 @@ def _rail_recovery_rms(rail, truth_xyt: np.ndarray, odometry_xyt: np.ndarray, od
 def rail_recovery_rms():
     """:func:`_rail_recovery_rms`: odometry alone vs odometry + rail prior, scored on the rail residual."""
     return _rail_recovery_rms
+
+
+def _rail_numerical_jacobian(rail, pose, h: float = 1e-6) -> np.ndarray:
+    """Central differences ``(2,3)`` of ``rail.residual`` along GTSAM's own retraction of the Pose2 tangent
+    (``pose``: a ``gtsam.Pose2``), the heading difference wrapped."""
+    from fgslam import se2
+
+    jac = np.zeros((2, 3))
+    for k in range(3):
+        d = np.zeros(3)
+        d[k] = h
+        plus, minus = pose.retract(d), pose.retract(-d)
+        rp = rail.residual(np.array([plus.x(), plus.y(), plus.theta()]))
+        rm = rail.residual(np.array([minus.x(), minus.y(), minus.theta()]))
+        diff = rp - rm
+        diff[1] = se2.wrap(diff[1])
+        jac[:, k] = diff / (2 * h)
+    return jac
+
+
+@pytest.fixture(scope="session")
+def rail_numerical_jacobian():
+    """:func:`_rail_numerical_jacobian` (session scope, so hypothesis tests may use it)."""
+    return _rail_numerical_jacobian

@@ -16,28 +16,13 @@ coord = st.floats(-100.0, 100.0, allow_nan=False)
 angle = st.floats(-3.1, 3.1, allow_nan=False)
 
 
-def numerical_jacobian(rail: Rail, pose: gtsam.Pose2, h: float = 1e-6) -> np.ndarray:
-    """Central differences of the residual along GTSAM's own retraction of the Pose2 tangent."""
-    jac = np.zeros((2, 3))
-    for k in range(3):
-        d = np.zeros(3)
-        d[k] = h
-        plus, minus = pose.retract(d), pose.retract(-d)
-        rp = rail.residual(np.array([plus.x(), plus.y(), plus.theta()]))
-        rm = rail.residual(np.array([minus.x(), minus.y(), minus.theta()]))
-        diff = rp - rm
-        diff[1] = se2.wrap(diff[1])
-        jac[:, k] = diff / (2 * h)
-    return jac
-
-
 @settings(max_examples=50, deadline=None)
 @given(coord, coord, angle, coord, coord, angle)
-def test_jacobian_matches_numerical_derivative(x, y, t, px, py, phi):
+def test_jacobian_matches_numerical_derivative(rail_numerical_jacobian, x, y, t, px, py, phi):
     rail = Rail(np.array([px, py]), phi, 0.05, 0.01)
     pose = gtsam.Pose2(x, y, t)
     _, jac = rail_error_and_jacobian(rail, np.array([x, y, t]))
-    np.testing.assert_allclose(jac, numerical_jacobian(rail, pose), atol=1e-6)
+    np.testing.assert_allclose(jac, rail_numerical_jacobian(rail, pose), atol=1e-6)
     # and through GTSAM: the linearised CustomFactor carries the whitened analytic Jacobian
     values = gtsam.Values()
     values.insert(pose_key(0), pose)

@@ -27,31 +27,18 @@ def arc_points(radius: float, turn: float, n: int, start=(0.0, 0.0), heading: fl
     return np.asarray(start) + local @ se2.rotation(heading).T
 
 
-def numerical_jacobian(rail: Rail, pose: gtsam.Pose2, h: float = 1e-6) -> np.ndarray:
-    jac = np.zeros((2, 3))
-    for k in range(3):
-        d = np.zeros(3)
-        d[k] = h
-        plus, minus = pose.retract(d), pose.retract(-d)
-        diff = rail.residual(np.array([plus.x(), plus.y(), plus.theta()])) - rail.residual(
-            np.array([minus.x(), minus.y(), minus.theta()]))
-        diff[1] = se2.wrap(diff[1])
-        jac[:, k] = diff / (2 * h)
-    return jac
-
-
 CURVE = Rail(lateral_sigma=0.03, heading_sigma=0.01, points_xy=np.vstack([[-10.0, 0.0], arc_points(20.0, 1.2, 9)]))
 
 
 @settings(max_examples=80, deadline=None)
 @given(st.floats(-15.0, 35.0), st.floats(-3.0, 3.0), st.floats(-0.3, 0.3))
-def test_polyline_jacobian_matches_numerical_derivative(s, lateral, dtheta):
+def test_polyline_jacobian_matches_numerical_derivative(rail_numerical_jacobian, s, lateral, dtheta):
     base = CURVE.pose_at(np.array(s))
     n = np.array([-np.sin(base[2]), np.cos(base[2])])
     xy = base[:2] + lateral * n
     pose = gtsam.Pose2(xy[0], xy[1], base[2] + dtheta)
     seg, u, _, _ = CURVE.locate(xy)
-    num = numerical_jacobian(CURVE, pose)
+    num = rail_numerical_jacobian(CURVE, pose)
     # skip the measure-zero places where the nearest segment switches within the difference step (the bisector
     # of a vertex, where hypothesis likes to land: s exactly at a vertex), checked at the very poses differenced
     stepped = [pose.retract(sign * 1e-6 * np.eye(3)[k]) for k in range(3) for sign in (1.0, -1.0)]
