@@ -55,13 +55,85 @@ class FollowerConfig:
             )
 
 
-def _mahalanobis2(d: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """``dᵀ C⁻¹ d`` for ``d (...,2)``, ``C (...,2,2)`` (closed-form 2×2 inverse; singular C gives inf)."""
-    a, b, dd = c[..., 0, 0], c[..., 0, 1], c[..., 1, 1]
-    det = a * dd - b * b
-    with np.errstate(divide="ignore", invalid="ignore"):
-        q = (dd * d[..., 0] ** 2 - 2 * b * d[..., 0] * d[..., 1] + a * d[..., 1] ** 2) / det
-    return np.where(det > 0, q, np.inf)
+# The compiled vote counter (numba, cached on disk by fgslam._numba). It writes out, element by element, the float
+# operations of the closed-form 2×2 Mahalanobis distance ``dᵀ C⁻¹ d`` (inf for a singular C) in the
+# same order as the former numpy code (no fastmath: no reassociation, no fused multiply-add) and takes the
+# minimum over the older detections as np.min does (a NaN wins), so the votes are those of the numpy expressions
+# (tests/test_follow_speed.py compares them).
+_VOTES = None
+
+
+def _votes_kernel():
+    global _VOTES
+    if _VOTES is None:
+        from fgslam._numba import numba
+
+        @numba.njit(cache=True, nogil=True)
+        def m2(d0, d1, a, b, dd):
+            det = a * dd - b * b
+            if det > 0:
+                return (dd * (d0 * d0) - 2 * b * d0 * d1 + a * (d1 * d1)) / det
+            return np.inf
+
+        @numba.njit(cache=True, nogil=True)
+        def below(x0, x1, c, old_pts, old_cov, j0, j1, g2):
+            # min over older detections j of m2(x - old_j, c + old_cov_j) < g2 (np.min semantics: NaN -> False)
+            best = np.inf
+            for j in range(j0, j1):
+                q = m2(x0 - old_pts[j, 0], x1 - old_pts[j, 1], c[0, 0] + old_cov[j, 0, 0],
+                       c[0, 1] + old_cov[j, 0, 1], c[1, 1] + old_cov[j, 1, 1])
+                if q != q:
+                    return False
+                if q < best:
+                    best = q
+            return best < g2
+
+        @numba.njit(cache=True, nogil=True)
+        def votes(pts, cov, world, cov_w, in_view, old_pts, old_cov, starts, g2, informative, follow, static):
+            # per lag l (its older detections old_*[starts[l]:starts[l+1]]) and new detection i
+            for l in range(world.shape[0]):
+                j0, j1 = starts[l], starts[l + 1]
+                if j1 == j0:
+                    continue
+                for i in range(pts.shape[0]):
+                    c = cov[i]
+                    q = m2(world[l, i, 0] - pts[i, 0], world[l, i, 1] - pts[i, 1], c[0, 0] + cov_w[l, i, 0, 0],
+                           c[0, 1] + cov_w[l, i, 0, 1], c[1, 1] + cov_w[l, i, 1, 1])
+                    if not (q >= 4.0 * g2 and in_view[l, i]):
+                        continue
+                    informative[l, i] = True
+                    follow[l, i] = below(pts[i, 0], pts[i, 1], c, old_pts, old_cov, j0, j1, g2)
+                    static[l, i] = below(world[l, i, 0], world[l, i, 1], cov_w[l, i], old_pts, old_cov, j0, j1, g2)
+
+        _VOTES = votes
+    return _VOTES
+
+
+def _lag_votes(points_xy, cov_xy, old, rel_xyt, gate_sigmas, in_view):
+    """``(informative, follow, static)``, each ``(L, N)``, of the new detections against ``old`` = L older scans'
+    ``(points (M_l,2), cov (M_l,2,2))`` with the new pose ``rel_xyt (L,3)`` in each older robot frame."""
+    n, n_lag = len(points_xy), len(old)
+    out = tuple(np.zeros((n_lag, n), dtype=bool) for _ in range(3))
+    if n == 0 or n_lag == 0:
+        return out
+    world = np.empty((n_lag, n, 2))
+    cov_w = np.empty((n_lag, n, 2, 2))
+    for l, rel in enumerate(rel_xyt):  # the same numpy expressions per lag as one lag at a time
+        R = se2.rotation(float(rel[2]))
+        world[l] = points_xy @ R.T + rel[:2]
+        cov_w[l] = R @ cov_xy @ R.T
+    if in_view is None:
+        view = np.ones((n_lag, n), dtype=bool)
+    else:  # elementwise, so one call for all lags gives the same mask
+        view = np.asarray(in_view(world.reshape(-1, 2)), dtype=bool).reshape(n_lag, n)
+    sizes = [len(p) for p, _ in old]
+    starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    old_pts = np.concatenate([p for p, _ in old]).reshape(-1, 2) if starts[-1] else np.zeros((0, 2))
+    old_cov = np.concatenate([c for _, c in old]).reshape(-1, 2, 2) if starts[-1] else np.zeros((0, 2, 2))
+    _votes_kernel()(np.ascontiguousarray(points_xy, dtype=float), np.ascontiguousarray(cov_xy, dtype=float), world,
+                    cov_w, view, np.ascontiguousarray(old_pts, dtype=float), np.ascontiguousarray(old_cov, dtype=float),
+                    starts, float(gate_sigmas) ** 2, *out)
+    return out
 
 
 def follow_votes(points_xy: np.ndarray, cov_xy: np.ndarray, old_points_xy: np.ndarray, old_cov_xy: np.ndarray,
@@ -75,21 +147,12 @@ def follow_votes(points_xy: np.ndarray, cov_xy: np.ndarray, old_points_xy: np.nd
     have been in the older scan's field of view (else a point just entering the view has no static vote to give);
     ``follow`` / ``static``: an older detection lies within ``gate_sigmas`` of the same place / of ``rel ⊕ p``
     (both only where informative)."""
-    n = len(points_xy)
-    if n == 0 or len(old_points_xy) == 0:
-        return np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
-    R = se2.rotation(float(rel_xyt[2]))
-    world = points_xy @ R.T + rel_xyt[:2]
-    cov_w = R @ cov_xy @ R.T
-    g2 = gate_sigmas**2
-    informative = _mahalanobis2(world - points_xy, cov_xy + cov_w) >= 4.0 * g2
-    if in_view is not None:
-        informative &= np.asarray(in_view(world), dtype=bool)
-    same = _mahalanobis2(points_xy[:, None, :] - old_points_xy[None, :, :], cov_xy[:, None] + old_cov_xy[None, :])
-    stat = _mahalanobis2(world[:, None, :] - old_points_xy[None, :, :], cov_w[:, None] + old_cov_xy[None, :])
-    follow = informative & (same.min(axis=1) < g2)
-    static = informative & (stat.min(axis=1) < g2)
-    return informative, follow, static
+    pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+    cov = np.asarray(cov_xy, dtype=float).reshape(-1, 2, 2)
+    old = [(np.asarray(old_points_xy, dtype=float).reshape(-1, 2), np.asarray(old_cov_xy, dtype=float).reshape(-1, 2, 2))]
+    rel = np.asarray(rel_xyt, dtype=float).reshape(1, 3)
+    informative, follow, static = _lag_votes(pts, cov, old, rel, gate_sigmas, in_view)
+    return informative[0], follow[0], static[0]
 
 
 class FollowerFilter:
@@ -124,14 +187,11 @@ class FollowerFilter:
         usable = [p for p in self._past if np.hypot(*(pose[:2] - p[2][:2])) >= cfg.min_shift_m]
         if usable and len(pts):
             pick = np.unique(np.linspace(0, len(usable) - 1, min(cfg.max_lags, len(usable))).round().astype(int))
-            n_follow = np.zeros(len(pts), dtype=int)
-            n_static = np.zeros(len(pts), dtype=int)
-            for i in pick:
-                old_pts, old_cov, old_pose = usable[i]
-                _, f, s = follow_votes(pts, cov, old_pts, old_cov, se2.between(old_pose, pose), cfg.gate_sigmas,
-                                       self._in_view)
-                n_follow += f
-                n_static += s
+            old = [usable[i][:2] for i in pick]
+            rel = se2.between(np.array([usable[i][2] for i in pick]), pose)  # elementwise: as one lag at a time
+            _, f, s = _lag_votes(pts, cov, old, rel, cfg.gate_sigmas, self._in_view)
+            n_follow = f.sum(axis=0)
+            n_static = s.sum(axis=0)
             out = (n_follow >= cfg.min_votes) & (n_follow > n_static)
         self._past.append((pts, cov, pose))
         return out
