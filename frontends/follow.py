@@ -69,41 +69,41 @@ def _votes_kernel():
         from fgslam._numba import numba
 
         @numba.njit(cache=True, nogil=True)
-        def m2(d0, d1, a, b, dd):
-            det = a * dd - b * b
-            if det > 0:
-                return (dd * (d0 * d0) - 2 * b * d0 * d1 + a * (d1 * d1)) / det
-            return np.inf
-
-        @numba.njit(cache=True, nogil=True)
-        def below(x0, x1, c, old_pts, old_cov, j0, j1, g2):
-            # min over older detections j of m2(x - old_j, c + old_cov_j) < g2 (np.min semantics: NaN -> False)
-            best = np.inf
-            for j in range(j0, j1):
-                q = m2(x0 - old_pts[j, 0], x1 - old_pts[j, 1], c[0, 0] + old_cov[j, 0, 0],
-                       c[0, 1] + old_cov[j, 0, 1], c[1, 1] + old_cov[j, 1, 1])
-                if q != q:
-                    return False
-                if q < best:
-                    best = q
-            return best < g2
-
-        @numba.njit(cache=True, nogil=True)
         def votes(pts, cov, world, cov_w, in_view, old_pts, old_cov, starts, g2, informative, follow, static):
-            # per lag l (its older detections old_*[starts[l]:starts[l+1]]) and new detection i
+            # per lag l (its older detections old_*[starts[l]:starts[l+1]]) and new detection i; the Mahalanobis
+            # distance of d under C = [[a, b], [b, dd]] is (dd d0² − 2 b d0 d1 + a d1²) / det, inf when det <= 0
+            # (written out three times: a compiled callee would defeat numba's on-disk cache)
             for l in range(world.shape[0]):
                 j0, j1 = starts[l], starts[l + 1]
                 if j1 == j0:
                     continue
                 for i in range(pts.shape[0]):
-                    c = cov[i]
-                    q = m2(world[l, i, 0] - pts[i, 0], world[l, i, 1] - pts[i, 1], c[0, 0] + cov_w[l, i, 0, 0],
-                           c[0, 1] + cov_w[l, i, 0, 1], c[1, 1] + cov_w[l, i, 1, 1])
+                    p0, p1, w0, w1 = pts[i, 0], pts[i, 1], world[l, i, 0], world[l, i, 1]
+                    a, b, dd = cov[i, 0, 0], cov[i, 0, 1], cov[i, 1, 1]
+                    wa, wb, wd = cov_w[l, i, 0, 0], cov_w[l, i, 0, 1], cov_w[l, i, 1, 1]
+                    d0, d1, ca, cb, cd = w0 - p0, w1 - p1, a + wa, b + wb, dd + wd
+                    det = ca * cd - cb * cb
+                    q = (cd * (d0 * d0) - 2 * cb * d0 * d1 + ca * (d1 * d1)) / det if det > 0 else np.inf
                     if not (q >= 4.0 * g2 and in_view[l, i]):
                         continue
                     informative[l, i] = True
-                    follow[l, i] = below(pts[i, 0], pts[i, 1], c, old_pts, old_cov, j0, j1, g2)
-                    static[l, i] = below(world[l, i, 0], world[l, i, 1], cov_w[l, i], old_pts, old_cov, j0, j1, g2)
+                    # min over the older detections < g2, as np.min: a NaN makes the minimum NaN (not below)
+                    best_f, best_s, nan_f, nan_s = np.inf, np.inf, False, False
+                    for j in range(j0, j1):
+                        o0, o1 = old_pts[j, 0], old_pts[j, 1]
+                        oa, ob, od = old_cov[j, 0, 0], old_cov[j, 0, 1], old_cov[j, 1, 1]
+                        d0, d1, ca, cb, cd = p0 - o0, p1 - o1, a + oa, b + ob, dd + od
+                        det = ca * cd - cb * cb
+                        q = (cd * (d0 * d0) - 2 * cb * d0 * d1 + ca * (d1 * d1)) / det if det > 0 else np.inf
+                        nan_f |= q != q
+                        best_f = min(best_f, q)
+                        d0, d1, ca, cb, cd = w0 - o0, w1 - o1, wa + oa, wb + ob, wd + od
+                        det = ca * cd - cb * cb
+                        q = (cd * (d0 * d0) - 2 * cb * d0 * d1 + ca * (d1 * d1)) / det if det > 0 else np.inf
+                        nan_s |= q != q
+                        best_s = min(best_s, q)
+                    follow[l, i] = (not nan_f) and best_f < g2
+                    static[l, i] = (not nan_s) and best_s < g2
 
         _VOTES = votes
     return _VOTES
@@ -116,12 +116,14 @@ def _lag_votes(points_xy, cov_xy, old, rel_xyt, gate_sigmas, in_view):
     out = tuple(np.zeros((n_lag, n), dtype=bool) for _ in range(3))
     if n == 0 or n_lag == 0:
         return out
-    world = np.empty((n_lag, n, 2))
-    cov_w = np.empty((n_lag, n, 2, 2))
-    for l, rel in enumerate(rel_xyt):  # the same numpy expressions per lag as one lag at a time
-        R = se2.rotation(float(rel[2]))
-        world[l] = points_xy @ R.T + rel[:2]
-        cov_w[l] = R @ cov_xy @ R.T
+    # the numpy expressions of one lag (world = p Rᵀ + t, cov_w = R C Rᵀ) stacked over the lags: the same BLAS
+    # products per lag, so the same numbers
+    c, s = np.cos(rel_xyt[:, 2]), np.sin(rel_xyt[:, 2])
+    R = np.empty((n_lag, 2, 2))
+    R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1] = c, -s, s, c
+    Rt = R.transpose(0, 2, 1)
+    world = points_xy[None] @ Rt + rel_xyt[:, None, :2]
+    cov_w = R[:, None] @ cov_xy[None] @ Rt[:, None]
     if in_view is None:
         view = np.ones((n_lag, n), dtype=bool)
     else:  # elementwise, so one call for all lags gives the same mask
@@ -129,7 +131,7 @@ def _lag_votes(points_xy, cov_xy, old, rel_xyt, gate_sigmas, in_view):
     sizes = [len(p) for p, _ in old]
     starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
     old_pts = np.concatenate([p for p, _ in old]).reshape(-1, 2) if starts[-1] else np.zeros((0, 2))
-    old_cov = np.concatenate([c for _, c in old]).reshape(-1, 2, 2) if starts[-1] else np.zeros((0, 2, 2))
+    old_cov = np.concatenate([cv for _, cv in old]).reshape(-1, 2, 2) if starts[-1] else np.zeros((0, 2, 2))
     _votes_kernel()(np.ascontiguousarray(points_xy, dtype=float), np.ascontiguousarray(cov_xy, dtype=float), world,
                     cov_w, view, np.ascontiguousarray(old_pts, dtype=float), np.ascontiguousarray(old_cov, dtype=float),
                     starts, float(gate_sigmas) ** 2, *out)
@@ -184,7 +186,10 @@ class FollowerFilter:
         out = np.zeros(len(pts), dtype=bool)
         if not cfg.enabled:
             return out
-        usable = [p for p in self._past if np.hypot(*(pose[:2] - p[2][:2])) >= cfg.min_shift_m]
+        usable = []
+        if self._past:
+            shift = np.hypot(*(pose[:2] - np.array([p[2][:2] for p in self._past])).T)
+            usable = [p for p, ok in zip(self._past, shift >= cfg.min_shift_m) if ok]
         if usable and len(pts):
             pick = np.unique(np.linspace(0, len(usable) - 1, min(cfg.max_lags, len(usable))).round().astype(int))
             old = [usable[i][:2] for i in pick]
