@@ -5,6 +5,8 @@ This module and ``fgslam.backend`` are the only places that import GTSAM.
 
 from __future__ import annotations
 
+import math
+
 import gtsam
 import numpy as np
 
@@ -80,12 +82,24 @@ def rail_error_and_jacobian(rail: Rail, pose_xyt: np.ndarray) -> tuple[np.ndarra
 def rail_prior_factor(key: int, rail: Rail) -> gtsam.CustomFactor:
     """A 2-dof rail-prior factor on the Pose2 at ``key``: zero information along the track."""
     noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([rail.lateral_sigma, rail.heading_sigma]))
+    if not rail.is_straight:
+        def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians) -> np.ndarray:
+            pose = values.atPose2(this.keys()[0])
+            r, jac = rail_error_and_jacobian(rail, np.array([pose.x(), pose.y(), pose.theta()]))
+            if jacobians is not None:
+                jacobians[0] = jac
+            return r
 
-    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians) -> np.ndarray:
+        return gtsam.CustomFactor(noise, [key], error)
+    # straight: rail_error_and_jacobian's formulas on Python floats (the callback runs in every relinearisation)
+    (p0, p1), (n0, n1), phi = (float(v) for v in rail.point_xy), (float(v) for v in rail.normal_xy), rail.direction
+
+    def straight(this: gtsam.CustomFactor, values: gtsam.Values, jacobians) -> np.ndarray:
         pose = values.atPose2(this.keys()[0])
-        r, jac = rail_error_and_jacobian(rail, np.array([pose.x(), pose.y(), pose.theta()]))
+        t = pose.theta()
         if jacobians is not None:
-            jacobians[0] = jac
-        return r
+            c, s = math.cos(t), math.sin(t)
+            jacobians[0] = np.array([[n0 * c + n1 * s, -n0 * s + n1 * c, 0.0], [0.0, 0.0, 1.0]])
+        return np.array([(pose.x() - p0) * n0 + (pose.y() - p1) * n1, (t - phi + math.pi) % (2.0 * math.pi) - math.pi])
 
-    return gtsam.CustomFactor(noise, [key], error)
+    return gtsam.CustomFactor(noise, [key], straight)

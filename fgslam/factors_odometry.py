@@ -16,10 +16,11 @@ perturbation ``x ⊕ ξ = x · Exp(ξ)`` and ``d = R_iᵀ (t_j − t_i)``:
 
 from __future__ import annotations
 
+import math
+
 import gtsam
 import numpy as np
 
-from fgslam import se2
 from fgslam.factors import gaussian_noise
 
 __all__ = ["SCALE_KEY", "scale_key", "scale_segment", "scaled_odometry_error_and_jacobians", "scaled_odometry_factor",
@@ -42,23 +43,30 @@ def scale_segment(key: int) -> int:
 SCALE_KEY: int = scale_key(0)  # the one-segment case
 
 
+def _residual_and_pose_jacobians(xi: float, yi: float, ti: float, xj: float, yj: float, tj: float, scale: float,
+                                 m0: float, m1: float, m2: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The residual and the two pose Jacobians on Python floats (``math``: the callback runs in every iSAM2
+    relinearisation, where numpy's per-call overhead on 3-vectors dominated)."""
+    ci, si = math.cos(ti), math.sin(ti)
+    dx, dy = xj - xi, yj - yi
+    d0, d1 = ci * dx + si * dy, -si * dx + ci * dy
+    dth = tj - ti
+    r = np.array([d0 - scale * m0, d1 - scale * m1, (dth - m2 + math.pi) % (2.0 * math.pi) - math.pi])
+    c, s = math.cos(dth), math.sin(dth)
+    jac_i = np.array([[-1.0, 0.0, d1], [0.0, -1.0, -d0], [0.0, 0.0, -1.0]])
+    jac_j = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return r, jac_i, jac_j
+
+
 def scaled_odometry_error_and_jacobians(
     pose_i_xyt: np.ndarray, pose_j_xyt: np.ndarray, scale: float, measured_xyt: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Residual ``(3,)`` and Jacobians ``(3,3)``, ``(3,3)``, ``(3,1)`` w.r.t. ``ξ_i``, ``ξ_j`` and ``c``."""
-    pi = np.asarray(pose_i_xyt, dtype=float)
-    pj = np.asarray(pose_j_xyt, dtype=float)
+    pi = np.asarray(pose_i_xyt, dtype=float).reshape(3)
+    pj = np.asarray(pose_j_xyt, dtype=float).reshape(3)
     m = np.asarray(measured_xyt, dtype=float).reshape(3)
-    ci, si = np.cos(pi[2]), np.sin(pi[2])
-    dt = pj[:2] - pi[:2]
-    d = np.array([ci * dt[0] + si * dt[1], -si * dt[0] + ci * dt[1]])
-    r = np.array([d[0] - scale * m[0], d[1] - scale * m[1], float(se2.wrap(pj[2] - pi[2] - m[2]))])
-    jac_i = np.array([[-1.0, 0.0, d[1]], [0.0, -1.0, -d[0]], [0.0, 0.0, -1.0]])
-    dth = pj[2] - pi[2]
-    c, s = np.cos(dth), np.sin(dth)
-    jac_j = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    jac_c = np.array([[-m[0]], [-m[1]], [0.0]])
-    return r, jac_i, jac_j, jac_c
+    r, jac_i, jac_j = _residual_and_pose_jacobians(*map(float, pi), *map(float, pj), float(scale), *map(float, m))
+    return r, jac_i, jac_j, np.array([[-m[0]], [-m[1]], [0.0]])
 
 
 def scaled_odometry_factor(key_i: int, key_j: int, measured_xyt: np.ndarray, covariance: np.ndarray,
@@ -67,19 +75,19 @@ def scaled_odometry_factor(key_i: int, key_j: int, measured_xyt: np.ndarray, cov
     (``key_c``: the scale of the increment's segment, :func:`scale_key`)."""
     meas = np.asarray(measured_xyt, dtype=float).reshape(3).copy()
     noise = gaussian_noise(np.asarray(covariance, dtype=float), name="odometry covariance")
+    m0, m1, m2 = (float(v) for v in meas)
+    jac_c = np.array([[-m0], [-m1], [0.0]])  # constant (GTSAM copies what the callback hands it)
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians) -> np.ndarray:
-        keys = this.keys()
+        keys = this.keys()  # not the closure's keys: a rekeyed copy shares this callback
         a = values.atPose2(keys[0])
         b = values.atPose2(keys[1])
-        scale = float(values.atVector(keys[2])[0])
-        r, ji, jj, jc = scaled_odometry_error_and_jacobians(
-            np.array([a.x(), a.y(), a.theta()]), np.array([b.x(), b.y(), b.theta()]), scale, meas
-        )
+        r, ji, jj = _residual_and_pose_jacobians(a.x(), a.y(), a.theta(), b.x(), b.y(), b.theta(),
+                                                 float(values.atVector(keys[2])[0]), m0, m1, m2)
         if jacobians is not None:
             jacobians[0] = ji
             jacobians[1] = jj
-            jacobians[2] = jc
+            jacobians[2] = jac_c
         return r
 
     return gtsam.CustomFactor(noise, [key_i, key_j, key_c], error)
