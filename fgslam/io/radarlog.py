@@ -581,15 +581,13 @@ def write_detections_csv(path: str | Path, columns: dict[str, np.ndarray]) -> Pa
     n = len(arrays[0]) if names else 0
     with path.open("w", encoding="utf-8") as fh:
         fh.write(",".join(names) + "\n")
+        row = ",".join(fmts) + "\n"
         for r0 in range(0, n, _WRITE_BLOCK_ROWS):
-            # one vectorised string formatting per column, then join rows
-            parts = [np.char.mod(f, _as_written(f, name, a[r0 : r0 + _WRITE_BLOCK_ROWS]))
-                     for f, name, a in zip(fmts, names, arrays)]
-            lines = parts[0]
-            for p in parts[1:]:
-                lines = np.char.add(np.char.add(lines, ","), p)
-            fh.write("\n".join(lines.tolist()))
-            fh.write("\n")
+            # one %-format per row on Python scalars (what np.char.mod did per element, without its per-column
+            # string arrays and joins)
+            cols = [_as_written(f, name, a[r0 : r0 + _WRITE_BLOCK_ROWS]).tolist()
+                    for f, name, a in zip(fmts, names, arrays)]
+            fh.write("".join(map(row.__mod__, zip(*cols))))
     return path
 
 
