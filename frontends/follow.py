@@ -169,6 +169,7 @@ class FollowerFilter:
             raise ConfigError(f"follower config must be a FollowerConfig, got {type(cfg).__name__}")
         self._in_view = in_view
         self._past: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=cfg.history)
+        self._picks: dict[int, np.ndarray] = {}
 
     def mask(self, points_xy, cov_xy, pose_xyt) -> np.ndarray:
         """``(N,)`` True for the detections of this scan flagged as following the robot (all False when the
@@ -191,7 +192,10 @@ class FollowerFilter:
             shift = np.hypot(*(pose[:2] - np.array([p[2][:2] for p in self._past])).T)
             usable = [p for p, ok in zip(self._past, shift >= cfg.min_shift_m) if ok]
         if usable and len(pts):
-            pick = np.unique(np.linspace(0, len(usable) - 1, min(cfg.max_lags, len(usable))).round().astype(int))
+            pick = self._picks.get(len(usable))
+            if pick is None:  # the lags spread over the usable ones depend only on how many there are
+                pick = np.unique(np.linspace(0, len(usable) - 1, min(cfg.max_lags, len(usable))).round().astype(int))
+                self._picks[len(usable)] = pick
             old = [usable[i][:2] for i in pick]
             rel = se2.between(np.array([usable[i][2] for i in pick]), pose)  # elementwise: as one lag at a time
             _, f, s = _lag_votes(pts, cov, old, rel, cfg.gate_sigmas, self._in_view)
