@@ -12,7 +12,8 @@ repeats is kept. Per tree:
 - **whole command**: ``python -m fgslam run LOG --out ... --force --quiet`` (wall, and CPU = user + sys of the
   child), and the same command once more in-process with its phases timed in CPU (``time.process_time``): imports
   (``fgslam.cli`` + the radar runner), reading the log, the pipeline (``run_log``) and each writer
-  (grids, map_server files, map.png, detections.csv, graph.g2o, the rest);
+  (grids, map_server files, map.png, detections.csv, graph.g2o, the rest), and inside the pipeline the follower
+  filter (``FollowerFilter.mask``), the matcher (``CorrelativeScanMatcher.match``) and ``Backend.update``;
 - **online replay** (``benchmarks/bench_online.py --lengths L``, the tree's own copy): CPU per ``add_scan`` call
   p50 / p99 and throughput as a multiple of real time, in CPU time;
 - **Intel**: ``fgslam run`` on the first ``--intel-scans`` scans of the CARMEN log (wall and CPU).
@@ -58,6 +59,10 @@ wrap(drv, "write_map_server", "map_server files")
 wrap(drv, "_map_png", "map.png")
 wrap(drv, "write_detections_csv", "detections.csv")
 wrap(drv, "_write_graph", "graph.g2o")
+import fgslam.backend, frontends.csm, frontends.follow
+wrap(frontends.follow.FollowerFilter, "mask", "pipeline: follower filter")
+wrap(frontends.csm.CorrelativeScanMatcher, "match", "pipeline: CSM match")
+wrap(fgslam.backend.Backend, "update", "pipeline: backend update")
 log_dir, out = sys.argv[1], sys.argv[2]
 rc = fgslam.cli.main(["run", log_dir, "--out", out, "--force", "--quiet"])
 from fgslam.io.radarlog import read_radar_log
