@@ -14,7 +14,8 @@ repeats is kept. Per tree:
   (``fgslam.cli`` + the radar runner), reading the log, the pipeline (``run_log``) and each writer
   (grids, map_server files, map.png, detections.csv, graph.g2o, the rest), and inside the pipeline the follower
   filter (``FollowerFilter.mask``), the matcher (``CorrelativeScanMatcher.match``) and ``Backend.update``;
-- **online replay** (``benchmarks/bench_online.py --lengths L``, the tree's own copy): CPU per ``add_scan`` call
+- **online replay** (``benchmarks/bench_online.py --lengths L --variants segments``, the tree's own copy: the default
+  configuration): CPU per ``add_scan`` call
   p50 / p99 and throughput as a multiple of real time, in CPU time;
 - **Intel**: ``fgslam run`` on the first ``--intel-scans`` scans of the CARMEN log (wall and CPU).
 
@@ -99,10 +100,10 @@ def measure(tree: str, args, tmp: Path) -> dict:
     r["phases"]["cpu_s"] = cpu
     for length in args.lengths:
         js = tmp / f"online_{length:g}.json"
-        _run(tree, ["benchmarks/bench_online.py", "--lengths", f"{length:g}", "--out", str(js)])
-        run = json.loads(js.read_text())["runs"][f"{length:g} m"]
+        _run(tree, ["benchmarks/bench_online.py", "--lengths", f"{length:g}", "--variants", "segments", "--out", str(js)])
+        run = json.loads(js.read_text())["runs"][f"{length:g} m segments"]
         r[f"online_{length:g}"] = {k: run[k] for k in ("scans", "duration_s", "cpu_p50_ms", "cpu_p99_ms",
-                                                      "cpu_keyframe_p99_ms", "cpu_total_s", "cpu_x_real_time",
+                                                      "cpu_keyframe_p99_ms", "cpu_s", "cpu_x_real_time",
                                                       "wall_s", "x_real_time", "error_x", "ate")}
     if args.intel:
         cfg = tmp / "intel.yaml"
