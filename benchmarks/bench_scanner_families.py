@@ -19,7 +19,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from fgslam.drivers.hallway import run_hallway_log  # noqa: E402
+from dataclasses import replace  # noqa: E402
+
+from fgslam.drivers.hallway import HallwayRunConfig, run_hallway_log  # noqa: E402
 from fgslam.io.hallwaylog import read_hallway_log, write_hallway_log  # noqa: E402
 from frontends.scanners.families import FAMILIES, Role, family  # noqa: E402
 from frontends.sim.hallway import simulate_family_log  # noqa: E402
@@ -29,7 +31,21 @@ TECHS = ("lateration", "asr", "asr_calibrated", "asr_calibrated_nominal")
 GOAL = {"hallway": 0.80, "room": 0.85}
 
 
-def run_one(name: str, seed: int, max_poses: int, scans: int, cache: Path | None = None) -> dict:
+def before_config() -> HallwayRunConfig:
+    """main's settings before branch hall: no occluder filter, matcher T = 20 with its self-calibration on."""
+    c = HallwayRunConfig()
+    return replace(c, map=replace(c.map, occluder_lateration=False, occluder_asr=False, occluder_asr_calibrated=False),
+                   slam=replace(c.slam, temperature=20.0, matcher_self_calibrate=True))
+
+
+def tried_config() -> HallwayRunConfig:
+    """The new defaults plus the occluder filter on calibrated ASR (tried; not the default), maps only."""
+    c = HallwayRunConfig()
+    return replace(c, map=replace(c.map, occluder_asr_calibrated=True), slam=replace(c.slam, enabled=False))
+
+
+def run_one(name: str, seed: int, max_poses: int, scans: int, cache: Path | None = None,
+            config: HallwayRunConfig | None = None) -> dict:
     t0 = time.perf_counter()
     where = cache / f"{name}_{seed}" if cache is not None else None
     if where is not None and (where / "meta.yaml").is_file() and max_poses == 0 and scans == 2:
@@ -40,7 +56,7 @@ def run_one(name: str, seed: int, max_poses: int, scans: int, cache: Path | None
             write_hallway_log(where, log)
     t_sim = time.perf_counter() - t0
     t0 = time.perf_counter()
-    res = run_hallway_log(log)
+    res = run_hallway_log(log, config)
     t_run = time.perf_counter() - t0
     m = res.metrics
     fam = family(name)
@@ -54,13 +70,19 @@ def run_one(name: str, seed: int, max_poses: int, scans: int, cache: Path | None
     row["mean_wall_distance_asr"] = m["asr"]["mean_wall_distance"]
     c = m["asr_calibration"]
     row.update({f"cal_{k}": v for k, v in c.items()})
-    s = m["slam"]
+    s = m.get("slam")
+    if s is None:
+        return row
     row.update({"slam_ate": s["ate_rmse"], "odometry_ate": s["odometry"]["ate_rmse"], "slam_stopped": s["stopped"],
                 "slam_reason": s["reason"], "slam_used_matches": s["used_matches"], "slam_steps": s["steps"],
                 "slam_rejected_gate": s["rejected_gate"], "slam_rejected_information": s["rejected_information"],
                 "consistency_slam": s.get("consistency_slam", float("nan")),
                 "consistency_odometry": s.get("consistency_odometry", float("nan")),
                 "consistency_pairs": s.get("consistency_pairs", 0)})
+    if "slam" not in m:
+        print(f"{name} seed {seed} (maps only): F1 lat {row['f1_lateration']:.3f} asr {row['f1_asr']:.3f} cal "
+              f"{row['f1_asr_calibrated']:.3f}", flush=True)
+        return row
     print(f"{name} seed {seed}: {log.n_poses} poses, sim {t_sim:.0f} s, run {t_run:.0f} s; F1 lat {row['f1_lateration']:.3f} "
           f"asr {row['f1_asr']:.3f} cal {row['f1_asr_calibrated']:.3f} (nominal {row['f1_asr_calibrated_nominal']:.3f}); "
           f"boresight {c['boresight_error_deg']:+.2f} (true {c['true_boresight_error_deg']:+.2f}) gain "
@@ -129,6 +151,66 @@ def table(rows: list[dict], cmd: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _slam_word(r: dict) -> str:
+    return "stopped" if r["slam_stopped"] else ("better" if r["slam_ate"] < r["odometry_ate"] else "WORSE")
+
+
+def compare_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
+    """Before (main) / after (this branch) per run and per family x seed group, plus the tried calibrated-ASR
+    occluder filter. ``runs``: (seed group, before row, after row, tried row)."""
+    lines = [f"Command: `{cmd}`", "",
+             "| family | role | seeds | seed | F1 lat before/after | P/R lat after | F1 ASR≈0 before/after | "
+             "F1 ASR-cal before/after | P/R ASR-cal after | F1 ASR-cal + occluder (tried) | "
+             "SLAM / odometry RMSE (m) before | after | SLAM after | used matches before/after |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for grp, b, a, t in runs:
+        lines.append(
+            f"| {a['family']} | {a['role']} | {grp} | {a['seed']} | {b['f1_lateration']:.3f} / {a['f1_lateration']:.3f} | "
+            f"{a['precision_lateration']:.2f} / {a['recall_lateration']:.2f} | {b['f1_asr']:.3f} / {a['f1_asr']:.3f} | "
+            f"{b['f1_asr_calibrated']:.3f} / {a['f1_asr_calibrated']:.3f} | {a['precision_asr_calibrated']:.2f} / "
+            f"{a['recall_asr_calibrated']:.2f} | {t['f1_asr_calibrated']:.3f} | {b['slam_ate']:.3f} / {b['odometry_ate']:.3f} "
+            f"({_slam_word(b)}) | {a['slam_ate']:.3f} / {a['odometry_ate']:.3f} | {_slam_word(a)} | "
+            f"{b['slam_used_matches']}/{b['slam_steps']} -> {a['slam_used_matches']}/{a['slam_steps']} |")
+    lines += ["", "Per family and seed group (mean, worst = min over seeds; best technique by mean F1 after):", "",
+              "| family | role | seeds | F1 lat before -> after (worst) | F1 ASR≈0 before -> after (worst) | "
+              "F1 ASR-cal before -> after (worst) | ASR-cal + occluder (tried) | best after | goal | "
+              "paper's claim ASR≈0 > lateration (after) | SLAM after: better / stopped / WORSE (before) |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    groups: dict = {}
+    for grp, b, a, t in runs:
+        groups.setdefault((a["family"], grp), []).append((b, a, t))
+    for (fam_name, grp), rs in groups.items():
+        fam = family(fam_name)
+
+        def mm(key: str, which: int) -> tuple[float, float]:
+            v = [r[which][key] for r in rs]
+            return float(np.mean(v)), float(np.min(v))
+
+        cells = []
+        for key in ("f1_lateration", "f1_asr", "f1_asr_calibrated"):
+            (mb, _), (ma, wa) = mm(key, 0), mm(key, 1)
+            cells.append(f"{mb:.3f} -> {ma:.3f} ({wa:.3f})")
+        mt, wt = mm("f1_asr_calibrated", 2)
+        after = {t: mm(f"f1_{t}", 1)[0] for t in ("lateration", "asr", "asr_calibrated")}
+        best = max(after, key=after.get)
+        goal = GOAL[fam.kind]
+        goal_txt = (f">= {goal:.2f}: {'met' if after[best] >= goal else 'NOT met'}" if fam.role is Role.HELD_OUT
+                    else "(tuned-on family)")
+        diff = after["asr"] - after["lateration"]
+        claim = f"{'reproduced' if diff > 0 else 'refuted'} ({diff:+.3f})"
+        words_a = [_slam_word(r[1]) for r in rs]
+        words_b = [_slam_word(r[0]) for r in rs]
+        sl = (f"{words_a.count('better')} / {words_a.count('stopped')} / {words_a.count('WORSE')} "
+              f"({words_b.count('better')} / {words_b.count('stopped')} / {words_b.count('WORSE')})")
+        lines.append(f"| {fam_name} | {fam.role.value} | {grp} | {' | '.join(cells)} | {mt:.3f} ({wt:.3f}) | "
+                     f"{after[best]:.3f} ({best}) | {goal_txt} | {claim} | {sl} |")
+    stopped = [(grp, a) for grp, b, a, t in runs if a["slam_stopped"]]
+    if stopped:
+        lines += ["", "SLAM stopped after (odometry returned and flagged):", ""]
+        lines += [f"- {a['family']} seed {a['seed']}: {a['slam_reason']}" for grp, a in stopped]
+    return "\n".join(lines) + "\n"
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--families", nargs="+", default=[f.name for f in FAMILIES])
@@ -139,6 +221,9 @@ def main() -> int:
     ap.add_argument("--seeds", nargs="+", type=int, default=None,
                     help="seeds for every family instead of the family's own (e.g. fresh seeds 201 202)")
     ap.add_argument("--simulate-only", action="store_true", help="only write the logs into --cache")
+    ap.add_argument("--compare", nargs="+", default=None, metavar="GROUP=SEEDS",
+                    help="before/after mode: seed groups, e.g. own fresh=301,302 ('own' = each family's seeds); "
+                         "runs main's settings, the new defaults and the tried ASR-cal occluder on the same logs")
     args = ap.parse_args()
     cache = Path(args.cache) if args.cache else None
     if args.simulate_only:
@@ -149,6 +234,27 @@ def main() -> int:
                 if not (cache / f"{name}_{seed}" / "meta.yaml").is_file():
                     write_hallway_log(cache / f"{name}_{seed}", simulate_family_log(name, seed))
                     print(f"simulated {name} seed {seed}", flush=True)
+        return 0
+    if args.compare:
+        runs = []
+        for spec_ in args.compare:
+            grp, _, seeds_txt = spec_.partition("=")
+            for name in args.families:
+                seeds = family(name).seeds if grp == "own" else tuple(int(x) for x in seeds_txt.split(","))
+                for seed in seeds:
+                    b = run_one(name, seed, args.max_poses, args.scans_per_pose, cache, before_config())
+                    a = run_one(name, seed, args.max_poses, args.scans_per_pose, cache)
+                    t = run_one(name, seed, args.max_poses, args.scans_per_pose, cache, tried_config())
+                    label = ",".join(str(x) for x in (family(name).seeds if grp == "own" else seeds))
+                    runs.append((label, b, a, t))
+        cmd = "python benchmarks/bench_scanner_families.py " + " ".join(sys.argv[1:])
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.with_suffix(".json").write_text(json.dumps([{"group": g, "before": b, "after": a, "tried": t}
+                                                        for g, b, a, t in runs], indent=1, default=float))
+        md = compare_table(runs, cmd.strip())
+        out.with_suffix(".md").write_text(md)
+        print(md)
         return 0
     rows = []
     for name in args.families:

@@ -64,6 +64,7 @@ __all__ = [
     "cross_pose_consistency",
     "SidelobeConfig",
     "sidelobe_mask",
+    "occluder_mask",
 ]
 
 
@@ -92,7 +93,17 @@ class ScannerMapConfig:
     ``shadow_filter``: a radar does not see through a wall, so per pose a point farther than ``shadow_margin`` m
     behind the first surface of its bearing bin (``shadow_bin_deg``; the first surface = the nearest range with
     at least ``shadow_support`` points of the pose within ``shadow_margin`` of it) is dropped as a double
-    reflection (or another ghost). Not applied to ``raw_beam`` (already the nearest range)."""
+    reflection (or another ghost). Not applied to ``raw_beam`` (already the nearest range).
+
+    Occluder filter (:func:`occluder_mask`, per technique: ``occluder_lateration``, ``occluder_asr``,
+    ``occluder_asr_calibrated``): the shadow filter across poses. A cell is a solid surface when at least
+    ``occluder_min_hits`` points of the technique (all poses) fall in it and at least ``occluder_ratio`` times as
+    many as there are rays passing through it to a point farther away (a lamp above the plane or a misplaced
+    return is seen through, a wall is not); a point whose ray from its pose crosses a solid cell between
+    ``occluder_start`` m and its own range minus ``occluder_margin`` is dropped (a double reflection arrives from
+    behind the wall that made it). Chosen on the tuned-on families (seeds 1-2; no multipath there): on for
+    lateration and ASR≈0 (mean F1 +0.003 / +0.001), OFF for calibrated ASR (-0.002: its lamp arcs in the office
+    count as solid), see benchmarks/results/scanner_families.md."""
 
     resolution: float = 0.1
     margin: float = 2.0
@@ -108,8 +119,17 @@ class ScannerMapConfig:
     shadow_bin_deg: float = 2.0
     shadow_support: int = 3
     shadow_margin: float = 0.3
+    occluder_lateration: bool = True
+    occluder_asr: bool = True
+    occluder_asr_calibrated: bool = False
+    occluder_min_hits: int = 2
+    occluder_ratio: float = 1.0
+    occluder_start: float = 0.3
+    occluder_margin: float = 0.3
 
     def __post_init__(self) -> None:
+        if self.occluder_min_hits < 1 or not self.occluder_ratio > 0 or self.occluder_start < 0 or self.occluder_margin < 0:
+            raise ConfigError("map: occluder_min_hits >= 1, occluder_ratio > 0, occluder_start >= 0 and occluder_margin >= 0 required")
         if self.resolution <= 0 or self.margin < 0:
             raise ConfigError("map: resolution > 0 and margin >= 0 required")
         if not (0 <= self.min_half_width_deg <= self.max_half_width_deg):
@@ -126,7 +146,14 @@ class ScannerSlamConfig:
     sum of both covariances at most ``gate_chi2`` (3 dof, 99.9 %), and it adds information: the largest
     eigenvalue of its information matrix whitened by the odometry covariance at least ``min_information_ratio``
     (a match weaker than the odometry in every direction constrains nothing; a hallway match is weak along the
-    corridor but tight across it). At :meth:`ScannerSlam.finish`, when
+    corridor but tight across it). Matcher: ``temperature`` ``T`` in ``exp(s / T)`` and ``matcher_self_calibrate``
+    (the matcher's residual-scale self-calibration, :class:`frontends.csm.MatcherConfig`). With self-calibration on
+    (the matcher default) and ``T = 20`` nearly every scanner match came back degenerate on all three axes (the
+    rescaled table is flat over the +-0.3 m window: border mass 0.3-1.0 of the peak), so most pose steps had no
+    usable match; the scanner's points are few (100-350 per pose) and ``T`` already inflates the covariance for
+    their correlation, so self-calibration is off here and ``T = 5`` (chosen on the tuned-on 2 m hallway seeds 1-2:
+    SLAM position RMSE 0.668 / 0.563 m at T = 5, 0.640 / 0.618 at T = 2, 0.851 / 0.834 at T = 20, odometry 0.977 /
+    0.911). At :meth:`ScannerSlam.finish`, when
     fewer than ``min_match_fraction`` of the pose steps, or fewer than ``min_used_matches`` steps, got a used
     match, SLAM stops (chosen on the tuned-on families: with 2 matches over 3 steps the office went worse): the trajectory returned is
     the odometry (re-anchored at the first pose) and the result says why (``stopped``, ``reason``).
@@ -146,7 +173,8 @@ class ScannerSlamConfig:
     table_sigma: float = 0.05
     window_xy: float = 0.3
     window_theta_deg: float = 5.0
-    temperature: float = 20.0
+    temperature: float = 5.0
+    matcher_self_calibrate: bool = False
     odo_sigma_xy_per_m: float = 0.05
     odo_sigma_theta_per_m: float = 0.03
     odo_sigma_floor: float = 1e-3
@@ -390,6 +418,45 @@ def shadow_mask(points_xy: np.ndarray, pose: np.ndarray, cfg: ScannerMapConfig) 
     return keep
 
 
+def _ray_cells(spec: GridSpec, origins_xy: np.ndarray, world_xy: np.ndarray, start: float, margin: float
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """``(point, cell)``: each distinct grid cell that the ray of point ``i`` (from ``origins_xy[i]`` to
+    ``world_xy[i]``) crosses between ``start`` m and its range minus ``margin`` (sampled every half cell)."""
+    d = world_xy - origins_xy
+    r = np.hypot(d[:, 0], d[:, 1])
+    step = 0.5 * spec.resolution
+    n = np.maximum(np.floor((r - margin - start) / step).astype(np.int64) + 1, 0)
+    idx = np.repeat(np.arange(len(r)), n)
+    s = start + step * (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))
+    pts = origins_xy[idx] + s[:, None] * (d[idx] / np.maximum(r[idx], 1e-9)[:, None])
+    flat, inside = spec.flat_index(pts)
+    n_cells = spec.width * spec.height
+    key = np.unique(idx[inside] * n_cells + flat[inside])
+    return key // n_cells, key % n_cells
+
+
+def occluder_mask(spec: GridSpec, origins_xy: np.ndarray, world_xy: np.ndarray, cfg: ScannerMapConfig) -> np.ndarray:
+    """Keep-mask ``(N,)`` of the occluder filter (see :class:`ScannerMapConfig`) for the world points ``world_xy
+    (N,2)`` seen from ``origins_xy (N,2)`` (their poses), on the cells of ``spec``."""
+    o = np.asarray(origins_xy, dtype=float).reshape(-1, 2)
+    w = np.asarray(world_xy, dtype=float).reshape(-1, 2)
+    if len(o) != len(w):
+        raise InputError(f"occluder filter: {len(o)} origins for {len(w)} points")
+    if not (np.all(np.isfinite(o)) and np.all(np.isfinite(w))):
+        raise InputError("occluder filter: origins and points must be finite")
+    keep = np.ones(len(w), dtype=bool)
+    if len(w) == 0:
+        return keep
+    n_cells = spec.width * spec.height
+    ray_pt, ray_cell = _ray_cells(spec, o, w, cfg.occluder_start, cfg.occluder_margin)
+    passes = np.bincount(ray_cell, minlength=n_cells)
+    flat, inside = spec.flat_index(w)
+    hits = np.bincount(flat[inside], minlength=n_cells)
+    solid = (hits >= cfg.occluder_min_hits) & (hits >= cfg.occluder_ratio * passes)
+    keep[np.unique(ray_pt[solid[ray_cell]])] = False
+    return keep
+
+
 def _beam_grid(spec: GridSpec, origins_xyt: np.ndarray, world_xy: np.ndarray, half_width: np.ndarray,
                ism: InverseSensorModel) -> LogOddsGrid:
     grid = LogOddsGrid(spec)
@@ -429,7 +496,8 @@ class ScannerSlam:
                              "rejected_information": 0, "steps": 0}
         sc = self.config.slam
         self._matcher = CorrelativeScanMatcher(
-            MatcherConfig(window=SearchWindow(sc.window_xy, sc.window_xy, np.radians(sc.window_theta_deg)), temperature=sc.temperature)
+            MatcherConfig(window=SearchWindow(sc.window_xy, sc.window_xy, np.radians(sc.window_theta_deg)),
+                          temperature=sc.temperature, self_calibrate=sc.matcher_self_calibrate)
         )
         self._table_cfg = LookupTableConfig(resolution=sc.table_resolution, sigma=sc.table_sigma)
 
@@ -579,12 +647,18 @@ class ScannerSlam:
         keep = shadow_mask(tp.points_xy, tp.pose, self.config.map)
         return TechniquePoints(tp.points_xy[keep], tp.pose[keep], tp.half_width[keep], tp.range[keep])
 
+    def _occluder_on(self, technique: Technique) -> bool:
+        mc = self.config.map
+        return {Technique.LATERATION: mc.occluder_lateration, Technique.ASR: mc.occluder_asr,
+                Technique.ASR_CALIBRATED: mc.occluder_asr_calibrated}.get(technique, False)
+
     def map(
         self, technique: Technique, poses_xyt: np.ndarray | None = None, spec: GridSpec | None = None,
         calibration: AsrCalibration | None = None,
     ) -> tuple[GridSpec, LogOddsGrid]:
         """Occupancy grid of ``technique`` at ``poses_xyt (N,3)`` (default: the current trajectory); the extent is
-        taken from the points and poses themselves unless ``spec`` is given (``calibration``: see :meth:`points`)."""
+        taken from the points and poses themselves unless ``spec`` is given (``calibration``: see :meth:`points`).
+        The occluder filter (:class:`ScannerMapConfig`) runs here, on the points moved to these poses."""
         poses = self.trajectory() if poses_xyt is None else np.asarray(poses_xyt, dtype=float).reshape(-1, 3)
         tp = self.points(technique, calibration)
         if len(tp.pose) and int(tp.pose.max()) >= len(poses):
@@ -593,6 +667,9 @@ class ScannerSlam:
         world = to_world(pp, tp.points_xy)
         if spec is None:
             spec = grid_spec_from_points(world, poses, self.config.map)
+        if self._occluder_on(technique):
+            keep = occluder_mask(spec, pp[:, :2], world, self.config.map)
+            pp, world, tp = pp[keep], world[keep], TechniquePoints(tp.points_xy[keep], tp.pose[keep], tp.half_width[keep], tp.range[keep])
         ism = self.config.map.raw_ism if technique is Technique.RAW_BEAM else self.config.map.ism
         grid = _beam_grid(spec, pp, world, tp.half_width, ism)
         return spec, grid
