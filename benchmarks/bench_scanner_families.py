@@ -31,17 +31,27 @@ TECHS = ("lateration", "asr", "asr_calibrated", "asr_calibrated_nominal")
 GOAL = {"hallway": 0.80, "room": 0.85}
 
 
+def _maps_only(c: HallwayRunConfig) -> HallwayRunConfig:
+    # without SLAM the grid extent comes from the known poses only, so every maps-only run of a log has the same grid
+    return replace(c, slam=replace(c.slam, enabled=False))
+
+
 def before_config() -> HallwayRunConfig:
-    """main's settings before branch hall: no occluder filter, matcher T = 20 with its self-calibration on."""
+    """main's settings before branch hall: no occluder filter (its SLAM settings are still the default)."""
     c = HallwayRunConfig()
-    return replace(c, map=replace(c.map, occluder_lateration=False, occluder_asr=False, occluder_asr_calibrated=False),
-                   slam=replace(c.slam, temperature=20.0, matcher_self_calibrate=True))
+    return replace(c, map=replace(c.map, occluder_lateration=False, occluder_asr=False, occluder_asr_calibrated=False))
 
 
-def tried_config() -> HallwayRunConfig:
-    """The new defaults plus the occluder filter on calibrated ASR (tried; not the default), maps only."""
+def tried_occluder_config() -> HallwayRunConfig:
+    """The defaults plus the occluder filter on calibrated ASR (tried; not the default)."""
     c = HallwayRunConfig()
-    return replace(c, map=replace(c.map, occluder_asr_calibrated=True), slam=replace(c.slam, enabled=False))
+    return replace(c, map=replace(c.map, occluder_asr_calibrated=True))
+
+
+def tried_slam_config() -> HallwayRunConfig:
+    """The matcher at T = 5 without its self-calibration (best on the tuned-on hallway; tried, not the default)."""
+    c = HallwayRunConfig()
+    return replace(c, slam=replace(c.slam, temperature=5.0, matcher_self_calibrate=False))
 
 
 def run_one(name: str, seed: int, max_poses: int, scans: int, cache: Path | None = None,
@@ -151,6 +161,10 @@ def table(rows: list[dict], cmd: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _tried(r: dict) -> dict:
+    return {k[len("tried_"):]: v for k, v in r.items() if k.startswith("tried_")}
+
+
 def _slam_word(r: dict) -> str:
     return "stopped" if r["slam_stopped"] else ("better" if r["slam_ate"] < r["odometry_ate"] else "WORSE")
 
@@ -161,20 +175,21 @@ def compare_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
     lines = [f"Command: `{cmd}`", "",
              "| family | role | seeds | seed | F1 lat before/after | P/R lat after | F1 ASR≈0 before/after | "
              "F1 ASR-cal before/after | P/R ASR-cal after | F1 ASR-cal + occluder (tried) | "
-             "SLAM / odometry RMSE (m) before | after | SLAM after | used matches before/after |",
+             "SLAM / odometry RMSE (m), default (= main) | SLAM default | used matches | SLAM T=5 no self-cal (tried) | "
+             "tried | used matches tried |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for grp, b, a, t in runs:
         lines.append(
             f"| {a['family']} | {a['role']} | {grp} | {a['seed']} | {b['f1_lateration']:.3f} / {a['f1_lateration']:.3f} | "
             f"{a['precision_lateration']:.2f} / {a['recall_lateration']:.2f} | {b['f1_asr']:.3f} / {a['f1_asr']:.3f} | "
             f"{b['f1_asr_calibrated']:.3f} / {a['f1_asr_calibrated']:.3f} | {a['precision_asr_calibrated']:.2f} / "
-            f"{a['recall_asr_calibrated']:.2f} | {t['f1_asr_calibrated']:.3f} | {b['slam_ate']:.3f} / {b['odometry_ate']:.3f} "
-            f"({_slam_word(b)}) | {a['slam_ate']:.3f} / {a['odometry_ate']:.3f} | {_slam_word(a)} | "
-            f"{b['slam_used_matches']}/{b['slam_steps']} -> {a['slam_used_matches']}/{a['slam_steps']} |")
+            f"{a['recall_asr_calibrated']:.2f} | {t['f1_asr_calibrated']:.3f} | {a['slam_ate']:.3f} / {a['odometry_ate']:.3f} | "
+            f"{_slam_word(a)} | {a['slam_used_matches']}/{a['slam_steps']} | {a['tried_slam_ate']:.3f} / "
+            f"{a['tried_odometry_ate']:.3f} | {_slam_word(_tried(a))} | {a['tried_slam_used_matches']}/{a['tried_slam_steps']} |")
     lines += ["", "Per family and seed group (mean, worst = min over seeds; best technique by mean F1 after):", "",
               "| family | role | seeds | F1 lat before -> after (worst) | F1 ASR≈0 before -> after (worst) | "
               "F1 ASR-cal before -> after (worst) | ASR-cal + occluder (tried) | best after | goal | "
-              "paper's claim ASR≈0 > lateration (after) | SLAM after: better / stopped / WORSE (before) |",
+              "paper's claim ASR≈0 > lateration (after) | SLAM default: better / stopped / WORSE (tried T=5) |",
               "|---|---|---|---|---|---|---|---|---|---|---|"]
     groups: dict = {}
     for grp, b, a, t in runs:
@@ -199,14 +214,14 @@ def compare_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
         diff = after["asr"] - after["lateration"]
         claim = f"{'reproduced' if diff > 0 else 'refuted'} ({diff:+.3f})"
         words_a = [_slam_word(r[1]) for r in rs]
-        words_b = [_slam_word(r[0]) for r in rs]
+        words_b = [_slam_word(_tried(r[1])) for r in rs]
         sl = (f"{words_a.count('better')} / {words_a.count('stopped')} / {words_a.count('WORSE')} "
               f"({words_b.count('better')} / {words_b.count('stopped')} / {words_b.count('WORSE')})")
         lines.append(f"| {fam_name} | {fam.role.value} | {grp} | {' | '.join(cells)} | {mt:.3f} ({wt:.3f}) | "
                      f"{after[best]:.3f} ({best}) | {goal_txt} | {claim} | {sl} |")
     stopped = [(grp, a) for grp, b, a, t in runs if a["slam_stopped"]]
     if stopped:
-        lines += ["", "SLAM stopped after (odometry returned and flagged):", ""]
+        lines += ["", "SLAM stopped with the default (odometry returned and flagged):", ""]
         lines += [f"- {a['family']} seed {a['seed']}: {a['slam_reason']}" for grp, a in stopped]
     return "\n".join(lines) + "\n"
 
@@ -223,7 +238,8 @@ def main() -> int:
     ap.add_argument("--simulate-only", action="store_true", help="only write the logs into --cache")
     ap.add_argument("--compare", nargs="+", default=None, metavar="GROUP=SEEDS",
                     help="before/after mode: seed groups, e.g. own fresh=301,302 ('own' = each family's seeds); "
-                         "runs main's settings, the new defaults and the tried ASR-cal occluder on the same logs")
+                         "runs main's map settings, the new defaults, the tried ASR-cal occluder (maps only, same grid) "
+                         "and the default and tried SLAM on the same logs")
     args = ap.parse_args()
     cache = Path(args.cache) if args.cache else None
     if args.simulate_only:
@@ -242,9 +258,13 @@ def main() -> int:
             for name in args.families:
                 seeds = family(name).seeds if grp == "own" else tuple(int(x) for x in seeds_txt.split(","))
                 for seed in seeds:
-                    b = run_one(name, seed, args.max_poses, args.scans_per_pose, cache, before_config())
-                    a = run_one(name, seed, args.max_poses, args.scans_per_pose, cache)
-                    t = run_one(name, seed, args.max_poses, args.scans_per_pose, cache, tried_config())
+                    go = lambda c: run_one(name, seed, args.max_poses, args.scans_per_pose, cache, c)  # noqa: E731
+                    slam = go(HallwayRunConfig())  # the default SLAM (= main's: the map settings do not reach it)
+                    b, a, t = go(_maps_only(before_config())), go(_maps_only(HallwayRunConfig())), go(_maps_only(tried_occluder_config()))
+                    for key in [k for k in slam if k.startswith(("slam_", "odometry_", "consistency_"))]:
+                        b[key] = a[key] = slam[key]
+                    st = go(tried_slam_config())
+                    a.update({f"tried_{k}": v for k, v in st.items() if k.startswith(("slam_", "odometry_", "consistency_"))})
                     label = ",".join(str(x) for x in (family(name).seeds if grp == "own" else seeds))
                     runs.append((label, b, a, t))
         cmd = "python benchmarks/bench_scanner_families.py " + " ".join(sys.argv[1:])

@@ -89,8 +89,8 @@ def test_matcher_settings_reach_the_matcher():
     from fgslam.slam.scanners import ScannerConfig, ScannerSlam
     from frontends.scanners.radar import FmcwRadarModel
 
-    slam = ScannerSlam(ScannerConfig(slam=ScannerSlamConfig(temperature=3.0, matcher_self_calibrate=True)),
+    slam = ScannerSlam(ScannerConfig(slam=ScannerSlamConfig(temperature=3.0, matcher_self_calibrate=False)),
                        FmcwRadarModel(), ScannerMeta())
-    assert slam._matcher.config.temperature == 3.0 and slam._matcher.config.self_calibrate
+    assert slam._matcher.config.temperature == 3.0 and not slam._matcher.config.self_calibrate
     default = ScannerSlamConfig()
-    assert default.temperature == 5.0 and not default.matcher_self_calibrate
+    assert default.temperature == 20.0 and default.matcher_self_calibrate  # T = 5 without it: tried, not kept

@@ -146,14 +146,15 @@ class ScannerSlamConfig:
     sum of both covariances at most ``gate_chi2`` (3 dof, 99.9 %), and it adds information: the largest
     eigenvalue of its information matrix whitened by the odometry covariance at least ``min_information_ratio``
     (a match weaker than the odometry in every direction constrains nothing; a hallway match is weak along the
-    corridor but tight across it). Matcher: ``temperature`` ``T`` in ``exp(s / T)`` and ``matcher_self_calibrate``
-    (the matcher's residual-scale self-calibration, :class:`frontends.csm.MatcherConfig`). With self-calibration on
-    (the matcher default) and ``T = 20`` nearly every scanner match came back degenerate on all three axes (the
-    rescaled table is flat over the +-0.3 m window: border mass 0.3-1.0 of the peak), so most pose steps had no
-    usable match; the scanner's points are few (100-350 per pose) and ``T`` already inflates the covariance for
-    their correlation, so self-calibration is off here and ``T = 5`` (chosen on the tuned-on 2 m hallway seeds 1-2:
-    SLAM position RMSE 0.668 / 0.563 m at T = 5, 0.640 / 0.618 at T = 2, 0.851 / 0.834 at T = 20, odometry 0.977 /
-    0.911). At :meth:`ScannerSlam.finish`, when
+    corridor but tight across it). Matcher: ``temperature``
+    ``T`` in ``exp(s / T)`` and ``matcher_self_calibrate`` (the matcher's residual-scale self-calibration,
+    :class:`frontends.csm.MatcherConfig`). With self-calibration on and ``T = 20`` (the defaults) most scanner
+    matches come back degenerate on all three axes (the rescaled table is flat over the +-0.3 m window: border mass
+    0.3-1.0 of the peak), hence most "too few constraints" stops. ``T = 5`` without self-calibration was best on the
+    tuned-on 2 m hallway seeds 1-2 (SLAM position RMSE 0.668 / 0.563 m; T = 2: 0.640 / 0.618; T = 20: 0.851 / 0.834;
+    odometry 0.977 / 0.911) and uses nearly every step, but on the held-out / fresh runs it returned a trajectory
+    WORSE than odometry in 4 of 18 (the acceptance test let them through), so it is NOT the default
+    (benchmarks/results/scanner_families.md). At :meth:`ScannerSlam.finish`, when
     fewer than ``min_match_fraction`` of the pose steps, or fewer than ``min_used_matches`` steps, got a used
     match, SLAM stops (chosen on the tuned-on families: with 2 matches over 3 steps the office went worse): the trajectory returned is
     the odometry (re-anchored at the first pose) and the result says why (``stopped``, ``reason``).
@@ -173,8 +174,8 @@ class ScannerSlamConfig:
     table_sigma: float = 0.05
     window_xy: float = 0.3
     window_theta_deg: float = 5.0
-    temperature: float = 5.0
-    matcher_self_calibrate: bool = False
+    temperature: float = 20.0
+    matcher_self_calibrate: bool = True
     odo_sigma_xy_per_m: float = 0.05
     odo_sigma_theta_per_m: float = 0.03
     odo_sigma_floor: float = 1e-3
