@@ -170,6 +170,8 @@ def _slam_word(r: dict) -> str:
 
 
 def compare_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
+    if any("slam_ate" not in r[1] for r in runs):
+        return _compare_maps_table(runs, cmd)
     """Before (main) / after (this branch) per run and per family x seed group, plus the tried calibrated-ASR
     occluder filter. ``runs``: (seed group, before row, after row, tried row)."""
     lines = [f"Command: `{cmd}`", "",
@@ -226,6 +228,95 @@ def compare_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _compare_maps_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
+    """Maps only: before (main) / after (defaults) / tried ASR-cal occluder, per run and per family x seed group."""
+    lines = [f"Command: `{cmd}`", "",
+             "| family | role | seeds | seed | F1 lat before/after | P/R lat before -> after | F1 ASR≈0 before/after | "
+             "F1 ASR-cal | P/R ASR-cal | F1 ASR-cal + occluder (tried) | P/R ASR-cal + occluder |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for grp, b, a, t in runs:
+        lines.append(
+            f"| {a['family']} | {a['role']} | {grp} | {a['seed']} | {b['f1_lateration']:.3f} / {a['f1_lateration']:.3f} | "
+            f"{b['precision_lateration']:.2f}/{b['recall_lateration']:.2f} -> {a['precision_lateration']:.2f}/"
+            f"{a['recall_lateration']:.2f} | {b['f1_asr']:.3f} / {a['f1_asr']:.3f} | {a['f1_asr_calibrated']:.3f} | "
+            f"{a['precision_asr_calibrated']:.2f}/{a['recall_asr_calibrated']:.2f} | {t['f1_asr_calibrated']:.3f} | "
+            f"{t['precision_asr_calibrated']:.2f}/{t['recall_asr_calibrated']:.2f} |")
+    lines += ["", "Per family and seed group (mean (worst = min over the seeds)); best technique by mean F1 with the "
+              "defaults:", "",
+              "| family | role | seeds | F1 lateration before -> after | F1 ASR≈0 before -> after | F1 ASR-cal (unchanged) | "
+              "ASR-cal + occluder (tried) | best (defaults) | goal (held-out) | paper's claim ASR≈0 > lateration |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    groups: dict = {}
+    for grp, b, a, t in runs:
+        groups.setdefault((a["family"], grp), []).append((b, a, t))
+    for (fam_name, grp), rs in groups.items():
+        fam = family(fam_name)
+
+        def mm(key: str, which: int) -> tuple[float, float]:
+            v = [r[which][key] for r in rs]
+            return float(np.mean(v)), float(np.min(v))
+
+        (lb, lbw), (la, law) = mm("f1_lateration", 0), mm("f1_lateration", 1)
+        (ab, abw), (aa, aaw) = mm("f1_asr", 0), mm("f1_asr", 1)
+        cal, calw = mm("f1_asr_calibrated", 1)
+        tr, trw = mm("f1_asr_calibrated", 2)
+        after = {"lateration": la, "asr": aa, "asr_calibrated": cal}
+        best = max(after, key=after.get)
+        goal = GOAL[fam.kind]
+        goal_txt = (f">= {goal:.2f}: {'met' if after[best] >= goal else 'NOT met'}" if fam.role is Role.HELD_OUT
+                    else "(tuned-on family)")
+        cb, ca = ab - lb, aa - la
+        claim = (f"before {'reproduced' if cb > 0 else 'refuted'} ({cb:+.3f}); after "
+                 f"{'reproduced' if ca > 0 else 'refuted'} ({ca:+.3f})")
+        lines.append(f"| {fam_name} | {fam.role.value} | {grp} | {lb:.3f} ({lbw:.3f}) -> {la:.3f} ({law:.3f}) | "
+                     f"{ab:.3f} ({abw:.3f}) -> {aa:.3f} ({aaw:.3f}) | {cal:.3f} ({calw:.3f}) | {tr:.3f} ({trw:.3f}) | "
+                     f"{after[best]:.3f} ({best}) | {goal_txt} | {claim} |")
+    return "\n".join(lines) + "\n"
+
+
+def same_grid_maps(name: str, seed: int, cache: Path | None) -> tuple[dict, dict, dict]:
+    """One replay of the log (known poses, no SLAM), then the lateration / ASR≈0 / calibrated-ASR maps with main's
+    map settings (occluder off), the defaults, and the tried ASR-cal occluder, all on ONE grid (extent from the
+    known poses' points; a sub-cell shift of the grid alone moves F1 by 0.01-0.04, so configurations are compared
+    on the same cells). Rows shaped like :func:`run_one`'s (F1/precision/recall per technique)."""
+    from fgslam.drivers.hallway import revolutions
+    from fgslam.slam.scanners import TECHNIQUES, ScannerSlam, Technique, grid_spec_from_points, to_world
+    from frontends.scanners.evaluate import map_quality
+    from frontends.scanners.radar import FmcwRadarModel
+
+    where = cache / f"{name}_{seed}" if cache is not None else None
+    if where is not None and (where / "meta.yaml").is_file():
+        log = read_hallway_log(where)
+    else:
+        log = simulate_family_log(name, seed)
+        if where is not None:
+            write_hallway_log(where, log)
+    known = log.groundtruth.poses_xyt
+    model = FmcwRadarModel.from_mapping(log.sensor, source=log.source)
+    rows = []
+    base = HallwayRunConfig()
+    slam = None
+    for cfg in (before_config(), base, tried_occluder_config()):
+        if slam is None:
+            slam = ScannerSlam(_maps_only(cfg), model, log.scanner)
+            for rev, _, gt in revolutions(log):
+                slam.add_revolution(rev, None, gt)
+            slam.finish()
+            world = [to_world(known[slam.points(t).pose], slam.points(t).points_xy) for t in TECHNIQUES]
+            spec = grid_spec_from_points(np.vstack(world), known, cfg.map)
+        slam.config = cfg  # the map settings only: the points and the calibration are those of the one replay
+        fam = family(name)
+        row = {"family": name, "kind": fam.kind, "role": fam.role.value, "seed": seed, "poses": log.n_poses}
+        for t in (Technique.LATERATION, Technique.ASR, Technique.ASR_CALIBRATED):
+            m = map_quality(spec, slam.map(t, known, spec)[1].probability(), log.scene, known, cfg.evaluation)
+            row.update({f"f1_{t.value}": m["f1"], f"precision_{t.value}": m["precision"], f"recall_{t.value}": m["recall"]})
+        rows.append(row)
+    print(f"{name} seed {seed}: lat {rows[0]['f1_lateration']:.3f}->{rows[1]['f1_lateration']:.3f} asr "
+          f"{rows[0]['f1_asr']:.3f}->{rows[1]['f1_asr']:.3f} cal {rows[1]['f1_asr_calibrated']:.3f} (+occluder "
+          f"{rows[2]['f1_asr_calibrated']:.3f})", flush=True)
+    return rows[0], rows[1], rows[2]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--families", nargs="+", default=[f.name for f in FAMILIES])
@@ -240,6 +331,8 @@ def main() -> int:
                     help="before/after mode: seed groups, e.g. own fresh=301,302 ('own' = each family's seeds); "
                          "runs main's map settings, the new defaults, the tried ASR-cal occluder (maps only, same grid) "
                          "and the default and tried SLAM on the same logs")
+    ap.add_argument("--tried-slam", action="store_true", help="without --compare: run the tried SLAM matcher settings")
+    ap.add_argument("--maps-only", action="store_true", help="with --compare: the maps only, no SLAM runs")
     args = ap.parse_args()
     cache = Path(args.cache) if args.cache else None
     if args.simulate_only:
@@ -259,12 +352,16 @@ def main() -> int:
                 seeds = family(name).seeds if grp == "own" else tuple(int(x) for x in seeds_txt.split(","))
                 for seed in seeds:
                     go = lambda c: run_one(name, seed, args.max_poses, args.scans_per_pose, cache, c)  # noqa: E731
-                    slam = go(HallwayRunConfig())  # the default SLAM (= main's: the map settings do not reach it)
-                    b, a, t = go(_maps_only(before_config())), go(_maps_only(HallwayRunConfig())), go(_maps_only(tried_occluder_config()))
-                    for key in [k for k in slam if k.startswith(("slam_", "odometry_", "consistency_"))]:
-                        b[key] = a[key] = slam[key]
-                    st = go(tried_slam_config())
-                    a.update({f"tried_{k}": v for k, v in st.items() if k.startswith(("slam_", "odometry_", "consistency_"))})
+                    if args.maps_only:
+                        b, a, t = same_grid_maps(name, seed, cache)
+                    else:
+                        b, a, t = go(_maps_only(before_config())), go(_maps_only(HallwayRunConfig())), go(_maps_only(tried_occluder_config()))
+                    if not args.maps_only:
+                        slam = go(HallwayRunConfig())  # the default SLAM (= main's: the map settings do not reach it)
+                        for key in [k for k in slam if k.startswith(("slam_", "odometry_", "consistency_"))]:
+                            b[key] = a[key] = slam[key]
+                        st = go(tried_slam_config())
+                        a.update({f"tried_{k}": v for k, v in st.items() if k.startswith(("slam_", "odometry_", "consistency_"))})
                     label = ",".join(str(x) for x in (family(name).seeds if grp == "own" else seeds))
                     runs.append((label, b, a, t))
         cmd = "python benchmarks/bench_scanner_families.py " + " ".join(sys.argv[1:])
@@ -279,7 +376,8 @@ def main() -> int:
     rows = []
     for name in args.families:
         for seed in args.seeds or family(name).seeds:
-            rows.append(run_one(name, seed, args.max_poses, args.scans_per_pose, cache))
+            rows.append(run_one(name, seed, args.max_poses, args.scans_per_pose, cache,
+                                tried_slam_config() if args.tried_slam else None))
     cmd = "python benchmarks/bench_scanner_families.py " + " ".join(sys.argv[1:])
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

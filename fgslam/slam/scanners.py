@@ -102,8 +102,9 @@ class ScannerMapConfig:
     return is seen through, a wall is not); a point whose ray from its pose crosses a solid cell between
     ``occluder_start`` m and its own range minus ``occluder_margin`` is dropped (a double reflection arrives from
     behind the wall that made it). Chosen on the tuned-on families (seeds 1-2; no multipath there): on for
-    lateration and ASR≈0 (mean F1 +0.003 / +0.001), OFF for calibrated ASR (-0.002: its lamp arcs in the office
-    count as solid), see benchmarks/results/scanner_families.md."""
+    lateration and ASR≈0 (mean F1 +0.001 / +0.001 on one grid), OFF for calibrated ASR (-0.001: its lamp arcs in
+    the office count as solid; on the held-out families it would gain up to +0.08), see
+    benchmarks/results/scanner_families.md."""
 
     resolution: float = 0.1
     margin: float = 2.0
