@@ -2,6 +2,7 @@
 with the learnt and with the nominal calibration), the learnt vs true sensor errors, and SLAM vs odometry.
 
 Run:  python benchmarks/bench_scanner_families.py [--families NAME ...] [--max-poses N] [--scans-per-pose K]
+      [--compare own fresh=301,302 [--maps-only]]  (before/after on the same logs; --maps-only: one grid per log)
 Writes benchmarks/results/scanner_families.md and scanner_families.json. Everything is simulated
 (frontends.sim.hallway.simulate_family_log); the seed of every run is in the table. Defaults may only be chosen on
 the tuned-on families; the held-out families are reported, never tuned on (frontends.scanners.families).
