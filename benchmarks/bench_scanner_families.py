@@ -2,6 +2,7 @@
 with the learnt and with the nominal calibration), the learnt vs true sensor errors, and SLAM vs odometry.
 
 Run:  python benchmarks/bench_scanner_families.py [--families NAME ...] [--max-poses N] [--scans-per-pose K]
+      [--compare own fresh=301,302 [--maps-only]]  (before/after on the same logs; --maps-only: one grid per log)
 Writes benchmarks/results/scanner_families.md and scanner_families.json. Everything is simulated
 (frontends.sim.hallway.simulate_family_log); the seed of every run is in the table. Defaults may only be chosen on
 the tuned-on families; the held-out families are reported, never tuned on (frontends.scanners.families).
@@ -19,7 +20,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from fgslam.drivers.hallway import run_hallway_log  # noqa: E402
+from dataclasses import replace  # noqa: E402
+
+from fgslam.drivers.hallway import HallwayRunConfig, run_hallway_log  # noqa: E402
 from fgslam.io.hallwaylog import read_hallway_log, write_hallway_log  # noqa: E402
 from frontends.scanners.families import FAMILIES, Role, family  # noqa: E402
 from frontends.sim.hallway import simulate_family_log  # noqa: E402
@@ -29,7 +32,31 @@ TECHS = ("lateration", "asr", "asr_calibrated", "asr_calibrated_nominal")
 GOAL = {"hallway": 0.80, "room": 0.85}
 
 
-def run_one(name: str, seed: int, max_poses: int, scans: int, cache: Path | None = None) -> dict:
+def _maps_only(c: HallwayRunConfig) -> HallwayRunConfig:
+    # without SLAM the grid extent comes from the known poses only, so every maps-only run of a log has the same grid
+    return replace(c, slam=replace(c.slam, enabled=False))
+
+
+def before_config() -> HallwayRunConfig:
+    """main's settings before branch hall: no occluder filter (its SLAM settings are still the default)."""
+    c = HallwayRunConfig()
+    return replace(c, map=replace(c.map, occluder_lateration=False, occluder_asr=False, occluder_asr_calibrated=False))
+
+
+def tried_occluder_config() -> HallwayRunConfig:
+    """The defaults plus the occluder filter on calibrated ASR (tried; not the default)."""
+    c = HallwayRunConfig()
+    return replace(c, map=replace(c.map, occluder_asr_calibrated=True))
+
+
+def tried_slam_config() -> HallwayRunConfig:
+    """The matcher at T = 5 without its self-calibration (best on the tuned-on hallway; tried, not the default)."""
+    c = HallwayRunConfig()
+    return replace(c, slam=replace(c.slam, temperature=5.0, matcher_self_calibrate=False))
+
+
+def run_one(name: str, seed: int, max_poses: int, scans: int, cache: Path | None = None,
+            config: HallwayRunConfig | None = None) -> dict:
     t0 = time.perf_counter()
     where = cache / f"{name}_{seed}" if cache is not None else None
     if where is not None and (where / "meta.yaml").is_file() and max_poses == 0 and scans == 2:
@@ -40,7 +67,7 @@ def run_one(name: str, seed: int, max_poses: int, scans: int, cache: Path | None
             write_hallway_log(where, log)
     t_sim = time.perf_counter() - t0
     t0 = time.perf_counter()
-    res = run_hallway_log(log)
+    res = run_hallway_log(log, config)
     t_run = time.perf_counter() - t0
     m = res.metrics
     fam = family(name)
@@ -54,13 +81,19 @@ def run_one(name: str, seed: int, max_poses: int, scans: int, cache: Path | None
     row["mean_wall_distance_asr"] = m["asr"]["mean_wall_distance"]
     c = m["asr_calibration"]
     row.update({f"cal_{k}": v for k, v in c.items()})
-    s = m["slam"]
+    s = m.get("slam")
+    if s is None:
+        return row
     row.update({"slam_ate": s["ate_rmse"], "odometry_ate": s["odometry"]["ate_rmse"], "slam_stopped": s["stopped"],
                 "slam_reason": s["reason"], "slam_used_matches": s["used_matches"], "slam_steps": s["steps"],
                 "slam_rejected_gate": s["rejected_gate"], "slam_rejected_information": s["rejected_information"],
                 "consistency_slam": s.get("consistency_slam", float("nan")),
                 "consistency_odometry": s.get("consistency_odometry", float("nan")),
                 "consistency_pairs": s.get("consistency_pairs", 0)})
+    if "slam" not in m:
+        print(f"{name} seed {seed} (maps only): F1 lat {row['f1_lateration']:.3f} asr {row['f1_asr']:.3f} cal "
+              f"{row['f1_asr_calibrated']:.3f}", flush=True)
+        return row
     print(f"{name} seed {seed}: {log.n_poses} poses, sim {t_sim:.0f} s, run {t_run:.0f} s; F1 lat {row['f1_lateration']:.3f} "
           f"asr {row['f1_asr']:.3f} cal {row['f1_asr_calibrated']:.3f} (nominal {row['f1_asr_calibrated_nominal']:.3f}); "
           f"boresight {c['boresight_error_deg']:+.2f} (true {c['true_boresight_error_deg']:+.2f}) gain "
@@ -129,6 +162,162 @@ def table(rows: list[dict], cmd: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _tried(r: dict) -> dict:
+    return {k[len("tried_"):]: v for k, v in r.items() if k.startswith("tried_")}
+
+
+def _slam_word(r: dict) -> str:
+    return "stopped" if r["slam_stopped"] else ("better" if r["slam_ate"] < r["odometry_ate"] else "WORSE")
+
+
+def compare_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
+    if any("slam_ate" not in r[1] for r in runs):
+        return _compare_maps_table(runs, cmd)
+    """Before (main) / after (this branch) per run and per family x seed group, plus the tried calibrated-ASR
+    occluder filter. ``runs``: (seed group, before row, after row, tried row)."""
+    lines = [f"Command: `{cmd}`", "",
+             "| family | role | seeds | seed | F1 lat before/after | P/R lat after | F1 ASR≈0 before/after | "
+             "F1 ASR-cal before/after | P/R ASR-cal after | F1 ASR-cal + occluder (tried) | "
+             "SLAM / odometry RMSE (m), default (= main) | SLAM default | used matches | SLAM T=5 no self-cal (tried) | "
+             "tried | used matches tried |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for grp, b, a, t in runs:
+        lines.append(
+            f"| {a['family']} | {a['role']} | {grp} | {a['seed']} | {b['f1_lateration']:.3f} / {a['f1_lateration']:.3f} | "
+            f"{a['precision_lateration']:.2f} / {a['recall_lateration']:.2f} | {b['f1_asr']:.3f} / {a['f1_asr']:.3f} | "
+            f"{b['f1_asr_calibrated']:.3f} / {a['f1_asr_calibrated']:.3f} | {a['precision_asr_calibrated']:.2f} / "
+            f"{a['recall_asr_calibrated']:.2f} | {t['f1_asr_calibrated']:.3f} | {a['slam_ate']:.3f} / {a['odometry_ate']:.3f} | "
+            f"{_slam_word(a)} | {a['slam_used_matches']}/{a['slam_steps']} | {a['tried_slam_ate']:.3f} / "
+            f"{a['tried_odometry_ate']:.3f} | {_slam_word(_tried(a))} | {a['tried_slam_used_matches']}/{a['tried_slam_steps']} |")
+    lines += ["", "Per family and seed group (mean, worst = min over seeds; best technique by mean F1 after):", "",
+              "| family | role | seeds | F1 lat before -> after (worst) | F1 ASR≈0 before -> after (worst) | "
+              "F1 ASR-cal before -> after (worst) | ASR-cal + occluder (tried) | best after | goal | "
+              "paper's claim ASR≈0 > lateration (after) | SLAM default: better / stopped / WORSE (tried T=5) |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    groups: dict = {}
+    for grp, b, a, t in runs:
+        groups.setdefault((a["family"], grp), []).append((b, a, t))
+    for (fam_name, grp), rs in groups.items():
+        fam = family(fam_name)
+
+        def mm(key: str, which: int) -> tuple[float, float]:
+            v = [r[which][key] for r in rs]
+            return float(np.mean(v)), float(np.min(v))
+
+        cells = []
+        for key in ("f1_lateration", "f1_asr", "f1_asr_calibrated"):
+            (mb, _), (ma, wa) = mm(key, 0), mm(key, 1)
+            cells.append(f"{mb:.3f} -> {ma:.3f} ({wa:.3f})")
+        mt, wt = mm("f1_asr_calibrated", 2)
+        after = {t: mm(f"f1_{t}", 1)[0] for t in ("lateration", "asr", "asr_calibrated")}
+        best = max(after, key=after.get)
+        goal = GOAL[fam.kind]
+        goal_txt = (f">= {goal:.2f}: {'met' if after[best] >= goal else 'NOT met'}" if fam.role is Role.HELD_OUT
+                    else "(tuned-on family)")
+        diff = after["asr"] - after["lateration"]
+        claim = f"{'reproduced' if diff > 0 else 'refuted'} ({diff:+.3f})"
+        words_a = [_slam_word(r[1]) for r in rs]
+        words_b = [_slam_word(_tried(r[1])) for r in rs]
+        sl = (f"{words_a.count('better')} / {words_a.count('stopped')} / {words_a.count('WORSE')} "
+              f"({words_b.count('better')} / {words_b.count('stopped')} / {words_b.count('WORSE')})")
+        lines.append(f"| {fam_name} | {fam.role.value} | {grp} | {' | '.join(cells)} | {mt:.3f} ({wt:.3f}) | "
+                     f"{after[best]:.3f} ({best}) | {goal_txt} | {claim} | {sl} |")
+    stopped = [(grp, a) for grp, b, a, t in runs if a["slam_stopped"]]
+    if stopped:
+        lines += ["", "SLAM stopped with the default (odometry returned and flagged):", ""]
+        lines += [f"- {a['family']} seed {a['seed']}: {a['slam_reason']}" for grp, a in stopped]
+    return "\n".join(lines) + "\n"
+
+
+def _compare_maps_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
+    """Maps only: before (main) / after (defaults) / tried ASR-cal occluder, per run and per family x seed group."""
+    lines = [f"Command: `{cmd}`", "",
+             "| family | role | seeds | seed | F1 lat before/after | P/R lat before -> after | F1 ASR≈0 before/after | "
+             "F1 ASR-cal | P/R ASR-cal | F1 ASR-cal + occluder (tried) | P/R ASR-cal + occluder |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for grp, b, a, t in runs:
+        lines.append(
+            f"| {a['family']} | {a['role']} | {grp} | {a['seed']} | {b['f1_lateration']:.3f} / {a['f1_lateration']:.3f} | "
+            f"{b['precision_lateration']:.2f}/{b['recall_lateration']:.2f} -> {a['precision_lateration']:.2f}/"
+            f"{a['recall_lateration']:.2f} | {b['f1_asr']:.3f} / {a['f1_asr']:.3f} | {a['f1_asr_calibrated']:.3f} | "
+            f"{a['precision_asr_calibrated']:.2f}/{a['recall_asr_calibrated']:.2f} | {t['f1_asr_calibrated']:.3f} | "
+            f"{t['precision_asr_calibrated']:.2f}/{t['recall_asr_calibrated']:.2f} |")
+    lines += ["", "Per family and seed group (mean (worst = min over the seeds)); best technique by mean F1 with the "
+              "defaults:", "",
+              "| family | role | seeds | F1 lateration before -> after | F1 ASR≈0 before -> after | F1 ASR-cal (unchanged) | "
+              "ASR-cal + occluder (tried) | best (defaults) | goal (held-out) | paper's claim ASR≈0 > lateration |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    groups: dict = {}
+    for grp, b, a, t in runs:
+        groups.setdefault((a["family"], grp), []).append((b, a, t))
+    for (fam_name, grp), rs in groups.items():
+        fam = family(fam_name)
+
+        def mm(key: str, which: int) -> tuple[float, float]:
+            v = [r[which][key] for r in rs]
+            return float(np.mean(v)), float(np.min(v))
+
+        (lb, lbw), (la, law) = mm("f1_lateration", 0), mm("f1_lateration", 1)
+        (ab, abw), (aa, aaw) = mm("f1_asr", 0), mm("f1_asr", 1)
+        cal, calw = mm("f1_asr_calibrated", 1)
+        tr, trw = mm("f1_asr_calibrated", 2)
+        after = {"lateration": la, "asr": aa, "asr_calibrated": cal}
+        best = max(after, key=after.get)
+        goal = GOAL[fam.kind]
+        goal_txt = (f">= {goal:.2f}: {'met' if after[best] >= goal else 'NOT met'}" if fam.role is Role.HELD_OUT
+                    else "(tuned-on family)")
+        cb, ca = ab - lb, aa - la
+        claim = (f"before {'reproduced' if cb > 0 else 'refuted'} ({cb:+.3f}); after "
+                 f"{'reproduced' if ca > 0 else 'refuted'} ({ca:+.3f})")
+        lines.append(f"| {fam_name} | {fam.role.value} | {grp} | {lb:.3f} ({lbw:.3f}) -> {la:.3f} ({law:.3f}) | "
+                     f"{ab:.3f} ({abw:.3f}) -> {aa:.3f} ({aaw:.3f}) | {cal:.3f} ({calw:.3f}) | {tr:.3f} ({trw:.3f}) | "
+                     f"{after[best]:.3f} ({best}) | {goal_txt} | {claim} |")
+    return "\n".join(lines) + "\n"
+
+
+def same_grid_maps(name: str, seed: int, cache: Path | None) -> tuple[dict, dict, dict]:
+    """One replay of the log (known poses, no SLAM), then the lateration / ASR≈0 / calibrated-ASR maps with main's
+    map settings (occluder off), the defaults, and the tried ASR-cal occluder, all on ONE grid (extent from the
+    known poses' points; a sub-cell shift of the grid alone moves F1 by 0.01-0.04, so configurations are compared
+    on the same cells). Rows shaped like :func:`run_one`'s (F1/precision/recall per technique)."""
+    from fgslam.drivers.hallway import revolutions
+    from fgslam.slam.scanners import TECHNIQUES, ScannerSlam, Technique, grid_spec_from_points, to_world
+    from frontends.scanners.evaluate import map_quality
+    from frontends.scanners.radar import FmcwRadarModel
+
+    where = cache / f"{name}_{seed}" if cache is not None else None
+    if where is not None and (where / "meta.yaml").is_file():
+        log = read_hallway_log(where)
+    else:
+        log = simulate_family_log(name, seed)
+        if where is not None:
+            write_hallway_log(where, log)
+    known = log.groundtruth.poses_xyt
+    model = FmcwRadarModel.from_mapping(log.sensor, source=log.source)
+    rows = []
+    base = HallwayRunConfig()
+    slam = None
+    for cfg in (before_config(), base, tried_occluder_config()):
+        if slam is None:
+            slam = ScannerSlam(_maps_only(cfg), model, log.scanner)
+            for rev, _, gt in revolutions(log):
+                slam.add_revolution(rev, None, gt)
+            slam.finish()
+            world = [to_world(known[slam.points(t).pose], slam.points(t).points_xy) for t in TECHNIQUES]
+            spec = grid_spec_from_points(np.vstack(world), known, cfg.map)
+        slam.config = cfg  # the map settings only: the points and the calibration are those of the one replay
+        fam = family(name)
+        row = {"family": name, "kind": fam.kind, "role": fam.role.value, "seed": seed, "poses": log.n_poses}
+        for t in (Technique.LATERATION, Technique.ASR, Technique.ASR_CALIBRATED):
+            m = map_quality(spec, slam.map(t, known, spec)[1].probability(), log.scene, known, cfg.evaluation)
+            row.update({f"f1_{t.value}": m["f1"], f"precision_{t.value}": m["precision"], f"recall_{t.value}": m["recall"]})
+        rows.append(row)
+    print(f"{name} seed {seed}: lat {rows[0]['f1_lateration']:.3f}->{rows[1]['f1_lateration']:.3f} asr "
+          f"{rows[0]['f1_asr']:.3f}->{rows[1]['f1_asr']:.3f} cal {rows[1]['f1_asr_calibrated']:.3f} (+occluder "
+          f"{rows[2]['f1_asr_calibrated']:.3f})", flush=True)
+    return rows[0], rows[1], rows[2]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--families", nargs="+", default=[f.name for f in FAMILIES])
@@ -139,6 +328,12 @@ def main() -> int:
     ap.add_argument("--seeds", nargs="+", type=int, default=None,
                     help="seeds for every family instead of the family's own (e.g. fresh seeds 201 202)")
     ap.add_argument("--simulate-only", action="store_true", help="only write the logs into --cache")
+    ap.add_argument("--compare", nargs="+", default=None, metavar="GROUP=SEEDS",
+                    help="before/after mode: seed groups, e.g. own fresh=301,302 ('own' = each family's seeds); "
+                         "runs main's map settings, the new defaults, the tried ASR-cal occluder (maps only, same grid) "
+                         "and the default and tried SLAM on the same logs")
+    ap.add_argument("--tried-slam", action="store_true", help="without --compare: run the tried SLAM matcher settings")
+    ap.add_argument("--maps-only", action="store_true", help="with --compare: the maps only, no SLAM runs")
     args = ap.parse_args()
     cache = Path(args.cache) if args.cache else None
     if args.simulate_only:
@@ -150,10 +345,40 @@ def main() -> int:
                     write_hallway_log(cache / f"{name}_{seed}", simulate_family_log(name, seed))
                     print(f"simulated {name} seed {seed}", flush=True)
         return 0
+    if args.compare:
+        runs = []
+        for spec_ in args.compare:
+            grp, _, seeds_txt = spec_.partition("=")
+            for name in args.families:
+                seeds = family(name).seeds if grp == "own" else tuple(int(x) for x in seeds_txt.split(","))
+                for seed in seeds:
+                    go = lambda c: run_one(name, seed, args.max_poses, args.scans_per_pose, cache, c)  # noqa: E731
+                    if args.maps_only:
+                        b, a, t = same_grid_maps(name, seed, cache)
+                    else:
+                        b, a, t = go(_maps_only(before_config())), go(_maps_only(HallwayRunConfig())), go(_maps_only(tried_occluder_config()))
+                    if not args.maps_only:
+                        slam = go(HallwayRunConfig())  # the default SLAM (= main's: the map settings do not reach it)
+                        for key in [k for k in slam if k.startswith(("slam_", "odometry_", "consistency_"))]:
+                            b[key] = a[key] = slam[key]
+                        st = go(tried_slam_config())
+                        a.update({f"tried_{k}": v for k, v in st.items() if k.startswith(("slam_", "odometry_", "consistency_"))})
+                    label = ",".join(str(x) for x in (family(name).seeds if grp == "own" else seeds))
+                    runs.append((label, b, a, t))
+        cmd = "python benchmarks/bench_scanner_families.py " + " ".join(sys.argv[1:])
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.with_suffix(".json").write_text(json.dumps([{"group": g, "before": b, "after": a, "tried": t}
+                                                        for g, b, a, t in runs], indent=1, default=float))
+        md = compare_table(runs, cmd.strip())
+        out.with_suffix(".md").write_text(md)
+        print(md)
+        return 0
     rows = []
     for name in args.families:
         for seed in args.seeds or family(name).seeds:
-            rows.append(run_one(name, seed, args.max_poses, args.scans_per_pose, cache))
+            rows.append(run_one(name, seed, args.max_poses, args.scans_per_pose, cache,
+                                tried_slam_config() if args.tried_slam else None))
     cmd = "python benchmarks/bench_scanner_families.py " + " ".join(sys.argv[1:])
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
