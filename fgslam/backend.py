@@ -23,6 +23,15 @@ Contracts (the same in every docstring of this module):
   For small noise the relative translation in ``x_i``'s axes has covariance ``R(z_θ) Σ_xy R(z_θ)ᵀ``. This is also
   the frame of the scan matcher's ``MatchResult.covariance`` (tangent at the matched relative pose), so matches go
   in unchanged. A prior ``add_prior(k, p, Σ)`` is ``x_k = p · Exp(δ)``: ``Σ`` in the body frame of ``x_k``.
+- **Marginalisation (fixed lag).** :meth:`Backend.marginalize` freezes committed poses: every factor touching
+  them is replaced by its first-order marginal on the variables it shares with the rest (one
+  ``gtsam.LinearContainerFactor``, linearised at the current estimate) and iSAM2 restarts on the remaining factors.
+  A frozen pose keeps its estimate and marginal covariance of that moment (``pose``, ``estimate``,
+  ``marginal_covariance`` still answer for it; it never changes again); no factor can be added on it, except that
+  a between-measurement from (or to) a frozen pose becomes a prior on the live one (the frozen pose composed with
+  the measurement, its covariance plus the frozen marginal carried into the live pose's frame), recorded as a
+  ``PRIOR`` edge with ``frozen_from`` set. :attr:`edges` (and every export built on it) holds the live factors
+  only; odometry-scale segments left with no live odometry are frozen with the poses.
 - **Marginals** are in the body frame (GTSAM's tangent, ``x ⊕ ξ = x · Exp(ξ)``) by default, or in world axes
   ``(x, y, θ)`` with ``frame="world"`` (first order: ``J Σ Jᵀ`` with ``J = diag(R(θ), 1)``).
 """
@@ -66,7 +75,7 @@ __all__ = [
 ]
 
 MAX_POSE_INDEX = 2**56 - 1  # a GTSAM Symbol keeps 8 bits for the character, 56 for the index
-SAVE_FORMAT_VERSION = 2  # 2: several odometry-scale segments; version 1 files (one scale) are still read
+SAVE_FORMAT_VERSION = 3  # 3: frozen (marginalised) poses; 2: several odometry-scale segments; 1: one scale
 
 
 def _one_line(exc: BaseException) -> str:
@@ -149,7 +158,8 @@ class Edge:
     and ``translation_xy (2,)`` / ``translation_cov (2,2)`` are set. ``scaled`` marks odometry whose translation is
     multiplied by an odometry-scale variable, that of segment ``scale_segment`` (``None`` when not scaled). ``native`` is the GTSAM class name of a factor given to
     :meth:`Backend.add_factor` (its measurement fields are set when it is a ``BetweenFactorPose2`` /
-    ``PriorFactorPose2`` with a Gaussian or robust-Gaussian noise model).
+    ``PriorFactorPose2`` with a Gaussian or robust-Gaussian noise model). ``frozen_from``: this ``PRIOR`` is a
+    between-measurement to/from that frozen pose (:meth:`Backend.marginalize`), ``measured_xyt`` the composed pose.
     """
 
     kind: EdgeKind
@@ -165,6 +175,7 @@ class Edge:
     scaled: bool = False
     native: str | None = None
     scale_segment: int | None = None
+    frozen_from: int | None = None  # a between-measurement from this frozen pose, added as a prior on ``i``
 
 
 @dataclass(frozen=True)
@@ -290,7 +301,8 @@ def _build_factor(spec: dict) -> gtsam.NonlinearFactor:
     """The GTSAM factor described by a JSON-able ``spec`` (the one code path for ``add_*`` and :meth:`Backend.load`)."""
     t = spec["type"]
     if t == "prior":
-        return gtsam.PriorFactorPose2(pose_key(spec["i"]), pose2(spec["measured"]), gaussian_noise(np.array(spec["cov"])))
+        noise = gaussian_noise(np.array(spec["cov"]), _robust_from_spec(spec.get("robust")))
+        return gtsam.PriorFactorPose2(pose_key(spec["i"]), pose2(spec["measured"]), noise)
     if t == "between":
         noise = gaussian_noise(np.array(spec["cov"]), _robust_from_spec(spec["robust"]))
         return gtsam.BetweenFactorPose2(pose_key(spec["i"]), pose_key(spec["j"]), pose2(spec["measured"]), noise)
@@ -309,7 +321,7 @@ def _build_factor(spec: dict) -> gtsam.NonlinearFactor:
         return scale_prior_factor(spec["initial"], spec["sigma"])
     if t == "scale_walk":
         return scale_walk_factor(spec["segment"], spec["sigma"])
-    if t == "native":
+    if t in ("native", "marginal"):
         graph = gtsam.NonlinearFactorGraph()
         graph.deserialize(spec["serialized"])
         return graph.at(0)
@@ -338,6 +350,7 @@ class _Step:
     removed: tuple[int, ...]
     iterations: int
     probe: int | None  # a variable read after the step (solves iSAM2's lazy delta at a fixed time, see _apply)
+    base: bool = False  # a rebase (Backend.marginalize): the variables start at the saved base values, not initial
 
 
 @dataclass
@@ -392,6 +405,13 @@ class Backend:
         self._n_updates = 0
         self._n_removed = 0  # committed removals (their records stay for the replay)
         self._scale_specs: list[dict] = []  # the prior / random-walk spec of each odometry-scale segment, in order
+        # frozen (marginalised) poses, sorted by index: estimate and body-frame marginal covariance when frozen
+        self._frozen_idx = np.zeros(0, dtype=np.int64)
+        self._frozen_xyt = np.zeros((0, 3))
+        self._frozen_cov = np.zeros((0, 3, 3))
+        self._frozen_scales: dict[int, float] = {}  # frozen odometry-scale segments
+        self._base = gtsam.Values()  # linearisation point of the last rebase (the live variables at that moment)
+        self._n_rebases = 0
 
     def _new_isam(self) -> gtsam.ISAM2:
         params = gtsam.ISAM2Params()
@@ -486,7 +506,7 @@ class Backend:
     @_locked
     def add_prior(self, k: int, pose_xyt: np.ndarray, covariance: np.ndarray) -> int:
         """Absolute prior on pose ``k``: ``x_k = p · Exp(δ)``, ``δ ~ N(0, covariance)`` (3x3, body frame of x_k)."""
-        k = self._require(k)
+        k = self._require_live(k)
         meas = se2.as_poses(_vector(pose_xyt, 3, f"prior pose of pose {k}"), name="prior pose")
         cov = _covariance(covariance, 3, f"prior covariance of pose {k}")
         spec = {"type": "prior", "i": k, "measured": meas.tolist(), "cov": cov.tolist()}
@@ -518,6 +538,9 @@ class Backend:
         robust = as_robust(robust)
         meas = se2.as_poses(_vector(measured_xyt, 3, f"measurement {i}->{j}"), name=f"measurement {i}->{j}")
         cov = _covariance(covariance, 3, f"covariance of {kind.value} {i}->{j}")
+        fi, fj = self._frozen_row(i), self._frozen_row(j)
+        if fi >= 0 or fj >= 0:
+            return self._frozen_between(i, j, fi, fj, meas, cov, robust)
         spec = {"type": "between", "i": i, "j": j, "measured": meas.tolist(), "cov": cov.tolist(),
                 "robust": _robust_spec(robust)}
         return self._stage(spec, Edge(kind, i, j, meas, cov, robust))
@@ -537,7 +560,7 @@ class Backend:
     @_locked
     def add_rail_prior(self, k: int, rail: Rail) -> int:
         """Rail-prior factor on pose ``k`` (fgslam/docs/factors.md): lateral offset and heading, nothing along the track."""
-        k = self._require(k)
+        k = self._require_live(k)
         if not isinstance(rail, Rail):
             raise InputError(f"rail must be a fgslam.types.Rail, got {type(rail).__name__}")
         # one mapping per rail, shared by all its priors, and the factor built from the rail itself: rebuilding
@@ -557,7 +580,7 @@ class Backend:
         constrains the translation ``R_iᵀ (t_j − t_i)`` to ``v dt`` with covariance ``Σ dt²`` (constant velocity,
         straight motion over ``dt``) and leaves the relative heading free (see ``fgslam.factors_doppler``).
         """
-        i, j = self._require(i), self._require(j)
+        i, j = self._require_live(i), self._require_live(j)
         if i == j:
             raise InputError(f"velocity factor from pose {i} to itself")
         if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating, np.integer)) or not (
@@ -635,7 +658,7 @@ class Backend:
         Recorded in :attr:`edges` as ``ODOMETRY`` with ``scaled=True``, ``scale_segment`` and the raw measurement;
         multiply its translation by ``odometry_scale(segment)`` to export it as a plain between-edge. The residual
         is in the body frame of ``x_i`` (``fgslam.factors_odometry``)."""
-        i, j = self._require(i), self._require(j)
+        i, j = self._require_live(i), self._require_live(j)
         seg = self._check_segment(segment)
         if seg >= len(self._scale_specs):
             if not self._scale_specs:
@@ -662,6 +685,8 @@ class Backend:
         seg = len(self._scale_specs) - 1 if segment is None else self._check_segment(segment)
         if seg >= len(self._scale_specs):
             raise InputError(f"odometry scale segment {seg} does not exist (segments 0..{len(self._scale_specs) - 1})")
+        if seg in self._frozen_scales:
+            return self._frozen_scales[seg]
         key = scale_key(seg)
         if key not in self._committed_keys:
             return float(self._initial.atVector(key)[0])
@@ -687,7 +712,7 @@ class Backend:
                            robust: Robust | RobustKernel | str | None = None) -> int:
         """Position-only prior (e.g. a GPS fix) on pose ``k``: world ``position_xy (2,)`` with a 2x2 world
         covariance, heading free (``fgslam.factors_gps``). Recorded as a ``PRIOR`` edge with ``translation_xy``."""
-        k = self._require(k)
+        k = self._require_live(k)
         z = _vector(position_xy, 2, f"position prior on pose {k}")
         cov = _covariance(covariance_xy, 2, f"position prior covariance of pose {k}")
         robust = as_robust(robust)
@@ -759,6 +784,145 @@ class Backend:
                 self._staged.removals.append(fid)
         self._graph_cache = None
 
+    # ------------------------------------------------------------------ marginalisation (fixed lag)
+    @property
+    @_locked
+    def frozen_indices(self) -> np.ndarray:
+        """Indices of the frozen (marginalised) poses, sorted ``(F,)``."""
+        return self._frozen_idx.copy()
+
+    @property
+    @_locked
+    def n_live_poses(self) -> int:
+        """Poses that are variables of the live iSAM2 graph (staged ones included), i.e. not frozen."""
+        return len(self._indices) - len(self._frozen_idx)
+
+    @property
+    def n_rebases(self) -> int:
+        """How many times :meth:`marginalize` restarted iSAM2."""
+        return self._n_rebases
+
+    def _frozen_between(self, i: int, j: int, fi: int, fj: int, meas: np.ndarray, cov: np.ndarray,
+                        robust: Robust | None) -> int:
+        """A between-measurement with one frozen end as a prior on the live end (module docstring)."""
+        if fi >= 0 and fj >= 0:
+            raise InputError(f"between-factor {i}->{j}: both poses are frozen (marginalised)")
+        z = pose2(meas)
+        if fi >= 0:  # x_j = x_i z: the frozen x_i's perturbation reaches x_j through Ad(z⁻¹)
+            live, frozen, row = j, i, fi
+            prior = pose2(self._frozen_xyt[fi]).compose(z)
+            ad = np.asarray(z.inverse().AdjointMap())
+            total = cov + ad @ self._frozen_cov[fi] @ ad.T
+        else:  # x_i = x_j z⁻¹ Exp(-Ad(z) δ)
+            live, frozen, row = i, j, fj
+            prior = pose2(self._frozen_xyt[fj]).compose(z.inverse())
+            ad = np.asarray(z.AdjointMap())
+            total = ad @ (cov + self._frozen_cov[fj]) @ ad.T
+        if self._frozen_row(live) >= 0:
+            raise InputError(f"pose {live} is frozen (marginalised)")
+        total = 0.5 * (total + total.T)
+        p = se2.as_poses(pose2_to_xyt(prior))
+        spec = {"type": "prior", "i": live, "measured": p.tolist(), "cov": total.tolist(),
+                "robust": _robust_spec(robust)}
+        return self._stage(spec, Edge(EdgeKind.PRIOR, live, -1, p, total, robust, frozen_from=frozen))
+
+    @_locked
+    def marginalize(self, indices) -> int:
+        """Freeze the committed poses ``indices`` (fixed-lag smoothing; the contract is in the module docstring).
+
+        Every live factor touching them (and odometry-scale segments whose every scaled odometry would be
+        marginalised, except the newest segment) is replaced by one ``LinearContainerFactor``: their joint
+        Gaussian marginal on the variables they share with the rest (the separator), linearised at the current
+        estimate, a proper first-order marginalisation when that separator cuts the frozen variables off from the
+        rest. iSAM2 restarts from the current estimate with the remaining factors (one batch elimination of the
+        live graph), so the live graph, the memory and the cost per update stay bounded by the window. The records
+        of the replaced factors are dropped (``edges``, ``remove_factors`` no longer know them). Needs no staged
+        changes (call :meth:`update` first). Returns the number of poses frozen."""
+        if not self._staged.empty():
+            raise InputError("marginalize: commit the staged changes with update() first")
+        try:
+            raw = [int(k) for k in np.atleast_1d(np.asarray(indices)).reshape(-1)] if np.size(indices) else []
+        except (TypeError, ValueError):
+            raise InputError(f"marginalize: indices must be pose indices, got {indices!r}") from None
+        todo = sorted({self._require_live(k) for k in raw})
+        if not todo:
+            return 0
+        if len(todo) == self.n_live_poses:
+            raise InputError("marginalize: at least one pose must stay live")
+        est = self._current()
+        gone = {pose_key(k) for k in todo}
+        live_recs = [r for r in self._records.values() if not r.removed]
+        keys_of = {r.id: [int(key) for key in r.factor.keys()] for r in live_recs}
+        newest = len(self._scale_specs) - 1
+        for seg in range(len(self._scale_specs) - 1):
+            key = scale_key(seg)
+            if seg in self._frozen_scales or seg == newest:
+                continue
+            odo = [keys_of[r.id] for r in live_recs if key in keys_of[r.id] and r.spec is not None
+                   and r.spec["type"] == "scaled_odometry"]
+            if odo and all(kk in gone for ks in odo for kk in ks if kk != key):
+                gone.add(key)
+        touching = [r for r in live_recs if any(key in gone for key in keys_of[r.id])]
+        sub = gtsam.NonlinearFactorGraph()
+        for r in touching:
+            sub.add(r.factor)
+        ordering = gtsam.Ordering()
+        for key in sorted(gone):
+            ordering.push_back(key)
+        try:
+            _, rest = sub.linearize(est).eliminatePartialSequential(ordering)
+            covs = np.array([np.asarray(self._isam.marginalCovariance(pose_key(k))) for k in todo])
+        except RuntimeError as exc:
+            raise FgslamError(f"marginalize: eliminating poses {todo[0]}..{todo[-1]} failed: {_one_line(exc)}") from None
+        # the frozen store (sorted by index), then the records
+        xyt = np.array([pose2_to_xyt(est.atPose2(pose_key(k))) for k in todo])
+        idx = np.concatenate([self._frozen_idx, np.asarray(todo, dtype=np.int64)])
+        order = np.argsort(idx, kind="stable")
+        self._frozen_idx = idx[order]
+        self._frozen_xyt = np.concatenate([self._frozen_xyt, xyt])[order]
+        self._frozen_cov = np.concatenate([self._frozen_cov, covs])[order]
+        for key in gone:
+            if scale_segment(key) >= 0:
+                self._frozen_scales[scale_segment(key)] = float(est.atVector(key)[0])
+        for r in touching:
+            del self._records[r.id]
+        for fid in [fid for fid, r in self._records.items() if r.removed]:
+            del self._records[fid]  # committed removals: kept only for the replay, which restarts here
+        self._n_removed = 0
+        if rest.size() > 0:
+            marginal = gtsam.HessianFactor(rest)
+            point = gtsam.Values()
+            for key in marginal.keys():
+                if scale_segment(int(key)) >= 0:
+                    point.insert(int(key), est.atVector(int(key)))
+                else:
+                    point.insert(int(key), est.atPose2(int(key)))
+            graph = gtsam.NonlinearFactorGraph()
+            graph.add(gtsam.LinearContainerFactor(marginal, point))
+            self._stage({"type": "marginal", "serialized": graph.serialize()}, None, factor=graph.at(0))
+            self._staged = _Staged()
+        for key in gone:  # frozen poses stay in indices / has_pose; their initial guesses go
+            if self._initial.exists(key):
+                self._initial.erase(key)
+            if scale_segment(key) < 0:
+                del self._initial_xyt[_pose_index(key)]
+        live_keys = sorted(int(key) for key in est.keys() if int(key) not in gone)
+        self._base = gtsam.Values()
+        for key in live_keys:
+            if scale_segment(key) >= 0:
+                self._base.insert(key, est.atVector(key))
+            else:
+                self._base.insert(key, est.atPose2(key))
+        step = _Step(tuple(sorted(self._records)), tuple(live_keys), (), 1 + self.config.extra_updates,
+                     live_keys[0] if live_keys else None, base=True)
+        self._committed_keys = set(live_keys)
+        self._log = []
+        self._isam = self._new_isam()
+        self._apply(self._isam, step)
+        self._commit(step)
+        self._n_rebases += 1
+        return len(todo)
+
     # ------------------------------------------------------------------ solving
     @_locked
     def update(self) -> None:
@@ -798,11 +962,12 @@ class Backend:
         for fid in step.added:
             graph.add(self._records[fid].factor)
         values = gtsam.Values()
+        start = self._base if step.base else self._initial
         for key in step.keys:
             if scale_segment(key) >= 0:
-                values.insert(key, self._initial.atVector(key))
+                values.insert(key, start.atVector(key))
             else:
-                values.insert(key, self._initial.atPose2(key))
+                values.insert(key, start.atPose2(key))
         removed = [self._records[fid].slot for fid in step.removed]
         if step.added or step.keys or removed:
             result = isam.update(graph, values, removed)
@@ -972,13 +1137,24 @@ class Backend:
     def estimate(self) -> np.ndarray:
         """Estimate ``poses_xyt (N,3)`` at the last update, in the order of :attr:`indices` (staged poses at their
         initial guesses). Never changes state."""
-        values = self._merged_current()
-        return np.array([pose2_to_xyt(values.atPose2(pose_key(k))) for k in self._indices]).reshape(-1, 3)
+        return self._poses_of(self._merged_current())
+
+    def _poses_of(self, values: gtsam.Values) -> np.ndarray:
+        """``(N,3)`` in the order of :attr:`indices`: frozen poses from their store, the others from ``values``."""
+        out = np.empty((len(self._indices), 3))
+        for n, k in enumerate(self._indices):
+            row = self._frozen_row(k)
+            out[n] = self._frozen_xyt[row] if row >= 0 else pose2_to_xyt(values.atPose2(pose_key(k)))
+        return out
 
     @_locked
     def pose(self, k: int) -> np.ndarray:
-        """Estimate of pose ``k`` ``(3,)`` at the last update (its initial guess while staged). Never changes state."""
+        """Estimate of pose ``k`` ``(3,)`` at the last update (its initial guess while staged; a frozen pose's estimate
+        when it was frozen). Never changes state."""
         k = self._require(k)
+        row = self._frozen_row(k)
+        if row >= 0:
+            return self._frozen_xyt[row].copy()
         key = pose_key(k)
         if key not in self._committed_keys:
             return pose2_to_xyt(self._initial.atPose2(key))
@@ -993,8 +1169,10 @@ class Backend:
         default) or world axes ``(x, y, θ)`` with ``frame="world"``. Never changes state."""
         frame = _as_enum(frame, CovarianceFrame, "frame")
         k = self._require_committed(k)
+        row = self._frozen_row(k)
         try:
-            cov = np.asarray(self._isam.marginalCovariance(pose_key(k)))
+            cov = (self._frozen_cov[row].copy() if row >= 0
+                   else np.asarray(self._isam.marginalCovariance(pose_key(k))))
         except RuntimeError as exc:
             raise FgslamError(f"marginal covariance of pose {k} failed: {_one_line(exc)}") from None
         if frame is CovarianceFrame.WORLD:
@@ -1022,6 +1200,9 @@ class Backend:
             raise InputError("joint covariance: no pose index given")
         if len(set(idx)) != len(idx):
             raise InputError(f"joint covariance: repeated pose index in {idx}")
+        frozen = [k for k in idx if self._frozen_row(k) >= 0]
+        if frozen:
+            raise InputError(f"joint covariance: pose {frozen[0]} is frozen (marginalised); only its own marginal is kept")
         keys = [pose_key(k) for k in idx]
         try:
             joint = self._isam.jointMarginalCovariance(keys)
@@ -1094,7 +1275,7 @@ class Backend:
                 iterations = int(optimizer.iterations())
         except RuntimeError as exc:
             raise FgslamError(f"batch optimisation failed: {_one_line(exc)}") from None
-        poses = np.array([pose2_to_xyt(result.atPose2(pose_key(k))) for k in self._indices]).reshape(-1, 3)
+        poses = self._poses_of(result)
         return BatchResult(
             indices=self.indices,
             poses_xyt=poses,
@@ -1113,6 +1294,8 @@ class Backend:
         """
         if self.n_poses == 0:
             raise FgslamError("cannot initialise an empty graph")
+        if len(self._frozen_idx):
+            raise FgslamError("LAGO needs the whole graph: some poses were marginalised (Backend.marginalize)")
         graph = gtsam.NonlinearFactorGraph()
         priors = []
         for e in self.edges:
@@ -1153,7 +1336,8 @@ class Backend:
                              "serialised by GTSAM (a CustomFactor?); remove it or rebuild it after load")
         variables = []
         for k in self._indices:
-            variables.append({"pose": k, "initial": self._initial_xyt[k]})
+            if self._frozen_row(k) < 0:
+                variables.append({"pose": k, "initial": self._initial_xyt[k]})
         factors = []
         for r in self._records.values():
             e = r.edge
@@ -1162,7 +1346,6 @@ class Backend:
                 "spec": r.spec,
                 "kind": None if e is None else e.kind.value,
             })
-        est = self._merged_current()
         doc = {
             "format": "fgslam-backend-session",
             "version": SAVE_FORMAT_VERSION,
@@ -1171,11 +1354,21 @@ class Backend:
             "poses": variables,
             "factors": factors,
             "steps": [[list(s.added), [self._key_ref(k) for k in s.keys], list(s.removed), s.iterations,
-                       None if s.probe is None else self._key_ref(s.probe)] for s in self._log],
+                       None if s.probe is None else self._key_ref(s.probe), s.base] for s in self._log],
+            "order": list(self._indices),
+            "scale_specs": list(self._scale_specs),
+            "frozen": {"indices": self._frozen_idx.tolist(), "poses_xyt": self._frozen_xyt.tolist(),
+                       "cov": self._frozen_cov.tolist(),
+                       "scales": [[seg, v] for seg, v in sorted(self._frozen_scales.items())],
+                       "rebases": self._n_rebases},
+            "base": [[self._key_ref(int(key)), (pose2_to_xyt(self._base.atPose2(int(key))).tolist()
+                                                if scale_segment(int(key)) < 0
+                                                else [float(self._base.atVector(int(key))[0])])]
+                     for key in self._base.keys()],
             "staged": {"factors": list(self._staged.records), "poses": list(self._staged.poses),
                        "scales": list(self._staged.scales), "removals": list(self._staged.removals)},
             "estimate": {"poses_xyt": self.estimate().tolist(),
-                         "scales": [float(est.atVector(scale_key(s))[0]) for s in range(len(self._scale_specs))]},
+                         "scales": self.odometry_scales().tolist()},
         }
         path = Path(path)
         try:
@@ -1215,9 +1408,9 @@ class Backend:
             raise InputError(f"not a JSON session file: {exc}", path=path) from None
         if not isinstance(doc, dict) or doc.get("format") != "fgslam-backend-session":
             raise InputError("not an fgslam backend session (missing format field)", path=path)
-        if doc.get("version") not in (1, SAVE_FORMAT_VERSION):
+        if doc.get("version") not in (1, 2, SAVE_FORMAT_VERSION):
             raise InputError(f"session format version {doc.get('version')!r} is not supported "
-                             f"(this fgslam reads versions 1 and {SAVE_FORMAT_VERSION})", path=path)
+                             f"(this fgslam reads versions 1 to {SAVE_FORMAT_VERSION})", path=path)
         try:
             backend = cls(BackendConfig(**doc["config"]))
             backend._restore(doc)
@@ -1238,6 +1431,16 @@ class Backend:
         return backend
 
     def _restore(self, doc: dict) -> None:
+        frozen = doc.get("frozen")
+        if frozen is not None:
+            self._frozen_idx = np.asarray(frozen["indices"], dtype=np.int64).reshape(-1)
+            self._frozen_xyt = np.asarray(frozen["poses_xyt"], dtype=float).reshape(-1, 3)
+            self._frozen_cov = np.asarray(frozen["cov"], dtype=float).reshape(-1, 3, 3)
+            self._frozen_scales = {int(seg): float(v) for seg, v in frozen["scales"]}
+            self._n_rebases = int(frozen["rebases"])
+            for ref, value in doc["base"]:
+                key = self._key_of_ref(ref)
+                self._base.insert(key, np.array(value, dtype=float) if scale_segment(key) >= 0 else pose2(value))
         for p in doc["poses"]:
             k = self._check_index(p["pose"])
             self._index_set.add(k)
@@ -1245,9 +1448,17 @@ class Backend:
             init = _vector(p["initial"], 3, f"initial guess of pose {k}")  # saved already wrapped: not again
             self._initial.insert(pose_key(k), pose2(init))
             self._initial_xyt[k] = init.tolist()
+        if "order" in doc:  # version 3: frozen poses are in the order but have no initial guess
+            self._indices = [self._check_index(k) for k in doc["order"]]
+            self._index_set = set(self._indices)
+        if "scale_specs" in doc:  # version 3: the specs of marginalised segments have no record left
+            self._scale_specs = list(doc["scale_specs"])
+            for seg, spec in enumerate(self._scale_specs):
+                if seg not in self._frozen_scales:
+                    self._initial.insert(scale_key(seg), np.array([float(spec["initial"])]))
         for f in doc["factors"]:
             spec = f["spec"]
-            if spec["type"] in ("scale_prior", "scale_walk"):
+            if spec["type"] in ("scale_prior", "scale_walk") and "scale_specs" not in doc:
                 self._initial.insert(scale_key(spec.get("segment", 0)), np.array([float(spec["initial"])]))
                 self._scale_specs.append(spec)
             factor = _build_factor(spec)
@@ -1256,9 +1467,9 @@ class Backend:
             self._records[fid] = _Record(fid, edge if edge is None else _with_id(edge, fid), factor, spec)
         self._next_id = int(doc["next_id"])
         key = self._key_of_ref
-        for added, refs, removed, iterations, probe in doc["steps"]:
+        for added, refs, removed, iterations, probe, *base in doc["steps"]:
             step = _Step(tuple(int(a) for a in added), tuple(key(r) for r in refs), tuple(int(r) for r in removed),
-                         int(iterations), None if probe is None else key(probe))
+                         int(iterations), None if probe is None else key(probe), bool(base and base[0]))
             self._apply(self._isam, step)
             self._commit(step)
         st = doc["staged"]
@@ -1345,7 +1556,8 @@ class Backend:
             raise InputError(f"expected ({self.n_poses}, 3) poses, got {poses.shape}")
         values = gtsam.Values()
         for k, p in zip(self._indices, poses):
-            values.insert(pose_key(k), pose2(p))
+            if self._frozen_row(k) < 0:  # frozen poses are no variables of the live graph
+                values.insert(pose_key(k), pose2(p))
         return values
 
     @staticmethod
@@ -1368,8 +1580,23 @@ class Backend:
             raise InputError(f"pose {k} does not exist (add it with add_pose first)")
         return k
 
+    def _require_live(self, k: int) -> int:
+        k = self._require(k)
+        if self._frozen_row(k) >= 0:
+            raise InputError(f"pose {k} is frozen (marginalised out of the window): no factor can be added on it")
+        return k
+
+    def _frozen_row(self, k: int) -> int:
+        """Row of pose ``k`` in the frozen store, or -1."""
+        if not len(self._frozen_idx):
+            return -1
+        row = int(np.searchsorted(self._frozen_idx, k))
+        return row if row < len(self._frozen_idx) and self._frozen_idx[row] == k else -1
+
     def _require_committed(self, k: int) -> int:
         k = self._require(k)
+        if self._frozen_row(k) >= 0:
+            return k
         if pose_key(k) not in self._committed_keys:
             raise InputError(f"pose {k} is staged: it has no marginal before update()")
         return k
