@@ -11,8 +11,9 @@ follows the other jobs' load, the CPU time much less), the iSAM2 update time per
 submaps kept, and the accuracy (Error_X, RMSE_Y, RMSE_θ, ATE against the simulated ground truth).
 
 Variants, run on the same log in the same process (so their ratios are measured together):
-``segments`` = the default (piecewise odometry scale, ``OdometryConfig.scale_segment_m``, and the 5 cm translation
-relinearisation threshold ``BackendConfig.relinearize_threshold_xy``), ``single`` = the default before them (one
+``segments`` = the default (piecewise odometry scale, ``OdometryConfig.scale_segment_m``, the 25 cm translation
+relinearisation threshold ``BackendConfig.relinearize_threshold_xy`` and the fixed-lag window ``WindowConfig``,
+``--window-m`` overrides its length), ``full`` = the default with the full graph (``window.length_m = 0``), ``single`` = the default before them (one
 scale variable for the whole run, 1 cm relinearisation threshold for x, y, θ; its cost grows with the run, so
 ``--single-max-m`` skips it on longer logs), ``single-xy`` = one scale with the new thresholds (which of the two
 changes does what). ``--log L=DIR`` replays a log written by
@@ -51,11 +52,16 @@ r = run_radar_pipeline(log, RadarPipelineConfig())
 print(time.perf_counter() - t0, time.process_time() - c0)
 """
 
-VARIANTS = ("segments", "single", "single-xy")
+VARIANTS = ("segments", "full", "single", "single-xy")
 
 
-def variant_config(name: str, segment_m: float | None, walk: float | None) -> TunnelSlamConfig:
+def variant_config(name: str, segment_m: float | None, walk: float | None,
+                   window_m: float | None = None) -> TunnelSlamConfig:
     cfg = TunnelSlamConfig()
+    if window_m is not None:
+        cfg = replace(cfg, window=replace(cfg.window, length_m=window_m))
+    if name == "full":  # the default with the full graph (no fixed lag)
+        cfg = replace(cfg, window=replace(cfg.window, length_m=0.0))
     if name == "single":  # the default before the piecewise scale: one scale, 1 cm relinearisation for x, y, θ
         return replace(cfg, odometry=replace(cfg.odometry, scale_segment_m=0.0), backend=BackendConfig())
     if name == "single-xy":  # one scale with today's relinearisation thresholds (separates the two changes)
@@ -85,6 +91,7 @@ def replay(log, cfg: TunnelSlamConfig) -> dict:
     cpu = np.zeros(log.n_scans)
     key = np.zeros(log.n_scans, dtype=bool)
     kept = 0
+    live = 0
     t0, c0 = time.perf_counter(), time.process_time()
     for k in range(log.n_scans):
         rows = log.scan_rows(k)
@@ -95,6 +102,8 @@ def replay(log, cfg: TunnelSlamConfig) -> dict:
         cpu[k] = time.process_time() - tc
         key[k] = est.keyframe
         kept = max(kept, len(slam.submaps.finished))
+        if est.keyframe:
+            live = max(live, slam.backend.n_live_poses)
     ts = time.process_time()
     slam.finish()
     finish_s = time.process_time() - ts
@@ -118,6 +127,8 @@ def replay(log, cfg: TunnelSlamConfig) -> dict:
         "cpu_per_hundredth_ms": [float(np.mean(c)) * 1e3 for c in np.array_split(cpu, 100)],
         "update_cpu_s_per_tenth": upd_t, "max_finished_submaps_kept": int(kept),
         "scale_segments": int(slam.backend.n_scale_segments),
+        "window_m": cfg.window.length_m, "rebases": int(slam.backend.n_rebases), "max_live_poses": int(live),
+        "cpu_max_ms": float(cpu.max() * 1e3),
         "error_x": m["error_x"], "rmse_y": m["rmse_y"], "rmse_theta": m["rmse_theta"], "ate": m["ate"],
     }
 
@@ -155,6 +166,7 @@ def main() -> int:
     ap.add_argument("--single-max-m", type=float, default=500.0, help="run the single-scale variant up to this length")
     ap.add_argument("--scale-segment-m", type=float, default=None, help="override OdometryConfig.scale_segment_m")
     ap.add_argument("--scale-walk", type=float, default=None, help="override OdometryConfig.scale_walk_per_sqrt_m")
+    ap.add_argument("--window-m", type=float, default=None, help="override WindowConfig.length_m (0: full graph)")
     ap.add_argument("--log", action="append", default=[], metavar="L=DIR", help="replay DIR for length L")
     ap.add_argument("--base", default=None, help="checkout of the pre-online commit (runs the old batch pipeline)")
     ap.add_argument("--out", default=None)
@@ -175,7 +187,7 @@ def main() -> int:
         for variant in args.variants:
             if variant.startswith("single") and length > args.single_max_m:
                 continue
-            r = replay(log, variant_config(variant, args.scale_segment_m, args.scale_walk))
+            r = replay(log, variant_config(variant, args.scale_segment_m, args.scale_walk, args.window_m))
             r.update(variant=variant, length_m=length, load_after=os.getloadavg()[0],
                      scale_segment_m=args.scale_segment_m, scale_walk_per_sqrt_m=args.scale_walk)
             if args.base and variant == "segments":
@@ -190,7 +202,9 @@ def main() -> int:
                   f"({r['x_real_time']:.1f}x wall), CPU per-tenth ms {['%.2f' % v for v in r['cpu_per_tenth_ms']]}, "
                   f"last/2nd tenth {r['cpu_flat_ratio']:.2f}, iSAM2 CPU s per tenth "
                   f"{['%.1f' % v for v in r['update_cpu_s_per_tenth']]}, Error_X {r['error_x']:.3f} m RMSE_Y "
-                  f"{r['rmse_y']:.4f} m RMSE_theta {r['rmse_theta']:.4f} rad, load {r['load_after']:.1f}", flush=True)
+                  f"{r['rmse_y']:.4f} m RMSE_theta {r['rmse_theta']:.4f} rad, window {r['window_m']:g} m, "
+                  f"{r['rebases']} rebases, max live poses {r['max_live_poses']}, max CPU per call "
+                  f"{r['cpu_max_ms']:.0f} ms, load {r['load_after']:.1f}", flush=True)
             if args.out:  # after every run: a long benchmark that is stopped keeps what it measured
                 Path(args.out).write_text(json.dumps(results, indent=1) + "\n", encoding="utf-8")
             if args.plot:

@@ -1354,7 +1354,8 @@ class Backend:
             "poses": variables,
             "factors": factors,
             "steps": [[list(s.added), [self._key_ref(k) for k in s.keys], list(s.removed), s.iterations,
-                       None if s.probe is None else self._key_ref(s.probe), s.base] for s in self._log],
+                       None if s.probe is None else self._key_ref(s.probe)] + ([True] if s.base else [])
+                      for s in self._log],
             "order": list(self._indices),
             "scale_specs": list(self._scale_specs),
             "frozen": {"indices": self._frozen_idx.tolist(), "poses_xyt": self._frozen_xyt.tolist(),

@@ -77,6 +77,7 @@ __all__ = [
     "ShadowGateConfig",
     "MatchingConfig",
     "MapConfig",
+    "WindowConfig",
     "TunnelSlamConfig",
     "ScanEstimate",
     "TunnelRunResult",
@@ -254,6 +255,35 @@ class MapConfig:
 
 
 @dataclass(frozen=True)
+class WindowConfig:
+    """Fixed-lag smoothing of long runs (smoother modes): keyframes more than ``length_m`` metres of path behind
+    the newest are marginalised out of the live graph (:meth:`fgslam.backend.Backend.marginalize`), checked every
+    ``every_m`` metres (so the live graph spans ``length_m`` to ``length_m + every_m``). Frozen keyframes keep their
+    estimate of that moment; a later match against a submap anchored on one becomes a prior on the new keyframe
+    (fgslam/docs/factors.md, "Marginalisation"). ``length_m = 0``: the full graph (cost and memory grow with the
+    run). Path metres are odometry metres with odometry, else the estimated path. The default 200 m is longer than
+    every demo run (their outputs are those of the full graph) and bounds the per-keyframe cost and the memory of
+    long tunnels (benchmarks/results/online_latency.md, memory.md)."""
+
+    length_m: float = 200.0
+    every_m: float = 50.0
+
+    def __post_init__(self) -> None:
+        for name in ("length_m", "every_m"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ConfigError(f"window.{name} must be a finite number, got {v!r}")
+        if self.length_m < 0:
+            raise ConfigError(f"window.length_m must be >= 0 (0: full graph), got {self.length_m}")
+        if not self.every_m > 0:
+            raise ConfigError(f"window.every_m must be > 0, got {self.every_m}")
+
+    @property
+    def enabled(self) -> bool:
+        return self.length_m > 0
+
+
+@dataclass(frozen=True)
 class TunnelSlamConfig:
     """The resolved configuration of a tunnel radar run (saved as ``config.yaml``)."""
 
@@ -269,6 +299,7 @@ class TunnelSlamConfig:
     backend: BackendConfig = field(default_factory=lambda: BackendConfig(relinearize_threshold_xy=0.25,
                                                                          wildfire_threshold=0.01))
     map: MapConfig = field(default_factory=MapConfig)
+    window: WindowConfig = field(default_factory=WindowConfig)
     start_sigma_xyt: tuple[float, float, float] = (0.01, 0.01, 0.002)
     # keyframes: one graph pose per ``scans_per_frame`` scans, their detections motion-compensated into the
     # keyframe's robot frame (``csm-s2s`` then matches keyframe to keyframe; 1 = the paper's scan to scan)
@@ -435,6 +466,9 @@ class _Growing:
     def __getitem__(self, index):
         return self._a[: self._n][index]
 
+    def __setitem__(self, index, value) -> None:
+        self._a[: self._n][index] = value
+
     def _reserve(self, n: int) -> None:
         if n > len(self._a):
             grown = np.empty((max(n, 2 * len(self._a)), *self._a.shape[1:]), dtype=self._a.dtype)
@@ -529,14 +563,17 @@ class TunnelRadarSlam:
         self._has_odo: bool | None = None
         # keyframes
         self._buffer: list[_ScanIn] = []
-        self._keys: list[int] = []  # key (first scan index) of every processed keyframe
-        self._keys_xyt: list[np.ndarray] = []  # latest estimate of each keyframe (world)
+        self._keys = _Growing((), np.int64)  # key (first scan index) of every processed keyframe
+        self._keys_xyt = _Growing((3,))  # latest estimate of each keyframe (world)
+        # fixed lag: (key, path metres) of the live keyframes, oldest first, and the path metres at the last check
+        self._live: list[tuple[int, float]] = []
+        self._window_checked = 0.0
         self._key_cov = np.full((3, 3), np.nan)
         self._prev_scan: Scan | None = None
         self._scale = 1.0  # the newest scale segment's estimate (prediction, scans after the last keyframe)
         self._segment = 0  # the newest scale segment
         self._segment_start = 0.0  # odometry metres where it began
-        self._key_segment: list[int] = []  # per keyframe: the scale segment of the odometry factor ending at it
+        self._key_segment = _Growing((), np.int64)  # per keyframe: the scale segment of the odometry factor ending at it
         self._travel = 0.0  # metres along the path at the last scan (odometry) / keyframe (estimates)
         self._frame: np.ndarray | None = None
         self._start: np.ndarray | None = None
@@ -814,7 +851,8 @@ class TunnelRadarSlam:
         if self.loops is not None:
             self.loops.record_travel(k, self._travel)
             if scan is not None and self.loops.query(backend, k, scan.points_xy):
-                est = self._keys_xyt[-1] = backend.pose(k)
+                est = backend.pose(k)
+                self._keys_xyt[-1] = est
         self.submaps.add(k, scan, est)
         if self.submaps.ready:
             sm = self.submaps.finish(backend.pose if smoother else self._key_pose)
@@ -822,7 +860,25 @@ class TunnelRadarSlam:
                 self.loops.add_submap(sm, k)
         self._prev_scan = scan
         self._key_cov = self._covariance(k, est)
+        if smoother and cfg.window.enabled:
+            self._retire(k)
         return k
+
+    def _retire(self, k: int) -> None:
+        """Fixed lag (:class:`WindowConfig`): every ``every_m`` metres of path, marginalise the keyframes more than
+        ``length_m`` behind keyframe ``k`` (just added and updated)."""
+        win = self.config.window
+        self._live.append((k, self._travel))
+        if self._travel - self._window_checked < win.every_m:
+            return
+        self._window_checked = self._travel
+        horizon = self._travel - win.length_m
+        n = 0
+        while n < len(self._live) - 1 and self._live[n][1] < horizon:
+            n += 1
+        if n:
+            self.backend.marginalize([key for key, _ in self._live[:n]])
+            del self._live[:n]
 
     def _key_pose(self, key: int) -> np.ndarray:
         return self._keys_xyt[key // self.config.scans_per_frame]  # keys are f · scans_per_frame
