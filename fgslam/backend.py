@@ -1362,7 +1362,8 @@ class Backend:
                        "cov": self._frozen_cov.tolist(),
                        "scales": [[seg, v] for seg, v in sorted(self._frozen_scales.items())],
                        "rebases": self._n_rebases},
-            "base": [[self._key_ref(int(key)), (pose2_to_xyt(self._base.atPose2(int(key))).tolist()
+            # base poses as x, y, cos, sin: rebuilt from θ the rotation could differ by an ulp (no exact replay)
+            "base": [[self._key_ref(int(key)), (_pose_xycs(self._base.atPose2(int(key)))
                                                 if scale_segment(int(key)) < 0
                                                 else [float(self._base.atVector(int(key))[0])])]
                      for key in self._base.keys()],
@@ -1441,7 +1442,8 @@ class Backend:
             self._n_rebases = int(frozen["rebases"])
             for ref, value in doc["base"]:
                 key = self._key_of_ref(ref)
-                self._base.insert(key, np.array(value, dtype=float) if scale_segment(key) >= 0 else pose2(value))
+                self._base.insert(key, np.array(value, dtype=float) if scale_segment(key) >= 0 else
+                                  gtsam.Pose2(gtsam.Rot2.fromCosSin(value[2], value[3]), gtsam.Point2(value[0], value[1])))
         for p in doc["poses"]:
             k = self._check_index(p["pose"])
             self._index_set.add(k)
@@ -1601,6 +1603,10 @@ class Backend:
         if pose_key(k) not in self._committed_keys:
             raise InputError(f"pose {k} is staged: it has no marginal before update()")
         return k
+
+
+def _pose_xycs(p: gtsam.Pose2) -> list[float]:
+    return [float(p.x()), float(p.y()), float(p.rotation().c()), float(p.rotation().s())]
 
 
 def _with_id(edge: Edge, fid: int) -> Edge:
