@@ -6,7 +6,8 @@
 For each length: ``fgslam simulate tunnel LOG --seed S --length L`` (simulated, straight, the given seed), then
 ``fgslam run LOG --out OUT --quiet`` (csm, rail + odometry, the defaults unless ``--config``), each in its own
 subprocess. Per process: peak resident memory (``ru_maxrss`` of that child from ``os.wait4``), wall time and CPU
-time (user + system); for the run also the scans, detections, Error_X / RMSE_Y from its report.json and the
+time (user + system), and the RSS sampled every 2 s (``rss_mb_samples``, to see it during the replay); for the
+run also the scans, detections, Error_X / RMSE_Y from its report.json and the
 memory per scan above the peak of a tiny run (``--base-length``, default 5 m: the interpreter, numpy, GTSAM,
 matplotlib and numba's compiled code). Times are on a shared machine: label them "loaded".
 """
@@ -24,20 +25,37 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def measured(cmd: list[str], log_file: Path) -> dict:
+def _rss_mb(pid: int) -> float | None:
+    try:
+        with open(f"/proc/{pid}/statm") as fh:
+            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def measured(cmd: list[str], log_file: Path, sample_s: float = 2.0) -> dict:
     """Run ``cmd`` (output into ``log_file``) and return its peak RSS (MB), wall and CPU seconds: the rusage of
-    that child alone (``os.wait4``), not of every child of this script."""
+    that child alone (``os.wait4``), not of every child of this script; and its RSS sampled every ``sample_s``
+    seconds (``rss_mb_samples``: [seconds since start, MB])."""
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     t0 = time.perf_counter()
+    samples = []
     with log_file.open("w") as fh:
         proc = subprocess.Popen(cmd, env=env, stdout=fh, stderr=subprocess.STDOUT)
-        _, status, ru = os.wait4(proc.pid, 0)
+        while True:
+            pid, status, ru = os.wait4(proc.pid, os.WNOHANG)
+            if pid:
+                break
+            rss = _rss_mb(proc.pid)
+            if rss is not None:
+                samples.append([round(time.perf_counter() - t0, 1), round(rss, 1)])
+            time.sleep(sample_s)
     proc.returncode = os.waitstatus_to_exitcode(status)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}):\n{log_file.read_text()[-2000:]}")
     return {"peak_rss_mb": round(ru.ru_maxrss / 1024.0, 1), "cpu_s": round(ru.ru_utime + ru.ru_stime, 1),
-            "wall_s": round(wall, 1)}
+            "wall_s": round(wall, 1), "rss_mb_samples": samples}
 
 
 def main() -> None:
@@ -68,7 +86,8 @@ def main() -> None:
                "detections": report["counts"]["detections"], "simulate": sim, "run": run,
                "error_x": m.get("error_x"), "rmse_y": m.get("rmse_y"), "config": args.config}
         rows.append(row)
-        print(json.dumps(row), flush=True)
+        print(json.dumps({k: v for k, v in row.items() if k not in ("simulate", "run")}
+                         | {"run_peak_rss_mb": run["peak_rss_mb"], "run_cpu_s": run["cpu_s"]}), flush=True)
     base = rows[0]
     for r in rows[1:]:
         extra = r["run"]["peak_rss_mb"] - base["run"]["peak_rss_mb"]

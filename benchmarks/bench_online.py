@@ -20,7 +20,9 @@ changes does what). ``--log L=DIR`` replays a log written by
 ``fgslam simulate tunnel DIR --length L`` instead of simulating it here (the simulator's memory grows with the
 length). ``--base DIR`` (a checkout of the commit before the online core, e.g. ``git archive 4dad50f | tar -x -C
 /tmp/base``) also runs the old batch pipeline on the same log in a subprocess. ``--plot`` writes the per-scan CPU
-time against the scan index (mean over blocks of 1 % of the run) as a PNG. Timings on a shared, loaded machine:
+time against the scan index (mean over blocks of 1 % of the run) as a PNG. The process's RSS is sampled at every 1 %
+of the scans (``rss_mb_by_scan``) and its slope over the second half is given in MB per 1,000 scans (the simulated
+log is in memory all along). Timings on a shared, loaded machine:
 compare ratios, not absolute numbers.
 """
 
@@ -74,6 +76,11 @@ def variant_config(name: str, segment_m: float | None, walk: float | None,
     return replace(cfg, odometry=odo)
 
 
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
 def replay(log, cfg: TunnelSlamConfig) -> dict:
     sensor = RadarSensorModel.from_meta(log.sensor)
     slam = TunnelRadarSlam(cfg, sensor, log.mount_xyt, rail=log.rail)
@@ -92,6 +99,8 @@ def replay(log, cfg: TunnelSlamConfig) -> dict:
     key = np.zeros(log.n_scans, dtype=bool)
     kept = 0
     live = 0
+    rss_at = set(np.linspace(0, log.n_scans - 1, 101).astype(int).tolist())
+    rss = []
     t0, c0 = time.perf_counter(), time.process_time()
     for k in range(log.n_scans):
         rows = log.scan_rows(k)
@@ -104,6 +113,8 @@ def replay(log, cfg: TunnelSlamConfig) -> dict:
         kept = max(kept, len(slam.submaps.finished))
         if est.keyframe:
             live = max(live, slam.backend.n_live_poses)
+        if k in rss_at:
+            rss.append([k, round(_rss_mb(), 1)])
     ts = time.process_time()
     slam.finish()
     finish_s = time.process_time() - ts
@@ -128,7 +139,9 @@ def replay(log, cfg: TunnelSlamConfig) -> dict:
         "update_cpu_s_per_tenth": upd_t, "max_finished_submaps_kept": int(kept),
         "scale_segments": int(slam.backend.n_scale_segments),
         "window_m": cfg.window.length_m, "rebases": int(slam.backend.n_rebases), "max_live_poses": int(live),
-        "cpu_max_ms": float(cpu.max() * 1e3),
+        "cpu_max_ms": float(cpu.max() * 1e3), "rss_mb_by_scan": rss,
+        # RSS growth over the second half of the replay, MB per 1,000 scans (least squares)
+        "rss_mb_per_1000_scans_2nd_half": float(1000.0 * np.polyfit(*np.asarray(rss[len(rss) // 2:]).T, 1)[0]),
         "error_x": m["error_x"], "rmse_y": m["rmse_y"], "rmse_theta": m["rmse_theta"], "ate": m["ate"],
     }
 
@@ -204,7 +217,8 @@ def main() -> int:
                   f"{['%.1f' % v for v in r['update_cpu_s_per_tenth']]}, Error_X {r['error_x']:.3f} m RMSE_Y "
                   f"{r['rmse_y']:.4f} m RMSE_theta {r['rmse_theta']:.4f} rad, window {r['window_m']:g} m, "
                   f"{r['rebases']} rebases, max live poses {r['max_live_poses']}, max CPU per call "
-                  f"{r['cpu_max_ms']:.0f} ms, load {r['load_after']:.1f}", flush=True)
+                  f"{r['cpu_max_ms']:.0f} ms, RSS slope (2nd half) {r['rss_mb_per_1000_scans_2nd_half']:.2f} MB per "
+                  f"1000 scans, load {r['load_after']:.1f}", flush=True)
             if args.out:  # after every run: a long benchmark that is stopped keeps what it measured
                 Path(args.out).write_text(json.dumps(results, indent=1) + "\n", encoding="utf-8")
             if args.plot:
