@@ -58,10 +58,12 @@ VARIANTS = ("segments", "full", "single", "single-xy")
 
 
 def variant_config(name: str, segment_m: float | None, walk: float | None,
-                   window_m: float | None = None) -> TunnelSlamConfig:
+                   window_m: float | None = None, window_every_m: float | None = None) -> TunnelSlamConfig:
     cfg = TunnelSlamConfig()
     if window_m is not None:
         cfg = replace(cfg, window=replace(cfg.window, length_m=window_m))
+    if window_every_m is not None:
+        cfg = replace(cfg, window=replace(cfg.window, every_m=window_every_m))
     if name == "full":  # the default with the full graph (no fixed lag)
         cfg = replace(cfg, window=replace(cfg.window, length_m=0.0))
     if name == "single":  # the default before the piecewise scale: one scale, 1 cm relinearisation for x, y, θ
@@ -139,6 +141,7 @@ def replay(log, cfg: TunnelSlamConfig) -> dict:
         "update_cpu_s_per_tenth": upd_t, "max_finished_submaps_kept": int(kept),
         "scale_segments": int(slam.backend.n_scale_segments),
         "window_m": cfg.window.length_m, "rebases": int(slam.backend.n_rebases), "max_live_poses": int(live),
+        "frozen_priors": int(slam.backend.n_frozen_priors), "loop_closure": slam.loops.stats if slam.loops else {},
         "cpu_max_ms": float(cpu.max() * 1e3), "rss_mb_by_scan": rss,
         # RSS growth over the second half of the replay, MB per 1,000 scans (least squares)
         "rss_mb_per_1000_scans_2nd_half": float(1000.0 * np.polyfit(*np.asarray(rss[len(rss) // 2:]).T, 1)[0]),
@@ -179,14 +182,16 @@ def main() -> int:
     ap.add_argument("--single-max-m", type=float, default=500.0, help="run the single-scale variant up to this length")
     ap.add_argument("--scale-segment-m", type=float, default=None, help="override OdometryConfig.scale_segment_m")
     ap.add_argument("--scale-walk", type=float, default=None, help="override OdometryConfig.scale_walk_per_sqrt_m")
+    ap.add_argument("--scene", default="straight", choices=["straight", "shuttle"], help="simulated motion")
     ap.add_argument("--window-m", type=float, default=None, help="override WindowConfig.length_m (0: full graph)")
+    ap.add_argument("--window-every-m", type=float, default=None, help="override WindowConfig.every_m")
     ap.add_argument("--log", action="append", default=[], metavar="L=DIR", help="replay DIR for length L")
     ap.add_argument("--base", default=None, help="checkout of the pre-online commit (runs the old batch pipeline)")
     ap.add_argument("--out", default=None)
     ap.add_argument("--plot", default=None)
     args = ap.parse_args()
     logs = {float(a.split("=", 1)[0]): a.split("=", 1)[1] for a in args.log}
-    results = {"simulated": {"seed": args.seed, "variant": "straight"}, "load_at_start": os.getloadavg()[0],
+    results = {"simulated": {"seed": args.seed, "variant": args.scene}, "load_at_start": os.getloadavg()[0],
                "runs": {}}
     for length in args.lengths:
         if length in logs:
@@ -196,11 +201,12 @@ def main() -> int:
         else:
             from frontends.sim.tunnel import default_config, simulate_tunnel
 
-            log = simulate_tunnel(default_config(seed=args.seed, length=length)).log
+            log = simulate_tunnel(default_config(seed=args.seed, length=length, variant=args.scene)).log
         for variant in args.variants:
             if variant.startswith("single") and length > args.single_max_m:
                 continue
-            r = replay(log, variant_config(variant, args.scale_segment_m, args.scale_walk, args.window_m))
+            r = replay(log, variant_config(variant, args.scale_segment_m, args.scale_walk, args.window_m,
+                                            args.window_every_m))
             r.update(variant=variant, length_m=length, load_after=os.getloadavg()[0],
                      scale_segment_m=args.scale_segment_m, scale_walk_per_sqrt_m=args.scale_walk)
             if args.base and variant == "segments":
@@ -209,14 +215,15 @@ def main() -> int:
                 wall, cpu = (float(v) for v in out.stdout.strip().splitlines()[-1].split())
                 r["old_pipeline_s"], r["old_pipeline_cpu_s"] = wall, cpu
             results["runs"][f"{length:g} m {variant}"] = r
-            print(f"{length:g} m {variant} (simulated, seed {args.seed}): {r['scans']} scans, {r['scale_segments']} "
+            print(f"{length:g} m {args.scene} {variant} (simulated, seed {args.seed}): {r['scans']} scans, {r['scale_segments']} "
                   f"scale segments, CPU p50 {r['cpu_p50_ms']:.2f} ms p99 {r['cpu_p99_ms']:.1f} ms (keyframes p99 "
                   f"{r['cpu_keyframe_p99_ms']:.1f} ms), {r['cpu_x_real_time']:.1f}x real time in CPU "
                   f"({r['x_real_time']:.1f}x wall), CPU per-tenth ms {['%.2f' % v for v in r['cpu_per_tenth_ms']]}, "
                   f"last/2nd tenth {r['cpu_flat_ratio']:.2f}, iSAM2 CPU s per tenth "
                   f"{['%.1f' % v for v in r['update_cpu_s_per_tenth']]}, Error_X {r['error_x']:.3f} m RMSE_Y "
                   f"{r['rmse_y']:.4f} m RMSE_theta {r['rmse_theta']:.4f} rad, window {r['window_m']:g} m, "
-                  f"{r['rebases']} rebases, max live poses {r['max_live_poses']}, max CPU per call "
+                  f"{r['rebases']} rebases, {r['frozen_priors']} priors from frozen anchors, loop closures accepted "
+                  f"{r['loop_closure'].get('accepted', 0)}, max live poses {r['max_live_poses']}, max CPU per call "
                   f"{r['cpu_max_ms']:.0f} ms, RSS slope (2nd half) {r['rss_mb_per_1000_scans_2nd_half']:.2f} MB per "
                   f"1000 scans, load {r['load_after']:.1f}", flush=True)
             if args.out:  # after every run: a long benchmark that is stopped keeps what it measured

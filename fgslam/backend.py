@@ -412,6 +412,7 @@ class Backend:
         self._frozen_scales: dict[int, float] = {}  # frozen odometry-scale segments
         self._base = gtsam.Values()  # linearisation point of the last rebase (the live variables at that moment)
         self._n_rebases = 0
+        self._n_frozen_priors = 0
 
     def _new_isam(self) -> gtsam.ISAM2:
         params = gtsam.ISAM2Params()
@@ -802,6 +803,11 @@ class Backend:
         """How many times :meth:`marginalize` restarted iSAM2."""
         return self._n_rebases
 
+    @property
+    def n_frozen_priors(self) -> int:
+        """Between-measurements to or from a frozen pose that became priors (staged ones included)."""
+        return self._n_frozen_priors
+
     def _frozen_between(self, i: int, j: int, fi: int, fj: int, meas: np.ndarray, cov: np.ndarray,
                         robust: Robust | None) -> int:
         """A between-measurement with one frozen end as a prior on the live end (module docstring)."""
@@ -824,7 +830,9 @@ class Backend:
         p = se2.as_poses(pose2_to_xyt(prior))
         spec = {"type": "prior", "i": live, "measured": p.tolist(), "cov": total.tolist(),
                 "robust": _robust_spec(robust)}
-        return self._stage(spec, Edge(EdgeKind.PRIOR, live, -1, p, total, robust, frozen_from=frozen))
+        fid = self._stage(spec, Edge(EdgeKind.PRIOR, live, -1, p, total, robust, frozen_from=frozen))
+        self._n_frozen_priors += 1
+        return fid
 
     @_locked
     def marginalize(self, indices) -> int:
@@ -1361,7 +1369,7 @@ class Backend:
             "frozen": {"indices": self._frozen_idx.tolist(), "poses_xyt": self._frozen_xyt.tolist(),
                        "cov": self._frozen_cov.tolist(),
                        "scales": [[seg, v] for seg, v in sorted(self._frozen_scales.items())],
-                       "rebases": self._n_rebases},
+                       "rebases": self._n_rebases, "frozen_priors": self._n_frozen_priors},
             # base poses as x, y, cos, sin: rebuilt from θ the rotation could differ by an ulp (no exact replay)
             "base": [[self._key_ref(int(key)), (_pose_xycs(self._base.atPose2(int(key)))
                                                 if scale_segment(int(key)) < 0
@@ -1440,6 +1448,7 @@ class Backend:
             self._frozen_cov = np.asarray(frozen["cov"], dtype=float).reshape(-1, 3, 3)
             self._frozen_scales = {int(seg): float(v) for seg, v in frozen["scales"]}
             self._n_rebases = int(frozen["rebases"])
+            self._n_frozen_priors = int(frozen.get("frozen_priors", 0))
             for ref, value in doc["base"]:
                 key = self._key_of_ref(ref)
                 self._base.insert(key, np.array(value, dtype=float) if scale_segment(key) >= 0 else

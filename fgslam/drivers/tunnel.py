@@ -104,7 +104,7 @@ def write_radar_outputs(
     hits_yaml.write_text(yaml.safe_dump(meta, sort_keys=False), encoding="utf-8")
     _map_png(out / "map.png", spec, grid, traj, log.groundtruth, result.frontend.value)
     cols = log.columns()
-    cols["class"] = result.classes.astype(str)
+    cols["class"] = result.classes  # the writer converts block by block (a whole-run str copy: 20 B per detection)
     cols["weight"] = result.weights
     write_detections_csv(out / "detections.csv", cols)
     if result.backend is not None:
