@@ -22,7 +22,11 @@ Per keyframe:
    odometry, unless ``long_baseline_with_odometry``); or keyframe-to-keyframe (``csm-s2s``;
    ``scans_per_frame=1`` is the paper's scan to scan);
 5. **iSAM2 update** (new factors only), the loop-closure search against finished submaps (shuttle runs) and the
-   insertion of the keyframe into the submap being built.
+   insertion of the keyframe into the submap being built;
+6. **fixed lag** (``config.window``, :class:`WindowConfig`): every ``every_m`` metres of path, the keyframes more
+   than ``length_m`` behind are marginalised out of the live graph (frozen at their estimate; a later match or
+   closure against a submap anchored on one becomes a prior on the new keyframe), so the cost per keyframe and the
+   graph's memory stay bounded on long runs; runs shorter than the window are the full graph exactly.
 
 Matching (not the map) ignores detections shadowed by a closer, stronger one at the same azimuth
 (:class:`ShadowGateConfig`): multipath ghosts, which slide along their ray as the robot moves and bias every match
