@@ -322,6 +322,9 @@ class TunnelSlamConfig:
         default_factory=lambda: CsmLoopMatcherConfig(
             table=LookupTableConfig(resolution=0.05, sigma=0.2), refine_window_xy_m=0.3, refine_window_theta_deg=1.5,
             covariance_scale=5.0,
+            # a cached submap table with its branch-and-bound pyramids is ~33 MB at 5 cm: 64 of them (the matcher's
+            # default) held 2.1 GB on a simulated 100 m shuttle (seed 1); the cache changes no result, only rebuilds
+            cache_size=8,
         )
     )
 
