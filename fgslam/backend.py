@@ -808,6 +808,28 @@ class Backend:
         """Between-measurements to or from a frozen pose that became priors (staged ones included)."""
         return self._n_frozen_priors
 
+    def _time_order(self, keys: set[int]) -> list[int]:
+        """``keys`` in time order: poses in insertion order, each odometry scale right after the last pose its
+        scaled odometry reaches (scales without one at the end)."""
+        rank = {pose_key(k): n for n, k in enumerate(self._indices)}
+        last: dict[int, int] = {}
+        for r in self._records.values():
+            if not r.removed and r.spec is not None and r.spec["type"] == "scaled_odometry":
+                key = scale_key(r.spec.get("segment", 0))
+                last[key] = max(last.get(key, -1), rank.get(pose_key(r.spec["j"]), -1))
+        order = sorted((k for k in keys if scale_segment(k) < 0), key=rank.__getitem__)
+        after: dict[int, list[int]] = {}
+        tail = []
+        for key in sorted(k for k in keys if scale_segment(k) >= 0):
+            (after.setdefault(last[key], []) if key in last else tail).append(key)
+        out = []
+        for key in order:
+            out.append(key)
+            out.extend(after.pop(rank[key], []))
+        for rest in after.values():
+            out.extend(rest)
+        return out + tail
+
     def _frozen_between(self, i: int, j: int, fi: int, fj: int, meas: np.ndarray, cov: np.ndarray,
                         robust: Robust | None) -> int:
         """A between-measurement with one frozen end as a prior on the live end (module docstring)."""
@@ -914,7 +936,7 @@ class Backend:
                 self._initial.erase(key)
             if scale_segment(key) < 0:
                 del self._initial_xyt[_pose_index(key)]
-        live_keys = sorted(int(key) for key in est.keys() if int(key) not in gone)
+        live_keys = self._time_order({int(key) for key in est.keys() if int(key) not in gone})
         self._base = gtsam.Values()
         for key in live_keys:
             if scale_segment(key) >= 0:
@@ -922,7 +944,7 @@ class Backend:
             else:
                 self._base.insert(key, est.atPose2(key))
         step = _Step(tuple(sorted(self._records)), tuple(live_keys), (), 1 + self.config.extra_updates,
-                     live_keys[0] if live_keys else None, base=True)
+                     live_keys[-1] if live_keys else None, base=True)
         self._committed_keys = set(live_keys)
         self._log = []
         self._isam = self._new_isam()
@@ -978,7 +1000,16 @@ class Backend:
                 values.insert(key, start.atPose2(key))
         removed = [self._records[fid].slot for fid in step.removed]
         if step.added or step.keys or removed:
-            result = isam.update(graph, values, removed)
+            if step.base:
+                # eliminate in the order of step.keys (time order): a batch COLAMD ordering leaves the newest poses
+                # deep in the Bayes tree, and every later update then re-eliminates most of it (simulated 500 m:
+                # iSAM2 time per update 5x that of the incrementally built tree of the same size)
+                groups = gtsam.KeyGroupMap()
+                for rank, key in enumerate(step.keys):
+                    groups.insert2(key, rank)
+                result = isam.update(graph, values, removed, groups)
+            else:
+                result = isam.update(graph, values, removed)
             for fid, slot in zip(step.added, result.getNewFactorsIndices()):
                 self._records[fid].slot = int(slot)
             extra = step.iterations - 1
