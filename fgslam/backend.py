@@ -777,6 +777,9 @@ class Backend:
             if rec.spec is not None and rec.spec["type"] in ("scale_prior", "scale_walk"):
                 raise InputError(f"remove_factors: factor {fid} ({self._describe(fid)}) cannot be removed: it defines "
                                  "an odometry-scale segment, which its scaled odometry needs")
+            if rec.spec is not None and rec.spec["type"] == "marginal":
+                raise InputError(f"remove_factors: factor {fid} is the marginal of the frozen poses: it cannot be "
+                                 "removed (the live graph would lose what the frozen part knew)")
         for fid in ids:
             if fid in self._staged.records:
                 self._staged.records.remove(fid)
@@ -1561,6 +1564,8 @@ class Backend:
         if rec.edge is None:
             if rec.spec["type"] == "scale_walk":
                 return f"odometry-scale random walk {rec.spec['segment'] - 1}->{rec.spec['segment']}"
+            if rec.spec["type"] == "marginal":
+                return "marginal of the frozen poses (Backend.marginalize)"
             return "odometry-scale prior"
         e = rec.edge
         name = e.native or e.kind.value

@@ -141,6 +141,10 @@ def test_marginalize_refuses_bad_requests() -> None:
         b.marginalize([1])
     with pytest.raises(InputError, match="frozen"):
         b.joint_covariance([1, 2])
+    marginal = [fid for fid, r in b._records.items() if r.spec is not None and r.spec["type"] == "marginal"]
+    assert len(marginal) == 1
+    with pytest.raises(InputError, match="marginal of the frozen poses"):
+        b.remove_factors(marginal)
 
 
 # ---------------------------------------------------------------------- the tunnel radar's window
