@@ -11,15 +11,18 @@ follows the other jobs' load, the CPU time much less), the iSAM2 update time per
 submaps kept, and the accuracy (Error_X, RMSE_Y, RMSE_θ, ATE against the simulated ground truth).
 
 Variants, run on the same log in the same process (so their ratios are measured together):
-``segments`` = the default (piecewise odometry scale, ``OdometryConfig.scale_segment_m``, and the 5 cm translation
-relinearisation threshold ``BackendConfig.relinearize_threshold_xy``), ``single`` = the default before them (one
+``segments`` = the default (piecewise odometry scale, ``OdometryConfig.scale_segment_m``, the 25 cm translation
+relinearisation threshold ``BackendConfig.relinearize_threshold_xy`` and the fixed-lag window ``WindowConfig``,
+``--window-m`` overrides its length), ``full`` = the default with the full graph (``window.length_m = 0``), ``single`` = the default before them (one
 scale variable for the whole run, 1 cm relinearisation threshold for x, y, θ; its cost grows with the run, so
 ``--single-max-m`` skips it on longer logs), ``single-xy`` = one scale with the new thresholds (which of the two
 changes does what). ``--log L=DIR`` replays a log written by
 ``fgslam simulate tunnel DIR --length L`` instead of simulating it here (the simulator's memory grows with the
 length). ``--base DIR`` (a checkout of the commit before the online core, e.g. ``git archive 4dad50f | tar -x -C
 /tmp/base``) also runs the old batch pipeline on the same log in a subprocess. ``--plot`` writes the per-scan CPU
-time against the scan index (mean over blocks of 1 % of the run) as a PNG. Timings on a shared, loaded machine:
+time against the scan index (mean over blocks of 1 % of the run) as a PNG. The process's RSS is sampled at every 1 %
+of the scans (``rss_mb_by_scan``) and its slope over the second half is given in MB per 1,000 scans (the simulated
+log is in memory all along). Timings on a shared, loaded machine:
 compare ratios, not absolute numbers.
 """
 
@@ -51,11 +54,18 @@ r = run_radar_pipeline(log, RadarPipelineConfig())
 print(time.perf_counter() - t0, time.process_time() - c0)
 """
 
-VARIANTS = ("segments", "single", "single-xy")
+VARIANTS = ("segments", "full", "single", "single-xy")
 
 
-def variant_config(name: str, segment_m: float | None, walk: float | None) -> TunnelSlamConfig:
+def variant_config(name: str, segment_m: float | None, walk: float | None,
+                   window_m: float | None = None, window_every_m: float | None = None) -> TunnelSlamConfig:
     cfg = TunnelSlamConfig()
+    if window_m is not None:
+        cfg = replace(cfg, window=replace(cfg.window, length_m=window_m))
+    if window_every_m is not None:
+        cfg = replace(cfg, window=replace(cfg.window, every_m=window_every_m))
+    if name == "full":  # the default with the full graph (no fixed lag)
+        cfg = replace(cfg, window=replace(cfg.window, length_m=0.0))
     if name == "single":  # the default before the piecewise scale: one scale, 1 cm relinearisation for x, y, θ
         return replace(cfg, odometry=replace(cfg.odometry, scale_segment_m=0.0), backend=BackendConfig())
     if name == "single-xy":  # one scale with today's relinearisation thresholds (separates the two changes)
@@ -66,6 +76,11 @@ def variant_config(name: str, segment_m: float | None, walk: float | None) -> Tu
     if walk is not None:
         odo = replace(odo, scale_walk_per_sqrt_m=walk)
     return replace(cfg, odometry=odo)
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
 def replay(log, cfg: TunnelSlamConfig) -> dict:
@@ -85,6 +100,9 @@ def replay(log, cfg: TunnelSlamConfig) -> dict:
     cpu = np.zeros(log.n_scans)
     key = np.zeros(log.n_scans, dtype=bool)
     kept = 0
+    live = 0
+    rss_at = set(np.linspace(0, log.n_scans - 1, 101).astype(int).tolist())
+    rss = []
     t0, c0 = time.perf_counter(), time.process_time()
     for k in range(log.n_scans):
         rows = log.scan_rows(k)
@@ -95,6 +113,10 @@ def replay(log, cfg: TunnelSlamConfig) -> dict:
         cpu[k] = time.process_time() - tc
         key[k] = est.keyframe
         kept = max(kept, len(slam.submaps.finished))
+        if est.keyframe:
+            live = max(live, slam.backend.n_live_poses)
+        if k in rss_at:
+            rss.append([k, round(_rss_mb(), 1)])
     ts = time.process_time()
     slam.finish()
     finish_s = time.process_time() - ts
@@ -118,6 +140,11 @@ def replay(log, cfg: TunnelSlamConfig) -> dict:
         "cpu_per_hundredth_ms": [float(np.mean(c)) * 1e3 for c in np.array_split(cpu, 100)],
         "update_cpu_s_per_tenth": upd_t, "max_finished_submaps_kept": int(kept),
         "scale_segments": int(slam.backend.n_scale_segments),
+        "window_m": cfg.window.length_m, "rebases": int(slam.backend.n_rebases), "max_live_poses": int(live),
+        "frozen_priors": int(slam.backend.n_frozen_priors), "loop_closure": slam.loops.stats if slam.loops else {},
+        "cpu_max_ms": float(cpu.max() * 1e3), "rss_mb_by_scan": rss,
+        # RSS growth over the second half of the replay, MB per 1,000 scans (least squares)
+        "rss_mb_per_1000_scans_2nd_half": float(1000.0 * np.polyfit(*np.asarray(rss[len(rss) // 2:]).T, 1)[0]),
         "error_x": m["error_x"], "rmse_y": m["rmse_y"], "rmse_theta": m["rmse_theta"], "ate": m["ate"],
     }
 
@@ -155,13 +182,16 @@ def main() -> int:
     ap.add_argument("--single-max-m", type=float, default=500.0, help="run the single-scale variant up to this length")
     ap.add_argument("--scale-segment-m", type=float, default=None, help="override OdometryConfig.scale_segment_m")
     ap.add_argument("--scale-walk", type=float, default=None, help="override OdometryConfig.scale_walk_per_sqrt_m")
+    ap.add_argument("--scene", default="straight", choices=["straight", "shuttle"], help="simulated motion")
+    ap.add_argument("--window-m", type=float, default=None, help="override WindowConfig.length_m (0: full graph)")
+    ap.add_argument("--window-every-m", type=float, default=None, help="override WindowConfig.every_m")
     ap.add_argument("--log", action="append", default=[], metavar="L=DIR", help="replay DIR for length L")
     ap.add_argument("--base", default=None, help="checkout of the pre-online commit (runs the old batch pipeline)")
     ap.add_argument("--out", default=None)
     ap.add_argument("--plot", default=None)
     args = ap.parse_args()
     logs = {float(a.split("=", 1)[0]): a.split("=", 1)[1] for a in args.log}
-    results = {"simulated": {"seed": args.seed, "variant": "straight"}, "load_at_start": os.getloadavg()[0],
+    results = {"simulated": {"seed": args.seed, "variant": args.scene}, "load_at_start": os.getloadavg()[0],
                "runs": {}}
     for length in args.lengths:
         if length in logs:
@@ -171,11 +201,12 @@ def main() -> int:
         else:
             from frontends.sim.tunnel import default_config, simulate_tunnel
 
-            log = simulate_tunnel(default_config(seed=args.seed, length=length)).log
+            log = simulate_tunnel(default_config(seed=args.seed, length=length, variant=args.scene)).log
         for variant in args.variants:
             if variant.startswith("single") and length > args.single_max_m:
                 continue
-            r = replay(log, variant_config(variant, args.scale_segment_m, args.scale_walk))
+            r = replay(log, variant_config(variant, args.scale_segment_m, args.scale_walk, args.window_m,
+                                            args.window_every_m))
             r.update(variant=variant, length_m=length, load_after=os.getloadavg()[0],
                      scale_segment_m=args.scale_segment_m, scale_walk_per_sqrt_m=args.scale_walk)
             if args.base and variant == "segments":
@@ -184,13 +215,17 @@ def main() -> int:
                 wall, cpu = (float(v) for v in out.stdout.strip().splitlines()[-1].split())
                 r["old_pipeline_s"], r["old_pipeline_cpu_s"] = wall, cpu
             results["runs"][f"{length:g} m {variant}"] = r
-            print(f"{length:g} m {variant} (simulated, seed {args.seed}): {r['scans']} scans, {r['scale_segments']} "
+            print(f"{length:g} m {args.scene} {variant} (simulated, seed {args.seed}): {r['scans']} scans, {r['scale_segments']} "
                   f"scale segments, CPU p50 {r['cpu_p50_ms']:.2f} ms p99 {r['cpu_p99_ms']:.1f} ms (keyframes p99 "
                   f"{r['cpu_keyframe_p99_ms']:.1f} ms), {r['cpu_x_real_time']:.1f}x real time in CPU "
                   f"({r['x_real_time']:.1f}x wall), CPU per-tenth ms {['%.2f' % v for v in r['cpu_per_tenth_ms']]}, "
                   f"last/2nd tenth {r['cpu_flat_ratio']:.2f}, iSAM2 CPU s per tenth "
                   f"{['%.1f' % v for v in r['update_cpu_s_per_tenth']]}, Error_X {r['error_x']:.3f} m RMSE_Y "
-                  f"{r['rmse_y']:.4f} m RMSE_theta {r['rmse_theta']:.4f} rad, load {r['load_after']:.1f}", flush=True)
+                  f"{r['rmse_y']:.4f} m RMSE_theta {r['rmse_theta']:.4f} rad, window {r['window_m']:g} m, "
+                  f"{r['rebases']} rebases, {r['frozen_priors']} priors from frozen anchors, loop closures accepted "
+                  f"{r['loop_closure'].get('accepted', 0)}, max live poses {r['max_live_poses']}, max CPU per call "
+                  f"{r['cpu_max_ms']:.0f} ms, RSS slope (2nd half) {r['rss_mb_per_1000_scans_2nd_half']:.2f} MB per "
+                  f"1000 scans, load {r['load_after']:.1f}", flush=True)
             if args.out:  # after every run: a long benchmark that is stopped keeps what it measured
                 Path(args.out).write_text(json.dumps(results, indent=1) + "\n", encoding="utf-8")
             if args.plot:

@@ -22,7 +22,11 @@ Per keyframe:
    odometry, unless ``long_baseline_with_odometry``); or keyframe-to-keyframe (``csm-s2s``;
    ``scans_per_frame=1`` is the paper's scan to scan);
 5. **iSAM2 update** (new factors only), the loop-closure search against finished submaps (shuttle runs) and the
-   insertion of the keyframe into the submap being built.
+   insertion of the keyframe into the submap being built;
+6. **fixed lag** (``config.window``, :class:`WindowConfig`): every ``every_m`` metres of path, the keyframes more
+   than ``length_m`` behind are marginalised out of the live graph (frozen at their estimate; a later match or
+   closure against a submap anchored on one becomes a prior on the new keyframe), so the cost per keyframe and the
+   graph's memory stay bounded on long runs; runs shorter than the window are the full graph exactly.
 
 Matching (not the map) ignores detections shadowed by a closer, stronger one at the same azimuth
 (:class:`ShadowGateConfig`): multipath ghosts, which slide along their ray as the robot moves and bias every match
@@ -77,6 +81,7 @@ __all__ = [
     "ShadowGateConfig",
     "MatchingConfig",
     "MapConfig",
+    "WindowConfig",
     "TunnelSlamConfig",
     "ScanEstimate",
     "TunnelRunResult",
@@ -254,6 +259,35 @@ class MapConfig:
 
 
 @dataclass(frozen=True)
+class WindowConfig:
+    """Fixed-lag smoothing of long runs (smoother modes): keyframes more than ``length_m`` metres of path behind
+    the newest are marginalised out of the live graph (:meth:`fgslam.backend.Backend.marginalize`), checked every
+    ``every_m`` metres (so the live graph spans ``length_m`` to ``length_m + every_m``). Frozen keyframes keep their
+    estimate of that moment; a later match against a submap anchored on one becomes a prior on the new keyframe
+    (fgslam/docs/factors.md, "Marginalisation"). ``length_m = 0``: the full graph (cost and memory grow with the
+    run). Path metres are odometry metres with odometry, else the estimated path. The default 200 m is longer than
+    every demo run (their outputs are those of the full graph) and bounds the per-keyframe cost and the memory of
+    long tunnels (benchmarks/results/online_latency.md, memory.md)."""
+
+    length_m: float = 200.0
+    every_m: float = 50.0
+
+    def __post_init__(self) -> None:
+        for name in ("length_m", "every_m"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ConfigError(f"window.{name} must be a finite number, got {v!r}")
+        if self.length_m < 0:
+            raise ConfigError(f"window.length_m must be >= 0 (0: full graph), got {self.length_m}")
+        if not self.every_m > 0:
+            raise ConfigError(f"window.every_m must be > 0, got {self.every_m}")
+
+    @property
+    def enabled(self) -> bool:
+        return self.length_m > 0
+
+
+@dataclass(frozen=True)
 class TunnelSlamConfig:
     """The resolved configuration of a tunnel radar run (saved as ``config.yaml``)."""
 
@@ -269,6 +303,7 @@ class TunnelSlamConfig:
     backend: BackendConfig = field(default_factory=lambda: BackendConfig(relinearize_threshold_xy=0.25,
                                                                          wildfire_threshold=0.01))
     map: MapConfig = field(default_factory=MapConfig)
+    window: WindowConfig = field(default_factory=WindowConfig)
     start_sigma_xyt: tuple[float, float, float] = (0.01, 0.01, 0.002)
     # keyframes: one graph pose per ``scans_per_frame`` scans, their detections motion-compensated into the
     # keyframe's robot frame (``csm-s2s`` then matches keyframe to keyframe; 1 = the paper's scan to scan)
@@ -287,6 +322,9 @@ class TunnelSlamConfig:
         default_factory=lambda: CsmLoopMatcherConfig(
             table=LookupTableConfig(resolution=0.05, sigma=0.2), refine_window_xy_m=0.3, refine_window_theta_deg=1.5,
             covariance_scale=5.0,
+            # a cached submap table with its branch-and-bound pyramids is ~33 MB at 5 cm: 64 of them (the matcher's
+            # default) held 2.1 GB on a simulated 100 m shuttle (seed 1); the cache changes no result, only rebuilds
+            cache_size=8,
         )
     )
 
@@ -435,6 +473,9 @@ class _Growing:
     def __getitem__(self, index):
         return self._a[: self._n][index]
 
+    def __setitem__(self, index, value) -> None:
+        self._a[: self._n][index] = value
+
     def _reserve(self, n: int) -> None:
         if n > len(self._a):
             grown = np.empty((max(n, 2 * len(self._a)), *self._a.shape[1:]), dtype=self._a.dtype)
@@ -529,14 +570,17 @@ class TunnelRadarSlam:
         self._has_odo: bool | None = None
         # keyframes
         self._buffer: list[_ScanIn] = []
-        self._keys: list[int] = []  # key (first scan index) of every processed keyframe
-        self._keys_xyt: list[np.ndarray] = []  # latest estimate of each keyframe (world)
+        self._keys = _Growing((), np.int64)  # key (first scan index) of every processed keyframe
+        self._keys_xyt = _Growing((3,))  # latest estimate of each keyframe (world)
+        # fixed lag: (key, path metres) of the live keyframes, oldest first, and the path metres at the last check
+        self._live: list[tuple[int, float]] = []
+        self._window_checked = 0.0
         self._key_cov = np.full((3, 3), np.nan)
         self._prev_scan: Scan | None = None
         self._scale = 1.0  # the newest scale segment's estimate (prediction, scans after the last keyframe)
         self._segment = 0  # the newest scale segment
         self._segment_start = 0.0  # odometry metres where it began
-        self._key_segment: list[int] = []  # per keyframe: the scale segment of the odometry factor ending at it
+        self._key_segment = _Growing((), np.int64)  # per keyframe: the scale segment of the odometry factor ending at it
         self._travel = 0.0  # metres along the path at the last scan (odometry) / keyframe (estimates)
         self._frame: np.ndarray | None = None
         self._start: np.ndarray | None = None
@@ -814,7 +858,8 @@ class TunnelRadarSlam:
         if self.loops is not None:
             self.loops.record_travel(k, self._travel)
             if scan is not None and self.loops.query(backend, k, scan.points_xy):
-                est = self._keys_xyt[-1] = backend.pose(k)
+                est = backend.pose(k)
+                self._keys_xyt[-1] = est
         self.submaps.add(k, scan, est)
         if self.submaps.ready:
             sm = self.submaps.finish(backend.pose if smoother else self._key_pose)
@@ -822,7 +867,25 @@ class TunnelRadarSlam:
                 self.loops.add_submap(sm, k)
         self._prev_scan = scan
         self._key_cov = self._covariance(k, est)
+        if smoother and cfg.window.enabled:
+            self._retire(k)
         return k
+
+    def _retire(self, k: int) -> None:
+        """Fixed lag (:class:`WindowConfig`): every ``every_m`` metres of path, marginalise the keyframes more than
+        ``length_m`` behind keyframe ``k`` (just added and updated)."""
+        win = self.config.window
+        self._live.append((k, self._travel))
+        if self._travel - self._window_checked < win.every_m:
+            return
+        self._window_checked = self._travel
+        horizon = self._travel - win.length_m
+        n = 0
+        while n < len(self._live) - 1 and self._live[n][1] < horizon:
+            n += 1
+        if n:
+            self.backend.marginalize([key for key, _ in self._live[:n]])
+            del self._live[:n]
 
     def _key_pose(self, key: int) -> np.ndarray:
         return self._keys_xyt[key // self.config.scans_per_frame]  # keys are f · scans_per_frame
