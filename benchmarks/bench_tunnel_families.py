@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -60,7 +61,7 @@ def classify(log, poses: np.ndarray, model: RadarSensorModel, config: MultipathC
 
 
 def run_log(family: str, seed: int, length: float, with_pipeline: bool, config: MultipathConfig,
-            variant: str = "straight", rail_walls: bool = True) -> dict:
+            variant: str = "straight", rail_walls: bool = True, before: MultipathConfig | None = None) -> dict:
     sim = simulate_tunnel(family_config(family, seed, variant, length=length))
     log, lab = sim.log, sim.labels
     model = RadarSensorModel.from_meta(log.sensor)
@@ -68,6 +69,8 @@ def run_log(family: str, seed: int, length: float, with_pipeline: bool, config: 
            "detections": int(log.n_detections)}
     c = classify(log, log.groundtruth.poses_xyt, model, config, rail_walls)
     row["gt"] = rates(c.classes, lab.klass)
+    if before is not None:  # the same log classified by the "before" configuration, in the same run
+        row["gt_before"] = rates(classify(log, log.groundtruth.poses_xyt, model, before, rail_walls).classes, lab.klass)
     row["classify_s"] = c.timings["total_s"]
     cfg = sim.config
     row["true_azimuth_scale"] = float(cfg.detection.azimuth_sigma_scale)
@@ -82,6 +85,9 @@ def run_log(family: str, seed: int, length: float, with_pipeline: bool, config: 
         row["csm"] = radar_metrics(res.trajectory, log.groundtruth, log.rail.direction, rail=log.rail)
         cp = classify(log, res.trajectory.poses_xyt, model, config, rail_walls)
         row["pipeline"] = rates(cp.classes, lab.klass)
+        if before is not None:
+            row["pipeline_before"] = rates(classify(log, res.trajectory.poses_xyt, model, before, rail_walls).classes,
+                                           lab.klass)
     return row
 
 
@@ -117,6 +123,25 @@ def table(rows: list[dict], poses: str) -> list[str]:
                 f"| **all {split}** | | {len(m)} logs | | {_fmt([x['precision'] for x in m], np.min)} | "
                 f"{_fmt([x['recall'] for x in m], np.min)} | {_fmt([x['true_kept'] for x in m], np.min)} | |"
             )
+    return out
+
+
+def before_after_table(rows: list[dict], poses: str) -> list[str]:
+    """Per family: precision / recall / true kept of the ``before`` configuration → the current one (mean / worst
+    over the seeds), both measured on the same logs in the same run."""
+    out = ["| family | split | seeds | precision before → after (mean / worst) | recall before → after | "
+           "true kept before → after |", "|---|---|---|---|---|---|"]
+    groups = [(f, [f]) for f in TUNED_ON + HELD_OUT] + [("**all tuned-on**", list(TUNED_ON)),
+                                                       ("**all held-out**", list(HELD_OUT))]
+    for name, fams in groups:
+        rs = [r for r in rows if r["family"] in fams and poses in r and poses + "_before" in r]
+        if not rs:
+            continue
+        split = "" if name.startswith("**") else ("tuned-on" if name in TUNED_ON else "held-out")
+        seeds = f"{len(rs)} logs" if name.startswith("**") else ",".join(str(r["seed"]) for r in rs)
+        cells = [f"{_fmt([r[poses + '_before'][k] for r in rs], np.min)} → {_fmt([r[poses][k] for r in rs], np.min)}"
+                 for k in ("precision", "recall", "true_kept")]
+        out.append(f"| {name} | {split} | {seeds} | " + " | ".join(cells) + " |")
     return out
 
 
@@ -161,6 +186,9 @@ def main() -> None:
                          "whose report seeds were looked at)")
     ap.add_argument("--datasheet", action="store_true",
                     help="the classifier before the sensor estimates: datasheet azimuth table, plain in-view hit ratio")
+    ap.add_argument("--before-no-echo", action="store_true",
+                    help="also classify every log without the faint-echo test (the classifier before it) and print a "
+                         "before → after table measured in the same run")
     ap.add_argument("--world-walls", action="store_true",
                     help="fit walls in the world frame even on a curved rail (the behaviour before track-frame walls)")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/tunnel_families_table.md"))
@@ -185,11 +213,15 @@ def main() -> None:
     for fam in args.families:
         first = FAMILIES[fam].first_seed + offsets.get(fam, args.seed_offset)
         for i, seed in enumerate(range(first, first + args.seeds)):
-            r = run_log(fam, seed, args.length, i < args.pipeline_seeds, config, args.variant, not args.world_walls)
+            r = run_log(fam, seed, args.length, i < args.pipeline_seeds, config, args.variant, not args.world_walls,
+                        replace(config, use_echo=False) if args.before_no_echo else None)
             rows.append(r)
             msg = (f"{fam} {seed}: gt prec {r['gt']['precision']:.3f} rec {r['gt']['recall']:.3f} "
                    f"kept {r['gt']['true_kept']:.3f} | azimuth scale {r['azimuth_scale']} (true "
                    f"{r['true_azimuth_scale']:g}), cap {r['detection_cap']} (true {r['true_cap']})")
+            if "gt_before" in r:
+                msg += (f" | before: prec {r['gt_before']['precision']:.3f} rec {r['gt_before']['recall']:.3f} "
+                        f"kept {r['gt_before']['true_kept']:.3f}")
             if "pipeline" in r:
                 msg += (f" | pipeline prec {r['pipeline']['precision']:.3f} rec {r['pipeline']['recall']:.3f} "
                         f"kept {r['pipeline']['true_kept']:.3f} | csm Error_X {r['csm']['error_x']:.3f} m")
@@ -208,7 +240,8 @@ def main() -> None:
         + " ".join(args.families) + f" --seeds {args.seeds} --pipeline-seeds {args.pipeline_seeds} "
         f"--length {args.length:g} --variant {args.variant} --seed-offset {args.seed_offset}"
         + (f" --family-offset {' '.join(args.family_offset)}" if args.family_offset else "")
-        + (" --datasheet" if args.datasheet else "") + (" --world-walls" if args.world_walls else "") + "`"
+        + (" --datasheet" if args.datasheet else "") + (" --world-walls" if args.world_walls else "")
+        + (" --before-no-echo" if args.before_no_echo else "") + "`"
         + (f" (other families' rows from `{args.reuse}`)" if args.reuse else ""),
         "",
         "## On ground-truth poses",
@@ -222,6 +255,10 @@ def main() -> None:
         "csm Error_X (along the rail) of those pass-1 runs: "
         + ", ".join(f"{r['family']} {r['seed']} {r['csm']['error_x']:.3f} m" for r in rows if "csm" in r),
     ]
+    if args.before_no_echo:
+        lines += ["", "## Before (no faint-echo test) → after, same logs, same run: ground-truth poses", "",
+                  *before_after_table(rows, "gt"), "", "## Before → after on the pass-1 poses", "",
+                  *before_after_table(rows, "pipeline")]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n", encoding="utf-8")
     if args.json:

@@ -64,6 +64,7 @@ __all__ = [
     "NoiseEstimate",
     "estimate_sensor_noise",
     "shadowed_by_stronger",
+    "faint_echoes",
     "fit_walls",
     "behind_walls",
     "wall_distance",
@@ -94,6 +95,7 @@ class Evidence(enum.IntFlag):
     SHADOWED = 4  # behind a stronger detection at the same azimuth in the same scan (eq. 4 image)
     DOPPLER = 8  # radial velocity inconsistent with the scan's ego-velocity
     BEHIND_WALL = 16  # beyond a fitted tunnel wall as seen from the radar
+    ECHO = 32  # a faint echo farther along the ray of a much stronger detection of the same scan (eq. 4, n >= 3)
 
     @classmethod
     def signature(cls) -> "Evidence":
@@ -109,7 +111,12 @@ class MultipathConfig:
     ``min_hit_ratio`` is the visibility-normalised hit-ratio threshold (``use_hit_ratio``), counted over a
     ``(2·ratio_neighbourhood+1)²`` block of cells. ``shadow_*``: a detection is shadowed when a detection of the same
     scan lies within ``min(shadow_sigmas·σ_a, shadow_window_deg)`` in azimuth, at least ``shadow_margin`` m closer
-    and not weaker by more than ``shadow_rcs_db`` dB. ``doppler_sigmas``: Doppler residual gate (needs the per-scan
+    and not weaker by more than ``shadow_rcs_db`` dB. ``echo_*`` (``use_echo``): the faint-echo test, a second gate
+    of the same kind for the multipath images the shadow gate misses: within ``min(shadow_sigmas·√2·σ_a,
+    echo_window_deg)`` (σ_a from the estimated table), at least ``echo_margin`` m farther and at least
+    ``echo_rcs_db`` dB weaker than a detection of the same scan (every extra body-ground bounce loses energy); beyond
+    the shadow gate's window it counts only in world cells where at least ``echo_cell_share`` of the detections have
+    such a parent (a persistent scatterer is mostly seen without one). ``doppler_sigmas``: Doppler residual gate (needs the per-scan
     ego-velocity). Walls: up to ``max_walls`` RANSAC lines with ``wall_min_inliers`` inliers within
     ``wall_inlier_distance`` m, at least ``wall_min_length`` m long without gaps over ``wall_max_gap`` m, with at
     most ``wall_max_behind`` × its inliers of confirmed detections behind it, and within ``wall_max_angle_deg`` of the track
@@ -133,6 +140,11 @@ class MultipathConfig:
     shadow_window_deg: float = 2.0
     shadow_margin: float = 0.5
     shadow_rcs_db: float = 0.0
+    use_echo: bool = True
+    echo_window_deg: float = 3.0
+    echo_margin: float = 0.3
+    echo_rcs_db: float = 5.0
+    echo_cell_share: float = 0.35
     use_doppler: bool = True
     doppler_sigmas: float = 3.0
     use_walls: bool = True
@@ -159,14 +171,14 @@ class MultipathConfig:
                 object.__setattr__(self, "mode", RevisionMode(self.mode))
             except ValueError:
                 raise ConfigError(f"multipath.mode must be one of {[m.value for m in RevisionMode]}, got {self.mode!r}") from None
-        positive = ("cell_size", "shadow_sigmas", "shadow_window_deg", "doppler_sigmas", "wall_inlier_distance",
+        positive = ("cell_size", "shadow_sigmas", "shadow_window_deg", "echo_window_deg", "doppler_sigmas", "wall_inlier_distance",
                     "wall_min_length", "wall_max_gap", "wall_max_behind", "stmr_sigmas", "stmr_range_tolerance")
         for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 raise ConfigError(f"multipath.{name} must be a positive number, got {v!r}")
         for name in ("theta_min_deg", "min_hit_ratio", "shadow_margin", "wall_margin", "wall_max_angle_deg",
-                     "noise_min_theta_deg"):
+                     "noise_min_theta_deg", "echo_margin", "echo_rcs_db", "echo_cell_share"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise ConfigError(f"multipath.{name} must be a non-negative number, got {v!r}")
@@ -748,6 +760,41 @@ def shadowed_by_stronger(
     return out
 
 
+def faint_echoes(
+    scan: np.ndarray,
+    range_: np.ndarray,
+    azimuth: np.ndarray,
+    rcs: np.ndarray,
+    azimuth_sigma: np.ndarray,
+    cell: np.ndarray,
+    config: MultipathConfig,
+) -> np.ndarray:
+    """Mask of the multipath images the shadow gate misses (the faint-echo test, ``config.echo_*``).
+
+    An eq.-4 image of ``n >= 3`` bounces lies ``0.5·(n−1)·R3`` farther along (nearly) the ray of its parent and is
+    weaker by the extra bounces, while its azimuth scatters with the sensor's noise around the parent's (σ_a grows
+    with |azimuth|, so a fixed window misses the images at the edge of the view). A detection is an echo when a
+    detection of the same scan lies within ``min(shadow_sigmas·√2·σ_a, echo_window_deg)`` in azimuth, at least
+    ``echo_margin`` m closer and at least ``echo_rcs_db`` dB stronger. Beyond the shadow gate's window
+    (``shadow_window_deg``) a parent is also found by chance for real scatterers at the edge of the view; those
+    persist in the world frame and are mostly seen without one, so there an echo counts only in world cells
+    (``cell (M,)`` ids, -1 outside the grid) where at least ``echo_cell_share`` of the detections have a parent.
+    """
+    cell = np.asarray(cell, dtype=np.int64).reshape(-1)
+    c = config
+    near = shadowed_by_stronger(scan, range_, azimuth, rcs, azimuth_sigma, c.shadow_sigmas, c.shadow_window_deg,
+                                c.echo_margin, -c.echo_rcs_db, max_neighbours=16)
+    if c.echo_window_deg <= c.shadow_window_deg:
+        return near
+    wide = shadowed_by_stronger(scan, range_, azimuth, rcs, azimuth_sigma, c.shadow_sigmas, c.echo_window_deg,
+                                c.echo_margin, -c.echo_rcs_db, max_neighbours=16)
+    inside = cell >= 0
+    n_cell = np.bincount(cell[inside], minlength=int(cell.max(initial=-1)) + 1)
+    share = np.bincount(cell[inside & wide], minlength=len(n_cell)) / np.maximum(n_cell, 1)
+    vote = ~inside | (share[np.maximum(cell, 0)] >= c.echo_cell_share) if len(n_cell) else ~inside
+    return near | (wide & vote)
+
+
 # ---------------------------------------------------------------------------------------------- tunnel walls
 def fit_walls(
     points_xy: np.ndarray,
@@ -1035,6 +1082,8 @@ def classify_detections(
                 sh = shadowed(sensor)
     lap("noise_s")
     ev[sh] |= Evidence.SHADOWED
+    if cfg.use_echo:
+        ev[faint_echoes(scan, r, a, q, sensor.azimuth_sigma(a), sig.cell, cfg)] |= Evidence.ECHO
     lap("shadow_s")
     walls: tuple[Wall, ...] = ()
     wall_pts, wall_sen = pts, sen[:, :2]

@@ -186,7 +186,8 @@ def test_classification_against_labels(small_tunnel):
     assert set(full.timings) >= {"signature_s", "hit_ratio_s", "walls_s", "stmr_s", "total_s"}
     assert p > 0.88 and r > 0.75 and kept > 0.92, (p, r, kept)
     paper = classify_detections(log.scan, log.range, log.azimuth, log.rcs, log.groundtruth.poses_xyt, log.mount_xyt,
-                                model, MultipathConfig(use_hit_ratio=False, use_shadow=False, use_walls=False),
+                                model,
+                                MultipathConfig(use_hit_ratio=False, use_shadow=False, use_echo=False, use_walls=False),
                                 track_direction=0.0)
     _, r_paper, _ = _rates(paper.flagged, is_false)
     assert r > r_paper + 0.3
