@@ -13,7 +13,9 @@ Doppler evidence as the revision has it); then one more replay per weighting:
   scale of the rescued detections or the removed detections?);
 - ``labels``: oracle, weight 1 for the real static detections (labels.csv), 0 for the rest;
 - ``labels, no cars`` / ``labels, no pillars``: the oracle without the car bodies / the pillars (do their
-  returns, which are real, set the heading?).
+  returns, which are real, set the heading?);
+- ``labels + mirrors``: the oracle plus the wall-mirror images (a mirror image is a virtual scatterer fixed in the
+  world, twice as far as the wall: does it carry heading information the revision throws away?).
 
 Metrics from ``fgslam.drivers.tunnel.radar_metrics``: Error_X (m), RMSE_Y (mm), RMSE_θ (mrad); plus the share of the
 total weight on cars, pillars, fixtures, walls and false detections. One pass only (``fgslam run --frontend
@@ -46,10 +48,11 @@ def weightings(sim, cls) -> dict[str, np.ndarray]:
         "labels": real.astype(float),
         "labels, no cars": (real & (kind != "car")).astype(float),
         "labels, no pillars": (real & (kind != "pillar")).astype(float),
+        "labels + mirrors": (real | (lab.klass == "mirror")).astype(float),
     }
 
 
-def run(family: str, seed: int, length: float) -> list[dict]:
+def run(family: str, seed: int, length: float, only: list[str] | None = None) -> list[dict]:
     sim = simulate_tunnel(family_config(family, seed, "straight", length=length))
     log = sim.log
     model = RadarSensorModel.from_meta(log.sensor)
@@ -66,6 +69,8 @@ def run(family: str, seed: int, length: float) -> list[dict]:
     kind = np.asarray(sim.scene.kind_of(sim.labels.scatterer), dtype=object)
     real = sim.labels.klass == "true"
     for name, w in weightings(sim, cls).items():
+        if only and name not in only:
+            continue
         t0 = time.process_time()
         res = replay_log(log, TunnelSlamConfig(frontend=FrontendKind.STMR_CSM), weights=w)
         m = radar_metrics(res.trajectory, log.groundtruth, log.rail.direction, rail=log.rail)
@@ -84,13 +89,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", nargs="+", default=["default:0", "parking:3000"], metavar="FAMILY:SEED")
     ap.add_argument("--length", type=float, default=50.0)
+    ap.add_argument("--variants", nargs="*", default=None, help="only these weightings (default: all)")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/multipath_heading.md"))
     args = ap.parse_args()
     lines = ["| log | weights | Error_X (m) | RMSE_Y (mm) | RMSE_θ (mrad) | odometry scale | weight on cars / pillars / "
              "fixtures / walls / false |", "|---|---|---|---|---|---|---|"]
     for spec in args.runs:
         fam, seed = spec.split(":")
-        for r in run(fam, int(seed), args.length):
+        for r in run(fam, int(seed), args.length, args.variants):
             s = r.get("share")
             sh = " / ".join(f"{s[k]:.3f}" for k in ("car", "pillar", "fixture", "wall", "false")) if s else "-"
             lines.append(f"| {fam} {seed} | {r['weights']} | {r['error_x']:.3f} | {r['rmse_y'] * 1e3:.2f} | "

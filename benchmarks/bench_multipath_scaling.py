@@ -112,11 +112,13 @@ def main() -> None:
         "included).",
         "",
         "Command: `PYTHONPATH=$PWD python benchmarks/bench_multipath_scaling.py --lengths "
-        + " ".join(f"{v:g}" for v in args.lengths) + f" --seed {args.seed}`",
+        + " ".join(f"{v:g}" for v in args.lengths) + f" --seed {args.seed} --baseline-max-length "
+        f"{args.baseline_max_length:g}`",
         "",
         "| length | scans | detections | occupied cells | classify s | s per 1k detections | peak MB | "
-        "hit-ratio s | walls s | visibility, indexed s | visibility, every scan s (baseline) | counts identical |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "hit-ratio s | shadow + echo s | walls s | visibility, indexed s | visibility, every scan s (baseline) | "
+        "counts identical |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         brute = f"{r['visibility_brute_s']:.2f}" if "visibility_brute_s" in r else "not run"
@@ -124,7 +126,7 @@ def main() -> None:
         lines.append(
             f"| {r['length_m']:g} m | {r['scans']} | {r['detections']} | {r['cells']} | {r['classify_s']:.2f} | "
             f"{1000 * r['classify_s'] / r['detections']:.3f} | {r['peak_mb']:.0f} | {r['hit_ratio_s']:.2f} | "
-            f"{r['walls_s']:.2f} | {r['visibility_indexed_s']:.2f} | {brute} | {same} |"
+            f"{r['shadow_s']:.2f} | {r['walls_s']:.2f} | {r['visibility_indexed_s']:.2f} | {brute} | {same} |"
         )
     lines += [
         "",
