@@ -13,6 +13,9 @@ Given the detections of a log and pass-1 poses, every detection is classified as
   of the scans that could have seen it.
 * **Line-of-sight range consistency + RCS**: in the same scan, a detection at (nearly) the same azimuth and a
   shorter range that is stronger is the eq.-4 parent; the farther, weaker one is its multipath image.
+* **Faint echoes** (:func:`faint_echoes`): the images the shadow gate misses, farther (>= 3 σ_r) and much weaker
+  (>= 5 dB) than a detection of the same scan within the *estimated* azimuth-noise gate (up to 3°); beyond the
+  shadow gate's 2° only where the world cell votes for it (a persistent scatterer is mostly seen without a parent).
 * **Doppler consistency**: detections whose radial velocity disagrees with the scan's robust ego-velocity fit
   (``frontends.doppler``) are moving objects or ghosts with an inconsistent path-length rate.
 * **Tunnel-wall model**: straight walls are fitted by RANSAC to confirmed detections; detections beyond a wall, seen

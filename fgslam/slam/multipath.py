@@ -6,7 +6,8 @@ through :class:`fgslam.slam.tunnel.TunnelRadarSlam` (:func:`fgslam.slam.tunnel.r
 1. pass 1: plain scan-to-submap CSM (all weights 1);
 2. classify every detection on the pass-1 poses (``frontends.multipath.classify_detections``: azimuth scattering
    angle signature, visibility-normalised hit ratio against the detections expected from each cell's RCS and range,
-   line-of-sight/RCS shadowing, Doppler consistency, tunnel walls; HTMR or STMR), with the azimuth noise and the
+   line-of-sight/RCS shadowing, faint echoes of a much stronger return, Doppler consistency, tunnel walls; HTMR
+   or STMR), with the azimuth noise and the
    detection model estimated from the log on those poses (each pass's estimates are in ``history``);
 3. pass 2 with the per-detection weights: they change the matcher's likelihood surface and therefore the covariance
    of every match, i.e. the noise model of its between-factor ("STMR weighting enters as the measurement noise
