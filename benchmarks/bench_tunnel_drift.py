@@ -27,18 +27,39 @@ import numpy as np
 
 from fgslam import se2
 from fgslam.backend import EdgeKind
-from fgslam.drivers.tunnel import radar_metrics, run_log
-from fgslam.slam.tunnel import TunnelSlamConfig
+from fgslam.drivers.tunnel import radar_metrics
+from fgslam.slam.tunnel import TunnelSlamConfig, replay_log
+from frontends.doppler import DopplerConfig
+from frontends.rayoffset import RayOffsetAction
 from frontends.sim.tunnel import default_config, family_config, simulate_tunnel
 
 
-def variant_config(name: str) -> TunnelSlamConfig:
+VARIANTS = {
+    "before": "follower filter off (the matching before the follower filter)",
+    "after": "the defaults of this branch",
+    "doppler": "defaults + Doppler ego-velocity factors (use_doppler), the plain weighted Doppler fit",
+    "doppler-unbiased": "defaults + Doppler factors, the Doppler fit with DopplerConfig.unbiased_fit",
+    "rays": "defaults + the ray-offset filter (frontends.rayoffset) on, action ignore",
+    "rays-correct": "defaults + the ray-offset filter on, action correct",
+    "norays": "defaults with the ray-offset filter off",
+}
+
+
+def variant_config(name: str) -> tuple[TunnelSlamConfig, DopplerConfig | None]:
     cfg = TunnelSlamConfig()
+    doppler = None
     if name == "before":
         cfg = replace(cfg, matching=replace(cfg.matching, follower=replace(cfg.matching.follower, enabled=False)))
+    elif name in ("doppler", "doppler-unbiased"):
+        cfg = replace(cfg, use_doppler=True)
+        doppler = DopplerConfig(unbiased_fit=name == "doppler-unbiased")
+    elif name in ("rays", "rays-correct", "norays"):
+        action = RayOffsetAction.CORRECT if name == "rays-correct" else RayOffsetAction.IGNORE
+        cfg = replace(cfg, matching=replace(cfg.matching, ray_offset=replace(
+            cfg.matching.ray_offset, enabled=name != "norays", action=action)))
     elif name != "after":
-        raise SystemExit(f"unknown variant {name!r}")
-    return cfg
+        raise SystemExit(f"unknown variant {name!r} (one of {', '.join(VARIANTS)})")
+    return cfg, doppler
 
 
 def detection_categories(sim) -> np.ndarray:
@@ -73,7 +94,8 @@ def one_run(family: str, seed: int, length: float, variant: str, oracle: str = "
         cat = detection_categories(sim)
         weights = np.where(np.isin(cat, oracle.split(",")), 0.0, 1.0)
     t0 = time.process_time()
-    res = run_log(log, variant_config(variant), weights=weights)
+    cfg, doppler = variant_config(variant)
+    res = replay_log(log, cfg, weights=weights, doppler=doppler)
     cpu = time.process_time() - t0
     gt = log.groundtruth.poses_xyt
     m = radar_metrics(res.trajectory, log.groundtruth, rail=log.rail)

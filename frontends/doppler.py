@@ -57,6 +57,8 @@ class DopplerConfig:
     estimate_noise: bool = True
     min_doppler_sigma: float = 0.005
     seed: int = 0
+    # final refit without the azimuth-noise bias of the speed (see _unbiased_solve)
+    unbiased_fit: bool = False
 
     def __post_init__(self) -> None:
         if not (self.doppler_sigma > 0 and np.isfinite(self.doppler_sigma)):
@@ -193,6 +195,8 @@ def estimate_ego_velocity(
         return _failed(DopplerStatus.DEGENERATE, n)
     s = spread(v[None])[0][mask]
     v, cov_unit = _solve_weighted(A[mask], du[mask], 1.0 / s**2)
+    if cfg.unbiased_fit:
+        v, cov_unit = _unbiased_solve(au[mask], du[mask], s, sau[mask], v, cov_unit)
     r = (A[mask] @ v - du[mask]) / s
     # robust normalised residual scale (MAD), never below 1: the configured noise is a floor
     scale = max(1.0, 1.4826 * float(np.median(np.abs(r - np.median(r)))) * np.sqrt(n_in / max(n_in - 2, 1)))
@@ -215,6 +219,29 @@ def estimate_ego_velocity(
         inliers,
         residual_sigma=float(scale * cfg.doppler_sigma),
     )
+
+
+def _unbiased_solve(az: np.ndarray, b: np.ndarray, spread: np.ndarray, azimuth_sigma: np.ndarray,
+                    fallback: np.ndarray, fallback_cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least squares of ``b = -(v_x cos a + v_y sin a)`` on *measured* azimuths ``a + e``, ``e ~ N(0, σ_a²)``,
+    without the two biases of the weighted fit: (1) the weights ``1/spread²`` use ``σ_a`` at the measured azimuth,
+    which is correlated with its noise (the ARS408 table rises from 1° to 5° over 45–60°: a detection pushed
+    inwards gets a smaller σ, a larger weight and a regressor ``|sin a_m| < |sin a|``, so it over-states the speed;
+    about +0.3 % on 45–60°), hence equal weights; (2) the errors-in-variables attenuation: with
+    ``ρ = exp(-σ_a²/2)``, ``E[cos(a+e)] = ρ cos a`` and ``E[cos 2(a+e)] = ρ⁴ cos 2a`` (the same for sin), so the normal
+    matrix is built from the unbiased estimates ``(1 ± cos 2a_m/ρ⁴)/2`` of ``cos² a``/``sin² a`` and
+    ``sin 2a_m/(2ρ⁴)`` of ``sin a cos a``, and the right-hand side is divided by ``ρ``. Returns the velocity and the
+    sandwich covariance ``N⁻¹ (Aᵀ diag(spread²) A) N⁻¹`` for unit noise scale; ``fallback``/``fallback_cov`` when
+    the corrected matrix is not positive definite."""
+    rho = np.exp(-0.5 * azimuth_sigma**2)
+    c2, s2 = np.cos(2 * az) / rho**4, np.sin(2 * az) / rho**4
+    n = 0.5 * np.array([[np.sum(1 + c2), np.sum(s2)], [np.sum(s2), np.sum(1 - c2)]])
+    if np.linalg.eigvalsh(n)[0] <= 1e-6 * np.trace(n):
+        return fallback, fallback_cov
+    A = -np.stack([np.cos(az), np.sin(az)], axis=1) / rho[:, None]
+    n_inv = np.linalg.inv(n)
+    meat = (A.T * spread**2) @ A
+    return n_inv @ (A.T @ b), n_inv @ meat @ n_inv
 
 
 def _radial_spread(v_x, v_y, azimuth, azimuth_sigma, doppler_sigma: float) -> tuple[np.ndarray, np.ndarray]:

@@ -64,6 +64,7 @@ from fgslam.slam.local_map import (MatchWiring, PredictionConfig, SubmapChain, S
 from frontends.csm import CorrelativeScanMatcher, LookupTableConfig, MatcherConfig, SearchMethod, SearchWindow
 from frontends.doppler import DopplerConfig, estimate_ego_velocity, pooled_doppler_sigma
 from frontends.follow import FollowerConfig, FollowerFilter
+from frontends.rayoffset import RayOffsetAction, RayOffsetConfig, RayOffsetFilter
 from frontends.loop_closure import CsmLoopMatcherConfig, LoopClosureConfig
 from frontends.scan import Scan
 from frontends.sensor import RadarSensorModel
@@ -240,6 +241,9 @@ class MatchingConfig:
     # matching (not the map) also ignores returns that move with the robot (frontends.follow): the far wall's
     # specular echo sits at the same robot-frame place in every scan and pulls each match back towards zero motion
     follower: FollowerConfig = field(default_factory=FollowerConfig)
+    # matching (not the map) moves returns with an offset along their ray (pillars' near surface, car bounces) back
+    # to the static point the ray passes (frontends.rayoffset)
+    ray_offset: RayOffsetConfig = field(default_factory=RayOffsetConfig)
 
 
 @dataclass(frozen=True)
@@ -507,6 +511,7 @@ class TunnelRadarSlam:
         self._doppler = OnlineDoppler(doppler or DopplerConfig(), mount) if cfg.use_doppler and cfg.smoother else None
         self.matcher = CorrelativeScanMatcher(cfg.matching.matcher)
         self._follow = FollowerFilter(cfg.matching.follower, in_view=self._robot_points_in_view)
+        self._rays = RayOffsetFilter(cfg.matching.ray_offset, mount, sensor.azimuth_sigma, sensor.range_sigma)
         # submaps kept for long baselines: a margin past the long-baseline reach, so pruning never drops a submap
         # a long baseline could still use (their anchors are compared against the predicted pose, not the last one)
         self.submaps = SubmapChain(SubmapChainConfig(
@@ -582,9 +587,17 @@ class TunnelRadarSlam:
             return ScanEstimate(t, odo.copy(), np.full((3, 3), np.nan), False, None)
         pts, cov = self._robot_points(r, a)
         ignored = cfg.matching.shadow.mask(r, a, q, self.sensor)
-        if cfg.matching.follower.enabled:  # the dead-reckoning pose of this scan: odometry, else the prediction
-            ignored |= self._follow.mask(pts, cov, odo if self._has_odo else self._scan_pose(k))
+        if cfg.matching.follower.enabled or cfg.matching.ray_offset.enabled:
+            dead_reckoning = odo if self._has_odo else self._scan_pose(k)  # odometry, else the prediction
+        if cfg.matching.follower.enabled:
+            ignored |= self._follow.mask(pts, cov, dead_reckoning)
         w_match = w * ~ignored
+        if cfg.matching.ray_offset.enabled:
+            off = self._rays.offsets(r, pts, cov, dead_reckoning, w_match > 0)
+            if cfg.matching.ray_offset.action is RayOffsetAction.IGNORE:
+                w_match = w_match * (off == 0)
+            elif np.any(off != 0):
+                pts, cov = self._robot_points(np.maximum(r - off, 0.0), a)
         if self._doppler is not None:
             if d is not None and np.any(np.isfinite(d)):
                 v, c, _ = self._doppler.fit(a, d, self.sensor.azimuth_sigma(a), w_match > 0)
