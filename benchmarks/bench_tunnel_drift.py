@@ -3,9 +3,12 @@
 Per run: Error_X (m and % of the distance), the along-track bias of the scan-to-submap factors (least-squares
 slope of the factor's along-track error against its true baseline, in % of the baseline; factors not flagged
 degenerate along the track), the encoder scale the graph ends with against the true one, and the share of the
-detections the two matching gates ignore. Variants: ``before`` (follower filter off: the matching of main),
-``after`` (this branch's defaults), and optional ground-truth oracles that zero the weights of one simulated class
-(diagnosis only: ``--oracle wall`` etc.; labels never reach the pipeline otherwise).
+detections the two matching gates ignore. Variants (``VARIANTS``): ``before`` (follower filter off), ``after`` /
+``norays`` (today's defaults), ``rays`` / ``rays-correct`` (the ray-offset filter on, leaving out / moving the offset
+returns), ``doppler`` / ``doppler-unbiased`` (Doppler ego-velocity factors, the plain or the unbiased Doppler fit),
+``rays-doppler`` (both), and
+optional ground-truth oracles that zero the weights of one simulated class (diagnosis only: ``--oracle wall`` etc.;
+labels never reach the pipeline otherwise).
 
   PYTHONPATH=$PWD python benchmarks/bench_tunnel_drift.py --runs default:0,1,2 --length 200 --json /tmp/drift/r.json
 
@@ -42,6 +45,7 @@ VARIANTS = {
     "rays": "defaults + the ray-offset filter (frontends.rayoffset) on, action ignore",
     "rays-correct": "defaults + the ray-offset filter on, action correct",
     "norays": "defaults with the ray-offset filter off",
+    "rays-doppler": "defaults + the ray-offset filter (ignore) + Doppler factors (plain fit)",
 }
 
 
@@ -53,6 +57,10 @@ def variant_config(name: str) -> tuple[TunnelSlamConfig, DopplerConfig | None]:
     elif name in ("doppler", "doppler-unbiased"):
         cfg = replace(cfg, use_doppler=True)
         doppler = DopplerConfig(unbiased_fit=name == "doppler-unbiased")
+    elif name == "rays-doppler":
+        cfg = replace(cfg, use_doppler=True, matching=replace(cfg.matching, ray_offset=replace(
+            cfg.matching.ray_offset, enabled=True)))
+        doppler = DopplerConfig()
     elif name in ("rays", "rays-correct", "norays"):
         action = RayOffsetAction.CORRECT if name == "rays-correct" else RayOffsetAction.IGNORE
         cfg = replace(cfg, matching=replace(cfg.matching, ray_offset=replace(
