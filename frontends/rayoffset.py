@@ -15,7 +15,9 @@ sensor, while an offset return's lateral coordinate is ``y = h + e·u_y`` with `
 its ray (1 abeam, 0.5 at 60°). Per world track (detections associated in the world frame of the dead-reckoning
 poses) the filter fits ``(h, e)`` by weighted least squares on the robot-frame lateral coordinates; a detection of
 a track whose ``e`` is known well enough (enough observations, spread of ``u_y``, ``|e| ≥ min_sigmas·σ_e``) is
-moved by ``−e`` along its ray before matching. The along-track coordinate (where a pose-scale error lives) is
+left out of matching (``RayOffsetAction.IGNORE``, the default) or moved by ``−e`` along its ray (``CORRECT``). Off by
+default in the tunnel pipeline: measured in benchmarks/results/tunnel_drift.md section 6 (simulated: 200 m
+Error_X about halved; 50 m car-rich tuned-on logs worse, because the car push is then no longer cancelled). The along-track coordinate (where a pose-scale error lives) is
 never used in the fit; only the lateral one, which the rail pins.
 
 Limits: the model assumes the sensor moves on a straight line during a pass (a bend changes a static point's
