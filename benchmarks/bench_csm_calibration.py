@@ -1,7 +1,7 @@
 """Is the CSM covariance honest with default settings, on every kind of reference? (simulated, seeded)
 
-Run:  PYTHONPATH=$PWD python benchmarks/bench_csm_calibration.py [--n 60] [--baseline 4dad50f]
-      (writes benchmarks/results/csm_calibration.md and csm_calibration.json)
+Run:  PYTHONPATH=$PWD python benchmarks/bench_csm_calibration.py [--n 60] [--baseline 4dad50f] [--seeds 1,2]
+      [--json csm_calibration.json]   (prints the markdown table; writes benchmarks/results/<json>)
 
 For each reference kind of ``frontends.sim.csm_pairs.reference_case`` and each seed, ``n`` simulated matches with
 DEFAULT settings (``LookupTableConfig(resolution=case.resolution)``, ``MatcherConfig(window=case.window)``; no
@@ -14,9 +14,8 @@ sigma, temperature or covariance-scale knob) by three matchers in the same run:
   point sigmas; best grid pose; no covariance).
 
 NEES = ``e^T Sigma^-1 e`` (3 dof, ``e = log(pose^-1 truth)``, ``Sigma = result.covariance``). Tuned on: seed 1 of
-``radar_scan``, ``laser_room``, ``laser_submap``, ``corridor`` (the rule's constants were chosen looking at those);
-everything else (seed 2 of every kind, and every seed of ``radar_submap``, ``radar_posts``, ``radar_corridor``) was
-never looked at while choosing. Time per match (table build + match) is on a loaded 2-core machine; only the ratio
+``radar_scan``, ``laser_room``, ``laser_submap``, ``corridor`` (the rule's constants were chosen looking at those)
+and seed 1 of ``radar_submap`` (the window widening); everything else was never looked at while choosing. Time per match (table build + match) is on a loaded 2-core machine; only the ratio
 new/old of the same run means anything.
 """
 
@@ -42,7 +41,9 @@ from frontends import csm as new_csm  # noqa: E402
 from frontends.sim.csm_pairs import REFERENCE_KINDS, reference_case  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
-TUNED = {("radar_scan", 1), ("laser_room", 1), ("laser_submap", 1), ("corridor", 1)}
+# seed 1 of these kinds was looked at while choosing the rule's constants (session 4) and the window widening
+# (2026-12-18: radar_submap seed 1); every other (kind, seed) is held out
+TUNED = {("radar_scan", 1), ("laser_room", 1), ("laser_submap", 1), ("corridor", 1), ("radar_submap", 1)}
 SEEDS = (1, 2)
 
 
@@ -156,11 +157,13 @@ def main() -> int:
     ap.add_argument("--n", type=int, default=60, help="matches per kind and seed")
     ap.add_argument("--baseline", default="4dad50f", help="git commit of the old matcher")
     ap.add_argument("--kinds", default=",".join(REFERENCE_KINDS))
+    ap.add_argument("--seeds", default=",".join(map(str, SEEDS)), help="comma-separated generator seeds")
+    ap.add_argument("--json", default="csm_calibration.json", help="output file name in benchmarks/results")
     args = ap.parse_args()
     old = load_old(args.baseline)
     results = []
     for kind in args.kinds.split(","):
-        for seed in SEEDS:
+        for seed in map(int, args.seeds.split(",")):
             r = evaluate(kind, seed, args.n, old)
             results.append(r)
             print(f"{kind:15s} seed {seed} NEES new {r['new']['nees_mean']:.2f}/{r['new']['nees_p95']:.1f} "
@@ -168,7 +171,7 @@ def main() -> int:
                   f"naive {r['naive']['err_median_m']:.3f} time new/old {r['new']['time_s'] / r['old']['time_s']:.2f}",
                   flush=True)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "csm_calibration.json").write_text(json.dumps(results, indent=1))
+    (RESULTS / args.json).write_text(json.dumps(results, indent=1))
     print(table_md(results))
     return 0
 

@@ -427,6 +427,11 @@ class MatcherConfig:
       the information the points' geometry (their normals) gives along it. 0.2 was chosen on the tuned-on kinds of
       ``benchmarks/bench_csm_calibration.py`` (constrained matches: 5th percentile 0.3-10; range-cut corridors:
       at most 0.08).
+    - ``max_window_doublings`` (with ``self_calibrate``): when the surface mass reaches a window border (or a border
+      plane scores nearly as well as the optimum), that axis' half-width is doubled and the window searched again,
+      up to this many times, so a wide but constrained peak gets its own spread instead of a window-clipped one or
+      a degenerate flag; only what still reaches the widened border is degenerate. A widened optimum outside the
+      original window is never taken (it is another peak: the original search stands, with its border flags).
     """
 
     window: SearchWindow = field(default_factory=SearchWindow)
@@ -442,6 +447,7 @@ class MatcherConfig:
     beyond_window_degenerate: bool = False
     self_calibrate: bool = True
     min_information_ratio: float = 0.2
+    max_window_doublings: int = 2
 
     def __post_init__(self) -> None:
         if self.angular_step is not None and not (np.isfinite(self.angular_step) and self.angular_step > 0):
@@ -458,6 +464,8 @@ class MatcherConfig:
             raise ConfigError("matcher degenerate sigmas must be positive")
         if not (np.isfinite(self.min_information_ratio) and self.min_information_ratio >= 0):
             raise ConfigError(f"matcher min_information_ratio must be >= 0, got {self.min_information_ratio}")
+        if not (0 <= self.max_window_doublings <= 4):
+            raise ConfigError(f"matcher max_window_doublings must be in [0, 4], got {self.max_window_doublings}")
         if not (0 <= self.max_depth <= 10):
             raise ConfigError(f"matcher max_depth must be in [0, 10], got {self.max_depth}")
         if isinstance(self.method, str):
@@ -485,7 +493,9 @@ class MatchResult:
       ``score`` / ``mean_score`` are always those of the table as built, so they stay comparable across matches;
       ``best_pose`` and the surface are the rescaled table's); ``information_ratio``: smallest ratio of geometric
       to surface information over directions (below ``min_information_ratio``: degenerate); ``spread_excess
-      (3,3)``: the covariance added for residuals that err together (table axes).
+      (3,3)``: the covariance added for residuals that err together (table axes); ``window_doublings``: how many
+      times the window was widened because the surface mass reached its border (``n_window`` and the border
+      statistics are then those of the widened window).
     """
 
     pose: np.ndarray
@@ -506,6 +516,7 @@ class MatchResult:
     variance_factor: float = 1.0
     information_ratio: float = math.inf
     spread_excess: np.ndarray | None = None
+    window_doublings: int = 0
 
 
 @dataclass(frozen=True)
@@ -569,7 +580,7 @@ class CorrelativeScanMatcher:
         depth = min(cfg.max_depth, _depth_for(nx, ny))
         ka, kx, ky, s, evaluated = _search(prob, method, cutoff, depth)
         score = float(s.max())
-        factor, info, spread, polished = 1.0, None, np.zeros((3, 3)), None
+        factor, info, spread, polished, doublings = 1.0, None, np.zeros((3, 3)), None, 0
         if cfg.self_calibrate and table.points_xy is not None:
             best = _grid_pose(prob, ka, kx, ky, s)
             k_hat, info, spread, polished = _calibration(table, pts, w, best)
@@ -598,8 +609,69 @@ class CorrelativeScanMatcher:
                 prior = centre_
                 # the Gauss-Newton optimum, its excess covariance and the geometry do not depend on the scale
                 info = info / factor
+            else:
+                search_table = table
+            if cfg.max_window_doublings > 0:
+                prob, prior, (ka, kx, ky, s), cutoff, n_window, more, doublings = self._widen(
+                    pts, w, search_table, prob, prior, (ka, kx, ky, s), cutoff, n_window, method, step,
+                    se2.as_poses(prior_pose, "prior_pose").reshape(3), np.array([nx, ny, na]))
+                evaluated += more
         return self._result(prob, prior, table, ka, kx, ky, s, evaluated, n_window, w, method, cutoff, score,
-                            factor, info, spread, polished)
+                            factor, info, spread, polished, doublings)
+
+    def _widen(self, pts, w, table, prob, prior, surface, cutoff, n_window, method, step, prior0, halves0):
+        """Double the half-width of every axis whose surface mass reaches the window border (``_near_border``)
+        and search again around the same centre, up to ``max_window_doublings`` times. A wide peak is thereby
+        measured, not clipped. The widened search is kept only when it contains the peak: no axis' mass at its
+        border after the last doubling, no border pose scoring within the drop limit of ``_result`` (a second
+        peak or a ridge, e.g. an oblique corridor that widening x only extends into y), and its optimum inside
+        the caller's window (``prior0 ± halves0`` steps; a better pose outside it is another peak, not this
+        one's spread). Otherwise the caller's window stands, with its border flags. (A border pose scoring
+        nearly as well as the optimum with little mass between -- the drop test alone -- is a second peak, not a
+        clipped one: it does not widen.)"""
+        cfg = self.config
+        evaluated = doublings = 0
+        res = table.resolution
+        limit0 = halves0 * np.array([res, res, step])
+        original = (prob, surface, cutoff, n_window)
+        drop_limit = cfg.border_drop * float(w.sum())
+        while True:
+            ka, kx, ky, s = surface
+            halves = np.array([prob.nx, prob.ny, prob.na])
+            near = _near_border(ka, kx, ky, s, halves, cfg.temperature, cfg.border_ratio) & (halves > 0)
+            if doublings and (near.any() or _border_drop(kx, ky, ka, s, halves, min(drop_limit, cutoff)).any()):
+                if near.any() and doublings < cfg.max_window_doublings:
+                    pass  # still clipped: widen again
+                else:
+                    # the widened surface still reaches (or nearly scores at) a border: a flat direction, or a
+                    # ridge that widening only extends into the other axes (an oblique corridor); the caller's
+                    # window and its flags stand
+                    prob, surface, cutoff, n_window = original
+                    doublings = 0
+                    break
+            if not near.any() or doublings == cfg.max_window_doublings:
+                break
+            grow = near
+            wide = np.where(grow, 2 * halves, halves)
+            wide[2] = min(wide[2], max(halves[2], int((math.pi - 1e-6) / step)))  # never past +-pi
+            if np.array_equal(wide, halves):
+                break
+            nxt = self._prepare(pts, w, table, prior, int(wide[0]), int(wide[1]), int(wide[2]), step)
+            n_wide = int(np.prod(2 * wide + 1))
+            cut = cfg.temperature * (math.log(n_wide) + math.log(1.0 / cfg.mass_epsilon))
+            found = _search(nxt, method, cut, min(cfg.max_depth, _depth_for(int(wide[0]), int(wide[1]))))
+            evaluated += found[4]
+            best = _grid_pose(nxt, *found[:4]) - prior0
+            best[2] = se2.wrap(best[2])
+            if np.any(np.abs(best) > limit0 + 1e-9):
+                # a better pose outside the caller's window: another peak (a corridor's overlap edge, a
+                # repeated structure), not the spread of this one
+                prob, surface, cutoff, n_window = original
+                doublings = 0
+                break
+            prob, surface, cutoff, n_window = nxt, found[:4], cut, n_wide
+            doublings += 1
+        return prob, prior, surface, cutoff, n_window, evaluated, doublings
 
     # -- preparation ---------------------------------------------------------------------------------------------
 
@@ -628,7 +700,7 @@ class CorrelativeScanMatcher:
     # -- covariance ----------------------------------------------------------------------------------------------
 
     def _result(self, prob, prior, table, ka, kx, ky, s, evaluated, n_window, w, method, cutoff, score, factor,
-                info, spread, polished) -> MatchResult:
+                info, spread, polished, doublings=0) -> MatchResult:
         cfg = self.config
         res = table.resolution
         temp = cfg.temperature
@@ -749,6 +821,7 @@ class CorrelativeScanMatcher:
             variance_factor=float(factor),
             information_ratio=float(info_ratio),
             spread_excess=spread,
+            window_doublings=int(doublings),
         )
 
 
@@ -962,6 +1035,16 @@ def _near_border(ka, kx, ky, s, halves, temp, border_ratio) -> np.ndarray:
         if half > 0:
             marg = np.bincount(k + half, weights=p, minlength=2 * half + 1)
             out[axis] = max(marg[0], marg[-1]) >= border_ratio * marg.max()
+    return out
+
+
+def _border_drop(kx, ky, ka, s, halves, limit: float) -> np.ndarray:
+    """Per axis: does the best pose on a window-border plane score within ``limit`` of the optimum?"""
+    out = np.zeros(3, bool)
+    s_max = float(s.max())
+    for axis, k in enumerate((kx, ky, ka)):
+        on = np.abs(k) == halves[axis]
+        out[axis] = bool(halves[axis] > 0 and on.any() and s_max - float(s[on].max()) < limit)
     return out
 
 

@@ -108,8 +108,10 @@ def test_branch_and_bound_equals_exhaustive(seed):
     np.testing.assert_allclose(bb.covariance, ex.covariance, rtol=1e-6, atol=1e-14)
     np.testing.assert_array_equal(bb.degenerate, ex.degenerate)
     assert bb.n_support == ex.n_support
-    # one exhaustive pass over the window, plus a local one when the matcher re-searched on its rescaled table
-    assert ex.evaluated == ex.n_window if ex.variance_factor == 1 else ex.evaluated > ex.n_window
+    # one exhaustive pass over the window, plus a local one when the matcher re-searched on its rescaled table and
+    # one per widening of the window (n_window is then the widened window's)
+    once = ex.variance_factor == 1 and ex.window_doublings == 0
+    assert ex.evaluated == ex.n_window if once else ex.evaluated > ex.n_window
     assert bb.evaluated < ex.evaluated
 
 
