@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import inspect
 import json
 import math
 import subprocess
@@ -97,8 +98,10 @@ def naive_match(case) -> np.ndarray:
 
 def run_matcher(mod, case):
     t0 = time.perf_counter()
+    # a baseline from before member_ids existed (4dad50f) is built without them
+    members = (case.member_ids,) if "member_ids" in inspect.signature(mod.LookupTable.from_points).parameters else ()
     table = mod.LookupTable.from_points(case.points_xy, mod.LookupTableConfig(resolution=case.resolution),
-                                        case.cov_xy, *(() if mod is not new_csm else (case.member_ids,)))
+                                        case.cov_xy, *members)
     r = mod.CorrelativeScanMatcher(mod.MatcherConfig(window=mod.SearchWindow(*case.window))).match(
         case.query, table, case.prior)
     return r, time.perf_counter() - t0

@@ -638,20 +638,19 @@ class CorrelativeScanMatcher:
         while True:
             ka, kx, ky, s = surface
             halves = np.array([prob.nx, prob.ny, prob.na])
-            near = _near_border(ka, kx, ky, s, halves, cfg.temperature, cfg.border_ratio) & (halves > 0)
-            if doublings and (near.any() or _border_drop(kx, ky, ka, s, halves, min(drop_limit, cutoff)).any()):
-                if near.any() and doublings < cfg.max_window_doublings:
-                    pass  # still clipped: widen again
-                else:
+            grow = _near_border(ka, kx, ky, s, halves, cfg.temperature, cfg.border_ratio) & (halves > 0)
+            if doublings:  # a widened window must also be free of near-optimal border poses
+                grow |= _border_drop(kx, ky, ka, s, halves, min(drop_limit, cutoff))
+            if not grow.any():
+                break
+            if doublings == cfg.max_window_doublings:
+                if doublings:
                     # the widened surface still reaches (or nearly scores at) a border: a flat direction, or a
                     # ridge that widening only extends into the other axes (an oblique corridor); the caller's
                     # window and its flags stand
                     prob, surface, cutoff, n_window = original
                     doublings = 0
-                    break
-            if not near.any() or doublings == cfg.max_window_doublings:
                 break
-            grow = near
             wide = np.where(grow, 2 * halves, halves)
             wide[2] = min(wide[2], max(halves[2], int((math.pi - 1e-6) / step)))  # never past +-pi
             if np.array_equal(wide, halves):
@@ -789,9 +788,11 @@ class CorrelativeScanMatcher:
             if d @ np.linalg.solve(cov, d) < 9.0:
                 pose = polished.copy()
         if cfg.self_calibrate and table.member_ids is not None:
-            # the reference frame itself is only as good as its members agree (a submap's pose jitter)
+            # the reference frame itself is only as good as its members agree (a submap's pose jitter), averaged
+            # over as many members as the point Gaussians blend (``_members_averaged``)
             move = np.array([[1.0, 0.0, -pose[1]], [0.0, 1.0, pose[0]], [0.0, 0.0, 1.0]])
-            cov = cov + move @ table.member_pose_cov() @ move.T
+            jitter = table.member_pose_cov()
+            cov = cov + move @ jitter @ move.T / _members_averaged(table, jitter, factor)
         pose[2] = float(se2.wrap(pose[2]))
         best = prior + off[ibest]
         best[2] = float(se2.wrap(best[2]))
@@ -938,6 +939,32 @@ def _member_pose_cov(table: LookupTable) -> np.ndarray:
     # their average
     moment = _clip_eigenvalues(acc / n_members, 0.0)
     return moment
+
+
+def _members_averaged(table: LookupTable, jitter: np.ndarray, factor: float) -> float:
+    """How many of a submap's ``M`` members a match averages over, in ``[1, M]``.
+
+    A scan matched against ``M`` members that each sit off by an independent ``delta_m`` (covariance ``J``, the
+    anchor exact) lands on a blend of them. Where the table's point Gaussians (variance ``s2``: the median of
+    ``tr(C_j) / 2`` times the variance factor the match used) are wide against the members' disagreement
+    (``d2 = J_xx + J_yy + J_tt * r2``, ``r2`` the points' mean squared distance from the anchor), every point's
+    likelihood blends all members and the pose error is their average, covariance ``J / M`` (radar); where they
+    are narrow, each point locks onto one member's copy of the wall and the pose error is one member's, ``J``
+    (laser). In between: ``1 + (M - 1) * s2 / (s2 + d2)``. (Measured, simulated: radar submaps of 8 members take
+    ``J / M``-like values, laser submaps of 5 ``J``-like: ``benchmarks/results/csm_calibration.md``.)
+    """
+    labels = np.unique(table.member_ids)
+    if len(labels) < 2:
+        return 1.0
+    if "point_var" not in table._derived:
+        c = table.point_cov
+        table._derived["point_var"] = float(np.median(0.5 * (c[:, 0, 0] + c[:, 1, 1])))
+        table._derived["radius2"] = float(np.mean(np.sum(table.points_xy**2, axis=1)))
+    s2 = factor * table._derived["point_var"]
+    d2 = float(jitter[0, 0] + jitter[1, 1] + jitter[2, 2] * table._derived["radius2"])
+    if d2 <= 0:
+        return 1.0
+    return 1.0 + (len(labels) - 1) * s2 / (s2 + d2)
 
 
 def _residual_terms(table: LookupTable, st: "_Structure", resid: np.ndarray, j: np.ndarray):
