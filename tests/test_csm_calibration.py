@@ -96,3 +96,67 @@ def test_table_without_point_covariances_is_honest():
     the table assumed only its cell rounding. The matcher now measures the residual scale itself."""
     nees, _, flagged = kind_nees("laser_room", 12, seed=4)
     assert nees.mean() < 6.0 and not flagged.any(), nees
+
+
+@pytest.mark.slow
+def test_radar_submap_default_settings_are_calibrated_on_a_fresh_seed():
+    """Issue 15's radar submap (8 ARS408-like scans of a room, 5-15 cm / 1-2 deg member jitter): NEES mean was
+    1.1-1.3 (window-clipped axes flagged degenerate, the members' jitter counted as one member's). Seed 11 was
+    never looked at; target NEES mean in [2, 4.5], p95 < 12; the few flagged matches are the ones whose query
+    saw too little of the room (at most a fifth)."""
+    nees, _, flagged = kind_nees("radar_submap", 20, seed=11)
+    assert 2.0 <= nees.mean() <= 4.5, nees.mean()
+    assert np.percentile(nees, 95) < 12.0, np.percentile(nees, 95)
+    assert flagged.mean() <= 0.2, flagged.mean()
+
+
+def test_widened_window_measures_a_clipped_peak():
+    """A peak wider than the window: the matcher widens the window instead of flagging the clipped axes, and
+    gives what a search of a window large enough from the start gives (same optimum, same moments)."""
+    from frontends.sim.csm_pairs import radar_pair
+
+    rng = np.random.default_rng(0)
+    truth = np.array([0.05, -0.04, math.radians(0.5)])
+    pair = radar_pair(rng, RadarSensorModel(), truth, 40, clutter_fraction=0.1)
+    table = LookupTable.from_scan(pair.reference, LookupTableConfig(resolution=0.05))
+    small = SearchWindow(0.05, 0.05, math.radians(0.25))
+    clipped = CorrelativeScanMatcher(MatcherConfig(window=small, max_window_doublings=0)).match(
+        pair.query, table, truth)
+    widened = CorrelativeScanMatcher(MatcherConfig(window=small)).match(pair.query, table, truth)
+    big = CorrelativeScanMatcher(MatcherConfig(window=SearchWindow(0.6, 0.6, math.radians(4.0)),
+                                               max_window_doublings=0)).match(pair.query, table, truth)
+    assert clipped.degenerate.any() and not widened.degenerate.any() and not big.degenerate.any()
+    assert widened.window_doublings > 0 and big.window_doublings == 0
+    np.testing.assert_allclose(widened.pose, big.pose, atol=1e-3)
+    np.testing.assert_allclose(np.sqrt(np.diag(widened.covariance)), np.sqrt(np.diag(big.covariance)), rtol=0.05)
+
+
+def test_widening_keeps_flat_directions_flagged():
+    """Widening must not turn a flat direction into a peak: the range-cut laser corridor and the radar
+    corridor (walls only) stay flagged along the track (fresh seed 12, default settings)."""
+    for kind in ("corridor", "radar_corridor"):
+        _, flagged_axis, _ = kind_nees(kind, 6, seed=12)
+        assert flagged_axis.all(), (kind, flagged_axis)
+
+
+def test_members_averaged_between_one_member_and_all():
+    """A submap's jitter ``J`` enters as ``J / n``: ``n -> M`` where the point Gaussians are much wider than the
+    members' disagreement (radar: the match blends all members), ``n -> 1`` where they are much narrower
+    (laser: each point locks onto one member's copy)."""
+    from frontends.csm import _members_averaged
+
+    pts = np.random.default_rng(1).uniform(-3, 3, (400, 2))
+    ids = np.repeat(np.arange(8), 50)
+    jitter = np.diag([0.01**2, 0.01**2, 1e-6])  # d2 = 2e-4 + 1e-6 * r2 (r2 ~ 6)
+    d2 = 2e-4 + 1e-6 * float(np.mean(np.sum(pts**2, axis=1)))
+    wide = LookupTable.from_points(pts, LookupTableConfig(resolution=0.05, sigma=1.0), None, ids)
+    assert _members_averaged(wide, jitter, 1.0) == pytest.approx(8.0, rel=0.01)
+    narrow = LookupTable.from_points(pts, LookupTableConfig(resolution=0.05), None, ids)  # s2 = 2e-4 m^2
+    assert _members_averaged(narrow, 1000 * jitter, 1.0) == pytest.approx(1.0, rel=0.01)
+    # in between, exactly the interpolation 1 + (M - 1) s2 / (s2 + d2); the variance factor scales s2
+    table = LookupTable.from_points(pts, LookupTableConfig(resolution=0.05, sigma=0.01), None, ids)
+    s2 = 2.0 * (0.01**2 + 0.05**2 / 12.0)  # factor x the stamped variance sigma^2 + res^2 / 12
+    assert _members_averaged(table, jitter, 2.0) == pytest.approx(1 + 7 * s2 / (s2 + d2), rel=1e-9)
+    assert _members_averaged(table, np.zeros((3, 3)), 1.0) == 1.0
+    one = LookupTable.from_points(pts, LookupTableConfig(resolution=0.05), None, np.zeros(400, int))
+    assert _members_averaged(one, jitter, 1.0) == 1.0
