@@ -624,9 +624,9 @@ class CorrelativeScanMatcher:
         and search again around the same centre, up to ``max_window_doublings`` times. A wide peak is thereby
         measured, not clipped. The widened search is kept only when it contains the peak: no axis' mass at its
         border after the last doubling, no border pose scoring within the drop limit of ``_result`` (a second
-        peak or a ridge, e.g. an oblique corridor that widening x only extends into y), and its optimum inside
-        the caller's window (``prior0 ± halves0`` steps; a better pose outside it is another peak, not this
-        one's spread). Otherwise the caller's window stands, with its border flags. (A border pose scoring
+        peak or a ridge, e.g. an oblique corridor that widening x only extends into y), and its optimum the
+        first search's (within 1.5 grid steps) and inside the caller's window (``prior0 ± halves0`` steps): a
+        better pose elsewhere is another peak, not this one's spread. Otherwise the caller's window stands, with its border flags. (A border pose scoring
         nearly as well as the optimum with little mass between -- the drop test alone -- is a second peak, not a
         clipped one: it does not widen.)"""
         cfg = self.config
@@ -660,11 +660,13 @@ class CorrelativeScanMatcher:
             cut = cfg.temperature * (math.log(n_wide) + math.log(1.0 / cfg.mass_epsilon))
             found = _search(nxt, method, cut, min(cfg.max_depth, _depth_for(int(wide[0]), int(wide[1]))))
             evaluated += found[4]
-            best = _grid_pose(nxt, *found[:4]) - prior0
-            best[2] = se2.wrap(best[2])
-            if np.any(np.abs(best) > limit0 + 1e-9):
-                # a better pose outside the caller's window: another peak (a corridor's overlap edge, a
-                # repeated structure), not the spread of this one
+            best = _grid_pose(nxt, *found[:4])
+            moved = best - _grid_pose(original[0], *original[1])
+            outside = best - prior0
+            moved[2], outside[2] = se2.wrap(moved[2]), se2.wrap(outside[2])
+            if np.any(np.abs(moved) > 1.5 * np.array([res, res, step])) or np.any(np.abs(outside) > limit0 + 1e-9):
+                # the optimum moved, or left the caller's window: a better pose elsewhere in the widened window is
+                # another peak (a corridor's overlap edge, a repeated structure), not the spread of this one
                 prob, surface, cutoff, n_window = original
                 doublings = 0
                 break
