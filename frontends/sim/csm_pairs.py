@@ -200,9 +200,20 @@ def reference_case(kind: str, rng: np.random.Generator) -> ReferenceCase:
         step = 0.3 * np.array([np.cos(heading), np.sin(heading)])
         members = np.array([[*(start + k * step), heading + 0.01 * k] for k in range(n_members + 1)])
         sigma_t, sigma_theta = rng.uniform(0.05, 0.15), np.radians(rng.uniform(1.0, 2.0))
+        def room_scan(pose, max_points=None):
+            # a fresh draw of wall returns until the radar sees at least a few (facing a corner of the room, 120
+            # random wall points can leave none in its field of view); seeds that never hit this draw the same
+            # numbers as before (the query's point count is drawn after its scatterers)
+            while True:
+                lm = _room_scatterers(rng, 120)
+                n = int(rng.integers(30, 61)) if max_points is None else max_points
+                local = se2.transform_points(se2.inverse(pose), lm)
+                if np.count_nonzero(sensor.in_view(np.hypot(*local.T), np.arctan2(local[:, 1], local[:, 0]))) >= 3:
+                    return radar_observe(lm, pose, sensor, rng, n, 0.1)[0]
+
         if kind == "radar_submap":
             def observe(pose):
-                return radar_observe(_room_scatterers(rng, 120), pose, sensor, rng, 60, 0.1)[0]
+                return room_scan(pose, 60)
             res, window = 0.05, (0.5, 0.5, np.radians(4.0))
         else:
             world = structured_scene(0.005)
@@ -213,8 +224,7 @@ def reference_case(kind: str, rng: np.random.Generator) -> ReferenceCase:
         pts, cov, ids = _jittered_submap(rng, observe, members[:-1], sigma_t, sigma_theta)
         truth = se2.between(members[0], members[-1])
         prior = truth + np.array([rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2), np.radians(rng.uniform(-2, 2))])
-        query = observe(members[-1]) if kind == "laser_submap" else radar_observe(
-            _room_scatterers(rng, 120), members[-1], sensor, rng, int(rng.integers(30, 61)), 0.1)[0]
+        query = observe(members[-1]) if kind == "laser_submap" else room_scan(members[-1])
         return ReferenceCase(kind, pts, cov, query, truth, prior, window, res, member_ids=ids)
     if kind == "laser_room":
         world = structured_scene(0.005)
