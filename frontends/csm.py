@@ -432,6 +432,8 @@ class MatcherConfig:
       up to this many times, so a wide but constrained peak gets its own spread instead of a window-clipped one or
       a degenerate flag; only what still reaches the widened border is degenerate. A widened optimum outside the
       original window is never taken (it is another peak: the original search stands, with its border flags).
+    - ``average_members`` (with ``self_calibrate``): a submap's member jitter ``J`` enters divided by the number of
+      members the match averages over (``_members_averaged``); off: ``J`` whole (one member's error).
     """
 
     window: SearchWindow = field(default_factory=SearchWindow)
@@ -448,6 +450,7 @@ class MatcherConfig:
     self_calibrate: bool = True
     min_information_ratio: float = 0.2
     max_window_doublings: int = 2
+    average_members: bool = True
 
     def __post_init__(self) -> None:
         if self.angular_step is not None and not (np.isfinite(self.angular_step) and self.angular_step > 0):
@@ -794,7 +797,8 @@ class CorrelativeScanMatcher:
             # over as many members as the point Gaussians blend (``_members_averaged``)
             move = np.array([[1.0, 0.0, -pose[1]], [0.0, 1.0, pose[0]], [0.0, 0.0, 1.0]])
             jitter = table.member_pose_cov()
-            cov = cov + move @ jitter @ move.T / _members_averaged(table, jitter, factor)
+            n_avg = _members_averaged(table, jitter, factor) if cfg.average_members else 1.0
+            cov = cov + move @ jitter @ move.T / n_avg
         pose[2] = float(se2.wrap(pose[2]))
         best = prior + off[ibest]
         best[2] = float(se2.wrap(best[2]))

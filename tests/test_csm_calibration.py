@@ -65,8 +65,9 @@ def kind_nees(kind: str, n: int, seed: int):
 HELD_OUT_MISSES = {
     # measured once on seed 3 after the rule was fixed (benchmarks/results/csm_calibration.md); strict: a change
     # that makes them pass must update this list
-    "radar_scan": "held-out seed 3: NEES mean 1.78 < 2 (conservative)",
-    "laser_submap": "held-out seed 3: NEES p95 12.4 > 12",
+    "radar_scan": "held-out seed 3: NEES mean 1.78 < 2 (conservative; unchanged by the window widening, 2026-12-18)",
+    "laser_submap": "held-out seed 3: NEES p95 12.4 > 12 (13.3 since the member jitter is divided by the members "
+                    "averaged, 2026-12-18)",
 }
 
 
