@@ -155,6 +155,29 @@ def table_md(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def edge_nees(out_dir: str, log_dir: str) -> str:
+    """NEES of a tunnel run's CSM match edges (``out_dir/graph.g2o``) against the simulator's truth
+    (``log_dir/groundtruth.tum``, row = vertex id). Odometry edges are those with the most common (I22, I33) (their
+    fixed lateral / heading sigmas); NEES = ``e^T I e``, ``e = log(z^-1 between(truth_i, truth_j))``, with the
+    pipeline's covariance scale inside ``I``."""
+    gt = np.loadtxt(Path(log_dir) / "groundtruth.tum")
+    truth = np.stack([gt[:, 1], gt[:, 2], 2 * np.arctan2(gt[:, 6], gt[:, 7])], axis=1)
+    groups: dict = {}
+    for line in (Path(out_dir) / "graph.g2o").read_text().splitlines():
+        if not line.startswith("EDGE_SE2"):
+            continue
+        v = line.split()
+        i, j = int(v[1]), int(v[2])
+        z, c = np.array(v[3:6], float), np.array(v[6:12], float)
+        info = np.array([[c[0], c[1], c[2]], [c[1], c[3], c[4]], [c[2], c[4], c[5]]])
+        e = se2.log(se2.between(z, se2.between(truth[i], truth[j])))
+        groups.setdefault((round(c[3], 3), round(c[5], 3)), []).append(float(e @ info @ e))
+    odometry = groups.pop(max(groups, key=lambda k: len(groups[k])))
+    match = np.array([x for g in groups.values() for x in g])
+    return (f"match edges n {len(match)} NEES mean {match.mean():.2f} median {np.median(match):.2f} "
+            f"p95 {np.percentile(match, 95):.1f}; odometry edges n {len(odometry)} NEES mean {np.mean(odometry):.2f}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=60, help="matches per kind and seed")
@@ -162,7 +185,12 @@ def main() -> int:
     ap.add_argument("--kinds", default=",".join(REFERENCE_KINDS))
     ap.add_argument("--seeds", default=",".join(map(str, SEEDS)), help="comma-separated generator seeds")
     ap.add_argument("--json", default="csm_calibration.json", help="output file name in benchmarks/results")
+    ap.add_argument("--edges", nargs=2, metavar=("OUT_DIR", "LOG_DIR"),
+                    help="only print the NEES of a tunnel run's match edges against the simulator's truth")
     args = ap.parse_args()
+    if args.edges:
+        print(edge_nees(*args.edges))
+        return 0
     old = load_old(args.baseline)
     results = []
     for kind in args.kinds.split(","):
