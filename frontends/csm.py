@@ -427,13 +427,16 @@ class MatcherConfig:
       the information the points' geometry (their normals) gives along it. 0.2 was chosen on the tuned-on kinds of
       ``benchmarks/bench_csm_calibration.py`` (constrained matches: 5th percentile 0.3-10; range-cut corridors:
       at most 0.08).
-    - ``max_window_doublings`` (with ``self_calibrate``): when the surface mass reaches a window border (or a border
-      plane scores nearly as well as the optimum), that axis' half-width is doubled and the window searched again,
-      up to this many times, so a wide but constrained peak gets its own spread instead of a window-clipped one or
-      a degenerate flag; only what still reaches the widened border is degenerate. A widened optimum outside the
-      original window is never taken (it is another peak: the original search stands, with its border flags).
-    - ``average_members`` (with ``self_calibrate``): a submap's member jitter ``J`` enters divided by the number of
-      members the match averages over (``_members_averaged``); off: ``J`` whole (one member's error).
+    - ``max_window_doublings`` (with ``self_calibrate``; default 0 = off): when the surface mass reaches a window
+      border, that axis' half-width is doubled and the window searched again, up to this many times, so a wide but
+      constrained peak gets its own spread instead of a degenerate flag; the widened search is kept only when it
+      contains the peak (``_widen``).
+    - ``average_members`` (with ``self_calibrate``; default off): a submap's member jitter ``J`` enters divided by
+      the number of members the match averages over (``_members_averaged``); off: ``J`` whole.
+    - Both are off by default. Measured (simulated, ``benchmarks/results/csm_calibration.md``, 2026-12-18): with
+      both, radar submaps lose most window-clipped flags (80 -> 25 %) and their NEES mean goes 1.1-1.2 -> 1.8-2.4,
+      but held-out radar corridors lose along-track flags (90 -> 65-80 %: the widened search takes the submap's
+      overlap edge for a peak) and become over-confident (seed 3 p95 14.4 with averaging alone), radar posts too.
     """
 
     window: SearchWindow = field(default_factory=SearchWindow)
@@ -449,8 +452,8 @@ class MatcherConfig:
     beyond_window_degenerate: bool = False
     self_calibrate: bool = True
     min_information_ratio: float = 0.2
-    max_window_doublings: int = 2
-    average_members: bool = True
+    max_window_doublings: int = 0
+    average_members: bool = False
 
     def __post_init__(self) -> None:
         if self.angular_step is not None and not (np.isfinite(self.angular_step) and self.angular_step > 0):

@@ -210,11 +210,6 @@ class MatchingConfig:
             # 0, 50 m, with two long baselines per keyframe: 27 of the 30 non-degenerate matches at 5–20 m had it,
             # 0.2–0.7 m off along the track; scan-to-submap alone: about one such outlier per run)
             beyond_window_degenerate=True,
-            # the matcher as before issue 15's window widening and member averaging (both on by default): with
-            # them the tunnel's bias study (tests/test_tunnel_match_bias.py, seed 3, 10 m) changes (ungated ghost
-            # bias 1.3 %/m -> 0.04 %/m; gate-alone pull-back -0.08 %/m) and Error_X moves both ways on 50 m seeds
-            # 0-2; kept as before until the tunnel is re-tuned with them (benchmarks/results/csm_calibration.md)
-            max_window_doublings=0, average_members=False,
         )
     )
     submap: SubmapConfig = field(
