@@ -96,13 +96,17 @@ def naive_match(case) -> np.ndarray:
     return best_pose
 
 
+OPT_IN: dict = {}  # --opt-in: MatcherConfig(max_window_doublings=2, average_members=True) for the new matcher
+
+
 def run_matcher(mod, case):
     t0 = time.perf_counter()
     # a baseline from before member_ids existed (4dad50f) is built without them
     members = (case.member_ids,) if "member_ids" in inspect.signature(mod.LookupTable.from_points).parameters else ()
     table = mod.LookupTable.from_points(case.points_xy, mod.LookupTableConfig(resolution=case.resolution),
                                         case.cov_xy, *members)
-    r = mod.CorrelativeScanMatcher(mod.MatcherConfig(window=mod.SearchWindow(*case.window))).match(
+    extra = OPT_IN if mod is new_csm else {}
+    r = mod.CorrelativeScanMatcher(mod.MatcherConfig(window=mod.SearchWindow(*case.window), **extra)).match(
         case.query, table, case.prior)
     return r, time.perf_counter() - t0
 
@@ -187,7 +191,11 @@ def main() -> int:
     ap.add_argument("--json", default="csm_calibration.json", help="output file name in benchmarks/results")
     ap.add_argument("--edges", nargs=2, metavar=("OUT_DIR", "LOG_DIR"),
                     help="only print the NEES of a tunnel run's match edges against the simulator's truth")
+    ap.add_argument("--opt-in", action="store_true",
+                    help="new matcher with window widening (2 doublings) and member averaging (off by default)")
     args = ap.parse_args()
+    if args.opt_in:
+        OPT_IN.update(max_window_doublings=2, average_members=True)
     if args.edges:
         print(edge_nees(*args.edges))
         return 0
