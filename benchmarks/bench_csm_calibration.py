@@ -1,7 +1,7 @@
 """Is the CSM covariance honest with default settings, on every kind of reference? (simulated, seeded)
 
-Run:  PYTHONPATH=$PWD python benchmarks/bench_csm_calibration.py [--n 60] [--baseline 4dad50f]
-      (writes benchmarks/results/csm_calibration.md and csm_calibration.json)
+Run:  PYTHONPATH=$PWD python benchmarks/bench_csm_calibration.py [--n 60] [--baseline 4dad50f] [--seeds 1,2]
+      [--json csm_calibration.json]   (prints the markdown table; writes benchmarks/results/<json>)
 
 For each reference kind of ``frontends.sim.csm_pairs.reference_case`` and each seed, ``n`` simulated matches with
 DEFAULT settings (``LookupTableConfig(resolution=case.resolution)``, ``MatcherConfig(window=case.window)``; no
@@ -14,9 +14,8 @@ sigma, temperature or covariance-scale knob) by three matchers in the same run:
   point sigmas; best grid pose; no covariance).
 
 NEES = ``e^T Sigma^-1 e`` (3 dof, ``e = log(pose^-1 truth)``, ``Sigma = result.covariance``). Tuned on: seed 1 of
-``radar_scan``, ``laser_room``, ``laser_submap``, ``corridor`` (the rule's constants were chosen looking at those);
-everything else (seed 2 of every kind, and every seed of ``radar_submap``, ``radar_posts``, ``radar_corridor``) was
-never looked at while choosing. Time per match (table build + match) is on a loaded 2-core machine; only the ratio
+``radar_scan``, ``laser_room``, ``laser_submap``, ``corridor`` (the rule's constants were chosen looking at those)
+and seed 1 of ``radar_submap`` (the window widening); everything else was never looked at while choosing. Time per match (table build + match) is on a loaded 2-core machine; only the ratio
 new/old of the same run means anything.
 """
 
@@ -24,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import inspect
 import json
 import math
 import subprocess
@@ -42,7 +42,9 @@ from frontends import csm as new_csm  # noqa: E402
 from frontends.sim.csm_pairs import REFERENCE_KINDS, reference_case  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
-TUNED = {("radar_scan", 1), ("laser_room", 1), ("laser_submap", 1), ("corridor", 1)}
+# seed 1 of these kinds was looked at while choosing the rule's constants (session 4) and the window widening
+# (2026-12-18: radar_submap seed 1); every other (kind, seed) is held out
+TUNED = {("radar_scan", 1), ("laser_room", 1), ("laser_submap", 1), ("corridor", 1), ("radar_submap", 1)}
 SEEDS = (1, 2)
 
 
@@ -94,11 +96,17 @@ def naive_match(case) -> np.ndarray:
     return best_pose
 
 
+OPT_IN: dict = {}  # --opt-in: MatcherConfig(max_window_doublings=2, average_members=True) for the new matcher
+
+
 def run_matcher(mod, case):
     t0 = time.perf_counter()
+    # a baseline from before member_ids existed (4dad50f) is built without them
+    members = (case.member_ids,) if "member_ids" in inspect.signature(mod.LookupTable.from_points).parameters else ()
     table = mod.LookupTable.from_points(case.points_xy, mod.LookupTableConfig(resolution=case.resolution),
-                                        case.cov_xy, *(() if mod is not new_csm else (case.member_ids,)))
-    r = mod.CorrelativeScanMatcher(mod.MatcherConfig(window=mod.SearchWindow(*case.window))).match(
+                                        case.cov_xy, *members)
+    extra = OPT_IN if mod is new_csm else {}
+    r = mod.CorrelativeScanMatcher(mod.MatcherConfig(window=mod.SearchWindow(*case.window), **extra)).match(
         case.query, table, case.prior)
     return r, time.perf_counter() - t0
 
@@ -151,16 +159,50 @@ def table_md(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def edge_nees(out_dir: str, log_dir: str) -> str:
+    """NEES of a tunnel run's CSM match edges (``out_dir/graph.g2o``) against the simulator's truth
+    (``log_dir/groundtruth.tum``, row = vertex id). Odometry edges are those with the most common (I22, I33) (their
+    fixed lateral / heading sigmas); NEES = ``e^T I e``, ``e = log(z^-1 between(truth_i, truth_j))``, with the
+    pipeline's covariance scale inside ``I``."""
+    gt = np.loadtxt(Path(log_dir) / "groundtruth.tum")
+    truth = np.stack([gt[:, 1], gt[:, 2], 2 * np.arctan2(gt[:, 6], gt[:, 7])], axis=1)
+    groups: dict = {}
+    for line in (Path(out_dir) / "graph.g2o").read_text().splitlines():
+        if not line.startswith("EDGE_SE2"):
+            continue
+        v = line.split()
+        i, j = int(v[1]), int(v[2])
+        z, c = np.array(v[3:6], float), np.array(v[6:12], float)
+        info = np.array([[c[0], c[1], c[2]], [c[1], c[3], c[4]], [c[2], c[4], c[5]]])
+        e = se2.log(se2.between(z, se2.between(truth[i], truth[j])))
+        groups.setdefault((round(c[3], 3), round(c[5], 3)), []).append(float(e @ info @ e))
+    odometry = groups.pop(max(groups, key=lambda k: len(groups[k])))
+    match = np.array([x for g in groups.values() for x in g])
+    return (f"match edges n {len(match)} NEES mean {match.mean():.2f} median {np.median(match):.2f} "
+            f"p95 {np.percentile(match, 95):.1f}; odometry edges n {len(odometry)} NEES mean {np.mean(odometry):.2f}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=60, help="matches per kind and seed")
     ap.add_argument("--baseline", default="4dad50f", help="git commit of the old matcher")
     ap.add_argument("--kinds", default=",".join(REFERENCE_KINDS))
+    ap.add_argument("--seeds", default=",".join(map(str, SEEDS)), help="comma-separated generator seeds")
+    ap.add_argument("--json", default="csm_calibration.json", help="output file name in benchmarks/results")
+    ap.add_argument("--edges", nargs=2, metavar=("OUT_DIR", "LOG_DIR"),
+                    help="only print the NEES of a tunnel run's match edges against the simulator's truth")
+    ap.add_argument("--opt-in", action="store_true",
+                    help="new matcher with window widening (2 doublings) and member averaging (off by default)")
     args = ap.parse_args()
+    if args.opt_in:
+        OPT_IN.update(max_window_doublings=2, average_members=True)
+    if args.edges:
+        print(edge_nees(*args.edges))
+        return 0
     old = load_old(args.baseline)
     results = []
     for kind in args.kinds.split(","):
-        for seed in SEEDS:
+        for seed in map(int, args.seeds.split(",")):
             r = evaluate(kind, seed, args.n, old)
             results.append(r)
             print(f"{kind:15s} seed {seed} NEES new {r['new']['nees_mean']:.2f}/{r['new']['nees_p95']:.1f} "
@@ -168,7 +210,7 @@ def main() -> int:
                   f"naive {r['naive']['err_median_m']:.3f} time new/old {r['new']['time_s'] / r['old']['time_s']:.2f}",
                   flush=True)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "csm_calibration.json").write_text(json.dumps(results, indent=1))
+    (RESULTS / args.json).write_text(json.dumps(results, indent=1))
     print(table_md(results))
     return 0
 

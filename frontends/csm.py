@@ -427,6 +427,16 @@ class MatcherConfig:
       the information the points' geometry (their normals) gives along it. 0.2 was chosen on the tuned-on kinds of
       ``benchmarks/bench_csm_calibration.py`` (constrained matches: 5th percentile 0.3-10; range-cut corridors:
       at most 0.08).
+    - ``max_window_doublings`` (with ``self_calibrate``; default 0 = off): when the surface mass reaches a window
+      border, that axis' half-width is doubled and the window searched again, up to this many times, so a wide but
+      constrained peak gets its own spread instead of a degenerate flag; the widened search is kept only when it
+      contains the peak (``_widen``).
+    - ``average_members`` (with ``self_calibrate``; default off): a submap's member jitter ``J`` enters divided by
+      the number of members the match averages over (``_members_averaged``); off: ``J`` whole.
+    - Both are off by default. Measured (simulated, ``benchmarks/results/csm_calibration.md``, 2026-12-18): with
+      both, radar submaps lose most window-clipped flags (80 -> 25 %) and their NEES mean goes 1.1-1.2 -> 1.8-2.4,
+      but held-out radar corridors lose along-track flags (90 -> 65-80 %: the widened search takes the submap's
+      overlap edge for a peak) and become over-confident (seed 3 p95 14.4 with averaging alone), radar posts too.
     """
 
     window: SearchWindow = field(default_factory=SearchWindow)
@@ -442,6 +452,8 @@ class MatcherConfig:
     beyond_window_degenerate: bool = False
     self_calibrate: bool = True
     min_information_ratio: float = 0.2
+    max_window_doublings: int = 0
+    average_members: bool = False
 
     def __post_init__(self) -> None:
         if self.angular_step is not None and not (np.isfinite(self.angular_step) and self.angular_step > 0):
@@ -458,6 +470,8 @@ class MatcherConfig:
             raise ConfigError("matcher degenerate sigmas must be positive")
         if not (np.isfinite(self.min_information_ratio) and self.min_information_ratio >= 0):
             raise ConfigError(f"matcher min_information_ratio must be >= 0, got {self.min_information_ratio}")
+        if not (0 <= self.max_window_doublings <= 4):
+            raise ConfigError(f"matcher max_window_doublings must be in [0, 4], got {self.max_window_doublings}")
         if not (0 <= self.max_depth <= 10):
             raise ConfigError(f"matcher max_depth must be in [0, 10], got {self.max_depth}")
         if isinstance(self.method, str):
@@ -485,7 +499,9 @@ class MatchResult:
       ``score`` / ``mean_score`` are always those of the table as built, so they stay comparable across matches;
       ``best_pose`` and the surface are the rescaled table's); ``information_ratio``: smallest ratio of geometric
       to surface information over directions (below ``min_information_ratio``: degenerate); ``spread_excess
-      (3,3)``: the covariance added for residuals that err together (table axes).
+      (3,3)``: the covariance added for residuals that err together (table axes); ``window_doublings``: how many
+      times the window was widened because the surface mass reached its border (``n_window`` and the border
+      statistics are then those of the widened window).
     """
 
     pose: np.ndarray
@@ -506,6 +522,7 @@ class MatchResult:
     variance_factor: float = 1.0
     information_ratio: float = math.inf
     spread_excess: np.ndarray | None = None
+    window_doublings: int = 0
 
 
 @dataclass(frozen=True)
@@ -569,7 +586,7 @@ class CorrelativeScanMatcher:
         depth = min(cfg.max_depth, _depth_for(nx, ny))
         ka, kx, ky, s, evaluated = _search(prob, method, cutoff, depth)
         score = float(s.max())
-        factor, info, spread, polished = 1.0, None, np.zeros((3, 3)), None
+        factor, info, spread, polished, doublings = 1.0, None, np.zeros((3, 3)), None, 0
         if cfg.self_calibrate and table.points_xy is not None:
             best = _grid_pose(prob, ka, kx, ky, s)
             k_hat, info, spread, polished = _calibration(table, pts, w, best)
@@ -598,8 +615,70 @@ class CorrelativeScanMatcher:
                 prior = centre_
                 # the Gauss-Newton optimum, its excess covariance and the geometry do not depend on the scale
                 info = info / factor
+            else:
+                search_table = table
+            if cfg.max_window_doublings > 0:
+                prob, prior, (ka, kx, ky, s), cutoff, n_window, more, doublings = self._widen(
+                    pts, w, search_table, prob, prior, (ka, kx, ky, s), cutoff, n_window, method, step,
+                    se2.as_poses(prior_pose, "prior_pose").reshape(3), np.array([nx, ny, na]))
+                evaluated += more
         return self._result(prob, prior, table, ka, kx, ky, s, evaluated, n_window, w, method, cutoff, score,
-                            factor, info, spread, polished)
+                            factor, info, spread, polished, doublings)
+
+    def _widen(self, pts, w, table, prob, prior, surface, cutoff, n_window, method, step, prior0, halves0):
+        """Double the half-width of every axis whose surface mass reaches the window border (``_near_border``)
+        and search again around the same centre, up to ``max_window_doublings`` times. A wide peak is thereby
+        measured, not clipped. The widened search is kept only when it contains the peak: no axis' mass at its
+        border after the last doubling, no border pose scoring within the drop limit of ``_result`` (a second
+        peak or a ridge, e.g. an oblique corridor that widening x only extends into y), and its optimum the
+        first search's (within 1.5 grid steps) and inside the caller's window (``prior0 ± halves0`` steps): a
+        better pose elsewhere is another peak, not this one's spread. Otherwise the caller's window stands, with its border flags. (A border pose scoring
+        nearly as well as the optimum with little mass between -- the drop test alone -- is a second peak, not a
+        clipped one: it does not widen.)"""
+        cfg = self.config
+        evaluated = doublings = 0
+        res = table.resolution
+        limit0 = halves0 * np.array([res, res, step])
+        original = (prob, surface, cutoff, n_window)
+        drop_limit = cfg.border_drop * float(w.sum())
+        while True:
+            ka, kx, ky, s = surface
+            halves = np.array([prob.nx, prob.ny, prob.na])
+            grow = _near_border(ka, kx, ky, s, halves, cfg.temperature, cfg.border_ratio) & (halves > 0)
+            if doublings:  # a widened window must also be free of near-optimal border poses
+                grow |= _border_drop(kx, ky, ka, s, halves, min(drop_limit, cutoff))
+            if not grow.any():
+                break
+            if doublings == cfg.max_window_doublings:
+                if doublings:
+                    # the widened surface still reaches (or nearly scores at) a border: a flat direction, or a
+                    # ridge that widening only extends into the other axes (an oblique corridor); the caller's
+                    # window and its flags stand
+                    prob, surface, cutoff, n_window = original
+                    doublings = 0
+                break
+            wide = np.where(grow, 2 * halves, halves)
+            wide[2] = min(wide[2], max(halves[2], int((math.pi - 1e-6) / step)))  # never past +-pi
+            if np.array_equal(wide, halves):
+                break
+            nxt = self._prepare(pts, w, table, prior, int(wide[0]), int(wide[1]), int(wide[2]), step)
+            n_wide = int(np.prod(2 * wide + 1))
+            cut = cfg.temperature * (math.log(n_wide) + math.log(1.0 / cfg.mass_epsilon))
+            found = _search(nxt, method, cut, min(cfg.max_depth, _depth_for(int(wide[0]), int(wide[1]))))
+            evaluated += found[4]
+            best = _grid_pose(nxt, *found[:4])
+            moved = best - _grid_pose(original[0], *original[1])
+            outside = best - prior0
+            moved[2], outside[2] = se2.wrap(moved[2]), se2.wrap(outside[2])
+            if np.any(np.abs(moved) > 1.5 * np.array([res, res, step])) or np.any(np.abs(outside) > limit0 + 1e-9):
+                # the optimum moved, or left the caller's window: a better pose elsewhere in the widened window is
+                # another peak (a corridor's overlap edge, a repeated structure), not the spread of this one
+                prob, surface, cutoff, n_window = original
+                doublings = 0
+                break
+            prob, surface, cutoff, n_window = nxt, found[:4], cut, n_wide
+            doublings += 1
+        return prob, prior, surface, cutoff, n_window, evaluated, doublings
 
     # -- preparation ---------------------------------------------------------------------------------------------
 
@@ -628,7 +707,7 @@ class CorrelativeScanMatcher:
     # -- covariance ----------------------------------------------------------------------------------------------
 
     def _result(self, prob, prior, table, ka, kx, ky, s, evaluated, n_window, w, method, cutoff, score, factor,
-                info, spread, polished) -> MatchResult:
+                info, spread, polished, doublings=0) -> MatchResult:
         cfg = self.config
         res = table.resolution
         temp = cfg.temperature
@@ -717,9 +796,12 @@ class CorrelativeScanMatcher:
             if d @ np.linalg.solve(cov, d) < 9.0:
                 pose = polished.copy()
         if cfg.self_calibrate and table.member_ids is not None:
-            # the reference frame itself is only as good as its members agree (a submap's pose jitter)
+            # the reference frame itself is only as good as its members agree (a submap's pose jitter), averaged
+            # over as many members as the point Gaussians blend (``_members_averaged``)
             move = np.array([[1.0, 0.0, -pose[1]], [0.0, 1.0, pose[0]], [0.0, 0.0, 1.0]])
-            cov = cov + move @ table.member_pose_cov() @ move.T
+            jitter = table.member_pose_cov()
+            n_avg = _members_averaged(table, jitter, factor) if cfg.average_members else 1.0
+            cov = cov + move @ jitter @ move.T / n_avg
         pose[2] = float(se2.wrap(pose[2]))
         best = prior + off[ibest]
         best[2] = float(se2.wrap(best[2]))
@@ -749,6 +831,7 @@ class CorrelativeScanMatcher:
             variance_factor=float(factor),
             information_ratio=float(info_ratio),
             spread_excess=spread,
+            window_doublings=int(doublings),
         )
 
 
@@ -867,6 +950,32 @@ def _member_pose_cov(table: LookupTable) -> np.ndarray:
     return moment
 
 
+def _members_averaged(table: LookupTable, jitter: np.ndarray, factor: float) -> float:
+    """How many of a submap's ``M`` members a match averages over, in ``[1, M]``.
+
+    A scan matched against ``M`` members that each sit off by an independent ``delta_m`` (covariance ``J``, the
+    anchor exact) lands on a blend of them. Where the table's point Gaussians (variance ``s2``: the median of
+    ``tr(C_j) / 2`` times the variance factor the match used) are wide against the members' disagreement
+    (``d2 = J_xx + J_yy + J_tt * r2``, ``r2`` the points' mean squared distance from the anchor), every point's
+    likelihood blends all members and the pose error is their average, covariance ``J / M`` (radar); where they
+    are narrow, each point locks onto one member's copy of the wall and the pose error is one member's, ``J``
+    (laser). In between: ``1 + (M - 1) * s2 / (s2 + d2)``. (Measured, simulated: radar submaps of 8 members take
+    ``J / M``-like values, laser submaps of 5 ``J``-like: ``benchmarks/results/csm_calibration.md``.)
+    """
+    labels = np.unique(table.member_ids)
+    if len(labels) < 2:
+        return 1.0
+    if "point_var" not in table._derived:
+        c = table.point_cov
+        table._derived["point_var"] = float(np.median(0.5 * (c[:, 0, 0] + c[:, 1, 1])))
+        table._derived["radius2"] = float(np.mean(np.sum(table.points_xy**2, axis=1)))
+    s2 = factor * table._derived["point_var"]
+    d2 = float(jitter[0, 0] + jitter[1, 1] + jitter[2, 2] * table._derived["radius2"])
+    if d2 <= 0:
+        return 1.0
+    return 1.0 + (len(labels) - 1) * s2 / (s2 + d2)
+
+
 def _residual_terms(table: LookupTable, st: "_Structure", resid: np.ndarray, j: np.ndarray):
     """Squared Mahalanobis residuals against reference points ``j`` (1 dof across a line, 2 dof elsewhere)."""
     cov = table.point_cov[j]
@@ -962,6 +1071,16 @@ def _near_border(ka, kx, ky, s, halves, temp, border_ratio) -> np.ndarray:
         if half > 0:
             marg = np.bincount(k + half, weights=p, minlength=2 * half + 1)
             out[axis] = max(marg[0], marg[-1]) >= border_ratio * marg.max()
+    return out
+
+
+def _border_drop(kx, ky, ka, s, halves, limit: float) -> np.ndarray:
+    """Per axis: does the best pose on a window-border plane score within ``limit`` of the optimum?"""
+    out = np.zeros(3, bool)
+    s_max = float(s.max())
+    for axis, k in enumerate((kx, ky, ka)):
+        on = np.abs(k) == halves[axis]
+        out[axis] = bool(halves[axis] > 0 and on.any() and s_max - float(s[on].max()) < limit)
     return out
 
 
