@@ -44,7 +44,11 @@ def test_compose_between_match_gtsam(a, b):
 def test_exp_log_match_gtsam(xi, p):
     # GTSAM's (1 - cos w) / w loses digits for w ~ 1e-9 where our series does not: compare to 1e-8
     same_pose(se2.exp(xi), v(gtsam.Pose2.Expmap(xi)), atol=1e-8)
-    np.testing.assert_allclose(se2.log(p), gtsam.Pose2.Logmap(g(p)), atol=1e-8)
+    # GTSAM's Logmap computes (w / det)·(Rᵀt − t) with det = (c − 1)² + s², which loses about eps·|t|/|w| near
+    # w = 0 (p = (0, 20, 1e-9): GTSAM x = 0, exact 1e-8); compare within that, and check the round trip exactly
+    atol = 1e-8 + 1e-15 * float(np.hypot(p[0], p[1])) / max(abs(float(p[2])), 1e-300)
+    np.testing.assert_allclose(se2.log(p), gtsam.Pose2.Logmap(g(p)), atol=atol)
+    same_pose(se2.exp(se2.log(p)), p, atol=1e-9)
     # log(exp(xi)) = xi inside the injectivity radius
     np.testing.assert_allclose(se2.log(se2.exp(xi)), xi, atol=1e-9)
 
