@@ -19,7 +19,9 @@ A query (the current scan ``k`` with its points in the robot frame) is matched a
    well-anchored old submap, which makes the gate permissive, so robust kernels and the final GNC pass remain
    the second and third lines of defence.
 4. Accepted closures are added with :meth:`Backend.add_loop_closure` (Cauchy or Huber) and the matcher's surface
-   covariance.
+   covariance, between the query and the submap member scan nearest to the matched pose (not the anchor: a
+   submap bent against its anchor would carry its bend into the closure, measured 3.5–4° on fhw); the gate of
+   step 3 is evaluated on that member too.
 5. **Verification** (:meth:`LoopClosureDetector.verify`, called by the pipeline after its final batch pass): the residual ``rᵀ Σ_match⁻¹ r`` of every live closure at the optimised
    poses, ``r = Log(z⁻¹ · x_i⁻¹ x_j)``. The gate of step 3 judges a candidate against a prior that is loose (``Σ_k``);
    once the closure is in the graph, the robust kernel lets the rest of the graph (odometry, local matches, other
@@ -112,12 +114,33 @@ class LoopClosureConfig:
 @dataclass(frozen=True)
 class SubmapRef:
     """A finished submap: ``points_xy (M,2)`` in the frame of its anchor pose ``anchor``; ``last`` is the index of
-    the newest scan it holds (a query must be ``min_scan_gap`` scans newer)."""
+    the newest scan it holds (a query must be ``min_scan_gap`` scans newer). Optionally its member scans: their
+    keys ``member_keys (K,)`` and poses in the anchor frame as they were inserted, ``members_xyt (K,3)``; a closure
+    is then attached to the member nearest to the matched pose, and a revisit of the submap's far end is a
+    candidate (``reach_m``)."""
 
     id: int
     anchor: int
     last: int
     points_xy: np.ndarray
+    member_keys: np.ndarray | None = None
+    members_xyt: np.ndarray | None = None
+
+    @property
+    def reach_m(self) -> float:
+        """Distance of the farthest member pose from the anchor (0 without members)."""
+        if self.members_xyt is None or len(self.members_xyt) == 0:
+            return 0.0
+        return float(np.hypot(self.members_xyt[:, 0], self.members_xyt[:, 1]).max())
+
+    def nearest_member(self, pose_xyt: np.ndarray) -> tuple[int, np.ndarray]:
+        """The member key nearest to ``pose_xyt`` (anchor frame) and its pose in the anchor frame (the anchor
+        itself without members)."""
+        if self.members_xyt is None or len(self.members_xyt) == 0:
+            return self.anchor, np.zeros(3)
+        d = np.hypot(self.members_xyt[:, 0] - pose_xyt[0], self.members_xyt[:, 1] - pose_xyt[1])
+        i = int(np.argmin(d))
+        return int(self.member_keys[i]), np.asarray(self.members_xyt[i], dtype=float)
 
 
 @dataclass(frozen=True)
@@ -140,7 +163,9 @@ class GlobalMatcher(Protocol):
 
 @dataclass(frozen=True)
 class LoopCandidate:
-    """One tried closure (accepted or not), kept for the report and for precision measurements. ``factor_id`` is
+    """One tried closure (accepted or not), kept for the report and for precision measurements. ``anchor`` is the
+    key the closure is attached to (the submap member nearest to the match, see :class:`SubmapRef`) and
+    ``measured_xyt`` the query's pose in that key's frame. ``factor_id`` is
     the backend factor of an accepted closure (-1 otherwise); ``residual2`` the residual chi-square at which
     :meth:`LoopClosureDetector.verify` took it back (reason ``"verification"``), NaN otherwise."""
 
@@ -200,6 +225,7 @@ class LoopClosureDetector:
     stats: LoopClosureStats = field(default_factory=LoopClosureStats)
     _tree: cKDTree | None = None
     _tree_ids: np.ndarray | None = None
+    _reach: np.ndarray | None = None
     _dirty: bool = True
     _anchor_xy: dict[int, np.ndarray] = field(default_factory=dict)
     _last_query_xy: np.ndarray | None = None
@@ -219,23 +245,28 @@ class LoopClosureDetector:
     def candidate_submaps(
         self, k: int, position_xy: np.ndarray, radius: float, travelled: Callable[[int], float] | None = None
     ) -> list[SubmapRef]:
-        """Finished submaps whose anchors lie within ``radius`` of ``position_xy``, old enough for scan ``k`` (and,
-        with ``min_travel_m`` and ``travelled(scan) -> metres along the path``, reached again after a detour of at
-        least ``min_travel_m``), nearest first, at most ``max_candidates``."""
+        """Finished submaps within ``radius`` of ``position_xy`` (anchor distance minus the submap's ``reach_m``: a
+        6 m long submap is revisited at its far end too), old enough for scan ``k`` (and, with ``min_travel_m`` and
+        ``travelled(scan) -> metres along the path``, reached again after a detour of at least ``min_travel_m``),
+        nearest first, at most ``max_candidates``."""
         if not self.submaps:
             return []
         if self._dirty or self._tree is None:
             self._tree_ids = np.array([s.id for s in self.submaps])
             self._tree = cKDTree(np.array([self._anchor_xy[s.id] for s in self.submaps]))
+            self._reach = np.array([s.reach_m for s in self.submaps])
             self._dirty = False
             self.stats.tree_rebuilds += 1
-        hits = self._tree.query_ball_point(np.asarray(position_xy, float)[:2], r=radius)
+        hits = self._tree.query_ball_point(np.asarray(position_xy, float)[:2], r=radius + float(self._reach.max()))
         if not hits:
             return []
         hits = np.asarray(hits)
         d = np.linalg.norm(self._tree.data[hits] - np.asarray(position_xy, float)[:2], axis=1)
+        d = np.maximum(d - self._reach[hits], 0.0)
+        keep = d <= radius
+        hits, d = hits[keep], d[keep]
         out = []
-        order = np.argsort(d)
+        order = np.argsort(d, kind="stable")
         for h, dist in zip(hits[order], d[order]):
             s = self.submaps[int(h)]
             far_back = (
@@ -291,7 +322,15 @@ class LoopClosureDetector:
             self.stats.rejected_no_match += 1
             return LoopCandidate(k, s.anchor, s.id, None, None, 0.0, np.inf, False, "no match")
         self.stats.matched += 1
-        d2 = mahalanobis2(guess, m.pose_xyt, m.cov_xyt + cov_k)
+        # The closure goes to the member scan nearest to the matched pose, not to the anchor: the submap's points
+        # are placed at the members' poses as estimated when they were inserted, so a submap whose members bent
+        # against the anchor (fhw/harsh: 3.8° over 8 scans) gives a match that is right relative to the member
+        # whose points it lies on and off by that bend relative to the anchor. The measurement re-expressed in
+        # the member's frame is between(member, z); its right-tangent covariance is the same.
+        key, member = s.nearest_member(m.pose_xyt)
+        z = se2.between(member, m.pose_xyt)
+        guess = se2.between(backend.pose(key), backend.pose(k))
+        d2 = mahalanobis2(guess, z, m.cov_xyt + cov_k)
         reason = "accepted"
         if m.score < cfg.min_score:
             reason = "score"
@@ -305,9 +344,9 @@ class LoopClosureDetector:
         accepted = reason == "accepted"
         fid = -1
         if accepted:
-            fid = backend.add_loop_closure(s.anchor, k, m.pose_xyt, m.cov_xyt, robust=cfg.robust)
+            fid = backend.add_loop_closure(key, k, z, m.cov_xyt, robust=cfg.robust)
             self.stats.accepted += 1
-        return LoopCandidate(k, s.anchor, s.id, m.pose_xyt, m.cov_xyt, m.score, d2, accepted, reason, fid)
+        return LoopCandidate(k, key, s.id, z, m.cov_xyt, m.score, d2, accepted, reason, fid)
 
     def accepted(self) -> list[LoopCandidate]:
         return [c for c in self.candidates if c.accepted]

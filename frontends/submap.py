@@ -56,6 +56,7 @@ class Submap:
         self._weights: list[np.ndarray] = []
         self._covs: list[np.ndarray | None] = []
         self.scan_indices: list[int | None] = []
+        self.scan_poses: list[np.ndarray] = []  # each inserted scan's pose in the anchor frame, as inserted
         self._travelled = 0.0
         self._last_pose = self.anchor_pose.copy()
         self._table: LookupTable | None = None
@@ -85,6 +86,7 @@ class Submap:
         self._weights.append(scan.weights[keep])
         self._covs.append(None if cov is None else cov[keep])
         self.scan_indices.append(index)
+        self.scan_poses.append(rel)
         self._travelled += float(np.hypot(*(pose[:2] - self._last_pose[:2])))
         self._last_pose = pose.copy()
         self._table = None
