@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import subprocess
 import time
 from pathlib import Path
 
@@ -51,6 +52,7 @@ INTEL_OFFSET = 976052857.3373
 MAPS = {"intel": "intel", "freiburg-079": "fr079"}
 NOISE = {"default": OdometryNoiseConfig, "harsh": OdometryNoiseConfig.harsh}
 SUFFIX = {"default": "", "harsh": "_harsh"}
+TUNED = {"intel", "orebro"}  # the logs the loop-closure settings were chosen on; the other 11 are held out
 
 
 def intel_relations(stamps: np.ndarray, tol: float = 0.006) -> list[tuple[int, int, np.ndarray]]:
@@ -132,16 +134,18 @@ def run_log(name: str, out_dir: Path, noise: str = "default", baseline: bool = T
     cfg = LaserRunConfig()
     cfg = dataclasses.replace(cfg, slam=dataclasses.replace(cfg.slam, odometry=NOISE[noise]()))
     rels = intel_relations(log.stamps) if name == "intel" else []
-    row: dict = {"log": name, "noise": noise, "date": time.strftime("%Y-%m-%d"), "scans": len(log),
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout
+    row: dict = {"log": name, "noise": noise, "date": time.strftime("%Y-%m-%d"), "commit": commit.strip(), "scans": len(log),
                  "path_m": float(log.trajectory().path_length())}
     no_lc = dataclasses.replace(cfg, slam=dataclasses.replace(cfg.slam, loop_closure=dataclasses.replace(
         cfg.slam.loop_closure, enabled=False)))
     runs = (("no_loop_closure", no_lc), ("full", cfg)) if baseline else (("full", cfg),)
     for label, c in runs:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         r = run_laser(log, c)
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         row[label] = {
+            "cpu_s": cpu,
             "ate_m": r.metrics["ate_rmse_m"],
             "ate_incremental_m": r.metrics["incremental_ate_rmse_m"],
             "wall_s": wall,
@@ -153,7 +157,7 @@ def run_log(name: str, out_dir: Path, noise: str = "default", baseline: bool = T
         if label == "full":
             row[label]["closures"] = closure_records(r)
         row["odometry"] = {"ate_m": r.metrics["odometry_ate_rmse_m"], "relations": relation_errors(r.odometry_xyt, rels)}
-        if label == "full" and name in MAPS:
+        if label == "full" and name in MAPS and noise == "default":  # one map per log: the default family
             pts = [s.points_xy for s in log.scans]
             spec, img, _ = occupancy_map(r.poses_xyt, pts, c.map)
             write_map_server(OUT / f"map_{MAPS[name]}", spec, img)
@@ -196,9 +200,9 @@ def scaling(sizes=(100, 1000, 10_000, 100_000), queries: int = 2000) -> list[dic
 
 def table(out_dir: Path, noise: str = "default") -> str:
     lines = [
-        "| log | scans | path (m) | ATE odometry (m) | ATE no LC (m) | ATE full (m) | closures accepted (wrong) "
-        "| taken back (wrong) | candidates | precision | wall full (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| log | set | scans | path (m) | ATE odometry (m) | ATE no LC (m) | ATE full (m) | closures accepted (wrong) "
+        "| taken back (wrong) | candidates | precision | CPU full (s) | commit |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name in NAMES:
         f = out_dir / f"{name}{SUFFIX[noise]}.json"
@@ -209,12 +213,14 @@ def table(out_dir: Path, noise: str = "default") -> str:
         cp = full["closure_precision"]
         p = cp["precision"]
         no_lc = "-" if "no_loop_closure" not in r else f"{r['no_loop_closure']['ate_m']:.3f}"
+        prec = "-" if p is None else f"{100 * p:.1f} %"
+        cpu = f"{full['cpu_s']:.0f}" if "cpu_s" in full else "-"
         lines.append(
-            f"| {name} | {r['scans']} | {r['path_m']:.0f} | {r['odometry']['ate_m']:.3f} | "
-            f"{no_lc} | {full['ate_m']:.3f} | "
+            f"| {name} | {'tuned on' if name in TUNED else 'held out'} | {r['scans']} | {r['path_m']:.0f} | "
+            f"{r['odometry']['ate_m']:.3f} | {no_lc} | {full['ate_m']:.3f} | "
             f"{full['loop']['accepted']} ({cp['accepted_false']}) | "
             f"{cp.get('verification_true', 0) + cp.get('verification_false', 0)} ({cp.get('verification_false', 0)}) | "
-            f"{full['loop']['candidates']} | {'-' if p is None else f'{100 * p:.1f} %'} | {full['wall_s']:.0f} |"
+            f"{full['loop']['candidates']} | {prec} | {cpu} | {r.get('commit', 'stale')} |"
         )
     return "\n".join(lines)
 
@@ -245,7 +251,7 @@ def main() -> None:
         print(name, args.noise, json.dumps({k: round(row[k]["ate_m"], 4) for k in ("odometry", "no_loop_closure", "full")
                                             if k in row}), "accepted", row["full"]["loop"]["accepted"],
               "wrong", cp["accepted_false"], "taken back", cp["verification_true"], "+", cp["verification_false"],
-              f"wall {row['full']['wall_s']:.0f} s", flush=True)
+              f"wall {row['full']['wall_s']:.0f} s cpu {row['full']['cpu_s']:.0f} s", flush=True)
     print(table(out_dir, args.noise))
 
 
