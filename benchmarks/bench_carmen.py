@@ -142,7 +142,7 @@ def run_log(name: str, out_dir: Path, noise: str = "default", baseline: bool = T
     runs = (("no_loop_closure", no_lc), ("full", cfg)) if baseline else (("full", cfg),)
     for label, c in runs:
         t0, c0 = time.perf_counter(), time.process_time()
-        r = run_laser(log, c)
+        r = run_laser(log, c, progress=True)  # tqdm on stderr: how far a long run got
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         row[label] = {
             "cpu_s": cpu,
