@@ -407,6 +407,11 @@ class CsmLoopMatcherConfig:
     covariance_scale: float = 1.0
     cache_size: int = 64
     method: SearchMethod = SearchMethod.BRANCH_AND_BOUND
+    # a wide optimum scoring below this is returned unrefined (it cannot reach min_score 0.65 in a ±0.3 m / ±3°
+    # refinement): the refinement's self-calibration re-rasterises the whole submap at the wide residual scale of a
+    # bad match, which made one query cost up to a minute (loaded) on edmonton and infinite-corridor (py-spy: all in
+    # LookupTable.rescaled)
+    min_wide_score: float = 0.4
 
     def __post_init__(self) -> None:
         if not self.covariance_scale > 0 or self.cache_size < 1:
@@ -415,6 +420,8 @@ class CsmLoopMatcherConfig:
             raise ConfigError("loop matcher: wide_angular_step_deg > 0 and wide_voxel_m >= 0 required")
         if self.refine_window_xy_m <= 0 or self.refine_window_theta_deg <= 0:
             raise ConfigError("loop matcher: the refinement window must be positive")
+        if not 0.0 <= self.min_wide_score <= 1.0:
+            raise ConfigError("loop matcher: min_wide_score in [0, 1] required")
 
 
 class CsmGlobalMatcher:
@@ -454,6 +461,10 @@ class CsmGlobalMatcher:
         table = self.table(submap)
         wide = SearchWindow(window_xy, window_xy, min(window_theta, np.pi - 1e-6))
         coarse = self._wide.match(Scan(thin), table, guess_xyt, window=wide, method=cfg.method)
+        wide_score = float(np.clip(1.0 - coarse.mean_score / self.config.table.floor, 0.0, 1.0))
+        if wide_score < cfg.min_wide_score:
+            return GlobalMatch(np.asarray(coarse.best_pose), np.asarray(coarse.covariance), wide_score,
+                               bool(np.any(coarse.degenerate)))
         local = SearchWindow(cfg.refine_window_xy_m, cfg.refine_window_xy_m, np.deg2rad(cfg.refine_window_theta_deg))
         r = self.matcher.match(Scan(points_xy), table, coarse.best_pose, window=local, method=cfg.method)
         score = float(np.clip(1.0 - r.mean_score / self.config.table.floor, 0.0, 1.0))
