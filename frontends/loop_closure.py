@@ -397,7 +397,8 @@ class CsmLoopMatcherConfig:
     then a local search (``refine_window_xy_m`` / ``refine_window_theta_deg``, the matcher's own angular step)
     around the wide optimum, whose surface gives the score and the self-calibrated covariance, times ``covariance_scale`` (1 by
     default: the laser pipeline uses it unscaled, measured in ``benchmarks/results/loop_closure_carmen.md``; the
-    tunnel radar pipeline still sets its own); ``cache_size`` submap tables are kept. (A coarser *table* is not faster: its branch-and-bound bounds get loose.)"""
+    tunnel radar pipeline still sets its own); a wide optimum whose normalised score is below ``min_wide_score`` is
+    returned unrefined with the wide stage's surface; ``cache_size`` submap tables are kept. (A coarser *table* is not faster: its branch-and-bound bounds get loose.)"""
 
     table: LookupTableConfig = field(default_factory=lambda: LookupTableConfig(resolution=0.05, sigma=0.07))
     wide_angular_step_deg: float = 0.5
