@@ -93,6 +93,12 @@ class LoopClosureConfig:
     final_gnc: bool = True
     # residual chi-square (3 dof) of a closure at the optimised poses above which it is taken back (0: off)
     verify_mahalanobis2: float = 25.0
+    # Opt-in, measured in benchmarks/results/loop_closure_carmen.md (2026-12-18): attach a closure to the submap
+    # member nearest to the matched pose instead of the anchor (a bent submap then no longer carries its bend into
+    # the closure), and count a submap's reach (farthest member) in the candidate search. Together: ACES
+    # 0.33 -> 0.17 m, freiburg-101 0.28 -> 0.07 m, but Intel 0.061 -> 0.169 m and 2 wrong closures on fhw, so off.
+    attach_to_nearest_member: bool = False
+    search_submap_reach: bool = False
 
     def __post_init__(self) -> None:
         if self.max_distance_m <= 0 or self.min_search_radius_m <= 0 or self.sigma_multiplier <= 0:
@@ -254,7 +260,7 @@ class LoopClosureDetector:
         if self._dirty or self._tree is None:
             self._tree_ids = np.array([s.id for s in self.submaps])
             self._tree = cKDTree(np.array([self._anchor_xy[s.id] for s in self.submaps]))
-            self._reach = np.array([s.reach_m for s in self.submaps])
+            self._reach = np.array([s.reach_m if self.config.search_submap_reach else 0.0 for s in self.submaps])
             self._dirty = False
             self.stats.tree_rebuilds += 1
         hits = self._tree.query_ball_point(np.asarray(position_xy, float)[:2], r=radius + float(self._reach.max()))
@@ -327,7 +333,7 @@ class LoopClosureDetector:
         # against the anchor (fhw/harsh: 3.8° over 8 scans) gives a match that is right relative to the member
         # whose points it lies on and off by that bend relative to the anchor. The measurement re-expressed in
         # the member's frame is between(member, z); its right-tangent covariance is the same.
-        key, member = s.nearest_member(m.pose_xyt)
+        key, member = s.nearest_member(m.pose_xyt) if cfg.attach_to_nearest_member else (s.anchor, np.zeros(3))
         z = se2.between(member, m.pose_xyt)
         guess = se2.between(backend.pose(key), backend.pose(k))
         d2 = mahalanobis2(guess, z, m.cov_xyt + cov_k)

@@ -8,9 +8,12 @@ seen only near the far end matches the far members' points; relative to the anch
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from fgslam import se2
 from fgslam.backend import Backend
+from fgslam.config import from_dict
+from fgslam.errors import ConfigError
 from frontends.csm import CorrelativeScanMatcher, MatcherConfig
 from frontends.loop_closure import CsmGlobalMatcher, LoopClosureConfig, LoopClosureDetector, SubmapRef
 
@@ -60,7 +63,7 @@ def test_closure_on_a_bent_submap_is_attached_to_the_matched_member():
     world, truth, query_truth, submap, b = _case()
     matcher = CsmGlobalMatcher(CorrelativeScanMatcher(MatcherConfig()))
     cfg = LoopClosureConfig(min_scan_gap=5, query_distance_m=0.0, max_candidates=1, max_mahalanobis2=1e9,
-                            min_score=0.0)
+                            min_score=0.0, attach_to_nearest_member=True, search_submap_reach=True)
     det = LoopClosureDetector(cfg, matcher)
     det.add_submap(submap, np.zeros(2))
     (c,) = det.query(b, 50, _scan(world, query_truth))
@@ -79,3 +82,23 @@ def test_without_members_the_anchor_is_used_and_reach_is_zero():
     bare = SubmapRef(0, 0, 9, submap.points_xy)
     assert bare.reach_m == 0.0 and bare.nearest_member(np.array([9.0, 0.0, 0.0]))[0] == 0
     assert submap.reach_m > 8.5 and submap.nearest_member(np.array([4.2, 0.3, 0.0]))[0] == 4
+
+
+def test_default_attaches_to_the_anchor_and_ignores_reach():
+    """The member attachment and the reach search are opt-in (see LoopClosureConfig): by default the closure goes
+    to the anchor, and the anchor 9 m away is outside a 2 m search radius."""
+    world, truth, query_truth, submap, b = _case()
+    matcher = CsmGlobalMatcher(CorrelativeScanMatcher(MatcherConfig()))
+    base = dict(min_scan_gap=5, query_distance_m=0.0, max_candidates=1, max_mahalanobis2=1e9, min_score=0.0,
+                max_distance_m=2.0, min_search_radius_m=2.0)
+    det = LoopClosureDetector(LoopClosureConfig(**base), matcher)
+    det.add_submap(submap, np.zeros(2))
+    assert det.candidate_submaps(50, query_truth[:2], 2.0) == []
+    reach = LoopClosureDetector(LoopClosureConfig(**base, search_submap_reach=True), matcher)
+    reach.add_submap(submap, np.zeros(2))
+    assert len(reach.candidate_submaps(50, query_truth[:2], 2.0)) == 1
+
+
+def test_member_options_must_be_booleans():
+    with pytest.raises(ConfigError, match="attach_to_nearest_member"):
+        from_dict(LoopClosureConfig, {"attach_to_nearest_member": "false"}, "config.yaml loop_closure")
