@@ -329,6 +329,9 @@ class TunnelSlamConfig:
             # a cached submap table with its branch-and-bound pyramids is ~33 MB at 5 cm: 64 of them (the matcher's
             # default) held 2.1 GB on a simulated 100 m shuttle (seed 1); the cache changes no result, only rebuilds
             cache_size=8,
+            # min_score here is 0.35, below the matcher's default skip of wide optima under 0.4 (made for the
+            # laser's 0.65): every wide optimum is refined, as before that skip existed
+            min_wide_score=0.0,
         )
     )
 
