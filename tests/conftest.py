@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import math
+
 import numpy as np
 import pytest
 
@@ -76,3 +78,26 @@ def _rail_numerical_jacobian(rail, pose, h: float = 1e-6) -> np.ndarray:
 def rail_numerical_jacobian():
     """:func:`_rail_numerical_jacobian` (session scope, so hypothesis tests may use it)."""
     return _rail_numerical_jacobian
+
+
+def _match_factor_bias(edges, poses_true_xyt: np.ndarray) -> tuple[float, float, int]:
+    """Along-track bias of a run's constrained between-factors against the truth: the least-squares slope of the
+    measured dx error on the true dx (relative, e.g. -0.01 = matches under-state the motion by 1 %), the RMS of the
+    dx error (m) and the number of edges used (those with sigma_x < 1 m, i.e. not flagged degenerate)."""
+    from fgslam import se2
+    from fgslam.backend import EdgeKind
+
+    err, base = [], []
+    for e in edges:
+        if e.kind is EdgeKind.BETWEEN and math.sqrt(e.covariance[0, 0]) < 1.0:
+            truth = se2.between(poses_true_xyt[e.i], poses_true_xyt[e.j])
+            err.append(e.measured_xyt[0] - truth[0])
+            base.append(truth[0])
+    err, base = np.array(err), np.array(base)
+    return float(err @ base / (base @ base)), float(np.sqrt(np.mean(err**2))), len(err)
+
+
+@pytest.fixture(scope="session")
+def match_factor_bias():
+    """:func:`_match_factor_bias` (the tunnel tests' along-track bias of the match factors)."""
+    return _match_factor_bias

@@ -15,8 +15,6 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from fgslam import se2
-from fgslam.backend import EdgeKind
 from fgslam.errors import ConfigError
 from fgslam.drivers.tunnel import run_log
 from fgslam.slam.tunnel import ShadowGateConfig, TunnelSlamConfig
@@ -32,28 +30,20 @@ def sim():
     return simulate_tunnel(default_config(seed=SEED, length=LENGTH))
 
 
-def _match_bias(sim, gate: bool, follower: bool = False) -> tuple[float, float, int]:
+def _match_bias(sim, bias_of_edges, gate: bool, follower: bool = False) -> tuple[float, float, int]:
     """(least-squares along-track error per metre of baseline, RMS along-track error (m), count) of the CSM
     between-factors that are not degenerate along the track."""
     cfg = TunnelSlamConfig()
     cfg = replace(cfg, matching=replace(cfg.matching, shadow=ShadowGateConfig(enabled=gate),
                                         follower=replace(cfg.matching.follower, enabled=follower)))
-    res = run_log(sim.log, cfg)
-    gt = sim.log.groundtruth.poses_xyt
-    err, base = [], []
-    for e in res.backend.edges:
-        if e.kind is EdgeKind.BETWEEN and math.sqrt(e.covariance[0, 0]) < 1.0:
-            truth = se2.between(gt[e.i], gt[e.j])
-            err.append(e.measured_xyt[0] - truth[0])
-            base.append(truth[0])
-    err, base = np.array(err), np.array(base)
-    return float(err @ base / (base @ base)), float(np.sqrt(np.mean(err**2))), len(err)
+    return bias_of_edges(run_log(sim.log, cfg).backend.edges, sim.log.groundtruth.poses_xyt)
 
 
 @pytest.fixture(scope="module")
-def biases(sim):
+def biases(sim, match_factor_bias):
     """Matching of main before both gates, the shadow gate alone, and the pipeline's defaults (both)."""
-    return _match_bias(sim, gate=False), _match_bias(sim, gate=True), _match_bias(sim, gate=True, follower=True)
+    return (_match_bias(sim, match_factor_bias, gate=False), _match_bias(sim, match_factor_bias, gate=True),
+            _match_bias(sim, match_factor_bias, gate=True, follower=True))
 
 
 def test_shadow_gate_removes_the_ghost_bias(biases) -> None:

@@ -4,14 +4,12 @@ scan-to-submap factors on a pillar-rich simulated scene (simulated, seed 7)."""
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from fgslam import se2
-from fgslam.backend import EdgeKind
 from fgslam.drivers.tunnel import run_log
 from fgslam.errors import ConfigError, InputError
 from fgslam.slam.tunnel import TunnelSlamConfig
@@ -82,27 +80,18 @@ def test_bad_config_values_are_refused(kw) -> None:
         RayOffsetConfig(**kw)
 
 
-def _factor_bias(sim, on: bool) -> float:
+def _factor_bias(sim, on: bool, match_factor_bias) -> float:
     cfg = TunnelSlamConfig()
     cfg = replace(cfg, matching=replace(cfg.matching, ray_offset=replace(cfg.matching.ray_offset, enabled=on)))
-    res = run_log(sim.log, cfg)
-    gt = sim.log.groundtruth.poses_xyt
-    err, base = [], []
-    for e in res.backend.edges:
-        if e.kind is EdgeKind.BETWEEN and math.sqrt(e.covariance[0, 0]) < 1.0:
-            truth = se2.between(gt[e.i], gt[e.j])
-            err.append(e.measured_xyt[0] - truth[0])
-            base.append(truth[0])
-    err, base = np.array(err), np.array(base)
-    return float(err @ base / (base @ base))
+    return match_factor_bias(run_log(sim.log, cfg).backend.edges, sim.log.groundtruth.poses_xyt)[0]
 
 
-def test_ray_offsets_reduce_the_pillar_pull_back_in_the_pipeline() -> None:
+def test_ray_offsets_reduce_the_pillar_pull_back_in_the_pipeline(match_factor_bias) -> None:
     """A pillar-rich tunnel without cars (pillars r 0.5 m every 5 m): the pillars' sliding near surface makes the
     matches under-state the motion; with the ray-offset filter the factors' along-track bias is smaller."""
     cfg = default_config(seed=7, length=20.0)
     cfg = replace(cfg, scene=replace(cfg.scene, n_cars=0, pillar_spacing=5.0, pillar_radius=0.5))
     sim = simulate_tunnel(cfg)
-    off, on = _factor_bias(sim, False), _factor_bias(sim, True)
+    off, on = _factor_bias(sim, False, match_factor_bias), _factor_bias(sim, True, match_factor_bias)
     assert off < -0.003, off  # the pull-back this filter is for
     assert abs(on) < 0.6 * abs(off), (on, off)
