@@ -38,6 +38,7 @@ The module is GTSAM-free and knows nothing of lasers or radars: a pipeline regis
 from __future__ import annotations
 
 import dataclasses
+import enum
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -68,6 +69,17 @@ __all__ = [
 ]
 
 
+class ReachSearch(enum.Enum):
+    """Whether the candidate search counts a submap's reach (its farthest member from the anchor): ``OFF`` (anchor
+    distance only), ``ALWAYS`` (anchor distance minus the reach), ``FALLBACK`` (the reach only for a query that has no
+    candidate by anchor distance: a revisit of a long submap's far end in a sparse map, without adding candidates
+    where anchors are already near)."""
+
+    OFF = "off"
+    FALLBACK = "fallback"
+    ALWAYS = "always"
+
+
 @dataclass(frozen=True)
 class LoopClosureConfig:
     """Loop-closure search and acceptance (see the module docstring for what every field does)."""
@@ -95,10 +107,9 @@ class LoopClosureConfig:
     verify_mahalanobis2: float = 25.0
     # Opt-in, measured in benchmarks/results/loop_closure_carmen.md (2026-12-18): attach a closure to the submap
     # member nearest to the matched pose instead of the anchor (a bent submap then no longer carries its bend into
-    # the closure), and count a submap's reach (farthest member) in the candidate search. Together: ACES
-    # 0.33 -> 0.17 m, freiburg-101 0.28 -> 0.07 m, but Intel 0.061 -> 0.169 m and 2 wrong closures on fhw, so off.
+    # the closure), and count a submap's reach (farthest member) in the candidate search (ReachSearch).
     attach_to_nearest_member: bool = False
-    search_submap_reach: bool = False
+    search_submap_reach: ReachSearch = ReachSearch.OFF
 
     def __post_init__(self) -> None:
         if self.max_distance_m <= 0 or self.min_search_radius_m <= 0 or self.sigma_multiplier <= 0:
@@ -251,24 +262,35 @@ class LoopClosureDetector:
     def candidate_submaps(
         self, k: int, position_xy: np.ndarray, radius: float, travelled: Callable[[int], float] | None = None
     ) -> list[SubmapRef]:
-        """Finished submaps within ``radius`` of ``position_xy`` (anchor distance minus the submap's ``reach_m``: a
-        6 m long submap is revisited at its far end too), old enough for scan ``k`` (and, with ``min_travel_m`` and
-        ``travelled(scan) -> metres along the path``, reached again after a detour of at least ``min_travel_m``),
-        nearest first, at most ``max_candidates``."""
+        """Finished submaps within ``radius`` of ``position_xy`` (by anchor distance, or, per
+        ``LoopClosureConfig.search_submap_reach``, anchor distance minus the submap's ``reach_m``), old enough for
+        scan ``k`` (and, with ``min_travel_m`` and ``travelled(scan) -> metres along the path``, reached again after
+        a detour of at least ``min_travel_m``), nearest first, at most ``max_candidates``."""
         if not self.submaps:
             return []
         if self._dirty or self._tree is None:
             self._tree_ids = np.array([s.id for s in self.submaps])
             self._tree = cKDTree(np.array([self._anchor_xy[s.id] for s in self.submaps]))
-            self._reach = np.array([s.reach_m if self.config.search_submap_reach else 0.0 for s in self.submaps])
+            self._reach = np.array([s.reach_m for s in self.submaps])
             self._dirty = False
             self.stats.tree_rebuilds += 1
-        hits = self._tree.query_ball_point(np.asarray(position_xy, float)[:2], r=radius + float(self._reach.max()))
+        mode = self.config.search_submap_reach
+        xy = np.asarray(position_xy, float)[:2]
+        extra = 0.0 if mode is ReachSearch.OFF else float(self._reach.max())
+        hits = self._tree.query_ball_point(xy, r=radius + extra)
         if not hits:
             return []
         hits = np.asarray(hits)
-        d = np.linalg.norm(self._tree.data[hits] - np.asarray(position_xy, float)[:2], axis=1)
-        d = np.maximum(d - self._reach[hits], 0.0)
+        d_anchor = np.linalg.norm(self._tree.data[hits] - xy, axis=1)
+        if mode is not ReachSearch.ALWAYS:
+            out = self._pick(k, hits, d_anchor, radius, travelled)
+            if out or mode is ReachSearch.OFF:
+                return out
+        return self._pick(k, hits, np.maximum(d_anchor - self._reach[hits], 0.0), radius, travelled)
+
+    def _pick(self, k: int, hits: np.ndarray, d: np.ndarray, radius: float,
+              travelled: Callable[[int], float] | None) -> list[SubmapRef]:
+        """The submaps ``hits`` at distances ``d`` within ``radius``, old and far back enough, nearest first."""
         keep = d <= radius
         hits, d = hits[keep], d[keep]
         out = []

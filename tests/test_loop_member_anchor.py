@@ -15,7 +15,7 @@ from fgslam.backend import Backend
 from fgslam.config import from_dict
 from fgslam.errors import ConfigError
 from frontends.csm import CorrelativeScanMatcher, MatcherConfig
-from frontends.loop_closure import CsmGlobalMatcher, LoopClosureConfig, LoopClosureDetector, SubmapRef
+from frontends.loop_closure import CsmGlobalMatcher, LoopClosureConfig, LoopClosureDetector, ReachSearch, SubmapRef
 
 BEND = np.deg2rad(0.8)  # per 1 m member step
 RANGE = 3.0
@@ -63,7 +63,7 @@ def test_closure_on_a_bent_submap_is_attached_to_the_matched_member():
     world, truth, query_truth, submap, b = _case()
     matcher = CsmGlobalMatcher(CorrelativeScanMatcher(MatcherConfig()))
     cfg = LoopClosureConfig(min_scan_gap=5, query_distance_m=0.0, max_candidates=1, max_mahalanobis2=1e9,
-                            min_score=0.0, attach_to_nearest_member=True, search_submap_reach=True)
+                            min_score=0.0, attach_to_nearest_member=True, search_submap_reach=ReachSearch.ALWAYS)
     det = LoopClosureDetector(cfg, matcher)
     det.add_submap(submap, np.zeros(2))
     (c,) = det.query(b, 50, _scan(world, query_truth))
@@ -94,11 +94,32 @@ def test_default_attaches_to_the_anchor_and_ignores_reach():
     det = LoopClosureDetector(LoopClosureConfig(**base), matcher)
     det.add_submap(submap, np.zeros(2))
     assert det.candidate_submaps(50, query_truth[:2], 2.0) == []
-    reach = LoopClosureDetector(LoopClosureConfig(**base, search_submap_reach=True), matcher)
-    reach.add_submap(submap, np.zeros(2))
-    assert len(reach.candidate_submaps(50, query_truth[:2], 2.0)) == 1
+    for mode in (ReachSearch.ALWAYS, ReachSearch.FALLBACK):
+        reach = LoopClosureDetector(LoopClosureConfig(**base, search_submap_reach=mode), matcher)
+        reach.add_submap(submap, np.zeros(2))
+        assert len(reach.candidate_submaps(50, query_truth[:2], 2.0)) == 1, mode
 
 
-def test_member_options_must_be_booleans():
+def test_reach_fallback_adds_no_candidate_where_an_anchor_is_near():
+    """FALLBACK uses the reach only when no anchor is within the radius: with a second, short submap anchored next
+    to the query, only that one is a candidate (ALWAYS takes both)."""
+    _, _, query_truth, submap, _ = _case()
+    matcher = CsmGlobalMatcher(CorrelativeScanMatcher(MatcherConfig()))
+    near = SubmapRef(1, 9, 9, submap.points_xy)
+    base = dict(min_scan_gap=5, query_distance_m=0.0, max_candidates=2, max_distance_m=2.0, min_search_radius_m=2.0)
+    found = {}
+    for mode in (ReachSearch.FALLBACK, ReachSearch.ALWAYS):
+        det = LoopClosureDetector(LoopClosureConfig(**base, search_submap_reach=mode), matcher)
+        det.add_submap(submap, np.zeros(2))
+        det.add_submap(near, query_truth[:2] + np.array([0.5, 0.0]))
+        found[mode] = [s.id for s in det.candidate_submaps(50, query_truth[:2], 2.0)]
+    assert found[ReachSearch.FALLBACK] == [1]
+    assert sorted(found[ReachSearch.ALWAYS]) == [0, 1]
+
+
+def test_member_options_are_checked():
     with pytest.raises(ConfigError, match="attach_to_nearest_member"):
         from_dict(LoopClosureConfig, {"attach_to_nearest_member": "false"}, "config.yaml loop_closure")
+    with pytest.raises(ConfigError, match="search_submap_reach"):
+        from_dict(LoopClosureConfig, {"search_submap_reach": "sometimes"}, "config.yaml loop_closure")
+    assert from_dict(LoopClosureConfig, {"search_submap_reach": "fallback"}).search_submap_reach is ReachSearch.FALLBACK
