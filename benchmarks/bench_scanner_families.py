@@ -11,6 +11,7 @@ the tuned-on families; the held-out families are reported, never tuned on (front
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 import time
@@ -170,6 +171,20 @@ def _slam_word(r: dict) -> str:
     return "stopped" if r["slam_stopped"] else ("better" if r["slam_ate"] < r["odometry_ate"] else "WORSE")
 
 
+def _by_family(runs: list[tuple[str, dict, dict, dict]]) -> dict:
+    """The (before, after, tried) triples of ``runs`` grouped by (family, seed group), in first-seen order."""
+    groups: dict = {}
+    for grp, b, a, t in runs:
+        groups.setdefault((a["family"], grp), []).append((b, a, t))
+    return groups
+
+
+def _mean_worst(rs: list[tuple[dict, dict, dict]], key: str, which: int) -> tuple[float, float]:
+    """Mean and worst (min) of ``key`` over the runs ``rs``, from their ``which``-th result (0 before, 1 after, 2 tried)."""
+    v = [r[which][key] for r in rs]
+    return float(np.mean(v)), float(np.min(v))
+
+
 def compare_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
     if any("slam_ate" not in r[1] for r in runs):
         return _compare_maps_table(runs, cmd)
@@ -194,15 +209,9 @@ def compare_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
               "F1 ASR-cal before -> after (worst) | ASR-cal + occluder (tried) | best after | goal | "
               "paper's claim ASR≈0 > lateration (after) | SLAM default: better / stopped / WORSE (tried T=5) |",
               "|---|---|---|---|---|---|---|---|---|---|---|"]
-    groups: dict = {}
-    for grp, b, a, t in runs:
-        groups.setdefault((a["family"], grp), []).append((b, a, t))
-    for (fam_name, grp), rs in groups.items():
+    for (fam_name, grp), rs in _by_family(runs).items():
         fam = family(fam_name)
-
-        def mm(key: str, which: int) -> tuple[float, float]:
-            v = [r[which][key] for r in rs]
-            return float(np.mean(v)), float(np.min(v))
+        mm = functools.partial(_mean_worst, rs)
 
         cells = []
         for key in ("f1_lateration", "f1_asr", "f1_asr_calibrated"):
@@ -247,15 +256,9 @@ def _compare_maps_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> s
               "| family | role | seeds | F1 lateration before -> after | F1 ASR≈0 before -> after | F1 ASR-cal (unchanged) | "
               "ASR-cal + occluder (tried) | best (defaults) | goal (held-out) | paper's claim ASR≈0 > lateration |",
               "|---|---|---|---|---|---|---|---|---|---|"]
-    groups: dict = {}
-    for grp, b, a, t in runs:
-        groups.setdefault((a["family"], grp), []).append((b, a, t))
-    for (fam_name, grp), rs in groups.items():
+    for (fam_name, grp), rs in _by_family(runs).items():
         fam = family(fam_name)
-
-        def mm(key: str, which: int) -> tuple[float, float]:
-            v = [r[which][key] for r in rs]
-            return float(np.mean(v)), float(np.min(v))
+        mm = functools.partial(_mean_worst, rs)
 
         (lb, lbw), (la, law) = mm("f1_lateration", 0), mm("f1_lateration", 1)
         (ab, abw), (aa, aaw) = mm("f1_asr", 0), mm("f1_asr", 1)
