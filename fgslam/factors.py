@@ -61,11 +61,8 @@ def rail_error_and_jacobian(rail: Rail, pose_xyt: np.ndarray) -> tuple[np.ndarra
     p = np.asarray(pose_xyt, dtype=float)
     c, s = np.cos(p[2]), np.sin(p[2])
     if rail.is_straight:
-        n = rail.normal_xy
-        r = rail.residual(p)
-        # n^T R(theta) = [n0 c + n1 s, -n0 s + n1 c]
-        jac = np.array([[n[0] * c + n[1] * s, -n[0] * s + n[1] * c, 0.0], [0.0, 0.0, 1.0]])
-        return r, jac
+        n0, n1 = (float(v) for v in rail.normal_xy)
+        return rail.residual(p), _straight_rail_jacobian(n0, n1, float(p[2]))
     seg, u, _, lat = rail.locate(p[:2])
     seg = int(seg)
     d = rail.segment_unit_xy[seg]
@@ -77,6 +74,13 @@ def rail_error_and_jacobian(rail: Rail, pose_xyt: np.ndarray) -> tuple[np.ndarra
         [-k * (d[0] * c + d[1] * s), -k * (-d[0] * s + d[1] * c), 1.0],
     ])
     return r, jac
+
+
+def _straight_rail_jacobian(n0: float, n1: float, theta: float) -> np.ndarray:
+    """``(2,3)`` Jacobian of the straight rail residual: ``[[nᵀR(θ), 0], [0, 0, 1]]``, ``nᵀR(θ) = [n0 c + n1 s,
+    −n0 s + n1 c]`` (Python floats: the rail callback runs in every relinearisation)."""
+    c, s = math.cos(theta), math.sin(theta)
+    return np.array([[n0 * c + n1 * s, -n0 * s + n1 * c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def rail_prior_factor(key: int, rail: Rail) -> gtsam.CustomFactor:
@@ -98,8 +102,7 @@ def rail_prior_factor(key: int, rail: Rail) -> gtsam.CustomFactor:
         pose = values.atPose2(this.keys()[0])
         t = pose.theta()
         if jacobians is not None:
-            c, s = math.cos(t), math.sin(t)
-            jacobians[0] = np.array([[n0 * c + n1 * s, -n0 * s + n1 * c, 0.0], [0.0, 0.0, 1.0]])
+            jacobians[0] = _straight_rail_jacobian(n0, n1, t)
         return np.array([(pose.x() - p0) * n0 + (pose.y() - p1) * n1, (t - phi + math.pi) % (2.0 * math.pi) - math.pi])
 
     return gtsam.CustomFactor(noise, [key], straight)

@@ -246,8 +246,9 @@ class MatchingConfig:
     # matching (not the map) also ignores returns that move with the robot (frontends.follow): the far wall's
     # specular echo sits at the same robot-frame place in every scan and pulls each match back towards zero motion
     follower: FollowerConfig = field(default_factory=FollowerConfig)
-    # matching (not the map) moves returns with an offset along their ray (pillars' near surface, car bounces) back
-    # to the static point the ray passes (frontends.rayoffset)
+    # matching (not the map) leaves out (action ignore, the default) or moves back to the static point the ray
+    # passes (action correct) returns with an offset along their ray: pillars' near surface, car bounces
+    # (frontends.rayoffset; off by default)
     ray_offset: RayOffsetConfig = field(default_factory=RayOffsetConfig)
 
 
