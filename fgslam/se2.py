@@ -137,7 +137,9 @@ def _v_matrix_coeffs(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     small = np.abs(theta) < 1e-8
     t = np.where(small, 1.0, theta)
     a = np.where(small, 1.0 - theta**2 / 6.0, np.sin(t) / t)
-    b = np.where(small, theta / 2.0 - theta**3 / 24.0, (1.0 - np.cos(t)) / t)
+    # 1 - cos t cancels to 0 in floating point for |t| ~ 1e-8 (exp((0, 1, 1e-8)) lost its x = -5e-9):
+    # 2 sin²(t/2) is the same number without the cancellation
+    b = np.where(small, theta / 2.0 - theta**3 / 24.0, 2.0 * np.sin(t / 2.0) ** 2 / t)
     return a, b
 
 

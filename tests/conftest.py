@@ -7,8 +7,16 @@ from pathlib import Path
 
 import math
 
+import os
+
 import numpy as np
 import pytest
+from hypothesis import settings
+
+# CI (.ci/run sets HYPOTHESIS_PROFILE=ci) replays the same examples every run, so a landing never hangs on a draw;
+# a developer's plain `pytest` keeps drawing new ones, which is how hypothesis finds the cases worth an @example
+settings.register_profile("ci", derandomize=True, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 

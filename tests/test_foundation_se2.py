@@ -5,7 +5,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from fgslam import se2
@@ -41,6 +41,8 @@ def test_compose_between_match_gtsam(a, b):
 
 @settings(max_examples=60, deadline=None)
 @given(small, poses)
+# found by hypothesis in CI (2026-12-18): (1 - cos w) / w cancelled to 0 at w = 1e-8 and exp lost x = -5e-9
+@example(xi=np.array([0.0, 1.0, 1e-8]), p=np.zeros(3))
 def test_exp_log_match_gtsam(xi, p):
     # GTSAM's (1 - cos w) / w loses digits for w ~ 1e-9 where our series does not: compare to 1e-8
     same_pose(se2.exp(xi), v(gtsam.Pose2.Expmap(xi)), atol=1e-8)
