@@ -58,8 +58,9 @@ class FollowerConfig:
 # The compiled vote counter (numba, cached on disk by fgslam._numba). It writes out, element by element, the float
 # operations of the closed-form 2×2 Mahalanobis distance ``dᵀ C⁻¹ d`` (inf for a singular C) in the
 # same order as the former numpy code (no fastmath: no reassociation, no fused multiply-add) and takes the
-# minimum over the older detections as np.min does (a NaN wins), so the votes are those of the numpy expressions
-# (tests/test_follow_speed.py compares them).
+# minimum over the older detections as np.min does (a NaN wins). The rotated covariances R C Rᵀ are plain products
+# and sums here, where numpy's stacked matmul went through BLAS (which may fuse a product and a sum, so their last
+# bits may differ); tests/test_follow_speed.py checks the flags against the numpy code.
 _VOTES = None
 
 
@@ -69,7 +70,7 @@ def _votes_kernel():
         from fgslam._numba import numba
 
         @numba.njit(cache=True, nogil=True)
-        def votes(pts, cov, world, cov_w, in_view, old_pts, old_cov, starts, g2, informative, follow, static):
+        def votes(pts, cov, world, rot_cs, in_view, old_pts, old_cov, starts, g2, informative, follow, static):
             # per lag l (its older detections old_*[starts[l]:starts[l+1]]) and new detection i; the Mahalanobis
             # distance of d under C = [[a, b], [b, dd]] is (dd d0² − 2 b d0 d1 + a d1²) / det, inf when det <= 0
             # (written out three times: a compiled callee would defeat numba's on-disk cache)
@@ -77,10 +78,15 @@ def _votes_kernel():
                 j0, j1 = starts[l], starts[l + 1]
                 if j1 == j0:
                     continue
+                c, s = rot_cs[l, 0], rot_cs[l, 1]
                 for i in range(pts.shape[0]):
                     p0, p1, w0, w1 = pts[i, 0], pts[i, 1], world[l, i, 0], world[l, i, 1]
                     a, b, dd = cov[i, 0, 0], cov[i, 0, 1], cov[i, 1, 1]
-                    wa, wb, wd = cov_w[l, i, 0, 0], cov_w[l, i, 0, 1], cov_w[l, i, 1, 1]
+                    # cov_w = R C Rᵀ with R = [[c, −s], [s, c]], as (R C) Rᵀ in plain products and sums (the
+                    # former numpy matmul went through BLAS, which may fuse them: the last bits can differ)
+                    t00, t01 = c * cov[i, 0, 0] - s * cov[i, 1, 0], c * cov[i, 0, 1] - s * cov[i, 1, 1]
+                    t10, t11 = s * cov[i, 0, 0] + c * cov[i, 1, 0], s * cov[i, 0, 1] + c * cov[i, 1, 1]
+                    wa, wb, wd = t00 * c - t01 * s, t00 * s + t01 * c, t10 * s + t11 * c
                     d0, d1, ca, cb, cd = w0 - p0, w1 - p1, a + wa, b + wb, dd + wd
                     det = ca * cd - cb * cb
                     q = (cd * (d0 * d0) - 2 * cb * d0 * d1 + ca * (d1 * d1)) / det if det > 0 else np.inf
@@ -116,24 +122,25 @@ def _lag_votes(points_xy, cov_xy, old, rel_xyt, gate_sigmas, in_view):
     out = tuple(np.zeros((n_lag, n), dtype=bool) for _ in range(3))
     if n == 0 or n_lag == 0:
         return out
-    # the numpy expressions of one lag (world = p Rᵀ + t, cov_w = R C Rᵀ) stacked over the lags: the same BLAS
-    # products per lag, so the same numbers
+    # world = p Rᵀ + t of one lag stacked over the lags (the same BLAS product per lag, so the same numbers);
+    # cov_w = R C Rᵀ is formed inside the kernel from (cos, sin) of each lag
     c, s = np.cos(rel_xyt[:, 2]), np.sin(rel_xyt[:, 2])
     R = np.empty((n_lag, 2, 2))
     R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1] = c, -s, s, c
     Rt = R.transpose(0, 2, 1)
     world = points_xy[None] @ Rt + rel_xyt[:, None, :2]
-    cov_w = R[:, None] @ cov_xy[None] @ Rt[:, None]
     if in_view is None:
         view = np.ones((n_lag, n), dtype=bool)
     else:  # elementwise, so one call for all lags gives the same mask
         view = np.asarray(in_view(world.reshape(-1, 2)), dtype=bool).reshape(n_lag, n)
-    sizes = [len(p) for p, _ in old]
-    starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    starts = np.zeros(n_lag + 1, dtype=np.int64)
+    np.cumsum([len(p) for p, _ in old], out=starts[1:])
     old_pts = np.concatenate([p for p, _ in old]).reshape(-1, 2) if starts[-1] else np.zeros((0, 2))
     old_cov = np.concatenate([cv for _, cv in old]).reshape(-1, 2, 2) if starts[-1] else np.zeros((0, 2, 2))
+    rot_cs = np.empty((n_lag, 2))
+    rot_cs[:, 0], rot_cs[:, 1] = c, s
     _votes_kernel()(np.ascontiguousarray(points_xy, dtype=float), np.ascontiguousarray(cov_xy, dtype=float), world,
-                    cov_w, view, np.ascontiguousarray(old_pts, dtype=float), np.ascontiguousarray(old_cov, dtype=float),
+                    rot_cs, view, np.ascontiguousarray(old_pts, dtype=float), np.ascontiguousarray(old_cov, dtype=float),
                     starts, float(gate_sigmas) ** 2, *out)
     return out
 
@@ -168,7 +175,8 @@ class FollowerFilter:
         if not isinstance(cfg, FollowerConfig):
             raise ConfigError(f"follower config must be a FollowerConfig, got {type(cfg).__name__}")
         self._in_view = in_view
-        self._past: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=cfg.history)
+        self._past: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=cfg.history)  # points, covariances
+        self._poses = np.empty((cfg.history, 3))  # the poses of self._past, oldest first (rows 0..len-1)
         self._picks: dict[int, np.ndarray] = {}
 
     def mask(self, points_xy, cov_xy, pose_xyt) -> np.ndarray:
@@ -187,20 +195,26 @@ class FollowerFilter:
         out = np.zeros(len(pts), dtype=bool)
         if not cfg.enabled:
             return out
-        usable = []
-        if self._past:
-            shift = np.hypot(*(pose[:2] - np.array([p[2][:2] for p in self._past])).T)
-            usable = [p for p, ok in zip(self._past, shift >= cfg.min_shift_m) if ok]
-        if usable and len(pts):
-            pick = self._picks.get(len(usable))
-            if pick is None:  # the lags spread over the usable ones depend only on how many there are
-                pick = np.unique(np.linspace(0, len(usable) - 1, min(cfg.max_lags, len(usable))).round().astype(int))
-                self._picks[len(usable)] = pick
-            old = [usable[i][:2] for i in pick]
-            rel = se2.between(np.array([usable[i][2] for i in pick]), pose)  # elementwise: as one lag at a time
-            _, f, s = _lag_votes(pts, cov, old, rel, cfg.gate_sigmas, self._in_view)
-            n_follow = f.sum(axis=0)
-            n_static = s.sum(axis=0)
-            out = (n_follow >= cfg.min_votes) & (n_follow > n_static)
-        self._past.append((pts, cov, pose))
+        n_past = len(self._past)
+        if n_past and len(pts):
+            poses = self._poses[:n_past]
+            usable = np.flatnonzero(np.hypot(*(pose[:2] - poses[:, :2]).T) >= cfg.min_shift_m)
+            if len(usable):
+                pick = self._picks.get(len(usable))
+                if pick is None:  # the lags spread over the usable ones depend only on how many there are
+                    pick = np.unique(np.linspace(0, len(usable) - 1, min(cfg.max_lags, len(usable))).round().astype(int))
+                    self._picks[len(usable)] = pick
+                lags = usable[pick]
+                old = [self._past[i] for i in lags]
+                rel = se2.between(poses[lags], pose)  # elementwise: as one lag at a time
+                _, f, s = _lag_votes(pts, cov, old, rel, cfg.gate_sigmas, self._in_view)
+                n_follow = f.sum(axis=0)
+                n_static = s.sum(axis=0)
+                out = (n_follow >= cfg.min_votes) & (n_follow > n_static)
+        if n_past == cfg.history:
+            self._poses[:-1] = self._poses[1:]
+            self._poses[-1] = pose
+        else:
+            self._poses[n_past] = pose
+        self._past.append((pts, cov))
         return out

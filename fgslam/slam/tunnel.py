@@ -194,14 +194,39 @@ def _shadowed_one_scan(r: np.ndarray, a: np.ndarray, rcs: np.ndarray, azimuth_si
     q = np.where(np.isnan(rcs), -np.inf, rcs)
     gate = np.minimum(cfg.sigmas * np.sqrt(2.0) * np.asarray(azimuth_sigma, dtype=float), np.radians(cfg.window_deg))
     order = np.argsort(a, kind="stable")
-    r_o, a_o, q_o, g_o = r[order], a[order], q[order], gate[order]
-    idx = np.arange(len(order))
-    near = np.abs(idx[:, None] - idx[None, :])
-    cond = ((near >= 1) & (near <= max_neighbours) & (np.abs(a_o[None, :] - a_o[:, None]) < g_o[:, None])
-            & (r_o[None, :] < r_o[:, None] - cfg.margin) & (q_o[None, :] >= q_o[:, None] - cfg.rcs_db))
+    shadowed = np.zeros(len(order), dtype=bool)
+    _shadow_kernel()(r[order], a[order], q[order], gate[order], float(cfg.margin), float(cfg.rcs_db),
+                     int(max_neighbours), shadowed)
     out = np.zeros(len(order), dtype=bool)
-    out[order] = cond.any(axis=1)
+    out[order] = shadowed
     return out
+
+
+_SHADOW = None
+
+
+def _shadow_kernel():
+    """The compiled pair test of :func:`_shadowed_one_scan` (numba, cached on disk by ``fgslam._numba``): in
+    azimuth order, detection ``i`` is shadowed when one of its neighbours ``j`` (``1 <= |i - j| <=
+    max_neighbours``) has ``|a_j - a_i| < gate_i``, ``r_j < r_i - margin`` and ``q_j >= q_i - rcs_db`` -- the
+    comparisons of the former (N,N) numpy expression, element by element (so the same mask), without its
+    ~15 temporaries per scan."""
+    global _SHADOW
+    if _SHADOW is None:
+        from fgslam._numba import numba
+
+        @numba.njit(cache=True, nogil=True)
+        def shadowed(r_o, a_o, q_o, g_o, margin, rcs_db, max_neighbours, out):
+            n = len(r_o)
+            for i in range(n):
+                for j in range(max(i - max_neighbours, 0), min(i + max_neighbours, n - 1) + 1):
+                    if (j != i and abs(a_o[j] - a_o[i]) < g_o[i] and r_o[j] < r_o[i] - margin
+                            and q_o[j] >= q_o[i] - rcs_db):
+                        out[i] = True
+                        break
+
+        _SHADOW = shadowed
+    return _SHADOW
 
 
 @dataclass(frozen=True)
@@ -629,11 +654,14 @@ class TunnelRadarSlam:
                 self._travel += float(np.hypot(*(odo[:2] - self._odo[-1][:2])))
             self._odo.append(odo)
         self._weights.extend(w)
-        self._points.extend(np.stack([r * np.cos(a), r * np.sin(a)], axis=1))
+        sensor_xy = np.empty((len(r), 2))  # sensor-frame points, also the robot-frame points' start
+        sensor_xy[:, 0] = r * np.cos(a)
+        sensor_xy[:, 1] = r * np.sin(a)
+        self._points.extend(sensor_xy)
         self._scan_sizes.append(len(r))
         if cfg.frontend is FrontendKind.ODOMETRY:
             return ScanEstimate(t, odo.copy(), np.full((3, 3), np.nan), False, None)
-        pts, cov = self._robot_points(r, a)
+        pts, cov = self._robot_points(r, a, sensor_xy)
         ignored = cfg.matching.shadow.mask(r, a, q, self.sensor)
         if cfg.matching.follower.enabled or cfg.matching.ray_offset.enabled:
             dead_reckoning = odo if self._has_odo else self._scan_pose(k)  # odometry, else the prediction
@@ -703,12 +731,16 @@ class TunnelRadarSlam:
             odo = None  # decided by the first scan
         return t, r, a, q, d, odo, w
 
-    def _robot_points(self, r: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _robot_points(self, r: np.ndarray, a: np.ndarray, sensor_xy: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
         """Detections in the robot frame with their covariances (``frontends.scan.Scan.from_polar``'s maths,
-        also for fewer than two detections)."""
+        also for fewer than two detections); ``sensor_xy (N,2)``: ``r (cos a, sin a)`` when already computed."""
         m = self.mount_xyt
         c, s = np.cos(m[2]), np.sin(m[2])  # as se2.transform_points: the same numbers as the batch code
-        x, y = r * np.cos(a), r * np.sin(a)
+        if sensor_xy is None:
+            x, y = r * np.cos(a), r * np.sin(a)
+        else:
+            x, y = sensor_xy[:, 0], sensor_xy[:, 1]
         pts = np.empty((len(r), 2))
         pts[:, 0] = m[0] + c * x - s * y
         pts[:, 1] = m[1] + s * x + c * y
