@@ -1256,10 +1256,14 @@ def _exhaustive(prob: _Problem, cutoff: float):
     scores = np.empty((n_a, m))
     per_angle = m * prob.flat_base.shape[1]
     block = max(1, _CHUNK // per_angle)
-    for start in range(0, n_a, block):
-        base = prob.flat_base[start : start + block]  # (b, n)
-        vals = grid[base[:, :, None] + shift[None, None, :]]  # (b, n, M)
-        scores[start : start + block] = np.einsum("bnm,n->bm", vals, prob.weights)
+    if m == 1:  # einsum reduces a single pose with another summation order: keep it
+        for start in range(0, n_a, block):
+            base = prob.flat_base[start : start + block]  # (b, n)
+            scores[start : start + block] = np.einsum("bnm,n->bm", grid[base[:, :, None] + shift[None, None, :]],
+                                                      prob.weights)
+    else:
+        _kernels().window(grid, np.ascontiguousarray(prob.flat_base), shift, np.ascontiguousarray(prob.weights),
+                          scores)
     s_max = scores.max()
     a_idx, m_idx = np.nonzero(scores >= s_max - cutoff)
     ka = a_idx - prob.na
@@ -1391,6 +1395,19 @@ def _kernels():
                 for i in range(out.shape[1]):
                     out[j, i] = grid[flat_base[a[j], i] + sh]
 
+        @numba.njit(cache=True, nogil=True)
+        def window(grid, base, shift, weights, out):
+            # out[a, m] = sum_i float64(grid[base[a, i] + shift[m]]) * weights[i], summed over i in order: the
+            # sums of np.einsum("bnm,n->bm", grid[base[:, :, None] + shift], weights) with more than one pose per
+            # angle (one product, one addition per point, no fused multiply-add; tests/test_csm_speed.py)
+            for a in range(out.shape[0]):
+                for m in range(out.shape[1]):
+                    out[a, m] = 0.0
+                for i in range(base.shape[1]):
+                    o, wi = base[a, i], weights[i]
+                    for m in range(out.shape[1]):
+                        out[a, m] += np.float64(grid[o + shift[m]]) * wi
+
         _KERNELS = type("_Kernels", (), {"bilinear": staticmethod(bilinear), "stamp": staticmethod(stamp),
-                                         "gather": staticmethod(gather)})
+                                         "gather": staticmethod(gather), "window": staticmethod(window)})
     return _KERNELS

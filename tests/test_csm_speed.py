@@ -166,3 +166,36 @@ def test_patch_labels_equal_row_unique():
         cell = rng.integers(lo, hi, (n, 2)).astype(np.int64)
         _, expected = np.unique(cell, axis=0, return_inverse=True)
         assert np.array_equal(csm._patch_labels(cell), expected.reshape(-1))
+
+
+def _exhaustive_numpy(prob, cutoff):
+    """The former window scores: a float32 gather of every pose, then ``np.einsum`` over the points."""
+    kx = np.arange(-prob.nx, prob.nx + 1)
+    ky = np.arange(-prob.ny, prob.ny + 1)
+    shift = (ky[:, None] * prob.row + kx[None, :]).reshape(-1)
+    vals = prob.levels[0][prob.flat_base[:, :, None] + shift[None, None, :]]
+    scores = np.einsum("bnm,n->bm", vals, prob.weights)
+    a_idx, m_idx = np.nonzero(scores >= scores.max() - cutoff)
+    return a_idx - prob.na, kx[m_idx % len(kx)], ky[m_idx // len(kx)], scores[a_idx, m_idx], scores.size
+
+
+@pytest.mark.parametrize("halves", [(5, 5, 3), (8, 2, 6), (1, 0, 0), (0, 0, 2), (0, 0, 0), (12, 12, 1)])
+def test_exhaustive_scores_equal_numpy_einsum(halves):
+    """Every window pose's score (the compiled gather-and-sum, or the einsum kept for one pose per angle) equals
+    the former float32 gather + ``einsum`` bit for bit, with radar (weighted, few points) and laser scans."""
+    rng = np.random.default_rng(sum(halves))
+    pair = radar_pair(rng, RadarSensorModel(), np.array([0.3, 0.1, 0.02]), 60)
+    radar = (LookupTable.from_scan(pair.reference, LookupTableConfig(resolution=0.1)), pair.query)
+    ref = laser_observe(structured_scene(0.005), np.zeros(3), rng, 0.02, n_points=1200)
+    laser = (LookupTable.from_scan(ref, LookupTableConfig(resolution=0.05, sigma=math.sqrt(2) * 0.02)),
+             laser_observe(structured_scene(0.005), np.array([0.1, 0.05, 0.02]), rng, 0.02, n_points=300))
+    matcher = CorrelativeScanMatcher(MatcherConfig(window=SearchWindow(0.5, 0.5, math.radians(4))))
+    for table, scan in (radar, laser):
+        use = scan.weights > 0
+        w = scan.weights[use].astype(float) * rng.uniform(0.2, 1.0, int(use.sum()))
+        prob = matcher._prepare(scan.points_xy[use], w, table, np.array([0.1, -0.2, 0.01]), *halves,
+                                math.radians(0.5))
+        for cutoff in (0.5, 5.0, 1e9):
+            got, want = csm._exhaustive(prob, cutoff), _exhaustive_numpy(prob, cutoff)
+            for g, x in zip(got, want):
+                assert np.array_equal(g, x)
