@@ -580,7 +580,7 @@ class CorrelativeScanMatcher:
         nx = int(math.ceil(window.x / res - 1e-9))
         ny = int(math.ceil(window.y / res - 1e-9))
         na = int(math.ceil(window.theta / step - 1e-9))
-        prob = self._prepare(pts, w, table, prior, nx, ny, na, step)
+        prob = self._prepare(pts, w, table, prior, nx, ny, na, step, method)
         n_window = (2 * na + 1) * (2 * nx + 1) * (2 * ny + 1)
         cutoff = cfg.temperature * (math.log(n_window) + math.log(1.0 / cfg.mass_epsilon))
         depth = min(cfg.max_depth, _depth_for(nx, ny))
@@ -604,7 +604,7 @@ class CorrelativeScanMatcher:
                 local = np.minimum(halves, np.ceil(4.0 * math.sqrt(factor) * sd).astype(int) + 3)
                 centre = prior + np.array([kx[np.argmax(s)] * res, ky[np.argmax(s)] * res, ka[np.argmax(s)] * step])
                 for centre_, (lx, ly, la) in ((centre, local), (prior, halves)):
-                    prob = self._prepare(pts, w, search_table, centre_, lx, ly, la, step)
+                    prob = self._prepare(pts, w, search_table, centre_, lx, ly, la, step, method)
                     n_local = (2 * la + 1) * (2 * lx + 1) * (2 * ly + 1)
                     cutoff = cfg.temperature * (math.log(n_local) + math.log(1.0 / cfg.mass_epsilon))
                     ka, kx, ky, s, more = _search(prob, method, cutoff, min(cfg.max_depth, _depth_for(lx, ly)))
@@ -661,7 +661,7 @@ class CorrelativeScanMatcher:
             wide[2] = min(wide[2], max(halves[2], int((math.pi - 1e-6) / step)))  # never past +-pi
             if np.array_equal(wide, halves):
                 break
-            nxt = self._prepare(pts, w, table, prior, int(wide[0]), int(wide[1]), int(wide[2]), step)
+            nxt = self._prepare(pts, w, table, prior, int(wide[0]), int(wide[1]), int(wide[2]), step, method)
             n_wide = int(np.prod(2 * wide + 1))
             cut = cfg.temperature * (math.log(n_wide) + math.log(1.0 / cfg.mass_epsilon))
             found = _search(nxt, method, cut, min(cfg.max_depth, _depth_for(int(wide[0]), int(wide[1]))))
@@ -682,12 +682,15 @@ class CorrelativeScanMatcher:
 
     # -- preparation ---------------------------------------------------------------------------------------------
 
-    def _prepare(self, pts, w, table, prior, nx, ny, na, step) -> _Problem:
+    def _prepare(self, pts, w, table, prior, nx, ny, na, step, method: SearchMethod | None = None) -> _Problem:
+        """The rotated cell indices and the padded table; ``method`` ``EXHAUSTIVE``: only the pyramid's level 0
+        (the only one it and the refinement read; the padding stays that of the full depth, so the indices are
+        the same), else every level."""
         depth = min(self.config.max_depth, _depth_for(nx, ny))
         big = 2**depth
         nmax = max(nx, ny) + 1  # +1: the sharp-peak refinement looks one step beyond the window
         pad = _round_pad(2 * nmax + big)
-        levels = table.pyramid(pad, depth)
+        levels = table.pyramid(pad, 0 if method is SearchMethod.EXHAUSTIVE else depth)
         h, wd = table.shape
         row = wd + 2 * pad
         angles = prior[2] + step * np.arange(-na, na + 1)
@@ -1246,7 +1249,8 @@ def _score_nodes(prob: _Problem, level: int, a: np.ndarray, kx: np.ndarray, ky: 
 
 
 def _exhaustive(prob: _Problem, cutoff: float):
-    """Score every pose of the window (vectorised per block of angles)."""
+    """Score every pose of the window (compiled: gathered and summed per angle without an (angles, points, poses)
+    temporary)."""
     kx = np.arange(-prob.nx, prob.nx + 1)
     ky = np.arange(-prob.ny, prob.ny + 1)
     shift = (ky[:, None] * prob.row + kx[None, :]).reshape(-1)  # (M,)
@@ -1254,9 +1258,8 @@ def _exhaustive(prob: _Problem, cutoff: float):
     n_a = 2 * prob.na + 1
     m = len(shift)
     scores = np.empty((n_a, m))
-    per_angle = m * prob.flat_base.shape[1]
-    block = max(1, _CHUNK // per_angle)
     if m == 1:  # einsum reduces a single pose with another summation order: keep it
+        block = max(1, _CHUNK // prob.flat_base.shape[1])
         for start in range(0, n_a, block):
             base = prob.flat_base[start : start + block]  # (b, n)
             scores[start : start + block] = np.einsum("bnm,n->bm", grid[base[:, :, None] + shift[None, None, :]],

@@ -199,3 +199,20 @@ def test_exhaustive_scores_equal_numpy_einsum(halves):
             got, want = csm._exhaustive(prob, cutoff), _exhaustive_numpy(prob, cutoff)
             for g, x in zip(got, want):
                 assert np.array_equal(g, x)
+
+
+def test_exhaustive_problem_keeps_level_zero_and_indices():
+    """``_prepare`` for the exhaustive search builds only the pyramid's level 0, with the padding (so the cell
+    indices) of the full depth: the same problem as the branch-and-bound one for everything it reads."""
+    rng = np.random.default_rng(11)
+    pair = radar_pair(rng, RadarSensorModel(), np.array([0.3, 0.1, 0.02]), 60)
+    table = LookupTable.from_scan(pair.reference, LookupTableConfig(resolution=0.1))
+    matcher = CorrelativeScanMatcher(MatcherConfig(window=SearchWindow(0.5, 0.5, math.radians(4))))
+    use = pair.query.weights > 0
+    args = (pair.query.points_xy[use], pair.query.weights[use].astype(float), table, np.array([0.1, -0.2, 0.01]),
+            5, 5, 3, math.radians(0.5))
+    full = matcher._prepare(*args)
+    exh = matcher._prepare(*args, csm.SearchMethod.EXHAUSTIVE)
+    assert len(full.levels) > 1 and len(exh.levels) == 1
+    assert np.array_equal(exh.levels[0], full.levels[0]) and np.array_equal(exh.flat_base, full.flat_base)
+    assert (exh.pad, exh.row, exh.height) == (full.pad, full.row, full.height)
