@@ -69,3 +69,18 @@ def test_eval_prints_metrics_and_json(tmp_path, capsys):
     write_tum_trajectory_file(tmp_path / "late.tum", Trajectory(t + 1000, est))
     assert main(["eval", str(tmp_path / "late.tum"), str(tmp_path / "gt.tum")]) == 1
     assert "no estimate pose lies within" in capsys.readouterr().err
+
+
+def test_version_is_printed_on_stdout_and_exits_0(capsys):
+    """``--version`` (looked up only when asked) prints the installed version on stdout, as argparse's action."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        expected = version("fgslam")
+    except PackageNotFoundError:
+        expected = "0.0.0+unknown"
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0
+    out = capsys.readouterr()
+    assert out.out == f"fgslam {expected}\n" and out.err == ""

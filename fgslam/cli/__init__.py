@@ -17,7 +17,6 @@ import sys
 import threading
 import warnings
 
-from fgslam import __version__
 from fgslam.errors import FgslamError, FgslamWarning
 
 # sub-command -> (module, one-line help), in --help order; the help is repeated here so that listing the commands
@@ -48,6 +47,20 @@ def _command_of(argv: list[str]) -> str | None:
     return None
 
 
+class _Version(argparse.Action):
+    """``--version``: the installed version, looked up only when asked (``importlib.metadata`` costs every other
+    command ~30 ms of CPU)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from fgslam import __version__
+
+        print(f"fgslam {__version__}")  # on stdout, as argparse's own version action
+        parser.exit()
+
+
 def build_parser(command: str | None = None, *, full: bool = False) -> argparse.ArgumentParser:
     """The parser; the arguments of ``command`` (of every command with ``full``) are registered, the other
     commands are placeholders that carry their help line only."""
@@ -55,7 +68,7 @@ def build_parser(command: str | None = None, *, full: bool = False) -> argparse.
         prog="fgslam",
         description="Factor-graph SLAM for 2D radar (GTSAM iSAM2).",
     )
-    parser.add_argument("--version", action="version", version=f"fgslam {__version__}")
+    parser.add_argument("--version", action=_Version, help="show the version and exit")
     parser.add_argument("--debug", action="store_true", help="show the Python traceback of an unexpected error")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():
