@@ -302,6 +302,8 @@ _NEIGHBOURS = 32  # neighbourhood of a reference point for its local geometry
 _NEIGHBOUR_RADIUS = 1.5  # m; neighbours farther away are not part of the local surface
 _NOISE_RADII = 8.0  # ... or this many sigmas of the point's own Gaussian, if wider
 _LINE_RATIO = 0.1  # a neighbourhood is a line when its scatter's eigenvalue ratio (min / max) is below this
+_LINE_MIN_POINTS = 5  # ... and it holds at least this many points (3 or 4 random scatterers often look thin)
+_SUPPORT_FRACTION = 0.5  # an isolated submap point constrains only where half the other members saw it (3 sigma)
 
 
 def _local_structure(points_xy: np.ndarray, point_cov: np.ndarray, member_ids: np.ndarray | None) -> _Structure:
@@ -339,7 +341,7 @@ def _local_structure(points_xy: np.ndarray, point_cov: np.ndarray, member_ids: n
         lam_min, lam_max = 0.5 * (sxx + syy) - half, 0.5 * (sxx + syy) + half
         phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of the major axis
         normal = np.stack([-np.sin(phi), np.cos(phi)], axis=1)
-        linear = (count >= 3) & (lam_min < _LINE_RATIO * lam_max)
+        linear = (count >= _LINE_MIN_POINTS) & (lam_min < _LINE_RATIO * lam_max)
         return linear, normal, lam_min / np.maximum(count * lam_max, 1e-300), np.stack([cx, cy], axis=1)
 
     linear, normals, normal_var, centres = line_fit(*neighbours(local, local.data))
@@ -356,10 +358,19 @@ def _local_structure(points_xy: np.ndarray, point_cov: np.ndarray, member_ids: n
         # In a submap an isolated return that no other member saw within 3 sigma is clutter or multipath: it
         # constrains no direction (it can only fake one along a corridor).
         near = (dist <= 3.0 * np.sqrt(tr)[:, None]) & (member_ids[idx] != member_ids[:, None])
-        supported = linear | near.any(axis=1)
+        supported = linear | (_distinct_members(np.where(near, member_ids[idx], -1))
+                              >= _SUPPORT_FRACTION * (len(np.unique(member_ids)) - 1))
     for arr in (linear, normals, normal_var, supported, centres):
         arr.setflags(write=False)
     return _Structure(tree, linear, normals, normal_var, supported, centres)
+
+
+def _distinct_members(ids: np.ndarray) -> np.ndarray:
+    """Per row of ``ids (N,k)`` (-1 = none), the number of distinct non-negative ids."""
+    s = np.sort(ids, axis=1)
+    new = np.ones_like(s, dtype=bool)
+    new[:, 1:] = s[:, 1:] != s[:, :-1]
+    return np.sum(new & (s >= 0), axis=1)
 
 
 def cartographer_angular_step(max_range: float, resolution: float) -> float:
