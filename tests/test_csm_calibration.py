@@ -65,7 +65,7 @@ def kind_nees(kind: str, n: int, seed: int):
 HELD_OUT_MISSES = {
     # measured once on seed 3 after the rule was fixed (benchmarks/results/csm_calibration.md); strict: a change
     # that makes them pass must update this list
-    "radar_scan": "held-out seed 3: NEES mean 1.78 < 2 (conservative)",
+    "radar_scan": "held-out seed 3: NEES mean 1.997 < 2 (conservative; 1.78 before the 5-point line test, 2026-12-18)",
     "laser_submap": "held-out seed 3: NEES p95 12.4 > 12 (13.3 with MatcherConfig.average_members, 2026-12-18)",
 }
 
@@ -149,3 +149,45 @@ def test_members_averaged_between_one_member_and_all():
     assert _members_averaged(table, np.zeros((3, 3)), 1.0) == 1.0
     one = LookupTable.from_points(pts, LookupTableConfig(resolution=0.05), None, np.zeros(400, int))
     assert _members_averaged(one, jitter, 1.0) == 1.0
+
+
+def test_random_radar_scatterers_are_not_lines():
+    """80 random point scatterers (a radar scan of posts and reflectors) have no walls: with 3 neighbours enough for
+    a line, 7-24 % of them were fitted as lines (simulated, seed 5: 10 scans), so their residuals were measured
+    1 dof across a fake line, which inflated the variance factor and made radar scan-to-scan NEES conservative
+    (tuned-on seed 1: 20 % of the matches rescaled, their NEES about 1). A wall still is a line."""
+    from frontends.sim.csm_pairs import radar_pair
+
+    rng = np.random.default_rng(5)
+    fractions = []
+    for _ in range(10):
+        pair = radar_pair(rng, RadarSensorModel(), np.zeros(3), 40, clutter_fraction=0.1)
+        fractions.append(LookupTable.from_scan(pair.reference, LookupTableConfig(resolution=0.05)).structure()
+                         .linear.mean())
+    assert max(fractions) < 0.06 and np.mean(fractions) < 0.03, fractions
+    wall = np.stack([np.linspace(0.0, 5.0, 51), 0.01 * rng.standard_normal(51)], axis=1)
+    st = LookupTable.from_points(wall, LookupTableConfig(resolution=0.05)).structure()
+    assert st.linear.all()
+    np.testing.assert_allclose(np.abs(st.normals[:, 1]), 1.0, atol=0.01)
+
+
+def test_isolated_submap_point_needs_half_the_members():
+    """In a submap an isolated return constrains both directions only where at least half of the other members saw
+    it within 3 sigma (a post); a clutter return that one other member's clutter happens to lie near does not
+    (it faked along-track information in radar corridors)."""
+    sigma = 0.1
+    post = np.array([4.0, 1.0])
+    members = 6
+    pts, ids = [], []
+    for m in range(members):
+        pts.append(post + 0.3 * sigma * np.array([np.cos(m), np.sin(m)]))  # every member sees the post
+        ids.append(m)
+    stray = np.array([[-3.0, 2.0], [-3.05, 2.02]])  # two members' clutter returns that happen to coincide
+    pts += list(stray)
+    ids += [0, 1]
+    pts, ids = np.array(pts), np.array(ids)
+    table = LookupTable.from_points(pts, LookupTableConfig(resolution=0.05, sigma=sigma), None, ids)
+    st = table.structure()
+    assert not st.linear.any()
+    assert st.supported[:members].all()
+    assert not st.supported[members:].any()
