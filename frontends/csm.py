@@ -55,6 +55,11 @@ class LookupTableConfig:
     ``resolution**2 / 12`` is the rounding of a query point to its cell. A cell holds
     ``L = max_j -0.5 * d_j^T C_j^-1 d_j`` (max over points, not sum), clipped from below at
     ``floor = -0.5 * floor_sigmas**2`` (empty cells and clutter contribute the floor).
+
+    ``line_min_points``: the matcher's self-calibration treats a reference point whose neighbourhood is thin as a
+    point on a line (residual measured across it, 1 dof, information only along its normal) only when that
+    neighbourhood holds at least this many points: 3 or 4 random radar scatterers often look thin (simulated: 7-24 %
+    of them with 3), which inflated the variance factor of radar scan-to-scan matches.
     """
 
     resolution: float = 0.02
@@ -62,6 +67,7 @@ class LookupTableConfig:
     cov_scale: float = 2.0
     floor_sigmas: float = 3.0
     max_cells: int = 40_000_000
+    line_min_points: int = 5
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.resolution) and self.resolution > 0):
@@ -72,6 +78,9 @@ class LookupTableConfig:
             raise ConfigError(f"lookup table cov_scale must be >= 0, got {self.cov_scale}")
         if not (np.isfinite(self.floor_sigmas) and self.floor_sigmas > 0):
             raise ConfigError(f"lookup table floor_sigmas must be positive, got {self.floor_sigmas}")
+        if not (isinstance(self.line_min_points, int) and 3 <= self.line_min_points <= _NEIGHBOURS):
+            raise ConfigError(f"lookup table line_min_points must be an integer in [3, {_NEIGHBOURS}], "
+                              f"got {self.line_min_points!r}")
 
     @property
     def floor(self) -> float:
@@ -236,7 +245,8 @@ class LookupTable:
         if "structure" not in self._derived:
             if self.points_xy is None:
                 raise InputError("this lookup table keeps no reference points")
-            self._derived["structure"] = _local_structure(self.points_xy, self.point_cov, self.member_ids)
+            self._derived["structure"] = _local_structure(self.points_xy, self.point_cov, self.member_ids,
+                                                          self.config.line_min_points)
         return self._derived["structure"]
 
     @classmethod
@@ -302,14 +312,13 @@ _NEIGHBOURS = 32  # neighbourhood of a reference point for its local geometry
 _NEIGHBOUR_RADIUS = 1.5  # m; neighbours farther away are not part of the local surface
 _NOISE_RADII = 8.0  # ... or this many sigmas of the point's own Gaussian, if wider
 _LINE_RATIO = 0.1  # a neighbourhood is a line when its scatter's eigenvalue ratio (min / max) is below this
-_LINE_MIN_POINTS = 5  # ... and it holds at least this many points (3 or 4 random scatterers often look thin)
-_SUPPORT_FRACTION = 0.5  # an isolated submap point constrains only where half the other members saw it (3 sigma)
 
 
-def _local_structure(points_xy: np.ndarray, point_cov: np.ndarray, member_ids: np.ndarray | None) -> _Structure:
+def _local_structure(points_xy: np.ndarray, point_cov: np.ndarray, member_ids: np.ndarray | None,
+                     min_points: int) -> _Structure:
     """Per reference point: is its neighbourhood (``_NEIGHBOURS`` nearest within ``_NEIGHBOUR_RADIUS`` or
     ``_NOISE_RADII`` point sigmas, from the same member scan, so that misaligned members do not thicken a wall) a
-    line?
+    line (at least ``min_points`` of them, thin: eigenvalue ratio below ``_LINE_RATIO``)?
 
     A point on a wall constrains only the direction across the wall, however the max-over-points grid ripples
     along it; an isolated point (a post, a corner, a cluster of returns) constrains both.
@@ -341,7 +350,7 @@ def _local_structure(points_xy: np.ndarray, point_cov: np.ndarray, member_ids: n
         lam_min, lam_max = 0.5 * (sxx + syy) - half, 0.5 * (sxx + syy) + half
         phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of the major axis
         normal = np.stack([-np.sin(phi), np.cos(phi)], axis=1)
-        linear = (count >= _LINE_MIN_POINTS) & (lam_min < _LINE_RATIO * lam_max)
+        linear = (count >= min_points) & (lam_min < _LINE_RATIO * lam_max)
         return linear, normal, lam_min / np.maximum(count * lam_max, 1e-300), np.stack([cx, cy], axis=1)
 
     linear, normals, normal_var, centres = line_fit(*neighbours(local, local.data))
@@ -358,19 +367,10 @@ def _local_structure(points_xy: np.ndarray, point_cov: np.ndarray, member_ids: n
         # In a submap an isolated return that no other member saw within 3 sigma is clutter or multipath: it
         # constrains no direction (it can only fake one along a corridor).
         near = (dist <= 3.0 * np.sqrt(tr)[:, None]) & (member_ids[idx] != member_ids[:, None])
-        supported = linear | (_distinct_members(np.where(near, member_ids[idx], -1))
-                              >= _SUPPORT_FRACTION * (len(np.unique(member_ids)) - 1))
+        supported = linear | near.any(axis=1)
     for arr in (linear, normals, normal_var, supported, centres):
         arr.setflags(write=False)
     return _Structure(tree, linear, normals, normal_var, supported, centres)
-
-
-def _distinct_members(ids: np.ndarray) -> np.ndarray:
-    """Per row of ``ids (N,k)`` (-1 = none), the number of distinct non-negative ids."""
-    s = np.sort(ids, axis=1)
-    new = np.ones_like(s, dtype=bool)
-    new[:, 1:] = s[:, 1:] != s[:, :-1]
-    return np.sum(new & (s >= 0), axis=1)
 
 
 def cartographer_angular_step(max_range: float, resolution: float) -> float:

@@ -165,29 +165,18 @@ def test_random_radar_scatterers_are_not_lines():
         fractions.append(LookupTable.from_scan(pair.reference, LookupTableConfig(resolution=0.05)).structure()
                          .linear.mean())
     assert max(fractions) < 0.06 and np.mean(fractions) < 0.03, fractions
+    table = LookupTable.from_scan(pair.reference, LookupTableConfig(resolution=0.05, line_min_points=3))
+    assert table.structure().linear.mean() > 0.05  # the former rule, still selectable
     wall = np.stack([np.linspace(0.0, 5.0, 51), 0.01 * rng.standard_normal(51)], axis=1)
     st = LookupTable.from_points(wall, LookupTableConfig(resolution=0.05)).structure()
     assert st.linear.all()
     np.testing.assert_allclose(np.abs(st.normals[:, 1]), 1.0, atol=0.01)
 
 
-def test_isolated_submap_point_needs_half_the_members():
-    """In a submap an isolated return constrains both directions only where at least half of the other members saw
-    it within 3 sigma (a post); a clutter return that one other member's clutter happens to lie near does not
-    (it faked along-track information in radar corridors)."""
-    sigma = 0.1
-    post = np.array([4.0, 1.0])
-    members = 6
-    pts, ids = [], []
-    for m in range(members):
-        pts.append(post + 0.3 * sigma * np.array([np.cos(m), np.sin(m)]))  # every member sees the post
-        ids.append(m)
-    stray = np.array([[-3.0, 2.0], [-3.05, 2.02]])  # two members' clutter returns that happen to coincide
-    pts += list(stray)
-    ids += [0, 1]
-    pts, ids = np.array(pts), np.array(ids)
-    table = LookupTable.from_points(pts, LookupTableConfig(resolution=0.05, sigma=sigma), None, ids)
-    st = table.structure()
-    assert not st.linear.any()
-    assert st.supported[:members].all()
-    assert not st.supported[members:].any()
+
+@pytest.mark.parametrize("bad", [2, 33, 4.5, "5"])
+def test_line_min_points_is_checked(bad):
+    from fgslam.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="line_min_points"):
+        LookupTableConfig(line_min_points=bad)

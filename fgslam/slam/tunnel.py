@@ -219,7 +219,7 @@ class MatchingConfig:
         )
     )
     submap: SubmapConfig = field(
-        default_factory=lambda: SubmapConfig(max_scans=6, table=LookupTableConfig(resolution=0.1))
+        default_factory=lambda: SubmapConfig(max_scans=6, table=LookupTableConfig(resolution=0.1, line_min_points=3))
     )
     min_points: int = 4
     min_mean_score: float = -4.0  # reject matches whose mean point score is at the floor
