@@ -15,7 +15,8 @@ sigma, temperature or covariance-scale knob) by three matchers in the same run:
 
 NEES = ``e^T Sigma^-1 e`` (3 dof, ``e = log(pose^-1 truth)``, ``Sigma = result.covariance``). Tuned on: seed 1 of
 ``radar_scan``, ``laser_room``, ``laser_submap``, ``corridor`` (the rule's constants were chosen looking at those)
-and seed 1 of ``radar_submap`` (the window widening); everything else was never looked at while choosing. Time per match (table build + match) is on a loaded 2-core machine; only the ratio
+and seed 1 of ``radar_submap`` (the window widening); the 5-point line test (``LookupTableConfig.line_min_points``,
+2026-12-18) was chosen on seed 1 of every kind; everything else was never looked at while choosing. Time per match (table build + match) is on a loaded 2-core machine; only the ratio
 new/old of the same run means anything.
 """
 
