@@ -183,6 +183,43 @@ def edge_nees(out_dir: str, log_dir: str) -> str:
             f"p95 {np.percentile(match, 95):.1f}; odometry edges n {len(odometry)} NEES mean {np.mean(odometry):.2f}")
 
 
+def covariance_terms(kind: str, seed: int, n: int) -> str:
+    """Which term of the new matcher's covariance dominates (default settings): median per-axis sigmas of the
+    surface (incl. grid quantisation), the sandwich excess ``S`` and the member jitter ``J`` on the matches with no
+    axis flagged, against the RMS of their actual error (table axes), the median variance factor ``k`` (measured
+    at the best grid pose, also where the table was not rescaled) and the NEES without ``S`` and ``J``."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for _ in range(n):
+        case = reference_case(kind, rng)
+        r, _ = run_matcher(new_csm, case)
+        table = new_csm.LookupTable.from_points(case.points_xy, new_csm.LookupTableConfig(resolution=case.resolution),
+                                                case.cov_xy, case.member_ids)
+        use = case.query.weights > 0
+        k = new_csm._calibration(table, case.query.points_xy[use], case.query.weights[use], r.best_pose)[0]
+        e = case.truth - r.pose
+        e[2] = se2.wrap(e[2])
+        jit = np.zeros((3, 3))
+        if case.member_ids is not None:
+            move = np.array([[1.0, 0.0, -r.pose[1]], [0.0, 1.0, r.pose[0]], [0.0, 0.0, 1.0]])
+            jit = move @ table.member_pose_cov() @ move.T
+        rows.append((r, k, e, jit))
+    free = [x for x in rows if not x[0].degenerate.any()]
+    line = (f"{kind} seed {seed} n {n}: flagged {1 - len(free) / n:.0%}, k median "
+            f"{np.median([x[1] for x in rows]):.2f}")
+    if not free:
+        return line
+    sd = lambda m: np.sqrt(np.maximum(np.diag(m), 0.0))  # noqa: E731
+    surf = [x[0].covariance_table - x[3] - x[0].spread_excess for x in free]
+    med = lambda ms: " ".join(f"{v:.4f}" for v in np.median([sd(m) for m in ms], axis=0))  # noqa: E731
+    rms = np.sqrt(np.mean([x[2] ** 2 for x in free], axis=0))
+    full = [x[2] @ np.linalg.solve(x[0].covariance_table, x[2]) for x in free]
+    bare = [x[2] @ np.linalg.solve(m, x[2]) for x, m in zip(free, surf)]
+    return (line + f"; unflagged {len(free)}: surf sigma {med(surf)} | S {med([x[0].spread_excess for x in free])} | "
+            f"J {med([x[3] for x in free])} | error RMS {' '.join(f'{v:.4f}' for v in rms)} | NEES full "
+            f"{np.mean(full):.2f} surf-only {np.mean(bare):.2f}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=60, help="matches per kind and seed")
@@ -192,6 +229,8 @@ def main() -> int:
     ap.add_argument("--json", default="csm_calibration.json", help="output file name in benchmarks/results")
     ap.add_argument("--edges", nargs=2, metavar=("OUT_DIR", "LOG_DIR"),
                     help="only print the NEES of a tunnel run's match edges against the simulator's truth")
+    ap.add_argument("--terms", action="store_true",
+                    help="only print which covariance term dominates per kind and seed (new matcher)")
     ap.add_argument("--opt-in", action="store_true",
                     help="new matcher with window widening (2 doublings) and member averaging (off by default)")
     args = ap.parse_args()
@@ -199,6 +238,11 @@ def main() -> int:
         OPT_IN.update(max_window_doublings=2, average_members=True)
     if args.edges:
         print(edge_nees(*args.edges))
+        return 0
+    if args.terms:
+        for kind in args.kinds.split(","):
+            for seed in map(int, args.seeds.split(",")):
+                print(covariance_terms(kind, seed, args.n), flush=True)
         return 0
     old = load_old(args.baseline)
     results = []
