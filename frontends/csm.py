@@ -55,6 +55,11 @@ class LookupTableConfig:
     ``resolution**2 / 12`` is the rounding of a query point to its cell. A cell holds
     ``L = max_j -0.5 * d_j^T C_j^-1 d_j`` (max over points, not sum), clipped from below at
     ``floor = -0.5 * floor_sigmas**2`` (empty cells and clutter contribute the floor).
+
+    ``line_min_points``: the matcher's self-calibration treats a reference point whose neighbourhood is thin as a
+    point on a line (residual measured across it, 1 dof, information only along its normal) only when that
+    neighbourhood holds at least this many points: 3 or 4 random radar scatterers often look thin (simulated: 7-24 %
+    of them with 3), which inflated the variance factor of radar scan-to-scan matches.
     """
 
     resolution: float = 0.02
@@ -62,6 +67,7 @@ class LookupTableConfig:
     cov_scale: float = 2.0
     floor_sigmas: float = 3.0
     max_cells: int = 40_000_000
+    line_min_points: int = 5
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.resolution) and self.resolution > 0):
@@ -72,6 +78,9 @@ class LookupTableConfig:
             raise ConfigError(f"lookup table cov_scale must be >= 0, got {self.cov_scale}")
         if not (np.isfinite(self.floor_sigmas) and self.floor_sigmas > 0):
             raise ConfigError(f"lookup table floor_sigmas must be positive, got {self.floor_sigmas}")
+        if not (isinstance(self.line_min_points, int) and 3 <= self.line_min_points <= _NEIGHBOURS):
+            raise ConfigError(f"lookup table line_min_points must be an integer in [3, {_NEIGHBOURS}], "
+                              f"got {self.line_min_points!r}")
 
     @property
     def floor(self) -> float:
@@ -236,7 +245,8 @@ class LookupTable:
         if "structure" not in self._derived:
             if self.points_xy is None:
                 raise InputError("this lookup table keeps no reference points")
-            self._derived["structure"] = _local_structure(self.points_xy, self.point_cov, self.member_ids)
+            self._derived["structure"] = _local_structure(self.points_xy, self.point_cov, self.member_ids,
+                                                          self.config.line_min_points)
         return self._derived["structure"]
 
     @classmethod
@@ -304,10 +314,11 @@ _NOISE_RADII = 8.0  # ... or this many sigmas of the point's own Gaussian, if wi
 _LINE_RATIO = 0.1  # a neighbourhood is a line when its scatter's eigenvalue ratio (min / max) is below this
 
 
-def _local_structure(points_xy: np.ndarray, point_cov: np.ndarray, member_ids: np.ndarray | None) -> _Structure:
+def _local_structure(points_xy: np.ndarray, point_cov: np.ndarray, member_ids: np.ndarray | None,
+                     min_points: int) -> _Structure:
     """Per reference point: is its neighbourhood (``_NEIGHBOURS`` nearest within ``_NEIGHBOUR_RADIUS`` or
     ``_NOISE_RADII`` point sigmas, from the same member scan, so that misaligned members do not thicken a wall) a
-    line?
+    line (at least ``min_points`` of them, thin: eigenvalue ratio below ``_LINE_RATIO``)?
 
     A point on a wall constrains only the direction across the wall, however the max-over-points grid ripples
     along it; an isolated point (a post, a corner, a cluster of returns) constrains both.
@@ -339,7 +350,7 @@ def _local_structure(points_xy: np.ndarray, point_cov: np.ndarray, member_ids: n
         lam_min, lam_max = 0.5 * (sxx + syy) - half, 0.5 * (sxx + syy) + half
         phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of the major axis
         normal = np.stack([-np.sin(phi), np.cos(phi)], axis=1)
-        linear = (count >= 3) & (lam_min < _LINE_RATIO * lam_max)
+        linear = (count >= min_points) & (lam_min < _LINE_RATIO * lam_max)
         return linear, normal, lam_min / np.maximum(count * lam_max, 1e-300), np.stack([cx, cy], axis=1)
 
     linear, normals, normal_var, centres = line_fit(*neighbours(local, local.data))
