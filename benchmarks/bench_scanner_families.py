@@ -321,6 +321,84 @@ def same_grid_maps(name: str, seed: int, cache: Path | None) -> tuple[dict, dict
     return rows[0], rows[1], rows[2]
 
 
+def slam_only(name: str, seed: int, cache: Path | None) -> dict:
+    """One SLAM replay of the log (front-ends + chain of matches, as ``fgslam run``), then the acceptance of the
+    defaults (closures + cross-validation) and main's (chain only, used-match count + lateration consistency) on
+    the same online graph; position RMSE of each against the true poses."""
+    from fgslam.drivers.hallway import _ate, revolutions
+    from fgslam.slam.scanners import ScannerSlam
+    from frontends.scanners.radar import FmcwRadarModel
+
+    where = cache / f"{name}_{seed}" if cache is not None else None
+    if where is not None and (where / "meta.yaml").is_file():
+        log = read_hallway_log(where)
+    else:
+        log = simulate_family_log(name, seed)
+        if where is not None:
+            write_hallway_log(where, log)
+    cfg = HallwayRunConfig()
+    slam = ScannerSlam(cfg, FmcwRadarModel.from_mapping(log.sensor, source=log.source), log.scanner)
+    t0 = time.process_time()
+    for rev, odo, _ in revolutions(log):
+        slam.add_revolution(rev, odometry_xyt=odo)
+    res = slam.finish()
+    cpu = time.process_time() - t0
+    gt = log.groundtruth.poses_xyt
+    fam = family(name)
+    row = {"family": name, "kind": fam.kind, "role": fam.role.value, "seed": seed, "poses": log.n_poses, "cpu_s": cpu,
+           "odometry_ate": _ate(log.odometry.poses_xyt, gt)["ate_rmse"], "chain_ate": _ate(slam.trajectory(), gt)["ate_rmse"],
+           "slam_ate": _ate(res.slam_poses_xyt, gt)["ate_rmse"], "slam_stopped": res.slam["stopped"],
+           "slam_reason": res.slam["reason"], "slam_used_matches": res.slam["used_matches"], "slam_steps": res.slam["steps"],
+           "closures": res.slam["closures"], "validation_slam": res.slam.get("validation_slam", float("nan")),
+           "validation_odometry": res.slam.get("validation_odometry", float("nan"))}
+    old = {"stopped": False, "reason": ""}
+    slam.config = replace(cfg, slam=replace(cfg.slam, closures=False, consistency_check=True))
+    old_traj = slam._accept(old)
+    old_traj = log.odometry.poses_xyt if old["stopped"] else old_traj
+    row.update({"main_ate": _ate(old_traj, gt)["ate_rmse"], "main_stopped": old["stopped"], "main_reason": old["reason"]})
+    print(f"{name} seed {seed}: odometry {row['odometry_ate']:.3f} chain {row['chain_ate']:.3f} main {row['main_ate']:.3f}"
+          f"{' (stopped)' if old['stopped'] else ''} -> {row['slam_ate']:.3f}{' (stopped)' if row['slam_stopped'] else ''} "
+          f"closures {row['closures']} validation {row['validation_slam']:.1f}/{row['validation_odometry']:.1f} "
+          f"cpu {cpu:.0f} s", flush=True)
+    return row
+
+
+def _verdict(ate: float, odo: float, stopped: bool) -> str:
+    return "fell back" if stopped else ("better" if ate < odo else "WORSE")
+
+
+def slam_table(rows: list[dict], cmd: str) -> str:
+    lines = [f"Command: `{cmd}`", "",
+             "Simulated (`frontends.sim.hallway.simulate_family_log`, seeds in the table). Position RMSE (m) against the "
+             "true poses, first pose anchored at the odometry's (no alignment). `chain` = the online graph (odometry + "
+             "consecutive matches) before any acceptance; `main` = main's acceptance on it (used-match count, lateration "
+             "consistency); `now` = the defaults (closures of non-adjacent pose pairs, two-fold cross-validated against "
+             "the odometry). `validation` = summed Mahalanobis² of the held-out closures, SLAM / odometry.", "",
+             "| family | role | seed | poses | odometry | chain | main (verdict) | now | now verdict | closures | "
+             "validation SLAM / odometry | used matches | reason when fallen back |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(
+            f"| {r['family']} | {r['role']} | {r['seed']} | {r['poses']} | {r['odometry_ate']:.3f} | {r['chain_ate']:.3f} | "
+            f"{r['main_ate']:.3f} ({_verdict(r['main_ate'], r['odometry_ate'], r['main_stopped'])}) | {r['slam_ate']:.3f} | "
+            f"{_verdict(r['slam_ate'], r['odometry_ate'], r['slam_stopped'])} | {r['closures']} | "
+            f"{r['validation_slam']:.1f} / {r['validation_odometry']:.1f} | {r['slam_used_matches']}/{r['slam_steps']} | "
+            f"{r['slam_reason'].split(':')[0] if r['slam_stopped'] else ''} |")
+    lines += ["", "| role | runs | now: better / fell back / WORSE | main: better / fell back / WORSE | "
+              "mean SLAM / odometry where accepted (m) |", "|---|---|---|---|---|"]
+    for role in ("tuned-on", "held-out"):
+        rs = [r for r in rows if r["role"] == role]
+        if not rs:
+            continue
+        now = [_verdict(r["slam_ate"], r["odometry_ate"], r["slam_stopped"]) for r in rs]
+        old = [_verdict(r["main_ate"], r["odometry_ate"], r["main_stopped"]) for r in rs]
+        acc = [r for r in rs if not r["slam_stopped"]]
+        m = (f"{np.mean([r['slam_ate'] for r in acc]):.3f} / {np.mean([r['odometry_ate'] for r in acc]):.3f}" if acc else "-")
+        lines.append(f"| {role} | {len(rs)} | {now.count('better')} / {now.count('fell back')} / {now.count('WORSE')} | "
+                     f"{old.count('better')} / {old.count('fell back')} / {old.count('WORSE')} | {m} |")
+    return "\n".join(lines) + "\n"
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--families", nargs="+", default=[f.name for f in FAMILIES])
@@ -337,6 +415,7 @@ def main() -> int:
                          "and the default and tried SLAM on the same logs")
     ap.add_argument("--tried-slam", action="store_true", help="without --compare: run the tried SLAM matcher settings")
     ap.add_argument("--maps-only", action="store_true", help="with --compare: the maps only, no SLAM runs")
+    ap.add_argument("--slam-only", action="store_true", help="SLAM replays only: odometry / chain / main / defaults")
     args = ap.parse_args()
     cache = Path(args.cache) if args.cache else None
     if args.simulate_only:
@@ -347,6 +426,16 @@ def main() -> int:
                 if not (cache / f"{name}_{seed}" / "meta.yaml").is_file():
                     write_hallway_log(cache / f"{name}_{seed}", simulate_family_log(name, seed))
                     print(f"simulated {name} seed {seed}", flush=True)
+        return 0
+    if args.slam_only:
+        rows = [slam_only(name, seed, cache) for name in args.families for seed in (args.seeds or family(name).seeds)]
+        cmd = "python benchmarks/bench_scanner_families.py " + " ".join(sys.argv[1:])
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.with_suffix(".json").write_text(json.dumps(rows, indent=1, default=float))
+        md = slam_table(rows, cmd.strip())
+        out.with_suffix(".md").write_text(md)
+        print(md)
         return 0
     if args.compare:
         runs = []

@@ -71,15 +71,64 @@ def test_slam_stops_with_the_reason_in_the_report_when_not_more_consistent():
 
     log = simulate_hallway_log(HallwaySimConfig(scene="hallway", seed=4, max_poses=5,
                                                 scanner=ScannerMeta(steps_per_rev=257, scans_per_pose=2)))
-    base = dict(min_match_fraction=0.0, min_used_matches=0)  # let the constraint count pass: test the consistency
-    for over, msg in ((dict(min_consistency_gain=100.0), "not more consistent than odometry"),
-                      (dict(consistency_max_distance=0.01), "no independent check")):
-        cfg = HallwayRunConfig(lateration=LaterationConfig(window_steps=10), slam=ScannerSlamConfig(**base, **over))
+    base = dict(min_match_fraction=0.0, min_used_matches=0)  # let the constraint count pass: test the checks
+    for over, msg in ((dict(closures=False, consistency_check=True, min_consistency_gain=100.0), "not more consistent than odometry"),
+                      (dict(closures=False, consistency_check=True, consistency_max_distance=0.01), "no independent check"),
+                      (dict(min_validation_pairs=1000), "no independent check"),
+                      (dict(min_match_fraction=1.0, min_used_matches=1000), "too few constraints")):
+        cfg = HallwayRunConfig(lateration=LaterationConfig(window_steps=10), slam=ScannerSlamConfig(**{**base, **over}))
         res = run_hallway_log(log, cfg)
         s = res.metrics["slam"]
         assert s["stopped"] and msg in s["reason"], s["reason"]
         assert np.allclose(res.slam_poses_xyt, log.odometry.poses_xyt)
         assert s["ate_rmse"] == pytest.approx(s["odometry"]["ate_rmse"])
+
+
+@pytest.mark.slow
+def test_room_closures_make_slam_better_than_odometry_and_each_check_can_stop_it():
+    """Simulated cluttered room (seed 7, not a table seed): the closures pass the cross-validation and the SLAM
+    trajectory beats the odometry; an unreachable gain or quantile stops it with its own reason."""
+    from dataclasses import replace
+
+    from fgslam.drivers.hallway import HallwayRunConfig, run_hallway_log
+    from frontends.sim.hallway import simulate_family_log
+
+    log = simulate_family_log("room_8x6_clutter", 7)
+    cfg = HallwayRunConfig()
+    res = run_hallway_log(log, cfg)
+    s = res.metrics["slam"]
+    assert not s["stopped"], s["reason"]
+    assert s["closures"] >= 4 and s["validation_slam"] < s["validation_odometry"]
+    assert s["ate_rmse"] < s["odometry"]["ate_rmse"]
+    for over, msg in ((dict(min_validation_gain=0.999999), "not better than odometry on held-out"),
+                      (dict(closure_max_distance=2.0, validation_quantile=0.999999999), "odometry not shown wrong")):
+        r = run_hallway_log(log, replace(cfg, slam=replace(cfg.slam, **over)))
+        assert r.metrics["slam"]["stopped"] and msg in r.metrics["slam"]["reason"], r.metrics["slam"]["reason"]
+        assert np.allclose(r.slam_poses_xyt, log.odometry.poses_xyt)
+
+
+def test_closure_config_is_checked():
+    for bad, msg in ((dict(closure_min_gap=1), "closure_min_gap"), (dict(min_validation_pairs=1), "min_validation_pairs"),
+                     (dict(min_validation_gain=1.0), "min_validation_gain"), (dict(closure_max_distance=0.0), "closure_max_distance"),
+                     (dict(closure_robust="tukey"), "closure_robust")):
+        with pytest.raises(ConfigError, match=msg):
+            ScannerSlamConfig(**bad)
+
+
+def test_pair_d2_is_zero_at_the_match_and_grows_with_the_whitened_error():
+    from fgslam import se2
+    from fgslam.slam.scanners import _pair_d2
+
+    poses = np.array([[0.0, 0.0, 0.3], [1.0, 0.5, 0.1], [2.0, 1.0, -0.2]])
+    z = se2.between(poses[0], poses[2])
+    cov = np.diag([0.01**2, 0.02**2, np.radians(1.0) ** 2])
+    pair = {"pair": (0, 2), "match": z, "cov": cov}
+    assert _pair_d2(pair, poses) == pytest.approx(0.0, abs=1e-12)
+    moved = poses.copy()
+    moved[2] = se2.compose(poses[2], [0.02, 0.0, 0.0])  # 2 sigma along the pose's own x: d2 = 4
+    assert _pair_d2(pair, moved) == pytest.approx(4.0, rel=1e-6)
+    moved[2] = se2.compose(poses[2], [0.0, 0.0, np.radians(3.0)])  # 3 sigma in heading: d2 = 9
+    assert _pair_d2(pair, moved) == pytest.approx(9.0, rel=1e-6)
 
 
 def test_sidelobe_mask_drops_only_peaks_far_below_a_peak_at_the_same_range():

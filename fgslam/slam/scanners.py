@@ -155,18 +155,36 @@ class ScannerSlamConfig:
     tuned-on 2 m hallway seeds 1-2 (SLAM position RMSE 0.668 / 0.563 m; T = 2: 0.640 / 0.618; T = 20: 0.851 / 0.834;
     odometry 0.977 / 0.911) and uses nearly every step, but on the held-out / fresh runs it returned a trajectory
     WORSE than odometry in 4 of 18 (the acceptance test let them through), so it is NOT the default
-    (benchmarks/results/scanner_families.md). At :meth:`ScannerSlam.finish`, when
-    fewer than ``min_match_fraction`` of the pose steps, or fewer than ``min_used_matches`` steps, got a used
-    match, SLAM stops (chosen on the tuned-on families: with 2 matches over 3 steps the office went worse): the trajectory returned is
-    the odometry (re-anchored at the first pose) and the result says why (``stopped``, ``reason``).
+    (benchmarks/results/scanner_families.md).
 
-    Acceptance test (label-free, :func:`cross_pose_consistency`): the ``consistency_technique`` points (default
-    lateration: the other rig, never matched) of poses at least ``consistency_min_gap`` apart in the sequence and
-    at most ``consistency_max_distance`` m apart must agree (within ``consistency_tolerance``) better at the SLAM
-    poses than at the odometry poses, by a relative ``min_consistency_gain``; with fewer than
-    ``min_consistency_pairs`` such pose pairs there is no independent check and SLAM stops too. Chosen before the
-    held-out families were run (the one tuned-on run that reaches the test gains +226 %; the 10 % margin is a
-    guard against ties, not fitted)."""
+    Closure pass and acceptance at :meth:`ScannerSlam.finish` (label-free; the issue's "beats odometry or stops
+    and says why"): every pair of poses ``i < j`` at least ``closure_min_gap`` apart in the sequence whose relative
+    pose is at most ``closure_max_distance`` m both along the matched chain and along the odometry is matched
+    directly by CSM (seeded at the mean of the two relative poses, window ``closure_window_*`` plus their spread,
+    so neither is favoured); matches degenerate on every axis are dropped. Then, in order, SLAM stops and returns
+    the odometry (re-anchored at the first pose) with the reason in ``reason``:
+
+    - too few constraints: fewer than ``min_match_fraction`` of the pose steps, or fewer than
+      ``min_used_matches``, in used chain matches plus closures (a closure must pass the chain matches' two rules,
+      ``gate_chi2`` and ``min_information_ratio``, against the odometry covariance propagated between its poses);
+    - no independent check: fewer than ``min_validation_pairs`` closures;
+    - odometry not shown wrong: two-fold cross-validation (closures alternately split, the graph with one half
+      batch-optimised, scored on the other half by the summed Mahalanobis² under the closure covariances); the
+      odometry's score must exceed the ``validation_quantile`` quantile of chi² with the closures' non-degenerate
+      axes as dof, i.e. the data must reject the odometry;
+    - not better than odometry on held-out pairs: SLAM's score must be at most ``1 - min_validation_gain`` times
+      the odometry's.
+
+    Otherwise the trajectory returned is the batch optimum of the chain plus every closure (``closure_robust``
+    kernel, none by default). The closures are what makes SLAM better than odometry in the rooms: a chain of
+    consecutive matches alone was worse than odometry in the cluttered room (0.229 vs 0.158 m, fresh seed 302)
+    although every match agreed with the odometry within its covariance (summed chi2 11.9 for 27 dof).
+    ``min_validation_pairs`` (4: two per fold), ``min_validation_gain`` (0) and ``validation_quantile`` (0.99) are
+    conventional values set a priori, not fitted; the odometry-rejection rule was added after the held-out 3 m
+    hallway seed 102 came out worse with closures (0.613 vs 0.519 m; its 4 closures fit the odometry at chi2 11.4),
+    so the fresh seeds 401-402 are the test of it (benchmarks/results/scanner_families.md).
+    The earlier acceptance test on the lateration points (:func:`cross_pose_consistency`, ``consistency_check``)
+    is off by default: it stopped runs where SLAM was better and let worse ones through."""
 
     enabled: bool = True
     technique: Technique = Technique.ASR_CALIBRATED
@@ -186,15 +204,32 @@ class ScannerSlamConfig:
     min_match_fraction: float = 0.5
     min_used_matches: int = 3
     min_information_ratio: float = 1.0
-    consistency_check: bool = True
+    consistency_check: bool = False
     consistency_technique: Technique = Technique.LATERATION
     consistency_min_gap: int = 2
     consistency_max_distance: float = 5.0
     consistency_tolerance: float = 0.1
     min_consistency_gain: float = 0.1
     min_consistency_pairs: int = 3
+    closures: bool = True
+    closure_min_gap: int = 2
+    closure_max_distance: float = 5.0
+    closure_window_xy: float = 0.3
+    closure_window_theta_deg: float = 5.0
+    closure_robust: str = "none"
+    min_validation_pairs: int = 4
+    min_validation_gain: float = 0.0
+    validation_quantile: float = 0.99
 
     def __post_init__(self) -> None:
+        if self.closure_min_gap < 2 or self.min_validation_pairs < 2 or not (0 <= self.min_validation_gain < 1):
+            raise ConfigError("slam: closure_min_gap >= 2, min_validation_pairs >= 2, 0 <= min_validation_gain < 1 required")
+        if min(self.closure_max_distance, self.closure_window_xy, self.closure_window_theta_deg) <= 0:
+            raise ConfigError("slam: closure_max_distance and the closure window must be positive")
+        if not (0.5 <= self.validation_quantile < 1):
+            raise ConfigError(f"slam.validation_quantile must be in [0.5, 1), got {self.validation_quantile}")
+        if self.closure_robust not in ("none", "huber", "cauchy"):
+            raise ConfigError(f"slam.closure_robust must be none, huber or cauchy, got {self.closure_robust!r}")
         if self.consistency_min_gap < 2 or self.min_consistency_pairs < 1:
             raise ConfigError("slam: consistency_min_gap >= 2 and min_consistency_pairs >= 1 required")
         if min(self.consistency_max_distance, self.consistency_tolerance) <= 0 or self.min_consistency_gain < 0:
@@ -387,6 +422,19 @@ def cross_pose_consistency(points: TechniquePoints, poses_xyt: np.ndarray, min_g
     return (hits / total if total else float("nan")), pairs
 
 
+def _pair_d2(pair: dict, poses_xyt: np.ndarray) -> float:
+    """Mahalanobis² of the trajectory's relative pose of ``pair`` under the pair's match covariance."""
+    a, b = pair["pair"]
+    e = se2.between(pair["match"], se2.between(poses_xyt[a], poses_xyt[b]))
+    e[2] = se2.wrap(e[2])
+    return float(e @ np.linalg.solve(pair["cov"], e))
+
+
+def _sqrtm_psd(cov: np.ndarray) -> np.ndarray:
+    w, v = np.linalg.eigh(0.5 * (cov + cov.T))
+    return (v * np.sqrt(np.clip(w, 0.0, None))) @ v.T
+
+
 def _voxel_thin(points: np.ndarray, voxel: float) -> np.ndarray:
     if len(points) == 0:
         return points
@@ -496,6 +544,9 @@ class ScannerSlam:
         self._matched = False  # whether the last closed pose got a used match
         self._slam_counts = {"matches": 0, "degenerate_matches": 0, "used_matches": 0, "rejected_gate": 0,
                              "rejected_information": 0, "steps": 0}
+        self._step_log: list[dict] = []  # per matched pose step (diagnosis)
+        self._closed_slam: list[int] = []  # poses in the graph, in order
+        self._factors: list[tuple] = []  # (i, j, measured, cov, kind) of the online graph, for the closure pass
         sc = self.config.slam
         self._matcher = CorrelativeScanMatcher(
             MatcherConfig(window=SearchWindow(sc.window_xy, sc.window_xy, np.radians(sc.window_theta_deg)),
@@ -725,6 +776,7 @@ class ScannerSlam:
         odo = self._odometry
         if self._backend is None:
             self._backend = Backend(self.config.backend)
+            self._closed_slam.append(k)
             self._backend.add_pose(k, odo[k])
             self._backend.add_prior(k, odo[k], np.diag([1e-6, 1e-6, 1e-8]))
             self._backend.update()
@@ -737,8 +789,10 @@ class ScannerSlam:
         sth = max(sc.odo_sigma_theta_per_m * dist, sc.odo_sigma_floor)
         b = self._backend
         self._slam_counts["steps"] += 1
+        self._closed_slam.append(k)
         b.add_pose(k, se2.compose(b.pose(j), delta))
         b.add_odometry(j, k, delta, np.diag([sxy**2, sxy**2, sth**2]))
+        self._factors.append((j, k, delta, np.diag([sxy**2, sxy**2, sth**2]), "odometry"))
         closed_slam = [i for i in self._closed[:-1] if b.has_pose(i)]
         refs = [i for i in closed_slam[-sc.submap_scans:] if self._scans.get(i) is not None]
         self._matched = False
@@ -765,8 +819,12 @@ class ScannerSlam:
                 self._slam_counts["rejected_information"] += 1
             else:
                 b.add_between(j, k, res.pose, res.covariance)
+                self._factors.append((j, k, res.pose, res.covariance, "match"))
                 self._slam_counts["used_matches"] += 1
                 self._matched = True
+            self._step_log.append({"pose": k, "d2": d2, "information_ratio": ratio, "used": self._matched,
+                                   "degenerate": int(np.sum(res.degenerate)), "match": res.pose, "odometry": delta,
+                                   "match_cov": res.covariance, "odometry_cov": odo_cov})
         b.update()
         self._prev = k
 
@@ -786,23 +844,120 @@ class ScannerSlam:
         if self._current_pose is not None:
             self._close_pose(self._current_pose)
         techs = {t: self.points(t) for t in TECHNIQUES}
-        info = {"technique": self.config.slam.technique.value, **self._slam_counts, "stopped": False, "reason": ""}
+        info = {"technique": self.config.slam.technique.value, **self._slam_counts, "stopped": False, "reason": "",
+                "closures": 0}
         slam_poses = None
         if self._backend is not None:
-            slam_poses = self.trajectory()
-            steps, used = self._slam_counts["steps"], self._slam_counts["used_matches"]
-            need, need_n = self.config.slam.min_match_fraction, self.config.slam.min_used_matches
-            if steps == 0 or used < need * steps or used < need_n:
-                info["stopped"] = True
-                info["reason"] = (f"too few constraints: {used} of {steps} pose steps got a match that agrees with the "
-                                  f"odometry and is tighter than it (need {need:.0%} and at least {need_n}); "
-                                  "trajectory = odometry")
+            slam_poses = self._accept(info)
+            if info["stopped"]:
                 slam_poses = self._odometry_trajectory()
-            elif self.config.slam.consistency_check:
-                self._accept_by_consistency(slam_poses, info)
-                if info["stopped"]:
-                    slam_poses = self._odometry_trajectory()
         return ScannerSlamResult(techs, self.lateration_candidates(), slam_poses, info, self._calibration)
+
+    def _accept(self, info: dict) -> np.ndarray:
+        """Closure pass and acceptance (see :class:`ScannerSlamConfig`): returns the SLAM trajectory with the
+        closures; fills ``info`` and sets ``info["stopped"]`` (with the reason) when it cannot be trusted."""
+        sc = self.config.slam
+        chain, odo = self.trajectory(), self._odometry_trajectory()
+        pairs = (self.pair_residuals({"slam": chain, "odometry": odo}, sc.closure_min_gap, sc.closure_max_distance,
+                                     sc.closure_window_xy, sc.closure_window_theta_deg) if sc.closures else [])
+        info["closure_candidates"] = len(pairs)
+        pairs = [p for p in pairs if self._closure_usable(p, odo)]
+        steps, used = self._slam_counts["steps"], self._slam_counts["used_matches"]
+        info["closures"] = len(pairs)
+        n_con = used + len(pairs)
+        need, need_n = sc.min_match_fraction, sc.min_used_matches
+        if steps == 0 or n_con < need * steps or n_con < need_n:
+            info["stopped"] = True
+            info["reason"] = (f"too few constraints: {used} of {steps} pose steps got a match that agrees with the "
+                              f"odometry and is tighter than it, {len(pairs)} non-adjacent pose pairs matched (need "
+                              f"{need:.0%} of the steps and at least {need_n}); trajectory = odometry")
+            return chain
+        final = self._validated(pairs, chain, info) if sc.closures else chain
+        if not info["stopped"] and sc.consistency_check:
+            self._accept_by_consistency(final, info)
+        return final
+
+    def _closure_usable(self, pair: dict, odo: np.ndarray) -> bool:
+        """A closure passes the chain matches' two rules against the odometry between its poses (covariance
+        propagated along the odometry steps): it agrees with it (``gate_chi2``) and adds information
+        (``min_information_ratio``)."""
+        sc = self.config.slam
+        a, b = pair["pair"]
+        steps = {k: (j, z, cov) for j, k, z, cov, kind in self._factors if kind == "odometry"}
+        cov_ab, k, after = np.zeros((3, 3)), b, np.zeros(3)  # after: the relative pose from k to b
+        while k != a:
+            if k not in steps:
+                return False
+            j, z, cov = steps[k]
+            ad = se2.adjoint(se2.inverse(after))  # x_j^-1 x_b = z_k * after; a step's noise moved to b's tangent
+            cov_ab = cov_ab + ad @ cov @ ad.T
+            after = se2.compose(z, after)
+            k = j
+        rel = se2.between(odo[a], odo[b])
+        diff = se2.between(rel, pair["match"])
+        diff[2] = se2.wrap(diff[2])
+        d2 = float(diff @ np.linalg.solve(cov_ab + pair["cov"], diff))
+        w = _sqrtm_psd(cov_ab)
+        info = w @ np.linalg.inv(pair["cov"]) @ w
+        ratio = float(np.linalg.eigvalsh(0.5 * (info + info.T)).max())
+        pair["gate_d2"], pair["information_ratio"] = d2, ratio
+        return d2 <= sc.gate_chi2 and ratio >= sc.min_information_ratio
+
+    def _validated(self, pairs: list[dict], chain: np.ndarray, info: dict) -> np.ndarray:
+        """The closures' cross-validation against the odometry (see :class:`ScannerSlamConfig`); the trajectory
+        with every closure, or ``chain`` with ``info["stopped"]`` set."""
+        sc = self.config.slam
+        if len(pairs) < sc.min_validation_pairs:
+            info["stopped"] = True
+            info["reason"] = (f"no independent check: {len(pairs)} non-adjacent pose pairs (>= {sc.closure_min_gap} "
+                              f"apart, <= {sc.closure_max_distance} m) matched (need {sc.min_validation_pairs}); "
+                              "trajectory = odometry")
+            return chain
+        # two-fold cross-validation: the graph with one half of the closures must predict the other half's
+        # relative poses better than the odometry does
+        from scipy.stats import chi2
+
+        d_slam = d_odo = 0.0
+        for f in (0, 1):
+            test, train = pairs[f::2], pairs[1 - f::2]
+            t = self._optimise(train, chain)
+            d_slam += sum(_pair_d2(p, t) for p in test)
+            d_odo += sum(p["d2"]["odometry"] for p in test)
+        dof = int(sum(3 - p["degenerate"] for p in pairs))  # the axes the closures constrain
+        limit = float(chi2.ppf(sc.validation_quantile, dof))
+        info.update({"validation_slam": d_slam, "validation_odometry": d_odo, "validation_pairs": len(pairs),
+                     "validation_dof": dof, "validation_limit": limit})
+        if not d_odo > limit:
+            info["stopped"] = True
+            info["reason"] = (f"odometry not shown wrong: the {len(pairs)} non-adjacent pose matches agree with the "
+                              f"odometry (chi2 {d_odo:.1f} <= {limit:.1f}, the {sc.validation_quantile:.0%} quantile "
+                              f"for {dof} dof), so SLAM has no evidence to move it; trajectory = odometry")
+            return chain
+        if not d_slam < (1.0 - sc.min_validation_gain) * d_odo:
+            info["stopped"] = True
+            info["reason"] = (f"not better than odometry on held-out pose pairs: with half of the {len(pairs)} "
+                              f"non-adjacent matches in the graph, the other half disagree with SLAM by chi2 "
+                              f"{d_slam:.1f} vs {d_odo:.1f} with odometry (need {1 - sc.min_validation_gain:.0%} of it "
+                              "or less); trajectory = odometry")
+            return chain
+        return self._optimise(pairs, chain)
+
+    def _optimise(self, closures: list[dict], initial_xyt: np.ndarray) -> np.ndarray:
+        """Batch optimum of the online graph (prior, odometry, used matches) plus ``closures``, from ``initial_xyt``."""
+        b = Backend(self.config.backend)
+        first = self._closed_slam[0]
+        for k in self._closed_slam:
+            b.add_pose(k, initial_xyt[k])
+        b.add_prior(first, self._odometry[first], np.diag([1e-6, 1e-6, 1e-8]))
+        for i, j, z, cov, _ in self._factors:
+            b.add_between(i, j, z, cov)
+        robust = None if self.config.slam.closure_robust == "none" else self.config.slam.closure_robust
+        for p in closures:
+            b.add_between(p["pair"][0], p["pair"][1], p["match"], p["cov"], robust=robust, kind="loop")
+        res = b.optimize_batch(from_initial=True)
+        out = initial_xyt.copy()
+        out[res.indices] = res.poses_xyt
+        return out
 
     def _accept_by_consistency(self, slam_poses: np.ndarray, info: dict) -> None:
         """The label-free acceptance test of :class:`ScannerSlamConfig`; fills ``info`` (and stops SLAM)."""
@@ -824,6 +979,39 @@ class ScannerSlam:
             info["reason"] = (f"not more consistent than odometry: {what} for {c_slam:.1%} at the SLAM poses vs "
                               f"{c_odo:.1%} at the odometry poses (need +{sc.min_consistency_gain:.0%}); "
                               "trajectory = odometry")
+
+    def pair_residuals(self, trajectories: dict, min_gap: int, max_distance: float, window_xy: float,
+                       window_theta_deg: float) -> list[dict]:
+        """Direct CSM matches of non-adjacent pose pairs, scored against each trajectory of ``trajectories``
+        (name -> ``poses_xyt (N,3)``). Pairs ``i < j`` with ``j - i >= min_gap`` whose relative pose is at most
+        ``max_distance`` m in every trajectory; each match is seeded at the mean of the trajectories' relative poses
+        with a window of ``window_xy`` m / ``window_theta_deg`` plus their spread, so no trajectory is favoured.
+        Per pair: ``{"pair", "match", "cov", "d2": {name: Mahalanobis² of the trajectory's relative pose under the
+        match covariance}}``; matches degenerate on every axis are left out (they constrain nothing)."""
+        out = []
+        keys = sorted(k for k, s in self._scans.items() if s is not None)
+        for a in keys:
+            for b in keys:
+                if b - a < min_gap:
+                    continue
+                rels = np.array([se2.between(t[a], t[b]) for t in trajectories.values()])
+                if np.any(np.hypot(rels[:, 0], rels[:, 1]) > max_distance) or not np.all(np.isfinite(rels)):
+                    continue
+                th0 = float(np.arctan2(np.mean(np.sin(rels[:, 2])), np.mean(np.cos(rels[:, 2]))))
+                seed = np.array([rels[:, 0].mean(), rels[:, 1].mean(), th0])
+                spread = np.abs(rels - seed)
+                spread[:, 2] = np.abs(se2.wrap(rels[:, 2] - th0))
+                win = SearchWindow(window_xy + float(spread[:, 0].max()), window_xy + float(spread[:, 1].max()),
+                                   np.radians(window_theta_deg) + float(spread[:, 2].max()))
+                res = match_scan_to_scan(self._scans[a], self._scans[b], seed, self._matcher,
+                                         table_config=self._table_cfg, window=win)
+                if np.all(res.degenerate):
+                    continue
+                p = {"pair": (a, b), "match": res.pose, "cov": res.covariance,
+                     "degenerate": int(np.sum(res.degenerate))}
+                p["d2"] = {name: _pair_d2(p, t) for name, t in trajectories.items()}
+                out.append(p)
+        return out
 
     def _odometry_trajectory(self) -> np.ndarray:
         """The odometry of every pose, in the frame of the trajectory (anchored at the first odometry pose)."""
