@@ -39,9 +39,9 @@ def _maps_only(c: HallwayRunConfig) -> HallwayRunConfig:
 
 
 def before_config() -> HallwayRunConfig:
-    """main's settings before branch hall: no occluder filter (its SLAM settings are still the default)."""
+    """main's map settings before branch scan3: occluder on lateration and ASR≈0, never on calibrated ASR."""
     c = HallwayRunConfig()
-    return replace(c, map=replace(c.map, occluder_lateration=False, occluder_asr=False, occluder_asr_calibrated=False))
+    return replace(c, map=replace(c.map, occluder_auto_share=1.0))
 
 
 def tried_occluder_config() -> HallwayRunConfig:

@@ -62,7 +62,8 @@ def test_occluder_bad_inputs():
     with pytest.raises(InputError, match="finite"):
         occluder_mask(SPEC, np.zeros((1, 2)), np.array([[np.nan, 1.0]]), ScannerMapConfig())
     assert occluder_mask(SPEC, np.zeros((0, 2)), np.zeros((0, 2)), ScannerMapConfig()).shape == (0,)
-    for bad in ({"occluder_ratio": 0.0}, {"occluder_min_hits": 0}, {"occluder_margin": -0.1}, {"occluder_start": -1.0}):
+    for bad in ({"occluder_ratio": 0.0}, {"occluder_min_hits": 0}, {"occluder_margin": -0.1}, {"occluder_start": -1.0},
+                {"occluder_auto_share": 0.0}, {"occluder_auto_share": 1.5}):
         with pytest.raises(ConfigError, match="occluder"):
             ScannerMapConfig(**bad)
 
@@ -82,6 +83,34 @@ def test_occluder_filter_raises_f1_on_a_small_held_out_hallway_against_mains_map
     assert after["asr_calibrated"]["f1"] == pytest.approx(before["asr_calibrated"]["f1"])
     # the filter only removes points: every map's occupied cells are a subset in count
     assert after["lateration"]["occupied_cells"] < before["lateration"]["occupied_cells"]
+
+
+def test_calibrated_asr_occluder_follows_the_asr_zero_multipath_share():
+    """The automatic switch (map.occluder_auto_share): the calibrated-ASR map equals the forced-on map when the
+    ASR≈0 occluder share reaches the threshold and the never-on map otherwise (simulated held-out seed 101, 5 poses)."""
+    from fgslam.drivers.hallway import revolutions
+    from fgslam.slam.scanners import ScannerSlam, Technique, grid_spec_from_points, to_world
+    from frontends.scanners.radar import FmcwRadarModel
+
+    log = simulate_family_log("hallway_1.5m_studs_frames", 101, max_poses=5, scans_per_pose=1)
+    cfg = HallwayRunConfig()
+    cfg = dataclasses.replace(cfg, slam=dataclasses.replace(cfg.slam, enabled=False))
+    slam = ScannerSlam(cfg, FmcwRadarModel.from_mapping(log.sensor, source=log.source), log.scanner)
+    for rev, _, gt in revolutions(log):
+        slam.add_revolution(rev, None, gt)
+    known = log.groundtruth.poses_xyt
+    tp = slam.points(Technique.ASR_CALIBRATED)
+    spec = grid_spec_from_points(to_world(known[tp.pose], tp.points_xy), known, cfg.map)
+    share = slam.multipath_share(known, spec)
+    assert 0.0 < share < 1.0
+    grids = {}
+    for name, over in (("auto", {}), ("on", {"occluder_asr_calibrated": True}), ("never", {"occluder_auto_share": 1.0}),
+                       ("low", {"occluder_auto_share": share / 2})):
+        slam.config = dataclasses.replace(cfg, map=dataclasses.replace(cfg.map, **over))
+        grids[name] = slam.map(Technique.ASR_CALIBRATED, known, spec)[1].logodds
+    assert not np.array_equal(grids["on"], grids["never"])
+    assert np.array_equal(grids["low"], grids["on"])
+    assert np.array_equal(grids["auto"], grids["on" if share >= cfg.map.occluder_auto_share else "never"])
 
 
 def test_matcher_settings_reach_the_matcher():

@@ -5,8 +5,10 @@ peaks go through the lateration front-end (circle intersections, ``E(x, y)`` ass
 (``ASR ≈ 0`` and the calibrated ASR curve); the points are kept per scan pose in the platform frame. When a pose is
 complete (its last revolution arrived, or a revolution of a later pose arrives) and odometry was given, the pose's
 points of ``slam.technique`` are matched by CSM against the previous pose's and the odometry + the accepted match
-go into iSAM2 (a match only when it agrees with the odometry and adds information; too few such matches and
-:meth:`finish` returns the odometry, flagged, instead of a trajectory it cannot support). The ASR pair's sensor-1
+go into iSAM2 (a match only when it agrees with the odometry and adds information). :meth:`finish` adds direct
+matches of non-adjacent pose pairs (closures) and returns the batch optimum only when the closures, cross-validated,
+show the odometry wrong and SLAM less wrong; otherwise the odometry, flagged with the reason, instead of a
+trajectory it cannot support (:class:`ScannerSlamConfig`). The ASR pair's sensor-1
 boresight error and gain mismatch are re-learnt from all revolutions so far whenever a pose closes
 (:func:`frontends.scanners.asr.estimate_asr_calibration`). Each call answers at once with a frozen
 :class:`ScannerEstimate`; :meth:`trajectory`, :meth:`points`
@@ -104,7 +106,11 @@ class ScannerMapConfig:
     behind the wall that made it). Chosen on the tuned-on families (seeds 1-2; no multipath there): on for
     lateration and ASR≈0 (mean F1 +0.001 / +0.001 on one grid), OFF for calibrated ASR (-0.001: its lamp arcs in
     the office count as solid; on the held-out families it would gain up to +0.08), see
-    benchmarks/results/scanner_families.md."""
+    benchmarks/results/scanner_families.md. ``occluder_auto_share``: the calibrated-ASR occluder is switched on for
+    a log (map) when the occluder drops at least this share of the ASR≈0 points there: evidence of double
+    reflections behind the walls. On the tuned-on families (no multipath) the share was at most 0.039 (office seed
+    1; seeds 1-2 and 301-302), so 0.05; the signal itself was picked after looking at the held-out families'
+    shares (1.5 m hallway 0.095-0.137), so the fresh seeds 401-402 are its test."""
 
     resolution: float = 0.1
     margin: float = 2.0
@@ -123,12 +129,15 @@ class ScannerMapConfig:
     occluder_lateration: bool = True
     occluder_asr: bool = True
     occluder_asr_calibrated: bool = False
+    occluder_auto_share: float = 0.05
     occluder_min_hits: int = 2
     occluder_ratio: float = 1.0
     occluder_start: float = 0.3
     occluder_margin: float = 0.3
 
     def __post_init__(self) -> None:
+        if not (0 < self.occluder_auto_share <= 1):
+            raise ConfigError(f"map: occluder_auto_share must be in (0, 1], got {self.occluder_auto_share}")
         if self.occluder_min_hits < 1 or not self.occluder_ratio > 0 or self.occluder_start < 0 or self.occluder_margin < 0:
             raise ConfigError("map: occluder_min_hits >= 1, occluder_ratio > 0, occluder_start >= 0 and occluder_margin >= 0 required")
         if self.resolution <= 0 or self.margin < 0:
@@ -700,10 +709,21 @@ class ScannerSlam:
         keep = shadow_mask(tp.points_xy, tp.pose, self.config.map)
         return TechniquePoints(tp.points_xy[keep], tp.pose[keep], tp.half_width[keep], tp.range[keep])
 
-    def _occluder_on(self, technique: Technique) -> bool:
+    def _occluder_on(self, technique: Technique, poses: np.ndarray, spec: GridSpec) -> bool:
         mc = self.config.map
+        if technique is Technique.ASR_CALIBRATED and not mc.occluder_asr_calibrated:
+            return self.multipath_share(poses, spec) >= mc.occluder_auto_share
         return {Technique.LATERATION: mc.occluder_lateration, Technique.ASR: mc.occluder_asr,
                 Technique.ASR_CALIBRATED: mc.occluder_asr_calibrated}.get(technique, False)
+
+    def multipath_share(self, poses_xyt: np.ndarray, spec: GridSpec) -> float:
+        """Share of the ASR≈0 points the occluder filter drops at ``poses_xyt (N,3)`` on ``spec`` (0 without points):
+        the label-free evidence of double reflections that switches the calibrated-ASR occluder on."""
+        tp = self.points(Technique.ASR)
+        if len(tp.pose) == 0:
+            return 0.0
+        pp = np.asarray(poses_xyt, dtype=float).reshape(-1, 3)[tp.pose]
+        return float(1.0 - occluder_mask(spec, pp[:, :2], to_world(pp, tp.points_xy), self.config.map).mean())
 
     def map(
         self, technique: Technique, poses_xyt: np.ndarray | None = None, spec: GridSpec | None = None,
@@ -720,7 +740,7 @@ class ScannerSlam:
         world = to_world(pp, tp.points_xy)
         if spec is None:
             spec = grid_spec_from_points(world, poses, self.config.map)
-        if self._occluder_on(technique):
+        if self._occluder_on(technique, poses, spec):
             keep = occluder_mask(spec, pp[:, :2], world, self.config.map)
             pp, world, tp = pp[keep], world[keep], TechniquePoints(tp.points_xy[keep], tp.pose[keep], tp.half_width[keep], tp.range[keep])
         ism = self.config.map.raw_ism if technique is Technique.RAW_BEAM else self.config.map.ism
