@@ -239,22 +239,23 @@ def compare_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
 
 
 def _compare_maps_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
-    """Maps only: before (main) / after (defaults) / tried ASR-cal occluder, per run and per family x seed group."""
+    """Maps only: before (main) / after (defaults) / forced ASR-cal occluder, per run and per family x seed group."""
     lines = [f"Command: `{cmd}`", "",
              "| family | role | seeds | seed | F1 lat before/after | P/R lat before -> after | F1 ASR≈0 before/after | "
-             "F1 ASR-cal | P/R ASR-cal | F1 ASR-cal + occluder (tried) | P/R ASR-cal + occluder |",
+             "F1 ASR-cal before/after | P/R ASR-cal before -> after | F1 ASR-cal + occluder (forced) | P/R ASR-cal + occluder |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for grp, b, a, t in runs:
         lines.append(
             f"| {a['family']} | {a['role']} | {grp} | {a['seed']} | {b['f1_lateration']:.3f} / {a['f1_lateration']:.3f} | "
             f"{b['precision_lateration']:.2f}/{b['recall_lateration']:.2f} -> {a['precision_lateration']:.2f}/"
-            f"{a['recall_lateration']:.2f} | {b['f1_asr']:.3f} / {a['f1_asr']:.3f} | {a['f1_asr_calibrated']:.3f} | "
+            f"{a['recall_lateration']:.2f} | {b['f1_asr']:.3f} / {a['f1_asr']:.3f} | {b['f1_asr_calibrated']:.3f} / "
+            f"{a['f1_asr_calibrated']:.3f} | {b['precision_asr_calibrated']:.2f}/{b['recall_asr_calibrated']:.2f} -> "
             f"{a['precision_asr_calibrated']:.2f}/{a['recall_asr_calibrated']:.2f} | {t['f1_asr_calibrated']:.3f} | "
             f"{t['precision_asr_calibrated']:.2f}/{t['recall_asr_calibrated']:.2f} |")
     lines += ["", "Per family and seed group (mean (worst = min over the seeds)); best technique by mean F1 with the "
               "defaults:", "",
-              "| family | role | seeds | F1 lateration before -> after | F1 ASR≈0 before -> after | F1 ASR-cal (unchanged) | "
-              "ASR-cal + occluder (tried) | best (defaults) | goal (held-out) | paper's claim ASR≈0 > lateration |",
+              "| family | role | seeds | F1 lateration before -> after | F1 ASR≈0 before -> after | F1 ASR-cal before -> after | "
+              "ASR-cal + occluder (forced) | best (defaults) | goal (held-out) | paper's claim ASR≈0 > lateration |",
               "|---|---|---|---|---|---|---|---|---|---|"]
     for (fam_name, grp), rs in _by_family(runs).items():
         fam = family(fam_name)
@@ -262,7 +263,7 @@ def _compare_maps_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> s
 
         (lb, lbw), (la, law) = mm("f1_lateration", 0), mm("f1_lateration", 1)
         (ab, abw), (aa, aaw) = mm("f1_asr", 0), mm("f1_asr", 1)
-        cal, calw = mm("f1_asr_calibrated", 1)
+        (calb, cbw), (cal, calw) = mm("f1_asr_calibrated", 0), mm("f1_asr_calibrated", 1)
         tr, trw = mm("f1_asr_calibrated", 2)
         after = {"lateration": la, "asr": aa, "asr_calibrated": cal}
         best = max(after, key=after.get)
@@ -273,14 +274,14 @@ def _compare_maps_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> s
         claim = (f"before {'reproduced' if cb > 0 else 'refuted'} ({cb:+.3f}); after "
                  f"{'reproduced' if ca > 0 else 'refuted'} ({ca:+.3f})")
         lines.append(f"| {fam_name} | {fam.role.value} | {grp} | {lb:.3f} ({lbw:.3f}) -> {la:.3f} ({law:.3f}) | "
-                     f"{ab:.3f} ({abw:.3f}) -> {aa:.3f} ({aaw:.3f}) | {cal:.3f} ({calw:.3f}) | {tr:.3f} ({trw:.3f}) | "
+                     f"{ab:.3f} ({abw:.3f}) -> {aa:.3f} ({aaw:.3f}) | {calb:.3f} ({cbw:.3f}) -> {cal:.3f} ({calw:.3f}) | {tr:.3f} ({trw:.3f}) | "
                      f"{after[best]:.3f} ({best}) | {goal_txt} | {claim} |")
     return "\n".join(lines) + "\n"
 
 
 def same_grid_maps(name: str, seed: int, cache: Path | None) -> tuple[dict, dict, dict]:
     """One replay of the log (known poses, no SLAM), then the lateration / ASR≈0 / calibrated-ASR maps with main's
-    map settings (occluder off), the defaults, and the tried ASR-cal occluder, all on ONE grid (extent from the
+    map settings (:func:`before_config`), the defaults, and the ASR-cal occluder forced on, all on ONE grid (extent from the
     known poses' points; a sub-cell shift of the grid alone moves F1 by 0.01-0.04, so configurations are compared
     on the same cells). Rows shaped like :func:`run_one`'s (F1/precision/recall per technique)."""
     from fgslam.drivers.hallway import revolutions

@@ -208,3 +208,21 @@ def test_parallax_angles_invert_the_asr_of_a_displaced_pair():
     assert np.max(np.abs(np.degrees(single - th))) > 2 * np.max(np.abs(np.degrees(ang - th)))
     with pytest.raises(InputError, match="3 ranges for 15"):
         parallax_angles(asr, r[:3], beam, sc.asr_offset_deg, 15.0, e, gain, sc.asr_separation, 1.0)
+
+
+def test_gain_is_used_only_together_with_the_boresight_by_default():
+    """Enough gain samples (tight) but too few boresight samples: the nominal pair stays whole unless
+    gain_needs_boresight is off; with both supported both are used."""
+    model = FmcwRadarModel()
+    rng = np.random.default_rng(3)
+    gain = 1.2 + 0.05 * rng.standard_normal(40)
+    few_sep = -30.0 + 0.1 * rng.standard_normal(5)  # 5 < min_samples
+    est = estimate_asr_calibration(gain, few_sep, model.beam, 30.0, 15.0, AsrSelfCalibrationConfig())
+    assert not est.boresight_used and not est.gain_used and "gain_needs_boresight" in est.reason
+    assert np.array_equal(est.calibration.asr, AsrCalibration.from_beam(model.beam, 30.0, 15.0).asr)
+    alone = estimate_asr_calibration(gain, few_sep, model.beam, 30.0, 15.0,
+                                     AsrSelfCalibrationConfig(gain_needs_boresight=False))
+    assert alone.gain_used and not alone.boresight_used and alone.gain_mismatch_db == pytest.approx(1.2, abs=0.05)
+    both = estimate_asr_calibration(gain, -30.0 + 0.1 * rng.standard_normal(40), model.beam, 30.0, 15.0,
+                                    AsrSelfCalibrationConfig())
+    assert both.gain_used and both.boresight_used

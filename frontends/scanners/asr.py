@@ -180,7 +180,13 @@ class AsrSelfCalibrationConfig:
     :func:`parallax_deg`): each boresight sample is corrected by this fraction of the parallax a point target at
     the sample's range would show. 1 would be right for point targets only; walls show less (their return comes
     from a patch that moves with each sensor); 0.5 was chosen on the tuned-on families (seeds 1-2: mean error of
-    the learnt boresight -0.96 deg uncorrected, -0.05 deg with 0.5)."""
+    the learnt boresight -0.96 deg uncorrected, -0.05 deg with 0.5).
+
+    ``gain_needs_boresight``: the gain mismatch is used only together with a learnt boresight (else the nominal
+    pair is kept whole). With the nominal pointing the gain correction moves the ASR zero by ``gain / slope``
+    while the pointing error it should be read against stays uncorrected; the only learnt tables below the nominal
+    one by more than 0.005 F1 on the tuned-on families were the two gain-only office runs (seeds 2 and 402: -0.007
+    and -0.023); no held-out run learnt the gain alone."""
 
     enabled: bool = True
     track_gate: float = 0.15
@@ -192,6 +198,7 @@ class AsrSelfCalibrationConfig:
     max_se_gain_db: float = 0.5
     max_abs_boresight_deg: float = 8.0
     parallax_fraction: float = 0.5
+    gain_needs_boresight: bool = True
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.parallax_fraction) and 0.0 <= self.parallax_fraction <= 2.0):
@@ -430,6 +437,9 @@ def estimate_asr_calibration(
     elif cfg.enabled and se_g > cfg.max_se_gain_db:
         use_g = False
         reasons.append(f"gain: se {se_g:.2f} dB > {cfg.max_se_gain_db}")
+    if use_g and not use_b and cfg.gain_needs_boresight:
+        use_g = False
+        reasons.append("gain: not used without the boresight (gain_needs_boresight)")
     used = [n for n, u in (("boresight", use_b), ("gain", use_g)) if u]
     reason = (f"learnt {' and '.join(used)} from {len(sep)} track pairs / {len(g)} paired tracks" if used else "nominal pair")
     if reasons:
