@@ -71,3 +71,16 @@ def test_library_call_matches_cli_numbers(small_run):
     rep = json.loads((small_run / "out" / "report.json").read_text())
     assert res.metrics["asr"]["f1"] == pytest.approx(rep["metrics"]["asr"]["f1"])
     assert res.metrics["lateration"]["ghost_rate_after"] == pytest.approx(rep["metrics"]["lateration"]["ghost_rate_after"])
+
+
+def test_cli_says_in_one_line_why_slam_stopped(small_run, capsys, tmp_path):
+    """Without --quiet the SLAM line is printed, and when SLAM fell back exactly one line gives the report's reason."""
+    assert main(["run", str(small_run / "log"), "--out", str(tmp_path / "o"), "--config", str(small_run / "run.yaml")]) == 0
+    out = capsys.readouterr().out
+    s = json.loads((tmp_path / "o" / "report.json").read_text())["metrics"]["slam"]
+    assert "slam: ATE" in out
+    stopped = [line for line in out.splitlines() if "SLAM STOPPED" in line]
+    if s["stopped"]:
+        assert len(stopped) == 1 and s["reason"] in stopped[0]
+    else:
+        assert not stopped and "closures" in out

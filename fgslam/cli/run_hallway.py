@@ -31,7 +31,9 @@ def run(args: argparse.Namespace) -> int:
                       f"mean wall distance {m[name]['mean_wall_distance']:.3f} m")
         if "slam" in m:
             s = m["slam"]
-            print(f"          slam: ATE {s['ate_rmse']:.3f} m (odometry {s['odometry']['ate_rmse']:.3f} m)")
+            val = (f"; {s['closures']} closures, held-out chi2 SLAM {s['validation_slam']:.1f} vs odometry "
+                   f"{s['validation_odometry']:.1f}" if "validation_slam" in s and not s.get("stopped") else "")
+            print(f"          slam: ATE {s['ate_rmse']:.3f} m (odometry {s['odometry']['ate_rmse']:.3f} m){val}")
             if s.get("stopped"):
                 print(f"  SLAM STOPPED, odometry returned (report.json metrics.slam.reason): {s['reason']}")
         print(f"results in {args.out_final}")
