@@ -104,8 +104,9 @@ class ScannerMapConfig:
     return is seen through, a wall is not); a point whose ray from its pose crosses a solid cell between
     ``occluder_start`` m and its own range minus ``occluder_margin`` is dropped (a double reflection arrives from
     behind the wall that made it). Chosen on the tuned-on families (seeds 1-2; no multipath there): on for
-    lateration and ASR≈0 (mean F1 +0.001 / +0.001 on one grid), OFF for calibrated ASR (-0.001: its lamp arcs in
-    the office count as solid; on the held-out families it would gain up to +0.08), see
+    lateration and ASR≈0 (mean F1 +0.001 / +0.001 on one grid); for calibrated ASR always on only with
+    ``occluder_asr_calibrated`` (-0.001 on the tuned-on office: its lamp arcs count as solid; on the held-out
+    families it would gain up to +0.08), else automatic (``occluder_auto_share``), see
     benchmarks/results/scanner_families.md. ``occluder_auto_share``: the calibrated-ASR occluder is switched on for
     a log (map) when the occluder drops at least this share of the ASR≈0 points there: evidence of double
     reflections behind the walls. On the tuned-on families (no multipath) the share was at most 0.039 (office seed
@@ -553,7 +554,6 @@ class ScannerSlam:
         self._matched = False  # whether the last closed pose got a used match
         self._slam_counts = {"matches": 0, "degenerate_matches": 0, "used_matches": 0, "rejected_gate": 0,
                              "rejected_information": 0, "steps": 0}
-        self._step_log: list[dict] = []  # per matched pose step (diagnosis)
         self._closed_slam: list[int] = []  # poses in the graph, in order
         self._factors: list[tuple] = []  # (i, j, measured, cov, kind) of the online graph, for the closure pass
         sc = self.config.slam
@@ -842,9 +842,6 @@ class ScannerSlam:
                 self._factors.append((j, k, res.pose, res.covariance, "match"))
                 self._slam_counts["used_matches"] += 1
                 self._matched = True
-            self._step_log.append({"pose": k, "d2": d2, "information_ratio": ratio, "used": self._matched,
-                                   "degenerate": int(np.sum(res.degenerate)), "match": res.pose, "odometry": delta,
-                                   "match_cov": res.covariance, "odometry_cov": odo_cov})
         b.update()
         self._prev = k
 
