@@ -31,6 +31,7 @@ import numpy as np
 from fgslam import se2
 from fgslam.backend import EdgeKind
 from fgslam.drivers.tunnel import radar_metrics
+from fgslam.types import Trajectory
 from fgslam.slam.tunnel import TunnelSlamConfig, replay_log
 from frontends.doppler import DopplerConfig
 from frontends.rayoffset import RayOffsetAction
@@ -92,7 +93,27 @@ def factor_bias(res, gt_xyt: np.ndarray) -> dict:
             "rms_m": float(np.sqrt(np.mean(err**2)))}
 
 
-def one_run(family: str, seed: int, length: float, variant: str, oracle: str = "") -> dict:
+def along_track_error(est_xyt: np.ndarray, gt_xyt: np.ndarray) -> np.ndarray:
+    """Signed along-track position error ``(N,)`` of every scan (straight runs: along the start-to-end direction of
+    the ground truth; positive = ahead of the truth), so a run whose error crosses zero before the end shows."""
+    u = gt_xyt[-1, :2] - gt_xyt[0, :2]
+    u = u / np.linalg.norm(u)
+    return (est_xyt[:, :2] - gt_xyt[:, :2]) @ u
+
+
+def rescaled_odometry(odo_xyt: np.ndarray, scale: float) -> np.ndarray:
+    """Dead-reckoning poses ``(N,3)`` whose increments are those of ``odo_xyt`` with the translation times
+    ``scale`` (the oracle-scale diagnosis: an encoder without its scale error)."""
+    inc = se2.between(odo_xyt[:-1], odo_xyt[1:])
+    inc[:, :2] *= scale
+    out = np.empty_like(odo_xyt)
+    out[0] = odo_xyt[0]
+    for k in range(len(inc)):
+        out[k + 1] = se2.compose(out[k], inc[k])
+    return out
+
+
+def one_run(family: str, seed: int, length: float, variant: str, oracle: str = "", oracle_scale: bool = False) -> dict:
     sim_cfg = default_config(seed=seed, length=length) if family == "default" else family_config(family, seed,
                                                                                                    length=length)
     sim = simulate_tunnel(sim_cfg)
@@ -101,18 +122,25 @@ def one_run(family: str, seed: int, length: float, variant: str, oracle: str = "
     if oracle:
         cat = detection_categories(sim)
         weights = np.where(np.isin(cat, oracle.split(",")), 0.0, 1.0)
-    t0 = time.process_time()
     cfg, doppler = variant_config(variant)
+    gt, odo = log.groundtruth.poses_xyt, log.odometry.poses_xyt
+    true_scale = float(np.hypot(*(gt[-1, :2] - gt[0, :2])) / se2.between(odo[:-1], odo[1:])[:, 0].sum())
+    if oracle_scale:  # diagnosis: the encoder made exact and its scale variable pinned at 1
+        log = replace(log, odometry=Trajectory(log.odometry.stamps, rescaled_odometry(odo, true_scale)))
+        cfg = replace(cfg, odometry=replace(cfg.odometry, scale_prior_sigma=1e-5, scale_walk_per_sqrt_m=1e-8))
+    t0 = time.process_time()
     res = replay_log(log, cfg, weights=weights, doppler=doppler)
     cpu = time.process_time() - t0
-    gt = log.groundtruth.poses_xyt
     m = radar_metrics(res.trajectory, log.groundtruth, rail=log.rail)
-    odo = log.odometry.poses_xyt
-    true_scale = float(np.hypot(*(gt[-1, :2] - gt[0, :2])) / se2.between(odo[:-1], odo[1:])[:, 0].sum())
     distance = float(np.hypot(*(gt[-1, :2] - gt[0, :2])))
+    along = along_track_error(res.trajectory.poses_xyt, gt)
     return {"family": family, "seed": seed, "length": length, "variant": variant, "oracle": oracle,
+            "oracle_scale": oracle_scale,
             "error_x": m["error_x"], "error_x_pct": 100 * m["error_x"] / distance, "rmse_y": m["rmse_y"],
-            "scale": res.odometry_scale, "true_scale": true_scale, "factors": factor_bias(res, gt), "cpu_s": cpu}
+            "scale": res.odometry_scale, "true_scale": true_scale, "factors": factor_bias(res, gt), "cpu_s": cpu,
+            "max_abs_along_m": float(np.max(np.abs(along))),
+            "along_at_fifths_m": [float(along[min(int(f * (len(along) - 1)), len(along) - 1)]) for f in
+                                  (0.2, 0.4, 0.6, 0.8, 1.0)]}
 
 
 def main() -> None:
@@ -121,6 +149,10 @@ def main() -> None:
     ap.add_argument("--length", type=float, default=50.0)
     ap.add_argument("--variants", nargs="+", default=["before", "after"])
     ap.add_argument("--oracle", nargs="*", default=[], help="ground-truth ablations (diagnosis): class,class ...")
+    ap.add_argument("--oracle-scale", action="store_true",
+                    help="diagnosis: the encoder without its scale error and the scale pinned at 1 (the matches "
+                         "then see exact predictions and submaps built on an unbiased chain)")
+    ap.add_argument("--no-plain", action="store_true", help="with --oracle: only the oracle rows")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     rows = []
@@ -128,14 +160,14 @@ def main() -> None:
         family, seeds = spec.split(":")
         for seed in map(int, seeds.split(",")):
             for variant in a.variants:
-                for oracle in [""] + list(a.oracle):
-                    r = one_run(family, seed, a.length, variant, oracle)
+                for oracle in ([] if a.no_plain and a.oracle else [""]) + list(a.oracle):
+                    r = one_run(family, seed, a.length, variant, oracle, a.oracle_scale)
                     rows.append(r)
                     f = r["factors"]
                     print(f"{family:8s} {seed:5d} {a.length:6.0f} m {variant:7s} {oracle or '-':24s} "
                           f"Error_X {r['error_x']:7.3f} m ({r['error_x_pct']:5.2f} %)  factor bias "
                           f"{f['slope_pct']:+6.2f} % (n {f['n']})  scale {r['scale']:.4f} / true "
-                          f"{r['true_scale']:.4f}  cpu {r['cpu_s']:.0f} s", flush=True)
+                          f"{r['true_scale']:.4f}  max|along| {r['max_abs_along_m']:.3f} m  cpu {r['cpu_s']:.0f} s", flush=True)
                     if a.json:
                         with open(a.json, "w") as fh:
                             json.dump(rows, fh, indent=1)
