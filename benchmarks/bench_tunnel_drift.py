@@ -25,11 +25,13 @@ import json
 import math
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
 from fgslam import se2
 from fgslam.backend import EdgeKind
+from fgslam.config import from_dict, load_yaml
 from fgslam.drivers.tunnel import radar_metrics
 from fgslam.types import Trajectory
 from fgslam.slam.tunnel import TunnelSlamConfig, replay_log
@@ -47,7 +49,9 @@ VARIANTS = {
     "rays-correct": "defaults + the ray-offset filter on, action correct",
     "norays": "defaults with the ray-offset filter off",
     "rays-doppler": "defaults + the ray-offset filter (ignore) + Doppler factors (plain fit)",
+    "preset": "the long-tunnel preset benchmarks/presets/tunnel_long.yaml (= rays-doppler)",
 }
+PRESET = Path(__file__).resolve().parent / "presets" / "tunnel_long.yaml"
 
 
 def variant_config(name: str) -> tuple[TunnelSlamConfig, DopplerConfig | None]:
@@ -66,6 +70,8 @@ def variant_config(name: str) -> tuple[TunnelSlamConfig, DopplerConfig | None]:
         action = RayOffsetAction.CORRECT if name == "rays-correct" else RayOffsetAction.IGNORE
         cfg = replace(cfg, matching=replace(cfg.matching, ray_offset=replace(
             cfg.matching.ray_offset, enabled=name != "norays", action=action)))
+    elif name == "preset":
+        cfg, doppler = from_dict(TunnelSlamConfig, load_yaml(PRESET), str(PRESET)), DopplerConfig()
     elif name != "after":
         raise SystemExit(f"unknown variant {name!r} (one of {', '.join(VARIANTS)})")
     return cfg, doppler
