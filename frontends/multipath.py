@@ -114,7 +114,7 @@ class MultipathConfig:
     ``min_hit_ratio`` is the visibility-normalised hit-ratio threshold (``use_hit_ratio``), counted over a
     ``(2·ratio_neighbourhood+1)²`` block of cells. ``shadow_*``: a detection is shadowed when a detection of the same
     scan lies within ``min(shadow_sigmas·σ_a, shadow_window_deg)`` in azimuth, at least ``shadow_margin`` m closer
-    and not weaker by more than ``shadow_rcs_db`` dB. ``echo_*`` (``use_echo``): the faint-echo test, a second gate
+    and not weaker by more than ``shadow_rcs_db`` dB (negative: at least that much stronger). ``echo_*`` (``use_echo``): the faint-echo test, a second gate
     of the same kind for the multipath images the shadow gate misses: within ``min(shadow_sigmas·√2·σ_a,
     echo_window_deg)`` (σ_a from the estimated table), at least ``echo_margin`` m farther and at least
     ``echo_rcs_db`` dB weaker than a detection of the same scan (every extra body-ground bounce loses energy); beyond
@@ -142,7 +142,12 @@ class MultipathConfig:
     shadow_sigmas: float = 3.0
     shadow_window_deg: float = 2.0
     shadow_margin: float = 0.5
-    shadow_rcs_db: float = 0.0
+    # the closer detection must be at least 4 dB stronger: every extra body-ground bounce loses energy (an n = 3
+    # image is about 6 dB weaker), while a real scatterer behind a stronger one of the same scan (a car's far
+    # side, a lamp beside a car) is mostly of comparable strength; chosen on tuned-on scenes (default 0, parking
+    # 3000 with a harsh-like sensor: true kept 0.942 -> 0.951 / 0.958 -> 0.967, recall -0.005; see
+    # benchmarks/results/tunnel_families.md, 2026-12-18 "shadow RCS margin")
+    shadow_rcs_db: float = -4.0
     use_echo: bool = True
     echo_window_deg: float = 3.0
     echo_margin: float = 0.3
