@@ -6,9 +6,13 @@ degenerate along the track), the encoder scale the graph ends with against the t
 detections the two matching gates ignore. Variants (``VARIANTS``): ``before`` (follower filter off), ``after`` /
 ``norays`` (today's defaults), ``rays`` / ``rays-correct`` (the ray-offset filter on, leaving out / moving the offset
 returns), ``doppler`` / ``doppler-unbiased`` (Doppler ego-velocity factors, the plain or the unbiased Doppler fit),
-``rays-doppler`` (both), and
+``rays-doppler`` (both; ``rays-doppler-unbiased`` with the unbiased Doppler fit), ``preset`` (the long-tunnel
+preset ``benchmarks/presets/tunnel_long.yaml``, equal to ``rays-doppler``), and
 optional ground-truth oracles that zero the weights of one simulated class (diagnosis only: ``--oracle wall`` etc.;
-labels never reach the pipeline otherwise).
+labels never reach the pipeline otherwise); ``--oracle-scale`` (diagnosis) makes the encoder exact and pins its
+scale, so the factor bias is the matches' own, without the feedback of a biased scale through the predictions and
+the submaps. Each row also records the largest along-track error anywhere on the run and the error at each fifth
+of the path (an end error near zero can hide a crossing).
 
   PYTHONPATH=$PWD python benchmarks/bench_tunnel_drift.py --runs default:0,1,2 --length 200 --json /tmp/drift/r.json
 
@@ -49,6 +53,7 @@ VARIANTS = {
     "rays-correct": "defaults + the ray-offset filter on, action correct",
     "norays": "defaults with the ray-offset filter off",
     "rays-doppler": "defaults + the ray-offset filter (ignore) + Doppler factors (plain fit)",
+    "rays-doppler-unbiased": "rays-doppler with DopplerConfig.unbiased_fit",
     "preset": "the long-tunnel preset benchmarks/presets/tunnel_long.yaml (= rays-doppler)",
 }
 PRESET = Path(__file__).resolve().parent / "presets" / "tunnel_long.yaml"
@@ -62,10 +67,10 @@ def variant_config(name: str) -> tuple[TunnelSlamConfig, DopplerConfig | None]:
     elif name in ("doppler", "doppler-unbiased"):
         cfg = replace(cfg, use_doppler=True)
         doppler = DopplerConfig(unbiased_fit=name == "doppler-unbiased")
-    elif name == "rays-doppler":
+    elif name in ("rays-doppler", "rays-doppler-unbiased"):
         cfg = replace(cfg, use_doppler=True, matching=replace(cfg.matching, ray_offset=replace(
             cfg.matching.ray_offset, enabled=True)))
-        doppler = DopplerConfig()
+        doppler = DopplerConfig(unbiased_fit=name == "rays-doppler-unbiased")
     elif name in ("rays", "rays-correct", "norays"):
         action = RayOffsetAction.CORRECT if name == "rays-correct" else RayOffsetAction.IGNORE
         cfg = replace(cfg, matching=replace(cfg.matching, ray_offset=replace(
