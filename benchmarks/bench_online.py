@@ -16,7 +16,10 @@ relinearisation threshold ``BackendConfig.relinearize_threshold_xy`` and the fix
 ``--window-m`` overrides its length), ``full`` = the default with the full graph (``window.length_m = 0``), ``single`` = the default before them (one
 scale variable for the whole run, 1 cm relinearisation threshold for x, y, θ; its cost grows with the run, so
 ``--single-max-m`` skips it on longer logs), ``single-xy`` = one scale with the new thresholds (which of the two
-changes does what). ``--log L=DIR`` replays a log written by
+changes does what), ``restart`` = the default with the window's first marginalisation (``Marginalization.RESTART``:
+one LinearContainerFactor and a fresh iSAM2 every ``--restart-every-m`` metres, 50 m before 2026-12-18) instead of
+the in-place ``LEAVES``; per run the CPU of every ``Backend.marginalize`` and the max CPU of the calls that
+marginalised against the other calls are reported. ``--log L=DIR`` replays a log written by
 ``fgslam simulate tunnel DIR --length L`` instead of simulating it here (the simulator's memory grows with the
 length). ``--base DIR`` (a checkout of the commit before the online core, e.g. ``git archive 4dad50f | tar -x -C
 /tmp/base``) also runs the old batch pipeline on the same log in a subprocess. ``--plot`` writes the per-scan CPU
@@ -39,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fgslam.backend import BackendConfig
+from fgslam.backend import BackendConfig, Marginalization
 from fgslam.drivers.tunnel import radar_metrics
 from fgslam.slam.tunnel import TunnelRadarSlam, TunnelSlamConfig
 from frontends.sensor import RadarSensorModel
@@ -54,16 +57,20 @@ r = run_radar_pipeline(log, RadarPipelineConfig())
 print(time.perf_counter() - t0, time.process_time() - c0)
 """
 
-VARIANTS = ("segments", "full", "single", "single-xy")
+VARIANTS = ("segments", "full", "single", "single-xy", "restart")
 
 
 def variant_config(name: str, segment_m: float | None, walk: float | None,
-                   window_m: float | None = None, window_every_m: float | None = None) -> TunnelSlamConfig:
+                   window_m: float | None = None, window_every_m: float | None = None,
+                   restart_every_m: float = 50.0) -> TunnelSlamConfig:
     cfg = TunnelSlamConfig()
     if window_m is not None:
         cfg = replace(cfg, window=replace(cfg.window, length_m=window_m))
     if window_every_m is not None:
         cfg = replace(cfg, window=replace(cfg.window, every_m=window_every_m))
+    if name == "restart":  # the window's first method: restart iSAM2 every restart_every_m (50 m before 2026-12-18)
+        cfg = replace(cfg, window=replace(cfg.window, every_m=restart_every_m),
+                      backend=replace(cfg.backend, marginalization=Marginalization.RESTART))
     if name == "full":  # the default with the full graph (no fixed lag)
         cfg = replace(cfg, window=replace(cfg.window, length_m=0.0))
     if name == "single":  # the default before the piecewise scale: one scale, 1 cm relinearisation for x, y, θ
@@ -95,6 +102,17 @@ def replay(log, cfg: TunnelSlamConfig) -> dict:
         upd.append(time.process_time() - t)
 
     slam.backend.update = timed_update
+    marg = []  # CPU s of each Backend.marginalize (the window's rebase), and the scan whose call made it
+    orig_marg = slam.backend.marginalize
+
+    def timed_marginalize(indices):
+        t = time.process_time()
+        out = orig_marg(indices)
+        marg.append(time.process_time() - t)
+        return out
+
+    slam.backend.marginalize = timed_marginalize
+    in_call = np.zeros(log.n_scans, dtype=bool)
     odo = log.odometry.poses_xyt
     lat = np.zeros(log.n_scans)
     cpu = np.zeros(log.n_scans)
@@ -107,8 +125,10 @@ def replay(log, cfg: TunnelSlamConfig) -> dict:
     for k in range(log.n_scans):
         rows = log.scan_rows(k)
         ts, tc = time.perf_counter(), time.process_time()
+        n_marg = len(marg)
         est = slam.add_scan(log.scan_stamps[k], log.range[rows], log.azimuth[rows], log.rcs[rows], log.doppler[rows],
                             odo[k])
+        in_call[k] = len(marg) > n_marg
         lat[k] = time.perf_counter() - ts
         cpu[k] = time.process_time() - tc
         key[k] = est.keyframe
@@ -143,6 +163,15 @@ def replay(log, cfg: TunnelSlamConfig) -> dict:
         "window_m": cfg.window.length_m, "rebases": int(slam.backend.n_rebases), "max_live_poses": int(live),
         "frozen_priors": int(slam.backend.n_frozen_priors), "loop_closure": slam.loops.stats if slam.loops else {},
         "cpu_max_ms": float(cpu.max() * 1e3), "rss_mb_by_scan": rss,
+        "marginalization": cfg.backend.marginalization.value, "window_every_m": cfg.window.every_m,
+        "marginalize_calls": len(marg), "marginalizations": int(slam.backend.n_marginalizations),
+        "marginalize_cpu_max_ms": float(max(marg, default=0.0) * 1e3),
+        "marginalize_cpu_mean_ms": float(np.mean(marg) * 1e3) if marg else 0.0,
+        # the calls that marginalised against the others: is the max call the window's doing?
+        "cpu_max_ms_marginalizing_calls": float(cpu[in_call].max(initial=0.0) * 1e3),
+        "cpu_max_ms_other_calls": float(cpu[~in_call].max(initial=0.0) * 1e3),
+        "calls_over_frame_period": int(np.sum(cpu > 1 / 17)),
+        "calls_over_frame_period_marginalizing": int(np.sum(cpu[in_call] > 1 / 17)),
         # RSS growth over the second half of the replay, MB per 1,000 scans (least squares)
         "rss_mb_per_1000_scans_2nd_half": float(1000.0 * np.polyfit(*np.asarray(rss[len(rss) // 2:]).T, 1)[0]),
         "error_x": m["error_x"], "rmse_y": m["rmse_y"], "rmse_theta": m["rmse_theta"], "ate": m["ate"],
@@ -185,6 +214,8 @@ def main() -> int:
     ap.add_argument("--scene", default="straight", choices=["straight", "shuttle"], help="simulated motion")
     ap.add_argument("--window-m", type=float, default=None, help="override WindowConfig.length_m (0: full graph)")
     ap.add_argument("--window-every-m", type=float, default=None, help="override WindowConfig.every_m")
+    ap.add_argument("--restart-every-m", type=float, default=50.0,
+                    help="every_m of the 'restart' variant (Marginalization.RESTART, the window's first method)")
     ap.add_argument("--log", action="append", default=[], metavar="L=DIR", help="replay DIR for length L")
     ap.add_argument("--base", default=None, help="checkout of the pre-online commit (runs the old batch pipeline)")
     ap.add_argument("--out", default=None)
@@ -206,7 +237,7 @@ def main() -> int:
             if variant.startswith("single") and length > args.single_max_m:
                 continue
             r = replay(log, variant_config(variant, args.scale_segment_m, args.scale_walk, args.window_m,
-                                            args.window_every_m))
+                                            args.window_every_m, args.restart_every_m))
             r.update(variant=variant, length_m=length, load_after=os.getloadavg()[0],
                      scale_segment_m=args.scale_segment_m, scale_walk_per_sqrt_m=args.scale_walk)
             if args.base and variant == "segments":
@@ -225,7 +256,12 @@ def main() -> int:
                   f"{r['rebases']} rebases, {r['frozen_priors']} priors from frozen anchors, loop closures accepted "
                   f"{r['loop_closure'].get('accepted', 0)}, max live poses {r['max_live_poses']}, max CPU per call "
                   f"{r['cpu_max_ms']:.0f} ms, RSS slope (2nd half) {r['rss_mb_per_1000_scans_2nd_half']:.2f} MB per "
-                  f"1000 scans, load {r['load_after']:.1f}", flush=True)
+                  f"1000 scans, load {r['load_after']:.1f}; marginalisation {r['marginalization']} every "
+                  f"{r['window_every_m']:g} m: {r['marginalizations']} calls, CPU max {r['marginalize_cpu_max_ms']:.1f} "
+                  f"mean {r['marginalize_cpu_mean_ms']:.1f} ms; max call that marginalised "
+                  f"{r['cpu_max_ms_marginalizing_calls']:.1f} ms, max other call {r['cpu_max_ms_other_calls']:.1f} ms; "
+                  f"calls over 1/17 s {r['calls_over_frame_period']} ({r['calls_over_frame_period_marginalizing']} "
+                  "marginalising)", flush=True)
             if args.out:  # after every run: a long benchmark that is stopped keeps what it measured
                 Path(args.out).write_text(json.dumps(results, indent=1) + "\n", encoding="utf-8")
             if args.plot:

@@ -69,11 +69,15 @@ __all__ = [
     "CovarianceFrame",
     "UpdateError",
     "UpdateFailure",
+    "Marginalization",
     "as_robust",
     "pose_key",
     "SAVE_FORMAT_VERSION",
 ]
 
+_REORDER_MAX = 400  # Marginalization.LEAVES: variables up to which a tree out of time order is rebuilt at once
+_MARGINAL_BAND = 40  # live poses after the frozen ones whose factors enter their marginal (Backend._band_marginals)
+_LAST_RANK = 2**31 - 1  # the newest odometry scale's time rank (KeyGroupMap groups are C ints)
 MAX_POSE_INDEX = 2**56 - 1  # a GTSAM Symbol keeps 8 bits for the character, 56 for the index
 SAVE_FORMAT_VERSION = 3  # 3: frozen (marginalised) poses; 2: several odometry-scale segments; 1: one scale
 
@@ -120,6 +124,18 @@ class CovarianceFrame(enum.Enum):
 
     BODY = "body"
     WORLD = "world"
+
+
+class Marginalization(enum.Enum):
+    """How :meth:`Backend.marginalize` takes poses out of iSAM2 (fgslam/docs/factors.md, "Marginalisation").
+
+    ``RESTART``: one LinearContainerFactor of the frozen factors, then a fresh iSAM2 over the live graph (one batch
+    elimination: its cost grows with the window). ``LEAVES``: every update eliminates in time order (constrained
+    keys), so the oldest poses are leaves of the Bayes tree and GTSAM's ``ISAM2.marginalizeLeaves`` removes them in
+    place (cost: the frozen poses' cliques and their marginals, not the window)."""
+
+    RESTART = "restart"
+    LEAVES = "leaves"
 
 
 class UpdateFailure(enum.Enum):
@@ -195,7 +211,11 @@ class BackendConfig:
     changed by less than this (per tangent component), so :meth:`Backend.pose` of an old pose may lag by up to
     that much; :meth:`Backend.estimate` (and everything built on it: trajectories, exports) always back-substitutes
     the whole tree (``calculateBestEstimate``). A larger value keeps the per-update cost flat on long chains whose
-    weak direction shifts every old pose a little at each update."""
+    weak direction shifts every old pose a little at each update.
+
+    ``marginalization`` (:class:`Marginalization`): how :meth:`Backend.marginalize` works. ``LEAVES`` also makes
+    every update eliminate in time order (poses in insertion order, each odometry scale after the last pose its
+    odometry reaches, the newest scale last), which changes the rounding of every result against ``RESTART``."""
 
     relinearize_threshold: float = 0.01
     relinearize_threshold_xy: float | None = None
@@ -203,8 +223,10 @@ class BackendConfig:
     extra_updates: int = 0
     wildfire_threshold: float = 0.001
     factorization: str = "CHOLESKY"  # or "QR" (slower, more robust on ill-conditioned graphs)
+    marginalization: Marginalization = Marginalization.RESTART
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "marginalization", _as_enum(self.marginalization, Marginalization, "marginalization"))
         if self.factorization not in ("CHOLESKY", "QR"):
             raise InputError(f"factorization must be CHOLESKY or QR, got {self.factorization!r}")
         for name, kind in (("relinearize_threshold", numbers.Real), ("relinearize_skip", numbers.Integral),
@@ -338,6 +360,11 @@ class _Record:
     spec: dict | None  # None: a native factor GTSAM cannot serialise (save refuses it)
     slot: int | None = None
     removed: bool = False
+    keys: tuple[int, ...] = ()  # the factor's keys (kept when the factor object is dropped)
+
+    def __post_init__(self) -> None:
+        if self.factor is not None and not self.keys:
+            self.keys = tuple(int(key) for key in self.factor.keys())
 
 
 @dataclass(frozen=True)
@@ -351,6 +378,7 @@ class _Step:
     iterations: int
     probe: int | None  # a variable read after the step (solves iSAM2's lazy delta at a fixed time, see _apply)
     base: bool = False  # a rebase (Backend.marginalize): the variables start at the saved base values, not initial
+    leaves: tuple[int, ...] = ()  # keys taken out by ISAM2.marginalizeLeaves (Marginalization.LEAVES); nothing else
 
 
 @dataclass
@@ -413,6 +441,20 @@ class Backend:
         self._base = gtsam.Values()  # linearisation point of the last rebase (the live variables at that moment)
         self._n_rebases = 0
         self._n_frozen_priors = 0
+        # Marginalization.LEAVES: the time rank of every live variable (the constrained ordering of each update), the
+        # newest pose rank given out, the highest pose rank each scale segment's odometry reaches; the records
+        # marginalised in place (kept, without their GTSAM factor when a spec rebuilds it, for a replay from the
+        # session start), the iSAM2 slot -> record id of every committed factor, and the marginal factors
+        # marginalizeLeaves added (slot -> the factor with its fixed linearisation point, for graph/error)
+        self._ranks: dict[int, int] = {}
+        self._next_rank = 0
+        self._seg_last: dict[int, int] = {}
+        self._frozen_records: dict[int, _Record] = {}
+        self._slot_owner: dict[int, int] = {}
+        self._leaf_marginals: dict[int, gtsam.NonlinearFactor] = {}
+        self._n_marginalizations = 0
+        self._n_reorders = 0
+        self._order_broken = False  # a batch update left the Bayes tree out of time order (rebuilt before freezing)
 
     def _new_isam(self) -> gtsam.ISAM2:
         params = gtsam.ISAM2Params()
@@ -466,7 +508,7 @@ class Backend:
     @_locked
     def n_factors(self) -> int:
         """Live factors (staged ones and the odometry-scale prior and random walks included)."""
-        return len(self._records) - self._n_removed - len(self._staged.removals)
+        return len(self._records) - self._n_removed - len(self._staged.removals) + len(self._leaf_marginals)
 
     @property
     @_locked
@@ -807,6 +849,16 @@ class Backend:
         return self._n_rebases
 
     @property
+    def n_reorders(self) -> int:
+        """Marginalization.LEAVES: rebuilds of iSAM2 in time order after a batch update reordered it (small graphs)."""
+        return self._n_reorders
+
+    @property
+    def n_marginalizations(self) -> int:
+        """How many :meth:`marginalize` calls froze poses (restarts and in-place leaf marginalisations)."""
+        return self._n_marginalizations
+
+    @property
     def n_frozen_priors(self) -> int:
         """Between-measurements to or from a frozen pose that became priors (staged ones included)."""
         return self._n_frozen_priors
@@ -884,6 +936,10 @@ class Backend:
             raise InputError("marginalize: at least one pose must stay live")
         est = self._current()
         gone = {pose_key(k) for k in todo}
+        if self.config.marginalization is Marginalization.LEAVES:
+            if not self._order_broken and self._marginalize_leaves(todo, gone, est):
+                return len(todo)
+            self._adopt_leaf_marginals()  # not leaves (see _marginalize_leaves): restart, GTSAM's marginals as records
         live_recs = [r for r in self._records.values() if not r.removed]
         keys_of = {r.id: [int(key) for key in r.factor.keys()] for r in live_recs}
         newest = len(self._scale_specs) - 1
@@ -939,6 +995,13 @@ class Backend:
                 self._initial.erase(key)
             if scale_segment(key) < 0:
                 del self._initial_xyt[_pose_index(key)]
+        self._rebuild(est, gone)
+        self._n_rebases += 1
+        self._n_marginalizations += 1
+        return len(todo)
+
+    def _rebuild(self, est: gtsam.Values, gone: set[int]) -> None:
+        """A fresh iSAM2 on the live records, every variable at ``est``, eliminated in time order (the rebase)."""
         live_keys = self._time_order({int(key) for key in est.keys() if int(key) not in gone})
         self._base = gtsam.Values()
         for key in live_keys:
@@ -950,11 +1013,117 @@ class Backend:
                      live_keys[-1] if live_keys else None, base=True)
         self._committed_keys = set(live_keys)
         self._log = []
+        self._frozen_records = {}  # the replay restarts here
+        self._slot_owner = {}
+        self._order_broken = False
+        for k in self._frozen_idx.tolist():  # guesses kept for a replay of poses marginalised in place
+            self._initial_xyt.pop(int(k), None)
         self._isam = self._new_isam()
         self._apply(self._isam, step)
         self._commit(step)
-        self._n_rebases += 1
-        return len(todo)
+
+    def _reorder(self) -> None:
+        """Marginalization.LEAVES after iSAM2 chose a batch update its constraint groups did not cover: rebuild it in
+        time order (a rebase that freezes nothing), so the oldest poses are leaves again."""
+        for fid in [fid for fid, r in self._records.items() if r.removed]:
+            del self._records[fid]
+        self._n_removed = 0
+        self._adopt_leaf_marginals()
+        self._rebuild(self._current(), set())
+        self._n_reorders += 1
+
+    def _marginalize_leaves(self, todo: list[int], gone: set[int], est: gtsam.Values) -> bool:
+        """Marginalization.LEAVES: take the poses ``gone`` (keys), and the odometry scales of segments whose every
+        odometry reaches only them (never the newest segment), out of iSAM2 in place (``ISAM2.marginalizeLeaves``).
+        Returns False, with nothing changed, when they are not a prefix of the time order: only then could they be
+        no leaves (GTSAM does not check it in release builds and would corrupt the tree)."""
+        top = max(self._ranks[key] for key in gone)
+        newest = len(self._scale_specs) - 1
+        for seg, reach in self._seg_last.items():
+            if seg != newest and seg not in self._frozen_scales and reach <= top and scale_key(seg) in self._ranks:
+                gone.add(scale_key(seg))
+        live = [key for key in self._ranks if key not in gone]
+        if not live or max(self._ranks[key] for key in gone) > min(self._ranks[key] for key in live):
+            for key in [key for key in gone if scale_segment(key) >= 0]:
+                gone.discard(key)  # the restart finds its own
+            return False
+        covs = self._band_marginals(todo, gone, live, est)
+        xyt = np.array([pose2_to_xyt(est.atPose2(pose_key(k))) for k in todo])
+        scales = {scale_segment(key): float(est.atVector(key)[0]) for key in gone if scale_segment(key) >= 0}
+        probe = self._log[-1].probe if self._log else None
+        if probe is None or probe in gone:
+            probe = max(live, key=self._ranks.__getitem__)
+        step = _Step((), (), (), 0, probe, leaves=tuple(sorted(gone, key=self._ranks.__getitem__)))
+        n_before = self._isam.getDelta().size()
+        frozen_before = set(self._frozen_records)
+        self._apply(self._isam, step)
+        # a non-leaf would take more variables with it, or factors of live variables only: never go on then
+        bad = [fid for fid in set(self._frozen_records) - frozen_before
+               if not any(int(key) in gone for key in self._frozen_records[fid].keys)]
+        if n_before - self._isam.getDelta().size() != len(gone) or bad:
+            raise FgslamError("marginalize: marginalizeLeaves removed more than the requested poses (they were not "
+                              "leaves of the Bayes tree); the backend is unusable")
+        idx = np.concatenate([self._frozen_idx, np.asarray(todo, dtype=np.int64)])
+        rows = np.argsort(idx, kind="stable")
+        self._frozen_idx = idx[rows]
+        self._frozen_xyt = np.concatenate([self._frozen_xyt, xyt])[rows]
+        self._frozen_cov = np.concatenate([self._frozen_cov, covs])[rows]
+        self._frozen_scales.update(scales)
+        for key in gone:  # the initial guesses stay in _initial_xyt / the scale specs (a replay rebuilds them)
+            if self._initial.exists(key):
+                self._initial.erase(key)
+        for seg in scales:
+            self._seg_last.pop(seg, None)
+        self._commit(step)
+        self._n_marginalizations += 1
+        return True
+
+    def _band_marginals(self, todo: list[int], gone: set[int], live: list[int], est: gtsam.Values) -> np.ndarray:
+        """Body-frame marginal covariances ``(len(todo),3,3)`` of the poses about to be frozen in place, from the
+        factors among them and the :data:`_MARGINAL_BAND` oldest live poses after them, with the marginal factors of
+        the poses frozen before (the estimate as the linearisation point).
+
+        Why not iSAM2's own marginal: the time-ordered Bayes tree has the oldest poses at its deepest leaves, and
+        their marginal passes the root's down every clique (simulated chain of 1,700 poses: 280 ms for the first,
+        the cache is dropped at every update). Leaving out what the newer poses add gives an upper bound of the full
+        marginal (less information), close to it because a chain's information on an old pose decays with the
+        number of poses in between (tests/test_window.py measures it against the restart's exact marginals)."""
+        band = set(gone)
+        band.update(sorted((key for key in live if scale_segment(key) < 0),
+                           key=self._ranks.__getitem__)[:_MARGINAL_BAND])
+        graph = gtsam.NonlinearFactorGraph()
+        scan = 0
+        limit = 8 * (len(todo) + _MARGINAL_BAND)  # the band's records are the oldest live ones (id order)
+        for r in self._records.values():
+            if scan >= limit:
+                break
+            scan += 1
+            if not r.removed and all(key in band or scale_segment(key) >= 0 for key in r.keys):
+                graph.add(r.factor)
+        for factor in self._leaf_marginals.values():
+            graph.add(factor)
+        values = gtsam.Values()
+        for key in {int(key) for key in graph.keyVector()}:
+            values.insert(key, self._value_of(est, key))
+        try:
+            marginals = gtsam.Marginals(graph, values)
+            return np.array([np.asarray(marginals.marginalCovariance(pose_key(k))) for k in todo])
+        except RuntimeError:  # the band alone is not well posed (e.g. a scale it sees once): iSAM2's exact marginal
+            pass
+        try:
+            return np.array([np.asarray(self._isam.marginalCovariance(pose_key(k))) for k in todo])
+        except RuntimeError as exc:
+            raise FgslamError(f"marginalize: the marginal of poses {todo[0]}..{todo[-1]} failed: {_one_line(exc)}") from None
+
+    def _adopt_leaf_marginals(self) -> None:
+        """Turn the marginal factors marginalizeLeaves left in iSAM2 into records (before a restart)."""
+        for slot, factor in sorted(self._leaf_marginals.items()):
+            graph = gtsam.NonlinearFactorGraph()
+            graph.add(factor)
+            fid = self._stage({"type": "marginal", "serialized": graph.serialize()}, None, factor=graph.at(0))
+            self._records[fid].slot = slot
+        self._staged = _Staged()
+        self._leaf_marginals = {}
 
     # ------------------------------------------------------------------ solving
     @_locked
@@ -988,20 +1157,24 @@ class Backend:
             self._discard(staged)
             raise error from None
         self._commit(step)
+        if self._order_broken and len(self._ranks) <= _REORDER_MAX:
+            self._reorder()
 
     def _apply(self, isam: gtsam.ISAM2, step: _Step) -> None:
         """Run one logged step on ``isam`` and record the iSAM2 slots of the added factors."""
+        if step.leaves:
+            self._apply_leaves(isam, step)
+            return
+        leaves_mode = self.config.marginalization is Marginalization.LEAVES
         graph = gtsam.NonlinearFactorGraph()
         for fid in step.added:
-            graph.add(self._records[fid].factor)
+            graph.add(self._factor_of(fid))
         values = gtsam.Values()
-        start = self._base if step.base else self._initial
         for key in step.keys:
-            if scale_segment(key) >= 0:
-                values.insert(key, start.atVector(key))
-            else:
-                values.insert(key, start.atPose2(key))
-        removed = [self._records[fid].slot for fid in step.removed]
+            values.insert(key, self._start_value(key, step.base))
+        removed = [self._record(fid).slot for fid in step.removed]
+        if leaves_mode:
+            self._rank_step(step)
         if step.added or step.keys or removed:
             if step.base:
                 # eliminate in the order of step.keys (time order): a batch COLAMD ordering leaves the newest poses
@@ -1011,15 +1184,22 @@ class Backend:
                 for rank, key in enumerate(step.keys):
                     groups.insert2(key, rank)
                 result = isam.update(graph, values, removed, groups)
+            elif leaves_mode:
+                result = self._time_ordered_update(isam, graph, values, removed)
             else:
                 result = isam.update(graph, values, removed)
             for fid, slot in zip(step.added, result.getNewFactorsIndices()):
-                self._records[fid].slot = int(slot)
+                self._record(fid).slot = int(slot)
+                if leaves_mode:
+                    self._slot_owner[int(slot)] = fid
             extra = step.iterations - 1
         else:
             extra = step.iterations
         for _ in range(extra):
-            isam.update()
+            if leaves_mode:  # relinearised variables are re-eliminated in time order too
+                self._time_ordered_update(isam, gtsam.NonlinearFactorGraph(), gtsam.Values(), [])
+            else:
+                isam.update()
         # iSAM2 back-substitutes its delta lazily (wildfire) on the first read after an update, so *when* a read
         # happens would change the next linearisation point: solving it here, always, makes reads truly read-only
         # and a replay (failure recovery, load) reproduce the run bit for bit
@@ -1028,6 +1208,119 @@ class Backend:
                 isam.calculateEstimateVector(step.probe)
             else:
                 isam.calculateEstimatePose2(step.probe)
+
+    def _rank_step(self, step: _Step) -> None:
+        """Time ranks for the variables and odometry of ``step`` (Marginalization.LEAVES): a pose gets the next even
+        rank; the newest odometry scale ranks last, and when a newer segment arrives it moves to just after the last
+        pose its odometry reaches. With every (re-)elimination in this order the Bayes tree keeps each variable
+        above all older ones, so the oldest poses (and the scales of their segments) are always leaves."""
+        if step.base:  # the rebase eliminated step.keys in this order: rank them so, the newest scale last
+            self._reset_ranks()
+            newest = max((k for k in step.keys if scale_segment(k) >= 0), key=scale_segment, default=None)
+            for n, key in enumerate(step.keys):
+                self._set_rank(key, _LAST_RANK if key == newest else 2 * n)
+            self._next_rank = 2 * len(step.keys)
+        else:
+            for key in step.keys:
+                if scale_segment(key) < 0:
+                    self._set_rank(key, self._next_rank)
+                    self._next_rank += 2
+        for fid in step.added:
+            spec = self._record(fid).spec
+            if spec is not None and spec["type"] == "scaled_odometry":
+                seg = int(spec.get("segment", 0))
+                reach = max(self._ranks.get(pose_key(int(spec["i"])), -1), self._ranks.get(pose_key(int(spec["j"])), -1))
+                self._seg_last[seg] = max(self._seg_last.get(seg, -1), reach)
+        for key in () if step.base else step.keys:
+            seg = scale_segment(key)
+            if seg >= 0:
+                if seg > 0 and scale_key(seg - 1) in self._ranks:
+                    self._set_rank(scale_key(seg - 1), self._seg_last.get(seg - 1, -1) + 1)
+                self._set_rank(key, _LAST_RANK)
+
+    def _time_ordered_update(self, isam: gtsam.ISAM2, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
+                             removed: list[int]) -> gtsam.ISAM2Result:
+        """``isam.update`` re-eliminating the variables it touches in time order. CCOLAMD needs the constraint
+        groups numbered 0..m-1 over the variables it reorders, so the update's affected set is asked of iSAM2 first
+        (``predictUpdateInfo``: which cliques the update will redo) and numbered by time rank."""
+        params = gtsam.ISAM2UpdateParams()
+        params.removeFactorIndices = removed
+        affected, batch = isam.predictUpdateInfo(graph, values, params)
+        # iSAM2 may switch to a batch update (most of the tree affected), which reorders every variable, the ones
+        # outside the predicted set in one group first: the tree may then be out of time order (flagged; the
+        # caller rebuilds it). Numbering every variable instead is no way out: when the update stays incremental,
+        # group numbers above the affected count corrupt CCOLAMD's memory.
+        keys = {int(k) for k in affected}
+        groups = gtsam.KeyGroupMap()
+        for n, key in enumerate(sorted(keys, key=self._ranks.__getitem__)):
+            groups.insert2(key, n)
+        params.constrainedKeys = groups
+        result = isam.update(graph, values, params)
+        if result.getBatchReorderTriggered() and len(keys) < len(self._ranks):
+            self._order_broken = True
+        return result
+
+    def _reset_ranks(self) -> None:
+        self._ranks = {}
+        self._next_rank = 0
+        self._seg_last = {}
+
+    def _set_rank(self, key: int, rank: int) -> None:
+        self._ranks[key] = rank
+
+    def _apply_leaves(self, isam: gtsam.ISAM2, step: _Step) -> None:
+        """``ISAM2.marginalizeLeaves`` of ``step.leaves``: the factors it deleted leave the live records (kept in
+        ``_frozen_records`` for a replay), the marginal factors it added are kept with their fixed linearisation
+        point (GTSAM fixes the variables they touch) for :attr:`graph` and :meth:`error`."""
+        keys = gtsam.KeyList()
+        for key in step.leaves:
+            keys.push_back(key)
+        added, deleted = isam.marginalizeLeavesWithIndices(keys)
+        for slot in deleted:
+            slot = int(slot)
+            if self._leaf_marginals.pop(slot, None) is not None:
+                continue
+            fid = self._slot_owner.pop(slot)
+            rec = self._records.pop(fid, None)
+            if rec is not None:
+                if rec.spec is not None:
+                    rec.factor = None  # rebuilt from the spec if a replay needs it
+                self._frozen_records[fid] = rec
+        for key in step.leaves:
+            del self._ranks[key]
+        if added:
+            theta = isam.getLinearizationPoint()
+            factors = isam.getFactorsUnsafe()
+            for slot in added:
+                linear = factors.at(int(slot)).linearize(gtsam.Values())
+                point = gtsam.Values()
+                for key in linear.keys():
+                    point.insert(int(key), self._value_of(theta, int(key)))
+                self._leaf_marginals[int(slot)] = gtsam.LinearContainerFactor(linear, point)
+
+    def _record(self, fid: int) -> _Record:
+        rec = self._records.get(fid)
+        return rec if rec is not None else self._frozen_records[fid]
+
+    def _factor_of(self, fid: int) -> gtsam.NonlinearFactor:
+        rec = self._record(fid)
+        return rec.factor if rec.factor is not None else _build_factor(rec.spec)
+
+    @staticmethod
+    def _value_of(values: gtsam.Values, key: int):
+        return values.atVector(key) if scale_segment(key) >= 0 else values.atPose2(key)
+
+    def _start_value(self, key: int, base: bool):
+        """The value a step starts ``key`` at: the rebase point, the initial guess, or (a pose or scale marginalised
+        in place, in a replay) the initial guess rebuilt exactly as :meth:`add_pose` / :meth:`add_odometry_scale`
+        made it."""
+        start = self._base if base else self._initial
+        if start.exists(key):
+            return self._value_of(start, key)
+        seg = scale_segment(key)
+        if seg >= 0:
+            return np.array([float(self._scale_specs[seg]["initial"])])
+        return pose2(np.asarray(self._initial_xyt[_pose_index(key)], dtype=float))
 
     def _step(self, added=(), keys=(), removed=(), iterations: int = 1) -> _Step:
         """A new step; its probe is its first new variable, else the previous step's (see :meth:`_apply`)."""
@@ -1039,6 +1332,7 @@ class Backend:
             self._records[fid].removed = True
         self._n_removed += len(step.removed)
         self._committed_keys.update(step.keys)
+        self._committed_keys.difference_update(step.leaves)
         self._log.append(step)
         self._staged = _Staged()
         self._estimate = None
@@ -1065,6 +1359,11 @@ class Backend:
     def _replay(self, steps: list[_Step]) -> gtsam.ISAM2:
         """A fresh iSAM2 fed the logged steps again: the same inputs in the same order give the same state."""
         isam = self._new_isam()
+        if self.config.marginalization is Marginalization.LEAVES:  # rebuilt by the steps, as they were built
+            self._reset_ranks()
+            self._slot_owner = {}
+            self._leaf_marginals = {}
+            self._order_broken = False
         for step in steps:
             self._apply(isam, step)
         return isam
@@ -1371,39 +1670,41 @@ class Backend:
         """Write the session as JSON (no pickle): config, every factor's spec (removed ones too: the replay needs them),
         initial guesses, the committed iSAM2 steps, the staged changes and the current estimate; version
         :data:`SAVE_FORMAT_VERSION`. Floats are written with ``repr`` precision (exact)."""
-        unsaveable = [r.id for r in self._records.values() if r.spec is None]
+        unsaveable = [r.id for r in [*self._records.values(), *self._frozen_records.values()] if r.spec is None]
         if unsaveable:
             rec = self._records[unsaveable[0]]
             raise InputError(f"cannot save: factor {rec.id} ({rec.edge.native if rec.edge else '?'}) cannot be "
                              "serialised by GTSAM (a CustomFactor?); remove it or rebuild it after load")
         variables = []
         for k in self._indices:
-            if self._frozen_row(k) < 0:
+            if k in self._initial_xyt:  # live poses, and those marginalised in place (the replay needs them)
                 variables.append({"pose": k, "initial": self._initial_xyt[k]})
         factors = []
-        for r in self._records.values():
+        for r in sorted([*self._records.values(), *self._frozen_records.values()], key=lambda r: r.id):
             e = r.edge
             factors.append({
                 "id": r.id,
                 "spec": r.spec,
                 "kind": None if e is None else e.kind.value,
-            })
+            } | ({"frozen": True} if r.id in self._frozen_records else {}))
         doc = {
             "format": "fgslam-backend-session",
             "version": SAVE_FORMAT_VERSION,
-            "config": asdict(self.config),
+            "config": asdict(self.config) | {"marginalization": self.config.marginalization.value},
             "next_id": self._next_id,
             "poses": variables,
             "factors": factors,
             "steps": [[list(s.added), [self._key_ref(k) for k in s.keys], list(s.removed), s.iterations,
-                       None if s.probe is None else self._key_ref(s.probe)] + ([True] if s.base else [])
+                       None if s.probe is None else self._key_ref(s.probe)]
+                      + ([s.base, [self._key_ref(k) for k in s.leaves]] if s.leaves else [True] if s.base else [])
                       for s in self._log],
             "order": list(self._indices),
             "scale_specs": list(self._scale_specs),
             "frozen": {"indices": self._frozen_idx.tolist(), "poses_xyt": self._frozen_xyt.tolist(),
                        "cov": self._frozen_cov.tolist(),
                        "scales": [[seg, v] for seg, v in sorted(self._frozen_scales.items())],
-                       "rebases": self._n_rebases, "frozen_priors": self._n_frozen_priors},
+                       "rebases": self._n_rebases, "frozen_priors": self._n_frozen_priors,
+                       "marginalizations": self._n_marginalizations, "reorders": self._n_reorders},
             # base poses as x, y, cos, sin: rebuilt from θ the rotation could differ by an ulp (no exact replay)
             "base": [[self._key_ref(int(key)), (_pose_xycs(self._base.atPose2(int(key)))
                                                 if scale_segment(int(key)) < 0
@@ -1483,6 +1784,8 @@ class Backend:
             self._frozen_scales = {int(seg): float(v) for seg, v in frozen["scales"]}
             self._n_rebases = int(frozen["rebases"])
             self._n_frozen_priors = int(frozen.get("frozen_priors", 0))
+            self._n_marginalizations = int(frozen.get("marginalizations", self._n_rebases))
+            self._n_reorders = int(frozen.get("reorders", 0))
             for ref, value in doc["base"]:
                 key = self._key_of_ref(ref)
                 self._base.insert(key, np.array(value, dtype=float) if scale_segment(key) >= 0 else
@@ -1492,7 +1795,8 @@ class Backend:
             self._index_set.add(k)
             self._indices.append(k)
             init = _vector(p["initial"], 3, f"initial guess of pose {k}")  # saved already wrapped: not again
-            self._initial.insert(pose_key(k), pose2(init))
+            if self._frozen_row(k) < 0:  # a pose marginalised in place keeps only its guess (for the replay)
+                self._initial.insert(pose_key(k), pose2(init))
             self._initial_xyt[k] = init.tolist()
         if "order" in doc:  # version 3: frozen poses are in the order but have no initial guess
             self._indices = [self._check_index(k) for k in doc["order"]]
@@ -1510,12 +1814,18 @@ class Backend:
             factor = _build_factor(spec)
             edge = None if f["kind"] is None else self._edge_from_spec(spec, EdgeKind(f["kind"]), factor)
             fid = int(f["id"])
-            self._records[fid] = _Record(fid, edge if edge is None else _with_id(edge, fid), factor, spec)
+            rec = _Record(fid, edge if edge is None else _with_id(edge, fid), factor, spec)
+            if f.get("frozen"):
+                rec.factor = None
+                self._frozen_records[fid] = rec
+            else:
+                self._records[fid] = rec
         self._next_id = int(doc["next_id"])
         key = self._key_of_ref
-        for added, refs, removed, iterations, probe, *base in doc["steps"]:
+        for added, refs, removed, iterations, probe, *rest in doc["steps"]:
             step = _Step(tuple(int(a) for a in added), tuple(key(r) for r in refs), tuple(int(r) for r in removed),
-                         int(iterations), None if probe is None else key(probe), bool(base and base[0]))
+                         int(iterations), None if probe is None else key(probe), bool(rest and rest[0]),
+                         tuple(key(r) for r in rest[1]) if len(rest) > 1 else ())
             self._apply(self._isam, step)
             self._commit(step)
         st = doc["staged"]
@@ -1577,6 +1887,8 @@ class Backend:
             for r in self._records.values():
                 if self._live(r):
                     graph.add(r.factor)
+            for _, factor in sorted(self._leaf_marginals.items()):
+                graph.add(factor)
             self._graph_cache = graph
         return self._graph_cache
 

@@ -10,19 +10,22 @@ import numpy as np
 import pytest
 
 from fgslam import se2
-from fgslam.backend import Backend, BackendConfig, EdgeKind
+from fgslam.backend import Backend, BackendConfig, EdgeKind, Marginalization, UpdateError
 from fgslam.config import from_dict
 from fgslam.errors import ConfigError, InputError
+from fgslam.types import Rail
 from fgslam.slam.tunnel import TunnelRadarSlam, TunnelSlamConfig, WindowConfig, replay_log
 from frontends.sensor import RadarSensorModel
 from frontends.sim.tunnel import default_config, simulate_tunnel
 
 
 # ---------------------------------------------------------------------- backend
-def _chain(window: int | None, n: int = 60, save_at: int | None = None, tmp_path=None, frozen_seen=None) -> Backend:
+def _chain(window: int | None, n: int = 60, save_at: int | None = None, tmp_path=None, frozen_seen=None,
+           method: Marginalization = Marginalization.RESTART, every: int = 10, fail_at: int | None = None) -> Backend:
     """A chain with piecewise odometry scales (true scale 1/0.98) and 5-step between-factors; with ``window``,
-    every 10 poses the poses more than ``window`` behind the newest are marginalised."""
-    b = Backend(BackendConfig())
+    every ``every`` poses the poses more than ``window`` behind the newest are marginalised. ``fail_at``: one
+    update with an unconstrained extra pose fails there (and is recovered from) before the real one."""
+    b = Backend(BackendConfig(marginalization=method))
     b.add_pose(0, [0.0, 0.0, 0.0])
     b.add_prior(0, [0.0, 0.0, 0.0], np.diag([1e-4] * 3))
     b.add_odometry_scale(1.0, 0.05)
@@ -36,8 +39,15 @@ def _chain(window: int | None, n: int = 60, save_at: int | None = None, tmp_path
         b.add_scaled_odometry(k - 1, k, [0.98, 0.0, 0.0], np.diag([1e-4, 1e-4, 1e-5]), segment=seg)
         if k >= 5:
             b.add_between(k - 5, k, [5.0, 0.02, 0.001], np.diag([0.01, 0.01, 0.001]))
+        if fail_at == k:  # an extra pose with only a rail prior: iSAM2 finds it indeterminate, the backend replays
+            b.update()
+            b.add_pose(10**6, [0.0, 0.0, 0.0])
+            b.add_rail_prior(10**6, Rail(np.zeros(2), 0.0, 0.05, 0.01))
+            with pytest.raises(UpdateError):
+                b.update()
+            continue
         b.update()
-        if window and k % 10 == 0 and k > window:
+        if window and k % every == 0 and k > window:
             frozen = set(b.frozen_indices.tolist())
             b.marginalize([i for i in b.indices if i not in frozen and i < k - window])
             if frozen_seen is not None:
@@ -73,6 +83,81 @@ def test_save_and_resume_across_a_rebase(tmp_path) -> None:
     np.testing.assert_array_equal(resumed.estimate(), straight.estimate())
     np.testing.assert_array_equal(resumed.frozen_indices, straight.frozen_indices)
     np.testing.assert_array_equal(resumed.odometry_scales(), straight.odometry_scales())
+
+
+def test_in_place_marginalisation_equals_the_restart() -> None:
+    """Marginalization.LEAVES (time-ordered iSAM2 + marginalizeLeaves) against the restart on the same chain: the
+    live estimate, the scales and the newest marginal agree to first order (different linearisation points of the
+    marginal: iSAM2's own per variable vs the current estimate), the frozen marginals within 1 % (the band's
+    marginal, Backend._band_marginals, against iSAM2's exact one); frozen poses keep their estimate bit for bit."""
+    full = _chain(None, n=120)
+    restart = _chain(20, n=120)
+    seen: dict[int, np.ndarray] = {}
+    leaves = _chain(20, n=120, method=Marginalization.LEAVES, frozen_seen=seen)
+    assert leaves.n_rebases == 0 and leaves.n_marginalizations == restart.n_rebases == 9
+    np.testing.assert_array_equal(leaves.frozen_indices, restart.frozen_indices)
+    assert leaves.n_live_poses == restart.n_live_poses == 30
+    np.testing.assert_allclose(leaves.estimate(), restart.estimate(), atol=2e-3)
+    np.testing.assert_allclose(leaves.estimate(), full.estimate(), atol=2e-3)
+    np.testing.assert_allclose(leaves.odometry_scales(), restart.odometry_scales(), atol=1e-5)
+    cl, cr = leaves.marginal_covariance(119), restart.marginal_covariance(119)
+    np.testing.assert_allclose(np.diag(cl), np.diag(cr), rtol=1e-3)
+    np.testing.assert_allclose(cl, cr, atol=1e-4 * np.abs(cr).max())
+    frozen_l = np.array([leaves.marginal_covariance(int(k)) for k in leaves.frozen_indices])
+    frozen_r = np.array([restart.marginal_covariance(int(k)) for k in restart.frozen_indices])
+    np.testing.assert_allclose(np.diagonal(frozen_l, axis1=1, axis2=2), np.diagonal(frozen_r, axis1=1, axis2=2),
+                               rtol=1e-2)
+    np.testing.assert_allclose(frozen_l, frozen_r, atol=1e-3 * np.abs(frozen_r).max())
+    for k, pose in seen.items():
+        np.testing.assert_array_equal(leaves.pose(k), pose)
+    # the live graph: the window's factors and GTSAM's marginal factors (on the oldest live variables)
+    assert all(e.i >= 90 for e in leaves.edges)
+    assert np.isfinite(leaves.error()) and abs(leaves.error() - restart.error()) < 0.05 * restart.error() + 1e-6
+    assert leaves.graph.size() == leaves.n_factors
+
+
+def test_in_place_marginalisation_every_step_and_small_chunks() -> None:
+    """Freezing one pose per update (the tunnel's default every 1 m freezes a few keyframes) ends where freezing
+    ten at a time does, and never restarts iSAM2."""
+    ten = _chain(20, n=80, method=Marginalization.LEAVES)
+    one = _chain(20, n=80, method=Marginalization.LEAVES, every=1)
+    assert one.n_rebases == 0 and one.n_marginalizations == 80 - 21
+    np.testing.assert_allclose(one.estimate(), ten.estimate(), atol=2e-3)
+    np.testing.assert_allclose(one.odometry_scales(), ten.odometry_scales(), atol=1e-5)
+
+
+def test_in_place_marginalisation_resumes_and_recovers_bit_for_bit(tmp_path) -> None:
+    """Save/load (format 3) after leaf marginalisations replays the session from its start (the records of frozen
+    factors are kept for it) and continues bit for bit; so does the recovery from a failed update in between."""
+    straight = _chain(20, n=90, method=Marginalization.LEAVES)
+    resumed = _chain(20, n=90, method=Marginalization.LEAVES, save_at=65, tmp_path=tmp_path)
+    np.testing.assert_array_equal(resumed.estimate(), straight.estimate())
+    np.testing.assert_array_equal(resumed.frozen_indices, straight.frozen_indices)
+    np.testing.assert_array_equal(resumed.odometry_scales(), straight.odometry_scales())
+    np.testing.assert_array_equal(resumed.marginal_covariance(30), straight.marginal_covariance(30))
+    np.testing.assert_array_equal(resumed.marginal_covariance(89), straight.marginal_covariance(89))
+    failed = _chain(20, n=90, method=Marginalization.LEAVES, fail_at=57)
+    assert not failed.has_pose(10**6)
+    np.testing.assert_array_equal(failed.estimate(), straight.estimate())
+    np.testing.assert_array_equal(failed.marginal_covariance(89), straight.marginal_covariance(89))
+
+
+def test_in_place_marginalisation_of_no_prefix_falls_back_to_the_restart() -> None:
+    """Poses that are not the oldest live ones need not be leaves: the backend restarts instead (and the
+    marginal factors GTSAM left become records), with the restart's result."""
+    def build(method):
+        b = _chain(20, n=50, method=method)  # 0..19 frozen
+        b.marginalize([35, 36])
+        return b
+    leaves, restart = build(Marginalization.LEAVES), build(Marginalization.RESTART)
+    assert leaves.n_rebases == 1 and leaves.n_marginalizations == 3
+    np.testing.assert_allclose(leaves.estimate(), restart.estimate(), atol=2e-3)
+    b = leaves
+    b.add_pose(50, [50.0, 0.0, 0.0])
+    b.add_scaled_odometry(49, 50, [0.98, 0.0, 0.0], np.diag([1e-4, 1e-4, 1e-5]), segment=4)
+    b.update()
+    assert b.marginalize(list(range(20, 35))) == 15 and b.n_rebases == 1  # a prefix again: in place
+    assert b.n_marginalizations == 4
 
 
 def _numeric_jacobian(f, x0: np.ndarray, eps: float = 1e-6) -> np.ndarray:
@@ -190,10 +275,11 @@ def test_tunnel_window_matches_the_full_graph_with_a_bounded_live_graph(tunnel20
     # the default window is longer than this run: the full graph, exactly
     default = replay_log(tunnel20, base)
     np.testing.assert_array_equal(default.trajectory.poses_xyt, full.trajectory.poses_xyt)
-    assert default.backend.n_rebases == 0
+    assert default.backend.n_marginalizations == 0
     win, live, _, seen = _run_with_live_count(tunnel20, dataclasses.replace(base, window=WindowConfig(5.0, 2.0)))
     n_keys = full.backend.n_poses
-    assert win.backend.n_rebases >= 5 and len(win.backend.frozen_indices) > 0.5 * n_keys
+    assert win.backend.n_marginalizations >= 5 and len(win.backend.frozen_indices) > 0.5 * n_keys
+    assert win.backend.n_rebases == 0  # the default marginalises in place
     assert live < 0.5 * n_keys  # at most ~7 m of keyframes are live at once, of 20 m
     d = radar_metrics(win.trajectory, tunnel20.groundtruth, tunnel20.rail.direction, rail=tunnel20.rail)
     f = radar_metrics(full.trajectory, tunnel20.groundtruth, tunnel20.rail.direction, rail=tunnel20.rail)
