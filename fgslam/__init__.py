@@ -16,7 +16,7 @@ from fgslam.errors import ConfigError, FgslamError, InputError, OutputExistsErro
 _LAZY = {
     **{name: "fgslam.backend" for name in (
         "Backend", "BackendConfig", "BatchResult", "ConvergeResult", "CovarianceFrame", "Edge", "EdgeKind",
-        "UpdateError", "UpdateFailure", "as_robust", "pose_key",
+        "Marginalization", "UpdateError", "UpdateFailure", "as_robust", "pose_key",
     )},
     **{name: "fgslam.types" for name in ("Rail", "Robust", "RobustKernel", "Trajectory", "validate_covariance")},
     **{name: "fgslam.factors" for name in ("gaussian_noise", "rail_prior_factor")},
@@ -64,8 +64,8 @@ def __dir__() -> list[str]:
 
 if TYPE_CHECKING:  # static type checkers see the real names
     from fgslam.backend import (  # noqa: F401
-        Backend, BackendConfig, BatchResult, ConvergeResult, CovarianceFrame, Edge, EdgeKind, UpdateError,
-        UpdateFailure, as_robust, pose_key,
+        Backend, BackendConfig, BatchResult, ConvergeResult, CovarianceFrame, Edge, EdgeKind, Marginalization,
+        UpdateError, UpdateFailure, as_robust, pose_key,
     )
     from fgslam.factors import gaussian_noise, rail_prior_factor  # noqa: F401
     from fgslam.factors_doppler import velocity_translation_factor  # noqa: F401

@@ -24,8 +24,10 @@ Contracts (the same in every docstring of this module):
   the frame of the scan matcher's ``MatchResult.covariance`` (tangent at the matched relative pose), so matches go
   in unchanged. A prior ``add_prior(k, p, Σ)`` is ``x_k = p · Exp(δ)``: ``Σ`` in the body frame of ``x_k``.
 - **Marginalisation (fixed lag).** :meth:`Backend.marginalize` freezes committed poses: every factor touching
-  them is replaced by its first-order marginal on the variables it shares with the rest (one
-  ``gtsam.LinearContainerFactor``, linearised at the current estimate) and iSAM2 restarts on the remaining factors.
+  them is replaced by its first-order marginal on the variables it shares with the rest, either as one
+  ``gtsam.LinearContainerFactor`` at the current estimate with iSAM2 restarted on the remaining factors
+  (``Marginalization.RESTART``), or in place by ``ISAM2.marginalizeLeaves`` on a Bayes tree kept in time order
+  (``Marginalization.LEAVES``: no restart, so no stall; fgslam/docs/factors.md, "Marginalisation").
   A frozen pose keeps its estimate and marginal covariance of that moment (``pose``, ``estimate``,
   ``marginal_covariance`` still answer for it; it never changes again); no factor can be added on it, except that
   a between-measurement from (or to) a frozen pose becomes a prior on the live one (the frozen pose composed with
@@ -915,14 +917,21 @@ class Backend:
     def marginalize(self, indices) -> int:
         """Freeze the committed poses ``indices`` (fixed-lag smoothing; the contract is in the module docstring).
 
-        Every live factor touching them (and odometry-scale segments whose every scaled odometry would be
-        marginalised, except the newest segment) is replaced by one ``LinearContainerFactor``: their joint
-        Gaussian marginal on the variables they share with the rest (the separator), linearised at the current
-        estimate, a proper first-order marginalisation when that separator cuts the frozen variables off from the
-        rest. iSAM2 restarts from the current estimate with the remaining factors (one batch elimination of the
-        live graph), so the live graph, the memory and the cost per update stay bounded by the window. The records
-        of the replaced factors are dropped (``edges``, ``remove_factors`` no longer know them). Needs no staged
-        changes (call :meth:`update` first). Returns the number of poses frozen."""
+        ``BackendConfig.marginalization`` ``RESTART``: every live factor touching them (and odometry-scale segments
+        whose every scaled odometry would be marginalised, except the newest segment) is replaced by one
+        ``LinearContainerFactor``: their joint Gaussian marginal on the variables they share with the rest (the
+        separator), linearised at the current estimate, a proper first-order marginalisation when that separator
+        cuts the frozen variables off from the rest. iSAM2 restarts from the current estimate with the remaining
+        factors (one batch elimination of the live graph), so the live graph, the memory and the cost per update
+        stay bounded by the window, but this call costs a batch solve of the window.
+
+        ``LEAVES``: when ``indices`` are the oldest live poses, ``ISAM2.marginalizeLeaves`` takes them (and those
+        scales) out in place: the cost is that of their cliques and of their marginal covariances (from the band of
+        the next 40 live poses, an upper bound of iSAM2's exact marginal), not of the window. Other poses, or a tree
+        a batch update left out of time order, fall back to the restart.
+
+        The replaced factors leave ``edges`` (``remove_factors`` no longer knows them). Needs no staged changes
+        (call :meth:`update` first). Returns the number of poses frozen."""
         if not self._staged.empty():
             raise InputError("marginalize: commit the staged changes with update() first")
         try:
