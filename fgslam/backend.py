@@ -1283,6 +1283,7 @@ class Backend:
             if rec is not None:
                 if rec.spec is not None:
                     rec.factor = None  # rebuilt from the spec if a replay needs it
+                rec.edge = None  # a replay needs the factor only (memory: these records grow with the run)
                 self._frozen_records[fid] = rec
         for key in step.leaves:
             del self._ranks[key]
