@@ -77,6 +77,7 @@ __all__ = [
     "SAVE_FORMAT_VERSION",
 ]
 
+_REORDER_MAX = 400  # Marginalization.LEAVES: variables up to which a tree out of time order is rebuilt at once
 _MARGINAL_BAND = 40  # live poses after the frozen ones whose factors enter their marginal (Backend._band_marginals)
 _LAST_RANK = 2**31 - 1  # the newest odometry scale's time rank (KeyGroupMap groups are C ints)
 MAX_POSE_INDEX = 2**56 - 1  # a GTSAM Symbol keeps 8 bits for the character, 56 for the index
@@ -454,6 +455,8 @@ class Backend:
         self._slot_owner: dict[int, int] = {}
         self._leaf_marginals: dict[int, gtsam.NonlinearFactor] = {}
         self._n_marginalizations = 0
+        self._n_reorders = 0
+        self._order_broken = False  # a batch update left the Bayes tree out of time order (rebuilt before freezing)
 
     def _new_isam(self) -> gtsam.ISAM2:
         params = gtsam.ISAM2Params()
@@ -848,6 +851,11 @@ class Backend:
         return self._n_rebases
 
     @property
+    def n_reorders(self) -> int:
+        """Marginalization.LEAVES: rebuilds of iSAM2 in time order after a batch update reordered it (small graphs)."""
+        return self._n_reorders
+
+    @property
     def n_marginalizations(self) -> int:
         """How many :meth:`marginalize` calls froze poses (restarts and in-place leaf marginalisations)."""
         return self._n_marginalizations
@@ -919,8 +927,8 @@ class Backend:
 
         ``LEAVES``: when ``indices`` are the oldest live poses, ``ISAM2.marginalizeLeaves`` takes them (and those
         scales) out in place: the cost is that of their cliques and of their marginal covariances (from the band of
-        the next 40 live poses, an upper bound of iSAM2's exact marginal), not of the window. Other poses fall back to
-        the restart.
+        the next 40 live poses, an upper bound of iSAM2's exact marginal), not of the window. Other poses, or a tree
+        a batch update left out of time order, fall back to the restart.
 
         The replaced factors leave ``edges`` (``remove_factors`` no longer knows them). Needs no staged changes
         (call :meth:`update` first). Returns the number of poses frozen."""
@@ -938,7 +946,7 @@ class Backend:
         est = self._current()
         gone = {pose_key(k) for k in todo}
         if self.config.marginalization is Marginalization.LEAVES:
-            if self._marginalize_leaves(todo, gone, est):
+            if not self._order_broken and self._marginalize_leaves(todo, gone, est):
                 return len(todo)
             self._adopt_leaf_marginals()  # not leaves (see _marginalize_leaves): restart, GTSAM's marginals as records
         live_recs = [r for r in self._records.values() if not r.removed]
@@ -1016,11 +1024,22 @@ class Backend:
         self._log = []
         self._frozen_records = {}  # the replay restarts here
         self._slot_owner = {}
+        self._order_broken = False
         for k in self._frozen_idx.tolist():  # guesses kept for a replay of poses marginalised in place
             self._initial_xyt.pop(int(k), None)
         self._isam = self._new_isam()
         self._apply(self._isam, step)
         self._commit(step)
+
+    def _reorder(self) -> None:
+        """Marginalization.LEAVES after iSAM2 chose a batch update its constraint groups did not cover: rebuild it in
+        time order (a rebase that freezes nothing), so the oldest poses are leaves again."""
+        for fid in [fid for fid, r in self._records.items() if r.removed]:
+            del self._records[fid]
+        self._n_removed = 0
+        self._adopt_leaf_marginals()
+        self._rebuild(self._current(), set())
+        self._n_reorders += 1
 
     def _marginalize_leaves(self, todo: list[int], gone: set[int], est: gtsam.Values) -> bool:
         """Marginalization.LEAVES: take the poses ``gone`` (keys), and the odometry scales of segments whose every
@@ -1147,6 +1166,8 @@ class Backend:
             self._discard(staged)
             raise error from None
         self._commit(step)
+        if self._order_broken and len(self._ranks) <= _REORDER_MAX:
+            self._reorder()
 
     def _apply(self, isam: gtsam.ISAM2, step: _Step) -> None:
         """Run one logged step on ``isam`` and record the iSAM2 slots of the added factors."""
@@ -1235,9 +1256,9 @@ class Backend:
         params.removeFactorIndices = removed
         affected, batch = isam.predictUpdateInfo(graph, values, params)
         # iSAM2 may switch to a batch update (most of the tree affected), which reorders every variable, the ones
-        # outside the predicted set in one group first: the tree may then be out of time order, so it is
-        # re-eliminated at once. Numbering every variable in the first place is no way out: when the update stays
-        # incremental, group numbers above the affected count corrupt CCOLAMD's memory.
+        # outside the predicted set in one group first: the tree may then be out of time order (flagged; the
+        # caller rebuilds it). Numbering every variable instead is no way out: when the update stays incremental,
+        # group numbers above the affected count corrupt CCOLAMD's memory.
         keys = {int(k) for k in affected}
         groups = gtsam.KeyGroupMap()
         for n, key in enumerate(sorted(keys, key=self._ranks.__getitem__)):
@@ -1245,17 +1266,7 @@ class Backend:
         params.constrainedKeys = groups
         result = isam.update(graph, values, params)
         if result.getBatchReorderTriggered() and len(keys) < len(self._ranks):
-            # re-eliminate every variable in time order: all of them affected, so the groups cover exactly the
-            # reordered set (cached linear factors, no relinearisation of the Python factors: C++ elimination only)
-            every = gtsam.KeyGroupMap()
-            reelim = gtsam.KeyList()
-            for n, key in enumerate(sorted(self._ranks, key=self._ranks.__getitem__)):
-                every.insert2(key, n)
-                reelim.push_back(key)
-            again = gtsam.ISAM2UpdateParams()
-            again.constrainedKeys = every
-            again.extraReelimKeys = reelim
-            isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), again)
+            self._order_broken = True
         return result
 
     def _reset_ranks(self) -> None:
@@ -1362,6 +1373,7 @@ class Backend:
             self._reset_ranks()
             self._slot_owner = {}
             self._leaf_marginals = {}
+            self._order_broken = False
         for step in steps:
             self._apply(isam, step)
         return isam
@@ -1702,7 +1714,7 @@ class Backend:
                        "cov": self._frozen_cov.tolist(),
                        "scales": [[seg, v] for seg, v in sorted(self._frozen_scales.items())],
                        "rebases": self._n_rebases, "frozen_priors": self._n_frozen_priors,
-                       "marginalizations": self._n_marginalizations},
+                       "marginalizations": self._n_marginalizations, "reorders": self._n_reorders},
             # base poses as x, y, cos, sin: rebuilt from θ the rotation could differ by an ulp (no exact replay)
             "base": [[self._key_ref(int(key)), (_pose_xycs(self._base.atPose2(int(key)))
                                                 if scale_segment(int(key)) < 0
@@ -1783,6 +1795,7 @@ class Backend:
             self._n_rebases = int(frozen["rebases"])
             self._n_frozen_priors = int(frozen.get("frozen_priors", 0))
             self._n_marginalizations = int(frozen.get("marginalizations", self._n_rebases))
+            self._n_reorders = int(frozen.get("reorders", 0))
             for ref, value in doc["base"]:
                 key = self._key_of_ref(ref)
                 self._base.insert(key, np.array(value, dtype=float) if scale_segment(key) >= 0 else
