@@ -16,9 +16,9 @@ relinearisation threshold ``BackendConfig.relinearize_threshold_xy`` and the fix
 ``--window-m`` overrides its length), ``full`` = the default with the full graph (``window.length_m = 0``), ``single`` = the default before them (one
 scale variable for the whole run, 1 cm relinearisation threshold for x, y, θ; its cost grows with the run, so
 ``--single-max-m`` skips it on longer logs), ``single-xy`` = one scale with the new thresholds (which of the two
-changes does what), ``restart`` = the default with the window's first marginalisation (``Marginalization.RESTART``:
-one LinearContainerFactor and a fresh iSAM2 every ``--restart-every-m`` metres, 50 m before 2026-12-18) instead of
-the in-place ``LEAVES``; per run the CPU of every ``Backend.marginalize`` and the max CPU of the calls that
+changes does what), ``restart`` = the default marginalisation (``Marginalization.RESTART``: one LinearContainerFactor and a fresh iSAM2)
+every ``--restart-every-m`` metres, ``leaves`` = the opt-in in-place ``Marginalization.LEAVES`` every
+``--leaves-every-m`` metres (1 m; ``--window-every-m`` sets the default variants' interval); per run the CPU of every ``Backend.marginalize`` and the max CPU of the calls that
 marginalised against the other calls are reported. ``--log L=DIR`` replays a log written by
 ``fgslam simulate tunnel DIR --length L`` instead of simulating it here (the simulator's memory grows with the
 length). ``--base DIR`` (a checkout of the commit before the online core, e.g. ``git archive 4dad50f | tar -x -C
@@ -57,20 +57,23 @@ r = run_radar_pipeline(log, RadarPipelineConfig())
 print(time.perf_counter() - t0, time.process_time() - c0)
 """
 
-VARIANTS = ("segments", "full", "single", "single-xy", "restart")
+VARIANTS = ("segments", "full", "single", "single-xy", "restart", "leaves")
 
 
 def variant_config(name: str, segment_m: float | None, walk: float | None,
                    window_m: float | None = None, window_every_m: float | None = None,
-                   restart_every_m: float = 50.0) -> TunnelSlamConfig:
+                   restart_every_m: float = 50.0, leaves_every_m: float = 1.0) -> TunnelSlamConfig:
     cfg = TunnelSlamConfig()
     if window_m is not None:
         cfg = replace(cfg, window=replace(cfg.window, length_m=window_m))
     if window_every_m is not None:
         cfg = replace(cfg, window=replace(cfg.window, every_m=window_every_m))
-    if name == "restart":  # the window's first method: restart iSAM2 every restart_every_m (50 m before 2026-12-18)
+    if name == "restart":  # the default method: restart iSAM2 every restart_every_m
         cfg = replace(cfg, window=replace(cfg.window, every_m=restart_every_m),
                       backend=replace(cfg.backend, marginalization=Marginalization.RESTART))
+    if name == "leaves":  # opt-in: freeze in place (ISAM2.marginalizeLeaves) every leaves_every_m
+        cfg = replace(cfg, window=replace(cfg.window, every_m=leaves_every_m),
+                      backend=replace(cfg.backend, marginalization=Marginalization.LEAVES))
     if name == "full":  # the default with the full graph (no fixed lag)
         cfg = replace(cfg, window=replace(cfg.window, length_m=0.0))
     if name == "single":  # the default before the piecewise scale: one scale, 1 cm relinearisation for x, y, θ
@@ -215,7 +218,9 @@ def main() -> int:
     ap.add_argument("--window-m", type=float, default=None, help="override WindowConfig.length_m (0: full graph)")
     ap.add_argument("--window-every-m", type=float, default=None, help="override WindowConfig.every_m")
     ap.add_argument("--restart-every-m", type=float, default=50.0,
-                    help="every_m of the 'restart' variant (Marginalization.RESTART, the window's first method)")
+                    help="every_m of the 'restart' variant (Marginalization.RESTART, the default method)")
+    ap.add_argument("--leaves-every-m", type=float, default=1.0,
+                    help="every_m of the 'leaves' variant (Marginalization.LEAVES, opt-in)")
     ap.add_argument("--log", action="append", default=[], metavar="L=DIR", help="replay DIR for length L")
     ap.add_argument("--base", default=None, help="checkout of the pre-online commit (runs the old batch pipeline)")
     ap.add_argument("--out", default=None)
@@ -237,7 +242,7 @@ def main() -> int:
             if variant.startswith("single") and length > args.single_max_m:
                 continue
             r = replay(log, variant_config(variant, args.scale_segment_m, args.scale_walk, args.window_m,
-                                            args.window_every_m, args.restart_every_m))
+                                            args.window_every_m, args.restart_every_m, args.leaves_every_m))
             r.update(variant=variant, length_m=length, load_after=os.getloadavg()[0],
                      scale_segment_m=args.scale_segment_m, scale_walk_per_sqrt_m=args.scale_walk)
             if args.base and variant == "segments":

@@ -276,10 +276,11 @@ def test_tunnel_window_matches_the_full_graph_with_a_bounded_live_graph(tunnel20
     default = replay_log(tunnel20, base)
     np.testing.assert_array_equal(default.trajectory.poses_xyt, full.trajectory.poses_xyt)
     assert default.backend.n_marginalizations == 0
-    win, live, _, seen = _run_with_live_count(tunnel20, dataclasses.replace(base, window=WindowConfig(5.0, 2.0)))
+    leaves = dataclasses.replace(base, backend=dataclasses.replace(base.backend, marginalization=Marginalization.LEAVES))
+    win, live, _, seen = _run_with_live_count(tunnel20, dataclasses.replace(leaves, window=WindowConfig(5.0, 2.0)))
     n_keys = full.backend.n_poses
     assert win.backend.n_marginalizations >= 5 and len(win.backend.frozen_indices) > 0.5 * n_keys
-    assert win.backend.n_rebases == 0  # the default marginalises in place
+    assert win.backend.n_rebases == 0  # LEAVES marginalises in place
     assert live < 0.5 * n_keys  # at most ~7 m of keyframes are live at once, of 20 m
     d = radar_metrics(win.trajectory, tunnel20.groundtruth, tunnel20.rail.direction, rail=tunnel20.rail)
     f = radar_metrics(full.trajectory, tunnel20.groundtruth, tunnel20.rail.direction, rail=tunnel20.rail)

@@ -59,7 +59,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from fgslam import se2
-from fgslam.backend import Backend, BackendConfig, Marginalization
+from fgslam.backend import Backend, BackendConfig
 from fgslam.errors import ConfigError, InputError
 from fgslam.factors import Robust, RobustKernel
 from fgslam.types import Rail, Trajectory
@@ -297,12 +297,12 @@ class WindowConfig:
     (fgslam/docs/factors.md, "Marginalisation"). ``length_m = 0``: the full graph (cost and memory grow with the
     run). Path metres are odometry metres with odometry, else the estimated path. The default 200 m is longer than
     every demo run (their outputs are those of the full graph) and bounds the per-keyframe cost and the memory of
-    long tunnels (benchmarks/results/online_latency.md, memory.md). ``every_m`` 1 m suits the default in-place
-    marginalisation (``BackendConfig.marginalization`` ``LEAVES``: a few ms per call); with ``RESTART`` every call
-    restarts iSAM2 on the whole window, so use ~50 m there."""
+    long tunnels (benchmarks/results/online_latency.md, memory.md). With the default ``BackendConfig.marginalization``
+    ``RESTART`` every freeze restarts iSAM2 on the whole window (0.3-2 s), hence 50 m; the opt-in in-place ``LEAVES``
+    costs a few ms per freeze, so ``every_m`` 1 m suits it."""
 
     length_m: float = 200.0
-    every_m: float = 1.0
+    every_m: float = 50.0
 
     def __post_init__(self) -> None:
         for name in ("length_m", "every_m"):
@@ -332,11 +332,12 @@ class TunnelSlamConfig:
     # 25 cm for the translation of poses and a 1 cm wildfire threshold: see BackendConfig (cost flat along the run;
     # measured in benchmarks/results/online_latency.md, simulated: 500 m last/2nd tenth 1.95 -> 1.08, Error_X within
     # 0.6 %; 50 m seeds 0-4 within 7 mm)
-    # marginalisation in place (time-ordered iSAM2, marginalizeLeaves): the window's rebase without the restart
-    # stall (benchmarks/results/online_latency.md, 2026-12-18 "stall")
+    # marginalisation: RESTART (BackendConfig's default). The in-place LEAVES (with window.every_m 1) removes the
+    # freeze's own stall but not iSAM2's batch updates on held-out seed 500 (max call 1.5 s vs 2.1 s), is 1.2 % worse
+    # there, keeps the frozen records (memory +2-3.6 MB per 1,000 scans) and changes the demo by up to 1.9 mm, so it
+    # stays opt-in (benchmarks/results/online_latency.md, 2026-12-18 "stall")
     backend: BackendConfig = field(default_factory=lambda: BackendConfig(relinearize_threshold_xy=0.25,
-                                                                         wildfire_threshold=0.01,
-                                                                         marginalization=Marginalization.LEAVES))
+                                                                         wildfire_threshold=0.01))
     map: MapConfig = field(default_factory=MapConfig)
     window: WindowConfig = field(default_factory=WindowConfig)
     start_sigma_xyt: tuple[float, float, float] = (0.01, 0.01, 0.002)
