@@ -33,15 +33,15 @@ def _rss_mb(pid: int) -> float | None:
         return None
 
 
-def measured(cmd: list[str], log_file: Path, sample_s: float = 2.0) -> dict:
+def measured(cmd: list[str], log_file: Path, sample_s: float = 2.0, root: Path = ROOT) -> dict:
     """Run ``cmd`` (output into ``log_file``) and return its peak RSS (MB), wall and CPU seconds: the rusage of
     that child alone (``os.wait4``), not of every child of this script; and its RSS sampled every ``sample_s``
     seconds (``rss_mb_samples``: [seconds since start, MB])."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = dict(os.environ, PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     t0 = time.perf_counter()
     samples = []
     with log_file.open("w") as fh:
-        proc = subprocess.Popen(cmd, env=env, stdout=fh, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(cmd, env=env, stdout=fh, stderr=subprocess.STDOUT, cwd=root)  # -m: cwd first
         while True:
             pid, status, ru = os.wait4(proc.pid, os.WNOHANG)
             if pid:
@@ -66,25 +66,32 @@ def main() -> None:
     ap.add_argument("--work", default="/tmp/memory/bench")
     ap.add_argument("--config", default=None, help="--config for fgslam run (overrides of the tunnel config)")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--tree", default=str(ROOT), help="the fgslam checkout whose `fgslam run` is measured (e.g. a "
+                    "`git archive` of main, for a before/after table in one session); default: this one")
+    ap.add_argument("--reuse-logs", action="store_true", help="simulate a log only if it is not in --work yet")
     args = ap.parse_args()
+    tree = Path(args.tree).resolve()
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
     py = [sys.executable, "-m", "fgslam"]
     rows = []
     for length in [args.base_length, *args.lengths]:
         log = work / f"tunnel_seed{args.seed}_{length:g}m"
-        sim = measured([*py, "simulate", "tunnel", str(log), "--seed", str(args.seed), "--length", f"{length:g}",
-                        "--force"], work / f"simulate_{length:g}m.txt")
-        out = work / f"run_seed{args.seed}_{length:g}m"
+        if args.reuse_logs and (log / "meta.yaml").exists():
+            sim = {"peak_rss_mb": None, "cpu_s": None, "wall_s": None, "reused": True}
+        else:
+            sim = measured([*py, "simulate", "tunnel", str(log), "--seed", str(args.seed), "--length",
+                            f"{length:g}", "--force"], work / f"simulate_{length:g}m.txt")
+        out = work / f"run_seed{args.seed}_{length:g}m_{tree.name}"
         cmd = [*py, "run", str(log), "--out", str(out), "--quiet", "--force"]
         if args.config:
             cmd += ["--config", args.config]
-        run = measured(cmd, work / f"run_{length:g}m.txt")
+        run = measured(cmd, work / f"run_{length:g}m_{tree.name}.txt", root=tree)
         report = json.loads((out / "report.json").read_text())
         m = report.get("metrics", {})
         row = {"length_m": length, "seed": args.seed, "scans": report["counts"]["scans"],
                "detections": report["counts"]["detections"], "simulate": sim, "run": run,
-               "error_x": m.get("error_x"), "rmse_y": m.get("rmse_y"), "config": args.config}
+               "error_x": m.get("error_x"), "rmse_y": m.get("rmse_y"), "config": args.config, "tree": str(tree)}
         rows.append(row)
         print(json.dumps({k: v for k, v in row.items() if k not in ("simulate", "run")}
                          | {"run_peak_rss_mb": run["peak_rss_mb"], "run_cpu_s": run["cpu_s"]}), flush=True)
@@ -99,8 +106,8 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         s, u = r["simulate"], r["run"]
-        print(f"| {r['length_m']:g} m | {r['scans']} | {r['detections']} | {s['peak_rss_mb']:.0f} MB / "
-              f"{s['cpu_s']:.0f} s / {s['wall_s']:.0f} s | {u['peak_rss_mb']:.0f} MB | {u['cpu_s']:.0f} s / "
+        sim = "reused" if s.get("reused") else f"{s['peak_rss_mb']:.0f} MB / {s['cpu_s']:.0f} s / {s['wall_s']:.0f} s"
+        print(f"| {r['length_m']:g} m | {r['scans']} | {r['detections']} | {sim} | {u['peak_rss_mb']:.0f} MB | {u['cpu_s']:.0f} s / "
               f"{u['wall_s']:.0f} s | {u.get('mb_per_1000_scans_above_base', '-')} | "
               f"{r['error_x']:.3f} m |")
 

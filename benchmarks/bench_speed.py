@@ -55,9 +55,9 @@ def wrap(mod, name, label):
 wrap(run_radar, "read_radar_log", "read log")
 wrap(run_radar, "run_log", "pipeline")
 wrap(run_radar, "write_radar_outputs", "outputs")
-wrap(drv, "build_maps", "grids")
+wrap(drv, "map_images", "grids")
 wrap(drv, "write_map_server", "map_server files")
-wrap(drv, "_map_png", "map.png")
+wrap(drv, "write_map_png", "map.png")
 wrap(drv, "write_detections_csv", "detections.csv")
 wrap(drv, "_write_graph", "graph.g2o")
 import fgslam.backend, frontends.csm, frontends.follow

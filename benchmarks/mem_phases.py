@@ -89,24 +89,21 @@ def main() -> None:
     drv.write_tum_trajectory_file(out / "trajectory.tum", traj)
     ph.stop()
     ph.start("maps (build)")
-    spec, hits, grid = drv.build_maps(log, traj, res.weights, cfg.map)
-    ph.stop(cells=int(spec.width * spec.height))
-    ph.start("map.pgm + hits.pgm")
-    drv.write_map_server(out / "map", spec, drv.occupancy_to_trinary(grid.probability(), grid.observed))
-    drv.write_map_server(out / "hits", spec, np.round(254.0 * (1.0 - hits)).astype(np.uint8))
-    ph.stop()
-    ph.start("map.png")
-    drv._map_png(out / "map.png", spec, grid, traj, log.groundtruth, res.frontend.value)
+    images = drv.map_images(log, traj, res.weights, cfg.map)
+    ph.stop(cells=int(images.spec.width * images.spec.height))
+    ph.start("map.pgm + hits.pgm + map.png")
+    drv.write_map_images(out, images, traj, log.groundtruth, res.frontend.value)
+    del images
     ph.stop()
     ph.start("detections.csv")
     cols = log.columns()
-    cols["class"] = res.classes.astype(str)
+    cols["class"] = res.classes
     cols["weight"] = res.weights
     drv.write_detections_csv(out / "detections.csv", cols)
     ph.stop()
     ph.start("graph.g2o")
     if res.backend is not None:
-        drv._write_graph(out / "graph.g2o", res.backend, res.odometry_scale)
+        drv._write_graph(out / "graph.g2o", res.backend)
     ph.stop()
     print(json.dumps({"log": args.log, "baseline_rss_mb": round(base, 1), "phases": ph.rows}, indent=1))
 

@@ -18,9 +18,13 @@ from fgslam.errors import InputError
 
 __all__ = [
     "GridSpec",
+    "finite_bounds",
+    "merge_bounds",
     "hit_counts",
     "normalised_hits",
     "LogOddsGrid",
+    "RayMap",
+    "MapImages",
     "occupancy_to_trinary",
     "write_map_server",
     "read_map_server",
@@ -58,12 +62,18 @@ class GridSpec:
     @classmethod
     def around(cls, points_xy: np.ndarray, resolution: float, margin: float = 1.0) -> "GridSpec":
         """The smallest grid holding ``points_xy (N,2)`` plus ``margin`` metres on every side."""
-        pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
-        pts = pts[np.all(np.isfinite(pts), axis=1)]
-        if len(pts) == 0:
+        return cls.around_bounds(*finite_bounds(points_xy), resolution, margin)
+
+    @classmethod
+    def around_bounds(cls, lo_xy: np.ndarray | None, hi_xy: np.ndarray | None, resolution: float,
+                      margin: float = 1.0) -> "GridSpec":
+        """:meth:`around` from the points' per-axis minimum ``lo_xy (2,)`` and maximum ``hi_xy (2,)`` (None: no
+        finite point), so a grid can be sized from points seen in chunks (:func:`finite_bounds` of each chunk,
+        merged with :func:`merge_bounds`): the same numbers as :meth:`around` on all of them."""
+        if lo_xy is None:
             raise InputError("cannot size a grid around zero finite points")
-        lo = pts.min(axis=0) - margin
-        hi = pts.max(axis=0) + margin
+        lo = np.asarray(lo_xy, dtype=float) - margin
+        hi = np.asarray(hi_xy, dtype=float) + margin
         size = np.maximum(np.ceil((hi - lo) / resolution).astype(int), 1)
         return cls(float(lo[0]), float(lo[1]), float(resolution), int(size[0]), int(size[1]))
 
@@ -93,6 +103,24 @@ class GridSpec:
         ys = self.origin_y + (np.arange(self.height) + 0.5) * self.resolution
         gx, gy = np.meshgrid(xs, ys)
         return np.stack([gx, gy], axis=-1)
+
+
+def finite_bounds(points_xy: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Per-axis ``(min (2,), max (2,))`` of the finite rows of ``points_xy (N,2)``; ``(None, None)`` if there are none."""
+    pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if len(pts) == 0:
+        return None, None
+    return pts.min(axis=0), pts.max(axis=0)
+
+
+def merge_bounds(a: tuple, b: tuple) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The bounds of the union of two point sets given their :func:`finite_bounds`."""
+    if a[0] is None:
+        return b
+    if b[0] is None:
+        return a
+    return np.minimum(a[0], b[0]), np.maximum(a[1], b[1])
 
 
 def hit_counts(spec: GridSpec, points_xy: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
@@ -191,10 +219,150 @@ class LogOddsGrid:
 
     def probability(self) -> np.ndarray:
         """Occupancy probability per cell, 0.5 where never observed."""
-        p = np.negative(self.logodds)  # in place after this copy: 1 / (1 + exp(-l)), one grid-sized array
+        return self.probability_of(self.logodds)
+
+    @staticmethod
+    def probability_of(logodds: np.ndarray) -> np.ndarray:
+        """``1 / (1 + exp(-l))`` of an array of log-odds."""
+        p = np.negative(logodds)  # in place after this copy: one array of the input's size
         np.exp(p, out=p)
         p += 1.0
         return np.divide(1.0, p, out=p)
+
+
+@dataclass(frozen=True)
+class MapImages:
+    """The map outputs of a run, ``uint8 (height, width)`` in this module's row order: ``occupancy`` (map_server
+    trinary of the log-odds map, :func:`occupancy_to_trinary`), ``hits`` (``round(254 (1 - normalised hits))``:
+    0 = most hits) and ``grey`` (``round(255 (1 - p))``, drawn in map.png)."""
+
+    spec: GridSpec
+    occupancy: np.ndarray
+    hits: np.ndarray
+    grey: np.ndarray
+
+
+class RayMap:
+    """The sums behind :meth:`LogOddsGrid.update_rays` (one call on every ray of a run) and :func:`hit_counts` (of
+    the same hits), added to chunk by chunk, with the clamps applied once at the end (issue 16).
+
+    The all-at-once map is ``clip(clip(M) + H)`` with ``M`` the sum of every free-space increment of a cell and
+    ``H`` that of its hits, each summed in ray order (the compiled loop and ``bincount`` add in order), so summing
+    chunks of rays, in order, into the same buffers and clamping at the end gives the same grid bit for bit. While
+    every weight is exactly 1 (the csm run: no revision) the buffers are ``int32`` sample counts (8 bytes per
+    cell instead of 25): a cell's sum of ``n`` equal increments is then the ``n``-th prefix sum of that increment,
+    which :func:`numpy.cumsum` (a sequential sum) gives exactly. The first weight other than 1 (or a run whose
+    samples could overflow ``int32``) turns them into the float64 sums from that point on, exactly."""
+
+    def __init__(self, spec: GridSpec, miss: float, hit: float, max_ray: float):
+        self.spec = spec
+        self.miss, self.hit, self.max_ray = float(miss), float(hit), float(max_ray)
+        n = spec.width * spec.height
+        self._miss_n = np.zeros(n, dtype=np.int32)  # count mode: samples / hits per cell
+        self._hit_n = np.zeros(n, dtype=np.int32)
+        self._n_added = 0  # samples + hits so far: below 2^31, no cell count can overflow int32
+        self._miss_sum = self._hit_sum = self._weight_sum = self._seen = None  # float mode
+
+    @property
+    def counting(self) -> bool:
+        """True while the buffers are unit-weight counts."""
+        return self._miss_sum is None
+
+    def add(self, origins_xy: np.ndarray, points_xy: np.ndarray, weights: np.ndarray) -> None:
+        """Rays from ``origins_xy (N,2)`` to ``points_xy (N,2)`` with ``weights (N,)`` (> 0), after every earlier
+        call's rays (the order matters to the float sums only)."""
+        o = np.ascontiguousarray(origins_xy, dtype=float).reshape(-1, 2)
+        p = np.ascontiguousarray(points_xy, dtype=float).reshape(-1, 2)
+        w = np.broadcast_to(np.asarray(weights, dtype=float), (len(p),))
+        if len(o) != len(p):
+            raise InputError(f"RayMap.add: {len(o)} origins but {len(p)} points")
+        if np.any(~(w > 0)):
+            raise InputError("RayMap.add: weights must be > 0 (leave the others out)")
+        res = self.spec.resolution
+        dist = np.linalg.norm(p - o, axis=1)
+        n_steps = np.maximum((np.minimum(dist, self.max_ray) / res).astype(np.int64) - 1, 0)
+        self._n_added += int(n_steps.sum()) + len(p)
+        if self.counting and (np.any(w != 1.0) or self._n_added >= 2**31 - 1):
+            self._to_sums()
+        flat, inside = self.spec.flat_index(p)
+        flat = flat[inside]
+        if n_steps.sum() > 0:
+            args = (o, np.ascontiguousarray(p - o), np.maximum(dist, 1e-9), n_steps)
+            grid = (float(res), self.spec.origin_x, self.spec.origin_y, res, self.spec.width, self.spec.height)
+            if self.counting:
+                _numba_ray_count_kernel()(*args, *grid, self._miss_n)
+            else:
+                _numba_ray_kernel()(*args, np.ascontiguousarray(-self.miss * w), *grid, self._miss_sum, self._seen)
+        if self.counting:
+            np.add.at(self._hit_n, flat, 1)
+        else:
+            wi = w[inside]
+            np.add.at(self._hit_sum, flat, self.hit * wi)  # in order, as bincount sums
+            np.add.at(self._weight_sum, flat, wi)
+
+    def _to_sums(self) -> None:
+        """Count mode -> float sums: each count becomes the exact sum of that many unit-weight increments."""
+        self._miss_sum = _prefix_sums(-self.miss, int(self._miss_n.max()))[self._miss_n]
+        self._hit_sum = _prefix_sums(self.hit, int(self._hit_n.max()))[self._hit_n]
+        self._weight_sum = self._hit_n.astype(float)
+        self._seen = self._miss_n > 0
+        self._miss_n = self._hit_n = None
+
+    def _rows(self, r0: int, r1: int):
+        """``(M, H, hit weights, observed)`` of grid rows ``r0:r1``, flat."""
+        a, b = r0 * self.spec.width, r1 * self.spec.width
+        if self.counting:
+            m, h = self._miss_n[a:b], self._hit_n[a:b]
+            return (self._miss_table[m], self._hit_table[h], h.astype(float), (m > 0) | (h > 0))
+        return (self._miss_sum[a:b], self._hit_sum[a:b], self._weight_sum[a:b],
+                self._seen[a:b] | (self._weight_sum[a:b] > 0))
+
+    def _prepare(self) -> None:
+        if self.counting:
+            self._miss_table = _prefix_sums(-self.miss, int(self._miss_n.max()))
+            self._hit_table = _prefix_sums(self.hit, int(self._hit_n.max()))
+
+    def _logodds_rows(self, r0: int, r1: int, l_min: float, l_max: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        m, h, wsum, observed = self._rows(r0, r1)
+        # LogOddsGrid: the free-space update clamps (m + 0), then the hits add onto it and clamp again
+        lo = np.clip(m + 0.0, l_min, l_max)
+        lo = np.clip(h + lo, l_min, l_max)
+        return lo, wsum, observed
+
+    def logodds_grid(self, l_min: float = -4.0, l_max: float = 4.0) -> tuple[np.ndarray, LogOddsGrid]:
+        """``(hit counts (H,W) float, LogOddsGrid)``: :func:`hit_counts` of the hits and the log-odds grid after
+        one :meth:`LogOddsGrid.update_rays` call on every ray added."""
+        self._prepare()
+        grid = LogOddsGrid(self.spec, l_min, l_max)
+        lo, wsum, observed = self._logodds_rows(0, self.spec.height, l_min, l_max)
+        grid.logodds = lo.reshape(self.spec.shape)
+        grid.observed = observed.reshape(self.spec.shape)
+        return wsum.reshape(self.spec.shape), grid
+
+    def images(self, l_min: float = -4.0, l_max: float = 4.0, block_cells: int = 1 << 16) -> MapImages:
+        """The :class:`MapImages` of :meth:`logodds_grid` (same numbers), computed ``block_cells`` cells at a time
+        so no float grid of the whole map is ever built."""
+        self._prepare()
+        spec = self.spec
+        top = float(self._hit_n.max()) if self.counting else float(self._weight_sum.max(initial=0.0))
+        occ, hits, grey = (np.empty(spec.shape, dtype=np.uint8) for _ in range(3))
+        rows = max(1, block_cells // spec.width)
+        for r0 in range(0, spec.height, rows):
+            r1 = min(r0 + rows, spec.height)
+            lo, wsum, observed = self._logodds_rows(r0, r1, l_min, l_max)
+            p = LogOddsGrid.probability_of(lo)
+            occ[r0:r1] = occupancy_to_trinary(p, observed).reshape(r1 - r0, spec.width)
+            grey[r0:r1] = np.round(255.0 * (1.0 - p)).astype(np.uint8).reshape(r1 - r0, spec.width)
+            norm = wsum / top if top > 0 else np.zeros_like(wsum)
+            hits[r0:r1] = np.round(254.0 * (1.0 - norm)).astype(np.uint8).reshape(r1 - r0, spec.width)
+        return MapImages(spec, occ, hits, grey)
+
+
+def _prefix_sums(increment: float, n: int = 0) -> np.ndarray:
+    """``[0, x, x + x, ...]`` up to ``n`` terms, each summed in order (``numpy.cumsum`` is sequential)."""
+    out = np.zeros(n + 1)
+    out[1:] = np.cumsum(np.full(n, float(increment)))
+    return out
 
 
 def occupancy_to_trinary(
@@ -494,6 +662,27 @@ def _numba_beam_kernel():
 
 
 _RAY_KERNEL = None
+_RAY_COUNT_KERNEL = None
+
+
+def _numba_ray_count_kernel():
+    """:func:`_numba_ray_kernel`'s sample loop counting the samples per cell (``RayMap``'s unit-weight mode)."""
+    global _RAY_COUNT_KERNEL
+    if _RAY_COUNT_KERNEL is None:
+        from fgslam._numba import numba
+
+        @numba.njit(cache=True, nogil=True)
+        def kernel(o, d, lengths, n_steps, step, ox, oy, res, width, height, count):
+            for i in range(len(o)):
+                for k in range(n_steps[i]):
+                    frac = (k + 0.5) * step / lengths[i]
+                    fx = math.floor((o[i, 0] + frac * d[i, 0] - ox) / res)
+                    fy = math.floor((o[i, 1] + frac * d[i, 1] - oy) / res)
+                    if fx >= 0 and fx < width and fy >= 0 and fy < height:
+                        count[fy * width + fx] += 1
+
+        _RAY_COUNT_KERNEL = kernel
+    return _RAY_COUNT_KERNEL
 
 
 def _numba_ray_kernel():

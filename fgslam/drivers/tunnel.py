@@ -16,12 +16,13 @@ import numpy as np
 from fgslam.backend import Backend, EdgeKind
 from fgslam.config import save_yaml, to_dict
 from fgslam.errors import ConfigError
-from fgslam.grid import GridSpec, LogOddsGrid, occupancy_to_trinary, write_map_png, write_map_server
+from fgslam.grid import GridSpec, LogOddsGrid, MapImages, write_map_png, write_map_server
 from fgslam.io.radarlog import RadarLog, write_detections_csv
 from fgslam.io.tum import write_tum_trajectory_file
 from fgslam.outputs import prepare_output_dir, write_json
 from fgslam.slam.multipath import Frontend, MultipathRunConfig, RevisedResult, doppler_available, run_revised
-from fgslam.slam.tunnel import (MapConfig, TunnelRunResult, TunnelSlamConfig, detection_maps, detection_points_world,
+from fgslam.slam.tunnel import (MapConfig, TunnelRunResult, TunnelSlamConfig, detection_map_images, detection_maps,
+                                detection_points_world,
                                 replay_log)
 from fgslam.types import Rail, Trajectory
 from frontends.multipath import point_statistics
@@ -31,6 +32,8 @@ __all__ = [
     "radar_metrics",
     "detections_world",
     "build_maps",
+    "map_images",
+    "write_map_images",
     "write_radar_outputs",
     "detection_table",
     "write_revised_outputs",
@@ -78,6 +81,29 @@ def build_maps(
     return detection_maps(trajectory.poses_xyt, log.scan, log.points_sensor_xy(), log.mount_xyt, weights, cfg)
 
 
+def map_images(log: RadarLog, trajectory: Trajectory, weights: np.ndarray, cfg: MapConfig) -> MapImages:
+    """The images of :func:`build_maps` (map.pgm, hits.pgm, map.png's grey), built from the log in chunks of scans
+    (:func:`fgslam.slam.tunnel.detection_map_images`): memory bounded by the map's cells, not the detections."""
+    return detection_map_images(trajectory.poses_xyt, log.detection_chunks(weights), log.mount_xyt, cfg)
+
+
+def write_map_images(out: Path, images: MapImages, traj: Trajectory, gt: Trajectory | None, label: str) -> None:
+    """map.pgm/yaml (trinary), hits.pgm/yaml (``mode: scale``, 0 = most hits) and map.png (the occupancy
+    probability, white free, black occupied; the ground truth in green, when the log has it, under the estimate
+    in red)."""
+    import yaml
+
+    spec = images.spec
+    write_map_server(out / "map", spec, images.occupancy)
+    _, hits_yaml = write_map_server(out / "hits", spec, images.hits)
+    meta = yaml.safe_load(hits_yaml.read_text(encoding="utf-8"))
+    meta["mode"] = "scale"  # continuous normalised hit count, 0 = most hits
+    hits_yaml.write_text(yaml.safe_dump(meta, sort_keys=False), encoding="utf-8")
+    tracks = [] if gt is None else [(gt.poses_xyt[:, :2], (40, 170, 40), "ground truth")]
+    tracks.append((traj.poses_xyt[:, :2], (220, 30, 30), label))
+    write_map_png(out / "map.png", spec, images.grey, tuple(tracks))
+
+
 def write_radar_outputs(
     out: str | Path,
     log: RadarLog,
@@ -93,16 +119,9 @@ def write_radar_outputs(
     out = prepare_output_dir(out, force)
     traj = result.trajectory
     write_tum_trajectory_file(out / "trajectory.tum", traj)
-    spec, hits, grid = build_maps(log, traj, result.weights, config.map)
-    write_map_server(out / "map", spec, occupancy_to_trinary(grid.probability(), grid.observed))
-    hits_img = np.round(254.0 * (1.0 - hits)).astype(np.uint8)
-    _, hits_yaml = write_map_server(out / "hits", spec, hits_img)
-    import yaml
-
-    meta = yaml.safe_load(hits_yaml.read_text(encoding="utf-8"))
-    meta["mode"] = "scale"  # continuous normalised hit count, 0 = most hits
-    hits_yaml.write_text(yaml.safe_dump(meta, sort_keys=False), encoding="utf-8")
-    _map_png(out / "map.png", spec, grid, traj, log.groundtruth, result.frontend.value)
+    images = map_images(log, traj, result.weights, config.map)
+    write_map_images(out, images, traj, log.groundtruth, result.frontend.value)
+    del images
     cols = log.columns()
     cols["class"] = result.classes  # the writer converts block by block (a whole-run str copy: 20 B per detection)
     cols["weight"] = result.weights
@@ -155,15 +174,6 @@ def _write_graph(path: Path, backend: Backend) -> None:
     meas = pg.measured_xyt.copy()
     meas[:, :2] *= factor[:, None]
     write_g2o_file(path, replace(pg, measured_xyt=meas))
-
-
-def _map_png(path: Path, spec: GridSpec, grid: LogOddsGrid, traj: Trajectory, gt: Trajectory | None, label: str) -> None:
-    """map.png: the occupancy probability (white free, black occupied), the ground truth (green, when the log has
-    it) under the estimate (red)."""
-    grey = np.round(255.0 * (1.0 - grid.probability())).astype(np.uint8)
-    tracks = [] if gt is None else [(gt.poses_xyt[:, :2], (40, 170, 40), "ground truth")]
-    tracks.append((traj.poses_xyt[:, :2], (220, 30, 30), label))
-    write_map_png(path, spec, grey, tuple(tracks))
 
 
 def detection_table(log: RadarLog, result: RevisedResult) -> dict[str, np.ndarray]:

@@ -200,9 +200,24 @@ class RadarLog:
         """Number of detections per scan ``(n_scans,)``."""
         return np.diff(self.scan_starts)
 
-    def points_sensor_xy(self) -> np.ndarray:
-        """All detections as Cartesian points in the sensor frame ``(M,2)``."""
-        return np.column_stack([self.range * np.cos(self.azimuth), self.range * np.sin(self.azimuth)])
+    def points_sensor_xy(self, rows: slice = slice(None)) -> np.ndarray:
+        """The detections (all, or the rows ``rows``) as Cartesian points in the sensor frame ``(M,2)``."""
+        r, a = self.range[rows], self.azimuth[rows]
+        return np.column_stack([r * np.cos(a), r * np.sin(a)])
+
+    def detection_chunks(self, weights: np.ndarray, scans_per_chunk: int = 4096):
+        """``chunks()`` for :func:`fgslam.slam.tunnel.detection_map_images`: a new iterator over blocks of
+        ``scans_per_chunk`` scans, each ``(scan (m,), points_sensor_xy (m,2), weights (m,))`` of its rows."""
+        w = np.asarray(weights, dtype=float).reshape(-1)
+        if w.shape != (self.n_detections,):
+            raise InputError(f"weights must have {self.n_detections} entries, got {w.shape}", path=self.source)
+
+        def chunks():
+            for k0 in range(0, self.n_scans, scans_per_chunk):
+                rows = slice(int(self.scan_starts[k0]), int(self.scan_starts[min(k0 + scans_per_chunk, self.n_scans)]))
+                yield self.scan[rows], self.points_sensor_xy(rows), w[rows]
+
+        return chunks
 
     def points_robot_xy(self) -> np.ndarray:
         """All detections in the robot frame ``(M,2)`` (through the sensor mount)."""

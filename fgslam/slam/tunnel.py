@@ -91,6 +91,7 @@ __all__ = [
     "interpolate_scans",
     "detection_points_world",
     "detection_maps",
+    "detection_map_images",
     "replay_log",
 ]
 
@@ -532,7 +533,8 @@ class TunnelRadarSlam:
 
     ``sensor``: the radar's noise model; ``mount_xyt (3,)``: sensor pose in the robot frame; ``rail``: the straight
     track in the world frame (its frame is the filter's frame; its prior factors are added when
-    ``config.use_rail``); ``doppler``: the Doppler fit settings (``use_doppler`` only).
+    ``config.use_rail``); ``doppler``: the Doppler fit settings (``use_doppler`` only); ``keep_map``: keep every
+    scan's points for :meth:`map` (False: 16 bytes per detection less, and :meth:`map` refuses).
 
     Contract: :meth:`add_scan` once per scan, stamps strictly increasing; odometry either on every scan or on
     none (decided by the first scan; ignored when ``config.use_odometry`` is False); :meth:`trajectory` and
@@ -541,7 +543,7 @@ class TunnelRadarSlam:
     """
 
     def __init__(self, config: TunnelSlamConfig, sensor: RadarSensorModel, mount_xyt=(0.0, 0.0, 0.0),
-                 rail: Rail | None = None, doppler: DopplerConfig | None = None):
+                 rail: Rail | None = None, doppler: DopplerConfig | None = None, keep_map: bool = True):
         if not isinstance(config, TunnelSlamConfig):
             raise ConfigError(f"config must be a TunnelSlamConfig, got {type(config).__name__}")
         mount = np.asarray(mount_xyt, dtype=float).reshape(-1)
@@ -573,7 +575,9 @@ class TunnelRadarSlam:
         self._stamps = _Growing(())
         self._odo = _Growing((3,))
         self._weights = _Growing(())
-        self._points = _Growing((2,))  # sensor-frame points of every scan (the map)
+        # sensor-frame points of every scan, for map(); a replay of a log that has them (replay_log) does without
+        # (16 B per detection, issue 16)
+        self._points = _Growing((2,)) if keep_map else None
         self._scan_sizes = _Growing((), np.int32)
         self._vel: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # Doppler fits of the scans not yet used
         self._has_odo: bool | None = None
@@ -629,7 +633,8 @@ class TunnelRadarSlam:
                 self._travel += float(np.hypot(*(odo[:2] - self._odo[-1][:2])))
             self._odo.append(odo)
         self._weights.extend(w)
-        self._points.extend(np.stack([r * np.cos(a), r * np.sin(a)], axis=1))
+        if self._points is not None:
+            self._points.extend(np.stack([r * np.cos(a), r * np.sin(a)], axis=1))
         self._scan_sizes.append(len(r))
         if cfg.frontend is FrontendKind.ODOMETRY:
             return ScanEstimate(t, odo.copy(), np.full((3, 3), np.nan), False, None)
@@ -1008,6 +1013,8 @@ class TunnelRadarSlam:
     def map(self, config: MapConfig | None = None):
         """The current map: ``(GridSpec, normalised hits (H,W), LogOddsGrid)`` of the weighted detections along
         :meth:`trajectory` (:func:`detection_maps`; numpy/grid types only). No side effects."""
+        if self._points is None:
+            raise InputError("map(): this object was made with keep_map=False (build the map from the log)")
         traj = self.trajectory()
         if len(traj) == 0:
             raise InputError("map(): no scans yet")
@@ -1088,9 +1095,15 @@ def detection_points_world(robot_poses_xyt: np.ndarray, scan: np.ndarray, points
                      mount_xyt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """World points ``(M,2)`` of detections (``scan (M,)`` index into ``robot_poses_xyt (n_scans,3)``,
     ``points_sensor_xy (M,2)``) and the world sensor position ``(M,2)`` each was seen from."""
-    sensor = se2.compose(robot_poses_xyt, np.broadcast_to(np.asarray(mount_xyt, float), (len(robot_poses_xyt), 3)))
-    s = sensor[scan]
-    pts = points_sensor_xy
+    return _points_world(_sensor_poses(robot_poses_xyt, mount_xyt), scan, points_sensor_xy)
+
+
+def _sensor_poses(robot_poses_xyt: np.ndarray, mount_xyt: np.ndarray) -> np.ndarray:
+    return se2.compose(robot_poses_xyt, np.broadcast_to(np.asarray(mount_xyt, float), (len(robot_poses_xyt), 3)))
+
+
+def _points_world(sensor_xyt: np.ndarray, scan: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    s = sensor_xyt[scan]
     c, si = np.cos(s[:, 2]), np.sin(s[:, 2])
     world = np.column_stack([s[:, 0] + c * pts[:, 0] - si * pts[:, 1], s[:, 1] + si * pts[:, 0] + c * pts[:, 1]])
     return world, s[:, :2]
@@ -1099,20 +1112,41 @@ def detection_points_world(robot_poses_xyt: np.ndarray, scan: np.ndarray, points
 def detection_maps(robot_poses_xyt: np.ndarray, scan: np.ndarray, points_sensor_xy: np.ndarray,
                    mount_xyt: np.ndarray, weights: np.ndarray, cfg: MapConfig):
     """The normalised hit-count grid and the log-odds grid of the weighted detections along the poses:
-    ``(GridSpec, hits (H,W), LogOddsGrid)``."""
-    from fgslam.grid import GridSpec, LogOddsGrid, hit_counts, normalised_hits
+    ``(GridSpec, hits (H,W), LogOddsGrid)``: free space along each ray (sampled every cell, stopping one cell
+    before the hit, at most ``cfg.max_ray``), then the hits, each detection weighted (weight 0: left out)."""
+    from fgslam.grid import normalised_hits
 
-    world, origin = detection_points_world(robot_poses_xyt, scan, points_sensor_xy, mount_xyt)
-    positions = np.asarray(robot_poses_xyt)[:, :2]
-    keep = weights > 0
-    pts = np.vstack([world[keep], positions]) if np.any(keep) else positions
-    spec = GridSpec.around(pts, cfg.resolution, cfg.margin)
-    hits = normalised_hits(hit_counts(spec, world[keep], weights[keep]))
-    grid = LogOddsGrid(spec)
-    # free space along each ray (sampled every cell, stopping one cell before the hit), then the hits; the
-    # samples are never built (bounded memory, the same grid as every sample at once)
-    grid.update_rays(origin[keep], world[keep], weights[keep], miss=cfg.miss, hit=cfg.hit, max_ray=cfg.max_ray)
-    return spec, hits, grid
+    rays = _ray_map(robot_poses_xyt, lambda: iter([(scan, points_sensor_xy, weights)]), mount_xyt, cfg)
+    counts, grid = rays.logodds_grid()
+    return rays.spec, normalised_hits(counts), grid
+
+
+def detection_map_images(robot_poses_xyt: np.ndarray, chunks, mount_xyt: np.ndarray, cfg: MapConfig):
+    """The map outputs (:class:`fgslam.grid.MapImages`) of :func:`detection_maps` on the detections given in
+    chunks: ``chunks()`` returns a new iterator, in detection order, of ``(scan (m,), points_sensor_xy (m,2),
+    weights (m,))`` (it is called twice: the grid's extent, then the rays). The same pixels as the images made
+    from :func:`detection_maps` on every detection at once, in memory bounded by the map's cells (about 11 bytes
+    per cell with unit weights, 28 otherwise) plus one chunk: no whole-run world points, no float grid of the
+    whole map."""
+    return _ray_map(robot_poses_xyt, chunks, mount_xyt, cfg).images()
+
+
+def _ray_map(robot_poses_xyt, chunks, mount_xyt, cfg: MapConfig):
+    from fgslam.grid import GridSpec, RayMap, finite_bounds, merge_bounds
+
+    poses = np.asarray(robot_poses_xyt, dtype=float).reshape(-1, 3)
+    sensor = _sensor_poses(poses, mount_xyt)
+    bounds = finite_bounds(poses[:, :2])
+    for scan, pts, w in chunks():  # the extent: every kept detection and the robot's positions
+        keep = np.asarray(w) > 0
+        bounds = merge_bounds(bounds, finite_bounds(_points_world(sensor, scan[keep], pts[keep])[0]))
+    spec = GridSpec.around_bounds(*bounds, cfg.resolution, cfg.margin)
+    rays = RayMap(spec, cfg.miss, cfg.hit, cfg.max_ray)
+    for scan, pts, w in chunks():
+        keep = np.asarray(w) > 0
+        world, origin = _points_world(sensor, scan[keep], pts[keep])
+        rays.add(origin, world, np.asarray(w, dtype=float)[keep])
+    return rays
 
 
 # ---------------------------------------------------------------------- replay of a recorded log
@@ -1139,7 +1173,7 @@ def replay_log(log, config: TunnelSlamConfig, weights: np.ndarray | None = None,
         raise InputError(f"classes must have {m} entries, got {cls.shape}", path=log.source)
     sensor = RadarSensorModel.from_meta(log.sensor, source=log.source)
     t0 = time.perf_counter()
-    slam = TunnelRadarSlam(config, sensor, log.mount_xyt, rail=log.rail, doppler=doppler)
+    slam = TunnelRadarSlam(config, sensor, log.mount_xyt, rail=log.rail, doppler=doppler, keep_map=False)
     odo = log.odometry.poses_xyt if log.odometry is not None else None
     stamps = log.scan_stamps
     starts = log.scan_starts
