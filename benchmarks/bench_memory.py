@@ -1,7 +1,7 @@
 """Peak resident memory of ``fgslam simulate tunnel`` and of a whole ``fgslam run`` per tunnel length (issue 16).
 
     PYTHONPATH=$PWD python benchmarks/bench_memory.py --lengths 50 500 2000 [--seed 2] [--work /tmp/memory/bench]
-        [--config CFG.yaml] [--json OUT.json]
+        [--config CFG.yaml] [--json OUT.json] [--tree DIR] [--reuse-logs]
 
 For each length: ``fgslam simulate tunnel LOG --seed S --length L`` (simulated, straight, the given seed), then
 ``fgslam run LOG --out OUT --quiet`` (csm, rail + odometry, the defaults unless ``--config``), each in its own
@@ -9,7 +9,9 @@ subprocess. Per process: peak resident memory (``ru_maxrss`` of that child from 
 time (user + system), and the RSS sampled every 2 s (``rss_mb_samples``, to see it during the replay); for the
 run also the scans, detections, Error_X / RMSE_Y from its report.json and the
 memory per scan above the peak of a tiny run (``--base-length``, default 5 m: the interpreter, numpy, GTSAM,
-matplotlib and numba's compiled code). Times are on a shared machine: label them "loaded".
+matplotlib and numba's compiled code). Times are on a shared machine: label them "loaded". ``--tree DIR`` measures
+another checkout's ``fgslam run`` (run from that folder, so ``python -m`` imports it): e.g. ``git archive main | tar
+-x -C /tmp/base`` for a before/after table measured in one session.
 """
 
 from __future__ import annotations
