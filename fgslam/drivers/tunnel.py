@@ -21,9 +21,8 @@ from fgslam.io.radarlog import RadarLog, write_detections_csv
 from fgslam.io.tum import write_tum_trajectory_file
 from fgslam.outputs import prepare_output_dir, write_json
 from fgslam.slam.multipath import Frontend, MultipathRunConfig, RevisedResult, doppler_available, run_revised
-from fgslam.slam.tunnel import (MapConfig, TunnelRunResult, TunnelSlamConfig, detection_map_images, detection_maps,
-                                detection_points_world,
-                                replay_log)
+from fgslam.slam.tunnel import (MapConfig, TunnelRunResult, TunnelSlamConfig, _all_true, detection_map_images,
+                                detection_maps, detection_points_world, replay_log)
 from fgslam.types import Rail, Trajectory
 from frontends.multipath import point_statistics
 
@@ -183,7 +182,7 @@ def detection_table(log: RadarLog, result: RevisedResult) -> dict[str, np.ndarra
     c = result.classification
     m = log.n_detections
     if c is None:
-        cols.update({"class": np.full(m, "true", dtype=object), "weight": np.ones(m), "theta_range": np.full(m, np.nan),
+        cols.update({"class": _all_true(m), "weight": np.ones(m), "theta_range": np.full(m, np.nan),
                      "evidence": np.zeros(m, dtype=np.int64)})
     else:
         cols.update({"class": c.class_strings(), "weight": c.weight, "theta_range": c.theta_range,

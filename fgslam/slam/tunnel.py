@@ -1031,7 +1031,7 @@ class TunnelRadarSlam:
         if self.n_scans < 2:
             raise InputError(f"the run has {self.n_scans} scan(s); it needs at least 2")
         weights = self._weights.array()
-        classes = np.full(len(weights), "true", dtype=object)
+        classes = _all_true(len(weights))
         stamps = self._stamps.array()
         per_scan = np.zeros(self.n_scans)
         if cfg.frontend is FrontendKind.ODOMETRY:
@@ -1051,6 +1051,14 @@ class TunnelRadarSlam:
             loop_closure=self.loops.stats if self.loops is not None else {},
         )
         return self._finished
+
+
+def _all_true(n: int) -> np.ndarray:
+    """``(n,)`` object array of the class ``"true"``, one shared str (``np.full(n, "true", dtype=object)`` makes a
+    str per element: 61 B per detection, 66 MB on a 2 km run)."""
+    out = np.empty(n, dtype=object)
+    out.fill("true")
+    return out
 
 
 def interpolate_scans(stamps: np.ndarray, starts: np.ndarray, keys_xyt: np.ndarray, odo: np.ndarray | None,
@@ -1168,7 +1176,7 @@ def replay_log(log, config: TunnelSlamConfig, weights: np.ndarray | None = None,
     w_all = np.ones(m) if weights is None else np.asarray(weights, dtype=float).reshape(-1)
     if w_all.shape != (m,) or np.any(~np.isfinite(w_all)) or np.any((w_all < 0) | (w_all > 1)):
         raise InputError(f"weights must be {m} numbers in [0, 1]", path=log.source)
-    cls = np.full(m, "true", dtype=object) if classes is None else np.asarray(classes, dtype=object).reshape(-1)
+    cls = _all_true(m) if classes is None else np.asarray(classes, dtype=object).reshape(-1)
     if cls.shape != (m,):
         raise InputError(f"classes must have {m} entries, got {cls.shape}", path=log.source)
     sensor = RadarSensorModel.from_meta(log.sensor, source=log.source)
