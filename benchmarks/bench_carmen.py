@@ -6,6 +6,7 @@
     python benchmarks/bench_carmen.py --table              # print the markdown table of the stored results
     python benchmarks/bench_carmen.py --noise harsh        # the harsher odometry-noise family (<log>_harsh.json)
     python benchmarks/bench_carmen.py --no-baseline        # only the full pipeline (no run without loop closure)
+    python benchmarks/bench_carmen.py --logs freiburg-079 --max-scans 1500   # only the first 1500 scans of a log
 
 ``--noise default`` is ``OdometryNoiseConfig()`` (results in ``<log>.json``), ``--noise harsh`` is
 ``OdometryNoiseConfig.harsh()`` (3 % scale error, 0.5°/m heading bias, a slip about every 20 m; ``<log>_harsh.json``),
@@ -122,21 +123,27 @@ def closure_records(result) -> list[dict]:
     for c in result.closures:
         if c.accepted or c.reason == "verification":
             e = closure_error(result, c)
-            out.append({"anchor": c.anchor, "query": c.query, "score": round(c.score, 4),
+            out.append({"anchor": c.anchor, "query": c.query, "submap": c.submap, "score": round(c.score, 4),
+                        "overlap": None if np.isnan(c.overlap) else round(c.overlap, 3),
                         "gate_mahalanobis2": round(c.mahalanobis2, 3), "reason": c.reason,
                         "residual2": None if np.isnan(c.residual2) else round(c.residual2, 2),
                         "err_xy_m": round(float(e[0]), 4), "err_deg": round(float(e[1]), 3)})
     return out
 
 
-def run_log(name: str, out_dir: Path, noise: str = "default", baseline: bool = True) -> dict:
+def run_log(name: str, out_dir: Path, noise: str = "default", baseline: bool = True, max_scans: int = 0) -> dict:
+    """One log under one noise family (the first ``max_scans`` scans; 0: all); the row is also written to
+    ``out_dir/<log>[_harsh].json``."""
     log = read_carmen_log(LOGS / f"{name}-corrected.log.gz")
+    scans_in_log = len(log)
+    if max_scans and max_scans < len(log):
+        log = dataclasses.replace(log, scans=log.scans[:max_scans])
     cfg = LaserRunConfig()
     cfg = dataclasses.replace(cfg, slam=dataclasses.replace(cfg.slam, odometry=NOISE[noise]()))
     rels = intel_relations(log.stamps) if name == "intel" else []
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout
     row: dict = {"log": name, "noise": noise, "date": time.strftime("%Y-%m-%d"), "commit": commit.strip(), "scans": len(log),
-                 "path_m": float(log.trajectory().path_length())}
+                 "scans_in_log": scans_in_log, "path_m": float(log.trajectory().path_length())}
     no_lc = dataclasses.replace(cfg, slam=dataclasses.replace(cfg.slam, loop_closure=dataclasses.replace(
         cfg.slam.loop_closure, enabled=False)))
     runs = (("no_loop_closure", no_lc), ("full", cfg)) if baseline else (("full", cfg),)
@@ -215,8 +222,10 @@ def table(out_dir: Path, noise: str = "default") -> str:
         no_lc = "-" if "no_loop_closure" not in r else f"{r['no_loop_closure']['ate_m']:.3f}"
         prec = "-" if p is None else f"{100 * p:.1f} %"
         cpu = f"{full['cpu_s']:.0f}" if "cpu_s" in full else "-"
+        n_all = r.get("scans_in_log", r["scans"])
+        scans = f"{r['scans']}" if n_all == r["scans"] else f"first {r['scans']} of {n_all}"
         lines.append(
-            f"| {name} | {'tuned on' if name in TUNED else 'held out'} | {r['scans']} | {r['path_m']:.0f} | "
+            f"| {name} | {'tuned on' if name in TUNED else 'held out'} | {scans} | {r['path_m']:.0f} | "
             f"{r['odometry']['ate_m']:.3f} | {no_lc} | {full['ate_m']:.3f} | "
             f"{full['loop']['accepted']} ({cp['accepted_false']}) | "
             f"{cp.get('verification_true', 0) + cp.get('verification_false', 0)} ({cp.get('verification_false', 0)}) | "
@@ -233,6 +242,7 @@ def main() -> None:
     ap.add_argument("--noise", choices=sorted(NOISE), default="default", help="synthetic odometry-noise family")
     ap.add_argument("--no-baseline", action="store_true", help="skip the run without loop closure")
     ap.add_argument("--out-dir", type=Path, default=OUT / "carmen")
+    ap.add_argument("--max-scans", type=int, default=0, help="run only the first N scans of each log (0: all)")
     args = ap.parse_args()
     out_dir = args.out_dir
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -246,7 +256,7 @@ def main() -> None:
             print(f"submaps {r['submaps']:>6}: tree {r['tree_query_us']:.1f} us/query, linear {r['linear_query_us']:.1f} us/query, rebuild {r['rebuild_ms']:.2f} ms")
         return
     for name in args.logs:
-        row = run_log(name, out_dir, args.noise, baseline=not args.no_baseline)
+        row = run_log(name, out_dir, args.noise, baseline=not args.no_baseline, max_scans=args.max_scans)
         cp = row["full"]["closure_precision"]
         print(name, args.noise, json.dumps({k: round(row[k]["ate_m"], 4) for k in ("odometry", "no_loop_closure", "full")
                                             if k in row}), "accepted", row["full"]["loop"]["accepted"],

@@ -19,9 +19,13 @@ A query (the current scan ``k`` with its points in the robot frame) is matched a
    well-anchored old submap, which makes the gate permissive, so robust kernels and the final GNC pass remain
    the second and third lines of defence.
 4. Accepted closures are added with :meth:`Backend.add_loop_closure` (Cauchy or Huber) and the matcher's surface
-   covariance, between the query and the submap member scan nearest to the matched pose (not the anchor: a
-   submap bent against its anchor would carry its bend into the closure, measured 3.5–4° on fhw); the gate of
-   step 3 is evaluated on that member too.
+   covariance, between the query and the key ``LoopClosureConfig.attach`` names (:class:`ClosureAttach`): the
+   submap's anchor, the member scan nearest to the matched pose, or the member whose points most of the query's
+   points lie on at the match (``OVERLAP``). A submap's points sit where its members were estimated when they
+   were inserted, so a submap bent against its anchor carries its bend into an anchor closure (3.5–4° on fhw,
+   4–5° on Örebro); the member the match lies on does not. The gate of step 3 is evaluated on that key, and with
+   ``OVERLAP`` the fraction of query points on that member must reach ``min_overlap`` (a match held by a few
+   points of one member rests on the points of others, i.e. on their bend).
 5. **Verification** (:meth:`LoopClosureDetector.verify`, called by the pipeline after its final batch pass): the residual ``rᵀ Σ_match⁻¹ r`` of every live closure at the optimised
    poses, ``r = Log(z⁻¹ · x_i⁻¹ x_j)``. The gate of step 3 judges a candidate against a prior that is loose (``Σ_k``);
    once the closure is in the graph, the robust kernel lets the rest of the graph (odometry, local matches, other
@@ -49,13 +53,15 @@ from scipy.spatial import cKDTree
 
 from fgslam import se2
 from fgslam.backend import Backend
-from fgslam.errors import ConfigError
+from fgslam.errors import ConfigError, InputError
 from fgslam.types import Robust, RobustKernel
 from frontends.csm import CorrelativeScanMatcher, LookupTable, LookupTableConfig, SearchMethod, SearchWindow
 from frontends.scan import Scan
 
 __all__ = [
     "LoopClosureConfig",
+    "ReachSearch",
+    "ClosureAttach",
     "SubmapRef",
     "GlobalMatch",
     "GlobalMatcher",
@@ -78,6 +84,16 @@ class ReachSearch(enum.Enum):
     OFF = "off"
     FALLBACK = "fallback"
     ALWAYS = "always"
+
+
+class ClosureAttach(enum.Enum):
+    """The key a closure's factor joins the query to: ``ANCHOR`` (the submap's anchor), ``NEAREST`` (the member
+    scan nearest to the matched pose), ``OVERLAP`` (the member whose points hold the most query points within
+    ``overlap_radius_m`` at the match; see the module docstring)."""
+
+    ANCHOR = "anchor"
+    NEAREST = "nearest"
+    OVERLAP = "overlap"
 
 
 @dataclass(frozen=True)
@@ -105,11 +121,14 @@ class LoopClosureConfig:
     final_gnc: bool = True
     # residual chi-square (3 dof) of a closure at the optimised poses above which it is taken back (0: off)
     verify_mahalanobis2: float = 25.0
-    # Opt-in, measured in benchmarks/results/loop_closure_carmen.md (2026-12-18): attach a closure to the submap
-    # member nearest to the matched pose instead of the anchor (a bent submap then no longer carries its bend into
-    # the closure), and count a submap's reach (farthest member) in the candidate search (ReachSearch).
-    attach_to_nearest_member: bool = False
+    # measured in benchmarks/results/loop_closure_carmen.md (2026-12-18): the key a closure is attached to
+    # (ClosureAttach), and whether the candidate search counts a submap's reach (farthest member; ReachSearch)
+    attach: ClosureAttach = ClosureAttach.ANCHOR
     search_submap_reach: ReachSearch = ReachSearch.OFF
+    # with attach OVERLAP: a query point is on a member when a point of that member lies within overlap_radius_m;
+    # a candidate whose attached member holds less than min_overlap of the query's points is rejected (0: off)
+    overlap_radius_m: float = 0.1
+    min_overlap: float = 0.0
 
     def __post_init__(self) -> None:
         if self.max_distance_m <= 0 or self.min_search_radius_m <= 0 or self.sigma_multiplier <= 0:
@@ -122,6 +141,13 @@ class LoopClosureConfig:
             raise ConfigError("loop_closure: min_score in [0, 1] and max_mahalanobis2 > 0 required")
         if not self.verify_mahalanobis2 >= 0:
             raise ConfigError("loop_closure: verify_mahalanobis2 >= 0 required (0 = no verification)")
+        if not self.overlap_radius_m > 0:
+            raise ConfigError(f"loop_closure: overlap_radius_m must be > 0, got {self.overlap_radius_m}")
+        if not 0.0 <= self.min_overlap <= 1.0:
+            raise ConfigError(f"loop_closure: min_overlap must be in [0, 1], got {self.min_overlap}")
+        if self.min_overlap > 0 and self.attach is not ClosureAttach.OVERLAP:
+            raise ConfigError("loop_closure: min_overlap > 0 needs attach: overlap (the overlap is measured on the "
+                              "attached member)")
 
     @property
     def robust(self) -> Robust:
@@ -132,9 +158,10 @@ class LoopClosureConfig:
 class SubmapRef:
     """A finished submap: ``points_xy (M,2)`` in the frame of its anchor pose ``anchor``; ``last`` is the index of
     the newest scan it holds (a query must be ``min_scan_gap`` scans newer). Optionally its member scans: their
-    keys ``member_keys (K,)`` and poses in the anchor frame as they were inserted, ``members_xyt (K,3)``; a closure
-    is then attached to the member nearest to the matched pose, and a revisit of the submap's far end is a
-    candidate (``reach_m``)."""
+    keys ``member_keys (K,)`` and poses in the anchor frame as they were inserted, ``members_xyt (K,3)``, and for
+    every point the row of its member, ``point_members (M,)`` (-1: a point of no listed member); a closure can
+    then be attached to a member (:class:`ClosureAttach`), and a revisit of the submap's far end is a candidate
+    (``reach_m``)."""
 
     id: int
     anchor: int
@@ -142,6 +169,19 @@ class SubmapRef:
     points_xy: np.ndarray
     member_keys: np.ndarray | None = None
     members_xyt: np.ndarray | None = None
+    point_members: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        n_pts = len(self.points_xy)
+        if (self.member_keys is None) != (self.members_xyt is None) or (
+                self.member_keys is not None and len(self.member_keys) != len(self.members_xyt)):
+            raise InputError(f"submap {self.id}: member_keys and members_xyt must be given together, one row each")
+        if self.point_members is not None:
+            pm = np.asarray(self.point_members)
+            k = 0 if self.member_keys is None else len(self.member_keys)
+            if pm.shape != (n_pts,) or (n_pts and (pm.min() < -1 or pm.max() >= k)):
+                raise InputError(f"submap {self.id}: point_members must be ({n_pts},) member rows in [-1, {k}), "
+                                 f"got shape {pm.shape}")
 
     @property
     def reach_m(self) -> float:
@@ -156,8 +196,36 @@ class SubmapRef:
         if self.members_xyt is None or len(self.members_xyt) == 0:
             return self.anchor, np.zeros(3)
         d = np.hypot(self.members_xyt[:, 0] - pose_xyt[0], self.members_xyt[:, 1] - pose_xyt[1])
-        i = int(np.argmin(d))
-        return int(self.member_keys[i]), np.asarray(self.members_xyt[i], dtype=float)
+        return self.member(int(np.argmin(d)))
+
+    def member(self, row: int) -> tuple[int, np.ndarray]:
+        """Key and anchor-frame pose of member ``row`` (-1 or no members: the anchor)."""
+        if row < 0 or self.members_xyt is None:
+            return self.anchor, np.zeros(3)
+        return int(self.member_keys[row]), np.asarray(self.members_xyt[row], dtype=float)
+
+    def overlap(self, tree: cKDTree, pose_xyt: np.ndarray, points_xy: np.ndarray, radius: float) -> tuple[int, float]:
+        """The member row holding the most of ``points_xy`` (robot frame, placed at ``pose_xyt`` in the anchor
+        frame) within ``radius`` of one of its points, and that fraction of the points. ``tree`` is a k-d tree over
+        :attr:`points_xy`. Without ``point_members`` the whole submap counts as one member, row -1 (the anchor)."""
+        pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+        if len(pts) == 0 or len(self.points_xy) == 0:
+            return -1, 0.0
+        hits = tree.query_ball_point(se2.transform_points(pose_xyt, pts), r=radius)
+        lens = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))
+        if lens.sum() == 0:
+            return -1, 0.0
+        if self.point_members is None:
+            return -1, float(np.mean(lens > 0))
+        near = np.asarray(self.point_members)[np.concatenate([h for h in hits if h]).astype(np.int64)]
+        query = np.repeat(np.arange(len(pts)), lens)
+        k = len(self.member_keys)
+        own = near >= 0
+        # each query point counts once per member it lies on
+        pairs = np.unique(query[own] * k + near[own])
+        counts = np.bincount(pairs % k, minlength=k)
+        row = int(np.argmax(counts))
+        return row, float(counts[row]) / len(pts)
 
 
 @dataclass(frozen=True)
@@ -184,7 +252,8 @@ class LoopCandidate:
     key the closure is attached to (the submap member nearest to the match, see :class:`SubmapRef`) and
     ``measured_xyt`` the query's pose in that key's frame. ``factor_id`` is
     the backend factor of an accepted closure (-1 otherwise); ``residual2`` the residual chi-square at which
-    :meth:`LoopClosureDetector.verify` took it back (reason ``"verification"``), NaN otherwise."""
+    :meth:`LoopClosureDetector.verify` took it back (reason ``"verification"``), NaN otherwise; ``overlap`` the
+    fraction of the query's points on the attached member (``ClosureAttach.OVERLAP``), NaN otherwise."""
 
     query: int
     anchor: int
@@ -197,6 +266,7 @@ class LoopCandidate:
     reason: str
     factor_id: int = -1
     residual2: float = float("nan")
+    overlap: float = float("nan")
 
 
 @dataclass
@@ -208,6 +278,7 @@ class LoopClosureStats:
     rejected_score: int = 0
     rejected_degenerate: int = 0
     rejected_consistency: int = 0
+    rejected_overlap: int = 0
     rejected_no_match: int = 0
     removed_verification: int = 0  # accepted first, taken back by verify() (no longer counted in ``accepted``)
     search_seconds: float = 0.0
@@ -216,8 +287,8 @@ class LoopClosureStats:
 
     @property
     def rejected(self) -> int:
-        return (self.rejected_score + self.rejected_degenerate + self.rejected_consistency + self.rejected_no_match
-                + self.removed_verification)
+        return (self.rejected_score + self.rejected_degenerate + self.rejected_consistency + self.rejected_overlap
+                + self.rejected_no_match + self.removed_verification)
 
     def as_dict(self) -> dict:
         out = {k: v for k, v in self.__dict__.items()}
@@ -246,6 +317,7 @@ class LoopClosureDetector:
     _dirty: bool = True
     _anchor_xy: dict[int, np.ndarray] = field(default_factory=dict)
     _last_query_xy: np.ndarray | None = None
+    _point_trees: OrderedDict = field(default_factory=OrderedDict)  # submap id -> cKDTree over its points (LRU)
 
     def add_submap(self, submap: SubmapRef, anchor_xy: np.ndarray) -> None:
         """Register a finished submap whose anchor is currently estimated at ``anchor_xy (2,)``."""
@@ -338,24 +410,31 @@ class LoopClosureDetector:
             t1 = time.perf_counter()
             m = self.matcher(s, points_xy, guess, window_xy, window_t)
             self.stats.match_seconds += time.perf_counter() - t1
-            tried.append(self._judge(backend, k, s, guess, cov_k, m))
+            tried.append(self._judge(backend, k, s, cov_k, m, points_xy))
         self.candidates.extend(tried)
         return tried
 
     def _judge(
-        self, backend: Backend, k: int, s: SubmapRef, guess: np.ndarray, cov_k: np.ndarray, m: GlobalMatch | None
+        self, backend: Backend, k: int, s: SubmapRef, cov_k: np.ndarray, m: GlobalMatch | None, points_xy: np.ndarray
     ) -> LoopCandidate:
         cfg = self.config
         if m is None:
             self.stats.rejected_no_match += 1
             return LoopCandidate(k, s.anchor, s.id, None, None, 0.0, np.inf, False, "no match")
         self.stats.matched += 1
-        # The closure goes to the member scan nearest to the matched pose, not to the anchor: the submap's points
-        # are placed at the members' poses as estimated when they were inserted, so a submap whose members bent
-        # against the anchor (fhw/harsh: 3.8° over 8 scans) gives a match that is right relative to the member
-        # whose points it lies on and off by that bend relative to the anchor. The measurement re-expressed in
-        # the member's frame is between(member, z); its right-tangent covariance is the same.
-        key, member = s.nearest_member(m.pose_xyt) if cfg.attach_to_nearest_member else (s.anchor, np.zeros(3))
+        # The submap's points are placed at the members' poses as estimated when they were inserted, so a submap
+        # whose members bent against the anchor (fhw/harsh: 3.8° over 8 scans; Örebro: 4–7.5° over 11) gives a
+        # match that is right relative to the member whose points it lies on and off by that bend relative to the
+        # anchor. The measurement re-expressed in the member's frame is between(member, z); its right-tangent
+        # covariance is the same.
+        overlap = float("nan")
+        if cfg.attach is ClosureAttach.OVERLAP:
+            row, overlap = s.overlap(self._point_tree(s), m.pose_xyt, points_xy, cfg.overlap_radius_m)
+            key, member = s.member(row)
+        elif cfg.attach is ClosureAttach.NEAREST:
+            key, member = s.nearest_member(m.pose_xyt)
+        else:
+            key, member = s.anchor, np.zeros(3)
         z = se2.between(member, m.pose_xyt)
         guess = se2.between(backend.pose(key), backend.pose(k))
         d2 = mahalanobis2(guess, z, m.cov_xyt + cov_k)
@@ -369,12 +448,27 @@ class LoopClosureDetector:
         elif not d2 <= cfg.max_mahalanobis2:
             reason = "consistency"
             self.stats.rejected_consistency += 1
+        elif overlap < cfg.min_overlap:  # NaN (attach not OVERLAP) never rejects: min_overlap is 0 there
+            reason = "overlap"
+            self.stats.rejected_overlap += 1
         accepted = reason == "accepted"
         fid = -1
         if accepted:
             fid = backend.add_loop_closure(key, k, z, m.cov_xyt, robust=cfg.robust)
             self.stats.accepted += 1
-        return LoopCandidate(k, key, s.id, z, m.cov_xyt, m.score, d2, accepted, reason, fid)
+        return LoopCandidate(k, key, s.id, z, m.cov_xyt, m.score, d2, accepted, reason, fid, overlap=overlap)
+
+    def _point_tree(self, s: SubmapRef) -> cKDTree:
+        """k-d tree over the points of ``s`` (the last 64 submaps kept)."""
+        tree = self._point_trees.get(s.id)
+        if tree is None:
+            tree = cKDTree(np.asarray(s.points_xy, dtype=float).reshape(-1, 2))
+            self._point_trees[s.id] = tree
+            while len(self._point_trees) > 64:
+                self._point_trees.popitem(last=False)
+        else:
+            self._point_trees.move_to_end(s.id)
+        return tree
 
     def accepted(self) -> list[LoopCandidate]:
         return [c for c in self.candidates if c.accepted]

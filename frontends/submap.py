@@ -95,6 +95,10 @@ class Submap:
         """All inserted points ``(N,2)`` in the anchor frame."""
         return np.concatenate(self._points) if self._points else np.empty((0, 2))
 
+    def point_scans(self) -> np.ndarray:
+        """For every point of :meth:`points_xy`, the insertion order ``(N,)`` of the scan it came from."""
+        return np.repeat(np.arange(self.n_scans), [len(p) for p in self._points])
+
     def weights(self) -> np.ndarray:
         return np.concatenate(self._weights) if self._weights else np.empty(0)
 
@@ -111,8 +115,7 @@ class Submap:
             pts = self.points_xy()
             if len(pts) == 0:
                 raise InputError("submap has no points to build a lookup table from")
-            members = np.repeat(np.arange(self.n_scans), [len(p) for p in self._points])
-            self._table = LookupTable.from_points(pts, self.config.table, self.cov_xy(), members)
+            self._table = LookupTable.from_points(pts, self.config.table, self.cov_xy(), self.point_scans())
         return self._table
 
 

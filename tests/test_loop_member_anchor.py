@@ -7,15 +7,19 @@ seen only near the far end matches the far members' points; relative to the anch
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from fgslam import se2
 from fgslam.backend import Backend
 from fgslam.config import from_dict
-from fgslam.errors import ConfigError
+from fgslam.errors import ConfigError, InputError
 from frontends.csm import CorrelativeScanMatcher, MatcherConfig
-from frontends.loop_closure import CsmGlobalMatcher, LoopClosureConfig, LoopClosureDetector, ReachSearch, SubmapRef
+from frontends.loop_closure import (ClosureAttach, CsmGlobalMatcher, CsmLoopMatcherConfig, GlobalMatch, LoopClosureConfig, LoopClosureDetector, ReachSearch,
+                                    SubmapRef)
 
 BEND = np.deg2rad(0.8)  # per 1 m member step
 RANGE = 3.0
@@ -63,7 +67,7 @@ def test_closure_on_a_bent_submap_is_attached_to_the_matched_member():
     world, truth, query_truth, submap, b = _case()
     matcher = CsmGlobalMatcher(CorrelativeScanMatcher(MatcherConfig()))
     cfg = LoopClosureConfig(min_scan_gap=5, query_distance_m=0.0, max_candidates=1, max_mahalanobis2=1e9,
-                            min_score=0.0, attach_to_nearest_member=True, search_submap_reach=ReachSearch.ALWAYS)
+                            min_score=0.0, attach=ClosureAttach.NEAREST, search_submap_reach=ReachSearch.ALWAYS)
     det = LoopClosureDetector(cfg, matcher)
     det.add_submap(submap, np.zeros(2))
     (c,) = det.query(b, 50, _scan(world, query_truth))
@@ -118,8 +122,104 @@ def test_reach_fallback_adds_no_candidate_where_an_anchor_is_near():
 
 
 def test_member_options_are_checked():
-    with pytest.raises(ConfigError, match="attach_to_nearest_member"):
-        from_dict(LoopClosureConfig, {"attach_to_nearest_member": "false"}, "config.yaml loop_closure")
+    with pytest.raises(ConfigError, match="attach"):
+        from_dict(LoopClosureConfig, {"attach": "member"}, "config.yaml loop_closure")
     with pytest.raises(ConfigError, match="search_submap_reach"):
         from_dict(LoopClosureConfig, {"search_submap_reach": "sometimes"}, "config.yaml loop_closure")
     assert from_dict(LoopClosureConfig, {"search_submap_reach": "fallback"}).search_submap_reach is ReachSearch.FALLBACK
+
+
+# ------------------------------------------------------------------ attach by overlap, min_overlap gate
+def _case_with_point_members():
+    world, truth, query_truth, submap, b = _case()
+    counts = [len(_scan(world, truth[i])) for i in range(10)]
+    rows = np.repeat(np.arange(10), counts)
+    return world, truth, query_truth, dataclasses.replace(submap, point_members=rows), b
+
+
+def test_overlap_counts_each_query_point_once_per_member():
+    """Two members: points of member 0 on x in [0, 1), member 1 on x in [2, 3) (10 each, 0.1 m apart); a query of
+    10 points 2.2 cm from member 1's points."""
+    pts = np.column_stack([np.r_[np.arange(0, 1, 0.1), np.arange(2, 3, 0.1)], np.zeros(20)])
+    s = SubmapRef(0, 0, 1, pts, member_keys=np.array([0, 7]), members_xyt=np.array([[0, 0, 0], [2, 0, 0.0]]),
+                  point_members=np.repeat([0, 1], 10))
+    tree = cKDTree(pts)
+    q = np.column_stack([np.arange(2, 3, 0.1) + 0.01, np.full(10, 0.02)])
+    assert s.overlap(tree, np.zeros(3), q, 0.05) == (1, 1.0)
+    # the pose moves the query: shifted back by the pose it is on member 1 again; placed 0.9 m further only its
+    # first point (x = 2.91) is within 0.05 m of member 1; 2 m further, none is on anything
+    assert s.overlap(tree, np.array([1.0, 0.0, 0.0]), q - [1.0, 0.0], 0.05) == (1, pytest.approx(1.0))
+    assert s.overlap(tree, np.array([0.9, 0.0, 0.0]), q, 0.05) == (1, pytest.approx(0.1))
+    assert s.overlap(tree, np.array([2.0, 0.0, 0.0]), q, 0.05) == (-1, 0.0)
+    # without point_members the whole submap is one member: the anchor, fraction of points on any point
+    bare = SubmapRef(0, 0, 1, pts)
+    assert bare.overlap(tree, np.zeros(3), np.r_[q, [[10.0, 10.0]]], 0.05) == (-1, pytest.approx(10 / 11))
+    assert s.member(-1)[0] == 0 and s.member(1)[0] == 7
+
+
+def test_overlap_attach_keeps_the_right_closure_and_min_overlap_rejects_the_wrong_one():
+    """Simulated (seed 3). The far-end query of the bent submap through CSM: attached by overlap it goes to a far
+    member and is right (attached to the anchor the same match is > 5° off, see above). Then the same query with a
+    wrong match, 0.5 m / 6° off the truth in the attached member's frame, scored high and with a tight covariance
+    (what passes the score, degeneracy and loose consistency gates): few of its points lie on any member, so the
+    min_overlap gate rejects it, while the right closure passes it."""
+    world, truth, query_truth, submap, b = _case_with_point_members()
+    scan = _scan(world, query_truth)
+    cfg = LoopClosureConfig(min_scan_gap=5, query_distance_m=0.0, max_candidates=1, max_mahalanobis2=1e9,
+                            min_score=0.0, attach=ClosureAttach.OVERLAP, min_overlap=0.3,
+                            search_submap_reach=ReachSearch.ALWAYS)
+    det = LoopClosureDetector(cfg, CsmGlobalMatcher(CorrelativeScanMatcher(MatcherConfig())))
+    det.add_submap(submap, np.zeros(2))
+    (right,) = det.query(b, 50, scan)
+    assert right.accepted and right.anchor in (8, 9) and right.overlap >= 0.5
+    err = se2.between(se2.between(truth[right.anchor], query_truth), right.measured_xyt)
+    assert np.hypot(err[0], err[1]) < 0.1 and abs(np.rad2deg(err[2])) < 1.5
+
+    off = np.array([0.4, -0.3, np.deg2rad(6.0)])
+    wrong_pose = se2.compose(se2.compose(submap.members_xyt[right.anchor], se2.between(truth[right.anchor],
+                                                                                      query_truth)), off)
+    stub = lambda *_: GlobalMatch(wrong_pose, np.diag([0.02, 0.02, 0.005]) ** 2, 0.9)  # noqa: E731
+    det2 = LoopClosureDetector(cfg, stub)
+    det2.add_submap(submap, np.zeros(2))
+    (wrong,) = det2.query(b, 50, scan)
+    assert wrong.reason == "overlap" and not wrong.accepted and wrong.overlap < 0.3
+    truth_rel = se2.between(truth[wrong.anchor], query_truth)
+    werr = se2.between(truth_rel, wrong.measured_xyt)
+    assert np.hypot(werr[0], werr[1]) > 0.3  # against the truth of the member it would have joined: wrong
+    assert det2.stats.rejected_overlap == 1 and det2.stats.accepted == 0
+
+
+def test_overlap_options_are_checked():
+    for bad in ({"overlap_radius_m": 0.0}, {"overlap_radius_m": -0.1}, {"min_overlap": 1.5},
+                {"min_overlap": -0.1}, {"min_overlap": 0.3, "attach": ClosureAttach.ANCHOR},
+                {"min_overlap": 0.3, "attach": ClosureAttach.NEAREST}):
+        with pytest.raises(ConfigError):
+            LoopClosureConfig(**bad)
+    assert from_dict(LoopClosureConfig, {"attach": "overlap", "min_overlap": 0.3}).attach is ClosureAttach.OVERLAP
+    pts = np.zeros((4, 2))
+    with pytest.raises(InputError, match="point_members"):
+        SubmapRef(0, 0, 1, pts, member_keys=np.array([0]), members_xyt=np.zeros((1, 3)),
+                  point_members=np.array([0, 0, 1, 0]))  # row 1 of a 1-member submap
+    with pytest.raises(InputError, match="point_members"):
+        SubmapRef(0, 0, 1, pts, member_keys=np.array([0]), members_xyt=np.zeros((1, 3)), point_members=np.zeros(3))
+    with pytest.raises(InputError, match="member_keys"):
+        SubmapRef(0, 0, 1, pts, member_keys=np.array([0, 1]), members_xyt=np.zeros((1, 3)))
+
+
+def test_loop_search_passes_each_points_member_row():
+    """LoopSearch.add_submap: every point's member row follows the scan it came from; a scan without an index
+    (None) is no member (-1)."""
+    from fgslam.slam.local_map import LoopSearch
+    from frontends.scan import Scan
+    from frontends.submap import Submap
+
+    sm = Submap(np.zeros(3), anchor_index=4)
+    sm.insert(Scan(np.array([[1.0, 0.0], [2.0, 0.0]])), np.zeros(3), index=4)
+    sm.insert(Scan(np.array([[1.0, 1.0], [1.0, 1.5]])), np.array([0.5, 0.0, 0.0]), index=None)
+    sm.insert(Scan(np.array([[1.0, 2.0], [1.0, 3.0], [1.0, 4.0]])), np.array([1.0, 0.0, 0.0]), index=6)
+    ls = LoopSearch(LoopClosureConfig(), CsmLoopMatcherConfig(), CorrelativeScanMatcher(MatcherConfig()))
+    ls.add_submap(sm, 6)
+    (ref,) = ls.detector.submaps
+    assert ref.member_keys.tolist() == [4, 6]
+    assert ref.point_members.tolist() == [0, 0, -1, -1, 1, 1, 1]
+    assert np.allclose(ref.points_xy[4], [2.0, 2.0])

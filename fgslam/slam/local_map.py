@@ -307,12 +307,15 @@ class LoopSearch:
     def add_submap(self, submap: Submap, last_key: int, anchor_xy: np.ndarray | None = None) -> None:
         """Register a finished submap (its points in the anchor frame) whose last keyframe is ``last_key``;
         ``anchor_xy`` is the anchor's current position (default: the submap's own anchor pose). Its member scans'
-        keys and poses in the anchor frame go along (closures are attached to the nearest member)."""
+        keys, poses in the anchor frame and which member every point came from go along (a closure can be attached
+        to a member, ``LoopClosureConfig.attach``)."""
         keys = np.array([-1 if j is None else j for j in submap.scan_indices], dtype=int)
         poses = np.array(submap.scan_poses, dtype=float).reshape(-1, 3)
+        valid = keys >= 0
+        row = np.where(valid, np.cumsum(valid) - 1, -1)  # insertion order -> row among the keyed members
         self.detector.add_submap(
             SubmapRef(len(self.detector.submaps), submap.anchor_index, last_key, submap.points_xy(),
-                      member_keys=keys[keys >= 0], members_xyt=poses[keys >= 0]),
+                      member_keys=keys[valid], members_xyt=poses[valid], point_members=row[submap.point_scans()]),
             submap.anchor_pose[:2] if anchor_xy is None else np.asarray(anchor_xy, dtype=float)[:2],
         )
 
