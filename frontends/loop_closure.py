@@ -121,10 +121,12 @@ class LoopClosureConfig:
     final_gnc: bool = True
     # residual chi-square (3 dof) of a closure at the optimised poses above which it is taken back (0: off)
     verify_mahalanobis2: float = 25.0
-    # measured in benchmarks/results/loop_closure_carmen.md (2026-12-18): the key a closure is attached to
-    # (ClosureAttach), and whether the candidate search counts a submap's reach (farthest member; ReachSearch)
-    attach: ClosureAttach = ClosureAttach.ANCHOR
-    search_submap_reach: ReachSearch = ReachSearch.OFF
+    # the key a closure is attached to (ClosureAttach) and whether the candidate search counts a submap's reach
+    # (farthest member; ReachSearch). Chosen on Örebro and Intel (benchmarks/results/loop_closure_carmen.md,
+    # 2026-12-18 b): FALLBACK alone gave Örebro 5 wrong closures, all to the far end of a submap bent 7.5°; attached
+    # by overlap they are right (≤ 0.06 m / 2.4°)
+    attach: ClosureAttach = ClosureAttach.OVERLAP
+    search_submap_reach: ReachSearch = ReachSearch.FALLBACK
     # with attach OVERLAP: a query point is on a member when a point of that member lies within overlap_radius_m;
     # a candidate whose attached member holds less than min_overlap of the query's points is rejected (0: off)
     overlap_radius_m: float = 0.1

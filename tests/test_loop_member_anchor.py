@@ -88,14 +88,15 @@ def test_without_members_the_anchor_is_used_and_reach_is_zero():
     assert submap.reach_m > 8.5 and submap.nearest_member(np.array([4.2, 0.3, 0.0]))[0] == 4
 
 
-def test_default_attaches_to_the_anchor_and_ignores_reach():
-    """The member attachment and the reach search are opt-in (see LoopClosureConfig): by default the closure goes
-    to the anchor, and the anchor 9 m away is outside a 2 m search radius."""
+def test_reach_search_finds_the_far_end_the_anchor_search_misses():
+    """With ReachSearch.OFF the anchor 9 m away is outside a 2 m search radius; ALWAYS and FALLBACK (the default)
+    count the submap's reach and find it."""
     world, truth, query_truth, submap, b = _case()
     matcher = CsmGlobalMatcher(CorrelativeScanMatcher(MatcherConfig()))
     base = dict(min_scan_gap=5, query_distance_m=0.0, max_candidates=1, max_mahalanobis2=1e9, min_score=0.0,
                 max_distance_m=2.0, min_search_radius_m=2.0)
-    det = LoopClosureDetector(LoopClosureConfig(**base), matcher)
+    assert LoopClosureConfig().search_submap_reach is ReachSearch.FALLBACK
+    det = LoopClosureDetector(LoopClosureConfig(**base, search_submap_reach=ReachSearch.OFF), matcher)
     det.add_submap(submap, np.zeros(2))
     assert det.candidate_submaps(50, query_truth[:2], 2.0) == []
     for mode in (ReachSearch.ALWAYS, ReachSearch.FALLBACK):

@@ -69,7 +69,7 @@ from frontends.csm import CorrelativeScanMatcher, LookupTableConfig, MatcherConf
 from frontends.doppler import DopplerConfig, estimate_ego_velocity, pooled_doppler_sigma
 from frontends.follow import FollowerConfig, FollowerFilter
 from frontends.rayoffset import RayOffsetAction, RayOffsetConfig, RayOffsetFilter
-from frontends.loop_closure import CsmLoopMatcherConfig, LoopClosureConfig
+from frontends.loop_closure import ClosureAttach, CsmLoopMatcherConfig, LoopClosureConfig, ReachSearch
 from frontends.scan import Scan
 from frontends.sensor import RadarSensorModel
 from frontends.submap import SubmapConfig, match_scan_to_scan, match_scan_to_submap
@@ -319,7 +319,9 @@ class TunnelSlamConfig:
     # loop closure against finished submaps met again after ``min_travel_m`` along the path (shuttle runs)
     loop_closure: LoopClosureConfig = field(
         default_factory=lambda: LoopClosureConfig(
-            max_distance_m=10.0, min_scan_gap=0, min_score=0.35, min_travel_m=4.0, final_gnc=False
+            max_distance_m=10.0, min_scan_gap=0, min_score=0.35, min_travel_m=4.0, final_gnc=False,
+            # the laser's member attachment and reach search were measured on the CARMEN logs only
+            attach=ClosureAttach.ANCHOR, search_submap_reach=ReachSearch.OFF,
         )
     )
     # radar submap points carry no covariance here: sigma ~ range sigma plus azimuth error at ~10 m
