@@ -206,7 +206,8 @@ def map_png(
     prob = np.where(grid.observed, grid.probability(), 0.5)
     extent = (spec.origin_x, spec.origin_x + spec.width * spec.resolution, spec.origin_y, spec.origin_y + spec.height * spec.resolution)
     aspect = spec.height / spec.width
-    fig, ax = plt.subplots(figsize=(12, max(3.0, 12 * aspect)))
+    # constrained layout: tight_layout on an equal-aspect axis warns that it changed the layout (matplotlib 3.11)
+    fig, ax = plt.subplots(figsize=(12, max(3.0, 12 * aspect)), layout="constrained")
     ax.imshow(1.0 - prob, origin="lower", extent=extent, cmap="gray", vmin=0, vmax=1, interpolation="nearest")
     if scene is not None:
         for s in scene.segments_xy:
@@ -216,7 +217,6 @@ def map_png(
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_aspect("equal")
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
