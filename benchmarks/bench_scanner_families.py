@@ -400,6 +400,15 @@ def slam_table(rows: list[dict], cmd: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _write_results(out_arg: str, data, md: str) -> None:
+    """``OUT.json`` (the rows) and ``OUT.md`` (the table, with the command that made it), and the table on stdout."""
+    out = Path(out_arg)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".json").write_text(json.dumps(data, indent=1, default=float))
+    out.with_suffix(".md").write_text(md)
+    print(md)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--families", nargs="+", default=[f.name for f in FAMILIES])
@@ -431,12 +440,7 @@ def main() -> int:
     if args.slam_only:
         rows = [slam_only(name, seed, cache) for name in args.families for seed in (args.seeds or family(name).seeds)]
         cmd = "python benchmarks/bench_scanner_families.py " + " ".join(sys.argv[1:])
-        out = Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.with_suffix(".json").write_text(json.dumps(rows, indent=1, default=float))
-        md = slam_table(rows, cmd.strip())
-        out.with_suffix(".md").write_text(md)
-        print(md)
+        _write_results(args.out, rows, slam_table(rows, cmd.strip()))
         return 0
     if args.compare:
         runs = []
@@ -459,13 +463,8 @@ def main() -> int:
                     label = ",".join(str(x) for x in (family(name).seeds if grp == "own" else seeds))
                     runs.append((label, b, a, t))
         cmd = "python benchmarks/bench_scanner_families.py " + " ".join(sys.argv[1:])
-        out = Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.with_suffix(".json").write_text(json.dumps([{"group": g, "before": b, "after": a, "tried": t}
-                                                        for g, b, a, t in runs], indent=1, default=float))
-        md = compare_table(runs, cmd.strip())
-        out.with_suffix(".md").write_text(md)
-        print(md)
+        _write_results(args.out, [{"group": g, "before": b, "after": a, "tried": t} for g, b, a, t in runs],
+                       compare_table(runs, cmd.strip()))
         return 0
     rows = []
     for name in args.families:
@@ -473,12 +472,7 @@ def main() -> int:
             rows.append(run_one(name, seed, args.max_poses, args.scans_per_pose, cache,
                                 tried_slam_config() if args.tried_slam else None))
     cmd = "python benchmarks/bench_scanner_families.py " + " ".join(sys.argv[1:])
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".json").write_text(json.dumps(rows, indent=1, default=float))
-    md = table(rows, cmd.strip())
-    out.with_suffix(".md").write_text(md)
-    print(md)
+    _write_results(args.out, rows, table(rows, cmd.strip()))
     return 0
 
 

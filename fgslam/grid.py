@@ -666,7 +666,9 @@ _RAY_COUNT_KERNEL = None
 
 
 def _numba_ray_count_kernel():
-    """:func:`_numba_ray_kernel`'s sample loop counting the samples per cell (``RayMap``'s unit-weight mode)."""
+    """:func:`_numba_ray_kernel`'s sample loop counting the samples per cell (``RayMap``'s unit-weight mode). The
+    sample placement is written in both kernels on purpose: a shared jitted helper would be a closure variable, and
+    numba does not cache closures over jitted functions (every process would compile both kernels again)."""
     global _RAY_COUNT_KERNEL
     if _RAY_COUNT_KERNEL is None:
         from fgslam._numba import numba
