@@ -279,6 +279,18 @@ def _compare_maps_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> s
     return "\n".join(lines) + "\n"
 
 
+def _cached_log(name: str, seed: int, cache: Path | None):
+    """The family's simulated log for ``seed``: read from ``cache/NAME_SEED`` when there, else simulated (and
+    written there when ``cache`` is given)."""
+    where = cache / f"{name}_{seed}" if cache is not None else None
+    if where is not None and (where / "meta.yaml").is_file():
+        return read_hallway_log(where)
+    log = simulate_family_log(name, seed)
+    if where is not None:
+        write_hallway_log(where, log)
+    return log
+
+
 def same_grid_maps(name: str, seed: int, cache: Path | None) -> tuple[dict, dict, dict]:
     """One replay of the log (known poses, no SLAM), then the lateration / ASR≈0 / calibrated-ASR maps with main's
     map settings (:func:`before_config`), the defaults, and the ASR-cal occluder forced on, all on ONE grid (extent from the
@@ -289,13 +301,7 @@ def same_grid_maps(name: str, seed: int, cache: Path | None) -> tuple[dict, dict
     from frontends.scanners.evaluate import map_quality
     from frontends.scanners.radar import FmcwRadarModel
 
-    where = cache / f"{name}_{seed}" if cache is not None else None
-    if where is not None and (where / "meta.yaml").is_file():
-        log = read_hallway_log(where)
-    else:
-        log = simulate_family_log(name, seed)
-        if where is not None:
-            write_hallway_log(where, log)
+    log = _cached_log(name, seed, cache)
     known = log.groundtruth.poses_xyt
     model = FmcwRadarModel.from_mapping(log.sensor, source=log.source)
     rows = []
@@ -330,13 +336,7 @@ def slam_only(name: str, seed: int, cache: Path | None) -> dict:
     from fgslam.slam.scanners import ScannerSlam
     from frontends.scanners.radar import FmcwRadarModel
 
-    where = cache / f"{name}_{seed}" if cache is not None else None
-    if where is not None and (where / "meta.yaml").is_file():
-        log = read_hallway_log(where)
-    else:
-        log = simulate_family_log(name, seed)
-        if where is not None:
-            write_hallway_log(where, log)
+    log = _cached_log(name, seed, cache)
     cfg = HallwayRunConfig()
     slam = ScannerSlam(cfg, FmcwRadarModel.from_mapping(log.sensor, source=log.source), log.scanner)
     t0 = time.process_time()
