@@ -142,12 +142,12 @@ class MultipathConfig:
     shadow_sigmas: float = 3.0
     shadow_window_deg: float = 2.0
     shadow_margin: float = 0.5
-    # the closer detection must be at least 4 dB stronger: every extra body-ground bounce loses energy (an n = 3
-    # image is about 6 dB weaker), while a real scatterer behind a stronger one of the same scan (a car's far
-    # side, a lamp beside a car) is mostly of comparable strength; chosen on tuned-on scenes (default 0, parking
-    # 3000 with a harsh-like sensor: true kept 0.942 -> 0.951 / 0.958 -> 0.967, recall -0.005; see
-    # benchmarks/results/tunnel_families.md, 2026-12-18 "shadow RCS margin")
-    shadow_rcs_db: float = -4.0
+    # 0 dB: the closer detection shadows when it is not weaker. -4 dB (the closer one at least 4 dB stronger: every
+    # extra bounce loses energy) keeps more true detections on the harsh family (fresh held-out kept 0.943 ->
+    # 0.952, recall 0.901 -> 0.897; chosen on tuned-on scenes, tunnel_families.md 2026-12-18 "shadow RCS margin")
+    # but raised stmr-csm's Error_X on all 6 logs measured (held-out harsh 4931 0.046 -> 0.085 m, better than csm
+    # -> worse; multipath_heading.md 2026-12-18), so it is opt-in
+    shadow_rcs_db: float = 0.0
     use_echo: bool = True
     echo_window_deg: float = 3.0
     echo_margin: float = 0.3

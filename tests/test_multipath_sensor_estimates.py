@@ -69,10 +69,8 @@ def test_detection_model_finds_the_cap_and_the_floors(inflated):
     k = int(np.flatnonzero(capped)[0])
     assert dm.floor_db[k] == log.rcs[log.scan == k].min()
     # a 0 dBsm point target at 10 m has SNR 16 dB against a 10 dB threshold in the simulator: the weakest
-    # detectable RCS at 10 m is near -6 dBsm. On this scene the estimate reads about 2 dB low: -7.89 dBsm with a
-    # 0 dB shadow RCS margin, -8.04 with the -4 dB default (the weak real returns behind a stronger one are no
-    # longer flagged and join the low quantile); the lower bound was -8.0 before that default changed
-    assert -8.5 < dm.threshold_db < -1.0, dm
+    # detectable RCS at 10 m is near -6 dBsm (the low quantile reads it 1-3 dB high, more with a cap)
+    assert -8.0 < dm.threshold_db < -1.0, dm
     assert 2.0 < dm.fluctuation_db < 4.5  # simulator: 3 dB (truncated by the threshold)
 
 
