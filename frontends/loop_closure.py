@@ -524,7 +524,9 @@ class CsmLoopMatcherConfig:
     tunnel radar pipeline still sets its own); a wide optimum whose normalised score is below ``min_wide_score`` is
     returned unrefined with the wide stage's surface; ``cache_size`` submap tables are kept. (A coarser *table* is not faster: its branch-and-bound bounds get loose.)"""
 
-    table: LookupTableConfig = field(default_factory=lambda: LookupTableConfig(resolution=0.05, sigma=0.07))
+    # the 3-point line test, as the laser's local matching (fgslam/slam/laser.py LaserFrontendConfig.table)
+    table: LookupTableConfig = field(default_factory=lambda: LookupTableConfig(resolution=0.05, sigma=0.07,
+                                                                               line_min_points=3))
     wide_angular_step_deg: float = 0.5
     wide_voxel_m: float = 0.1
     refine_window_xy_m: float = 0.3

@@ -97,7 +97,10 @@ class LaserFrontendConfig:
     window_xy_m: float = 0.3
     window_theta_deg: float = 5.0
     table_every: int = 3
-    table: LookupTableConfig = field(default_factory=lambda: LookupTableConfig(resolution=0.05, sigma=0.07))
+    # laser walls are lines at 3 neighbours already; the radar-made 5-point line test (LookupTableConfig's default)
+    # with the overlap-attached closures put Intel at 0.213 m ATE against 0.048 m with 3 (bench_carmen, 2026-12-18)
+    table: LookupTableConfig = field(default_factory=lambda: LookupTableConfig(resolution=0.05, sigma=0.07,
+                                                                               line_min_points=3))
 
     def __post_init__(self) -> None:
         if self.max_range_m <= 0 or self.voxel_m < 0:
