@@ -46,23 +46,41 @@ def as_poses(poses_xyt: np.ndarray, name: str = "poses_xyt") -> np.ndarray:
     return arr
 
 
+def _wrap1(angle: float) -> float:
+    """:func:`wrap` of one Python float (the same formula: Python's float ``%`` is numpy's remainder)."""
+    return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
 def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a * b`` for poses ``(..., 3)`` (broadcasting)."""
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
+    if a.shape == (3,) and b.shape == (3,):  # one pair (most calls): Python floats, the same operations
+        a0, a1, a2 = a.tolist()
+        b0, b1, b2 = b.tolist()
+        c, s = float(np.cos(a2)), float(np.sin(a2))
+        return np.array([a0 + c * b0 - s * b1, a1 + s * b0 + c * b1, _wrap1(a2 + b2)])
     c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
-    x = a[..., 0] + c * b[..., 0] - s * b[..., 1]
-    y = a[..., 1] + s * b[..., 0] + c * b[..., 1]
-    return np.stack([x, y, wrap(a[..., 2] + b[..., 2])], axis=-1)
+    out = np.empty(np.broadcast_shapes(a.shape[:-1], b.shape[:-1]) + (3,))
+    out[..., 0] = a[..., 0] + c * b[..., 0] - s * b[..., 1]
+    out[..., 1] = a[..., 1] + s * b[..., 0] + c * b[..., 1]
+    out[..., 2] = wrap(a[..., 2] + b[..., 2])
+    return out
 
 
 def inverse(a: np.ndarray) -> np.ndarray:
     """``a^-1`` for poses ``(..., 3)``."""
     a = np.asarray(a, dtype=float)
+    if a.shape == (3,):
+        a0, a1, a2 = a.tolist()
+        c, s = float(np.cos(a2)), float(np.sin(a2))
+        return np.array([-(c * a0 + s * a1), -(-s * a0 + c * a1), _wrap1(-a2)])
     c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
-    x = -(c * a[..., 0] + s * a[..., 1])
-    y = -(-s * a[..., 0] + c * a[..., 1])
-    return np.stack([x, y, wrap(-a[..., 2])], axis=-1)
+    out = np.empty(a.shape)
+    out[..., 0] = -(c * a[..., 0] + s * a[..., 1])
+    out[..., 1] = -(-s * a[..., 0] + c * a[..., 1])
+    out[..., 2] = wrap(-a[..., 2])
+    return out
 
 
 def between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -86,7 +104,9 @@ def rotation(theta: np.ndarray | float) -> np.ndarray:
     """Rotation matrices ``(..., 2, 2)`` for angles ``theta (...)``."""
     theta = np.asarray(theta, dtype=float)
     c, s = np.cos(theta), np.sin(theta)
-    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+    out = np.empty(theta.shape + (2, 2))
+    out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1] = c, -s, s, c
+    return out
 
 
 def transform_points(pose_xyt: np.ndarray, points_xy: np.ndarray) -> np.ndarray:

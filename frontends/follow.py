@@ -119,30 +119,32 @@ def _lag_votes(points_xy, cov_xy, old, rel_xyt, gate_sigmas, in_view):
     """``(informative, follow, static)``, each ``(L, N)``, of the new detections against ``old`` = L older scans'
     ``(points (M_l,2), cov (M_l,2,2))`` with the new pose ``rel_xyt (L,3)`` in each older robot frame."""
     n, n_lag = len(points_xy), len(old)
-    out = tuple(np.zeros((n_lag, n), dtype=bool) for _ in range(3))
+    out = np.zeros((3, n_lag, n), dtype=bool)
     if n == 0 or n_lag == 0:
-        return out
+        return out[0], out[1], out[2]
     # world = p Rᵀ + t of one lag stacked over the lags (the same BLAS product per lag, so the same numbers);
     # cov_w = R C Rᵀ is formed inside the kernel from (cos, sin) of each lag
-    c, s = np.cos(rel_xyt[:, 2]), np.sin(rel_xyt[:, 2])
-    R = np.empty((n_lag, 2, 2))
-    R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1] = c, -s, s, c
-    Rt = R.transpose(0, 2, 1)
+    rot_cs = np.empty((n_lag, 2))
+    c = rot_cs[:, 0] = np.cos(rel_xyt[:, 2])
+    s = rot_cs[:, 1] = np.sin(rel_xyt[:, 2])
+    Rt = np.empty((n_lag, 2, 2))  # Rᵀ of R = [[c, −s], [s, c]]
+    Rt[:, 0, 0], Rt[:, 1, 0], Rt[:, 0, 1], Rt[:, 1, 1] = c, -s, s, c
     world = points_xy[None] @ Rt + rel_xyt[:, None, :2]
     if in_view is None:
         view = np.ones((n_lag, n), dtype=bool)
     else:  # elementwise, so one call for all lags gives the same mask
         view = np.asarray(in_view(world.reshape(-1, 2)), dtype=bool).reshape(n_lag, n)
     starts = np.zeros(n_lag + 1, dtype=np.int64)
-    np.cumsum([len(p) for p, _ in old], out=starts[1:])
-    old_pts = np.concatenate([p for p, _ in old]).reshape(-1, 2) if starts[-1] else np.zeros((0, 2))
-    old_cov = np.concatenate([cv for _, cv in old]).reshape(-1, 2, 2) if starts[-1] else np.zeros((0, 2, 2))
-    rot_cs = np.empty((n_lag, 2))
-    rot_cs[:, 0], rot_cs[:, 1] = c, s
-    _votes_kernel()(np.ascontiguousarray(points_xy, dtype=float), np.ascontiguousarray(cov_xy, dtype=float), world,
-                    rot_cs, view, np.ascontiguousarray(old_pts, dtype=float), np.ascontiguousarray(old_cov, dtype=float),
-                    starts, float(gate_sigmas) ** 2, *out)
-    return out
+    starts[1:] = [len(p) for p, _ in old]
+    np.cumsum(starts, out=starts)
+    if starts[-1]:
+        old_pts = np.concatenate([p for p, _ in old])
+        old_cov = np.concatenate([cv for _, cv in old])
+    else:
+        old_pts, old_cov = np.zeros((0, 2)), np.zeros((0, 2, 2))
+    _votes_kernel()(points_xy, cov_xy, world, rot_cs, view, old_pts, old_cov, starts, float(gate_sigmas) ** 2,
+                    out[0], out[1], out[2])
+    return out[0], out[1], out[2]
 
 
 def follow_votes(points_xy: np.ndarray, cov_xy: np.ndarray, old_points_xy: np.ndarray, old_cov_xy: np.ndarray,
@@ -156,9 +158,10 @@ def follow_votes(points_xy: np.ndarray, cov_xy: np.ndarray, old_points_xy: np.nd
     have been in the older scan's field of view (else a point just entering the view has no static vote to give);
     ``follow`` / ``static``: an older detection lies within ``gate_sigmas`` of the same place / of ``rel ⊕ p``
     (both only where informative)."""
-    pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
-    cov = np.asarray(cov_xy, dtype=float).reshape(-1, 2, 2)
-    old = [(np.asarray(old_points_xy, dtype=float).reshape(-1, 2), np.asarray(old_cov_xy, dtype=float).reshape(-1, 2, 2))]
+    pts = np.ascontiguousarray(points_xy, dtype=float).reshape(-1, 2)
+    cov = np.ascontiguousarray(cov_xy, dtype=float).reshape(-1, 2, 2)
+    old = [(np.ascontiguousarray(old_points_xy, dtype=float).reshape(-1, 2),
+            np.ascontiguousarray(old_cov_xy, dtype=float).reshape(-1, 2, 2))]
     rel = np.asarray(rel_xyt, dtype=float).reshape(1, 3)
     informative, follow, static = _lag_votes(pts, cov, old, rel, gate_sigmas, in_view)
     return informative[0], follow[0], static[0]
@@ -176,45 +179,52 @@ class FollowerFilter:
             raise ConfigError(f"follower config must be a FollowerConfig, got {type(cfg).__name__}")
         self._in_view = in_view
         self._past: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=cfg.history)  # points, covariances
-        self._poses = np.empty((cfg.history, 3))  # the poses of self._past, oldest first (rows 0..len-1)
+        # the poses of self._past (oldest first, rows 0..len-1) and their inverses (between = inverse ⊕ pose, the
+        # inverse computed once per scan instead of once per lag)
+        self._poses = np.empty((cfg.history, 3))
+        self._inverses = np.empty((cfg.history, 3))
         self._picks: dict[int, np.ndarray] = {}
 
     def mask(self, points_xy, cov_xy, pose_xyt) -> np.ndarray:
         """``(N,)`` True for the detections of this scan flagged as following the robot (all False when the
         filter is disabled or no older scan moved the robot far enough). ``points_xy (N,2)``, ``cov_xy (N,2,2)``
         robot frame; ``pose_xyt (3,)`` the robot's dead-reckoning pose at this scan."""
-        pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
-        cov = np.asarray(cov_xy, dtype=float).reshape(-1, 2, 2)
-        pose = np.asarray(pose_xyt, dtype=float).reshape(-1)
+        pts = np.ascontiguousarray(points_xy, dtype=float).reshape(-1, 2)
+        cov = np.ascontiguousarray(cov_xy, dtype=float).reshape(-1, 2, 2)
+        pose = np.array(pose_xyt, dtype=float).reshape(-1)  # a copy: kept in the history
         if len(cov) != len(pts) or pose.shape != (3,):
             raise InputError(f"follower filter: {len(pts)} points need as many 2x2 covariances (got {len(cov)}) "
                              f"and one 3-number pose (got {pose.size})")
         if not (np.isfinite(pts).all() and np.isfinite(cov).all() and np.isfinite(pose).all()):
             raise InputError("follower filter: points, covariances and pose must be finite")
         cfg = self.config
-        out = np.zeros(len(pts), dtype=bool)
         if not cfg.enabled:
-            return out
+            return np.zeros(len(pts), dtype=bool)
+        out = None
         n_past = len(self._past)
         if n_past and len(pts):
             poses = self._poses[:n_past]
-            usable = np.flatnonzero(np.hypot(*(pose[:2] - poses[:, :2]).T) >= cfg.min_shift_m)
+            usable = np.flatnonzero(np.hypot(pose[0] - poses[:, 0], pose[1] - poses[:, 1]) >= cfg.min_shift_m)
             if len(usable):
                 pick = self._picks.get(len(usable))
                 if pick is None:  # the lags spread over the usable ones depend only on how many there are
                     pick = np.unique(np.linspace(0, len(usable) - 1, min(cfg.max_lags, len(usable))).round().astype(int))
                     self._picks[len(usable)] = pick
                 lags = usable[pick]
-                old = [self._past[i] for i in lags]
-                rel = se2.between(poses[lags], pose)  # elementwise: as one lag at a time
+                past = self._past
+                old = [past[i] for i in lags]
+                rel = se2.compose(self._inverses[lags], pose)  # se2.between, elementwise: as one lag at a time
                 _, f, s = _lag_votes(pts, cov, old, rel, cfg.gate_sigmas, self._in_view)
                 n_follow = f.sum(axis=0)
-                n_static = s.sum(axis=0)
-                out = (n_follow >= cfg.min_votes) & (n_follow > n_static)
+                out = (n_follow >= cfg.min_votes) & (n_follow > s.sum(axis=0))
+        inv = se2.inverse(pose)
         if n_past == cfg.history:
             self._poses[:-1] = self._poses[1:]
             self._poses[-1] = pose
+            self._inverses[:-1] = self._inverses[1:]
+            self._inverses[-1] = inv
         else:
             self._poses[n_past] = pose
+            self._inverses[n_past] = inv
         self._past.append((pts, cov))
-        return out
+        return np.zeros(len(pts), dtype=bool) if out is None else out
