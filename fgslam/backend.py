@@ -45,7 +45,7 @@ import json
 import math
 import numbers
 import threading
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from functools import wraps
 from pathlib import Path
 
@@ -321,14 +321,15 @@ def _robust_from_spec(spec: dict | None) -> Robust | None:
     return None if spec is None else Robust(RobustKernel(spec["kernel"]), float(spec["k"]))
 
 
-def _build_factor(spec: dict) -> gtsam.NonlinearFactor:
-    """The GTSAM factor described by a JSON-able ``spec`` (the one code path for ``add_*`` and :meth:`Backend.load`)."""
+def _build_factor(spec: dict, validated: bool = False) -> gtsam.NonlinearFactor:
+    """The GTSAM factor described by a JSON-able ``spec`` (the one code path for ``add_*`` and :meth:`Backend.load`).
+    ``validated``: the covariances were already checked (the ``add_*`` methods), so they are not checked twice."""
     t = spec["type"]
     if t == "prior":
-        noise = gaussian_noise(np.array(spec["cov"]), _robust_from_spec(spec.get("robust")))
+        noise = gaussian_noise(np.array(spec["cov"]), _robust_from_spec(spec.get("robust")), validated=validated)
         return gtsam.PriorFactorPose2(pose_key(spec["i"]), pose2(spec["measured"]), noise)
     if t == "between":
-        noise = gaussian_noise(np.array(spec["cov"]), _robust_from_spec(spec["robust"]))
+        noise = gaussian_noise(np.array(spec["cov"]), _robust_from_spec(spec["robust"]), validated=validated)
         return gtsam.BetweenFactorPose2(pose_key(spec["i"]), pose_key(spec["j"]), pose2(spec["measured"]), noise)
     if t == "position":
         return position_prior_factor(pose_key(spec["i"]), np.array(spec["measured"]), np.array(spec["cov"]),
@@ -340,7 +341,7 @@ def _build_factor(spec: dict) -> gtsam.NonlinearFactor:
                                            np.array(spec["cov"]))
     if t == "scaled_odometry":
         return scaled_odometry_factor(pose_key(spec["i"]), pose_key(spec["j"]), np.array(spec["measured"]),
-                                      np.array(spec["cov"]), scale_key(spec.get("segment", 0)))
+                                      np.array(spec["cov"]), scale_key(spec.get("segment", 0)), validated=validated)
     if t == "scale_prior":
         return scale_prior_factor(spec["initial"], spec["sigma"])
     if t == "scale_walk":
@@ -1867,7 +1868,7 @@ class Backend:
         fid = self._next_id
         if factor is None:
             try:
-                factor = _build_factor(spec)
+                factor = _build_factor(spec, validated=True)  # the add_* methods checked its arrays
             except RuntimeError as exc:
                 raise InputError(f"GTSAM refused the factor: {_one_line(exc)}") from None
         self._next_id += 1
@@ -1977,4 +1978,9 @@ def _pose_xycs(p: gtsam.Pose2) -> list[float]:
 
 
 def _with_id(edge: Edge, fid: int) -> Edge:
-    return replace(edge, id=fid)
+    """A copy of ``edge`` with ``id = fid`` (``dataclasses.replace`` without re-running ``__init__``: one per
+    factor, on the per-keyframe path)."""
+    new = object.__new__(Edge)
+    new.__dict__.update(edge.__dict__)
+    new.__dict__["id"] = fid
+    return new

@@ -34,10 +34,12 @@ def pose2_to_xyt(p: gtsam.Pose2) -> np.ndarray:
 
 
 def gaussian_noise(
-    cov: np.ndarray, robust: Robust | None = None, name: str = "covariance"
+    cov: np.ndarray, robust: Robust | None = None, name: str = "covariance", validated: bool = False
 ) -> gtsam.noiseModel.Base:
-    """Full-covariance Gaussian noise model (validated), optionally wrapped in a robust kernel."""
-    cov = validate_covariance(cov, dim=np.asarray(cov).shape[0] if np.ndim(cov) == 2 else 3, name=name)
+    """Full-covariance Gaussian noise model (validated, unless ``validated`` says the caller already ran
+    :func:`fgslam.types.validate_covariance` on it), optionally wrapped in a robust kernel."""
+    if not validated:
+        cov = validate_covariance(cov, dim=np.asarray(cov).shape[0] if np.ndim(cov) == 2 else 3, name=name)
     base = gtsam.noiseModel.Gaussian.Covariance(cov)
     if robust is None or robust.kernel is RobustKernel.NONE:
         return base

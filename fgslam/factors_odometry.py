@@ -70,11 +70,12 @@ def scaled_odometry_error_and_jacobians(
 
 
 def scaled_odometry_factor(key_i: int, key_j: int, measured_xyt: np.ndarray, covariance: np.ndarray,
-                           key_c: int = SCALE_KEY) -> gtsam.CustomFactor:
+                           key_c: int = SCALE_KEY, validated: bool = False) -> gtsam.CustomFactor:
     """Factor on ``(x_i, x_j, key_c)`` for the odometry increment ``measured_xyt (3,)`` with covariance ``(3,3)``
-    (``key_c``: the scale of the increment's segment, :func:`scale_key`)."""
+    (``key_c``: the scale of the increment's segment, :func:`scale_key`; ``validated``: the covariance was
+    already checked, see :func:`fgslam.factors.gaussian_noise`)."""
     meas = np.asarray(measured_xyt, dtype=float).reshape(3).copy()
-    noise = gaussian_noise(np.asarray(covariance, dtype=float), name="odometry covariance")
+    noise = gaussian_noise(np.asarray(covariance, dtype=float), name="odometry covariance", validated=validated)
     m0, m1, m2 = (float(v) for v in meas)
     jac_c = np.array([[-m0], [-m1], [0.0]])  # constant (GTSAM copies what the callback hands it)
 

@@ -7,6 +7,7 @@ covariance is anisotropic: sigma_r along the line of sight and r * sigma_a acros
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -46,11 +47,16 @@ class RadarSensorModel:
             self, "range_limits_deg", tuple(tuple(map(float, r)) for r in self.range_limits_deg)
         )
 
+    @cached_property
+    def _sigma_table(self) -> tuple[np.ndarray, np.ndarray]:
+        """``azimuth_sigma_deg`` as two arrays (|azimuth| deg, sigma deg), converted once (per-scan hot path)."""
+        table = np.asarray(self.azimuth_sigma_deg)
+        return np.ascontiguousarray(table[:, 0]), np.ascontiguousarray(table[:, 1])
+
     def azimuth_sigma(self, azimuth: np.ndarray) -> np.ndarray:
         """1-sigma azimuth error (rad) at ``azimuth`` (rad, sensor frame)."""
-        table = np.asarray(self.azimuth_sigma_deg)
         deg = np.abs(np.degrees(np.asarray(azimuth, dtype=float)))
-        return np.radians(np.interp(deg, table[:, 0], table[:, 1]))
+        return np.radians(np.interp(deg, *self._sigma_table))
 
     def max_range_at(self, azimuth: np.ndarray) -> np.ndarray:
         """Maximum detection range (m) at ``azimuth`` (rad); 0 outside the field of view."""
@@ -70,8 +76,11 @@ class RadarSensorModel:
         """Cartesian covariances ``(N,2,2)`` of detections in the sensor frame (first-order polar propagation)."""
         r = np.asarray(ranges, dtype=float).reshape(-1)
         a = np.asarray(azimuth, dtype=float).reshape(-1)
-        sa = self.azimuth_sigma(a)
-        c, s = np.cos(a), np.sin(a)
+        return self._covariances(r, self.azimuth_sigma(a), np.cos(a), np.sin(a))
+
+    def _covariances(self, r: np.ndarray, sa: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """:meth:`point_covariances` from the ranges, azimuth sigmas and cos / sin of the azimuths (callers that
+        already have them, e.g. the tunnel's per-scan path)."""
         var_r = self.range_sigma**2
         var_t = (r * sa) ** 2
         cov = np.empty((len(r), 2, 2))

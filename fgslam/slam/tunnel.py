@@ -515,6 +515,10 @@ class _Growing:
     def __getitem__(self, index):
         return self._a[: self._n][index]
 
+    def last(self) -> float:
+        """The newest value of a scalar column as a Python float."""
+        return float(self._a[self._n - 1])
+
     def __setitem__(self, index, value) -> None:
         self._a[: self._n][index] = value
 
@@ -559,6 +563,19 @@ def _odometry_covariance(d: np.ndarray, cfg: OdometryConfig, steps: int = 1) -> 
     if cfg.bias_model is OdometryBiasModel.INFLATED_NOISE:
         sx += cfg.inflate_per_m * step
     return np.diag([sx**2, steps * cfg.sigma_y**2, steps * cfg.sigma_theta**2])
+
+
+def _column(k: int, x, name: str, allow_nan: bool = False) -> np.ndarray:
+    """One ``add_scan`` input as a flat float array (a float64 array is used as it is, not copied), else an
+    :class:`InputError` naming scan ``k`` and the first bad detection."""
+    try:
+        v = np.asarray(x, dtype=float).ravel()
+    except (TypeError, ValueError):
+        raise InputError(f"scan {k}: {name} must be numbers") from None
+    # the sum of finite numbers is finite unless it overflows: the exact per-element test only then
+    if not allow_nan and not (math.isfinite(v.sum()) or np.isfinite(v).all()):
+        raise InputError(f"scan {k}: {name} has NaN or inf at detection {int(np.argmin(np.isfinite(v)))}")
+    return v
 
 
 class TunnelRadarSlam:
@@ -663,19 +680,26 @@ class TunnelRadarSlam:
         self._stamps.append(t)
         if self._has_odo:
             if k > 0 and self.uses_odometry:
-                self._travel += float(np.hypot(*(odo[:2] - self._odo[-1][:2])))
+                prev = self._odo._a[k - 1]
+                self._travel += float(np.hypot(float(odo[0]) - float(prev[0]), float(odo[1]) - float(prev[1])))
             self._odo.append(odo)
         self._weights.extend(w)
+        cos_a, sin_a = np.cos(a), np.sin(a)
         sensor_xy = np.empty((len(r), 2))  # sensor-frame points, also the robot-frame points' start
-        sensor_xy[:, 0] = r * np.cos(a)
-        sensor_xy[:, 1] = r * np.sin(a)
+        sensor_xy[:, 0] = r * cos_a
+        sensor_xy[:, 1] = r * sin_a
         if self._points is not None:
             self._points.extend(sensor_xy)
         self._scan_sizes.append(len(r))
         if cfg.frontend is FrontendKind.ODOMETRY:
             return ScanEstimate(t, odo.copy(), np.full((3, 3), np.nan), False, None)
-        pts, cov = self._robot_points(r, a, sensor_xy)
-        ignored = cfg.matching.shadow.mask(r, a, q, self.sensor)
+        sigma_a = self.sensor.azimuth_sigma(a)  # shared by the covariances and the shadow gate
+        pts, cov = self._robot_points(r, a, sensor_xy, (sigma_a, cos_a, sin_a))
+        shadow = cfg.matching.shadow
+        if shadow.enabled and len(r):  # ShadowGateConfig.mask with the azimuth sigmas at hand
+            ignored = _shadowed_one_scan(r, a, q, sigma_a, shadow)
+        else:
+            ignored = np.zeros(len(r), dtype=bool)
         if cfg.matching.follower.enabled or cfg.matching.ray_offset.enabled:
             dead_reckoning = odo if self._has_odo else self._scan_pose(k)  # odometry, else the prediction
         if cfg.matching.follower.enabled:
@@ -702,52 +726,40 @@ class TunnelRadarSlam:
         return ScanEstimate(t, self._scan_pose(k), self._key_cov.copy(), key is not None, key)
 
     def _check(self, k, stamp, range_m, azimuth_rad, rcs_dbsm, doppler_mps, odometry_xyt, weights):
-        where = f"scan {k}"
-        t = checked_stamp(where, stamp, float(self._stamps[-1]) if len(self._stamps) else None)
-
-        def column(x, name, allow_nan=False):
-            try:
-                v = np.asarray(x, dtype=float).ravel()
-            except (TypeError, ValueError):
-                raise InputError(f"{where}: {name} must be numbers") from None
-            if not allow_nan and not np.isfinite(v).all():
-                raise InputError(f"{where}: {name} has NaN or inf at detection {int(np.argmin(np.isfinite(v)))}")
-            return v
-
-        r = column(range_m, "range_m")
-        a = column(azimuth_rad, "azimuth_rad")
-        q = column(rcs_dbsm, "rcs_dbsm", allow_nan=True)
-        d = None if doppler_mps is None else column(doppler_mps, "doppler_mps", allow_nan=True)
+        t = checked_stamp(f"scan {k}", stamp, self._stamps.last() if len(self._stamps) else None)
+        r = _column(k, range_m, "range_m")
+        a = _column(k, azimuth_rad, "azimuth_rad")
+        q = _column(k, rcs_dbsm, "rcs_dbsm", allow_nan=True)
+        d = None if doppler_mps is None else _column(k, doppler_mps, "doppler_mps", allow_nan=True)
+        w = None if weights is None else _column(k, weights, "weights")
         n = len(r)
-        lengths = {"azimuth_rad": len(a), "rcs_dbsm": len(q)}
-        if d is not None:
-            lengths["doppler_mps"] = len(d)
-        w = np.ones(n)
-        if weights is not None:
-            w = column(weights, "weights")
-            lengths["weights"] = len(w)
-        bad = {name: m for name, m in lengths.items() if m != n}
-        if bad:
-            raise InputError(f"{where}: range_m has {n} values but " + ", ".join(f"{k2} has {m}" for k2, m in bad.items()))
-        if np.any(r < 0):
-            raise InputError(f"{where}: range_m is negative at detection {int(np.argmax(r < 0))}")
-        if weights is not None and np.any((w < 0) | (w > 1)):
-            raise InputError(f"{where}: weights must be in [0, 1] (detection {int(np.argmax((w < 0) | (w > 1)))})")
+        if len(a) != n or len(q) != n or (d is not None and len(d) != n) or (w is not None and len(w) != n):
+            lengths = {"azimuth_rad": a, "rcs_dbsm": q, "doppler_mps": d, "weights": w}
+            raise InputError(f"scan {k}: range_m has {n} values but " + ", ".join(
+                f"{name} has {len(v)}" for name, v in lengths.items() if v is not None and len(v) != n))
+        if n and r.min() < 0:
+            raise InputError(f"scan {k}: range_m is negative at detection {int(np.argmax(r < 0))}")
+        if w is None:
+            w = np.ones(n)
+        elif n and (w.min() < 0 or w.max() > 1):
+            raise InputError(f"scan {k}: weights must be in [0, 1] (detection {int(np.argmax((w < 0) | (w > 1)))})")
         odo = None
         if odometry_xyt is not None:
-            odo = column(odometry_xyt, "odometry_xyt")
+            odo = _column(k, odometry_xyt, "odometry_xyt")
             if odo.shape != (3,):
-                raise InputError(f"{where}: odometry_xyt must be 3 numbers, got {odo.size}")
+                raise InputError(f"scan {k}: odometry_xyt must be 3 numbers, got {odo.size}")
         if self._has_odo and odo is None:
-            raise InputError(f"{where}: odometry_xyt missing (the run started with odometry on every scan)")
+            raise InputError(f"scan {k}: odometry_xyt missing (the run started with odometry on every scan)")
         if self._has_odo is False:
             odo = None  # decided by the first scan
         return t, r, a, q, d, odo, w
 
-    def _robot_points(self, r: np.ndarray, a: np.ndarray, sensor_xy: np.ndarray | None = None
+    def _robot_points(self, r: np.ndarray, a: np.ndarray, sensor_xy: np.ndarray | None = None,
+                      polar: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
                       ) -> tuple[np.ndarray, np.ndarray]:
         """Detections in the robot frame with their covariances (``frontends.scan.Scan.from_polar``'s maths,
-        also for fewer than two detections); ``sensor_xy (N,2)``: ``r (cos a, sin a)`` when already computed."""
+        also for fewer than two detections); ``sensor_xy (N,2)``: ``r (cos a, sin a)`` and ``polar``: (azimuth
+        sigma, cos a, sin a) when already computed."""
         m = self.mount_xyt
         c, s = np.cos(m[2]), np.sin(m[2])  # as se2.transform_points: the same numbers as the batch code
         if sensor_xy is None:
@@ -757,7 +769,8 @@ class TunnelRadarSlam:
         pts = np.empty((len(r), 2))
         pts[:, 0] = m[0] + c * x - s * y
         pts[:, 1] = m[1] + s * x + c * y
-        cov = self._mount_rot @ self.sensor.point_covariances(r, a) @ self._mount_rot.T
+        sensor_cov = self.sensor.point_covariances(r, a) if polar is None else self.sensor._covariances(r, *polar)
+        cov = self._mount_rot @ sensor_cov @ self._mount_rot.T
         return pts, cov
 
     def _robot_points_in_view(self, points_xy: np.ndarray) -> np.ndarray:
