@@ -58,14 +58,30 @@ class RadarSensorModel:
         deg = np.abs(np.degrees(np.asarray(azimuth, dtype=float)))
         return np.radians(np.interp(deg, *self._sigma_table))
 
+    @cached_property
+    def _range_bands(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """``range_limits_deg`` as band edges ``[0, upper_1, ...]`` and the range of each interval of
+        ``np.searchsorted(edges, deg)`` (``deg <= 0`` and beyond the last band: ``max_range``); None when the
+        uppers do not increase from > 0 (then :meth:`max_range_at` applies the bands one by one)."""
+        uppers = [upper for upper, _ in self.range_limits_deg]
+        if not uppers or not all(b > a for a, b in zip([0.0] + uppers, uppers)):
+            return None
+        ranges = [self.max_range] + [min(rng, self.max_range) for _, rng in self.range_limits_deg] + [self.max_range]
+        return np.array([0.0] + uppers), np.array(ranges)
+
     def max_range_at(self, azimuth: np.ndarray) -> np.ndarray:
-        """Maximum detection range (m) at ``azimuth`` (rad); 0 outside the field of view."""
+        """Maximum detection range (m) at ``azimuth`` (rad); 0 outside the field of view. The range of the band
+        ``(previous upper, upper]`` of ``range_limits_deg`` holding ``|azimuth|``, else ``max_range``."""
         deg = np.abs(np.degrees(np.asarray(azimuth, dtype=float)))
-        out = np.full(deg.shape, self.max_range)
-        lower = 0.0
-        for upper, rng in self.range_limits_deg:
-            out = np.where((deg > lower) & (deg <= upper), min(rng, self.max_range), out)
-            lower = upper
+        bands = self._range_bands
+        if bands is not None:  # one lookup per detection (NaN sorts last: max_range, then 0 below)
+            out = bands[1][np.searchsorted(bands[0], deg)]
+        else:
+            out = np.full(deg.shape, self.max_range)
+            lower = 0.0
+            for upper, rng in self.range_limits_deg:
+                out = np.where((deg > lower) & (deg <= upper), min(rng, self.max_range), out)
+                lower = upper
         return np.where(deg <= self.fov_deg / 2.0, out, 0.0)
 
     def in_view(self, ranges: np.ndarray, azimuth: np.ndarray) -> np.ndarray:

@@ -192,14 +192,11 @@ def _shadowed_one_scan(r: np.ndarray, a: np.ndarray, rcs: np.ndarray, azimuth_si
     """:func:`frontends.multipath.shadowed_by_stronger` for the detections of one scan, as one (N,N) comparison
     instead of its 16 shifted passes (the same pairs: neighbours up to ``max_neighbours`` apart in azimuth order;
     ``tests/test_slam_tunnel_online.py`` checks the masks are equal). Per call it is the hot path of ``add_scan``."""
-    q = np.where(np.isnan(rcs), -np.inf, rcs)
     gate = np.minimum(cfg.sigmas * np.sqrt(2.0) * np.asarray(azimuth_sigma, dtype=float), np.radians(cfg.window_deg))
-    order = np.argsort(a, kind="stable")
-    shadowed = np.zeros(len(order), dtype=bool)
-    _shadow_kernel()(r[order], a[order], q[order], gate[order], float(cfg.margin), float(cfg.rcs_db),
-                     int(max_neighbours), shadowed)
-    out = np.zeros(len(order), dtype=bool)
-    out[order] = shadowed
+    out = np.zeros(len(r), dtype=bool)
+    _shadow_kernel()(np.ascontiguousarray(r, dtype=float), np.ascontiguousarray(a, dtype=float),
+                     np.ascontiguousarray(rcs, dtype=float), gate, float(cfg.margin), float(cfg.rcs_db),
+                     int(max_neighbours), out)
     return out
 
 
@@ -208,22 +205,29 @@ _SHADOW = None
 
 def _shadow_kernel():
     """The compiled pair test of :func:`_shadowed_one_scan` (numba, cached on disk by ``fgslam._numba``): in
-    azimuth order, detection ``i`` is shadowed when one of its neighbours ``j`` (``1 <= |i - j| <=
-    max_neighbours``) has ``|a_j - a_i| < gate_i``, ``r_j < r_i - margin`` and ``q_j >= q_i - rcs_db`` -- the
-    comparisons of the former (N,N) numpy expression, element by element (so the same mask), without its
-    ~15 temporaries per scan."""
+    azimuth order (a stable sort, as numpy's ``kind="stable"``), detection ``i`` is shadowed when one of its
+    neighbours ``j`` (``1 <= |i - j| <= max_neighbours``) has ``|a_j - a_i| < gate_i``, ``r_j < r_i - margin`` and
+    ``q_j >= q_i - rcs_db`` (``q`` = RCS, NaN as −inf) -- the comparisons of the former (N,N) numpy expression,
+    element by element (so the same mask), without its ~15 temporaries per scan; the sort, the gathers and the
+    scatter back to scan order are in the kernel too (one call per scan)."""
     global _SHADOW
     if _SHADOW is None:
         from fgslam._numba import numba
 
         @numba.njit(cache=True, nogil=True)
-        def shadowed(r_o, a_o, q_o, g_o, margin, rcs_db, max_neighbours, out):
-            n = len(r_o)
+        def shadowed(r, a, rcs, gate, margin, rcs_db, max_neighbours, out):
+            n = len(r)
+            order = np.argsort(a, kind="mergesort")
+            r_o, a_o, q_o, g_o = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+            for i in range(n):
+                k = order[i]
+                r_o[i], a_o[i], g_o[i] = r[k], a[k], gate[k]
+                q_o[i] = -np.inf if np.isnan(rcs[k]) else rcs[k]
             for i in range(n):
                 for j in range(max(i - max_neighbours, 0), min(i + max_neighbours, n - 1) + 1):
                     if (j != i and abs(a_o[j] - a_o[i]) < g_o[i] and r_o[j] < r_o[i] - margin
                             and q_o[j] >= q_o[i] - rcs_db):
-                        out[i] = True
+                        out[order[i]] = True
                         break
 
         _SHADOW = shadowed
@@ -808,24 +812,25 @@ class TunnelRadarSlam:
 
     def _frame_scan(self, s0: int, rel: np.ndarray) -> Scan | None:
         """The buffered scans motion-compensated into the robot frame of scan ``s0`` as one scan; None with fewer
-        than ``min_points`` weighted points."""
-        pts, covs, ws = [], [], []
-        for i, sc in enumerate(self._buffer):
-            keep = np.flatnonzero(sc.weights_match > 0)
-            if not len(keep):
-                continue
-            p = rel[i]
-            c, s = math.cos(p[2]), math.sin(p[2])
-            q = sc.points_xy[keep]
-            pts.append(np.column_stack([p[0] + c * q[:, 0] - s * q[:, 1], p[1] + s * q[:, 0] + c * q[:, 1]]))
-            R = np.array([[c, -s], [s, c]])
-            covs.append(R @ sc.cov_xy[keep] @ R.T)
-            ws.append(sc.weights_match[keep])
-        n = sum(len(w) for w in ws)
-        if n < max(self.config.matching.min_points, 2):
+        than ``min_points`` weighted points. All scans at once: each point with the (cos, sin) of its own scan,
+        the same element-wise operations (and per-point 2x2 products) as one scan at a time."""
+        buf = self._buffer
+        w_all = np.concatenate([sc.weights_match for sc in buf])
+        keep = np.flatnonzero(w_all > 0)
+        if len(keep) < max(self.config.matching.min_points, 2):
             return None
-        return Scan(np.concatenate(pts), weights=np.concatenate(ws), cov_xy=np.concatenate(covs),
-                    stamp=float(self._stamps[s0]))
+        scan_of = np.repeat(np.arange(len(buf)), [len(sc.weights_match) for sc in buf])[keep]
+        q = np.concatenate([sc.points_xy for sc in buf])[keep]
+        cov = np.concatenate([sc.cov_xy for sc in buf])[keep]
+        cs = np.array([[math.cos(p[2]), math.sin(p[2])] for p in rel[: len(buf)].tolist()])
+        c, s = cs[scan_of, 0], cs[scan_of, 1]
+        x0, y0 = rel[scan_of, 0], rel[scan_of, 1]
+        pts = np.empty((len(keep), 2))
+        pts[:, 0] = x0 + c * q[:, 0] - s * q[:, 1]
+        pts[:, 1] = y0 + s * q[:, 0] + c * q[:, 1]
+        R = np.empty((len(keep), 2, 2))
+        R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1] = c, -s, s, c
+        return Scan(pts, weights=w_all[keep], cov_xy=R @ cov @ R.transpose(0, 2, 1), stamp=float(self._stamps[s0]))
 
     def _process_frame(self) -> int:
         cfg = self.config
