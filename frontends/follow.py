@@ -19,6 +19,7 @@ Only the detections and robot poses of the scans themselves are used (no labels,
 from __future__ import annotations
 
 from collections import deque
+from itertools import accumulate
 from dataclasses import dataclass
 
 import numpy as np
@@ -134,9 +135,7 @@ def _lag_votes(points_xy, cov_xy, old, rel_xyt, gate_sigmas, in_view):
         view = np.ones((n_lag, n), dtype=bool)
     else:  # elementwise, so one call for all lags gives the same mask
         view = np.asarray(in_view(world.reshape(-1, 2)), dtype=bool).reshape(n_lag, n)
-    starts = np.zeros(n_lag + 1, dtype=np.int64)
-    starts[1:] = [len(p) for p, _ in old]
-    np.cumsum(starts, out=starts)
+    starts = np.array([0, *accumulate(len(p) for p, _ in old)], dtype=np.int64)
     if starts[-1]:
         old_pts = np.concatenate([p for p, _ in old])
         old_cov = np.concatenate([cv for _, cv in old])
