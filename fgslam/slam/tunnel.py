@@ -533,7 +533,8 @@ class _Growing:
             self._a = grown
 
     def append(self, row) -> None:
-        self._reserve(self._n + 1)
+        if self._n == len(self._a):
+            self._reserve(self._n + 1)
         self._a[self._n] = row
         self._n += 1
 
@@ -569,6 +570,9 @@ def _odometry_covariance(d: np.ndarray, cfg: OdometryConfig, steps: int = 1) -> 
     return np.diag([sx**2, steps * cfg.sigma_y**2, steps * cfg.sigma_theta**2])
 
 
+_MIN, _MAX = np.minimum.reduce, np.maximum.reduce  # the ufunc reductions, without the method wrappers
+
+
 def _column(k: int, x, name: str, allow_nan: bool = False) -> np.ndarray:
     """One ``add_scan`` input as a flat float array (a float64 array is used as it is, not copied), else an
     :class:`InputError` naming scan ``k`` and the first bad detection."""
@@ -576,8 +580,7 @@ def _column(k: int, x, name: str, allow_nan: bool = False) -> np.ndarray:
         v = np.asarray(x, dtype=float).ravel()
     except (TypeError, ValueError):
         raise InputError(f"scan {k}: {name} must be numbers") from None
-    # the sum of finite numbers is finite unless it overflows: the exact per-element test only then
-    if not allow_nan and not (math.isfinite(v.sum()) or np.isfinite(v).all()):
+    if not allow_nan and not np.isfinite(v).all():
         raise InputError(f"scan {k}: {name} has NaN or inf at detection {int(np.argmin(np.isfinite(v)))}")
     return v
 
@@ -741,11 +744,11 @@ class TunnelRadarSlam:
             lengths = {"azimuth_rad": a, "rcs_dbsm": q, "doppler_mps": d, "weights": w}
             raise InputError(f"scan {k}: range_m has {n} values but " + ", ".join(
                 f"{name} has {len(v)}" for name, v in lengths.items() if v is not None and len(v) != n))
-        if n and r.min() < 0:
+        if n and _MIN(r) < 0:
             raise InputError(f"scan {k}: range_m is negative at detection {int(np.argmax(r < 0))}")
         if w is None:
             w = np.ones(n)
-        elif n and (w.min() < 0 or w.max() > 1):
+        elif n and (_MIN(w) < 0 or _MAX(w) > 1):
             raise InputError(f"scan {k}: weights must be in [0, 1] (detection {int(np.argmax((w < 0) | (w > 1)))})")
         odo = None
         if odometry_xyt is not None:
@@ -1002,13 +1005,20 @@ class TunnelRadarSlam:
     def _scan_pose(self, s: int) -> np.ndarray:
         """Current estimate of scan ``s``: its keyframe (the last one at or before it, or the start) composed
         with the scaled odometry / constant velocity since that keyframe."""
-        if self._keys and self._keys[-1] <= s:
-            base, b = self._keys_xyt[-1], self._keys[-1]
+        n_keys = len(self._keys)
+        if n_keys and self._keys._a[n_keys - 1] <= s:
+            base, b = self._keys_xyt._a[n_keys - 1], int(self._keys._a[n_keys - 1])
         else:
             base, b = self._start, 0
         if self.uses_odometry:
-            d = _between1(self._odo[b], self._odo[s])
-            d[:2] *= self._scale
+            if not 0 <= s < len(self._odo):
+                raise IndexError(f"scan {s} has no odometry")
+            # _between1 of the two odometry poses, its translation times the scale, on Python floats (one call
+            # per scan)
+            (ax, ay, at), (bx, by, bt) = self._odo._a[b].tolist(), self._odo._a[s].tolist()
+            c, sn = math.cos(at), math.sin(at)
+            dx, dy = bx - ax, by - ay
+            d = ((c * dx + sn * dy) * self._scale, (-sn * dx + c * dy) * self._scale, _wrap1(bt - at))
         else:
             d = np.array([self._kf.velocity * (self._stamps[s] - self._stamps[b]), 0.0, 0.0])
         return _compose1(base, d)
