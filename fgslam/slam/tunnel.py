@@ -498,13 +498,6 @@ def _compose1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
                      _wrap1(a[2] + b[2])])
 
 
-def _between1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a⁻¹ ⊕ b`` for two single poses."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    return np.array([c * dx + s * dy, -s * dx + c * dy, _wrap1(b[2] - a[2])])
-
-
 class _Growing:
     """Values appended one scan at a time into one array whose capacity doubles when full: a few bytes per
     value, instead of one numpy array (~100 bytes of overhead) per scan. Indexing reads the filled part."""
@@ -1013,8 +1006,8 @@ class TunnelRadarSlam:
         if self.uses_odometry:
             if not 0 <= s < len(self._odo):
                 raise IndexError(f"scan {s} has no odometry")
-            # _between1 of the two odometry poses, its translation times the scale, on Python floats (one call
-            # per scan)
+            # a⁻¹ ⊕ b of the two odometry poses (math.cos/sin, as _compose1), its translation times the scale, on
+            # Python floats (one call per scan)
             (ax, ay, at), (bx, by, bt) = self._odo._a[b].tolist(), self._odo._a[s].tolist()
             c, sn = math.cos(at), math.sin(at)
             dx, dy = bx - ax, by - ay
