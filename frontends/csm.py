@@ -940,11 +940,11 @@ def _member_pose_cov(table: LookupTable) -> np.ndarray:
     _, nearest = cKDTree(pts[anchor]).query(pts[sel])
     j = anchor[nearest]
     resid = pts[sel] - pts[j]
-    m2, lin, nrm, var_n, inv = _residual_terms(table, st, resid, j)
-    kf, inl = _variance_factor(m2, lin, np.ones(len(sel)))
+    _, m2, scaled, lin, per_point, g = _point_terms(table, st, pts[sel], np.zeros(3), j, resid)
+    kf, inl = _variance_factor(m2, lin, np.ones(len(sel)), scaled)
     # weighted least squares per member against the anchor: residual = J delta_m
-    g = _point_gradient(pts[sel], np.zeros(3), lin, nrm, var_n, inv, resid) * inl[:, None]
-    per_point = _point_information(pts[sel], np.zeros(3), lin, nrm, var_n, inv, st.normal_var[j]) * inl[:, None, None]
+    g = g * inl[:, None]
+    per_point = per_point * inl[:, None, None]
     member = inverse[sel]
     h = np.zeros((n_members, 3, 3))
     np.add.at(h, member, per_point)
@@ -990,83 +990,45 @@ def _members_averaged(table: LookupTable, jitter: np.ndarray, factor: float) -> 
     return 1.0 + (len(labels) - 1) * s2 / (s2 + d2)
 
 
-def _residual_terms(table: LookupTable, st: "_Structure", resid: np.ndarray, j: np.ndarray):
-    """Squared Mahalanobis residuals against reference points ``j`` (1 dof across a line, 2 dof elsewhere)."""
-    cov = table.point_cov[j]
-    lin = st.linear[j]
-    nrm = st.normals[j]
-    cxx, cxy, cyy = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
-    var_n = nrm[:, 0] ** 2 * cxx + 2.0 * nrm[:, 0] * nrm[:, 1] * cxy + nrm[:, 1] ** 2 * cyy
-    det = cxx * cyy - cxy**2
-    inv = np.empty_like(cov)
-    inv[:, 0, 0], inv[:, 1, 1] = cyy / det, cxx / det
-    inv[:, 0, 1] = inv[:, 1, 0] = -cxy / det
-    rx, ry = resid[:, 0], resid[:, 1]
-    m2_iso = inv[:, 0, 0] * rx * rx + 2.0 * inv[:, 0, 1] * rx * ry + inv[:, 1, 1] * ry * ry
-    m2 = np.where(lin, (nrm[:, 0] * rx + nrm[:, 1] * ry) ** 2 / var_n, m2_iso)
-    return m2, lin, nrm, var_n, inv
+def _point_terms(table: LookupTable, st: "_Structure", q: np.ndarray, pose: np.ndarray, j: np.ndarray,
+                 resid: np.ndarray | None = None):
+    """Per scan point ``q (n,2)`` (reference frame, about ``pose (3,)``) against reference point ``j (n,)``, in one
+    compiled pass (``_csm_kernels.point_terms``). Returns ``(resid (n,2), m2 (n,), scaled (n,), lin (n,), info
+    (n,3,3), grad (n,3))``:
 
-
-def _line_residuals(table: LookupTable, st: "_Structure", q: np.ndarray, j: np.ndarray) -> np.ndarray:
-    """Residuals of points ``q`` to their reference point ``j``, or, where ``j`` lies on a line, to the line (its
-    neighbourhood's centroid): the nearest of many noisy wall points is closer than the wall, which would make the
-    residual scale look smaller than it is."""
-    return q - np.where(st.linear[j][:, None], st.centres[j], table.points_xy[j])
-
-
-def _variance_factor(m2: np.ndarray, lin: np.ndarray, w: np.ndarray) -> tuple[float, np.ndarray]:
-    """Robust a-posteriori variance factor of squared residuals ``m2`` (1 dof where ``lin``, else 2) and the
-    inlier mask: mean per dof over the residuals inside the ``_GATE_PROB`` gate at the current factor, corrected
-    for that truncation, iterated from the median."""
-    gate = np.where(lin, _GATE[1], _GATE[2])
-    per_dof = np.where(lin, _TRUNCATED_MEAN[1], 2 * _TRUNCATED_MEAN[2])
-    k = max(_weighted_median(m2 / np.where(lin, _MEDIAN[1], _MEDIAN[2]), w), 1e-6)
-    inl = m2 < gate * k
-    for _ in range(20):
-        inl = m2 < gate * k
-        if not inl.any():
-            break
-        k_new = float(np.sum(w[inl] * m2[inl]) / np.sum(w[inl] * per_dof[inl]))
-        done = abs(k_new - k) <= 1e-3 * k
-        k = k_new
-        if done:
-            break
-    return k, m2 < gate * k
-
-
-def _point_information(q, pose, lin, nrm, var_n, inv, tilt_var) -> np.ndarray:
-    """Per-point Gauss-Newton information ``(n,3,3)``: ``J^T C^-1 J`` (2 dof) or ``J^T n n^T J / var_n`` (line),
-    with ``J = [I, dR/dtheta p]`` (``dR/dtheta p = (-(q_y - t_y), q_x - t_x)``), written out per element.
-
-    A fitted normal is tilted by noise (variance ``tilt_var``), which alone would lend a wall information along
-    itself (``E[n n^T] = n n^T + tilt_var t t^T``): that expected part is subtracted, so a straight corridor's
-    along-track information sums to about zero instead of to the normals' noise.
+    - ``resid``: as given, else to the reference point, or, where ``j`` lies on a line, to the line (its
+      neighbourhood's centroid): the nearest of many noisy wall points is closer than the wall, which would make
+      the residual scale look smaller than it is;
+    - ``m2``: squared Mahalanobis residual against ``C_j`` (1 dof across a line: ``(n . r)^2 / var_n``,
+      ``var_n = n^T C_j n``; 2 dof elsewhere: ``r^T C_j^-1 r``); ``scaled``: ``m2`` over its chi-square median
+      (``_MEDIAN``); ``lin``: whether ``j`` is a line point;
+    - ``info``: Gauss-Newton information ``J^T C^-1 J`` (2 dof) or ``J^T n n^T J / var_n`` (line), with
+      ``J = [I, dR/dtheta p]`` (``dR/dtheta p = (-(q_y - t_y), q_x - t_x)``). A fitted normal is tilted by noise
+      (variance ``st.normal_var[j]``), which alone would lend a wall information along itself
+      (``E[n n^T] = n n^T + tilt_var t t^T``): that expected part is subtracted, so a straight corridor's
+      along-track information sums to about zero instead of to the normals' noise;
+    - ``grad``: ``J^T C^-1 r`` (2 dof) or ``J^T n (n . r) / var_n`` (line).
     """
-    a, b = -(q[:, 1] - pose[1]), q[:, 0] - pose[0]
-    p_, q_, r_ = inv[:, 0, 0], inv[:, 0, 1], inv[:, 1, 1]
-    iso = np.empty((len(q), 3, 3))
-    iso[:, 0, 0], iso[:, 0, 1], iso[:, 1, 1] = p_, q_, r_
-    iso[:, 0, 2] = p_ * a + q_ * b
-    iso[:, 1, 2] = q_ * a + r_ * b
-    iso[:, 2, 2] = p_ * a * a + 2.0 * q_ * a * b + r_ * b * b
-    jn = np.stack([nrm[:, 0], nrm[:, 1], nrm[:, 0] * a + nrm[:, 1] * b], axis=1)
-    jt = np.stack([-nrm[:, 1], nrm[:, 0], -nrm[:, 1] * a + nrm[:, 0] * b], axis=1)
-    line = (jn[:, :, None] * jn[:, None, :] - tilt_var[:, None, None] * jt[:, :, None] * jt[:, None, :])
-    line /= var_n[:, None, None]
-    out = np.where(lin[:, None, None], line, iso)
-    out[:, 1, 0], out[:, 2, 0], out[:, 2, 1] = out[:, 0, 1], out[:, 0, 2], out[:, 1, 2]
-    return out
+    n = len(q)
+    to_lines = resid is None
+    resid = np.empty((n, 2)) if to_lines else resid
+    m2, scaled, lin = np.empty(n), np.empty(n), np.empty(n, bool)
+    info, grad = np.empty((n, 3, 3)), np.empty((n, 3))
+    _kernels().point_terms(q, np.asarray(pose, dtype=float), resid, j, to_lines, table.points_xy, st.centres,
+                           st.linear, st.normals, st.normal_var, table.point_cov, _MEDIAN[1], _MEDIAN[2], m2, scaled,
+                           lin, info, grad)
+    return resid, m2, scaled, lin, info, grad
 
 
-def _point_gradient(q, pose, lin, nrm, var_n, inv, resid) -> np.ndarray:
-    """Per-point ``J^T C^-1 r`` ``(n,3)`` (2 dof) or ``J^T n (n . r) / var_n`` (line)."""
-    a, b = -(q[:, 1] - pose[1]), q[:, 0] - pose[0]
-    ux = inv[:, 0, 0] * resid[:, 0] + inv[:, 0, 1] * resid[:, 1]
-    uy = inv[:, 0, 1] * resid[:, 0] + inv[:, 1, 1] * resid[:, 1]
-    iso = np.stack([ux, uy, a * ux + b * uy], axis=1)
-    rn = (nrm[:, 0] * resid[:, 0] + nrm[:, 1] * resid[:, 1]) / var_n
-    line = np.stack([nrm[:, 0], nrm[:, 1], nrm[:, 0] * a + nrm[:, 1] * b], axis=1) * rn[:, None]
-    return np.where(lin[:, None], line, iso)
+def _variance_factor(m2: np.ndarray, lin: np.ndarray, w: np.ndarray, scaled: np.ndarray) -> tuple[float, np.ndarray]:
+    """Robust a-posteriori variance factor of squared residuals ``m2`` (1 dof where ``lin``, else 2; ``scaled``:
+    over their chi-square medians, from ``_point_terms``) and the inlier mask: mean per dof over the residuals
+    inside the ``_GATE_PROB`` gate at the current factor, corrected for that truncation, iterated from the
+    ``w``-weighted median of ``scaled`` (compiled after the sort: ``_csm_kernels.variance_factor``)."""
+    inl = np.empty(len(m2), bool)
+    k = _kernels().variance_factor(m2, lin, w, scaled, np.argsort(scaled), _GATE[1], _GATE[2], _TRUNCATED_MEAN[1],
+                                   2 * _TRUNCATED_MEAN[2], inl)
+    return float(k), inl
 
 
 def _grid_sd(ka, kx, ky, s, temp) -> np.ndarray:
@@ -1133,12 +1095,10 @@ def _calibration(table: LookupTable, points_xy: np.ndarray, w: np.ndarray, pose:
     for it in range(iterations + 1):
         q = se2.transform_points(pose, points_xy)
         _, j = st.tree.query(q)
-        resid = _line_residuals(table, st, q, j)
-        m2, lin, nrm, var_n, inv = _residual_terms(table, st, resid, j)
-        k, inl = _variance_factor(m2, lin, w)
+        _, m2, scaled, lin, per_point, grad = _point_terms(table, st, q, pose, j)
+        k, inl = _variance_factor(m2, lin, w, scaled)
         use = w * inl
-        per_point = _point_information(q, pose, lin, nrm, var_n, inv, st.normal_var[j])
-        g = _point_gradient(q, pose, lin, nrm, var_n, inv, resid) * use[:, None]
+        g = grad * use[:, None]
         h = np.einsum("n,nij->ij", use, per_point)
         if it == iterations or not inl.any():
             info = np.einsum("n,nij->ij", use * st.supported[j], per_point)
@@ -1174,12 +1134,6 @@ def _patch_labels(cell: np.ndarray) -> np.ndarray:
     c = cell - cell.min(axis=0)
     _, labels = np.unique(c[:, 0] * (int(c[:, 1].max()) + 1) + c[:, 1], return_inverse=True)
     return labels.reshape(-1)
-
-
-def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
-    order = np.argsort(x)
-    cw = np.cumsum(w[order])
-    return float(x[order][np.searchsorted(cw, 0.5 * cw[-1])])
 
 
 def _geometric_degeneracy(cov: np.ndarray, info: np.ndarray | None, scale: np.ndarray, min_ratio: float,
@@ -1343,85 +1297,11 @@ def _greedy_lower_bound(prob, depth, a, kx, ky, bound, n_start: int = 4) -> tupl
     return float(_score_nodes(prob, 0, ca, cx, cy).max()), evaluated
 
 
-# ----------------------------------------------------------------------------------------------------------------
-# Compiled kernels (numba, cached on disk by fgslam._numba). Each writes out, element by element, the same float
-# operations in the same order as the numpy expression it replaced (no fastmath: no reassociation, no fused
-# multiply-add), so the results are bit-identical; tests/test_csm_speed.py checks them against those expressions.
-# ----------------------------------------------------------------------------------------------------------------
-
-_KERNELS = None
+# Compiled kernels: frontends/_csm_kernels.py (numba, bit-identical to the numpy expressions they replaced).
 
 
 def _kernels():
-    """The compiled kernels (compiled or loaded from the cache on first use)."""
-    global _KERNELS
-    if _KERNELS is None:
-        from fgslam._numba import numba
+    """The compiled kernels (``frontends._csm_kernels``: compiled or loaded from the cache on first use)."""
+    from frontends import _csm_kernels
 
-        @numba.njit(cache=True, nogil=True)
-        def bilinear(grid, ox, oy, c, s, px, py, origin_x, origin_y, res, pad, row, height, out):
-            # gx = (ox + c px - s py - origin_x) / res - 0.5 + pad, clipped to the padded grid; bilinear weights
-            hi_x, hi_y = row - 2.0, height - 2.0
-            for m in range(out.shape[0]):
-                cm, sm, oxm, oym = c[m], s[m], ox[m], oy[m]
-                for i in range(out.shape[1]):
-                    gx = (oxm + cm * px[i] - sm * py[i] - origin_x) / res - 0.5 + pad
-                    gy = (oym + sm * px[i] + cm * py[i] - origin_y) / res - 0.5 + pad
-                    gx = min(max(gx, 0.0), hi_x)
-                    gy = min(max(gy, 0.0), hi_y)
-                    fx, fy = math.floor(gx), math.floor(gy)
-                    tx, ty = gx - fx, gy - fy
-                    i00 = int(fy) * row + int(fx)
-                    out[m, i] = (np.float64(grid[i00]) * (1 - tx) * (1 - ty) + np.float64(grid[i00 + 1]) * tx * (1 - ty)
-                                 + np.float64(grid[i00 + row]) * (1 - tx) * ty
-                                 + np.float64(grid[i00 + row + 1]) * tx * ty)
-
-        @numba.njit(cache=True, nogil=True)
-        def stamp(grid, width, height, cx, cy, radius, px, py, a, b, d, lo_x, lo_y, res, floor):
-            # grid[cell] = max(grid[cell], -0.5 * d^T C^-1 d) over each point's (2 r + 1)^2 stamp, above the floor.
-            # Per row only the columns near the ellipse m2 < -2 floor are tried (its exact chord, widened by two
-            # cells: rounding moves a chord end by far less); each is still tested with the full expression.
-            lim = -2.0 * floor
-            for j in range(len(cx)):
-                r = radius[j]
-                for oy in range(-r, r + 1):
-                    gy = cy[j] + oy
-                    if gy < 0 or gy >= height:
-                        continue
-                    dy = lo_y + (gy + 0.5) * res - py[j]
-                    disc = b[j] * b[j] * dy * dy - a[j] * (d[j] * dy * dy - lim)
-                    half = math.sqrt(disc) / a[j] if disc > 0.0 else 0.0
-                    mid = -b[j] * dy / a[j] + px[j] - lo_x
-                    x0 = max(cx[j] - r, 0, int(math.floor((mid - half) / res - 0.5)) - 2)
-                    x1 = min(cx[j] + r, width - 1, int(math.ceil((mid + half) / res - 0.5)) + 2)
-                    for gx in range(x0, x1 + 1):
-                        dx = lo_x + (gx + 0.5) * res - px[j]
-                        val = -0.5 * (a[j] * dx * dx + 2.0 * b[j] * dx * dy + d[j] * dy * dy)
-                        k = gy * width + gx
-                        if val > floor and val > grid[k]:
-                            grid[k] = val
-
-        @numba.njit(cache=True, nogil=True)
-        def gather(grid, flat_base, a, shift, out):
-            # out[j, i] = grid[flat_base[a[j], i] + shift[j]] (float32 -> float64)
-            for j in range(out.shape[0]):
-                sh = shift[j]
-                for i in range(out.shape[1]):
-                    out[j, i] = grid[flat_base[a[j], i] + sh]
-
-        @numba.njit(cache=True, nogil=True)
-        def window(grid, base, shift, weights, out):
-            # out[a, m] = sum_i float64(grid[base[a, i] + shift[m]]) * weights[i], summed over i in order: the
-            # sums of np.einsum("bnm,n->bm", grid[base[:, :, None] + shift], weights) with more than one pose per
-            # angle (one product, one addition per point, no fused multiply-add; tests/test_csm_speed.py)
-            for a in range(out.shape[0]):
-                for m in range(out.shape[1]):
-                    out[a, m] = 0.0
-                for i in range(base.shape[1]):
-                    o, wi = base[a, i], weights[i]
-                    for m in range(out.shape[1]):
-                        out[a, m] += np.float64(grid[o + shift[m]]) * wi
-
-        _KERNELS = type("_Kernels", (), {"bilinear": staticmethod(bilinear), "stamp": staticmethod(stamp),
-                                         "gather": staticmethod(gather), "window": staticmethod(window)})
-    return _KERNELS
+    return _csm_kernels

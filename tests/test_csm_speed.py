@@ -216,3 +216,133 @@ def test_exhaustive_problem_keeps_level_zero_and_indices():
     assert len(full.levels) > 1 and len(exh.levels) == 1
     assert np.array_equal(exh.levels[0], full.levels[0]) and np.array_equal(exh.flat_base, full.flat_base)
     assert (exh.pad, exh.row, exh.height) == (full.pad, full.row, full.height)
+
+
+# -- self-calibration kernels: the former numpy functions of frontends/csm.py, kept here as the reference -------
+
+
+def _residual_terms_numpy(table, st, resid, j):
+    cov = table.point_cov[j]
+    lin = st.linear[j]
+    nrm = st.normals[j]
+    cxx, cxy, cyy = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
+    var_n = nrm[:, 0] ** 2 * cxx + 2.0 * nrm[:, 0] * nrm[:, 1] * cxy + nrm[:, 1] ** 2 * cyy
+    det = cxx * cyy - cxy**2
+    inv = np.empty_like(cov)
+    inv[:, 0, 0], inv[:, 1, 1] = cyy / det, cxx / det
+    inv[:, 0, 1] = inv[:, 1, 0] = -cxy / det
+    rx, ry = resid[:, 0], resid[:, 1]
+    m2_iso = inv[:, 0, 0] * rx * rx + 2.0 * inv[:, 0, 1] * rx * ry + inv[:, 1, 1] * ry * ry
+    m2 = np.where(lin, (nrm[:, 0] * rx + nrm[:, 1] * ry) ** 2 / var_n, m2_iso)
+    return m2, lin, nrm, var_n, inv
+
+
+def _weighted_median_numpy(x, w):
+    order = np.argsort(x)
+    cw = np.cumsum(w[order])
+    return float(x[order][np.searchsorted(cw, 0.5 * cw[-1])])
+
+
+def _variance_factor_numpy(m2, lin, w):
+    gate = np.where(lin, csm._GATE[1], csm._GATE[2])
+    per_dof = np.where(lin, csm._TRUNCATED_MEAN[1], 2 * csm._TRUNCATED_MEAN[2])
+    k = max(_weighted_median_numpy(m2 / np.where(lin, csm._MEDIAN[1], csm._MEDIAN[2]), w), 1e-6)
+    for _ in range(20):
+        inl = m2 < gate * k
+        if not inl.any():
+            break
+        k_new = float(np.sum(w[inl] * m2[inl]) / np.sum(w[inl] * per_dof[inl]))
+        done = abs(k_new - k) <= 1e-3 * k
+        k = k_new
+        if done:
+            break
+    return k, m2 < gate * k
+
+
+def _point_information_numpy(q, pose, lin, nrm, var_n, inv, tilt_var):
+    a, b = -(q[:, 1] - pose[1]), q[:, 0] - pose[0]
+    p_, q_, r_ = inv[:, 0, 0], inv[:, 0, 1], inv[:, 1, 1]
+    iso = np.empty((len(q), 3, 3))
+    iso[:, 0, 0], iso[:, 0, 1], iso[:, 1, 1] = p_, q_, r_
+    iso[:, 0, 2] = p_ * a + q_ * b
+    iso[:, 1, 2] = q_ * a + r_ * b
+    iso[:, 2, 2] = p_ * a * a + 2.0 * q_ * a * b + r_ * b * b
+    jn = np.stack([nrm[:, 0], nrm[:, 1], nrm[:, 0] * a + nrm[:, 1] * b], axis=1)
+    jt = np.stack([-nrm[:, 1], nrm[:, 0], -nrm[:, 1] * a + nrm[:, 0] * b], axis=1)
+    line = (jn[:, :, None] * jn[:, None, :] - tilt_var[:, None, None] * jt[:, :, None] * jt[:, None, :])
+    line /= var_n[:, None, None]
+    out = np.where(lin[:, None, None], line, iso)
+    out[:, 1, 0], out[:, 2, 0], out[:, 2, 1] = out[:, 0, 1], out[:, 0, 2], out[:, 1, 2]
+    return out
+
+
+def _point_gradient_numpy(q, pose, lin, nrm, var_n, inv, resid):
+    a, b = -(q[:, 1] - pose[1]), q[:, 0] - pose[0]
+    ux = inv[:, 0, 0] * resid[:, 0] + inv[:, 0, 1] * resid[:, 1]
+    uy = inv[:, 0, 1] * resid[:, 0] + inv[:, 1, 1] * resid[:, 1]
+    iso = np.stack([ux, uy, a * ux + b * uy], axis=1)
+    rn = (nrm[:, 0] * resid[:, 0] + nrm[:, 1] * resid[:, 1]) / var_n
+    line = np.stack([nrm[:, 0], nrm[:, 1], nrm[:, 0] * a + nrm[:, 1] * b], axis=1) * rn[:, None]
+    return np.where(lin[:, None], line, iso)
+
+
+def _submap_table(rng, members: int):
+    """A laser-like submap of ``members`` scans (walls and posts) with anisotropic per-point covariances."""
+    scans = [laser_observe(structured_scene(0.005), rng.normal(0, [0.05, 0.05, 0.01]), rng, 0.02, n_points=400)
+             for _ in range(members)]
+    pts = np.concatenate([s.points_xy for s in scans])
+    a = rng.normal(size=(len(pts), 2, 2)) * rng.uniform(0.005, 0.05, (len(pts), 1, 1))
+    ids = np.repeat(np.arange(members), [len(s.points_xy) for s in scans])
+    return LookupTable.from_points(pts, LookupTableConfig(resolution=0.05, line_min_points=3),
+                                   a @ np.swapaxes(a, 1, 2), ids if members > 1 else None)
+
+
+@pytest.mark.parametrize("members", [1, 4])
+def test_point_terms_and_variance_factor_equal_numpy(members):
+    """``_point_terms`` and ``_variance_factor`` (compiled) against the former numpy functions, bit for bit, on
+    line and isolated reference points, residuals to the lines and given residuals, weighted and unit weights."""
+    rng = np.random.default_rng(20 + members)
+    table = _submap_table(rng, members)
+    st = table.structure()
+    assert st.linear.any() and not st.linear.all()
+    for trial in range(6):
+        n = int(rng.integers(1, 700))
+        pose = rng.normal(0, [0.2, 0.2, 0.05])
+        q = table.points_xy[rng.integers(0, table.n_points, n)] + rng.normal(0, 0.03, (n, 2)) * (trial + 1)
+        _, j = st.tree.query(q)
+        w = rng.uniform(0.1, 2.0, n) if trial % 2 else np.ones(n)
+        given = None if trial < 3 else rng.normal(0, 0.05, (n, 2))
+        resid, m2, scaled, lin, info, grad = csm._point_terms(table, st, q, pose, j, given)
+        want_resid = (q - np.where(st.linear[j][:, None], st.centres[j], table.points_xy[j])
+                      if given is None else given)
+        want = _residual_terms_numpy(table, st, want_resid, j)
+        assert np.array_equal(resid, want_resid)
+        assert np.array_equal(m2, want[0]) and np.array_equal(lin, want[1])
+        assert np.array_equal(scaled, want[0] / np.where(want[1], csm._MEDIAN[1], csm._MEDIAN[2]))
+        assert np.array_equal(info, _point_information_numpy(q, pose, *want[1:], st.normal_var[j]))
+        assert np.array_equal(grad, _point_gradient_numpy(q, pose, *want[1:], want_resid))
+        k, inl = csm._variance_factor(m2, lin, w, scaled)
+        k_want, inl_want = _variance_factor_numpy(m2, lin, w)
+        assert k == k_want and np.array_equal(inl, inl_want)
+
+
+def test_variance_factor_edge_cases_equal_numpy():
+    """One residual, every residual zero (the 1e-6 floor), ties, and heavy outliers."""
+    rng = np.random.default_rng(31)
+    cases = [np.array([0.7]), np.zeros(9), np.repeat([0.1, 3.0], 50), np.r_[rng.chisquare(1, 200), [1e6] * 40]]
+    for m2 in cases:
+        lin = rng.uniform(size=len(m2)) < 0.5
+        scaled = m2 / np.where(lin, csm._MEDIAN[1], csm._MEDIAN[2])
+        for w in (np.ones(len(m2)), rng.uniform(0.1, 3.0, len(m2))):
+            k, inl = csm._variance_factor(m2, lin, w, scaled)
+            k_want, inl_want = _variance_factor_numpy(m2, lin, w)
+            assert k == k_want and np.array_equal(inl, inl_want)
+
+
+def test_pairwise_sum_equals_numpy_sum():
+    """numpy's pairwise summation order, reproduced: lengths across the 8-accumulator blocks and the splits."""
+    rng = np.random.default_rng(32)
+    kern = csm._kernels()
+    for n in list(range(1, 300)) + [1023, 1024, 1025, 4096, 5000, 20000]:
+        a = rng.normal(size=n) * 10.0 ** rng.uniform(-6, 6, n)
+        assert kern._pairwise_sum(a, n) == np.sum(a)

@@ -1,0 +1,254 @@
+"""Compiled inner loops of the correlative matcher (``frontends.csm``; numba, cached on disk by ``fgslam._numba``).
+
+Each writes out, element by element, the same float operations in the same order as the numpy expression it
+replaced (no fastmath: no reassociation, no fused multiply-add), and every sum that numpy reduced pairwise
+(``np.sum`` of a 1-D array) is summed by ``_pairwise_sum`` in numpy's own order, so the results are
+bit-identical; tests/test_csm_speed.py checks each against those expressions. Imported only when a match runs
+(``csm._kernels()``), so importing the matcher does not import numba. Every kernel is a module-level
+``cache=True`` function (a jitted closure is never cached on disk).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from fgslam._numba import numba
+
+
+@numba.njit(cache=True, nogil=True)
+def bilinear(grid, ox, oy, c, s, px, py, origin_x, origin_y, res, pad, row, height, out):
+    # gx = (ox + c px - s py - origin_x) / res - 0.5 + pad, clipped to the padded grid; bilinear weights
+    hi_x, hi_y = row - 2.0, height - 2.0
+    for m in range(out.shape[0]):
+        cm, sm, oxm, oym = c[m], s[m], ox[m], oy[m]
+        for i in range(out.shape[1]):
+            gx = (oxm + cm * px[i] - sm * py[i] - origin_x) / res - 0.5 + pad
+            gy = (oym + sm * px[i] + cm * py[i] - origin_y) / res - 0.5 + pad
+            gx = min(max(gx, 0.0), hi_x)
+            gy = min(max(gy, 0.0), hi_y)
+            fx, fy = math.floor(gx), math.floor(gy)
+            tx, ty = gx - fx, gy - fy
+            i00 = int(fy) * row + int(fx)
+            out[m, i] = (np.float64(grid[i00]) * (1 - tx) * (1 - ty) + np.float64(grid[i00 + 1]) * tx * (1 - ty)
+                         + np.float64(grid[i00 + row]) * (1 - tx) * ty
+                         + np.float64(grid[i00 + row + 1]) * tx * ty)
+
+
+@numba.njit(cache=True, nogil=True)
+def stamp(grid, width, height, cx, cy, radius, px, py, a, b, d, lo_x, lo_y, res, floor):
+    # grid[cell] = max(grid[cell], -0.5 * d^T C^-1 d) over each point's (2 r + 1)^2 stamp, above the floor.
+    # Per row only the columns near the ellipse m2 < -2 floor are tried (its exact chord, widened by two
+    # cells: rounding moves a chord end by far less); each is still tested with the full expression.
+    lim = -2.0 * floor
+    for j in range(len(cx)):
+        r = radius[j]
+        for oy in range(-r, r + 1):
+            gy = cy[j] + oy
+            if gy < 0 or gy >= height:
+                continue
+            dy = lo_y + (gy + 0.5) * res - py[j]
+            disc = b[j] * b[j] * dy * dy - a[j] * (d[j] * dy * dy - lim)
+            half = math.sqrt(disc) / a[j] if disc > 0.0 else 0.0
+            mid = -b[j] * dy / a[j] + px[j] - lo_x
+            x0 = max(cx[j] - r, 0, int(math.floor((mid - half) / res - 0.5)) - 2)
+            x1 = min(cx[j] + r, width - 1, int(math.ceil((mid + half) / res - 0.5)) + 2)
+            for gx in range(x0, x1 + 1):
+                dx = lo_x + (gx + 0.5) * res - px[j]
+                val = -0.5 * (a[j] * dx * dx + 2.0 * b[j] * dx * dy + d[j] * dy * dy)
+                k = gy * width + gx
+                if val > floor and val > grid[k]:
+                    grid[k] = val
+
+
+@numba.njit(cache=True, nogil=True)
+def gather(grid, flat_base, a, shift, out):
+    # out[j, i] = grid[flat_base[a[j], i] + shift[j]] (float32 -> float64)
+    for j in range(out.shape[0]):
+        sh = shift[j]
+        for i in range(out.shape[1]):
+            out[j, i] = grid[flat_base[a[j], i] + sh]
+
+
+@numba.njit(cache=True, nogil=True)
+def window(grid, base, shift, weights, out):
+    # out[a, m] = sum_i float64(grid[base[a, i] + shift[m]]) * weights[i], summed over i in order: the
+    # sums of np.einsum("bnm,n->bm", grid[base[:, :, None] + shift], weights) with more than one pose per
+    # angle (one product, one addition per point, no fused multiply-add; tests/test_csm_speed.py)
+    for a in range(out.shape[0]):
+        for m in range(out.shape[1]):
+            out[a, m] = 0.0
+        for i in range(base.shape[1]):
+            o, wi = base[a, i], weights[i]
+            for m in range(out.shape[1]):
+                out[a, m] += np.float64(grid[o + shift[m]]) * wi
+
+
+# -- self-calibration (``csm._calibration``, ``csm._member_pose_cov``) -----------------------------------------
+
+
+@numba.njit(cache=True, nogil=True)
+def _pairwise_block(a, lo, n):
+    # numpy's pairwise_sum for n <= 128: 8 accumulators, combined as a tree, then the remainder in order
+    if n < 8:
+        res = -0.0
+        for i in range(n):
+            res += a[lo + i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - (n % 8):
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@numba.njit(cache=True, nogil=True)
+def _pairwise_sum(a, n):
+    """``np.sum(a[:n])`` of a contiguous float64 array in numpy's order: blocks of at most 128 elements, larger
+    ranges split in two at half the length rounded down to a multiple of 8 (evaluated with an explicit stack)."""
+    if n <= 128:
+        return 0.0 + _pairwise_block(a, 0, n)
+    seg_lo = np.empty(128, np.int64)
+    seg_n = np.empty(128, np.int64)
+    seg_done = np.zeros(128, np.bool_)
+    vals = np.empty(128)
+    top, nv = 0, 0
+    seg_lo[0], seg_n[0], seg_done[0] = 0, n, False
+    while top >= 0:
+        lo, m, done = seg_lo[top], seg_n[top], seg_done[top]
+        top -= 1
+        if m <= 128:
+            vals[nv] = _pairwise_block(a, lo, m)
+            nv += 1
+        elif done:
+            vals[nv - 2] = vals[nv - 2] + vals[nv - 1]
+            nv -= 1
+        else:
+            half = m // 2
+            half -= half % 8
+            top += 1
+            seg_lo[top], seg_n[top], seg_done[top] = lo, m, True
+            top += 1  # the right half is popped second, so its value lands after the left one's
+            seg_lo[top], seg_n[top], seg_done[top] = lo + half, m - half, False
+            top += 1
+            seg_lo[top], seg_n[top], seg_done[top] = lo, half, False
+    return 0.0 + vals[0]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def point_terms(q, pose, resid, j, to_lines, ref_xy, centres, linear, normals, normal_var, cov, med1, med2,
+                m2, scaled, lin, info, grad):
+    """Per scan point ``i`` against reference point ``j[i]`` (``csm._line_residuals``, ``_residual_terms``,
+    ``_point_information``, ``_point_gradient`` and the median's scaling in ``_variance_factor``, in one pass):
+
+    - ``to_lines``: ``resid[i] = q[i] - (centres[j] if linear[j] else ref_xy[j])`` is written; else ``resid`` is
+      read as given;
+    - ``m2[i]``: squared Mahalanobis residual, 1 dof across a line, 2 dof elsewhere; ``scaled[i] = m2[i] /
+      (med1 or med2)``; ``lin[i] = linear[j]``;
+    - ``info (n,3,3)``: Gauss-Newton information ``J^T C^-1 J`` (or the line's, minus the normal's tilt part);
+    - ``grad (n,3)``: ``J^T C^-1 r`` (or the line's), both with ``J = [I, dR/dtheta p]`` about ``pose``.
+    """
+    for i in range(len(j)):
+        jj = j[i]
+        is_line = linear[jj]
+        lin[i] = is_line
+        if to_lines:
+            if is_line:
+                resid[i, 0] = q[i, 0] - centres[jj, 0]
+                resid[i, 1] = q[i, 1] - centres[jj, 1]
+            else:
+                resid[i, 0] = q[i, 0] - ref_xy[jj, 0]
+                resid[i, 1] = q[i, 1] - ref_xy[jj, 1]
+        rx, ry = resid[i, 0], resid[i, 1]
+        cxx, cxy, cyy = cov[jj, 0, 0], cov[jj, 0, 1], cov[jj, 1, 1]
+        a = -(q[i, 1] - pose[1])
+        b = q[i, 0] - pose[0]
+        if is_line:
+            n0, n1 = normals[jj, 0], normals[jj, 1]
+            var_n = n0 * n0 * cxx + 2.0 * n0 * n1 * cxy + n1 * n1 * cyy
+            t = n0 * rx + n1 * ry
+            m2[i] = t * t / var_n
+            scaled[i] = m2[i] / med1
+            jn0, jn1, jn2 = n0, n1, n0 * a + n1 * b
+            jt0, jt1, jt2 = -n1, n0, -n1 * a + n0 * b
+            tv = normal_var[jj]
+            info[i, 0, 0] = (jn0 * jn0 - tv * jt0 * jt0) / var_n
+            info[i, 0, 1] = (jn0 * jn1 - tv * jt0 * jt1) / var_n
+            info[i, 0, 2] = (jn0 * jn2 - tv * jt0 * jt2) / var_n
+            info[i, 1, 1] = (jn1 * jn1 - tv * jt1 * jt1) / var_n
+            info[i, 1, 2] = (jn1 * jn2 - tv * jt1 * jt2) / var_n
+            info[i, 2, 2] = (jn2 * jn2 - tv * jt2 * jt2) / var_n
+            rn = t / var_n
+            grad[i, 0] = n0 * rn
+            grad[i, 1] = n1 * rn
+            grad[i, 2] = jn2 * rn
+        else:
+            det = cxx * cyy - cxy * cxy
+            p_, q_, r_ = cyy / det, -cxy / det, cxx / det
+            m2[i] = p_ * rx * rx + 2.0 * q_ * rx * ry + r_ * ry * ry
+            scaled[i] = m2[i] / med2
+            info[i, 0, 0] = p_
+            info[i, 0, 1] = q_
+            info[i, 1, 1] = r_
+            info[i, 0, 2] = p_ * a + q_ * b
+            info[i, 1, 2] = q_ * a + r_ * b
+            info[i, 2, 2] = p_ * a * a + 2.0 * q_ * a * b + r_ * b * b
+            ux = p_ * rx + q_ * ry
+            uy = q_ * rx + r_ * ry
+            grad[i, 0] = ux
+            grad[i, 1] = uy
+            grad[i, 2] = a * ux + b * uy
+        info[i, 1, 0] = info[i, 0, 1]
+        info[i, 2, 0] = info[i, 0, 2]
+        info[i, 2, 1] = info[i, 1, 2]
+
+
+@numba.njit(cache=True, nogil=True)
+def variance_factor(m2, lin, w, scaled, order, gate1, gate2, dof1, dof2, inl):
+    """``csm._variance_factor`` after its ``np.argsort`` (``order`` of ``scaled``): the weighted median of
+    ``scaled`` (a sequential cumulative sum, the first index reaching half of it), then the gated mean per dof
+    iterated; writes the final inlier mask to ``inl`` and returns the factor."""
+    n = len(m2)
+    cw = np.empty(n)
+    cw[0] = w[order[0]]
+    for i in range(1, n):
+        cw[i] = cw[i - 1] + w[order[i]]
+    half = 0.5 * cw[n - 1]
+    idx = 0
+    while idx < n - 1 and not (cw[idx] >= half):
+        idx += 1
+    med = scaled[order[idx]]
+    k = 1e-6 if 1e-6 > med else med  # Python's max(med, 1e-6)
+    num = np.empty(n)
+    den = np.empty(n)
+    for _ in range(20):
+        cnt = 0
+        for i in range(n):
+            if m2[i] < (gate1 if lin[i] else gate2) * k:
+                num[cnt] = w[i] * m2[i]
+                den[cnt] = w[i] * (dof1 if lin[i] else dof2)
+                cnt += 1
+        if cnt == 0:
+            break
+        k_new = _pairwise_sum(num, cnt) / _pairwise_sum(den, cnt)
+        done = abs(k_new - k) <= 1e-3 * k
+        k = k_new
+        if done:
+            break
+    for i in range(n):
+        inl[i] = m2[i] < (gate1 if lin[i] else gate2) * k
+    return k
