@@ -19,15 +19,20 @@ from fgslam._numba import numba
 
 @numba.njit(cache=True, nogil=True)
 def bilinear(grid, ox, oy, c, s, px, py, origin_x, origin_y, res, pad, row, height, out):
-    # gx = (ox + c px - s py - origin_x) / res - 0.5 + pad, clipped to the padded grid; bilinear weights
+    # gx = (ox + c px - s py - origin_x) / res - 0.5 + pad, clipped to the padded grid; bilinear weights. Per pose
+    # the coordinates of all points first (a loop the compiler vectorises, divisions included), then the gathers.
     hi_x, hi_y = row - 2.0, height - 2.0
+    n = out.shape[1]
+    gxs, gys = np.empty(n), np.empty(n)
     for m in range(out.shape[0]):
         cm, sm, oxm, oym = c[m], s[m], ox[m], oy[m]
-        for i in range(out.shape[1]):
+        for i in range(n):
             gx = (oxm + cm * px[i] - sm * py[i] - origin_x) / res - 0.5 + pad
             gy = (oym + sm * px[i] + cm * py[i] - origin_y) / res - 0.5 + pad
-            gx = min(max(gx, 0.0), hi_x)
-            gy = min(max(gy, 0.0), hi_y)
+            gxs[i] = min(max(gx, 0.0), hi_x)
+            gys[i] = min(max(gy, 0.0), hi_y)
+        for i in range(n):
+            gx, gy = gxs[i], gys[i]
             fx, fy = math.floor(gx), math.floor(gy)
             tx, ty = gx - fx, gy - fy
             i00 = int(fy) * row + int(fx)

@@ -1300,8 +1300,14 @@ def _greedy_lower_bound(prob, depth, a, kx, ky, bound, n_start: int = 4) -> tupl
 # Compiled kernels: frontends/_csm_kernels.py (numba, bit-identical to the numpy expressions they replaced).
 
 
+_KERNELS = None
+
+
 def _kernels():
     """The compiled kernels (``frontends._csm_kernels``: compiled or loaded from the cache on first use)."""
-    from frontends import _csm_kernels
+    global _KERNELS
+    if _KERNELS is None:
+        from frontends import _csm_kernels
 
-    return _csm_kernels
+        _KERNELS = _csm_kernels
+    return _KERNELS

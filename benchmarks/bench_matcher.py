@@ -1,0 +1,149 @@
+"""Benchmark: every correlative match of a tunnel replay (``frontends/csm.py``: table builds, searches,
+self-calibration, covariance), this checkout against a baseline checkout, on the same recorded inputs in one
+process.
+
+    PYTHONPATH=$PWD python benchmarks/bench_matcher.py --base /tmp/speed3/base --log /tmp/fast2/t50
+
+``--base DIR``: a checkout of the baseline (``git archive main | tar -x -C DIR``). The log (a simulated tunnel
+log directory) is replayed once by this checkout's ``TunnelRadarSlam`` while recording the arguments of every
+``CorrelativeScanMatcher.match`` (matcher config, scan, prior, window, method) and of the tables they use
+(reference points, covariances, members, table config) with their results. Then each tree's own ``csm`` module
+(the baseline's loaded from its file under another name) rebuilds the tables (``LookupTable.from_points``) and
+runs every match again, alternating, ``--repeats`` times (minimum CPU time, ``time.process_time``); every result
+field must equal the recorded one (bit for bit). Lazily cached per-table work (the local structure, the members'
+pose covariance, rescaled tables) is paid inside the matches, as in a replay. Timings on a shared machine: read
+the ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import dataclasses
+import importlib.util
+import pstats
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import frontends.csm as csm
+from fgslam.io.radarlog import read_radar_log
+from fgslam.slam import tunnel
+
+
+def _load(path: Path, name: str):
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _record(log) -> tuple[dict, list]:
+    """Replay the log; return the tables ``{id: (points, config, cov, members)}`` and the matches."""
+    tables, matches = {}, []
+    match0 = csm.CorrelativeScanMatcher.match
+
+    def rec(self, scan, table, prior_pose, window=None, method=None):
+        out = match0(self, scan, table, prior_pose, window, method)
+        key = id(table)
+        if key not in tables:
+            tables[key] = (table, (table.points_xy, table.config, table.source_cov_xy, table.member_ids))
+        matches.append((self.config, scan, key, np.array(prior_pose, dtype=float), window, method, out))
+        return out
+
+    csm.CorrelativeScanMatcher.match = rec
+    try:
+        tunnel.replay_log(log, tunnel.TunnelSlamConfig())
+    finally:
+        csm.CorrelativeScanMatcher.match = match0
+    return {k: v[1] for k, v in tables.items()}, matches
+
+
+def _convert(mod, obj):
+    """A config/window/method of this checkout as ``mod``'s own class (the baseline compares enums by identity)."""
+    if obj is None:
+        return None
+    if isinstance(obj, csm.SearchMethod):
+        return mod.SearchMethod(obj.value)
+    cls = getattr(mod, type(obj).__name__)
+    return cls(**{f.name: _convert(mod, getattr(obj, f.name)) if isinstance(getattr(obj, f.name), (
+        csm.SearchWindow, csm.SearchMethod)) else getattr(obj, f.name) for f in dataclasses.fields(obj)})
+
+
+def _same(a, b) -> bool:
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if f.name == "method":
+            if x.value != y.value:
+                return False
+        elif isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
+            if not np.array_equal(x, y):
+                return False
+        elif not (x == y or (isinstance(x, float) and np.isnan(x) and np.isnan(y))):
+            return False
+    return True
+
+
+def _runner(mod, tables, matches):
+    configs = {}
+    prepared = []
+    for cfg, scan, key, prior, window, method, out in matches:
+        if id(cfg) not in configs:
+            configs[id(cfg)] = mod.CorrelativeScanMatcher(_convert(mod, cfg))
+        prepared.append((configs[id(cfg)], scan, key, prior, _convert(mod, window), _convert(mod, method), out))
+    table_args = {k: (p, _convert(mod, c), cov, ids) for k, (p, c, cov, ids) in tables.items()}
+
+    def run():
+        t0 = time.process_time()
+        built = {k: mod.LookupTable.from_points(*a) for k, a in table_args.items()}
+        t1 = time.process_time()
+        results = [m.match(scan, built[key], prior, window=win, method=meth)
+                   for m, scan, key, prior, win, meth, _ in prepared]
+        t2 = time.process_time()
+        if not all(_same(r, p[-1]) for r, p in zip(results, prepared)):
+            raise AssertionError(f"{mod.__name__}: match results differ from the recorded ones")
+        return t1 - t0, t2 - t1
+    return run
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--base", required=True)
+    ap.add_argument("--log", required=True)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--profile", default=None, help="also write a cProfile (CPU clock) of one run of this tree")
+    args = ap.parse_args()
+    log = read_radar_log(args.log)
+    tables, matches = _record(log)
+    old = _load(Path(args.base) / "frontends" / "csm.py", "_base_csm")
+    runs = {"base": _runner(old, tables, matches), "new": _runner(csm, tables, matches)}
+    for run in runs.values():  # warm-up: numba loads (or compiles) each tree's kernels
+        run()
+    best = {name: [np.inf, np.inf] for name in runs}
+    for _ in range(args.repeats):
+        for name, run in runs.items():
+            build, match = run()
+            best[name] = [min(best[name][0], build), min(best[name][1], match)]
+    if args.profile:
+        prof = cProfile.Profile(time.process_time)
+        prof.runcall(runs["new"])
+        prof.dump_stats(args.profile)
+        pstats.Stats(args.profile).sort_stats("cumulative").print_stats("csm", 25)
+    n_tab, n_match = len(tables), len(matches)
+    print(f"{n_match} matches on {n_tab} tables (t = {args.log}); min CPU of {args.repeats} alternating repeats")
+    print("| part | base (ms per call) | this tree (ms per call) | base / this | outputs |")
+    print("|---|---|---|---|---|")
+    for i, (label, n) in enumerate(((f"table builds `LookupTable.from_points` ({n_tab})", n_tab),
+                                    (f"matches `CorrelativeScanMatcher.match` ({n_match})", n_match))):
+        b, t = best["base"][i], best["new"][i]
+        print(f"| {label} | {b * 1e3 / n:.3f} | {t * 1e3 / n:.3f} | {b / t:.2f}x | identical |")
+    b, t = sum(best["base"]), sum(best["new"])
+    print(f"| total (s) | {b:.3f} | {t:.3f} | {b / t:.2f}x | |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
