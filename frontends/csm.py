@@ -937,8 +937,7 @@ def _member_pose_cov(table: LookupTable) -> np.ndarray:
     pts = table.points_xy
     anchor = np.flatnonzero(inverse == 0)  # the lowest id: the submap's first scan, which defines its frame
     sel = np.flatnonzero(inverse != 0)
-    _, nearest = cKDTree(pts[anchor]).query(pts[sel])
-    j = anchor[nearest]
+    j = anchor[_nearest(pts[anchor], pts[sel])]
     resid = pts[sel] - pts[j]
     _, m2, scaled, lin, per_point, g = _point_terms(table, st, pts[sel], np.zeros(3), j, resid)
     kf, inl = _variance_factor(m2, lin, np.ones(len(sel)), scaled)
@@ -1094,18 +1093,18 @@ def _calibration(table: LookupTable, points_xy: np.ndarray, w: np.ndarray, pose:
     pose = np.asarray(pose, dtype=float).copy()
     for it in range(iterations + 1):
         q = se2.transform_points(pose, points_xy)
-        _, j = st.tree.query(q)
+        j = _nearest(table.points_xy, q, st.tree)
         _, m2, scaled, lin, per_point, grad = _point_terms(table, st, q, pose, j)
         k, inl = _variance_factor(m2, lin, w, scaled)
-        use = w * inl
-        g = grad * use[:, None]
-        h = np.einsum("n,nij->ij", use, per_point)
+        # g = grad * (w * inl)[:, None], h = sum of (w * inl) * per_point, g_sum = g.sum(axis=0) (compiled)
+        g, h, g_sum = np.empty((len(q), 3)), np.empty((3, 3)), np.empty(3)
+        _kernels().gauss_newton_sums(w, inl, grad, per_point, g, h, g_sum)
         if it == iterations or not inl.any():
-            info = np.einsum("n,nij->ij", use * st.supported[j], per_point)
+            info = np.einsum("n,nij->ij", w * inl * st.supported[j], per_point)
             break
         vals, vecs = np.linalg.eigh(0.5 * (h + h.T))
         good = vals > 1e-6 * max(vals[-1], 1e-300)  # unconstrained directions (a corridor's track) stay put
-        step = -(vecs[:, good] / vals[good]) @ (vecs[:, good].T @ g.sum(axis=0))
+        step = -(vecs[:, good] / vals[good]) @ (vecs[:, good].T @ g_sum)
         step = np.clip(step, -table.resolution, table.resolution)  # a linearisation, not a search
         pose = pose + step
     excess = np.zeros((3, 3))
@@ -1126,6 +1125,21 @@ def _calibration(table: LookupTable, points_xy: np.ndarray, w: np.ndarray, pose:
             extra = (m_vecs * np.maximum(m_vals - 1.0, 0.0)) @ m_vecs.T
             excess = k * white @ extra @ white.T
     return float(k), info, excess, pose
+
+
+_BRUTE_PAIRS = 40_000  # up to this many (query, reference) pairs a compiled brute-force search beats the tree's
+# call overhead (measured: 63 x 377 points, 27 us against 57 us per query)
+
+
+def _nearest(ref_xy: np.ndarray, q: np.ndarray, tree: cKDTree | None = None) -> np.ndarray:
+    """Index ``(n,)`` of the point of ``ref_xy (N,2)`` nearest to each of ``q (n,2)``: the k-d tree's answer
+    (``tree``, built from ``ref_xy`` when needed), by brute force for small problems unless two reference points
+    are exactly as near (then the tree decides, as before)."""
+    if len(q) * len(ref_xy) <= _BRUTE_PAIRS:
+        j = np.empty(len(q), np.int64)
+        if _kernels().nearest(ref_xy, q, j):
+            return j
+    return (tree if tree is not None else cKDTree(ref_xy)).query(q)[1]
 
 
 def _patch_labels(cell: np.ndarray) -> np.ndarray:

@@ -346,3 +346,37 @@ def test_pairwise_sum_equals_numpy_sum():
     for n in list(range(1, 300)) + [1023, 1024, 1025, 4096, 5000, 20000]:
         a = rng.normal(size=n) * 10.0 ** rng.uniform(-6, 6, n)
         assert kern._pairwise_sum(a, n) == np.sum(a)
+
+
+def test_gauss_newton_sums_equal_numpy():
+    """``g = grad * use``, ``h = einsum("n,nij->ij", use, info)``, ``g.sum(axis=0)`` with ``use = w * inl``."""
+    rng = np.random.default_rng(33)
+    kern = csm._kernels()
+    for n in (1, 2, 7, 63, 300, 2000):
+        w = rng.uniform(0.1, 2.0, n)
+        inl = rng.uniform(size=n) < 0.8
+        grad = rng.normal(size=(n, 3)) * 10.0 ** rng.uniform(-4, 4, (n, 1))
+        info = rng.normal(size=(n, 3, 3)) * 10.0 ** rng.uniform(-4, 4, (n, 1, 1))
+        g, h, g_sum = np.empty((n, 3)), np.empty((3, 3)), np.empty(3)
+        kern.gauss_newton_sums(w, inl, grad, info, g, h, g_sum)
+        use = w * inl
+        assert np.array_equal(g, grad * use[:, None])
+        assert np.array_equal(h, np.einsum("n,nij->ij", use, info))
+        assert np.array_equal(g_sum, (grad * use[:, None]).sum(axis=0))
+
+
+def test_nearest_equals_kdtree():
+    """Brute-force nearest reference points equal the k-d tree's, also with duplicated reference points and
+    queries on a lattice (exact ties go to the tree), and above the brute-force size."""
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(34)
+    for trial in range(300):
+        ref = rng.normal(0, 5, (int(rng.integers(1, 600)), 2))
+        q = rng.normal(0, 5, (int(rng.integers(1, 120)), 2))
+        if trial % 3 == 0:
+            ref, q = np.round(ref), np.round(2 * q) / 2  # duplicates, equidistant queries
+        tree = cKDTree(ref)
+        want = tree.query(q)[1]
+        assert np.array_equal(csm._nearest(ref, q, tree), want)
+        assert np.array_equal(csm._nearest(ref, q), want)
