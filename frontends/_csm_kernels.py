@@ -297,3 +297,11 @@ def nearest(ref_xy, q, j):
             return False
         j[i] = arg
     return True
+
+
+@numba.njit(cache=True, nogil=True)
+def transform(pose, c, s, pts, out):
+    """``fgslam.se2.transform_points(pose, pts)`` with ``c, s = np.cos(pose[2]), np.sin(pose[2])`` given."""
+    for i in range(pts.shape[0]):
+        out[i, 0] = pose[0] + c * pts[i, 0] - s * pts[i, 1]
+        out[i, 1] = pose[1] + s * pts[i, 0] + c * pts[i, 1]

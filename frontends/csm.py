@@ -335,10 +335,10 @@ def _local_structure(points_xy: np.ndarray, point_cov: np.ndarray, member_ids: n
 
     def neighbours(kdtree, data):
         dist, idx = kdtree.query(data, k=k, distance_upper_bound=float(radius.max()))
-        dist, idx = np.reshape(dist, (len(points_xy), k)), np.reshape(idx, (len(points_xy), k))
+        dist, idx = np.reshape(dist, (len(data), k)), np.reshape(idx, (len(data), k))
         return dist, np.minimum(idx, len(points_xy) - 1)
 
-    def line_fit(dist, idx):
+    def line_fit(dist, idx, radius):
         ok = dist <= radius[:, None]
         count = ok.sum(axis=1)
         wts = ok / np.maximum(count, 1)[:, None]
@@ -353,21 +353,24 @@ def _local_structure(points_xy: np.ndarray, point_cov: np.ndarray, member_ids: n
         linear = (count >= min_points) & (lam_min < _LINE_RATIO * lam_max)
         return linear, normal, lam_min / np.maximum(count * lam_max, 1e-300), np.stack([cx, cy], axis=1)
 
-    linear, normals, normal_var, centres = line_fit(*neighbours(local, local.data))
+    linear, normals, normal_var, centres = line_fit(*neighbours(local, local.data), radius)
     supported = np.ones(len(points_xy), bool)
     if local is not tree:
-        dist, idx = neighbours(tree, points_xy)
+        # Only the points that are not on a line of their own scan need the members' joint neighbourhood (each
+        # point's neighbours and fit do not depend on which other points are queried with it).
+        rows = np.flatnonzero(~linear)
+        dist, idx = neighbours(tree, points_xy[rows])
         # too few returns of its own scan nearby (near range): the members together may still show the line
-        joint = line_fit(dist, idx)
-        use = ~linear & joint[0]
-        linear = linear | use
-        normals = np.where(use[:, None], joint[1], normals)
-        normal_var = np.where(use, joint[2], normal_var)
-        centres = np.where(use[:, None], joint[3], centres)
+        use, joint_normals, joint_var, joint_centres = line_fit(dist, idx, radius[rows])
+        linear[rows[use]] = True
+        normals[rows[use]] = joint_normals[use]
+        normal_var[rows[use]] = joint_var[use]
+        centres[rows[use]] = joint_centres[use]
         # In a submap an isolated return that no other member saw within 3 sigma is clutter or multipath: it
         # constrains no direction (it can only fake one along a corridor).
-        near = (dist <= 3.0 * np.sqrt(tr)[:, None]) & (member_ids[idx] != member_ids[:, None])
-        supported = linear | near.any(axis=1)
+        near = (dist <= 3.0 * np.sqrt(tr[rows])[:, None]) & (member_ids[idx] != member_ids[rows][:, None])
+        supported = linear.copy()
+        supported[rows] |= near.any(axis=1)
     for arr in (linear, normals, normal_var, supported, centres):
         arr.setflags(write=False)
     return _Structure(tree, linear, normals, normal_var, supported, centres)
@@ -785,11 +788,11 @@ class CorrelativeScanMatcher:
         free = ~fixed
         # Regression of the free axes on the degenerate ones (the corridor direction) and the free axes'
         # conditional covariance given them.
-        slope = cov[np.ix_(free, fixed)] @ np.linalg.inv(cov[np.ix_(fixed, fixed)])
-        cond = cov[np.ix_(free, free)] - slope @ cov[np.ix_(fixed, free)]
+        slope = cov[free][:, fixed] @ np.linalg.inv(cov[fixed][:, fixed])
+        cond = cov[free][:, free] - slope @ cov[fixed][:, free]
         mean = mean.copy()
         if refined is not None:
-            cond = refined[1][np.ix_(free, free)]
+            cond = refined[1][free][:, free]
             # refined at the best grid value of the fixed axes: follow the regression to their mean
             mean[free] = refined[0][free] + slope @ (mean[fixed] - off[ibest][fixed])
         # The finest refinement level resolves 1/16 of a grid step: no variance below that level's quantisation
@@ -797,7 +800,7 @@ class CorrelativeScanMatcher:
         cond = _clip_eigenvalues(cond, float(np.min((scale[free] / 16.0) ** 2 / 12.0)) if free.any() else 0.0)
         # residuals that err together (``_calibration``'s sandwich excess) carry less information than the
         # surface, built as if every point were independent, says
-        cond = cond + spread[np.ix_(free, free)]
+        cond = cond + spread[free][:, free]
         cov = _assemble(cond, slope, free, fixed, cfg.degenerate_sigma_xy, cfg.degenerate_sigma_theta)
         pose = prior + mean
         if polished is not None and not fixed.any() and table.narrow_gaussians(factor):
@@ -1091,8 +1094,10 @@ def _calibration(table: LookupTable, points_xy: np.ndarray, w: np.ndarray, pose:
     """
     st = table.structure()
     pose = np.asarray(pose, dtype=float).copy()
+    points_xy = np.ascontiguousarray(points_xy, dtype=float).reshape(-1, 2)
     for it in range(iterations + 1):
-        q = se2.transform_points(pose, points_xy)
+        q = np.empty_like(points_xy)  # se2.transform_points(pose, points_xy), compiled
+        _kernels().transform(pose, np.cos(pose[2]), np.sin(pose[2]), points_xy, q)
         j = _nearest(table.points_xy, q, st.tree)
         _, m2, scaled, lin, per_point, grad = _point_terms(table, st, q, pose, j)
         k, inl = _variance_factor(m2, lin, w, scaled)

@@ -380,3 +380,97 @@ def test_nearest_equals_kdtree():
         want = tree.query(q)[1]
         assert np.array_equal(csm._nearest(ref, q, tree), want)
         assert np.array_equal(csm._nearest(ref, q), want)
+
+
+
+def _local_structure_numpy(points_xy: np.ndarray, point_cov: np.ndarray, member_ids: np.ndarray | None,
+                     min_points: int) :
+    """The former ``csm._local_structure`` (joint fit over every point of a submap)."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(points_xy)
+    local = tree
+    if member_ids is not None and len(np.unique(member_ids)) > 1:
+        spread = float(np.ptp(points_xy[:, 0])) + 10.0 * csm._NEIGHBOUR_RADIUS
+        local = cKDTree(points_xy + np.stack([member_ids * spread, np.zeros(len(points_xy))], axis=1))
+    k = min(csm._NEIGHBOURS, len(points_xy))
+    # noisy points (far radar returns) need a wider neighbourhood for a wall to look thin against its length
+    tr = point_cov[:, 0, 0] + point_cov[:, 1, 1]
+    radius = np.maximum(csm._NEIGHBOUR_RADIUS, csm._NOISE_RADII * np.sqrt(tr))
+
+    def neighbours(kdtree, data):
+        dist, idx = kdtree.query(data, k=k, distance_upper_bound=float(radius.max()))
+        dist, idx = np.reshape(dist, (len(points_xy), k)), np.reshape(idx, (len(points_xy), k))
+        return dist, np.minimum(idx, len(points_xy) - 1)
+
+    def line_fit(dist, idx):
+        ok = dist <= radius[:, None]
+        count = ok.sum(axis=1)
+        wts = ok / np.maximum(count, 1)[:, None]
+        nx, ny = points_xy[idx, 0], points_xy[idx, 1]  # (N, k); missing neighbours weigh 0
+        cx, cy = np.sum(wts * nx, axis=1), np.sum(wts * ny, axis=1)
+        dx, dy = nx - cx[:, None], ny - cy[:, None]
+        sxx, syy, sxy = np.sum(wts * dx * dx, axis=1), np.sum(wts * dy * dy, axis=1), np.sum(wts * dx * dy, axis=1)
+        half = np.sqrt(0.25 * (sxx - syy) ** 2 + sxy**2)
+        lam_min, lam_max = 0.5 * (sxx + syy) - half, 0.5 * (sxx + syy) + half
+        phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of the major axis
+        normal = np.stack([-np.sin(phi), np.cos(phi)], axis=1)
+        linear = (count >= min_points) & (lam_min < csm._LINE_RATIO * lam_max)
+        return linear, normal, lam_min / np.maximum(count * lam_max, 1e-300), np.stack([cx, cy], axis=1)
+
+    linear, normals, normal_var, centres = line_fit(*neighbours(local, local.data))
+    supported = np.ones(len(points_xy), bool)
+    if local is not tree:
+        dist, idx = neighbours(tree, points_xy)
+        # too few returns of its own scan nearby (near range): the members together may still show the line
+        joint = line_fit(dist, idx)
+        use = ~linear & joint[0]
+        linear = linear | use
+        normals = np.where(use[:, None], joint[1], normals)
+        normal_var = np.where(use, joint[2], normal_var)
+        centres = np.where(use[:, None], joint[3], centres)
+        # In a submap an isolated return that no other member saw within 3 sigma is clutter or multipath: it
+        # constrains no direction (it can only fake one along a corridor).
+        near = (dist <= 3.0 * np.sqrt(tr)[:, None]) & (member_ids[idx] != member_ids[:, None])
+        supported = linear | near.any(axis=1)
+    for arr in (linear, normals, normal_var, supported, centres):
+        arr.setflags(write=False)
+    return csm._Structure(tree, linear, normals, normal_var, supported, centres)
+
+
+@pytest.mark.parametrize("members", [1, 4])
+def test_local_structure_equals_former_numpy(members):
+    """The members' joint neighbourhood fitted only where a point is not on a line of its own scan: the same
+    structure as fitting every point jointly (laser-like submaps; radar-like far, wide Gaussians)."""
+    rng = np.random.default_rng(40 + members)
+    for table in (_submap_table(rng, members), _radar_submap_table(rng, members)):
+        got = csm._local_structure(table.points_xy, table.point_cov, table.member_ids, 3)
+        want = _local_structure_numpy(table.points_xy, table.point_cov, table.member_ids, 3)
+        for name in ("linear", "normals", "normal_var", "supported", "centres"):
+            assert np.array_equal(getattr(got, name), getattr(want, name)), name
+
+
+def _radar_submap_table(rng, members: int):
+    """Radar-like submap: wall returns whose covariance grows with range (wide noise radii), members offset."""
+    pts, cov, ids = [], [], []
+    for m in range(members):
+        n = 150
+        x = rng.uniform(-20, 20, n)
+        wall = np.where(rng.uniform(size=n) < 0.8, np.sign(rng.normal(size=n)) * 2.5, rng.uniform(-2, 2, n))
+        p = np.stack([x, wall], 1) + rng.normal(0, 0.05, (n, 2)) + rng.normal(0, 0.02, 2)
+        s = (0.02 + 0.01 * np.abs(x))[:, None, None]
+        a = rng.normal(size=(n, 2, 2)) * s
+        pts.append(p), cov.append(a @ np.swapaxes(a, 1, 2)), ids.append(np.full(n, m))
+    return LookupTable.from_points(np.concatenate(pts), LookupTableConfig(resolution=0.1, line_min_points=3),
+                                   np.concatenate(cov), np.concatenate(ids) if members > 1 else None)
+
+
+def test_transform_equals_se2():
+    from fgslam import se2
+
+    rng = np.random.default_rng(41)
+    for n in (1, 5, 300):
+        pose, pts = rng.normal(0, [5, 5, 2]), rng.normal(0, 10, (n, 2))
+        out = np.empty_like(pts)
+        csm._kernels().transform(pose, np.cos(pose[2]), np.sin(pose[2]), pts, out)
+        assert np.array_equal(out, se2.transform_points(pose, pts))
