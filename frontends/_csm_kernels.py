@@ -305,3 +305,17 @@ def transform(pose, c, s, pts, out):
     for i in range(pts.shape[0]):
         out[i, 0] = pose[0] + c * pts[i, 0] - s * pts[i, 1]
         out[i, 1] = pose[1] + s * pts[i, 0] + c * pts[i, 1]
+
+
+@numba.njit(cache=True, nogil=True)
+def cell_indices(prior, c, s, px, py, origin_x, origin_y, res, lo, hi_x, hi_y, pad, row, out):
+    """``CorrelativeScanMatcher._prepare``'s flat cell indices ``out (A, n)``: per angle ``(c[a], s[a])`` the point
+    ``prior[:2] + R p`` floored to its cell, clipped to ``[lo, hi]`` (as ``np.clip`` on the floats), then padded:
+    ``(iy + pad) * row + ix + pad``."""
+    for a in range(out.shape[0]):
+        for i in range(out.shape[1]):
+            gx = prior[0] + c[a] * px[i] - s[a] * py[i]
+            gy = prior[1] + s[a] * px[i] + c[a] * py[i]
+            ix = min(max(math.floor((gx - origin_x) / res), lo), hi_x)
+            iy = min(max(math.floor((gy - origin_y) / res), lo), hi_y)
+            out[a, i] = (int(iy) + pad) * row + int(ix) + pad

@@ -708,16 +708,13 @@ class CorrelativeScanMatcher:
         h, wd = table.shape
         row = wd + 2 * pad
         angles = prior[2] + step * np.arange(-na, na + 1)
-        c, s = np.cos(angles)[:, None], np.sin(angles)[:, None]
-        gx = prior[0] + c * pts[None, :, 0] - s * pts[None, :, 1]
-        gy = prior[1] + s * pts[None, :, 0] + c * pts[None, :, 1]
         res = table.resolution
-        ix = np.floor((gx - table.origin_x) / res)
-        iy = np.floor((gy - table.origin_y) / res)
-        # Points that never reach the table within the window are clamped to where they still only see the floor.
-        ix = np.clip(ix, -nmax - big, wd + nmax).astype(np.int64) + pad
-        iy = np.clip(iy, -nmax - big, h + nmax).astype(np.int64) + pad
-        flat = iy * row + ix
+        # Cell of each rotated point, flat in the padded grid (compiled). Points that never reach the table within
+        # the window are clamped to where they still only see the floor.
+        flat = np.empty((len(angles), len(pts)), np.int64)
+        _kernels().cell_indices(prior, np.cos(angles), np.sin(angles), np.ascontiguousarray(pts[:, 0]),
+                                np.ascontiguousarray(pts[:, 1]), float(table.origin_x), float(table.origin_y),
+                                float(res), float(-nmax - big), float(wd + nmax), float(h + nmax), pad, row, flat)
         return _Problem(flat, w, [lv.reshape(-1) for lv in levels], row, nx, ny, na, step,
                         pts, prior, (table.origin_x, table.origin_y), res, pad, h + 2 * pad)
 

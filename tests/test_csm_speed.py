@@ -474,3 +474,34 @@ def test_transform_equals_se2():
         out = np.empty_like(pts)
         csm._kernels().transform(pose, np.cos(pose[2]), np.sin(pose[2]), pts, out)
         assert np.array_equal(out, se2.transform_points(pose, pts))
+
+
+def _cell_indices_numpy(pts, table, prior, nx, ny, na, step, pad, big):
+    """The former index computation of ``CorrelativeScanMatcher._prepare``."""
+    nmax = max(nx, ny) + 1
+    h, wd = table.shape
+    row = wd + 2 * pad
+    angles = prior[2] + step * np.arange(-na, na + 1)
+    c, s = np.cos(angles)[:, None], np.sin(angles)[:, None]
+    gx = prior[0] + c * pts[None, :, 0] - s * pts[None, :, 1]
+    gy = prior[1] + s * pts[None, :, 0] + c * pts[None, :, 1]
+    ix = np.floor((gx - table.origin_x) / table.resolution)
+    iy = np.floor((gy - table.origin_y) / table.resolution)
+    ix = np.clip(ix, -nmax - big, wd + nmax).astype(np.int64) + pad
+    iy = np.clip(iy, -nmax - big, h + nmax).astype(np.int64) + pad
+    return iy * row + ix
+
+
+@pytest.mark.parametrize("halves", [(5, 5, 3), (8, 2, 6), (0, 0, 2), (12, 12, 0)])
+def test_prepare_indices_equal_numpy(halves):
+    """Flat cell indices of the rotated points, with points far outside the table (clamped) and on its edges."""
+    rng = np.random.default_rng(sum(halves) + 50)
+    table = LookupTable.from_points(rng.uniform(-3, 3, (200, 2)), LookupTableConfig(resolution=0.05, sigma=0.03))
+    pts = np.concatenate([rng.uniform(-4, 4, (150, 2)), rng.uniform(-400, 400, (20, 2)),
+                          [[table.origin_x, table.origin_y], [0.0, 0.0]]])
+    matcher = CorrelativeScanMatcher(MatcherConfig(window=SearchWindow(0.5, 0.5, math.radians(4))))
+    prior = np.array([0.1, -0.2, 0.3])
+    prob = matcher._prepare(pts, np.ones(len(pts)), table, prior, *halves, math.radians(0.5))
+    big = 2 ** min(matcher.config.max_depth, csm._depth_for(halves[0], halves[1]))
+    want = _cell_indices_numpy(pts, table, prior, *halves, math.radians(0.5), prob.pad, big)
+    assert np.array_equal(prob.flat_base, want)
