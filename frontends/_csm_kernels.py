@@ -157,8 +157,9 @@ def _pairwise_sum(a, n):
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def point_terms(q, pose, resid, j, to_lines, ref_xy, centres, linear, normals, normal_var, cov, med1, med2,
                 m2, scaled, lin, info, grad):
-    """Per scan point ``i`` against reference point ``j[i]`` (``csm._line_residuals``, ``_residual_terms``,
-    ``_point_information``, ``_point_gradient`` and the median's scaling in ``_variance_factor``, in one pass):
+    """Per scan point ``i`` against reference point ``j[i]``, in one pass (``csm._point_terms``; it replaced the
+    numpy functions ``_line_residuals``, ``_residual_terms``, ``_point_information``, ``_point_gradient``, kept as
+    references in tests/test_csm_speed.py):
 
     - ``to_lines``: ``resid[i] = q[i] - (centres[j] if linear[j] else ref_xy[j])`` is written; else ``resid`` is
       read as given;
