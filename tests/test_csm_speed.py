@@ -505,3 +505,40 @@ def test_prepare_indices_equal_numpy(halves):
     big = 2 ** min(matcher.config.max_depth, csm._depth_for(halves[0], halves[1]))
     want = _cell_indices_numpy(pts, table, prior, *halves, math.radians(0.5), prob.pad, big)
     assert np.array_equal(prob.flat_base, want)
+
+
+_CACHE_SCRIPT = """
+import math, numpy as np
+from frontends import csm
+from frontends.sensor import RadarSensorModel
+from frontends.sim.csm_pairs import radar_pair
+pair = radar_pair(np.random.default_rng(4), RadarSensorModel(), np.array([0.3, 0.1, 0.02]), 60)
+ids = np.repeat([0, 1], [30, len(pair.reference.points_xy) - 30])
+for method in ("exhaustive", "branch_and_bound"):
+    m = csm.CorrelativeScanMatcher(csm.MatcherConfig(window=csm.SearchWindow(0.5, 0.5, math.radians(4)),
+                                                     method=method))
+    table = csm.LookupTable.from_points(pair.reference.points_xy, csm.LookupTableConfig(resolution=0.1),
+                                        pair.reference.cov_xy, ids)
+    m.match(pair.query, table, np.zeros(3))
+k = csm._kernels()
+used = [f for f in vars(k).values() if hasattr(f, "stats") and (f.stats.cache_hits or f.stats.cache_misses)]
+print(len(used), sum(sum(f.stats.cache_hits.values()) for f in used),
+      sum(sum(f.stats.cache_misses.values()) for f in used))
+"""
+
+
+def test_kernels_load_from_the_disk_cache(tmp_path):
+    """Every matcher kernel a match dispatches is compiled once and then loaded from numba's disk cache by the next
+    process (a jitted closure or a kernel calling one would be compiled again in every process)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path), "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    runs = [subprocess.run([sys.executable, "-c", _CACHE_SCRIPT], env=env, capture_output=True, text=True,
+                           check=True).stdout.split() for _ in range(2)]
+    (n1, hits1, miss1), (n2, hits2, miss2) = ([int(v) for v in r[-3:]] for r in runs)
+    assert n1 >= 8 and miss1 >= n1 and hits1 == 0  # the first process compiles every kernel it uses
+    # (the second one does not even dispatch the helpers compiled into its callers, e.g. _pairwise_sum)
+    assert n2 >= 8 and miss2 == 0 and hits2 >= n2
