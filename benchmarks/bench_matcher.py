@@ -13,6 +13,9 @@ runs every match again, alternating, ``--repeats`` times (minimum CPU time, ``ti
 field must equal the recorded one (bit for bit). Lazily cached per-table work (the local structure, the members'
 pose covariance, rescaled tables) is paid inside the matches, as in a replay. Timings on a shared machine: read
 the ratios.
+
+``--functions``: also the inclusive CPU of the matcher's inner functions over all matches (``time.process_time``
+wrappers installed on both modules; functions one tree lacks show as "-"), minimum over the same repeats.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from __future__ import annotations
 import argparse
 import cProfile
 import dataclasses
+import functools
 import importlib.util
 import pstats
 import sys
@@ -109,24 +113,61 @@ def _runner(mod, tables, matches):
     return run
 
 
+_FUNCTIONS = ["_calibration", "_refine", "_bilinear_scores", "_search", "_exhaustive", "_local_structure",
+              "_member_pose_cov", "_variance_factor", "_point_terms", "_residual_terms", "_point_information",
+              "_point_gradient", "_line_residuals", "_patch_labels", "_geometric_degeneracy", "_nearest",
+              "_clip_eigenvalues", "_assemble"]
+
+
+def _wrap_functions(mod, acc: dict) -> None:
+    """Accumulate the inclusive CPU seconds of ``mod``'s inner functions in ``acc[name]``."""
+    def wrap(owner, name):
+        if not hasattr(owner, name):
+            return
+        f = getattr(owner, name)
+
+        @functools.wraps(f)
+        def timed(*a, **k):
+            t = time.process_time()
+            try:
+                return f(*a, **k)
+            finally:
+                acc[name] = acc.get(name, 0.0) + time.process_time() - t
+        setattr(owner, name, timed)
+
+    for name in _FUNCTIONS:
+        wrap(mod, name)
+    for name in ("match", "_prepare", "_result"):
+        wrap(mod.CorrelativeScanMatcher, name)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--base", required=True)
     ap.add_argument("--log", required=True)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--profile", default=None, help="also write a cProfile (CPU clock) of one run of this tree")
+    ap.add_argument("--functions", action="store_true", help="also time the matcher's inner functions")
     args = ap.parse_args()
     log = read_radar_log(args.log)
     tables, matches = _record(log)
     old = _load(Path(args.base) / "frontends" / "csm.py", "_base_csm")
     runs = {"base": _runner(old, tables, matches), "new": _runner(csm, tables, matches)}
+    acc = {"base": {}, "new": {}}
+    if args.functions:
+        _wrap_functions(old, acc["base"])
+        _wrap_functions(csm, acc["new"])
     for run in runs.values():  # warm-up: numba loads (or compiles) each tree's kernels
         run()
     best = {name: [np.inf, np.inf] for name in runs}
+    fn_best = {"base": {}, "new": {}}
     for _ in range(args.repeats):
         for name, run in runs.items():
+            acc[name].clear()
             build, match = run()
             best[name] = [min(best[name][0], build), min(best[name][1], match)]
+            for fn, sec in acc[name].items():
+                fn_best[name][fn] = min(fn_best[name].get(fn, np.inf), sec)
     if args.profile:
         prof = cProfile.Profile(time.process_time)
         prof.runcall(runs["new"])
@@ -142,6 +183,15 @@ def main() -> int:
         print(f"| {label} | {b * 1e3 / n:.3f} | {t * 1e3 / n:.3f} | {b / t:.2f}x | identical |")
     b, t = sum(best["base"]), sum(best["new"])
     print(f"| total (s) | {b:.3f} | {t:.3f} | {b / t:.2f}x | |")
+    if args.functions:
+        print("\n| function (inclusive CPU over all matches, s) | base | this tree | base / this |")
+        print("|---|---|---|---|")
+        names = sorted(set(fn_best["base"]) | set(fn_best["new"]),
+                       key=lambda f: -max(fn_best["base"].get(f, 0.0), fn_best["new"].get(f, 0.0)))
+        for fn in names:
+            b, t = fn_best["base"].get(fn), fn_best["new"].get(fn)
+            ratio = f"{b / t:.2f}x" if b and t else "-"
+            print(f"| `{fn}` | {'-' if b is None else f'{b:.3f}'} | {'-' if t is None else f'{t:.3f}'} | {ratio} |")
     return 0
 
 
