@@ -335,10 +335,10 @@ def _local_structure(points_xy: np.ndarray, point_cov: np.ndarray, member_ids: n
 
     def neighbours(kdtree, data):
         dist, idx = kdtree.query(data, k=k, distance_upper_bound=float(radius.max()))
-        dist, idx = np.reshape(dist, (len(points_xy), k)), np.reshape(idx, (len(points_xy), k))
+        dist, idx = np.reshape(dist, (len(data), k)), np.reshape(idx, (len(data), k))
         return dist, np.minimum(idx, len(points_xy) - 1)
 
-    def line_fit(dist, idx):
+    def line_fit(dist, idx, radius):
         ok = dist <= radius[:, None]
         count = ok.sum(axis=1)
         wts = ok / np.maximum(count, 1)[:, None]
@@ -353,21 +353,24 @@ def _local_structure(points_xy: np.ndarray, point_cov: np.ndarray, member_ids: n
         linear = (count >= min_points) & (lam_min < _LINE_RATIO * lam_max)
         return linear, normal, lam_min / np.maximum(count * lam_max, 1e-300), np.stack([cx, cy], axis=1)
 
-    linear, normals, normal_var, centres = line_fit(*neighbours(local, local.data))
+    linear, normals, normal_var, centres = line_fit(*neighbours(local, local.data), radius)
     supported = np.ones(len(points_xy), bool)
     if local is not tree:
-        dist, idx = neighbours(tree, points_xy)
+        # Only the points that are not on a line of their own scan need the members' joint neighbourhood (each
+        # point's neighbours and fit do not depend on which other points are queried with it).
+        rows = np.flatnonzero(~linear)
+        dist, idx = neighbours(tree, points_xy[rows])
         # too few returns of its own scan nearby (near range): the members together may still show the line
-        joint = line_fit(dist, idx)
-        use = ~linear & joint[0]
-        linear = linear | use
-        normals = np.where(use[:, None], joint[1], normals)
-        normal_var = np.where(use, joint[2], normal_var)
-        centres = np.where(use[:, None], joint[3], centres)
+        use, joint_normals, joint_var, joint_centres = line_fit(dist, idx, radius[rows])
+        linear[rows[use]] = True
+        normals[rows[use]] = joint_normals[use]
+        normal_var[rows[use]] = joint_var[use]
+        centres[rows[use]] = joint_centres[use]
         # In a submap an isolated return that no other member saw within 3 sigma is clutter or multipath: it
         # constrains no direction (it can only fake one along a corridor).
-        near = (dist <= 3.0 * np.sqrt(tr)[:, None]) & (member_ids[idx] != member_ids[:, None])
-        supported = linear | near.any(axis=1)
+        near = (dist <= 3.0 * np.sqrt(tr[rows])[:, None]) & (member_ids[idx] != member_ids[rows][:, None])
+        supported = linear.copy()
+        supported[rows] |= near.any(axis=1)
     for arr in (linear, normals, normal_var, supported, centres):
         arr.setflags(write=False)
     return _Structure(tree, linear, normals, normal_var, supported, centres)
@@ -705,16 +708,13 @@ class CorrelativeScanMatcher:
         h, wd = table.shape
         row = wd + 2 * pad
         angles = prior[2] + step * np.arange(-na, na + 1)
-        c, s = np.cos(angles)[:, None], np.sin(angles)[:, None]
-        gx = prior[0] + c * pts[None, :, 0] - s * pts[None, :, 1]
-        gy = prior[1] + s * pts[None, :, 0] + c * pts[None, :, 1]
         res = table.resolution
-        ix = np.floor((gx - table.origin_x) / res)
-        iy = np.floor((gy - table.origin_y) / res)
-        # Points that never reach the table within the window are clamped to where they still only see the floor.
-        ix = np.clip(ix, -nmax - big, wd + nmax).astype(np.int64) + pad
-        iy = np.clip(iy, -nmax - big, h + nmax).astype(np.int64) + pad
-        flat = iy * row + ix
+        # Cell of each rotated point, flat in the padded grid (compiled). Points that never reach the table within
+        # the window are clamped to where they still only see the floor.
+        flat = np.empty((len(angles), len(pts)), np.int64)
+        _kernels().cell_indices(prior, np.cos(angles), np.sin(angles), np.ascontiguousarray(pts[:, 0]),
+                                np.ascontiguousarray(pts[:, 1]), float(table.origin_x), float(table.origin_y),
+                                float(res), float(-nmax - big), float(wd + nmax), float(h + nmax), pad, row, flat)
         return _Problem(flat, w, [lv.reshape(-1) for lv in levels], row, nx, ny, na, step,
                         pts, prior, (table.origin_x, table.origin_y), res, pad, h + 2 * pad)
 
@@ -785,11 +785,11 @@ class CorrelativeScanMatcher:
         free = ~fixed
         # Regression of the free axes on the degenerate ones (the corridor direction) and the free axes'
         # conditional covariance given them.
-        slope = cov[np.ix_(free, fixed)] @ np.linalg.inv(cov[np.ix_(fixed, fixed)])
-        cond = cov[np.ix_(free, free)] - slope @ cov[np.ix_(fixed, free)]
+        slope = cov[free][:, fixed] @ np.linalg.inv(cov[fixed][:, fixed])
+        cond = cov[free][:, free] - slope @ cov[fixed][:, free]
         mean = mean.copy()
         if refined is not None:
-            cond = refined[1][np.ix_(free, free)]
+            cond = refined[1][free][:, free]
             # refined at the best grid value of the fixed axes: follow the regression to their mean
             mean[free] = refined[0][free] + slope @ (mean[fixed] - off[ibest][fixed])
         # The finest refinement level resolves 1/16 of a grid step: no variance below that level's quantisation
@@ -797,7 +797,7 @@ class CorrelativeScanMatcher:
         cond = _clip_eigenvalues(cond, float(np.min((scale[free] / 16.0) ** 2 / 12.0)) if free.any() else 0.0)
         # residuals that err together (``_calibration``'s sandwich excess) carry less information than the
         # surface, built as if every point were independent, says
-        cond = cond + spread[np.ix_(free, free)]
+        cond = cond + spread[free][:, free]
         cov = _assemble(cond, slope, free, fixed, cfg.degenerate_sigma_xy, cfg.degenerate_sigma_theta)
         pose = prior + mean
         if polished is not None and not fixed.any() and table.narrow_gaussians(factor):
@@ -937,14 +937,13 @@ def _member_pose_cov(table: LookupTable) -> np.ndarray:
     pts = table.points_xy
     anchor = np.flatnonzero(inverse == 0)  # the lowest id: the submap's first scan, which defines its frame
     sel = np.flatnonzero(inverse != 0)
-    _, nearest = cKDTree(pts[anchor]).query(pts[sel])
-    j = anchor[nearest]
+    j = anchor[_nearest(pts[anchor], pts[sel])]
     resid = pts[sel] - pts[j]
-    m2, lin, nrm, var_n, inv = _residual_terms(table, st, resid, j)
-    kf, inl = _variance_factor(m2, lin, np.ones(len(sel)))
+    _, m2, scaled, lin, per_point, g = _point_terms(table, st, pts[sel], np.zeros(3), j, resid)
+    kf, inl = _variance_factor(m2, lin, np.ones(len(sel)), scaled)
     # weighted least squares per member against the anchor: residual = J delta_m
-    g = _point_gradient(pts[sel], np.zeros(3), lin, nrm, var_n, inv, resid) * inl[:, None]
-    per_point = _point_information(pts[sel], np.zeros(3), lin, nrm, var_n, inv, st.normal_var[j]) * inl[:, None, None]
+    g = g * inl[:, None]
+    per_point = per_point * inl[:, None, None]
     member = inverse[sel]
     h = np.zeros((n_members, 3, 3))
     np.add.at(h, member, per_point)
@@ -990,83 +989,45 @@ def _members_averaged(table: LookupTable, jitter: np.ndarray, factor: float) -> 
     return 1.0 + (len(labels) - 1) * s2 / (s2 + d2)
 
 
-def _residual_terms(table: LookupTable, st: "_Structure", resid: np.ndarray, j: np.ndarray):
-    """Squared Mahalanobis residuals against reference points ``j`` (1 dof across a line, 2 dof elsewhere)."""
-    cov = table.point_cov[j]
-    lin = st.linear[j]
-    nrm = st.normals[j]
-    cxx, cxy, cyy = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
-    var_n = nrm[:, 0] ** 2 * cxx + 2.0 * nrm[:, 0] * nrm[:, 1] * cxy + nrm[:, 1] ** 2 * cyy
-    det = cxx * cyy - cxy**2
-    inv = np.empty_like(cov)
-    inv[:, 0, 0], inv[:, 1, 1] = cyy / det, cxx / det
-    inv[:, 0, 1] = inv[:, 1, 0] = -cxy / det
-    rx, ry = resid[:, 0], resid[:, 1]
-    m2_iso = inv[:, 0, 0] * rx * rx + 2.0 * inv[:, 0, 1] * rx * ry + inv[:, 1, 1] * ry * ry
-    m2 = np.where(lin, (nrm[:, 0] * rx + nrm[:, 1] * ry) ** 2 / var_n, m2_iso)
-    return m2, lin, nrm, var_n, inv
+def _point_terms(table: LookupTable, st: "_Structure", q: np.ndarray, pose: np.ndarray, j: np.ndarray,
+                 resid: np.ndarray | None = None):
+    """Per scan point ``q (n,2)`` (reference frame, about ``pose (3,)``) against reference point ``j (n,)``, in one
+    compiled pass (``_csm_kernels.point_terms``). Returns ``(resid (n,2), m2 (n,), scaled (n,), lin (n,), info
+    (n,3,3), grad (n,3))``:
 
-
-def _line_residuals(table: LookupTable, st: "_Structure", q: np.ndarray, j: np.ndarray) -> np.ndarray:
-    """Residuals of points ``q`` to their reference point ``j``, or, where ``j`` lies on a line, to the line (its
-    neighbourhood's centroid): the nearest of many noisy wall points is closer than the wall, which would make the
-    residual scale look smaller than it is."""
-    return q - np.where(st.linear[j][:, None], st.centres[j], table.points_xy[j])
-
-
-def _variance_factor(m2: np.ndarray, lin: np.ndarray, w: np.ndarray) -> tuple[float, np.ndarray]:
-    """Robust a-posteriori variance factor of squared residuals ``m2`` (1 dof where ``lin``, else 2) and the
-    inlier mask: mean per dof over the residuals inside the ``_GATE_PROB`` gate at the current factor, corrected
-    for that truncation, iterated from the median."""
-    gate = np.where(lin, _GATE[1], _GATE[2])
-    per_dof = np.where(lin, _TRUNCATED_MEAN[1], 2 * _TRUNCATED_MEAN[2])
-    k = max(_weighted_median(m2 / np.where(lin, _MEDIAN[1], _MEDIAN[2]), w), 1e-6)
-    inl = m2 < gate * k
-    for _ in range(20):
-        inl = m2 < gate * k
-        if not inl.any():
-            break
-        k_new = float(np.sum(w[inl] * m2[inl]) / np.sum(w[inl] * per_dof[inl]))
-        done = abs(k_new - k) <= 1e-3 * k
-        k = k_new
-        if done:
-            break
-    return k, m2 < gate * k
-
-
-def _point_information(q, pose, lin, nrm, var_n, inv, tilt_var) -> np.ndarray:
-    """Per-point Gauss-Newton information ``(n,3,3)``: ``J^T C^-1 J`` (2 dof) or ``J^T n n^T J / var_n`` (line),
-    with ``J = [I, dR/dtheta p]`` (``dR/dtheta p = (-(q_y - t_y), q_x - t_x)``), written out per element.
-
-    A fitted normal is tilted by noise (variance ``tilt_var``), which alone would lend a wall information along
-    itself (``E[n n^T] = n n^T + tilt_var t t^T``): that expected part is subtracted, so a straight corridor's
-    along-track information sums to about zero instead of to the normals' noise.
+    - ``resid``: as given, else to the reference point, or, where ``j`` lies on a line, to the line (its
+      neighbourhood's centroid): the nearest of many noisy wall points is closer than the wall, which would make
+      the residual scale look smaller than it is;
+    - ``m2``: squared Mahalanobis residual against ``C_j`` (1 dof across a line: ``(n . r)^2 / var_n``,
+      ``var_n = n^T C_j n``; 2 dof elsewhere: ``r^T C_j^-1 r``); ``scaled``: ``m2`` over its chi-square median
+      (``_MEDIAN``); ``lin``: whether ``j`` is a line point;
+    - ``info``: Gauss-Newton information ``J^T C^-1 J`` (2 dof) or ``J^T n n^T J / var_n`` (line), with
+      ``J = [I, dR/dtheta p]`` (``dR/dtheta p = (-(q_y - t_y), q_x - t_x)``). A fitted normal is tilted by noise
+      (variance ``st.normal_var[j]``), which alone would lend a wall information along itself
+      (``E[n n^T] = n n^T + tilt_var t t^T``): that expected part is subtracted, so a straight corridor's
+      along-track information sums to about zero instead of to the normals' noise;
+    - ``grad``: ``J^T C^-1 r`` (2 dof) or ``J^T n (n . r) / var_n`` (line).
     """
-    a, b = -(q[:, 1] - pose[1]), q[:, 0] - pose[0]
-    p_, q_, r_ = inv[:, 0, 0], inv[:, 0, 1], inv[:, 1, 1]
-    iso = np.empty((len(q), 3, 3))
-    iso[:, 0, 0], iso[:, 0, 1], iso[:, 1, 1] = p_, q_, r_
-    iso[:, 0, 2] = p_ * a + q_ * b
-    iso[:, 1, 2] = q_ * a + r_ * b
-    iso[:, 2, 2] = p_ * a * a + 2.0 * q_ * a * b + r_ * b * b
-    jn = np.stack([nrm[:, 0], nrm[:, 1], nrm[:, 0] * a + nrm[:, 1] * b], axis=1)
-    jt = np.stack([-nrm[:, 1], nrm[:, 0], -nrm[:, 1] * a + nrm[:, 0] * b], axis=1)
-    line = (jn[:, :, None] * jn[:, None, :] - tilt_var[:, None, None] * jt[:, :, None] * jt[:, None, :])
-    line /= var_n[:, None, None]
-    out = np.where(lin[:, None, None], line, iso)
-    out[:, 1, 0], out[:, 2, 0], out[:, 2, 1] = out[:, 0, 1], out[:, 0, 2], out[:, 1, 2]
-    return out
+    n = len(q)
+    to_lines = resid is None
+    resid = np.empty((n, 2)) if to_lines else resid
+    m2, scaled, lin = np.empty(n), np.empty(n), np.empty(n, bool)
+    info, grad = np.empty((n, 3, 3)), np.empty((n, 3))
+    _kernels().point_terms(q, np.asarray(pose, dtype=float), resid, j, to_lines, table.points_xy, st.centres,
+                           st.linear, st.normals, st.normal_var, table.point_cov, _MEDIAN[1], _MEDIAN[2], m2, scaled,
+                           lin, info, grad)
+    return resid, m2, scaled, lin, info, grad
 
 
-def _point_gradient(q, pose, lin, nrm, var_n, inv, resid) -> np.ndarray:
-    """Per-point ``J^T C^-1 r`` ``(n,3)`` (2 dof) or ``J^T n (n . r) / var_n`` (line)."""
-    a, b = -(q[:, 1] - pose[1]), q[:, 0] - pose[0]
-    ux = inv[:, 0, 0] * resid[:, 0] + inv[:, 0, 1] * resid[:, 1]
-    uy = inv[:, 0, 1] * resid[:, 0] + inv[:, 1, 1] * resid[:, 1]
-    iso = np.stack([ux, uy, a * ux + b * uy], axis=1)
-    rn = (nrm[:, 0] * resid[:, 0] + nrm[:, 1] * resid[:, 1]) / var_n
-    line = np.stack([nrm[:, 0], nrm[:, 1], nrm[:, 0] * a + nrm[:, 1] * b], axis=1) * rn[:, None]
-    return np.where(lin[:, None], line, iso)
+def _variance_factor(m2: np.ndarray, lin: np.ndarray, w: np.ndarray, scaled: np.ndarray) -> tuple[float, np.ndarray]:
+    """Robust a-posteriori variance factor of squared residuals ``m2`` (1 dof where ``lin``, else 2; ``scaled``:
+    over their chi-square medians, from ``_point_terms``) and the inlier mask: mean per dof over the residuals
+    inside the ``_GATE_PROB`` gate at the current factor, corrected for that truncation, iterated from the
+    ``w``-weighted median of ``scaled`` (compiled after the sort: ``_csm_kernels.variance_factor``)."""
+    inl = np.empty(len(m2), bool)
+    k = _kernels().variance_factor(m2, lin, w, scaled, np.argsort(scaled), _GATE[1], _GATE[2], _TRUNCATED_MEAN[1],
+                                   2 * _TRUNCATED_MEAN[2], inl)
+    return float(k), inl
 
 
 def _grid_sd(ka, kx, ky, s, temp) -> np.ndarray:
@@ -1130,22 +1091,22 @@ def _calibration(table: LookupTable, points_xy: np.ndarray, w: np.ndarray, pose:
     """
     st = table.structure()
     pose = np.asarray(pose, dtype=float).copy()
+    points_xy = np.ascontiguousarray(points_xy, dtype=float).reshape(-1, 2)
     for it in range(iterations + 1):
-        q = se2.transform_points(pose, points_xy)
-        _, j = st.tree.query(q)
-        resid = _line_residuals(table, st, q, j)
-        m2, lin, nrm, var_n, inv = _residual_terms(table, st, resid, j)
-        k, inl = _variance_factor(m2, lin, w)
-        use = w * inl
-        per_point = _point_information(q, pose, lin, nrm, var_n, inv, st.normal_var[j])
-        g = _point_gradient(q, pose, lin, nrm, var_n, inv, resid) * use[:, None]
-        h = np.einsum("n,nij->ij", use, per_point)
+        q = np.empty_like(points_xy)  # se2.transform_points(pose, points_xy), compiled
+        _kernels().transform(pose, np.cos(pose[2]), np.sin(pose[2]), points_xy, q)
+        j = _nearest(table.points_xy, q, st.tree)
+        _, m2, scaled, lin, per_point, grad = _point_terms(table, st, q, pose, j)
+        k, inl = _variance_factor(m2, lin, w, scaled)
+        # g = grad * (w * inl)[:, None], h = sum of (w * inl) * per_point, g_sum = g.sum(axis=0) (compiled)
+        g, h, g_sum = np.empty((len(q), 3)), np.empty((3, 3)), np.empty(3)
+        _kernels().gauss_newton_sums(w, inl, grad, per_point, g, h, g_sum)
         if it == iterations or not inl.any():
-            info = np.einsum("n,nij->ij", use * st.supported[j], per_point)
+            info = np.einsum("n,nij->ij", w * inl * st.supported[j], per_point)
             break
         vals, vecs = np.linalg.eigh(0.5 * (h + h.T))
         good = vals > 1e-6 * max(vals[-1], 1e-300)  # unconstrained directions (a corridor's track) stay put
-        step = -(vecs[:, good] / vals[good]) @ (vecs[:, good].T @ g.sum(axis=0))
+        step = -(vecs[:, good] / vals[good]) @ (vecs[:, good].T @ g_sum)
         step = np.clip(step, -table.resolution, table.resolution)  # a linearisation, not a search
         pose = pose + step
     excess = np.zeros((3, 3))
@@ -1168,18 +1129,27 @@ def _calibration(table: LookupTable, points_xy: np.ndarray, w: np.ndarray, pose:
     return float(k), info, excess, pose
 
 
+_BRUTE_PAIRS = 40_000  # up to this many (query, reference) pairs a compiled brute-force search beats the tree's
+# call overhead (measured: 63 x 377 points, 27 us against 57 us per query)
+
+
+def _nearest(ref_xy: np.ndarray, q: np.ndarray, tree: cKDTree | None = None) -> np.ndarray:
+    """Index ``(n,)`` of the point of ``ref_xy (N,2)`` nearest to each of ``q (n,2)``: the k-d tree's answer
+    (``tree``, built from ``ref_xy`` when needed), by brute force for small problems unless two reference points
+    are exactly as near (then the tree decides, as before)."""
+    if len(q) * len(ref_xy) <= _BRUTE_PAIRS:
+        j = np.empty(len(q), np.int64)
+        if _kernels().nearest(ref_xy, q, j):
+            return j
+    return (tree if tree is not None else cKDTree(ref_xy)).query(q)[1]
+
+
 def _patch_labels(cell: np.ndarray) -> np.ndarray:
     """Labels ``(n,)`` of integer cells ``(n,2)``, numbered in lexicographic (x, y) order as
     ``np.unique(cell, axis=0, return_inverse=True)`` numbers them, through a 1-D key (5x cheaper)."""
     c = cell - cell.min(axis=0)
     _, labels = np.unique(c[:, 0] * (int(c[:, 1].max()) + 1) + c[:, 1], return_inverse=True)
     return labels.reshape(-1)
-
-
-def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
-    order = np.argsort(x)
-    cw = np.cumsum(w[order])
-    return float(x[order][np.searchsorted(cw, 0.5 * cw[-1])])
 
 
 def _geometric_degeneracy(cov: np.ndarray, info: np.ndarray | None, scale: np.ndarray, min_ratio: float,
@@ -1343,85 +1313,17 @@ def _greedy_lower_bound(prob, depth, a, kx, ky, bound, n_start: int = 4) -> tupl
     return float(_score_nodes(prob, 0, ca, cx, cy).max()), evaluated
 
 
-# ----------------------------------------------------------------------------------------------------------------
-# Compiled kernels (numba, cached on disk by fgslam._numba). Each writes out, element by element, the same float
-# operations in the same order as the numpy expression it replaced (no fastmath: no reassociation, no fused
-# multiply-add), so the results are bit-identical; tests/test_csm_speed.py checks them against those expressions.
-# ----------------------------------------------------------------------------------------------------------------
+# Compiled kernels: frontends/_csm_kernels.py (numba, bit-identical to the numpy expressions they replaced).
+
 
 _KERNELS = None
 
 
 def _kernels():
-    """The compiled kernels (compiled or loaded from the cache on first use)."""
+    """The compiled kernels (``frontends._csm_kernels``: compiled or loaded from the cache on first use)."""
     global _KERNELS
     if _KERNELS is None:
-        from fgslam._numba import numba
+        from frontends import _csm_kernels
 
-        @numba.njit(cache=True, nogil=True)
-        def bilinear(grid, ox, oy, c, s, px, py, origin_x, origin_y, res, pad, row, height, out):
-            # gx = (ox + c px - s py - origin_x) / res - 0.5 + pad, clipped to the padded grid; bilinear weights
-            hi_x, hi_y = row - 2.0, height - 2.0
-            for m in range(out.shape[0]):
-                cm, sm, oxm, oym = c[m], s[m], ox[m], oy[m]
-                for i in range(out.shape[1]):
-                    gx = (oxm + cm * px[i] - sm * py[i] - origin_x) / res - 0.5 + pad
-                    gy = (oym + sm * px[i] + cm * py[i] - origin_y) / res - 0.5 + pad
-                    gx = min(max(gx, 0.0), hi_x)
-                    gy = min(max(gy, 0.0), hi_y)
-                    fx, fy = math.floor(gx), math.floor(gy)
-                    tx, ty = gx - fx, gy - fy
-                    i00 = int(fy) * row + int(fx)
-                    out[m, i] = (np.float64(grid[i00]) * (1 - tx) * (1 - ty) + np.float64(grid[i00 + 1]) * tx * (1 - ty)
-                                 + np.float64(grid[i00 + row]) * (1 - tx) * ty
-                                 + np.float64(grid[i00 + row + 1]) * tx * ty)
-
-        @numba.njit(cache=True, nogil=True)
-        def stamp(grid, width, height, cx, cy, radius, px, py, a, b, d, lo_x, lo_y, res, floor):
-            # grid[cell] = max(grid[cell], -0.5 * d^T C^-1 d) over each point's (2 r + 1)^2 stamp, above the floor.
-            # Per row only the columns near the ellipse m2 < -2 floor are tried (its exact chord, widened by two
-            # cells: rounding moves a chord end by far less); each is still tested with the full expression.
-            lim = -2.0 * floor
-            for j in range(len(cx)):
-                r = radius[j]
-                for oy in range(-r, r + 1):
-                    gy = cy[j] + oy
-                    if gy < 0 or gy >= height:
-                        continue
-                    dy = lo_y + (gy + 0.5) * res - py[j]
-                    disc = b[j] * b[j] * dy * dy - a[j] * (d[j] * dy * dy - lim)
-                    half = math.sqrt(disc) / a[j] if disc > 0.0 else 0.0
-                    mid = -b[j] * dy / a[j] + px[j] - lo_x
-                    x0 = max(cx[j] - r, 0, int(math.floor((mid - half) / res - 0.5)) - 2)
-                    x1 = min(cx[j] + r, width - 1, int(math.ceil((mid + half) / res - 0.5)) + 2)
-                    for gx in range(x0, x1 + 1):
-                        dx = lo_x + (gx + 0.5) * res - px[j]
-                        val = -0.5 * (a[j] * dx * dx + 2.0 * b[j] * dx * dy + d[j] * dy * dy)
-                        k = gy * width + gx
-                        if val > floor and val > grid[k]:
-                            grid[k] = val
-
-        @numba.njit(cache=True, nogil=True)
-        def gather(grid, flat_base, a, shift, out):
-            # out[j, i] = grid[flat_base[a[j], i] + shift[j]] (float32 -> float64)
-            for j in range(out.shape[0]):
-                sh = shift[j]
-                for i in range(out.shape[1]):
-                    out[j, i] = grid[flat_base[a[j], i] + sh]
-
-        @numba.njit(cache=True, nogil=True)
-        def window(grid, base, shift, weights, out):
-            # out[a, m] = sum_i float64(grid[base[a, i] + shift[m]]) * weights[i], summed over i in order: the
-            # sums of np.einsum("bnm,n->bm", grid[base[:, :, None] + shift], weights) with more than one pose per
-            # angle (one product, one addition per point, no fused multiply-add; tests/test_csm_speed.py)
-            for a in range(out.shape[0]):
-                for m in range(out.shape[1]):
-                    out[a, m] = 0.0
-                for i in range(base.shape[1]):
-                    o, wi = base[a, i], weights[i]
-                    for m in range(out.shape[1]):
-                        out[a, m] += np.float64(grid[o + shift[m]]) * wi
-
-        _KERNELS = type("_Kernels", (), {"bilinear": staticmethod(bilinear), "stamp": staticmethod(stamp),
-                                         "gather": staticmethod(gather), "window": staticmethod(window)})
+        _KERNELS = _csm_kernels
     return _KERNELS

@@ -216,3 +216,329 @@ def test_exhaustive_problem_keeps_level_zero_and_indices():
     assert len(full.levels) > 1 and len(exh.levels) == 1
     assert np.array_equal(exh.levels[0], full.levels[0]) and np.array_equal(exh.flat_base, full.flat_base)
     assert (exh.pad, exh.row, exh.height) == (full.pad, full.row, full.height)
+
+
+# -- self-calibration kernels: the former numpy functions of frontends/csm.py, kept here as the reference -------
+
+
+def _residual_terms_numpy(table, st, resid, j):
+    cov = table.point_cov[j]
+    lin = st.linear[j]
+    nrm = st.normals[j]
+    cxx, cxy, cyy = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
+    var_n = nrm[:, 0] ** 2 * cxx + 2.0 * nrm[:, 0] * nrm[:, 1] * cxy + nrm[:, 1] ** 2 * cyy
+    det = cxx * cyy - cxy**2
+    inv = np.empty_like(cov)
+    inv[:, 0, 0], inv[:, 1, 1] = cyy / det, cxx / det
+    inv[:, 0, 1] = inv[:, 1, 0] = -cxy / det
+    rx, ry = resid[:, 0], resid[:, 1]
+    m2_iso = inv[:, 0, 0] * rx * rx + 2.0 * inv[:, 0, 1] * rx * ry + inv[:, 1, 1] * ry * ry
+    m2 = np.where(lin, (nrm[:, 0] * rx + nrm[:, 1] * ry) ** 2 / var_n, m2_iso)
+    return m2, lin, nrm, var_n, inv
+
+
+def _weighted_median_numpy(x, w):
+    order = np.argsort(x)
+    cw = np.cumsum(w[order])
+    return float(x[order][np.searchsorted(cw, 0.5 * cw[-1])])
+
+
+def _variance_factor_numpy(m2, lin, w):
+    gate = np.where(lin, csm._GATE[1], csm._GATE[2])
+    per_dof = np.where(lin, csm._TRUNCATED_MEAN[1], 2 * csm._TRUNCATED_MEAN[2])
+    k = max(_weighted_median_numpy(m2 / np.where(lin, csm._MEDIAN[1], csm._MEDIAN[2]), w), 1e-6)
+    for _ in range(20):
+        inl = m2 < gate * k
+        if not inl.any():
+            break
+        k_new = float(np.sum(w[inl] * m2[inl]) / np.sum(w[inl] * per_dof[inl]))
+        done = abs(k_new - k) <= 1e-3 * k
+        k = k_new
+        if done:
+            break
+    return k, m2 < gate * k
+
+
+def _point_information_numpy(q, pose, lin, nrm, var_n, inv, tilt_var):
+    a, b = -(q[:, 1] - pose[1]), q[:, 0] - pose[0]
+    p_, q_, r_ = inv[:, 0, 0], inv[:, 0, 1], inv[:, 1, 1]
+    iso = np.empty((len(q), 3, 3))
+    iso[:, 0, 0], iso[:, 0, 1], iso[:, 1, 1] = p_, q_, r_
+    iso[:, 0, 2] = p_ * a + q_ * b
+    iso[:, 1, 2] = q_ * a + r_ * b
+    iso[:, 2, 2] = p_ * a * a + 2.0 * q_ * a * b + r_ * b * b
+    jn = np.stack([nrm[:, 0], nrm[:, 1], nrm[:, 0] * a + nrm[:, 1] * b], axis=1)
+    jt = np.stack([-nrm[:, 1], nrm[:, 0], -nrm[:, 1] * a + nrm[:, 0] * b], axis=1)
+    line = (jn[:, :, None] * jn[:, None, :] - tilt_var[:, None, None] * jt[:, :, None] * jt[:, None, :])
+    line /= var_n[:, None, None]
+    out = np.where(lin[:, None, None], line, iso)
+    out[:, 1, 0], out[:, 2, 0], out[:, 2, 1] = out[:, 0, 1], out[:, 0, 2], out[:, 1, 2]
+    return out
+
+
+def _point_gradient_numpy(q, pose, lin, nrm, var_n, inv, resid):
+    a, b = -(q[:, 1] - pose[1]), q[:, 0] - pose[0]
+    ux = inv[:, 0, 0] * resid[:, 0] + inv[:, 0, 1] * resid[:, 1]
+    uy = inv[:, 0, 1] * resid[:, 0] + inv[:, 1, 1] * resid[:, 1]
+    iso = np.stack([ux, uy, a * ux + b * uy], axis=1)
+    rn = (nrm[:, 0] * resid[:, 0] + nrm[:, 1] * resid[:, 1]) / var_n
+    line = np.stack([nrm[:, 0], nrm[:, 1], nrm[:, 0] * a + nrm[:, 1] * b], axis=1) * rn[:, None]
+    return np.where(lin[:, None], line, iso)
+
+
+def _submap_table(rng, members: int):
+    """A laser-like submap of ``members`` scans (walls and posts) with anisotropic per-point covariances."""
+    scans = [laser_observe(structured_scene(0.005), rng.normal(0, [0.05, 0.05, 0.01]), rng, 0.02, n_points=400)
+             for _ in range(members)]
+    pts = np.concatenate([s.points_xy for s in scans])
+    a = rng.normal(size=(len(pts), 2, 2)) * rng.uniform(0.005, 0.05, (len(pts), 1, 1))
+    ids = np.repeat(np.arange(members), [len(s.points_xy) for s in scans])
+    return LookupTable.from_points(pts, LookupTableConfig(resolution=0.05, line_min_points=3),
+                                   a @ np.swapaxes(a, 1, 2), ids if members > 1 else None)
+
+
+@pytest.mark.parametrize("members", [1, 4])
+def test_point_terms_and_variance_factor_equal_numpy(members):
+    """``_point_terms`` and ``_variance_factor`` (compiled) against the former numpy functions, bit for bit, on
+    line and isolated reference points, residuals to the lines and given residuals, weighted and unit weights."""
+    rng = np.random.default_rng(20 + members)
+    table = _submap_table(rng, members)
+    st = table.structure()
+    assert st.linear.any() and not st.linear.all()
+    for trial in range(6):
+        n = int(rng.integers(1, 700))
+        pose = rng.normal(0, [0.2, 0.2, 0.05])
+        q = table.points_xy[rng.integers(0, table.n_points, n)] + rng.normal(0, 0.03, (n, 2)) * (trial + 1)
+        _, j = st.tree.query(q)
+        w = rng.uniform(0.1, 2.0, n) if trial % 2 else np.ones(n)
+        given = None if trial < 3 else rng.normal(0, 0.05, (n, 2))
+        resid, m2, scaled, lin, info, grad = csm._point_terms(table, st, q, pose, j, given)
+        want_resid = (q - np.where(st.linear[j][:, None], st.centres[j], table.points_xy[j])
+                      if given is None else given)
+        want = _residual_terms_numpy(table, st, want_resid, j)
+        assert np.array_equal(resid, want_resid)
+        assert np.array_equal(m2, want[0]) and np.array_equal(lin, want[1])
+        assert np.array_equal(scaled, want[0] / np.where(want[1], csm._MEDIAN[1], csm._MEDIAN[2]))
+        assert np.array_equal(info, _point_information_numpy(q, pose, *want[1:], st.normal_var[j]))
+        assert np.array_equal(grad, _point_gradient_numpy(q, pose, *want[1:], want_resid))
+        k, inl = csm._variance_factor(m2, lin, w, scaled)
+        k_want, inl_want = _variance_factor_numpy(m2, lin, w)
+        assert k == k_want and np.array_equal(inl, inl_want)
+
+
+def test_variance_factor_edge_cases_equal_numpy():
+    """One residual, every residual zero (the 1e-6 floor), ties, and heavy outliers."""
+    rng = np.random.default_rng(31)
+    cases = [np.array([0.7]), np.zeros(9), np.repeat([0.1, 3.0], 50), np.r_[rng.chisquare(1, 200), [1e6] * 40]]
+    for m2 in cases:
+        lin = rng.uniform(size=len(m2)) < 0.5
+        scaled = m2 / np.where(lin, csm._MEDIAN[1], csm._MEDIAN[2])
+        for w in (np.ones(len(m2)), rng.uniform(0.1, 3.0, len(m2))):
+            k, inl = csm._variance_factor(m2, lin, w, scaled)
+            k_want, inl_want = _variance_factor_numpy(m2, lin, w)
+            assert k == k_want and np.array_equal(inl, inl_want)
+
+
+def test_pairwise_sum_equals_numpy_sum():
+    """numpy's pairwise summation order, reproduced: lengths across the 8-accumulator blocks and the splits."""
+    rng = np.random.default_rng(32)
+    kern = csm._kernels()
+    for n in list(range(1, 300)) + [1023, 1024, 1025, 4096, 5000, 20000]:
+        a = rng.normal(size=n) * 10.0 ** rng.uniform(-6, 6, n)
+        assert kern._pairwise_sum(a, n) == np.sum(a)
+
+
+def test_gauss_newton_sums_equal_numpy():
+    """``g = grad * use``, ``h = einsum("n,nij->ij", use, info)``, ``g.sum(axis=0)`` with ``use = w * inl``."""
+    rng = np.random.default_rng(33)
+    kern = csm._kernels()
+    for n in (1, 2, 7, 63, 300, 2000):
+        w = rng.uniform(0.1, 2.0, n)
+        inl = rng.uniform(size=n) < 0.8
+        grad = rng.normal(size=(n, 3)) * 10.0 ** rng.uniform(-4, 4, (n, 1))
+        info = rng.normal(size=(n, 3, 3)) * 10.0 ** rng.uniform(-4, 4, (n, 1, 1))
+        g, h, g_sum = np.empty((n, 3)), np.empty((3, 3)), np.empty(3)
+        kern.gauss_newton_sums(w, inl, grad, info, g, h, g_sum)
+        use = w * inl
+        assert np.array_equal(g, grad * use[:, None])
+        assert np.array_equal(h, np.einsum("n,nij->ij", use, info))
+        assert np.array_equal(g_sum, (grad * use[:, None]).sum(axis=0))
+
+
+def test_nearest_equals_kdtree():
+    """Brute-force nearest reference points equal the k-d tree's, also with duplicated reference points and
+    queries on a lattice (exact ties go to the tree), and above the brute-force size."""
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(34)
+    for trial in range(300):
+        ref = rng.normal(0, 5, (int(rng.integers(1, 600)), 2))
+        q = rng.normal(0, 5, (int(rng.integers(1, 120)), 2))
+        if trial % 3 == 0:
+            ref, q = np.round(ref), np.round(2 * q) / 2  # duplicates, equidistant queries
+        tree = cKDTree(ref)
+        want = tree.query(q)[1]
+        assert np.array_equal(csm._nearest(ref, q, tree), want)
+        assert np.array_equal(csm._nearest(ref, q), want)
+
+
+
+def _local_structure_numpy(points_xy: np.ndarray, point_cov: np.ndarray, member_ids: np.ndarray | None,
+                     min_points: int) :
+    """The former ``csm._local_structure`` (joint fit over every point of a submap)."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(points_xy)
+    local = tree
+    if member_ids is not None and len(np.unique(member_ids)) > 1:
+        spread = float(np.ptp(points_xy[:, 0])) + 10.0 * csm._NEIGHBOUR_RADIUS
+        local = cKDTree(points_xy + np.stack([member_ids * spread, np.zeros(len(points_xy))], axis=1))
+    k = min(csm._NEIGHBOURS, len(points_xy))
+    # noisy points (far radar returns) need a wider neighbourhood for a wall to look thin against its length
+    tr = point_cov[:, 0, 0] + point_cov[:, 1, 1]
+    radius = np.maximum(csm._NEIGHBOUR_RADIUS, csm._NOISE_RADII * np.sqrt(tr))
+
+    def neighbours(kdtree, data):
+        dist, idx = kdtree.query(data, k=k, distance_upper_bound=float(radius.max()))
+        dist, idx = np.reshape(dist, (len(points_xy), k)), np.reshape(idx, (len(points_xy), k))
+        return dist, np.minimum(idx, len(points_xy) - 1)
+
+    def line_fit(dist, idx):
+        ok = dist <= radius[:, None]
+        count = ok.sum(axis=1)
+        wts = ok / np.maximum(count, 1)[:, None]
+        nx, ny = points_xy[idx, 0], points_xy[idx, 1]  # (N, k); missing neighbours weigh 0
+        cx, cy = np.sum(wts * nx, axis=1), np.sum(wts * ny, axis=1)
+        dx, dy = nx - cx[:, None], ny - cy[:, None]
+        sxx, syy, sxy = np.sum(wts * dx * dx, axis=1), np.sum(wts * dy * dy, axis=1), np.sum(wts * dx * dy, axis=1)
+        half = np.sqrt(0.25 * (sxx - syy) ** 2 + sxy**2)
+        lam_min, lam_max = 0.5 * (sxx + syy) - half, 0.5 * (sxx + syy) + half
+        phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of the major axis
+        normal = np.stack([-np.sin(phi), np.cos(phi)], axis=1)
+        linear = (count >= min_points) & (lam_min < csm._LINE_RATIO * lam_max)
+        return linear, normal, lam_min / np.maximum(count * lam_max, 1e-300), np.stack([cx, cy], axis=1)
+
+    linear, normals, normal_var, centres = line_fit(*neighbours(local, local.data))
+    supported = np.ones(len(points_xy), bool)
+    if local is not tree:
+        dist, idx = neighbours(tree, points_xy)
+        # too few returns of its own scan nearby (near range): the members together may still show the line
+        joint = line_fit(dist, idx)
+        use = ~linear & joint[0]
+        linear = linear | use
+        normals = np.where(use[:, None], joint[1], normals)
+        normal_var = np.where(use, joint[2], normal_var)
+        centres = np.where(use[:, None], joint[3], centres)
+        # In a submap an isolated return that no other member saw within 3 sigma is clutter or multipath: it
+        # constrains no direction (it can only fake one along a corridor).
+        near = (dist <= 3.0 * np.sqrt(tr)[:, None]) & (member_ids[idx] != member_ids[:, None])
+        supported = linear | near.any(axis=1)
+    for arr in (linear, normals, normal_var, supported, centres):
+        arr.setflags(write=False)
+    return csm._Structure(tree, linear, normals, normal_var, supported, centres)
+
+
+@pytest.mark.parametrize("members", [1, 4])
+def test_local_structure_equals_former_numpy(members):
+    """The members' joint neighbourhood fitted only where a point is not on a line of its own scan: the same
+    structure as fitting every point jointly (laser-like submaps; radar-like far, wide Gaussians)."""
+    rng = np.random.default_rng(40 + members)
+    for table in (_submap_table(rng, members), _radar_submap_table(rng, members)):
+        got = csm._local_structure(table.points_xy, table.point_cov, table.member_ids, 3)
+        want = _local_structure_numpy(table.points_xy, table.point_cov, table.member_ids, 3)
+        for name in ("linear", "normals", "normal_var", "supported", "centres"):
+            assert np.array_equal(getattr(got, name), getattr(want, name)), name
+
+
+def _radar_submap_table(rng, members: int):
+    """Radar-like submap: wall returns whose covariance grows with range (wide noise radii), members offset."""
+    pts, cov, ids = [], [], []
+    for m in range(members):
+        n = 150
+        x = rng.uniform(-20, 20, n)
+        wall = np.where(rng.uniform(size=n) < 0.8, np.sign(rng.normal(size=n)) * 2.5, rng.uniform(-2, 2, n))
+        p = np.stack([x, wall], 1) + rng.normal(0, 0.05, (n, 2)) + rng.normal(0, 0.02, 2)
+        s = (0.02 + 0.01 * np.abs(x))[:, None, None]
+        a = rng.normal(size=(n, 2, 2)) * s
+        pts.append(p), cov.append(a @ np.swapaxes(a, 1, 2)), ids.append(np.full(n, m))
+    return LookupTable.from_points(np.concatenate(pts), LookupTableConfig(resolution=0.1, line_min_points=3),
+                                   np.concatenate(cov), np.concatenate(ids) if members > 1 else None)
+
+
+def test_transform_equals_se2():
+    from fgslam import se2
+
+    rng = np.random.default_rng(41)
+    for n in (1, 5, 300):
+        pose, pts = rng.normal(0, [5, 5, 2]), rng.normal(0, 10, (n, 2))
+        out = np.empty_like(pts)
+        csm._kernels().transform(pose, np.cos(pose[2]), np.sin(pose[2]), pts, out)
+        assert np.array_equal(out, se2.transform_points(pose, pts))
+
+
+def _cell_indices_numpy(pts, table, prior, nx, ny, na, step, pad, big):
+    """The former index computation of ``CorrelativeScanMatcher._prepare``."""
+    nmax = max(nx, ny) + 1
+    h, wd = table.shape
+    row = wd + 2 * pad
+    angles = prior[2] + step * np.arange(-na, na + 1)
+    c, s = np.cos(angles)[:, None], np.sin(angles)[:, None]
+    gx = prior[0] + c * pts[None, :, 0] - s * pts[None, :, 1]
+    gy = prior[1] + s * pts[None, :, 0] + c * pts[None, :, 1]
+    ix = np.floor((gx - table.origin_x) / table.resolution)
+    iy = np.floor((gy - table.origin_y) / table.resolution)
+    ix = np.clip(ix, -nmax - big, wd + nmax).astype(np.int64) + pad
+    iy = np.clip(iy, -nmax - big, h + nmax).astype(np.int64) + pad
+    return iy * row + ix
+
+
+@pytest.mark.parametrize("halves", [(5, 5, 3), (8, 2, 6), (0, 0, 2), (12, 12, 0)])
+def test_prepare_indices_equal_numpy(halves):
+    """Flat cell indices of the rotated points, with points far outside the table (clamped) and on its edges."""
+    rng = np.random.default_rng(sum(halves) + 50)
+    table = LookupTable.from_points(rng.uniform(-3, 3, (200, 2)), LookupTableConfig(resolution=0.05, sigma=0.03))
+    pts = np.concatenate([rng.uniform(-4, 4, (150, 2)), rng.uniform(-400, 400, (20, 2)),
+                          [[table.origin_x, table.origin_y], [0.0, 0.0]]])
+    matcher = CorrelativeScanMatcher(MatcherConfig(window=SearchWindow(0.5, 0.5, math.radians(4))))
+    prior = np.array([0.1, -0.2, 0.3])
+    prob = matcher._prepare(pts, np.ones(len(pts)), table, prior, *halves, math.radians(0.5))
+    big = 2 ** min(matcher.config.max_depth, csm._depth_for(halves[0], halves[1]))
+    want = _cell_indices_numpy(pts, table, prior, *halves, math.radians(0.5), prob.pad, big)
+    assert np.array_equal(prob.flat_base, want)
+
+
+_CACHE_SCRIPT = """
+import math, numpy as np
+from frontends import csm
+from frontends.sensor import RadarSensorModel
+from frontends.sim.csm_pairs import radar_pair
+pair = radar_pair(np.random.default_rng(4), RadarSensorModel(), np.array([0.3, 0.1, 0.02]), 60)
+ids = np.repeat([0, 1], [30, len(pair.reference.points_xy) - 30])
+for method in ("exhaustive", "branch_and_bound"):
+    m = csm.CorrelativeScanMatcher(csm.MatcherConfig(window=csm.SearchWindow(0.5, 0.5, math.radians(4)),
+                                                     method=method))
+    table = csm.LookupTable.from_points(pair.reference.points_xy, csm.LookupTableConfig(resolution=0.1),
+                                        pair.reference.cov_xy, ids)
+    m.match(pair.query, table, np.zeros(3))
+k = csm._kernels()
+used = [f for f in vars(k).values() if hasattr(f, "stats") and (f.stats.cache_hits or f.stats.cache_misses)]
+print(len(used), sum(sum(f.stats.cache_hits.values()) for f in used),
+      sum(sum(f.stats.cache_misses.values()) for f in used))
+"""
+
+
+def test_kernels_load_from_the_disk_cache(tmp_path):
+    """Every matcher kernel a match dispatches is compiled once and then loaded from numba's disk cache by the next
+    process (a jitted closure or a kernel calling one would be compiled again in every process)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path), "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    runs = [subprocess.run([sys.executable, "-c", _CACHE_SCRIPT], env=env, capture_output=True, text=True,
+                           check=True).stdout.split() for _ in range(2)]
+    (n1, hits1, miss1), (n2, hits2, miss2) = ([int(v) for v in r[-3:]] for r in runs)
+    assert n1 >= 8 and miss1 >= n1 and hits1 == 0  # the first process compiles every kernel it uses
+    # (the second one does not even dispatch the helpers compiled into its callers, e.g. _pairwise_sum)
+    assert n2 >= 8 and miss2 == 0 and hits2 >= n2
