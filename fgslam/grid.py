@@ -606,18 +606,8 @@ def _numba_beam_kernel():
         _KERNEL.append(None)
         return None
 
-    @numba.njit(cache=True)
-    def cell_at(ox_b, oy_b, r, th_b, hw_b, n_a_b, ia, ox, oy, res, width, height):
-        """Row-major cell of the ``ia``-th ray (of ``n_a_b`` across the beam) at range ``r``; -1 outside."""
-        a = th_b
-        if n_a_b > 1:
-            a += (ia / (n_a_b - 1) * 2.0 - 1.0) * hw_b
-        ix = int(np.floor((ox_b + r * np.cos(a) - ox) / res))
-        iy = int(np.floor((oy_b + r * np.sin(a) - oy) / res))
-        if ix < 0 or iy < 0 or ix >= width or iy >= height:
-            return -1
-        return iy * width + ix
-
+    # the cell lookup is written inline: a nested jitted helper is a closure variable, and numba does not cache
+    # closures over jitted functions (every process compiled this kernel again)
     @numba.njit(cache=True)
     def kernel(delta, o, th, z, hw, reach, n_r, n_a, step, ox, oy, res, width, height, half_t, zmax, l_occ, l_free, spread):
         n_cells = width * height
@@ -626,35 +616,35 @@ def _numba_beam_kernel():
         occ_cells = np.empty(n_cells, np.int64)
         for b in range(len(z)):
             n_occ = 0
-            # pass 1: the occupied band
-            for ir in range(n_r[b]):
-                r = min(ir * step, reach[b])
-                if not (abs(r - z[b]) <= half_t + 1e-9 and z[b] <= zmax):
-                    continue
-                for ia in range(n_a[b]):
-                    c = cell_at(o[b, 0], o[b, 1], r, th[b], hw[b], n_a[b], ia, ox, oy, res, width, height)
-                    if c < 0:
+            # pass 0: the occupied band; pass 1: free space in front of it, skipping this beam's occupied cells
+            for p in range(2):
+                for ir in range(n_r[b]):
+                    r = min(ir * step, reach[b])
+                    band = abs(r - z[b]) <= half_t + 1e-9 and z[b] <= zmax
+                    if band != (p == 0):
                         continue
-                    if stamp_occ[c] != b:
-                        stamp_occ[c] = b
-                        stamp_any[c] = b
-                        occ_cells[n_occ] = c
-                        n_occ += 1
-            inc = l_occ / max(n_occ, 1) if spread else l_occ
-            for k in range(n_occ):
-                delta[occ_cells[k]] += inc
-            # pass 2: free space in front of the band, skipping this beam's occupied cells
-            for ir in range(n_r[b]):
-                r = min(ir * step, reach[b])
-                if abs(r - z[b]) <= half_t + 1e-9 and z[b] <= zmax:
-                    continue
-                for ia in range(n_a[b]):
-                    c = cell_at(o[b, 0], o[b, 1], r, th[b], hw[b], n_a[b], ia, ox, oy, res, width, height)
-                    if c < 0:
-                        continue
-                    if stamp_any[c] != b:
-                        stamp_any[c] = b
-                        delta[c] += l_free
+                    for ia in range(n_a[b]):
+                        a = th[b]
+                        if n_a[b] > 1:
+                            a += (ia / (n_a[b] - 1) * 2.0 - 1.0) * hw[b]
+                        ix = int(np.floor((o[b, 0] + r * np.cos(a) - ox) / res))
+                        iy = int(np.floor((o[b, 1] + r * np.sin(a) - oy) / res))
+                        if ix < 0 or iy < 0 or ix >= width or iy >= height:
+                            continue
+                        c = iy * width + ix
+                        if p == 0:
+                            if stamp_occ[c] != b:
+                                stamp_occ[c] = b
+                                stamp_any[c] = b
+                                occ_cells[n_occ] = c
+                                n_occ += 1
+                        elif stamp_any[c] != b:
+                            stamp_any[c] = b
+                            delta[c] += l_free
+                if p == 0:
+                    inc = l_occ / max(n_occ, 1) if spread else l_occ
+                    for k in range(n_occ):
+                        delta[occ_cells[k]] += inc
         return delta
 
     _KERNEL.append(kernel)

@@ -77,3 +77,25 @@ def test_bad_inverse_model_and_beams():
     spec = GridSpec(0.0, 0.0, 0.1, 10, 10)
     with pytest.raises(InputError, match="beams"):
         beam_cells(spec, np.zeros((2, 2)), np.zeros(3), np.ones(3), 0.0, InverseSensorModel())
+
+
+def test_numba_beam_kernel_is_loaded_from_the_disk_cache_in_a_second_process(tmp_path):
+    """The compiled kernel is cached on disk: a second fresh process with the same cache folder loads it (a cache hit,
+    no miss) instead of compiling it again (it did not while the cell lookup was a nested jitted closure)."""
+    pytest.importorskip("numba")
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = ("import json, numpy as np\nfrom fgslam.grid import GridSpec, InverseSensorModel, beam_cells, _numba_beam_kernel\n"
+            "beam_cells(GridSpec(0, 0, 0.1, 20, 20), np.ones((1, 2)), np.zeros(1), np.ones(1), np.full(1, 0.1),"
+            " InverseSensorModel(), use_numba=True)\n"
+            "s = _numba_beam_kernel().stats\nprint(json.dumps([sum(s.cache_hits.values()), sum(s.cache_misses.values())]))\n")
+    repo = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=str(repo), NUMBA_CACHE_DIR=str(tmp_path / "numba"))
+    runs = [json.loads(subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, check=True,
+                                      capture_output=True, text=True).stdout) for _ in range(2)]
+    assert runs[0] == [0, 1]  # first process: compiled and written to the empty cache folder
+    assert runs[1] == [1, 0]  # second process: loaded from it
