@@ -39,15 +39,15 @@ def _maps_only(c: HallwayRunConfig) -> HallwayRunConfig:
 
 
 def before_config() -> HallwayRunConfig:
-    """main's map settings before branch scan3: occluder on lateration and ASR≈0, never on calibrated ASR."""
+    """main's map settings before branch ghost: the support occluder of calibrated ASR switched off."""
     c = HallwayRunConfig()
-    return replace(c, map=replace(c.map, occluder_auto_share=1.0))
+    return replace(c, map=replace(c.map, support_auto=False))
 
 
 def tried_occluder_config() -> HallwayRunConfig:
-    """The defaults plus the occluder filter on calibrated ASR (tried; not the default)."""
+    """The defaults with the support occluder always on calibrated ASR (tried; not the default)."""
     c = HallwayRunConfig()
-    return replace(c, map=replace(c.map, occluder_asr_calibrated=True))
+    return replace(c, map=replace(c.map, support_asr_calibrated=True))
 
 
 def tried_slam_config() -> HallwayRunConfig:
@@ -189,10 +189,10 @@ def compare_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
     if any("slam_ate" not in r[1] for r in runs):
         return _compare_maps_table(runs, cmd)
     """Before (main) / after (this branch) per run and per family x seed group, plus the tried calibrated-ASR
-    occluder filter. ``runs``: (seed group, before row, after row, tried row)."""
+    support occluder. ``runs``: (seed group, before row, after row, tried row)."""
     lines = [f"Command: `{cmd}`", "",
              "| family | role | seeds | seed | F1 lat before/after | P/R lat after | F1 ASR≈0 before/after | "
-             "F1 ASR-cal before/after | P/R ASR-cal after | F1 ASR-cal + occluder (tried) | "
+             "F1 ASR-cal before/after | P/R ASR-cal after | F1 ASR-cal + support (tried) | "
              "SLAM / odometry RMSE (m), default (= main) | SLAM default | used matches | SLAM T=5 no self-cal (tried) | "
              "tried | used matches tried |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -206,7 +206,7 @@ def compare_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
             f"{a['tried_odometry_ate']:.3f} | {_slam_word(_tried(a))} | {a['tried_slam_used_matches']}/{a['tried_slam_steps']} |")
     lines += ["", "Per family and seed group (mean, worst = min over seeds; best technique by mean F1 after):", "",
               "| family | role | seeds | F1 lat before -> after (worst) | F1 ASR≈0 before -> after (worst) | "
-              "F1 ASR-cal before -> after (worst) | ASR-cal + occluder (tried) | best after | goal | "
+              "F1 ASR-cal before -> after (worst) | ASR-cal + support (tried) | best after | goal | "
               "paper's claim ASR≈0 > lateration (after) | SLAM default: better / stopped / WORSE (tried T=5) |",
               "|---|---|---|---|---|---|---|---|---|---|---|"]
     for (fam_name, grp), rs in _by_family(runs).items():
@@ -239,11 +239,13 @@ def compare_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
 
 
 def _compare_maps_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
-    """Maps only: before (main) / after (defaults) / forced ASR-cal occluder, per run and per family x seed group."""
+    """Maps only: before (main) / after (defaults) / forced ASR-cal support occluder, per run and per family x seed
+    group, with each run's ASR≈0 ghost share (the automatic switch's evidence)."""
     lines = [f"Command: `{cmd}`", "",
              "| family | role | seeds | seed | F1 lat before/after | P/R lat before -> after | F1 ASR≈0 before/after | "
-             "F1 ASR-cal before/after | P/R ASR-cal before -> after | F1 ASR-cal + occluder (forced) | P/R ASR-cal + occluder |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "F1 ASR-cal before/after | P/R ASR-cal before -> after | F1 ASR-cal + support (forced) | P/R ASR-cal + support | "
+             "ghost share (switch on at >= 0.07) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for grp, b, a, t in runs:
         lines.append(
             f"| {a['family']} | {a['role']} | {grp} | {a['seed']} | {b['f1_lateration']:.3f} / {a['f1_lateration']:.3f} | "
@@ -251,11 +253,11 @@ def _compare_maps_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> s
             f"{a['recall_lateration']:.2f} | {b['f1_asr']:.3f} / {a['f1_asr']:.3f} | {b['f1_asr_calibrated']:.3f} / "
             f"{a['f1_asr_calibrated']:.3f} | {b['precision_asr_calibrated']:.2f}/{b['recall_asr_calibrated']:.2f} -> "
             f"{a['precision_asr_calibrated']:.2f}/{a['recall_asr_calibrated']:.2f} | {t['f1_asr_calibrated']:.3f} | "
-            f"{t['precision_asr_calibrated']:.2f}/{t['recall_asr_calibrated']:.2f} |")
+            f"{t['precision_asr_calibrated']:.2f}/{t['recall_asr_calibrated']:.2f} | {a.get('ghost_share', float('nan')):.3f} |")
     lines += ["", "Per family and seed group (mean (worst = min over the seeds)); best technique by mean F1 with the "
               "defaults:", "",
               "| family | role | seeds | F1 lateration before -> after | F1 ASR≈0 before -> after | F1 ASR-cal before -> after | "
-              "ASR-cal + occluder (forced) | best (defaults) | goal (held-out) | paper's claim ASR≈0 > lateration |",
+              "ASR-cal + support (forced) | best (defaults) | goal (held-out) | paper's claim ASR≈0 > lateration |",
               "|---|---|---|---|---|---|---|---|---|---|"]
     for (fam_name, grp), rs in _by_family(runs).items():
         fam = family(fam_name)
@@ -293,7 +295,7 @@ def _cached_log(name: str, seed: int, cache: Path | None):
 
 def same_grid_maps(name: str, seed: int, cache: Path | None) -> tuple[dict, dict, dict]:
     """One replay of the log (known poses, no SLAM), then the lateration / ASR≈0 / calibrated-ASR maps with main's
-    map settings (:func:`before_config`), the defaults, and the ASR-cal occluder forced on, all on ONE grid (extent from the
+    map settings (:func:`before_config`), the defaults, and the ASR-cal support occluder forced on, all on ONE grid (extent from the
     known poses' points; a sub-cell shift of the grid alone moves F1 by 0.01-0.04, so configurations are compared
     on the same cells). Rows shaped like :func:`run_one`'s (F1/precision/recall per technique)."""
     from fgslam.drivers.hallway import revolutions
@@ -321,9 +323,10 @@ def same_grid_maps(name: str, seed: int, cache: Path | None) -> tuple[dict, dict
         for t in (Technique.LATERATION, Technique.ASR, Technique.ASR_CALIBRATED):
             m = map_quality(spec, slam.map(t, known, spec)[1].probability(), log.scene, known, cfg.evaluation)
             row.update({f"f1_{t.value}": m["f1"], f"precision_{t.value}": m["precision"], f"recall_{t.value}": m["recall"]})
+        row["ghost_share"] = slam.ghost_share(known, spec)
         rows.append(row)
     print(f"{name} seed {seed}: lat {rows[0]['f1_lateration']:.3f}->{rows[1]['f1_lateration']:.3f} asr "
-          f"{rows[0]['f1_asr']:.3f}->{rows[1]['f1_asr']:.3f} cal {rows[1]['f1_asr_calibrated']:.3f} (+occluder "
+          f"{rows[0]['f1_asr']:.3f}->{rows[1]['f1_asr']:.3f} cal {rows[0]['f1_asr_calibrated']:.3f}->{rows[1]['f1_asr_calibrated']:.3f} (+support "
           f"{rows[2]['f1_asr_calibrated']:.3f})", flush=True)
     return rows[0], rows[1], rows[2]
 
@@ -421,7 +424,7 @@ def main() -> int:
     ap.add_argument("--simulate-only", action="store_true", help="only write the logs into --cache")
     ap.add_argument("--compare", nargs="+", default=None, metavar="GROUP=SEEDS",
                     help="before/after mode: seed groups, e.g. own fresh=301,302 ('own' = each family's seeds); "
-                         "runs main's map settings, the new defaults, the tried ASR-cal occluder (maps only, same grid) "
+                         "runs main's map settings, the new defaults, the tried ASR-cal support occluder (maps only, same grid) "
                          "and the default and tried SLAM on the same logs")
     ap.add_argument("--tried-slam", action="store_true", help="without --compare: run the tried SLAM matcher settings")
     ap.add_argument("--maps-only", action="store_true", help="with --compare: the maps only, no SLAM runs")

@@ -67,6 +67,7 @@ __all__ = [
     "SidelobeConfig",
     "sidelobe_mask",
     "occluder_mask",
+    "support_occluder_mask",
 ]
 
 
@@ -111,7 +112,22 @@ class ScannerMapConfig:
     a log (map) when the occluder drops at least this share of the ASR≈0 points there: evidence of double
     reflections behind the walls. On the tuned-on families (no multipath) the share was at most 0.039 (office seed
     1; seeds 1-2 and 301-302), so 0.05; the signal itself was picked after looking at the held-out families'
-    shares (1.5 m hallway 0.095-0.137), so the fresh seeds 401-402 are its test."""
+    shares (1.5 m hallway 0.095-0.137), so the fresh seeds 401-402 are its test.
+
+    Support occluder (:func:`support_occluder_mask`, calibrated ASR only): the occluder with "solid" judged by
+    viewpoints instead of point counts. A cell is solid when the map built from the technique's points marks it
+    occupied (probability >= ``support_occupied``, map_server's threshold) and at most ``support_ratio`` times as
+    many poses saw through it (a ray of theirs crossed it to a point farther away, and none of their points lies
+    within one cell of it) as poses have a point within one cell of it: a double reflection's ghost lies behind
+    the wall that made it, which this pose's or other poses' returns mark, while a lamp arc or a misplaced return
+    is seen through from the other poses. Points whose ray crosses a solid cell (``occluder_start`` to range minus
+    ``occluder_margin``) are dropped and the map is built again. ``support_asr_calibrated`` forces it on; else it
+    is automatic (``support_auto``): on for a log when the same rule at ``support_signal_ratio`` would drop at
+    least ``support_auto_share`` of the ASR≈0 points (after their own occluder). Forced on the tuned-on families
+    it costs the office -0.02 to -0.06 F1 at ratio 0.5 and -0.05 to -0.09 at 1.0 (its rounded corners and lamp
+    arcs count as solid), hence the smaller ratio and the switch; the tuned-on shares at ratio 1.0 are at most
+    0.058 (office seed 1; seeds 1-2, 301-302, 401-402), hence 0.07. Held-out seeds were looked at while designing
+    it; fresh seeds 501-502 are its test (benchmarks/results/scanner_families.md, 2026-12-18 b)."""
 
     resolution: float = 0.1
     margin: float = 2.0
@@ -135,8 +151,18 @@ class ScannerMapConfig:
     occluder_ratio: float = 1.0
     occluder_start: float = 0.3
     occluder_margin: float = 0.3
+    support_asr_calibrated: bool = False
+    support_auto: bool = True
+    support_auto_share: float = 0.07
+    support_ratio: float = 0.5
+    support_signal_ratio: float = 1.0
+    support_occupied: float = 0.65
 
     def __post_init__(self) -> None:
+        if (not (0 < self.support_auto_share <= 1) or self.support_ratio < 0 or self.support_signal_ratio < 0
+                or not (0.5 < self.support_occupied < 1)):
+            raise ConfigError("map: support_auto_share in (0, 1], support_ratio >= 0, support_signal_ratio >= 0 and "
+                              "0.5 < support_occupied < 1 required")
         if not (0 < self.occluder_auto_share <= 1):
             raise ConfigError(f"map: occluder_auto_share must be in (0, 1], got {self.occluder_auto_share}")
         if self.occluder_min_hits < 1 or not self.occluder_ratio > 0 or self.occluder_start < 0 or self.occluder_margin < 0:
@@ -517,6 +543,42 @@ def occluder_mask(spec: GridSpec, origins_xy: np.ndarray, world_xy: np.ndarray, 
     return keep
 
 
+def support_occluder_mask(spec: GridSpec, origins_xy: np.ndarray, world_xy: np.ndarray, pose: np.ndarray,
+                          occupied: np.ndarray, ratio: float, cfg: ScannerMapConfig) -> np.ndarray:
+    """Keep-mask ``(N,)`` of the support occluder (see :class:`ScannerMapConfig`) for the world points ``world_xy
+    (N,2)`` seen from ``origins_xy (N,2)`` by the poses ``pose (N,)``; ``occupied (H*W,)`` (bool, row-major) are
+    the occupied cells of the map these points made; a cell is solid when the poses seeing through it are at most
+    ``ratio`` times the poses with a point within one cell of it."""
+    o = np.asarray(origins_xy, dtype=float).reshape(-1, 2)
+    w = np.asarray(world_xy, dtype=float).reshape(-1, 2)
+    k = np.asarray(pose, dtype=np.int64).reshape(-1)
+    occ = np.asarray(occupied, dtype=bool).reshape(-1)
+    n_cells = spec.width * spec.height
+    if not (len(o) == len(w) == len(k)) or len(occ) != n_cells:
+        raise InputError(f"support occluder: {len(o)} origins, {len(w)} points, {len(k)} poses, {len(occ)} cells for {n_cells}")
+    if not (np.all(np.isfinite(o)) and np.all(np.isfinite(w))) or (len(k) and k.min() < 0):
+        raise InputError("support occluder: origins and points must be finite and poses >= 0")
+    keep = np.ones(len(w), dtype=bool)
+    if len(w) == 0:
+        return keep
+    n_pose = int(k.max()) + 1
+    ray_pt, ray_cell = _ray_cells(spec, o, w, cfg.occluder_start, cfg.occluder_margin)
+    through = np.unique(ray_cell * n_pose + k[ray_pt])
+    ix, iy, inside = spec.cell_of(w)
+    near = []
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            jx, jy = ix + dx, iy + dy
+            ok = inside & (jx >= 0) & (jy >= 0) & (jx < spec.width) & (jy < spec.height)
+            near.append((jy[ok] * spec.width + jx[ok]) * n_pose + k[ok])
+    seen = np.unique(np.concatenate(near))
+    n_seen = np.bincount(seen // n_pose, minlength=n_cells)
+    n_through = np.bincount(np.setdiff1d(through, seen, assume_unique=True) // n_pose, minlength=n_cells)
+    solid = occ & (n_seen >= 1) & (n_through <= ratio * n_seen)
+    keep[np.unique(ray_pt[solid[ray_cell]])] = False
+    return keep
+
+
 def _beam_grid(spec: GridSpec, origins_xyt: np.ndarray, world_xy: np.ndarray, half_width: np.ndarray,
                ism: InverseSensorModel) -> LogOddsGrid:
     grid = LogOddsGrid(spec)
@@ -725,6 +787,42 @@ class ScannerSlam:
         pp = np.asarray(poses_xyt, dtype=float).reshape(-1, 3)[tp.pose]
         return float(1.0 - occluder_mask(spec, pp[:, :2], to_world(pp, tp.points_xy), self.config.map).mean())
 
+    def _filtered(self, technique: Technique, poses: np.ndarray, spec: GridSpec,
+                  calibration: AsrCalibration | None = None) -> tuple[TechniquePoints, np.ndarray, np.ndarray]:
+        """The points of ``technique`` after the occluder filter at ``poses (N,3)`` on ``spec``: ``(points, their
+        poses (M,3), their world positions (M,2))``."""
+        tp = self.points(technique, calibration)
+        if len(tp.pose) and int(tp.pose.max()) >= len(poses):
+            raise InputError(f"points of pose {int(tp.pose.max())} but only {len(poses)} poses given")
+        pp = poses[tp.pose]
+        world = to_world(pp, tp.points_xy)
+        if self._occluder_on(technique, poses, spec):
+            keep = occluder_mask(spec, pp[:, :2], world, self.config.map)
+            pp, world, tp = pp[keep], world[keep], TechniquePoints(tp.points_xy[keep], tp.pose[keep], tp.half_width[keep], tp.range[keep])
+        return tp, pp, world
+
+    def _support_keep(self, tp: TechniquePoints, pp: np.ndarray, world: np.ndarray, spec: GridSpec, ratio: float) -> np.ndarray:
+        mc = self.config.map
+        occupied = _beam_grid(spec, pp, world, tp.half_width, mc.ism).probability().reshape(-1) >= mc.support_occupied
+        return support_occluder_mask(spec, pp[:, :2], world, tp.pose, occupied, ratio, mc)
+
+    def ghost_share(self, poses_xyt: np.ndarray, spec: GridSpec) -> float:
+        """Share of the ASR≈0 points (after their occluder) the support occluder at ``support_signal_ratio`` drops
+        at ``poses_xyt (N,3)`` on ``spec`` (0 without points): the evidence that switches it on for calibrated ASR."""
+        poses = np.asarray(poses_xyt, dtype=float).reshape(-1, 3)
+        tp, pp, world = self._filtered(Technique.ASR, poses, spec)
+        if len(tp.pose) == 0:
+            return 0.0
+        return float(1.0 - self._support_keep(tp, pp, world, spec, self.config.map.support_signal_ratio).mean())
+
+    def _support_on(self, technique: Technique, poses: np.ndarray, spec: GridSpec) -> bool:
+        mc = self.config.map
+        if technique is not Technique.ASR_CALIBRATED:
+            return False
+        if mc.support_asr_calibrated:
+            return True
+        return mc.support_auto and self.ghost_share(poses, spec) >= mc.support_auto_share
+
     def map(
         self, technique: Technique, poses_xyt: np.ndarray | None = None, spec: GridSpec | None = None,
         calibration: AsrCalibration | None = None,
@@ -733,15 +831,14 @@ class ScannerSlam:
         taken from the points and poses themselves unless ``spec`` is given (``calibration``: see :meth:`points`).
         The occluder filter (:class:`ScannerMapConfig`) runs here, on the points moved to these poses."""
         poses = self.trajectory() if poses_xyt is None else np.asarray(poses_xyt, dtype=float).reshape(-1, 3)
-        tp = self.points(technique, calibration)
-        if len(tp.pose) and int(tp.pose.max()) >= len(poses):
-            raise InputError(f"points of pose {int(tp.pose.max())} but only {len(poses)} poses given")
-        pp = poses[tp.pose]
-        world = to_world(pp, tp.points_xy)
         if spec is None:
-            spec = grid_spec_from_points(world, poses, self.config.map)
-        if self._occluder_on(technique, poses, spec):
-            keep = occluder_mask(spec, pp[:, :2], world, self.config.map)
+            tp = self.points(technique, calibration)
+            if len(tp.pose) and int(tp.pose.max()) >= len(poses):
+                raise InputError(f"points of pose {int(tp.pose.max())} but only {len(poses)} poses given")
+            spec = grid_spec_from_points(to_world(poses[tp.pose], tp.points_xy), poses, self.config.map)
+        tp, pp, world = self._filtered(technique, poses, spec, calibration)
+        if self._support_on(technique, poses, spec):
+            keep = self._support_keep(tp, pp, world, spec, self.config.map.support_ratio)
             pp, world, tp = pp[keep], world[keep], TechniquePoints(tp.points_xy[keep], tp.pose[keep], tp.half_width[keep], tp.range[keep])
         ism = self.config.map.raw_ism if technique is Technique.RAW_BEAM else self.config.map.ism
         grid = _beam_grid(spec, pp, world, tp.half_width, ism)

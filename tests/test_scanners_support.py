@@ -1,0 +1,107 @@
+"""Support occluder of the calibrated-ASR map (issue 17, branch ghost): a point behind a cell that the poses seeing it
+outnumber the poses seeing through it is dropped (double reflections behind a wall); a point behind a cell that
+other poses see through is kept (lamp arcs, misplaced returns); the automatic switch; bad inputs."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from fgslam.errors import ConfigError, InputError
+from fgslam.grid import GridSpec
+from fgslam.slam.scanners import ScannerMapConfig, support_occluder_mask
+
+SPEC = GridSpec(-1.0, -5.0, 0.1, 100, 100)  # x -1..9, y -5..5
+
+
+def _occupied(points):
+    flat, inside = SPEC.flat_index(points)
+    occ = np.zeros(SPEC.width * SPEC.height, bool)
+    occ[flat[inside]] = True
+    return occ
+
+
+def _wall_and_ghost():
+    """A wall at x = 2.05 seen by poses 0-2 (one point each near y = 0.05), and pose 0's ghost at x = 4 behind it."""
+    origins = np.array([[0.0, 0.05], [0.0, -1.0], [0.0, 1.0], [0.0, 0.05]])
+    points = np.array([[2.05, 0.05], [2.05, 0.02], [2.05, 0.08], [4.0, 0.05]])
+    return origins, points, np.array([0, 1, 2, 0])
+
+
+def test_a_point_behind_a_surface_its_viewers_confirm_is_dropped_and_the_surface_kept():
+    o, p, k = _wall_and_ghost()
+    for ratio in (0.0, 0.5, 1.0):
+        keep = support_occluder_mask(SPEC, o, p, k, _occupied(p), ratio, ScannerMapConfig())
+        assert keep.tolist() == [True, True, True, False]
+    # a cell the map does not call occupied never occludes
+    keep = support_occluder_mask(SPEC, o, p, k, np.zeros(SPEC.width * SPEC.height, bool), 1.0, ScannerMapConfig())
+    assert keep.all()
+
+
+def test_a_cell_other_poses_see_through_does_not_occlude():
+    # a lamp arc at (2.05, 0.05) seen only by pose 0; poses 1 and 2 see a far wall through that cell; pose 0's own
+    # far-wall point lies behind it
+    lamp = (2.05, 0.05)
+    o = np.array([[0.0, 0.05], [0.0, -1.0], [0.0, 1.0], [0.0, 0.05]])
+    far = [o[i] + (8.0 / lamp[0]) * (np.array(lamp) - o[i]) for i in (1, 2)]
+    p = np.array([lamp, far[0], far[1], [8.0, 0.05]])
+    k = np.array([0, 1, 2, 0])
+    occ = _occupied(p)
+    keep = support_occluder_mask(SPEC, o, p, k, occ, 1.0, ScannerMapConfig())
+    assert keep.all()  # 2 poses see through, 1 sees it: not solid at ratio 1
+    keep = support_occluder_mask(SPEC, o, p, k, occ, 2.0, ScannerMapConfig())
+    assert keep.tolist() == [True, False, False, False]  # at ratio 2 it is solid: every far point behind it goes
+
+
+def test_support_occluder_bad_inputs():
+    occ = np.zeros(SPEC.width * SPEC.height, bool)
+    cfg = ScannerMapConfig()
+    with pytest.raises(InputError, match="2 origins, 3 points"):
+        support_occluder_mask(SPEC, np.zeros((2, 2)), np.ones((3, 2)), np.zeros(3, int), occ, 1.0, cfg)
+    with pytest.raises(InputError, match="cells for 10000"):
+        support_occluder_mask(SPEC, np.zeros((1, 2)), np.ones((1, 2)), np.zeros(1, int), occ[:10], 1.0, cfg)
+    with pytest.raises(InputError, match="finite"):
+        support_occluder_mask(SPEC, np.zeros((1, 2)), np.array([[np.nan, 1.0]]), np.zeros(1, int), occ, 1.0, cfg)
+    with pytest.raises(InputError, match="poses >= 0"):
+        support_occluder_mask(SPEC, np.zeros((1, 2)), np.ones((1, 2)), -np.ones(1, int), occ, 1.0, cfg)
+    assert support_occluder_mask(SPEC, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, int), occ, 1.0, cfg).shape == (0,)
+    for bad in ({"support_auto_share": 0.0}, {"support_auto_share": 1.5}, {"support_ratio": -1.0},
+                {"support_signal_ratio": -0.1}, {"support_occupied": 0.5}):
+        with pytest.raises(ConfigError, match="support"):
+            ScannerMapConfig(**bad)
+
+
+def test_calibrated_asr_support_occluder_follows_the_ghost_share():
+    """The automatic switch (map.support_auto_share): the calibrated-ASR map equals the forced-on map when the ASR≈0
+    ghost share reaches the threshold and the switched-off map otherwise; forcing it on removes points only
+    (simulated held-out seed 101 of the 1.5 m hallway, 5 poses, 1 revolution each)."""
+    from fgslam.drivers.hallway import HallwayRunConfig, revolutions
+    from fgslam.slam.scanners import ScannerSlam, Technique, grid_spec_from_points, to_world
+    from frontends.scanners.evaluate import map_quality
+    from frontends.scanners.radar import FmcwRadarModel
+    from frontends.sim.hallway import simulate_family_log
+
+    log = simulate_family_log("hallway_1.5m_studs_frames", 101, max_poses=5, scans_per_pose=1)
+    cfg = HallwayRunConfig()
+    cfg = dataclasses.replace(cfg, slam=dataclasses.replace(cfg.slam, enabled=False))
+    slam = ScannerSlam(cfg, FmcwRadarModel.from_mapping(log.sensor, source=log.source), log.scanner)
+    for rev, _, gt in revolutions(log):
+        slam.add_revolution(rev, None, gt)
+    known = log.groundtruth.poses_xyt
+    tp = slam.points(Technique.ASR_CALIBRATED)
+    spec = grid_spec_from_points(to_world(known[tp.pose], tp.points_xy), known, cfg.map)
+    share = slam.ghost_share(known, spec)
+    assert 0.0 < share < 1.0
+    grids, f1 = {}, {}
+    for name, over in (("auto", {}), ("on", {"support_asr_calibrated": True}), ("off", {"support_auto": False}),
+                       ("low", {"support_auto_share": share / 2}), ("high", {"support_auto_share": min(1.0, share * 1.5)})):
+        slam.config = dataclasses.replace(cfg, map=dataclasses.replace(cfg.map, **over))
+        grids[name] = slam.map(Technique.ASR_CALIBRATED, known, spec)[1]
+        f1[name] = map_quality(spec, grids[name].probability(), log.scene, known, cfg.evaluation)
+    lo = {k: g.logodds for k, g in grids.items()}
+    assert not np.array_equal(lo["on"], lo["off"])
+    assert np.array_equal(lo["low"], lo["on"]) and np.array_equal(lo["high"], lo["off"])
+    assert np.array_equal(lo["auto"], lo["on" if share >= cfg.map.support_auto_share else "off"])
+    # it only drops points: fewer occupied cells, and (this held-out log has double reflections) better precision
+    assert f1["on"]["occupied_cells"] < f1["off"]["occupied_cells"]
+    assert f1["on"]["precision"] > f1["off"]["precision"]
