@@ -3,6 +3,7 @@ with the learnt and with the nominal calibration), the learnt vs true sensor err
 
 Run:  python benchmarks/bench_scanner_families.py [--families NAME ...] [--max-poses N] [--scans-per-pose K]
       [--compare own fresh=301,302 [--maps-only]]  (before/after on the same logs; --maps-only: one grid per log)
+      [--summary RESULT.json ...]  (one table from earlier --compare --maps-only files)
 Writes benchmarks/results/scanner_families.md and scanner_families.json. Everything is simulated
 (frontends.sim.hallway.simulate_family_log); the seed of every run is in the table. Defaults may only be chosen on
 the tuned-on families; the held-out families are reported, never tuned on (frontends.scanners.families).
@@ -403,6 +404,34 @@ def slam_table(rows: list[dict], cmd: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def summary_table(files: list[str]) -> str:
+    """One table from ``--compare --maps-only`` result files (``NAME.json``; a name containing "fresh" marks its
+    seeds fresh, else seen): per family and seed group the mean (worst) F1 and mean precision / recall of every
+    technique with the defaults, calibrated ASR before (main) -> after, the goal and the paper's claim."""
+    lines = ["| family | role | seeds | seen / fresh | lateration F1 (worst), P / R | ASR≈0 F1 (worst), P / R | "
+             "ASR-cal F1 main -> defaults (worst), P / R | best (defaults) | goal (held-out) | "
+             "paper's claim ASR≈0 > lateration |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for f in files:
+        kind = "fresh" if "fresh" in Path(f).name else "seen"
+        runs = [(r["group"], r["before"], r["after"], r["tried"]) for r in json.loads(Path(f).read_text())]
+        for (fam_name, grp), rs in _by_family(runs).items():
+            fam = family(fam_name)
+            mm = functools.partial(_mean_worst, rs)
+            pr = {t: (mm(f"precision_{t}", 1)[0], mm(f"recall_{t}", 1)[0]) for t in ("lateration", "asr", "asr_calibrated")}
+            f1 = {t: mm(f"f1_{t}", 1) for t in ("lateration", "asr", "asr_calibrated")}
+            cb = mm("f1_asr_calibrated", 0)[0]
+            best = max(f1, key=lambda t: f1[t][0])
+            goal = GOAL[fam.kind]
+            goal_txt = (f">= {goal:.2f}: {'met' if f1[best][0] >= goal else 'NOT met'}" if fam.role is Role.HELD_OUT
+                        else "(tuned-on family)")
+            d = f1["asr"][0] - f1["lateration"][0]
+            cell = {t: f"{f1[t][0]:.3f} ({f1[t][1]:.3f}), {pr[t][0]:.2f} / {pr[t][1]:.2f}" for t in f1}
+            lines.append(f"| {fam_name} | {fam.role.value} | {grp} | {kind} | {cell['lateration']} | {cell['asr']} | "
+                         f"{cb:.3f} -> {cell['asr_calibrated']} | {f1[best][0]:.3f} ({best}) | {goal_txt} | "
+                         f"{'reproduced' if d > 0 else 'refuted'} ({d:+.3f}) |")
+    return "\n".join(lines) + "\n"
+
+
 def _write_results(out_arg: str, data, md: str) -> None:
     """``OUT.json`` (the rows) and ``OUT.md`` (the table, with the command that made it), and the table on stdout."""
     out = Path(out_arg)
@@ -429,7 +458,12 @@ def main() -> int:
     ap.add_argument("--tried-slam", action="store_true", help="without --compare: run the tried SLAM matcher settings")
     ap.add_argument("--maps-only", action="store_true", help="with --compare: the maps only, no SLAM runs")
     ap.add_argument("--slam-only", action="store_true", help="SLAM replays only: odometry / chain / main / defaults")
+    ap.add_argument("--summary", nargs="+", default=None, metavar="JSON",
+                    help="only print one table from earlier --compare --maps-only result files (no runs)")
     args = ap.parse_args()
+    if args.summary:
+        print(summary_table(args.summary))
+        return 0
     cache = Path(args.cache) if args.cache else None
     if args.simulate_only:
         if cache is None:
