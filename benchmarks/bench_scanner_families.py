@@ -40,9 +40,14 @@ def _maps_only(c: HallwayRunConfig) -> HallwayRunConfig:
 
 
 def before_config() -> HallwayRunConfig:
-    """main's map settings before branch ghost: the support occluder of calibrated ASR switched off."""
+    """The defaults (= main's map settings: the support occluder of calibrated ASR off)."""
+    return HallwayRunConfig()
+
+
+def auto_support_config() -> HallwayRunConfig:
+    """The defaults with the opt-in automatic support occluder of calibrated ASR (``map.support_auto``)."""
     c = HallwayRunConfig()
-    return replace(c, map=replace(c.map, support_auto=False))
+    return replace(c, map=replace(c.map, support_auto=True))
 
 
 def tried_occluder_config() -> HallwayRunConfig:
@@ -240,45 +245,56 @@ def compare_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
 
 
 def _compare_maps_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
-    """Maps only: before (main) / after (defaults) / forced ASR-cal support occluder, per run and per family x seed
-    group, with each run's ASR≈0 ghost share (the automatic switch's evidence)."""
+    """Maps only: the defaults / the opt-in automatic support occluder of calibrated ASR / the support occluder forced
+    on, per run and per family x seed group, with each run's ASR≈0 ghost share (the automatic switch's evidence).
+    Lateration and ASR≈0 are the same in all three (the support occluder is for calibrated ASR only)."""
     lines = [f"Command: `{cmd}`", "",
-             "| family | role | seeds | seed | F1 lat before/after | P/R lat before -> after | F1 ASR≈0 before/after | "
-             "F1 ASR-cal before/after | P/R ASR-cal before -> after | F1 ASR-cal + support (forced) | P/R ASR-cal + support | "
-             "ghost share (switch on at >= 0.07) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| family | role | seeds | seed | F1 lat | P/R lat | F1 ASR≈0 | P/R ASR≈0 | F1 ASR-cal default / auto (opt-in) | "
+             "P/R ASR-cal default -> auto | F1 ASR-cal + support (forced) | P/R ASR-cal + support | "
+             "ghost share (auto switch on at >= 0.07) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for grp, b, a, t in runs:
         lines.append(
-            f"| {a['family']} | {a['role']} | {grp} | {a['seed']} | {b['f1_lateration']:.3f} / {a['f1_lateration']:.3f} | "
-            f"{b['precision_lateration']:.2f}/{b['recall_lateration']:.2f} -> {a['precision_lateration']:.2f}/"
-            f"{a['recall_lateration']:.2f} | {b['f1_asr']:.3f} / {a['f1_asr']:.3f} | {b['f1_asr_calibrated']:.3f} / "
-            f"{a['f1_asr_calibrated']:.3f} | {b['precision_asr_calibrated']:.2f}/{b['recall_asr_calibrated']:.2f} -> "
+            f"| {a['family']} | {a['role']} | {grp} | {a['seed']} | {b['f1_lateration']:.3f} | "
+            f"{b['precision_lateration']:.2f}/{b['recall_lateration']:.2f} | {b['f1_asr']:.3f} | "
+            f"{b['precision_asr']:.2f}/{b['recall_asr']:.2f} | {b['f1_asr_calibrated']:.3f} / {a['f1_asr_calibrated']:.3f} | "
+            f"{b['precision_asr_calibrated']:.2f}/{b['recall_asr_calibrated']:.2f} -> "
             f"{a['precision_asr_calibrated']:.2f}/{a['recall_asr_calibrated']:.2f} | {t['f1_asr_calibrated']:.3f} | "
             f"{t['precision_asr_calibrated']:.2f}/{t['recall_asr_calibrated']:.2f} | {a.get('ghost_share', float('nan')):.3f} |")
-    lines += ["", "Per family and seed group (mean (worst = min over the seeds)); best technique by mean F1 with the "
-              "defaults:", "",
-              "| family | role | seeds | F1 lateration before -> after | F1 ASR≈0 before -> after | F1 ASR-cal before -> after | "
-              "ASR-cal + support (forced) | best (defaults) | goal (held-out) | paper's claim ASR≈0 > lateration |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+    return "\n".join(lines) + "\n\nPer family and seed group:\n\n" + summary_rows(runs, "")
+
+
+def summary_rows(runs: list[tuple[str, dict, dict, dict]], kind: str) -> str:
+    """Per family and seed group: mean (worst = min over the seeds) F1 and mean precision / recall of every
+    technique with the defaults, calibrated ASR with the opt-in automatic and the forced support occluder, the best
+    technique with the defaults and with the opt-in switch, the goal and the paper's claim (ASR≈0 > lateration)."""
+    lines = ["| family | role | seeds |" + (" seen / fresh |" if kind else "") +
+             " lateration F1 (worst), P / R | ASR≈0 F1 (worst), P / R | ASR-cal F1 (worst), P / R (defaults) | "
+             "ASR-cal + auto support (opt-in) F1 (worst), P / R | ASR-cal + support forced | best (defaults) | "
+             "goal (held-out), defaults / opt-in | paper's claim ASR≈0 > lateration |",
+             "|---|---|---|" + ("---|" if kind else "") + "---|---|---|---|---|---|---|---|"]
     for (fam_name, grp), rs in _by_family(runs).items():
         fam = family(fam_name)
         mm = functools.partial(_mean_worst, rs)
 
-        (lb, lbw), (la, law) = mm("f1_lateration", 0), mm("f1_lateration", 1)
-        (ab, abw), (aa, aaw) = mm("f1_asr", 0), mm("f1_asr", 1)
-        (calb, cbw), (cal, calw) = mm("f1_asr_calibrated", 0), mm("f1_asr_calibrated", 1)
-        tr, trw = mm("f1_asr_calibrated", 2)
-        after = {"lateration": la, "asr": aa, "asr_calibrated": cal}
-        best = max(after, key=after.get)
+        def cell(t: str, which: int) -> str:
+            m, w = mm(f"f1_{t}", which)
+            return f"{m:.3f} ({w:.3f}), {mm(f'precision_{t}', which)[0]:.2f} / {mm(f'recall_{t}', which)[0]:.2f}"
+
+        dflt = {t: mm(f"f1_{t}", 0)[0] for t in ("lateration", "asr", "asr_calibrated")}
+        opt = dict(dflt, asr_calibrated=mm("f1_asr_calibrated", 1)[0])
+        best = max(dflt, key=dflt.get)
+        best_opt = max(opt, key=opt.get)
         goal = GOAL[fam.kind]
-        goal_txt = (f">= {goal:.2f}: {'met' if after[best] >= goal else 'NOT met'}" if fam.role is Role.HELD_OUT
-                    else "(tuned-on family)")
-        cb, ca = ab - lb, aa - la
-        claim = (f"before {'reproduced' if cb > 0 else 'refuted'} ({cb:+.3f}); after "
-                 f"{'reproduced' if ca > 0 else 'refuted'} ({ca:+.3f})")
-        lines.append(f"| {fam_name} | {fam.role.value} | {grp} | {lb:.3f} ({lbw:.3f}) -> {la:.3f} ({law:.3f}) | "
-                     f"{ab:.3f} ({abw:.3f}) -> {aa:.3f} ({aaw:.3f}) | {calb:.3f} ({cbw:.3f}) -> {cal:.3f} ({calw:.3f}) | {tr:.3f} ({trw:.3f}) | "
-                     f"{after[best]:.3f} ({best}) | {goal_txt} | {claim} |")
+        goal_txt = (f">= {goal:.2f}: {'met' if dflt[best] >= goal else 'NOT met'} / "
+                    f"{'met' if opt[best_opt] >= goal else 'NOT met'} ({opt[best_opt]:.3f})"
+                    if fam.role is Role.HELD_OUT else "(tuned-on family)")
+        d = dflt["asr"] - dflt["lateration"]
+        tr, trw = mm("f1_asr_calibrated", 2)
+        lines.append(f"| {fam_name} | {fam.role.value} | {grp} |" + (f" {kind} |" if kind else "") +
+                     f" {cell('lateration', 0)} | {cell('asr', 0)} | {cell('asr_calibrated', 0)} | "
+                     f"{cell('asr_calibrated', 1)} | {tr:.3f} ({trw:.3f}) | {dflt[best]:.3f} ({best}) | {goal_txt} | "
+                     f"{'reproduced' if d > 0 else 'refuted'} ({d:+.3f}) |")
     return "\n".join(lines) + "\n"
 
 
@@ -308,9 +324,8 @@ def same_grid_maps(name: str, seed: int, cache: Path | None) -> tuple[dict, dict
     known = log.groundtruth.poses_xyt
     model = FmcwRadarModel.from_mapping(log.sensor, source=log.source)
     rows = []
-    base = HallwayRunConfig()
     slam = None
-    for cfg in (before_config(), base, tried_occluder_config()):
+    for cfg in (before_config(), auto_support_config(), tried_occluder_config()):
         if slam is None:
             slam = ScannerSlam(_maps_only(cfg), model, log.scanner)
             for rev, _, gt in revolutions(log):
@@ -405,31 +420,14 @@ def slam_table(rows: list[dict], cmd: str) -> str:
 
 
 def summary_table(files: list[str]) -> str:
-    """One table from ``--compare --maps-only`` result files (``NAME.json``; a name containing "fresh" marks its
-    seeds fresh, else seen): per family and seed group the mean (worst) F1 and mean precision / recall of every
-    technique with the defaults, calibrated ASR before (main) -> after, the goal and the paper's claim."""
-    lines = ["| family | role | seeds | seen / fresh | lateration F1 (worst), P / R | ASR≈0 F1 (worst), P / R | "
-             "ASR-cal F1 main -> defaults (worst), P / R | best (defaults) | goal (held-out) | "
-             "paper's claim ASR≈0 > lateration |", "|---|---|---|---|---|---|---|---|---|---|"]
-    for f in files:
-        kind = "fresh" if "fresh" in Path(f).name else "seen"
+    """One table (:func:`summary_rows`) from ``--compare --maps-only`` result files (``NAME.json``; a name
+    containing "fresh" marks its seeds fresh, else seen)."""
+    parts = []
+    for i, f in enumerate(files):
         runs = [(r["group"], r["before"], r["after"], r["tried"]) for r in json.loads(Path(f).read_text())]
-        for (fam_name, grp), rs in _by_family(runs).items():
-            fam = family(fam_name)
-            mm = functools.partial(_mean_worst, rs)
-            pr = {t: (mm(f"precision_{t}", 1)[0], mm(f"recall_{t}", 1)[0]) for t in ("lateration", "asr", "asr_calibrated")}
-            f1 = {t: mm(f"f1_{t}", 1) for t in ("lateration", "asr", "asr_calibrated")}
-            cb = mm("f1_asr_calibrated", 0)[0]
-            best = max(f1, key=lambda t: f1[t][0])
-            goal = GOAL[fam.kind]
-            goal_txt = (f">= {goal:.2f}: {'met' if f1[best][0] >= goal else 'NOT met'}" if fam.role is Role.HELD_OUT
-                        else "(tuned-on family)")
-            d = f1["asr"][0] - f1["lateration"][0]
-            cell = {t: f"{f1[t][0]:.3f} ({f1[t][1]:.3f}), {pr[t][0]:.2f} / {pr[t][1]:.2f}" for t in f1}
-            lines.append(f"| {fam_name} | {fam.role.value} | {grp} | {kind} | {cell['lateration']} | {cell['asr']} | "
-                         f"{cb:.3f} -> {cell['asr_calibrated']} | {f1[best][0]:.3f} ({best}) | {goal_txt} | "
-                         f"{'reproduced' if d > 0 else 'refuted'} ({d:+.3f}) |")
-    return "\n".join(lines) + "\n"
+        rows = summary_rows(runs, "fresh" if "fresh" in Path(f).name else "seen").splitlines()
+        parts += rows if i == 0 else rows[2:]
+    return "\n".join(parts) + "\n"
 
 
 def _write_results(out_arg: str, data, md: str) -> None:
@@ -490,7 +488,7 @@ def main() -> int:
                     if args.maps_only:
                         b, a, t = same_grid_maps(name, seed, cache)
                     else:
-                        b, a, t = go(_maps_only(before_config())), go(_maps_only(HallwayRunConfig())), go(_maps_only(tried_occluder_config()))
+                        b, a, t = go(_maps_only(before_config())), go(_maps_only(auto_support_config())), go(_maps_only(tried_occluder_config()))
                     if not args.maps_only:
                         slam = go(HallwayRunConfig())  # the default SLAM (= main's: the map settings do not reach it)
                         for key in [k for k in slam if k.startswith(("slam_", "odometry_", "consistency_"))]:

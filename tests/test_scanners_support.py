@@ -72,8 +72,9 @@ def test_support_occluder_bad_inputs():
 
 
 def test_calibrated_asr_support_occluder_follows_the_ghost_share():
-    """The automatic switch (map.support_auto_share): the calibrated-ASR map equals the forced-on map when the ASR≈0
-    ghost share reaches the threshold and the switched-off map otherwise; forcing it on removes points only
+    """The opt-in automatic switch (map.support_auto, support_auto_share): the calibrated-ASR map equals the forced-on
+    map when the ASR≈0 ghost share reaches the threshold and the switched-off map otherwise (the default is off);
+    forcing it on removes points only
     (simulated held-out seed 101 of the 1.5 m hallway, 5 poses, 1 revolution each)."""
     from fgslam.drivers.hallway import HallwayRunConfig, revolutions
     from fgslam.slam.scanners import ScannerSlam, Technique, grid_spec_from_points, to_world
@@ -93,8 +94,10 @@ def test_calibrated_asr_support_occluder_follows_the_ghost_share():
     share = slam.ghost_share(known, spec)
     assert 0.0 < share < 1.0
     grids, f1 = {}, {}
-    for name, over in (("auto", {}), ("on", {"support_asr_calibrated": True}), ("off", {"support_auto": False}),
-                       ("low", {"support_auto_share": share / 2}), ("high", {"support_auto_share": min(1.0, share * 1.5)})):
+    auto = {"support_auto": True}
+    for name, over in (("default", {}), ("auto", auto), ("on", {"support_asr_calibrated": True}), ("off", {"support_auto": False}),
+                       ("low", {**auto, "support_auto_share": share / 2}),
+                       ("high", {**auto, "support_auto_share": min(1.0, share * 1.5)})):
         slam.config = dataclasses.replace(cfg, map=dataclasses.replace(cfg.map, **over))
         grids[name] = slam.map(Technique.ASR_CALIBRATED, known, spec)[1]
         f1[name] = map_quality(spec, grids[name].probability(), log.scene, known, cfg.evaluation)
@@ -102,6 +105,7 @@ def test_calibrated_asr_support_occluder_follows_the_ghost_share():
     assert not np.array_equal(lo["on"], lo["off"])
     assert np.array_equal(lo["low"], lo["on"]) and np.array_equal(lo["high"], lo["off"])
     assert np.array_equal(lo["auto"], lo["on" if share >= cfg.map.support_auto_share else "off"])
+    assert np.array_equal(lo["default"], lo["off"])  # opt-in: it lowered the tuned-on office on a fresh seed
     # it only drops points: fewer occupied cells, and (this held-out log has double reflections) better precision
     assert f1["on"]["occupied_cells"] < f1["off"]["occupied_cells"]
     assert f1["on"]["precision"] > f1["off"]["precision"]
