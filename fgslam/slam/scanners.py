@@ -789,15 +789,20 @@ class ScannerSlam:
         pp = np.asarray(poses_xyt, dtype=float).reshape(-1, 3)[tp.pose]
         return float(1.0 - occluder_mask(spec, pp[:, :2], to_world(pp, tp.points_xy), self.config.map).mean())
 
-    def _filtered(self, technique: Technique, poses: np.ndarray, spec: GridSpec,
-                  calibration: AsrCalibration | None = None) -> tuple[TechniquePoints, np.ndarray, np.ndarray]:
-        """The points of ``technique`` after the occluder filter at ``poses (N,3)`` on ``spec``: ``(points, their
-        poses (M,3), their world positions (M,2))``."""
+    def _placed(self, technique: Technique, poses: np.ndarray, calibration: AsrCalibration | None = None
+                ) -> tuple[TechniquePoints, np.ndarray, np.ndarray]:
+        """The points of ``technique`` (see :meth:`points`) with their poses ``(M,3)`` from ``poses (N,3)`` and their
+        world positions ``(M,2)``."""
         tp = self.points(technique, calibration)
         if len(tp.pose) and int(tp.pose.max()) >= len(poses):
             raise InputError(f"points of pose {int(tp.pose.max())} but only {len(poses)} poses given")
         pp = poses[tp.pose]
-        world = to_world(pp, tp.points_xy)
+        return tp, pp, to_world(pp, tp.points_xy)
+
+    def _occluded(self, technique: Technique, placed: tuple, poses: np.ndarray, spec: GridSpec
+                  ) -> tuple[TechniquePoints, np.ndarray, np.ndarray]:
+        """``placed`` (:meth:`_placed`) after the occluder filter of ``technique`` on ``spec``."""
+        tp, pp, world = placed
         if self._occluder_on(technique, poses, spec):
             keep = occluder_mask(spec, pp[:, :2], world, self.config.map)
             pp, world, tp = pp[keep], world[keep], TechniquePoints(tp.points_xy[keep], tp.pose[keep], tp.half_width[keep], tp.range[keep])
@@ -812,7 +817,7 @@ class ScannerSlam:
         """Share of the ASR≈0 points (after their occluder) the support occluder at ``support_signal_ratio`` drops
         at ``poses_xyt (N,3)`` on ``spec`` (0 without points): the evidence that switches it on for calibrated ASR."""
         poses = np.asarray(poses_xyt, dtype=float).reshape(-1, 3)
-        tp, pp, world = self._filtered(Technique.ASR, poses, spec)
+        tp, pp, world = self._occluded(Technique.ASR, self._placed(Technique.ASR, poses), poses, spec)
         if len(tp.pose) == 0:
             return 0.0
         return float(1.0 - self._support_keep(tp, pp, world, spec, self.config.map.support_signal_ratio).mean())
@@ -833,12 +838,10 @@ class ScannerSlam:
         taken from the points and poses themselves unless ``spec`` is given (``calibration``: see :meth:`points`).
         The occluder filter (:class:`ScannerMapConfig`) runs here, on the points moved to these poses."""
         poses = self.trajectory() if poses_xyt is None else np.asarray(poses_xyt, dtype=float).reshape(-1, 3)
+        placed = self._placed(technique, poses, calibration)
         if spec is None:
-            tp = self.points(technique, calibration)
-            if len(tp.pose) and int(tp.pose.max()) >= len(poses):
-                raise InputError(f"points of pose {int(tp.pose.max())} but only {len(poses)} poses given")
-            spec = grid_spec_from_points(to_world(poses[tp.pose], tp.points_xy), poses, self.config.map)
-        tp, pp, world = self._filtered(technique, poses, spec, calibration)
+            spec = grid_spec_from_points(placed[2], poses, self.config.map)
+        tp, pp, world = self._occluded(technique, placed, poses, spec)
         if self._support_on(technique, poses, spec):
             keep = self._support_keep(tp, pp, world, spec, self.config.map.support_ratio)
             pp, world, tp = pp[keep], world[keep], TechniquePoints(tp.points_xy[keep], tp.pose[keep], tp.half_width[keep], tp.range[keep])
