@@ -40,20 +40,15 @@ def _maps_only(c: HallwayRunConfig) -> HallwayRunConfig:
 
 
 def before_config() -> HallwayRunConfig:
-    """The defaults (= main's map settings: the support occluder of calibrated ASR off)."""
-    return HallwayRunConfig()
+    """main's map settings before branch ghost: calibrated ASR with the 0.2 m occupied band of the other techniques."""
+    c = HallwayRunConfig()
+    return replace(c, map=replace(c.map, asr_calibrated_thickness=c.map.ism.thickness))
 
 
 def auto_support_config() -> HallwayRunConfig:
     """The defaults with the opt-in automatic support occluder of calibrated ASR (``map.support_auto``)."""
     c = HallwayRunConfig()
     return replace(c, map=replace(c.map, support_auto=True))
-
-
-def tried_occluder_config() -> HallwayRunConfig:
-    """The defaults with the support occluder always on calibrated ASR (tried; not the default)."""
-    c = HallwayRunConfig()
-    return replace(c, map=replace(c.map, support_asr_calibrated=True))
 
 
 def tried_slam_config() -> HallwayRunConfig:
@@ -198,7 +193,7 @@ def compare_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
     support occluder. ``runs``: (seed group, before row, after row, tried row)."""
     lines = [f"Command: `{cmd}`", "",
              "| family | role | seeds | seed | F1 lat before/after | P/R lat after | F1 ASR≈0 before/after | "
-             "F1 ASR-cal before/after | P/R ASR-cal after | F1 ASR-cal + support (tried) | "
+             "F1 ASR-cal before/after | P/R ASR-cal after | F1 ASR-cal + auto support (opt-in) | "
              "SLAM / odometry RMSE (m), default (= main) | SLAM default | used matches | SLAM T=5 no self-cal (tried) | "
              "tried | used matches tried |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -212,7 +207,7 @@ def compare_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
             f"{a['tried_odometry_ate']:.3f} | {_slam_word(_tried(a))} | {a['tried_slam_used_matches']}/{a['tried_slam_steps']} |")
     lines += ["", "Per family and seed group (mean, worst = min over seeds; best technique by mean F1 after):", "",
               "| family | role | seeds | F1 lat before -> after (worst) | F1 ASR≈0 before -> after (worst) | "
-              "F1 ASR-cal before -> after (worst) | ASR-cal + support (tried) | best after | goal | "
+              "F1 ASR-cal before -> after (worst) | ASR-cal + auto support (opt-in) | best after | goal | "
               "paper's claim ASR≈0 > lateration (after) | SLAM default: better / stopped / WORSE (tried T=5) |",
               "|---|---|---|---|---|---|---|---|---|---|---|"]
     for (fam_name, grp), rs in _by_family(runs).items():
@@ -245,32 +240,32 @@ def compare_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
 
 
 def _compare_maps_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
-    """Maps only: the defaults / the opt-in automatic support occluder of calibrated ASR / the support occluder forced
-    on, per run and per family x seed group, with each run's ASR≈0 ghost share (the automatic switch's evidence).
-    Lateration and ASR≈0 are the same in all three (the support occluder is for calibrated ASR only)."""
+    """Maps only: main's map settings / the defaults / the defaults with the opt-in automatic support occluder of
+    calibrated ASR, per run and per family x seed group, with each run's ASR≈0 ghost share (the switch's evidence).
+    Lateration and ASR≈0 are the same in all three (both changes are for calibrated ASR only)."""
     lines = [f"Command: `{cmd}`", "",
-             "| family | role | seeds | seed | F1 lat | P/R lat | F1 ASR≈0 | P/R ASR≈0 | F1 ASR-cal default / auto (opt-in) | "
-             "P/R ASR-cal default -> auto | F1 ASR-cal + support (forced) | P/R ASR-cal + support | "
+             "| family | role | seeds | seed | F1 lat | P/R lat | F1 ASR≈0 | P/R ASR≈0 | F1 ASR-cal main / defaults | "
+             "P/R ASR-cal main -> defaults | F1 ASR-cal + auto support (opt-in) | P/R ASR-cal + auto support | "
              "ghost share (auto switch on at >= 0.07) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for grp, b, a, t in runs:
         lines.append(
-            f"| {a['family']} | {a['role']} | {grp} | {a['seed']} | {b['f1_lateration']:.3f} | "
-            f"{b['precision_lateration']:.2f}/{b['recall_lateration']:.2f} | {b['f1_asr']:.3f} | "
-            f"{b['precision_asr']:.2f}/{b['recall_asr']:.2f} | {b['f1_asr_calibrated']:.3f} / {a['f1_asr_calibrated']:.3f} | "
+            f"| {a['family']} | {a['role']} | {grp} | {a['seed']} | {a['f1_lateration']:.3f} | "
+            f"{a['precision_lateration']:.2f}/{a['recall_lateration']:.2f} | {a['f1_asr']:.3f} | "
+            f"{a['precision_asr']:.2f}/{a['recall_asr']:.2f} | {b['f1_asr_calibrated']:.3f} / {a['f1_asr_calibrated']:.3f} | "
             f"{b['precision_asr_calibrated']:.2f}/{b['recall_asr_calibrated']:.2f} -> "
             f"{a['precision_asr_calibrated']:.2f}/{a['recall_asr_calibrated']:.2f} | {t['f1_asr_calibrated']:.3f} | "
-            f"{t['precision_asr_calibrated']:.2f}/{t['recall_asr_calibrated']:.2f} | {a.get('ghost_share', float('nan')):.3f} |")
+            f"{t['precision_asr_calibrated']:.2f}/{t['recall_asr_calibrated']:.2f} | {t.get('ghost_share', float('nan')):.3f} |")
     return "\n".join(lines) + "\n\nPer family and seed group:\n\n" + summary_rows(runs, "")
 
 
 def summary_rows(runs: list[tuple[str, dict, dict, dict]], kind: str) -> str:
     """Per family and seed group: mean (worst = min over the seeds) F1 and mean precision / recall of every
-    technique with the defaults, calibrated ASR with the opt-in automatic and the forced support occluder, the best
-    technique with the defaults and with the opt-in switch, the goal and the paper's claim (ASR≈0 > lateration)."""
+    technique with the defaults, calibrated ASR with main's settings and with the opt-in automatic support occluder,
+    the best technique with the defaults, the goal (defaults / opt-in) and the paper's claim (ASR≈0 > lateration)."""
     lines = ["| family | role | seeds |" + (" seen / fresh |" if kind else "") +
-             " lateration F1 (worst), P / R | ASR≈0 F1 (worst), P / R | ASR-cal F1 (worst), P / R (defaults) | "
-             "ASR-cal + auto support (opt-in) F1 (worst), P / R | ASR-cal + support forced | best (defaults) | "
+             " lateration F1 (worst), P / R | ASR≈0 F1 (worst), P / R | ASR-cal main F1 (worst) | "
+             "ASR-cal defaults F1 (worst), P / R | ASR-cal + auto support (opt-in) F1 (worst), P / R | best (defaults) | "
              "goal (held-out), defaults / opt-in | paper's claim ASR≈0 > lateration |",
              "|---|---|---|" + ("---|" if kind else "") + "---|---|---|---|---|---|---|---|"]
     for (fam_name, grp), rs in _by_family(runs).items():
@@ -281,8 +276,8 @@ def summary_rows(runs: list[tuple[str, dict, dict, dict]], kind: str) -> str:
             m, w = mm(f"f1_{t}", which)
             return f"{m:.3f} ({w:.3f}), {mm(f'precision_{t}', which)[0]:.2f} / {mm(f'recall_{t}', which)[0]:.2f}"
 
-        dflt = {t: mm(f"f1_{t}", 0)[0] for t in ("lateration", "asr", "asr_calibrated")}
-        opt = dict(dflt, asr_calibrated=mm("f1_asr_calibrated", 1)[0])
+        dflt = {t: mm(f"f1_{t}", 1)[0] for t in ("lateration", "asr", "asr_calibrated")}
+        opt = dict(dflt, asr_calibrated=mm("f1_asr_calibrated", 2)[0])
         best = max(dflt, key=dflt.get)
         best_opt = max(opt, key=opt.get)
         goal = GOAL[fam.kind]
@@ -290,10 +285,10 @@ def summary_rows(runs: list[tuple[str, dict, dict, dict]], kind: str) -> str:
                     f"{'met' if opt[best_opt] >= goal else 'NOT met'} ({opt[best_opt]:.3f})"
                     if fam.role is Role.HELD_OUT else "(tuned-on family)")
         d = dflt["asr"] - dflt["lateration"]
-        tr, trw = mm("f1_asr_calibrated", 2)
+        mb, wb = mm("f1_asr_calibrated", 0)
         lines.append(f"| {fam_name} | {fam.role.value} | {grp} |" + (f" {kind} |" if kind else "") +
-                     f" {cell('lateration', 0)} | {cell('asr', 0)} | {cell('asr_calibrated', 0)} | "
-                     f"{cell('asr_calibrated', 1)} | {tr:.3f} ({trw:.3f}) | {dflt[best]:.3f} ({best}) | {goal_txt} | "
+                     f" {cell('lateration', 1)} | {cell('asr', 1)} | {mb:.3f} ({wb:.3f}) | {cell('asr_calibrated', 1)} | "
+                     f"{cell('asr_calibrated', 2)} | {dflt[best]:.3f} ({best}) | {goal_txt} | "
                      f"{'reproduced' if d > 0 else 'refuted'} ({d:+.3f}) |")
     return "\n".join(lines) + "\n"
 
@@ -312,7 +307,7 @@ def _cached_log(name: str, seed: int, cache: Path | None):
 
 def same_grid_maps(name: str, seed: int, cache: Path | None) -> tuple[dict, dict, dict]:
     """One replay of the log (known poses, no SLAM), then the lateration / ASR≈0 / calibrated-ASR maps with main's
-    map settings (:func:`before_config`), the defaults, and the ASR-cal support occluder forced on, all on ONE grid (extent from the
+    map settings (:func:`before_config`), the defaults, and the defaults with the opt-in support occluder, all on ONE grid (extent from the
     known poses' points; a sub-cell shift of the grid alone moves F1 by 0.01-0.04, so configurations are compared
     on the same cells). Rows shaped like :func:`run_one`'s (F1/precision/recall per technique)."""
     from fgslam.drivers.hallway import revolutions
@@ -325,7 +320,7 @@ def same_grid_maps(name: str, seed: int, cache: Path | None) -> tuple[dict, dict
     model = FmcwRadarModel.from_mapping(log.sensor, source=log.source)
     rows = []
     slam = None
-    for cfg in (before_config(), auto_support_config(), tried_occluder_config()):
+    for cfg in (before_config(), HallwayRunConfig(), auto_support_config()):
         if slam is None:
             slam = ScannerSlam(_maps_only(cfg), model, log.scanner)
             for rev, _, gt in revolutions(log):
@@ -339,10 +334,10 @@ def same_grid_maps(name: str, seed: int, cache: Path | None) -> tuple[dict, dict
         for t in (Technique.LATERATION, Technique.ASR, Technique.ASR_CALIBRATED):
             m = map_quality(spec, slam.map(t, known, spec)[1].probability(), log.scene, known, cfg.evaluation)
             row.update({f"f1_{t.value}": m["f1"], f"precision_{t.value}": m["precision"], f"recall_{t.value}": m["recall"]})
-        row["ghost_share"] = slam.ghost_share(known, spec)
+        row["ghost_share"] = slam.ghost_share(known, spec)  # from the ASR≈0 map only
         rows.append(row)
     print(f"{name} seed {seed}: lat {rows[0]['f1_lateration']:.3f}->{rows[1]['f1_lateration']:.3f} asr "
-          f"{rows[0]['f1_asr']:.3f}->{rows[1]['f1_asr']:.3f} cal {rows[0]['f1_asr_calibrated']:.3f}->{rows[1]['f1_asr_calibrated']:.3f} (+support "
+          f"{rows[0]['f1_asr']:.3f}->{rows[1]['f1_asr']:.3f} cal {rows[0]['f1_asr_calibrated']:.3f}->{rows[1]['f1_asr_calibrated']:.3f} (+auto support "
           f"{rows[2]['f1_asr_calibrated']:.3f})", flush=True)
     return rows[0], rows[1], rows[2]
 
@@ -451,7 +446,7 @@ def main() -> int:
     ap.add_argument("--simulate-only", action="store_true", help="only write the logs into --cache")
     ap.add_argument("--compare", nargs="+", default=None, metavar="GROUP=SEEDS",
                     help="before/after mode: seed groups, e.g. own fresh=301,302 ('own' = each family's seeds); "
-                         "runs main's map settings, the new defaults, the tried ASR-cal support occluder (maps only, same grid) "
+                         "runs main's map settings, the new defaults, the defaults with the opt-in support occluder (maps only, same grid) "
                          "and the default and tried SLAM on the same logs")
     ap.add_argument("--tried-slam", action="store_true", help="without --compare: run the tried SLAM matcher settings")
     ap.add_argument("--maps-only", action="store_true", help="with --compare: the maps only, no SLAM runs")
@@ -488,7 +483,7 @@ def main() -> int:
                     if args.maps_only:
                         b, a, t = same_grid_maps(name, seed, cache)
                     else:
-                        b, a, t = go(_maps_only(before_config())), go(_maps_only(auto_support_config())), go(_maps_only(tried_occluder_config()))
+                        b, a, t = go(_maps_only(before_config())), go(_maps_only(HallwayRunConfig())), go(_maps_only(auto_support_config()))
                     if not args.maps_only:
                         slam = go(HallwayRunConfig())  # the default SLAM (= main's: the map settings do not reach it)
                         for key in [k for k in slam if k.startswith(("slam_", "odometry_", "consistency_"))]:

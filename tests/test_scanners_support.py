@@ -109,3 +109,38 @@ def test_calibrated_asr_support_occluder_follows_the_ghost_share():
     # it only drops points: fewer occupied cells, and (this held-out log has double reflections) better precision
     assert f1["on"]["occupied_cells"] < f1["off"]["occupied_cells"]
     assert f1["on"]["precision"] > f1["off"]["precision"]
+
+
+def test_calibrated_asr_map_uses_its_own_occupied_band():
+    """map.asr_calibrated_thickness reaches the calibrated-ASR map only: with 0.2 m (main's band) its grid equals the
+    one built with the shared inverse sensor model, the 0.1 m default marks fewer occupied cells, and the other
+    techniques do not change (simulated held-out seed 101 of the 1.5 m hallway, 3 poses, 1 revolution each)."""
+    from fgslam.drivers.hallway import HallwayRunConfig, revolutions
+    from fgslam.slam.scanners import ScannerSlam, Technique, _beam_grid, to_world, grid_spec_from_points
+    from frontends.scanners.radar import FmcwRadarModel
+    from frontends.sim.hallway import simulate_family_log
+
+    log = simulate_family_log("hallway_1.5m_studs_frames", 101, max_poses=3, scans_per_pose=1)
+    cfg = HallwayRunConfig()
+    # the calibrated-ASR occluder never on, so nothing filters the points between them and the beams here
+    cfg = dataclasses.replace(cfg, slam=dataclasses.replace(cfg.slam, enabled=False),
+                              map=dataclasses.replace(cfg.map, occluder_auto_share=1.0))
+    slam = ScannerSlam(cfg, FmcwRadarModel.from_mapping(log.sensor, source=log.source), log.scanner)
+    for rev, _, gt in revolutions(log):
+        slam.add_revolution(rev, None, gt)
+    known = log.groundtruth.poses_xyt
+    tp = slam.points(Technique.ASR_CALIBRATED)
+    spec = grid_spec_from_points(to_world(known[tp.pose], tp.points_xy), known, cfg.map)
+    thin = slam.map(Technique.ASR_CALIBRATED, known, spec)[1]
+    lat = slam.map(Technique.LATERATION, known, spec)[1]
+    slam.config = dataclasses.replace(cfg, map=dataclasses.replace(cfg.map, asr_calibrated_thickness=0.2))
+    wide = slam.map(Technique.ASR_CALIBRATED, known, spec)[1]
+    assert np.array_equal(slam.map(Technique.LATERATION, known, spec)[1].logodds, lat.logodds)
+    assert slam.multipath_share(known, spec) < 1.0 and not cfg.map.support_auto
+    pp = known[tp.pose]
+    ref = _beam_grid(spec, pp, to_world(pp, tp.points_xy), tp.half_width, cfg.map.ism)
+    assert np.array_equal(wide.logodds, ref.logodds)
+    occupied = lambda g: int((g.probability() >= 0.65).sum())  # noqa: E731
+    assert 0 < occupied(thin) < occupied(wide)
+    with pytest.raises(ConfigError, match="asr_calibrated_thickness"):
+        ScannerMapConfig(asr_calibrated_thickness=0.0)

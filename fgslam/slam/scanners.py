@@ -89,6 +89,11 @@ class ScannerMapConfig:
     ASR threshold; calibrated ASR ``asr_calibrated_half_width_deg``. ``raw_beam`` maps the nearest range of ASR
     sensor 0 with the full main beam (the sonar-style model), from ``raw_beam_scans`` revolutions per pose.
     ``margin`` (m) is added around every mapped point and pose when the grid extent is taken from the data.
+    ``asr_calibrated_thickness`` (m) replaces ``ism.thickness`` (the occupied band of a beam) for calibrated ASR:
+    0.1 (one cell) instead of 0.2 raised calibrated-ASR F1 on both tuned-on families (seeds 1-2, 301-302,
+    401-402: 2 m hallway 0.897 -> 0.921, office 0.737 -> 0.758; 0.05 read 0.922 / 0.768 but is narrower than the
+    half-cell sampling of the beams, so one cell); lateration lost with it (2 m hallway 0.672 -> 0.664) and ASR≈0
+    did not change (0.760 -> 0.762), so they keep 0.2 (benchmarks/results/scanner_families.md, 2026-12-18 b).
     Free-space carving ``ism.l_free``: -3.0 was best on the tuned-on families (seeds 1-2; of -0.4, -0.8, -1.5,
     -3.0: mean calibrated-ASR F1 0.817, 0.829, 0.835, 0.841) but lowered it on every held-out hallway (1.5 m:
     0.673 -> 0.612), so the default stays -0.4 (benchmarks/results/scanner_families.md).
@@ -140,6 +145,7 @@ class ScannerMapConfig:
     min_half_width_deg: float = 0.25
     max_half_width_deg: float = 10.0
     asr_calibrated_half_width_deg: float = 2.0
+    asr_calibrated_thickness: float = 0.1
     raw_beam_scans: int = 1
     shadow_filter: bool = True
     shadow_bin_deg: float = 2.0
@@ -161,6 +167,8 @@ class ScannerMapConfig:
     support_occupied: float = 0.65
 
     def __post_init__(self) -> None:
+        if not self.asr_calibrated_thickness > 0:
+            raise ConfigError(f"map: asr_calibrated_thickness must be > 0, got {self.asr_calibrated_thickness}")
         if (not (0 < self.support_auto_share <= 1) or self.support_ratio < 0 or self.support_signal_ratio < 0
                 or not (0.5 < self.support_occupied < 1)):
             raise ConfigError("map: support_auto_share in (0, 1], support_ratio >= 0, support_signal_ratio >= 0 and "
@@ -808,9 +816,18 @@ class ScannerSlam:
             pp, world, tp = pp[keep], world[keep], TechniquePoints(tp.points_xy[keep], tp.pose[keep], tp.half_width[keep], tp.range[keep])
         return tp, pp, world
 
-    def _support_keep(self, tp: TechniquePoints, pp: np.ndarray, world: np.ndarray, spec: GridSpec, ratio: float) -> np.ndarray:
+    def _ism(self, technique: Technique) -> InverseSensorModel:
         mc = self.config.map
-        occupied = _beam_grid(spec, pp, world, tp.half_width, mc.ism).probability().reshape(-1) >= mc.support_occupied
+        if technique is Technique.RAW_BEAM:
+            return mc.raw_ism
+        if technique is Technique.ASR_CALIBRATED:
+            return dataclasses.replace(mc.ism, thickness=mc.asr_calibrated_thickness)
+        return mc.ism
+
+    def _support_keep(self, technique: Technique, tp: TechniquePoints, pp: np.ndarray, world: np.ndarray,
+                      spec: GridSpec, ratio: float) -> np.ndarray:
+        mc = self.config.map
+        occupied = _beam_grid(spec, pp, world, tp.half_width, self._ism(technique)).probability().reshape(-1) >= mc.support_occupied
         return support_occluder_mask(spec, pp[:, :2], world, tp.pose, occupied, ratio, mc)
 
     def ghost_share(self, poses_xyt: np.ndarray, spec: GridSpec) -> float:
@@ -820,7 +837,7 @@ class ScannerSlam:
         tp, pp, world = self._occluded(Technique.ASR, self._placed(Technique.ASR, poses), poses, spec)
         if len(tp.pose) == 0:
             return 0.0
-        return float(1.0 - self._support_keep(tp, pp, world, spec, self.config.map.support_signal_ratio).mean())
+        return float(1.0 - self._support_keep(Technique.ASR, tp, pp, world, spec, self.config.map.support_signal_ratio).mean())
 
     def _support_on(self, technique: Technique, poses: np.ndarray, spec: GridSpec) -> bool:
         mc = self.config.map
@@ -843,10 +860,9 @@ class ScannerSlam:
             spec = grid_spec_from_points(placed[2], poses, self.config.map)
         tp, pp, world = self._occluded(technique, placed, poses, spec)
         if self._support_on(technique, poses, spec):
-            keep = self._support_keep(tp, pp, world, spec, self.config.map.support_ratio)
+            keep = self._support_keep(technique, tp, pp, world, spec, self.config.map.support_ratio)
             pp, world, tp = pp[keep], world[keep], TechniquePoints(tp.points_xy[keep], tp.pose[keep], tp.half_width[keep], tp.range[keep])
-        ism = self.config.map.raw_ism if technique is Technique.RAW_BEAM else self.config.map.ism
-        grid = _beam_grid(spec, pp, world, tp.half_width, ism)
+        grid = _beam_grid(spec, pp, world, tp.half_width, self._ism(technique))
         return spec, grid
 
     # ------------------------------------------------------------------------------------------ SLAM
