@@ -128,9 +128,10 @@ class ScannerMapConfig:
     is seen through from the other poses. Points whose ray crosses a solid cell (``occluder_start`` to range minus
     ``occluder_margin``) are dropped and the map is built again. Off by default (opt-in): ``support_asr_calibrated``
     forces it on; ``support_auto`` switches it on for a log when the same rule at ``support_signal_ratio`` would
-    drop at least ``support_auto_share`` of the ASR≈0 points (after their own occluder). Forced on the tuned-on
-    families it costs the office -0.02 to -0.06 F1 at ratio 0.5 and -0.05 to -0.09 at 1.0 (its rounded corners and
-    lamp arcs count as solid), hence the smaller ratio and the switch; the tuned-on shares at ratio 1.0 were at most
+    drop at least ``support_auto_share`` of the ASR≈0 points (after their own occluder). Measured with the 0.2 m
+    band (before ``asr_calibrated_thickness``): forced on the tuned-on families it costs the office -0.02 to -0.06
+    F1 at ratio 0.5 and -0.05 to -0.09 at 1.0 (its rounded corners and lamp arcs count as solid), hence the
+    smaller ratio and the switch; the tuned-on shares at ratio 1.0 were at most
     0.058 (office seed 1; seeds 1-2, 301-302, 401-402), hence 0.07. On the fresh seeds 501-502 (run once, after
     that choice) the switch raised every held-out family where it fired (1.5 m hallway, lobby, room: +0.001 to
     +0.081) but also fired on the tuned-on office seed 502 (share 0.101) and lowered it 0.805 -> 0.753, so it is
