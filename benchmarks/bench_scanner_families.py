@@ -3,6 +3,7 @@ with the learnt and with the nominal calibration), the learnt vs true sensor err
 
 Run:  python benchmarks/bench_scanner_families.py [--families NAME ...] [--max-poses N] [--scans-per-pose K]
       [--compare own fresh=301,302 [--maps-only]]  (before/after on the same logs; --maps-only: one grid per log)
+      [--summary RESULT.json ...]  (one table from earlier --compare --maps-only files)
 Writes benchmarks/results/scanner_families.md and scanner_families.json. Everything is simulated
 (frontends.sim.hallway.simulate_family_log); the seed of every run is in the table. Defaults may only be chosen on
 the tuned-on families; the held-out families are reported, never tuned on (frontends.scanners.families).
@@ -39,15 +40,15 @@ def _maps_only(c: HallwayRunConfig) -> HallwayRunConfig:
 
 
 def before_config() -> HallwayRunConfig:
-    """main's map settings before branch scan3: occluder on lateration and ASR≈0, never on calibrated ASR."""
+    """main's map settings before branch ghost: calibrated ASR with the 0.2 m occupied band of the other techniques."""
     c = HallwayRunConfig()
-    return replace(c, map=replace(c.map, occluder_auto_share=1.0))
+    return replace(c, map=replace(c.map, asr_calibrated_thickness=c.map.ism.thickness))
 
 
-def tried_occluder_config() -> HallwayRunConfig:
-    """The defaults plus the occluder filter on calibrated ASR (tried; not the default)."""
+def auto_support_config() -> HallwayRunConfig:
+    """The defaults with the opt-in automatic support occluder of calibrated ASR (``map.support_auto``)."""
     c = HallwayRunConfig()
-    return replace(c, map=replace(c.map, occluder_asr_calibrated=True))
+    return replace(c, map=replace(c.map, support_auto=True))
 
 
 def tried_slam_config() -> HallwayRunConfig:
@@ -189,10 +190,10 @@ def compare_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
     if any("slam_ate" not in r[1] for r in runs):
         return _compare_maps_table(runs, cmd)
     """Before (main) / after (this branch) per run and per family x seed group, plus the tried calibrated-ASR
-    occluder filter. ``runs``: (seed group, before row, after row, tried row)."""
+    support occluder. ``runs``: (seed group, before row, after row, tried row)."""
     lines = [f"Command: `{cmd}`", "",
              "| family | role | seeds | seed | F1 lat before/after | P/R lat after | F1 ASR≈0 before/after | "
-             "F1 ASR-cal before/after | P/R ASR-cal after | F1 ASR-cal + occluder (tried) | "
+             "F1 ASR-cal before/after | P/R ASR-cal after | F1 ASR-cal + auto support (opt-in) | "
              "SLAM / odometry RMSE (m), default (= main) | SLAM default | used matches | SLAM T=5 no self-cal (tried) | "
              "tried | used matches tried |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -206,7 +207,7 @@ def compare_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
             f"{a['tried_odometry_ate']:.3f} | {_slam_word(_tried(a))} | {a['tried_slam_used_matches']}/{a['tried_slam_steps']} |")
     lines += ["", "Per family and seed group (mean, worst = min over seeds; best technique by mean F1 after):", "",
               "| family | role | seeds | F1 lat before -> after (worst) | F1 ASR≈0 before -> after (worst) | "
-              "F1 ASR-cal before -> after (worst) | ASR-cal + occluder (tried) | best after | goal | "
+              "F1 ASR-cal before -> after (worst) | ASR-cal + auto support (opt-in) | best after | goal | "
               "paper's claim ASR≈0 > lateration (after) | SLAM default: better / stopped / WORSE (tried T=5) |",
               "|---|---|---|---|---|---|---|---|---|---|---|"]
     for (fam_name, grp), rs in _by_family(runs).items():
@@ -239,43 +240,56 @@ def compare_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
 
 
 def _compare_maps_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
-    """Maps only: before (main) / after (defaults) / forced ASR-cal occluder, per run and per family x seed group."""
+    """Maps only: main's map settings / the defaults / the defaults with the opt-in automatic support occluder of
+    calibrated ASR, per run and per family x seed group, with each run's ASR≈0 ghost share (the switch's evidence).
+    Lateration and ASR≈0 are the same in all three (both changes are for calibrated ASR only)."""
     lines = [f"Command: `{cmd}`", "",
-             "| family | role | seeds | seed | F1 lat before/after | P/R lat before -> after | F1 ASR≈0 before/after | "
-             "F1 ASR-cal before/after | P/R ASR-cal before -> after | F1 ASR-cal + occluder (forced) | P/R ASR-cal + occluder |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| family | role | seeds | seed | F1 lat | P/R lat | F1 ASR≈0 | P/R ASR≈0 | F1 ASR-cal main / defaults | "
+             "P/R ASR-cal main -> defaults | F1 ASR-cal + auto support (opt-in) | P/R ASR-cal + auto support | "
+             "ghost share (auto switch on at >= 0.07) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for grp, b, a, t in runs:
         lines.append(
-            f"| {a['family']} | {a['role']} | {grp} | {a['seed']} | {b['f1_lateration']:.3f} / {a['f1_lateration']:.3f} | "
-            f"{b['precision_lateration']:.2f}/{b['recall_lateration']:.2f} -> {a['precision_lateration']:.2f}/"
-            f"{a['recall_lateration']:.2f} | {b['f1_asr']:.3f} / {a['f1_asr']:.3f} | {b['f1_asr_calibrated']:.3f} / "
-            f"{a['f1_asr_calibrated']:.3f} | {b['precision_asr_calibrated']:.2f}/{b['recall_asr_calibrated']:.2f} -> "
+            f"| {a['family']} | {a['role']} | {grp} | {a['seed']} | {a['f1_lateration']:.3f} | "
+            f"{a['precision_lateration']:.2f}/{a['recall_lateration']:.2f} | {a['f1_asr']:.3f} | "
+            f"{a['precision_asr']:.2f}/{a['recall_asr']:.2f} | {b['f1_asr_calibrated']:.3f} / {a['f1_asr_calibrated']:.3f} | "
+            f"{b['precision_asr_calibrated']:.2f}/{b['recall_asr_calibrated']:.2f} -> "
             f"{a['precision_asr_calibrated']:.2f}/{a['recall_asr_calibrated']:.2f} | {t['f1_asr_calibrated']:.3f} | "
-            f"{t['precision_asr_calibrated']:.2f}/{t['recall_asr_calibrated']:.2f} |")
-    lines += ["", "Per family and seed group (mean (worst = min over the seeds)); best technique by mean F1 with the "
-              "defaults:", "",
-              "| family | role | seeds | F1 lateration before -> after | F1 ASR≈0 before -> after | F1 ASR-cal before -> after | "
-              "ASR-cal + occluder (forced) | best (defaults) | goal (held-out) | paper's claim ASR≈0 > lateration |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+            f"{t['precision_asr_calibrated']:.2f}/{t['recall_asr_calibrated']:.2f} | {t.get('ghost_share', float('nan')):.3f} |")
+    return "\n".join(lines) + "\n\nPer family and seed group:\n\n" + summary_rows(runs, "")
+
+
+def summary_rows(runs: list[tuple[str, dict, dict, dict]], kind: str) -> str:
+    """Per family and seed group: mean (worst = min over the seeds) F1 and mean precision / recall of every
+    technique with the defaults, calibrated ASR with main's settings and with the opt-in automatic support occluder,
+    the best technique with the defaults, the goal (defaults / opt-in) and the paper's claim (ASR≈0 > lateration)."""
+    lines = ["| family | role | seeds |" + (" seen / fresh |" if kind else "") +
+             " lateration F1 (worst), P / R | ASR≈0 F1 (worst), P / R | ASR-cal main F1 (worst) | "
+             "ASR-cal defaults F1 (worst), P / R | ASR-cal + auto support (opt-in) F1 (worst), P / R | best (defaults) | "
+             "goal (held-out), defaults / opt-in | paper's claim ASR≈0 > lateration |",
+             "|---|---|---|" + ("---|" if kind else "") + "---|---|---|---|---|---|---|---|"]
     for (fam_name, grp), rs in _by_family(runs).items():
         fam = family(fam_name)
         mm = functools.partial(_mean_worst, rs)
 
-        (lb, lbw), (la, law) = mm("f1_lateration", 0), mm("f1_lateration", 1)
-        (ab, abw), (aa, aaw) = mm("f1_asr", 0), mm("f1_asr", 1)
-        (calb, cbw), (cal, calw) = mm("f1_asr_calibrated", 0), mm("f1_asr_calibrated", 1)
-        tr, trw = mm("f1_asr_calibrated", 2)
-        after = {"lateration": la, "asr": aa, "asr_calibrated": cal}
-        best = max(after, key=after.get)
+        def cell(t: str, which: int) -> str:
+            m, w = mm(f"f1_{t}", which)
+            return f"{m:.3f} ({w:.3f}), {mm(f'precision_{t}', which)[0]:.2f} / {mm(f'recall_{t}', which)[0]:.2f}"
+
+        dflt = {t: mm(f"f1_{t}", 1)[0] for t in ("lateration", "asr", "asr_calibrated")}
+        opt = dict(dflt, asr_calibrated=mm("f1_asr_calibrated", 2)[0])
+        best = max(dflt, key=dflt.get)
+        best_opt = max(opt, key=opt.get)
         goal = GOAL[fam.kind]
-        goal_txt = (f">= {goal:.2f}: {'met' if after[best] >= goal else 'NOT met'}" if fam.role is Role.HELD_OUT
-                    else "(tuned-on family)")
-        cb, ca = ab - lb, aa - la
-        claim = (f"before {'reproduced' if cb > 0 else 'refuted'} ({cb:+.3f}); after "
-                 f"{'reproduced' if ca > 0 else 'refuted'} ({ca:+.3f})")
-        lines.append(f"| {fam_name} | {fam.role.value} | {grp} | {lb:.3f} ({lbw:.3f}) -> {la:.3f} ({law:.3f}) | "
-                     f"{ab:.3f} ({abw:.3f}) -> {aa:.3f} ({aaw:.3f}) | {calb:.3f} ({cbw:.3f}) -> {cal:.3f} ({calw:.3f}) | {tr:.3f} ({trw:.3f}) | "
-                     f"{after[best]:.3f} ({best}) | {goal_txt} | {claim} |")
+        goal_txt = (f">= {goal:.2f}: {'met' if dflt[best] >= goal else 'NOT met'} / "
+                    f"{'met' if opt[best_opt] >= goal else 'NOT met'} ({opt[best_opt]:.3f})"
+                    if fam.role is Role.HELD_OUT else "(tuned-on family)")
+        d = dflt["asr"] - dflt["lateration"]
+        mb, wb = mm("f1_asr_calibrated", 0)
+        lines.append(f"| {fam_name} | {fam.role.value} | {grp} |" + (f" {kind} |" if kind else "") +
+                     f" {cell('lateration', 1)} | {cell('asr', 1)} | {mb:.3f} ({wb:.3f}) | {cell('asr_calibrated', 1)} | "
+                     f"{cell('asr_calibrated', 2)} | {dflt[best]:.3f} ({best}) | {goal_txt} | "
+                     f"{'reproduced' if d > 0 else 'refuted'} ({d:+.3f}) |")
     return "\n".join(lines) + "\n"
 
 
@@ -293,7 +307,7 @@ def _cached_log(name: str, seed: int, cache: Path | None):
 
 def same_grid_maps(name: str, seed: int, cache: Path | None) -> tuple[dict, dict, dict]:
     """One replay of the log (known poses, no SLAM), then the lateration / ASR≈0 / calibrated-ASR maps with main's
-    map settings (:func:`before_config`), the defaults, and the ASR-cal occluder forced on, all on ONE grid (extent from the
+    map settings (:func:`before_config`), the defaults, and the defaults with the opt-in support occluder, all on ONE grid (extent from the
     known poses' points; a sub-cell shift of the grid alone moves F1 by 0.01-0.04, so configurations are compared
     on the same cells). Rows shaped like :func:`run_one`'s (F1/precision/recall per technique)."""
     from fgslam.drivers.hallway import revolutions
@@ -305,9 +319,8 @@ def same_grid_maps(name: str, seed: int, cache: Path | None) -> tuple[dict, dict
     known = log.groundtruth.poses_xyt
     model = FmcwRadarModel.from_mapping(log.sensor, source=log.source)
     rows = []
-    base = HallwayRunConfig()
     slam = None
-    for cfg in (before_config(), base, tried_occluder_config()):
+    for cfg in (before_config(), HallwayRunConfig(), auto_support_config()):
         if slam is None:
             slam = ScannerSlam(_maps_only(cfg), model, log.scanner)
             for rev, _, gt in revolutions(log):
@@ -321,9 +334,10 @@ def same_grid_maps(name: str, seed: int, cache: Path | None) -> tuple[dict, dict
         for t in (Technique.LATERATION, Technique.ASR, Technique.ASR_CALIBRATED):
             m = map_quality(spec, slam.map(t, known, spec)[1].probability(), log.scene, known, cfg.evaluation)
             row.update({f"f1_{t.value}": m["f1"], f"precision_{t.value}": m["precision"], f"recall_{t.value}": m["recall"]})
+        row["ghost_share"] = slam.ghost_share(known, spec)  # from the ASR≈0 map only
         rows.append(row)
     print(f"{name} seed {seed}: lat {rows[0]['f1_lateration']:.3f}->{rows[1]['f1_lateration']:.3f} asr "
-          f"{rows[0]['f1_asr']:.3f}->{rows[1]['f1_asr']:.3f} cal {rows[1]['f1_asr_calibrated']:.3f} (+occluder "
+          f"{rows[0]['f1_asr']:.3f}->{rows[1]['f1_asr']:.3f} cal {rows[0]['f1_asr_calibrated']:.3f}->{rows[1]['f1_asr_calibrated']:.3f} (+auto support "
           f"{rows[2]['f1_asr_calibrated']:.3f})", flush=True)
     return rows[0], rows[1], rows[2]
 
@@ -400,6 +414,17 @@ def slam_table(rows: list[dict], cmd: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def summary_table(files: list[str]) -> str:
+    """One table (:func:`summary_rows`) from ``--compare --maps-only`` result files (``NAME.json``; a name
+    containing "fresh" marks its seeds fresh, else seen)."""
+    parts = []
+    for i, f in enumerate(files):
+        runs = [(r["group"], r["before"], r["after"], r["tried"]) for r in json.loads(Path(f).read_text())]
+        rows = summary_rows(runs, "fresh" if "fresh" in Path(f).name else "seen").splitlines()
+        parts += rows if i == 0 else rows[2:]
+    return "\n".join(parts) + "\n"
+
+
 def _write_results(out_arg: str, data, md: str) -> None:
     """``OUT.json`` (the rows) and ``OUT.md`` (the table, with the command that made it), and the table on stdout."""
     out = Path(out_arg)
@@ -421,12 +446,17 @@ def main() -> int:
     ap.add_argument("--simulate-only", action="store_true", help="only write the logs into --cache")
     ap.add_argument("--compare", nargs="+", default=None, metavar="GROUP=SEEDS",
                     help="before/after mode: seed groups, e.g. own fresh=301,302 ('own' = each family's seeds); "
-                         "runs main's map settings, the new defaults, the tried ASR-cal occluder (maps only, same grid) "
+                         "runs main's map settings, the new defaults, the defaults with the opt-in support occluder (maps only, same grid) "
                          "and the default and tried SLAM on the same logs")
     ap.add_argument("--tried-slam", action="store_true", help="without --compare: run the tried SLAM matcher settings")
     ap.add_argument("--maps-only", action="store_true", help="with --compare: the maps only, no SLAM runs")
     ap.add_argument("--slam-only", action="store_true", help="SLAM replays only: odometry / chain / main / defaults")
+    ap.add_argument("--summary", nargs="+", default=None, metavar="JSON",
+                    help="only print one table from earlier --compare --maps-only result files (no runs)")
     args = ap.parse_args()
+    if args.summary:
+        print(summary_table(args.summary))
+        return 0
     cache = Path(args.cache) if args.cache else None
     if args.simulate_only:
         if cache is None:
@@ -453,7 +483,7 @@ def main() -> int:
                     if args.maps_only:
                         b, a, t = same_grid_maps(name, seed, cache)
                     else:
-                        b, a, t = go(_maps_only(before_config())), go(_maps_only(HallwayRunConfig())), go(_maps_only(tried_occluder_config()))
+                        b, a, t = go(_maps_only(before_config())), go(_maps_only(HallwayRunConfig())), go(_maps_only(auto_support_config()))
                     if not args.maps_only:
                         slam = go(HallwayRunConfig())  # the default SLAM (= main's: the map settings do not reach it)
                         for key in [k for k in slam if k.startswith(("slam_", "odometry_", "consistency_"))]:

@@ -67,6 +67,7 @@ __all__ = [
     "SidelobeConfig",
     "sidelobe_mask",
     "occluder_mask",
+    "support_occluder_mask",
 ]
 
 
@@ -88,6 +89,11 @@ class ScannerMapConfig:
     ASR threshold; calibrated ASR ``asr_calibrated_half_width_deg``. ``raw_beam`` maps the nearest range of ASR
     sensor 0 with the full main beam (the sonar-style model), from ``raw_beam_scans`` revolutions per pose.
     ``margin`` (m) is added around every mapped point and pose when the grid extent is taken from the data.
+    ``asr_calibrated_thickness`` (m) replaces ``ism.thickness`` (the occupied band of a beam) for calibrated ASR:
+    0.1 (one cell) instead of 0.2 raised calibrated-ASR F1 on both tuned-on families (seeds 1-2, 301-302,
+    401-402: 2 m hallway 0.897 -> 0.921, office 0.737 -> 0.758; 0.05 read 0.922 / 0.768 but is narrower than the
+    half-cell sampling of the beams, so one cell); lateration lost with it (2 m hallway 0.672 -> 0.664) and ASR≈0
+    did not change (0.760 -> 0.762), so they keep 0.2 (benchmarks/results/scanner_families.md, 2026-12-18 b).
     Free-space carving ``ism.l_free``: -3.0 was best on the tuned-on families (seeds 1-2; of -0.4, -0.8, -1.5,
     -3.0: mean calibrated-ASR F1 0.817, 0.829, 0.835, 0.841) but lowered it on every held-out hallway (1.5 m:
     0.673 -> 0.612), so the default stays -0.4 (benchmarks/results/scanner_families.md).
@@ -111,7 +117,25 @@ class ScannerMapConfig:
     a log (map) when the occluder drops at least this share of the ASR≈0 points there: evidence of double
     reflections behind the walls. On the tuned-on families (no multipath) the share was at most 0.039 (office seed
     1; seeds 1-2 and 301-302), so 0.05; the signal itself was picked after looking at the held-out families'
-    shares (1.5 m hallway 0.095-0.137), so the fresh seeds 401-402 are its test."""
+    shares (1.5 m hallway 0.095-0.137), so the fresh seeds 401-402 are its test.
+
+    Support occluder (:func:`support_occluder_mask`, calibrated ASR only): the occluder with "solid" judged by
+    viewpoints instead of point counts. A cell is solid when the map built from the technique's points marks it
+    occupied (probability >= ``support_occupied``, map_server's threshold) and at most ``support_ratio`` times as
+    many poses saw through it (a ray of theirs crossed it to a point farther away, and none of their points lies
+    within one cell of it) as poses have a point within one cell of it: a double reflection's ghost lies behind
+    the wall that made it, which this pose's or other poses' returns mark, while a lamp arc or a misplaced return
+    is seen through from the other poses. Points whose ray crosses a solid cell (``occluder_start`` to range minus
+    ``occluder_margin``) are dropped and the map is built again. Off by default (opt-in): ``support_asr_calibrated``
+    forces it on; ``support_auto`` switches it on for a log when the same rule at ``support_signal_ratio`` would
+    drop at least ``support_auto_share`` of the ASR≈0 points (after their own occluder). Measured with the 0.2 m
+    band (before ``asr_calibrated_thickness``): forced on the tuned-on families it costs the office -0.02 to -0.06
+    F1 at ratio 0.5 and -0.05 to -0.09 at 1.0 (its rounded corners and lamp arcs count as solid), hence the
+    smaller ratio and the switch; the tuned-on shares at ratio 1.0 were at most
+    0.058 (office seed 1; seeds 1-2, 301-302, 401-402), hence 0.07. On the fresh seeds 501-502 (run once, after
+    that choice) the switch raised every held-out family where it fired (1.5 m hallway, lobby, room: +0.001 to
+    +0.081) but also fired on the tuned-on office seed 502 (share 0.101) and lowered it 0.805 -> 0.753, so it is
+    not the default (benchmarks/results/scanner_families.md, 2026-12-18 b)."""
 
     resolution: float = 0.1
     margin: float = 2.0
@@ -122,6 +146,7 @@ class ScannerMapConfig:
     min_half_width_deg: float = 0.25
     max_half_width_deg: float = 10.0
     asr_calibrated_half_width_deg: float = 2.0
+    asr_calibrated_thickness: float = 0.1
     raw_beam_scans: int = 1
     shadow_filter: bool = True
     shadow_bin_deg: float = 2.0
@@ -135,8 +160,20 @@ class ScannerMapConfig:
     occluder_ratio: float = 1.0
     occluder_start: float = 0.3
     occluder_margin: float = 0.3
+    support_asr_calibrated: bool = False
+    support_auto: bool = False
+    support_auto_share: float = 0.07
+    support_ratio: float = 0.5
+    support_signal_ratio: float = 1.0
+    support_occupied: float = 0.65
 
     def __post_init__(self) -> None:
+        if not self.asr_calibrated_thickness > 0:
+            raise ConfigError(f"map: asr_calibrated_thickness must be > 0, got {self.asr_calibrated_thickness}")
+        if (not (0 < self.support_auto_share <= 1) or self.support_ratio < 0 or self.support_signal_ratio < 0
+                or not (0.5 < self.support_occupied < 1)):
+            raise ConfigError("map: support_auto_share in (0, 1], support_ratio >= 0, support_signal_ratio >= 0 and "
+                              "0.5 < support_occupied < 1 required")
         if not (0 < self.occluder_auto_share <= 1):
             raise ConfigError(f"map: occluder_auto_share must be in (0, 1], got {self.occluder_auto_share}")
         if self.occluder_min_hits < 1 or not self.occluder_ratio > 0 or self.occluder_start < 0 or self.occluder_margin < 0:
@@ -517,6 +554,42 @@ def occluder_mask(spec: GridSpec, origins_xy: np.ndarray, world_xy: np.ndarray, 
     return keep
 
 
+def support_occluder_mask(spec: GridSpec, origins_xy: np.ndarray, world_xy: np.ndarray, pose: np.ndarray,
+                          occupied: np.ndarray, ratio: float, cfg: ScannerMapConfig) -> np.ndarray:
+    """Keep-mask ``(N,)`` of the support occluder (see :class:`ScannerMapConfig`) for the world points ``world_xy
+    (N,2)`` seen from ``origins_xy (N,2)`` by the poses ``pose (N,)``; ``occupied (H*W,)`` (bool, row-major) are
+    the occupied cells of the map these points made; a cell is solid when the poses seeing through it are at most
+    ``ratio`` times the poses with a point within one cell of it."""
+    o = np.asarray(origins_xy, dtype=float).reshape(-1, 2)
+    w = np.asarray(world_xy, dtype=float).reshape(-1, 2)
+    k = np.asarray(pose, dtype=np.int64).reshape(-1)
+    occ = np.asarray(occupied, dtype=bool).reshape(-1)
+    n_cells = spec.width * spec.height
+    if not (len(o) == len(w) == len(k)) or len(occ) != n_cells:
+        raise InputError(f"support occluder: {len(o)} origins, {len(w)} points, {len(k)} poses, {len(occ)} cells for {n_cells}")
+    if not (np.all(np.isfinite(o)) and np.all(np.isfinite(w))) or (len(k) and k.min() < 0):
+        raise InputError("support occluder: origins and points must be finite and poses >= 0")
+    keep = np.ones(len(w), dtype=bool)
+    if len(w) == 0:
+        return keep
+    n_pose = int(k.max()) + 1
+    ray_pt, ray_cell = _ray_cells(spec, o, w, cfg.occluder_start, cfg.occluder_margin)
+    through = np.unique(ray_cell * n_pose + k[ray_pt])
+    ix, iy, inside = spec.cell_of(w)
+    near = []
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            jx, jy = ix + dx, iy + dy
+            ok = inside & (jx >= 0) & (jy >= 0) & (jx < spec.width) & (jy < spec.height)
+            near.append((jy[ok] * spec.width + jx[ok]) * n_pose + k[ok])
+    seen = np.unique(np.concatenate(near))
+    n_seen = np.bincount(seen // n_pose, minlength=n_cells)
+    n_through = np.bincount(np.setdiff1d(through, seen, assume_unique=True) // n_pose, minlength=n_cells)
+    solid = occ & (n_seen >= 1) & (n_through <= ratio * n_seen)
+    keep[np.unique(ray_pt[solid[ray_cell]])] = False
+    return keep
+
+
 def _beam_grid(spec: GridSpec, origins_xyt: np.ndarray, world_xy: np.ndarray, half_width: np.ndarray,
                ism: InverseSensorModel) -> LogOddsGrid:
     grid = LogOddsGrid(spec)
@@ -725,6 +798,56 @@ class ScannerSlam:
         pp = np.asarray(poses_xyt, dtype=float).reshape(-1, 3)[tp.pose]
         return float(1.0 - occluder_mask(spec, pp[:, :2], to_world(pp, tp.points_xy), self.config.map).mean())
 
+    def _placed(self, technique: Technique, poses: np.ndarray, calibration: AsrCalibration | None = None
+                ) -> tuple[TechniquePoints, np.ndarray, np.ndarray]:
+        """The points of ``technique`` (see :meth:`points`) with their poses ``(M,3)`` from ``poses (N,3)`` and their
+        world positions ``(M,2)``."""
+        tp = self.points(technique, calibration)
+        if len(tp.pose) and int(tp.pose.max()) >= len(poses):
+            raise InputError(f"points of pose {int(tp.pose.max())} but only {len(poses)} poses given")
+        pp = poses[tp.pose]
+        return tp, pp, to_world(pp, tp.points_xy)
+
+    def _occluded(self, technique: Technique, placed: tuple, poses: np.ndarray, spec: GridSpec
+                  ) -> tuple[TechniquePoints, np.ndarray, np.ndarray]:
+        """``placed`` (:meth:`_placed`) after the occluder filter of ``technique`` on ``spec``."""
+        tp, pp, world = placed
+        if self._occluder_on(technique, poses, spec):
+            keep = occluder_mask(spec, pp[:, :2], world, self.config.map)
+            pp, world, tp = pp[keep], world[keep], TechniquePoints(tp.points_xy[keep], tp.pose[keep], tp.half_width[keep], tp.range[keep])
+        return tp, pp, world
+
+    def _ism(self, technique: Technique) -> InverseSensorModel:
+        mc = self.config.map
+        if technique is Technique.RAW_BEAM:
+            return mc.raw_ism
+        if technique is Technique.ASR_CALIBRATED:
+            return dataclasses.replace(mc.ism, thickness=mc.asr_calibrated_thickness)
+        return mc.ism
+
+    def _support_keep(self, technique: Technique, tp: TechniquePoints, pp: np.ndarray, world: np.ndarray,
+                      spec: GridSpec, ratio: float) -> np.ndarray:
+        mc = self.config.map
+        occupied = _beam_grid(spec, pp, world, tp.half_width, self._ism(technique)).probability().reshape(-1) >= mc.support_occupied
+        return support_occluder_mask(spec, pp[:, :2], world, tp.pose, occupied, ratio, mc)
+
+    def ghost_share(self, poses_xyt: np.ndarray, spec: GridSpec) -> float:
+        """Share of the ASR≈0 points (after their occluder) the support occluder at ``support_signal_ratio`` drops
+        at ``poses_xyt (N,3)`` on ``spec`` (0 without points): the evidence that switches it on for calibrated ASR."""
+        poses = np.asarray(poses_xyt, dtype=float).reshape(-1, 3)
+        tp, pp, world = self._occluded(Technique.ASR, self._placed(Technique.ASR, poses), poses, spec)
+        if len(tp.pose) == 0:
+            return 0.0
+        return float(1.0 - self._support_keep(Technique.ASR, tp, pp, world, spec, self.config.map.support_signal_ratio).mean())
+
+    def _support_on(self, technique: Technique, poses: np.ndarray, spec: GridSpec) -> bool:
+        mc = self.config.map
+        if technique is not Technique.ASR_CALIBRATED:
+            return False
+        if mc.support_asr_calibrated:
+            return True
+        return mc.support_auto and self.ghost_share(poses, spec) >= mc.support_auto_share
+
     def map(
         self, technique: Technique, poses_xyt: np.ndarray | None = None, spec: GridSpec | None = None,
         calibration: AsrCalibration | None = None,
@@ -733,18 +856,14 @@ class ScannerSlam:
         taken from the points and poses themselves unless ``spec`` is given (``calibration``: see :meth:`points`).
         The occluder filter (:class:`ScannerMapConfig`) runs here, on the points moved to these poses."""
         poses = self.trajectory() if poses_xyt is None else np.asarray(poses_xyt, dtype=float).reshape(-1, 3)
-        tp = self.points(technique, calibration)
-        if len(tp.pose) and int(tp.pose.max()) >= len(poses):
-            raise InputError(f"points of pose {int(tp.pose.max())} but only {len(poses)} poses given")
-        pp = poses[tp.pose]
-        world = to_world(pp, tp.points_xy)
+        placed = self._placed(technique, poses, calibration)
         if spec is None:
-            spec = grid_spec_from_points(world, poses, self.config.map)
-        if self._occluder_on(technique, poses, spec):
-            keep = occluder_mask(spec, pp[:, :2], world, self.config.map)
+            spec = grid_spec_from_points(placed[2], poses, self.config.map)
+        tp, pp, world = self._occluded(technique, placed, poses, spec)
+        if self._support_on(technique, poses, spec):
+            keep = self._support_keep(technique, tp, pp, world, spec, self.config.map.support_ratio)
             pp, world, tp = pp[keep], world[keep], TechniquePoints(tp.points_xy[keep], tp.pose[keep], tp.half_width[keep], tp.range[keep])
-        ism = self.config.map.raw_ism if technique is Technique.RAW_BEAM else self.config.map.ism
-        grid = _beam_grid(spec, pp, world, tp.half_width, ism)
+        grid = _beam_grid(spec, pp, world, tp.half_width, self._ism(technique))
         return spec, grid
 
     # ------------------------------------------------------------------------------------------ SLAM
