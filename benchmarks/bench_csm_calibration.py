@@ -16,7 +16,8 @@ sigma, temperature or covariance-scale knob) by three matchers in the same run:
 NEES = ``e^T Sigma^-1 e`` (3 dof, ``e = log(pose^-1 truth)``, ``Sigma = result.covariance``). Tuned on: seed 1 of
 ``radar_scan``, ``laser_room``, ``laser_submap``, ``corridor`` (the rule's constants were chosen looking at those)
 and seed 1 of ``radar_submap`` (the window widening); the 5-point line test (``LookupTableConfig.line_min_points``,
-2026-12-18) was chosen on seed 1 of every kind; everything else was never looked at while choosing. Time per match (table build + match) is on a loaded 2-core machine; only the ratio
+2026-12-18) and the flat-beyond-the-border test (``MatcherConfig.flat_evidence_ratio``, 2026-12-18 d) were chosen
+on seed 1 of every kind; everything else was never looked at while choosing. Time per match (table build + match) is on a loaded 2-core machine; only the ratio
 new/old of the same run means anything.
 """
 
@@ -45,7 +46,8 @@ from frontends.sim.csm_pairs import REFERENCE_KINDS, reference_case  # noqa: E40
 RESULTS = ROOT / "benchmarks" / "results"
 # seed 1 of these kinds was looked at while choosing the rule's constants (session 4) and the window widening
 # (2026-12-18: radar_submap seed 1); every other (kind, seed) is held out
-TUNED = {("radar_scan", 1), ("laser_room", 1), ("laser_submap", 1), ("corridor", 1), ("radar_submap", 1)}
+# (2026-12-18 b: the 5-point line test; 2026-12-18 d: the flat-beyond-the-border test, on seed 1 of every kind)
+TUNED = {(kind, 1) for kind in REFERENCE_KINDS}
 SEEDS = (1, 2)
 
 

@@ -465,6 +465,8 @@ class MatcherConfig:
     min_information_ratio: float = 0.2
     max_window_doublings: int = 0
     average_members: bool = False
+    flat_evidence_ratio: float = 0.2
+    flat_min_evidence: float = 1.0
 
     def __post_init__(self) -> None:
         if self.angular_step is not None and not (np.isfinite(self.angular_step) and self.angular_step > 0):
@@ -481,6 +483,10 @@ class MatcherConfig:
             raise ConfigError("matcher degenerate sigmas must be positive")
         if not (np.isfinite(self.min_information_ratio) and self.min_information_ratio >= 0):
             raise ConfigError(f"matcher min_information_ratio must be >= 0, got {self.min_information_ratio}")
+        if not (np.isfinite(self.flat_evidence_ratio) and 0 <= self.flat_evidence_ratio <= 1):
+            raise ConfigError(f"matcher flat_evidence_ratio must be in [0, 1], got {self.flat_evidence_ratio}")
+        if not np.isfinite(self.flat_min_evidence):
+            raise ConfigError(f"matcher flat_min_evidence must be finite, got {self.flat_min_evidence}")
         if not (0 <= self.max_window_doublings <= 4):
             raise ConfigError(f"matcher max_window_doublings must be in [0, 4], got {self.max_window_doublings}")
         if not (0 <= self.max_depth <= 10):
@@ -749,6 +755,11 @@ class CorrelativeScanMatcher:
         mean = p @ off
         d = off - mean
         cov = (d * p[:, None]).T @ d
+        if cfg.flat_evidence_ratio > 0 and degenerate.any():
+            # ... but only where the surface is flat beyond the border too: a peak merely near the border (or
+            # wide) keeps its surface covariance
+            degenerate &= _flat_beyond(prob, off[ibest], cov + np.diag(scale**2 / 12.0), scale, halves, w,
+                                       cfg.flat_min_evidence, cfg.flat_evidence_ratio)
         sharp = np.sqrt(np.diag(cov)) < 0.5 * scale
         # Grid quantisation: the true pose lies anywhere in its grid cell (variance step^2/12 per axis).
         cov += np.diag(scale**2 / 12.0)
@@ -1086,6 +1097,52 @@ def _near_border(ka, kx, ky, s, halves, temp, border_ratio) -> np.ndarray:
             marg = np.bincount(k + half, weights=p, minlength=2 * half + 1)
             out[axis] = max(marg[0], marg[-1]) >= border_ratio * marg.max()
     return out
+
+
+_PROBE = np.stack(np.meshgrid(*(np.arange(-1, 2),) * 3, indexing="ij"), -1).reshape(-1, 3).astype(float)
+
+
+def _point_scores(prob: _Problem, offsets: np.ndarray) -> np.ndarray:
+    """Per-point bilinear log-likelihoods ``(M, n)`` at poses ``prior + offsets (M,3)`` (``_bilinear_scores``
+    before the weighted sum)."""
+    th = prob.prior[2] + offsets[:, 2]
+    v = np.empty((len(offsets), len(prob.points_xy)))
+    _kernels().bilinear(prob.levels[0], prob.prior[0] + offsets[:, 0], prob.prior[1] + offsets[:, 1], np.cos(th),
+                        np.sin(th), np.ascontiguousarray(prob.points_xy[:, 0]),
+                        np.ascontiguousarray(prob.points_xy[:, 1]), float(prob.origin[0]), float(prob.origin[1]),
+                        float(prob.resolution), float(prob.pad), int(prob.row), int(prob.height), v)
+    return v
+
+
+def _flat_beyond(prob: _Problem, best: np.ndarray, cov: np.ndarray, scale: np.ndarray, halves, w: np.ndarray,
+                 min_evidence: float, evidence_ratio: float) -> np.ndarray:
+    """Per axis: is the surface flat along it, judged a whole window half-width away from the peak?
+
+    From the best grid pose, the pose is moved by the axis' window half-width along the axis' ridge (the other
+    axes follow their regression on it, ``cov[:, a] / cov[a, a]``), to either side, and the best of the 27 poses
+    one grid step around each end is taken (a rippled ridge, a ridge direction slightly off). The evidence of a
+    peak along the axis is the t-statistic of the points' log-likelihood drops ``L_i(peak) - L_i(end)``
+    (weighted mean over its standard error), the smaller of the two sides: along a flat direction (a corridor's
+    track) the points land on other reference points as often as they leave theirs, and the drops average ~0
+    even where their sum is several log-likelihood units (radar clutter, a rippled grid). An axis is flat when
+    its evidence is below ``min_evidence`` or below ``evidence_ratio`` times the strongest axis' evidence. A
+    handful of score evaluations (7 x 27 poses), not a second search."""
+    w_sum = float(w.sum())
+    n_eff = w_sum**2 / float(w @ w)
+    at_peak = _point_scores(prob, best + _PROBE * scale)
+    peak = at_peak[int(np.argmax(at_peak @ w))]
+    evidence = np.full(3, np.inf)
+    for axis in np.flatnonzero(np.asarray(halves) > 0):
+        ridge = cov[:, axis] / cov[axis, axis]
+        reach = halves[axis] * scale[axis]
+        for side in (-1.0, 1.0):
+            ends = _point_scores(prob, best + side * reach * ridge + _PROBE * scale)
+            fall = peak - ends[int(np.argmax(ends @ w))]
+            mu = float(w @ fall) / w_sum
+            sd = math.sqrt(max(float(w @ (fall - mu) ** 2) / w_sum, 1e-300))
+            evidence[axis] = min(evidence[axis], mu / sd * math.sqrt(n_eff))
+    strongest = float(evidence[np.isfinite(evidence)].max()) if np.isfinite(evidence).any() else 0.0
+    return (evidence < min_evidence) | (evidence < evidence_ratio * strongest)
 
 
 def _border_drop(kx, ky, ka, s, halves, limit: float) -> np.ndarray:
