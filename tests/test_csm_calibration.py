@@ -180,3 +180,36 @@ def test_line_min_points_is_checked(bad):
 
     with pytest.raises(ConfigError, match="line_min_points"):
         LookupTableConfig(line_min_points=bad)
+
+
+@pytest.mark.parametrize("seed", [2, 5])
+def test_peak_near_the_border_is_not_flagged(seed):
+    """A well-formed radar peak 0.08 m inside a +-0.5 m window: its mass reaches the border plane (the border
+    test alone flags y), but the surface falls a window half-width beyond it, so it is not degenerate and gets
+    the covariance a window twice as wide gives (same pose, same sigmas)."""
+    from frontends.sim.csm_pairs import radar_pair
+
+    rng = np.random.default_rng(seed)
+    truth = np.array([0.05, -0.04, math.radians(0.5)])
+    pair = radar_pair(rng, RadarSensorModel(), truth, 40, clutter_fraction=0.1)
+    table = LookupTable.from_scan(pair.reference, LookupTableConfig(resolution=0.05))
+    prior = truth + np.array([0.0, 0.42, 0.0])
+    window = SearchWindow(0.5, 0.5, math.radians(4.0))
+    border_only = CorrelativeScanMatcher(MatcherConfig(window=window, flat_evidence_ratio=0.0)).match(
+        pair.query, table, prior)
+    new = CorrelativeScanMatcher(MatcherConfig(window=window)).match(pair.query, table, prior)
+    big = CorrelativeScanMatcher(MatcherConfig(window=SearchWindow(1.0, 1.0, math.radians(4.0)))).match(
+        pair.query, table, prior)
+    assert border_only.degenerate[1] and border_only.border_ratio[1] >= 0.05
+    assert not new.degenerate.any() and not big.degenerate.any()
+    np.testing.assert_allclose(new.pose, big.pose, atol=2e-3)
+    np.testing.assert_allclose(np.sqrt(np.diag(new.covariance)), np.sqrt(np.diag(big.covariance)), rtol=0.05)
+
+
+@pytest.mark.parametrize("bad", [{"flat_evidence_ratio": -0.1}, {"flat_evidence_ratio": 1.5},
+                                 {"flat_evidence_ratio": math.nan}, {"flat_min_evidence": math.inf}])
+def test_flat_evidence_settings_are_checked(bad):
+    from fgslam.errors import ConfigError
+
+    with pytest.raises(ConfigError):
+        MatcherConfig(**bad)
