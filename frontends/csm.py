@@ -425,6 +425,12 @@ class MatcherConfig:
       of the mass on the heaviest plane along that axis.
     - ``border_drop``: an axis is also degenerate when the best pose on a border plane scores within
       ``border_drop * sum(w)`` of the optimum (capped at the mass cutoff): flat directions over a rippled surface.
+    - ``flat_evidence_ratio`` / ``flat_min_evidence``: a border flag (the two tests above) stands only where the
+      surface is flat beyond the border too (``_flat_beyond``): the evidence of a peak along the axis, a window
+      half-width from the peak, is below ``flat_min_evidence`` (1: one standard error) or below
+      ``flat_evidence_ratio`` (0.2) times the strongest axis' evidence. A peak merely near the border, or wide,
+      keeps its surface covariance. Both chosen on seed 1 of every kind of ``bench_csm_calibration.py``
+      (corridor tracks: at most 0.15 of the strongest axis; radar-room peaks 0.1-1). 0 = every border flag stands.
     - ``degenerate_sigma_xy`` (m) / ``degenerate_sigma_theta`` (rad): sigma given to degenerate directions.
     - ``max_depth``: branch-and-bound levels (coarsest node = ``2**max_depth`` cells square).
     - ``beyond_window_degenerate``: a sub-cell refined peak outside the window makes that axis degenerate
@@ -506,7 +512,8 @@ class MatchResult:
       degenerate directions carry the inflated sigma.
     - ``covariance_table (3,3)``: the same uncertainty on the table-frame axes ``(dx, dy, dtheta)`` of the search.
     - ``degenerate (3,) bool``: along the table-frame axes x, y, theta: the surface mass reached the window border
-      (or, with ``beyond_window_degenerate``, the refined peak lies beyond it).
+      and the surface stays flat beyond it, or the points' geometry leaves the direction unconstrained (or, with
+      ``beyond_window_degenerate``, the refined peak lies beyond the window).
     - ``border_ratio (3,)``: border-plane mass / heaviest-plane mass per axis (the degeneracy statistic).
     - ``best_pose (3,)``, ``score``: the grid pose with the highest score and that score ``s_max``.
     - ``mean_score``: ``score / sum(w)`` (per-point log-likelihood; 0 = every point on a reference point).
