@@ -30,12 +30,18 @@ def sim():
     return simulate_tunnel(default_config(seed=SEED, length=LENGTH))
 
 
-def _match_bias(sim, bias_of_edges, gate: bool, follower: bool = False) -> tuple[float, float, int]:
+def _match_bias(sim, bias_of_edges, gate: bool, follower: bool = False,
+                border_only: bool = True) -> tuple[float, float, int]:
     """(least-squares along-track error per metre of baseline, RMS along-track error (m), count) of the CSM
     between-factors that are not degenerate along the track."""
     cfg = TunnelSlamConfig()
+    # The gates are measured on the matches the border-only flag rule keeps (``flat_evidence_ratio=0``, the rule
+    # these bounds were set with): the flat-beyond-the-border test (2026-12-18 d) keeps more matches (82 / 54 / 59
+    # instead of 67 / 49 / 55) and with them halves both biases (ungated +0.58 %/m, gate alone -0.24 %/m); the
+    # pipeline's defaults are checked in test_default_factors_have_no_along_track_bias.
+    matcher = replace(cfg.matching.matcher, flat_evidence_ratio=0.0) if border_only else cfg.matching.matcher
     cfg = replace(cfg, matching=replace(cfg.matching, shadow=ShadowGateConfig(enabled=gate),
-                                        follower=replace(cfg.matching.follower, enabled=follower)))
+                                        follower=replace(cfg.matching.follower, enabled=follower), matcher=matcher))
     return bias_of_edges(run_log(sim.log, cfg).backend.edges, sim.log.groundtruth.poses_xyt)
 
 
@@ -61,6 +67,15 @@ def test_gated_factors_have_no_along_track_bias(biases) -> None:
     (slope_off, _, _), _, (slope_on, _, n_on) = biases
     assert n_on > 40
     assert abs(slope_on) < 0.4 * slope_off, (slope_on, slope_off)
+
+
+def test_default_factors_have_no_along_track_bias(sim, match_factor_bias) -> None:
+    """The pipeline's defaults (both gates, the matcher's default flag rule): measured +0.02 %/m, RMS 0.027 m over
+    59 matches (simulated seed 3, 10 m)."""
+    slope, rms, n = _match_bias(sim, match_factor_bias, gate=True, follower=True, border_only=False)
+    assert n > 40
+    assert abs(slope) < 0.003, slope
+    assert rms < 0.08, rms
 
 
 def test_follower_filter_removes_the_wall_pull_back(biases) -> None:
