@@ -58,9 +58,10 @@ def test_one_by_one_equals_the_driver_and_reads_change_nothing(intel):
     slam_r, _ = _feed(log, inc, odo, use_ranges=True)
     assert np.array_equal(slam_r.finish().trajectory.poses_xyt, res.trajectory.poses_xyt)
     # odometry poses instead of increments: the increments come back rounded (1e-16), the run is the same to far
-    # below a millimetre on this stretch (closure decisions amplify such rounding on longer runs)
+    # below a millimetre on this stretch (closure decisions amplify such rounding on longer runs; with the
+    # matcher's flat-beyond-the-border test, 2026-12-18 d, the largest difference is 1.7e-6 m, from scan 62 on)
     slam_p, _ = _feed(log, inc, odo, poses=True)
-    assert np.allclose(slam_p.finish().trajectory.poses_xyt, res.trajectory.poses_xyt, rtol=0, atol=1e-6)
+    assert np.allclose(slam_p.finish().trajectory.poses_xyt, res.trajectory.poses_xyt, rtol=0, atol=1e-5)
     # reading the trajectory and the map after every call changes nothing
     seen = []
     reader, _ = _feed(log, inc, odo, read=lambda s: seen.append(s.trajectory()) if s.n_scans % 10 == 0 else None)
