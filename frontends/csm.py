@@ -1133,13 +1133,15 @@ def _flat_beyond(prob: _Problem, best: np.ndarray, cov: np.ndarray, scale: np.nd
     track) the points land on other reference points as often as they leave theirs, and the drops average ~0
     even where their sum is several log-likelihood units (radar clutter, a rippled grid). An axis is flat when
     its evidence is below ``min_evidence`` or below ``evidence_ratio`` times the strongest axis' evidence. A
-    handful of score evaluations (7 x 27 poses), not a second search."""
+    handful of score evaluations (7 x 27 poses), not a second search. An axis the window does not search (zero
+    half-width) stays flat: the match says nothing about it."""
+    searched = np.asarray(halves) > 0
     w_sum = float(w.sum())
     n_eff = w_sum**2 / float(w @ w)
     at_peak = _point_scores(prob, best + _PROBE * scale)
     peak = at_peak[int(np.argmax(at_peak @ w))]
     evidence = np.full(3, np.inf)
-    for axis in np.flatnonzero(np.asarray(halves) > 0):
+    for axis in np.flatnonzero(searched):
         ridge = cov[:, axis] / cov[axis, axis]
         reach = halves[axis] * scale[axis]
         for side in (-1.0, 1.0):
@@ -1148,8 +1150,9 @@ def _flat_beyond(prob: _Problem, best: np.ndarray, cov: np.ndarray, scale: np.nd
             mu = float(w @ fall) / w_sum
             sd = math.sqrt(max(float(w @ (fall - mu) ** 2) / w_sum, 1e-300))
             evidence[axis] = min(evidence[axis], mu / sd * math.sqrt(n_eff))
-    strongest = float(evidence[np.isfinite(evidence)].max()) if np.isfinite(evidence).any() else 0.0
-    return (evidence < min_evidence) | (evidence < evidence_ratio * strongest)
+    finite = searched & np.isfinite(evidence)
+    strongest = float(evidence[finite].max()) if finite.any() else 0.0
+    return ~searched | (evidence < min_evidence) | (evidence < evidence_ratio * strongest)
 
 
 def _border_drop(kx, ky, ka, s, halves, limit: float) -> np.ndarray:

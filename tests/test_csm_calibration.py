@@ -213,3 +213,4 @@ def test_flat_evidence_settings_are_checked(bad):
 
     with pytest.raises(ConfigError):
         MatcherConfig(**bad)
+
