@@ -428,6 +428,12 @@ class MatcherConfig:
       of the mass on the heaviest plane along that axis.
     - ``border_drop``: an axis is also degenerate when the best pose on a border plane scores within
       ``border_drop * sum(w)`` of the optimum (capped at the mass cutoff): flat directions over a rippled surface.
+    - ``flat_evidence_ratio`` / ``flat_min_evidence``: a border flag (the two tests above) stands only where the
+      surface is flat beyond the border too (``_flat_beyond``): the evidence of a peak along the axis, a window
+      half-width from the peak, is below ``flat_min_evidence`` (1: one standard error) or below
+      ``flat_evidence_ratio`` (0.2) times the strongest axis' evidence. A peak merely near the border, or wide,
+      keeps its surface covariance. Both chosen on seed 1 of every kind of ``bench_csm_calibration.py``
+      (corridor tracks: at most 0.15 of the strongest axis; radar-room peaks 0.1-1). 0 = every border flag stands.
     - ``degenerate_sigma_xy`` (m) / ``degenerate_sigma_theta`` (rad): sigma given to degenerate directions.
     - ``max_depth``: branch-and-bound levels (coarsest node = ``2**max_depth`` cells square).
     - ``beyond_window_degenerate``: a sub-cell refined peak outside the window makes that axis degenerate
@@ -468,6 +474,8 @@ class MatcherConfig:
     min_information_ratio: float = 0.2
     max_window_doublings: int = 0
     average_members: bool = False
+    flat_evidence_ratio: float = 0.2
+    flat_min_evidence: float = 1.0
 
     def __post_init__(self) -> None:
         if self.angular_step is not None and not (np.isfinite(self.angular_step) and self.angular_step > 0):
@@ -484,6 +492,10 @@ class MatcherConfig:
             raise ConfigError("matcher degenerate sigmas must be positive")
         if not (np.isfinite(self.min_information_ratio) and self.min_information_ratio >= 0):
             raise ConfigError(f"matcher min_information_ratio must be >= 0, got {self.min_information_ratio}")
+        if not (np.isfinite(self.flat_evidence_ratio) and 0 <= self.flat_evidence_ratio <= 1):
+            raise ConfigError(f"matcher flat_evidence_ratio must be in [0, 1], got {self.flat_evidence_ratio}")
+        if not np.isfinite(self.flat_min_evidence):
+            raise ConfigError(f"matcher flat_min_evidence must be finite, got {self.flat_min_evidence}")
         if not (0 <= self.max_window_doublings <= 4):
             raise ConfigError(f"matcher max_window_doublings must be in [0, 4], got {self.max_window_doublings}")
         if not (0 <= self.max_depth <= 10):
@@ -503,7 +515,8 @@ class MatchResult:
       degenerate directions carry the inflated sigma.
     - ``covariance_table (3,3)``: the same uncertainty on the table-frame axes ``(dx, dy, dtheta)`` of the search.
     - ``degenerate (3,) bool``: along the table-frame axes x, y, theta: the surface mass reached the window border
-      (or, with ``beyond_window_degenerate``, the refined peak lies beyond it).
+      and the surface stays flat beyond it, or the points' geometry leaves the direction unconstrained (or, with
+      ``beyond_window_degenerate``, the refined peak lies beyond the window).
     - ``border_ratio (3,)``: border-plane mass / heaviest-plane mass per axis (the degeneracy statistic).
     - ``best_pose (3,)``, ``score``: the grid pose with the highest score and that score ``s_max``.
     - ``mean_score``: ``score / sum(w)`` (per-point log-likelihood; 0 = every point on a reference point).
@@ -749,6 +762,11 @@ class CorrelativeScanMatcher:
         mean = p @ off
         d = off - mean
         cov = (d * p[:, None]).T @ d
+        if cfg.flat_evidence_ratio > 0 and degenerate.any():
+            # ... but only where the surface is flat beyond the border too: a peak merely near the border (or
+            # wide) keeps its surface covariance
+            degenerate &= _flat_beyond(prob, off[ibest], cov + np.diag(scale**2 / 12.0), scale, halves, w,
+                                       cfg.flat_min_evidence, cfg.flat_evidence_ratio)
         sharp = np.sqrt(np.diag(cov)) < 0.5 * scale
         # Grid quantisation: the true pose lies anywhere in its grid cell (variance step^2/12 per axis).
         cov += np.diag(scale**2 / 12.0)
@@ -1047,6 +1065,55 @@ def _near_border(ka, kx, ky, s, halves, temp, border_ratio) -> np.ndarray:
             marg = np.bincount(k + half, weights=p, minlength=2 * half + 1)
             out[axis] = max(marg[0], marg[-1]) >= border_ratio * marg.max()
     return out
+
+
+_PROBE = np.stack(np.meshgrid(*(np.arange(-1, 2),) * 3, indexing="ij"), -1).reshape(-1, 3).astype(float)
+
+
+def _point_scores(prob: _Problem, offsets: np.ndarray) -> np.ndarray:
+    """Per-point bilinear log-likelihoods ``(M, n)`` at poses ``prior + offsets (M,3)`` (``_bilinear_scores``
+    before the weighted sum)."""
+    th = prob.prior[2] + offsets[:, 2]
+    v = np.empty((len(offsets), len(prob.points_xy)))
+    _kernels().bilinear(prob.levels[0], prob.prior[0] + offsets[:, 0], prob.prior[1] + offsets[:, 1], np.cos(th),
+                        np.sin(th), np.ascontiguousarray(prob.points_xy[:, 0]),
+                        np.ascontiguousarray(prob.points_xy[:, 1]), float(prob.origin[0]), float(prob.origin[1]),
+                        float(prob.resolution), float(prob.pad), int(prob.row), int(prob.height), v)
+    return v
+
+
+def _flat_beyond(prob: _Problem, best: np.ndarray, cov: np.ndarray, scale: np.ndarray, halves, w: np.ndarray,
+                 min_evidence: float, evidence_ratio: float) -> np.ndarray:
+    """Per axis: is the surface flat along it, judged a whole window half-width away from the peak?
+
+    From the best grid pose, the pose is moved by the axis' window half-width along the axis' ridge (the other
+    axes follow their regression on it, ``cov[:, a] / cov[a, a]``), to either side, and the best of the 27 poses
+    one grid step around each end is taken (a rippled ridge, a ridge direction slightly off). The evidence of a
+    peak along the axis is the t-statistic of the points' log-likelihood drops ``L_i(peak) - L_i(end)``
+    (weighted mean over its standard error), the smaller of the two sides: along a flat direction (a corridor's
+    track) the points land on other reference points as often as they leave theirs, and the drops average ~0
+    even where their sum is several log-likelihood units (radar clutter, a rippled grid). An axis is flat when
+    its evidence is below ``min_evidence`` or below ``evidence_ratio`` times the strongest axis' evidence. A
+    handful of score evaluations (7 x 27 poses), not a second search. An axis the window does not search (zero
+    half-width) stays flat: the match says nothing about it."""
+    searched = np.asarray(halves) > 0
+    w_sum = float(w.sum())
+    n_eff = w_sum**2 / float(w @ w)
+    at_peak = _point_scores(prob, best + _PROBE * scale)
+    peak = at_peak[int(np.argmax(at_peak @ w))]
+    evidence = np.full(3, np.inf)
+    for axis in np.flatnonzero(searched):
+        ridge = cov[:, axis] / cov[axis, axis]
+        reach = halves[axis] * scale[axis]
+        for side in (-1.0, 1.0):
+            ends = _point_scores(prob, best + side * reach * ridge + _PROBE * scale)
+            fall = peak - ends[int(np.argmax(ends @ w))]
+            mu = float(w @ fall) / w_sum
+            sd = math.sqrt(max(float(w @ (fall - mu) ** 2) / w_sum, 1e-300))
+            evidence[axis] = min(evidence[axis], mu / sd * math.sqrt(n_eff))
+    finite = searched & np.isfinite(evidence)
+    strongest = float(evidence[finite].max()) if finite.any() else 0.0
+    return ~searched | (evidence < min_evidence) | (evidence < evidence_ratio * strongest)
 
 
 def _border_drop(kx, ky, ka, s, halves, limit: float) -> np.ndarray:
