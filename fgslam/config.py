@@ -37,10 +37,16 @@ def to_dict(obj: Any) -> Any:
     return obj
 
 
-def from_dict(cls: type[T], data: dict | None, where: str = "config") -> T:
-    """Build dataclass ``cls`` from ``data``; nested dataclasses and enums are converted, unknown keys raise."""
+def from_dict(cls: type[T], data: dict | None, where: str = "config", base: T | None = None) -> T:
+    """Build dataclass ``cls`` from ``data``; nested dataclasses and enums are converted, unknown keys raise.
+
+    A partial mapping overrides only the keys it names: the others keep ``base``'s values (``cls()`` when no base
+    is given), and a nested mapping is merged the same way onto the parent's value of that field, so a component's
+    own defaults survive (e.g. ``slam: {backend: {relinearize_threshold: 0.05}}`` keeps the laser backend's QR)."""
+    if base is None:
+        base = cls()
     if data is None:
-        return cls()
+        return base
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: expected a mapping, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
@@ -50,9 +56,13 @@ def from_dict(cls: type[T], data: dict | None, where: str = "config") -> T:
         raise ConfigError(f"{where}: unknown key(s) {sorted(unknown)}; allowed: {sorted(fields)}")
     kwargs = {}
     for name, value in data.items():
-        kwargs[name] = _convert(hints.get(name), value, f"{where}.{name}")
+        current = getattr(base, name)
+        if isinstance(value, dict) and dataclasses.is_dataclass(current) and not isinstance(current, type):
+            kwargs[name] = from_dict(type(current), value, f"{where}.{name}", base=current)
+        else:
+            kwargs[name] = _convert(hints.get(name), value, f"{where}.{name}")
     try:
-        return cls(**kwargs)
+        return dataclasses.replace(base, **kwargs)
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{where}: {exc}") from None
 

@@ -136,7 +136,10 @@ class LaserSlamConfig:
     use_odometry: bool = True
     odometry_cov_inflate: float = 1.5
     frontend: LaserFrontendConfig = field(default_factory=LaserFrontendConfig)
-    matcher: MatcherConfig = field(default_factory=MatcherConfig)
+    # the border-only flag rule (flat_evidence_ratio 0): the flatness test beyond the border improves the tunnel and
+    # Intel (0.048 -> 0.047 m) but worsens the held-out ACES log (0.081 -> 0.098 m; first 300 scans 0.177 -> 0.361 m),
+    # benchmarks/results/csm_calibration.md 2026-12-18 d
+    matcher: MatcherConfig = field(default_factory=lambda: MatcherConfig(flat_evidence_ratio=0.0))
     loop_closure: LoopClosureConfig = field(default_factory=LoopClosureConfig)
     loop_matcher: CsmLoopMatcherConfig = field(default_factory=CsmLoopMatcherConfig)
     # QR: corridor logs (infinite-corridor) make CHOLESKY throw "indeterminate linear system" in iSAM2
