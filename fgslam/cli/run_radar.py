@@ -8,7 +8,7 @@ from dataclasses import replace
 
 from fgslam.config import from_dict, load_yaml
 from fgslam.errors import ConfigError
-from fgslam.io.radarlog import read_radar_log
+from fgslam.io.radarlog import open_radar_log
 from fgslam.outputs import prepare_output_dir
 from fgslam.drivers.tunnel import run_log, run_revised_cli, write_radar_outputs
 from fgslam.slam.multipath import Frontend
@@ -38,10 +38,11 @@ def run(args: argparse.Namespace) -> int:
     if args.frontend in {f.value for f in Frontend} - {Frontend.CSM.value}:  # the multipath revision loop
         return run_revised_cli(args)
     cfg = config_from_args(args)
-    log = read_radar_log(args.log)  # a bad log fails before anything is created
-    prepare_output_dir(args.out, args.force)  # refuse earlier results before computing anything
-    result = run_log(log, cfg, progress=not args.quiet)
-    report = write_radar_outputs(args.out, log, result, cfg, force=True)
+    # a bad log fails before anything is created; its detections stay on disk (memory bounded on long runs)
+    with open_radar_log(args.log) as log:
+        prepare_output_dir(args.out, args.force)  # refuse earlier results before computing anything
+        result = run_log(log, cfg, progress=not args.quiet)
+        report = write_radar_outputs(args.out, log, result, cfg, force=True)
     m = report.get("metrics")
     line = (
         f"{cfg.frontend.value}: {report['counts']['scans']} scans in {report['timings']['total_s']:.1f} s "

@@ -17,7 +17,7 @@ from fgslam.backend import Backend, EdgeKind
 from fgslam.config import save_yaml, to_dict
 from fgslam.errors import ConfigError
 from fgslam.grid import GridSpec, LogOddsGrid, MapImages, write_map_png, write_map_server
-from fgslam.io.radarlog import RadarLog, write_detections_csv
+from fgslam.io.radarlog import RadarLog, RadarLogFile, write_detection_blocks, write_detections_csv
 from fgslam.io.tum import write_tum_trajectory_file
 from fgslam.outputs import prepare_output_dir, write_json
 from fgslam.slam.multipath import Frontend, MultipathRunConfig, RevisedResult, doppler_available, run_revised
@@ -80,7 +80,8 @@ def build_maps(
     return detection_maps(trajectory.poses_xyt, log.scan, log.points_sensor_xy(), log.mount_xyt, weights, cfg)
 
 
-def map_images(log: RadarLog, trajectory: Trajectory, weights: np.ndarray, cfg: MapConfig) -> MapImages:
+def map_images(log: RadarLog | RadarLogFile, trajectory: Trajectory, weights: np.ndarray | None,
+               cfg: MapConfig) -> MapImages:
     """The images of :func:`build_maps` (map.pgm, hits.pgm, map.png's grey), built from the log in chunks of scans
     (:func:`fgslam.slam.tunnel.detection_map_images`): memory bounded by the map's cells, not the detections."""
     return detection_map_images(trajectory.poses_xyt, log.detection_chunks(weights), log.mount_xyt, cfg)
@@ -105,7 +106,7 @@ def write_map_images(out: Path, images: MapImages, traj: Trajectory, gt: Traject
 
 def write_radar_outputs(
     out: str | Path,
-    log: RadarLog,
+    log: RadarLog | RadarLogFile,
     result: TunnelRunResult,
     config: TunnelSlamConfig,
     force: bool = False,
@@ -113,7 +114,8 @@ def write_radar_outputs(
 ) -> dict:
     """Write every output of fgslam/docs/formats.md, "Outputs of a run" into ``out`` (refused if it holds results, unless ``force``).
 
-    Returns the report dict (also written as report.json).
+    Returns the report dict (also written as report.json). ``log`` may be a :class:`RadarLogFile` (the replay of
+    ``fgslam run``: the detections are read from disk again for the map and detections.csv).
     """
     out = prepare_output_dir(out, force)
     traj = result.trajectory
@@ -121,10 +123,9 @@ def write_radar_outputs(
     images = map_images(log, traj, result.weights, config.map)
     write_map_images(out, images, traj, log.groundtruth, result.frontend.value)
     del images
-    cols = log.columns()
-    cols["class"] = result.classes  # the writer converts block by block (a whole-run str copy: 20 B per detection)
-    cols["weight"] = result.weights
-    write_detections_csv(out / "detections.csv", cols)
+    # the input rows, then class and weight, block by block (a RadarLogFile reads them from disk)
+    added = {"class": result.classes, "weight": result.weights}
+    write_detection_blocks(out / "detections.csv", (*log.names, *added), log.column_blocks(added))
     if result.backend is not None:
         _write_graph(out / "graph.g2o", result.backend)
     save_yaml(out / "config.yaml", config)

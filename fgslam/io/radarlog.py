@@ -21,6 +21,9 @@ from __future__ import annotations
 
 import csv
 import math
+import shutil
+import tempfile
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
@@ -42,6 +45,9 @@ __all__ = [
     "write_radar_log",
     "default_sensor_meta",
     "write_detections_csv",
+    "write_detection_blocks",
+    "RadarLogFile",
+    "open_radar_log",
 ]
 
 RADAR_LOG_FORMAT = "fgslam-radar-log/1"
@@ -205,12 +211,17 @@ class RadarLog:
         r, a = self.range[rows], self.azimuth[rows]
         return np.column_stack([r * np.cos(a), r * np.sin(a)])
 
-    def detection_chunks(self, weights: np.ndarray, scans_per_chunk: int = 4096):
+    def scan_detections(self) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+        """``(range, azimuth, rcs, doppler)`` of each scan ``0 .. n_scans-1`` in order, empty ones included."""
+        for k in range(self.n_scans):
+            rows = slice(int(self.scan_starts[k]), int(self.scan_starts[k + 1]))
+            yield self.range[rows], self.azimuth[rows], self.rcs[rows], self.doppler[rows]
+
+    def detection_chunks(self, weights: np.ndarray | None = None, scans_per_chunk: int = 4096):
         """``chunks()`` for :func:`fgslam.slam.tunnel.detection_map_images`: a new iterator over blocks of
-        ``scans_per_chunk`` scans, each ``(scan (m,), points_sensor_xy (m,2), weights (m,))`` of its rows."""
-        w = np.asarray(weights, dtype=float).reshape(-1)
-        if w.shape != (self.n_detections,):
-            raise InputError(f"weights must have {self.n_detections} entries, got {w.shape}", path=self.source)
+        ``scans_per_chunk`` scans, each ``(scan (m,), points_sensor_xy (m,2), weights (m,))`` of its rows
+        (``weights`` None: all 1)."""
+        w = _check_weights(weights, self)
 
         def chunks():
             for k0 in range(0, self.n_scans, scans_per_chunk):
@@ -232,10 +243,36 @@ class RadarLog:
         out.update(self.extra)
         return out
 
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The names of :meth:`columns`, in its order."""
+        return (*REQUIRED_COLUMNS, *self.extra)
+
+    def column_blocks(self, added: dict[str, np.ndarray]) -> Iterator[dict[str, np.ndarray]]:
+        """Blocks of rows of :meth:`columns` followed by the per-detection arrays ``added`` (``(M,)`` each): the
+        input of :func:`write_detection_blocks`."""
+        cols = {**self.columns(), **{name: np.asarray(v).reshape(-1) for name, v in added.items()}}
+        for r0 in range(0, self.n_detections, _WRITE_BLOCK_ROWS):
+            yield {name: a[r0 : r0 + _WRITE_BLOCK_ROWS] for name, a in cols.items()}
+
 
 # ---------------------------------------------------------------------- validation
+# the row-level faults in the order a one-pass reading reports them (the first kind found anywhere wins)
+_COLUMN_FAULTS = ("negative", "large", "range", "t", "azimuth", "rcs", "doppler", "decreases", "t_order")
+
+
 def _check_columns(cols: dict, src: object, row_offset: int) -> None:
     """Row-level checks. ``row_offset`` converts a 0-based row index to the file line reported (2 for a CSV)."""
+    faults = _column_faults(cols, src, row_offset)
+    for kind in _COLUMN_FAULTS:
+        if kind in faults:
+            raise faults[kind]
+
+
+def _column_faults(cols: dict, src: object, row_offset: int, row0: int = 0,
+                   prev: tuple | None = None) -> dict[str, InputError]:
+    """The first fault of each kind of :data:`_COLUMN_FAULTS` in a block of rows whose first row is row ``row0`` of
+    the file; ``prev``: ``(scan, t)`` of the row before the block (for the order checks)."""
     def where(i: int) -> dict:
         return {"path": src, "line": i + row_offset} if row_offset else {"path": src}
 
@@ -243,31 +280,36 @@ def _check_columns(cols: dict, src: object, row_offset: int) -> None:
         return "" if row_offset else f"row {i}: "
 
     scan, t, rng = cols["scan"], cols["t"], cols["range"]
+    out: dict[str, InputError] = {}
     if len(scan) == 0:
-        return
-    if scan[0] < 0:
-        raise InputError(f"{label(0)}field 'scan' is negative ({scan[0]})", **where(0))
+        return out
+    if row0 == 0 and scan[0] < 0:
+        out["negative"] = InputError(f"{label(0)}field 'scan' is negative ({scan[0]})", **where(0))
     if np.any(np.abs(scan) >= _MAX_SCAN):
         i = int(np.argmax(np.abs(scan) >= _MAX_SCAN))
-        raise InputError(f"{label(i)}field 'scan' = {scan[i]} is too large (at most 2^53)", **where(i))
+        out["large"] = InputError(f"{label(row0 + i)}field 'scan' = {scan[i]} is too large (at most 2^53)",
+                                  **where(row0 + i))
     bad = ~np.isfinite(rng) | (rng <= 0)
     if np.any(bad):
         i = int(np.argmax(bad))
-        raise InputError(f"{label(i)}field 'range' must be finite and positive, got {rng[i]!r}", **where(i))
+        out["range"] = InputError(f"{label(row0 + i)}field 'range' must be finite and positive, got {rng[i]!r}",
+                                  **where(row0 + i))
     for name in ("t", "azimuth", "rcs", "doppler"):
         # NaN Doppler means "not measured" (the multipath driver then runs with Doppler disabled); inf is an error
         bad = np.isinf(cols[name]) if name == "doppler" else ~np.isfinite(cols[name])
         if np.any(bad):
             i = int(np.argmax(bad))
-            raise InputError(f"{label(i)}field {name!r} is not finite ({cols[name][i]!r})", **where(i))
-    d = np.diff(scan)
-    if np.any(d < 0):
-        i = int(np.argmax(d < 0)) + 1
-        raise InputError(f"{label(i)}field 'scan' decreases ({scan[i - 1]} -> {scan[i]})", **where(i))
-    dt = np.diff(t)
-    if np.any(dt < 0):
-        i = int(np.argmax(dt < 0)) + 1
-        raise InputError(f"{label(i)}field 't' is out of order ({t[i - 1]!r} -> {t[i]!r})", **where(i))
+            out[name] = InputError(f"{label(row0 + i)}field {name!r} is not finite ({cols[name][i]!r})",
+                                   **where(row0 + i))
+    for kind, name, what in (("decreases", "scan", "decreases"), ("t_order", "t", "is out of order")):
+        v = cols[name] if prev is None else np.concatenate([[prev[kind == "t_order"]], cols[name]])
+        d = np.diff(v)
+        if np.any(d < 0):
+            j = int(np.argmax(d < 0)) + 1
+            i = row0 + j - (prev is not None)
+            pair = f"{v[j - 1]} -> {v[j]}" if name == "scan" else f"{v[j - 1]!r} -> {v[j]!r}"
+            out[kind] = InputError(f"{label(i)}field {name!r} {what} ({pair})", **where(i))
+    return out
 
 
 def _scan_times(cols: dict, odometry, groundtruth, rate_hz: float, src: object) -> tuple[int, np.ndarray]:
@@ -370,12 +412,6 @@ def _check_sensor(sensor: dict, source: object) -> None:
                 raise InputError(f"field 'sensor.{key}[{i}]' needs deg >= 0 and {what} > 0, got {pair!r}", path=source)
 
 
-def _check_counts(meta: dict, log: "RadarLog", meta_path: Path) -> None:
-    """meta.yaml's ``counts`` against what was read (:func:`fgslam.io.safe.check_counts`)."""
-    check_counts(meta, {"scans": log.n_scans, "detections": log.n_detections}, meta_path, log.source,
-                 "a truncated detections.csv")
-
-
 def azimuth_limit_deg(sensor: dict) -> float:
     """Largest ``|azimuth|`` (deg) a sensor with this ``sensor:`` block can report: the field-of-view edge plus
     the larger of :data:`AZIMUTH_MARGIN_DEG` and :data:`AZIMUTH_MARGIN_SIGMAS` times its azimuth sigma there (noise
@@ -384,16 +420,6 @@ def azimuth_limit_deg(sensor: dict) -> float:
     table = np.asarray(sensor.get("azimuth_sigma_deg") or [[0.0, 0.0]], dtype=float).reshape(-1, 2)
     edge_sigma = float(np.interp(half, table[:, 0], table[:, 1]))
     return min(half + max(AZIMUTH_MARGIN_DEG, AZIMUTH_MARGIN_SIGMAS * edge_sigma), 180.0)
-
-
-def _check_azimuths(azimuth: np.ndarray, sensor: dict, path: Path) -> None:
-    limit = azimuth_limit_deg(sensor)
-    bad = np.abs(azimuth) > math.radians(limit)
-    if np.any(bad):
-        i = int(np.argmax(bad))
-        raise InputError(
-            f"field 'azimuth' = {float(azimuth[i])!r} rad is beyond the field of view (fov_deg {sensor.get('fov_deg')}: "
-            f"no sensor reading past {limit:g} deg)", path=path, line=i + 2)
 
 
 # rows parsed per block by the reader: memory grows with the numbers of a log (8 bytes per value), not its text
@@ -427,10 +453,116 @@ def _csv_row_blocks(path: Path, block_rows: int) -> Iterator[list[list[str]]]:
         yield block
 
 
-def _read_detections(path: Path) -> tuple[dict, dict]:
-    """The columns of detections.csv, parsed in blocks of rows. Errors are reported in the order of a one-pass
-    reading of the whole file: malformed CSV, then a row of the wrong width, then the first column (in header
-    order) with a non-numeric cell (else a non-integer scan), each at its first row."""
+class _ScanTimes:
+    """The per-scan checks of :func:`_scan_times` made block by block (the same errors, in the same order), and
+    the scans' times and sizes. ``per_scan``: the odometry, else the ground truth, else None."""
+
+    def __init__(self, odometry, groundtruth, rate_hz: float, src: object):
+        self.src = src
+        self.faults: dict[str, InputError] = {}
+        if odometry is not None and groundtruth is not None and len(odometry) != len(groundtruth):
+            self.faults["mismatch"] = InputError(
+                f"odometry has {len(odometry)} poses but groundtruth has {len(groundtruth)}; both must hold one "
+                f"pose per scan", path=src)
+        per_scan = odometry if odometry is not None else groundtruth
+        self.n = None if per_scan is None else len(per_scan)
+        self.stamps = None if per_scan is None else np.asarray(per_scan.stamps, dtype=float)
+        self.tol = 1.0 / rate_hz + _TIME_SLACK
+        self.last: tuple | None = None  # (scan, its stamp) of the last row so far
+        self.first_stamps: list[np.ndarray] = []  # without a per-scan trajectory: the first t of each scan
+        self.present: list[np.ndarray] = []
+        self.sizes: list[np.ndarray] = []
+
+    def add(self, scan: np.ndarray, t: np.ndarray, row0: int) -> None:
+        m = len(scan)
+        if m == 0:
+            return
+        f, src = self.faults, self.src
+        if self.n is not None:
+            beyond = scan >= self.n
+            if np.any(beyond) and "beyond" not in f:
+                i = int(np.argmax(beyond))
+                f["beyond"] = InputError(f"row {row0 + i}: scan {scan[i]} has no pose in the per-scan trajectory "
+                                         f"({self.n} poses)", path=src)
+            ok = ~beyond & (scan >= 0)
+            rows = np.flatnonzero(ok)
+            row_stamp = self.stamps[scan[ok]]
+        else:
+            new = np.empty(m, dtype=bool)
+            new[0] = self.last is None or scan[0] != self.last[0]
+            new[1:] = scan[1:] != scan[:-1]
+            before = np.concatenate([[-1 if self.last is None else self.last[0]], scan[:-1]])
+            gap = new & (scan != before + 1)
+            if np.any(gap) and "gap" not in f:
+                i = int(np.argmax(gap))
+                f["gap"] = InputError(
+                    f"row {row0 + i}: scan index gap (scan {before[i] + 1} has no detections and there is no "
+                    f"odometry.tum or groundtruth.tum giving its time)", path=src)
+            starts = t[new]
+            seq = starts if self.last is None else np.concatenate([[self.last[1]], starts])
+            d = np.diff(seq)
+            if np.any(d <= 0) and "order" not in f:
+                j = int(np.argmax(d <= 0)) + 1
+                k = int(scan[new][j - (self.last is not None)])
+                f["order"] = InputError(f"scan {k} does not start after scan {k - 1} (t {seq[j]!r})", path=src)
+            self.first_stamps.append(starts)
+            first_row = np.maximum.accumulate(np.where(new, np.arange(m), -1))
+            rows = np.arange(m)
+            row_stamp = np.where(first_row >= 0, t[np.maximum(first_row, 0)],
+                                 np.nan if self.last is None else self.last[1])
+        off = np.abs(t[rows] - row_stamp)
+        late = off > self.tol
+        if np.any(late) and "off" not in f:
+            j = int(np.argmax(late))
+            i = int(rows[j])
+            f["off"] = InputError(
+                f"row {row0 + i}: field 't' = {t[i]!r} is {off[j]:.3f} s away from the time of scan {scan[i]} "
+                f"({row_stamp[j]!r}); more than one scan period", path=src)
+        present, sizes = np.unique(scan, return_counts=True)
+        self.present.append(present)
+        self.sizes.append(sizes)
+        stamp = self.stamps[scan[-1]] if self.n is not None and 0 <= scan[-1] < self.n else (
+            row_stamp[-1] if len(row_stamp) else np.nan)
+        self.last = (scan[-1], stamp)
+
+    def finish(self) -> tuple[int, np.ndarray, np.ndarray]:
+        """``(n_scans, scan_stamps (n_scans,), scan_starts (n_scans+1,))``, or the first error in one-pass order."""
+        for kind in ("mismatch", "beyond", "gap", "order", "off"):
+            if kind in self.faults:
+                raise self.faults[kind]
+        if self.n is not None:
+            n, stamps = self.n, self.stamps
+        else:
+            n = int(self.last[0]) + 1 if self.last is not None else 0
+            stamps = np.concatenate(self.first_stamps).astype(float) if n else np.zeros(0)
+        sizes = np.zeros(n, dtype=np.int64)
+        if self.present:
+            np.add.at(sizes, np.concatenate(self.present), np.concatenate(self.sizes))
+        return n, stamps, np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+
+
+@dataclass(frozen=True)
+class _Pass:
+    """What one reading of detections.csv found: the columns in :meth:`RadarLog.columns` order (required, then the
+    extra ones in file order), which extra columns are numeric, the row count and the per-scan layout."""
+
+    names: tuple[str, ...]
+    numeric_extra: dict
+    n_rows: int
+    n_scans: int
+    scan_stamps: np.ndarray
+    scan_starts: np.ndarray
+
+
+def _read_detections(path: Path, sensor: dict, trajectories, sink) -> _Pass:
+    """One pass over detections.csv in blocks of rows: every check of the whole-file reading, each block handed to
+    ``sink(columns)`` (required columns as numbers, extra ones as the text read) as soon as it is checked.
+
+    ``trajectories``: ``(odometry, groundtruth)``, or the InputError reading them gave (reported only when
+    detections.csv itself is fine, as the files are read in that order). Errors are those of a one-pass reading of
+    the whole file, in its order: malformed CSV, then a row of the wrong width, then the first column (in header
+    order) with a non-numeric cell (else a non-integer scan), each at its first row; then the row checks (in
+    :data:`_COLUMN_FAULTS` order), azimuths beyond the field of view, the trajectories, the per-scan checks."""
     if not path.is_file():
         raise InputError("detections.csv not found", path=path)
     blocks = _csv_row_blocks(path, _READ_BLOCK_ROWS)
@@ -444,11 +576,18 @@ def _read_detections(path: Path) -> tuple[dict, dict]:
     if len(set(header)) != len(header):
         raise InputError(f"duplicate column names in header {header}", path=path, line=1)
     width = len(header)
-    numbers: dict[str, list[np.ndarray]] = {name: [] for name in header if name in REQUIRED_COLUMNS}
-    texts: dict[str, list[np.ndarray]] = {name: [] for name in header if name not in REQUIRED_COLUMNS}
+    texts = [name for name in header if name not in REQUIRED_COLUMNS]
+    numeric_extra = {name: True for name in texts}
     not_numeric: dict[str, InputError] = {}
     not_integer: dict[str, InputError] = {}
     width_error: InputError | None = None
+    faults: dict[str, InputError] = {}
+    azimuth_error: InputError | None = None
+    limit_deg = azimuth_limit_deg(sensor)
+    limit = math.radians(limit_deg)
+    src = str(path)
+    times = None if isinstance(trajectories, InputError) else _ScanTimes(*trajectories, _rate(sensor), src)
+    prev = None
     n_rows = 0  # non-blank rows before the block (a row's line is its index + 2)
 
     for rows in _chain_first(first[1:], blocks):
@@ -462,10 +601,16 @@ def _read_detections(path: Path) -> tuple[dict, dict]:
             n_rows += len(rows)
             continue
         table = np.array(rows, dtype=object).reshape(len(rows), width)
+        cols: dict[str, np.ndarray] = {}
         for j, name in enumerate(header):
             raw = table[:, j].astype(str)
-            if name in texts:
-                texts[name].append(raw)
+            if name in numeric_extra:
+                cols[name] = raw
+                if numeric_extra[name]:
+                    try:
+                        raw.astype(float)
+                    except ValueError:
+                        numeric_extra[name] = False
                 continue
             if name in not_numeric:
                 continue
@@ -489,7 +634,24 @@ def _read_detections(path: Path) -> tuple[dict, dict]:
                     not_integer[name] = InputError(f"field 'scan' is not an integer below 2^53 ({raw[i]!r})",
                                                    path=path, line=n_rows + i + 2)
                 values = np.where(bad, 0, values).astype(np.int64)
-            numbers[name].append(values)
+            cols[name] = values
+        if not (not_numeric or not_integer):  # the numbers are whole: check and hand on the block
+            if "doppler" not in cols:  # a log without a Doppler column: every value "not measured"
+                cols["doppler"] = np.full(len(rows), np.nan)
+            for kind, err in _column_faults(cols, path, 2, n_rows, prev).items():
+                faults.setdefault(kind, err)
+            prev = (cols["scan"][-1], cols["t"][-1])
+            beyond = np.abs(cols["azimuth"]) > limit
+            if azimuth_error is None and np.any(beyond):
+                i = int(np.argmax(beyond))
+                azimuth_error = InputError(
+                    f"field 'azimuth' = {float(cols['azimuth'][i])!r} rad is beyond the field of view (fov_deg "
+                    f"{sensor.get('fov_deg')}: no sensor reading past {limit_deg:g} deg)",
+                    path=path, line=n_rows + i + 2)
+            if times is not None:
+                times.add(cols["scan"], cols["t"], n_rows)
+            if not (faults or azimuth_error or times is None or times.faults):
+                sink({name: cols[name] for name in (*REQUIRED_COLUMNS, *texts)})
         n_rows += len(rows)
     if width_error is not None:
         raise width_error
@@ -498,19 +660,15 @@ def _read_detections(path: Path) -> tuple[dict, dict]:
             raise not_numeric[name]
         if name in not_integer:
             raise not_integer[name]
-    required = {name: (np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64 if name == "scan" else float))
-                for name, parts in numbers.items()}
-    extra = {}
-    for name, parts in texts.items():
-        raw = np.concatenate(parts) if parts else np.zeros(0, dtype=str)
-        try:
-            extra[name] = raw.astype(float)
-        except ValueError:
-            extra[name] = raw
-    if "doppler" not in required:  # a log without a Doppler column: every value "not measured"
-        required["doppler"] = np.full(n_rows, np.nan)
-    _check_columns(required, path, row_offset=2)
-    return required, extra
+    for kind in _COLUMN_FAULTS:
+        if kind in faults:
+            raise faults[kind]
+    if azimuth_error is not None:
+        raise azimuth_error
+    if times is None:
+        raise trajectories
+    n_scans, stamps, starts = times.finish()
+    return _Pass((*REQUIRED_COLUMNS, *texts), numeric_extra, n_rows, n_scans, stamps, starts)
 
 
 def _chain_first(first: list, rest: Iterator[list]) -> Iterator[list]:
@@ -518,8 +676,26 @@ def _chain_first(first: list, rest: Iterator[list]) -> Iterator[list]:
     yield from rest
 
 
-def read_radar_log(directory: str | Path) -> RadarLog:
-    """Read a ``fgslam-radar-log/1`` directory. Every error is one ``InputError`` line naming file, row and field."""
+def _rate(sensor: dict) -> float:
+    return float(sensor.get("rate_hz", 17.0))
+
+
+def _read_trajectories(directory: Path):
+    """``(odometry, groundtruth)`` of the log (None where absent), or the InputError reading them gave."""
+    odo = directory / "odometry.tum"
+    gt = directory / "groundtruth.tum"
+    try:
+        odometry = read_tum_trajectory_file(odo) if odo.exists() else None  # a directory there is an error
+        groundtruth = read_tum_trajectory_file(gt) if gt.exists() else None
+    except InputError as exc:
+        return exc
+    return odometry, groundtruth
+
+
+def _read_log(directory: str | Path, sink) -> tuple[dict, _Pass]:
+    """meta.yaml, the trajectories and one checked pass over detections.csv (:func:`_read_detections`), its
+    blocks handed to ``sink``; then the counts of meta.yaml against what was read. Returns the log's fields other
+    than its columns and the pass."""
     directory = Path(directory)
     if not directory.is_dir():
         raise InputError("radar log directory not found", path=directory)
@@ -528,24 +704,163 @@ def read_radar_log(directory: str | Path) -> RadarLog:
     sensor = dict(default_sensor_meta())
     sensor.update(meta.get("sensor") or {})
     rail = Rail.from_mapping(meta["rail"], source=meta_path) if meta.get("rail") is not None else None
-    required, extra = _read_detections(directory / "detections.csv")
-    _check_azimuths(required["azimuth"], sensor, directory / "detections.csv")
-    odo = directory / "odometry.tum"
-    gt = directory / "groundtruth.tum"
-    odometry = read_tum_trajectory_file(odo) if odo.exists() else None  # a directory there is an error
-    groundtruth = read_tum_trajectory_file(gt) if gt.exists() else None
-    meta_extra = {k: v for k, v in meta.items() if k not in _OWN_KEYS}
-    log = RadarLog(
-        **required,
-        sensor=sensor,
-        rail=rail,
-        odometry=odometry,
-        groundtruth=groundtruth,
-        extra=extra,
-        meta_extra=meta_extra,
-        source=str(directory / "detections.csv"),
-    )
-    _check_counts(meta, log, meta_path)
+    trajectories = _read_trajectories(directory)
+    source = str(directory / "detections.csv")
+    found = _read_detections(directory / "detections.csv", sensor, trajectories, sink)
+    check_counts(meta, {"scans": found.n_scans, "detections": found.n_rows}, meta_path, source,
+                 "a truncated detections.csv")
+    odometry, groundtruth = trajectories
+    fields = {"sensor": sensor, "rail": rail, "odometry": odometry, "groundtruth": groundtruth,
+              "meta_extra": {k: v for k, v in meta.items() if k not in _OWN_KEYS}, "source": source}
+    return fields, found
+
+
+def read_radar_log(directory: str | Path) -> RadarLog:
+    """Read a ``fgslam-radar-log/1`` directory. Every error is one ``InputError`` line naming file, row and field.
+
+    The whole log in memory (48 B per detection); :func:`open_radar_log` makes the same checks and keeps the
+    detections on disk."""
+    parts: list[dict] = []
+    fields, found = _read_log(directory, parts.append)
+    cols = {name: (np.concatenate([p[name] for p in parts]) if parts else
+                   np.zeros(0, dtype=np.int64 if name == "scan" else float if name in REQUIRED_COLUMNS else str))
+            for name in found.names}
+    del parts
+    extra = {name: cols.pop(name).astype(float) if found.numeric_extra[name] else cols.pop(name)
+             for name in found.names if name not in REQUIRED_COLUMNS}
+    return RadarLog(**cols, extra=extra, **fields)
+
+
+@dataclass(frozen=True, eq=False)
+class RadarLogFile:
+    """A checked radar log whose detections stay on disk: :func:`open_radar_log`. The same fields as
+    :class:`RadarLog` except the detection columns, which are read block by block, in order, as often as needed
+    (:meth:`scan_detections`, :meth:`detection_chunks`, :meth:`column_blocks`), from the numbers read by the check
+    (a scratch file, removed by :meth:`close` or at exit; the log's own files are read once). Memory: the
+    per-scan arrays (``scan_stamps``, ``scan_starts``, the trajectories) and one block of rows."""
+
+    sensor: dict
+    rail: Rail | None
+    odometry: Trajectory | None
+    groundtruth: Trajectory | None
+    meta_extra: dict
+    source: str
+    n_scans: int
+    n_detections: int
+    scan_stamps: np.ndarray
+    scan_starts: np.ndarray
+    names: tuple[str, ...]  # the columns, in RadarLog.columns() order
+    numeric_extra: dict
+    scratch: Path
+    block_rows: tuple[int, ...]  # rows of each block of the scratch file
+
+    rate_hz = RadarLog.rate_hz
+    mount_xyt = RadarLog.mount_xyt
+    scan_sizes = RadarLog.scan_sizes
+
+    def __enter__(self) -> "RadarLogFile":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Remove the scratch file (the object can no longer read detections)."""
+        shutil.rmtree(self.scratch.parent, ignore_errors=True)
+
+    def _blocks(self) -> Iterator[dict[str, np.ndarray]]:
+        """Every column of each block of rows, in order (extra numeric columns as floats)."""
+        with self.scratch.open("rb") as fh:
+            for _ in self.block_rows:
+                block = {name: np.load(fh, allow_pickle=False) for name in self.names}
+                for name, numeric in self.numeric_extra.items():
+                    if numeric:
+                        block[name] = block[name].astype(float)
+                yield block
+
+    def _row_ranges(self, ends: Iterator[int], names: tuple[str, ...]) -> Iterator[dict[str, np.ndarray]]:
+        """The columns ``names`` of consecutive row ranges ``[previous end, end)`` (``ends`` non-decreasing)."""
+        blocks = self._blocks()
+        buf: dict[str, np.ndarray] = {}
+        lo = hi = 0  # buf holds rows [lo, hi)
+        start = 0
+        for end in ends:
+            while hi < end:
+                block = next(blocks)
+                buf = {name: block[name] if start == hi else np.concatenate([buf[name][start - lo :], block[name]])
+                       for name in names}
+                lo, hi = start, start + len(buf[names[0]])
+            yield {name: buf[name][start - lo : end - lo] if buf else _empty(name) for name in names}
+            start = end
+
+    def scan_detections(self) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+        """``(range, azimuth, rcs, doppler)`` of each scan ``0 .. n_scans-1`` in order (:meth:`RadarLog.scan_detections`)."""
+        names = ("range", "azimuth", "rcs", "doppler")
+        for c in self._row_ranges(iter(self.scan_starts[1:].tolist()), names):
+            yield c["range"], c["azimuth"], c["rcs"], c["doppler"]
+
+    def detection_chunks(self, weights: np.ndarray | None = None, scans_per_chunk: int = 4096):
+        """:meth:`RadarLog.detection_chunks` from the scratch file (``weights`` None: all 1)."""
+        w = _check_weights(weights, self)
+
+        def chunks():
+            ends = (int(self.scan_starts[min(k0 + scans_per_chunk, self.n_scans)])
+                    for k0 in range(0, self.n_scans, scans_per_chunk))
+            a = 0
+            for c in self._row_ranges(ends, ("scan", "range", "azimuth")):
+                b = a + len(c["scan"])
+                r, az = c["range"], c["azimuth"]
+                yield c["scan"], np.column_stack([r * np.cos(az), r * np.sin(az)]), w[a:b]
+                a = b
+
+        return chunks
+
+    def column_blocks(self, added: dict[str, np.ndarray]) -> Iterator[dict[str, np.ndarray]]:
+        """Blocks of rows of every column followed by the per-detection arrays ``added`` (``(M,)`` each): the input
+        of :func:`write_detection_blocks`."""
+        a = 0
+        for block in self._blocks():
+            b = a + len(block["scan"])
+            block.update({name: np.asarray(v).reshape(-1)[a:b] for name, v in added.items()})
+            yield block
+            a = b
+
+
+def _empty(name: str) -> np.ndarray:
+    return np.zeros(0, dtype=np.int64 if name == "scan" else float)
+
+
+def _check_weights(weights, log) -> np.ndarray:
+    if weights is None:
+        return np.broadcast_to(1.0, (log.n_detections,))
+    w = np.asarray(weights, dtype=float).reshape(-1)
+    if w.shape != (log.n_detections,):
+        raise InputError(f"weights must have {log.n_detections} entries, got {w.shape}", path=log.source)
+    return w
+
+
+def open_radar_log(directory: str | Path) -> RadarLogFile:
+    """Check a ``fgslam-radar-log/1`` directory as :func:`read_radar_log` does (the same errors) and return it
+    with its detections on disk (:class:`RadarLogFile`; use it as a context manager, or call ``close()``): memory
+    independent of the log's length but for the per-scan arrays."""
+    tmp = Path(tempfile.mkdtemp(prefix="fgslam-log-"))
+    scratch = tmp / "detections.npy"
+    sizes: list[int] = []
+    try:
+        with scratch.open("wb") as fh:
+            def sink(cols: dict) -> None:
+                for a in cols.values():
+                    np.save(fh, a, allow_pickle=False)
+                sizes.append(len(cols["scan"]))
+
+            fields, found = _read_log(directory, sink)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    log = RadarLogFile(**fields, n_scans=found.n_scans, n_detections=found.n_rows, scan_stamps=_frozen(found.scan_stamps),
+                       scan_starts=_frozen(found.scan_starts), names=found.names, numeric_extra=found.numeric_extra,
+                       scratch=scratch, block_rows=tuple(sizes))
+    weakref.finalize(log, shutil.rmtree, tmp, True)
     return log
 
 
@@ -581,27 +896,30 @@ def write_detections_csv(path: str | Path, columns: dict[str, np.ndarray]) -> Pa
     """Write equal-length columns as CSV (required columns with fixed precision, numbers ``%.10g``, text as is).
 
     Written in blocks of rows, so the memory used does not grow with the file (the bytes are those of one pass)."""
-    path = Path(path)
     names = list(columns)
-    fmts, arrays = [], []
-    for name in names:
-        a = np.asarray(columns[name]).reshape(-1)
-        if name in _FORMATS:
-            fmts.append(_FORMATS[name])
-        elif a.dtype.kind in "fiub":
-            fmts.append("%.10g")
-        else:
-            fmts.append("%s")
-        arrays.append(a)
-    n = len(arrays[0]) if names else 0
+    arrays = {name: np.asarray(columns[name]).reshape(-1) for name in names}
+    n = len(arrays[names[0]]) if names else 0
+    return write_detection_blocks(path, names, ({name: a[r0 : r0 + _WRITE_BLOCK_ROWS] for name, a in arrays.items()}
+                                                for r0 in range(0, n, _WRITE_BLOCK_ROWS)))
+
+
+def write_detection_blocks(path: str | Path, names, blocks: Iterator[dict[str, np.ndarray]]) -> Path:
+    """:func:`write_detections_csv` of columns given as consecutive blocks of rows (dicts holding every name of
+    ``names``; each column's format from its first block): the same bytes whatever the blocks."""
+    path = Path(path)
+    names = list(names)
     with path.open("w", encoding="utf-8") as fh:
         fh.write(",".join(names) + "\n")
-        row = ",".join(fmts) + "\n"
-        for r0 in range(0, n, _WRITE_BLOCK_ROWS):
+        fmts = row = None
+        for block in blocks:
+            arrays = [np.asarray(block[name]).reshape(-1) for name in names]
+            if fmts is None:
+                fmts = [_FORMATS[name] if name in _FORMATS else "%.10g" if a.dtype.kind in "fiub" else "%s"
+                        for name, a in zip(names, arrays)]
+                row = ",".join(fmts) + "\n"
             # one %-format per row on Python scalars (what np.char.mod did per element, without its per-column
             # string arrays and joins)
-            cols = [_as_written(f, name, a[r0 : r0 + _WRITE_BLOCK_ROWS]).tolist()
-                    for f, name, a in zip(fmts, names, arrays)]
+            cols = [_as_written(f, name, a).tolist() for f, name, a in zip(fmts, names, arrays)]
             fh.write("".join(map(row.__mod__, zip(*cols))))
     return path
 

@@ -607,7 +607,9 @@ class TunnelRadarSlam:
         # object per scan (issue 16)
         self._stamps = _Growing(())
         self._odo = _Growing((3,))
-        self._weights = _Growing(())
+        # every weight so far, kept only from the first that is not 1 (a replay of plain CSM: 8 B per detection saved)
+        self._weights: _Growing | None = None
+        self._n_detections = 0
         # sensor-frame points of every scan, for map(); a replay of a log that has them (replay_log) does without
         # (16 B per detection, issue 16)
         self._points = _Growing((2,)) if keep_map else None
@@ -665,7 +667,12 @@ class TunnelRadarSlam:
             if k > 0 and self.uses_odometry:
                 self._travel += float(np.hypot(*(odo[:2] - self._odo[-1][:2])))
             self._odo.append(odo)
-        self._weights.extend(w)
+        if self._weights is None and np.any(w != 1):
+            self._weights = _Growing(())
+            self._weights.extend(np.ones(self._n_detections))
+        if self._weights is not None:
+            self._weights.extend(w)
+        self._n_detections += len(w)
         sensor_xy = np.empty((len(r), 2))  # sensor-frame points, also the robot-frame points' start
         sensor_xy[:, 0] = r * np.cos(a)
         sensor_xy[:, 1] = r * np.sin(a)
@@ -1059,8 +1066,14 @@ class TunnelRadarSlam:
         if len(traj) == 0:
             raise InputError("map(): no scans yet")
         scan = np.repeat(np.arange(self.n_scans), self._scan_sizes.array())
-        return detection_maps(traj.poses_xyt, scan, self._points.array(), self.mount_xyt, self._weights.array(),
+        return detection_maps(traj.poses_xyt, scan, self._points.array(), self.mount_xyt, self._weights_array(),
                               config or self.config.map)
+
+    def _weights_array(self) -> np.ndarray:
+        """``(M,)`` the weight of every detection so far (a read-only view of ones while all are 1)."""
+        if self._weights is None:
+            return np.broadcast_to(1.0, (self._n_detections,))
+        return self._weights.array()
 
     def finish(self) -> TunnelRunResult:
         """Process the last (partial) keyframe and return the run (the per-scan trajectory interpolated from the
@@ -1070,7 +1083,7 @@ class TunnelRadarSlam:
         cfg = self.config
         if self.n_scans < 2:
             raise InputError(f"the run has {self.n_scans} scan(s); it needs at least 2")
-        weights = self._weights.array()
+        weights = self._weights_array()
         classes = _all_true(len(weights))
         stamps = self._stamps.array()
         per_scan = np.zeros(self.n_scans)
@@ -1094,11 +1107,9 @@ class TunnelRadarSlam:
 
 
 def _all_true(n: int) -> np.ndarray:
-    """``(n,)`` object array of the class ``"true"``, one shared str (``np.full(n, "true", dtype=object)`` makes a
-    str per element: 61 B per detection, 66 MB on a 2 km run)."""
-    out = np.empty(n, dtype=object)
-    out.fill("true")
-    return out
+    """``(n,)`` read-only object array of the class ``"true"``: a view of one element (``np.full(n, "true",
+    dtype=object)`` makes a str per element, 61 B per detection, 66 MB on a 2 km run; one shared str still 8 B)."""
+    return np.broadcast_to(np.array(["true"], dtype=object), (n,))
 
 
 def interpolate_scans(stamps: np.ndarray, starts: np.ndarray, keys_xyt: np.ndarray, odo: np.ndarray | None,
@@ -1200,7 +1211,8 @@ def _ray_map(robot_poses_xyt, chunks, mount_xyt, cfg: MapConfig):
 # ---------------------------------------------------------------------- replay of a recorded log
 def replay_log(log, config: TunnelSlamConfig, weights: np.ndarray | None = None, classes: np.ndarray | None = None,
                doppler: DopplerConfig | None = None, progress: bool = False) -> TunnelRunResult:
-    """Feed every scan of a :class:`fgslam.io.radarlog.RadarLog` to a new :class:`TunnelRadarSlam`, in order, and
+    """Feed every scan of a :class:`fgslam.io.radarlog.RadarLog` (or a :class:`~fgslam.io.radarlog.RadarLogFile`:
+    its detections read from disk as the replay goes) to a new :class:`TunnelRadarSlam`, in order, and
     finish it: the offline runs (drivers, the multipath revision loop, tests) are exactly this replay.
 
     ``weights (M,)`` (0..1) and ``classes (M,)`` per detection of the log; ``per_scan_s`` of the result is the
@@ -1213,9 +1225,12 @@ def replay_log(log, config: TunnelSlamConfig, weights: np.ndarray | None = None,
     if config.frontend is FrontendKind.ODOMETRY and log.odometry is None:
         raise InputError("front-end 'odometry' needs odometry.tum in the log", path=log.source)
     m = log.n_detections
-    w_all = np.ones(m) if weights is None else np.asarray(weights, dtype=float).reshape(-1)
-    if w_all.shape != (m,) or np.any(~np.isfinite(w_all)) or np.any((w_all < 0) | (w_all > 1)):
-        raise InputError(f"weights must be {m} numbers in [0, 1]", path=log.source)
+    if weights is None:
+        w_all = np.broadcast_to(1.0, (m,))  # a view: no 8 B per detection
+    else:
+        w_all = np.asarray(weights, dtype=float).reshape(-1)
+        if w_all.shape != (m,) or np.any(~np.isfinite(w_all)) or np.any((w_all < 0) | (w_all > 1)):
+            raise InputError(f"weights must be {m} numbers in [0, 1]", path=log.source)
     cls = _all_true(m) if classes is None else np.asarray(classes, dtype=object).reshape(-1)
     if cls.shape != (m,):
         raise InputError(f"classes must have {m} entries, got {cls.shape}", path=log.source)
@@ -1231,11 +1246,10 @@ def replay_log(log, config: TunnelSlamConfig, weights: np.ndarray | None = None,
         from tqdm import tqdm
 
         scans = tqdm(scans, total=log.n_scans, desc=config.frontend.value, unit="scan", leave=False)
-    for k in scans:
+    for k, (r, az, q, d) in zip(scans, log.scan_detections()):
         a, b = int(starts[k]), int(starts[k + 1])
         ts = time.perf_counter()
-        slam.add_scan(stamps[k], log.range[a:b], log.azimuth[a:b], log.rcs[a:b], log.doppler[a:b],
-                      odo[k] if odo is not None else None, w_all[a:b])
+        slam.add_scan(stamps[k], r, az, q, d, odo[k] if odo is not None else None, w_all[a:b])
         per_scan[k] = time.perf_counter() - ts
     ts = time.perf_counter()
     res = slam.finish()
