@@ -1,8 +1,8 @@
 """Peak resident memory of each phase of ``fgslam run LOG`` (csm, rail + odometry), in one process.
 
-    PYTHONPATH=$PWD python benchmarks/mem_phases.py LOG OUT [--config CFG] [--every 1000]
+    PYTHONPATH=$PWD python benchmarks/mem_phases.py LOG OUT [--config CFG] [--every 1000] [--stream] [--trim]
 
-Phases: read the log, the online replay (resident memory sampled every ``--every`` scans, with the object's
+Phases: read the log (``--stream``: check it with ``open_radar_log``, detections left on disk, as ``fgslam run``), the online replay (resident memory sampled every ``--every`` scans, with the object's
 per-scan storage), ``finish()``, then each writer of ``write_radar_outputs`` in its order. The peak of a phase is
 VmHWM after resetting it (``/proc/self/clear_refs``) at the start of the phase, so each line is the highest
 resident memory reached inside that phase. Linux only. Prints one JSON document.
@@ -52,11 +52,14 @@ def main() -> None:
     ap.add_argument("out")
     ap.add_argument("--config", default=None)
     ap.add_argument("--every", type=int, default=1000)
+    ap.add_argument("--stream", action="store_true", help="open_radar_log (detections on disk), as fgslam run")
+    ap.add_argument("--trim", action="store_true", help="glibc malloc_trim(0) after finish(), as a phase")
     args = ap.parse_args()
 
     from fgslam.config import from_dict, load_yaml
     from fgslam.drivers import tunnel as drv
-    from fgslam.io.radarlog import read_radar_log
+    from fgslam.io.radarlog import open_radar_log, read_radar_log, write_detection_blocks
+    from fgslam.drivers.memory import release_free_memory
     from fgslam.outputs import prepare_output_dir
     from fgslam.slam.tunnel import TunnelRadarSlam, TunnelSlamConfig
     from frontends.sensor import RadarSensorModel
@@ -64,24 +67,27 @@ def main() -> None:
     ph = Phases()
     base = _status("VmRSS")
     cfg = from_dict(TunnelSlamConfig, load_yaml(args.config), "config") if args.config else TunnelSlamConfig()
-    ph.start("read log")
-    log = read_radar_log(args.log)
+    ph.start("check log (open_radar_log)" if args.stream else "read log")
+    log = open_radar_log(args.log) if args.stream else read_radar_log(args.log)
     ph.stop(scans=log.n_scans, detections=log.n_detections)
 
     ph.start("replay (add_scan)")
     sensor = RadarSensorModel.from_meta(log.sensor, source=log.source)
-    slam = TunnelRadarSlam(cfg, sensor, log.mount_xyt, rail=log.rail)
+    slam = TunnelRadarSlam(cfg, sensor, log.mount_xyt, rail=log.rail, keep_map=False)  # as replay_log
     odo = log.odometry.poses_xyt
     samples = []
-    for k in range(log.n_scans):
-        a, b = int(log.scan_starts[k]), int(log.scan_starts[k + 1])
-        slam.add_scan(log.scan_stamps[k], log.range[a:b], log.azimuth[a:b], log.rcs[a:b], log.doppler[a:b], odo[k])
+    for k, (r, a, q, d) in enumerate(log.scan_detections()):
+        slam.add_scan(log.scan_stamps[k], r, a, q, d, odo[k])
         if (k + 1) % args.every == 0:
             samples.append((k + 1, round(_status("VmRSS"), 1)))
     ph.stop(rss_every=samples)
     ph.start("finish()")
     res = slam.finish()
     ph.stop()
+    if args.trim:
+        ph.start("malloc_trim(0)")
+        trimmed = release_free_memory()
+        ph.stop(trimmed=trimmed)
 
     out = prepare_output_dir(args.out, True)
     traj = res.trajectory
@@ -96,10 +102,8 @@ def main() -> None:
     del images
     ph.stop()
     ph.start("detections.csv")
-    cols = log.columns()
-    cols["class"] = res.classes
-    cols["weight"] = res.weights
-    drv.write_detections_csv(out / "detections.csv", cols)
+    added = {"class": res.classes, "weight": res.weights}
+    write_detection_blocks(out / "detections.csv", (*log.names, *added), log.column_blocks(added))
     ph.stop()
     ph.start("graph.g2o")
     if res.backend is not None:
