@@ -8,7 +8,8 @@ For each length: ``fgslam simulate tunnel LOG --seed S --length L`` (simulated, 
 subprocess. Per process: peak resident memory (``ru_maxrss`` of that child from ``os.wait4``), wall time and CPU
 time (user + system), and the RSS sampled every 2 s (``rss_mb_samples``, to see it during the replay); for the
 run also the scans, detections, Error_X / RMSE_Y from its report.json and the
-memory per scan above the peak of a tiny run (``--base-length``, default 5 m: the interpreter, numpy, GTSAM,
+map's cells (``map.pgm``; the map build holds 11 B per cell: output-sized, O(area)) and the peak minus
+those bytes, and the memory per scan above the peak of a tiny run (``--base-length``, default 5 m: the interpreter, numpy, GTSAM,
 matplotlib and numba's compiled code). Times are on a shared machine: label them "loaded". ``--tree DIR`` measures
 another checkout's ``fgslam run`` (run from that folder, so ``python -m`` imports it): e.g. ``git archive main | tar
 -x -C /tmp/base`` for a before/after table measured in one session.
@@ -91,6 +92,10 @@ def main() -> None:
         run = measured(cmd, work / f"run_{length:g}m_{tree.name}.txt", root=tree)
         report = json.loads((out / "report.json").read_text())
         m = report.get("metrics", {})
+        cells = _pgm_cells(out / "map.pgm")
+        run["map_cells"] = cells
+        run["map_mb"] = round(MAP_BYTES_PER_CELL * cells / 2**20, 1)
+        run["peak_minus_map_mb"] = round(run["peak_rss_mb"] - run["map_mb"], 1)
         row = {"length_m": length, "seed": args.seed, "scans": report["counts"]["scans"],
                "detections": report["counts"]["detections"], "simulate": sim, "run": run,
                "error_x": m.get("error_x"), "rmse_y": m.get("rmse_y"), "config": args.config, "tree": str(tree)}
@@ -104,14 +109,30 @@ def main() -> None:
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
     print("| tunnel (simulated, seed %d) | scans | detections | simulate: peak RSS / CPU / wall | run: peak RSS | "
-          "run CPU / wall | MB per 1000 scans above the %g m run | Error_X |" % (args.seed, args.base_length))
-    print("|---|---|---|---|---|---|---|---|")
+          "map cells (x %d B) | peak minus map | run CPU / wall | MB per 1000 scans above the %g m run | Error_X |"
+          % (args.seed, MAP_BYTES_PER_CELL, args.base_length))
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         s, u = r["simulate"], r["run"]
         sim = "reused" if s.get("reused") else f"{s['peak_rss_mb']:.0f} MB / {s['cpu_s']:.0f} s / {s['wall_s']:.0f} s"
-        print(f"| {r['length_m']:g} m | {r['scans']} | {r['detections']} | {sim} | {u['peak_rss_mb']:.0f} MB | {u['cpu_s']:.0f} s / "
-              f"{u['wall_s']:.0f} s | {u.get('mb_per_1000_scans_above_base', '-')} | "
-              f"{r['error_x']:.3f} m |")
+        print(f"| {r['length_m']:g} m | {r['scans']} | {r['detections']} | {sim} | {u['peak_rss_mb']:.1f} MB | "
+              f"{u['map_cells']:,} ({u['map_mb']:.1f} MB) | {u['peak_minus_map_mb']:.1f} MB | {u['cpu_s']:.0f} s / "
+              f"{u['wall_s']:.0f} s | {u.get('mb_per_1000_scans_above_base', '-')} | {r['error_x']:.3f} m |")
+
+
+# bytes per map cell while the map outputs are built (fgslam.grid.RayMap with unit weights): two int32 count grids
+# and three uint8 images. Output-sized: proportional to the tunnel's area, not the scans
+MAP_BYTES_PER_CELL = 11
+
+
+def _pgm_cells(path: Path) -> int:
+    """Width x height of a binary PGM (map.pgm)."""
+    with path.open("rb") as fh:
+        fields: list[bytes] = []
+        while len(fields) < 3:
+            line = fh.readline()
+            fields += line.split(b"#")[0].split()
+    return int(fields[1]) * int(fields[2])
 
 
 if __name__ == "__main__":

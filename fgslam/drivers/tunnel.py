@@ -15,6 +15,7 @@ import numpy as np
 
 from fgslam.backend import Backend, EdgeKind
 from fgslam.config import save_yaml, to_dict
+from fgslam.drivers.memory import release_free_memory
 from fgslam.errors import ConfigError
 from fgslam.grid import GridSpec, LogOddsGrid, MapImages, write_map_png, write_map_server
 from fgslam.io.radarlog import RadarLog, RadarLogFile, write_detection_blocks, write_detections_csv
@@ -43,6 +44,7 @@ __all__ = [
 def run_log(log: RadarLog, config: TunnelSlamConfig, weights: np.ndarray | None = None,
             classes: np.ndarray | None = None, progress: bool = False) -> TunnelRunResult:
     """One pass of ``log`` through :class:`fgslam.slam.tunnel.TunnelRadarSlam` (:func:`replay_log`)."""
+    release_free_memory()  # what reading the log freed, before the replay's own allocations
     return replay_log(log, config, weights=weights, classes=classes, progress=progress)
 
 
@@ -120,6 +122,7 @@ def write_radar_outputs(
     out = prepare_output_dir(out, force)
     traj = result.trajectory
     write_tum_trajectory_file(out / "trajectory.tum", traj)
+    release_free_memory()  # the replay's freed heap (28 MB at 2 km), so the map's grids do not come on top of it
     images = map_images(log, traj, result.weights, config.map)
     write_map_images(out, images, traj, log.groundtruth, result.frontend.value)
     del images
