@@ -279,7 +279,7 @@ def _column_faults(cols: dict, src: object, row_offset: int, row0: int = 0,
     def label(i: int) -> str:
         return "" if row_offset else f"row {i}: "
 
-    scan, t, rng = cols["scan"], cols["t"], cols["range"]
+    scan, rng = cols["scan"], cols["range"]
     out: dict[str, InputError] = {}
     if len(scan) == 0:
         return out
