@@ -736,7 +736,7 @@ class RadarLogFile:
     """A checked radar log whose detections stay on disk: :func:`open_radar_log`. The same fields as
     :class:`RadarLog` except the detection columns, which are read block by block, in order, as often as needed
     (:meth:`scan_detections`, :meth:`detection_chunks`, :meth:`column_blocks`), from the numbers read by the check
-    (a scratch file, removed by :meth:`close` or at exit; the log's own files are read once). Memory: the
+    (a scratch file of 48 B per detection in the system's temporary folder, ``TMPDIR``; removed by :meth:`close` or at exit; the log's own files are read once). Memory: the
     per-scan arrays (``scan_stamps``, ``scan_starts``, the trajectories) and one block of rows."""
 
     sensor: dict
