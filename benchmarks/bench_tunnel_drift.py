@@ -54,6 +54,8 @@ VARIANTS = {
     "norays": "defaults with the ray-offset filter off",
     "rays-doppler": "defaults + the ray-offset filter (ignore) + Doppler factors (plain fit)",
     "rays-doppler-unbiased": "rays-doppler with DopplerConfig.unbiased_fit",
+    "scaled": "defaults + matching.scaled_dead_reckoning (the gates compare scans with the scaled encoder)",
+    "rays-scaled": "rays + matching.scaled_dead_reckoning",
     "preset": "the long-tunnel preset benchmarks/presets/tunnel_long.yaml (= rays-doppler)",
 }
 PRESET = Path(__file__).resolve().parent / "presets" / "tunnel_long.yaml"
@@ -75,6 +77,9 @@ def variant_config(name: str) -> tuple[TunnelSlamConfig, DopplerConfig | None]:
         action = RayOffsetAction.CORRECT if name == "rays-correct" else RayOffsetAction.IGNORE
         cfg = replace(cfg, matching=replace(cfg.matching, ray_offset=replace(
             cfg.matching.ray_offset, enabled=name != "norays", action=action)))
+    elif name in ("scaled", "rays-scaled"):
+        cfg = replace(cfg, matching=replace(cfg.matching, scaled_dead_reckoning=True, ray_offset=replace(
+            cfg.matching.ray_offset, enabled=name == "rays-scaled")))
     elif name == "preset":
         cfg, doppler = from_dict(TunnelSlamConfig, load_yaml(PRESET), str(PRESET)), DopplerConfig()
     elif name != "after":
@@ -124,7 +129,8 @@ def rescaled_odometry(odo_xyt: np.ndarray, scale: float) -> np.ndarray:
     return out
 
 
-def one_run(family: str, seed: int, length: float, variant: str, oracle: str = "", oracle_scale: bool = False) -> dict:
+def one_run(family: str, seed: int, length: float, variant: str, oracle: str = "", oracle_scale: bool = False,
+            pin_scale: bool = True) -> dict:
     sim_cfg = default_config(seed=seed, length=length) if family == "default" else family_config(family, seed,
                                                                                                    length=length)
     sim = simulate_tunnel(sim_cfg)
@@ -136,9 +142,10 @@ def one_run(family: str, seed: int, length: float, variant: str, oracle: str = "
     cfg, doppler = variant_config(variant)
     gt, odo = log.groundtruth.poses_xyt, log.odometry.poses_xyt
     true_scale = float(np.hypot(*(gt[-1, :2] - gt[0, :2])) / se2.between(odo[:-1], odo[1:])[:, 0].sum())
-    if oracle_scale:  # diagnosis: the encoder made exact and its scale variable pinned at 1
+    if oracle_scale:  # diagnosis: the encoder made exact and (pin_scale) its scale variable pinned at 1
         log = replace(log, odometry=Trajectory(log.odometry.stamps, rescaled_odometry(odo, true_scale)))
-        cfg = replace(cfg, odometry=replace(cfg.odometry, scale_prior_sigma=1e-5, scale_walk_per_sqrt_m=1e-8))
+        if pin_scale:
+            cfg = replace(cfg, odometry=replace(cfg.odometry, scale_prior_sigma=1e-5, scale_walk_per_sqrt_m=1e-8))
     t0 = time.process_time()
     res = replay_log(log, cfg, weights=weights, doppler=doppler)
     cpu = time.process_time() - t0

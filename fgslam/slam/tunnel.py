@@ -276,6 +276,10 @@ class MatchingConfig:
     # passes (action correct) returns with an offset along their ray: pillars' near surface, car bounces
     # (frontends.rayoffset; off by default)
     ray_offset: RayOffsetConfig = field(default_factory=RayOffsetConfig)
+    # the dead-reckoning pose the follower and ray-offset filters compare scans with: the raw encoder (False) or the
+    # encoder with each increment times the current scale estimate (True). Their static hypothesis is "older pose
+    # composed with the odometry since": a raw encoder whose scale is 1.5 % off misplaces it by 1.5 % of the lag
+    scaled_dead_reckoning: bool = False
 
 
 @dataclass(frozen=True)
@@ -623,6 +627,7 @@ class TunnelRadarSlam:
         self._window_checked = 0.0
         self._key_cov = np.full((3, 3), np.nan)
         self._prev_scan: Scan | None = None
+        self._dr: np.ndarray | None = None  # scaled dead reckoning of the last scan (matching.scaled_dead_reckoning)
         self._scale = 1.0  # the newest scale segment's estimate (prediction, scans after the last keyframe)
         self._segment = 0  # the newest scale segment
         self._segment_start = 0.0  # odometry metres where it began
@@ -677,7 +682,7 @@ class TunnelRadarSlam:
         pts, cov = self._robot_points(r, a, sensor_xy)
         ignored = cfg.matching.shadow.mask(r, a, q, self.sensor)
         if cfg.matching.follower.enabled or cfg.matching.ray_offset.enabled:
-            dead_reckoning = odo if self._has_odo else self._scan_pose(k)  # odometry, else the prediction
+            dead_reckoning = self._dead_reckoning(k, odo)
         if cfg.matching.follower.enabled:
             ignored |= self._follow.mask(pts, cov, dead_reckoning)
         w_match = w * ~ignored
@@ -700,6 +705,21 @@ class TunnelRadarSlam:
         else:
             self.submaps.prepare()  # the submap finished by the last keyframe: rasterise it in this cheap call
         return ScanEstimate(t, self._scan_pose(k), self._key_cov.copy(), key is not None, key)
+
+    def _dead_reckoning(self, k: int, odo: np.ndarray | None) -> np.ndarray:
+        """The robot pose ``(3,)`` of scan ``k`` (already recorded) the matching gates compare scans with: the
+        odometry (scaled increment by increment with ``matching.scaled_dead_reckoning``), else the prediction."""
+        if not self._has_odo:
+            return self._scan_pose(k)
+        if not (self.config.matching.scaled_dead_reckoning and self.uses_odometry):
+            return odo
+        if k == 0:
+            self._dr = odo.copy()
+        else:
+            d = _between1(self._odo[k - 1], odo)
+            d[:2] *= self._scale
+            self._dr = _compose1(self._dr, d)
+        return self._dr
 
     def _check(self, k, stamp, range_m, azimuth_rad, rcs_dbsm, doppler_mps, odometry_xyt, weights):
         where = f"scan {k}"
