@@ -56,6 +56,7 @@ VARIANTS = {
     "rays-doppler-unbiased": "rays-doppler with DopplerConfig.unbiased_fit",
     "scaled": "defaults + matching.scaled_dead_reckoning (the gates compare scans with the scaled encoder)",
     "rays-scaled": "rays + matching.scaled_dead_reckoning",
+    "preset-scaled": "the preset + matching.scaled_dead_reckoning",
     "preset": "the long-tunnel preset benchmarks/presets/tunnel_long.yaml (= rays-doppler)",
 }
 PRESET = Path(__file__).resolve().parent / "presets" / "tunnel_long.yaml"
@@ -77,6 +78,9 @@ def variant_config(name: str) -> tuple[TunnelSlamConfig, DopplerConfig | None]:
         action = RayOffsetAction.CORRECT if name == "rays-correct" else RayOffsetAction.IGNORE
         cfg = replace(cfg, matching=replace(cfg.matching, ray_offset=replace(
             cfg.matching.ray_offset, enabled=name != "norays", action=action)))
+    elif name == "preset-scaled":
+        cfg, doppler = from_dict(TunnelSlamConfig, load_yaml(PRESET), str(PRESET)), DopplerConfig()
+        cfg = replace(cfg, matching=replace(cfg.matching, scaled_dead_reckoning=True))
     elif name in ("scaled", "rays-scaled"):
         cfg = replace(cfg, matching=replace(cfg.matching, scaled_dead_reckoning=True, ray_offset=replace(
             cfg.matching.ray_offset, enabled=name == "rays-scaled")))
