@@ -150,3 +150,31 @@ def test_tunnel_config_reads_and_refuses_the_follower_section() -> None:
     assert not from_dict(TunnelSlamConfig, {"matching": {"follower": {"enabled": False}}}).matching.follower.enabled
     with pytest.raises(ConfigError, match="follower filter"):
         from_dict(TunnelSlamConfig, {"matching": {"follower": {"max_lags": 0}}})
+
+
+@pytest.mark.parametrize("scaled", [False, True])
+def test_gates_dead_reckoning_raw_or_scaled_encoder(scaled) -> None:
+    """``matching.scaled_dead_reckoning``: the pose the follower gate compares scans with is the raw odometry, or
+    the odometry integrated increment by increment with each translation times the scale estimate of that moment."""
+    from dataclasses import replace
+
+    from fgslam.slam.tunnel import TunnelRadarSlam
+
+    cfg = TunnelSlamConfig()
+    cfg = replace(cfg, matching=replace(cfg.matching, scaled_dead_reckoning=scaled))
+    slam = TunnelRadarSlam(cfg, RadarSensorModel())
+    seen = []
+    plain = slam._follow.mask
+    slam._follow.mask = lambda pts, cov, pose: (seen.append(np.array(pose)), plain(pts, cov, pose))[1]
+    odo = np.array([[1.0, 2.0, 0.3], [1.5, 2.1, 0.35], [2.2, 2.0, 0.32], [2.9, 2.3, 0.4]])
+    scales = [1.0, 0.9, 0.8, 1.1]  # the scale estimate in force when each scan arrives
+    none = np.zeros(0)
+    for k, o in enumerate(odo):
+        slam._scale = scales[k]
+        slam.add_scan(0.1 * k, none, none, none, odometry_xyt=o)
+    expect = [odo[0]]
+    for k in range(1, len(odo)):
+        inc = se2.between(odo[k - 1], odo[k])
+        inc[:2] *= scales[k]
+        expect.append(se2.compose(expect[-1], inc))
+    np.testing.assert_allclose(np.array(seen), np.array(expect) if scaled else odo, atol=1e-12)
