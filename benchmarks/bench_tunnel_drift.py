@@ -7,7 +7,9 @@ detections the two matching gates ignore. Variants (``VARIANTS``): ``before`` (f
 ``norays`` (today's defaults), ``rays`` / ``rays-correct`` (the ray-offset filter on, leaving out / moving the offset
 returns), ``doppler`` / ``doppler-unbiased`` (Doppler ego-velocity factors, the plain or the unbiased Doppler fit),
 ``rays-doppler`` (both; ``rays-doppler-unbiased`` with the unbiased Doppler fit), ``preset`` (the long-tunnel
-preset ``benchmarks/presets/tunnel_long.yaml``, equal to ``rays-doppler``), and
+preset ``benchmarks/presets/tunnel_long.yaml``, equal to ``rays-doppler``), ``scaled`` / ``rays-scaled`` /
+``preset-scaled`` (the same with ``matching.scaled_dead_reckoning``: the gates compare scans with the scaled
+encoder), ``--set dotted.path=JSON`` overrides on top of every variant, and
 optional ground-truth oracles that zero the weights of one simulated class (diagnosis only: ``--oracle wall`` etc.;
 labels never reach the pipeline otherwise); ``--oracle-scale`` (diagnosis) makes the encoder exact and pins its
 scale, so the factor bias is the matches' own, without the feedback of a biased scale through the predictions and
