@@ -7,7 +7,9 @@ detections the two matching gates ignore. Variants (``VARIANTS``): ``before`` (f
 ``norays`` (today's defaults), ``rays`` / ``rays-correct`` (the ray-offset filter on, leaving out / moving the offset
 returns), ``doppler`` / ``doppler-unbiased`` (Doppler ego-velocity factors, the plain or the unbiased Doppler fit),
 ``rays-doppler`` (both; ``rays-doppler-unbiased`` with the unbiased Doppler fit), ``preset`` (the long-tunnel
-preset ``benchmarks/presets/tunnel_long.yaml``, equal to ``rays-doppler``), and
+preset ``benchmarks/presets/tunnel_long.yaml``, equal to ``rays-doppler``), ``scaled`` / ``rays-scaled`` /
+``preset-scaled`` (the same with ``matching.scaled_dead_reckoning``: the gates compare scans with the scaled
+encoder), ``--set dotted.path=JSON`` overrides on top of every variant, and
 optional ground-truth oracles that zero the weights of one simulated class (diagnosis only: ``--oracle wall`` etc.;
 labels never reach the pipeline otherwise); ``--oracle-scale`` (diagnosis) makes the encoder exact and pins its
 scale, so the factor bias is the matches' own, without the feedback of a biased scale through the predictions and
@@ -54,6 +56,9 @@ VARIANTS = {
     "norays": "defaults with the ray-offset filter off",
     "rays-doppler": "defaults + the ray-offset filter (ignore) + Doppler factors (plain fit)",
     "rays-doppler-unbiased": "rays-doppler with DopplerConfig.unbiased_fit",
+    "scaled": "defaults + matching.scaled_dead_reckoning (the gates compare scans with the scaled encoder)",
+    "rays-scaled": "rays + matching.scaled_dead_reckoning",
+    "preset-scaled": "the preset + matching.scaled_dead_reckoning",
     "preset": "the long-tunnel preset benchmarks/presets/tunnel_long.yaml (= rays-doppler)",
 }
 PRESET = Path(__file__).resolve().parent / "presets" / "tunnel_long.yaml"
@@ -75,11 +80,32 @@ def variant_config(name: str) -> tuple[TunnelSlamConfig, DopplerConfig | None]:
         action = RayOffsetAction.CORRECT if name == "rays-correct" else RayOffsetAction.IGNORE
         cfg = replace(cfg, matching=replace(cfg.matching, ray_offset=replace(
             cfg.matching.ray_offset, enabled=name != "norays", action=action)))
+    elif name == "preset-scaled":
+        cfg, doppler = from_dict(TunnelSlamConfig, load_yaml(PRESET), str(PRESET)), DopplerConfig()
+        cfg = replace(cfg, matching=replace(cfg.matching, scaled_dead_reckoning=True))
+    elif name in ("scaled", "rays-scaled"):
+        cfg = replace(cfg, matching=replace(cfg.matching, scaled_dead_reckoning=True, ray_offset=replace(
+            cfg.matching.ray_offset, enabled=name == "rays-scaled")))
     elif name == "preset":
         cfg, doppler = from_dict(TunnelSlamConfig, load_yaml(PRESET), str(PRESET)), DopplerConfig()
     elif name != "after":
         raise SystemExit(f"unknown variant {name!r} (one of {', '.join(VARIANTS)})")
     return cfg, doppler
+
+
+def with_settings(cfg, settings: list[str]):
+    """``cfg`` with dotted overrides applied, e.g. ``matching.ray_offset.min_observations=10`` (values as JSON)."""
+    for item in settings:
+        path, value = item.split("=", 1)
+        keys = path.split(".")
+
+        def put(obj, keys):
+            if len(keys) == 1:
+                return replace(obj, **{keys[0]: json.loads(value)})
+            return replace(obj, **{keys[0]: put(getattr(obj, keys[0]), keys[1:])})
+
+        cfg = put(cfg, keys)
+    return cfg
 
 
 def detection_categories(sim) -> np.ndarray:
@@ -124,7 +150,8 @@ def rescaled_odometry(odo_xyt: np.ndarray, scale: float) -> np.ndarray:
     return out
 
 
-def one_run(family: str, seed: int, length: float, variant: str, oracle: str = "", oracle_scale: bool = False) -> dict:
+def one_run(family: str, seed: int, length: float, variant: str, oracle: str = "", oracle_scale: bool = False,
+            pin_scale: bool = True, settings: tuple[str, ...] = ()) -> dict:
     sim_cfg = default_config(seed=seed, length=length) if family == "default" else family_config(family, seed,
                                                                                                    length=length)
     sim = simulate_tunnel(sim_cfg)
@@ -134,18 +161,21 @@ def one_run(family: str, seed: int, length: float, variant: str, oracle: str = "
         cat = detection_categories(sim)
         weights = np.where(np.isin(cat, oracle.split(",")), 0.0, 1.0)
     cfg, doppler = variant_config(variant)
+    cfg = with_settings(cfg, list(settings))
     gt, odo = log.groundtruth.poses_xyt, log.odometry.poses_xyt
     true_scale = float(np.hypot(*(gt[-1, :2] - gt[0, :2])) / se2.between(odo[:-1], odo[1:])[:, 0].sum())
-    if oracle_scale:  # diagnosis: the encoder made exact and its scale variable pinned at 1
+    if oracle_scale:  # diagnosis: the encoder made exact and (pin_scale) its scale variable pinned at 1
         log = replace(log, odometry=Trajectory(log.odometry.stamps, rescaled_odometry(odo, true_scale)))
-        cfg = replace(cfg, odometry=replace(cfg.odometry, scale_prior_sigma=1e-5, scale_walk_per_sqrt_m=1e-8))
+        if pin_scale:
+            cfg = replace(cfg, odometry=replace(cfg.odometry, scale_prior_sigma=1e-5, scale_walk_per_sqrt_m=1e-8))
     t0 = time.process_time()
     res = replay_log(log, cfg, weights=weights, doppler=doppler)
     cpu = time.process_time() - t0
     m = radar_metrics(res.trajectory, log.groundtruth, rail=log.rail)
     distance = float(np.hypot(*(gt[-1, :2] - gt[0, :2])))
     along = along_track_error(res.trajectory.poses_xyt, gt)
-    return {"family": family, "seed": seed, "length": length, "variant": variant, "oracle": oracle,
+    return {"family": family, "seed": seed, "length": length, "variant": variant, "settings": list(settings),
+            "oracle": oracle,
             "oracle_scale": oracle_scale,
             "error_x": m["error_x"], "error_x_pct": 100 * m["error_x"] / distance, "rmse_y": m["rmse_y"],
             "scale": res.odometry_scale, "true_scale": true_scale, "factors": factor_bias(res, gt), "cpu_s": cpu,
@@ -163,6 +193,8 @@ def main() -> None:
     ap.add_argument("--oracle-scale", action="store_true",
                     help="diagnosis: the encoder without its scale error and the scale pinned at 1 (the matches "
                          "then see exact predictions and submaps built on an unbiased chain)")
+    ap.add_argument("--set", nargs="*", default=[], dest="settings",
+                    help="config overrides on top of every variant: dotted.path=JSON-value")
     ap.add_argument("--no-plain", action="store_true", help="with --oracle: only the oracle rows")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
@@ -172,10 +204,10 @@ def main() -> None:
         for seed in map(int, seeds.split(",")):
             for variant in a.variants:
                 for oracle in ([] if a.no_plain and a.oracle else [""]) + list(a.oracle):
-                    r = one_run(family, seed, a.length, variant, oracle, a.oracle_scale)
+                    r = one_run(family, seed, a.length, variant, oracle, a.oracle_scale, settings=tuple(a.settings))
                     rows.append(r)
                     f = r["factors"]
-                    print(f"{family:8s} {seed:5d} {a.length:6.0f} m {variant:7s} {oracle or '-':24s} "
+                    print(f"{family:8s} {seed:5d} {a.length:6.0f} m {variant:7s} {' '.join(a.settings) or '-'} {oracle or '-':24s} "
                           f"Error_X {r['error_x']:7.3f} m ({r['error_x_pct']:5.2f} %)  factor bias "
                           f"{f['slope_pct']:+6.2f} % (n {f['n']})  scale {r['scale']:.4f} / true "
                           f"{r['true_scale']:.4f}  max|along| {r['max_abs_along_m']:.3f} m  cpu {r['cpu_s']:.0f} s", flush=True)
