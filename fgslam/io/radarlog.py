@@ -463,30 +463,37 @@ def _read_detections(path: Path) -> tuple[dict, dict]:
             continue
         table = np.array(rows, dtype=object).reshape(len(rows), width)
         for j, name in enumerate(header):
-            raw = table[:, j].astype(str)
             if name in texts:
-                texts[name].append(raw)
+                texts[name].append(table[:, j].astype(str))
                 continue
             if name in not_numeric:
                 continue
             try:
-                values = raw.astype(float)
+                # float() of each cell straight from the object array: numpy's cast of the column as numpy strings
+                # is float() of the same text minus trailing NULs, so where every cell converts the numbers are the
+                # same; a column with a cell float() refuses takes the former way below (same errors, messages)
+                values = table[:, j].astype(float)
             except ValueError:
-                for i, cell in enumerate(raw):  # error path only: find the offending row
-                    try:
-                        float(cell)
-                    except ValueError:
-                        not_numeric[name] = InputError(f"field {name!r} is not numeric ({cell!r})", path=path,
-                                                       line=n_rows + i + 2)
-                        break
-                else:  # pragma: no cover - numpy and float() disagree
-                    raise
-                continue
+                raw = table[:, j].astype(str)
+                try:
+                    values = raw.astype(float)
+                except ValueError:
+                    for i, cell in enumerate(raw):  # error path only: find the offending row
+                        try:
+                            float(cell)
+                        except ValueError:
+                            not_numeric[name] = InputError(f"field {name!r} is not numeric ({cell!r})", path=path,
+                                                           line=n_rows + i + 2)
+                            break
+                    else:  # pragma: no cover - numpy and float() disagree
+                        raise
+                    continue
             if name == "scan":
                 bad = ~np.isfinite(values) | (values != np.round(values)) | (np.abs(values) >= _MAX_SCAN)
                 if np.any(bad) and name not in not_integer:
                     i = int(np.argmax(bad))
-                    not_integer[name] = InputError(f"field 'scan' is not an integer below 2^53 ({raw[i]!r})",
+                    cell = table[:, j].astype(str)[i]
+                    not_integer[name] = InputError(f"field 'scan' is not an integer below 2^53 ({cell!r})",
                                                    path=path, line=n_rows + i + 2)
                 values = np.where(bad, 0, values).astype(np.int64)
             numbers[name].append(values)
