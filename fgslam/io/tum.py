@@ -5,6 +5,7 @@ Files written here are read by ``evo_traj tum`` / ``evo_ape tum`` (evo's own API
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -39,11 +40,14 @@ def read_tum_trajectory_file(path: str | Path) -> Trajectory:
             vals = [float(p) for p in parts]
         except ValueError:
             raise InputError(f"non-numeric value in {text!r}", path=path, line=lineno) from None
-        if not all(np.isfinite(vals)):
+        if not all(map(math.isfinite, vals)):
             raise InputError("NaN or inf value", path=path, line=lineno)
-        qn = np.linalg.norm(vals[4:8])
-        if abs(qn - 1.0) > 1e-3:
-            raise InputError(f"quaternion is not unit length (norm {qn:.6f})", path=path, line=lineno)
+        # the norm on Python floats decides clear cases (its rounding differs from numpy's by ~1e-16); numpy's,
+        # as before, decides and reports the others
+        if abs(math.sqrt(math.fsum(v * v for v in vals[4:8])) - 1.0) > 0.999e-3:
+            qn = np.linalg.norm(vals[4:8])
+            if abs(qn - 1.0) > 1e-3:
+                raise InputError(f"quaternion is not unit length (norm {qn:.6f})", path=path, line=lineno)
         if rows and vals[0] <= rows[-1][0]:
             raise InputError(
                 f"timestamp {vals[0]!r} is not after the previous one {rows[-1][0]!r}", path=path, line=lineno
