@@ -131,6 +131,15 @@ class LoopClosureConfig:
     # a candidate whose attached member holds less than min_overlap of the query's points is rejected (0: off)
     overlap_radius_m: float = 0.1
     min_overlap: float = 0.0
+    # second chance for a candidate the consistency gate rejected (0: off; see "Long-unclosed loops" in the module
+    # docstring): it is held when it passes the gate with the marginal Σ_k scaled by recheck_sigma_scale², and
+    # accepted once recheck_support held candidates of other queries (within the last recheck_queries queries)
+    # agree with it and with each other to pair_xy_m / pair_theta_deg
+    recheck_sigma_scale: float = 0.0
+    recheck_support: int = 2
+    recheck_queries: int = 10
+    pair_xy_m: float = 0.2
+    pair_theta_deg: float = 2.0
 
     def __post_init__(self) -> None:
         if self.max_distance_m <= 0 or self.min_search_radius_m <= 0 or self.sigma_multiplier <= 0:
@@ -147,6 +156,11 @@ class LoopClosureConfig:
             raise ConfigError(f"loop_closure: overlap_radius_m must be > 0, got {self.overlap_radius_m}")
         if not 0.0 <= self.min_overlap <= 1.0:
             raise ConfigError(f"loop_closure: min_overlap must be in [0, 1], got {self.min_overlap}")
+        if not (self.recheck_sigma_scale == 0 or self.recheck_sigma_scale >= 1):
+            raise ConfigError(f"loop_closure: recheck_sigma_scale must be 0 (off) or >= 1, got {self.recheck_sigma_scale}")
+        if self.recheck_support < 1 or self.recheck_queries < 1 or not (self.pair_xy_m > 0 and self.pair_theta_deg > 0):
+            raise ConfigError("loop_closure: recheck_support >= 1, recheck_queries >= 1 and positive pair tolerances "
+                              "required")
         if self.min_overlap > 0 and self.attach is not ClosureAttach.OVERLAP:
             raise ConfigError("loop_closure: min_overlap > 0 needs attach: overlap (the overlap is measured on the "
                               "attached member)")
@@ -283,6 +297,7 @@ class LoopClosureStats:
     rejected_overlap: int = 0
     rejected_no_match: int = 0
     removed_verification: int = 0  # accepted first, taken back by verify() (no longer counted in ``accepted``)
+    accepted_recheck: int = 0  # of ``accepted``: held after the consistency gate, accepted by pairwise agreement
     search_seconds: float = 0.0
     match_seconds: float = 0.0
     tree_rebuilds: int = 0
@@ -320,6 +335,7 @@ class LoopClosureDetector:
     _anchor_xy: dict[int, np.ndarray] = field(default_factory=dict)
     _last_query_xy: np.ndarray | None = None
     _point_trees: OrderedDict = field(default_factory=OrderedDict)  # submap id -> cKDTree over its points (LRU)
+    _held: list = field(default_factory=list)  # (query number, position in candidates) of held candidates
 
     def add_submap(self, submap: SubmapRef, anchor_xy: np.ndarray) -> None:
         """Register a finished submap whose anchor is currently estimated at ``anchor_xy (2,)``."""
@@ -413,8 +429,55 @@ class LoopClosureDetector:
             m = self.matcher(s, points_xy, guess, window_xy, window_t)
             self.stats.match_seconds += time.perf_counter() - t1
             tried.append(self._judge(backend, k, s, cov_k, m, points_xy))
+        start = len(self.candidates)
         self.candidates.extend(tried)
+        if cfg.recheck_sigma_scale > 0:
+            n = self.stats.queries
+            self._held = [h for h in self._held if n - h[0] < cfg.recheck_queries]
+            self._held += [(n, start + i) for i, c in enumerate(tried) if c.reason == "held"]
+            if any(c.reason == "held" for c in tried):
+                self._recheck(backend)
         return tried
+
+    def _recheck(self, backend: Backend) -> None:
+        """Accept the newest held candidates that ``recheck_support`` held candidates of other queries agree with
+        pairwise (and the group with them): two closures ``a``, ``b`` agree when the query-to-query motion they imply,
+        ``z_a⁻¹ · (x_key_a⁻¹ x_key_b) · z_b``, matches the estimate's ``x_query_a⁻¹ x_query_b`` within
+        ``pair_xy_m`` / ``pair_theta_deg``. Both sides are short chains (the old pass, the recent drive), so the
+        common drift that made the gate reject them cancels; a single wrong match does not, and neither do
+        wrong matches of different offsets."""
+        cfg = self.config
+        cands = [self.candidates[i] for _, i in self._held]
+        if len({c.query for c in cands}) <= cfg.recheck_support:
+            return
+        x = {key: backend.pose(key) for c in cands for key in (c.query, c.anchor)}
+
+        def agree(a: LoopCandidate, b: LoopCandidate) -> bool:
+            if a.query == b.query:
+                return False
+            implied = se2.compose(se2.between(a.measured_xyt, se2.between(x[a.anchor], x[b.anchor])), b.measured_xyt)
+            e = se2.between(se2.between(x[a.query], x[b.query]), implied)
+            return bool(np.hypot(e[0], e[1]) <= cfg.pair_xy_m and abs(e[2]) <= np.deg2rad(cfg.pair_theta_deg))
+
+        newest = max(c.query for c in cands)
+        for n, c in enumerate(cands):
+            if c.query != newest:
+                continue
+            group = [n]  # greedy clique: every member agrees with every other
+            for m in range(len(cands)):
+                if m != n and all(agree(cands[m], cands[g]) for g in group):
+                    group.append(m)
+            if len({cands[g].query for g in group}) > cfg.recheck_support:
+                for g in group:
+                    pos = self._held[g][1]
+                    h = self.candidates[pos]
+                    fid = backend.add_loop_closure(h.anchor, h.query, h.measured_xyt, h.cov_xyt, robust=cfg.robust)
+                    self.candidates[pos] = dataclasses.replace(h, accepted=True, reason="accepted", factor_id=fid)
+                    self.stats.accepted += 1
+                    self.stats.accepted_recheck += 1
+                    self.stats.rejected_consistency -= 1
+                self._held = []
+                return
 
     def _judge(
         self, backend: Backend, k: int, s: SubmapRef, cov_k: np.ndarray, m: GlobalMatch | None, points_xy: np.ndarray
@@ -450,6 +513,9 @@ class LoopClosureDetector:
         elif not d2 <= cfg.max_mahalanobis2:
             reason = "consistency"
             self.stats.rejected_consistency += 1
+            if cfg.recheck_sigma_scale > 0 and not overlap < cfg.min_overlap and mahalanobis2(
+                    guess, z, m.cov_xyt + cfg.recheck_sigma_scale**2 * cov_k) <= cfg.max_mahalanobis2:
+                reason = "held"  # counted as a consistency rejection until _recheck accepts it
         elif overlap < cfg.min_overlap:  # NaN (attach not OVERLAP) never rejects: min_overlap is 0 there
             reason = "overlap"
             self.stats.rejected_overlap += 1
@@ -633,8 +699,9 @@ class KeyframeLoopCloser:
                 sid = len(self.detector.submaps)
                 self.detector.add_submap(SubmapRef(sid, anchor, int(k), merged), a[:2])
             self._buffer = []
+        before = self.detector.stats.accepted  # a held candidate of an earlier query may be accepted now too
         tried = self.detector.query(backend, int(k), pts) if len(pts) >= 2 else []
-        if any(c.accepted for c in tried):
+        if self.detector.stats.accepted > before:
             backend.update()
             self.detector.refresh(backend.pose)
         return tried

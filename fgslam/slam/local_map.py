@@ -297,8 +297,9 @@ class LoopSearch:
 
     def query(self, backend: Backend, k: int, points_xy: np.ndarray) -> bool:
         """Search closures of key ``k``; on acceptance update the backend and refresh the anchors."""
-        tried = self.detector.query(backend, k, points_xy, travelled=self.travelled)
-        if any(c.accepted for c in tried):
+        before = self.detector.stats.accepted  # a held candidate of an earlier query may be accepted now too
+        self.detector.query(backend, k, points_xy, travelled=self.travelled)
+        if self.detector.stats.accepted > before:
             backend.update()
             self.detector.refresh(backend.pose)
             return True
