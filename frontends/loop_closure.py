@@ -136,6 +136,11 @@ class LoopClosureConfig:
     # accepted once recheck_support held candidates of other queries (within the last recheck_queries queries)
     # agree with it and with each other to pair_xy_m / pair_theta_deg
     recheck_sigma_scale: float = 0.0
+    # long-unclosed loops (0: off): when the marginal positional sigma of the query exceeds wide_sigma_m, up to
+    # max_candidates · ceil(σ_xy / wide_sigma_m) candidates (at most max_wide_candidates) are tried, nearest first
+    # by Mahalanobis distance under the marginal's xy block (where the drift most likely put the revisit)
+    wide_sigma_m: float = 0.0
+    max_wide_candidates: int = 6
     recheck_support: int = 2
     recheck_queries: int = 10
     pair_xy_m: float = 0.2
@@ -158,6 +163,9 @@ class LoopClosureConfig:
             raise ConfigError(f"loop_closure: min_overlap must be in [0, 1], got {self.min_overlap}")
         if not (self.recheck_sigma_scale == 0 or self.recheck_sigma_scale >= 1):
             raise ConfigError(f"loop_closure: recheck_sigma_scale must be 0 (off) or >= 1, got {self.recheck_sigma_scale}")
+        if self.wide_sigma_m < 0 or self.max_wide_candidates < self.max_candidates:
+            raise ConfigError(f"loop_closure: wide_sigma_m >= 0 (0: off) and max_wide_candidates >= max_candidates "
+                              f"required, got {self.wide_sigma_m}, {self.max_wide_candidates}")
         if self.recheck_support < 1 or self.recheck_queries < 1 or not (self.pair_xy_m > 0 and self.pair_theta_deg > 0):
             raise ConfigError("loop_closure: recheck_support >= 1, recheck_queries >= 1 and positive pair tolerances "
                               "required")
@@ -297,6 +305,7 @@ class LoopClosureStats:
     rejected_overlap: int = 0
     rejected_no_match: int = 0
     removed_verification: int = 0  # accepted first, taken back by verify() (no longer counted in ``accepted``)
+    wide_queries: int = 0  # queries with the widened candidate set (wide_sigma_m)
     accepted_recheck: int = 0  # of ``accepted``: held after the consistency gate, accepted by pairwise agreement
     search_seconds: float = 0.0
     match_seconds: float = 0.0
@@ -350,12 +359,14 @@ class LoopClosureDetector:
         self._dirty = True
 
     def candidate_submaps(
-        self, k: int, position_xy: np.ndarray, radius: float, travelled: Callable[[int], float] | None = None
+        self, k: int, position_xy: np.ndarray, radius: float, travelled: Callable[[int], float] | None = None,
+        count: int = 0, cov_xy: np.ndarray | None = None,
     ) -> list[SubmapRef]:
         """Finished submaps within ``radius`` of ``position_xy`` (by anchor distance, or, per
         ``LoopClosureConfig.search_submap_reach``, anchor distance minus the submap's ``reach_m``), old enough for
         scan ``k`` (and, with ``min_travel_m`` and ``travelled(scan) -> metres along the path``, reached again after
-        a detour of at least ``min_travel_m``), nearest first, at most ``max_candidates``."""
+        a detour of at least ``min_travel_m``), nearest first, at most ``count`` (0: ``max_candidates``). With
+        ``cov_xy (2,2)`` the anchor-distance search ranks by Mahalanobis distance under it instead."""
         if not self.submaps:
             return []
         if self._dirty or self._tree is None:
@@ -372,19 +383,26 @@ class LoopClosureDetector:
             return []
         hits = np.asarray(hits)
         d_anchor = np.linalg.norm(self._tree.data[hits] - xy, axis=1)
+        count = count or self.config.max_candidates
         if mode is not ReachSearch.ALWAYS:
-            out = self._pick(k, hits, d_anchor, radius, travelled)
+            rank = None
+            if cov_xy is not None:
+                delta = self._tree.data[hits] - xy
+                rank = np.einsum("ni,ni->n", delta, np.linalg.solve(cov_xy, delta.T).T)
+            out = self._pick(k, hits, d_anchor, radius, travelled, count, rank)
             if out or mode is ReachSearch.OFF:
                 return out
-        return self._pick(k, hits, np.maximum(d_anchor - self._reach[hits], 0.0), radius, travelled)
+        return self._pick(k, hits, np.maximum(d_anchor - self._reach[hits], 0.0), radius, travelled, count)
 
     def _pick(self, k: int, hits: np.ndarray, d: np.ndarray, radius: float,
-              travelled: Callable[[int], float] | None) -> list[SubmapRef]:
-        """The submaps ``hits`` at distances ``d`` within ``radius``, old and far back enough, nearest first."""
+              travelled: Callable[[int], float] | None, count: int, rank: np.ndarray | None = None) -> list[SubmapRef]:
+        """The submaps ``hits`` at distances ``d`` within ``radius``, old and far back enough, nearest first (by
+        ``rank`` when given, else by ``d``), at most ``count``."""
         keep = d <= radius
         hits, d = hits[keep], d[keep]
+        rank = d if rank is None else rank[keep]
         out = []
-        order = np.argsort(d, kind="stable")
+        order = np.argsort(rank, kind="stable")
         for h, dist in zip(hits[order], d[order]):
             s = self.submaps[int(h)]
             far_back = (
@@ -394,7 +412,7 @@ class LoopClosureDetector:
             )
             if k - s.last >= self.config.min_scan_gap and far_back:
                 out.append(s)
-                if len(out) == self.config.max_candidates:
+                if len(out) == count:
                     break
         return out
 
@@ -419,7 +437,14 @@ class LoopClosureDetector:
         radius = float(np.clip(cfg.sigma_multiplier * sigma_xy, cfg.min_search_radius_m, cfg.max_distance_m))
         window_xy = min(radius, cfg.max_window_xy_m)
         window_t = float(np.clip(cfg.sigma_multiplier * sigma_t, np.deg2rad(cfg.min_window_theta_deg), np.pi))
-        cands = self.candidate_submaps(k, pose_k[:2], radius, travelled)
+        count, cov_xy = cfg.max_candidates, None
+        if cfg.wide_sigma_m > 0 and sigma_xy > cfg.wide_sigma_m:  # a long-unclosed loop: search where it drifted
+            count = min(cfg.max_wide_candidates, cfg.max_candidates * int(np.ceil(sigma_xy / cfg.wide_sigma_m)))
+            c, s_ = np.cos(pose_k[2]), np.sin(pose_k[2])
+            rot = np.array([[c, -s_], [s_, c]])
+            cov_xy = rot @ cov_k[:2, :2] @ rot.T  # the marginal is in the body frame, the anchors in the world's
+            self.stats.wide_queries += 1
+        cands = self.candidate_submaps(k, pose_k[:2], radius, travelled, count, cov_xy)
         self.stats.search_seconds += time.perf_counter() - t0
         tried = []
         for s in cands:
