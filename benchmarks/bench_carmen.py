@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import enum
 import json
 import subprocess
 import time
@@ -131,19 +132,38 @@ def closure_records(result) -> list[dict]:
     return out
 
 
-def run_log(name: str, out_dir: Path, noise: str = "default", baseline: bool = True, max_scans: int = 0) -> dict:
-    """One log under one noise family (the first ``max_scans`` scans; 0: all); the row is also written to
-    ``out_dir/<log>[_harsh].json``."""
+def loop_overrides(lc, pairs: list[str]) -> dict:
+    """``FIELD=VALUE`` strings as typed ``dataclasses.replace`` arguments of the loop-closure config ``lc``
+    (numbers, ``true``/``false``, enum values)."""
+    out = {}
+    for kv in pairs:
+        name, _, text = kv.partition("=")
+        old = getattr(lc, name)
+        if isinstance(old, enum.Enum):
+            out[name] = type(old)(text)
+        elif isinstance(old, bool):
+            out[name] = text == "true"
+        else:
+            out[name] = type(old)(float(text))
+    return out
+
+
+def run_log(name: str, out_dir: Path, noise: str = "default", baseline: bool = True, max_scans: int = 0,
+            overrides: tuple[str, ...] = ()) -> dict:
+    """One log under one noise family (the first ``max_scans`` scans; 0: all; ``overrides``: ``FIELD=VALUE`` of
+    the loop-closure config); the row is also written to ``out_dir/<log>[_harsh].json``."""
     log = read_carmen_log(LOGS / f"{name}-corrected.log.gz")
     scans_in_log = len(log)
     if max_scans and max_scans < len(log):
         log = dataclasses.replace(log, scans=log.scans[:max_scans])
     cfg = LaserRunConfig()
-    cfg = dataclasses.replace(cfg, slam=dataclasses.replace(cfg.slam, odometry=NOISE[noise]()))
+    lc = dataclasses.replace(cfg.slam.loop_closure, **loop_overrides(cfg.slam.loop_closure, list(overrides)))
+    cfg = dataclasses.replace(cfg, slam=dataclasses.replace(cfg.slam, odometry=NOISE[noise](), loop_closure=lc))
     rels = intel_relations(log.stamps) if name == "intel" else []
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout
     row: dict = {"log": name, "noise": noise, "date": time.strftime("%Y-%m-%d"), "commit": commit.strip(), "scans": len(log),
-                 "scans_in_log": scans_in_log, "path_m": float(log.trajectory().path_length())}
+                 "scans_in_log": scans_in_log, "path_m": float(log.trajectory().path_length()),
+                 "loop_closure_overrides": list(overrides)}
     no_lc = dataclasses.replace(cfg, slam=dataclasses.replace(cfg.slam, loop_closure=dataclasses.replace(
         cfg.slam.loop_closure, enabled=False)))
     runs = (("no_loop_closure", no_lc), ("full", cfg)) if baseline else (("full", cfg),)
@@ -243,6 +263,8 @@ def main() -> None:
     ap.add_argument("--no-baseline", action="store_true", help="skip the run without loop closure")
     ap.add_argument("--out-dir", type=Path, default=OUT / "carmen")
     ap.add_argument("--max-scans", type=int, default=0, help="run only the first N scans of each log (0: all)")
+    ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                    help="LoopClosureConfig overrides, e.g. wide_sigma_m=1 (use with --out-dir: the rows say which)")
     args = ap.parse_args()
     out_dir = args.out_dir
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -256,7 +278,8 @@ def main() -> None:
             print(f"submaps {r['submaps']:>6}: tree {r['tree_query_us']:.1f} us/query, linear {r['linear_query_us']:.1f} us/query, rebuild {r['rebuild_ms']:.2f} ms")
         return
     for name in args.logs:
-        row = run_log(name, out_dir, args.noise, baseline=not args.no_baseline, max_scans=args.max_scans)
+        row = run_log(name, out_dir, args.noise, baseline=not args.no_baseline, max_scans=args.max_scans,
+                      overrides=tuple(args.set))
         cp = row["full"]["closure_precision"]
         print(name, args.noise, json.dumps({k: round(row[k]["ate_m"], 4) for k in ("odometry", "no_loop_closure", "full")
                                             if k in row}), "accepted", row["full"]["loop"]["accepted"],

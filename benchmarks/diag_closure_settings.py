@@ -12,14 +12,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import enum
 import pickle
 import time
 from pathlib import Path
 
 import numpy as np
 
-from benchmarks.bench_carmen import LOGS, NOISE, closure_error, closure_precision
+from benchmarks.bench_carmen import LOGS, NOISE, closure_error, closure_precision, loop_overrides
 from fgslam import se2
 from fgslam.drivers.laser import LaserRunConfig, run_laser
 from fgslam.io.carmen import read_carmen_log
@@ -65,16 +64,6 @@ def residual2(poses_xyt: np.ndarray, c) -> float:
     return float(r @ np.linalg.solve(c.cov_xyt, r))
 
 
-def _overrides(lc, pairs: list[str]) -> dict:
-    """``FIELD=VALUE`` strings as typed ``dataclasses.replace`` arguments of the loop-closure config ``lc``."""
-    out = {}
-    for kv in pairs:
-        name, _, text = kv.partition("=")
-        old = getattr(lc, name)
-        out[name] = type(old)(text) if isinstance(old, enum.Enum) else type(old)(float(text) if not isinstance(old, bool) else text == "true")
-    return out
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("log")
@@ -89,7 +78,7 @@ def main() -> None:
     cfg = LaserRunConfig()
     slam = cfg.slam
     lc = dataclasses.replace(slam.loop_closure, attach=ClosureAttach(args.attach),
-                             search_submap_reach=ReachSearch(args.reach), **_overrides(slam.loop_closure, args.set))
+                             search_submap_reach=ReachSearch(args.reach), **loop_overrides(slam.loop_closure, args.set))
     front = slam.frontend
     if args.line_min_points:
         front = dataclasses.replace(front, table=dataclasses.replace(front.table, line_min_points=args.line_min_points))

@@ -101,3 +101,48 @@ def test_recheck_config_is_validated():
         LoopClosureConfig(recheck_sigma_scale=0.5)
     with pytest.raises(ConfigError, match="recheck_support"):
         LoopClosureConfig(recheck_support=0)
+
+
+def test_mahalanobis_ranking_prefers_anchors_along_the_uncertain_axis():
+    det = LoopClosureDetector(LoopClosureConfig(min_scan_gap=0), matcher=None)
+    # anchors 3 m along x, 2 m along y from the query
+    for sid, xy in enumerate(((3.0, 0.0), (-3.0, 0.0), (0.0, 2.0), (0.0, -2.0))):
+        det.add_submap(SubmapRef(sid, 10 * sid, 10 * sid + 1, np.zeros((2, 2))), np.array(xy))
+    plain = det.candidate_submaps(100, np.zeros(2), 5.0, count=2)
+    assert sorted(s.id for s in plain) == [2, 3]  # nearest by distance: the y anchors
+    cov = np.diag([4.0, 0.1])  # the drift is along x
+    wide = det.candidate_submaps(100, np.zeros(2), 5.0, count=2, cov_xy=cov)
+    assert sorted(s.id for s in wide) == [0, 1]
+
+
+def _loose_line(n=60, sigma_xy=0.3):
+    """A straight drive with loose odometry: the marginal positional sigma grows to ~sigma_xy·sqrt(n)."""
+    truth = np.stack([np.arange(n) * 0.5, np.zeros(n), np.zeros(n)], axis=1)
+    b = Backend()
+    b.add_pose(0, truth[0])
+    b.add_prior(0, truth[0], np.eye(3) * 1e-8)
+    for k in range(1, n):
+        b.add_pose(k, truth[k])
+        b.add_odometry(k - 1, k, se2.between(truth[k - 1], truth[k]), np.diag([sigma_xy, sigma_xy, 0.002]) ** 2)
+    b.update()
+    return b, truth
+
+
+@pytest.mark.parametrize("wide_sigma, expected", [(0.0, 2), (0.5, 6)])
+def test_wide_search_tries_more_candidates_when_the_marginal_is_large(wide_sigma, expected):
+    b, truth = _loose_line()
+    sigma = np.sqrt(np.linalg.eigvalsh(b.marginal_covariance(59)[:2, :2]).max())
+    assert 2.0 < sigma < 3.0  # > wide_sigma_m: ceil(sigma / 0.5) * 2 >= 10 candidates, capped at 6
+    m = _TruthMatcher(truth)
+    m.k = 59
+    det = LoopClosureDetector(LoopClosureConfig(min_scan_gap=5, query_distance_m=0.0, max_distance_m=10.0,
+                                                wide_sigma_m=wide_sigma), m)
+    for sid, a in enumerate(range(46, 55)):  # 9 submaps 2.5-6.5 m behind the query, within the 3-sigma radius
+        det.add_submap(SubmapRef(sid, a, a, np.zeros((3, 2))), b.pose(a)[:2])
+    tried = det.query(b, 59, np.zeros((5, 2)))
+    assert len(tried) == expected and det.stats.wide_queries == (wide_sigma > 0)
+
+
+def test_wide_config_is_validated():
+    with pytest.raises(ConfigError, match="max_wide_candidates"):
+        LoopClosureConfig(wide_sigma_m=1.0, max_wide_candidates=1)
