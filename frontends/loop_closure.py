@@ -34,6 +34,21 @@ A query (the current scan ``k`` with its points in the robot frame) is matched a
    re-optimises, and the check repeats until none is left above the threshold: one at a time, because one wrong
    closure bends the graph and raises the residuals of right ones near it.
 
+**Long-unclosed loops.** The marginal ``Σ_k`` grows with the drive since the last closure, but the local chain
+is over-confident against a heading bias (ACES, harsh odometry: right matches 0.02 m off the corrected poses, the
+estimate 1.1–1.7 m / 1.6–8° off, gate d² 23–87 > 16.27; benchmarks/results/loop_closure_carmen.md, 2026-12-18 e):
+
+- *Widened search* (``wide_sigma_m``): when the marginal's positional sigma exceeds it, the query tries up to
+  ``max_candidates · ceil(σ_xy / wide_sigma_m)`` (at most ``max_wide_candidates``) submaps within the same ``3σ``
+  radius, ranked by Mahalanobis distance under the marginal's xy block rather than by distance, so a return to
+  the start that drift placed metres away is still tried (Belgioioso: 3.8 m / 5° at σ_xy 2.5 m).
+- *Pairwise recheck* (``recheck_sigma_scale``): a candidate that fails only gate 3 is *held* (reason ``"held"``)
+  when it passes the gate with ``Σ_k`` scaled by ``recheck_sigma_scale²``; once held candidates of more than
+  ``recheck_support`` queries (within the last ``recheck_queries``) agree pairwise (:meth:`_recheck`), the group
+  is accepted together. The pairwise test compares two short chains (old pass, recent drive), where the common
+  drift cancels, so it holds a right group to centimetres while a wrong match has to be repeated at the same
+  offset by several queries to get in; the verification (step 5) still follows.
+
 The module is GTSAM-free and knows nothing of lasers or radars: a pipeline registers submaps
 (:meth:`LoopClosureDetector.add_submap`) and calls :meth:`LoopClosureDetector.query`; any front-end whose scans are
 ``points_xy (N,2)`` in the robot frame (laser CARMEN pipeline, the tunnel radar ``shuttle`` variant) can reuse it.
@@ -134,12 +149,13 @@ class LoopClosureConfig:
     # second chance for a candidate the consistency gate rejected (0: off; see "Long-unclosed loops" in the module
     # docstring): it is held when it passes the gate with the marginal Σ_k scaled by recheck_sigma_scale², and
     # accepted once recheck_support held candidates of other queries (within the last recheck_queries queries)
-    # agree with it and with each other to pair_xy_m / pair_theta_deg
-    recheck_sigma_scale: float = 0.0
+    # agree with it and with each other to pair_xy_m / pair_theta_deg. The values were set before any run and
+    # checked on Intel and Örebro (loop_closure_carmen.md, 2026-12-18 e)
+    recheck_sigma_scale: float = 3.0
     # long-unclosed loops (0: off): when the marginal positional sigma of the query exceeds wide_sigma_m, up to
     # max_candidates · ceil(σ_xy / wide_sigma_m) candidates (at most max_wide_candidates) are tried, nearest first
     # by Mahalanobis distance under the marginal's xy block (where the drift most likely put the revisit)
-    wide_sigma_m: float = 0.0
+    wide_sigma_m: float = 1.0
     max_wide_candidates: int = 6
     recheck_support: int = 2
     recheck_queries: int = 10
@@ -162,7 +178,8 @@ class LoopClosureConfig:
         if not 0.0 <= self.min_overlap <= 1.0:
             raise ConfigError(f"loop_closure: min_overlap must be in [0, 1], got {self.min_overlap}")
         if not (self.recheck_sigma_scale == 0 or self.recheck_sigma_scale >= 1):
-            raise ConfigError(f"loop_closure: recheck_sigma_scale must be 0 (off) or >= 1, got {self.recheck_sigma_scale}")
+            raise ConfigError(f"loop_closure: recheck_sigma_scale must be 0 (off) or >= 1, "
+                              f"got {self.recheck_sigma_scale}")
         if self.wide_sigma_m < 0 or self.max_wide_candidates < self.max_candidates:
             raise ConfigError(f"loop_closure: wide_sigma_m >= 0 (0: off) and max_wide_candidates >= max_candidates "
                               f"required, got {self.wide_sigma_m}, {self.max_wide_candidates}")

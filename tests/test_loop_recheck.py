@@ -70,7 +70,7 @@ def _run(scale: float, wrong: dict[int, np.ndarray] | None = None, queries=range
 
 
 def test_off_rejects_the_drifted_right_closures_by_consistency():
-    _, _, det = _run(0.0)
+    _, _, det = _run(0.0)  # recheck off
     assert det.stats.accepted == 0 and det.stats.rejected_consistency == 5
     assert {c.reason for c in det.candidates} == {"consistency"}
 
