@@ -43,7 +43,8 @@ estimate 1.1–1.7 m / 1.6–8° off, gate d² 23–87 > 16.27; benchmarks/resul
   radius, ranked by Mahalanobis distance under the marginal's xy block rather than by distance, so a return to
   the start that drift placed metres away is still tried (Belgioioso: 3.8 m / 5° at σ_xy 2.5 m).
 - *Pairwise recheck* (``recheck_sigma_scale``): a candidate that fails only gate 3 is *held* (reason ``"held"``)
-  when it passes the gate with ``Σ_k`` scaled by ``recheck_sigma_scale²``; once held candidates of more than
+  when it scores at least ``recheck_min_score`` and passes the gate with ``Σ_k`` scaled by
+  ``recheck_sigma_scale²``; once held candidates of more than
   ``recheck_support`` queries (within the last ``recheck_queries``) agree pairwise (:meth:`_recheck`), the group
   is accepted together. The pairwise test compares two short chains (old pass, recent drive), where the common
   drift cancels, so it holds a right group to centimetres while a wrong match has to be repeated at the same
@@ -152,6 +153,8 @@ class LoopClosureConfig:
     # agree with it and with each other to pair_xy_m / pair_theta_deg. The values were set before any run and
     # checked on Intel and Örebro (loop_closure_carmen.md, 2026-12-18 e)
     recheck_sigma_scale: float = 3.0
+    # a held candidate must score at least this (Örebro/harsh held 3 wrong corridor matches at 0.68-0.76)
+    recheck_min_score: float = 0.8
     # long-unclosed loops (0: off): when the marginal positional sigma of the query exceeds wide_sigma_m, up to
     # max_candidates · ceil(σ_xy / wide_sigma_m) candidates (at most max_wide_candidates) are tried, nearest first
     # by Mahalanobis distance under the marginal's xy block (where the drift most likely put the revisit)
@@ -183,6 +186,8 @@ class LoopClosureConfig:
         if self.wide_sigma_m < 0 or self.max_wide_candidates < self.max_candidates:
             raise ConfigError(f"loop_closure: wide_sigma_m >= 0 (0: off) and max_wide_candidates >= max_candidates "
                               f"required, got {self.wide_sigma_m}, {self.max_wide_candidates}")
+        if not 0.0 <= self.recheck_min_score <= 1.0:
+            raise ConfigError(f"loop_closure: recheck_min_score must be in [0, 1], got {self.recheck_min_score}")
         if self.recheck_support < 1 or self.recheck_queries < 1 or not (self.pair_xy_m > 0 and self.pair_theta_deg > 0):
             raise ConfigError("loop_closure: recheck_support >= 1, recheck_queries >= 1 and positive pair tolerances "
                               "required")
@@ -555,7 +560,8 @@ class LoopClosureDetector:
         elif not d2 <= cfg.max_mahalanobis2:
             reason = "consistency"
             self.stats.rejected_consistency += 1
-            if cfg.recheck_sigma_scale > 0 and not overlap < cfg.min_overlap and mahalanobis2(
+            if cfg.recheck_sigma_scale > 0 and m.score >= cfg.recheck_min_score and not overlap < cfg.min_overlap \
+                    and mahalanobis2(
                     guess, z, m.cov_xyt + cfg.recheck_sigma_scale**2 * cov_k) <= cfg.max_mahalanobis2:
                 reason = "held"  # counted as a consistency rejection until _recheck accepts it
         elif overlap < cfg.min_overlap:  # NaN (attach not OVERLAP) never rejects: min_overlap is 0 there

@@ -88,6 +88,19 @@ def test_held_right_closures_are_accepted_once_three_queries_agree():
     assert np.hypot(err[0], err[1]) < 0.02  # the loop is closed (0.33 m off without the closures)
 
 
+def test_a_held_candidate_needs_the_recheck_score():
+    b, truth = _drifted_ring()
+    cfg = LoopClosureConfig(min_scan_gap=5, min_search_radius_m=6.0, query_distance_m=0.0, max_candidates=1,
+                            recheck_min_score=0.96)  # the stand-in matcher scores 0.95
+    m = _TruthMatcher(truth)
+    det = LoopClosureDetector(cfg, m)
+    det.add_submap(SubmapRef(0, 0, 3, np.zeros((3, 2))), b.pose(0)[:2])
+    for k in range(70, 80, 2):
+        m.k = k
+        det.query(b, k, np.zeros((5, 2)))
+    assert {c.reason for c in det.candidates} == {"consistency"} and det.stats.accepted == 0
+
+
 def test_wrong_matches_of_different_offsets_are_never_accepted():
     rng = np.random.default_rng(3)
     wrong = {k: np.array([*rng.uniform(-0.8, 0.8, 2), np.deg2rad(rng.uniform(-3, 3))]) for k in range(70, 80, 2)}
@@ -99,6 +112,8 @@ def test_wrong_matches_of_different_offsets_are_never_accepted():
 def test_recheck_config_is_validated():
     with pytest.raises(ConfigError, match="recheck_sigma_scale"):
         LoopClosureConfig(recheck_sigma_scale=0.5)
+    with pytest.raises(ConfigError, match="recheck_min_score"):
+        LoopClosureConfig(recheck_min_score=1.5)
     with pytest.raises(ConfigError, match="recheck_support"):
         LoopClosureConfig(recheck_support=0)
 
