@@ -150,15 +150,16 @@ class LoopClosureConfig:
     # second chance for a candidate the consistency gate rejected (0: off; see "Long-unclosed loops" in the module
     # docstring): it is held when it passes the gate with the marginal Σ_k scaled by recheck_sigma_scale², and
     # accepted once recheck_support held candidates of other queries (within the last recheck_queries queries)
-    # agree with it and with each other to pair_xy_m / pair_theta_deg. The values were set before any run and
-    # checked on Intel and Örebro (loop_closure_carmen.md, 2026-12-18 e)
-    recheck_sigma_scale: float = 3.0
+    # agree with it and with each other to pair_xy_m / pair_theta_deg. Opt-in (3 with wide_sigma_m 1: Intel/harsh
+    # 0.070 -> 0.060 m, ACES/harsh 0.660 -> 0.112 m, but csail/harsh 0.161 -> 0.275 m; loop_closure_carmen.md,
+    # 2026-12-18 e)
+    recheck_sigma_scale: float = 0.0
     # a held candidate must score at least this (Örebro/harsh held 3 wrong corridor matches at 0.68-0.76)
     recheck_min_score: float = 0.8
     # long-unclosed loops (0: off): when the marginal positional sigma of the query exceeds wide_sigma_m, up to
     # max_candidates · ceil(σ_xy / wide_sigma_m) candidates (at most max_wide_candidates) are tried, nearest first
     # by Mahalanobis distance under the marginal's xy block (where the drift most likely put the revisit)
-    wide_sigma_m: float = 1.0
+    wide_sigma_m: float = 0.0
     max_wide_candidates: int = 6
     recheck_support: int = 2
     recheck_queries: int = 10

@@ -91,7 +91,7 @@ def test_held_right_closures_are_accepted_once_three_queries_agree():
 def test_a_held_candidate_needs_the_recheck_score():
     b, truth = _drifted_ring()
     cfg = LoopClosureConfig(min_scan_gap=5, min_search_radius_m=6.0, query_distance_m=0.0, max_candidates=1,
-                            recheck_min_score=0.96)  # the stand-in matcher scores 0.95
+                            recheck_sigma_scale=3.0, recheck_min_score=0.96)  # the stand-in matcher scores 0.95
     m = _TruthMatcher(truth)
     det = LoopClosureDetector(cfg, m)
     det.add_submap(SubmapRef(0, 0, 3, np.zeros((3, 2))), b.pose(0)[:2])

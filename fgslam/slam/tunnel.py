@@ -352,10 +352,8 @@ class TunnelSlamConfig:
     loop_closure: LoopClosureConfig = field(
         default_factory=lambda: LoopClosureConfig(
             max_distance_m=10.0, min_scan_gap=0, min_score=0.35, min_travel_m=4.0, final_gnc=False,
-            # the laser's member attachment, reach search, widened search and recheck were measured on the CARMEN
-            # logs only
+            # the laser's member attachment and reach search were measured on the CARMEN logs only
             attach=ClosureAttach.ANCHOR, search_submap_reach=ReachSearch.OFF,
-            wide_sigma_m=0.0, recheck_sigma_scale=0.0,
         )
     )
     # radar submap points carry no covariance here: sigma ~ range sigma plus azimuth error at ~10 m
