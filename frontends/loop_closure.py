@@ -34,6 +34,22 @@ A query (the current scan ``k`` with its points in the robot frame) is matched a
    re-optimises, and the check repeats until none is left above the threshold: one at a time, because one wrong
    closure bends the graph and raises the residuals of right ones near it.
 
+**Long-unclosed loops.** The marginal ``Σ_k`` grows with the drive since the last closure, but the local chain
+is over-confident against a heading bias (ACES, harsh odometry: right matches 0.02 m off the corrected poses, the
+estimate 1.1–1.7 m / 1.6–8° off, gate d² 23–87 > 16.27; benchmarks/results/loop_closure_carmen.md, 2026-12-18 e):
+
+- *Widened search* (``wide_sigma_m``): when the marginal's positional sigma exceeds it, the query tries up to
+  ``max_candidates · ceil(σ_xy / wide_sigma_m)`` (at most ``max_wide_candidates``) submaps within the same ``3σ``
+  radius, ranked by Mahalanobis distance under the marginal's xy block rather than by distance, so a return to
+  the start that drift placed metres away is still tried (Belgioioso: 3.8 m / 5° at σ_xy 2.5 m).
+- *Pairwise recheck* (``recheck_sigma_scale``): a candidate that fails only gate 3 is *held* (reason ``"held"``)
+  when it scores at least ``recheck_min_score`` and passes the gate with ``Σ_k`` scaled by
+  ``recheck_sigma_scale²``; once held candidates of more than
+  ``recheck_support`` queries (within the last ``recheck_queries``) agree pairwise (:meth:`_recheck`), the group
+  is accepted together. The pairwise test compares two short chains (old pass, recent drive), where the common
+  drift cancels, so it holds a right group to centimetres while a wrong match has to be repeated at the same
+  offset by several queries to get in; the verification (step 5) still follows.
+
 The module is GTSAM-free and knows nothing of lasers or radars: a pipeline registers submaps
 (:meth:`LoopClosureDetector.add_submap`) and calls :meth:`LoopClosureDetector.query`; any front-end whose scans are
 ``points_xy (N,2)`` in the robot frame (laser CARMEN pipeline, the tunnel radar ``shuttle`` variant) can reuse it.
@@ -131,6 +147,24 @@ class LoopClosureConfig:
     # a candidate whose attached member holds less than min_overlap of the query's points is rejected (0: off)
     overlap_radius_m: float = 0.1
     min_overlap: float = 0.0
+    # second chance for a candidate the consistency gate rejected (0: off; see "Long-unclosed loops" in the module
+    # docstring): it is held when it passes the gate with the marginal Σ_k scaled by recheck_sigma_scale², and
+    # accepted once recheck_support held candidates of other queries (within the last recheck_queries queries)
+    # agree with it and with each other to pair_xy_m / pair_theta_deg. Opt-in (3 with wide_sigma_m 1: Intel/harsh
+    # 0.070 -> 0.060 m, ACES/harsh 0.660 -> 0.112 m, but csail/harsh 0.161 -> 0.275 m; loop_closure_carmen.md,
+    # 2026-12-18 e)
+    recheck_sigma_scale: float = 0.0
+    # a held candidate must score at least this (Örebro/harsh held 3 wrong corridor matches at 0.68-0.76)
+    recheck_min_score: float = 0.8
+    # long-unclosed loops (0: off): when the marginal positional sigma of the query exceeds wide_sigma_m, up to
+    # max_candidates · ceil(σ_xy / wide_sigma_m) candidates (at most max_wide_candidates) are tried, nearest first
+    # by Mahalanobis distance under the marginal's xy block (where the drift most likely put the revisit)
+    wide_sigma_m: float = 0.0
+    max_wide_candidates: int = 6
+    recheck_support: int = 2
+    recheck_queries: int = 10
+    pair_xy_m: float = 0.2
+    pair_theta_deg: float = 2.0
 
     def __post_init__(self) -> None:
         if self.max_distance_m <= 0 or self.min_search_radius_m <= 0 or self.sigma_multiplier <= 0:
@@ -147,6 +181,17 @@ class LoopClosureConfig:
             raise ConfigError(f"loop_closure: overlap_radius_m must be > 0, got {self.overlap_radius_m}")
         if not 0.0 <= self.min_overlap <= 1.0:
             raise ConfigError(f"loop_closure: min_overlap must be in [0, 1], got {self.min_overlap}")
+        if not (self.recheck_sigma_scale == 0 or self.recheck_sigma_scale >= 1):
+            raise ConfigError(f"loop_closure: recheck_sigma_scale must be 0 (off) or >= 1, "
+                              f"got {self.recheck_sigma_scale}")
+        if self.wide_sigma_m < 0 or self.max_wide_candidates < self.max_candidates:
+            raise ConfigError(f"loop_closure: wide_sigma_m >= 0 (0: off) and max_wide_candidates >= max_candidates "
+                              f"required, got {self.wide_sigma_m}, {self.max_wide_candidates}")
+        if not 0.0 <= self.recheck_min_score <= 1.0:
+            raise ConfigError(f"loop_closure: recheck_min_score must be in [0, 1], got {self.recheck_min_score}")
+        if self.recheck_support < 1 or self.recheck_queries < 1 or not (self.pair_xy_m > 0 and self.pair_theta_deg > 0):
+            raise ConfigError("loop_closure: recheck_support >= 1, recheck_queries >= 1 and positive pair tolerances "
+                              "required")
         if self.min_overlap > 0 and self.attach is not ClosureAttach.OVERLAP:
             raise ConfigError("loop_closure: min_overlap > 0 needs attach: overlap (the overlap is measured on the "
                               "attached member)")
@@ -283,6 +328,8 @@ class LoopClosureStats:
     rejected_overlap: int = 0
     rejected_no_match: int = 0
     removed_verification: int = 0  # accepted first, taken back by verify() (no longer counted in ``accepted``)
+    wide_queries: int = 0  # queries with the widened candidate set (wide_sigma_m)
+    accepted_recheck: int = 0  # of ``accepted``: held after the consistency gate, accepted by pairwise agreement
     search_seconds: float = 0.0
     match_seconds: float = 0.0
     tree_rebuilds: int = 0
@@ -320,6 +367,7 @@ class LoopClosureDetector:
     _anchor_xy: dict[int, np.ndarray] = field(default_factory=dict)
     _last_query_xy: np.ndarray | None = None
     _point_trees: OrderedDict = field(default_factory=OrderedDict)  # submap id -> cKDTree over its points (LRU)
+    _held: list = field(default_factory=list)  # (query number, position in candidates) of held candidates
 
     def add_submap(self, submap: SubmapRef, anchor_xy: np.ndarray) -> None:
         """Register a finished submap whose anchor is currently estimated at ``anchor_xy (2,)``."""
@@ -334,12 +382,14 @@ class LoopClosureDetector:
         self._dirty = True
 
     def candidate_submaps(
-        self, k: int, position_xy: np.ndarray, radius: float, travelled: Callable[[int], float] | None = None
+        self, k: int, position_xy: np.ndarray, radius: float, travelled: Callable[[int], float] | None = None,
+        count: int = 0, cov_xy: np.ndarray | None = None,
     ) -> list[SubmapRef]:
         """Finished submaps within ``radius`` of ``position_xy`` (by anchor distance, or, per
         ``LoopClosureConfig.search_submap_reach``, anchor distance minus the submap's ``reach_m``), old enough for
         scan ``k`` (and, with ``min_travel_m`` and ``travelled(scan) -> metres along the path``, reached again after
-        a detour of at least ``min_travel_m``), nearest first, at most ``max_candidates``."""
+        a detour of at least ``min_travel_m``), nearest first, at most ``count`` (0: ``max_candidates``). With
+        ``cov_xy (2,2)`` the anchor-distance search ranks by Mahalanobis distance under it instead."""
         if not self.submaps:
             return []
         if self._dirty or self._tree is None:
@@ -356,19 +406,26 @@ class LoopClosureDetector:
             return []
         hits = np.asarray(hits)
         d_anchor = np.linalg.norm(self._tree.data[hits] - xy, axis=1)
+        count = count or self.config.max_candidates
         if mode is not ReachSearch.ALWAYS:
-            out = self._pick(k, hits, d_anchor, radius, travelled)
+            rank = None
+            if cov_xy is not None:
+                delta = self._tree.data[hits] - xy
+                rank = np.einsum("ni,ni->n", delta, np.linalg.solve(cov_xy, delta.T).T)
+            out = self._pick(k, hits, d_anchor, radius, travelled, count, rank)
             if out or mode is ReachSearch.OFF:
                 return out
-        return self._pick(k, hits, np.maximum(d_anchor - self._reach[hits], 0.0), radius, travelled)
+        return self._pick(k, hits, np.maximum(d_anchor - self._reach[hits], 0.0), radius, travelled, count)
 
     def _pick(self, k: int, hits: np.ndarray, d: np.ndarray, radius: float,
-              travelled: Callable[[int], float] | None) -> list[SubmapRef]:
-        """The submaps ``hits`` at distances ``d`` within ``radius``, old and far back enough, nearest first."""
+              travelled: Callable[[int], float] | None, count: int, rank: np.ndarray | None = None) -> list[SubmapRef]:
+        """The submaps ``hits`` at distances ``d`` within ``radius``, old and far back enough, nearest first (by
+        ``rank`` when given, else by ``d``), at most ``count``."""
         keep = d <= radius
         hits, d = hits[keep], d[keep]
+        rank = d if rank is None else rank[keep]
         out = []
-        order = np.argsort(d, kind="stable")
+        order = np.argsort(rank, kind="stable")
         for h, dist in zip(hits[order], d[order]):
             s = self.submaps[int(h)]
             far_back = (
@@ -378,7 +435,7 @@ class LoopClosureDetector:
             )
             if k - s.last >= self.config.min_scan_gap and far_back:
                 out.append(s)
-                if len(out) == self.config.max_candidates:
+                if len(out) == count:
                     break
         return out
 
@@ -403,7 +460,14 @@ class LoopClosureDetector:
         radius = float(np.clip(cfg.sigma_multiplier * sigma_xy, cfg.min_search_radius_m, cfg.max_distance_m))
         window_xy = min(radius, cfg.max_window_xy_m)
         window_t = float(np.clip(cfg.sigma_multiplier * sigma_t, np.deg2rad(cfg.min_window_theta_deg), np.pi))
-        cands = self.candidate_submaps(k, pose_k[:2], radius, travelled)
+        count, cov_xy = cfg.max_candidates, None
+        if cfg.wide_sigma_m > 0 and sigma_xy > cfg.wide_sigma_m:  # a long-unclosed loop: search where it drifted
+            count = min(cfg.max_wide_candidates, cfg.max_candidates * int(np.ceil(sigma_xy / cfg.wide_sigma_m)))
+            c, s_ = np.cos(pose_k[2]), np.sin(pose_k[2])
+            rot = np.array([[c, -s_], [s_, c]])
+            cov_xy = rot @ cov_k[:2, :2] @ rot.T  # the marginal is in the body frame, the anchors in the world's
+            self.stats.wide_queries += 1
+        cands = self.candidate_submaps(k, pose_k[:2], radius, travelled, count, cov_xy)
         self.stats.search_seconds += time.perf_counter() - t0
         tried = []
         for s in cands:
@@ -413,8 +477,55 @@ class LoopClosureDetector:
             m = self.matcher(s, points_xy, guess, window_xy, window_t)
             self.stats.match_seconds += time.perf_counter() - t1
             tried.append(self._judge(backend, k, s, cov_k, m, points_xy))
+        start = len(self.candidates)
         self.candidates.extend(tried)
+        if cfg.recheck_sigma_scale > 0:
+            n = self.stats.queries
+            self._held = [h for h in self._held if n - h[0] < cfg.recheck_queries]
+            self._held += [(n, start + i) for i, c in enumerate(tried) if c.reason == "held"]
+            if any(c.reason == "held" for c in tried):
+                self._recheck(backend)
         return tried
+
+    def _recheck(self, backend: Backend) -> None:
+        """Accept the newest held candidates that ``recheck_support`` held candidates of other queries agree with
+        pairwise (and the group with them): two closures ``a``, ``b`` agree when the query-to-query motion they imply,
+        ``z_a⁻¹ · (x_key_a⁻¹ x_key_b) · z_b``, matches the estimate's ``x_query_a⁻¹ x_query_b`` within
+        ``pair_xy_m`` / ``pair_theta_deg``. Both sides are short chains (the old pass, the recent drive), so the
+        common drift that made the gate reject them cancels; a single wrong match does not, and neither do
+        wrong matches of different offsets."""
+        cfg = self.config
+        cands = [self.candidates[i] for _, i in self._held]
+        if len({c.query for c in cands}) <= cfg.recheck_support:
+            return
+        x = {key: backend.pose(key) for c in cands for key in (c.query, c.anchor)}
+
+        def agree(a: LoopCandidate, b: LoopCandidate) -> bool:
+            if a.query == b.query:
+                return False
+            implied = se2.compose(se2.between(a.measured_xyt, se2.between(x[a.anchor], x[b.anchor])), b.measured_xyt)
+            e = se2.between(se2.between(x[a.query], x[b.query]), implied)
+            return bool(np.hypot(e[0], e[1]) <= cfg.pair_xy_m and abs(e[2]) <= np.deg2rad(cfg.pair_theta_deg))
+
+        newest = max(c.query for c in cands)
+        for n, c in enumerate(cands):
+            if c.query != newest:
+                continue
+            group = [n]  # greedy clique: every member agrees with every other
+            for m in range(len(cands)):
+                if m != n and all(agree(cands[m], cands[g]) for g in group):
+                    group.append(m)
+            if len({cands[g].query for g in group}) > cfg.recheck_support:
+                for g in group:
+                    pos = self._held[g][1]
+                    h = self.candidates[pos]
+                    fid = backend.add_loop_closure(h.anchor, h.query, h.measured_xyt, h.cov_xyt, robust=cfg.robust)
+                    self.candidates[pos] = dataclasses.replace(h, accepted=True, reason="accepted", factor_id=fid)
+                    self.stats.accepted += 1
+                    self.stats.accepted_recheck += 1
+                    self.stats.rejected_consistency -= 1
+                self._held = []
+                return
 
     def _judge(
         self, backend: Backend, k: int, s: SubmapRef, cov_k: np.ndarray, m: GlobalMatch | None, points_xy: np.ndarray
@@ -450,6 +561,10 @@ class LoopClosureDetector:
         elif not d2 <= cfg.max_mahalanobis2:
             reason = "consistency"
             self.stats.rejected_consistency += 1
+            if cfg.recheck_sigma_scale > 0 and m.score >= cfg.recheck_min_score and not overlap < cfg.min_overlap \
+                    and mahalanobis2(
+                    guess, z, m.cov_xyt + cfg.recheck_sigma_scale**2 * cov_k) <= cfg.max_mahalanobis2:
+                reason = "held"  # counted as a consistency rejection until _recheck accepts it
         elif overlap < cfg.min_overlap:  # NaN (attach not OVERLAP) never rejects: min_overlap is 0 there
             reason = "overlap"
             self.stats.rejected_overlap += 1
@@ -633,8 +748,9 @@ class KeyframeLoopCloser:
                 sid = len(self.detector.submaps)
                 self.detector.add_submap(SubmapRef(sid, anchor, int(k), merged), a[:2])
             self._buffer = []
+        before = self.detector.stats.accepted  # a held candidate of an earlier query may be accepted now too
         tried = self.detector.query(backend, int(k), pts) if len(pts) >= 2 else []
-        if any(c.accepted for c in tried):
+        if self.detector.stats.accepted > before:
             backend.update()
             self.detector.refresh(backend.pose)
         return tried
