@@ -326,6 +326,8 @@ def test_meta_cut_before_counts_warns_and_old_logs_still_read(tmp_path, seeds):
     ("max_range: 70.0", "max_range: 0", "must be > 0"),
     ("range_sigma: 0.1", "range_sigma: -0.1", "must be > 0"),
     ("fov_deg: 120.0", "fov_deg: 400", "at most 360"),
+    ("fov_deg: 120.0", "fov_deg:", "sensor.fov_deg' is empty"),  # found by the fuzz test: was a TypeError
+    ("rate_hz: 17.0", "rate_hz: null", "sensor.rate_hz' is empty"),
 ])
 def test_sensor_fields_are_typed(tmp_path, seeds, old, new, match):
     d = _copy(seeds["radar"], tmp_path)

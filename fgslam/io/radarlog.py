@@ -379,6 +379,10 @@ def _read_meta(directory: Path) -> dict:
 
 def _check_sensor(sensor: dict, source: object) -> None:
     """Types and ranges of the known ``sensor:`` keys (others are kept as they are)."""
+    for key in ("rate_hz", "range_sigma", "max_range", "fov_deg", "azimuth_sigma_deg", "range_limits_deg"):
+        # an empty value (``fov_deg:`` with nothing after it, e.g. a cut file) is refused, not read as the default
+        if key in sensor and sensor[key] is None:
+            raise InputError(f"field 'sensor.{key}' is empty (null); give a value or leave the key out", path=source)
     if "model" in sensor and not isinstance(sensor["model"], (str, type(None))):
         raise InputError(f"field 'sensor.model' must be a string, got {sensor['model']!r}", path=source)
     if "mount" in sensor and sensor["mount"] is not None:
