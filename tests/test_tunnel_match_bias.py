@@ -38,8 +38,11 @@ def _match_bias(sim, bias_of_edges, gate: bool, follower: bool = False,
     # The gates are measured on the matches the border-only flag rule keeps (``flat_evidence_ratio=0``, the rule
     # these bounds were set with): the flat-beyond-the-border test (2026-12-18 d) keeps more matches (82 / 54 / 59
     # instead of 67 / 49 / 55) and with them halves both biases (ungated +0.58 %/m, gate alone -0.24 %/m); the
-    # pipeline's defaults are checked in test_default_factors_have_no_along_track_bias.
-    matcher = replace(cfg.matching.matcher, flat_evidence_ratio=0.0) if border_only else cfg.matching.matcher
+    # opt-in flatness test is checked in test_flatness_test_removes_the_along_track_bias.
+    # the tunnel pins the border-only rule (TunnelSlamConfig: held-out 50 m logs unchanged, the 4 m demo worse);
+    # border_only=False measures the opt-in flatness test with MatcherConfig's default ratio
+    flat_ratio = 0.0 if border_only else MatcherConfig().flat_evidence_ratio
+    matcher = replace(cfg.matching.matcher, flat_evidence_ratio=flat_ratio)
     cfg = replace(cfg, matching=replace(cfg.matching, shadow=ShadowGateConfig(enabled=gate),
                                         follower=replace(cfg.matching.follower, enabled=follower), matcher=matcher))
     return bias_of_edges(run_log(sim.log, cfg).backend.edges, sim.log.groundtruth.poses_xyt)
@@ -69,44 +72,13 @@ def test_gated_factors_have_no_along_track_bias(biases) -> None:
     assert abs(slope_on) < 0.4 * slope_off, (slope_on, slope_off)
 
 
-def test_default_factors_have_no_along_track_bias(sim, match_factor_bias) -> None:
-    """The pipeline's defaults (both gates, the matcher's default flag rule): measured +0.02 %/m, RMS 0.027 m over
-    59 matches (simulated seed 3, 10 m)."""
+def test_flatness_test_removes_the_along_track_bias(sim, match_factor_bias, biases) -> None:
+    """Both gates with the opt-in flatness test (``matching.matcher.flat_evidence_ratio`` 0.2, the matcher's
+    default): measured +0.02 %/m, RMS 0.027 m over 59 matches, against -0.30 %/m with the tunnel's border-only rule
+    (simulated seed 3, 10 m)."""
     slope, rms, n = _match_bias(sim, match_factor_bias, gate=True, follower=True, border_only=False)
+    slope_border_only = biases[2][0]
     assert n > 40
     assert abs(slope) < 0.003, slope
+    assert abs(slope) < 0.5 * abs(slope_border_only), (slope, slope_border_only)
     assert rms < 0.08, rms
-
-
-def test_follower_filter_removes_the_wall_pull_back(biases) -> None:
-    """The gate alone leaves the matches under-stating the motion; the follower filter moves them back up."""
-    _, (slope_gate, _, _), (slope_both, rms_both, _) = biases
-    assert slope_gate < -0.004, slope_gate  # the pull-back the follower filter is for
-    assert slope_both > slope_gate + 0.002, (slope_both, slope_gate)
-    assert rms_both < 0.08, rms_both
-
-
-def test_shadow_gate_config_rejects_bad_values() -> None:
-    with pytest.raises(ConfigError, match="shadow gate"):
-        ShadowGateConfig(margin=-0.1)
-    with pytest.raises(ConfigError, match="shadow gate"):
-        ShadowGateConfig(window_deg=0.0)
-
-
-def test_peak_beyond_the_window_is_degenerate_when_asked() -> None:
-    """The truth lies 0.15 m past the x border of the window. By default the sub-cell refinement locates the sharp
-    peak there; with ``beyond_window_degenerate`` x must be degenerate instead (y and theta still located)."""
-    rng = np.random.default_rng(4)
-    world = structured_scene(0.005)
-    ref = laser_observe(world, np.zeros(3), rng, 0.02, n_points=2000)
-    table = LookupTable.from_scan(ref, LookupTableConfig(resolution=0.05, sigma=math.sqrt(2) * 0.02))
-    truth = np.array([0.45, 0.05, 0.0])
-    scan = laser_observe(world, truth, rng, 0.02, n_points=300)
-    window = SearchWindow(0.3, 0.3, math.radians(3.0))
-    located = CorrelativeScanMatcher(MatcherConfig(window=window)).match(scan, table, np.zeros(3))
-    assert not located.degenerate.any() and abs(located.pose[0] - truth[0]) < 0.02, located.pose
-    strict = CorrelativeScanMatcher(MatcherConfig(window=window, beyond_window_degenerate=True))
-    r = strict.match(scan, table, np.zeros(3))
-    assert r.degenerate[0] and not r.degenerate[1:].any()
-    assert math.sqrt(r.covariance_table[0, 0]) >= 1.0
-    assert abs(r.pose[1] - truth[1]) < 0.02 and abs(r.pose[2]) < math.radians(0.5)

@@ -632,7 +632,10 @@ class ScannerSlam:
         sc = self.config.slam
         self._matcher = CorrelativeScanMatcher(
             MatcherConfig(window=SearchWindow(sc.window_xy, sc.window_xy, np.radians(sc.window_theta_deg)),
-                          temperature=sc.temperature, self_calibrate=sc.matcher_self_calibrate)
+                          temperature=sc.temperature, self_calibrate=sc.matcher_self_calibrate,
+                          # the border-only flag rule the scanner SLAM's acceptance was measured with (the flatness
+                          # test beyond the border was measured on the matcher bench, the tunnel and CARMEN only)
+                          flat_evidence_ratio=0.0)
         )
         self._table_cfg = LookupTableConfig(resolution=sc.table_resolution, sigma=sc.table_sigma)
 

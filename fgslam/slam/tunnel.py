@@ -246,6 +246,10 @@ class MatchingConfig:
             # 0, 50 m, with two long baselines per keyframe: 27 of the 30 non-degenerate matches at 5–20 m had it,
             # 0.2–0.7 m off along the track; scan-to-submap alone: about one such outlier per run)
             beyond_window_degenerate=True,
+            # the border-only flag rule: the flatness test beyond the border (MatcherConfig's default) left the
+            # held-out 50 m logs where they were (9 logs, mean 0.082 -> 0.080 m, 4 worse) and made the 4 m demo
+            # worse than odometry (ATE 0.021 -> 0.048 m vs 0.036), simulated, benchmarks/results/tunnel_drift.md 9
+            flat_evidence_ratio=0.0,
         )
     )
     submap: SubmapConfig = field(
