@@ -923,13 +923,7 @@ def _refine(prob: _Problem, best: np.ndarray, mean: np.ndarray, cov: np.ndarray,
 
 def _bilinear_scores(prob: _Problem, offsets: np.ndarray) -> np.ndarray:
     """``s`` at poses ``prior + offsets (M,3)`` with bilinear interpolation of the padded table."""
-    th = prob.prior[2] + offsets[:, 2]
-    v = np.empty((len(offsets), len(prob.points_xy)))
-    _kernels().bilinear(prob.levels[0], prob.prior[0] + offsets[:, 0], prob.prior[1] + offsets[:, 1], np.cos(th),
-                        np.sin(th), np.ascontiguousarray(prob.points_xy[:, 0]),
-                        np.ascontiguousarray(prob.points_xy[:, 1]), float(prob.origin[0]), float(prob.origin[1]),
-                        float(prob.resolution), float(prob.pad), int(prob.row), int(prob.height), v)
-    return v @ prob.weights
+    return _point_scores(prob, offsets) @ prob.weights
 
 
 _CLUSTER = 1.0  # m; scan patches whose residuals may err together (the sandwich covariance's clusters)
@@ -1071,8 +1065,8 @@ _PROBE = np.stack(np.meshgrid(*(np.arange(-1, 2),) * 3, indexing="ij"), -1).resh
 
 
 def _point_scores(prob: _Problem, offsets: np.ndarray) -> np.ndarray:
-    """Per-point bilinear log-likelihoods ``(M, n)`` at poses ``prior + offsets (M,3)`` (``_bilinear_scores``
-    before the weighted sum)."""
+    """Per-point bilinear log-likelihoods ``(M, n)`` at poses ``prior + offsets (M,3)`` (``_bilinear_scores`` is
+    their weighted sum)."""
     th = prob.prior[2] + offsets[:, 2]
     v = np.empty((len(offsets), len(prob.points_xy)))
     _kernels().bilinear(prob.levels[0], prob.prior[0] + offsets[:, 0], prob.prior[1] + offsets[:, 1], np.cos(th),

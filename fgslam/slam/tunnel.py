@@ -499,6 +499,13 @@ def _wrap1(angle: float) -> float:
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
+def _between1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a⁻¹ ⊕ b`` for two single poses."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return np.array([c * dx + s * dy, -s * dx + c * dy, _wrap1(b[2] - a[2])])
+
+
 def _compose1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a ⊕ b`` for two single poses (the per-scan answer; ``se2.compose`` validates arrays, too slow per call)."""
     c, s = math.cos(a[2]), math.sin(a[2])
