@@ -140,7 +140,11 @@ class LaserSlamConfig:
     # Intel (0.048 -> 0.047 m) but worsens the held-out ACES log (0.081 -> 0.098 m; first 300 scans 0.177 -> 0.361 m),
     # benchmarks/results/csm_calibration.md 2026-12-18 d
     matcher: MatcherConfig = field(default_factory=lambda: MatcherConfig(flat_evidence_ratio=0.0))
-    loop_closure: LoopClosureConfig = field(default_factory=LoopClosureConfig)
+    # the pairwise recheck of strong closures the consistency gate refused (recheck_sigma_scale 3): on all 11 CARMEN
+    # logs run, both noise families, never worse and 0 wrong (Intel/harsh 0.070 -> 0.058 m, ACES/harsh 0.660 ->
+    # 0.112 m, fhw 0.217 -> 0.208 m); the widened search (wide_sigma_m) stays off: CSAIL/harsh 0.161 -> 0.275 m
+    # (benchmarks/results/loop_closure_carmen.md, 2026-12-18 f)
+    loop_closure: LoopClosureConfig = field(default_factory=lambda: LoopClosureConfig(recheck_sigma_scale=3.0))
     loop_matcher: CsmLoopMatcherConfig = field(default_factory=CsmLoopMatcherConfig)
     # QR: corridor logs (infinite-corridor) make CHOLESKY throw "indeterminate linear system" in iSAM2
     backend: BackendConfig = field(default_factory=lambda: BackendConfig(relinearize_threshold=0.01, factorization="QR"))
