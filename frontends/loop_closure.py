@@ -150,9 +150,9 @@ class LoopClosureConfig:
     # second chance for a candidate the consistency gate rejected (0: off; see "Long-unclosed loops" in the module
     # docstring): it is held when it passes the gate with the marginal Σ_k scaled by recheck_sigma_scale², and
     # accepted once recheck_support held candidates of other queries (within the last recheck_queries queries)
-    # agree with it and with each other to pair_xy_m / pair_theta_deg. Opt-in (3 with wide_sigma_m 1: Intel/harsh
-    # 0.070 -> 0.060 m, ACES/harsh 0.660 -> 0.112 m, but csail/harsh 0.161 -> 0.275 m; loop_closure_carmen.md,
-    # 2026-12-18 e)
+    # agree with it and with each other to pair_xy_m / pair_theta_deg. Off here; the laser sets 3
+    # (LaserSlamConfig: never worse on 22 CARMEN rows, ACES/harsh 0.660 -> 0.112 m; loop_closure_carmen.md,
+    # 2026-12-18 f); the tunnel's closures keep it off (not measured there)
     recheck_sigma_scale: float = 0.0
     # a held candidate must score at least this (Örebro/harsh held 3 wrong corridor matches at 0.68-0.76)
     recheck_min_score: float = 0.8
@@ -463,8 +463,7 @@ class LoopClosureDetector:
         count, cov_xy = cfg.max_candidates, None
         if cfg.wide_sigma_m > 0 and sigma_xy > cfg.wide_sigma_m:  # a long-unclosed loop: search where it drifted
             count = min(cfg.max_wide_candidates, cfg.max_candidates * int(np.ceil(sigma_xy / cfg.wide_sigma_m)))
-            c, s_ = np.cos(pose_k[2]), np.sin(pose_k[2])
-            rot = np.array([[c, -s_], [s_, c]])
+            rot = se2.rotation(pose_k[2])
             cov_xy = rot @ cov_k[:2, :2] @ rot.T  # the marginal is in the body frame, the anchors in the world's
             self.stats.wide_queries += 1
         cands = self.candidate_submaps(k, pose_k[:2], radius, travelled, count, cov_xy)
