@@ -29,6 +29,32 @@ def shared_data() -> Path:
     return SHARED_DATA
 
 
+@pytest.fixture
+def scanner_on_true_poses():
+    """Factory ``(family, seed, max_poses, cfg) -> (slam, log, known_poses_xyt, spec)``: a ``ScannerSlam`` fed every
+    revolution of a simulated scanner-family log (one scan per pose) at its true poses, SLAM off (``cfg``'s other
+    settings kept), and the grid spec of its calibrated-ASR points."""
+    import dataclasses
+
+    from fgslam.drivers.hallway import HallwayRunConfig, revolutions
+    from fgslam.slam.scanners import ScannerSlam, Technique, grid_spec_from_points, to_world
+    from frontends.scanners.radar import FmcwRadarModel
+    from frontends.sim.hallway import simulate_family_log
+
+    def build(family: str, seed: int, max_poses: int, cfg: HallwayRunConfig | None = None):
+        log = simulate_family_log(family, seed, max_poses=max_poses, scans_per_pose=1)
+        cfg = cfg or HallwayRunConfig()
+        cfg = dataclasses.replace(cfg, slam=dataclasses.replace(cfg.slam, enabled=False))
+        slam = ScannerSlam(cfg, FmcwRadarModel.from_mapping(log.sensor, source=log.source), log.scanner)
+        for rev, _, gt in revolutions(log):
+            slam.add_revolution(rev, None, gt)
+        known = log.groundtruth.poses_xyt
+        tp = slam.points(Technique.ASR_CALIBRATED)
+        return slam, log, known, grid_spec_from_points(to_world(known[tp.pose], tp.points_xy), known, cfg.map)
+
+    return build
+
+
 def _rail_recovery_rms(rail, truth_xyt: np.ndarray, odometry_xyt: np.ndarray, odometry_sigma: np.ndarray):
     """Batch-optimise a chain of ``odometry_xyt (N-1,3)`` increments (start fixed at ``truth_xyt[0]``) without and with
     a rail prior on every pose; RMS of the rail residual's error against the truth for each:

@@ -85,22 +85,13 @@ def test_occluder_filter_raises_f1_on_a_small_held_out_hallway_against_mains_map
     assert after["lateration"]["occupied_cells"] < before["lateration"]["occupied_cells"]
 
 
-def test_calibrated_asr_occluder_follows_the_asr_zero_multipath_share():
+def test_calibrated_asr_occluder_follows_the_asr_zero_multipath_share(scanner_on_true_poses):
     """The automatic switch (map.occluder_auto_share): the calibrated-ASR map equals the forced-on map when the
     ASR≈0 occluder share reaches the threshold and the never-on map otherwise (simulated held-out seed 101, 5 poses)."""
-    from fgslam.drivers.hallway import revolutions
-    from fgslam.slam.scanners import ScannerSlam, Technique, grid_spec_from_points, to_world
-    from frontends.scanners.radar import FmcwRadarModel
+    from fgslam.slam.scanners import Technique
 
-    log = simulate_family_log("hallway_1.5m_studs_frames", 101, max_poses=5, scans_per_pose=1)
-    cfg = HallwayRunConfig()
-    cfg = dataclasses.replace(cfg, slam=dataclasses.replace(cfg.slam, enabled=False))
-    slam = ScannerSlam(cfg, FmcwRadarModel.from_mapping(log.sensor, source=log.source), log.scanner)
-    for rev, _, gt in revolutions(log):
-        slam.add_revolution(rev, None, gt)
-    known = log.groundtruth.poses_xyt
-    tp = slam.points(Technique.ASR_CALIBRATED)
-    spec = grid_spec_from_points(to_world(known[tp.pose], tp.points_xy), known, cfg.map)
+    slam, _, known, spec = scanner_on_true_poses("hallway_1.5m_studs_frames", 101, 5)
+    cfg = slam.config
     share = slam.multipath_share(known, spec)
     assert 0.0 < share < 1.0
     grids = {}

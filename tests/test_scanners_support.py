@@ -71,26 +71,16 @@ def test_support_occluder_bad_inputs():
             ScannerMapConfig(**bad)
 
 
-def test_calibrated_asr_support_occluder_follows_the_ghost_share():
+def test_calibrated_asr_support_occluder_follows_the_ghost_share(scanner_on_true_poses):
     """The opt-in automatic switch (map.support_auto, support_auto_share): the calibrated-ASR map equals the forced-on
     map when the ASR≈0 ghost share reaches the threshold and the switched-off map otherwise (the default is off);
     forcing it on removes points only
     (simulated held-out seed 101 of the 1.5 m hallway, 5 poses, 1 revolution each)."""
-    from fgslam.drivers.hallway import HallwayRunConfig, revolutions
-    from fgslam.slam.scanners import ScannerSlam, Technique, grid_spec_from_points, to_world
+    from fgslam.slam.scanners import Technique
     from frontends.scanners.evaluate import map_quality
-    from frontends.scanners.radar import FmcwRadarModel
-    from frontends.sim.hallway import simulate_family_log
 
-    log = simulate_family_log("hallway_1.5m_studs_frames", 101, max_poses=5, scans_per_pose=1)
-    cfg = HallwayRunConfig()
-    cfg = dataclasses.replace(cfg, slam=dataclasses.replace(cfg.slam, enabled=False))
-    slam = ScannerSlam(cfg, FmcwRadarModel.from_mapping(log.sensor, source=log.source), log.scanner)
-    for rev, _, gt in revolutions(log):
-        slam.add_revolution(rev, None, gt)
-    known = log.groundtruth.poses_xyt
-    tp = slam.points(Technique.ASR_CALIBRATED)
-    spec = grid_spec_from_points(to_world(known[tp.pose], tp.points_xy), known, cfg.map)
+    slam, log, known, spec = scanner_on_true_poses("hallway_1.5m_studs_frames", 101, 5)
+    cfg = slam.config
     share = slam.ghost_share(known, spec)
     assert 0.0 < share < 1.0
     grids, f1 = {}, {}
@@ -111,26 +101,19 @@ def test_calibrated_asr_support_occluder_follows_the_ghost_share():
     assert f1["on"]["precision"] > f1["off"]["precision"]
 
 
-def test_calibrated_asr_map_uses_its_own_occupied_band():
+def test_calibrated_asr_map_uses_its_own_occupied_band(scanner_on_true_poses):
     """map.asr_calibrated_thickness reaches the calibrated-ASR map only: with 0.2 m (main's band) its grid equals the
     one built with the shared inverse sensor model, the 0.1 m default marks fewer occupied cells, and the other
     techniques do not change (simulated held-out seed 101 of the 1.5 m hallway, 3 poses, 1 revolution each)."""
-    from fgslam.drivers.hallway import HallwayRunConfig, revolutions
-    from fgslam.slam.scanners import ScannerSlam, Technique, _beam_grid, to_world, grid_spec_from_points
-    from frontends.scanners.radar import FmcwRadarModel
-    from frontends.sim.hallway import simulate_family_log
+    from fgslam.drivers.hallway import HallwayRunConfig
+    from fgslam.slam.scanners import Technique, _beam_grid, to_world
 
-    log = simulate_family_log("hallway_1.5m_studs_frames", 101, max_poses=3, scans_per_pose=1)
     cfg = HallwayRunConfig()
     # the calibrated-ASR occluder never on, so nothing filters the points between them and the beams here
-    cfg = dataclasses.replace(cfg, slam=dataclasses.replace(cfg.slam, enabled=False),
-                              map=dataclasses.replace(cfg.map, occluder_auto_share=1.0))
-    slam = ScannerSlam(cfg, FmcwRadarModel.from_mapping(log.sensor, source=log.source), log.scanner)
-    for rev, _, gt in revolutions(log):
-        slam.add_revolution(rev, None, gt)
-    known = log.groundtruth.poses_xyt
+    cfg = dataclasses.replace(cfg, map=dataclasses.replace(cfg.map, occluder_auto_share=1.0))
+    slam, _, known, spec = scanner_on_true_poses("hallway_1.5m_studs_frames", 101, 3, cfg)
+    cfg = slam.config
     tp = slam.points(Technique.ASR_CALIBRATED)
-    spec = grid_spec_from_points(to_world(known[tp.pose], tp.points_xy), known, cfg.map)
     thin = slam.map(Technique.ASR_CALIBRATED, known, spec)[1]
     lat = slam.map(Technique.LATERATION, known, spec)[1]
     slam.config = dataclasses.replace(cfg, map=dataclasses.replace(cfg.map, asr_calibrated_thickness=0.2))
