@@ -52,7 +52,7 @@ def wrap(mod, name, label):
         finally:
             ph[label] = ph.get(label, 0.0) + T() - t
     setattr(mod, name, g)
-wrap(run_radar, "read_radar_log", "read log")
+wrap(run_radar, "open_radar_log", "read log")
 wrap(run_radar, "run_log", "pipeline")
 wrap(run_radar, "write_radar_outputs", "outputs")
 wrap(drv, "map_images", "grids")

@@ -18,9 +18,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from fgslam import se2
+from fgslam._kdtree import cKDTree
 from fgslam.errors import ConfigError, InputError
 from frontends.scan import Scan
 

@@ -65,9 +65,9 @@ from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from fgslam import se2
+from fgslam._kdtree import cKDTree
 from fgslam.backend import Backend
 from fgslam.errors import ConfigError, InputError
 from fgslam.types import Robust, RobustKernel

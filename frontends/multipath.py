@@ -43,9 +43,9 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from fgslam import se2
+from fgslam._kdtree import cKDTree
 from fgslam.errors import ConfigError, InputError
 from fgslam.grid import GridSpec
 from fgslam.types import Rail

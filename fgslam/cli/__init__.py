@@ -17,6 +17,7 @@ import sys
 import threading
 import warnings
 
+from fgslam.cli._lean import lean_process
 from fgslam.errors import FgslamError, FgslamWarning
 
 # sub-command -> (module, one-line help), in --help order; the help is repeated here so that listing the commands
@@ -95,10 +96,13 @@ def _terminate(signum, frame):
 
 
 def main(argv: list[str] | None = None) -> int:
+    own_process = argv is None  # the command line of this process (fgslam ... / python -m fgslam ...)
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = _debug_requested(argv)
     argv = [a for a in argv if a != "--debug"]  # accepted anywhere on the line
     command = _command_of(argv)
+    if own_process:
+        lean_process(command)
     parser = build_parser(command)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

@@ -11,8 +11,11 @@ from fgslam.errors import ConfigError
 from fgslam.io.radarlog import open_radar_log
 from fgslam.outputs import prepare_output_dir
 from fgslam.drivers.tunnel import run_log, run_revised_cli, write_radar_outputs
-from fgslam.slam.multipath import Frontend
 from fgslam.slam.tunnel import FrontendKind, TunnelSlamConfig
+
+# the ``--frontend`` values that run the multipath revision loop (``fgslam.slam.multipath.Frontend`` but ``csm``),
+# spelled out so that any other run does not import the revision's modules (tests/test_cmd_imports.py checks them)
+REVISION_FRONTENDS = frozenset({"htmr-csm", "stmr-csm", "stmr-csm-doppler"})
 
 
 def config_from_args(args: argparse.Namespace) -> TunnelSlamConfig:
@@ -35,7 +38,7 @@ def config_from_args(args: argparse.Namespace) -> TunnelSlamConfig:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.frontend in {f.value for f in Frontend} - {Frontend.CSM.value}:  # the multipath revision loop
+    if args.frontend in REVISION_FRONTENDS:
         return run_revised_cli(args)
     cfg = config_from_args(args)
     # a bad log fails before anything is created; its detections stay on disk (memory bounded on long runs)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -21,11 +22,12 @@ from fgslam.grid import GridSpec, LogOddsGrid, MapImages, write_map_png, write_m
 from fgslam.io.radarlog import RadarLog, RadarLogFile, write_detection_blocks, write_detections_csv
 from fgslam.io.tum import write_tum_trajectory_file
 from fgslam.outputs import prepare_output_dir, write_json
-from fgslam.slam.multipath import Frontend, MultipathRunConfig, RevisedResult, doppler_available, run_revised
 from fgslam.slam.tunnel import (MapConfig, TunnelRunResult, TunnelSlamConfig, _all_true, detection_map_images,
                                 detection_maps, detection_points_world, replay_log)
 from fgslam.types import Rail, Trajectory
-from frontends.multipath import point_statistics
+
+if TYPE_CHECKING:  # the revision's modules load only when a revision runs (not for --frontend csm)
+    from fgslam.slam.multipath import Frontend, MultipathRunConfig, RevisedResult
 
 __all__ = [
     "run_log",
@@ -198,6 +200,8 @@ def write_revised_outputs(out, log: RadarLog, result: RevisedResult, config: Mul
                           force: bool = False) -> dict:
     """The pipeline's outputs (fgslam/docs/formats.md, "Outputs of a run") with the revision's columns in detections.csv and its statistics in
     report.json; config.yaml holds the whole :class:`MultipathRunConfig`."""
+    from frontends.multipath import point_statistics
+
     extra = {
         "revision": {
             "frontend": frontend.value,
@@ -227,6 +231,7 @@ def run_revised_cli(args) -> int:
     """``fgslam run LOG --frontend htmr-csm|stmr-csm|stmr-csm-doppler`` (called by ``fgslam.cli.run_radar``)."""
     from fgslam.config import from_dict, load_yaml
     from fgslam.io.radarlog import read_radar_log
+    from fgslam.slam.multipath import Frontend, MultipathRunConfig, doppler_available, run_revised
 
     name = args.frontend or Frontend.STMR_CSM.value
     try:

@@ -1,0 +1,49 @@
+"""scipy's ``cKDTree`` without the rest of ``scipy.spatial``.
+
+``from scipy.spatial import cKDTree`` runs ``scipy/spatial/__init__.py``, which also imports Qhull (and with it
+``scipy.linalg``), ``scipy.spatial.distance`` (``scipy.special``) and ``scipy.spatial.transform``: about 0.2 s of
+CPU per ``fgslam run`` that only ever builds and queries k-d trees (benchmarks/results/speed_cmd.md). Here the
+compiled module ``scipy.spatial._ckdtree`` is loaded by itself, under its own name, so the class is the very one
+``scipy.spatial.cKDTree`` names (a later ``import scipy.spatial`` finds the module in ``sys.modules`` and reuses it;
+tests/test_cmd_imports.py checks both orders). When ``scipy.spatial`` is already imported, or the compiled module
+is not where scipy keeps it, the plain import is used.
+"""
+
+from __future__ import annotations
+
+import importlib.machinery
+import importlib.util
+import os
+import sys
+
+__all__ = ["cKDTree"]
+
+_NAME = "scipy.spatial._ckdtree"
+
+
+def _load():
+    if _NAME in sys.modules:
+        return sys.modules[_NAME].cKDTree
+    if "scipy.spatial" in sys.modules:
+        from scipy.spatial import cKDTree
+
+        return cKDTree
+    import scipy
+
+    found = importlib.machinery.PathFinder.find_spec("_ckdtree", [os.path.join(p, "spatial") for p in scipy.__path__])
+    if found is None or not isinstance(found.loader, importlib.machinery.ExtensionFileLoader):
+        from scipy.spatial import cKDTree
+
+        return cKDTree
+    spec = importlib.util.spec_from_file_location(_NAME, found.origin)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[_NAME] = module
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        del sys.modules[_NAME]
+        raise
+    return module.cKDTree
+
+
+cKDTree = _load()

@@ -1,0 +1,65 @@
+"""What ``fgslam run`` keeps out of its own process: optional modules that numba and numpy import eagerly and a run
+never uses (about 0.1-0.2 s of CPU per command; benchmarks/results/speed_cmd.md).
+
+Applied only when the process is the command itself (``fgslam ...`` / ``python -m fgslam ...``: ``main()`` called
+without ``argv``), never when ``fgslam.cli.main([...])`` is called from another program or a test, and never to a
+module that is already imported:
+
+- ``cffi``: numba's typing of cffi functions (``numba.core.typing.cffi_utils``) builds a pycparser C parser at the
+  first compiled call; fgslam's kernels call no cffi function. Hidden, numba runs without cffi support.
+- ``charset_normalizer``: imported by ``numpy.f2py.crackfortran`` (which scipy's array-API shim pulls in by listing
+  numpy's submodules) to guess the encoding of Fortran files; importing it imports every codec. Hidden, f2py falls
+  back to UTF detection.
+- ``scipy.linalg``'s package: numba's registries import ``scipy.linalg.cython_blas`` / ``cython_lapack`` (BLAS and
+  LAPACK for ``np.linalg`` inside kernels, which fgslam's kernels do not use) and with them all of ``scipy.linalg``.
+  The two compiled modules are loaded by themselves under their own names (as :mod:`fgslam._kdtree` loads the
+  k-d tree), so numba finds them; a later ``import scipy.linalg`` still runs the package normally.
+
+The outputs are the same bytes with and without this (tests/test_cmd_imports.py).
+"""
+
+from __future__ import annotations
+
+import importlib.machinery
+import importlib.util
+import os
+import sys
+
+__all__ = ["lean_process", "COMMANDS"]
+
+COMMANDS = frozenset({"run"})
+_HIDDEN = ("cffi", "charset_normalizer")
+_LINALG = ("cython_blas", "cython_lapack")
+
+
+def _load_alone(package_dirs: list[str], package: str, name: str) -> None:
+    full = f"{package}.{name}"
+    found = importlib.machinery.PathFinder.find_spec(name, package_dirs)
+    if found is None or not isinstance(found.loader, importlib.machinery.ExtensionFileLoader):
+        return  # not where this scipy keeps it: numba imports it the usual way
+    spec = importlib.util.spec_from_file_location(full, found.origin)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[full] = module
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        del sys.modules[full]
+        raise
+
+
+def lean_process(command: str | None) -> None:
+    """Keep the modules above out of this process if it runs ``command`` (one of :data:`COMMANDS`)."""
+    if command not in COMMANDS:
+        return
+    for name in _HIDDEN:
+        if name not in sys.modules:
+            sys.modules[name] = None  # `import name` raises ImportError, which both importers expect
+    if "scipy.linalg" in sys.modules or any(f"scipy.linalg.{n}" in sys.modules for n in _LINALG):
+        return
+    try:
+        import scipy
+    except ImportError:
+        return
+    dirs = [os.path.join(p, "linalg") for p in scipy.__path__]
+    for name in _LINALG:
+        _load_alone(dirs, "scipy.linalg", name)
