@@ -13,7 +13,8 @@ module that is already imported:
 - ``scipy.linalg``'s package: numba's registries import ``scipy.linalg.cython_blas`` / ``cython_lapack`` (BLAS and
   LAPACK for ``np.linalg`` inside kernels, which fgslam's kernels do not use) and with them all of ``scipy.linalg``.
   The two compiled modules are loaded by themselves under their own names (as :mod:`fgslam._kdtree` loads the
-  k-d tree), so numba finds them; a later ``import scipy.linalg`` still runs the package normally.
+  k-d tree), so numba finds them; a later ``import scipy.linalg`` still runs the package normally (only the
+  attribute ``scipy.linalg.cython_blas`` is then missing: ``from scipy.linalg import cython_blas`` finds it).
 
 The outputs are the same bytes with and without this (tests/test_cmd_imports.py).
 """
