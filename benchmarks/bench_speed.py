@@ -124,6 +124,8 @@ def measure(tree: str, args, tmp: Path) -> dict:
         _run(tree, cmd, pyc=pyc)  # writes the bytecode (first time) / keeps it warm
         wall, cpu, _, _ = _run(tree, cmd, pyc=pyc)
         r["command_pyc"] = {"wall_s": wall, "cpu_s": cpu}
+    if args.command_only:
+        return r
     _, _, _, err = _run(tree, ["-X", "importtime", *cmd])
     r["importtime_s"] = import_times(err)
     _, cpu, out, _ = _run(tree, ["-c", _PHASES, args.log, str(tmp / "phases")])
@@ -202,6 +204,8 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=1, help="timed repeats per tree (0: only --identity)")
     ap.add_argument("--pyc", action="store_true",
                     help="also time the command with a bytecode cache (as an installed package has)")
+    ap.add_argument("--command-only", action="store_true",
+                    help="time only the command (and --pyc): no -X importtime, phases, online replay or Intel run")
     ap.add_argument("--identity", nargs="*", default=[], metavar="LOG[:FRONTEND]",
                     help="compare the outputs of both trees byte for byte on these runs")
     ap.add_argument("--out", default=None)

@@ -1,8 +1,9 @@
 """scipy's ``cKDTree`` without the rest of ``scipy.spatial``.
 
 ``from scipy.spatial import cKDTree`` runs ``scipy/spatial/__init__.py``, which also imports Qhull (and with it
-``scipy.linalg``), ``scipy.spatial.distance`` (``scipy.special``) and ``scipy.spatial.transform``: most of scipy's
-import time in an ``fgslam run`` that only ever builds and queries k-d trees (benchmarks/results/speed_cmd.md).
+``scipy.linalg``), ``scipy.spatial.distance`` (``scipy.special``) and ``scipy.spatial.transform``, for a run that
+only builds and queries k-d trees (after numpy and gtsam, with the ``scipy.linalg`` numba imports anyway: 0.37 ->
+0.29 s of CPU on a loaded machine; benchmarks/results/speed_cmd.md).
 Here the compiled module ``scipy.spatial._ckdtree`` is loaded by itself, under its own name, so the class is the
 very one ``scipy.spatial.cKDTree`` names: a later ``import scipy.spatial`` finds the module in ``sys.modules`` and
 reuses it (tests/test_cmd_imports.py checks both orders); only the private attribute ``scipy.spatial._ckdtree`` is
