@@ -105,8 +105,9 @@ def test_lean_process_leaves_imported_modules_alone():
     pytest.importorskip("cffi")
     same, hidden = json.loads(_python(code))
     assert same and hidden
-    code = "from fgslam.cli._lean import lean_process\nlean_process('simulate')\nimport sys\nprint('cffi' in sys.modules)"
-    assert _python(code) == "False"
+    code = ("import sys\nfrom fgslam.cli._lean import lean_process\nlean_process('simulate')\n"
+            "print('cffi' in sys.modules)")
+    assert _python(code) == "False"  # another command: nothing hidden
 
 
 def test_numba_kernels_run_with_linalg_loaded_alone():
