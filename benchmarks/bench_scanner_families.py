@@ -51,6 +51,25 @@ def auto_support_config() -> HallwayRunConfig:
     return replace(c, map=replace(c.map, support_auto=True))
 
 
+def main_maps_config() -> HallwayRunConfig:
+    """main's map settings at c9337d6 (the one-cell band, no component rules, support occluder off)."""
+    c = HallwayRunConfig()
+    return replace(c, map=replace(c.map, min_component_cells=0, support_asr_calibrated=False, support_auto=False,
+                                  support_min_component=0))
+
+
+def pruned_config() -> HallwayRunConfig:
+    """A: main's maps with the small-component pruning of calibrated ASR (``map.min_component_cells`` 15)."""
+    c = main_maps_config()
+    return replace(c, map=replace(c.map, min_component_cells=15))
+
+
+def pruned_support_config() -> HallwayRunConfig:
+    """B: A with the support occluder forced on, solid cells only in occupied components of >= 20 cells."""
+    c = pruned_config()
+    return replace(c, map=replace(c.map, support_asr_calibrated=True, support_min_component=20))
+
+
 def tried_slam_config() -> HallwayRunConfig:
     """The matcher at T = 5 without its self-calibration (best on the tuned-on hallway; tried, not the default)."""
     c = HallwayRunConfig()
@@ -240,13 +259,13 @@ def compare_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
 
 
 def _compare_maps_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> str:
-    """Maps only: main's map settings / the defaults / the defaults with the opt-in automatic support occluder of
-    calibrated ASR, per run and per family x seed group, with each run's ASR≈0 ghost share (the switch's evidence).
-    Lateration and ASR≈0 are the same in all three (both changes are for calibrated ASR only)."""
+    """Maps only: calibrated ASR with main's map settings / A (small-component pruning) / B (A + the support
+    occluder restricted to large components), per run and per family x seed group, with each run's ASR≈0 ghost
+    share. Lateration and ASR≈0 are the same in all three (the rules are for calibrated ASR only)."""
     lines = [f"Command: `{cmd}`", "",
-             "| family | role | seeds | seed | F1 lat | P/R lat | F1 ASR≈0 | P/R ASR≈0 | F1 ASR-cal main / defaults | "
-             "P/R ASR-cal main -> defaults | F1 ASR-cal + auto support (opt-in) | P/R ASR-cal + auto support | "
-             "ghost share (auto switch on at >= 0.07) |",
+             "| family | role | seeds | seed | F1 lat | P/R lat | F1 ASR≈0 | P/R ASR≈0 | F1 ASR-cal main / A pruned | "
+             "P/R ASR-cal main -> A | F1 ASR-cal B (A + support, components >= 20) | P/R ASR-cal B | "
+             "ghost share (ASR≈0) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for grp, b, a, t in runs:
         lines.append(
@@ -265,8 +284,8 @@ def summary_rows(runs: list[tuple[str, dict, dict, dict]], kind: str) -> str:
     the best technique with the defaults, the goal (defaults / opt-in) and the paper's claim (ASR≈0 > lateration)."""
     lines = ["| family | role | seeds |" + (" seen / fresh |" if kind else "") +
              " lateration F1 (worst), P / R | ASR≈0 F1 (worst), P / R | ASR-cal main F1 (worst) | "
-             "ASR-cal defaults F1 (worst), P / R | ASR-cal + auto support (opt-in) F1 (worst), P / R | best (defaults) | "
-             "goal (held-out), defaults / opt-in | paper's claim ASR≈0 > lateration |",
+             "ASR-cal A pruned F1 (worst), P / R | ASR-cal B (A + support) F1 (worst), P / R | best (A) | "
+             "goal (held-out), A / B | paper's claim ASR≈0 > lateration |",
              "|---|---|---|" + ("---|" if kind else "") + "---|---|---|---|---|---|---|---|"]
     for (fam_name, grp), rs in _by_family(runs).items():
         fam = family(fam_name)
@@ -307,7 +326,7 @@ def _cached_log(name: str, seed: int, cache: Path | None):
 
 def same_grid_maps(name: str, seed: int, cache: Path | None) -> tuple[dict, dict, dict]:
     """One replay of the log (known poses, no SLAM), then the lateration / ASR≈0 / calibrated-ASR maps with main's
-    map settings (:func:`before_config`), the defaults, and the defaults with the opt-in support occluder, all on ONE grid (extent from the
+    map settings (:func:`main_maps_config`), A (:func:`pruned_config`) and B (:func:`pruned_support_config`), all on ONE grid (extent from the
     known poses' points; a sub-cell shift of the grid alone moves F1 by 0.01-0.04, so configurations are compared
     on the same cells). Rows shaped like :func:`run_one`'s (F1/precision/recall per technique)."""
     from fgslam.drivers.hallway import revolutions
@@ -320,7 +339,7 @@ def same_grid_maps(name: str, seed: int, cache: Path | None) -> tuple[dict, dict
     model = FmcwRadarModel.from_mapping(log.sensor, source=log.source)
     rows = []
     slam = None
-    for cfg in (before_config(), HallwayRunConfig(), auto_support_config()):
+    for cfg in (main_maps_config(), pruned_config(), pruned_support_config()):
         if slam is None:
             slam = ScannerSlam(_maps_only(cfg), model, log.scanner)
             for rev, _, gt in revolutions(log):
@@ -337,9 +356,101 @@ def same_grid_maps(name: str, seed: int, cache: Path | None) -> tuple[dict, dict
         row["ghost_share"] = slam.ghost_share(known, spec)  # from the ASR≈0 map only
         rows.append(row)
     print(f"{name} seed {seed}: lat {rows[0]['f1_lateration']:.3f}->{rows[1]['f1_lateration']:.3f} asr "
-          f"{rows[0]['f1_asr']:.3f}->{rows[1]['f1_asr']:.3f} cal {rows[0]['f1_asr_calibrated']:.3f}->{rows[1]['f1_asr_calibrated']:.3f} (+auto support "
-          f"{rows[2]['f1_asr_calibrated']:.3f})", flush=True)
+          f"{rows[0]['f1_asr']:.3f}->{rows[1]['f1_asr']:.3f} cal main {rows[0]['f1_asr_calibrated']:.3f} A "
+          f"{rows[1]['f1_asr_calibrated']:.3f} B {rows[2]['f1_asr_calibrated']:.3f}", flush=True)
     return rows[0], rows[1], rows[2]
+
+
+FALSE_KINDS = ("behind a wall", "lamp", "blur near a corner", "blur", "far near a corner", "open")
+
+
+def false_cell_kinds(cells_xy: np.ndarray, scene, poses_xyt: np.ndarray, tolerance: float) -> np.ndarray:
+    """Diagnosis only (uses the simulator's truth): the kind of each false occupied cell centre ``cells_xy (N,2)``
+    (farther than ``tolerance`` from the true geometry), in order of precedence: ``lamp`` (within 0.5 m of a point
+    target above the scan plane), ``behind a wall`` (no line of sight from any scan pose: double reflections, the
+    band beyond a wall), ``blur`` / ``blur near a corner`` (within 2x tolerance of the geometry; within 0.5 m of a
+    segment end), ``far near a corner`` (within 0.6 m of a segment end), else ``open`` (sidelobes, speckle,
+    double reflections in the open)."""
+    from scipy.spatial import cKDTree
+
+    from frontends.scanners.evaluate import truth_distance
+    from frontends.scanners.scene import visible_from
+
+    d = truth_distance(cells_xy, scene)
+    ends = cKDTree(scene.segments_xy.reshape(-1, 2)).query(cells_xy)[0]
+    lamps = scene.points_xyz[np.abs(scene.points_xyz[:, 2]) >= 0.05, :2]
+    lamp_d = cKDTree(lamps).query(cells_xy)[0] if len(lamps) else np.full(len(cells_xy), np.inf)
+    seen = np.zeros(len(cells_xy), dtype=bool)
+    for p in np.asarray(poses_xyt).reshape(-1, 3):
+        seen |= visible_from(p[:2], cells_xy, scene.occluding_segments_xy)
+    kind = np.full(len(cells_xy), "open", dtype=object)
+    kind[ends < 0.6] = "far near a corner"
+    kind[d <= 2 * tolerance] = "blur"
+    kind[(d <= 2 * tolerance) & (ends < 0.5)] = "blur near a corner"
+    kind[~seen] = "behind a wall"
+    kind[lamp_d < 0.5] = "lamp"
+    return kind
+
+
+def diagnose(name: str, seed: int, cache: Path | None) -> dict:
+    """Diagnosis only: per calibrated-ASR map (main / A / B, one grid as :func:`same_grid_maps`) the false occupied
+    cells by kind (:func:`false_cell_kinds`) and the missed true samples near a segment end (< 0.4 m) or not."""
+    from scipy.spatial import cKDTree
+
+    from fgslam.drivers.hallway import revolutions
+    from fgslam.slam.scanners import TECHNIQUES, ScannerSlam, Technique, grid_spec_from_points, to_world
+    from frontends.scanners.evaluate import truth_distance, truth_samples
+    from frontends.scanners.radar import FmcwRadarModel
+
+    log = _cached_log(name, seed, cache)
+    known = log.groundtruth.poses_xyt
+    slam = ScannerSlam(_maps_only(main_maps_config()), FmcwRadarModel.from_mapping(log.sensor, source=log.source), log.scanner)
+    for rev, _, gt in revolutions(log):
+        slam.add_revolution(rev, None, gt)
+    slam.finish()
+    world = [to_world(known[slam.points(t).pose], slam.points(t).points_xy) for t in TECHNIQUES]
+    spec = grid_spec_from_points(np.vstack(world), known, slam.config.map)
+    ev = slam.config.evaluation
+    truth = truth_samples(log.scene, known, ev)
+    near_end = cKDTree(log.scene.segments_xy.reshape(-1, 2)).query(truth)[0] < 0.4
+    out = {"family": name, "role": family(name).role.value, "seed": seed}
+    for label, cfg in (("main", main_maps_config()), ("A", pruned_config()), ("B", pruned_support_config())):
+        slam.config = _maps_only(cfg)
+        prob = slam.map(Technique.ASR_CALIBRATED, known, spec)[1].probability().reshape(-1)
+        cells = spec.centers_xy().reshape(-1, 2)[prob >= ev.occupied]
+        false = truth_distance(cells, log.scene) > ev.tolerance
+        kinds = false_cell_kinds(cells[false], log.scene, known, ev.tolerance)
+        missed = cKDTree(cells).query(truth)[0] > ev.tolerance
+        out[label] = {"occupied": int(len(cells)), "false": int(false.sum()),
+                      **{k: int(np.sum(kinds == k)) for k in FALSE_KINDS},
+                      "truth": int(len(truth)), "missed": int(missed.sum()), "missed_near_end": int((missed & near_end).sum())}
+    print(name, seed, {k: out[k] for k in ("main", "A", "B")}, flush=True)
+    return out
+
+
+def diagnose_table(rows: list[dict], cmd: str) -> str:
+    """Per family (summed over its seeds): false cells by kind as a share of all occupied cells, and missed
+    samples, for main / A / B."""
+    lines = [f"Command: `{cmd}`", "",
+             "Simulated; diagnosis with the simulator's truth (never used by the rules). Share of the occupied cells "
+             "of the calibrated-ASR map that are false, by kind (a geometry test against the simulated scene, see "
+             "`false_cell_kinds`); missed = true samples with no occupied cell within 0.2 m (of them near a "
+             "segment end < 0.4 m).", "",
+             "| family | role | seeds | map | occupied | false share | " + " | ".join(FALSE_KINDS) +
+             " | missed / truth | missed near a corner |",
+             "|---|---|---|---|---|---|" + "---|" * len(FALSE_KINDS) + "---|---|"]
+    fams: dict = {}
+    for r in rows:
+        fams.setdefault(r["family"], []).append(r)
+    for fam_name, rs in fams.items():
+        for label in ("main", "A", "B"):
+            tot = {k: sum(r[label][k] for r in rs) for k in rs[0][label]}
+            occ = max(tot["occupied"], 1)
+            lines.append(f"| {fam_name} | {rs[0]['role']} | {','.join(str(r['seed']) for r in rs)} | {label} | "
+                         f"{tot['occupied']} | {tot['false'] / occ:.3f} | " +
+                         " | ".join(f"{tot[k] / occ:.3f}" for k in FALSE_KINDS) +
+                         f" | {tot['missed']} / {tot['truth']} | {tot['missed_near_end']} |")
+    return "\n".join(lines) + "\n"
 
 
 def slam_only(name: str, seed: int, cache: Path | None) -> dict:
@@ -451,6 +562,8 @@ def main() -> int:
     ap.add_argument("--tried-slam", action="store_true", help="without --compare: run the tried SLAM matcher settings")
     ap.add_argument("--maps-only", action="store_true", help="with --compare: the maps only, no SLAM runs")
     ap.add_argument("--slam-only", action="store_true", help="SLAM replays only: odometry / chain / main / defaults")
+    ap.add_argument("--diagnose", action="store_true",
+                    help="false cells by kind and missed samples of the calibrated-ASR maps (simulator truth; diagnosis only)")
     ap.add_argument("--summary", nargs="+", default=None, metavar="JSON",
                     help="only print one table from earlier --compare --maps-only result files (no runs)")
     args = ap.parse_args()
@@ -466,6 +579,11 @@ def main() -> int:
                 if not (cache / f"{name}_{seed}" / "meta.yaml").is_file():
                     write_hallway_log(cache / f"{name}_{seed}", simulate_family_log(name, seed))
                     print(f"simulated {name} seed {seed}", flush=True)
+        return 0
+    if args.diagnose:
+        rows = [diagnose(name, seed, cache) for name in args.families for seed in (args.seeds or family(name).seeds)]
+        cmd = "python benchmarks/bench_scanner_families.py " + " ".join(sys.argv[1:])
+        _write_results(args.out, rows, diagnose_table(rows, cmd.strip()))
         return 0
     if args.slam_only:
         rows = [slam_only(name, seed, cache) for name in args.families for seed in (args.seeds or family(name).seeds)]

@@ -68,6 +68,7 @@ __all__ = [
     "sidelobe_mask",
     "occluder_mask",
     "support_occluder_mask",
+    "component_sizes",
 ]
 
 
@@ -135,7 +136,19 @@ class ScannerMapConfig:
     0.058 (office seed 1; seeds 1-2, 301-302, 401-402), hence 0.07. On the fresh seeds 501-502 (run once, after
     that choice) the switch raised every held-out family where it fired (1.5 m hallway, lobby, room: +0.001 to
     +0.081) but also fired on the tuned-on office seed 502 (share 0.101) and lowered it 0.805 -> 0.753, so it is
-    not the default (benchmarks/results/scanner_families.md, 2026-12-18 b)."""
+    not the default (benchmarks/results/scanner_families.md, 2026-12-18 b). ``support_min_component`` (cells, 0 =
+    off): only occupied cells of an 8-connected occupied component of at least this many cells can be solid, so a
+    lamp arc or a speckle blob (components of < 20 cells) no longer hides the wall behind it; chosen on the
+    tuned-on families (seeds 1-2, 301-302, 401-402, 501-502): with 20 the forced support occluder no longer lowers
+    the office (mean F1 0.763 -> 0.763, was -> 0.733 without it; 2 m hallway 0.920 -> 0.923).
+
+    ``min_component_cells`` (calibrated ASR, 0 = off): after the map is built, every 8-connected component of
+    occupied cells (probability >= ``support_occupied``) of fewer than this many cells is reset to unknown: lamp
+    arcs, sidelobe and speckle blobs are small and isolated, walls are long. On the tuned-on families (seeds as
+    above, labels for the diagnosis only) 598 of the 645 occupied cells in components of < 15 cells were false
+    (every lamp cell among them); mean F1 with 8 / 12 / 15 / 18 / 22: office 0.763 -> 0.776 / 0.788 / 0.795 /
+    0.799 / 0.802, 2 m hallway 0.920 -> 0.925 / 0.929 / 0.930 / 0.930 / 0.911 (short true wall pieces go at 22), so
+    15, the low end of the hallway's plateau (benchmarks/results/scanner_families_2026-12-18c_*.md)."""
 
     resolution: float = 0.1
     margin: float = 2.0
@@ -166,6 +179,8 @@ class ScannerMapConfig:
     support_ratio: float = 0.5
     support_signal_ratio: float = 1.0
     support_occupied: float = 0.65
+    support_min_component: int = 0
+    min_component_cells: int = 0
 
     def __post_init__(self) -> None:
         if not self.asr_calibrated_thickness > 0:
@@ -174,6 +189,8 @@ class ScannerMapConfig:
                 or not (0.5 < self.support_occupied < 1)):
             raise ConfigError("map: support_auto_share in (0, 1], support_ratio >= 0, support_signal_ratio >= 0 and "
                               "0.5 < support_occupied < 1 required")
+        if self.support_min_component < 0 or self.min_component_cells < 0:
+            raise ConfigError("map: support_min_component >= 0 and min_component_cells >= 0 required")
         if not (0 < self.occluder_auto_share <= 1):
             raise ConfigError(f"map: occluder_auto_share must be in (0, 1], got {self.occluder_auto_share}")
         if self.occluder_min_hits < 1 or not self.occluder_ratio > 0 or self.occluder_start < 0 or self.occluder_margin < 0:
@@ -586,8 +603,24 @@ def support_occluder_mask(spec: GridSpec, origins_xy: np.ndarray, world_xy: np.n
     n_seen = np.bincount(seen // n_pose, minlength=n_cells)
     n_through = np.bincount(np.setdiff1d(through, seen, assume_unique=True) // n_pose, minlength=n_cells)
     solid = occ & (n_seen >= 1) & (n_through <= ratio * n_seen)
+    if cfg.support_min_component > 0:
+        solid &= component_sizes(spec, occ) >= cfg.support_min_component
     keep[np.unique(ray_pt[solid[ray_cell]])] = False
     return keep
+
+
+def component_sizes(spec: GridSpec, occupied: np.ndarray) -> np.ndarray:
+    """Size (cells) of the 8-connected component of occupied cells each cell belongs to, ``(H*W,)`` int (0 where
+    ``occupied (H*W,)`` (bool, row-major) is False)."""
+    from scipy.ndimage import label  # lazy: only the maps that use a component rule pay for the import
+
+    occ = np.asarray(occupied, dtype=bool).reshape(-1)
+    if len(occ) != spec.width * spec.height:
+        raise InputError(f"component sizes: {len(occ)} cells for {spec.width * spec.height}")
+    lab, n = label(occ.reshape(spec.height, spec.width), structure=np.ones((3, 3), dtype=bool))
+    size = np.bincount(lab.reshape(-1), minlength=n + 1)
+    size[0] = 0
+    return size[lab.reshape(-1)]
 
 
 def _beam_grid(spec: GridSpec, origins_xyt: np.ndarray, world_xy: np.ndarray, half_width: np.ndarray,
@@ -867,6 +900,13 @@ class ScannerSlam:
             keep = self._support_keep(technique, tp, pp, world, spec, self.config.map.support_ratio)
             pp, world, tp = pp[keep], world[keep], TechniquePoints(tp.points_xy[keep], tp.pose[keep], tp.half_width[keep], tp.range[keep])
         grid = _beam_grid(spec, pp, world, tp.half_width, self._ism(technique))
+        n_min = self.config.map.min_component_cells
+        if technique is Technique.ASR_CALIBRATED and n_min > 0:
+            occ = grid.probability().reshape(-1) >= self.config.map.support_occupied
+            small = occ & (component_sizes(spec, occ) < n_min)
+            lo = grid.logodds.reshape(-1).copy()
+            lo[small] = 0.0  # unknown: a small isolated blob is not evidence of a surface
+            grid.logodds = lo.reshape(spec.shape)
         return spec, grid
 
     # ------------------------------------------------------------------------------------------ SLAM
