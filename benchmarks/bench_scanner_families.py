@@ -70,6 +70,17 @@ def pruned_support_config() -> HallwayRunConfig:
     return replace(c, map=replace(c.map, support_asr_calibrated=True, support_min_component=20))
 
 
+def support_config() -> HallwayRunConfig:
+    """C: main's maps with the support occluder forced on, solid cells only in components of >= 20 cells (no pruning)."""
+    c = main_maps_config()
+    return replace(c, map=replace(c.map, support_asr_calibrated=True, support_min_component=20))
+
+
+MAPS_CONFIGS = {"A": (pruned_config, "A pruned"), "B": (pruned_support_config, "B (A + support, components >= 20)"),
+                "C": (support_config, "C (support, components >= 20, no pruning)")}
+MAPS_PAIR = ["A", "B"]  # the two map settings compared with main's in --maps-only (--maps-configs)
+
+
 def tried_slam_config() -> HallwayRunConfig:
     """The matcher at T = 5 without its self-calibration (best on the tuned-on hallway; tried, not the default)."""
     c = HallwayRunConfig()
@@ -263,8 +274,8 @@ def _compare_maps_table(runs: list[tuple[str, dict, dict, dict]], cmd: str) -> s
     occluder restricted to large components), per run and per family x seed group, with each run's ASR≈0 ghost
     share. Lateration and ASR≈0 are the same in all three (the rules are for calibrated ASR only)."""
     lines = [f"Command: `{cmd}`", "",
-             "| family | role | seeds | seed | F1 lat | P/R lat | F1 ASR≈0 | P/R ASR≈0 | F1 ASR-cal main / A pruned | "
-             "P/R ASR-cal main -> A | F1 ASR-cal B (A + support, components >= 20) | P/R ASR-cal B | "
+             f"| family | role | seeds | seed | F1 lat | P/R lat | F1 ASR≈0 | P/R ASR≈0 | F1 ASR-cal main / {MAPS_CONFIGS[MAPS_PAIR[0]][1]} | "
+             f"P/R ASR-cal main -> {MAPS_PAIR[0]} | F1 ASR-cal {MAPS_CONFIGS[MAPS_PAIR[1]][1]} | P/R ASR-cal {MAPS_PAIR[1]} | "
              "ghost share (ASR≈0) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for grp, b, a, t in runs:
@@ -284,8 +295,8 @@ def summary_rows(runs: list[tuple[str, dict, dict, dict]], kind: str) -> str:
     the best technique with the defaults, the goal (defaults / opt-in) and the paper's claim (ASR≈0 > lateration)."""
     lines = ["| family | role | seeds |" + (" seen / fresh |" if kind else "") +
              " lateration F1 (worst), P / R | ASR≈0 F1 (worst), P / R | ASR-cal main F1 (worst) | "
-             "ASR-cal A pruned F1 (worst), P / R | ASR-cal B (A + support) F1 (worst), P / R | best (A) | "
-             "goal (held-out), A / B | paper's claim ASR≈0 > lateration |",
+             f"ASR-cal {MAPS_CONFIGS[MAPS_PAIR[0]][1]} F1 (worst), P / R | ASR-cal {MAPS_CONFIGS[MAPS_PAIR[1]][1]} F1 (worst), "
+             f"P / R | best ({MAPS_PAIR[0]}) | goal (held-out), {MAPS_PAIR[0]} / {MAPS_PAIR[1]} | paper's claim ASR≈0 > lateration |",
              "|---|---|---|" + ("---|" if kind else "") + "---|---|---|---|---|---|---|---|"]
     for (fam_name, grp), rs in _by_family(runs).items():
         fam = family(fam_name)
@@ -339,7 +350,7 @@ def same_grid_maps(name: str, seed: int, cache: Path | None) -> tuple[dict, dict
     model = FmcwRadarModel.from_mapping(log.sensor, source=log.source)
     rows = []
     slam = None
-    for cfg in (main_maps_config(), pruned_config(), pruned_support_config()):
+    for cfg in (main_maps_config(), *(MAPS_CONFIGS[k][0]() for k in MAPS_PAIR)):
         if slam is None:
             slam = ScannerSlam(_maps_only(cfg), model, log.scanner)
             for rev, _, gt in revolutions(log):
@@ -356,8 +367,8 @@ def same_grid_maps(name: str, seed: int, cache: Path | None) -> tuple[dict, dict
         row["ghost_share"] = slam.ghost_share(known, spec)  # from the ASR≈0 map only
         rows.append(row)
     print(f"{name} seed {seed}: lat {rows[0]['f1_lateration']:.3f}->{rows[1]['f1_lateration']:.3f} asr "
-          f"{rows[0]['f1_asr']:.3f}->{rows[1]['f1_asr']:.3f} cal main {rows[0]['f1_asr_calibrated']:.3f} A "
-          f"{rows[1]['f1_asr_calibrated']:.3f} B {rows[2]['f1_asr_calibrated']:.3f}", flush=True)
+          f"{rows[0]['f1_asr']:.3f}->{rows[1]['f1_asr']:.3f} cal main {rows[0]['f1_asr_calibrated']:.3f} {MAPS_PAIR[0]} "
+          f"{rows[1]['f1_asr_calibrated']:.3f} {MAPS_PAIR[1]} {rows[2]['f1_asr_calibrated']:.3f}", flush=True)
     return rows[0], rows[1], rows[2]
 
 
@@ -561,6 +572,8 @@ def main() -> int:
                          "and the default and tried SLAM on the same logs")
     ap.add_argument("--tried-slam", action="store_true", help="without --compare: run the tried SLAM matcher settings")
     ap.add_argument("--maps-only", action="store_true", help="with --compare: the maps only, no SLAM runs")
+    ap.add_argument("--maps-configs", nargs=2, default=MAPS_PAIR, choices=sorted(MAPS_CONFIGS),
+                    help="with --maps-only: the two calibrated-ASR map settings compared with main's (default A B)")
     ap.add_argument("--slam-only", action="store_true", help="SLAM replays only: odometry / chain / main / defaults")
     ap.add_argument("--diagnose", action="store_true",
                     help="false cells by kind and missed samples of the calibrated-ASR maps (simulator truth; diagnosis only)")
@@ -571,6 +584,7 @@ def main() -> int:
         print(summary_table(args.summary))
         return 0
     cache = Path(args.cache) if args.cache else None
+    MAPS_PAIR[:] = args.maps_configs
     if args.simulate_only:
         if cache is None:
             ap.error("--simulate-only needs --cache")
