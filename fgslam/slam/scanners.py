@@ -148,7 +148,11 @@ class ScannerMapConfig:
     above, labels for the diagnosis only) 598 of the 645 occupied cells in components of < 15 cells were false
     (every lamp cell among them); mean F1 with 8 / 12 / 15 / 18 / 22: office 0.763 -> 0.776 / 0.788 / 0.795 /
     0.799 / 0.802, 2 m hallway 0.920 -> 0.925 / 0.929 / 0.930 / 0.930 / 0.911 (short true wall pieces go at 22), so
-    15, the low end of the hallway's plateau (benchmarks/results/scanner_families_2026-12-18c_*.md)."""
+    15, the low end of the hallway's plateau. Both component rules are opt-in: run once on the held-out families
+    (fresh seeds 501-502 and 701-702, mean F1 main -> pruning -> pruning + support) the pruning raised the lobby
+    (0.814 -> 0.845, 0.790 -> 0.814) and the room (0.739 -> 0.750, 0.718 -> 0.746) but lowered the 1.5 m hallway
+    (0.744 -> 0.717, 0.758 -> 0.739): its specular walls on metal studs map as fragments of < 15 cells, which it
+    removes (benchmarks/results/scanner_families_2026-12-18c_*.md)."""
 
     resolution: float = 0.1
     margin: float = 2.0
