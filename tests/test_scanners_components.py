@@ -44,7 +44,7 @@ def test_support_occluder_large_component_condition():
     blob_and_wall = np.array([[2.05, 0.05], [6.05, 0.05]])
     k = np.array([0, 0])
     occ = _occupied(blob_and_wall)
-    base = ScannerMapConfig()
+    base = ScannerMapConfig(support_min_component=0)
     assert support_occluder_mask(SPEC, origins, blob_and_wall, k, occ, 0.5, base).tolist() == [True, False]
     big = dataclasses.replace(base, support_min_component=20)
     assert support_occluder_mask(SPEC, origins, blob_and_wall, k, occ, 0.5, big).tolist() == [True, True]
@@ -73,6 +73,8 @@ def test_calibrated_asr_pruning_resets_small_components_only(scanner_on_true_pos
 
     slam, log, known, spec = scanner_on_true_poses("office_plaster", 1, 4)
     cfg = slam.config
+    assert cfg.map.min_component_cells == 15  # the default
+    slam.config = dataclasses.replace(cfg, map=dataclasses.replace(cfg.map, min_component_cells=0))
     plain = slam.map(Technique.ASR_CALIBRATED, known, spec)[1]
     lat = slam.map(Technique.LATERATION, known, spec)[1]
     slam.config = dataclasses.replace(cfg, map=dataclasses.replace(cfg.map, min_component_cells=15))

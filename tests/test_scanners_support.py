@@ -12,6 +12,7 @@ from fgslam.grid import GridSpec
 from fgslam.slam.scanners import ScannerMapConfig, support_occluder_mask
 
 SPEC = GridSpec(-1.0, -5.0, 0.1, 100, 100)  # x -1..9, y -5..5
+CFG = ScannerMapConfig(support_min_component=0)  # one-cell surfaces here: without the large-component condition
 
 
 def _occupied(points):
@@ -31,10 +32,10 @@ def _wall_and_ghost():
 def test_a_point_behind_a_surface_its_viewers_confirm_is_dropped_and_the_surface_kept():
     o, p, k = _wall_and_ghost()
     for ratio in (0.0, 0.5, 1.0):
-        keep = support_occluder_mask(SPEC, o, p, k, _occupied(p), ratio, ScannerMapConfig())
+        keep = support_occluder_mask(SPEC, o, p, k, _occupied(p), ratio, CFG)
         assert keep.tolist() == [True, True, True, False]
     # a cell the map does not call occupied never occludes
-    keep = support_occluder_mask(SPEC, o, p, k, np.zeros(SPEC.width * SPEC.height, bool), 1.0, ScannerMapConfig())
+    keep = support_occluder_mask(SPEC, o, p, k, np.zeros(SPEC.width * SPEC.height, bool), 1.0, CFG)
     assert keep.all()
 
 
@@ -47,9 +48,9 @@ def test_a_cell_other_poses_see_through_does_not_occlude():
     p = np.array([lamp, far[0], far[1], [8.0, 0.05]])
     k = np.array([0, 1, 2, 0])
     occ = _occupied(p)
-    keep = support_occluder_mask(SPEC, o, p, k, occ, 1.0, ScannerMapConfig())
+    keep = support_occluder_mask(SPEC, o, p, k, occ, 1.0, CFG)
     assert keep.all()  # 2 poses see through, 1 sees it: not solid at ratio 1
-    keep = support_occluder_mask(SPEC, o, p, k, occ, 2.0, ScannerMapConfig())
+    keep = support_occluder_mask(SPEC, o, p, k, occ, 2.0, CFG)
     assert keep.tolist() == [True, False, False, False]  # at ratio 2 it is solid: every far point behind it goes
 
 
@@ -72,22 +73,31 @@ def test_support_occluder_bad_inputs():
 
 
 def test_calibrated_asr_support_occluder_follows_the_ghost_share(scanner_on_true_poses):
-    """The opt-in automatic switch (map.support_auto, support_auto_share): the calibrated-ASR map equals the forced-on
-    map when the ASR≈0 ghost share reaches the threshold and the switched-off map otherwise (the default is off);
-    forcing it on removes points only
+    """The opt-in automatic switch (map.support_auto, support_auto_share, with the forced support off): the
+    calibrated-ASR map equals the forced-on map when the ASR≈0 ghost share reaches the threshold and the
+    switched-off map otherwise; the default is the forced-on map; forcing it on removes points only
     (simulated held-out seed 101 of the 1.5 m hallway, 5 poses, 1 revolution each)."""
     from fgslam.slam.scanners import Technique
     from frontends.scanners.evaluate import map_quality
 
     slam, log, known, spec = scanner_on_true_poses("hallway_1.5m_studs_frames", 101, 5)
-    cfg = slam.config
+    default_cfg = slam.config
+    # the switch acts only with the forced support off (the default forces it on, with the component rules)
+    # and without the pruning of small components, which runs after it (so "on" differs from "off" by dropped points)
+    # and the rule as the switch was chosen: without the large-component condition
+    cfg = dataclasses.replace(default_cfg, map=dataclasses.replace(default_cfg.map, support_asr_calibrated=False,
+                                                                   min_component_cells=0, support_min_component=0))
     share = slam.ghost_share(known, spec)
     assert 0.0 < share < 1.0
     grids, f1 = {}, {}
+    slam.config = default_cfg
+    grids["default"] = slam.map(Technique.ASR_CALIBRATED, known, spec)[1]
     auto = {"support_auto": True}
-    for name, over in (("default", {}), ("auto", auto), ("on", {"support_asr_calibrated": True}), ("off", {"support_auto": False}),
+    for name, over in (("off_default", {}), ("auto", auto), ("on", {"support_asr_calibrated": True}), ("off", {"support_auto": False}),
                        ("low", {**auto, "support_auto_share": share / 2}),
-                       ("high", {**auto, "support_auto_share": min(1.0, share * 1.5)})):
+                       ("high", {**auto, "support_auto_share": min(1.0, share * 1.5)}),
+                       ("on_pruned", {"support_asr_calibrated": True, "min_component_cells": default_cfg.map.min_component_cells,
+                                      "support_min_component": default_cfg.map.support_min_component})):
         slam.config = dataclasses.replace(cfg, map=dataclasses.replace(cfg.map, **over))
         grids[name] = slam.map(Technique.ASR_CALIBRATED, known, spec)[1]
         f1[name] = map_quality(spec, grids[name].probability(), log.scene, known, cfg.evaluation)
@@ -95,7 +105,8 @@ def test_calibrated_asr_support_occluder_follows_the_ghost_share(scanner_on_true
     assert not np.array_equal(lo["on"], lo["off"])
     assert np.array_equal(lo["low"], lo["on"]) and np.array_equal(lo["high"], lo["off"])
     assert np.array_equal(lo["auto"], lo["on" if share >= cfg.map.support_auto_share else "off"])
-    assert np.array_equal(lo["default"], lo["off"])  # opt-in: it lowered the tuned-on office on a fresh seed
+    assert np.array_equal(lo["off_default"], lo["off"])  # the automatic switch itself is opt-in
+    assert np.array_equal(lo["default"], lo["on_pruned"])  # the default forces it on, then prunes small components
     # it only drops points: fewer occupied cells, and (this held-out log has double reflections) better precision
     assert f1["on"]["occupied_cells"] < f1["off"]["occupied_cells"]
     assert f1["on"]["precision"] > f1["off"]["precision"]
@@ -110,7 +121,8 @@ def test_calibrated_asr_map_uses_its_own_occupied_band(scanner_on_true_poses):
 
     cfg = HallwayRunConfig()
     # the calibrated-ASR occluder never on, so nothing filters the points between them and the beams here
-    cfg = dataclasses.replace(cfg, map=dataclasses.replace(cfg.map, occluder_auto_share=1.0))
+    cfg = dataclasses.replace(cfg, map=dataclasses.replace(cfg.map, occluder_auto_share=1.0, support_asr_calibrated=False,
+                                                           min_component_cells=0))
     slam, _, known, spec = scanner_on_true_poses("hallway_1.5m_studs_frames", 101, 3, cfg)
     cfg = slam.config
     tp = slam.points(Technique.ASR_CALIBRATED)

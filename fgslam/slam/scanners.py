@@ -127,32 +127,36 @@ class ScannerMapConfig:
     within one cell of it) as poses have a point within one cell of it: a double reflection's ghost lies behind
     the wall that made it, which this pose's or other poses' returns mark, while a lamp arc or a misplaced return
     is seen through from the other poses. Points whose ray crosses a solid cell (``occluder_start`` to range minus
-    ``occluder_margin``) are dropped and the map is built again. Off by default (opt-in): ``support_asr_calibrated``
-    forces it on; ``support_auto`` switches it on for a log when the same rule at ``support_signal_ratio`` would
-    drop at least ``support_auto_share`` of the ASR≈0 points (after their own occluder). Measured with the 0.2 m
-    band (before ``asr_calibrated_thickness``): forced on the tuned-on families it costs the office -0.02 to -0.06
-    F1 at ratio 0.5 and -0.05 to -0.09 at 1.0 (its rounded corners and lamp arcs count as solid), hence the
-    smaller ratio and the switch; the tuned-on shares at ratio 1.0 were at most
-    0.058 (office seed 1; seeds 1-2, 301-302, 401-402), hence 0.07. On the fresh seeds 501-502 (run once, after
-    that choice) the switch raised every held-out family where it fired (1.5 m hallway, lobby, room: +0.001 to
-    +0.081) but also fired on the tuned-on office seed 502 (share 0.101) and lowered it 0.805 -> 0.753, so it is
-    not the default (benchmarks/results/scanner_families.md, 2026-12-18 b). ``support_min_component`` (cells, 0 =
-    off): only occupied cells of an 8-connected occupied component of at least this many cells can be solid, so a
-    lamp arc or a speckle blob (components of < 20 cells) no longer hides the wall behind it; chosen on the
+    ``occluder_margin``) are dropped and the map is built again. On by default (``support_asr_calibrated``) together
+    with ``support_min_component`` 20 and ``min_component_cells`` 15 (below); ``support_auto`` (used only with
+    ``support_asr_calibrated`` off) switches it on for a log when the same rule at ``support_signal_ratio`` would
+    drop at least ``support_auto_share`` of the ASR≈0 points (after their own occluder). History: measured with
+    the 0.2 m band, forced on without the component condition it cost the tuned-on office -0.02 to -0.06 F1 at
+    ratio 0.5 and -0.05 to -0.09 at 1.0 (its rounded corners and lamp arcs count as solid), hence the ratio 0.5 and
+    the automatic switch (tuned-on shares at ratio 1.0 at most 0.058, hence 0.07), which on fresh seeds 501-502
+    fired on the tuned-on office 502 and lowered it 0.805 -> 0.753 (scanner_families.md, 2026-12-18 b).
+    ``support_min_component`` (cells, 0 = off): only cells of an 8-connected occupied component of at least this
+    many cells can be solid, so a lamp arc or a speckle blob no longer hides the wall behind it; chosen on the
     tuned-on families (seeds 1-2, 301-302, 401-402, 501-502): with 20 the forced support occluder no longer lowers
-    the office (mean F1 0.763 -> 0.763, was -> 0.733 without it; 2 m hallway 0.920 -> 0.923).
+    the office (mean F1 0.763 -> 0.763; 2 m hallway 0.920 -> 0.923).
 
     ``min_component_cells`` (calibrated ASR, 0 = off): after the map is built, every 8-connected component of
     occupied cells (probability >= ``support_occupied``) of fewer than this many cells is reset to unknown: lamp
     arcs, sidelobe and speckle blobs are small and isolated, walls are long. On the tuned-on families (seeds as
-    above, labels for the diagnosis only) 598 of the 645 occupied cells in components of < 15 cells were false
-    (every lamp cell among them); mean F1 with 8 / 12 / 15 / 18 / 22: office 0.763 -> 0.776 / 0.788 / 0.795 /
-    0.799 / 0.802, 2 m hallway 0.920 -> 0.925 / 0.929 / 0.930 / 0.930 / 0.911 (short true wall pieces go at 22), so
-    15, the low end of the hallway's plateau. Both component rules are opt-in: run once on the held-out families
-    (fresh seeds 501-502 and 701-702, mean F1 main -> pruning -> pruning + support) the pruning raised the lobby
-    (0.814 -> 0.845, 0.790 -> 0.814) and the room (0.739 -> 0.750, 0.718 -> 0.746) but lowered the 1.5 m hallway
-    (0.744 -> 0.717, 0.758 -> 0.739): its specular walls on metal studs map as fragments of < 15 cells, which it
-    removes (benchmarks/results/scanner_families_2026-12-18c_*.md)."""
+    above; the simulator's truth for the diagnosis only) 598 of the 645 occupied cells in components of < 15
+    cells were false (every lamp cell among them); mean F1 with 8 / 12 / 15 / 18 / 22: office 0.763 -> 0.776 /
+    0.788 / 0.795 / 0.799 / 0.802, 2 m hallway 0.920 -> 0.925 / 0.929 / 0.930 / 0.930 / 0.911 (short true wall
+    pieces go at 22), so 15, the low end of the hallway's plateau.
+
+    Held-out test of the two rules together (committed before the runs; fresh seeds 501-502 and 701-702 run once,
+    then 801-802; mean F1 of calibrated ASR, main (no component rules, support off) -> these defaults): 1.5 m
+    hallway 0.744 -> 0.730, 0.758 -> 0.762, 0.753 -> 0.769 (mean of the 6 seeds 0.752 -> 0.754: a tie; its
+    specular walls on metal studs map as fragments of < 15 cells, which the pruning alone removes: 0.744 -> 0.717,
+    0.758 -> 0.739); 3 m hallway 0.859 -> 0.866, 0.862 -> 0.864, 0.876 -> 0.876; lobby 0.814 -> 0.840, 0.790 ->
+    0.809, 0.780 -> 0.780; room 0.739 -> 0.811, 0.718 -> 0.785, 0.607 -> 0.702; tuned-on 2 m hallway and office
+    higher on every seed group. Better on every held-out family by the 6-seed mean, hence the defaults; worse on 4
+    of the 24 held-out logs (1.5 m 501, 502, 802 by 0.005-0.018; lobby 802 by 0.019); without pruning (support
+    only) the lobby fell on 801-802 (0.780 -> 0.768) (benchmarks/results/scanner_families_2026-12-18c_*.md)."""
 
     resolution: float = 0.1
     margin: float = 2.0
@@ -177,14 +181,14 @@ class ScannerMapConfig:
     occluder_ratio: float = 1.0
     occluder_start: float = 0.3
     occluder_margin: float = 0.3
-    support_asr_calibrated: bool = False
+    support_asr_calibrated: bool = True
     support_auto: bool = False
     support_auto_share: float = 0.07
     support_ratio: float = 0.5
     support_signal_ratio: float = 1.0
     support_occupied: float = 0.65
-    support_min_component: int = 0
-    min_component_cells: int = 0
+    support_min_component: int = 20
+    min_component_cells: int = 15
 
     def __post_init__(self) -> None:
         if not self.asr_calibrated_thickness > 0:
@@ -866,19 +870,21 @@ class ScannerSlam:
         return mc.ism
 
     def _support_keep(self, technique: Technique, tp: TechniquePoints, pp: np.ndarray, world: np.ndarray,
-                      spec: GridSpec, ratio: float) -> np.ndarray:
-        mc = self.config.map
+                      spec: GridSpec, ratio: float, mc: ScannerMapConfig | None = None) -> np.ndarray:
+        mc = mc or self.config.map
         occupied = _beam_grid(spec, pp, world, tp.half_width, self._ism(technique)).probability().reshape(-1) >= mc.support_occupied
         return support_occluder_mask(spec, pp[:, :2], world, tp.pose, occupied, ratio, mc)
 
     def ghost_share(self, poses_xyt: np.ndarray, spec: GridSpec) -> float:
         """Share of the ASR≈0 points (after their occluder) the support occluder at ``support_signal_ratio`` drops
-        at ``poses_xyt (N,3)`` on ``spec`` (0 without points): the evidence that switches it on for calibrated ASR."""
+        at ``poses_xyt (N,3)`` on ``spec`` (0 without points): the evidence that switches it on for calibrated ASR.
+        Measured without the large-component condition (``support_min_component``), as its threshold was chosen."""
         poses = np.asarray(poses_xyt, dtype=float).reshape(-1, 3)
         tp, pp, world = self._occluded(Technique.ASR, self._placed(Technique.ASR, poses), poses, spec)
         if len(tp.pose) == 0:
             return 0.0
-        return float(1.0 - self._support_keep(Technique.ASR, tp, pp, world, spec, self.config.map.support_signal_ratio).mean())
+        mc = dataclasses.replace(self.config.map, support_min_component=0)
+        return float(1.0 - self._support_keep(Technique.ASR, tp, pp, world, spec, mc.support_signal_ratio, mc).mean())
 
     def _support_on(self, technique: Technique, poses: np.ndarray, spec: GridSpec) -> bool:
         mc = self.config.map
