@@ -150,7 +150,7 @@ class ScannerMapConfig:
 
     Held-out test of the two rules together (committed before the runs; fresh seeds 501-502 and 701-702 run once,
     then 801-802; mean F1 of calibrated ASR, main (no component rules, support off) -> these defaults): 1.5 m
-    hallway 0.744 -> 0.730, 0.758 -> 0.762, 0.753 -> 0.769 (mean of the 6 seeds 0.752 -> 0.754: a tie; its
+    hallway 0.744 -> 0.730, 0.758 -> 0.762, 0.753 -> 0.769 (mean of the 6 seeds 0.752 -> 0.753: a tie; its
     specular walls on metal studs map as fragments of < 15 cells, which the pruning alone removes: 0.744 -> 0.717,
     0.758 -> 0.739); 3 m hallway 0.859 -> 0.866, 0.862 -> 0.864, 0.876 -> 0.876; lobby 0.814 -> 0.840, 0.790 ->
     0.809, 0.780 -> 0.780; room 0.739 -> 0.811, 0.718 -> 0.785, 0.607 -> 0.702; tuned-on 2 m hallway and office
