@@ -19,7 +19,6 @@ Only the detections and robot poses of the scans themselves are used (no labels,
 from __future__ import annotations
 
 from collections import deque
-from itertools import accumulate
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,7 +26,7 @@ import numpy as np
 from fgslam import se2
 from fgslam.errors import ConfigError, InputError
 
-__all__ = ["FollowerConfig", "FollowerFilter", "follow_votes"]
+__all__ = ["FollowerConfig", "FollowerFilter", "RobotFieldOfView", "follow_votes"]
 
 
 @dataclass(frozen=True)
@@ -71,7 +70,13 @@ def _votes_kernel():
         from fgslam._numba import numba
 
         @numba.njit(cache=True, nogil=True)
-        def votes(pts, cov, world, rot_cs, in_view, old_pts, old_cov, starts, g2, informative, follow, static):
+        def votes(pts, cov, world, rot_cs, in_view, view, edges, band_range, old_pts, old_cov, starts, g2,
+                  informative, follow, static):
+            # the field of view: a mask ``in_view (L, N)`` computed beforehand, or (when ``view[0] > 0``) the
+            # radar's own test evaluated here, only where the lag is informative: ``view`` = (1, mount x, y,
+            # cos, sin of its yaw, half field of view deg), ``edges`` / ``band_range`` =
+            # RadarSensorModel._range_bands (the same operations as RobotFieldOfView.__call__)
+            own_view = view[0] > 0
             # per lag l (its older detections old_*[starts[l]:starts[l+1]]) and new detection i; the Mahalanobis
             # distance of d under C = [[a, b], [b, dd]] is (dd d0² − 2 b d0 d1 + a d1²) / det, inf when det <= 0
             # (written out three times: a compiled callee would defeat numba's on-disk cache)
@@ -91,7 +96,19 @@ def _votes_kernel():
                     d0, d1, ca, cb, cd = w0 - p0, w1 - p1, a + wa, b + wb, dd + wd
                     det = ca * cd - cb * cb
                     q = (cd * (d0 * d0) - 2 * cb * d0 * d1 + ca * (d1 * d1)) / det if det > 0 else np.inf
-                    if not (q >= 4.0 * g2 and in_view[l, i]):
+                    if not q >= 4.0 * g2:
+                        continue
+                    if own_view:
+                        e0, e1 = w0 - view[1], w1 - view[2]
+                        x, y = view[3] * e0 + view[4] * e1, -view[4] * e0 + view[3] * e1
+                        rng, deg = np.hypot(x, y), np.abs(np.degrees(np.arctan2(y, x)))
+                        band = 0  # np.searchsorted(edges, deg) (side 'left'; deg is finite)
+                        while band < edges.shape[0] and edges[band] < deg:
+                            band += 1
+                        reach = band_range[band] if deg <= view[5] else 0.0
+                        if not (rng > 0 and rng <= reach):
+                            continue
+                    elif not in_view[l, i]:
                         continue
                     informative[l, i] = True
                     # min over the older detections < g2, as np.min: a NaN makes the minimum NaN (not below)
@@ -116,6 +133,43 @@ def _votes_kernel():
     return _VOTES
 
 
+@dataclass(frozen=True, eq=False)
+class RobotFieldOfView:
+    """A radar's field of view and range limits as a mask of robot-frame points ``(K,2) -> (K,)`` (the sensor at
+    ``mount_xyt`` in the robot frame; :meth:`RadarSensorModel.in_view` of the points' sensor-frame range and
+    azimuth). :class:`FollowerFilter` evaluates it inside its compiled vote counter, only for the detections whose
+    lag is informative; calling it gives the same mask in numpy. Build it with :meth:`of`."""
+
+    params: np.ndarray  # (1, mount x, mount y, cos yaw, sin yaw, half field of view deg), the kernel's ``view``
+    edges: np.ndarray  # band edges [0, upper_1, ...] deg
+    band_range: np.ndarray  # range of each interval of np.searchsorted(edges, deg)
+    sensor: object  # the RadarSensorModel
+
+    @classmethod
+    def of(cls, sensor, mount_xyt) -> "RobotFieldOfView | None":
+        """The view of ``sensor`` (a :class:`~frontends.sensor.RadarSensorModel`) mounted at ``mount_xyt (3,)``;
+        None when its range bands are not a lookup table (uppers not increasing: the caller keeps a callable)."""
+        bands = sensor._range_bands
+        if bands is None:
+            return None
+        m = np.asarray(mount_xyt, dtype=float).reshape(3)
+        # math.cos / math.sin of the yaw as the former per-call code; the sensor's fov_deg / 2.0 as max_range_at
+        import math
+
+        params = np.array([1.0, m[0], m[1], math.cos(m[2]), math.sin(m[2]), sensor.fov_deg / 2.0])
+        return cls(params, np.ascontiguousarray(bands[0], dtype=float), np.ascontiguousarray(bands[1], dtype=float),
+                   sensor)
+
+    def __call__(self, points_xy: np.ndarray) -> np.ndarray:
+        _, mx, my, c, s, _ = self.params.tolist()
+        d0, d1 = points_xy[:, 0] - mx, points_xy[:, 1] - my
+        x, y = c * d0 + s * d1, -s * d0 + c * d1
+        return self.sensor.in_view(np.hypot(x, y), np.arctan2(y, x))
+
+
+_NO_VIEW = (np.zeros((0, 0), dtype=bool), np.zeros(6), np.zeros(1), np.zeros(1))  # in_view, view, edges, range
+
+
 def _lag_votes(points_xy, cov_xy, old, rel_xyt, gate_sigmas, in_view):
     """``(informative, follow, static)``, each ``(L, N)``, of the new detections against ``old`` = L older scans'
     ``(points (M_l,2), cov (M_l,2,2))`` with the new pose ``rel_xyt (L,3)`` in each older robot frame."""
@@ -131,17 +185,20 @@ def _lag_votes(points_xy, cov_xy, old, rel_xyt, gate_sigmas, in_view):
     Rt = np.empty((n_lag, 2, 2))  # Rᵀ of R = [[c, −s], [s, c]]
     Rt[:, 0, 0], Rt[:, 1, 0], Rt[:, 0, 1], Rt[:, 1, 1] = c, -s, s, c
     world = points_xy[None] @ Rt + rel_xyt[:, None, :2]
-    if in_view is None:
-        view = np.ones((n_lag, n), dtype=bool)
+    if isinstance(in_view, RobotFieldOfView):  # evaluated in the kernel, where needed
+        view = (_NO_VIEW[0], in_view.params, in_view.edges, in_view.band_range)
+    elif in_view is None:
+        view = (np.ones((n_lag, n), dtype=bool),) + _NO_VIEW[1:]
     else:  # elementwise, so one call for all lags gives the same mask
-        view = np.asarray(in_view(world.reshape(-1, 2)), dtype=bool).reshape(n_lag, n)
-    starts = np.array([0, *accumulate(len(p) for p, _ in old)], dtype=np.int64)
+        view = (np.asarray(in_view(world.reshape(-1, 2)), dtype=bool).reshape(n_lag, n),) + _NO_VIEW[1:]
+    starts = np.zeros(n_lag + 1, dtype=np.int64)
+    np.cumsum([len(p) for p, _ in old], out=starts[1:])
     if starts[-1]:
         old_pts = np.concatenate([p for p, _ in old])
         old_cov = np.concatenate([cv for _, cv in old])
     else:
         old_pts, old_cov = np.zeros((0, 2)), np.zeros((0, 2, 2))
-    _votes_kernel()(points_xy, cov_xy, world, rot_cs, view, old_pts, old_cov, starts, float(gate_sigmas) ** 2,
+    _votes_kernel()(points_xy, cov_xy, world, rot_cs, *view, old_pts, old_cov, starts, float(gate_sigmas) ** 2,
                     out[0], out[1], out[2])
     return out[0], out[1], out[2]
 

@@ -119,3 +119,58 @@ def test_one_lag_votes_match_numpy_code():
         want = _votes_ref(pts, cov[:n], old, cov[n:], rel, 2.5, view)
         for g, w in zip(got, want):
             np.testing.assert_array_equal(g, w)
+
+
+@pytest.mark.parametrize("mount", [(0.0, 0.0, 0.0), (0.4, -0.2, 0.3)])
+def test_field_of_view_in_the_kernel_matches_the_callable(mount):
+    """RobotFieldOfView (tested inside the compiled kernel, only where a lag is informative) against the numpy mask
+    of the sensor's in_view it replaces: the same mask on random points, the same flags on a moving robot."""
+    from frontends.follow import RobotFieldOfView
+
+    rng = np.random.default_rng(11)
+    sensor = RadarSensorModel()
+    view = RobotFieldOfView.of(sensor, mount)
+    m = np.asarray(mount)
+
+    def callable_view(p):
+        d = p - m[:2]
+        c, s = np.cos(m[2]), np.sin(m[2])
+        x, y = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
+        return sensor.in_view(np.hypot(x, y), np.arctan2(y, x))
+
+    pts = rng.uniform(-80, 80, (200_000, 2))
+    np.testing.assert_array_equal(view(pts), callable_view(pts))
+    cfg = FollowerConfig(history=20)
+    a, b = FollowerFilter(cfg, in_view=view), FollowerFilter(cfg, in_view=callable_view)
+    static_w = np.column_stack([rng.uniform(-5, 80, 120), rng.choice([-3.0, 3.0], 120) + rng.normal(0, 0.2, 120)])
+    follow_r = np.array([[6.0, 0.0], [12.0, 2.9]])
+    pose, flagged = np.zeros(3), 0
+    for k in range(120):
+        pose = se2.compose(pose, np.array([rng.uniform(0.02, 0.12), rng.normal(0, 0.005), rng.normal(0, 0.003)]))
+        pts, cov = _scan(rng, sensor, pose, static_w, follow_r)
+        got, want = a.mask(pts, cov, pose), b.mask(pts, cov, pose)
+        np.testing.assert_array_equal(got, want)
+        flagged += int(want.sum())
+    assert flagged > 0
+
+
+def test_field_of_view_of_a_side_looking_radar():
+    """The tunnel's mount (yaw pi/2): the same mask as the numpy code on random points."""
+    from frontends.follow import RobotFieldOfView
+
+    sensor = RadarSensorModel()
+    m = np.array([0.1, 0.2, np.pi / 2])
+    pts = np.random.default_rng(12).uniform(-80, 80, (200_000, 2))
+    d = pts - m[:2]
+    c, s = np.cos(m[2]), np.sin(m[2])
+    x, y = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
+    want = sensor.in_view(np.hypot(x, y), np.arctan2(y, x))
+    assert 0 < want.sum() < len(want)
+    np.testing.assert_array_equal(RobotFieldOfView.of(sensor, m)(pts), want)
+
+
+def test_field_of_view_needs_a_band_table():
+    from frontends.follow import RobotFieldOfView
+
+    odd = RadarSensorModel(range_limits_deg=((60.0, 20.0), (45.0, 70.0)))  # uppers not increasing
+    assert RobotFieldOfView.of(odd, (0.0, 0.0, 0.0)) is None

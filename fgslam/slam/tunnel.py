@@ -67,7 +67,7 @@ from fgslam.slam.local_map import (MatchWiring, PredictionConfig, SubmapChain, S
                                    TrackFilter, checked_stamp, tangent_to_world)
 from frontends.csm import CorrelativeScanMatcher, LookupTableConfig, MatcherConfig, SearchMethod, SearchWindow
 from frontends.doppler import DopplerConfig, estimate_ego_velocity, pooled_doppler_sigma
-from frontends.follow import FollowerConfig, FollowerFilter
+from frontends.follow import FollowerConfig, FollowerFilter, RobotFieldOfView
 from frontends.rayoffset import RayOffsetAction, RayOffsetConfig, RayOffsetFilter
 from frontends.loop_closure import ClosureAttach, CsmLoopMatcherConfig, LoopClosureConfig, ReachSearch
 from frontends.scan import Scan
@@ -622,7 +622,10 @@ class TunnelRadarSlam:
         self._mount_rot = se2.rotation(mount[2])
         self._doppler = OnlineDoppler(doppler or DopplerConfig(), mount) if cfg.use_doppler and cfg.smoother else None
         self.matcher = CorrelativeScanMatcher(cfg.matching.matcher)
-        self._follow = FollowerFilter(cfg.matching.follower, in_view=self._robot_points_in_view)
+        # the field of view tested inside the follower's compiled kernel (the same mask as _robot_points_in_view)
+        view = RobotFieldOfView.of(sensor, mount)
+        self._follow = FollowerFilter(cfg.matching.follower,
+                                      in_view=self._robot_points_in_view if view is None else view)
         self._rays = RayOffsetFilter(cfg.matching.ray_offset, mount, sensor.azimuth_sigma, sensor.range_sigma)
         # submaps kept for long baselines: a margin past the long-baseline reach, so pruning never drops a submap
         # a long baseline could still use (their anchors are compared against the predicted pose, not the last one)
