@@ -21,7 +21,11 @@ every ``--restart-every-m`` metres, ``leaves`` = the opt-in in-place ``Marginali
 ``--leaves-every-m`` metres (1 m; ``--window-every-m`` sets the default variants' interval); per run the CPU of every ``Backend.marginalize`` and the max CPU of the calls that
 marginalised against the other calls are reported. ``--log L=DIR`` replays a log written by
 ``fgslam simulate tunnel DIR --length L`` instead of simulating it here (the simulator's memory grows with the
-length). ``--base DIR`` (a checkout of the commit before the online core, e.g. ``git archive 4dad50f | tar -x -C
+length). ``--against DIR`` (a checkout of an earlier commit, e.g. ``git archive c9337d6 | tar -x -C
+/tmp/online5/base``) replays the same logs (``--log``, default variant only) ``--repeats`` times in both trees,
+alternating, each run in its own process with its own ``PYTHONPATH`` (so each imports its own code and numba cache
+entries), and reports the same-run ratios of the CPU throughput and the per-call percentiles; run it as
+``--against DIR --log 50=LOG [--log ...]`` (one length per log). ``--base DIR`` (a checkout of the commit before the online core, e.g. ``git archive 4dad50f | tar -x -C
 /tmp/base``) also runs the old batch pipeline on the same log in a subprocess. ``--plot`` writes the per-scan CPU
 time against the scan index (mean over blocks of 1 % of the run) as a PNG. The process's RSS is sampled at every 1 %
 of the scans (``rss_mb_by_scan``) and its slope over the second half is given in MB per 1,000 scans (the simulated
@@ -206,6 +210,44 @@ def plot(results: dict, path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+_AB_KEYS = ("cpu_x_real_time", "cpu_s", "cpu_p50_ms", "cpu_p99_ms", "cpu_flat_ratio", "error_x", "rmse_y",
+            "rmse_theta")
+
+
+def against(base: Path, logs: list[tuple[float, str]], repeats: int, out: str | None) -> int:
+    """Alternating replays of each log in ``base`` and in this tree (separate processes), same-run ratios."""
+    import tempfile
+
+    here = Path(__file__).resolve().parents[1]
+    trees = {"base": base.resolve(), "new": here}
+    rows: dict = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for length, log in logs:
+            for rep in range(repeats):
+                for name, tree in (("base", trees["base"]), ("new", trees["new"])) if rep % 2 == 0 else \
+                        (("new", trees["new"]), ("base", trees["base"])):
+                    path = Path(tmp) / f"{name}.json"
+                    subprocess.run([sys.executable, str(tree / "benchmarks" / "bench_online.py"), "--lengths",
+                                    f"{length:g}", "--variants", "segments", "--log", f"{length:g}={log}", "--out",
+                                    str(path)], env={**os.environ, "PYTHONPATH": str(tree)}, cwd=tree, check=True,
+                                   capture_output=True, text=True)
+                    run = next(iter(json.loads(path.read_text())["runs"].values()))
+                    rows.setdefault(log, {}).setdefault(name, []).append({k: run[k] for k in _AB_KEYS})
+            b, n = rows[log]["base"], rows[log]["new"]
+            ratio = [x["cpu_s"] / y["cpu_s"] for x, y in zip(b, n)]
+            print(f"{log}: CPU x real time base {['%.1f' % r['cpu_x_real_time'] for r in b]} new "
+                  f"{['%.1f' % r['cpu_x_real_time'] for r in n]}; same-run CPU ratio base/new "
+                  f"{['%.3f' % r for r in ratio]} (median {np.median(ratio):.3f}); p50 ms base "
+                  f"{['%.3f' % r['cpu_p50_ms'] for r in b]} new {['%.3f' % r['cpu_p50_ms'] for r in n]}; p99 ms base "
+                  f"{['%.2f' % r['cpu_p99_ms'] for r in b]} new {['%.2f' % r['cpu_p99_ms'] for r in n]}; Error_X / "
+                  f"RMSE_Y / RMSE_theta base {b[0]['error_x']:.6f} / {b[0]['rmse_y']:.6f} / {b[0]['rmse_theta']:.6f}"
+                  f" new {n[0]['error_x']:.6f} / {n[0]['rmse_y']:.6f} / {n[0]['rmse_theta']:.6f}; load "
+                  f"{os.getloadavg()[0]:.1f}", flush=True)
+    if out:
+        Path(out).write_text(json.dumps({"base": str(base), "runs": rows}, indent=1) + "\n", encoding="utf-8")
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lengths", type=float, nargs="+", default=[50.0])
@@ -223,10 +265,15 @@ def main() -> int:
                     help="every_m of the 'leaves' variant (Marginalization.LEAVES, opt-in)")
     ap.add_argument("--log", action="append", default=[], metavar="L=DIR", help="replay DIR for length L")
     ap.add_argument("--base", default=None, help="checkout of the pre-online commit (runs the old batch pipeline)")
+    ap.add_argument("--against", default=None, help="earlier checkout: alternating same-run comparison (see above)")
+    ap.add_argument("--repeats", type=int, default=4, help="--against: runs per tree and log")
     ap.add_argument("--out", default=None)
     ap.add_argument("--plot", default=None)
     args = ap.parse_args()
     logs = {float(a.split("=", 1)[0]): a.split("=", 1)[1] for a in args.log}
+    if args.against:
+        return against(Path(args.against), [(float(a.split("=", 1)[0]), a.split("=", 1)[1]) for a in args.log],
+                       args.repeats, args.out)
     results = {"simulated": {"seed": args.seed, "variant": args.scene}, "load_at_start": os.getloadavg()[0],
                "runs": {}}
     for length in args.lengths:

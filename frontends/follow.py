@@ -58,9 +58,12 @@ class FollowerConfig:
 # The compiled vote counter (numba, cached on disk by fgslam._numba). It writes out, element by element, the float
 # operations of the closed-form 2×2 Mahalanobis distance ``dᵀ C⁻¹ d`` (inf for a singular C) in the
 # same order as the former numpy code (no fastmath: no reassociation, no fused multiply-add) and takes the
-# minimum over the older detections as np.min does (a NaN wins). The rotated covariances R C Rᵀ are plain products
-# and sums here, where numpy's stacked matmul went through BLAS (which may fuse a product and a sum, so their last
-# bits may differ); tests/test_follow_speed.py checks the flags against the numpy code.
+# minimum over the older detections as np.min does (a NaN wins). The new pose in each older frame (se2.compose of
+# the stored inverse and the pose: the same operations, libm's cos / sin as numpy's, Python's float remainder as
+# np.remainder), the rotated detections ``R p + t`` and covariances R C Rᵀ are plain products and sums here, where
+# numpy's stacked matmul went through BLAS (which fuses a product and a sum, so their last bits may differ; a flag
+# changes only when a distance lands exactly on a gate); tests/test_follow_speed.py checks the flags against the
+# numpy code.
 _VOTES = None
 
 
@@ -70,8 +73,9 @@ def _votes_kernel():
         from fgslam._numba import numba
 
         @numba.njit(cache=True, nogil=True)
-        def votes(pts, cov, world, rot_cs, in_view, view, edges, band_range, old_pts, old_cov, starts, g2,
+        def votes(pts, cov, inv, pose, compose, in_view, view, edges, band_range, old_pts, old_cov, starts, g2,
                   informative, follow, static):
+            # lag l: the new pose in the older robot frame is inv[l] ⊕ pose (``compose``; else inv[l] is that pose)
             # the field of view: a mask ``in_view (L, N)`` computed beforehand, or (when ``view[0] > 0``) the
             # radar's own test evaluated here, only where the lag is informative: ``view`` = (1, mount x, y,
             # cos, sin of its yaw, half field of view deg), ``edges`` / ``band_range`` =
@@ -80,19 +84,26 @@ def _votes_kernel():
             # per lag l (its older detections old_*[starts[l]:starts[l+1]]) and new detection i; the Mahalanobis
             # distance of d under C = [[a, b], [b, dd]] is (dd d0² − 2 b d0 d1 + a d1²) / det, inf when det <= 0
             # (written out three times: a compiled callee would defeat numba's on-disk cache)
-            for l in range(world.shape[0]):
+            for l in range(inv.shape[0]):
                 j0, j1 = starts[l], starts[l + 1]
                 if j1 == j0:
                     continue
-                c, s = rot_cs[l, 0], rot_cs[l, 1]
+                if compose:  # se2.compose(inv[l], pose)
+                    ci, si = np.cos(inv[l, 2]), np.sin(inv[l, 2])
+                    t0 = inv[l, 0] + ci * pose[0] - si * pose[1]
+                    t1 = inv[l, 1] + si * pose[0] + ci * pose[1]
+                    th = (inv[l, 2] + pose[2] + np.pi) % (2.0 * np.pi) - np.pi
+                else:
+                    t0, t1, th = inv[l, 0], inv[l, 1], inv[l, 2]
+                c, s = np.cos(th), np.sin(th)
                 for i in range(pts.shape[0]):
-                    p0, p1, w0, w1 = pts[i, 0], pts[i, 1], world[l, i, 0], world[l, i, 1]
+                    p0, p1 = pts[i, 0], pts[i, 1]
+                    w0, w1 = t0 + (c * p0 - s * p1), t1 + (s * p0 + c * p1)  # R p + t
                     a, b, dd = cov[i, 0, 0], cov[i, 0, 1], cov[i, 1, 1]
-                    # cov_w = R C Rᵀ with R = [[c, −s], [s, c]], as (R C) Rᵀ in plain products and sums (the
-                    # former numpy matmul went through BLAS, which may fuse them: the last bits can differ)
-                    t00, t01 = c * cov[i, 0, 0] - s * cov[i, 1, 0], c * cov[i, 0, 1] - s * cov[i, 1, 1]
-                    t10, t11 = s * cov[i, 0, 0] + c * cov[i, 1, 0], s * cov[i, 0, 1] + c * cov[i, 1, 1]
-                    wa, wb, wd = t00 * c - t01 * s, t00 * s + t01 * c, t10 * s + t11 * c
+                    # cov_w = R C Rᵀ with R = [[c, −s], [s, c]], as (R C) Rᵀ in plain products and sums
+                    r00, r01 = c * cov[i, 0, 0] - s * cov[i, 1, 0], c * cov[i, 0, 1] - s * cov[i, 1, 1]
+                    r10, r11 = s * cov[i, 0, 0] + c * cov[i, 1, 0], s * cov[i, 0, 1] + c * cov[i, 1, 1]
+                    wa, wb, wd = r00 * c - r01 * s, r00 * s + r01 * c, r10 * s + r11 * c
                     d0, d1, ca, cb, cd = w0 - p0, w1 - p1, a + wa, b + wb, dd + wd
                     det = ca * cd - cb * cb
                     q = (cd * (d0 * d0) - 2 * cb * d0 * d1 + ca * (d1 * d1)) / det if det > 0 else np.inf
@@ -168,37 +179,37 @@ class RobotFieldOfView:
 
 
 _NO_VIEW = (np.zeros((0, 0), dtype=bool), np.zeros(6), np.zeros(1), np.zeros(1))  # in_view, view, edges, range
+_ORIGIN = np.zeros(3)
 
 
-def _lag_votes(points_xy, cov_xy, old, rel_xyt, gate_sigmas, in_view):
+def _lag_votes(points_xy, cov_xy, old, inv_xyt, pose_xyt, gate_sigmas, in_view):
     """``(informative, follow, static)``, each ``(L, N)``, of the new detections against ``old`` = L older scans'
-    ``(points (M_l,2), cov (M_l,2,2))`` with the new pose ``rel_xyt (L,3)`` in each older robot frame."""
+    ``(points (M_l,2), cov (M_l,2,2), M_l)``; the new pose in each older robot frame is ``inv_xyt[l] ⊕ pose_xyt``
+    (``inv_xyt (L,3)``: the older poses' inverses), or ``inv_xyt`` itself when ``pose_xyt`` is None."""
     n, n_lag = len(points_xy), len(old)
     out = np.zeros((3, n_lag, n), dtype=bool)
     if n == 0 or n_lag == 0:
         return out[0], out[1], out[2]
-    # world = p Rᵀ + t of one lag stacked over the lags (the same BLAS product per lag, so the same numbers);
-    # cov_w = R C Rᵀ is formed inside the kernel from (cos, sin) of each lag
-    rot_cs = np.empty((n_lag, 2))
-    c = rot_cs[:, 0] = np.cos(rel_xyt[:, 2])
-    s = rot_cs[:, 1] = np.sin(rel_xyt[:, 2])
-    Rt = np.empty((n_lag, 2, 2))  # Rᵀ of R = [[c, −s], [s, c]]
-    Rt[:, 0, 0], Rt[:, 1, 0], Rt[:, 0, 1], Rt[:, 1, 1] = c, -s, s, c
-    world = points_xy[None] @ Rt + rel_xyt[:, None, :2]
     if isinstance(in_view, RobotFieldOfView):  # evaluated in the kernel, where needed
         view = (_NO_VIEW[0], in_view.params, in_view.edges, in_view.band_range)
     elif in_view is None:
         view = (np.ones((n_lag, n), dtype=bool),) + _NO_VIEW[1:]
     else:  # elementwise, so one call for all lags gives the same mask
+        rel = inv_xyt if pose_xyt is None else se2.compose(inv_xyt, pose_xyt)
+        c, s = np.cos(rel[:, 2])[:, None], np.sin(rel[:, 2])[:, None]
+        x, y = points_xy[:, 0], points_xy[:, 1]
+        world = np.stack([rel[:, None, 0] + (c * x - s * y), rel[:, None, 1] + (s * x + c * y)], axis=-1)
         view = (np.asarray(in_view(world.reshape(-1, 2)), dtype=bool).reshape(n_lag, n),) + _NO_VIEW[1:]
-    starts = np.zeros(n_lag + 1, dtype=np.int64)
-    np.cumsum([len(p) for p, _ in old], out=starts[1:])
+    starts = [0]
+    for _, _, m in old:
+        starts.append(starts[-1] + m)
     if starts[-1]:
-        old_pts = np.concatenate([p for p, _ in old])
-        old_cov = np.concatenate([cv for _, cv in old])
+        old_pts = np.concatenate([p for p, _, _ in old])
+        old_cov = np.concatenate([cv for _, cv, _ in old])
     else:
         old_pts, old_cov = np.zeros((0, 2)), np.zeros((0, 2, 2))
-    _votes_kernel()(points_xy, cov_xy, world, rot_cs, *view, old_pts, old_cov, starts, float(gate_sigmas) ** 2,
+    _votes_kernel()(points_xy, cov_xy, inv_xyt, _ORIGIN if pose_xyt is None else pose_xyt, pose_xyt is not None,
+                    *view, old_pts, old_cov, np.array(starts, dtype=np.int64), float(gate_sigmas) ** 2,
                     out[0], out[1], out[2])
     return out[0], out[1], out[2]
 
@@ -216,10 +227,10 @@ def follow_votes(points_xy: np.ndarray, cov_xy: np.ndarray, old_points_xy: np.nd
     (both only where informative)."""
     pts = np.ascontiguousarray(points_xy, dtype=float).reshape(-1, 2)
     cov = np.ascontiguousarray(cov_xy, dtype=float).reshape(-1, 2, 2)
-    old = [(np.ascontiguousarray(old_points_xy, dtype=float).reshape(-1, 2),
-            np.ascontiguousarray(old_cov_xy, dtype=float).reshape(-1, 2, 2))]
+    old_pts = np.ascontiguousarray(old_points_xy, dtype=float).reshape(-1, 2)
+    old = [(old_pts, np.ascontiguousarray(old_cov_xy, dtype=float).reshape(-1, 2, 2), len(old_pts))]
     rel = np.asarray(rel_xyt, dtype=float).reshape(1, 3)
-    informative, follow, static = _lag_votes(pts, cov, old, rel, gate_sigmas, in_view)
+    informative, follow, static = _lag_votes(pts, cov, old, rel, None, gate_sigmas, in_view)
     return informative[0], follow[0], static[0]
 
 
@@ -234,7 +245,7 @@ class FollowerFilter:
         if not isinstance(cfg, FollowerConfig):
             raise ConfigError(f"follower config must be a FollowerConfig, got {type(cfg).__name__}")
         self._in_view = in_view
-        self._past: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=cfg.history)  # points, covariances
+        self._past: deque[tuple[np.ndarray, np.ndarray, int]] = deque(maxlen=cfg.history)  # points, covariances, N
         # the poses of self._past (oldest first, rows 0..len-1) and their inverses (between = inverse ⊕ pose, the
         # inverse computed once per scan instead of once per lag)
         self._poses = np.empty((cfg.history, 3))
@@ -269,8 +280,8 @@ class FollowerFilter:
                 lags = usable[pick]
                 past = self._past
                 old = [past[i] for i in lags]
-                rel = se2.compose(self._inverses[lags], pose)  # se2.between, elementwise: as one lag at a time
-                _, f, s = _lag_votes(pts, cov, old, rel, cfg.gate_sigmas, self._in_view)
+                # the new pose in each older frame (se2.between = stored inverse ⊕ pose) inside the kernel
+                _, f, s = _lag_votes(pts, cov, old, self._inverses[lags], pose, cfg.gate_sigmas, self._in_view)
                 n_follow = f.sum(axis=0)
                 out = (n_follow >= cfg.min_votes) & (n_follow > s.sum(axis=0))
         inv = se2.inverse(pose)
@@ -282,5 +293,5 @@ class FollowerFilter:
         else:
             self._poses[n_past] = pose
             self._inverses[n_past] = inv
-        self._past.append((pts, cov))
+        self._past.append((pts, cov, len(pts)))
         return np.zeros(len(pts), dtype=bool) if out is None else out
