@@ -180,6 +180,7 @@ class RobotFieldOfView:
 
 _NO_VIEW = (np.zeros((0, 0), dtype=bool), np.zeros(6), np.zeros(1), np.zeros(1))  # in_view, view, edges, range
 _ORIGIN = np.zeros(3)
+_SUM = np.add.reduce
 
 
 def _lag_votes(points_xy, cov_xy, old, inv_xyt, pose_xyt, gate_sigmas, in_view):
@@ -262,7 +263,11 @@ class FollowerFilter:
         if len(cov) != len(pts) or pose.shape != (3,):
             raise InputError(f"follower filter: {len(pts)} points need as many 2x2 covariances (got {len(cov)}) "
                              f"and one 3-number pose (got {pose.size})")
-        if not (np.isfinite(pts).all() and np.isfinite(cov).all() and np.isfinite(pose).all()):
+        # a finite total means every value is finite (a NaN or inf makes it NaN or inf); only a non-finite total
+        # (a bad value, or an overflow of finite ones) takes the element-wise test
+        total = float(_SUM(pts, axis=None)) + float(_SUM(cov, axis=None)) + float(_SUM(pose))
+        if not abs(total) < np.inf and not (np.isfinite(pts).all() and np.isfinite(cov).all()
+                                            and np.isfinite(pose).all()):
             raise InputError("follower filter: points, covariances and pose must be finite")
         cfg = self.config
         if not cfg.enabled:

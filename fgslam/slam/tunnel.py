@@ -578,7 +578,7 @@ def _odometry_covariance(d: np.ndarray, cfg: OdometryConfig, steps: int = 1) -> 
     return np.diag([sx**2, steps * cfg.sigma_y**2, steps * cfg.sigma_theta**2])
 
 
-_MIN, _MAX = np.minimum.reduce, np.maximum.reduce  # the ufunc reductions, without the method wrappers
+_MIN, _MAX, _SUM = np.minimum.reduce, np.maximum.reduce, np.add.reduce  # ufunc reductions, no method wrappers
 
 
 def _column(k: int, x, name: str, allow_nan: bool = False) -> np.ndarray:
@@ -588,7 +588,9 @@ def _column(k: int, x, name: str, allow_nan: bool = False) -> np.ndarray:
         v = np.asarray(x, dtype=float).ravel()
     except (TypeError, ValueError):
         raise InputError(f"scan {k}: {name} must be numbers") from None
-    if not allow_nan and not np.isfinite(v).all():
+    # a finite sum means every value is finite (a NaN or inf makes the sum NaN or inf); only a non-finite sum
+    # (a bad value, or an overflow of finite ones) takes the element-wise test
+    if not allow_nan and not math.isfinite(_SUM(v)) and not np.isfinite(v).all():
         raise InputError(f"scan {k}: {name} has NaN or inf at detection {int(np.argmin(np.isfinite(v)))}")
     return v
 
@@ -704,7 +706,7 @@ class TunnelRadarSlam:
                 prev = self._odo._a[k - 1]
                 self._travel += float(np.hypot(float(odo[0]) - float(prev[0]), float(odo[1]) - float(prev[1])))
             self._odo.append(odo)
-        if self._weights is None and np.any(w != 1):
+        if self._weights is None and weights is not None and np.any(w != 1):  # (no weights given: w is all 1)
             self._weights = _Growing(())
             self._weights.extend(np.ones(self._n_detections))
         if self._weights is not None:
