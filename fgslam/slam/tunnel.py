@@ -67,7 +67,7 @@ from fgslam.slam.local_map import (MatchWiring, PredictionConfig, SubmapChain, S
                                    TrackFilter, checked_stamp, tangent_to_world)
 from frontends.csm import CorrelativeScanMatcher, LookupTableConfig, MatcherConfig, SearchMethod, SearchWindow
 from frontends.doppler import DopplerConfig, estimate_ego_velocity, pooled_doppler_sigma
-from frontends.follow import FollowerConfig, FollowerFilter
+from frontends.follow import FollowerConfig, FollowerFilter, RobotFieldOfView
 from frontends.rayoffset import RayOffsetAction, RayOffsetConfig, RayOffsetFilter
 from frontends.loop_closure import ClosureAttach, CsmLoopMatcherConfig, LoopClosureConfig, ReachSearch
 from frontends.scan import Scan
@@ -578,7 +578,7 @@ def _odometry_covariance(d: np.ndarray, cfg: OdometryConfig, steps: int = 1) -> 
     return np.diag([sx**2, steps * cfg.sigma_y**2, steps * cfg.sigma_theta**2])
 
 
-_MIN, _MAX = np.minimum.reduce, np.maximum.reduce  # the ufunc reductions, without the method wrappers
+_MIN, _MAX, _SUM = np.minimum.reduce, np.maximum.reduce, np.add.reduce  # ufunc reductions, no method wrappers
 
 
 def _column(k: int, x, name: str, allow_nan: bool = False) -> np.ndarray:
@@ -588,7 +588,9 @@ def _column(k: int, x, name: str, allow_nan: bool = False) -> np.ndarray:
         v = np.asarray(x, dtype=float).ravel()
     except (TypeError, ValueError):
         raise InputError(f"scan {k}: {name} must be numbers") from None
-    if not allow_nan and not np.isfinite(v).all():
+    # a finite sum means every value is finite (a NaN or inf makes the sum NaN or inf); only a non-finite sum
+    # (a bad value, or an overflow of finite ones) takes the element-wise test
+    if not allow_nan and not math.isfinite(_SUM(v)) and not np.isfinite(v).all():
         raise InputError(f"scan {k}: {name} has NaN or inf at detection {int(np.argmin(np.isfinite(v)))}")
     return v
 
@@ -622,7 +624,10 @@ class TunnelRadarSlam:
         self._mount_rot = se2.rotation(mount[2])
         self._doppler = OnlineDoppler(doppler or DopplerConfig(), mount) if cfg.use_doppler and cfg.smoother else None
         self.matcher = CorrelativeScanMatcher(cfg.matching.matcher)
-        self._follow = FollowerFilter(cfg.matching.follower, in_view=self._robot_points_in_view)
+        # the field of view tested inside the follower's compiled kernel (the same mask as _robot_points_in_view)
+        view = RobotFieldOfView.of(sensor, mount)
+        self._follow = FollowerFilter(cfg.matching.follower,
+                                      in_view=self._robot_points_in_view if view is None else view)
         self._rays = RayOffsetFilter(cfg.matching.ray_offset, mount, sensor.azimuth_sigma, sensor.range_sigma)
         # submaps kept for long baselines: a margin past the long-baseline reach, so pruning never drops a submap
         # a long baseline could still use (their anchors are compared against the predicted pose, not the last one)
@@ -701,7 +706,7 @@ class TunnelRadarSlam:
                 prev = self._odo._a[k - 1]
                 self._travel += float(np.hypot(float(odo[0]) - float(prev[0]), float(odo[1]) - float(prev[1])))
             self._odo.append(odo)
-        if self._weights is None and np.any(w != 1):
+        if self._weights is None and weights is not None and np.any(w != 1):  # (no weights given: w is all 1)
             self._weights = _Growing(())
             self._weights.extend(np.ones(self._n_detections))
         if self._weights is not None:
