@@ -214,3 +214,27 @@ def test_flat_evidence_settings_are_checked(bad):
     with pytest.raises(ConfigError):
         MatcherConfig(**bad)
 
+
+
+def test_room_radar_scan_gives_up_with_a_clear_error():
+    """From outside the room, facing away from it, no draw of wall returns lands in the field of view: the
+    simulator stops after ``max_draws`` with an error naming the pose instead of drawing forever."""
+    from frontends.sim.csm_pairs import room_radar_scan
+
+    rng = np.random.default_rng(0)
+    with pytest.raises(RuntimeError, match=r"no draw of 20 .*pose \[0.0, -4.5, -1.571\]"):
+        room_radar_scan(rng, RadarSensorModel(), np.array([0.0, -4.5, -math.pi / 2]), max_draws=20)
+    scan = room_radar_scan(rng, RadarSensorModel(), np.array([0.0, 0.0, 0.0]), max_draws=20)
+    assert len(scan.points_xy) >= 3
+
+
+@pytest.mark.parametrize("seed, n", [(11, 10), (13, 11)])
+def test_radar_submap_cases_stay_inside_the_room(seed, n):
+    """Seeds 11 and 13 of ``radar_submap`` drew a member trajectory leaving the room (case 10 / 11) and hung in the
+    scan's redraw loop; the trajectory is now redrawn until every pose, the query's included, is 0.1 m inside."""
+    from frontends.sim.csm_pairs import reference_case
+
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        case = reference_case("radar_submap", rng)
+        assert len(case.query.points_xy) >= 3 and len(np.unique(case.member_ids)) == 8

@@ -15,7 +15,7 @@ from frontends.scan import Scan
 from frontends.sensor import RadarSensorModel
 
 __all__ = ["ScanPair", "radar_observe", "random_scatterers", "radar_pair", "structured_scene", "corridor_scene",
-           "laser_observe", "REFERENCE_KINDS", "ReferenceCase", "reference_case"]
+           "laser_observe", "room_radar_scan", "REFERENCE_KINDS", "ReferenceCase", "reference_case"]
 
 
 @dataclass(frozen=True)
@@ -153,10 +153,38 @@ class ReferenceCase:
     member_ids: np.ndarray | None = None
 
 
+_ROOM_WALLS = structured_scene(0.02)
+_ROOM_BOX = (-6.0, 8.0, -4.0, 5.0)  # the outer walls of ``structured_scene``: x min, x max, y min, y max
+_ROOM_MARGIN = 0.1  # m; a radar trajectory keeps this far inside the outer walls (see ``reference_case``)
+_MAX_ROOM_DRAWS = 1000
+
+
 def _room_scatterers(rng: np.random.Generator, n_wall: int) -> np.ndarray:
     """Radar returns of a room: ``n_wall`` random points on its walls plus its posts (a fresh draw per scan)."""
-    walls = structured_scene(0.02)
-    return walls[rng.choice(len(walls), n_wall, replace=False)]
+    return _ROOM_WALLS[rng.choice(len(_ROOM_WALLS), n_wall, replace=False)]
+
+
+def _room_margin(poses_xyt: np.ndarray) -> float:
+    """Smallest distance of the poses inside the room's outer walls (negative: a pose outside the room)."""
+    x0, x1, y0, y1 = _ROOM_BOX
+    x, y = poses_xyt[:, 0], poses_xyt[:, 1]
+    return float(np.min(np.minimum.reduce([x - x0, x1 - x, y - y0, y1 - y])))
+
+
+def room_radar_scan(rng: np.random.Generator, sensor: RadarSensorModel, pose_xyt: np.ndarray,
+                    max_points: int | None = None, max_draws: int = _MAX_ROOM_DRAWS) -> Scan:
+    """Radar scan from ``pose_xyt`` of 120 random wall returns of the room (``structured_scene``) with 10 % clutter;
+    ``max_points`` None: 30-60 points. The wall returns are drawn afresh until at least 3 lie in the field of view
+    (facing a corner, 120 random wall points can leave none in it); after ``max_draws`` draws a ``RuntimeError``
+    names the pose (a pose outside the room, or facing a wall a few centimetres away, may never see 3)."""
+    for _ in range(max_draws):
+        lm = _room_scatterers(rng, 120)
+        n = int(rng.integers(30, 61)) if max_points is None else max_points
+        local = se2.transform_points(se2.inverse(pose_xyt), lm)
+        if np.count_nonzero(sensor.in_view(np.hypot(*local.T), np.arctan2(local[:, 1], local[:, 0]))) >= 3:
+            return radar_observe(lm, pose_xyt, sensor, rng, n, 0.1)[0]
+    raise RuntimeError(f"room_radar_scan: no draw of {max_draws} put 3 wall returns in the radar's field of view "
+                       f"from pose {np.round(pose_xyt, 3).tolist()} (outside the room or facing a wall)")
 
 
 def _jittered_submap(rng, observe, member_poses, sigma_t, sigma_theta):
@@ -180,7 +208,7 @@ def reference_case(kind: str, rng: np.random.Generator) -> ReferenceCase:
 
     - ``radar_scan``: scan-to-scan, 80 random scatterers, ARS408-like noise, 10 % clutter, 20-60 query points.
     - ``radar_submap``: 8 radar scans of a room (random wall returns + posts per scan, 10 % clutter) inserted with
-      5-15 cm / 1-2 deg pose jitter; query near the last member.
+      5-15 cm / 1-2 deg pose jitter; query near the last member; the trajectory stays 0.1 m inside the room.
     - ``laser_room``: scan-to-scan laser (2 cm noise) in a room, no per-point covariances.
     - ``laser_submap``: 5 laser scans of the room with 5-15 cm / 1-2 deg member jitter, no covariances.
     - ``radar_posts``: notebook 02's tunnel (walls 5 m apart + 8 posts), submap of 5 scans 0.5 m apart.
@@ -195,25 +223,19 @@ def reference_case(kind: str, rng: np.random.Generator) -> ReferenceCase:
                              (0.5, 0.5, np.radians(4.0)), 0.05)
     if kind in ("radar_submap", "laser_submap"):
         n_members = 8 if kind == "radar_submap" else 5
-        heading = rng.uniform(-np.pi, np.pi)
-        start = np.array([rng.uniform(-3, 3), rng.uniform(-2, 2)])
-        step = 0.3 * np.array([np.cos(heading), np.sin(heading)])
-        members = np.array([[*(start + k * step), heading + 0.01 * k] for k in range(n_members + 1)])
+        while True:
+            # a radar trajectory must stay inside the room (a pose beyond a wall sees no wall return in its field
+            # of view, and the scan's draws never end): redrawn only then, so every other case draws as before
+            heading = rng.uniform(-np.pi, np.pi)
+            start = np.array([rng.uniform(-3, 3), rng.uniform(-2, 2)])
+            step = 0.3 * np.array([np.cos(heading), np.sin(heading)])
+            members = np.array([[*(start + k * step), heading + 0.01 * k] for k in range(n_members + 1)])
+            if kind == "laser_submap" or _room_margin(members) >= _ROOM_MARGIN:
+                break
         sigma_t, sigma_theta = rng.uniform(0.05, 0.15), np.radians(rng.uniform(1.0, 2.0))
-        def room_scan(pose, max_points=None):
-            # a fresh draw of wall returns until the radar sees at least a few (facing a corner of the room, 120
-            # random wall points can leave none in its field of view); seeds that never hit this draw the same
-            # numbers as before (the query's point count is drawn after its scatterers)
-            while True:
-                lm = _room_scatterers(rng, 120)
-                n = int(rng.integers(30, 61)) if max_points is None else max_points
-                local = se2.transform_points(se2.inverse(pose), lm)
-                if np.count_nonzero(sensor.in_view(np.hypot(*local.T), np.arctan2(local[:, 1], local[:, 0]))) >= 3:
-                    return radar_observe(lm, pose, sensor, rng, n, 0.1)[0]
-
         if kind == "radar_submap":
             def observe(pose):
-                return room_scan(pose, 60)
+                return room_radar_scan(rng, sensor, pose, 60)
             res, window = 0.05, (0.5, 0.5, np.radians(4.0))
         else:
             world = structured_scene(0.005)
@@ -224,7 +246,7 @@ def reference_case(kind: str, rng: np.random.Generator) -> ReferenceCase:
         pts, cov, ids = _jittered_submap(rng, observe, members[:-1], sigma_t, sigma_theta)
         truth = se2.between(members[0], members[-1])
         prior = truth + np.array([rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2), np.radians(rng.uniform(-2, 2))])
-        query = observe(members[-1]) if kind == "laser_submap" else room_scan(members[-1])
+        query = observe(members[-1]) if kind == "laser_submap" else room_radar_scan(rng, sensor, members[-1])
         return ReferenceCase(kind, pts, cov, query, truth, prior, window, res, member_ids=ids)
     if kind == "laser_room":
         world = structured_scene(0.005)
