@@ -17,7 +17,9 @@ NEES = ``e^T Sigma^-1 e`` (3 dof, ``e = log(pose^-1 truth)``, ``Sigma = result.c
 ``radar_scan``, ``laser_room``, ``laser_submap``, ``corridor`` (the rule's constants were chosen looking at those)
 and seed 1 of ``radar_submap`` (the window widening); the 5-point line test (``LookupTableConfig.line_min_points``,
 2026-12-18) and the flat-beyond-the-border test (``MatcherConfig.flat_evidence_ratio``, 2026-12-18 d) were chosen
-on seed 1 of every kind; everything else was never looked at while choosing. Time per match (table build + match) is on a loaded 2-core machine; only the ratio
+on seed 1 of every kind; the member-term split (``MatcherConfig.separate_member_error``, 2026-12-18 e) after
+comparing variants on seed 1 and on radar_submap 2 and 7, laser_submap 3, radar_corridor 3, radar_posts 11;
+everything else was never looked at while choosing. Time per match (table build + match) is on a loaded 2-core machine; only the ratio
 new/old of the same run means anything.
 """
 
@@ -47,7 +49,9 @@ RESULTS = ROOT / "benchmarks" / "results"
 # seed 1 of these kinds was looked at while choosing the rule's constants (session 4) and the window widening
 # (2026-12-18: radar_submap seed 1); every other (kind, seed) is held out
 # (2026-12-18 b: the 5-point line test; 2026-12-18 d: the flat-beyond-the-border test, on seed 1 of every kind)
-TUNED = {(kind, 1) for kind in REFERENCE_KINDS}
+# (2026-12-18 e: the member-term split, after comparing variants on these and seed 1)
+TUNED = {(kind, 1) for kind in REFERENCE_KINDS} | {("radar_submap", 2), ("radar_submap", 7), ("laser_submap", 3),
+                                                   ("radar_corridor", 3), ("radar_posts", 11)}
 SEEDS = (1, 2)
 
 
@@ -204,7 +208,11 @@ def covariance_terms(kind: str, seed: int, n: int) -> str:
         jit = np.zeros((3, 3))
         if case.member_ids is not None:
             move = np.array([[1.0, 0.0, -r.pose[1]], [0.0, 1.0, r.pose[0]], [0.0, 0.0, 1.0]])
-            jit = move @ table.member_pose_cov() @ move.T
+            member = table.member_pose_cov()
+            split = table.member_split()  # the term the default matcher adds (separate_member_error)
+            if split is not None:
+                member = split[0] / new_csm._members_averaged(table, split[0], r.variance_factor) + split[1]
+            jit = move @ member @ move.T
         rows.append((r, k, e, jit))
     free = [x for x in rows if not x[0].degenerate.any()]
     line = (f"{kind} seed {seed} n {n}: flagged {1 - len(free) / n:.0%}, k median "

@@ -212,8 +212,9 @@ class LookupTable:
             table = LookupTable.from_points(self.points_xy, new_cfg, self.source_cov_xy, self.member_ids)
             if "structure" in self._derived:  # same points, same neighbourhoods
                 table._derived["structure"] = self._derived["structure"]
-            if "member_pose_cov" in self._derived:
-                table._derived["member_pose_cov"] = self._derived["member_pose_cov"]
+            for name in ("member_pose_cov", "member_split"):
+                if name in self._derived:
+                    table._derived[name] = self._derived[name]
             self._derived[key] = table
         return self._derived[key]
 
@@ -238,6 +239,13 @@ class LookupTable:
         if "member_pose_cov" not in self._derived:
             self._derived["member_pose_cov"] = _member_pose_cov(self)
         return self._derived["member_pose_cov"]
+
+    def member_split(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The member term split into the members' pose jitter and their own matching error (``_member_split``;
+        cached; None with fewer than 3 members)."""
+        if "member_split" not in self._derived:
+            self._derived["member_split"] = _member_split(self)
+        return self._derived["member_split"]
 
     def structure(self) -> "_Structure":
         """Local geometry of the reference points (cached): a k-d tree, and per point whether its neighbourhood
@@ -453,6 +461,11 @@ class MatcherConfig:
       contains the peak (``_widen``).
     - ``average_members`` (with ``self_calibrate``; default off): a submap's member jitter ``J`` enters divided by
       the number of members the match averages over (``_members_averaged``); off: ``J`` whole.
+    - ``separate_member_error`` (with ``self_calibrate``; default on since 2026-12-18 e; takes precedence over
+      ``average_members`` when the submap has 3 or more members): the member term is split from the submap's own
+      data (``_member_split``, members fitted against the anchor and against each other) into the members' pose
+      jitter, divided by ``_members_averaged``' count, and the members' matching error beyond the noise their fits
+      claim, whole. Measured in ``benchmarks/results/csm_calibration.md`` 2026-12-18 e.
     - Both are off by default. Measured (simulated, ``benchmarks/results/csm_calibration.md``, 2026-12-18): with
       both, radar submaps lose most window-clipped flags (80 -> 25 %) and their NEES mean goes 1.1-1.2 -> 1.8-2.4,
       but held-out radar corridors lose along-track flags (90 -> 65-80 %: the widened search takes the submap's
@@ -474,6 +487,7 @@ class MatcherConfig:
     min_information_ratio: float = 0.2
     max_window_doublings: int = 0
     average_members: bool = False
+    separate_member_error: bool = True
     flat_evidence_ratio: float = 0.2
     flat_min_evidence: float = 1.0
 
@@ -832,8 +846,13 @@ class CorrelativeScanMatcher:
             # over as many members as the point Gaussians blend (``_members_averaged``)
             move = np.array([[1.0, 0.0, -pose[1]], [0.0, 1.0, pose[0]], [0.0, 0.0, 1.0]])
             jitter = table.member_pose_cov()
-            n_avg = _members_averaged(table, jitter, factor) if cfg.average_members else 1.0
-            cov = cov + move @ jitter @ move.T / n_avg
+            split = table.member_split() if cfg.separate_member_error else None
+            if split is not None:
+                # the members' pose jitter is blended, their matching error is the scan's own (``_member_split``)
+                jitter = split[0] / _members_averaged(table, split[0], factor) + split[1]
+            elif cfg.average_members:
+                jitter = jitter / _members_averaged(table, jitter, factor)
+            cov = cov + move @ jitter @ move.T
         pose[2] = float(se2.wrap(pose[2]))
         best = prior + off[ibest]
         best[2] = float(se2.wrap(best[2]))
@@ -973,6 +992,53 @@ def _member_pose_cov(table: LookupTable) -> np.ndarray:
     # their average
     moment = _clip_eigenvalues(acc / n_members, 0.0)
     return moment
+
+
+def _member_split(table: LookupTable) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(jitter, error)``, both ``(3,3)`` about the table origin, or None (fewer than 3 members, no overlap).
+
+    A member fitted against the anchor (``delta_m``, the same residual model, gate and ridge as
+    ``_member_pose_cov``) is off by its pose jitter plus a matching error: ``E[delta delta^T] = J + E``. Fitted
+    against another non-anchor member instead, ``delta_mk ~ delta_m - delta_k``; the inconsistency
+    ``delta_mk - (delta_m - delta_k)`` holds three matching errors and no jitter, so ``E = E[r r^T] / 3`` over all
+    such pairs. Returns the jitter ``J = mean(delta delta^T) - E`` in ``member_pose_cov``'s convention (averaged over
+    all ``M`` members, the anchor's zero) and ``E`` minus the noise the fits claim (``kf H^-1``): the error a scan
+    matched against these points makes beyond the noise the residual model admits (e.g. a wall's ripple read as
+    along-track information), which the matched scan has too, whole, while it blends the members' jitter.
+    Members at exact poses (simulated radar posts / corridors) get ``J ~ 0``; a submap of jittered members, ``J``."""
+    labels, inverse = np.unique(table.member_ids, return_inverse=True)
+    n_members = len(labels)
+    if n_members < 3:
+        return None
+    st = table.structure()
+    pts = table.points_xy
+
+    def fit(a, b):  # rigid misalignment of points ``a`` against points ``b`` and its claimed noise
+        j = b[_nearest(pts[b], pts[a])]
+        _, m2, scaled, lin, per_point, g = _point_terms(table, st, pts[a], np.zeros(3), j, pts[a] - pts[j])
+        kf, inl = _variance_factor(m2, lin, np.ones(len(a)), scaled)
+        h = np.einsum("n,nij->ij", inl.astype(float), per_point)
+        if np.trace(h) <= 0:
+            return None
+        h = h + 1e-6 * np.trace(h) * np.eye(3)  # the ridge of ``_member_pose_cov``
+        return np.linalg.solve(h, (g * inl[:, None]).sum(axis=0)), kf * np.linalg.inv(h)
+
+    members = [np.flatnonzero(inverse == m) for m in range(n_members)]  # 0: the anchor
+    to_anchor = {m: fit(members[m], members[0]) for m in range(1, n_members)}
+    fitted = [m for m, f in to_anchor.items() if f is not None]
+    rr = []
+    for m in fitted:
+        for k in fitted:
+            if k < m and (pair := fit(members[m], members[k])) is not None:
+                r = pair[0] - (to_anchor[m][0] - to_anchor[k][0])
+                rr.append(np.outer(r, r))
+    if not rr:
+        return None
+    error = np.mean(rr, axis=0) / 3.0
+    moment = np.mean([np.outer(to_anchor[m][0], to_anchor[m][0]) for m in fitted], axis=0)
+    claimed = np.mean([to_anchor[m][1] for m in fitted], axis=0)
+    jitter = _clip_eigenvalues(moment - error, 0.0) * len(fitted) / n_members
+    return jitter, _clip_eigenvalues(error - claimed, 0.0)
 
 
 def _members_averaged(table: LookupTable, jitter: np.ndarray, factor: float) -> float:

@@ -66,7 +66,8 @@ HELD_OUT_MISSES = {
     # measured once on seed 3 after the rule was fixed (benchmarks/results/csm_calibration.md); strict: a change
     # that makes them pass must update this list
     "radar_scan": "held-out seed 3: NEES mean 1.997 < 2 (conservative; 1.78 before the 5-point line test, 2026-12-18)",
-    "laser_submap": "held-out seed 3: NEES p95 12.4 > 12 (13.3 with MatcherConfig.average_members, 2026-12-18)",
+    "laser_submap": "held-out seed 3: NEES p95 12.3 > 12 (12.4 with the member jitter whole, 13.3 with "
+                    "MatcherConfig.average_members, 2026-12-18)",
 }
 
 
@@ -238,3 +239,35 @@ def test_radar_submap_cases_stay_inside_the_room(seed, n):
     for _ in range(n):
         case = reference_case("radar_submap", rng)
         assert len(case.query.points_xy) >= 3 and len(np.unique(case.member_ids)) == 8
+
+
+def _room_submap(offsets, noise, seed=0):
+    """Members = the same room walls with independent noise, inserted off by ``offsets (M,3)`` (the anchor's 0)."""
+    from frontends.sim.csm_pairs import structured_scene
+
+    rng = np.random.default_rng(seed)
+    walls = structured_scene(0.05)
+    pts = [se2.transform_points(o, walls) + rng.normal(0.0, noise, walls.shape) for o in offsets]
+    ids = np.repeat(np.arange(len(offsets)), len(walls))
+    return LookupTable.from_points(np.concatenate(pts), LookupTableConfig(resolution=0.05), None, ids)
+
+
+def test_member_split_finds_the_members_jitter():
+    """Members off by known poses, fitted against the anchor and against each other: the pairwise fits agree
+    with the anchor fits, so the jitter is the offsets' second moment (averaged over all members, the anchor's 0)
+    and the matching error beyond the fits' noise is small against it."""
+    offsets = np.array([[0, 0, 0], [0.02, -0.01, 0.003], [-0.015, 0.02, -0.002], [0.01, 0.015, 0.004],
+                        [-0.02, -0.015, -0.003], [0.025, 0.005, 0.001]])
+    jitter, error = _room_submap(offsets, 0.005).member_split()
+    expect = offsets.T @ offsets / len(offsets)
+    np.testing.assert_allclose(np.diag(jitter), np.diag(expect), rtol=0.35)
+    assert np.trace(error[:2, :2]) < 0.2 * np.trace(expect[:2, :2])
+
+
+def test_member_split_gives_exact_members_no_jitter():
+    """Members at exact poses (2 cm point noise): the split's jitter stays at the level of the fits' own noise
+    (below 2 mm), not a pose error; with two members there is no pair to check the anchor fits against."""
+    table = _room_submap(np.zeros((6, 3)), 0.02)
+    jitter, _ = table.member_split()
+    assert np.sqrt(jitter[0, 0] + jitter[1, 1]) < 2e-3, np.diag(jitter)
+    assert _room_submap(np.zeros((2, 3)), 0.02).member_split() is None

@@ -139,7 +139,10 @@ class LaserSlamConfig:
     # the border-only flag rule (flat_evidence_ratio 0): the flatness test beyond the border improves the tunnel and
     # Intel (0.048 -> 0.047 m) but worsens the held-out ACES log (0.081 -> 0.098 m; first 300 scans 0.177 -> 0.361 m),
     # benchmarks/results/csm_calibration.md 2026-12-18 d
-    matcher: MatcherConfig = field(default_factory=lambda: MatcherConfig(flat_evidence_ratio=0.0))
+    # and the submap's member jitter whole (separate_member_error off): the matcher's split of it (default since
+    # 2026-12-18 e) made Intel worse (ATE 0.048 -> 0.053 m, default noise, seed 0), csm_calibration.md 2026-12-18 e
+    matcher: MatcherConfig = field(default_factory=lambda: MatcherConfig(flat_evidence_ratio=0.0,
+                                                                         separate_member_error=False))
     # the pairwise recheck of strong closures the consistency gate refused (recheck_sigma_scale 3): on all 11 CARMEN
     # logs run, both noise families, never worse and 0 wrong (Intel/harsh 0.070 -> 0.058 m, ACES/harsh 0.660 ->
     # 0.112 m, fhw 0.217 -> 0.208 m); the widened search (wide_sigma_m) stays off: CSAIL/harsh 0.161 -> 0.275 m

@@ -635,7 +635,10 @@ class ScannerSlam:
                           temperature=sc.temperature, self_calibrate=sc.matcher_self_calibrate,
                           # the border-only flag rule the scanner SLAM's acceptance was measured with (the flatness
                           # test beyond the border was measured on the matcher bench, the tunnel and CARMEN only)
-                          flat_evidence_ratio=0.0)
+                          flat_evidence_ratio=0.0,
+                          # and the submap's member jitter whole (the matcher's split of it, default since
+                          # 2026-12-18 e, was not measured on the scanners)
+                          separate_member_error=False)
         )
         self._table_cfg = LookupTableConfig(resolution=sc.table_resolution, sigma=sc.table_sigma)
 

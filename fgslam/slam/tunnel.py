@@ -250,6 +250,11 @@ class MatchingConfig:
             # held-out 50 m logs where they were (9 logs, mean 0.082 -> 0.080 m, 4 worse) and made the 4 m demo
             # worse than odometry (ATE 0.021 -> 0.048 m vs 0.036), simulated, benchmarks/results/tunnel_drift.md 9
             flat_evidence_ratio=0.0,
+            # the submap's member jitter whole (the rule before 2026-12-18 e): the matcher's default split of it
+            # into blended jitter and whole matching error improved held-out default 500 / 501 (Error_X 0.054 /
+            # 0.013 -> 0.012 / 0.010 m) but made harsh 4500 worse (0.121 -> 0.140 m), simulated, 50 m,
+            # benchmarks/results/csm_calibration.md 2026-12-18 e
+            separate_member_error=False,
         )
     )
     submap: SubmapConfig = field(
