@@ -189,6 +189,11 @@ def main() -> None:
     ap.add_argument("--before-no-echo", action="store_true",
                     help="also classify every log without the faint-echo test (the classifier before it) and print a "
                          "before → after table measured in the same run")
+    ap.add_argument("--multipath", nargs="*", default=[], metavar="FIELD=VALUE",
+                    help="MultipathConfig fields of the classifier measured (YAML values, e.g. shadow_max_excess=3)")
+    ap.add_argument("--before-defaults", action="store_true",
+                    help="also classify every log with MultipathConfig() defaults and print a before → after table "
+                         "measured in the same run (with --multipath: the defaults against the overrides)")
     ap.add_argument("--world-walls", action="store_true",
                     help="fit walls in the world frame even on a curved rail (the behaviour before track-frame walls)")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/tunnel_families_table.md"))
@@ -206,7 +211,16 @@ def main() -> None:
                  for f in args.families}
         print("\n".join(frontend_table(args.frontend_table, seeds)))
         return
+    import yaml
+
+    from fgslam.config import from_dict
+
+    overrides = {k: yaml.safe_load(v) for k, v in (x.split("=", 1) for x in args.multipath)}
     config = MultipathConfig(estimate_noise=False, detection_model=False) if args.datasheet else MultipathConfig()
+    if overrides:
+        config = from_dict(MultipathConfig, overrides, "multipath", base=config)
+    before = replace(config, use_echo=False) if args.before_no_echo else (MultipathConfig() if args.before_defaults
+                                                                          else None)
     rows = []
     if args.reuse is not None:
         rows = [r for r in json.loads(args.reuse.read_text(encoding="utf-8")) if r["family"] not in args.families]
@@ -214,7 +228,7 @@ def main() -> None:
         first = FAMILIES[fam].first_seed + offsets.get(fam, args.seed_offset)
         for i, seed in enumerate(range(first, first + args.seeds)):
             r = run_log(fam, seed, args.length, i < args.pipeline_seeds, config, args.variant, not args.world_walls,
-                        replace(config, use_echo=False) if args.before_no_echo else None)
+                        before)
             rows.append(r)
             msg = (f"{fam} {seed}: gt prec {r['gt']['precision']:.3f} rec {r['gt']['recall']:.3f} "
                    f"kept {r['gt']['true_kept']:.3f} | azimuth scale {r['azimuth_scale']} (true "
@@ -234,6 +248,7 @@ def main() -> None:
         "held-out "
         f"(never used to choose a threshold): {', '.join(HELD_OUT)}. Classifier: "
         + ("datasheet noise, plain hit ratio" if args.datasheet else "`MultipathConfig()` defaults (STMR)")
+        + (f" with {', '.join(args.multipath)}" if args.multipath else "")
         + ". Goals on held-out families: precision >= 0.85, recall >= 0.80, true kept >= 0.95.",
         "",
         "Command: `PYTHONPATH=$PWD python benchmarks/bench_tunnel_families.py --families "
@@ -241,7 +256,8 @@ def main() -> None:
         f"--length {args.length:g} --variant {args.variant} --seed-offset {args.seed_offset}"
         + (f" --family-offset {' '.join(args.family_offset)}" if args.family_offset else "")
         + (" --datasheet" if args.datasheet else "") + (" --world-walls" if args.world_walls else "")
-        + (" --before-no-echo" if args.before_no_echo else "") + "`"
+        + (" --before-no-echo" if args.before_no_echo else "") + (" --before-defaults" if args.before_defaults else "")
+        + (f" --multipath {' '.join(args.multipath)}" if args.multipath else "") + "`"
         + (f" (other families' rows from `{args.reuse}`)" if args.reuse else ""),
         "",
         "## On ground-truth poses",
@@ -255,8 +271,9 @@ def main() -> None:
         "csm Error_X (along the rail) of those pass-1 runs: "
         + ", ".join(f"{r['family']} {r['seed']} {r['csm']['error_x']:.3f} m" for r in rows if "csm" in r),
     ]
-    if args.before_no_echo:
-        lines += ["", "## Before (no faint-echo test) → after, same logs, same run: ground-truth poses", "",
+    if before is not None:
+        what = "no faint-echo test" if args.before_no_echo else "`MultipathConfig()` defaults"
+        lines += ["", f"## Before ({what}) → after, same logs, same run: ground-truth poses", "",
                   *before_after_table(rows, "gt"), "", "## Before → after on the pass-1 poses", "",
                   *before_after_table(rows, "pipeline")]
     args.out.parent.mkdir(parents=True, exist_ok=True)

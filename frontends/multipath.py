@@ -64,6 +64,7 @@ __all__ = [
     "visibility_hit_ratio",
     "DetectionModel",
     "estimate_detection_model",
+    "untruncated_mean",
     "NoiseEstimate",
     "estimate_sensor_noise",
     "shadowed_by_stronger",
@@ -148,6 +149,7 @@ class MultipathConfig:
     # but raised stmr-csm's Error_X on all 6 logs measured (held-out harsh 4931 0.046 -> 0.085 m, better than csm
     # -> worse; multipath_heading.md 2026-12-18), so it is opt-in
     shadow_rcs_db: float = 0.0
+    shadow_max_excess: float = float("inf")
     use_echo: bool = True
     echo_window_deg: float = 3.0
     echo_margin: float = 0.3
@@ -164,6 +166,7 @@ class MultipathConfig:
     wall_max_gap: float = 8.0  # lamps up to 5 m apart, some hidden by cars (tuned on the wide family)
     wall_max_behind: float = 0.25
     wall_margin: float = 0.5
+    wall_margin_sigmas: float = 0.0
     wall_ransac_iterations: int = 200
     stmr_sigmas: float = 2.0
     stmr_range_tolerance: float = 0.3
@@ -172,6 +175,7 @@ class MultipathConfig:
     estimate_noise: bool = True
     noise_min_theta_deg: float = 10.0
     detection_model: bool = True
+    detection_truncation: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.mode, RevisionMode):
@@ -186,10 +190,14 @@ class MultipathConfig:
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 raise ConfigError(f"multipath.{name} must be a positive number, got {v!r}")
         for name in ("theta_min_deg", "min_hit_ratio", "shadow_margin", "wall_margin", "wall_max_angle_deg",
-                     "noise_min_theta_deg", "echo_margin", "echo_rcs_db", "echo_cell_share"):
+                     "noise_min_theta_deg", "echo_margin", "echo_rcs_db", "echo_cell_share", "wall_margin_sigmas"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise ConfigError(f"multipath.{name} must be a non-negative number, got {v!r}")
+        v = self.shadow_max_excess
+        if not (isinstance(v, (int, float)) and not np.isnan(v) and v > self.shadow_margin):
+            raise ConfigError(f"multipath.shadow_max_excess must be a number above shadow_margin (inf = no limit), "
+                              f"got {v!r}")
         if self.ratio_neighbourhood < 0 or self.max_walls < 0 or self.wall_min_inliers < 2:
             raise ConfigError("multipath.ratio_neighbourhood >= 0, max_walls >= 0 and wall_min_inliers >= 2 required")
         if self.max_passes < 1 or self.wall_ransac_iterations < 1:
@@ -455,9 +463,13 @@ def hit_ratios(
     chunk: int = 2_000_000,
     detection: "DetectionModel | None" = None,
     rcs_db: np.ndarray | None = None,
+    range_: np.ndarray | None = None,
+    truncation: bool = False,
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """Both hit ratios of :func:`visibility_hit_ratio` from one visibility sweep: ``(plain, expected)`` per
-    detection (``expected`` None without a ``detection`` model)."""
+    detection (``expected`` None without a ``detection`` model). With ``truncation`` (needs the detections'
+    ``range_ (M,)``) each cell's mean RCS is the mean of the fluctuation before the detection limit cut it
+    (:func:`untruncated_mean`), not the mean of the looks that were reported."""
     scan = np.asarray(scan, dtype=np.int64).reshape(-1)
     sensor_xyt = np.asarray(sensor_xyt, dtype=float)
     n_scans = len(sensor_xyt)
@@ -501,6 +513,13 @@ def hit_ratios(
         fin = valid & np.isfinite(q)
         n_fin = np.bincount(sig.cell[fin], minlength=k)
         cell_rcs = np.where(n_fin > 0, np.bincount(sig.cell[fin], q[fin], minlength=k) / np.maximum(n_fin, 1), np.inf)
+        if truncation:
+            # the looks that were reported are the ones that fluctuated above the limit: their mean over-states
+            # the cell's mean RCS (a weak scatterer near the threshold by several dB), and with it the detections
+            # it could have produced
+            lim = detection.limit(range_, scan)
+            cell_lim = np.bincount(sig.cell[fin], lim[fin], minlength=k) / np.maximum(n_fin, 1)
+            cell_rcs = np.where(n_fin > 0, untruncated_mean(cell_rcs, cell_lim, detection.fluctuation_db), cell_rcs)
         visible, expected = _visible_counts(centers, sensor_xyt, sensor, 4.0, chunk, detection, cell_rcs)
         out[valid] = (block_hits / np.maximum(visible, 1))[sig.cell[valid]]
         # at least one expected detection: a cell hit once where nothing was expected is not made "frequent"
@@ -526,13 +545,38 @@ class DetectionModel:
     floor_db: np.ndarray
     cap: int = 0
 
+    def limit(self, range_m: np.ndarray, scan: np.ndarray) -> np.ndarray:
+        """Broadcast weakest reportable RCS (dBsm) at ``range_m`` in scans ``scan`` (integer ids)."""
+        lim = self.threshold_db + 40.0 * np.log10(np.maximum(np.asarray(range_m, dtype=float), 0.2) / 10.0)
+        return np.maximum(lim, self.floor_db[np.asarray(scan, dtype=np.int64)])
+
     def probability(self, rcs_db: np.ndarray, range_m: np.ndarray, scan: np.ndarray) -> np.ndarray:
         """Broadcast detection probability of ``rcs_db`` at ``range_m`` in scans ``scan`` (integer ids)."""
         from scipy.special import ndtr
 
-        lim = self.threshold_db + 40.0 * np.log10(np.maximum(np.asarray(range_m, dtype=float), 0.2) / 10.0)
-        lim = np.maximum(lim, self.floor_db[np.asarray(scan, dtype=np.int64)])
-        return ndtr((np.asarray(rcs_db, dtype=float) - lim) / self.fluctuation_db)
+        return ndtr((np.asarray(rcs_db, dtype=float) - self.limit(range_m, scan)) / self.fluctuation_db)
+
+
+def untruncated_mean(observed_db: np.ndarray, limit_db: np.ndarray, sigma_db: float, iterations: int = 40) -> np.ndarray:
+    """Mean ``μ (K,)`` of a normal fluctuation (σ ``sigma_db``) whose looks above ``limit_db (K,)`` average
+    ``observed_db (K,)``: the root of ``μ + σ·λ((L − μ)/σ) = observed`` (λ the inverse Mills ratio; the left side
+    increases with μ), by bisection on ``[observed − 10 σ, observed]``; ``observed`` itself where it is not finite."""
+    from scipy.special import log_ndtr
+
+    m = np.asarray(observed_db, dtype=float)
+    lim = np.broadcast_to(np.asarray(limit_db, dtype=float), m.shape)
+    ok = np.isfinite(m) & np.isfinite(lim)
+    lo = np.where(ok, m - 10.0 * sigma_db, 0.0)
+    hi = np.where(ok, m, 0.0)
+    L = np.where(ok, lim, 0.0)
+    for _ in range(iterations):
+        mu = 0.5 * (lo + hi)
+        a = (L - mu) / sigma_db
+        mills = np.exp(-0.5 * a * a - 0.5 * np.log(2 * np.pi) - log_ndtr(-a))  # φ(a) / (1 − Φ(a)), stable for large a
+        above = mu + sigma_db * mills > m
+        hi = np.where(above, mu, hi)
+        lo = np.where(above, lo, mu)
+    return np.where(ok, 0.5 * (lo + hi), m)
 
 
 def estimate_detection_model(
@@ -734,9 +778,11 @@ def shadowed_by_stronger(
     margin: float,
     rcs_db: float,
     max_neighbours: int = 8,
+    max_excess: float = np.inf,
 ) -> np.ndarray:
     """Mask of detections that have, in the same scan, a detection within the azimuth gate that is at least
-    ``margin`` m closer and not weaker by more than ``rcs_db`` dB (the eq.-4 parent of a multipath image).
+    ``margin`` m (and at most ``max_excess`` m) closer and not weaker by more than ``rcs_db`` dB (the eq.-4 parent
+    of a multipath image).
 
     The gate is ``min(sigmas·√2·σ_a, window)`` (two noisy azimuths). Detections are sorted by (scan, azimuth) and
     compared with their ``max_neighbours`` neighbours on each side (vectorised shifts, no loop over detections).
@@ -760,6 +806,7 @@ def shadowed_by_stronger(
                 & (s_o[jj] == s_o)
                 & (np.abs(a_o[jj] - a_o) < g_o)
                 & (r_o[jj] < r_o - margin)
+                & (r_o[jj] >= r_o - max_excess)
                 & (q_o[jj] >= q_o - rcs_db)
             )
             hit |= cond
@@ -920,16 +967,29 @@ def _drop_occluding(walls: list[Wall], centre_xy: np.ndarray, margin: float) -> 
     return keep
 
 
-def behind_walls(points_xy: np.ndarray, sensor_xy: np.ndarray, walls: tuple[Wall, ...], margin: float) -> np.ndarray:
+def behind_walls(points_xy: np.ndarray, sensor_xy: np.ndarray, walls: tuple[Wall, ...], margin: float,
+                 sigma_r: float | None = None, sigma_a: np.ndarray | None = None, sigmas: float = 0.0) -> np.ndarray:
     """Mask of detections ``points_xy (M,2)`` lying more than ``margin`` m beyond a wall as seen from their
-    sensor positions ``sensor_xy (M,2)``, where the line of sight crosses the wall inside its extent."""
+    sensor positions ``sensor_xy (M,2)``, where the line of sight crosses the wall inside its extent.
+
+    With ``sigmas > 0``, the range σ ``sigma_r`` (m) and each detection's azimuth σ ``sigma_a (M,)`` (rad), the margin
+    of a detection is at least ``sigmas`` times its position σ along the wall's normal (the range σ along the ray,
+    ``r·σ_a`` across it): a return of a scatterer on the wall seen at a wide azimuth scatters that far beyond it."""
     pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
     sen = np.asarray(sensor_xy, dtype=float).reshape(-1, 2)
     out = np.zeros(len(pts), dtype=bool)
+    ray = pts - sen
+    rng_ = np.hypot(ray[:, 0], ray[:, 1])
+    u = ray / np.maximum(rng_, 1e-9)[:, None]
     for w in walls:  # at most a handful of walls
         dp = pts @ w.normal_xy - w.offset
         ds = sen @ w.normal_xy - w.offset
-        crossing = (np.sign(dp) != np.sign(ds)) & (np.abs(dp) > margin)
+        m = margin
+        if sigmas > 0 and sigma_r is not None and sigma_a is not None:
+            un = u @ w.normal_xy  # cosine between the ray and the wall's normal
+            sig_n = np.sqrt((sigma_r * un) ** 2 + (rng_ * np.asarray(sigma_a, dtype=float)) ** 2 * (1.0 - un**2))
+            m = np.maximum(margin, sigmas * sig_n)
+        crossing = (np.sign(dp) != np.sign(ds)) & (np.abs(dp) > m)
         t = ds / np.where(ds - dp == 0, 1.0, ds - dp)  # where the line of sight meets the wall
         cross_xy = sen + t[:, None] * (pts - sen)
         s = cross_xy @ w.direction_xy
@@ -1054,7 +1114,7 @@ def classify_detections(
 
     def shadowed(model: RadarSensorModel) -> np.ndarray:
         return shadowed_by_stronger(scan, r, a, q, model.azimuth_sigma(a), cfg.shadow_sigmas, cfg.shadow_window_deg,
-                                    cfg.shadow_margin, cfg.shadow_rcs_db)
+                                    cfg.shadow_margin, cfg.shadow_rcs_db, max_excess=cfg.shadow_max_excess)
 
     # the sensor as the log shows it, from the detections that no signature/physical test flags (persistent in the
     # world frame, not behind a stronger return on their ray): the detection model of the hit ratio, then the
@@ -1071,7 +1131,8 @@ def classify_detections(
     ratio = plain
     if cfg.use_hit_ratio:
         plain, expected = hit_ratios(sig, scan, sen, sensor, cfg.ratio_neighbourhood, detection=det_model,
-                                     rcs_db=q if det_model is not None else None)
+                                     rcs_db=q if det_model is not None else None, range_=r,
+                                     truncation=cfg.detection_truncation)
         ratio = expected if expected is not None else plain
         ev[np.nan_to_num(ratio, nan=0.0) < cfg.min_hit_ratio] |= Evidence.SPARSE
     # the strict persistence test (every in-view scan counts) decides what supports a wall and the noise estimate:
@@ -1103,7 +1164,9 @@ def classify_detections(
         confirmed = (ev == 0) & strict
         walls = fit_walls(wall_pts[confirmed], track_direction, cfg, np.random.default_rng(cfg.seed),
                           wall_sen[scan[confirmed]])
-        ev[behind_walls(wall_pts, wall_sen[scan], walls, cfg.wall_margin)] |= Evidence.BEHIND_WALL
+        sig_r = noise.range_sigma if noise is not None and np.isfinite(noise.range_sigma) else sensor.range_sigma
+        ev[behind_walls(wall_pts, wall_sen[scan], walls, cfg.wall_margin, sig_r, sensor.azimuth_sigma(a),
+                        cfg.wall_margin_sigmas)] |= Evidence.BEHIND_WALL
     lap("walls_s")
     classes = np.full(m, DetectionClass.TRUE, dtype=object)
     weight = np.ones(m)

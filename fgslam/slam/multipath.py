@@ -44,7 +44,8 @@ from fgslam.slam.tunnel import (FrontendKind, OnlineDoppler, ScanEstimate, Tunne
                                 TunnelSlamConfig, replay_log)
 from fgslam.types import Rail, Trajectory
 from frontends.doppler import DopplerConfig, estimate_scans
-from frontends.multipath import Classification, DetectionClass, MultipathConfig, RevisionMode, classify_detections
+from frontends.multipath import (Classification, DetectionClass, Evidence, MultipathConfig, RevisionMode,
+                                 classify_detections)
 from frontends.sensor import RadarSensorModel
 
 __all__ = [
@@ -54,6 +55,7 @@ __all__ = [
     "DopplerTrack",
     "doppler_available",
     "doppler_track",
+    "matching_weights",
     "run_revised",
     "shadow_mask_of_log",
     "OnlineMultipathConfig",
@@ -89,7 +91,12 @@ class MultipathRunConfig:
     own covariance), ``doppler_refit`` (after each classification, refit the classifier's Doppler evidence
     without the detections classified ``false``: multipath ghosts that survive the Doppler gate bias the fit) and
     ``class_change_tolerance`` (share of detections allowed to flip class when the loop is declared converged:
-    the signature is recomputed on slightly different poses, so a few borderline detections always flip)."""
+    the signature is recomputed on slightly different poses, so a few borderline detections always flip).
+    ``weight_floor`` (0..1, 0 = off): in the matching passes a detection classified ``false`` only by the
+    signature tests (θ_range / hit ratio, not a physical contradiction) keeps this weight instead of 0 (its class
+    is unchanged); below STMR's smallest rescue weight ``exp(−½·stmr_sigmas²)`` so every rescued detection still
+    weighs more. ``weight_floor_physical``: the floor also applies to the physically inconsistent ones (shadowed,
+    faint echo, behind a wall, wrong Doppler)."""
 
     pipeline: TunnelSlamConfig = field(default_factory=TunnelSlamConfig)
     multipath: MultipathConfig = field(default_factory=MultipathConfig)
@@ -98,8 +105,12 @@ class MultipathRunConfig:
     doppler_inflation: float = 1.0
     doppler_refit: bool = True
     class_change_tolerance: float = 0.01
+    weight_floor: float = 0.0
+    weight_floor_physical: bool = False
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.weight_floor, (int, float)) and 0 <= self.weight_floor <= 1):
+            raise ConfigError(f"weight_floor must be a number in [0, 1], got {self.weight_floor!r}")
         if not (np.isfinite(self.doppler_inflation) and self.doppler_inflation > 0):
             raise ConfigError(f"doppler_inflation must be positive, got {self.doppler_inflation}")
         if not 0 <= self.class_change_tolerance <= 1:
@@ -168,6 +179,18 @@ def shadow_mask_of_log(log: RadarLog, sensor: RadarSensorModel, cfg: TunnelSlamC
                                 sh.sigmas, sh.window_deg, sh.margin, sh.rcs_db)
 
 
+def matching_weights(cls: Classification, floor: float = 0.0, physical: bool = False) -> np.ndarray:
+    """The per-detection weights ``(M,)`` a matching pass uses: the classification's, with the detections classified
+    ``false`` raised to ``floor`` (only those flagged by the signature tests alone unless ``physical``)."""
+    w = cls.weight
+    if floor <= 0:
+        return w
+    low = cls.classes == DetectionClass.FALSE
+    if not physical:
+        low &= (cls.evidence & ~int(Evidence.signature())) == 0
+    return np.where(low, np.maximum(w, floor), w)
+
+
 def run_revised(log: RadarLog, frontend: Frontend, config: MultipathRunConfig | None = None,
                 progress: bool = False) -> RevisedResult:
     """Run ``frontend`` with the offline revision loop (see the module docstring): each pass replays ``log``."""
@@ -215,11 +238,12 @@ def run_revised(log: RadarLog, frontend: Frontend, config: MultipathRunConfig | 
     while True:
         if track is not None and cfg.doppler_refit:
             track = doppler_track(log, cfg.doppler, sensor, use=not_ghost & (cls.classes != DetectionClass.FALSE))
-        res = run_pass(frontend.kind, cls.weight, cls.class_strings())
+        weights = matching_weights(cls, cfg.weight_floor, cfg.weight_floor_physical)
+        res = run_pass(frontend.kind, weights, cls.class_strings())
         passes += 1
         new = classify(res.trajectory.poses_xyt)
         changed = float(np.mean(new.classes != cls.classes)) if len(cls.classes) else 0.0
-        history.append({"pass": passes, "matches": res.n_matches, "points_used": float(cls.weight.sum()),
+        history.append({"pass": passes, "matches": res.n_matches, "points_used": float(weights.sum()),
                         "changed": changed, "seconds": res.total_s, "classify_s": new.timings["total_s"],
                         "doppler_sigma": track.doppler_sigma if track is not None else None, **estimates(new)})
         cls = new
