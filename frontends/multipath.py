@@ -115,7 +115,9 @@ class MultipathConfig:
     ``min_hit_ratio`` is the visibility-normalised hit-ratio threshold (``use_hit_ratio``), counted over a
     ``(2·ratio_neighbourhood+1)²`` block of cells. ``shadow_*``: a detection is shadowed when a detection of the same
     scan lies within ``min(shadow_sigmas·σ_a, shadow_window_deg)`` in azimuth, at least ``shadow_margin`` m closer
-    and not weaker by more than ``shadow_rcs_db`` dB (negative: at least that much stronger). ``echo_*`` (``use_echo``): the faint-echo test, a second gate
+    and not weaker by more than ``shadow_rcs_db`` dB (negative: at least that much stronger), and (opt-in) at most
+    ``shadow_max_excess`` m closer (an eq.-4 image lies ``0.5·(n−1)·R3``, a few metres, behind its parent; a return
+    9 m behind a cable tray is not its image). ``echo_*`` (``use_echo``): the faint-echo test, a second gate
     of the same kind for the multipath images the shadow gate misses: within ``min(shadow_sigmas·√2·σ_a,
     echo_window_deg)`` (σ_a from the estimated table), at least ``echo_margin`` m farther and at least
     ``echo_rcs_db`` dB weaker than a detection of the same scan (every extra body-ground bounce loses energy); beyond
@@ -124,13 +126,17 @@ class MultipathConfig:
     ego-velocity). Walls: up to ``max_walls`` RANSAC lines with ``wall_min_inliers`` inliers within
     ``wall_inlier_distance`` m, at least ``wall_min_length`` m long without gaps over ``wall_max_gap`` m, with at
     most ``wall_max_behind`` × its inliers of confirmed detections behind it, and within ``wall_max_angle_deg`` of the track
-    direction; a detection more than ``wall_margin`` m beyond a wall is rejected. STMR: a flagged detection is
+    direction; a detection more than ``wall_margin`` m beyond a wall is rejected (opt-in ``wall_margin_sigmas`` > 0:
+    more than ``max(wall_margin, wall_margin_sigmas·σ_n)``, σ_n its own position σ along the wall's normal, so a
+    lamp on the wall seen at a wide azimuth is not taken for a mirror image). STMR: a flagged detection is
     reliable when a confirmed cell lies within ``stmr_range_tolerance`` m in range and its Gaussian weight in
     azimuth is at least ``exp(-½ stmr_sigmas²)``. ``max_passes``: classify/match iterations in the pipeline.
     ``estimate_noise``: the azimuth table is scaled by the factor estimated from the log
     (:func:`estimate_sensor_noise` on the detections of cells seen over at least ``noise_min_theta_deg`` that no
     other test flagged; never below the datasheet). ``detection_model``: the hit ratio's denominator is the
-    expected number of detections (:func:`estimate_detection_model`) instead of the in-view scan count.
+    expected number of detections (:func:`estimate_detection_model`) instead of the in-view scan count;
+    ``detection_truncation`` (opt-in): from each cell's mean RCS corrected for the looks the detection limit hid
+    (:func:`untruncated_mean`). The three opt-in settings and why they are off: ``benchmarks/results/multipath_kept.md``.
     """
 
     mode: RevisionMode = RevisionMode.STMR
@@ -149,6 +155,8 @@ class MultipathConfig:
     # but raised stmr-csm's Error_X on all 6 logs measured (held-out harsh 4931 0.046 -> 0.085 m, better than csm
     # -> worse; multipath_heading.md 2026-12-18), so it is opt-in
     shadow_rcs_db: float = 0.0
+    # opt-in (3 m with wall_margin_sigmas 3: fresh held-out harsh kept 0.948 -> 0.957, precision +0.012, recall
+    # -0.002) but stmr-csm's Error_X rose on every log run (multipath_kept.md), so off like shadow_rcs_db -4
     shadow_max_excess: float = float("inf")
     use_echo: bool = True
     echo_window_deg: float = 3.0
