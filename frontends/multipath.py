@@ -156,7 +156,7 @@ class MultipathConfig:
     # -> worse; multipath_heading.md 2026-12-18), so it is opt-in
     shadow_rcs_db: float = 0.0
     # opt-in (3 m with wall_margin_sigmas 3: fresh held-out harsh kept 0.948 -> 0.957, precision +0.012, recall
-    # -0.002) but stmr-csm's Error_X rose on every log run (multipath_kept.md), so off like shadow_rcs_db -4
+    # -0.002) but stmr-csm's Error_X rose on 4 of 6 logs run (multipath_kept.md), so off like shadow_rcs_db -4
     shadow_max_excess: float = float("inf")
     use_echo: bool = True
     echo_window_deg: float = 3.0
