@@ -522,10 +522,12 @@ def hit_ratios(
         n_fin = np.bincount(sig.cell[fin], minlength=k)
         cell_rcs = np.where(n_fin > 0, np.bincount(sig.cell[fin], q[fin], minlength=k) / np.maximum(n_fin, 1), np.inf)
         if truncation:
+            if range_ is None or len(range_) != len(scan):
+                raise InputError("hit_ratios: truncation needs the range of every detection")
             # the looks that were reported are the ones that fluctuated above the limit: their mean over-states
             # the cell's mean RCS (a weak scatterer near the threshold by several dB), and with it the detections
             # it could have produced
-            lim = detection.limit(range_, scan)
+            lim = detection.limit(np.asarray(range_, dtype=float).reshape(-1), scan)
             cell_lim = np.bincount(sig.cell[fin], lim[fin], minlength=k) / np.maximum(n_fin, 1)
             cell_rcs = np.where(n_fin > 0, untruncated_mean(cell_rcs, cell_lim, detection.fluctuation_db), cell_rcs)
         visible, expected = _visible_counts(centers, sensor_xyt, sensor, 4.0, chunk, detection, cell_rcs)

@@ -119,3 +119,6 @@ def test_range_excess_and_wall_noise_keep_more_true_detections_on_a_held_out_sce
     assert k1 >= k0 + 0.002, (k0, k1)
     assert p1 >= p0 - 0.005, (p0, p1)
     assert r1 >= r0 - 0.01, (r0, r1)
+    # the censored-mean cell RCS keeps the weak road scatterers (more true kept); its recall cost is why it is off
+    _, _, k2 = rates(MultipathConfig(shadow_max_excess=3.0, wall_margin_sigmas=3.0, detection_truncation=True))
+    assert k2 >= k1 + 0.002, (k1, k2)
