@@ -249,17 +249,19 @@ class RayMap:
     The all-at-once map is ``clip(clip(M) + H)`` with ``M`` the sum of every free-space increment of a cell and
     ``H`` that of its hits, each summed in ray order (the compiled loop and ``bincount`` add in order), so summing
     chunks of rays, in order, into the same buffers and clamping at the end gives the same grid bit for bit. While
-    every weight is exactly 1 (the csm run: no revision) the buffers are ``int32`` sample counts (8 bytes per
-    cell instead of 25): a cell's sum of ``n`` equal increments is then the ``n``-th prefix sum of that increment,
-    which :func:`numpy.cumsum` (a sequential sum) gives exactly. The first weight other than 1 (or a run whose
-    samples could overflow ``int32``) turns them into the float64 sums from that point on, exactly."""
+    every weight is exactly 1 (the csm run: no revision) the buffers are sample / hit counts: a cell's sum of ``n``
+    equal increments is then the ``n``-th prefix sum of that increment, which :func:`numpy.cumsum` (a sequential
+    sum) gives exactly. The counts are ``uint16`` (4 bytes per cell for both, instead of 25) while no count can
+    pass 65,535, and become ``int32`` (the same integers) once one could; the first weight other than 1 (or a
+    run whose samples could overflow ``int32``) turns them into the float64 sums from that point on, exactly."""
 
     def __init__(self, spec: GridSpec, miss: float, hit: float, max_ray: float):
         self.spec = spec
         self.miss, self.hit, self.max_ray = float(miss), float(hit), float(max_ray)
         n = spec.width * spec.height
-        self._miss_n = np.zeros(n, dtype=np.int32)  # count mode: samples / hits per cell
-        self._hit_n = np.zeros(n, dtype=np.int32)
+        self._miss_n = np.zeros(n, dtype=np.uint16)  # count mode: samples / hits per cell (int32 once needed)
+        self._hit_n = np.zeros(n, dtype=np.uint16)
+        self._miss_top = 0  # an upper bound of the largest sample count while they are uint16
         self._n_added = 0  # samples + hits so far: below 2^31, no cell count can overflow int32
         self._miss_sum = self._hit_sum = self._weight_sum = self._seen = None  # float mode
 
@@ -290,15 +292,42 @@ class RayMap:
             args = (o, np.ascontiguousarray(p - o), np.maximum(dist, 1e-9), n_steps)
             grid = (float(res), self.spec.origin_x, self.spec.origin_y, res, self.spec.width, self.spec.height)
             if self.counting:
-                _numba_ray_count_kernel()(*args, *grid, self._miss_n)
+                self._count_samples(args, grid)
             else:
                 _numba_ray_kernel()(*args, np.ascontiguousarray(-self.miss * w), *grid, self._miss_sum, self._seen)
         if self.counting:
-            np.add.at(self._hit_n, flat, 1)
+            cells, n_hits = np.unique(flat, return_counts=True)  # the counts np.add.at(_hit_n, flat, 1) would add
+            total = self._hit_n[cells] + n_hits  # int64
+            if len(total) and total.max() > _U16_MAX:
+                self._hit_n = self._hit_n.astype(np.int32)
+            self._hit_n[cells] = total
         else:
             wi = w[inside]
             np.add.at(self._hit_sum, flat, self.hit * wi)  # in order, as bincount sums
             np.add.at(self._weight_sum, flat, wi)
+
+    def _count_samples(self, args: tuple, grid: tuple) -> None:
+        """The free-space samples of rays ``args = (o, d, lengths, n_steps)`` counted into ``_miss_n``. While it is
+        ``uint16``, in batches that cannot overflow it: a ray's samples are one cell apart along it and a cell's
+        chord is at most √2 cells, so a ray adds at most 2 to a cell and a batch of ``m`` rays at most ``2 m`` to
+        the largest count; when not even a batch of 1,024 rays fits, the counts become ``int32``."""
+        kernel = _numba_ray_count_kernel()
+        n = len(args[0])
+        i = 0
+        while i < n:
+            j = n
+            if self._miss_n.dtype == np.uint16:
+                room = (_U16_MAX - self._miss_top) // 2
+                if room < min(n - i, 1024):
+                    self._miss_top = int(self._miss_n.max())  # the bound was loose: the largest count itself
+                    room = (_U16_MAX - self._miss_top) // 2
+                if room < min(n - i, 1024):
+                    self._miss_n = self._miss_n.astype(np.int32)
+                else:
+                    j = min(n, i + room)
+                    self._miss_top += 2 * (j - i)
+            kernel(*(a[i:j] for a in args), *grid, self._miss_n)
+            i = j
 
     def _to_sums(self) -> None:
         """Count mode -> float sums: each count becomes the exact sum of that many unit-weight increments."""
@@ -356,6 +385,9 @@ class RayMap:
             norm = wsum / top if top > 0 else np.zeros_like(wsum)
             hits[r0:r1] = np.round(254.0 * (1.0 - norm)).astype(np.uint8).reshape(r1 - r0, spec.width)
         return MapImages(spec, occ, hits, grey)
+
+
+_U16_MAX = int(np.iinfo(np.uint16).max)
 
 
 def _prefix_sums(increment: float, n: int = 0) -> np.ndarray:

@@ -59,10 +59,15 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import operator
+import os
+import tempfile
 import time
+import weakref
 from collections import OrderedDict
 from dataclasses import dataclass, field
-from typing import Callable, Protocol
+from pathlib import Path
+from typing import Callable, Iterator, Protocol
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -79,6 +84,7 @@ __all__ = [
     "ReachSearch",
     "ClosureAttach",
     "SubmapRef",
+    "SubmapStore",
     "GlobalMatch",
     "GlobalMatcher",
     "LoopCandidate",
@@ -275,6 +281,165 @@ class SubmapRef:
         return row, float(counts[row]) / len(pts)
 
 
+class SubmapStore:
+    """The finished submaps of a :class:`LoopClosureDetector`, in registration order: a sequence of
+    :class:`SubmapRef` (``len``, ``store[i]``, iteration, ``append``) whose memory stays bounded on long runs.
+
+    The newest ``in_memory`` submaps are kept as given; each older one is *spilled*: its arrays (``points_xy``,
+    ``member_keys``, ``members_xyt``, ``point_members``) are appended to a scratch file in ``directory`` (default:
+    the system's temporary folder, ``TMPDIR``), in the ``.npy`` format, and ``store[i]`` reads them back as a new
+    :class:`SubmapRef` with the same dtypes, shapes and values (the ``cache`` most recently read are kept). A
+    closure may return to any old place, so nothing is dropped; what the candidate search reads of *every* submap
+    stays in memory, packed (``ids``, ``anchors``, ``lasts``, ``reach_m``: 32 bytes per submap), so a search never
+    reads the file; only the candidates it picks are read. The file is created at the first spill and removed by
+    :meth:`close`, by the context manager (also when the block raises), when a write fails, and when the store is
+    garbage-collected or the interpreter exits (a killed process leaves an ``fgslam-loops-*`` file behind)."""
+
+    def __init__(self, in_memory: int = 64, directory: str | None = None, cache: int = 8):
+        if in_memory < 0 or cache < 0:
+            raise ConfigError(f"SubmapStore: in_memory >= 0 and cache >= 0 required, got {in_memory}, {cache}")
+        self.in_memory = int(in_memory)
+        self.directory = directory
+        self._cache_size = int(cache)
+        self._meta = np.zeros((64, 4), dtype=np.int64)  # id, anchor, last, file offset (-1: in memory)
+        self._reach = np.zeros(64)
+        self._n = 0
+        self._recent: dict[int, SubmapRef] = {}  # row -> submap, the newest in_memory ones
+        self._cache: OrderedDict[int, SubmapRef] = OrderedDict()  # row -> read back (LRU)
+        self._file = None
+        self._path: Path | None = None
+        self._finalizer = None
+        self._closed = False
+
+    # -- the sequence
+    def __len__(self) -> int:
+        return self._n
+
+    def __iter__(self) -> Iterator[SubmapRef]:
+        for i in range(self._n):
+            yield self[i]
+
+    def __getitem__(self, i: int) -> SubmapRef:
+        i = operator.index(i)
+        if i < 0:
+            i += self._n
+        if not 0 <= i < self._n:
+            raise IndexError(f"submap row {i} out of range ({self._n} submaps)")
+        s = self._recent.get(i)
+        if s is None:
+            s = self._cache.get(i)
+            if s is None:
+                s = self._read(i)
+                if self._cache_size:
+                    self._cache[i] = s
+                    while len(self._cache) > self._cache_size:
+                        self._cache.popitem(last=False)
+            else:
+                self._cache.move_to_end(i)
+        return s
+
+    def append(self, submap: SubmapRef) -> None:
+        """Add ``submap`` as the newest; spill the oldest one held in memory when more than ``in_memory`` are."""
+        if self._closed:
+            raise InputError("SubmapStore: closed")
+        if self._n == len(self._meta):
+            self._meta = np.concatenate([self._meta, np.zeros_like(self._meta)])
+            self._reach = np.concatenate([self._reach, np.zeros_like(self._reach)])
+        self._meta[self._n] = (submap.id, submap.anchor, submap.last, -1)
+        self._reach[self._n] = submap.reach_m
+        self._recent[self._n] = submap
+        self._n += 1
+        while len(self._recent) > self.in_memory:
+            self._spill(next(iter(self._recent)))
+
+    # -- what every search reads, in memory
+    @property
+    def ids(self) -> np.ndarray:
+        """``(S,)`` the submaps' ids, in row order."""
+        return self._meta[: self._n, 0].copy()
+
+    @property
+    def anchors(self) -> np.ndarray:
+        """``(S,)`` their anchor keys."""
+        return self._meta[: self._n, 1].copy()
+
+    @property
+    def lasts(self) -> np.ndarray:
+        """``(S,)`` their newest scans (``SubmapRef.last``)."""
+        return self._meta[: self._n, 2].copy()
+
+    @property
+    def reach_m(self) -> np.ndarray:
+        """``(S,)`` their ``SubmapRef.reach_m``."""
+        return self._reach[: self._n].copy()
+
+    @property
+    def n_spilled(self) -> int:
+        """Submaps held in the scratch file."""
+        return int(np.count_nonzero(self._meta[: self._n, 3] >= 0))
+
+    @property
+    def scratch(self) -> Path | None:
+        """The scratch file (None before the first spill and after :meth:`close`)."""
+        return self._path
+
+    # -- the scratch file
+    _FIELDS = ("points_xy", "member_keys", "members_xyt", "point_members")
+
+    def _spill(self, row: int) -> None:
+        s = self._recent[row]
+        try:
+            if self._file is None:
+                fd, name = tempfile.mkstemp(prefix="fgslam-loops-", suffix=".npy", dir=self.directory)
+                self._path = Path(name)
+                self._file = os.fdopen(fd, "w+b")
+                self._finalizer = weakref.finalize(self, _remove_scratch, self._file, self._path)
+            fh = self._file
+            fh.seek(0, os.SEEK_END)
+            offset = fh.tell()
+            present = np.array([getattr(s, name) is not None for name in self._FIELDS])
+            np.lib.format.write_array(fh, present, allow_pickle=False)
+            for name in self._FIELDS:
+                value = getattr(s, name)
+                if value is not None:
+                    np.lib.format.write_array(fh, np.asarray(value), allow_pickle=False)
+        except BaseException:
+            self.close()
+            raise
+        self._meta[row, 3] = offset
+        del self._recent[row]
+
+    def _read(self, row: int) -> SubmapRef:
+        if self._file is None:
+            raise InputError("SubmapStore: closed (its spilled submaps are gone)")
+        sid, anchor, last, offset = (int(v) for v in self._meta[row])
+        fh = self._file
+        fh.seek(offset)
+        present = np.lib.format.read_array(fh, allow_pickle=False)
+        arrays = {name: np.lib.format.read_array(fh, allow_pickle=False) if there else None
+                  for name, there in zip(self._FIELDS, present.tolist())}
+        return SubmapRef(sid, anchor, last, **arrays)
+
+    def close(self) -> None:
+        """Remove the scratch file (spilled submaps can no longer be read; the store takes no more submaps)."""
+        self._closed = True
+        if self._finalizer is not None:
+            self._finalizer()
+        self._file = self._path = None
+        self._cache.clear()
+
+    def __enter__(self) -> "SubmapStore":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _remove_scratch(fh, path: Path) -> None:
+    fh.close()
+    path.unlink(missing_ok=True)
+
+
 @dataclass(frozen=True)
 class GlobalMatch:
     """Result of a global match of a scan against a submap: the scan's pose in the anchor frame
@@ -357,7 +522,7 @@ class LoopClosureDetector:
 
     config: LoopClosureConfig
     matcher: GlobalMatcher
-    submaps: list[SubmapRef] = field(default_factory=list)
+    submaps: SubmapStore = field(default_factory=SubmapStore)  # old ones spilled to disk (SubmapStore)
     candidates: list[LoopCandidate] = field(default_factory=list)
     stats: LoopClosureStats = field(default_factory=LoopClosureStats)
     _tree: cKDTree | None = None
@@ -377,8 +542,8 @@ class LoopClosureDetector:
 
     def refresh(self, anchor_position: Callable[[int], np.ndarray]) -> None:
         """Re-read every anchor's position (call after the estimate moved, e.g. after accepted closures)."""
-        for s in self.submaps:
-            self._anchor_xy[s.id] = np.asarray(anchor_position(s.anchor), dtype=float)[:2]
+        for sid, anchor in zip(self.submaps.ids.tolist(), self.submaps.anchors.tolist()):
+            self._anchor_xy[sid] = np.asarray(anchor_position(anchor), dtype=float)[:2]
         self._dirty = True
 
     def candidate_submaps(
@@ -393,9 +558,9 @@ class LoopClosureDetector:
         if not self.submaps:
             return []
         if self._dirty or self._tree is None:
-            self._tree_ids = np.array([s.id for s in self.submaps])
-            self._tree = cKDTree(np.array([self._anchor_xy[s.id] for s in self.submaps]))
-            self._reach = np.array([s.reach_m for s in self.submaps])
+            self._tree_ids = self.submaps.ids
+            self._tree = cKDTree(np.array([self._anchor_xy[sid] for sid in self._tree_ids.tolist()]))
+            self._reach = self.submaps.reach_m
             self._dirty = False
             self.stats.tree_rebuilds += 1
         mode = self.config.search_submap_reach

@@ -91,6 +91,30 @@ def test_count_overflow_turns_to_sums() -> None:
     np.testing.assert_array_equal(counts, ref_counts)
 
 
+@pytest.mark.parametrize("cuts", [[0, 70_000], [0, 30_000, 30_001, 65_000, 70_000]])
+def test_uint16_counts_turn_to_int32_before_they_overflow(cuts) -> None:
+    """70,000 rays along the same line (every crossed cell sampled once or twice per ray, up to 140,000 times) and
+    68,000 hits in one cell: the uint16 counts become int32 before one passes 65,535; the same numbers as the
+    one-call reference, and a map of a few rays stays uint16 (4 bytes per cell)."""
+    n = 70_000
+    rng = np.random.default_rng(5)
+    o = np.column_stack([np.full(n, 0.05), np.full(n, 0.05)]) + rng.uniform(0, 0.05, (n, 2))
+    p = o + np.array([1.2, 0.7])
+    p[:68_000] = [1.33, 0.77]
+    spec = GridSpec(-0.5, -0.5, RES, 25, 20)
+    w = np.ones(n)
+    ref_counts, ref = _reference(spec, o, p, w)
+    rays = _chunked(spec, o, p, w, cuts)
+    assert rays.counting and rays._miss_n.dtype == np.int32 and rays._hit_n.dtype == np.int32
+    counts, grid = rays.logodds_grid()
+    np.testing.assert_array_equal(grid.logodds, ref.logodds)
+    np.testing.assert_array_equal(grid.observed, ref.observed)
+    np.testing.assert_array_equal(counts, ref_counts)
+    assert counts.max() == 68_000
+    small = _chunked(spec, o[:500], p[:500], w[:500], [0, 500])
+    assert small._miss_n.dtype == np.uint16 and small._hit_n.dtype == np.uint16
+
+
 def test_bad_rays_are_input_errors() -> None:
     spec = GridSpec(0.0, 0.0, RES, 10, 10)
     rays = RayMap(spec, MISS, HIT, MAX_RAY)

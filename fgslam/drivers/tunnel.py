@@ -8,6 +8,7 @@ The thin app layer over :mod:`fgslam.slam.tunnel` (one pass: :func:`run_log`) an
 
 from __future__ import annotations
 
+import gc
 from dataclasses import replace
 from pathlib import Path
 
@@ -45,7 +46,12 @@ def run_log(log: RadarLog, config: TunnelSlamConfig, weights: np.ndarray | None 
             classes: np.ndarray | None = None, progress: bool = False) -> TunnelRunResult:
     """One pass of ``log`` through :class:`fgslam.slam.tunnel.TunnelRadarSlam` (:func:`replay_log`)."""
     release_free_memory()  # what reading the log freed, before the replay's own allocations
-    return replay_log(log, config, weights=weights, classes=classes, progress=progress)
+    result = replay_log(log, config, weights=weights, classes=classes, progress=progress)
+    # the replay's TunnelRadarSlam is garbage now but a reference cycle (its follower holds one of its bound
+    # methods), so only a collection frees it: its loop store, submaps and per-scan arrays go now, before the
+    # outputs' grids, not at some later collection (or never before the map build)
+    gc.collect()
+    return result
 
 
 # ---------------------------------------------------------------------- evaluation

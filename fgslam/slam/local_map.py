@@ -41,7 +41,6 @@ matcher returns it (``frontends.csm``); :func:`tangent_to_world` rotates one ont
 
 from __future__ import annotations
 
-import bisect
 import math
 import enum
 from dataclasses import dataclass, field
@@ -280,20 +279,29 @@ class LoopSearch:
 
     def __init__(self, config: LoopClosureConfig, matcher_config: CsmLoopMatcherConfig, matcher: CorrelativeScanMatcher):
         self.detector = LoopClosureDetector(config, CsmGlobalMatcher(matcher, matcher_config))
-        self._keys: list[int] = []
-        self._metres: list[float] = []
+        # (key, metres) of every key, packed (16 B per key, not two Python objects; issue 16), capacity doubling
+        self._keys = np.zeros(256, dtype=np.int64)
+        self._metres = np.zeros(256)
+        self._n = 0
 
     def record_travel(self, k: int, metres: float) -> None:
-        if self._keys and self._keys[-1] == k:
-            self._metres[-1] = float(metres)
-        else:
-            self._keys.append(int(k))
-            self._metres.append(float(metres))
+        n = self._n
+        if n and self._keys[n - 1] == k:
+            self._metres[n - 1] = metres
+            return
+        if n == len(self._keys):
+            self._keys = np.concatenate([self._keys, np.zeros_like(self._keys)])
+            self._metres = np.concatenate([self._metres, np.zeros_like(self._metres)])
+        self._keys[n] = k
+        self._metres[n] = metres
+        self._n = n + 1
 
     def travelled(self, k: int) -> float:
         """Metres along the path at key ``k`` (the last recorded key at or before ``k``)."""
-        i = bisect.bisect_right(self._keys, k) - 1  # O(log n): np.searchsorted would copy the list every call
-        return self._metres[max(i, 0)] if self._metres else 0.0
+        if not self._n:
+            return 0.0
+        i = int(np.searchsorted(self._keys[: self._n], k, side="right")) - 1  # O(log n) on a view
+        return float(self._metres[max(i, 0)])
 
     def query(self, backend: Backend, k: int, points_xy: np.ndarray) -> bool:
         """Search closures of key ``k``; on acceptance update the backend and refresh the anchors."""
