@@ -173,3 +173,28 @@ def test_detector_with_a_spilled_store_closes_the_same_loops(tmp_path):
     assert any(t[4] for t in mem_tried), "the scene must close loops"
     assert disk_tried == mem_tried and disk_est == mem_est
     assert list(tmp_path.iterdir()) == []
+
+
+def test_tunnel_shuttle_run_with_every_submap_spilled_is_the_same(tmp_path, monkeypatch):
+    """The radar pipeline on a simulated shuttle (seed 1, 8 m: loop closures tried against old submaps) gives the
+    same trajectory and loop statistics with every finished submap on disk as with all of them in memory, and
+    leaves no scratch file once the run is over."""
+    from fgslam.drivers.tunnel import run_log
+    from fgslam.slam.tunnel import TunnelSlamConfig
+    from frontends.sim.tunnel import default_config, simulate_tunnel
+
+    log = simulate_tunnel(default_config(seed=1, variant="shuttle", length=8.0)).log
+    ref = run_log(log, TunnelSlamConfig())
+    monkeypatch.setattr(SubmapStore.__init__, "__defaults__", (0, str(tmp_path), 0))  # spill all, read every time
+    spilled, reads = [], []
+    spill, read = SubmapStore._spill, SubmapStore._read
+    monkeypatch.setattr(SubmapStore, "_spill", lambda self, row: (spilled.append(row), spill(self, row))[1])
+    monkeypatch.setattr(SubmapStore, "_read", lambda self, row: (reads.append(row), read(self, row))[1])
+    got = run_log(log, TunnelSlamConfig())
+    assert ref.loop_closure["candidates"] > 0 and len(spilled) > 10 and len(reads) >= ref.loop_closure["candidates"]
+    drop = ("search_seconds", "match_seconds")
+    assert {k: v for k, v in got.loop_closure.items() if k not in drop} == \
+        {k: v for k, v in ref.loop_closure.items() if k not in drop}
+    assert got.trajectory.poses_xyt.tobytes() == ref.trajectory.poses_xyt.tobytes()
+    gc.collect()
+    assert list(tmp_path.iterdir()) == []
