@@ -459,13 +459,16 @@ def write_map_png(
     Drawn with PIL, not matplotlib: importing and laying out a matplotlib figure cost about a second per run."""
     from PIL import ImageDraw
 
-    img = Image.fromarray(np.flipud(np.asarray(grey, dtype=np.uint8)), mode="L").convert("RGB")
+    img = Image.fromarray(np.flipud(np.asarray(grey, dtype=np.uint8)), mode="L")
     w, h = img.size
     scale = float(max(1, math.ceil(min_width / max(w, 1))))
     if max(w, h) * scale > max_side:
         scale = max_side / max(w, h)
     if scale != 1.0:
         img = img.resize((max(1, int(round(w * scale))), max(1, int(round(h * scale)))), Image.NEAREST)
+    # RGB after the resize: nearest-neighbour picks whole pixels, so the pixels are those of resizing the RGB image,
+    # without an RGB copy of the whole map (4 bytes per cell in PIL; a shrunk 2 km map is 3 % of its cells)
+    img = img.convert("RGB")
     draw = ImageDraw.Draw(img)
     thin = max(1, int(round(scale)))
     for i, (xy, rgb, _) in enumerate(tracks):
