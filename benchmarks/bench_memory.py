@@ -8,8 +8,8 @@ For each length: ``fgslam simulate tunnel LOG --seed S --length L`` (simulated, 
 subprocess. Per process: peak resident memory (``ru_maxrss`` of that child from ``os.wait4``), wall time and CPU
 time (user + system), and the RSS sampled every 2 s (``rss_mb_samples``, to see it during the replay); for the
 run also the scans, detections, Error_X / RMSE_Y from its report.json and the
-map's cells (``map.pgm``; the map build holds 11 B per cell: output-sized, O(area)) and the peak minus
-those bytes, and the memory per scan above the peak of a tiny run (``--base-length``, default 5 m: the interpreter, numpy, GTSAM,
+map's cells (``map.pgm``; the map build holds ``--map-bytes-per-cell`` B per cell, 7 since the uint16 counts, 11
+before: output-sized, O(area)) and the peak minus those bytes, and the memory per scan above the peak of a tiny run (``--base-length``, default 5 m: the interpreter, numpy, GTSAM,
 matplotlib and numba's compiled code). Times are on a shared machine: label them "loaded". ``--tree DIR`` measures
 another checkout's ``fgslam run`` (run from that folder, so ``python -m`` imports it): e.g. ``git archive main | tar
 -x -C /tmp/base`` for a before/after table measured in one session.
@@ -72,6 +72,8 @@ def main() -> None:
     ap.add_argument("--tree", default=str(ROOT), help="the fgslam checkout whose `fgslam run` is measured (e.g. a "
                     "`git archive` of main, for a before/after table in one session); default: this one")
     ap.add_argument("--reuse-logs", action="store_true", help="simulate a log only if it is not in --work yet")
+    ap.add_argument("--map-bytes-per-cell", type=float, default=MAP_BYTES_PER_CELL,
+                    help="bytes per map cell of the measured tree's map build (11 for trees before the uint16 counts)")
     args = ap.parse_args()
     tree = Path(args.tree).resolve()
     work = Path(args.work)
@@ -94,7 +96,7 @@ def main() -> None:
         m = report.get("metrics", {})
         cells = _pgm_cells(out / "map.pgm")
         run["map_cells"] = cells
-        run["map_mb"] = round(MAP_BYTES_PER_CELL * cells / 2**20, 1)
+        run["map_mb"] = round(args.map_bytes_per_cell * cells / 2**20, 1)
         run["peak_minus_map_mb"] = round(run["peak_rss_mb"] - run["map_mb"], 1)
         row = {"length_m": length, "seed": args.seed, "scans": report["counts"]["scans"],
                "detections": report["counts"]["detections"], "simulate": sim, "run": run,
@@ -109,8 +111,8 @@ def main() -> None:
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
     print("| tunnel (simulated, seed %d) | scans | detections | simulate: peak RSS / CPU / wall | run: peak RSS | "
-          "map cells (x %d B) | peak minus map | run CPU / wall | MB per 1000 scans above the %g m run | Error_X |"
-          % (args.seed, MAP_BYTES_PER_CELL, args.base_length))
+          "map cells (x %g B) | peak minus map | run CPU / wall | MB per 1000 scans above the %g m run | Error_X |"
+          % (args.seed, args.map_bytes_per_cell, args.base_length))
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         s, u = r["simulate"], r["run"]
@@ -120,9 +122,10 @@ def main() -> None:
               f"{u['wall_s']:.0f} s | {u.get('mb_per_1000_scans_above_base', '-')} | {r['error_x']:.3f} m |")
 
 
-# bytes per map cell while the map outputs are built (fgslam.grid.RayMap with unit weights): two int32 count grids
-# and three uint8 images. Output-sized: proportional to the tunnel's area, not the scans
-MAP_BYTES_PER_CELL = 11
+# bytes per map cell while the map outputs are built (fgslam.grid.RayMap with unit weights): two uint16 count grids
+# (int32 only where a cell passes 65,535 samples) and three uint8 images; 11 before the uint16 counts (two int32
+# grids). Output-sized: proportional to the tunnel's area, not the scans
+MAP_BYTES_PER_CELL = 7
 
 
 def _pgm_cells(path: Path) -> int:

@@ -1236,7 +1236,7 @@ def detection_map_images(robot_poses_xyt: np.ndarray, chunks, mount_xyt: np.ndar
     """The map outputs (:class:`fgslam.grid.MapImages`) of :func:`detection_maps` on the detections given in
     chunks: ``chunks()`` returns a new iterator, in detection order, of ``(scan (m,), points_sensor_xy (m,2),
     weights (m,))`` (it is called twice: the grid's extent, then the rays). The same pixels as the images made
-    from :func:`detection_maps` on every detection at once, in memory bounded by the map's cells (about 11 bytes
+    from :func:`detection_maps` on every detection at once, in memory bounded by the map's cells (about 7 bytes
     per cell with unit weights, 28 otherwise) plus one chunk: no whole-run world points, no float grid of the
     whole map."""
     return _ray_map(robot_poses_xyt, chunks, mount_xyt, cfg).images()
