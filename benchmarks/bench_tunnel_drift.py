@@ -9,7 +9,8 @@ returns), ``doppler`` / ``doppler-unbiased`` (Doppler ego-velocity factors, the 
 ``rays-doppler`` (both; ``rays-doppler-unbiased`` with the unbiased Doppler fit), ``preset`` (the long-tunnel
 preset ``benchmarks/presets/tunnel_long.yaml``, equal to ``rays-doppler``), ``scaled`` / ``rays-scaled`` /
 ``preset-scaled`` (the same with ``matching.scaled_dead_reckoning``: the gates compare scans with the scaled
-encoder), ``--set dotted.path=JSON`` overrides on top of every variant, and
+encoder), ``circle`` / ``circle-correct`` / ``circle-centre`` (the ray-offset filter with the circle fit,
+``RayOffsetFit.CIRCLE``, actions ignore / correct / centre-or-ignore), ``--set dotted.path=JSON`` overrides on top of every variant, and
 optional ground-truth oracles that zero the weights of one simulated class (diagnosis only: ``--oracle wall`` etc.;
 labels never reach the pipeline otherwise); ``--oracle-scale`` (diagnosis) makes the encoder exact and pins its
 scale, so the factor bias is the matches' own, without the feedback of a biased scale through the predictions and
@@ -42,7 +43,7 @@ from fgslam.drivers.tunnel import radar_metrics
 from fgslam.types import Trajectory
 from fgslam.slam.tunnel import TunnelSlamConfig, replay_log
 from frontends.doppler import DopplerConfig
-from frontends.rayoffset import RayOffsetAction
+from frontends.rayoffset import RayOffsetAction, RayOffsetFit
 from frontends.sim.tunnel import default_config, family_config, simulate_tunnel
 
 
@@ -60,6 +61,10 @@ VARIANTS = {
     "rays-scaled": "rays + matching.scaled_dead_reckoning",
     "preset-scaled": "the preset + matching.scaled_dead_reckoning",
     "preset": "the long-tunnel preset benchmarks/presets/tunnel_long.yaml (= rays-doppler)",
+    "circle": "defaults + the ray-offset filter on with the circle fit (RayOffsetFit.CIRCLE), action ignore",
+    "circle-correct": "the ray-offset filter on with the circle fit, action correct",
+    "circle-centre": "the ray-offset filter on with the circle fit, action centre-or-ignore (e < 0 moved to the "
+                     "centre, e > 0 left out)",
 }
 PRESET = Path(__file__).resolve().parent / "presets" / "tunnel_long.yaml"
 
@@ -86,6 +91,11 @@ def variant_config(name: str) -> tuple[TunnelSlamConfig, DopplerConfig | None]:
     elif name in ("scaled", "rays-scaled"):
         cfg = replace(cfg, matching=replace(cfg.matching, scaled_dead_reckoning=True, ray_offset=replace(
             cfg.matching.ray_offset, enabled=name == "rays-scaled")))
+    elif name in ("circle", "circle-correct", "circle-centre"):
+        action = {"circle": RayOffsetAction.IGNORE, "circle-correct": RayOffsetAction.CORRECT,
+                  "circle-centre": RayOffsetAction.CENTRE_OR_IGNORE}[name]
+        cfg = replace(cfg, matching=replace(cfg.matching, ray_offset=replace(
+            cfg.matching.ray_offset, enabled=True, fit=RayOffsetFit.CIRCLE, action=action)))
     elif name == "preset":
         cfg, doppler = from_dict(TunnelSlamConfig, load_yaml(PRESET), str(PRESET)), DopplerConfig()
     elif name != "after":

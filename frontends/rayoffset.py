@@ -35,7 +35,7 @@ import numpy as np
 from fgslam import se2
 from fgslam.errors import ConfigError, InputError
 
-__all__ = ["RayOffsetAction", "RayOffsetConfig", "RayOffsetFilter"]
+__all__ = ["RayOffsetAction", "RayOffsetConfig", "RayOffsetFilter", "RayOffsetFit"]
 
 
 class RayOffsetAction(enum.Enum):
@@ -43,6 +43,21 @@ class RayOffsetAction(enum.Enum):
 
     IGNORE = "ignore"  # leave it out of matching (the submap keeps the copies matched before the fit was good)
     CORRECT = "correct"  # move it by -e along its ray (its earlier, uncorrected copies in the submap then disagree)
+    # e < 0 (a round surface: the centre is a static point) moved to the centre, e > 0 (returns from behind a
+    # target: the car bounces, whose extra range is drawn anew in every detection) left out
+    CENTRE_OR_IGNORE = "centre-or-ignore"
+
+
+class RayOffsetFit(enum.Enum):
+    """Which coordinates of a track's detections estimate its ray offset ``e``."""
+
+    # the robot-frame lateral coordinate only, ``y = h + e·u_y`` (u_y = cos β spans 1 → 0.7 over ±45°: the offset
+    # is nearly collinear with the intercept, so a pillar's fit reaches 3σ late in its pass)
+    LATERAL = "lateral"
+    # both world coordinates, ``p = c + e·u`` (a centre and an offset along each ray, the circle fit), each
+    # detection weighted with its range / cross-range information, after removing the along-track slide that is
+    # common to every track (the dead-reckoning's scale error, estimated as the median slide rate of the tracks)
+    CIRCLE = "circle"
 
 
 @dataclass(frozen=True)
@@ -51,10 +66,18 @@ class RayOffsetConfig:
     under its covariance plus ``gate_m²`` isotropic: the slide along a circle and the dead-reckoning drift during a
     pass); ``max_age``: scans a track lives without a detection; a track's offset is applied once it has
     ``min_observations`` detections, its ``u_y`` spread (standard deviation) is at least ``min_uy_spread``,
-    ``|e| ≥ min_sigmas·σ_e`` and ``|e| ≤ max_offset_m`` (more is no ray offset of this kind)."""
+    ``min_offset_m ≤ |e|``, ``|e| ≥ min_sigmas·σ_e`` and ``|e| ≤ max_offset_m`` (more is no ray offset of this kind). ``fit``
+    (:class:`RayOffsetFit`): lateral coordinate only (``u_y`` spread) or the circle fit (spread of the ray's
+    along-track part ``u_x``); with ``CIRCLE`` each track's own slide rate is fitted with the prior
+    ``N(common, rate_prior_sigma²)`` (fraction of the sensor's travel), the common rate coming from the tracks with
+    at least ``min_observations`` detections whose own rate is known to ``rate_sigma`` (0 with fewer than 3)."""
 
     enabled: bool = False
     action: RayOffsetAction = RayOffsetAction.IGNORE
+    fit: RayOffsetFit = RayOffsetFit.LATERAL
+    rate_sigma: float = 0.01
+    rate_prior_sigma: float = 0.01
+    min_offset_m: float = 0.0
     gate_sigmas: float = 3.0
     gate_m: float = 0.3
     max_age: int = 20
@@ -66,17 +89,18 @@ class RayOffsetConfig:
 
     def __post_init__(self) -> None:
         floats = (self.gate_sigmas, self.gate_m, self.min_uy_spread, self.min_sigmas, self.max_offset_m,
-                  self.max_fit_azimuth_deg)
+                  self.max_fit_azimuth_deg, self.rate_sigma, self.rate_prior_sigma, self.min_offset_m)
         ints = (self.max_age, self.min_observations)
         ok_f = all(isinstance(v, (int, float, np.floating)) and not isinstance(v, bool) and np.isfinite(v)
                    for v in floats)
         ok_i = all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in ints)
-        if not (ok_f and ok_i and isinstance(self.action, RayOffsetAction) and self.gate_sigmas > 0 and self.gate_m >= 0 and self.min_uy_spread >= 0
+        if not (ok_f and ok_i and isinstance(self.action, RayOffsetAction) and isinstance(self.fit, RayOffsetFit)
+                and self.rate_sigma > 0 and self.rate_prior_sigma > 0 and 0 <= self.min_offset_m < self.max_offset_m and self.gate_sigmas > 0 and self.gate_m >= 0 and self.min_uy_spread >= 0
                 and self.min_sigmas >= 0 and self.max_offset_m > 0 and 0 < self.max_fit_azimuth_deg <= 90
                 and self.max_age >= 1
                 and self.min_observations >= 3):
             raise ConfigError(
-                "ray offset filter needs an action of RayOffsetAction, gate_sigmas > 0, gate_m >= 0, min_uy_spread >= 0, min_sigmas >= 0, "
+                "ray offset filter needs an action of RayOffsetAction, a fit of RayOffsetFit, rate_sigma > 0, rate_prior_sigma > 0, 0 <= min_offset_m < max_offset_m, gate_sigmas > 0, gate_m >= 0, min_uy_spread >= 0, min_sigmas >= 0, "
                 f"max_offset_m > 0, 0 < max_fit_azimuth_deg <= 90 and integers max_age >= 1, min_observations >= 3, got {self}"
             )
 
@@ -102,7 +126,8 @@ class RayOffsetFilter:
         self._info_vec = np.zeros((0, 2))  # Σ W·w
         self._seen = np.zeros(0, dtype=int)
         self._obs_track = np.zeros(0, dtype=int)  # per observation
-        self._obs = np.zeros((0, 5))  # world sensor x, y, robot heading, lateral coordinate, range
+        # world sensor x, y, robot heading, lateral coordinate, range, world detection x, y, along-track weight
+        self._obs = np.zeros((0, 8))
 
     @property
     def n_tracks(self) -> int:
@@ -125,24 +150,121 @@ class RayOffsetFilter:
         az = se2.wrap(phi - self._mount[2])  # sensor frame
         rho = o[:, 4]
         sa = self._az_sigma(az)
-        v = 1.0 / (self._range_sigma**2 * x**2 + (rho * sa) ** 2 * (1 - x**2))
         # beyond max_fit_azimuth_deg (ARS408: 1° -> 5° over 45-60°) the lateral coordinate of a static point is
         # biased low by the association (simulated lamps: -0.19 m at 60°, -0.01 m below 45°): left out of the fit
-        v = np.where(np.abs(az) <= np.radians(cfg.max_fit_azimuth_deg), v, 0.0)
-        y = o[:, 3] * np.exp(0.5 * sa**2)  # E[cos(β + δ)] = cos β · exp(-σ²/2): unbiased at large azimuths
-        s0, s1, s2 = (np.bincount(tr, w, t) for w in (v, v * x, v * x * x))
-        t0, t1 = np.bincount(tr, v * y, t), np.bincount(tr, v * x * y, t)
-        used = (v > 0).astype(float)
+        inside = np.abs(az) <= np.radians(cfg.max_fit_azimuth_deg)
+        if cfg.fit is RayOffsetFit.CIRCLE:
+            e, sig, ok = self._circle_fit(pos, d, rho * sa, inside)
+            x = np.cos(phi)  # the spread test below: the ray's along-track part
+        else:
+            v = np.where(inside, 1.0 / (self._range_sigma**2 * x**2 + (rho * sa) ** 2 * (1 - x**2)), 0.0)
+            y = o[:, 3] * np.exp(0.5 * sa**2)  # E[cos(β + δ)] = cos β · exp(-σ²/2): unbiased at large azimuths
+            s0, s1, s2 = (np.bincount(tr, w, t) for w in (v, v * x, v * x * x))
+            t0, t1 = np.bincount(tr, v * y, t), np.bincount(tr, v * x * y, t)
+            det = s0 * s2 - s1**2
+            ok = det > 1e-12 * np.maximum(s0 * s2, 1e-300)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                e = np.where(ok, (s0 * t1 - s1 * t0) / det, np.nan)
+                sig = np.where(ok, np.sqrt(s0 / det), np.nan)
+        used = inside.astype(float)
         cnt, m1, m2 = np.bincount(tr, used, t), np.bincount(tr, used * x, t), np.bincount(tr, used * x * x, t)
-        det = s0 * s2 - s1**2
-        ok = det > 1e-12 * np.maximum(s0 * s2, 1e-300)
         with np.errstate(divide="ignore", invalid="ignore"):
-            e = np.where(ok, (s0 * t1 - s1 * t0) / det, np.nan)
-            sig = np.where(ok, np.sqrt(s0 / det), np.nan)
             spread = np.sqrt(np.maximum(m2 / np.maximum(cnt, 1) - (m1 / np.maximum(cnt, 1)) ** 2, 0.0))
         applicable = (ok & (cnt >= cfg.min_observations) & (spread >= cfg.min_uy_spread)
-                      & (np.abs(e) >= cfg.min_sigmas * sig) & (np.abs(e) <= cfg.max_offset_m))
+                      & (np.abs(e) >= cfg.min_sigmas * sig) & (np.abs(e) >= cfg.min_offset_m) & (np.abs(e) <= cfg.max_offset_m))
         return e, sig, applicable
+
+    def _circle_fit(self, pos, d, cross_sigma, inside):
+        """Per track ``(e, σ_e, ok)`` of ``p_k = c + e·u_k + δ·s_k·t_k`` (world detection ``p_k``, unit ray ``u_k``
+        from the sensor towards the track's position ``pos``, ``d (n,2)`` those rays unnormalised; ``s_k`` the
+        sensor's along-track travel from the track's mean, ``t_k`` the heading) by weighted least squares on both
+        coordinates, information ``u uᵀ/σ_r² + u⊥ u⊥ᵀ/σ_c²`` (``cross_sigma`` = σ_c). ``δ``, the slide of the
+        track's dead-reckoned positions per metre (the encoder's scale error), is nearly collinear with ``e``
+        near abeam; it gets the prior ``N(common_rate, rate_prior_sigma²)`` shared by all tracks, so the
+        along-track coordinate adds what the lateral one cannot tell (``rate_prior_sigma`` → ∞: the lateral fit
+        with a free centre; → 0: the slide taken as known)."""
+        cfg = self.config
+        o, tr, t = self._obs, self._obs_track, self.n_tracks
+        s_rel = self._along(pos)[1]
+        rate = self.common_rate(pos)
+        u = d / np.linalg.norm(d, axis=1)[:, None]
+        hx, hy = np.cos(o[:, 2]), np.sin(o[:, 2])
+        q = o[:, 5:7] - pos[tr]  # centred on the track's position
+        ir = np.where(inside, 1.0 / self._range_sigma**2, 0.0)
+        ic = np.where(inside, 1.0 / cross_sigma**2, 0.0)
+        ux, uy = u[:, 0], u[:, 1]
+        Wxx, Wyy, Wxy = ir * ux * ux + ic * uy * uy, ir * uy * uy + ic * ux * ux, (ir - ic) * ux * uy
+        # J_k = [I2, u_k, s_k·t_k] (2x4); JᵀW J and JᵀW q per observation, summed per track
+        jd = np.column_stack([s_rel * hx, s_rel * hy])  # the slide column
+        Wd = np.column_stack([Wxx * jd[:, 0] + Wxy * jd[:, 1], Wxy * jd[:, 0] + Wyy * jd[:, 1]])
+        Wq = np.column_stack([Wxx * q[:, 0] + Wxy * q[:, 1], Wxy * q[:, 0] + Wyy * q[:, 1]])
+        cols = {
+            (0, 0): Wxx, (1, 1): Wyy, (0, 1): Wxy, (0, 2): ir * ux, (1, 2): ir * uy, (2, 2): ir,
+            (0, 3): Wd[:, 0], (1, 3): Wd[:, 1], (2, 3): ux * Wd[:, 0] + uy * Wd[:, 1],
+            (3, 3): jd[:, 0] * Wd[:, 0] + jd[:, 1] * Wd[:, 1],
+        }
+        N = np.empty((t, 4, 4))
+        for (i, j), v in cols.items():
+            N[:, i, j] = N[:, j, i] = np.bincount(tr, v, t)
+        B = np.column_stack([np.bincount(tr, v, t) for v in (Wq[:, 0], Wq[:, 1], ux * Wq[:, 0] + uy * Wq[:, 1],
+                                                             jd[:, 0] * Wq[:, 0] + jd[:, 1] * Wq[:, 1])])
+        prior = 1.0 / cfg.rate_prior_sigma**2
+        N[:, 3, 3] += prior
+        B[:, 3] += prior * rate
+        det = np.linalg.det(N[:, :3, :3])
+        scale = np.prod(np.diagonal(N[:, :3, :3], axis1=1, axis2=2), axis=1)
+        ok = det > 1e-9 * np.maximum(scale, 1e-300)
+        e = np.full(t, np.nan)
+        sig = np.full(t, np.nan)
+        if ok.any():
+            Ninv = np.linalg.inv(N[ok])
+            e[ok] = np.einsum("nj,nj->n", Ninv[:, 2], B[ok])
+            sig[ok] = np.sqrt(np.maximum(Ninv[:, 2, 2], 0.0))
+        return e, sig, ok
+
+    def _along(self, pos):
+        """Per observation: the detection's along-track world coordinate relative to its track's mean, the
+        sensor's along-track position relative to the track's mean (both along the robot heading), and the
+        weight of the along-track coordinate (its variance from range and cross-range σ; 0 outside the fit's
+        azimuths)."""
+        o, tr, t = self._obs, self._obs_track, self.n_tracks
+        c, s = np.cos(o[:, 2]), np.sin(o[:, 2])
+        a = o[:, 5] * c + o[:, 6] * s
+        sx = o[:, 0] * c + o[:, 1] * s
+        w = o[:, 7]
+        sw = np.maximum(np.bincount(tr, w, t), 1e-300)
+        a_rel = a - (np.bincount(tr, w * a, t) / sw)[tr]
+        s_rel = sx - (np.bincount(tr, w * sx, t) / sw)[tr]
+        return a_rel, s_rel, w
+
+    def common_rate(self, pos=None) -> float:
+        """The along-track slide of a track's world positions per metre of the sensor's along-track travel,
+        common to the tracks: over the tracks with ``min_observations`` detections whose own rate has
+        σ ≤ ``rate_sigma``, the information-weighted mean of those within 3σ of their median (a static point's rate
+        is the dead reckoning's scale error; a pillar's near surface adds ``r·cos³β/h``); 0 with fewer than 3 such
+        tracks."""
+        cfg = self.config
+        t = self.n_tracks
+        if t == 0:
+            return 0.0
+        if pos is None:
+            pos = np.linalg.solve(self._info, self._info_vec[..., None])[..., 0]
+        a, s, w = self._along(pos)
+        tr = self._obs_track
+        sxx = np.bincount(tr, w * s * s, t)
+        sxy = np.bincount(tr, w * s * a, t)
+        cnt = np.bincount(tr, (w > 0).astype(float), t)
+        good = (cnt >= cfg.min_observations) & (sxx > 0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            good &= 1.0 / np.sqrt(np.where(good, sxx, 1.0)) <= cfg.rate_sigma
+        if good.sum() < 3:
+            return 0.0
+        # the median is robust to the pillars' own slide but as noisy as one track; the tracks within 3σ of it
+        # (most static points) pool their information
+        slope = sxy[good] / sxx[good]
+        median = float(np.median(slope))
+        near = np.abs(slope - median) <= 3.0 / np.sqrt(sxx[good])
+        return float(sxy[good][near].sum() / sxx[good][near].sum()) if near.any() else median
 
     def offsets(self, range_m, points_xy, cov_xy, pose_xyt, use=None) -> np.ndarray:
         """``(N,)`` offsets ``e`` (m along the ray; 0 = leave the detection) for this scan's detections:
@@ -201,7 +323,11 @@ class RayOffsetFilter:
         np.add.at(self._info_vec, track, np.einsum("nij,nj->ni", W, world))
         sensor = R @ self._mount[:2] + pose[:2]
         y = pts[idx, 1] - self._mount[1]  # lateral coordinate from the sensor (robot frame)
-        rows = np.column_stack([np.broadcast_to(sensor, (len(idx), 2)), np.full(len(idx), pose[2]), y, r[idx]])
+        # the along-track weight (common slide rate): from the detection's own covariance, robot-frame x variance
+        w_al = np.where(np.abs(se2.wrap(np.arctan2(y, pts[idx, 0] - self._mount[0]) - self._mount[2]))
+                        <= np.radians(cfg.max_fit_azimuth_deg), 1.0 / cov[idx, 0, 0], 0.0)
+        rows = np.column_stack([np.broadcast_to(sensor, (len(idx), 2)), np.full(len(idx), pose[2]), y, r[idx],
+                                world, w_al])
         self._obs = np.concatenate([self._obs, rows])
         self._obs_track = np.concatenate([self._obs_track, track])
         self._seen[track] = self._scan

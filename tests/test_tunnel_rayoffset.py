@@ -13,16 +13,17 @@ from fgslam import se2
 from fgslam.drivers.tunnel import run_log
 from fgslam.errors import ConfigError, InputError
 from fgslam.slam.tunnel import TunnelSlamConfig
-from frontends.rayoffset import RayOffsetConfig, RayOffsetFilter
+from frontends.rayoffset import RayOffsetAction, RayOffsetConfig, RayOffsetFilter, RayOffsetFit
 from frontends.sensor import RadarSensorModel
 from frontends.sim.tunnel import default_config, simulate_tunnel
 
 MOUNT = np.array([0.0, 0.0, np.pi / 2])  # side-looking, boresight across the track
 
 
-def _drive(seed: int, radius: float, config: RayOffsetConfig):
+def _drive(seed: int, radius: float, config: RayOffsetConfig, dr_scale: float = 1.0):
     """A robot on a straight line past lamps at 8.8 m and two pillars (radius ``radius``) at 6.8 m, with the
-    ARS408 noise table; returns the offsets the filter gave the lamp and the pillar detections."""
+    ARS408 noise table; returns the offsets the filter gave the lamp and the pillar detections. ``dr_scale``: the
+    dead-reckoning pose the filter gets travels that many times the true distance (an encoder scale error)."""
     sens = RadarSensorModel()
     rng = np.random.default_rng(seed)
     lamps = np.column_stack([np.arange(-5.0, 45.0, 2.5), np.full(20, 8.8)])
@@ -43,7 +44,7 @@ def _drive(seed: int, radius: float, config: RayOffsetConfig):
         r, a = np.concatenate(r_all), np.concatenate(a_all)
         pts = np.column_stack([r * np.cos(a + MOUNT[2]), r * np.sin(a + MOUNT[2])])
         R = se2.rotation(MOUNT[2])
-        off = f.offsets(r, pts, R @ sens.point_covariances(r, a) @ R.T, pose)
+        off = f.offsets(r, pts, R @ sens.point_covariances(r, a) @ R.T, pose * [dr_scale, 1.0, 1.0])
         for name, o in zip(kinds, off):
             out[name].append(o)
     return {k: np.array(v) for k, v in out.items()}
@@ -74,15 +75,19 @@ def test_disabled_filter_returns_zeros_and_bad_inputs_fail() -> None:
 @pytest.mark.parametrize("kw", [dict(gate_sigmas=0.0), dict(gate_m=-1.0), dict(max_age=0), dict(max_age=2.5),
                                 dict(min_observations=2), dict(min_uy_spread=-0.1), dict(min_sigmas=float("nan")),
                                 dict(max_offset_m=0.0), dict(max_fit_azimuth_deg=0.0),
-                                dict(max_fit_azimuth_deg=120.0), dict(min_observations=True)])
+                                dict(max_fit_azimuth_deg=120.0), dict(min_observations=True),
+                                dict(fit="circle"), dict(rate_sigma=0.0), dict(rate_sigma=float("inf")),
+                                dict(rate_prior_sigma=-0.01), dict(rate_prior_sigma=float("nan")),
+                                dict(min_offset_m=-0.1), dict(min_offset_m=0.8), dict(min_offset_m="0.1")])
 def test_bad_config_values_are_refused(kw) -> None:
     with pytest.raises(ConfigError, match="ray offset filter"):
         RayOffsetConfig(**kw)
 
 
-def _factor_bias(sim, on: bool, match_factor_bias) -> float:
+def _factor_bias(sim, on: bool, match_factor_bias, **ray_offset) -> float:
     cfg = TunnelSlamConfig()
-    cfg = replace(cfg, matching=replace(cfg.matching, ray_offset=replace(cfg.matching.ray_offset, enabled=on)))
+    cfg = replace(cfg, matching=replace(cfg.matching, ray_offset=replace(cfg.matching.ray_offset, enabled=on,
+                                                                         **ray_offset)))
     return match_factor_bias(run_log(sim.log, cfg).backend.edges, sim.log.groundtruth.poses_xyt)[0]
 
 
@@ -94,4 +99,30 @@ def test_ray_offsets_reduce_the_pillar_pull_back_in_the_pipeline(match_factor_bi
     sim = simulate_tunnel(cfg)
     off, on = _factor_bias(sim, False, match_factor_bias), _factor_bias(sim, True, match_factor_bias)
     assert off < -0.003, off  # the pull-back this filter is for
+    assert abs(on) < 0.6 * abs(off), (on, off)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_circle_fit_flags_more_of_each_pillar_pass_with_a_biased_encoder(seed) -> None:
+    """The circle fit (both coordinates, the encoder's 1.5 % scale error taken out as the slide common to all
+    tracks) flags a pillar earlier in its pass than the lateral fit and finds its radius; lamps stay."""
+    lateral = _drive(seed, 0.35, RayOffsetConfig(enabled=True), dr_scale=1.015)
+    circle = _drive(seed, 0.35, RayOffsetConfig(enabled=True, fit=RayOffsetFit.CIRCLE), dr_scale=1.015)
+    share_l, share_c = np.mean(lateral["pillar"] != 0), np.mean(circle["pillar"] != 0)
+    assert share_c > share_l + 0.15, (share_c, share_l)
+    moved = circle["pillar"][circle["pillar"] != 0]
+    assert -0.45 < np.median(moved) < -0.25, np.median(moved)  # e = -r = -0.35 m
+    assert np.mean(circle["lamp"] != 0) < 0.03, np.mean(circle["lamp"] != 0)
+
+
+@pytest.mark.parametrize("action", [RayOffsetAction.IGNORE, RayOffsetAction.CORRECT])
+def test_circle_fit_reduces_the_pillar_pull_back_against_the_plain_matcher(action, match_factor_bias) -> None:
+    """The pillar-rich scene without cars above (simulated, seed 7): the scan-to-submap factors' along-track
+    bias against ground truth, circle fit against the plain matcher (ray-offset filter off)."""
+    cfg = default_config(seed=7, length=20.0)
+    cfg = replace(cfg, scene=replace(cfg.scene, n_cars=0, pillar_spacing=5.0, pillar_radius=0.5))
+    sim = simulate_tunnel(cfg)
+    off = _factor_bias(sim, False, match_factor_bias)
+    on = _factor_bias(sim, True, match_factor_bias, fit=RayOffsetFit.CIRCLE, action=action)
+    assert off < -0.003, off
     assert abs(on) < 0.6 * abs(off), (on, off)

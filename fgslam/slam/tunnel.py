@@ -730,9 +730,13 @@ class TunnelRadarSlam:
         w_match = w * ~ignored
         if cfg.matching.ray_offset.enabled:
             off = self._rays.offsets(r, pts, cov, dead_reckoning, w_match > 0)
-            if cfg.matching.ray_offset.action is RayOffsetAction.IGNORE:
+            action = cfg.matching.ray_offset.action
+            if action is RayOffsetAction.IGNORE:
                 w_match = w_match * (off == 0)
-            elif np.any(off != 0):
+            elif action is RayOffsetAction.CENTRE_OR_IGNORE:
+                w_match = w_match * (off <= 0)
+                off = np.minimum(off, 0.0)
+            if action is not RayOffsetAction.IGNORE and np.any(off != 0):
                 pts, cov = self._robot_points(np.maximum(r - off, 0.0), a)
         if self._doppler is not None:
             if d is not None and np.any(np.isfinite(d)):
