@@ -28,6 +28,7 @@ All results are simulated (frontends/sim/tunnel.py); each row names its family a
 from __future__ import annotations
 
 import argparse
+import enum
 import json
 import math
 import time
@@ -104,14 +105,16 @@ def variant_config(name: str) -> tuple[TunnelSlamConfig, DopplerConfig | None]:
 
 
 def with_settings(cfg, settings: list[str]):
-    """``cfg`` with dotted overrides applied, e.g. ``matching.ray_offset.min_observations=10`` (values as JSON)."""
+    """``cfg`` with dotted overrides applied, e.g. ``matching.ray_offset.min_observations=10`` (values as JSON; an
+    enum field takes its value's string, e.g. ``matching.ray_offset.fit='"circle"'``)."""
     for item in settings:
         path, value = item.split("=", 1)
         keys = path.split(".")
 
         def put(obj, keys):
             if len(keys) == 1:
-                return replace(obj, **{keys[0]: json.loads(value)})
+                v, current = json.loads(value), getattr(obj, keys[0])
+                return replace(obj, **{keys[0]: type(current)(v) if isinstance(current, enum.Enum) else v})
             return replace(obj, **{keys[0]: put(getattr(obj, keys[0]), keys[1:])})
 
         cfg = put(cfg, keys)

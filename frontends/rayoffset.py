@@ -66,7 +66,9 @@ class RayOffsetConfig:
     under its covariance plus ``gate_m²`` isotropic: the slide along a circle and the dead-reckoning drift during a
     pass); ``max_age``: scans a track lives without a detection; a track's offset is applied once it has
     ``min_observations`` detections, its ``u_y`` spread (standard deviation) is at least ``min_uy_spread``,
-    ``min_offset_m ≤ |e|``, ``|e| ≥ min_sigmas·σ_e`` and ``|e| ≤ max_offset_m`` (more is no ray offset of this kind). ``fit``
+    ``min_offset_m ≤ |e|``, ``|e| ≥ min_sigmas·σ_e``, ``|e| ≤ max_offset_m`` and ``e ≤ max_behind_m`` (more is
+    no ray offset of this kind: a positive offset larger than a target's multi-bounce extra range is a track that
+    merged several scatterers of an extended target; such tracks are left as they are). ``fit``
     (:class:`RayOffsetFit`): lateral coordinate only (``u_y`` spread) or the circle fit (spread of the ray's
     along-track part ``u_x``); with ``CIRCLE`` each track's own slide rate is fitted with the prior
     ``N(common, rate_prior_sigma²)`` (fraction of the sensor's travel), the common rate coming from the tracks with
@@ -78,6 +80,7 @@ class RayOffsetConfig:
     rate_sigma: float = 0.01
     rate_prior_sigma: float = 0.01
     min_offset_m: float = 0.0
+    max_behind_m: float = 0.8
     gate_sigmas: float = 3.0
     gate_m: float = 0.3
     max_age: int = 20
@@ -89,18 +92,20 @@ class RayOffsetConfig:
 
     def __post_init__(self) -> None:
         floats = (self.gate_sigmas, self.gate_m, self.min_uy_spread, self.min_sigmas, self.max_offset_m,
-                  self.max_fit_azimuth_deg, self.rate_sigma, self.rate_prior_sigma, self.min_offset_m)
+                  self.max_fit_azimuth_deg, self.rate_sigma, self.rate_prior_sigma, self.min_offset_m,
+                  self.max_behind_m)
         ints = (self.max_age, self.min_observations)
         ok_f = all(isinstance(v, (int, float, np.floating)) and not isinstance(v, bool) and np.isfinite(v)
                    for v in floats)
         ok_i = all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in ints)
         if not (ok_f and ok_i and isinstance(self.action, RayOffsetAction) and isinstance(self.fit, RayOffsetFit)
-                and self.rate_sigma > 0 and self.rate_prior_sigma > 0 and 0 <= self.min_offset_m < self.max_offset_m and self.gate_sigmas > 0 and self.gate_m >= 0 and self.min_uy_spread >= 0
+                and self.rate_sigma > 0 and self.rate_prior_sigma > 0 and 0 <= self.min_offset_m < self.max_offset_m
+                and 0 < self.max_behind_m <= self.max_offset_m and self.gate_sigmas > 0 and self.gate_m >= 0 and self.min_uy_spread >= 0
                 and self.min_sigmas >= 0 and self.max_offset_m > 0 and 0 < self.max_fit_azimuth_deg <= 90
                 and self.max_age >= 1
                 and self.min_observations >= 3):
             raise ConfigError(
-                "ray offset filter needs an action of RayOffsetAction, a fit of RayOffsetFit, rate_sigma > 0, rate_prior_sigma > 0, 0 <= min_offset_m < max_offset_m, gate_sigmas > 0, gate_m >= 0, min_uy_spread >= 0, min_sigmas >= 0, "
+                "ray offset filter needs an action of RayOffsetAction, a fit of RayOffsetFit, rate_sigma > 0, rate_prior_sigma > 0, 0 <= min_offset_m < max_offset_m, 0 < max_behind_m <= max_offset_m, gate_sigmas > 0, gate_m >= 0, min_uy_spread >= 0, min_sigmas >= 0, "
                 f"max_offset_m > 0, 0 < max_fit_azimuth_deg <= 90 and integers max_age >= 1, min_observations >= 3, got {self}"
             )
 
@@ -171,7 +176,8 @@ class RayOffsetFilter:
         with np.errstate(divide="ignore", invalid="ignore"):
             spread = np.sqrt(np.maximum(m2 / np.maximum(cnt, 1) - (m1 / np.maximum(cnt, 1)) ** 2, 0.0))
         applicable = (ok & (cnt >= cfg.min_observations) & (spread >= cfg.min_uy_spread)
-                      & (np.abs(e) >= cfg.min_sigmas * sig) & (np.abs(e) >= cfg.min_offset_m) & (np.abs(e) <= cfg.max_offset_m))
+                      & (np.abs(e) >= cfg.min_sigmas * sig) & (np.abs(e) >= cfg.min_offset_m) & (np.abs(e) <= cfg.max_offset_m)
+                      & (e <= cfg.max_behind_m))
         return e, sig, applicable
 
     def _circle_fit(self, pos, d, cross_sigma, inside):
