@@ -14,7 +14,8 @@ encoder), ``circle`` / ``circle-correct`` / ``circle-centre`` (the ray-offset fi
 optional ground-truth oracles that zero the weights of one simulated class (diagnosis only: ``--oracle wall`` etc.;
 labels never reach the pipeline otherwise); ``--oracle-scale`` (diagnosis) makes the encoder exact and pins its
 scale, so the factor bias is the matches' own, without the feedback of a biased scale through the predictions and
-the submaps. Each row also records the largest along-track error anywhere on the run and the error at each fifth
+the submaps; ``--flag-shares`` (diagnosis) scores the share of each simulated class the ray-offset filter acts on.
+Each row also records the largest along-track error anywhere on the run and the error at each fifth
 of the path (an end error near zero can hide a crossing).
 
   PYTHONPATH=$PWD python benchmarks/bench_tunnel_drift.py --runs default:0,1,2 --length 200 --json /tmp/drift/r.json
@@ -44,7 +45,7 @@ from fgslam.drivers.tunnel import radar_metrics
 from fgslam.types import Trajectory
 from fgslam.slam.tunnel import TunnelSlamConfig, replay_log
 from frontends.doppler import DopplerConfig
-from frontends.rayoffset import RayOffsetAction, RayOffsetFit
+from frontends.rayoffset import RayOffsetAction, RayOffsetFilter, RayOffsetFit
 from frontends.sim.tunnel import default_config, family_config, simulate_tunnel
 
 
@@ -164,7 +165,7 @@ def rescaled_odometry(odo_xyt: np.ndarray, scale: float) -> np.ndarray:
 
 
 def one_run(family: str, seed: int, length: float, variant: str, oracle: str = "", oracle_scale: bool = False,
-            pin_scale: bool = True, settings: tuple[str, ...] = ()) -> dict:
+            pin_scale: bool = True, settings: tuple[str, ...] = (), flag_shares: bool = False) -> dict:
     sim_cfg = default_config(seed=seed, length=length) if family == "default" else family_config(family, seed,
                                                                                                    length=length)
     sim = simulate_tunnel(sim_cfg)
@@ -181,9 +182,30 @@ def one_run(family: str, seed: int, length: float, variant: str, oracle: str = "
         log = replace(log, odometry=Trajectory(log.odometry.stamps, rescaled_odometry(odo, true_scale)))
         if pin_scale:
             cfg = replace(cfg, odometry=replace(cfg.odometry, scale_prior_sigma=1e-5, scale_walk_per_sqrt_m=1e-8))
+    offsets = []
+    if flag_shares:  # diagnosis: record the offsets the ray-offset filter returns, scan by scan
+        plain = RayOffsetFilter.offsets
+
+        def recording(self, *args, **kwargs):
+            out = plain(self, *args, **kwargs)
+            offsets.append(out.copy())
+            return out
+
+        RayOffsetFilter.offsets = recording
     t0 = time.process_time()
-    res = replay_log(log, cfg, weights=weights, doppler=doppler)
+    try:
+        res = replay_log(log, cfg, weights=weights, doppler=doppler)
+    finally:
+        if flag_shares:
+            RayOffsetFilter.offsets = plain
     cpu = time.process_time() - t0
+    shares = {}
+    if flag_shares and offsets:
+        off, cat = np.concatenate(offsets), detection_categories(sim)
+        for c in np.unique(cat):
+            acted = off[cat == c][off[cat == c] != 0]
+            shares[str(c)] = {"n": int((cat == c).sum()), "share": float(len(acted) / max((cat == c).sum(), 1)),
+                              "median_e_m": float(np.median(acted)) if len(acted) else float("nan")}
     m = radar_metrics(res.trajectory, log.groundtruth, rail=log.rail)
     distance = float(np.hypot(*(gt[-1, :2] - gt[0, :2])))
     along = along_track_error(res.trajectory.poses_xyt, gt)
@@ -192,7 +214,7 @@ def one_run(family: str, seed: int, length: float, variant: str, oracle: str = "
             "oracle_scale": oracle_scale,
             "error_x": m["error_x"], "error_x_pct": 100 * m["error_x"] / distance, "rmse_y": m["rmse_y"],
             "scale": res.odometry_scale, "true_scale": true_scale, "factors": factor_bias(res, gt), "cpu_s": cpu,
-            "max_abs_along_m": float(np.max(np.abs(along))),
+            "max_abs_along_m": float(np.max(np.abs(along))), "ray_offset_shares": shares,
             "along_at_fifths_m": [float(along[min(int(f * (len(along) - 1)), len(along) - 1)]) for f in
                                   (0.2, 0.4, 0.6, 0.8, 1.0)]}
 
@@ -209,6 +231,9 @@ def main() -> None:
     ap.add_argument("--set", nargs="*", default=[], dest="settings",
                     help="config overrides on top of every variant: dotted.path=JSON-value")
     ap.add_argument("--no-plain", action="store_true", help="with --oracle: only the oracle rows")
+    ap.add_argument("--flag-shares", action="store_true",
+                    help="diagnosis: per simulated class, the share of detections the ray-offset filter acts on and "
+                         "their median offset (labels only score)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     rows = []
@@ -217,13 +242,17 @@ def main() -> None:
         for seed in map(int, seeds.split(",")):
             for variant in a.variants:
                 for oracle in ([] if a.no_plain and a.oracle else [""]) + list(a.oracle):
-                    r = one_run(family, seed, a.length, variant, oracle, a.oracle_scale, settings=tuple(a.settings))
+                    r = one_run(family, seed, a.length, variant, oracle, a.oracle_scale, settings=tuple(a.settings),
+                                flag_shares=a.flag_shares)
                     rows.append(r)
                     f = r["factors"]
                     print(f"{family:8s} {seed:5d} {a.length:6.0f} m {variant:7s} {' '.join(a.settings) or '-'} {oracle or '-':24s} "
                           f"Error_X {r['error_x']:7.3f} m ({r['error_x_pct']:5.2f} %)  factor bias "
                           f"{f['slope_pct']:+6.2f} % (n {f['n']})  scale {r['scale']:.4f} / true "
                           f"{r['true_scale']:.4f}  max|along| {r['max_abs_along_m']:.3f} m  cpu {r['cpu_s']:.0f} s", flush=True)
+                    for c, v in r["ray_offset_shares"].items():
+                        print(f"    {c:10s} n {v['n']:6d}  acted on {100 * v['share']:5.1f} %  median e "
+                              f"{v['median_e_m']:+.3f} m", flush=True)
                     if a.json:
                         with open(a.json, "w") as fh:
                             json.dump(rows, fh, indent=1)

@@ -20,6 +20,15 @@ default in the tunnel pipeline: measured in benchmarks/results/tunnel_drift.md s
 Error_X about halved; 50 m car-rich tuned-on logs worse, because the car push is then no longer cancelled). The along-track coordinate (where a pose-scale error lives) is
 never used in the fit; only the lateral one, which the rail pins.
 
+The lateral coordinate alone knows ``e`` poorly (``u_y`` spans 1 → 0.7 over ±45°: nearly collinear with ``h``),
+so a pillar's fit reaches 3σ late in its pass. :attr:`RayOffsetFit.CIRCLE` fits ``p = c + e·u + δ·s·t`` on both
+world coordinates (each detection with its range / cross-range information), where the along-track slide ``δ``
+of a track's dead-reckoned positions per metre of the sensor's travel ``s`` (``t`` the heading) is the encoder's
+scale error for a static point; near abeam it is collinear with ``e``, so each track's ``δ`` gets a prior at the
+rate common to all tracks (robust pooled estimate), and the along-track coordinate then adds what the lateral one
+cannot tell (simulated straight pass with a 1.5 % encoder error: 55-60 % of each pillar pass flagged against
+0-50 % with the lateral fit, tests/test_tunnel_rayoffset.py).
+
 Limits: the model assumes the sensor moves on a straight line during a pass (a bend changes a static point's
 lateral coordinate by ``x²/2R``: not for the ``curved`` family); the early detections of a track (before its fit
 is good) are not corrected, and the submaps keep them as they were matched.

@@ -281,8 +281,8 @@ class MatchingConfig:
     # specular echo sits at the same robot-frame place in every scan and pulls each match back towards zero motion
     follower: FollowerConfig = field(default_factory=FollowerConfig)
     # matching (not the map) leaves out (action ignore, the default) or moves back to the static point the ray
-    # passes (action correct) returns with an offset along their ray: pillars' near surface, car bounces
-    # (frontends.rayoffset; off by default)
+    # passes (action correct; centre-or-ignore: only e < 0, leaving out e > 0) returns with an offset along their
+    # ray: pillars' near surface, car bounces (frontends.rayoffset, lateral or circle fit; off by default)
     ray_offset: RayOffsetConfig = field(default_factory=RayOffsetConfig)
     # the dead-reckoning pose the follower and ray-offset filters compare scans with: the raw encoder (False) or the
     # encoder with each increment times the current scale estimate (True). Their static hypothesis is "older pose
