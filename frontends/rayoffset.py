@@ -17,8 +17,9 @@ poses) the filter fits ``(h, e)`` by weighted least squares on the robot-frame l
 a track whose ``e`` is known well enough (enough observations, spread of ``u_y``, ``|e| ≥ min_sigmas·σ_e``) is
 left out of matching (``RayOffsetAction.IGNORE``, the default) or moved by ``−e`` along its ray (``CORRECT``). Off by
 default in the tunnel pipeline: measured in benchmarks/results/tunnel_drift.md section 6 (simulated: 200 m
-Error_X about halved; 50 m car-rich tuned-on logs worse, because the car push is then no longer cancelled). The along-track coordinate (where a pose-scale error lives) is
-never used in the fit; only the lateral one, which the rail pins.
+Error_X about halved; 50 m car-rich tuned-on logs worse, because the car push is then no longer cancelled). With
+the default :attr:`RayOffsetFit.LATERAL` the along-track coordinate (where a pose-scale error lives) is never used
+in the fit; only the lateral one, which the rail pins.
 
 The lateral coordinate alone knows ``e`` poorly (``u_y`` spans 1 → 0.7 over ±45°: nearly collinear with ``h``),
 so a pillar's fit reaches 3σ late in its pass. :attr:`RayOffsetFit.CIRCLE` fits ``p = c + e·u + δ·s·t`` on both
@@ -27,7 +28,9 @@ of a track's dead-reckoned positions per metre of the sensor's travel ``s`` (``t
 scale error for a static point; near abeam it is collinear with ``e``, so each track's ``δ`` gets a prior at the
 rate common to all tracks (robust pooled estimate), and the along-track coordinate then adds what the lateral one
 cannot tell (simulated straight pass with a 1.5 % encoder error: 55-60 % of each pillar pass flagged against
-0-50 % with the lateral fit, tests/test_tunnel_rayoffset.py).
+0-50 % with the lateral fit, tests/test_tunnel_rayoffset.py). Measured in the pipeline (simulated, section 10):
+200 m held-out without Doppler 0.02-0.16 % of the distance with action ``CENTRE_OR_IGNORE``, 50 m car-rich logs
+worse than the defaults (the car push is then uncancelled); opt-in.
 
 Limits: the model assumes the sensor moves on a straight line during a pass (a bend changes a static point's
 lateral coordinate by ``x²/2R``: not for the ``curved`` family); the early detections of a track (before its fit

@@ -115,7 +115,7 @@ def test_circle_fit_flags_more_of_each_pillar_pass_with_a_biased_encoder(seed) -
     assert np.mean(circle["lamp"] != 0) < 0.03, np.mean(circle["lamp"] != 0)
 
 
-@pytest.mark.parametrize("action", [RayOffsetAction.IGNORE, RayOffsetAction.CORRECT])
+@pytest.mark.parametrize("action", [RayOffsetAction.IGNORE, RayOffsetAction.CORRECT, RayOffsetAction.CENTRE_OR_IGNORE])
 def test_circle_fit_reduces_the_pillar_pull_back_against_the_plain_matcher(action, match_factor_bias) -> None:
     """The pillar-rich scene without cars above (simulated, seed 7): the scan-to-submap factors' along-track
     bias against ground truth, circle fit against the plain matcher (ray-offset filter off)."""
