@@ -10,7 +10,8 @@ returns), ``doppler`` / ``doppler-unbiased`` (Doppler ego-velocity factors, the 
 preset ``benchmarks/presets/tunnel_long.yaml``, equal to ``rays-doppler``), ``scaled`` / ``rays-scaled`` /
 ``preset-scaled`` (the same with ``matching.scaled_dead_reckoning``: the gates compare scans with the scaled
 encoder), ``circle`` / ``circle-correct`` / ``circle-centre`` (the ray-offset filter with the circle fit,
-``RayOffsetFit.CIRCLE``, actions ignore / correct / centre-or-ignore), ``--set dotted.path=JSON`` overrides on top of every variant, and
+``RayOffsetFit.CIRCLE``, actions ignore / correct / centre-or-ignore), ``--set dotted.path=JSON`` overrides on top
+of every variant, and
 optional ground-truth oracles that zero the weights of one simulated class (diagnosis only: ``--oracle wall`` etc.;
 labels never reach the pipeline otherwise); ``--oracle-scale`` (diagnosis) makes the encoder exact and pins its
 scale, so the factor bias is the matches' own, without the feedback of a biased scale through the predictions and

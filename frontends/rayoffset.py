@@ -66,9 +66,9 @@ class RayOffsetFit(enum.Enum):
     # the robot-frame lateral coordinate only, ``y = h + e·u_y`` (u_y = cos β spans 1 → 0.7 over ±45°: the offset
     # is nearly collinear with the intercept, so a pillar's fit reaches 3σ late in its pass)
     LATERAL = "lateral"
-    # both world coordinates, ``p = c + e·u`` (a centre and an offset along each ray, the circle fit), each
-    # detection weighted with its range / cross-range information, after removing the along-track slide that is
-    # common to every track (the dead-reckoning's scale error, estimated as the median slide rate of the tracks)
+    # both world coordinates, ``p = c + e·u + δ·s·t`` (a centre, an offset along each ray, the circle fit, and
+    # the track's along-track slide per metre of travel), each detection weighted with its range / cross-range
+    # information; ``δ`` gets a prior at the slide common to the tracks (the dead reckoning's scale error)
     CIRCLE = "circle"
 
 
@@ -112,12 +112,15 @@ class RayOffsetConfig:
         ok_i = all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in ints)
         if not (ok_f and ok_i and isinstance(self.action, RayOffsetAction) and isinstance(self.fit, RayOffsetFit)
                 and self.rate_sigma > 0 and self.rate_prior_sigma > 0 and 0 <= self.min_offset_m < self.max_offset_m
-                and 0 < self.max_behind_m <= self.max_offset_m and self.gate_sigmas > 0 and self.gate_m >= 0 and self.min_uy_spread >= 0
+                and 0 < self.max_behind_m <= self.max_offset_m and self.gate_sigmas > 0 and self.gate_m >= 0
+                and self.min_uy_spread >= 0
                 and self.min_sigmas >= 0 and self.max_offset_m > 0 and 0 < self.max_fit_azimuth_deg <= 90
                 and self.max_age >= 1
                 and self.min_observations >= 3):
             raise ConfigError(
-                "ray offset filter needs an action of RayOffsetAction, a fit of RayOffsetFit, rate_sigma > 0, rate_prior_sigma > 0, 0 <= min_offset_m < max_offset_m, 0 < max_behind_m <= max_offset_m, gate_sigmas > 0, gate_m >= 0, min_uy_spread >= 0, min_sigmas >= 0, "
+                "ray offset filter needs an action of RayOffsetAction, a fit of RayOffsetFit, rate_sigma > 0, "
+                "rate_prior_sigma > 0, 0 <= min_offset_m < max_offset_m, 0 < max_behind_m <= max_offset_m, "
+                "gate_sigmas > 0, gate_m >= 0, min_uy_spread >= 0, min_sigmas >= 0, "
                 f"max_offset_m > 0, 0 < max_fit_azimuth_deg <= 90 and integers max_age >= 1, min_observations >= 3, got {self}"
             )
 
@@ -188,8 +191,8 @@ class RayOffsetFilter:
         with np.errstate(divide="ignore", invalid="ignore"):
             spread = np.sqrt(np.maximum(m2 / np.maximum(cnt, 1) - (m1 / np.maximum(cnt, 1)) ** 2, 0.0))
         applicable = (ok & (cnt >= cfg.min_observations) & (spread >= cfg.min_uy_spread)
-                      & (np.abs(e) >= cfg.min_sigmas * sig) & (np.abs(e) >= cfg.min_offset_m) & (np.abs(e) <= cfg.max_offset_m)
-                      & (e <= cfg.max_behind_m))
+                      & (np.abs(e) >= cfg.min_sigmas * sig) & (np.abs(e) >= cfg.min_offset_m)
+                      & (np.abs(e) <= cfg.max_offset_m) & (e <= cfg.max_behind_m))
         return e, sig, applicable
 
     def _circle_fit(self, pos, d, cross_sigma, inside):
@@ -203,8 +206,8 @@ class RayOffsetFilter:
         with a free centre; → 0: the slide taken as known)."""
         cfg = self.config
         o, tr, t = self._obs, self._obs_track, self.n_tracks
-        s_rel = self._along(pos)[1]
-        rate = self.common_rate(pos)
+        a_rel, s_rel, w_al = self._along(pos)
+        rate = self._rate(a_rel, s_rel, w_al)
         u = d / np.linalg.norm(d, axis=1)[:, None]
         hx, hy = np.cos(o[:, 2]), np.sin(o[:, 2])
         q = o[:, 5:7] - pos[tr]  # centred on the track's position
@@ -243,8 +246,8 @@ class RayOffsetFilter:
     def _along(self, pos):
         """Per observation: the detection's along-track world coordinate relative to its track's mean, the
         sensor's along-track position relative to the track's mean (both along the robot heading), and the
-        weight of the along-track coordinate (its variance from range and cross-range σ; 0 outside the fit's
-        azimuths)."""
+        weight of the along-track coordinate (the inverse robot-frame x variance of the detection's own
+        covariance; 0 beyond ``max_fit_azimuth_deg``)."""
         o, tr, t = self._obs, self._obs_track, self.n_tracks
         c, s = np.cos(o[:, 2]), np.sin(o[:, 2])
         a = o[:, 5] * c + o[:, 6] * s
@@ -261,14 +264,16 @@ class RayOffsetFilter:
         σ ≤ ``rate_sigma``, the information-weighted mean of those within 3σ of their median (a static point's rate
         is the dead reckoning's scale error; a pillar's near surface adds ``r·cos³β/h``); 0 with fewer than 3 such
         tracks."""
-        cfg = self.config
-        t = self.n_tracks
-        if t == 0:
+        if self.n_tracks == 0:
             return 0.0
         if pos is None:
             pos = np.linalg.solve(self._info, self._info_vec[..., None])[..., 0]
-        a, s, w = self._along(pos)
-        tr = self._obs_track
+        return self._rate(*self._along(pos))
+
+    def _rate(self, a: np.ndarray, s: np.ndarray, w: np.ndarray) -> float:
+        """:meth:`common_rate` from :meth:`_along`'s per-observation arrays."""
+        cfg = self.config
+        t, tr = self.n_tracks, self._obs_track
         sxx = np.bincount(tr, w * s * s, t)
         sxy = np.bincount(tr, w * s * a, t)
         cnt = np.bincount(tr, (w > 0).astype(float), t)
