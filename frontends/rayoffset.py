@@ -29,7 +29,7 @@ scale error for a static point; near abeam it is collinear with ``e``, so each t
 rate common to all tracks (robust pooled estimate), and the along-track coordinate then adds what the lateral one
 cannot tell (simulated straight pass with a 1.5 % encoder error: 55-60 % of each pillar pass flagged against
 0-50 % with the lateral fit, tests/test_tunnel_rayoffset.py). Measured in the pipeline (simulated, section 10):
-200 m held-out without Doppler 0.02-0.16 % of the distance with action ``CENTRE_OR_IGNORE``, 50 m car-rich logs
+200 m held-out without Doppler 0.02-0.16 % of the distance (1 km: 0.16 %) with action ``CENTRE_OR_IGNORE``, 50 m logs
 worse than the defaults (the car push is then uncancelled); opt-in.
 
 Limits: the model assumes the sensor moves on a straight line during a pass (a bend changes a static point's
