@@ -286,8 +286,8 @@ class MatchingConfig:
     # specular echo sits at the same robot-frame place in every scan and pulls each match back towards zero motion
     follower: FollowerConfig = field(default_factory=FollowerConfig)
     # matching (not the map) leaves out (action ignore, the default) or moves back to the static point the ray
-    # passes (action correct) returns with an offset along their ray: pillars' near surface, car bounces
-    # (frontends.rayoffset; off by default)
+    # passes (action correct; centre-or-ignore: only e < 0, leaving out e > 0) returns with an offset along their
+    # ray: pillars' near surface, car bounces (frontends.rayoffset, lateral or circle fit; off by default)
     ray_offset: RayOffsetConfig = field(default_factory=RayOffsetConfig)
     # the dead-reckoning pose the follower and ray-offset filters compare scans with: the raw encoder (False) or the
     # encoder with each increment times the current scale estimate (True). Their static hypothesis is "older pose
@@ -740,9 +740,13 @@ class TunnelRadarSlam:
         w_match = w * ~ignored
         if cfg.matching.ray_offset.enabled:
             off = self._rays.offsets(r, pts, cov, dead_reckoning, w_match > 0)
-            if cfg.matching.ray_offset.action is RayOffsetAction.IGNORE:
+            action = cfg.matching.ray_offset.action
+            if action is RayOffsetAction.IGNORE:
                 w_match = w_match * (off == 0)
-            elif np.any(off != 0):
+            elif action is RayOffsetAction.CENTRE_OR_IGNORE:
+                w_match = w_match * (off <= 0)
+                off = np.minimum(off, 0.0)
+            if action is not RayOffsetAction.IGNORE and np.any(off != 0):
                 pts, cov = self._robot_points(np.maximum(r - off, 0.0), a)
         if self._doppler is not None:
             if d is not None and np.any(np.isfinite(d)):
