@@ -132,33 +132,46 @@ def closure_records(result) -> list[dict]:
     return out
 
 
-def loop_overrides(lc, pairs: list[str]) -> dict:
-    """``FIELD=VALUE`` strings as typed ``dataclasses.replace`` arguments of the loop-closure config ``lc``
-    (numbers, ``true``/``false``, enum values)."""
-    out = {}
+def _typed(old, text: str):
+    """``text`` as a value of the type of ``old`` (numbers, ``true``/``false``, enum values, ``none``)."""
+    if isinstance(old, enum.Enum):
+        return type(old)(text)
+    if isinstance(old, bool):
+        return text == "true"
+    if old is None or isinstance(old, float):
+        return None if text == "none" else float(text)
+    return type(old)(float(text))
+
+
+def with_overrides(slam, pairs: list[str]):
+    """``slam`` (a ``LaserSlamConfig``) with ``FIELD=VALUE`` strings applied: a field of the SLAM config itself
+    (``odometry_cov_inflate``) or a dotted path into it (``frontend.degenerate_insert``,
+    ``matcher.max_window_doublings``); any other bare ``FIELD`` is one of its loop-closure config."""
+
+    def put(obj, path: list[str], text: str):
+        old = getattr(obj, path[0])
+        value = put(old, path[1:], text) if len(path) > 1 else _typed(old, text)
+        return dataclasses.replace(obj, **{path[0]: value})
+
     for kv in pairs:
         name, _, text = kv.partition("=")
-        old = getattr(lc, name)
-        if isinstance(old, enum.Enum):
-            out[name] = type(old)(text)
-        elif isinstance(old, bool):
-            out[name] = text == "true"
-        else:
-            out[name] = type(old)(float(text))
-    return out
+        own = "." in name or name in {f.name for f in dataclasses.fields(slam)}
+        path = name.split(".") if own else ["loop_closure", name]
+        slam = put(slam, path, text)
+    return slam
 
 
 def run_log(name: str, out_dir: Path, noise: str = "default", baseline: bool = True, max_scans: int = 0,
             overrides: tuple[str, ...] = ()) -> dict:
     """One log under one noise family (the first ``max_scans`` scans; 0: all; ``overrides``: ``FIELD=VALUE`` of
-    the loop-closure config); the row is also written to ``out_dir/<log>[_harsh].json``."""
+    the SLAM config, see :func:`with_overrides`); the row is also written to ``out_dir/<log>[_harsh].json``."""
     log = read_carmen_log(LOGS / f"{name}-corrected.log.gz")
     scans_in_log = len(log)
     if max_scans and max_scans < len(log):
         log = dataclasses.replace(log, scans=log.scans[:max_scans])
     cfg = LaserRunConfig()
-    lc = dataclasses.replace(cfg.slam.loop_closure, **loop_overrides(cfg.slam.loop_closure, list(overrides)))
-    cfg = dataclasses.replace(cfg, slam=dataclasses.replace(cfg.slam, odometry=NOISE[noise](), loop_closure=lc))
+    slam = with_overrides(cfg.slam, list(overrides))
+    cfg = dataclasses.replace(cfg, slam=dataclasses.replace(slam, odometry=NOISE[noise]()))
     rels = intel_relations(log.stamps) if name == "intel" else []
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout
     row: dict = {"log": name, "noise": noise, "date": time.strftime("%Y-%m-%d"), "commit": commit.strip(), "scans": len(log),
@@ -264,7 +277,8 @@ def main() -> None:
     ap.add_argument("--out-dir", type=Path, default=OUT / "carmen")
     ap.add_argument("--max-scans", type=int, default=0, help="run only the first N scans of each log (0: all)")
     ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
-                    help="LoopClosureConfig overrides, e.g. wide_sigma_m=1 (use with --out-dir: the rows say which)")
+                    help="config overrides: LoopClosureConfig fields (wide_sigma_m=1) or dotted LaserSlamConfig paths "
+                         "(frontend.degenerate_insert=skip_theta); use with --out-dir: the rows say which")
     args = ap.parse_args()
     out_dir = args.out_dir
     out_dir.mkdir(parents=True, exist_ok=True)
