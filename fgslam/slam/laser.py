@@ -39,7 +39,7 @@ from fgslam.errors import ConfigError, InputError
 from fgslam.grid import GridSpec, LogOddsGrid, occupancy_to_trinary
 from fgslam.slam.local_map import LoopSearch, MatchTarget, SubmapChain, SubmapChainConfig, checked_stamp
 from fgslam.types import Trajectory
-from frontends.csm import CorrelativeScanMatcher, LookupTableConfig, MatcherConfig, SearchWindow
+from frontends.csm import CorrelativeScanMatcher, LookupTable, LookupTableConfig, MatcherConfig, SearchWindow
 from frontends.loop_closure import CsmLoopMatcherConfig, LoopCandidate, LoopClosureConfig
 from frontends.odometry_noise import OdometryNoiseConfig, odometry_covariance
 from frontends.scan import Scan
@@ -106,6 +106,7 @@ class LaserFrontendConfig:
     window_theta_deg: float = 5.0
     table_every: int = 3
     degenerate_insert: DegenerateInsert = DegenerateInsert.ALL
+    scan_to_scan: bool = False
     # laser walls are lines at 3 neighbours already; the radar-made 5-point line test (LookupTableConfig's default)
     # with the overlap-attached closures put Intel at 0.213 m ATE against 0.048 m with 3 (bench_carmen, 2026-12-18)
     table: LookupTableConfig = field(default_factory=lambda: LookupTableConfig(resolution=0.05, sigma=0.07,
@@ -301,6 +302,7 @@ class LaserSlam:
         self._mode: _Odometry | None = None  # decided by the first scan (a pose) or the second (an increment)
         self._est: list[np.ndarray] = []  # the estimates the next prediction starts from
         self._raw_points: list[np.ndarray] = []  # robot-frame points of every scan, for map()
+        self._prev_scan: Scan | None = None  # scan_to_scan: the previous scan
         self._n_submaps = 0
         self._n_repaired = 0
         self._result: LaserSlamResult | None = None
@@ -370,6 +372,14 @@ class LaserSlam:
         elif not use_odo:
             # nothing else constrains this pose: a weak constant-velocity factor keeps the graph connected
             b.add_between(k - 1, k, se2.between(self._est[-1], guess), np.diag([1.0, 1.0, 0.5]))
+        if fe.scan_to_scan and scan is not None and self._prev_scan is not None:
+            # the previous scan alone: a between(k-1, k) that no misplaced submap member can bend
+            r2 = self._matcher.match(scan, LookupTable.from_scan(self._prev_scan, fe.table),
+                                     se2.between(self._est[-1], guess), window=self._window)
+            cov2, repaired = _positive_definite(np.asarray(r2.covariance))
+            self._n_repaired += repaired
+            b.add_between(k - 1, k, r2.pose, cov2)
+        self._prev_scan = scan
         t1 = time.perf_counter()
         b.update()
         t2 = time.perf_counter()
@@ -409,6 +419,7 @@ class LaserSlam:
         self._backend.update()
         self._est.append(pose)
         self._chain.add(0, scan, pose)
+        self._prev_scan = scan
         return LaserScanEstimate(t, 0, pose.copy(), cov.copy(), False, True, 0)
 
     def _check(self, k, stamp, points_xy, ranges, angles, odometry_xyt, odometry_delta_xyt):
