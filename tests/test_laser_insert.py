@@ -7,6 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from fgslam import se2
+from fgslam.backend import EdgeKind
 from fgslam.drivers.laser import synthetic_odometry
 from fgslam.io.carmen import read_carmen_log
 from fgslam.slam.laser import DegenerateInsert, LaserFrontendConfig, LaserSlam, LaserSlamConfig
@@ -69,3 +71,24 @@ def test_unconstrained_scans_stay_out(intel, monkeypatch, mode, axes):
     assert skipped, "the stretch has no such match: the test could not fail"
     assert inserted == set(range(N)) - skipped
 
+
+
+def test_scan_to_scan_adds_one_previous_scan_factor_per_scan(intel):
+    """``scan_to_scan``: every scan k >= 1 gets a between(k-1, k) after its submap factor, and that measurement
+    agrees with the log's corrected relative pose (median within 5 cm and 1 degree on this stretch)."""
+    log, inc, origin = intel
+    ref = np.array([s.pose_xyt for s in log.scans[:N]])
+    stamps = log.scan_times()
+    counts = {}
+    for on in (False, True):
+        slam = LaserSlam(LaserSlamConfig(frontend=LaserFrontendConfig(scan_to_scan=on)), origin_xyt=origin)
+        for k in range(N):
+            slam.add_scan(stamps[k], log.scans[k].points_xy, odometry_delta_xyt=inc[k - 1] if k else None)
+        edges = [e for e in slam.finish().backend.edges if e.kind is EdgeKind.BETWEEN]
+        counts[on] = len(edges)
+    assert counts[True] - counts[False] == N - 1  # one per scan after the first
+    last = {e.j: e for e in edges}  # the scan-to-scan factor is the last between-factor added for its scan
+    assert sorted(last) == list(range(1, N)) and all(e.i == e.j - 1 for e in last.values())
+    err = np.array([se2.between(se2.between(ref[j - 1], ref[j]), e.measured_xyt) for j, e in last.items()])
+    assert np.median(np.hypot(err[:, 0], err[:, 1])) < 0.05
+    assert np.median(np.abs(np.rad2deg(err[:, 2]))) < 1.0
