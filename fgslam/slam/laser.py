@@ -66,14 +66,6 @@ class _Odometry(enum.Enum):
     NONE = "none"
 
 
-class DegenerateInsert(enum.Enum):
-    """Which scans go into the submap being built, by their scan-to-submap match's degeneracy flags."""
-
-    ALL = "all"  # every scan
-    SKIP_THETA = "skip_theta"  # not a scan whose heading the match left unconstrained
-    SKIP_ANY = "skip_any"  # not a scan with any unconstrained axis
-
-
 class FinalBatch(enum.Enum):
     """Batch pass after the incremental run."""
 
@@ -93,6 +85,10 @@ class LaserFrontendConfig:
     - ``window_xy_m`` / ``window_theta_deg``: local search half-widths around the odometry prediction.
     - ``table_every``: the active submap's lookup table is rebuilt after this many insertions (building it costs
       more than a local match).
+    - ``scan_to_scan`` (default off): each scan is also matched against the previous scan alone and added as a
+      ``between(k-1, k)``, a heading no misplaced submap member can bend (ACES: consecutive 3-sigma heading errors
+      of the submap match after one poorly placed member). Measured (``benchmarks/results/loop_closure_carmen.md``,
+      2026-12-18 g): mixed on the tuned-on Intel, so off; CPU about 1.3x.
     The between-factor takes the matcher's self-calibrated covariance unscaled (``MatcherConfig.self_calibrate``;
     a variance factor of 4 measured worse on Intel and ACES than 1, so the knob was removed).
     """
@@ -105,7 +101,6 @@ class LaserFrontendConfig:
     window_xy_m: float = 0.3
     window_theta_deg: float = 5.0
     table_every: int = 3
-    degenerate_insert: DegenerateInsert = DegenerateInsert.ALL
     scan_to_scan: bool = False
     # laser walls are lines at 3 neighbours already; the radar-made 5-point line test (LookupTableConfig's default)
     # with the overlap-attached closures put Intel at 0.213 m ATE against 0.048 m with 3 (bench_carmen, 2026-12-18)
@@ -361,14 +356,11 @@ class LaserSlam:
         t0 = time.perf_counter()
         table = self._chain.active_table() if scan is not None else None
         matched = table is not None
-        insert = scan
         if matched:
             r = self._matcher.match(scan, table, se2.between(anchor_est, guess), window=self._window)
             cov, repaired = _positive_definite(np.asarray(r.covariance))
             self._n_repaired += repaired
             b.add_between(anchor, k, r.pose, cov)
-            if self._skips_insert(r.degenerate):
-                insert = None
         elif not use_odo:
             # nothing else constrains this pose: a weak constant-velocity factor keeps the graph connected
             b.add_between(k - 1, k, se2.between(self._est[-1], guess), np.diag([1.0, 1.0, 0.5]))
@@ -388,7 +380,7 @@ class LaserSlam:
         est_k = b.pose(k)
         self._est.append(est_k)
         # inserted at its pose relative to the anchor's current estimate (the submap frame is the anchor's)
-        self._chain.add(k, insert, est_k, anchor_world=b.pose(anchor), previous_world=self._est[-2])
+        self._chain.add(k, scan, est_k, anchor_world=b.pose(anchor), previous_world=self._est[-2])
         new_submap = self._chain.ready
         if new_submap:
             # the finished submap goes to the loop search at its anchor's current estimate
@@ -404,12 +396,6 @@ class LaserSlam:
                 n_closed = self._loops.stats["accepted"] - before
         self.timings["loop_closure"] += time.perf_counter() - t3
         return LaserScanEstimate(t, k, self._est[-1].copy(), b.marginal_covariance(k), matched, new_submap, n_closed)
-
-    def _skips_insert(self, degenerate: np.ndarray) -> bool:
-        mode = self.config.frontend.degenerate_insert
-        if mode is DegenerateInsert.SKIP_THETA:
-            return bool(degenerate[2])
-        return mode is DegenerateInsert.SKIP_ANY and bool(np.any(degenerate))
 
     def _start(self, t: float, scan: Scan | None, first: np.ndarray | None) -> LaserScanEstimate:
         pose = np.zeros(3) if first is None else np.asarray(first, float).copy()
