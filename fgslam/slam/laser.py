@@ -88,7 +88,8 @@ class LaserFrontendConfig:
     - ``scan_to_scan`` (default off): each scan is also matched against the previous scan alone and added as a
       ``between(k-1, k)``, a heading no misplaced submap member can bend (ACES: consecutive 3-sigma heading errors
       of the submap match after one poorly placed member). Measured (``benchmarks/results/loop_closure_carmen.md``,
-      2026-12-18 g): mixed on the tuned-on Intel, so off; CPU about 1.3x.
+      2026-12-18 g): Örebro 0.710 -> 0.246 m (harsh 0.807 -> 0.349 m) but the held-out ACES 0.082 -> 0.140 m
+      (harsh 0.112 -> 0.218 m), so off; CPU about 1.3x.
     The between-factor takes the matcher's self-calibrated covariance unscaled (``MatcherConfig.self_calibrate``;
     a variance factor of 4 measured worse on Intel and ACES than 1, so the knob was removed).
     """
