@@ -77,6 +77,9 @@ def _convert(mod, obj):
         csm.SearchWindow, csm.SearchMethod)) else getattr(obj, f.name) for f in dataclasses.fields(obj)})
 
 
+RTOL = 0.0  # --rtol: float fields may differ by this relative amount (0: bit for bit)
+
+
 def _same(a, b) -> bool:
     for f in dataclasses.fields(a):
         x, y = getattr(a, f.name), getattr(b, f.name)
@@ -84,9 +87,12 @@ def _same(a, b) -> bool:
             if x.value != y.value:
                 return False
         elif isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
-            if not np.array_equal(x, y):
+            if not (np.array_equal(x, y) or (RTOL > 0 and np.shape(x) == np.shape(y) and np.asarray(x).dtype.kind == "f"
+                                             and np.allclose(x, y, rtol=RTOL, atol=RTOL * np.abs(y).max(),
+                                                             equal_nan=True))):
                 return False
-        elif not (x == y or (isinstance(x, float) and np.isnan(x) and np.isnan(y))):
+        elif not (x == y or (isinstance(x, float) and np.isnan(x) and np.isnan(y))
+                  or (RTOL > 0 and isinstance(x, float) and abs(x - y) <= RTOL * abs(y))):
             return False
     return True
 
@@ -148,7 +154,11 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--profile", default=None, help="also write a cProfile (CPU clock) of one run of this tree")
     ap.add_argument("--functions", action="store_true", help="also time the matcher's inner functions")
+    ap.add_argument("--rtol", type=float, default=0.0,
+                    help="accept float fields within this relative difference (a re-summed kernel); 0: bit for bit")
     args = ap.parse_args()
+    global RTOL
+    RTOL = args.rtol
     log = read_radar_log(args.log)
     tables, matches = _record(log)
     old = _load(Path(args.base) / "frontends" / "csm.py", "_base_csm")
@@ -180,7 +190,7 @@ def main() -> int:
     for i, (label, n) in enumerate(((f"table builds `LookupTable.from_points` ({n_tab})", n_tab),
                                     (f"matches `CorrelativeScanMatcher.match` ({n_match})", n_match))):
         b, t = best["base"][i], best["new"][i]
-        print(f"| {label} | {b * 1e3 / n:.3f} | {t * 1e3 / n:.3f} | {b / t:.2f}x | identical |")
+        print(f"| {label} | {b * 1e3 / n:.3f} | {t * 1e3 / n:.3f} | {b / t:.2f}x | {'identical' if RTOL == 0 else f'within rtol {RTOL:g}'} |")
     b, t = sum(best["base"]), sum(best["new"])
     print(f"| total (s) | {b:.3f} | {t:.3f} | {b / t:.2f}x | |")
     if args.functions:

@@ -320,3 +320,91 @@ def cell_indices(prior, c, s, px, py, origin_x, origin_y, res, lo, hi_x, hi_y, p
             ix = min(max(math.floor((gx - origin_x) / res), lo), hi_x)
             iy = min(max(math.floor((gy - origin_y) / res), lo), hi_y)
             out[a, i] = (int(iy) + pad) * row + int(ix) + pad
+
+
+# --- _refine, one local grid in one call. Unlike the kernels above, NOT the numpy expressions' float order: the
+# per-pose weighted sum uses four interleaved partial sums (numpy: a BLAS gemv), the marginals and moments are
+# serial sums (numpy: its own reduction orders, a BLAS gemv/gemm), so the results differ from
+# tests/test_csm_speed.py's numpy reference of ``_refine`` in the last bits (checked there at a stated tolerance).
+# The scores' bilinear terms and ``p``'s normaliser (``_pairwise_sum``, as ``np.sum``) keep numpy's order.
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _bilinear_at(grid, i00, row, ax, bx, ay, by):
+    # the bilinear kernel's value at cell i00 with weights (1 - tx, tx, 1 - ty, ty), same operations
+    return (np.float64(grid[i00]) * ax * ay + np.float64(grid[i00 + 1]) * bx * ay
+            + np.float64(grid[i00 + row]) * ax * by + np.float64(grid[i00 + row + 1]) * bx * by)
+
+
+@numba.njit(cache=True, nogil=True)
+def refine_level(grid, ox, oy, c, s, px, py, w, origin_x, origin_y, res, pad, row, height, offsets, temp, free,
+                 border, spacing, p, clipped, mean, cov):
+    # p = normalised exp((sc - max sc) / temp) of the bilinear scores sc at the 9^3 poses of csm._FINE's order
+    # (pose m = 81 ix + 9 iy + it: x ox[ix], y oy[iy], angle c[it], s[it]); clipped[a] = free axis whose end
+    # plane of the marginal reaches border x its largest plane; mean, cov = p-weighted moments of the offsets
+    # plus spacing^2 / 12 on the diagonal. Returns argmax p (first). A point's grid column (gx) depends only on
+    # (ix, it) and its row (gy) only on (iy, it), so both are computed once per pair (the bilinear kernel's
+    # expressions, bit for bit) and shared by the 9 poses that use them.
+    hi_x, hi_y = row - 2.0, height - 2.0
+    n = len(px)
+    n4 = n - n % 4
+    n_pose = len(p)
+    col, tx0, tx1 = np.empty((9, 9, n), np.int64), np.empty((9, 9, n)), np.empty((9, 9, n))
+    rw, ty0, ty1 = np.empty((9, 9, n), np.int64), np.empty((9, 9, n)), np.empty((9, 9, n))
+    for it in range(9):
+        ct, st = c[it], s[it]
+        for k in range(9):
+            oxk, oyk = ox[k], oy[k]
+            for i in range(n):
+                gx = min(max((oxk + ct * px[i] - st * py[i] - origin_x) / res - 0.5 + pad, 0.0), hi_x)
+                gy = min(max((oyk + st * px[i] + ct * py[i] - origin_y) / res - 0.5 + pad, 0.0), hi_y)
+                fx, fy = math.floor(gx), math.floor(gy)
+                col[it, k, i], tx1[it, k, i] = int(fx), gx - fx
+                tx0[it, k, i] = 1 - tx1[it, k, i]
+                rw[it, k, i], ty1[it, k, i] = int(fy) * row, gy - fy
+                ty0[it, k, i] = 1 - ty1[it, k, i]
+    for it in range(9):
+        for ix in range(9):
+            cx, ax, bx = col[it, ix], tx0[it, ix], tx1[it, ix]
+            for iy in range(9):
+                ry, ay, by = rw[it, iy], ty0[it, iy], ty1[it, iy]
+                a0 = a1 = a2 = a3 = 0.0
+                for i in range(0, n4, 4):
+                    a0 += _bilinear_at(grid, ry[i] + cx[i], row, ax[i], bx[i], ay[i], by[i]) * w[i]
+                    a1 += _bilinear_at(grid, ry[i + 1] + cx[i + 1], row, ax[i + 1], bx[i + 1], ay[i + 1],
+                                       by[i + 1]) * w[i + 1]
+                    a2 += _bilinear_at(grid, ry[i + 2] + cx[i + 2], row, ax[i + 2], bx[i + 2], ay[i + 2],
+                                       by[i + 2]) * w[i + 2]
+                    a3 += _bilinear_at(grid, ry[i + 3] + cx[i + 3], row, ax[i + 3], bx[i + 3], ay[i + 3],
+                                       by[i + 3]) * w[i + 3]
+                for i in range(n4, n):
+                    a0 += _bilinear_at(grid, ry[i] + cx[i], row, ax[i], bx[i], ay[i], by[i]) * w[i]
+                p[81 * ix + 9 * iy + it] = (a0 + a1) + (a2 + a3)
+    top = p[0]
+    for m in range(1, n_pose):
+        top = max(top, p[m])
+    for m in range(n_pose):
+        p[m] = math.exp((p[m] - top) / temp)
+    total = _pairwise_sum(p, n_pose)
+    best, best_p = 0, -1.0
+    marg = np.zeros((3, 9))
+    for m in range(n_pose):
+        p[m] = p[m] / total
+        if p[m] > best_p:
+            best, best_p = m, p[m]
+        marg[0, m // 81] += p[m]
+        marg[1, (m // 9) % 9] += p[m]
+        marg[2, m % 9] += p[m]
+    for a in range(3):
+        clipped[a] = free[a] and max(marg[a, 0], marg[a, 8]) >= border * marg[a].max()
+        mean[a] = 0.0
+        for m in range(n_pose):
+            mean[a] += p[m] * offsets[m, a]
+    for a in range(3):
+        for b in range(a, 3):
+            t = 0.0
+            for m in range(n_pose):
+                t += (offsets[m, a] - mean[a]) * p[m] * (offsets[m, b] - mean[b])
+            cov[a, b] = t
+            cov[b, a] = t
+        cov[a, a] += spacing[a] ** 2 / 12.0
+    return best

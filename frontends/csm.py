@@ -889,14 +889,8 @@ def _refine(prob: _Problem, best: np.ndarray, mean: np.ndarray, cov: np.ndarray,
     while level < levels:
         offsets = centre + _FINE * half
         spacing = half / 4.0
-        sc = _bilinear_scores(prob, offsets)
-        p = np.exp((sc - sc.max()) / temp)
-        p /= p.sum()
-        cube = p.reshape(9, 9, 9)
-        clipped = np.zeros(3, bool)
-        for axis in np.flatnonzero(~fixed):
-            marg = cube.sum(axis=tuple(i for i in range(3) if i != axis))
-            clipped[axis] = max(marg[0], marg[-1]) >= border * marg.max()
+        # the level's scores exp(s/T) normalised, its clipped axes and moments in one compiled call
+        ipeak, clipped, m, c = _refine_level(prob, offsets, temp, ~fixed, border, spacing)
         if clipped.any():
             if result is not None:
                 return result  # a zoomed grid clips the peak: keep the previous (unclipped) one
@@ -907,23 +901,33 @@ def _refine(prob: _Problem, best: np.ndarray, mean: np.ndarray, cov: np.ndarray,
             widen += 1
             continue
         level += 1
-        m = p @ offsets
-        d = offsets - m
-        c = (d * p[:, None]).T @ d + np.diag(spacing**2 / 12.0)
         result = m, c
         unresolved = (np.sqrt(np.diag(c)) < 0.5 * spacing) & ~fixed
         if not unresolved.any():
             break
-        peak = offsets[int(np.argmax(p))]
+        peak = offsets[ipeak]
         centre = np.where(unresolved, peak, m)
         half = np.where(unresolved, spacing, np.maximum(4.0 * np.sqrt(np.diag(c)), spacing))
         centre[fixed], half[fixed] = best[fixed], 0.0
     return result
 
 
-def _bilinear_scores(prob: _Problem, offsets: np.ndarray) -> np.ndarray:
-    """``s`` at poses ``prior + offsets (M,3)`` with bilinear interpolation of the padded table."""
-    return _point_scores(prob, offsets) @ prob.weights
+def _refine_level(prob: _Problem, offsets: np.ndarray, temp: float, free: np.ndarray, border: float,
+                  spacing: np.ndarray):
+    """One local grid of ``_refine`` (``offsets (729,3)`` in ``_FINE`` order) in one compiled call
+    (``_csm_kernels.refine_level``): ``p = exp((s - s_max) / T)`` normalised over the bilinear scores ``s``.
+    Returns ``(argmax p, clipped (3,) bool: a free axis whose marginal's end plane holds >= border x its largest
+    plane, mean (3,), covariance (3,3) of the offsets under p plus spacing^2 / 12 on the diagonal)``. Equal to the
+    numpy expressions up to float summation order (tests/test_csm_speed.py)."""
+    # _FINE's pose m = 81 ix + 9 iy + it: its x is set by ix, y by iy, angle by it
+    th = prob.prior[2] + offsets[:9, 2]
+    p, clipped, mean, cov = np.empty(len(offsets)), np.empty(3, bool), np.empty(3), np.empty((3, 3))
+    ipeak = _kernels().refine_level(
+        prob.levels[0], prob.prior[0] + offsets[::81, 0], prob.prior[1] + offsets[:81:9, 1], np.cos(th), np.sin(th),
+        np.ascontiguousarray(prob.points_xy[:, 0]), np.ascontiguousarray(prob.points_xy[:, 1]), prob.weights,
+        float(prob.origin[0]), float(prob.origin[1]), float(prob.resolution), float(prob.pad), int(prob.row),
+        int(prob.height), offsets, float(temp), free, float(border), spacing, p, clipped, mean, cov)
+    return int(ipeak), clipped, mean, cov
 
 
 _CLUSTER = 1.0  # m; scan patches whose residuals may err together (the sandwich covariance's clusters)
@@ -1065,8 +1069,8 @@ _PROBE = np.stack(np.meshgrid(*(np.arange(-1, 2),) * 3, indexing="ij"), -1).resh
 
 
 def _point_scores(prob: _Problem, offsets: np.ndarray) -> np.ndarray:
-    """Per-point bilinear log-likelihoods ``(M, n)`` at poses ``prior + offsets (M,3)`` (``_bilinear_scores`` is
-    their weighted sum)."""
+    """Per-point bilinear log-likelihoods ``(M, n)`` at poses ``prior + offsets (M,3)`` (their ``weights``-weighted
+    sum is the pose's score)."""
     th = prob.prior[2] + offsets[:, 2]
     v = np.empty((len(offsets), len(prob.points_xy)))
     _kernels().bilinear(prob.levels[0], prob.prior[0] + offsets[:, 0], prob.prior[1] + offsets[:, 1], np.cos(th),

@@ -50,7 +50,7 @@ def _stamp_numpy(pts, cov, config):
 
 
 def _bilinear_numpy(prob, offsets):
-    """The former numpy ``_bilinear_scores``."""
+    """The former numpy ``_bilinear_scores`` (scores ``s`` at poses ``prior + offsets``)."""
     grid = prob.levels[0]
     res = prob.resolution
     th = prob.prior[2] + offsets[:, 2]
@@ -104,7 +104,102 @@ def test_bilinear_scores_equal_numpy():
     rng = np.random.default_rng(9)
     offsets = rng.normal(0, 0.3, (729, 3)) * np.array([1.0, 1.0, 0.05])
     offsets[:5] = [[1e3, 0, 0], [-1e3, 0, 0], [0, 1e3, 0], [0, -1e3, 0], [0, 0, 3.0]]
-    assert np.array_equal(csm._bilinear_scores(prob, offsets), _bilinear_numpy(prob, offsets))
+    # the compiled per-point values, summed with the weights in the former (BLAS) way: bit for bit
+    assert np.array_equal(csm._point_scores(prob, offsets) @ prob.weights, _bilinear_numpy(prob, offsets))
+
+
+def _refine_level_numpy(prob, offsets, temp, free, border, spacing):
+    """The former numpy body of one ``_refine`` level (scores, normalised ``p``, clipped axes, moments)."""
+    sc = _bilinear_numpy(prob, offsets)
+    p = np.exp((sc - sc.max()) / temp)
+    p /= p.sum()
+    cube = p.reshape(9, 9, 9)
+    clipped = np.zeros(3, bool)
+    for axis in np.flatnonzero(free):
+        marg = cube.sum(axis=tuple(i for i in range(3) if i != axis))
+        clipped[axis] = max(marg[0], marg[-1]) >= border * marg.max()
+    m = p @ offsets
+    d = offsets - m
+    c = (d * p[:, None]).T @ d + np.diag(spacing**2 / 12.0)
+    return int(np.argmax(p)), clipped, m, c
+
+
+def _refine_numpy(prob, best, mean, cov, scale, sharp, fixed, temp, border, levels=3):
+    """The former numpy ``_refine`` (its control flow is unchanged; each level is ``_refine_level_numpy``)."""
+    std = np.sqrt(np.diag(cov))
+    centre = np.where(sharp, best, mean)
+    half = np.where(sharp, scale, np.maximum(4.0 * std, scale))
+    centre[fixed], half[fixed] = best[fixed], 0.0
+    result, level, widen = None, 0, 0
+    while level < levels:
+        offsets = centre + csm._FINE * half
+        spacing = half / 4.0
+        ipeak, clipped, m, c = _refine_level_numpy(prob, offsets, temp, ~fixed, border, spacing)
+        if clipped.any():
+            if result is not None:
+                return result
+            if widen == 3:
+                return None
+            half = np.where(clipped, 2.0 * half, half)
+            widen += 1
+            continue
+        level += 1
+        result = m, c
+        unresolved = (np.sqrt(np.diag(c)) < 0.5 * spacing) & ~fixed
+        if not unresolved.any():
+            break
+        centre = np.where(unresolved, offsets[ipeak], m)
+        half = np.where(unresolved, spacing, np.maximum(4.0 * np.sqrt(np.diag(c)), spacing))
+        centre[fixed], half[fixed] = best[fixed], 0.0
+    return result
+
+
+def _refine_problem(seed):
+    pair = radar_pair(np.random.default_rng(seed), RadarSensorModel(), np.array([0.3, 0.1, 0.02]), 60)
+    table = LookupTable.from_scan(pair.reference, LookupTableConfig(resolution=0.1))
+    matcher = CorrelativeScanMatcher(MatcherConfig(window=SearchWindow(0.5, 0.5, math.radians(4))))
+    use = pair.query.weights > 0
+    pts, w = pair.query.points_xy[use], pair.query.weights[use].astype(float)
+    return matcher._prepare(pts, w, table, np.array([0.1, -0.2, 0.01]), 5, 5, 3, math.radians(0.5))
+
+
+@pytest.mark.parametrize("seed", [4, 5, 6])
+def test_refine_level_equals_numpy_up_to_summation_order(seed):
+    """``_refine_level`` (one compiled call) against the former numpy level. NOT bit for bit: the kernel sums the
+    weighted scores in four partial sums (numpy: BLAS gemv), the marginals and moments serially (numpy: its own
+    reduction order / BLAS) and uses libm's exp (numpy: its SIMD exp), so values agree to ~1e-15 relative; 1e-9
+    (relative to each quantity's scale) is far below anything the matcher's outputs resolve and far above
+    rounding. The peak index and the clipped flags must be equal."""
+    prob = _refine_problem(seed)
+    rng = np.random.default_rng(seed + 10)
+    for temp, half in [(1.0, [0.05, 0.05, 0.005]), (0.3, [0.4, 0.02, 0.01]), (5.0, [0.01, 0.3, 0.0])]:
+        offsets = rng.normal(0, 0.02, 3) + csm._FINE * np.array(half)
+        free = np.array(half) > 0
+        spacing = np.array(half) / 4.0
+        got = csm._refine_level(prob, offsets, temp, free, 0.5, spacing)
+        want = _refine_level_numpy(prob, offsets, temp, free, 0.5, spacing)
+        assert got[0] == want[0]
+        assert np.array_equal(got[1], want[1])
+        np.testing.assert_allclose(got[2], want[2], rtol=0, atol=1e-9 * np.abs(offsets).max())
+        np.testing.assert_allclose(got[3], want[3], rtol=0, atol=1e-9 * np.abs(want[3]).max())
+
+
+@pytest.mark.parametrize("seed", [4, 5, 6, 7])
+def test_refine_equals_former_numpy(seed):
+    """The whole ``_refine`` against the former numpy code at the same tolerance (see above) from a grid peak,
+    with a sharp axis, a broad axis and a fixed (degenerate) axis in turn."""
+    prob = _refine_problem(seed)
+    best = np.array([0.01, -0.02, 0.001])
+    scale = np.array([0.1, 0.1, math.radians(0.5)])
+    cov = np.diag([0.02, 0.05, 0.002]) ** 2
+    for sharp, fixed in [([True, True, True], [False] * 3), ([True, False, True], [False] * 3),
+                         ([True, False, True], [False, True, False])]:
+        args = (prob, best, best + 0.001, cov, scale, np.array(sharp), np.array(fixed), 1.0, 0.5)
+        got, want = csm._refine(*args), _refine_numpy(*args)
+        assert (got is None) == (want is None)
+        if want is not None:
+            np.testing.assert_allclose(got[0], want[0], rtol=0, atol=1e-9)
+            np.testing.assert_allclose(got[1], want[1], rtol=0, atol=1e-9 * np.abs(want[1]).max())
 
 
 def test_chi2_literals_match_scipy():
