@@ -3,9 +3,10 @@
 Each writes out, element by element, the same float operations in the same order as the numpy expression it
 replaced (no fastmath: no reassociation, no fused multiply-add), and every sum that numpy reduced pairwise
 (``np.sum`` of a 1-D array) is summed by ``_pairwise_sum`` in numpy's own order, so the results are
-bit-identical; tests/test_csm_speed.py checks each against those expressions. Imported only when a match runs
-(``csm._kernels()``), so importing the matcher does not import numba. Every kernel is a module-level
-``cache=True`` function (a jitted closure is never cached on disk).
+bit-identical; tests/test_csm_speed.py checks each against those expressions. The one exception is
+``refine_level`` (``_refine``'s local grid), whose sums differ in order (see its comment; checked at a
+tolerance). Imported only when a match runs (``csm._kernels()``), so importing the matcher does not import
+numba. Every kernel is a module-level ``cache=True`` function (a jitted closure is never cached on disk).
 """
 
 from __future__ import annotations
