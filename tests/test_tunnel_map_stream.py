@@ -45,7 +45,7 @@ def test_chunked_map_equals_all_at_once_with_marginalised_keyframes(run, weights
         w = np.random.default_rng(0).choice([0.0, 0.3, 1.0], size=len(w))
     spec, occ, hits, grey = _all_at_once(log, res.trajectory, w, cfg)
     original = log.detection_chunks
-    monkeypatch.setattr(type(log), "detection_chunks", lambda self, w_: original(w_, scans_per_chunk=97))
+    monkeypatch.setattr(type(log), "detection_chunks", lambda self, w_, **_: original(w_, scans_per_chunk=97))
     img = map_images(log, res.trajectory, w, cfg)
     assert img.spec == spec
     np.testing.assert_array_equal(img.occupancy, occ)

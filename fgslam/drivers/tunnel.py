@@ -93,8 +93,25 @@ def build_maps(
 def map_images(log: RadarLog | RadarLogFile, trajectory: Trajectory, weights: np.ndarray | None,
                cfg: MapConfig) -> MapImages:
     """The images of :func:`build_maps` (map.pgm, hits.pgm, map.png's grey), built from the log in chunks of scans
-    (:func:`fgslam.slam.tunnel.detection_map_images`): memory bounded by the map's cells, not the detections."""
-    return detection_map_images(trajectory.poses_xyt, log.detection_chunks(weights), log.mount_xyt, cfg)
+    (:func:`fgslam.slam.tunnel.detection_map_images`): memory bounded by the map's cells, not the detections.
+
+    Chunks of :data:`MAP_CHUNK_SCANS` scans, the freed heap given back before each (:func:`release_free_memory`):
+    a chunk's temporaries (world points, ray origins and steps, ~50 B per detection) land in the heap the replay
+    left fragmented, and without the trim the pages they touched stay resident under the grids (benchmarks/results/
+    memory.md, 2026-12-18 d). The grids are sums of integers (or float sums in ray order), so the chunking does
+    not change a pixel."""
+    chunks = log.detection_chunks(weights, scans_per_chunk=MAP_CHUNK_SCANS)
+
+    def trimmed_chunks():
+        for chunk in chunks():
+            release_free_memory()  # the previous chunk's temporaries
+            yield chunk
+        release_free_memory()  # the last chunk's, before the next pass (or the images)
+
+    return detection_map_images(trajectory.poses_xyt, trimmed_chunks, log.mount_xyt, cfg)
+
+
+MAP_CHUNK_SCANS = 1024  # 16k detections of the simulated tunnel per chunk (~3 MB of temporaries); 4096 before
 
 
 def write_map_images(out: Path, images: MapImages, traj: Trajectory, gt: Trajectory | None, label: str) -> None:
