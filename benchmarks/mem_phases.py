@@ -1,11 +1,16 @@
 """Peak resident memory of each phase of ``fgslam run LOG`` (csm, rail + odometry), in one process.
 
     PYTHONPATH=$PWD python benchmarks/mem_phases.py LOG OUT [--config CFG] [--every 1000] [--stream] [--trim]
+        [--as-run]
 
 Phases: read the log (``--stream``: check it with ``open_radar_log``, detections left on disk, as ``fgslam run``), the online replay (resident memory sampled every ``--every`` scans, with the object's
 per-scan storage), ``finish()``, then each writer of ``write_radar_outputs`` in its order. The peak of a phase is
 VmHWM after resetting it (``/proc/self/clear_refs``) at the start of the phase, so each line is the highest
 resident memory reached inside that phase. Linux only. Prints one JSON document.
+
+``--as-run``: the flow of ``fgslam run`` itself: the log opened with ``open_radar_log``, the replay by
+``fgslam.drivers.tunnel.run_log`` (its object freed by the collection there; no per-scan samples) and the malloc
+trim of ``write_radar_outputs`` before the map build (the phases' starting RSS are then those of the real run).
 """
 
 from __future__ import annotations
@@ -53,6 +58,7 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=1000)
     ap.add_argument("--stream", action="store_true", help="open_radar_log (detections on disk), as fgslam run")
     ap.add_argument("--trim", action="store_true", help="glibc malloc_trim(0) after finish(), as a phase")
+    ap.add_argument("--as-run", action="store_true", help="the replay by run_log and the trim before the map, as fgslam run")
     args = ap.parse_args()
 
     from fgslam.config import from_dict, load_yaml
@@ -60,29 +66,22 @@ def main() -> None:
     from fgslam.io.radarlog import open_radar_log, read_radar_log, write_detection_blocks
     from fgslam.drivers.memory import release_free_memory
     from fgslam.outputs import prepare_output_dir
-    from fgslam.slam.tunnel import TunnelRadarSlam, TunnelSlamConfig
-    from frontends.sensor import RadarSensorModel
+    from fgslam.slam.tunnel import TunnelSlamConfig
 
     ph = Phases()
     base = _status("VmRSS")
     cfg = from_dict(TunnelSlamConfig, load_yaml(args.config), "config") if args.config else TunnelSlamConfig()
-    ph.start("check log (open_radar_log)" if args.stream else "read log")
-    log = open_radar_log(args.log) if args.stream else read_radar_log(args.log)
+    stream = args.stream or args.as_run
+    ph.start("check log (open_radar_log)" if stream else "read log")
+    log = open_radar_log(args.log) if stream else read_radar_log(args.log)
     ph.stop(scans=log.n_scans, detections=log.n_detections)
 
-    ph.start("replay (add_scan)")
-    sensor = RadarSensorModel.from_meta(log.sensor, source=log.source)
-    slam = TunnelRadarSlam(cfg, sensor, log.mount_xyt, rail=log.rail, keep_map=False)  # as replay_log
-    odo = log.odometry.poses_xyt
-    samples = []
-    for k, (r, a, q, d) in enumerate(log.scan_detections()):
-        slam.add_scan(log.scan_stamps[k], r, a, q, d, odo[k])
-        if (k + 1) % args.every == 0:
-            samples.append((k + 1, round(_status("VmRSS"), 1)))
-    ph.stop(rss_every=samples)
-    ph.start("finish()")
-    res = slam.finish()
-    ph.stop()
+    if args.as_run:
+        ph.start("replay (run_log)")
+        res = drv.run_log(log, cfg)
+        ph.stop()
+    else:
+        res = _replay(ph, log, cfg, args.every)
     if args.trim:
         ph.start("malloc_trim(0)")
         trimmed = release_free_memory()
@@ -93,6 +92,8 @@ def main() -> None:
     ph.start("trajectory.tum")
     drv.write_tum_trajectory_file(out / "trajectory.tum", traj)
     ph.stop()
+    if args.as_run:
+        release_free_memory()  # as write_radar_outputs, before the map
     ph.start("maps (build)")
     images = drv.map_images(log, traj, res.weights, cfg.map)
     ph.stop(cells=int(images.spec.width * images.spec.height))
@@ -109,6 +110,27 @@ def main() -> None:
         drv._write_graph(out / "graph.g2o", res.backend)
     ph.stop()
     print(json.dumps({"log": args.log, "baseline_rss_mb": round(base, 1), "phases": ph.rows}, indent=1))
+
+
+def _replay(ph: Phases, log, cfg, every: int):
+    """The replay scan by scan (RSS sampled every ``every`` scans), then ``finish()``, as two phases."""
+    from fgslam.slam.tunnel import TunnelRadarSlam
+    from frontends.sensor import RadarSensorModel
+
+    ph.start("replay (add_scan)")
+    sensor = RadarSensorModel.from_meta(log.sensor, source=log.source)
+    slam = TunnelRadarSlam(cfg, sensor, log.mount_xyt, rail=log.rail, keep_map=False)  # as replay_log
+    odo = log.odometry.poses_xyt
+    samples = []
+    for k, (r, a, q, d) in enumerate(log.scan_detections()):
+        slam.add_scan(log.scan_stamps[k], r, a, q, d, odo[k])
+        if (k + 1) % every == 0:
+            samples.append((k + 1, round(_status("VmRSS"), 1)))
+    ph.stop(rss_every=samples)
+    ph.start("finish()")
+    res = slam.finish()
+    ph.stop()
+    return res
 
 
 if __name__ == "__main__":
