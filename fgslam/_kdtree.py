@@ -13,10 +13,10 @@ plain import is used.
 
 from __future__ import annotations
 
-import importlib.machinery
-import importlib.util
 import os
 import sys
+
+from fgslam._extension import load_extension_alone
 
 __all__ = ["cKDTree"]
 
@@ -26,26 +26,15 @@ _NAME = "scipy.spatial._ckdtree"
 def _load():
     if _NAME in sys.modules:
         return sys.modules[_NAME].cKDTree
-    if "scipy.spatial" in sys.modules:
-        from scipy.spatial import cKDTree
+    if "scipy.spatial" not in sys.modules:
+        import scipy
 
-        return cKDTree
-    import scipy
+        module = load_extension_alone([os.path.join(p, "spatial") for p in scipy.__path__], _NAME)
+        if module is not None:
+            return module.cKDTree
+    from scipy.spatial import cKDTree
 
-    found = importlib.machinery.PathFinder.find_spec("_ckdtree", [os.path.join(p, "spatial") for p in scipy.__path__])
-    if found is None or not isinstance(found.loader, importlib.machinery.ExtensionFileLoader):
-        from scipy.spatial import cKDTree
-
-        return cKDTree
-    spec = importlib.util.spec_from_file_location(_NAME, found.origin)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[_NAME] = module
-    try:
-        spec.loader.exec_module(module)
-    except BaseException:
-        del sys.modules[_NAME]
-        raise
-    return module.cKDTree
+    return cKDTree
 
 
 cKDTree = _load()

@@ -21,31 +21,16 @@ The outputs are the same bytes with and without this (tests/test_cmd_imports.py)
 
 from __future__ import annotations
 
-import importlib.machinery
-import importlib.util
 import os
 import sys
+
+from fgslam._extension import load_extension_alone
 
 __all__ = ["lean_process", "COMMANDS"]
 
 COMMANDS = frozenset({"run"})
 _HIDDEN = ("cffi", "charset_normalizer")
 _LINALG = ("cython_blas", "cython_lapack")
-
-
-def _load_alone(package_dirs: list[str], package: str, name: str) -> None:
-    full = f"{package}.{name}"
-    found = importlib.machinery.PathFinder.find_spec(name, package_dirs)
-    if found is None or not isinstance(found.loader, importlib.machinery.ExtensionFileLoader):
-        return  # not where this scipy keeps it: numba imports it the usual way
-    spec = importlib.util.spec_from_file_location(full, found.origin)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[full] = module
-    try:
-        spec.loader.exec_module(module)
-    except BaseException:
-        del sys.modules[full]
-        raise
 
 
 def lean_process(command: str | None) -> None:
@@ -63,4 +48,4 @@ def lean_process(command: str | None) -> None:
         return
     dirs = [os.path.join(p, "linalg") for p in scipy.__path__]
     for name in _LINALG:
-        _load_alone(dirs, "scipy.linalg", name)
+        load_extension_alone(dirs, f"scipy.linalg.{name}")  # None: numba imports it the usual way
