@@ -18,6 +18,7 @@ Only the detections and robot poses of the scans themselves are used (no labels,
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -79,7 +80,7 @@ def _votes_kernel():
             # the field of view: a mask ``in_view (L, N)`` computed beforehand, or (when ``view[0] > 0``) the
             # radar's own test evaluated here, only where the lag is informative: ``view`` = (1, mount x, y,
             # cos, sin of its yaw, half field of view deg), ``edges`` / ``band_range`` =
-            # RadarSensorModel._range_bands (the same operations as RobotFieldOfView.__call__)
+            # RadarSensorModel.range_bands (the same operations as RobotFieldOfView.__call__)
             own_view = view[0] > 0
             # per lag l (its older detections old_*[starts[l]:starts[l+1]]) and new detection i; the Mahalanobis
             # distance of d under C = [[a, b], [b, dd]] is (dd d0² − 2 b d0 d1 + a d1²) / det, inf when det <= 0
@@ -160,13 +161,11 @@ class RobotFieldOfView:
     def of(cls, sensor, mount_xyt) -> "RobotFieldOfView | None":
         """The view of ``sensor`` (a :class:`~frontends.sensor.RadarSensorModel`) mounted at ``mount_xyt (3,)``;
         None when its range bands are not a lookup table (uppers not increasing: the caller keeps a callable)."""
-        bands = sensor._range_bands
+        bands = sensor.range_bands
         if bands is None:
             return None
         m = np.asarray(mount_xyt, dtype=float).reshape(3)
         # math.cos / math.sin of the yaw as the former per-call code; the sensor's fov_deg / 2.0 as max_range_at
-        import math
-
         params = np.array([1.0, m[0], m[1], math.cos(m[2]), math.sin(m[2]), sensor.fov_deg / 2.0])
         return cls(params, np.ascontiguousarray(bands[0], dtype=float), np.ascontiguousarray(bands[1], dtype=float),
                    sensor)

@@ -59,7 +59,7 @@ class RadarSensorModel:
         return np.radians(np.interp(deg, *self._sigma_table))
 
     @cached_property
-    def _range_bands(self) -> tuple[np.ndarray, np.ndarray] | None:
+    def range_bands(self) -> tuple[np.ndarray, np.ndarray] | None:
         """``range_limits_deg`` as band edges ``[0, upper_1, ...]`` and the range of each interval of
         ``np.searchsorted(edges, deg)`` (``deg <= 0`` and beyond the last band: ``max_range``); None when the
         uppers do not increase from > 0 (then :meth:`max_range_at` applies the bands one by one)."""
@@ -73,7 +73,7 @@ class RadarSensorModel:
         """Maximum detection range (m) at ``azimuth`` (rad); 0 outside the field of view. The range of the band
         ``(previous upper, upper]`` of ``range_limits_deg`` holding ``|azimuth|``, else ``max_range``."""
         deg = np.abs(np.degrees(np.asarray(azimuth, dtype=float)))
-        bands = self._range_bands
+        bands = self.range_bands
         if bands is not None:  # one lookup per detection (NaN sorts last: max_range, then 0 below)
             out = bands[1][np.searchsorted(bands[0], deg)]
         else:
