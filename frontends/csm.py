@@ -845,13 +845,14 @@ class CorrelativeScanMatcher:
             # the reference frame itself is only as good as its members agree (a submap's pose jitter), averaged
             # over as many members as the point Gaussians blend (``_members_averaged``)
             move = np.array([[1.0, 0.0, -pose[1]], [0.0, 1.0, pose[0]], [0.0, 0.0, 1.0]])
-            jitter = table.member_pose_cov()
             split = table.member_split() if cfg.separate_member_error else None
             if split is not None:
                 # the members' pose jitter is blended, their matching error is the scan's own (``_member_split``)
                 jitter = split[0] / _members_averaged(table, split[0], factor) + split[1]
-            elif cfg.average_members:
-                jitter = jitter / _members_averaged(table, jitter, factor)
+            else:  # fewer than 3 members, no overlap, or the split off: the member term of ``_member_pose_cov``
+                jitter = table.member_pose_cov()
+                if cfg.average_members:
+                    jitter = jitter / _members_averaged(table, jitter, factor)
             cov = cov + move @ jitter @ move.T
         pose[2] = float(se2.wrap(pose[2]))
         best = prior + off[ibest]
