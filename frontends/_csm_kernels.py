@@ -409,3 +409,140 @@ def refine_level(grid, ox, oy, c, s, px, py, w, origin_x, origin_y, res, pad, ro
             cov[b, a] = t
         cov[a, a] += spacing[a] ** 2 / 12.0
     return best
+
+
+@numba.njit(cache=True, nogil=True)
+def nearest_sorted(sorted_x, sorted_xy, order, q, j):
+    """``nearest``'s answer (the same squared distances, the same tie rule) from the reference points sorted by x
+    (``sorted_xy``; ``order``: their indices in ``ref_xy``): each query walks out from its x position on both sides
+    and stops where the x distance alone exceeds the best squared distance (such a point is neither nearer nor as
+    near: adding ``dy * dy >= 0`` cannot round below ``dx * dx``). A tie is a tie whatever the visiting order, so the
+    answer and the False return are ``nearest``'s."""
+    n = sorted_x.shape[0]
+    for i in range(q.shape[0]):
+        qx, qy = q[i, 0], q[i, 1]
+        best, arg, tie = np.inf, 0, False
+        start = np.searchsorted(sorted_x, qx)
+        for k in range(start, n):
+            dx = qx - sorted_xy[k, 0]
+            if dx * dx > best:
+                break
+            dy = qy - sorted_xy[k, 1]
+            d = dx * dx + dy * dy
+            if d < best:
+                best, arg, tie = d, k, False
+            elif d == best:
+                tie = True
+        for k in range(start - 1, -1, -1):
+            dx = qx - sorted_xy[k, 0]
+            if dx * dx > best:
+                break
+            dy = qy - sorted_xy[k, 1]
+            d = dx * dx + dy * dy
+            if d < best:
+                best, arg, tie = d, k, False
+            elif d == best:
+                tie = True
+        if tie or not best < np.inf:
+            return False
+        j[i] = order[arg]
+    return True
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def calibration_pass(pose, c, s, pts, w, sorted_x, sorted_xy, order, ref_xy, centres, linear, normals, normal_var,
+                     cov, med1, med2, gate1, gate2, dof1, dof2, q, j, resid, m2, scaled, lin, info, grad, inl, g, h,
+                     gsum):
+    """One pass of ``csm._calibration`` in one call: ``transform`` of ``pts`` by ``pose``, ``nearest_sorted``,
+    ``point_terms`` to the lines, the sort of ``scaled``, ``variance_factor`` and ``gauss_newton_sums``, the same
+    kernels in the same order. Returns the variance factor, or -1.0 where the separate steps must decide: an exact
+    tie of nearest reference points (the k-d tree's pick) or of two ``scaled`` values or a NaN among them (numpy's
+    sort order, which this sort need not share)."""
+    transform(pose, c, s, pts, q)
+    if not nearest_sorted(sorted_x, sorted_xy, order, q, j):
+        return -1.0
+    point_terms(q, pose, resid, j, True, ref_xy, centres, linear, normals, normal_var, cov, med1, med2, m2, scaled,
+                lin, info, grad)
+    rank = np.argsort(scaled)
+    for i in range(len(rank)):
+        v = scaled[rank[i]]
+        if v != v or (i > 0 and v == scaled[rank[i - 1]]):
+            return -1.0
+    k = variance_factor(m2, lin, w, scaled, rank, gate1, gate2, dof1, dof2, inl)
+    gauss_newton_sums(w, inl, grad, info, g, h, gsum)
+    return k
+
+
+# -- the reference points' local geometry (``csm._local_structure``) -------------------------------------------
+
+
+@numba.njit(cache=True, nogil=True)
+def neighbours(data, rows, k, upper, dist, idx):
+    """``cKDTree(data).query(data[rows], k=k, distance_upper_bound=upper)`` by brute force: per query the ``k``
+    nearest points with squared distance ``(x_0 - q_0)^2 + (x_1 - q_1)^2`` below ``upper * upper`` (the tree's
+    sum and strict bound), in increasing order, ``dist`` their square roots, ``idx`` their rows (``len(data)`` and
+    inf where fewer were found). Returns False when two of the ``k + 1`` nearest are exactly as near (the tree's
+    visiting order decides which it keeps and how it orders them: the caller asks the tree)."""
+    n = data.shape[0]
+    ub2 = upper * upper
+    best_d = np.empty(k + 1)
+    best_i = np.empty(k + 1, np.int64)
+    for r in range(len(rows)):
+        qx, qy = data[rows[r], 0], data[rows[r], 1]
+        cnt = 0
+        for p in range(n):
+            r0 = data[p, 0] - qx
+            r1 = data[p, 1] - qy
+            d = r0 * r0 + r1 * r1
+            if not d < ub2:
+                continue
+            if cnt == k + 1 and not d < best_d[k]:
+                continue
+            pos = cnt if cnt < k + 1 else k
+            while pos > 0 and best_d[pos - 1] > d:  # insertion into the k + 1 nearest so far
+                best_d[pos], best_i[pos] = best_d[pos - 1], best_i[pos - 1]
+                pos -= 1
+            best_d[pos], best_i[pos] = d, p
+            if cnt < k + 1:
+                cnt += 1
+        for c in range(1, cnt):
+            if best_d[c] == best_d[c - 1]:
+                return False
+        for c in range(k):
+            if c < cnt:
+                dist[r, c] = math.sqrt(best_d[c])
+                idx[r, c] = best_i[c]
+            else:
+                dist[r, c] = np.inf
+                idx[r, c] = n
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def line_moments(dist, idx, radius, pts, count, cx, cy, sxx, syy, sxy):
+    """Per query row ``r`` of ``neighbours``' answer (``idx`` already clipped to ``len(pts) - 1``): the neighbours
+    within ``radius[r]`` (``count``), their centroid and second moments with weights ``ok / max(count, 1)``:
+    ``np.sum(wts * nx, axis=1)``, ``np.sum(wts * dx * dx, axis=1)`` etc. of ``csm._local_structure``, each row
+    summed in numpy's pairwise order."""
+    k = dist.shape[1]
+    wts, a, b, c = np.empty(k), np.empty(k), np.empty(k), np.empty(k)
+    for r in range(dist.shape[0]):
+        m = 0
+        for i in range(k):
+            if dist[r, i] <= radius[r]:
+                m += 1
+        count[r] = m
+        div = float(max(m, 1))
+        for i in range(k):
+            wts[i] = (1.0 if dist[r, i] <= radius[r] else 0.0) / div
+            a[i] = wts[i] * pts[idx[r, i], 0]
+            b[i] = wts[i] * pts[idx[r, i], 1]
+        mx, my = _pairwise_sum(a, k), _pairwise_sum(b, k)
+        cx[r], cy[r] = mx, my
+        for i in range(k):
+            dx = pts[idx[r, i], 0] - mx
+            dy = pts[idx[r, i], 1] - my
+            a[i] = wts[i] * dx * dx
+            b[i] = wts[i] * dy * dy
+            c[i] = wts[i] * dx * dy
+        sxx[r], syy[r], sxy[r] = _pairwise_sum(a, k), _pairwise_sum(b, k), _pairwise_sum(c, k)

@@ -210,8 +210,9 @@ class LookupTable:
             if len(rescaled_keys) >= 2:  # keep the two most recent factors (tables are large)
                 self._derived.pop(rescaled_keys[0])
             table = LookupTable.from_points(self.points_xy, new_cfg, self.source_cov_xy, self.member_ids)
-            if "structure" in self._derived:  # same points, same neighbourhoods
-                table._derived["structure"] = self._derived["structure"]
+            for name in ("structure", "x_sorted"):  # same points, same neighbourhoods
+                if name in self._derived:
+                    table._derived[name] = self._derived[name]
             for name in ("member_pose_cov", "member_split"):
                 if name in self._derived:
                     table._derived[name] = self._derived[name]
@@ -256,6 +257,15 @@ class LookupTable:
             self._derived["structure"] = _local_structure(self.points_xy, self.point_cov, self.member_ids,
                                                           self.config.line_min_points)
         return self._derived["structure"]
+
+    def x_sorted(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The reference points sorted by x (cached): ``x (N,)``, ``points (N,2)`` and their indices ``(N,)`` in
+        ``points_xy`` (the compiled nearest-point search walks out from a query's x)."""
+        if "x_sorted" not in self._derived:
+            order = np.argsort(self.points_xy[:, 0], kind="stable")
+            pts = np.ascontiguousarray(self.points_xy[order])
+            self._derived["x_sorted"] = (np.ascontiguousarray(pts[:, 0]), pts, order)
+        return self._derived["x_sorted"]
 
     @classmethod
     def from_scan(cls, scan: Scan, config: LookupTableConfig | None = None) -> "LookupTable":
@@ -332,28 +342,30 @@ def _local_structure(points_xy: np.ndarray, point_cov: np.ndarray, member_ids: n
     along it; an isolated point (a post, a corner, a cluster of returns) constrains both.
     """
     tree = cKDTree(points_xy)
-    local = tree
+    local = points_xy  # the coordinates neighbourhoods are sought in: per member scan, shifted apart along x
     if member_ids is not None and len(np.unique(member_ids)) > 1:
         spread = float(np.ptp(points_xy[:, 0])) + 10.0 * _NEIGHBOUR_RADIUS
-        local = cKDTree(points_xy + np.stack([member_ids * spread, np.zeros(len(points_xy))], axis=1))
+        local = points_xy + np.stack([member_ids * spread, np.zeros(len(points_xy))], axis=1)
     k = min(_NEIGHBOURS, len(points_xy))
     # noisy points (far radar returns) need a wider neighbourhood for a wall to look thin against its length
     tr = point_cov[:, 0, 0] + point_cov[:, 1, 1]
     radius = np.maximum(_NEIGHBOUR_RADIUS, _NOISE_RADII * np.sqrt(tr))
 
-    def neighbours(kdtree, data):
-        dist, idx = kdtree.query(data, k=k, distance_upper_bound=float(radius.max()))
-        dist, idx = np.reshape(dist, (len(data), k)), np.reshape(idx, (len(data), k))
+    def neighbours(data, rows):
+        # the k-d tree's k nearest within the largest radius (compiled, by brute force; the tree itself where two
+        # candidates are exactly as near)
+        dist, idx = np.empty((len(rows), k)), np.empty((len(rows), k), np.int64)
+        if not _kernels().neighbours(data, rows, k, float(radius.max()), dist, idx):
+            kdtree = tree if data is points_xy else cKDTree(data)
+            dist, idx = kdtree.query(data[rows], k=k, distance_upper_bound=float(radius.max()))
+            dist, idx = np.reshape(dist, (len(rows), k)), np.reshape(idx, (len(rows), k))
         return dist, np.minimum(idx, len(points_xy) - 1)
 
     def line_fit(dist, idx, radius):
-        ok = dist <= radius[:, None]
-        count = ok.sum(axis=1)
-        wts = ok / np.maximum(count, 1)[:, None]
-        nx, ny = points_xy[idx, 0], points_xy[idx, 1]  # (N, k); missing neighbours weigh 0
-        cx, cy = np.sum(wts * nx, axis=1), np.sum(wts * ny, axis=1)
-        dx, dy = nx - cx[:, None], ny - cy[:, None]
-        sxx, syy, sxy = np.sum(wts * dx * dx, axis=1), np.sum(wts * dy * dy, axis=1), np.sum(wts * dx * dy, axis=1)
+        # count, centroid and scatter of the neighbours within the radius, weights ok / count (compiled sums)
+        n = len(dist)
+        count, cx, cy, sxx, syy, sxy = np.empty(n, np.int64), *(np.empty(n) for _ in range(5))
+        _kernels().line_moments(dist, idx, np.ascontiguousarray(radius), points_xy, count, cx, cy, sxx, syy, sxy)
         half = np.sqrt(0.25 * (sxx - syy) ** 2 + sxy**2)
         lam_min, lam_max = 0.5 * (sxx + syy) - half, 0.5 * (sxx + syy) + half
         phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of the major axis
@@ -361,13 +373,14 @@ def _local_structure(points_xy: np.ndarray, point_cov: np.ndarray, member_ids: n
         linear = (count >= min_points) & (lam_min < _LINE_RATIO * lam_max)
         return linear, normal, lam_min / np.maximum(count * lam_max, 1e-300), np.stack([cx, cy], axis=1)
 
-    linear, normals, normal_var, centres = line_fit(*neighbours(local, local.data), radius)
+    all_rows = np.arange(len(points_xy))
+    linear, normals, normal_var, centres = line_fit(*neighbours(local, all_rows), radius)
     supported = np.ones(len(points_xy), bool)
-    if local is not tree:
+    if local is not points_xy:
         # Only the points that are not on a line of their own scan need the members' joint neighbourhood (each
         # point's neighbours and fit do not depend on which other points are queried with it).
         rows = np.flatnonzero(~linear)
-        dist, idx = neighbours(tree, points_xy[rows])
+        dist, idx = neighbours(points_xy, rows)
         # too few returns of its own scan nearby (near range): the members together may still show the line
         use, joint_normals, joint_var, joint_centres = line_fit(dist, idx, radius[rows])
         linear[rows[use]] = True
@@ -1224,15 +1237,9 @@ def _calibration(table: LookupTable, points_xy: np.ndarray, w: np.ndarray, pose:
     st = table.structure()
     pose = np.asarray(pose, dtype=float).copy()
     points_xy = np.ascontiguousarray(points_xy, dtype=float).reshape(-1, 2)
+    passes = _CalibrationPass(table, st, points_xy, w)
     for it in range(iterations + 1):
-        q = np.empty_like(points_xy)  # se2.transform_points(pose, points_xy), compiled
-        _kernels().transform(pose, np.cos(pose[2]), np.sin(pose[2]), points_xy, q)
-        j = _nearest(table.points_xy, q, st.tree)
-        _, m2, scaled, lin, per_point, grad = _point_terms(table, st, q, pose, j)
-        k, inl = _variance_factor(m2, lin, w, scaled)
-        # g = grad * (w * inl)[:, None], h = sum of (w * inl) * per_point, g_sum = g.sum(axis=0) (compiled)
-        g, h, g_sum = np.empty((len(q), 3)), np.empty((3, 3)), np.empty(3)
-        _kernels().gauss_newton_sums(w, inl, grad, per_point, g, h, g_sum)
+        q, j, k, inl, per_point, g, h, g_sum = passes.run(pose)
         if it == iterations or not inl.any():
             info = np.einsum("n,nij->ij", w * inl * st.supported[j], per_point)
             break
@@ -1259,6 +1266,48 @@ def _calibration(table: LookupTable, points_xy: np.ndarray, w: np.ndarray, pose:
             extra = (m_vecs * np.maximum(m_vals - 1.0, 0.0)) @ m_vecs.T
             excess = k * white @ extra @ white.T
     return float(k), info, excess, pose
+
+
+class _CalibrationPass:
+    """One pass of ``_calibration`` at a pose: the scan points moved by it (``q``), their nearest reference points
+    (``j``), the variance factor ``k`` and inlier mask, the per-point information and the Gauss-Newton sums
+    ``g = grad * (w * inl)[:, None]``, ``h = sum of (w * inl) * info``, ``g_sum = g.sum(axis=0)``.
+
+    Up to ``_BRUTE_PAIRS`` (query, reference) pairs in one compiled call (``_csm_kernels.calibration_pass``) into
+    buffers shared by the passes of one calibration (only the last pass' values are read after it); otherwise, or
+    where that call leaves the decision to them (exact ties), the separate steps (k-d tree, numpy's sort): the same
+    kernels in the same order, so both give the same bits."""
+
+    def __init__(self, table: LookupTable, st: "_Structure", points_xy: np.ndarray, w: np.ndarray):
+        self.table, self.st, self.points_xy, self.w = table, st, points_xy, w
+        n = len(points_xy)
+        self.fused = n * table.n_points <= _BRUTE_PAIRS
+        if self.fused:
+            self.buffers = (np.empty((n, 2)), np.empty(n, np.int64), np.empty((n, 2)), np.empty(n), np.empty(n),
+                            np.empty(n, bool), np.empty((n, 3, 3)), np.empty((n, 3)), np.empty(n, bool),
+                            np.empty((n, 3)), np.empty((3, 3)), np.empty(3))
+
+    def run(self, pose: np.ndarray):
+        table, st, points_xy, w = self.table, self.st, self.points_xy, self.w
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        if self.fused:
+            q, j, resid, m2, scaled, lin, info, grad, inl, g, h, g_sum = self.buffers
+            sorted_x, sorted_xy, order = table.x_sorted()
+            k = _kernels().calibration_pass(pose, c, s, points_xy, w, sorted_x, sorted_xy, order, table.points_xy,
+                                            st.centres, st.linear, st.normals, st.normal_var, table.point_cov,
+                                            _MEDIAN[1], _MEDIAN[2], _GATE[1], _GATE[2], _TRUNCATED_MEAN[1],
+                                            2 * _TRUNCATED_MEAN[2], q, j, resid, m2, scaled, lin, info, grad, inl, g,
+                                            h, g_sum)
+            if k >= 0:
+                return q, j, float(k), inl, info, g, h, g_sum
+        q = np.empty_like(points_xy)  # se2.transform_points(pose, points_xy), compiled
+        _kernels().transform(pose, c, s, points_xy, q)
+        j = _nearest(table.points_xy, q, st.tree)
+        _, m2, scaled, lin, per_point, grad = _point_terms(table, st, q, pose, j)
+        k, inl = _variance_factor(m2, lin, w, scaled)
+        g, h, g_sum = np.empty((len(q), 3)), np.empty((3, 3)), np.empty(3)
+        _kernels().gauss_newton_sums(w, inl, grad, per_point, g, h, g_sum)
+        return q, j, k, inl, per_point, g, h, g_sum
 
 
 _BRUTE_PAIRS = 40_000  # up to this many (query, reference) pairs a compiled brute-force search beats the tree's
