@@ -478,33 +478,43 @@ def calibration_pass(pose, c, s, pts, w, sorted_x, sorted_xy, order, ref_xy, cen
 
 @numba.njit(cache=True, nogil=True)
 def neighbours(data, rows, k, upper, dist, idx):
-    """``cKDTree(data).query(data[rows], k=k, distance_upper_bound=upper)`` by brute force: per query the ``k``
+    """``cKDTree(data).query(data[rows], k=k, distance_upper_bound=upper)`` without the tree: per query the ``k``
     nearest points with squared distance ``(x_0 - q_0)^2 + (x_1 - q_1)^2`` below ``upper * upper`` (the tree's
     sum and strict bound), in increasing order, ``dist`` their square roots, ``idx`` their rows (``len(data)`` and
-    inf where fewer were found). Returns False when two of the ``k + 1`` nearest are exactly as near (the tree's
-    visiting order decides which it keeps and how it orders them: the caller asks the tree)."""
+    inf where fewer were found). The points are swept in x order outwards from the query's x on both sides, each
+    side stopped where the x distance alone reaches the bound or exceeds the ``k + 1``-th nearest so far (such a
+    point can neither enter nor tie: adding ``dy * dy >= 0`` cannot round below ``dx * dx``). Returns False when
+    two of the ``k + 1`` nearest are exactly as near (the tree's visiting order decides which it keeps and how it
+    orders them: the caller asks the tree)."""
     n = data.shape[0]
     ub2 = upper * upper
+    order = np.argsort(data[:, 0])
+    xs = np.empty(n)
+    for p in range(n):
+        xs[p] = data[order[p], 0]
     best_d = np.empty(k + 1)
     best_i = np.empty(k + 1, np.int64)
     for r in range(len(rows)):
         qx, qy = data[rows[r], 0], data[rows[r], 1]
         cnt = 0
-        for p in range(n):
-            r0 = data[p, 0] - qx
-            r1 = data[p, 1] - qy
-            d = r0 * r0 + r1 * r1
-            if not d < ub2:
-                continue
-            if cnt == k + 1 and not d < best_d[k]:
-                continue
-            pos = cnt if cnt < k + 1 else k
-            while pos > 0 and best_d[pos - 1] > d:  # insertion into the k + 1 nearest so far
-                best_d[pos], best_i[pos] = best_d[pos - 1], best_i[pos - 1]
-                pos -= 1
-            best_d[pos], best_i[pos] = d, p
-            if cnt < k + 1:
-                cnt += 1
+        start = np.searchsorted(xs, qx)
+        for side in range(2):
+            p = start if side == 0 else start - 1
+            while 0 <= p < n:
+                r0 = xs[p] - qx
+                if r0 * r0 >= ub2 or (cnt == k + 1 and r0 * r0 > best_d[k]):
+                    break
+                r1 = data[order[p], 1] - qy
+                d = r0 * r0 + r1 * r1
+                if d < ub2 and (cnt < k + 1 or d < best_d[k]):
+                    pos = cnt if cnt < k + 1 else k
+                    while pos > 0 and best_d[pos - 1] > d:  # insertion into the k + 1 nearest so far
+                        best_d[pos], best_i[pos] = best_d[pos - 1], best_i[pos - 1]
+                        pos -= 1
+                    best_d[pos], best_i[pos] = d, order[p]
+                    if cnt < k + 1:
+                        cnt += 1
+                p = p + 1 if side == 0 else p - 1
         for c in range(1, cnt):
             if best_d[c] == best_d[c - 1]:
                 return False
@@ -546,3 +556,44 @@ def line_moments(dist, idx, radius, pts, count, cx, cy, sxx, syy, sxy):
             b[i] = wts[i] * dy * dy
             c[i] = wts[i] * dx * dy
         sxx[r], syy[r], sxy[r] = _pairwise_sum(a, k), _pairwise_sum(b, k), _pairwise_sum(c, k)
+
+
+@numba.njit(cache=True, nogil=True)
+def surface_statistics(p, kx, ky, ka, s, s_max, halves, res, step, off, ratio, drop):
+    """``CorrelativeScanMatcher._result``'s bookkeeping of the returned poses, in its float order: ``p /= p.sum()``
+    (numpy's pairwise sum), ``off = np.stack([kx * res, ky * res, ka * step], axis=1)``, per axis with a positive
+    half-width the border mass ratio ``max(marg[0], marg[-1]) / marg.max()`` of ``np.bincount(k + half,
+    weights=p)`` (summed in pose order) and the drop ``s_max - max(s on a border plane)`` (inf if none there);
+    ratio 1 and drop 0 on an axis not searched. Returns ``np.sum(p > 1e-12)``."""
+    n = len(p)
+    total = _pairwise_sum(p, n)
+    support = 0
+    for i in range(n):
+        p[i] = p[i] / total
+        if p[i] > 1e-12:
+            support += 1
+        off[i, 0] = kx[i] * res
+        off[i, 1] = ky[i] * res
+        off[i, 2] = ka[i] * step
+    for axis in range(3):
+        half = halves[axis]
+        k = kx if axis == 0 else (ky if axis == 1 else ka)
+        if half == 0:
+            ratio[axis], drop[axis] = 1.0, 0.0
+            continue
+        marg = np.zeros(2 * half + 1)
+        top, border = -np.inf, False
+        for i in range(n):
+            marg[k[i] + half] += p[i]
+            if abs(k[i]) == half:
+                if not border or s[i] > top:
+                    top = s[i]
+                border = True
+        heaviest = marg[0]
+        for m in range(1, len(marg)):
+            if marg[m] > heaviest:
+                heaviest = marg[m]
+        end = marg[-1] if marg[-1] > marg[0] else marg[0]
+        ratio[axis] = end / heaviest
+        drop[axis] = s_max - top if border else np.inf
+    return support

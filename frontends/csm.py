@@ -18,6 +18,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.linalg import LinAlgError, _umath_linalg
 
 from fgslam import se2
 from fgslam._kdtree import cKDTree
@@ -315,15 +316,23 @@ class LookupTable:
 
 @dataclass(frozen=True)
 class _Structure:
-    """Reference-point geometry: ``tree`` (k-d tree of the points), ``linear (N,)`` (neighbourhood is a line) and
-    ``normals (N,2)`` (unit normal of that line; unused where not linear) and ``normal_var (N,)``."""
+    """Reference-point geometry of ``points_xy (N,2)``: ``linear (N,)`` (neighbourhood is a line) and ``normals
+    (N,2)`` (unit normal of that line; unused where not linear) and ``normal_var (N,)``; ``tree``: a k-d tree of
+    the points (built on first use: only large nearest-point problems and exact ties ask it)."""
 
-    tree: cKDTree
+    points_xy: np.ndarray
     linear: np.ndarray
     normals: np.ndarray
     normal_var: np.ndarray  # (N,) variance of the normal's tilt (rad^2): a line fit's slope variance
     supported: np.ndarray  # (N,) bool: a line point, or an isolated point another member also saw
     centres: np.ndarray  # (N,2) centroid of the line neighbourhood (a point on the fitted line)
+    _tree: list = field(default_factory=list, repr=False, compare=False)
+
+    @property
+    def tree(self) -> cKDTree:
+        if not self._tree:
+            self._tree.append(cKDTree(self.points_xy))
+        return self._tree[0]
 
 
 _NEIGHBOURS = 32  # neighbourhood of a reference point for its local geometry
@@ -341,7 +350,6 @@ def _local_structure(points_xy: np.ndarray, point_cov: np.ndarray, member_ids: n
     A point on a wall constrains only the direction across the wall, however the max-over-points grid ripples
     along it; an isolated point (a post, a corner, a cluster of returns) constrains both.
     """
-    tree = cKDTree(points_xy)
     local = points_xy  # the coordinates neighbourhoods are sought in: per member scan, shifted apart along x
     if member_ids is not None and len(np.unique(member_ids)) > 1:
         spread = float(np.ptp(points_xy[:, 0])) + 10.0 * _NEIGHBOUR_RADIUS
@@ -352,12 +360,11 @@ def _local_structure(points_xy: np.ndarray, point_cov: np.ndarray, member_ids: n
     radius = np.maximum(_NEIGHBOUR_RADIUS, _NOISE_RADII * np.sqrt(tr))
 
     def neighbours(data, rows):
-        # the k-d tree's k nearest within the largest radius (compiled, by brute force; the tree itself where two
+        # the k-d tree's k nearest within the largest radius (compiled, an x-ordered sweep; the tree itself where two
         # candidates are exactly as near)
         dist, idx = np.empty((len(rows), k)), np.empty((len(rows), k), np.int64)
         if not _kernels().neighbours(data, rows, k, float(radius.max()), dist, idx):
-            kdtree = tree if data is points_xy else cKDTree(data)
-            dist, idx = kdtree.query(data[rows], k=k, distance_upper_bound=float(radius.max()))
+            dist, idx = cKDTree(data).query(data[rows], k=k, distance_upper_bound=float(radius.max()))
             dist, idx = np.reshape(dist, (len(rows), k)), np.reshape(idx, (len(rows), k))
         return dist, np.minimum(idx, len(points_xy) - 1)
 
@@ -394,7 +401,7 @@ def _local_structure(points_xy: np.ndarray, point_cov: np.ndarray, member_ids: n
         supported[rows] |= near.any(axis=1)
     for arr in (linear, normals, normal_var, supported, centres):
         arr.setflags(write=False)
-    return _Structure(tree, linear, normals, normal_var, supported, centres)
+    return _Structure(points_xy, linear, normals, normal_var, supported, centres)
 
 
 def cartographer_angular_step(max_range: float, resolution: float) -> float:
@@ -768,21 +775,14 @@ class CorrelativeScanMatcher:
         ibest = int(np.argmax(s))
         s_max = float(s[ibest])
         p = np.exp((s - s_max) / temp)
-        p /= p.sum()
         scale = np.array([res, res, prob.step])
-        off = np.stack([kx * res, ky * res, ka * prob.step], axis=1)
         halves = (prob.nx, prob.ny, prob.na)
-        ratio = np.zeros(3)
-        drop = np.zeros(3)
+        # p normalised, the offsets of the poses, and per axis the border plane's share of the heaviest plane's
+        # mass (ratio) and how close the best border pose scores to the optimum (drop), compiled
+        off, ratio, drop = np.empty((len(s), 3)), np.empty(3), np.empty(3)
+        n_support = _kernels().surface_statistics(p, kx, ky, ka, s, s_max, np.array(halves), float(res),
+                                                  float(prob.step), off, ratio, drop)
         drop_limit = min(cfg.border_drop * float(w.sum()), cutoff)
-        for axis, (k, half) in enumerate(zip((kx, ky, ka), halves)):
-            if half == 0:
-                ratio[axis] = 1.0
-                continue
-            marg = np.bincount(k + half, weights=p, minlength=2 * half + 1)
-            ratio[axis] = max(marg[0], marg[-1]) / marg.max()
-            on_border = np.abs(k) == half
-            drop[axis] = s_max - s[on_border].max() if on_border.any() else np.inf
         # Mass at the border, or a border plane scoring nearly as well as the optimum (a flat direction whose
         # surface is rippled by the max-over-points table, so exp(s/T) lands on random interior bumps).
         degenerate = (ratio >= cfg.border_ratio) | (drop < drop_limit)
@@ -830,7 +830,8 @@ class CorrelativeScanMatcher:
         free = ~fixed
         # Regression of the free axes on the degenerate ones (the corridor direction) and the free axes'
         # conditional covariance given them.
-        slope = cov[free][:, fixed] @ np.linalg.inv(cov[fixed][:, fixed])
+        slope = (cov[free][:, fixed] @ np.linalg.inv(cov[fixed][:, fixed]) if fixed.any()
+                 else np.zeros((int(free.sum()), 0)))  # (the same empty product, without inverting 0x0)
         cond = cov[free][:, free] - slope @ cov[fixed][:, free]
         mean = mean.copy()
         if refined is not None:
@@ -889,7 +890,7 @@ class CorrelativeScanMatcher:
             border_ratio=ratio,
             evaluated=int(evaluated),
             n_window=int(n_window),
-            n_support=int(np.sum(p > 1e-12)),
+            n_support=int(n_support),
             angular_step=float(prob.step),
             temperature=float(temp),
             method=method,
@@ -1243,7 +1244,7 @@ def _calibration(table: LookupTable, points_xy: np.ndarray, w: np.ndarray, pose:
         if it == iterations or not inl.any():
             info = np.einsum("n,nij->ij", w * inl * st.supported[j], per_point)
             break
-        vals, vecs = np.linalg.eigh(0.5 * (h + h.T))
+        vals, vecs = _eigh(0.5 * (h + h.T))
         good = vals > 1e-6 * max(vals[-1], 1e-300)  # unconstrained directions (a corridor's track) stay put
         step = -(vecs[:, good] / vals[good]) @ (vecs[:, good].T @ g_sum)
         step = np.clip(step, -table.resolution, table.resolution)  # a linearisation, not a search
@@ -1258,10 +1259,10 @@ def _calibration(table: LookupTable, points_xy: np.ndarray, w: np.ndarray, pose:
             np.add.at(gc, cluster.reshape(-1), g[inl])
             gc -= gc.mean(axis=0)
             meat = gc.T @ gc * n_c / (n_c - 1)
-            vals, vecs = np.linalg.eigh(0.5 * (h + h.T))
+            vals, vecs = _eigh(0.5 * (h + h.T))
             good = vals > 1e-6 * max(vals[-1], 1e-300)
             white = vecs[:, good] / np.sqrt(vals[good])  # h^-1/2 on the constrained directions
-            m_vals, m_vecs = np.linalg.eigh(white.T @ meat @ white / k)
+            m_vals, m_vecs = _eigh(white.T @ meat @ white / k)
             # sandwich minus model, in the directions where the patches scatter more than independent residuals
             extra = (m_vecs * np.maximum(m_vals - 1.0, 0.0)) @ m_vecs.T
             excess = k * white @ extra @ white.T
@@ -1341,9 +1342,9 @@ def _geometric_degeneracy(cov: np.ndarray, info: np.ndarray | None, scale: np.nd
     out = np.zeros(3, bool)
     if info is None:
         return out, math.inf
-    vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
+    vals, vecs = _eigh(0.5 * (cov + cov.T))
     half = (vecs * np.sqrt(np.maximum(vals, 0.0))) @ vecs.T
-    ratios, dirs = np.linalg.eigh(half @ info @ half)
+    ratios, dirs = _eigh(half @ info @ half)
     for mu, u in zip(ratios, dirs.T):
         if mu >= min_ratio:
             break
@@ -1353,11 +1354,21 @@ def _geometric_degeneracy(cov: np.ndarray, info: np.ndarray | None, scale: np.nd
     return out, float(ratios[0])
 
 
+def _eigh(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.linalg.eigh(a)`` of one real symmetric matrix through the gufunc it calls (the same LAPACK routine on
+    the same lower triangle, so the same bits) without its per-call argument handling (about 3/4 of its time for
+    a 3x3; the matcher makes ~7 such calls per match). Like it, a non-finite result raises ``LinAlgError``."""
+    vals, vecs = _umath_linalg.eigh_lo(a, signature="d->dd")
+    if not math.isfinite(float(vals.sum())):
+        raise LinAlgError("Eigenvalues did not converge")
+    return vals, vecs
+
+
 def _clip_eigenvalues(cov: np.ndarray, floor: float) -> np.ndarray:
     """Symmetric ``cov`` with its eigenvalues raised to at least ``floor``."""
     if cov.size == 0:
         return cov
-    vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
+    vals, vecs = _eigh(0.5 * (cov + cov.T))
     return (vecs * np.maximum(vals, floor)) @ vecs.T
 
 
@@ -1368,14 +1379,14 @@ def _assemble(cond, slope, free, fixed, sigma_xy, sigma_theta) -> np.ndarray:
     value; the free axes follow them through the regression ``slope`` (free on fixed), so a corridor oblique to the
     table axes keeps its across-corridor constraint: ``Sigma_ff = cond + B S Bᵀ``, ``Sigma_fd = B S``.
     """
+    if not fixed.any():  # the same matrix as the general path (cond in every entry), without np.ix_
+        return 0.5 * (cond + cond.T)
     cov = np.zeros((3, 3))
-    cov[np.ix_(free, free)] = cond
-    if fixed.any():
-        big = np.diag(np.array([sigma_xy**2, sigma_xy**2, sigma_theta**2])[fixed])
-        cov[np.ix_(fixed, fixed)] = big
-        cov[np.ix_(free, fixed)] = slope @ big
-        cov[np.ix_(fixed, free)] = (slope @ big).T
-        cov[np.ix_(free, free)] = cond + slope @ big @ slope.T
+    big = np.diag(np.array([sigma_xy**2, sigma_xy**2, sigma_theta**2])[fixed])
+    cov[np.ix_(fixed, fixed)] = big
+    cov[np.ix_(free, fixed)] = slope @ big
+    cov[np.ix_(fixed, free)] = (slope @ big).T
+    cov[np.ix_(free, free)] = cond + slope @ big @ slope.T
     return 0.5 * (cov + cov.T)
 
 

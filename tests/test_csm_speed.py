@@ -530,7 +530,7 @@ def _local_structure_numpy(points_xy: np.ndarray, point_cov: np.ndarray, member_
         supported = linear | near.any(axis=1)
     for arr in (linear, normals, normal_var, supported, centres):
         arr.setflags(write=False)
-    return csm._Structure(tree, linear, normals, normal_var, supported, centres)
+    return csm._Structure(points_xy, linear, normals, normal_var, supported, centres)
 
 
 @pytest.mark.parametrize("members", [1, 4])
@@ -637,3 +637,146 @@ def test_kernels_load_from_the_disk_cache(tmp_path):
     assert n1 >= 8 and miss1 >= n1 and hits1 == 0  # the first process compiles every kernel it uses
     # (the second one does not even dispatch the helpers compiled into its callers, e.g. _pairwise_sum)
     assert n2 >= 8 and miss2 == 0 and hits2 >= n2
+
+
+def test_nearest_sorted_equals_brute_force():
+    """The x-sorted nearest search gives the brute-force kernel's indices and its False on exact ties (duplicated
+    reference points, lattice queries), also for queries outside the points' x range."""
+    rng = np.random.default_rng(60)
+    kern = csm._kernels()
+    for trial in range(300):
+        ref = rng.normal(0, 5, (int(rng.integers(1, 400)), 2))
+        q = rng.normal(0, 7, (int(rng.integers(1, 80)), 2))
+        if trial % 3 == 0:
+            ref, q = np.round(ref), np.round(2 * q) / 2
+        table = LookupTable.from_points(ref, LookupTableConfig(resolution=0.5))
+        sx, sxy, order = table.x_sorted()
+        want, got = np.empty(len(q), np.int64), np.empty(len(q), np.int64)
+        ok_want = kern.nearest(table.points_xy, q, want)
+        assert kern.nearest_sorted(sx, sxy, order, q, got) == ok_want
+        if ok_want:
+            assert np.array_equal(got, want)
+
+
+def _calibration_separate(table, points_xy, w, pose, iterations=2):
+    """``csm._calibration`` with every pass through the separate steps (the path of large problems and ties)."""
+    pose = np.asarray(pose, dtype=float).copy()
+    passes = csm._CalibrationPass(table, table.structure(), np.ascontiguousarray(points_xy, dtype=float), w)
+    passes.fused = False
+    orig = csm._CalibrationPass
+    try:
+        csm._CalibrationPass = lambda *a: passes
+        return csm._calibration(table, points_xy, w, pose, iterations)
+    finally:
+        csm._CalibrationPass = orig
+
+
+@pytest.mark.parametrize("members", [1, 4])
+def test_calibration_pass_equals_separate_steps(members):
+    """``_calibration`` through the one compiled pass equals the separate steps bit for bit (laser-like and
+    radar-like submaps, weighted and unit weights, scans with exactly repeated points: the sort's tie fallback)."""
+    rng = np.random.default_rng(61 + members)
+    for table in (_submap_table(rng, members), _radar_submap_table(rng, members)):
+        for trial in range(8):
+            n = int(rng.integers(5, 40_000 // table.n_points))
+            q = table.points_xy[rng.integers(0, table.n_points, n)] + rng.normal(0, 0.03, (n, 2))
+            if trial == 3:
+                q[1::2] = q[::2][: len(q[1::2])]  # every other point repeated: ties among the residuals
+            w = rng.uniform(0.1, 2.0, n) if trial % 2 else np.ones(n)
+            pose = rng.normal(0, [0.05, 0.05, 0.01])
+            got = csm._calibration(table, q, w, pose)
+            want = _calibration_separate(table, q, w, pose)
+            assert got[0] == want[0]
+            for a, b in zip(got[1:], want[1:]):
+                assert np.array_equal(a, b)
+
+
+def test_neighbours_equal_kdtree():
+    """The compiled k nearest within the bound equal the k-d tree's (indices, distances, missing entries), and
+    exact ties (duplicated points, a lattice) are left to the tree; the line moments equal numpy's row sums."""
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(62)
+    kern = csm._kernels()
+    ties = 0
+    for trial in range(60):
+        n = int(rng.integers(1, 500))
+        pts = rng.normal(0, 3, (n, 2)) * [4.0, 1.0]
+        if trial % 4 == 0:
+            pts = np.round(pts * 2) / 2
+        k = min(32, n)
+        upper = float(rng.uniform(0.5, 6.0))
+        rows = np.sort(rng.choice(n, int(rng.integers(1, n + 1)), replace=False))
+        dist, idx = np.empty((len(rows), k)), np.empty((len(rows), k), np.int64)
+        want_d, want_i = cKDTree(pts).query(pts[rows], k=k, distance_upper_bound=upper)
+        want_d, want_i = want_d.reshape(len(rows), k), want_i.reshape(len(rows), k)
+        if not kern.neighbours(pts, rows, k, upper, dist, idx):
+            ties += 1
+            continue
+        assert np.array_equal(idx, want_i) and np.array_equal(dist, want_d)
+        idx = np.minimum(idx, n - 1)
+        radius = rng.uniform(0.3, upper, len(rows))
+        out = [np.empty(len(rows), np.int64)] + [np.empty(len(rows)) for _ in range(5)]
+        kern.line_moments(dist, idx, radius, pts, *out)
+        ok = dist <= radius[:, None]
+        count = ok.sum(axis=1)
+        wts = ok / np.maximum(count, 1)[:, None]
+        nx, ny = pts[idx, 0], pts[idx, 1]
+        cx, cy = np.sum(wts * nx, axis=1), np.sum(wts * ny, axis=1)
+        dx, dy = nx - cx[:, None], ny - cy[:, None]
+        want = (count, cx, cy, np.sum(wts * dx * dx, axis=1), np.sum(wts * dy * dy, axis=1),
+                np.sum(wts * dx * dy, axis=1))
+        for a, b in zip(out, want):
+            assert np.array_equal(a, b)
+    assert 0 < ties < 60
+
+
+def _surface_numpy(kx, ky, ka, s, temp, halves, res, step):
+    """The former numpy bookkeeping of ``CorrelativeScanMatcher._result`` (before the surface covariance)."""
+    p = np.exp((s - s.max()) / temp)
+    p /= p.sum()
+    off = np.stack([kx * res, ky * res, ka * step], axis=1)
+    ratio, drop = np.zeros(3), np.zeros(3)
+    for axis, (k, half) in enumerate(zip((kx, ky, ka), halves)):
+        if half == 0:
+            ratio[axis] = 1.0
+            continue
+        marg = np.bincount(k + half, weights=p, minlength=2 * half + 1)
+        ratio[axis] = max(marg[0], marg[-1]) / marg.max()
+        on_border = np.abs(k) == half
+        drop[axis] = s.max() - s[on_border].max() if on_border.any() else np.inf
+    return p, off, ratio, drop, int(np.sum(p > 1e-12))
+
+
+def test_surface_statistics_equal_numpy():
+    """The compiled bookkeeping of the returned poses (normalised weights, offsets, border ratios and drops,
+    support) equals the former numpy expressions bit for bit, with axes not searched and borders never reached."""
+    rng = np.random.default_rng(63)
+    kern = csm._kernels()
+    for trial in range(200):
+        halves = tuple(int(h) for h in rng.integers(0, 9, 3))
+        n = int(rng.integers(1, 3000))
+        kx, ky, ka = (rng.integers(-h, h + 1, n) if trial % 5 else rng.integers(-max(h - 1, 0), max(h - 1, 0) + 1, n)
+                      for h in halves)
+        s = rng.normal(0, 10.0 ** rng.uniform(-1, 2), n)
+        temp, res, step = float(rng.uniform(0.5, 2)), float(rng.uniform(0.01, 0.1)), float(rng.uniform(1e-3, 0.02))
+        want = _surface_numpy(kx, ky, ka, s, temp, halves, res, step)
+        p = np.exp((s - float(s.max())) / temp)
+        off, ratio, drop = np.empty((n, 3)), np.empty(3), np.empty(3)
+        support = kern.surface_statistics(p, kx, ky, ka, s, float(s.max()), np.array(halves), res, step, off, ratio,
+                                          drop)
+        for a, b in zip((p, off, ratio, drop, support), want):
+            assert np.array_equal(a, b)
+
+
+def test_eigh_equals_numpy():
+    """``csm._eigh`` (the gufunc numpy's eigh calls) equals ``np.linalg.eigh`` bit for bit; NaN raises as there."""
+    rng = np.random.default_rng(64)
+    for trial in range(2000):
+        n = int(rng.integers(1, 4))
+        a = rng.normal(size=(n, n)) * 10.0 ** rng.uniform(-8, 4, (n, 1))
+        a = 0.5 * (a @ a.T + (a @ a.T).T) if trial % 2 else 0.5 * (a + a.T)
+        got, want = csm._eigh(a), np.linalg.eigh(a)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+    with pytest.raises(np.linalg.LinAlgError), np.errstate(invalid="ignore"):
+        csm._eigh(np.full((3, 3), np.nan))
