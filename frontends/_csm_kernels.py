@@ -5,8 +5,11 @@ replaced (no fastmath: no reassociation, no fused multiply-add), and every sum t
 (``np.sum`` of a 1-D array) is summed by ``_pairwise_sum`` in numpy's own order, so the results are
 bit-identical; tests/test_csm_speed.py checks each against those expressions. The one exception is
 ``refine_level`` (``_refine``'s local grid), whose sums differ in order (see its comment; checked at a
-tolerance). Imported only when a match runs (``csm._kernels()``), so importing the matcher does not import
-numba. Every kernel is a module-level ``cache=True`` function (a jitted closure is never cached on disk).
+tolerance). The searches (``nearest``, ``nearest_sorted``, ``neighbours``) and ``calibration_pass``'s sort give the
+answer of the code they replaced whenever it is unique and return False (or -1) on an exact tie, where the caller
+runs that code (k-d tree, numpy's sort). Imported only when a match runs (``csm._kernels()``), so importing the
+matcher does not import numba. Every kernel is a module-level ``cache=True`` function (a jitted closure is never
+cached on disk).
 """
 
 from __future__ import annotations
