@@ -16,27 +16,37 @@ module that is already imported:
   k-d tree), so numba finds them; a later ``import scipy.linalg`` still runs the package normally (only the
   attribute ``scipy.linalg.cython_blas`` is then missing: ``from scipy.linalg import cython_blas`` finds it).
 
+Once the runner's modules are imported (:func:`freeze_imports`, called by ``fgslam run`` just before the run), the
+objects the imports made are moved to the collector's permanent generation (``gc.freeze``): every automatic full
+collection during the run would otherwise walk those ~65,000 objects again (simulated 50 m tunnel: gen-2 collections
+~0.18 -> ~0.07 s of CPU). They live until the process exits anyway; the run's own objects are collected as before,
+the youngest generation every 10,000 net allocations instead of 700 (most of a scan's temporaries are freed by
+reference counting before a collection sees them: ~0.09 -> ~0.06 s; peak RSS unchanged, 246 MB).
+
 The outputs are the same bytes with and without this (tests/test_cmd_imports.py).
 """
 
 from __future__ import annotations
 
+import gc
 import os
 import sys
 
 from fgslam._extension import load_extension_alone
 
-__all__ = ["lean_process", "COMMANDS"]
+__all__ = ["lean_process", "freeze_imports", "COMMANDS"]
 
 COMMANDS = frozenset({"run"})
 _HIDDEN = ("cffi", "charset_normalizer")
 _LINALG = ("cython_blas", "cython_lapack")
+_applied: list[str] = []  # the command lean_process applied to in this process (at most one)
 
 
 def lean_process(command: str | None) -> None:
     """Keep the modules above out of this process if it runs ``command`` (one of :data:`COMMANDS`)."""
     if command not in COMMANDS:
         return
+    _applied.append(command)
     for name in _HIDDEN:
         if name not in sys.modules:
             sys.modules[name] = None  # `import name` raises ImportError, which both importers expect
@@ -49,3 +59,12 @@ def lean_process(command: str | None) -> None:
     dirs = [os.path.join(p, "linalg") for p in scipy.__path__]
     for name in _LINALG:
         load_extension_alone(dirs, f"scipy.linalg.{name}")  # None: numba imports it the usual way
+
+
+def freeze_imports() -> None:
+    """``gc.freeze()`` and the larger youngest-generation threshold when :func:`lean_process` applied to this
+    process (never in a program calling ``fgslam.cli.main([...])``: freezing its objects would keep its garbage
+    cycles for good)."""
+    if _applied:
+        gc.freeze()
+        gc.set_threshold(10_000, *gc.get_threshold()[1:])

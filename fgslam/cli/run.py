@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 
+from fgslam.cli._lean import freeze_imports
 from fgslam.errors import InputError
 from fgslam.io.formats import detect_log_format
 from fgslam.outputs import output_dir
@@ -42,6 +43,7 @@ def _run(args: argparse.Namespace) -> int:
         raise InputError(f"no pipeline for log format {fmt!r} (known: {sorted(RUNNERS)})", path=args.log)
     module, func = target.split(":")
     runner = getattr(importlib.import_module(module), func)
+    freeze_imports()  # the command's own process only (fgslam.cli._lean)
     # the runner writes into a temporary sibling folder that replaces --out when it returns (fgslam.outputs)
     with output_dir(args.out, force=args.force, inputs=[args.log, args.config]) as tmp:
         return int(runner(argparse.Namespace(**{**vars(args), "out": str(tmp), "out_final": args.out})) or 0)
