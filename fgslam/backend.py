@@ -299,7 +299,7 @@ def _vector(value, n: int, name: str) -> np.ndarray:
         raise InputError(f"{name} must be {n} numbers, got {value!r}") from None
     if arr.shape != (n,):
         raise InputError(f"{name} must be {n} numbers, got shape {np.shape(value)}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise InputError(f"{name} contains NaN or inf: {arr.tolist()}")
     return arr
 
@@ -310,7 +310,49 @@ def _covariance(value, dim: int, name: str) -> np.ndarray:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
         raise InputError(f"{name} must be a {dim}x{dim} matrix of numbers, got {value!r}") from None
+    if arr.shape == (dim, dim) and dim in (2, 3):
+        sym = _clearly_valid_covariance(arr)
+        if sym is not None:
+            return sym
     return validate_covariance(arr, dim=dim, name=name)
+
+
+def _clearly_valid_covariance(arr: np.ndarray) -> np.ndarray | None:
+    """What :func:`fgslam.types.validate_covariance` returns for a 2x2 / 3x3 ``arr`` it accepts with a margin, on
+    Python floats (one call per factor: numpy's reductions and ``cholesky`` cost ~60 µs on a 3x3), else ``None``
+    (the caller then runs ``validate_covariance`` itself, which decides and names the problem). The same tests:
+    finite (a finite sum of the entries: else, or on overflow, ``None``), ``max |A - Aᵀ| <= 1e-9 max |A| + 1e-300``
+    (the same float operations), and a Cholesky factorisation of ``(A + Aᵀ) / 2`` whose every pivot exceeds
+    ``1e-12`` times its diagonal entry: rounding moves a pivot by ~1e-16 of the diagonal, so LAPACK's factorisation
+    succeeds on every matrix accepted here."""
+    if arr.shape == (3, 3):
+        (a, b, c), (d, e, f), (g, h, i) = arr.tolist()
+        if not math.isfinite(a + b + c + d + e + f + g + h + i):
+            return None
+        big = max(abs(a), abs(b), abs(c), abs(d), abs(e), abs(f), abs(g), abs(h), abs(i))
+        if max(abs(b - d), abs(c - g), abs(f - h)) > 1e-9 * big + 1e-300:
+            return None
+        s10, s20, s21 = 0.5 * (b + d), 0.5 * (c + g), 0.5 * (f + h)
+        if not a > 0.0:
+            return None
+        l00 = math.sqrt(a)
+        l10, l20 = s10 / l00, s20 / l00
+        p1 = e - l10 * l10
+        if not p1 > 1e-12 * e:
+            return None
+        l21 = (s21 - l20 * l10) / math.sqrt(p1)
+        if not i - l20 * l20 - l21 * l21 > 1e-12 * i:
+            return None
+    else:
+        (a, b), (d, e) = arr.tolist()
+        if not math.isfinite(a + b + d + e):
+            return None
+        if abs(b - d) > 1e-9 * max(abs(a), abs(b), abs(d), abs(e)) + 1e-300:
+            return None
+        l10 = 0.5 * (b + d) / math.sqrt(a) if a > 0.0 else math.nan
+        if not (a > 0.0 and e - l10 * l10 > 1e-12 * e):
+            return None
+    return 0.5 * (arr + arr.T)
 
 
 def _robust_spec(robust: Robust | None) -> dict | None:
@@ -541,7 +583,7 @@ class Backend:
         k = self._check_index(k)
         if k in self._index_set:
             raise InputError(f"pose {k} already exists")
-        init = se2.as_poses(_vector(initial_xyt, 3, f"initial guess of pose {k}"), name=f"initial guess of pose {k}")
+        init = _vector(initial_xyt, 3, f"initial guess of pose {k}")  # (3,) and finite: a valid pose
         self._index_set.add(k)
         self._indices.append(k)
         self._staged.poses.append(k)
@@ -553,7 +595,7 @@ class Backend:
     def add_prior(self, k: int, pose_xyt: np.ndarray, covariance: np.ndarray) -> int:
         """Absolute prior on pose ``k``: ``x_k = p · Exp(δ)``, ``δ ~ N(0, covariance)`` (3x3, body frame of x_k)."""
         k = self._require_live(k)
-        meas = se2.as_poses(_vector(pose_xyt, 3, f"prior pose of pose {k}"), name="prior pose")
+        meas = _vector(pose_xyt, 3, f"prior pose of pose {k}")
         cov = _covariance(covariance, 3, f"prior covariance of pose {k}")
         spec = {"type": "prior", "i": k, "measured": meas.tolist(), "cov": cov.tolist()}
         return self._stage(spec, Edge(EdgeKind.PRIOR, k, -1, meas, cov))
@@ -582,7 +624,7 @@ class Backend:
         if i == j:
             raise InputError(f"between-factor from pose {i} to itself")
         robust = as_robust(robust)
-        meas = se2.as_poses(_vector(measured_xyt, 3, f"measurement {i}->{j}"), name=f"measurement {i}->{j}")
+        meas = _vector(measured_xyt, 3, f"measurement {i}->{j}")
         cov = _covariance(covariance, 3, f"covariance of {kind.value} {i}->{j}")
         fi, fj = self._frozen_row(i), self._frozen_row(j)
         if fi >= 0 or fj >= 0:
@@ -713,7 +755,7 @@ class Backend:
                              f"(segments 0..{len(self._scale_specs) - 1}; add it with add_odometry_scale)")
         if i == j:
             raise InputError(f"odometry from pose {i} to itself")
-        meas = se2.as_poses(_vector(delta_xyt, 3, f"odometry {i}->{j}"), name=f"odometry {i}->{j}")
+        meas = _vector(delta_xyt, 3, f"odometry {i}->{j}")
         cov = _covariance(covariance, 3, f"covariance of odometry {i}->{j}")
         spec = {"type": "scaled_odometry", "i": i, "j": j, "measured": meas.tolist(), "cov": cov.tolist()}
         if seg > 0:

@@ -25,7 +25,7 @@ __all__ = [
 
 
 def pose2(xyt: np.ndarray) -> gtsam.Pose2:
-    x, y, t = (float(v) for v in np.asarray(xyt, dtype=float).reshape(3))
+    x, y, t = np.asarray(xyt, dtype=float).reshape(3).tolist()
     return gtsam.Pose2(x, y, t)
 
 
@@ -85,9 +85,23 @@ def _straight_rail_jacobian(n0: float, n1: float, theta: float) -> np.ndarray:
     return np.array([[n0 * c + n1 * s, -n0 * s + n1 * c, 0.0], [0.0, 0.0, 1.0]])
 
 
+_RAIL_NOISE: dict[tuple[float, float], gtsam.noiseModel.Diagonal] = {}
+
+
+def _rail_noise(lateral_sigma: float, heading_sigma: float) -> gtsam.noiseModel.Diagonal:
+    """The rail prior's diagonal noise model, one per pair of sigmas (a noise model is immutable: the priors of
+    every keyframe share it instead of building it per call)."""
+    noise = _RAIL_NOISE.get((lateral_sigma, heading_sigma))
+    if noise is None:
+        noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([lateral_sigma, heading_sigma]))
+        if len(_RAIL_NOISE) < 64:
+            _RAIL_NOISE[(lateral_sigma, heading_sigma)] = noise
+    return noise
+
+
 def rail_prior_factor(key: int, rail: Rail) -> gtsam.CustomFactor:
     """A 2-dof rail-prior factor on the Pose2 at ``key``: zero information along the track."""
-    noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([rail.lateral_sigma, rail.heading_sigma]))
+    noise = _rail_noise(float(rail.lateral_sigma), float(rail.heading_sigma))
     if not rail.is_straight:
         def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians) -> np.ndarray:
             pose = values.atPose2(this.keys()[0])

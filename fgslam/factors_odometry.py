@@ -76,7 +76,7 @@ def scaled_odometry_factor(key_i: int, key_j: int, measured_xyt: np.ndarray, cov
     already checked, see :func:`fgslam.factors.gaussian_noise`)."""
     meas = np.asarray(measured_xyt, dtype=float).reshape(3).copy()
     noise = gaussian_noise(np.asarray(covariance, dtype=float), name="odometry covariance", validated=validated)
-    m0, m1, m2 = (float(v) for v in meas)
+    m0, m1, m2 = meas.tolist()
     jac_c = np.array([[-m0], [-m1], [0.0]])  # constant (GTSAM copies what the callback hands it)
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians) -> np.ndarray:
