@@ -513,9 +513,11 @@ def _between1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _compose1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a ⊕ b`` for two single poses (the per-scan answer; ``se2.compose`` validates arrays, too slow per call)."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1],
-                     _wrap1(a[2] + b[2])])
+    # on Python floats (the same IEEE operations as on numpy scalars, without their per-operation overhead)
+    a0, a1, a2 = a.tolist() if isinstance(a, np.ndarray) else a
+    b0, b1, b2 = b.tolist() if isinstance(b, np.ndarray) else b
+    c, s = math.cos(a2), math.sin(a2)
+    return np.array([a0 + c * b0 - s * b1, a1 + s * b0 + c * b1, _wrap1(a2 + b2)])
 
 
 class _Growing:
@@ -627,6 +629,7 @@ class TunnelRadarSlam:
         self.rail_given = rail
         self.rail = rail if cfg.use_rail else None
         self._mount_rot = se2.rotation(mount[2])
+        self._mount_cs = (np.cos(mount[2]), np.sin(mount[2]))  # _robot_points' (cos, sin) of the yaw, once
         self._doppler = OnlineDoppler(doppler or DopplerConfig(), mount) if cfg.use_doppler and cfg.smoother else None
         self.matcher = CorrelativeScanMatcher(cfg.matching.matcher)
         # the field of view tested inside the follower's compiled kernel (the same mask as _robot_points_in_view)
@@ -697,8 +700,8 @@ class TunnelRadarSlam:
         if self._finished is not None:
             raise InputError("add_scan after finish(): the run is over")
         k = self.n_scans
-        t, r, a, q, d, odo, w = self._check(k, stamp, range_m, azimuth_rad, rcs_dbsm, doppler_mps, odometry_xyt,
-                                            weights)
+        t, r, a, q, d, odo, w, unit = self._check(k, stamp, range_m, azimuth_rad, rcs_dbsm, doppler_mps,
+                                                  odometry_xyt, weights)
         cfg = self.config
         if k == 0:
             if cfg.frontend is FrontendKind.ODOMETRY and odo is None:
@@ -711,7 +714,7 @@ class TunnelRadarSlam:
                 prev = self._odo._a[k - 1]
                 self._travel += float(np.hypot(float(odo[0]) - float(prev[0]), float(odo[1]) - float(prev[1])))
             self._odo.append(odo)
-        if self._weights is None and weights is not None and np.any(w != 1):  # (no weights given: w is all 1)
+        if self._weights is None and not unit:  # (no weights given: w is all 1)
             self._weights = _Growing(())
             self._weights.extend(np.ones(self._n_detections))
         if self._weights is not None:
@@ -791,10 +794,14 @@ class TunnelRadarSlam:
                 f"{name} has {len(v)}" for name, v in lengths.items() if v is not None and len(v) != n))
         if n and _MIN(r) < 0:
             raise InputError(f"scan {k}: range_m is negative at detection {int(np.argmax(r < 0))}")
+        unit = True  # every weight is 1 (w has no NaN: min and max say it)
         if w is None:
             w = np.ones(n)
-        elif n and (_MIN(w) < 0 or _MAX(w) > 1):
-            raise InputError(f"scan {k}: weights must be in [0, 1] (detection {int(np.argmax((w < 0) | (w > 1)))})")
+        elif n:
+            lo, hi = _MIN(w), _MAX(w)
+            if lo < 0 or hi > 1:
+                raise InputError(f"scan {k}: weights must be in [0, 1] (detection {int(np.argmax((w < 0) | (w > 1)))})")
+            unit = lo == 1 and hi == 1
         odo = None
         if odometry_xyt is not None:
             odo = _column(k, odometry_xyt, "odometry_xyt")
@@ -804,7 +811,7 @@ class TunnelRadarSlam:
             raise InputError(f"scan {k}: odometry_xyt missing (the run started with odometry on every scan)")
         if self._has_odo is False:
             odo = None  # decided by the first scan
-        return t, r, a, q, d, odo, w
+        return t, r, a, q, d, odo, w, unit
 
     def _robot_points(self, r: np.ndarray, a: np.ndarray, sensor_xy: np.ndarray | None = None,
                       polar: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -813,7 +820,7 @@ class TunnelRadarSlam:
         also for fewer than two detections); ``sensor_xy (N,2)``: ``r (cos a, sin a)`` and ``polar``: (azimuth
         sigma, cos a, sin a) when already computed."""
         m = self.mount_xyt
-        c, s = np.cos(m[2]), np.sin(m[2])  # as se2.transform_points: the same numbers as the batch code
+        c, s = self._mount_cs  # np.cos / np.sin as se2.transform_points: the same numbers as the batch code
         if sensor_xy is None:
             x, y = r * np.cos(a), r * np.sin(a)
         else:
