@@ -1433,7 +1433,7 @@ class Backend:
         touched: set[int] = set()
         for fid in staged.records:
             rec = self._records[fid]
-            keys = [int(key) for key in rec.factor.keys()]
+            keys = rec.keys  # read from the factor when it was recorded
             for key in keys:
                 if key not in staged_keys and key not in self._committed_keys:
                     raise UpdateError(UpdateFailure.MISSING_KEY,
