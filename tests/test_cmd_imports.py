@@ -56,13 +56,15 @@ def test_revision_frontends_are_the_enums():
 
 
 # the command as its own process (argv from sys.argv: fgslam.cli._lean applies), then the modules it holds
-_OWN = ("import sys, json\nsys.argv = ['fgslam', 'run', sys.argv[1], '--out', sys.argv[2], '--quiet']\n"
+_OWN = ("import sys, json, gc\nsys.argv = ['fgslam', 'run', sys.argv[1], '--out', sys.argv[2], '--quiet']\n"
         "from fgslam.cli import main\nrc = main()\n"
-        "print(json.dumps([rc, sorted(k for k, v in sys.modules.items() if v is not None)]))\n")
+        "print(json.dumps([rc, sorted(k for k, v in sys.modules.items() if v is not None), gc.get_freeze_count(),"
+        " gc.get_threshold()[0]]))\n")
 # the same run called as a library function (fgslam.cli._lean does not apply)
-_CALLED = ("import sys, json\nfrom fgslam.cli import main\n"
+_CALLED = ("import sys, json, gc\nfrom fgslam.cli import main\nthreshold = gc.get_threshold()\n"
            "rc = main(['run', sys.argv[1], '--out', sys.argv[2], '--quiet'])\n"
-           "print(json.dumps([rc, 'cffi' in sys.modules and sys.modules['cffi'] is not None]))\n")
+           "print(json.dumps([rc, 'cffi' in sys.modules and sys.modules['cffi'] is not None, gc.get_freeze_count(),"
+           " gc.get_threshold() == threshold]))\n")
 
 
 @pytest.fixture(scope="module")
@@ -74,12 +76,14 @@ def short_tunnel(tmp_path_factory) -> Path:
 
 
 def test_run_imports_only_what_it_uses_and_writes_the_same_bytes(short_tunnel, tmp_path):
-    rc, modules = json.loads(_python(_OWN, str(short_tunnel), str(tmp_path / "own")))
+    rc, modules, frozen, threshold = json.loads(_python(_OWN, str(short_tunnel), str(tmp_path / "own")))
     assert rc == 0
     assert sorted(set(NOT_IMPORTED) & set(modules)) == []
     assert "scipy.spatial._ckdtree" in modules and "gtsam" in modules  # the run did build k-d trees and a graph
-    rc, cffi_loaded = json.loads(_python(_CALLED, str(short_tunnel), str(tmp_path / "called")))
+    assert frozen > 10_000 and threshold == 10_000  # the imports' objects frozen (fgslam.cli._lean.freeze_imports)
+    rc, cffi_loaded, frozen, same_threshold = json.loads(_python(_CALLED, str(short_tunnel), str(tmp_path / "called")))
     assert rc == 0
+    assert frozen == 0 and same_threshold  # a program calling main([...]) keeps its collector as it was
     files = sorted(p.name for p in (tmp_path / "own").iterdir())
     assert files == sorted(p.name for p in (tmp_path / "called").iterdir())
     for name in files:
