@@ -148,3 +148,36 @@ def test_sidelobe_mask_drops_only_peaks_far_below_a_peak_at_the_same_range():
         sidelobe_mask(rng, pw, 0.0, cfg)
     with pytest.raises(ConfigError, match="sidelobe"):
         SidelobeConfig(range_gate=0.0)
+
+
+def _validated_with(pairs_degenerate, min_axes=2):
+    """ScannerSlam._validated on hand-made closures of a 6-pose straight trajectory: each closure's match is the
+    trajectory's own relative pose (SLAM predicts it exactly) and the odometry misses it by chi2 100, so the
+    cross-validation passes and only the axis rule can stop it."""
+    from fgslam import se2
+    from fgslam.slam.scanners import ScannerConfig, ScannerSlam
+
+    traj = np.column_stack([np.arange(6) * 1.5, np.zeros(6), np.zeros(6)])
+    slam = ScannerSlam.__new__(ScannerSlam)
+    slam.config = ScannerConfig(slam=ScannerSlamConfig(closure_min_axes=min_axes))
+    slam._optimise = lambda closures, initial: traj
+    pairs = [{"pair": (a, a + 2), "match": se2.between(traj[a], traj[a + 2]), "cov": np.diag([0.01, 100.0, 1.0]),
+              "degenerate": d, "d2": {"odometry": 100.0}} for a, d in enumerate(pairs_degenerate)]
+    info = {"stopped": False, "reason": ""}
+    out = slam._validated(pairs, traj, info)
+    return out, info
+
+
+def test_closures_seen_along_one_axis_only_stop_slam():
+    _, info = _validated_with([2, 2, 2, 2])
+    assert info["stopped"] and "closures observe one axis each" in info["reason"], info["reason"]
+    assert info["closure_max_axes"] == 1
+    # one closure with two axes is enough; the rule off (1) lets single-axis closures through
+    for degenerate, min_axes in (([2, 1, 2, 2], 2), ([2, 2, 2, 2], 1)):
+        _, info = _validated_with(degenerate, min_axes)
+        assert not info["stopped"], info["reason"]
+    _, info = _validated_with([1, 1, 1, 1], 3)
+    assert info["stopped"] and info["closure_max_axes"] == 2
+    for bad in (0, 4):
+        with pytest.raises(ConfigError, match="closure_min_axes"):
+            ScannerSlamConfig(closure_min_axes=bad)

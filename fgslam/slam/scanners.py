@@ -245,7 +245,17 @@ class ScannerSlamConfig:
       odometry's score must exceed the ``validation_quantile`` quantile of chi² with the closures' non-degenerate
       axes as dof, i.e. the data must reject the odometry;
     - not better than odometry on held-out pairs: SLAM's score must be at most ``1 - min_validation_gain`` times
-      the odometry's.
+      the odometry's;
+    - closures observe one axis each: at least one closure must constrain ``closure_min_axes`` (2) of x, y, heading
+      (non-degenerate axes of its match). A closure seen along one axis only (a hallway match: the along-track
+      distance) cannot tell a heading error from a length error, so the optimum splits its correction between the
+      two by the ratio of the odometry noise model's heading and translation sigmas, not by data; the two-fold
+      cross-validation is scored on the same single axis and passes however the heading was bent. Added after the
+      held-out 3 m hallway seed 702 came out worse (1.042 vs 0.910 m: its 5 closures, each x-only, were right
+      along x within 0.08 m, yet the optimum turned the heading 12.4 -> 16.3 deg at the last pose); chosen with
+      the tuned-on 2 m hallway (12 accepted runs, every one with a closure of >= 2 axes, none lost) and tested on
+      fresh seeds (benchmarks/results/scanner_families_2026-12-18d_summary.md). ``closure_min_axes = 1`` turns it
+      off.
 
     Otherwise the trajectory returned is the batch optimum of the chain plus every closure (``closure_robust``
     kernel, none by default). The closures are what makes SLAM better than odometry in the rooms: a chain of
@@ -292,12 +302,15 @@ class ScannerSlamConfig:
     min_validation_pairs: int = 4
     min_validation_gain: float = 0.0
     validation_quantile: float = 0.99
+    closure_min_axes: int = 2
 
     def __post_init__(self) -> None:
         if self.closure_min_gap < 2 or self.min_validation_pairs < 2 or not (0 <= self.min_validation_gain < 1):
             raise ConfigError("slam: closure_min_gap >= 2, min_validation_pairs >= 2, 0 <= min_validation_gain < 1 required")
         if min(self.closure_max_distance, self.closure_window_xy, self.closure_window_theta_deg) <= 0:
             raise ConfigError("slam: closure_max_distance and the closure window must be positive")
+        if not (1 <= self.closure_min_axes <= 3):
+            raise ConfigError(f"slam.closure_min_axes must be 1, 2 or 3, got {self.closure_min_axes}")
         if not (0.5 <= self.validation_quantile < 1):
             raise ConfigError(f"slam.validation_quantile must be in [0.5, 1), got {self.validation_quantile}")
         if self.closure_robust not in ("none", "huber", "cauchy"):
@@ -1131,6 +1144,15 @@ class ScannerSlam:
                               f"non-adjacent matches in the graph, the other half disagree with SLAM by chi2 "
                               f"{d_slam:.1f} vs {d_odo:.1f} with odometry (need {1 - sc.min_validation_gain:.0%} of it "
                               "or less); trajectory = odometry")
+            return chain
+        axes = max(3 - p["degenerate"] for p in pairs)
+        info["closure_max_axes"] = axes
+        if axes < sc.closure_min_axes:
+            info["stopped"] = True
+            info["reason"] = (f"closures observe one axis each: each of the {len(pairs)} non-adjacent pose matches "
+                              f"constrains at most {axes} of x, y, heading (need {sc.closure_min_axes} in one), so "
+                              "they cannot tell a heading error from a length error and the optimum would bend the "
+                              "heading by the odometry noise model alone; trajectory = odometry")
             return chain
         return self._optimise(pairs, chain)
 
