@@ -547,6 +547,53 @@ def summary_table(files: list[str]) -> str:
     return "\n".join(parts) + "\n"
 
 
+def _slam_rows(path: str) -> list[dict]:
+    """The rows of a ``--slam-only`` result file (a list of rows, or a dict of seed group -> rows)."""
+    data = json.loads(Path(path).read_text())
+    return [r for rs in data.values() for r in rs] if isinstance(data, dict) else data
+
+
+def slam_compare_table(before: list[dict], after: list[dict]) -> str:
+    """Before / after counts of the returned SLAM (better / fell back / WORSE than odometry) on the logs both
+    ``--slam-only`` result sets hold (matched by family and seed), per role, then per held-out family the runs,
+    the counts and the mean position RMSE of the returned trajectory vs the odometry's (all runs and where SLAM was
+    returned). Rows of ``after`` without a ``before`` row (fresh seeds) are counted separately."""
+    key = lambda r: (r["family"], r["seed"])  # noqa: E731
+    old = {key(r): r for r in before}
+    word = lambda r: _verdict(r["slam_ate"], r["odometry_ate"], r["slam_stopped"])  # noqa: E731
+    lines = ["| role | logs | before: better / fell back / WORSE | after: better / fell back / WORSE | changed |",
+             "|---|---|---|---|---|"]
+    both = [r for r in after if key(r) in old]
+    for role in ("tuned-on", "held-out"):
+        rs = [r for r in both if r["role"] == role]
+        b = [word(old[key(r)]) for r in rs]
+        a = [word(r) for r in rs]
+        changed = ", ".join(f"{r['family']} {r['seed']}: {x} -> {y}" for r, x, y in zip(rs, b, a) if x != y) or "-"
+        lines.append(f"| {role} | {len(rs)} | {b.count('better')} / {b.count('fell back')} / {b.count('WORSE')} | "
+                     f"{a.count('better')} / {a.count('fell back')} / {a.count('WORSE')} | {changed} |")
+    fresh = [r for r in after if key(r) not in old]
+    for role in ("tuned-on", "held-out"):
+        rs = [r for r in fresh if r["role"] == role]
+        if rs:
+            a = [word(r) for r in rs]
+            seeds = ",".join(str(s) for s in sorted({r["seed"] for r in rs}))
+            lines.append(f"| {role}, fresh seeds {seeds} (never run before) | {len(rs)} | - | "
+                         f"{a.count('better')} / {a.count('fell back')} / {a.count('WORSE')} | - |")
+    lines += ["", "| family | role | logs | after: better / fell back / WORSE | mean returned / odometry (m) | "
+              "mean SLAM / odometry where SLAM returned (m) | WORSE logs |", "|---|---|---|---|---|---|---|"]
+    for name in sorted({r["family"] for r in after}, key=lambda n: (family(n).role.value != "tuned-on", n)):
+        rs = [r for r in after if r["family"] == name]
+        a = [word(r) for r in rs]
+        acc = [r for r in rs if not r["slam_stopped"]]
+        m_acc = (f"{np.mean([r['slam_ate'] for r in acc]):.3f} / {np.mean([r['odometry_ate'] for r in acc]):.3f} "
+                 f"({len(acc)})" if acc else "-")
+        worse = ", ".join(f"{r['seed']} ({r['slam_ate']:.3f} vs {r['odometry_ate']:.3f})" for r in rs if word(r) == "WORSE")
+        lines.append(f"| {name} | {rs[0]['role']} | {len(rs)} | {a.count('better')} / {a.count('fell back')} / "
+                     f"{a.count('WORSE')} | {np.mean([r['slam_ate'] for r in rs]):.3f} / "
+                     f"{np.mean([r['odometry_ate'] for r in rs]):.3f} | {m_acc} | {worse or '-'} |")
+    return "\n".join(lines) + "\n"
+
+
 def _write_results(out_arg: str, data, md: str) -> None:
     """``OUT.json`` (the rows) and ``OUT.md`` (the table, with the command that made it), and the table on stdout."""
     out = Path(out_arg)
@@ -579,7 +626,14 @@ def main() -> int:
                     help="false cells by kind and missed samples of the calibrated-ASR maps (simulator truth; diagnosis only)")
     ap.add_argument("--summary", nargs="+", default=None, metavar="JSON",
                     help="only print one table from earlier --compare --maps-only result files (no runs)")
+    ap.add_argument("--slam-compare", nargs="+", default=None, metavar="JSON",
+                    help="only print the before/after SLAM table: the first --slam-only result file is 'before', "
+                         "the others 'after' (no runs)")
     args = ap.parse_args()
+    if args.slam_compare:
+        after = [r for f in args.slam_compare[1:] for r in _slam_rows(f)]
+        print(slam_compare_table(_slam_rows(args.slam_compare[0]), after))
+        return 0
     if args.summary:
         print(summary_table(args.summary))
         return 0

@@ -181,3 +181,33 @@ def test_closures_seen_along_one_axis_only_stop_slam():
     for bad in (0, 4):
         with pytest.raises(ConfigError, match="closure_min_axes"):
             ScannerSlamConfig(closure_min_axes=bad)
+
+
+@pytest.mark.slow
+def test_single_axis_hallway_closures_stop_slam_that_would_be_worse_than_odometry():
+    """Simulated held-out 3 m hallway, seed 702 (the log that came out worse before the axis rule): every closure
+    constrains the along-track distance only; with the rule SLAM stops with that reason, without it the optimum
+    passes the cross-validation and is worse than the odometry (simulator truth)."""
+    from dataclasses import replace
+
+    from fgslam.drivers.hallway import HallwayRunConfig, _ate, revolutions
+    from fgslam.slam.scanners import ScannerSlam
+    from frontends.scanners.radar import FmcwRadarModel
+    from frontends.sim.hallway import simulate_family_log
+
+    log = simulate_family_log("hallway_3m_concrete_glass", 702)
+    cfg = HallwayRunConfig()
+    slam = ScannerSlam(cfg, FmcwRadarModel.from_mapping(log.sensor, source=log.source), log.scanner)
+    for rev, odo, _ in revolutions(log):
+        slam.add_revolution(rev, odometry_xyt=odo)
+    res = slam.finish()
+    gt = log.groundtruth.poses_xyt
+    odo_ate = _ate(log.odometry.poses_xyt, gt)["ate_rmse"]
+    assert res.slam["stopped"] and "closures observe one axis each" in res.slam["reason"], res.slam["reason"]
+    assert res.slam["closure_max_axes"] == 1
+    assert _ate(res.slam_poses_xyt, gt)["ate_rmse"] == pytest.approx(odo_ate)
+    slam.config = replace(cfg, slam=replace(cfg.slam, closure_min_axes=1))
+    info = {"stopped": False, "reason": ""}
+    off = slam._accept(info)
+    assert not info["stopped"], info["reason"]
+    assert _ate(off, gt)["ate_rmse"] > odo_ate
