@@ -251,11 +251,13 @@ class ScannerSlamConfig:
       distance) cannot tell a heading error from a length error, so the optimum splits its correction between the
       two by the ratio of the odometry noise model's heading and translation sigmas, not by data; the two-fold
       cross-validation is scored on the same single axis and passes however the heading was bent. Added after the
-      held-out 3 m hallway seed 702 came out worse (1.042 vs 0.910 m: its 5 closures, each x-only, were right
-      along x within 0.08 m, yet the optimum turned the heading 12.4 -> 16.3 deg at the last pose); chosen with
-      the tuned-on 2 m hallway (12 accepted runs, every one with a closure of >= 2 axes, none lost) and tested on
-      fresh seeds (benchmarks/results/scanner_families_2026-12-18d_summary.md). ``closure_min_axes = 1`` turns it
-      off.
+      held-out 3 m hallway seed 702 came out worse (1.042 vs 0.910 m: each of its 5 closures constrains one axis,
+      mostly the along-track x, right within 0.08 m; their 0.16-0.32 m lateral offsets lie on the degenerate
+      axis, sigma ~10 m; yet the optimum turned the heading 12.4 -> 16.3 deg at the last pose); checked on the
+      tuned-on 2 m hallway (16 accepted runs, seeds 1-2, 301-702, 611-616, each with a closure of >= 2 axes: none
+      lost; no tuned-on run has single-axis closures, so nothing there could show what it catches). Held-out cost:
+      it also stops 1.5 m hallway 502 (SLAM 0.292 vs odometry 0.483 m) and fresh 3 m hallway 904 (0.374 vs
+      0.401) (benchmarks/results/scanner_families_2026-12-18d_summary.md). ``closure_min_axes = 1`` turns it off.
 
     Otherwise the trajectory returned is the batch optimum of the chain plus every closure (``closure_robust``
     kernel, none by default). The closures are what makes SLAM better than odometry in the rooms: a chain of
