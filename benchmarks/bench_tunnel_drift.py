@@ -10,7 +10,8 @@ returns), ``doppler`` / ``doppler-unbiased`` (Doppler ego-velocity factors, the 
 preset ``benchmarks/presets/tunnel_long.yaml``, equal to ``rays-doppler``), ``scaled`` / ``rays-scaled`` /
 ``preset-scaled`` (the same with ``matching.scaled_dead_reckoning``: the gates compare scans with the scaled
 encoder), ``circle`` / ``circle-correct`` / ``circle-centre`` (the ray-offset filter with the circle fit,
-``RayOffsetFit.CIRCLE``, actions ignore / correct / centre-or-ignore), ``--set dotted.path=JSON`` overrides on top
+``RayOffsetFit.CIRCLE``, actions ignore / correct / centre-or-ignore), ``split`` / ``split-sparse`` (the matcher's
+member-error split in every submap match / while the run's mean detections per scan is below 19.3), ``--set dotted.path=JSON`` overrides on top
 of every variant, and
 optional ground-truth oracles that zero the weights of one simulated class (diagnosis only: ``--oracle wall`` etc.;
 labels never reach the pipeline otherwise); ``--oracle-scale`` (diagnosis) makes the encoder exact and pins its
@@ -68,6 +69,9 @@ VARIANTS = {
     "circle-correct": "the ray-offset filter on with the circle fit, action correct",
     "circle-centre": "the ray-offset filter on with the circle fit, action centre-or-ignore (e < 0 moved to the "
                      "centre, e > 0 left out)",
+    "split": "defaults + the matcher's member-error split (matching.matcher.separate_member_error) everywhere",
+    "split-sparse": "defaults + the split while the mean detections per scan so far is below 19.3 "
+                    "(matching.member_split_below_detections, section 12)",
 }
 PRESET = Path(__file__).resolve().parent / "presets" / "tunnel_long.yaml"
 
@@ -99,6 +103,11 @@ def variant_config(name: str) -> tuple[TunnelSlamConfig, DopplerConfig | None]:
                   "circle-centre": RayOffsetAction.CENTRE_OR_IGNORE}[name]
         cfg = replace(cfg, matching=replace(cfg.matching, ray_offset=replace(
             cfg.matching.ray_offset, enabled=True, fit=RayOffsetFit.CIRCLE, action=action)))
+    elif name == "split":
+        cfg = replace(cfg, matching=replace(cfg.matching, matcher=replace(cfg.matching.matcher,
+                                                                          separate_member_error=True)))
+    elif name == "split-sparse":
+        cfg = replace(cfg, matching=replace(cfg.matching, member_split_below_detections=19.3))
     elif name == "preset":
         cfg, doppler = from_dict(TunnelSlamConfig, load_yaml(PRESET), str(PRESET)), DopplerConfig()
     elif name != "after":

@@ -293,6 +293,16 @@ class MatchingConfig:
     # encoder with each increment times the current scale estimate (True). Their static hypothesis is "older pose
     # composed with the odometry since": a raw encoder whose scale is 1.5 % off misplaces it by 1.5 % of the lag
     scaled_dead_reckoning: bool = False
+    # the matcher's member-error split (``MatcherConfig.separate_member_error``) in the scan-to-submap matches while
+    # the run's mean detections per scan so far is below this number (0 = off: the matcher config alone decides).
+    # Opt-in: chosen at 19.3 on tuned-on default 0-5, wide 1000-1001, parking 3000-3002 (the split helped every log
+    # below 19.3, hurt every log above); held-out: benchmarks/results/tunnel_drift.md 12
+    member_split_below_detections: float = 0.0
+
+    def __post_init__(self) -> None:
+        v = self.member_split_below_detections
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+            raise ConfigError(f"matching.member_split_below_detections must be a finite number >= 0, got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -629,6 +639,8 @@ class TunnelRadarSlam:
         self._mount_rot = se2.rotation(mount[2])
         self._doppler = OnlineDoppler(doppler or DopplerConfig(), mount) if cfg.use_doppler and cfg.smoother else None
         self.matcher = CorrelativeScanMatcher(cfg.matching.matcher)
+        self._split_matcher = (CorrelativeScanMatcher(replace(cfg.matching.matcher, separate_member_error=True))
+                               if cfg.matching.member_split_below_detections > 0 else None)
         # the field of view tested inside the follower's compiled kernel (the same mask as _robot_points_in_view)
         view = RobotFieldOfView.of(sensor, mount)
         self._follow = FollowerFilter(cfg.matching.follower,
@@ -947,9 +959,13 @@ class TunnelRadarSlam:
                         match_world = se2.compose(prev, result.pose)
                         match_cov_world = tangent_to_world(result.covariance, float(match_world[2]))
             else:
+                matcher = self.matcher
+                if (self._split_matcher is not None
+                        and self._n_detections < cfg.matching.member_split_below_detections * (k + 1)):
+                    matcher = self._split_matcher  # a sparse scene so far (MatchingConfig)
                 sm = self.submaps.reference
                 if sm is not None:
-                    result = match_scan_to_submap(scan, sm, pred, self.matcher)
+                    result = match_scan_to_submap(scan, sm, pred, matcher)
                     if self.wiring.add(backend, sm.anchor_index, k, result):
                         match_world = se2.compose(sm.anchor_pose, result.pose)
                         match_cov_world = tangent_to_world(result.covariance, float(match_world[2]))
@@ -958,7 +974,7 @@ class TunnelRadarSlam:
                     for old in self.submaps.older_within(pred, cfg.matching.long_baseline_distance,
                                                          cfg.matching.long_baseline_count):
                         self.wiring.add(backend, old.anchor_index, k,
-                                        match_scan_to_submap(scan, old, pred, self.matcher), self._long_robust)
+                                        match_scan_to_submap(scan, old, pred, matcher), self._long_robust)
 
         # ---- update
         frame = self._frame
