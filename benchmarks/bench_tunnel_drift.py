@@ -16,7 +16,9 @@ of every variant, and
 optional ground-truth oracles that zero the weights of one simulated class (diagnosis only: ``--oracle wall`` etc.;
 labels never reach the pipeline otherwise); ``--oracle-scale`` (diagnosis) makes the encoder exact and pins its
 scale, so the factor bias is the matches' own, without the feedback of a biased scale through the predictions and
-the submaps; ``--flag-shares`` (diagnosis) scores the share of each simulated class the ray-offset filter acts on.
+the submaps; ``--flag-shares`` (diagnosis) scores the share of each simulated class the ray-offset filter acts on;
+``--member-terms`` (diagnosis, label-free quantities) the submap member terms of the accepted matches and the
+detections per scan.
 Each row also records the largest along-track error anywhere on the run and the error at each fifth
 of the path (an end error near zero can hide a crossing).
 
@@ -45,7 +47,9 @@ from fgslam.backend import EdgeKind
 from fgslam.config import from_dict, load_yaml
 from fgslam.drivers.tunnel import radar_metrics
 from fgslam.types import Trajectory
+from fgslam.slam.local_map import MatchWiring
 from fgslam.slam.tunnel import TunnelSlamConfig, replay_log
+from frontends.csm import CorrelativeScanMatcher
 from frontends.doppler import DopplerConfig
 from frontends.rayoffset import RayOffsetAction, RayOffsetFilter, RayOffsetFit
 from frontends.sim.tunnel import default_config, family_config, simulate_tunnel
@@ -175,7 +179,8 @@ def rescaled_odometry(odo_xyt: np.ndarray, scale: float) -> np.ndarray:
 
 
 def one_run(family: str, seed: int, length: float, variant: str, oracle: str = "", oracle_scale: bool = False,
-            pin_scale: bool = True, settings: tuple[str, ...] = (), flag_shares: bool = False) -> dict:
+            pin_scale: bool = True, settings: tuple[str, ...] = (), flag_shares: bool = False,
+            member_terms: bool = False) -> dict:
     sim_cfg = default_config(seed=seed, length=length) if family == "default" else family_config(family, seed,
                                                                                                    length=length)
     sim = simulate_tunnel(sim_cfg)
@@ -202,12 +207,34 @@ def one_run(family: str, seed: int, length: float, variant: str, oracle: str = "
             return out
 
         RayOffsetFilter.offsets = recording
+    terms, last = [], {}
+    if member_terms:  # diagnosis: both member terms of each submap match, recorded when the match becomes a factor
+        plain_match, plain_add = CorrelativeScanMatcher.match, MatchWiring.add
+
+        def matching(self, scan, table, *args, **kwargs):
+            out = plain_match(self, scan, table, *args, **kwargs)
+            last.clear()
+            split = table.member_split() if table.member_ids is not None else None
+            if split is not None:
+                last.update(sd_x=math.sqrt(out.covariance[0, 0]) if not out.degenerate[0] else np.nan, former=table.member_pose_cov()[0, 0],
+                            jitter=split[0][0, 0], error=split[1][0, 0])
+            return out
+
+        def adding(self, backend, i, j, result, robust=None):
+            ok = plain_add(self, backend, i, j, result, robust)
+            if ok and last:
+                terms.append(dict(last))
+            return ok
+
+        CorrelativeScanMatcher.match, MatchWiring.add = matching, adding
     t0 = time.process_time()
     try:
         res = replay_log(log, cfg, weights=weights, doppler=doppler)
     finally:
         if flag_shares:
             RayOffsetFilter.offsets = plain
+        if member_terms:
+            CorrelativeScanMatcher.match, MatchWiring.add = plain_match, plain_add
     cpu = time.process_time() - t0
     shares = {}
     if flag_shares and offsets:
@@ -216,6 +243,14 @@ def one_run(family: str, seed: int, length: float, variant: str, oracle: str = "
             acted = off[cat == c][off[cat == c] != 0]
             shares[str(c)] = {"n": int((cat == c).sum()), "share": float(len(acted) / max((cat == c).sum(), 1)),
                               "median_e_m": float(np.median(acted)) if len(acted) else float("nan")}
+    summary = {}
+    if member_terms and terms:
+        col = {k: np.array([t[k] for t in terms]) for k in terms[0]}
+        summary = {"detections_per_scan": len(log.scan) / log.n_scans, "matches": len(terms),
+                   "median_sd_x_mm": 1e3 * float(np.nanmedian(col["sd_x"])),  # matches not degenerate along x
+                   "median_former_xx_um2": 1e6 * float(np.median(col["former"])),
+                   "median_jitter_xx_um2": 1e6 * float(np.median(col["jitter"])),
+                   "median_error_xx_um2": 1e6 * float(np.median(col["error"]))}
     m = radar_metrics(res.trajectory, log.groundtruth, rail=log.rail)
     distance = float(np.hypot(*(gt[-1, :2] - gt[0, :2])))
     along = along_track_error(res.trajectory.poses_xyt, gt)
@@ -224,7 +259,8 @@ def one_run(family: str, seed: int, length: float, variant: str, oracle: str = "
             "oracle_scale": oracle_scale,
             "error_x": m["error_x"], "error_x_pct": 100 * m["error_x"] / distance, "rmse_y": m["rmse_y"],
             "scale": res.odometry_scale, "true_scale": true_scale, "factors": factor_bias(res, gt), "cpu_s": cpu,
-            "max_abs_along_m": float(np.max(np.abs(along))), "ray_offset_shares": shares,
+            "max_abs_along_m": float(np.max(np.abs(along))), "ray_offset_shares": shares, "member_terms": summary,
+            "rmse_theta": m["rmse_theta"],
             "along_at_fifths_m": [float(along[min(int(f * (len(along) - 1)), len(along) - 1)]) for f in
                                   (0.2, 0.4, 0.6, 0.8, 1.0)]}
 
@@ -244,6 +280,10 @@ def main() -> None:
     ap.add_argument("--flag-shares", action="store_true",
                     help="diagnosis: per simulated class, the share of detections the ray-offset filter acts on and "
                          "their median offset (labels only score)")
+    ap.add_argument("--member-terms", action="store_true",
+                    help="diagnosis: per log, the submap member terms of every accepted scan-to-submap match under "
+                         "both rules (the matcher's split and the former whole term; medians) and the detections "
+                         "per scan (section 12)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     rows = []
@@ -253,13 +293,15 @@ def main() -> None:
             for variant in a.variants:
                 for oracle in ([] if a.no_plain and a.oracle else [""]) + list(a.oracle):
                     r = one_run(family, seed, a.length, variant, oracle, a.oracle_scale, settings=tuple(a.settings),
-                                flag_shares=a.flag_shares)
+                                flag_shares=a.flag_shares, member_terms=a.member_terms)
                     rows.append(r)
                     f = r["factors"]
                     print(f"{family:8s} {seed:5d} {a.length:6.0f} m {variant:7s} {' '.join(a.settings) or '-'} {oracle or '-':24s} "
                           f"Error_X {r['error_x']:7.3f} m ({r['error_x_pct']:5.2f} %)  factor bias "
                           f"{f['slope_pct']:+6.2f} % (n {f['n']})  scale {r['scale']:.4f} / true "
                           f"{r['true_scale']:.4f}  max|along| {r['max_abs_along_m']:.3f} m  cpu {r['cpu_s']:.0f} s", flush=True)
+                    if r["member_terms"]:
+                        print("    " + "  ".join(f"{k} {v:.4g}" for k, v in r["member_terms"].items()), flush=True)
                     for c, v in r["ray_offset_shares"].items():
                         print(f"    {c:10s} n {v['n']:6d}  acted on {100 * v['share']:5.1f} %  median e "
                               f"{v['median_e_m']:+.3f} m", flush=True)

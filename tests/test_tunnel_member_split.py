@@ -57,3 +57,18 @@ def test_the_threshold_reads_from_a_config_dict() -> None:
     assert cfg.matching.member_split_below_detections == 19.3
     with pytest.raises(ConfigError, match="member_split_below_detections"):
         from_dict(TunnelSlamConfig, {"matching": {"member_split_below_detections": -2}}, "c.yaml")
+
+
+def test_the_bench_variants_are_the_measured_settings() -> None:
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from bench_tunnel_drift import variant_config
+
+    base = TunnelSlamConfig()
+    split, _ = variant_config("split")
+    sparse, _ = variant_config("split-sparse")
+    assert split == replace(base, matching=replace(base.matching, matcher=replace(base.matching.matcher,
+                                                                                  separate_member_error=True)))
+    assert sparse == replace(base, matching=replace(base.matching, member_split_below_detections=19.3))
