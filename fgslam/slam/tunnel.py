@@ -961,7 +961,7 @@ class TunnelRadarSlam:
             else:
                 matcher = self.matcher
                 if (self._split_matcher is not None
-                        and self._n_detections < cfg.matching.member_split_below_detections * (k + 1)):
+                        and self._n_detections < cfg.matching.member_split_below_detections * self.n_scans):
                     matcher = self._split_matcher  # a sparse scene so far (MatchingConfig)
                 sm = self.submaps.reference
                 if sm is not None:
