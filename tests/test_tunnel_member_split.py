@@ -46,6 +46,18 @@ def test_the_switch_is_the_split_below_and_the_pinned_term_above(log) -> None:
     assert len(below[1]) == len(split[1]) and all(np.array_equal(a, b) for a, b in zip(below[1], split[1]))
 
 
+def test_the_switch_reads_the_mean_over_every_scan_fed_so_far(log) -> None:
+    # a threshold just above the largest running mean of the detections per scan: every scan is below it, so the
+    # run is the split throughout. (On this log the form that divided by the frame's first scan index + 1, fixed in
+    # ab7d8dc, passes too: its early over-count stays below the first scans' mean here.)
+    base = TunnelSlamConfig().matching
+    counts = np.bincount(log.scan, minlength=log.n_scans)
+    running = np.cumsum(counts) / np.arange(1, log.n_scans + 1)
+    split = _run(log, replace(base, matcher=replace(base.matcher, separate_member_error=True)))
+    just_above = _run(log, replace(base, member_split_below_detections=float(running.max()) + 1e-6))
+    np.testing.assert_array_equal(just_above[0], split[0])
+
+
 @pytest.mark.parametrize("value", [-1.0, float("nan"), float("inf")])
 def test_a_bad_threshold_is_one_config_error(value) -> None:
     with pytest.raises(ConfigError, match="member_split_below_detections"):

@@ -296,7 +296,8 @@ class MatchingConfig:
     # the matcher's member-error split (``MatcherConfig.separate_member_error``) in the scan-to-submap matches while
     # the run's mean detections per scan so far is below this number (0 = off: the matcher config alone decides).
     # Opt-in: chosen at 19.3 on tuned-on default 0-5, wide 1000-1001, parking 3000-3002 (the split helped every log
-    # below 19.3, hurt every log above); held-out: benchmarks/results/tunnel_drift.md 12
+    # below 19.3, hurt every log above); not better on held-out logs (8 fresh seeds: mean 0.322 m with the
+    # defaults, 0.333 m with it; the 9 older logs 0.082 -> 0.077 m), benchmarks/results/tunnel_drift.md 12
     member_split_below_detections: float = 0.0
 
     def __post_init__(self) -> None:
