@@ -28,12 +28,18 @@ def validate_covariance(cov: np.ndarray, dim: int = 3, name: str = "covariance")
     asym = float(np.abs(arr - arr.T).max())
     if asym > 1e-9 * float(np.abs(arr).max()) + 1e-300:
         raise InputError(f"{name} is not symmetric: {arr.tolist()}")
-    arr = 0.5 * (arr + arr.T)
+    with np.errstate(over="ignore"):
+        arr = 0.5 * (arr + arr.T)
+    if not np.isfinite(arr).all():
+        raise InputError(f"{name} has entries too large to use (their sum overflows): {np.asarray(cov).tolist()}")
     try:
         np.linalg.cholesky(arr)
     except np.linalg.LinAlgError:
-        eig = np.linalg.eigvalsh(arr)
-        raise InputError(f"{name} is not positive definite (eigenvalues {eig.tolist()})") from None
+        try:
+            detail = f"eigenvalues {np.linalg.eigvalsh(arr).tolist()}"
+        except np.linalg.LinAlgError:  # very large entries: LAPACK cannot even report the eigenvalues
+            detail = f"entries {arr.tolist()}"
+        raise InputError(f"{name} is not positive definite ({detail})") from None
     return arr
 
 

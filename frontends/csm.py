@@ -18,7 +18,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.linalg import LinAlgError, _umath_linalg
+from numpy.linalg import LinAlgError
 
 from fgslam import se2
 from fgslam._kdtree import cKDTree
@@ -1354,11 +1354,19 @@ def _geometric_degeneracy(cov: np.ndarray, info: np.ndarray | None, scale: np.nd
     return out, float(ratios[0])
 
 
+try:  # numpy's private gufunc behind np.linalg.eigh; a numpy without it falls back to the public call (same result)
+    from numpy.linalg._umath_linalg import eigh_lo as _EIGH_LO
+except ImportError:
+    _EIGH_LO = None
+
+
 def _eigh(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``np.linalg.eigh(a)`` of one real symmetric matrix through the gufunc it calls (the same LAPACK routine on
     the same lower triangle, so the same bits) without its per-call argument handling (about 3/4 of its time for
     a 3x3; the matcher makes ~7 such calls per match). Like it, a non-finite result raises ``LinAlgError``."""
-    vals, vecs = _umath_linalg.eigh_lo(a, signature="d->dd")
+    if _EIGH_LO is None:
+        return np.linalg.eigh(a)
+    vals, vecs = _EIGH_LO(a, signature="d->dd")
     if not math.isfinite(float(vals.sum())):
         raise LinAlgError("Eigenvalues did not converge")
     return vals, vecs

@@ -72,11 +72,9 @@ def test_same_decision_and_array_as_validate_covariance(dim, kind):
         assert fast > 0  # the Python path is taken (else the test would not test it)
 
 
-# |x| <= 1e150: beyond it validate_covariance's own eigvalsh (its error message for a matrix that is not positive
-# definite) can fail to converge and raise numpy's LinAlgError (e.g. diag(0, 9e307, 0)), a bug of that function
-# outside this comparison
+# any float, up to the float limit (validate_covariance refuses entries whose symmetrised sum overflows)
 @settings(max_examples=300, deadline=None)
-@given(st.lists(st.one_of(st.floats(-1e150, 1e150), st.sampled_from([np.nan, np.inf, -np.inf, 0.0, 1e-300])),
+@given(st.lists(st.one_of(st.floats(allow_nan=False, allow_infinity=False), st.sampled_from([np.nan, np.inf, -np.inf, 0.0, 1e-300])),
                 min_size=9, max_size=9))
 def test_any_3x3_floats(values):
     _check(np.array(values).reshape(3, 3))
@@ -92,3 +90,10 @@ def test_add_between_records_the_symmetrised_covariance():
     assert edge.covariance.tobytes() == validate_covariance(cov).tobytes()
     with pytest.raises(InputError, match="not positive definite"):
         b.add_between(0, 1, [1.0, 0.0, 0.0], np.diag([1.0, -1.0, 1.0]))
+
+
+@pytest.mark.parametrize("cov", [np.diag([0.0, 9e307, 0.0]), np.diag([1e308, 1e308, 1e308]),
+                                 np.array([[1.0, 1e308, 0], [1e308, 1.0, 0], [0, 0, 1.0]])])
+def test_entries_near_the_float_limit_are_one_line_errors(cov):
+    with pytest.raises(InputError, match="covariance"):
+        validate_covariance(cov)
