@@ -42,3 +42,39 @@ def test_scan_to_scan_adds_one_previous_scan_factor_per_scan(intel):
     err = np.array([se2.between(se2.between(ref[j - 1], ref[j]), e.measured_xyt) for j, e in last.items()])
     assert np.median(np.hypot(err[:, 0], err[:, 1])) < 0.05
     assert np.median(np.abs(np.rad2deg(err[:, 2]))) < 1.0
+
+
+def test_defer_degenerate_holds_a_heading_degenerate_scan_out_for_one_update(intel, monkeypatch):
+    """``defer_degenerate``: a scan whose submap match is flagged degenerate in heading is not in the submap the
+    next scan is matched against, and after that scan's update it is in, at its then-current estimate relative to
+    the anchor's (not where it was estimated at its own update)."""
+    import dataclasses
+
+    log, inc, origin = intel
+    stamps = log.scan_times()
+    flagged = 10  # the match of this scan is reported heading-degenerate
+    cfg = LaserSlamConfig(frontend=LaserFrontendConfig(defer_degenerate=True),
+                          loop_closure=dataclasses.replace(LaserSlamConfig().loop_closure, enabled=False))
+    slam = LaserSlam(cfg, origin_xyt=origin)
+    real = slam._matcher.match
+    seen = {}
+
+    def match(scan, table, prior, window=None):
+        k = slam.n_scans - 1
+        seen[k] = list(slam._chain.active.scan_indices)
+        r = real(scan, table, prior, window=window)
+        return dataclasses.replace(r, degenerate=np.array([False, False, True])) if k == flagged else r
+
+    monkeypatch.setattr(slam._matcher, "match", match)
+    for k in range(flagged + 2):
+        slam.add_scan(stamps[k], log.scans[k].points_xy, odometry_delta_xyt=inc[k - 1] if k else None)
+        if k == flagged:
+            at_own_update = se2.between(slam.backend.pose(slam._chain.active.anchor_index), slam.backend.pose(k))
+    assert flagged - 1 in seen[flagged] and flagged not in seen[flagged + 1]
+    sm = slam._chain.active
+    assert sm.scan_indices.count(flagged) == 1
+    b = slam.backend
+    now = se2.between(b.pose(sm.anchor_index), b.pose(flagged))
+    placed = sm.scan_poses[sm.scan_indices.index(flagged)]
+    np.testing.assert_allclose(placed, now, atol=1e-9)
+    assert np.abs(se2.between(at_own_update, now)).max() > 1e-6  # the next update did move it

@@ -90,6 +90,9 @@ class LaserFrontendConfig:
       of the submap match after one poorly placed member). Measured (``benchmarks/results/loop_closure_carmen.md``,
       2026-12-18 g): Örebro 0.710 -> 0.246 m (harsh 0.807 -> 0.349 m) but the held-out ACES 0.082 -> 0.140 m
       (harsh 0.112 -> 0.218 m), so off; CPU about 1.3x.
+    - ``defer_degenerate`` (default off): a scan whose submap match is degenerate in heading (its heading is the
+      odometry's) goes into the submap one update later, at its estimate once the next scan's match has pulled on
+      it, so the next scan is not matched against a member placed by odometry alone (ACES scan 217 -> 218-230).
     The between-factor takes the matcher's self-calibrated covariance unscaled (``MatcherConfig.self_calibrate``;
     a variance factor of 4 measured worse on Intel and ACES than 1, so the knob was removed).
     """
@@ -103,6 +106,7 @@ class LaserFrontendConfig:
     window_theta_deg: float = 5.0
     table_every: int = 3
     scan_to_scan: bool = False
+    defer_degenerate: bool = False
     # laser walls are lines at 3 neighbours already; the radar-made 5-point line test (LookupTableConfig's default)
     # with the overlap-attached closures put Intel at 0.213 m ATE against 0.048 m with 3 (bench_carmen, 2026-12-18)
     table: LookupTableConfig = field(default_factory=lambda: LookupTableConfig(resolution=0.05, sigma=0.07,
@@ -302,6 +306,7 @@ class LaserSlam:
         self._est: list[np.ndarray] = []  # the estimates the next prediction starts from
         self._raw_points: list[np.ndarray] = []  # robot-frame points of every scan, for map()
         self._prev_scan: Scan | None = None  # scan_to_scan: the previous scan
+        self._pending: tuple[int, Scan] | None = None  # defer_degenerate: the scan held out of the submap
         self._n_submaps = 0
         self._n_repaired = 0
         self._result: LaserSlamResult | None = None
@@ -383,9 +388,19 @@ class LaserSlam:
         self.timings["backend_update"] += t2 - t1
         est_k = b.pose(k)
         self._est.append(est_k)
+        if self._pending is not None:
+            j, held = self._pending
+            self._chain.insert_late(j, held, b.pose(j), b.pose(anchor))
+            self._pending = None
+        defer = fe.defer_degenerate and matched and bool(r.degenerate[2])
         # inserted at its pose relative to the anchor's current estimate (the submap frame is the anchor's)
-        self._chain.add(k, scan, est_k, anchor_world=b.pose(anchor), previous_world=self._est[-2])
+        self._chain.add(k, None if defer else scan, est_k, anchor_world=b.pose(anchor), previous_world=self._est[-2])
         new_submap = self._chain.ready
+        if defer:
+            if new_submap:  # the submap closes at k: no later update to wait for
+                self._chain.insert_late(k, scan, est_k, b.pose(anchor))
+            else:
+                self._pending = (k, scan)
         if new_submap:
             # the finished submap goes to the loop search at its anchor's current estimate
             done = self._chain.finish(b.pose)

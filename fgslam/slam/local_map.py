@@ -161,6 +161,14 @@ class SubmapChain:
         self.building = (self.building + [(k, scan)])[-max(self.cfg.overlap_scans, 1):]
         self._new += 1
 
+    def insert_late(self, k: int, scan: Scan, pose_world: np.ndarray, anchor_world: np.ndarray) -> None:
+        """``BUILDING``: the points of keyframe ``k``, added earlier without them (``add(k, None, ...)``), at
+        ``pose_world`` relative to the anchor's current estimate ``anchor_world`` (the laser's deferred insertion)."""
+        rel = se2.between(np.asarray(anchor_world, dtype=float), np.asarray(pose_world, dtype=float))
+        self._active.insert(scan, se2.compose(self._active.anchor_pose, rel), index=k)
+        self._table_age += 1
+        self.building = [(j, scan if j == k else sc) for j, sc in self.building]
+
     @property
     def ready(self) -> bool:
         """The building submap is full."""
