@@ -162,21 +162,22 @@ def with_overrides(slam, pairs: list[str]):
 
 
 def run_log(name: str, out_dir: Path, noise: str = "default", baseline: bool = True, max_scans: int = 0,
-            overrides: tuple[str, ...] = ()) -> dict:
-    """One log under one noise family (the first ``max_scans`` scans; 0: all; ``overrides``: ``FIELD=VALUE`` of
-    the SLAM config, see :func:`with_overrides`); the row is also written to ``out_dir/<log>[_harsh].json``."""
+            overrides: tuple[str, ...] = (), seed: int = 0) -> dict:
+    """One log under one noise family drawn with ``seed`` (the first ``max_scans`` scans; 0: all; ``overrides``:
+    ``FIELD=VALUE`` of the SLAM config, see :func:`with_overrides`); the row is also written to
+    ``out_dir/<log>[_harsh][_seed<seed>].json`` (no seed suffix for seed 0)."""
     log = read_carmen_log(LOGS / f"{name}-corrected.log.gz")
     scans_in_log = len(log)
     if max_scans and max_scans < len(log):
         log = dataclasses.replace(log, scans=log.scans[:max_scans])
     cfg = LaserRunConfig()
     slam = with_overrides(cfg.slam, list(overrides))
-    cfg = dataclasses.replace(cfg, slam=dataclasses.replace(slam, odometry=NOISE[noise]()))
+    cfg = dataclasses.replace(cfg, slam=dataclasses.replace(slam, odometry=NOISE[noise](seed=seed)))
     rels = intel_relations(log.stamps) if name == "intel" else []
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout
     row: dict = {"log": name, "noise": noise, "date": time.strftime("%Y-%m-%d"), "commit": commit.strip(), "scans": len(log),
                  "scans_in_log": scans_in_log, "path_m": float(log.trajectory().path_length()),
-                 "loop_closure_overrides": list(overrides)}
+                 "loop_closure_overrides": list(overrides), "seed": seed}
     no_lc = dataclasses.replace(cfg, slam=dataclasses.replace(cfg.slam, loop_closure=dataclasses.replace(
         cfg.slam.loop_closure, enabled=False)))
     runs = (("no_loop_closure", no_lc), ("full", cfg)) if baseline else (("full", cfg),)
@@ -204,7 +205,7 @@ def run_log(name: str, out_dir: Path, noise: str = "default", baseline: bool = T
             save_map_png(OUT / f"map_{MAPS[name]}.png", spec, img, r.poses_xyt)
             save_map_png(OUT / f"map_{MAPS[name]}_plain.png", spec, img)
     row["reference_relations"] = relation_errors(log.poses_xyt, rels)
-    (out_dir / f"{name}{SUFFIX[noise]}.json").write_text(json.dumps(row, indent=1, default=float) + "\n")
+    (out_dir / f"{name}{SUFFIX[noise]}{f'_seed{seed}' if seed else ''}.json").write_text(json.dumps(row, indent=1, default=float) + "\n")
     return row
 
 
@@ -279,6 +280,7 @@ def main() -> None:
     ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
                     help="config overrides: LoopClosureConfig fields (wide_sigma_m=1) or dotted LaserSlamConfig paths "
                          "(frontend.degenerate_insert=skip_theta); use with --out-dir: the rows say which")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the synthetic odometry noise (0: the tables')")
     args = ap.parse_args()
     out_dir = args.out_dir
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -293,7 +295,7 @@ def main() -> None:
         return
     for name in args.logs:
         row = run_log(name, out_dir, args.noise, baseline=not args.no_baseline, max_scans=args.max_scans,
-                      overrides=tuple(args.set))
+                      overrides=tuple(args.set), seed=args.seed)
         cp = row["full"]["closure_precision"]
         print(name, args.noise, json.dumps({k: round(row[k]["ate_m"], 4) for k in ("odometry", "no_loop_closure", "full")
                                             if k in row}), "accepted", row["full"]["loop"]["accepted"],
