@@ -198,12 +198,14 @@ def run_log(name: str, out_dir: Path, noise: str = "default", baseline: bool = T
         if label == "full":
             row[label]["closures"] = closure_records(r)
         row["odometry"] = {"ate_m": r.metrics["odometry_ate_rmse_m"], "relations": relation_errors(r.odometry_xyt, rels)}
-        if label == "full" and name in MAPS and noise == "default":  # one map per log: the default family
+        if label == "full" and name in MAPS and noise == "default" and not seed:  # one map per log: default family
+            # the stored maps beside the results only from a run into the stored results; other runs keep theirs
+            maps = OUT if out_dir.resolve() == (OUT / "carmen").resolve() else out_dir
             pts = [s.points_xy for s in log.scans]
             spec, img, _ = occupancy_map(r.poses_xyt, pts, c.map)
-            write_map_server(OUT / f"map_{MAPS[name]}", spec, img)
-            save_map_png(OUT / f"map_{MAPS[name]}.png", spec, img, r.poses_xyt)
-            save_map_png(OUT / f"map_{MAPS[name]}_plain.png", spec, img)
+            write_map_server(maps / f"map_{MAPS[name]}", spec, img)
+            save_map_png(maps / f"map_{MAPS[name]}.png", spec, img, r.poses_xyt)
+            save_map_png(maps / f"map_{MAPS[name]}_plain.png", spec, img)
     row["reference_relations"] = relation_errors(log.poses_xyt, rels)
     (out_dir / f"{name}{SUFFIX[noise]}{f'_seed{seed}' if seed else ''}.json").write_text(json.dumps(row, indent=1, default=float) + "\n")
     return row

@@ -2,8 +2,8 @@ image: map_intel.pgm
 mode: trinary
 resolution: 0.05
 origin:
-- -20.761149425410323
-- -24.353962678320034
+- -20.841107316676187
+- -24.19436471488769
 - 0.0
 negate: 0
 occupied_thresh: 0.65

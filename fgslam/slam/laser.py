@@ -94,8 +94,8 @@ class LaserFrontendConfig:
       odometry's) goes into the submap one update later, at its estimate once the next scan's match has pulled on
       it, so the next scan is not matched against a member placed by odometry alone (ACES scan 217 -> 218-230).
       Measured (``loop_closure_carmen.md`` 2026-12-18 h, against main's defaults in the same session): tuned-on
-      Intel 0.115 -> 0.047 m (harsh 0.061 -> 0.059), Örebro 0.710 -> 0.445 m, but Örebro seed 2 0.524 -> 0.554 m
-      and the held-out ACES 0.087 -> 0.090 m (harsh 0.126 -> 0.106 m), so off.
+      Intel 0.115 -> 0.047 m (harsh 0.061 -> 0.059), Örebro 0.710 -> 0.445 m, but Örebro/harsh 1.48 -> 2.09 m,
+      Örebro seed 2 0.524 -> 0.554 m and the held-out ACES 0.087 -> 0.090 m (harsh 0.126 -> 0.106 m), so off.
     The between-factor takes the matcher's self-calibrated covariance unscaled (``MatcherConfig.self_calibrate``;
     a variance factor of 4 measured worse on Intel and ACES than 1, so the knob was removed).
     """
