@@ -16,7 +16,8 @@ Public API
     insertions; a new submap starts at the keyframe that closed the old one, seeded with the last
     ``overlap_scans`` keyframes (overlapping submaps).
 
-  ``add(k, scan, pose_world)`` inserts a keyframe; ``ready`` says the building submap is full;
+  ``add(k, scan, pose_world)`` inserts a keyframe (``insert_late`` adds the points of one added without them);
+  ``ready`` says the building submap is full;
   ``finish(pose_of) -> Submap`` closes it; ``reference`` is the submap to match against (or None), ``prepare()``
   rasterises its table ahead of the next match;
   ``older_within(pose, distance, count)`` gives long-baseline partners. Finished submaps are kept only while
