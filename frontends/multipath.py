@@ -136,7 +136,9 @@ class MultipathConfig:
     other test flagged; never below the datasheet). ``detection_model``: the hit ratio's denominator is the
     expected number of detections (:func:`estimate_detection_model`) instead of the in-view scan count;
     ``detection_truncation`` (opt-in): from each cell's mean RCS corrected for the looks the detection limit hid
-    (:func:`untruncated_mean`). The three opt-in settings and why they are off: ``benchmarks/results/multipath_kept.md``.
+    (:func:`untruncated_mean`); with ``truncation_in_front`` (opt-in) that correction only takes the SPARSE flag off
+    detections in front of every fitted wall's whole line (a wall-mirror image beyond the stretch where the far
+    wall was fitted keeps it). The opt-in settings and why they are off: ``benchmarks/results/multipath_kept.md``.
     """
 
     mode: RevisionMode = RevisionMode.STMR
@@ -184,6 +186,7 @@ class MultipathConfig:
     noise_min_theta_deg: float = 10.0
     detection_model: bool = True
     detection_truncation: bool = False
+    truncation_in_front: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.mode, RevisionMode):
@@ -978,9 +981,11 @@ def _drop_occluding(walls: list[Wall], centre_xy: np.ndarray, margin: float) -> 
 
 
 def behind_walls(points_xy: np.ndarray, sensor_xy: np.ndarray, walls: tuple[Wall, ...], margin: float,
-                 sigma_r: float | None = None, sigma_a: np.ndarray | None = None, sigmas: float = 0.0) -> np.ndarray:
+                 sigma_r: float | None = None, sigma_a: np.ndarray | None = None, sigmas: float = 0.0,
+                 whole_line: bool = False) -> np.ndarray:
     """Mask of detections ``points_xy (M,2)`` lying more than ``margin`` m beyond a wall as seen from their
-    sensor positions ``sensor_xy (M,2)``, where the line of sight crosses the wall inside its extent.
+    sensor positions ``sensor_xy (M,2)``, where the line of sight crosses the wall inside its extent (anywhere
+    on the wall's line with ``whole_line``: a tunnel wall runs on past the stretch where it was fitted).
 
     With ``sigmas > 0``, the range σ ``sigma_r`` (m) and each detection's azimuth σ ``sigma_a (M,)`` (rad), the margin
     of a detection is at least ``sigmas`` times its position σ along the wall's normal (the range σ along the ray,
@@ -1003,7 +1008,7 @@ def behind_walls(points_xy: np.ndarray, sensor_xy: np.ndarray, walls: tuple[Wall
         t = ds / np.where(ds - dp == 0, 1.0, ds - dp)  # where the line of sight meets the wall
         cross_xy = sen + t[:, None] * (pts - sen)
         s = cross_xy @ w.direction_xy
-        out |= crossing & (s >= w.s_min - margin) & (s <= w.s_max + margin)
+        out |= crossing if whole_line else crossing & (s >= w.s_min - margin) & (s <= w.s_max + margin)
     return out
 
 
@@ -1129,7 +1134,7 @@ def classify_detections(
     # the sensor as the log shows it, from the detections that no signature/physical test flags (persistent in the
     # world frame, not behind a stronger return on their ray): the detection model of the hit ratio, then the
     # azimuth noise
-    noise, det_model = None, None
+    noise, det_model, trunc_ratio = None, None, None
     sh = shadowed(sensor) if cfg.use_shadow else np.zeros(m, dtype=bool)
     if cfg.use_hit_ratio and cfg.detection_model:
         try:
@@ -1140,11 +1145,15 @@ def classify_detections(
     plain = np.full(m, np.nan)
     ratio = plain
     if cfg.use_hit_ratio:
+        in_front = cfg.detection_truncation and cfg.truncation_in_front
         plain, expected = hit_ratios(sig, scan, sen, sensor, cfg.ratio_neighbourhood, detection=det_model,
                                      rcs_db=q if det_model is not None else None, range_=r,
-                                     truncation=cfg.detection_truncation)
+                                     truncation=cfg.detection_truncation and not in_front)
         ratio = expected if expected is not None else plain
         ev[np.nan_to_num(ratio, nan=0.0) < cfg.min_hit_ratio] |= Evidence.SPARSE
+        if in_front and det_model is not None and np.any(ev & Evidence.SPARSE):
+            _, trunc_ratio = hit_ratios(sig, scan, sen, sensor, cfg.ratio_neighbourhood, detection=det_model,
+                                        rcs_db=q, range_=r, truncation=True)
     # the strict persistence test (every in-view scan counts) decides what supports a wall and the noise estimate:
     # a wall-mirror image is as regular as its source, so only the plain ratio keeps it out of "confirmed"
     strict = np.nan_to_num(plain, nan=0.0) >= cfg.min_hit_ratio if cfg.use_hit_ratio else np.ones(m, dtype=bool)
@@ -1170,13 +1179,21 @@ def classify_detections(
         wall_pts = np.stack(rail.locate(pts)[2:], axis=-1)
         wall_sen = np.stack(rail.locate(sen[:, :2])[2:], axis=-1)
         track_direction = 0.0
+    sig_r = noise.range_sigma if noise is not None and np.isfinite(noise.range_sigma) else sensor.range_sigma
     if cfg.use_walls and cfg.max_walls > 0:
         confirmed = (ev == 0) & strict
         walls = fit_walls(wall_pts[confirmed], track_direction, cfg, np.random.default_rng(cfg.seed),
                           wall_sen[scan[confirmed]])
-        sig_r = noise.range_sigma if noise is not None and np.isfinite(noise.range_sigma) else sensor.range_sigma
         ev[behind_walls(wall_pts, wall_sen[scan], walls, cfg.wall_margin, sig_r, sensor.azimuth_sigma(a),
                         cfg.wall_margin_sigmas)] |= Evidence.BEHIND_WALL
+    if trunc_ratio is not None:
+        # a weak scatterer's reported looks are the ones that fluctuated above the limit; a mirror image of a car
+        # beyond the fitted stretch of the far wall is rare for another reason, and lies beyond the wall's line
+        beyond = behind_walls(wall_pts, wall_sen[scan], walls, cfg.wall_margin, sig_r, sensor.azimuth_sigma(a),
+                              cfg.wall_margin_sigmas, whole_line=True)
+        back = ((ev & Evidence.SPARSE) != 0) & (np.nan_to_num(trunc_ratio, nan=0.0) >= cfg.min_hit_ratio) & ~beyond
+        ev[back] &= ~int(Evidence.SPARSE)
+        ratio = np.where(back, trunc_ratio, ratio)
     lap("walls_s")
     classes = np.full(m, DetectionClass.TRUE, dtype=object)
     weight = np.ones(m)

@@ -49,6 +49,16 @@ def test_behind_wall_margin_grows_with_the_detections_position_noise():
     assert 3 * sig_n == pytest.approx(1.222, abs=1e-3)
 
 
+def test_behind_the_whole_line_of_a_wall():
+    # the wall y = 9 was fitted over x in [-5, 5] only; a point beyond it at x = 20 crosses the line past that
+    # stretch: behind the fitted wall only with whole_line
+    wall = (Wall(np.array([0.0, 1.0]), 9.0, -5.0, 5.0, 100),)
+    pts = np.array([[20.0, 12.0], [0.0, 12.0], [20.0, 8.0]])
+    sen = np.array([[18.0, 0.0], [0.0, 0.0], [18.0, 0.0]])
+    assert behind_walls(pts, sen, wall, 0.5).tolist() == [False, True, False]
+    assert behind_walls(pts, sen, wall, 0.5, whole_line=True).tolist() == [True, True, False]
+
+
 def test_untruncated_mean_recovers_a_censored_normal():
     rng = np.random.default_rng(3)
     mus, lims = np.array([-13.5, 0.0, -5.0, 4.0]), np.array([-7.4, -7.0, -5.0, -30.0])

@@ -192,8 +192,11 @@ def matching_weights(cls: Classification, floor: float = 0.0, physical: bool = F
 
 
 def run_revised(log: RadarLog, frontend: Frontend, config: MultipathRunConfig | None = None,
-                progress: bool = False) -> RevisedResult:
-    """Run ``frontend`` with the offline revision loop (see the module docstring): each pass replays ``log``."""
+                progress: bool = False, first_pass: TunnelRunResult | None = None) -> RevisedResult:
+    """Run ``frontend`` with the offline revision loop (see the module docstring): each pass replays ``log``.
+
+    ``first_pass``: the pass-1 replay (plain CSM) of this ``log`` with this ``config.pipeline``, when already run
+    (it depends on nothing else: comparisons of classifier settings on one log share it); not checked."""
     cfg = config or MultipathRunConfig()
     sensor = RadarSensorModel.from_meta(log.sensor, source=log.source or "meta.yaml")
     use_doppler = cfg.use_doppler or frontend is Frontend.STMR_CSM_DOPPLER
@@ -212,7 +215,7 @@ def run_revised(log: RadarLog, frontend: Frontend, config: MultipathRunConfig | 
         return replay_log(log, replace(pipe, frontend=kind), weights=weights, classes=classes, doppler=cfg.doppler,
                           progress=progress)
 
-    res = run_pass(FrontendKind.CSM, None, None)
+    res = first_pass if first_pass is not None else run_pass(FrontendKind.CSM, None, None)
     history = [{"pass": 1, "matches": res.n_matches, "points_used": float(log.n_detections), "changed": None,
                 "seconds": res.total_s}]
     if frontend is Frontend.CSM:
