@@ -115,7 +115,7 @@ class MultipathConfig:
     ``min_hit_ratio`` is the visibility-normalised hit-ratio threshold (``use_hit_ratio``), counted over a
     ``(2·ratio_neighbourhood+1)²`` block of cells. ``shadow_*``: a detection is shadowed when a detection of the same
     scan lies within ``min(shadow_sigmas·σ_a, shadow_window_deg)`` in azimuth, at least ``shadow_margin`` m closer
-    and not weaker by more than ``shadow_rcs_db`` dB (negative: at least that much stronger), and (opt-in) at most
+    and not weaker by more than ``shadow_rcs_db`` dB (negative: at least that much stronger), and at most
     ``shadow_max_excess`` m closer (an eq.-4 image lies ``0.5·(n−1)·R3``, a few metres, behind its parent; a return
     9 m behind a cable tray is not its image). ``echo_*`` (``use_echo``): the faint-echo test, a second gate
     of the same kind for the multipath images the shadow gate misses: within ``min(shadow_sigmas·√2·σ_a,
@@ -126,9 +126,9 @@ class MultipathConfig:
     ego-velocity). Walls: up to ``max_walls`` RANSAC lines with ``wall_min_inliers`` inliers within
     ``wall_inlier_distance`` m, at least ``wall_min_length`` m long without gaps over ``wall_max_gap`` m, with at
     most ``wall_max_behind`` × its inliers of confirmed detections behind it, and within ``wall_max_angle_deg`` of the track
-    direction; a detection more than ``wall_margin`` m beyond a wall is rejected (opt-in ``wall_margin_sigmas`` > 0:
-    more than ``max(wall_margin, wall_margin_sigmas·σ_n)``, σ_n its own position σ along the wall's normal, so a
-    lamp on the wall seen at a wide azimuth is not taken for a mirror image). STMR: a flagged detection is
+    direction; a detection more than ``max(wall_margin, wall_margin_sigmas·σ_n)`` m beyond a wall is rejected, σ_n
+    its own position σ along the wall's normal, so a lamp on the wall seen at a wide azimuth is not taken for a
+    mirror image (``wall_margin_sigmas`` 0: the fixed margin alone). STMR: a flagged detection is
     reliable when a confirmed cell lies within ``stmr_range_tolerance`` m in range and its Gaussian weight in
     azimuth is at least ``exp(-½ stmr_sigmas²)``. ``max_passes``: classify/match iterations in the pipeline.
     ``estimate_noise``: the azimuth table is scaled by the factor estimated from the log
@@ -157,9 +157,11 @@ class MultipathConfig:
     # but raised stmr-csm's Error_X on all 6 logs measured (held-out harsh 4931 0.046 -> 0.085 m, better than csm
     # -> worse; multipath_heading.md 2026-12-18), so it is opt-in
     shadow_rcs_db: float = 0.0
-    # opt-in (3 m with wall_margin_sigmas 3: fresh held-out harsh kept 0.948 -> 0.957, precision +0.012, recall
-    # -0.002) but stmr-csm's Error_X rose on 4 of 6 logs run (multipath_kept.md), so off like shadow_rcs_db -4
-    shadow_max_excess: float = float("inf")
+    # 3 m with wall_margin_sigmas 3 (chosen on tuned-on layouts; the sensor estimates' references keep the unlimited
+    # mask): about +0.01 true kept on every held-out family (fresh harsh 4670-4672: 0.955, worst 0.951), precision
+    # +0.01, recall -0.003; through stmr-csm, paired over 3 pipeline seeds per held-out log, Error_X +0.005 m
+    # [-0.029, +0.038] and RMSE_θ +0.02 % (inside 0; multipath_kept.md section 5), so on by default (inf: no limit)
+    shadow_max_excess: float = 3.0
     use_echo: bool = True
     echo_window_deg: float = 3.0
     echo_margin: float = 0.3
@@ -176,7 +178,7 @@ class MultipathConfig:
     wall_max_gap: float = 8.0  # lamps up to 5 m apart, some hidden by cars (tuned on the wide family)
     wall_max_behind: float = 0.25
     wall_margin: float = 0.5
-    wall_margin_sigmas: float = 0.0
+    wall_margin_sigmas: float = 3.0  # with shadow_max_excess 3 (above); 0 = the fixed margin alone (former)
     wall_ransac_iterations: int = 200
     stmr_sigmas: float = 2.0
     stmr_range_tolerance: float = 0.3
@@ -1127,18 +1129,21 @@ def classify_detections(
         ev[np.isfinite(di) & (di < 0.5)] |= Evidence.DOPPLER
     lap("signature_s")
 
-    def shadowed(model: RadarSensorModel) -> np.ndarray:
+    def shadowed(model: RadarSensorModel, max_excess: float = cfg.shadow_max_excess) -> np.ndarray:
         return shadowed_by_stronger(scan, r, a, q, model.azimuth_sigma(a), cfg.shadow_sigmas, cfg.shadow_window_deg,
-                                    cfg.shadow_margin, cfg.shadow_rcs_db, max_excess=cfg.shadow_max_excess)
+                                    cfg.shadow_margin, cfg.shadow_rcs_db, max_excess=max_excess)
 
     # the sensor as the log shows it, from the detections that no signature/physical test flags (persistent in the
-    # world frame, not behind a stronger return on their ray): the detection model of the hit ratio, then the
-    # azimuth noise
+    # world frame, not behind a stronger return on their ray at any range excess: an estimate wants only returns
+    # that are surely real, so the shadow gate's range-excess limit is not applied to it): the detection model of
+    # the hit ratio, then the azimuth noise
     noise, det_model, trunc_ratio = None, None, None
     sh = shadowed(sensor) if cfg.use_shadow else np.zeros(m, dtype=bool)
+    limited = cfg.use_shadow and np.isfinite(cfg.shadow_max_excess)
+    sh_ref = shadowed(sensor, np.inf) if limited else sh
     if cfg.use_hit_ratio and cfg.detection_model:
         try:
-            det_model = estimate_detection_model(scan, r, q, len(poses), (ev == 0) & ~sh, sig.cell)
+            det_model = estimate_detection_model(scan, r, q, len(poses), (ev == 0) & ~sh_ref, sig.cell)
         except InputError:
             det_model = None  # too few persistent scatterers: the plain in-view count
     lap("detection_model_s")
@@ -1159,7 +1164,7 @@ def classify_detections(
     strict = np.nan_to_num(plain, nan=0.0) >= cfg.min_hit_ratio if cfg.use_hit_ratio else np.ones(m, dtype=bool)
     lap("hit_ratio_s")
     if cfg.estimate_noise:
-        ref = (ev == 0) & strict & ~sh & (sig.theta_range >= np.radians(cfg.noise_min_theta_deg))
+        ref = (ev == 0) & strict & ~sh_ref & (sig.theta_range >= np.radians(cfg.noise_min_theta_deg))
         try:
             noise = estimate_sensor_noise(scan, r, a, sen, sensor, ref)
         except InputError:

@@ -109,9 +109,10 @@ def harsh_scene():
 
 
 def test_range_excess_and_wall_noise_keep_more_true_detections_on_a_held_out_scene(harsh_scene):
-    """With ``shadow_max_excess`` 3 m and ``wall_margin_sigmas`` 3 (chosen on tuned-on layouts with a harsh sensor;
-    50 m, +0.006 true kept, +0.009 precision, -0.001 recall) the share of true detections kept must rise by at
-    least 0.002 on the same detections, precision must not drop by more than 0.005 and recall by more than 0.01."""
+    """The defaults ``shadow_max_excess`` 3 m and ``wall_margin_sigmas`` 3 (chosen on tuned-on layouts with a harsh
+    sensor; 50 m, +0.006 true kept, +0.009 precision, -0.001 recall) against the former no limit / fixed margin:
+    the share of true detections kept must rise by at least 0.002 on the same detections, precision must not drop
+    by more than 0.005 and recall by more than 0.01."""
     log, lab = harsh_scene.log, harsh_scene.labels
     model = RadarSensorModel.from_meta(log.sensor)
 
@@ -124,11 +125,14 @@ def test_range_excess_and_wall_noise_keep_more_true_detections_on_a_held_out_sce
         return (np.sum(flag & ~real) / max(flag.sum(), 1), np.sum(flag & ghosts) / max(ghosts.sum(), 1),
                 float(np.mean(~flag[real])))
 
-    p0, r0, k0 = rates(MultipathConfig())
-    p1, r1, k1 = rates(MultipathConfig(shadow_max_excess=3.0, wall_margin_sigmas=3.0))
+    p0, r0, k0 = rates(MultipathConfig(shadow_max_excess=float("inf"), wall_margin_sigmas=0.0))
+    p1, r1, k1 = rates(MultipathConfig())
     assert k1 >= k0 + 0.002, (k0, k1)
     assert p1 >= p0 - 0.005, (p0, p1)
     assert r1 >= r0 - 0.01, (r0, r1)
     # the censored-mean cell RCS keeps the weak road scatterers (more true kept); its recall cost is why it is off
-    _, _, k2 = rates(MultipathConfig(shadow_max_excess=3.0, wall_margin_sigmas=3.0, detection_truncation=True))
+    _, _, k2 = rates(MultipathConfig(detection_truncation=True))
     assert k2 >= k1 + 0.002, (k1, k2)
+    # only in front of the walls' whole lines it keeps them too
+    _, _, k3 = rates(MultipathConfig(detection_truncation=True, truncation_in_front=True))
+    assert k3 >= k1 + 0.002, (k1, k3)
