@@ -2,7 +2,8 @@
 (simulated tunnels only).
 
     PYTHONPATH=$PWD python benchmarks/bench_multipath_paired.py --runs harsh:4640,4641 narrow:2640 \
-        --pipeline-seeds 0 1 2 --rule shadow_max_excess=3 wall_margin_sigmas=3 --json /tmp/kept5/paired.json
+        --pipeline-seeds 0 1 2 --base shadow_max_excess=.inf wall_margin_sigmas=0 \
+        --rule shadow_max_excess=3 wall_margin_sigmas=3 --json /tmp/kept5/paired.json
 
 What is random in a stmr-csm run (``fgslam run --frontend stmr-csm``, ``fgslam.slam.multipath.run_revised``): the
 wall RANSAC of the classifier (``multipath.seed``) and the RANSAC of the per-scan Doppler ego-velocity fits whose
@@ -11,7 +12,8 @@ pass 1 (plain CSM, rail + odometry) is deterministic and the same for every seed
 per log and shared (``run_revised(first_pass=...)``). A *pipeline seed* ``s`` sets both seeds to ``s``.
 
 Per log (family and seed of ``frontends.sim.tunnel``, written to ``--logs`` and read back as ``fgslam run`` reads
-it) and pipeline seed: one run with the base classifier (``MultipathConfig()`` defaults, or ``--base``), one with
+it) and pipeline seed: one run with the base classifier (``MultipathConfig`` with the ``--base`` fields; default:
+the range-excess limit and the noise-scaled wall margin off, as before they were the defaults), one with
 ``--rule`` on top; the paired difference (rule − base) of Error_X (m), RMSE_Y (mm) and RMSE_θ (mrad) of the final
 pass (``fgslam.drivers.tunnel.radar_metrics``). Summary: mean difference per log (over its pipeline seeds), the
 mean over logs with a t 95 % interval over the log means (logs are the independent units) and a two-level
@@ -164,7 +166,8 @@ def main() -> None:
     ap.add_argument("--runs", nargs="+", default=[], help="family:seed,seed,... (e.g. harsh:4640,4641 narrow:2640)")
     ap.add_argument("--length", type=float, default=50.0)
     ap.add_argument("--pipeline-seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--base", nargs="*", default=[], help="MultipathConfig fields of the base setting (default: defaults)")
+    ap.add_argument("--base", nargs="*", default=["shadow_max_excess=.inf", "wall_margin_sigmas=0"],
+                    help="MultipathConfig fields of the base setting (default: the settings before the rule)")
     ap.add_argument("--rule", nargs="*", default=["shadow_max_excess=3", "wall_margin_sigmas=3"],
                     help="MultipathConfig fields the rule adds on top of the base")
     ap.add_argument("--logs", type=Path, default=Path("/tmp/kept5/logs"), help="where the simulated logs are written")
