@@ -115,7 +115,7 @@ class MultipathConfig:
     ``min_hit_ratio`` is the visibility-normalised hit-ratio threshold (``use_hit_ratio``), counted over a
     ``(2·ratio_neighbourhood+1)²`` block of cells. ``shadow_*``: a detection is shadowed when a detection of the same
     scan lies within ``min(shadow_sigmas·σ_a, shadow_window_deg)`` in azimuth, at least ``shadow_margin`` m closer
-    and not weaker by more than ``shadow_rcs_db`` dB (negative: at least that much stronger), and (opt-in) at most
+    and not weaker by more than ``shadow_rcs_db`` dB (negative: at least that much stronger), and at most
     ``shadow_max_excess`` m closer (an eq.-4 image lies ``0.5·(n−1)·R3``, a few metres, behind its parent; a return
     9 m behind a cable tray is not its image). ``echo_*`` (``use_echo``): the faint-echo test, a second gate
     of the same kind for the multipath images the shadow gate misses: within ``min(shadow_sigmas·√2·σ_a,
@@ -126,9 +126,9 @@ class MultipathConfig:
     ego-velocity). Walls: up to ``max_walls`` RANSAC lines with ``wall_min_inliers`` inliers within
     ``wall_inlier_distance`` m, at least ``wall_min_length`` m long without gaps over ``wall_max_gap`` m, with at
     most ``wall_max_behind`` × its inliers of confirmed detections behind it, and within ``wall_max_angle_deg`` of the track
-    direction; a detection more than ``wall_margin`` m beyond a wall is rejected (opt-in ``wall_margin_sigmas`` > 0:
-    more than ``max(wall_margin, wall_margin_sigmas·σ_n)``, σ_n its own position σ along the wall's normal, so a
-    lamp on the wall seen at a wide azimuth is not taken for a mirror image). STMR: a flagged detection is
+    direction; a detection more than ``max(wall_margin, wall_margin_sigmas·σ_n)`` m beyond a wall is rejected, σ_n
+    its own position σ along the wall's normal, so a lamp on the wall seen at a wide azimuth is not taken for a
+    mirror image (``wall_margin_sigmas`` 0: the fixed margin alone). STMR: a flagged detection is
     reliable when a confirmed cell lies within ``stmr_range_tolerance`` m in range and its Gaussian weight in
     azimuth is at least ``exp(-½ stmr_sigmas²)``. ``max_passes``: classify/match iterations in the pipeline.
     ``estimate_noise``: the azimuth table is scaled by the factor estimated from the log
@@ -136,7 +136,9 @@ class MultipathConfig:
     other test flagged; never below the datasheet). ``detection_model``: the hit ratio's denominator is the
     expected number of detections (:func:`estimate_detection_model`) instead of the in-view scan count;
     ``detection_truncation`` (opt-in): from each cell's mean RCS corrected for the looks the detection limit hid
-    (:func:`untruncated_mean`). The three opt-in settings and why they are off: ``benchmarks/results/multipath_kept.md``.
+    (:func:`untruncated_mean`); with ``truncation_in_front`` (opt-in) that correction only takes the SPARSE flag off
+    detections in front of every fitted wall's whole line (a wall-mirror image beyond the stretch where the far
+    wall was fitted keeps it). The opt-in settings and why they are off: ``benchmarks/results/multipath_kept.md``.
     """
 
     mode: RevisionMode = RevisionMode.STMR
@@ -155,9 +157,11 @@ class MultipathConfig:
     # but raised stmr-csm's Error_X on all 6 logs measured (held-out harsh 4931 0.046 -> 0.085 m, better than csm
     # -> worse; multipath_heading.md 2026-12-18), so it is opt-in
     shadow_rcs_db: float = 0.0
-    # opt-in (3 m with wall_margin_sigmas 3: fresh held-out harsh kept 0.948 -> 0.957, precision +0.012, recall
-    # -0.002) but stmr-csm's Error_X rose on 4 of 6 logs run (multipath_kept.md), so off like shadow_rcs_db -4
-    shadow_max_excess: float = float("inf")
+    # 3 m with wall_margin_sigmas 3 (chosen on tuned-on layouts; the sensor estimates' references keep the unlimited
+    # mask): about +0.01 true kept on every held-out family (fresh harsh 4670-4672: 0.955, worst 0.951), precision
+    # +0.01, recall -0.003; through stmr-csm, paired over 3 pipeline seeds per held-out log, Error_X +0.005 m
+    # [-0.029, +0.038] and RMSE_θ +0.02 % (inside 0; multipath_kept.md section 5), so on by default (inf: no limit)
+    shadow_max_excess: float = 3.0
     use_echo: bool = True
     echo_window_deg: float = 3.0
     echo_margin: float = 0.3
@@ -174,7 +178,7 @@ class MultipathConfig:
     wall_max_gap: float = 8.0  # lamps up to 5 m apart, some hidden by cars (tuned on the wide family)
     wall_max_behind: float = 0.25
     wall_margin: float = 0.5
-    wall_margin_sigmas: float = 0.0
+    wall_margin_sigmas: float = 3.0  # with shadow_max_excess 3 (above); 0 = the fixed margin alone (former)
     wall_ransac_iterations: int = 200
     stmr_sigmas: float = 2.0
     stmr_range_tolerance: float = 0.3
@@ -184,6 +188,7 @@ class MultipathConfig:
     noise_min_theta_deg: float = 10.0
     detection_model: bool = True
     detection_truncation: bool = False
+    truncation_in_front: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.mode, RevisionMode):
@@ -978,9 +983,11 @@ def _drop_occluding(walls: list[Wall], centre_xy: np.ndarray, margin: float) -> 
 
 
 def behind_walls(points_xy: np.ndarray, sensor_xy: np.ndarray, walls: tuple[Wall, ...], margin: float,
-                 sigma_r: float | None = None, sigma_a: np.ndarray | None = None, sigmas: float = 0.0) -> np.ndarray:
+                 sigma_r: float | None = None, sigma_a: np.ndarray | None = None, sigmas: float = 0.0,
+                 whole_line: bool = False) -> np.ndarray:
     """Mask of detections ``points_xy (M,2)`` lying more than ``margin`` m beyond a wall as seen from their
-    sensor positions ``sensor_xy (M,2)``, where the line of sight crosses the wall inside its extent.
+    sensor positions ``sensor_xy (M,2)``, where the line of sight crosses the wall inside its extent (anywhere
+    on the wall's line with ``whole_line``: a tunnel wall runs on past the stretch where it was fitted).
 
     With ``sigmas > 0``, the range σ ``sigma_r`` (m) and each detection's azimuth σ ``sigma_a (M,)`` (rad), the margin
     of a detection is at least ``sigmas`` times its position σ along the wall's normal (the range σ along the ray,
@@ -1003,7 +1010,7 @@ def behind_walls(points_xy: np.ndarray, sensor_xy: np.ndarray, walls: tuple[Wall
         t = ds / np.where(ds - dp == 0, 1.0, ds - dp)  # where the line of sight meets the wall
         cross_xy = sen + t[:, None] * (pts - sen)
         s = cross_xy @ w.direction_xy
-        out |= crossing & (s >= w.s_min - margin) & (s <= w.s_max + margin)
+        out |= crossing if whole_line else crossing & (s >= w.s_min - margin) & (s <= w.s_max + margin)
     return out
 
 
@@ -1122,35 +1129,42 @@ def classify_detections(
         ev[np.isfinite(di) & (di < 0.5)] |= Evidence.DOPPLER
     lap("signature_s")
 
-    def shadowed(model: RadarSensorModel) -> np.ndarray:
+    def shadowed(model: RadarSensorModel, max_excess: float = cfg.shadow_max_excess) -> np.ndarray:
         return shadowed_by_stronger(scan, r, a, q, model.azimuth_sigma(a), cfg.shadow_sigmas, cfg.shadow_window_deg,
-                                    cfg.shadow_margin, cfg.shadow_rcs_db, max_excess=cfg.shadow_max_excess)
+                                    cfg.shadow_margin, cfg.shadow_rcs_db, max_excess=max_excess)
 
     # the sensor as the log shows it, from the detections that no signature/physical test flags (persistent in the
-    # world frame, not behind a stronger return on their ray): the detection model of the hit ratio, then the
-    # azimuth noise
-    noise, det_model = None, None
+    # world frame, not behind a stronger return on their ray at any range excess: an estimate wants only returns
+    # that are surely real, so the shadow gate's range-excess limit is not applied to it): the detection model of
+    # the hit ratio, then the azimuth noise
+    noise, det_model, trunc_ratio = None, None, None
     sh = shadowed(sensor) if cfg.use_shadow else np.zeros(m, dtype=bool)
+    limited = cfg.use_shadow and np.isfinite(cfg.shadow_max_excess)
+    sh_ref = shadowed(sensor, np.inf) if limited else sh
     if cfg.use_hit_ratio and cfg.detection_model:
         try:
-            det_model = estimate_detection_model(scan, r, q, len(poses), (ev == 0) & ~sh, sig.cell)
+            det_model = estimate_detection_model(scan, r, q, len(poses), (ev == 0) & ~sh_ref, sig.cell)
         except InputError:
             det_model = None  # too few persistent scatterers: the plain in-view count
     lap("detection_model_s")
     plain = np.full(m, np.nan)
     ratio = plain
     if cfg.use_hit_ratio:
+        in_front = cfg.detection_truncation and cfg.truncation_in_front
         plain, expected = hit_ratios(sig, scan, sen, sensor, cfg.ratio_neighbourhood, detection=det_model,
                                      rcs_db=q if det_model is not None else None, range_=r,
-                                     truncation=cfg.detection_truncation)
+                                     truncation=cfg.detection_truncation and not in_front)
         ratio = expected if expected is not None else plain
         ev[np.nan_to_num(ratio, nan=0.0) < cfg.min_hit_ratio] |= Evidence.SPARSE
+        if in_front and det_model is not None and np.any(ev & Evidence.SPARSE):
+            _, trunc_ratio = hit_ratios(sig, scan, sen, sensor, cfg.ratio_neighbourhood, detection=det_model,
+                                        rcs_db=q, range_=r, truncation=True)
     # the strict persistence test (every in-view scan counts) decides what supports a wall and the noise estimate:
     # a wall-mirror image is as regular as its source, so only the plain ratio keeps it out of "confirmed"
     strict = np.nan_to_num(plain, nan=0.0) >= cfg.min_hit_ratio if cfg.use_hit_ratio else np.ones(m, dtype=bool)
     lap("hit_ratio_s")
     if cfg.estimate_noise:
-        ref = (ev == 0) & strict & ~sh & (sig.theta_range >= np.radians(cfg.noise_min_theta_deg))
+        ref = (ev == 0) & strict & ~sh_ref & (sig.theta_range >= np.radians(cfg.noise_min_theta_deg))
         try:
             noise = estimate_sensor_noise(scan, r, a, sen, sensor, ref)
         except InputError:
@@ -1170,13 +1184,21 @@ def classify_detections(
         wall_pts = np.stack(rail.locate(pts)[2:], axis=-1)
         wall_sen = np.stack(rail.locate(sen[:, :2])[2:], axis=-1)
         track_direction = 0.0
+    sig_r = noise.range_sigma if noise is not None and np.isfinite(noise.range_sigma) else sensor.range_sigma
     if cfg.use_walls and cfg.max_walls > 0:
         confirmed = (ev == 0) & strict
         walls = fit_walls(wall_pts[confirmed], track_direction, cfg, np.random.default_rng(cfg.seed),
                           wall_sen[scan[confirmed]])
-        sig_r = noise.range_sigma if noise is not None and np.isfinite(noise.range_sigma) else sensor.range_sigma
         ev[behind_walls(wall_pts, wall_sen[scan], walls, cfg.wall_margin, sig_r, sensor.azimuth_sigma(a),
                         cfg.wall_margin_sigmas)] |= Evidence.BEHIND_WALL
+    if trunc_ratio is not None:
+        # a weak scatterer's reported looks are the ones that fluctuated above the limit; a mirror image of a car
+        # beyond the fitted stretch of the far wall is rare for another reason, and lies beyond the wall's line
+        beyond = behind_walls(wall_pts, wall_sen[scan], walls, cfg.wall_margin, sig_r, sensor.azimuth_sigma(a),
+                              cfg.wall_margin_sigmas, whole_line=True)
+        back = ((ev & Evidence.SPARSE) != 0) & (np.nan_to_num(trunc_ratio, nan=0.0) >= cfg.min_hit_ratio) & ~beyond
+        ev[back] &= ~int(Evidence.SPARSE)
+        ratio = np.where(back, trunc_ratio, ratio)
     lap("walls_s")
     classes = np.full(m, DetectionClass.TRUE, dtype=object)
     weight = np.ones(m)
