@@ -27,6 +27,7 @@ __all__ = [
     "MapImages",
     "occupancy_to_trinary",
     "write_map_server",
+    "write_map_server_yaml",
     "read_map_server",
     "write_map_png",
     "MAP_FREE",
@@ -371,20 +372,47 @@ class RayMap:
     def images(self, l_min: float = -4.0, l_max: float = 4.0, block_cells: int = 1 << 16) -> MapImages:
         """The :class:`MapImages` of :meth:`logodds_grid` (same numbers), computed ``block_cells`` cells at a time
         so no float grid of the whole map is ever built."""
+        spec = self.spec
+        occ, hits, grey = (np.empty(spec.shape, dtype=np.uint8) for _ in range(3))
+        for r0, r1, o, h, g in self._image_blocks(l_min, l_max, block_cells):
+            occ[r0:r1], hits[r0:r1], grey[r0:r1] = o, h, g
+        return MapImages(spec, occ, hits, grey)
+
+    def write_images(self, map_pgm: str | Path, hits_pgm: str | Path, l_min: float = -4.0, l_max: float = 4.0,
+                     block_cells: int = 1 << 16) -> np.ndarray:
+        """``map_pgm`` and ``hits_pgm``: the binary PGMs :func:`write_map_server` writes of :meth:`images`'
+        ``occupancy`` and ``hits`` (the same bytes: PIL's ``P5`` header, rows from the top of the map), written block
+        by block from the top row down, so neither whole image exists (2 bytes per cell less at the map's peak).
+        Returns ``grey (height, width) uint8`` (for map.png)."""
+        spec = self.spec
+        grey = np.empty(spec.shape, dtype=np.uint8)
+        header = b"P5\n%d %d\n255\n" % (spec.width, spec.height)
+        with open(map_pgm, "wb") as fo, open(hits_pgm, "wb") as fh:
+            fo.write(header)
+            fh.write(header)
+            for r0, r1, o, h, g in self._image_blocks(l_min, l_max, block_cells, top_down=True):
+                fo.write(np.ascontiguousarray(o[::-1]).tobytes())
+                fh.write(np.ascontiguousarray(h[::-1]).tobytes())
+                grey[r0:r1] = g
+        return grey
+
+    def _image_blocks(self, l_min: float, l_max: float, block_cells: int, top_down: bool = False):
+        """``(r0, r1, occupancy, hits, grey)`` of grid rows ``r0:r1`` (``uint8 (r1 - r0, width)`` each, this module's
+        row order), ``block_cells`` cells at a time, from row 0 up (``top_down``: from the last block down)."""
         self._prepare()
         spec = self.spec
         top = float(self._hit_n.max()) if self.counting else float(self._weight_sum.max(initial=0.0))
-        occ, hits, grey = (np.empty(spec.shape, dtype=np.uint8) for _ in range(3))
         rows = max(1, block_cells // spec.width)
-        for r0 in range(0, spec.height, rows):
+        starts = range(0, spec.height, rows)
+        for r0 in (reversed(starts) if top_down else starts):
             r1 = min(r0 + rows, spec.height)
             lo, wsum, observed = self._logodds_rows(r0, r1, l_min, l_max)
             p = LogOddsGrid.probability_of(lo)
-            occ[r0:r1] = occupancy_to_trinary(p, observed).reshape(r1 - r0, spec.width)
-            grey[r0:r1] = np.round(255.0 * (1.0 - p)).astype(np.uint8).reshape(r1 - r0, spec.width)
+            occ = occupancy_to_trinary(p, observed).reshape(r1 - r0, spec.width)
+            grey = np.round(255.0 * (1.0 - p)).astype(np.uint8).reshape(r1 - r0, spec.width)
             norm = wsum / top if top > 0 else np.zeros_like(wsum)
-            hits[r0:r1] = np.round(254.0 * (1.0 - norm)).astype(np.uint8).reshape(r1 - r0, spec.width)
-        return MapImages(spec, occ, hits, grey)
+            hits = np.round(254.0 * (1.0 - norm)).astype(np.uint8).reshape(r1 - r0, spec.width)
+            yield r0, r1, occ, hits, grey
 
 
 _U16_MAX = int(np.iinfo(np.uint16).max)
@@ -427,9 +455,17 @@ def write_map_server(
     if img.shape != spec.shape:
         raise InputError(f"image shape {img.shape} does not match grid {spec.shape}")
     stem = Path(stem)
+    Image.fromarray(np.flipud(img).astype(np.uint8), mode="L").save(stem.with_suffix(".pgm"))
+    return write_map_server_yaml(stem, spec, occupied_thresh, free_thresh)
+
+
+def write_map_server_yaml(stem: str | Path, spec: GridSpec, occupied_thresh: float = 0.65,
+                          free_thresh: float = 0.196) -> tuple[Path, Path]:
+    """``stem.yaml`` of :func:`write_map_server` alone (``stem.pgm`` written elsewhere, e.g. by
+    :meth:`RayMap.write_images`); returns ``(stem.pgm, stem.yaml)``."""
+    stem = Path(stem)
     pgm = stem.with_suffix(".pgm")
     yml = stem.with_suffix(".yaml")
-    Image.fromarray(np.flipud(img).astype(np.uint8), mode="L").save(pgm)
     meta = {
         "image": pgm.name,
         "mode": "trinary",

@@ -19,12 +19,14 @@ from fgslam.backend import Backend, EdgeKind
 from fgslam.config import save_yaml, to_dict
 from fgslam.drivers.memory import release_free_memory
 from fgslam.errors import ConfigError
-from fgslam.grid import GridSpec, LogOddsGrid, MapImages, write_map_png, write_map_server
+from fgslam.grid import (GridSpec, LogOddsGrid, MapImages, write_map_png, write_map_server,
+                         write_map_server_yaml)
 from fgslam.io.radarlog import RadarLog, RadarLogFile, write_detection_blocks, write_detections_csv
 from fgslam.io.tum import write_tum_trajectory_file
 from fgslam.outputs import prepare_output_dir, write_json
 from fgslam.slam.tunnel import (MapConfig, TunnelRunResult, TunnelSlamConfig, _all_true, detection_map_images,
-                                detection_maps, detection_points_world, replay_log)
+                                detection_maps, detection_points_world, replay_log,
+                                write_detection_map_pgms)
 from fgslam.types import Rail, Trajectory
 
 if TYPE_CHECKING:  # the revision's modules load only when a revision runs (not for --frontend csm)
@@ -37,6 +39,7 @@ __all__ = [
     "build_maps",
     "map_images",
     "write_map_images",
+    "write_maps",
     "write_radar_outputs",
     "detection_table",
     "write_revised_outputs",
@@ -100,6 +103,10 @@ def map_images(log: RadarLog | RadarLogFile, trajectory: Trajectory, weights: np
     left fragmented, and without the trim the pages they touched stay resident under the grids (benchmarks/results/
     memory.md, 2026-12-18 d). The grids are sums of integers (or float sums in ray order), so the chunking does
     not change a pixel."""
+    return detection_map_images(trajectory.poses_xyt, _trimmed_chunks(log, weights), log.mount_xyt, cfg)
+
+
+def _trimmed_chunks(log: RadarLog | RadarLogFile, weights: np.ndarray | None):
     chunks = log.detection_chunks(weights, scans_per_chunk=MAP_CHUNK_SCANS)
 
     def trimmed_chunks():
@@ -108,27 +115,43 @@ def map_images(log: RadarLog | RadarLogFile, trajectory: Trajectory, weights: np
             yield chunk
         release_free_memory()  # the last chunk's, before the next pass (or the images)
 
-    return detection_map_images(trajectory.poses_xyt, trimmed_chunks, log.mount_xyt, cfg)
+    return trimmed_chunks
 
 
 MAP_CHUNK_SCANS = 1024  # 16k detections of the simulated tunnel per chunk (~3 MB of temporaries); 4096 before
+
+
+def write_maps(out: Path, log: RadarLog | RadarLogFile, traj: Trajectory, weights: np.ndarray | None, cfg: MapConfig,
+               label: str) -> None:
+    """The files of :func:`write_map_images` of :func:`map_images`, byte for byte, with map.pgm and hits.pgm
+    written block by block as the grids are read (no whole occupancy / hits image: 5 bytes per cell at the peak
+    instead of 7 with unit weights; benchmarks/results/memory.md, 2026-12-18 e)."""
+    spec, grey = write_detection_map_pgms(traj.poses_xyt, _trimmed_chunks(log, weights), log.mount_xyt, cfg,
+                                          out / "map.pgm", out / "hits.pgm")
+    _write_map_files(out, spec, None, None, grey, traj, log.groundtruth, label)
 
 
 def write_map_images(out: Path, images: MapImages, traj: Trajectory, gt: Trajectory | None, label: str) -> None:
     """map.pgm/yaml (trinary), hits.pgm/yaml (``mode: scale``, 0 = most hits) and map.png (the occupancy
     probability, white free, black occupied; the ground truth in green, when the log has it, under the estimate
     in red)."""
+    _write_map_files(out, images.spec, images.occupancy, images.hits, images.grey, traj, gt, label)
+
+
+def _write_map_files(out: Path, spec: GridSpec, occupancy: np.ndarray | None, hits: np.ndarray | None,
+                     grey: np.ndarray, traj: Trajectory, gt: Trajectory | None, label: str) -> None:
+    """map/hits .pgm + .yaml and map.png; ``occupancy`` / ``hits`` None: their PGMs are written already."""
     import yaml
 
-    spec = images.spec
-    write_map_server(out / "map", spec, images.occupancy)
-    _, hits_yaml = write_map_server(out / "hits", spec, images.hits)
+    for stem, image in (("map", occupancy), ("hits", hits)):
+        write_map_server_yaml(out / stem, spec) if image is None else write_map_server(out / stem, spec, image)
+    hits_yaml = out / "hits.yaml"
     meta = yaml.safe_load(hits_yaml.read_text(encoding="utf-8"))
     meta["mode"] = "scale"  # continuous normalised hit count, 0 = most hits
     hits_yaml.write_text(yaml.safe_dump(meta, sort_keys=False), encoding="utf-8")
     tracks = [] if gt is None else [(gt.poses_xyt[:, :2], (40, 170, 40), "ground truth")]
     tracks.append((traj.poses_xyt[:, :2], (220, 30, 30), label))
-    write_map_png(out / "map.png", spec, images.grey, tuple(tracks))
+    write_map_png(out / "map.png", spec, grey, tuple(tracks))
 
 
 def write_radar_outputs(
@@ -148,9 +171,7 @@ def write_radar_outputs(
     traj = result.trajectory
     write_tum_trajectory_file(out / "trajectory.tum", traj)
     release_free_memory()  # the replay's freed heap (28 MB at 2 km), so the map's grids do not come on top of it
-    images = map_images(log, traj, result.weights, config.map)
-    write_map_images(out, images, traj, log.groundtruth, result.frontend.value)
-    del images
+    write_maps(out, log, traj, result.weights, config.map, result.frontend.value)
     # the input rows, then class and weight, block by block (a RadarLogFile reads them from disk)
     added = {"class": result.classes, "weight": result.weights}
     write_detection_blocks(out / "detections.csv", (*log.names, *added), log.column_blocks(added))

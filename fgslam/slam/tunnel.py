@@ -92,6 +92,7 @@ __all__ = [
     "detection_points_world",
     "detection_maps",
     "detection_map_images",
+    "write_detection_map_pgms",
     "replay_log",
 ]
 
@@ -1254,6 +1255,15 @@ def detection_map_images(robot_poses_xyt: np.ndarray, chunks, mount_xyt: np.ndar
     per cell with unit weights, 28 otherwise) plus one chunk: no whole-run world points, no float grid of the
     whole map."""
     return _ray_map(robot_poses_xyt, chunks, mount_xyt, cfg).images()
+
+
+def write_detection_map_pgms(robot_poses_xyt: np.ndarray, chunks, mount_xyt: np.ndarray, cfg: MapConfig,
+                             map_pgm, hits_pgm):
+    """:func:`detection_map_images` with its ``occupancy`` and ``hits`` written straight to ``map_pgm`` /
+    ``hits_pgm`` block by block (:meth:`fgslam.grid.RayMap.write_images`: the bytes of
+    :func:`fgslam.grid.write_map_server`), 2 bytes per cell less at the peak. Returns ``(spec, grey)``."""
+    rays = _ray_map(robot_poses_xyt, chunks, mount_xyt, cfg)
+    return rays.spec, rays.write_images(map_pgm, hits_pgm)
 
 
 def _ray_map(robot_poses_xyt, chunks, mount_xyt, cfg: MapConfig):
