@@ -1,6 +1,6 @@
 """Peak resident memory of ``fgslam simulate tunnel`` and of a whole ``fgslam run`` per tunnel length (issue 16).
 
-    PYTHONPATH=$PWD python benchmarks/bench_memory.py --lengths 50 500 2000 [--seed 2] [--work /tmp/memory/bench]
+    PYTHONPATH=$PWD python benchmarks/bench_memory.py --lengths 50 500 2000 5000 [--seed 2] [--work /tmp/memory/bench]
         [--config CFG.yaml] [--json OUT.json] [--tree DIR] [--reuse-logs]
 
 For each length: ``fgslam simulate tunnel LOG --seed S --length L`` (simulated, straight, the given seed), then
@@ -8,8 +8,8 @@ For each length: ``fgslam simulate tunnel LOG --seed S --length L`` (simulated, 
 subprocess. Per process: peak resident memory (``ru_maxrss`` of that child from ``os.wait4``), wall time and CPU
 time (user + system), and the RSS sampled every 2 s (``rss_mb_samples``, to see it during the replay); for the
 run also the scans, detections, Error_X / RMSE_Y from its report.json and the
-map's cells (``map.pgm``; the map build holds ``--map-bytes-per-cell`` B per cell, 7 since the uint16 counts, 11
-before: output-sized, O(area)) and the peak minus those bytes, and the memory per scan above the peak of a tiny run (``--base-length``, default 5 m: the interpreter, numpy, GTSAM,
+map's cells (``map.pgm``; the map build holds ``--map-bytes-per-cell`` B per cell, 5 since map.pgm / hits.pgm are
+written block by block, 7 with the uint16 counts before that, 11 before those: output-sized, O(area)) and the peak minus those bytes, and the memory per scan above the peak of a tiny run (``--base-length``, default 5 m: the interpreter, numpy, GTSAM,
 matplotlib and numba's compiled code). Times are on a shared machine: label them "loaded". ``--tree DIR`` measures
 another checkout's ``fgslam run`` (run from that folder, so ``python -m`` imports it): e.g. ``git archive main | tar
 -x -C /tmp/base`` for a before/after table measured in one session.
@@ -63,7 +63,7 @@ def measured(cmd: list[str], log_file: Path, sample_s: float = 2.0, root: Path =
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--lengths", type=float, nargs="+", default=[50.0, 500.0, 2000.0])
+    ap.add_argument("--lengths", type=float, nargs="+", default=[50.0, 500.0, 2000.0, 5000.0])
     ap.add_argument("--seed", type=int, default=2)
     ap.add_argument("--base-length", type=float, default=5.0)
     ap.add_argument("--work", default="/tmp/memory/bench")
@@ -123,9 +123,10 @@ def main() -> None:
 
 
 # bytes per map cell while the map outputs are built (fgslam.grid.RayMap with unit weights): two uint16 count grids
-# (int32 only where a cell passes 65,535 samples) and three uint8 images; 11 before the uint16 counts (two int32
-# grids). Output-sized: proportional to the tunnel's area, not the scans
-MAP_BYTES_PER_CELL = 7
+# (int32 only once a cell could pass 65,535 samples) and the grey image of map.png (map.pgm / hits.pgm are written
+# block by block); 7 while the occupancy and hits images were whole, 11 before the uint16 counts (two int32 grids).
+# Output-sized: proportional to the tunnel's area, not the scans
+MAP_BYTES_PER_CELL = 5
 
 
 def _pgm_cells(path: Path) -> int:

@@ -9,8 +9,9 @@ VmHWM after resetting it (``/proc/self/clear_refs``) at the start of the phase, 
 resident memory reached inside that phase. Linux only. Prints one JSON document.
 
 ``--as-run``: the flow of ``fgslam run`` itself: the log opened with ``open_radar_log``, the replay by
-``fgslam.drivers.tunnel.run_log`` (its object freed by the collection there; no per-scan samples) and the malloc
-trim of ``write_radar_outputs`` before the map build (the phases' starting RSS are then those of the real run).
+``fgslam.drivers.tunnel.run_log`` (its object freed by the collection there; no per-scan samples), the malloc
+trim of ``write_radar_outputs`` before the map build and its ``write_maps`` (map build and the three map files in
+one phase: the PGMs are written while the grids are read), so the phases' starting RSS are those of the real run.
 
 ``--trace SNAPSHOT`` (with ``--as-run``): ``tracemalloc`` from the start of the replay; after it (and its collection
 and trim) the snapshot of what the replay left allocated is dumped to SNAPSHOT (compare two lengths with
@@ -183,13 +184,18 @@ def main() -> None:
     ph.stop()
     if args.as_run:
         release_free_memory()  # as write_radar_outputs, before the map
-    ph.start("maps (build)")
-    images = drv.map_images(log, traj, res.weights, cfg.map)
-    ph.stop(cells=int(images.spec.width * images.spec.height))
-    ph.start("map.pgm + hits.pgm + map.png")
-    drv.write_map_images(out, images, traj, log.groundtruth, res.frontend.value)
-    del images
-    ph.stop()
+    if args.as_run:  # as write_radar_outputs: map.pgm / hits.pgm written while the grids are read
+        ph.start("maps (build + map.pgm + hits.pgm + map.png)")
+        drv.write_maps(out, log, traj, res.weights, cfg.map, res.frontend.value)
+        ph.stop(cells=_pgm_cells(out / "map.pgm"))
+    else:
+        ph.start("maps (build)")
+        images = drv.map_images(log, traj, res.weights, cfg.map)
+        ph.stop(cells=int(images.spec.width * images.spec.height))
+        ph.start("map.pgm + hits.pgm + map.png")
+        drv.write_map_images(out, images, traj, log.groundtruth, res.frontend.value)
+        del images
+        ph.stop()
     ph.start("detections.csv")
     added = {"class": res.classes, "weight": res.weights}
     write_detection_blocks(out / "detections.csv", (*log.names, *added), log.column_blocks(added))
@@ -199,6 +205,12 @@ def main() -> None:
         drv._write_graph(out / "graph.g2o", res.backend)
     ph.stop()
     print(json.dumps({"log": args.log, "baseline_rss_mb": round(base, 1), "phases": ph.rows, **extra}, indent=1))
+
+
+def _pgm_cells(path: Path) -> int:
+    with path.open("rb") as fh:
+        _, w, h = fh.readline(), *fh.readline().split()
+    return int(w) * int(h)
 
 
 def _replay(ph: Phases, log, cfg, every: int):
