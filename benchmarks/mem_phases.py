@@ -17,7 +17,9 @@ one phase: the PGMs are written while the grids are read), so the phases' starti
 and trim) the snapshot of what the replay left allocated is dumped to SNAPSHOT (compare two lengths with
 ``--diff A B``), and the JSON gets glibc's heap statistics (``mallinfo2``: bytes in use, free but held), the Python
 objects by type, and the sizes of the result's held arrays and of the backend (live factors, iSAM2's factor slots,
-frozen poses). Tracing slows the replay ~2x; its RSS is not the untraced run's.
+frozen poses); snapshots are also dumped while the replay runs, at 40 %, 70 % and 100 % of the scans
+(``SNAPSHOT.<scans>``: what the online object accumulates between two of them). Tracing slows the replay ~2x;
+its RSS is not the untraced run's.
 
     python benchmarks/mem_phases.py --diff A.snap B.snap [--top 25]   # what B holds more than A, by line
 """
@@ -156,6 +158,7 @@ def main() -> None:
             import tracemalloc
 
             tracemalloc.start(8)
+            _snapshot_during_replay(log, args.trace, (0.4, 0.7, 1.0))
         ph.start("replay (run_log)")
         res = drv.run_log(log, cfg)
         ph.stop()
@@ -205,6 +208,26 @@ def main() -> None:
         drv._write_graph(out / "graph.g2o", res.backend)
     ph.stop()
     print(json.dumps({"log": args.log, "baseline_rss_mb": round(base, 1), "phases": ph.rows, **extra}, indent=1))
+
+
+def _snapshot_during_replay(log, stem: str, fractions: tuple[float, ...]) -> None:
+    """Dump a tracemalloc snapshot to ``STEM.<scan>`` when the replay takes scan ``int(f * n_scans) - 1`` of each
+    ``f`` in ``fractions`` (the online object alive: what it accumulates between two of them). Wraps the log's
+    ``scan_detections`` generator on the instance; the replay itself is unchanged."""
+    import tracemalloc
+
+    marks = {max(0, int(f * log.n_scans) - 1) for f in fractions}
+    scans = log.scan_detections
+
+    def wrapped():
+        for k, item in enumerate(scans()):
+            if k in marks:
+                tracemalloc.take_snapshot().dump(f"{stem}.{k + 1}")
+                print(json.dumps({"snapshot_at_scan": k + 1, "rss_mb": round(_status("VmRSS"), 1)}),
+                      file=sys.stderr, flush=True)
+            yield item
+
+    object.__setattr__(log, "scan_detections", wrapped)  # a frozen dataclass: on this instance only
 
 
 def _pgm_cells(path: Path) -> int:
