@@ -89,8 +89,9 @@ for d in measured:
 dr = np.array(dr)
 stamps = np.arange(n, dtype=float)  # one pose per second; the metrics pair poses by time
 reference = Trajectory(stamps, truth)
+part1 = {}
 for name, poses in (("dead reckoning", dr), ("fgslam iSAM2", estimate)):
-    m = track_errors(Trajectory(stamps, poses), reference, track_direction=rail.direction)
+    m = part1[name] = track_errors(Trajectory(stamps, poses), reference, track_direction=rail.direction)
     print(f"{name:15s} Error_X {m.error_x:.3f} m  RMSE_Y {m.rmse_y:.4f} m  RMSE_theta {m.rmse_theta:.4f} rad")
 
 cov_last = backend.marginal_covariance(n - 1)
@@ -145,3 +146,18 @@ print(f"position error vs truth (simulated, seed 0): RMSE {np.sqrt(np.mean(err**
       f"halfway read had {len(halfway)} poses")
 spec, hits, _ = slam.map()
 print("map:", hits.shape, "cells of", spec.resolution, "m")
+err_odo = np.hypot(*(log.odometry.poses_xyt[:, :2] - gt[:, :2]).T)
+print(f"the encoder alone: RMSE {np.sqrt(np.mean(err_odo**2)):.3f} m")
+
+# %% [markdown]
+# ## The key figures, under assertion
+# Part 1: the smoother beats the dead reckoning it starts from along and across the track (small configuration,
+# measured: Error_X 0.179 vs 0.602 m, RMSE_Y 0.0083 vs 0.1163 m). Part 2: one pose per scan, the halfway read saw
+# the scans up to then, and the online run beats the biased encoder it is fed (measured: RMSE 0.043 vs 0.141 m).
+# (The full configuration, 600 poses and 50 m, is not run by the tests.)
+
+# %%
+fg, dead = part1["fgslam iSAM2"], part1["dead reckoning"]
+assert fg.error_x < dead.error_x and fg.rmse_y < dead.rmse_y, (fg, dead)
+assert len(run.trajectory) == log.n_scans and len(halfway) == log.n_scans // 2 + 1
+assert np.sqrt(np.mean(err**2)) < np.sqrt(np.mean(err_odo**2))
