@@ -57,7 +57,9 @@ def read_tum_trajectory_file(path: str | Path) -> Trajectory:
         raise InputError("TUM file holds no poses", path=path)
     arr = np.asarray(rows)
     yaw = se2.quat_xyzw_to_yaw(arr[:, 4:8])
-    return Trajectory(arr[:, 0], np.column_stack([arr[:, 1], arr[:, 2], yaw]))
+    # a copy of the stamps: a view would keep the whole (N, 8) array (64 B per pose) alive for 8 B per pose, for as
+    # long as the trajectory lives (a log's odometry and ground truth: 112 B per scan, 19 MB on a 5 km run)
+    return Trajectory(arr[:, 0].copy(), np.column_stack([arr[:, 1], arr[:, 2], yaw]))
 
 
 def write_tum_trajectory_file(path: str | Path, trajectory: Trajectory) -> Path:
