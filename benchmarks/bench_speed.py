@@ -44,7 +44,9 @@ from fgslam.drivers import tunnel as drv
 imports = T() - c0
 ph = {"imports": imports}
 def wrap(mod, name, label):
-    f = getattr(mod, name)
+    f = getattr(mod, name, None)
+    if f is None:  # a function only one of the compared trees has
+        return
     def g(*a, **k):
         t = T()
         try:
@@ -55,7 +57,8 @@ def wrap(mod, name, label):
 wrap(run_radar, "open_radar_log", "read log")
 wrap(run_radar, "run_log", "pipeline")
 wrap(run_radar, "write_radar_outputs", "outputs")
-wrap(drv, "map_images", "grids")
+wrap(drv, "map_images", "grids")  # the map build before the block-by-block writers (older trees)
+wrap(drv, "write_maps", "grids")  # since then: the build and the map.pgm / hits.pgm writing
 wrap(drv, "write_map_server", "map_server files")
 wrap(drv, "write_map_png", "map.png")
 wrap(drv, "write_detection_blocks", "detections.csv")
