@@ -85,6 +85,9 @@ print(f"Table 2 analogue — simulated tunnel, seed {SEED}, {log.n_scans} scans"
 print(f"{'method':13s} {'Error_X [m]':>11s} {'RMSE_Y [m]':>11s} {'RMSE_θ [rad]':>13s} {'ATE [m]':>8s} {'points':>8s}")
 for name, ex, ey, et, at, n in rows:
     print(f"{name:13s} {ex:11.4f} {ey:11.4f} {et:13.4f} {at:8.4f} {n:8d}")
+# the key figures under assertion (the test suite runs this notebook): every front-end beats dead reckoning
+ate_by_method = {name: at for name, _, _, _, at, _ in rows}
+assert all(ate_by_method[f.value.upper()] < ate_by_method["encoder only"] for f in runs), ate_by_method
 print("paper (real tunnel): CSM 0.89 / 0.9270 / 0.0260, 40,825 pts; HTMR-CSM 1.02 / 1.0050 / 0.0211, 24,789 pts; "
       "STMR-CSM 0.82 / 0.7622 / 0.0204, 37,138 pts")
 
@@ -109,6 +112,12 @@ for name, c in (("HTMR", htmr), ("STMR", stmr)):
     kept_false = np.mean(truly_false[~removed]) if (~removed).any() else float("nan")
     print(f"  {name}: removed {removed.mean():.1%}; of those truly false {precision:.1%}; "
           f"false detections removed {recall:.1%}; false share among the kept {kept_false:.1%}")
+# the paper's qualitative claim and issue 14's classification goals (precision >= 0.85, recall >= 0.80), scored
+# against the simulator's labels: STMR keeps more points than HTMR, and what it removes is mostly truly false
+stmr_removed = stmr.weight == 0
+assert np.count_nonzero(~stmr_removed) > np.count_nonzero(htmr.weight > 0)
+assert np.mean(truly_false[stmr_removed]) >= 0.85 and np.mean(stmr_removed[truly_false]) >= 0.80
+assert np.mean(truly_false[~stmr_removed]) < 0.5 * np.mean(truly_false)  # the kept points are cleaner than the log
 for klass in np.unique(labels.klass):
     sel = labels.klass == klass
     print(f"  simulator class {klass:10s} {sel.mean():6.1%} of detections, STMR weight 0 for {np.mean(stmr.weight[sel] == 0):.1%}")

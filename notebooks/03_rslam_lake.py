@@ -99,6 +99,10 @@ for name, m, key, spi in rows:
     g = m["groundtruth"][key]
     gps = m.get("gps", {}).get(key, {}).get("ate_rmse_m", float("nan"))
     print(f"{name:38s} {g['ate_rmse_m']:8.3f} {g['ate_rmse_anchored_m']:13.3f} {g['drift_pct']:10.2f} {gps:11.3f} {spi:8.3f}")
+# the key figures under assertion (the test suite runs this notebook): R-SLAM beats dead reckoning on every measure
+slam_gt, odo_gt = main.metrics["groundtruth"]["slam"], main.metrics["groundtruth"]["odometry"]
+for key in ("ate_rmse_m", "ate_rmse_anchored_m", "drift_pct"):
+    assert slam_gt[key] < odo_gt[key], (key, slam_gt[key], odo_gt[key])
 print(f"path length {main.metrics['groundtruth']['slam']['length_m']:.0f} m; "
       f"GPS valid {main.metrics['gps']['valid_fraction']:.0%} of the fixes")
 
@@ -178,3 +182,6 @@ for m in matched:
         nees_surface.append(e @ np.linalg.solve(m.cov_xyt - m.member_cov_xyt, e))
 print(f"match NEES vs truth (simulated, seed {SEED}): mean {np.mean(nees_all):.2f} with the member uncertainty, "
       f"{np.mean(nees_surface):.2f} with the surface covariance alone (χ²(3) mean 3, median 2.37)")
+# issue 15's calibration band for the NEES mean, checked on the small configuration the test suite runs (seed 7)
+if SMALL:
+    assert 2.0 <= np.mean(nees_all) <= 4.5, np.mean(nees_all)
