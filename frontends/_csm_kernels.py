@@ -414,6 +414,23 @@ def refine_level(grid, ox, oy, c, s, px, py, w, origin_x, origin_y, res, pad, ro
     return best
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _walk_sorted(qx, qy, sorted_xy, start, stop, step, best, arg, tie):
+    """``nearest_sorted``'s walk over ``sorted_xy[start:stop:step]`` from the best so far: stops where the x distance
+    alone exceeds the best squared distance."""
+    for k in range(start, stop, step):
+        dx = qx - sorted_xy[k, 0]
+        if dx * dx > best:
+            break
+        dy = qy - sorted_xy[k, 1]
+        d = dx * dx + dy * dy
+        if d < best:
+            best, arg, tie = d, k, False
+        elif d == best:
+            tie = True
+    return best, arg, tie
+
+
 @numba.njit(cache=True, nogil=True)
 def nearest_sorted(sorted_x, sorted_xy, order, q, j):
     """``nearest``'s answer (the same squared distances, the same tie rule) from the reference points sorted by x
@@ -426,26 +443,8 @@ def nearest_sorted(sorted_x, sorted_xy, order, q, j):
         qx, qy = q[i, 0], q[i, 1]
         best, arg, tie = np.inf, 0, False
         start = np.searchsorted(sorted_x, qx)
-        for k in range(start, n):
-            dx = qx - sorted_xy[k, 0]
-            if dx * dx > best:
-                break
-            dy = qy - sorted_xy[k, 1]
-            d = dx * dx + dy * dy
-            if d < best:
-                best, arg, tie = d, k, False
-            elif d == best:
-                tie = True
-        for k in range(start - 1, -1, -1):
-            dx = qx - sorted_xy[k, 0]
-            if dx * dx > best:
-                break
-            dy = qy - sorted_xy[k, 1]
-            d = dx * dx + dy * dy
-            if d < best:
-                best, arg, tie = d, k, False
-            elif d == best:
-                tie = True
+        best, arg, tie = _walk_sorted(qx, qy, sorted_xy, start, n, 1, best, arg, tie)
+        best, arg, tie = _walk_sorted(qx, qy, sorted_xy, start - 1, -1, -1, best, arg, tie)
         if tie or not best < np.inf:
             return False
         j[i] = order[arg]
