@@ -72,6 +72,7 @@ from typing import Callable, Iterator, Protocol
 import numpy as np
 
 from fgslam import se2
+from fgslam._growing import Growing
 from fgslam._kdtree import cKDTree
 from fgslam.backend import Backend
 from fgslam.errors import ConfigError, InputError
@@ -301,9 +302,8 @@ class SubmapStore:
         self.in_memory = int(in_memory)
         self.directory = directory
         self._cache_size = int(cache)
-        self._meta = np.zeros((64, 4), dtype=np.int64)  # id, anchor, last, file offset (-1: in memory)
-        self._reach = np.zeros(64)
-        self._n = 0
+        self._meta = Growing((4,), np.int64)  # per submap: id, anchor, last, file offset (-1: in memory)
+        self._reach = Growing(())
         self._recent: dict[int, SubmapRef] = {}  # row -> submap, the newest in_memory ones
         self._cache: OrderedDict[int, SubmapRef] = OrderedDict()  # row -> read back (LRU)
         self._file = None
@@ -313,18 +313,19 @@ class SubmapStore:
 
     # -- the sequence
     def __len__(self) -> int:
-        return self._n
+        return len(self._meta)
 
     def __iter__(self) -> Iterator[SubmapRef]:
-        for i in range(self._n):
+        for i in range(len(self)):
             yield self[i]
 
     def __getitem__(self, i: int) -> SubmapRef:
         i = operator.index(i)
+        n = len(self)
         if i < 0:
-            i += self._n
-        if not 0 <= i < self._n:
-            raise IndexError(f"submap row {i} out of range ({self._n} submaps)")
+            i += n
+        if not 0 <= i < n:
+            raise IndexError(f"submap row {i} out of range ({n} submaps)")
         s = self._recent.get(i)
         if s is None:
             s = self._cache.get(i)
@@ -342,13 +343,9 @@ class SubmapStore:
         """Add ``submap`` as the newest; spill the oldest one held in memory when more than ``in_memory`` are."""
         if self._closed:
             raise InputError("SubmapStore: closed")
-        if self._n == len(self._meta):
-            self._meta = np.concatenate([self._meta, np.zeros_like(self._meta)])
-            self._reach = np.concatenate([self._reach, np.zeros_like(self._reach)])
-        self._meta[self._n] = (submap.id, submap.anchor, submap.last, -1)
-        self._reach[self._n] = submap.reach_m
-        self._recent[self._n] = submap
-        self._n += 1
+        self._recent[len(self)] = submap
+        self._meta.append((submap.id, submap.anchor, submap.last, -1))
+        self._reach.append(submap.reach_m)
         while len(self._recent) > self.in_memory:
             self._spill(next(iter(self._recent)))
 
@@ -356,27 +353,27 @@ class SubmapStore:
     @property
     def ids(self) -> np.ndarray:
         """``(S,)`` the submaps' ids, in row order."""
-        return self._meta[: self._n, 0].copy()
+        return self._meta[:, 0].copy()
 
     @property
     def anchors(self) -> np.ndarray:
         """``(S,)`` their anchor keys."""
-        return self._meta[: self._n, 1].copy()
+        return self._meta[:, 1].copy()
 
     @property
     def lasts(self) -> np.ndarray:
         """``(S,)`` their newest scans (``SubmapRef.last``)."""
-        return self._meta[: self._n, 2].copy()
+        return self._meta[:, 2].copy()
 
     @property
     def reach_m(self) -> np.ndarray:
         """``(S,)`` their ``SubmapRef.reach_m``."""
-        return self._reach[: self._n].copy()
+        return self._reach.array()
 
     @property
     def n_spilled(self) -> int:
         """Submaps held in the scratch file."""
-        return int(np.count_nonzero(self._meta[: self._n, 3] >= 0))
+        return int(np.count_nonzero(self._meta[:, 3] >= 0))
 
     @property
     def scratch(self) -> Path | None:

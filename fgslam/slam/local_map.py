@@ -50,6 +50,7 @@ from typing import Callable
 import numpy as np
 
 from fgslam import se2
+from fgslam._growing import Growing
 from fgslam.backend import Backend
 from fgslam.errors import ConfigError, InputError
 from fgslam.types import Rail, Robust
@@ -288,28 +289,22 @@ class LoopSearch:
 
     def __init__(self, config: LoopClosureConfig, matcher_config: CsmLoopMatcherConfig, matcher: CorrelativeScanMatcher):
         self.detector = LoopClosureDetector(config, CsmGlobalMatcher(matcher, matcher_config))
-        # (key, metres) of every key, packed (16 B per key, not two Python objects; issue 16), capacity doubling
-        self._keys = np.zeros(256, dtype=np.int64)
-        self._metres = np.zeros(256)
-        self._n = 0
+        # (key, metres) of every key, packed (16 B per key, not two Python objects; issue 16)
+        self._keys = Growing((), np.int64)
+        self._metres = Growing(())
 
     def record_travel(self, k: int, metres: float) -> None:
-        n = self._n
-        if n and self._keys[n - 1] == k:
-            self._metres[n - 1] = metres
+        if len(self._keys) and self._keys[-1] == k:
+            self._metres[-1] = metres
             return
-        if n == len(self._keys):
-            self._keys = np.concatenate([self._keys, np.zeros_like(self._keys)])
-            self._metres = np.concatenate([self._metres, np.zeros_like(self._metres)])
-        self._keys[n] = k
-        self._metres[n] = metres
-        self._n = n + 1
+        self._keys.append(k)
+        self._metres.append(metres)
 
     def travelled(self, k: int) -> float:
         """Metres along the path at key ``k`` (the last recorded key at or before ``k``)."""
-        if not self._n:
+        if not len(self._keys):
             return 0.0
-        i = int(np.searchsorted(self._keys[: self._n], k, side="right")) - 1  # O(log n) on a view
+        i = int(np.searchsorted(self._keys[:], k, side="right")) - 1  # O(log n) on a view
         return float(self._metres[max(i, 0)])
 
     def query(self, backend: Backend, k: int, points_xy: np.ndarray) -> bool:

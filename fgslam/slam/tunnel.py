@@ -59,6 +59,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from fgslam import se2
+from fgslam._growing import Growing
 from fgslam.backend import Backend, BackendConfig
 from fgslam.errors import ConfigError, InputError
 from fgslam.factors import Robust, RobustKernel
@@ -532,48 +533,6 @@ def _compose1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array([a0 + c * b0 - s * b1, a1 + s * b0 + c * b1, _wrap1(a2 + b2)])
 
 
-class _Growing:
-    """Values appended one scan at a time into one array whose capacity doubles when full: a few bytes per
-    value, instead of one numpy array (~100 bytes of overhead) per scan. Indexing reads the filled part."""
-
-    def __init__(self, row_shape: tuple[int, ...], dtype=float):
-        self._a = np.empty((256, *row_shape), dtype=dtype)
-        self._n = 0
-
-    def __len__(self) -> int:
-        return self._n
-
-    def __getitem__(self, index):
-        return self._a[: self._n][index]
-
-    def last(self) -> float:
-        """The newest value of a scalar column as a Python float."""
-        return float(self._a[self._n - 1])
-
-    def __setitem__(self, index, value) -> None:
-        self._a[: self._n][index] = value
-
-    def _reserve(self, n: int) -> None:
-        if n > len(self._a):
-            grown = np.empty((max(n, 2 * len(self._a)), *self._a.shape[1:]), dtype=self._a.dtype)
-            grown[: self._n] = self._a[: self._n]
-            self._a = grown
-
-    def append(self, row) -> None:
-        if self._n == len(self._a):
-            self._reserve(self._n + 1)
-        self._a[self._n] = row
-        self._n += 1
-
-    def extend(self, rows: np.ndarray) -> None:
-        self._reserve(self._n + len(rows))
-        self._a[self._n : self._n + len(rows)] = rows
-        self._n += len(rows)
-
-    def array(self) -> np.ndarray:
-        """A copy of the filled part (callers may keep it while more values arrive)."""
-        return self._a[: self._n].copy()
-
     def __array__(self, dtype=None, copy=None):
         a = self.array()
         return a if dtype is None else a.astype(dtype)
@@ -664,21 +623,21 @@ class TunnelRadarSlam:
                       else None)
         # per-scan state (the output trajectory and map() need it), packed: a few bytes per value, not a numpy
         # object per scan (issue 16)
-        self._stamps = _Growing(())
-        self._odo = _Growing((3,))
+        self._stamps = Growing(())
+        self._odo = Growing((3,))
         # every weight so far, kept only from the first that is not 1 (a replay of plain CSM: 8 B per detection saved)
-        self._weights: _Growing | None = None
+        self._weights: Growing | None = None
         self._n_detections = 0
         # sensor-frame points of every scan, for map(); a replay of a log that has them (replay_log) does without
         # (16 B per detection, issue 16)
-        self._points = _Growing((2,)) if keep_map else None
-        self._scan_sizes = _Growing((), np.int32)
+        self._points = Growing((2,)) if keep_map else None
+        self._scan_sizes = Growing((), np.int32)
         self._vel: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # Doppler fits of the scans not yet used
         self._has_odo: bool | None = None
         # keyframes
         self._buffer: list[_ScanIn] = []
-        self._keys = _Growing((), np.int64)  # key (first scan index) of every processed keyframe
-        self._keys_xyt = _Growing((3,))  # latest estimate of each keyframe (world)
+        self._keys = Growing((), np.int64)  # key (first scan index) of every processed keyframe
+        self._keys_xyt = Growing((3,))  # latest estimate of each keyframe (world)
         # fixed lag: (key, path metres) of the live keyframes, oldest first, and the path metres at the last check
         self._live: list[tuple[int, float]] = []
         self._window_checked = 0.0
@@ -688,7 +647,7 @@ class TunnelRadarSlam:
         self._scale = 1.0  # the newest scale segment's estimate (prediction, scans after the last keyframe)
         self._segment = 0  # the newest scale segment
         self._segment_start = 0.0  # odometry metres where it began
-        self._key_segment = _Growing((), np.int64)  # per keyframe: the scale segment of the odometry factor ending at it
+        self._key_segment = Growing((), np.int64)  # per keyframe: the scale segment of the odometry factor ending at it
         self._travel = 0.0  # metres along the path at the last scan (odometry) / keyframe (estimates)
         self._frame: np.ndarray | None = None
         self._start: np.ndarray | None = None
@@ -729,7 +688,7 @@ class TunnelRadarSlam:
                 self._travel += float(np.hypot(float(odo[0]) - float(prev[0]), float(odo[1]) - float(prev[1])))
             self._odo.append(odo)
         if self._weights is None and not unit:  # (no weights given: w is all 1)
-            self._weights = _Growing(())
+            self._weights = Growing(())
             self._weights.extend(np.ones(self._n_detections))
         if self._weights is not None:
             self._weights.extend(w)
