@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -211,10 +212,8 @@ class LookupTable:
             if len(rescaled_keys) >= 2:  # keep the two most recent factors (tables are large)
                 self._derived.pop(rescaled_keys[0])
             table = LookupTable.from_points(self.points_xy, new_cfg, self.source_cov_xy, self.member_ids)
-            for name in ("structure", "x_sorted"):  # same points, same neighbourhoods
-                if name in self._derived:
-                    table._derived[name] = self._derived[name]
-            for name in ("member_pose_cov", "member_split"):
+            # the same points: the same neighbourhoods and member terms
+            for name in ("structure", "x_sorted", "member_pose_cov", "member_split"):
                 if name in self._derived:
                     table._derived[name] = self._derived[name]
             self._derived[key] = table
@@ -326,13 +325,10 @@ class _Structure:
     normal_var: np.ndarray  # (N,) variance of the normal's tilt (rad^2): a line fit's slope variance
     supported: np.ndarray  # (N,) bool: a line point, or an isolated point another member also saw
     centres: np.ndarray  # (N,2) centroid of the line neighbourhood (a point on the fitted line)
-    _tree: list = field(default_factory=list, repr=False, compare=False)
 
-    @property
+    @functools.cached_property
     def tree(self) -> cKDTree:
-        if not self._tree:
-            self._tree.append(cKDTree(self.points_xy))
-        return self._tree[0]
+        return cKDTree(self.points_xy)
 
 
 _NEIGHBOURS = 32  # neighbourhood of a reference point for its local geometry
