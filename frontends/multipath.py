@@ -1175,8 +1175,9 @@ def classify_detections(
                 sh = shadowed(sensor)
     lap("noise_s")
     ev[sh] |= Evidence.SHADOWED
+    sig_a = sensor.azimuth_sigma(a)  # the estimated sensor's, per detection: the echo gate's and the walls' margins
     if cfg.use_echo:
-        ev[faint_echoes(scan, r, a, q, sensor.azimuth_sigma(a), sig.cell, cfg)] |= Evidence.ECHO
+        ev[faint_echoes(scan, r, a, q, sig_a, sig.cell, cfg)] |= Evidence.ECHO
     lap("shadow_s")
     walls: tuple[Wall, ...] = ()
     wall_pts, wall_sen = pts, sen[:, :2]
@@ -1189,13 +1190,13 @@ def classify_detections(
         confirmed = (ev == 0) & strict
         walls = fit_walls(wall_pts[confirmed], track_direction, cfg, np.random.default_rng(cfg.seed),
                           wall_sen[scan[confirmed]])
-        ev[behind_walls(wall_pts, wall_sen[scan], walls, cfg.wall_margin, sig_r, sensor.azimuth_sigma(a),
+        ev[behind_walls(wall_pts, wall_sen[scan], walls, cfg.wall_margin, sig_r, sig_a,
                         cfg.wall_margin_sigmas)] |= Evidence.BEHIND_WALL
     if trunc_ratio is not None:
         # a weak scatterer's reported looks are the ones that fluctuated above the limit; a mirror image of a car
         # beyond the fitted stretch of the far wall is rare for another reason, and lies beyond the wall's line
-        beyond = behind_walls(wall_pts, wall_sen[scan], walls, cfg.wall_margin, sig_r, sensor.azimuth_sigma(a),
-                              cfg.wall_margin_sigmas, whole_line=True)
+        beyond = behind_walls(wall_pts, wall_sen[scan], walls, cfg.wall_margin, sig_r, sig_a, cfg.wall_margin_sigmas,
+                              whole_line=True)
         back = ((ev & Evidence.SPARSE) != 0) & (np.nan_to_num(trunc_ratio, nan=0.0) >= cfg.min_hit_ratio) & ~beyond
         ev[back] &= ~int(Evidence.SPARSE)
         ratio = np.where(back, trunc_ratio, ratio)
