@@ -144,7 +144,10 @@ def _write_map_files(out: Path, spec: GridSpec, occupancy: np.ndarray | None, hi
     import yaml
 
     for stem, image in (("map", occupancy), ("hits", hits)):
-        write_map_server_yaml(out / stem, spec) if image is None else write_map_server(out / stem, spec, image)
+        if image is None:
+            write_map_server_yaml(out / stem, spec)
+        else:
+            write_map_server(out / stem, spec, image)
     hits_yaml = out / "hits.yaml"
     meta = yaml.safe_load(hits_yaml.read_text(encoding="utf-8"))
     meta["mode"] = "scale"  # continuous normalised hit count, 0 = most hits
