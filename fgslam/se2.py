@@ -14,6 +14,7 @@ from fgslam.errors import InputError
 
 __all__ = [
     "wrap",
+    "wrap_scalar",
     "as_poses",
     "compose",
     "inverse",
@@ -46,8 +47,9 @@ def as_poses(poses_xyt: np.ndarray, name: str = "poses_xyt") -> np.ndarray:
     return arr
 
 
-def _wrap1(angle: float) -> float:
-    """:func:`wrap` of one Python float (the same formula: Python's float ``%`` is numpy's remainder)."""
+def wrap_scalar(angle: float) -> float:
+    """:func:`wrap` of one Python float (the same formula: Python's float ``%`` is numpy's remainder), for per-scan
+    code where a numpy call per angle costs more than the arithmetic."""
     return (angle + np.pi) % (2.0 * np.pi) - np.pi
 
 
@@ -59,7 +61,7 @@ def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         a0, a1, a2 = a.tolist()
         b0, b1, b2 = b.tolist()
         c, s = float(np.cos(a2)), float(np.sin(a2))
-        return np.array([a0 + c * b0 - s * b1, a1 + s * b0 + c * b1, _wrap1(a2 + b2)])
+        return np.array([a0 + c * b0 - s * b1, a1 + s * b0 + c * b1, wrap_scalar(a2 + b2)])
     c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
     out = np.empty(np.broadcast_shapes(a.shape[:-1], b.shape[:-1]) + (3,))
     out[..., 0] = a[..., 0] + c * b[..., 0] - s * b[..., 1]
@@ -74,7 +76,7 @@ def inverse(a: np.ndarray) -> np.ndarray:
     if a.shape == (3,):
         a0, a1, a2 = a.tolist()
         c, s = float(np.cos(a2)), float(np.sin(a2))
-        return np.array([-(c * a0 + s * a1), -(-s * a0 + c * a1), _wrap1(-a2)])
+        return np.array([-(c * a0 + s * a1), -(-s * a0 + c * a1), wrap_scalar(-a2)])
     c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
     out = np.empty(a.shape)
     out[..., 0] = -(c * a[..., 0] + s * a[..., 1])

@@ -802,6 +802,14 @@ def shadowed_by_stronger(
     The gate is ``min(sigmas·√2·σ_a, window)`` (two noisy azimuths). Detections are sorted by (scan, azimuth) and
     compared with their ``max_neighbours`` neighbours on each side (vectorised shifts, no loop over detections).
     """
+    (mask,) = _shadow_masks(scan, range_, azimuth, rcs, azimuth_sigma, sigmas, window_deg, margin, rcs_db,
+                            max_neighbours, (max_excess,))
+    return mask
+
+
+def _shadow_masks(scan, range_, azimuth, rcs, azimuth_sigma, sigmas, window_deg, margin, rcs_db, max_neighbours,
+                  max_excesses: tuple[float, ...]) -> list[np.ndarray]:
+    """:func:`shadowed_by_stronger` for several ``max_excess`` limits in one pass over the neighbours."""
     scan = np.asarray(scan, dtype=np.int64).reshape(-1)
     r = np.asarray(range_, dtype=float).reshape(-1)
     a = np.asarray(azimuth, dtype=float).reshape(-1)
@@ -810,7 +818,7 @@ def shadowed_by_stronger(
     order = np.lexsort((a, scan))
     s_o, r_o, a_o, q_o, g_o = scan[order], r[order], a[order], q[order], gate[order]
     m = len(order)
-    hit = np.zeros(m, dtype=bool)
+    hits = [np.zeros(m, dtype=bool) for _ in max_excesses]
     for shift in range(1, max_neighbours + 1):  # a fixed number of vectorised shifts
         for sgn in (1, -1):
             j = np.arange(m) + sgn * shift
@@ -821,12 +829,15 @@ def shadowed_by_stronger(
                 & (s_o[jj] == s_o)
                 & (np.abs(a_o[jj] - a_o) < g_o)
                 & (r_o[jj] < r_o - margin)
-                & (r_o[jj] >= r_o - max_excess)
                 & (q_o[jj] >= q_o - rcs_db)
             )
-            hit |= cond
-    out = np.zeros(m, dtype=bool)
-    out[order] = hit
+            for hit, max_excess in zip(hits, max_excesses):
+                hit |= cond if max_excess == np.inf else cond & (r_o[jj] >= r_o - max_excess)
+    out = []
+    for hit in hits:
+        mask = np.zeros(m, dtype=bool)
+        mask[order] = hit
+        out.append(mask)
     return out
 
 
@@ -1129,18 +1140,21 @@ def classify_detections(
         ev[np.isfinite(di) & (di < 0.5)] |= Evidence.DOPPLER
     lap("signature_s")
 
-    def shadowed(model: RadarSensorModel, max_excess: float = cfg.shadow_max_excess) -> np.ndarray:
-        return shadowed_by_stronger(scan, r, a, q, model.azimuth_sigma(a), cfg.shadow_sigmas, cfg.shadow_window_deg,
-                                    cfg.shadow_margin, cfg.shadow_rcs_db, max_excess=max_excess)
+    def shadowed(model: RadarSensorModel, max_excesses: tuple[float, ...] = (cfg.shadow_max_excess,)) -> list[np.ndarray]:
+        return _shadow_masks(scan, r, a, q, model.azimuth_sigma(a), cfg.shadow_sigmas, cfg.shadow_window_deg,
+                             cfg.shadow_margin, cfg.shadow_rcs_db, 8, max_excesses)
 
     # the sensor as the log shows it, from the detections that no signature/physical test flags (persistent in the
     # world frame, not behind a stronger return on their ray at any range excess: an estimate wants only returns
     # that are surely real, so the shadow gate's range-excess limit is not applied to it): the detection model of
     # the hit ratio, then the azimuth noise
     noise, det_model, trunc_ratio = None, None, None
-    sh = shadowed(sensor) if cfg.use_shadow else np.zeros(m, dtype=bool)
-    limited = cfg.use_shadow and np.isfinite(cfg.shadow_max_excess)
-    sh_ref = shadowed(sensor, np.inf) if limited else sh
+    if not cfg.use_shadow:
+        sh = sh_ref = np.zeros(m, dtype=bool)
+    elif np.isfinite(cfg.shadow_max_excess):
+        sh, sh_ref = shadowed(sensor, (cfg.shadow_max_excess, np.inf))
+    else:
+        sh = sh_ref = shadowed(sensor)[0]
     if cfg.use_hit_ratio and cfg.detection_model:
         try:
             det_model = estimate_detection_model(scan, r, q, len(poses), (ev == 0) & ~sh_ref, sig.cell)
@@ -1172,7 +1186,7 @@ def classify_detections(
         if noise is not None:
             sensor = noise.scaled(sensor)
             if cfg.use_shadow:
-                sh = shadowed(sensor)
+                sh = shadowed(sensor)[0]
     lap("noise_s")
     ev[sh] |= Evidence.SHADOWED
     sig_a = sensor.azimuth_sigma(a)  # the estimated sensor's, per detection: the echo gate's and the walls' margins

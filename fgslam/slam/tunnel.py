@@ -59,6 +59,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from fgslam import se2
+from fgslam.se2 import wrap_scalar
 from fgslam._growing import Growing
 from fgslam.backend import Backend, BackendConfig
 from fgslam.errors import ConfigError, InputError
@@ -512,16 +513,11 @@ def _with_sigma(cfg: DopplerConfig, sigma: float) -> DopplerConfig:
 
 
 # ---------------------------------------------------------------------- the online object
-def _wrap1(angle: float) -> float:
-    """:func:`fgslam.se2.wrap` of one angle (the same formula, so answers equal the trajectory's wrapped poses)."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def _between1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a⁻¹ ⊕ b`` for two single poses."""
     c, s = math.cos(a[2]), math.sin(a[2])
     dx, dy = b[0] - a[0], b[1] - a[1]
-    return np.array([c * dx + s * dy, -s * dx + c * dy, _wrap1(b[2] - a[2])])
+    return np.array([c * dx + s * dy, -s * dx + c * dy, wrap_scalar(b[2] - a[2])])
 
 
 def _compose1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -530,7 +526,7 @@ def _compose1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     a0, a1, a2 = a.tolist() if isinstance(a, np.ndarray) else a
     b0, b1, b2 = b.tolist() if isinstance(b, np.ndarray) else b
     c, s = math.cos(a2), math.sin(a2)
-    return np.array([a0 + c * b0 - s * b1, a1 + s * b0 + c * b1, _wrap1(a2 + b2)])
+    return np.array([a0 + c * b0 - s * b1, a1 + s * b0 + c * b1, wrap_scalar(a2 + b2)])
 
 
     def __array__(self, dtype=None, copy=None):
@@ -1047,7 +1043,7 @@ class TunnelRadarSlam:
             (ax, ay, at), (bx, by, bt) = self._odo._a[b].tolist(), self._odo._a[s].tolist()
             c, sn = math.cos(at), math.sin(at)
             dx, dy = bx - ax, by - ay
-            d = ((c * dx + sn * dy) * self._scale, (-sn * dx + c * dy) * self._scale, _wrap1(bt - at))
+            d = ((c * dx + sn * dy) * self._scale, (-sn * dx + c * dy) * self._scale, wrap_scalar(bt - at))
         else:
             d = np.array([self._kf.velocity * (self._stamps[s] - self._stamps[b]), 0.0, 0.0])
         return _compose1(base, d)
