@@ -29,13 +29,17 @@ entries), and reports the same-run ratios of the CPU throughput and the per-call
 /tmp/base``) also runs the old batch pipeline on the same log in a subprocess. ``--plot`` writes the per-scan CPU
 time against the scan index (mean over blocks of 1 % of the run) as a PNG. The process's RSS is sampled at every 1 %
 of the scans (``rss_mb_by_scan``) and its slope over the second half is given in MB per 1,000 scans (the simulated
-log is in memory all along). Timings on a shared, loaded machine:
+log is in memory all along). Each run also records its one-time costs (first call, the max over the first 5 % of
+the calls, the cyclic collector's CPU per generation, whether numba was imported before); ``--cold-breakdown
+--log L=DIR`` runs one cold and one warm replay in one process with numba's import and each compiled kernel's first
+call timed apart. Timings on a shared, loaded machine:
 compare ratios, not absolute numbers.
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import subprocess
@@ -97,6 +101,30 @@ def _rss_mb() -> float:
         return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
+class _GcClock:
+    """CPU seconds and counts of the cyclic collector's runs per generation while installed (``gc.callbacks``)."""
+
+    def __init__(self):
+        self.cpu = [0.0, 0.0, 0.0]
+        self.runs = [0, 0, 0]
+        self._t = 0.0
+
+    def __call__(self, phase, info):
+        if phase == "start":
+            self._t = time.process_time()
+        else:
+            g = info["generation"]
+            self.cpu[g] += time.process_time() - self._t
+            self.runs[g] += 1
+
+    def __enter__(self):
+        gc.callbacks.append(self)
+        return self
+
+    def __exit__(self, *exc):
+        gc.callbacks.remove(self)
+
+
 def replay(log, cfg: TunnelSlamConfig) -> dict:
     sensor = RadarSensorModel.from_meta(log.sensor)
     slam = TunnelRadarSlam(cfg, sensor, log.mount_xyt, rail=log.rail)
@@ -128,6 +156,8 @@ def replay(log, cfg: TunnelSlamConfig) -> dict:
     live = 0
     rss_at = set(np.linspace(0, log.n_scans - 1, 101).astype(int).tolist())
     rss = []
+    numba_before = "numba" in sys.modules  # else the replay's first calls import it (part of the measure)
+    gc_clock = _GcClock().__enter__()
     t0, c0 = time.perf_counter(), time.process_time()
     for k in range(log.n_scans):
         rows = log.scan_rows(k)
@@ -148,6 +178,7 @@ def replay(log, cfg: TunnelSlamConfig) -> dict:
     slam.finish()
     finish_s = time.process_time() - ts
     wall, cpu_all = time.perf_counter() - t0, time.process_time() - c0
+    gc_clock.__exit__()
     duration = float(log.scan_stamps[-1] - log.scan_stamps[0])
     tenths = [float(np.mean(c)) * 1e3 for c in np.array_split(lat, 10)]
     tenths_cpu = [float(np.mean(c)) * 1e3 for c in np.array_split(cpu, 10)]
@@ -170,6 +201,13 @@ def replay(log, cfg: TunnelSlamConfig) -> dict:
         "window_m": cfg.window.length_m, "rebases": int(slam.backend.n_rebases), "max_live_poses": int(live),
         "frozen_priors": int(slam.backend.n_frozen_priors), "loop_closure": slam.loops.stats if slam.loops else {},
         "cpu_max_ms": float(cpu.max() * 1e3), "rss_mb_by_scan": rss,
+        # one-time costs inside the replay: the first call, the max over the first 5 % of the calls (the matcher's
+        # first use loads its compiled kernels), the
+        # collector's CPU per generation, and whether numba was imported before the replay
+        "cpu_first_call_ms": float(cpu[0] * 1e3),
+        "cpu_max_ms_first_5pct": float(cpu[: max(1, log.n_scans // 20)].max() * 1e3),
+        "gc_cpu_s_by_generation": [round(v, 4) for v in gc_clock.cpu], "gc_runs_by_generation": gc_clock.runs,
+        "numba_imported_before_replay": numba_before,
         "marginalization": cfg.backend.marginalization.value, "window_every_m": cfg.window.every_m,
         "marginalize_calls": len(marg), "marginalizations": int(slam.backend.n_marginalizations),
         "marginalize_cpu_max_ms": float(max(marg, default=0.0) * 1e3),
@@ -248,6 +286,52 @@ def against(base: Path, logs: list[tuple[float, str]], repeats: int, out: str | 
     return 0
 
 
+def cold_breakdown(log, out: str | None) -> int:
+    """One cold and one warm replay of ``log`` in this process with the one-time costs apart: numba's import (done
+    here, before the replay), each compiled kernel's first call (numba's ``_compile_for_args``: a load from the
+    on-disk cache, or a compilation; the first one also loads numba's typing and lowering registries), and the
+    cyclic collector per generation."""
+    c = time.process_time()
+    import fgslam._numba  # noqa: F401  (numba, with the cache folder set)
+
+    numba_import = time.process_time() - c
+    from numba.core import dispatcher
+
+    loads: list[tuple[str, float]] = []
+    first_call = dispatcher.Dispatcher._compile_for_args
+
+    def timed(self, *a, **k):
+        t = time.process_time()
+        try:
+            return first_call(self, *a, **k)
+        finally:
+            loads.append((self.py_func.__qualname__, time.process_time() - t))
+
+    dispatcher.Dispatcher._compile_for_args = timed
+    cfg = variant_config("segments", None, None)
+    runs = []
+    for name in ("cold", "warm"):
+        del loads[:]
+        r = replay(log, cfg)
+        runs.append({"replay": name, "cpu_s": r["cpu_s"], "cpu_x_real_time": r["cpu_x_real_time"],
+                     "kernel_loads": [[n, round(t, 4)] for n, t in loads],
+                     "kernel_load_cpu_s": sum(t for _, t in loads),
+                     "gc_cpu_s_by_generation": r["gc_cpu_s_by_generation"],
+                     "gc_runs_by_generation": r["gc_runs_by_generation"], "load": os.getloadavg()[0]})
+    dispatcher.Dispatcher._compile_for_args = first_call
+    for r in runs:
+        first = r["kernel_loads"][0][1] if r["kernel_loads"] else 0.0
+        print(f"{r['replay']} replay: CPU {r['cpu_s']:.3f} s ({r['cpu_x_real_time']:.1f}x real time); kernel first "
+              f"calls {len(r['kernel_loads'])}, CPU {r['kernel_load_cpu_s']:.3f} s (the first, with numba's "
+              f"registries, {first:.3f} s); collector CPU by generation {r['gc_cpu_s_by_generation']} (runs "
+              f"{r['gc_runs_by_generation']}); load {r['load']:.1f}", flush=True)
+    print(f"numba import (before the replays): {numba_import:.3f} s CPU")
+    if out:
+        Path(out).write_text(json.dumps({"numba_import_cpu_s": numba_import, "runs": runs}, indent=1) + "\n",
+                             encoding="utf-8")
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lengths", type=float, nargs="+", default=[50.0])
@@ -267,10 +351,18 @@ def main() -> int:
     ap.add_argument("--base", default=None, help="checkout of the pre-online commit (runs the old batch pipeline)")
     ap.add_argument("--against", default=None, help="earlier checkout: alternating same-run comparison (see above)")
     ap.add_argument("--repeats", type=int, default=4, help="--against: runs per tree and log")
+    ap.add_argument("--cold-breakdown", action="store_true",
+                    help="one cold and one warm replay of the --log in this process, one-time costs apart")
     ap.add_argument("--out", default=None)
     ap.add_argument("--plot", default=None)
     args = ap.parse_args()
     logs = {float(a.split("=", 1)[0]): a.split("=", 1)[1] for a in args.log}
+    if args.cold_breakdown:
+        from fgslam.io.radarlog import read_radar_log
+
+        if len(args.log) != 1:
+            ap.error("--cold-breakdown replays one --log L=DIR")
+        return cold_breakdown(read_radar_log(next(iter(logs.values()))), args.out)
     if args.against:
         return against(Path(args.against), [(float(a.split("=", 1)[0]), a.split("=", 1)[1]) for a in args.log],
                        args.repeats, args.out)
