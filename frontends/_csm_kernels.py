@@ -415,6 +415,76 @@ def refine_level(grid, ox, oy, c, s, px, py, w, origin_x, origin_y, res, pad, ro
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def _maximum(a, b):
+    # np.maximum of two floats: a NaN in either wins
+    return a if (a >= b or a != a) else b
+
+
+@numba.njit(cache=True, nogil=True)
+def refine(grid, px, py, w, prior, origin_x, origin_y, res, pad, row, height, fine, best, mean, cov, scale, sharp,
+           fixed, temp, border, levels, out_mean, out_cov):
+    # csm._refine's loop over its local grids (its former numpy control flow and element-wise expressions, each
+    # level a refine_level call with the arguments csm._refine_level passed): returns 1 with the last unclipped
+    # level's moments in out_mean / out_cov, or 0 (None: the first grid still clips the mass after 3 widenings).
+    # The cos / sin of the level's angles are libm's, as numpy's (tests/test_csm_speed.py checks _refine bit for
+    # bit against that loop).
+    n_pose = fine.shape[0]
+    centre, half, spacing = np.empty(3), np.empty(3), np.empty(3)
+    free = np.empty(3, np.bool_)
+    for a in range(3):
+        centre[a] = best[a] if sharp[a] else mean[a]
+        half[a] = scale[a] if sharp[a] else _maximum(4.0 * np.sqrt(cov[a, a]), scale[a])
+        if fixed[a]:
+            centre[a], half[a] = best[a], 0.0
+        free[a] = not fixed[a]
+    offsets = np.empty((n_pose, 3))
+    p, clipped, m, c = np.empty(n_pose), np.empty(3, np.bool_), np.empty(3), np.empty((3, 3))
+    ox, oy, cs, sn = np.empty(9), np.empty(9), np.empty(9), np.empty(9)
+    found = False
+    level = 0
+    widen = 0
+    while level < levels:
+        for k in range(n_pose):
+            for a in range(3):
+                offsets[k, a] = centre[a] + fine[k, a] * half[a]
+        for a in range(3):
+            spacing[a] = half[a] / 4.0
+        for k in range(9):  # fine's pose 81 ix + 9 iy + it: x by ix, y by iy, angle by it
+            ox[k] = prior[0] + offsets[81 * k, 0]
+            oy[k] = prior[1] + offsets[9 * k, 1]
+            th = prior[2] + offsets[k, 2]
+            cs[k], sn[k] = np.cos(th), np.sin(th)
+        ipeak = refine_level(grid, ox, oy, cs, sn, px, py, w, origin_x, origin_y, res, pad, row, height, offsets,
+                             temp, free, border, spacing, p, clipped, m, c)
+        if clipped[0] or clipped[1] or clipped[2]:
+            if found:
+                return 1  # a zoomed grid clips the peak: keep the previous (unclipped) one
+            if widen == 3:
+                return 0
+            for a in range(3):  # a ridge longer than the first grid: widen the clipped axes
+                if clipped[a]:
+                    half[a] = 2.0 * half[a]
+            widen += 1
+            continue
+        level += 1
+        found = True
+        out_mean[:] = m
+        out_cov[:, :] = c
+        unresolved = False
+        for a in range(3):
+            u = np.sqrt(c[a, a]) < 0.5 * spacing[a] and not fixed[a]
+            unresolved |= u
+            # the next level's centre and half-width (numpy's np.where of both branches, then the fixed axes)
+            centre[a] = offsets[ipeak, a] if u else m[a]
+            half[a] = spacing[a] if u else _maximum(4.0 * np.sqrt(c[a, a]), spacing[a])
+            if fixed[a]:
+                centre[a], half[a] = best[a], 0.0
+        if not unresolved:
+            break
+    return 1 if found else 0
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def _walk_sorted(qx, qy, sorted_xy, start, stop, step, best, arg, tie):
     """``nearest_sorted``'s walk over ``sorted_xy[start:stop:step]`` from the best so far: stops where the x distance
     alone exceeds the best squared distance."""

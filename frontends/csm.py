@@ -907,57 +907,23 @@ def _refine(prob: _Problem, best: np.ndarray, mean: np.ndarray, cov: np.ndarray,
     Sharp axes (grid std below half a step) are re-sampled over ``best ± 1 step`` and zoomed by 4 per level while
     still unresolved; other free axes span ``mean ± 4 std``; ``fixed`` axes (degenerate) stay at ``best``.
     Returns ``(mean (3,), covariance (3,3))`` of the free axes (fixed rows/columns are zero) or None when the
-    first local grid already clips the mass.
+    first local grid already clips the mass. A level clipping the mass widens its clipped axes (by 2, up to 3
+    times) while no level is kept, else ends the refinement with the previous level. The whole loop is one
+    compiled call (``_csm_kernels.refine``; each level ``_csm_kernels.refine_level``: ``p = exp((s - s_max) / T)``
+    normalised over the bilinear scores ``s``, a free axis clipped when its marginal's end plane holds >= border x
+    its largest plane, the moments of the offsets under ``p`` plus spacing^2 / 12 on the diagonal). Equal to the
+    numpy expressions up to float summation order, and bit for bit to the former Python loop over one compiled
+    call per level (tests/test_csm_speed.py).
     """
-    std = np.sqrt(np.diag(cov))
-    centre = np.where(sharp, best, mean)
-    half = np.where(sharp, scale, np.maximum(4.0 * std, scale))
-    centre[fixed], half[fixed] = best[fixed], 0.0
-    result = None
-    level = 0
-    widen = 0
-    while level < levels:
-        offsets = centre + _FINE * half
-        spacing = half / 4.0
-        # the level's scores exp(s/T) normalised, its clipped axes and moments in one compiled call
-        ipeak, clipped, m, c = _refine_level(prob, offsets, temp, ~fixed, border, spacing)
-        if clipped.any():
-            if result is not None:
-                return result  # a zoomed grid clips the peak: keep the previous (unclipped) one
-            if widen == 3:
-                return None
-            # the peak is a ridge longer than the first grid (x-theta coupling): widen the clipped axes
-            half = np.where(clipped, 2.0 * half, half)
-            widen += 1
-            continue
-        level += 1
-        result = m, c
-        unresolved = (np.sqrt(np.diag(c)) < 0.5 * spacing) & ~fixed
-        if not unresolved.any():
-            break
-        peak = offsets[ipeak]
-        centre = np.where(unresolved, peak, m)
-        half = np.where(unresolved, spacing, np.maximum(4.0 * np.sqrt(np.diag(c)), spacing))
-        centre[fixed], half[fixed] = best[fixed], 0.0
-    return result
-
-
-def _refine_level(prob: _Problem, offsets: np.ndarray, temp: float, free: np.ndarray, border: float,
-                  spacing: np.ndarray):
-    """One local grid of ``_refine`` (``offsets (729,3)`` in ``_FINE`` order) in one compiled call
-    (``_csm_kernels.refine_level``): ``p = exp((s - s_max) / T)`` normalised over the bilinear scores ``s``.
-    Returns ``(argmax p, clipped (3,) bool: a free axis whose marginal's end plane holds >= border x its largest
-    plane, mean (3,), covariance (3,3) of the offsets under p plus spacing^2 / 12 on the diagonal)``. Equal to the
-    numpy expressions up to float summation order (tests/test_csm_speed.py)."""
-    # _FINE's pose m = 81 ix + 9 iy + it: its x is set by ix, y by iy, angle by it
-    th = prob.prior[2] + offsets[:9, 2]
-    p, clipped, mean, cov = np.empty(len(offsets)), np.empty(3, bool), np.empty(3), np.empty((3, 3))
-    ipeak = _kernels().refine_level(
-        prob.levels[0], prob.prior[0] + offsets[::81, 0], prob.prior[1] + offsets[:81:9, 1], np.cos(th), np.sin(th),
-        np.ascontiguousarray(prob.points_xy[:, 0]), np.ascontiguousarray(prob.points_xy[:, 1]), prob.weights,
-        float(prob.origin[0]), float(prob.origin[1]), float(prob.resolution), float(prob.pad), int(prob.row),
-        int(prob.height), offsets, float(temp), free, float(border), spacing, p, clipped, mean, cov)
-    return int(ipeak), clipped, mean, cov
+    out_mean, out_cov = np.empty(3), np.empty((3, 3))
+    found = _kernels().refine(
+        prob.levels[0], np.ascontiguousarray(prob.points_xy[:, 0]), np.ascontiguousarray(prob.points_xy[:, 1]),
+        prob.weights, np.ascontiguousarray(prob.prior, dtype=float), float(prob.origin[0]), float(prob.origin[1]),
+        float(prob.resolution), float(prob.pad), int(prob.row), int(prob.height), _FINE,
+        *(np.ascontiguousarray(v, dtype=float) for v in (best, mean, cov, scale)),
+        *(np.ascontiguousarray(v, dtype=bool) for v in (sharp, fixed)), float(temp), float(border), int(levels),
+        out_mean, out_cov)
+    return (out_mean, out_cov) if found else None
 
 
 _CLUSTER = 1.0  # m; scan patches whose residuals may err together (the sandwich covariance's clusters)

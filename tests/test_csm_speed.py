@@ -154,6 +154,48 @@ def _refine_numpy(prob, best, mean, cov, scale, sharp, fixed, temp, border, leve
     return result
 
 
+def _refine_level(prob, offsets, temp, free, border, spacing):
+    """One level in one compiled call, as the former ``csm._refine_level`` (the kernel's arguments from numpy)."""
+    th = prob.prior[2] + offsets[:9, 2]  # _FINE's pose m = 81 ix + 9 iy + it: x set by ix, y by iy, angle by it
+    p, clipped, mean, cov = np.empty(len(offsets)), np.empty(3, bool), np.empty(3), np.empty((3, 3))
+    ipeak = csm._kernels().refine_level(
+        prob.levels[0], prob.prior[0] + offsets[::81, 0], prob.prior[1] + offsets[:81:9, 1], np.cos(th), np.sin(th),
+        np.ascontiguousarray(prob.points_xy[:, 0]), np.ascontiguousarray(prob.points_xy[:, 1]), prob.weights,
+        float(prob.origin[0]), float(prob.origin[1]), float(prob.resolution), float(prob.pad), int(prob.row),
+        int(prob.height), offsets, float(temp), free, float(border), spacing, p, clipped, mean, cov)
+    return int(ipeak), clipped, mean, cov
+
+
+def _refine_loop(prob, best, mean, cov, scale, sharp, fixed, temp, border, levels=3):
+    """The former ``csm._refine``: the numpy control flow of ``_refine_numpy`` over one compiled call per level."""
+    std = np.sqrt(np.diag(cov))
+    centre = np.where(sharp, best, mean)
+    half = np.where(sharp, scale, np.maximum(4.0 * std, scale))
+    centre[fixed], half[fixed] = best[fixed], 0.0
+    result, level, widen = None, 0, 0
+    while level < levels:
+        offsets = centre + csm._FINE * half
+        spacing = half / 4.0
+        ipeak, clipped, m, c = _refine_level(prob, offsets, temp, ~fixed, border, spacing)
+        if clipped.any():
+            if result is not None:
+                return result
+            if widen == 3:
+                return None
+            half = np.where(clipped, 2.0 * half, half)
+            widen += 1
+            continue
+        level += 1
+        result = m, c
+        unresolved = (np.sqrt(np.diag(c)) < 0.5 * spacing) & ~fixed
+        if not unresolved.any():
+            break
+        centre = np.where(unresolved, offsets[ipeak], m)
+        half = np.where(unresolved, spacing, np.maximum(4.0 * np.sqrt(np.diag(c)), spacing))
+        centre[fixed], half[fixed] = best[fixed], 0.0
+    return result
+
+
 def _refine_problem(seed):
     pair = radar_pair(np.random.default_rng(seed), RadarSensorModel(), np.array([0.3, 0.1, 0.02]), 60)
     table = LookupTable.from_scan(pair.reference, LookupTableConfig(resolution=0.1))
@@ -176,7 +218,7 @@ def test_refine_level_equals_numpy_up_to_summation_order(seed):
         offsets = rng.normal(0, 0.02, 3) + csm._FINE * np.array(half)
         free = np.array(half) > 0
         spacing = np.array(half) / 4.0
-        got = csm._refine_level(prob, offsets, temp, free, 0.5, spacing)
+        got = _refine_level(prob, offsets, temp, free, 0.5, spacing)
         want = _refine_level_numpy(prob, offsets, temp, free, 0.5, spacing)
         assert got[0] == want[0]
         assert np.array_equal(got[1], want[1])
@@ -200,6 +242,43 @@ def test_refine_equals_former_numpy(seed):
         if want is not None:
             np.testing.assert_allclose(got[0], want[0], rtol=0, atol=1e-9)
             np.testing.assert_allclose(got[1], want[1], rtol=0, atol=1e-9 * np.abs(want[1]).max())
+
+
+def _same(got, want):
+    assert (got is None) == (want is None)
+    if want is not None:
+        assert got[0].tobytes() == want[0].tobytes() and got[1].tobytes() == want[1].tobytes()
+
+
+@pytest.mark.parametrize("seed", [4, 5, 6, 7, 8])
+def test_compiled_refine_loop_equals_the_level_loop_bit_for_bit(seed):
+    """``_refine`` (its loop compiled: ``_csm_kernels.refine``) against the former Python loop over one compiled
+    call per level, bit for bit: sharp, broad and fixed axes, wide and narrow peaks (levels ending on a clip, the
+    first grid widened, None after 3 widenings), a cold and a hot temperature, one and three levels, a broad
+    axis whose 4 std equals the step exactly (np.maximum's tie), and NaN variances (np.maximum's NaN rule)."""
+    prob = _refine_problem(seed)
+    rng = np.random.default_rng(seed + 40)
+    scale = np.array([0.1, 0.1, math.radians(0.5)])
+    outcomes = set()
+    cases = [([True] * 3, [False] * 3), ([True, False, True], [False] * 3), ([True, False, True], [False, True, False]),
+             ([False] * 3, [False] * 3), ([True, True, False], [False, False, True])]
+    for trial in range(40):
+        sharp, fixed = (np.array(v) for v in cases[trial % len(cases)])
+        best = rng.normal(0, 0.03, 3) * np.array([1.0, 1.0, 0.05])
+        sd = np.exp(rng.uniform(np.log(0.003), np.log(0.6), 3)) * np.array([1.0, 1.0, 0.05])
+        cov = np.diag(sd**2)
+        if trial % 7 == 3:
+            cov[1, 1] = (scale[1] / 4.0) ** 2  # 4 std == the step: np.maximum's tie
+        if trial % 11 == 5:
+            cov[0, 0] = np.nan  # a NaN variance
+        temp = [0.2, 1.0, 6.0, 1e6][trial % 4]  # 1e6: a flat surface, clipped at every width (None)
+        args = (prob, best, best + rng.normal(0, 0.01, 3) * np.array([1, 1, 0.05]), cov, scale, sharp, fixed, temp,
+                0.5)
+        for levels in (3, 1):
+            got, want = csm._refine(*args, levels=levels), _refine_loop(*args, levels=levels)
+            _same(got, want)
+            outcomes.add(want is None)
+    assert outcomes == {True, False}  # both the refined and the None outcome were compared
 
 
 def test_chi2_literals_match_scipy():
