@@ -11,8 +11,9 @@ preset ``benchmarks/presets/tunnel_long.yaml``, equal to ``rays-doppler``), ``sc
 ``preset-scaled`` (the same with ``matching.scaled_dead_reckoning``: the gates compare scans with the scaled
 encoder), ``circle`` / ``circle-correct`` / ``circle-centre`` (the ray-offset filter with the circle fit,
 ``RayOffsetFit.CIRCLE``, actions ignore / correct / centre-or-ignore), ``split`` / ``split-sparse`` (the matcher's
-member-error split in every submap match / while the run's mean detections per scan is below 19.3), ``--set dotted.path=JSON`` overrides on top
-of every variant, and
+member-error split in every submap match / while the run's mean detections per scan is below 19.3), ``slip`` (the
+encoder slip gate, ``odometry.slip``; every row scores its flags against the simulated slips: precision / recall
+of the slip steps), ``--set dotted.path=JSON`` overrides on top of every variant, and
 optional ground-truth oracles that zero the weights of one simulated class (diagnosis only: ``--oracle wall`` etc.;
 labels never reach the pipeline otherwise); ``--oracle-scale`` (diagnosis) makes the encoder exact and pins its
 scale, so the factor bias is the matches' own, without the feedback of a biased scale through the predictions and
@@ -76,6 +77,7 @@ VARIANTS = {
     "split": "defaults + the matcher's member-error split (matching.matcher.separate_member_error) everywhere",
     "split-sparse": "defaults + the split while the mean detections per scan so far is below 19.3 "
                     "(matching.member_split_below_detections, section 12)",
+    "slip": "defaults + the encoder slip gate (odometry.slip.enabled: encoder against Doppler, section 13)",
 }
 PRESET = Path(__file__).resolve().parent / "presets" / "tunnel_long.yaml"
 
@@ -112,6 +114,8 @@ def variant_config(name: str) -> tuple[TunnelSlamConfig, DopplerConfig | None]:
                                                                           separate_member_error=True)))
     elif name == "split-sparse":
         cfg = replace(cfg, matching=replace(cfg.matching, member_split_below_detections=19.3))
+    elif name == "slip":
+        cfg = replace(cfg, odometry=replace(cfg.odometry, slip=replace(cfg.odometry.slip, enabled=True)))
     elif name == "preset":
         cfg, doppler = from_dict(TunnelSlamConfig, load_yaml(PRESET), str(PRESET)), DopplerConfig()
     elif name != "after":
@@ -176,6 +180,36 @@ def rescaled_odometry(odo_xyt: np.ndarray, scale: float) -> np.ndarray:
     for k in range(len(inc)):
         out[k + 1] = se2.compose(out[k], inc[k])
     return out
+
+
+def slip_truth(sim, log, spf: int) -> np.ndarray:
+    """Ground truth (evaluation only) of the encoder's slip per keyframe step ``k − spf -> k`` (keys ``spf, 2·spf,
+    ...``): the distance ``(N_steps,)`` in m the encoder lost in the step, i.e. what an encoder without slip
+    (``(1 + scale_error)`` × the true along-track motion, with the simulated clock offset) would have read minus
+    what it read."""
+    enc = sim.config.encoder
+    gt = log.groundtruth
+    s_true = log.rail.locate(gt.positions_xy)[2]  # arc length along the rail (the sway is not encoder motion)
+    if enc.time_offset_s:
+        s_true = np.interp(gt.stamps - enc.time_offset_s, gt.stamps, s_true)
+    s_meas = log.rail.locate(log.odometry.positions_xy)[2]
+    keys = np.arange(0, log.n_scans, spf)
+    return (1.0 + enc.scale_error) * np.diff(s_true[keys]) - np.diff(s_meas[keys])
+
+
+def slip_scores(lost: np.ndarray, flagged_keys: np.ndarray, spf: int, min_lost_m: float = 0.01) -> dict:
+    """Detection of the slip steps: a step is a true slip when the encoder lost more than ``min_lost_m`` in it;
+    precision / recall over steps, and the lost distance of the true slip steps and its share in flagged ones."""
+    flagged = np.zeros(len(lost), dtype=bool)
+    idx = np.asarray(flagged_keys, dtype=int) // spf - 1
+    flagged[idx[(idx >= 0) & (idx < len(lost))]] = True
+    true = lost > min_lost_m
+    hit = int((flagged & true).sum())
+    return {"true_steps": int(true.sum()), "flagged_steps": int(flagged.sum()), "hits": hit,
+            "precision": hit / flagged.sum() if flagged.any() else float("nan"),
+            "recall": hit / true.sum() if true.any() else float("nan"),
+            "lost_m": float(lost[true].sum()),
+            "lost_share_flagged": float(lost[flagged & true].sum() / lost[true].sum()) if true.any() else float("nan")}
 
 
 def one_run(family: str, seed: int, length: float, variant: str, oracle: str = "", oracle_scale: bool = False,
@@ -261,6 +295,7 @@ def one_run(family: str, seed: int, length: float, variant: str, oracle: str = "
             "scale": res.odometry_scale, "true_scale": true_scale, "factors": factor_bias(res, gt), "cpu_s": cpu,
             "max_abs_along_m": float(np.max(np.abs(along))), "ray_offset_shares": shares, "member_terms": summary,
             "rmse_theta": m["rmse_theta"],
+            "slip": slip_scores(slip_truth(sim, log, cfg.scans_per_frame), res.slip_keys, cfg.scans_per_frame),
             "along_at_fifths_m": [float(along[min(int(f * (len(along) - 1)), len(along) - 1)]) for f in
                                   (0.2, 0.4, 0.6, 0.8, 1.0)]}
 
@@ -300,6 +335,11 @@ def main() -> None:
                           f"Error_X {r['error_x']:7.3f} m ({r['error_x_pct']:5.2f} %)  factor bias "
                           f"{f['slope_pct']:+6.2f} % (n {f['n']})  scale {r['scale']:.4f} / true "
                           f"{r['true_scale']:.4f}  max|along| {r['max_abs_along_m']:.3f} m  cpu {r['cpu_s']:.0f} s", flush=True)
+                    sl = r["slip"]
+                    if sl["true_steps"] or sl["flagged_steps"]:
+                        print(f"    slip steps: true {sl['true_steps']} flagged {sl['flagged_steps']} precision "
+                              f"{sl['precision']:.2f} recall {sl['recall']:.2f}  lost {sl['lost_m']:.3f} m, "
+                              f"{100 * sl['lost_share_flagged']:.0f} % of it in flagged steps", flush=True)
                     if r["member_terms"]:
                         print("    " + "  ".join(f"{k} {v:.4g}" for k, v in r["member_terms"].items()), flush=True)
                     for c, v in r["ray_offset_shares"].items():

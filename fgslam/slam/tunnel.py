@@ -79,6 +79,7 @@ __all__ = [
     "FrontendKind",
     "OdometryBiasModel",
     "OdometryConfig",
+    "SlipGateConfig",
     "PredictionConfig",
     "ShadowGateConfig",
     "MatchingConfig",
@@ -121,6 +122,42 @@ class OdometryBiasModel(enum.Enum):
 
 
 @dataclass(frozen=True)
+class SlipGateConfig:
+    """Encoder slip gate (``odometry.slip``): per keyframe step ``i -> j`` the scaled encoder's along-track
+    increment ``c·Δx`` is compared with the Doppler ego-velocity's displacement over the same scans (the trapezoid
+    mean of the scans' fits times ``dt``, as the Doppler factor of ``use_doppler``). The step is a **slip** when
+
+        |c·Δx − v_x·dt| > gate_sigmas · √(c²σ_x² + σ_v²·dt² + (relative_sigma·v_x·dt)²)
+
+    (``σ_x`` the odometry factor's, ``σ_v`` the Doppler mean's; ``relative_sigma`` absorbs a Doppler speed bias
+    and the radar/encoder clock offset). A slip step keeps its encoder factor for y and θ but its x sigma becomes
+    at least ``slip_sigma_x`` (so neither the pose chain nor the scale segment follows the slipping wheel), a
+    Doppler velocity factor is added for it (also without ``use_doppler``) and the prediction of the keyframe
+    uses the Doppler displacement. Steps without a Doppler fit are never flagged (a log without a Doppler column
+    runs as without the gate; so does the ``ekf`` mode). Label-free: the encoder, the Doppler column and the run's
+    own fits only."""
+
+    enabled: bool = False
+    gate_sigmas: float = 4.0
+    relative_sigma: float = 0.02
+    slip_sigma_x: float = 1.0  # m
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.enabled, bool):
+            raise ConfigError(f"odometry.slip.enabled must be true or false, got {self.enabled!r}")
+        for name in ("gate_sigmas", "relative_sigma", "slip_sigma_x"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ConfigError(f"odometry.slip.{name} must be a finite number, got {v!r}")
+        if not self.gate_sigmas > 0:
+            raise ConfigError(f"odometry.slip.gate_sigmas must be > 0, got {self.gate_sigmas}")
+        if self.relative_sigma < 0:
+            raise ConfigError(f"odometry.slip.relative_sigma must be >= 0, got {self.relative_sigma}")
+        if not self.slip_sigma_x > 0:
+            raise ConfigError(f"odometry.slip.slip_sigma_x must be > 0, got {self.slip_sigma_x}")
+
+
+@dataclass(frozen=True)
 class OdometryConfig:
     """Odometry factor noise per step ``d`` (m travelled): ``σ_x = max(sigma_x_min, sigma_x_per_sqrt_m·√|d|)``
     (+ ``inflate_per_m·|d|`` with ``INFLATED_NOISE``), ``σ_y = sigma_y``, ``σ_θ = sigma_theta`` (rail sway and yaw
@@ -144,6 +181,7 @@ class OdometryConfig:
     scale_prior_sigma: float = 0.05
     scale_segment_m: float = 25.0
     scale_walk_per_sqrt_m: float = 2e-4
+    slip: SlipGateConfig = field(default_factory=SlipGateConfig)
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.scale_segment_m) and self.scale_segment_m >= 0):
@@ -450,6 +488,8 @@ class TunnelRunResult:
     per_scan_s: np.ndarray
     backend: Backend | None = None
     loop_closure: dict = field(default_factory=dict)  # LoopClosureStats.as_dict() of the run
+    # keys ``(n,)`` ending the keyframe steps the encoder slip gate flagged (OdometryConfig.slip; empty when off)
+    slip_keys: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
 
 # ---------------------------------------------------------------------- Doppler, scan by scan
@@ -601,7 +641,10 @@ class TunnelRadarSlam:
         self.rail = rail if cfg.use_rail else None
         self._mount_rot = se2.rotation(mount[2])
         self._mount_cs = (np.cos(mount[2]), np.sin(mount[2]))  # _robot_points' (cos, sin) of the yaw, once
-        self._doppler = OnlineDoppler(doppler or DopplerConfig(), mount) if cfg.use_doppler and cfg.smoother else None
+        # Doppler fits for the velocity factors, or only for the encoder slip gate (OdometryConfig.slip)
+        self._doppler = (OnlineDoppler(doppler or DopplerConfig(), mount)
+                         if (cfg.use_doppler or cfg.odometry.slip.enabled) and cfg.smoother else None)
+        self._slip_keys = Growing((), np.int64)  # keys ending a keyframe step the slip gate flagged
         self.matcher = CorrelativeScanMatcher(cfg.matching.matcher)
         self._split_matcher = (CorrelativeScanMatcher(replace(cfg.matching.matcher, separate_member_error=True))
                                if cfg.matching.member_split_below_detections > 0 else None)
@@ -874,6 +917,7 @@ class TunnelRadarSlam:
         stamps = self._stamps
         odo = self._odo
         # ---- predict
+        slipped = False  # OdometryConfig.slip flagged the step ending at this keyframe
         if f == 0:
             pred = self._start.copy()
         else:
@@ -882,8 +926,14 @@ class TunnelRadarSlam:
             kf.predict(dt)
             if use_odo:
                 d_odo = se2.between(odo[p0], odo[s0])
-                kf.update_velocity(self._scale * float(d_odo[0]) / dt, cfg.prediction.encoder_velocity_sigma)
                 inc = np.array([self._scale * d_odo[0], self._scale * d_odo[1], d_odo[2]])
+                if cfg.odometry.slip.enabled and smoother:
+                    step_v = self._doppler_step(p0, s0)
+                    slipped = step_v is not None and self._slips(d_odo, step_v[0], step_v[1], dt)
+                    if slipped:  # the wheel slips: predict with the Doppler displacement
+                        inc[0] = step_v[0][0] * dt
+                        self._slip_keys.append(k)
+                kf.update_velocity(inc[0] / dt, cfg.prediction.encoder_velocity_sigma)
             else:
                 inc = np.array([kf.velocity * dt, 0.0, 0.0])
             pred = se2.compose(self._keys_xyt[-1], inc) if smoother else se2.compose(self._frame, kf.pose)
@@ -899,6 +949,8 @@ class TunnelRadarSlam:
                 steps = s0 - p0
                 if use_odo:
                     cov = _odometry_covariance(d_odo, cfg.odometry, steps)
+                    if slipped:  # OdometryConfig.slip: the encoder keeps y and θ only
+                        cov[0, 0] = max(cov[0, 0], cfg.odometry.slip.slip_sigma_x ** 2)
                     if cfg.odometry.bias_model is OdometryBiasModel.SCALE_FACTOR:
                         seg_m = cfg.odometry.scale_segment_m
                         if seg_m > 0 and self._travel - self._segment_start >= seg_m:
@@ -911,7 +963,10 @@ class TunnelRadarSlam:
                 else:
                     backend.add_between(p0, k, inc, steps * np.diag(np.square(cfg.prediction.cv_sigma_xyt)))
                 if self._doppler is not None:
-                    self._add_velocity(p0, k)
+                    if cfg.use_doppler or slipped:
+                        self._add_velocity(p0, k)
+                    for scan_index in range(p0, k):  # fits a factor has used, or (slip gate only) never will
+                        self._vel.pop(scan_index, None)
             if self.rail is not None:
                 backend.add_rail_prior(k, self.rail)
 
@@ -1010,25 +1065,41 @@ class TunnelRadarSlam:
         J[:2, :2] = se2.rotation(float(est[2]) - float(self._frame[2])).T
         return J @ self._kf.pose_covariance @ J.T
 
-    def _add_velocity(self, i: int, j: int) -> None:
-        """One velocity factor ``i -> j`` from the scans' Doppler fits in ``i..j``: the frames are short and
-        straight, so the displacement is the trapezoid integral of the robot-frame velocities. The end scans weigh
-        half, so a scan shared by two consecutive factors counts once in total; the covariance is that of the
-        weighted mean of independent fits (times ``velocity_inflation``)."""
+    def _doppler_step(self, i: int, j: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """Mean robot-frame velocity ``(2,)`` and its covariance ``(2,2)`` over the scans ``i..j`` from their
+        Doppler fits (None when no scan has one): the frames are short and straight, so the displacement is the
+        trapezoid integral of the velocities. The end scans weigh half, so a scan shared by two consecutive steps
+        counts once in total; the covariance is that of the weighted mean of independent fits (times
+        ``velocity_inflation``)."""
         fits = [self._vel[s] for s in range(i, j + 1)]
-        for s in range(i, j):
-            del self._vel[s]
         v = np.array([f[0] for f in fits])
         c = np.array([f[1] for f in fits])
         ok = np.isfinite(v[:, 0])
         if not ok.any():
-            return
+            return None
         w = np.ones(len(v))
         w[[0, -1]] = 0.5
         w = np.where(ok, w, 0.0)
         w /= w.sum()
         cov = np.einsum("k,kab->ab", w[ok] ** 2, c[ok]) * self.config.velocity_inflation + np.eye(2) * 1e-8
-        self.backend.add_velocity(i, j, w[ok] @ v[ok], cov, float(self._stamps[j] - self._stamps[i]))
+        return w[ok] @ v[ok], cov
+
+    def _add_velocity(self, i: int, j: int) -> None:
+        """One velocity factor ``i -> j`` from the scans' Doppler fits in ``i..j`` (:meth:`_doppler_step`)."""
+        step = self._doppler_step(i, j)
+        if step is not None:
+            self.backend.add_velocity(i, j, step[0], step[1], float(self._stamps[j] - self._stamps[i]))
+
+    def _slips(self, d_odo: np.ndarray, v: np.ndarray, v_cov: np.ndarray, dt: float) -> bool:
+        """:class:`SlipGateConfig`'s test of one keyframe step: the scaled encoder increment ``d_odo (3,)`` (raw)
+        against the Doppler displacement ``v (2,) · dt`` (covariance ``v_cov (2,2) · dt²``)."""
+        cfg = self.config.odometry
+        gate = cfg.slip
+        enc = self._scale * float(d_odo[0])
+        dop = float(v[0]) * dt
+        var = (self._scale**2 * _odometry_covariance(d_odo, cfg)[0, 0] + float(v_cov[0, 0]) * dt**2
+               + (gate.relative_sigma * dop) ** 2)
+        return (enc - dop) ** 2 > gate.gate_sigmas**2 * var
 
     # ------------------------------------------------------------------ answers
     def _scan_pose(self, s: int) -> np.ndarray:
@@ -1152,6 +1223,7 @@ class TunnelRadarSlam:
             n_matches=w.n_matches, n_rejected=w.n_rejected, n_degenerate=w.n_degenerate,
             odometry_scale=float(self._scale), total_s=0.0, per_scan_s=per_scan, backend=self.backend,
             loop_closure=self.loops.stats if self.loops is not None else {},
+            slip_keys=self._slip_keys.array(),
         )
         return self._finished
 
