@@ -70,6 +70,16 @@ def test_the_gate_beats_the_encoder_trusting_default_on_a_slipping_encoder(sim) 
     assert m_gated["rmse_y"] < 1.5 * m_plain["rmse_y"] + 0.005
 
 
+def test_on_the_same_tunnel_without_slips_the_gate_flags_nothing() -> None:
+    cfg = default_config(seed=11, length=12.0)
+    assert cfg.encoder.slip_episodes == 0
+    log = simulate_tunnel(cfg).log
+    plain = run_log(log, TunnelSlamConfig())
+    gated = run_log(log, _with_gate())
+    assert len(gated.slip_keys) == 0
+    np.testing.assert_array_equal(gated.trajectory.poses_xyt, plain.trajectory.poses_xyt)
+
+
 def test_without_a_doppler_column_the_gate_changes_nothing(sim) -> None:
     # a log without Doppler (the column all NaN, as a log read without one): no step can be tested
     no_doppler = replace(sim.log, doppler=np.full(len(sim.log.doppler), np.nan))

@@ -138,9 +138,14 @@ class SlipGateConfig:
     own fits only."""
 
     enabled: bool = False
+    # chosen on tuned-on logs only (simulated, 50 m; benchmarks/results/tunnel_drift.md 13): with relative_sigma
+    # 0.02 (set beforehand: a Doppler speed bias up to 2 %) the statistic of every slip-free step of default 0, 1,
+    # wide 1000 and parking 3000 (1,568 steps) stayed <= 3.37 sigmas, the slip-free steps of stopgo 5700-5703
+    # <= 2.94, and 45 of their 47 slip steps (> 1 cm lost) were above 4: the smallest whole number above every
+    # slip-free step
     gate_sigmas: float = 4.0
     relative_sigma: float = 0.02
-    slip_sigma_x: float = 1.0  # m
+    slip_sigma_x: float = 1.0  # m: the encoder's x carries nothing next to the Doppler's ~4 mm per step
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
