@@ -11,9 +11,9 @@ preset ``benchmarks/presets/tunnel_long.yaml``, equal to ``rays-doppler``), ``sc
 ``preset-scaled`` (the same with ``matching.scaled_dead_reckoning``: the gates compare scans with the scaled
 encoder), ``circle`` / ``circle-correct`` / ``circle-centre`` (the ray-offset filter with the circle fit,
 ``RayOffsetFit.CIRCLE``, actions ignore / correct / centre-or-ignore), ``split`` / ``split-sparse`` (the matcher's
-member-error split in every submap match / while the run's mean detections per scan is below 19.3), ``slip`` (the
-encoder slip gate, ``odometry.slip``; every row scores its flags against the simulated slips: precision / recall
-of the slip steps), ``--set dotted.path=JSON`` overrides on top of every variant, and
+member-error split in every submap match / while the run's mean detections per scan is below 19.3), ``slip`` /
+``noslip`` (the encoder slip gate, ``odometry.slip``, on / off; on is the default since section 13; every row scores
+the flags against the simulated slips: precision / recall of the slip steps), ``--set dotted.path=JSON`` overrides on top of every variant, and
 optional ground-truth oracles that zero the weights of one simulated class (diagnosis only: ``--oracle wall`` etc.;
 labels never reach the pipeline otherwise); ``--oracle-scale`` (diagnosis) makes the encoder exact and pins its
 scale, so the factor bias is the matches' own, without the feedback of a biased scale through the predictions and
@@ -77,7 +77,9 @@ VARIANTS = {
     "split": "defaults + the matcher's member-error split (matching.matcher.separate_member_error) everywhere",
     "split-sparse": "defaults + the split while the mean detections per scan so far is below 19.3 "
                     "(matching.member_split_below_detections, section 12)",
-    "slip": "defaults + the encoder slip gate (odometry.slip.enabled: encoder against Doppler, section 13)",
+    "slip": "defaults with the encoder slip gate on (odometry.slip.enabled: encoder against Doppler, section 13; "
+            "the default since section 13)",
+    "noslip": "defaults with the encoder slip gate off (the defaults before section 13)",
 }
 PRESET = Path(__file__).resolve().parent / "presets" / "tunnel_long.yaml"
 
@@ -114,8 +116,8 @@ def variant_config(name: str) -> tuple[TunnelSlamConfig, DopplerConfig | None]:
                                                                           separate_member_error=True)))
     elif name == "split-sparse":
         cfg = replace(cfg, matching=replace(cfg.matching, member_split_below_detections=19.3))
-    elif name == "slip":
-        cfg = replace(cfg, odometry=replace(cfg.odometry, slip=replace(cfg.odometry.slip, enabled=True)))
+    elif name in ("slip", "noslip"):
+        cfg = replace(cfg, odometry=replace(cfg.odometry, slip=replace(cfg.odometry.slip, enabled=name == "slip")))
     elif name == "preset":
         cfg, doppler = from_dict(TunnelSlamConfig, load_yaml(PRESET), str(PRESET)), DopplerConfig()
     elif name != "after":

@@ -1,7 +1,7 @@
 """The encoder slip gate of the tunnel radar SLAM (``OdometryConfig.slip``, :class:`SlipGateConfig`).
 
 A short simulated tunnel (default scene, seed 11, 12 m) whose encoder slips twice (3 s reading 30-50 % of the
-motion): the encoder-trusting default follows the slipping wheel, the gate (scaled encoder against the Doppler
+motion): the encoder-trusting former default (gate off) follows the slipping wheel, the gate (scaled encoder against the Doppler
 ego-velocity, label-free) flags the slip steps, hands their along-track motion to the Doppler and ends much closer
 to the truth. The ground truth of the slips (what the encoder lost per keyframe step) only scores the flags.
 """
@@ -44,16 +44,21 @@ def _with_gate(**kwargs) -> TunnelSlamConfig:
     return replace(base, odometry=replace(base.odometry, slip=SlipGateConfig(enabled=True, **kwargs)))
 
 
-def test_the_gate_is_off_by_default() -> None:
-    assert TunnelSlamConfig().odometry.slip.enabled is False
+def _without_gate() -> TunnelSlamConfig:
+    base = TunnelSlamConfig()
+    return replace(base, odometry=replace(base.odometry, slip=SlipGateConfig(enabled=False)))
+
+
+def test_the_gate_is_on_by_default() -> None:
+    assert TunnelSlamConfig().odometry.slip == SlipGateConfig(enabled=True)
 
 
 def test_the_gate_beats_the_encoder_trusting_default_on_a_slipping_encoder(sim) -> None:
     log = sim.log
     lost = _lost_per_step(sim)
     assert lost.sum() > 0.5  # the slips lose more than half a metre: the default cannot hide them
-    plain = run_log(log, TunnelSlamConfig())
-    gated = run_log(log, _with_gate())
+    plain = run_log(log, _without_gate())
+    gated = run_log(log, TunnelSlamConfig())  # the default: the gate on
     e_plain = radar_metrics(plain.trajectory, log.groundtruth, rail=log.rail)["error_x"]
     e_gated = radar_metrics(gated.trajectory, log.groundtruth, rail=log.rail)["error_x"]
     assert len(plain.slip_keys) == 0
@@ -74,7 +79,7 @@ def test_on_the_same_tunnel_without_slips_the_gate_flags_nothing() -> None:
     cfg = default_config(seed=11, length=12.0)
     assert cfg.encoder.slip_episodes == 0
     log = simulate_tunnel(cfg).log
-    plain = run_log(log, TunnelSlamConfig())
+    plain = run_log(log, _without_gate())
     gated = run_log(log, _with_gate())
     assert len(gated.slip_keys) == 0
     np.testing.assert_array_equal(gated.trajectory.poses_xyt, plain.trajectory.poses_xyt)
@@ -83,7 +88,7 @@ def test_on_the_same_tunnel_without_slips_the_gate_flags_nothing() -> None:
 def test_without_a_doppler_column_the_gate_changes_nothing(sim) -> None:
     # a log without Doppler (the column all NaN, as a log read without one): no step can be tested
     no_doppler = replace(sim.log, doppler=np.full(len(sim.log.doppler), np.nan))
-    plain = run_log(no_doppler, TunnelSlamConfig())
+    plain = run_log(no_doppler, _without_gate())
     gated = run_log(no_doppler, _with_gate())
     assert len(gated.slip_keys) == 0
     np.testing.assert_array_equal(gated.trajectory.poses_xyt, plain.trajectory.poses_xyt)

@@ -14,7 +14,9 @@ Per keyframe:
    the graph, a new one every ``odometry.scale_segment_m`` metres tied to the previous by a random walk
    (:class:`OdometryBiasModel.SCALE_FACTOR`, default) or by noise grown with the distance
    (``INFLATED_NOISE``); without odometry a weak constant-velocity factor keeps the chain connected; optionally a
-   Doppler ego-velocity factor (``use_doppler``: fitted scan by scan, :class:`OnlineDoppler`);
+   Doppler ego-velocity factor (``use_doppler``: fitted scan by scan, :class:`OnlineDoppler`); optionally the
+   encoder slip gate (:class:`SlipGateConfig`): a step whose scaled encoder increment disagrees with the Doppler
+   displacement loses the encoder's along-track weight and gets a Doppler factor instead;
 3. **rail prior** on the keyframe (when a rail is given and ``use_rail``);
 4. **CSM**: scan-to-submap (``csm``; the match is a between-factor from the submap's *anchor* keyframe, with the
    correlation-surface covariance times ``covariance_scale``, degenerate directions inflated), plus long-baseline
@@ -137,7 +139,10 @@ class SlipGateConfig:
     runs as without the gate; so does the ``ekf`` mode). Label-free: the encoder, the Doppler column and the run's
     own fits only."""
 
-    enabled: bool = False
+    # default since 2026-12-18 (slip6): on 15 held-out slip-free logs (default, harsh, narrow, curved) it flagged no
+    # step (outputs identical), on 10 held-out stopgo logs Error_X 0.508 -> 0.073 m (mean), at about 2x the CPU of
+    # a replay (the Doppler fit of every scan), benchmarks/results/tunnel_drift.md 13
+    enabled: bool = True
     # chosen on tuned-on logs only (simulated, 50 m; benchmarks/results/tunnel_drift.md 13): with relative_sigma
     # 0.02 (set beforehand: a Doppler speed bias up to 2 %) the statistic of every slip-free step of default 0, 1,
     # wide 1000 and parking 3000 (1,568 steps) stayed <= 3.37 sigmas, the slip-free steps of stopgo 5700-5703
