@@ -14,7 +14,7 @@ Per keyframe:
    the graph, a new one every ``odometry.scale_segment_m`` metres tied to the previous by a random walk
    (:class:`OdometryBiasModel.SCALE_FACTOR`, default) or by noise grown with the distance
    (``INFLATED_NOISE``); without odometry a weak constant-velocity factor keeps the chain connected; optionally a
-   Doppler ego-velocity factor (``use_doppler``: fitted scan by scan, :class:`OnlineDoppler`); optionally the
+   Doppler ego-velocity factor (``use_doppler``: fitted scan by scan, :class:`OnlineDoppler`); and (default) the
    encoder slip gate (:class:`SlipGateConfig`): a step whose scaled encoder increment disagrees with the Doppler
    displacement loses the encoder's along-track weight and gets a Doppler factor instead;
 3. **rail prior** on the keyframe (when a rail is given and ``use_rail``);
@@ -139,9 +139,10 @@ class SlipGateConfig:
     runs as without the gate; so does the ``ekf`` mode). Label-free: the encoder, the Doppler column and the run's
     own fits only."""
 
-    # default since 2026-12-18 (slip6): on 15 held-out slip-free logs (default, harsh, narrow, curved) it flagged no
-    # step (outputs identical), on 10 held-out stopgo logs Error_X 0.508 -> 0.073 m (mean), at about 2x the CPU of
-    # a replay (the Doppler fit of every scan), benchmarks/results/tunnel_drift.md 13
+    # on by default since 2026-12-18: on 20 held-out slip-free logs (default, harsh, narrow, curved; 16 at 50 m,
+    # 4 at 200 m) it flagged no step (outputs identical), on 10 held-out stopgo logs Error_X mean / worst 0.588 /
+    # 1.287 -> 0.072 / 0.159 m; it costs ~1.9x the CPU of a replay (the Doppler fit of every scan; nothing more
+    # with use_doppler), benchmarks/results/tunnel_drift.md 13
     enabled: bool = True
     # chosen on tuned-on logs only (simulated, 50 m; benchmarks/results/tunnel_drift.md 13): with relative_sigma
     # 0.02 (set beforehand: a Doppler speed bias up to 2 %) the statistic of every slip-free step of default 0, 1,
