@@ -94,6 +94,15 @@ def test_without_a_doppler_column_the_gate_changes_nothing(sim) -> None:
     np.testing.assert_array_equal(gated.trajectory.poses_xyt, plain.trajectory.poses_xyt)
 
 
+def test_without_odometry_the_gate_changes_nothing(sim) -> None:
+    # radar + rail only: there is no encoder to gate (and no Doppler fit is made for the gate)
+    base = replace(_without_gate(), use_odometry=False)
+    plain = run_log(sim.log, base)
+    gated = run_log(sim.log, replace(base, odometry=replace(base.odometry, slip=SlipGateConfig(enabled=True))))
+    assert len(gated.slip_keys) == 0
+    np.testing.assert_array_equal(gated.trajectory.poses_xyt, plain.trajectory.poses_xyt)
+
+
 @pytest.mark.parametrize("field, value", [
     ("gate_sigmas", 0.0), ("gate_sigmas", -3.0), ("gate_sigmas", float("nan")), ("gate_sigmas", float("inf")),
     ("relative_sigma", -0.01), ("relative_sigma", float("nan")), ("slip_sigma_x", 0.0),

@@ -778,7 +778,7 @@ class TunnelRadarSlam:
                 off = np.minimum(off, 0.0)
             if action is not RayOffsetAction.IGNORE and np.any(off != 0):
                 pts, cov = self._robot_points(np.maximum(r - off, 0.0), a)
-        if self._doppler is not None:
+        if self._doppler is not None and (cfg.use_doppler or self.uses_odometry):  # the slip gate needs an encoder
             if d is not None and np.any(np.isfinite(d)):
                 v, c, _ = self._doppler.fit(a, d, self.sensor.azimuth_sigma(a), w_match > 0)
                 self._vel[k] = (v, c)
