@@ -482,6 +482,11 @@ class MatcherConfig:
       data (``_member_split``, members fitted against the anchor and against each other) into the members' pose
       jitter, divided by ``_members_averaged``' count, and the members' matching error beyond the noise their fits
       claim, whole. Measured in ``benchmarks/results/csm_calibration.md`` 2026-12-18 e.
+    - ``geometric_coupling`` (with ``self_calibrate``; default on since 2026-12-18 f): how the free axes follow a
+      degenerate one through its large sigma (the regression in ``_assemble``) comes from the points' geometry
+      (``_geometric_coupling``) instead of the surface's regression inside the window. Off: the surface's. Measured
+      in ``benchmarks/results/csm_calibration.md`` 2026-12-18 f (range-cut corridors: the surface's spurious
+      along-track slope made NEES p95 up to 58).
     - Both are off by default. Measured (simulated, ``benchmarks/results/csm_calibration.md``, 2026-12-18): with
       both, radar submaps lose most window-clipped flags (80 -> 25 %) and their NEES mean goes 1.1-1.2 -> 1.8-2.4,
       but held-out radar corridors lose along-track flags (90 -> 65-80 %: the widened search takes the submap's
@@ -506,6 +511,7 @@ class MatcherConfig:
     separate_member_error: bool = True
     flat_evidence_ratio: float = 0.2
     flat_min_evidence: float = 1.0
+    geometric_coupling: bool = True
 
     def __post_init__(self) -> None:
         if self.angular_step is not None and not (np.isfinite(self.angular_step) and self.angular_step > 0):
@@ -829,6 +835,10 @@ class CorrelativeScanMatcher:
         slope = (cov[free][:, fixed] @ np.linalg.inv(cov[fixed][:, fixed]) if fixed.any()
                  else np.zeros((int(free.sum()), 0)))  # (the same empty product, without inverting 0x0)
         cond = cov[free][:, free] - slope @ cov[fixed][:, free]
+        # How the free axes follow the degenerate ones beyond the window (the coupling the large degenerate sigma is
+        # spread with) comes from the points' geometry, not from the surface's regression inside the window: a
+        # corridor's rippled ridge gives a spurious x-theta / x-y slope that the 10 m sigma turns into metres
+        coupling = _geometric_coupling(info, free, fixed) if cfg.geometric_coupling else None
         mean = mean.copy()
         if refined is not None:
             cond = refined[1][free][:, free]
@@ -840,7 +850,8 @@ class CorrelativeScanMatcher:
         # residuals that err together (``_calibration``'s sandwich excess) carry less information than the
         # surface, built as if every point were independent, says
         cond = cond + spread[free][:, free]
-        cov = _assemble(cond, slope, free, fixed, cfg.degenerate_sigma_xy, cfg.degenerate_sigma_theta)
+        cov = _assemble(cond, slope if coupling is None else coupling, free, fixed, cfg.degenerate_sigma_xy,
+                        cfg.degenerate_sigma_theta)
         pose = prior + mean
         if polished is not None and not fixed.any() and table.narrow_gaussians(factor):
             # With point Gaussians narrower than a cell the surface mean carries the grid's own error (cell-centred
@@ -1374,6 +1385,23 @@ def _clip_eigenvalues(cov: np.ndarray, floor: float) -> np.ndarray:
         return cov
     vals, vecs = _eigh(0.5 * (cov + cov.T))
     return (vecs * np.maximum(vals, floor)) @ vecs.T
+
+
+def _geometric_coupling(info: np.ndarray | None, free: np.ndarray, fixed: np.ndarray) -> np.ndarray | None:
+    """Regression ``(n_free, n_fixed)`` of the free axes on the degenerate (``fixed``) ones that the points' geometry
+    implies: for a Gaussian with information ``info`` (``_calibration``'s Gauss-Newton information, table axes),
+    ``E[x_f | x_d] = -info_ff^-1 info_fd x_d``. A straight corridor along x gives 0, one oblique at angle phi gives
+    ``dy/dx = tan(phi)``, whatever ripples the search surface shows inside its window. None (the caller keeps the
+    surface's regression) without self-calibration, without a degenerate or a free axis, or when the free axes are
+    themselves not constrained by the geometry (``info_ff`` not positive definite to 1e-9 of its largest
+    eigenvalue)."""
+    if info is None or not fixed.any() or not free.any():
+        return None
+    i_ff = 0.5 * (info[free][:, free] + info[free][:, free].T)
+    vals = _eigh(i_ff)[0] if i_ff.shape[0] > 1 else i_ff.reshape(1)
+    if not (vals[-1] > 0 and vals[0] > 1e-9 * vals[-1]):
+        return None
+    return -np.linalg.solve(i_ff, info[free][:, fixed])
 
 
 def _assemble(cond, slope, free, fixed, sigma_xy, sigma_theta) -> np.ndarray:
