@@ -62,6 +62,15 @@ class LookupTableConfig:
     point on a line (residual measured across it, 1 dof, information only along its normal) only when that
     neighbourhood holds at least this many points: 3 or 4 random radar scatterers often look thin (simulated: 7-24 %
     of them with 3), which inflated the variance factor of radar scan-to-scan matches.
+
+    ``stamp_line_fits`` (default off; opt-in): a reference point on a line (the same neighbourhoods and line test the
+    self-calibration uses, ``LookupTable.structure``) is stamped at its projection onto the fitted line instead of
+    at its noisy position; other points (posts, corners, clutter) where they are; ``points_xy`` keep their
+    positions (the calibration's residuals, the member fits). The max over the noisy points of one wall is a
+    plateau about as wide as the reference's own noise, which the variance factor (measured across the fitted
+    line) does not see. Measured (simulated, ``benchmarks/results/csm_calibration.md`` 2026-12-18 f): laser rooms
+    without per-point covariances NEES mean 2.07 -> 2.40 over 10 seeds (5 -> 7 in range), but radar posts seed 1
+    3.31 / 11.6 -> 4.21 / 14.6 and laser submaps 8 -> 7 in range, so not the default.
     """
 
     resolution: float = 0.02
@@ -70,6 +79,7 @@ class LookupTableConfig:
     floor_sigmas: float = 3.0
     max_cells: int = 40_000_000
     line_min_points: int = 5
+    stamp_line_fits: bool = False
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.resolution) and self.resolution > 0):
@@ -128,12 +138,13 @@ class LookupTable:
     @classmethod
     def from_points(
         cls, points_xy: np.ndarray, config: LookupTableConfig | None = None, cov_xy: np.ndarray | None = None,
-        member_ids: np.ndarray | None = None,
+        member_ids: np.ndarray | None = None, *, _structure: "_Structure | None" = None,
     ) -> "LookupTable":
         """Rasterise reference ``points_xy (N,2)`` (with optional ``cov_xy (N,2,2)``) into a likelihood grid.
 
         ``member_ids (N,)``: which scan of a submap each point came from (None: one scan). Their mutual
-        consistency gives the reference's own pose uncertainty (``member_pose_cov``).
+        consistency gives the reference's own pose uncertainty (``member_pose_cov``). ``_structure``: the points'
+        geometry when already known (``rescaled``: the same points keep the neighbourhoods of the table as built).
         """
         config = config or LookupTableConfig()
         pts = np.asarray(points_xy, dtype=float)
@@ -157,12 +168,27 @@ class LookupTable:
         det = cov[:, 0, 0] * cov[:, 1, 1] - cov[:, 0, 1] * cov[:, 1, 0]
         if np.any(det <= 0) or np.any(cov[:, 0, 0] <= 0):
             raise InputError("lookup table point covariances must be positive definite")
+        members = None
+        if member_ids is not None:
+            members = np.asarray(member_ids).reshape(-1).astype(np.int64)
+            if members.shape != (len(pts),):
+                raise InputError(f"lookup table member_ids must have shape ({len(pts)},), got {members.shape}")
+        pts = pts.copy()  # the table's own points (the structure keeps them too)
+        structure, stamped = _structure, pts
+        if config.stamp_line_fits:
+            # a wall point at its line fit (its noisy position would thicken the wall by the reference's own noise)
+            if structure is None:
+                structure = _local_structure(pts, cov, members, config.line_min_points)
+            lin = structure.linear
+            off = np.einsum("ij,ij->i", pts[lin] - structure.centres[lin], structure.normals[lin])
+            stamped = pts.copy()
+            stamped[lin] -= off[:, None] * structure.normals[lin]
         # Extent of each point's Gaussian down to the floor: floor_sigmas times the largest std.
         tr = cov[:, 0, 0] + cov[:, 1, 1]
         lam_max = 0.5 * tr + np.sqrt(np.maximum(0.25 * tr**2 - det, 0.0))
         reach = config.floor_sigmas * np.sqrt(lam_max)
-        lo = np.min(pts - reach[:, None], axis=0) - res
-        hi = np.max(pts + reach[:, None], axis=0) + res
+        lo = np.min(stamped - reach[:, None], axis=0) - res
+        hi = np.max(stamped + reach[:, None], axis=0) + res
         width, height = (np.ceil((hi - lo) / res).astype(int) + 1).tolist()
         if width * height > config.max_cells:
             raise InputError(
@@ -174,26 +200,23 @@ class LookupTable:
         inv[:, 0, 0] = cov[:, 1, 1] / det
         inv[:, 1, 1] = cov[:, 0, 0] / det
         inv[:, 0, 1] = inv[:, 1, 0] = -cov[:, 0, 1] / det
-        cx = np.floor((pts[:, 0] - lo[0]) / res).astype(np.int64)
-        cy = np.floor((pts[:, 1] - lo[1]) / res).astype(np.int64)
+        cx = np.floor((stamped[:, 0] - lo[0]) / res).astype(np.int64)
+        cy = np.floor((stamped[:, 1] - lo[1]) / res).astype(np.int64)
         radius = np.ceil(reach / res).astype(np.int64) + 1
         # Stamp radius rounded up to a multiple of 2 cells (the former vectorised buckets; the max is the same).
         bucket = 2 * np.ceil(np.maximum(radius, 1) / 2.0).astype(np.int64)
-        _kernels().stamp(grid, width, height, cx, cy, bucket, np.ascontiguousarray(pts[:, 0]),
-                         np.ascontiguousarray(pts[:, 1]), np.ascontiguousarray(inv[:, 0, 0]),
+        _kernels().stamp(grid, width, height, cx, cy, bucket, np.ascontiguousarray(stamped[:, 0]),
+                         np.ascontiguousarray(stamped[:, 1]), np.ascontiguousarray(inv[:, 0, 0]),
                          np.ascontiguousarray(inv[:, 0, 1]), np.ascontiguousarray(inv[:, 1, 1]), float(lo[0]),
                          float(lo[1]), float(res), float(config.floor))
         values = grid.reshape(height, width).astype(np.float32)
         source_cov = None if cov_xy is None else np.asarray(cov_xy, dtype=float).copy()
-        members = None
-        if member_ids is not None:
-            members = np.asarray(member_ids).reshape(-1).astype(np.int64)
-            if members.shape != (len(pts),):
-                raise InputError(f"lookup table member_ids must have shape ({len(pts)},), got {members.shape}")
-        pts = pts.copy()
         for arr in (values, pts, cov) + tuple(a for a in (source_cov, members) if a is not None):
             arr.setflags(write=False)
-        return cls(values, float(lo[0]), float(lo[1]), config, int(len(pts)), pts, source_cov, cov, members)
+        table = cls(values, float(lo[0]), float(lo[1]), config, int(len(pts)), pts, source_cov, cov, members)
+        if structure is not None:
+            table._derived["structure"] = structure
+        return table
 
     def rescaled(self, factor: float) -> "LookupTable":
         """The table rebuilt with every point Gaussian ``C_j`` multiplied by ``factor`` (cached per factor).
@@ -211,7 +234,8 @@ class LookupTable:
             rescaled_keys = [k for k in self._derived if k[0] == "rescaled"]
             if len(rescaled_keys) >= 2:  # keep the two most recent factors (tables are large)
                 self._derived.pop(rescaled_keys[0])
-            table = LookupTable.from_points(self.points_xy, new_cfg, self.source_cov_xy, self.member_ids)
+            table = LookupTable.from_points(self.points_xy, new_cfg, self.source_cov_xy, self.member_ids,
+                                            _structure=self._derived.get("structure"))
             # the same points: the same neighbourhoods and member terms
             for name in ("structure", "x_sorted", "member_pose_cov", "member_split"):
                 if name in self._derived:

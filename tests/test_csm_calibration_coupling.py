@@ -74,3 +74,27 @@ def test_geometric_coupling_falls_back_without_geometry():
     flat = np.zeros((3, 3))
     flat[0, 0] = 1.0  # only x is constrained: y and theta free but unconstrained
     assert _geometric_coupling(flat, np.array([False, True, True]), np.array([True, False, False])) is None
+
+
+def test_stamp_line_fits_puts_wall_points_on_their_line():
+    """Opt-in ``LookupTableConfig.stamp_line_fits``: a noisy wall (2 cm, simulated, seed 0) is stamped at its line
+    fit, so the table's profile across it is narrow, not a plateau as wide as the wall's own noise;
+    the table keeps the points where they are, and its rescaled copies keep its neighbourhoods."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng(0)
+    x = np.linspace(0.0, 5.0, 501)
+    wall = np.stack([x, 0.02 * rng.standard_normal(len(x))], axis=1)
+    cfg = LookupTableConfig(resolution=0.005, sigma=0.01)
+    off = LookupTable.from_points(wall, cfg)
+    on = LookupTable.from_points(wall, replace(cfg, stamp_line_fits=True))
+    assert np.array_equal(on.points_xy, off.points_xy) and on.structure().linear.mean() > 0.95
+    sigma = math.sqrt(0.01**2 + 0.005**2 / 12.0)  # the table's point Gaussian
+    ys = np.linspace(-0.08, 0.08, 161)
+    single = np.count_nonzero(np.abs(ys) < math.sqrt(2.0) * sigma)  # where one Gaussian scores above -1
+    for x0 in (1.0, 2.5, 4.0):
+        probe = np.stack([np.full(len(ys), x0), ys], axis=1)
+        wide, narrow = np.count_nonzero(off.lookup(probe) > -1.0), np.count_nonzero(on.lookup(probe) > -1.0)
+        assert narrow <= single + 3 and wide >= 1.4 * narrow, (x0, wide, narrow, single)
+        assert abs(float(ys[np.argmax(on.lookup(probe))])) < 0.01
+    assert on.rescaled(2.0).structure() is on.structure()

@@ -693,8 +693,9 @@ class ScannerSlam:
                           # test beyond the border was measured on the matcher bench, the tunnel and CARMEN only)
                           flat_evidence_ratio=0.0,
                           # and the submap's member jitter whole (the matcher's split of it, default since
-                          # 2026-12-18 e, was not measured on the scanners)
-                          separate_member_error=False)
+                          # 2026-12-18 e, was not measured on the scanners), and the surface's coupling of the
+                          # free axes to a flagged one (the geometric coupling, 2026-12-18 f, neither)
+                          separate_member_error=False, geometric_coupling=False)
         )
         self._table_cfg = LookupTableConfig(resolution=sc.table_resolution, sigma=sc.table_sigma)
 

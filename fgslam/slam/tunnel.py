@@ -257,6 +257,11 @@ class MatchingConfig:
             # 0.013 -> 0.012 / 0.010 m) but made harsh 4500 worse (0.121 -> 0.140 m), simulated, 50 m,
             # benchmarks/results/csm_calibration.md 2026-12-18 e
             separate_member_error=False,
+            # the free axes' coupling to a flagged one from the surface's regression (the rule before 2026-12-18 f):
+            # the matcher's geometric coupling moved held-out default 500 / 501 / 541 (50 m) Error_X 0.054 / 0.013 /
+            # 0.140 -> 0.009 / 0.038 / 0.006 m, one of three worse: not switched on without more seeds,
+            # benchmarks/results/csm_calibration.md 2026-12-18 f
+            geometric_coupling=False,
         )
     )
     submap: SubmapConfig = field(
