@@ -18,8 +18,9 @@ NEES = ``e^T Sigma^-1 e`` (3 dof, ``e = log(pose^-1 truth)``, ``Sigma = result.c
 and seed 1 of ``radar_submap`` (the window widening); the 5-point line test (``LookupTableConfig.line_min_points``,
 2026-12-18) and the flat-beyond-the-border test (``MatcherConfig.flat_evidence_ratio``, 2026-12-18 d) were chosen
 on seed 1 of every kind; the member-term split (``MatcherConfig.separate_member_error``, 2026-12-18 e) after
-comparing variants on seed 1 and on radar_submap 2 and 7, laser_submap 3, radar_corridor 3, radar_posts 11;
-everything else was never looked at while choosing. Time per match (table build + match) is on a loaded 2-core machine; only the ratio
+comparing variants on seed 1 and on radar_submap 2 and 7, laser_submap 3, radar_corridor 3, radar_posts 11; the
+geometric coupling (``MatcherConfig.geometric_coupling``, 2026-12-18 f) after diagnosing seeds 1, 2, 3, 7, 12 and
+21-25 of every kind; everything else (e.g. seeds 31-35) was never looked at while choosing. Time per match (table build + match) is on a loaded 2-core machine; only the ratio
 new/old of the same run means anything.
 """
 
@@ -50,8 +51,11 @@ RESULTS = ROOT / "benchmarks" / "results"
 # (2026-12-18: radar_submap seed 1); every other (kind, seed) is held out
 # (2026-12-18 b: the 5-point line test; 2026-12-18 d: the flat-beyond-the-border test, on seed 1 of every kind)
 # (2026-12-18 e: the member-term split, after comparing variants on these and seed 1)
-TUNED = {(kind, 1) for kind in REFERENCE_KINDS} | {("radar_submap", 2), ("radar_submap", 7), ("laser_submap", 3),
-                                                   ("radar_corridor", 3), ("radar_posts", 11)}
+# (2026-12-18 f: the geometric coupling of free to degenerate axes, after diagnosing seeds 1, 2, 3, 7, 12, 21-25 of
+# every kind; seeds 31-35 were run only afterwards)
+TUNED = ({(kind, 1) for kind in REFERENCE_KINDS} | {("radar_submap", 2), ("radar_submap", 7), ("laser_submap", 3),
+                                                    ("radar_corridor", 3), ("radar_posts", 11)}
+         | {(kind, s) for kind in REFERENCE_KINDS for s in (1, 2, 3, 7, 12, 21, 22, 23, 24, 25)})
 SEEDS = (1, 2)
 
 
