@@ -506,15 +506,15 @@ class MatcherConfig:
       data (``_member_split``, members fitted against the anchor and against each other) into the members' pose
       jitter, divided by ``_members_averaged``' count, and the members' matching error beyond the noise their fits
       claim, whole. Measured in ``benchmarks/results/csm_calibration.md`` 2026-12-18 e.
-    - ``geometric_coupling`` (with ``self_calibrate``; default on since 2026-12-18 f): how the free axes follow a
-      degenerate one through its large sigma (the regression in ``_assemble``) comes from the points' geometry
-      (``_geometric_coupling``) instead of the surface's regression inside the window. Off: the surface's. Measured
-      in ``benchmarks/results/csm_calibration.md`` 2026-12-18 f (range-cut corridors: the surface's spurious
-      along-track slope made NEES p95 up to 58).
     - Both are off by default. Measured (simulated, ``benchmarks/results/csm_calibration.md``, 2026-12-18): with
       both, radar submaps lose most window-clipped flags (80 -> 25 %) and their NEES mean goes 1.1-1.2 -> 1.8-2.4,
       but held-out radar corridors lose along-track flags (90 -> 65-80 %: the widened search takes the submap's
       overlap edge for a peak) and become over-confident (seed 3 p95 14.4 with averaging alone), radar posts too.
+    - ``geometric_coupling`` (with ``self_calibrate``; default on since 2026-12-18 f): how the free axes follow a
+      degenerate one through its large sigma (the regression in ``_assemble``) comes from the points' geometry
+      (``_geometric_coupling``) instead of the surface's regression inside the window. Off: the surface's. Measured
+      in ``benchmarks/results/csm_calibration.md`` 2026-12-18 f (range-cut corridors: the surface's spurious
+      along-track slope made NEES p95 up to 58). The tunnel, laser and scanner pipelines pin it off.
     """
 
     window: SearchWindow = field(default_factory=SearchWindow)
@@ -1422,7 +1422,7 @@ def _geometric_coupling(info: np.ndarray | None, free: np.ndarray, fixed: np.nda
     if info is None or not fixed.any() or not free.any():
         return None
     i_ff = 0.5 * (info[free][:, free] + info[free][:, free].T)
-    vals = _eigh(i_ff)[0] if i_ff.shape[0] > 1 else i_ff.reshape(1)
+    vals = _eigh(i_ff)[0]
     if not (vals[-1] > 0 and vals[0] > 1e-9 * vals[-1]):
         return None
     return -np.linalg.solve(i_ff, info[free][:, fixed])

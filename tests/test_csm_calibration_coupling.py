@@ -98,3 +98,10 @@ def test_stamp_line_fits_puts_wall_points_on_their_line():
         assert narrow <= single + 3 and wide >= 1.4 * narrow, (x0, wide, narrow, single)
         assert abs(float(ys[np.argmax(on.lookup(probe))])) < 0.01
     assert on.rescaled(2.0).structure() is on.structure()
+
+
+def test_geometric_coupling_with_one_free_axis():
+    """Two axes flagged (a radar room's y and theta): the one free axis follows them by ``-I_fd / I_ff``."""
+    info = np.array([[1.0, 0.2, 0.1], [0.2, 2.0, 0.3], [0.1, 0.3, 3.0]])
+    coupling = _geometric_coupling(info, np.array([True, False, False]), np.array([False, True, True]))
+    np.testing.assert_allclose(coupling, [[-0.2, -0.1]])
