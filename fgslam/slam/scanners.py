@@ -63,6 +63,8 @@ __all__ = [
     "ScannerSlam",
     "to_world",
     "grid_spec_from_points",
+    "wall_spans",
+    "behind_span_mask",
     "cross_pose_consistency",
     "SidelobeConfig",
     "sidelobe_mask",
@@ -156,7 +158,21 @@ class ScannerMapConfig:
     0.809, 0.780 -> 0.780; room 0.739 -> 0.811, 0.718 -> 0.785, 0.607 -> 0.702; tuned-on 2 m hallway and office
     higher on every seed group. Better on every held-out family by the 6-seed mean, hence the defaults; worse on 4
     of the 24 held-out logs (1.5 m 501, 502, 802 by 0.005-0.018; lobby 802 by 0.019); without pruning (support
-    only) the lobby fell on 801-802 (0.780 -> 0.768) (benchmarks/results/scanner_families_2026-12-18c_*.md)."""
+    only) the lobby fell on 801-802 (0.780 -> 0.768) (benchmarks/results/scanner_families_2026-12-18c_*.md).
+
+    Wall test (calibrated ASR; ``wall_bridge_gap`` m, 0 = off), after the support occluder and before the pruning:
+    a specular wall (plaster on metal studs) returns only near its normal, so it maps as short pieces with unmapped
+    stretches between them, and a double reflection seen through such a stretch has no mapped (let alone solid)
+    cell in front of it. :func:`wall_spans` joins collinear wall pieces (each >= ``wall_min_piece`` m along a
+    straight line of >= ``wall_min_cells`` occupied cells, offset slope <= ``wall_max_slope``) less than
+    ``wall_bridge_gap`` apart into spans, and every point whose ray crosses a span and lies more than
+    ``occluder_margin`` beyond its line is dropped (:func:`behind_span_mask`) before the map is built again; the
+    span is not written into the map. Chosen on the tuned-on families (seeds 1-2, 301-302, 401-402, 501-502; no
+    multipath there, so they show only what it costs): ``wall_max_slope`` 0.1 is the largest of 0.1 / 0.15 / 0.2
+    that left the tuned-on office unchanged (mean calibrated-ASR F1 0.795 / 0.793 / 0.791; 2 m hallway 0.932 at
+    all), and no tuned-on log changed for gaps 1.0-3.0 m, so the gap is 1.5 m, the families' pose spacing (the
+    unmapped stretch of a wall seen near its normal from every pose). Held-out results:
+    benchmarks/results/scanner_families_2026-12-18e_summary.md."""
 
     resolution: float = 0.1
     margin: float = 2.0
@@ -189,6 +205,10 @@ class ScannerMapConfig:
     support_occupied: float = 0.65
     support_min_component: int = 20
     min_component_cells: int = 15
+    wall_bridge_gap: float = 1.5
+    wall_min_cells: int = 8
+    wall_min_piece: float = 0.3
+    wall_max_slope: float = 0.1
 
     def __post_init__(self) -> None:
         if not self.asr_calibrated_thickness > 0:
@@ -199,6 +219,11 @@ class ScannerMapConfig:
                               "0.5 < support_occupied < 1 required")
         if self.support_min_component < 0 or self.min_component_cells < 0:
             raise ConfigError("map: support_min_component >= 0 and min_component_cells >= 0 required")
+        if (not (self.wall_bridge_gap >= 0) or self.wall_min_cells < 2 or not (self.wall_min_piece > 0)
+                or not (self.wall_max_slope >= 0)):
+            raise ConfigError(f"map: wall_bridge_gap >= 0, wall_min_cells >= 2, wall_min_piece > 0 and wall_max_slope >= 0 "
+                              f"required, got {self.wall_bridge_gap}, {self.wall_min_cells}, {self.wall_min_piece}, "
+                              f"{self.wall_max_slope}")
         if not (0 < self.occluder_auto_share <= 1):
             raise ConfigError(f"map: occluder_auto_share must be in (0, 1], got {self.occluder_auto_share}")
         if self.occluder_min_hits < 1 or not self.occluder_ratio > 0 or self.occluder_start < 0 or self.occluder_margin < 0:
@@ -646,6 +671,92 @@ def component_sizes(spec: GridSpec, occupied: np.ndarray) -> np.ndarray:
     return size[lab.reshape(-1)]
 
 
+def wall_spans(cells_xy: np.ndarray, resolution: float, cfg: ScannerMapConfig, n_theta: int = 180,
+               max_lines: int = 80) -> np.ndarray:
+    """Bridged wall spans ``(S,2,2)`` (end points) from occupied cell centres ``cells_xy (M,2)``: the strongest
+    straight line of the cells (Hough peak, 1 degree by one cell, of at least ``wall_min_cells`` cells within one
+    cell of it; its cells are those within 1.5 cells, refitted by their principal axis) is cut into pieces at gaps of more than 1.5 cells; a piece counts as a wall piece when it
+    is at least ``wall_min_piece`` m long and its cells run along the line (least-squares slope of their offset
+    <= ``wall_max_slope``: a line crossing a thick band at a shallow angle is not a wall); consecutive wall pieces
+    less than ``wall_bridge_gap`` m apart are joined, and every run of at least two joined pieces is a span.
+    The line's cells are then removed and the next line sought. A specular wall is mapped only where a beam hit it
+    near its normal, so its pieces are separated by unmapped stretches, and a double reflection behind such a
+    stretch has no mapped wall in front of it; the span restores that wall for the ghost test
+    (:func:`behind_span_mask`), never for the map itself."""
+    pts = np.asarray(cells_xy, dtype=float).reshape(-1, 2)
+    th = np.arange(n_theta) * np.pi / n_theta
+    cos, sin = np.cos(th), np.sin(th)
+    spans = []
+    pool = np.ones(len(pts), dtype=bool)
+    for _ in range(max_lines):
+        p = pts[pool]
+        if len(p) < cfg.wall_min_cells:
+            break
+        rb = np.round((p[:, :1] * cos + p[:, 1:] * sin) / resolution).astype(np.int64)  # (M, T) rho bins
+        lo = int(rb.min())
+        nr = int(rb.max()) - lo + 1
+        acc = np.bincount((np.arange(n_theta) * (nr + 2) + (rb - lo + 1)).reshape(-1), minlength=n_theta * (nr + 2))
+        acc = acc.reshape(n_theta, nr + 2)
+        acc = (acc[:, :-2] + acc[:, 1:-1] + acc[:, 2:]).reshape(-1)  # cells within one cell of the line: a band's centre wins
+        best = int(acc.argmax())
+        if acc[best] < cfg.wall_min_cells:
+            break
+        ti, ri = divmod(best, nr)
+        inl = np.abs(p[:, 0] * cos[ti] + p[:, 1] * sin[ti] - (ri + lo) * resolution) <= 1.5 * resolution
+        mu = p[inl].mean(axis=0)
+        d = np.linalg.svd(p[inl] - mu, full_matrices=False)[2][0]
+        n = np.array([-d[1], d[0]])
+        refit = np.abs((p - mu) @ n) <= 1.5 * resolution
+        if refit.sum() >= inl.sum():
+            inl = refit
+        q = p[inl & (np.abs((p - mu) @ n) <= 1.01 * resolution)] - mu  # the pieces from the band's core
+        order = np.argsort(q @ d)
+        t, w = (q @ d)[order], (q @ n)[order]
+        piece = np.r_[0, np.cumsum(np.diff(t) > 1.5 * resolution)]
+        run = None  # [start, end, pieces] of the current chain of wall pieces
+        for k in range(int(piece[-1]) + 1 if len(piece) else 0):
+            tk, wk = t[piece == k], w[piece == k]
+            if len(tk) < 4 or tk[-1] - tk[0] < cfg.wall_min_piece or abs(np.polyfit(tk, wk, 1)[0]) > cfg.wall_max_slope:
+                continue
+            if run is not None and tk[0] - run[1] <= cfg.wall_bridge_gap:
+                run = [run[0], tk[-1], run[2] + 1]
+                continue
+            if run is not None and run[2] >= 2:
+                spans.append((mu + run[0] * d, mu + run[1] * d))
+            run = [tk[0], tk[-1], 1]
+        if run is not None and run[2] >= 2:
+            spans.append((mu + run[0] * d, mu + run[1] * d))
+        pool[np.nonzero(pool)[0][inl]] = False
+    return np.array(spans, dtype=float).reshape(-1, 2, 2)
+
+
+def behind_span_mask(origins_xy: np.ndarray, world_xy: np.ndarray, spans_xy: np.ndarray, start: float,
+                     behind: float) -> np.ndarray:
+    """Drop-mask ``(N,)``: True where the ray from ``origins_xy[i]`` to ``world_xy[i]`` crosses a span of
+    ``spans_xy (S,2,2)`` more than ``start`` m from its origin and the point lies more than ``behind`` m beyond that
+    span's line (on the side away from the origin): a return from behind a wall is a double reflection."""
+    o = np.asarray(origins_xy, dtype=float).reshape(-1, 2)
+    w = np.asarray(world_xy, dtype=float).reshape(-1, 2)
+    sp = np.asarray(spans_xy, dtype=float).reshape(-1, 2, 2)
+    if len(o) != len(w):
+        raise InputError(f"wall test: {len(o)} origins for {len(w)} points")
+    drop = np.zeros(len(w), dtype=bool)
+    if len(sp) == 0 or len(w) == 0:
+        return drop
+    a, v = sp[None, :, 0], (sp[:, 1] - sp[:, 0])[None]
+    u = (w - o)[:, None]
+    ao = a - o[:, None]
+    den = u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (ao[..., 0] * v[..., 1] - ao[..., 1] * v[..., 0]) / den  # along the ray, 0..1
+        t = (ao[..., 0] * u[..., 1] - ao[..., 1] * u[..., 0]) / den  # along the span, 0..1
+    nrm = np.stack([-v[..., 1], v[..., 0]], axis=-1) / np.maximum(np.hypot(v[..., 0], v[..., 1]), 1e-12)[..., None]
+    side_o = np.sum((o[:, None] - a) * nrm, axis=-1)
+    side_w = np.sum((w[:, None] - a) * nrm, axis=-1)
+    crosses = np.isfinite(s) & (s * np.hypot(u[..., 0], u[..., 1]) > start) & (s < 1) & (t >= 0) & (t <= 1)
+    return np.any(crosses & (side_o * side_w < 0) & (np.abs(side_w) > behind), axis=1)
+
+
 def _beam_grid(spec: GridSpec, origins_xyt: np.ndarray, world_xy: np.ndarray, half_width: np.ndarray,
                ism: InverseSensorModel) -> LogOddsGrid:
     grid = LogOddsGrid(spec)
@@ -927,8 +1038,14 @@ class ScannerSlam:
         if self._support_on(technique, poses, spec):
             keep = self._support_keep(technique, tp, pp, world, spec, self.config.map.support_ratio)
             pp, world, tp = pp[keep], world[keep], TechniquePoints(tp.points_xy[keep], tp.pose[keep], tp.half_width[keep], tp.range[keep])
+        mc = self.config.map
+        if technique is Technique.ASR_CALIBRATED and mc.wall_bridge_gap > 0:
+            occupied = _beam_grid(spec, pp, world, tp.half_width, self._ism(technique)).probability().reshape(-1) >= mc.support_occupied
+            spans = wall_spans(spec.centers_xy().reshape(-1, 2)[occupied], spec.resolution, mc)
+            keep = ~behind_span_mask(pp[:, :2], world, spans, mc.occluder_start, mc.occluder_margin)
+            pp, world, tp = pp[keep], world[keep], TechniquePoints(tp.points_xy[keep], tp.pose[keep], tp.half_width[keep], tp.range[keep])
         grid = _beam_grid(spec, pp, world, tp.half_width, self._ism(technique))
-        n_min = self.config.map.min_component_cells
+        n_min = mc.min_component_cells
         if technique is Technique.ASR_CALIBRATED and n_min > 0:
             occ = grid.probability().reshape(-1) >= self.config.map.support_occupied
             small = occ & (component_sizes(spec, occ) < n_min)
