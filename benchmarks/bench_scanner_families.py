@@ -372,6 +372,78 @@ def same_grid_maps(name: str, seed: int, cache: Path | None) -> tuple[dict, dict
     return rows[0], rows[1], rows[2]
 
 
+def no_wall_config() -> HallwayRunConfig:
+    """The defaults before branch scan6: no wall test for calibrated ASR (``map.wall_bridge_gap`` 0)."""
+    c = HallwayRunConfig()
+    return replace(c, map=replace(c.map, wall_bridge_gap=0.0))
+
+
+def wall_maps(name: str, seed: int, cache: Path | None) -> dict:
+    """One replay of the log (known poses, no SLAM), then on ONE grid (extent from the known poses' points) the
+    lateration and ASR≈0 maps and the calibrated-ASR map without (``before``) and with (``after``, the defaults)
+    the wall test; F1 / precision / recall of each against the simulator's truth."""
+    from fgslam.drivers.hallway import revolutions
+    from fgslam.slam.scanners import TECHNIQUES, ScannerSlam, Technique, grid_spec_from_points, to_world
+    from frontends.scanners.evaluate import map_quality
+    from frontends.scanners.radar import FmcwRadarModel
+
+    log = _cached_log(name, seed, cache)
+    known = log.groundtruth.poses_xyt
+    slam = ScannerSlam(_maps_only(HallwayRunConfig()), FmcwRadarModel.from_mapping(log.sensor, source=log.source), log.scanner)
+    for rev, _, gt in revolutions(log):
+        slam.add_revolution(rev, None, gt)
+    slam.finish()
+    world = [to_world(known[slam.points(t).pose], slam.points(t).points_xy) for t in TECHNIQUES]
+    spec = grid_spec_from_points(np.vstack(world), known, slam.config.map)
+    fam = family(name)
+    row = {"family": name, "kind": fam.kind, "role": fam.role.value, "seed": seed, "poses": log.n_poses}
+    ev = slam.config.evaluation
+    for label, cfg, techs in (("before", no_wall_config(), (Technique.LATERATION, Technique.ASR, Technique.ASR_CALIBRATED)),
+                              ("after", HallwayRunConfig(), (Technique.ASR_CALIBRATED,))):
+        slam.config = _maps_only(cfg)
+        for t in techs:
+            m = map_quality(spec, slam.map(t, known, spec)[1].probability(), log.scene, known, ev)
+            key = t.value if t is not Technique.ASR_CALIBRATED else f"{t.value}_{label}"
+            row.update({f"f1_{key}": m["f1"], f"precision_{key}": m["precision"], f"recall_{key}": m["recall"]})
+    print(f"{name} seed {seed}: lat {row['f1_lateration']:.3f} asr {row['f1_asr']:.3f} cal {row['f1_asr_calibrated_before']:.3f}"
+          f" -> {row['f1_asr_calibrated_after']:.3f}", flush=True)
+    return row
+
+
+WALLS_NOTE = ("Simulated (`frontends.sim.hallway.simulate_family_log`, seeds in the table); known poses; F1 against the "
+              "simulator's truth (plain 0.2 m tolerance on cell centres, precision over every occupied cell, recall over "
+              "the true geometry seen within 4 m of a pose); all maps of a log on one grid. Cells: mean over the seeds "
+              "(worst seed). `before` = no wall test (`map.wall_bridge_gap` 0), `now` = the defaults.")
+
+
+def walls_table(sets: list[tuple[str, list[dict]]]) -> str:
+    """Per family and seed set (``(tag, rows)``, rows of :func:`wall_maps`; the tag is printed after the seeds):
+    mean (worst seed) F1 of lateration, ASR≈0 and calibrated ASR before / after the wall
+    test, and calibrated ASR's precision / recall before -> after."""
+    lines = ["| family | role | seeds | logs | lateration | ASR≈0 | ASR-cal before | ASR-cal now | "
+             "ASR-cal precision before -> now | recall before -> now | better technique now vs goal | "
+             "ASR≈0 > lateration? |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for tag, rows in sets:
+        for fam in FAMILIES:
+            rs = [r for r in rows if r["family"] == fam.name]
+            if not rs:
+                continue
+            mw = lambda k: f"{np.mean([r[k] for r in rs]):.3f} ({np.min([r[k] for r in rs]):.3f})"  # noqa: E731
+            mean = lambda k: float(np.mean([r[k] for r in rs]))  # noqa: E731
+            best = max(("lateration", "asr", "asr_calibrated_after"), key=lambda t: mean(f"f1_{t}"))
+            goal = GOAL[fam.kind]
+            verdict = (f"{mean(f'f1_{best}'):.3f} {'>=' if mean(f'f1_{best}') >= goal else '<'} {goal:.2f}"
+                       + ("" if fam.role is Role.HELD_OUT else " (tuned-on)"))
+            d = mean("f1_asr") - mean("f1_lateration")
+            lines.append(
+                f"| {fam.name} | {fam.role.value} | {','.join(str(r['seed']) for r in rs)}{tag} | {len(rs)} | "
+                f"{mw('f1_lateration')} | {mw('f1_asr')} | {mw('f1_asr_calibrated_before')} | "
+                f"{mw('f1_asr_calibrated_after')} | {mean('precision_asr_calibrated_before'):.3f} -> "
+                f"{mean('precision_asr_calibrated_after'):.3f} | {mean('recall_asr_calibrated_before'):.3f} -> "
+                f"{mean('recall_asr_calibrated_after'):.3f} | {verdict} | {'yes' if d > 0 else 'no'} ({d:+.3f}) |")
+    return "\n".join(lines) + "\n"
+
+
 FALSE_KINDS = ("behind a wall", "lamp", "blur near a corner", "blur", "far near a corner", "open")
 
 
@@ -622,6 +694,10 @@ def main() -> int:
     ap.add_argument("--maps-configs", nargs=2, default=MAPS_PAIR, choices=sorted(MAPS_CONFIGS),
                     help="with --maps-only: the two calibrated-ASR map settings compared with main's (default A B)")
     ap.add_argument("--slam-only", action="store_true", help="SLAM replays only: odometry / chain / main / defaults")
+    ap.add_argument("--walls", action="store_true",
+                    help="maps only, one grid: lateration, ASR≈0, calibrated ASR without / with the wall test")
+    ap.add_argument("--walls-summary", nargs="+", default=None, metavar="JSON",
+                    help="only print the family table from earlier --walls result files (no runs)")
     ap.add_argument("--diagnose", action="store_true",
                     help="false cells by kind and missed samples of the calibrated-ASR maps (simulator truth; diagnosis only)")
     ap.add_argument("--summary", nargs="+", default=None, metavar="JSON",
@@ -636,6 +712,10 @@ def main() -> int:
         return 0
     if args.summary:
         print(summary_table(args.summary))
+        return 0
+    if args.walls_summary:  # a file name containing "fresh" marks its seeds as never run before
+        print(walls_table([(" (fresh)" if "fresh" in Path(f).name else "", json.loads(Path(f).read_text()))
+                           for f in args.walls_summary]))
         return 0
     cache = Path(args.cache) if args.cache else None
     MAPS_PAIR[:] = args.maps_configs
@@ -652,6 +732,11 @@ def main() -> int:
         rows = [diagnose(name, seed, cache) for name in args.families for seed in (args.seeds or family(name).seeds)]
         cmd = "python benchmarks/bench_scanner_families.py " + " ".join(sys.argv[1:])
         _write_results(args.out, rows, diagnose_table(rows, cmd.strip()))
+        return 0
+    if args.walls:
+        rows = [wall_maps(name, seed, cache) for name in args.families for seed in (args.seeds or family(name).seeds)]
+        cmd = "python benchmarks/bench_scanner_families.py " + " ".join(sys.argv[1:])
+        _write_results(args.out, rows, f"Command: `{cmd.strip()}`\n\n{WALLS_NOTE}\n\n" + walls_table([("", rows)]))
         return 0
     if args.slam_only:
         rows = [slam_only(name, seed, cache) for name in args.families for seed in (args.seeds or family(name).seeds)]

@@ -102,3 +102,17 @@ def test_wall_test_raises_f1_on_a_held_out_hallway(scanner_on_true_poses):
     q_off = map_quality(spec, off, log.scene, known, cfg.evaluation)
     assert q_on["precision"] > q_off["precision"] + 0.1
     assert q_on["f1"] >= q_off["f1"] + 0.04
+
+
+def test_wall_config_bad_values_from_a_config_mapping():
+    """The run configuration (as read from a YAML file) refuses a wrong wall setting with a one-line ConfigError
+    naming the field, and a string where a number belongs."""
+    from fgslam.config import from_dict
+    from fgslam.drivers.hallway import HallwayRunConfig
+
+    assert from_dict(HallwayRunConfig, {"map": {"wall_bridge_gap": 0}}).map.wall_bridge_gap == 0
+    with pytest.raises(ConfigError, match="wall_bridge_gap >= 0") as e:
+        from_dict(HallwayRunConfig, {"map": {"wall_bridge_gap": -1.0}})
+    assert "\n" not in str(e.value)
+    with pytest.raises(ConfigError, match="wall_min_cells"):
+        from_dict(HallwayRunConfig, {"map": {"wall_min_cells": "many"}})

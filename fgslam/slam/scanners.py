@@ -170,8 +170,9 @@ class ScannerMapConfig:
     span is not written into the map. Chosen on the tuned-on families (seeds 1-2, 301-302, 401-402, 501-502; no
     multipath there, so they show only what it costs): ``wall_max_slope`` 0.1 is the largest of 0.1 / 0.15 / 0.2
     that left the tuned-on office unchanged (mean calibrated-ASR F1 0.795 / 0.793 / 0.791; 2 m hallway 0.932 at
-    all), and no tuned-on log changed for gaps 1.0-3.0 m, so the gap is 1.5 m, the families' pose spacing (the
-    unmapped stretch of a wall seen near its normal from every pose). Held-out results:
+    all), and ``wall_bridge_gap`` 1.5 m the largest of 1.0 / 1.5 / 2.0 / 3.0 that did (office 0.795 / 0.795 /
+    0.791 / 0.791; 2 m hallway 0.932 at all); the pieces are taken from the cells within one cell of the line
+    (within 1.5 cells their offset slopes scatter to 0.11 on true walls). Held-out results:
     benchmarks/results/scanner_families_2026-12-18e_summary.md."""
 
     resolution: float = 0.1
