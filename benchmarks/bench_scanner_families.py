@@ -55,7 +55,7 @@ def main_maps_config() -> HallwayRunConfig:
     """main's map settings at c9337d6 (the one-cell band, no component rules, support occluder off)."""
     c = HallwayRunConfig()
     return replace(c, map=replace(c.map, min_component_cells=0, support_asr_calibrated=False, support_auto=False,
-                                  support_min_component=0))
+                                  support_min_component=0, wall_bridge_gap=0.0))
 
 
 def pruned_config() -> HallwayRunConfig:
@@ -475,8 +475,12 @@ def false_cell_kinds(cells_xy: np.ndarray, scene, poses_xyt: np.ndarray, toleran
     return kind
 
 
+DIAGNOSED = (("main", main_maps_config()), ("A", pruned_config()), ("B", pruned_support_config()),
+             ("now", HallwayRunConfig()))  # B = the defaults before the wall test (branch scan6)
+
+
 def diagnose(name: str, seed: int, cache: Path | None) -> dict:
-    """Diagnosis only: per calibrated-ASR map (main / A / B, one grid as :func:`same_grid_maps`) the false occupied
+    """Diagnosis only: per calibrated-ASR map (main / A / B / now, one grid as :func:`same_grid_maps`) the false occupied
     cells by kind (:func:`false_cell_kinds`) and the missed true samples near a segment end (< 0.4 m) or not."""
     from scipy.spatial import cKDTree
 
@@ -497,7 +501,7 @@ def diagnose(name: str, seed: int, cache: Path | None) -> dict:
     truth = truth_samples(log.scene, known, ev)
     near_end = cKDTree(log.scene.segments_xy.reshape(-1, 2)).query(truth)[0] < 0.4
     out = {"family": name, "role": family(name).role.value, "seed": seed}
-    for label, cfg in (("main", main_maps_config()), ("A", pruned_config()), ("B", pruned_support_config())):
+    for label, cfg in DIAGNOSED:
         slam.config = _maps_only(cfg)
         prob = slam.map(Technique.ASR_CALIBRATED, known, spec)[1].probability().reshape(-1)
         cells = spec.centers_xy().reshape(-1, 2)[prob >= ev.occupied]
@@ -507,13 +511,13 @@ def diagnose(name: str, seed: int, cache: Path | None) -> dict:
         out[label] = {"occupied": int(len(cells)), "false": int(false.sum()),
                       **{k: int(np.sum(kinds == k)) for k in FALSE_KINDS},
                       "truth": int(len(truth)), "missed": int(missed.sum()), "missed_near_end": int((missed & near_end).sum())}
-    print(name, seed, {k: out[k] for k in ("main", "A", "B")}, flush=True)
+    print(name, seed, {k: out[k] for k, _ in DIAGNOSED}, flush=True)
     return out
 
 
 def diagnose_table(rows: list[dict], cmd: str) -> str:
     """Per family (summed over its seeds): false cells by kind as a share of all occupied cells, and missed
-    samples, for main / A / B."""
+    samples, for each map of DIAGNOSED."""
     lines = [f"Command: `{cmd}`", "",
              "Simulated; diagnosis with the simulator's truth (never used by the rules). Share of the occupied cells "
              "of the calibrated-ASR map that are false, by kind (a geometry test against the simulated scene, see "
@@ -526,7 +530,7 @@ def diagnose_table(rows: list[dict], cmd: str) -> str:
     for r in rows:
         fams.setdefault(r["family"], []).append(r)
     for fam_name, rs in fams.items():
-        for label in ("main", "A", "B"):
+        for label in [k for k, _ in DIAGNOSED if k in rs[0]]:
             tot = {k: sum(r[label][k] for r in rs) for k in rs[0][label]}
             occ = max(tot["occupied"], 1)
             lines.append(f"| {fam_name} | {rs[0]['role']} | {','.join(str(r['seed']) for r in rs)} | {label} | "
