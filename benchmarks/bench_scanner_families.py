@@ -542,8 +542,9 @@ def diagnose_table(rows: list[dict], cmd: str) -> str:
 
 def slam_only(name: str, seed: int, cache: Path | None) -> dict:
     """One SLAM replay of the log (front-ends + chain of matches, as ``fgslam run``), then the acceptance of the
-    defaults (closures + cross-validation) and main's (chain only, used-match count + lateration consistency) on
-    the same online graph; position RMSE of each against the true poses."""
+    defaults (closures + cross-validation), main's (chain only, used-match count + lateration consistency) and the
+    defaults with ``slam.closure_hold_headings`` (``held_*``) on the same online graph; position RMSE of each
+    against the true poses."""
     from fgslam.drivers.hallway import _ate, revolutions
     from fgslam.slam.scanners import ScannerSlam
     from frontends.scanners.radar import FmcwRadarModel
@@ -569,9 +570,16 @@ def slam_only(name: str, seed: int, cache: Path | None) -> dict:
     old_traj = slam._accept(old)
     old_traj = log.odometry.poses_xyt if old["stopped"] else old_traj
     row.update({"main_ate": _ate(old_traj, gt)["ate_rmse"], "main_stopped": old["stopped"], "main_reason": old["reason"]})
+    held = {"stopped": False, "reason": ""}
+    slam.config = replace(cfg, slam=replace(cfg.slam, closure_hold_headings=True))
+    held_traj = slam._accept(held)
+    held_traj = log.odometry.poses_xyt if held["stopped"] else held_traj
+    row.update({"held_ate": _ate(held_traj, gt)["ate_rmse"], "held_stopped": held["stopped"], "held_reason": held["reason"],
+                "held_changed": bool(held.get("headings_held", False) or held["reason"] != row["slam_reason"])})
     print(f"{name} seed {seed}: odometry {row['odometry_ate']:.3f} chain {row['chain_ate']:.3f} main {row['main_ate']:.3f}"
           f"{' (stopped)' if old['stopped'] else ''} -> {row['slam_ate']:.3f}{' (stopped)' if row['slam_stopped'] else ''} "
           f"closures {row['closures']} validation {row['validation_slam']:.1f}/{row['validation_odometry']:.1f} "
+          f"held {row['held_ate']:.3f}{' (stopped)' if row['held_stopped'] else ''} "
           f"cpu {cpu:.0f} s", flush=True)
     return row
 

@@ -211,3 +211,70 @@ def test_single_axis_hallway_closures_stop_slam_that_would_be_worse_than_odometr
     off = slam._accept(info)
     assert not info["stopped"], info["reason"]
     assert _ate(off, gt)["ate_rmse"] > odo_ate
+
+
+def _held_with(offset: float):
+    """``_validated`` on four single-axis closures with ``slam.closure_hold_headings`` on; the held optimum is
+    stubbed as the true track shifted by ``offset`` m along x from pose 3 on (0: the closures' own answer)."""
+    from fgslam import se2
+    from fgslam.slam.scanners import ScannerConfig, ScannerSlam
+
+    traj = np.column_stack([np.arange(6) * 1.5, np.zeros(6), np.zeros(6)])
+    held = traj.copy()
+    held[3:, 0] += offset
+    calls = []
+
+    def optimise(closures, initial, hold_headings=False):
+        calls.append(hold_headings)
+        return held if hold_headings else traj
+
+    slam = ScannerSlam.__new__(ScannerSlam)
+    slam.config = ScannerConfig(slam=ScannerSlamConfig(closure_hold_headings=True))
+    slam._optimise = optimise
+    pairs = [{"pair": (a, a + 2), "match": se2.between(traj[a], traj[a + 2]), "cov": np.diag([0.01, 100.0, 1.0]),
+              "degenerate": 2, "d2": {"odometry": 100.0}} for a in range(4)]
+    info = {"stopped": False, "reason": ""}
+    return slam._validated(pairs, traj, info), info, calls, held
+
+
+def test_held_headings_for_single_axis_closures_are_cross_validated():
+    """slam.closure_hold_headings: single-axis closures no longer stop SLAM outright; the optimum with the headings
+    held is cross-validated two-fold like the closures and returned when it predicts the held-out ones better than
+    the odometry, else SLAM stops with the reason (odometry returned)."""
+    assert ScannerSlamConfig().closure_hold_headings is False  # opt-in (see the 2026-12-18e summary)
+    out, info, calls, held = _held_with(0.0)
+    assert not info["stopped"] and info["headings_held"] and info["validation_held_headings"] == pytest.approx(0.0)
+    assert np.array_equal(out, held) and calls.count(True) == 3  # two folds and the final optimum
+    # 2 m off on a 0.1 m closure axis: chi2 400 for each of the two closures across pose 3 (800) vs the odometry's 400
+    out, info, _, _ = _held_with(2.0)
+    assert info["stopped"] and "with the headings held at the chain's" in info["reason"], info["reason"]
+    assert info["validation_held_headings"] == pytest.approx(800.0)
+
+
+@pytest.mark.slow
+def test_held_headings_return_slam_better_than_odometry_on_the_single_axis_hallway():
+    """Simulated held-out 3 m hallway, seed 702 (every closure constrains the along-track distance only; the
+    default stops there): with slam.closure_hold_headings the held optimum is returned, its headings are the
+    chain's (within 0.002 rad) and its position RMSE is below the odometry's (measured 0.895 vs 0.910 m)."""
+    from dataclasses import replace
+
+    from fgslam.drivers.hallway import HallwayRunConfig, _ate, revolutions
+    from fgslam.slam.scanners import ScannerSlam
+    from frontends.scanners.radar import FmcwRadarModel
+    from frontends.sim.hallway import simulate_family_log
+
+    log = simulate_family_log("hallway_3m_concrete_glass", 702)
+    cfg = HallwayRunConfig()
+    cfg = replace(cfg, slam=replace(cfg.slam, closure_hold_headings=True))
+    slam = ScannerSlam(cfg, FmcwRadarModel.from_mapping(log.sensor, source=log.source), log.scanner)
+    for rev, odo, _ in revolutions(log):
+        slam.add_revolution(rev, odometry_xyt=odo)
+    res = slam.finish()
+    chain = slam.trajectory()
+    assert not res.slam["stopped"], res.slam["reason"]
+    gt = log.groundtruth.poses_xyt
+    out = res.slam_poses_xyt
+    dtheta = np.abs((out[:, 2] - chain[:, 2] + np.pi) % (2 * np.pi) - np.pi)
+    assert dtheta.max() < 0.002
+    assert np.abs(out[:, :2] - chain[:, :2]).max() > 0.01  # the closures moved the positions
+    assert _ate(out, gt)["ate_rmse"] < _ate(log.odometry.poses_xyt, gt)["ate_rmse"]

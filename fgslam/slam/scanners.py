@@ -284,6 +284,15 @@ class ScannerSlamConfig:
       lost; no tuned-on run has single-axis closures, so nothing there could show what it catches). Held-out cost:
       it also stops 1.5 m hallway 502 (SLAM 0.292 vs odometry 0.483 m) and fresh 3 m hallway 904 (0.374 vs
       0.401) (benchmarks/results/scanner_families_2026-12-18d_summary.md). ``closure_min_axes = 1`` turns it off.
+      ``closure_hold_headings`` (opt-in, off by default): instead of stopping there, optimise the single-axis
+      closures with every heading held at the chain's (a 0.001 rad prior per pose; the closures move the positions
+      only, so they can no longer bend the heading by the noise model's ratio), cross-validate that optimum
+      two-fold like the closures, and return it when it predicts the held-out closures better than the odometry
+      (else stop with the reason). On the only three logs known to have single-axis closure sets (all held-out and
+      all used for the diagnosis before: 3 m hallway 702 and 904, 1.5 m hallway 502) it returned 0.895 / 0.346 /
+      0.298 m vs odometry 0.910 / 0.401 / 0.483; no tuned-on log and none of the 24 fresh logs (seeds 1101-1104)
+      has such a set, so nothing chose or tested it independently, hence off
+      (benchmarks/results/scanner_families_2026-12-18e_summary.md).
 
     Otherwise the trajectory returned is the batch optimum of the chain plus every closure (``closure_robust``
     kernel, none by default). The closures are what makes SLAM better than odometry in the rooms: a chain of
@@ -331,6 +340,7 @@ class ScannerSlamConfig:
     min_validation_gain: float = 0.0
     validation_quantile: float = 0.99
     closure_min_axes: int = 2
+    closure_hold_headings: bool = False
 
     def __post_init__(self) -> None:
         if self.closure_min_gap < 2 or self.min_validation_pairs < 2 or not (0 <= self.min_validation_gain < 1):
@@ -1267,6 +1277,8 @@ class ScannerSlam:
             return chain
         axes = max(3 - p["degenerate"] for p in pairs)
         info["closure_max_axes"] = axes
+        if axes < sc.closure_min_axes and sc.closure_hold_headings:
+            return self._held_headings(pairs, chain, info, d_odo)
         if axes < sc.closure_min_axes:
             info["stopped"] = True
             info["reason"] = (f"closures observe one axis each: each of the {len(pairs)} non-adjacent pose matches "
@@ -1276,13 +1288,37 @@ class ScannerSlam:
             return chain
         return self._optimise(pairs, chain)
 
-    def _optimise(self, closures: list[dict], initial_xyt: np.ndarray) -> np.ndarray:
-        """Batch optimum of the online graph (prior, odometry, used matches) plus ``closures``, from ``initial_xyt``."""
+    def _held_headings(self, pairs: list[dict], chain: np.ndarray, info: dict, d_odo: float) -> np.ndarray:
+        """``slam.closure_hold_headings``: the optimum of single-axis closures with every heading held at the
+        chain's (the closures move the positions only), cross-validated two-fold like the closures themselves; the
+        held optimum, or ``chain`` with ``info["stopped"]`` set when it does not predict the held-out closures better
+        than the odometry."""
+        sc = self.config.slam
+        d_held = 0.0
+        for f in (0, 1):
+            t = self._optimise(pairs[1 - f::2], chain, hold_headings=True)
+            d_held += sum(_pair_d2(p, t) for p in pairs[f::2])
+        info["validation_held_headings"] = d_held
+        if not d_held < (1.0 - sc.min_validation_gain) * d_odo:
+            info["stopped"] = True
+            info["reason"] = (f"closures observe one axis each and, with the headings held at the chain's, the held-out "
+                              f"closures disagree with SLAM by chi2 {d_held:.1f} vs {d_odo:.1f} with odometry; "
+                              "trajectory = odometry")
+            return chain
+        info["headings_held"] = True
+        return self._optimise(pairs, chain, hold_headings=True)
+
+    def _optimise(self, closures: list[dict], initial_xyt: np.ndarray, hold_headings: bool = False) -> np.ndarray:
+        """Batch optimum of the online graph (prior, odometry, used matches) plus ``closures``, from ``initial_xyt``;
+        ``hold_headings``: every heading held at ``initial_xyt``'s (a 0.001 rad prior, positions free)."""
         b = Backend(self.config.backend)
         first = self._closed_slam[0]
         for k in self._closed_slam:
             b.add_pose(k, initial_xyt[k])
         b.add_prior(first, self._odometry[first], np.diag([1e-6, 1e-6, 1e-8]))
+        if hold_headings:
+            for k in self._closed_slam[1:]:
+                b.add_prior(k, initial_xyt[k], np.diag([1e6, 1e6, 1e-6]))
         for i, j, z, cov, _ in self._factors:
             b.add_between(i, j, z, cov)
         robust = None if self.config.slam.closure_robust == "none" else self.config.slam.closure_robust
