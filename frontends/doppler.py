@@ -14,6 +14,7 @@ scan matching against featureless walls is degenerate.
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -57,7 +58,7 @@ class DopplerConfig:
     estimate_noise: bool = True
     min_doppler_sigma: float = 0.005
     seed: int = 0
-    # final refit without the azimuth-noise bias of the speed (see _unbiased_solve)
+    # final refit without the azimuth-noise bias of the speed (see frontends._doppler_kernels._unbiased)
     unbiased_fit: bool = False
 
     def __post_init__(self) -> None:
@@ -109,17 +110,26 @@ class EgoVelocity:
         return self.status is DopplerStatus.OK
 
 
+_KERNEL = None
+
+
+def _kernel():
+    """The compiled fit (``frontends._doppler_kernels``: compiled or loaded from numba's cache on first use)."""
+    global _KERNEL
+    if _KERNEL is None:
+        from frontends import _doppler_kernels
+
+        _KERNEL = _doppler_kernels
+    return _KERNEL
+
+
+# the kernel's status codes (frontends._doppler_kernels.OK ...)
+_STATUS = {1: DopplerStatus.NO_CONSENSUS, 2: DopplerStatus.DEGENERATE, 3: DopplerStatus.TOO_FAST}
+
+
 def _failed(status: DopplerStatus, n: int) -> EgoVelocity:
     nan2 = np.full(2, np.nan)
     return EgoVelocity(status, nan2, np.full((2, 2), np.nan), nan2.copy(), np.zeros(n, dtype=bool))
-
-
-def _solve_weighted(A: np.ndarray, b: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Weighted least squares ``min Σ w (A v - b)²``: solution and ``(AᵀWA)⁻¹``."""
-    AtW = A.T * w
-    info = AtW @ A
-    cov = np.linalg.pinv(info)
-    return cov @ (AtW @ b), cov
 
 
 def estimate_ego_velocity(
@@ -149,99 +159,42 @@ def estimate_ego_velocity(
     sig_a = np.broadcast_to(np.asarray(azimuth_sigma, dtype=float), a.shape)
     usable = np.isfinite(a) & np.isfinite(d) & np.isfinite(sig_a)
     idx = np.flatnonzero(usable)
-    if idx.size < cfg.min_inliers:
-        return _failed(DopplerStatus.TOO_FEW_DETECTIONS, n)
-    au, du, sau = a[idx], d[idx], sig_a[idx]
-    A = -np.stack([np.cos(au), np.sin(au)], axis=1)  # (M,2): v_r = A @ v
-    rng = rng if rng is not None else np.random.default_rng(cfg.seed)
-
-    # RANSAC hypotheses from random pairs, solved in one batch (Cramer's rule on 2x2 systems)
     m = idx.size
+    if m < cfg.min_inliers:
+        return _failed(DopplerStatus.TOO_FEW_DETECTIONS, n)
+    rng = rng if rng is not None else np.random.default_rng(cfg.seed)
+    # RANSAC pairs (drawn here, so the random stream is numpy's); hypotheses, consensus and refits in the kernel
     k = cfg.ransac_iterations
     i1 = rng.integers(0, m, size=k)
     i2 = (i1 + rng.integers(1, m, size=k)) % m  # a different second detection
-    a11, a12, a21, a22 = A[i1, 0], A[i1, 1], A[i2, 0], A[i2, 1]
-    det = a11 * a22 - a12 * a21
-    good = np.abs(det) > 1e-3  # the two azimuths must differ by more than ~0.06°
-    if not np.any(good):
-        return _failed(DopplerStatus.DEGENERATE, n)
-    det = np.where(good, det, 1.0)
-    vx = (du[i1] * a22 - a12 * du[i2]) / det
-    vy = (a11 * du[i2] - du[i1] * a21) / det
-    hyp = np.stack([vx, vy], axis=1)[good]  # (K,2)
-
-    def spread(v: np.ndarray) -> np.ndarray:
-        # predicted std of each residual (K,M) for hypotheses v (K,2)
-        return _radial_spread(v[..., 0:1], v[..., 1:2], au, sau, cfg.doppler_sigma)[1]
-
-    res = np.abs(hyp @ A.T - du)  # (K,M)
-    inl = res < cfg.inlier_sigmas * spread(hyp)
-    best = int(np.argmax(inl.sum(axis=1)))
-    mask = inl[best]
-    v = hyp[best]
-    for _ in range(3):  # refit on the consensus set, then re-select the inliers with the refined model
-        if mask.sum() < 2:
-            break
-        v, cov = _solve_weighted(A[mask], du[mask], 1.0 / spread(v[None])[0][mask] ** 2)
-        new = np.abs(A @ v - du) < cfg.inlier_sigmas * spread(v[None])[0]
-        if np.array_equal(new, mask):
-            break
-        mask = new
-    n_in = int(mask.sum())
-    if n_in < cfg.min_inliers or n_in < cfg.min_inlier_ratio * m:
-        return _failed(DopplerStatus.NO_CONSENSUS, n)
-    az_in = au[mask]
-    if np.degrees(az_in.max() - az_in.min()) < cfg.min_azimuth_spread_deg:
-        return _failed(DopplerStatus.DEGENERATE, n)
-    s = spread(v[None])[0][mask]
-    v, cov_unit = _solve_weighted(A[mask], du[mask], 1.0 / s**2)
-    if cfg.unbiased_fit:
-        v, cov_unit = _unbiased_solve(au[mask], du[mask], s, sau[mask], v, cov_unit)
-    r = (A[mask] @ v - du[mask]) / s
-    # robust normalised residual scale (MAD), never below 1: the configured noise is a floor
-    scale = max(1.0, 1.4826 * float(np.median(np.abs(r - np.median(r)))) * np.sqrt(n_in / max(n_in - 2, 1)))
-    cov_s = cov_unit * scale**2
-    if float(np.hypot(*v)) > cfg.max_speed:
-        return _failed(DopplerStatus.TOO_FAST, n)
-
-    mount = np.zeros(3) if mount_xyt is None else np.asarray(mount_xyt, dtype=float).reshape(3)
-    c, sn = np.cos(mount[2]), np.sin(mount[2])
-    R = np.array([[c, -sn], [sn, c]])
-    v_robot = R @ v - float(yaw_rate) * np.array([-mount[1], mount[0]])
-    cov_robot = R @ cov_s @ R.T
+    mask = np.zeros(m, dtype=bool)
+    status, vx, vy, c00, c01, c11, scale = _kernel().fit(
+        a[idx], d[idx], np.ascontiguousarray(sig_a[idx]), i1, i2, float(cfg.doppler_sigma), float(cfg.inlier_sigmas),
+        int(cfg.min_inliers), float(cfg.min_inlier_ratio), float(cfg.min_azimuth_spread_deg), float(cfg.max_speed),
+        bool(cfg.unbiased_fit), mask)
+    if status != 0:
+        return _failed(_STATUS[status], n)
+    if mount_xyt is None:
+        c, sn, mx, my = 1.0, 0.0, 0.0, 0.0
+    else:
+        mx, my, mt = (float(x) for x in np.asarray(mount_xyt, dtype=float).reshape(3))
+        c, sn = math.cos(mt), math.sin(mt)
+    w = float(yaw_rate)
+    # robot frame: R v − ω × t_mount, R C Rᵀ (symmetric by construction)
+    v_robot = np.array([c * vx - sn * vy + w * my, sn * vx + c * vy - w * mx])
+    r00 = c * (c * c00 - sn * c01) - sn * (c * c01 - sn * c11)
+    r01 = sn * (c * c00 - sn * c01) + c * (c * c01 - sn * c11)
+    r11 = sn * (sn * c00 + c * c01) + c * (sn * c01 + c * c11)
     inliers = np.zeros(n, dtype=bool)
     inliers[idx[mask]] = True
     return EgoVelocity(
         DopplerStatus.OK,
         v_robot,
-        0.5 * (cov_robot + cov_robot.T),
-        v,
+        np.array([[r00, r01], [r01, r11]]),
+        np.array([vx, vy]),
         inliers,
-        residual_sigma=float(scale * cfg.doppler_sigma),
+        residual_sigma=scale * cfg.doppler_sigma,
     )
-
-
-def _unbiased_solve(az: np.ndarray, b: np.ndarray, spread: np.ndarray, azimuth_sigma: np.ndarray,
-                    fallback: np.ndarray, fallback_cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Least squares of ``b = -(v_x cos a + v_y sin a)`` on *measured* azimuths ``a + e``, ``e ~ N(0, σ_a²)``,
-    without the two biases of the weighted fit: (1) the weights ``1/spread²`` use ``σ_a`` at the measured azimuth,
-    which is correlated with its noise (the ARS408 table rises from 1° to 5° over 45–60°: a detection pushed
-    inwards gets a smaller σ, a larger weight and a regressor ``|sin a_m| < |sin a|``, so it over-states the speed;
-    about +0.3 % on 45–60°), hence equal weights; (2) the errors-in-variables attenuation: with
-    ``ρ = exp(-σ_a²/2)``, ``E[cos(a+e)] = ρ cos a`` and ``E[cos 2(a+e)] = ρ⁴ cos 2a`` (the same for sin), so the normal
-    matrix is built from the unbiased estimates ``(1 ± cos 2a_m/ρ⁴)/2`` of ``cos² a``/``sin² a`` and
-    ``sin 2a_m/(2ρ⁴)`` of ``sin a cos a``, and the right-hand side is divided by ``ρ``. Returns the velocity and the
-    sandwich covariance ``N⁻¹ (Aᵀ diag(spread²) A) N⁻¹`` for unit noise scale; ``fallback``/``fallback_cov`` when
-    the corrected matrix is not positive definite."""
-    rho = np.exp(-0.5 * azimuth_sigma**2)
-    c2, s2 = np.cos(2 * az) / rho**4, np.sin(2 * az) / rho**4
-    n = 0.5 * np.array([[np.sum(1 + c2), np.sum(s2)], [np.sum(s2), np.sum(1 - c2)]])
-    if np.linalg.eigvalsh(n)[0] <= 1e-6 * np.trace(n):
-        return fallback, fallback_cov
-    A = -np.stack([np.cos(az), np.sin(az)], axis=1) / rho[:, None]
-    n_inv = np.linalg.inv(n)
-    meat = (A.T * spread**2) @ A
-    return n_inv @ (A.T @ b), n_inv @ meat @ n_inv
 
 
 def _radial_spread(v_x, v_y, azimuth, azimuth_sigma, doppler_sigma: float) -> tuple[np.ndarray, np.ndarray]:
@@ -263,14 +216,11 @@ def pooled_doppler_sigma(residual: np.ndarray, azimuth_term: np.ndarray, dof_fac
     g2 = np.asarray(azimuth_term, dtype=float) ** 2
     if r2.size == 0:
         return float("nan")
-    lo, hi = -12.0, 4.0  # log σ_d bracket (6e-6 .. 55 m/s); the median is monotone in σ_d, so bisect
-    for _ in range(50):
-        mid = 0.5 * (lo + hi)
-        if np.median(r2 / (np.exp(2 * mid) + g2)) > 0.4549:
-            lo = mid
-        else:
-            hi = mid
-    return float(np.exp(0.5 * (lo + hi)))
+    # bisection of log σ_d on [-12, 4] (6e-6 .. 55 m/s; the median is monotone in σ_d), 50 steps, compiled
+    r2, g2 = np.broadcast_arrays(r2, g2)
+    mid = _kernel().pooled_bisection(np.ascontiguousarray(r2).reshape(-1), np.ascontiguousarray(g2).reshape(-1),
+                                     0.4549, 50)
+    return float(np.exp(mid))
 
 
 def estimate_scans(

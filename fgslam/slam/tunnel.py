@@ -516,6 +516,7 @@ class OnlineDoppler:
         self.config = config
         self.mount = np.asarray(mount_xyt, dtype=float).reshape(3)
         self.sigma = float(config.doppler_sigma)
+        self._fit_config = config
         self._rng = np.random.default_rng(config.seed)
         self._r2: list[np.ndarray] = []
         self._g2: list[np.ndarray] = []
@@ -527,7 +528,9 @@ class OnlineDoppler:
     def fit(self, azimuth: np.ndarray, doppler: np.ndarray, azimuth_sigma: np.ndarray, use: np.ndarray):
         """``(velocity_xy (2,), covariance (2,2))`` of one scan (robot frame; NaN when the fit failed) and the
         per-detection inlier flags ``(N,)`` (float: 1/0, NaN without a fit)."""
-        cfg = _with_sigma(self.config, self.sigma)
+        if self._fit_config.doppler_sigma != self.sigma:  # rebuilt (and validated) only when the level moved
+            self._fit_config = _with_sigma(self.config, self.sigma)
+        cfg = self._fit_config
         a_fit = np.where(use, azimuth, np.nan)
         ev = estimate_ego_velocity(a_fit, doppler, cfg, self.mount, azimuth_sigma, rng=self._rng)
         if not ev.ok:
