@@ -227,25 +227,30 @@ def _unbiased(au, du, sp, sau, mask, vx, vy, c00, c01, c11):
 def _median_above(r2, g2, e, c):
     # np.median(r2 / (e + g2)) > c without sorting: NaN (any NaN value) is not above; odd n: the middle value is
     # above iff more than half are; even n: decided by the count unless exactly half are above, then the two middle
-    # values are the largest at or below c and the smallest above it, and their mean is np.median's
+    # values are the largest at or below c and the smallest above it, and their mean is np.median's. The counting
+    # pass has no branch, so it vectorises (the division is IEEE either way).
     n = r2.size
     above = 0
-    lo = -math.inf
-    hi = math.inf
+    nans = 0
     for i in range(n):
         x = r2[i] / (e + g2[i])
-        if x != x:
-            return False
-        if x > c:
-            above += 1
-            hi = min(hi, x)
-        else:
-            lo = max(lo, x)
+        above += x > c
+        nans += x != x
+    if nans:
+        return False
     h = n // 2
     if n % 2:
         return above >= h + 1
     if above != h:
         return above > h
+    lo = -math.inf
+    hi = math.inf
+    for i in range(n):
+        x = r2[i] / (e + g2[i])
+        if x > c:
+            hi = min(hi, x)
+        else:
+            lo = max(lo, x)
     return (lo + hi) / 2.0 > c
 
 
@@ -261,3 +266,28 @@ def pooled_bisection(r2, g2, c, iterations):
         else:
             hi = mid
     return 0.5 * (lo + hi)
+
+
+@numba.njit(cache=True, nogil=True)
+def scan_residuals(azimuth, doppler, azimuth_sigma, fit_inliers, vx, vy, sigma2, k_sig, dof):
+    """Per detection of a fitted scan: the inlier flag against ``(v_x, v_y)`` (1/0, 0 where a value is not
+    finite), and over the fit's inliers the dof-scaled squared residual and the squared azimuth term
+    (``frontends.doppler.scan_residuals``)."""
+    n = azimuth.size
+    inlier = np.zeros(n)
+    r2 = np.empty(n)
+    g2 = np.empty(n)
+    k = 0
+    for i in range(n):
+        a, d, sa = azimuth[i], doppler[i], azimuth_sigma[i]
+        c, s = math.cos(a), math.sin(a)
+        pred = -(vx * c + vy * s)
+        g = (vx * s - vy * c) * sa
+        if math.isfinite(a) and math.isfinite(d) and math.isfinite(sa):
+            inlier[i] = abs(d - pred) < k_sig * math.sqrt(sigma2 + g * g)
+            if fit_inliers[i]:
+                r = d - pred
+                r2[k] = r * r * dof
+                g2[k] = g * g
+                k += 1
+    return inlier, r2[:k], g2[:k]

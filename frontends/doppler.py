@@ -28,6 +28,7 @@ __all__ = [
     "estimate_ego_velocity",
     "estimate_scans",
     "pooled_doppler_sigma",
+    "scan_residuals",
 ]
 
 
@@ -156,12 +157,17 @@ def estimate_ego_velocity(
     if a.shape != d.shape:
         raise InputError(f"azimuth has {a.size} values but doppler has {d.size}")
     n = a.size
-    sig_a = np.broadcast_to(np.asarray(azimuth_sigma, dtype=float), a.shape)
-    usable = np.isfinite(a) & np.isfinite(d) & np.isfinite(sig_a)
-    idx = np.flatnonzero(usable)
+    sig_a = np.asarray(azimuth_sigma, dtype=float)
+    if sig_a.shape != a.shape:
+        sig_a = np.broadcast_to(sig_a, a.shape)
+    idx = np.flatnonzero(np.isfinite(a) & np.isfinite(d) & np.isfinite(sig_a))
     m = idx.size
     if m < cfg.min_inliers:
         return _failed(DopplerStatus.TOO_FEW_DETECTIONS, n)
+    if m == n:  # every detection usable (the common case): no copies
+        au, du, sau = np.ascontiguousarray(a), np.ascontiguousarray(d), np.ascontiguousarray(sig_a)
+    else:
+        au, du, sau = a[idx], d[idx], sig_a[idx]
     rng = rng if rng is not None else np.random.default_rng(cfg.seed)
     # RANSAC pairs (drawn here, so the random stream is numpy's); hypotheses, consensus and refits in the kernel
     k = cfg.ransac_iterations
@@ -169,7 +175,7 @@ def estimate_ego_velocity(
     i2 = (i1 + rng.integers(1, m, size=k)) % m  # a different second detection
     mask = np.zeros(m, dtype=bool)
     status, vx, vy, c00, c01, c11, scale = _kernel().fit(
-        a[idx], d[idx], np.ascontiguousarray(sig_a[idx]), i1, i2, float(cfg.doppler_sigma), float(cfg.inlier_sigmas),
+        au, du, sau, i1, i2, float(cfg.doppler_sigma), float(cfg.inlier_sigmas),
         int(cfg.min_inliers), float(cfg.min_inlier_ratio), float(cfg.min_azimuth_spread_deg), float(cfg.max_speed),
         bool(cfg.unbiased_fit), mask)
     if status != 0:
@@ -205,6 +211,21 @@ def _radial_spread(v_x, v_y, azimuth, azimuth_sigma, doppler_sigma: float) -> tu
     pred = -(v_x * c + v_y * s)
     dvda = v_x * s - v_y * c
     return pred, np.sqrt(doppler_sigma**2 + (dvda * azimuth_sigma) ** 2)
+
+
+def scan_residuals(azimuth: np.ndarray, doppler: np.ndarray, azimuth_sigma: np.ndarray, fit: EgoVelocity,
+                   doppler_sigma: float, inlier_sigmas: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The detections ``azimuth, doppler, azimuth_sigma (N,)`` of a scan against its OK ``fit``: the inlier flags
+    ``(N,)`` as floats (1/0; 0 where a value is not finite) for the spread with ``doppler_sigma``, and over the
+    fit's inliers ``fit.inliers`` the squared residuals times ``n/(n−2)`` (``n`` inliers) and the squared azimuth
+    terms ``(K,)``: the inputs of :func:`pooled_doppler_sigma` (``residual**2 * dof_factor``, ``azimuth_term**2``)."""
+    n_in = float(fit.inliers.sum())
+    v = fit.sensor_velocity_xy
+    return _kernel().scan_residuals(np.ascontiguousarray(azimuth, dtype=float),
+                                    np.ascontiguousarray(doppler, dtype=float),
+                                    np.ascontiguousarray(np.broadcast_to(azimuth_sigma, np.shape(azimuth)), dtype=float),
+                                    fit.inliers, float(v[0]), float(v[1]), float(doppler_sigma) ** 2,
+                                    float(inlier_sigmas), n_in / max(n_in - 2, 1))
 
 
 def pooled_doppler_sigma(residual: np.ndarray, azimuth_term: np.ndarray, dof_factor: np.ndarray) -> float:

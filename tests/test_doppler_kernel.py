@@ -266,3 +266,38 @@ def test_pooled_sigma_edge_cases_equal_numpy():
         got, want = pooled_doppler_sigma(*args), _pooled_reference(*args)
         assert got == want or (np.isnan(got) and np.isnan(want)), (args, got, want)
     assert np.isnan(pooled_doppler_sigma(np.zeros(0), np.zeros(0), np.zeros(0)))
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_scan_residuals_equal_numpy_bit_for_bit(seed):
+    from frontends.doppler import scan_residuals
+
+    a, d, sig = _scene(200 + seed, n=25)
+    use = np.random.default_rng(seed).random(25) > 0.2
+    if seed % 2:
+        d[3] = np.nan
+        sig = sig.copy()
+        sig[5] = np.inf
+    a_fit = np.where(use, a, np.nan)
+    sigma = 0.07
+    ev = estimate_ego_velocity(a_fit, d, DopplerConfig(doppler_sigma=sigma), azimuth_sigma=sig,
+                               rng=np.random.default_rng(seed))
+    assert ev.ok
+    inlier, r2, g2 = scan_residuals(a, d, sig, ev, sigma, 3.0)
+    # the numpy expressions of OnlineDoppler.fit before the kernel
+    v = ev.sensor_velocity_xy
+    c, s = np.cos(a), np.sin(a)
+    pred = -(v[0] * c + v[1] * s)
+    g = (v[0] * s - v[1] * c) * sig
+    spread = np.sqrt(sigma**2 + g**2)
+    ok = np.isfinite(a) & np.isfinite(d) & np.isfinite(sig)
+    want = np.zeros(len(a))
+    want[ok] = np.abs(d[ok] - pred[ok]) < 3.0 * spread[ok]
+    used = ev.inliers & ok & np.isfinite(a_fit)
+    n_in = float(ev.inliers.sum())
+    np.testing.assert_array_equal(inlier, want)
+    np.testing.assert_array_equal(r2, (d[used] - pred[used]) ** 2 * (n_in / max(n_in - 2, 1)))
+    np.testing.assert_array_equal(g2, g[used] ** 2)
+    # a scalar azimuth sigma broadcasts
+    np.testing.assert_array_equal(scan_residuals(a, d, 0.01, ev, sigma, 3.0)[0],
+                                  scan_residuals(a, d, np.full(25, 0.01), ev, sigma, 3.0)[0])

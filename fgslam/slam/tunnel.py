@@ -69,7 +69,7 @@ from fgslam.types import Rail, Trajectory
 from fgslam.slam.local_map import (MatchWiring, PredictionConfig, SubmapChain, SubmapChainConfig, LoopSearch,
                                    TrackFilter, checked_stamp, tangent_to_world)
 from frontends.csm import CorrelativeScanMatcher, LookupTableConfig, MatcherConfig, SearchMethod, SearchWindow
-from frontends.doppler import DopplerConfig, estimate_ego_velocity, pooled_doppler_sigma
+from frontends.doppler import DopplerConfig, estimate_ego_velocity, pooled_doppler_sigma, scan_residuals
 from frontends.follow import FollowerConfig, FollowerFilter, RobotFieldOfView
 from frontends.rayoffset import RayOffsetAction, RayOffsetConfig, RayOffsetFilter
 from frontends.loop_closure import ClosureAttach, CsmLoopMatcherConfig, LoopClosureConfig, ReachSearch
@@ -535,20 +535,11 @@ class OnlineDoppler:
         ev = estimate_ego_velocity(a_fit, doppler, cfg, self.mount, azimuth_sigma, rng=self._rng)
         if not ev.ok:
             return np.full(2, np.nan), np.full((2, 2), np.nan), np.full(len(azimuth), np.nan)
-        v = ev.sensor_velocity_xy
-        c, s = np.cos(azimuth), np.sin(azimuth)
-        pred = -(v[0] * c + v[1] * s)
-        g = (v[0] * s - v[1] * c) * azimuth_sigma
-        spread = np.sqrt(self.sigma**2 + g**2)
-        ok = np.isfinite(azimuth) & np.isfinite(doppler) & np.isfinite(azimuth_sigma)
-        inlier = np.zeros(len(azimuth))
-        inlier[ok] = np.abs(doppler[ok] - pred[ok]) < cfg.inlier_sigmas * spread[ok]
-        used = ev.inliers & ok & np.isfinite(a_fit)
-        n_in = float(ev.inliers.sum())
-        if used.any():
-            self._r2.append((doppler[used] - pred[used]) ** 2 * (n_in / max(n_in - 2, 1)))
-            self._g2.append(g[used] ** 2)
-            self._n += int(used.sum())
+        inlier, r2, g2 = scan_residuals(azimuth, doppler, azimuth_sigma, ev, self.sigma, cfg.inlier_sigmas)
+        if r2.size:
+            self._r2.append(r2)
+            self._g2.append(g2)
+            self._n += r2.size
             while self._n - len(self._r2[0]) >= self._pool:
                 self._n -= len(self._r2.pop(0))
                 self._g2.pop(0)
