@@ -183,7 +183,7 @@ def estimate_ego_velocity(
     if mount_xyt is None:
         c, sn, mx, my = 1.0, 0.0, 0.0, 0.0
     else:
-        mx, my, mt = (float(x) for x in np.asarray(mount_xyt, dtype=float).reshape(3))
+        mx, my, mt = np.asarray(mount_xyt, dtype=float).reshape(3).tolist()
         c, sn = math.cos(mt), math.sin(mt)
     w = float(yaw_rate)
     # robot frame: R v − ω × t_mount, R C Rᵀ (symmetric by construction)
@@ -219,13 +219,15 @@ def scan_residuals(azimuth: np.ndarray, doppler: np.ndarray, azimuth_sigma: np.n
     ``(N,)`` as floats (1/0; 0 where a value is not finite) for the spread with ``doppler_sigma``, and over the
     fit's inliers ``fit.inliers`` the squared residuals times ``n/(n−2)`` (``n`` inliers) and the squared azimuth
     terms ``(K,)``: the inputs of :func:`pooled_doppler_sigma` (``residual**2 * dof_factor``, ``azimuth_term**2``)."""
-    n_in = float(fit.inliers.sum())
-    v = fit.sensor_velocity_xy
-    return _kernel().scan_residuals(np.ascontiguousarray(azimuth, dtype=float),
-                                    np.ascontiguousarray(doppler, dtype=float),
-                                    np.ascontiguousarray(np.broadcast_to(azimuth_sigma, np.shape(azimuth)), dtype=float),
-                                    fit.inliers, float(v[0]), float(v[1]), float(doppler_sigma) ** 2,
-                                    float(inlier_sigmas), n_in / max(n_in - 2, 1))
+    a = np.ascontiguousarray(azimuth, dtype=float)
+    sig = np.asarray(azimuth_sigma, dtype=float)
+    if sig.shape != a.shape:
+        sig = np.broadcast_to(sig, a.shape)
+    n_in = float(np.count_nonzero(fit.inliers))
+    vx, vy = fit.sensor_velocity_xy.tolist()
+    return _kernel().scan_residuals(a, np.ascontiguousarray(doppler, dtype=float), np.ascontiguousarray(sig),
+                                    fit.inliers, vx, vy, float(doppler_sigma) ** 2, float(inlier_sigmas),
+                                    n_in / max(n_in - 2, 1))
 
 
 def pooled_doppler_sigma(residual: np.ndarray, azimuth_term: np.ndarray, dof_factor: np.ndarray) -> float:
