@@ -9,8 +9,11 @@ those of numpy; the hypothesis residuals are plain products where numpy's ``hyp 
 multiply-adds, which can flip an inlier test only on a residual within one rounding of its threshold. The 2x2
 solves are closed-form instead of ``np.linalg.pinv``/``inv``/``eigvalsh`` (LAPACK), so the velocity and covariance
 agree with the numpy fit to a few units in the last place, not bit for bit (tests/test_doppler_kernel.py compares
-both, benchmarks/results/tunnel_drift.md 13b what that does to a replay). Imported on the first fit
-(``doppler._kernel()``), so importing the module does not import numba.
+both, benchmarks/results/tunnel_drift.md 13b what that does to a replay). ``pooled_bisection`` (the noise level
+pooled over many scans) and ``scan_residuals`` (a fitted scan's per-detection inliers and residuals) are bit-identical
+to the numpy code they replaced (checked in the same test file). Imported on the first fit (``doppler._kernel()``),
+so importing the module does not import numba; every kernel is a module-level ``cache=True`` function, cached in
+``fgslam._numba.cache_dir()``.
 """
 
 from __future__ import annotations

@@ -3,8 +3,11 @@
 A stationary scatterer at sensor-frame azimuth ``a`` seen from a sensor moving with velocity ``(v_x, v_y)``
 (sensor frame) has radial velocity ``v_r = -(v_x cos a + v_y sin a)`` (negative = approaching, the
 ``fgslam-radar-log/1`` convention). Moving objects and multipath ghosts whose path length changes at a different
-rate break that model, so the fit is RANSAC (minimal samples of two detections, evaluated as one batch) followed by
-a weighted least-squares refit on the inliers. The result is converted to the robot frame through the sensor mount.
+rate break that model, so the fit is RANSAC (minimal samples of two detections) followed by a weighted
+least-squares refit on the inliers. The result is converted to the robot frame through the sensor mount. The pairs
+are drawn here with numpy's Generator; everything after the draws runs in one compiled kernel
+(``frontends/_doppler_kernels.py``, numba; it replaced a numpy fit that cost ~0.6 ms per scan, the same decisions,
+the velocity to a few units in the last place: benchmarks/results/tunnel_drift.md 13b).
 
 For a side-looking radar in a tunnel (mount yaw = 90°), the along-track velocity is the sensor's ``v_y``; it is
 observed through ``sin a`` over the whole field of view, so Doppler constrains exactly the direction in which
@@ -283,7 +286,7 @@ def estimate_scans(
         rng = np.random.default_rng(c.seed)
         out: dict[int, EgoVelocity] = {}
         v_rows = np.full((scan.size, 2), np.nan)  # each detection's scan's sensor-frame fit
-        for sid, s0, s1 in zip(ids, starts, ends):  # one robust fit per scan (the fit itself is vectorised)
+        for sid, s0, s1 in zip(ids, starts, ends):  # one robust fit per scan (the fit itself is compiled)
             rows = order[s0:s1]
             ev = estimate_ego_velocity(a_fit[rows], d[rows], c, mount_xyt, sig[rows], rng=rng)
             out[int(sid)] = ev

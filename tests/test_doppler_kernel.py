@@ -301,3 +301,23 @@ def test_scan_residuals_equal_numpy_bit_for_bit(seed):
     # a scalar azimuth sigma broadcasts
     np.testing.assert_array_equal(scan_residuals(a, d, 0.01, ev, sigma, 3.0)[0],
                                   scan_residuals(a, d, np.full(25, 0.01), ev, sigma, 3.0)[0])
+
+
+def test_pooled_sigma_equals_numpy_on_many_small_pools():
+    # many pools, odd and even sizes, with values placed exactly on the χ² level at a bisection point (where the
+    # kernel's no-division shortcut must hand over to the exact division)
+    from frontends.doppler import pooled_doppler_sigma
+
+    rng = np.random.default_rng(77)
+    for trial in range(300):
+        n = int(rng.integers(1, 120))
+        r = rng.normal(0, 10.0 ** rng.uniform(-3, 0), n)
+        g = np.abs(rng.normal(0, 10.0 ** rng.uniform(-5, -1), n)) * (rng.random(n) < 0.7)
+        dof = rng.choice([1.0, 1.5, 3.0], n)
+        if trial % 3 == 0:  # some residuals exactly at x = 0.4549 for e = exp(2 mid), mid of the first steps
+            mid = rng.choice([-4.0, -8.0, -6.0, -5.0])
+            k = rng.random(n) < 0.3
+            r[k] = np.sqrt(0.4549 * (np.exp(2 * mid) + g[k] ** 2) / dof[k])
+        want = _pooled_reference(r, g, dof)
+        got = pooled_doppler_sigma(r, g, dof)
+        assert got == want, (trial, n, got, want)
