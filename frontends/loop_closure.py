@@ -172,6 +172,12 @@ class LoopClosureConfig:
     recheck_queries: int = 10
     pair_xy_m: float = 0.2
     pair_theta_deg: float = 2.0
+    # confirmation of closures the gate cannot check (0: off; see "Closures a loose gate cannot check" in the module
+    # docstring): when the query's marginal positional sigma exceeds confirm_sigma_m, a candidate that passes every
+    # gate is held (reason "unconfirmed") and accepted only with a group of held candidates of more than
+    # recheck_support queries that agree pairwise, as the recheck's groups. Off here; the laser sets it
+    # (LaserSlamConfig; loop_closure_carmen.md, 2026-12-18 j)
+    confirm_sigma_m: float = 0.0
 
     def __post_init__(self) -> None:
         if self.max_distance_m <= 0 or self.min_search_radius_m <= 0 or self.sigma_multiplier <= 0:
@@ -199,6 +205,8 @@ class LoopClosureConfig:
         if self.recheck_support < 1 or self.recheck_queries < 1 or not (self.pair_xy_m > 0 and self.pair_theta_deg > 0):
             raise ConfigError("loop_closure: recheck_support >= 1, recheck_queries >= 1 and positive pair tolerances "
                               "required")
+        if not self.confirm_sigma_m >= 0:
+            raise ConfigError(f"loop_closure: confirm_sigma_m must be >= 0 (0: off), got {self.confirm_sigma_m}")
         if self.min_overlap > 0 and self.attach is not ClosureAttach.OVERLAP:
             raise ConfigError("loop_closure: min_overlap > 0 needs attach: overlap (the overlap is measured on the "
                               "attached member)")
@@ -492,6 +500,8 @@ class LoopClosureStats:
     removed_verification: int = 0  # accepted first, taken back by verify() (no longer counted in ``accepted``)
     wide_queries: int = 0  # queries with the widened candidate set (wide_sigma_m)
     accepted_recheck: int = 0  # of ``accepted``: held after the consistency gate, accepted by pairwise agreement
+    rejected_unconfirmed: int = 0  # passed every gate at a loose marginal (confirm_sigma_m), never confirmed (yet)
+    accepted_confirmed: int = 0  # of ``accepted``: held as unconfirmed, accepted by pairwise agreement
     search_seconds: float = 0.0
     match_seconds: float = 0.0
     tree_rebuilds: int = 0
@@ -499,12 +509,15 @@ class LoopClosureStats:
     @property
     def rejected(self) -> int:
         return (self.rejected_score + self.rejected_degenerate + self.rejected_consistency + self.rejected_overlap
-                + self.rejected_no_match + self.removed_verification)
+                + self.rejected_no_match + self.removed_verification + self.rejected_unconfirmed)
 
     def as_dict(self) -> dict:
         out = {k: v for k, v in self.__dict__.items()}
         out["rejected"] = self.rejected
         return out
+
+
+_HELD = ("held", "unconfirmed")  # candidates kept for a pairwise group (_recheck)
 
 
 def mahalanobis2(predicted_xyt: np.ndarray, measured_xyt: np.ndarray, cov_xyt: np.ndarray) -> float:
@@ -637,14 +650,14 @@ class LoopClosureDetector:
             t1 = time.perf_counter()
             m = self.matcher(s, points_xy, guess, window_xy, window_t)
             self.stats.match_seconds += time.perf_counter() - t1
-            tried.append(self._judge(backend, k, s, cov_k, m, points_xy))
+            tried.append(self._judge(backend, k, s, cov_k, m, points_xy, sigma_xy))
         start = len(self.candidates)
         self.candidates.extend(tried)
-        if cfg.recheck_sigma_scale > 0:
+        if cfg.recheck_sigma_scale > 0 or cfg.confirm_sigma_m > 0:
             n = self.stats.queries
             self._held = [h for h in self._held if n - h[0] < cfg.recheck_queries]
-            self._held += [(n, start + i) for i, c in enumerate(tried) if c.reason == "held"]
-            if any(c.reason == "held" for c in tried):
+            self._held += [(n, start + i) for i, c in enumerate(tried) if c.reason in _HELD]
+            if any(c.reason in _HELD for c in tried):
                 self._recheck(backend)
         return tried
 
@@ -683,13 +696,18 @@ class LoopClosureDetector:
                     fid = backend.add_loop_closure(h.anchor, h.query, h.measured_xyt, h.cov_xyt, robust=cfg.robust)
                     self.candidates[pos] = dataclasses.replace(h, accepted=True, reason="accepted", factor_id=fid)
                     self.stats.accepted += 1
-                    self.stats.accepted_recheck += 1
-                    self.stats.rejected_consistency -= 1
+                    if h.reason == "held":
+                        self.stats.accepted_recheck += 1
+                        self.stats.rejected_consistency -= 1
+                    else:
+                        self.stats.accepted_confirmed += 1
+                        self.stats.rejected_unconfirmed -= 1
                 self._held = []
                 return
 
     def _judge(
-        self, backend: Backend, k: int, s: SubmapRef, cov_k: np.ndarray, m: GlobalMatch | None, points_xy: np.ndarray
+        self, backend: Backend, k: int, s: SubmapRef, cov_k: np.ndarray, m: GlobalMatch | None, points_xy: np.ndarray,
+        sigma_xy: float,
     ) -> LoopCandidate:
         cfg = self.config
         if m is None:
@@ -729,6 +747,9 @@ class LoopClosureDetector:
         elif overlap < cfg.min_overlap:  # NaN (attach not OVERLAP) never rejects: min_overlap is 0 there
             reason = "overlap"
             self.stats.rejected_overlap += 1
+        elif cfg.confirm_sigma_m > 0 and sigma_xy > cfg.confirm_sigma_m:
+            reason = "unconfirmed"  # counted as rejected until _recheck accepts it with a group
+            self.stats.rejected_unconfirmed += 1
         accepted = reason == "accepted"
         fid = -1
         if accepted:

@@ -160,7 +160,10 @@ class LaserSlamConfig:
     # logs run, both noise families, never worse and 0 wrong (Intel/harsh 0.070 -> 0.058 m, ACES/harsh 0.660 ->
     # 0.112 m, fhw 0.217 -> 0.208 m); the widened search (wide_sigma_m) stays off: CSAIL/harsh 0.161 -> 0.275 m
     # (benchmarks/results/loop_closure_carmen.md, 2026-12-18 f)
-    loop_closure: LoopClosureConfig = field(default_factory=lambda: LoopClosureConfig(recheck_sigma_scale=3.0))
+    # and the confirmation of closures found at a loose marginal (confirm_sigma_m 0.5 m): ACES accepted corridor
+    # aliases 2.6-3.7 m off at σ_xy 2-3 m, gate d² < 4 (default noise, draws 1-3; loop_closure_carmen.md 2026-12-18 j)
+    loop_closure: LoopClosureConfig = field(default_factory=lambda: LoopClosureConfig(recheck_sigma_scale=3.0,
+                                                                                      confirm_sigma_m=0.5))
     loop_matcher: CsmLoopMatcherConfig = field(default_factory=CsmLoopMatcherConfig)
     # QR: corridor logs (infinite-corridor) make CHOLESKY throw "indeterminate linear system" in iSAM2
     backend: BackendConfig = field(default_factory=lambda: BackendConfig(relinearize_threshold=0.01, factorization="QR"))
