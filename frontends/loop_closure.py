@@ -50,6 +50,19 @@ estimate 1.1–1.7 m / 1.6–8° off, gate d² 23–87 > 16.27; benchmarks/resul
   drift cancels, so it holds a right group to centimetres while a wrong match has to be repeated at the same
   offset by several queries to get in; the verification (step 5) still follows.
 
+**Closures a loose gate cannot check** (``confirm_sigma_m``). After a long unclosed drive the marginal ``Σ_k`` is
+metres wide, so gate 3 passes any match within metres of the estimate, including a perceptual alias of the old pass
+whose surface is as tight as a right match's (ACES, default noise, draws 1-3: queries 242-244 to the start's
+submap, 2.6-3.7 m off along the corridor, σ_match 1-3 cm, gate d² 0.8-6.4 at σ_xy 2-3 m; loop_closure_carmen.md,
+2026-12-18 j). Once such a closure is in, nothing takes it back: alone on the chain since the last closure it is
+satisfied exactly (residual² 0.0 after the final batch), and the right closures of later revisits are the ones that
+contradict the bent graph, so the gate, the Cauchy kernel and the verification reject *them*. The gate tells an
+alias at distance ``D`` from a right match only when ``D / σ_xy`` exceeds ``sqrt(max_mahalanobis2)`` ≈ 4, so when
+the query's positional sigma exceeds ``confirm_sigma_m`` a candidate that passes every gate is held (reason
+``"unconfirmed"``) and accepted only in a pairwise-agreeing group of held candidates of more than
+``recheck_support`` queries, by the recheck's test above: a revisit is matched by several queries in a row at
+the same relative pose, while an alias moves with the query (different offsets) or is found once.
+
 The module is GTSAM-free and knows nothing of lasers or radars: a pipeline registers submaps
 (:meth:`LoopClosureDetector.add_submap`) and calls :meth:`LoopClosureDetector.query`; any front-end whose scans are
 ``points_xy (N,2)`` in the robot frame (laser CARMEN pipeline, the tunnel radar ``shuttle`` variant) can reuse it.
