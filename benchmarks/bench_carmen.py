@@ -4,6 +4,7 @@
     python benchmarks/bench_carmen.py --logs intel aces    # a subset
     python benchmarks/bench_carmen.py --scaling-only       # only the loop-closure search scaling table
     python benchmarks/bench_carmen.py --table              # print the markdown table of the stored results
+    python benchmarks/bench_carmen.py --table --seed 2 --out-dir DIR   # ... of another noise draw's rows
     python benchmarks/bench_carmen.py --noise harsh        # the harsher odometry-noise family (<log>_harsh.json)
     python benchmarks/bench_carmen.py --no-baseline        # only the full pipeline (no run without loop closure)
     python benchmarks/bench_carmen.py --logs freiburg-079 --max-scans 1500   # only the first 1500 scans of a log
@@ -241,14 +242,14 @@ def scaling(sizes=(100, 1000, 10_000, 100_000), queries: int = 2000) -> list[dic
     return rows
 
 
-def table(out_dir: Path, noise: str = "default") -> str:
+def table(out_dir: Path, noise: str = "default", seed: int = 0) -> str:
     lines = [
         "| log | set | scans | path (m) | ATE odometry (m) | ATE no LC (m) | ATE full (m) | closures accepted (wrong) "
         "| taken back (wrong) | candidates | precision | CPU full (s) | commit |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name in NAMES:
-        f = out_dir / f"{name}{SUFFIX[noise]}.json"
+        f = out_dir / f"{name}{SUFFIX[noise]}{f'_seed{seed}' if seed else ''}.json"
         if not f.is_file():
             continue
         r = json.loads(f.read_text())
@@ -287,7 +288,7 @@ def main() -> None:
     out_dir = args.out_dir
     out_dir.mkdir(parents=True, exist_ok=True)
     if args.table:
-        print(table(out_dir, args.noise))
+        print(table(out_dir, args.noise, args.seed))
         return
     if args.scaling_only:
         rows = scaling()
@@ -302,8 +303,10 @@ def main() -> None:
         print(name, args.noise, json.dumps({k: round(row[k]["ate_m"], 4) for k in ("odometry", "no_loop_closure", "full")
                                             if k in row}), "accepted", row["full"]["loop"]["accepted"],
               "wrong", cp["accepted_false"], "taken back", cp["verification_true"], "+", cp["verification_false"],
+              "unconfirmed", row["full"]["loop"].get("rejected_unconfirmed", 0), "confirmed",
+              row["full"]["loop"].get("accepted_confirmed", 0),
               f"wall {row['full']['wall_s']:.0f} s cpu {row['full']['cpu_s']:.0f} s", flush=True)
-    print(table(out_dir, args.noise))
+    print(table(out_dir, args.noise, args.seed))
 
 
 if __name__ == "__main__":
