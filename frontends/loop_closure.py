@@ -191,6 +191,9 @@ class LoopClosureConfig:
     # recheck_support queries that agree pairwise, as the recheck's groups. Off here; the laser sets it
     # (LaserSlamConfig; loop_closure_carmen.md, 2026-12-18 j)
     confirm_sigma_m: float = 0.0
+    # at the end of a run (confirm_late, needs confirm_sigma_m): an unconfirmed candidate is judged again against
+    # the final graph, accepted when the query's marginal sigma is now within confirm_sigma_m and gate 3 passes
+    confirm_late: bool = False
 
     def __post_init__(self) -> None:
         if self.max_distance_m <= 0 or self.min_search_radius_m <= 0 or self.sigma_multiplier <= 0:
@@ -220,6 +223,8 @@ class LoopClosureConfig:
                               "required")
         if not self.confirm_sigma_m >= 0:
             raise ConfigError(f"loop_closure: confirm_sigma_m must be >= 0 (0: off), got {self.confirm_sigma_m}")
+        if self.confirm_late and not self.confirm_sigma_m > 0:
+            raise ConfigError("loop_closure: confirm_late needs confirm_sigma_m > 0 (it judges unconfirmed closures)")
         if self.min_overlap > 0 and self.attach is not ClosureAttach.OVERLAP:
             raise ConfigError("loop_closure: min_overlap > 0 needs attach: overlap (the overlap is measured on the "
                               "attached member)")
@@ -515,6 +520,7 @@ class LoopClosureStats:
     accepted_recheck: int = 0  # of ``accepted``: held after the consistency gate, accepted by pairwise agreement
     rejected_unconfirmed: int = 0  # passed every gate at a loose marginal (confirm_sigma_m), never confirmed (yet)
     accepted_confirmed: int = 0  # of ``accepted``: held as unconfirmed, accepted by pairwise agreement
+    accepted_late: int = 0  # of ``accepted``: unconfirmed, accepted against the final graph (confirm_late)
     search_seconds: float = 0.0
     match_seconds: float = 0.0
     tree_rebuilds: int = 0
@@ -717,6 +723,33 @@ class LoopClosureDetector:
                         self.stats.rejected_unconfirmed -= 1
                 self._held = []
                 return
+
+    def confirm_late(self, backend: Backend) -> int:
+        """With ``confirm_late``: every candidate still unconfirmed is judged again at the backend's current
+        estimate (the end of the run: the places revisited since are known): accepted when the query's marginal
+        positional sigma is now within ``confirm_sigma_m`` and gate 3 passes with that marginal. Returns how many
+        were added (the caller updates the backend)."""
+        cfg = self.config
+        if not cfg.confirm_late:
+            return 0
+        added = 0
+        for pos, c in enumerate(self.candidates):
+            if c.reason != "unconfirmed":
+                continue
+            cov_k = backend.marginal_covariance(c.query)
+            if np.sqrt(max(np.linalg.eigvalsh(cov_k[:2, :2]).max(), 0.0)) > cfg.confirm_sigma_m:
+                continue
+            d2 = mahalanobis2(se2.between(backend.pose(c.anchor), backend.pose(c.query)), c.measured_xyt,
+                              c.cov_xyt + cov_k)
+            if d2 <= cfg.max_mahalanobis2:
+                fid = backend.add_loop_closure(c.anchor, c.query, c.measured_xyt, c.cov_xyt, robust=cfg.robust)
+                self.candidates[pos] = dataclasses.replace(c, accepted=True, reason="accepted", factor_id=fid,
+                                                           mahalanobis2=d2)
+                self.stats.accepted += 1
+                self.stats.accepted_late += 1
+                self.stats.rejected_unconfirmed -= 1
+                added += 1
+        return added
 
     def _judge(
         self, backend: Backend, k: int, s: SubmapRef, cov_k: np.ndarray, m: GlobalMatch | None, points_xy: np.ndarray,

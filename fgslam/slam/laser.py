@@ -519,6 +519,9 @@ class LaserSlam:
             incremental = self._backend.estimate()
             final = incremental
             t0 = time.perf_counter()
+            if self._loops.detector.confirm_late(self._backend):  # loop_closure.confirm_late (opt-in)
+                self._backend.update()
+                final = self._backend.estimate()
             if self.config.final_batch is not FinalBatch.NONE and self.n_scans > 1:
                 gnc = self.config.final_batch is FinalBatch.GNC
                 final = self._backend.optimize_batch(gnc=gnc).poses_xyt
