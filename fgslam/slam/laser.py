@@ -161,7 +161,10 @@ class LaserSlamConfig:
     # 0.112 m, fhw 0.217 -> 0.208 m); the widened search (wide_sigma_m) stays off: CSAIL/harsh 0.161 -> 0.275 m
     # (benchmarks/results/loop_closure_carmen.md, 2026-12-18 f)
     # and the confirmation of closures found at a loose marginal (confirm_sigma_m 0.5 m): ACES accepted corridor
-    # aliases 2.6-3.7 m off at σ_xy 2-3 m, gate d² < 4 (default noise, draws 1-3; loop_closure_carmen.md 2026-12-18 j)
+    # aliases 2.6-3.7 m off at σ_xy 1.8-2.9 m, gate d² 0.8-6.4 (default draws 1-3, harsh draw 1: ~1 m ATE -> 0.08-0.12
+    # m, 0 wrong on every row run); it costs recall where revisits are matched by fewer than three queries (Intel
+    # harsh draw 0 0.061 -> 0.192 m, Örebro, Belgioioso, Edmonton, acapulco worse: loop_closure_carmen.md 2026-12-18 j;
+    # confirm_sigma_m: 0 is main's behaviour)
     loop_closure: LoopClosureConfig = field(default_factory=lambda: LoopClosureConfig(recheck_sigma_scale=3.0,
                                                                                       confirm_sigma_m=0.5))
     loop_matcher: CsmLoopMatcherConfig = field(default_factory=CsmLoopMatcherConfig)
