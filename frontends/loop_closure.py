@@ -50,6 +50,19 @@ estimate 1.1–1.7 m / 1.6–8° off, gate d² 23–87 > 16.27; benchmarks/resul
   drift cancels, so it holds a right group to centimetres while a wrong match has to be repeated at the same
   offset by several queries to get in; the verification (step 5) still follows.
 
+**Closures a loose gate cannot check** (``confirm_sigma_m``). After a long unclosed drive the marginal ``Σ_k`` is
+metres wide, so gate 3 passes any match within metres of the estimate, including a perceptual alias of the old pass
+whose surface is as tight as a right match's (ACES, default noise, draws 1-3: queries 242-244 to the start's
+submap, 2.6-3.7 m off along the corridor, σ_match 1-3 cm, gate d² 0.8-6.4 at σ_xy 2-3 m; loop_closure_carmen.md,
+2026-12-18 j). Once such a closure is in, nothing takes it back: alone on the chain since the last closure it is
+satisfied exactly (residual² 0.0 after the final batch), and the right closures of later revisits are the ones that
+contradict the bent graph, so the gate, the Cauchy kernel and the verification reject *them*. The gate tells an
+alias at distance ``D`` from a right match only when ``D / σ_xy`` exceeds ``sqrt(max_mahalanobis2)`` ≈ 4, so when
+the query's positional sigma exceeds ``confirm_sigma_m`` a candidate that passes every gate is held (reason
+``"unconfirmed"``) and accepted only in a pairwise-agreeing group of held candidates of more than
+``recheck_support`` queries, by the recheck's test above: a revisit is matched by several queries in a row at
+the same relative pose, while an alias moves with the query (different offsets) or is found once.
+
 The module is GTSAM-free and knows nothing of lasers or radars: a pipeline registers submaps
 (:meth:`LoopClosureDetector.add_submap`) and calls :meth:`LoopClosureDetector.query`; any front-end whose scans are
 ``points_xy (N,2)`` in the robot frame (laser CARMEN pipeline, the tunnel radar ``shuttle`` variant) can reuse it.
@@ -172,6 +185,15 @@ class LoopClosureConfig:
     recheck_queries: int = 10
     pair_xy_m: float = 0.2
     pair_theta_deg: float = 2.0
+    # confirmation of closures the gate cannot check (0: off; see "Closures a loose gate cannot check" in the module
+    # docstring): when the query's marginal positional sigma exceeds confirm_sigma_m, a candidate that passes every
+    # gate is held (reason "unconfirmed") and accepted only with a group of held candidates of more than
+    # recheck_support queries that agree pairwise, as the recheck's groups. Off here; the laser sets it
+    # (LaserSlamConfig; loop_closure_carmen.md, 2026-12-18 j)
+    confirm_sigma_m: float = 0.0
+    # at the end of a run (confirm_late, needs confirm_sigma_m): an unconfirmed candidate is judged again against
+    # the final graph, accepted when the query's marginal sigma is now within confirm_sigma_m and gate 3 passes
+    confirm_late: bool = False
 
     def __post_init__(self) -> None:
         if self.max_distance_m <= 0 or self.min_search_radius_m <= 0 or self.sigma_multiplier <= 0:
@@ -199,6 +221,10 @@ class LoopClosureConfig:
         if self.recheck_support < 1 or self.recheck_queries < 1 or not (self.pair_xy_m > 0 and self.pair_theta_deg > 0):
             raise ConfigError("loop_closure: recheck_support >= 1, recheck_queries >= 1 and positive pair tolerances "
                               "required")
+        if not self.confirm_sigma_m >= 0:
+            raise ConfigError(f"loop_closure: confirm_sigma_m must be >= 0 (0: off), got {self.confirm_sigma_m}")
+        if self.confirm_late and not self.confirm_sigma_m > 0:
+            raise ConfigError("loop_closure: confirm_late needs confirm_sigma_m > 0 (it judges unconfirmed closures)")
         if self.min_overlap > 0 and self.attach is not ClosureAttach.OVERLAP:
             raise ConfigError("loop_closure: min_overlap > 0 needs attach: overlap (the overlap is measured on the "
                               "attached member)")
@@ -492,6 +518,9 @@ class LoopClosureStats:
     removed_verification: int = 0  # accepted first, taken back by verify() (no longer counted in ``accepted``)
     wide_queries: int = 0  # queries with the widened candidate set (wide_sigma_m)
     accepted_recheck: int = 0  # of ``accepted``: held after the consistency gate, accepted by pairwise agreement
+    rejected_unconfirmed: int = 0  # passed every gate at a loose marginal (confirm_sigma_m), never confirmed (yet)
+    accepted_confirmed: int = 0  # of ``accepted``: held as unconfirmed, accepted by pairwise agreement
+    accepted_late: int = 0  # of ``accepted``: unconfirmed, accepted against the final graph (confirm_late)
     search_seconds: float = 0.0
     match_seconds: float = 0.0
     tree_rebuilds: int = 0
@@ -499,12 +528,15 @@ class LoopClosureStats:
     @property
     def rejected(self) -> int:
         return (self.rejected_score + self.rejected_degenerate + self.rejected_consistency + self.rejected_overlap
-                + self.rejected_no_match + self.removed_verification)
+                + self.rejected_no_match + self.removed_verification + self.rejected_unconfirmed)
 
     def as_dict(self) -> dict:
         out = {k: v for k, v in self.__dict__.items()}
         out["rejected"] = self.rejected
         return out
+
+
+_HELD = ("held", "unconfirmed")  # candidates kept for a pairwise group (_recheck)
 
 
 def mahalanobis2(predicted_xyt: np.ndarray, measured_xyt: np.ndarray, cov_xyt: np.ndarray) -> float:
@@ -637,14 +669,14 @@ class LoopClosureDetector:
             t1 = time.perf_counter()
             m = self.matcher(s, points_xy, guess, window_xy, window_t)
             self.stats.match_seconds += time.perf_counter() - t1
-            tried.append(self._judge(backend, k, s, cov_k, m, points_xy))
+            tried.append(self._judge(backend, k, s, cov_k, m, points_xy, sigma_xy))
         start = len(self.candidates)
         self.candidates.extend(tried)
-        if cfg.recheck_sigma_scale > 0:
+        if cfg.recheck_sigma_scale > 0 or cfg.confirm_sigma_m > 0:
             n = self.stats.queries
             self._held = [h for h in self._held if n - h[0] < cfg.recheck_queries]
-            self._held += [(n, start + i) for i, c in enumerate(tried) if c.reason == "held"]
-            if any(c.reason == "held" for c in tried):
+            self._held += [(n, start + i) for i, c in enumerate(tried) if c.reason in _HELD]
+            if any(c.reason in _HELD for c in tried):
                 self._recheck(backend)
         return tried
 
@@ -683,13 +715,45 @@ class LoopClosureDetector:
                     fid = backend.add_loop_closure(h.anchor, h.query, h.measured_xyt, h.cov_xyt, robust=cfg.robust)
                     self.candidates[pos] = dataclasses.replace(h, accepted=True, reason="accepted", factor_id=fid)
                     self.stats.accepted += 1
-                    self.stats.accepted_recheck += 1
-                    self.stats.rejected_consistency -= 1
+                    if h.reason == "held":
+                        self.stats.accepted_recheck += 1
+                        self.stats.rejected_consistency -= 1
+                    else:
+                        self.stats.accepted_confirmed += 1
+                        self.stats.rejected_unconfirmed -= 1
                 self._held = []
                 return
 
+    def confirm_late(self, backend: Backend) -> int:
+        """With ``confirm_late``: every candidate still unconfirmed is judged again at the backend's current
+        estimate (the end of the run: the places revisited since are known): accepted when the query's marginal
+        positional sigma is now within ``confirm_sigma_m`` and gate 3 passes with that marginal. Returns how many
+        were added (the caller updates the backend)."""
+        cfg = self.config
+        if not cfg.confirm_late:
+            return 0
+        added = 0
+        for pos, c in enumerate(self.candidates):
+            if c.reason != "unconfirmed":
+                continue
+            cov_k = backend.marginal_covariance(c.query)
+            if np.sqrt(max(np.linalg.eigvalsh(cov_k[:2, :2]).max(), 0.0)) > cfg.confirm_sigma_m:
+                continue
+            d2 = mahalanobis2(se2.between(backend.pose(c.anchor), backend.pose(c.query)), c.measured_xyt,
+                              c.cov_xyt + cov_k)
+            if d2 <= cfg.max_mahalanobis2:
+                fid = backend.add_loop_closure(c.anchor, c.query, c.measured_xyt, c.cov_xyt, robust=cfg.robust)
+                self.candidates[pos] = dataclasses.replace(c, accepted=True, reason="accepted", factor_id=fid,
+                                                           mahalanobis2=d2)
+                self.stats.accepted += 1
+                self.stats.accepted_late += 1
+                self.stats.rejected_unconfirmed -= 1
+                added += 1
+        return added
+
     def _judge(
-        self, backend: Backend, k: int, s: SubmapRef, cov_k: np.ndarray, m: GlobalMatch | None, points_xy: np.ndarray
+        self, backend: Backend, k: int, s: SubmapRef, cov_k: np.ndarray, m: GlobalMatch | None, points_xy: np.ndarray,
+        sigma_xy: float,
     ) -> LoopCandidate:
         cfg = self.config
         if m is None:
@@ -729,6 +793,9 @@ class LoopClosureDetector:
         elif overlap < cfg.min_overlap:  # NaN (attach not OVERLAP) never rejects: min_overlap is 0 there
             reason = "overlap"
             self.stats.rejected_overlap += 1
+        elif cfg.confirm_sigma_m > 0 and sigma_xy > cfg.confirm_sigma_m:
+            reason = "unconfirmed"  # counted as rejected until _recheck accepts it with a group
+            self.stats.rejected_unconfirmed += 1
         accepted = reason == "accepted"
         fid = -1
         if accepted:
