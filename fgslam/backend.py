@@ -81,13 +81,20 @@ _REORDER_MAX = 400  # Marginalization.LEAVES: variables up to which a tree out o
 _MARGINAL_BAND = 40  # live poses after the frozen ones whose factors enter their marginal (Backend._band_marginals)
 _LAST_RANK = 2**31 - 1  # the newest odometry scale's time rank (KeyGroupMap groups are C ints)
 MAX_POSE_INDEX = 2**56 - 1  # a GTSAM Symbol keeps 8 bits for the character, 56 for the index
-SAVE_FORMAT_VERSION = 3  # 3: frozen (marginalised) poses; 2: several odometry-scale segments; 1: one scale
+SAVE_FORMAT_VERSION = 4  # 4: the QR fallback; 3: frozen (marginalised) poses; 2: odometry-scale segments; 1: one scale
+_DETERMINATE_RTOL = 1e-10  # QR: the Jacobi-scaled joint marginal information of the new variables must exceed this
 
 
 def _one_line(exc: BaseException) -> str:
     """GTSAM's exception texts span many lines (with a tutorial link); keep the sentence that says what failed."""
     text = str(exc).split("Thrown when")[0]
     return " ".join(text.split()) or type(exc).__name__
+
+
+def _indeterminate(exc: BaseException) -> bool:
+    """GTSAM's IndeterminantLinearSystemException (raised as a RuntimeError by the wrapper)."""
+    text = _one_line(exc)
+    return "Indeterminate" in text or "ndeterminant" in text
 
 
 def _key_name(key: int) -> str:
@@ -215,6 +222,18 @@ class BackendConfig:
     the whole tree (``calculateBestEstimate``). A larger value keeps the per-update cost flat on long chains whose
     weak direction shifts every old pose a little at each update.
 
+    ``factorization``: how iSAM2 eliminates its cliques. GTSAM's Cholesky (the default, faster) refuses a clique as
+    "nearly indeterminate" when the last two diagonal entries of its frontal R differ by 2^12 or more, a test of
+    scale, not of rank: it also refuses well-posed systems that tie two variables far more stiffly than anything
+    ties them to the rest (a stop: a 1 mm odometry increment at its 0.5 mm sigma next to an along-track position
+    known to metres; benchmarks/results/memory.md, 2026-12-18 f/g). When it refuses an update, :meth:`Backend.update`
+    re-runs the session's steps and that update on a QR iSAM2 and keeps it when the new variables' joint marginal
+    information is positive definite (Jacobi-scaled smallest eigenvalue > 1e-10); the session then stays on QR
+    until the next restart of iSAM2 (:meth:`Backend.marginalize` with ``RESTART``), which tries Cholesky again
+    (:attr:`Backend.n_qr_fallbacks` counts them). With QR (chosen here or as the fallback) every update that adds
+    variables or removes factors is checked the same way, because QR itself does not refuse a rank-deficient system
+    (it leaves the unconstrained direction at its initial guess).
+
     ``marginalization`` (:class:`Marginalization`): how :meth:`Backend.marginalize` works. ``LEAVES`` also makes
     every update eliminate in time order (poses in insertion order, each odometry scale after the last pose its
     odometry reaches, the newest scale last), which changes the rounding of every result against ``RESTART``."""
@@ -224,7 +243,7 @@ class BackendConfig:
     relinearize_skip: int = 1
     extra_updates: int = 0
     wildfire_threshold: float = 0.001
-    factorization: str = "CHOLESKY"  # or "QR" (slower, more robust on ill-conditioned graphs)
+    factorization: str = "CHOLESKY"  # or "QR"; CHOLESKY falls back to QR where GTSAM refuses a well-posed update
     marginalization: Marginalization = Marginalization.RESTART
 
     def __post_init__(self) -> None:
@@ -462,6 +481,8 @@ class Backend:
             raise InputError(f"config must be a BackendConfig, got {type(config).__name__}")
         self.config = config or BackendConfig()
         self._lock = threading.RLock()
+        self._qr = False  # this session's iSAM2 fell back to QR (Cholesky refused a well-posed update)
+        self._n_qr_fallbacks = 0
         self._isam = self._new_isam()
         self._initial = gtsam.Values()
         self._initial_xyt: dict[int, list[float]] = {}  # as given: Pose2 -> theta() may differ by an ulp (save/load)
@@ -513,9 +534,13 @@ class Backend:
             thresholds.insert(("c", np.array([1e300])))
             params.setRelinearizeThreshold(thresholds)
         params.relinearizeSkip = self.config.relinearize_skip
-        params.setFactorization(self.config.factorization)
+        params.setFactorization("QR" if self._uses_qr else self.config.factorization)
         params.setOptimizationParams(gtsam.ISAM2GaussNewtonParams(float(c.wildfire_threshold)))
         return gtsam.ISAM2(params)
+
+    @property
+    def _uses_qr(self) -> bool:
+        return self._qr or self.config.factorization == "QR"
 
     # ------------------------------------------------------------------ escape hatch
     @property
@@ -899,6 +924,12 @@ class Backend:
         return self._n_reorders
 
     @property
+    def n_qr_fallbacks(self) -> int:
+        """How many times GTSAM's Cholesky refused a well-posed update or restart and the session went on with QR
+        (:class:`BackendConfig`, ``factorization``)."""
+        return self._n_qr_fallbacks
+
+    @property
     def n_marginalizations(self) -> int:
         """How many :meth:`marginalize` calls froze poses (restarts and in-place leaf marginalisations)."""
         return self._n_marginalizations
@@ -1070,8 +1101,17 @@ class Backend:
         self._order_broken = False
         for k in self._frozen_idx.tolist():  # guesses kept for a replay of poses marginalised in place
             self._initial_xyt.pop(int(k), None)
+        self._qr = False  # a restart tries Cholesky again
         self._isam = self._new_isam()
-        self._apply(self._isam, step)
+        try:
+            self._apply(self._isam, step)
+        except RuntimeError as exc:  # the live graph was well posed before the restart: only Cholesky's scale test
+            if self._uses_qr or not _indeterminate(exc):
+                raise
+            self._qr = True
+            self._n_qr_fallbacks += 1
+            self._isam = self._new_isam()
+            self._apply(self._isam, step)
         self._commit(step)
 
     def _reorder(self) -> None:
@@ -1187,7 +1227,8 @@ class Backend:
         :class:`UpdateError` names the cause, key and factor ids. Missing/duplicate keys, factor-less poses and
         unevaluable :meth:`add_factor` factors are refused before iSAM2 is touched; a numerical failure inside
         iSAM2 (an indeterminate system) restores iSAM2 by replaying the session's updates (cost: about the
-        session's iSAM2 time so far).
+        session's iSAM2 time so far). When GTSAM's Cholesky refuses a well-posed update, the session goes on with
+        QR (:class:`BackendConfig`, ``factorization``; the same replay cost, once).
         """
         staged = self._staged
         try:
@@ -1201,16 +1242,81 @@ class Backend:
             removed=staged.removals,
             iterations=1 + self.config.extra_updates,
         )
+        new_keys = self._keys_to_check(staged)
         try:
             self._apply(self._isam, step)
+            error = self._qr_refusal(self._isam, new_keys, staged) if self._uses_qr else None
         except Exception as exc:  # noqa: BLE001 - anything iSAM2 or a Python factor raised: restore, then classify
             error = self._classify(exc, staged)
+            if error.cause is UpdateFailure.INDETERMINATE and not self._uses_qr and self._qr_rescue(step, new_keys):
+                error = None
+        if error is not None:
             self._isam = self._replay(self._log)
             self._discard(staged)
             raise error from None
         self._commit(step)
         if self._order_broken and len(self._ranks) <= _REORDER_MAX:
             self._reorder()
+
+    def _keys_to_check(self, staged: _Staged) -> list[int]:
+        """The variables whose joint marginal information decides whether an update left the system determinate:
+        the staged variables and those of the factors it removes. Why these suffice: before the update the system
+        was positive definite; adding factors keeps every direction of the old variables determined, so a null
+        direction afterwards must move a new variable or one that lost a factor, and then the joint marginal
+        information on those variables is singular too."""
+        keys = [pose_key(k) for k in staged.poses] + [scale_key(s) for s in staged.scales]
+        for fid in staged.removals:
+            keys.extend(key for key in self._records[fid].keys if key not in keys)
+        return keys
+
+    def _qr_refusal(self, isam: gtsam.ISAM2, keys: list[int], staged: _Staged) -> UpdateError | None:
+        """On a QR iSAM2 (which solves a rank-deficient system without complaint, the free direction left at its
+        initial guess): the ``INDETERMINATE`` refusal Cholesky would give, or None when ``keys`` are determined
+        (their joint marginal information, scaled to a unit diagonal, has its smallest eigenvalue above
+        ``_DETERMINATE_RTOL``; an exact null direction gives ~1e-16)."""
+        if not keys:
+            return None
+        v = None
+        try:
+            info = np.asarray(isam.jointMarginalInformation(gtsam.KeyVector(keys)).fullMatrix())
+            d = np.diag(info).copy()
+            ok = bool(np.all(np.isfinite(info)) and np.all(d > 0))
+            if ok:
+                w, v = np.linalg.eigh(info / np.sqrt(np.outer(d, d)))
+                ok = bool(w[0] > _DETERMINATE_RTOL)
+        except (RuntimeError, np.linalg.LinAlgError):
+            ok, v = False, None
+        if ok:
+            return None
+        dims = [1 if scale_segment(key) >= 0 else 3 for key in keys]
+        if v is None or len(v) != sum(dims):
+            key = keys[0]
+        else:  # the variable that moves most along the null direction
+            weight = [float(np.abs(v[a:a + n, 0]).max()) for a, n in zip(np.cumsum([0, *dims[:-1]]), dims)]
+            key = keys[int(np.argmax(weight))]
+        ids = tuple(fid for fid in [*staged.records, *staged.removals] if key in self._records[fid].keys)
+        what = f"staged factors touching it: {list(ids)}" if ids else "no staged factor touches it"
+        return UpdateError(UpdateFailure.INDETERMINATE, f"{_key_name(key)} is not fully constrained (its marginal "
+                           f"information is singular; {what})", key, ids)
+
+    def _qr_rescue(self, step: _Step, keys: list[int]) -> bool:
+        """Cholesky refused ``step`` as indeterminate: the session's steps and ``step`` on a QR iSAM2. Kept (True)
+        when the update is determinate there (GTSAM's Cholesky refuses by a scale test, see
+        :class:`BackendConfig`); else False with ``self._isam`` left for the caller's Cholesky replay."""
+        self._qr = True
+        try:
+            isam = self._replay(self._log)
+            self._apply(isam, step)
+            refused = self._qr_refusal(isam, keys, self._staged) is not None
+        except Exception:  # noqa: BLE001 - QR failed as well: the caller raises Cholesky's refusal
+            refused = True
+        self._qr = False
+        if refused:
+            return False
+        self._qr = True
+        self._isam = isam
+        self._n_qr_fallbacks += 1
+        return True
 
     def _apply(self, isam: gtsam.ISAM2, step: _Step) -> None:
         """Run one logged step on ``isam`` and record the iSAM2 slots of the added factors."""
@@ -1466,7 +1572,7 @@ class Backend:
 
     def _classify(self, exc: BaseException, staged: _Staged) -> UpdateError:
         text = _one_line(exc)
-        if "Indeterminate" in text or "ndeterminant" in text:
+        if _indeterminate(exc):
             key = None
             if "(Symbol: " in text:
                 name = text.split("(Symbol: ")[1].split(")")[0]
@@ -1758,6 +1864,8 @@ class Backend:
                        "scales": [[seg, v] for seg, v in sorted(self._frozen_scales.items())],
                        "rebases": self._n_rebases, "frozen_priors": self._n_frozen_priors,
                        "marginalizations": self._n_marginalizations, "reorders": self._n_reorders},
+            # version 4: the session's iSAM2 fell back to QR (its steps replay on QR) and the fallbacks so far
+            "qr": {"active": self._qr, "fallbacks": self._n_qr_fallbacks},
             # base poses as x, y, cos, sin: rebuilt from θ the rotation could differ by an ulp (no exact replay)
             "base": [[self._key_ref(int(key)), (_pose_xycs(self._base.atPose2(int(key)))
                                                 if scale_segment(int(key)) < 0
@@ -1806,7 +1914,7 @@ class Backend:
             raise InputError(f"not a JSON session file: {exc}", path=path) from None
         if not isinstance(doc, dict) or doc.get("format") != "fgslam-backend-session":
             raise InputError("not an fgslam backend session (missing format field)", path=path)
-        if doc.get("version") not in (1, 2, SAVE_FORMAT_VERSION):
+        if doc.get("version") not in (1, 2, 3, SAVE_FORMAT_VERSION):
             raise InputError(f"session format version {doc.get('version')!r} is not supported "
                              f"(this fgslam reads versions 1 to {SAVE_FORMAT_VERSION})", path=path)
         try:
@@ -1874,6 +1982,13 @@ class Backend:
             else:
                 self._records[fid] = rec
         self._next_id = int(doc["next_id"])
+        qr = doc.get("qr")
+        if qr is not None:
+            if not isinstance(qr["active"], bool):
+                raise ValueError(f"qr.active must be true or false, got {qr['active']!r}")
+            self._qr = qr["active"]
+            self._n_qr_fallbacks = int(qr["fallbacks"])
+            self._isam = self._new_isam()
         key = self._key_of_ref
         for added, refs, removed, iterations, probe, *rest in doc["steps"]:
             step = _Step(tuple(int(a) for a in added), tuple(key(r) for r in refs), tuple(int(r) for r in removed),
