@@ -153,3 +153,23 @@ def test_a_restart_that_cholesky_refuses_falls_back_to_qr():
     b.marginalize([1])  # one live pose: Cholesky accepts the restart again
     assert b.n_qr_fallbacks == 2 and str(b.isam.params().getFactorization()).endswith("CHOLESKY")
     assert dataclasses.asdict(b.config)["factorization"] == "CHOLESKY"
+
+
+def test_a_tunnel_run_starting_at_rest_with_an_unknown_chainage_finishes():
+    """The pipeline (simulated 20 m tunnel, seed 0): the run starts at rest, so its first keyframes move ~1 mm with
+    the 0.5 mm floor sigma; with a 3 m along-track start sigma (a start at a chainage known to metres, what the 5 km
+    run's window knows at 4.2 km) GTSAM's Cholesky refused the update of keyframe 5 and the run stopped with an
+    ``UpdateError``. Now it falls back to QR and gives the accuracy of the same log started with the default 1 cm."""
+    from fgslam.drivers.tunnel import radar_metrics
+    from fgslam.slam.tunnel import TunnelSlamConfig, replay_log
+    from frontends.sim.tunnel import default_config, simulate_tunnel
+
+    log = simulate_tunnel(default_config(seed=0, length=20.0)).log
+    base = TunnelSlamConfig()
+    loose = replay_log(log, dataclasses.replace(base, start_sigma_xyt=(3.0, 0.01, 0.002)))
+    known = replay_log(log, base)
+    assert loose.backend.n_qr_fallbacks == 1 and known.backend.n_qr_fallbacks == 0
+    m_loose, m_known = (radar_metrics(r.trajectory, log.groundtruth, log.rail.direction, rail=log.rail)
+                        for r in (loose, known))
+    assert m_known["rmse_y"] < 0.03 and m_known["error_x"] < 0.2  # the default run itself is sound (0.016 / 0.057)
+    assert abs(m_loose["error_x"] - m_known["error_x"]) < 1e-3 and abs(m_loose["rmse_y"] - m_known["rmse_y"]) < 1e-3
