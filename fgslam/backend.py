@@ -222,11 +222,12 @@ class BackendConfig:
     the whole tree (``calculateBestEstimate``). A larger value keeps the per-update cost flat on long chains whose
     weak direction shifts every old pose a little at each update.
 
-    ``factorization``: how iSAM2 eliminates its cliques. GTSAM's Cholesky (the default, faster) refuses a clique as
-    "nearly indeterminate" when the last two diagonal entries of its frontal R differ by 2^12 or more, a test of
-    scale, not of rank: it also refuses well-posed systems that tie two variables far more stiffly than anything
-    ties them to the rest (a stop: a 1 mm odometry increment at its 0.5 mm sigma next to an along-track position
-    known to metres; benchmarks/results/memory.md, 2026-12-18 f/g). When it refuses an update, :meth:`Backend.update`
+    ``factorization``: how iSAM2 eliminates its cliques. GTSAM's Cholesky (the default) refuses a clique as
+    "indeterminate" when a pivot falls by 2^12 or more from its diagonal entry while the variables before it in the
+    clique are eliminated (measured on GTSAM 4.3.0), a test of scale, not of rank: it also refuses well-posed
+    systems that tie two variables 4,096 times more stiffly than anything else fixes them (a stop: a 1 mm odometry
+    increment at its 0.5 mm sigma next to an along-track position known to 2 m or worse;
+    benchmarks/results/memory.md, 2026-12-18 f/g). When it refuses an update, :meth:`Backend.update`
     re-runs the session's steps and that update on a QR iSAM2 and keeps it when the new variables' joint marginal
     information is positive definite (Jacobi-scaled smallest eigenvalue > 1e-10); the session then stays on QR
     until the next restart of iSAM2 (:meth:`Backend.marginalize` with ``RESTART``), which tries Cholesky again
