@@ -127,9 +127,9 @@ def test_a_restart_goes_back_to_cholesky():
     assert str(b.isam.params().getFactorization()).endswith("QR")
     b.marginalize([0, 1])
     assert b.n_qr_fallbacks == 1 and str(b.isam.params().getFactorization()).endswith("CHOLESKY")
-    _continue_from = b.indices[-1]
-    b.add_pose(_continue_from + 1, [4166.0013 + 0.3 * _continue_from, 0.0, 0.0])
-    b.add_scaled_odometry(_continue_from, _continue_from + 1, [0.3, 0.0, 0.0], np.diag([0.0027, 6.7e-3, 3.4e-3]) ** 2)
+    last = b.indices[-1]
+    b.add_pose(last + 1, [4166.0013 + 0.3 * last, 0.0, 0.0])
+    b.add_scaled_odometry(last, last + 1, [0.3, 0.0, 0.0], np.diag([0.0027, 6.7e-3, 3.4e-3]) ** 2)
     b.update()
     assert b.n_qr_fallbacks == 1
 
