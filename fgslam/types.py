@@ -45,13 +45,16 @@ def validate_covariance(cov: np.ndarray, dim: int = 3, name: str = "covariance")
 
 @dataclass(frozen=True)
 class Trajectory:
-    """A 2D trajectory: ``stamps (N,)`` seconds, strictly increasing, and ``poses_xyt (N,3)``."""
+    """A 2D trajectory: ``stamps (N,)`` seconds, strictly increasing, and ``poses_xyt (N,3)``. Both are read-only
+    copies: the caller's arrays stay writeable, and a view given in does not keep its base alive."""
 
     stamps: np.ndarray
     poses_xyt: np.ndarray
 
     def __post_init__(self) -> None:
-        stamps = np.asarray(self.stamps, dtype=float).reshape(-1)
+        # a copy: 8 B per pose, 3 trajectories in a whole `fgslam run` (4 MB at 5 km); read-only in place it made a
+        # caller's array read-only and kept a view's base (a reader's whole parsed table) alive
+        stamps = np.array(np.asarray(self.stamps, dtype=float).reshape(-1))
         poses = np.asarray(self.poses_xyt, dtype=float)
         if poses.ndim != 2 or poses.shape[1] != 3:
             raise InputError(f"poses_xyt must be (N,3), got {poses.shape}")

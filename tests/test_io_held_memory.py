@@ -25,3 +25,14 @@ def test_tum_trajectory_holds_its_own_arrays_only(tmp_path) -> None:
     np.testing.assert_allclose(back.poses_xyt, traj.poses_xyt, atol=1e-6)
     assert _held_bytes(back.stamps) == 8 * n  # not the 64 B per pose of the parsed table
     assert _held_bytes(back.poses_xyt) == 24 * n
+
+
+def test_trajectory_copies_the_stamps_it_is_given() -> None:
+    # the caller's array stays writeable and its own; a view (a column of a bigger table) does not keep the table
+    table = np.column_stack([0.1 * np.arange(1, 501), np.zeros((500, 3))])
+    stamps = table[:, 0]
+    traj = Trajectory(stamps, table[:, 1:])
+    assert stamps.flags.writeable and not traj.stamps.flags.writeable
+    assert _held_bytes(traj.stamps) == 8 * 500 and _held_bytes(traj.poses_xyt) == 24 * 500
+    stamps[0] = 99.0  # the caller's edit cannot break the validated (strictly increasing) stamps
+    assert traj.stamps[0] == 0.1
