@@ -3,6 +3,7 @@ and the chi-square literals against scipy.stats (simulated scenes and random cov
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -124,8 +125,8 @@ def _refine_level_numpy(prob, offsets, temp, free, border, spacing):
     return int(np.argmax(p)), clipped, m, c
 
 
-def _refine_numpy(prob, best, mean, cov, scale, sharp, fixed, temp, border, levels=3):
-    """The former numpy ``_refine`` (its control flow is unchanged; each level is ``_refine_level_numpy``)."""
+def _refine_reference(level_step, prob, best, mean, cov, scale, sharp, fixed, temp, border, levels=3):
+    """The former numpy ``_refine``'s control flow (unchanged), each level computed by ``level_step``."""
     std = np.sqrt(np.diag(cov))
     centre = np.where(sharp, best, mean)
     half = np.where(sharp, scale, np.maximum(4.0 * std, scale))
@@ -134,7 +135,7 @@ def _refine_numpy(prob, best, mean, cov, scale, sharp, fixed, temp, border, leve
     while level < levels:
         offsets = centre + csm._FINE * half
         spacing = half / 4.0
-        ipeak, clipped, m, c = _refine_level_numpy(prob, offsets, temp, ~fixed, border, spacing)
+        ipeak, clipped, m, c = level_step(prob, offsets, temp, ~fixed, border, spacing)
         if clipped.any():
             if result is not None:
                 return result
@@ -166,34 +167,9 @@ def _refine_level(prob, offsets, temp, free, border, spacing):
     return int(ipeak), clipped, mean, cov
 
 
-def _refine_loop(prob, best, mean, cov, scale, sharp, fixed, temp, border, levels=3):
-    """The former ``csm._refine``: the numpy control flow of ``_refine_numpy`` over one compiled call per level."""
-    std = np.sqrt(np.diag(cov))
-    centre = np.where(sharp, best, mean)
-    half = np.where(sharp, scale, np.maximum(4.0 * std, scale))
-    centre[fixed], half[fixed] = best[fixed], 0.0
-    result, level, widen = None, 0, 0
-    while level < levels:
-        offsets = centre + csm._FINE * half
-        spacing = half / 4.0
-        ipeak, clipped, m, c = _refine_level(prob, offsets, temp, ~fixed, border, spacing)
-        if clipped.any():
-            if result is not None:
-                return result
-            if widen == 3:
-                return None
-            half = np.where(clipped, 2.0 * half, half)
-            widen += 1
-            continue
-        level += 1
-        result = m, c
-        unresolved = (np.sqrt(np.diag(c)) < 0.5 * spacing) & ~fixed
-        if not unresolved.any():
-            break
-        centre = np.where(unresolved, offsets[ipeak], m)
-        half = np.where(unresolved, spacing, np.maximum(4.0 * np.sqrt(np.diag(c)), spacing))
-        centre[fixed], half[fixed] = best[fixed], 0.0
-    return result
+# the former numpy _refine, and the former csm._refine (the same control flow over one compiled call per level)
+_refine_numpy = functools.partial(_refine_reference, _refine_level_numpy)
+_refine_loop = functools.partial(_refine_reference, _refine_level)
 
 
 def _refine_problem(seed):
