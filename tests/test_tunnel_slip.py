@@ -8,13 +8,14 @@ to the truth. The ground truth of the slips (what the encoder lost per keyframe 
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from fgslam.config import from_dict
-from fgslam.drivers.tunnel import radar_metrics, run_log
+from fgslam.drivers.tunnel import radar_metrics, run_log, write_radar_outputs
 from fgslam.errors import ConfigError
 from fgslam.slam.tunnel import OdometryConfig, SlipGateConfig, TunnelSlamConfig
 from frontends.sim.tunnel import default_config, simulate_tunnel
@@ -73,6 +74,14 @@ def test_the_gate_beats_the_encoder_trusting_default_on_a_slipping_encoder(sim) 
     m_plain = radar_metrics(plain.trajectory, log.groundtruth, rail=log.rail)
     m_gated = radar_metrics(gated.trajectory, log.groundtruth, rail=log.rail)
     assert m_gated["rmse_y"] < 1.5 * m_plain["rmse_y"] + 0.005
+
+
+def test_report_json_lists_the_flagged_steps(sim, tmp_path) -> None:
+    result = run_log(sim.log, TunnelSlamConfig())
+    write_radar_outputs(tmp_path / "out", sim.log, result, TunnelSlamConfig())
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert report["counts"]["slip_steps"] == len(result.slip_keys) > 0
+    assert report["slip_keys"] == result.slip_keys.tolist()
 
 
 def test_on_the_same_tunnel_without_slips_the_gate_flags_nothing() -> None:

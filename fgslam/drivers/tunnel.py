@@ -193,7 +193,9 @@ def write_radar_outputs(
             "matches": int(result.n_matches),
             "rejected_matches": int(result.n_rejected),
             "degenerate_matches": int(result.n_degenerate),
+            "slip_steps": int(len(result.slip_keys)),  # keyframe steps the encoder slip gate flagged
         },
+        "slip_keys": [int(k) for k in result.slip_keys],  # the scan index ending each flagged step
         "loop_closure": result.loop_closure,
         "odometry_scale": result.odometry_scale,
         "timings": {
