@@ -7,16 +7,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from frontends.doppler import DopplerConfig, DopplerStatus, estimate_ego_velocity
+from frontends.doppler import DopplerConfig, DopplerStatus, _radial_spread, estimate_ego_velocity
 from frontends.sensor import RadarSensorModel
 
 
-# ---------------------------------------------------------------------- the numpy reference (the former fit)
-def _radial_spread(v_x, v_y, azimuth, azimuth_sigma, doppler_sigma):
-    c, s = np.cos(azimuth), np.sin(azimuth)
-    return -(v_x * c + v_y * s), np.sqrt(doppler_sigma**2 + ((v_x * s - v_y * c) * azimuth_sigma) ** 2)
-
-
+# ---------------------------------------------------------------------- the numpy reference (the former fit;
+# its spread model is the module's own _radial_spread, still used by estimate_scans)
 def _solve_weighted(A, b, w):
     AtW = A.T * w
     cov = np.linalg.pinv(AtW @ A)
