@@ -29,9 +29,9 @@ import numpy as np
 from fgslam.drivers.tunnel import radar_metrics
 from fgslam.slam.multipath import MultipathRunConfig, doppler_track, shadow_mask_of_log
 from fgslam.slam.tunnel import TunnelSlamConfig, replay_log
-from frontends.multipath import DetectionClass, MultipathConfig, classify_detections
+from frontends.multipath import DetectionClass, Evidence, MultipathConfig, classify_detections
 from frontends.sensor import RadarSensorModel
-from frontends.sim.tunnel import FAMILIES, family_config, simulate_tunnel
+from frontends.sim.tunnel import FAMILIES, ScattererKind, family_config, simulate_tunnel
 
 TUNED_ON = ("default", "wide", "parking")
 HELD_OUT = ("narrow", "harsh", "stopgo", "curved")
@@ -52,6 +52,30 @@ def rates(classes: np.ndarray, klass: np.ndarray) -> dict:
     }
 
 
+# the rule that dropped a true detection, in this order of precedence (a detection with several bits counts once)
+LOSS_RULES = (("Doppler", Evidence.DOPPLER), ("behind a wall", Evidence.BEHIND_WALL),
+              ("shadowed", Evidence.SHADOWED), ("faint echo", Evidence.ECHO))
+
+
+def losses(cls, lab, scene) -> dict:
+    """Which rule classified the true static detections ``false``: share of all true detections per rule (first
+    match of :data:`LOSS_RULES`, then "signature only" = NARROW_ANGLE / SPARSE and nothing else: STMR could have
+    rescued them), and per rule the count per scatterer kind (from the simulator's scene; labels score only)."""
+    real = lab.klass == "true"
+    lost = real & (cls.classes == DetectionClass.FALSE)
+    kinds = np.array([k.value for k in ScattererKind])
+    kind = np.where(lab.scatterer >= 0, kinds[scene.kind[np.maximum(lab.scatterer, 0)]], "none")
+    left = lost.copy()
+    out = {}
+    for name, bit in LOSS_RULES + (("signature only", Evidence.signature()),):
+        hit = left & ((cls.evidence & int(bit)) != 0)
+        left &= ~hit
+        names, counts = np.unique(kind[hit], return_counts=True)
+        out[name] = {"share": float(hit.sum() / max(int(real.sum()), 1)),
+                     "kinds": {str(n): int(c) for n, c in sorted(zip(names, counts), key=lambda t: -t[1])}}
+    return out
+
+
 def classify(log, poses: np.ndarray, model: RadarSensorModel, config: MultipathConfig, rail_walls: bool = True):
     run = MultipathRunConfig()
     track = doppler_track(log, run.doppler, model, use=~shadow_mask_of_log(log, model, run.pipeline))
@@ -61,7 +85,8 @@ def classify(log, poses: np.ndarray, model: RadarSensorModel, config: MultipathC
 
 
 def run_log(family: str, seed: int, length: float, with_pipeline: bool, config: MultipathConfig,
-            variant: str = "straight", rail_walls: bool = True, before: MultipathConfig | None = None) -> dict:
+            variant: str = "straight", rail_walls: bool = True, before: MultipathConfig | None = None,
+            diagnose: bool = False) -> dict:
     sim = simulate_tunnel(family_config(family, seed, variant, length=length))
     log, lab = sim.log, sim.labels
     model = RadarSensorModel.from_meta(log.sensor)
@@ -69,8 +94,13 @@ def run_log(family: str, seed: int, length: float, with_pipeline: bool, config: 
            "detections": int(log.n_detections)}
     c = classify(log, log.groundtruth.poses_xyt, model, config, rail_walls)
     row["gt"] = rates(c.classes, lab.klass)
+    if diagnose:
+        row["gt_losses"] = losses(c, lab, sim.scene)
     if before is not None:  # the same log classified by the "before" configuration, in the same run
-        row["gt_before"] = rates(classify(log, log.groundtruth.poses_xyt, model, before, rail_walls).classes, lab.klass)
+        cb = classify(log, log.groundtruth.poses_xyt, model, before, rail_walls)
+        row["gt_before"] = rates(cb.classes, lab.klass)
+        if diagnose:
+            row["gt_before_losses"] = losses(cb, lab, sim.scene)
     row["classify_s"] = c.timings["total_s"]
     cfg = sim.config
     row["true_azimuth_scale"] = float(cfg.detection.azimuth_sigma_scale)
@@ -196,6 +226,9 @@ def main() -> None:
                          "measured in the same run (with --multipath: the defaults against the overrides)")
     ap.add_argument("--world-walls", action="store_true",
                     help="fit walls in the world frame even on a curved rail (the behaviour before track-frame walls)")
+    ap.add_argument("--diagnose", action="store_true",
+                    help="per log, which rule classified the true detections false (share, scatterer kinds; "
+                         "ground-truth poses)")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/tunnel_families_table.md"))
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--reuse", type=Path, default=None,
@@ -228,7 +261,7 @@ def main() -> None:
         first = FAMILIES[fam].first_seed + offsets.get(fam, args.seed_offset)
         for i, seed in enumerate(range(first, first + args.seeds)):
             r = run_log(fam, seed, args.length, i < args.pipeline_seeds, config, args.variant, not args.world_walls,
-                        before)
+                        before, args.diagnose)
             rows.append(r)
             msg = (f"{fam} {seed}: gt prec {r['gt']['precision']:.3f} rec {r['gt']['recall']:.3f} "
                    f"kept {r['gt']['true_kept']:.3f} | azimuth scale {r['azimuth_scale']} (true "
@@ -240,6 +273,11 @@ def main() -> None:
                 msg += (f" | pipeline prec {r['pipeline']['precision']:.3f} rec {r['pipeline']['recall']:.3f} "
                         f"kept {r['pipeline']['true_kept']:.3f} | csm Error_X {r['csm']['error_x']:.3f} m")
             print(msg, flush=True)
+            for key in ("gt_before_losses", "gt_losses") if args.diagnose else ():
+                if key in r:
+                    print(f"  lost true ({'before' if 'before' in key else 'measured'}): " + "; ".join(
+                        f"{k} {v['share']:.4f} ({', '.join(f'{n} {c}' for n, c in list(v['kinds'].items())[:4])})"
+                        for k, v in r[key].items()), flush=True)
     lines = [
         "# Multipath classification per tunnel family (simulated)",
         "",
