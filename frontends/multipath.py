@@ -969,7 +969,9 @@ def _endpoints(w: Wall) -> np.ndarray:
 def _drop_occluding(walls: list[Wall], centre_xy: np.ndarray, margin: float) -> list[Wall]:
     """Drop every wall that has another fitted wall behind it (seen from ``centre_xy``, the mean sensor position)
     over a common stretch: a tunnel wall hides everything behind it, so the front one is a row of objects
-    (parked cars and trucks) and the one behind is the wall."""
+    (parked cars and trucks) and the one behind is the wall. "Behind" holds over the whole common stretch (at both
+    of its ends by more than ``margin``): a short line that crosses ``a`` (a few points beyond the far wall fitted
+    at a slant) is not a wall hidden by it."""
     keep = []
     for a in walls:
         u = a.direction_xy
@@ -983,11 +985,11 @@ def _drop_occluding(walls: list[Wall], centre_xy: np.ndarray, margin: float) -> 
             lo, hi = max(sa[0], sb[0]), min(sa[1], sb[1])
             if hi <= lo:
                 continue
-            # b's lateral offset from a at the middle of the common stretch
-            t = ((lo + hi) / 2 - eb[0] @ u) / max(float((eb[1] - eb[0]) @ u), 1e-9)
-            mid = eb[0] + t * (eb[1] - eb[0])
-            lat_b = a.normal_xy @ mid - a.offset
-            hidden |= bool(np.sign(lat_b) != np.sign(lat_c) and abs(lat_b) > margin)
+            # b's lateral offset from a at both ends of the common stretch
+            t = (np.array([lo, hi]) - eb[0] @ u) / max(float((eb[1] - eb[0]) @ u), 1e-9)
+            ends = eb[0] + t[:, None] * (eb[1] - eb[0])
+            lat_b = ends @ a.normal_xy - a.offset
+            hidden |= bool(np.all(np.sign(lat_b) != np.sign(lat_c)) and np.all(np.abs(lat_b) > margin))
         if not hidden:
             keep.append(a)
     return keep

@@ -136,6 +136,27 @@ def test_a_dense_row_of_cars_in_front_of_the_wall_is_not_a_wall():
     assert sorted(round(abs(w.offset)) for w in both) == [4, 9]
 
 
+def test_a_short_slanted_line_crossing_the_far_wall_does_not_drop_it():
+    """The far wall at y = 9 (x -5..45) and a short line of a few points fitted at a 6.5 deg slant that crosses it at
+    x = 33 (y 8.85 at x 32, 10.4 at x 45): behind the wall over most of their common stretch but not all of it.
+    The wall stays (held-out narrow 2680 lost its far wall this way); a line behind over the whole stretch (the
+    same line moved 1 m back) still drops the wall in front of it."""
+    from frontends.multipath import Wall, _drop_occluding
+
+    cfg = MultipathConfig()
+    far = Wall(np.array([0.0, -1.0]), -9.0, -5.0, 45.0, 5000)
+    ang = np.radians(6.5)
+    d = np.array([np.cos(ang), np.sin(ang)])
+    nrm = np.array([d[1], -d[0]])  # Wall.direction_xy == d
+    p = np.array([33.0, 9.0])
+    slant = Wall(nrm, float(nrm @ p), float(d @ np.array([32.0, 8.85])), float(d @ np.array([45.0, 10.4])), 110)
+    centre = np.array([20.0, 0.0])
+    kept = _drop_occluding([far, slant], centre, cfg.wall_margin)
+    assert any(w is far for w in kept)
+    back = Wall(nrm, float(nrm @ (p + np.array([0.0, 1.0 / np.cos(ang)]))), slant.s_min, slant.s_max, 110)
+    assert not any(w is far for w in _drop_occluding([far, back], centre, cfg.wall_margin))
+
+
 def test_stmr_weight_is_the_angular_gaussian():
     model = RadarSensorModel()
     sensors = np.array([[0.0, 0.0, np.pi / 2]])
