@@ -892,8 +892,9 @@ def fit_walls(
     wall). The accepted line is refined by total least squares on its inliers. With ``sensor_xy (N,2)`` (where each
     point was seen from), a candidate with more than ``wall_max_behind`` times its inlier count of the given points
     behind it is rejected: nothing confirmed lies behind a tunnel wall, while a row of cars has the far wall behind;
-    and of two fitted walls over a common stretch, the one in front is dropped (a dense row of parked cars and trucks
-    has more inliers than the far wall, so only the line behind it tells it apart).
+    and of two fitted walls over a common stretch, the one in front is dropped when the other lies behind it over the
+    whole stretch (a dense row of parked cars and trucks has more inliers than the far wall, so only the line behind
+    it tells it apart; a short line crossing the far wall does not drop it).
     """
     pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
     finite = np.all(np.isfinite(pts), axis=1)
