@@ -378,10 +378,17 @@ def no_wall_config() -> HallwayRunConfig:
     return replace(c, map=replace(c.map, wall_bridge_gap=0.0))
 
 
-def wall_maps(name: str, seed: int, cache: Path | None) -> dict:
+def no_fill_config() -> HallwayRunConfig:
+    """The defaults before branch scanmap7: the wall spans only test for ghosts, their gaps are not filled
+    (``map.wall_fill_gap`` 0)."""
+    c = HallwayRunConfig()
+    return replace(c, map=replace(c.map, wall_fill_gap=0.0))
+
+
+def wall_maps(name: str, seed: int, cache: Path | None, before=no_wall_config) -> dict:
     """One replay of the log (known poses, no SLAM), then on ONE grid (extent from the known poses' points) the
-    lateration and ASR≈0 maps and the calibrated-ASR map without (``before``) and with (``after``, the defaults)
-    the wall test; F1 / precision / recall of each against the simulator's truth."""
+    lateration and ASR≈0 maps and the calibrated-ASR map with the settings ``before()`` (lateration and ASR≈0 too)
+    and with the defaults (``after``); F1 / precision / recall of each against the simulator's truth."""
     from fgslam.drivers.hallway import revolutions
     from fgslam.slam.scanners import TECHNIQUES, ScannerSlam, Technique, grid_spec_from_points, to_world
     from frontends.scanners.evaluate import map_quality
@@ -398,7 +405,7 @@ def wall_maps(name: str, seed: int, cache: Path | None) -> dict:
     fam = family(name)
     row = {"family": name, "kind": fam.kind, "role": fam.role.value, "seed": seed, "poses": log.n_poses}
     ev = slam.config.evaluation
-    for label, cfg, techs in (("before", no_wall_config(), (Technique.LATERATION, Technique.ASR, Technique.ASR_CALIBRATED)),
+    for label, cfg, techs in (("before", before(), (Technique.LATERATION, Technique.ASR, Technique.ASR_CALIBRATED)),
                               ("after", HallwayRunConfig(), (Technique.ASR_CALIBRATED,))):
         slam.config = _maps_only(cfg)
         for t in techs:
@@ -414,6 +421,8 @@ WALLS_NOTE = ("Simulated (`frontends.sim.hallway.simulate_family_log`, seeds in 
               "simulator's truth (plain 0.2 m tolerance on cell centres, precision over every occupied cell, recall over "
               "the true geometry seen within 4 m of a pose); all maps of a log on one grid. Cells: mean over the seeds "
               "(worst seed). `before` = no wall test (`map.wall_bridge_gap` 0), `now` = the defaults.")
+FILL_NOTE = WALLS_NOTE.replace("no wall test (`map.wall_bridge_gap` 0)",
+                               "the wall test without the span fill (`map.wall_fill_gap` 0, the defaults of branch scan6)")
 
 
 def walls_table(sets: list[tuple[str, list[dict]]]) -> str:
@@ -708,6 +717,8 @@ def main() -> int:
     ap.add_argument("--slam-only", action="store_true", help="SLAM replays only: odometry / chain / main / defaults")
     ap.add_argument("--walls", action="store_true",
                     help="maps only, one grid: lateration, ASR≈0, calibrated ASR without / with the wall test")
+    ap.add_argument("--fill", action="store_true",
+                    help="maps only, one grid: lateration, ASR≈0, calibrated ASR without / with the span fill")
     ap.add_argument("--walls-summary", nargs="+", default=None, metavar="JSON",
                     help="only print the family table from earlier --walls result files (no runs)")
     ap.add_argument("--diagnose", action="store_true",
@@ -749,6 +760,12 @@ def main() -> int:
         rows = [wall_maps(name, seed, cache) for name in args.families for seed in (args.seeds or family(name).seeds)]
         cmd = "python benchmarks/bench_scanner_families.py " + " ".join(sys.argv[1:])
         _write_results(args.out, rows, f"Command: `{cmd.strip()}`\n\n{WALLS_NOTE}\n\n" + walls_table([("", rows)]))
+        return 0
+    if args.fill:
+        rows = [wall_maps(name, seed, cache, no_fill_config) for name in args.families
+                for seed in (args.seeds or family(name).seeds)]
+        cmd = "python benchmarks/bench_scanner_families.py " + " ".join(sys.argv[1:])
+        _write_results(args.out, rows, f"Command: `{cmd.strip()}`\n\n{FILL_NOTE}\n\n" + walls_table([("", rows)]))
         return 0
     if args.slam_only:
         rows = [slam_only(name, seed, cache) for name in args.families for seed in (args.seeds or family(name).seeds)]

@@ -173,7 +173,22 @@ class ScannerMapConfig:
     all), and ``wall_bridge_gap`` 1.5 m the largest of 1.0 / 1.5 / 2.0 / 3.0 that did (office 0.795 / 0.795 /
     0.791 / 0.791; 2 m hallway 0.932 at all); the pieces are taken from the cells within one cell of the line
     (within 1.5 cells their offset slopes scatter to 0.11 on true walls). Held-out results:
-    benchmarks/results/scanner_families_2026-12-18e_summary.md."""
+    benchmarks/results/scanner_families_2026-12-18e_summary.md.
+
+    Span fill (calibrated ASR; ``wall_fill_gap`` m, 0 = off), after the wall test and before the pruning: the
+    unmapped stretches of a wall are most of what the maps miss (held-out lobby and room seeds 501-802: 2,230 of
+    2,586 missed true samples lie on cells no return reached, only 324 have a calibrated-ASR point within 0.2 m).
+    :func:`wall_spans` of the map after the wall test, with collinear pieces joined when less than
+    ``wall_fill_gap`` apart, and every cell of a span that the map leaves below ``ism.l_occ`` and that no free-space
+    evidence below ``wall_fill_max_free`` (log-odds) marks as seen through (a ray crossed it to a return beyond: an
+    opening) is set to ``ism.l_occ`` (:func:`span_gap_cells`). These cells are INFERRED (a straight wall between
+    two pieces of it that no ray saw past), not measured; ``wall_fill_gap: 0`` keeps the map to the returns. The
+    joined fragments also survive the pruning. Chosen on the tuned-on families (seeds 1-2, 301-302, 401-402,
+    501-502, mean calibrated-ASR F1, off -> 1.0 / 1.5 / 2.0 / 2.5 / 3.0 m): 2 m hallway 0.932 -> 0.945 / 0.947 /
+    0.947 / 0.947 / 0.947, office 0.795 -> 0.796 / 0.798 / 0.804 / 0.804 / 0.804, so 2.0, the smallest gap of the
+    plateau; ``wall_fill_max_free`` -0.4 (one free increment: the edge of a grazing beam's cone is not "seen
+    through"; never carved (0) read 0.944 / 0.797 at 1.5 m, -1.2 read 0.948 / 0.798). Held-out results:
+    benchmarks/results/scanner_families_2026-12-18f_summary.md."""
 
     resolution: float = 0.1
     margin: float = 2.0
@@ -210,6 +225,8 @@ class ScannerMapConfig:
     wall_min_cells: int = 8
     wall_min_piece: float = 0.3
     wall_max_slope: float = 0.1
+    wall_fill_gap: float = 2.0
+    wall_fill_max_free: float = -0.4
 
     def __post_init__(self) -> None:
         if not self.asr_calibrated_thickness > 0:
@@ -225,6 +242,9 @@ class ScannerMapConfig:
             raise ConfigError(f"map: wall_bridge_gap >= 0, wall_min_cells >= 2, wall_min_piece > 0 and wall_max_slope >= 0 "
                               f"required, got {self.wall_bridge_gap}, {self.wall_min_cells}, {self.wall_min_piece}, "
                               f"{self.wall_max_slope}")
+        if not (self.wall_fill_gap >= 0) or not (self.wall_fill_max_free <= 0):
+            raise ConfigError(f"map: wall_fill_gap >= 0 and wall_fill_max_free <= 0 required, got {self.wall_fill_gap}, "
+                              f"{self.wall_fill_max_free}")
         if not (0 < self.occluder_auto_share <= 1):
             raise ConfigError(f"map: occluder_auto_share must be in (0, 1], got {self.occluder_auto_share}")
         if self.occluder_min_hits < 1 or not self.occluder_ratio > 0 or self.occluder_start < 0 or self.occluder_margin < 0:
@@ -768,6 +788,28 @@ def behind_span_mask(origins_xy: np.ndarray, world_xy: np.ndarray, spans_xy: np.
     return np.any(crosses & (side_o * side_w < 0) & (np.abs(side_w) > behind), axis=1)
 
 
+def span_gap_cells(spec: GridSpec, logodds: np.ndarray, spans_xy: np.ndarray, occupied_logodds: float,
+                   max_free_logodds: float) -> np.ndarray:
+    """Flat cell indices ``(K,)`` along the wall spans ``spans_xy (S,2,2)`` (:func:`wall_spans`) that the map
+    ``logodds (H*W,)`` leaves below ``occupied_logodds`` and that no free-space evidence below
+    ``max_free_logodds`` marks seen through: the unmapped stretches between the collinear pieces of a wall.
+    Each span is sampled every half cell from end to end."""
+    lo = np.asarray(logodds, dtype=float).reshape(-1)
+    sp = np.asarray(spans_xy, dtype=float).reshape(-1, 2, 2)
+    if len(lo) != spec.width * spec.height:
+        raise InputError(f"span gaps: {len(lo)} cells for {spec.width * spec.height}")
+    if len(sp) == 0:
+        return np.zeros(0, dtype=np.int64)
+    length = np.hypot(*(sp[:, 1] - sp[:, 0]).T)
+    n = np.floor(length / (0.5 * spec.resolution)).astype(np.int64) + 1
+    idx = np.repeat(np.arange(len(sp)), n)
+    f = (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)) / np.maximum(np.repeat(n - 1, n), 1)
+    pts = sp[idx, 0] + f[:, None] * (sp[idx, 1] - sp[idx, 0])
+    flat, inside = spec.flat_index(pts)
+    cells = np.unique(flat[inside])
+    return cells[(lo[cells] < occupied_logodds) & (lo[cells] >= max_free_logodds)]
+
+
 def _beam_grid(spec: GridSpec, origins_xyt: np.ndarray, world_xy: np.ndarray, half_width: np.ndarray,
                ism: InverseSensorModel) -> LogOddsGrid:
     grid = LogOddsGrid(spec)
@@ -1057,6 +1099,13 @@ class ScannerSlam:
             keep = ~behind_span_mask(pp[:, :2], world, spans, mc.occluder_start, mc.occluder_margin)
             pp, world, tp = pp[keep], world[keep], TechniquePoints(tp.points_xy[keep], tp.pose[keep], tp.half_width[keep], tp.range[keep])
         grid = _beam_grid(spec, pp, world, tp.half_width, self._ism(technique))
+        if technique is Technique.ASR_CALIBRATED and mc.wall_fill_gap > 0:
+            ism = self._ism(technique)
+            lo = grid.logodds.reshape(-1).copy()
+            spans = wall_spans(spec.centers_xy().reshape(-1, 2)[grid.probability().reshape(-1) >= mc.support_occupied],
+                               spec.resolution, dataclasses.replace(mc, wall_bridge_gap=mc.wall_fill_gap))
+            lo[span_gap_cells(spec, lo, spans, ism.l_occ, mc.wall_fill_max_free)] = ism.l_occ
+            grid.logodds = lo.reshape(spec.shape)
         n_min = mc.min_component_cells
         if technique is Technique.ASR_CALIBRATED and n_min > 0:
             occ = grid.probability().reshape(-1) >= self.config.map.support_occupied
