@@ -120,9 +120,10 @@ def test_calibrated_asr_map_uses_its_own_occupied_band(scanner_on_true_poses):
     from fgslam.slam.scanners import Technique, _beam_grid, to_world
 
     cfg = HallwayRunConfig()
-    # the calibrated-ASR occluder and wall test never on, so nothing filters the points between them and the beams here
+    # the calibrated-ASR occluder, wall test and span fill never on, so nothing changes the points or cells between them
+    # and the beams here
     cfg = dataclasses.replace(cfg, map=dataclasses.replace(cfg.map, occluder_auto_share=1.0, support_asr_calibrated=False,
-                                                           min_component_cells=0, wall_bridge_gap=0.0))
+                                                           min_component_cells=0, wall_bridge_gap=0.0, wall_fill_gap=0.0))
     slam, _, known, spec = scanner_on_true_poses("hallway_1.5m_studs_frames", 101, 3, cfg)
     cfg = slam.config
     tp = slam.points(Technique.ASR_CALIBRATED)
