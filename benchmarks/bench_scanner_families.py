@@ -564,7 +564,8 @@ def slam_only(name: str, seed: int, cache: Path | None) -> dict:
            "slam_ate": _ate(res.slam_poses_xyt, gt)["ate_rmse"], "slam_stopped": res.slam["stopped"],
            "slam_reason": res.slam["reason"], "slam_used_matches": res.slam["used_matches"], "slam_steps": res.slam["steps"],
            "closures": res.slam["closures"], "validation_slam": res.slam.get("validation_slam", float("nan")),
-           "validation_odometry": res.slam.get("validation_odometry", float("nan"))}
+           "validation_odometry": res.slam.get("validation_odometry", float("nan")),
+           "odometry_only_poses": res.slam.get("odometry_only_poses", [])}
     old = {"stopped": False, "reason": ""}
     slam.config = replace(cfg, slam=replace(cfg.slam, closures=False, consistency_check=True))
     old_traj = slam._accept(old)
@@ -594,16 +595,18 @@ def slam_table(rows: list[dict], cmd: str) -> str:
              "true poses, first pose anchored at the odometry's (no alignment). `chain` = the online graph (odometry + "
              "consecutive matches) before any acceptance; `main` = main's acceptance on it (used-match count, lateration "
              "consistency); `now` = the defaults (closures of non-adjacent pose pairs, two-fold cross-validated against "
-             "the odometry). `validation` = summed Mahalanobis² of the held-out closures, SLAM / odometry.", "",
+             "the odometry). `validation` = summed Mahalanobis² of the held-out closures, SLAM / odometry. "
+             "`odometry-only poses` = poses no used match and no closure touches (placed by the odometry steps alone).", "",
              "| family | role | seed | poses | odometry | chain | main (verdict) | now | now verdict | closures | "
-             "validation SLAM / odometry | used matches | reason when fallen back |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "validation SLAM / odometry | used matches | odometry-only poses | reason when fallen back |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(
             f"| {r['family']} | {r['role']} | {r['seed']} | {r['poses']} | {r['odometry_ate']:.3f} | {r['chain_ate']:.3f} | "
             f"{r['main_ate']:.3f} ({_verdict(r['main_ate'], r['odometry_ate'], r['main_stopped'])}) | {r['slam_ate']:.3f} | "
             f"{_verdict(r['slam_ate'], r['odometry_ate'], r['slam_stopped'])} | {r['closures']} | "
             f"{r['validation_slam']:.1f} / {r['validation_odometry']:.1f} | {r['slam_used_matches']}/{r['slam_steps']} | "
+            f"{' '.join(map(str, r.get('odometry_only_poses', []))) or '-'} | "
             f"{r['slam_reason'].split(':')[0] if r['slam_stopped'] else ''} |")
     lines += ["", "| role | runs | now: better / fell back / WORSE | main: better / fell back / WORSE | "
               "mean SLAM / odometry where accepted (m) |", "|---|---|---|---|---|"]

@@ -278,3 +278,49 @@ def test_held_headings_return_slam_better_than_odometry_on_the_single_axis_hallw
     assert dtheta.max() < 0.002
     assert np.abs(out[:, :2] - chain[:, :2]).max() > 0.01  # the closures moved the positions
     assert _ate(out, gt)["ate_rmse"] < _ate(log.odometry.poses_xyt, gt)["ate_rmse"]
+
+
+def _tail_graph():
+    """A ScannerSlam stub holding a 6-pose online graph: odometry steps 1.5 m along x with a heading step of 0.05 rad
+    (the odometry), chain matches 0-1 and 1-2, and one closure (0, 3) that says pose 3 lies 0.3 m further along and
+    0.1 rad less turned than the odometry has it; poses 4-5 are a tail no match or closure touches."""
+    from fgslam import se2
+    from fgslam.slam.scanners import ScannerConfig, ScannerSlam
+
+    slam = ScannerSlam.__new__(ScannerSlam)
+    slam.config = ScannerConfig()
+    step = np.array([1.5, 0.0, 0.05])
+    odo = [np.zeros(3)]
+    for _ in range(5):
+        odo.append(se2.compose(odo[-1], step))
+    slam._odometry = dict(enumerate(odo))
+    slam._closed_slam = list(range(6))
+    cov = np.diag([0.05**2, 0.05**2, 0.03**2])
+    slam._factors = [(k, k + 1, step, cov, "odometry") for k in range(5)]
+    slam._factors += [(k, k + 1, step, cov / 4, "match") for k in (0, 1)]
+    closure = {"pair": (0, 3), "match": se2.compose(se2.between(odo[0], odo[3]), [0.3, 0.0, -0.1]),
+               "cov": np.diag([0.02**2, 0.02**2, 0.01**2])}
+    return slam, np.array(odo), step, closure
+
+
+def test_odometry_only_poses_are_the_ones_no_match_or_closure_touches():
+    slam, _, _, closure = _tail_graph()
+    assert slam._odometry_only([closure]) == [4, 5]
+    assert slam._odometry_only([]) == [3, 4, 5]  # the first pose is held by the prior, never listed
+    slam._factors.append((4, 5, np.array([1.5, 0.0, 0.05]), np.eye(3) * 1e-4, "match"))
+    assert slam._odometry_only([closure]) == []
+
+
+def test_an_unconstrained_tail_keeps_the_odometry_increments_from_the_last_touched_pose():
+    """The reason re-anchoring the odometry-only tail would change nothing: the batch optimum moves pose 3 (the
+    closure's end) but leaves the steps 3-4 and 4-5 exactly on the odometry."""
+    from fgslam import se2
+
+    slam, odo, step, closure = _tail_graph()
+    out = slam._optimise([closure], odo)
+    assert np.hypot(*(out[3, :2] - odo[3, :2])) > 0.1  # the closure moved its end
+    for k in (3, 4):
+        rel = se2.between(out[k], out[k + 1])
+        assert np.allclose(rel, step, atol=1e-6), (k, rel)
+    # inside the closure's span the correction is shared by the odometry steps (not kept on them)
+    assert not np.allclose(se2.between(out[2], out[3]), step, atol=1e-3)

@@ -112,6 +112,8 @@ def test_slam_stops_and_returns_the_odometry_when_no_match_is_trusted(small_log)
     s = res.metrics["slam"]
     assert s["stopped"] and "too few constraints" in s["reason"] and s["used_matches"] == 0
     assert np.allclose(res.slam_poses_xyt, small_log.odometry.poses_xyt)
+    # nothing passed the gate, so the report lists every pose after the first as placed by the odometry alone
+    assert s["closures"] == 0 and s["odometry_only_poses"] == list(range(1, small_log.n_poses))
 
 
 @pytest.mark.parametrize("seed", [4, 7])

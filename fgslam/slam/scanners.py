@@ -303,7 +303,19 @@ class ScannerSlamConfig:
     hallway seed 102 came out worse with closures (0.613 vs 0.519 m; its 4 closures fit the odometry at chi2 11.4),
     so the fresh seeds 401-402 are the test of it (benchmarks/results/scanner_families.md).
     The earlier acceptance test on the lateration points (:func:`cross_pose_consistency`, ``consistency_check``)
-    is off by default: it stopped runs where SLAM was better and let worse ones through."""
+    is off by default: it stopped runs where SLAM was better and let worse ones through.
+
+    ``info["odometry_only_poses"]`` lists the poses (after the first) that no used chain match and no usable closure
+    touches: the returned trajectory places them by the odometry steps alone. What is NOT caught (measured,
+    benchmarks/results/scanner_families_2026-12-18f_slam_summary.md): the held-out lobby seed 1102 returns SLAM worse
+    than odometry (0.747 vs 0.589 m). Its closures are right; the heading of pose 5 is observed by none of them (the
+    only closure ending there is degenerate in heading) and carries its odometry error (9.3 deg) over the 7.5 m
+    odometry-only leg to poses 6-7, whose odometry errors happened to cancel. Every subset of its closures, the chain
+    alone, the odometry heading sigma halved or doubled, and re-anchoring poses 6-7 on the odometry increments from
+    pose 5 or pose 8 are all worse than the odometry there; and none of the label-free signals tried (SLAM's own
+    posterior probability of beating the odometry, the posterior position sigma of the odometry-only poses, the
+    coverage by matches, the agreement of the two folds, leave-one-out closure residuals, the sensitivity to the
+    odometry noise model) puts it apart from the logs where SLAM wins, so no rule stops it."""
 
     enabled: bool = True
     technique: Technique = Technique.ASR_CALIBRATED
@@ -1198,6 +1210,7 @@ class ScannerSlam:
                                      sc.closure_window_xy, sc.closure_window_theta_deg) if sc.closures else [])
         info["closure_candidates"] = len(pairs)
         pairs = [p for p in pairs if self._closure_usable(p, odo)]
+        info["odometry_only_poses"] = self._odometry_only(pairs)
         steps, used = self._slam_counts["steps"], self._slam_counts["used_matches"]
         info["closures"] = len(pairs)
         n_con = used + len(pairs)
@@ -1212,6 +1225,15 @@ class ScannerSlam:
         if not info["stopped"] and sc.consistency_check:
             self._accept_by_consistency(final, info)
         return final
+
+    def _odometry_only(self, pairs: list[dict]) -> list[int]:
+        """The graph's poses that neither a used chain match nor one of ``pairs`` (the usable closures) touches. The
+        returned trajectory places them by the odometry steps alone: in a tail after the last touched pose exactly on
+        the odometry increments from it (the batch optimum leaves those steps' residuals at zero, so re-anchoring them
+        there changes nothing), inside a closure's span by the noise model's share of that closure's correction."""
+        touched = {k for i, j, _, _, kind in self._factors if kind == "match" for k in (i, j)}
+        touched |= {k for p in pairs for k in p["pair"]}
+        return [k for k in self._closed_slam[1:] if k not in touched]  # the first pose is held by the prior
 
     def _closure_usable(self, pair: dict, odo: np.ndarray) -> bool:
         """A closure passes the chain matches' two rules against the odometry between its poses (covariance
