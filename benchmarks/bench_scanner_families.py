@@ -681,6 +681,36 @@ def slam_compare_table(before: list[dict], after: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def slam_family_table(rows: list[dict], label: str) -> str:
+    """Per family of ``--slam-only`` rows: logs, SLAM returned and better / returned and WORSE (with the seeds) /
+    stopped (count per reason), and the mean returned SLAM vs odometry position RMSE; a last row with the totals."""
+    fams: dict = {}
+    for r in rows:
+        fams.setdefault(r["family"], []).append(r)
+    lines = ["| family | role | seeds | logs | SLAM returned, better | returned, WORSE | stopped (reason: count) | "
+             "mean returned SLAM / odometry (m) |", "|---|---|---|---|---|---|---|---|"]
+    total = {"logs": 0, "better": 0, "worse": 0, "stopped": 0}
+    for name in sorted(fams, key=lambda n: (family(n).role.value != "tuned-on", n)):
+        rs = fams[name]
+        words = [_verdict(r["slam_ate"], r["odometry_ate"], r["slam_stopped"]) for r in rs]
+        acc = [r for r in rs if not r["slam_stopped"]]
+        reasons: dict = {}
+        for r in rs:
+            if r["slam_stopped"]:
+                key = r["slam_reason"].split(":")[0]
+                reasons[key] = reasons.get(key, 0) + 1
+        worse = ", ".join(f"{r['seed']} ({r['slam_ate']:.3f} vs {r['odometry_ate']:.3f})" for r, w in zip(rs, words) if w == "WORSE")
+        mean = (f"{np.mean([r['slam_ate'] for r in acc]):.3f} / {np.mean([r['odometry_ate'] for r in acc]):.3f}" if acc else "-")
+        lines.append(f"| {name} | {rs[0]['role']} | {','.join(str(r['seed']) for r in sorted(rs, key=lambda r: r['seed']))} | "
+                     f"{len(rs)} | {words.count('better')} | {words.count('WORSE')}{' ' + worse if worse else ''} | "
+                     f"{'; '.join(f'{k}: {v}' for k, v in sorted(reasons.items(), key=lambda kv: -kv[1])) or '-'} | {mean} |")
+        for key, word in (("better", "better"), ("worse", "WORSE"), ("stopped", "fell back")):
+            total[key] += words.count(word)
+        total["logs"] += len(rs)
+    lines.append(f"| all | {label} | | {total['logs']} | {total['better']} | {total['worse']} | {total['stopped']} | |")
+    return "\n".join(lines) + "\n"
+
+
 def _write_results(out_arg: str, data, md: str) -> None:
     """``OUT.json`` (the rows) and ``OUT.md`` (the table, with the command that made it), and the table on stdout."""
     out = Path(out_arg)
@@ -720,7 +750,14 @@ def main() -> int:
     ap.add_argument("--slam-compare", nargs="+", default=None, metavar="JSON",
                     help="only print the before/after SLAM table: the first --slam-only result file is 'before', "
                          "the others 'after' (no runs)")
+    ap.add_argument("--slam-summary", nargs="+", default=None, metavar="JSON",
+                    help="only print the per-family SLAM table (better / WORSE / stopped by reason) of --slam-only "
+                         "result files (no runs); --seeds-label names the group")
+    ap.add_argument("--seeds-label", default="", help="with --slam-summary: the label of the totals row")
     args = ap.parse_args()
+    if args.slam_summary:
+        print(slam_family_table([r for f in args.slam_summary for r in _slam_rows(f)], args.seeds_label))
+        return 0
     if args.slam_compare:
         after = [r for f in args.slam_compare[1:] for r in _slam_rows(f)]
         print(slam_compare_table(_slam_rows(args.slam_compare[0]), after))
