@@ -307,15 +307,18 @@ class ScannerSlamConfig:
 
     ``info["odometry_only_poses"]`` lists the poses (after the first) that no used chain match and no usable closure
     touches: the returned trajectory places them by the odometry steps alone. What is NOT caught (measured,
-    benchmarks/results/scanner_families_2026-12-18f_slam_summary.md): the held-out lobby seed 1102 returns SLAM worse
-    than odometry (0.747 vs 0.589 m). Its closures are right; the heading of pose 5 is observed by none of them (the
-    only closure ending there is degenerate in heading) and carries its odometry error (9.3 deg) over the 7.5 m
-    odometry-only leg to poses 6-7, whose odometry errors happened to cancel. Every subset of its closures, the chain
-    alone, the odometry heading sigma halved or doubled, and re-anchoring poses 6-7 on the odometry increments from
-    pose 5 or pose 8 are all worse than the odometry there; and none of the label-free signals tried (SLAM's own
-    posterior probability of beating the odometry, the posterior position sigma of the odometry-only poses, the
-    coverage by matches, the agreement of the two folds, leave-one-out closure residuals, the sensitivity to the
-    odometry noise model) puts it apart from the logs where SLAM wins, so no rule stops it."""
+    benchmarks/results/scanner_families_2026-12-18f_slam_summary.md): the held-out lobby seed 1102 returns SLAM
+    worse than odometry (0.747 vs 0.589 m). Its closures are right; none ties the heading of pose 5 to the first
+    pose ((3,5) is degenerate in heading, 4->5 has no match), so it keeps its odometry error (9.3 deg) over the 7.5 m
+    odometry-only leg to poses 6-7, where the odometry's own errors happened to cancel. Every subset of its
+    closures, the chain alone, the odometry heading sigma halved or doubled, and re-anchoring poses 6-7 on the
+    odometry increments from pose 5 or pose 8 are all worse than the odometry there; and none of the label-free
+    signals tried (SLAM's own posterior probability of beating the odometry, the posterior position sigma of the
+    odometry-only poses, the coverage by matches, the agreement of the two folds, leave-one-out closure residuals,
+    the sensitivity to the odometry noise model) puts it apart from the 48 seen logs where SLAM wins, so no rule
+    stops it. On fresh seeds 1201-1206 (five families, 30 logs) 18 returned SLAM better, 10 stopped and 2 returned
+    it worse (2 m hallway 1204 1.567 vs 1.562, a tie; 1.5 m hallway 1206 0.341 vs 0.266, which has no odometry-only
+    pose)."""
 
     enabled: bool = True
     technique: Technique = Technique.ASR_CALIBRATED
