@@ -573,7 +573,8 @@ def slam_only(name: str, seed: int, cache: Path | None) -> dict:
            "slam_ate": _ate(res.slam_poses_xyt, gt)["ate_rmse"], "slam_stopped": res.slam["stopped"],
            "slam_reason": res.slam["reason"], "slam_used_matches": res.slam["used_matches"], "slam_steps": res.slam["steps"],
            "closures": res.slam["closures"], "validation_slam": res.slam.get("validation_slam", float("nan")),
-           "validation_odometry": res.slam.get("validation_odometry", float("nan"))}
+           "validation_odometry": res.slam.get("validation_odometry", float("nan")),
+           "odometry_only_poses": res.slam.get("odometry_only_poses", [])}
     old = {"stopped": False, "reason": ""}
     slam.config = replace(cfg, slam=replace(cfg.slam, closures=False, consistency_check=True))
     old_traj = slam._accept(old)
@@ -603,16 +604,18 @@ def slam_table(rows: list[dict], cmd: str) -> str:
              "true poses, first pose anchored at the odometry's (no alignment). `chain` = the online graph (odometry + "
              "consecutive matches) before any acceptance; `main` = main's acceptance on it (used-match count, lateration "
              "consistency); `now` = the defaults (closures of non-adjacent pose pairs, two-fold cross-validated against "
-             "the odometry). `validation` = summed Mahalanobis² of the held-out closures, SLAM / odometry.", "",
+             "the odometry). `validation` = summed Mahalanobis² of the held-out closures, SLAM / odometry. "
+             "`odometry-only poses` = poses no used match and no closure touches (placed by the odometry steps alone).", "",
              "| family | role | seed | poses | odometry | chain | main (verdict) | now | now verdict | closures | "
-             "validation SLAM / odometry | used matches | reason when fallen back |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "validation SLAM / odometry | used matches | odometry-only poses | reason when fallen back |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(
             f"| {r['family']} | {r['role']} | {r['seed']} | {r['poses']} | {r['odometry_ate']:.3f} | {r['chain_ate']:.3f} | "
             f"{r['main_ate']:.3f} ({_verdict(r['main_ate'], r['odometry_ate'], r['main_stopped'])}) | {r['slam_ate']:.3f} | "
             f"{_verdict(r['slam_ate'], r['odometry_ate'], r['slam_stopped'])} | {r['closures']} | "
             f"{r['validation_slam']:.1f} / {r['validation_odometry']:.1f} | {r['slam_used_matches']}/{r['slam_steps']} | "
+            f"{' '.join(map(str, r.get('odometry_only_poses', []))) or '-'} | "
             f"{r['slam_reason'].split(':')[0] if r['slam_stopped'] else ''} |")
     lines += ["", "| role | runs | now: better / fell back / WORSE | main: better / fell back / WORSE | "
               "mean SLAM / odometry where accepted (m) |", "|---|---|---|---|---|"]
@@ -687,6 +690,36 @@ def slam_compare_table(before: list[dict], after: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def slam_family_table(rows: list[dict], label: str) -> str:
+    """Per family of ``--slam-only`` rows: logs, SLAM returned and better / returned and WORSE (with the seeds) /
+    stopped (count per reason), and the mean returned SLAM vs odometry position RMSE; a last row with the totals."""
+    fams: dict = {}
+    for r in rows:
+        fams.setdefault(r["family"], []).append(r)
+    lines = ["| family | role | seeds | logs | SLAM returned, better | returned, WORSE | stopped (reason: count) | "
+             "mean returned SLAM / odometry (m) |", "|---|---|---|---|---|---|---|---|"]
+    total = {"logs": 0, "better": 0, "worse": 0, "stopped": 0}
+    for name in sorted(fams, key=lambda n: (family(n).role.value != "tuned-on", n)):
+        rs = fams[name]
+        words = [_verdict(r["slam_ate"], r["odometry_ate"], r["slam_stopped"]) for r in rs]
+        acc = [r for r in rs if not r["slam_stopped"]]
+        reasons: dict = {}
+        for r in rs:
+            if r["slam_stopped"]:
+                key = r["slam_reason"].split(":")[0]
+                reasons[key] = reasons.get(key, 0) + 1
+        worse = ", ".join(f"{r['seed']} ({r['slam_ate']:.3f} vs {r['odometry_ate']:.3f})" for r, w in zip(rs, words) if w == "WORSE")
+        mean = (f"{np.mean([r['slam_ate'] for r in acc]):.3f} / {np.mean([r['odometry_ate'] for r in acc]):.3f}" if acc else "-")
+        lines.append(f"| {name} | {rs[0]['role']} | {','.join(str(r['seed']) for r in sorted(rs, key=lambda r: r['seed']))} | "
+                     f"{len(rs)} | {words.count('better')} | {words.count('WORSE')}{' ' + worse if worse else ''} | "
+                     f"{'; '.join(f'{k}: {v}' for k, v in sorted(reasons.items(), key=lambda kv: -kv[1])) or '-'} | {mean} |")
+        for key, word in (("better", "better"), ("worse", "WORSE"), ("stopped", "fell back")):
+            total[key] += words.count(word)
+        total["logs"] += len(rs)
+    lines.append(f"| all | {label} | | {total['logs']} | {total['better']} | {total['worse']} | {total['stopped']} | |")
+    return "\n".join(lines) + "\n"
+
+
 def _write_results(out_arg: str, data, md: str) -> None:
     """``OUT.json`` (the rows) and ``OUT.md`` (the table, with the command that made it), and the table on stdout."""
     out = Path(out_arg)
@@ -728,7 +761,14 @@ def main() -> int:
     ap.add_argument("--slam-compare", nargs="+", default=None, metavar="JSON",
                     help="only print the before/after SLAM table: the first --slam-only result file is 'before', "
                          "the others 'after' (no runs)")
+    ap.add_argument("--slam-summary", nargs="+", default=None, metavar="JSON",
+                    help="only print the per-family SLAM table (better / WORSE / stopped by reason) of --slam-only "
+                         "result files (no runs); --seeds-label names the group")
+    ap.add_argument("--seeds-label", default="", help="with --slam-summary: the label of the totals row")
     args = ap.parse_args()
+    if args.slam_summary:
+        print(slam_family_table([r for f in args.slam_summary for r in _slam_rows(f)], args.seeds_label))
+        return 0
     if args.slam_compare:
         after = [r for f in args.slam_compare[1:] for r in _slam_rows(f)]
         print(slam_compare_table(_slam_rows(args.slam_compare[0]), after))
