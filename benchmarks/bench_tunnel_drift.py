@@ -80,6 +80,10 @@ VARIANTS = {
     "slip": "defaults with the encoder slip gate on (odometry.slip.enabled: encoder against Doppler, section 13; "
             "the default since section 13)",
     "noslip": "defaults with the encoder slip gate off (the defaults before section 13)",
+    "polar": "defaults + matching.polar_mean (the matching's points at r·exp(σ_a²/2), section 14)",
+    "clip": "defaults + matching.coverage_clip (a submap match scores only the scan points every member saw, "
+            "section 14)",
+    "polar-doppler": "polar + Doppler ego-velocity factors (use_doppler)",
 }
 PRESET = Path(__file__).resolve().parent / "presets" / "tunnel_long.yaml"
 
@@ -118,6 +122,9 @@ def variant_config(name: str) -> tuple[TunnelSlamConfig, DopplerConfig | None]:
         cfg = replace(cfg, matching=replace(cfg.matching, member_split_below_detections=19.3))
     elif name in ("slip", "noslip"):
         cfg = replace(cfg, odometry=replace(cfg.odometry, slip=replace(cfg.odometry.slip, enabled=name == "slip")))
+    elif name in ("polar", "clip", "polar-doppler"):
+        m = replace(cfg.matching, polar_mean=name != "clip", coverage_clip=name == "clip")
+        cfg = replace(cfg, matching=m, use_doppler=name == "polar-doppler")
     elif name == "preset":
         cfg, doppler = from_dict(TunnelSlamConfig, load_yaml(PRESET), str(PRESET)), DopplerConfig()
     elif name != "after":

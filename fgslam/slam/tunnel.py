@@ -356,8 +356,24 @@ class MatchingConfig:
     # below 19.3, hurt every log above); not better on held-out logs (8 fresh seeds: mean 0.322 m with the
     # defaults, 0.333 m with it; the 9 older logs 0.082 -> 0.077 m), benchmarks/results/tunnel_drift.md 12
     member_split_below_detections: float = 0.0
+    # coverage clip (opt-in): a scan-to-submap match scores only the scan's points that every member keyframe of
+    # the submap had in its field of view (at the predicted pose, the azimuth limit narrowed by
+    # ``coverage_margin_deg``). The scan's keyframe is ahead of the submap's, so without the clip its points at the
+    # front edge of the field of view have no counterpart in the reference and are drawn back to the nearest
+    # reference points behind them: a pull-back of the matches (benchmarks/results/tunnel_drift.md 14)
+    coverage_clip: bool = False
+    # the matching's points at their mean-unbiased polar-to-Cartesian position (opt-in): a detection's azimuth noise
+    # σ_a pulls the expected Cartesian point towards the sensor, E[r·u(a + e)] = exp(−σ_a²/2)·r·u(a); σ_a rises from
+    # 1° at 45° to 5° at 60° (the ARS408 table), so a scatterer seen first ahead at a large azimuth and then nearer
+    # abeam appears to move with the robot. The point is moved out along its ray by exp(σ_a²/2) (the map and the
+    # outputs keep the measured points)
+    polar_mean: bool = False
+    coverage_margin_deg: float = 0.0
 
     def __post_init__(self) -> None:
+        m = self.coverage_margin_deg
+        if isinstance(m, bool) or not isinstance(m, (int, float)) or not (math.isfinite(m) and 0 <= m < 90):
+            raise ConfigError(f"matching.coverage_margin_deg must be a number in [0, 90), got {m!r}")
         v = self.member_split_below_detections
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
             raise ConfigError(f"matching.member_split_below_detections must be a finite number >= 0, got {v!r}")
@@ -752,7 +768,11 @@ class TunnelRadarSlam:
         if cfg.frontend is FrontendKind.ODOMETRY:
             return ScanEstimate(t, odo.copy(), np.full((3, 3), np.nan), False, None)
         sigma_a = self.sensor.azimuth_sigma(a)  # shared by the covariances and the shadow gate
-        pts, cov = self._robot_points(r, a, sensor_xy, (sigma_a, cos_a, sin_a))
+        if cfg.matching.polar_mean:  # MatchingConfig.polar_mean: each point at r·exp(σ_a²/2) along its ray
+            k_polar = np.exp(0.5 * sigma_a**2)
+            pts, cov = self._robot_points(r * k_polar, a, sensor_xy * k_polar[:, None], (sigma_a, cos_a, sin_a))
+        else:
+            pts, cov = self._robot_points(r, a, sensor_xy, (sigma_a, cos_a, sin_a))
         shadow = cfg.matching.shadow
         if shadow.enabled and len(r):  # ShadowGateConfig.mask with the azimuth sigmas at hand
             ignored = _shadowed_one_scan(r, a, q, sigma_a, shadow)
@@ -772,7 +792,8 @@ class TunnelRadarSlam:
                 w_match = w_match * (off <= 0)
                 off = np.minimum(off, 0.0)
             if action is not RayOffsetAction.IGNORE and np.any(off != 0):
-                pts, cov = self._robot_points(np.maximum(r - off, 0.0), a)
+                r_moved = np.maximum(r - off, 0.0)
+                pts, cov = self._robot_points(r_moved * k_polar if cfg.matching.polar_mean else r_moved, a)
         if self._doppler is not None and (cfg.use_doppler or self.uses_odometry):  # the slip gate needs an encoder
             if d is not None and np.any(np.isfinite(d)):
                 v, c, _ = self._doppler.fit(a, d, self.sensor.azimuth_sigma(a), w_match > 0)
@@ -994,7 +1015,8 @@ class TunnelRadarSlam:
                     matcher = self._split_matcher  # a sparse scene so far (MatchingConfig)
                 sm = self.submaps.reference
                 if sm is not None:
-                    result = match_scan_to_submap(scan, sm, pred, matcher)
+                    scored = self._covered(scan, sm, pred) if cfg.matching.coverage_clip else scan
+                    result = match_scan_to_submap(scored, sm, pred, matcher)
                     if self.wiring.add(backend, sm.anchor_index, k, result):
                         match_world = se2.compose(sm.anchor_pose, result.pose)
                         match_cov_world = tangent_to_world(result.covariance, float(match_world[2]))
@@ -1043,6 +1065,31 @@ class TunnelRadarSlam:
         if smoother and cfg.window.enabled:
             self._retire(k)
         return k
+
+    def _covered(self, scan: Scan, sm, pred: np.ndarray) -> Scan:
+        """``scan`` with weight 0 on the points outside the field of view of any member keyframe of submap ``sm``
+        (``MatchingConfig.coverage_clip``): each robot-frame point placed at the predicted world pose ``pred (3,)``
+        and seen from every member's sensor (``sm.scan_poses`` in the anchor frame composed with the mount), its
+        |azimuth| widened by ``coverage_margin_deg`` before the sensor's view test. The scan itself (what enters
+        the next submap) is not changed; with fewer than ``matching.min_points`` points left the unclipped scan is
+        matched."""
+        rel = se2.between(sm.anchor_pose, pred)
+        c, s_ = math.cos(rel[2]), math.sin(rel[2])
+        p = scan.points_xy
+        ax, ay = rel[0] + c * p[:, 0] - s_ * p[:, 1], rel[1] + s_ * p[:, 0] + c * p[:, 1]  # anchor frame
+        keep = np.ones(len(p), dtype=bool)
+        margin = math.radians(self.config.matching.coverage_margin_deg)
+        for member in sm.scan_poses:
+            sensor = se2.compose(member, self.mount_xyt)
+            cm, sm_ = math.cos(sensor[2]), math.sin(sensor[2])
+            dx, dy = ax - sensor[0], ay - sensor[1]
+            x, y = cm * dx + sm_ * dy, -sm_ * dx + cm * dy
+            az = np.arctan2(y, x)
+            keep &= self.sensor.in_view(np.hypot(x, y), az + np.sign(az) * margin)
+        w = np.where(keep, scan.weights, 0.0)
+        if np.count_nonzero(w > 0) < max(self.config.matching.min_points, 2):
+            return scan
+        return replace(scan, weights=w)
 
     def _retire(self, k: int) -> None:
         """Fixed lag (:class:`WindowConfig`): every ``every_m`` metres of path, marginalise the keyframes more than
