@@ -157,18 +157,37 @@ def detection_categories(sim) -> np.ndarray:
 
 
 def factor_bias(res, gt_xyt: np.ndarray) -> dict:
-    """Along-track error of the non-degenerate scan-to-submap factors against the true relative poses."""
-    err, base = [], []
+    """Along-track error of the non-degenerate scan-to-submap factors against the true relative poses.
+
+    ``slope_pct``: the measured x error's least-squares slope against the true baseline (% of the baseline; the
+    figure of sections 1-13). ``conditional_slope_pct``: the same for the x error *given the true lateral offset and
+    heading* (``e_x − Σ_x,yθ Σ_yθ,yθ⁻¹ e_yθ``, each factor weighted by that conditional information): the rail pins
+    y and θ close to the truth, and the matches' x and θ are strongly correlated (a side-looking scan rotated by δθ
+    moves the points abeam along the track by ~h·δθ), so this, not ``slope_pct``, is what the graph's encoder scale
+    follows (section 14). ``theta_mrad``: the mean relative-heading error of those factors; ``heading_part_m``: the
+    mean of ``−Σ_xθ/Σ_θθ · e_θ``-type shift the heading error adds to the conditional x error (m per factor)."""
+    err, base, cond, info, theta, part = [], [], [], [], [], []
     for e in res.backend.edges:
         if e.kind is EdgeKind.BETWEEN and math.sqrt(e.covariance[0, 0]) < 1.0:
             truth = se2.between(gt_xyt[e.i], gt_xyt[e.j])
-            err.append(e.measured_xyt[0] - truth[0])
+            d = np.asarray(e.measured_xyt, dtype=float) - truth
+            d[2] = (d[2] + math.pi) % (2 * math.pi) - math.pi
+            C = np.asarray(e.covariance, dtype=float)
+            K = C[0, 1:] @ np.linalg.inv(C[1:, 1:])
+            err.append(d[0])
             base.append(truth[0])
-    err, base = np.array(err), np.array(base)
+            cond.append(d[0] - K @ d[1:])
+            info.append(1.0 / (C[0, 0] - K @ C[1:, 0]))
+            theta.append(d[2])
+            part.append(-K[1] * d[2])
+    err, base, cond, info = np.array(err), np.array(base), np.array(cond), np.array(info)
     if len(err) == 0:
-        return {"n": 0, "slope_pct": float("nan"), "rms_m": float("nan")}
+        return {"n": 0, "slope_pct": float("nan"), "rms_m": float("nan"), "conditional_slope_pct": float("nan"),
+                "theta_mrad": float("nan"), "heading_part_m": float("nan")}
     return {"n": int(len(err)), "slope_pct": 100 * float(err @ base / (base @ base)),
-            "rms_m": float(np.sqrt(np.mean(err**2)))}
+            "rms_m": float(np.sqrt(np.mean(err**2))),
+            "conditional_slope_pct": 100 * float((info * cond) @ base / ((info * base) @ base)),
+            "theta_mrad": 1e3 * float(np.mean(theta)), "heading_part_m": float(np.mean(part))}
 
 
 def along_track_error(est_xyt: np.ndarray, gt_xyt: np.ndarray) -> np.ndarray:
@@ -342,7 +361,8 @@ def main() -> None:
                     f = r["factors"]
                     print(f"{family:8s} {seed:5d} {a.length:6.0f} m {variant:7s} {' '.join(a.settings) or '-'} {oracle or '-':24s} "
                           f"Error_X {r['error_x']:7.3f} m ({r['error_x_pct']:5.2f} %)  factor bias "
-                          f"{f['slope_pct']:+6.2f} % (n {f['n']})  scale {r['scale']:.4f} / true "
+                          f"{f['slope_pct']:+6.2f} % (n {f['n']}) conditional {f['conditional_slope_pct']:+6.2f} % theta "
+                          f"{f['theta_mrad']:+.2f} mrad  scale {r['scale']:.4f} / true "
                           f"{r['true_scale']:.4f}  max|along| {r['max_abs_along_m']:.3f} m  cpu {r['cpu_s']:.0f} s", flush=True)
                     sl = r["slip"]
                     if sl["true_steps"] or sl["flagged_steps"]:
