@@ -165,7 +165,8 @@ def factor_bias(res, gt_xyt: np.ndarray) -> dict:
     y and θ close to the truth, and the matches' x and θ are strongly correlated (a side-looking scan rotated by δθ
     moves the points abeam along the track by ~h·δθ), so this, not ``slope_pct``, is what the graph's encoder scale
     follows (section 14). ``theta_mrad``: the mean relative-heading error of those factors; ``heading_part_m``: the
-    mean of ``−Σ_xθ/Σ_θθ · e_θ``-type shift the heading error adds to the conditional x error (m per factor)."""
+    mean x shift ``−Σ_xθ/Σ_θθ · e_θ`` that conditioning on the true heading applies (m per factor): the part of the
+    marginal x error that is the heading error seen through the x–θ correlation."""
     err, base, cond, info, theta, part = [], [], [], [], [], []
     for e in res.backend.edges:
         if e.kind is EdgeKind.BETWEEN and math.sqrt(e.covariance[0, 0]) < 1.0:
