@@ -13,7 +13,9 @@ encoder), ``circle`` / ``circle-correct`` / ``circle-centre`` (the ray-offset fi
 ``RayOffsetFit.CIRCLE``, actions ignore / correct / centre-or-ignore), ``split`` / ``split-sparse`` (the matcher's
 member-error split in every submap match / while the run's mean detections per scan is below 19.3), ``slip`` /
 ``noslip`` (the encoder slip gate, ``odometry.slip``, on / off; on is the default since section 13; every row scores
-the flags against the simulated slips: precision / recall of the slip steps), ``--set dotted.path=JSON`` overrides on top of every variant, and
+the flags against the simulated slips: precision / recall of the slip steps), ``polar`` / ``clip`` / ``polar-doppler``
+(``matching.polar_mean``, ``matching.coverage_clip``, polar + Doppler factors; section 14; every row also scores the
+factors' conditional along-track bias and heading error), ``--set dotted.path=JSON`` overrides on top of every variant, and
 optional ground-truth oracles that zero the weights of one simulated class (diagnosis only: ``--oracle wall`` etc.;
 labels never reach the pipeline otherwise); ``--oracle-scale`` (diagnosis) makes the encoder exact and pins its
 scale, so the factor bias is the matches' own, without the feedback of a biased scale through the predictions and
