@@ -53,6 +53,8 @@ RESULTS = ROOT / "benchmarks" / "results"
 # (2026-12-18 e: the member-term split, after comparing variants on these and seed 1)
 # (2026-12-18 f: the geometric coupling of free to degenerate axes, after diagnosing seeds 1, 2, 3, 7, 12, 21-25 of
 # every kind; seeds 31-35 were run only afterwards)
+# (2026-12-18 g: rescaled tables stamped at the walls' line fits, after looking at the same seeds 1, 2, 3, 7, 12,
+# 21-25 of every kind; seeds 31-45 were run only afterwards)
 TUNED = ({(kind, 1) for kind in REFERENCE_KINDS} | {("radar_submap", 2), ("radar_submap", 7), ("laser_submap", 3),
                                                     ("radar_corridor", 3), ("radar_posts", 11)}
          | {(kind, s) for kind in REFERENCE_KINDS for s in (1, 2, 3, 7, 12, 21, 22, 23, 24, 25)})
@@ -132,16 +134,23 @@ def evaluate(kind: str, seed: int, n: int, old) -> dict:
             e = se2.log(se2.between(r.pose, case.truth))
             rows[name].append((float(e @ np.linalg.solve(r.covariance, e)), float(np.hypot(e[0], e[1])),
                                float(abs(e[1])), bool(r.degenerate.any()),
-                               bool(case.degenerate_axis >= 0 and r.degenerate[case.degenerate_axis]), dt))
+                               bool(case.degenerate_axis >= 0 and r.degenerate[case.degenerate_axis]), dt,
+                               float(3 - int(np.count_nonzero(r.degenerate)))))
         t0 = time.perf_counter()
         pose = naive_match(case)
         e = se2.log(se2.between(pose, case.truth))
         rows["naive"].append((math.nan, float(np.hypot(e[0], e[1])), float(abs(e[1])), False, False,
-                              time.perf_counter() - t0))
+                              time.perf_counter() - t0, 3.0))
     out = {"kind": kind, "seed": seed, "n": n, "tuned": (kind, seed) in TUNED}
     for name, vals in rows.items():
         a = np.array(vals, dtype=float)
+        # a flagged axis carries the 10 m / 1 rad "no information" sigma and adds ~0 to the NEES, so a calibrated
+        # match's NEES is chi-square with as many dof as it has free axes: 3 / free times it is comparable with
+        # the 3-dof target (reported next to the issue's 3-dof NEES, which stays the goal's statistic)
+        per_free = 3.0 * a[:, 0] / np.maximum(a[:, 6], 1.0)
         out[name] = {
+            "nees": a[:, 0].tolist(), "free_axes": a[:, 6].tolist(),
+            "nees3_per_free_mean": float(np.mean(per_free)), "nees3_per_free_p95": float(np.percentile(per_free, 95)),
             "nees_mean": float(np.mean(a[:, 0])), "nees_median": float(np.median(a[:, 0])),
             "nees_p95": float(np.percentile(a[:, 0], 95)), "err_median_m": float(np.median(a[:, 1])),
             "err_y_median_m": float(np.median(a[:, 2])), "flagged": float(np.mean(a[:, 3])),
@@ -167,6 +176,39 @@ def table_md(results: list[dict]) -> str:
             f"| {r['kind']} | {r['seed']} | {'tuned-on' if r['tuned'] else 'held-out'} | {r['n']} | "
             f"{nw['nees_mean']:.2f} ({od['nees_mean']:.1f}) | {nw['nees_median']:.2f} ({od['nees_median']:.1f}) | "
             f"{nw['nees_p95']:.1f} ({od['nees_p95']:.0f}) | {err} | {flag} | {nw['time_s'] / od['time_s']:.2f} |")
+    return "\n".join(lines)
+
+
+def in_range(mean: float, p95: float) -> bool:
+    """Issue 15's goal for one cell: NEES mean in [2, 4.5] and p95 below 12."""
+    return 2.0 <= mean <= 4.5 and p95 < 12.0
+
+
+def summary_md(results: list[dict]) -> str:
+    """Per kind: cells in range, looked-at (``TUNED``) and held-out apart, new (old), on the issue's 3-dof NEES and
+    on the NEES per free axis times 3; and the pooled means of both statistics."""
+    lines = ["| kind | set | cells | in range, 3-dof NEES new (old) | in range, 3 x NEES per free axis new (old) | "
+             "pooled NEES mean / p95 new (old) | pooled 3 x per free axis mean / p95 new (old) | free axes mean |",
+             "|---|---|---|---|---|---|---|---|"]
+    for kind in dict.fromkeys(r["kind"] for r in results):
+        for tuned in (True, False):
+            cells = [r for r in results if r["kind"] == kind and r["tuned"] == tuned]
+            if not cells:
+                continue
+            cnt, pooled = {}, {}
+            for name in ("new", "old"):
+                raw = sum(in_range(c[name]["nees_mean"], c[name]["nees_p95"]) for c in cells)
+                per = sum(in_range(c[name]["nees3_per_free_mean"], c[name]["nees3_per_free_p95"]) for c in cells)
+                a = np.concatenate([c[name]["nees"] for c in cells])
+                f = np.concatenate([c[name]["free_axes"] for c in cells])
+                b = 3.0 * a / np.maximum(f, 1.0)
+                cnt[name] = (raw, per)
+                pooled[name] = (a.mean(), np.percentile(a, 95), b.mean(), np.percentile(b, 95), f.mean())
+            nw, od = pooled["new"], pooled["old"]
+            lines.append(
+                f"| {kind} | {'looked-at' if tuned else 'held-out'} | {len(cells)} | {cnt['new'][0]} ({cnt['old'][0]}) | "
+                f"{cnt['new'][1]} ({cnt['old'][1]}) | {nw[0]:.2f} / {nw[1]:.1f} ({od[0]:.2f} / {od[1]:.1f}) | "
+                f"{nw[2]:.2f} / {nw[3]:.1f} ({od[2]:.2f} / {od[3]:.1f}) | {nw[4]:.2f} |")
     return "\n".join(lines)
 
 
@@ -241,6 +283,8 @@ def main() -> int:
     ap.add_argument("--kinds", default=",".join(REFERENCE_KINDS))
     ap.add_argument("--seeds", default=",".join(map(str, SEEDS)), help="comma-separated generator seeds")
     ap.add_argument("--json", default="csm_calibration.json", help="output file name in benchmarks/results")
+    ap.add_argument("--summary", metavar="JSON", nargs="+",
+                    help="only print the per-kind summary of earlier runs' json files (benchmarks/results names)")
     ap.add_argument("--edges", nargs=2, metavar=("OUT_DIR", "LOG_DIR"),
                     help="only print the NEES of a tunnel run's match edges against the simulator's truth")
     ap.add_argument("--terms", action="store_true",
@@ -250,6 +294,9 @@ def main() -> int:
     args = ap.parse_args()
     if args.opt_in:
         OPT_IN.update(max_window_doublings=2, average_members=True)
+    if args.summary:
+        print(summary_md([r for f in args.summary for r in json.loads((RESULTS / f).read_text())]))
+        return 0
     if args.edges:
         print(edge_nees(*args.edges))
         return 0
@@ -271,6 +318,8 @@ def main() -> int:
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / args.json).write_text(json.dumps(results, indent=1))
     print(table_md(results))
+    print()
+    print(summary_md(results))
     return 0
 
 

@@ -218,19 +218,22 @@ class LookupTable:
             table._derived["structure"] = structure
         return table
 
-    def rescaled(self, factor: float) -> "LookupTable":
+    def rescaled(self, factor: float, stamp_line_fits: bool = False) -> "LookupTable":
         """The table rebuilt with every point Gaussian ``C_j`` multiplied by ``factor`` (cached per factor).
 
         Both terms scale: ``cov_scale -> factor * cov_scale`` and ``sigma**2 + res**2/12 -> factor * (...)``.
+        ``stamp_line_fits``: the rebuilt table stamps wall points at their line fits (``LookupTableConfig``), whatever
+        the table as built did.
         """
         if self.points_xy is None:
             raise InputError("this lookup table keeps no reference points, so it cannot be rescaled")
-        key = ("rescaled", float(factor))
+        stamp = bool(stamp_line_fits or self.config.stamp_line_fits)
+        key = ("rescaled", float(factor), stamp)
         if key not in self._derived:
             cfg = self.config
             res2 = cfg.resolution**2 / 12.0
             sigma = math.sqrt(max(factor * (cfg.sigma**2 + res2) - res2, 0.0))
-            new_cfg = dataclasses.replace(cfg, sigma=sigma, cov_scale=cfg.cov_scale * factor)
+            new_cfg = dataclasses.replace(cfg, sigma=sigma, cov_scale=cfg.cov_scale * factor, stamp_line_fits=stamp)
             rescaled_keys = [k for k in self._derived if k[0] == "rescaled"]
             if len(rescaled_keys) >= 2:  # keep the two most recent factors (tables are large)
                 self._derived.pop(rescaled_keys[0])
@@ -536,6 +539,7 @@ class MatcherConfig:
     flat_evidence_ratio: float = 0.2
     flat_min_evidence: float = 1.0
     geometric_coupling: bool = True
+    rescale_at_line_fits: bool = True
 
     def __post_init__(self) -> None:
         if self.angular_step is not None and not (np.isfinite(self.angular_step) and self.angular_step > 0):
@@ -685,7 +689,10 @@ class CorrelativeScanMatcher:
                 # that scale: a temperature on the table as built would keep its floor, which then cuts into the
                 # residuals' own spread (measured: laser rooms without covariances NEES 1.2 instead of 2.2).
                 factor = float(2.0 ** (math.ceil(4.0 * math.log2(k_hat)) / 4.0))
-                search_table = table.rescaled(factor)
+                # The factor was measured across the walls' line fits (``_calibration``), so the rescaled Gaussians
+                # belong around those lines: around each noisy wall point, their max would be a plateau as wide as
+                # the reference's own noise on top of the measured scale (a surface too wide: dense laser walls)
+                search_table = table.rescaled(factor, stamp_line_fits=cfg.rescale_at_line_fits)
                 halves = np.array([nx, ny, na])
                 sd = _grid_sd(ka, kx, ky, s, cfg.temperature)
                 local = np.minimum(halves, np.ceil(4.0 * math.sqrt(factor) * sd).astype(int) + 3)

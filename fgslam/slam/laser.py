@@ -156,10 +156,12 @@ class LaserSlamConfig:
     # 2026-12-18 e) made Intel worse (ATE 0.048 -> 0.053 m, default noise, seed 0), csm_calibration.md 2026-12-18 e
     # and the surface's coupling of the free axes to a flagged one (the rule before 2026-12-18 f): the matcher's
     # geometric coupling moved Intel (default noise) ATE 0.1146 -> 0.0945 m (seed 0) and 0.0605 -> 0.0581 m (seed 1)
-    # but accepted 1 wrong closure on seed 1 (0 before), csm_calibration.md 2026-12-18 f
+    # but accepted 1 wrong closure on seed 1 (0 before), csm_calibration.md 2026-12-18 f; and rescaled tables
+    # stamped at the points, not at their walls' line fits (2026-12-18 g, not measured on CARMEN)
     matcher: MatcherConfig = field(default_factory=lambda: MatcherConfig(flat_evidence_ratio=0.0,
                                                                          separate_member_error=False,
-                                                                         geometric_coupling=False))
+                                                                         geometric_coupling=False,
+                                                                         rescale_at_line_fits=False))
     # the pairwise recheck of strong closures the consistency gate refused (recheck_sigma_scale 3): on all 11 CARMEN
     # logs run, both noise families, never worse and 0 wrong (Intel/harsh 0.070 -> 0.058 m, ACES/harsh 0.660 ->
     # 0.112 m, fhw 0.217 -> 0.208 m); the widened search (wide_sigma_m) stays off: CSAIL/harsh 0.161 -> 0.275 m

@@ -816,8 +816,9 @@ class ScannerSlam:
                           flat_evidence_ratio=0.0,
                           # and the submap's member jitter whole (the matcher's split of it, default since
                           # 2026-12-18 e, was not measured on the scanners), and the surface's coupling of the
-                          # free axes to a flagged one (the geometric coupling, 2026-12-18 f, neither)
-                          separate_member_error=False, geometric_coupling=False)
+                          # free axes to a flagged one (the geometric coupling, 2026-12-18 f, neither), and
+                          # rescaled tables stamped at the points (the line-fit stamping, 2026-12-18 g, neither)
+                          separate_member_error=False, geometric_coupling=False, rescale_at_line_fits=False)
         )
         self._table_cfg = LookupTableConfig(resolution=sc.table_resolution, sigma=sc.table_sigma)
 

@@ -312,6 +312,9 @@ class MatchingConfig:
             # 0.140 -> 0.009 / 0.038 / 0.006 m, one of three worse: not switched on without more seeds,
             # benchmarks/results/csm_calibration.md 2026-12-18 f
             geometric_coupling=False,
+            # rescaled tables stamped at the points, not at their walls' line fits (the rule before 2026-12-18 g;
+            # not measured on the tunnel)
+            rescale_at_line_fits=False,
         )
     )
     submap: SubmapConfig = field(
