@@ -110,15 +110,17 @@ def naive_match(case) -> np.ndarray:
 
 
 OPT_IN: dict = {}  # --opt-in: MatcherConfig(max_window_doublings=2, average_members=True) for the new matcher
+OLD_SET: dict = {}  # --old-set: the "old" matcher is this worktree's with these MatcherConfig fields
+NAIVE = [True]  # --no-naive: skip the exhaustive chamfer matcher (the slowest of the three)
 
 
-def run_matcher(mod, case):
+def run_matcher(mod, case, old: bool = False):
     t0 = time.perf_counter()
     # a baseline from before member_ids existed (4dad50f) is built without them
     members = (case.member_ids,) if "member_ids" in inspect.signature(mod.LookupTable.from_points).parameters else ()
     table = mod.LookupTable.from_points(case.points_xy, mod.LookupTableConfig(resolution=case.resolution),
                                         case.cov_xy, *members)
-    extra = OPT_IN if mod is new_csm else {}
+    extra = OLD_SET if old else (OPT_IN if mod is new_csm else {})
     r = mod.CorrelativeScanMatcher(mod.MatcherConfig(window=mod.SearchWindow(*case.window), **extra)).match(
         case.query, table, case.prior)
     return r, time.perf_counter() - t0
@@ -129,15 +131,15 @@ def evaluate(kind: str, seed: int, n: int, old) -> dict:
     rows = {"new": [], "old": [], "naive": []}
     for _ in range(n):
         case = reference_case(kind, rng)
-        for name, mod in (("new", new_csm), ("old", old)):
-            r, dt = run_matcher(mod, case)
+        for name, mod in (("new", new_csm), ("old", new_csm if OLD_SET else old)):
+            r, dt = run_matcher(mod, case, name == "old")
             e = se2.log(se2.between(r.pose, case.truth))
             rows[name].append((float(e @ np.linalg.solve(r.covariance, e)), float(np.hypot(e[0], e[1])),
                                float(abs(e[1])), bool(r.degenerate.any()),
                                bool(case.degenerate_axis >= 0 and r.degenerate[case.degenerate_axis]), dt,
                                float(3 - int(np.count_nonzero(r.degenerate)))))
         t0 = time.perf_counter()
-        pose = naive_match(case)
+        pose = naive_match(case) if NAIVE[0] else np.full(3, np.nan)
         e = se2.log(se2.between(pose, case.truth))
         rows["naive"].append((math.nan, float(np.hypot(e[0], e[1])), float(abs(e[1])), False, False,
                               time.perf_counter() - t0, 3.0))
@@ -289,11 +291,20 @@ def main() -> int:
                     help="only print the NEES of a tunnel run's match edges against the simulator's truth")
     ap.add_argument("--terms", action="store_true",
                     help="only print which covariance term dominates per kind and seed (new matcher)")
+    ap.add_argument("--old-set", nargs="+", metavar="FIELD=VALUE",
+                    help="the old matcher is this worktree's with these MatcherConfig fields (true/false/number), "
+                         "instead of --baseline's")
+    ap.add_argument("--no-naive", action="store_true", help="skip the naive exhaustive chamfer matcher")
     ap.add_argument("--opt-in", action="store_true",
                     help="new matcher with window widening (2 doublings) and member averaging (off by default)")
     args = ap.parse_args()
     if args.opt_in:
         OPT_IN.update(max_window_doublings=2, average_members=True)
+    for item in args.old_set or ():
+        field, value = item.split("=", 1)
+        OLD_SET[field] = {"true": True, "false": False}.get(value.lower()) if value.lower() in ("true", "false") \
+            else float(value)
+    NAIVE[0] = not args.no_naive
     if args.summary:
         print(summary_md([r for f in args.summary for r in json.loads((RESULTS / f).read_text())]))
         return 0
@@ -305,7 +316,7 @@ def main() -> int:
             for seed in map(int, args.seeds.split(",")):
                 print(covariance_terms(kind, seed, args.n), flush=True)
         return 0
-    old = load_old(args.baseline)
+    old = None if OLD_SET else load_old(args.baseline)
     results = []
     for kind in args.kinds.split(","):
         for seed in map(int, args.seeds.split(",")):

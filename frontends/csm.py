@@ -237,8 +237,9 @@ class LookupTable:
             rescaled_keys = [k for k in self._derived if k[0] == "rescaled"]
             if len(rescaled_keys) >= 2:  # keep the two most recent factors (tables are large)
                 self._derived.pop(rescaled_keys[0])
+            # (stamped at the line fits of this table's neighbourhoods, the ones its calibration measures against)
             table = LookupTable.from_points(self.points_xy, new_cfg, self.source_cov_xy, self.member_ids,
-                                            _structure=self._derived.get("structure"))
+                                            _structure=self.structure() if stamp else self._derived.get("structure"))
             # the same points: the same neighbourhoods and member terms
             for name in ("structure", "x_sorted", "member_pose_cov", "member_split"):
                 if name in self._derived:
