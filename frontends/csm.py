@@ -70,7 +70,8 @@ class LookupTableConfig:
     plateau about as wide as the reference's own noise, which the variance factor (measured across the fitted
     line) does not see. Measured (simulated, ``benchmarks/results/csm_calibration.md`` 2026-12-18 f): laser rooms
     without per-point covariances NEES mean 2.07 -> 2.40 over 10 seeds (5 -> 7 in range), but radar posts seed 1
-    3.31 / 11.6 -> 4.21 / 14.6 and laser submaps 8 -> 7 in range, so not the default.
+    3.31 / 11.6 -> 4.21 / 14.6 and laser submaps 8 -> 7 in range, so not the default. The matcher stamps the
+    tables it rebuilds at a measured variance factor this way (``MatcherConfig.rescale_at_line_fits``).
     """
 
     resolution: float = 0.02
@@ -519,6 +520,13 @@ class MatcherConfig:
       (``_geometric_coupling``) instead of the surface's regression inside the window. Off: the surface's. Measured
       in ``benchmarks/results/csm_calibration.md`` 2026-12-18 f (range-cut corridors: the surface's spurious
       along-track slope made NEES p95 up to 58). The tunnel, laser and scanner pipelines pin it off.
+    - ``rescale_at_line_fits`` (with ``self_calibrate``; default on since 2026-12-18 g): the table rebuilt at the
+      measured variance factor (``k > 1.25``) stamps each wall point at its projection onto its neighbourhood's
+      line fit (``LookupTable.rescaled(..., stamp_line_fits=True)``): ``k`` is measured across those line fits, so
+      the rescaled Gaussians belong around the walls; around each noisy wall point their max is a plateau as wide
+      as the reference's own noise on top of the measured scale (dense laser references came out conservative).
+      Off: the rescaled table stamps the points where they are. Measured in
+      ``benchmarks/results/csm_calibration.md`` 2026-12-18 g. The tunnel, laser and scanner pipelines pin it off.
     """
 
     window: SearchWindow = field(default_factory=SearchWindow)
