@@ -70,7 +70,8 @@ class LookupTableConfig:
     plateau about as wide as the reference's own noise, which the variance factor (measured across the fitted
     line) does not see. Measured (simulated, ``benchmarks/results/csm_calibration.md`` 2026-12-18 f): laser rooms
     without per-point covariances NEES mean 2.07 -> 2.40 over 10 seeds (5 -> 7 in range), but radar posts seed 1
-    3.31 / 11.6 -> 4.21 / 14.6 and laser submaps 8 -> 7 in range, so not the default.
+    3.31 / 11.6 -> 4.21 / 14.6 and laser submaps 8 -> 7 in range, so not the default. The matcher stamps the
+    tables it rebuilds at a measured variance factor this way (``MatcherConfig.rescale_at_line_fits``).
     """
 
     resolution: float = 0.02
@@ -218,24 +219,28 @@ class LookupTable:
             table._derived["structure"] = structure
         return table
 
-    def rescaled(self, factor: float) -> "LookupTable":
+    def rescaled(self, factor: float, stamp_line_fits: bool = False) -> "LookupTable":
         """The table rebuilt with every point Gaussian ``C_j`` multiplied by ``factor`` (cached per factor).
 
         Both terms scale: ``cov_scale -> factor * cov_scale`` and ``sigma**2 + res**2/12 -> factor * (...)``.
+        ``stamp_line_fits``: the rebuilt table stamps wall points at their line fits (``LookupTableConfig``), whatever
+        the table as built did.
         """
         if self.points_xy is None:
             raise InputError("this lookup table keeps no reference points, so it cannot be rescaled")
-        key = ("rescaled", float(factor))
+        stamp = bool(stamp_line_fits or self.config.stamp_line_fits)
+        key = ("rescaled", float(factor), stamp)
         if key not in self._derived:
             cfg = self.config
             res2 = cfg.resolution**2 / 12.0
             sigma = math.sqrt(max(factor * (cfg.sigma**2 + res2) - res2, 0.0))
-            new_cfg = dataclasses.replace(cfg, sigma=sigma, cov_scale=cfg.cov_scale * factor)
+            new_cfg = dataclasses.replace(cfg, sigma=sigma, cov_scale=cfg.cov_scale * factor, stamp_line_fits=stamp)
             rescaled_keys = [k for k in self._derived if k[0] == "rescaled"]
             if len(rescaled_keys) >= 2:  # keep the two most recent factors (tables are large)
                 self._derived.pop(rescaled_keys[0])
+            # (stamped at the line fits of this table's neighbourhoods, the ones its calibration measures against)
             table = LookupTable.from_points(self.points_xy, new_cfg, self.source_cov_xy, self.member_ids,
-                                            _structure=self._derived.get("structure"))
+                                            _structure=self.structure() if stamp else self._derived.get("structure"))
             # the same points: the same neighbourhoods and member terms
             for name in ("structure", "x_sorted", "member_pose_cov", "member_split"):
                 if name in self._derived:
@@ -515,6 +520,13 @@ class MatcherConfig:
       (``_geometric_coupling``) instead of the surface's regression inside the window. Off: the surface's. Measured
       in ``benchmarks/results/csm_calibration.md`` 2026-12-18 f (range-cut corridors: the surface's spurious
       along-track slope made NEES p95 up to 58). The tunnel, laser and scanner pipelines pin it off.
+    - ``rescale_at_line_fits`` (with ``self_calibrate``; default on since 2026-12-18 g): the table rebuilt at the
+      measured variance factor (``k > 1.25``) stamps each wall point at its projection onto its neighbourhood's
+      line fit (``LookupTable.rescaled(..., stamp_line_fits=True)``): ``k`` is measured across those line fits, so
+      the rescaled Gaussians belong around the walls; around each noisy wall point their max is a plateau as wide
+      as the reference's own noise on top of the measured scale (dense laser references came out conservative).
+      Off: the rescaled table stamps the points where they are. Measured in
+      ``benchmarks/results/csm_calibration.md`` 2026-12-18 g. The tunnel, laser and scanner pipelines pin it off.
     """
 
     window: SearchWindow = field(default_factory=SearchWindow)
@@ -536,6 +548,7 @@ class MatcherConfig:
     flat_evidence_ratio: float = 0.2
     flat_min_evidence: float = 1.0
     geometric_coupling: bool = True
+    rescale_at_line_fits: bool = True
 
     def __post_init__(self) -> None:
         if self.angular_step is not None and not (np.isfinite(self.angular_step) and self.angular_step > 0):
@@ -685,7 +698,10 @@ class CorrelativeScanMatcher:
                 # that scale: a temperature on the table as built would keep its floor, which then cuts into the
                 # residuals' own spread (measured: laser rooms without covariances NEES 1.2 instead of 2.2).
                 factor = float(2.0 ** (math.ceil(4.0 * math.log2(k_hat)) / 4.0))
-                search_table = table.rescaled(factor)
+                # The factor was measured across the walls' line fits (``_calibration``), so the rescaled Gaussians
+                # belong around those lines: around each noisy wall point, their max would be a plateau as wide as
+                # the reference's own noise on top of the measured scale (a surface too wide: dense laser walls)
+                search_table = table.rescaled(factor, stamp_line_fits=cfg.rescale_at_line_fits)
                 halves = np.array([nx, ny, na])
                 sd = _grid_sd(ka, kx, ky, s, cfg.temperature)
                 local = np.minimum(halves, np.ceil(4.0 * math.sqrt(factor) * sd).astype(int) + 3)
