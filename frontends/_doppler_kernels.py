@@ -260,14 +260,66 @@ def _median_above(r2, g2, e, c):
 @numba.njit(cache=True, nogil=True)
 def pooled_bisection(r2, g2, c, iterations):
     """``frontends.doppler.pooled_doppler_sigma``'s bisection of ``log σ_d`` on ``[-12, 4]``: the final midpoint
-    (the same float operations as the numpy loop, each median test exact)."""
+    (the same float operations as the numpy loop, each median test exact).
+
+    Each test counts the values ``x_i = r2_i / (e + g2_i)`` above ``c`` at ``e = exp(2·mid)``. ``x_i`` never rises
+    with ``e`` (IEEE addition and division are monotone; an ``x_i`` that is negative or NaN stays so at every
+    ``e``), and the later midpoints all lie above a midpoint that tested "above" and below one that did not
+    (their exponentials are >= 100 units in the last place apart). So after a test, a value at or below ``c``
+    (when the interval moves up) or above it (when it moves down) keeps that side for every later test: it is
+    counted once and dropped, and each test computes only the values still undecided (a few per cent of them
+    after the first steps). A test whose count is exactly half of an even number needs the two middle values of
+    all of them: it is done over all values (``_median_above``). With a NaN value every test is "not above" (the
+    plain loop). ``c`` must be > 0 (a negative ``x_i`` rises with ``e`` but stays below it); otherwise every test
+    is the plain one over all values."""
     lo, hi = -12.0, 4.0
-    for _ in range(iterations):
+    if not c > 0:
+        for _ in range(iterations):
+            mid = 0.5 * (lo + hi)
+            if _median_above(r2, g2, math.exp(2 * mid), c):
+                lo = mid
+            else:
+                hi = mid
+        return 0.5 * (lo + hi)
+    n = r2.size
+    h = n // 2
+    live = np.arange(n)  # the undecided values' indices (the first n_live)
+    n_live = n
+    fixed_above = 0  # values above c at every later test
+    xs = np.empty(n)
+    for it in range(iterations):
         mid = 0.5 * (lo + hi)
-        if _median_above(r2, g2, math.exp(2 * mid), c):
+        e = math.exp(2 * mid)
+        above = fixed_above
+        nans = 0
+        for j in range(n_live):
+            i = live[j]
+            x = r2[i] / (e + g2[i])
+            xs[j] = x
+            above += x > c
+            nans += x != x
+        if nans:  # NaN at one e is NaN at every e: np.median is NaN, never above
+            hi = mid
+            continue
+        if n % 2:
+            up = above >= h + 1
+        elif above != h:
+            up = above > h
+        else:
+            up = _median_above(r2, g2, e, c)
+        if up:
             lo = mid
         else:
             hi = mid
+        k = 0
+        for j in range(n_live):  # keep the values that a later test can still see on either side
+            above_c = xs[j] > c
+            if above_c == up:  # up: still above (may fall below at a larger e); down: still at or below
+                live[k] = live[j]
+                k += 1
+            elif above_c:  # the interval moved down: above at every smaller e
+                fixed_above += 1
+        n_live = k
     return 0.5 * (lo + hi)
 
 
@@ -294,3 +346,60 @@ def scan_residuals(azimuth, doppler, azimuth_sigma, fit_inliers, vx, vy, sigma2,
                 g2[k] = g * g
                 k += 1
     return inlier, r2[:k], g2[:k]
+
+
+@numba.njit(cache=True, nogil=True)
+def usable(azimuth, doppler, azimuth_sigma, use, idx):
+    """The detections a fit may use (``use`` and all three values finite): their indices into ``idx (N,)`` (the
+    first ones returned) and their count."""
+    m = 0
+    for i in range(azimuth.size):
+        if use[i] and math.isfinite(azimuth[i]) and math.isfinite(doppler[i]) and math.isfinite(azimuth_sigma[i]):
+            idx[m] = i
+            m += 1
+    return m
+
+
+@numba.njit(cache=True, nogil=True)
+def online_fit(azimuth, doppler, azimuth_sigma, idx, m, draw1, draw2, dsig, dsig2, k_sig, min_inliers, min_ratio,
+               min_spread_deg, max_speed, unbiased, cos_t, sin_t, mx, my, yaw_rate, inlier):
+    """``frontends.doppler.fit_with_residuals`` (one scan of ``fgslam.slam.tunnel.OnlineDoppler``) in one call:
+    ``estimate_ego_velocity`` on the ``m`` usable detections ``idx`` of ``azimuth, doppler, azimuth_sigma (N,)``
+    with the RANSAC draws ``draw1, draw2 (K,)`` (numpy's ``integers(0, m)`` and ``integers(1, m)``), the
+    robot-frame velocity and covariance through the mount (``cos_t, sin_t, mx, my``, ``yaw_rate``: the same
+    expressions as ``estimate_ego_velocity``) and, when the fit is OK, ``scan_residuals`` against it (``dsig2`` is
+    ``dsig ** 2`` as Python squares it): the inlier flags into ``inlier (N,)``, the returned ``r2, g2``. Returns
+    ``(status, v_x, v_y, c00, c01, c11, r2, g2)`` (robot frame; only ``status`` means anything unless it is
+    ``OK``)."""
+    au = np.empty(m)
+    du = np.empty(m)
+    sau = np.empty(m)
+    for j in range(m):
+        i = idx[j]
+        au[j] = azimuth[i]
+        du[j] = doppler[i]
+        sau[j] = azimuth_sigma[i]
+    i2 = (draw1 + draw2) % m  # a different second detection
+    mask = np.zeros(m, dtype=np.bool_)
+    status, vx, vy, c00, c01, c11, _scale = fit(au, du, sau, draw1, i2, dsig, k_sig, min_inliers, min_ratio,
+                                                min_spread_deg, max_speed, unbiased, mask)
+    empty = np.empty(0)
+    if status != OK:
+        return status, math.nan, math.nan, math.nan, math.nan, math.nan, empty, empty
+    c, sn, w = cos_t, sin_t, yaw_rate
+    v0 = c * vx - sn * vy + w * my
+    v1 = sn * vx + c * vy - w * mx
+    r00 = c * (c * c00 - sn * c01) - sn * (c * c01 - sn * c11)
+    r01 = sn * (c * c00 - sn * c01) + c * (c * c01 - sn * c11)
+    r11 = sn * (sn * c00 + c * c01) + c * (sn * c01 + c * c11)
+    fit_inliers = np.zeros(azimuth.size, dtype=np.bool_)
+    n_in = 0
+    for j in range(m):
+        if mask[j]:
+            fit_inliers[idx[j]] = True
+            n_in += 1
+    n_f = float(n_in)
+    flags, r2, g2 = scan_residuals(azimuth, doppler, azimuth_sigma, fit_inliers, vx, vy, dsig2, k_sig,
+                                   n_f / max(n_f - 2.0, 1.0))
+    inlier[:] = flags
+    return status, v0, v1, r00, r01, r11, r2, g2

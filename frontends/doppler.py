@@ -30,6 +30,7 @@ __all__ = [
     "EgoVelocity",
     "estimate_ego_velocity",
     "estimate_scans",
+    "fit_with_residuals",
     "pooled_doppler_sigma",
     "scan_residuals",
 ]
@@ -204,6 +205,42 @@ def estimate_ego_velocity(
         inliers,
         residual_sigma=scale * cfg.doppler_sigma,
     )
+
+
+def fit_with_residuals(azimuth: np.ndarray, doppler: np.ndarray, azimuth_sigma: np.ndarray, use: np.ndarray,
+                       config: DopplerConfig, doppler_sigma: float,
+                       mount_cos_sin_xy: tuple[float, float, float, float], rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """One scan's fit and its residuals in one compiled call, for a caller that fits every scan as it arrives
+    (``fgslam.slam.tunnel.OnlineDoppler``): the same numbers, random draws and inlier decisions as
+    ``ev = estimate_ego_velocity(np.where(use, azimuth, nan), doppler, cfg, mount_xyt, azimuth_sigma, rng=rng)``
+    with ``cfg = replace(config, doppler_sigma=doppler_sigma)`` followed, when ``ev.ok``, by
+    ``scan_residuals(azimuth, doppler, azimuth_sigma, ev, doppler_sigma, config.inlier_sigmas)``, without the
+    arrays and checks between them (``doppler_sigma`` is not validated: it must be > 0 and finite). ``azimuth, doppler,
+    azimuth_sigma (N,)`` float and ``use (N,)`` bool of one length; ``mount_cos_sin_xy`` = ``(cos θ, sin θ, x, y)``
+    of the mount pose. Returns ``(velocity_xy (2,), covariance_xy (2,2), inlier (N,), r2, g2)`` (robot frame;
+    ``inlier``, ``r2``, ``g2`` as :func:`scan_residuals`), or None when the fit failed."""
+    kern = _kernel()
+    a = np.ascontiguousarray(azimuth, dtype=float)
+    d = np.ascontiguousarray(doppler, dtype=float)
+    sig = np.ascontiguousarray(azimuth_sigma, dtype=float)
+    n = a.size
+    idx = np.empty(n, dtype=np.int64)
+    m = kern.usable(a, d, sig, np.ascontiguousarray(use, dtype=bool), idx)
+    if m < config.min_inliers:
+        return None
+    k = config.ransac_iterations
+    draw1 = rng.integers(0, m, size=k)  # estimate_ego_velocity's pairs: (draw1, (draw1 + draw2) % m)
+    draw2 = rng.integers(1, m, size=k)
+    inlier = np.empty(n)
+    c, sn, mx, my = mount_cos_sin_xy
+    status, vx, vy, c00, c01, c11, r2, g2 = kern.online_fit(
+        a, d, sig, idx, m, draw1, draw2, float(doppler_sigma), float(doppler_sigma) ** 2,
+        float(config.inlier_sigmas), int(config.min_inliers), float(config.min_inlier_ratio),
+        float(config.min_azimuth_spread_deg), float(config.max_speed), bool(config.unbiased_fit), c, sn, mx, my, 0.0,
+        inlier)
+    if status != 0:
+        return None
+    return np.array([vx, vy]), np.array([[c00, c01], [c01, c11]]), inlier, r2, g2
 
 
 def _radial_spread(v_x, v_y, azimuth, azimuth_sigma, doppler_sigma: float) -> tuple[np.ndarray, np.ndarray]:

@@ -70,7 +70,7 @@ from fgslam.types import Rail, Trajectory
 from fgslam.slam.local_map import (MatchWiring, PredictionConfig, SubmapChain, SubmapChainConfig, LoopSearch,
                                    TrackFilter, checked_stamp, tangent_to_world)
 from frontends.csm import CorrelativeScanMatcher, LookupTableConfig, MatcherConfig, SearchMethod, SearchWindow
-from frontends.doppler import DopplerConfig, estimate_ego_velocity, pooled_doppler_sigma, scan_residuals
+from frontends.doppler import DopplerConfig, fit_with_residuals, pooled_doppler_sigma
 from frontends.follow import FollowerConfig, FollowerFilter, RobotFieldOfView
 from frontends.rayoffset import RayOffsetAction, RayOffsetConfig, RayOffsetFilter
 from frontends.loop_closure import ClosureAttach, CsmLoopMatcherConfig, LoopClosureConfig, ReachSearch
@@ -521,8 +521,9 @@ class OnlineDoppler:
     def __init__(self, config: DopplerConfig, mount_xyt: np.ndarray, pool_size: int = 4000, refresh_every: int = 10):
         self.config = config
         self.mount = np.asarray(mount_xyt, dtype=float).reshape(3)
+        mx, my, mt = self.mount.tolist()
+        self._mount_cs = (math.cos(mt), math.sin(mt), mx, my)  # as estimate_ego_velocity takes the mount apart
         self.sigma = float(config.doppler_sigma)
-        self._fit_config = config
         self._rng = np.random.default_rng(config.seed)
         self._r2: list[np.ndarray] = []
         self._g2: list[np.ndarray] = []
@@ -533,15 +534,14 @@ class OnlineDoppler:
 
     def fit(self, azimuth: np.ndarray, doppler: np.ndarray, azimuth_sigma: np.ndarray, use: np.ndarray):
         """``(velocity_xy (2,), covariance (2,2))`` of one scan (robot frame; NaN when the fit failed) and the
-        per-detection inlier flags ``(N,)`` (float: 1/0, NaN without a fit)."""
-        if self._fit_config.doppler_sigma != self.sigma:  # rebuilt (and validated) only when the level moved
-            self._fit_config = _with_sigma(self.config, self.sigma)
-        cfg = self._fit_config
-        a_fit = np.where(use, azimuth, np.nan)
-        ev = estimate_ego_velocity(a_fit, doppler, cfg, self.mount, azimuth_sigma, rng=self._rng)
-        if not ev.ok:
+        per-detection inlier flags ``(N,)`` (float: 1/0, NaN without a fit). ``use (N,)`` bool: the detections
+        the fit may use. One compiled call (``frontends.doppler.fit_with_residuals``: the numbers of
+        ``estimate_ego_velocity`` then ``scan_residuals`` at the current level)."""
+        out = fit_with_residuals(azimuth, doppler, azimuth_sigma, use, self.config, self.sigma, self._mount_cs,
+                                 self._rng)
+        if out is None:
             return np.full(2, np.nan), np.full((2, 2), np.nan), np.full(len(azimuth), np.nan)
-        inlier, r2, g2 = scan_residuals(azimuth, doppler, azimuth_sigma, ev, self.sigma, cfg.inlier_sigmas)
+        v, cov, inlier, r2, g2 = out
         if r2.size:
             self._r2.append(r2)
             self._g2.append(g2)
@@ -555,11 +555,7 @@ class OnlineDoppler:
             est = pooled_doppler_sigma(np.sqrt(np.concatenate(self._r2)), np.sqrt(np.concatenate(self._g2)),
                                        np.ones(self._n))
             self.sigma = max(est, self.config.min_doppler_sigma)
-        return ev.velocity_xy, ev.covariance_xy, inlier
-
-
-def _with_sigma(cfg: DopplerConfig, sigma: float) -> DopplerConfig:
-    return cfg if cfg.doppler_sigma == sigma else replace(cfg, doppler_sigma=sigma)
+        return v, cov, inlier
 
 
 # ---------------------------------------------------------------------- the online object
@@ -775,7 +771,7 @@ class TunnelRadarSlam:
                 pts, cov = self._robot_points(np.maximum(r - off, 0.0), a)
         if self._doppler is not None and (cfg.use_doppler or self.uses_odometry):  # the slip gate needs an encoder
             if d is not None and np.any(np.isfinite(d)):
-                v, c, _ = self._doppler.fit(a, d, self.sensor.azimuth_sigma(a), w_match > 0)
+                v, c, _ = self._doppler.fit(a, d, sigma_a, w_match > 0)
                 self._vel[k] = (v, c)
             else:
                 self._vel[k] = (np.full(2, np.nan), np.full((2, 2), np.nan))
