@@ -262,18 +262,24 @@ def pooled_bisection(r2, g2, c, iterations):
     """``frontends.doppler.pooled_doppler_sigma``'s bisection of ``log σ_d`` on ``[-12, 4]``: the final midpoint
     (the same float operations as the numpy loop, each median test exact).
 
-    Each test counts the values ``x_i = r2_i / (e + g2_i)`` above ``c`` at ``e = exp(2·mid)``. ``x_i`` never rises
-    with ``e`` (IEEE addition and division are monotone; an ``x_i`` that is negative or NaN stays so at every
-    ``e``), and the later midpoints all lie above a midpoint that tested "above" and below one that did not
-    (their exponentials are >= 100 units in the last place apart). So after a test, a value at or below ``c``
-    (when the interval moves up) or above it (when it moves down) keeps that side for every later test: it is
-    counted once and dropped, and each test computes only the values still undecided (a few per cent of them
-    after the first steps). A test whose count is exactly half of an even number needs the two middle values of
-    all of them: it is done over all values (``_median_above``). With a NaN value every test is "not above" (the
-    plain loop). ``c`` must be > 0 (a negative ``x_i`` rises with ``e`` but stays below it); otherwise every test
-    is the plain one over all values."""
+    Each test compares ``np.median`` of ``x_i = r2_i / (e + g2_i)`` at ``e = exp(2·mid)`` with ``c``. ``x_i`` never
+    rises with ``e`` (IEEE addition and division are monotone; a negative or NaN ``x_i`` stays so at every ``e``),
+    and every later midpoint lies above a midpoint that tested "above" and below one that did not (their
+    exponentials are >= 100 units in the last place apart). So a value computed at a test bounds it at every later
+    test, from above after an "above" (the interval moves up) and from below after a "not above": a value at or
+    below ``c`` when the interval moves up (or above it when it moves down) keeps that side for good and is no
+    longer computed for the count. With an even number of values a test whose count is exactly half (the rule
+    once the interval is narrow) needs the two middle values, the largest at or below ``c`` and the smallest
+    above it: it computes the undecided values and only those decided ones whose bound could beat the best value
+    so far, and drops for good a decided value whose upper bound is below another's lower bound (or the mirror
+    for the smallest). With a NaN value every test is "not above" (as the plain loop). Every ``r2_i`` must be
+    >= 0 (a negative one rises with ``e``) and ``c`` > 0; otherwise every test is the plain one over all values
+    (``_median_above``, the former loop; tests/test_doppler_online_speed.py compares the two)."""
     lo, hi = -12.0, 4.0
-    if not c > 0:
+    negative = False
+    for i in range(r2.size):
+        negative |= r2[i] < 0
+    if negative or not c > 0:
         for _ in range(iterations):
             mid = 0.5 * (lo + hi)
             if _median_above(r2, g2, math.exp(2 * mid), c):
@@ -283,11 +289,20 @@ def pooled_bisection(r2, g2, c, iterations):
         return 0.5 * (lo + hi)
     n = r2.size
     h = n // 2
+    even = n % 2 == 0
     live = np.arange(n)  # the undecided values' indices (the first n_live)
     n_live = n
-    fixed_above = 0  # values above c at every later test
+    fixed_above = 0  # decided values above c
     xs = np.empty(n)
-    for it in range(iterations):
+    ub = np.full(n, math.inf)  # each value's bounds at every later test
+    lb = np.full(n, -math.inf)
+    below = np.empty(n, dtype=np.int64)  # decided values at or below c that can still be the largest of them
+    n_below = 0
+    above_set = np.empty(n, dtype=np.int64)  # decided values above c that can still be the smallest of them
+    n_above = 0
+    seen = np.empty(n, dtype=np.int64)  # decided values computed at this test, and their values
+    x_seen = np.empty(n)
+    for _ in range(iterations):
         mid = 0.5 * (lo + hi)
         e = math.exp(2 * mid)
         above = fixed_above
@@ -301,25 +316,95 @@ def pooled_bisection(r2, g2, c, iterations):
         if nans:  # NaN at one e is NaN at every e: np.median is NaN, never above
             hi = mid
             continue
-        if n % 2:
+        n_seen = 0
+        if not even:
             up = above >= h + 1
         elif above != h:
             up = above > h
-        else:
-            up = _median_above(r2, g2, e, c)
+        else:  # np.median = the mean of the largest value at or below c and the smallest above it
+            m_lo = -math.inf
+            m_hi = math.inf
+            for j in range(n_live):
+                x = xs[j]
+                if x > c:
+                    m_hi = min(m_hi, x)
+                else:
+                    m_lo = max(m_lo, x)
+            for j in range(n_below):
+                i = below[j]
+                if ub[i] > m_lo:
+                    x = r2[i] / (e + g2[i])
+                    seen[n_seen] = i
+                    x_seen[n_seen] = x
+                    n_seen += 1
+                    m_lo = max(m_lo, x)
+            for j in range(n_above):
+                i = above_set[j]
+                if lb[i] < m_hi:
+                    x = r2[i] / (e + g2[i])
+                    seen[n_seen] = i
+                    x_seen[n_seen] = x
+                    n_seen += 1
+                    m_hi = min(m_hi, x)
+            up = (m_lo + m_hi) / 2.0 > c
         if up:
             lo = mid
         else:
             hi = mid
+        if not even:  # the count alone decides every test: only the undecided values matter
+            k = 0
+            for j in range(n_live):
+                above_c = xs[j] > c
+                if above_c == up:  # up: still above (may fall below at a larger e); down: still at or below
+                    live[k] = live[j]
+                    k += 1
+                elif above_c:  # the interval moved down: above at every smaller e
+                    fixed_above += 1
+            n_live = k
+            continue
+        for j in range(n_seen):  # up: every later e is larger, so x can only fall; down: only rise
+            if up:
+                ub[seen[j]] = x_seen[j]
+            else:
+                lb[seen[j]] = x_seen[j]
         k = 0
-        for j in range(n_live):  # keep the values that a later test can still see on either side
-            above_c = xs[j] > c
-            if above_c == up:  # up: still above (may fall below at a larger e); down: still at or below
-                live[k] = live[j]
+        for j in range(n_live):
+            i = live[j]
+            x = xs[j]
+            if up:
+                ub[i] = x
+            else:
+                lb[i] = x
+            above_c = x > c
+            if above_c == up:
+                live[k] = i
                 k += 1
-            elif above_c:  # the interval moved down: above at every smaller e
+            elif above_c:
                 fixed_above += 1
+                above_set[n_above] = i
+                n_above += 1
+            else:
+                below[n_below] = i
+                n_below += 1
         n_live = k
+        best = -math.inf  # a value below another's lower bound at every later test is never the largest
+        for j in range(n_below):
+            best = max(best, lb[below[j]])
+        k = 0
+        for j in range(n_below):
+            if not ub[below[j]] < best:
+                below[k] = below[j]
+                k += 1
+        n_below = k
+        best = math.inf
+        for j in range(n_above):
+            best = min(best, ub[above_set[j]])
+        k = 0
+        for j in range(n_above):
+            if not lb[above_set[j]] > best:
+                above_set[k] = above_set[j]
+                k += 1
+        n_above = k
     return 0.5 * (lo + hi)
 
 
