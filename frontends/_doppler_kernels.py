@@ -271,8 +271,8 @@ def pooled_bisection(r2, g2, c, iterations):
     longer computed for the count. With an even number of values a test whose count is exactly half (the rule
     once the interval is narrow) needs the two middle values, the largest at or below ``c`` and the smallest
     above it: it computes the undecided values and only those decided ones whose bound could beat the best value
-    so far, and drops for good a decided value whose upper bound is below another's lower bound (or the mirror
-    for the smallest). With a NaN value every test is "not above" (as the plain loop). Every ``r2_i`` must be
+    so far, and drops for good a decided value whose upper bound is at or below another's lower bound (or the
+    mirror for the smallest). With a NaN value every test is "not above" (as the plain loop). Every ``r2_i`` must be
     >= 0 (a negative one rises with ``e``) and ``c`` > 0; otherwise every test is the plain one over all values
     (``_median_above``, the former loop; tests/test_doppler_online_speed.py compares the two)."""
     lo, hi = -12.0, 4.0
@@ -387,21 +387,27 @@ def pooled_bisection(r2, g2, c, iterations):
                 below[n_below] = i
                 n_below += 1
         n_live = k
-        best = -math.inf  # a value below another's lower bound at every later test is never the largest
+        # a value whose upper bound is at or below the largest lower bound of another (kept) one is never more
+        # than that one at a later test: only the largest is needed; the mirror for the smallest above c
+        best = -math.inf
+        arg = -1
         for j in range(n_below):
-            best = max(best, lb[below[j]])
+            if arg < 0 or lb[below[j]] > best:
+                best, arg = lb[below[j]], j
         k = 0
         for j in range(n_below):
-            if not ub[below[j]] < best:
+            if j == arg or not ub[below[j]] <= best:
                 below[k] = below[j]
                 k += 1
         n_below = k
         best = math.inf
+        arg = -1
         for j in range(n_above):
-            best = min(best, ub[above_set[j]])
+            if arg < 0 or ub[above_set[j]] < best:
+                best, arg = ub[above_set[j]], j
         k = 0
         for j in range(n_above):
-            if not lb[above_set[j]] > best:
+            if j == arg or not lb[above_set[j]] >= best:
                 above_set[k] = above_set[j]
                 k += 1
         n_above = k
