@@ -209,7 +209,8 @@ def estimate_ego_velocity(
 
 def fit_with_residuals(azimuth: np.ndarray, doppler: np.ndarray, azimuth_sigma: np.ndarray, use: np.ndarray,
                        config: DopplerConfig, doppler_sigma: float,
-                       mount_cos_sin_xy: tuple[float, float, float, float], rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+                       mount_cos_sin_xy: tuple[float, float, float, float], rng: np.random.Generator
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
     """One scan's fit and its residuals in one compiled call, for a caller that fits every scan as it arrives
     (``fgslam.slam.tunnel.OnlineDoppler``): the same numbers, random draws and inlier decisions as
     ``ev = estimate_ego_velocity(np.where(use, azimuth, nan), doppler, cfg, mount_xyt, azimuth_sigma, rng=rng)``
