@@ -142,8 +142,9 @@ class SlipGateConfig:
 
     # on by default since 2026-12-18: on 20 held-out slip-free logs (default, harsh, narrow, curved; 16 at 50 m,
     # 4 at 200 m) it flagged no step (outputs identical), on 10 held-out stopgo logs Error_X mean / worst 0.588 /
-    # 1.287 -> 0.072 / 0.159 m; it costs 1.20-1.28x the CPU of a replay (the compiled Doppler fit of every scan;
-    # nothing more with use_doppler), benchmarks/results/tunnel_drift.md 13 and 13b
+    # 1.287 -> 0.072 / 0.159 m; it cost 1.20-1.28x the CPU of a replay (the compiled Doppler fit of every scan;
+    # nothing more with use_doppler), benchmarks/results/tunnel_drift.md 13 and 13b, before OnlineDoppler.fit
+    # became one compiled call per scan (2.0-2.2x cheaper, same bytes; speed_online.md speed10)
     enabled: bool = True
     # chosen on tuned-on logs only (simulated, 50 m; benchmarks/results/tunnel_drift.md 13): with relative_sigma
     # 0.02 (set beforehand: a Doppler speed bias up to 2 %) the statistic of every slip-free step of default 0, 1,
