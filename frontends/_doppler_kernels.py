@@ -11,7 +11,9 @@ solves are closed-form instead of ``np.linalg.pinv``/``inv``/``eigvalsh`` (LAPAC
 agree with the numpy fit to a few units in the last place, not bit for bit (tests/test_doppler_kernel.py compares
 both, benchmarks/results/tunnel_drift.md 13b what that does to a replay). ``pooled_bisection`` (the noise level
 pooled over many scans) and ``scan_residuals`` (a fitted scan's per-detection inliers and residuals) are bit-identical
-to the numpy code they replaced (checked in the same test file). Imported on the first fit (``doppler._kernel()``),
+to the numpy code they replaced (checked in the same test file). ``usable`` + ``online_fit`` are the online tunnel's
+per-scan fit and residuals in one call (``frontends.doppler.fit_with_residuals``: the same kernels inside, the same
+bytes as the two calls; tests/test_doppler_online_speed.py). Imported on the first fit (``doppler._kernel()``),
 so importing the module does not import numba; every kernel is a module-level ``cache=True`` function, cached in
 ``fgslam._numba.cache_dir()``.
 """
