@@ -11,7 +11,9 @@ solves are closed-form instead of ``np.linalg.pinv``/``inv``/``eigvalsh`` (LAPAC
 agree with the numpy fit to a few units in the last place, not bit for bit (tests/test_doppler_kernel.py compares
 both, benchmarks/results/tunnel_drift.md 13b what that does to a replay). ``pooled_bisection`` (the noise level
 pooled over many scans) and ``scan_residuals`` (a fitted scan's per-detection inliers and residuals) are bit-identical
-to the numpy code they replaced (checked in the same test file). Imported on the first fit (``doppler._kernel()``),
+to the numpy code they replaced (checked in the same test file). ``usable`` + ``online_fit`` are the online tunnel's
+per-scan fit and residuals in one call (``frontends.doppler.fit_with_residuals``: the same kernels inside, the same
+bytes as the two calls; tests/test_doppler_online_speed.py). Imported on the first fit (``doppler._kernel()``),
 so importing the module does not import numba; every kernel is a module-level ``cache=True`` function, cached in
 ``fgslam._numba.cache_dir()``.
 """
@@ -260,14 +262,157 @@ def _median_above(r2, g2, e, c):
 @numba.njit(cache=True, nogil=True)
 def pooled_bisection(r2, g2, c, iterations):
     """``frontends.doppler.pooled_doppler_sigma``'s bisection of ``log σ_d`` on ``[-12, 4]``: the final midpoint
-    (the same float operations as the numpy loop, each median test exact)."""
+    (the same float operations as the numpy loop, each median test exact).
+
+    Each test compares ``np.median`` of ``x_i = r2_i / (e + g2_i)`` at ``e = exp(2·mid)`` with ``c``. ``x_i`` never
+    rises with ``e`` (IEEE addition and division are monotone; a negative or NaN ``x_i`` stays so at every ``e``),
+    and every later midpoint lies above a midpoint that tested "above" and below one that did not (their
+    exponentials are >= 100 units in the last place apart). So a value computed at a test bounds it at every later
+    test, from above after an "above" (the interval moves up) and from below after a "not above": a value at or
+    below ``c`` when the interval moves up (or above it when it moves down) keeps that side for good and is no
+    longer computed for the count. With an even number of values a test whose count is exactly half (the rule
+    once the interval is narrow) needs the two middle values, the largest at or below ``c`` and the smallest
+    above it: it computes the undecided values and only those decided ones whose bound could beat the best value
+    so far, and drops for good a decided value whose upper bound is at or below another's lower bound (or the
+    mirror for the smallest). With a NaN value every test is "not above" (as the plain loop). Every ``r2_i`` must be
+    >= 0 (a negative one rises with ``e``) and ``c`` > 0; otherwise every test is the plain one over all values
+    (``_median_above``, the former loop; tests/test_doppler_online_speed.py compares the two)."""
     lo, hi = -12.0, 4.0
+    negative = False
+    for i in range(r2.size):
+        negative |= r2[i] < 0
+    if negative or not c > 0:
+        for _ in range(iterations):
+            mid = 0.5 * (lo + hi)
+            if _median_above(r2, g2, math.exp(2 * mid), c):
+                lo = mid
+            else:
+                hi = mid
+        return 0.5 * (lo + hi)
+    n = r2.size
+    h = n // 2
+    even = n % 2 == 0
+    live = np.arange(n)  # the undecided values' indices (the first n_live)
+    n_live = n
+    fixed_above = 0  # decided values above c
+    xs = np.empty(n)
+    ub = np.full(n, math.inf)  # each value's bounds at every later test
+    lb = np.full(n, -math.inf)
+    below = np.empty(n, dtype=np.int64)  # decided values at or below c that can still be the largest of them
+    n_below = 0
+    above_set = np.empty(n, dtype=np.int64)  # decided values above c that can still be the smallest of them
+    n_above = 0
+    seen = np.empty(n, dtype=np.int64)  # decided values computed at this test, and their values
+    x_seen = np.empty(n)
     for _ in range(iterations):
         mid = 0.5 * (lo + hi)
-        if _median_above(r2, g2, math.exp(2 * mid), c):
+        e = math.exp(2 * mid)
+        above = fixed_above
+        nans = 0
+        for j in range(n_live):
+            i = live[j]
+            x = r2[i] / (e + g2[i])
+            xs[j] = x
+            above += x > c
+            nans += x != x
+        if nans:  # NaN at one e is NaN at every e: np.median is NaN, never above
+            hi = mid
+            continue
+        n_seen = 0
+        if not even:
+            up = above >= h + 1
+        elif above != h:
+            up = above > h
+        else:  # np.median = the mean of the largest value at or below c and the smallest above it
+            m_lo = -math.inf
+            m_hi = math.inf
+            for j in range(n_live):
+                x = xs[j]
+                if x > c:
+                    m_hi = min(m_hi, x)
+                else:
+                    m_lo = max(m_lo, x)
+            for j in range(n_below):
+                i = below[j]
+                if ub[i] > m_lo:
+                    x = r2[i] / (e + g2[i])
+                    seen[n_seen] = i
+                    x_seen[n_seen] = x
+                    n_seen += 1
+                    m_lo = max(m_lo, x)
+            for j in range(n_above):
+                i = above_set[j]
+                if lb[i] < m_hi:
+                    x = r2[i] / (e + g2[i])
+                    seen[n_seen] = i
+                    x_seen[n_seen] = x
+                    n_seen += 1
+                    m_hi = min(m_hi, x)
+            up = (m_lo + m_hi) / 2.0 > c
+        if up:
             lo = mid
         else:
             hi = mid
+        if not even:  # the count alone decides every test: only the undecided values matter
+            k = 0
+            for j in range(n_live):
+                above_c = xs[j] > c
+                if above_c == up:  # up: still above (may fall below at a larger e); down: still at or below
+                    live[k] = live[j]
+                    k += 1
+                elif above_c:  # the interval moved down: above at every smaller e
+                    fixed_above += 1
+            n_live = k
+            continue
+        for j in range(n_seen):  # up: every later e is larger, so x can only fall; down: only rise
+            if up:
+                ub[seen[j]] = x_seen[j]
+            else:
+                lb[seen[j]] = x_seen[j]
+        k = 0
+        for j in range(n_live):
+            i = live[j]
+            x = xs[j]
+            if up:
+                ub[i] = x
+            else:
+                lb[i] = x
+            above_c = x > c
+            if above_c == up:
+                live[k] = i
+                k += 1
+            elif above_c:
+                fixed_above += 1
+                above_set[n_above] = i
+                n_above += 1
+            else:
+                below[n_below] = i
+                n_below += 1
+        n_live = k
+        # a value whose upper bound is at or below the largest lower bound of another (kept) one is never more
+        # than that one at a later test: only the largest is needed; the mirror for the smallest above c
+        best = -math.inf
+        arg = -1
+        for j in range(n_below):
+            if arg < 0 or lb[below[j]] > best:
+                best, arg = lb[below[j]], j
+        k = 0
+        for j in range(n_below):
+            if j == arg or not ub[below[j]] <= best:
+                below[k] = below[j]
+                k += 1
+        n_below = k
+        best = math.inf
+        arg = -1
+        for j in range(n_above):
+            if arg < 0 or ub[above_set[j]] < best:
+                best, arg = ub[above_set[j]], j
+        k = 0
+        for j in range(n_above):
+            if j == arg or not lb[above_set[j]] >= best:
+                above_set[k] = above_set[j]
+                k += 1
+        n_above = k
     return 0.5 * (lo + hi)
 
 
@@ -294,3 +439,60 @@ def scan_residuals(azimuth, doppler, azimuth_sigma, fit_inliers, vx, vy, sigma2,
                 g2[k] = g * g
                 k += 1
     return inlier, r2[:k], g2[:k]
+
+
+@numba.njit(cache=True, nogil=True)
+def usable(azimuth, doppler, azimuth_sigma, use, idx):
+    """The detections a fit may use (``use`` and all three values finite): their indices into ``idx (N,)`` (the
+    first ones returned) and their count."""
+    m = 0
+    for i in range(azimuth.size):
+        if use[i] and math.isfinite(azimuth[i]) and math.isfinite(doppler[i]) and math.isfinite(azimuth_sigma[i]):
+            idx[m] = i
+            m += 1
+    return m
+
+
+@numba.njit(cache=True, nogil=True)
+def online_fit(azimuth, doppler, azimuth_sigma, idx, m, draw1, draw2, dsig, dsig2, k_sig, min_inliers, min_ratio,
+               min_spread_deg, max_speed, unbiased, cos_t, sin_t, mx, my, yaw_rate, inlier):
+    """``frontends.doppler.fit_with_residuals`` (one scan of ``fgslam.slam.tunnel.OnlineDoppler``) in one call:
+    ``estimate_ego_velocity`` on the ``m`` usable detections ``idx`` of ``azimuth, doppler, azimuth_sigma (N,)``
+    with the RANSAC draws ``draw1, draw2 (K,)`` (numpy's ``integers(0, m)`` and ``integers(1, m)``), the
+    robot-frame velocity and covariance through the mount (``cos_t, sin_t, mx, my``, ``yaw_rate``: the same
+    expressions as ``estimate_ego_velocity``) and, when the fit is OK, ``scan_residuals`` against it (``dsig2`` is
+    ``dsig ** 2`` as Python squares it): the inlier flags into ``inlier (N,)``, the returned ``r2, g2``. Returns
+    ``(status, v_x, v_y, c00, c01, c11, r2, g2)`` (robot frame; only ``status`` means anything unless it is
+    ``OK``)."""
+    au = np.empty(m)
+    du = np.empty(m)
+    sau = np.empty(m)
+    for j in range(m):
+        i = idx[j]
+        au[j] = azimuth[i]
+        du[j] = doppler[i]
+        sau[j] = azimuth_sigma[i]
+    i2 = (draw1 + draw2) % m  # a different second detection
+    mask = np.zeros(m, dtype=np.bool_)
+    status, vx, vy, c00, c01, c11, _scale = fit(au, du, sau, draw1, i2, dsig, k_sig, min_inliers, min_ratio,
+                                                min_spread_deg, max_speed, unbiased, mask)
+    empty = np.empty(0)
+    if status != OK:
+        return status, math.nan, math.nan, math.nan, math.nan, math.nan, empty, empty
+    c, sn, w = cos_t, sin_t, yaw_rate
+    v0 = c * vx - sn * vy + w * my
+    v1 = sn * vx + c * vy - w * mx
+    r00 = c * (c * c00 - sn * c01) - sn * (c * c01 - sn * c11)
+    r01 = sn * (c * c00 - sn * c01) + c * (c * c01 - sn * c11)
+    r11 = sn * (sn * c00 + c * c01) + c * (sn * c01 + c * c11)
+    fit_inliers = np.zeros(azimuth.size, dtype=np.bool_)
+    n_in = 0
+    for j in range(m):
+        if mask[j]:
+            fit_inliers[idx[j]] = True
+            n_in += 1
+    n_f = float(n_in)
+    flags, r2, g2 = scan_residuals(azimuth, doppler, azimuth_sigma, fit_inliers, vx, vy, dsig2, k_sig,
+                                   n_f / max(n_f - 2.0, 1.0))
+    inlier[:] = flags
+    return status, v0, v1, r00, r01, r11, r2, g2
