@@ -107,6 +107,7 @@ __all__ = [
     "mahalanobis2",
     "CsmLoopMatcherConfig",
     "CsmGlobalMatcher",
+    "score_profile",
     "KeyframeLoopCloser",
 ]
 
@@ -191,9 +192,11 @@ class LoopClosureConfig:
     # recheck_support queries that agree pairwise, as the recheck's groups. Off here; the laser sets it
     # (LaserSlamConfig; loop_closure_carmen.md, 2026-12-18 j)
     confirm_sigma_m: float = 0.0
-    # at the end of a run (confirm_late, needs confirm_sigma_m): an unconfirmed candidate is judged again against
-    # the final graph, accepted when the query's marginal sigma is now within confirm_sigma_m and gate 3 passes
-    confirm_late: bool = False
+    # only ambiguous matches wait for the confirmation (0: every one waits): a candidate at a loose marginal whose
+    # match is unambiguous along its weakest direction (the matcher's ``ambiguity``, the best score found at least
+    # the matcher's alias_min_offset_m away along that direction over the best near the match, below
+    # confirm_ambiguity) is accepted at once. Off here; the laser sets 0.9 (loop_closure_carmen.md, 2026-12-18 k)
+    confirm_ambiguity: float = 0.0
 
     def __post_init__(self) -> None:
         if self.max_distance_m <= 0 or self.min_search_radius_m <= 0 or self.sigma_multiplier <= 0:
@@ -223,8 +226,9 @@ class LoopClosureConfig:
                               "required")
         if not self.confirm_sigma_m >= 0:
             raise ConfigError(f"loop_closure: confirm_sigma_m must be >= 0 (0: off), got {self.confirm_sigma_m}")
-        if self.confirm_late and not self.confirm_sigma_m > 0:
-            raise ConfigError("loop_closure: confirm_late needs confirm_sigma_m > 0 (it judges unconfirmed closures)")
+        if not self.confirm_ambiguity >= 0:
+            raise ConfigError(f"loop_closure: confirm_ambiguity must be >= 0 (0: every candidate at a loose marginal "
+                              f"waits), got {self.confirm_ambiguity}")
         if self.min_overlap > 0 and self.attach is not ClosureAttach.OVERLAP:
             raise ConfigError("loop_closure: min_overlap > 0 needs attach: overlap (the overlap is measured on the "
                               "attached member)")
@@ -488,7 +492,9 @@ class LoopCandidate:
     ``measured_xyt`` the query's pose in that key's frame. ``factor_id`` is
     the backend factor of an accepted closure (-1 otherwise); ``residual2`` the residual chi-square at which
     :meth:`LoopClosureDetector.verify` took it back (reason ``"verification"``), NaN otherwise; ``overlap`` the
-    fraction of the query's points on the attached member (``ClosureAttach.OVERLAP``), NaN otherwise."""
+    fraction of the query's points on the attached member (``ClosureAttach.OVERLAP``), NaN otherwise; ``ambiguity``
+    the matcher's ambiguity statistic when ``confirm_ambiguity`` judged it (:meth:`CsmGlobalMatcher.ambiguity`),
+    NaN otherwise."""
 
     query: int
     anchor: int
@@ -502,6 +508,7 @@ class LoopCandidate:
     factor_id: int = -1
     residual2: float = float("nan")
     overlap: float = float("nan")
+    ambiguity: float = float("nan")
 
 
 @dataclass
@@ -520,7 +527,7 @@ class LoopClosureStats:
     accepted_recheck: int = 0  # of ``accepted``: held after the consistency gate, accepted by pairwise agreement
     rejected_unconfirmed: int = 0  # passed every gate at a loose marginal (confirm_sigma_m), never confirmed (yet)
     accepted_confirmed: int = 0  # of ``accepted``: held as unconfirmed, accepted by pairwise agreement
-    accepted_late: int = 0  # of ``accepted``: unconfirmed, accepted against the final graph (confirm_late)
+    accepted_unambiguous: int = 0  # of ``accepted``: at a loose marginal, accepted at once as unambiguous
     search_seconds: float = 0.0
     match_seconds: float = 0.0
     tree_rebuilds: int = 0
@@ -669,7 +676,7 @@ class LoopClosureDetector:
             t1 = time.perf_counter()
             m = self.matcher(s, points_xy, guess, window_xy, window_t)
             self.stats.match_seconds += time.perf_counter() - t1
-            tried.append(self._judge(backend, k, s, cov_k, m, points_xy, sigma_xy))
+            tried.append(self._judge(backend, k, s, cov_k, m, points_xy, sigma_xy, window_xy))
         start = len(self.candidates)
         self.candidates.extend(tried)
         if cfg.recheck_sigma_scale > 0 or cfg.confirm_sigma_m > 0:
@@ -724,36 +731,9 @@ class LoopClosureDetector:
                 self._held = []
                 return
 
-    def confirm_late(self, backend: Backend) -> int:
-        """With ``confirm_late``: every candidate still unconfirmed is judged again at the backend's current
-        estimate (the end of the run: the places revisited since are known): accepted when the query's marginal
-        positional sigma is now within ``confirm_sigma_m`` and gate 3 passes with that marginal. Returns how many
-        were added (the caller updates the backend)."""
-        cfg = self.config
-        if not cfg.confirm_late:
-            return 0
-        added = 0
-        for pos, c in enumerate(self.candidates):
-            if c.reason != "unconfirmed":
-                continue
-            cov_k = backend.marginal_covariance(c.query)
-            if np.sqrt(max(np.linalg.eigvalsh(cov_k[:2, :2]).max(), 0.0)) > cfg.confirm_sigma_m:
-                continue
-            d2 = mahalanobis2(se2.between(backend.pose(c.anchor), backend.pose(c.query)), c.measured_xyt,
-                              c.cov_xyt + cov_k)
-            if d2 <= cfg.max_mahalanobis2:
-                fid = backend.add_loop_closure(c.anchor, c.query, c.measured_xyt, c.cov_xyt, robust=cfg.robust)
-                self.candidates[pos] = dataclasses.replace(c, accepted=True, reason="accepted", factor_id=fid,
-                                                           mahalanobis2=d2)
-                self.stats.accepted += 1
-                self.stats.accepted_late += 1
-                self.stats.rejected_unconfirmed -= 1
-                added += 1
-        return added
-
     def _judge(
         self, backend: Backend, k: int, s: SubmapRef, cov_k: np.ndarray, m: GlobalMatch | None, points_xy: np.ndarray,
-        sigma_xy: float,
+        sigma_xy: float, window_xy: float = 0.0,
     ) -> LoopCandidate:
         cfg = self.config
         if m is None:
@@ -765,7 +745,7 @@ class LoopClosureDetector:
         # match that is right relative to the member whose points it lies on and off by that bend relative to the
         # anchor. The measurement re-expressed in the member's frame is between(member, z); its right-tangent
         # covariance is the same.
-        overlap = float("nan")
+        overlap = ambiguity = float("nan")
         if cfg.attach is ClosureAttach.OVERLAP:
             row, overlap = s.overlap(self._point_tree(s), m.pose_xyt, points_xy, cfg.overlap_radius_m)
             key, member = s.member(row)
@@ -794,14 +774,26 @@ class LoopClosureDetector:
             reason = "overlap"
             self.stats.rejected_overlap += 1
         elif cfg.confirm_sigma_m > 0 and sigma_xy > cfg.confirm_sigma_m:
-            reason = "unconfirmed"  # counted as rejected until _recheck accepts it with a group
-            self.stats.rejected_unconfirmed += 1
+            ambiguity = self._ambiguity(s, points_xy, m, window_xy)
+            if ambiguity < cfg.confirm_ambiguity:  # NaN (no statistic) waits
+                self.stats.accepted_unambiguous += 1
+            else:
+                reason = "unconfirmed"  # counted as rejected until _recheck accepts it with a group
+                self.stats.rejected_unconfirmed += 1
         accepted = reason == "accepted"
         fid = -1
         if accepted:
             fid = backend.add_loop_closure(key, k, z, m.cov_xyt, robust=cfg.robust)
             self.stats.accepted += 1
-        return LoopCandidate(k, key, s.id, z, m.cov_xyt, m.score, d2, accepted, reason, fid, overlap=overlap)
+        return LoopCandidate(k, key, s.id, z, m.cov_xyt, m.score, d2, accepted, reason, fid, overlap=overlap,
+                             ambiguity=ambiguity)
+
+    def _ambiguity(self, s: SubmapRef, points_xy: np.ndarray, m: GlobalMatch, window_xy: float) -> float:
+        """The matcher's ambiguity of ``m`` over ``window_xy`` (NaN when the rule is off or the matcher has none)."""
+        measure = getattr(self.matcher, "ambiguity", None)
+        if not self.config.confirm_ambiguity > 0 or measure is None:
+            return float("nan")
+        return float(measure(s, points_xy, m, window_xy))
 
     def _point_tree(self, s: SubmapRef) -> cKDTree:
         """k-d tree over the points of ``s`` (the last 64 submaps kept)."""
@@ -877,6 +869,15 @@ class CsmLoopMatcherConfig:
     covariance_scale: float = 1.0
     cache_size: int = 64
     method: SearchMethod = SearchMethod.BRANCH_AND_BOUND
+    # the ambiguity statistic (CsmGlobalMatcher.ambiguity, LoopClosureConfig.confirm_ambiguity): the score profile
+    # along the match's weakest direction, sampled every alias_step_m, each sample the best over ±alias_across_m
+    # across (alias_step_m steps) and ±alias_theta_deg (alias_theta_step_deg steps); samples at least
+    # alias_min_offset_m from the match count as "elsewhere" (ACES's corridor aliases: 2.6-4.7 m)
+    alias_step_m: float = 0.05
+    alias_across_m: float = 0.3
+    alias_theta_deg: float = 1.5
+    alias_theta_step_deg: float = 0.5
+    alias_min_offset_m: float = 0.5
     # a wide optimum scoring below this is returned unrefined (it cannot reach min_score 0.65 in a ±0.3 m / ±3°
     # refinement): the refinement's self-calibration re-rasterises the whole submap at the wide residual scale of a
     # bad match, which made one query cost up to a minute (loaded) on edmonton and infinite-corridor (py-spy: all in
@@ -892,6 +893,10 @@ class CsmLoopMatcherConfig:
             raise ConfigError("loop matcher: the refinement window must be positive")
         if not 0.0 <= self.min_wide_score <= 1.0:
             raise ConfigError("loop matcher: min_wide_score in [0, 1] required")
+        if not (self.alias_step_m > 0 and self.alias_across_m >= 0 and self.alias_theta_deg >= 0
+                and self.alias_theta_step_deg > 0 and self.alias_min_offset_m > 0):
+            raise ConfigError("loop matcher: alias_step_m, alias_theta_step_deg, alias_min_offset_m > 0 and "
+                              "alias_across_m, alias_theta_deg >= 0 required")
 
 
 class CsmGlobalMatcher:
@@ -940,6 +945,49 @@ class CsmGlobalMatcher:
         score = float(np.clip(1.0 - r.mean_score / self.config.table.floor, 0.0, 1.0))
         cov = self.config.covariance_scale * np.asarray(r.covariance)
         return GlobalMatch(np.asarray(r.pose), cov, score, bool(np.any(r.degenerate)))
+
+    def ambiguity(self, submap: SubmapRef, points_xy: np.ndarray, match: GlobalMatch, half_length_m: float) -> float:
+        """How much the match has a rival along its weakest direction: the best score of the points (thinned as for
+        the wide stage) at least ``alias_min_offset_m`` and at most ``half_length_m`` away from ``match.pose_xyt``
+        along the major axis of the xy block of ``match.cov_xyt``, over the best within ``alias_min_offset_m / 2``
+        (:func:`score_profile`). A corridor alias sits one structural period from the right pose along the
+        corridor, where the right pose scores nearly as well: ≥ 0.93 on ACES's four aliases, 0.42-0.83 on right
+        matches there (loop_closure_carmen.md, 2026-12-18 k). NaN when there is nothing beyond the offset."""
+        cfg = self.config
+        thin = _thin(points_xy, cfg.wide_voxel_m)
+        pose = np.asarray(match.pose_xyt, dtype=float)
+        rot = se2.rotation(pose[2])  # the covariance is in the matched pose's body frame, the profile in the table's
+        _, vec = np.linalg.eigh(rot @ np.asarray(match.cov_xyt)[:2, :2] @ rot.T)
+        t, score = score_profile(self.table(submap), thin, pose, vec[:, 1], max(half_length_m, cfg.alias_min_offset_m),
+                                 cfg.alias_step_m, cfg.alias_across_m, np.deg2rad(cfg.alias_theta_deg),
+                                 np.deg2rad(cfg.alias_theta_step_deg))
+        far = np.abs(t) >= cfg.alias_min_offset_m - 1e-9
+        near = np.abs(t) <= cfg.alias_min_offset_m / 2
+        if not far.any() or not score[near].max() > 0:
+            return float("nan")
+        return float(score[far].max() / score[near].max())
+
+
+def score_profile(table: LookupTable, points_xy: np.ndarray, pose_xyt: np.ndarray, direction_xy: np.ndarray,
+                  half_length_m: float, step_m: float, across_m: float = 0.0, theta: float = 0.0,
+                  theta_step: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised score ``1 − mean log-likelihood / floor`` of ``points_xy (N,2)`` (robot frame) placed at
+    ``pose_xyt`` moved by ``t · direction_xy`` (table frame, unit) for ``t`` in ``[-half_length_m, half_length_m]``
+    every ``step_m``; each sample is the best over the offsets ``±across_m`` perpendicular to it (``step_m``
+    steps) and the headings ``±theta`` (``theta_step`` steps, rad). Returns ``t (T,)`` and the scores ``(T,)``."""
+    pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+    u = np.asarray(direction_xy, dtype=float).reshape(2)
+    u = u / np.linalg.norm(u)
+    t = np.arange(-half_length_m, half_length_m + 1e-9, step_m)
+    a = np.arange(-across_m, across_m + 1e-9, step_m)
+    shift = pose_xyt[:2] + t[:, None, None] * u + a[None, :, None] * np.array([-u[1], u[0]])  # (T, A, 2)
+    best = np.full(len(t), -np.inf)
+    for d in np.arange(-theta, theta + 1e-9, theta_step):
+        c, s_ = np.cos(pose_xyt[2] + d), np.sin(pose_xyt[2] + d)
+        rotated = pts @ np.array([[c, s_], [-s_, c]])
+        v = table.lookup((shift[:, :, None, :] + rotated).reshape(-1, 2)).reshape(len(t), len(a), len(pts))
+        best = np.maximum(best, v.mean(axis=2).max(axis=1))
+    return t, 1.0 - best / table.floor
 
 
 def _thin(points_xy: np.ndarray, voxel: float) -> np.ndarray:

@@ -141,39 +141,3 @@ def test_a_tight_marginal_needs_no_confirmation():
 def test_confirm_sigma_is_validated(value):
     with pytest.raises(ConfigError, match="confirm_sigma_m"):
         LoopClosureConfig(confirm_sigma_m=value)
-
-
-def _isolated_then_group(offset_70: np.ndarray | None, **changes):
-    """Query 70 matched alone (71-73 find nothing), then 74, 76, 78 confirm each other (a group reaches back 3
-    queries here, so 70 is not in it); at the end the graph is tight around 70 and ``confirm_late`` judges 70
-    again."""
-    m = _Matcher(np.zeros((N, 3)), score=0.9)
-    if offset_70 is not None:
-        m.offset = {70: offset_70}
-    m.silent = {71, 72, 73}
-    b, truth, det = _run(_laser_config(recheck_queries=3, **changes), m, [70, 71, 72, 73, 74, 76, 78])
-    before = det.stats.accepted
-    added = det.confirm_late(b)
-    return b, det, before, added
-
-
-def test_a_right_closure_left_unconfirmed_is_accepted_against_the_final_graph():
-    b, det, before, added = _isolated_then_group(None, confirm_late=True)
-    assert before == 3 and det.stats.accepted_confirmed == 3  # 74, 76, 78 (the group; 78 may pass alone too)
-    assert added == 1 and det.stats.accepted_late == 1 and det.stats.rejected_unconfirmed == 0
-    (late,) = [c for c in det.accepted() if c.query == 70]
-    assert late.mahalanobis2 < 16.27
-    assert len([e for e in b.edges if e.kind is EdgeKind.LOOP]) == 4
-
-
-def test_an_alias_left_unconfirmed_stays_out_of_the_final_graph():
-    b, det, before, added = _isolated_then_group(ALIAS, confirm_late=True)
-    assert added == 0 and det.stats.accepted_late == 0 and det.stats.rejected_unconfirmed == 1
-    assert [c.reason for c in det.candidates if c.query == 70] == ["unconfirmed"]
-
-
-def test_confirm_late_is_opt_in_and_needs_the_confirmation():
-    _, det, _, added = _isolated_then_group(None)
-    assert added == 0 and det.stats.rejected_unconfirmed == 1
-    with pytest.raises(ConfigError, match="confirm_late"):
-        LoopClosureConfig(confirm_late=True)

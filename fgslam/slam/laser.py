@@ -168,9 +168,12 @@ class LaserSlamConfig:
     # aliases 2.6-3.7 m off at σ_xy 1.8-2.9 m, gate d² 0.8-6.4 (default draws 1-3, harsh draw 1: ~1 m ATE -> 0.08-0.12
     # m, 0 wrong on every row run); it costs recall where revisits are matched by fewer than three queries (Intel
     # harsh draw 0 0.061 -> 0.192 m, Örebro, Belgioioso, Edmonton, acapulco worse: loop_closure_carmen.md 2026-12-18 j;
-    # confirm_sigma_m: 0 is main's behaviour)
+    # confirm_sigma_m: 0 is main's behaviour); only ambiguous matches wait (confirm_ambiguity 0.9: a rival along the
+    # match's weakest direction scoring >= 0.9 of it; ACES's aliases 0.93-1.01, right matches 0.42-0.83 there;
+    # loop_closure_carmen.md 2026-12-18 k; confirm_ambiguity: 0 makes every candidate at a loose marginal wait)
     loop_closure: LoopClosureConfig = field(default_factory=lambda: LoopClosureConfig(recheck_sigma_scale=3.0,
-                                                                                      confirm_sigma_m=0.5))
+                                                                                      confirm_sigma_m=0.5,
+                                                                                      confirm_ambiguity=0.9))
     loop_matcher: CsmLoopMatcherConfig = field(default_factory=CsmLoopMatcherConfig)
     # QR: corridor logs (infinite-corridor) make CHOLESKY throw "indeterminate linear system" in iSAM2
     backend: BackendConfig = field(default_factory=lambda: BackendConfig(relinearize_threshold=0.01, factorization="QR"))
@@ -526,9 +529,6 @@ class LaserSlam:
             incremental = self._backend.estimate()
             final = incremental
             t0 = time.perf_counter()
-            if self._loops.detector.confirm_late(self._backend):  # loop_closure.confirm_late (opt-in)
-                self._backend.update()
-                final = self._backend.estimate()
             if self.config.final_batch is not FinalBatch.NONE and self.n_scans > 1:
                 gnc = self.config.final_batch is FinalBatch.GNC
                 final = self._backend.optimize_batch(gnc=gnc).poses_xyt
