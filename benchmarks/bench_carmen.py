@@ -120,16 +120,18 @@ def closure_precision(result, max_xy: float = 0.3, max_deg: float = 3.0) -> dict
 
 
 def closure_records(result) -> list[dict]:
-    """Accepted closures and those the verification took back, with their error against the log's poses."""
+    """Accepted closures, those the verification took back and those left unconfirmed (``confirm_sigma_m``), with
+    their error against the log's poses and their ambiguity (``confirm_ambiguity``; None when not judged)."""
     out = []
     for c in result.closures:
-        if c.accepted or c.reason == "verification":
+        if c.accepted or c.reason in ("verification", "unconfirmed"):
             e = closure_error(result, c)
             out.append({"anchor": c.anchor, "query": c.query, "submap": c.submap, "score": round(c.score, 4),
                         "overlap": None if np.isnan(c.overlap) else round(c.overlap, 3),
                         "gate_mahalanobis2": round(c.mahalanobis2, 3), "reason": c.reason,
                         "residual2": None if np.isnan(c.residual2) else round(c.residual2, 2),
-                        "err_xy_m": round(float(e[0]), 4), "err_deg": round(float(e[1]), 3)})
+                        "err_xy_m": round(float(e[0]), 4), "err_deg": round(float(e[1]), 3),
+                        "ambiguity": None if np.isnan(c.ambiguity) else round(c.ambiguity, 3)})
     return out
 
 

@@ -61,7 +61,13 @@ alias at distance ``D`` from a right match only when ``D / σ_xy`` exceeds ``sqr
 the query's positional sigma exceeds ``confirm_sigma_m`` a candidate that passes every gate is held (reason
 ``"unconfirmed"``) and accepted only in a pairwise-agreeing group of held candidates of more than
 ``recheck_support`` queries, by the recheck's test above: a revisit is matched by several queries in a row at
-the same relative pose, while an alias moves with the query (different offsets) or is found once.
+the same relative pose, while an alias moves with the query (different offsets) or is found once. With
+``confirm_ambiguity`` only an *ambiguous* match waits: the matcher's ``ambiguity`` (optional method of the
+:class:`GlobalMatcher`; :meth:`CsmGlobalMatcher.ambiguity`) compares the best score found along the match's weakest
+direction at least ``alias_min_offset_m`` away with the score at the match; a corridor alias has the right pose one
+structural period away, scoring nearly as well (ACES's aliases: 0.93-1.01), while a right match in distinctive
+surroundings has no such rival and is accepted at once (2026-12-18 k). A matcher without the statistic makes every
+candidate wait.
 
 The module is GTSAM-free and knows nothing of lasers or radars: a pipeline registers submaps
 (:meth:`LoopClosureDetector.add_submap`) and calls :meth:`LoopClosureDetector.query`; any front-end whose scans are
@@ -480,6 +486,9 @@ class GlobalMatch:
 
 
 class GlobalMatcher(Protocol):
+    """A global matcher; it may also offer ``ambiguity(submap, points_xy, match, half_length_m) -> float`` (see
+    :meth:`CsmGlobalMatcher.ambiguity`), read with ``confirm_ambiguity``."""
+
     def __call__(
         self, submap: SubmapRef, points_xy: np.ndarray, guess_xyt: np.ndarray, window_xy: float, window_theta: float
     ) -> GlobalMatch | None: ...
