@@ -960,7 +960,7 @@ class CsmGlobalMatcher:
         the wide stage) at least ``alias_min_offset_m`` and at most ``half_length_m`` away from ``match.pose_xyt``
         along the major axis of the xy block of ``match.cov_xyt``, over the best within ``alias_min_offset_m / 2``
         (:func:`score_profile`). A corridor alias sits one structural period from the right pose along the
-        corridor, where the right pose scores nearly as well: ≥ 0.93 on ACES's four aliases, 0.42-0.83 on right
+        corridor, where the right pose scores nearly as well: ≥ 0.93 on ACES's four aliases, 0.51-0.83 on right
         matches there (loop_closure_carmen.md, 2026-12-18 k). NaN when there is nothing beyond the offset."""
         cfg = self.config
         thin = _thin(points_xy, cfg.wide_voxel_m)

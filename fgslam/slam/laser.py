@@ -169,8 +169,10 @@ class LaserSlamConfig:
     # m, 0 wrong on every row run); it costs recall where revisits are matched by fewer than three queries (Intel
     # harsh draw 0 0.061 -> 0.192 m, Örebro, Belgioioso, Edmonton, acapulco worse: loop_closure_carmen.md 2026-12-18 j;
     # confirm_sigma_m: 0 is main's behaviour); only ambiguous matches wait (confirm_ambiguity 0.9: a rival along the
-    # match's weakest direction scoring >= 0.9 of it; ACES's aliases 0.93-1.01, right matches 0.42-0.83 there;
-    # loop_closure_carmen.md 2026-12-18 k; confirm_ambiguity: 0 makes every candidate at a loose marginal wait)
+    # match's weakest direction scoring >= 0.9 of it; ACES's aliases 0.93-1.01, right matches 0.51-0.83 there;
+    # held out: Örebro/harsh's four aliases 0.93-0.98, all held; Intel/harsh, Belgioioso, acapulco back to the rule
+    # before confirm_sigma_m, Intel default draw 0 too (0.049 -> 0.115 m); loop_closure_carmen.md 2026-12-18 k;
+    # confirm_ambiguity: 0 makes every candidate at a loose marginal wait)
     loop_closure: LoopClosureConfig = field(default_factory=lambda: LoopClosureConfig(recheck_sigma_scale=3.0,
                                                                                       confirm_sigma_m=0.5,
                                                                                       confirm_ambiguity=0.9))
