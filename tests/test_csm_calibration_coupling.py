@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 
 from fgslam import se2
-from frontends.csm import (CorrelativeScanMatcher, LookupTable, LookupTableConfig, MatcherConfig, SearchWindow,
-                           _geometric_coupling)
+from frontends.csm import LookupTable, LookupTableConfig, _geometric_coupling
 from frontends.sim.csm_pairs import reference_case
 
 
@@ -19,12 +18,8 @@ def _corridor_nees(seed: int, n: int, **matcher):
     nees, flagged = [], []
     for _ in range(n):
         c = reference_case("corridor", rng)
-        table = LookupTable.from_points(c.points_xy, LookupTableConfig(resolution=c.resolution), c.cov_xy,
-                                        c.member_ids)
-        r = CorrelativeScanMatcher(MatcherConfig(window=SearchWindow(*c.window), **matcher)).match(
-            c.query, table, c.prior)
-        e = se2.log(se2.between(r.pose, c.truth))
-        nees.append(float(e @ np.linalg.solve(r.covariance, e)))
+        r, value = c.match(**matcher)
+        nees.append(value)
         flagged.append(bool(r.degenerate[c.degenerate_axis]))
     return np.array(nees), np.array(flagged)
 

@@ -7,10 +7,9 @@ import math
 
 import numpy as np
 
-from fgslam import se2
 from fgslam.slam.laser import LaserSlamConfig
 from fgslam.slam.tunnel import MatchingConfig
-from frontends.csm import CorrelativeScanMatcher, LookupTable, LookupTableConfig, MatcherConfig, SearchWindow
+from frontends.csm import LookupTable, LookupTableConfig, MatcherConfig
 from frontends.sim.csm_pairs import reference_case
 
 
@@ -18,13 +17,8 @@ def _nees(kind: str, seed: int, n: int, **matcher) -> tuple[np.ndarray, np.ndarr
     rng = np.random.default_rng(seed)
     nees, factor = [], []
     for _ in range(n):
-        c = reference_case(kind, rng)
-        table = LookupTable.from_points(c.points_xy, LookupTableConfig(resolution=c.resolution), c.cov_xy,
-                                        c.member_ids)
-        r = CorrelativeScanMatcher(MatcherConfig(window=SearchWindow(*c.window), **matcher)).match(
-            c.query, table, c.prior)
-        e = se2.log(se2.between(r.pose, c.truth))
-        nees.append(float(e @ np.linalg.solve(r.covariance, e)))
+        r, value = reference_case(kind, rng).match(**matcher)
+        nees.append(value)
         factor.append(r.variance_factor)
     return np.array(nees), np.array(factor)
 

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fgslam import se2
+from frontends.csm import CorrelativeScanMatcher, LookupTable, LookupTableConfig, MatcherConfig, SearchWindow
 from frontends.scan import Scan
 from frontends.sensor import RadarSensorModel
 
@@ -151,6 +152,17 @@ class ReferenceCase:
     resolution: float
     degenerate_axis: int = -1
     member_ids: np.ndarray | None = None
+
+    def match(self, **matcher):
+        """``(result, nees)``: this case matched against a default table of the reference (``LookupTableConfig`` at
+        ``resolution``, with ``cov_xy`` and ``member_ids``) by a ``CorrelativeScanMatcher`` with the case's window
+        and the ``MatcherConfig`` fields ``matcher``; ``nees`` the 3-dof NEES of the result against ``truth``."""
+        table = LookupTable.from_points(self.points_xy, LookupTableConfig(resolution=self.resolution), self.cov_xy,
+                                        self.member_ids)
+        result = CorrelativeScanMatcher(MatcherConfig(window=SearchWindow(*self.window), **matcher)).match(
+            self.query, table, self.prior)
+        e = se2.log(se2.between(result.pose, self.truth))
+        return result, float(e @ np.linalg.solve(result.covariance, e))
 
 
 _ROOM_WALLS = structured_scene(0.02)
