@@ -50,6 +50,10 @@ def test_outputs_and_report(small_run):
     assert m["comparison"]["better_map_by_f1"] == max(("asr", "lateration"), key=lambda t: m[t]["f1"])
     assert m["comparison"]["asr_minus_lateration_f1"] == pytest.approx(m["asr"]["f1"] - m["lateration"]["f1"])
     assert np.isfinite(m["slam"]["ate_rmse"]) and np.isfinite(m["slam"]["odometry"]["ate_rmse"])
+    # the written calibrated-ASR map's occupied cells, and how many of them the span fill inferred
+    spec, img = read_map_server(out / "map_asr_calibrated.yaml")
+    assert rep["counts"]["asr_calibrated_occupied_cells"] == np.count_nonzero(img == 0)
+    assert 0 <= rep["counts"]["asr_calibrated_inferred_cells"] <= rep["counts"]["asr_calibrated_occupied_cells"]
 
 
 def test_run_refuses_to_overwrite_without_force(small_run, capsys):

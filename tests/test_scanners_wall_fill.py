@@ -82,3 +82,25 @@ def test_fill_raises_recall_on_a_held_out_hallway_without_touching_other_techniq
     q_off = map_quality(spec, off, log.scene, known, cfg.evaluation)
     assert q_on["recall"] > q_off["recall"] + 0.02
     assert q_on["precision"] >= q_off["precision"] - 0.02
+
+
+def test_map_layers_name_the_inferred_cells(scanner_on_true_poses):
+    """The cells ``map_layers`` reports as inferred are occupied with the fill and not without it (the same
+    simulated held-out scene, seed 3), ``map`` returns the same grid, other techniques infer none."""
+    from fgslam.slam.scanners import Technique
+
+    slam, log, known, spec = scanner_on_true_poses("hallway_1.5m_studs_frames", 3, 6)
+    cfg = slam.config
+    layers = slam.map_layers(Technique.ASR_CALIBRATED, known, spec)
+    assert np.array_equal(layers.grid.logodds, slam.map(Technique.ASR_CALIBRATED, known, spec)[1].logodds)
+    assert len(layers.inferred_cells) > 0
+    assert len(slam.map_layers(Technique.LATERATION, known, spec).inferred_cells) == 0
+    occ_on = layers.grid.probability().reshape(-1) >= cfg.map.support_occupied
+    slam.config = dataclasses.replace(cfg, map=dataclasses.replace(cfg.map, wall_fill_gap=0.0))
+    off = slam.map_layers(Technique.ASR_CALIBRATED, known, spec)
+    assert len(off.inferred_cells) == 0
+    occ_off = off.grid.probability().reshape(-1) >= cfg.map.support_occupied
+    # every inferred cell is occupied only with the fill (the fill also saves measured cells from the small-group
+    # pruning by joining them: those are not inferred), and it is marked observed, so the written map shows it
+    assert np.all(np.isin(layers.inferred_cells, np.flatnonzero(occ_on & ~occ_off)))
+    assert np.all(layers.grid.observed.reshape(-1)[layers.inferred_cells])

@@ -137,7 +137,8 @@ def run_hallway_log(log: HallwayLog, config: HallwayRunConfig | None = None) -> 
         world.append(to_world(slam_poses[st.pose], st.points_xy))
     all_poses = known if slam_poses is None else np.vstack([known, slam_poses])
     spec = grid_spec_from_points(np.vstack(world), all_poses, cfg.map)
-    grids = {t: slam.map(t, known, spec)[1] for t in TECHNIQUES}
+    layers = {t: slam.map_layers(t, known, spec) for t in TECHNIQUES}
+    grids = {t: m.grid for t, m in layers.items()}
     timings["mapping_s"] = time.perf_counter() - t0
     metrics: dict = {"asr_calibration": res.calibration.to_mapping()}
     sim = log.meta_extra.get("simulated")
@@ -191,6 +192,12 @@ def run_hallway_log(log: HallwayLog, config: HallwayRunConfig | None = None) -> 
     counts = {t.value: int(len(res.techniques[t].pose)) for t in TECHNIQUES}
     counts["rows"] = log.n_rows
     counts["poses"] = log.n_poses
+    # occupied cells of map_asr_calibrated.pgm (at the written threshold) and of them those no return made occupied
+    # (the span fill, ScannerMapConfig.wall_fill_gap)
+    p_cal = grids[Technique.ASR_CALIBRATED].probability().reshape(-1)
+    counts["asr_calibrated_occupied_cells"] = int(np.count_nonzero(p_cal >= ev.occupied))
+    counts["asr_calibrated_inferred_cells"] = int(np.count_nonzero(
+        p_cal[layers[Technique.ASR_CALIBRATED].inferred_cells] >= ev.occupied))
     return HallwayRunResult(spec, grids, res.techniques, known, slam_poses, slam_grid, metrics, timings, counts)
 
 

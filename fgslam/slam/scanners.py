@@ -59,6 +59,7 @@ __all__ = [
     "ScannerRevolution",
     "ScannerEstimate",
     "TechniquePoints",
+    "ScannerMap",
     "ScannerSlamResult",
     "ScannerSlam",
     "to_world",
@@ -506,6 +507,19 @@ class ScannerEstimate:
     cov_xyt: np.ndarray
     matched: bool
     points_per_technique: dict
+
+
+@dataclass(frozen=True)
+class ScannerMap:
+    """One technique's occupancy map (:meth:`ScannerSlam.map_layers`): the ``grid`` over ``spec`` and
+    ``inferred_cells (K,)``, the flat cell indices (row-major over ``spec.shape``) the span fill set occupied
+    (``ScannerMapConfig.wall_fill_gap``: a straight wall between two pieces of it that no ray saw past; no return
+    made them occupied) and the small-group pruning left so. Empty for every technique but calibrated ASR, or with
+    the fill off."""
+
+    spec: GridSpec
+    grid: LogOddsGrid
+    inferred_cells: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -1099,7 +1113,16 @@ class ScannerSlam:
     ) -> tuple[GridSpec, LogOddsGrid]:
         """Occupancy grid of ``technique`` at ``poses_xyt (N,3)`` (default: the current trajectory); the extent is
         taken from the points and poses themselves unless ``spec`` is given (``calibration``: see :meth:`points`).
-        The occluder filter (:class:`ScannerMapConfig`) runs here, on the points moved to these poses."""
+        The occluder filter (:class:`ScannerMapConfig`) runs here, on the points moved to these poses. The same map
+        with the cells the span fill inferred: :meth:`map_layers`."""
+        m = self.map_layers(technique, poses_xyt, spec, calibration)
+        return m.spec, m.grid
+
+    def map_layers(
+        self, technique: Technique, poses_xyt: np.ndarray | None = None, spec: GridSpec | None = None,
+        calibration: AsrCalibration | None = None,
+    ) -> ScannerMap:
+        """:meth:`map` as a :class:`ScannerMap`, which also says which occupied cells the span fill inferred."""
         poses = self.trajectory() if poses_xyt is None else np.asarray(poses_xyt, dtype=float).reshape(-1, 3)
         placed = self._placed(technique, poses, calibration)
         if spec is None:
@@ -1120,8 +1143,13 @@ class ScannerSlam:
             lo = grid.logodds.reshape(-1).copy()
             spans = wall_spans(spec.centers_xy().reshape(-1, 2)[grid.probability().reshape(-1) >= mc.support_occupied],
                                spec.resolution, dataclasses.replace(mc, wall_bridge_gap=mc.wall_fill_gap))
-            lo[span_gap_cells(spec, lo, spans, ism.l_occ, mc.wall_fill_max_free)] = ism.l_occ
+            filled = span_gap_cells(spec, lo, spans, ism.l_occ, mc.wall_fill_max_free)
+            lo[filled] = ism.l_occ
             grid.logodds = lo.reshape(spec.shape)
+            # the written map shows what the F1 scores: an inferred cell is occupied, not unknown
+            grid.observed.reshape(-1)[filled] = True
+        else:
+            filled = np.zeros(0, dtype=np.int64)
         n_min = mc.min_component_cells
         if technique is Technique.ASR_CALIBRATED and n_min > 0:
             occ = grid.probability().reshape(-1) >= self.config.map.support_occupied
@@ -1129,7 +1157,7 @@ class ScannerSlam:
             lo = grid.logodds.reshape(-1).copy()
             lo[small] = 0.0  # unknown: a small isolated blob is not evidence of a surface
             grid.logodds = lo.reshape(spec.shape)
-        return spec, grid
+        return ScannerMap(spec, grid, filled[grid.logodds.reshape(-1)[filled] != 0.0])  # the pruning resets to 0
 
     # ------------------------------------------------------------------------------------------ SLAM
     @property
