@@ -532,6 +532,10 @@ class TechniquePoints:
     half_width: np.ndarray
     range: np.ndarray
 
+    def take(self, keep: np.ndarray) -> TechniquePoints:
+        """The points where ``keep (N,)`` (bool or indices) selects them."""
+        return TechniquePoints(self.points_xy[keep], self.pose[keep], self.half_width[keep], self.range[keep])
+
 
 @dataclass(frozen=True)
 class ScannerSlamResult:
@@ -1037,7 +1041,7 @@ class ScannerSlam:
         if not self.config.map.shadow_filter:
             return tp
         keep = shadow_mask(tp.points_xy, tp.pose, self.config.map)
-        return TechniquePoints(tp.points_xy[keep], tp.pose[keep], tp.half_width[keep], tp.range[keep])
+        return tp.take(keep)
 
     def _occluder_on(self, technique: Technique, poses: np.ndarray, spec: GridSpec) -> bool:
         mc = self.config.map
@@ -1071,7 +1075,7 @@ class ScannerSlam:
         tp, pp, world = placed
         if self._occluder_on(technique, poses, spec):
             keep = occluder_mask(spec, pp[:, :2], world, self.config.map)
-            pp, world, tp = pp[keep], world[keep], TechniquePoints(tp.points_xy[keep], tp.pose[keep], tp.half_width[keep], tp.range[keep])
+            pp, world, tp = pp[keep], world[keep], tp.take(keep)
         return tp, pp, world
 
     def _ism(self, technique: Technique) -> InverseSensorModel:
@@ -1130,16 +1134,18 @@ class ScannerSlam:
         tp, pp, world = self._occluded(technique, placed, poses, spec)
         if self._support_on(technique, poses, spec):
             keep = self._support_keep(technique, tp, pp, world, spec, self.config.map.support_ratio)
-            pp, world, tp = pp[keep], world[keep], TechniquePoints(tp.points_xy[keep], tp.pose[keep], tp.half_width[keep], tp.range[keep])
+            pp, world, tp = pp[keep], world[keep], tp.take(keep)
         mc = self.config.map
+        ism = self._ism(technique)
+        grid = _beam_grid(spec, pp, world, tp.half_width, ism)
         if technique is Technique.ASR_CALIBRATED and mc.wall_bridge_gap > 0:
-            occupied = _beam_grid(spec, pp, world, tp.half_width, self._ism(technique)).probability().reshape(-1) >= mc.support_occupied
+            occupied = grid.probability().reshape(-1) >= mc.support_occupied
             spans = wall_spans(spec.centers_xy().reshape(-1, 2)[occupied], spec.resolution, mc)
             keep = ~behind_span_mask(pp[:, :2], world, spans, mc.occluder_start, mc.occluder_margin)
-            pp, world, tp = pp[keep], world[keep], TechniquePoints(tp.points_xy[keep], tp.pose[keep], tp.half_width[keep], tp.range[keep])
-        grid = _beam_grid(spec, pp, world, tp.half_width, self._ism(technique))
+            if not keep.all():  # the map again without the returns from behind a wall
+                pp, world, tp = pp[keep], world[keep], tp.take(keep)
+                grid = _beam_grid(spec, pp, world, tp.half_width, ism)
         if technique is Technique.ASR_CALIBRATED and mc.wall_fill_gap > 0:
-            ism = self._ism(technique)
             lo = grid.logodds.reshape(-1).copy()
             spans = wall_spans(spec.centers_xy().reshape(-1, 2)[grid.probability().reshape(-1) >= mc.support_occupied],
                                spec.resolution, dataclasses.replace(mc, wall_bridge_gap=mc.wall_fill_gap))
