@@ -945,6 +945,7 @@ class TunnelRadarSlam:
         odo = self._odo
         # ---- predict
         slipped = False  # OdometryConfig.slip flagged the step ending at this keyframe
+        step_v = None  # the step's mean Doppler velocity and covariance (_doppler_step), once computed
         if f == 0:
             pred = self._start.copy()
         else:
@@ -991,7 +992,7 @@ class TunnelRadarSlam:
                     backend.add_between(p0, k, inc, steps * np.diag(np.square(cfg.prediction.cv_sigma_xyt)))
                 if self._doppler is not None:
                     if cfg.use_doppler or slipped:
-                        self._add_velocity(p0, k)
+                        self._add_velocity(p0, k, step_v)
                     for scan_index in range(p0, k):  # fits a factor has used, or (slip gate only) never will
                         self._vel.pop(scan_index, None)
             if self.rail is not None:
@@ -1137,9 +1138,10 @@ class TunnelRadarSlam:
         cov = np.einsum("k,kab->ab", w[ok] ** 2, c[ok]) * self.config.velocity_inflation + np.eye(2) * 1e-8
         return w[ok] @ v[ok], cov
 
-    def _add_velocity(self, i: int, j: int) -> None:
-        """One velocity factor ``i -> j`` from the scans' Doppler fits in ``i..j`` (:meth:`_doppler_step`)."""
-        step = self._doppler_step(i, j)
+    def _add_velocity(self, i: int, j: int, step: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """One velocity factor ``i -> j`` from the scans' Doppler fits in ``i..j``: ``step``, the slip gate's
+        :meth:`_doppler_step` of the same scans, or computed here."""
+        step = step if step is not None else self._doppler_step(i, j)
         if step is not None:
             self.backend.add_velocity(i, j, step[0], step[1], float(self._stamps[j] - self._stamps[i]))
 
