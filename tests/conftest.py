@@ -85,6 +85,29 @@ def _rail_recovery_rms(rail, truth_xyt: np.ndarray, odometry_xyt: np.ndarray, od
 
 
 @pytest.fixture
+def calibrated_asr_on_off():
+    """``(slam, log, known, spec, **map_changes) -> (quality_on, quality_off)``: ``map_quality`` of the calibrated-ASR
+    map at the known poses with ``slam``'s config as it is and with ``map_changes`` applied to its map config (a
+    ``scanner_on_true_poses`` result), checking that the lateration map does not change with them."""
+    import dataclasses
+
+    from fgslam.slam.scanners import Technique
+    from frontends.scanners.evaluate import map_quality
+
+    def compare(slam, log, known, spec, **map_changes):
+        cfg = slam.config
+        on = slam.map(Technique.ASR_CALIBRATED, known, spec)[1].probability()
+        lat = slam.map(Technique.LATERATION, known, spec)[1].logodds
+        slam.config = dataclasses.replace(cfg, map=dataclasses.replace(cfg.map, **map_changes))
+        off = slam.map(Technique.ASR_CALIBRATED, known, spec)[1].probability()
+        assert np.array_equal(slam.map(Technique.LATERATION, known, spec)[1].logodds, lat)
+        return (map_quality(spec, on, log.scene, known, cfg.evaluation),
+                map_quality(spec, off, log.scene, known, cfg.evaluation))
+
+    return compare
+
+
+@pytest.fixture
 def rail_recovery_rms():
     """:func:`_rail_recovery_rms`: odometry alone vs odometry + rail prior, scored on the rail residual."""
     return _rail_recovery_rms

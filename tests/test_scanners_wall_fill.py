@@ -63,23 +63,13 @@ def test_fill_config_bad_values_refused():
             ScannerMapConfig(**bad)
 
 
-def test_fill_raises_recall_on_a_held_out_hallway_without_touching_other_techniques(scanner_on_true_poses):
+def test_fill_raises_recall_on_a_held_out_hallway_without_touching_other_techniques(scanner_on_true_poses, calibrated_asr_on_off):
     """Ground truth on a small simulated scene of the held-out 1.5 m hallway (specular plaster on studs; seed 3,
     6 poses, 1 revolution each): the calibrated-ASR map with the fill (default) recalls more of the true walls than
     without it (wall_fill_gap 0), loses at most 0.02 precision, and the lateration map is unchanged."""
-    from fgslam.slam.scanners import Technique
-    from frontends.scanners.evaluate import map_quality
-
     slam, log, known, spec = scanner_on_true_poses("hallway_1.5m_studs_frames", 3, 6)
-    cfg = slam.config
-    assert cfg.map.wall_fill_gap > 0  # the default
-    on = slam.map(Technique.ASR_CALIBRATED, known, spec)[1].probability()
-    lat = slam.map(Technique.LATERATION, known, spec)[1].logodds
-    slam.config = dataclasses.replace(cfg, map=dataclasses.replace(cfg.map, wall_fill_gap=0.0))
-    off = slam.map(Technique.ASR_CALIBRATED, known, spec)[1].probability()
-    assert np.array_equal(slam.map(Technique.LATERATION, known, spec)[1].logodds, lat)
-    q_on = map_quality(spec, on, log.scene, known, cfg.evaluation)
-    q_off = map_quality(spec, off, log.scene, known, cfg.evaluation)
+    assert slam.config.map.wall_fill_gap > 0  # the default
+    q_on, q_off = calibrated_asr_on_off(slam, log, known, spec, wall_fill_gap=0.0)
     assert q_on["recall"] > q_off["recall"] + 0.02
     assert q_on["precision"] >= q_off["precision"] - 0.02
 

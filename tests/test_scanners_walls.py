@@ -82,24 +82,14 @@ def test_wall_config_bad_values_refused():
             ScannerMapConfig(**bad)
 
 
-def test_wall_test_raises_f1_on_a_held_out_hallway(scanner_on_true_poses):
+def test_wall_test_raises_f1_on_a_held_out_hallway(scanner_on_true_poses, calibrated_asr_on_off):
     """Ground truth on a small simulated scene of the held-out 1.5 m hallway (specular plaster on studs, multipath;
     seed 3, 6 poses, 1 revolution each): the calibrated-ASR map with the wall test (default) is more precise and
     its F1 higher than without it (wall_bridge_gap 0, the previous default) by >= 0.04 (measured 0.571 -> 0.638),
     and the other techniques' maps do not change."""
-    from fgslam.slam.scanners import Technique
-    from frontends.scanners.evaluate import map_quality
-
     slam, log, known, spec = scanner_on_true_poses("hallway_1.5m_studs_frames", 3, 6)
-    cfg = slam.config
-    assert cfg.map.wall_bridge_gap == 1.5  # the default
-    on = slam.map(Technique.ASR_CALIBRATED, known, spec)[1].probability()
-    lat = slam.map(Technique.LATERATION, known, spec)[1].logodds
-    slam.config = dataclasses.replace(cfg, map=dataclasses.replace(cfg.map, wall_bridge_gap=0.0))
-    off = slam.map(Technique.ASR_CALIBRATED, known, spec)[1].probability()
-    assert np.array_equal(slam.map(Technique.LATERATION, known, spec)[1].logodds, lat)
-    q_on = map_quality(spec, on, log.scene, known, cfg.evaluation)
-    q_off = map_quality(spec, off, log.scene, known, cfg.evaluation)
+    assert slam.config.map.wall_bridge_gap == 1.5  # the default
+    q_on, q_off = calibrated_asr_on_off(slam, log, known, spec, wall_bridge_gap=0.0)
     assert q_on["precision"] > q_off["precision"] + 0.1
     assert q_on["f1"] >= q_off["f1"] + 0.04
 
