@@ -39,6 +39,22 @@ def _maps_only(c: HallwayRunConfig) -> HallwayRunConfig:
     return replace(c, slam=replace(c.slam, enabled=False))
 
 
+def _replay_on_true_poses(log, cfg: HallwayRunConfig):
+    """``(slam, known_poses_xyt, spec)``: a maps-only ``ScannerSlam`` (:func:`_maps_only` of ``cfg``) fed every
+    revolution of ``log`` at its true poses, and the grid over every technique's points at those poses."""
+    from fgslam.drivers.hallway import revolutions
+    from fgslam.slam.scanners import TECHNIQUES, ScannerSlam, grid_spec_from_points, to_world
+    from frontends.scanners.radar import FmcwRadarModel
+
+    known = log.groundtruth.poses_xyt
+    slam = ScannerSlam(_maps_only(cfg), FmcwRadarModel.from_mapping(log.sensor, source=log.source), log.scanner)
+    for rev, _, gt in revolutions(log):
+        slam.add_revolution(rev, None, gt)
+    slam.finish()
+    world = [to_world(known[slam.points(t).pose], slam.points(t).points_xy) for t in TECHNIQUES]
+    return slam, known, grid_spec_from_points(np.vstack(world), known, slam.config.map)
+
+
 def before_config() -> HallwayRunConfig:
     """main's map settings before branch ghost: calibrated ASR with the 0.2 m occupied band of the other techniques."""
     c = HallwayRunConfig()
@@ -340,24 +356,15 @@ def same_grid_maps(name: str, seed: int, cache: Path | None) -> tuple[dict, dict
     map settings (:func:`main_maps_config`), A (:func:`pruned_config`) and B (:func:`pruned_support_config`), all on ONE grid (extent from the
     known poses' points; a sub-cell shift of the grid alone moves F1 by 0.01-0.04, so configurations are compared
     on the same cells). Rows shaped like :func:`run_one`'s (F1/precision/recall per technique)."""
-    from fgslam.drivers.hallway import revolutions
-    from fgslam.slam.scanners import TECHNIQUES, ScannerSlam, Technique, grid_spec_from_points, to_world
+    from fgslam.slam.scanners import Technique
     from frontends.scanners.evaluate import map_quality
-    from frontends.scanners.radar import FmcwRadarModel
 
     log = _cached_log(name, seed, cache)
-    known = log.groundtruth.poses_xyt
-    model = FmcwRadarModel.from_mapping(log.sensor, source=log.source)
     rows = []
     slam = None
     for cfg in (main_maps_config(), *(MAPS_CONFIGS[k][0]() for k in MAPS_PAIR)):
         if slam is None:
-            slam = ScannerSlam(_maps_only(cfg), model, log.scanner)
-            for rev, _, gt in revolutions(log):
-                slam.add_revolution(rev, None, gt)
-            slam.finish()
-            world = [to_world(known[slam.points(t).pose], slam.points(t).points_xy) for t in TECHNIQUES]
-            spec = grid_spec_from_points(np.vstack(world), known, cfg.map)
+            slam, known, spec = _replay_on_true_poses(log, cfg)
         slam.config = cfg  # the map settings only: the points and the calibration are those of the one replay
         fam = family(name)
         row = {"family": name, "kind": fam.kind, "role": fam.role.value, "seed": seed, "poses": log.n_poses}
@@ -389,19 +396,11 @@ def wall_maps(name: str, seed: int, cache: Path | None, before=no_wall_config) -
     """One replay of the log (known poses, no SLAM), then on ONE grid (extent from the known poses' points) the
     lateration and ASR≈0 maps and the calibrated-ASR map with the settings ``before()`` (lateration and ASR≈0 too)
     and with the defaults (``after``); F1 / precision / recall of each against the simulator's truth."""
-    from fgslam.drivers.hallway import revolutions
-    from fgslam.slam.scanners import TECHNIQUES, ScannerSlam, Technique, grid_spec_from_points, to_world
+    from fgslam.slam.scanners import Technique
     from frontends.scanners.evaluate import map_quality
-    from frontends.scanners.radar import FmcwRadarModel
 
     log = _cached_log(name, seed, cache)
-    known = log.groundtruth.poses_xyt
-    slam = ScannerSlam(_maps_only(HallwayRunConfig()), FmcwRadarModel.from_mapping(log.sensor, source=log.source), log.scanner)
-    for rev, _, gt in revolutions(log):
-        slam.add_revolution(rev, None, gt)
-    slam.finish()
-    world = [to_world(known[slam.points(t).pose], slam.points(t).points_xy) for t in TECHNIQUES]
-    spec = grid_spec_from_points(np.vstack(world), known, slam.config.map)
+    slam, known, spec = _replay_on_true_poses(log, HallwayRunConfig())
     fam = family(name)
     row = {"family": name, "kind": fam.kind, "role": fam.role.value, "seed": seed, "poses": log.n_poses}
     ev = slam.config.evaluation
@@ -493,19 +492,11 @@ def diagnose(name: str, seed: int, cache: Path | None) -> dict:
     cells by kind (:func:`false_cell_kinds`) and the missed true samples near a segment end (< 0.4 m) or not."""
     from scipy.spatial import cKDTree
 
-    from fgslam.drivers.hallway import revolutions
-    from fgslam.slam.scanners import TECHNIQUES, ScannerSlam, Technique, grid_spec_from_points, to_world
+    from fgslam.slam.scanners import Technique
     from frontends.scanners.evaluate import truth_distance, truth_samples
-    from frontends.scanners.radar import FmcwRadarModel
 
     log = _cached_log(name, seed, cache)
-    known = log.groundtruth.poses_xyt
-    slam = ScannerSlam(_maps_only(main_maps_config()), FmcwRadarModel.from_mapping(log.sensor, source=log.source), log.scanner)
-    for rev, _, gt in revolutions(log):
-        slam.add_revolution(rev, None, gt)
-    slam.finish()
-    world = [to_world(known[slam.points(t).pose], slam.points(t).points_xy) for t in TECHNIQUES]
-    spec = grid_spec_from_points(np.vstack(world), known, slam.config.map)
+    slam, known, spec = _replay_on_true_poses(log, main_maps_config())
     ev = slam.config.evaluation
     truth = truth_samples(log.scene, known, ev)
     near_end = cKDTree(log.scene.segments_xy.reshape(-1, 2)).query(truth)[0] < 0.4
