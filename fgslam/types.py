@@ -264,7 +264,10 @@ class Rail:
         for a straight rail ``[n . (t - p0), wrap(theta - phi)]``."""
         p = np.asarray(poses_xyt, dtype=float)
         if self.is_straight:
-            lat = (p[..., :2] - self.point_xy) @ self.normal_xy
+            # elementwise, not ``@``: a BLAS dot may fuse the multiply-add (FMA on AVX-512 kernels), so the value
+            # would depend on the CPU and differ in the last bit from the rail factor's scalar callback
+            (p0, p1), (n0, n1) = self.point_xy, self.normal_xy
+            lat = (p[..., 0] - p0) * n0 + (p[..., 1] - p1) * n1
             return np.stack([lat, se2.wrap(p[..., 2] - self.direction)], axis=-1)
         seg, u, _, lat = self.locate(p[..., :2])
         return np.stack([lat, se2.wrap(p[..., 2] - self.tangent(seg, u))], axis=-1)

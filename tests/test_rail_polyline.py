@@ -67,7 +67,7 @@ def test_two_point_polyline_equals_the_straight_rail(px, py, phi, x, y, t):
     # the straight form's residual is the fgslam/docs/factors.md formula, unchanged
     n = np.array([-np.sin(phi), np.cos(phi)])
     r = straight.residual(np.array([x, y, t]))
-    assert r[0] == (np.array([x, y]) - np.array([px, py])) @ n
+    assert r[0] == (x - px) * n[0] + (y - py) * n[1]  # n . (t - p0), multiply then add (no fused BLAS dot)
     assert r[1] == se2.wrap(t - phi)
 
 
