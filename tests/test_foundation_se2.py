@@ -5,6 +5,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 import pytest
+import scipy.linalg
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
@@ -43,9 +44,16 @@ def test_compose_between_match_gtsam(a, b):
 @given(small, poses)
 # found by hypothesis in CI (2026-12-18): (1 - cos w) / w cancelled to 0 at w = 1e-8 and exp lost x = -5e-9
 @example(xi=np.array([0.0, 1.0, 1e-8]), p=np.zeros(3))
+@example(xi=np.array([1.0, 1.0, 5.426924098747071e-10]), p=np.zeros(3))
 def test_exp_log_match_gtsam(xi, p):
-    # GTSAM's (1 - cos w) / w loses digits for w ~ 1e-9 where our series does not: compare to 1e-8
-    same_pose(se2.exp(xi), v(gtsam.Pose2.Expmap(xi)), atol=1e-8)
+    # GTSAM's sin(w) / w and (1 - cos w) / w lose about eps·|v|/|w| near w = 0 (found by hypothesis: xi = (1, 1,
+    # 5.4e-10) gives GTSAM x = 0.99999986, exact 1 - 2.7e-10) where our series does not: compare within that, and
+    # to the matrix exponential of the twist (scipy's expm: no such cancellation) at 1e-9
+    exp_atol = 1e-8 + 1e-15 * float(np.hypot(xi[0], xi[1])) / max(abs(float(xi[2])), 1e-300)
+    same_pose(se2.exp(xi), v(gtsam.Pose2.Expmap(xi)), atol=exp_atol)
+    twist = np.array([[0.0, -xi[2], xi[0]], [xi[2], 0.0, xi[1]], [0.0, 0.0, 0.0]])
+    m = scipy.linalg.expm(twist)
+    same_pose(se2.exp(xi), np.array([m[0, 2], m[1, 2], np.arctan2(m[1, 0], m[0, 0])]), atol=1e-9)
     # GTSAM's Logmap computes (w / det)·(Rᵀt − t) with det = (c − 1)² + s², which loses about eps·|t|/|w| near
     # w = 0 (p = (0, 20, 1e-9): GTSAM x = 0, exact 1e-8); compare within that, and check the round trip exactly
     atol = 1e-8 + 1e-15 * float(np.hypot(p[0], p[1])) / max(abs(float(p[2])), 1e-300)
