@@ -107,9 +107,21 @@ def _key_name(key: int) -> str:
     return f"variable {gtsam.DefaultKeyFormatter(key)}"
 
 
+_INDEX_BITS = 56  # a gtsam.Symbol key: the character in the top 8 bits, the index in the 56 below
+_X_KEY = ord("x") << _INDEX_BITS
+_SCALE_CHR = ord("c")  # fgslam.factors_odometry.scale_key's character
+
+
 def pose_key(k: int) -> int:
-    """GTSAM key of pose ``k``."""
-    return X(int(k))
+    """GTSAM key of pose ``k`` (``X(k)``, composed here without a call into GTSAM; GTSAM's own error outside
+    its index range)."""
+    k = int(k)
+    return _X_KEY | k if 0 <= k < 1 << _INDEX_BITS else X(k)
+
+
+def _is_scale(key: int) -> bool:
+    """``scale_segment(key) >= 0`` without building a ``gtsam.Symbol``."""
+    return key >> _INDEX_BITS == _SCALE_CHR
 
 
 def _pose_index(key: int) -> int:
@@ -496,6 +508,10 @@ class Backend:
         self._committed_keys: set[int] = set()
         self._log: list[_Step] = []
         self._estimate: gtsam.Values | None = None
+        # single-variable reads of the current iSAM2 state (pose xyt, scale, marginal covariance by key), each
+        # computed once per committed step; :meth:`_commit` and :meth:`_discard` empty it
+        self._reads: dict[tuple[str, int], np.ndarray | float] = {}
+        self._probe_read: tuple[tuple[str, int], np.ndarray | float] | None = None  # the last _apply's probe
         self._graph_cache: gtsam.NonlinearFactorGraph | None = None
         self._n_updates = 0
         self._n_removed = 0  # committed removals (their records stay for the replay)
@@ -806,7 +822,10 @@ class Backend:
             return float(self._initial.atVector(key)[0])
         if self._estimate is not None:
             return float(self._estimate.atVector(key)[0])
-        return float(self._isam.calculateEstimateVector(key)[0])
+        read = self._reads.get(("scale", key))
+        if read is None:
+            read = self._reads["scale", key] = float(self._isam.calculateEstimateVector(key)[0])
+        return read
 
     @_locked
     def odometry_scales(self) -> np.ndarray:
@@ -1321,6 +1340,7 @@ class Backend:
 
     def _apply(self, isam: gtsam.ISAM2, step: _Step) -> None:
         """Run one logged step on ``isam`` and record the iSAM2 slots of the added factors."""
+        self._probe_read = None
         if step.leaves:
             self._apply_leaves(isam, step)
             return
@@ -1361,12 +1381,13 @@ class Backend:
                 isam.update()
         # iSAM2 back-substitutes its delta lazily (wildfire) on the first read after an update, so *when* a read
         # happens would change the next linearisation point: solving it here, always, makes reads truly read-only
-        # and a replay (failure recovery, load) reproduce the run bit for bit
+        # and a replay (failure recovery, load) reproduce the run bit for bit (the value read is kept for
+        # :meth:`_commit`: the first read of the new state, usually of this very variable)
         if step.probe is not None:
-            if scale_segment(step.probe) >= 0:
-                isam.calculateEstimateVector(step.probe)
+            if _is_scale(step.probe):
+                self._probe_read = (("scale", step.probe), float(isam.calculateEstimateVector(step.probe)[0]))
             else:
-                isam.calculateEstimatePose2(step.probe)
+                self._probe_read = (("pose", step.probe), pose2_to_xyt(isam.calculateEstimatePose2(step.probe)))
 
     def _rank_step(self, step: _Step) -> None:
         """Time ranks for the variables and odometry of ``step`` (Marginalization.LEAVES): a pose gets the next even
@@ -1468,7 +1489,7 @@ class Backend:
 
     @staticmethod
     def _value_of(values: gtsam.Values, key: int):
-        return values.atVector(key) if scale_segment(key) >= 0 else values.atPose2(key)
+        return values.atVector(key) if _is_scale(key) else values.atPose2(key)
 
     def _start_value(self, key: int, base: bool):
         """The value a step starts ``key`` at: the rebase point, the initial guess, or (a pose or scale marginalised
@@ -1496,6 +1517,10 @@ class Backend:
         self._log.append(step)
         self._staged = _Staged()
         self._estimate = None
+        self._reads.clear()  # the step just applied is the state; its probe was read on it
+        if self._probe_read is not None and self._probe_read[0][1] == step.probe:
+            self._reads[self._probe_read[0]] = self._probe_read[1]
+        self._probe_read = None
         self._graph_cache = None
         self._n_updates += 1
 
@@ -1514,6 +1539,8 @@ class Backend:
         del self._scale_specs[len(self._scale_specs) - len(staged.scales):]
         self._staged = _Staged()
         self._estimate = None
+        self._reads.clear()
+        self._probe_read = None
         self._graph_cache = None
 
     def _replay(self, steps: list[_Step]) -> gtsam.ISAM2:
@@ -1662,7 +1689,10 @@ class Backend:
         if self._estimate is not None:
             return pose2_to_xyt(self._estimate.atPose2(key))
         # one variable only: a full calculateEstimate per step would make incremental runs O(N^2)
-        return pose2_to_xyt(self._isam.calculateEstimatePose2(key))
+        read = self._reads.get(("pose", key))
+        if read is None:
+            read = self._reads["pose", key] = pose2_to_xyt(self._isam.calculateEstimatePose2(key))
+        return read.copy()
 
     @_locked
     def marginal_covariance(self, k: int, frame: CovarianceFrame | str = CovarianceFrame.BODY) -> np.ndarray:
@@ -1671,11 +1701,16 @@ class Backend:
         frame = _as_enum(frame, CovarianceFrame, "frame")
         k = self._require_committed(k)
         row = self._frozen_row(k)
-        try:
-            cov = (self._frozen_cov[row].copy() if row >= 0
-                   else np.asarray(self._isam.marginalCovariance(pose_key(k))))
-        except RuntimeError as exc:
-            raise FgslamError(f"marginal covariance of pose {k} failed: {_one_line(exc)}") from None
+        if row >= 0:
+            cov = self._frozen_cov[row].copy()
+        else:
+            read = self._reads.get(("cov", k))
+            if read is None:
+                try:
+                    read = self._reads["cov", k] = np.asarray(self._isam.marginalCovariance(pose_key(k)))
+                except RuntimeError as exc:
+                    raise FgslamError(f"marginal covariance of pose {k} failed: {_one_line(exc)}") from None
+            cov = read.copy()
         if frame is CovarianceFrame.WORLD:
             J = self._world_jacobian(self.pose(k)[2])
             cov = J @ cov @ J.T

@@ -123,8 +123,11 @@ class _FormerOnlineDoppler:
         return ev.velocity_xy, ev.covariance_xy, inlier
 
 
-@pytest.mark.parametrize("pool_size, refresh_every", [(4000, 10), (150, 3), (1, 1)])
-def test_online_doppler_equals_the_former_fit_over_a_run(pool_size, refresh_every):
+# (1, 1, 900): scans larger than the residual pool's buffer (it grows); (1, 1, 50) and (150, 3, 50): it is
+# compacted many times; the pool is one buffer now, the former fit a list of per-scan arrays
+@pytest.mark.parametrize("pool_size, refresh_every, max_n", [(4000, 10, 50), (150, 3, 50), (1, 1, 50), (1, 1, 900),
+                                                             (300, 2, 400)])
+def test_online_doppler_equals_the_former_fit_over_a_run(pool_size, refresh_every, max_n):
     rng = np.random.default_rng(pool_size)
     cfg = DopplerConfig(doppler_sigma=0.3, seed=4)
     mount = np.array([0.2, -0.5, np.pi / 2])
@@ -132,7 +135,7 @@ def test_online_doppler_equals_the_former_fit_over_a_run(pool_size, refresh_ever
                                                                                          refresh_every)
     sigmas = set()
     for scan in range(400):
-        n = int(rng.integers(0, 50))
+        n = int(rng.integers(0, max_n))
         a, d, sig = _scene(rng, n, outliers=0.3)
         use = rng.random(n) > 0.15
         for g, w in zip(new.fit(a, d, sig, use), old.fit(a, d, sig, use)):

@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import enum
 import math
+from collections import deque
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -545,8 +546,12 @@ class OnlineDoppler:
         self._mount_cs = (math.cos(mt), math.sin(mt), mx, my)  # as estimate_ego_velocity takes the mount apart
         self.sigma = float(config.doppler_sigma)
         self._rng = np.random.default_rng(config.seed)
-        self._r2: list[np.ndarray] = []
-        self._g2: list[np.ndarray] = []
+        # the pooled residuals r², g² of the last scans, oldest first, in one buffer: rows [_lo, _lo + _n) of
+        # _pooled (2, capacity), one count per scan in _sizes (the pool's newest scans are a contiguous view, not
+        # a concatenation of per-scan arrays)
+        self._pooled = np.empty((2, 2 * pool_size + 256))
+        self._sizes: deque[int] = deque()
+        self._lo = 0
         self._n = 0
         self._pool = pool_size
         self._every = refresh_every
@@ -563,19 +568,33 @@ class OnlineDoppler:
             return np.full(2, np.nan), np.full((2, 2), np.nan), np.full(len(azimuth), np.nan)
         v, cov, inlier, r2, g2 = out
         if r2.size:
-            self._r2.append(r2)
-            self._g2.append(g2)
-            self._n += r2.size
-            while self._n - len(self._r2[0]) >= self._pool:
-                self._n -= len(self._r2.pop(0))
-                self._g2.pop(0)
+            self._pool_add(r2, g2)
         self._since += 1
         if self.config.estimate_noise and self._since >= self._every and self._n >= self.config.min_inliers:
             self._since = 0
-            est = pooled_doppler_sigma(np.sqrt(np.concatenate(self._r2)), np.sqrt(np.concatenate(self._g2)),
-                                       np.ones(self._n))
+            pooled = self._pooled[:, self._lo: self._lo + self._n]
+            est = pooled_doppler_sigma(np.sqrt(pooled[0]), np.sqrt(pooled[1]), np.ones(self._n))
             self.sigma = max(est, self.config.min_doppler_sigma)
         return v, cov, inlier
+
+    def _pool_add(self, r2: np.ndarray, g2: np.ndarray) -> None:
+        """Append one scan's residuals and drop the oldest scans while the rest still hold ``pool_size``."""
+        m = r2.size
+        if self._lo + self._n + m > self._pooled.shape[1]:  # full: move the pool to the front (or grow)
+            buf = self._pooled
+            if self._n + m > buf.shape[1]:
+                buf = np.empty((2, 2 * (self._n + m)))
+            buf[:, : self._n] = self._pooled[:, self._lo: self._lo + self._n]
+            self._pooled, self._lo = buf, 0
+        end = self._lo + self._n
+        self._pooled[0, end: end + m] = r2
+        self._pooled[1, end: end + m] = g2
+        self._sizes.append(m)
+        self._n += m
+        while self._n - self._sizes[0] >= self._pool:
+            first = self._sizes.popleft()
+            self._lo += first
+            self._n -= first
 
 
 # ---------------------------------------------------------------------- the online object
