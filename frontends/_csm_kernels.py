@@ -339,6 +339,25 @@ def _bilinear_at(grid, i00, row, ax, bx, ay, by):
             + np.float64(grid[i00 + row]) * ax * by + np.float64(grid[i00 + row + 1]) * bx * by)
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _same_bits(a, b):
+    # a == b with the sign of a zero (NaN never equals)
+    return a == b and math.copysign(1.0, a) == math.copysign(1.0, b)
+
+
+@numba.njit(cache=True, nogil=True)
+def _first_equal(u, v):
+    # per index k, the first index j <= k with (u[j], v[j]) the same bits as (u[k], v[k])
+    out = np.empty(len(u), np.int64)
+    for k in range(len(u)):
+        out[k] = k
+        for j in range(k):
+            if _same_bits(u[j], u[k]) and _same_bits(v[j], v[k]):
+                out[k] = j
+                break
+    return out
+
+
 @numba.njit(cache=True, nogil=True)
 def refine_level(grid, ox, oy, c, s, px, py, w, origin_x, origin_y, res, pad, row, height, offsets, temp, free,
                  border, spacing, p, clipped, mean, cov):
@@ -348,13 +367,18 @@ def refine_level(grid, ox, oy, c, s, px, py, w, origin_x, origin_y, res, pad, ro
     # plus spacing^2 / 12 on the diagonal. Returns argmax p (first). A point's grid column (gx) depends only on
     # (ix, it) and its row (gy) only on (iy, it), so both are computed once per pair (the bilinear kernel's
     # expressions, bit for bit) and shared by the 9 poses that use them.
+    # A fixed axis (half-width 0) gives 9 equal values on it: each x / y / angle value is scored once, at its first
+    # occurrence (rep_*: the first index holding the same bits), and the poses repeating it copy that score.
     hi_x, hi_y = row - 2.0, height - 2.0
     n = len(px)
     n4 = n - n % 4
     n_pose = len(p)
+    rep_x, rep_y, rep_t = _first_equal(ox, ox), _first_equal(oy, oy), _first_equal(c, s)
     col, tx0, tx1 = np.empty((9, 9, n), np.int64), np.empty((9, 9, n)), np.empty((9, 9, n))
     rw, ty0, ty1 = np.empty((9, 9, n), np.int64), np.empty((9, 9, n)), np.empty((9, 9, n))
     for it in range(9):
+        if rep_t[it] != it:
+            continue
         ct, st = c[it], s[it]
         for k in range(9):
             oxk, oyk = ox[k], oy[k]
@@ -368,8 +392,15 @@ def refine_level(grid, ox, oy, c, s, px, py, w, origin_x, origin_y, res, pad, ro
                 ty0[it, k, i] = 1 - ty1[it, k, i]
     for it in range(9):
         for ix in range(9):
+            if rep_t[it] != it or rep_x[ix] != ix:  # scored already (loop order: it, ix, iy)
+                for iy in range(9):
+                    p[81 * ix + 9 * iy + it] = p[81 * rep_x[ix] + 9 * rep_y[iy] + rep_t[it]]
+                continue
             cx, ax, bx = col[it, ix], tx0[it, ix], tx1[it, ix]
             for iy in range(9):
+                if rep_y[iy] != iy:
+                    p[81 * ix + 9 * iy + it] = p[81 * ix + 9 * rep_y[iy] + it]
+                    continue
                 ry, ay, by = rw[it, iy], ty0[it, iy], ty1[it, iy]
                 a0 = a1 = a2 = a3 = 0.0
                 for i in range(0, n4, 4):

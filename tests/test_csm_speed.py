@@ -6,9 +6,11 @@ from __future__ import annotations
 import functools
 import math
 
+import numba
 import numpy as np
 import pytest
 
+from frontends import _csm_kernels as kernels
 from frontends import csm
 from frontends.csm import CorrelativeScanMatcher, LookupTable, LookupTableConfig, MatcherConfig, SearchWindow
 from frontends.sensor import RadarSensorModel
@@ -255,6 +257,122 @@ def test_compiled_refine_loop_equals_the_level_loop_bit_for_bit(seed):
             _same(got, want)
             outcomes.add(want is None)
     assert outcomes == {True, False}  # both the refined and the None outcome were compared
+
+
+
+# ``_csm_kernels.refine_level`` before it scored each repeated x / y / angle value once (a fixed axis): every pose
+# scored, the reference for the deduplicated kernel (compiled here, not cached)
+@numba.njit(nogil=True)
+def _refine_level_every_pose(grid, ox, oy, c, s, px, py, w, origin_x, origin_y, res, pad, row, height, offsets, temp, free,
+                 border, spacing, p, clipped, mean, cov):
+    # p = normalised exp((sc - max sc) / temp) of the bilinear scores sc at the 9^3 poses of csm._FINE's order
+    # (pose m = 81 ix + 9 iy + it: x ox[ix], y oy[iy], angle c[it], s[it]); clipped[a] = free axis whose end
+    # plane of the marginal reaches border x its largest plane; mean, cov = p-weighted moments of the offsets
+    # plus spacing^2 / 12 on the diagonal. Returns argmax p (first). A point's grid column (gx) depends only on
+    # (ix, it) and its row (gy) only on (iy, it), so both are computed once per pair (the bilinear kernel's
+    # expressions, bit for bit) and shared by the 9 poses that use them.
+    hi_x, hi_y = row - 2.0, height - 2.0
+    n = len(px)
+    n4 = n - n % 4
+    n_pose = len(p)
+    col, tx0, tx1 = np.empty((9, 9, n), np.int64), np.empty((9, 9, n)), np.empty((9, 9, n))
+    rw, ty0, ty1 = np.empty((9, 9, n), np.int64), np.empty((9, 9, n)), np.empty((9, 9, n))
+    for it in range(9):
+        ct, st = c[it], s[it]
+        for k in range(9):
+            oxk, oyk = ox[k], oy[k]
+            for i in range(n):
+                gx = min(max((oxk + ct * px[i] - st * py[i] - origin_x) / res - 0.5 + pad, 0.0), hi_x)
+                gy = min(max((oyk + st * px[i] + ct * py[i] - origin_y) / res - 0.5 + pad, 0.0), hi_y)
+                fx, fy = math.floor(gx), math.floor(gy)
+                col[it, k, i], tx1[it, k, i] = int(fx), gx - fx
+                tx0[it, k, i] = 1 - tx1[it, k, i]
+                rw[it, k, i], ty1[it, k, i] = int(fy) * row, gy - fy
+                ty0[it, k, i] = 1 - ty1[it, k, i]
+    for it in range(9):
+        for ix in range(9):
+            cx, ax, bx = col[it, ix], tx0[it, ix], tx1[it, ix]
+            for iy in range(9):
+                ry, ay, by = rw[it, iy], ty0[it, iy], ty1[it, iy]
+                a0 = a1 = a2 = a3 = 0.0
+                for i in range(0, n4, 4):
+                    a0 += kernels._bilinear_at(grid, ry[i] + cx[i], row, ax[i], bx[i], ay[i], by[i]) * w[i]
+                    a1 += kernels._bilinear_at(grid, ry[i + 1] + cx[i + 1], row, ax[i + 1], bx[i + 1], ay[i + 1],
+                                       by[i + 1]) * w[i + 1]
+                    a2 += kernels._bilinear_at(grid, ry[i + 2] + cx[i + 2], row, ax[i + 2], bx[i + 2], ay[i + 2],
+                                       by[i + 2]) * w[i + 2]
+                    a3 += kernels._bilinear_at(grid, ry[i + 3] + cx[i + 3], row, ax[i + 3], bx[i + 3], ay[i + 3],
+                                       by[i + 3]) * w[i + 3]
+                for i in range(n4, n):
+                    a0 += kernels._bilinear_at(grid, ry[i] + cx[i], row, ax[i], bx[i], ay[i], by[i]) * w[i]
+                p[81 * ix + 9 * iy + it] = (a0 + a1) + (a2 + a3)
+    top = p[0]
+    for m in range(1, n_pose):
+        top = max(top, p[m])
+    for m in range(n_pose):
+        p[m] = math.exp((p[m] - top) / temp)
+    total = kernels._pairwise_sum(p, n_pose)
+    best, best_p = 0, -1.0
+    marg = np.zeros((3, 9))
+    for m in range(n_pose):
+        p[m] = p[m] / total
+        if p[m] > best_p:
+            best, best_p = m, p[m]
+        marg[0, m // 81] += p[m]
+        marg[1, (m // 9) % 9] += p[m]
+        marg[2, m % 9] += p[m]
+    for a in range(3):
+        clipped[a] = free[a] and max(marg[a, 0], marg[a, 8]) >= border * marg[a].max()
+        mean[a] = 0.0
+        for m in range(n_pose):
+            mean[a] += p[m] * offsets[m, a]
+    for a in range(3):
+        for b in range(a, 3):
+            t = 0.0
+            for m in range(n_pose):
+                t += (offsets[m, a] - mean[a]) * p[m] * (offsets[m, b] - mean[b])
+            cov[a, b] = t
+            cov[b, a] = t
+        cov[a, a] += spacing[a] ** 2 / 12.0
+    return best
+
+
+
+def _level_args(prob, offsets):
+    th = prob.prior[2] + offsets[:9, 2]
+    return (prob.levels[0], prob.prior[0] + offsets[::81, 0], prob.prior[1] + offsets[:81:9, 1], np.cos(th),
+            np.sin(th), np.ascontiguousarray(prob.points_xy[:, 0]), np.ascontiguousarray(prob.points_xy[:, 1]),
+            prob.weights, float(prob.origin[0]), float(prob.origin[1]), float(prob.resolution), float(prob.pad),
+            int(prob.row), int(prob.height), offsets)
+
+
+@pytest.mark.parametrize("seed", [4, 5])
+def test_refine_level_scores_repeated_axis_values_once_with_the_same_bits(seed):
+    """A fixed axis (half-width 0, any of the three, one to three of them), values repeated without a fixed axis
+    (a half-width below the values' resolution) and a centre of -0.0 on a fixed axis (+0.0 and -0.0 offsets are
+    different values): ``refine_level`` equals the every-pose reference bit for bit (scores, peak, clipped axes,
+    moments)."""
+    prob = _refine_problem(seed)
+    rng = np.random.default_rng(seed + 70)
+    halves = [[0.05, 0.05, 0.005], [0.0, 0.05, 0.005], [0.05, 0.0, 0.005], [0.05, 0.05, 0.0], [0.0, 0.05, 0.0],
+              [0.0, 0.0, 0.005], [0.0, 0.0, 0.0], [1e-18, 0.05, 0.005], [0.05, 0.05, 1e-20]]
+    for k, half in enumerate(halves):
+        for temp in (0.3, 2.0):
+            centre = rng.normal(0, 0.02, 3) * np.array([1.0, 1.0, 0.05])
+            if k % 3 == 1:
+                centre[np.array(half) == 0] = -0.0
+            half = np.array(half)
+            offsets = centre + csm._FINE * half
+            free, spacing = half > 0, half / 4.0
+            outs = []
+            for kernel in (csm._kernels().refine_level, _refine_level_every_pose):
+                p, clipped, mean, cov = np.empty(729), np.empty(3, bool), np.empty(3), np.empty((3, 3))
+                ipeak = kernel(*_level_args(prob, offsets), float(temp), free, 0.5, spacing, p, clipped, mean, cov)
+                outs.append((ipeak, p, clipped, mean, cov))
+            (i1, *a1), (i2, *a2) = outs
+            assert i1 == i2, (k, temp)
+            for x, y in zip(a1, a2):
+                assert x.tobytes() == y.tobytes(), (k, temp)
 
 
 def test_chi2_literals_match_scipy():
