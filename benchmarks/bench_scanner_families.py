@@ -392,10 +392,23 @@ def no_fill_config() -> HallwayRunConfig:
     return replace(c, map=replace(c.map, wall_fill_gap=0.0))
 
 
-def wall_maps(name: str, seed: int, cache: Path | None, before=no_wall_config) -> dict:
+def no_corner_config() -> HallwayRunConfig:
+    """The defaults before branch scanmap8: no corner completion (``map.corner_fill_gap`` 0)."""
+    c = HallwayRunConfig()
+    return replace(c, map=replace(c.map, corner_fill_gap=0.0))
+
+
+def corner_config() -> HallwayRunConfig:
+    """The defaults with the corner completion of calibrated ASR at the gap chosen on the tuned-on families
+    (``map.corner_fill_gap`` 2.0 m)."""
+    c = HallwayRunConfig()
+    return replace(c, map=replace(c.map, corner_fill_gap=2.0))
+
+
+def wall_maps(name: str, seed: int, cache: Path | None, before=no_wall_config, after=HallwayRunConfig) -> dict:
     """One replay of the log (known poses, no SLAM), then on ONE grid (extent from the known poses' points) the
     lateration and ASR≈0 maps and the calibrated-ASR map with the settings ``before()`` (lateration and ASR≈0 too)
-    and with the defaults (``after``); F1 / precision / recall of each against the simulator's truth."""
+    and with ``after()`` (default: the defaults); F1 / precision / recall of each against the simulator's truth."""
     from fgslam.slam.scanners import Technique
     from frontends.scanners.evaluate import map_quality
 
@@ -405,7 +418,7 @@ def wall_maps(name: str, seed: int, cache: Path | None, before=no_wall_config) -
     row = {"family": name, "kind": fam.kind, "role": fam.role.value, "seed": seed, "poses": log.n_poses}
     ev = slam.config.evaluation
     for label, cfg, techs in (("before", before(), (Technique.LATERATION, Technique.ASR, Technique.ASR_CALIBRATED)),
-                              ("after", HallwayRunConfig(), (Technique.ASR_CALIBRATED,))):
+                              ("after", after(), (Technique.ASR_CALIBRATED,))):
         slam.config = _maps_only(cfg)
         for t in techs:
             m = map_quality(spec, slam.map(t, known, spec)[1].probability(), log.scene, known, ev)
@@ -420,6 +433,9 @@ WALLS_NOTE = ("Simulated (`frontends.sim.hallway.simulate_family_log`, seeds in 
               "simulator's truth (plain 0.2 m tolerance on cell centres, precision over every occupied cell, recall over "
               "the true geometry seen within 4 m of a pose); all maps of a log on one grid. Cells: mean over the seeds "
               "(worst seed). `before` = no wall test (`map.wall_bridge_gap` 0), `now` = the defaults.")
+CORNER_NOTE = WALLS_NOTE.replace("no wall test (`map.wall_bridge_gap` 0)",
+                                 "no corner completion (`map.corner_fill_gap` 0, the defaults of branch scanmap7)"
+                                 ).replace("`now` = the defaults", "`now` = with the corner completion (`map.corner_fill_gap` 2.0)")
 FILL_NOTE = WALLS_NOTE.replace("no wall test (`map.wall_bridge_gap` 0)",
                                "the wall test without the span fill (`map.wall_fill_gap` 0, the defaults of branch scan6)")
 
@@ -743,6 +759,8 @@ def main() -> int:
                     help="maps only, one grid: lateration, ASR≈0, calibrated ASR without / with the wall test")
     ap.add_argument("--fill", action="store_true",
                     help="maps only, one grid: lateration, ASR≈0, calibrated ASR without / with the span fill")
+    ap.add_argument("--corners", action="store_true",
+                    help="maps only, one grid per log: calibrated ASR without / with the corner completion")
     ap.add_argument("--walls-summary", nargs="+", default=None, metavar="JSON",
                     help="only print the family table from earlier --walls result files (no runs)")
     ap.add_argument("--diagnose", action="store_true",
@@ -797,6 +815,12 @@ def main() -> int:
                 for seed in (args.seeds or family(name).seeds)]
         cmd = "python benchmarks/bench_scanner_families.py " + " ".join(sys.argv[1:])
         _write_results(args.out, rows, f"Command: `{cmd.strip()}`\n\n{FILL_NOTE}\n\n" + walls_table([("", rows)]))
+        return 0
+    if args.corners:
+        rows = [wall_maps(name, seed, cache, no_corner_config, corner_config) for name in args.families
+                for seed in (args.seeds or family(name).seeds)]
+        cmd = "python benchmarks/bench_scanner_families.py " + " ".join(sys.argv[1:])
+        _write_results(args.out, rows, f"Command: `{cmd.strip()}`\n\n{CORNER_NOTE}\n\n" + walls_table([("", rows)]))
         return 0
     if args.slam_only:
         rows = [slam_only(name, seed, cache) for name in args.families for seed in (args.seeds or family(name).seeds)]

@@ -189,7 +189,20 @@ class ScannerMapConfig:
     0.947 / 0.947 / 0.947, office 0.795 -> 0.796 / 0.798 / 0.804 / 0.804 / 0.804, so 2.0, the smallest gap of the
     plateau; ``wall_fill_max_free`` -0.4 (one free increment: the edge of a grazing beam's cone is not "seen
     through"; never carved (0) read 0.944 / 0.797 at 1.5 m, -1.2 read 0.948 / 0.798). Held-out results:
-    benchmarks/results/scanner_families_2026-12-18f_summary.md."""
+    benchmarks/results/scanner_families_2026-12-18f_summary.md.
+
+    Corner completion (calibrated ASR; ``corner_fill_gap`` m, 0 = off; only with the span fill on): specular walls
+    return nothing near a corner (every pose sees it obliquely), so half of the room's missed true samples lie
+    within 0.4 m of a segment end. The map's straight walls are found again (:func:`wall_spans` with one piece
+    allowed, at least ``wall_confirm_length`` m long, of the rectilinear frame: :func:`principal_walls`), and
+    where two of them meet at >= 60 degrees at a point at most ``corner_fill_gap`` m beyond each one's end
+    (:func:`corner_legs`), the unmapped cells of the two legs from the ends to that point are set occupied by the
+    span fill's rule (not below ``wall_fill_max_free``: a corner seen through stays open). INFERRED cells, like the
+    span fill's (reported in :class:`ScannerMap`). Chosen on the tuned-on families (seeds 1, 2, 301, 302, one grid
+    per log, mean calibrated-ASR F1, off -> 0.9 / 1.2 / 1.6 / 2.0 / 2.5 / 3.0 m): office 0.792 -> 0.795 / 0.809 /
+    0.837 / 0.855 / 0.855 / 0.855, 2 m hallway 0.946 -> 0.946 / 0.946 / 0.980 / 0.982 / 0.982 / 0.982, so 2.0, the
+    smallest of the plateau (``wall_confirm_length`` 0.6 / 1.5 read the same as 1.0 at 1.2 m). Held-out results and
+    the tried, dropped ghost test behind confirmed walls: benchmarks/results/scanner_families_2026-12-18g_summary.md."""
 
     resolution: float = 0.1
     margin: float = 2.0
@@ -228,6 +241,8 @@ class ScannerMapConfig:
     wall_max_slope: float = 0.1
     wall_fill_gap: float = 2.0
     wall_fill_max_free: float = -0.4
+    corner_fill_gap: float = 2.0
+    wall_confirm_length: float = 1.0
 
     def __post_init__(self) -> None:
         if not self.asr_calibrated_thickness > 0:
@@ -246,6 +261,9 @@ class ScannerMapConfig:
         if not (self.wall_fill_gap >= 0) or not (self.wall_fill_max_free <= 0):
             raise ConfigError(f"map: wall_fill_gap >= 0 and wall_fill_max_free <= 0 required, got {self.wall_fill_gap}, "
                               f"{self.wall_fill_max_free}")
+        if not (self.corner_fill_gap >= 0) or not (self.wall_confirm_length > 0):
+            raise ConfigError(f"map: corner_fill_gap >= 0 and wall_confirm_length > 0 required, got "
+                              f"{self.corner_fill_gap}, {self.wall_confirm_length}")
         if not (0 < self.occluder_auto_share <= 1):
             raise ConfigError(f"map: occluder_auto_share must be in (0, 1], got {self.occluder_auto_share}")
         if self.occluder_min_hits < 1 or not self.occluder_ratio > 0 or self.occluder_start < 0 or self.occluder_margin < 0:
@@ -513,8 +531,9 @@ class ScannerEstimate:
 class ScannerMap:
     """One technique's occupancy map (:meth:`ScannerSlam.map_layers`): the ``grid`` over ``spec`` and
     ``inferred_cells (K,)``, the flat cell indices (row-major over ``spec.shape``) the span fill set occupied
-    (``ScannerMapConfig.wall_fill_gap``: a straight wall between two pieces of it that no ray saw past; no return
-    made them occupied) and the small-group pruning left so. Empty for every technique but calibrated ASR, or with
+    (``ScannerMapConfig.wall_fill_gap``: a straight wall between two pieces of it that no ray saw past;
+    ``corner_fill_gap``: the legs from two walls' ends to where they meet; no return made them occupied) and the
+    small-group pruning left so. Empty for every technique but calibrated ASR, or with
     the fill off."""
 
     spec: GridSpec
@@ -736,13 +755,14 @@ def component_sizes(spec: GridSpec, occupied: np.ndarray) -> np.ndarray:
 
 
 def wall_spans(cells_xy: np.ndarray, resolution: float, cfg: ScannerMapConfig, n_theta: int = 180,
-               max_lines: int = 80) -> np.ndarray:
+               max_lines: int = 80, min_pieces: int = 2, min_length: float = 0.0) -> np.ndarray:
     """Bridged wall spans ``(S,2,2)`` (end points) from occupied cell centres ``cells_xy (M,2)``: the strongest
     straight line of the cells (Hough peak, 1 degree by one cell, of at least ``wall_min_cells`` cells within one
     cell of it; its cells are those within 1.5 cells, refitted by their principal axis) is cut into pieces at gaps of more than 1.5 cells; a piece counts as a wall piece when it
     is at least ``wall_min_piece`` m long and its cells run along the line (least-squares slope of their offset
     <= ``wall_max_slope``: a line crossing a thick band at a shallow angle is not a wall); consecutive wall pieces
-    less than ``wall_bridge_gap`` m apart are joined, and every run of at least two joined pieces is a span.
+    less than ``wall_bridge_gap`` m apart are joined, and every run of at least ``min_pieces`` (two) joined pieces
+    and at least ``min_length`` m long is a span.
     The line's cells are then removed and the next line sought. A specular wall is mapped only where a beam hit it
     near its normal, so its pieces are separated by unmapped stretches, and a double reflection behind such a
     stretch has no mapped wall in front of it; the span restores that wall for the ghost test
@@ -785,10 +805,10 @@ def wall_spans(cells_xy: np.ndarray, resolution: float, cfg: ScannerMapConfig, n
             if run is not None and tk[0] - run[1] <= cfg.wall_bridge_gap:
                 run = [run[0], tk[-1], run[2] + 1]
                 continue
-            if run is not None and run[2] >= 2:
+            if run is not None and run[2] >= min_pieces and run[1] - run[0] >= min_length:
                 spans.append((mu + run[0] * d, mu + run[1] * d))
             run = [tk[0], tk[-1], 1]
-        if run is not None and run[2] >= 2:
+        if run is not None and run[2] >= min_pieces and run[1] - run[0] >= min_length:
             spans.append((mu + run[0] * d, mu + run[1] * d))
         pool[np.nonzero(pool)[0][inl]] = False
     return np.array(spans, dtype=float).reshape(-1, 2, 2)
@@ -841,6 +861,54 @@ def span_gap_cells(spec: GridSpec, logodds: np.ndarray, spans_xy: np.ndarray, oc
     flat, inside = spec.flat_index(pts)
     cells = np.unique(flat[inside])
     return cells[(lo[cells] < occupied_logodds) & (lo[cells] >= max_free_logodds)]
+
+
+def principal_walls(spans_xy: np.ndarray, max_deviation_deg: float = 10.0) -> np.ndarray:
+    """The spans of ``spans_xy (S,2,2)`` within ``max_deviation_deg`` of the map's principal wall direction or its
+    perpendicular (the length-weighted mean of the directions modulo 90 degrees): walls of a rectilinear building;
+    a diagonal line of misplaced returns cutting a corner is not one of them."""
+    sp = np.asarray(spans_xy, dtype=float).reshape(-1, 2, 2)
+    if len(sp) == 0:
+        return sp
+    v = sp[:, 1] - sp[:, 0]
+    length = np.hypot(v[:, 0], v[:, 1])
+    ang = np.arctan2(v[:, 1], v[:, 0])
+    main = np.angle(np.sum(length * np.exp(4j * ang))) / 4.0
+    dev = np.abs((ang - main + np.pi / 4) % (np.pi / 2) - np.pi / 4)
+    return sp[dev <= np.radians(max_deviation_deg)]
+
+
+def corner_legs(spans_xy: np.ndarray, max_gap: float, min_angle_deg: float = 60.0) -> np.ndarray:
+    """Corner completion segments ``(K,2,2)``: for every pair of spans of ``spans_xy (S,2,2)`` whose lines meet at
+    least ``min_angle_deg`` apart at a point X that lies at most ``max_gap`` m beyond (or up to one cell short of,
+    not inside) the nearer end of each span, the two legs from each span's end to X: where two fitted walls meet,
+    the corner that specular walls do not return is inferred."""
+    sp = np.asarray(spans_xy, dtype=float).reshape(-1, 2, 2)
+    if len(sp) < 2:
+        return np.zeros((0, 2, 2))
+    a, v = sp[:, 0], sp[:, 1] - sp[:, 0]
+    length = np.maximum(np.hypot(v[:, 0], v[:, 1]), 1e-12)
+    d = v / length[:, None]
+    i, j = np.triu_indices(len(sp), 1)
+    cross = d[i, 0] * d[j, 1] - d[i, 1] * d[j, 0]
+    ok = np.abs(cross) >= np.sin(np.radians(min_angle_deg))
+    i, j, cross = i[ok], j[ok], cross[ok]
+    w = a[j] - a[i]
+    ti = (w[:, 0] * d[j, 1] - w[:, 1] * d[j, 0]) / cross  # X = a_i + ti d_i = a_j + tj d_j
+    tj = (w[:, 0] * d[i, 1] - w[:, 1] * d[i, 0]) / cross
+    x = a[i] + ti[:, None] * d[i]
+
+    def beyond(t, k):  # distance of X beyond the nearer end of span k (negative: inside the span), and that end
+        before, after = -t, t - length[k]
+        past = np.maximum(before, after)
+        end = np.where((before >= after)[:, None], sp[k, 0], sp[k, 1])
+        return past, end
+
+    pi, ei = beyond(ti, i)
+    pj, ej = beyond(tj, j)
+    keep = (pi <= max_gap) & (pj <= max_gap) & (pi >= -0.1) & (pj >= -0.1)
+    legs = np.concatenate([np.stack([ei[keep], x[keep]], axis=1), np.stack([ej[keep], x[keep]], axis=1)])
+    return legs.reshape(-1, 2, 2)
 
 
 def _beam_grid(spec: GridSpec, origins_xyt: np.ndarray, world_xy: np.ndarray, half_width: np.ndarray,
@@ -1145,17 +1213,23 @@ class ScannerSlam:
             if not keep.all():  # the map again without the returns from behind a wall
                 pp, world, tp = pp[keep], world[keep], tp.take(keep)
                 grid = _beam_grid(spec, pp, world, tp.half_width, ism)
+        filled = np.zeros(0, dtype=np.int64)
         if technique is Technique.ASR_CALIBRATED and mc.wall_fill_gap > 0:
             lo = grid.logodds.reshape(-1).copy()
-            spans = wall_spans(spec.centers_xy().reshape(-1, 2)[grid.probability().reshape(-1) >= mc.support_occupied],
-                               spec.resolution, dataclasses.replace(mc, wall_bridge_gap=mc.wall_fill_gap))
+            measured = grid.probability().reshape(-1) >= mc.support_occupied
+            spans = wall_spans(spec.centers_xy().reshape(-1, 2)[measured], spec.resolution,
+                               dataclasses.replace(mc, wall_bridge_gap=mc.wall_fill_gap))
             filled = span_gap_cells(spec, lo, spans, ism.l_occ, mc.wall_fill_max_free)
+            if mc.corner_fill_gap > 0:  # every straight wall of the rectilinear frame, one piece or more
+                walls = principal_walls(wall_spans(spec.centers_xy().reshape(-1, 2)[measured], spec.resolution,
+                                                   dataclasses.replace(mc, wall_bridge_gap=mc.wall_fill_gap),
+                                                   min_pieces=1, min_length=mc.wall_confirm_length))
+                legs = corner_legs(walls, mc.corner_fill_gap)
+                filled = np.union1d(filled, span_gap_cells(spec, lo, legs, ism.l_occ, mc.wall_fill_max_free))
             lo[filled] = ism.l_occ
             grid.logodds = lo.reshape(spec.shape)
             # the written map shows what the F1 scores: an inferred cell is occupied, not unknown
             grid.observed.reshape(-1)[filled] = True
-        else:
-            filled = np.zeros(0, dtype=np.int64)
         n_min = mc.min_component_cells
         if technique is Technique.ASR_CALIBRATED and n_min > 0:
             occ = grid.probability().reshape(-1) >= self.config.map.support_occupied
