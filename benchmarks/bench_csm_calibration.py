@@ -20,7 +20,9 @@ and seed 1 of ``radar_submap`` (the window widening); the 5-point line test (``L
 on seed 1 of every kind; the member-term split (``MatcherConfig.separate_member_error``, 2026-12-18 e) after
 comparing variants on seed 1 and on radar_submap 2 and 7, laser_submap 3, radar_corridor 3, radar_posts 11; the
 geometric coupling (``MatcherConfig.geometric_coupling``, 2026-12-18 f) after diagnosing seeds 1, 2, 3, 7, 12 and
-21-25 of every kind; everything else (e.g. seeds 31-35) was never looked at while choosing. Time per match (table build + match) is on a loaded 2-core machine; only the ratio
+21-25 of every kind; the line-fit rescaling (2026-12-18 g) on the same seeds, then 31-45 run; the member split's
+maximum-likelihood weighting (``_excess_covariance``, 2026-12-18 session 12) on seeds 1-25 of the member kinds, with
+31-45 counted as looked at; fresh seeds 61-70 were never looked at while choosing. Time per match (table build + match) is on a loaded 2-core machine; only the ratio
 new/old of the same run means anything.
 """
 
@@ -55,9 +57,11 @@ RESULTS = ROOT / "benchmarks" / "results"
 # every kind; seeds 31-35 were run only afterwards)
 # (2026-12-18 g: rescaled tables stamped at the walls' line fits, after looking at the same seeds 1, 2, 3, 7, 12,
 # 21-25 of every kind; seeds 31-45 were run only afterwards)
+# (2026-12-18 session 12: the member split's maximum-likelihood fit weighting, after looking at seeds 1, 2, 3, 7, 12,
+# 21-25 of the member kinds; seeds 31-45 count as looked at from here on; fresh seeds 61-70 were run only afterwards)
 TUNED = ({(kind, 1) for kind in REFERENCE_KINDS} | {("radar_submap", 2), ("radar_submap", 7), ("laser_submap", 3),
                                                     ("radar_corridor", 3), ("radar_posts", 11)}
-         | {(kind, s) for kind in REFERENCE_KINDS for s in (1, 2, 3, 7, 12, 21, 22, 23, 24, 25)})
+         | {(kind, s) for kind in REFERENCE_KINDS for s in (1, 2, 3, 7, 12, 21, 22, 23, 24, 25, *range(31, 46))})
 SEEDS = (1, 2)
 
 
@@ -112,6 +116,7 @@ def naive_match(case) -> np.ndarray:
 OPT_IN: dict = {}  # --opt-in: MatcherConfig(max_window_doublings=2, average_members=True) for the new matcher
 OLD_SET: dict = {}  # --old-set: the "old" matcher is this worktree's with these MatcherConfig fields
 NAIVE = [True]  # --no-naive: skip the exhaustive chamfer matcher (the slowest of the three)
+OLD = [True]  # --no-old: the "old" rows are the new matcher's (for kinds a change cannot reach; halves the run)
 
 
 def run_matcher(mod, case, old: bool = False):
@@ -132,6 +137,9 @@ def evaluate(kind: str, seed: int, n: int, old) -> dict:
     for _ in range(n):
         case = reference_case(kind, rng)
         for name, mod in (("new", new_csm), ("old", new_csm if OLD_SET else old)):
+            if name == "old" and not OLD[0]:
+                rows["old"].append(rows["new"][-1])
+                continue
             r, dt = run_matcher(mod, case, name == "old")
             e = se2.log(se2.between(r.pose, case.truth))
             rows[name].append((float(e @ np.linalg.solve(r.covariance, e)), float(np.hypot(e[0], e[1])),
@@ -295,6 +303,8 @@ def main() -> int:
                     help="the old matcher is this worktree's with these MatcherConfig fields (true/false/number), "
                          "instead of --baseline's")
     ap.add_argument("--no-naive", action="store_true", help="skip the naive exhaustive chamfer matcher")
+    ap.add_argument("--no-old", action="store_true",
+                    help="do not run the old matcher: its rows are the new one's (kinds the change cannot reach)")
     ap.add_argument("--opt-in", action="store_true",
                     help="new matcher with window widening (2 doublings) and member averaging (off by default)")
     args = ap.parse_args()
@@ -305,6 +315,7 @@ def main() -> int:
         OLD_SET[field] = {"true": True, "false": False}.get(value.lower()) if value.lower() in ("true", "false") \
             else float(value)
     NAIVE[0] = not args.no_naive
+    OLD[0] = not args.no_old
     if args.summary:
         print(summary_md([r for f in args.summary for r in json.loads((RESULTS / f).read_text())]))
         return 0
@@ -316,7 +327,7 @@ def main() -> int:
             for seed in map(int, args.seeds.split(",")):
                 print(covariance_terms(kind, seed, args.n), flush=True)
         return 0
-    old = None if OLD_SET else load_old(args.baseline)
+    old = None if OLD_SET or args.no_old else load_old(args.baseline)
     results = []
     for kind in args.kinds.split(","):
         for seed in map(int, args.seeds.split(",")):

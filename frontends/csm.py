@@ -1029,14 +1029,17 @@ def _member_pose_cov(table: LookupTable) -> np.ndarray:
 def _member_split(table: LookupTable) -> tuple[np.ndarray, np.ndarray] | None:
     """``(jitter, error)``, both ``(3,3)`` about the table origin, or None (fewer than 3 members, no overlap).
 
-    A member fitted against the anchor (``delta_m``, the same residual model, gate and ridge as
-    ``_member_pose_cov``) is off by its pose jitter plus a matching error: ``E[delta delta^T] = J + E``. Fitted
-    against another non-anchor member instead, ``delta_mk ~ delta_m - delta_k``; the inconsistency
-    ``delta_mk - (delta_m - delta_k)`` holds three matching errors and no jitter, so ``E = E[r r^T] / 3`` over all
-    such pairs. Returns the jitter ``J = mean(delta delta^T) - E`` in ``member_pose_cov``'s convention (averaged over
-    all ``M`` members, the anchor's zero) and ``E`` minus the noise the fits claim (``kf H^-1``): the error a scan
-    matched against these points makes beyond the noise the residual model admits (e.g. a wall's ripple read as
-    along-track information), which the matched scan has too, whole, while it blends the members' jitter.
+    A member fitted against the anchor (``delta_m``, the residual model and gate of ``_member_pose_cov``) is off by
+    its pose jitter plus a matching error: ``delta_m ~ N(0, J + E + A_m)`` with ``A_m = kf H_m^-1`` the noise the
+    fit claims. Fitted against another non-anchor member instead, ``delta_mk ~ delta_m - delta_k``; the
+    inconsistency ``r = delta_mk - (delta_m - delta_k)`` holds three matching errors and no jitter,
+    ``r ~ N(0, 3 E + A_mk + A_m + A_k)``. ``E`` (the error beyond the claimed noise a scan matched against these
+    points makes too, e.g. a wall's ripple read as along-track information) and then ``J`` are the maximum-likelihood
+    covariances of those Gaussians given each fit's own claimed noise (``_excess_covariance``): a fit whose overlap
+    leaves a direction nearly unconstrained (two radar members seeing one common wall: metres of ``delta`` at a
+    claimed sigma of metres) weighs nothing there, where a plain second moment took its metres for error and
+    jitter. A direction no fit constrains gets no jitter (as the ridge of ``_member_pose_cov``). ``J`` is returned
+    in ``member_pose_cov``'s convention (averaged over all ``M`` members, the anchor's zero), ``E`` whole.
     Members at exact poses (simulated radar posts / corridors) get ``J ~ 0``; a submap of jittered members, ``J``."""
     labels, inverse = np.unique(table.member_ids, return_inverse=True)
     n_members = len(labels)
@@ -1045,32 +1048,66 @@ def _member_split(table: LookupTable) -> tuple[np.ndarray, np.ndarray] | None:
     st = table.structure()
     pts = table.points_xy
 
-    def fit(a, b):  # rigid misalignment of points ``a`` against points ``b`` and its claimed noise
+    def fit(a, b):  # rigid misalignment of points ``a`` against points ``b`` and the noise the fit claims
         j = b[_nearest(pts[b], pts[a])]
         _, m2, scaled, lin, per_point, g = _point_terms(table, st, pts[a], np.zeros(3), j, pts[a] - pts[j])
         kf, inl = _variance_factor(m2, lin, np.ones(len(a)), scaled)
         h = np.einsum("n,nij->ij", inl.astype(float), per_point)
-        if np.trace(h) <= 0:
+        vals, vecs = _eigh(0.5 * (h + h.T))
+        if vals[-1] <= 0:
             return None
-        h = h + 1e-6 * np.trace(h) * np.eye(3)  # the ridge of ``_member_pose_cov``
-        return np.linalg.solve(h, (g * inl[:, None]).sum(axis=0)), kf * np.linalg.inv(h)
+        # directions the overlap does not constrain (the tilt correction of ``_point_terms`` can leave them at or
+        # below zero) keep zero misalignment and an "unmeasured" noise
+        good = vals > _MEMBER_FIT_MIN * vals[-1]
+        delta = (vecs[:, good] / vals[good]) @ (vecs[:, good].T @ (g * inl[:, None]).sum(axis=0))
+        return delta, (vecs * (kf / np.where(good, vals, _MEMBER_FIT_MIN * vals[-1]))) @ vecs.T
 
     members = [np.flatnonzero(inverse == m) for m in range(n_members)]  # 0: the anchor
     to_anchor = {m: fit(members[m], members[0]) for m in range(1, n_members)}
     fitted = [m for m, f in to_anchor.items() if f is not None]
-    rr = []
+    r, noise_r = [], []
     for m in fitted:
         for k in fitted:
             if k < m and (pair := fit(members[m], members[k])) is not None:
-                r = pair[0] - (to_anchor[m][0] - to_anchor[k][0])
-                rr.append(np.outer(r, r))
-    if not rr:
+                r.append(pair[0] - (to_anchor[m][0] - to_anchor[k][0]))
+                noise_r.append(pair[1] + to_anchor[m][1] + to_anchor[k][1])
+    if not r:
         return None
-    error = np.mean(rr, axis=0) / 3.0
-    moment = np.mean([np.outer(to_anchor[m][0], to_anchor[m][0]) for m in fitted], axis=0)
-    claimed = np.mean([to_anchor[m][1] for m in fitted], axis=0)
-    jitter = _clip_eigenvalues(moment - error, 0.0) * len(fitted) / n_members
-    return jitter, _clip_eigenvalues(error - claimed, 0.0)
+    error = _excess_covariance(np.array(r), np.array(noise_r)) / 3.0
+    delta = np.array([to_anchor[m][0] for m in fitted])
+    noise = np.array([to_anchor[m][1] for m in fitted]) + error
+    jitter = _excess_covariance(delta, noise) * len(fitted) / n_members
+    return jitter, error
+
+
+_MEMBER_FIT_MIN = 1e-6  # a member fit's direction with less than this share of its largest information is unmeasured
+_SYM = np.zeros((6, 3, 3))  # a basis of the symmetric 3x3 matrices: the diagonal, then the pairs (0,1) (0,2) (1,2)
+for _a, (_i, _j) in enumerate(((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))):
+    _SYM[_a, _i, _j] = _SYM[_a, _j, _i] = 1.0
+del _a, _i, _j
+
+
+def _excess_covariance(y: np.ndarray, noise: np.ndarray, iterations: int = 30) -> np.ndarray:
+    """Maximum-likelihood ``S (3,3)`` (positive semi-definite) of ``y_p ~ N(0, noise_p + S)``, ``y (P,3)``,
+    ``noise (P,3,3)`` known, by Fisher scoring from ``S = 0`` (the first step is the information-weighted moment
+    ``y y^T - noise``). Each ``y_p`` informs ``S`` only in the directions its own noise leaves room for; a direction
+    no ``y_p`` measures stays at zero."""
+    s = np.zeros((3, 3))
+    for _ in range(iterations):
+        vi = np.linalg.inv(noise + s)
+        viy = np.einsum("pij,pj->pi", vi, y)
+        # score and Fisher information of the six free entries of S: sum_p tr(V^-1 D_a V^-1 D_b) is
+        # vec(D_a)^T (sum_p V^-1 (x) V^-1) vec(D_b) (V^-1 symmetric)
+        basis = _SYM.reshape(6, 9)
+        score = basis @ (np.einsum("pi,pj->ij", viy, viy) - vi.sum(axis=0)).reshape(9)
+        fisher = basis @ np.einsum("pik,pjl->ijkl", vi, vi).reshape(9, 9) @ basis.T
+        step = np.linalg.lstsq(fisher, score, rcond=1e-9)[0]
+        new = _clip_eigenvalues(s + np.einsum("a,aij->ij", step, _SYM), 0.0)
+        done = np.allclose(new, s, rtol=1e-4, atol=1e-12)
+        s = new
+        if done:
+            break
+    return s
 
 
 def _members_averaged(table: LookupTable, jitter: np.ndarray, factor: float) -> float:
