@@ -21,8 +21,8 @@ on seed 1 of every kind; the member-term split (``MatcherConfig.separate_member_
 comparing variants on seed 1 and on radar_submap 2 and 7, laser_submap 3, radar_corridor 3, radar_posts 11; the
 geometric coupling (``MatcherConfig.geometric_coupling``, 2026-12-18 f) after diagnosing seeds 1, 2, 3, 7, 12 and
 21-25 of every kind; the line-fit rescaling (2026-12-18 g) on the same seeds, then 31-45 run; the member split's
-maximum-likelihood weighting (``_excess_covariance``, 2026-12-18 session 12) on seeds 1-25 of the member kinds, with
-31-45 counted as looked at; fresh seeds 61-70 were never looked at while choosing. Time per match (table build + match) is on a loaded 2-core machine; only the ratio
+maximum-likelihood weighting (``MatcherConfig.weigh_member_fits``, opt-in, 2026-12-18 session 12) on seeds 1-25 of
+the member kinds, with 31-45 counted as looked at; fresh seeds 61-70 were never looked at while choosing. Time per match (table build + match) is on a loaded 2-core machine; only the ratio
 new/old of the same run means anything.
 """
 
@@ -57,8 +57,9 @@ RESULTS = ROOT / "benchmarks" / "results"
 # every kind; seeds 31-35 were run only afterwards)
 # (2026-12-18 g: rescaled tables stamped at the walls' line fits, after looking at the same seeds 1, 2, 3, 7, 12,
 # 21-25 of every kind; seeds 31-45 were run only afterwards)
-# (2026-12-18 session 12: the member split's maximum-likelihood fit weighting, after looking at seeds 1, 2, 3, 7, 12,
-# 21-25 of the member kinds; seeds 31-45 count as looked at from here on; fresh seeds 61-70 were run only afterwards)
+# (2026-12-18 session 12: the member split's maximum-likelihood fit weighting, opt-in ``weigh_member_fits``, after
+# looking at seeds 1-25 of the member kinds; seeds 31-45 count as looked at from here on; fresh seeds 61-70 were run
+# once, afterwards)
 TUNED = ({(kind, 1) for kind in REFERENCE_KINDS} | {("radar_submap", 2), ("radar_submap", 7), ("laser_submap", 3),
                                                     ("radar_corridor", 3), ("radar_posts", 11)}
          | {(kind, s) for kind in REFERENCE_KINDS for s in (1, 2, 3, 7, 12, 21, 22, 23, 24, 25, *range(31, 46))})
@@ -115,6 +116,7 @@ def naive_match(case) -> np.ndarray:
 
 OPT_IN: dict = {}  # --opt-in: MatcherConfig(max_window_doublings=2, average_members=True) for the new matcher
 OLD_SET: dict = {}  # --old-set: the "old" matcher is this worktree's with these MatcherConfig fields
+NEW_SET: dict = {}  # --new-set: the new matcher's MatcherConfig fields (an opt-in measured against the defaults)
 NAIVE = [True]  # --no-naive: skip the exhaustive chamfer matcher (the slowest of the three)
 OLD = [True]  # --no-old: the "old" rows are the new matcher's (for kinds a change cannot reach; halves the run)
 
@@ -125,7 +127,7 @@ def run_matcher(mod, case, old: bool = False):
     members = (case.member_ids,) if "member_ids" in inspect.signature(mod.LookupTable.from_points).parameters else ()
     table = mod.LookupTable.from_points(case.points_xy, mod.LookupTableConfig(resolution=case.resolution),
                                         case.cov_xy, *members)
-    extra = OLD_SET if old else (OPT_IN if mod is new_csm else {})
+    extra = OLD_SET if old else ({**OPT_IN, **NEW_SET} if mod is new_csm else {})
     r = mod.CorrelativeScanMatcher(mod.MatcherConfig(window=mod.SearchWindow(*case.window), **extra)).match(
         case.query, table, case.prior)
     return r, time.perf_counter() - t0
@@ -302,6 +304,8 @@ def main() -> int:
     ap.add_argument("--old-set", nargs="+", metavar="FIELD=VALUE",
                     help="the old matcher is this worktree's with these MatcherConfig fields (true/false/number), "
                          "instead of --baseline's")
+    ap.add_argument("--new-set", nargs="+", metavar="FIELD=VALUE",
+                    help="the new matcher with these MatcherConfig fields (true/false/number)")
     ap.add_argument("--no-naive", action="store_true", help="skip the naive exhaustive chamfer matcher")
     ap.add_argument("--no-old", action="store_true",
                     help="do not run the old matcher: its rows are the new one's (kinds the change cannot reach)")
@@ -310,10 +314,11 @@ def main() -> int:
     args = ap.parse_args()
     if args.opt_in:
         OPT_IN.update(max_window_doublings=2, average_members=True)
-    for item in args.old_set or ():
-        field, value = item.split("=", 1)
-        OLD_SET[field] = {"true": True, "false": False}.get(value.lower()) if value.lower() in ("true", "false") \
-            else float(value)
+    for target, items in ((OLD_SET, args.old_set), (NEW_SET, args.new_set)):
+        for item in items or ():
+            field, value = item.split("=", 1)
+            target[field] = {"true": True, "false": False}.get(value.lower()) if value.lower() in ("true", "false") \
+                else float(value)
     NAIVE[0] = not args.no_naive
     OLD[0] = not args.no_old
     if args.summary:

@@ -242,7 +242,7 @@ class LookupTable:
             table = LookupTable.from_points(self.points_xy, new_cfg, self.source_cov_xy, self.member_ids,
                                             _structure=self.structure() if stamp else self._derived.get("structure"))
             # the same points: the same neighbourhoods and member terms
-            for name in ("structure", "x_sorted", "member_pose_cov", "member_split"):
+            for name in ("structure", "x_sorted", "member_pose_cov", "member_split", "member_split_weighted"):
                 if name in self._derived:
                     table._derived[name] = self._derived[name]
             self._derived[key] = table
@@ -270,12 +270,13 @@ class LookupTable:
             self._derived["member_pose_cov"] = _member_pose_cov(self)
         return self._derived["member_pose_cov"]
 
-    def member_split(self) -> tuple[np.ndarray, np.ndarray] | None:
+    def member_split(self, weighted: bool = False) -> tuple[np.ndarray, np.ndarray] | None:
         """The member term split into the members' pose jitter and their own matching error (``_member_split``;
-        cached; None with fewer than 3 members)."""
-        if "member_split" not in self._derived:
-            self._derived["member_split"] = _member_split(self)
-        return self._derived["member_split"]
+        ``weighted``: each member fit weighted by its own claimed noise; cached; None with fewer than 3 members)."""
+        key = "member_split_weighted" if weighted else "member_split"
+        if key not in self._derived:
+            self._derived[key] = _member_split(self, weighted)
+        return self._derived[key]
 
     def structure(self) -> "_Structure":
         """Local geometry of the reference points (cached): a k-d tree, and per point whether its neighbourhood
@@ -511,6 +512,12 @@ class MatcherConfig:
       data (``_member_split``, members fitted against the anchor and against each other) into the members' pose
       jitter, divided by ``_members_averaged``' count, and the members' matching error beyond the noise their fits
       claim, whole. Measured in ``benchmarks/results/csm_calibration.md`` 2026-12-18 e.
+    - ``weigh_member_fits`` (with ``separate_member_error``; default off, opt-in): the split's jitter and matching
+      error are the maximum-likelihood covariances of the member fits given each fit's own claimed noise
+      (``_member_split(..., weighted=True)``) instead of their plain second moments. Measured (simulated,
+      ``csm_calibration.md`` 2026-12-18 session 12): radar submaps 3 -> 8 of 10 looked-at cells in range and 4 -> 5
+      of 10 fresh, but laser submaps 8 -> 7 looked-at and 7 -> 5 fresh (their fits are well conditioned; the
+      weighting gives the pairs of tight fits, which err least, the say), so not the default.
     - Both are off by default. Measured (simulated, ``benchmarks/results/csm_calibration.md``, 2026-12-18): with
       both, radar submaps lose most window-clipped flags (80 -> 25 %) and their NEES mean goes 1.1-1.2 -> 1.8-2.4,
       but held-out radar corridors lose along-track flags (90 -> 65-80 %: the widened search takes the submap's
@@ -549,6 +556,7 @@ class MatcherConfig:
     flat_min_evidence: float = 1.0
     geometric_coupling: bool = True
     rescale_at_line_fits: bool = True
+    weigh_member_fits: bool = False
 
     def __post_init__(self) -> None:
         if self.angular_step is not None and not (np.isfinite(self.angular_step) and self.angular_step > 0):
@@ -906,7 +914,7 @@ class CorrelativeScanMatcher:
             # the reference frame itself is only as good as its members agree (a submap's pose jitter), averaged
             # over as many members as the point Gaussians blend (``_members_averaged``)
             move = np.array([[1.0, 0.0, -pose[1]], [0.0, 1.0, pose[0]], [0.0, 0.0, 1.0]])
-            split = table.member_split() if cfg.separate_member_error else None
+            split = table.member_split(cfg.weigh_member_fits) if cfg.separate_member_error else None
             if split is not None:
                 # the members' pose jitter is blended, their matching error is the scan's own (``_member_split``)
                 jitter = split[0] / _members_averaged(table, split[0], factor) + split[1]
@@ -1026,20 +1034,24 @@ def _member_pose_cov(table: LookupTable) -> np.ndarray:
     return moment
 
 
-def _member_split(table: LookupTable) -> tuple[np.ndarray, np.ndarray] | None:
+def _member_split(table: LookupTable, weighted: bool = False) -> tuple[np.ndarray, np.ndarray] | None:
     """``(jitter, error)``, both ``(3,3)`` about the table origin, or None (fewer than 3 members, no overlap).
 
-    A member fitted against the anchor (``delta_m``, the residual model and gate of ``_member_pose_cov``) is off by
-    its pose jitter plus a matching error: ``delta_m ~ N(0, J + E + A_m)`` with ``A_m = kf H_m^-1`` the noise the
-    fit claims. Fitted against another non-anchor member instead, ``delta_mk ~ delta_m - delta_k``; the
-    inconsistency ``r = delta_mk - (delta_m - delta_k)`` holds three matching errors and no jitter,
-    ``r ~ N(0, 3 E + A_mk + A_m + A_k)``. ``E`` (the error beyond the claimed noise a scan matched against these
-    points makes too, e.g. a wall's ripple read as along-track information) and then ``J`` are the maximum-likelihood
-    covariances of those Gaussians given each fit's own claimed noise (``_excess_covariance``): a fit whose overlap
-    leaves a direction nearly unconstrained (two radar members seeing one common wall: metres of ``delta`` at a
-    claimed sigma of metres) weighs nothing there, where a plain second moment took its metres for error and
-    jitter. A direction no fit constrains gets no jitter (as the ridge of ``_member_pose_cov``). ``J`` is returned
-    in ``member_pose_cov``'s convention (averaged over all ``M`` members, the anchor's zero), ``E`` whole.
+    A member fitted against the anchor (``delta_m``, the same residual model, gate and ridge as
+    ``_member_pose_cov``) is off by its pose jitter plus a matching error: ``E[delta delta^T] = J + E``. Fitted
+    against another non-anchor member instead, ``delta_mk ~ delta_m - delta_k``; the inconsistency
+    ``r = delta_mk - (delta_m - delta_k)`` holds three matching errors and no jitter, so ``E = E[r r^T] / 3`` over all
+    such pairs. Returns the jitter ``J = mean(delta delta^T) - E`` in ``member_pose_cov``'s convention (averaged over
+    all ``M`` members, the anchor's zero) and ``E`` minus the noise the fits claim (``A = kf H^-1``): the error a scan
+    matched against these points makes beyond the noise the residual model admits (e.g. a wall's ripple read as
+    along-track information), which the matched scan has too, whole, while it blends the members' jitter.
+
+    ``weighted`` (``MatcherConfig.weigh_member_fits``): ``E`` and then ``J`` are instead the maximum-likelihood
+    covariances of ``r ~ N(0, 3 E + A_mk + A_m + A_k)`` and ``delta_m ~ N(0, J + E + A_m)`` given each fit's own
+    claimed noise (``_excess_covariance``), and a fit keeps zero misalignment along directions its overlap does not
+    constrain (eigen-truncated instead of the ridge on an information the tilt correction can leave indefinite): a
+    radar pair sharing one wall (metres of ``r`` at a claimed sigma of metres) then weighs nothing along it, where
+    the plain moments take its metres for error. A direction no fit constrains gets no jitter.
     Members at exact poses (simulated radar posts / corridors) get ``J ~ 0``; a submap of jittered members, ``J``."""
     labels, inverse = np.unique(table.member_ids, return_inverse=True)
     n_members = len(labels)
@@ -1053,13 +1065,19 @@ def _member_split(table: LookupTable) -> tuple[np.ndarray, np.ndarray] | None:
         _, m2, scaled, lin, per_point, g = _point_terms(table, st, pts[a], np.zeros(3), j, pts[a] - pts[j])
         kf, inl = _variance_factor(m2, lin, np.ones(len(a)), scaled)
         h = np.einsum("n,nij->ij", inl.astype(float), per_point)
+        g_sum = (g * inl[:, None]).sum(axis=0)
+        if not weighted:
+            if np.trace(h) <= 0:
+                return None
+            h = h + 1e-6 * np.trace(h) * np.eye(3)  # the ridge of ``_member_pose_cov``
+            return np.linalg.solve(h, g_sum), kf * np.linalg.inv(h)
         vals, vecs = _eigh(0.5 * (h + h.T))
         if vals[-1] <= 0:
             return None
         # directions the overlap does not constrain (the tilt correction of ``_point_terms`` can leave them at or
         # below zero) keep zero misalignment and an "unmeasured" noise
         good = vals > _MEMBER_FIT_MIN * vals[-1]
-        delta = (vecs[:, good] / vals[good]) @ (vecs[:, good].T @ (g * inl[:, None]).sum(axis=0))
+        delta = (vecs[:, good] / vals[good]) @ (vecs[:, good].T @ g_sum)
         return delta, (vecs * (kf / np.where(good, vals, _MEMBER_FIT_MIN * vals[-1]))) @ vecs.T
 
     members = [np.flatnonzero(inverse == m) for m in range(n_members)]  # 0: the anchor
@@ -1073,11 +1091,15 @@ def _member_split(table: LookupTable) -> tuple[np.ndarray, np.ndarray] | None:
                 noise_r.append(pair[1] + to_anchor[m][1] + to_anchor[k][1])
     if not r:
         return None
-    error = _excess_covariance(np.array(r), np.array(noise_r)) / 3.0
     delta = np.array([to_anchor[m][0] for m in fitted])
-    noise = np.array([to_anchor[m][1] for m in fitted]) + error
-    jitter = _excess_covariance(delta, noise) * len(fitted) / n_members
-    return jitter, error
+    noise = np.array([to_anchor[m][1] for m in fitted])
+    if weighted:
+        error = _excess_covariance(np.array(r), np.array(noise_r)) / 3.0
+        return _excess_covariance(delta, noise + error) * len(fitted) / n_members, error
+    error = np.mean([np.outer(x, x) for x in r], axis=0) / 3.0
+    moment = np.mean([np.outer(d, d) for d in delta], axis=0)
+    jitter = _clip_eigenvalues(moment - error, 0.0) * len(fitted) / n_members
+    return jitter, _clip_eigenvalues(error - noise.mean(axis=0), 0.0)
 
 
 _MEMBER_FIT_MIN = 1e-6  # a member fit's direction with less than this share of its largest information is unmeasured
