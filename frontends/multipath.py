@@ -117,7 +117,10 @@ class MultipathConfig:
     scan lies within ``min(shadow_sigmas·σ_a, shadow_window_deg)`` in azimuth, at least ``shadow_margin`` m closer
     and not weaker by more than ``shadow_rcs_db`` dB (negative: at least that much stronger), and at most
     ``shadow_max_excess`` m closer (an eq.-4 image lies ``0.5·(n−1)·R3``, a few metres, behind its parent; a return
-    9 m behind a cable tray is not its image). ``echo_*`` (``use_echo``): the faint-echo test, a second gate
+    9 m behind a cable tray is not its image); a shadowed detection that passes both signature tests is not
+    flagged in a world cell where fewer than ``shadow_cell_share`` of the detections are shadowed (an image slides
+    along its parent's ray and fills its cells with images; a scatterer persists and is hidden from a few positions
+    only; 0: off). ``echo_*`` (``use_echo``): the faint-echo test, a second gate
     of the same kind for the multipath images the shadow gate misses: within ``min(shadow_sigmas·√2·σ_a,
     echo_window_deg)`` (σ_a from the estimated table), at least ``echo_margin`` m farther and at least
     ``echo_rcs_db`` dB weaker than a detection of the same scan (every extra body-ground bounce loses energy); beyond
@@ -162,6 +165,10 @@ class MultipathConfig:
     # +0.01, recall -0.003; through stmr-csm, paired over 3 pipeline seeds per held-out log, Error_X +0.005 m
     # [-0.029, +0.038] and RMSE_θ +0.02 % (inside 0; multipath_kept.md section 5), so on by default (inf: no limit)
     shadow_max_excess: float = 3.0
+    # 0.35, the faint-echo vote's share (not tuned again): harsh 4660 / 4680 kept 0.9495 / 0.9484 -> 0.9547 / 0.9523,
+    # recall -0.0007 / -0.0004, precision +0.008 / +0.006; tuned-on default, wide, parking 670-671 / 1670-1671 /
+    # 3670-3671 kept +0.003 to +0.004 (multipath_kept.md section 7; 0 = every shadowed detection counts, former)
+    shadow_cell_share: float = 0.35
     use_echo: bool = True
     echo_window_deg: float = 3.0
     echo_margin: float = 0.3
@@ -203,7 +210,8 @@ class MultipathConfig:
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 raise ConfigError(f"multipath.{name} must be a positive number, got {v!r}")
         for name in ("theta_min_deg", "min_hit_ratio", "shadow_margin", "wall_margin", "wall_max_angle_deg",
-                     "noise_min_theta_deg", "echo_margin", "echo_rcs_db", "echo_cell_share", "wall_margin_sigmas"):
+                     "noise_min_theta_deg", "echo_margin", "echo_rcs_db", "echo_cell_share", "wall_margin_sigmas",
+                     "shadow_cell_share"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise ConfigError(f"multipath.{name} must be a non-negative number, got {v!r}")
@@ -841,6 +849,19 @@ def _shadow_masks(scan, range_, azimuth, rcs, azimuth_sigma, sigmas, window_deg,
     return out
 
 
+def _persistent_unshadowed(cell: np.ndarray, flag: np.ndarray, clean: np.ndarray, min_share: float) -> np.ndarray:
+    """Mask of detections in world cells (``cell (M,)`` ids, -1 outside the grid) where fewer than ``min_share`` of
+    the detections carry ``flag (M,)``, restricted to ``clean (M,)`` ones (no signature flag: persistent in the world
+    frame). A multipath image slides along its parent's ray as the robot moves, so its cells are filled by images;
+    a real scatterer that a stronger return on the same ray hides from some positions is seen without it from most."""
+    inside = cell >= 0
+    if not inside.any():
+        return np.zeros(len(cell), dtype=bool)
+    n_cell = np.bincount(cell[inside])
+    share = np.bincount(cell[inside & flag], minlength=len(n_cell)) / np.maximum(n_cell, 1)
+    return inside & clean & (share[np.maximum(cell, 0)] < min_share)
+
+
 def faint_echoes(
     scan: np.ndarray,
     range_: np.ndarray,
@@ -1191,10 +1212,12 @@ def classify_detections(
             if cfg.use_shadow:
                 sh = shadowed(sensor)[0]
     lap("noise_s")
-    ev[sh] |= Evidence.SHADOWED
     sig_a = sensor.azimuth_sigma(a)  # the estimated sensor's, per detection: the echo gate's and the walls' margins
-    if cfg.use_echo:
-        ev[faint_echoes(scan, r, a, q, sig_a, sig.cell, cfg)] |= Evidence.ECHO
+    echo = faint_echoes(scan, r, a, q, sig_a, sig.cell, cfg) if cfg.use_echo else np.zeros(m, dtype=bool)
+    if cfg.shadow_cell_share > 0:  # what persists in the world frame is not a ray's image (_persistent_unshadowed)
+        sh &= ~_persistent_unshadowed(sig.cell, sh, (ev & int(Evidence.signature())) == 0, cfg.shadow_cell_share)
+    ev[sh] |= Evidence.SHADOWED
+    ev[echo] |= Evidence.ECHO
     lap("shadow_s")
     walls: tuple[Wall, ...] = ()
     wall_pts, wall_sen = pts, sen[:, :2]

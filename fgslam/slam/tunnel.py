@@ -68,7 +68,7 @@ from fgslam.errors import ConfigError, InputError
 from fgslam.factors import Robust, RobustKernel
 from fgslam.types import Rail, Trajectory
 from fgslam.slam.local_map import (MatchWiring, PredictionConfig, SubmapChain, SubmapChainConfig, LoopSearch,
-                                   TrackFilter, checked_stamp, tangent_to_world)
+                                   TrackFilter, accept_match, checked_stamp, tangent_to_world)
 from frontends.csm import CorrelativeScanMatcher, LookupTableConfig, MatcherConfig, SearchMethod, SearchWindow
 from frontends.doppler import DopplerConfig, fit_with_residuals, pooled_doppler_sigma
 from frontends.follow import FollowerConfig, FollowerFilter, RobotFieldOfView
@@ -154,11 +154,18 @@ class SlipGateConfig:
     gate_sigmas: float = 4.0
     relative_sigma: float = 0.02
     slip_sigma_x: float = 1.0  # m: the encoder's x carries nothing next to the Doppler's ~4 mm per step
+    # without a Doppler fit (opt-in; 0 = off): the keyframe is matched once more against the submap with the
+    # window's x half-width widened to ``match_window_x`` m around the encoder's prediction; the step is a slip when
+    # that match (accepted, not degenerate in x) is ahead of or behind the prediction by more than
+    # ``match_gate_sigmas`` · √(σ_match,x² + c²σ_x²) (a one-degree-of-freedom chi-square gate; the match's own
+    # surface covariance). A slip step's encoder x is loosened as above and the keyframe is predicted at the match
+    match_window_x: float = 0.0
+    match_gate_sigmas: float = 5.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
             raise ConfigError(f"odometry.slip.enabled must be true or false, got {self.enabled!r}")
-        for name in ("gate_sigmas", "relative_sigma", "slip_sigma_x"):
+        for name in ("gate_sigmas", "relative_sigma", "slip_sigma_x", "match_window_x", "match_gate_sigmas"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ConfigError(f"odometry.slip.{name} must be a finite number, got {v!r}")
@@ -168,6 +175,9 @@ class SlipGateConfig:
             raise ConfigError(f"odometry.slip.relative_sigma must be >= 0, got {self.relative_sigma}")
         if not self.slip_sigma_x > 0:
             raise ConfigError(f"odometry.slip.slip_sigma_x must be > 0, got {self.slip_sigma_x}")
+        if self.match_window_x < 0 or not self.match_gate_sigmas > 0:
+            raise ConfigError(f"odometry.slip.match_window_x must be >= 0 and match_gate_sigmas > 0, got "
+                              f"{self.match_window_x} and {self.match_gate_sigmas}")
 
 
 @dataclass(frozen=True)
@@ -670,6 +680,9 @@ class TunnelRadarSlam:
         self.matcher = CorrelativeScanMatcher(cfg.matching.matcher)
         self._split_matcher = (CorrelativeScanMatcher(replace(cfg.matching.matcher, separate_member_error=True))
                                if cfg.matching.member_split_below_detections > 0 else None)
+        wide = cfg.odometry.slip.match_window_x
+        self._slip_matcher = (CorrelativeScanMatcher(replace(cfg.matching.matcher, window=replace(
+            cfg.matching.matcher.window, x=wide))) if wide > 0 and cfg.odometry.slip.enabled else None)
         # the field of view tested inside the follower's compiled kernel (the same mask as _robot_points_in_view)
         view = RobotFieldOfView.of(sensor, mount)
         self._follow = FollowerFilter(cfg.matching.follower,
@@ -961,6 +974,12 @@ class TunnelRadarSlam:
                     if slipped:  # the wheel slips: predict with the Doppler displacement
                         inc[0] = step_v[0][0] * dt
                         self._slip_keys.append(k)
+                    elif step_v is None and self._slip_matcher is not None:  # no Doppler: the match decides
+                        shift = self._match_slip(scan, se2.compose(self._keys_xyt[-1], inc), d_odo)
+                        if shift is not None:
+                            slipped = True
+                            inc[0] += shift
+                            self._slip_keys.append(k)
                 kf.update_velocity(inc[0] / dt, cfg.prediction.encoder_velocity_sigma)
             else:
                 inc = np.array([kf.velocity * dt, 0.0, 0.0])
@@ -1155,6 +1174,21 @@ class TunnelRadarSlam:
         var = (self._scale**2 * _odometry_covariance(d_odo, cfg)[0, 0] + float(v_cov[0, 0]) * dt**2
                + (gate.relative_sigma * dop) ** 2)
         return (enc - dop) ** 2 > gate.gate_sigmas**2 * var
+
+    def _match_slip(self, scan: Scan | None, pred: np.ndarray, d_odo: np.ndarray) -> float | None:
+        """:class:`SlipGateConfig`'s test without Doppler: the keyframe's ``scan`` matched against the reference submap
+        in the widened window around the encoder's prediction ``pred (3,)``; the match's along-track offset (m, robot
+        frame of ``pred``) when the gate rejects the encoder step ``d_odo (3,)`` (raw), else None."""
+        cfg = self.config
+        sm = self.submaps.reference
+        if scan is None or sm is None or cfg.frontend is FrontendKind.CSM_S2S:
+            return None
+        result = match_scan_to_submap(scan, sm, pred, self._slip_matcher)
+        if not accept_match(result, cfg.matching.min_mean_score) or result.degenerate[0]:
+            return None
+        shift = float(se2.between(se2.between(sm.anchor_pose, pred), result.pose)[0])
+        var = float(result.covariance[0, 0]) + self._scale**2 * _odometry_covariance(d_odo, cfg.odometry)[0, 0]
+        return shift if shift**2 > cfg.odometry.slip.match_gate_sigmas**2 * var else None
 
     # ------------------------------------------------------------------ answers
     def _scan_pose(self, s: int) -> np.ndarray:
