@@ -175,9 +175,10 @@ class SlipGateConfig:
             raise ConfigError(f"odometry.slip.relative_sigma must be >= 0, got {self.relative_sigma}")
         if not self.slip_sigma_x > 0:
             raise ConfigError(f"odometry.slip.slip_sigma_x must be > 0, got {self.slip_sigma_x}")
-        if self.match_window_x < 0 or not self.match_gate_sigmas > 0:
-            raise ConfigError(f"odometry.slip.match_window_x must be >= 0 and match_gate_sigmas > 0, got "
-                              f"{self.match_window_x} and {self.match_gate_sigmas}")
+        if self.match_window_x < 0:
+            raise ConfigError(f"odometry.slip.match_window_x must be >= 0 (0: off), got {self.match_window_x}")
+        if not self.match_gate_sigmas > 0:
+            raise ConfigError(f"odometry.slip.match_gate_sigmas must be > 0, got {self.match_gate_sigmas}")
 
 
 @dataclass(frozen=True)
