@@ -120,7 +120,7 @@ class MultipathConfig:
     9 m behind a cable tray is not its image); a shadowed detection that passes both signature tests is not
     flagged in a world cell where fewer than ``shadow_cell_share`` of the detections are shadowed (an image slides
     along its parent's ray and fills its cells with images; a scatterer persists and is hidden from a few positions
-    only; 0: off). ``echo_*`` (``use_echo``): the faint-echo test, a second gate
+    only; 0: off, the default). ``echo_*`` (``use_echo``): the faint-echo test, a second gate
     of the same kind for the multipath images the shadow gate misses: within ``min(shadow_sigmas·√2·σ_a,
     echo_window_deg)`` (σ_a from the estimated table), at least ``echo_margin`` m farther and at least
     ``echo_rcs_db`` dB weaker than a detection of the same scan (every extra body-ground bounce loses energy); beyond
@@ -165,10 +165,11 @@ class MultipathConfig:
     # +0.01, recall -0.003; through stmr-csm, paired over 3 pipeline seeds per held-out log, Error_X +0.005 m
     # [-0.029, +0.038] and RMSE_θ +0.02 % (inside 0; multipath_kept.md section 5), so on by default (inf: no limit)
     shadow_max_excess: float = 3.0
-    # 0.35, the faint-echo vote's share (not tuned again): harsh 4660 / 4680 kept 0.9495 / 0.9484 -> 0.9547 / 0.9523,
-    # recall -0.0007 / -0.0004, precision +0.008 / +0.006; tuned-on default, wide, parking 670-671 / 1670-1671 /
-    # 3670-3671 kept +0.003 to +0.004 (multipath_kept.md section 7; 0 = every shadowed detection counts, former)
-    shadow_cell_share: float = 0.35
+    # opt-in (0 = every shadowed detection counts). 0.35, the faint-echo vote's share, raised true kept on every log
+    # measured (tuned-on material harsh 4660 / 4680 0.9495 / 0.9484 -> 0.9547 / 0.9523; fresh held-out harsh
+    # 4970-4973 worst 0.952 -> 0.957, recall -0.001) but stmr-csm's Error_X on tuned-on parking 3670 got worse on
+    # all 3 pipeline seeds (+0.072 to +0.141 m; multipath_kept.md section 7), so it is not the default
+    shadow_cell_share: float = 0.0
     use_echo: bool = True
     echo_window_deg: float = 3.0
     echo_margin: float = 0.3

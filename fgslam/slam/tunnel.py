@@ -156,9 +156,10 @@ class SlipGateConfig:
     slip_sigma_x: float = 1.0  # m: the encoder's x carries nothing next to the Doppler's ~4 mm per step
     # without a Doppler fit (opt-in; 0 = off): the keyframe is matched once more against the submap with the
     # window's x half-width widened to ``match_window_x`` m around the encoder's prediction; the step is a slip when
-    # that match (accepted, not degenerate in x) is ahead of or behind the prediction by more than
-    # ``match_gate_sigmas`` · √(σ_match,x² + c²σ_x²) (a one-degree-of-freedom chi-square gate; the match's own
-    # surface covariance). A slip step's encoder x is loosened as above and the keyframe is predicted at the match
+    # that match (accepted, not degenerate in x) is ahead of the prediction (a slipping wheel reads less than the
+    # motion) by more than ``match_gate_sigmas`` · √(σ_match,x² + c²σ_x²) (a one-degree-of-freedom chi-square gate,
+    # one-sided; the match's own surface covariance). A slip step's encoder x is loosened as above and the keyframe
+    # is predicted at the match
     match_window_x: float = 0.0
     match_gate_sigmas: float = 5.0
 
@@ -1179,7 +1180,7 @@ class TunnelRadarSlam:
     def _match_slip(self, scan: Scan | None, pred: np.ndarray, d_odo: np.ndarray) -> float | None:
         """:class:`SlipGateConfig`'s test without Doppler: the keyframe's ``scan`` matched against the reference submap
         in the widened window around the encoder's prediction ``pred (3,)``; the match's along-track offset (m, robot
-        frame of ``pred``) when the gate rejects the encoder step ``d_odo (3,)`` (raw), else None."""
+        frame of ``pred``, > 0) when the gate rejects the encoder step ``d_odo (3,)`` (raw), else None."""
         cfg = self.config
         sm = self.submaps.reference
         if scan is None or sm is None or cfg.frontend is FrontendKind.CSM_S2S:
@@ -1189,7 +1190,7 @@ class TunnelRadarSlam:
             return None
         shift = float(se2.between(se2.between(sm.anchor_pose, pred), result.pose)[0])
         var = float(result.covariance[0, 0]) + self._scale**2 * _odometry_covariance(d_odo, cfg.odometry)[0, 0]
-        return shift if shift**2 > cfg.odometry.slip.match_gate_sigmas**2 * var else None
+        return shift if shift > 0 and shift**2 > cfg.odometry.slip.match_gate_sigmas**2 * var else None
 
     # ------------------------------------------------------------------ answers
     def _scan_pose(self, s: int) -> np.ndarray:
