@@ -1213,12 +1213,12 @@ def classify_detections(
             if cfg.use_shadow:
                 sh = shadowed(sensor)[0]
     lap("noise_s")
-    sig_a = sensor.azimuth_sigma(a)  # the estimated sensor's, per detection: the echo gate's and the walls' margins
-    echo = faint_echoes(scan, r, a, q, sig_a, sig.cell, cfg) if cfg.use_echo else np.zeros(m, dtype=bool)
     if cfg.shadow_cell_share > 0:  # what persists in the world frame is not a ray's image (_persistent_unshadowed)
-        sh &= ~_persistent_unshadowed(sig.cell, sh, (ev & int(Evidence.signature())) == 0, cfg.shadow_cell_share)
+        sh = sh & ~_persistent_unshadowed(sig.cell, sh, (ev & int(Evidence.signature())) == 0, cfg.shadow_cell_share)
     ev[sh] |= Evidence.SHADOWED
-    ev[echo] |= Evidence.ECHO
+    sig_a = sensor.azimuth_sigma(a)  # the estimated sensor's, per detection: the echo gate's and the walls' margins
+    if cfg.use_echo:
+        ev[faint_echoes(scan, r, a, q, sig_a, sig.cell, cfg)] |= Evidence.ECHO
     lap("shadow_s")
     walls: tuple[Wall, ...] = ()
     wall_pts, wall_sen = pts, sen[:, :2]
