@@ -86,6 +86,8 @@ VARIANTS = {
     "clip": "defaults + matching.coverage_clip (a submap match scores only the scan points every member saw, "
             "section 14)",
     "polar-doppler": "polar + Doppler ego-velocity factors (use_doppler)",
+    "clip-any": "defaults + matching.coverage_clip with coverage_any_member (a submap match leaves out only the scan "
+                "points no member saw, section 15)",
 }
 PRESET = Path(__file__).resolve().parent / "presets" / "tunnel_long.yaml"
 
@@ -124,8 +126,9 @@ def variant_config(name: str) -> tuple[TunnelSlamConfig, DopplerConfig | None]:
         cfg = replace(cfg, matching=replace(cfg.matching, member_split_below_detections=19.3))
     elif name in ("slip", "noslip"):
         cfg = replace(cfg, odometry=replace(cfg.odometry, slip=replace(cfg.odometry.slip, enabled=name == "slip")))
-    elif name in ("polar", "clip", "polar-doppler"):
-        m = replace(cfg.matching, polar_mean=name != "clip", coverage_clip=name == "clip")
+    elif name in ("polar", "clip", "polar-doppler", "clip-any"):
+        m = replace(cfg.matching, polar_mean=name in ("polar", "polar-doppler"), coverage_clip=name.startswith("clip"),
+                    coverage_any_member=name == "clip-any")
         cfg = replace(cfg, matching=m, use_doppler=name == "polar-doppler")
     elif name == "preset":
         cfg, doppler = from_dict(TunnelSlamConfig, load_yaml(PRESET), str(PRESET)), DopplerConfig()

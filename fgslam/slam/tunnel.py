@@ -373,6 +373,10 @@ class MatchingConfig:
     # outputs keep the measured points)
     polar_mean: bool = False
     coverage_margin_deg: float = 0.0
+    # with ``coverage_clip``: keep the scan's points that *any* member keyframe had in its field of view (True) instead
+    # of every member (False): only the points with no counterpart at all in the reference are left out (the front
+    # edge beyond the newest member's view), not those only the newest members saw
+    coverage_any_member: bool = False
 
     def __post_init__(self) -> None:
         m = self.coverage_margin_deg
@@ -1069,7 +1073,7 @@ class TunnelRadarSlam:
 
     def _covered(self, scan: Scan, sm, pred: np.ndarray) -> Scan:
         """``scan`` with weight 0 on the points outside the field of view of any member keyframe of submap ``sm``
-        (``MatchingConfig.coverage_clip``): each robot-frame point placed at the predicted world pose ``pred (3,)``
+        (``MatchingConfig.coverage_clip``; with ``coverage_any_member``: outside the view of every member): each robot-frame point placed at the predicted world pose ``pred (3,)``
         and seen from every member's sensor (``sm.scan_poses`` in the anchor frame composed with the mount), its
         |azimuth| widened by ``coverage_margin_deg`` before the sensor's view test. The scan itself (what enters
         the next submap) is not changed; with fewer than ``matching.min_points`` points left the unclipped scan is
@@ -1078,7 +1082,8 @@ class TunnelRadarSlam:
         c, s_ = math.cos(rel[2]), math.sin(rel[2])
         p = scan.points_xy
         ax, ay = rel[0] + c * p[:, 0] - s_ * p[:, 1], rel[1] + s_ * p[:, 0] + c * p[:, 1]  # anchor frame
-        keep = np.ones(len(p), dtype=bool)
+        any_member = self.config.matching.coverage_any_member
+        keep = np.full(len(p), not any_member)
         margin = math.radians(self.config.matching.coverage_margin_deg)
         for member in sm.scan_poses:
             sensor = se2.compose(member, self.mount_xyt)
@@ -1086,7 +1091,8 @@ class TunnelRadarSlam:
             dx, dy = ax - sensor[0], ay - sensor[1]
             x, y = cm * dx + sm_ * dy, -sm_ * dx + cm * dy
             az = np.arctan2(y, x)
-            keep &= self.sensor.in_view(np.hypot(x, y), az + np.sign(az) * margin)
+            seen = self.sensor.in_view(np.hypot(x, y), az + np.sign(az) * margin)
+            keep = keep | seen if any_member else keep & seen
         w = np.where(keep, scan.weights, 0.0)
         if np.count_nonzero(w > 0) < max(self.config.matching.min_points, 2):
             return scan
