@@ -21,7 +21,8 @@ labels never reach the pipeline otherwise); ``--oracle-scale`` (diagnosis) makes
 scale, so the factor bias is the matches' own, without the feedback of a biased scale through the predictions and
 the submaps; ``--flag-shares`` (diagnosis) scores the share of each simulated class the ray-offset filter acts on;
 ``--member-terms`` (diagnosis, label-free quantities) the submap member terms of the accepted matches and the
-detections per scan.
+detections per scan; ``--sim-ablation noyaw|noaz|nonoise`` (diagnosis, section 15) simulates without the robot's yaw
+wobble, the azimuth noise, or all detection noise; variants ``clip-any`` / ``polar-clip-any`` (section 15).
 Each row also records the largest along-track error anywhere on the run and the error at each fifth
 of the path (an end error near zero can hide a crossing).
 
@@ -88,6 +89,7 @@ VARIANTS = {
     "polar-doppler": "polar + Doppler ego-velocity factors (use_doppler)",
     "clip-any": "defaults + matching.coverage_clip with coverage_any_member (a submap match leaves out only the scan "
                 "points no member saw, section 15)",
+    "polar-clip-any": "polar + clip-any (section 15)",
 }
 PRESET = Path(__file__).resolve().parent / "presets" / "tunnel_long.yaml"
 
@@ -126,9 +128,9 @@ def variant_config(name: str) -> tuple[TunnelSlamConfig, DopplerConfig | None]:
         cfg = replace(cfg, matching=replace(cfg.matching, member_split_below_detections=19.3))
     elif name in ("slip", "noslip"):
         cfg = replace(cfg, odometry=replace(cfg.odometry, slip=replace(cfg.odometry.slip, enabled=name == "slip")))
-    elif name in ("polar", "clip", "polar-doppler", "clip-any"):
-        m = replace(cfg.matching, polar_mean=name in ("polar", "polar-doppler"), coverage_clip=name.startswith("clip"),
-                    coverage_any_member=name == "clip-any")
+    elif name in ("polar", "clip", "polar-doppler", "clip-any", "polar-clip-any"):
+        m = replace(cfg.matching, polar_mean=name.startswith("polar"), coverage_clip="clip" in name,
+                    coverage_any_member=name.endswith("clip-any"))
         cfg = replace(cfg, matching=m, use_doppler=name == "polar-doppler")
     elif name == "preset":
         cfg, doppler = from_dict(TunnelSlamConfig, load_yaml(PRESET), str(PRESET)), DopplerConfig()
@@ -246,11 +248,30 @@ def slip_scores(lost: np.ndarray, flagged_keys: np.ndarray, spf: int, min_lost_m
             "lost_share_flagged": float(lost[flagged & true].sum() / lost[true].sum()) if true.any() else float("nan")}
 
 
+SIM_ABLATIONS = ("noyaw", "noaz", "nonoise")
+
+
+def ablated(sim_cfg, ablation: str):
+    """Diagnosis only (section 15): the simulation without the robot's yaw wobble (``noyaw``: the encoder and the
+    rail know no yaw, so the submaps' members sit at headings the truth does not have), without azimuth noise
+    (``noaz``) or without range and azimuth noise (``nonoise``); ``+``-joined, "" = as simulated."""
+    for a in filter(None, ablation.split("+")):
+        if a == "noyaw":
+            sim_cfg = replace(sim_cfg, motion=replace(sim_cfg.motion, yaw_amplitude=0.0, yaw_vibration_sigma=0.0))
+        elif a in ("noaz", "nonoise"):
+            field = "azimuth_sigma_scale" if a == "noaz" else "noise_scale"
+            sim_cfg = replace(sim_cfg, detection=replace(sim_cfg.detection, **{field: 1e-6}))
+        else:
+            raise SystemExit(f"unknown simulation ablation {a!r} (one of {', '.join(SIM_ABLATIONS)})")
+    return sim_cfg
+
+
 def one_run(family: str, seed: int, length: float, variant: str, oracle: str = "", oracle_scale: bool = False,
             pin_scale: bool = True, settings: tuple[str, ...] = (), flag_shares: bool = False,
-            member_terms: bool = False) -> dict:
+            member_terms: bool = False, sim_ablation: str = "") -> dict:
     sim_cfg = default_config(seed=seed, length=length) if family == "default" else family_config(family, seed,
                                                                                                    length=length)
+    sim_cfg = ablated(sim_cfg, sim_ablation)
     sim = simulate_tunnel(sim_cfg)
     log = sim.log
     weights = None
@@ -323,6 +344,7 @@ def one_run(family: str, seed: int, length: float, variant: str, oracle: str = "
     distance = float(np.hypot(*(gt[-1, :2] - gt[0, :2])))
     along = along_track_error(res.trajectory.poses_xyt, gt)
     return {"family": family, "seed": seed, "length": length, "variant": variant, "settings": list(settings),
+            "sim_ablation": sim_ablation,
             "oracle": oracle,
             "oracle_scale": oracle_scale,
             "error_x": m["error_x"], "error_x_pct": 100 * m["error_x"] / distance, "rmse_y": m["rmse_y"],
@@ -353,6 +375,8 @@ def main() -> None:
                     help="diagnosis: per log, the submap member terms of every accepted scan-to-submap match under "
                          "both rules (the matcher's split and the former whole term; medians) and the detections "
                          "per scan (section 12)")
+    ap.add_argument("--sim-ablation", default="",
+                    help="diagnosis: simulate without noyaw / noaz / nonoise (+-joined), section 15")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     rows = []
@@ -362,10 +386,11 @@ def main() -> None:
             for variant in a.variants:
                 for oracle in ([] if a.no_plain and a.oracle else [""]) + list(a.oracle):
                     r = one_run(family, seed, a.length, variant, oracle, a.oracle_scale, settings=tuple(a.settings),
-                                flag_shares=a.flag_shares, member_terms=a.member_terms)
+                                flag_shares=a.flag_shares, member_terms=a.member_terms, sim_ablation=a.sim_ablation)
                     rows.append(r)
                     f = r["factors"]
-                    print(f"{family:8s} {seed:5d} {a.length:6.0f} m {variant:7s} {' '.join(a.settings) or '-'} {oracle or '-':24s} "
+                    print(f"{family:8s} {seed:5d} {a.length:6.0f} m {variant:7s} {a.sim_ablation or '-'} "
+                          f"{' '.join(a.settings) or '-'} {oracle or '-':24s} "
                           f"Error_X {r['error_x']:7.3f} m ({r['error_x_pct']:5.2f} %)  factor bias "
                           f"{f['slope_pct']:+6.2f} % (n {f['n']}) conditional {f['conditional_slope_pct']:+6.2f} % theta "
                           f"{f['theta_mrad']:+.2f} mrad  scale {r['scale']:.4f} / true "
