@@ -1073,9 +1073,10 @@ class TunnelRadarSlam:
 
     def _covered(self, scan: Scan, sm, pred: np.ndarray) -> Scan:
         """``scan`` with weight 0 on the points outside the field of view of any member keyframe of submap ``sm``
-        (``MatchingConfig.coverage_clip``; with ``coverage_any_member``: outside the view of every member): each robot-frame point placed at the predicted world pose ``pred (3,)``
-        and seen from every member's sensor (``sm.scan_poses`` in the anchor frame composed with the mount), its
-        |azimuth| widened by ``coverage_margin_deg`` before the sensor's view test. The scan itself (what enters
+        (``MatchingConfig.coverage_clip``; with ``coverage_any_member``: outside the view of every member): each
+        robot-frame point placed at the predicted world pose ``pred (3,)`` and seen from every member's sensor
+        (``sm.scan_poses`` in the anchor frame composed with the mount), its |azimuth| widened by
+        ``coverage_margin_deg`` before the sensor's view test. The scan itself (what enters
         the next submap) is not changed; with fewer than ``matching.min_points`` points left the unclipped scan is
         matched."""
         rel = se2.between(sm.anchor_pose, pred)
