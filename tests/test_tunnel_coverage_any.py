@@ -39,12 +39,13 @@ def test_any_member_keeps_points_only_one_member_saw() -> None:
     pred = np.array([1.0, 0.0, 0.0])
     across = [[0.0, 9.0], [0.5, 9.0], [-1.0, 9.0], [2.0, 9.0]]  # enough points left for the clip (matching.min_points)
     scan = Scan(np.array(across + [[14.9, 9.0], [15.2, 9.0], [-16.3, 9.0], [-17.0, 9.0]]), weights=np.ones(8))
-    every = _slam(coverage_clip=True)._covered(scan, sm, pred)
+    every = _slam(coverage_clip=True, coverage_any_member=False)._covered(scan, sm, pred)
     anyone = _slam(coverage_clip=True, coverage_any_member=True)._covered(scan, sm, pred)
     np.testing.assert_array_equal(every.weights, [1, 1, 1, 1, 0, 0, 0, 0])
     np.testing.assert_array_equal(anyone.weights, [1, 1, 1, 1, 1, 0, 1, 0])
     np.testing.assert_array_equal(anyone.points_xy, scan.points_xy)  # only weights change
 
 
-def test_any_member_is_off_by_default() -> None:
-    assert TunnelSlamConfig().matching.coverage_any_member is False
+def test_the_any_member_clip_is_the_default() -> None:
+    m = TunnelSlamConfig().matching
+    assert m.coverage_clip is True and m.coverage_any_member is True

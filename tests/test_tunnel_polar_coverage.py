@@ -65,7 +65,7 @@ def test_coverage_clip_drops_points_outside_any_members_view() -> None:
     """A point straight across (seen by every member) is kept; a point ahead beyond the oldest member's ±60°
     field of view (9 m lateral, so the view ends 15.6 m ahead of that member) is left out of the score; the
     returned scan keeps its points (only weights change) and the clip narrows further with a margin."""
-    slam = _slam(coverage_clip=True)
+    slam = _slam(coverage_clip=True, coverage_any_member=False)
     sm = _submap_two_members()
     pred = np.array([1.0, 0.0, 0.0])  # the new keyframe, ahead of both members
     scan = Scan(np.array([[0.0, 9.0], [14.9, 9.0], [15.2, 9.0], [-14.0, 9.0], [3.0, 9.0], [-2.0, 9.0],
@@ -74,13 +74,13 @@ def test_coverage_clip_drops_points_outside_any_members_view() -> None:
     np.testing.assert_array_equal(out.points_xy, scan.points_xy)
     # world x = 1 + px; member sensors at x 0 and 0.5; view along the track up to 9·tan 60° = 15.59 m
     np.testing.assert_array_equal(out.weights, [1, 0, 0, 1, 1, 1, 1])  # 15.9 / 16.2 m ahead of member 0: out
-    narrow = _slam(coverage_clip=True, coverage_margin_deg=10.0)._covered(scan, sm, pred)
+    narrow = _slam(coverage_clip=True, coverage_any_member=False, coverage_margin_deg=10.0)._covered(scan, sm, pred)
     # 50° from member 0 ends 10.7 m ahead: 3 m and -2 m and 0 stay; -14 m (15 m behind member 0.5) goes
     np.testing.assert_array_equal(narrow.weights, [1, 0, 0, 0, 1, 1, 1])
 
 
 def test_coverage_clip_keeps_the_scan_when_too_few_points_remain() -> None:
-    slam = _slam(coverage_clip=True)
+    slam = _slam(coverage_clip=True, coverage_any_member=False)
     scan = Scan(np.array([[30.0, 9.0], [31.0, 9.0], [0.0, 9.0]]), weights=np.ones(3))
     out = slam._covered(scan, _submap_two_members(), np.array([1.0, 0.0, 0.0]))
     assert out is scan  # one point left < matching.min_points: matched unclipped
@@ -92,6 +92,6 @@ def test_coverage_margin_is_checked(bad) -> None:
         MatchingConfig(coverage_margin_deg=bad)
 
 
-def test_both_are_off_by_default() -> None:
+def test_polar_is_off_and_the_any_member_clip_on_by_default() -> None:
     m = TunnelSlamConfig().matching
-    assert m.polar_mean is False and m.coverage_clip is False
+    assert m.polar_mean is False and m.coverage_clip is True and m.coverage_any_member is True
