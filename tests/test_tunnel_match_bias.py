@@ -31,12 +31,14 @@ def sim():
 
 
 def _match_bias(sim, bias_of_edges, gate: bool, follower: bool = False,
-                border_only: bool = True, clip: bool = False) -> tuple[float, float, int]:
+                border_only: bool = True, clip: bool | None = False) -> tuple[float, float, int]:
     """(least-squares along-track error per metre of baseline, RMS along-track error (m), count) of the CSM
-    between-factors that are not degenerate along the track. ``clip``: the coverage clip (``matching.coverage_clip``
-    with ``coverage_any_member``, the default since tunnel_drift.md 15); the gates' bounds were set without it."""
+    between-factors that are not degenerate along the track. ``clip``: the coverage clip on / off
+    (``matching.coverage_clip``; None: the defaults' setting, on with ``coverage_any_member`` since tunnel_drift.md
+    15); the gates' bounds were set without it."""
     cfg = TunnelSlamConfig()
-    cfg = replace(cfg, matching=replace(cfg.matching, coverage_clip=clip))
+    if clip is not None:
+        cfg = replace(cfg, matching=replace(cfg.matching, coverage_clip=clip))
     # The gates are measured on the matches the border-only flag rule keeps (``flat_evidence_ratio=0``, the rule
     # these bounds were set with): the flat-beyond-the-border test (2026-12-18 d) keeps more matches (82 / 54 / 59
     # instead of 67 / 49 / 55) and with them halves both biases (ungated +0.58 %/m, gate alone -0.24 %/m); the
@@ -90,7 +92,7 @@ def test_coverage_clip_removes_most_of_the_remaining_pull_back(sim, match_factor
     """The pipeline's defaults (both gates and the any-member coverage clip, tunnel_drift.md 15): the scan points
     beyond every submap member's view, which have no counterpart in the reference, no longer pull the matches back:
     measured +0.08 %/m against -0.30 %/m without the clip (simulated seed 3, 10 m)."""
-    slope, rms, n = _match_bias(sim, match_factor_bias, gate=True, follower=True, clip=True)
+    slope, rms, n = _match_bias(sim, match_factor_bias, gate=True, follower=True, clip=None)
     slope_without = biases[2][0]
     assert n > 40
     assert abs(slope) < 0.5 * abs(slope_without), (slope, slope_without)
