@@ -90,7 +90,6 @@ VARIANTS = {
     "clip-any": "defaults + matching.coverage_clip with coverage_any_member (a submap match leaves out only the scan "
                 "points no member saw, section 15)",
     "polar-clip-any": "polar + clip-any (section 15)",
-    "noclip": "defaults without the coverage clip (matching.coverage_clip off: the defaults before section 15)",
 }
 PRESET = Path(__file__).resolve().parent / "presets" / "tunnel_long.yaml"
 
@@ -129,9 +128,8 @@ def variant_config(name: str) -> tuple[TunnelSlamConfig, DopplerConfig | None]:
         cfg = replace(cfg, matching=replace(cfg.matching, member_split_below_detections=19.3))
     elif name in ("slip", "noslip"):
         cfg = replace(cfg, odometry=replace(cfg.odometry, slip=replace(cfg.odometry.slip, enabled=name == "slip")))
-    elif name in ("polar", "clip", "polar-doppler", "clip-any", "polar-clip-any", "noclip"):
-        # section 14's variants keep section 14's meaning (no clip unless named; "clip" = every member)
-        m = replace(cfg.matching, polar_mean=name.startswith("polar"), coverage_clip="clip" in name and name != "noclip",
+    elif name in ("polar", "clip", "polar-doppler", "clip-any", "polar-clip-any"):
+        m = replace(cfg.matching, polar_mean=name.startswith("polar"), coverage_clip="clip" in name,
                     coverage_any_member=name.endswith("clip-any"))
         cfg = replace(cfg, matching=m, use_doppler=name == "polar-doppler")
     elif name == "preset":

@@ -46,6 +46,6 @@ def test_any_member_keeps_points_only_one_member_saw() -> None:
     np.testing.assert_array_equal(anyone.points_xy, scan.points_xy)  # only weights change
 
 
-def test_the_any_member_clip_is_the_default() -> None:
+def test_the_clip_is_opt_in_and_its_variant_any_member() -> None:
     m = TunnelSlamConfig().matching
-    assert m.coverage_clip is True and m.coverage_any_member is True
+    assert m.coverage_clip is False and m.coverage_any_member is True

@@ -34,8 +34,8 @@ def _match_bias(sim, bias_of_edges, gate: bool, follower: bool = False,
                 border_only: bool = True, clip: bool | None = False) -> tuple[float, float, int]:
     """(least-squares along-track error per metre of baseline, RMS along-track error (m), count) of the CSM
     between-factors that are not degenerate along the track. ``clip``: the coverage clip on / off
-    (``matching.coverage_clip``; None: the defaults' setting, on with ``coverage_any_member`` since tunnel_drift.md
-    15); the gates' bounds were set without it."""
+    (``matching.coverage_clip``, with the default ``coverage_any_member``; None: the defaults' setting, off); the
+    gates' bounds were set without it."""
     cfg = TunnelSlamConfig()
     if clip is not None:
         cfg = replace(cfg, matching=replace(cfg.matching, coverage_clip=clip))
@@ -89,10 +89,10 @@ def test_flatness_test_removes_the_along_track_bias(sim, match_factor_bias, bias
 
 
 def test_coverage_clip_removes_most_of_the_remaining_pull_back(sim, match_factor_bias, biases) -> None:
-    """The pipeline's defaults (both gates and the any-member coverage clip, tunnel_drift.md 15): the scan points
+    """The pipeline's defaults with the opt-in any-member coverage clip (tunnel_drift.md 15): the scan points
     beyond every submap member's view, which have no counterpart in the reference, no longer pull the matches back:
     measured +0.08 %/m against -0.30 %/m without the clip (simulated seed 3, 10 m)."""
-    slope, rms, n = _match_bias(sim, match_factor_bias, gate=True, follower=True, clip=None)
+    slope, rms, n = _match_bias(sim, match_factor_bias, gate=True, follower=True, clip=True)
     slope_without = biases[2][0]
     assert n > 40
     assert abs(slope) < 0.5 * abs(slope_without), (slope, slope_without)

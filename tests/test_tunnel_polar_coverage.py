@@ -92,6 +92,6 @@ def test_coverage_margin_is_checked(bad) -> None:
         MatchingConfig(coverage_margin_deg=bad)
 
 
-def test_polar_is_off_and_the_any_member_clip_on_by_default() -> None:
+def test_both_are_off_by_default() -> None:
     m = TunnelSlamConfig().matching
-    assert m.polar_mean is False and m.coverage_clip is True and m.coverage_any_member is True
+    assert m.polar_mean is False and m.coverage_clip is False

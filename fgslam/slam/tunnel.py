@@ -373,16 +373,16 @@ class MatchingConfig:
     # below 19.3, hurt every log above); not better on held-out logs (8 fresh seeds: mean 0.322 m with the
     # defaults, 0.333 m with it; the 9 older logs 0.082 -> 0.077 m), benchmarks/results/tunnel_drift.md 12
     member_split_below_detections: float = 0.0
-    # coverage clip: a scan-to-submap match scores only the scan's points that the member keyframes of the submap
-    # had in their field of view (at the predicted pose, the azimuth limit narrowed by ``coverage_margin_deg``;
-    # every member, or any with ``coverage_any_member``). The scan's keyframe is ahead of the submap's, so without
-    # the clip its points at the front edge of the field of view have no counterpart in the reference and are drawn
-    # back to the nearest reference points behind them: a pull-back of the matches. Default on with
-    # ``coverage_any_member`` since 2026-12-18 session 12 (simulated 50 m, rail + odometry, paired Error_X clip-any
-    # − none: 36 tuned-on logs −0.016 m [−0.038, +0.005]; fresh held-out narrow / harsh / curved / default / stopgo
-    # 2970-2973 / 4970-4973 / 6970-6973 / 970-973 / 5970-5973 −0.028 m [−0.056, +0.000], 14 of 20 better; the
-    # default family alone worse, +0.029; benchmarks/results/tunnel_drift.md 15)
-    coverage_clip: bool = True
+    # coverage clip (opt-in): a scan-to-submap match scores only the scan's points that the member keyframes of the
+    # submap had in their field of view (at the predicted pose, the azimuth limit narrowed by ``coverage_margin_deg``;
+    # any member with ``coverage_any_member``, every member without). The scan's keyframe is ahead of the submap's,
+    # so without the clip its points at the front edge of the field of view have no counterpart in the reference and
+    # are drawn back to the nearest reference points behind them: a pull-back of the matches. Off: simulated
+    # 50 m, rail + odometry, paired Error_X clip − none on the 16 logs it was tuned on +0.017 m [−0.007, +0.040];
+    # on two fresh held-out ranges −0.043 / −0.028 m (narrow, harsh, stopgo better; the default family worse in
+    # two of three ranges); the Doppler, EKF and revision front-ends not measured with it
+    # (benchmarks/results/tunnel_drift.md 15)
+    coverage_clip: bool = False
     # the matching's points at their mean-unbiased polar-to-Cartesian position (opt-in): a detection's azimuth noise
     # σ_a pulls the expected Cartesian point towards the sensor, E[r·u(a + e)] = exp(−σ_a²/2)·r·u(a); σ_a rises from
     # 1° at 45° to 5° at 60° (the ARS408 table), so a scatterer seen first ahead at a large azimuth and then nearer
@@ -390,9 +390,9 @@ class MatchingConfig:
     # outputs keep the measured points)
     polar_mean: bool = False
     coverage_margin_deg: float = 0.0
-    # with ``coverage_clip``: keep the scan's points that *any* member keyframe had in its field of view (True) instead
-    # of every member (False, section 14's clip): only the points with no counterpart at all in the reference are
-    # left out (the front edge beyond the newest member's view), not those only the newest members saw
+    # with ``coverage_clip``: keep the scan's points that *any* member keyframe had in its field of view (True, the
+    # variant measured in tunnel_drift.md 15) instead of every member (False, section 14's clip): only the points
+    # with no counterpart at all in the reference are left out (the front edge beyond the newest member's view)
     coverage_any_member: bool = True
 
     def __post_init__(self) -> None:
