@@ -66,8 +66,9 @@ the same relative pose, while an alias moves with the query (different offsets) 
 :class:`GlobalMatcher`; :meth:`CsmGlobalMatcher.ambiguity`) compares the best score found along the match's weakest
 direction at least ``alias_min_offset_m`` away with the score at the match; a corridor alias has the right pose one
 structural period away, scoring nearly as well (ACES's aliases: 0.93-1.01), while a right match in distinctive
-surroundings has no such rival and is accepted at once (2026-12-18 k). A matcher without the statistic makes every
-candidate wait.
+surroundings has no such rival and is accepted at once (2026-12-18 k). It is not a perfect classifier: on held-out
+rows aliases scored 0.51-0.90 (infinite-corridor) and 0.883 (ACES, harsh draw 2, accepted: 1 wrong closure, ATE 1.08 m)
+while right matches reach 0.97 (2026-12-18 l). A matcher without the statistic makes every candidate wait.
 
 The module is GTSAM-free and knows nothing of lasers or radars: a pipeline registers submaps
 (:meth:`LoopClosureDetector.add_submap`) and calls :meth:`LoopClosureDetector.query`; any front-end whose scans are

@@ -173,7 +173,9 @@ class LaserSlamConfig:
     # confirm_sigma_m: 0 is main's behaviour); only ambiguous matches wait (confirm_ambiguity 0.9: a rival along the
     # match's weakest direction scoring >= 0.9 of it; ACES's aliases 0.93-1.01, right matches 0.51-0.83 there;
     # held out: Örebro/harsh's four aliases 0.93-0.98, all held; Intel/harsh, Belgioioso, acapulco back to the rule
-    # before confirm_sigma_m, Intel default draw 0 too (0.049 -> 0.115 m); loop_closure_carmen.md 2026-12-18 k;
+    # before confirm_sigma_m, Intel default draw 0 too (0.049 -> 0.115 m; the same code gives 0.052 in another
+    # process: that row's course depends on rounding, 2026-12-18 l); loop_closure_carmen.md 2026-12-18 k; held out
+    # since, ACES harsh draw 2's alias scored 0.883 and got in (1 wrong, 1.08 m; 2026-12-18 l);
     # confirm_ambiguity: 0 makes every candidate at a loose marginal wait)
     loop_closure: LoopClosureConfig = field(default_factory=lambda: LoopClosureConfig(recheck_sigma_scale=3.0,
                                                                                       confirm_sigma_m=0.5,
