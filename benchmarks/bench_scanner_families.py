@@ -543,8 +543,9 @@ def diagnose_table(rows: list[dict], cmd: str) -> str:
 def slam_only(name: str, seed: int, cache: Path | None) -> dict:
     """One SLAM replay of the log (front-ends + chain of matches, as ``fgslam run``), then the acceptance of the
     defaults (closures + cross-validation), main's (chain only, used-match count + lateration consistency) and the
-    defaults with ``slam.closure_hold_headings`` (``held_*``) on the same online graph; position RMSE of each
-    against the true poses."""
+    defaults with ``slam.closure_hold_headings`` (``held_*``), with the wall headings and their rescue of a stop
+    (``slam.wall_headings``, ``slam.wall_heading_rescue``: ``wall_*``) and without them (``nowall_*``) on the same
+    online graph; position RMSE of each against the true poses."""
     from fgslam.drivers.hallway import _ate, revolutions
     from fgslam.slam.scanners import ScannerSlam
     from frontends.scanners.radar import FmcwRadarModel
@@ -577,10 +578,21 @@ def slam_only(name: str, seed: int, cache: Path | None) -> dict:
     held_traj = log.odometry.poses_xyt if held["stopped"] else held_traj
     row.update({"held_ate": _ate(held_traj, gt)["ate_rmse"], "held_stopped": held["stopped"], "held_reason": held["reason"],
                 "held_changed": bool(held.get("headings_held", False) or held["reason"] != row["slam_reason"])})
+    for key, on in (("wall", True), ("nowall", False)):  # the wall headings (with the rescue) on / off
+        w = {"stopped": False, "reason": ""}
+        slam.config = replace(cfg, slam=replace(cfg.slam, wall_headings=on, wall_heading_rescue=on))
+        w_traj = slam._accept(w)
+        w_traj = log.odometry.poses_xyt if w["stopped"] else w_traj
+        row.update({f"{key}_ate": _ate(w_traj, gt)["ate_rmse"], f"{key}_stopped": w["stopped"], f"{key}_reason": w["reason"],
+                    f"{key}_rescued_from": w.get("rescued_from", ""), f"{key}_headings": w.get("wall_headings", 0),
+                    f"{key}_validation": [w.get("wall_validation_slam"), w.get("wall_validation_odometry"),
+                                          w.get("wall_validation_limit")]})
     print(f"{name} seed {seed}: odometry {row['odometry_ate']:.3f} chain {row['chain_ate']:.3f} main {row['main_ate']:.3f}"
           f"{' (stopped)' if old['stopped'] else ''} -> {row['slam_ate']:.3f}{' (stopped)' if row['slam_stopped'] else ''} "
           f"closures {row['closures']} validation {row['validation_slam']:.1f}/{row['validation_odometry']:.1f} "
           f"held {row['held_ate']:.3f}{' (stopped)' if row['held_stopped'] else ''} "
+          f"wall headings {row['wall_ate']:.3f}{' (stopped)' if row['wall_stopped'] else ''} "
+          f"without {row['nowall_ate']:.3f}{' (stopped)' if row['nowall_stopped'] else ''} "
           f"cpu {cpu:.0f} s", flush=True)
     return row
 
@@ -596,18 +608,24 @@ def slam_table(rows: list[dict], cmd: str) -> str:
              "consecutive matches) before any acceptance; `main` = main's acceptance on it (used-match count, lateration "
              "consistency); `now` = the defaults (closures of non-adjacent pose pairs, two-fold cross-validated against "
              "the odometry). `validation` = summed Mahalanobis² of the held-out closures, SLAM / odometry. "
-             "`odometry-only poses` = poses no used match and no closure touches (placed by the odometry steps alone).", "",
+             "`odometry-only poses` = poses no used match and no closure touches (placed by the odometry steps alone). "
+             "`without` / `with wall headings` = the acceptance without / with `slam.wall_headings` and "
+             "`slam.wall_heading_rescue` (headings used; `rescued` = a stop replaced by the chain with the headings).", "",
              "| family | role | seed | poses | odometry | chain | main (verdict) | now | now verdict | closures | "
-             "validation SLAM / odometry | used matches | odometry-only poses | reason when fallen back |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "validation SLAM / odometry | used matches | odometry-only poses | reason when fallen back | "
+             "without wall headings (verdict) | with wall headings (verdict, headings) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
+        wall = (f"{r['wall_ate']:.3f} ({_verdict(r['wall_ate'], r['odometry_ate'], r['wall_stopped'])}"
+                f"{', rescued' if r['wall_rescued_from'] else ''}, {r['wall_headings']})")
         lines.append(
             f"| {r['family']} | {r['role']} | {r['seed']} | {r['poses']} | {r['odometry_ate']:.3f} | {r['chain_ate']:.3f} | "
             f"{r['main_ate']:.3f} ({_verdict(r['main_ate'], r['odometry_ate'], r['main_stopped'])}) | {r['slam_ate']:.3f} | "
             f"{_verdict(r['slam_ate'], r['odometry_ate'], r['slam_stopped'])} | {r['closures']} | "
             f"{r['validation_slam']:.1f} / {r['validation_odometry']:.1f} | {r['slam_used_matches']}/{r['slam_steps']} | "
             f"{' '.join(map(str, r.get('odometry_only_poses', []))) or '-'} | "
-            f"{r['slam_reason'].split(':')[0] if r['slam_stopped'] else ''} |")
+            f"{r['slam_reason'].split(':')[0] if r['slam_stopped'] else ''} | "
+            f"{r['nowall_ate']:.3f} ({_verdict(r['nowall_ate'], r['odometry_ate'], r['nowall_stopped'])}) | {wall} |")
     lines += ["", "| role | runs | now: better / fell back / WORSE | main: better / fell back / WORSE | "
               "mean SLAM / odometry where accepted (m) |", "|---|---|---|---|---|"]
     for role in ("tuned-on", "held-out"):
@@ -634,10 +652,15 @@ def summary_table(files: list[str]) -> str:
     return "\n".join(parts) + "\n"
 
 
-def _slam_rows(path: str) -> list[dict]:
-    """The rows of a ``--slam-only`` result file (a list of rows, or a dict of seed group -> rows)."""
+def _slam_rows(path: str, variant: str = "") -> list[dict]:
+    """The rows of a ``--slam-only`` result file (a list of rows, or a dict of seed group -> rows); ``variant``
+    (``wall`` / ``nowall``): that acceptance's trajectory, verdict and reason in place of the defaults'."""
     data = json.loads(Path(path).read_text())
-    return [r for rs in data.values() for r in rs] if isinstance(data, dict) else data
+    rows = [r for rs in data.values() for r in rs] if isinstance(data, dict) else data
+    if variant:
+        rows = [{**r, "slam_ate": r[f"{variant}_ate"], "slam_stopped": r[f"{variant}_stopped"],
+                 "slam_reason": r[f"{variant}_reason"]} for r in rows]
+    return rows
 
 
 def slam_compare_table(before: list[dict], after: list[dict]) -> str:
@@ -756,9 +779,12 @@ def main() -> int:
                     help="only print the per-family SLAM table (better / WORSE / stopped by reason) of --slam-only "
                          "result files (no runs); --seeds-label names the group")
     ap.add_argument("--seeds-label", default="", help="with --slam-summary: the label of the totals row")
+    ap.add_argument("--slam-variant", default="", choices=["", "wall", "nowall"],
+                    help="with --slam-summary: the acceptance with (wall) / without (nowall) the wall headings")
     args = ap.parse_args()
     if args.slam_summary:
-        print(slam_family_table([r for f in args.slam_summary for r in _slam_rows(f)], args.seeds_label))
+        print(slam_family_table([r for f in args.slam_summary for r in _slam_rows(f, args.slam_variant)],
+                                args.seeds_label))
         return 0
     if args.slam_compare:
         after = [r for f in args.slam_compare[1:] for r in _slam_rows(f)]

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fgslam import se2
-from fgslam.backend import Backend, BackendConfig
+from fgslam.backend import Backend, BackendConfig, Robust, RobustKernel
 from fgslam.errors import ConfigError, InputError
 from fgslam.grid import GridSpec, InverseSensorModel, LogOddsGrid
 from fgslam.io.hallwaylog import RIG_ASR, RIG_LATERATION, ScannerMeta
@@ -339,7 +339,21 @@ class ScannerSlamConfig:
     the sensitivity to the odometry noise model) puts it apart from the 48 seen logs where SLAM wins, so no rule
     stops it. On fresh seeds 1201-1206 (five families, 30 logs) 18 returned SLAM better, 10 stopped and 2 returned
     it worse (2 m hallway 1204 1.567 vs 1.562, a tie; 1.5 m hallway 1206 0.341 vs 0.266, which has no odometry-only
-    pose)."""
+    pose).
+
+    Why those two (diagnosed in session 12, benchmarks/results/scanner_families_2026-12-18g_slam_summary.md): their
+    error is the odometry's heading drift (its yaw bias: 12-15 degrees at the end), which nothing in the graph
+    observes: every chain match of 1204 and 9 of 11 of 1206 are degenerate in heading, and the closures span <= 5 m,
+    so the cross-validation (which scores only what the closures see, and they are right) passes while SLAM keeps
+    the drift; 1206's chain corrects one random odometry heading error that had cancelled part of the drift. What
+    observes it: the walls. ``wall_headings`` (opt-in) measures each pose's heading from the direction of its
+    matched points modulo 90 degrees (:meth:`ScannerSlam._wall_heading_priors`; a scene whose walls meet at right
+    angles), relative to a walls' frame whose heading is free; the headings are cross-validated two-fold against the
+    odometry (:meth:`ScannerSlam._validated_headings`) and used in every optimum (closure cross-validation and the
+    returned trajectory) only when they reject the odometry's headings and predict each other better;
+    ``wall_heading_sigma_deg`` (3, widened by the headings' own held-out scatter), ``wall_heading_gate_deg`` (10,
+    the largest step from the predicted heading taken as a wall). ``wall_heading_rescue`` (with ``wall_headings``):
+    a run the closures' acceptance stops returns the chain with the validated wall headings instead."""
 
     enabled: bool = True
     technique: Technique = Technique.ASR_CALIBRATED
@@ -377,8 +391,14 @@ class ScannerSlamConfig:
     validation_quantile: float = 0.99
     closure_min_axes: int = 2
     closure_hold_headings: bool = False
+    wall_headings: bool = False
+    wall_heading_sigma_deg: float = 3.0
+    wall_heading_gate_deg: float = 10.0
+    wall_heading_rescue: bool = False
 
     def __post_init__(self) -> None:
+        if min(self.wall_heading_sigma_deg, self.wall_heading_gate_deg) <= 0 or self.wall_heading_gate_deg >= 45:
+            raise ConfigError("slam: wall_heading_sigma_deg > 0 and 0 < wall_heading_gate_deg < 45 required")
         if self.closure_min_gap < 2 or self.min_validation_pairs < 2 or not (0 <= self.min_validation_gain < 1):
             raise ConfigError("slam: closure_min_gap >= 2, min_validation_pairs >= 2, 0 <= min_validation_gain < 1 required")
         if min(self.closure_max_distance, self.closure_window_xy, self.closure_window_theta_deg) <= 0:
@@ -609,6 +629,26 @@ def _pair_d2(pair: dict, poses_xyt: np.ndarray) -> float:
 def _sqrtm_psd(cov: np.ndarray) -> np.ndarray:
     w, v = np.linalg.eigh(0.5 * (cov + cov.T))
     return (v * np.sqrt(np.clip(w, 0.0, None))) @ v.T
+
+
+def wall_direction(points_xy: np.ndarray, resolution: float = 0.05, step_deg: float = 0.25) -> float:
+    """The dominant wall direction of ``points_xy (N,2)`` modulo 90 degrees, in radians in ``[0, pi/2)``: the angle
+    ``phi`` whose two perpendicular projections (onto the normals of ``phi`` and ``phi + 90``), histogrammed in
+    ``resolution`` bins, are sharpest (largest sum of squared bin counts; walls at right angles pile up in few
+    bins). NaN for fewer than two points."""
+    pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+    if len(pts) < 2:
+        return float("nan")
+    phis = np.radians(np.arange(0.0, 90.0, step_deg))
+    c, s = np.cos(phis)[None, :], np.sin(phis)[None, :]
+    score = np.zeros(len(phis))
+    for u in (pts[:, 1:2] * c - pts[:, :1] * s, pts[:, :1] * c + pts[:, 1:2] * s):  # (N, angles)
+        b = np.floor(u / resolution).astype(np.int64)
+        b -= b.min()
+        nb = int(b.max()) + 1
+        cnt = np.bincount((b + nb * np.arange(len(phis))[None, :]).ravel(), minlength=nb * len(phis))
+        score += (cnt.reshape(len(phis), nb).astype(float) ** 2).sum(axis=1)
+    return float(phis[int(np.argmax(score))])
 
 
 def _voxel_thin(points: np.ndarray, voxel: float) -> np.ndarray:
@@ -858,6 +898,9 @@ def _empty_points() -> dict:
 
 class ScannerSlam:
     """Two-sensor scanner SLAM fed one revolution at a time (see the module docstring)."""
+
+    _wall_priors: tuple | list = ()  # (k, heading) of slam.wall_headings in every optimum; set by _accept
+    _wall_scale = 1.0  # their variance's factor (the held-out scatter, >= 1); set by _validated_headings
 
     def __init__(self, config: ScannerConfig | None, radar: FmcwRadarModel, scanner: ScannerMeta):
         self.config = config or ScannerConfig()
@@ -1290,9 +1333,62 @@ class ScannerSlam:
 
     def _accept(self, info: dict) -> np.ndarray:
         """Closure pass and acceptance (see :class:`ScannerSlamConfig`): returns the SLAM trajectory with the
-        closures; fills ``info`` and sets ``info["stopped"]`` (with the reason) when it cannot be trusted."""
+        closures; fills ``info`` and sets ``info["stopped"]`` (with the reason) when it cannot be trusted. With
+        ``slam.wall_headings`` the validated wall headings are in every optimum, and a stop is replaced by the chain
+        with the wall headings (``info["rescued_from"]`` = the stop's reason) when ``slam.wall_heading_rescue``."""
         sc = self.config.slam
         chain, odo = self.trajectory(), self._odometry_trajectory()
+        self._wall_priors = []
+        if sc.wall_headings:
+            self._wall_priors = self._validated_headings(self._wall_heading_priors(odo, info), chain, odo, info)
+        final = self._accept_closures(info, chain, odo)
+        if info["stopped"] and self._wall_priors and sc.wall_heading_rescue:
+            info.update({"rescued_from": info["reason"], "stopped": False, "reason": ""})
+            return self._optimise([], chain)
+        return final
+
+    def _validated_headings(self, priors: list[tuple[int, float]], chain: np.ndarray, odo: np.ndarray,
+                            info: dict) -> list[tuple[int, float]]:
+        """The wall headings' own two-fold cross-validation: the online graph (odometry, used matches) with every
+        other heading must predict the rest better than the odometry does, and the odometry's headings must be
+        rejected by them (summed squared residuals over ``wall_heading_sigma_deg``² above the ``validation_quantile``
+        quantile of chi² with one dof per heading, the walls' frame set at the median offset of the other fold);
+        when the held-out headings scatter more than that sigma (mean squared normalised residual > 1) the variance
+        is widened by that factor, in this test and in the optimum. Returns ``priors``, or ``[]`` when they fail or
+        are fewer than ``min_validation_pairs``."""
+        sc = self.config.slam
+        if len(priors) < sc.min_validation_pairs:
+            return []
+        from scipy.stats import chi2
+
+        var = np.radians(sc.wall_heading_sigma_deg) ** 2
+        k_all, h_all = np.array([k for k, _ in priors]), np.array([h for _, h in priors])
+
+        def score(traj: np.ndarray, test: slice, train: slice) -> float:
+            # residuals of the test headings, the walls' frame at the median offset of the train headings
+            r = se2.wrap(traj[k_all, 2] - h_all)
+            return float(np.sum(se2.wrap(r[test] - np.median(r[train])) ** 2) / var)
+
+        d_slam = d_odo = 0.0
+        self._wall_scale = 1.0
+        for f in (0, 1):
+            test, train = slice(f, None, 2), slice(1 - f, None, 2)
+            self._wall_priors = priors[train]
+            d_slam += score(self._optimise([], chain), test, train)
+            d_odo += score(odo, test, train)
+        self._wall_priors = []
+        # the headings' own scatter: held-out residuals wider than wall_heading_sigma_deg widen the sigma (never
+        # narrow it), in the rejection test and in the optimum
+        scale = max(1.0, d_slam / len(priors))
+        self._wall_scale = scale
+        limit = float(chi2.ppf(sc.validation_quantile, len(priors)))
+        info.update({"wall_validation_slam": d_slam, "wall_validation_odometry": d_odo, "wall_validation_limit": limit,
+                     "wall_sigma_scale": scale})
+        return priors if d_odo / scale > limit and d_slam < (1.0 - sc.min_validation_gain) * d_odo else []
+
+    def _accept_closures(self, info: dict, chain: np.ndarray, odo: np.ndarray) -> np.ndarray:
+        """The closures' pass and acceptance of :meth:`_accept`."""
+        sc = self.config.slam
         pairs = (self.pair_residuals({"slam": chain, "odometry": odo}, sc.closure_min_gap, sc.closure_max_distance,
                                      sc.closure_window_xy, sc.closure_window_theta_deg) if sc.closures else [])
         info["closure_candidates"] = len(pairs)
@@ -1312,6 +1408,40 @@ class ScannerSlam:
         if not info["stopped"] and sc.consistency_check:
             self._accept_by_consistency(final, info)
         return final
+
+    def _wall_heading_priors(self, odo: np.ndarray, info: dict) -> list[tuple[int, float]]:
+        """``slam.wall_headings``: a heading measurement per graph pose from the walls' direction (:func:`wall_direction`
+        of its matched points, modulo 90 degrees), in a frame whose heading is that of the first pose's walls seen at
+        its odometry heading: pose ``k`` faces ``theta_0 + d_0 - d_k`` plus the multiple of 90 degrees nearest the
+        heading predicted for it (the previous pose's, measured or predicted, plus the odometry step); the first pose
+        itself faces ``theta_0``. A measurement more than ``wall_heading_gate_deg`` from that prediction is dropped (a
+        pose whose strongest lines are not the walls). Returns ``[(k, heading)]``; ``info`` gets the counts. In the
+        optimum (:meth:`_optimise`) the headings are relative to one more node, the walls' frame, whose heading is
+        free (so the first pose's own wall direction is one measurement among the others, not the reference), each
+        with ``wall_heading_sigma_deg`` and a Huber kernel."""
+        sc = self.config.slam
+        poses = self._closed_slam
+        dirs = {k: wall_direction(self._scans[k].points_xy) for k in poses if self._scans.get(k) is not None}
+        out: list[tuple[int, float]] = []
+        rejected = 0
+        if poses[0] in dirs:
+            quarter, gate = np.pi / 2, np.radians(sc.wall_heading_gate_deg)
+            world = odo[poses[0], 2] + dirs[poses[0]]
+            est, prev = float(odo[poses[0], 2]), poses[0]
+            out.append((prev, est))
+            for k in poses[1:]:
+                est, prev = est + se2.wrap(odo[k, 2] - odo[prev, 2]), k
+                if k not in dirs:
+                    continue
+                meas = world - dirs[k]
+                meas += quarter * np.round((est - meas) / quarter)
+                if abs(meas - est) > gate:
+                    rejected += 1
+                    continue
+                out.append((k, float(meas)))
+                est = float(meas)
+        info["wall_headings"], info["wall_headings_rejected"] = len(out), rejected
+        return out
 
     def _odometry_only(self, pairs: list[dict]) -> list[int]:
         """The graph's poses that neither a used chain match nor one of ``pairs`` (the usable closures) touches. The
@@ -1429,6 +1559,13 @@ class ScannerSlam:
         if hold_headings:
             for k in self._closed_slam[1:]:
                 b.add_prior(k, initial_xyt[k], np.diag([1e6, 1e6, 1e-6]))
+        if self._wall_priors:  # the walls' frame: one more node, its heading free (headings relative to it)
+            var = np.radians(self.config.slam.wall_heading_sigma_deg) ** 2 * self._wall_scale
+            walls = max(self._closed_slam) + 1
+            b.add_pose(walls, np.zeros(3))
+            for k, heading in self._wall_priors:
+                b.add_between(walls, k, np.array([initial_xyt[k, 0], initial_xyt[k, 1], heading]),
+                              np.diag([1e6, 1e6, var]), robust=Robust(RobustKernel.HUBER, 1.345))
         for i, j, z, cov, _ in self._factors:
             b.add_between(i, j, z, cov)
         robust = None if self.config.slam.closure_robust == "none" else self.config.slam.closure_robust
@@ -1436,7 +1573,8 @@ class ScannerSlam:
             b.add_between(p["pair"][0], p["pair"][1], p["match"], p["cov"], robust=robust, kind="loop")
         res = b.optimize_batch(from_initial=True)
         out = initial_xyt.copy()
-        out[res.indices] = res.poses_xyt
+        real = res.indices < len(out)
+        out[res.indices[real]] = res.poses_xyt[real]
         return out
 
     def _accept_by_consistency(self, slam_poses: np.ndarray, info: dict) -> None:
