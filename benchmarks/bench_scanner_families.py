@@ -543,8 +543,8 @@ def diagnose_table(rows: list[dict], cmd: str) -> str:
 def slam_only(name: str, seed: int, cache: Path | None) -> dict:
     """One SLAM replay of the log (front-ends + chain of matches, as ``fgslam run``), then the acceptance of the
     defaults (closures + cross-validation), main's (chain only, used-match count + lateration consistency) and the
-    defaults with ``slam.closure_hold_headings`` (``held_*``), with the wall headings and their rescue of a stop
-    (``slam.wall_headings``, ``slam.wall_heading_rescue``: ``wall_*``) and without them (``nowall_*``) on the same
+    defaults with ``slam.closure_hold_headings`` (``held_*``), with the wall headings (``slam.wall_headings``:
+    ``wall_*``) and without them (``nowall_*``) on the same
     online graph; position RMSE of each against the true poses."""
     from fgslam.drivers.hallway import _ate, revolutions
     from fgslam.slam.scanners import ScannerSlam
@@ -578,13 +578,13 @@ def slam_only(name: str, seed: int, cache: Path | None) -> dict:
     held_traj = log.odometry.poses_xyt if held["stopped"] else held_traj
     row.update({"held_ate": _ate(held_traj, gt)["ate_rmse"], "held_stopped": held["stopped"], "held_reason": held["reason"],
                 "held_changed": bool(held.get("headings_held", False) or held["reason"] != row["slam_reason"])})
-    for key, on in (("wall", True), ("nowall", False)):  # the wall headings (with the rescue) on / off
+    for key, on in (("wall", True), ("nowall", False)):  # the wall headings on / off
         w = {"stopped": False, "reason": ""}
-        slam.config = replace(cfg, slam=replace(cfg.slam, wall_headings=on, wall_heading_rescue=on))
+        slam.config = replace(cfg, slam=replace(cfg.slam, wall_headings=on))
         w_traj = slam._accept(w)
         w_traj = log.odometry.poses_xyt if w["stopped"] else w_traj
         row.update({f"{key}_ate": _ate(w_traj, gt)["ate_rmse"], f"{key}_stopped": w["stopped"], f"{key}_reason": w["reason"],
-                    f"{key}_rescued_from": w.get("rescued_from", ""), f"{key}_headings": w.get("wall_headings", 0),
+                    f"{key}_headings": w.get("wall_headings", 0) if w.get("wall_headings_used") else 0,
                     f"{key}_validation": [w.get("wall_validation_slam"), w.get("wall_validation_odometry"),
                                           w.get("wall_validation_limit")]})
     print(f"{name} seed {seed}: odometry {row['odometry_ate']:.3f} chain {row['chain_ate']:.3f} main {row['main_ate']:.3f}"
@@ -609,15 +609,14 @@ def slam_table(rows: list[dict], cmd: str) -> str:
              "consistency); `now` = the defaults (closures of non-adjacent pose pairs, two-fold cross-validated against "
              "the odometry). `validation` = summed Mahalanobis² of the held-out closures, SLAM / odometry. "
              "`odometry-only poses` = poses no used match and no closure touches (placed by the odometry steps alone). "
-             "`without` / `with wall headings` = the acceptance without / with `slam.wall_headings` and "
-             "`slam.wall_heading_rescue` (headings used; `rescued` = a stop replaced by the chain with the headings).", "",
+             "`without` / `with wall headings` = the acceptance without / with `slam.wall_headings` (headings used, "
+             "0 = none or dropped by their validation).", "",
              "| family | role | seed | poses | odometry | chain | main (verdict) | now | now verdict | closures | "
              "validation SLAM / odometry | used matches | odometry-only poses | reason when fallen back | "
              "without wall headings (verdict) | with wall headings (verdict, headings) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        wall = (f"{r['wall_ate']:.3f} ({_verdict(r['wall_ate'], r['odometry_ate'], r['wall_stopped'])}"
-                f"{', rescued' if r['wall_rescued_from'] else ''}, {r['wall_headings']})")
+        wall = f"{r['wall_ate']:.3f} ({_verdict(r['wall_ate'], r['odometry_ate'], r['wall_stopped'])}, {r['wall_headings']})"
         lines.append(
             f"| {r['family']} | {r['role']} | {r['seed']} | {r['poses']} | {r['odometry_ate']:.3f} | {r['chain_ate']:.3f} | "
             f"{r['main_ate']:.3f} ({_verdict(r['main_ate'], r['odometry_ate'], r['main_stopped'])}) | {r['slam_ate']:.3f} | "

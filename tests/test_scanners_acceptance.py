@@ -197,6 +197,7 @@ def test_single_axis_hallway_closures_stop_slam_that_would_be_worse_than_odometr
 
     log = simulate_family_log("hallway_3m_concrete_glass", 702)
     cfg = HallwayRunConfig()
+    cfg = replace(cfg, slam=replace(cfg.slam, wall_headings=False))  # the closures alone (the rule's own case)
     slam = ScannerSlam(cfg, FmcwRadarModel.from_mapping(log.sensor, source=log.source), log.scanner)
     for rev, odo, _ in revolutions(log):
         slam.add_revolution(rev, odometry_xyt=odo)
@@ -265,7 +266,7 @@ def test_held_headings_return_slam_better_than_odometry_on_the_single_axis_hallw
 
     log = simulate_family_log("hallway_3m_concrete_glass", 702)
     cfg = HallwayRunConfig()
-    cfg = replace(cfg, slam=replace(cfg.slam, closure_hold_headings=True))
+    cfg = replace(cfg, slam=replace(cfg.slam, closure_hold_headings=True, wall_headings=False))
     slam = ScannerSlam(cfg, FmcwRadarModel.from_mapping(log.sensor, source=log.source), log.scanner)
     for rev, odo, _ in revolutions(log):
         slam.add_revolution(rev, odometry_xyt=odo)

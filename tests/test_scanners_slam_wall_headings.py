@@ -90,6 +90,7 @@ def test_wall_headings_are_cross_validated_against_the_odometry_and_pull_the_opt
 
 
 def test_wall_heading_config_is_checked():
+    assert ScannerSlamConfig().wall_headings is True  # default since session 12 (2026-12-18g_slam_summary.md)
     for bad in ({"wall_heading_sigma_deg": 0.0}, {"wall_heading_gate_deg": 45.0}, {"wall_heading_gate_deg": -1.0}):
         with pytest.raises(ConfigError, match="wall_heading"):
             ScannerSlamConfig(**bad)
@@ -116,7 +117,7 @@ def test_wall_headings_turn_the_worse_narrow_hallway_into_a_better_one():
     odo_ate = _ate(log.odometry.poses_xyt, gt)["ate_rmse"]
     out = {}
     for on in (False, True):
-        slam.config = replace(cfg, slam=replace(cfg.slam, wall_headings=on, wall_heading_rescue=on))
+        slam.config = replace(cfg, slam=replace(cfg.slam, wall_headings=on))
         info = {"stopped": False, "reason": ""}
         traj = slam._accept(info)
         assert not info["stopped"], info["reason"]

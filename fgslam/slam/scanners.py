@@ -346,14 +346,16 @@ class ScannerSlamConfig:
     observes: every chain match of 1204 and 9 of 11 of 1206 are degenerate in heading, and the closures span <= 5 m,
     so the cross-validation (which scores only what the closures see, and they are right) passes while SLAM keeps
     the drift; 1206's chain corrects one random odometry heading error that had cancelled part of the drift. What
-    observes it: the walls. ``wall_headings`` (opt-in) measures each pose's heading from the direction of its
+    observes it: the walls. ``wall_headings`` (default on since session 12) measures each pose's heading from the direction of its
     matched points modulo 90 degrees (:meth:`ScannerSlam._wall_heading_priors`; a scene whose walls meet at right
     angles), relative to a walls' frame whose heading is free; the headings are cross-validated two-fold against the
     odometry (:meth:`ScannerSlam._validated_headings`) and used in every optimum (closure cross-validation and the
     returned trajectory) only when they reject the odometry's headings and predict each other better;
     ``wall_heading_sigma_deg`` (3, widened by the headings' own held-out scatter), ``wall_heading_gate_deg`` (10,
-    the largest step from the predicted heading taken as a wall). ``wall_heading_rescue`` (with ``wall_headings``):
-    a run the closures' acceptance stops returns the chain with the validated wall headings instead."""
+    the largest step from the predicted heading taken as a wall). They change no stop: a run the closures'
+    acceptance stops still returns the odometry (returning the chain with the wall headings there instead was tried:
+    with the first pose's wall direction as the reference and no widening 2 better / 2 worse of 4 stopped tuned-on
+    logs; with the free frame and the widening the headings of no stopped tuned-on log passed their validation)."""
 
     enabled: bool = True
     technique: Technique = Technique.ASR_CALIBRATED
@@ -391,10 +393,9 @@ class ScannerSlamConfig:
     validation_quantile: float = 0.99
     closure_min_axes: int = 2
     closure_hold_headings: bool = False
-    wall_headings: bool = False
+    wall_headings: bool = True
     wall_heading_sigma_deg: float = 3.0
     wall_heading_gate_deg: float = 10.0
-    wall_heading_rescue: bool = False
 
     def __post_init__(self) -> None:
         if min(self.wall_heading_sigma_deg, self.wall_heading_gate_deg) <= 0 or self.wall_heading_gate_deg >= 45:
@@ -1334,18 +1335,14 @@ class ScannerSlam:
     def _accept(self, info: dict) -> np.ndarray:
         """Closure pass and acceptance (see :class:`ScannerSlamConfig`): returns the SLAM trajectory with the
         closures; fills ``info`` and sets ``info["stopped"]`` (with the reason) when it cannot be trusted. With
-        ``slam.wall_headings`` the validated wall headings are in every optimum, and a stop is replaced by the chain
-        with the wall headings (``info["rescued_from"]`` = the stop's reason) when ``slam.wall_heading_rescue``."""
+        ``slam.wall_headings`` the validated wall headings are in every optimum."""
         sc = self.config.slam
         chain, odo = self.trajectory(), self._odometry_trajectory()
         self._wall_priors = []
         if sc.wall_headings:
             self._wall_priors = self._validated_headings(self._wall_heading_priors(odo, info), chain, odo, info)
-        final = self._accept_closures(info, chain, odo)
-        if info["stopped"] and self._wall_priors and sc.wall_heading_rescue:
-            info.update({"rescued_from": info["reason"], "stopped": False, "reason": ""})
-            return self._optimise([], chain)
-        return final
+            info["wall_headings_used"] = bool(self._wall_priors)
+        return self._accept_closures(info, chain, odo)
 
     def _validated_headings(self, priors: list[tuple[int, float]], chain: np.ndarray, odo: np.ndarray,
                             info: dict) -> list[tuple[int, float]]:
