@@ -33,6 +33,8 @@ def run(args: argparse.Namespace) -> int:
             s = m["slam"]
             val = (f"; {s['closures']} closures, held-out chi2 SLAM {s['validation_slam']:.1f} vs odometry "
                    f"{s['validation_odometry']:.1f}" if "validation_slam" in s and not s.get("stopped") else "")
+            if s.get("wall_headings_used") and not s.get("stopped"):
+                val += f"; headings of {s['wall_headings']} poses from the walls"
             print(f"          slam: ATE {s['ate_rmse']:.3f} m (odometry {s['odometry']['ate_rmse']:.3f} m){val}")
             if s.get("stopped"):
                 print(f"  SLAM STOPPED, odometry returned (report.json metrics.slam.reason): {s['reason']}")
