@@ -355,7 +355,12 @@ class ScannerSlamConfig:
     the largest step from the predicted heading taken as a wall). They change no stop: a run the closures'
     acceptance stops still returns the odometry (returning the chain with the wall headings there instead was tried:
     with the first pose's wall direction as the reference and no widening 2 better / 2 worse of 4 stopped tuned-on
-    logs; with the free frame and the widening the headings of no stopped tuned-on log passed their validation)."""
+    logs; with the free frame and the widening the headings of no stopped tuned-on log passed their validation).
+    Measured (simulated; benchmarks/results/scanner_families_2026-12-18g_slam_summary.md): tuned-on seeds 1201-1206
+    (five families) better / stopped / worse 18 / 10 / 2 -> 20 / 10 / 0 (1.5 m hallway 1206 0.341 -> 0.057 m vs
+    odometry 0.266, 2 m hallway 1204 1.567 -> 0.476 vs 1.562); fresh held-out seeds 1501-1506 (six families, run once
+    after the choice) 18 / 18 / 0 with and without (5 logs changed: 2 m hallway 1503 0.981 -> 0.408, 1504 0.862 ->
+    0.426, 1506 0.540 -> 0.442, lobby 1503 0.677 -> 0.354, 1505 0.528 -> 0.531)."""
 
     enabled: bool = True
     technique: Technique = Technique.ASR_CALIBRATED
