@@ -1,6 +1,7 @@
-"""Two opt-in matching settings of the tunnel radar (benchmarks/results/tunnel_drift.md 14): the matching's points at
-their mean-unbiased polar-to-Cartesian position (``MatchingConfig.polar_mean``) and the coverage clip of a
-scan-to-submap match (``MatchingConfig.coverage_clip``). Label-free: only detections and poses go in."""
+"""Two opt-in matching settings of the tunnel radar (benchmarks/results/tunnel_drift.md 14, 15): the matching's points
+at their mean-unbiased polar-to-Cartesian position (``MatchingConfig.polar_mean``) and the coverage clip of a
+scan-to-submap match (``MatchingConfig.coverage_clip``; with ``coverage_any_member`` only the scan points no member
+keyframe of the reference had in view are left out). Label-free: only detections and poses go in."""
 
 from __future__ import annotations
 
@@ -95,3 +96,24 @@ def test_coverage_margin_is_checked(bad) -> None:
 def test_both_are_off_by_default() -> None:
     m = TunnelSlamConfig().matching
     assert m.polar_mean is False and m.coverage_clip is False
+
+
+def test_any_member_keeps_points_only_one_member_saw() -> None:
+    """Members at world x 0 and 0.5, the wall 9 m to the left: each sees ±9·tan 60° = ±15.59 m along the track.
+    The scan at x 1: a point 15.9 m ahead of x 0 only the newer member saw, one at -15.3 only the older one; both
+    are out with the every-member clip and kept with the any-member clip; a point 16.2 m ahead (no member) is out
+    with both, the points straight across kept by both."""
+    sm = _submap_two_members()
+    pred = np.array([1.0, 0.0, 0.0])
+    across = [[0.0, 9.0], [0.5, 9.0], [-1.0, 9.0], [2.0, 9.0]]  # enough points left for the clip (matching.min_points)
+    scan = Scan(np.array(across + [[14.9, 9.0], [15.2, 9.0], [-16.3, 9.0], [-17.0, 9.0]]), weights=np.ones(8))
+    every = _slam(coverage_clip=True, coverage_any_member=False)._covered(scan, sm, pred)
+    anyone = _slam(coverage_clip=True, coverage_any_member=True)._covered(scan, sm, pred)
+    np.testing.assert_array_equal(every.weights, [1, 1, 1, 1, 0, 0, 0, 0])
+    np.testing.assert_array_equal(anyone.weights, [1, 1, 1, 1, 1, 0, 1, 0])
+    np.testing.assert_array_equal(anyone.points_xy, scan.points_xy)  # only weights change
+
+
+def test_the_clip_is_opt_in_and_its_variant_any_member() -> None:
+    m = TunnelSlamConfig().matching
+    assert m.coverage_clip is False and m.coverage_any_member is True
