@@ -917,13 +917,15 @@ class TunnelRadarSlam:
         cov = self._mount_rot @ sensor_cov @ self._mount_rot.T
         return pts, cov
 
-    def _robot_points_in_view(self, points_xy: np.ndarray) -> np.ndarray:
-        """Mask ``(K,)`` of robot-frame points inside the radar's field of view and range limits."""
+    def _robot_points_in_view(self, points_xy: np.ndarray, margin_rad: float = 0.0) -> np.ndarray:
+        """Mask ``(K,)`` of robot-frame points inside the radar's field of view and range limits, each point's
+        |azimuth| widened by ``margin_rad`` first (the coverage clip's margin)."""
         m = self.mount_xyt
         d = points_xy - m[:2]
         c, s = math.cos(m[2]), math.sin(m[2])
         x, y = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
-        return self.sensor.in_view(np.hypot(x, y), np.arctan2(y, x))
+        az = np.arctan2(y, x)
+        return self.sensor.in_view(np.hypot(x, y), az + np.sign(az) * margin_rad if margin_rad else az)
 
     def _start_run(self, odo: np.ndarray | None) -> None:
         cfg = self.config
@@ -1118,25 +1120,17 @@ class TunnelRadarSlam:
     def _covered(self, scan: Scan, sm, pred: np.ndarray) -> Scan:
         """``scan`` with weight 0 on the points outside the field of view of any member keyframe of submap ``sm``
         (``MatchingConfig.coverage_clip``; with ``coverage_any_member``: outside the view of every member): each
-        robot-frame point placed at the predicted world pose ``pred (3,)`` and seen from every member's sensor
-        (``sm.scan_poses`` in the anchor frame composed with the mount), its |azimuth| widened by
-        ``coverage_margin_deg`` before the sensor's view test. The scan itself (what enters
+        robot-frame point placed at the predicted world pose ``pred (3,)`` and tested against every member's view
+        (``sm.scan_poses`` in the anchor frame; :meth:`_robot_points_in_view`), its |azimuth| widened by
+        ``coverage_margin_deg`` first. The scan itself (what enters
         the next submap) is not changed; with fewer than ``matching.min_points`` points left the unclipped scan is
         matched."""
-        rel = se2.between(sm.anchor_pose, pred)
-        c, s_ = math.cos(rel[2]), math.sin(rel[2])
-        p = scan.points_xy
-        ax, ay = rel[0] + c * p[:, 0] - s_ * p[:, 1], rel[1] + s_ * p[:, 0] + c * p[:, 1]  # anchor frame
+        in_anchor = se2.transform_points(se2.between(sm.anchor_pose, pred), scan.points_xy)
         any_member = self.config.matching.coverage_any_member
-        keep = np.full(len(p), not any_member)
+        keep = np.full(len(in_anchor), not any_member)
         margin = math.radians(self.config.matching.coverage_margin_deg)
-        for member in sm.scan_poses:
-            sensor = se2.compose(member, self.mount_xyt)
-            cm, sm_ = math.cos(sensor[2]), math.sin(sensor[2])
-            dx, dy = ax - sensor[0], ay - sensor[1]
-            x, y = cm * dx + sm_ * dy, -sm_ * dx + cm * dy
-            az = np.arctan2(y, x)
-            seen = self.sensor.in_view(np.hypot(x, y), az + np.sign(az) * margin)
+        for member in sm.scan_poses:  # a handful of members; each test is vectorised over the points
+            seen = self._robot_points_in_view(se2.transform_points(se2.inverse(member), in_anchor), margin)
             keep = keep | seen if any_member else keep & seen
         w = np.where(keep, scan.weights, 0.0)
         if np.count_nonzero(w > 0) < max(self.config.matching.min_points, 2):
