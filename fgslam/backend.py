@@ -822,10 +822,7 @@ class Backend:
             return float(self._initial.atVector(key)[0])
         if self._estimate is not None:
             return float(self._estimate.atVector(key)[0])
-        read = self._reads.get(("scale", key))
-        if read is None:
-            read = self._reads["scale", key] = float(self._isam.calculateEstimateVector(key)[0])
-        return read
+        return self._read("scale", key, lambda: float(self._isam.calculateEstimateVector(key)[0]))
 
     @_locked
     def odometry_scales(self) -> np.ndarray:
@@ -1338,6 +1335,14 @@ class Backend:
         self._n_qr_fallbacks += 1
         return True
 
+    def _read(self, kind: str, key: int, compute):
+        """``compute()``'s value of variable ``key`` (``kind``: pose, scale or cov) in the current iSAM2 state,
+        computed once per committed step (``self._reads``)."""
+        read = self._reads.get((kind, key))
+        if read is None:
+            read = self._reads[kind, key] = compute()
+        return read
+
     def _apply(self, isam: gtsam.ISAM2, step: _Step) -> None:
         """Run one logged step on ``isam`` and record the iSAM2 slots of the added factors."""
         self._probe_read = None
@@ -1689,10 +1694,7 @@ class Backend:
         if self._estimate is not None:
             return pose2_to_xyt(self._estimate.atPose2(key))
         # one variable only: a full calculateEstimate per step would make incremental runs O(N^2)
-        read = self._reads.get(("pose", key))
-        if read is None:
-            read = self._reads["pose", key] = pose2_to_xyt(self._isam.calculateEstimatePose2(key))
-        return read.copy()
+        return self._read("pose", key, lambda: pose2_to_xyt(self._isam.calculateEstimatePose2(key))).copy()
 
     @_locked
     def marginal_covariance(self, k: int, frame: CovarianceFrame | str = CovarianceFrame.BODY) -> np.ndarray:
@@ -1704,13 +1706,10 @@ class Backend:
         if row >= 0:
             cov = self._frozen_cov[row].copy()
         else:
-            read = self._reads.get(("cov", k))
-            if read is None:
-                try:
-                    read = self._reads["cov", k] = np.asarray(self._isam.marginalCovariance(pose_key(k)))
-                except RuntimeError as exc:
-                    raise FgslamError(f"marginal covariance of pose {k} failed: {_one_line(exc)}") from None
-            cov = read.copy()
+            try:
+                cov = self._read("cov", k, lambda: np.asarray(self._isam.marginalCovariance(pose_key(k)))).copy()
+            except RuntimeError as exc:
+                raise FgslamError(f"marginal covariance of pose {k} failed: {_one_line(exc)}") from None
         if frame is CovarianceFrame.WORLD:
             J = self._world_jacobian(self.pose(k)[2])
             cov = J @ cov @ J.T
