@@ -1115,12 +1115,12 @@ def _excess_covariance(y: np.ndarray, noise: np.ndarray, iterations: int = 30) -
     ``y y^T - noise``). Each ``y_p`` informs ``S`` only in the directions its own noise leaves room for; a direction
     no ``y_p`` measures stays at zero."""
     s = np.zeros((3, 3))
+    basis = _SYM.reshape(6, 9)
     for _ in range(iterations):
         vi = np.linalg.inv(noise + s)
         viy = np.einsum("pij,pj->pi", vi, y)
         # score and Fisher information of the six free entries of S: sum_p tr(V^-1 D_a V^-1 D_b) is
         # vec(D_a)^T (sum_p V^-1 (x) V^-1) vec(D_b) (V^-1 symmetric)
-        basis = _SYM.reshape(6, 9)
         score = basis @ (np.einsum("pi,pj->ij", viy, viy) - vi.sum(axis=0)).reshape(9)
         fisher = basis @ np.einsum("pik,pjl->ijkl", vi, vi).reshape(9, 9) @ basis.T
         step = np.linalg.lstsq(fisher, score, rcond=1e-9)[0]

@@ -1265,14 +1265,13 @@ class ScannerSlam:
         filled = np.zeros(0, dtype=np.int64)
         if technique is Technique.ASR_CALIBRATED and mc.wall_fill_gap > 0:
             lo = grid.logodds.reshape(-1).copy()
-            measured = grid.probability().reshape(-1) >= mc.support_occupied
-            spans = wall_spans(spec.centers_xy().reshape(-1, 2)[measured], spec.resolution,
-                               dataclasses.replace(mc, wall_bridge_gap=mc.wall_fill_gap))
-            filled = span_gap_cells(spec, lo, spans, ism.l_occ, mc.wall_fill_max_free)
+            measured = spec.centers_xy().reshape(-1, 2)[grid.probability().reshape(-1) >= mc.support_occupied]
+            fill_cfg = dataclasses.replace(mc, wall_bridge_gap=mc.wall_fill_gap)
+            filled = span_gap_cells(spec, lo, wall_spans(measured, spec.resolution, fill_cfg), ism.l_occ,
+                                    mc.wall_fill_max_free)
             if mc.corner_fill_gap > 0:  # every straight wall of the rectilinear frame, one piece or more
-                walls = principal_walls(wall_spans(spec.centers_xy().reshape(-1, 2)[measured], spec.resolution,
-                                                   dataclasses.replace(mc, wall_bridge_gap=mc.wall_fill_gap),
-                                                   min_pieces=1, min_length=mc.wall_confirm_length))
+                walls = principal_walls(wall_spans(measured, spec.resolution, fill_cfg, min_pieces=1,
+                                                   min_length=mc.wall_confirm_length))
                 legs = corner_legs(walls, mc.corner_fill_gap)
                 filled = np.union1d(filled, span_gap_cells(spec, lo, legs, ism.l_occ, mc.wall_fill_max_free))
             lo[filled] = ism.l_occ
